@@ -1,0 +1,49 @@
+# mimika: the two README commands are `make demo` and `make test`; both set everything up.
+PYTHON ?= python3
+VENV   ?= .venv
+PY      = $(VENV)/bin/python
+STAMP   = $(VENV)/.mimika-installed
+GL_PKGS = libegl1 libegl-mesa0 libgl1 libgl1-mesa-dri
+DEMO_OUT ?= demo-out
+
+.PHONY: setup gl demo test test-dcc bench clean
+
+setup: gl $(STAMP)
+
+# The Python environment: a venv with the package (editable) and its test extras.
+$(STAMP): pyproject.toml
+	@$(PYTHON) -c 'import sys; sys.exit(sys.version_info < (3, 11))' || \
+	  { echo "mimika needs Python >= 3.11 as $(PYTHON); got $$($(PYTHON) --version)"; exit 1; }
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q -e '.[test,report]'
+	@touch $(STAMP)
+
+# Headless OpenGL (Mesa llvmpipe through EGL): the Debian packages of docs/ENVIRONMENT.md.
+gl:
+	@missing=""; for p in $(GL_PKGS); do \
+	  dpkg-query -W -f='$${Status}' $$p 2>/dev/null | grep -q "ok installed" || missing="$$missing $$p"; \
+	done; \
+	if [ -n "$$missing" ]; then \
+	  if [ "$$(id -u)" = 0 ]; then \
+	    echo "installing headless GL packages:$$missing"; \
+	    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends $$missing; \
+	  else \
+	    echo "missing headless GL packages; run as root:"; \
+	    echo "  apt-get update && apt-get install -y --no-install-recommends$$missing"; \
+	    exit 1; \
+	  fi; \
+	fi
+
+test: setup
+	$(PY) -m pytest -q
+
+demo: setup
+	@for f in samples/animface/*.c3d samples/animface/Jaw.csv samples/lee-perry-smith-head/LeePerrySmith.glb samples/ict-facekit/obj/generic_neutral_mesh.obj; do \
+	  $(VENV)/bin/mimika info $$f || exit 1; done
+
+bench: setup
+	$(PY) benchmarks/run_all.py
+
+clean:
+	rm -rf $(VENV) $(DEMO_OUT) .pytest_cache .hypothesis

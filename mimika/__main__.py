@@ -1,0 +1,5 @@
+import sys
+
+from mimika.cli import main
+
+sys.exit(main())

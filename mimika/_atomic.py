@@ -1,0 +1,63 @@
+"""Atomic file output shared by every writer: write to a temporary file, then rename.
+
+Nothing is half written: a reader sees either the old file or the whole new one.  Writers
+also refuse to overwrite a file that is one of the inputs of the same run.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import tempfile
+from collections.abc import Iterable, Iterator
+from pathlib import Path
+
+from mimika.errors import OutputError
+
+__all__ = ["atomic_path", "atomic_open", "check_not_input"]
+
+
+@contextlib.contextmanager
+def atomic_path(path: str | os.PathLike, *, suffix: str | None = None) -> Iterator[Path]:
+    """Yield a temporary path beside ``path``; on success rename it onto ``path``.
+
+    The temporary file keeps ``path``'s suffix (or ``suffix``), so libraries that pick the
+    format from the file name (USD, OpenEXR, Pillow) still see the right one.  On any error
+    the temporary file is removed and ``path`` is untouched.
+    """
+    target = Path(path)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    sfx = target.suffix if suffix is None else suffix
+    fd, tmp = tempfile.mkstemp(prefix=f".{target.stem}.", suffix=f".tmp{sfx}", dir=target.parent)
+    os.close(fd)
+    tmp_path = Path(tmp)
+    try:
+        yield tmp_path
+        os.replace(tmp_path, target)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            tmp_path.unlink()
+        raise
+
+
+@contextlib.contextmanager
+def atomic_open(path: str | os.PathLike, mode: str = "w", **kwargs) -> Iterator:
+    """Open a temporary file beside ``path`` for writing; rename it onto ``path`` on success."""
+    if not any(c in mode for c in "wx"):
+        raise ValueError(f"atomic_open is for writing, got mode {mode!r}")
+    with atomic_path(path) as tmp:
+        with open(tmp, mode, **kwargs) as fh:
+            yield fh
+            fh.flush()
+            os.fsync(fh.fileno())
+
+
+def check_not_input(output: str | os.PathLike, inputs: Iterable[str | os.PathLike]) -> None:
+    """Raise :class:`OutputError` when ``output`` is the same file as one of ``inputs``."""
+    out = Path(output).resolve()
+    for inp in inputs:
+        if inp is None:
+            continue
+        p = Path(inp).resolve()
+        if out == p or (out.exists() and p.exists() and os.path.samefile(out, p)):
+            raise OutputError(f"output {str(output)!r} would overwrite the input {str(inp)!r}")

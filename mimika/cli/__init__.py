@@ -1,0 +1,58 @@
+"""The ``mimika`` command: one console script with subcommands.
+
+Each subcommand lives in its own module with ``register(subparsers)``, which adds a parser and
+sets ``func(args) -> int``.  :func:`main` turns any :class:`~mimika.errors.MimikaError` (and
+unreadable files) into one line on stderr and exit status 2, never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import warnings
+
+from mimika import __version__
+from mimika.errors import MimikaError, MimikaWarning
+
+__all__ = ["main", "build_parser"]
+
+#: Subcommand modules, in the order ``--help`` lists them.
+COMMANDS: tuple = ()
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="mimika",
+        description="Marker-based facial performance capture: rig a scanned face from markers "
+        "(Peszor et al., Eq. 8), retarget takes, render frames offscreen, export UsdSkel.",
+    )
+    parser.add_argument("--version", action="version", version=f"mimika {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for mod in COMMANDS:
+        mod.register(sub)
+    return parser
+
+
+def _warn_line(message, category, filename, lineno, file=None, line=None):
+    sys.stderr.write(f"mimika: warning: {message}\n")
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the command line; returns the exit status (0 ok, 1 a check failed, 2 bad input)."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    with warnings.catch_warnings():
+        warnings.simplefilter("always", MimikaWarning)
+        warnings.showwarning = _warn_line
+        try:
+            return int(args.func(args) or 0)
+        except MimikaError as exc:
+            sys.stderr.write(f"mimika {args.command}: error: {exc}\n")
+            return 2
+        except (FileNotFoundError, IsADirectoryError, PermissionError, NotADirectoryError) as exc:
+            name = getattr(exc, "filename", None) or ""
+            sys.stderr.write(f"mimika {args.command}: error: {exc.strerror or exc}: {name}\n")
+            return 2
+        except KeyboardInterrupt:
+            sys.stderr.write(f"mimika {args.command}: interrupted\n")
+            return 130

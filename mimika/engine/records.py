@@ -1,0 +1,297 @@
+"""The plain-data records that flow through the engine (METHOD.md §1).
+
+Records are frozen after construction, validated on construction, and hold read-only arrays.
+Readers in :mod:`mimika.io` build them from files; the engine computes on them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from mimika.engine._checks import frozen_array, unique_labels
+from mimika.errors import LayoutError, RecordError
+
+__all__ = ["Take", "MarkerLayout", "Fiducials", "FIDUCIAL_NAMES", "DEFAULT_SEPARATIONS"]
+
+#: The fiducial names the engine knows (METHOD.md §3). L and R are the subject's left and
+#: right; the subject's left is +X.
+FIDUCIAL_NAMES: tuple[str, ...] = (
+    "pronasale",
+    "nasion",
+    "subnasale",
+    "endocanthion_L",
+    "endocanthion_R",
+    "exocanthion_L",
+    "exocanthion_R",
+    "alare_L",
+    "alare_R",
+    "cheilion_L",
+    "cheilion_R",
+    "labrale_superius",
+    "labrale_inferius",
+    "pogonion",
+)
+
+#: Group pairs that no marker triangle may join (METHOD.md §5): lips and eyelids.
+DEFAULT_SEPARATIONS: tuple[tuple[str, str], ...] = (
+    ("upper_lip", "lower_lip"),
+    ("upper_eyelid_L", "lower_eyelid_L"),
+    ("upper_eyelid_R", "lower_eyelid_R"),
+)
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class Take:
+    """Marker trajectories of one capture.
+
+    Attributes
+    ----------
+    labels : tuple of str, length m
+        Marker labels, unique, in column order.
+    positions : (F, m, 3) float64, mm
+        Marker positions; a missing sample is NaN in all three coordinates, never 0.
+    rate : float
+        Sampling rate in Hz (> 0).
+    first_frame : int
+        The file's number of the first frame (C3D header ``first_frame``, 1-based as stored
+        in the file; the CSV ``Frame`` column). Frame ``first_frame + i`` is ``positions[i]``.
+    residuals : (F, m) float64 or None
+        Per-sample residuals where the source has them; NaN where the sample is missing.
+    units : str
+        Always ``"mm"`` inside the engine; readers convert.
+    source : str or None
+        Where the take came from (a path), for provenance.
+    """
+
+    labels: tuple[str, ...]
+    positions: np.ndarray
+    rate: float
+    first_frame: int = 1
+    residuals: np.ndarray | None = None
+    units: str = "mm"
+    source: str | None = None
+
+    def __post_init__(self) -> None:
+        labels = unique_labels(self.labels)
+        if not labels:
+            raise RecordError("a take must have at least one marker, got 0")
+        pos = frozen_array(self.positions, name="positions", dtype=np.float64, shape=(None, len(labels), 3))
+        if pos.shape[0] == 0:
+            raise RecordError("a take must have at least one frame, got 0")
+        if np.isinf(pos).any():
+            raise RecordError("positions must be finite or NaN, got infinite values")
+        # A sample is missing as a whole: a NaN in one coordinate makes all three NaN.
+        bad = np.isnan(pos).any(axis=-1)
+        if bad.any() and not np.isnan(pos[bad]).all():
+            pos = pos.copy()
+            pos[bad] = np.nan
+            pos.setflags(write=False)
+        try:
+            rate = float(self.rate)
+        except (TypeError, ValueError):
+            raise RecordError(f"rate must be a number in Hz, got {self.rate!r}") from None
+        if not np.isfinite(rate) or rate <= 0:
+            raise RecordError(f"rate must be a positive number of Hz, got {self.rate!r}")
+        if self.units != "mm":
+            raise RecordError(f"takes are held in mm inside the engine, got units {self.units!r}")
+        res = None
+        if self.residuals is not None:
+            res = frozen_array(self.residuals, name="residuals", dtype=np.float64, shape=pos.shape[:2])
+        object.__setattr__(self, "labels", labels)
+        object.__setattr__(self, "positions", pos)
+        object.__setattr__(self, "rate", rate)
+        object.__setattr__(self, "first_frame", int(self.first_frame))
+        object.__setattr__(self, "residuals", res)
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.positions.shape[0])
+
+    @property
+    def n_markers(self) -> int:
+        return len(self.labels)
+
+    @property
+    def duration(self) -> float:
+        """Seconds from the first to the last sample."""
+        return (self.n_frames - 1) / self.rate
+
+    @property
+    def times(self) -> np.ndarray:
+        """(F,) float64 seconds of each sample, starting at 0."""
+        return np.arange(self.n_frames, dtype=np.float64) / self.rate
+
+    @property
+    def frames(self) -> np.ndarray:
+        """(F,) int64 file frame numbers."""
+        return np.arange(self.n_frames, dtype=np.int64) + self.first_frame
+
+    @property
+    def missing(self) -> np.ndarray:
+        """(F, m) bool, True where a sample is missing."""
+        return np.isnan(self.positions[..., 0])
+
+    def index(self, label: str) -> int:
+        """Column of ``label``; a clear error names the known labels when it is absent."""
+        try:
+            return self.labels.index(label)
+        except ValueError:
+            raise RecordError(f"marker {label!r} is not in the take; it has {list(self.labels)}") from None
+
+    def select(self, labels) -> np.ndarray:
+        """(F, len(labels), 3) positions of the named markers, in the given order."""
+        return self.positions[:, [self.index(lab) for lab in labels]]
+
+    def replace(self, **changes) -> "Take":
+        """A new take with some fields changed (the record itself is immutable)."""
+        return dataclasses.replace(self, **changes)
+
+
+@dataclass(frozen=True, slots=True)
+class MarkerLayout:
+    """Which marker sits where (METHOD.md §1): fiducials, groups, rigid markers, triangles.
+
+    Attributes
+    ----------
+    labels : tuple of str
+        Every marker the layout knows, in file order.
+    fiducials : mapping label -> fiducial name
+        The markers that sit on an anthropometric fiducial (names from :data:`FIDUCIAL_NAMES`).
+    groups : mapping group name -> tuple of labels
+        Marker groups, e.g. ``upper_lip``, ``lower_lip``, ``upper_eyelid_L``, ``rigid``, ``brows``.
+        The group ``rigid`` names the markers used for head stabilisation.
+    separations : tuple of (group, group)
+        Pairs of groups that no marker triangle may join (lips, eyelids).
+    triangles : tuple of (label, label, label) or None
+        A hand-made marker triangulation, or None for the automatic one.
+    name : str
+        A human-readable name for reports.
+    """
+
+    labels: tuple[str, ...]
+    fiducials: Mapping[str, str] = field(default_factory=dict)
+    groups: Mapping[str, tuple[str, ...]] = field(default_factory=dict)
+    separations: tuple[tuple[str, str], ...] = DEFAULT_SEPARATIONS
+    triangles: tuple[tuple[str, str, str], ...] | None = None
+    name: str = "layout"
+
+    def __post_init__(self) -> None:
+        try:
+            labels = unique_labels(self.labels, name="layout labels")
+        except RecordError as exc:
+            raise LayoutError(str(exc)) from None
+        if not labels:
+            raise LayoutError("a marker layout must name at least one marker, got 0")
+        known = set(labels)
+        fid = dict(self.fiducials)
+        for lab, name in fid.items():
+            if lab not in known:
+                raise LayoutError(f"fiducial marker {lab!r} is not a layout marker")
+            if name not in FIDUCIAL_NAMES:
+                raise LayoutError(f"fiducial of {lab!r} must be one of {list(FIDUCIAL_NAMES)}, got {name!r}")
+        names = list(fid.values())
+        dup = sorted({n for n in names if names.count(n) > 1})
+        if dup:
+            raise LayoutError(f"each fiducial may carry one marker, got several on {dup}")
+        groups: dict[str, tuple[str, ...]] = {}
+        for g, members in dict(self.groups).items():
+            members = tuple(members)
+            unknown = [lab for lab in members if lab not in known]
+            if unknown:
+                raise LayoutError(f"group {g!r} names markers not in the layout: {unknown}")
+            groups[str(g)] = members
+        seps = tuple((str(a), str(b)) for a, b in self.separations)
+        tris = None
+        if self.triangles is not None:
+            tris = tuple(tuple(t) for t in self.triangles)
+            for t in tris:
+                if len(t) != 3 or len(set(t)) != 3:
+                    raise LayoutError(f"a layout triangle must name three different markers, got {list(t)}")
+                unknown = [lab for lab in t if lab not in known]
+                if unknown:
+                    raise LayoutError(f"triangle {list(t)} names markers not in the layout: {unknown}")
+        object.__setattr__(self, "labels", labels)
+        object.__setattr__(self, "fiducials", fid)
+        object.__setattr__(self, "groups", groups)
+        object.__setattr__(self, "separations", seps)
+        object.__setattr__(self, "triangles", tris)
+
+    @property
+    def rigid(self) -> tuple[str, ...]:
+        """The markers used for head stabilisation (the group ``rigid``)."""
+        return self.groups.get("rigid", ())
+
+    def group_of(self, label: str) -> tuple[str, ...]:
+        """Names of the groups that contain ``label``."""
+        return tuple(g for g, members in self.groups.items() if label in members)
+
+    def marker_on(self, fiducial: str) -> str | None:
+        """Label of the marker on ``fiducial``, or None."""
+        for lab, name in self.fiducials.items():
+            if name == fiducial:
+                return lab
+        return None
+
+    def check_take(self, take_labels) -> None:
+        """Raise :class:`LayoutError` naming the layout markers that a take lacks."""
+        missing = [lab for lab in self.labels if lab not in set(take_labels)]
+        if missing:
+            raise LayoutError(f"the take lacks layout markers {missing}")
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class Fiducials:
+    """Named surface points on a mesh (METHOD.md §1, §3).
+
+    Attributes
+    ----------
+    names : tuple of str, length k
+    points : (k, 3) float64, mm
+    faces : (k,) int64
+        Face index of each point on its mesh (-1 where not snapped to a mesh).
+    barycentric : (k, 3) float64
+        Barycentric coordinates of each point in its face.
+    confidence : (k,) float64 in [0, 1]
+        1 for a point given by hand; the detector's confidence otherwise.
+    """
+
+    names: tuple[str, ...]
+    points: np.ndarray
+    faces: np.ndarray | None = None
+    barycentric: np.ndarray | None = None
+    confidence: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        names = unique_labels(self.names, name="fiducial names")
+        k = len(names)
+        pts = frozen_array(self.points, name="fiducial points", dtype=np.float64, shape=(k, 3), allow_nan=False)
+        faces = np.full(k, -1) if self.faces is None else self.faces
+        bary = np.full((k, 3), np.nan) if self.barycentric is None else self.barycentric
+        conf = np.ones(k) if self.confidence is None else self.confidence
+        object.__setattr__(self, "names", names)
+        object.__setattr__(self, "points", pts)
+        object.__setattr__(self, "faces", frozen_array(faces, name="fiducial faces", dtype=np.int64, shape=(k,)))
+        object.__setattr__(self, "barycentric", frozen_array(bary, name="fiducial barycentric", dtype=np.float64, shape=(k, 3)))
+        object.__setattr__(self, "confidence", frozen_array(conf, name="fiducial confidence", dtype=np.float64, shape=(k,)))
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        try:
+            return self.points[self.names.index(name)]
+        except ValueError:
+            raise KeyError(f"no fiducial {name!r}; have {list(self.names)}") from None
+
+    def __contains__(self, name: object) -> bool:
+        return name in self.names
+
+    def __len__(self) -> int:
+        return len(self.names)
+
+    def __iter__(self):
+        return iter(self.names)
+
+    def as_dict(self) -> dict[str, np.ndarray]:
+        return {n: self.points[i] for i, n in enumerate(self.names)}

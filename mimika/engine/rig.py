@@ -1,0 +1,225 @@
+"""The ``Rig`` record: everything computed for one mesh and one marker set (METHOD.md §1).
+
+A rig is plain data. :func:`mimika.engine.build_rig` computes one; :func:`mimika.engine.deform`
+runs Eq. 8 with it. It is saved as one ``.npz`` (no pickle) and loaded with checks that it
+fits the mesh and the markers it is used with.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from functools import cached_property
+from pathlib import Path
+
+import numpy as np
+import scipy.sparse as sp
+
+from mimika._atomic import atomic_path
+from mimika.engine._checks import frozen_array, unique_labels
+from mimika.errors import RigError
+
+__all__ = ["Rig", "mesh_hash", "RIG_FORMAT", "N_INFLUENCES"]
+
+#: Format tag written into every rig file; bump on incompatible changes.
+RIG_FORMAT = "mimika-rig/1"
+#: Influences per vertex (the paper's six weights A..F).
+N_INFLUENCES = 6
+
+_ARRAYS = ("rest_markers", "vertices", "faces", "triangles", "owner", "influences", "weights", "static")
+
+
+def mesh_hash(vertices, faces) -> str:
+    """SHA-256 of a mesh's rest vertices (float64, mm) and faces (int64), as hex."""
+    h = hashlib.sha256()
+    h.update(np.ascontiguousarray(vertices, dtype="<f8").tobytes())
+    h.update(np.ascontiguousarray(faces, dtype="<i8").tobytes())
+    return h.hexdigest()
+
+
+@dataclass(frozen=True, eq=False)
+class Rig:
+    """Six-weight rig of one mesh driven by m markers.
+
+    Attributes
+    ----------
+    labels : tuple of str, length m
+        Marker labels, in the column order ``deform`` expects.
+    rest_markers : (m, 3) float64, mm
+        Marker rest (neutral) positions on the mesh, head space.
+    vertices : (n, 3) float64, mm
+        The rest mesh's vertices, head space (``p_{i,0}`` of Eq. 8).
+    faces : (f, 3) int64
+        The rest mesh's triangles.
+    triangles : (T, 3) int32
+        Marker triangles, indices into ``labels``.
+    owner : (n,) int32
+        The marker triangle that owns each vertex (METHOD.md §6); -1 for a static vertex.
+    influences : (n, 6) int32
+        Marker indices per vertex, sorted by weight, largest first; padding repeats the
+        first marker with weight 0. Static vertices have all zeros.
+    weights : (n, 6) float32
+        Eq. 7 weights; each expressive row sums to 1, each static row is all zeros.
+    static : (n,) bool
+        Vertices outside the expressive area: they follow the head alone.
+    provenance : mapping
+        JSON-serialisable facts: ``mesh_hash``, ``layout``, ``parameters``, ``version``, ...
+    """
+
+    labels: tuple[str, ...]
+    rest_markers: np.ndarray
+    vertices: np.ndarray
+    faces: np.ndarray
+    triangles: np.ndarray
+    owner: np.ndarray
+    influences: np.ndarray
+    weights: np.ndarray
+    static: np.ndarray
+    provenance: Mapping[str, object] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        labels = unique_labels(self.labels, name="rig labels")
+        m = len(labels)
+        if m < 3:
+            raise RigError(f"a rig needs at least 3 markers, got {m}")
+        set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731
+        set_("labels", labels)
+        set_("rest_markers", frozen_array(self.rest_markers, name="rest_markers", dtype=np.float64, shape=(m, 3), allow_nan=False))
+        verts = frozen_array(self.vertices, name="vertices", dtype=np.float64, shape=(None, 3), allow_nan=False)
+        n = verts.shape[0]
+        set_("vertices", verts)
+        faces = frozen_array(self.faces, name="faces", dtype=np.int64, shape=(None, 3))
+        if faces.size and (faces.min() < 0 or faces.max() >= n):
+            raise RigError(f"faces must index the {n} vertices, got range [{faces.min()}, {faces.max()}]")
+        set_("faces", faces)
+        tris = frozen_array(self.triangles, name="triangles", dtype=np.int32, shape=(None, 3))
+        if tris.size and (tris.min() < 0 or tris.max() >= m):
+            raise RigError(f"triangles must index the {m} markers, got range [{tris.min()}, {tris.max()}]")
+        set_("triangles", tris)
+        owner = frozen_array(self.owner, name="owner", dtype=np.int32, shape=(n,))
+        if owner.size and (owner.min() < -1 or owner.max() >= max(len(tris), 1)):
+            raise RigError(f"owner must be -1 or a triangle index below {len(tris)}, got range [{owner.min()}, {owner.max()}]")
+        set_("owner", owner)
+        infl = frozen_array(self.influences, name="influences", dtype=np.int32, shape=(n, N_INFLUENCES))
+        if infl.size and (infl.min() < 0 or infl.max() >= m):
+            raise RigError(f"influences must index the {m} markers, got range [{infl.min()}, {infl.max()}]")
+        set_("influences", infl)
+        w = frozen_array(self.weights, name="weights", dtype=np.float32, shape=(n, N_INFLUENCES), allow_nan=False)
+        set_("weights", w)
+        static = frozen_array(self.static, name="static", dtype=bool, shape=(n,))
+        set_("static", static)
+        sums = w.astype(np.float64).sum(axis=1)
+        bad = ~static & (np.abs(sums - 1.0) > 1e-5)
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            raise RigError(f"expressive vertex weights must sum to 1, got {sums[i]:.6g} at vertex {i} ({int(bad.sum())} rows off)")
+        if (np.abs(w[static]) > 0).any():
+            raise RigError("static vertices must carry no marker weight")
+        try:
+            prov = json.loads(json.dumps(dict(self.provenance)))
+        except (TypeError, ValueError) as exc:
+            raise RigError(f"provenance must be JSON-serialisable, got {exc}") from None
+        prov.setdefault("mesh_hash", mesh_hash(verts, faces))
+        set_("provenance", prov)
+
+    # ------------------------------------------------------------------ derived data
+    @property
+    def n_vertices(self) -> int:
+        return int(self.vertices.shape[0])
+
+    @property
+    def n_markers(self) -> int:
+        return len(self.labels)
+
+    @property
+    def mesh_hash(self) -> str:
+        return str(self.provenance["mesh_hash"])
+
+    @cached_property
+    def weight_matrix(self) -> sp.csr_matrix:
+        """(n, m) float64 CSR matrix of Eq. 8 weights; zero weights are not stored."""
+        return self.weight_matrix_as(np.float64)
+
+    @cached_property
+    def weight_matrix32(self) -> sp.csr_matrix:
+        """(n, m) float32 CSR matrix of Eq. 8 weights."""
+        return self.weight_matrix_as(np.float32)
+
+    def weight_matrix_as(self, dtype) -> sp.csr_matrix:
+        n, k = self.influences.shape
+        rows = np.repeat(np.arange(n, dtype=np.int32), k)  # (n*6,)
+        vals = self.weights.reshape(-1).astype(dtype)
+        keep = vals != 0
+        mat = sp.csr_matrix(
+            (vals[keep], (rows[keep], self.influences.reshape(-1)[keep])),
+            shape=(n, self.n_markers),
+            dtype=dtype,
+        )
+        mat.sum_duplicates()
+        mat.sort_indices()
+        return mat
+
+    def index(self, label: str) -> int:
+        try:
+            return self.labels.index(label)
+        except ValueError:
+            raise RigError(f"marker {label!r} is not in the rig; it has {list(self.labels)}") from None
+
+    def order_of(self, labels) -> np.ndarray:
+        """(m,) int: for each rig label, its column in ``labels`` (a take's label order).
+
+        Raises :class:`RigError` naming the rig markers that ``labels`` lacks.
+        """
+        pos = {lab: i for i, lab in enumerate(labels)}
+        missing = [lab for lab in self.labels if lab not in pos]
+        if missing:
+            raise RigError(f"the markers lack rig markers {missing}")
+        return np.array([pos[lab] for lab in self.labels], dtype=np.int64)
+
+    # ------------------------------------------------------------------ file format
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write the rig to ``path`` (``.npz``, no pickle), atomically. Returns the path."""
+        path = Path(path)
+        if path.suffix != ".npz":
+            raise RigError(f"a rig file must end in .npz, got {path.name!r}")
+        meta = {"format": RIG_FORMAT, "labels": list(self.labels), "provenance": self.provenance}
+        arrays = {k: np.ascontiguousarray(getattr(self, k)) for k in _ARRAYS}
+        with atomic_path(path) as tmp:
+            with open(tmp, "wb") as fh:
+                np.savez_compressed(fh, meta=np.array(json.dumps(meta, sort_keys=True)), **arrays)
+        return path
+
+    @classmethod
+    def load(cls, path: str | os.PathLike, *, vertices=None, faces=None, labels=None) -> "Rig":
+        """Read a rig written by :meth:`save`.
+
+        With ``vertices``/``faces`` (the mesh the rig will drive), a rig built for another mesh
+        is refused; with ``labels`` (the take's markers), a rig whose markers the take lacks is
+        refused. Both errors say what differs.
+        """
+        path = Path(path)
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                meta = json.loads(str(z["meta"][()]))
+                arrays = {k: z[k] for k in _ARRAYS}
+        except FileNotFoundError:
+            raise
+        except (OSError, KeyError, ValueError, json.JSONDecodeError) as exc:
+            raise RigError(f"{path}: not a mimika rig file ({exc})") from None
+        if meta.get("format") != RIG_FORMAT:
+            raise RigError(f"{path}: rig format must be {RIG_FORMAT!r}, got {meta.get('format')!r}")
+        rig = cls(labels=tuple(meta["labels"]), provenance=meta.get("provenance", {}), **arrays)
+        if vertices is not None:
+            fh = mesh_hash(vertices, faces if faces is not None else rig.faces)
+            if fh != rig.mesh_hash:
+                nv = np.asarray(vertices).shape[0]
+                raise RigError(
+                    f"{path}: rig was built for mesh {rig.mesh_hash[:12]} ({rig.n_vertices} vertices), "
+                    f"got mesh {fh[:12]} ({nv} vertices)"
+                )
+        if labels is not None:
+            rig.order_of(tuple(labels))
+        return rig

@@ -1,0 +1,8 @@
+"""mimika.io: files in and out of engine records (C3D, CSV, TRC, meshes, layouts, USD, images).
+
+May import :mod:`mimika.engine`; the engine never imports this package.
+"""
+
+from mimika.io.layout import format_layout, read_layout
+
+__all__ = ["read_layout", "format_layout"]
