@@ -44,6 +44,7 @@ class MarkerMesh:
             raise TriangulationError(f"marker triangles must index the {len(pos)} markers, got range [{tris.min()}, {tris.max()}]")
         object.__setattr__(self, "positions", pos)
         object.__setattr__(self, "triangles", tris)
+        self._edge_tables  # validates: manifold edges and consistent orientation
 
     @property
     def n_triangles(self) -> int:

@@ -1,0 +1,92 @@
+"""Records are validated on construction, immutable, and keep NaN as NaN."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mimika.engine import FIDUCIAL_NAMES, Fiducials, MarkerLayout, Take
+from mimika.errors import LayoutError, MimikaError, RecordError
+
+
+def _take(F=4, m=3, **kw):
+    pos = np.arange(F * m * 3, dtype=float).reshape(F, m, 3)
+    return Take(tuple(f"M{i}" for i in range(m)), pos, kw.pop("rate", 60.0), **kw)
+
+
+def test_take_holds_a_read_only_copy():
+    pos = np.zeros((2, 2, 3))
+    t = Take(("a", "b"), pos, 60)
+    pos[0, 0, 0] = 5.0
+    assert t.positions[0, 0, 0] == 0.0
+    with pytest.raises(ValueError):
+        t.positions[0, 0, 0] = 1.0
+
+
+def test_take_derived_fields():
+    t = _take(F=61, first_frame=10)
+    assert t.n_frames == 61 and t.n_markers == 3
+    np.testing.assert_allclose(t.duration, 1.0)
+    assert t.frames[0] == 10 and t.frames[-1] == 70
+    np.testing.assert_allclose(t.times[-1], 1.0)
+
+
+def test_partial_nan_sample_becomes_all_nan():
+    pos = np.ones((2, 2, 3))
+    pos[1, 0, 1] = np.nan
+    t = Take(("a", "b"), pos, 30)
+    assert np.isnan(t.positions[1, 0]).all()
+    np.testing.assert_array_equal(t.missing, [[False, False], [True, False]])
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        (dict(labels=("a", "a"), positions=np.zeros((1, 2, 3)), rate=60), "duplicates"),
+        (dict(labels=(), positions=np.zeros((1, 0, 3)), rate=60), "at least one marker"),
+        (dict(labels=("a",), positions=np.zeros((1, 2, 3)), rate=60), r"\(\*, 1, 3\)"),
+        (dict(labels=("a",), positions=np.zeros((0, 1, 3)), rate=60), "at least one frame"),
+        (dict(labels=("a",), positions=np.zeros((1, 1, 3)), rate=0), "positive"),
+        (dict(labels=("a",), positions=np.zeros((1, 1, 3)), rate=float("nan")), "positive"),
+        (dict(labels=("a",), positions=np.full((1, 1, 3), np.inf), rate=60), "infinite"),
+        (dict(labels=("a",), positions=np.zeros((1, 1, 3)), rate=60, units="m"), "mm"),
+        (dict(labels=("a",), positions=np.zeros((1, 1, 3)), rate=60, residuals=np.zeros((2, 1))), "residuals"),
+    ],
+)
+def test_take_refuses_bad_fields(kwargs, match):
+    with pytest.raises(RecordError, match=match):
+        Take(**kwargs)
+
+
+def test_take_select_and_unknown_label():
+    t = _take()
+    np.testing.assert_allclose(t.select(["M2", "M0"]), t.positions[:, [2, 0]])
+    with pytest.raises(MimikaError, match="'nope' is not in the take"):
+        t.index("nope")
+
+
+def test_layout_validates_names_groups_and_triangles():
+    lay = MarkerLayout(("a", "b", "c"), fiducials={"a": "pronasale"}, groups={"rigid": ("a", "b")}, triangles=(("a", "b", "c"),))
+    assert lay.rigid == ("a", "b") and lay.marker_on("pronasale") == "a" and lay.group_of("b") == ("rigid",)
+    with pytest.raises(LayoutError, match="must be one of"):
+        MarkerLayout(("a",), fiducials={"a": "nose"})
+    with pytest.raises(LayoutError, match="not in the layout"):
+        MarkerLayout(("a",), groups={"g": ("z",)})
+    with pytest.raises(LayoutError, match="three different markers"):
+        MarkerLayout(("a", "b"), triangles=(("a", "b", "b"),))
+    with pytest.raises(LayoutError, match="several on"):
+        MarkerLayout(("a", "b"), fiducials={"a": "nasion", "b": "nasion"})
+    with pytest.raises(LayoutError, match=r"lacks layout markers \['c'\]"):
+        lay.check_take(("a", "b"))
+
+
+def test_fiducials_record():
+    pts = np.arange(6.0).reshape(2, 3)
+    f = Fiducials(FIDUCIAL_NAMES[:2], pts)
+    np.testing.assert_allclose(f["nasion"], [3, 4, 5])
+    assert "pronasale" in f and len(f) == 2 and list(f) == list(FIDUCIAL_NAMES[:2])
+    np.testing.assert_allclose(f.confidence, [1, 1])
+    with pytest.raises(KeyError):
+        f["chin"]
+    with pytest.raises(RecordError, match="finite"):
+        Fiducials(("a",), [[np.nan, 0, 0]])
