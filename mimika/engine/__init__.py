@@ -4,9 +4,13 @@ Records (Take, MarkerLayout, Fiducials, Rig), the six-weight rig of Peszor et al
 retargeting and take clean-up. This package imports nothing from :mod:`mimika.io`.
 """
 
+from mimika.engine.cleanup import FilterReport, Gap, GapReport, StabilizeReport
 from mimika.engine.deform import apply_transforms, deform, displacements, iter_deform
+from mimika.engine.filters import lowpass, lowpass_report, resample, resample_report
+from mimika.engine.gaps import fill_gaps, fill_gaps_report
 from mimika.engine.records import DEFAULT_SEPARATIONS, FIDUCIAL_NAMES, Fiducials, MarkerLayout, Take
 from mimika.engine.rig import N_INFLUENCES, Rig, mesh_hash
+from mimika.engine.stabilize import stabilize, stabilize_report
 
 __all__ = [
     "Take",
@@ -21,4 +25,16 @@ __all__ = [
     "displacements",
     "iter_deform",
     "apply_transforms",
+    "fill_gaps",
+    "fill_gaps_report",
+    "stabilize",
+    "stabilize_report",
+    "lowpass",
+    "lowpass_report",
+    "resample",
+    "resample_report",
+    "Gap",
+    "GapReport",
+    "StabilizeReport",
+    "FilterReport",
 ]

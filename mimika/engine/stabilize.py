@@ -1,0 +1,85 @@
+"""Head stabilisation (METHOD.md §10): markers into head space with the layout's rigid markers.
+
+The rigid markers (layout group ``rigid``: forehead, nose bridge) of the neutral frame define
+head space. For every frame f a rigid transform ``T_f`` (Kabsch, no scale) maps the neutral
+rigid markers onto frame f's; ``T_f`` is the head transform (head space -> capture space), and
+the stabilised markers are ``T_f^{-1} m_f``. So ``apply_transforms(head_space, T) == capture``
+and the neutral frame's transform is the identity (up to rounding).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from mimika.engine.cleanup import StabilizeReport
+from mimika.engine.deform import apply_transforms
+from mimika.engine.records import MarkerLayout, Take
+from mimika.engine.rigid import invert_transforms, kabsch
+from mimika.errors import LayoutError, RecordError
+
+__all__ = ["stabilize", "stabilize_report"]
+
+
+def stabilize_report(
+    take: Take, layout: MarkerLayout, *, neutral_frame: int = 0
+) -> tuple[Take, np.ndarray, StabilizeReport]:
+    """Stabilise a take; also return a report with the per-frame residual.
+
+    Parameters
+    ----------
+    take : Take
+        Positions (F, m, 3) mm in capture space. Not changed.
+    layout : MarkerLayout
+        Its group ``rigid`` names at least 3 markers of the take.
+    neutral_frame : int
+        Row (0-based, not the file frame number) whose pose defines head space; it needs at
+        least 3 valid rigid markers. Negative values count from the end.
+
+    Returns
+    -------
+    take : Take
+        The markers in head space. Frames with fewer than 3 valid rigid markers are all NaN.
+    transforms : (F, 4, 4) float64
+        Head transforms, head space -> capture space (column vectors, ``x' = R x + t``);
+        NaN for failed frames.
+    report : StabilizeReport
+        ``residual (F,)`` mm RMS over the frame's valid rigid markers of ``|T_f r_0 - r_f|``.
+    """
+    rigid = layout.rigid
+    if len(rigid) < 3:
+        raise LayoutError(f"stabilisation needs >= 3 markers in the layout group 'rigid', got {list(rigid)}")
+    missing = [lab for lab in rigid if lab not in take.labels]
+    if missing:
+        raise LayoutError(f"the take lacks the rigid markers {missing}")
+    F = take.n_frames
+    if not -F <= int(neutral_frame) < F:
+        raise RecordError(f"neutral_frame must be a row in [0, {F}), got {neutral_frame}")
+    nf = int(neutral_frame) % F
+    r = take.select(rigid)  # (F, k, 3)
+    ref = r[nf]  # (k, 3)
+    ref_ok = np.isfinite(ref).all(-1)
+    if ref_ok.sum() < 3:
+        raise RecordError(f"the neutral frame (row {nf}) needs >= 3 valid rigid markers, got {int(ref_ok.sum())}")
+    valid = np.isfinite(r).all(-1) & ref_ok  # (F, k) pairs usable in each frame's fit
+    ok = valid.sum(axis=1) >= 3  # (F,)
+    T = np.full((F, 4, 4), np.nan)
+    if ok.any():
+        T[ok] = kabsch(np.broadcast_to(ref, (int(ok.sum()),) + ref.shape), r[ok])  # (F_ok, 4, 4)
+    fit = apply_transforms(ref, np.where(ok[:, None, None], T, np.eye(4)))  # (F, k, 3) neutral carried to f
+    sq = np.where(valid, ((fit - np.where(valid[..., None], r, 0.0)) ** 2).sum(-1), 0.0)  # (F, k)
+    residual = np.full(F, np.nan)
+    residual[ok] = np.sqrt(sq[ok].sum(axis=1) / valid[ok].sum(axis=1))
+    head = np.full(take.positions.shape, np.nan)
+    if ok.any():
+        head[ok] = apply_transforms(take.positions[ok], invert_transforms(T[ok]))  # (F_ok, m, 3)
+    report = StabilizeReport(tuple(rigid), nf, residual, ~ok)
+    return take.replace(positions=head), T, report
+
+
+def stabilize(take: Take, layout: MarkerLayout, *, neutral_frame: int = 0) -> tuple[Take, np.ndarray]:
+    """Bring a take into head space (METHOD.md §10).
+
+    Returns ``(take_in_head_space, transforms (F, 4, 4))``; see :func:`stabilize_report`.
+    """
+    head, T, _ = stabilize_report(take, layout, neutral_frame=neutral_frame)
+    return head, T
