@@ -1,0 +1,109 @@
+"""Zero-lag low-pass and resampling (METHOD.md §10): pass band, stop band, gaps, round trips."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+from numpy.testing import assert_allclose, assert_array_equal
+from scipy.signal import butter, sosfiltfilt
+
+from mimika.engine import Take, lowpass, lowpass_report, resample, resample_report
+from mimika.errors import RecordError
+
+RATE = 60.0
+
+
+def sine_take(freq_hz: float, F: int = 600, gaps=()) -> Take:
+    t = np.arange(F) / RATE
+    pos = np.zeros((F, 2, 3))
+    pos[:, 0, 0] = 5.0 * np.sin(2 * np.pi * freq_hz * t)
+    pos[:, 0, 1] = 3.0 * np.cos(2 * np.pi * freq_hz * t) + 100.0
+    pos[:, 1] = pos[:, 0] + 20.0
+    for s, e in gaps:
+        pos[s:e, 1] = np.nan
+    return Take(("a", "b"), pos, RATE)
+
+
+def test_sine_below_cutoff_passes_without_lag():
+    take = sine_take(1.0)
+    out = lowpass(take, 8.0)
+    mid = slice(60, -60)  # away from the edges' padding
+    assert_allclose(out.positions[mid], take.positions[mid], atol=0.02)  # 5 mm amplitude, no phase shift
+
+
+def test_sine_above_cutoff_is_attenuated():
+    take = sine_take(15.0)
+    out = lowpass(take, 4.0)
+    mid = slice(60, -60)
+    amp_in = np.ptp(take.positions[mid, 0, 0])
+    amp_out = np.ptp(out.positions[mid, 0, 0])
+    assert amp_out < 1e-3 * amp_in
+    assert_allclose(out.positions[mid, 0, 1], 100.0, atol=0.01)  # the offset passes
+
+
+def test_nan_runs_are_preserved_and_each_run_is_filtered_alone():
+    take = sine_take(2.0, gaps=[(100, 130), (400, 401)])
+    out, rep = lowpass_report(take, 6.0)
+    assert_array_equal(out.missing, take.missing)
+    sos = butter(4, 6.0, fs=RATE, output="sos")
+    for s, e in [(0, 100), (130, 400), (401, 600)]:
+        assert_allclose(out.positions[s:e, 1], sosfiltfilt(sos, take.positions[s:e, 1], axis=0), atol=1e-12)
+    assert "lowpass" in rep.lines()[0]
+
+
+def test_lowpass_refuses_cutoff_at_or_above_nyquist():
+    with pytest.raises(RecordError, match=r"cutoff must lie in \(0, 30\) Hz"):
+        lowpass(sine_take(1.0), 30.0)
+    with pytest.raises(RecordError, match="order must be a positive integer"):
+        lowpass(sine_take(1.0), 5.0, order=0)
+
+
+@given(seed=st.integers(0, 2**32 - 1), kind=st.sampled_from(["cubic", "linear"]))
+def test_resample_same_rate_is_identity(seed, kind):
+    rng = np.random.default_rng(seed)
+    pos = rng.normal(size=(25, 3, 3))
+    pos[5:9, 1] = np.nan
+    take = Take(("a", "b", "c"), pos, RATE)
+    out = resample(take, RATE, kind=kind)
+    assert_array_equal(out.positions, take.positions)
+
+
+@given(seed=st.integers(0, 2**32 - 1), factor=st.sampled_from([2, 3, 4]), kind=st.sampled_from(["cubic", "linear"]))
+def test_upsample_then_downsample_round_trips(seed, factor, kind):
+    rng = np.random.default_rng(seed)
+    pos = np.cumsum(rng.normal(size=(31, 2, 3)), axis=0)
+    pos[10:13, 0] = np.nan
+    take = Take(("a", "b"), pos, RATE)
+    up = resample(take, RATE * factor, kind=kind)
+    assert up.n_frames == (take.n_frames - 1) * factor + 1
+    assert_allclose(up.duration, take.duration)
+    back = resample(up, RATE, kind=kind)
+    assert_array_equal(back.positions, take.positions)
+    # the gap stays a gap: outputs strictly between the samples around a missing one are NaN
+    assert np.isnan(up.positions[9 * factor + 1 : 13 * factor, 0]).all()
+    assert np.isfinite(up.positions[: 9 * factor + 1, 0]).all()
+
+
+def test_downsample_takes_the_coinciding_samples():
+    take = sine_take(1.0, F=61)
+    out, rep = resample_report(take, 24.0)
+    assert out.rate == 24.0 and out.n_frames == 25
+    assert_array_equal(out.positions[::2], take.positions[::5])  # every 2nd output hits a sample
+    assert "no anti-alias filter" in rep.lines()[0]
+
+
+def test_linear_motion_is_reproduced_exactly():
+    t = np.arange(40, dtype=np.float64)
+    pos = np.stack([np.stack([t, 2 * t, -t + 4], axis=1)] * 2, axis=1)  # (F, 2, 3)
+    out = resample(Take(("a", "b"), pos, RATE), 25.0, kind="cubic")
+    u = np.arange(out.n_frames) * RATE / 25.0
+    assert_allclose(out.positions[:, 0], np.stack([u, 2 * u, -u + 4], axis=1), atol=1e-9)
+
+
+def test_resample_refuses_bad_rates():
+    with pytest.raises(RecordError, match="positive number of Hz"):
+        resample(sine_take(1.0), 0)
+    with pytest.raises(RecordError, match="kind must be one of"):
+        resample(sine_take(1.0), 30.0, kind="nearest")

@@ -1,0 +1,190 @@
+"""Gap filling (METHOD.md §10): exactness on rigid motion and cubics, real AnimFace fill errors."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+from numpy.testing import assert_allclose, assert_array_equal
+from scipy.spatial.transform import Rotation
+
+from mimika.engine import MarkerLayout, Take, fill_gaps, fill_gaps_report
+from mimika.engine.cleanup import runs
+from mimika.engine.gaps import neighbour_table
+from mimika.errors import RecordError
+
+TAKES = ("Cheeks", "Eyebrows", "Jaw", "Nose")
+
+
+def load_csv_take(path) -> Take:
+    """The sample CSV read with numpy directly (columns 2: are X, Y, Z per marker)."""
+    with open(path) as fh:
+        header = fh.readline().strip().split(",")
+    labels = tuple(h[:-2] for h in header[2::3])
+    data = np.loadtxt(path, delimiter=",", skiprows=1)
+    return Take(labels, data[:, 2:].reshape(len(data), -1, 3), 60.0, first_frame=int(data[0, 0]), source=str(path))
+
+
+@pytest.fixture(scope="module")
+def animface(animface_dir):
+    return {n: load_csv_take(animface_dir / f"{n}.csv") for n in TAKES}
+
+
+def rigid_take(rng, F=40, m=8) -> tuple[Take, np.ndarray]:
+    """Markers of a rigid body under a smooth random motion; returns the take and the body points."""
+    body = rng.normal(scale=40.0, size=(m, 3))
+    t = np.linspace(0, 1, F)
+    rot = Rotation.from_rotvec(np.outer(np.sin(3 * t), rng.normal(size=3)) * 0.3)
+    trans = np.outer(t**2, rng.normal(scale=20.0, size=3))
+    pos = np.einsum("fij,mj->fmi", rot.as_matrix(), body) + trans[:, None, :]
+    return Take(tuple(f"M{i}" for i in range(m)), pos, 60.0), body
+
+
+def knock_out(take: Take, length: int, rng, margin: int = 20) -> np.ndarray:
+    """Positions with one gap of ``length`` frames in each of several markers, at disjoint times."""
+    F, m, _ = take.positions.shape
+    slot = length + 2 * margin
+    n = min(m, F // slot - 1)
+    pos = np.array(take.positions)
+    for i, j in enumerate(rng.choice(m, n, replace=False)):
+        s = margin + i * slot
+        pos[s : s + length, j] = np.nan
+    return pos
+
+
+def test_runs_finds_every_run():
+    mask = np.array([[1, 0], [1, 1], [0, 1], [1, 0], [0, 0]], dtype=bool)
+    col, start, stop = runs(mask)
+    assert_array_equal(col, [0, 0, 1])
+    assert_array_equal(start, [0, 3, 1])
+    assert_array_equal(stop, [2, 4, 3])
+
+
+def test_no_gaps_is_identity(animface):
+    take = animface["Jaw"]
+    out, rep = fill_gaps_report(take)
+    assert_array_equal(out.positions, take.positions)
+    assert rep.filled == () and rep.unfilled == ()
+
+
+@given(seed=st.integers(0, 2**32 - 1), start=st.integers(0, 30), length=st.integers(1, 12))
+def test_neighbour_fill_is_exact_for_rigid_motion(seed, start, length):
+    rng = np.random.default_rng(seed)
+    take, _ = rigid_take(rng)
+    pos = np.array(take.positions)
+    e = min(start + length, take.n_frames)
+    pos[start:e, 3] = np.nan
+    gappy = take.replace(positions=pos)
+    before = np.array(gappy.positions)
+    out, rep = fill_gaps_report(gappy, max_gap_frames=12, method="neighbours")
+    assert_array_equal(gappy.positions, before)  # input untouched
+    assert [g.method for g in rep.filled] == ["neighbours"]
+    assert_allclose(out.positions, take.positions, atol=1e-8)
+
+
+def test_spline_reproduces_a_cubic_trajectory():
+    t = np.arange(50, dtype=np.float64)
+    traj = np.stack([0.001 * t**3 - 0.05 * t**2 + t, 2 * t - 0.002 * t**3, 0.01 * t**2 + 3], axis=1)  # (F, 3)
+    pos = np.stack([traj, traj + 10.0, traj * 0.5], axis=1)  # (F, 3, 3)
+    gappy = pos.copy()
+    gappy[20:31, 0] = np.nan
+    out, rep = fill_gaps_report(Take(("a", "b", "c"), gappy, 60.0), max_gap_frames=11, method="spline")
+    assert [(g.label, g.start, g.length, g.method) for g in rep.filled] == [("a", 21, 11, "spline")]
+    assert_allclose(out.positions, pos, atol=1e-9)
+
+
+def test_auto_falls_back_to_spline_without_three_neighbours():
+    rng = np.random.default_rng(3)
+    pos = np.cumsum(rng.normal(size=(30, 3, 3)), axis=0)
+    pos[10:14, 0] = np.nan
+    pos[12, 1] = np.nan  # only one neighbour stays visible over the gap
+    out, rep = fill_gaps_report(Take(("a", "b", "c"), pos, 60.0))
+    assert {g.label: g.method for g in rep.filled} == {"a": "spline", "b": "spline"}
+    assert np.isfinite(out.positions).all()
+
+
+def test_max_gap_in_seconds_and_frames():
+    rng = np.random.default_rng(4)
+    take, _ = rigid_take(rng, F=80)
+    pos = np.array(take.positions)
+    pos[5:20, 0] = np.nan  # 15 frames = 0.25 s at 60 Hz: filled by default
+    pos[30:46, 1] = np.nan  # 16 frames: too long
+    gappy = take.replace(positions=pos)
+    out, rep = fill_gaps_report(gappy)
+    assert rep.max_gap_frames == 15
+    assert [(g.label, g.length) for g in rep.filled] == [("M0", 15)]
+    assert [(g.label, g.start, g.length) for g in rep.unfilled] == [("M1", 31, 16)]
+    assert "longer than max gap" in rep.unfilled[0].reason
+    assert np.isnan(out.positions[30:46, 1]).all()
+    assert_array_equal(fill_gaps(gappy, max_gap_frames=16).missing.sum(), 0)
+    assert_array_equal(fill_gaps(gappy, max_gap=0.1).missing.sum(), 31)
+    assert any("left 1 gaps missing" in line for line in rep.lines())
+
+
+def test_gap_at_the_start_is_carried_by_neighbours_only():
+    rng = np.random.default_rng(5)
+    take, _ = rigid_take(rng)
+    pos = np.array(take.positions)
+    pos[:6, 2] = np.nan
+    pos[-4:, 5] = np.nan
+    gappy = take.replace(positions=pos)
+    assert_allclose(fill_gaps(gappy).positions, take.positions, atol=1e-8)
+    out, rep = fill_gaps_report(gappy, method="spline")
+    assert len(rep.unfilled) == 2 and all("extrapolate" in g.reason for g in rep.unfilled)
+    assert_array_equal(out.missing, gappy.missing)
+
+
+def test_neighbours_follow_the_layout_triangles():
+    pos = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [5, 5, 0], [0.5, 0.1, 0]], dtype=float)[None]
+    take = Take(("a", "b", "c", "d", "e"), pos, 60.0)
+    near = neighbour_table(take)
+    assert_array_equal(near[0][:2], [4, 1])  # nearest first
+    layout = MarkerLayout(labels=take.labels, triangles=(("a", "d", "c"),))
+    meshed = neighbour_table(take, layout)
+    assert_array_equal(meshed[0][:2], [2, 3])  # triangle partners first, nearest first among them
+
+
+def test_bad_arguments_say_what_came():
+    take = Take(("a", "b", "c"), np.zeros((4, 3, 3)), 60.0)
+    with pytest.raises(RecordError, match="method must be one of"):
+        fill_gaps(take, method="magic")
+    with pytest.raises(RecordError, match="non-negative"):
+        fill_gaps(take, max_gap=-1)
+    with pytest.raises(RecordError, match="neighbours must be >= 3"):
+        fill_gaps(take, neighbours=2)
+
+
+# Fill error on the real AnimFace takes (mm RMS over the knocked-out samples): all four takes,
+# 4 rounds of one gap in each of several markers at disjoint times, seed 7 (172 to 420 gaps per
+# length). Measured (benchmarks/cleanup.py prints the same procedure):
+# length      5      10     20     30     60
+# neighbours  0.060  0.190  0.479  0.889  1.314
+# spline      0.052  0.174  0.580  1.012  1.880
+# The bounds leave about 50 % headroom.
+BOUNDS = {5: (0.09, 0.08), 10: (0.28, 0.26), 20: (0.72, 0.87), 30: (1.3, 1.5), 60: (2.0, 2.8)}
+
+
+def fill_errors(takes, length: int, *, rounds: int = 4, seed: int = 7) -> dict[str, float]:
+    """RMS fill error (mm) of each method over knocked-out runs of ``length`` frames."""
+    rng = np.random.default_rng(seed)
+    err = {"neighbours": [], "spline": []}
+    for _ in range(rounds):
+        for take in takes:
+            gappy = take.replace(positions=knock_out(take, length, rng))
+            hole = gappy.missing
+            for method in err:
+                out, rep = fill_gaps_report(gappy, max_gap_frames=60, method=method)
+                assert rep.unfilled == ()
+                assert_array_equal(out.positions[~hole], take.positions[~hole])  # only the holes change
+                err[method].append(out.positions[hole] - take.positions[hole])
+    return {k: float(np.sqrt((np.concatenate(v) ** 2).sum(-1).mean())) for k, v in err.items()}
+
+
+@pytest.mark.parametrize("length", sorted(BOUNDS))
+def test_fill_error_on_animface(animface, length):
+    rms = fill_errors([animface[n] for n in TAKES], length)
+    assert rms["neighbours"] < BOUNDS[length][0]
+    assert rms["spline"] < BOUNDS[length][1]
+    if length >= 60:  # over long gaps the neighbours carry motion that a spline cannot guess
+        assert rms["neighbours"] < 0.85 * rms["spline"]
