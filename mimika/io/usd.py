@@ -1,0 +1,563 @@
+"""UsdSkel export of a rigged, animated face (METHOD.md §11) and the checks that read it back.
+
+:func:`write_skel` writes one ``.usda``/``.usdc``/``.usdz``::
+
+    /Face                  SkelRoot (defaultPrim; an Xform with point_cache=True)
+      Skeleton             joints "head", "head/<marker>"...; bind = rest = neutral markers
+        (mimika:markerLabels  the original marker labels, in joint order after "head")
+      Animation            SkelAnimation: translations (head t_f; markers in head space),
+                           rotations (head R_f; identity), scales (1), one sample per frame
+      Head                 Mesh: rest points, normals, faceVarying primvars:st, skel:jointIndices
+                           / jointWeights (vertex, elementSize 6), geomBindTransform
+      Looks/Material       UsdPreviewSurface + UsdUVTexture + UsdPrimvarReader_float2
+      Markers              Points (optional): marker positions per frame, capture space
+      Camera               Camera (optional)
+
+Stage metadata: ``upAxis`` Y, ``metersPerUnit`` 0.001 (mm), ``timeCodesPerSecond`` =
+``framesPerSecond`` = the rate, start/end time codes. UsdSkel skinning of the file equals
+Eq. 8 followed by the head transform (see :mod:`mimika.io.usd_skel`).
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from pxr import Gf, Kind, Sdf, Usd, UsdGeom, UsdShade, UsdSkel, UsdUtils, UsdValidation, Vt
+
+from mimika._atomic import atomic_path
+from mimika.engine.deform import apply_transforms, iter_deform
+from mimika.engine.rig import N_INFLUENCES, Rig
+from mimika.errors import ExportError, RigError
+from mimika.io.usd_mesh import Incidence, appearance_of, define_material, define_mesh, extent, write_texture
+from mimika.io.usd_skel import (
+    HEAD_JOINT,
+    check_head_transforms,
+    influence_error,
+    joint_names,
+    quats_from_matrices,
+    skin_weights,
+)
+
+__all__ = [
+    "write_skel",
+    "UsdExportReport",
+    "UsdSkelContents",
+    "read_skel",
+    "skinned_points",
+    "validate_usd",
+    "SUFFIXES",
+    "ROOT",
+    "LABELS_ATTR",
+]
+
+#: File suffixes :func:`write_skel` writes.
+SUFFIXES = (".usda", ".usdc", ".usdz")
+#: Name of the root prim (the defaultPrim).
+ROOT = "Face"
+#: Attribute on the Skeleton holding the original marker labels (joint order, after the head).
+LABELS_ATTR = "mimika:markerLabels"
+_MARKER_WIDTH_MM = 4.0
+
+
+@dataclass(frozen=True)
+class UsdExportReport:
+    """What :func:`write_skel` wrote.
+
+    Attributes
+    ----------
+    path : Path
+    mode : str
+        ``"skel"`` (UsdSkel skinning) or ``"point_cache"`` (time-sampled points).
+    n_frames, n_vertices, n_joints : int
+        Joints include the head (``n_joints = m + 1``; 0 in point-cache mode).
+    joints : tuple of str
+        Joint paths, ``"head"`` then ``"head/<name>"``.
+    rate : float
+        Hz; also ``timeCodesPerSecond`` and ``framesPerSecond``.
+    start_frame, end_frame : int
+        First and last time code.
+    max_influences : int
+        Influences per vertex in the file (6 unless truncated; 0 in point-cache mode).
+    influence_error_max_mm, influence_error_rms_mm : float
+        Error the truncation adds to the full six-weight Eq. 8 over the exported frames (0 when
+        nothing was truncated).
+    negative_weights : int
+        Vertex-joint weights below zero in the file (UsdSkel applies them linearly).
+    texture : Path or None
+        The texture written beside the file (None for usdz, where it is inside).
+    seconds : float
+        Wall time of the export.
+    bytes : int
+        Size of the written file.
+    """
+
+    path: Path
+    mode: str
+    n_frames: int
+    n_vertices: int
+    n_joints: int
+    joints: tuple[str, ...]
+    rate: float
+    start_frame: int
+    end_frame: int
+    max_influences: int
+    influence_error_max_mm: float
+    influence_error_rms_mm: float
+    negative_weights: int
+    texture: Path | None
+    seconds: float
+    bytes: int
+
+
+# ---------------------------------------------------------------------------- inputs
+def _motion(rig: Rig, motion, labels, rate, head_transforms, start_frame):
+    """Resolve positions (rig order, float64), rate, head transforms and first time code.
+
+    ``motion`` is a :class:`~mimika.engine.Take`, any object with ``labels``, ``positions`` and
+    ``rate`` (optionally ``first_frame`` and ``head_transforms``: the hook for a retarget
+    result), or an (F, m, 3) array (rig order unless ``labels`` names its columns).
+    """
+    if hasattr(motion, "positions") and hasattr(motion, "labels"):
+        pos = np.asarray(motion.positions, dtype=np.float64)
+        labels = tuple(motion.labels) if labels is None else labels
+        rate = getattr(motion, "rate", None) if rate is None else rate
+        start_frame = getattr(motion, "first_frame", 1) if start_frame is None else start_frame
+        if head_transforms is None:
+            head_transforms = getattr(motion, "head_transforms", None)
+    else:
+        pos = np.asarray(motion, dtype=np.float64)
+    if pos.ndim != 3 or pos.shape[-1] != 3 or pos.shape[0] < 1:
+        raise ExportError(f"marker positions must be (F, m, 3) with F >= 1, got {pos.shape}")
+    if labels is not None:
+        if len(labels) != pos.shape[1]:
+            raise ExportError(f"labels must name the {pos.shape[1]} position columns, got {len(labels)}")
+        try:
+            pos = pos[:, rig.order_of(tuple(labels))]
+        except RigError as exc:
+            raise ExportError(str(exc)) from None
+    elif pos.shape[1] != rig.n_markers:
+        raise ExportError(f"positions must have the rig's {rig.n_markers} markers (rig order), got {pos.shape[1]}")
+    if rate is None:
+        raise ExportError("rate (Hz) is required when positions are given as an array")
+    rate = float(rate)
+    if not np.isfinite(rate) or rate <= 0:
+        raise ExportError(f"rate must be a positive number of Hz, got {rate!r}")
+    missing = ~np.isfinite(pos).all(axis=-1)  # (F, m)
+    if missing.any():
+        f, k = (int(a[0]) for a in np.nonzero(missing))
+        raise ExportError(
+            f"marker positions must be complete for USD, got {int(missing.sum())} missing samples "
+            f"(first: marker {rig.labels[k]!r} at frame index {f}); fill the gaps first"
+        )
+    F = pos.shape[0]
+    H = None if head_transforms is None else check_head_transforms(head_transforms, F)
+    return pos, rate, H, int(1 if start_frame is None else start_frame)
+
+
+def _matrices(T: np.ndarray) -> Vt.Matrix4dArray:
+    """(J, 4, 4) column-vector transforms -> Gf's row-vector Matrix4dArray."""
+    return Vt.Matrix4dArray.FromNumpy(np.ascontiguousarray(T.transpose(0, 2, 1)))
+
+
+def _camera_matrix(camera) -> tuple[np.ndarray, dict]:
+    if isinstance(camera, dict):
+        T, opts = camera.get("transform"), {k: v for k, v in camera.items() if k != "transform"}
+    else:
+        T, opts = camera, {}
+    T = np.asarray(T, dtype=np.float64)
+    if T.shape != (4, 4) or not np.isfinite(T).all():
+        raise ExportError(f"camera must be a finite (4, 4) camera-to-world matrix or {{'transform': ...}}, got {T.shape}")
+    unknown = set(opts) - {"focal_length", "horizontal_aperture", "vertical_aperture", "clipping_range"}
+    if unknown:
+        raise ExportError(f"camera keys must be transform/focal_length/horizontal_aperture/vertical_aperture/clipping_range, got {sorted(unknown)}")
+    return T, opts
+
+
+# ---------------------------------------------------------------------------- authoring
+def _author(stage, rig, pos, H, rate, tcs, *, weights, point_cache, appearance, texture_asset, markers_as_points, camera):
+    """Author every prim on ``stage``; returns the number of negative weights written."""
+    F = pos.shape[0]
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+    UsdGeom.SetStageMetersPerUnit(stage, 0.001)
+    stage.SetTimeCodesPerSecond(rate)
+    stage.SetFramesPerSecond(rate)
+    stage.SetStartTimeCode(float(tcs[0]))
+    stage.SetEndTimeCode(float(tcs[-1]))
+    stage.SetMetadata("comment", "written by mimika (UsdSkel export, METHOD.md section 11)")
+    root_path = f"/{ROOT}"
+    root = (UsdGeom.Xform if point_cache else UsdSkel.Root).Define(stage, root_path)
+    stage.SetDefaultPrim(root.GetPrim())
+    Usd.ModelAPI(root.GetPrim()).SetKind(Kind.Tokens.component)
+    times = [Usd.TimeCode(float(t)) for t in tcs]
+
+    mesh = define_mesh(stage, f"{root_path}/Head", rig.vertices, rig.faces, appearance)
+    if appearance.uv is not None:
+        mat = define_material(stage, f"{root_path}/Looks/Material", texture_asset)
+        UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim()).Bind(mat)
+
+    names, paths = joint_names(rig.labels)
+    n_neg = 0
+    if point_cache:
+        inc = Incidence(rig.faces, rig.n_vertices)
+        pts_attr, nrm_attr, ext_attr = mesh.GetPointsAttr(), mesh.GetNormalsAttr(), mesh.GetExtentAttr()
+        for f0, P in iter_deform(rig, pos, chunk=64):  # (c, n, 3) head space, Eq. 8
+            if H is not None:
+                P = apply_transforms(P, H[f0 : f0 + P.shape[0]])
+            P32 = P.astype(np.float32)
+            N = inc.normals(P32)
+            with Sdf.ChangeBlock():
+                for i in range(P32.shape[0]):  # one USD Set per frame is unavoidable
+                    t = times[f0 + i]
+                    pts_attr.Set(Vt.Vec3fArray.FromNumpy(P32[i]), t)
+                    nrm_attr.Set(Vt.Vec3fArray.FromNumpy(N[i]), t)
+                    ext_attr.Set(extent(P32[i]), t)
+    else:
+        idx, w = weights
+        n_neg = int((w < 0).sum())
+        J = len(paths)
+        skel = UsdSkel.Skeleton.Define(stage, f"{root_path}/Skeleton")
+        skel.CreateJointsAttr(Vt.TokenArray(paths))
+        skel.CreateJointNamesAttr(Vt.TokenArray((HEAD_JOINT,) + names))
+        bind = np.tile(np.eye(4), (J, 1, 1))
+        bind[1:, :3, 3] = rig.rest_markers  # marker joints at the neutral, head space
+        skel.CreateBindTransformsAttr(_matrices(bind))
+        skel.CreateRestTransformsAttr(_matrices(bind))  # head at identity: local == skel space
+        lab = skel.GetPrim().CreateAttribute(LABELS_ATTR, Sdf.ValueTypeNames.StringArray, custom=True, variability=Sdf.VariabilityUniform)
+        lab.Set(Vt.StringArray(list(rig.labels)))
+        anim = UsdSkel.Animation.Define(stage, f"{root_path}/Animation")
+        anim.CreateJointsAttr(Vt.TokenArray(paths))
+        UsdSkel.BindingAPI.Apply(skel.GetPrim()).CreateAnimationSourceRel().SetTargets([anim.GetPath()])
+        T = np.empty((F, J, 3), dtype=np.float32)  # local translations
+        T[:, 1:] = pos  # markers relative to the head joint = head space
+        T[:, 0] = 0.0 if H is None else H[:, :3, 3]
+        quat_id = np.zeros((J, 4), dtype=np.float32)
+        quat_id[:, 3] = 1.0  # Vt.QuatfArray.FromNumpy takes (x, y, z, w)
+        anim.CreateScalesAttr(Vt.Vec3hArray.FromNumpy(np.ones((J, 3), dtype=np.float16)))
+        rot = anim.CreateRotationsAttr()
+        tr = anim.CreateTranslationsAttr()
+        if H is None:
+            rot.Set(Vt.QuatfArray.FromNumpy(quat_id))
+            Q = None
+        else:
+            q = quats_from_matrices(H[:, :3, :3])  # (F, 4) w, x, y, z
+            Q = np.broadcast_to(quat_id, (F, J, 4)).copy()
+            Q[:, 0] = q[:, [1, 2, 3, 0]]
+        with Sdf.ChangeBlock():
+            for i, t in enumerate(times):  # one USD Set per frame is unavoidable
+                tr.Set(Vt.Vec3fArray.FromNumpy(T[i]), t)
+                if Q is not None:
+                    rot.Set(Vt.QuatfArray.FromNumpy(Q[i]), t)
+        binding = UsdSkel.BindingAPI.Apply(mesh.GetPrim())
+        binding.CreateSkeletonRel().SetTargets([skel.GetPath()])
+        k = idx.shape[1]
+        binding.CreateJointIndicesPrimvar(False, k).Set(Vt.IntArray.FromNumpy(np.ascontiguousarray(idx.reshape(-1))))
+        binding.CreateJointWeightsPrimvar(False, k).Set(Vt.FloatArray.FromNumpy(np.ascontiguousarray(w.reshape(-1))))
+        binding.CreateGeomBindTransformAttr(Gf.Matrix4d(1.0))
+
+    if markers_as_points:
+        mk = UsdGeom.Points.Define(stage, f"{root_path}/Markers")
+        mk.CreateWidthsAttr(Vt.FloatArray([_MARKER_WIDTH_MM]))
+        mk.SetWidthsInterpolation(UsdGeom.Tokens.constant)
+        mk.CreateIdsAttr(Vt.Int64Array.FromNumpy(np.arange(rig.n_markers, dtype=np.int64)))
+        mk.GetPrim().CreateAttribute(LABELS_ATTR, Sdf.ValueTypeNames.StringArray, custom=True, variability=Sdf.VariabilityUniform).Set(Vt.StringArray(list(rig.labels)))
+        M = (pos if H is None else apply_transforms(pos, H)).astype(np.float32)  # (F, m, 3) capture space
+        half = np.float32(_MARKER_WIDTH_MM / 2)
+        E = np.stack([M.min(axis=1) - half, M.max(axis=1) + half], axis=1)  # (F, 2, 3) extents
+        pa, ea = mk.CreatePointsAttr(), mk.CreateExtentAttr()
+        with Sdf.ChangeBlock():
+            for i, t in enumerate(times):
+                pa.Set(Vt.Vec3fArray.FromNumpy(M[i]), t)
+                ea.Set(Vt.Vec3fArray.FromNumpy(E[i]), t)
+
+    if camera is not None:
+        Tc, opts = camera
+        cam = UsdGeom.Camera.Define(stage, f"{root_path}/Camera")
+        cam.AddTransformOp().Set(Gf.Matrix4d(Tc.T.tolist()))
+        cam.CreateFocalLengthAttr(float(opts.get("focal_length", 50.0)))
+        cam.CreateHorizontalApertureAttr(float(opts.get("horizontal_aperture", 36.0)))
+        cam.CreateVerticalApertureAttr(float(opts.get("vertical_aperture", 24.0)))
+        near, far = opts.get("clipping_range", (10.0, 100000.0))
+        cam.CreateClippingRangeAttr(Gf.Vec2f(float(near), float(far)))
+    return n_neg
+
+
+def write_skel(
+    path,
+    rig: Rig,
+    take_or_positions,
+    *,
+    rate: float | None = None,
+    head_transforms=None,
+    max_influences: int | None = None,
+    point_cache: bool = False,
+    mesh=None,
+    labels=None,
+    start_frame: int | None = None,
+    markers_as_points: bool = False,
+    camera=None,
+) -> UsdExportReport:
+    """Write a rigged, animated face as UsdSkel (or a point cache), atomically.
+
+    Parameters
+    ----------
+    path : str or PathLike
+        ``.usda``, ``.usdc`` or ``.usdz`` (the texture is packaged inside a usdz; otherwise
+        written beside the file as ``<stem>_basecolor.png``).
+    rig : Rig
+    take_or_positions : Take, Take-like, or (F, m, 3) float, mm
+        Marker positions in **head space** (stabilised, on the rig's mesh), NaN-free. A Take
+        (or an object with ``labels``/``positions``/``rate`` and optionally ``first_frame`` and
+        ``head_transforms``, e.g. a retarget result) is mapped to the rig's marker order by
+        label; an array is in rig order unless ``labels`` names its columns.
+    rate : float, Hz
+        Required for an array; defaults to the take's rate.
+    head_transforms : (F, 4, 4) float, optional
+        Rigid head transforms (head space -> capture space, column-vector convention) carried
+        by the root joint; identity when None.
+    max_influences : int 1..6, optional
+        Keep each vertex's N largest weights, renormalised (for importers with an influence
+        limit); the report gives the error this adds to Eq. 8 (max and RMS, mm).
+    point_cache : bool
+        Write time-sampled mesh points (Eq. 8 then the head transform, float32) and normals
+        instead of a skeleton: exact in every importer, larger.
+    mesh : trimesh.Trimesh, optional
+        The rig's mesh as :func:`mimika.io.read_mesh` returns it, for UVs (faceVarying
+        ``primvars:st``) and the base-colour texture (UsdPreviewSurface).
+    labels : sequence of str, optional
+        Column labels of an array ``take_or_positions``.
+    start_frame : int, optional
+        Time code of the first sample (default: the take's ``first_frame``, else 1); samples
+        follow at consecutive time codes.
+    markers_as_points : bool
+        Also write the markers as animated UsdGeomPoints (capture space), for checking.
+    camera : (4, 4) camera-to-world matrix, or dict with ``transform`` and optional
+        ``focal_length``, ``horizontal_aperture``, ``vertical_aperture`` (mm), ``clipping_range``
+        A static UsdGeomCamera (looking down its -Z).
+
+    Returns
+    -------
+    UsdExportReport
+
+    Raises
+    ------
+    ExportError
+        Wrong suffix, missing markers (NaN), non-rigid head transforms, a mesh that is not the
+        rig's, contradictory options, or USD failing to write.
+    """
+    t0 = time.perf_counter()
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix not in SUFFIXES:
+        raise ExportError(f"USD output must end in one of {list(SUFFIXES)}, got {path.name!r}")
+    if point_cache and max_influences is not None:
+        raise ExportError("max_influences applies to skinning; a point cache has no influences (choose one)")
+    pos, rate, H, tc0 = _motion(rig, take_or_positions, labels, rate, head_transforms, start_frame)
+    F = pos.shape[0]
+    tcs = tc0 + np.arange(F)
+    appearance = appearance_of(mesh, rig.n_vertices, rig.faces)
+    cam = None if camera is None else _camera_matrix(camera)
+    weights, err = None, (0.0, 0.0)
+    k = 0
+    if not point_cache:
+        weights = skin_weights(rig, max_influences)
+        k = weights[0].shape[1]
+        if k < N_INFLUENCES:
+            err = influence_error(rig, pos, *weights)
+    tex_name = f"{path.stem}_basecolor.png" if appearance.texture is not None else None
+    asset = None if tex_name is None else f"./{tex_name}"
+
+    def build(layer_path: Path) -> int:
+        stage = Usd.Stage.CreateInMemory()
+        n = _author(stage, rig, pos, H, rate, tcs, weights=weights, point_cache=point_cache, appearance=appearance,
+                    texture_asset=asset, markers_as_points=markers_as_points, camera=cam)
+        if not stage.GetRootLayer().Export(str(layer_path)):
+            raise ExportError(f"USD could not write {layer_path}")
+        return n
+
+    texture_path = None
+    if suffix == ".usdz":
+        work = Path(tempfile.mkdtemp(prefix=f".{path.stem}.", suffix=".usdz.d", dir=path.parent if path.parent.exists() else None))
+        try:
+            layer = work / f"{path.stem}.usdc"
+            n_neg = build(layer)
+            if tex_name is not None:
+                write_texture(appearance.texture, work / tex_name)
+            with atomic_path(path) as tmp:
+                tmp.unlink()
+                if not UsdUtils.CreateNewUsdzPackage(Sdf.AssetPath(str(layer)), str(tmp)):
+                    raise ExportError(f"USD could not package {path}")
+        finally:
+            shutil.rmtree(work, ignore_errors=True)
+    else:
+        if tex_name is not None:
+            texture_path = path.parent / tex_name
+            with atomic_path(texture_path) as tmp:
+                write_texture(appearance.texture, tmp)
+        with atomic_path(path) as tmp:
+            n_neg = build(tmp)
+    return UsdExportReport(
+        path=path,
+        mode="point_cache" if point_cache else "skel",
+        n_frames=F,
+        n_vertices=rig.n_vertices,
+        n_joints=0 if point_cache else rig.n_markers + 1,
+        joints=() if point_cache else joint_names(rig.labels)[1],
+        rate=rate,
+        start_frame=int(tcs[0]),
+        end_frame=int(tcs[-1]),
+        max_influences=k,
+        influence_error_max_mm=err[0],
+        influence_error_rms_mm=err[1],
+        negative_weights=n_neg,
+        texture=texture_path,
+        seconds=time.perf_counter() - t0,
+        bytes=os.path.getsize(path),
+    )
+
+
+# ---------------------------------------------------------------------------- reading back
+@dataclass(frozen=True)
+class UsdSkelContents:
+    """What a file written by :func:`write_skel` holds, read back through USD.
+
+    Attributes
+    ----------
+    joints : tuple of str            Skeleton joint paths.
+    marker_labels : tuple of str     The original labels (``mimika:markerLabels``).
+    joint_indices : (n, k) int32     ``primvars:skel:jointIndices`` (empty for a point cache).
+    joint_weights : (n, k) float32
+    time_codes : (F,) float64        Time codes of the animation (or point cache) samples.
+    translations : (F, J, 3) float32, rotations : (F, J, 4) float32 (w, x, y, z),
+    scales : (J, 3) float32          SkelAnimation values per time code.
+    rest_points : (n, 3) float32     Mesh points (the rest pose; frame 0 for a point cache).
+    rate, meters_per_unit : float;  up_axis : str;  default_prim : str
+    """
+
+    joints: tuple[str, ...]
+    marker_labels: tuple[str, ...]
+    joint_indices: np.ndarray
+    joint_weights: np.ndarray
+    time_codes: np.ndarray
+    translations: np.ndarray
+    rotations: np.ndarray
+    scales: np.ndarray
+    rest_points: np.ndarray
+    rate: float
+    meters_per_unit: float
+    up_axis: str
+    default_prim: str
+
+
+def _open(path) -> Usd.Stage:
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(2, "No such file", str(path))
+    stage = Usd.Stage.Open(str(path))
+    if stage is None:
+        raise ExportError(f"{path}: not a USD file USD can open")
+    return stage
+
+
+def _mesh_prim(stage) -> Usd.Prim:
+    prim = stage.GetPrimAtPath(f"/{ROOT}/Head")
+    if not prim or not prim.IsA(UsdGeom.Mesh):
+        raise ExportError(f"expected a Mesh at /{ROOT}/Head (a file written by mimika), got {prim.GetTypeName() if prim else 'none'}")
+    return prim
+
+
+def read_skel(path) -> UsdSkelContents:
+    """Read back joints, labels, weights and time samples of a file :func:`write_skel` wrote."""
+    stage = _open(path)
+    mesh = UsdGeom.Mesh(_mesh_prim(stage))
+    skel = UsdSkel.Skeleton(stage.GetPrimAtPath(f"/{ROOT}/Skeleton"))
+    rest = np.asarray(mesh.GetPointsAttr().Get(Usd.TimeCode.EarliestTime()), dtype=np.float32)
+    empty = np.zeros((0, 0))
+    if not skel:
+        times = np.asarray(mesh.GetPointsAttr().GetTimeSamples(), dtype=np.float64)
+        return UsdSkelContents((), (), empty.astype(np.int32), empty.astype(np.float32), times, empty, empty, empty, rest,
+                               stage.GetTimeCodesPerSecond(), UsdGeom.GetStageMetersPerUnit(stage), UsdGeom.GetStageUpAxis(stage),
+                               stage.GetDefaultPrim().GetName())
+    binding = UsdSkel.BindingAPI(mesh.GetPrim())
+    ji, jw = binding.GetJointIndicesPrimvar(), binding.GetJointWeightsPrimvar()
+    k = ji.GetElementSize()
+    anim = UsdSkel.Animation(stage.GetPrimAtPath(str(UsdSkel.BindingAPI(skel.GetPrim()).GetAnimationSourceRel().GetTargets()[0])))
+    tr, rot = anim.GetTranslationsAttr(), anim.GetRotationsAttr()
+    times = np.asarray(tr.GetTimeSamples(), dtype=np.float64)
+    T = np.stack([np.asarray(tr.Get(t)) for t in times]).astype(np.float32)
+    rot_times = rot.GetTimeSamples()
+    if rot_times:
+        Q = np.stack([np.asarray(rot.Get(t)) for t in times])
+    else:
+        Q = np.broadcast_to(np.asarray(rot.Get()), (len(times),) + (len(skel.GetJointsAttr().Get()), 4))
+    labels = skel.GetPrim().GetAttribute(LABELS_ATTR).Get()
+    return UsdSkelContents(
+        joints=tuple(skel.GetJointsAttr().Get()),
+        marker_labels=tuple(labels) if labels is not None else (),
+        joint_indices=np.asarray(ji.Get(), dtype=np.int32).reshape(-1, k),
+        joint_weights=np.asarray(jw.Get(), dtype=np.float32).reshape(-1, k),
+        time_codes=times,
+        translations=T,
+        rotations=np.ascontiguousarray(np.asarray(Q, dtype=np.float32)[..., [3, 0, 1, 2]]),
+        scales=np.asarray(anim.GetScalesAttr().Get(), dtype=np.float32),
+        rest_points=rest,
+        rate=stage.GetTimeCodesPerSecond(),
+        meters_per_unit=UsdGeom.GetStageMetersPerUnit(stage),
+        up_axis=str(UsdGeom.GetStageUpAxis(stage)),
+        default_prim=stage.GetDefaultPrim().GetName(),
+    )
+
+
+def skinned_points(path, time_codes=None) -> tuple[np.ndarray, np.ndarray]:
+    """The mesh's points per time code as USD computes them: UsdSkel's own skinning
+    (``UsdSkel.Cache`` + ``SkinningQuery.ComputeSkinnedPoints``), or the point cache.
+
+    Returns
+    -------
+    time_codes : (F,) float64, points : (F, n, 3) float32, mm, world (= skeleton) space.
+    """
+    stage = _open(path)
+    prim = _mesh_prim(stage)
+    pts_attr = UsdGeom.Mesh(prim).GetPointsAttr()
+    skel_root = UsdSkel.Root(stage.GetPrimAtPath(f"/{ROOT}"))
+    if time_codes is None:
+        if skel_root:
+            anim = UsdSkel.Animation(stage.GetPrimAtPath(f"/{ROOT}/Animation"))
+            time_codes = anim.GetTranslationsAttr().GetTimeSamples()
+        else:
+            time_codes = pts_attr.GetTimeSamples()
+    times = np.asarray(time_codes, dtype=np.float64)
+    out = []
+    if not skel_root:
+        for t in times:
+            out.append(np.asarray(pts_attr.Get(Usd.TimeCode(float(t))), dtype=np.float32))
+        return times, np.stack(out)
+    cache = UsdSkel.Cache()
+    cache.Populate(skel_root, Usd.PrimDefaultPredicate)
+    sq = cache.GetSkinningQuery(prim)
+    skq = cache.GetSkelQuery(UsdSkel.Skeleton(stage.GetPrimAtPath(f"/{ROOT}/Skeleton")))
+    if not sq or not skq:
+        raise ExportError(f"{path}: UsdSkel found no skinning for /{ROOT}/Head")
+    rest = pts_attr.Get()
+    for t in times:
+        tc = Usd.TimeCode(float(t))
+        xf = skq.ComputeSkinningTransforms(tc)
+        pts = Vt.Vec3fArray(rest)
+        if not sq.ComputeSkinnedPoints(xf, pts, tc):
+            raise ExportError(f"{path}: UsdSkel could not skin the mesh at time {t}")
+        out.append(np.asarray(pts, dtype=np.float32))
+    return times, np.stack(out)
+
+
+def validate_usd(path) -> list[str]:
+    """Run every registered USD validator (``UsdValidation``) on a file; returns the issues
+    as ``"<validator>: <message>"`` lines (empty when the file is clean)."""
+    stage = _open(path)
+    ctx = UsdValidation.ValidationContext(UsdValidation.ValidationRegistry().GetOrLoadAllValidators())
+    return [f"{e.GetName() or e.GetIdentifier()}: {e.GetMessage()}" for e in ctx.Validate(stage) if not e.HasNoError()]
+

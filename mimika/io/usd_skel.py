@@ -1,0 +1,219 @@
+"""UsdSkel pieces of the USD export (METHOD.md §11): joint names, weights, quaternions, animation.
+
+The skeleton is the head (root joint, index 0) with one child joint per marker (index k + 1
+for rig marker k). With bind transforms at the neutral marker positions, UsdSkel's linear
+blend skinning of a vertex is
+
+    p' = sum_j w_j  S_j(f) B_j^-1 p
+       = R_f (p + sum_k w_k (m_{k,f} - m_{k,0})) + t_f            (Eq. 8, then the head)
+
+when the weights sum to 1 (``S_j(f)`` the skel-space joint matrix at frame f, ``B_j`` its bind
+matrix, ``(R_f, t_f)`` the head transform). UsdSkel does not normalise weights, so they are
+normalised here.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+from pxr import Tf
+
+from mimika.engine.rig import N_INFLUENCES, Rig
+from mimika.errors import ExportError
+
+__all__ = [
+    "HEAD_JOINT",
+    "joint_names",
+    "skin_weights",
+    "truncate_influences",
+    "influence_error",
+    "quats_from_matrices",
+    "check_head_transforms",
+]
+
+#: Name of the root joint (the head).
+HEAD_JOINT = "head"
+
+
+def joint_names(labels) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """Valid, unique USD joint names for marker labels.
+
+    Parameters
+    ----------
+    labels : sequence of str, length m
+
+    Returns
+    -------
+    names : tuple of str, length m
+        ``Tf.MakeValidIdentifier(label)``, de-duplicated with ``_2``, ``_3``, ... suffixes.
+    paths : tuple of str, length m + 1
+        Joint paths: ``"head"`` then ``"head/<name>"`` per marker.
+    """
+    used: set[str] = set()
+    names = []
+    for lab in labels:
+        base = Tf.MakeValidIdentifier(str(lab)) or "marker"
+        name, i = base, 2
+        while name in used:
+            name, i = f"{base}_{i}", i + 1
+        used.add(name)
+        names.append(name)
+    return tuple(names), (HEAD_JOINT,) + tuple(f"{HEAD_JOINT}/{n}" for n in names)
+
+
+def truncate_influences(influences, weights, static, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Keep each vertex's ``n`` largest weights and renormalise them to sum to 1.
+
+    "Largest" is by signed value (the rig's sort order), so negative weights go first; the
+    ``n`` largest of weights that sum to 1 sum to at least ``n / 6``, so renormalising is safe.
+
+    Parameters
+    ----------
+    influences : (v, 6) int
+    weights : (v, 6) float
+    static : (v,) bool
+    n : int, 1..6
+
+    Returns
+    -------
+    influences : (v, n) int32, weights : (v, n) float64 (static rows zero).
+    """
+    if not 1 <= int(n) <= N_INFLUENCES:
+        raise ExportError(f"max_influences must be 1..{N_INFLUENCES}, got {n}")
+    n = int(n)
+    w = np.asarray(weights, dtype=np.float64)
+    order = np.argsort(-w, axis=1, kind="stable")[:, :n]  # (v, n) largest first
+    wi = np.take_along_axis(w, order, axis=1)
+    ii = np.take_along_axis(np.asarray(influences, dtype=np.int32), order, axis=1)
+    s = wi.sum(axis=1, keepdims=True)  # (v, 1); >= n/6 on expressive rows
+    expressive = ~np.asarray(static, dtype=bool)
+    wi = np.where(expressive[:, None], wi / np.where(expressive[:, None], s, 1.0), 0.0)
+    return ii, wi
+
+
+def skin_weights(rig: Rig, max_influences: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Joint indices and weights for ``primvars:skel:jointIndices`` / ``jointWeights``.
+
+    Expressive vertices take their markers (joint ``k + 1``) with weights renormalised in
+    float64 to sum to 1; static vertices are bound to the head joint (0) with weight 1. Rows
+    are padded to ``k`` entries with joint 0, weight 0.
+
+    Parameters
+    ----------
+    rig : Rig
+    max_influences : int or None
+        Keep this many largest weights per vertex (:func:`truncate_influences`); None keeps 6.
+
+    Returns
+    -------
+    indices : (n, k) int32, weights : (n, k) float32, k = max_influences or 6.
+    """
+    k = N_INFLUENCES if max_influences is None else int(max_influences)
+    infl, w = truncate_influences(rig.influences, rig.weights, rig.static, k)  # rows sum to 1
+    expressive = ~rig.static
+    idx = np.where(expressive[:, None], infl + 1, 0).astype(np.int32)  # marker k -> joint k+1
+    w[rig.static, 0] = 1.0
+    return idx, w.astype(np.float32)
+
+
+def _sparse(rig: Rig, idx: np.ndarray, w: np.ndarray) -> sp.csr_matrix:
+    """(n, m) marker-weight matrix of joint indices/weights (the head joint dropped)."""
+    n, k = idx.shape
+    rows = np.repeat(np.arange(n), k)
+    cols = idx.reshape(-1) - 1
+    vals = w.reshape(-1).astype(np.float64)
+    keep = (cols >= 0) & (vals != 0)
+    mat = sp.csr_matrix((vals[keep], (rows[keep], cols[keep])), shape=(n, rig.n_markers))
+    mat.sum_duplicates()
+    return mat
+
+
+def influence_error(rig: Rig, positions, idx, w, *, chunk: int = 128) -> tuple[float, float]:
+    """Error that exported weights add to the full six-weight Eq. 8, over a take.
+
+    ``e_{i,f} = | sum_k (w'_ik - w_ik) (m_{k,f} - m_{k,0}) |`` (head motion is rigid and does
+    not change it).
+
+    Parameters
+    ----------
+    rig : Rig
+    positions : (F, m, 3) float, mm, head space, rig order, finite
+    idx, w : (n, k) joint indices and weights from :func:`skin_weights`
+    chunk : int
+        Frames per sparse product.
+
+    Returns
+    -------
+    (max, rms) in mm over every vertex and frame.
+    """
+    delta = (_sparse(rig, idx, w) - rig.weight_matrix).tocsr()  # (n, m)
+    d = np.asarray(positions, dtype=np.float64) - rig.rest_markers  # (F, m, 3)
+    F, m, _ = d.shape
+    emax, esq = 0.0, 0.0
+    for f0 in range(0, F, chunk):  # chunks of frames
+        dc = d[f0 : f0 + chunk]
+        c = dc.shape[0]
+        E = np.asarray(delta @ dc.transpose(1, 0, 2).reshape(m, 3 * c)).reshape(-1, c, 3)  # (n, c, 3)
+        e2 = (E * E).sum(axis=-1)
+        emax = max(emax, float(np.sqrt(e2.max(initial=0.0))))
+        esq += float(e2.sum())
+    return emax, float(np.sqrt(esq / max(F * rig.n_vertices, 1)))
+
+
+def check_head_transforms(transforms, n_frames: int, *, atol: float = 1e-5) -> np.ndarray:
+    """Validate (F, 4, 4) rigid head transforms (column-vector convention); returns float64.
+
+    The root joint carries rotation and translation only, so scale and shear are refused.
+    """
+    T = np.asarray(transforms, dtype=np.float64)
+    if T.shape != (n_frames, 4, 4):
+        raise ExportError(f"head_transforms must be ({n_frames}, 4, 4), got {T.shape}")
+    if not np.isfinite(T).all():
+        bad = int(np.flatnonzero(~np.isfinite(T).all(axis=(1, 2)))[0])
+        raise ExportError(f"head_transforms must be finite, got NaN/inf at frame index {bad}")
+    R = T[:, :3, :3]
+    err = np.abs(R @ R.transpose(0, 2, 1) - np.eye(3)).max(axis=(1, 2))
+    det = np.linalg.det(R)
+    bad = (err > atol) | (det < 0) | (np.abs(T[:, 3] - [0, 0, 0, 1]).max(axis=1) > atol)
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        raise ExportError(
+            f"head_transforms must be rigid (rotation + translation), got |R R^T - I| = {err[i]:.3g}, "
+            f"det {det[i]:.6g} at frame index {i}"
+        )
+    return T
+
+
+def quats_from_matrices(R) -> np.ndarray:
+    """Unit quaternions ``(w, x, y, z)`` of rotation matrices (column-vector convention).
+
+    Parameters
+    ----------
+    R : (F, 3, 3) float, proper rotations
+
+    Returns
+    -------
+    (F, 4) float64, ``w >= 0``.
+    """
+    R = np.asarray(R, dtype=np.float64)
+    F = R.shape[0]
+    tr = np.trace(R, axis1=1, axis2=2)
+    # Shepperd: pick the largest of 4w^2, 4x^2, 4y^2, 4z^2 for stability.
+    diag = np.stack([tr, R[:, 0, 0], R[:, 1, 1], R[:, 2, 2]], axis=1)  # (F, 4)
+    case = np.argmax(diag, axis=1)
+    q = np.empty((F, 4))
+    # Each case: s = 2 * sqrt(1 + ...) > 1, no division by ~0.
+    c = case == 0
+    s = 2.0 * np.sqrt(np.maximum(1.0 + tr[c], 1e-300))
+    q[c] = np.stack([0.25 * s, (R[c, 2, 1] - R[c, 1, 2]) / s, (R[c, 0, 2] - R[c, 2, 0]) / s, (R[c, 1, 0] - R[c, 0, 1]) / s], 1)
+    c = case == 1
+    s = 2.0 * np.sqrt(np.maximum(1.0 + R[c, 0, 0] - R[c, 1, 1] - R[c, 2, 2], 1e-300))
+    q[c] = np.stack([(R[c, 2, 1] - R[c, 1, 2]) / s, 0.25 * s, (R[c, 0, 1] + R[c, 1, 0]) / s, (R[c, 0, 2] + R[c, 2, 0]) / s], 1)
+    c = case == 2
+    s = 2.0 * np.sqrt(np.maximum(1.0 + R[c, 1, 1] - R[c, 0, 0] - R[c, 2, 2], 1e-300))
+    q[c] = np.stack([(R[c, 0, 2] - R[c, 2, 0]) / s, (R[c, 0, 1] + R[c, 1, 0]) / s, 0.25 * s, (R[c, 1, 2] + R[c, 2, 1]) / s], 1)
+    c = case == 3
+    s = 2.0 * np.sqrt(np.maximum(1.0 + R[c, 2, 2] - R[c, 0, 0] - R[c, 1, 1], 1e-300))
+    q[c] = np.stack([(R[c, 1, 0] - R[c, 0, 1]) / s, (R[c, 0, 2] + R[c, 2, 0]) / s, (R[c, 1, 2] + R[c, 2, 1]) / s, 0.25 * s], 1)
+    q *= np.where(q[:, :1] < 0, -1.0, 1.0)
+    return q / np.linalg.norm(q, axis=1, keepdims=True)
