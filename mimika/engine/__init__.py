@@ -8,11 +8,15 @@ from mimika.engine.cleanup import FilterReport, Gap, GapReport, StabilizeReport
 from mimika.engine.deform import apply_transforms, deform, displacements, iter_deform
 from mimika.engine.filters import lowpass, lowpass_report, resample, resample_report
 from mimika.engine.gaps import fill_gaps, fill_gaps_report
+from mimika.engine.meshprep import PreprocessReport, mesh_summary, preprocess_mesh
 from mimika.engine.records import DEFAULT_SEPARATIONS, FIDUCIAL_NAMES, Fiducials, MarkerLayout, Take
 from mimika.engine.rig import N_INFLUENCES, Rig, mesh_hash
 from mimika.engine.stabilize import stabilize, stabilize_report
 
 __all__ = [
+    "preprocess_mesh",
+    "mesh_summary",
+    "PreprocessReport",
     "Take",
     "MarkerLayout",
     "Fiducials",

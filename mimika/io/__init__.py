@@ -4,5 +4,6 @@ May import :mod:`mimika.engine`; the engine never imports this package.
 """
 
 from mimika.io.layout import format_layout, read_layout
+from mimika.io.mesh import read_mesh
 
-__all__ = ["read_layout", "format_layout"]
+__all__ = ["read_layout", "format_layout", "read_mesh"]

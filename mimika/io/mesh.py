@@ -1,0 +1,266 @@
+"""Mesh files in: OBJ, PLY, STL, OFF, GLB/glTF through trimesh, in mm, welded (METHOD.md §0, §2).
+
+:func:`read_mesh` returns one ``trimesh.Trimesh`` whose vertices are welded by position (one
+vertex per surface point, what the engine rigs) and whose appearance travels in ``metadata``
+(the mesh contract, ``docs/meshes.md``):
+
+- ``mimika_uv``: absent, or ``{"uv": (k, 2) float32, "uv_faces": (f, 3) int32}``, face-varying;
+- ``mimika_texture``: absent, or the base-colour ``PIL.Image.Image`` (RGB or RGBA);
+- ``mimika_units`` (source units), ``mimika_units_from`` (``"argument"``, ``"sidecar"`` or
+  ``"guess"``), ``mimika_scale`` (factor applied to reach mm), ``mimika_source`` (path);
+- ``mimika_vertex_map`` ``(n,) int64``: for each vertex, one source vertex it came from (for
+  OBJ the file's ``v`` line, 0-based; otherwise the row in trimesh's vertex arrays,
+  geometries concatenated in scene-graph order).
+
+Units come from ``units=``/``scale=``, else from a sidecar ``<stem>.mimika.toml`` beside the
+mesh, else from the size: a bounding box under 1 is taken as metres (with a warning), any
+other as mm. Orientation is never changed: meshes are expected +Y up, facing +Z.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import tomllib
+import warnings
+from pathlib import Path
+
+import numpy as np
+import trimesh
+from PIL import Image
+
+from mimika.engine.meshprep import preprocess_mesh
+from mimika.errors import MeshFormatError, MimikaWarning
+
+__all__ = ["read_mesh", "read_sidecar", "UNITS", "MESH_SUFFIXES"]
+
+#: Length units a mesh may be in, and their size in mm.
+UNITS: dict[str, float] = {"mm": 1.0, "cm": 10.0, "m": 1000.0}
+#: File suffixes :func:`read_mesh` reads.
+MESH_SUFFIXES = (".obj", ".ply", ".stl", ".off", ".glb", ".gltf")
+_SIDECAR_KEYS = {"units", "scale", "texture"}
+_OBJ_V = re.compile(rb"^v[ \t]+(\S+)[ \t]+(\S+)[ \t]+(\S+)", re.MULTILINE)
+
+
+def _fail(path, msg: str) -> MeshFormatError:
+    return MeshFormatError(f"{path}: {msg}")
+
+
+def read_sidecar(path: str | os.PathLike) -> dict:
+    """Read the sidecar ``<stem>.mimika.toml`` beside a mesh; ``{}`` when there is none.
+
+    Keys: ``units`` (``"mm"``, ``"cm"`` or ``"m"``) or ``scale`` (float, source unit to mm),
+    and ``texture`` (base-colour image path, relative to the mesh). Unknown keys are refused.
+    """
+    mesh_path = Path(path)
+    side = mesh_path.with_name(mesh_path.stem + ".mimika.toml")
+    if not side.is_file():
+        return {}
+    try:
+        data = tomllib.loads(side.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise _fail(side, f"expected a TOML sidecar, got {type(exc).__name__}: {exc}") from None
+    unknown = sorted(set(data) - _SIDECAR_KEYS)
+    if unknown:
+        raise _fail(side, f"unknown keys {unknown}; expected some of {sorted(_SIDECAR_KEYS)}")
+    if "texture" in data and not isinstance(data["texture"], str):
+        raise _fail(side, f"texture must be a path string, got {data['texture']!r}")
+    return data
+
+
+def _resolve_scale(path, units, scale, sidecar, extent: float) -> tuple[str, float, str]:
+    """``(units, factor to mm, where it came from)``."""
+    origin = "argument"
+    if units is None and scale is None:
+        units, scale = sidecar.get("units"), sidecar.get("scale")
+        origin = "sidecar"
+        if units is not None and scale is not None:
+            raise _fail(path, f"sidecar gives both units = {units!r} and scale = {scale!r}; expected one")
+    elif units is not None and scale is not None:
+        raise MeshFormatError(f"give units or scale, not both; got units={units!r}, scale={scale!r}")
+    if units is not None:
+        if units not in UNITS:
+            raise _fail(path, f"unknown unit {units!r}; expected one of {sorted(UNITS)}")
+        return str(units), UNITS[units], origin
+    if scale is not None:
+        if isinstance(scale, bool) or not isinstance(scale, (int, float)) or not np.isfinite(scale) or scale <= 0:
+            raise _fail(path, f"scale must be a positive number (source unit to mm), got {scale!r}")
+        return "arbitrary", float(scale), origin
+    if extent < 1.0:
+        warnings.warn(
+            f"{path}: no units given and the bounding box is {extent:.3g} units across (under 1): taken as metres, scaled by 1000 to mm",
+            MimikaWarning,
+            stacklevel=3,
+        )
+        return "m", 1000.0, "guess"
+    return "mm", 1.0, "guess"
+
+
+def _load(path: Path):
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            return trimesh.load(str(path), process=False)
+    except Exception as exc:  # trimesh raises anything from KeyError to struct.error
+        what = str(exc).splitlines()[0][:120] if str(exc) else type(exc).__name__
+        raise _fail(path, f"expected a readable {path.suffix.lstrip('.').upper()} mesh, got an error from the reader: {what}") from None
+
+
+def _geometries(path: Path, loaded) -> list[tuple[trimesh.Trimesh, np.ndarray]]:
+    """Triangle geometries with their world transforms; refuses point clouds and empty files."""
+    if isinstance(loaded, trimesh.Scene):
+        items = []
+        for node in loaded.graph.nodes_geometry:
+            transform, name = loaded.graph[node]
+            items.append((loaded.geometry[name], np.asarray(transform, dtype=np.float64)))
+    else:
+        items = [(loaded, np.eye(4))]
+    meshes = [(g, t) for g, t in items if isinstance(g, trimesh.Trimesh) and len(g.faces)]
+    if meshes:
+        return meshes
+    points = sum(len(getattr(g, "vertices", ())) for g, _ in items)
+    kinds = sorted({type(g).__name__ for g, _ in items}) or ["nothing"]
+    if any(isinstance(g, trimesh.PointCloud) for g, _ in items) or (points and not any(isinstance(g, trimesh.Trimesh) for g, _ in items)):
+        raise _fail(path, f"expected a surface mesh with faces, got a point cloud of {points} points")
+    raise _fail(path, f"expected a surface mesh with faces, got {points} vertices and no faces ({', '.join(kinds)})")
+
+
+def _texture_of(geometry) -> Image.Image | None:
+    mat = getattr(getattr(geometry, "visual", None), "material", None)
+    img = getattr(mat, "baseColorTexture", None)
+    if img is None:
+        img = getattr(mat, "image", None)
+    return img if isinstance(img, Image.Image) else None
+
+
+def _obj_file_order(path: Path, vertices: np.ndarray) -> np.ndarray | None:
+    """For an OBJ, the smallest file ``v`` index (0-based) of each position, or None."""
+    try:
+        rows = _OBJ_V.findall(path.read_bytes())
+        file_v = np.array(rows, dtype=np.float64)
+    except (OSError, ValueError):
+        return None
+    if file_v.ndim != 2 or len(file_v) == 0:
+        return None
+    both = np.concatenate((vertices, file_v))
+    _, inv = np.unique(both, axis=0, return_inverse=True)
+    inv = inv.reshape(-1)
+    first = np.full(inv.max() + 1, np.iinfo(np.int64).max)
+    np.minimum.at(first, inv[len(vertices):], np.arange(len(file_v)))
+    out = first[inv[: len(vertices)]]
+    return None if (out == np.iinfo(np.int64).max).any() else out
+
+
+def read_mesh(
+    path: str | os.PathLike,
+    *,
+    units: str | None = None,
+    scale: float | None = None,
+    preprocess: bool = False,
+    **preprocess_options,
+) -> trimesh.Trimesh:
+    """Read a mesh file into mm, welded by position, appearance in ``metadata``.
+
+    Parameters
+    ----------
+    path : path-like
+        An ``.obj``, ``.ply``, ``.stl``, ``.off``, ``.glb`` or ``.gltf`` file. A scene is merged
+        with its node transforms applied.
+    units : {"mm", "cm", "m"}, optional
+        The file's length unit. Overrides the sidecar.
+    scale : float, optional
+        Factor from the file's unit to mm (for scans in arbitrary units). Not with ``units``.
+    preprocess : bool
+        Run :func:`mimika.engine.meshprep.preprocess_mesh` (METHOD.md §2) with
+        ``preprocess_options``; its report is in ``metadata["mimika_preprocess"]`` and
+        ``mimika_vertex_map`` is -1 for vertices that hole filling created.
+
+    Returns
+    -------
+    trimesh.Trimesh
+        Vertices ``(n, 3)`` float64 mm, faces ``(f, 3)`` int64, ``process=False`` (nothing
+        reordered by trimesh). Vertices are ordered by their first source vertex (for OBJ:
+        file order). Faces that welding made degenerate are dropped.
+
+    Raises
+    ------
+    MeshFormatError
+        Missing, empty or unreadable file, no faces, a point cloud, non-finite vertices, an
+        unknown unit, a bad sidecar.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise _fail(path, "expected a mesh file, got no such file")
+    if path.suffix.lower() not in MESH_SUFFIXES:
+        raise _fail(path, f"expected one of {', '.join(MESH_SUFFIXES)}, got suffix {path.suffix or '(none)'!r}")
+    if path.stat().st_size == 0:
+        raise _fail(path, "expected a mesh, got an empty file (0 bytes)")
+    sidecar = read_sidecar(path)
+    parts = _geometries(path, _load(path))
+
+    # Concatenate the geometries in world space: (N, 3) positions, (F, 3) faces.
+    verts, faces, uvs, offset = [], [], [], 0
+    for geom, transform in parts:
+        v = np.asarray(geom.vertices, dtype=np.float64)
+        verts.append(v @ transform[:3, :3].T + transform[:3, 3])
+        f = np.asarray(geom.faces, dtype=np.int64)
+        if np.linalg.det(transform[:3, :3]) < 0:  # a mirroring node keeps outward normals
+            f = f[:, ::-1]
+        faces.append(f + offset)
+        uv = getattr(geom.visual, "uv", None)
+        uvs.append(None if uv is None or len(uv) != len(v) else np.asarray(uv, dtype=np.float64))
+        offset += len(v)
+    v_all, f_all = np.concatenate(verts), np.concatenate(faces)
+    if not np.isfinite(v_all).all():
+        bad = int((~np.isfinite(v_all)).any(axis=1).sum())
+        raise _fail(path, f"expected finite vertex positions, got {bad} vertices with NaN or infinity")
+    if f_all.min() < 0 or f_all.max() >= len(v_all):
+        raise _fail(path, f"expected faces indexing the {len(v_all)} vertices, got range [{f_all.min()}, {f_all.max()}]")
+
+    # Weld by exact position; order welded vertices by their first source vertex.
+    _, first, inv = np.unique(v_all, axis=0, return_index=True, return_inverse=True)
+    inv = inv.reshape(-1)
+    source = np.arange(len(v_all))
+    if path.suffix.lower() == ".obj":
+        file_index = _obj_file_order(path, v_all)
+        if file_index is not None:
+            source = file_index
+    first_source = np.full(len(first), np.iinfo(np.int64).max)
+    np.minimum.at(first_source, inv, source)
+    order = np.argsort(first_source, kind="stable")
+    rank = np.empty_like(order)
+    rank[order] = np.arange(len(order))
+    welded = v_all[first[order]]
+    wf = rank[inv[f_all]]
+    keep = (wf[:, 0] != wf[:, 1]) & (wf[:, 1] != wf[:, 2]) & (wf[:, 2] != wf[:, 0])
+
+    unit_name, factor, origin = _resolve_scale(path, units, scale, sidecar, float(np.ptp(welded, axis=0).max()))
+    mesh = trimesh.Trimesh(vertices=welded * factor, faces=wf[keep], process=False, validate=False)
+    meta = mesh.metadata
+    meta.update(
+        mimika_units=unit_name,
+        mimika_units_from=origin,
+        mimika_scale=factor,
+        mimika_source=str(path),
+        mimika_vertex_map=first_source[order].astype(np.int64),
+    )
+    if int((~keep).sum()):
+        meta["mimika_welded_degenerate_faces"] = int((~keep).sum())
+    if all(u is not None for u in uvs):
+        # Face-varying UVs: corner j of face i reads uv[uv_faces[i, j]] (source vertex rows).
+        meta["mimika_uv"] = {"uv": np.concatenate(uvs).astype(np.float32), "uv_faces": f_all[keep].astype(np.int32)}
+    elif any(u is not None for u in uvs):
+        warnings.warn(f"{path}: some parts have UVs and some do not; UVs dropped", MimikaWarning, stacklevel=2)
+    texture = next((t for t in (_texture_of(g) for g, _ in parts) if t is not None), None)
+    if texture is None and "texture" in sidecar:
+        tex_path = path.parent / sidecar["texture"]
+        try:
+            with Image.open(tex_path) as img:
+                texture = img.copy()
+        except (OSError, ValueError) as exc:
+            raise _fail(path, f"expected the sidecar texture {tex_path} to be an image, got {type(exc).__name__}: {exc}") from None
+    if texture is not None:
+        meta["mimika_texture"] = texture if texture.mode in ("RGB", "RGBA") else texture.convert("RGBA" if "A" in texture.getbands() else "RGB")
+    if preprocess:
+        mesh, _ = preprocess_mesh(mesh, **preprocess_options)
+    return mesh
