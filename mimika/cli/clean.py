@@ -1,0 +1,117 @@
+"""``mimika clean``: fill gaps, stabilise the head, low-pass and resample a take (METHOD.md §10).
+
+Steps run in this order, each on the previous one's result: gap filling (always, unless
+``--max-gap 0``), head stabilisation (``--stabilize``, needs ``--layout``), low-pass
+(``--lowpass HZ``), resampling (``--rate HZ``). Each prints one or more lines saying what it did.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+from mimika._atomic import atomic_path, check_not_input
+from mimika.engine import fill_gaps_report, lowpass_report, resample_report, stabilize_report
+from mimika.errors import OutputError
+from mimika.io import read_layout, read_take, write_take
+
+__all__ = ["register", "run"]
+
+
+def _positive(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}") from None
+    if not np.isfinite(v) or v <= 0:
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
+    return v
+
+
+def _non_negative(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number of seconds >= 0, got {text!r}") from None
+    if not np.isfinite(v) or v < 0:
+        raise argparse.ArgumentTypeError(f"expected a number of seconds >= 0, got {text!r}")
+    return v
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "clean",
+        help="fill gaps, stabilise the head, low-pass and resample a marker take",
+        description="Clean a marker take (C3D or CSV): fill short gaps from the marker's neighbours "
+        "or a spline, optionally bring the markers into head space with the layout's rigid "
+        "markers, low-pass (zero lag) and resample. Prints what each step did.",
+    )
+    p.add_argument("take", help="input take (.c3d or .csv)")
+    p.add_argument("-o", "--output", required=True, help="output take (.c3d or .csv); never the input")
+    p.add_argument("--layout", help="marker layout (.toml): rigid markers for --stabilize, triangles rank gap neighbours")
+    p.add_argument("--max-gap", type=_non_negative, default=0.25, metavar="S",
+                   help="longest gap filled, seconds (default 0.25; 0 fills nothing)")
+    p.add_argument("--max-gap-frames", type=int, metavar="N", help="longest gap filled, frames (overrides --max-gap)")
+    p.add_argument("--fill", choices=("auto", "neighbours", "spline"), default="auto",
+                   help="gap fill method (default auto: neighbours where >= 3 are visible, else spline)")
+    p.add_argument("--stabilize", action="store_true", help="bring the markers into head space (needs --layout)")
+    p.add_argument("--neutral-frame", type=int, default=None, metavar="FRAME",
+                   help="file frame number whose pose is head space (default: the first frame)")
+    p.add_argument("--transforms", metavar="NPZ",
+                   help="with --stabilize: write the head transforms (F, 4, 4) and residuals (F,) to this .npz")
+    p.add_argument("--lowpass", type=_positive, metavar="HZ", help="zero-lag Butterworth low-pass cutoff, Hz")
+    p.add_argument("--order", type=int, default=4, help="Butterworth order of --lowpass (default 4)")
+    p.add_argument("--rate", type=_positive, metavar="HZ", help="resample to this rate, Hz")
+    p.set_defaults(func=run, _parser=p)
+
+
+def run(args) -> int:
+    parser = args._parser
+    if args.stabilize and not args.layout:
+        parser.error("--stabilize needs --layout (the layout's group 'rigid' names the head markers)")
+    if args.transforms and not args.stabilize:
+        parser.error("--transforms is written by --stabilize; add --stabilize")
+    if args.max_gap_frames is not None and args.max_gap_frames < 0:
+        parser.error(f"--max-gap-frames must be >= 0, got {args.max_gap_frames}")
+    inputs = [args.take, args.layout]
+    check_not_input(args.output, inputs)
+    if args.transforms:
+        check_not_input(args.transforms, inputs)
+        if Path(args.transforms).suffix != ".npz":
+            raise OutputError(f"--transforms must end in .npz, got {args.transforms!r}")
+    take = read_take(args.take)
+    layout = read_layout(args.layout) if args.layout else None
+    if layout is not None:
+        layout.check_take(take.labels)
+    print(f"read {args.take}: {take.n_markers} markers, {take.n_frames} frames at {take.rate:g} Hz, "
+          f"{int(take.missing.sum())} missing samples")
+    take, rep = fill_gaps_report(take, layout, max_gap=args.max_gap, max_gap_frames=args.max_gap_frames, method=args.fill)
+    for line in rep.lines():
+        print(line)
+    if args.stabilize:
+        row = 0
+        if args.neutral_frame is not None:
+            row = args.neutral_frame - take.first_frame
+            if not 0 <= row < take.n_frames:
+                parser.error(f"--neutral-frame must be one of the take's frames {take.first_frame}:"
+                             f"{take.first_frame + take.n_frames - 1}, got {args.neutral_frame}")
+        take, T, srep = stabilize_report(take, layout, neutral_frame=row)
+        for line in srep.lines():
+            print(line)
+        if args.transforms:
+            with atomic_path(args.transforms) as tmp:
+                with open(tmp, "wb") as fh:
+                    np.savez(fh, transforms=T, residual=srep.residual, frames=take.frames)
+            print(f"wrote {args.transforms}: head transforms (head space -> capture space) and residuals")
+    if args.lowpass is not None:
+        take, frep = lowpass_report(take, args.lowpass, order=args.order)
+        print(*frep.lines(), sep="\n")
+    if args.rate is not None:
+        take, rrep = resample_report(take, args.rate)
+        print(*rrep.lines(), sep="\n")
+    write_take(take, args.output)
+    print(f"wrote {args.output}: {take.n_markers} markers, {take.n_frames} frames at {take.rate:g} Hz, "
+          f"{int(take.missing.sum())} missing samples")
+    return 0
