@@ -1,0 +1,355 @@
+"""Which marker triangle owns each mesh vertex (METHOD.md §6, paper §3.2).
+
+Three methods:
+
+- ``"geometric"``: the pyramid of triangle T is bounded by its three inward edge planes
+  (:attr:`MarkerMesh.edge_plane_normals`); a vertex in exactly one pyramid belongs to it; in
+  several, to the nearest of them (exact point-triangle distance); in none, to the nearest
+  triangle. Nothing is static.
+- ``"graph"``: shortest mesh-graph paths between the marker vertices of every marker edge cut the
+  surface into patches (the path vertices removed, connected components of the rest). A patch
+  belongs to the triangle whose interior seeds fall in it; patches that no triangle reaches lie
+  outside the expressive area and are **static** (owner -1).
+- ``"combined"`` (default, the paper's best): the graph method's static set stays static;
+  inside, the geometric method assigns, except that where the vertex is in several pyramids the
+  graph method's answer is taken.
+
+Everything is vectorised over vertices (chunked n x T tests); the only Python loops are over
+marker edges and triangles (about a hundred).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components
+
+from mimika.engine._checks import frozen_array
+from mimika.engine.marker_mesh import MarkerMesh
+from mimika.engine.meshgraph import _check_mesh, edge_graph, point_triangle_closest, shortest_paths
+from mimika.errors import RigError
+
+__all__ = ["Association", "associate", "METHODS"]
+
+METHODS = ("combined", "geometric", "graph")
+
+#: Penalty on marker-edge paths for leaving the straight marker edge (see
+#: :func:`mimika.engine.meshgraph.shortest_paths`).
+STRAIGHTNESS = 1.0
+
+_CHUNK = 1 << 21  # vertex x triangle x plane tests per chunk (~16 MB of float64)
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class Association:
+    """The owner triangle of every mesh vertex (METHOD.md §6).
+
+    Attributes
+    ----------
+    owner : (n,) int32
+        Marker triangle owning each vertex; -1 for a static vertex (follows the head only).
+    method : str
+        ``"combined"``, ``"geometric"`` or ``"graph"``.
+    n_multi : int
+        Geometric/combined: expressive vertices inside several pyramids (combined: decided by
+        the graph method). Graph: vertices of a patch that several triangles reach (split by
+        the nearest of those triangles).
+    n_none : int
+        Geometric/combined: expressive vertices in no pyramid, given to the nearest triangle.
+        Graph: vertices of patches no triangle reaches but enclosed by interior marker-edge
+        paths (given to the nearest triangle rather than made static).
+    n_static : int
+        Vertices with owner -1 (always 0 for the geometric method).
+    path_vertices : (n,) bool or None
+        Vertices on the marker-edge paths (graph and combined); None for geometric.
+    graph_owner : (n,) int32 or None
+        The graph method's owners (graph and combined); None for geometric.
+    n_pyramids : (n,) int32 or None
+        Number of pyramids containing each vertex (geometric and combined); None for graph.
+    """
+
+    owner: np.ndarray
+    method: str
+    n_multi: int
+    n_none: int
+    n_static: int
+    path_vertices: np.ndarray | None = None
+    graph_owner: np.ndarray | None = None
+    n_pyramids: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        own = frozen_array(self.owner, name="owner", dtype=np.int32, shape=(None,))
+        n = len(own)
+        object.__setattr__(self, "owner", own)
+        if self.method not in METHODS:
+            raise RigError(f"association method must be one of {list(METHODS)}, got {self.method!r}")
+        for name, dt in (("path_vertices", np.bool_), ("graph_owner", np.int32), ("n_pyramids", np.int32)):
+            val = getattr(self, name)
+            if val is not None:
+                object.__setattr__(self, name, frozen_array(val, name=name, dtype=dt, shape=(n,)))
+
+    @property
+    def static(self) -> np.ndarray:
+        """(n,) bool, True where the vertex is static."""
+        return self.owner < 0
+
+    @property
+    def n_vertices(self) -> int:
+        return int(self.owner.shape[0])
+
+    def triangle_counts(self, n_triangles: int) -> np.ndarray:
+        """(T,) int64 number of vertices each triangle owns."""
+        return np.bincount(self.owner[self.owner >= 0], minlength=n_triangles)
+
+
+# --------------------------------------------------------------------------- geometric
+
+
+def _nearest_triangle(points: np.ndarray, corners: np.ndarray, allowed: np.ndarray | None = None) -> np.ndarray:
+    """(k,) index of the nearest triangle (exact distance) among ``allowed (k, T)`` (all if None)."""
+    k, T = len(points), len(corners)
+    out = np.empty(k, dtype=np.int64)
+    step = max(1, _CHUNK // (3 * T))
+    for s in range(0, k, step):
+        p = points[s : s + step]  # (c, 3)
+        c = len(p)
+        _, d = point_triangle_closest(np.repeat(p, T, axis=0), np.tile(corners, (c, 1, 1)))
+        d = d.reshape(c, T)
+        if allowed is not None:
+            d = np.where(allowed[s : s + step], d, np.inf)
+        out[s : s + step] = np.argmin(d, axis=1)  # ties: the lowest triangle index
+    return out
+
+
+def _pyramid_tests(vertices: np.ndarray, mm: MarkerMesh, tol: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Geometric method: (owner (n,), pyramid count (n,), multi mask) for all vertices."""
+    n, T = len(vertices), mm.n_triangles
+    pn = mm.edge_plane_normals  # (T, 3, 3) inward unit normals
+    off = np.einsum("tjk,tjk->tj", pn, mm.corners)  # (T, 3) plane offsets n . P_j
+    count = np.zeros(n, dtype=np.int32)
+    first = np.full(n, -1, dtype=np.int64)
+    step = max(1, _CHUNK // (3 * T))
+    multi_rows, multi_inside = [], []
+    for s in range(0, n, step):
+        v = vertices[s : s + step]  # (c, 3)
+        d = np.einsum("ck,tjk->ctj", v, pn) - off[None]  # (c, T, 3) signed distances
+        inside = (d >= -tol).all(axis=2)  # (c, T)
+        cnt = inside.sum(axis=1)
+        count[s : s + step] = cnt
+        first[s : s + step] = np.where(cnt > 0, np.argmax(inside, axis=1), -1)
+        mr = np.nonzero(cnt > 1)[0]
+        multi_rows.append(mr + s)
+        multi_inside.append(inside[mr])
+    owner = first.copy()
+    rows = np.concatenate(multi_rows)
+    if len(rows):
+        owner[rows] = _nearest_triangle(vertices[rows], mm.corners, np.concatenate(multi_inside))
+    none = np.nonzero(count == 0)[0]
+    if len(none):
+        owner[none] = _nearest_triangle(vertices[none], mm.corners)
+    return owner, count, count > 1
+
+
+# --------------------------------------------------------------------------- graph
+
+
+def _middle(steps: np.ndarray) -> np.ndarray:
+    """The middle half of a path's steps (at least one): near its ends, at the markers, the
+    faces beside a path can reach round the neighbouring paths."""
+    k = len(steps)
+    if k <= 2:
+        return steps
+    lo, hi = k // 4, max(k // 4 + 1, (3 * k + 3) // 4)
+    return steps[lo:hi]
+
+
+def _path_sides(faces: np.ndarray, paths: list[np.ndarray], n: int) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """Vertices beside each path's middle half: apexes of the faces left and right of its steps.
+
+    A face (a, b, c) holds the directed edges (a, b), (b, c), (c, a) with apexes c, a, b; the
+    face on the left of the path step u -> w holds (u, w), the one on the right holds (w, u).
+    """
+    f = np.asarray(faces, dtype=np.int64)
+    de = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])  # (3f, 2) directed edges
+    apex = np.concatenate([f[:, 2], f[:, 0], f[:, 1]])  # (3f,)
+    key = de[:, 0] * n + de[:, 1]
+    order = np.argsort(key, kind="stable")
+    key, apex = key[order], apex[order]
+    steps = [_middle(np.stack([p[:-1], p[1:]], axis=1)) for p in paths]
+    pid = np.repeat(np.arange(len(paths)), [len(s) for s in steps])
+    st = np.concatenate(steps) if steps else np.zeros((0, 2), dtype=np.int64)
+
+    def look(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        i = np.searchsorted(key, q)
+        i = np.minimum(i, len(key) - 1)
+        hit = key[i] == q
+        return apex[i], hit
+
+    la, lh = look(st[:, 0] * n + st[:, 1])
+    ra, rh = look(st[:, 1] * n + st[:, 0])
+    left = [la[(pid == k) & lh] for k in range(len(paths))]
+    right = [ra[(pid == k) & rh] for k in range(len(paths))]
+    return left, right
+
+
+def _graph_method(vertices, faces, mm: MarkerMesh, mverts: np.ndarray, tol: float):
+    """Graph method: (owner (n,) with -1 static, path mask (n,), n_multi, n_enclosed)."""
+    n, T = len(vertices), mm.n_triangles
+    G = edge_graph(vertices, faces)
+    edges = mm.edges  # (E, 2) marker indices
+    paths, lengths = shortest_paths(G, mverts[edges], vertices=vertices, straightness=STRAIGHTNESS)
+    bad = ~np.isfinite(lengths)
+    if bad.any():
+        a, b = edges[bad][0]
+        raise RigError(
+            f"markers {a} and {b} (mesh vertices {mverts[a]} and {mverts[b]}) are joined by a marker edge but lie on "
+            "different connected pieces of the mesh; weld the mesh or move the markers"
+        )
+    E = len(edges)
+    et = mm.edge_triangles  # (E, 2), -1 on a border side
+    border_edge = (et < 0).any(axis=1)
+    plen = np.array([len(p) for p in paths])
+    pv = np.concatenate(paths)  # (P,) path vertices, with repeats
+    pe = np.repeat(np.arange(E), plen)  # (P,) marker edge of each
+    on_path = np.zeros(n, dtype=bool)
+    on_path[pv] = True
+    on_border = np.zeros(n, dtype=bool)
+    on_border[pv[border_edge[pe]]] = True
+
+    # cut: drop every edge touching a path vertex, then components of the rest
+    keep = sp.diags((~on_path).astype(np.float64))
+    cut = (keep @ G @ keep).tocsr()
+    cut.eliminate_zeros()
+    _, comp = connected_components(cut, directed=False)
+    comp = np.where(on_path, -1, comp)
+    n_comp = int(comp.max()) + 1 if (comp >= 0).any() else 0
+
+    # seeds: the off-path vertices beside each edge path on the triangle's side. Each path
+    # has a left and a right side (faces on its directed edges); the side whose vertices lie
+    # farther inside the triangle's edge plane is the triangle's (a vote, so the mesh's own
+    # orientation does not matter, only that it is consistent along a path).
+    left, right = _path_sides(faces, paths, n)
+    seed_v, seed_t = [], []
+    for t in range(T):  # loop over marker triangles and their three edges (~200)
+        for j in range(3):
+            e = mm.tri_edges[t, j]
+            L = left[e][~on_path[left[e]]]
+            R = right[e][~on_path[right[e]]]
+            dl = (vertices[L] - mm.corners[t, j]) @ mm.edge_plane_normals[t, j]
+            dr = (vertices[R] - mm.corners[t, j]) @ mm.edge_plane_normals[t, j]
+            ml = dl.mean() if len(dl) else -np.inf
+            mr = dr.mean() if len(dr) else -np.inf
+            side = L if ml >= mr else R
+            if max(ml, mr) <= 0:  # neither side is inside (a path along a hole's rim)
+                side = side[:0]
+            seed_v.append(side)
+            seed_t.append(np.full(len(side), t))
+    sv, st = np.concatenate(seed_v).astype(np.int64), np.concatenate(seed_t).astype(np.int64)
+    inside = (mm.signed_plane_distances(vertices[sv], st) >= -tol).all(axis=1)  # in t's pyramid
+    sv, st = sv[inside], st[inside]
+    claim = sp.csr_matrix((np.ones(len(sv)), (comp[sv], st)), shape=(max(n_comp, 1), T))
+    claim.data[:] = 1.0
+    claim.sum_duplicates()
+    claim.data[:] = 1.0
+    n_claims = np.asarray(claim.sum(axis=1)).ravel().astype(np.int64)  # (n_comp,)
+
+    owner = np.full(n, -1, dtype=np.int64)
+    free = comp >= 0
+    vc = np.where(free, comp, 0)
+    single = free & (n_claims[vc] == 1)
+    owner[single] = np.asarray(claim.argmax(axis=1)).ravel()[vc[single]]
+    multi = np.nonzero(free & (n_claims[vc] > 1))[0]
+    if len(multi):
+        allowed = claim[vc[multi]].toarray() > 0  # (k, T)
+        owner[multi] = _nearest_triangle(vertices[multi], mm.corners, allowed)
+    # unclaimed patches walled in only by interior marker-edge paths are inside the area
+    touch_path = np.asarray(G[:, on_path].sum(axis=1)).ravel() > 0
+    touch_border = np.asarray(G[:, on_border].sum(axis=1)).ravel() > 0
+    tp = np.bincount(vc[free & touch_path], minlength=n_comp) > 0
+    tb = np.bincount(vc[free & touch_border], minlength=n_comp) > 0
+    enclosed = np.nonzero(free & (n_claims[vc] == 0) & tp[vc] & ~tb[vc])[0]
+    if len(enclosed):
+        owner[enclosed] = _nearest_triangle(vertices[enclosed], mm.corners)
+    # path vertices: the nearest of the triangles their marker edges bound
+    cand_v = np.concatenate([pv, pv])
+    cand_t = np.concatenate([et[pe, 0], et[pe, 1]])
+    have = cand_t >= 0
+    cand_v, cand_t = cand_v[have], cand_t[have]
+    _, d = point_triangle_closest(vertices[cand_v], mm.corners[cand_t])
+    order = np.lexsort((cand_t, d, cand_v))  # by vertex, then distance, then triangle index
+    cv = cand_v[order]
+    firsts = np.ones(len(cv), dtype=bool)
+    firsts[1:] = cv[1:] != cv[:-1]
+    owner[cv[firsts]] = cand_t[order][firsts]
+    return owner, on_path, len(multi), len(enclosed)
+
+
+# --------------------------------------------------------------------------- public
+
+
+def associate(vertices, faces, marker_mesh: MarkerMesh, marker_vertices, *, method: str = "combined") -> Association:
+    """Assign every mesh vertex to a marker triangle or make it static (METHOD.md §6).
+
+    Parameters
+    ----------
+    vertices : (n, 3) float64, mm, the welded mesh's vertices
+    faces : (f, 3) int, its triangles
+    marker_mesh : MarkerMesh, marker rest positions (m, 3) and triangles (T, 3)
+    marker_vertices : (m,) int, the mesh vertex nearest each marker (the graph method's path
+        ends)
+    method : ``"combined"`` (default), ``"geometric"`` or ``"graph"``
+
+    Returns
+    -------
+    Association
+        ``owner (n,) int32`` (-1 static) and the counts described there.
+
+    Raises
+    ------
+    RigError
+        On bad shapes, an unknown method, or a marker edge whose ends are on different
+        connected pieces of the mesh.
+    """
+    if method not in METHODS:
+        raise RigError(f"association method must be one of {list(METHODS)}, got {method!r}")
+    v, f = _check_mesh(vertices, faces)
+    n = len(v)
+    m = len(marker_mesh.positions)
+    mv = np.asarray(marker_vertices)
+    if mv.shape != (m,) or mv.dtype.kind not in "iu":
+        raise RigError(f"marker_vertices must be ({m},) integer vertex indices, got {mv.shape} {mv.dtype}")
+    if n == 0 or mv.min() < 0 or mv.max() >= n:
+        raise RigError(f"marker_vertices must index the {n} mesh vertices, got range [{mv.min()}, {mv.max()}]")
+    mv = mv.astype(np.int64)
+    scale = max(float(np.ptp(marker_mesh.positions, axis=0).max()), 1.0)
+    tol = 1e-9 * scale
+
+    geo = cnt = gown = path = None
+    n_multi = n_none = 0
+    if method in ("geometric", "combined"):
+        geo, cnt, _ = _pyramid_tests(v, marker_mesh, tol)
+    if method in ("graph", "combined"):
+        gown, path, g_multi, g_none = _graph_method(v, f, marker_mesh, mv, tol)
+    if method == "geometric":
+        owner = geo
+        n_multi, n_none = int((cnt > 1).sum()), int((cnt == 0).sum())
+    elif method == "graph":
+        owner = gown
+        n_multi, n_none = g_multi, g_none
+    else:
+        static = gown < 0
+        owner = np.where(static, -1, np.where(cnt > 1, gown, geo))
+        n_multi = int((~static & (cnt > 1)).sum())
+        n_none = int((~static & (cnt == 0)).sum())
+    return Association(
+        owner=owner,
+        method=method,
+        n_multi=n_multi,
+        n_none=n_none,
+        n_static=int((owner < 0).sum()),
+        path_vertices=path,
+        graph_owner=gown,
+        n_pyramids=cnt,
+    )
