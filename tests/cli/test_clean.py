@@ -1,0 +1,84 @@
+"""``mimika clean`` on the real AnimFace takes: each step reports, outputs are atomic, inputs safe."""
+
+from __future__ import annotations
+
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from mimika.cli import main
+from mimika.engine import fill_gaps, stabilize
+from mimika.io import read_layout, read_take, write_take
+
+
+@pytest.fixture
+def gappy_csv(tmp_path, animface_dir):
+    """The Jaw take with a 10-frame gap in Mouth_Up and a 40-frame gap in Chin, as a CSV."""
+    take = read_take(animface_dir / "Jaw.csv")
+    pos = np.array(take.positions)
+    pos[100:110, take.index("Mouth_Up")] = np.nan
+    pos[300:340, take.index("Chin")] = np.nan
+    path = tmp_path / "gappy.csv"
+    write_take(take.replace(positions=pos), path)
+    return path
+
+
+def test_help_runs(capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["clean", "--help"])
+    assert exc.value.code == 0
+    assert "--stabilize" in capsys.readouterr().out
+
+
+def test_clean_fills_and_reports(gappy_csv, tmp_path, capsys):
+    out = tmp_path / "clean.csv"
+    assert main(["clean", str(gappy_csv), "-o", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "filled 1 gaps (10 samples" in text
+    assert "left 1 gaps missing (40 samples)" in text
+    got = read_take(out)
+    want = fill_gaps(read_take(gappy_csv))
+    assert_allclose(got.positions, want.positions, atol=1e-3)  # the CSV keeps 4 decimals
+    assert int(got.missing.sum()) == 40
+
+
+def test_clean_all_steps(gappy_csv, tmp_path, layout_path, capsys):
+    out = tmp_path / "head.csv"
+    npz = tmp_path / "head.npz"
+    argv = ["clean", str(gappy_csv), "-o", str(out), "--layout", str(layout_path), "--max-gap", "1",
+            "--stabilize", "--transforms", str(npz), "--lowpass", "10", "--rate", "30"]
+    assert main(argv) == 0
+    text = capsys.readouterr().out
+    for word in ("gaps:", "stabilize: residual RMS", "lowpass:", "resample: 60 Hz -> 30 Hz"):
+        assert word in text
+    got = read_take(out)
+    assert got.rate == 30.0 and got.missing.sum() == 0
+    with np.load(npz, allow_pickle=False) as z:
+        T = z["transforms"]
+    take = fill_gaps(read_take(gappy_csv), max_gap=1)
+    head, T_want = stabilize(take, read_layout(layout_path))
+    assert_allclose(T, T_want, atol=1e-9)
+
+
+def test_refuses_to_overwrite_the_input(gappy_csv, capsys):
+    before = gappy_csv.read_bytes()
+    assert main(["clean", str(gappy_csv), "-o", str(gappy_csv)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("mimika clean: error:") and "overwrite the input" in err
+    assert gappy_csv.read_bytes() == before
+
+
+def test_bad_input_is_one_line_and_exit_2(tmp_path, gappy_csv, capsys):
+    bad = tmp_path / "bad.csv"
+    bad.write_text("not,a,take\n1,2\n")
+    assert main(["clean", str(bad), "-o", str(tmp_path / "o.csv")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err
+    with pytest.raises(SystemExit) as exc:
+        main(["clean", str(gappy_csv), "-o", str(tmp_path / "o.csv"), "--stabilize"])
+    assert exc.value.code == 2
+    assert "--stabilize needs --layout" in capsys.readouterr().err
+    assert main(["clean", str(gappy_csv), "-o", str(tmp_path / "o.csv"), "--lowpass", "40"]) == 2
+    assert "cutoff must lie in" in capsys.readouterr().err
+    assert not (tmp_path / "o.csv").exists()
