@@ -1,0 +1,103 @@
+"""``mimika diff REF OUT``: compare frame sequences (PNG/EXR) or point caches (.npy/.npz).
+
+Exit status 0 within tolerance, 1 not, 2 bad input (missing frames, a size mismatch, ...).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from pathlib import Path
+
+from mimika._atomic import atomic_open, check_not_input
+from mimika.render.diff import (
+    DEFAULT_MAX_FRACTION,
+    HAVE_FLIP,
+    compare_point_caches,
+    compare_sequences,
+)
+
+__all__ = ["register", "run", "parse_fraction"]
+
+
+def parse_fraction(text: str) -> float:
+    """``0.01``, ``2/255`` or ``0.1%`` -> float."""
+    t = text.strip()
+    try:
+        if t.endswith("%"):
+            v = float(t[:-1]) / 100.0
+        elif "/" in t:
+            a, b = t.split("/", 1)
+            v = float(a) / float(b)
+        else:
+            v = float(t)
+    except (ValueError, ZeroDivisionError):
+        raise argparse.ArgumentTypeError(f"expected a number like 0.008, 2/255 or 0.1%, got {text!r}") from None
+    if not v >= 0:
+        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text!r}")
+    return v
+
+
+def register(sub) -> None:
+    p = sub.add_parser("diff", help="compare two frame sequences or point caches (exit 0 same, 1 differ, 2 bad input)",
+                       description="Compare REF and OUT: images (files or folders of numbered .png/.exr frames "
+                       "matched by frame number) or, with --geometry, point caches (.npy/.npz of (F, n, 3), mm).")
+    p.add_argument("ref")
+    p.add_argument("out")
+    p.add_argument("--threshold", type=parse_fraction, default="2/255",
+                   help="per-pixel difference that counts as a change, max over RGBA (default 2/255)")
+    p.add_argument("--max-fraction", type=parse_fraction, default=DEFAULT_MAX_FRACTION,
+                   help="largest fraction of changed pixels allowed per frame (default 0.001 = 0.1%%)")
+    p.add_argument("--heatmaps", help="folder for a heat-map PNG of each failing frame")
+    p.add_argument("--report", help="write a JSON report here")
+    p.add_argument("--geometry", action="store_true", help="compare point caches instead of images")
+    p.add_argument("--tolerance", type=float, default=1e-3, help="--geometry: largest point distance in mm (default 0.001)")
+    p.add_argument("--quiet", action="store_true", help="print nothing but errors")
+    p.set_defaults(func=run)
+
+
+def _finite(x):
+    """JSON has no inf/NaN: write them as the strings "inf", "-inf", "nan"."""
+    if isinstance(x, float) and not math.isfinite(x):
+        return str(x)
+    if isinstance(x, dict):
+        return {k: _finite(v) for k, v in x.items()}
+    if isinstance(x, list):
+        return [_finite(v) for v in x]
+    return x
+
+
+def run(args) -> int:
+    inputs = [args.ref, args.out]
+    if args.report:
+        check_not_input(args.report, inputs)
+    if args.geometry:
+        g = compare_point_caches(args.ref, args.out, tolerance=args.tolerance)
+        data = g.as_dict()
+        if not args.quiet:
+            worst = data["max_distance"]
+            bad = [f["frame"] for f in data["frames"] if f["max_distance"] > g.tolerance or f["nan_mismatch"]]
+            print(f"{'PASS' if g.passed else 'FAIL'}: {len(g.max_distance)} frames, largest point distance "
+                  f"{worst:.3g} mm (tolerance {g.tolerance:g} mm), {len(bad)} frames over{': ' + str(bad[:10]) if bad else ''}")
+        passed = g.passed
+    else:
+        rep = compare_sequences(args.ref, args.out, threshold=args.threshold, max_fraction=args.max_fraction,
+                                heatmap_dir=args.heatmaps)
+        data = rep.as_dict()
+        if not args.quiet:
+            for f in rep.frames:
+                tag = "ok  " if f.passed else "FAIL"
+                flip = "" if f.flip_mean is None else f" flip {f.flip_mean:.4f}"
+                hm = f" heatmap {f.heatmap}" if f.heatmap else ""
+                print(f"{tag} frame {'-' if f.frame is None else f.frame}: max {f.max_abs * 255:.1f}/255, "
+                      f"{f.fraction_over * 100:.3f}% over, rmse {f.rmse:.5f}, psnr {f.psnr:.2f} dB{flip}{hm}")
+            print(f"{'PASS' if rep.passed else 'FAIL'}: {len(rep.frames) - len(rep.failed)}/{len(rep.frames)} frames within "
+                  f"{args.threshold * 255:.2f}/255 on all but {args.max_fraction * 100:g}% of pixels"
+                  f"{'' if HAVE_FLIP else ' (FLIP: flip-evaluator not installed)'}")
+        passed = rep.passed
+    if args.report:
+        with atomic_open(Path(args.report), "w", encoding="utf-8") as fh:
+            json.dump(_finite(data), fh, indent=2, allow_nan=False)
+            fh.write("\n")
+    return 0 if passed else 1

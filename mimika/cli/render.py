@@ -1,0 +1,170 @@
+"""``mimika render``: render a take driving a rig offscreen to PNG/EXR frames (METHOD.md §11)."""
+
+from __future__ import annotations
+
+import argparse
+import re
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from mimika._atomic import check_not_input
+from mimika.cli.common import FrameRange, Progress, frame_range_type, output_pattern_type
+from mimika.engine.rig import Rig
+from mimika.errors import ExportError, RenderError
+from mimika.io.layout import read_layout
+from mimika.render.camera import parse_camera
+from mimika.render.images import write_exr, write_png
+from mimika.render.movie import FFMPEG_MISSING, ffmpeg_path, write_mp4
+from mimika.render.renderer import Renderer
+
+try:  # the take reader and head stabilisation are written by other engineers
+    from mimika.io import read_take
+except ImportError:
+    read_take = None
+try:
+    from mimika.engine import stabilize
+except ImportError:
+    stabilize = None
+try:
+    from mimika.io import read_mesh
+except ImportError:
+    read_mesh = None
+
+__all__ = ["register", "run", "parse_size"]
+
+
+def parse_size(text: str) -> tuple[int, int]:
+    m = re.fullmatch(r"\s*(\d+)\s*[xX]\s*(\d+)\s*", text)
+    if not m or int(m.group(1)) < 1 or int(m.group(2)) < 1:
+        raise argparse.ArgumentTypeError(f"expected a size like 1280x720, got {text!r}")
+    return int(m.group(1)), int(m.group(2))
+
+
+def _overlays(text: str) -> tuple[str, ...]:
+    items = tuple(s.strip() for s in text.split(",") if s.strip())
+    bad = [s for s in items if s not in ("markers", "triangles")]
+    if bad:
+        raise argparse.ArgumentTypeError(f"expected overlays from markers,triangles, got {bad}")
+    return items
+
+
+def _background(text: str) -> tuple[float, ...]:
+    try:
+        vals = tuple(float(x) for x in text.split(","))
+    except ValueError:
+        vals = ()
+    if len(vals) not in (3, 4) or not all(0 <= v <= 1 for v in vals):
+        raise argparse.ArgumentTypeError(f"expected r,g,b[,a] in [0, 1] (sRGB), got {text!r}")
+    return vals
+
+
+def register(sub) -> None:
+    p = sub.add_parser("render", help="render a take driving a rig to PNG/EXR frames (offscreen, EGL)",
+                       description="Render TAKE driving RIG offscreen (Eq. 8 per frame) to numbered frames.")
+    p.add_argument("take", help="marker take (C3D or CSV)")
+    p.add_argument("--rig", required=True, help="rig file (.npz from mimika rig)")
+    p.add_argument("-o", "--output", required=True, type=output_pattern_type,
+                   help="output pattern, a run of # is the frame number: out/frame.####.png (or .exr)")
+    p.add_argument("--frames", type=frame_range_type, default=FrameRange(None, None, 1),
+                   help="file frame numbers START:STOP[xSTEP], inclusive (default: all)")
+    p.add_argument("--size", type=parse_size, default=(1280, 720), help="WIDTHxHEIGHT (default 1280x720)")
+    p.add_argument("--exr", action="store_true", help="also write OpenEXR (linear RGBA, Z, N.X/N.Y/N.Z) beside each PNG")
+    p.add_argument("--camera", help="px,py,pz:tx,ty,tz:fov in mm and degrees (default: front, framed on the face)")
+    p.add_argument("--overlay", type=_overlays, default=(), help="comma list of markers,triangles")
+    p.add_argument("--weight-map", action="store_true", help="colour by each vertex's dominant marker")
+    p.add_argument("--mesh", help="the rigged mesh, for its UVs and texture (default: clay)")
+    p.add_argument("--stabilize", action="store_true", help="remove head motion first (needs --layout); the head "
+                   "transform is applied to the whole mesh after Eq. 8")
+    p.add_argument("--layout", help="marker layout (.toml): rigid markers for --stabilize, groups for marker colours")
+    p.add_argument("--background", type=_background, default=None, help="r,g,b[,a] sRGB in [0, 1]")
+    p.add_argument("--samples", type=int, default=4, choices=(0, 1, 2, 4, 8), help="MSAA samples (default 4)")
+    p.add_argument("--skinning", choices=("auto", "cpu", "gpu"), default="auto",
+                   help="where Eq. 8 runs (auto: CPU on llvmpipe, shader on a GPU)")
+    p.add_argument("--preview", help="also encode an MP4 preview here (needs ffmpeg on PATH)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar or summary")
+    p.set_defaults(func=run)
+
+
+def _read_take(path: str):
+    if read_take is None:
+        raise RenderError("reading takes needs mimika.io.read_take, which this installation lacks")
+    return read_take(path)
+
+
+def run(args) -> int:
+    take_path = Path(args.take)
+    take = _read_take(str(take_path))
+    rig = Rig.load(args.rig)
+    layout = read_layout(args.layout) if args.layout else None
+    note = None
+    head_T = None
+    if args.stabilize:
+        if layout is None:
+            raise RenderError("--stabilize needs --layout (its rigid markers), got none")
+        if stabilize is None:
+            note = "head stabilisation is not available in this installation: rendering the take as it is"
+        else:
+            take, head_T = stabilize(take, layout)
+    order = rig.order_of(take.labels)  # (m,) take column of each rig marker
+    first, last = take.first_frame, take.first_frame + take.n_frames - 1
+    try:
+        frames = args.frames.resolve(first, last)
+    except ValueError as exc:
+        raise RenderError(str(exc)) from None
+    pattern = args.output
+    suffix = pattern.suffix
+    if suffix not in ("png", "exr"):
+        raise RenderError(f"the output pattern must end in .png or .exr, got .{suffix}")
+    inputs = [take_path, args.rig, args.mesh, args.layout]
+    mesh = None
+    if args.mesh:
+        if read_mesh is None:
+            raise RenderError("--mesh needs mimika.io.read_mesh, which this installation lacks")
+        mesh = read_mesh(args.mesh)
+    camera = parse_camera(args.camera) if args.camera else None
+    w, h = args.size
+    kw = {} if args.background is None else {"background": args.background}
+    renderer = Renderer(rig, width=w, height=h, mesh=mesh, camera=camera, samples=args.samples,
+                        skinning=args.skinning, overlays=args.overlay, weight_map=args.weight_map,
+                        marker_groups=None if layout is None else layout.groups, **kw)
+    if note:
+        sys.stderr.write(f"mimika render: note: {note}\n")
+    pos = take.positions[:, order]  # (F, m, 3) rig order
+    t0 = time.perf_counter()
+    written = []
+    with Progress(len(frames), "render", quiet=args.quiet) as bar:
+        for fr in frames:  # one GL draw per frame; each frame's geometry is vectorised
+            i = fr - first
+            T = None if head_T is None else head_T[i]
+            out = pattern.path(fr)
+            check_not_input(out, inputs)
+            if suffix == "png":
+                write_png(out, renderer.render(pos[i], head_transform=T))
+                if args.exr:
+                    d = renderer.render_float(pos[i], head_transform=T)
+                    exr = str(Path(out).with_suffix(".exr"))
+                    check_not_input(exr, inputs)
+                    write_exr(exr, d["RGBA"], z=d["Z"], normals=d["N"])
+            else:
+                d = renderer.render_float(pos[i], head_transform=T)
+                write_exr(out, d["RGBA"], z=d["Z"], normals=d["N"])
+            written.append(out)
+            bar.update()
+    dt = time.perf_counter() - t0
+    renderer.release()
+    if not args.quiet:
+        print(f"rendered {len(frames)} frames {w}x{h} in {dt:.2f} s ({len(frames) / max(dt, 1e-9):.1f} fps, "
+              f"skinning {renderer.skinning}, {renderer.gl_renderer}) -> {pattern.pattern}")
+    if args.preview:
+        if ffmpeg_path() is None or suffix != "png":
+            sys.stderr.write(f"mimika render: note: {FFMPEG_MISSING if ffmpeg_path() is None else 'an MP4 preview needs PNG frames'}\n")
+        else:
+            step = args.frames.step
+            try:
+                write_mp4(pattern.pattern, args.preview, rate=take.rate, start=frames[0], step=step)
+            except ExportError as exc:
+                sys.stderr.write(f"mimika render: note: {exc}\n")
+    return 0

@@ -1,0 +1,77 @@
+"""Headless OpenGL for rendering (METHOD.md §11): the EGL context, shader files, GL checks.
+
+Shaders are package data (``mimika/shaders/*.glsl``) loaded with :mod:`importlib.resources`
+and cached. A line ``#include "name.glsl"`` is replaced by that file's text (recursively, each
+file once per shader), so the lighting and Eq. 8 code are written once.
+"""
+
+from __future__ import annotations
+
+import functools
+import importlib.resources
+import re
+
+import moderngl
+
+from mimika.errors import RenderError
+
+__all__ = ["create_context", "is_software", "check_gl", "shader_source", "SHADER_PACKAGE"]
+
+#: The package that holds the ``.glsl`` files.
+SHADER_PACKAGE = "mimika.shaders"
+
+_INCLUDE = re.compile(r'^\s*#include\s+"([^"]+)"\s*$', re.MULTILINE)
+
+
+def create_context() -> moderngl.Context:
+    """A standalone OpenGL 4.3+ context on EGL (no display needed).
+
+    Raises
+    ------
+    RenderError
+        When no EGL context can be made or its GL version is below 4.3 (storage buffers and
+        compute shaders are needed).
+    """
+    try:
+        ctx = moderngl.create_standalone_context(backend="egl", require=430)
+    except Exception as exc:  # moderngl raises plain Exception subclasses from the driver
+        raise RenderError(f"could not create an EGL OpenGL 4.3 context: {exc}") from None
+    return ctx
+
+
+def is_software(ctx: moderngl.Context) -> bool:
+    """True on a software rasteriser (Mesa llvmpipe/softpipe, SwiftShader)."""
+    name = str(ctx.info.get("GL_RENDERER", "")).lower()
+    return any(s in name for s in ("llvmpipe", "softpipe", "swiftshader", "software"))
+
+
+def check_gl(ctx: moderngl.Context, what: str = "rendering") -> None:
+    """Raise :class:`RenderError` when the context holds a GL error (``ctx.error``)."""
+    err = ctx.error
+    if err != "GL_NO_ERROR":
+        raise RenderError(f"{what} left an OpenGL error: expected GL_NO_ERROR, got {err}")
+
+
+@functools.lru_cache(maxsize=None)
+def _raw(name: str) -> str:
+    try:
+        return importlib.resources.files(SHADER_PACKAGE).joinpath(name).read_text(encoding="utf-8")
+    except (FileNotFoundError, IsADirectoryError):
+        raise RenderError(f"shader {name!r} is not in the package {SHADER_PACKAGE}") from None
+
+
+@functools.lru_cache(maxsize=None)
+def shader_source(name: str) -> str:
+    """The text of shader ``name`` with its ``#include`` lines expanded (cached)."""
+    seen: set[str] = set()
+
+    def expand(n: str, stack: tuple[str, ...]) -> str:
+        if n in stack:
+            raise RenderError(f"shader include cycle: {' -> '.join(stack + (n,))}")
+        if n in seen:
+            return f"// (already included: {n})\n"
+        seen.add(n)
+        text = _raw(n)
+        return _INCLUDE.sub(lambda m: f"// begin {m.group(1)}\n{expand(m.group(1), stack + (n,))}// end {m.group(1)}", text)
+
+    return expand(name, ())

@@ -1,0 +1,307 @@
+"""The frame-diff engine behind ``mimika diff``: compare rendered frames or point caches.
+
+Images are compared per pixel as the largest absolute difference over the RGBA channels, in
+[0, 1] units for PNG (8-bit values / 255) and in linear scene units for EXR. A frame passes when
+the fraction of pixels whose difference exceeds ``threshold`` is at most ``max_fraction``
+(defaults 2/255 and 0.1 %). Also reported: the maximum difference, RMSE, PSNR (peak 1) and the
+FLIP mean where the optional ``flip-evaluator`` package is importable.
+
+Bad input (a missing frame, a size mismatch, an unreadable file) raises
+:class:`~mimika.errors.RenderError` naming the file; a comparison that ran and failed is a
+report with ``passed = False``.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from mimika.errors import RenderError
+from mimika.render.images import read_image, write_png
+
+try:  # optional perceptual metric (NVIDIA FLIP); not a dependency
+    import flip_evaluator
+except ImportError:
+    flip_evaluator = None
+
+__all__ = [
+    "FrameDiff",
+    "DiffReport",
+    "GeometryDiff",
+    "DEFAULT_THRESHOLD",
+    "DEFAULT_MAX_FRACTION",
+    "HAVE_FLIP",
+    "compare_images",
+    "heatmap",
+    "collect_frames",
+    "compare_sequences",
+    "compare_point_caches",
+    "load_point_cache",
+]
+
+DEFAULT_THRESHOLD = 2.0 / 255.0
+DEFAULT_MAX_FRACTION = 0.001
+HAVE_FLIP = flip_evaluator is not None
+_IMAGE_SUFFIXES = (".png", ".exr")
+
+
+@dataclass(frozen=True)
+class FrameDiff:
+    """The comparison of one frame (differences in [0, 1] units for PNG)."""
+
+    frame: int | None
+    ref: str
+    out: str
+    max_abs: float
+    fraction_over: float
+    pixels_over: int
+    rmse: float
+    psnr: float
+    flip_mean: float | None
+    passed: bool
+    heatmap: str | None = None
+
+
+@dataclass(frozen=True)
+class DiffReport:
+    """A sequence comparison: its frames, the tolerances and the verdict."""
+
+    threshold: float
+    max_fraction: float
+    frames: tuple[FrameDiff, ...]
+    flip_available: bool = HAVE_FLIP
+
+    @property
+    def passed(self) -> bool:
+        return all(f.passed for f in self.frames)
+
+    @property
+    def failed(self) -> tuple[FrameDiff, ...]:
+        return tuple(f for f in self.frames if not f.passed)
+
+    def as_dict(self) -> dict:
+        return {
+            "passed": self.passed,
+            "threshold": self.threshold,
+            "max_fraction": self.max_fraction,
+            "flip_available": self.flip_available,
+            "n_frames": len(self.frames),
+            "n_failed": len(self.failed),
+            "frames": [asdict(f) for f in self.frames],
+        }
+
+
+def _as_unit(img: np.ndarray) -> np.ndarray:
+    a = np.asarray(img)
+    if a.dtype == np.uint8:
+        return a.astype(np.float64) / 255.0
+    return a.astype(np.float64)
+
+
+def compare_images(ref, out, *, threshold: float = DEFAULT_THRESHOLD, max_fraction: float = DEFAULT_MAX_FRACTION,
+                   frame=None, ref_name: str = "", out_name: str = "") -> tuple[FrameDiff, np.ndarray]:
+    """Compare two (H, W, C) images; returns the :class:`FrameDiff` and the (H, W) difference.
+
+    The per-pixel difference is ``max_c |ref - out|`` (uint8 scaled by 1/255). Non-finite
+    values (EXR ``inf``) compare equal when both are the same, else count as a difference of inf.
+    """
+    a, b = _as_unit(ref), _as_unit(out)
+    if a.shape != b.shape:
+        raise RenderError(f"image sizes differ: {ref_name or 'ref'} is {a.shape[1]}x{a.shape[0]}x{a.shape[2] if a.ndim == 3 else 1}, "
+                          f"{out_name or 'out'} is {b.shape[1]}x{b.shape[0]}x{b.shape[2] if b.ndim == 3 else 1}")
+    same = (a == b) | (np.isnan(a) & np.isnan(b))
+    with np.errstate(invalid="ignore"):
+        d = np.where(same, 0.0, np.abs(a - b))
+    d = np.where(np.isnan(d), np.inf, d)
+    per_px = d.max(axis=-1) if d.ndim == 3 else d  # (H, W)
+    over = int((per_px > threshold).sum())
+    frac = over / per_px.size
+    finite = np.isfinite(d)
+    mse = float(np.mean(np.where(finite, d, 0.0) ** 2)) if finite.all() else float("inf")
+    rmse = float(np.sqrt(mse))
+    psnr = float("inf") if mse == 0 else (10.0 * np.log10(1.0 / mse) if np.isfinite(mse) else 0.0)
+    flip = None
+    if HAVE_FLIP and a.ndim == 3 and np.isfinite(a).all() and np.isfinite(b).all():
+        try:
+            _, flip, _ = flip_evaluator.evaluate(np.ascontiguousarray(a[..., :3], np.float32),
+                                                 np.ascontiguousarray(b[..., :3], np.float32), "LDR")
+            flip = float(flip)
+        except (RuntimeError, ValueError, TypeError):
+            flip = None
+    fd = FrameDiff(frame=frame, ref=ref_name, out=out_name, max_abs=float(per_px.max()), fraction_over=frac,
+                   pixels_over=over, rmse=rmse, psnr=psnr, flip_mean=flip, passed=frac <= max_fraction)
+    return fd, per_px
+
+
+def heatmap(per_px, *, threshold: float = DEFAULT_THRESHOLD) -> np.ndarray:
+    """(H, W) differences -> (H, W, 3) uint8 heat map.
+
+    Dark blue below the threshold (brighter with the difference), then red at the threshold
+    through yellow at 8x the threshold to white at 32x.
+    """
+    d = np.nan_to_num(np.asarray(per_px, dtype=np.float64), nan=np.inf, posinf=1e9)
+    t = max(float(threshold), 1e-12)
+    img = np.zeros(d.shape + (3,), dtype=np.float64)
+    low = d <= t
+    img[low] = np.stack([np.zeros(low.sum()), np.zeros(low.sum()), 0.15 + 0.45 * d[low] / t], axis=-1)
+    s = np.clip(np.log2(np.maximum(d[~low], t) / t) / 5.0, 0.0, 1.0)  # 0 at t, 1 at 32 t
+    img[~low] = np.stack([0.6 + 0.4 * np.clip(s * 2, 0, 1), np.clip(s * 5 / 3 - 0.2, 0, 1), np.clip(s * 2 - 1, 0, 1)], axis=-1)
+    return np.round(img * 255).astype(np.uint8)
+
+
+_NUMBER = re.compile(r"(\d+)(?!.*\d)")
+
+
+def collect_frames(path: str | os.PathLike) -> dict[int | None, Path]:
+    """Frames of a single image file (``{None: path}``) or a folder (``{frame: path}``).
+
+    In a folder, a file's frame is the last run of digits in its name; files without one are
+    skipped. Two files with the same frame number are refused.
+    """
+    p = Path(path)
+    if p.is_file():
+        if p.suffix.lower() not in _IMAGE_SUFFIXES:
+            raise RenderError(f"{p}: expected a .png or .exr image, got {p.suffix or 'no suffix'!r}")
+        return {None: p}
+    if not p.exists():
+        raise RenderError(f"{p}: no such file or folder")
+    frames: dict[int | None, Path] = {}
+    for f in sorted(p.iterdir()):
+        if f.suffix.lower() not in _IMAGE_SUFFIXES or not f.is_file():
+            continue
+        m = _NUMBER.search(f.stem)
+        if m is None:
+            continue
+        k = int(m.group(1))
+        if k in frames:
+            raise RenderError(f"{p}: frame {k} appears twice ({frames[k].name}, {f.name})")
+        frames[k] = f
+    if not frames:
+        raise RenderError(f"{p}: expected numbered .png or .exr frames, found none")
+    return frames
+
+
+def compare_sequences(ref, out, *, threshold: float = DEFAULT_THRESHOLD, max_fraction: float = DEFAULT_MAX_FRACTION,
+                      heatmap_dir=None) -> DiffReport:
+    """Compare two frame sequences (or two single images) matched by frame number.
+
+    Parameters
+    ----------
+    ref, out : path
+        Image files or folders of numbered frames.
+    threshold : float
+        Per-pixel difference counted as a change (image units; 2/255 by default).
+    max_fraction : float
+        Largest allowed fraction of changed pixels per frame (0.001 = 0.1 %).
+    heatmap_dir : path, optional
+        Where to write ``diff.<frame>.png`` heat maps of the failing frames.
+
+    Raises
+    ------
+    RenderError
+        Frames missing on either side (named), sizes that differ, unreadable files.
+    """
+    if not threshold >= 0 or not 0 <= max_fraction <= 1:
+        raise RenderError(f"threshold must be >= 0 and max_fraction in [0, 1], got {threshold} and {max_fraction}")
+    rf, of = collect_frames(ref), collect_frames(out)
+    if (None in rf) != (None in of):
+        if len(rf) == 1 and len(of) == 1:
+            rf, of = {None: next(iter(rf.values()))}, {None: next(iter(of.values()))}
+        else:
+            raise RenderError(f"compare a file with a file and a folder with a folder, got {ref} and {out}")
+    missing_out = sorted(k for k in rf if k not in of)
+    missing_ref = sorted(k for k in of if k not in rf)
+    if missing_out or missing_ref:
+        parts = []
+        if missing_out:
+            parts.append(f"{out} lacks frames {missing_out[:10]}{' ...' if len(missing_out) > 10 else ''}")
+        if missing_ref:
+            parts.append(f"{ref} lacks frames {missing_ref[:10]}{' ...' if len(missing_ref) > 10 else ''}")
+        raise RenderError("frames do not match: " + "; ".join(parts))
+    results = []
+    for k in sorted(rf, key=lambda x: -1 if x is None else x):  # frames, not pixels
+        a, b = read_image(rf[k]), read_image(of[k])
+        if (a.dtype == np.uint8) != (b.dtype == np.uint8):
+            raise RenderError(f"cannot compare an 8-bit PNG with a float EXR: {rf[k]} and {of[k]}")
+        fd, per_px = compare_images(a, b, threshold=threshold, max_fraction=max_fraction, frame=k,
+                                    ref_name=str(rf[k]), out_name=str(of[k]))
+        if not fd.passed and heatmap_dir is not None:
+            name = "diff.png" if k is None else f"diff.{k:04d}.png"
+            hp = write_png(Path(heatmap_dir) / name, heatmap(per_px, threshold=threshold))
+            fd = FrameDiff(**{**asdict(fd), "heatmap": str(hp)})
+        results.append(fd)
+    return DiffReport(threshold=float(threshold), max_fraction=float(max_fraction), frames=tuple(results))
+
+
+def load_point_cache(path: str | os.PathLike) -> np.ndarray:
+    """(F, n, 3) float64 points from ``.npy`` or ``.npz`` (its ``points`` array, else its only one).
+
+    Loaded with ``allow_pickle=False``; a (n, 3) array is one frame.
+    """
+    p = Path(path)
+    try:
+        with np.load(p, allow_pickle=False) as z:
+            if isinstance(z, np.lib.npyio.NpzFile):
+                keys = list(z.keys())
+                key = "points" if "points" in keys else (keys[0] if len(keys) == 1 else None)
+                if key is None:
+                    raise RenderError(f"{p}: expected an array 'points' or a single array, got {keys}")
+                a = z[key]
+            else:
+                a = np.asarray(z)
+    except FileNotFoundError:
+        raise
+    except (OSError, ValueError) as exc:
+        raise RenderError(f"{p}: expected a .npy/.npz point cache, got {exc}") from None
+    if isinstance(a, np.ndarray) is False:
+        raise RenderError(f"{p}: expected an array")
+    a = np.asarray(a, dtype=np.float64)
+    if a.ndim == 2:
+        a = a[None]
+    if a.ndim != 3 or a.shape[2] != 3:
+        raise RenderError(f"{p}: a point cache must be (F, n, 3) or (n, 3), got {a.shape}")
+    return a
+
+
+@dataclass(frozen=True)
+class GeometryDiff:
+    """A point-cache comparison: per-frame largest point distance (mm)."""
+
+    tolerance: float
+    max_distance: tuple[float, ...]
+    nan_mismatch: tuple[int, ...]
+    passed: bool = field(default=False)
+
+    def as_dict(self) -> dict:
+        return {
+            "passed": self.passed,
+            "tolerance": self.tolerance,
+            "n_frames": len(self.max_distance),
+            "max_distance": float(max(self.max_distance)) if self.max_distance else 0.0,
+            "frames": [{"frame": i, "max_distance": d, "nan_mismatch": m}
+                       for i, (d, m) in enumerate(zip(self.max_distance, self.nan_mismatch))],
+        }
+
+
+def compare_point_caches(ref, out, *, tolerance: float = 1e-3) -> GeometryDiff:
+    """Compare two (F, n, 3) point caches: per frame the largest Euclidean point distance.
+
+    NaN points (missing) must be NaN at the same places; any mismatch fails the frame.
+    """
+    a, b = load_point_cache(ref), load_point_cache(out)
+    if a.shape != b.shape:
+        raise RenderError(f"point caches differ in shape: {ref} is {a.shape}, {out} is {b.shape}")
+    if not tolerance >= 0:
+        raise RenderError(f"tolerance must be >= 0 mm, got {tolerance}")
+    na, nb = np.isnan(a).any(-1), np.isnan(b).any(-1)  # (F, n)
+    mism = (na != nb).sum(axis=1)
+    both = ~(na | nb)
+    d = np.sqrt(((np.where(both[..., None], a - b, 0.0)) ** 2).sum(-1))  # (F, n)
+    dmax = d.max(axis=1) if d.shape[1] else np.zeros(d.shape[0])
+    ok = bool(((dmax <= tolerance) & (mism == 0)).all())
+    return GeometryDiff(tolerance=float(tolerance), max_distance=tuple(float(x) for x in dmax),
+                        nan_mismatch=tuple(int(x) for x in mism), passed=ok)

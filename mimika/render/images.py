@@ -1,0 +1,145 @@
+"""Image files for rendered frames: PNG (8-bit sRGB) and OpenEXR (linear float + Z + normals).
+
+Every writer is atomic (a temporary file beside the target, then a rename). OpenEXR is given
+C-contiguous float32 arrays only: OpenEXR 3.5 writes a non-contiguous array as garbage without
+an error (docs ENVIRONMENT.md).
+
+EXR channels written by :func:`write_exr`:
+
+``R, G, B, A``
+    linear scene-referred colour (the ``RGBA`` group).
+``Z``
+    distance along the view axis in scene units (mm); ``inf`` where no surface.
+``N.X, N.Y, N.Z``
+    unit surface normal in scene (world) space; 0 where no surface.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import OpenEXR
+from PIL import Image
+
+from mimika._atomic import atomic_path
+from mimika.errors import ExportError, RenderError
+
+__all__ = [
+    "srgb_to_linear",
+    "linear_to_srgb",
+    "write_png",
+    "read_png",
+    "write_exr",
+    "read_exr",
+    "read_image",
+]
+
+
+def srgb_to_linear(c) -> np.ndarray:
+    """sRGB-encoded values in [0, 1] -> linear (IEC 61966-2-1), float32."""
+    c = np.asarray(c, dtype=np.float32)
+    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4).astype(np.float32)
+
+
+def linear_to_srgb(c) -> np.ndarray:
+    """Linear values -> sRGB encoding in [0, 1] (clamped), float32."""
+    c = np.clip(np.asarray(c, dtype=np.float32), 0.0, 1.0)
+    return np.where(c <= 0.0031308, c * 12.92, 1.055 * c ** (1 / 2.4) - 0.055).astype(np.float32)
+
+
+def write_png(path: str | os.PathLike, rgba) -> Path:
+    """Write an (H, W, 4) or (H, W, 3) uint8 image as PNG, atomically. Returns the path.
+
+    PNG has no timestamp chunk here, so equal pixels give byte-identical files.
+    """
+    a = np.asarray(rgba)
+    if a.dtype != np.uint8 or a.ndim != 3 or a.shape[2] not in (3, 4):
+        raise ExportError(f"a PNG frame must be (H, W, 3|4) uint8, got {a.shape} {a.dtype}")
+    path = Path(path)
+    img = Image.fromarray(np.ascontiguousarray(a), mode="RGBA" if a.shape[2] == 4 else "RGB")
+    with atomic_path(path) as tmp:
+        img.save(tmp, format="PNG", compress_level=6)
+    return path
+
+
+def read_png(path: str | os.PathLike) -> np.ndarray:
+    """(H, W, 4) uint8 RGBA of a PNG (RGB gets alpha 255; grey is expanded)."""
+    try:
+        with Image.open(path) as im:
+            im.load()
+            return np.asarray(im.convert("RGBA"), dtype=np.uint8).copy()
+    except FileNotFoundError:
+        raise
+    except (OSError, ValueError) as exc:
+        raise RenderError(f"{path}: expected a readable PNG image, got {exc}") from None
+
+
+def write_exr(path: str | os.PathLike, rgba, *, z=None, normals=None) -> Path:
+    """Write linear float RGBA, optional Z and normals to OpenEXR, atomically.
+
+    Parameters
+    ----------
+    rgba : (H, W, 4) float, linear
+    z : (H, W) float, scene units, optional
+    normals : (H, W, 3) float, optional (channels ``N.X``, ``N.Y``, ``N.Z``)
+    """
+    c = np.asarray(rgba)
+    if c.ndim != 3 or c.shape[2] != 4:
+        raise ExportError(f"EXR RGBA must be (H, W, 4), got {c.shape}")
+    H, W = c.shape[:2]
+    channels = {"RGBA": np.ascontiguousarray(c, dtype=np.float32)}
+    if z is not None:
+        zz = np.asarray(z)
+        if zz.shape != (H, W):
+            raise ExportError(f"EXR Z must be ({H}, {W}), got {zz.shape}")
+        channels["Z"] = np.ascontiguousarray(zz, dtype=np.float32)
+    if normals is not None:
+        nn = np.asarray(normals)
+        if nn.shape != (H, W, 3):
+            raise ExportError(f"EXR normals must be ({H}, {W}, 3), got {nn.shape}")
+        for i, axis in enumerate("XYZ"):
+            channels[f"N.{axis}"] = np.ascontiguousarray(nn[..., i], dtype=np.float32)
+    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        OpenEXR.File(header, channels).write(str(tmp))
+    return path
+
+
+def read_exr(path: str | os.PathLike) -> dict[str, np.ndarray]:
+    """Read an EXR into ``{"RGBA": (H, W, 4), "Z": (H, W), "N": (H, W, 3)}`` float32 (those present).
+
+    Channels named otherwise are returned under their own names.
+    """
+    try:
+        f = OpenEXR.File(str(path))
+        ch = {k: np.asarray(v.pixels) for k, v in f.channels().items()}
+    except FileNotFoundError:
+        raise
+    except (OSError, RuntimeError, ValueError) as exc:
+        raise RenderError(f"{path}: expected a readable OpenEXR image, got {exc}") from None
+    out: dict[str, np.ndarray] = {}
+    if "RGBA" in ch:
+        out["RGBA"] = ch.pop("RGBA").astype(np.float32)
+    elif "RGB" in ch:
+        rgb = ch.pop("RGB").astype(np.float32)
+        out["RGBA"] = np.concatenate([rgb, np.ones(rgb.shape[:2] + (1,), np.float32)], axis=2)
+    if all(f"N.{a}" in ch for a in "XYZ"):
+        out["N"] = np.stack([ch.pop(f"N.{a}") for a in "XYZ"], axis=-1).astype(np.float32)
+    out.update({k: v.astype(np.float32) for k, v in ch.items()})
+    return out
+
+
+def read_image(path: str | os.PathLike) -> np.ndarray:
+    """(H, W, 4) pixels of a PNG (uint8) or the RGBA of an EXR (float32, linear)."""
+    suffix = Path(path).suffix.lower()
+    if suffix == ".png":
+        return read_png(path)
+    if suffix == ".exr":
+        d = read_exr(path)
+        if "RGBA" not in d:
+            raise RenderError(f"{path}: expected RGBA channels in the EXR, got {sorted(d)}")
+        return d["RGBA"]
+    raise RenderError(f"{path}: expected a .png or .exr image, got {suffix or 'no suffix'!r}")

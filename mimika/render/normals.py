@@ -1,0 +1,57 @@
+"""Per-frame smooth vertex normals through a precomputed sparse vertex-face incidence.
+
+``N = normalise(A @ C)`` with ``A`` the (n, f) incidence matrix (1 where vertex i is a corner
+of face j) and ``C`` the (f, 3) face cross products ``(b - a) x (c - a)``, whose length is
+twice the face area: an area-weighted average of face normals (METHOD.md §11).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+
+from mimika.errors import RecordError
+
+__all__ = ["VertexNormals"]
+
+
+class VertexNormals:
+    """Smooth normals of one mesh topology, for many sets of positions.
+
+    Parameters
+    ----------
+    faces : (f, 3) int
+    n_vertices : int
+    """
+
+    def __init__(self, faces, n_vertices: int):
+        faces = np.asarray(faces, dtype=np.int64)
+        if faces.ndim != 2 or faces.shape[1] != 3:
+            raise RecordError(f"faces must be (f, 3), got {faces.shape}")
+        n = int(n_vertices)
+        f = faces.shape[0]
+        self.faces = faces
+        self.n_vertices = n
+        rows = faces.reshape(-1)  # (3f,) vertex of each corner
+        cols = np.repeat(np.arange(f), 3)  # (3f,) face of each corner
+        self.incidence = sp.csr_matrix((np.ones(3 * f, dtype=np.float32), (rows, cols)), shape=(n, f))
+        self.incidence.sum_duplicates()
+        self.incidence.sort_indices()
+
+    def csr(self) -> tuple[np.ndarray, np.ndarray]:
+        """(n+1,) int32 offsets and (nnz,) int32 face indices: the faces around each vertex."""
+        return self.incidence.indptr.astype(np.int32), self.incidence.indices.astype(np.int32)
+
+    def __call__(self, positions) -> np.ndarray:
+        """(n, 3) float positions -> (n, 3) float32 unit normals (+Z where undefined)."""
+        p = np.asarray(positions, dtype=np.float32)
+        if p.shape != (self.n_vertices, 3):
+            raise RecordError(f"positions must be ({self.n_vertices}, 3), got {p.shape}")
+        a, b, c = p[self.faces[:, 0]], p[self.faces[:, 1]], p[self.faces[:, 2]]  # (f, 3) each
+        C = np.cross(b - a, c - a)  # (f, 3), |C| = 2 area
+        N = np.asarray(self.incidence @ C, dtype=np.float32)  # (n, f) @ (f, 3) -> (n, 3)
+        ln = np.sqrt(np.einsum("ij,ij->i", N, N))
+        ok = ln > 0
+        N[ok] /= ln[ok, None]
+        N[~ok] = (0.0, 0.0, 1.0)
+        return N

@@ -1,0 +1,525 @@
+"""The offscreen renderer of rigged faces (METHOD.md §11).
+
+One :class:`Renderer` holds a standalone EGL context, the mesh's GPU buffers and two
+framebuffers (multisampled for drawing, single-sample for readback). Each frame:
+
+1. geometry by Eq. 8, ``p_f = p_0 + W (m_f - m_0)`` in head space, either on the CPU
+   (:func:`mimika.engine.deform`, float32, uploaded) or in a vertex shader (six indices and six
+   weights per vertex, the frame's displacements in a texture) captured by transform feedback;
+2. smooth normals: area-weighted face normals summed over a vertex-face incidence (a
+   scipy.sparse product on the CPU path, the same sum in a compute shader on the GPU path);
+3. a draw with the head transform as model matrix, the scan's texture (or clay) and three
+   lights (key, fill, rim), 4x MSAA resolved into a single-sample framebuffer, read back with
+   rows flipped (GL's origin is bottom-left).
+
+Pixels are deterministic: the same inputs on the same driver give byte-identical frames.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+
+import moderngl
+import numpy as np
+import trimesh
+from PIL import Image
+
+from mimika.engine.deform import deform
+from mimika.engine.rig import N_INFLUENCES, Rig
+from mimika.errors import RenderError
+from mimika.render.camera import Camera, frame_bounds
+from mimika.render.context import check_gl, create_context, is_software, shader_source
+from mimika.render.images import srgb_to_linear
+from mimika.render.normals import VertexNormals
+from mimika.render.overlays import group_colors, sphere, triangle_edges, weight_map_colors
+
+__all__ = ["Renderer", "DEFAULT_LIGHTS", "DEFAULT_BACKGROUND", "CLAY"]
+
+#: (direction towards the light in view space, linear radiance): key, fill, rim.
+DEFAULT_LIGHTS: tuple[tuple[tuple[float, float, float], tuple[float, float, float]], ...] = (
+    ((-0.55, 0.55, 0.65), (1.55, 1.48, 1.38)),  # key: upper left, in front
+    ((0.75, 0.05, 0.55), (0.42, 0.45, 0.52)),  # fill: right, cooler, weaker
+    ((0.30, 0.65, -0.75), (0.80, 0.80, 0.80)),  # rim: above, behind
+)
+#: Background, sRGB-encoded RGBA in [0, 1].
+DEFAULT_BACKGROUND = (0.16, 0.16, 0.18, 1.0)
+#: Clay albedo (linear) used when the mesh has no texture.
+CLAY = (0.50, 0.45, 0.40)
+_AMBIENT = (0.05, 0.05, 0.055)
+
+
+def _mat(M) -> bytes:
+    """A (4, 4) row-major column-vector matrix as GLSL column-major float32 bytes."""
+    return np.ascontiguousarray(np.asarray(M, dtype=np.float32).T).tobytes()
+
+
+def _set(prog: moderngl.Program, name: str, value) -> None:
+    if name not in prog:  # uniforms the compiler dropped
+        return
+    u = prog[name]
+    if isinstance(value, bytes):
+        u.write(value)
+    else:
+        u.value = value
+
+
+class Renderer:
+    """Render a rig driven by marker positions (or a plain mesh) offscreen.
+
+    Parameters
+    ----------
+    subject : Rig or trimesh.Trimesh
+        A rig (Eq. 8 runs per frame) or a mesh rendered as it is. Meshes follow the mesh
+        contract: vertices in mm, optional ``metadata["mimika_uv"]`` and ``["mimika_texture"]``.
+    width, height : int
+        Image size in pixels.
+    mesh : trimesh.Trimesh, optional
+        With a rig: the rigged mesh's appearance (UVs, texture); it must have the rig's vertices.
+    camera : Camera, optional
+        Default: from the front (+Z looking at -Z), fitting the expressive area of a rig (its
+        non-static vertices and markers) or the whole mesh, vertical fov 30 degrees.
+    texture : "auto", None or PIL.Image.Image
+        "auto" uses the mesh's texture when it has one and UVs; None renders clay.
+    background : (4,) float
+        sRGB-encoded RGBA in [0, 1].
+    samples : int
+        MSAA samples (0 or 1 = none; llvmpipe supports up to 4).
+    skinning : "auto", "cpu" or "gpu"
+        Where Eq. 8 runs; "auto" is the CPU on a software rasteriser, the shader on a GPU.
+    lights : sequence of three (direction, radiance) pairs, optional
+        Directions towards the lights in view space; linear radiance. Default key, fill, rim.
+    overlays : sequence of str
+        Any of ``"markers"`` (spheres coloured by group) and ``"triangles"`` (marker
+        triangulation as lines); a rig is needed.
+    marker_groups : mapping group -> labels, optional
+        Groups for marker colours (a layout's ``groups``).
+    weight_map : bool
+        Colour the surface by each vertex's dominant marker instead of the texture.
+    marker_radius : float, optional
+        Overlay sphere radius in mm (default 1 % of the framed box's diagonal).
+    ctx : moderngl.Context, optional
+        A context to share; by default a new standalone EGL context.
+    """
+
+    def __init__(
+        self,
+        subject,
+        *,
+        width: int,
+        height: int,
+        mesh: trimesh.Trimesh | None = None,
+        camera: Camera | None = None,
+        texture="auto",
+        background: Sequence[float] = DEFAULT_BACKGROUND,
+        samples: int = 4,
+        skinning: str = "auto",
+        lights=None,
+        overlays: Sequence[str] = (),
+        marker_groups: Mapping[str, Sequence[str]] | None = None,
+        weight_map: bool = False,
+        marker_radius: float | None = None,
+        ctx: moderngl.Context | None = None,
+    ):
+        self.width, self.height = int(width), int(height)
+        if self.width < 1 or self.height < 1 or self.width > 16384 or self.height > 16384:
+            raise RenderError(f"image size must be 1..16384 pixels a side, got {width}x{height}")
+        if isinstance(subject, Rig):
+            self.rig: Rig | None = subject
+            vertices, faces = subject.vertices, subject.faces
+            look = mesh
+            if look is not None and len(look.vertices) != subject.n_vertices:
+                raise RenderError(f"mesh must have the rig's {subject.n_vertices} vertices, got {len(look.vertices)}")
+        elif isinstance(subject, trimesh.Trimesh):
+            self.rig = None
+            vertices, faces = np.asarray(subject.vertices, np.float64), np.asarray(subject.faces, np.int64)
+            look = subject
+        else:
+            raise RenderError(f"expected a Rig or a trimesh.Trimesh to render, got {type(subject).__name__}")
+        if len(faces) == 0:
+            raise RenderError("the mesh to render has no faces")
+        self.rest = np.asarray(vertices, dtype=np.float32)
+        self.faces = np.asarray(faces, dtype=np.int64)
+        n = len(self.rest)
+        bg = np.asarray(background, dtype=np.float64).reshape(-1)
+        if bg.shape not in ((3,), (4,)) or not np.isfinite(bg).all():
+            raise RenderError(f"background must be 3 or 4 numbers in [0, 1], got {background!r}")
+        self.background = tuple(np.clip(np.append(bg, 1.0)[:4], 0.0, 1.0))
+        overlays = tuple(overlays)
+        bad = [o for o in overlays if o not in ("markers", "triangles")]
+        if bad:
+            raise RenderError(f"overlays must be 'markers' or 'triangles', got {bad}")
+        if (overlays or weight_map) and self.rig is None:
+            raise RenderError("marker overlays and weight maps need a rig, got a plain mesh")
+        self.overlays = overlays
+        self.weight_map = bool(weight_map)
+        self._marker_groups = {str(k): tuple(v) for k, v in dict(marker_groups or {}).items()}
+        self._lights = DEFAULT_LIGHTS if lights is None else self._check_lights(lights)
+
+        # ---- appearance: render vertices = unique (vertex, uv) corners
+        uvmeta = None if look is None else look.metadata.get("mimika_uv")
+        tex_img = None
+        if texture == "auto":
+            tex_img = None if look is None or uvmeta is None else look.metadata.get("mimika_texture")
+        elif texture is not None:
+            if not isinstance(texture, Image.Image):
+                raise RenderError(f"texture must be 'auto', None or a PIL image, got {type(texture).__name__}")
+            if uvmeta is None:
+                raise RenderError("a texture needs UVs (mesh.metadata['mimika_uv']), got a mesh without them")
+            tex_img = texture
+        if self.weight_map:
+            tex_img = None
+        if uvmeta is not None:
+            uv = np.asarray(uvmeta["uv"], dtype=np.float32)
+            uvf = np.asarray(uvmeta["uv_faces"], dtype=np.int64)
+            if uvf.shape != self.faces.shape:
+                raise RenderError(f"uv_faces must be {self.faces.shape} like the faces, got {uvf.shape}")
+            key = self.faces.reshape(-1) * len(uv) + uvf.reshape(-1)  # (3f,) corner key
+            uniq, inverse = np.unique(key, return_inverse=True)
+            rv_vertex = (uniq // len(uv)).astype(np.int32)
+            rv_uv = uv[uniq % len(uv)]
+            indices = inverse.reshape(-1, 3).astype(np.int32)
+        else:
+            rv_vertex = np.arange(n, dtype=np.int32)
+            rv_uv = np.zeros((n, 2), np.float32)
+            indices = self.faces.astype(np.int32)
+        colors = np.zeros((len(rv_vertex), 3), np.float32)
+        if self.weight_map:
+            colors = weight_map_colors(self.rig.influences, self.rig.weights, self.rig.static)[rv_vertex]
+        self.mode = 2 if self.weight_map else (1 if tex_img is not None else 0)
+
+        # ---- camera
+        if self.rig is not None and (~self.rig.static).any():
+            box = np.concatenate([self.rest[~self.rig.static].astype(np.float64), self.rig.rest_markers])
+        else:
+            box = self.rest.astype(np.float64)
+        lo, hi = box.min(axis=0), box.max(axis=0)
+        self.camera = camera if camera is not None else frame_bounds(lo, hi, aspect=self.width / self.height)
+        vlo, vhi = self.rest.min(axis=0).astype(np.float64), self.rest.max(axis=0).astype(np.float64)
+        self._center = (vlo + vhi) / 2
+        self._radius = float(np.linalg.norm(vhi - vlo) / 2) or 1.0
+        self.marker_radius = float(marker_radius) if marker_radius else 0.01 * float(np.linalg.norm(hi - lo))
+
+        # ---- GL
+        self.ctx = ctx if ctx is not None else create_context()
+        c = self.ctx
+        self.software = is_software(c)
+        if skinning not in ("auto", "cpu", "gpu"):
+            raise RenderError(f"skinning must be 'auto', 'cpu' or 'gpu', got {skinning!r}")
+        if self.rig is None:
+            self.skinning = "cpu"
+        else:
+            self.skinning = ("cpu" if self.software else "gpu") if skinning == "auto" else skinning
+        self.samples = 0 if samples in (0, 1) else int(samples)
+        if self.samples > c.max_samples:
+            raise RenderError(f"samples must be at most {c.max_samples} on {c.info['GL_RENDERER']}, got {samples}")
+        try:
+            self._build_gl(rv_vertex, rv_uv, colors, indices, tex_img)
+        except moderngl.Error as exc:
+            raise RenderError(f"could not set up OpenGL objects: {exc}") from None
+        check_gl(c, "renderer set-up")
+
+    # ------------------------------------------------------------------ GL set-up
+    def _build_gl(self, rv_vertex, rv_uv, colors, indices, tex_img) -> None:
+        c = self.ctx
+        n = len(self.rest)
+        self.prog = c.program(vertex_shader=shader_source("mesh.vert"), fragment_shader=shader_source("mesh.frag"))
+        rv = np.zeros(len(rv_vertex), dtype=[("v", "<i4"), ("uv", "<f4", 2), ("c", "<f4", 3)])
+        rv["v"], rv["uv"], rv["c"] = rv_vertex, rv_uv, colors
+        self._rv_buf = c.buffer(rv.tobytes())
+        self._ibo = c.buffer(np.ascontiguousarray(indices, dtype=np.int32).tobytes())
+        self.vao = c.vertex_array(self.prog, [(self._rv_buf, "1i 2f 3f", "in_vertex", "in_uv", "in_color")], self._ibo)
+        self.n_render_vertices = len(rv_vertex)
+        self.n_triangles = len(indices)
+        self._pos_buf = c.buffer(reserve=n * 12)
+        self._nrm_buf = c.buffer(reserve=n * 12)
+        self._normals = VertexNormals(self.faces, n)
+        self._texture = None
+        if tex_img is not None:
+            img = tex_img.convert("RGBA").transpose(Image.Transpose.FLIP_TOP_BOTTOM)  # v = 0 at the bottom
+            self._texture = c.texture(img.size, 4, img.tobytes())
+            self._texture.build_mipmaps()
+            self._texture.filter = (moderngl.LINEAR_MIPMAP_LINEAR, moderngl.LINEAR)
+            self._texture.repeat_x = self._texture.repeat_y = False
+        else:
+            self._texture = c.texture((1, 1), 4, b"\xff\xff\xff\xff")
+        # lights
+        for prog in (self.prog,):
+            _set(prog, "u_clay", CLAY)
+            _set(prog, "u_mode", self.mode)
+            _set(prog, "u_texture", 0)
+        self._lights_bytes()
+        # GPU skinning: Eq. 8 in skin.vert, normals in normals.comp
+        self._skin_vao = None
+        if self.rig is not None:
+            r = self.rig
+            sk = np.zeros(n, dtype=[("p0", "<f4", 3), ("i0", "<i4", 3), ("i1", "<i4", 3), ("w0", "<f4", 3), ("w1", "<f4", 3)])
+            sk["p0"] = self.rest
+            sk["i0"], sk["i1"] = r.influences[:, :3], r.influences[:, 3:N_INFLUENCES]
+            sk["w0"], sk["w1"] = r.weights[:, :3], r.weights[:, 3:N_INFLUENCES]
+            self._skin_prog = c.program(vertex_shader=shader_source("skin.vert"), varyings=["out_pos"])
+            self._skin_buf = c.buffer(sk.tobytes())
+            self._skin_vao = c.vertex_array(
+                self._skin_prog, [(self._skin_buf, "3f 3i 3i 3f 3f", "in_p0", "in_i0", "in_i1", "in_w0", "in_w1")]
+            )
+            self._disp_tex = c.texture((r.n_markers, 1), 3, dtype="f4")
+            self._disp_tex.filter = (moderngl.NEAREST, moderngl.NEAREST)
+            _set(self._skin_prog, "u_disp", 1)
+            self._ncomp = c.compute_shader(shader_source("normals.comp"))
+            off, inc = self._normals.csr()
+            self._faces_buf = c.buffer(self.faces.astype(np.int32).tobytes())
+            self._off_buf = c.buffer(off.tobytes())
+            self._inc_buf = c.buffer(inc.tobytes())
+            _set(self._ncomp, "u_n", n)
+        # overlays
+        self._oprog = None
+        if self.overlays:
+            self._oprog = c.program(vertex_shader=shader_source("overlay.vert"), fragment_shader=shader_source("overlay.frag"))
+            sv, sf = sphere(2)
+            self._sphere_buf = c.buffer(sv.tobytes())
+            self._sphere_ibo = c.buffer(sf.tobytes())
+            self._inst_buf = c.buffer(reserve=self.rig.n_markers * 24)
+            self._sphere_vao = c.vertex_array(
+                self._oprog,
+                [(self._sphere_buf, "3f", "in_pos"), (self._inst_buf, "3f 3f/i", "in_center", "in_color")],
+                self._sphere_ibo,
+            )
+            self._marker_colors = group_colors(self.rig.labels, self._marker_groups)
+            self._edges = triangle_edges(self.rig.triangles)
+            self._line_buf = c.buffer(reserve=max(len(self._edges), 1) * 2 * 36)
+            self._line_vao = c.vertex_array(self._oprog, [(self._line_buf, "3f 3f 3f", "in_pos", "in_center", "in_color")])
+        self._fbo = self._fbo_float = None
+
+    def set_marker_groups(self, groups: Mapping[str, Sequence[str]]) -> None:
+        """Colour overlay markers by these groups (a layout's ``groups``)."""
+        if self.rig is not None:
+            self._marker_colors = group_colors(self.rig.labels, {k: tuple(v) for k, v in dict(groups).items()})
+
+    @staticmethod
+    def _check_lights(lights):
+        try:
+            out = tuple((tuple(float(x) for x in d), tuple(float(x) for x in col)) for d, col in lights)
+        except (TypeError, ValueError):
+            out = ()
+        if len(out) != 3 or any(len(d) != 3 or len(col) != 3 for d, col in out):
+            raise RenderError(f"lights must be three (direction, radiance) pairs of 3 numbers, got {lights!r}")
+        return out
+
+    def _lights_bytes(self) -> None:
+        d = np.array([l[0] for l in self._lights], dtype=np.float32)
+        col = np.array([l[1] for l in self._lights], dtype=np.float32)
+        for prog in (self.prog,):
+            _set(prog, "u_light_dir", d.tobytes())
+            _set(prog, "u_light_color", col.tobytes())
+            _set(prog, "u_ambient", _AMBIENT)
+            _set(prog, "u_specular", 0.12)
+
+    # ------------------------------------------------------------------ framebuffers
+    def _fbos(self, floating: bool):
+        """(draw fbos per attachment, resolve fbos per attachment, the MRT draw fbo, depth)."""
+        c, size, s = self.ctx, (self.width, self.height), self.samples
+        if floating:
+            if self._fbo_float is None:
+                draw = [c.renderbuffer(size, 4, samples=s, dtype="f4") for _ in range(3)]
+                res = [c.renderbuffer(size, 4, dtype="f4") for _ in range(3)] if s else draw
+                depth = c.depth_renderbuffer(size, samples=s)
+                self._fbo_float = self._make(draw, res, depth)
+            return self._fbo_float
+        if self._fbo is None:
+            draw = [c.renderbuffer(size, 4, samples=s)]
+            res = [c.renderbuffer(size, 4)] if s else draw
+            depth = c.depth_renderbuffer(size, samples=s)
+            self._fbo = self._make(draw, res, depth)
+        return self._fbo
+
+    def _make(self, draw, res, depth):
+        c = self.ctx
+        mrt = c.framebuffer(color_attachments=draw, depth_attachment=depth)
+        singles = [c.framebuffer(color_attachments=[rb]) for rb in draw]
+        resolved = [c.framebuffer(color_attachments=[rb]) for rb in res] if res is not draw else singles
+        return {"mrt": mrt, "draw": singles, "resolved": resolved}
+
+    # ------------------------------------------------------------------ per frame
+    def _geometry(self, positions, fbo) -> None:
+        """Fill the positions and normals buffers for one frame (Eq. 8 in head space)."""
+        if positions is None or self.rig is None:
+            if positions is not None:
+                raise RenderError("marker positions need a rig; a plain mesh renders as it is")
+            self._upload(self.rest)
+            return
+        pos = np.asarray(positions, dtype=np.float64)
+        m = self.rig.n_markers
+        if pos.shape != (m, 3):
+            raise RenderError(f"marker positions must be ({m}, 3) in the rig's label order, got {pos.shape}")
+        if self.skinning == "cpu":
+            self._upload(deform(self.rig, pos, dtype=np.float32))
+        else:
+            self._skin_on_gpu(pos, fbo)
+
+    def _upload(self, P) -> None:
+        P = np.ascontiguousarray(P, dtype=np.float32)
+        self._pos_buf.write(P.tobytes())
+        self._nrm_buf.write(self._normals(P).tobytes())
+
+    def _skin_on_gpu(self, pos, fbo) -> None:
+        d = np.ascontiguousarray(pos - self.rig.rest_markers, dtype=np.float32)  # (m, 3) m_f - m_0
+        self._disp_tex.write(d.tobytes())
+        self._disp_tex.use(1)
+        fbo.use()  # no default framebuffer: a TF pass without a bound FBO writes nothing
+        self._skin_vao.transform(self._pos_buf, mode=moderngl.POINTS, vertices=self.rig.n_vertices)
+        for i, buf in enumerate((self._pos_buf, self._faces_buf, self._off_buf, self._inc_buf, self._nrm_buf)):
+            buf.bind_to_storage_buffer(i)
+        self._ncomp.run(group_x=math.ceil(self.rig.n_vertices / 64))
+        self.ctx.memory_barrier()
+
+    def skin_gpu(self, positions) -> np.ndarray:
+        """Eq. 8 in the vertex shader, read back through transform feedback: (n, 3) float32 mm.
+
+        Parameters
+        ----------
+        positions : (m, 3) float, mm, the rig's label order (head space)
+        """
+        if self.rig is None:
+            raise RenderError("skin_gpu needs a rig, got a plain mesh")
+        pos = np.asarray(positions, dtype=np.float64)
+        if pos.shape != (self.rig.n_markers, 3):
+            raise RenderError(f"marker positions must be ({self.rig.n_markers}, 3), got {pos.shape}")
+        self._skin_on_gpu(pos, self._fbos(False)["mrt"])
+        check_gl(self.ctx, "GPU skinning")
+        return np.frombuffer(self._pos_buf.read(), dtype=np.float32).reshape(-1, 3).copy()
+
+    def gpu_normals(self) -> np.ndarray:
+        """(n, 3) float32 normals last written to the normals buffer (for tests)."""
+        return np.frombuffer(self._nrm_buf.read(), dtype=np.float32).reshape(-1, 3).copy()
+
+    def _model(self, head_transform) -> np.ndarray:
+        if head_transform is None:
+            return np.eye(4)
+        T = np.asarray(head_transform, dtype=np.float64)
+        if T.shape != (4, 4) or not np.isfinite(T).all():
+            raise RenderError(f"head_transform must be a finite (4, 4) matrix, got shape {T.shape}")
+        return T
+
+    def _draw(self, positions, head_transform, floating: bool):
+        fb = self._fbos(floating)
+        mrt = fb["mrt"]
+        model = self._model(head_transform)
+        self._geometry(positions, mrt)
+        bg = np.asarray(self.background, dtype=np.float32)
+        mrt.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)  # every attachment 0 (Z, N coverage), depth far
+        col = np.append(srgb_to_linear(bg[:3]), bg[3]) if floating else bg
+        fb["draw"][0].clear(*(float(x) for x in col))  # the colour attachment gets the background
+        mrt.use()
+        self.ctx.enable(moderngl.DEPTH_TEST)
+        self.ctx.disable(moderngl.CULL_FACE)
+        view = self.camera.view()
+        near, far = self.camera.clip_range(model[:3, :3] @ self._center + model[:3, 3], self._radius * 1.5)
+        proj = self.camera.projection(self.width / self.height, near, far)
+        for prog in (self.prog, self._oprog):
+            if prog is None:
+                continue
+            _set(prog, "u_view", _mat(view))
+            _set(prog, "u_proj", _mat(proj))
+            _set(prog, "u_encode_srgb", not floating)
+        _set(self.prog, "u_model", _mat(model))
+        self._texture.use(0)
+        self._pos_buf.bind_to_storage_buffer(0)
+        self._nrm_buf.bind_to_storage_buffer(4)
+        self.vao.render(moderngl.TRIANGLES)
+        if self.overlays:
+            self._draw_overlays(positions, model)
+        if self.samples:
+            for src, dst in zip(fb["draw"], fb["resolved"]):
+                self.ctx.copy_framebuffer(dst, src)
+        check_gl(self.ctx, "rendering")
+        return fb["resolved"]
+
+    def _draw_overlays(self, positions, model) -> None:
+        if positions is None:
+            pts = self.rig.rest_markers
+        else:
+            pts = np.asarray(positions, dtype=np.float64)
+        pts = (pts @ model[:3, :3].T + model[:3, 3]).astype(np.float32)  # (m, 3) scene space
+        ok = np.isfinite(pts).all(axis=1)
+        _set(self._oprog, "u_lit", True)
+        _set(self._oprog, "u_light_dir", np.array([l[0] for l in self._lights], np.float32).tobytes())
+        _set(self._oprog, "u_light_color", np.array([l[1] for l in self._lights], np.float32).tobytes())
+        _set(self._oprog, "u_ambient", _AMBIENT)
+        _set(self._oprog, "u_specular", 0.3)
+        if "triangles" in self.overlays and len(self._edges):
+            e = self._edges[ok[self._edges].all(axis=1)]
+            if len(e):
+                ends = pts[e.reshape(-1)]  # (2e, 3)
+                data = np.concatenate([ends, np.zeros_like(ends), np.full_like(ends, 0.9)], axis=1)
+                self._line_buf.orphan(data.nbytes)
+                self._line_buf.write(np.ascontiguousarray(data, np.float32).tobytes())
+                _set(self._oprog, "u_radius", 1.0)
+                _set(self._oprog, "u_lit", False)
+                self.ctx.disable(moderngl.DEPTH_TEST)
+                self._line_vao.render(moderngl.LINES, vertices=len(ends))
+                self.ctx.enable(moderngl.DEPTH_TEST)
+                _set(self._oprog, "u_lit", True)
+        if "markers" in self.overlays and ok.any():
+            inst = np.concatenate([pts[ok], self._marker_colors[ok]], axis=1).astype(np.float32)
+            self._inst_buf.orphan(inst.nbytes)
+            self._inst_buf.write(inst.tobytes())
+            _set(self._oprog, "u_radius", self.marker_radius)
+            self._sphere_vao.render(moderngl.TRIANGLES, instances=int(ok.sum()))
+
+    def _read(self, fbo, components: int, dtype: str) -> np.ndarray:
+        raw = fbo.read(components=components, dtype=dtype)
+        a = np.frombuffer(raw, dtype=np.uint8 if dtype == "f1" else np.float32)
+        return np.ascontiguousarray(a.reshape(self.height, self.width, components)[::-1])  # GL rows bottom-up
+
+    # ------------------------------------------------------------------ public
+    def render(self, positions=None, *, head_transform=None) -> np.ndarray:
+        """Render one frame: (H, W, 4) uint8, sRGB-encoded RGBA, row 0 at the top.
+
+        Parameters
+        ----------
+        positions : (m, 3) float, mm, optional
+            Marker positions in the rig's label order, head space (Eq. 8); None renders the
+            rest pose (or a plain mesh as it is).
+        head_transform : (4, 4) float, optional
+            Head space -> scene (column-vector convention), applied after Eq. 8.
+        """
+        res = self._draw(positions, head_transform, floating=False)
+        return self._read(res[0], 4, "f1")
+
+    def render_float(self, positions=None, *, head_transform=None) -> dict[str, np.ndarray]:
+        """Render one frame in float: ``RGBA`` (H, W, 4) linear, ``Z`` (H, W), ``N`` (H, W, 3).
+
+        ``Z`` is the distance along the camera's view axis in scene units (mm), ``inf`` where
+        no surface is; ``N`` is the unit scene-space normal facing the camera, 0 where no
+        surface. At anti-aliased edges Z and N are coverage-weighted averages of the samples
+        that hit a surface. All float32, row 0 at the top.
+        """
+        res = self._draw(positions, head_transform, floating=True)
+        rgba = self._read(res[0], 4, "f4")
+        zc = self._read(res[1], 4, "f4")
+        nc = self._read(res[2], 4, "f4")
+        cov = zc[..., 1]
+        hit = cov > 0
+        Z = np.full((self.height, self.width), np.inf, dtype=np.float32)
+        Z[hit] = zc[hit, 0] / cov[hit]
+        N = np.zeros((self.height, self.width, 3), dtype=np.float32)
+        nn = nc[hit, :3]
+        ln = np.linalg.norm(nn, axis=1)
+        good = ln > 0
+        nn[good] /= ln[good, None]
+        N[hit] = nn
+        return {"RGBA": rgba, "Z": Z, "N": N}
+
+    @property
+    def gl_renderer(self) -> str:
+        return str(self.ctx.info.get("GL_RENDERER", ""))
+
+    def release(self) -> None:
+        """Free the context (when this renderer made it)."""
+        self.ctx.release()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.release()

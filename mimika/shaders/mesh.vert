@@ -1,0 +1,33 @@
+#version 430
+// Draw pass: the frame's positions and normals come from storage buffers indexed by rig
+// vertex (filled by the CPU path or by skin.vert + normals.comp); UVs are per render vertex.
+layout(std430, binding = 0) readonly buffer Positions { float P[]; };
+layout(std430, binding = 4) readonly buffer Normals { float N[]; };
+
+uniform mat4 u_model;   // head transform (head space -> scene), rigid
+uniform mat4 u_view;
+uniform mat4 u_proj;
+
+in int in_vertex;
+in vec2 in_uv;
+in vec3 in_color;
+
+out vec3 v_pos_view;
+out vec3 v_normal_view;
+out vec3 v_normal_world;
+out vec2 v_uv;
+out vec3 v_color;
+
+void main() {
+    vec3 p = vec3(P[3 * in_vertex], P[3 * in_vertex + 1], P[3 * in_vertex + 2]);
+    vec3 n = vec3(N[3 * in_vertex], N[3 * in_vertex + 1], N[3 * in_vertex + 2]);
+    vec4 pw = u_model * vec4(p, 1.0);
+    vec3 nw = mat3(u_model) * n;
+    vec4 pv = u_view * pw;
+    v_pos_view = pv.xyz;
+    v_normal_world = nw;
+    v_normal_view = mat3(u_view) * nw;
+    v_uv = in_uv;
+    v_color = in_color;
+    gl_Position = u_proj * pv;
+}
