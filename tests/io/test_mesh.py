@@ -1,0 +1,204 @@
+"""read_mesh on the real samples, on round trips through every format, and on bad files."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+import trimesh
+from PIL import Image
+
+from mimika.engine.meshprep import mesh_summary, preprocess_mesh
+from mimika.errors import MeshFormatError, MimikaWarning
+from mimika.io import read_mesh
+
+# SOURCE.md of the scan: bounding box of the GLB in its own units.
+HEAD_SIZE_UNITS = np.array([8.553, 7.945, 5.181])
+
+
+@pytest.fixture(scope="module")
+def head(head_path):
+    return read_mesh(head_path)
+
+
+@pytest.fixture(scope="module")
+def ict_path(ict_dir):
+    return ict_dir / "obj" / "generic_neutral_mesh.obj"
+
+
+@pytest.fixture(scope="module")
+def ict(ict_path):
+    return read_mesh(ict_path)
+
+
+def test_head_is_read_in_mm_with_the_sidecar_scale(head):
+    meta = head.metadata
+    assert (meta["mimika_scale"], meta["mimika_units_from"]) == (43.0, "sidecar")
+    size = np.ptp(head.vertices, axis=0)
+    np.testing.assert_allclose(size, 43.0 * HEAD_SIZE_UNITS, rtol=2e-4)  # about 368 x 342 x 223 mm
+    summary = mesh_summary(head)
+    assert (summary["vertices"], summary["faces"]) == (8844, 17684)
+    assert summary["watertight"] and summary["components"] == 1
+
+
+def test_head_welding_keeps_positions_and_face_varying_uvs(head, head_path):
+    raw = trimesh.load(head_path, force="mesh", process=False)
+    vmap = head.metadata["mimika_vertex_map"]
+    np.testing.assert_allclose(head.vertices, 43.0 * np.asarray(raw.vertices)[vmap], rtol=1e-12)
+    # Every corner of every face sits where the stored corner sat and has its stored UV.
+    np.testing.assert_allclose(head.vertices[head.faces], 43.0 * np.asarray(raw.vertices)[raw.faces], rtol=1e-12)
+    uvd = head.metadata["mimika_uv"]
+    assert uvd["uv"].shape == (9279, 2) and uvd["uv"].dtype == np.float32
+    assert uvd["uv_faces"].shape == (17684, 3) and uvd["uv_faces"].dtype == np.int32
+    np.testing.assert_allclose(uvd["uv"][uvd["uv_faces"]], np.asarray(raw.visual.uv, np.float32)[raw.faces], rtol=0)
+    tex = head.metadata["mimika_texture"]
+    assert isinstance(tex, Image.Image) and tex.mode == "RGB" and tex.size == (1024, 1024)
+
+
+def test_head_preprocessing_changes_nothing(head):
+    out, report = preprocess_mesh(head)
+    assert not report.changed
+    assert report.holes_filled == () and report.holes_open == ()
+    assert report.components_dropped == 0 and report.non_manifold_vertices == 0
+    np.testing.assert_array_equal(out.vertices, head.vertices)
+    np.testing.assert_array_equal(out.faces, head.faces)
+
+
+def test_units_argument_overrides_the_sidecar(head_path):
+    mesh = read_mesh(head_path, units="cm")
+    assert (mesh.metadata["mimika_units"], mesh.metadata["mimika_scale"], mesh.metadata["mimika_units_from"]) == ("cm", 10.0, "argument")
+    np.testing.assert_allclose(np.ptp(mesh.vertices, axis=0), 10.0 * HEAD_SIZE_UNITS, rtol=2e-4)
+    with pytest.raises(MeshFormatError, match="not both"):
+        read_mesh(head_path, units="mm", scale=2.0)
+
+
+def test_ict_neutral_in_mm_in_file_order(ict, ict_dir):
+    npz = np.load(ict_dir / "ict_expressions_53.npz", allow_pickle=False)
+    neutral, quads = npz["neutral"].astype(np.float64), npz["faces_quad"]
+    assert (ict.metadata["mimika_units"], ict.metadata["mimika_scale"]) == ("cm", 10.0)
+    # Welding by position: one vertex per distinct position, first file occurrence first.
+    _, first = np.unique(neutral, axis=0, return_index=True)
+    vmap = ict.metadata["mimika_vertex_map"]
+    np.testing.assert_array_equal(vmap, np.sort(first))
+    np.testing.assert_allclose(ict.vertices, 10.0 * neutral[vmap], atol=1e-4)
+    # trimesh splits each quad in two.
+    assert len(ict.faces) == 2 * int((quads[:, 3] >= 0).sum()) + int((quads[:, 3] < 0).sum())
+    np.testing.assert_allclose(ict.vertices.min(axis=0), [-124.2, -193.1, -92.3], atol=0.06)
+    np.testing.assert_allclose(ict.vertices.max(axis=0), [124.2, 145.0, 130.9], atol=0.06)
+    summary = mesh_summary(ict)
+    assert summary["components"] > 10  # eyeballs, teeth, lashes, ... are separate parts
+    assert summary["non_manifold_edges"] > 0  # welding joins eye parts onto the face
+    assert ict.metadata["mimika_uv"]["uv"].shape[0] == 28911
+
+
+def test_ict_preprocessing_keeps_the_head_and_maps_to_file_vertices(ict):
+    out = read_mesh(ict.metadata["mimika_source"], preprocess=True)
+    rep = out.metadata["mimika_preprocess"]
+    assert rep.components_dropped > 0 and mesh_summary(out)["non_manifold_edges"] == 0
+    vmap = out.metadata["mimika_vertex_map"]
+    assert vmap.max() < 13294  # face, head and neck, mouth socket (README vertex ranges)
+    np.testing.assert_array_less(-1, vmap)  # no hole was filled: eyes and mouth are larger
+    index = np.full(ict.metadata["mimika_vertex_map"].max() + 1, -1)
+    index[ict.metadata["mimika_vertex_map"]] = np.arange(len(ict.vertices))
+    np.testing.assert_allclose(out.vertices, ict.vertices[index[vmap]], rtol=0)
+
+
+@pytest.mark.parametrize("suffix", [".stl", ".ply", ".off", ".obj", ".glb"])
+def test_round_trip_through_each_format_welds_back(tmp_path, suffix):
+    src = trimesh.creation.icosphere(subdivisions=2, radius=30.0)
+    path = tmp_path / f"ball{suffix}"
+    src.export(path)
+    mesh = read_mesh(path, units="mm")
+    assert (len(mesh.vertices), len(mesh.faces)) == (len(src.vertices), len(src.faces))
+    np.testing.assert_allclose(np.sort(mesh.vertices, axis=0), np.sort(src.vertices, axis=0), atol=1e-5)
+    assert mesh_summary(mesh)["watertight"]
+
+
+def test_scene_nodes_are_merged_with_their_transforms(tmp_path):
+    box = trimesh.creation.box(extents=(10.0, 10.0, 10.0))
+    scene = trimesh.Scene()
+    scene.add_geometry(box, node_name="a", transform=trimesh.transformations.translation_matrix((100.0, 0.0, 0.0)))
+    scene.add_geometry(box, node_name="b", transform=trimesh.transformations.translation_matrix((0.0, 50.0, 0.0)))
+    path = tmp_path / "two.glb"
+    scene.export(path)
+    mesh = read_mesh(path, units="mm")
+    assert (len(mesh.vertices), len(mesh.faces)) == (16, 24)
+    np.testing.assert_allclose(mesh.vertices.min(axis=0), [-5.0, -5.0, -5.0], atol=1e-5)
+    np.testing.assert_allclose(mesh.vertices.max(axis=0), [105.0, 55.0, 5.0], atol=1e-5)
+    assert mesh_summary(mesh)["components"] == 2
+
+
+TETRA = "v 0 0 0\nv {s} 0 0\nv 0 {s} 0\nv 0 0 {s}\nf 1 3 2\nf 1 2 4\nf 1 4 3\nf 2 3 4\n"
+
+
+def test_small_mesh_is_taken_as_metres_with_a_warning(tmp_path):
+    path = tmp_path / "small.obj"
+    path.write_text(TETRA.format(s=0.2))
+    with pytest.warns(MimikaWarning, match="taken as metres"):
+        mesh = read_mesh(path)
+    assert (mesh.metadata["mimika_units"], mesh.metadata["mimika_units_from"]) == ("m", "guess")
+    np.testing.assert_allclose(np.ptp(mesh.vertices, axis=0), [200.0, 200.0, 200.0])
+
+
+def test_large_mesh_is_taken_as_mm_and_says_so(tmp_path):
+    path = tmp_path / "big.obj"
+    path.write_text(TETRA.format(s=150))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        mesh = read_mesh(path)
+    assert (mesh.metadata["mimika_units"], mesh.metadata["mimika_scale"], mesh.metadata["mimika_units_from"]) == ("mm", 1.0, "guess")
+
+
+def test_sidecar_scale_and_units(tmp_path):
+    path = tmp_path / "part.obj"
+    path.write_text(TETRA.format(s=2))
+    (tmp_path / "part.mimika.toml").write_text("# cm, from the vendor\nunits = 'cm'\n")
+    np.testing.assert_allclose(np.ptp(read_mesh(path).vertices, axis=0), [20.0, 20.0, 20.0])
+    (tmp_path / "part.mimika.toml").write_text("scale = 25.4  # inches\n")
+    np.testing.assert_allclose(np.ptp(read_mesh(path).vertices, axis=0), [50.8, 50.8, 50.8])
+
+
+def _bad_corpus(tmp_path):
+    cases = {
+        "junk.ply": (bytes(range(256)) * 3, "expected a readable PLY mesh"),
+        "junk.glb": (b"\x00\xff" * 200, "expected a readable GLB mesh"),
+        "empty.obj": (b"", "empty file"),
+        "nofaces.obj": (b"v 0 0 0\nv 1 0 0\nv 0 1 0\n", "expected a surface mesh with faces, got a point cloud of 3 points"),
+        "cloud.ply": (
+            b"ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nproperty float y\nproperty float z\nend_header\n0 0 0\n1 1 1\n",
+            "point cloud of 2 points",
+        ),
+        "nan.obj": (b"v 0 0 0\nv nan 0 0\nv 0 1 0\nf 1 2 3\n", "expected finite vertex positions, got 1 vertices with NaN"),
+        "text.stl": (b"hello\n", "expected a surface mesh with faces"),
+        "mesh.xyz": (b"0 0 0\n", "expected one of .obj"),
+    }
+    for name, (data, _) in cases.items():
+        (tmp_path / name).write_bytes(data)
+    return [(tmp_path / name, msg) for name, (_, msg) in cases.items()]
+
+
+def test_bad_files_raise_one_line_mesh_format_errors(tmp_path):
+    for path, message in _bad_corpus(tmp_path):
+        with pytest.raises(MeshFormatError) as info:
+            read_mesh(path)
+        text = str(info.value)
+        assert message in text, (path.name, text)
+        assert "\n" not in text and text.startswith(str(path))
+
+
+def test_missing_file_unknown_unit_and_bad_sidecar(tmp_path):
+    with pytest.raises(MeshFormatError, match="no such file"):
+        read_mesh(tmp_path / "absent.obj")
+    path = tmp_path / "t.obj"
+    path.write_text(TETRA.format(s=10))
+    with pytest.raises(MeshFormatError, match=r"unknown unit 'inch'; expected one of \['cm', 'm', 'mm'\]"):
+        read_mesh(path, units="inch")
+    with pytest.raises(MeshFormatError, match="scale must be a positive number"):
+        read_mesh(path, scale=-1.0)
+    (tmp_path / "t.mimika.toml").write_text("unit = 'cm'\n")
+    with pytest.raises(MeshFormatError, match=r"unknown keys \['unit'\]"):
+        read_mesh(path)
+    (tmp_path / "t.mimika.toml").write_text("units = [\n")
+    with pytest.raises(MeshFormatError, match="expected a TOML sidecar"):
+        read_mesh(path)
