@@ -1,0 +1,284 @@
+"""Rig fidelity on the ICT face model: marker-driven deformation against the true expressions.
+
+The 41 AnimFace markers sit at ICT face vertices (samples/ict-facekit/ict41.markers.csv, made by
+``python benchmarks/fidelity.py --make-markers``; procedure in docs/benchmarks-rig.md). Every one
+of the 53 expression shapes (neutral + delta, cm -> mm) and seeded random mixes of them moves
+the marker vertices; each method turns those marker positions into the whole face, compared
+with the true expression over the expressive region (the default rig's non-static vertices).
+
+Methods: mimika's rig (defaults), no motion, linear barycentric (``weights="linear"``, same
+marker triangles), thin-plate RBF on marker displacements, geodesic-distance RBF. Also per
+region, and a sweep of build_rig's regularisation. Run: ``python benchmarks/fidelity.py``
+(about 1-2 minutes on 2 cores; ``--quick`` skips the sweep).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+import numpy as np
+import scipy.sparse as sp
+import trimesh
+from _common import ROOT, SAMPLES, load_csv_take, machine_info, markdown_table
+from scipy.interpolate import RBFInterpolator
+from scipy.sparse.csgraph import dijkstra
+from scipy.spatial import cKDTree
+
+from mimika.engine import deform
+from mimika.engine.build import build_rig
+from mimika.engine.rigid import umeyama
+from mimika.io import read_layout
+
+ICT = SAMPLES / "ict-facekit"
+MARKERS_CSV = ICT / "ict41.markers.csv"
+N_FACE = 9409  # ICT face region: vertices 0..9408
+#: AnimFace marker -> ICT Multi-PIE 68 landmark (0-based; 36/39 the subject's right eye).
+CORRESPONDENCE = {
+    "Reye_Outside": 36, "Reye_Inside": 39, "Leye_Inside": 42, "Leye_Outside": 45,
+    "NoseTop": 27, "NoseHead": 30, "NoseHead_R": 31, "NoseHead_L": 35,
+    "Mouth_Rend": 48, "Mouth_Lend": 54, "Mouth_Up": 51, "Mouth_Down": 57, "Chin": 8,
+    "Reyebrow_Outside": 17, "Reyebrow_M": 19, "Reyebrow_Inside": 21,
+    "Leyebrow_Inside": 22, "Leyebrow_M": 24, "Leyebrow_Outside": 26,
+}
+REGIONS = {  # region -> layout groups; a vertex is in a region when >= 2 of its triangle's markers are
+    "lips": ("mouth",), "eyelids": ("eyes",), "cheeks": ("cheeks",), "brows": ("brows", "forehead"),
+    "jaw": ("jaw",), "nose": ("nose",),
+}
+N_MIXES = 40
+
+
+def ict_face():
+    """(neutral (n, 3) mm, faces (f, 3), deltas (53, n, 3) mm, names, landmarks (68,)) of the face region."""
+    with np.load(ICT / "ict_expressions_53.npz", allow_pickle=False) as z:
+        neutral = z["neutral"].astype(np.float64)[:N_FACE] * 10.0
+        deltas = z["expression_deltas"][:, :N_FACE].astype(np.float64) * 10.0
+        quads = z["faces_quad"].astype(np.int64)
+        names = [str(s) for s in z["expression_names"]]
+        lm = z["landmarks_multipie68"].astype(np.int64)
+    tri = quads[quads[:, 3] < 0, :3]
+    q = quads[quads[:, 3] >= 0]
+    faces = np.concatenate([tri, q[:, [0, 1, 2]], q[:, [0, 2, 3]]])
+    faces = faces[(faces < N_FACE).all(axis=1)]
+    return neutral, faces, deltas, names, lm
+
+
+def make_markers(neutral, lm, layout) -> dict[str, int]:
+    """Place the AnimFace markers on ICT face vertices (see docs/benchmarks-rig.md)."""
+    take = load_csv_take(SAMPLES / "animface" / "Jaw.csv")
+    P = take.positions[0]  # (41, 3) neutral frame, capture space
+    keys = list(CORRESPONDENCE)
+    src = P[[take.index(k) for k in keys]]
+    dst = neutral[lm[[CORRESPONDENCE[k] for k in keys]]]
+    T = umeyama(src, dst)  # similarity AnimFace -> ICT on the landmark markers
+    A = P @ T[:3, :3].T + T[:3, 3]
+    warp = RBFInterpolator(A[[take.index(k) for k in keys]], dst, kernel="thin_plate_spline", degree=1)
+    _, idx = cKDTree(neutral).query(warp(A))
+    out = {lab: int(idx[take.index(lab)]) for lab in layout.labels}
+    if len(set(out.values())) != len(out):
+        raise SystemExit("two markers landed on one vertex; the placement needs another look")
+    return out
+
+
+def write_markers(path, vertex_of: dict[str, int]) -> None:
+    text = "label,vertex\n" + "".join(f"{lab},{v}\n" for lab, v in vertex_of.items())
+    path.write_text(text)
+
+
+def read_markers(path) -> dict[str, int]:
+    rows = [line.split(",") for line in path.read_text().splitlines()[1:] if line.strip()]
+    return {lab: int(v) for lab, v in rows}
+
+
+def plot_markers(neutral, vertex_of, path) -> None:
+    import matplotlib  # noqa: PLC0415  (only for --make-markers)
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt  # noqa: PLC0415
+
+    idx = np.array(list(vertex_of.values()))
+    fig, ax = plt.subplots(1, 2, figsize=(11, 7))
+    for a, (i, j), title in zip(ax, [(0, 1), (2, 1)], ["front (X right = subject's left)", "side (Z toward the face)"]):
+        a.scatter(neutral[:, i], neutral[:, j], s=0.2, c="0.7")
+        a.scatter(neutral[idx, i], neutral[idx, j], s=14, c="r")
+        if i == 0:
+            for lab, k in vertex_of.items():
+                a.annotate(lab, (neutral[k, i], neutral[k, j]), fontsize=6)
+        a.set_aspect("equal")
+        a.set_title(title)
+    fig.suptitle("AnimFace 41 markers on the ICT neutral face (mm)")
+    fig.savefig(path, dpi=100)
+
+
+# ----------------------------------------------------------------------------- peers
+def tps_operator(rest, vertices) -> np.ndarray:
+    """(n, m) matrix: thin-plate RBF (degree 1) of marker displacements, evaluated at vertices."""
+    m = len(rest)
+    return RBFInterpolator(rest, np.eye(m), kernel="thin_plate_spline", degree=1)(vertices)
+
+
+def geodesic_operator(vertices, faces, marker_vertices, rest, *, kernel: str = "linear") -> np.ndarray:
+    """(n, m) matrix: RBF in geodesic distance on the mesh graph, with an affine term in space.
+
+    Geodesic distances from each marker vertex by Dijkstra on the mesh edges (edge lengths);
+    kernel phi(r) = r (polyharmonic, 'linear') or a Gaussian of width the median nearest-marker
+    distance; the system [Phi P; P^T 0] is solved on the marker set.
+    """
+    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    e = np.unique(np.sort(e, axis=1), axis=0)
+    w = np.linalg.norm(vertices[e[:, 0]] - vertices[e[:, 1]], axis=1)
+    n = len(vertices)
+    G = sp.coo_matrix((w, (e[:, 0], e[:, 1])), shape=(n, n)).tocsr()
+    D = dijkstra(G, directed=False, indices=marker_vertices).T  # (n, m)
+    D = np.where(np.isfinite(D), D, D[np.isfinite(D)].max())
+    Dm = D[marker_vertices]  # (m, m)
+    Dm = 0.5 * (Dm + Dm.T)
+    if kernel == "gaussian":
+        s = np.median(np.sort(Dm, axis=1)[:, 1])
+        phi = lambda r: np.exp(-((r / (2 * s)) ** 2))  # noqa: E731
+    else:
+        phi = lambda r: r  # noqa: E731
+    m = len(marker_vertices)
+    P = np.hstack([np.ones((m, 1)), rest])  # (m, 4)
+    A = np.zeros((m + 4, m + 4))
+    A[:m, :m] = phi(Dm)
+    A[:m, m:] = P
+    A[m:, :m] = P.T
+    inv = np.linalg.solve(A, np.vstack([np.eye(m), np.zeros((4, m))]))  # (m+4, m)
+    return np.hstack([phi(D), np.ones((n, 1)), vertices]) @ inv
+
+
+def errors(pred, target, region) -> np.ndarray:
+    """(k * r,) vertex errors (mm) over the region for a batch of poses."""
+    return np.linalg.norm(pred[:, region] - target[:, region], axis=-1).ravel()
+
+
+def stats(e) -> tuple[float, float, float]:
+    return float(np.sqrt((e**2).mean())), float(np.percentile(e, 95)), float(e.max())
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--make-markers", action="store_true", help="(re)place the markers, write the CSV and a plot")
+    ap.add_argument("--quick", action="store_true", help="skip the regularisation sweep")
+    args = ap.parse_args(argv)
+    layout = read_layout(SAMPLES / "animface" / "animface41.layout.toml")
+    neutral, faces, deltas, names, lm = ict_face()
+    if args.make_markers:
+        vertex_of = make_markers(neutral, lm, layout)
+        write_markers(MARKERS_CSV, vertex_of)
+        plot_markers(neutral, vertex_of, ROOT / "docs" / "img" / "ict41-markers.png")
+        print(f"wrote {MARKERS_CSV} and docs/img/ict41-markers.png")
+        return
+    vertex_of = read_markers(MARKERS_CSV)
+    labels = tuple(lab for lab in layout.labels if lab in vertex_of)
+    mv = np.array([vertex_of[lab] for lab in labels])
+    mesh = trimesh.Trimesh(neutral, faces, process=False)
+    markers = {lab: neutral[vertex_of[lab]] for lab in labels}
+
+    t0 = time.perf_counter()
+    rig = build_rig(mesh, markers, layout)
+    t_rig = time.perf_counter() - t0
+    lin = build_rig(mesh, markers, layout, weights="linear")
+    region = ~rig.static  # expressive vertices of the default rig
+    rng = np.random.default_rng(20261214)
+    mix_w = rng.uniform(0, 1, size=(N_MIXES, len(names))) * (rng.uniform(size=(N_MIXES, len(names))) < 0.15)
+    poses = {"53 shapes": deltas, f"{N_MIXES} random mixes": np.einsum("ke,eni->kni", mix_w, deltas)}
+
+    print("## Rig fidelity on the ICT face model\n")
+    print(machine_info() + "\n")
+    c = rig.provenance["counts"]
+    print(f"ICT face region: {len(neutral)} vertices, {len(faces)} triangles; 41 AnimFace markers at "
+          f"ict41.markers.csv; default rig (lam_fit {rig.provenance['parameters']['lam_fit']}, lam_affine "
+          f"{rig.provenance['parameters']['lam_affine']}): {c['triangles']} marker triangles, {c['expressive']} "
+          f"expressive vertices (the error region), {c['negative_weights']} negative weights (min "
+          f"{c['min_weight']:.3f}); built in {t_rig:.2f} s. Mixes: {N_MIXES}, each expression on with "
+          f"probability 0.15 at a uniform(0, 1) weight, seed 20261214.\n")
+    rest = rig.rest_markers
+    ops = {
+        "mimika six-weight (defaults)": lambda disp: np.stack([deform(rig, rest + d) for d in disp]),
+        "linear barycentric": lambda disp: np.stack([deform(lin, rest + d) for d in disp]),
+        "no motion": lambda disp: np.broadcast_to(neutral, (len(disp),) + neutral.shape),
+    }
+    W_tps = tps_operator(rest, neutral)
+    W_geo = geodesic_operator(neutral, faces, mv, rest, kernel="linear")
+    W_gau = geodesic_operator(neutral, faces, mv, rest, kernel="gaussian")
+    ops["thin-plate RBF"] = lambda disp: neutral + np.einsum("nm,kmi->kni", W_tps, disp)
+    ops["geodesic RBF (phi = r)"] = lambda disp: neutral + np.einsum("nm,kmi->kni", W_geo, disp)
+    ops["geodesic RBF (Gaussian)"] = lambda disp: neutral + np.einsum("nm,kmi->kni", W_gau, disp)
+
+    results = {}
+    for pname, d in poses.items():
+        target = neutral + d
+        disp = d[:, mv]  # (k, m, 3) marker displacements
+        for oname, op in ops.items():
+            results[pname, oname] = op(disp)
+    base = {p: stats(errors(results[p, "linear barycentric"], neutral + d, region)) for p, d in poses.items()}
+    rows = []
+    for oname in ops:
+        row = [oname]
+        for pname, d in poses.items():
+            r = stats(errors(results[pname, oname], neutral + d, region))
+            row += [r[0], r[1], r[0] / base[pname][0]]
+        rows.append(row)
+    header = ["method"]
+    for pname in poses:
+        header += [f"{pname}: RMS mm", "p95 mm", "RMS / linear"]
+    print("### All expressive vertices\n")
+    print(markdown_table(header, rows))
+
+    # per region, by the owning triangle's marker groups
+    tri_groups = []
+    for t in rig.triangles:
+        g = [set(layout.group_of(rig.labels[k])) for k in t]
+        tri_groups.append(g)
+    reg_mask = {}
+    for rname, groups in REGIONS.items():
+        tri_in = np.array([sum(bool(gs & set(groups)) for gs in g) >= 2 for g in tri_groups])
+        reg_mask[rname] = region & (rig.owner >= 0) & tri_in[np.maximum(rig.owner, 0)]
+    print("\n### Per region (53 shapes and mixes pooled; RMS mm / p95 mm)\n")
+    rows = []
+    for oname in ops:
+        row = [oname]
+        for rname, msk in reg_mask.items():
+            e = np.concatenate([errors(results[p, oname], neutral + d, msk) for p, d in poses.items()])
+            rm, p95, _ = stats(e)
+            row.append(f"{rm:.2f} / {p95:.2f}")
+        rows.append(row)
+    print(markdown_table(["method"] + [f"{r} ({int(m.sum())} v)" for r, m in reg_mask.items()], rows))
+
+    # worst expressions for the default rig
+    e_rig = np.array([stats(errors(results["53 shapes", "mimika six-weight (defaults)"][i : i + 1], neutral + deltas[i : i + 1], region))[0] for i in range(len(names))])
+    e_lin = np.array([stats(errors(results["53 shapes", "linear barycentric"][i : i + 1], neutral + deltas[i : i + 1], region))[0] for i in range(len(names))])
+    e_tps = np.array([stats(errors(results["53 shapes", "thin-plate RBF"][i : i + 1], neutral + deltas[i : i + 1], region))[0] for i in range(len(names))])
+    order = np.argsort(-e_rig)[:12]
+    print("\n### The 12 expressions with the largest error of the default rig (RMS mm)\n")
+    print(markdown_table(["expression", "six-weight", "linear", "thin-plate RBF", "six / linear"],
+                         [[names[i], e_rig[i], e_lin[i], e_tps[i], e_rig[i] / e_lin[i]] for i in order]))
+    better = int((e_rig < e_lin).sum())
+    print(f"\nSix-weight better than linear on {better} of {len(names)} shapes.\n")
+
+    if args.quick:
+        return
+    print("### Regularisation sweep (53 shapes + mixes pooled, RMS / p95 mm over the default rig's expressive region)\n")
+    grid = (0.01, 0.1, 1.0, 10.0)
+    rows = []
+    for lf in grid:
+        for la in grid:
+            t0 = time.perf_counter()
+            r = build_rig(mesh, markers, layout, lam_fit=lf, lam_affine=la)
+            dt = time.perf_counter() - t0
+            e = np.concatenate([errors(np.stack([deform(r, rest + x) for x in d[:, mv]]), neutral + d, region) for d in poses.values()])
+            rm, p95, mx = stats(e)
+            cc = r.provenance["counts"]
+            rows.append([lf, la, rm, p95, mx, cc["negative_weights"], cc["min_weight"], dt])
+    allin = np.concatenate([errors(results[p, "linear barycentric"], neutral + d, region) for p, d in poses.items()])
+    lr, lp, lm_ = stats(allin)
+    rows.append(["linear", "linear", lr, lp, lm_, 0, "-", "-"])
+    print(markdown_table(["lam_fit", "lam_affine", "RMS mm", "p95 mm", "max mm", "negative weights", "min weight", "build s"], rows))
+    print()
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
