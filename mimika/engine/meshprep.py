@@ -8,13 +8,13 @@
    re-take the largest component;
 3. trim ``border_rings`` rings of boundary vertices (the noisy border of a scan);
 4. fill the holes whose perimeter is at most ``max_hole_perimeter`` so that curvature is kept
-   (after Zhao et al. 2007 / Liepa 2003: minimum-angle ear clipping, refinement to the rim's
-   edge length, then bi-Laplacian fairing with the rim and the ring around it fixed);
+   (after Zhao et al. 2007 / Liepa 2003: a refined triangulation at the rim's edge length,
+   here a Delaunay disk, then bi-Laplacian fairing with the rim and the ring around it fixed);
 5. report what was removed and filled, with a vertex map back to the input mesh.
 
 :func:`mesh_summary` gives the numbers ``mimika info`` prints for a mesh.
 All topology work is vectorised (sorted edge keys, :mod:`scipy.sparse.csgraph`); the only
-Python loops run over holes, over ear-clipping steps of one hole, and over refinement rounds.
+Python loops run over holes, over non-manifold passes and over border rings.
 """
 
 from __future__ import annotations
