@@ -1,0 +1,328 @@
+"""UsdSkel export (METHOD.md §11): checked by USD itself (UsdValidation, UsdSkel skinning)."""
+
+from __future__ import annotations
+
+import zipfile
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+from numpy.testing import assert_allclose, assert_array_equal
+from PIL import Image
+from pxr import Sdf
+
+from mimika.engine.deform import apply_transforms, deform
+from mimika.errors import ExportError
+from mimika.io.usd import read_skel, skinned_points, validate_usd, write_skel
+from mimika.io.usd_skel import joint_names, quats_from_matrices, skin_weights, truncate_influences
+
+from usd_scene import built_rig, handmade_head_rig, handmade_rig, head_mesh, placed_take
+
+TOL_MM = 1e-3  # USD (float32) vs mimika Eq. 8 (float64), mm
+
+
+@pytest.fixture(scope="module")
+def jaw():
+    return placed_take("Jaw")
+
+
+@pytest.fixture(scope="module")
+def rig():
+    pytest.importorskip("mimika.engine.build")
+    return built_rig("Jaw")
+
+
+@pytest.fixture(scope="module")
+def hand_rig():
+    return handmade_head_rig("Jaw")
+
+
+def reference(rig, positions, H=None, weights=None):
+    """mimika's Eq. 8 then the head transform, float64: (F, n, 3) mm."""
+    P = deform(rig, positions)
+    return P if H is None else apply_transforms(P, H)
+
+
+# ----------------------------------------------------------------------------- UsdSkel = Eq. 8
+def test_usdskel_skinning_reproduces_eq8_with_head_motion_every_frame(tmp_path, rig, jaw):
+    """The real rig (build_rig on the scan) and the whole 1,590-frame Jaw take."""
+    rep = write_skel(tmp_path / "jaw.usdc", rig, jaw, head_transforms=jaw.head_transforms, mesh=head_mesh())
+    assert rep.n_frames == jaw.positions.shape[0] == 1590
+    times, P = skinned_points(rep.path)
+    assert_array_equal(times, jaw.first_frame + np.arange(1590))
+    assert_allclose(P, reference(rig, jaw.positions, jaw.head_transforms), rtol=0, atol=TOL_MM)
+    assert validate_usd(rep.path) == []
+
+
+def test_static_vertices_and_negative_weights_skin_exactly(tmp_path, hand_rig, jaw):
+    assert hand_rig.static.any() and (hand_rig.weights < 0).any()
+    sl = slice(0, None, 15)
+    rep = write_skel(tmp_path / "hand.usda", hand_rig, jaw.positions[sl], rate=4.0, labels=jaw.labels,
+                     head_transforms=jaw.head_transforms[sl])
+    assert rep.negative_weights == int((hand_rig.weights < 0).sum())
+    _, P = skinned_points(rep.path)
+    ref = reference(hand_rig, jaw.positions[sl], jaw.head_transforms[sl])
+    assert_allclose(P, ref, rtol=0, atol=TOL_MM)
+    # static vertices move rigidly with the head
+    assert_allclose(P[:, hand_rig.static], apply_transforms(hand_rig.vertices[hand_rig.static], jaw.head_transforms[sl]), atol=TOL_MM)
+
+
+def test_point_cache_is_eq8_with_head_motion(tmp_path, rig, jaw):
+    sl = slice(0, None, 20)
+    rep = write_skel(tmp_path / "pc.usdc", rig, jaw.positions[sl], rate=3.0, labels=jaw.labels,
+                     head_transforms=jaw.head_transforms[sl], point_cache=True, mesh=head_mesh())
+    assert rep.mode == "point_cache" and rep.n_joints == 0
+    _, P = skinned_points(rep.path)
+    assert_allclose(P, reference(rig, jaw.positions[sl], jaw.head_transforms[sl]), rtol=0, atol=TOL_MM)
+    assert validate_usd(rep.path) == []
+
+
+@pytest.mark.parametrize("n", [1, 4])
+def test_max_influences_skins_truncated_weights_and_reports_added_error(tmp_path, rig, jaw, n):
+    sl = slice(0, None, 10)
+    pos, H = jaw.positions[sl], jaw.head_transforms[sl]
+    rep = write_skel(tmp_path / f"k{n}.usdc", rig, pos, rate=6.0, labels=jaw.labels, head_transforms=H, max_influences=n)
+    c = read_skel(rep.path)
+    assert c.joint_indices.shape == (rig.n_vertices, n) and rep.max_influences == n
+    assert_allclose(c.joint_weights.sum(axis=1), 1.0, atol=1e-6)
+    _, P = skinned_points(rep.path)
+    full = reference(rig, pos, H)
+    err = np.linalg.norm(P.astype(np.float64) - full, axis=-1)  # (F, n) what the file adds, mm
+    assert_allclose(rep.influence_error_max_mm, err.max(), atol=2 * TOL_MM)
+    assert_allclose(rep.influence_error_rms_mm, np.sqrt((err**2).mean()), atol=2 * TOL_MM)
+    assert rep.influence_error_max_mm > 10 * TOL_MM  # truncation does change this rig
+
+
+def test_six_influences_add_no_error(tmp_path, hand_rig, jaw):
+    rep = write_skel(tmp_path / "k6.usda", hand_rig, jaw.positions[:5], rate=60, labels=jaw.labels, max_influences=6)
+    assert rep.influence_error_max_mm == 0.0 and rep.influence_error_rms_mm == 0.0
+
+
+# ----------------------------------------------------------------------------- validation, files
+@pytest.mark.parametrize(
+    "name, kw",
+    [
+        ("plain.usda", {}),
+        ("tex.usda", {"mesh": True, "markers_as_points": True}),
+        ("tex.usdc", {"mesh": True, "camera": True, "max_influences": 4}),
+        ("plain.usdc", {"point_cache": True}),
+        ("tex.usdz", {"mesh": True}),
+        ("pc.usdz", {"mesh": True, "point_cache": True, "markers_as_points": True}),
+    ],
+)
+def test_usd_validation_reports_no_issues(tmp_path, hand_rig, jaw, name, kw):
+    kw = dict(kw)
+    if kw.pop("mesh", False):
+        kw["mesh"] = head_mesh()
+    if kw.pop("camera", False):
+        cam = np.eye(4)
+        cam[:3, 3] = [0.0, 50.0, 600.0]
+        kw["camera"] = {"transform": cam, "focal_length": 85.0}
+    sl = slice(0, 60, 6)
+    rep = write_skel(tmp_path / name, hand_rig, jaw.positions[sl], rate=10.0, labels=jaw.labels,
+                     head_transforms=jaw.head_transforms[sl], **kw)
+    assert validate_usd(rep.path) == []
+    if "max_influences" not in kw:  # truncation is checked on its own above
+        _, P = skinned_points(rep.path)
+        assert_allclose(P, reference(hand_rig, jaw.positions[sl], jaw.head_transforms[sl]), rtol=0, atol=TOL_MM)
+
+
+def test_validation_catches_a_broken_file(tmp_path, hand_rig, jaw):
+    """The validator is live: the same file without its defaultPrim is reported."""
+    rep = write_skel(tmp_path / "a.usda", hand_rig, jaw.positions[:3], rate=60, labels=jaw.labels)
+    layer = Sdf.Layer.FindOrOpen(str(rep.path))
+    layer.ClearDefaultPrim()
+    layer.Save()
+    assert validate_usd(rep.path) != []
+
+
+def test_usdz_packages_the_texture(tmp_path, hand_rig, jaw):
+    rep = write_skel(tmp_path / "face.usdz", hand_rig, jaw.positions[:3], rate=60, labels=jaw.labels, mesh=head_mesh())
+    with zipfile.ZipFile(rep.path) as z:
+        names = z.namelist()
+        assert names[0].endswith(".usdc") and "face_basecolor.png" in names
+        with z.open("face_basecolor.png") as fh:
+            img = Image.open(fh)
+            assert_array_equal(np.asarray(img.convert("RGB")), np.asarray(head_mesh().metadata["mimika_texture"].convert("RGB")))
+    assert rep.texture is None
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["face.usdz"]  # nothing left beside it
+
+
+def test_texture_written_beside_and_uvs_face_varying(tmp_path, hand_rig, jaw):
+    mesh = head_mesh()
+    rep = write_skel(tmp_path / "face.usdc", hand_rig, jaw.positions[:3], rate=60, labels=jaw.labels, mesh=mesh)
+    assert rep.texture == tmp_path / "face_basecolor.png" and rep.texture.is_file()
+    from pxr import Usd, UsdGeom, UsdShade
+
+    stage = Usd.Stage.Open(str(rep.path))
+    prim = stage.GetPrimAtPath("/Face/Head")
+    st_pv = UsdGeom.PrimvarsAPI(prim).GetPrimvar("st")
+    assert st_pv.GetInterpolation() == UsdGeom.Tokens.faceVarying
+    uv = mesh.metadata["mimika_uv"]
+    assert_array_equal(np.asarray(st_pv.ComputeFlattened()), uv["uv"][uv["uv_faces"].reshape(-1)])
+    mat, _ = UsdShade.MaterialBindingAPI(prim).ComputeBoundMaterial()
+    tex = stage.GetPrimAtPath(f"{mat.GetPath()}/BaseColorTexture")
+    assert tex.GetAttribute("inputs:file").Get().resolvedPath == str(rep.texture)
+
+
+def test_round_trip_joint_names_weights_and_time_samples(tmp_path, rig, jaw):
+    sl = slice(100, 400, 3)
+    pos, H = jaw.positions[sl], jaw.head_transforms[sl]
+    rep = write_skel(tmp_path / "rt.usdc", rig, pos, rate=20.0, labels=jaw.labels, head_transforms=H, start_frame=101)
+    c = read_skel(rep.path)
+    names, paths = joint_names(rig.labels)
+    assert c.joints == paths == rep.joints and c.marker_labels == rig.labels
+    idx, w = skin_weights(rig)
+    assert_array_equal(c.joint_indices, idx)
+    assert_array_equal(c.joint_weights, w)
+    assert_array_equal(c.time_codes, 101 + np.arange(len(pos)))
+    assert_array_equal(c.translations[:, 1:], pos.astype(np.float32))
+    assert_array_equal(c.translations[:, 0], H[:, :3, 3].astype(np.float32))
+    assert_allclose(np.abs((c.rotations[:, 0] * quats_from_matrices(H[:, :3, :3])).sum(-1)), 1.0, atol=1e-6)
+    assert_array_equal(c.rotations[:, 1:], np.broadcast_to([1, 0, 0, 0], c.rotations[:, 1:].shape))
+    assert_array_equal(c.scales, np.ones((rig.n_markers + 1, 3)))
+    assert (c.rate, c.meters_per_unit, c.up_axis, c.default_prim) == (20.0, 0.001, "Y", "Face")
+    assert_array_equal(c.rest_points, rig.vertices.astype(np.float32))
+
+
+def test_identity_head_when_no_transforms(tmp_path, hand_rig, jaw):
+    rep = write_skel(tmp_path / "id.usda", hand_rig, jaw.positions[:4], rate=60, labels=jaw.labels)
+    _, P = skinned_points(rep.path)
+    assert_allclose(P, deform(hand_rig, jaw.positions[:4]), rtol=0, atol=TOL_MM)
+
+
+def test_same_inputs_give_identical_bytes(tmp_path, hand_rig, jaw):
+    for sfx in (".usda", ".usdc"):
+        a = write_skel(tmp_path / f"a{sfx}", hand_rig, jaw.positions[:8], rate=60, labels=jaw.labels, head_transforms=jaw.head_transforms[:8])
+        b = write_skel(tmp_path / f"b{sfx}", hand_rig, jaw.positions[:8], rate=60, labels=jaw.labels, head_transforms=jaw.head_transforms[:8])
+        assert a.path.read_bytes() == b.path.read_bytes()
+
+
+def test_column_order_by_labels(tmp_path, hand_rig, jaw, rng):
+    perm = rng.permutation(len(jaw.labels))
+    a = write_skel(tmp_path / "a.usda", hand_rig, jaw.positions[:4], rate=60, labels=jaw.labels)
+    b = write_skel(tmp_path / "b.usda", hand_rig, jaw.positions[:4, perm], rate=60, labels=[jaw.labels[i] for i in perm])
+    assert_array_equal(skinned_points(a.path)[1], skinned_points(b.path)[1])
+
+
+def test_inputs_not_mutated(tmp_path, hand_rig, jaw):
+    pos = np.array(jaw.positions[:5])
+    H = np.array(jaw.head_transforms[:5])
+    pos0, H0 = pos.copy(), H.copy()
+    write_skel(tmp_path / "a.usdc", hand_rig, pos, rate=60, labels=jaw.labels, head_transforms=H)
+    assert_array_equal(pos, pos0)
+    assert_array_equal(H, H0)
+
+
+# ----------------------------------------------------------------------------- bad input
+def _bad(tmp_path, hand_rig, jaw, match, name="x.usdc", **kw):
+    pos = kw.pop("positions", jaw.positions[:4])
+    kw.setdefault("labels", jaw.labels)
+    kw.setdefault("rate", 60.0)
+    with pytest.raises(ExportError, match=match):
+        write_skel(tmp_path / name, hand_rig, pos, **kw)
+
+
+def test_errors_say_expected_and_got(tmp_path, hand_rig, jaw):
+    nan = np.array(jaw.positions[:4])
+    nan[2, 5] = np.nan
+    shear = np.array(jaw.head_transforms[:4])
+    shear[1, 0, 1] += 0.1
+    _bad(tmp_path, hand_rig, jaw, r"must end in one of.*got 'x\.fbx'", name="x.fbx")
+    _bad(tmp_path, hand_rig, jaw, r"complete.*1 missing.*frame index 2", positions=nan)
+    _bad(tmp_path, hand_rig, jaw, r"rigid.*frame index 1", head_transforms=shear)
+    _bad(tmp_path, hand_rig, jaw, r"head_transforms must be \(4, 4, 4\), got \(3, 4, 4\)", head_transforms=shear[:3])
+    _bad(tmp_path, hand_rig, jaw, r"max_influences must be 1\.\.6, got 7", max_influences=7)
+    _bad(tmp_path, hand_rig, jaw, r"point cache has no influences", max_influences=3, point_cache=True)
+    _bad(tmp_path, hand_rig, jaw, rf"lack rig markers \['{jaw.labels[0]}'\]", positions=jaw.positions[:4, 1:], labels=jaw.labels[1:])
+    _bad(tmp_path, hand_rig, jaw, r"labels must name the 40 position columns, got 41", positions=jaw.positions[:4, 1:])
+    _bad(tmp_path, hand_rig, jaw, r"positive number of Hz", rate=0.0)
+    assert list(tmp_path.iterdir()) == []  # nothing half written
+
+
+def test_missing_marker_error_names_the_marker(tmp_path, hand_rig, jaw):
+    nan = np.array(jaw.positions[:4])
+    k = jaw.labels.index("Chin")
+    nan[3, k] = np.nan
+    _bad(tmp_path, hand_rig, jaw, r"marker 'Chin'", positions=nan)
+
+
+def test_mesh_that_is_not_the_rigs_is_refused(tmp_path, jaw):
+    mesh = head_mesh()
+    small = handmade_rig(mesh.vertices[:-1], mesh.faces[:10], jaw.neutral, jaw.labels)
+    with pytest.raises(ExportError, match=r"must be the rig's mesh \(8843 vertices, 10 faces\), got 8844 vertices"):
+        write_skel(tmp_path / "x.usda", small, jaw.positions[:2], rate=60, labels=jaw.labels, mesh=mesh)
+
+
+def test_failed_export_leaves_the_old_file(tmp_path, hand_rig, jaw):
+    out = tmp_path / "keep.usda"
+    out.write_text("old")
+    bad = np.array(jaw.positions[:3])
+    bad[0, 0] = np.nan
+    with pytest.raises(ExportError):
+        write_skel(out, hand_rig, bad, rate=60, labels=jaw.labels)
+    assert out.read_text() == "old" and sorted(p.name for p in tmp_path.iterdir()) == ["keep.usda"]
+
+
+# ----------------------------------------------------------------------------- properties
+def _rotation(q):
+    w, x, y, z = q / np.linalg.norm(q)
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+@given(st.lists(st.integers(-1000, 1000), min_size=4, max_size=4).filter(lambda v: np.linalg.norm(v) > 100))
+def test_quaternion_round_trip(v):
+    q = np.asarray(v, dtype=np.float64) / np.linalg.norm(v)
+    q = q if q[0] >= 0 else -q
+    R = _rotation(q)
+    got = quats_from_matrices(R[None])[0]
+    assert_allclose(_rotation(got), R, atol=1e-12)
+    assert_allclose(np.abs(got @ q), 1.0, atol=1e-9)
+
+
+@given(st.lists(st.text(min_size=0, max_size=6), min_size=1, max_size=12))
+def test_joint_names_are_valid_and_unique(labels):
+    names, paths = joint_names(labels)
+    assert len(set(names)) == len(names) == len(labels)
+    assert all(Sdf.Path.IsValidIdentifier(n) for n in names)
+    assert all(Sdf.Path(p).IsPrimPath() for p in paths) and paths[0] == "head"
+
+
+@given(st.integers(1, 6), st.integers(0, 2**31 - 1))
+def test_truncation_keeps_largest_and_sums_to_one(n, seed):
+    r = np.random.default_rng(seed)
+    w = r.normal(size=(50, 6)) * 0.3 + 1 / 6
+    w /= w.sum(axis=1, keepdims=True) if (np.abs(w.sum(axis=1)) > 0.2).all() else 1
+    w[np.abs(w.sum(axis=1) - 1) > 1e-9] = 1 / 6
+    infl = np.tile(np.arange(6), (50, 1))
+    static = r.random(50) < 0.2
+    w[static] = 0
+    ii, wi = truncate_influences(infl, w, static, n)
+    assert_allclose(wi[~static].sum(axis=1), 1.0, atol=1e-12)
+    assert_array_equal(wi[static], 0.0)
+    kept = np.take_along_axis(w, ii, axis=1)
+    assert (kept[~static].min(axis=1) >= np.sort(w[~static], axis=1)[:, ::-1][:, n - 1] - 1e-15).all()
+
+
+@given(st.integers(0, 2**31 - 1), st.integers(1, 5), st.booleans())
+def test_usdskel_equals_eq8_on_random_rigs(tmp_path_factory, seed, F, head):
+    r = np.random.default_rng(seed)
+    M = r.normal(size=(7, 3)) * 40
+    V = r.normal(size=(60, 3)) * 40
+    rig = handmade_rig(V, np.array([[0, 1, 2]]), M, [f"m{i}" for i in range(7)], static_mm=30.0, negative_every=3)
+    pos = M + r.normal(size=(F, 7, 3)) * 5
+    H = None
+    if head:
+        H = np.tile(np.eye(4), (F, 1, 1))
+        for f in range(F):
+            H[f, :3, :3] = _rotation(r.normal(size=4))
+        H[:, :3, 3] = r.normal(size=(F, 3)) * 500
+    path = tmp_path_factory.mktemp("prop") / "r.usdc"
+    write_skel(path, rig, pos, rate=24, head_transforms=H)
+    _, P = skinned_points(path)
+    assert_allclose(P, reference(rig, pos, H), rtol=0, atol=TOL_MM)
