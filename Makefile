@@ -16,7 +16,7 @@ $(STAMP): pyproject.toml
 	  { echo "mimika needs Python >= 3.11 as $(PYTHON); got $$($(PYTHON) --version)"; exit 1; }
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -e '.[test,report]'
+	$(PY) -m pip install -q -e '.[test]'
 	@touch $(STAMP)
 
 # Headless OpenGL (Mesa llvmpipe through EGL): the Debian packages of docs/ENVIRONMENT.md.
