@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.sparse.csgraph import connected_components
+from scipy.sparse.csgraph import connected_components, dijkstra
 
 from mimika.engine._checks import frozen_array
 from mimika.engine.marker_mesh import MarkerMesh
@@ -38,6 +38,10 @@ METHODS = ("combined", "geometric", "graph")
 #: Penalty on marker-edge paths for leaving the straight marker edge (see
 #: :func:`mimika.engine.meshgraph.shortest_paths`).
 STRAIGHTNESS = 1.0
+
+#: Graph method: how far (in median marker edges) a vertex in a hole of the marker mesh may be
+#: from its nearest triangle and still be owned by it (see :func:`associate`).
+HOLE_REACH = 0.5
 
 _CHUNK = 1 << 21  # vertex x triangle x plane tests per chunk (~16 MB of float64)
 
@@ -62,6 +66,10 @@ class Association:
         paths (given to the nearest triangle rather than made static).
     n_static : int
         Vertices with owner -1 (always 0 for the geometric method).
+    n_hole : int
+        Graph/combined: vertices in a hole of the marker mesh (lips round the mouth, eyelids),
+        owned by the triangle of the nearest marker-edge path along the mesh (also in the
+        combined method: pyramids there belong to triangles across the hole).
     path_vertices : (n,) bool or None
         Vertices on the marker-edge paths (graph and combined); None for geometric.
     graph_owner : (n,) int32 or None
@@ -75,6 +83,7 @@ class Association:
     n_multi: int
     n_none: int
     n_static: int
+    n_hole: int = 0
     path_vertices: np.ndarray | None = None
     graph_owner: np.ndarray | None = None
     n_pyramids: np.ndarray | None = None
@@ -155,6 +164,29 @@ def _pyramid_tests(vertices: np.ndarray, mm: MarkerMesh, tol: float) -> tuple[np
 # --------------------------------------------------------------------------- graph
 
 
+def _outer_border(mm: MarkerMesh) -> np.ndarray:
+    """(E,) bool, True on the marker edges of the outer border loop (the longest loop).
+
+    The marker mesh's border edges form loops (vertex-disjoint: bow-ties are refused). The
+    longest is the outer border of the expressive area; the others go round holes in the
+    marker mesh (an open mouth, an eye) whose inside is still face.
+    """
+    et = mm.edge_triangles
+    border = (et < 0).any(axis=1)
+    out = np.zeros(len(border), dtype=bool)
+    if not border.any():
+        return out
+    be = mm.edges[border]  # (b, 2)
+    m = len(mm.positions)
+    adj = sp.csr_matrix((np.ones(len(be)), (be[:, 0], be[:, 1])), shape=(m, m))
+    _, loop = connected_components(adj, directed=False)
+    length = np.linalg.norm(mm.positions[be[:, 0]] - mm.positions[be[:, 1]], axis=1)
+    per = np.bincount(loop[be[:, 0]], weights=length, minlength=m)
+    outer = int(np.argmax(per))
+    out[np.nonzero(border)[0][loop[be[:, 0]] == outer]] = True
+    return out
+
+
 def _middle(steps: np.ndarray) -> np.ndarray:
     """The middle half of a path's steps (at least one): near its ends, at the markers, the
     faces beside a path can reach round the neighbouring paths."""
@@ -195,7 +227,7 @@ def _path_sides(faces: np.ndarray, paths: list[np.ndarray], n: int) -> tuple[lis
 
 
 def _graph_method(vertices, faces, mm: MarkerMesh, mverts: np.ndarray, tol: float):
-    """Graph method: (owner (n,) with -1 static, path mask (n,), n_multi, n_enclosed)."""
+    """Graph method: (owner (n,) with -1 static, path mask (n,), n_multi, hole mask (n,))."""
     n, T = len(vertices), mm.n_triangles
     G = edge_graph(vertices, faces)
     edges = mm.edges  # (E, 2) marker indices
@@ -209,7 +241,7 @@ def _graph_method(vertices, faces, mm: MarkerMesh, mverts: np.ndarray, tol: floa
         )
     E = len(edges)
     et = mm.edge_triangles  # (E, 2), -1 on a border side
-    border_edge = (et < 0).any(axis=1)
+    border_edge = _outer_border(mm)
     plen = np.array([len(p) for p in paths])
     pv = np.concatenate(paths)  # (P,) path vertices, with repeats
     pe = np.repeat(np.arange(E), plen)  # (P,) marker edge of each
@@ -264,14 +296,6 @@ def _graph_method(vertices, faces, mm: MarkerMesh, mverts: np.ndarray, tol: floa
     if len(multi):
         allowed = claim[vc[multi]].toarray() > 0  # (k, T)
         owner[multi] = _nearest_triangle(vertices[multi], mm.corners, allowed)
-    # unclaimed patches walled in only by interior marker-edge paths are inside the area
-    touch_path = np.asarray(G[:, on_path].sum(axis=1)).ravel() > 0
-    touch_border = np.asarray(G[:, on_border].sum(axis=1)).ravel() > 0
-    tp = np.bincount(vc[free & touch_path], minlength=n_comp) > 0
-    tb = np.bincount(vc[free & touch_border], minlength=n_comp) > 0
-    enclosed = np.nonzero(free & (n_claims[vc] == 0) & tp[vc] & ~tb[vc])[0]
-    if len(enclosed):
-        owner[enclosed] = _nearest_triangle(vertices[enclosed], mm.corners)
     # path vertices: the nearest of the triangles their marker edges bound
     cand_v = np.concatenate([pv, pv])
     cand_t = np.concatenate([et[pe, 0], et[pe, 1]])
@@ -283,7 +307,28 @@ def _graph_method(vertices, faces, mm: MarkerMesh, mverts: np.ndarray, tol: floa
     firsts = np.ones(len(cv), dtype=bool)
     firsts[1:] = cv[1:] != cv[:-1]
     owner[cv[firsts]] = cand_t[order][firsts]
-    return owner, on_path, len(multi), len(enclosed)
+    # unclaimed patches not walled off by the outer border's paths lie in a hole of the marker
+    # mesh (the lips round an open mouth, the eyelids round an eye): each vertex there takes
+    # the owner of the path vertex nearest along the mesh (so the lower lip goes with the lower
+    # lip's paths, round the mouth corner from the upper), when that is within HOLE_REACH
+    # median marker edges; farther (the inner mouth, an eye socket) it is static
+    touch_path = np.asarray(G[:, on_path].sum(axis=1)).ravel() > 0
+    touch_border = np.asarray(G[:, on_border].sum(axis=1)).ravel() > 0
+    tp = np.bincount(vc[free & touch_path], minlength=n_comp) > 0
+    tb = np.bincount(vc[free & touch_border], minlength=n_comp) > 0
+    enclosed = np.nonzero(free & (n_claims[vc] == 0) & tp[vc] & ~tb[vc])[0]
+    if len(enclosed):
+        sub = np.union1d(enclosed, np.nonzero(on_path)[0])  # sorted
+        src = np.searchsorted(sub, np.nonzero(on_path)[0])
+        dist, _, nearest = dijkstra(G[sub][:, sub], directed=False, indices=src, min_only=True, return_predecessors=True)
+        e_len = np.linalg.norm(mm.positions[mm.edges[:, 0]] - mm.positions[mm.edges[:, 1]], axis=1)
+        at = np.searchsorted(sub, enclosed)
+        close = dist[at] <= HOLE_REACH * float(np.median(e_len))
+        owner[enclosed[close]] = owner[sub[nearest[at[close]]]]
+        enclosed = enclosed[close]
+    hole = np.zeros(n, dtype=bool)
+    hole[enclosed] = True
+    return owner, on_path, len(multi), hole
 
 
 # --------------------------------------------------------------------------- public
@@ -327,28 +372,31 @@ def associate(vertices, faces, marker_mesh: MarkerMesh, marker_vertices, *, meth
     tol = 1e-9 * scale
 
     geo = cnt = gown = path = None
-    n_multi = n_none = 0
+    hole = np.zeros(n, dtype=bool)
     if method in ("geometric", "combined"):
         geo, cnt, _ = _pyramid_tests(v, marker_mesh, tol)
     if method in ("graph", "combined"):
-        gown, path, g_multi, g_none = _graph_method(v, f, marker_mesh, mv, tol)
+        gown, path, g_multi, hole = _graph_method(v, f, marker_mesh, mv, tol)
     if method == "geometric":
         owner = geo
         n_multi, n_none = int((cnt > 1).sum()), int((cnt == 0).sum())
     elif method == "graph":
         owner = gown
-        n_multi, n_none = g_multi, g_none
+        n_multi, n_none = g_multi, 0
     else:
         static = gown < 0
-        owner = np.where(static, -1, np.where(cnt > 1, gown, geo))
-        n_multi = int((~static & (cnt > 1)).sum())
-        n_none = int((~static & (cnt == 0)).sum())
+        inner = ~static & ~hole  # inside the graph's cut, in a triangle's patch
+        owner = np.where(inner & (cnt == 1), geo, gown)  # one pyramid: geometric; else the graph
+        owner = np.where(inner & (cnt == 0), geo, owner)  # no pyramid: the nearest triangle
+        n_multi = int((inner & (cnt > 1)).sum())
+        n_none = int((inner & (cnt == 0)).sum())
     return Association(
         owner=owner,
         method=method,
         n_multi=n_multi,
         n_none=n_none,
         n_static=int((owner < 0).sum()),
+        n_hole=int(hole.sum()),
         path_vertices=path,
         graph_owner=gown,
         n_pyramids=cnt,

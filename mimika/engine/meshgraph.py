@@ -115,7 +115,8 @@ def shortest_paths(
     On meshes made of regular quads (scans, the ICT topology) many vertex paths have the same
     length and plain Dijkstra returns an L-shaped one far from the marker edge; the penalty
     picks the path that follows the marker edge, as the edge planes of the geometric method do.
-    The search is limited to costs a few times the chord, so each run is local.
+    Each search runs first on the vertices within one chord of the chord's midpoint (any path
+    up to twice the chord long lies there), and on the whole graph only if that fails.
 
     The loop is over pairs (the marker edges, about a hundred), never over vertices.
 
@@ -152,27 +153,35 @@ def shortest_paths(
         raise RigError("shortest_paths with straightness > 0 needs the mesh vertices")
     v = np.asarray(vertices, dtype=np.float64)
     g = graph.tocsr()
-    rows = np.repeat(np.arange(g.shape[0]), np.diff(g.indptr))
-    mid = 0.5 * (v[rows] + v[g.indices])  # (nnz, 3) edge midpoints in CSR order
+    tree = cKDTree(v)
     paths, lengths = [], np.empty(len(pairs))
     for k, (s, t) in enumerate(pairs):  # loop over marker edges
+        s, t = int(s), int(t)
         if s == t:
             paths.append(np.array([s], dtype=np.int64))
             lengths[k] = 0.0
             continue
         chord = float(np.linalg.norm(v[t] - v[s]))
-        cost = g.data * (1.0 + straightness * _segment_distance(mid, v[s], v[t]) / max(chord, 1e-12))
-        gk = sp.csr_matrix((cost, g.indices, g.indptr), shape=g.shape)
-        pred = None
-        for limit in (4.0 * (1.0 + straightness) * chord, np.inf):
-            dist, pred = dijkstra(gk, directed=False, indices=int(s), return_predecessors=True, limit=limit)
-            if np.isfinite(dist[t]):
+        # a path of up to twice the chord stays in this ball; search there first, then everywhere
+        local = np.asarray(tree.query_ball_point(0.5 * (v[s] + v[t]), chord + 1e-6), dtype=np.int64)
+        path = None
+        for sub in (np.union1d(local, [s, t]), None):
+            gs = g if sub is None else g[sub][:, sub]
+            gs = gs.tocsr()
+            ids = np.arange(g.shape[0]) if sub is None else sub
+            rows = np.repeat(np.arange(gs.shape[0]), np.diff(gs.indptr))
+            mid = 0.5 * (v[ids[rows]] + v[ids[gs.indices]])  # (nnz, 3) edge midpoints
+            cost = gs.data * (1.0 + straightness * _segment_distance(mid, v[s], v[t]) / max(chord, 1e-12))
+            gk = sp.csr_matrix((cost, gs.indices, gs.indptr), shape=gs.shape)
+            a, b = (s, t) if sub is None else (int(np.searchsorted(sub, s)), int(np.searchsorted(sub, t)))
+            dist, pred = dijkstra(gk, directed=False, indices=a, return_predecessors=True)
+            if np.isfinite(dist[b]):
+                path = ids[_walk(pred, a, b)]
                 break
-        if not np.isfinite(dist[t]):
+        if path is None:
             paths.append(np.zeros(0, dtype=np.int64))
             lengths[k] = np.inf
             continue
-        path = _walk(pred, int(s), int(t))
         paths.append(path)
         lengths[k] = float(np.linalg.norm(np.diff(v[path], axis=0), axis=1).sum())
     return paths, lengths
