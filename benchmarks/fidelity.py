@@ -203,16 +203,13 @@ def main(argv=None) -> None:
     }
     W_tps = tps_operator(rest, neutral)
     W_geo = geodesic_operator(neutral, faces, mv, rest, kernel="linear")
-    W_gau = geodesic_operator(neutral, faces, mv, rest, kernel="gaussian")
     ops["thin-plate RBF"] = lambda disp: neutral + np.einsum("nm,kmi->kni", W_tps, disp)
     ops["geodesic RBF (phi = r)"] = lambda disp: neutral + np.einsum("nm,kmi->kni", W_geo, disp)
-    ops["geodesic RBF (Gaussian)"] = lambda disp: neutral + np.einsum("nm,kmi->kni", W_gau, disp)
 
     results = {}
     for pname, d in poses.items():
-        target = neutral + d
         disp = d[:, mv]  # (k, m, 3) marker displacements
-        for oname, op in ops.items():
+        for oname, op in ops.items():  # one batch of poses per method
             results[pname, oname] = op(disp)
     base = {p: stats(errors(results[p, "linear barycentric"], neutral + d, region)) for p, d in poses.items()}
     rows = []
