@@ -38,6 +38,18 @@ gl:
 test: setup
 	$(PY) -m pytest -q
 
+# The Blender tier (docs/usd.md): bpy pins numpy<2, so it gets its own venv and runs as a
+# subprocess of the tests in tests/dcc (skipped by `make test`). About 1 GB, a 374 MB download.
+DCC_VENV  ?= .venv-dcc
+DCC_STAMP  = $(DCC_VENV)/.mimika-dcc-installed
+$(DCC_STAMP):
+	$(PYTHON) -m venv $(DCC_VENV)
+	$(DCC_VENV)/bin/pip install -q bpy==5.0.1 "numpy<2" pytest
+	@touch $(DCC_STAMP)
+
+test-dcc: setup $(DCC_STAMP)
+	MIMIKA_DCC_PYTHON=$(abspath $(DCC_VENV))/bin/python $(PY) -m pytest -q tests/dcc
+
 demo: setup
 	@for f in samples/animface/*.c3d samples/animface/Jaw.csv samples/lee-perry-smith-head/LeePerrySmith.glb samples/ict-facekit/obj/generic_neutral_mesh.obj; do \
 	  $(VENV)/bin/mimika info $$f || exit 1; done

@@ -92,14 +92,15 @@ def handmade_rig(vertices, faces, rest_markers, labels, *, static_mm: float = 45
     """A valid Rig: six nearest markers, inverse-distance weights, rows sorted, sum 1.
 
     Vertices farther than ``static_mm`` from every marker are static; every
-    ``negative_every``-th expressive vertex gets a negative sixth weight.
+    ``negative_every``-th vertex gets a negative sixth weight (none when 0).
     """
     V = np.asarray(vertices, dtype=np.float64)
     M = np.asarray(rest_markers, dtype=np.float64)
     d, idx = cKDTree(M).query(V, k=6)  # (n, 6)
     w = 1.0 / (d + 1.0)
     neg = np.zeros(len(V), dtype=bool)
-    neg[::negative_every] = True
+    if negative_every:
+        neg[::negative_every] = True
     w[neg, 5] *= -0.5
     w /= w.sum(axis=1, keepdims=True)
     static = d[:, 0] > static_mm

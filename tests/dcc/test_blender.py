@@ -1,0 +1,97 @@
+"""Blender (bpy 5.0.1) imports mimika's USD and plays it back as Eq. 8 (METHOD.md §11).
+
+Blender's importer keeps the mesh's vertex order (checked: its rest vertices equal the rig's
+in order); where it did not, vertices are matched by nearest rest position. Points are compared
+object-local (the importer's Y-up to Z-up rotation and metersPerUnit scale sit on the objects
+above the mesh).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose, assert_array_equal
+from scipy.spatial import cKDTree
+
+from mimika.engine.deform import apply_transforms, deform
+from mimika.engine.rig import Rig
+from mimika.io.usd import write_skel
+
+from usd_scene import built_rig, handmade_rig, head_mesh, placed_take
+
+TOL_MM = 1e-3
+FRAMES = slice(0, None, 4)  # 398 of the Jaw take's 1,590 frames
+
+
+@pytest.fixture(scope="module")
+def jaw():
+    return placed_take("Jaw")
+
+
+def match(rest_blender, rest_expected):
+    """(n,) index into Blender's vertices for each expected vertex, and how it was found."""
+    if rest_blender.shape == rest_expected.shape and np.abs(rest_blender - rest_expected).max() < TOL_MM:
+        return np.arange(len(rest_expected)), "order"
+    d, idx = cKDTree(rest_blender).query(rest_expected)
+    assert d.max() < TOL_MM, f"Blender's vertices do not match the mesh (nearest rest distance up to {d.max():.3g} mm)"
+    return idx, "nearest"
+
+
+def expected(rig, jaw):
+    return apply_transforms(deform(rig, jaw.positions[FRAMES]), jaw.head_transforms[FRAMES])
+
+
+def export(tmp_path, name, rig, jaw, **kw):
+    rate = jaw.rate / FRAMES.step
+    rep = write_skel(tmp_path / name, rig, jaw.positions[FRAMES], rate=rate, labels=jaw.labels,
+                     head_transforms=jaw.head_transforms[FRAMES], mesh=head_mesh(), **kw)
+    return rep, rate
+
+
+def test_blender_skinning_equals_eq8_without_negative_weights(tmp_path, blender, jaw):
+    mesh = head_mesh()
+    rig = handmade_rig(mesh.vertices, mesh.faces, jaw.neutral, jaw.labels, negative_every=0)
+    assert rig.static.any() and not (rig.weights < 0).any()
+    rep, rate = export(tmp_path, "skel.usdc", rig, jaw)
+    frames, P, rest, info = blender(rep.path, rate)
+    idx, how = match(rest, rig.vertices)
+    assert how == "order"  # Blender keeps USD's vertex order for this mesh
+    assert "ARMATURE" in info["modifiers"] and info["fps"] == pytest.approx(rate)
+    assert_array_equal(frames, np.arange(rep.start_frame, rep.end_frame + 1))
+    assert_allclose(P[:, idx], expected(rig, jaw), rtol=0, atol=TOL_MM)
+
+
+def test_blender_clamps_negative_weights_on_the_real_rig(tmp_path, blender, jaw):
+    """Blender's vertex groups hold weights in [0, 1]: a negative weight is clamped to 0 and the
+    Armature modifier renormalises. So the real rig matches Eq. 8 where no weight is negative,
+    and the clamped, renormalised Eq. 8 everywhere (docs/usd.md)."""
+    pytest.importorskip("mimika.engine.build")
+    rig = built_rig("Jaw")
+    neg = (rig.weights < 0).any(axis=1)
+    assert neg.any()
+    rep, rate = export(tmp_path, "real.usdc", rig, jaw)
+    _, P, rest, _ = blender(rep.path, rate)
+    idx, _ = match(rest, rig.vertices)
+    P = P[:, idx]
+    ref = expected(rig, jaw)
+    assert_allclose(P[:, ~neg], ref[:, ~neg], rtol=0, atol=TOL_MM)
+    w = np.clip(rig.weights.astype(np.float64), 0, None)
+    s = w.sum(axis=1, keepdims=True)
+    w = np.divide(w, s, out=np.zeros_like(w), where=s > 0)
+    clamped = Rig(labels=rig.labels, rest_markers=rig.rest_markers, vertices=rig.vertices, faces=rig.faces,
+                  triangles=rig.triangles, owner=rig.owner, influences=rig.influences,
+                  weights=w.astype(np.float32), static=rig.static)
+    assert_allclose(P, expected(clamped, jaw), rtol=0, atol=TOL_MM)
+    assert np.abs(P[:, neg] - ref[:, neg]).max() > 10 * TOL_MM  # what the point cache is for
+
+
+def test_blender_point_cache_is_exact(tmp_path, blender, jaw):
+    pytest.importorskip("mimika.engine.build")
+    rig = built_rig("Jaw")
+    rep, rate = export(tmp_path, "pc.usdc", rig, jaw, point_cache=True)
+    frames, P, rest, info = blender(rep.path, rate)
+    ref = expected(rig, jaw)
+    idx, how = match(rest, ref[0].astype(np.float32).astype(np.float64))
+    assert "MESH_SEQUENCE_CACHE" in info["modifiers"]
+    assert_array_equal(frames, np.arange(rep.start_frame, rep.end_frame + 1))
+    assert_allclose(P[:, idx], ref, rtol=0, atol=TOL_MM)
