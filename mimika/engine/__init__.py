@@ -5,6 +5,7 @@ retargeting and take clean-up. This package imports nothing from :mod:`mimika.io
 """
 
 from mimika.engine.cleanup import FilterReport, Gap, GapReport, StabilizeReport
+from mimika.engine.build import build_rig
 from mimika.engine.deform import apply_transforms, deform, displacements, iter_deform
 from mimika.engine.filters import lowpass, lowpass_report, resample, resample_report
 from mimika.engine.gaps import fill_gaps, fill_gaps_report
@@ -14,6 +15,7 @@ from mimika.engine.rig import N_INFLUENCES, Rig, mesh_hash
 from mimika.engine.stabilize import stabilize, stabilize_report
 
 __all__ = [
+    "build_rig",
     "preprocess_mesh",
     "mesh_summary",
     "PreprocessReport",

@@ -395,6 +395,7 @@ def pack_influences(slot_markers: np.ndarray, slot_weights: np.ndarray, static: 
     mk = np.where(mk >= 0, mk, first)
     mk[static] = 0
     wt[static] = 0.0
+    wt[np.abs(wt) < 1e-20] = 0.0  # below float32's range: exactly 0 (the sum is fixed below)
     w32 = wt.astype(np.float32)
     ex = ~static
     rest = w32[ex, 1:].astype(np.float64).sum(axis=1)

@@ -1,0 +1,197 @@
+"""``mimika rig``: build a six-weight rig for a mesh from marker positions and a layout.
+
+    mimika rig head.glb --layout face.layout.toml --markers markers.csv -o head.rig.npz
+    mimika rig head.glb --layout face.layout.toml --markers Jaw.c3d --frame 1 -o head.rig.npz \\
+        --export-colored weights.glb
+
+MARKERS is one of
+
+* a CSV of positions ``label,x,y,z`` (mm, in the mesh's space), with or without a header;
+* a CSV of mesh vertex ids ``label,vertex`` (the marker sits on that vertex of the mesh as read);
+* a take (``.c3d``, or a take CSV with a ``Frame`` column): the positions of frame ``--frame``
+  (the file's frame number; default its first frame), used as they are, i.e. already in the
+  mesh's space.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from mimika._atomic import check_not_input
+from mimika.engine.build import DEFAULT_LAM_AFFINE, DEFAULT_LAM_FIT, METHODS, WEIGHT_KINDS, build_rig
+from mimika.engine.weights import weight_jumps
+from mimika.errors import RigError, TakeFormatError
+from mimika.io.c3d import read_c3d
+from mimika.io.layout import read_layout
+from mimika.io.mesh import UNITS, read_mesh
+from mimika.io.weightmap import write_weight_glb
+
+try:  # the generic take reader (C3D, CSV, TRC) lands separately; C3D works without it
+    from mimika.io import read_take
+except ImportError:  # pragma: no cover - depends on the installation
+    read_take = None
+
+__all__ = ["register", "run", "read_marker_positions"]
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "rig",
+        help="build a six-weight rig (.npz) for a mesh from markers and a layout",
+        description="Rig a mesh with the six-weight method of Peszor et al. (Eq. 3-7): snap the "
+        "markers onto the mesh, triangulate them, assign every vertex to a marker triangle or "
+        "make it static, and compute six weights per vertex. See docs/rig.md.",
+    )
+    p.add_argument("mesh", help="the face mesh (.obj, .ply, .stl, .off, .glb, .gltf)")
+    p.add_argument("--layout", required=True, help="marker layout (.toml)")
+    p.add_argument("--markers", required=True, help="marker positions: CSV label,x,y,z (mm), CSV label,vertex, or a take")
+    p.add_argument("-o", "--output", required=True, help="the rig file to write (.npz)")
+    p.add_argument("--frame", type=int, default=None, help="take frame number to read positions from (default: the first)")
+    p.add_argument("--units", choices=list(UNITS), help="the mesh file's length unit (default: sidecar or guess)")
+    p.add_argument("--scale", type=float, help="factor from the mesh file's unit to mm (for scans in arbitrary units)")
+    p.add_argument("--method", choices=list(METHODS), default="combined", help="vertex-to-triangle association (default combined)")
+    p.add_argument("--weights", choices=list(WEIGHT_KINDS), default="six", help="six (Eq. 7, default) or linear barycentric")
+    p.add_argument("--lam-fit", type=float, default=DEFAULT_LAM_FIT, help=f"Bezier fit regulariser (default {DEFAULT_LAM_FIT})")
+    p.add_argument("--lam-affine", type=float, default=DEFAULT_LAM_AFFINE, help=f"affine edge regulariser (default {DEFAULT_LAM_AFFINE})")
+    p.add_argument("--projection", choices=["planar", "cylindrical"], default="planar", help="2-D projection for the automatic triangulation")
+    p.add_argument("--export-colored", metavar="GLB", help="also write the mesh coloured by weights (.glb)")
+    p.add_argument("--marker", metavar="LABEL", help="with --export-colored: heat map of this marker's weight")
+    p.add_argument("--quiet", action="store_true", help="no summary")
+    p.set_defaults(func=run)
+
+
+def _is_number(s: str) -> bool:
+    try:
+        float(s)
+    except ValueError:
+        return False
+    return True
+
+
+def _read_take_frame(path: Path, frame: int | None) -> dict[str, np.ndarray]:
+    if path.suffix.lower() == ".c3d":
+        take = read_c3d(path) if read_take is None else read_take(path)
+    elif read_take is not None:
+        take = read_take(path)
+    else:
+        raise TakeFormatError(f"{path}: reading a take CSV needs mimika.io.read_take, which this installation lacks; use a C3D take")
+    f = take.first_frame if frame is None else int(frame)
+    last = take.first_frame + take.n_frames - 1
+    if not take.first_frame <= f <= last:
+        raise RigError(f"--frame must lie in the take's frames {take.first_frame}:{last}, got {f}")
+    pos = take.positions[f - take.first_frame]
+    return {lab: pos[i] for i, lab in enumerate(take.labels)}
+
+
+def read_marker_positions(path, vertices, *, frame: int | None = None) -> dict[str, np.ndarray]:
+    """Marker positions (mm) from a positions CSV, a vertex-id CSV or a take (module docstring).
+
+    Parameters
+    ----------
+    path : path-like
+    vertices : (n, 3) float, mm, the mesh as read (for vertex ids)
+    frame : int, optional, the take frame number
+
+    Returns
+    -------
+    dict label -> (3,) float64. A marker missing (NaN) in the chosen take frame is refused.
+    """
+    path = Path(path)
+    if path.suffix.lower() == ".c3d":
+        out = _read_take_frame(path, frame)
+    else:
+        with open(path, newline="", encoding="utf-8-sig") as fh:
+            rows = [r for r in csv.reader(fh) if r and any(c.strip() for c in r)]
+        if not rows:
+            raise RigError(f"{path}: expected marker rows label,x,y,z or label,vertex, got an empty file")
+        head = [c.strip().lower() for c in rows[0]]
+        if head and head[0] == "frame":
+            return _check_finite(path, _read_take_frame(path, frame))
+        if frame is not None:
+            raise RigError(f"{path}: --frame is for takes, got a marker CSV")
+        body = rows[1:] if not all(_is_number(c) for c in rows[0][1:]) else rows
+        width = len(body[0]) if body else 0
+        if width not in (2, 4) or any(len(r) != width for r in body):
+            raise RigError(f"{path}: expected rows label,x,y,z (mm) or label,vertex, got rows of {sorted({len(r) for r in body})} columns")
+        out = {}
+        n = len(vertices)
+        for i, r in enumerate(body, start=2 if body is not rows else 1):
+            lab = r[0].strip()
+            if lab in out:
+                raise RigError(f"{path}: line {i}: marker {lab!r} appears twice")
+            try:
+                if width == 4:
+                    out[lab] = np.array([float(c) for c in r[1:]], dtype=np.float64)
+                else:
+                    vid = int(r[1])
+                    if not 0 <= vid < n:
+                        raise RigError(f"{path}: line {i}: vertex of {lab!r} must lie in 0..{n - 1}, got {vid}")
+                    out[lab] = np.asarray(vertices[vid], dtype=np.float64).copy()
+            except ValueError:
+                want = "x,y,z numbers" if width == 4 else "an integer vertex id"
+                raise RigError(f"{path}: line {i}: expected {want} after the label, got {r[1:]}") from None
+    return _check_finite(path, out)
+
+
+def _check_finite(path, markers: dict) -> dict:
+    bad = sorted(lab for lab, p in markers.items() if not np.isfinite(p).all())
+    if bad:
+        raise RigError(f"{path}: markers must have finite positions, got missing/NaN for {bad}")
+    return markers
+
+
+def _summary(rig, path: Path) -> str:
+    c = rig.provenance["counts"]
+    j = weight_jumps(rig.weight_matrix, rig.faces, rig.owner)
+    lines = [
+        f"rig: {path} ({rig.n_markers} markers, layout {rig.provenance.get('layout')!r})",
+        f"  vertices: {c['expressive']} expressive, {c['static']} static (of {c['vertices']})",
+        f"  triangles: {c['triangles']} marker triangles; association: {c['n_multi']} in several pyramids, {c['n_none']} in none",
+        f"  clamped: {c['clamped']} vertices projected outside their triangle",
+        f"  negative weights: {c['negative_weights']}, minimum {c['min_weight']:.4f}",
+        f"  seam: largest weight jump {j['across_max']:.3f} across marker-triangle edges vs {j['inside_max']:.3f} inside triangles "
+        f"(99th percentile {j['across_p99']:.3f} vs {j['inside_p99']:.3f})",
+    ]
+    return "\n".join(lines)
+
+
+def run(args) -> int:
+    out = Path(args.output)
+    if out.suffix != ".npz":
+        raise RigError(f"-o must name a .npz rig file, got {args.output!r}")
+    if args.marker and not args.export_colored:
+        raise RigError("--marker needs --export-colored GLB")
+    inputs = [args.mesh, args.layout, args.markers]
+    check_not_input(out, inputs)
+    if args.export_colored:
+        if Path(args.export_colored).suffix.lower() != ".glb":
+            raise RigError(f"--export-colored must name a .glb file, got {args.export_colored!r}")
+        check_not_input(args.export_colored, inputs + [args.output])
+    if args.units and args.scale is not None:
+        raise RigError("give --units or --scale, not both")
+    layout = read_layout(args.layout)
+    mesh = read_mesh(args.mesh, units=args.units, scale=args.scale)
+    markers = read_marker_positions(args.markers, mesh.vertices, frame=args.frame)
+    rig = build_rig(
+        mesh,
+        markers,
+        layout,
+        method=args.method,
+        lam_fit=args.lam_fit,
+        lam_affine=args.lam_affine,
+        weights=args.weights,
+        projection=args.projection,
+    )
+    if args.marker:
+        rig.index(args.marker)  # refuse an unknown label before writing anything
+    rig.save(out)
+    if args.export_colored:
+        write_weight_glb(args.export_colored, rig, marker=args.marker)
+    if not args.quiet:
+        sys.stdout.write(_summary(rig, out) + "\n")
+    return 0

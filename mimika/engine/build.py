@@ -1,0 +1,245 @@
+"""``build_rig``: from a mesh, marker positions and a layout to a six-weight :class:`Rig`.
+
+The pipeline of METHOD.md §4-8, each step a pure function elsewhere in the engine:
+
+1. snap each marker onto the surface (closest point) and find its nearest mesh vertex;
+2. triangulate the markers (§5: the layout's triangles, given ones, or automatic);
+3. associate each mesh vertex with a marker triangle or mark it static (§6);
+4. Eq. 3-5: project each vertex into its triangle and take barycentric coordinates (§7);
+5. Eq. 6-7: fit the shared Bezier control points and turn them into six weights (§8);
+6. pack the Rig with its provenance.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+
+from mimika import __version__
+from mimika.engine.associate import associate
+from mimika.engine.marker_mesh import MarkerMesh
+from mimika.engine.meshgraph import nearest_vertices
+from mimika.engine.records import MarkerLayout
+from mimika.engine.rig import Rig, mesh_hash
+from mimika.engine.surface import closest_points
+from mimika.engine.triangulate import triangles_from_layout, triangulate_markers
+from mimika.engine.weights import (
+    edge_coefficients,
+    fit_control_points,
+    linear_weights,
+    project_barycentric,
+    separation_matrix,
+    six_weights,
+)
+from mimika.errors import RigError
+
+__all__ = ["build_rig", "DEFAULT_LAM_FIT", "DEFAULT_LAM_AFFINE", "METHODS", "WEIGHT_KINDS"]
+
+#: Default regularisation of the Bezier fit toward the edge midpoints (dimensionless, see
+#: :func:`mimika.engine.weights.fit_control_points`). Chosen from the ICT sweep in docs/rig.md.
+DEFAULT_LAM_FIT = 0.1
+#: Default regularisation of the affine edge coefficients toward (1/2, 1/2, 0, 0)
+#: (dimensionless, see :func:`mimika.engine.weights.edge_coefficients`).
+DEFAULT_LAM_AFFINE = 0.1
+METHODS = ("combined", "geometric", "graph")
+WEIGHT_KINDS = ("six", "linear")
+#: A weight below -NEG_TOL counts as negative (float rounding of a zero is not counted).
+NEG_TOL = 1e-6
+
+
+def _mesh_arrays(mesh) -> tuple[np.ndarray, np.ndarray]:
+    try:
+        v = np.asarray(mesh.vertices, dtype=np.float64)
+        f = np.asarray(mesh.faces, dtype=np.int64)
+    except AttributeError:
+        raise RigError(f"mesh must be a trimesh.Trimesh (vertices, faces), got {type(mesh).__name__}") from None
+    if v.ndim != 2 or v.shape[1] != 3 or len(v) == 0 or f.ndim != 2 or f.shape[1] != 3 or len(f) == 0:
+        raise RigError(f"mesh must have (n, 3) vertices and (f, 3) faces, got {v.shape} and {f.shape}")
+    if not np.isfinite(v).all():
+        raise RigError("mesh vertices must be finite")
+    return v, f
+
+
+def _marker_positions(markers: Mapping, layout: MarkerLayout) -> tuple[tuple[str, ...], np.ndarray]:
+    if not isinstance(layout, MarkerLayout):
+        raise RigError(f"layout must be a MarkerLayout, got {type(layout).__name__}")
+    if not isinstance(markers, Mapping):
+        raise RigError(f"markers must be a mapping label -> (3,) position, got {type(markers).__name__}")
+    labels = tuple(lab for lab in layout.labels if lab in markers)
+    if len(labels) < 3:
+        raise RigError(
+            f"a rig needs at least 3 layout markers with positions, got {len(labels)} "
+            f"(layout {layout.name!r} has {len(layout.labels)}, markers given {len(markers)})"
+        )
+    pos = np.empty((len(labels), 3))
+    for i, lab in enumerate(labels):  # m markers, not vertices
+        p = np.asarray(markers[lab], dtype=np.float64)
+        if p.shape != (3,) or not np.isfinite(p).all():
+            raise RigError(f"marker {lab!r} must be a finite (3,) position in mm, got {np.asarray(markers[lab]).tolist()!r}")
+        pos[i] = p
+    return labels, pos
+
+
+def _triangles(triangles, labels, positions, layout, mesh, projection) -> tuple[np.ndarray, str]:
+    if triangles is None:
+        if layout.triangles is not None:
+            return np.asarray(triangles_from_layout(layout, labels), dtype=np.int64), "layout"
+        tris = triangulate_markers(positions, labels, layout, projection=projection, mesh=mesh)
+        return np.asarray(tris, dtype=np.int64), "auto"
+    arr = list(triangles)
+    if arr and all(isinstance(x, str) for t in arr for x in t):
+        index = {lab: i for i, lab in enumerate(labels)}
+        unknown = sorted({x for t in arr for x in t if x not in index})
+        if unknown:
+            raise RigError(f"given triangles name markers without positions: {unknown}")
+        return np.array([[index[x] for x in t] for t in arr], dtype=np.int64).reshape(-1, 3), "given"
+    tris = np.asarray(arr, dtype=np.int64)
+    if tris.ndim != 2 or tris.shape[1] != 3:
+        raise RigError(f"triangles must be (T, 3) marker indices or label triples, got shape {tris.shape}")
+    return tris, "given"
+
+
+def _fix_marker_owners(mm: MarkerMesh, owner: np.ndarray, marker_vertices: np.ndarray, vertices: np.ndarray) -> int:
+    """Give each marker's own vertex to a triangle that has that marker as a corner.
+
+    Property 3 of METHOD.md §8 (weight 1 at a marker) needs the vertex under marker k to be owned
+    by a triangle with corner k. Where association gave it another triangle (a tie on an edge),
+    it goes to the incident triangle whose centroid is nearest. Returns how many were moved.
+    """
+    tris = mm.triangles
+    moved = 0
+    for k, vk in enumerate(marker_vertices):  # m markers, not vertices
+        inc = np.flatnonzero((tris == k).any(axis=1))
+        if inc.size == 0 or (owner[vk] >= 0 and k in tris[owner[vk]]):
+            continue
+        d = np.linalg.norm(mm.centroids[inc] - vertices[vk], axis=1)
+        owner[vk] = inc[np.argmin(d)]
+        moved += 1
+    return moved
+
+
+def build_rig(
+    mesh,
+    markers: Mapping[str, Sequence[float]],
+    layout: MarkerLayout,
+    *,
+    method: str = "combined",
+    triangles=None,
+    lam_fit: float = DEFAULT_LAM_FIT,
+    lam_affine: float = DEFAULT_LAM_AFFINE,
+    weights: str = "six",
+    projection: str = "planar",
+) -> Rig:
+    """Rig a mesh with the six-weight method of Peszor et al. (METHOD.md §4-8, Eq. 3-7).
+
+    Parameters
+    ----------
+    mesh : trimesh.Trimesh
+        The welded face mesh in mm (head space: +Y up, face toward +Z).
+    markers : mapping label -> (3,) float, mm
+        Marker rest positions on or near the mesh. Each is snapped to the closest surface point
+        (that point is the rig's rest marker); its nearest mesh vertex is the marker's vertex
+        for the graph association. Labels not in the layout are ignored.
+    layout : MarkerLayout
+        The labels used are the layout's labels present in ``markers``, in layout order. Its
+        groups and separations drive the triangulation and the lips and eyelids rule.
+    method : ``"combined"`` (default), ``"geometric"`` or ``"graph"`` (METHOD.md §6).
+    triangles : (T, 3) int indices into the used labels, or label triples, optional
+        A marker triangulation; default the layout's, else the automatic one (§5).
+    lam_fit, lam_affine : float > 0 (or inf)
+        Dimensionless regularisers of the Bezier fit and the affine edge expressions
+        (:func:`~mimika.engine.weights.fit_control_points`,
+        :func:`~mimika.engine.weights.edge_coefficients`). ``inf`` for both gives linear weights.
+    weights : ``"six"`` (Eq. 7, default) or ``"linear"`` (plain barycentric on the same
+        triangles, the benchmark peer).
+    projection : ``"planar"`` or ``"cylindrical"``, for the automatic triangulation.
+
+    Returns
+    -------
+    Rig
+        With ``provenance``: mesh hash, layout name, parameters, version and counts (expressive
+        and static vertices, triangles, clamped, orthogonal projections, negative weights and
+        the smallest weight, association's n_multi and n_none, snap distances).
+
+    Raises
+    ------
+    RigError
+        Bad arguments (what was expected and what came), fewer than three markers, a
+        triangulation that does not fit the markers.
+
+    Notes
+    -----
+    Deterministic: the same inputs give the same rig. Nothing given is mutated.
+    """
+    if method not in METHODS:
+        raise RigError(f"method must be one of {list(METHODS)}, got {method!r}")
+    if weights not in WEIGHT_KINDS:
+        raise RigError(f"weights must be one of {list(WEIGHT_KINDS)}, got {weights!r}")
+    v, f = _mesh_arrays(mesh)
+    labels, given = _marker_positions(markers, layout)
+    # 1. snap onto the surface (closest point), nearest vertex for the graph method
+    rest, _, _, snap_dist = closest_points(v, f, given)
+    marker_vertices = np.asarray(nearest_vertices(v, rest), dtype=np.int64)
+    # 2. marker triangles (§5)
+    tris, tri_source = _triangles(triangles, labels, rest, layout, mesh, projection)
+    mm = MarkerMesh(rest, tris)
+    # 3. association (§6)
+    assoc = associate(v, f, mm, marker_vertices, method=method)
+    owner = np.array(assoc.owner, dtype=np.int64)  # a private copy
+    if owner.shape != (len(v),):
+        raise RigError(f"association must give ({len(v)},) owners, got {owner.shape}")
+    moved = _fix_marker_owners(mm, owner, marker_vertices, v)
+    # 4. Eq. 3-5 (§7)
+    proj = project_barycentric(mm, v, owner)
+    # 5. Eq. 6-7 (§8)
+    if weights == "six":
+        P = fit_control_points(mm, v, owner, proj.barycentric, lam_fit=lam_fit)
+        em, ec = edge_coefficients(mm, P, lam_affine=lam_affine, separated=separation_matrix(labels, layout))
+        influences, w = six_weights(mm, owner, proj.barycentric, em, ec)
+    else:
+        influences, w = linear_weights(mm, owner, proj.barycentric)
+    static = owner < 0
+    expressive = ~static
+    neg = w[expressive] < -NEG_TOL
+    counts = {
+        "vertices": int(len(v)),
+        "expressive": int(expressive.sum()),
+        "static": int(static.sum()),
+        "markers": len(labels),
+        "triangles": int(mm.n_triangles),
+        "clamped": int(proj.clamped.sum()),
+        "orthogonal": int((proj.orthogonal & expressive).sum()),
+        "negative_weights": int(neg.sum()),
+        "min_weight": float(w[expressive].min()) if expressive.any() else 0.0,
+        "n_multi": int(getattr(assoc, "n_multi", 0)),
+        "n_none": int(getattr(assoc, "n_none", 0)),
+        "marker_owners_moved": int(moved),
+        "snap_max_mm": float(np.max(snap_dist)),
+    }
+    provenance = {
+        "mesh_hash": mesh_hash(v, f),
+        "layout": layout.name,
+        "parameters": {
+            "method": method,
+            "weights": weights,
+            "lam_fit": float(lam_fit),
+            "lam_affine": float(lam_affine),
+            "projection": projection,
+            "triangles": tri_source,
+        },
+        "version": __version__,
+        "counts": counts,
+    }
+    return Rig(
+        labels=labels,
+        rest_markers=rest,
+        vertices=v,
+        faces=f,
+        triangles=tris.astype(np.int32),
+        owner=owner.astype(np.int32),
+        influences=influences,
+        weights=w,
+        static=static,
+        provenance=provenance,
+    )
