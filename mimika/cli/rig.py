@@ -26,12 +26,11 @@ from mimika._atomic import check_not_input
 from mimika.engine.build import DEFAULT_LAM_AFFINE, DEFAULT_LAM_FIT, METHODS, WEIGHT_KINDS, build_rig
 from mimika.engine.weights import weight_jumps
 from mimika.errors import RigError, TakeFormatError
-from mimika.io.c3d import read_c3d
 from mimika.io.layout import read_layout
 from mimika.io.mesh import UNITS, read_mesh
 from mimika.io.weightmap import write_weight_glb
 
-try:  # the generic take reader (C3D, CSV, TRC) lands separately; C3D works without it
+try:  # the take reader (C3D, CSV, TRC) lands separately
     from mimika.io import read_take
 except ImportError:  # pragma: no cover - depends on the installation
     read_take = None
@@ -74,12 +73,9 @@ def _is_number(s: str) -> bool:
 
 
 def _read_take_frame(path: Path, frame: int | None) -> dict[str, np.ndarray]:
-    if path.suffix.lower() == ".c3d":
-        take = read_c3d(path) if read_take is None else read_take(path)
-    elif read_take is not None:
-        take = read_take(path)
-    else:
-        raise TakeFormatError(f"{path}: reading a take CSV needs mimika.io.read_take, which this installation lacks; use a C3D take")
+    if read_take is None:
+        raise TakeFormatError(f"{path}: reading a take needs mimika.io.read_take, which this installation lacks")
+    take = read_take(path)
     f = take.first_frame if frame is None else int(frame)
     last = take.first_frame + take.n_frames - 1
     if not take.first_frame <= f <= last:
