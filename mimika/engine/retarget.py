@@ -1,0 +1,253 @@
+"""Retargeting a take onto a new actor's scan (METHOD.md §9, paper §1 and §3.1).
+
+1. Source neutral: the head-stabilised markers of a neutral frame (METHOD §10).
+2. Source fiducials: the markers that the layout puts on fiducials (or given points).
+3. Target fiducials: found on the target scan (§3) or given.
+4. Warp: a thin-plate spline (degree-1 polynomial part) mapping the source fiducials exactly
+   onto the target fiducials, applied to every source marker, then snapped onto the target
+   surface by Eq. 2 along the surface normal (§4).
+5. Motion: each frame's displacement ``d = m_f - m_0`` (head space) is carried to the target
+   through the warp's Jacobian at the marker, ``d' = J(m_0) d``, then scaled by per-group gains.
+6. The target rig is built on the target scan from the placed markers (§5-8); Eq. 8 runs on
+   ``placed + d'``. The head motion is carried over as ``S T_f S^-1`` with ``S`` the best
+   similarity from source to target fiducials, so the target's head turns about its own head.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from mimika.engine.build import build_rig
+from mimika.engine.fiducials import find_fiducials
+from mimika.engine.placement import Placement, place_markers
+from mimika.engine.records import Fiducials, MarkerLayout, Take
+from mimika.engine.rig import Rig
+from mimika.engine.stabilize import stabilize
+from mimika.engine.surface import closest_points
+from mimika.engine.warp import FiducialWarp
+from mimika.errors import RetargetError
+
+__all__ = ["Retarget", "retarget", "group_gains", "source_fiducials_from_take"]
+
+
+@dataclass(frozen=True, eq=False)
+class Retarget:
+    """The result of :func:`retarget`.
+
+    Attributes
+    ----------
+    take : Take
+        The retargeted markers on the target face, in the target's head space (mm), the
+        source's frames and rate; labels are the layout markers present in the take.
+    rig : Rig or None
+        The target rig built on the target scan from the placed markers (None when not asked).
+    head_transforms : (F, 4, 4) float64
+        Head motion in the target's space: target head space -> target capture space.
+    source : Take
+        The stabilised source take (head space), restricted to the retargeted labels.
+    source_fiducials, target_fiducials : Fiducials
+        The fiducials the warp was fitted on (same names, same order).
+    warp : FiducialWarp
+    placement : Placement
+        Where the warped neutral markers landed on the target (Eq. 2).
+    jacobians : (m, 3, 3) float64
+        The warp's Jacobian at each source neutral marker.
+    gains : (m,) float64
+        The per-marker gain applied to ``d'``.
+    report : dict
+        JSON-serialisable summary for people: counts, distances, scale, residuals.
+    """
+
+    take: Take
+    rig: Rig | None
+    head_transforms: np.ndarray
+    source: Take
+    source_fiducials: Fiducials
+    target_fiducials: Fiducials
+    warp: FiducialWarp
+    placement: Placement
+    jacobians: np.ndarray
+    gains: np.ndarray
+    report: dict = field(default_factory=dict)
+
+    def world_positions(self) -> np.ndarray:
+        """(F, m, 3) retargeted markers with the head motion applied (target capture space)."""
+        p = self.take.positions
+        R = self.head_transforms[:, :3, :3]
+        t = self.head_transforms[:, :3, 3]
+        return np.matmul(p, R.transpose(0, 2, 1)) + t[:, None, :]
+
+
+def group_gains(layout: MarkerLayout, labels, gains: Mapping[str, float] | None) -> np.ndarray:
+    """(m,) per-marker gains: the product of the gains of the named groups a marker is in.
+
+    Raises :class:`RetargetError` for a group the layout does not have or a gain that is not a
+    finite number >= 0.
+    """
+    g = np.ones(len(labels))
+    if not gains:
+        return g
+    for name, value in gains.items():
+        if name not in layout.groups:
+            raise RetargetError(f"gain for group {name!r}: the layout has groups {sorted(layout.groups)}")
+        try:
+            v = float(value)
+        except (TypeError, ValueError):
+            raise RetargetError(f"gain for group {name!r} must be a number, got {value!r}") from None
+        if not np.isfinite(v) or v < 0:
+            raise RetargetError(f"gain for group {name!r} must be a finite number >= 0, got {value!r}")
+        members = set(layout.groups[name])
+        g[[i for i, lab in enumerate(labels) if lab in members]] *= v
+    return g
+
+
+def source_fiducials_from_take(neutral: np.ndarray, labels, layout: MarkerLayout) -> Fiducials:
+    """Fiducials of the source actor: the neutral positions of the layout's fiducial markers."""
+    names, pts = [], []
+    for lab, fid in layout.fiducials.items():
+        if lab in labels:
+            p = neutral[labels.index(lab)]
+            if np.isfinite(p).all():
+                names.append(fid)
+                pts.append(p)
+    if len(names) < 4:
+        raise RetargetError(
+            f"retargeting needs >= 4 fiducial markers visible in the neutral frame, got {len(names)} ({names})"
+        )
+    return Fiducials(tuple(names), np.array(pts))
+
+
+def _vertex_normals_at(mesh, face: np.ndarray, bary: np.ndarray) -> np.ndarray:
+    vn = np.asarray(mesh.vertex_normals, dtype=np.float64)  # (n, 3)
+    tri = np.asarray(mesh.faces)[face]  # (q, 3)
+    n = np.einsum("qk,qkj->qj", bary, vn[tri])  # barycentric blend of corner normals
+    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+
+
+def retarget(
+    take: Take,
+    layout: MarkerLayout,
+    target_mesh,
+    *,
+    target_fiducials: Fiducials | None = None,
+    neutral_frame: int = 0,
+    gains: Mapping[str, float] | None = None,
+    source_fiducials: Fiducials | None = None,
+    template=None,
+    build: bool = True,
+    rig_params: Mapping[str, object] | None = None,
+    stabilized: bool = False,
+    placement_tolerance: float | None = None,
+) -> Retarget:
+    """Retarget ``take`` onto ``target_mesh`` through fiducials (METHOD.md §9).
+
+    Parameters
+    ----------
+    take : Take
+        The source capture (gaps already filled where wanted), capture space, mm.
+    layout : MarkerLayout
+        Fiducial markers, the ``rigid`` group for stabilisation, groups for gains.
+    target_mesh : trimesh.Trimesh
+        The target scan in mm, +Y up, face toward +Z (CONVENTIONS.md).
+    target_fiducials : Fiducials, optional
+        Given target fiducials; default: found by :func:`find_fiducials` (with ``template``).
+    neutral_frame : int
+        0-based index of the neutral sample (frame ``take.first_frame + neutral_frame``).
+    gains : mapping group -> float, optional
+        Per-group gains on the retargeted displacements (product over a marker's groups).
+    source_fiducials : Fiducials, optional
+        The source actor's fiducials in the take's head space (e.g. from the source's own
+        scan); default: the neutral positions of the layout's fiducial markers.
+    build : bool
+        Build the target rig (default True).
+    rig_params : mapping, optional
+        Keyword arguments for :func:`build_rig` (method, lam_fit, lam_affine, ...).
+    stabilized : bool
+        The take is already in head space: skip stabilisation (head transforms identity).
+    placement_tolerance : float, optional
+        Eq. 2 line-hit tolerance in mm; default 5 % of the target fiducials' size.
+
+    Returns
+    -------
+    Retarget
+
+    Notes
+    -----
+    Missing samples stay NaN: a NaN displacement gives a NaN retargeted marker.
+    With identical source and target fiducials the warp is the identity (its degree-1 part is
+    exact), so a take retargeted onto a mesh through its own neutral markers comes back
+    unchanged; a uniformly scaled target scales the displacements uniformly.
+    """
+    if not 0 <= int(neutral_frame) < take.n_frames:
+        raise RetargetError(f"neutral frame index must be in [0, {take.n_frames}), got {neutral_frame}")
+    nf = int(neutral_frame)
+    labels = tuple(lab for lab in layout.labels if lab in take.labels)
+    if len(labels) < 3:
+        raise RetargetError(f"the take has {len(labels)} of the layout's markers; a rig needs >= 3")
+    if stabilized:
+        head = take
+        T = np.broadcast_to(np.eye(4), (take.n_frames, 4, 4)).copy()
+    else:
+        head, T = stabilize(take, layout, neutral_frame=nf)
+    src_pos = head.select(labels)  # (F, m, 3) head space
+    neutral = src_pos[nf]  # (m, 3)
+    if not np.isfinite(neutral).all():
+        bad = [lab for lab, ok in zip(labels, np.isfinite(neutral).all(1)) if not ok]
+        raise RetargetError(f"the neutral frame must have every marker; missing {bad} (fill gaps or pick another frame)")
+
+    src_fid = source_fiducials if source_fiducials is not None else source_fiducials_from_take(neutral, labels, layout)
+    tgt_fid = target_fiducials if target_fiducials is not None else find_fiducials(target_mesh, template=template)
+    shared = [n for n in src_fid.names if n in tgt_fid.names]
+    if len(shared) < 4:
+        raise RetargetError(f"source and target share {len(shared)} fiducials ({shared}); the warp needs >= 4")
+    S = np.array([src_fid[n] for n in shared])
+    D = np.array([tgt_fid[n] for n in shared])
+    warp = FiducialWarp(S, D)
+
+    # Step 4: warp the neutral markers, then Eq. 2 along the target's surface normal.
+    V = np.asarray(target_mesh.vertices, dtype=np.float64)
+    Fc = np.asarray(target_mesh.faces, dtype=np.int64)
+    predicted = warp(neutral)  # (m, 3)
+    _, cf, cb, _ = closest_points(V, Fc, predicted)
+    normals = _vertex_normals_at(target_mesh, cf, cb)
+    tol = 0.05 * warp.size * warp.scale if placement_tolerance is None else float(placement_tolerance)
+    placement = place_markers(V, Fc, predicted, normals, tolerance=tol)
+
+    # Step 5: displacements through the Jacobian, then gains.
+    J = warp.jacobian(neutral)  # (m, 3, 3)
+    d = src_pos - neutral  # (F, m, 3), NaN stays NaN
+    d_t = np.einsum("mab,fmb->fma", J, d)  # d' = J d per marker
+    g = group_gains(layout, labels, gains)
+    target_pos = placement.points[None] + g[None, :, None] * d_t
+    out = Take(labels, target_pos, take.rate, first_frame=take.first_frame, source=take.source)
+    src_take = Take(labels, src_pos, take.rate, first_frame=take.first_frame, source=take.source)
+
+    # Head motion in the target's space: S T_f S^-1 (rigid: the scale cancels).
+    Sim = warp.similarity
+    T_t = Sim @ T @ np.linalg.inv(Sim)
+
+    rig = None
+    if build:
+        rig = build_rig(target_mesh, dict(zip(labels, placement.points)), layout, **dict(rig_params or {}))
+    fit = np.linalg.norm(warp(S) - D, axis=1)
+    report = {
+        "markers": len(labels),
+        "frames": take.n_frames,
+        "neutral_frame": take.first_frame + nf,
+        "fiducials_shared": shared,
+        "fiducials_source": list(src_fid.names),
+        "fiducials_target": {n: float(c) for n, c in zip(tgt_fid.names, tgt_fid.confidence)},
+        "warp_scale": warp.scale,
+        "warp_fit_max_mm": float(fit.max()),
+        "placement_fallbacks": [lab for lab, fb in zip(labels, placement.fallback) if fb],
+        "placement_distance_mm": {"mean": float(placement.distance.mean()), "max": float(placement.distance.max())},
+        "jacobian_scale": {"min": float(np.cbrt(np.linalg.det(J)).min()), "max": float(np.cbrt(np.linalg.det(J)).max())},
+        "gains": {k: float(v) for k, v in (gains or {}).items()},
+        "missing_samples": int(np.isnan(target_pos[..., 0]).sum()),
+    }
+    if rig is not None:
+        report["rig"] = {k: rig.provenance[k] for k in ("counts",) if k in rig.provenance}
+    return Retarget(out, rig, T_t, src_take, Fiducials(tuple(shared), S), Fiducials(tuple(shared), D), warp, placement, J, g, report)

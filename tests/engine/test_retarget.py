@@ -1,0 +1,164 @@
+"""Retargeting identities (METHOD §9): onto itself, onto a scaled face, there and back.
+
+The source is a synthetic take made from the real ICT expression shapes: the 41 AnimFace
+markers sit at documented ICT face vertices (samples/ict-facekit/ict41.markers.csv), every
+frame is a seeded random mix of expressions, and a known rigid head motion is added.
+"""
+
+from __future__ import annotations
+
+import csv
+
+import numpy as np
+import pytest
+import trimesh
+from scipy.spatial.transform import Rotation
+
+from mimika.engine import MarkerLayout, Take, apply_transforms
+from mimika.engine.records import Fiducials
+from mimika.engine.retarget import group_gains, retarget
+from mimika.errors import RetargetError
+from mimika.io import read_layout
+from mimika.io.fiducials import ict_mesh
+
+FACE = 9409  # ICT face region (vertices 0..9408)
+
+
+@pytest.fixture(scope="module")
+def ict(samples):
+    v, f = ict_mesh(samples / "ict-facekit", region=FACE)
+    with np.load(samples / "ict-facekit" / "ict_expressions_53.npz", allow_pickle=False) as z:
+        deltas = np.asarray(z["expression_deltas"][:, :FACE], dtype=np.float64) * 10.0  # cm -> mm
+    with open(samples / "ict-facekit" / "ict41.markers.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    labels = tuple(r["label"] for r in rows)
+    vid = np.array([int(r["vertex"]) for r in rows])
+    return trimesh.Trimesh(v, f, process=False), deltas, labels, vid
+
+
+@pytest.fixture(scope="module")
+def layout(samples):
+    return read_layout(samples / "animface" / "animface41.layout.toml")
+
+
+RIGID = ("ForeHead_M", "ForeHead_L", "ForeHead_R", "NoseTop")
+
+
+def _take(ict, F=12, seed=7, head_motion=True):
+    mesh, deltas, labels, vid = ict
+    rng = np.random.default_rng(seed)
+    w = rng.uniform(0, 0.6, size=(F, len(deltas))) * (rng.random((F, len(deltas))) < 0.15)
+    w[0] = 0.0  # frame 0 is the neutral
+    d = deltas[:, vid].copy()  # (E, m, 3)
+    d[:, [labels.index(lab) for lab in RIGID]] = 0.0  # the layout's rigid markers stay rigid
+    pos = mesh.vertices[vid][None] + np.einsum("fe,emk->fmk", w, d)  # (F, m, 3)
+    T = np.broadcast_to(np.eye(4), (F, 4, 4)).copy()
+    if head_motion:
+        ang = np.linspace(0, 1, F)[:, None] * np.array([8.0, -12.0, 4.0])
+        T[:, :3, :3] = Rotation.from_euler("xyz", ang, degrees=True).as_matrix()
+        T[:, :3, 3] = np.linspace(0, 1, F)[:, None] * np.array([5.0, -3.0, 10.0])
+        T[0] = np.eye(4)
+    world = apply_transforms(pos, T)
+    return Take(labels, world, 60.0, source="synthetic-ict"), pos, T
+
+
+def _own_fiducials(ict, layout):
+    mesh, _, labels, vid = ict
+    names = [layout.fiducials[lab] for lab in labels if lab in layout.fiducials]
+    pts = [mesh.vertices[vid[labels.index(lab)]] for lab in labels if lab in layout.fiducials]
+    return Fiducials(tuple(names), np.array(pts))
+
+
+def test_onto_its_own_face_returns_the_take(ict, layout):
+    take, head_pos, T = _take(ict)
+    r = retarget(take, layout, ict[0], target_fiducials=_own_fiducials(ict, layout), build=False)
+    order = [take.labels.index(lab) for lab in r.take.labels]
+    np.testing.assert_allclose(r.take.positions, head_pos[:, order], atol=1e-6)
+    np.testing.assert_allclose(r.head_transforms, T, atol=1e-9)
+    np.testing.assert_allclose(r.world_positions(), take.positions[:, order], atol=1e-6)
+    np.testing.assert_allclose(r.jacobians, np.broadcast_to(np.eye(3), r.jacobians.shape), atol=1e-7)
+    assert r.report["placement_fallbacks"] == []
+
+
+@pytest.mark.parametrize("s", [0.8, 1.25])
+def test_uniformly_scaled_target_scales_displacements(ict, layout, s):
+    take, head_pos, _ = _take(ict, head_motion=False)
+    mesh = ict[0]
+    scaled = trimesh.Trimesh(mesh.vertices * s, mesh.faces, process=False)
+    fid = _own_fiducials(ict, layout)
+    r = retarget(take, layout, scaled, target_fiducials=Fiducials(fid.names, fid.points * s), build=False)
+    order = [take.labels.index(lab) for lab in r.take.labels]
+    d_src = head_pos[:, order] - head_pos[0, order]
+    d_tgt = r.take.positions - r.take.positions[0]
+    np.testing.assert_allclose(d_tgt, s * d_src, atol=1e-6)
+    np.testing.assert_allclose(r.take.positions[0], s * head_pos[0, order], atol=1e-6)
+    np.testing.assert_allclose(r.warp.scale, s, rtol=1e-9)
+
+
+def _other_actor(mesh):
+    """A different face: anisotropic scale plus a smooth non-linear bulge (mm)."""
+    v = mesh.vertices * [1.08, 0.94, 1.02]
+    v = v + 3.0 * np.sin(v[:, [1, 2, 0]] / 40.0)
+    return trimesh.Trimesh(v, mesh.faces, process=False)
+
+
+def test_there_and_back_returns_the_take(ict, layout):
+    take, head_pos, _ = _take(ict, head_motion=False)
+    mesh = ict[0]
+    other = _other_actor(mesh)
+    fid = _own_fiducials(ict, layout)
+    _, _, labels, vid = ict
+    fid_b = Fiducials(fid.names, other.vertices[[vid[labels.index(layout.marker_on(n))] for n in fid.names]])
+    ab = retarget(take, layout, other, target_fiducials=fid_b, build=False)
+    ba = retarget(ab.take, layout, mesh, target_fiducials=fid, build=False, stabilized=True)
+    order = [take.labels.index(lab) for lab in ba.take.labels]
+    err = np.linalg.norm(ba.take.positions - head_pos[:, order], axis=-1)
+    # Measured: max 0.11 mm, RMS 0.033 mm (the two warps are inverse only at the fiducials;
+    # the neutral is re-snapped to the surface each way). Bounds with about 3x headroom.
+    assert err.max() < 0.3 and np.sqrt((err**2).mean()) < 0.1
+    # displacements through both Jacobians: J_BA J_AB ~ I
+    d_err = np.linalg.norm((ba.take.positions - ba.take.positions[0]) - (head_pos[:, order] - head_pos[0, order]), axis=-1)
+    assert d_err.max() < 0.05  # measured 0.012 mm
+
+
+def test_gains_and_nan(ict, layout):
+    take, head_pos, _ = _take(ict, head_motion=False)
+    pos = take.positions.copy()
+    j = take.labels.index("Mouth_Down")
+    pos[5, j] = np.nan
+    take = take.replace(positions=pos)
+    r = retarget(take, layout, ict[0], target_fiducials=_own_fiducials(ict, layout), gains={"mouth": 2.0}, build=False)
+    k = r.take.labels.index("Mouth_Down")
+    assert np.isnan(r.take.positions[5, k]).all()  # NaN stays NaN
+    m = r.take.labels.index("Mouth_Up")
+    d = r.take.positions[:, m] - r.take.positions[0, m]
+    np.testing.assert_allclose(d, 2.0 * (head_pos[:, take.labels.index("Mouth_Up")] - head_pos[0, take.labels.index("Mouth_Up")]), atol=1e-6)
+    g = group_gains(layout, r.take.labels, {"mouth": 2.0, "lower_lip": 0.5})
+    assert g[k] == 1.0 and g[m] == 2.0
+    with pytest.raises(RetargetError, match="layout has groups"):
+        group_gains(layout, r.take.labels, {"nope": 1.0})
+    with pytest.raises(RetargetError, match=">= 0"):
+        group_gains(layout, r.take.labels, {"mouth": -1})
+
+
+def test_retarget_builds_the_target_rig(ict, layout):
+    take, _, _ = _take(ict, F=4, head_motion=False)
+    other = _other_actor(ict[0])
+    fid = _own_fiducials(ict, layout)
+    _, _, labels, vid = ict
+    fid_b = Fiducials(fid.names, other.vertices[[vid[labels.index(layout.marker_on(n))] for n in fid.names]])
+    r = retarget(take, layout, other, target_fiducials=fid_b)
+    assert r.rig is not None and r.rig.labels == r.take.labels
+    np.testing.assert_allclose(r.rig.rest_markers, r.take.positions[0], atol=1e-9)
+
+
+def test_errors(ict, layout):
+    take, _, _ = _take(ict, F=3, head_motion=False)
+    with pytest.raises(RetargetError, match="neutral frame index"):
+        retarget(take, layout, ict[0], target_fiducials=_own_fiducials(ict, layout), neutral_frame=9)
+    few = Fiducials(("pronasale", "nasion", "pogonion"), np.zeros((3, 3)) + np.arange(3)[:, None])
+    with pytest.raises(RetargetError, match="share 3 fiducials"):
+        retarget(take, layout, ict[0], target_fiducials=few, build=False)
+    lay = MarkerLayout(("a", "b"))
+    with pytest.raises(RetargetError, match="a rig needs >= 3"):
+        retarget(take, lay, ict[0], build=False)
