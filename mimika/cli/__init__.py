@@ -13,6 +13,7 @@ import warnings
 
 from mimika import __version__
 from mimika.cli import diff as _diff_cmd
+from mimika.cli import fiducials as _fiducials_cmd
 from mimika.cli import render as _render_cmd
 from mimika.cli import rig as _rig_cmd
 from mimika.errors import MimikaError, MimikaWarning
@@ -20,7 +21,7 @@ from mimika.errors import MimikaError, MimikaWarning
 __all__ = ["main", "build_parser"]
 
 #: Subcommand modules, in the order ``--help`` lists them.
-COMMANDS: tuple = (_rig_cmd, _render_cmd, _diff_cmd)
+COMMANDS: tuple = (_rig_cmd, _render_cmd, _diff_cmd, _fiducials_cmd)
 
 
 def build_parser() -> argparse.ArgumentParser:

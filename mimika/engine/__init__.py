@@ -7,14 +7,29 @@ retargeting and take clean-up. This package imports nothing from :mod:`mimika.io
 from mimika.engine.cleanup import FilterReport, Gap, GapReport, StabilizeReport
 from mimika.engine.build import build_rig
 from mimika.engine.deform import apply_transforms, deform, displacements, iter_deform
+from mimika.engine.fiducials import FiducialDetection, FiducialTemplate, SanityFlag, check_fiducials, detect_fiducials, find_fiducials
 from mimika.engine.filters import lowpass, lowpass_report, resample, resample_report
 from mimika.engine.gaps import fill_gaps, fill_gaps_report
 from mimika.engine.meshprep import PreprocessReport, mesh_summary, preprocess_mesh
+from mimika.engine.placement import Placement, place_markers
 from mimika.engine.records import DEFAULT_SEPARATIONS, FIDUCIAL_NAMES, Fiducials, MarkerLayout, Take
 from mimika.engine.rig import N_INFLUENCES, Rig, mesh_hash
+from mimika.engine.surface import closest_points, intersect_lines
+from mimika.engine.curvature import paraboloid_curvature
 from mimika.engine.stabilize import stabilize, stabilize_report
 
 __all__ = [
+    "find_fiducials",
+    "detect_fiducials",
+    "check_fiducials",
+    "FiducialTemplate",
+    "FiducialDetection",
+    "SanityFlag",
+    "place_markers",
+    "Placement",
+    "closest_points",
+    "intersect_lines",
+    "paraboloid_curvature",
     "build_rig",
     "preprocess_mesh",
     "mesh_summary",

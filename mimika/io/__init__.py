@@ -3,7 +3,8 @@
 May import :mod:`mimika.engine`; the engine never imports this package.
 """
 
+from mimika.io.fiducials import load_fiducial_template, read_fiducials, write_fiducials, write_preview
 from mimika.io.layout import format_layout, read_layout
 from mimika.io.mesh import read_mesh
 
-__all__ = ["read_layout", "format_layout", "read_mesh"]
+__all__ = ["load_fiducial_template", "read_fiducials", "write_fiducials", "write_preview", "read_layout", "format_layout", "read_mesh"]

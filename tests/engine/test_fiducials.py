@@ -1,0 +1,94 @@
+"""Fiducial detection on the real scanned head and the ICT neutral (METHOD.md §3, Eq. 1)."""
+
+import json
+
+import numpy as np
+import pytest
+import trimesh
+from numpy.testing import assert_allclose
+
+from mimika.engine.curvature import paraboloid_curvature
+from mimika.engine.fiducials import check_fiducials, detect_fiducials, find_fiducials
+from mimika.engine.records import FIDUCIAL_NAMES, Fiducials
+from mimika.errors import FiducialError
+from mimika.io.fiducials import ICT_MULTIPIE, ict_mesh, load_fiducial_template
+from mimika.io.mesh import read_mesh
+
+
+@pytest.fixture(scope="module")
+def template():
+    return load_fiducial_template()
+
+
+@pytest.fixture(scope="module")
+def head(head_path):
+    return read_mesh(head_path)
+
+
+@pytest.fixture(scope="module")
+def truth(samples):
+    return json.loads((samples / "lee-perry-smith-head" / "landmarks.json").read_text())["points"]
+
+
+def test_curvature_of_a_sphere():
+    s = trimesh.creation.icosphere(4, radius=40.0)
+    c = paraboloid_curvature(s.vertices, s.faces, radius=8.0)
+    assert_allclose(c.k1, 1 / 40, rtol=0.03)
+    assert_allclose(c.k2, 1 / 40, rtol=0.03)
+    assert_allclose(c.shape_index, 1.0, atol=0.02)
+    inv = paraboloid_curvature(s.vertices, s.faces[:, ::-1], radius=8.0)  # inward normals: a cup
+    assert_allclose(inv.shape_index, -1.0, atol=0.02)
+
+
+def test_head_within_bound_of_hand_landmarks(head, template, truth):
+    det = detect_fiducials(head, template)
+    assert det.fiducials.names == FIDUCIAL_NAMES
+    err = np.array([np.linalg.norm(det.fiducials[n] - truth[n]) for n in FIDUCIAL_NAMES])
+    # measured: mean 3.45 mm, max 9.8 mm (alare); bounds with headroom
+    assert err.mean() < 4.5
+    assert err.max() < 12.5
+    assert err[FIDUCIAL_NAMES.index("pronasale")] < 1.5
+    assert det.flags == ()
+    assert ((det.fiducials.confidence > 0) & (det.fiducials.confidence <= 1)).all()
+
+
+def test_ict_within_bound_of_multipie(template, ict_dir):
+    v, f = ict_mesh()
+    lm = np.load(ict_dir / "ict_expressions_53.npz", allow_pickle=False)["landmarks_multipie68"]
+    # perturbed template so ICT is not found with itself: anisotropic scale and a shift
+    S = np.diag([1.06, 0.95, 1.02])
+    pt = type(template)(template.vertices @ S + [1.5, -2.0, 0.5], template.faces, template.names, template.points @ S + [1.5, -2.0, 0.5])
+    det = detect_fiducials((v, f), pt)
+    err = [np.linalg.norm(det.fiducials[n] - v[lm[i]]) for n, i in ICT_MULTIPIE.items()]
+    assert np.mean(err) < 3.0  # measured about 1.6 mm (benchmark)
+    assert np.max(err) < 6.0
+
+
+def test_mirrored_scan_is_flagged(head, template):
+    v = head.vertices * np.array([-1.0, 1, 1])  # mirrored, winding kept: normals now point inward
+    det = detect_fiducials((v, head.faces), template)
+    assert "inward_normals" in {fl.code for fl in det.flags}
+    with pytest.warns(Warning, match="inverted winding"):
+        find_fiducials((v, head.faces), template=template)
+
+
+def test_swapped_and_squashed_fiducials_are_flagged(truth):
+    names = list(FIDUCIAL_NAMES)
+    pts = np.array([truth[n] for n in names])
+    assert check_fiducials(Fiducials(tuple(names), pts)) == ()
+    sw = [n.replace("_L", "_X").replace("_R", "_L").replace("_X", "_R") for n in names]
+    codes = {fl.code for fl in check_fiducials(Fiducials(tuple(sw), pts))}
+    assert "mirrored" in codes
+    one = [{"alare_L": "alare_R", "alare_R": "alare_L"}.get(n, n) for n in names]  # one pair swapped
+    flags = check_fiducials(Fiducials(tuple(one), pts))
+    assert any(fl.code == "side" and set(fl.names) == {"alare_L", "alare_R"} for fl in flags)
+    assert "mirrored" not in {fl.code for fl in flags}
+    squashed = check_fiducials(Fiducials(tuple(names), pts * np.array([0.5, 1, 1])))
+    assert any(fl.code == "distance" and "cheilion_L" in fl.names for fl in squashed)
+
+
+def test_needs_a_template(head):
+    with pytest.raises(FiducialError, match="template"):
+        find_fiducials(head)
+    with pytest.raises(FiducialError, match="mesh"):
+        find_fiducials(np.zeros((3, 3)), template=load_fiducial_template())

@@ -1,0 +1,75 @@
+"""Surface queries and Eq. 2 marker placement (METHOD.md §4)."""
+
+import numpy as np
+import trimesh
+from hypothesis import given, strategies as st
+from numpy.testing import assert_allclose
+
+from mimika.engine.meshgraph import point_triangle_closest
+from mimika.engine.placement import place_markers
+from mimika.engine.surface import closest_points, intersect_lines
+
+SPHERE = trimesh.creation.icosphere(3, radius=50.0)
+
+
+@given(st.integers(0, 2**31 - 1), st.integers(4, 40), st.integers(1, 30))
+def test_closest_points_match_brute_force(seed, n_faces, n_points):
+    rng = np.random.default_rng(seed)
+    v = rng.normal(size=(3 * n_faces, 3)) * 20
+    f = np.arange(3 * n_faces).reshape(-1, 3)
+    q = rng.normal(size=(n_points, 3)) * 30
+    p, face, bary, d = closest_points(v, f, q, k=2)
+    tri = v[f]
+    _, dd = point_triangle_closest(np.repeat(q, len(f), 0), np.tile(tri, (len(q), 1, 1)))
+    assert_allclose(d, dd.reshape(len(q), -1).min(1), atol=1e-9)
+    assert_allclose(np.einsum("qj,qjk->qk", bary, tri[face]), p, atol=1e-7)
+    assert_allclose(np.linalg.norm(p - q, axis=1), d, atol=1e-9)
+    assert_allclose(bary.sum(1), 1.0)
+
+
+def test_intersect_lines_hits_sphere(rng):
+    d = rng.normal(size=(50, 3))
+    p, face, bary, t, hit = intersect_lines(SPHERE.vertices, SPHERE.faces, np.zeros((50, 3)), d)
+    assert hit.all()
+    # the icosphere's faces are inside the true sphere by at most the sagitta
+    r = np.linalg.norm(p, axis=1)
+    assert (r <= 50 + 1e-9).all() and (r > 48.5).all()
+    assert_allclose(np.abs(t), r)
+    u = d / np.linalg.norm(d, axis=1, keepdims=True)
+    assert_allclose(p / r[:, None], np.sign(t)[:, None] * u, atol=1e-9)
+    assert_allclose(np.einsum("qj,qjk->qk", bary, SPHERE.vertices[SPHERE.faces[face]]), p, atol=1e-9)
+
+
+def test_intersect_lines_miss_and_max_distance():
+    o = np.array([[0, 0, 100.0], [200, 0, 0]])
+    d = np.array([[0, 0, -1.0], [0, 0, 1]])
+    p, face, _, t, hit = intersect_lines(SPHERE.vertices, SPHERE.faces, o, d, max_distance=40)
+    assert not hit.any() and (face == -1).all() and np.isnan(p).all() and np.isnan(t).all()
+    p, _, _, t, hit = intersect_lines(SPHERE.vertices, SPHERE.faces, o, d, max_distance=60)
+    assert hit.tolist() == [True, False]
+    assert_allclose(p[0], [0, 0, 50.0], atol=1e-9)
+
+
+def test_place_markers_nearest_hit_and_fallback():
+    # inside the sphere near its top: the line along Z hits top (near) and bottom (far)
+    pred = np.array([[0, 0, 40.0], [0, 0, -45.0], [80.0, 0, 0]])
+    normals = np.array([[0, 0, 1.0], [0, 0, 1], [0, 1.0, 0]])  # the third line misses the sphere
+    pl = place_markers(SPHERE.vertices, SPHERE.faces, pred, normals, tolerance=20)
+    top, *_ = intersect_lines(SPHERE.vertices, SPHERE.faces, np.array([[0, 0, 60.0]]), np.array([[0, 0, -1.0]]))
+    assert_allclose(pl.points[0], top[0], atol=1e-9)
+    assert_allclose(pl.points[1], -top[0], atol=1e-9)  # the icosphere is point-symmetric
+    assert pl.fallback.tolist() == [False, False, True]
+    cp, *_ = closest_points(SPHERE.vertices, SPHERE.faces, pred[2:])
+    assert_allclose(pl.points[2], cp[0])
+    near = np.argmin(np.linalg.norm(SPHERE.vertices[None] - pl.points[:, None], axis=2), axis=1)
+    assert pl.vertices.tolist() == near.tolist()
+    assert_allclose(pl.distance, np.linalg.norm(pl.points - pred, axis=1))
+
+
+def test_place_markers_tolerance_forces_fallback():
+    pred = np.array([[0, 0, 30.0]])
+    pl = place_markers(SPHERE.vertices, SPHERE.faces, pred, np.array([[1.0, 0, 0]]), tolerance=5.0)
+    assert pl.fallback.tolist() == [True]
+    cp, *_ = closest_points(SPHERE.vertices, SPHERE.faces, pred)
+    assert_allclose(pl.points, cp)
+    assert 19 < pl.distance[0] < 20.01
