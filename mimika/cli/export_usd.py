@@ -1,0 +1,137 @@
+"""``mimika export-usd``: write a take driving a rig as UsdSkel (or a point cache), METHOD.md §11.
+
+    mimika export-usd Jaw.c3d --rig head.rig.npz -o jaw.usdc --layout face.layout.toml --stabilize \\
+        --mesh LeePerrySmith.glb --frames 1:240x2
+
+The take's markers are used in the rig's label order (``Rig.order_of``) and, as for
+``mimika rig`` and ``mimika render``, taken to be in the mesh's space; ``--stabilize`` moves them
+into head space with the layout's rigid markers and puts the head motion on the root joint.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from mimika._atomic import check_not_input
+from mimika.cli.common import FrameRange, frame_range_type
+from mimika.engine.rig import N_INFLUENCES, Rig
+from mimika.errors import ExportError
+from mimika.io.layout import read_layout
+from mimika.io.mesh import read_mesh
+from mimika.io.usd import SUFFIXES, write_skel
+
+try:  # the generic take reader is written by another engineer; C3D works without it
+    from mimika.io import read_take
+except ImportError:
+    read_take = None
+from mimika.io.c3d import read_c3d
+
+try:
+    from mimika.engine import stabilize
+except ImportError:
+    stabilize = None
+
+__all__ = ["register", "run", "load_motion", "TAKE_SUFFIXES"]
+
+#: Marker take files the command reads.
+TAKE_SUFFIXES = (".c3d", ".csv", ".trc")
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "export-usd",
+        help="export a take driving a rig as UsdSkel (.usda/.usdc/.usdz) or a point cache",
+        description="Write one SkelRoot: a Skeleton (head + one joint per marker), a SkelAnimation, "
+        "and the skinned mesh with UVs and texture; UsdSkel's skinning equals Eq. 8 then the head motion.",
+    )
+    p.add_argument("take", help="marker take (.c3d, .csv, .trc) in the mesh's space")
+    p.add_argument("--rig", required=True, help="rig file (.npz) from `mimika rig`")
+    p.add_argument("-o", "--output", required=True, help="output file: .usda, .usdc or .usdz")
+    p.add_argument("--layout", help="marker layout (.toml): rigid markers for --stabilize")
+    p.add_argument("--stabilize", action="store_true", help="remove head motion from the markers (needs --layout) "
+                   "and carry it on the root joint")
+    p.add_argument("--max-influences", type=int, metavar="N", choices=range(1, N_INFLUENCES + 1),
+                   help="keep each vertex's N largest weights, renormalised (for importers with a limit)")
+    p.add_argument("--point-cache", action="store_true", help="time-sampled mesh points instead of skinning (exact anywhere)")
+    p.add_argument("--mesh", help="the rig's mesh file, for UVs and the base-colour texture")
+    p.add_argument("--frames", type=frame_range_type, default=FrameRange(None, None, 1),
+                   help="file frames START:STOP[xSTEP], inclusive (default all); a step lowers the rate")
+    p.add_argument("--markers", action="store_true", help="also write the markers as animated points")
+    p.add_argument("--quiet", action="store_true", help="no summary line")
+    p.set_defaults(func=run)
+
+
+def load_motion(path: str | Path):
+    """Read the motion to export: a marker take (``.c3d``, ``.csv``, ``.trc``).
+
+    Hook for retarget run outputs: anything with ``labels``, ``positions`` (F, m, 3) head space,
+    ``rate``, ``first_frame`` and optionally ``head_transforms`` can be passed to
+    :func:`mimika.io.usd.write_skel` as it is; add its reader here.
+    """
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix not in TAKE_SUFFIXES:
+        raise ExportError(f"expected a take ({', '.join(TAKE_SUFFIXES)}), got {path.name!r}")
+    if read_take is not None:
+        return read_take(path)
+    if suffix == ".c3d":
+        return read_c3d(path)
+    raise ExportError(f"reading {suffix} takes needs mimika.io.read_take, which this installation lacks; use a .c3d")
+
+
+def run(args) -> int:
+    out = Path(args.output)
+    if out.suffix.lower() not in SUFFIXES:
+        raise ExportError(f"the output must end in one of {list(SUFFIXES)}, got {out.name!r}")
+    check_not_input(out, [args.take, args.rig, args.mesh, args.layout])
+    take = load_motion(args.take)
+    rig = Rig.load(args.rig, labels=take.labels)
+    head_T = None
+    if args.stabilize:
+        if not args.layout:
+            raise ExportError("--stabilize needs --layout (its rigid markers), got none")
+        if stabilize is None:
+            raise ExportError("--stabilize needs mimika.engine.stabilize, which this installation lacks")
+        take, head_T = stabilize(take, read_layout(args.layout))
+        bad = ~np.isfinite(head_T).all(axis=(1, 2))
+        if bad.any():
+            raise ExportError(f"head stabilisation failed on {int(bad.sum())} frames (first: file frame "
+                              f"{take.first_frame + int(np.flatnonzero(bad)[0])}); fill the rigid markers' gaps first")
+    first, last = take.first_frame, take.first_frame + take.n_frames - 1
+    try:
+        frames = np.asarray(args.frames.resolve(first, last))
+    except ValueError as exc:
+        raise ExportError(str(exc)) from None
+    rows = frames - first
+    mesh = None
+    if args.mesh:
+        mesh = read_mesh(args.mesh)
+    rep = write_skel(
+        out,
+        rig,
+        take.positions[rows],
+        labels=take.labels,
+        rate=take.rate / args.frames.step,
+        start_frame=int(frames[0]),
+        head_transforms=None if head_T is None else head_T[rows],
+        max_influences=args.max_influences,
+        point_cache=args.point_cache,
+        mesh=mesh,
+        markers_as_points=args.markers,
+    )
+    if not args.quiet:
+        extra = ""
+        if rep.mode == "skel" and rep.max_influences < N_INFLUENCES:
+            extra = (f", {rep.max_influences} influences add max {rep.influence_error_max_mm:.3g} mm, "
+                     f"RMS {rep.influence_error_rms_mm:.3g} mm to Eq. 8")
+        if rep.negative_weights:
+            extra += f", {rep.negative_weights} negative weights (importers that clamp them differ; see --point-cache)"
+        print(f"wrote {rep.path} ({rep.mode}, {rep.n_frames} frames at {rep.rate:g} fps, time codes "
+              f"{rep.start_frame}..{rep.end_frame}, {rep.bytes / 1e6:.2f} MB, {rep.seconds:.2f} s{extra})")
+        if rep.texture is not None:
+            print(f"wrote {rep.texture}")
+    sys.stdout.flush()
+    return 0

@@ -1,0 +1,109 @@
+"""``mimika export-usd``: a real C3D take and the scanned head, checked by UsdSkel."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose, assert_array_equal
+
+from mimika.cli import main
+from mimika.engine.deform import apply_transforms, deform
+from mimika.engine.records import Take
+from mimika.engine.stabilize import stabilize
+from mimika.engine.rigid import invert_transforms
+from mimika.io.c3d import read_c3d, write_c3d
+from mimika.io.usd import read_skel, skinned_points, validate_usd
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "io"))
+from usd_scene import HEAD, LAYOUT, handmade_head_rig, layout, placed_take  # noqa: E402
+
+TOL_MM = 1e-3
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory):
+    """A rig file and two C3D takes on the scan: one in head space, one with head motion."""
+    d = tmp_path_factory.mktemp("export")
+    jaw = placed_take("Jaw")
+    rig = handmade_head_rig("Jaw")
+    rig_path = rig.save(d / "head.rig.npz")
+    rows = slice(0, 300)
+    still = write_c3d(Take(jaw.labels, jaw.positions[rows], jaw.rate, first_frame=1), d / "still.c3d")
+    G = jaw.head_transforms[rows] @ invert_transforms(jaw.head_transforms[0])  # identity at the neutral
+    moving = write_c3d(Take(jaw.labels, apply_transforms(jaw.positions[rows], G), jaw.rate, first_frame=1), d / "moving.c3d")
+    return d, rig, rig_path, Path(still), Path(moving)
+
+
+def test_help():
+    with pytest.raises(SystemExit) as exc:
+        main(["export-usd", "--help"])
+    assert exc.value.code == 0
+
+
+def test_export_frames_with_texture(files, capsys):
+    d, rig, rig_path, still, _ = files
+    out = d / "still.usdc"
+    assert main(["export-usd", str(still), "--rig", str(rig_path), "-o", str(out), "--mesh", str(HEAD),
+                 "--frames", "10:100x3"]) == 0
+    assert "wrote" in capsys.readouterr().out
+    take = read_c3d(still)
+    rows = np.arange(10, 101, 3) - take.first_frame
+    c = read_skel(out)
+    assert c.rate == pytest.approx(take.rate / 3)
+    assert_array_equal(c.time_codes, 10 + np.arange(len(rows)))
+    _, P = skinned_points(out)
+    pos = take.positions[rows][:, rig.order_of(take.labels)]
+    assert_allclose(P, deform(rig, pos), rtol=0, atol=TOL_MM)
+    assert (d / "still_basecolor.png").is_file() and validate_usd(out) == []
+
+
+def test_stabilize_puts_head_motion_on_the_root(files):
+    d, rig, rig_path, _, moving = files
+    out = d / "moving.usda"
+    assert main(["export-usd", str(moving), "--rig", str(rig_path), "-o", str(out), "--layout", str(LAYOUT),
+                 "--stabilize", "--quiet", "--frames", "x5", "--markers"]) == 0
+    head, T = stabilize(read_c3d(moving), layout())
+    rows = np.arange(0, head.n_frames, 5)
+    pos = head.positions[rows][:, rig.order_of(head.labels)]
+    _, P = skinned_points(out)
+    assert_allclose(P, apply_transforms(deform(rig, pos), T[rows]), rtol=0, atol=TOL_MM)
+    assert np.abs(read_skel(out).translations[:, 0]).max() > 1.0  # the head does move
+
+
+def test_point_cache_and_max_influences(files, capsys):
+    d, rig, rig_path, still, _ = files
+    assert main(["export-usd", str(still), "--rig", str(rig_path), "-o", str(d / "pc.usdz"), "--point-cache", "--frames", "1:20"]) == 0
+    assert validate_usd(d / "pc.usdz") == []
+    assert main(["export-usd", str(still), "--rig", str(rig_path), "-o", str(d / "k3.usdc"), "--max-influences", "3", "--frames", "1:20"]) == 0
+    assert "3 influences add max" in capsys.readouterr().out
+    assert read_skel(d / "k3.usdc").joint_indices.shape[1] == 3
+
+
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        (["-o", "{d}/x.fbx"], "must end in one of"),
+        (["-o", "{d}/x.usdc", "--stabilize"], "--stabilize needs --layout"),
+        (["-o", "{still}"], "must end in one of"),
+        (["-o", "{d}/x.usdc", "--frames", "1:5000"], "must lie within the take's frames 1:300"),
+        (["-o", "{d}/head.rig.usda", "--rig", "{d}/missing.npz"], "No such file"),
+    ],
+)
+def test_bad_input_is_one_line_and_exit_2(files, capsys, extra, message):
+    d, _, rig_path, still, _ = files
+    args = ["export-usd", str(still), "--rig", str(rig_path)] + [a.format(d=d, still=still) for a in extra]
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1 and err.startswith("mimika export-usd: error:")
+
+
+def test_refuses_to_overwrite_an_input(files, capsys):
+    d, _, rig_path, still, _ = files
+    usd_in = d / "in.usda"
+    usd_in.write_text("#usda 1.0\n")
+    assert main(["export-usd", str(still), "--rig", str(rig_path), "-o", str(usd_in), "--mesh", str(usd_in)]) == 2
+    assert "would overwrite the input" in capsys.readouterr().err
+    assert usd_in.read_text() == "#usda 1.0\n"
