@@ -44,7 +44,8 @@ class VertexNormals:
 
     def __call__(self, positions) -> np.ndarray:
         """(n, 3) float positions -> (n, 3) float32 unit normals (+Z where undefined)."""
-        p = np.asarray(positions, dtype=np.float32)
+        with np.errstate(under="ignore"):  # denormal coordinates flush to 0 in float32: harmless
+            p = np.asarray(positions, dtype=np.float32)
         if p.shape != (self.n_vertices, 3):
             raise RecordError(f"positions must be ({self.n_vertices}, 3), got {p.shape}")
         a, b, c = p[self.faces[:, 0]], p[self.faces[:, 1]], p[self.faces[:, 2]]  # (f, 3) each

@@ -213,11 +213,12 @@ class Renderer:
         self.samples = 0 if samples in (0, 1) else int(samples)
         if self.samples > c.max_samples:
             raise RenderError(f"samples must be at most {c.max_samples} on {c.info['GL_RENDERER']}, got {samples}")
-        try:
-            self._build_gl(rv_vertex, rv_uv, colors, indices, tex_img)
-        except moderngl.Error as exc:
-            raise RenderError(f"could not set up OpenGL objects: {exc}") from None
-        check_gl(c, "renderer set-up")
+        with c:  # make this context current (another may have been made current since)
+            try:
+                self._build_gl(rv_vertex, rv_uv, colors, indices, tex_img)
+            except moderngl.Error as exc:
+                raise RenderError(f"could not set up OpenGL objects: {exc}") from None
+            check_gl(c, "renderer set-up")
 
     # ------------------------------------------------------------------ GL set-up
     def _build_gl(self, rv_vertex, rv_uv, colors, indices, tex_img) -> None:
@@ -384,13 +385,15 @@ class Renderer:
         pos = np.asarray(positions, dtype=np.float64)
         if pos.shape != (self.rig.n_markers, 3):
             raise RenderError(f"marker positions must be ({self.rig.n_markers}, 3), got {pos.shape}")
-        self._skin_on_gpu(pos, self._fbos(False)["mrt"])
-        check_gl(self.ctx, "GPU skinning")
-        return np.frombuffer(self._pos_buf.read(), dtype=np.float32).reshape(-1, 3).copy()
+        with self.ctx:
+            self._skin_on_gpu(pos, self._fbos(False)["mrt"])
+            check_gl(self.ctx, "GPU skinning")
+            return np.frombuffer(self._pos_buf.read(), dtype=np.float32).reshape(-1, 3).copy()
 
     def gpu_normals(self) -> np.ndarray:
         """(n, 3) float32 normals last written to the normals buffer (for tests)."""
-        return np.frombuffer(self._nrm_buf.read(), dtype=np.float32).reshape(-1, 3).copy()
+        with self.ctx:
+            return np.frombuffer(self._nrm_buf.read(), dtype=np.float32).reshape(-1, 3).copy()
 
     def _model(self, head_transform) -> np.ndarray:
         if head_transform is None:
@@ -401,6 +404,7 @@ class Renderer:
         return T
 
     def _draw(self, positions, head_transform, floating: bool):
+        """Draw one frame with this renderer's context current; returns the resolved FBOs."""
         fb = self._fbos(floating)
         mrt = fb["mrt"]
         model = self._model(head_transform)
@@ -483,8 +487,9 @@ class Renderer:
         head_transform : (4, 4) float, optional
             Head space -> scene (column-vector convention), applied after Eq. 8.
         """
-        res = self._draw(positions, head_transform, floating=False)
-        return self._read(res[0], 4, "f1")
+        with self.ctx:
+            res = self._draw(positions, head_transform, floating=False)
+            return self._read(res[0], 4, "f1")
 
     def render_float(self, positions=None, *, head_transform=None) -> dict[str, np.ndarray]:
         """Render one frame in float: ``RGBA`` (H, W, 4) linear, ``Z`` (H, W), ``N`` (H, W, 3).
@@ -494,10 +499,11 @@ class Renderer:
         surface. At anti-aliased edges Z and N are coverage-weighted averages of the samples
         that hit a surface. All float32, row 0 at the top.
         """
-        res = self._draw(positions, head_transform, floating=True)
-        rgba = self._read(res[0], 4, "f4")
-        zc = self._read(res[1], 4, "f4")
-        nc = self._read(res[2], 4, "f4")
+        with self.ctx:
+            res = self._draw(positions, head_transform, floating=True)
+            rgba = self._read(res[0], 4, "f4")
+            zc = self._read(res[1], 4, "f4")
+            nc = self._read(res[2], 4, "f4")
         cov = zc[..., 1]
         hit = cov > 0
         Z = np.full((self.height, self.width), np.inf, dtype=np.float32)

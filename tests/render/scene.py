@@ -1,7 +1,7 @@
 """Test scenes for rendering: the scanned head (mesh contract) rigged and driven by a real take.
 
-The head follows the mesh contract (/tmp mesh contract; ``mimika.io.read_mesh`` when it
-exists): vertices welded by position, in mm (scale 43), per-corner UVs, the colour texture.
+The head comes from ``mimika.io.read_mesh`` (the mesh contract): vertices welded by position,
+in mm (scale 43 from its sidecar), per-corner UVs, the colour texture.
 
 Marker placement (a documented simple placement until the retarget code replaces it): the
 take is head-stabilised (``mimika.engine.stabilize``); its neutral frame (frame 0) is
@@ -22,7 +22,6 @@ from pathlib import Path
 
 import numpy as np
 import trimesh
-from PIL import Image
 
 from scipy.spatial import Delaunay, cKDTree
 
@@ -30,29 +29,17 @@ from mimika.engine.records import Take
 from mimika.engine.rig import Rig
 from mimika.engine.stabilize import stabilize
 from mimika.io.layout import read_layout
+from mimika.io.mesh import read_mesh
 
 ROOT = Path(__file__).resolve().parents[2]
 HEAD = ROOT / "samples" / "lee-perry-smith-head" / "LeePerrySmith.glb"
-TEXTURE = ROOT / "samples" / "lee-perry-smith-head" / "Map-COL.jpg"
 LAYOUT = ROOT / "samples" / "animface" / "animface41.layout.toml"
-HEAD_SCALE = 43.0  # scan units -> mm (SOURCE.md)
 
 
 @lru_cache(maxsize=1)
 def head_mesh() -> trimesh.Trimesh:
-    """The scanned head per the mesh contract (welded, mm, per-corner UVs, texture)."""
-    raw = trimesh.load(HEAD, force="mesh", process=False)
-    v = np.asarray(raw.vertices, dtype=np.float64) * HEAD_SCALE
-    f = np.asarray(raw.faces, dtype=np.int64)
-    uniq, first, inverse = np.unique(v, axis=0, return_index=True, return_inverse=True)
-    mesh = trimesh.Trimesh(uniq, inverse.reshape(-1)[f], process=False)
-    mesh.metadata["mimika_uv"] = {"uv": np.asarray(raw.visual.uv, np.float32), "uv_faces": f.astype(np.int32)}
-    mesh.metadata["mimika_texture"] = Image.open(TEXTURE).convert("RGB")
-    mesh.metadata["mimika_units"] = "unit"
-    mesh.metadata["mimika_scale"] = HEAD_SCALE
-    mesh.metadata["mimika_source"] = str(HEAD)
-    mesh.metadata["mimika_vertex_map"] = first.astype(np.int64)
-    return mesh
+    """The scanned head through ``mimika.io.read_mesh`` (welded, mm, per-corner UVs, texture)."""
+    return read_mesh(HEAD)
 
 
 def read_csv_take(path) -> Take:
