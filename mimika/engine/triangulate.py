@@ -19,6 +19,7 @@ from scipy.spatial import Delaunay, QhullError
 
 from mimika.engine.meshgraph import closest_surface_distance, edge_graph, nearest_vertices
 from mimika.engine.records import MarkerLayout
+from mimika.engine.surface import vertex_normals
 from mimika.errors import TriangulationError
 
 __all__ = [
@@ -32,7 +33,7 @@ __all__ = [
 _log = logging.getLogger(__name__)
 
 #: Reasons a Delaunay triangle is dropped, in the order they are tested.
-DROP_REASONS = ("degenerate", "long_edge", "sliver", "separation", "surface_gap", "detour", "dangling")
+DROP_REASONS = ("degenerate", "backfacing", "long_edge", "sliver", "separation", "surface_gap", "detour", "dangling")
 
 # sample points inside a triangle (barycentric) for the surface-gap test
 _SAMPLES = np.array(
@@ -279,12 +280,13 @@ def _estimate_facing(pos: np.ndarray) -> np.ndarray:
     return -n if n[2] < 0 else n
 
 
-def _project(pos: np.ndarray, facing: np.ndarray, projection: str) -> np.ndarray:
-    """(m, 2) coordinates in which counter-clockwise means 'normal toward facing'."""
+def _project(pos: np.ndarray, facing: np.ndarray, projection: str) -> tuple[np.ndarray, np.ndarray]:
+    """(m, 2) coordinates in which counter-clockwise means 'normal toward facing', and the
+    (m, 3) outward direction at each marker (``facing``, or radial from the cylinder's axis)."""
     right, up, f = _frame(facing)
     x, y, z = pos @ right, pos @ up, pos @ f
     if projection == "planar":
-        return np.stack([x, y], axis=1)
+        return np.stack([x, y], axis=1), np.broadcast_to(f, pos.shape)
     # cylindrical about the vertical axis: fit a circle to (x, z) (Kasa), centre behind the face
     A = np.stack([x, z, np.ones_like(x)], axis=1)
     sol, *_ = np.linalg.lstsq(A, -(x * x + z * z), rcond=None)
@@ -296,7 +298,8 @@ def _project(pos: np.ndarray, facing: np.ndarray, projection: str) -> np.ndarray
         cx, cz = float(x.mean()), float(z.mean()) - 2 * ext
     theta = np.arctan2(x - cx, z - cz)
     radius = float(np.mean(np.hypot(x - cx, z - cz)))
-    return np.stack([radius * theta, y], axis=1)
+    outward = np.outer(x - cx, right) + np.outer(z - cz, f)  # (m, 3) radial
+    return np.stack([radius * theta, y], axis=1), outward
 
 
 def _mesh_arrays(mesh) -> tuple[np.ndarray, np.ndarray]:
@@ -405,7 +408,7 @@ def explain_triangulation(
         if missing:
             _log.info("separation groups %s are not in layout %r; they separate nothing", sorted(set(missing)), layout.name)
 
-    uv = _project(pos, f, projection)
+    uv, outward = _project(pos, f, projection)
     try:
         tris = np.asarray(Delaunay(uv).simplices, dtype=np.int64)
     except QhullError as exc:
@@ -430,11 +433,17 @@ def explain_triangulation(
         reason[sel] = why
 
     mark(area2 <= 1e-10 * scale * scale, "degenerate")
+    # faces inward in 3-D (radially, for the cylindrical projection)
+    mark(np.einsum("tk,tk->t", _normals(pos, tris), outward[tris].sum(axis=1)) <= 0, "backfacing")
     mark(edge_len.max(axis=1) > max_edge_factor * spacing, "long_edge")
     mark(_min_angles(c) < min_angle_deg, "sliver")
     mark(_separation_mask(tris, labels, layout), "separation")
     if mesh is not None:
         v, fc = _mesh_arrays(mesh)
+        mv = nearest_vertices(v, pos)  # (m,)
+        # folded over: the triangle faces against the surface under its markers
+        vn = vertex_normals(v, fc)[mv]  # (m, 3)
+        mark(np.einsum("tk,tk->t", _normals(pos, tris), vn[tris].sum(axis=1)) <= 0, "backfacing")
         live = np.nonzero(reason == "")[0]
         if len(live):
             pts = np.einsum("sk,tkd->tsd", _SAMPLES, c[live]).reshape(-1, 3)  # (t * 7, 3)
@@ -442,7 +451,6 @@ def explain_triangulation(
             mark(np.isin(np.arange(len(tris)), live[gap > max_gap * edge_len[live].max(axis=1)]), "surface_gap")
         live = np.nonzero(reason == "")[0]
         if len(live):
-            mv = nearest_vertices(v, pos)  # (m,)
             dist = dijkstra(edge_graph(v, fc), directed=False, indices=np.unique(mv))
             row = np.searchsorted(np.unique(mv), mv)
             a, b = tris[live], np.roll(tris[live], -1, axis=1)  # (t, 3)
@@ -493,7 +501,9 @@ def triangulate_markers(
     The markers are projected to 2-D (``planar``: onto the plane across ``facing``;
     ``cylindrical``: angle about the head's vertical axis times the mean radius, and height,
     better for sets that wrap round to the cheeks and ears), triangulated by Delaunay, and
-    triangles are dropped that have an edge longer than ``max_edge_factor`` times the median
+    triangles are dropped that face inward in 3-D (against the projection's outward direction
+    or, with ``mesh``, against the surface normals under their markers: folded over by a
+    planar projection of a wide set), have an edge longer than ``max_edge_factor`` times the median
     Delaunay edge length (3-D), a 3-D interior angle under ``min_angle_deg``, corners in two groups
     the layout separates (lips, eyelids), or, with ``mesh``, a surface farther than
     ``max_gap`` times the longest edge from a point inside the triangle, or an edge whose
