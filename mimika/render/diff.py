@@ -109,13 +109,20 @@ def compare_images(ref, out, *, threshold: float = DEFAULT_THRESHOLD, max_fracti
     The per-pixel difference is ``max_c |ref - out|`` (uint8 scaled by 1/255). Non-finite
     values (EXR ``inf``) compare equal when both are the same, else count as a difference of inf.
     """
-    a, b = _as_unit(ref), _as_unit(out)
+    ra, rb = np.asarray(ref), np.asarray(out)
+    if ra.dtype == np.uint8 and rb.dtype == np.uint8:  # exact: |a - b| / 255 is 2/255 for 2 levels
+        ra, rb = ra.astype(np.int16), rb.astype(np.int16)
+        scale = 255.0
+    else:
+        ra, rb = _as_unit(ra), _as_unit(rb)
+        scale = 1.0
+    a, b = ra, rb
     if a.shape != b.shape:
         raise RenderError(f"image sizes differ: {ref_name or 'ref'} is {a.shape[1]}x{a.shape[0]}x{a.shape[2] if a.ndim == 3 else 1}, "
                           f"{out_name or 'out'} is {b.shape[1]}x{b.shape[0]}x{b.shape[2] if b.ndim == 3 else 1}")
     same = (a == b) | (np.isnan(a) & np.isnan(b))
     with np.errstate(invalid="ignore"):
-        d = np.where(same, 0.0, np.abs(a - b))
+        d = np.where(same, 0.0, np.abs(a - b) / scale)
     d = np.where(np.isnan(d), np.inf, d)
     per_px = d.max(axis=-1) if d.ndim == 3 else d  # (H, W)
     over = int((per_px > threshold).sum())
@@ -125,6 +132,7 @@ def compare_images(ref, out, *, threshold: float = DEFAULT_THRESHOLD, max_fracti
     rmse = float(np.sqrt(mse))
     psnr = float("inf") if mse == 0 else (10.0 * np.log10(1.0 / mse) if np.isfinite(mse) else 0.0)
     flip = None
+    a, b = a / scale, b / scale
     if HAVE_FLIP and a.ndim == 3 and np.isfinite(a).all() and np.isfinite(b).all():
         try:
             _, flip, _ = flip_evaluator.evaluate(np.ascontiguousarray(a[..., :3], np.float32),
@@ -244,21 +252,20 @@ def load_point_cache(path: str | os.PathLike) -> np.ndarray:
     """
     p = Path(path)
     try:
-        with np.load(p, allow_pickle=False) as z:
-            if isinstance(z, np.lib.npyio.NpzFile):
+        z = np.load(p, allow_pickle=False)
+        if isinstance(z, np.lib.npyio.NpzFile):
+            with z:
                 keys = list(z.keys())
                 key = "points" if "points" in keys else (keys[0] if len(keys) == 1 else None)
                 if key is None:
                     raise RenderError(f"{p}: expected an array 'points' or a single array, got {keys}")
                 a = z[key]
-            else:
-                a = np.asarray(z)
+        else:
+            a = z
     except FileNotFoundError:
         raise
     except (OSError, ValueError) as exc:
         raise RenderError(f"{p}: expected a .npy/.npz point cache, got {exc}") from None
-    if isinstance(a, np.ndarray) is False:
-        raise RenderError(f"{p}: expected an array")
     a = np.asarray(a, dtype=np.float64)
     if a.ndim == 2:
         a = a[None]

@@ -1,0 +1,103 @@
+"""The frame-diff engine: thresholds, fractions, metrics, sequences, point caches."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mimika.errors import RenderError
+from mimika.render.diff import compare_images, compare_point_caches, compare_sequences, heatmap
+from mimika.render.images import write_png
+
+
+@pytest.fixture
+def base(rng):
+    return rng.integers(10, 240, size=(40, 50, 4), dtype=np.uint8)
+
+
+def test_identical_images_pass_with_zero_error(base):
+    fd, per_px = compare_images(base, base.copy())
+    assert fd.passed and fd.max_abs == 0 and fd.pixels_over == 0 and fd.psnr == np.inf
+    np.testing.assert_array_equal(per_px, 0)
+
+
+def test_change_above_threshold_on_too_many_pixels_fails(base):
+    out = base.copy()
+    out[:2, :, 1] += 5  # 100 of 2000 pixels, 5/255 > 2/255
+    fd, _ = compare_images(base, out)
+    assert not fd.passed
+    np.testing.assert_allclose(fd.fraction_over, 100 / 2000)
+    np.testing.assert_allclose(fd.max_abs, 5 / 255)
+
+
+def test_change_below_either_limit_passes(base):
+    small = base.copy()
+    small[..., 0] += 2  # every pixel, but exactly 2/255: not over the threshold
+    assert compare_images(base, small)[0].passed
+    few = base.copy()
+    few[0, 0, 0] += 100  # far over the threshold, but 1 pixel of 2000 = 0.05 % < 0.1 %
+    fd, _ = compare_images(base, few)
+    assert fd.passed and fd.pixels_over == 1
+
+
+def test_single_pixel_caught_when_no_fraction_allowed(base):
+    out = base.copy()
+    out[7, 9, 2] += 3
+    fd, per_px = compare_images(base, out, max_fraction=0.0)
+    assert not fd.passed and fd.pixels_over == 1
+    assert np.argwhere(per_px > 2 / 255).tolist() == [[7, 9]]
+
+
+def test_rmse_and_psnr(base):
+    base = base.copy()
+    base[..., 0] = 100
+    out = base.copy()
+    out[..., 0] += 51  # 0.2 on one channel of four (no uint8 wrap-around)
+    fd, _ = compare_images(base, out)
+    np.testing.assert_allclose(fd.rmse, np.sqrt(0.2**2 / 4))
+    np.testing.assert_allclose(fd.psnr, 10 * np.log10(1 / (0.2**2 / 4)))
+
+
+def test_heatmap_marks_failing_pixels():
+    d = np.zeros((4, 4))
+    d[1, 2] = 0.5
+    h = heatmap(d)
+    assert h.shape == (4, 4, 3) and h.dtype == np.uint8
+    assert h[1, 2, 0] > 200 and h[0, 0, 0] == 0
+
+
+def test_sequences_by_frame_number_and_bad_input(tmp_path, base):
+    for k in (1, 2, 3):
+        write_png(tmp_path / "ref" / f"a.{k:04d}.png", base)
+        out = base.copy()
+        if k == 2:
+            out[:10] = 0
+        write_png(tmp_path / "out" / f"b_{k}.png", out)
+    rep = compare_sequences(tmp_path / "ref", tmp_path / "out", heatmap_dir=tmp_path / "hm")
+    assert [f.frame for f in rep.frames] == [1, 2, 3]
+    assert [f.passed for f in rep.frames] == [True, False, True] and not rep.passed
+    assert rep.frames[1].heatmap and (tmp_path / "hm" / "diff.0002.png").exists()
+    (tmp_path / "out" / "b_3.png").unlink()
+    with pytest.raises(RenderError, match=r"lacks frames \[3\]"):
+        compare_sequences(tmp_path / "ref", tmp_path / "out")
+    write_png(tmp_path / "small.png", base[:20])
+    with pytest.raises(RenderError, match="image sizes differ"):
+        compare_sequences(tmp_path / "ref" / "a.0001.png", tmp_path / "small.png")
+
+
+def test_point_caches(tmp_path, rng):
+    a = rng.normal(size=(3, 20, 3)) * 50
+    b = a.copy()
+    b[1, 4] += [0.0, 0.002, 0.0]
+    np.save(tmp_path / "a.npy", a)
+    np.savez(tmp_path / "b.npz", points=b)
+    g = compare_point_caches(tmp_path / "a.npy", tmp_path / "b.npz", tolerance=1e-3)
+    assert not g.passed
+    np.testing.assert_allclose(g.max_distance, [0.0, 0.002, 0.0], atol=1e-12)
+    assert compare_point_caches(tmp_path / "a.npy", tmp_path / "b.npz", tolerance=0.01).passed
+    np.save(tmp_path / "c.npy", a[:, :10])
+    with pytest.raises(RenderError, match="differ in shape"):
+        compare_point_caches(tmp_path / "a.npy", tmp_path / "c.npy")
+    np.save(tmp_path / "o.npy", np.array([{"x": 1}], dtype=object), allow_pickle=True)
+    with pytest.raises(RenderError, match="point cache"):
+        compare_point_caches(tmp_path / "a.npy", tmp_path / "o.npy")
