@@ -20,6 +20,8 @@ from mimika.render.images import write_exr, write_png
 from mimika.render.movie import FFMPEG_MISSING, ffmpeg_path, write_mp4
 from mimika.render.renderer import Renderer
 
+from mimika.io.c3d import read_c3d
+
 try:  # the take reader and head stabilisation are written by other engineers
     from mimika.io import read_take
 except ImportError:
@@ -89,9 +91,11 @@ def register(sub) -> None:
 
 
 def _read_take(path: str):
-    if read_take is None:
-        raise RenderError("reading takes needs mimika.io.read_take, which this installation lacks")
-    return read_take(path)
+    if read_take is not None:
+        return read_take(path)
+    if Path(path).suffix.lower() == ".c3d":  # until the general take reader lands
+        return read_c3d(path)
+    raise RenderError(f"reading {Path(path).suffix or 'this'} takes needs mimika.io.read_take, which this installation lacks; use a .c3d")
 
 
 def run(args) -> int:

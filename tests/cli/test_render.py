@@ -1,0 +1,58 @@
+"""``mimika render``: frames on disk, byte-identical reruns, EXR beside PNG, clear errors."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mimika.cli import main
+from mimika.render import read_exr, read_png
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "render"))
+from scene import jaw_scene  # noqa: E402  (the test scene shared with tests/render)
+
+
+
+@pytest.fixture(scope="module")
+def rig_file(tmp_path_factory):
+    rig, *_ = jaw_scene("Jaw")
+    return rig.save(tmp_path_factory.mktemp("rig") / "head.npz")
+
+
+def test_help_runs():
+    with pytest.raises(SystemExit) as e:
+        main(["render", "--help"])
+    assert e.value.code == 0
+
+
+def test_same_command_twice_gives_byte_identical_frames(tmp_path, rig_file, animface_dir, layout_path):
+    take = str(animface_dir / "Jaw.c3d")
+    outs = []
+    for k in ("a", "b"):
+        pat = tmp_path / k / "f.####.png"
+        code = main(["render", take, "--rig", str(rig_file), "-o", str(pat), "--frames", "1:21x10",
+                     "--size", "96x64", "--overlay", "markers", "--layout", str(layout_path), "--quiet", "--exr"])
+        assert code == 0
+        outs.append(sorted((tmp_path / k).glob("*.png")))
+    assert [p.name for p in outs[0]] == ["f.0001.png", "f.0011.png", "f.0021.png"]
+    for a, b in zip(*outs):
+        assert a.read_bytes() == b.read_bytes()
+    assert read_png(outs[0][0]).shape == (64, 96, 4)
+    d = read_exr(outs[0][0].with_suffix(".exr"))
+    assert d["RGBA"].shape == (64, 96, 4) and np.isfinite(d["Z"]).any()
+
+
+def test_bad_frame_range_exits_2(tmp_path, rig_file, animface_dir, capsys):
+    code = main(["render", str(animface_dir / "Jaw.c3d"), "--rig", str(rig_file), "-o", str(tmp_path / "f.####.png"),
+                 "--frames", "5000:5001"])
+    assert code == 2
+    assert "frame range" in capsys.readouterr().err
+
+
+def test_missing_rig_exits_2(tmp_path, animface_dir, capsys):
+    code = main(["render", str(animface_dir / "Jaw.c3d"), "--rig", str(tmp_path / "none.npz"), "-o", str(tmp_path / "f.png")])
+    assert code == 2
+    assert "error" in capsys.readouterr().err
