@@ -4,12 +4,14 @@ Records (Take, MarkerLayout, Fiducials, Rig), the six-weight rig of Peszor et al
 retargeting and take clean-up. This package imports nothing from :mod:`mimika.io`.
 """
 
+from mimika.engine.associate import Association, associate
 from mimika.engine.cleanup import FilterReport, Gap, GapReport, StabilizeReport
 from mimika.engine.build import build_rig
 from mimika.engine.deform import apply_transforms, deform, displacements, iter_deform
 from mimika.engine.fiducials import FiducialDetection, FiducialTemplate, SanityFlag, check_fiducials, detect_fiducials, find_fiducials
 from mimika.engine.filters import lowpass, lowpass_report, resample, resample_report
 from mimika.engine.gaps import fill_gaps, fill_gaps_report
+from mimika.engine.meshgraph import edge_graph, nearest_vertices, point_triangle_closest, shortest_paths
 from mimika.engine.meshprep import PreprocessReport, mesh_summary, preprocess_mesh
 from mimika.engine.placement import Placement, place_markers
 from mimika.engine.records import DEFAULT_SEPARATIONS, FIDUCIAL_NAMES, Fiducials, MarkerLayout, Take
@@ -17,8 +19,20 @@ from mimika.engine.rig import N_INFLUENCES, Rig, mesh_hash
 from mimika.engine.surface import closest_points, intersect_lines
 from mimika.engine.curvature import paraboloid_curvature
 from mimika.engine.stabilize import stabilize, stabilize_report
+from mimika.engine.triangulate import TriangulationReport, explain_triangulation, triangles_from_layout, triangulate_markers, validate_triangulation
 
 __all__ = [
+    "triangulate_markers",
+    "explain_triangulation",
+    "triangles_from_layout",
+    "validate_triangulation",
+    "TriangulationReport",
+    "associate",
+    "Association",
+    "edge_graph",
+    "nearest_vertices",
+    "shortest_paths",
+    "point_triangle_closest",
     "find_fiducials",
     "detect_fiducials",
     "check_fiducials",
