@@ -194,7 +194,10 @@ def build_rig(
     proj = project_barycentric(mm, v, owner)
     # 5. Eq. 6-7 (§8)
     if weights == "six":
-        P = fit_control_points(mm, v, owner, proj.barycentric, lam_fit=lam_fit)
+        # fit on the vertices that project inside their triangle: a clamped one (outside the
+        # marker mesh's reach) would pull the control points toward where S is not defined
+        fit_owner = np.where(proj.clamped, -1, owner)
+        P = fit_control_points(mm, v, fit_owner, proj.barycentric, lam_fit=lam_fit)
         em, ec = edge_coefficients(mm, P, lam_affine=lam_affine, separated=separation_matrix(labels, layout))
         influences, w = six_weights(mm, owner, proj.barycentric, em, ec)
     else:

@@ -1,0 +1,238 @@
+"""build_rig on the real ICT neutral face (mm) and the scanned head: METHOD.md §8's properties,
+stabilised rigid motion, the lips rule, static vertices, inputs, determinism, the file round trip."""
+
+from __future__ import annotations
+
+import json
+
+import ezc3d
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.spatial.transform import Rotation
+
+from _rigdata import NARROW_FACE, ict_face, ict_markers
+from mimika.engine import MarkerLayout, Rig, apply_transforms, build_rig, deform
+from mimika.engine.marker_mesh import MarkerMesh
+from mimika.engine.rigid import kabsch, umeyama
+from mimika.engine.weights import bezier_points, fit_control_points, project_barycentric, weight_jumps
+from mimika.errors import RigError
+from mimika.io import read_layout, read_mesh
+
+
+@pytest.fixture(scope="module")
+def ict():
+    mesh, names, deltas = ict_face()
+    markers, ids, layout = ict_markers()
+    return mesh, markers, ids, layout, build_rig(mesh, markers, layout), names, deltas
+
+
+@pytest.fixture(scope="module")
+def scan(samples):
+    """The scanned head with the AnimFace markers of Jaw.c3d frame 1 placed on it by a
+    similarity fitted on the fiducial markers (landmarks.json)."""
+    mesh = read_mesh(samples / "lee-perry-smith-head" / "LeePerrySmith.glb")
+    layout = read_layout(samples / "animface" / "animface41.layout.toml")
+    c = ezc3d.c3d(str(samples / "animface" / "Jaw.c3d"))
+    labels = [s.strip() for s in c["parameters"]["POINT"]["LABELS"]["value"]]
+    pts = c["data"]["points"][:3, :, 0].T  # (m, 3) frame 1, mm
+    lm = json.loads((samples / "lee-perry-smith-head" / "landmarks.json").read_text())["points"]
+    fid = [(lab, f) for lab, f in layout.fiducials.items() if lab in labels and f in lm]
+    S = umeyama(np.array([pts[labels.index(lab)] for lab, _ in fid]), np.array([lm[f] for _, f in fid]))
+    placed = apply_transforms(pts, S)
+    markers = {lab: placed[i] for i, lab in enumerate(labels) if lab in layout.labels}
+    return mesh, markers, layout, build_rig(mesh, markers, layout)
+
+
+def _rigs(ict, scan):
+    return {"ict": ict[4], "scan": scan[3]}
+
+
+@pytest.mark.parametrize("which", ["ict", "scan"])
+def test_partition_of_unity_interpolation_and_static(ict, scan, which):
+    rig = _rigs(ict, scan)[which]
+    ex = ~rig.static
+    assert ex.sum() > 1000
+    np.testing.assert_allclose(rig.weights[ex].astype(np.float64).sum(1), 1.0, atol=1e-6)
+    assert not rig.weights[rig.static].any()
+    # a mesh vertex at a marker position has weight 1 on that marker
+    dist = np.linalg.norm(rig.vertices[None] - rig.rest_markers[:, None], axis=2)
+    vid = np.argmin(dist, axis=1)
+    at = (dist[np.arange(rig.n_markers), vid] < 1e-9) & np.isin(np.arange(rig.n_markers), rig.triangles)
+    if which == "ict":
+        assert at.sum() == rig.n_markers  # every ICT marker sits on a vertex
+    np.testing.assert_array_equal(rig.influences[vid[at], 0], np.flatnonzero(at))
+    np.testing.assert_allclose(rig.weights[vid[at], 0], 1.0, atol=1e-6)
+
+
+@settings(max_examples=10)
+@given(t=st.tuples(*[st.floats(-300, 300)] * 3), which=st.sampled_from(["ict", "scan"]))
+def test_translation_is_reproduced_exactly(ict, scan, t, which):
+    rig = _rigs(ict, scan)[which]
+    out = deform(rig, rig.rest_markers + np.asarray(t))
+    np.testing.assert_allclose(out[~rig.static], rig.vertices[~rig.static] + np.asarray(t), atol=1e-4)
+    np.testing.assert_array_equal(out[rig.static], rig.vertices[rig.static])
+
+
+@settings(max_examples=10)
+@given(rv=st.tuples(*[st.floats(-0.6, 0.6)] * 3), t=st.tuples(*[st.floats(-200, 200)] * 3), which=st.sampled_from(["ict", "scan"]))
+def test_rigid_motion_moves_the_face_rigidly_through_stabilisation(ict, scan, rv, t, which):
+    """A rigid motion of all markers, through the pipeline that stabilises: the head transform
+    is estimated by Kabsch from the markers, Eq. 8 runs in head space, then apply_transforms
+    puts the mesh back: every vertex (expressive and static) moves rigidly to 1e-4 mm."""
+    rig = _rigs(ict, scan)[which]
+    R = Rotation.from_rotvec(rv).as_matrix()
+    moved = rig.rest_markers @ R.T + np.asarray(t)
+    H = kabsch(rig.rest_markers, moved)
+    head = (moved - H[:3, 3]) @ H[:3, :3]  # capture -> head space
+    world = apply_transforms(deform(rig, head), H)
+    np.testing.assert_allclose(world, rig.vertices @ R.T + np.asarray(t), atol=1e-4)
+
+
+def test_lower_lip_markers_do_not_move_the_upper_lip(ict):
+    mesh, markers, ids, layout, rig, _, _ = ict
+    lo = [rig.index(lab) for lab in layout.groups["lower_lip"]]
+    up = [rig.index(lab) for lab in layout.groups["upper_lip"]]
+    pos = rig.rest_markers.copy()
+    pos[lo] += [0.0, -8.0, 2.0]  # open the lower lip
+    moved = np.linalg.norm(deform(rig, pos) - rig.vertices, axis=1) > 0
+    v = rig.vertices
+    d_up = np.linalg.norm(v[:, None] - rig.rest_markers[up][None], axis=2).min(1)
+    d_lo = np.linalg.norm(v[:, None] - rig.rest_markers[lo][None], axis=2).min(1)
+    upper_lip = (d_up < 8.0) & (d_up < d_lo)
+    assert upper_lip.sum() > 50 and moved.sum() > 200
+    assert not (moved & upper_lip).any()
+    # and no weight at all on a lower-lip marker for a vertex of an upper-lip triangle
+    tri_up = np.isin(rig.triangles, up).any(1)
+    own = (rig.owner >= 0) & tri_up[np.maximum(rig.owner, 0)]
+    W = rig.weight_matrix.toarray()
+    assert own.sum() > 100
+    np.testing.assert_array_equal(W[own][:, lo], 0.0)
+    # symmetric: upper-lip markers do not move the lower lip
+    pos = rig.rest_markers.copy()
+    pos[up] += [0.0, 6.0, 1.0]
+    moved = np.linalg.norm(deform(rig, pos) - rig.vertices, axis=1) > 0
+    lower_lip = (d_lo < 8.0) & (d_lo < d_up)
+    assert lower_lip.sum() > 50 and not (moved & lower_lip).any()
+
+
+def test_seams_negative_weights_and_near_affine_precision_on_ict(ict):
+    mesh, markers, ids, layout, rig, _, _ = ict
+    c = rig.provenance["counts"]
+    mm = MarkerMesh(rig.rest_markers, rig.triangles)
+    pr = project_barycentric(mm, rig.vertices, rig.owner)
+    own_in = np.where(pr.clamped, -1, rig.owner)  # vertices inside their triangle
+    six = weight_jumps(rig.weight_matrix, rig.faces, own_in)
+    lin_rig = build_rig(mesh, markers, layout, weights="linear")
+    lin = weight_jumps(lin_rig.weight_matrix, lin_rig.faces, own_in)
+    # 4. seams: no worse than linear barycentric's on the same triangles and owners
+    assert six["across_p99"] <= 1.15 * lin["across_p99"]
+    assert six["across_max"] <= 1.15 * lin["across_max"]
+    # 6. negative weights: counted in provenance, small
+    ex = ~rig.static
+    assert c["negative_weights"] == int((rig.weights[ex] < -1e-6).sum()) > 0
+    np.testing.assert_allclose(c["min_weight"], rig.weights[ex].min())
+    assert -0.6 < c["min_weight"] < 0
+    # 5. near-affine precision: sum w m against the vertex's fitted Bezier point
+    P = fit_control_points(mm, rig.vertices, own_in, pr.barycentric, lam_fit=0.1)
+    S = bezier_points(mm, rig.owner, pr.barycentric, P)
+    wm = (rig.weights[..., None].astype(np.float64) * rig.rest_markers[rig.influences]).sum(1)
+    inside = ex & ~pr.clamped
+    gap = np.linalg.norm(wm - S, axis=1)[inside]
+    wl = (lin_rig.weights[..., None].astype(np.float64) * rig.rest_markers[lin_rig.influences]).sum(1)
+    gap_lin = np.linalg.norm(wl - S, axis=1)[inside]  # the flat triangle's distance to S
+
+    assert np.median(gap) < 0.8 * np.median(gap_lin) and gap.max() < gap_lin.max()
+    # an affine motion (3 % scale, small shear) reaches the skin within 5 % of the move, better than linear
+    G = np.array([[1.03, 0.02, 0.0], [0.0, 1.03, 0.01], [0.0, 0.0, 1.03]])
+    out = deform(rig, rig.rest_markers @ G.T)
+    want = rig.vertices @ G.T
+    err = np.linalg.norm(out - want, axis=1)[inside]
+    move = np.linalg.norm(want - rig.vertices, axis=1)[inside]
+    err_lin = np.linalg.norm(deform(lin_rig, rig.rest_markers @ G.T) - want, axis=1)[inside]
+    rms = lambda a: np.sqrt((a**2).mean())  # noqa: E731
+    assert rms(err) < rms(err_lin) and rms(err) < 0.05 * rms(move)
+
+
+def test_six_weights_beat_linear_on_ict_expressions(ict):
+    """The defaults were chosen on this sweep (docs/rig.md): markers ride on their vertices
+    through 8 expressions; RMS error over the expressive narrow-face vertices."""
+    mesh, markers, ids, layout, rig, names, deltas = ict
+    lin = build_rig(mesh, markers, layout, weights="linear")
+    ex_names = ["jawOpen", "mouthSmile_L", "browInnerUp_L", "cheekPuff_L", "mouthPucker", "mouthFunnel", "mouthLeft", "browDown_R"]
+    target = mesh.vertices[None] + deltas[[names.index(e) for e in ex_names]]
+    sel = ~rig.static
+    sel[NARROW_FACE:] = False
+    err = {}
+    for name, r in (("six", rig), ("linear", lin)):
+        out = deform(r, target[:, ids])
+        err[name] = np.sqrt((np.linalg.norm(out - target, axis=2)[:, sel] ** 2).mean())
+    assert err["six"] < err["linear"]
+
+
+def test_static_vertices_never_move(ict):
+    rig = ict[4]
+    assert rig.static.sum() > 100
+    rng = np.random.default_rng(0)
+    out = deform(rig, rig.rest_markers + rng.normal(size=(3, rig.n_markers, 3)) * 10.0)
+    np.testing.assert_array_equal(out[:, rig.static], np.broadcast_to(rig.vertices[rig.static], out[:, rig.static].shape))
+
+
+def test_inputs_not_mutated_deterministic_and_provenance(ict):
+    mesh, markers, ids, layout, rig, _, _ = ict
+    v0 = mesh.vertices.copy()
+    m0 = {k: p.copy() for k, p in markers.items()}
+    again = build_rig(mesh, markers, layout)
+    np.testing.assert_array_equal(mesh.vertices, v0)
+    for k in markers:
+        np.testing.assert_array_equal(markers[k], m0[k])
+    for name in ("influences", "weights", "owner", "triangles", "rest_markers"):
+        np.testing.assert_array_equal(getattr(again, name), getattr(rig, name))
+    p = rig.provenance
+    assert p["layout"] == "ict-test" and p["parameters"]["lam_fit"] == 0.1 and p["parameters"]["weights"] == "six"
+    c = p["counts"]
+    assert c["expressive"] + c["static"] == rig.n_vertices == c["vertices"]
+    assert c["triangles"] == len(rig.triangles) and c["markers"] == rig.n_markers
+
+
+def test_rig_round_trip_and_refusal(ict, tmp_path):
+    mesh, markers, ids, layout, rig, _, _ = ict
+    path = rig.save(tmp_path / "ict.npz")
+    back = Rig.load(path, vertices=mesh.vertices, faces=mesh.faces, labels=rig.labels)
+    np.testing.assert_array_equal(back.weights, rig.weights)
+    np.testing.assert_array_equal(deform(back, rig.rest_markers + 2.0), deform(rig, rig.rest_markers + 2.0))
+    other = mesh.vertices.copy()
+    other[5] += 0.01
+    with pytest.raises(RigError, match="rig was built for mesh"):
+        Rig.load(path, vertices=other, faces=mesh.faces)
+    with pytest.raises(RigError, match="lack rig markers"):
+        Rig.load(path, labels=rig.labels[1:])
+
+
+def test_linear_and_strong_regularisers_agree(ict):
+    mesh, markers, ids, layout, _, _, _ = ict
+    lin = build_rig(mesh, markers, layout, weights="linear")
+    strong = build_rig(mesh, markers, layout, lam_fit=np.inf, lam_affine=np.inf)
+    np.testing.assert_allclose(strong.weight_matrix.toarray(), lin.weight_matrix.toarray(), atol=1e-6)
+
+
+def test_bad_input_is_refused(ict):
+    mesh, markers, ids, layout, _, _, _ = ict
+    with pytest.raises(RigError, match="at least 3 layout markers"):
+        build_rig(mesh, {k: markers[k] for k in list(markers)[:2]}, layout)
+    with pytest.raises(RigError, match="method must be one of"):
+        build_rig(mesh, markers, layout, method="magic")
+    with pytest.raises(RigError, match="weights must be one of"):
+        build_rig(mesh, markers, layout, weights="nine")
+    bad = dict(markers)
+    bad["Chin"] = np.array([np.nan, 0.0, 0.0])
+    with pytest.raises(RigError, match="marker 'Chin' must be a finite"):
+        build_rig(mesh, bad, layout)
+    with pytest.raises(RigError, match="must be a MarkerLayout"):
+        build_rig(mesh, markers, {"labels": 1})
+    with pytest.raises(RigError, match="lam_affine must be > 0"):
+        build_rig(mesh, markers, layout, lam_affine=0.0)
+    lay = MarkerLayout(labels=tuple(markers))
+    with pytest.raises(RigError, match="given triangles name markers without positions"):
+        build_rig(mesh, markers, lay, triangles=[("Chin", "LoLip", "Nowhere")])
