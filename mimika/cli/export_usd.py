@@ -60,6 +60,8 @@ def register(sub) -> None:
     p.add_argument("--frames", type=frame_range_type, default=FrameRange(None, None, 1),
                    help="file frames START:STOP[xSTEP], inclusive (default all); a step lowers the rate")
     p.add_argument("--markers", action="store_true", help="also write the markers as animated points")
+    p.add_argument("--no-normals", action="store_true", help="author no normals (renderers compute them from the "
+                   "deformed points; halves a point cache)")
     p.add_argument("--quiet", action="store_true", help="no summary line")
     p.set_defaults(func=run)
 
@@ -121,6 +123,7 @@ def run(args) -> int:
         point_cache=args.point_cache,
         mesh=mesh,
         markers_as_points=args.markers,
+        normals=not args.no_normals,
     )
     if not args.quiet:
         extra = ""

@@ -180,7 +180,7 @@ def _camera_matrix(camera) -> tuple[np.ndarray, dict]:
 
 
 # ---------------------------------------------------------------------------- authoring
-def _author(stage, rig, pos, H, rate, tcs, *, weights, point_cache, appearance, texture_asset, markers_as_points, camera):
+def _author(stage, rig, pos, H, rate, tcs, *, weights, point_cache, appearance, texture_asset, markers_as_points, camera, normals):
     """Author every prim on ``stage``; returns the number of negative weights written."""
     F = pos.shape[0]
     UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
@@ -196,7 +196,7 @@ def _author(stage, rig, pos, H, rate, tcs, *, weights, point_cache, appearance, 
     Usd.ModelAPI(root.GetPrim()).SetKind(Kind.Tokens.component)
     times = [Usd.TimeCode(float(t)) for t in tcs]
 
-    mesh = define_mesh(stage, f"{root_path}/Head", rig.vertices, rig.faces, appearance)
+    mesh = define_mesh(stage, f"{root_path}/Head", rig.vertices, rig.faces, appearance, normals=normals)
     if appearance.uv is not None:
         mat = define_material(stage, f"{root_path}/Looks/Material", texture_asset)
         UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim()).Bind(mat)
@@ -210,12 +210,13 @@ def _author(stage, rig, pos, H, rate, tcs, *, weights, point_cache, appearance, 
             if H is not None:
                 P = apply_transforms(P, H[f0 : f0 + P.shape[0]])
             P32 = P.astype(np.float32)
-            N = inc.normals(P32)
+            N = inc.normals(P32) if normals else None
             with Sdf.ChangeBlock():
                 for i in range(P32.shape[0]):  # one USD Set per frame is unavoidable
                     t = times[f0 + i]
                     pts_attr.Set(Vt.Vec3fArray.FromNumpy(P32[i]), t)
-                    nrm_attr.Set(Vt.Vec3fArray.FromNumpy(N[i]), t)
+                    if N is not None:
+                        nrm_attr.Set(Vt.Vec3fArray.FromNumpy(N[i]), t)
                     ext_attr.Set(extent(P32[i]), t)
     else:
         idx, w = weights
@@ -301,6 +302,7 @@ def write_skel(
     start_frame: int | None = None,
     markers_as_points: bool = False,
     camera=None,
+    normals: bool = True,
 ) -> UsdExportReport:
     """Write a rigged, animated face as UsdSkel (or a point cache), atomically.
 
@@ -339,6 +341,10 @@ def write_skel(
     camera : (4, 4) camera-to-world matrix, or dict with ``transform`` and optional
         ``focal_length``, ``horizontal_aperture``, ``vertical_aperture`` (mm), ``clipping_range``
         A static UsdGeomCamera (looking down its -Z).
+    normals : bool
+        Author vertex normals: the rest normals in skel mode (UsdSkel carries them by joint
+        rotations only, i.e. the head's; see docs/usd.md), per-frame normals in a point cache.
+        False leaves them to the renderer (computed from the deformed points).
 
     Returns
     -------
@@ -375,7 +381,7 @@ def write_skel(
     def build(layer_path: Path) -> int:
         stage = Usd.Stage.CreateInMemory()
         n = _author(stage, rig, pos, H, rate, tcs, weights=weights, point_cache=point_cache, appearance=appearance,
-                    texture_asset=asset, markers_as_points=markers_as_points, camera=cam)
+                    texture_asset=asset, markers_as_points=markers_as_points, camera=cam, normals=normals)
         if not stage.GetRootLayer().Export(str(layer_path)):
             raise ExportError(f"USD could not write {layer_path}")
         return n

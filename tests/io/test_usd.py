@@ -109,6 +109,8 @@ def test_six_influences_add_no_error(tmp_path, hand_rig, jaw):
         ("plain.usdc", {"point_cache": True}),
         ("tex.usdz", {"mesh": True}),
         ("pc.usdz", {"mesh": True, "point_cache": True, "markers_as_points": True}),
+        ("nonormals.usdc", {"point_cache": True, "normals": False}),
+        ("nonormals.usda", {"mesh": True, "normals": False}),
     ],
 )
 def test_usd_validation_reports_no_issues(tmp_path, hand_rig, jaw, name, kw):
@@ -326,3 +328,20 @@ def test_usdskel_equals_eq8_on_random_rigs(tmp_path_factory, seed, F, head):
     write_skel(path, rig, pos, rate=24, head_transforms=H)
     _, P = skinned_points(path)
     assert_allclose(P, reference(rig, pos, H), rtol=0, atol=TOL_MM)
+
+
+@pytest.mark.parametrize("point_cache", [False, True])
+def test_normals_option(tmp_path, hand_rig, jaw, point_cache):
+    from pxr import Usd, UsdGeom
+
+    from mimika.io.usd_mesh import vertex_normals
+
+    for normals in (True, False):
+        rep = write_skel(tmp_path / f"n{normals}.usdc", hand_rig, jaw.positions[:4], rate=60, labels=jaw.labels,
+                         head_transforms=jaw.head_transforms[:4], point_cache=point_cache, normals=normals)
+        attr = UsdGeom.Mesh(Usd.Stage.Open(str(rep.path)).GetPrimAtPath("/Face/Head")).GetNormalsAttr()
+        assert attr.HasAuthoredValue() == normals
+        if normals and point_cache:
+            _, P = skinned_points(rep.path)
+            assert attr.GetNumTimeSamples() == 4
+            assert_allclose(np.asarray(attr.Get(Usd.TimeCode(3))), vertex_normals(P[2], hand_rig.faces), atol=1e-6)
