@@ -339,7 +339,8 @@ def test_normals_option(tmp_path, hand_rig, jaw, point_cache):
     for normals in (True, False):
         rep = write_skel(tmp_path / f"n{normals}.usdc", hand_rig, jaw.positions[:4], rate=60, labels=jaw.labels,
                          head_transforms=jaw.head_transforms[:4], point_cache=point_cache, normals=normals)
-        attr = UsdGeom.Mesh(Usd.Stage.Open(str(rep.path)).GetPrimAtPath("/Face/Head")).GetNormalsAttr()
+        stage = Usd.Stage.Open(str(rep.path))
+        attr = UsdGeom.Mesh(stage.GetPrimAtPath("/Face/Head")).GetNormalsAttr()
         assert attr.HasAuthoredValue() == normals
         if normals and point_cache:
             _, P = skinned_points(rep.path)
