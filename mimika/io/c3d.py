@@ -1,0 +1,397 @@
+"""C3D marker files in and out of :class:`~mimika.engine.Take` records, through ezc3d.
+
+Reading checks the 512-byte header and the parameter section itself (a few ``struct`` reads)
+*before* ezc3d sees the file, so a corrupted or truncated file is refused with one line instead
+of a crash or a huge allocation; ezc3d then reads the whole point block at once.
+
+Conventions (CONVENTIONS.md): positions in mm (``POINT:UNITS`` ``m``/``cm``/``mm`` converted),
+``Take.first_frame`` is the header's 1-based first frame as stored in the file (ezc3d reports
+it 0-based), a sample whose residual is negative or whose coordinates are NaN is missing: NaN in
+all three coordinates and in the residual.
+"""
+
+from __future__ import annotations
+
+import os
+import struct
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+
+import ezc3d
+import numpy as np
+
+from mimika._atomic import atomic_path
+from mimika.engine.records import Take
+from mimika.errors import MimikaWarning, RecordError, TakeFormatError
+
+__all__ = ["read_c3d", "write_c3d", "C3DLayout", "check_c3d", "UNIT_SCALE"]
+
+#: Factor from a file's length unit to mm.
+UNIT_SCALE: dict[str, float] = {"mm": 1.0, "cm": 10.0, "m": 1000.0}
+
+_BLOCK = 512
+_PROCESSORS = {84: "Intel", 85: "DEC", 86: "MIPS"}
+#: Parameters that ezc3d reads by name: (group, name) -> (allowed types, least count).
+#: ezc3d aborts the process on a type it does not expect, so these are checked first.
+_TYPES: dict[tuple[str, str], tuple[tuple[int, ...], int]] = {
+    ("POINT", "USED"): ((2,), 1),
+    ("POINT", "FRAMES"): ((2,), 1),
+    ("POINT", "SCALE"): ((4,), 1),
+    ("POINT", "RATE"): ((4,), 1),
+    ("POINT", "DATA_START"): ((2,), 1),
+    ("POINT", "LABELS"): ((-1,), 0),
+    ("POINT", "DESCRIPTIONS"): ((-1,), 0),
+    ("POINT", "UNITS"): ((-1,), 0),
+    ("ANALOG", "USED"): ((2,), 1),
+    ("ANALOG", "RATE"): ((4,), 1),
+    ("ANALOG", "SCALE"): ((4,), 0),
+    ("ANALOG", "OFFSET"): ((2,), 0),
+    ("ANALOG", "GEN_SCALE"): ((4,), 1),
+    ("ANALOG", "LABELS"): ((-1,), 0),
+    ("ANALOG", "DESCRIPTIONS"): ((-1,), 0),
+    ("ANALOG", "UNITS"): ((-1,), 0),
+    ("ANALOG", "FORMAT"): ((-1,), 0),
+    ("ANALOG", "BITS"): ((2,), 0),
+    ("FORCE_PLATFORM", "USED"): ((2,), 1),
+    ("FORCE_PLATFORM", "TYPE"): ((2,), 0),
+    ("FORCE_PLATFORM", "ZERO"): ((2,), 0),
+    ("FORCE_PLATFORM", "CORNERS"): ((4,), 0),
+    ("FORCE_PLATFORM", "ORIGIN"): ((4,), 0),
+    ("FORCE_PLATFORM", "CHANNEL"): ((2,), 0),
+    ("FORCE_PLATFORM", "CAL_MATRIX"): ((4,), 0),
+    ("ROTATION", "USED"): ((2,), 1),
+    ("ROTATION", "RATE"): ((4,), 1),
+    ("ROTATION", "DATA_START"): ((2,), 1),
+    ("ROTATION", "RATIO"): ((2,), 1),
+    ("TRIAL", "ACTUAL_START_FIELD"): ((2,), 2),
+    ("TRIAL", "ACTUAL_END_FIELD"): ((2,), 2),
+}
+_TYPE_NAMES = {-1: "char", 1: "byte", 2: "int16", 4: "float"}
+
+
+@dataclass(frozen=True, slots=True)
+class C3DLayout:
+    """What a C3D file's header and parameter section claim, after :func:`check_c3d`.
+
+    Attributes
+    ----------
+    points : int
+        Number of 3D points per frame (the larger of the header and ``POINT:USED``).
+    frames : int
+        Number of frames the data block holds (checked against the file size).
+    first_frame : int
+        The header's first frame, 1-based as stored.
+    float_storage : bool
+        True where ``POINT:SCALE`` is negative (4-byte floats), False for 2-byte integers.
+    processor : str
+        ``"Intel"``, ``"DEC"`` or ``"MIPS"`` (the byte order of the file).
+    """
+
+    points: int
+    frames: int
+    first_frame: int
+    float_storage: bool
+    processor: str
+
+
+def _fail(path, msg: str) -> TakeFormatError:
+    return TakeFormatError(f"{path}: {msg}")
+
+
+def _params(buf: bytes, start: int, end: int, endian: str, dec: bool, path) -> dict[tuple[str, str], list]:
+    """Walk the parameter section ``buf[start:end]``, check every record; return the values.
+
+    Every record (group or parameter) must lie inside the section and end where the next one
+    starts: name, link, type, dimensions, data and description. The walk moves forward, so it
+    ends in at most ``(end - start) / 2`` steps whatever the bytes say. Returns
+    ``(group, name) -> list of numbers`` for the numeric parameters in ``_TYPES``.
+    """
+    groups: dict[int, str] = {}
+    records: list[tuple[int, str, int, int, int]] = []  # gid, name, type, count, data offset
+    pos = start
+    while pos + 2 <= end:
+        nchars, gid = struct.unpack_from("<bb", buf, pos)
+        if nchars == 0:
+            break
+        n = abs(nchars)
+        off_at = pos + 2 + n
+        if off_at + 2 > end:
+            raise _fail(path, f"corrupted C3D parameter section: a record at byte {pos} runs past byte {end}")
+        name = buf[pos + 2 : off_at].decode("latin-1").strip().upper()
+        (nxt,) = struct.unpack_from(endian + "H", buf, off_at)
+        stop = end if nxt == 0 else off_at + nxt
+        if stop > end:
+            raise _fail(path, f"corrupted C3D parameter section: the link after {name!r} points past byte {end}")
+        body = off_at + 2
+        if gid == 0:
+            raise _fail(path, f"corrupted C3D parameter section: expected a group id for {name!r}, got 0")
+        if gid < 0:
+            if -gid in groups:
+                raise _fail(path, f"corrupted C3D parameter section: expected one group {-gid}, got {groups[-gid]!r} and {name!r}")
+            groups[-gid] = name
+            desc_at = body
+        else:
+            if body + 2 > stop:
+                raise _fail(path, f"corrupted C3D parameter {name!r}: expected a type and dimensions, got the record's end")
+            typ, ndim = struct.unpack_from("<bB", buf, body)
+            dims_end = body + 2 + ndim
+            if typ not in _TYPE_NAMES or dims_end > stop:
+                raise _fail(path, f"corrupted C3D parameter {name!r}: expected type -1, 1, 2 or 4 with dimensions inside the record, got type {typ}, {ndim} dimensions")
+            count = 1
+            for d in buf[body + 2 : dims_end]:
+                count *= d
+            desc_at = dims_end + abs(typ) * count
+            if desc_at > stop:
+                raise _fail(path, f"corrupted C3D parameter {name!r}: its {abs(typ) * count} data bytes run past the record's end at byte {stop}")
+            records.append((gid, name, typ, count, dims_end))
+        if desc_at + 1 > stop or (nxt != 0 and desc_at + 1 + buf[desc_at] != stop) or desc_at + 1 + buf[desc_at] > stop:
+            raise _fail(path, f"corrupted C3D parameter section: the record {name!r} does not end where the next one starts")
+        if nxt == 0:
+            break
+        pos = stop
+    values: dict[tuple[str, str], list] = {}
+    for gid, name, typ, count, at in records:
+        if gid not in groups:
+            raise _fail(path, f"corrupted C3D parameter section: parameter {name!r} belongs to group {gid}, which is not defined")
+        key = (groups[gid], name)
+        if key not in _TYPES:
+            continue
+        types, least = _TYPES[key]
+        if typ not in types or count < least:
+            want = " or ".join(_TYPE_NAMES[t] for t in types)
+            raise _fail(path, f"corrupted C3D parameter {key[0]}:{name}: expected {want} with at least {least} values, got {_TYPE_NAMES[typ]} with {count}")
+        if typ == 2:
+            # Counts above 32767 are stored as unsigned 16-bit values by most writers.
+            values[key] = list(np.frombuffer(buf, endian + "u2", count, at).tolist())
+        elif typ == 4:
+            values[key] = [_float(buf[at + 4 * i : at + 4 * i + 4], endian, dec=dec) for i in range(min(count, 1))]
+    if groups and ("POINT" not in groups.values()):
+        raise _fail(path, f"corrupted C3D parameter section: expected a POINT group, got groups {sorted(groups.values())}")
+    if max(groups, default=0) > len(groups):
+        raise _fail(path, f"corrupted C3D parameter section: expected group ids 1..{len(groups)}, got {sorted(groups)}")
+    return values
+
+
+def _float(raw: bytes, endian: str, *, dec: bool = False) -> float:
+    if dec:
+        # DEC (VAX F): the two 16-bit words swapped, exponent bias 2 higher than IEEE.
+        swapped = raw[2:4] + raw[0:2]
+        return struct.unpack("<f", swapped)[0] / 4.0
+    return struct.unpack(endian + "f", raw)[0]
+
+
+def check_c3d(path: str | os.PathLike) -> C3DLayout:
+    """Validate a C3D file's header and parameter section before any reader allocates.
+
+    Checks the magic byte, the processor type, that the parameter section and the data block
+    lie inside the file, and that ``points * frames * bytes per point`` (plus analog samples)
+    fits in what the file holds.
+
+    Returns
+    -------
+    C3DLayout
+
+    Raises
+    ------
+    TakeFormatError
+        A file that is not C3D, is truncated, or whose header claims sizes the file cannot hold.
+    """
+    p = Path(path)
+    with open(p, "rb") as fh:
+        buf = fh.read()
+    size = len(buf)
+    if size < _BLOCK:
+        if size >= 2 and buf[1] == 0x50:
+            raise _fail(p, f"truncated C3D: expected a 512-byte header, got {size} bytes")
+        raise _fail(p, f"not a C3D file: expected at least a 512-byte header, got {size} bytes")
+    if buf[1] != 0x50:
+        raise _fail(p, f"not a C3D file: expected the key byte 0x50 at byte 2, got 0x{buf[1]:02x}")
+    pblock = buf[0]
+    if pblock < 2 or (pblock - 1) * _BLOCK + 4 > size:
+        raise _fail(p, f"corrupted C3D header: parameter block {pblock} lies outside the file of {size} bytes")
+    pstart = (pblock - 1) * _BLOCK
+    nblocks, proc = buf[pstart + 2], buf[pstart + 3]
+    if proc - 83 not in (1, 2, 3):
+        raise _fail(p, f"corrupted C3D parameter section: expected processor type 84, 85 or 86, got {proc}")
+    iend = ">" if proc == 86 else "<"
+    points, analog, first, last = struct.unpack_from(iend + "4H", buf, 2)
+    scale_raw = buf[12:16]
+    (dstart,) = struct.unpack_from(iend + "H", buf, 16)
+    if proc == 85:
+        negative = bool(scale_raw[1] & 0x80)
+    elif proc == 86:
+        negative = bool(scale_raw[0] & 0x80)
+    else:
+        negative = bool(scale_raw[3] & 0x80)
+    if nblocks < 1:
+        raise _fail(p, f"corrupted C3D parameter section: expected at least 1 parameter block, got {nblocks}")
+    pend = min(pstart + nblocks * _BLOCK, size)
+    if dstart < pblock + 1 or (dstart - 1) * _BLOCK > size:
+        raise _fail(p, f"corrupted C3D header: data block {dstart} must follow the parameters (block {pblock}) inside the file of {size} bytes")
+    params = _params(buf, pstart + 4, min(pend, (dstart - 1) * _BLOCK), iend, proc == 85, p)
+    used = params.get(("POINT", "USED"), [points])[0]
+    if used != points:
+        raise _fail(p, f"corrupted C3D header: it says {points} points, POINT:USED says {used}")
+    n_points = points
+    ratio = struct.unpack_from(iend + "H", buf, 18)[0]
+    channels = params.get(("ANALOG", "USED"), [None])[0]
+    if channels is not None and channels * ratio != analog:
+        raise _fail(p, f"corrupted C3D header: {analog} analog samples per frame, but ANALOG:USED {channels} x {ratio} per frame")
+    if n_points == 0:
+        raise _fail(p, "expected at least one 3D point, got 0 (header and POINT:USED say 0 markers)")
+    word = 4 if negative else 2
+    frame_bytes = (4 * n_points + analog) * word
+    available = (size - (dstart - 1) * _BLOCK) // frame_bytes
+    header_frames = last - first + 1
+    if last < first and last != 0xFFFF:
+        raise _fail(p, f"corrupted C3D header: last frame {last} comes before first frame {first}")
+    claims = [("the header", header_frames)] if last != 0xFFFF else []
+    raw_frames = params.get(("POINT", "FRAMES"))
+    if raw_frames is not None:
+        claims.append(("POINT:FRAMES", int(raw_frames[0])))
+    for who, n in claims:
+        if n > available:
+            need = n * frame_bytes
+            raise _fail(
+                p,
+                f"truncated C3D: {who} claims {n} frames of {n_points} points ({need} bytes of data), "
+                f"the file holds {size - (dstart - 1) * _BLOCK} bytes ({available} frames)",
+            )
+    frames = max((n for _, n in claims), default=available)
+    if frames < 1:
+        raise _fail(p, f"expected at least one frame, got {frames}")
+    return C3DLayout(n_points, frames, first, negative, _PROCESSORS[proc])
+
+
+def _values(group: dict, name: str) -> list:
+    entry = group.get(name)
+    if entry is None:
+        return []
+    return list(np.atleast_1d(entry["value"]))
+
+
+def _labels(point: dict, used: int) -> list[str]:
+    """``POINT:LABELS`` followed by ``LABELS2``, ``LABELS3``... (files with over 255 markers)."""
+    labels = [str(s) for s in _values(point, "LABELS")]
+    k = 2
+    while f"LABELS{k}" in point:
+        labels += [str(s) for s in _values(point, f"LABELS{k}")]
+        k += 1
+    return [s.strip() for s in labels[:used]]
+
+
+def read_c3d(path: str | os.PathLike, *, units: str | None = None) -> Take:
+    """Read a C3D marker file into a :class:`~mimika.engine.Take` (positions in mm).
+
+    Parameters
+    ----------
+    path : path-like
+    units : {"mm", "cm", "m"}, optional
+        Override the file's ``POINT:UNITS`` when it is wrong.
+
+    Returns
+    -------
+    Take
+        ``positions (F, m, 3) float64`` mm, NaN where the residual is negative or the sample is
+        NaN; ``residuals (F, m) float64`` in the file's units scaled to mm, NaN where missing.
+
+    Raises
+    ------
+    TakeFormatError
+        Not C3D, truncated, corrupted header fields, zero markers, missing or zero rate,
+        duplicate or empty labels, unknown units.
+    """
+    p = Path(path)
+    layout = check_c3d(p)
+    try:
+        c = ezc3d.c3d(str(p), extract_forceplat_data=False)
+        point = c["parameters"]["POINT"]
+        raw = np.asarray(c["data"]["points"], dtype=np.float64)
+        res = np.asarray(c["data"]["meta_points"]["residuals"], dtype=np.float64)
+        header = c["header"]["points"]
+    except (RuntimeError, ValueError, OSError, KeyError, IndexError, TypeError, MemoryError, OverflowError) as exc:
+        raise _fail(p, f"expected a readable C3D file, ezc3d says: {exc}") from None
+    if raw.ndim != 3 or raw.shape[0] < 3 or raw.shape[1] == 0 or raw.shape[2] == 0:
+        raise _fail(p, f"expected point data of shape (4, m>0, F>0), got {raw.shape}")
+    m = raw.shape[1]
+    labels = _labels(point, m)
+    if len(labels) < m:
+        raise _fail(p, f"expected {m} labels in POINT:LABELS (and LABELS2...), got {len(labels)}")
+    empty = [i for i, s in enumerate(labels) if not s]
+    if empty:
+        raise _fail(p, f"expected a label for every marker, got empty labels at columns {empty}")
+    seen: set[str] = set()
+    dups = sorted({s for s in labels if s in seen or seen.add(s)})
+    if dups:
+        raise _fail(p, f"expected unique marker labels, got duplicates {dups}")
+    rates = [float(v) for v in _values(point, "RATE")] or [float(header.get("frame_rate", 0.0))]
+    rate = rates[0]
+    if not np.isfinite(rate) or rate <= 0:
+        raise _fail(p, f"expected a positive POINT:RATE in Hz, got {rate if _values(point, 'RATE') else 'none'}")
+    scale = _unit_scale(p, [str(v) for v in _values(point, "UNITS")], units)
+    # (4, m, F) -> (F, m, 3); residuals (1, m, F) -> (F, m)
+    pos = np.ascontiguousarray(raw[:3].transpose(2, 1, 0)) * scale
+    resid = res[0].T.copy() if res.ndim == 3 and res.shape[1:] == raw.shape[1:] else np.zeros(pos.shape[:2])
+    bad = np.isnan(pos).any(axis=-1) | ~(resid >= 0)
+    pos[bad] = np.nan
+    resid = resid * scale
+    resid[bad] = np.nan
+    if np.isinf(pos).any():
+        raise _fail(p, "expected finite marker coordinates, got infinite values")
+    try:
+        return Take(tuple(labels), pos, rate, first_frame=layout.first_frame, residuals=resid, source=str(p))
+    except RecordError as exc:
+        raise _fail(p, str(exc)) from None
+
+
+def _unit_scale(path, values: list[str], override: str | None) -> float:
+    if override is not None:
+        key = override.strip().lower()
+        if key not in UNIT_SCALE:
+            raise TakeFormatError(f"units must be one of {sorted(UNIT_SCALE)}, got {override!r}")
+        return UNIT_SCALE[key]
+    unit = values[0].strip().lower() if values else ""
+    if not unit:
+        warnings.warn(f"{path}: POINT:UNITS is missing; taking millimetres", MimikaWarning, stacklevel=3)
+        return 1.0
+    if unit not in UNIT_SCALE:
+        raise _fail(path, f"expected POINT:UNITS one of {sorted(UNIT_SCALE)}, got {unit!r} (override with units=)")
+    return UNIT_SCALE[unit]
+
+
+def write_c3d(take: Take, path: str | os.PathLike) -> Path:
+    """Write a take as a float C3D (mm, ``POINT:SCALE = -1``) atomically, through ezc3d.
+
+    Missing samples are written as NaN coordinates with residual -1 (the format's "invalid"),
+    so other tools (Vicon, Motive, the ``c3d`` package) see them as gaps. Residuals are kept
+    where the take has them (the format stores them at 1 mm resolution at scale -1); valid
+    samples without a residual get 0. The header first frame is ``take.first_frame``.
+
+    Returns the written path.
+    """
+    p = Path(path)
+    last = take.first_frame + take.n_frames - 1
+    if take.first_frame < 1 or last > 0xFFFF:
+        raise TakeFormatError(f"C3D frame numbers must lie in 1..65535, got {take.first_frame}..{last}")
+    c = ezc3d.c3d()
+    point = c["parameters"]["POINT"]
+    point["RATE"]["value"] = [float(take.rate)]
+    point["LABELS"]["value"] = list(take.labels)
+    point["UNITS"]["value"] = ["mm"]
+    missing = take.missing
+    # (F, m, 3) -> (4, m, F)
+    pts = np.ones((4, take.n_markers, take.n_frames), dtype=np.float64)
+    pts[:3] = take.positions.transpose(2, 1, 0)
+    res = np.zeros((take.n_frames, take.n_markers)) if take.residuals is None else np.nan_to_num(take.residuals, nan=0.0)
+    res = np.clip(res, 0.0, None)
+    res[missing] = -1.0
+    c["data"]["points"] = pts
+    c["data"]["meta_points"] = {"residuals": res.T[None].copy()}
+    c["header"]["points"]["first_frame"] = int(take.first_frame) - 1  # ezc3d counts from 0
+    with atomic_path(p) as tmp:
+        try:
+            c.write(str(tmp))
+        except (RuntimeError, ValueError) as exc:
+            raise TakeFormatError(f"{p}: ezc3d could not write the C3D: {exc}") from None
+    return p

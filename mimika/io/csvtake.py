@@ -1,0 +1,297 @@
+"""Marker takes as CSV: the simple wide form (read and write) and Vicon Nexus exports (read).
+
+The simple wide form (``samples/animface/*.csv``)::
+
+    Frame,Time_s,ForeHead_M_X,ForeHead_M_Y,ForeHead_M_Z,...
+    1,0.000000,137.0183,840.8521,35.4293,...
+
+The rate comes from ``Time_s``; ``Frame`` gives the first frame; values are mm; an empty cell
+or ``NaN`` is a gap (a missing sample is NaN in all three coordinates).
+
+A Vicon Nexus trajectory export::
+
+    Trajectories
+    100
+    ,,Subject:LFHD,,,Subject:RFHD,,
+    Frame,Sub Frame,X,Y,Z,X,Y,Z
+    ,,mm,mm,mm,mm,mm,mm
+    1,0,12.3,45.6,78.9,,,
+
+The second line is the rate, the label row names each marker once on its X column (a
+``Subject:`` prefix is stripped), the units row says ``mm``, ``cm`` or ``m``, and the block ends
+at a blank line or at the end of the file.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import re
+from pathlib import Path
+
+import numpy as np
+
+from mimika._atomic import atomic_open
+from mimika.engine.records import Take
+from mimika.errors import ExportError, RecordError, TakeFormatError
+
+__all__ = ["read_csv", "read_vicon_csv", "write_csv", "is_vicon_csv"]
+
+_UNIT_SCALE = {"mm": 1.0, "cm": 10.0, "m": 1000.0}
+_EMPTY = re.compile(r"(?:(?<=,)|^)[ \t]*(?=,|$)", re.MULTILINE)
+_ROWCOL = re.compile(r"at row (\d+), column (\d+)")
+
+
+def _fail(path, msg: str) -> TakeFormatError:
+    return TakeFormatError(f"{path}: {msg}")
+
+
+def _scale(path, unit: str | None, override: str | None) -> float:
+    key = (override if override is not None else (unit or "mm")).strip().lower()
+    if key not in _UNIT_SCALE:
+        who = "units" if override is not None else "the file's units"
+        raise _fail(path, f"expected {who} one of {sorted(_UNIT_SCALE)}, got {key!r}")
+    return _UNIT_SCALE[key]
+
+
+def _numbers(path, text: str, ncols: int, first_line: int) -> np.ndarray:
+    """Parse comma-separated numeric rows into a ``(rows, ncols)`` float64 array at once.
+
+    Empty cells become NaN. Ragged rows and non-numeric cells raise :class:`TakeFormatError`
+    naming the line and column.
+    """
+    lines = text.splitlines()
+    while lines and not lines[-1].strip():
+        lines.pop()
+    if not lines:
+        raise _fail(path, "expected at least one row of marker data, got none")
+    counts = np.fromiter((ln.count(",") for ln in lines), dtype=np.int64, count=len(lines))
+    ragged = np.flatnonzero(counts != ncols - 1)
+    if ragged.size:
+        i = int(ragged[0])
+        raise _fail(path, f"line {first_line + i}: expected {ncols} cells like the header, got {counts[i] + 1}")
+    body = _EMPTY.sub("nan", "\n".join(lines))
+    try:
+        data = np.loadtxt(io.StringIO(body), delimiter=",", dtype=np.float64, ndmin=2, comments=None)
+    except ValueError as exc:
+        m = _ROWCOL.search(str(exc))
+        where = f"line {first_line + int(m.group(1))}, column {m.group(2)}" if m else "a data row"
+        cell = re.search(r"string '([^']*)'", str(exc))
+        got = repr(cell.group(1)) if cell else str(exc)
+        raise _fail(path, f"{where}: expected a number or an empty cell, got {got}") from None
+    if np.isinf(data).any():
+        r, c = np.argwhere(np.isinf(data))[0]
+        raise _fail(path, f"line {first_line + r}, column {c + 1}: expected a finite number, got {data[r, c]}")
+    return data
+
+
+def _triples(path, names: list[str], suffix_ok) -> list[str]:
+    if len(names) == 0 or len(names) % 3:
+        raise _fail(path, f"expected X, Y, Z columns for each marker, got {len(names)} coordinate columns")
+    labels = []
+    for k in range(0, len(names), 3):
+        lab = suffix_ok(names[k : k + 3], k)
+        labels.append(lab)
+    return labels
+
+
+def _check_labels(path, labels: list[str]) -> tuple[str, ...]:
+    empty = [i for i, s in enumerate(labels) if not s]
+    if empty:
+        raise _fail(path, f"expected a label for every marker, got empty labels at markers {empty}")
+    seen: set[str] = set()
+    dups = sorted({s for s in labels if s in seen or seen.add(s)})
+    if dups:
+        raise _fail(path, f"expected unique marker labels, got duplicates {dups}")
+    return tuple(labels)
+
+
+def _take(path, labels, pos, rate, first, residuals=None) -> Take:
+    try:
+        return Take(labels, pos, rate, first_frame=first, residuals=residuals, source=str(path))
+    except RecordError as exc:
+        raise _fail(path, str(exc)) from None
+
+
+def _rate_from_times(path, times: np.ndarray, decimals: int) -> float:
+    """Rate in Hz from a ``Time_s`` column ``(F,)`` printed with ``decimals`` digits."""
+    if times.size < 2:
+        raise _fail(path, f"expected at least 2 rows to find the rate from Time_s, got {times.size}")
+    if np.isnan(times).any():
+        raise _fail(path, "expected a time in every Time_s cell, got empty cells")
+    span = times[-1] - times[0]
+    steps = np.diff(times)
+    if not span > 0 or (steps <= 0).any():
+        raise _fail(path, f"expected Time_s to increase (a positive rate), got steps from {steps.min()} to {steps.max()} s")
+    rate = (times.size - 1) / span
+    # Snap to a round rate when it reproduces every printed time (60.0 rather than 59.99998).
+    tol = 0.5 * 10.0 ** -max(decimals, 0) + 1e-9
+    for nd in (0, 1, 2, 3):
+        cand = round(rate, nd)
+        if cand > 0 and np.abs(times - times[0] - np.arange(times.size) / cand).max() <= tol:
+            return float(cand)
+    if np.abs(steps - 1.0 / rate).max() > max(2 * tol, 1e-3 / rate):
+        raise _fail(path, f"expected evenly spaced Time_s, got steps from {steps.min():.6g} to {steps.max():.6g} s")
+    return float(rate)
+
+
+def is_vicon_csv(head: str) -> bool:
+    """True when ``head`` (the first lines of a file) looks like a Vicon Nexus export."""
+    first = [ln.split(",")[0].strip().lower() for ln in head.splitlines()[:200]]
+    return "trajectories" in first or (bool(first) and first[0] in {"devices", "trajectories", "model outputs"})
+
+
+def read_csv(path: str | os.PathLike, *, units: str | None = None) -> Take:
+    """Read a marker CSV (the simple wide form or a Vicon Nexus export) into a Take.
+
+    Parameters
+    ----------
+    path : path-like
+    units : {"mm", "cm", "m"}, optional
+        The file's true units where it says none or the wrong ones (the wide form has none:
+        mm is assumed).
+
+    Returns
+    -------
+    Take
+        ``positions (F, m, 3) float64`` mm with NaN gaps; ``rate`` from ``Time_s`` (or the
+        Vicon rate line); ``first_frame`` the first ``Frame`` value.
+    """
+    p = Path(path)
+    text = _text(p)
+    if is_vicon_csv(text[:65536]):
+        return _read_vicon(p, text, units)
+    lines = text.split("\n", 1)
+    header = [c.strip() for c in lines[0].strip().lstrip("\ufeff").split(",")]
+    if len(header) < 2 or header[0].lower() != "frame" or header[1].lower() not in {"time_s", "time"}:
+        raise _fail(p, f"expected a CSV header starting 'Frame,Time_s,<label>_X,...', got {lines[0][:60]!r}")
+
+    def label_of(names, k):
+        stems = []
+        for axis, name in zip("XYZ", names):
+            stem, _, ax = name.rpartition("_")
+            if ax.upper() != axis or not stem:
+                raise _fail(p, f"header column {k + 3 + len(stems)}: expected <label>_{axis}, got {name!r}")
+            stems.append(stem)
+        if len(set(stems)) != 1:
+            raise _fail(p, f"header columns {k + 3}-{k + 5}: expected one label's X, Y, Z, got {names}")
+        return stems[0]
+
+    labels = _check_labels(p, _triples(p, header[2:], label_of))
+    body = lines[1] if len(lines) > 1 else ""
+    data = _numbers(p, body, len(header), 2)
+    frames = data[:, 0]
+    if np.isnan(frames).any() or (frames != np.round(frames)).any():
+        raise _fail(p, "expected a whole frame number in every Frame cell, got empty or fractional cells")
+    if frames.size > 1 and (np.diff(frames) != 1).any():
+        i = int(np.flatnonzero(np.diff(frames) != 1)[0])
+        raise _fail(p, f"line {i + 3}: expected consecutive frame numbers, got {frames[i + 1]:.0f} after {frames[i]:.0f}")
+    second = body.split("\n", 2)[1] if body.count("\n") >= 1 else ""
+    cells = second.split(",")
+    decimals = len(cells[1].strip().partition(".")[2]) if len(cells) > 1 else 6
+    rate = _rate_from_times(p, data[:, 1], decimals)
+    # (F, 3m) -> (F, m, 3)
+    pos = data[:, 2:].reshape(len(data), len(labels), 3) * _scale(p, None, units)
+    return _take(p, labels, pos, rate, int(frames[0]))
+
+
+def _text(p: Path) -> str:
+    raw = p.read_bytes()
+    try:
+        return raw.decode("utf-8-sig").replace("\r\n", "\n").replace("\r", "\n")
+    except UnicodeDecodeError as exc:
+        raise _fail(p, f"expected a UTF-8 text CSV, got undecodable bytes at byte {exc.start}") from None
+
+
+def _read_vicon(p: Path, text: str, units: str | None) -> Take:
+    lines = text.split("\n")
+    heads = [i for i, ln in enumerate(lines) if ln.split(",")[0].strip().lower() == "trajectories"]
+    if not heads:
+        raise _fail(p, "expected a 'Trajectories' block in the Vicon export, got none")
+    i = heads[0]
+    if i + 4 >= len(lines):
+        raise _fail(p, "truncated Vicon export: expected rate, label, Frame and units rows after 'Trajectories'")
+    try:
+        rate = float(lines[i + 1].split(",")[0])
+    except ValueError:
+        raise _fail(p, f"line {i + 2}: expected the Trajectories rate in Hz, got {lines[i + 1][:40]!r}") from None
+    if not np.isfinite(rate) or rate <= 0:
+        raise _fail(p, f"line {i + 2}: expected a positive rate in Hz, got {rate}")
+    label_row = lines[i + 2].split(",")
+    cols = [c.strip().lower() for c in lines[i + 3].split(",")]
+    unit_row = [c.strip() for c in lines[i + 4].split(",")]
+    if cols[:2] != ["frame", "sub frame"]:
+        raise _fail(p, f"line {i + 4}: expected 'Frame,Sub Frame,X,Y,Z,...', got {lines[i + 3][:60]!r}")
+    while cols and cols[-1] == "":
+        cols.pop()
+    ncols = len(cols)
+
+    def label_of(names, k):
+        if [n.upper() for n in names] != ["X", "Y", "Z"]:
+            raise _fail(p, f"line {i + 4}, columns {k + 3}-{k + 5}: expected X, Y, Z, got {names}")
+        cell = label_row[k + 2].strip() if k + 2 < len(label_row) else ""
+        return cell.rpartition(":")[2].strip()
+
+    labels = _check_labels(p, _triples(p, [c.upper() for c in cols[2:]], label_of))
+    units_found = {u.lower() for u in unit_row[2:ncols] if u}
+    if len(units_found) > 1:
+        raise _fail(p, f"line {i + 5}: expected one length unit for every column, got {sorted(units_found)}")
+    scale = _scale(p, units_found.pop() if units_found else "mm", units)
+    start = i + 5
+    stop = next((j for j in range(start, len(lines)) if not lines[j].strip(" ,\t")), len(lines))
+    block = [ln.rstrip() for ln in lines[start:stop]]
+    # Nexus pads rows with trailing commas; cut every row to the header's width first.
+    width = np.fromiter((ln.count(",") + 1 for ln in block), dtype=np.int64, count=len(block))
+    short = np.flatnonzero(width < ncols)
+    if short.size:
+        j = int(short[0])
+        raise _fail(p, f"line {start + j + 1}: expected {ncols} cells like the Frame row, got {width[j]}")
+    extra = np.flatnonzero(width > ncols)
+    for j in extra:
+        tail = block[j].split(",")[ncols:]
+        if any(t.strip() for t in tail):
+            raise _fail(p, f"line {start + j + 1}: expected {ncols} cells like the Frame row, got {width[j]}")
+        block[j] = ",".join(block[j].split(",")[:ncols])
+    data = _numbers(p, "\n".join(block), ncols, start + 1)
+    frames = data[:, 0]
+    if np.isnan(frames).any():
+        raise _fail(p, "expected a frame number in every Frame cell, got empty cells")
+    sub = np.nan_to_num(data[:, 1])
+    if (sub != 0).any():
+        raise _fail(p, "expected one row per frame (Sub Frame 0), got sub-frames; export trajectories at the capture rate")
+    if frames.size > 1 and (np.diff(frames) != 1).any():
+        j = int(np.flatnonzero(np.diff(frames) != 1)[0])
+        raise _fail(p, f"line {start + j + 2}: expected consecutive frame numbers, got {frames[j + 1]:.0f} after {frames[j]:.0f}")
+    pos = data[:, 2:].reshape(len(data), len(labels), 3) * scale
+    return _take(p, labels, pos, rate, int(frames[0]))
+
+
+def read_vicon_csv(path: str | os.PathLike, *, units: str | None = None) -> Take:
+    """Read the Trajectories block of a Vicon Nexus CSV export (see the module docstring)."""
+    p = Path(path)
+    return _read_vicon(p, _text(p), units)
+
+
+def write_csv(take: Take, path: str | os.PathLike, *, decimals: int = 4) -> Path:
+    """Write a take in the simple wide CSV form, atomically.
+
+    Values in mm with ``decimals`` digits (4 by default: a round trip is exact to 5e-5 mm),
+    ``Time_s`` with 6, gaps as empty cells. Returns the written path.
+    """
+    p = Path(path)
+    bad = [lab for lab in take.labels if any(c in lab for c in ',\n\r"')]
+    if bad:
+        raise ExportError(f"{p}: CSV labels must not hold commas, quotes or newlines, got {bad}")
+    if decimals < 4:
+        raise ExportError(f"decimals must be at least 4 to keep 1e-4 mm, got {decimals}")
+    header = ",".join(["Frame", "Time_s"] + [f"{lab}_{ax}" for lab in take.labels for ax in "XYZ"])
+    # (F, m, 3) -> (F, 3m), one savetxt call for the whole block
+    block = np.column_stack([take.frames.astype(np.float64), take.times, take.positions.reshape(take.n_frames, -1)])
+    fmt = ["%d", "%.6f"] + [f"%.{decimals}f"] * (3 * take.n_markers)
+    buf = io.StringIO()
+    np.savetxt(buf, block, fmt=fmt, delimiter=",")
+    body = buf.getvalue().replace("nan", "")
+    with atomic_open(p, "w", encoding="utf-8", newline="\n") as fh:
+        fh.write(header + "\n")
+        fh.write(body)
+    return p

@@ -1,0 +1,90 @@
+"""One entry point for marker takes: :func:`read_take` and :func:`write_take`.
+
+Reading picks the format from the file's first bytes (C3D key byte, ``PathFileType``,
+``Trajectories``, ``Frame,``) and falls back to the suffix, so a C3D named ``.csv`` still reads;
+a file whose content matches no format goes to the reader its suffix names, which then says
+what it expected and what came. Writing picks the format from the suffix.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from mimika._atomic import check_not_input
+from mimika.engine.records import Take
+from mimika.errors import OutputError, TakeFormatError
+from mimika.io.c3d import read_c3d, write_c3d
+from mimika.io.csvtake import is_vicon_csv, read_csv, write_csv
+from mimika.io.trc import read_trc
+
+__all__ = ["read_take", "write_take", "sniff_take", "TAKE_SUFFIXES"]
+
+#: Suffixes :func:`read_take` knows, and the formats they name.
+TAKE_SUFFIXES = {".c3d": "c3d", ".csv": "csv", ".trc": "trc"}
+_WRITERS = {".c3d": write_c3d, ".csv": write_csv}
+_READERS = {"c3d": read_c3d, "csv": read_csv, "vicon": read_csv, "trc": read_trc}
+
+
+def sniff_take(path: str | os.PathLike) -> str | None:
+    """The format a file's first bytes show: ``"c3d"``, ``"trc"``, ``"vicon"``, ``"csv"`` or None."""
+    with open(path, "rb") as fh:
+        head = fh.read(4096)
+    if len(head) >= 2 and head[1] == 0x50 and head[0] >= 2:
+        # A C3D header: parameter block number, then the key byte 0x50 ('P').
+        if not head[:12].lstrip(b"\xef\xbb\xbf").startswith(b"PathFileType"):
+            return "c3d"
+    text = head.decode("utf-8", errors="replace").lstrip("\ufeff")
+    if text.startswith("PathFileType"):
+        return "trc"
+    if is_vicon_csv(text):
+        return "vicon"
+    if text[:6].lower() == "frame,":
+        return "csv"
+    return None
+
+
+def read_take(path: str | os.PathLike, *, units: str | None = None) -> Take:
+    """Read a marker take (C3D, CSV, Vicon CSV or TRC) into a :class:`~mimika.engine.Take`.
+
+    Parameters
+    ----------
+    path : path-like
+    units : {"mm", "cm", "m"}, optional
+        The file's true length unit, overriding what the file says (``POINT:UNITS``, the
+        Vicon units row, TRC ``Units``; the wide CSV says nothing and is taken as mm).
+
+    Returns
+    -------
+    Take
+        Positions ``(F, m, 3) float64`` in mm, NaN where a sample is missing.
+
+    Raises
+    ------
+    TakeFormatError
+        The file is of no known format, or its reader refuses it (one line: expected vs got).
+    """
+    p = Path(path)
+    if p.is_dir():
+        raise TakeFormatError(f"{p}: expected a marker take file, got a directory")
+    fmt = sniff_take(p)
+    if fmt is None:
+        fmt = TAKE_SUFFIXES.get(p.suffix.lower())
+    if fmt is None:
+        raise TakeFormatError(
+            f"{p}: expected a marker take (.c3d, .csv, .trc), got suffix {p.suffix!r} and content of no known format"
+        )
+    return _READERS[fmt](p, units=units)
+
+
+def write_take(take: Take, path: str | os.PathLike) -> Path:
+    """Write a take by suffix (``.c3d`` float C3D in mm, ``.csv`` wide CSV), atomically.
+
+    Refuses to overwrite ``take.source`` (the file the take was read from).
+    """
+    p = Path(path)
+    writer = _WRITERS.get(p.suffix.lower())
+    if writer is None:
+        raise OutputError(f"{p}: expected an output suffix among {sorted(_WRITERS)}, got {p.suffix!r}")
+    check_not_input(p, [take.source])
+    return writer(take, p)

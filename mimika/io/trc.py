@@ -1,0 +1,129 @@
+"""TRC marker files (OpenSim, Motion Analysis) into :class:`~mimika.engine.Take` records.
+
+The format, tab-separated::
+
+    PathFileType  4  (X/Y/Z)  take.trc
+    DataRate  CameraRate  NumFrames  NumMarkers  Units  OrigDataRate  OrigDataStartFrame  OrigNumFrames
+    60.00     60.00       1499       41          mm     60.00         1                   1499
+    Frame#  Time  ForeHead_M  <tab>  <tab>  ForeHead_L ...
+                  X1  Y1  Z1  X2  Y2  Z2 ...
+    <optional blank line>
+    1       0.000  137.0183  840.8521  35.4293 ...
+
+``Units`` is ``mm``, ``cm`` or ``m``; an empty cell or ``NaN`` is a gap; the first frame is the
+first row's ``Frame#``.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import re
+from pathlib import Path
+
+import numpy as np
+
+from mimika.engine.records import Take
+from mimika.errors import RecordError, TakeFormatError
+
+__all__ = ["read_trc"]
+
+_UNIT_SCALE = {"mm": 1.0, "cm": 10.0, "m": 1000.0}
+_EMPTY = re.compile(r"(?:(?<=\t)|^)[ ]*(?=\t|$)", re.MULTILINE)
+
+
+def _fail(path, msg: str) -> TakeFormatError:
+    return TakeFormatError(f"{path}: {msg}")
+
+
+def read_trc(path: str | os.PathLike, *, units: str | None = None) -> Take:
+    """Read a TRC file into a Take (positions in mm, NaN gaps).
+
+    Parameters
+    ----------
+    path : path-like
+    units : {"mm", "cm", "m"}, optional
+        Override the header's ``Units`` when it is wrong.
+
+    Raises
+    ------
+    TakeFormatError
+        Missing header fields, zero markers, a missing or zero rate, duplicate labels, ragged
+        rows, non-numeric cells, unknown units.
+    """
+    p = Path(path)
+    try:
+        text = p.read_bytes().decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise _fail(p, f"expected a UTF-8 text TRC file, got undecodable bytes at byte {exc.start}") from None
+    lines = text.replace("\r\n", "\n").replace("\r", "\n").split("\n")
+    if len(lines) < 5 or not lines[0].startswith("PathFileType"):
+        raise _fail(p, f"expected a TRC file starting 'PathFileType', got {lines[0][:40]!r}")
+    keys = [k.strip() for k in lines[1].split("\t")]
+    vals = [v.strip() for v in lines[2].split("\t")]
+    head = dict(zip(keys, vals))
+    for k in ("DataRate", "NumMarkers", "Units"):
+        if k not in head:
+            raise _fail(p, f"line 2: expected header field {k}, got fields {keys}")
+    try:
+        rate = float(head["DataRate"])
+        n_markers = int(head["NumMarkers"])
+        n_frames = int(head["NumFrames"]) if "NumFrames" in head else None
+    except ValueError:
+        raise _fail(p, f"line 3: expected numbers for DataRate, NumFrames, NumMarkers, got {vals}") from None
+    if not np.isfinite(rate) or rate <= 0:
+        raise _fail(p, f"line 3: expected a positive DataRate in Hz, got {head['DataRate']!r}")
+    if n_markers <= 0:
+        raise _fail(p, f"line 3: expected at least one marker, got NumMarkers {n_markers}")
+    key = (units if units is not None else head["Units"]).strip().lower()
+    if key not in _UNIT_SCALE:
+        raise _fail(p, f"expected units one of {sorted(_UNIT_SCALE)}, got {key!r}")
+    names = lines[3].rstrip("\n").split("\t")
+    if len(names) < 2 or names[0].strip() != "Frame#":
+        raise _fail(p, f"line 4: expected 'Frame#<tab>Time<tab><labels>', got {lines[3][:40]!r}")
+    labels = [s.strip() for s in names[2::3]]
+    labels = [s for s in labels if s] if len([s for s in labels if s]) == n_markers else labels
+    if len(labels) != n_markers or not all(labels):
+        raise _fail(p, f"line 4: expected {n_markers} marker labels (NumMarkers), got {len([s for s in labels if s])}")
+    seen: set[str] = set()
+    dups = sorted({s for s in labels if s in seen or seen.add(s)})
+    if dups:
+        raise _fail(p, f"line 4: expected unique marker labels, got duplicates {dups}")
+    start = 5
+    while start < len(lines) and not lines[start].strip():
+        start += 1
+    rows = lines[start:]
+    while rows and not rows[-1].strip():
+        rows.pop()
+    if not rows:
+        raise _fail(p, "expected at least one row of marker data, got none")
+    ncols = 2 + 3 * n_markers
+    # Exporters pad rows with trailing tabs, or drop the empty cells of a row ending in a gap.
+    rows = [r.rstrip("\t ") for r in rows]
+    tabs = np.fromiter((r.count("\t") for r in rows), dtype=np.int64, count=len(rows))
+    short = np.flatnonzero(tabs < ncols - 1)
+    for i in short.tolist():
+        rows[i] += "\t" * (ncols - 1 - int(tabs[i]))
+    tabs[short] = ncols - 1
+    bad = np.flatnonzero(tabs != ncols - 1)
+    if bad.size:
+        i = int(bad[0])
+        raise _fail(p, f"line {start + i + 1}: expected {ncols} cells (Frame#, Time, 3 x {n_markers}), got {tabs[i] + 1}")
+    body = _EMPTY.sub("nan", "\n".join(rows))
+    try:
+        data = np.loadtxt(io.StringIO(body), delimiter="\t", dtype=np.float64, ndmin=2, comments=None)
+    except ValueError as exc:
+        raise _fail(p, f"expected numbers or empty cells in the data rows, got: {exc}") from None
+    if np.isinf(data).any():
+        raise _fail(p, "expected finite marker coordinates, got infinite values")
+    frames = data[:, 0]
+    if np.isnan(frames).any() or (frames != np.round(frames)).any():
+        raise _fail(p, "expected a whole frame number in every Frame# cell, got empty or fractional cells")
+    if n_frames is not None and n_frames != len(data):
+        raise _fail(p, f"expected {n_frames} rows (NumFrames), got {len(data)}")
+    # (F, 3m) -> (F, m, 3)
+    pos = data[:, 2:].reshape(len(data), n_markers, 3) * _UNIT_SCALE[key]
+    try:
+        return Take(tuple(labels), pos, rate, first_frame=int(frames[0]), source=str(p))
+    except RecordError as exc:
+        raise _fail(p, str(exc)) from None
