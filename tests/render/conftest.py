@@ -34,11 +34,12 @@ def gl_context():
 @pytest.fixture
 def ctx(gl_context):
     """The shared EGL context; the test fails if it leaves a GL error behind."""
-    assert gl_context.error == "GL_NO_ERROR"
-    yield gl_context
-    err = gl_context.error
-    assert err == "GL_NO_ERROR", f"test left an OpenGL error: {err}"
-    check_gl(gl_context)
+    with gl_context:  # current again, whatever other contexts were made or released meanwhile
+        assert gl_context.error == "GL_NO_ERROR"
+        yield gl_context
+        err = gl_context.error
+        assert err == "GL_NO_ERROR", f"test left an OpenGL error: {err}"
+        check_gl(gl_context)
 
 
 @pytest.fixture(scope="session")
