@@ -1,0 +1,112 @@
+"""``mimika rig`` end to end on the ICT face (written as an OBJ in mm) and the AnimFace layout."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "engine"))
+from _rigdata import ict_face, ict_markers  # noqa: E402
+
+from mimika.cli import main  # noqa: E402
+from mimika.engine import Rig  # noqa: E402
+from mimika.io import format_layout  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory):
+    d = tmp_path_factory.mktemp("rig")
+    mesh, _, _ = ict_face()
+    markers, ids, layout = ict_markers()
+    obj = d / "face.obj"
+    mesh.export(obj)
+    (d / "face.layout.toml").write_text(format_layout(layout))
+    (d / "pos.csv").write_text("label,x,y,z\n" + "".join(f"{k},{float(p[0])!r},{float(p[1])!r},{float(p[2])!r}\n" for k, p in markers.items()))
+    (d / "vid.csv").write_text("".join(f"{k},{i}\n" for k, i in zip(markers, ids)))
+    return d
+
+
+def _run(files, *extra):
+    return main(["rig", str(files / "face.obj"), "--units", "mm", "--layout", str(files / "face.layout.toml"), *extra])
+
+
+def test_help(capsys):
+    with pytest.raises(SystemExit) as e:
+        main(["rig", "--help"])
+    assert e.value.code == 0 and "--export-colored" in capsys.readouterr().out
+
+
+def test_positions_csv_gives_a_rig_and_a_summary(files, tmp_path, capsys):
+    out = tmp_path / "face.rig.npz"
+    assert _run(files, "--markers", str(files / "pos.csv"), "-o", str(out)) == 0
+    text = capsys.readouterr().out
+    for word in ("expressive", "static", "triangles", "negative weights", "clamped", "seam"):
+        assert word in text
+    rig = Rig.load(out)
+    assert rig.n_markers == 40 and rig.provenance["parameters"]["weights"] == "six"
+    np.testing.assert_allclose(rig.weights[~rig.static].astype(np.float64).sum(1), 1.0, atol=1e-6)
+
+
+def test_vertex_csv_gives_the_same_rig(files, tmp_path):
+    a, b = tmp_path / "a.npz", tmp_path / "b.npz"
+    assert _run(files, "--markers", str(files / "pos.csv"), "-o", str(a), "--quiet") == 0
+    assert _run(files, "--markers", str(files / "vid.csv"), "-o", str(b), "--quiet") == 0
+    ra, rb = Rig.load(a), Rig.load(b)
+    np.testing.assert_allclose(ra.rest_markers, rb.rest_markers, atol=1e-5)
+    np.testing.assert_array_equal(ra.triangles, rb.triangles)
+
+
+def test_colored_export_dominant_and_heat_map(files, tmp_path):
+    glb = tmp_path / "w.glb"
+    out = tmp_path / "r.npz"
+    assert _run(files, "--markers", str(files / "pos.csv"), "-o", str(out), "--export-colored", str(glb), "--quiet") == 0
+    rig = Rig.load(out)
+    m = trimesh.load(glb, force="mesh", process=False)
+    col = np.asarray(m.visual.vertex_colors)
+    assert len(col) == rig.n_vertices
+    grey = (col[:, :3] == 128).all(1)
+    np.testing.assert_array_equal(grey, rig.static)
+    assert len(np.unique(col[~rig.static][:, :3], axis=0)) >= rig.n_markers // 2
+    heat = tmp_path / "h.glb"
+    assert _run(files, "--markers", str(files / "pos.csv"), "-o", str(out), "--export-colored", str(heat), "--marker", "Chin", "--quiet") == 0
+    hc = np.asarray(trimesh.load(heat, force="mesh", process=False).visual.vertex_colors)
+    k = rig.index("Chin")
+    w = np.where(rig.influences == k, rig.weights, 0).sum(1)
+    assert (hc[w > 0.9][:, 0] == 255).all() and (hc[w > 0.9][:, 1] < 40).all()  # red
+    if (w < -0.05).any():
+        assert (hc[w < -0.05][:, 2] == 255).all() and (hc[w < -0.05][:, 0] < 255).all()  # blue
+
+
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        (["--markers", "MISSING.csv", "-o", "x.npz"], "No such file"),
+        (["--markers", "pos.csv", "-o", "x.txt"], "must name a .npz"),
+        (["--markers", "pos.csv", "-o", "x.npz", "--method", "graph", "--lam-fit", "0"], "lam_fit must be > 0"),
+        (["--markers", "pos.csv", "-o", "x.npz", "--marker", "Chin"], "--marker needs --export-colored"),
+        (["--markers", "bad.csv", "-o", "x.npz"], "expected rows label,x,y,z"),
+        (["--markers", "pos.csv", "-o", "x.npz", "--export-colored", "w.glb", "--marker", "Nope"], "'Nope' is not in the rig"),
+    ],
+)
+def test_bad_input_is_one_line_and_exit_2(files, tmp_path, capsys, monkeypatch, extra, message):
+    (tmp_path / "bad.csv").write_text("a,1,2\nb,3\n")
+    monkeypatch.chdir(tmp_path)
+    extra = [str(files / e) if e == "pos.csv" else e for e in extra]
+    assert _run(files, *extra) == 2
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1
+    assert not (tmp_path / "x.npz").exists()
+
+
+def test_never_overwrites_an_input(files, tmp_path, capsys):
+    glb = tmp_path / "face.glb"
+    ict_face()[0].export(glb)
+    before = glb.read_bytes()
+    args = ["rig", str(glb), "--units", "mm", "--layout", str(files / "face.layout.toml"), "--markers", str(files / "pos.csv")]
+    assert main(args + ["-o", str(tmp_path / "r.npz"), "--export-colored", str(glb)]) == 2
+    assert "would overwrite the input" in capsys.readouterr().err
+    assert glb.read_bytes() == before and not (tmp_path / "r.npz").exists()
