@@ -1,0 +1,88 @@
+"""``mimika run JOB.toml``: batches of (take x target) units, resumable, with a report.
+
+    mimika run samples/demo.toml --output demo-out
+    mimika run jobs/week12.toml --jobs 4        # rerun: only what is missing or stale
+    mimika run jobs/week12.toml --force         # redo everything
+
+Exit status 0 when every unit succeeded, 1 when some failed (the count is printed), 2 for a
+bad job file (one line, nothing written).  See docs/jobs.md for the job-file schema.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from mimika.cli.common import Progress
+from mimika.job.report import write_report
+from mimika.job.runner import default_jobs, run_job
+from mimika.job.spec import job_units, load_job
+
+__all__ = ["register", "run"]
+
+
+def _positive(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        n = 0
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"expected a number of processes >= 1, got {text!r}")
+    return n
+
+
+def register(sub) -> None:
+    p = sub.add_parser("run", help="run a job file: retarget, rig, render and export batches of takes (resumable)",
+                       description="Run the (take x target) units of a TOML job file in parallel processes. "
+                       "Reruns redo only what is missing or stale (see docs/jobs.md).")
+    p.add_argument("job", help="the job file (.toml)")
+    p.add_argument("--jobs", "-j", type=_positive, default=None,
+                   help=f"units processed at the same time (default: the core count, {default_jobs()} here)")
+    p.add_argument("--force", action="store_true", help="redo every output, even those the manifests say are fresh")
+    p.add_argument("--quiet", action="store_true", help="no progress bar and no per-unit lines for units that succeed")
+    p.add_argument("--output", "-o", metavar="DIR", help="output folder (default: the job file's job.output)")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    job = load_job(args.job, output=args.output)  # JobError/OutputError -> exit 2, nothing written
+    n_units = len(job_units(job))
+    bar = Progress(0, f"mimika run {job.name}", quiet=args.quiet)
+    bar.total = 0
+
+    def clear():
+        if bar.enabled:
+            bar.stream.write("\r\033[K")
+
+    def on_total(n: int) -> None:
+        bar.total += n
+
+    def on_unit(r) -> None:
+        clear()
+        if not r.ok:
+            sys.stderr.write(f"mimika run: unit {r.name} failed: {r.error}\n")
+        elif not args.quiet:
+            if r.skipped:
+                print(f"{r.name}: up to date", flush=True)
+            else:
+                extra = f", {len(r.kept)} kept" if r.kept else ""
+                extra += f", {len(r.removed)} stale removed" if r.removed else ""
+                print(f"{r.name}: ok, {len(r.written)} outputs written{extra} ({r.seconds:.1f} s)", flush=True)
+                for n in r.notes:
+                    print(f"{r.name}: note: {n}", flush=True)
+        if bar.done:
+            bar.update(0)
+
+    result = run_job(job, jobs=args.jobs, force=args.force, on_total=on_total, on_step=bar.update, on_unit=on_unit)
+    bar.close()
+    if result.removed_temporaries and not args.quiet:
+        print(f"removed {len(result.removed_temporaries)} temporary file(s) left by an interrupted run")
+    if job.report:
+        md, page = write_report(job, {u.name: u for u in result.units})
+    failed = result.failed
+    if not args.quiet:
+        print(f"outputs in {job.output}" + (f"; report {md.name} and {page.name}" if job.report else ""))
+    if failed:
+        sys.stderr.write(f"mimika run: {len(failed)} of {n_units} units failed\n")
+        return 1
+    return 0

@@ -1,0 +1,583 @@
+"""The job file (``mimika run JOB.toml``): schema, validation and the (take x target) units.
+
+A job file is TOML; every relative path in it is relative to the job file's folder.  Loading
+validates everything before anything is written: unknown keys, wrong types, missing files,
+globs that match nothing and output paths that would leave the job's output folder are each
+one :class:`~mimika.errors.JobError` line naming the key, what was expected and what came.
+The full schema, with an example, is in ``docs/jobs.md``.
+"""
+
+from __future__ import annotations
+
+import glob
+import hashlib
+import json
+import os
+import re
+import tomllib
+from dataclasses import asdict, dataclass, field
+from pathlib import Path, PurePosixPath
+
+from mimika import __version__
+from mimika.errors import JobError, OutputError
+
+__all__ = [
+    "JobSpec",
+    "TargetSpec",
+    "CleanupSpec",
+    "FramesSpec",
+    "UsdSpec",
+    "TakeOutSpec",
+    "Unit",
+    "load_job",
+    "parse_job",
+    "job_units",
+    "contained_path",
+    "canonical_hash",
+    "DEFAULT_PATHS",
+]
+
+_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
+_PLACEHOLDERS = ("unit", "take", "target")
+
+#: Default output paths (relative to the job's output folder); ``{unit}`` is ``TAKE_TARGET``.
+DEFAULT_PATHS = {
+    "frames": "{unit}/frames/{take}.####.png",
+    "movie": "{unit}/{take}.mp4",
+    "usd": "{unit}/{take}_{target}.usdc",
+    "take": "{unit}/{take}_{target}.retargeted.c3d",
+    "rig": "{unit}/{target}.rig.npz",
+}
+
+
+# ---------------------------------------------------------------------------- records
+_RANGE = re.compile(r"^\s*(-?\d+)?\s*(:\s*(-?\d+)?)?\s*(?:x\s*(\d+))?\s*$")
+
+
+@dataclass(frozen=True, slots=True)
+class FrameRange:
+    """File frames ``start..stop`` inclusive every ``step`` (None: the take's own ends).
+
+    The syntax of ``mimika render --frames`` (``1:240x2``, ``10:``, ``:100``, ``42``, ``x4``).
+    This package cannot import :mod:`mimika.cli` (the CLI imports it), hence its own small
+    parser; a job clips the range to each take instead of refusing it.
+    """
+
+    start: int | None = None
+    stop: int | None = None
+    step: int = 1
+
+    @classmethod
+    def parse(cls, text: str) -> "FrameRange":
+        m = _RANGE.match(text)
+        if not m or not text.strip():
+            raise ValueError(f"expected a frame range like 1:240x2, 10:, :100, 42 or x4; got {text!r}")
+        a = None if m.group(1) is None else int(m.group(1))
+        b = None if m.group(3) is None else int(m.group(3))
+        if m.group(2) is None:
+            b = a
+        step = int(m.group(4) or 1)
+        if step < 1:
+            raise ValueError(f"expected a frame step >= 1, got {step}")
+        if a is not None and b is not None and b < a:
+            raise ValueError(f"expected a frame range that does not run backwards, got {text!r}")
+        return cls(a, b, step)
+
+    def clip(self, first: int, last: int) -> list[int]:
+        """The selected file frame numbers within ``first..last`` (inclusive); may be empty."""
+        a = first if self.start is None else max(self.start, first)
+        b = last if self.stop is None else min(self.stop, last)
+        return list(range(a, b + 1, self.step)) if a <= b else []
+
+    def __str__(self) -> str:
+        a = "" if self.start is None else str(self.start)
+        b = "" if self.stop is None else str(self.stop)
+        return f"{a}:{b}x{self.step}"
+
+
+@dataclass(frozen=True, slots=True)
+class CleanupSpec:
+    """Take clean-up before retargeting (METHOD.md §10).
+
+    ``max_gap`` seconds (gaps up to it are filled); ``stabilize``: the outputs are in head space
+    (head motion removed) when true, else the head transforms are applied to them;
+    ``lowpass`` cutoff in Hz or None; ``rate`` resampling rate in Hz or None (capture rate).
+    """
+
+    max_gap: float = 0.25
+    stabilize: bool = True
+    lowpass: float | None = None
+    rate: float | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class TargetSpec:
+    """One target scan: ``mesh`` path, read with ``units``/``scale`` (default: the sidecar),
+    optional ``preprocess`` (METHOD.md §2); ``fiducials`` is None (found automatically, §3) or
+    the path of a fiducial JSON file."""
+
+    name: str
+    mesh: Path
+    units: str | None = None
+    scale: float | None = None
+    preprocess: bool = False
+    fiducials: Path | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class FramesSpec:
+    """Rendered frames: ``formats`` subset of (png, exr); ``frames`` a file-frame range clipped
+    to each take; ``size`` (width, height) px; ``camera`` as ``mimika render --camera``."""
+
+    path: str
+    formats: tuple[str, ...] = ("png",)
+    frames: FrameRange = FrameRange(None, None, 1)
+    size: tuple[int, int] = (640, 480)
+    camera: str | None = None
+    overlay: tuple[str, ...] = ()
+    samples: int = 4
+    texture: bool = True
+
+
+@dataclass(frozen=True, slots=True)
+class UsdSpec:
+    """UsdSkel export (METHOD.md §11): ``path`` ends in .usda/.usdc/.usdz."""
+
+    path: str
+    max_influences: int | None = None
+    point_cache: bool = False
+
+
+@dataclass(frozen=True, slots=True)
+class TakeOutSpec:
+    """The retargeted take, ``.c3d`` or ``.csv``."""
+
+    path: str
+
+
+@dataclass(frozen=True, slots=True)
+class JobSpec:
+    """A validated job file."""
+
+    source: Path
+    name: str
+    output: Path
+    takes: tuple[Path, ...]
+    layout: Path
+    neutral_frame: int | None
+    cleanup: CleanupSpec
+    targets: tuple[TargetSpec, ...]
+    gains: tuple[tuple[str, float], ...]
+    frames: FramesSpec | None
+    movie: str | None
+    usd: UsdSpec | None
+    take_out: TakeOutSpec | None
+    rig: str | None
+    report: bool
+
+
+@dataclass(frozen=True, slots=True)
+class Unit:
+    """One (take x target) unit of a job, with its output paths relative to the output folder."""
+
+    name: str
+    take: Path
+    target: TargetSpec
+    job: JobSpec
+    paths: tuple[tuple[str, str], ...] = field(default=())
+
+    def path(self, kind: str) -> str | None:
+        return dict(self.paths).get(kind)
+
+    @property
+    def folder(self) -> str:
+        """The unit's own folder (relative): manifest and report plots live there."""
+        return self.name
+
+
+# ---------------------------------------------------------------------------- checking helpers
+class _Table:
+    """A TOML table being validated: every key read is ticked off; leftovers are unknown."""
+
+    def __init__(self, data, where: str):
+        if not isinstance(data, dict):
+            raise JobError(f"{where}: expected a table, got {_kind(data)}")
+        self.data, self.where, self.seen = data, where, set()
+
+    def key(self, k: str) -> str:
+        return f"{self.where}.{k}" if self.where else k
+
+    def get(self, k, types, default=None, *, required=False, what=None):
+        self.seen.add(k)
+        if k not in self.data:
+            if required:
+                raise JobError(f"{self.key(k)}: expected {what or _names(types)}, got nothing (the key is required)")
+            return default
+        v = self.data[k]
+        if isinstance(v, bool) and bool not in types:
+            raise JobError(f"{self.key(k)}: expected {what or _names(types)}, got {_kind(v)} {v!r}")
+        if not isinstance(v, types):
+            raise JobError(f"{self.key(k)}: expected {what or _names(types)}, got {_kind(v)} {_show(v)}")
+        return v
+
+    def number(self, k, default=None, *, positive=False, minimum=None):
+        v = self.get(k, (int, float), default)
+        if v is None:
+            return None
+        v = float(v)
+        if (positive and not v > 0) or (minimum is not None and v < minimum) or v != v:
+            need = "a number > 0" if positive else f"a number >= {minimum}"
+            raise JobError(f"{self.key(k)}: expected {need}, got {v!r}")
+        return v
+
+    def done(self) -> None:
+        extra = sorted(set(self.data) - self.seen)
+        if extra:
+            raise JobError(f"{self.key(extra[0])}: unknown key (expected one of {sorted(self.seen)})")
+
+
+def _kind(v) -> str:
+    return {bool: "a boolean", int: "an integer", float: "a number", str: "a string", list: "an array",
+            dict: "a table"}.get(type(v), type(v).__name__)
+
+
+_TYPE_NAMES = {bool: "a boolean", int: "an integer", float: "a number", str: "a string", list: "an array",
+               dict: "a table"}
+
+
+def _names(types) -> str:
+    return " or ".join(_TYPE_NAMES[t] for t in types)
+
+
+def _show(v) -> str:
+    s = repr(v)
+    return s if len(s) < 60 else s[:57] + "..."
+
+
+def _input_file(base: Path, text: str, key: str) -> Path:
+    p = (base / text).resolve() if not os.path.isabs(text) else Path(text).resolve()
+    if not p.is_file():
+        raise JobError(f"{key}: expected an existing file, got {text!r} (no file {p})")
+    return p
+
+
+def contained_path(root: Path, rel: str, key: str) -> Path:
+    """``root / rel`` after checking that it stays inside ``root``.
+
+    Refuses an absolute path, any ``..`` part, and a path that leaves ``root`` through a symlink
+    (the path is resolved as far as it exists).  Raises :class:`~mimika.errors.OutputError`.
+    """
+    if not isinstance(rel, str) or not rel.strip():
+        raise OutputError(f"{key}: expected a relative path inside the output folder, got {rel!r}")
+    pure = PurePosixPath(rel.replace("\\", "/"))
+    if pure.is_absolute() or os.path.isabs(rel) or re.match(r"^[A-Za-z]:", rel):
+        raise OutputError(f"{key}: expected a relative path inside the output folder, got the absolute path {rel!r}")
+    if ".." in pure.parts:
+        raise OutputError(f"{key}: expected a path inside the output folder, got {rel!r} (with '..')")
+    root_r = Path(root).resolve()
+    full = root_r.joinpath(*pure.parts)
+    real = full.resolve()  # follows symlinks that exist
+    if real != root_r and root_r not in real.parents:
+        raise OutputError(f"{key}: expected a path inside the output folder {root_r}, got {rel!r} which resolves "
+                          f"to {real} (through a symlink)")
+    return full
+
+
+def _template(t: _Table, k: str, default: str, suffixes: tuple[str, ...]) -> str:
+    v = t.get(k, (str,), default)
+    try:
+        names = {m.group(1) for m in re.finditer(r"\{([^{}]*)\}", v)}
+    except TypeError:  # pragma: no cover - v is a str
+        names = set()
+    bad = sorted(names - set(_PLACEHOLDERS))
+    if bad:
+        raise JobError(f"{t.key(k)}: expected placeholders from {{unit}}, {{take}}, {{target}}, got {{{bad[0]}}} in {v!r}")
+    if suffixes and not v.lower().endswith(suffixes):
+        raise JobError(f"{t.key(k)}: expected a path ending in {' or '.join(suffixes)}, got {v!r}")
+    return v
+
+
+def _size(t: _Table, k: str, default):
+    v = t.get(k, (str, list), default, what="a size like \"640x480\" or [640, 480]")
+    if isinstance(v, str):
+        m = re.fullmatch(r"\s*(\d+)\s*[xX]\s*(\d+)\s*", v)
+        v = [int(m.group(1)), int(m.group(2))] if m else None
+    if (not isinstance(v, (list, tuple)) or len(v) != 2 or not all(isinstance(x, int) and not isinstance(x, bool)
+                                                                    for x in v) or not all(1 <= x <= 16384 for x in v)):
+        raise JobError(f"{t.key(k)}: expected a size like \"640x480\" or [640, 480] (1..16384 px), got {t.data[k]!r}")
+    return (int(v[0]), int(v[1]))
+
+
+# ---------------------------------------------------------------------------- parsing
+def _takes(t: _Table, base: Path) -> tuple[Path, ...]:
+    v = t.get("takes", (str, list), required=True, what="a path or glob, or an array of them")
+    items = [v] if isinstance(v, str) else v
+    if not items:
+        raise JobError(f"{t.key('takes')}: expected at least one take path or glob, got an empty array")
+    out: list[Path] = []
+    for i, s in enumerate(items):
+        key = f"{t.key('takes')}[{i}]"
+        if not isinstance(s, str):
+            raise JobError(f"{key}: expected a path or glob string, got {_kind(s)} {_show(s)}")
+        pattern = s if os.path.isabs(s) else str(base / s)
+        if glob.has_magic(s):
+            hits = sorted(Path(h).resolve() for h in glob.glob(pattern, recursive=True) if Path(h).is_file())
+            if not hits:
+                raise JobError(f"{key}: expected the glob {s!r} to match take files, got no match")
+            out += hits
+        else:
+            out.append(_input_file(base, s, key))
+    seen: dict[Path, None] = {}
+    for p in out:
+        seen.setdefault(p, None)
+    return tuple(seen)
+
+
+def _targets(raw, base: Path) -> tuple[TargetSpec, ...]:
+    if raw is None:
+        raise JobError("target: expected at least one [[target]] table with a mesh, got nothing (the key is required)")
+    items = [raw] if isinstance(raw, dict) else raw
+    if not isinstance(items, list) or not items:
+        raise JobError(f"target: expected one or more [[target]] tables, got {_kind(raw)}")
+    out = []
+    for i, item in enumerate(items):
+        t = _Table(item, f"target[{i}]")
+        mesh_s = t.get("mesh", (str,), required=True, what="a mesh path")
+        mesh = _input_file(base, mesh_s, t.key("mesh"))
+        name = t.get("name", (str,), mesh.stem)
+        if not _NAME.match(name):
+            raise JobError(f"{t.key('name')}: expected a name of letters, digits, '_', '-', '.', got {name!r}")
+        units = t.get("units", (str,))
+        if units is not None and units not in ("mm", "cm", "m"):
+            raise JobError(f"{t.key('units')}: expected one of mm, cm, m, got {units!r}")
+        scale = t.number("scale", positive=True)
+        if units is not None and scale is not None:
+            raise JobError(f"{t.key('scale')}: expected either units or scale, got both")
+        pre = t.get("preprocess", (bool,), False)
+        fid_s = t.get("fiducials", (str,), "auto", what="\"auto\" or a fiducial JSON path")
+        fid = None if fid_s == "auto" else _input_file(base, fid_s, t.key("fiducials"))
+        t.done()
+        out.append(TargetSpec(name, mesh, units, scale, pre, fid))
+    names = [x.name for x in out]
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:
+        raise JobError(f"target: expected unique target names, got {dup[0]!r} twice (set target.name)")
+    return tuple(out)
+
+
+def _outputs(raw) -> dict:
+    t = _Table({} if raw is None else raw, "output")
+    res: dict = {}
+    fr = t.get("frames", (dict,))
+    if fr is not None:
+        f = _Table(fr, "output.frames")
+        fmt = f.get("format", (str, list), "png", what="\"png\", \"exr\" or [\"png\", \"exr\"]")
+        formats = tuple([fmt] if isinstance(fmt, str) else fmt)
+        if not formats or any(x not in ("png", "exr") for x in formats) or len(set(formats)) != len(formats):
+            raise JobError(f"output.frames.format: expected \"png\", \"exr\" or [\"png\", \"exr\"], got {fmt!r}")
+        path = _template(f, "path", DEFAULT_PATHS["frames"], (".png",))
+        if len(re.findall(r"#+", path)) != 1:
+            raise JobError(f"output.frames.path: expected one run of # for the frame number, got {path!r}")
+        rng = f.get("frames", (str,), ":", what="a frame range like \"1:240x2\"")
+        try:
+            frange = FrameRange.parse(rng)
+        except ValueError as exc:
+            raise JobError(f"output.frames.frames: {exc}") from None
+        size = _size(f, "size", [640, 480])
+        camera = f.get("camera", (str,))
+        if camera is not None:
+            _check_camera(camera)
+        ov = f.get("overlay", (list,), [], what="an array of \"markers\", \"triangles\"")
+        if any(o not in ("markers", "triangles") for o in ov):
+            raise JobError(f"output.frames.overlay: expected an array of \"markers\", \"triangles\", got {ov!r}")
+        samples = f.get("samples", (int,), 4)
+        if samples not in (0, 1, 2, 4, 8):
+            raise JobError(f"output.frames.samples: expected one of 0, 1, 2, 4, 8, got {samples!r}")
+        tex = f.get("texture", (bool,), True)
+        f.done()
+        res["frames"] = FramesSpec(path, formats, frange, size, camera, tuple(ov), samples, tex)
+    mv = t.get("movie", (bool, str), False, what="true, false or an .mp4 path")
+    if mv is not False:
+        if "frames" not in res or "png" not in res["frames"].formats:
+            raise JobError("output.movie: expected [output.frames] with PNG frames to make a movie from, got none")
+        res["movie"] = DEFAULT_PATHS["movie"] if mv is True else _template(_Table({"movie": mv}, "output"), "movie", "", (".mp4",))
+    u = t.get("usd", (dict, bool), False, what="a table or true/false")
+    if u is not False:
+        ut = _Table({} if u is True else u, "output.usd")
+        path = _template(ut, "path", DEFAULT_PATHS["usd"], (".usda", ".usdc", ".usdz"))
+        fmt = ut.get("format", (str,))
+        if fmt is not None:
+            if fmt not in ("usda", "usdc", "usdz"):
+                raise JobError(f"output.usd.format: expected one of usda, usdc, usdz, got {fmt!r}")
+            path = path.rsplit(".", 1)[0] + "." + fmt
+        mi = ut.get("max_influences", (int,))
+        if mi is not None and not 1 <= mi <= 6:
+            raise JobError(f"output.usd.max_influences: expected an integer 1..6, got {mi!r}")
+        pc = ut.get("point_cache", (bool,), False)
+        if pc and mi is not None:
+            raise JobError("output.usd.point_cache: expected either point_cache or max_influences, got both")
+        ut.done()
+        res["usd"] = UsdSpec(path, mi, pc)
+    tk = t.get("take", (dict, bool), False, what="a table or true/false")
+    if tk is not False:
+        tt = _Table({} if tk is True else tk, "output.take")
+        path = _template(tt, "path", DEFAULT_PATHS["take"], (".c3d", ".csv"))
+        fmt = tt.get("format", (str,))
+        if fmt is not None:
+            if fmt not in ("c3d", "csv"):
+                raise JobError(f"output.take.format: expected c3d or csv, got {fmt!r}")
+            path = path.rsplit(".", 1)[0] + "." + fmt
+        tt.done()
+        res["take"] = TakeOutSpec(path)
+    rg = t.get("rig", (bool, str), False, what="true, false or an .npz path")
+    if rg is not False:
+        res["rig"] = DEFAULT_PATHS["rig"] if rg is True else _template(_Table({"rig": rg}, "output"), "rig", "", (".npz",))
+    res["report"] = t.get("report", (bool,), True)
+    t.done()
+    return res
+
+
+def _check_camera(text: str) -> None:
+    parts = text.split(":")
+    try:
+        nums = [[float(x) for x in p.split(",")] for p in parts]
+    except ValueError:
+        nums = []
+    if len(nums) not in (2, 3) or len(nums[0]) != 3 or len(nums[1]) != 3 or (len(nums) == 3 and len(nums[2]) != 1):
+        raise JobError(f"output.frames.camera: expected \"px,py,pz:tx,ty,tz[:fov]\" (mm, degrees), got {text!r}")
+
+
+def parse_job(data: dict, source: Path, *, output: str | os.PathLike | None = None) -> JobSpec:
+    """Validate the parsed TOML ``data`` of the job file ``source``; see :func:`load_job`."""
+    base = source.parent
+    top = _Table(data, "")
+    j = _Table(top.get("job", (dict,), required=True, what="a [job] table"), "job")
+    name = j.get("name", (str,), source.stem)
+    out_rel = j.get("output", (str,), f"{source.stem}-out")
+    if output is not None:
+        out_dir = Path(output).resolve()
+    else:
+        out_dir = contained_path(base, out_rel, "job.output").resolve()
+    takes = _takes(j, base)
+    layout = _input_file(base, j.get("layout", (str,), required=True, what="a marker layout path"), "job.layout")
+    neutral = j.get("neutral_frame", (int,))
+    j.done()
+    c = _Table(top.get("cleanup", (dict,), {}), "cleanup")
+    max_gap = c.number("max_gap", 0.25, minimum=0.0)
+    stab = c.get("stabilize", (bool,), True)
+    lp = c.get("lowpass", (int, float, bool), False, what="a cutoff in Hz or false")
+    if lp is True or (lp is not False and not float(lp) > 0):
+        raise JobError(f"cleanup.lowpass: expected a cutoff in Hz > 0 or false, got {lp!r}")
+    rate = c.number("rate", None, positive=True)
+    c.done()
+    cleanup = CleanupSpec(max_gap, stab, None if lp is False else float(lp), rate)
+    targets = _targets(top.get("target", (dict, list), required=True, what="one or more [[target]] tables"), base)
+    g = _Table(top.get("gains", (dict,), {}), "gains")
+    gains = []
+    for k in sorted(g.data):
+        gains.append((k, g.number(k, minimum=0.0)))
+    g.done()
+    outs = _outputs(top.get("output", (dict,)))
+    top.done()
+    return JobSpec(source.resolve(), name, out_dir, takes, layout, neutral, cleanup, targets, tuple(gains),
+                   outs.get("frames"), outs.get("movie"), outs.get("usd"), outs.get("take"), outs.get("rig"),
+                   outs["report"])
+
+
+def load_job(path: str | os.PathLike, *, output: str | os.PathLike | None = None) -> JobSpec:
+    """Read and validate a job file, writing nothing.
+
+    Parameters
+    ----------
+    path : path-like
+        The TOML job file; relative paths in it are relative to its folder.
+    output : path-like, optional
+        Overrides ``job.output`` (the command line's ``--output``).
+
+    Returns
+    -------
+    JobSpec
+
+    Raises
+    ------
+    JobError
+        Unreadable TOML, unknown keys, wrong types, missing files, globs matching nothing,
+        duplicate unit names, and the like: one line naming the key.
+    OutputError
+        An output path that is absolute, has ``..`` or leaves the output folder by a symlink.
+    """
+    p = Path(path)
+    try:
+        text = p.read_bytes().decode("utf-8")
+    except FileNotFoundError:
+        raise JobError(f"expected a job file, got {str(path)!r} (no such file)") from None
+    except IsADirectoryError:
+        raise JobError(f"expected a job file, got the folder {str(path)!r}") from None
+    except UnicodeDecodeError:
+        raise JobError(f"{p}: expected a UTF-8 TOML job file, got undecodable bytes") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise JobError(f"{p}: expected a TOML job file, got invalid TOML ({exc})") from None
+    job = parse_job(data, p.resolve(), output=output)
+    job_units(job)  # checks output containment and unit name clashes before anything is written
+    return job
+
+
+def job_units(job: JobSpec) -> tuple[Unit, ...]:
+    """The (take x target) units of a job, in take order then target order, paths checked.
+
+    Raises :class:`~mimika.errors.JobError` when two units would share a name or an output
+    path, :class:`~mimika.errors.OutputError` when a path leaves the output folder.
+    """
+    units: list[Unit] = []
+    used: dict[str, str] = {}
+    stems = [t.stem for t in job.takes]
+    dup = sorted({s for s in stems if stems.count(s) > 1})
+    if dup:
+        raise JobError(f"job.takes: expected takes with distinct file names (they name the outputs), got {dup[0]!r} "
+                       "more than once")
+    kinds = {"frames": job.frames and job.frames.path, "movie": job.movie, "usd": job.usd and job.usd.path,
+             "take": job.take_out and job.take_out.path, "rig": job.rig}
+    for take in job.takes:
+        for target in job.targets:
+            uname = f"{take.stem}_{target.name}"
+            paths = []
+            for kind, tmpl in kinds.items():
+                if not tmpl:
+                    continue
+                rel = tmpl.format(unit=uname, take=take.stem, target=target.name)
+                key = f"output.{kind}" + (".path" if kind in ("frames", "usd", "take") else "")
+                contained_path(job.output, rel, key)
+                probe = rel.replace("#", "0")
+                if probe in used:
+                    raise JobError(f"{key}: expected a distinct path per unit (use {{unit}}, {{take}} or {{target}}), "
+                                   f"got {rel!r} for two outputs")
+                used[probe] = uname
+                paths.append((kind, rel))
+            contained_path(job.output, f"{uname}/manifest.json", "unit folder")
+            units.append(Unit(uname, take, target, job, tuple(paths)))
+    return tuple(units)
+
+
+# ---------------------------------------------------------------------------- hashing
+def canonical_hash(obj) -> str:
+    """sha256 of the canonical JSON (sorted keys, no spaces) of ``obj`` (paths as strings)."""
+
+    def conv(o):
+        if isinstance(o, Path):
+            return str(o)
+        if isinstance(o, FrameRange):
+            return str(o)
+        if isinstance(o, tuple):
+            return [conv(x) for x in o]
+        if isinstance(o, list):
+            return [conv(x) for x in o]
+        if isinstance(o, dict):
+            return {str(k): conv(v) for k, v in o.items()}
+        if hasattr(o, "__dataclass_fields__"):
+            return conv(asdict(o))
+        return o
+
+    text = json.dumps(conv(obj), sort_keys=True, separators=(",", ":"), allow_nan=True)
+    return hashlib.sha256(f"mimika {__version__}\n{text}".encode()).hexdigest()

@@ -1,0 +1,445 @@
+"""One (take x target) unit of a job: clean the take, retarget it onto the target scan, build
+the target rig, and write what the job asks for, redoing only what the manifest says is stale.
+
+Pipeline (METHOD.md §10, §9, §5-8, §11): read take, layout and mesh -> fill gaps (``max_gap``)
+-> low-pass -> resample -> stabilisation report -> target fiducials (given or found, §3) ->
+:func:`~mimika.engine.retarget.retarget` (stabilise, warp, Eq. 2, Jacobian, gains, rig) ->
+outputs: rig ``.npz``, retargeted take, UsdSkel, frames (PNG/EXR), movie, report plots.
+
+Every output is written atomically and recorded in the unit's manifest as soon as it is done,
+so a run killed at any point resumes where it stopped; the computation before the outputs is
+deterministic, so what a resumed run writes is byte-identical to an uninterrupted run.
+"""
+
+from __future__ import annotations
+
+import re
+import time
+import warnings
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from mimika import __version__
+from mimika.engine import fill_gaps_report, lowpass_report, resample_report, stabilize_report
+from mimika.engine.fiducials import find_fiducials
+from mimika.engine.records import Take
+from mimika.engine.retarget import retarget
+from mimika.errors import JobError, MimikaWarning, TakeFormatError
+from mimika.io.c3d import read_c3d, write_c3d
+from mimika.io.fiducials import load_fiducial_template, read_fiducials, write_fiducials, write_preview
+from mimika.io.layout import read_layout
+from mimika.io.mesh import read_mesh
+from mimika.io.usd import write_skel
+from mimika.job import plots
+from mimika.job.manifest import Manifest, is_fresh, read_manifest, sha256_file
+from mimika.job.spec import Unit, canonical_hash
+from mimika.render.camera import frame_bounds, parse_camera
+from mimika.render.images import read_png, write_exr, write_png
+from mimika.render.movie import FFMPEG_MISSING, ffmpeg_path, write_mp4
+from mimika.render.renderer import Renderer
+
+try:  # the generic take reader/writer (C3D, CSV, TRC) is written separately; C3D works without it
+    from mimika.io import read_take, write_take
+except ImportError:  # pragma: no cover - depends on the checkout
+    read_take = write_take = None
+
+__all__ = ["UnitResult", "unit_inputs", "unit_keys", "plan_key", "up_to_date", "run_unit", "REPORT_DIR", "PLOTS"]
+
+#: Folder of a unit's report images, inside the unit's folder.
+REPORT_DIR = "report"
+#: The report images of a unit (file name -> what it shows).
+PLOTS = {
+    "gaps.png": "gaps before and after filling",
+    "stabilization.png": "head stabilisation residual",
+    "trajectories.png": "marker trajectories (retargeted, head space)",
+    "fiducials.png": "fiducials on the target",
+    "weights.png": "rig weight map (dominant marker)",
+    "contact_sheet.png": "rendered frames",
+}
+_CONTACT_MAX = 12
+
+
+@dataclass(frozen=True, slots=True)
+class UnitResult:
+    """What running a unit did: ``ok``; ``error`` (one line) when not; relative paths
+    ``written`` (redone) and ``kept`` (fresh from before); ``notes`` for people; ``seconds``."""
+
+    name: str
+    ok: bool
+    error: str = ""
+    written: tuple[str, ...] = ()
+    kept: tuple[str, ...] = ()
+    removed: tuple[str, ...] = ()
+    notes: tuple[str, ...] = ()
+    seconds: float = 0.0
+    skipped: bool = False
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+# ---------------------------------------------------------------------------- hashes and keys
+def unit_inputs(unit: Unit) -> dict:
+    """sha256 of each input file of ``unit``: take, layout, mesh (and its sidecar), fiducials."""
+    files = {"take": unit.take, "layout": unit.job.layout, "mesh": unit.target.mesh}
+    sidecar = unit.target.mesh.with_suffix(".mimika.toml")
+    if sidecar.is_file():
+        files["mesh_sidecar"] = sidecar
+    if unit.target.fiducials is not None:
+        files["fiducials"] = unit.target.fiducials
+    return {k: {"path": str(p), "sha256": sha256_file(p)} for k, p in files.items()}
+
+
+def _common(unit: Unit, inputs: dict) -> dict:
+    j = unit.job
+    return {"inputs": {k: v["sha256"] for k, v in inputs.items()}, "cleanup": j.cleanup, "neutral_frame": j.neutral_frame,
+            "target": {"units": unit.target.units, "scale": unit.target.scale, "preprocess": unit.target.preprocess,
+                       "fiducials": "given" if unit.target.fiducials else "auto"},
+            "gains": j.gains, "version": __version__}
+
+
+def unit_keys(unit: Unit, inputs: dict) -> dict[str, str]:
+    """The key of each output kind: a hash of the inputs and of the settings it depends on.
+
+    Frames do not depend on the frame range (a longer range renders only the new frames);
+    the movie and the contact sheet do.
+    """
+    j = unit.job
+    c = _common(unit, inputs)
+    fr = None if j.frames is None else {k: v for k, v in asdict(j.frames).items() if k not in ("frames", "path")}
+    keys = {
+        "common": canonical_hash(c),
+        "rig": canonical_hash([c, "rig"]),
+        "take": canonical_hash([c, "take", j.take_out]),
+        "usd": canonical_hash([c, "usd", j.usd]),
+        "frame": canonical_hash([c, "frame", fr]),
+        "movie": canonical_hash([c, "movie", j.frames]),
+        "plot": canonical_hash([c, "plot", j.frames]),
+    }
+    return keys
+
+
+def plan_key(unit: Unit, inputs: dict) -> str:
+    """A hash of everything the unit's outputs depend on (inputs, settings, paths, version)."""
+    return canonical_hash([_common(unit, inputs), unit.paths, unit.job.frames, unit.job.usd, unit.job.take_out,
+                           unit.job.report])
+
+
+def up_to_date(unit: Unit) -> bool:
+    """True when the unit's manifest says it is complete for the current inputs and settings
+    and every output it lists is intact (size and sha256): then nothing needs doing."""
+    root = unit.job.output
+    man = read_manifest(root / unit.name / "manifest.json")
+    if not man or not man.get("complete"):
+        return False
+    if man.get("plan_key") != plan_key(unit, unit_inputs(unit)):
+        return False
+    return all(is_fresh(root, rel, e, e.get("key")) for rel, e in man["outputs"].items())
+
+
+# ---------------------------------------------------------------------------- helpers
+def _read(path: Path) -> Take:
+    if read_take is not None:
+        return read_take(path)
+    if path.suffix.lower() == ".c3d":
+        return read_c3d(path)
+    raise TakeFormatError(f"{path}: reading {path.suffix} takes needs mimika.io.read_take, which this installation lacks "
+                          "(C3D works)")
+
+
+def _write_take(take: Take, path: Path) -> None:
+    if write_take is not None:
+        write_take(take, path)
+    elif path.suffix.lower() == ".c3d":
+        write_c3d(take, path)
+    else:
+        raise TakeFormatError(f"writing {path.suffix} takes needs mimika.io.write_take, which this installation lacks "
+                              "(use a .c3d output)")
+
+
+def _stats(a: np.ndarray) -> dict:
+    ok = a[np.isfinite(a)]
+    if not ok.size:
+        return {"median": None, "p95": None, "max": None}
+    return {"median": round(float(np.median(ok)), 4), "p95": round(float(np.percentile(ok, 95)), 4),
+            "max": round(float(ok.max()), 4)}
+
+
+def _json_safe(o):
+    if isinstance(o, dict):
+        return {str(k): _json_safe(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_json_safe(v) for v in o]
+    if isinstance(o, (np.floating, float)):
+        f = float(o)
+        return round(f, 6) if np.isfinite(f) else None
+    if isinstance(o, (np.integer,)):
+        return int(o)
+    if isinstance(o, (np.bool_,)):
+        return bool(o)
+    if isinstance(o, Path):
+        return str(o)
+    return o
+
+
+# ---------------------------------------------------------------------------- the unit
+def run_unit(unit: Unit, *, force: bool = False, progress: Callable[[str, int], None] | None = None) -> UnitResult:
+    """Do (or redo what is stale of) one unit; exceptions propagate (the runner reports them).
+
+    Parameters
+    ----------
+    unit : Unit
+    force : bool
+        Ignore the manifest: redo every output.
+    progress : callable(kind, n), optional
+        Called with ``("total", n)`` once the number of steps is known, then ``("step", 1)``
+        per finished output or frame.
+
+    Returns
+    -------
+    UnitResult
+    """
+    t0 = time.perf_counter()
+    tick = progress or (lambda kind, n: None)
+    job, root = unit.job, unit.job.output
+    inputs = unit_inputs(unit)
+    keys = unit_keys(unit, inputs)
+    man = Manifest(root, unit.name, inputs, plan_key(unit, inputs))
+    if force:
+        man.old = {"outputs": {}}
+    notes: list[str] = []
+    written: list[str] = []
+    kept: list[str] = []
+    planned: set[str] = set()
+
+    def need(rel: str, key: str) -> bool:
+        planned.add(rel)
+        if man.fresh(rel, key):
+            kept.append(rel)
+            return False
+        return True
+
+    def done(rel: str, kind: str, key: str) -> None:
+        man.add(rel, kind, key)
+        written.append(rel)
+        tick("step", 1)
+
+    # ---- inputs and clean-up (METHOD.md §10)
+    layout = read_layout(job.layout)
+    raw = _read(unit.take)
+    filled, gap_report = fill_gaps_report(raw, layout, max_gap=job.cleanup.max_gap)
+    take, clean_lines = filled, list(gap_report.lines())
+    if job.cleanup.lowpass is not None:
+        take, rep = lowpass_report(take, job.cleanup.lowpass)
+        clean_lines += rep.lines()
+    if job.cleanup.rate is not None and job.cleanup.rate != take.rate:
+        take, rep = resample_report(take, job.cleanup.rate)
+        clean_lines += rep.lines()
+    if job.neutral_frame is None:
+        nf = 0
+    else:
+        nf = job.neutral_frame - take.first_frame
+        last = take.first_frame + take.n_frames - 1
+        if not 0 <= nf < take.n_frames:
+            raise JobError(f"job.neutral_frame: expected a frame number of {unit.take.name} in {take.first_frame}:{last}, "
+                           f"got {job.neutral_frame}")
+    _, _, stab = stabilize_report(take, layout, neutral_frame=nf)
+
+    # ---- target and fiducials (METHOD.md §3)
+    tgt = unit.target
+    mesh = read_mesh(tgt.mesh, units=tgt.units, scale=tgt.scale, preprocess=tgt.preprocess)
+    fid_notes: list[str] = []
+    if tgt.fiducials is not None:
+        fid = read_fiducials(tgt.fiducials, mesh)
+    else:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", MimikaWarning)
+            fid = find_fiducials(mesh, template=load_fiducial_template())
+        fid_notes = [str(w.message) for w in caught if issubclass(w.category, MimikaWarning)]
+    notes += [f"fiducials: {s}" for s in fid_notes]
+
+    # ---- retarget and rig (METHOD.md §9, §5-8)
+    res = retarget(take, layout, mesh, target_fiducials=fid, neutral_frame=nf, gains=dict(job.gains) or None)
+    rig = res.rig
+    head_space = job.cleanup.stabilize
+    out_pos = res.take.positions if head_space else res.world_positions()
+    out_take = res.take.replace(positions=out_pos)
+    H = None if head_space else res.head_transforms
+    labels = list(res.take.labels)
+    order = rig.order_of(res.take.labels)
+    pos_rig = res.take.positions[:, order]  # (F, m, 3) head space, rig order
+
+    # ---- what to do
+    frames: list[int] = []
+    frame_paths: list[tuple[int, str, str | None]] = []
+    fr_spec = job.frames
+    if fr_spec is not None:
+        first, lastf = res.take.first_frame, res.take.first_frame + res.take.n_frames - 1
+        frames = fr_spec.frames.clip(first, lastf)
+        if not frames:
+            raise JobError(f"output.frames.frames: expected a range that meets the take's frames {first}:{lastf}, "
+                           f"got {fr_spec.frames}")
+        pattern = unit.path("frames")
+        for f in frames:
+            png = _frame_path(pattern, f)
+            frame_paths.append((f, png if "png" in fr_spec.formats else None,
+                                png[:-4] + ".exr" if "exr" in fr_spec.formats else None))
+    todo_frames = []
+    for f, png, exr in frame_paths:
+        stale = [p for p in (png, exr) if p is not None and need(p, keys["frame"])]
+        if stale:
+            todo_frames.append((f, png if png in stale else None, exr if exr in stale else None))
+    simple = [(k, unit.path(k)) for k in ("rig", "take", "usd") if unit.path(k)]
+    todo_simple = [(k, p) for k, p in simple if need(p, keys[k])]
+    movie = unit.path("movie")
+    if movie and ffmpeg_path() is None:
+        notes.append(f"movie: {FFMPEG_MISSING}")
+        movie = None
+    if movie and fr_spec.frames.step != 1:
+        notes.append("movie: an MP4 preview needs consecutive frames (frame step 1); no preview movie written")
+        movie = None
+    todo_movie = bool(movie) and (need(movie, keys["movie"]) or bool(todo_frames))
+    rdir = f"{unit.name}/{REPORT_DIR}"
+    has_png = fr_spec is not None and "png" in fr_spec.formats
+    plot_names = [n for n in PLOTS if job.report and (n != "contact_sheet.png" or has_png)]
+    fid_json = f"{unit.name}/fiducials.json"
+    todo_fid = need(fid_json, keys["common"])
+    todo_plots = [n for n in plot_names if need(f"{rdir}/{n}", keys["plot"] if n == "contact_sheet.png" else keys["common"])]
+    if todo_frames and "contact_sheet.png" in plot_names and "contact_sheet.png" not in todo_plots:
+        todo_plots.append("contact_sheet.png")
+    removed = man.drop_unplanned(planned | ({movie} if movie else set()))
+    tick("total", len(todo_frames) + len(todo_simple) + int(todo_movie) + int(todo_fid) + len(todo_plots))
+
+    # ---- outputs that need no GL
+    for kind, rel in todo_simple:
+        p = root / rel
+        if kind == "rig":
+            rig.save(p)
+        elif kind == "take":
+            _write_take(out_take, p)
+        else:
+            rep = write_skel(p, rig, res.take, head_transforms=H, max_influences=job.usd.max_influences,
+                             point_cache=job.usd.point_cache, mesh=mesh)
+            if rep.texture is not None:
+                trel = Path(rep.texture).resolve().relative_to(root.resolve()).as_posix()
+                planned.add(trel)
+                man.add(trel, "usd", keys["usd"], save=False)
+        done(rel, kind, keys[kind])
+    if job.usd is not None:  # a kept USD keeps its texture
+        for rel, e in man.old["outputs"].items():
+            if e.get("kind") == "usd" and rel not in man.data["outputs"] and man.fresh(rel, keys["usd"]):
+                planned.add(rel)
+    if todo_fid:
+        write_fiducials(root / fid_json, fid, source=str(tgt.mesh))
+        done(fid_json, "fiducials", keys["common"])
+
+    # ---- frames (METHOD.md §11), one GL context for the unit
+    renderer = None
+    needs_gl = bool(todo_frames) or "weights.png" in todo_plots
+    if needs_gl:
+        w, h = fr_spec.size if fr_spec else (480, 480)
+        renderer = Renderer(rig, width=w, height=h, mesh=mesh if (fr_spec is None or fr_spec.texture) else None,
+                            camera=_camera(fr_spec, rig),
+                            samples=fr_spec.samples if fr_spec else 4, overlays=fr_spec.overlay if fr_spec else (),
+                            marker_groups=layout.groups)
+    try:
+        for f, png, exr in todo_frames:  # one draw per frame; each frame's geometry is vectorised
+            i = f - res.take.first_frame
+            T = None if H is None else H[i]
+            if png is not None:
+                write_png(root / png, renderer.render(pos_rig[i], head_transform=T))
+                man.add(png, "frame", keys["frame"], save=exr is None)
+                written.append(png)
+            if exr is not None:
+                d = renderer.render_float(pos_rig[i], head_transform=T)
+                write_exr(root / exr, d["RGBA"], z=d["Z"], normals=d["N"])
+                man.add(exr, "frame", keys["frame"])
+                written.append(exr)
+            tick("step", 1)
+        weight_img = None
+        if "weights.png" in todo_plots:
+            wm = Renderer(rig, width=480, height=480, weight_map=True, ctx=renderer.ctx, samples=4)
+            try:
+                weight_img = wm.render()
+            finally:
+                wm.release()
+    finally:
+        if renderer is not None:
+            renderer.release()
+    if todo_movie:
+        write_mp4((root / unit.path("frames")).as_posix(), root / movie, rate=res.take.rate, start=frames[0], step=1)
+        done(movie, "movie", keys["movie"])
+
+    # ---- report plots
+    first = take.first_frame
+    for name in todo_plots:
+        p = root / rdir / name
+        if name == "gaps.png":
+            plots.plot_gaps(p, list(raw.labels), raw.missing, filled.missing, first_frame=raw.first_frame, rate=raw.rate)
+        elif name == "stabilization.png":
+            plots.plot_stabilization(p, stab.residual, first_frame=first, rate=take.rate)
+        elif name == "trajectories.png":
+            plots.plot_trajectories(p, labels, res.take.positions, first_frame=first, rate=take.rate,
+                                    title=f"{unit.take.stem} retargeted onto {tgt.name}: displacement from the first frame "
+                                          "(head space), the most moving markers")
+        elif name == "fiducials.png":
+            write_preview(p, mesh.vertices, mesh.faces, fid, size=600)
+        elif name == "weights.png":
+            plots.plot_image(p, weight_img, title=f"{tgt.name}: dominant marker per vertex (grey: static)")
+        elif name == "contact_sheet.png":
+            pick = _spread(frame_paths, _CONTACT_MAX)
+            imgs = [_frame_image(root, png, exr) for _, png, exr in pick]
+            plots.plot_contact_sheet(p, imgs, [f"frame {f}" for f, _, _ in pick], title=f"{unit.take.stem} on {tgt.name}")
+        done(f"{rdir}/{name}", "plot", keys["plot"] if name == "contact_sheet.png" else keys["common"])
+
+    man.data["outputs"] = {k: v for k, v in man.data["outputs"].items() if k in planned or k == movie}
+    summary = {
+        "take": str(unit.take), "target": tgt.name, "mesh": str(tgt.mesh),
+        "markers": len(labels), "frames": int(res.take.n_frames), "rate": float(res.take.rate),
+        "first_frame": int(res.take.first_frame), "rendered_frames": frames,
+        "cleanup": clean_lines + stab.lines(),
+        "gaps": {"filled": len(gap_report.filled), "filled_samples": gap_report.n_filled_samples,
+                 "unfilled": len(gap_report.unfilled), "unfilled_samples": gap_report.n_unfilled_samples,
+                 "missing_before": int(raw.missing.sum()), "missing_after": int(filled.missing.sum())},
+        "stabilization_mm": _stats(stab.residual),
+        "fiducials": {n: [round(float(x), 3) for x in fid[n]] for n in fid.names},
+        "fiducials_source": "given: " + str(tgt.fiducials) if tgt.fiducials else "found automatically (METHOD.md §3)",
+        "retarget": _json_safe(res.report),
+        "rig": _json_safe({k: rig.provenance.get(k) for k in ("counts",)}),
+        "head_space": head_space,
+        "notes": notes,
+    }
+    man.finish(_json_safe(summary))
+    return UnitResult(unit.name, True, "", tuple(written), tuple(kept), tuple(removed), tuple(notes),
+                      time.perf_counter() - t0)
+
+
+def _frame_path(pattern: str, frame: int) -> str:
+    """``pattern`` with its run of ``#`` replaced by the zero-padded ``frame``."""
+    m = re.search(r"#+", pattern)
+    return pattern[: m.start()] + f"{frame:0{len(m.group(0))}d}" + pattern[m.end():]
+
+
+def _camera(spec, rig):
+    """The job's camera, else a front view framed on the face's markers (not the whole scan)."""
+    if spec is not None and spec.camera:
+        return parse_camera(spec.camera)
+    w, h = spec.size if spec is not None else (480, 480)
+    lo, hi = rig.rest_markers.min(axis=0), rig.rest_markers.max(axis=0)
+    return frame_bounds(lo, hi, aspect=w / h, margin=1.25)
+
+
+def _spread(items: list, k: int) -> list:
+    if len(items) <= k:
+        return list(items)
+    idx = np.unique(np.linspace(0, len(items) - 1, k).round().astype(int))
+    return [items[i] for i in idx]
+
+
+def _frame_image(root: Path, png: str | None, exr: str | None) -> np.ndarray:
+    if png is not None:
+        return read_png(root / png)
+    raise JobError("a contact sheet needs PNG frames")

@@ -1,0 +1,212 @@
+"""Job files: the schema, its one-line errors (exit 2, nothing written) and output containment."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+from mimika.cli import main
+from mimika.errors import JobError, OutputError
+from mimika.job.spec import FrameRange, contained_path, job_units, load_job
+
+
+def _job(tmp_path: Path, samples: Path, extra: str = "", *, job_extra: str = "", target: str | None = None) -> Path:
+    """A job file in tmp_path pointing at the real samples (absolute paths)."""
+    a = samples / "animface"
+    tgt = target if target is not None else (
+        f'[[target]]\nname = "lps"\nmesh = "{samples / "lee-perry-smith-head" / "LeePerrySmith.glb"}"\n')
+    text = (f'[job]\ntakes = ["{a / "Jaw.c3d"}", "{a / "Nose.c3d"}"]\nlayout = "{a / "animface41.layout.toml"}"\n'
+            f'{job_extra}\n{tgt}\n{extra}\n')
+    p = tmp_path / "job.toml"
+    p.write_text(text)
+    return p
+
+
+def _run_error(capsys, tmp_path, job: Path) -> str:
+    out = tmp_path / "out"
+    rc = main(["run", str(job), "--output", str(out), "--quiet"])
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert not out.exists(), "a bad job file must not create the output folder"
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("mimika run: error: "), err
+    return lines[0]
+
+
+def test_minimal_job_defaults(tmp_path, samples):
+    job = load_job(_job(tmp_path, samples))
+    assert [t.name for t in job.takes] == ["Jaw.c3d", "Nose.c3d"]
+    assert job.output == (tmp_path / "job-out").resolve()
+    assert job.cleanup.max_gap == 0.25 and job.cleanup.stabilize and job.cleanup.lowpass is None
+    assert job.frames is None and job.usd is None and job.report
+    units = job_units(job)
+    assert [u.name for u in units] == ["Jaw_lps", "Nose_lps"]
+
+
+def test_full_job_parses(tmp_path, samples):
+    extra = """
+[cleanup]
+max_gap = 0.5
+stabilize = false
+lowpass = 12
+rate = 30
+
+[gains]
+mouth = 1.2
+brows = 0.8
+
+[output]
+movie = true
+take = { format = "csv" }
+rig = "rigs/{unit}.npz"
+
+[output.frames]
+format = ["png", "exr"]
+frames = "1:240x2"
+size = [320, 240]
+camera = "0,40,600:0,40,0:30"
+overlay = ["markers"]
+
+[output.usd]
+path = "{unit}/{take}.usda"
+max_influences = 4
+"""
+    job = load_job(_job(tmp_path, samples, extra))
+    assert job.cleanup.lowpass == 12.0 and job.cleanup.rate == 30.0 and not job.cleanup.stabilize
+    assert dict(job.gains) == {"mouth": 1.2, "brows": 0.8}
+    assert job.frames.formats == ("png", "exr") and job.frames.size == (320, 240)
+    assert job.frames.frames == FrameRange(1, 240, 2)
+    assert job.usd.max_influences == 4 and job.usd.path.endswith(".usda")
+    assert job.take_out.path.endswith(".csv")
+    u = job_units(job)[0]
+    assert u.path("rig") == "rigs/Jaw_lps.npz"
+    assert u.path("usd") == "Jaw_lps/Jaw.usda"
+    assert u.path("movie") == "Jaw_lps/Jaw.mp4"
+
+
+def test_glob_takes_relative_to_job_file(tmp_path, samples):
+    (tmp_path / "takes").mkdir()
+    for name in ("Jaw.c3d", "Nose.c3d"):
+        (tmp_path / "takes" / name).write_bytes((samples / "animface" / name).read_bytes())
+    p = tmp_path / "job.toml"
+    p.write_text(f'[job]\ntakes = "takes/*.c3d"\nlayout = "{samples / "animface" / "animface41.layout.toml"}"\n'
+                 f'[[target]]\nmesh = "{samples / "lee-perry-smith-head" / "LeePerrySmith.glb"}"\n')
+    job = load_job(p)
+    assert [t.name for t in job.takes] == ["Jaw.c3d", "Nose.c3d"]
+    assert job.targets[0].name == "LeePerrySmith"
+
+
+@pytest.mark.parametrize(
+    ("extra", "job_extra", "needle"),
+    [
+        ("[output]\nfoo = 1", "", "output.foo: unknown key"),
+        ("", "colour = 'red'", "job.colour: unknown key"),
+        ("[cleanup]\nmax_gap = 'long'", "", "cleanup.max_gap: expected an integer or a number, got a string"),
+        ("[cleanup]\nstabilize = 1", "", "cleanup.stabilize: expected a boolean, got an integer"),
+        ("[output.frames]\nsize = '96 by 96'", "", "output.frames.size: expected a size"),
+        ("[output.frames]\nframes = '10:1'", "", "output.frames.frames: expected a frame range that does not run backwards"),
+        ("[output.usd]\nformat = 'fbx'", "", "output.usd.format: expected one of usda, usdc, usdz, got 'fbx'"),
+        ("[output.usd]\nmax_influences = 9", "", "output.usd.max_influences: expected an integer 1..6, got 9"),
+        ("[gains]\nmouth = 'loud'", "", "gains.mouth: expected an integer or a number, got a string"),
+        ("", "neutral_frame = 1.5", "job.neutral_frame: expected an integer, got a number"),
+        ("[output]\nmovie = true", "", "output.movie: expected [output.frames] with PNG frames"),
+    ],
+)
+def test_bad_values_are_one_line_exit_2(capsys, tmp_path, samples, extra, job_extra, needle):
+    line = _run_error(capsys, tmp_path, _job(tmp_path, samples, extra, job_extra=job_extra))
+    assert needle in line
+
+
+def test_missing_files(capsys, tmp_path, samples):
+    p = tmp_path / "job.toml"
+    p.write_text('[job]\ntakes = ["nope/Missing.c3d"]\nlayout = "x.toml"\n[[target]]\nmesh = "m.glb"\n')
+    line = _run_error(capsys, tmp_path, p)
+    assert "job.takes[0]: expected an existing file, got 'nope/Missing.c3d'" in line
+    p.write_text('[job]\ntakes = ["*.nothing"]\nlayout = "x.toml"\n[[target]]\nmesh = "m.glb"\n')
+    assert "job.takes[0]: expected the glob '*.nothing' to match take files, got no match" in _run_error(capsys, tmp_path, p)
+    job = _job(tmp_path, samples, target='[[target]]\nmesh = "head.glb"\n')
+    assert "target[0].mesh: expected an existing file, got 'head.glb'" in _run_error(capsys, tmp_path, job)
+    line = _run_error(capsys, tmp_path, tmp_path / "absent.toml")
+    assert "expected a job file" in line and "absent.toml" in line
+
+
+def test_required_keys_and_bad_toml(capsys, tmp_path, samples):
+    p = tmp_path / "job.toml"
+    p.write_text("[job]\nname = 'x'\n")
+    assert "job.takes: expected a path or glob, or an array of them, got nothing" in _run_error(capsys, tmp_path, p)
+    p.write_text("[job\n")
+    assert "expected a TOML job file, got invalid TOML" in _run_error(capsys, tmp_path, p)
+    job = _job(tmp_path, samples, target="")
+    assert "target: expected one or more [[target]] tables, got nothing" in _run_error(capsys, tmp_path, job)
+
+
+@pytest.mark.parametrize(
+    ("extra", "needle"),
+    [
+        ('[output.usd]\npath = "../{unit}.usdc"', "output.usd.path: expected a path inside the output folder, got '../Jaw_lps.usdc'"),
+        ('[output.usd]\npath = "/tmp/{unit}.usdc"', "output.usd.path: expected a relative path inside the output folder, got the absolute"),
+        ('[output.frames]\npath = "{unit}/../../f.####.png"', "output.frames.path: expected a path inside the output folder"),
+        ('[output]\nrig = "same.npz"', "output.rig: expected a distinct path per unit"),
+    ],
+)
+def test_output_paths_cannot_escape(capsys, tmp_path, samples, extra, needle):
+    assert needle in _run_error(capsys, tmp_path, _job(tmp_path, samples, extra))
+
+
+def test_job_output_key_cannot_escape_the_job_folder(capsys, tmp_path, samples):
+    job = _job(tmp_path, samples, job_extra='output = "../elsewhere"')
+    rc = main(["run", str(job), "--quiet"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "job.output: expected a path inside the output folder" in err
+    assert not (tmp_path.parent / "elsewhere").exists()
+
+
+def test_symlink_escaping_the_output_folder(tmp_path, capsys, samples):
+    out = tmp_path / "out"
+    out.mkdir()
+    outside = tmp_path / "outside"
+    outside.mkdir()
+    os.symlink(outside, out / "link")
+    with pytest.raises(OutputError, match="through a symlink"):
+        contained_path(out, "link/x.usdc", "output.usd.path")
+    job = _job(tmp_path, samples, '[output.usd]\npath = "link/{unit}.usdc"')
+    rc = main(["run", str(job), "--output", str(out), "--quiet"])
+    assert rc == 2 and "through a symlink" in capsys.readouterr().err
+    assert list(outside.iterdir()) == [] and sorted(p.name for p in out.iterdir()) == ["link"]
+    # a symlink that stays inside is fine
+    (out / "inner").mkdir()
+    os.symlink(out / "inner", out / "ok")
+    assert contained_path(out, "ok/x.usdc", "k") == out.resolve() / "ok" / "x.usdc"
+
+
+def test_duplicate_take_names_and_targets(tmp_path, samples):
+    (tmp_path / "a").mkdir()
+    (tmp_path / "a" / "Jaw.c3d").write_bytes((samples / "animface" / "Jaw.c3d").read_bytes())
+    a = samples / "animface"
+    mesh = samples / "lee-perry-smith-head" / "LeePerrySmith.glb"
+    p = tmp_path / "job.toml"
+    p.write_text(f'[job]\ntakes = ["a/Jaw.c3d", "{a / "Jaw.c3d"}"]\nlayout = "{a / "animface41.layout.toml"}"\n'
+                 f'[[target]]\nmesh = "{mesh}"\n')
+    with pytest.raises(JobError, match="job.takes: expected takes with distinct file names"):
+        load_job(p)
+    p.write_text(f'[job]\ntakes = ["a/Jaw.c3d"]\nlayout = "{a / "animface41.layout.toml"}"\n'
+                 f'[[target]]\nmesh = "{mesh}"\n[[target]]\nmesh = "{mesh}"\n')
+    with pytest.raises(JobError, match="target: expected unique target names, got 'LeePerrySmith' twice"):
+        load_job(p)
+
+
+@pytest.mark.parametrize(
+    ("text", "first", "last", "want"),
+    [("1:240x2", 1, 10, [1, 3, 5, 7, 9]), (":", 5, 8, [5, 6, 7, 8]), ("x3", 1, 7, [1, 4, 7]), ("42", 1, 100, [42]),
+     ("90:", 1, 100, list(range(90, 101))), ("200:300", 1, 100, [])],
+)
+def test_frame_range_clips_to_the_take(text, first, last, want):
+    assert FrameRange.parse(text).clip(first, last) == want
+
+
+@pytest.mark.parametrize("text", ["", "a:b", "1:2x0", "5:1", "1-3"])
+def test_frame_range_errors(text):
+    with pytest.raises(ValueError, match="expected"):
+        FrameRange.parse(text)
