@@ -38,7 +38,7 @@ __all__ = ["read_mesh", "read_sidecar", "UNITS", "MESH_SUFFIXES"]
 UNITS: dict[str, float] = {"mm": 1.0, "cm": 10.0, "m": 1000.0}
 #: File suffixes :func:`read_mesh` reads.
 MESH_SUFFIXES = (".obj", ".ply", ".stl", ".off", ".glb", ".gltf")
-_SIDECAR_KEYS = {"units", "scale", "texture"}
+_SIDECAR_KEYS = {"units", "scale", "texture", "flip_v"}
 _OBJ_V = re.compile(rb"^v[ \t]+(\S+)[ \t]+(\S+)[ \t]+(\S+)", re.MULTILINE)
 
 
@@ -50,7 +50,9 @@ def read_sidecar(path: str | os.PathLike) -> dict:
     """Read the sidecar ``<stem>.mimika.toml`` beside a mesh; ``{}`` when there is none.
 
     Keys: ``units`` (``"mm"``, ``"cm"`` or ``"m"``) or ``scale`` (float, source unit to mm),
-    and ``texture`` (base-colour image path, relative to the mesh). Unknown keys are refused.
+    ``texture`` (base-colour image path, relative to the mesh) and ``flip_v`` (bool: the
+    file's UVs put v = 0 at the image's bottom although the format says top, as for textures
+    loaded beside a glTF with three.js's default ``flipY``). Unknown keys are refused.
     """
     mesh_path = Path(path)
     side = mesh_path.with_name(mesh_path.stem + ".mimika.toml")
@@ -65,6 +67,8 @@ def read_sidecar(path: str | os.PathLike) -> dict:
         raise _fail(side, f"unknown keys {unknown}; expected some of {sorted(_SIDECAR_KEYS)}")
     if "texture" in data and not isinstance(data["texture"], str):
         raise _fail(side, f"texture must be a path string, got {data['texture']!r}")
+    if "flip_v" in data and not isinstance(data["flip_v"], bool):
+        raise _fail(side, f"flip_v must be true or false, got {data['flip_v']!r}")
     return data
 
 
@@ -248,7 +252,10 @@ def read_mesh(
         meta["mimika_welded_degenerate_faces"] = int((~keep).sum())
     if all(u is not None for u in uvs):
         # Face-varying UVs: corner j of face i reads uv[uv_faces[i, j]] (source vertex rows).
-        meta["mimika_uv"] = {"uv": np.concatenate(uvs).astype(np.float32), "uv_faces": f_all[keep].astype(np.int32)}
+        uv_all = np.concatenate(uvs).astype(np.float32)
+        if sidecar.get("flip_v", False):
+            uv_all[:, 1] = 1.0 - uv_all[:, 1]
+        meta["mimika_uv"] = {"uv": uv_all, "uv_faces": f_all[keep].astype(np.int32)}
     elif any(u is not None for u in uvs):
         warnings.warn(f"{path}: some parts have UVs and some do not; UVs dropped", MimikaWarning, stacklevel=2)
     texture = next((t for t in (_texture_of(g) for g, _ in parts) if t is not None), None)

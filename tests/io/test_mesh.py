@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import shutil
 import warnings
 
 import numpy as np
@@ -51,7 +52,9 @@ def test_head_welding_keeps_positions_and_face_varying_uvs(head, head_path):
     uvd = head.metadata["mimika_uv"]
     assert uvd["uv"].shape == (9279, 2) and uvd["uv"].dtype == np.float32
     assert uvd["uv_faces"].shape == (17684, 3) and uvd["uv_faces"].dtype == np.int32
-    np.testing.assert_allclose(uvd["uv"][uvd["uv_faces"]], np.asarray(raw.visual.uv, np.float32)[raw.faces], rtol=0)
+    # the sidecar's flip_v: this GLB's UVs follow the OBJ convention (v = 0 at the bottom)
+    want = np.asarray(raw.visual.uv, np.float32) * [1, -1] + [0, 1]
+    np.testing.assert_allclose(uvd["uv"][uvd["uv_faces"]], want.astype(np.float32)[raw.faces], atol=1e-7)
     tex = head.metadata["mimika_texture"]
     assert isinstance(tex, Image.Image) and tex.mode == "RGB" and tex.size == (1024, 1024)
 
@@ -202,3 +205,15 @@ def test_missing_file_unknown_unit_and_bad_sidecar(tmp_path):
     (tmp_path / "t.mimika.toml").write_text("units = [\n")
     with pytest.raises(MeshFormatError, match="expected a TOML sidecar"):
         read_mesh(path)
+
+
+def test_sidecar_flip_v_is_a_boolean(tmp_path, head_path):
+    p = tmp_path / "h.glb"
+    shutil.copy(head_path, p)
+    (tmp_path / "h.mimika.toml").write_text('scale = 43.0\nflip_v = "yes"\n')
+    with pytest.raises(MeshFormatError, match="flip_v must be true or false"):
+        read_mesh(p)
+    (tmp_path / "h.mimika.toml").write_text("scale = 43.0\n")
+    plain = read_mesh(p)
+    flipped = read_mesh(head_path)
+    np.testing.assert_allclose(plain.metadata["mimika_uv"]["uv"][:, 1], 1.0 - flipped.metadata["mimika_uv"]["uv"][:, 1], atol=1e-6)
