@@ -86,6 +86,12 @@ class C3DLayout:
         True where ``POINT:SCALE`` is negative (4-byte floats), False for 2-byte integers.
     processor : str
         ``"Intel"``, ``"DEC"`` or ``"MIPS"`` (the byte order of the file).
+    data_offset : int
+        Byte offset of the first frame.
+    frame_words : int
+        Words (2 or 4 bytes each) per frame, points and analog samples together.
+    point_scale : float
+        ``POINT:SCALE`` (the header's value where the parameter is absent).
     """
 
     points: int
@@ -93,6 +99,9 @@ class C3DLayout:
     first_frame: int
     float_storage: bool
     processor: str
+    data_offset: int = 0
+    frame_words: int = 0
+    point_scale: float = -1.0
 
 
 def _fail(path, msg: str) -> TakeFormatError:
@@ -200,6 +209,10 @@ def check_c3d(path: str | os.PathLike) -> C3DLayout:
     p = Path(path)
     with open(p, "rb") as fh:
         buf = fh.read()
+    return _check(buf, p)
+
+
+def _check(buf: bytes, p: Path) -> C3DLayout:
     size = len(buf)
     if size < _BLOCK:
         if size >= 2 and buf[1] == 0x50:
@@ -261,7 +274,40 @@ def check_c3d(path: str | os.PathLike) -> C3DLayout:
     frames = max((n for _, n in claims), default=available)
     if frames < 1:
         raise _fail(p, f"expected at least one frame, got {frames}")
-    return C3DLayout(n_points, frames, first, negative, _PROCESSORS[proc])
+    scale = params.get(("POINT", "SCALE"), [_float(scale_raw, iend, dec=proc == 85)])[0]
+    return C3DLayout(
+        n_points, frames, first, negative, _PROCESSORS[proc], (dstart - 1) * _BLOCK, 4 * n_points + analog, float(scale)
+    )
+
+
+def _residual_words(buf: bytes, lay: C3DLayout) -> np.ndarray:
+    """(F, m) float64: the fourth word of every point sample, as stored (one block read).
+
+    ezc3d 1.7 swaps the two bytes of this word (it reports the camera mask as the residual),
+    so mimika decodes it itself, as the C3D manual and the ``c3d`` package do.
+    """
+    F, m, n = lay.frames, lay.points, lay.frame_words
+    if lay.float_storage:
+        dt = ">f4" if lay.processor == "MIPS" else "<f4"
+        raw = np.frombuffer(buf, dt if lay.processor != "DEC" else "<u2", F * n * (1 if lay.processor != "DEC" else 2), lay.data_offset)
+        if lay.processor == "DEC":
+            # VAX F floats: swap the two 16-bit words, then divide by 4.
+            words = raw.reshape(-1, 2)[:, ::-1].copy().view("<f4").reshape(-1) / 4.0
+        else:
+            words = raw
+        fourth = words.reshape(F, n)[:, : 4 * m].reshape(F, m, 4)[..., 3]
+        return np.asarray(fourth, dtype=np.float64)
+    dt = ">i2" if lay.processor == "MIPS" else "<i2"
+    raw = np.frombuffer(buf, dt, F * n, lay.data_offset)
+    return raw.reshape(F, n)[:, : 4 * m].reshape(F, m, 4)[..., 3].astype(np.float64)
+
+
+def _decode_residuals(fourth: np.ndarray, scale: float) -> np.ndarray:
+    """Residuals in file units from the fourth words: low byte x ``|POINT:SCALE|``; -1 invalid."""
+    word = np.clip(np.where(np.isfinite(fourth), fourth, -1.0), -1.0, 65535.0).astype(np.int64)
+    res = (word & 0xFF).astype(np.float64) * abs(scale)
+    res[word < 0] = -1.0
+    return res
 
 
 def _values(group: dict, name: str) -> list:
@@ -303,12 +349,13 @@ def read_c3d(path: str | os.PathLike, *, units: str | None = None) -> Take:
         duplicate or empty labels, unknown units.
     """
     p = Path(path)
-    layout = check_c3d(p)
+    with open(p, "rb") as fh:
+        buf = fh.read()
+    layout = _check(buf, p)
     try:
         c = ezc3d.c3d(str(p), extract_forceplat_data=False)
         point = c["parameters"]["POINT"]
         raw = np.asarray(c["data"]["points"], dtype=np.float64)
-        res = np.asarray(c["data"]["meta_points"]["residuals"], dtype=np.float64)
         header = c["header"]["points"]
     except (RuntimeError, ValueError, OSError, KeyError, IndexError, TypeError, MemoryError, OverflowError) as exc:
         raise _fail(p, f"expected a readable C3D file, ezc3d says: {exc}") from None
@@ -332,7 +379,9 @@ def read_c3d(path: str | os.PathLike, *, units: str | None = None) -> Take:
     scale = _unit_scale(p, [str(v) for v in _values(point, "UNITS")], units)
     # (4, m, F) -> (F, m, 3); residuals (1, m, F) -> (F, m)
     pos = np.ascontiguousarray(raw[:3].transpose(2, 1, 0)) * scale
-    resid = res[0].T.copy() if res.ndim == 3 and res.shape[1:] == raw.shape[1:] else np.zeros(pos.shape[:2])
+    if raw.shape[1:] != (layout.points, layout.frames):
+        raise _fail(p, f"expected {layout.points} points x {layout.frames} frames as the header says, ezc3d read {raw.shape[1:]}")
+    resid = _decode_residuals(_residual_words(buf, layout), layout.point_scale)
     bad = np.isnan(pos).any(axis=-1) | ~(resid >= 0)
     pos[bad] = np.nan
     resid = resid * scale
@@ -384,14 +433,30 @@ def write_c3d(take: Take, path: str | os.PathLike) -> Path:
     pts = np.ones((4, take.n_markers, take.n_frames), dtype=np.float64)
     pts[:3] = take.positions.transpose(2, 1, 0)
     res = np.zeros((take.n_frames, take.n_markers)) if take.residuals is None else np.nan_to_num(take.residuals, nan=0.0)
-    res = np.clip(res, 0.0, None)
-    res[missing] = -1.0
+    res = np.clip(res, 0.0, 255.0)
     c["data"]["points"] = pts
-    c["data"]["meta_points"] = {"residuals": res.T[None].copy()}
+    c["data"]["meta_points"] = {"residuals": np.where(missing, -1.0, 0.0).T[None].copy()}
     c["header"]["points"]["first_frame"] = int(take.first_frame) - 1  # ezc3d counts from 0
     with atomic_path(p) as tmp:
         try:
             c.write(str(tmp))
-        except (RuntimeError, ValueError) as exc:
+        except (RuntimeError, ValueError, OSError) as exc:
             raise TakeFormatError(f"{p}: ezc3d could not write the C3D: {exc}") from None
+        _patch_residual_words(tmp, np.where(missing, -1.0, np.clip(np.round(res), 0, 255)))
     return p
+
+
+def _patch_residual_words(path: Path, words: np.ndarray) -> None:
+    """Write ``(F, m)`` fourth words (residual in the low byte, -1 invalid) into a float C3D.
+
+    ezc3d 1.7 puts the residual in the camera-mask byte; this puts it where the C3D manual
+    (and Vicon, Motive, the ``c3d`` package) read it.
+    """
+    buf = bytearray(path.read_bytes())
+    lay = _check(bytes(buf), path)
+    block = np.frombuffer(buf, "<f4", lay.frames * lay.frame_words, lay.data_offset).copy()
+    # (F * n,) -> (F, n) -> (F, m, 4): the fourth word of each point
+    view = block.reshape(lay.frames, lay.frame_words)[:, : 4 * lay.points].reshape(lay.frames, lay.points, 4)
+    view[..., 3] = words
+    buf[lay.data_offset : lay.data_offset + block.nbytes] = block.tobytes()
+    path.write_bytes(bytes(buf))
