@@ -1,0 +1,110 @@
+"""CSV takes: the wide form of the samples (read and write) and a Vicon Nexus export (read)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mimika.engine.records import Take
+from mimika.io import read_take, write_take
+from mimika.io.csvtake import read_csv, read_vicon_csv
+
+from tests.io.test_c3d import TAKES, source_labels
+
+
+@pytest.mark.parametrize("name", sorted(TAKES))
+def test_real_samples_agree_with_c3d(animface_dir, name):
+    csv = read_take(animface_dir / f"{name}.csv")
+    c3d = read_take(animface_dir / f"{name}.c3d")
+    assert csv.n_frames == TAKES[name]
+    assert csv.rate == 60.0 and csv.first_frame == 1
+    assert list(csv.labels) == source_labels(animface_dir)
+    assert not csv.missing.any()
+    np.testing.assert_allclose(csv.positions, c3d.positions, rtol=0, atol=1e-3)
+
+
+def gappy(take: Take, rng, first: int = 1) -> Take:
+    pos = take.positions.copy()
+    miss = rng.random(pos.shape[:2]) < 0.05
+    miss[:4, 0] = True  # a gap at the start
+    miss[-3:, -1] = True  # and at the end
+    pos[miss] = np.nan
+    return Take(take.labels, pos, take.rate, first_frame=first)
+
+
+def test_round_trip_keeps_gaps_and_values(animface_dir, tmp_path, rng):
+    src = read_take(animface_dir / "Nose.csv")
+    take = gappy(Take(src.labels, src.positions[:200], src.rate), rng, first=33)
+    out = write_take(take, tmp_path / "gaps.csv")
+    back = read_take(out)
+    assert back.labels == take.labels and back.first_frame == 33 and back.rate == 60.0
+    np.testing.assert_array_equal(back.missing, take.missing)
+    np.testing.assert_allclose(back.positions, take.positions, rtol=0, atol=1e-4)
+    # gaps are empty cells, never 0 or "nan"
+    row = out.read_text().splitlines()[1].split(",")
+    assert row[2:5] == ["", "", ""]
+    assert "nan" not in out.read_text().lower()
+
+
+def test_c3d_and_csv_round_trips_agree(animface_dir, tmp_path, rng):
+    src = read_take(animface_dir / "Eyebrows.c3d")
+    take = gappy(Take(src.labels, src.positions[:100], src.rate), rng)
+    a = read_take(write_take(take, tmp_path / "t.csv"))
+    b = read_take(write_take(take, tmp_path / "t.c3d"))
+    np.testing.assert_array_equal(a.missing, b.missing)
+    np.testing.assert_allclose(a.positions, b.positions, rtol=0, atol=1e-3)
+
+
+def vicon_export(take: Take, path, *, rate_line=None, units="mm", subject="Subject1", scale=1.0) -> None:
+    """A Vicon Nexus trajectory export written the way Nexus lays it out."""
+    m = take.n_markers
+    lines = ["Trajectories", str(rate_line if rate_line is not None else int(take.rate))]
+    lines.append(",," + ",".join(f"{subject}:{lab},," for lab in take.labels))
+    lines.append("Frame,Sub Frame," + ",".join(["X,Y,Z"] * m))
+    lines.append(",," + ",".join([f"{units},{units},{units}"] * m))
+    for i in range(take.n_frames):
+        cells = [str(take.first_frame + i), "0"]
+        for j in range(m):
+            p = take.positions[i, j] / scale
+            cells += ["", "", ""] if np.isnan(p).any() else [f"{v:.5f}" for v in p]
+        lines.append(",".join(cells))
+    lines.append("")
+    lines.append("Model Outputs")
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+
+
+def test_vicon_export(animface_dir, tmp_path, rng):
+    src = read_take(animface_dir / "Jaw.csv")
+    take = gappy(Take(src.labels, src.positions[:80], src.rate), rng, first=101)
+    path = tmp_path / "vicon.csv"
+    vicon_export(take, path, units="m", scale=1000.0)
+    back = read_take(path)
+    assert back.labels == take.labels  # "Subject1:" stripped
+    assert back.rate == 60.0 and back.first_frame == 101
+    np.testing.assert_array_equal(back.missing, take.missing)
+    np.testing.assert_allclose(back.positions, take.positions, rtol=0, atol=1e-2)  # 5 decimals of m
+    np.testing.assert_allclose(read_vicon_csv(path).positions, back.positions)
+
+
+def test_units_override(animface_dir, tmp_path):
+    take = read_csv(animface_dir / "Nose.csv")
+    cm = read_take(animface_dir / "Nose.csv", units="cm")
+    np.testing.assert_allclose(cm.positions, 10 * take.positions)
+
+
+def test_sniffs_content_when_the_suffix_lies(animface_dir, tmp_path):
+    lying = tmp_path / "really_c3d.csv"
+    lying.write_bytes((animface_dir / "Nose.c3d").read_bytes())
+    take = read_take(lying)
+    assert take.n_frames == 962
+    csv_named_trc = tmp_path / "really_csv.trc"
+    csv_named_trc.write_bytes((animface_dir / "Nose.csv").read_bytes())
+    np.testing.assert_allclose(read_take(csv_named_trc).positions, take.positions, atol=1e-3)
+
+
+def test_rate_from_time_column_is_not_snapped_when_it_is_not_round(tmp_path):
+    t = np.arange(5) / 29.97
+    rows = [f"{i + 1},{t[i]:.6f},1,2,3" for i in range(5)]
+    path = tmp_path / "ntsc.csv"
+    path.write_text("Frame,Time_s,A_X,A_Y,A_Z\n" + "\n".join(rows) + "\n")
+    np.testing.assert_allclose(read_take(path).rate, 29.97, rtol=1e-5)
