@@ -294,6 +294,12 @@ def run_unit(unit: Unit, *, force: bool = False, progress: Callable[[str, int], 
             todo_frames.append((f, png if png in stale else None, exr if exr in stale else None))
     simple = [(k, unit.path(k)) for k in ("rig", "take", "usd") if unit.path(k)]
     todo_simple = [(k, p) for k, p in simple if need(p, keys[k])]
+    usd_rel = unit.path("usd")
+    if usd_rel and not usd_rel.endswith(".usdz") and "mimika_texture" in mesh.metadata and "mimika_uv" in mesh.metadata:
+        # write_skel writes the texture beside a .usda/.usdc: part of the USD output
+        tex_rel = (Path(usd_rel).parent / f"{Path(usd_rel).stem}_basecolor.png").as_posix()
+        if need(tex_rel, keys["usd"]) and ("usd", usd_rel) not in todo_simple:
+            todo_simple.append(("usd", usd_rel))
     movie = unit.path("movie")
     if movie and ffmpeg_path() is None:
         notes.append(f"movie: {FFMPEG_MISSING}")
@@ -326,12 +332,8 @@ def run_unit(unit: Unit, *, force: bool = False, progress: Callable[[str, int], 
             if rep.texture is not None:
                 trel = Path(rep.texture).resolve().relative_to(root.resolve()).as_posix()
                 planned.add(trel)
-                man.add(trel, "usd", keys["usd"], save=False)
+                man.add(trel, "texture", keys["usd"], save=False)
         done(rel, kind, keys[kind])
-    if job.usd is not None:  # a kept USD keeps its texture
-        for rel, e in man.old["outputs"].items():
-            if e.get("kind") == "usd" and rel not in man.data["outputs"] and man.fresh(rel, keys["usd"]):
-                planned.add(rel)
     if todo_fid:
         write_fiducials(root / fid_json, fid, source=str(tgt.mesh))
         done(fid_json, "fiducials", keys["common"])

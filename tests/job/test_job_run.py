@@ -1,0 +1,217 @@
+"""``mimika run`` end to end on the real samples: two takes onto the scanned head, every output
+checked with its own reader, resume after deletions and a SIGKILL, failure isolation."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+from PIL import Image
+
+from mimika.cli import main
+from mimika.engine.rig import Rig
+from mimika.io.c3d import read_c3d
+from mimika.io.usd import read_skel, validate_usd
+from mimika.job.manifest import TEMP_FILE
+
+pytestmark = [pytest.mark.gl, pytest.mark.slow]
+
+
+def _write_job(tmp_path: Path, samples: Path, *, takes=("Jaw", "Nose"), frames="1:3", size="96x96", extra="") -> Path:
+    a = samples / "animface"
+    take_list = ", ".join(f'"{a / (t + ".c3d")}"' for t in takes)
+    p = tmp_path / "job.toml"
+    p.write_text(f"""
+[job]
+name = "small"
+takes = [{take_list}]
+layout = "{a / 'animface41.layout.toml'}"
+
+[[target]]
+name = "lps"
+mesh = "{samples / 'lee-perry-smith-head' / 'LeePerrySmith.glb'}"
+fiducials = "{samples / 'lee-perry-smith-head' / 'landmarks.json'}"
+
+[output.frames]
+frames = "{frames}"
+size = "{size}"
+samples = 0
+
+[output.usd]
+format = "usda"
+
+[output]
+take = true
+rig = true
+{extra}
+""")
+    return p
+
+
+def _hashes(root: Path) -> dict[str, str]:
+    return {p.relative_to(root).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+def _temporaries(root: Path) -> list[Path]:
+    return [p for p in root.rglob("*") if TEMP_FILE.match(p.name)]
+
+
+@pytest.fixture(scope="module")
+def small_run(tmp_path_factory, samples_dir):
+    tmp = tmp_path_factory.mktemp("job")
+    job = _write_job(tmp, samples_dir)
+    out = tmp / "out"
+    proc = subprocess.run([sys.executable, "-m", "mimika", "run", str(job), "--output", str(out), "--jobs", "2"],
+                          capture_output=True, text=True, timeout=300)
+    return job, out, proc
+
+
+@pytest.fixture(scope="module")
+def samples_dir():
+    return Path(__file__).resolve().parents[2] / "samples"
+
+
+def test_small_job_outputs_are_valid(small_run):
+    job, out, proc = small_run
+    assert proc.returncode == 0, proc.stderr
+    assert re.search(r"^Jaw_lps: ok, \d+ outputs written", proc.stdout, re.M)
+    assert re.search(r"^Nose_lps: ok, \d+ outputs written", proc.stdout, re.M)
+    for unit, take in (("Jaw_lps", "Jaw"), ("Nose_lps", "Nose")):
+        u = out / unit
+        pngs = sorted((u / "frames").glob("*.png"))
+        assert [p.name for p in pngs] == [f"{take}.{i:04d}.png" for i in (1, 2, 3)]
+        for p in pngs:
+            with Image.open(p) as im:
+                im.load()
+                assert im.size == (96, 96) and im.mode == "RGBA"
+        usd = u / f"{unit}.usda"
+        assert validate_usd(usd) == []
+        skel = read_skel(usd)
+        back = read_c3d(u / f"{unit}.retargeted.c3d")
+        rig = Rig.load(u / "lps.rig.npz")
+        assert set(back.labels) == set(rig.labels) and np.isfinite(back.positions).all()
+        # the USD animates the retargeted take: marker joints' translations are its head-space positions
+        assert skel.marker_labels == rig.labels and len(skel.time_codes) == back.n_frames
+        assert skel.rate == back.rate and skel.meters_per_unit == pytest.approx(0.001)
+        cols = [back.labels.index(lab) for lab in rig.labels]
+        assert_allclose(skel.translations[:, 1:], back.positions[:, cols], atol=1e-3)
+        man = json.loads((u / "manifest.json").read_text())
+        assert man["complete"] is True
+        for rel, e in man["outputs"].items():
+            p = out / rel
+            assert p.is_file(), rel
+            assert p.stat().st_size == e["size"]
+            assert hashlib.sha256(p.read_bytes()).hexdigest() == e["sha256"]
+        for plot in ("gaps", "stabilization", "trajectories", "fiducials", "weights", "contact_sheet"):
+            with Image.open(u / "report" / f"{plot}.png") as im:
+                assert im.format == "PNG" and im.size[0] > 200
+    assert _temporaries(out) == []
+
+
+def test_report_links_every_output(small_run):
+    _, out, proc = small_run
+    md = (out / "report.md").read_text()
+    page = (out / "report.html").read_text()
+    links = re.findall(r"\]\(([^)]+)\)", md)
+    srcs = re.findall(r'(?:src|href)="([^"]+)"', page)
+    assert links and srcs
+    for rel in links + srcs:
+        assert (out / rel).is_file(), rel
+    for unit in ("Jaw_lps", "Nose_lps"):
+        man = json.loads((out / unit / "manifest.json").read_text())
+        for rel, e in man["outputs"].items():
+            if e["kind"] in ("plot",):
+                assert rel in links and rel in srcs
+            elif e["kind"] != "frame":
+                assert rel in links, rel
+        assert f"## {unit}" in md
+    assert "2 unit(s); 2 done, 0 failed" in md
+
+
+def test_rerun_is_up_to_date_and_redoes_only_what_is_stale(small_run, tmp_path):
+    job, out, _ = small_run
+    before = _hashes(out)
+    mtimes = {p: p.stat().st_mtime_ns for p in out.rglob("*") if p.is_file() and p.name != "report.md" and p.name != "report.html"}
+    proc = subprocess.run([sys.executable, "-m", "mimika", "run", str(job), "--output", str(out)],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert "Jaw_lps: up to date" in proc.stdout and "Nose_lps: up to date" in proc.stdout
+    assert {p: p.stat().st_mtime_ns for p in mtimes} == mtimes
+    assert _hashes(out) == before
+    # delete a frame, corrupt the USD: exactly those are redone, byte-identical
+    (out / "Jaw_lps" / "frames" / "Jaw.0002.png").unlink()
+    usd = out / "Jaw_lps" / "Jaw_lps.usda"
+    usd.write_text(usd.read_text().replace("Skeleton", "Skeletom", 1))
+    proc = subprocess.run([sys.executable, "-m", "mimika", "run", str(job), "--output", str(out)],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert "Nose_lps: up to date" in proc.stdout
+    m = re.search(r"^Jaw_lps: ok, (\d+) outputs written, (\d+) kept", proc.stdout, re.M)
+    assert m, proc.stdout
+    # frame 2, the USD and the contact sheet (it shows frame 2)
+    assert int(m.group(1)) == 3
+    assert _hashes(out) == before
+
+
+def test_unit_failure_is_isolated(tmp_path, samples_dir):
+    bad = tmp_path / "Broken.c3d"
+    bad.write_bytes(b"not a c3d file at all" * 20)
+    job = _write_job(tmp_path, samples_dir, takes=("Jaw",), frames="1:2")
+    text = job.read_text().replace("takes = [", f'takes = ["{bad}", ', 1)
+    job.write_text(text)
+    out = tmp_path / "out"
+    proc = subprocess.run([sys.executable, "-m", "mimika", "run", str(job), "--output", str(out), "--jobs", "2"],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 1
+    fail = [ln for ln in proc.stderr.splitlines() if ln.startswith("mimika run: unit Broken_lps failed: ")]
+    assert len(fail) == 1 and "Broken.c3d" in fail[0]
+    assert "mimika run: 1 of 2 units failed" in proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert "Jaw_lps: ok" in proc.stdout
+    assert (out / "Jaw_lps" / "frames" / "Jaw.0002.png").is_file()
+    md = (out / "report.md").read_text()
+    assert "Broken_lps" in md and "failed" in md
+
+
+def test_sigkill_mid_unit_then_resume_is_byte_identical(tmp_path, samples_dir):
+    """Kill a run (the whole process group) after its first frames, rerun: every output equals
+    an uninterrupted run's, and no temporary file is left."""
+    job = _write_job(tmp_path, samples_dir, takes=("Jaw",), frames="1:60", size="128x128")
+    ref, out = tmp_path / "ref", tmp_path / "killed"
+    cmd = [sys.executable, "-m", "mimika", "run", str(job), "--jobs", "1", "--quiet"]
+    subprocess.run(cmd + ["--output", str(ref)], check=True, timeout=300, capture_output=True)
+    proc = subprocess.Popen(cmd + ["--output", str(out)], start_new_session=True,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    frames = out / "Jaw_lps" / "frames"
+    t0 = time.monotonic()
+    try:
+        while time.monotonic() - t0 < 120:
+            if frames.is_dir() and len(list(frames.glob("Jaw.*.png"))) >= 3:
+                break
+            time.sleep(0.01)
+        os.killpg(proc.pid, signal.SIGKILL)
+    finally:
+        proc.wait(30)
+    n_done = len(list(frames.glob("Jaw.*.png")))
+    assert 3 <= n_done < 60, f"the kill should land mid-unit, {n_done} frames were written"
+    assert not json.loads((out / "Jaw_lps" / "manifest.json").read_text())["complete"]
+    # what a killed writer leaves behind: a temporary beside a frame and in the unit folder
+    (frames / ".Jaw.0007.k1ll3d.tmp.png").write_bytes(b"\x89PNG half")
+    (out / "Jaw_lps" / ".Jaw_lps.zz9.tmp.usda").write_text("#usda 1.0\n(")
+    proc = subprocess.run(cmd[:-1] + ["--output", str(out)], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert "removed 2 temporary file(s)" in proc.stdout
+    assert re.search(r"Jaw_lps: ok, \d+ outputs written, \d+ kept", proc.stdout), proc.stdout
+    assert _temporaries(out) == []
+    assert _hashes(out) == _hashes(ref)
