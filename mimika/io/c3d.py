@@ -92,6 +92,8 @@ class C3DLayout:
         Words (2 or 4 bytes each) per frame, points and analog samples together.
     point_scale : float
         ``POINT:SCALE`` (the header's value where the parameter is absent).
+    rate : float
+        ``POINT:RATE`` in Hz (the header's frame rate where the parameter is absent).
     """
 
     points: int
@@ -102,6 +104,7 @@ class C3DLayout:
     data_offset: int = 0
     frame_words: int = 0
     point_scale: float = -1.0
+    rate: float = 0.0
 
 
 def _fail(path, msg: str) -> TakeFormatError:
@@ -275,8 +278,10 @@ def _check(buf: bytes, p: Path) -> C3DLayout:
     if frames < 1:
         raise _fail(p, f"expected at least one frame, got {frames}")
     scale = params.get(("POINT", "SCALE"), [_float(scale_raw, iend, dec=proc == 85)])[0]
+    rate = params.get(("POINT", "RATE"), [_float(buf[20:24], iend, dec=proc == 85)])[0]
     return C3DLayout(
-        n_points, frames, first, negative, _PROCESSORS[proc], (dstart - 1) * _BLOCK, 4 * n_points + analog, float(scale)
+        n_points, frames, first, negative, _PROCESSORS[proc], (dstart - 1) * _BLOCK, 4 * n_points + analog,
+        float(scale), float(rate),
     )
 
 
@@ -356,7 +361,6 @@ def read_c3d(path: str | os.PathLike, *, units: str | None = None) -> Take:
         c = ezc3d.c3d(str(p), extract_forceplat_data=False)
         point = c["parameters"]["POINT"]
         raw = np.asarray(c["data"]["points"], dtype=np.float64)
-        header = c["header"]["points"]
     except (RuntimeError, ValueError, OSError, KeyError, IndexError, TypeError, MemoryError, OverflowError) as exc:
         raise _fail(p, f"expected a readable C3D file, ezc3d says: {exc}") from None
     if raw.ndim != 3 or raw.shape[0] < 3 or raw.shape[1] == 0 or raw.shape[2] == 0:
@@ -372,10 +376,10 @@ def read_c3d(path: str | os.PathLike, *, units: str | None = None) -> Take:
     dups = sorted({s for s in labels if s in seen or seen.add(s)})
     if dups:
         raise _fail(p, f"expected unique marker labels, got duplicates {dups}")
-    rates = [float(v) for v in _values(point, "RATE")] or [float(header.get("frame_rate", 0.0))]
-    rate = rates[0]
+    # POINT:RATE as stored (ezc3d replaces it by the header's rate).
+    rate = layout.rate
     if not np.isfinite(rate) or rate <= 0:
-        raise _fail(p, f"expected a positive POINT:RATE in Hz, got {rate if _values(point, 'RATE') else 'none'}")
+        raise _fail(p, f"expected a positive POINT:RATE in Hz, got {rate}")
     scale = _unit_scale(p, [str(v) for v in _values(point, "UNITS")], units)
     # (4, m, F) -> (F, m, 3); residuals (1, m, F) -> (F, m)
     pos = np.ascontiguousarray(raw[:3].transpose(2, 1, 0)) * scale
