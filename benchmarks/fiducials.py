@@ -2,8 +2,10 @@
 
 - Scanned head (Lee Perry-Smith, read_mesh, mm) against samples/lee-perry-smith-head/landmarks.json
   (placed by hand, independently of the detector; see LANDMARKS.md).
-- ICT neutral (face, head and neck, mm) against its Multi-PIE landmark vertices (13 shared
-  names; pogonion excluded: Multi-PIE 8 is the lowest chin point, not the most anterior one).
+- ICT neutral (face, head and neck, mm) against its Multi-PIE landmark vertices (11 shared
+  names; pogonion excluded: Multi-PIE 8 is the lowest chin point, not the most anterior one;
+  alare excluded from the mean: Multi-PIE 31/35 are the nostrils' lower corners, while the
+  detector finds the most lateral wing points -- their distance and the al-al width are printed).
   The ICT neutral is also the template, so the template is perturbed before detection: a
   non-uniform scale (x 1.08, y 0.94, z 1.03), a 6 degree rotation about Y and a smooth bump
   (up to 3 mm) -- and the curvature-found points are reported on their own.
@@ -73,7 +75,10 @@ def main() -> None:
 
     v, f = ict_mesh()
     lm = np.load(ROOT / "samples/ict-facekit/ict_expressions_53.npz", allow_pickle=False)["landmarks_multipie68"]
-    ict_truth = {n: v[lm[i]] for n, i in ICT_MULTIPIE.items()}
+    # alare excluded like pogonion: Multi-PIE 31/35 are the nostrils' lower corners (alar base),
+    # while the detector finds the anthropometric alare (most lateral wing point); shown apart
+    ict_truth = {n: v[lm[i]] for n, i in ICT_MULTIPIE.items() if not n.startswith("alare")}
+    ict_base = {n: v[lm[i]] for n, i in ICT_MULTIPIE.items() if n.startswith("alare")}
     pt = perturbed(template)
     t0 = time.perf_counter()
     det2 = detect_fiducials((v, f), pt)
@@ -83,6 +88,11 @@ def main() -> None:
     e_tpl2 = errors(det_template_points(v, f, pt, det2), ict_truth)
     table(f"ICT neutral vs Multi-PIE vertices, perturbed template (mm); detection {t1 - t0:.2f} s",
           {"detector": e2, "template only": e_tpl2, "ratio det/tpl": {n: e2[n] / max(e_tpl2[n], 1e-9) for n in e2}})
+    eb = errors(det2.fiducials.as_dict(), ict_base)
+    al = det2.fiducials.as_dict()
+    print(f"(alare vs Multi-PIE 31/35, a different point: L {eb['alare_L']:.2f}, R {eb['alare_R']:.2f} mm; "
+          f"al-al width {np.linalg.norm(al['alare_L'] - al['alare_R']):.1f} mm, 31-35 {np.linalg.norm(ict_base['alare_L'] - ict_base['alare_R']):.1f} mm; "
+          f"adult al-al roughly 30-40 mm, Farkas norms)")
     print(f"curvature-found points only: mean {np.mean(list(cur.values())):.2f} mm, max {np.max(list(cur.values())):.2f} mm over {len(cur)} points")
     print("flags:", [f.message for f in det2.flags] or "none")
 

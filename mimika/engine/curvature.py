@@ -61,7 +61,7 @@ class Curvature:
 
 
 def paraboloid_curvature(
-    vertices, faces, *, radius: float = 6.0, at=None, max_neighbours: int = 48, normals=None
+    vertices, faces, *, radius: float = 6.0, at=None, max_neighbours: int = 48, normals=None, min_neighbours: int = 0
 ) -> Curvature:
     """Principal curvatures at mesh vertices by weighted paraboloid fitting (Surazhsky et al. 2003).
 
@@ -77,6 +77,10 @@ def paraboloid_curvature(
         At most this many nearest neighbours inside the radius are used per vertex.
     normals : (n, 3) float or None
         Vertex normals (default: area-weighted, from the faces).
+    min_neighbours : int
+        Adaptive radius: where fewer than this many vertices lie inside ``radius`` (a coarse
+        part of the mesh), the radius of that vertex grows to its ``min_neighbours``-th nearest
+        neighbour (times 1.01).  0 (default): a fixed radius, NaN below 6 neighbours.
 
     Returns
     -------
@@ -97,7 +101,15 @@ def paraboloid_curvature(
     if q == 0:
         return Curvature(np.zeros(0), np.zeros(0))
     kk = int(min(max_neighbours, len(v)))
-    dist, nb = cKDTree(v).query(v[idx_at], k=kk, distance_upper_bound=float(radius))
+    kmin = int(min(max(min_neighbours, 0), kk - 1))
+    rad = np.full(q, float(radius))  # (q,) per-vertex radius, mm
+    if kmin > 0:
+        dist, nb = cKDTree(v).query(v[idx_at], k=kk)
+        dist = np.asarray(dist).reshape(q, kk)
+        rad = np.maximum(rad, 1.01 * dist[:, kmin])  # column 0 is the vertex itself
+        dist = np.where(dist <= rad[:, None], dist, np.inf)
+    else:
+        dist, nb = cKDTree(v).query(v[idx_at], k=kk, distance_upper_bound=float(radius))
     dist = np.asarray(dist).reshape(q, kk)
     nb = np.asarray(nb).reshape(q, kk)
     valid = np.isfinite(dist) & (nb != idx_at[:, None]) & (nb < len(v))
@@ -112,13 +124,13 @@ def paraboloid_curvature(
     u = np.einsum("qkj,qj->qk", d, t1)
     w2 = np.einsum("qkj,qj->qk", d, t2)
     h = np.einsum("qkj,qj->qk", d, n)
-    r = np.where(valid, dist / float(radius), 1.0)
+    r = np.where(valid, dist / rad[:, None], 1.0)
     wt = np.where(valid, (1.0 - r**2) ** 2, 0.0)  # (q, k)
     A = np.stack([u * u, u * w2, w2 * w2, u, w2], axis=2)  # (q, k, 5)
     M = np.einsum("qk,qki,qkj->qij", wt, A, A)  # (q, 5, 5) normal equations
     rhs = np.einsum("qk,qki,qk->qi", wt, A, h)
     enough = valid.sum(axis=1) >= 6
-    scale = np.maximum(np.trace(M, axis1=1, axis2=2), 1e-300)[:, None, None]
+    scale = np.maximum(np.trace(M, axis1=1, axis2=2), 1e-280)[:, None, None]  # no underflow below
     M = M + np.eye(5)[None] * (1e-10 * scale)  # (q, 5, 5), keeps degenerate rows solvable
     coef = np.linalg.solve(M, rhs[..., None])[..., 0]  # (q, 5)
     a, b, c, du, dv = coef.T

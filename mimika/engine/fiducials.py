@@ -31,7 +31,9 @@ import warnings
 from dataclasses import dataclass
 
 import numpy as np
+from scipy import sparse
 from scipy.interpolate import RBFInterpolator
+from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from mimika.engine._checks import frozen_array
@@ -73,6 +75,8 @@ DISTANCE_RANGES: dict[tuple[str, str], tuple[float, float]] = {
     ("pronasale", "subnasale"): (8.0, 30.0),
 }
 _CURVATURE_POINTS = ("endocanthion_L", "endocanthion_R", "alare_L", "alare_R", "cheilion_L", "cheilion_R")
+#: Alar crease: least principal curvature below this (1/mm) separates the nose wing from the cheek.
+_ALAR_CREASE = -0.1
 _REGION_MM = {"endocanthion": 6.0, "alare": 5.0, "cheilion": 6.0, "subnasale": 4.0, "pogonion": 8.0}
 
 
@@ -257,6 +261,92 @@ def _midline(v, f, tip, scale):
     return out
 
 
+def _edges(f: np.ndarray) -> np.ndarray:
+    """(3f, 2) int64, every face's three directed edges."""
+    return np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+
+
+def _boundary_vertices(n: int, f: np.ndarray) -> np.ndarray:
+    """(n,) bool, vertices on an edge used by one face only (a hole: an open eye or mouth)."""
+    e = np.sort(_edges(f), axis=1)
+    key = e[:, 0] * n + e[:, 1]
+    u, c = np.unique(key, return_counts=True)
+    out = np.zeros(n, dtype=bool)
+    one = u[c == 1]
+    out[one // n] = True
+    out[one % n] = True
+    return out
+
+
+def _alare(v, f, nrm, k2, tip, sn, scale, crease):
+    """The alare pair: the most lateral points of the nose wings (METHOD.md §3 step 3).
+
+    The nose is the part of the surface connected to the nose tip, between the subnasale's and
+    the pronasale's heights, without crossing the alar crease (vertices with ``k2 < crease``,
+    strongly concave across the cheek-nose groove); each side's alare is the nose vertex
+    farthest from the mid-sagittal plane (``x = tip x``).  A side whose nose region reaches the
+    search ball's edge (the crease has a gap and the region leaked onto the cheek) gives None.
+
+    Returns
+    -------
+    dict name -> (3,) point, mm (only the sides found)
+    """
+    R = 40.0 * scale
+    d_tip = np.linalg.norm(v - tip, axis=1)
+    lo, hi = min(sn[1], tip[1]), max(sn[1], tip[1])
+    band = (v[:, 1] >= lo) & (v[:, 1] <= hi) & (d_tip < R) & (nrm[:, 2] > -0.3)
+    ok = band & ~(k2 < crease)  # NaN (no estimate) does not block
+    e = _edges(f)
+    keep = ok[e[:, 0]] & ok[e[:, 1]]
+    A = sparse.coo_matrix((np.ones(int(keep.sum())), (e[keep, 0], e[keep, 1])), shape=(len(v), len(v)))
+    _, lab = connected_components(A, directed=False)
+    if not ok.any():
+        return {}
+    t0 = int(np.argmin(np.where(ok, d_tip, np.inf)))
+    nose = ok & (lab == lab[t0])
+    out = {}
+    for name, side in (("alare_L", 1.0), ("alare_R", -1.0)):
+        idx = np.flatnonzero(nose & (side * (v[:, 0] - tip[0]) > 0))
+        if idx.size == 0 or d_tip[idx].max() > 0.95 * R:
+            continue
+        out[name] = v[idx[np.argmax(side * (v[idx, 0] - tip[0]))]]
+    return out
+
+
+def _exocanthion(v, nrm, k2, boundary, endo, p0, scale):
+    """An outer eye corner: the lateral end of the palpebral fissure (METHOD.md §3 step 3).
+
+    Searched within 10 mm (x scale) of the template's estimate ``p0``, near the eye's axis
+    (the line from the found endocanthion ``endo`` through ``p0``, within 4 mm of it).  An open
+    eye is a hole: the fissure is its rim (boundary vertices).  A closed eye's fissure is the
+    lid crease, a concave line: vertices whose least principal curvature ``k2`` is below half
+    the region's most negative.  The exocanthion is the fissure vertex farthest along the axis.
+
+    Returns
+    -------
+    (3,) point or None
+    """
+    axis = p0 - endo
+    axis /= max(np.linalg.norm(axis), 1e-12)
+    reg = np.flatnonzero((np.linalg.norm(v - p0, axis=1) < 10.0 * scale) & (nrm @ axis > -0.5) & (nrm[:, 2] > -0.2))
+    if reg.size == 0:
+        return None
+    rel = v[reg] - endo
+    along = rel @ axis
+    perp = np.linalg.norm(rel - along[:, None] * axis, axis=1)
+    near = perp < 4.0 * scale
+    rim = boundary[reg] & near
+    if rim.sum() >= 2:
+        cand = reg[rim]
+    else:
+        kk = np.where(near & np.isfinite(k2[reg]), k2[reg], np.inf)
+        kmin = float(kk.min())
+        if not np.isfinite(kmin) or kmin >= 0:
+            return None
+        cand = reg[kk < 0.5 * kmin]
+    return v[cand[np.argmax((v[cand] - endo) @ axis)]]
+
+
 def _icp(src, v_scan, T0, iterations=20):
     """Similarity ICP (Umeyama) of template points onto scan vertices; trimmed at 2.5x median."""
     tree = cKDTree(v_scan)
@@ -377,16 +467,39 @@ def detect_fiducials(
             b = ok[np.argmin(score)]
             found[n] = v[b]
             conf[n] = 0.8 if np.linalg.norm(v[b] - p0) < 0.9 * rad else 0.5
+    # nose wings and outer eye corners: anatomical definitions, regions placed by found points
+    k2_at = np.flatnonzero(np.linalg.norm(v - tip, axis=1) < 90.0 * s_icp)
+    ck = paraboloid_curvature(v, f, radius=curvature_radius * 0.6, at=k2_at, normals=nrm, min_neighbours=8)
+    k2 = np.full(len(v), np.nan)
+    k2[k2_at] = ck.k2
+    if "subnasale" in found:
+        for n, p in _alare(v, f, nrm, k2, tip, found["subnasale"], s_icp, _ALAR_CREASE).items():
+            if n in names:
+                found[n], conf[n] = p, 0.8
+    boundary = _boundary_vertices(len(v), f)
+    # the lid crease is a fine groove (~2 mm across): a smaller fitting radius than the nose's
+    eye_at = np.flatnonzero(np.linalg.norm(v - tip, axis=1) < 90.0 * s_icp)
+    ce = paraboloid_curvature(v, f, radius=curvature_radius * 0.4, at=eye_at, normals=nrm, min_neighbours=8)
+    k2_eye = np.full(len(v), np.nan)
+    k2_eye[eye_at] = ce.k2
+    for exo, endo in (("exocanthion_L", "endocanthion_L"), ("exocanthion_R", "endocanthion_R")):
+        if exo in names and endo in found:
+            p = _exocanthion(v, nrm, k2_eye, boundary, found[endo], pred[names.index(exo)], s_icp)
+            if p is not None:
+                found[exo], conf[exo] = p, 0.7
     # thin-plate map on the found points carries the template's remaining points
     fn = [n for n in names if n in found]
-    src_pts = np.array([pred[names.index(n)] for n in fn])
-    dst_pts = np.array([found[n] for n in fn])
+    # the template's alare (Multi-PIE 31/35) are the nostrils' lower corners, not the found
+    # most lateral wing points: they do not pair up, so they stay out of the thin-plate map
+    tps_names = [n for n in fn if not n.startswith("alare")]
     methods: dict[str, str] = {n: "curvature" for n in fn}
     rest = [n for n in names if n not in found]
     out_pts = dict(found)
     if rest and not curvature_only:
         p_rest = np.array([pred[names.index(n)] for n in rest])
-        if len(fn) >= 5:
+        src_pts = np.array([pred[names.index(n)] for n in tps_names])
+        dst_pts = np.array([found[n] for n in tps_names])
+        if len(tps_names) >= 5:
             tps = RBFInterpolator(src_pts, dst_pts - src_pts, kernel="thin_plate_spline", degree=1, smoothing=1.0)
             p_rest = p_rest + tps(p_rest)
         for n, p in zip(rest, p_rest):

@@ -40,14 +40,34 @@ def test_curvature_of_a_sphere():
     assert_allclose(inv.shape_index, -1.0, atol=0.02)
 
 
+def test_adaptive_radius_fills_coarse_vertices():
+    # a coarse sphere: a 3 mm radius holds too few neighbours (NaN); the adaptive radius grows
+    s = trimesh.creation.icosphere(2, radius=40.0)
+    fixed = paraboloid_curvature(s.vertices, s.faces, radius=3.0)
+    assert np.isnan(fixed.k1).all()
+    c = paraboloid_curvature(s.vertices, s.faces, radius=3.0, min_neighbours=8)
+    assert_allclose(c.k1, 1 / 40, rtol=0.05)
+    assert_allclose(c.k2, 1 / 40, rtol=0.05)
+    dense = trimesh.creation.icosphere(4, radius=40.0)  # enough neighbours: same as fixed radius
+    assert_allclose(
+        paraboloid_curvature(dense.vertices, dense.faces, radius=8.0, min_neighbours=8).k1,
+        paraboloid_curvature(dense.vertices, dense.faces, radius=8.0).k1,
+    )
+
+
 def test_head_within_bound_of_hand_landmarks(head, template, truth):
     det = detect_fiducials(head, template)
     assert det.fiducials.names == FIDUCIAL_NAMES
     err = np.array([np.linalg.norm(det.fiducials[n] - truth[n]) for n in FIDUCIAL_NAMES])
-    # measured: mean 3.45 mm, max 9.8 mm (alare); bounds with headroom
-    assert err.mean() < 4.5
-    assert err.max() < 12.5
+    # measured: mean 1.55 mm, max 3.9 mm (endocanthion_L); bounds with headroom
+    assert err.mean() < 2.2
+    assert err.max() < 5.0
     assert err[FIDUCIAL_NAMES.index("pronasale")] < 1.5
+    # nose wings (most lateral wing point, 0.6/1.3 mm) and outer eye corners (lid crease's
+    # lateral end, 2.1/0.9 mm) are searched by their anatomical definitions, not copied from the template
+    for n in ("alare_L", "alare_R", "exocanthion_L", "exocanthion_R"):
+        assert err[FIDUCIAL_NAMES.index(n)] < 3.5, n
+        assert det.methods[FIDUCIAL_NAMES.index(n)] == "curvature"
     assert det.flags == ()
     assert ((det.fiducials.confidence > 0) & (det.fiducials.confidence <= 1)).all()
 
@@ -59,9 +79,17 @@ def test_ict_within_bound_of_multipie(template, ict_dir):
     S = np.diag([1.06, 0.95, 1.02])
     pt = type(template)(template.vertices @ S + [1.5, -2.0, 0.5], template.faces, template.names, template.points @ S + [1.5, -2.0, 0.5])
     det = detect_fiducials((v, f), pt)
-    err = [np.linalg.norm(det.fiducials[n] - v[lm[i]]) for n, i in ICT_MULTIPIE.items()]
-    assert np.mean(err) < 3.0  # measured about 1.6 mm (benchmark)
-    assert np.max(err) < 6.0
+    same = [n for n in ICT_MULTIPIE if not n.startswith("alare")]  # Multi-PIE 31/35: alar base, not alare
+    err = [np.linalg.norm(det.fiducials[n] - v[lm[ICT_MULTIPIE[n]]]) for n in same]
+    assert np.mean(err) < 2.0  # measured about 1.3 mm (benchmark: 1.31 with its own perturbation)
+    assert np.max(err) < 4.5
+    # open eyes: the outer corners are the lateral ends of the eye holes' rims, near Multi-PIE 45/36
+    for n in ("exocanthion_L", "exocanthion_R"):
+        assert np.linalg.norm(det.fiducials[n] - v[lm[ICT_MULTIPIE[n]]]) < 2.0
+    # alare: the most lateral wing points, outside the nostril corners, an adult al-al width
+    al, ar = det.fiducials["alare_L"], det.fiducials["alare_R"]
+    assert al[0] > v[lm[35], 0] + 2.0 and ar[0] < v[lm[31], 0] - 2.0
+    assert 30.0 < np.linalg.norm(al - ar) < 42.0
 
 
 def test_mirrored_scan_is_flagged(head, template):
