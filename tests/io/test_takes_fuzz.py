@@ -1,0 +1,95 @@
+"""Fuzzing the take readers with mutated real files: a MimikaError or a valid Take, nothing else.
+
+ezc3d aborts the process on some malformed parameter sections; these tests only survive because
+mimika checks the header and parameter section before handing the file over.
+"""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from mimika.engine.records import Take
+from mimika.errors import MimikaError
+from mimika.io import read_take
+from mimika.io.c3d import write_c3d
+from mimika.io.csvtake import write_csv
+
+
+@pytest.fixture(scope="module")
+def seeds(animface_dir, tmp_path_factory) -> dict[str, bytes]:
+    """The first 50 frames of a real take, as mimika writes them, and the real C3D itself."""
+    real = read_take(animface_dir / "Jaw.c3d")
+    small = Take(real.labels, real.positions[:50], real.rate)
+    d = tmp_path_factory.mktemp("seeds")
+    return {
+        "ours.c3d": write_c3d(small, d / "ours.c3d").read_bytes(),
+        "real.c3d": (animface_dir / "Nose.c3d").read_bytes(),
+        "ours.csv": write_csv(Take(small.labels[:6], small.positions[:20, :6], small.rate), d / "ours.csv").read_bytes(),
+    }
+
+
+def _check(path) -> None:
+    try:
+        take = read_take(path)
+    except MimikaError:
+        return
+    assert isinstance(take, Take)
+    assert take.positions.shape == (take.n_frames, take.n_markers, 3) and take.n_frames >= 1
+    assert take.rate > 0 and np.isfinite(take.rate)
+    assert not np.isinf(take.positions).any()
+    # a missing sample is missing in all three coordinates
+    nan = np.isnan(take.positions)
+    np.testing.assert_array_equal(nan.any(axis=-1), nan.all(axis=-1))
+
+
+header_edits = st.lists(
+    st.tuples(st.integers(0, 2047), st.integers(0, 255)), min_size=1, max_size=12
+)
+
+
+#: Raise for a longer local run, e.g. MIMIKA_FUZZ_EXAMPLES=3000.
+N = int(os.environ.get("MIMIKA_FUZZ_EXAMPLES", "150"))
+
+
+@pytest.mark.filterwarnings("ignore::mimika.errors.MimikaWarning")
+@settings(max_examples=N)
+@given(which=st.sampled_from(["ours.c3d", "real.c3d"]), edits=header_edits, cut=st.none() | st.integers(0, 40000))
+def test_mutated_c3d(seeds, tmp_path_factory, which, edits, cut):
+    buf = bytearray(seeds[which])
+    for at, value in edits:
+        if at < len(buf):
+            buf[at] = value  # header (0-511) and parameter blocks (512-2047)
+    if cut is not None:
+        buf = buf[:cut]
+    path = tmp_path_factory.mktemp("fz") / "m.c3d"
+    path.write_bytes(bytes(buf))
+    _check(path)
+
+
+@pytest.mark.filterwarnings("ignore::mimika.errors.MimikaWarning")
+@settings(max_examples=max(N // 2, 1))
+@given(
+    edits=st.lists(
+        st.tuples(st.integers(0, 10**6), st.sampled_from(["", "x", "nan", "inf", "-", "1e400", ",", "\n", "1.5", " "])),
+        min_size=1,
+        max_size=6,
+    ),
+    cut=st.none() | st.integers(0, 4000),
+)
+def test_mutated_csv(seeds, tmp_path_factory, edits, cut):
+    rows = [r.split(",") for r in seeds["ours.csv"].decode().splitlines()]
+    for at, value in edits:
+        r = at % len(rows)
+        c = (at // len(rows)) % len(rows[r])
+        rows[r][c] = value
+    text = "\n".join(",".join(r) for r in rows) + "\n"
+    if cut is not None:
+        text = text[:cut]
+    path = tmp_path_factory.mktemp("fz") / "m.csv"
+    path.write_text(text)
+    _check(path)
