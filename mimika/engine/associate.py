@@ -24,6 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
+from scipy.spatial import cKDTree
 from scipy.sparse.csgraph import connected_components, dijkstra
 
 from mimika.engine._checks import frozen_array
@@ -226,6 +227,24 @@ def _path_sides(faces: np.ndarray, paths: list[np.ndarray], n: int) -> tuple[lis
     return left, right
 
 
+def _mesh_orientation(vertices, faces, mm: MarkerMesh, mverts: np.ndarray) -> float:
+    """+1 when the mesh's faces turn the same way as the (outward) marker triangles, else -1.
+
+    Compares, at each marker vertex, the summed normals of the mesh faces around it with the
+    normals of the marker triangles at that marker.
+    """
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])  # (f, 3) area-weighted
+    vn = np.zeros_like(v)
+    for k in range(3):
+        np.add.at(vn, f[:, k], fn)
+    tn = np.zeros((len(mm.positions), 3))
+    for k in range(3):
+        np.add.at(tn, mm.triangles[:, k], mm.normals)
+    return 1.0 if float(np.einsum("ij,ij->", vn[mverts], tn)) >= 0 else -1.0
+
+
 def _graph_method(vertices, faces, mm: MarkerMesh, mverts: np.ndarray, tol: float):
     """Graph method: (owner (n,) with -1 static, path mask (n,), n_multi, hole mask (n,))."""
     n, T = len(vertices), mm.n_triangles
@@ -258,24 +277,22 @@ def _graph_method(vertices, faces, mm: MarkerMesh, mverts: np.ndarray, tol: floa
     comp = np.where(on_path, -1, comp)
     n_comp = int(comp.max()) + 1 if (comp >= 0).any() else 0
 
-    # seeds: the off-path vertices beside each edge path on the triangle's side. Each path
-    # has a left and a right side (faces on its directed edges); the side whose vertices lie
-    # farther inside the triangle's edge plane is the triangle's (a vote, so the mesh's own
-    # orientation does not matter, only that it is consistent along a path).
+    # seeds: the off-path vertices beside each edge path on the triangle's side. Marker
+    # triangles are oriented outward (A, B, C counter-clockwise seen from outside), so walking
+    # an edge path from corner j to corner j+1, the triangle lies on the path's left on an
+    # outward-oriented mesh (on its right on an inward one: ``sign``). Paths run from
+    # ``edges[e, 0]`` to ``edges[e, 1]``; a triangle whose edge runs the other way takes the
+    # other side. Topology decides, not distances, so a strongly curved neighbourhood (the
+    # nose bridge falling into an eye socket) cannot hand the outside to a border triangle.
     left, right = _path_sides(faces, paths, n)
+    sign = _mesh_orientation(vertices, faces, mm, mverts)
     seed_v, seed_t = [], []
     for t in range(T):  # loop over marker triangles and their three edges (~200)
         for j in range(3):
             e = mm.tri_edges[t, j]
-            L = left[e][~on_path[left[e]]]
-            R = right[e][~on_path[right[e]]]
-            dl = (vertices[L] - mm.corners[t, j]) @ mm.edge_plane_normals[t, j]
-            dr = (vertices[R] - mm.corners[t, j]) @ mm.edge_plane_normals[t, j]
-            ml = dl.mean() if len(dl) else -np.inf
-            mr = dr.mean() if len(dr) else -np.inf
-            side = L if ml >= mr else R
-            if max(ml, mr) <= 0:  # neither side is inside (a path along a hole's rim)
-                side = side[:0]
+            forward = mm.triangles[t, j] == edges[e, 0]
+            side = left[e] if forward == (sign > 0) else right[e]
+            side = side[~on_path[side]]
             seed_v.append(side)
             seed_t.append(np.full(len(side), t))
     sv, st = np.concatenate(seed_v).astype(np.int64), np.concatenate(seed_t).astype(np.int64)
@@ -286,6 +303,16 @@ def _graph_method(vertices, faces, mm: MarkerMesh, mverts: np.ndarray, tol: floa
     claim.sum_duplicates()
     claim.data[:] = 1.0
     n_claims = np.asarray(claim.sum(axis=1)).ravel().astype(np.int64)  # (n_comp,)
+    # the exterior: a patch holding a vertex farther from every marker than 1.5x the longest
+    # marker edge cannot lie inside any marker triangle (every point of a triangle is within
+    # its longest edge of a corner); a seed that leaked into it (a marker on an overhang, a
+    # sliver triangle) must not drag the back of the head along
+    e_all = np.linalg.norm(mm.positions[edges[:, 0]] - mm.positions[edges[:, 1]], axis=1)
+    far = cKDTree(mm.positions).query(vertices)[0] > 1.5 * float(e_all.max())
+    exterior = np.unique(comp[far & (comp >= 0)])
+    n_claims[exterior] = 0
+    claim = sp.diags(np.where(np.isin(np.arange(max(n_comp, 1)), exterior), 0.0, 1.0)) @ claim
+    claim.eliminate_zeros()
 
     owner = np.full(n, -1, dtype=np.int64)
     free = comp >= 0

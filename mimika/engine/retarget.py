@@ -9,7 +9,10 @@
 5. Motion: each frame's displacement ``d = m_f - m_0`` (head space) is carried to the target
    through the warp's Jacobian at the marker, ``d' = J(m_0) d``, then scaled by per-group gains.
 6. The target rig is built on the target scan from the placed markers (§5-8); Eq. 8 runs on
-   ``placed + d'``. The head motion is carried over as ``S T_f S^-1`` with ``S`` the best
+   ``placed + d'``. The marker triangulation is made on the SOURCE neutral (the face the
+   markers were stuck on, where their neighbourhoods are known) and carried to the target by
+   label: the warp can fold a far cheek marker's triangles on the target, but not their
+   topology. The head motion is carried over as ``S T_f S^-1`` with ``S`` the best
    similarity from source to target fiducials, so the target's head turns about its own head.
 """
 
@@ -27,6 +30,7 @@ from mimika.engine.records import Fiducials, MarkerLayout, Take
 from mimika.engine.rig import Rig
 from mimika.engine.stabilize import stabilize
 from mimika.engine.surface import closest_points
+from mimika.engine.triangulate import triangles_from_layout, triangulate_markers
 from mimika.engine.warp import FiducialWarp
 from mimika.errors import RetargetError
 
@@ -164,7 +168,9 @@ def retarget(
     build : bool
         Build the target rig (default True).
     rig_params : mapping, optional
-        Keyword arguments for :func:`build_rig` (method, lam_fit, lam_affine, ...).
+        Keyword arguments for :func:`build_rig` (method, lam_fit, lam_affine, ...). Without
+        ``triangles`` the layout's hand triangulation is used, else the automatic one made on
+        the source neutral (see step 6 above).
     stabilized : bool
         The take is already in head space: skip stabilisation (head transforms identity).
     placement_tolerance : float, optional
@@ -234,7 +240,14 @@ def retarget(
 
     rig = None
     if build:
-        rig = build_rig(target_mesh, dict(zip(labels, placement.points)), layout, **dict(rig_params or {}))
+        params = dict(rig_params or {})
+        if "triangles" not in params:
+            if layout.triangles is not None:
+                tri = triangles_from_layout(layout, labels, positions=neutral)
+            else:
+                tri = triangulate_markers(neutral, labels, layout)
+            params["triangles"] = tri
+        rig = build_rig(target_mesh, dict(zip(labels, placement.points)), layout, **params)
     fit = np.linalg.norm(warp(S) - D, axis=1)
     report = {
         "markers": len(labels),

@@ -162,3 +162,35 @@ def test_errors(ict, layout):
     lay = MarkerLayout(("a", "b"))
     with pytest.raises(RetargetError, match="a rig needs >= 3"):
         retarget(take, lay, ict[0], build=False)
+
+
+@pytest.mark.slow
+def test_jaw_onto_the_scanned_head_end_to_end(samples, layout):
+    """A real AnimFace take onto the real scan, fiducials found automatically, rig built."""
+    import warnings
+
+    from mimika.engine import deform, fill_gaps
+    from mimika.io import load_fiducial_template, read_mesh, read_take
+
+    take = read_take(samples / "animface" / "Jaw.c3d")
+    res = None if take.residuals is None else take.residuals[::40]
+    take = take.replace(positions=take.positions[::40], residuals=res, rate=take.rate / 40)  # 40 frames
+    head = read_mesh(samples / "lee-perry-smith-head" / "LeePerrySmith.glb")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        r = retarget(fill_gaps(take, layout), layout, head, template=load_fiducial_template())
+    rig = r.rig
+    # the face moves, the back of the head and the shoulders do not
+    z = head.vertices[:, 2]
+    back = z < np.percentile(z, 30)
+    assert rig.static[back].all()
+    assert 0.2 < (~rig.static).mean() < 0.7
+    assert rig.triangles.shape[0] >= 50  # the source triangulation carried over (58 measured)
+    # the smaller target face gets proportionally smaller motion
+    assert 0.5 < r.warp.scale < 0.9
+    p = deform(rig, r.take.positions)
+    assert np.isfinite(p).all()
+    chin = r.take.labels.index("Chin")
+    src_move = np.linalg.norm(r.source.positions[:, chin] - r.source.positions[0, chin], axis=1).max()
+    tgt_move = np.linalg.norm(r.take.positions[:, chin] - r.take.positions[0, chin], axis=1).max()
+    assert 0.4 * src_move < tgt_move < 1.1 * src_move
