@@ -1,0 +1,83 @@
+"""``mimika info``: every sample take and the scanned head, as a table and as JSON."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from mimika.cli import main
+from mimika.cli.info import take_summary
+from mimika.engine.records import Take
+from mimika.io import read_take, write_take
+
+TAKES = {"Cheeks": 1499, "Eyebrows": 902, "Jaw": 1590, "Nose": 962}
+
+
+def run_info(capsys, *args) -> tuple[int, str, str]:
+    capsys.readouterr()
+    code = main(["info", *map(str, args)])
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+@pytest.mark.parametrize("suffix", [".c3d", ".csv"])
+@pytest.mark.parametrize("name", sorted(TAKES))
+def test_info_on_every_sample(animface_dir, capsys, name, suffix):
+    path = animface_dir / f"{name}{suffix}"
+    code, out, err = run_info(capsys, path, "--json")
+    assert code == 0 and err == ""
+    info = json.loads(out)
+    assert info["kind"] == "take" and info["frames"] == TAKES[name] and info["rate"] == 60.0
+    assert info["first_frame"] == 1 and info["last_frame"] == TAKES[name]
+    assert info["markers"] == 41 and len(info["labels"]) == 41 and info["missing_samples"] == 0
+    np.testing.assert_allclose(info["duration"], (TAKES[name] - 1) / 60.0)
+    pos = read_take(path).positions
+    np.testing.assert_allclose(info["bbox_min"], pos.min(axis=(0, 1)))
+    np.testing.assert_allclose(info["bbox_max"], pos.max(axis=(0, 1)))
+    code, table, _ = run_info(capsys, path)
+    assert code == 0
+    assert f"{TAKES[name]} (1..{TAKES[name]})" in table and "60 Hz" in table
+    assert all(lab in table for lab in info["labels"])
+
+
+def test_gap_counts(tmp_path, capsys, rng):
+    pos = rng.normal(0, 10, (30, 3, 3))
+    pos[0:4, 0] = np.nan  # a run of 4 at the start
+    pos[10:12, 0] = np.nan  # and one of 2
+    pos[29, 2] = np.nan  # one at the end
+    take = Take(("a", "b", "c"), pos, 100.0, first_frame=7)
+    s = take_summary(take)
+    assert [(g["missing"], g["runs"], g["longest"]) for g in s["gaps"]] == [(6, 2, 4), (0, 0, 0), (1, 1, 1)]
+    path = write_take(take, tmp_path / "g.c3d")
+    code, out, _ = run_info(capsys, path, "--json")
+    info = json.loads(out)
+    assert code == 0 and info["gaps"] == s["gaps"] and info["first_frame"] == 7 and info["missing_samples"] == 7
+    valid = pos[~np.isnan(pos[..., 0])]
+    np.testing.assert_allclose(info["bbox_min"], valid.min(axis=0), rtol=1e-6)
+
+
+def test_info_on_the_scanned_head(head_path, capsys):
+    code, out, err = run_info(capsys, head_path, "--json")
+    assert code == 0, err
+    info = json.loads(out)
+    assert info["kind"] == "mesh"
+    for key in ("vertices", "faces", "components", "boundary_loops", "non_manifold_edges", "bbox_min", "bbox_max", "units"):
+        assert key in info
+    assert info["vertices"] > 1000 and info["faces"] > 1000 and info["components"] >= 1
+    assert len(info["bbox_min"]) == 3 and all(a < b for a, b in zip(info["bbox_min"], info["bbox_max"]))
+    code, table, _ = run_info(capsys, head_path)
+    assert code == 0 and f"{info['vertices']}" in table and "boundary loops" in table
+
+
+def test_help(capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["info", "--help"])
+    assert exc.value.code == 0
+    assert "--json" in capsys.readouterr().out
+
+
+def test_missing_file_is_one_line(tmp_path, capsys):
+    code, out, err = run_info(capsys, tmp_path / "nope.c3d")
+    assert code == 2 and out == "" and err.count("\n") == 1 and "nope.c3d" in err
