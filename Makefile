@@ -50,9 +50,10 @@ $(DCC_STAMP):
 test-dcc: setup $(DCC_STAMP)
 	MIMIKA_DCC_PYTHON=$(abspath $(DCC_VENV))/bin/python $(PY) -m pytest -q tests/dcc
 
+# The demo job (samples/demo.toml): Jaw retargeted onto the scanned head, rendered, USD, report.
 demo: setup
-	@for f in samples/animface/*.c3d samples/animface/Jaw.csv samples/lee-perry-smith-head/LeePerrySmith.glb samples/ict-facekit/obj/generic_neutral_mesh.obj; do \
-	  $(VENV)/bin/mimika info $$f || exit 1; done
+	$(VENV)/bin/mimika run samples/demo.toml --output $(DEMO_OUT)
+	@echo "demo outputs are in $(DEMO_OUT)/: open $(DEMO_OUT)/report.html (or report.md)"
 
 bench: setup
 	$(PY) benchmarks/run_all.py
