@@ -313,8 +313,12 @@ def _alare(v, f, nrm, k2, tip, sn, scale, crease):
     return out
 
 
-def _exocanthion(v, nrm, k2, boundary, endo, p0, scale):
+def _exocanthion(v, nrm, k2, boundary, endo, p0, scale, *, open_eye=True):
     """An outer eye corner: the lateral end of the palpebral fissure (METHOD.md §3 step 3).
+
+    With ``endo`` the found outer corner and ``p0`` the template's inner corner, the same search
+    gives the fissure's medial end (the endocanthion of a closed eye); ``open_eye=False`` then
+    returns None where the eye is open (the inner corner lies past the rim, at the caruncle).
 
     Searched within 10 mm (x scale) of the template's estimate ``p0``, near the eye's axis
     (the line from the found endocanthion ``endo`` through ``p0``, within 4 mm of it).  An open
@@ -337,6 +341,8 @@ def _exocanthion(v, nrm, k2, boundary, endo, p0, scale):
     near = perp < 4.0 * scale
     rim = boundary[reg] & near
     if rim.sum() >= 2:
+        if not open_eye:
+            return None
         cand = reg[rim]
     else:
         kk = np.where(near & np.isfinite(k2[reg]), k2[reg], np.inf)
@@ -487,6 +493,10 @@ def detect_fiducials(
             p = _exocanthion(v, nrm, k2_eye, boundary, found[endo], pred[names.index(exo)], s_icp)
             if p is not None:
                 found[exo], conf[exo] = p, 0.7
+                # a closed eye's inner corner: the lid crease's medial end, seen from the outer corner
+                q = _exocanthion(v, nrm, k2_eye, boundary, p, pred[names.index(endo)], s_icp, open_eye=False)
+                if q is not None:
+                    found[endo] = q
     # thin-plate map on the found points carries the template's remaining points
     fn = [n for n in names if n in found]
     # the template's alare (Multi-PIE 31/35) are the nostrils' lower corners, not the found

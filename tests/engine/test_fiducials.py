@@ -59,7 +59,7 @@ def test_head_within_bound_of_hand_landmarks(head, template, truth):
     det = detect_fiducials(head, template)
     assert det.fiducials.names == FIDUCIAL_NAMES
     err = np.array([np.linalg.norm(det.fiducials[n] - truth[n]) for n in FIDUCIAL_NAMES])
-    # measured: mean 1.55 mm, max 3.9 mm (endocanthion_L); bounds with headroom
+    # measured: mean 1.41 mm, max 3.7 mm (endocanthion_L); bounds with headroom
     assert err.mean() < 2.2
     assert err.max() < 5.0
     assert err[FIDUCIAL_NAMES.index("pronasale")] < 1.5
@@ -81,7 +81,7 @@ def test_ict_within_bound_of_multipie(template, ict_dir):
     det = detect_fiducials((v, f), pt)
     same = [n for n in ICT_MULTIPIE if not n.startswith("alare")]  # Multi-PIE 31/35: alar base, not alare
     err = [np.linalg.norm(det.fiducials[n] - v[lm[ICT_MULTIPIE[n]]]) for n in same]
-    assert np.mean(err) < 2.0  # measured about 1.3 mm (benchmark: 1.31 with its own perturbation)
+    assert np.mean(err) < 2.0  # measured about 1.4 mm (benchmark: 1.37 with its own perturbation)
     assert np.max(err) < 4.5
     # open eyes: the outer corners are the lateral ends of the eye holes' rims, near Multi-PIE 45/36
     for n in ("exocanthion_L", "exocanthion_R"):
