@@ -12,19 +12,31 @@ import sys
 import warnings
 
 from mimika import __version__
+from mimika.cli import clean as _clean_cmd
 from mimika.cli import diff as _diff_cmd
 from mimika.cli import fiducials as _fiducials_cmd
 from mimika.cli import info as _info_cmd
 from mimika.cli import render as _render_cmd
+from mimika.cli import retarget as _retarget_cmd
 from mimika.cli import rig as _rig_cmd
-from mimika.cli import run as _run_cmd
 from mimika.cli import export_usd as _export_usd_cmd
+from mimika.cli import run as _run_cmd
 from mimika.errors import MimikaError, MimikaWarning
 
 __all__ = ["main", "build_parser"]
 
 #: Subcommand modules, in the order ``--help`` lists them.
-COMMANDS: tuple = (_rig_cmd, _render_cmd, _diff_cmd, _fiducials_cmd, _export_usd_cmd, _run_cmd, _info_cmd)
+COMMANDS: tuple = (
+    _run_cmd,
+    _info_cmd,
+    _clean_cmd,
+    _fiducials_cmd,
+    _retarget_cmd,
+    _rig_cmd,
+    _render_cmd,
+    _export_usd_cmd,
+    _diff_cmd,
+)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,0 +1,140 @@
+"""``mimika retarget``: carry a take onto a new actor's scan and rig it (METHOD.md §9).
+
+Writes into the output folder: the retargeted take on the target face in the target's space
+(``<take>.c3d`` and ``<take>.csv``, head motion included), the target rig (``rig.npz``), the
+head transforms (``head_transforms.npy``, (F, 4, 4) target head space -> target space), the
+target fiducials used (``fiducials.json``) and a summary (``retarget.json``). Every file is
+written atomically; an existing output folder is reused, its files replaced.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from mimika._atomic import atomic_open, atomic_path, check_not_input
+from mimika.engine import fill_gaps
+from mimika.engine.retarget import retarget
+from mimika.errors import RetargetError
+from mimika.io import load_fiducial_template, read_fiducials, read_layout, read_mesh, read_take, write_fiducials, write_take
+
+__all__ = ["register", "run", "parse_gain"]
+
+
+def parse_gain(text: str) -> tuple[str, float]:
+    """``GROUP=VALUE`` -> (group, value)."""
+    name, eq, value = text.partition("=")
+    try:
+        v = float(value)
+    except ValueError:
+        v = float("nan")
+    if not eq or not name or not np.isfinite(v):
+        raise argparse.ArgumentTypeError(f"expected GROUP=GAIN like mouth=1.2, got {text!r}")
+    return name, v
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "retarget",
+        help="retarget a take onto a new actor's scan and build its rig",
+        description="Retarget a marker take onto a target scan through facial fiducials: the take is "
+        "gap-filled and head-stabilised, a thin-plate warp maps the source fiducial markers onto "
+        "the target's fiducials (found automatically or given), the warped markers are placed on "
+        "the target surface (Eq. 2) and every frame's displacement is carried through the warp's "
+        "Jacobian. The target rig is built from the placed markers.",
+    )
+    p.add_argument("take", help="source take (.c3d, .csv, .trc)")
+    p.add_argument("--layout", required=True, help="marker layout (.toml): fiducials, rigid markers, groups")
+    p.add_argument("--target", required=True, help="target scan (.glb .obj .ply .stl ...), +Y up, face +Z")
+    p.add_argument("--target-fiducials", metavar="JSON", help="given target fiducials (default: found automatically)")
+    p.add_argument("--units", choices=("mm", "cm", "m"), help="target scan units (default: its sidecar or a guess)")
+    p.add_argument("--scale", type=float, help="target scan scale factor to mm (instead of --units)")
+    p.add_argument("--neutral-frame", type=int, metavar="FRAME",
+                   help="file frame number of the neutral pose (default: the take's first frame)")
+    p.add_argument("--gain", type=parse_gain, action="append", default=[], metavar="GROUP=GAIN",
+                   help="scale the motion of a layout group, e.g. --gain mouth=1.2 (repeatable)")
+    p.add_argument("--max-gap", type=float, default=0.25, metavar="S", help="fill gaps up to S seconds first (default 0.25)")
+    p.add_argument("--method", choices=("combined", "geometric", "graph"), default="combined",
+                   help="vertex association of the target rig (default combined)")
+    p.add_argument("-o", "--output", required=True, metavar="DIR", help="output folder")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    out = Path(args.output)
+    inputs = [args.take, args.layout, args.target, args.target_fiducials]
+    if out.exists() and not out.is_dir():
+        raise RetargetError(f"--output must be a folder, got the file {str(out)!r}")
+    layout = read_layout(args.layout)
+    take = read_take(args.take)
+    mesh = read_mesh(args.target, units=args.units, scale=args.scale)
+    nf = 0 if args.neutral_frame is None else args.neutral_frame - take.first_frame
+    if not 0 <= nf < take.n_frames:
+        raise RetargetError(
+            f"--neutral-frame must be a frame of the take ({take.first_frame}..{take.first_frame + take.n_frames - 1}), got {args.neutral_frame}"
+        )
+    target_fid = read_fiducials(args.target_fiducials, mesh) if args.target_fiducials else None
+    template = None if target_fid is not None else load_fiducial_template()
+    filled = fill_gaps(take, layout, max_gap=args.max_gap) if args.max_gap > 0 else take
+    res = retarget(
+        filled,
+        layout,
+        mesh,
+        target_fiducials=target_fid,
+        template=template,
+        neutral_frame=nf,
+        gains=dict(args.gain),
+        rig_params={"method": args.method},
+    )
+    stem = Path(args.take).stem
+    paths = {
+        "c3d": out / f"{stem}.c3d",
+        "csv": out / f"{stem}.csv",
+        "rig": out / "rig.npz",
+        "head_transforms": out / "head_transforms.npy",
+        "fiducials": out / "fiducials.json",
+        "summary": out / "retarget.json",
+    }
+    for p in paths.values():
+        check_not_input(p, inputs)
+    out.mkdir(parents=True, exist_ok=True)
+    world = res.take.replace(positions=res.world_positions(), source=str(args.take))
+    write_take(world, paths["c3d"])
+    write_take(world, paths["csv"])
+    res.rig.save(paths["rig"])
+    with atomic_path(paths["head_transforms"]) as tmp:
+        with open(tmp, "wb") as fh:
+            np.save(fh, res.head_transforms, allow_pickle=False)
+    write_fiducials(paths["fiducials"], res.target_fiducials, source=str(args.target))
+    summary = dict(res.report, inputs={"take": str(args.take), "layout": str(args.layout), "target": str(args.target)},
+                   outputs={k: str(v) for k, v in paths.items()})
+    with atomic_open(paths["summary"], "w", encoding="utf-8") as fh:
+        json.dump(summary, fh, indent=2, sort_keys=True)
+    _print_summary(res, paths, target_given=target_fid is not None)
+    return 0
+
+
+def _print_summary(res, paths, *, target_given: bool) -> None:
+    r = res.report
+    w = sys.stdout.write
+    w(f"retargeted {r['markers']} markers x {r['frames']} frames (neutral frame {r['neutral_frame']})\n")
+    src = "given" if target_given else "found automatically"
+    conf = r["fiducials_target"]
+    low = [n for n, c in conf.items() if c < 0.75]
+    w(f"target fiducials: {len(conf)} {src}; warp through {len(r['fiducials_shared'])} shared "
+      f"({', '.join(r['fiducials_shared'])}); low confidence: {', '.join(low) or 'none'}\n")
+    w(f"warp: scale {r['warp_scale']:.3f}, fit error {r['warp_fit_max_mm']:.2e} mm; "
+      f"Jacobian scale {r['jacobian_scale']['min']:.3f}..{r['jacobian_scale']['max']:.3f}\n")
+    fb = r["placement_fallbacks"]
+    w(f"placement (Eq. 2): moved {r['placement_distance_mm']['mean']:.2f} mm on average "
+      f"(max {r['placement_distance_mm']['max']:.2f}); closest-point fallback for {len(fb)}: {', '.join(fb) or 'none'}\n")
+    rig = res.rig
+    w(f"target rig: {rig.n_vertices} vertices, {int((~rig.static).sum())} expressive, {int(rig.static.sum())} static, "
+      f"{len(rig.triangles)} marker triangles\n")
+    if r["missing_samples"]:
+        w(f"missing samples left after gap filling: {r['missing_samples']} (NaN in the outputs)\n")
+    w("wrote " + ", ".join(str(p) for p in paths.values()) + "\n")

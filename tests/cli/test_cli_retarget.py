@@ -1,0 +1,67 @@
+"""``mimika retarget``: a real take onto the real scan, outputs valid, bad input exit 2."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from mimika.cli import main
+from mimika.engine import Rig
+from mimika.io import read_mesh, read_take
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory, samples):
+    out = tmp_path_factory.mktemp("retarget") / "out"
+    args = [
+        "retarget", str(samples / "animface" / "Nose.c3d"),
+        "--layout", str(samples / "animface" / "animface41.layout.toml"),
+        "--target", str(samples / "lee-perry-smith-head" / "LeePerrySmith.glb"),
+        "--gain", "mouth=1.1", "-o", str(out),
+    ]
+    assert main(args) == 0
+    return out
+
+
+def test_outputs_are_valid(run_dir, samples, capsys):
+    src = read_take(samples / "animface" / "Nose.c3d")
+    a = read_take(run_dir / "Nose.c3d")
+    b = read_take(run_dir / "Nose.csv")
+    assert a.n_frames == src.n_frames and a.rate == src.rate and len(a.labels) == 41
+    np.testing.assert_allclose(a.positions, b.positions, atol=1e-3)
+    head = read_mesh(samples / "lee-perry-smith-head" / "LeePerrySmith.glb")
+    rig = Rig.load(run_dir / "rig.npz", vertices=head.vertices, faces=head.faces, labels=a.labels)
+    T = np.load(run_dir / "head_transforms.npy", allow_pickle=False)
+    assert T.shape == (src.n_frames, 4, 4)
+    np.testing.assert_allclose(T[:, :3, :3] @ T[:, :3, :3].transpose(0, 2, 1), np.broadcast_to(np.eye(3), (src.n_frames, 3, 3)), atol=1e-9)
+    # the written take is the head-space markers moved by the head transforms
+    summary = json.loads((run_dir / "retarget.json").read_text())
+    assert summary["markers"] == 41 and summary["gains"] == {"mouth": 1.1}
+    assert set(summary["outputs"]) >= {"c3d", "csv", "rig", "head_transforms", "fiducials"}
+    # neutral frame markers lie on the target surface (rig rest markers = placed markers)
+    head_space = np.einsum("ij,mj->mi", np.linalg.inv(T[0])[:3, :3], a.positions[0]) + np.linalg.inv(T[0])[:3, 3]
+    np.testing.assert_allclose(head_space, rig.rest_markers[[rig.index(lab) for lab in a.labels]], atol=1e-3)
+
+
+def test_bad_input_is_one_line_and_exit_2(tmp_path, samples, capsys):
+    base = ["retarget", str(samples / "animface" / "Nose.c3d"), "--target", str(samples / "lee-perry-smith-head" / "LeePerrySmith.glb")]
+    lay = str(samples / "animface" / "animface41.layout.toml")
+    assert main(base + ["--layout", str(tmp_path / "missing.toml"), "-o", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "missing.toml" in err and "Traceback" not in err
+    assert main(base + ["--layout", lay, "--neutral-frame", "99999", "-o", str(tmp_path / "o")]) == 2
+    assert "--neutral-frame must be a frame of the take (1..962)" in capsys.readouterr().err
+    assert main(base + ["--layout", lay, "--gain", "nope=2", "-o", str(tmp_path / "o")]) == 2
+    assert "layout has groups" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
+    with pytest.raises(SystemExit) as exc:
+        main(base + ["--layout", lay, "--gain", "mouth", "-o", str(tmp_path / "o")])
+    assert exc.value.code == 2
+
+
+def test_help():
+    with pytest.raises(SystemExit) as exc:
+        main(["retarget", "--help"])
+    assert exc.value.code == 0
