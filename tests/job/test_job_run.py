@@ -215,3 +215,43 @@ def test_sigkill_mid_unit_then_resume_is_byte_identical(tmp_path, samples_dir):
     assert re.search(r"Jaw_lps: ok, \d+ outputs written, \d+ kept", proc.stdout), proc.stdout
     assert _temporaries(out) == []
     assert _hashes(out) == _hashes(ref)
+
+
+def _kinds_written(stdout: str, unit: str) -> tuple[int, int]:
+    m = re.search(rf"^{unit}: ok, (\d+) outputs written(?:, (\d+) kept)?", stdout, re.M)
+    assert m, stdout
+    return int(m.group(1)), int(m.group(2) or 0)
+
+
+def test_settings_changes_redo_only_what_depends_on_them(tmp_path, samples_dir):
+    out = tmp_path / "out"
+    u = out / "Nose_lps"
+
+    def run(frames, size):
+        job = _write_job(tmp_path, samples_dir, takes=("Nose",), frames=frames, size=size)
+        proc = subprocess.run([sys.executable, "-m", "mimika", "run", str(job), "--output", str(out)],
+                              capture_output=True, text=True, timeout=300)
+        assert proc.returncode == 0, proc.stderr
+        return proc.stdout
+
+    run("1:2", "64x64")
+    usd = u / "Nose_lps.usda"
+    usd_mtime = usd.stat().st_mtime_ns
+    f1 = (u / "frames" / "Nose.0001.png").stat().st_mtime_ns
+    # a longer range renders only the new frames (and the contact sheet that shows them)
+    written, _ = _kinds_written(run("1:4", "64x64"), "Nose_lps")
+    assert written == 3
+    assert sorted(p.name for p in (u / "frames").iterdir()) == [f"Nose.{i:04d}.png" for i in (1, 2, 3, 4)]
+    assert (u / "frames" / "Nose.0001.png").stat().st_mtime_ns == f1 and usd.stat().st_mtime_ns == usd_mtime
+    # a shorter range deletes the frames it no longer makes: none is left over or duplicated
+    stdout = run("2:2", "64x64")
+    assert "3 stale removed" in stdout
+    assert sorted(p.name for p in (u / "frames").iterdir()) == ["Nose.0002.png"]
+    man = json.loads((u / "manifest.json").read_text())
+    assert [k for k, e in man["outputs"].items() if e["kind"] == "frame"] == ["Nose_lps/frames/Nose.0002.png"]
+    # a new size re-renders the frames, keeps the USD, take and rig
+    written, _ = _kinds_written(run("2:2", "80x64"), "Nose_lps")
+    assert written == 2  # the frame and the contact sheet
+    with Image.open(u / "frames" / "Nose.0002.png") as im:
+        assert im.size == (80, 64)
+    assert usd.stat().st_mtime_ns == usd_mtime
