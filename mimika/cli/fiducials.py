@@ -12,7 +12,7 @@ import warnings
 from mimika._atomic import check_not_input
 from mimika.engine.fiducials import check_fiducials, detect_fiducials
 from mimika.errors import MimikaWarning
-from mimika.io.fiducials import DEFAULT_ICT_DIR, load_fiducial_template, read_fiducials, write_fiducials, write_preview
+from mimika.io.fiducials import load_fiducial_template, read_fiducials, write_fiducials, write_preview
 from mimika.io.mesh import read_mesh
 
 __all__ = ["register", "run"]
@@ -27,7 +27,7 @@ def register(sub) -> None:
     p.add_argument("-o", "--output", required=True, help="the fiducial JSON to write")
     p.add_argument("--preview", help="also write a front-view PNG with the fiducials marked")
     p.add_argument("--given", help="a hand-given fiducial JSON: snap it instead of detecting")
-    p.add_argument("--template-dir", default=str(DEFAULT_ICT_DIR), help="ICT-FaceKit folder of the template (default: the bundled sample)")
+    p.add_argument("--template-dir", default=None, help="ICT-FaceKit folder (or template .npz) of the template (default: the ICT face region shipped with mimika)")
     p.add_argument("--units", choices=("mm", "cm", "m"), help="the scan's units (default: sidecar or auto)")
     p.add_argument("--scale", type=float, help="factor that brings the scan to mm")
     p.set_defaults(func=run)

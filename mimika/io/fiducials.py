@@ -26,7 +26,7 @@ from mimika.engine.fiducials import FiducialDetection, FiducialTemplate, SanityF
 from mimika.engine.records import FIDUCIAL_NAMES, Fiducials
 from mimika.errors import FiducialError
 
-__all__ = ["load_fiducial_template", "read_fiducials", "write_fiducials", "write_preview", "fiducials_to_json", "ict_mesh", "ICT_MULTIPIE", "DEFAULT_ICT_DIR"]
+__all__ = ["load_fiducial_template", "read_fiducials", "write_fiducials", "write_preview", "fiducials_to_json", "ict_mesh", "ICT_MULTIPIE", "DEFAULT_ICT_DIR", "PACKAGED_TEMPLATE"]
 
 #: Multi-PIE 68 landmark index of each fiducial on the ICT neutral (0-based; ICT's +X is the
 #: subject's left, so 42/45/35/54 are the left points).  Pogonion is not a Multi-PIE point
@@ -49,12 +49,20 @@ ICT_MULTIPIE: dict[str, int] = {
 
 #: Where the ICT-FaceKit sample lives in a source checkout.
 DEFAULT_ICT_DIR = Path(__file__).resolve().parents[2] / "samples" / "ict-facekit"
+#: The default template shipped with the package: the ICT neutral's face region (vertices
+#: 0..9408, their faces and the 68 Multi-PIE landmarks) cut from ict_expressions_53.npz
+#: (ICT-FaceKit, MIT; see mimika/data/ICT-FaceKit-LICENSE.txt), so an installed mimika finds
+#: fiducials without the repository's samples.
+PACKAGED_TEMPLATE = Path(__file__).resolve().parents[1] / "data" / "ict_face_template.npz"
 _UNITS = {"mm": 1.0, "cm": 10.0, "m": 1000.0}
 _ICT_FACE = 9409  # face region: vertices 0..9408 (ICT README)
 
 
 def _ict_arrays(ict_dir) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    path = Path(ict_dir) / "ict_expressions_53.npz"
+    """Neutral (mm), triangles and landmarks from an ICT folder or a template ``.npz`` file."""
+    path = Path(ict_dir)
+    if path.is_dir():
+        path = path / "ict_expressions_53.npz"
     try:
         with np.load(path, allow_pickle=False) as z:
             neutral = np.asarray(z["neutral"], dtype=np.float64) * 10.0  # cm -> mm
@@ -73,14 +81,14 @@ def ict_mesh(ict_dir=DEFAULT_ICT_DIR, *, region: int = 11248) -> tuple[np.ndarra
     return v[:region], tri[keep]
 
 
-def load_fiducial_template(ict_dir: str | os.PathLike = DEFAULT_ICT_DIR) -> FiducialTemplate:
+def load_fiducial_template(ict_dir: str | os.PathLike | None = None) -> FiducialTemplate:
     """The default fiducial template: the ICT neutral's face region (vertices 0..9408), in mm.
 
     Fiducials are the Multi-PIE landmark vertices of :data:`ICT_MULTIPIE`; pogonion is the
     most anterior (largest z) face vertex within 3 mm of the mid-line between landmarks 57
     (lower lip) and 8 (chin).
     """
-    v, tri, lm = _ict_arrays(ict_dir)
+    v, tri, lm = _ict_arrays(PACKAGED_TEMPLATE if ict_dir is None else ict_dir)
     names = list(ICT_MULTIPIE)
     pts = [v[lm[ICT_MULTIPIE[n]]] for n in names]
     y57, y8 = v[lm[57], 1], v[lm[8], 1]
