@@ -25,10 +25,9 @@ import numpy as np
 from mimika import __version__
 from mimika.engine import fill_gaps_report, lowpass_report, resample_report, stabilize_report
 from mimika.engine.fiducials import find_fiducials
-from mimika.engine.records import Take
 from mimika.engine.retarget import retarget
-from mimika.errors import JobError, MimikaWarning, TakeFormatError
-from mimika.io.c3d import read_c3d, write_c3d
+from mimika.errors import JobError, MimikaWarning
+from mimika.io import read_take, write_take
 from mimika.io.fiducials import load_fiducial_template, read_fiducials, write_fiducials, write_preview
 from mimika.io.layout import read_layout
 from mimika.io.mesh import read_mesh
@@ -40,11 +39,6 @@ from mimika.render.camera import frame_bounds, parse_camera
 from mimika.render.images import read_png, write_exr, write_png
 from mimika.render.movie import FFMPEG_MISSING, ffmpeg_path, write_mp4
 from mimika.render.renderer import Renderer
-
-try:  # the generic take reader/writer (C3D, CSV, TRC) is written separately; C3D works without it
-    from mimika.io import read_take, write_take
-except ImportError:  # pragma: no cover - depends on the checkout
-    read_take = write_take = None
 
 __all__ = ["UnitResult", "unit_inputs", "unit_keys", "plan_key", "up_to_date", "run_unit", "REPORT_DIR", "PLOTS"]
 
@@ -141,25 +135,6 @@ def up_to_date(unit: Unit) -> bool:
 
 
 # ---------------------------------------------------------------------------- helpers
-def _read(path: Path) -> Take:
-    if read_take is not None:
-        return read_take(path)
-    if path.suffix.lower() == ".c3d":
-        return read_c3d(path)
-    raise TakeFormatError(f"{path}: reading {path.suffix} takes needs mimika.io.read_take, which this installation lacks "
-                          "(C3D works)")
-
-
-def _write_take(take: Take, path: Path) -> None:
-    if write_take is not None:
-        write_take(take, path)
-    elif path.suffix.lower() == ".c3d":
-        write_c3d(take, path)
-    else:
-        raise TakeFormatError(f"writing {path.suffix} takes needs mimika.io.write_take, which this installation lacks "
-                              "(use a .c3d output)")
-
-
 def _stats(a: np.ndarray) -> dict:
     ok = a[np.isfinite(a)]
     if not ok.size:
@@ -229,7 +204,7 @@ def run_unit(unit: Unit, *, force: bool = False, progress: Callable[[str, int], 
 
     # ---- inputs and clean-up (METHOD.md §10)
     layout = read_layout(job.layout)
-    raw = _read(unit.take)
+    raw = read_take(unit.take)
     filled, gap_report = fill_gaps_report(raw, layout, max_gap=job.cleanup.max_gap)
     take, clean_lines = filled, list(gap_report.lines())
     if job.cleanup.lowpass is not None:
@@ -325,7 +300,7 @@ def run_unit(unit: Unit, *, force: bool = False, progress: Callable[[str, int], 
         if kind == "rig":
             rig.save(p)
         elif kind == "take":
-            _write_take(out_take, p)
+            write_take(out_take, p)
         else:
             rep = write_skel(p, rig, res.take, head_transforms=H, max_influences=job.usd.max_influences,
                              point_cache=job.usd.point_cache, mesh=mesh)
