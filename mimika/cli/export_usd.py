@@ -6,6 +6,9 @@
 The take's markers are used in the rig's label order (``Rig.order_of``) and, as for
 ``mimika rig`` and ``mimika render``, taken to be in the mesh's space; ``--stabilize`` moves them
 into head space with the layout's rigid markers and puts the head motion on the root joint.
+A ``mimika retarget`` run exports exactly with its own head transforms::
+
+    mimika export-usd out/Jaw.c3d --rig out/rig.npz --head-transforms out/head_transforms.npy -o jaw.usdc
 """
 
 from __future__ import annotations
@@ -23,16 +26,9 @@ from mimika.io.layout import read_layout
 from mimika.io.mesh import read_mesh
 from mimika.io.usd import SUFFIXES, write_skel
 
-try:  # the generic take reader is written by another engineer; C3D works without it
-    from mimika.io import read_take
-except ImportError:
-    read_take = None
-from mimika.io.c3d import read_c3d
-
-try:
-    from mimika.engine import stabilize
-except ImportError:
-    stabilize = None
+from mimika.engine import apply_transforms, stabilize
+from mimika.engine.rigid import invert_transforms
+from mimika.io import read_take
 
 __all__ = ["register", "run", "load_motion", "TAKE_SUFFIXES"]
 
@@ -53,6 +49,9 @@ def register(sub) -> None:
     p.add_argument("--layout", help="marker layout (.toml): rigid markers for --stabilize")
     p.add_argument("--stabilize", action="store_true", help="remove head motion from the markers (needs --layout) "
                    "and carry it on the root joint")
+    p.add_argument("--head-transforms", metavar="NPY",
+                   help="(F, 4, 4) head transforms (.npy, as mimika retarget writes them): the take is in "
+                        "capture space and the head motion goes on the root joint")
     p.add_argument("--max-influences", type=int, metavar="N", choices=range(1, N_INFLUENCES + 1),
                    help="keep each vertex's N largest weights, renormalised (for importers with a limit)")
     p.add_argument("--point-cache", action="store_true", help="time-sampled mesh points instead of skinning (exact anywhere)")
@@ -67,36 +66,42 @@ def register(sub) -> None:
 
 
 def load_motion(path: str | Path):
-    """Read the motion to export: a marker take (``.c3d``, ``.csv``, ``.trc``).
-
-    Hook for retarget run outputs: anything with ``labels``, ``positions`` (F, m, 3) head space,
-    ``rate``, ``first_frame`` and optionally ``head_transforms`` can be passed to
-    :func:`mimika.io.usd.write_skel` as it is; add its reader here.
-    """
+    """Read the motion to export: a marker take (``.c3d``, ``.csv``, ``.trc``)."""
     path = Path(path)
     suffix = path.suffix.lower()
     if suffix not in TAKE_SUFFIXES:
         raise ExportError(f"expected a take ({', '.join(TAKE_SUFFIXES)}), got {path.name!r}")
-    if read_take is not None:
-        return read_take(path)
-    if suffix == ".c3d":
-        return read_c3d(path)
-    raise ExportError(f"reading {suffix} takes needs mimika.io.read_take, which this installation lacks; use a .c3d")
+    return read_take(path)
+
+
+def load_head_transforms(path: str | Path, n_frames: int) -> np.ndarray:
+    """(F, 4, 4) head transforms from a ``.npy`` (as ``mimika retarget`` writes them)."""
+    try:
+        T = np.load(path, allow_pickle=False)
+    except ValueError as exc:
+        raise ExportError(f"{path}: expected a .npy of (F, 4, 4) head transforms, got {exc}") from None
+    if T.shape != (n_frames, 4, 4) or not np.isfinite(T).all():
+        raise ExportError(f"{path}: expected finite head transforms of shape ({n_frames}, 4, 4), got {T.shape}")
+    return T.astype(np.float64)
 
 
 def run(args) -> int:
     out = Path(args.output)
     if out.suffix.lower() not in SUFFIXES:
         raise ExportError(f"the output must end in one of {list(SUFFIXES)}, got {out.name!r}")
-    check_not_input(out, [args.take, args.rig, args.mesh, args.layout])
+    check_not_input(out, [args.take, args.rig, args.mesh, args.layout, args.head_transforms])
     take = load_motion(args.take)
     rig = Rig.load(args.rig, labels=take.labels)
     head_T = None
+    if args.stabilize and args.head_transforms:
+        raise ExportError("give --stabilize or --head-transforms, not both")
+    if args.head_transforms:
+        # a retarget run: the take is in capture space, head space is T^-1 applied to it
+        head_T = load_head_transforms(args.head_transforms, take.n_frames)
+        take = take.replace(positions=apply_transforms(take.positions, invert_transforms(head_T)))
     if args.stabilize:
         if not args.layout:
             raise ExportError("--stabilize needs --layout (its rigid markers), got none")
-        if stabilize is None:
-            raise ExportError("--stabilize needs mimika.engine.stabilize, which this installation lacks")
         take, head_T = stabilize(take, read_layout(args.layout))
         bad = ~np.isfinite(head_T).all(axis=(1, 2))
         if bad.any():

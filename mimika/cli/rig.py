@@ -15,7 +15,6 @@ MARKERS is one of
 
 from __future__ import annotations
 
-import argparse
 import csv
 import sys
 from pathlib import Path
@@ -25,15 +24,12 @@ import numpy as np
 from mimika._atomic import check_not_input
 from mimika.engine.build import DEFAULT_LAM_AFFINE, DEFAULT_LAM_FIT, METHODS, WEIGHT_KINDS, build_rig
 from mimika.engine.weights import weight_jumps
-from mimika.errors import RigError, TakeFormatError
+from mimika.errors import RigError
 from mimika.io.layout import read_layout
 from mimika.io.mesh import UNITS, read_mesh
 from mimika.io.weightmap import write_weight_glb
 
-try:  # the take reader (C3D, CSV, TRC) lands separately
-    from mimika.io import read_take
-except ImportError:  # pragma: no cover - depends on the installation
-    read_take = None
+from mimika.io import read_take
 
 __all__ = ["register", "run", "read_marker_positions"]
 
@@ -73,8 +69,6 @@ def _is_number(s: str) -> bool:
 
 
 def _read_take_frame(path: Path, frame: int | None) -> dict[str, np.ndarray]:
-    if read_take is None:
-        raise TakeFormatError(f"{path}: reading a take needs mimika.io.read_take, which this installation lacks")
     take = read_take(path)
     f = take.first_frame if frame is None else int(frame)
     last = take.first_frame + take.n_frames - 1

@@ -65,3 +65,24 @@ def test_help():
     with pytest.raises(SystemExit) as exc:
         main(["retarget", "--help"])
     assert exc.value.code == 0
+
+
+def test_export_usd_of_a_retarget_run_is_exact(run_dir, tmp_path):
+    """export-usd --head-transforms: UsdSkel's own skinning = Eq. 8 in head space + head motion."""
+    from mimika.engine import apply_transforms, deform
+    from mimika.io.usd import skinned_points, validate_usd
+
+    out = tmp_path / "nose.usdc"
+    args = ["export-usd", str(run_dir / "Nose.c3d"), "--rig", str(run_dir / "rig.npz"),
+            "--head-transforms", str(run_dir / "head_transforms.npy"), "--frames", "1:301x100", "-o", str(out), "--quiet"]
+    assert main(args) == 0
+    assert validate_usd(out) == []
+    take = read_take(run_dir / "Nose.c3d")
+    rig = Rig.load(run_dir / "rig.npz")
+    T = np.load(run_dir / "head_transforms.npy", allow_pickle=False)
+    rows = np.array([0, 100, 200, 300])
+    pos = take.positions[rows][:, rig.order_of(take.labels)]
+    head = apply_transforms(pos, np.linalg.inv(T[rows]))
+    want = apply_transforms(deform(rig, head), T[rows])
+    _, got = skinned_points(out)
+    np.testing.assert_allclose(got, want, atol=1e-3)
