@@ -12,7 +12,7 @@ from __future__ import annotations
 import time
 
 import numpy as np
-from _common import SAMPLES, fmt, load_csv_take, machine_info, markdown_table
+from _common import SAMPLES, load_csv_take, machine_info, markdown_table
 
 from mimika.engine import fill_gaps_report, stabilize_report
 from mimika.io import read_layout

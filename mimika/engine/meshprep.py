@@ -331,7 +331,7 @@ def _fill_holes(w: _Work, max_perimeter: float) -> tuple[list[Hole], list[Hole]]
     filled, left = [], []
     if len(bad):
         left.append(Hole(int(len(bad)), float("nan")))
-    new_pts, new_tris, new_owner = [], [], []
+    new_pts, new_tris = [], []
     n0 = len(w.v)
     next_id = n0
     for loop in loops:

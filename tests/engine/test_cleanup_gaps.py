@@ -13,22 +13,14 @@ from mimika.engine import MarkerLayout, Take, fill_gaps, fill_gaps_report
 from mimika.engine.cleanup import runs
 from mimika.engine.gaps import neighbour_table
 from mimika.errors import RecordError
+from mimika.io import read_take
 
 TAKES = ("Cheeks", "Eyebrows", "Jaw", "Nose")
 
 
-def load_csv_take(path) -> Take:
-    """The sample CSV read with numpy directly (columns 2: are X, Y, Z per marker)."""
-    with open(path) as fh:
-        header = fh.readline().strip().split(",")
-    labels = tuple(h[:-2] for h in header[2::3])
-    data = np.loadtxt(path, delimiter=",", skiprows=1)
-    return Take(labels, data[:, 2:].reshape(len(data), -1, 3), 60.0, first_frame=int(data[0, 0]), source=str(path))
-
-
 @pytest.fixture(scope="module")
 def animface(animface_dir):
-    return {n: load_csv_take(animface_dir / f"{n}.csv") for n in TAKES}
+    return {n: read_take(animface_dir / f"{n}.csv") for n in TAKES}
 
 
 def rigid_take(rng, F=40, m=8) -> tuple[Take, np.ndarray]:

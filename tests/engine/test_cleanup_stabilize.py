@@ -12,16 +12,10 @@ from scipy.spatial.transform import Rotation
 from mimika.engine import MarkerLayout, Take, apply_transforms, stabilize, stabilize_report
 from mimika.errors import LayoutError, RecordError
 from mimika.io import read_layout
+from mimika.io import read_take
 
 TAKES = ("Cheeks", "Eyebrows", "Jaw", "Nose")
 
-
-def load_csv_take(path) -> Take:
-    """The sample CSV read with numpy directly (columns 2: are X, Y, Z per marker)."""
-    with open(path) as fh:
-        labels = tuple(h[:-2] for h in fh.readline().strip().split(",")[2::3])
-    data = np.loadtxt(path, delimiter=",", skiprows=1)
-    return Take(labels, data[:, 2:].reshape(len(data), -1, 3), 60.0, first_frame=int(data[0, 0]))
 
 LABELS = ("R0", "R1", "R2", "R3", "lip", "brow", "jaw")
 LAYOUT = MarkerLayout(labels=LABELS, groups={"rigid": ("R0", "R1", "R2", "R3")})
@@ -109,7 +103,7 @@ BOUNDS = {"Cheeks": (1.05, 2.1), "Eyebrows": (1.8, 5.1), "Jaw": (0.36, 1.5), "No
 
 @pytest.mark.parametrize("name", TAKES)
 def test_animface_forehead_residual(animface_dir, layout_path, name):
-    take = load_csv_take(animface_dir / f"{name}.csv")
+    take = read_take(animface_dir / f"{name}.csv")
     layout = read_layout(layout_path)
     out, T, rep = stabilize_report(take, layout)
     assert np.isfinite(T).all() and not rep.failed.any()
