@@ -11,8 +11,7 @@ from scipy.spatial.transform import Rotation
 
 from mimika.engine import MarkerLayout, Take, apply_transforms, stabilize, stabilize_report
 from mimika.errors import LayoutError, RecordError
-from mimika.io import read_layout
-from mimika.io import read_take
+from mimika.io import read_layout, read_take
 
 TAKES = ("Cheeks", "Eyebrows", "Jaw", "Nose")
 
