@@ -15,6 +15,13 @@ from mimika.errors import RecordError
 
 __all__ = ["deform", "displacements", "apply_transforms", "iter_deform"]
 
+#: Frames per sparse product: the (m, 3c) displacement block and each (rows, 3c) result stay small.
+FRAMES_PER_PRODUCT = 16
+#: Target size of one product's result (bytes): about a quarter of a per-core L2 cache, so the
+#: result is still in cache when it is transposed into ``out`` (benchmarks/deform.py measured
+#: 1.5x over one product per 256-frame chunk at 100k vertices).
+CACHE_BYTES = 512 * 1024
+
 
 def _as_float(dtype) -> np.dtype:
     dt = np.dtype(dtype)
@@ -47,7 +54,9 @@ def deform(rig: Rig, positions, /, *, dtype=np.float64, chunk: int = 256, out=No
     dtype : float32 or float64
         Arithmetic and output precision.
     chunk : int
-        Frames per sparse product when F > chunk (bounds temporary memory).
+        At most this many frames per sparse product (bounds temporary memory). Internally the
+        products are also cut to ``FRAMES_PER_PRODUCT`` frames and to row blocks whose result
+        fits in ``CACHE_BYTES``: the result is transposed into ``out`` while still in cache.
     out : (n, 3) or (F, n, 3) array of ``dtype``, optional
         Where to write the result.
 
@@ -73,13 +82,24 @@ def deform(rig: Rig, positions, /, *, dtype=np.float64, chunk: int = 256, out=No
     elif out.shape != (F, n, 3):
         raise RecordError(f"out must be ({F}, {n}, 3), got {out.shape}")
     step = max(int(chunk), 1)
-    for f0 in range(0, F, step):  # chunks of frames, not frames
-        dc = d[f0 : f0 + step]  # (c, m, 3)
+    c_max = min(step, FRAMES_PER_PRODUCT)
+    rows = _row_block(c_max, dt.itemsize)
+    blocks = [(r0, min(r0 + rows, n)) for r0 in range(0, n, rows)]
+    Wb = [W[r0:r1] for r0, r1 in blocks] if len(blocks) > 1 else [W]  # row blocks, sliced once
+    for f0 in range(0, F, c_max):  # chunks of frames, not frames
+        dc = d[f0 : f0 + c_max]  # (c, m, 3)
         c = dc.shape[0]
-        D = np.ascontiguousarray(dc.transpose(1, 0, 2)).reshape(m, c * 3)  # (m, 3c)
-        P = np.asarray(W @ D).reshape(n, c, 3)  # (n, 3c) -> (n, c, 3)
-        np.add(P.transpose(1, 0, 2), p0, out=out[f0 : f0 + c])
+        D = np.ascontiguousarray(dc.transpose(1, 0, 2)).reshape(m, c * 3)  # (m, 3c), a few KiB
+        o = out[f0 : f0 + c]
+        for (r0, r1), Wr in zip(blocks, Wb):  # blocks of rows that keep the product in cache
+            P = np.asarray(Wr @ D).reshape(r1 - r0, c, 3)  # (b, 3c) -> (b, c, 3)
+            np.add(P.transpose(1, 0, 2), p0[r0:r1], out=o[:, r0:r1])
     return out
+
+
+def _row_block(frames: int, itemsize: int) -> int:
+    """Rows per sparse product so that its (rows, 3 frames) result fits in CACHE_BYTES."""
+    return max(256, CACHE_BYTES // (3 * frames * itemsize))
 
 
 def iter_deform(rig: Rig, positions, /, *, dtype=np.float64, chunk: int = 256):

@@ -108,6 +108,25 @@ def test_nan_marker_gives_nan_only_where_it_has_weight(rig, rng):
         assert not np.isnan(out[2][rig.static]).any()
 
 
+@pytest.mark.parametrize("dtype, atol", [(np.float64, 1e-9), (np.float32, 2e-3)])
+def test_row_blocks_and_frame_blocks_match_the_dense_gather(rng, dtype, atol):
+    """A rig large enough for several cache-sized row blocks, more frames than one product
+    takes, a NaN marker in one frame, and a given ``out``: every block lands in its place."""
+    from mimika.engine.deform import CACHE_BYTES, FRAMES_PER_PRODUCT
+
+    big = _random_rig(rng, n=int(2.5 * CACHE_BYTES // (3 * FRAMES_PER_PRODUCT * 4)) + 7, m=9, n_static=50)
+    F = FRAMES_PER_PRODUCT * 2 + 3
+    pos = big.rest_markers + rng.normal(size=(F,) + big.rest_markers.shape) * 5.0
+    pos[F - 2, 4] = np.nan
+    out = np.full((F, big.n_vertices, 3), -1.0, dtype=dtype)
+    got = deform(big, pos, dtype=dtype, out=out)
+    assert got is out
+    ref = _dense(big, pos)
+    np.testing.assert_array_equal(np.isnan(got), np.isnan(ref))
+    np.testing.assert_allclose(got, ref, rtol=1e-5, atol=atol)
+    np.testing.assert_allclose(deform(big, pos, dtype=dtype, chunk=5), ref, rtol=1e-5, atol=atol)
+
+
 def test_static_vertices_never_move_and_inputs_are_not_mutated(rig, rng):
     pos = rig.rest_markers + rng.normal(size=(6,) + rig.rest_markers.shape) * 20.0
     before = pos.copy()
