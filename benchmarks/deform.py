@@ -40,7 +40,7 @@ from mimika.io import read_layout, read_mesh
 
 M = 64
 SIZES = (10_000, 100_000, 1_000_000)
-FRAMES = {10_000: 64, 100_000: 16, 1_000_000: 4}  # frames per timed call (fits 2 cores, a few s)
+FRAMES = {10_000: 64, 100_000: 64, 1_000_000: 16}  # frames per timed call (fits 2 cores, a few s)
 
 
 def synthetic_rig(n: int, m: int = M, seed: int = 0) -> Rig:
@@ -88,6 +88,28 @@ def usd_skinner(rig: Rig, *, serial: bool):
     return skin
 
 
+def one_product_per_chunk(rig: Rig, chunk: int = 256):
+    """The previous mimika deform (before the cache-sized blocks): one (n x m) by (m x 3c)
+    product per chunk of up to 256 frames, then one transposing add into the output."""
+    W = rig.weight_matrix32
+    p0 = rig.vertices.astype(np.float32)
+    n = rig.n_vertices
+
+    def run(positions):
+        d = (positions - rig.rest_markers).astype(np.float32)
+        F, m, _ = d.shape
+        out = np.empty((F, n, 3), dtype=np.float32)
+        for f0 in range(0, F, chunk):
+            dc = d[f0 : f0 + chunk]
+            c = dc.shape[0]
+            D = np.ascontiguousarray(dc.transpose(1, 0, 2)).reshape(m, c * 3)
+            P = np.asarray(W @ D).reshape(n, c, 3)
+            np.add(P.transpose(1, 0, 2), p0, out=out[f0 : f0 + c])
+        return out
+
+    return run
+
+
 def gather(rig: Rig):
     w = rig.weights  # (n, 6) float32
     infl = rig.influences
@@ -118,15 +140,17 @@ def speed_table(sizes) -> str:
         err_usd = float(np.abs(usd - ref[0]).max())
         err_np = float(np.abs(gather(rig)(pos[:1])[0] - ref[0]).max())
         err_mk = float(np.abs(got - ref).max())
+        err_mk = max(err_mk, float(np.abs(one_product_per_chunk(rig)(pos) - ref).max()))
         budget = 8.0 if n < 1_000_000 else 15.0
         t_mk = best_time(lambda: deform(rig, pos, dtype=np.float32), repeat=5, budget_s=budget) / F
+        t_old = best_time(lambda: one_product_per_chunk(rig)(pos), repeat=5, budget_s=budget) / F
         t_us = best_time(lambda: usd_skinner(rig, serial=True)(pos), repeat=3, budget_s=budget) / F
         t_up = best_time(lambda: usd_skinner(rig, serial=False)(pos), repeat=3, budget_s=budget) / F
         t_np = best_time(lambda: gather(rig)(pos), repeat=3, budget_s=budget) / F
         t_floor = 72.0 * n / bw
-        rows.append([n, F, 1 / t_mk, 1 / t_us, 1 / t_up, 1 / t_np, 1 / t_floor,
+        rows.append([n, F, 1 / t_mk, 1 / t_old, t_old / t_mk, 1 / t_us, 1 / t_up, 1 / t_np, 1 / t_floor,
                      t_us / t_mk, t_up / t_mk, t_np / t_mk, t_mk / t_floor, max(err_mk, err_usd, err_np)])
-    head = ["vertices", "frames/call", "mimika fps", "UsdSkel serial fps", "UsdSkel threaded fps", "numpy gather fps",
+    head = ["vertices", "frames/call", "mimika fps", "previous mimika fps", "speed-up vs previous", "UsdSkel serial fps", "UsdSkel threaded fps", "numpy gather fps",
             "memory floor fps", "speed-up vs UsdSkel serial", "speed-up vs UsdSkel threaded", "speed-up vs gather",
             "mimika time / floor", "max diff vs float64 mm"]
     return (f"Copy bandwidth (np.copyto, read + write): {bw / 1e9:.1f} GB/s; 64 markers, float32.\n\n"

@@ -29,6 +29,7 @@ from scipy.spatial import cKDTree
 from mimika.engine import deform
 from mimika.engine.build import build_rig
 from mimika.engine.rigid import umeyama
+from mimika.engine.weights import weight_jumps
 from mimika.io import read_layout
 
 ICT = SAMPLES / "ict-facekit"
@@ -211,19 +212,37 @@ def main(argv=None) -> None:
         disp = d[:, mv]  # (k, m, 3) marker displacements
         for oname, op in ops.items():  # one batch of poses per method
             results[pname, oname] = op(disp)
-    base = {p: stats(errors(results[p, "linear barycentric"], neutral + d, region)) for p, d in poses.items()}
+    st = {(p, o): stats(errors(results[p, o], neutral + d, region)) for p, d in poses.items() for o in ops}
+    peers = ["linear barycentric", "thin-plate RBF", "geodesic RBF (phi = r)"]
     rows = []
     for oname in ops:
         row = [oname]
-        for pname, d in poses.items():
-            r = stats(errors(results[pname, oname], neutral + d, region))
-            row += [r[0], r[1], r[0] / base[pname][0]]
+        for pname in poses:
+            r = st[pname, oname]
+            row += [r[0], r[1]] + [r[0] / st[pname, p][0] for p in peers]
         rows.append(row)
     header = ["method"]
     for pname in poses:
-        header += [f"{pname}: RMS mm", "p95 mm", "RMS / linear"]
-    print("### All expressive vertices\n")
+        header += [f"{pname}: RMS mm", "p95 mm", "/ linear", "/ thin-plate", "/ geodesic"]
+    print("### All expressive vertices (ratios: RMS over each peer's RMS, same run)\n")
     print(markdown_table(header, rows))
+    jr, jl = (weight_jumps(r.weight_matrix, faces, rig.owner) for r in (rig, lin))
+    print(f"\nSeam metric (largest weight jump across marker-triangle edges, max / p99): six-weight "
+          f"{jr['across_max']:.3f} / {jr['across_p99']:.3f}, linear {jl['across_max']:.3f} / {jl['across_p99']:.3f}; "
+          f"inside triangles: six-weight {jr['inside_max']:.3f}, linear {jl['inside_max']:.3f}. Clamped vertices "
+          f"(projection outside the owner triangle): {c['clamped']}.\n")
+    # affine marker motion (METHOD §8 property 5): every vertex's true position is the same affine map
+    ang = np.radians(4.0)
+    G = 1.03 * np.array([[1, 0, 0], [0, np.cos(ang), -np.sin(ang)], [0, np.sin(ang), np.cos(ang)]])
+    ctr = rest.mean(axis=0)
+    aff = (neutral - ctr) @ G.T + ctr - neutral  # (n, 3) true displacement
+    rows = []
+    for oname, op in ops.items():
+        e = errors(op(aff[mv][None]), neutral + aff[None], region)
+        rows.append([oname, *stats(e)])
+    print("### Affine marker motion (3 % scale and a 4 degree rotation about X, about the markers' centroid)\n")
+    print(markdown_table(["method", "RMS mm", "p95 mm", "max mm"], rows))
+    print()
 
     # per region, by the owning triangle's marker groups
     tri_groups = []
@@ -243,6 +262,12 @@ def main(argv=None) -> None:
             rm, p95, _ = stats(e)
             row.append(f"{rm:.2f} / {p95:.2f}")
         rows.append(row)
+    ratio = ["six-weight / linear"]
+    for rname, msk in reg_mask.items():
+        e6, el = (np.concatenate([errors(results[p, o], neutral + d, msk) for p, d in poses.items()])
+                  for o in ("mimika six-weight (defaults)", "linear barycentric"))
+        ratio.append(f"{stats(e6)[0] / stats(el)[0]:.3f}")
+    rows.append(ratio)
     print(markdown_table(["method"] + [f"{r} ({int(m.sum())} v)" for r, m in reg_mask.items()], rows))
 
     # worst expressions for the default rig
@@ -258,24 +283,26 @@ def main(argv=None) -> None:
 
     if args.quick:
         return
-    print("### Regularisation sweep (53 shapes + mixes pooled, RMS / p95 mm over the default rig's expressive region)\n")
-    grid = (0.01, 0.1, 1.0, 10.0)
+    print("### Regularisation sweep (log grid; RMS mm over the default rig's expressive region; seam = weight jump across marker-triangle edges)\n")
     rows = []
-    for lf in grid:
-        for la in grid:
+    base_sw = {p: stats(errors(results[p, "linear barycentric"], neutral + d, region))[0] for p, d in poses.items()}
+    for lf in (0.1, 1.0, 10.0):
+        for la in (0.1, 0.3, 1.0, 3.0, 10.0):
             t0 = time.perf_counter()
             r = build_rig(mesh, markers, layout, lam_fit=lf, lam_affine=la)
             dt = time.perf_counter() - t0
-            e = np.concatenate([errors(np.stack([deform(r, rest + x) for x in d[:, mv]]), neutral + d, region) for d in poses.values()])
-            rm, p95, mx = stats(e)
+            row = [lf, la]
+            for p, d in poses.items():
+                rm = stats(errors(np.stack([deform(r, rest + x) for x in d[:, mv]]), neutral + d, region))[0]
+                row += [rm, rm / base_sw[p]]
+            j = weight_jumps(r.weight_matrix, faces, r.owner)
             cc = r.provenance["counts"]
-            rows.append([lf, la, rm, p95, mx, cc["negative_weights"], cc["min_weight"], dt])
-    allin = np.concatenate([errors(results[p, "linear barycentric"], neutral + d, region) for p, d in poses.items()])
-    lr, lp, lm_ = stats(allin)
-    rows.append(["linear", "linear", lr, lp, lm_, 0, "-", "-"])
-    print(markdown_table(["lam_fit", "lam_affine", "RMS mm", "p95 mm", "max mm", "negative weights", "min weight", "build s"], rows))
+            rows.append(row + [cc["min_weight"], j["across_max"], j["across_p99"], dt])
+    rows.append(["linear", "linear", base_sw["53 shapes"], 1.0, base_sw[f"{N_MIXES} random mixes"], 1.0, 0.0,
+                 jl["across_max"], jl["across_p99"], "-"])
+    print(markdown_table(["lam_fit", "lam_affine", "53 shapes RMS mm", "/ linear", f"{N_MIXES} mixes RMS mm", "/ linear",
+                          "min weight", "seam max", "seam p99", "build s"], rows, digits=4))
     print()
-
 
 if __name__ == "__main__":
     main(sys.argv[1:])

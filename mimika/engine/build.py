@@ -37,11 +37,15 @@ from mimika.errors import RigError
 __all__ = ["build_rig", "DEFAULT_LAM_FIT", "DEFAULT_LAM_AFFINE", "METHODS", "WEIGHT_KINDS"]
 
 #: Default regularisation of the Bezier fit toward the edge midpoints (dimensionless, see
-#: :func:`mimika.engine.weights.fit_control_points`). Chosen from the ICT sweep in docs/rig.md.
-DEFAULT_LAM_FIT = 0.1
-#: Default regularisation of the affine edge coefficients toward (1/2, 1/2, 0, 0)
-#: (dimensionless, see :func:`mimika.engine.weights.edge_coefficients`).
-DEFAULT_LAM_AFFINE = 0.1
+#: :func:`mimika.engine.weights.fit_control_points`) and of the affine edge coefficients toward
+#: (1/2, 1/2, 0, 0) (dimensionless, see :func:`mimika.engine.weights.edge_coefficients`).
+#: Chosen from the log-grid sweep of benchmarks/fidelity.py (docs/benchmarks-rig.md): on the ICT
+#: expressions every finite setting is slightly worse than linear barycentric and approaches it
+#: from above as the regularisers grow; (1, 3) is within 0.1 % of linear on the 53 shapes and the
+#: random mixes, with the seam metric within 0.1 % of linear's, minimum weight -0.004, and it
+#: still carries an affine marker motion 5 % closer than linear weights.
+DEFAULT_LAM_FIT = 1.0
+DEFAULT_LAM_AFFINE = 3.0
 METHODS = ("combined", "geometric", "graph")
 WEIGHT_KINDS = ("six", "linear")
 #: A weight below -NEG_TOL counts as negative (float rounding of a zero is not counted).

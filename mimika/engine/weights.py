@@ -111,8 +111,12 @@ def project_barycentric(marker_mesh: MarkerMesh, vertices, owner, /, *, det_tol:
     but free of the cancellation when the apex is far away. When ``|det| < det_tol``, or the
     vertex lies at or beyond the apex (its central projection would flip), ``d = n_T``: the
     orthogonal projection. Eq. 5 uses the 3-D dot-product form. A projection outside T (from a
-    'nearest triangle' owner) is clamped to ``max(., 0)`` and renormalised; such vertices are
-    flagged in ``clamped``. No division by ~0 anywhere.
+    'nearest triangle' owner, or a vertex beyond the marker mesh's border) is clamped to the
+    point of T nearest to ``v'`` (on one of its edges) and flagged in ``clamped``. METHOD.md §7
+    says "clamp and renormalise" without saying how: the nearest point was measured on the ICT
+    benchmark to cut the RMS error by 2 % against ``max(., 0)`` and renormalising (whose point
+    can lie far along an edge from ``v'``), for linear and six weights alike
+    (docs/benchmarks-rig.md). No division by ~0 anywhere.
     """
     v, o = _check_owner(marker_mesh, vertices, owner)
     n = v.shape[0]
@@ -175,11 +179,31 @@ def project_barycentric(marker_mesh: MarkerMesh, vertices, owner, /, *, det_tol:
     abc = np.stack([1.0 - bb - cc, bb, cc], axis=1)  # (k, 3)
     out = abc.min(axis=1) < -CLAMP_TOL
     if out.any():
-        cl = np.maximum(abc[out], 0.0)
-        abc[out] = cl / cl.sum(axis=1, keepdims=True)
+        abc[out] = _clamp_to_triangle(C[out], vp[out])
     clamped[ex] = out
     bary[ex] = abc
     return Projection(bary, proj, clamped, ortho)
+
+
+def _clamp_to_triangle(corners: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Barycentric coordinates of the point of each triangle nearest to a point outside it.
+
+    ``corners`` (k, 3, 3) A, B, C; ``points`` (k, 3) in the triangle's plane, outside it. The
+    nearest point lies on an edge: each point is projected onto the three edge segments
+    (parameter clamped to [0, 1]) and the nearest wins. Returns (k, 3), rows >= 0 summing to 1.
+    """
+    a = corners
+    b = np.roll(corners, -1, axis=1)  # edge j runs from corner j to corner j + 1
+    e = b - a  # (k, 3, 3)
+    ee = np.einsum("kjc,kjc->kj", e, e)
+    s = np.clip(np.einsum("kjc,kjc->kj", points[:, None, :] - a, e) / np.maximum(ee, 1e-300), 0.0, 1.0)  # (k, 3)
+    q = a + s[..., None] * e
+    j = np.argmin(np.einsum("kjc,kjc->kj", q - points[:, None, :], q - points[:, None, :]), axis=1)  # (k,)
+    r = np.arange(len(j))
+    out = np.zeros((len(j), 3))
+    out[r, j] = 1.0 - s[r, j]
+    out[r, (j + 1) % 3] += s[r, j]
+    return out
 
 
 def _betas(bary: np.ndarray) -> np.ndarray:

@@ -14,6 +14,7 @@ from scipy.spatial.transform import Rotation
 
 from _rigdata import NARROW_FACE, ict_face, ict_markers
 from mimika.engine import MarkerLayout, Rig, apply_transforms, build_rig, deform
+from mimika.engine.build import DEFAULT_LAM_AFFINE, DEFAULT_LAM_FIT
 from mimika.engine.marker_mesh import MarkerMesh
 from mimika.engine.rigid import kabsch, umeyama
 from mimika.engine.weights import bezier_points, fit_control_points, project_barycentric, weight_jumps
@@ -134,16 +135,19 @@ def test_seams_negative_weights_and_near_affine_precision_on_ict(ict):
     assert c["negative_weights"] == int((rig.weights[ex] < -1e-6).sum()) > 0
     np.testing.assert_allclose(c["min_weight"], rig.weights[ex].min())
     assert -0.6 < c["min_weight"] < 0
-    # 5. near-affine precision: sum w m against the vertex's fitted Bezier point
-    P = fit_control_points(mm, rig.vertices, own_in, pr.barycentric, lam_fit=0.1)
-    S = bezier_points(mm, rig.owner, pr.barycentric, P)
-    wm = (rig.weights[..., None].astype(np.float64) * rig.rest_markers[rig.influences]).sum(1)
+    # 5. near-affine precision: sum w m against the vertex's fitted Bezier point (the rig's own
+    # lam_fit), closer than the flat triangle; at the defaults (strong regularisers, chosen by the
+    # fidelity benchmark) the margin is small, with weaker ones (0.1, 0.1) it is large
     inside = ex & ~pr.clamped
-    gap = np.linalg.norm(wm - S, axis=1)[inside]
     wl = (lin_rig.weights[..., None].astype(np.float64) * rig.rest_markers[lin_rig.influences]).sum(1)
-    gap_lin = np.linalg.norm(wl - S, axis=1)[inside]  # the flat triangle's distance to S
-
-    assert np.median(gap) < 0.8 * np.median(gap_lin) and gap.max() < gap_lin.max()
+    weak = build_rig(mesh, markers, layout, lam_fit=0.1, lam_affine=0.1)
+    for r, margin in ((rig, 1.0), (weak, 0.8)):
+        P = fit_control_points(mm, rig.vertices, own_in, pr.barycentric, lam_fit=r.provenance["parameters"]["lam_fit"])
+        S = bezier_points(mm, rig.owner, pr.barycentric, P)
+        wm = (r.weights[..., None].astype(np.float64) * rig.rest_markers[r.influences]).sum(1)
+        gap = np.linalg.norm(wm - S, axis=1)[inside]
+        gap_lin = np.linalg.norm(wl - S, axis=1)[inside]  # the flat triangle's distance to S
+        assert np.median(gap) < margin * np.median(gap_lin) and gap.max() < gap_lin.max()
     # an affine motion (3 % scale, small shear) reaches the skin within 5 % of the move, better than linear
     G = np.array([[1.03, 0.02, 0.0], [0.0, 1.03, 0.01], [0.0, 0.0, 1.03]])
     out = deform(rig, rig.rest_markers @ G.T)
@@ -190,7 +194,7 @@ def test_inputs_not_mutated_deterministic_and_provenance(ict):
     for name in ("influences", "weights", "owner", "triangles", "rest_markers"):
         np.testing.assert_array_equal(getattr(again, name), getattr(rig, name))
     p = rig.provenance
-    assert p["layout"] == "ict-test" and p["parameters"]["lam_fit"] == 0.1 and p["parameters"]["weights"] == "six"
+    assert p["layout"] == "ict-test" and p["parameters"]["lam_fit"] == DEFAULT_LAM_FIT and p["parameters"]["lam_affine"] == DEFAULT_LAM_AFFINE and p["parameters"]["weights"] == "six"
     c = p["counts"]
     assert c["expressive"] + c["static"] == rig.n_vertices == c["vertices"]
     assert c["triangles"] == len(rig.triangles) and c["markers"] == rig.n_markers
