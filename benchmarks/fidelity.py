@@ -9,7 +9,7 @@ with the true expression over the expressive region (the default rig's non-stati
 Methods: mimika's rig (defaults), no motion, linear barycentric (``weights="linear"``, same
 marker triangles), thin-plate RBF on marker displacements, geodesic-distance RBF. Also per
 region, and a sweep of build_rig's regularisation. Run: ``python benchmarks/fidelity.py``
-(about 1-2 minutes on 2 cores; ``--quick`` skips the sweep).
+(about 15 s on 2 cores, all poses; ``--quick`` skips the sweep).
 """
 
 from __future__ import annotations
