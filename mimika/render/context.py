@@ -15,7 +15,7 @@ import moderngl
 
 from mimika.errors import RenderError
 
-__all__ = ["create_context", "is_software", "check_gl", "shader_source", "SHADER_PACKAGE"]
+__all__ = ["create_context", "is_software", "check_gl", "shader_source", "shader_variant", "SHADER_PACKAGE"]
 
 #: The package that holds the ``.glsl`` files.
 SHADER_PACKAGE = "mimika.shaders"
@@ -75,3 +75,22 @@ def shader_source(name: str) -> str:
         return _INCLUDE.sub(lambda m: f"// begin {m.group(1)}\n{expand(m.group(1), stack + (n,))}// end {m.group(1)}", text)
 
     return expand(name, ())
+
+
+@functools.lru_cache(maxsize=None)
+def shader_variant(name: str, defines: tuple[str, ...] = ()) -> str:
+    """:func:`shader_source` with ``#define NAME`` lines after its ``#version`` line (cached).
+
+    Compile-time options keep the per-fragment code free of runtime switches (cheaper on a
+    software rasteriser, where every fragment pays for every branch).
+    """
+    src = shader_source(name)
+    if not defines:
+        return src
+    for d in defines:
+        if not d.isidentifier():
+            raise RenderError(f"shader define must be an identifier, got {d!r}")
+    head, sep, rest = src.partition("\n")
+    if not head.startswith("#version"):
+        raise RenderError(f"shader {name!r} must start with #version, got {head[:40]!r}")
+    return head + sep + "".join(f"#define {d}\n" for d in defines) + rest

@@ -29,7 +29,7 @@ from mimika.engine.deform import deform
 from mimika.engine.rig import N_INFLUENCES, Rig
 from mimika.errors import RenderError
 from mimika.render.camera import Camera, frame_bounds
-from mimika.render.context import check_gl, create_context, is_software, shader_source
+from mimika.render.context import check_gl, create_context, is_software, shader_source, shader_variant
 from mimika.render.images import srgb_to_linear
 from mimika.render.normals import VertexNormals
 from mimika.render.overlays import group_colors, sphere, triangle_edges, weight_map_colors
@@ -47,6 +47,13 @@ DEFAULT_BACKGROUND = (0.16, 0.16, 0.18, 1.0)
 #: Clay albedo (linear) used when the mesh has no texture.
 CLAY = (0.50, 0.45, 0.40)
 _AMBIENT = (0.05, 0.05, 0.055)
+#: GL_SRGB8_ALPHA8: the scan's texture is stored sRGB-encoded and the sampler decodes it.
+_GL_SRGB8_ALPHA8 = 0x8C43
+#: Room below the face box for an open jaw, as a fraction of the face's height (the AnimFace
+#: Jaw take drops the chin marker by 28 mm on a 159 mm forehead-to-chin box: 18 %).
+JAW_ROOM = 0.25
+#: Margin around the framed box (1 = tight).
+FRAME_MARGIN = 1.15
 
 
 def _mat(M) -> bytes:
@@ -183,7 +190,7 @@ class Renderer:
             rv_vertex = np.arange(n, dtype=np.int32)
             rv_uv = np.zeros((n, 2), np.float32)
             indices = self.faces.astype(np.int32)
-        colors = np.zeros((len(rv_vertex), 3), np.float32)
+        colors = np.broadcast_to(np.asarray(CLAY, np.float32), (len(rv_vertex), 3))
         if self.weight_map:
             colors = weight_map_colors(self.rig.influences, self.rig.weights, self.rig.static)[rv_vertex]
         self.mode = 2 if self.weight_map else (1 if tex_img is not None else 0)
@@ -191,10 +198,15 @@ class Renderer:
         # ---- camera
         if self.rig is not None and (~self.rig.static).any():
             box = np.concatenate([self.rest[~self.rig.static].astype(np.float64), self.rig.rest_markers])
+            lo, hi = box.min(axis=0), box.max(axis=0)
+            flo = lo.copy()
+            flo[1] -= JAW_ROOM * (hi[1] - lo[1])  # the chin of an open jaw stays in the picture
         else:
             box = self.rest.astype(np.float64)
-        lo, hi = box.min(axis=0), box.max(axis=0)
-        self.camera = camera if camera is not None else frame_bounds(lo, hi, aspect=self.width / self.height)
+            lo, hi = box.min(axis=0), box.max(axis=0)
+            flo = lo
+        self.camera = camera if camera is not None else frame_bounds(
+            flo, hi, aspect=self.width / self.height, margin=FRAME_MARGIN)
         vlo, vhi = self.rest.min(axis=0).astype(np.float64), self.rest.max(axis=0).astype(np.float64)
         self._center = (vlo + vhi) / 2
         self._radius = float(np.linalg.norm(vhi - vlo) / 2) or 1.0
@@ -224,12 +236,11 @@ class Renderer:
     def _build_gl(self, rv_vertex, rv_uv, colors, indices, tex_img) -> None:
         c = self.ctx
         n = len(self.rest)
-        self.prog = c.program(vertex_shader=shader_source("mesh.vert"), fragment_shader=shader_source("mesh.frag"))
         rv = np.zeros(len(rv_vertex), dtype=[("v", "<i4"), ("uv", "<f4", 2), ("c", "<f4", 3)])
         rv["v"], rv["uv"], rv["c"] = rv_vertex, rv_uv, colors
         self._rv_buf = c.buffer(rv.tobytes())
         self._ibo = c.buffer(np.ascontiguousarray(indices, dtype=np.int32).tobytes())
-        self.vao = c.vertex_array(self.prog, [(self._rv_buf, "1i 2f 3f", "in_vertex", "in_uv", "in_color")], self._ibo)
+        self._passes: dict[bool, tuple] = {}  # floating -> (mesh program, mesh vao, overlay program)
         self.n_render_vertices = len(rv_vertex)
         self.n_triangles = len(indices)
         self._pos_buf = c.buffer(reserve=n * 12)
@@ -238,18 +249,12 @@ class Renderer:
         self._texture = None
         if tex_img is not None:
             img = tex_img.convert("RGBA").transpose(Image.Transpose.FLIP_TOP_BOTTOM)  # v = 0 at the bottom
-            self._texture = c.texture(img.size, 4, img.tobytes())
+            self._texture = c.texture(img.size, 4, img.tobytes(), internal_format=_GL_SRGB8_ALPHA8)
             self._texture.build_mipmaps()
             self._texture.filter = (moderngl.LINEAR_MIPMAP_LINEAR, moderngl.LINEAR)
             self._texture.repeat_x = self._texture.repeat_y = False
         else:
             self._texture = c.texture((1, 1), 4, b"\xff\xff\xff\xff")
-        # lights
-        for prog in (self.prog,):
-            _set(prog, "u_clay", CLAY)
-            _set(prog, "u_mode", self.mode)
-            _set(prog, "u_texture", 0)
-        self._lights_bytes()
         # GPU skinning: Eq. 8 in skin.vert, normals in normals.comp
         self._skin_vao = None
         if self.rig is not None:
@@ -272,24 +277,56 @@ class Renderer:
             self._off_buf = c.buffer(off.tobytes())
             self._inc_buf = c.buffer(inc.tobytes())
             _set(self._ncomp, "u_n", n)
-        # overlays
-        self._oprog = None
+        # overlays (their programs and vertex arrays are made with each pass)
         if self.overlays:
-            self._oprog = c.program(vertex_shader=shader_source("overlay.vert"), fragment_shader=shader_source("overlay.frag"))
             sv, sf = sphere(2)
             self._sphere_buf = c.buffer(sv.tobytes())
             self._sphere_ibo = c.buffer(sf.tobytes())
             self._inst_buf = c.buffer(reserve=self.rig.n_markers * 24)
-            self._sphere_vao = c.vertex_array(
-                self._oprog,
-                [(self._sphere_buf, "3f", "in_pos"), (self._inst_buf, "3f 3f/i", "in_center", "in_color")],
-                self._sphere_ibo,
-            )
             self._marker_colors = group_colors(self.rig.labels, self._marker_groups)
             self._edges = triangle_edges(self.rig.triangles)
             self._line_buf = c.buffer(reserve=max(len(self._edges), 1) * 2 * 36)
-            self._line_vao = c.vertex_array(self._oprog, [(self._line_buf, "3f 3f 3f", "in_pos", "in_center", "in_color")])
         self._fbo = self._fbo_float = None
+        self._readbuf = None
+        self._pass(False)
+
+    def _pass(self, floating: bool) -> dict:
+        """The programs and vertex arrays of the 8-bit (sRGB) or the float (MRT) pass, made once.
+
+        The options are compile-time defines (see mesh.frag), so a fragment runs no switch.
+        """
+        if floating in self._passes:
+            return self._passes[floating]
+        c = self.ctx
+        defs = (("ALBEDO_TEXTURE",) if self.mode == 1 else ()) + (("FLOAT_TARGETS",) if floating else ())
+        prog = c.program(vertex_shader=shader_variant("mesh.vert", defs),
+                         fragment_shader=shader_variant("mesh.frag", defs))
+        fmt, names = [], []
+        for name, n, kind in (("in_vertex", 1, "i"), ("in_uv", 2, "f"), ("in_color", 3, "f")):
+            if name in prog:  # an attribute the compiler dropped is skipped as padding
+                fmt.append(f"{n}{kind}")
+                names.append(name)
+            else:
+                fmt.append(f"{n * 4}x")
+        vao = c.vertex_array(prog, [(self._rv_buf, " ".join(fmt), *names)], self._ibo)
+        _set(prog, "u_texture", 0)
+        p = {"prog": prog, "vao": vao, "oprog": None}
+        if self.overlays:
+            odefs = ("FLOAT_TARGETS",) if floating else ()
+            oprog = c.program(vertex_shader=shader_variant("overlay.vert", odefs),
+                              fragment_shader=shader_variant("overlay.frag", odefs))
+            p["oprog"] = oprog
+            p["sphere_vao"] = c.vertex_array(
+                oprog,
+                [(self._sphere_buf, "3f", "in_pos"), (self._inst_buf, "3f 3f/i", "in_center", "in_color")],
+                self._sphere_ibo,
+            )
+            p["line_vao"] = c.vertex_array(oprog, [(self._line_buf, "3f 3f 3f", "in_pos", "in_center", "in_color")])
+        self._passes[floating] = p
+        for prog_ in (prog, p["oprog"]):
+            if prog_ is not None:
+                self._set_lights(prog_, 0.12 if prog_ is prog else 0.3)
+        return p
 
     def set_marker_groups(self, groups: Mapping[str, Sequence[str]]) -> None:
         """Colour overlay markers by these groups (a layout's ``groups``)."""
@@ -306,14 +343,15 @@ class Renderer:
             raise RenderError(f"lights must be three (direction, radiance) pairs of 3 numbers, got {lights!r}")
         return out
 
-    def _lights_bytes(self) -> None:
-        d = np.array([l[0] for l in self._lights], dtype=np.float32)
-        col = np.array([l[1] for l in self._lights], dtype=np.float32)
-        for prog in (self.prog,):
-            _set(prog, "u_light_dir", d.tobytes())
-            _set(prog, "u_light_color", col.tobytes())
-            _set(prog, "u_ambient", _AMBIENT)
-            _set(prog, "u_specular", 0.12)
+    def _set_lights(self, prog: moderngl.Program, specular: float) -> None:
+        """Light uniforms: unit directions and radiances as the columns of two mat3."""
+        d = np.array([l[0] for l in self._lights], dtype=np.float64)
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        col = np.array([l[1] for l in self._lights], dtype=np.float64)
+        _set(prog, "u_light_dirs", d.astype(np.float32).tobytes())  # row i of d = column i in GLSL
+        _set(prog, "u_light_colors", col.astype(np.float32).tobytes())
+        _set(prog, "u_ambient", _AMBIENT)
+        _set(prog, "u_specular", specular)
 
     # ------------------------------------------------------------------ framebuffers
     def _fbos(self, floating: bool):
@@ -410,46 +448,46 @@ class Renderer:
         model = self._model(head_transform)
         self._geometry(positions, mrt)
         bg = np.asarray(self.background, dtype=np.float32)
-        mrt.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)  # every attachment 0 (Z, N coverage), depth far
-        col = np.append(srgb_to_linear(bg[:3]), bg[3]) if floating else bg
-        fb["draw"][0].clear(*(float(x) for x in col))  # the colour attachment gets the background
+        if floating:
+            mrt.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)  # every attachment 0 (Z, N coverage), depth far
+            col = np.append(srgb_to_linear(bg[:3]), bg[3])
+            fb["draw"][0].clear(*(float(x) for x in col))  # the colour attachment gets the background
+        else:
+            mrt.clear(*(float(x) for x in bg), depth=1.0)  # one 8-bit target: sRGB background
         mrt.use()
         self.ctx.enable(moderngl.DEPTH_TEST)
         self.ctx.disable(moderngl.CULL_FACE)
         view = self.camera.view()
         near, far = self.camera.clip_range(model[:3, :3] @ self._center + model[:3, 3], self._radius * 1.5)
         proj = self.camera.projection(self.width / self.height, near, far)
-        for prog in (self.prog, self._oprog):
+        ps = self._pass(floating)
+        for prog in (ps["prog"], ps["oprog"]):
             if prog is None:
                 continue
             _set(prog, "u_view", _mat(view))
             _set(prog, "u_proj", _mat(proj))
-            _set(prog, "u_encode_srgb", not floating)
-        _set(self.prog, "u_model", _mat(model))
+        _set(ps["prog"], "u_model", _mat(model))
         self._texture.use(0)
         self._pos_buf.bind_to_storage_buffer(0)
         self._nrm_buf.bind_to_storage_buffer(4)
-        self.vao.render(moderngl.TRIANGLES)
+        ps["vao"].render(moderngl.TRIANGLES)
         if self.overlays:
-            self._draw_overlays(positions, model)
+            self._draw_overlays(positions, model, ps)
         if self.samples:
             for src, dst in zip(fb["draw"], fb["resolved"]):
                 self.ctx.copy_framebuffer(dst, src)
         check_gl(self.ctx, "rendering")
         return fb["resolved"]
 
-    def _draw_overlays(self, positions, model) -> None:
+    def _draw_overlays(self, positions, model, ps) -> None:
         if positions is None:
             pts = self.rig.rest_markers
         else:
             pts = np.asarray(positions, dtype=np.float64)
         pts = (pts @ model[:3, :3].T + model[:3, 3]).astype(np.float32)  # (m, 3) scene space
         ok = np.isfinite(pts).all(axis=1)
-        _set(self._oprog, "u_lit", True)
-        _set(self._oprog, "u_light_dir", np.array([l[0] for l in self._lights], np.float32).tobytes())
-        _set(self._oprog, "u_light_color", np.array([l[1] for l in self._lights], np.float32).tobytes())
-        _set(self._oprog, "u_ambient", _AMBIENT)
-        _set(self._oprog, "u_specular", 0.3)
+        oprog = ps["oprog"]
+        _set(oprog, "u_lit", True)
         if "triangles" in self.overlays and len(self._edges):
             e = self._edges[ok[self._edges].all(axis=1)]
             if len(e):
@@ -457,23 +495,28 @@ class Renderer:
                 data = np.concatenate([ends, np.zeros_like(ends), np.full_like(ends, 0.9)], axis=1)
                 self._line_buf.orphan(data.nbytes)
                 self._line_buf.write(np.ascontiguousarray(data, np.float32).tobytes())
-                _set(self._oprog, "u_radius", 1.0)
-                _set(self._oprog, "u_lit", False)
+                _set(oprog, "u_radius", 1.0)
+                _set(oprog, "u_lit", False)
                 self.ctx.disable(moderngl.DEPTH_TEST)
-                self._line_vao.render(moderngl.LINES, vertices=len(ends))
+                ps["line_vao"].render(moderngl.LINES, vertices=len(ends))
                 self.ctx.enable(moderngl.DEPTH_TEST)
-                _set(self._oprog, "u_lit", True)
+                _set(oprog, "u_lit", True)
         if "markers" in self.overlays and ok.any():
             inst = np.concatenate([pts[ok], self._marker_colors[ok]], axis=1).astype(np.float32)
             self._inst_buf.orphan(inst.nbytes)
             self._inst_buf.write(inst.tobytes())
-            _set(self._oprog, "u_radius", self.marker_radius)
-            self._sphere_vao.render(moderngl.TRIANGLES, instances=int(ok.sum()))
+            _set(oprog, "u_radius", self.marker_radius)
+            ps["sphere_vao"].render(moderngl.TRIANGLES, instances=int(ok.sum()))
 
     def _read(self, fbo, components: int, dtype: str) -> np.ndarray:
-        raw = fbo.read(components=components, dtype=dtype)
-        a = np.frombuffer(raw, dtype=np.uint8 if dtype == "f1" else np.float32)
-        return np.ascontiguousarray(a.reshape(self.height, self.width, components)[::-1])  # GL rows bottom-up
+        """Read pixels into a buffer kept between frames, then one copy that flips the rows."""
+        item = 1 if dtype == "f1" else 4
+        size = self.width * self.height * components * item
+        if self._readbuf is None or len(self._readbuf) != size:
+            self._readbuf = bytearray(size)
+        fbo.read_into(self._readbuf, components=components, dtype=dtype, alignment=1)
+        a = np.frombuffer(self._readbuf, dtype=np.uint8 if dtype == "f1" else np.float32)
+        return a.reshape(self.height, self.width, components)[::-1].copy()  # GL rows bottom-up
 
     # ------------------------------------------------------------------ public
     def render(self, positions=None, *, head_transform=None) -> np.ndarray:

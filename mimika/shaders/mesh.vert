@@ -1,6 +1,9 @@
 #version 430
 // Draw pass: the frame's positions and normals come from storage buffers indexed by rig
 // vertex (filled by the CPU path or by skin.vert + normals.comp); UVs are per render vertex.
+// Lighting is evaluated here (see common.glsl). FLOAT_TARGETS (see mesh.frag) also passes the
+// view-space position and the view and world normals for the depth and normal targets.
+#include "common.glsl"
 layout(std430, binding = 0) readonly buffer Positions { float P[]; };
 layout(std430, binding = 4) readonly buffer Normals { float N[]; };
 
@@ -12,11 +15,15 @@ in int in_vertex;
 in vec2 in_uv;
 in vec3 in_color;
 
+out vec2 v_uv;
+out vec3 v_color;
+out vec3 v_diffuse;
+out vec3 v_specular;
+#ifdef FLOAT_TARGETS
 out vec3 v_pos_view;
 out vec3 v_normal_view;
 out vec3 v_normal_world;
-out vec2 v_uv;
-out vec3 v_color;
+#endif
 
 void main() {
     vec3 p = vec3(P[3 * in_vertex], P[3 * in_vertex + 1], P[3 * in_vertex + 2]);
@@ -24,10 +31,14 @@ void main() {
     vec4 pw = u_model * vec4(p, 1.0);
     vec3 nw = mat3(u_model) * n;
     vec4 pv = u_view * pw;
-    v_pos_view = pv.xyz;
-    v_normal_world = nw;
-    v_normal_view = mat3(u_view) * nw;
+    vec3 nv = mat3(u_view) * nw;
+    light_terms(nv, pv.xyz, v_diffuse, v_specular);
     v_uv = in_uv;
     v_color = in_color;
+#ifdef FLOAT_TARGETS
+    v_pos_view = pv.xyz;
+    v_normal_view = nv;
+    v_normal_world = nw;
+#endif
     gl_Position = u_proj * pv;
 }

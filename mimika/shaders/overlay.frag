@@ -1,20 +1,22 @@
 #version 430
+// Overlays: colour from overlay.vert. FLOAT_TARGETS as in mesh.frag.
 #include "common.glsl"
 
-uniform bool u_encode_srgb;
-uniform bool u_lit;
-
 in vec3 v_color;
-in vec3 v_normal_view;
-in vec3 v_pos_view;
+in float v_depth;
 
 layout(location = 0) out vec4 out_color;
+#ifdef FLOAT_TARGETS
 layout(location = 1) out vec4 out_depth;
 layout(location = 2) out vec4 out_normal;
+#endif
 
 void main() {
-    vec3 c = u_lit ? shade(v_color, v_normal_view, v_pos_view) : v_color;
-    out_color = vec4(u_encode_srgb ? linear_to_srgb(c) : c, 1.0);
-    out_depth = vec4(-v_pos_view.z, 1.0, 0.0, 0.0);
+#ifdef FLOAT_TARGETS
+    out_color = vec4(v_color, 1.0);
+    out_depth = vec4(v_depth, 1.0, 0.0, 0.0);
     out_normal = vec4(0.0);
+#else
+    out_color = vec4(linear_to_srgb(v_color), 1.0);
+#endif
 }

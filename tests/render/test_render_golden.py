@@ -16,7 +16,7 @@ from mimika.render import Renderer, read_png, write_png
 from mimika.render.diff import compare_images, heatmap
 
 GOLDEN = Path(__file__).parent / "golden"
-FRAMES = (0, 420, 800, 1210)
+FRAMES = (0, 441, 800, 1210)  # 441: the jaw at its widest
 THRESHOLD, MAX_FRACTION = 2 / 255, 0.001
 
 

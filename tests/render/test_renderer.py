@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 
 from mimika.engine import deform
 from mimika.errors import RenderError
-from mimika.render import Camera, Renderer, VertexNormals, read_exr, write_exr, write_png
+from mimika.render import Camera, Renderer, VertexNormals, linear_to_srgb, read_exr, write_exr, write_png
 
 FRAMES = (0, 420, 800, 1210)
 
@@ -171,3 +171,54 @@ def test_bad_input_is_refused_clearly(jaw, ctx):
         Renderer(mesh, width=8, height=8, ctx=ctx).render(head_transform=np.eye(3))
     with pytest.raises(RenderError, match="image size"):
         Renderer(mesh, width=0, height=8, ctx=ctx)
+
+
+def test_png_is_the_srgb_encoding_of_the_float_render(jaw, ctx):
+    """The shader's pow-free sRGB encoding agrees with the exact curve applied to the float frame."""
+    rig, pos, H, _, mesh = jaw
+    r = Renderer(rig, mesh=mesh, width=160, height=120, samples=0, ctx=ctx)  # no MSAA: no resolve order
+    png = r.render(pos[441], head_transform=H[441]).astype(int)
+    lin = r.render_float(pos[441], head_transform=H[441])["RGBA"]
+    want = np.round(linear_to_srgb(lin[..., :3]).astype(np.float64) * 255).astype(int)
+    d = np.abs(png[..., :3] - want)
+    assert d.max() <= 1
+    assert (d > 0).mean() < 0.05
+
+
+def _ndc(r: Renderer, points, T) -> np.ndarray:
+    """(q, 3) head-space points -> (q, 2) normalised device coordinates of r's camera."""
+    near, far = r.camera.clip_range(T[:3, :3] @ r._center + T[:3, 3], r._radius * 1.5)
+    M = r.camera.projection(r.width / r.height, near, far) @ r.camera.view() @ T
+    h = np.c_[points, np.ones(len(points))] @ M.T
+    return h[:, :2] / h[:, 3:]
+
+
+@pytest.mark.parametrize("size", [(256, 256), (1280, 720), (480, 640)])
+def test_default_camera_keeps_the_whole_face_in_view_with_room(jaw, ctx, size):
+    """Every frame of the Jaw take (every 5th), the moving face and its markers stay inside the
+    picture with room to spare, seen from the front."""
+    rig, pos, H, _, mesh = jaw
+    r = Renderer(rig, mesh=mesh, width=size[0], height=size[1], ctx=ctx)
+    cam = r.camera
+    assert cam.position[2] > cam.target[2] and cam.position[:2] == cam.target[:2]  # from the front
+    worst = np.zeros(2)
+    for f in range(0, len(pos), 5):
+        face = deform(rig, pos[f])[~rig.static]
+        xy = np.abs(_ndc(r, np.concatenate([face, pos[f]]), H[f]))
+        worst = np.maximum(worst, xy.max(axis=0))
+    assert worst.max() < 0.95  # nothing within 2.5 % of the border
+    assert worst.max() > 0.5  # and the face is not lost in the middle either
+    # the rest pose's face (forehead to chin) fills a good part of the height or the width
+    rest = np.abs(_ndc(r, rig.vertices[~rig.static], np.eye(4)))
+    assert rest.max(axis=0).max() > 0.45
+
+
+def test_each_render_returns_its_own_writable_frame(jaw, head_renderers, ctx):
+    rig, pos, H, *_ = jaw
+    cpu, _ = head_renderers
+    a = cpu.render(pos[0], head_transform=H[0])
+    a_copy = a.copy()
+    b = cpu.render(pos[441], head_transform=H[441])
+    np.testing.assert_array_equal(a, a_copy)  # the read-back buffer is reused, frames are not
+    assert a.flags.writeable and a.flags.c_contiguous and not np.shares_memory(a, b)
+    assert (a != b).any()
