@@ -8,51 +8,9 @@ import sys
 import time
 from dataclasses import dataclass
 
+from mimika.frames import FrameRange, parse_frame_range
+
 __all__ = ["FrameRange", "parse_frame_range", "frame_range_type", "OutputPattern", "output_pattern_type", "Progress"]
-
-_RANGE = re.compile(r"^\s*(-?\d+)?\s*(?::\s*(-?\d+)?\s*)?(?:x\s*(\d+))?\s*$")
-
-
-@dataclass(frozen=True, slots=True)
-class FrameRange:
-    """Frames ``start..stop`` inclusive, every ``step``; None means the take's own end."""
-
-    start: int | None
-    stop: int | None
-    step: int = 1
-
-    def resolve(self, first: int, last: int) -> list[int]:
-        """The file frame numbers selected within a take's ``first..last`` (inclusive)."""
-        a = first if self.start is None else self.start
-        b = last if self.stop is None else self.stop
-        if a < first or b > last or a > b:
-            raise ValueError(f"frame range {self} must lie within the take's frames {first}:{last}")
-        return list(range(a, b + 1, self.step))
-
-    def __str__(self) -> str:
-        a = "" if self.start is None else str(self.start)
-        b = "" if self.stop is None else str(self.stop)
-        return f"{a}:{b}x{self.step}"
-
-
-def parse_frame_range(text: str) -> FrameRange:
-    """Parse ``"1:240x2"``, ``"10:"``, ``":100"``, ``"42"`` (one frame) or ``"x4"`` (every 4th).
-
-    Raises ValueError with what was expected and what came.
-    """
-    m = _RANGE.match(text)
-    if not m or not text.strip():
-        raise ValueError(f"expected a frame range like 1:240x2, 10:, :100, 42 or x4; got {text!r}")
-    a, b, step = m.group(1), m.group(2), m.group(3)
-    has_colon = ":" in text
-    start = int(a) if a is not None else None
-    stop = int(b) if b is not None else (None if has_colon else start)
-    st = int(step) if step else 1
-    if st < 1:
-        raise ValueError(f"frame step must be >= 1, got {st}")
-    if start is not None and stop is not None and stop < start:
-        raise ValueError(f"frame range must not run backwards, got {text!r}")
-    return FrameRange(start, stop, st)
 
 
 def frame_range_type(text: str) -> FrameRange:

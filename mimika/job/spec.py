@@ -20,6 +20,7 @@ from pathlib import Path, PurePosixPath
 
 from mimika import __version__
 from mimika.errors import JobError, OutputError
+from mimika.frames import FrameRange
 
 __all__ = [
     "JobSpec",
@@ -51,50 +52,6 @@ DEFAULT_PATHS = {
 
 
 # ---------------------------------------------------------------------------- records
-_RANGE = re.compile(r"^\s*(-?\d+)?\s*(:\s*(-?\d+)?)?\s*(?:x\s*(\d+))?\s*$")
-
-
-@dataclass(frozen=True, slots=True)
-class FrameRange:
-    """File frames ``start..stop`` inclusive every ``step`` (None: the take's own ends).
-
-    The syntax of ``mimika render --frames`` (``1:240x2``, ``10:``, ``:100``, ``42``, ``x4``).
-    This package cannot import :mod:`mimika.cli` (the CLI imports it), hence its own small
-    parser; a job clips the range to each take instead of refusing it.
-    """
-
-    start: int | None = None
-    stop: int | None = None
-    step: int = 1
-
-    @classmethod
-    def parse(cls, text: str) -> "FrameRange":
-        m = _RANGE.match(text)
-        if not m or not text.strip():
-            raise ValueError(f"expected a frame range like 1:240x2, 10:, :100, 42 or x4; got {text!r}")
-        a = None if m.group(1) is None else int(m.group(1))
-        b = None if m.group(3) is None else int(m.group(3))
-        if m.group(2) is None:
-            b = a
-        step = int(m.group(4) or 1)
-        if step < 1:
-            raise ValueError(f"expected a frame step >= 1, got {step}")
-        if a is not None and b is not None and b < a:
-            raise ValueError(f"expected a frame range that does not run backwards, got {text!r}")
-        return cls(a, b, step)
-
-    def clip(self, first: int, last: int) -> list[int]:
-        """The selected file frame numbers within ``first..last`` (inclusive); may be empty."""
-        a = first if self.start is None else max(self.start, first)
-        b = last if self.stop is None else min(self.stop, last)
-        return list(range(a, b + 1, self.step)) if a <= b else []
-
-    def __str__(self) -> str:
-        a = "" if self.start is None else str(self.start)
-        b = "" if self.stop is None else str(self.stop)
-        return f"{a}:{b}x{self.step}"
-
-
 @dataclass(frozen=True, slots=True)
 class CleanupSpec:
     """Take clean-up before retargeting (METHOD.md §10).

@@ -211,7 +211,9 @@ def test_sigkill_mid_unit_then_resume_is_byte_identical(tmp_path, samples_dir):
     (out / "Jaw_lps" / ".Jaw_lps.zz9.tmp.usda").write_text("#usda 1.0\n(")
     proc = subprocess.run(cmd[:-1] + ["--output", str(out)], capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
-    assert "removed 2 temporary file(s)" in proc.stdout
+    # the two planted ones, plus any the killed writer itself left mid-write
+    m = re.search(r"removed (\d+) temporary file\(s\)", proc.stdout)
+    assert m and int(m.group(1)) >= 2, proc.stdout
     assert re.search(r"Jaw_lps: ok, \d+ outputs written, \d+ kept", proc.stdout), proc.stdout
     assert _temporaries(out) == []
     assert _hashes(out) == _hashes(ref)
