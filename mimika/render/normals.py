@@ -32,6 +32,7 @@ class VertexNormals:
         f = faces.shape[0]
         self.faces = faces
         self.n_vertices = n
+        self._corners = np.ascontiguousarray(faces.reshape(-1), dtype=np.intp)  # (3f,)
         rows = faces.reshape(-1)  # (3f,) vertex of each corner
         cols = np.repeat(np.arange(f), 3)  # (3f,) face of each corner
         self.incidence = sp.csr_matrix((np.ones(3 * f, dtype=np.float32), (rows, cols)), shape=(n, f))
@@ -48,11 +49,18 @@ class VertexNormals:
             p = np.asarray(positions, dtype=np.float32)
         if p.shape != (self.n_vertices, 3):
             raise RecordError(f"positions must be ({self.n_vertices}, 3), got {p.shape}")
-        a, b, c = p[self.faces[:, 0]], p[self.faces[:, 1]], p[self.faces[:, 2]]  # (f, 3) each
-        C = np.cross(b - a, c - a)  # (f, 3), |C| = 2 area
+        G = np.take(p, self._corners, axis=0).reshape(-1, 3, 3)  # (f, 3 corners, 3): one gather
+        e1 = G[:, 1] - G[:, 0]
+        e2 = G[:, 2] - G[:, 0]
+        C = np.empty_like(e1)  # (f, 3) e1 x e2, |C| = 2 area
+        C[:, 0] = e1[:, 1] * e2[:, 2] - e1[:, 2] * e2[:, 1]
+        C[:, 1] = e1[:, 2] * e2[:, 0] - e1[:, 0] * e2[:, 2]
+        C[:, 2] = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
         N = np.asarray(self.incidence @ C, dtype=np.float32)  # (n, f) @ (f, 3) -> (n, 3)
         ln = np.sqrt(np.einsum("ij,ij->i", N, N))
-        ok = ln > 0
-        N[ok] /= ln[ok, None]
-        N[~ok] = (0.0, 0.0, 1.0)
+        bad = ln == 0
+        ln[bad] = 1.0
+        N /= ln[:, None]
+        if bad.any():
+            N[bad] = (0.0, 0.0, 1.0)
         return N

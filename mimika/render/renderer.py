@@ -194,6 +194,8 @@ class Renderer:
         if self.weight_map:
             colors = weight_map_colors(self.rig.influences, self.rig.weights, self.rig.static)[rv_vertex]
         self.mode = 2 if self.weight_map else (1 if tex_img is not None else 0)
+        # (r,) rig vertex and (r, 2) uv of each render vertex, (f, 3) render-vertex triangles
+        self._rv_vertex, self._rv_uv, self._indices = rv_vertex, rv_uv, indices
 
         # ---- camera
         if self.rig is not None and (~self.rig.static).any():
