@@ -5,8 +5,8 @@ retargeting and take clean-up. This package imports nothing from :mod:`mimika.io
 """
 
 from mimika.engine.associate import Association, associate
-from mimika.engine.cleanup import FilterReport, Gap, GapReport, StabilizeReport
 from mimika.engine.build import build_rig
+from mimika.engine.cleanup import FilterReport, Gap, GapReport, StabilizeReport
 from mimika.engine.deform import apply_transforms, deform, displacements, iter_deform
 from mimika.engine.fiducials import FiducialDetection, FiducialTemplate, SanityFlag, check_fiducials, detect_fiducials, find_fiducials
 from mimika.engine.filters import lowpass, lowpass_report, resample, resample_report
@@ -15,13 +15,24 @@ from mimika.engine.meshgraph import edge_graph, nearest_vertices, point_triangle
 from mimika.engine.meshprep import PreprocessReport, mesh_summary, preprocess_mesh
 from mimika.engine.placement import Placement, place_markers
 from mimika.engine.records import DEFAULT_SEPARATIONS, FIDUCIAL_NAMES, Fiducials, MarkerLayout, Take
+from mimika.engine.retarget import Retarget, group_gains, retarget
 from mimika.engine.rig import N_INFLUENCES, Rig, mesh_hash
+from mimika.engine.rigid import invert_transforms, kabsch, umeyama
 from mimika.engine.surface import closest_points, intersect_lines
+from mimika.engine.triangulate import TriangulationReport, explain_triangulation, triangles_from_layout, triangulate_markers, validate_triangulation
 from mimika.engine.curvature import paraboloid_curvature
 from mimika.engine.stabilize import stabilize, stabilize_report
-from mimika.engine.triangulate import TriangulationReport, explain_triangulation, triangles_from_layout, triangulate_markers, validate_triangulation
+from mimika.engine.warp import FiducialWarp
 
 __all__ = [
+    "retarget",
+    "Retarget",
+    "group_gains",
+    "FiducialWarp",
+    "kabsch",
+    "umeyama",
+    "invert_transforms",
+    "build_rig",
     "triangulate_markers",
     "explain_triangulation",
     "triangles_from_layout",
@@ -44,7 +55,6 @@ __all__ = [
     "closest_points",
     "intersect_lines",
     "paraboloid_curvature",
-    "build_rig",
     "preprocess_mesh",
     "mesh_summary",
     "PreprocessReport",
