@@ -18,6 +18,7 @@ import numpy as np
 
 from mimika._atomic import atomic_open, atomic_path, check_not_input
 from mimika.engine import fill_gaps
+from mimika.engine.build import DEFAULT_SMOOTH_ITERATIONS
 from mimika.engine.retarget import retarget
 from mimika.errors import RetargetError
 from mimika.io import load_fiducial_template, read_fiducials, read_layout, read_mesh, read_take, write_fiducials, write_take
@@ -60,6 +61,10 @@ def register(subparsers) -> None:
     p.add_argument("--max-gap", type=float, default=0.25, metavar="S", help="fill gaps up to S seconds first (default 0.25)")
     p.add_argument("--method", choices=("combined", "geometric", "graph"), default="combined",
                    help="vertex association of the target rig (default combined)")
+    p.add_argument("--falloff", type=float, default=None, metavar="MM",
+                   help="falloff band width outside the expressive area, mm (default: half the median marker edge; 0: hard border)")
+    p.add_argument("--smooth", type=int, default=DEFAULT_SMOOTH_ITERATIONS, metavar="N",
+                   help=f"weight-smoothing iterations inside the expressive area (default {DEFAULT_SMOOTH_ITERATIONS})")
     p.add_argument("-o", "--output", required=True, metavar="DIR", help="output folder")
     p.set_defaults(func=run)
 
@@ -88,7 +93,7 @@ def run(args) -> int:
         template=template,
         neutral_frame=nf,
         gains=dict(args.gain),
-        rig_params={"method": args.method},
+        rig_params={"method": args.method, "falloff": args.falloff, "smooth_iterations": args.smooth},
     )
     stem = Path(args.take).stem
     paths = {
@@ -133,7 +138,7 @@ def _print_summary(res, paths, *, target_given: bool) -> None:
     w(f"placement (Eq. 2): moved {r['placement_distance_mm']['mean']:.2f} mm on average "
       f"(max {r['placement_distance_mm']['max']:.2f}); closest-point fallback for {len(fb)}: {', '.join(fb) or 'none'}\n")
     rig = res.rig
-    w(f"target rig: {rig.n_vertices} vertices, {int((~rig.static).sum())} expressive, {int(rig.static.sum())} static, "
+    w(f"target rig: {rig.n_vertices} vertices, {int(rig.expressive.sum())} expressive, {int(rig.band.sum())} in the falloff band, {int(rig.static.sum())} static, "
       f"{len(rig.triangles)} marker triangles\n")
     if r["missing_samples"]:
         w(f"missing samples left after gap filling: {r['missing_samples']} (NaN in the outputs)\n")

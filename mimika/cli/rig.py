@@ -22,7 +22,15 @@ from pathlib import Path
 import numpy as np
 
 from mimika._atomic import check_not_input
-from mimika.engine.build import DEFAULT_LAM_AFFINE, DEFAULT_LAM_FIT, METHODS, WEIGHT_KINDS, build_rig
+from mimika.engine.build import (
+    DEFAULT_FALLOFF_RATIO,
+    DEFAULT_LAM_AFFINE,
+    DEFAULT_LAM_FIT,
+    DEFAULT_SMOOTH_ITERATIONS,
+    METHODS,
+    WEIGHT_KINDS,
+    build_rig,
+)
 from mimika.engine.weights import weight_jumps
 from mimika.errors import RigError
 from mimika.io.layout import read_layout
@@ -54,6 +62,11 @@ def register(subparsers) -> None:
     p.add_argument("--lam-fit", type=float, default=DEFAULT_LAM_FIT, help=f"Bezier fit regulariser (default {DEFAULT_LAM_FIT})")
     p.add_argument("--lam-affine", type=float, default=DEFAULT_LAM_AFFINE, help=f"affine edge regulariser (default {DEFAULT_LAM_AFFINE})")
     p.add_argument("--projection", choices=["planar", "cylindrical"], default="planar", help="2-D projection for the automatic triangulation")
+    p.add_argument("--falloff", type=float, default=None, metavar="MM",
+                   help=f"falloff band width outside the expressive area, mm (default {DEFAULT_FALLOFF_RATIO} x the median "
+                   "marker edge; 0: METHOD's hard border)")
+    p.add_argument("--smooth", type=int, default=DEFAULT_SMOOTH_ITERATIONS, metavar="N",
+                   help=f"weight-smoothing iterations inside the expressive area (default {DEFAULT_SMOOTH_ITERATIONS}; 0: off)")
     p.add_argument("--export-colored", metavar="GLB", help="also write the mesh coloured by weights (.glb)")
     p.add_argument("--marker", metavar="LABEL", help="with --export-colored: heat map of this marker's weight")
     p.add_argument("--quiet", action="store_true", help="no summary")
@@ -140,7 +153,8 @@ def _summary(rig, path: Path) -> str:
     j = weight_jumps(rig.weight_matrix, rig.faces, rig.owner)
     lines = [
         f"rig: {path} ({rig.n_markers} markers, layout {rig.provenance.get('layout')!r})",
-        f"  vertices: {c['expressive']} expressive, {c['static']} static (of {c['vertices']})",
+        f"  vertices: {c['expressive']} expressive, {c.get('band', 0)} in the falloff band "
+        f"({rig.provenance['parameters'].get('falloff', 0.0):.1f} mm), {c['static']} static (of {c['vertices']})",
         f"  triangles: {c['triangles']} marker triangles; association: {c['n_multi']} in several pyramids, {c['n_none']} in none",
         f"  clamped: {c['clamped']} vertices projected outside their triangle",
         f"  negative weights: {c['negative_weights']}, minimum {c['min_weight']:.4f}",
@@ -176,6 +190,8 @@ def run(args) -> int:
         lam_affine=args.lam_affine,
         weights=args.weights,
         projection=args.projection,
+        falloff=args.falloff,
+        smooth_iterations=args.smooth,
     )
     if args.marker:
         rig.index(args.marker)  # refuse an unknown label before writing anything

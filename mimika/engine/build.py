@@ -7,7 +7,9 @@ The pipeline of METHOD.md §4-8, each step a pure function elsewhere in the engi
 3. associate each mesh vertex with a marker triangle or mark it static (§6);
 4. Eq. 3-5: project each vertex into its triangle and take barycentric coordinates (§7);
 5. Eq. 6-7: fit the shared Bezier control points and turn them into six weights (§8);
-6. pack the Rig with its provenance.
+6. optional continuity steps beyond METHOD (docs/rig.md, :mod:`mimika.engine.falloff`): weight
+   smoothing inside the area, then the falloff band outside it;
+7. pack the Rig with its provenance.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ import numpy as np
 
 from mimika import __version__
 from mimika.engine.associate import associate
+from mimika.engine.falloff import falloff_band, smooth_weights
 from mimika.engine.marker_mesh import MarkerMesh
 from mimika.engine.meshgraph import nearest_vertices
 from mimika.engine.records import MarkerLayout
@@ -34,7 +37,7 @@ from mimika.engine.weights import (
 )
 from mimika.errors import RigError
 
-__all__ = ["build_rig", "DEFAULT_LAM_FIT", "DEFAULT_LAM_AFFINE", "METHODS", "WEIGHT_KINDS"]
+__all__ = ["build_rig", "DEFAULT_LAM_FIT", "DEFAULT_LAM_AFFINE", "DEFAULT_FALLOFF_RATIO", "DEFAULT_SMOOTH_ITERATIONS", "METHODS", "WEIGHT_KINDS"]
 
 #: Default regularisation of the Bezier fit toward the edge midpoints (dimensionless, see
 #: :func:`mimika.engine.weights.fit_control_points`) and of the affine edge coefficients toward
@@ -46,6 +49,11 @@ __all__ = ["build_rig", "DEFAULT_LAM_FIT", "DEFAULT_LAM_AFFINE", "METHODS", "WEI
 #: still carries an affine marker motion 5 % closer than linear weights.
 DEFAULT_LAM_FIT = 1.0
 DEFAULT_LAM_AFFINE = 3.0
+#: Default falloff band width as a fraction of the median marker edge length (``falloff=None``);
+#: see docs/rig.md for the measurement behind it.
+DEFAULT_FALLOFF_RATIO = 1.0
+#: Default weight-smoothing iterations (docs/rig.md: measured on the ICT fidelity benchmark).
+DEFAULT_SMOOTH_ITERATIONS = 5
 METHODS = ("combined", "geometric", "graph")
 WEIGHT_KINDS = ("six", "linear")
 #: A weight below -NEG_TOL counts as negative (float rounding of a zero is not counted).
@@ -134,6 +142,8 @@ def build_rig(
     lam_affine: float = DEFAULT_LAM_AFFINE,
     weights: str = "six",
     projection: str = "planar",
+    falloff: float | None = None,
+    smooth_iterations: int = DEFAULT_SMOOTH_ITERATIONS,
 ) -> Rig:
     """Rig a mesh with the six-weight method of Peszor et al. (METHOD.md §4-8, Eq. 3-7).
 
@@ -158,12 +168,21 @@ def build_rig(
     weights : ``"six"`` (Eq. 7, default) or ``"linear"`` (plain barycentric on the same
         triangles, the benchmark peer).
     projection : ``"planar"`` or ``"cylindrical"``, for the automatic triangulation.
+    falloff : float >= 0, mm, or None
+        Width of the falloff band outside the expressive area (geodesic, along mesh edges;
+        :func:`~mimika.engine.falloff.falloff_band`): static vertices within it take their
+        nearest border vertex's weights times a smoothstep of the distance, the head the rest.
+        ``None`` (default): ``DEFAULT_FALLOFF_RATIO`` x the median marker edge length. ``0``:
+        METHOD's hard border (the previous weights exactly).
+    smooth_iterations : int >= 0
+        Laplacian weight-smoothing steps inside the expressive area, marker vertices fixed
+        (:func:`~mimika.engine.falloff.smooth_weights`); default 5 (docs/rig.md), 0 is off.
 
     Returns
     -------
     Rig
-        With ``provenance``: mesh hash, layout name, parameters, version and counts (expressive
-        and static vertices, triangles, clamped, orthogonal projections, negative weights and
+        With ``provenance``: mesh hash, layout name, parameters (``falloff`` in mm as used),
+        version and counts (expressive, band and static vertices, triangles, clamped, orthogonal projections, negative weights and
         the smallest weight, association's n_multi and n_none, snap distances).
 
     Raises
@@ -206,13 +225,32 @@ def build_rig(
         influences, w = six_weights(mm, owner, proj.barycentric, em, ec)
     else:
         influences, w = linear_weights(mm, owner, proj.barycentric)
-    static = owner < 0
-    expressive = ~static
+    expressive = owner >= 0
+    # 6. continuity beyond METHOD: smoothing inside, then the falloff band outside
+    sep = separation_matrix(labels, layout)
+    tri_markers_sep = sep[tris].any(axis=1)  # (T, m): markers separated from a corner of T
+    if smooth_iterations:
+        tri_sep = tri_markers_sep[:, tris].any(axis=2)  # (T, T): T2 has a marker separated from T1
+        fixed = np.zeros(len(v), dtype=bool)
+        fixed[marker_vertices] = True
+        influences, w = smooth_weights(
+            f, influences, w, expressive, fixed, smooth_iterations,
+            edge_ok=lambda i, j: ~(tri_sep[owner[i], owner[j]] | tri_sep[owner[j], owner[i]]),
+            allowed_markers=np.where(expressive[:, None], ~tri_markers_sep[np.maximum(owner, 0)], False),
+        )
+    if falloff is None:
+        e = mm.edges
+        falloff = DEFAULT_FALLOFF_RATIO * float(np.median(np.linalg.norm(rest[e[:, 0]] - rest[e[:, 1]], axis=1)))
+    influences, w, band, band_facts = falloff_band(v, f, influences, w, expressive, falloff)
+    static = ~expressive & ~band
     neg = w[expressive] < -NEG_TOL
     counts = {
         "vertices": int(len(v)),
         "expressive": int(expressive.sum()),
+        "band": int(band.sum()),
         "static": int(static.sum()),
+        "band_dropped_max": band_facts["dropped_max"],
+        "band_distance_max_mm": band_facts["distance_max_mm"],
         "markers": len(labels),
         "triangles": int(mm.n_triangles),
         "clamped": int(proj.clamped.sum()),
@@ -234,6 +272,8 @@ def build_rig(
             "lam_affine": float(lam_affine),
             "projection": projection,
             "triangles": tri_source,
+            "falloff": float(falloff),
+            "smooth_iterations": int(smooth_iterations),
         },
         "version": __version__,
         "counts": counts,

@@ -29,7 +29,15 @@ RIG_FORMAT = "mimika-rig/1"
 #: Influences per vertex (the paper's six weights A..F).
 N_INFLUENCES = 6
 
+#: Tolerance on a row sum of float32 weights (an expressive row must be 1 within it).
+SUM_TOL = 1e-5
+
 _ARRAYS = ("rest_markers", "vertices", "faces", "triangles", "owner", "influences", "weights", "static")
+
+
+def _frozen(a: np.ndarray) -> np.ndarray:
+    a.setflags(write=False)
+    return a
 
 
 def mesh_hash(vertices, faces) -> str:
@@ -57,14 +65,21 @@ class Rig:
     triangles : (T, 3) int32
         Marker triangles, indices into ``labels``.
     owner : (n,) int32
-        The marker triangle that owns each vertex (METHOD.md §6); -1 for a static vertex.
+        The marker triangle that owns each vertex (METHOD.md §6); -1 for a vertex outside the
+        expressive area (a band or a static vertex).
     influences : (n, 6) int32
         Marker indices per vertex, sorted by weight, largest first; padding repeats the
-        first marker with weight 0. Static vertices have all zeros.
+        first marker with weight 0. Static vertices have all zeros. Band rows use five slots
+        (sorted) and leave the sixth at weight 0: the head joint's slot in a UsdSkel export.
     weights : (n, 6) float32
-        Eq. 7 weights; each expressive row sums to 1, each static row is all zeros.
+        Eq. 7 weights. Three kinds of row (docs/rig.md):
+
+        * expressive (``owner >= 0``): the row sums to 1;
+        * band (``owner == -1``, not static; the falloff band of :func:`~mimika.engine.build_rig`):
+          the row sums to ``s`` in (0, 1], the head takes ``1 - s`` (:attr:`head_weight`);
+        * static: all zeros (the head alone).
     static : (n,) bool
-        Vertices outside the expressive area: they follow the head alone.
+        Vertices with no marker weight at all: they follow the head alone. Always ``owner == -1``.
     provenance : mapping
         JSON-serialisable facts: ``mesh_hash``, ``layout``, ``parameters``, ``version``, ...
     """
@@ -111,11 +126,23 @@ class Rig:
         set_("weights", w)
         static = frozen_array(self.static, name="static", dtype=bool, shape=(n,))
         set_("static", static)
+        if (owner[static] >= 0).any():
+            i = int(np.flatnonzero(static & (owner >= 0))[0])
+            raise RigError(f"static vertices must have owner -1, got owner {int(owner[i])} at vertex {i}")
         sums = w.astype(np.float64).sum(axis=1)
-        bad = ~static & (np.abs(sums - 1.0) > 1e-5)
+        expressive = owner >= 0
+        band = ~static & ~expressive
+        bad = expressive & (np.abs(sums - 1.0) > SUM_TOL)
         if bad.any():
             i = int(np.flatnonzero(bad)[0])
             raise RigError(f"expressive vertex weights must sum to 1, got {sums[i]:.6g} at vertex {i} ({int(bad.sum())} rows off)")
+        bad = band & ~((sums > 0.0) & (sums <= 1.0 + SUM_TOL))
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            raise RigError(
+                f"band vertex weights (owner -1, not static) must sum to s in (0, 1], got {sums[i]:.6g} "
+                f"at vertex {i} ({int(bad.sum())} rows off)"
+            )
         if (np.abs(w[static]) > 0).any():
             raise RigError("static vertices must carry no marker weight")
         try:
@@ -137,6 +164,28 @@ class Rig:
     @property
     def mesh_hash(self) -> str:
         return str(self.provenance["mesh_hash"])
+
+    @cached_property
+    def expressive(self) -> np.ndarray:
+        """(n,) bool: vertices owned by a marker triangle (rows sum to 1)."""
+        return _frozen(self.owner >= 0)
+
+    @cached_property
+    def band(self) -> np.ndarray:
+        """(n,) bool: falloff-band vertices, outside the expressive area but with marker weight."""
+        return _frozen((self.owner < 0) & ~self.static)
+
+    @cached_property
+    def head_weight(self) -> np.ndarray:
+        """(n,) float32: the head's share ``1 - sum_k w_ik``, clipped to [0, 1].
+
+        0 on expressive vertices, 1 on static ones, ``1 - s`` in the falloff band. Eq. 8 needs
+        no head term (``p0 + sum_k w_k d_k`` in head space, then the head transform); a skinning
+        export binds this weight to the head joint so that every vertex's weights sum to 1.
+        """
+        s = self.weights.astype(np.float64).sum(axis=1)
+        h = np.where(self.expressive, 0.0, np.clip(1.0 - s, 0.0, 1.0))
+        return _frozen(h.astype(np.float32))
 
     @cached_property
     def weight_matrix(self) -> sp.csr_matrix:

@@ -61,11 +61,13 @@ def joint_names(labels) -> tuple[tuple[str, ...], tuple[str, ...]]:
     return tuple(names), (HEAD_JOINT,) + tuple(f"{HEAD_JOINT}/{n}" for n in names)
 
 
-def truncate_influences(influences, weights, static, n: int) -> tuple[np.ndarray, np.ndarray]:
-    """Keep each vertex's ``n`` largest weights and renormalise them to sum to 1.
+def truncate_influences(influences, weights, static, n: int, *, band=None) -> tuple[np.ndarray, np.ndarray]:
+    """Keep each vertex's ``n`` largest weights and renormalise them to the row's marker sum.
 
     "Largest" is by signed value (the rig's sort order), so negative weights go first; the
     ``n`` largest of weights that sum to 1 sum to at least ``n / 6``, so renormalising is safe.
+    Expressive rows are renormalised to 1; ``band`` rows (falloff band, marker sum ``s < 1``) to
+    their own sum ``s`` (the head joint carries ``1 - s``, see :func:`skin_weights`).
 
     Parameters
     ----------
@@ -73,6 +75,7 @@ def truncate_influences(influences, weights, static, n: int) -> tuple[np.ndarray
     weights : (v, 6) float
     static : (v,) bool
     n : int, 1..6
+    band : (v,) bool, optional (default none)
 
     Returns
     -------
@@ -85,9 +88,14 @@ def truncate_influences(influences, weights, static, n: int) -> tuple[np.ndarray
     order = np.argsort(-w, axis=1, kind="stable")[:, :n]  # (v, n) largest first
     wi = np.take_along_axis(w, order, axis=1)
     ii = np.take_along_axis(np.asarray(influences, dtype=np.int32), order, axis=1)
-    s = wi.sum(axis=1, keepdims=True)  # (v, 1); >= n/6 on expressive rows
+    s = wi.sum(axis=1, keepdims=True)  # (v, 1); >= n/6 of the row sum
     expressive = ~np.asarray(static, dtype=bool)
-    wi = np.where(expressive[:, None], wi / np.where(expressive[:, None], s, 1.0), 0.0)
+    target = np.ones_like(s)
+    if band is not None:
+        b = np.asarray(band, dtype=bool)
+        target[b, 0] = w[b].sum(axis=1)
+    ok = expressive[:, None] & (s != 0)
+    wi = np.where(ok, wi * target / np.where(ok, s, 1.0), 0.0)
     return ii, wi
 
 
@@ -95,8 +103,14 @@ def skin_weights(rig: Rig, max_influences: int | None = None) -> tuple[np.ndarra
     """Joint indices and weights for ``primvars:skel:jointIndices`` / ``jointWeights``.
 
     Expressive vertices take their markers (joint ``k + 1``) with weights renormalised in
-    float64 to sum to 1; static vertices are bound to the head joint (0) with weight 1. Rows
-    are padded to ``k`` entries with joint 0, weight 0.
+    float64 to sum to 1; static vertices are bound to the head joint (0) with weight 1. Band
+    vertices (the falloff band, marker sum ``s < 1``) take their ``k - 1`` largest marker weights
+    renormalised to ``s`` and the head joint in the last slot with ``1 - s``; a rig from
+    :func:`~mimika.engine.build_rig` gives band rows five marker weights, so with six slots this
+    is exact (otherwise :func:`influence_error` reports what was dropped; with one slot the band
+    vertices take the head alone). Every authored row
+    sums to 1 (UsdSkel does not normalise). Rows are padded to ``k`` entries with joint 0,
+    weight 0.
 
     Parameters
     ----------
@@ -109,11 +123,24 @@ def skin_weights(rig: Rig, max_influences: int | None = None) -> tuple[np.ndarra
     indices : (n, k) int32, weights : (n, k) float32, k = max_influences or 6.
     """
     k = N_INFLUENCES if max_influences is None else int(max_influences)
+    band = rig.band
+    has_band = bool(band.any())
     infl, w = truncate_influences(rig.influences, rig.weights, rig.static, k)  # rows sum to 1
     expressive = ~rig.static
     idx = np.where(expressive[:, None], infl + 1, 0).astype(np.int32)  # marker k -> joint k+1
+    if has_band and k == 1:  # one slot: the band follows the head alone (the error is reported)
+        idx[band] = 0
+        w[band] = 1.0
+    elif has_band:
+        bi, bw = truncate_influences(rig.influences[band], rig.weights[band], np.zeros(int(band.sum()), bool), k - 1,
+                                     band=np.ones(int(band.sum()), bool))
+        idx[band, : k - 1] = bi + 1
+        w[band, : k - 1] = bw
+        idx[band, k - 1] = 0  # the head joint in the last (smallest) slot
+        w[band, k - 1] = 1.0 - bw.sum(axis=1)
     w[rig.static, 0] = 1.0
-    return idx, w.astype(np.float32)
+    w32 = w.astype(np.float32)
+    return idx, w32
 
 
 def _sparse(rig: Rig, idx: np.ndarray, w: np.ndarray) -> sp.csr_matrix:

@@ -53,10 +53,16 @@ def _rigs(ict, scan):
 @pytest.mark.parametrize("which", ["ict", "scan"])
 def test_partition_of_unity_interpolation_and_static(ict, scan, which):
     rig = _rigs(ict, scan)[which]
-    ex = ~rig.static
-    assert ex.sum() > 1000
-    np.testing.assert_allclose(rig.weights[ex].astype(np.float64).sum(1), 1.0, atol=1e-6)
+    ex = rig.expressive
+    assert ex.sum() > 1000 and rig.band.sum() > 100
+    sums = rig.weights.astype(np.float64).sum(1)
+    np.testing.assert_allclose(sums[ex], 1.0, atol=1e-6)
     assert not rig.weights[rig.static].any()
+    # partition of unity with the head, on every vertex; band rows strictly between
+    np.testing.assert_allclose(sums + rig.head_weight, 1.0, atol=1e-6)
+    assert (sums[rig.band] > 0).all() and (sums[rig.band] < 1).all()
+    np.testing.assert_array_equal(rig.head_weight[ex], 0.0)
+    np.testing.assert_array_equal(rig.head_weight[rig.static], 1.0)
     # a mesh vertex at a marker position has weight 1 on that marker
     dist = np.linalg.norm(rig.vertices[None] - rig.rest_markers[:, None], axis=2)
     vid = np.argmin(dist, axis=1)
@@ -72,7 +78,11 @@ def test_partition_of_unity_interpolation_and_static(ict, scan, which):
 def test_translation_is_reproduced_exactly(ict, scan, t, which):
     rig = _rigs(ict, scan)[which]
     out = deform(rig, rig.rest_markers + np.asarray(t))
-    np.testing.assert_allclose(out[~rig.static], rig.vertices[~rig.static] + np.asarray(t), atol=1e-4)
+    ex = rig.expressive
+    np.testing.assert_allclose(out[ex], rig.vertices[ex] + np.asarray(t), atol=1e-4)
+    # the falloff band moves by its marker share of the translation, static vertices stay
+    share = 1.0 - rig.head_weight[rig.band].astype(np.float64)
+    np.testing.assert_allclose(out[rig.band], rig.vertices[rig.band] + share[:, None] * np.asarray(t), atol=1e-4)
     np.testing.assert_array_equal(out[rig.static], rig.vertices[rig.static])
 
 
@@ -119,19 +129,22 @@ def test_lower_lip_markers_do_not_move_the_upper_lip(ict):
 
 
 def test_seams_negative_weights_and_near_affine_precision_on_ict(ict):
-    mesh, markers, ids, layout, rig, _, _ = ict
+    """METHOD §8's properties are those of the paper's weights: smoothing off (it trades the
+    Bezier reproduction of property 5 for smoother weights; docs/rig.md)."""
+    mesh, markers, ids, layout, _, _, _ = ict
+    rig = build_rig(mesh, markers, layout, smooth_iterations=0)
     c = rig.provenance["counts"]
     mm = MarkerMesh(rig.rest_markers, rig.triangles)
     pr = project_barycentric(mm, rig.vertices, rig.owner)
     own_in = np.where(pr.clamped, -1, rig.owner)  # vertices inside their triangle
     six = weight_jumps(rig.weight_matrix, rig.faces, own_in)
-    lin_rig = build_rig(mesh, markers, layout, weights="linear")
+    lin_rig = build_rig(mesh, markers, layout, weights="linear", smooth_iterations=0)
     lin = weight_jumps(lin_rig.weight_matrix, lin_rig.faces, own_in)
     # 4. seams: no worse than linear barycentric's on the same triangles and owners
     assert six["across_p99"] <= 1.15 * lin["across_p99"]
     assert six["across_max"] <= 1.15 * lin["across_max"]
     # 6. negative weights: counted in provenance, small
-    ex = ~rig.static
+    ex = rig.expressive
     assert c["negative_weights"] == int((rig.weights[ex] < -1e-6).sum()) > 0
     np.testing.assert_allclose(c["min_weight"], rig.weights[ex].min())
     assert -0.6 < c["min_weight"] < 0
@@ -140,7 +153,7 @@ def test_seams_negative_weights_and_near_affine_precision_on_ict(ict):
     # fidelity benchmark) the margin is small, with weaker ones (0.1, 0.1) it is large
     inside = ex & ~pr.clamped
     wl = (lin_rig.weights[..., None].astype(np.float64) * rig.rest_markers[lin_rig.influences]).sum(1)
-    weak = build_rig(mesh, markers, layout, lam_fit=0.1, lam_affine=0.1)
+    weak = build_rig(mesh, markers, layout, lam_fit=0.1, lam_affine=0.1, smooth_iterations=0)
     for r, margin in ((rig, 1.0), (weak, 0.8)):
         P = fit_control_points(mm, rig.vertices, own_in, pr.barycentric, lam_fit=r.provenance["parameters"]["lam_fit"])
         S = bezier_points(mm, rig.owner, pr.barycentric, P)
@@ -166,7 +179,7 @@ def test_six_weights_beat_linear_on_ict_expressions(ict):
     lin = build_rig(mesh, markers, layout, weights="linear")
     ex_names = ["jawOpen", "mouthSmile_L", "browInnerUp_L", "cheekPuff_L", "mouthPucker", "mouthFunnel", "mouthLeft", "browDown_R"]
     target = mesh.vertices[None] + deltas[[names.index(e) for e in ex_names]]
-    sel = ~rig.static
+    sel = rig.expressive.copy()
     sel[NARROW_FACE:] = False
     err = {}
     for name, r in (("six", rig), ("linear", lin)):
@@ -196,7 +209,8 @@ def test_inputs_not_mutated_deterministic_and_provenance(ict):
     p = rig.provenance
     assert p["layout"] == "ict-test" and p["parameters"]["lam_fit"] == DEFAULT_LAM_FIT and p["parameters"]["lam_affine"] == DEFAULT_LAM_AFFINE and p["parameters"]["weights"] == "six"
     c = p["counts"]
-    assert c["expressive"] + c["static"] == rig.n_vertices == c["vertices"]
+    assert c["expressive"] + c["band"] + c["static"] == rig.n_vertices == c["vertices"]
+    assert c["band"] == int(rig.band.sum()) and p["parameters"]["smooth_iterations"] == 5 and p["parameters"]["falloff"] > 0
     assert c["triangles"] == len(rig.triangles) and c["markers"] == rig.n_markers
 
 
