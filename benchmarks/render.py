@@ -1,7 +1,7 @@
 """Rendering speed: mimika's Renderer vs pyrender and a raw moderngl draw, same mesh, camera, size.
 
     .venv/bin/python benchmarks/render.py [--frames 30] [--size 1280x720]
-        [--pyrender-python /tmp/pyrender-venv/bin/python] [--no-pyrender]
+        [--pyrender-python /tmp/pyrender-venv/bin/python] [--no-pyrender] [--images DIR]
 
 Scenes: the scanned head rigged by the real pipeline (``mimika.engine.retarget`` of the AnimFace
 Jaw take, tests/render/scene.py) and the same head midpoint-subdivided twice (UVs carried, so
@@ -46,7 +46,7 @@ from _common import machine_info, markdown_table  # noqa: E402
 from scene import fixture_rig, head_mesh, jaw_scene  # noqa: E402
 
 from mimika.engine import deform  # noqa: E402
-from mimika.render import Renderer, VertexNormals, create_context  # noqa: E402
+from mimika.render import Renderer, VertexNormals, create_context, write_png  # noqa: E402
 
 PEER = ROOT / "benchmarks" / "_pyrender_peer.py"
 DEFAULT_PYRENDER = Path("/tmp/pyrender-venv/bin/python")
@@ -111,7 +111,8 @@ def raw_moderngl(rig, pos, mvp, size, frames) -> float:
     return r
 
 
-def pyrender_peer(python: Path | None, R: Renderer, rig, pos, H, frames: int, note: list[str]) -> tuple:
+def pyrender_peer(python: Path | None, R: Renderer, rig, pos, H, frames: int, note: list[str],
+                  image: Path | None = None) -> tuple:
     """(static fps, deforming fps) of pyrender in its own interpreter, or (None, None)."""
     if python is None:
         return None, None
@@ -135,7 +136,8 @@ def pyrender_peer(python: Path | None, R: Renderer, rig, pos, H, frames: int, no
                  light_colors=np.array([l[1] for l in R._lights]), texture=tex)
         env = dict(os.environ, PYOPENGL_PLATFORM="egl")
         try:
-            out = subprocess.run([str(python), str(PEER), str(path), str(frames)], capture_output=True, text=True,
+            cmd = [str(python), str(PEER), str(path), str(frames)] + ([str(image)] if image else [])
+            out = subprocess.run(cmd, capture_output=True, text=True,
                                  env=env, timeout=900)
         except (OSError, subprocess.TimeoutExpired) as exc:
             note.append(f"pyrender skipped: {exc}")
@@ -159,6 +161,8 @@ def main() -> None:
     ap.add_argument("--pyrender-python", type=Path, default=None,
                     help=f"interpreter with pyrender installed (default {DEFAULT_PYRENDER} when it exists)")
     ap.add_argument("--no-pyrender", action="store_true")
+    ap.add_argument("--images", type=Path, default=None,
+                    help="folder for one frame per renderer and mesh (to check the peers draw the same face)")
     a = ap.parse_args()
     w, h = (int(x) for x in a.size.split("x"))
     notes: list[str] = []
@@ -192,7 +196,13 @@ def main() -> None:
         cam = R.camera
         near, far = cam.clip_range(R._center, R._radius * 1.5)
         base = raw_moderngl(r, pos, cam.projection(w / h, near, far) @ cam.view(), (w, h), a.frames)
-        static, deforming = pyrender_peer(py, R, r, pos, H, max(a.frames // 2, 5), notes)
+        img = None
+        if a.images:
+            a.images.mkdir(parents=True, exist_ok=True)
+            img = a.images / f"pyrender.{len(r.vertices)}.png"
+            k = frame_of(max(a.frames // 2, 5) % 8, len(pos))  # the peer's last frame
+            write_png(a.images / f"mimika.{len(r.vertices)}.png", R.render(pos[k], head_transform=H[k]))
+        static, deforming = pyrender_peer(py, R, r, pos, H, max(a.frames // 2, 5), notes, img)
         R.release()
         for (skin, samples), f in res.items():
             rows.append([name, f"mimika {skin} skinning, MSAA {samples or 'off'}", f, f / base,
