@@ -8,9 +8,10 @@ framebuffers (multisampled for drawing, single-sample for readback). Each frame:
    weights per vertex, the frame's displacements in a texture) captured by transform feedback;
 2. smooth normals: area-weighted face normals summed over a vertex-face incidence (a
    scipy.sparse product on the CPU path, the same sum in a compute shader on the GPU path);
-3. a draw with the head transform as model matrix, the scan's texture (or clay) and three
-   lights (key, fill, rim), 4x MSAA resolved into a single-sample framebuffer, read back with
-   rows flipped (GL's origin is bottom-left).
+3. a draw with the head transform as model matrix, the scan's texture (an sRGB texture, or
+   clay) and three lights (key, fill, rim) evaluated per vertex, 4x MSAA resolved into a
+   single-sample framebuffer, read back into a kept buffer and copied once with rows flipped
+   (GL's origin is bottom-left). Shader options are compile-time defines (see mesh.frag).
 
 Pixels are deterministic: the same inputs on the same driver give byte-identical frames.
 """
@@ -84,8 +85,10 @@ class Renderer:
     mesh : trimesh.Trimesh, optional
         With a rig: the rigged mesh's appearance (UVs, texture); it must have the rig's vertices.
     camera : Camera, optional
-        Default: from the front (+Z looking at -Z), fitting the expressive area of a rig (its
-        non-static vertices and markers) or the whole mesh, vertical fov 30 degrees.
+        Default: from the front (+Z looking at -Z), vertical fov 30 degrees, framing a rig's
+        face (its non-static vertices and markers, forehead to chin) extended downwards by
+        ``JAW_ROOM`` of its height for an open jaw, or a plain mesh's whole box, with
+        ``FRAME_MARGIN``.
     texture : "auto", None or PIL.Image.Image
         "auto" uses the mesh's texture when it has one and UVs; None renders clay.
     background : (4,) float
