@@ -6,7 +6,7 @@ STAMP   = $(VENV)/.mimika-installed
 GL_PKGS = libegl1 libegl-mesa0 libgl1 libgl1-mesa-dri
 DEMO_OUT ?= demo-out
 
-.PHONY: setup gl demo test test-dcc bench clean
+.PHONY: setup gl demo test test-dcc dcc-venv bench clean
 
 setup: gl $(STAMP)
 
@@ -46,6 +46,8 @@ $(DCC_STAMP):
 	$(PYTHON) -m venv $(DCC_VENV)
 	$(DCC_VENV)/bin/pip install -q bpy==5.0.1 "numpy<2" pytest
 	@touch $(DCC_STAMP)
+
+dcc-venv: $(DCC_STAMP)
 
 test-dcc: setup $(DCC_STAMP)
 	MIMIKA_DCC_PYTHON=$(abspath $(DCC_VENV))/bin/python $(PY) -m pytest -q tests/dcc
