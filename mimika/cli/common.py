@@ -8,9 +8,21 @@ import sys
 import time
 from dataclasses import dataclass
 
+from mimika.errors import RecordError
 from mimika.frames import FrameRange, parse_frame_range
 
-__all__ = ["FrameRange", "parse_frame_range", "frame_range_type", "OutputPattern", "output_pattern_type", "Progress"]
+__all__ = ["FrameRange", "parse_frame_range", "frame_range_type", "OutputPattern", "output_pattern_type", "Progress", "neutral_index"]
+
+
+def neutral_index(take, frame: int | None) -> int:
+    """0-based row of the file frame number ``frame`` of ``take`` (None: the first frame)."""
+    if frame is None:
+        return 0
+    i = frame - take.first_frame
+    if not 0 <= i < take.n_frames:
+        raise RecordError(f"--neutral-frame must be a frame of the take ({take.first_frame}.."
+                          f"{take.first_frame + take.n_frames - 1}), got {frame}")
+    return i
 
 
 def frame_range_type(text: str) -> FrameRange:

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from mimika._atomic import check_not_input
-from mimika.cli.common import FrameRange, frame_range_type
+from mimika.cli.common import FrameRange, frame_range_type, neutral_index
 from mimika.engine.rig import N_INFLUENCES, Rig
 from mimika.errors import ExportError
 from mimika.io.layout import read_layout
@@ -27,6 +27,7 @@ from mimika.io.mesh import read_mesh
 from mimika.io.usd import SUFFIXES, write_skel
 
 from mimika.engine import apply_transforms, stabilize
+from mimika.engine.missing import fill_missing_displacements
 from mimika.engine.rigid import invert_transforms
 from mimika.io import read_take
 
@@ -49,6 +50,8 @@ def register(sub) -> None:
     p.add_argument("--layout", help="marker layout (.toml): rigid markers for --stabilize")
     p.add_argument("--stabilize", action="store_true", help="remove head motion from the markers (needs --layout) "
                    "and carry it on the root joint")
+    p.add_argument("--neutral-frame", type=int, metavar="FRAME",
+                   help="with --stabilize: file frame number whose pose is head space (default: the first frame)")
     p.add_argument("--head-transforms", metavar="NPY",
                    help="(F, 4, 4) head transforms (.npy, as mimika retarget writes them): the take is in "
                         "capture space and the head motion goes on the root joint")
@@ -80,8 +83,12 @@ def load_head_transforms(path: str | Path, n_frames: int) -> np.ndarray:
         T = np.load(path, allow_pickle=False)
     except ValueError as exc:
         raise ExportError(f"{path}: expected a .npy of (F, 4, 4) head transforms, got {exc}") from None
-    if T.shape != (n_frames, 4, 4) or not np.isfinite(T).all():
-        raise ExportError(f"{path}: expected finite head transforms of shape ({n_frames}, 4, 4), got {T.shape}")
+    if T.shape != (n_frames, 4, 4):
+        raise ExportError(f"{path}: expected head transforms of shape ({n_frames}, 4, 4), got {T.shape}")
+    bad = ~np.isfinite(T).all(axis=(1, 2))
+    if bad.any():
+        raise ExportError(f"{path}: expected finite head transforms, got NaN in {int(bad.sum())} frames "
+                          f"(first: row {int(np.flatnonzero(bad)[0])}); stabilisation failed there")
     return T.astype(np.float64)
 
 
@@ -102,7 +109,7 @@ def run(args) -> int:
     if args.stabilize:
         if not args.layout:
             raise ExportError("--stabilize needs --layout (its rigid markers), got none")
-        take, head_T = stabilize(take, read_layout(args.layout))
+        take, head_T = stabilize(take, read_layout(args.layout), neutral_frame=neutral_index(take, args.neutral_frame))
         bad = ~np.isfinite(head_T).all(axis=(1, 2))
         if bad.any():
             raise ExportError(f"head stabilisation failed on {int(bad.sum())} frames (first: file frame "
@@ -116,11 +123,18 @@ def run(args) -> int:
     mesh = None
     if args.mesh:
         mesh = read_mesh(args.mesh)
+    # markers missing after gap filling take their marker-mesh neighbours' displacement (METHOD §10)
+    pos, miss = fill_missing_displacements(rig, take.positions[:, rig.order_of(take.labels)])
+    if miss.unfilled[rows].any():
+        bad = int(rows[np.flatnonzero(miss.unfilled[rows].any(axis=1))[0]]) + first
+        raise ExportError(f"file frame {bad} has no visible marker; fill the take's gaps first (mimika clean)")
+    if miss.n_filled and not args.quiet:
+        print(f"{miss.n_filled} missing marker samples took their marker-mesh neighbours' displacement (METHOD.md §10)")
     rep = write_skel(
         out,
         rig,
-        take.positions[rows],
-        labels=take.labels,
+        pos[rows],
+        labels=rig.labels,
         rate=take.rate / args.frames.step,
         start_frame=int(frames[0]),
         head_transforms=None if head_T is None else head_T[rows],

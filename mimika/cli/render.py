@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from mimika._atomic import check_not_input
-from mimika.cli.common import FrameRange, Progress, frame_range_type, output_pattern_type
+from mimika.cli.common import FrameRange, Progress, frame_range_type, neutral_index, output_pattern_type
 from mimika.engine.rig import Rig
 from mimika.errors import ExportError, RenderError
 from mimika.io.layout import read_layout
@@ -20,20 +20,9 @@ from mimika.render.images import write_exr, write_png
 from mimika.render.movie import FFMPEG_MISSING, ffmpeg_path, write_mp4
 from mimika.render.renderer import Renderer
 
-from mimika.io.c3d import read_c3d
-
-try:  # the take reader and head stabilisation are written by other engineers
-    from mimika.io import read_take
-except ImportError:
-    read_take = None
-try:
-    from mimika.engine import stabilize
-except ImportError:
-    stabilize = None
-try:
-    from mimika.io import read_mesh
-except ImportError:
-    read_mesh = None
+from mimika.engine import stabilize
+from mimika.engine.missing import fill_missing_displacements
+from mimika.io import read_mesh, read_take
 
 __all__ = ["register", "run", "parse_size"]
 
@@ -81,6 +70,9 @@ def register(sub) -> None:
     p.add_argument("--stabilize", action="store_true", help="remove head motion first (needs --layout); the head "
                    "transform is applied to the whole mesh after Eq. 8")
     p.add_argument("--layout", help="marker layout (.toml): rigid markers for --stabilize, groups for marker colours")
+    p.add_argument("--neutral-frame", type=int, metavar="FRAME",
+                   help="with --stabilize: file frame number whose pose is head space (default: the first frame; "
+                        "use the frame the rig was built from)")
     p.add_argument("--background", type=_background, default=None, help="r,g,b[,a] sRGB in [0, 1]")
     p.add_argument("--samples", type=int, default=4, choices=(0, 1, 2, 4, 8), help="MSAA samples (default 4)")
     p.add_argument("--skinning", choices=("auto", "cpu", "gpu"), default="auto",
@@ -90,28 +82,16 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
-def _read_take(path: str):
-    if read_take is not None:
-        return read_take(path)
-    if Path(path).suffix.lower() == ".c3d":  # until the general take reader lands
-        return read_c3d(path)
-    raise RenderError(f"reading {Path(path).suffix or 'this'} takes needs mimika.io.read_take, which this installation lacks; use a .c3d")
-
-
 def run(args) -> int:
     take_path = Path(args.take)
-    take = _read_take(str(take_path))
+    take = read_take(take_path)
     rig = Rig.load(args.rig)
     layout = read_layout(args.layout) if args.layout else None
-    note = None
     head_T = None
     if args.stabilize:
         if layout is None:
             raise RenderError("--stabilize needs --layout (its rigid markers), got none")
-        if stabilize is None:
-            note = "head stabilisation is not available in this installation: rendering the take as it is"
-        else:
-            take, head_T = stabilize(take, layout)
+        take, head_T = stabilize(take, layout, neutral_frame=neutral_index(take, args.neutral_frame))
     order = rig.order_of(take.labels)  # (m,) take column of each rig marker
     first, last = take.first_frame, take.first_frame + take.n_frames - 1
     try:
@@ -123,20 +103,22 @@ def run(args) -> int:
     if suffix not in ("png", "exr"):
         raise RenderError(f"the output pattern must end in .png or .exr, got .{suffix}")
     inputs = [take_path, args.rig, args.mesh, args.layout]
-    mesh = None
-    if args.mesh:
-        if read_mesh is None:
-            raise RenderError("--mesh needs mimika.io.read_mesh, which this installation lacks")
-        mesh = read_mesh(args.mesh)
+    mesh = read_mesh(args.mesh) if args.mesh else None
     camera = parse_camera(args.camera) if args.camera else None
     w, h = args.size
     kw = {} if args.background is None else {"background": args.background}
     renderer = Renderer(rig, width=w, height=h, mesh=mesh, camera=camera, samples=args.samples,
                         skinning=args.skinning, overlays=args.overlay, weight_map=args.weight_map,
                         marker_groups=None if layout is None else layout.groups, **kw)
-    if note:
-        sys.stderr.write(f"mimika render: note: {note}\n")
-    pos = take.positions[:, order]  # (F, m, 3) rig order
+    # (F, m, 3) rig order; markers missing after gap filling take their neighbours' displacement
+    pos, miss = fill_missing_displacements(rig, take.positions[:, order])
+    sel = np.asarray(frames) - first
+    if miss.unfilled[sel].any():
+        bad = int(sel[np.flatnonzero(miss.unfilled[sel].any(axis=1))[0]]) + first
+        raise RenderError(f"file frame {bad} has no visible marker; fill the take's gaps first (mimika clean)")
+    if miss.n_filled and not args.quiet:
+        sys.stderr.write(f"mimika render: note: {miss.n_filled} missing marker samples took their marker-mesh "
+                         "neighbours' displacement (METHOD.md §10)\n")
     t0 = time.perf_counter()
     written = []
     with Progress(len(frames), "render", quiet=args.quiet) as bar:

@@ -17,7 +17,7 @@ import re
 import time
 import warnings
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -25,6 +25,7 @@ import numpy as np
 from mimika import __version__
 from mimika.engine import fill_gaps_report, lowpass_report, resample_report, stabilize_report
 from mimika.engine.fiducials import find_fiducials
+from mimika.engine.missing import fill_missing_displacements
 from mimika.engine.retarget import retarget
 from mimika.errors import JobError, MimikaWarning
 from mimika.io import read_take, write_take
@@ -245,7 +246,16 @@ def run_unit(unit: Unit, *, force: bool = False, progress: Callable[[str, int], 
     H = None if head_space else res.head_transforms
     labels = list(res.take.labels)
     order = rig.order_of(res.take.labels)
-    pos_rig = res.take.positions[:, order]  # (F, m, 3) head space, rig order
+    # (F, m, 3) head space, rig order; markers still missing after gap filling get their
+    # marker-mesh neighbours' displacement for Eq. 8 (METHOD.md §10), never zero
+    pos_rig, miss = fill_missing_displacements(rig, res.take.positions[:, order])
+    if miss.n_unfilled:
+        bad = np.flatnonzero(miss.unfilled.any(axis=1))
+        raise JobError(f"{unit.name}: {len(bad)} frames have no visible marker after gap filling "
+                       f"(first: file frame {res.take.first_frame + int(bad[0])}); raise cleanup.max_gap or trim the take")
+    if miss.n_filled:
+        notes.append(f"eq8: {miss.n_filled} samples still missing after gap filling took their marker-mesh "
+                     "neighbours' displacement (METHOD.md §10)")
 
     # ---- what to do
     frames: list[int] = []
@@ -302,7 +312,8 @@ def run_unit(unit: Unit, *, force: bool = False, progress: Callable[[str, int], 
         elif kind == "take":
             write_take(out_take, p)
         else:
-            rep = write_skel(p, rig, res.take, head_transforms=H, max_influences=job.usd.max_influences,
+            rep = write_skel(p, rig, pos_rig, labels=rig.labels, rate=res.take.rate, start_frame=res.take.first_frame,
+                             head_transforms=H, max_influences=job.usd.max_influences,
                              point_cache=job.usd.point_cache, mesh=mesh)
             if rep.texture is not None:
                 trel = Path(rep.texture).resolve().relative_to(root.resolve()).as_posix()

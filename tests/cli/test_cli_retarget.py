@@ -86,3 +86,38 @@ def test_export_usd_of_a_retarget_run_is_exact(run_dir, tmp_path):
     want = apply_transforms(deform(rig, head), T[rows])
     _, got = skinned_points(out)
     np.testing.assert_allclose(got, want, atol=1e-3)
+
+
+def test_markers_missing_after_gap_filling_take_their_neighbours_displacement(run_dir, tmp_path, capsys):
+    """METHOD §10: never a zero displacement, never a refused export; an empty frame is exit 2."""
+    from mimika.engine import apply_transforms, deform
+    from mimika.engine.missing import fill_missing_displacements
+    from mimika.io import write_take
+    from mimika.io.usd import skinned_points
+
+    take = read_take(run_dir / "Nose.c3d")
+    pos = take.positions.copy()
+    j = take.labels.index("Mouth_Down")
+    pos[:200, j] = np.nan  # a long gap: 3.3 s, far beyond any max_gap
+    holed = tmp_path / "holed.c3d"
+    write_take(take.replace(positions=pos, residuals=None, source=None), holed)
+    out = tmp_path / "holed.usdc"
+    args = ["export-usd", str(holed), "--rig", str(run_dir / "rig.npz"),
+            "--head-transforms", str(run_dir / "head_transforms.npy"), "--frames", "1:101x50", "-o", str(out)]
+    assert main(args) == 0
+    assert "200 missing marker samples" in capsys.readouterr().out
+    rig = Rig.load(run_dir / "rig.npz")
+    T = np.load(run_dir / "head_transforms.npy", allow_pickle=False)
+    rows = np.array([0, 50, 100])
+    head = apply_transforms(pos[rows][:, rig.order_of(take.labels)], np.linalg.inv(T[rows]))
+    filled, rep = fill_missing_displacements(rig, head)
+    assert rep.n_filled == 3 and np.isfinite(filled).all()
+    k = rig.index("Mouth_Down")
+    assert not np.allclose(filled[:, k], rig.rest_markers[k])  # not a zero displacement
+    _, got = skinned_points(out)
+    np.testing.assert_allclose(got, apply_transforms(deform(rig, filled), T[rows]), atol=1e-3)
+    pos[10] = np.nan  # a frame with no visible marker at all
+    write_take(take.replace(positions=pos, residuals=None, source=None), holed)
+    args[args.index("--frames") + 1] = "1:21x10"
+    assert main(args[:-1] + [str(tmp_path / "empty.usdc")]) == 2
+    assert "file frame 11 has no visible marker" in capsys.readouterr().err
