@@ -182,7 +182,8 @@ def main(argv=None) -> None:
     rig = build_rig(mesh, markers, layout)
     t_rig = time.perf_counter() - t0
     lin = build_rig(mesh, markers, layout, weights="linear")
-    region = ~rig.static  # expressive vertices of the default rig
+    region = rig.expressive.copy()  # expressive vertices of the default rig (not the falloff band)
+    outside = ~region & ~rig.expressive  # the rest of the face region: band and static vertices
     rng = np.random.default_rng(20261214)
     mix_w = rng.uniform(0, 1, size=(N_MIXES, len(names))) * (rng.uniform(size=(N_MIXES, len(names))) < 0.15)
     poses = {"53 shapes": deltas, f"{N_MIXES} random mixes": np.einsum("ke,eni->kni", mix_w, deltas)}
@@ -280,6 +281,20 @@ def main(argv=None) -> None:
                          [[names[i], e_rig[i], e_lin[i], e_tps[i], e_rig[i] / e_lin[i]] for i in order]))
     better = int((e_rig < e_lin).sum())
     print(f"\nSix-weight better than linear on {better} of {len(names)} shapes.\n")
+
+    # continuity steps beyond METHOD (docs/rig.md): smoothing and the falloff band
+    print("### Falloff band and weight smoothing (RMS mm over the expressive region and over the rest of the face region; seam as above)\n")
+    rows = []
+    for fo, sm in ((0.0, 0), (0.0, 2), (0.0, 5), (0.0, 10), (0.0, 20), (None, 0), (None, 5)):
+        r = build_rig(mesh, markers, layout, falloff=fo, smooth_iterations=sm)
+        pred = np.stack([deform(r, rest + x) for x in deltas[:, mv]])
+        e_in = stats(errors(pred, neutral + deltas, region))[0]
+        e_out = stats(errors(pred, neutral + deltas, outside))[0]
+        j = weight_jumps(r.weight_matrix, faces, r.owner)
+        rows.append([f"{r.provenance['parameters']['falloff']:.1f}", sm, int(r.band.sum()), e_in, e_out,
+                     j["across_max"], j["across_p99"], j["inside_max"], j["inside_p99"]])
+    print(markdown_table(["falloff mm", "smooth", "band", "RMS mm", "outside RMS mm", "seam max", "seam p99", "inside max", "inside p99"], rows))
+    print()
 
     if args.quick:
         return

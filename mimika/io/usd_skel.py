@@ -132,8 +132,11 @@ def skin_weights(rig: Rig, max_influences: int | None = None) -> tuple[np.ndarra
         idx[band] = 0
         w[band] = 1.0
     elif has_band:
-        bi, bw = truncate_influences(rig.influences[band], rig.weights[band], np.zeros(int(band.sum()), bool), k - 1,
-                                     band=np.ones(int(band.sum()), bool))
+        # the band's marker weights live in slots 1-5 (slot 6 is the head's, weight 0 from
+        # build_rig); a rig with a nonzero sixth band weight loses it (influence_error reports it)
+        nb = int(band.sum())
+        bi, bw = truncate_influences(rig.influences[band, : N_INFLUENCES - 1], rig.weights[band, : N_INFLUENCES - 1],
+                                     np.zeros(nb, bool), k - 1, band=np.ones(nb, bool))
         idx[band, : k - 1] = bi + 1
         w[band, : k - 1] = bw
         idx[band, k - 1] = 0  # the head joint in the last (smallest) slot

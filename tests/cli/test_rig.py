@@ -48,7 +48,21 @@ def test_positions_csv_gives_a_rig_and_a_summary(files, tmp_path, capsys):
         assert word in text
     rig = Rig.load(out)
     assert rig.n_markers == 40 and rig.provenance["parameters"]["weights"] == "six"
-    np.testing.assert_allclose(rig.weights[~rig.static].astype(np.float64).sum(1), 1.0, atol=1e-6)
+    np.testing.assert_allclose(rig.weights[rig.expressive].astype(np.float64).sum(1), 1.0, atol=1e-6)
+    np.testing.assert_allclose(rig.weights.astype(np.float64).sum(1) + rig.head_weight, 1.0, atol=1e-6)
+
+
+def test_falloff_and_smooth_options_reach_the_rig(files, tmp_path, capsys):
+    a, b = tmp_path / "a.npz", tmp_path / "b.npz"
+    assert _run(files, "--markers", str(files / "pos.csv"), "-o", str(a), "--falloff", "0", "--smooth", "0") == 0
+    assert "0 in the falloff band (0.0 mm)" in capsys.readouterr().out
+    assert _run(files, "--markers", str(files / "pos.csv"), "-o", str(b), "--quiet", "--falloff", "12.5", "--smooth", "3") == 0
+    ra, rb = Rig.load(a), Rig.load(b)
+    assert not ra.band.any() and rb.band.sum() > 100
+    assert (rb.provenance["parameters"]["falloff"], rb.provenance["parameters"]["smooth_iterations"]) == (12.5, 3)
+    np.testing.assert_array_equal(ra.static, ra.owner < 0)
+    assert _run(files, "--markers", str(files / "pos.csv"), "-o", str(tmp_path / "c.npz"), "--falloff", "-1") == 2
+    assert "falloff must be a finite distance >= 0 mm" in capsys.readouterr().err
 
 
 def test_vertex_csv_gives_the_same_rig(files, tmp_path):

@@ -68,6 +68,25 @@ def test_static_vertices_and_negative_weights_skin_exactly(tmp_path, hand_rig, j
     assert_allclose(P[:, hand_rig.static], apply_transforms(hand_rig.vertices[hand_rig.static], jaw.head_transforms[sl]), atol=TOL_MM)
 
 
+def test_band_vertices_carry_the_head_joint_in_the_last_slot(rig):
+    """The falloff band: five marker weights (the rig's, unchanged) and the head joint with
+    1 - s in slot 6; every authored row sums to 1 (UsdSkel does not normalise)."""
+    assert rig.band.sum() > 100
+    idx, w = skin_weights(rig)
+    assert_allclose(w.astype(np.float64).sum(1), 1.0, atol=1e-6)
+    assert_array_equal(idx[rig.band, 5], 0)
+    assert_allclose(w[rig.band, 5], rig.head_weight[rig.band], atol=1e-6)
+    b = np.flatnonzero(rig.band)
+    dense = np.zeros((len(b), rig.n_markers))
+    np.add.at(dense, (np.repeat(np.arange(len(b)), 5), idx[b, :5].reshape(-1) - 1), w[b, :5].reshape(-1).astype(np.float64))
+    assert_allclose(dense, rig.weight_matrix[b].toarray(), atol=1e-7)  # the rig's marker weights, unchanged
+    # with fewer slots the band keeps k - 1 markers renormalised to s, the head the rest
+    idx4, w4 = skin_weights(rig, 4)
+    assert_allclose(w4.astype(np.float64).sum(1), 1.0, atol=1e-6)
+    assert_allclose(w4[rig.band, :3].astype(np.float64).sum(1), 1.0 - rig.head_weight[rig.band], atol=1e-6)
+    assert_array_equal(idx4[rig.band, 3], 0)
+
+
 def test_point_cache_is_eq8_with_head_motion(tmp_path, rig, jaw):
     sl = slice(0, None, 20)
     rep = write_skel(tmp_path / "pc.usdc", rig, jaw.positions[sl], rate=3.0, labels=jaw.labels,
