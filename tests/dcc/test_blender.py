@@ -76,7 +76,8 @@ def test_blender_clamps_negative_weights_on_the_real_rig(tmp_path, blender, jaw)
     ref = expected(rig, jaw)
     assert_allclose(P[:, ~neg], ref[:, ~neg], rtol=0, atol=TOL_MM)
     w = np.clip(rig.weights.astype(np.float64), 0, None)
-    s = w.sum(axis=1, keepdims=True)
+    # the head joint's weight (falloff band: 1 - s) is one of the weights Blender renormalises
+    s = w.sum(axis=1, keepdims=True) + np.where(rig.static, 0.0, rig.head_weight)[:, None]
     w = np.divide(w, s, out=np.zeros_like(w), where=s > 0)
     clamped = Rig(labels=rig.labels, rest_markers=rig.rest_markers, vertices=rig.vertices, faces=rig.faces,
                   triangles=rig.triangles, owner=rig.owner, influences=rig.influences,
