@@ -73,6 +73,8 @@ def deform(rig: Rig, positions, /, *, dtype=np.float64, chunk: int = 256, out=No
         res = np.asarray(W @ d)  # (n, m) @ (m, 3) -> (n, 3)
         res += p0
         if out is not None:
+            if out.shape != (n, 3):
+                raise RecordError(f"out must be ({n}, 3) for one frame, got {out.shape}")
             out[...] = res
             return out
         return res

@@ -101,6 +101,11 @@ class Take:
         res = None
         if self.residuals is not None:
             res = frozen_array(self.residuals, name="residuals", dtype=np.float64, shape=pos.shape[:2])
+            gone = np.isnan(pos[..., 0]) & ~np.isnan(res)
+            if gone.any():  # a missing sample has no residual (e.g. after take.replace(positions=...))
+                res = res.copy()
+                res[gone] = np.nan
+                res.setflags(write=False)
         object.__setattr__(self, "labels", labels)
         object.__setattr__(self, "positions", pos)
         object.__setattr__(self, "rate", rate)

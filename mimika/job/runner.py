@@ -86,7 +86,7 @@ def _child(unit: Unit, force: bool, q, parent: int) -> None:
 
     try:
         res = run_unit(unit, force=force, progress=progress)
-    except BaseException as exc:  # noqa: BLE001 - every failure becomes the unit's one error line
+    except (Exception, KeyboardInterrupt) as exc:  # every failure becomes the unit's one error line
         detail = "" if isinstance(exc, MimikaError) else traceback.format_exc(limit=-3)
         res = UnitResult(unit.name, False, _error_line(exc), seconds=time.perf_counter() - t0,
                          notes=(detail,) if detail else ())
@@ -167,7 +167,7 @@ def run_job(
                         running.pop(name, None)
                 continue
             _handle(name, kind, payload, results, on_total, on_step, on_unit, running)
-    except BaseException:
+    except (Exception, KeyboardInterrupt):  # interrupted or broken: no orphan workers
         for p in running.values():
             p.kill()
         raise

@@ -218,6 +218,7 @@ class Renderer:
         self.marker_radius = float(marker_radius) if marker_radius else 0.01 * float(np.linalg.norm(hi - lo))
 
         # ---- GL
+        self._owns_ctx = ctx is None
         self.ctx = ctx if ctx is not None else create_context()
         c = self.ctx
         self.software = is_software(c)
@@ -569,8 +570,9 @@ class Renderer:
         return str(self.ctx.info.get("GL_RENDERER", ""))
 
     def release(self) -> None:
-        """Free the context (when this renderer made it)."""
-        self.ctx.release()
+        """Free the context when this renderer made it; a context passed in stays the caller's."""
+        if self._owns_ctx:
+            self.ctx.release()
 
     def __enter__(self):
         return self

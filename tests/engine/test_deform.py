@@ -212,3 +212,10 @@ def test_rig_load_refuses_another_mesh_and_other_markers(rig, tmp_path):
     bad.write_bytes(b"not a zip")
     with pytest.raises(RigError, match="not a mimika rig file"):
         Rig.load(bad)
+
+
+
+
+def test_one_frame_out_shape_is_checked(rig):
+    with pytest.raises(RecordError, match="for one frame"):
+        deform(rig, rig.rest_markers, out=np.zeros((2, rig.n_vertices, 3)))

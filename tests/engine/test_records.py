@@ -90,3 +90,11 @@ def test_fiducials_record():
         f["chin"]
     with pytest.raises(RecordError, match="finite"):
         Fiducials(("a",), [[np.nan, 0, 0]])
+
+
+def test_a_missing_sample_has_no_residual():
+    pos = np.ones((2, 2, 3))
+    t = Take(("a", "b"), pos, 30, residuals=np.zeros((2, 2)))
+    pos[1, 1] = np.nan
+    t2 = t.replace(positions=pos)
+    np.testing.assert_array_equal(np.isnan(t2.residuals), [[False, False], [False, True]])
