@@ -24,6 +24,7 @@ import numpy as np
 from mimika._atomic import atomic_path
 from mimika.engine.records import Take
 from mimika.errors import MimikaWarning, RecordError, TakeFormatError
+from mimika.io._takecheck import check_labels, fail
 
 __all__ = ["read_c3d", "write_c3d", "C3DLayout", "check_c3d", "UNIT_SCALE"]
 
@@ -107,10 +108,6 @@ class C3DLayout:
     rate: float = 0.0
 
 
-def _fail(path, msg: str) -> TakeFormatError:
-    return TakeFormatError(f"{path}: {msg}")
-
-
 def _params(buf: bytes, start: int, end: int, endian: str, dec: bool, path) -> dict[tuple[str, str], list]:
     """Walk the parameter section ``buf[start:end]``, check every record; return the values.
 
@@ -129,59 +126,59 @@ def _params(buf: bytes, start: int, end: int, endian: str, dec: bool, path) -> d
         n = abs(nchars)
         off_at = pos + 2 + n
         if off_at + 2 > end:
-            raise _fail(path, f"corrupted C3D parameter section: a record at byte {pos} runs past byte {end}")
+            raise fail(path, f"corrupted C3D parameter section: a record at byte {pos} runs past byte {end}")
         name = buf[pos + 2 : off_at].decode("latin-1").strip().upper()
         (nxt,) = struct.unpack_from(endian + "H", buf, off_at)
         stop = end if nxt == 0 else off_at + nxt
         if stop > end:
-            raise _fail(path, f"corrupted C3D parameter section: the link after {name!r} points past byte {end}")
+            raise fail(path, f"corrupted C3D parameter section: the link after {name!r} points past byte {end}")
         body = off_at + 2
         if gid == 0:
-            raise _fail(path, f"corrupted C3D parameter section: expected a group id for {name!r}, got 0")
+            raise fail(path, f"corrupted C3D parameter section: expected a group id for {name!r}, got 0")
         if gid < 0:
             if -gid in groups:
-                raise _fail(path, f"corrupted C3D parameter section: expected one group {-gid}, got {groups[-gid]!r} and {name!r}")
+                raise fail(path, f"corrupted C3D parameter section: expected one group {-gid}, got {groups[-gid]!r} and {name!r}")
             groups[-gid] = name
             desc_at = body
         else:
             if body + 2 > stop:
-                raise _fail(path, f"corrupted C3D parameter {name!r}: expected a type and dimensions, got the record's end")
+                raise fail(path, f"corrupted C3D parameter {name!r}: expected a type and dimensions, got the record's end")
             typ, ndim = struct.unpack_from("<bB", buf, body)
             dims_end = body + 2 + ndim
             if typ not in _TYPE_NAMES or dims_end > stop:
-                raise _fail(path, f"corrupted C3D parameter {name!r}: expected type -1, 1, 2 or 4 with dimensions inside the record, got type {typ}, {ndim} dimensions")
+                raise fail(path, f"corrupted C3D parameter {name!r}: expected type -1, 1, 2 or 4 with dimensions inside the record, got type {typ}, {ndim} dimensions")
             count = 1
             for d in buf[body + 2 : dims_end]:
                 count *= d
             desc_at = dims_end + abs(typ) * count
             if desc_at > stop:
-                raise _fail(path, f"corrupted C3D parameter {name!r}: its {abs(typ) * count} data bytes run past the record's end at byte {stop}")
+                raise fail(path, f"corrupted C3D parameter {name!r}: its {abs(typ) * count} data bytes run past the record's end at byte {stop}")
             records.append((gid, name, typ, count, dims_end))
         if desc_at + 1 > stop or (nxt != 0 and desc_at + 1 + buf[desc_at] != stop) or desc_at + 1 + buf[desc_at] > stop:
-            raise _fail(path, f"corrupted C3D parameter section: the record {name!r} does not end where the next one starts")
+            raise fail(path, f"corrupted C3D parameter section: the record {name!r} does not end where the next one starts")
         if nxt == 0:
             break
         pos = stop
     values: dict[tuple[str, str], list] = {}
     for gid, name, typ, count, at in records:
         if gid not in groups:
-            raise _fail(path, f"corrupted C3D parameter section: parameter {name!r} belongs to group {gid}, which is not defined")
+            raise fail(path, f"corrupted C3D parameter section: parameter {name!r} belongs to group {gid}, which is not defined")
         key = (groups[gid], name)
         if key not in _TYPES:
             continue
         types, least = _TYPES[key]
         if typ not in types or count < least:
             want = " or ".join(_TYPE_NAMES[t] for t in types)
-            raise _fail(path, f"corrupted C3D parameter {key[0]}:{name}: expected {want} with at least {least} values, got {_TYPE_NAMES[typ]} with {count}")
+            raise fail(path, f"corrupted C3D parameter {key[0]}:{name}: expected {want} with at least {least} values, got {_TYPE_NAMES[typ]} with {count}")
         if typ == 2:
             # Counts above 32767 are stored as unsigned 16-bit values by most writers.
             values[key] = list(np.frombuffer(buf, endian + "u2", count, at).tolist())
         elif typ == 4:
             values[key] = [_float(buf[at + 4 * i : at + 4 * i + 4], endian, dec=dec) for i in range(min(count, 1))]
     if groups and ("POINT" not in groups.values()):
-        raise _fail(path, f"corrupted C3D parameter section: expected a POINT group, got groups {sorted(groups.values())}")
+        raise fail(path, f"corrupted C3D parameter section: expected a POINT group, got groups {sorted(groups.values())}")
     if max(groups, default=0) > len(groups):
-        raise _fail(path, f"corrupted C3D parameter section: expected group ids 1..{len(groups)}, got {sorted(groups)}")
+        raise fail(path, f"corrupted C3D parameter section: expected group ids 1..{len(groups)}, got {sorted(groups)}")
     return values
 
 
@@ -219,17 +216,17 @@ def _check(buf: bytes, p: Path) -> C3DLayout:
     size = len(buf)
     if size < _BLOCK:
         if size >= 2 and buf[1] == 0x50:
-            raise _fail(p, f"truncated C3D: expected a 512-byte header, got {size} bytes")
-        raise _fail(p, f"not a C3D file: expected at least a 512-byte header, got {size} bytes")
+            raise fail(p, f"truncated C3D: expected a 512-byte header, got {size} bytes")
+        raise fail(p, f"not a C3D file: expected at least a 512-byte header, got {size} bytes")
     if buf[1] != 0x50:
-        raise _fail(p, f"not a C3D file: expected the key byte 0x50 at byte 2, got 0x{buf[1]:02x}")
+        raise fail(p, f"not a C3D file: expected the key byte 0x50 at byte 2, got 0x{buf[1]:02x}")
     pblock = buf[0]
     if pblock < 2 or (pblock - 1) * _BLOCK + 4 > size:
-        raise _fail(p, f"corrupted C3D header: parameter block {pblock} lies outside the file of {size} bytes")
+        raise fail(p, f"corrupted C3D header: parameter block {pblock} lies outside the file of {size} bytes")
     pstart = (pblock - 1) * _BLOCK
     nblocks, proc = buf[pstart + 2], buf[pstart + 3]
     if proc - 83 not in (1, 2, 3):
-        raise _fail(p, f"corrupted C3D parameter section: expected processor type 84, 85 or 86, got {proc}")
+        raise fail(p, f"corrupted C3D parameter section: expected processor type 84, 85 or 86, got {proc}")
     iend = ">" if proc == 86 else "<"
     points, analog, first, last = struct.unpack_from(iend + "4H", buf, 2)
     scale_raw = buf[12:16]
@@ -241,27 +238,27 @@ def _check(buf: bytes, p: Path) -> C3DLayout:
     else:
         negative = bool(scale_raw[3] & 0x80)
     if nblocks < 1:
-        raise _fail(p, f"corrupted C3D parameter section: expected at least 1 parameter block, got {nblocks}")
+        raise fail(p, f"corrupted C3D parameter section: expected at least 1 parameter block, got {nblocks}")
     pend = min(pstart + nblocks * _BLOCK, size)
     if dstart < pblock + 1 or (dstart - 1) * _BLOCK > size:
-        raise _fail(p, f"corrupted C3D header: data block {dstart} must follow the parameters (block {pblock}) inside the file of {size} bytes")
+        raise fail(p, f"corrupted C3D header: data block {dstart} must follow the parameters (block {pblock}) inside the file of {size} bytes")
     params = _params(buf, pstart + 4, min(pend, (dstart - 1) * _BLOCK), iend, proc == 85, p)
     used = params.get(("POINT", "USED"), [points])[0]
     if used != points:
-        raise _fail(p, f"corrupted C3D header: it says {points} points, POINT:USED says {used}")
+        raise fail(p, f"corrupted C3D header: it says {points} points, POINT:USED says {used}")
     n_points = points
     ratio = struct.unpack_from(iend + "H", buf, 18)[0]
     channels = params.get(("ANALOG", "USED"), [None])[0]
     if channels is not None and channels * ratio != analog:
-        raise _fail(p, f"corrupted C3D header: {analog} analog samples per frame, but ANALOG:USED {channels} x {ratio} per frame")
+        raise fail(p, f"corrupted C3D header: {analog} analog samples per frame, but ANALOG:USED {channels} x {ratio} per frame")
     if n_points == 0:
-        raise _fail(p, "expected at least one 3D point, got 0 (header and POINT:USED say 0 markers)")
+        raise fail(p, "expected at least one 3D point, got 0 (header and POINT:USED say 0 markers)")
     word = 4 if negative else 2
     frame_bytes = (4 * n_points + analog) * word
     available = (size - (dstart - 1) * _BLOCK) // frame_bytes
     header_frames = last - first + 1
     if last < first and last != 0xFFFF:
-        raise _fail(p, f"corrupted C3D header: last frame {last} comes before first frame {first}")
+        raise fail(p, f"corrupted C3D header: last frame {last} comes before first frame {first}")
     claims = [("the header", header_frames)] if last != 0xFFFF else []
     raw_frames = params.get(("POINT", "FRAMES"))
     if raw_frames is not None:
@@ -269,14 +266,14 @@ def _check(buf: bytes, p: Path) -> C3DLayout:
     for who, n in claims:
         if n > available:
             need = n * frame_bytes
-            raise _fail(
+            raise fail(
                 p,
                 f"truncated C3D: {who} claims {n} frames of {n_points} points ({need} bytes of data), "
                 f"the file holds {size - (dstart - 1) * _BLOCK} bytes ({available} frames)",
             )
     frames = max((n for _, n in claims), default=available)
     if frames < 1:
-        raise _fail(p, f"expected at least one frame, got {frames}")
+        raise fail(p, f"expected at least one frame, got {frames}")
     scale = params.get(("POINT", "SCALE"), [_float(scale_raw, iend, dec=proc == 85)])[0]
     rate = params.get(("POINT", "RATE"), [_float(buf[20:24], iend, dec=proc == 85)])[0]
     return C3DLayout(
@@ -362,40 +359,34 @@ def read_c3d(path: str | os.PathLike, *, units: str | None = None) -> Take:
         point = c["parameters"]["POINT"]
         raw = np.asarray(c["data"]["points"], dtype=np.float64)
     except (RuntimeError, ValueError, OSError, KeyError, IndexError, TypeError, MemoryError, OverflowError) as exc:
-        raise _fail(p, f"expected a readable C3D file, ezc3d says: {exc}") from None
+        raise fail(p, f"expected a readable C3D file, ezc3d says: {exc}") from None
     if raw.ndim != 3 or raw.shape[0] < 3 or raw.shape[1] == 0 or raw.shape[2] == 0:
-        raise _fail(p, f"expected point data of shape (4, m>0, F>0), got {raw.shape}")
+        raise fail(p, f"expected point data of shape (4, m>0, F>0), got {raw.shape}")
     m = raw.shape[1]
     labels = _labels(point, m)
     if len(labels) < m:
-        raise _fail(p, f"expected {m} labels in POINT:LABELS (and LABELS2...), got {len(labels)}")
-    empty = [i for i, s in enumerate(labels) if not s]
-    if empty:
-        raise _fail(p, f"expected a label for every marker, got empty labels at columns {empty}")
-    seen: set[str] = set()
-    dups = sorted({s for s in labels if s in seen or seen.add(s)})
-    if dups:
-        raise _fail(p, f"expected unique marker labels, got duplicates {dups}")
+        raise fail(p, f"expected {m} labels in POINT:LABELS (and LABELS2...), got {len(labels)}")
+    labels = list(check_labels(p, labels, where="columns"))
     # POINT:RATE as stored (ezc3d replaces it by the header's rate).
     rate = layout.rate
     if not np.isfinite(rate) or rate <= 0:
-        raise _fail(p, f"expected a positive POINT:RATE in Hz, got {rate}")
+        raise fail(p, f"expected a positive POINT:RATE in Hz, got {rate}")
     scale = _unit_scale(p, [str(v) for v in _values(point, "UNITS")], units)
     # (4, m, F) -> (F, m, 3); residuals (1, m, F) -> (F, m)
     pos = np.ascontiguousarray(raw[:3].transpose(2, 1, 0)) * scale
     if raw.shape[1:] != (layout.points, layout.frames):
-        raise _fail(p, f"expected {layout.points} points x {layout.frames} frames as the header says, ezc3d read {raw.shape[1:]}")
+        raise fail(p, f"expected {layout.points} points x {layout.frames} frames as the header says, ezc3d read {raw.shape[1:]}")
     resid = _decode_residuals(_residual_words(buf, layout), layout.point_scale)
     bad = np.isnan(pos).any(axis=-1) | ~(resid >= 0)
     pos[bad] = np.nan
     resid = resid * scale
     resid[bad] = np.nan
     if np.isinf(pos).any():
-        raise _fail(p, "expected finite marker coordinates, got infinite values")
+        raise fail(p, "expected finite marker coordinates, got infinite values")
     try:
         return Take(tuple(labels), pos, rate, first_frame=layout.first_frame, residuals=resid, source=str(p))
     except RecordError as exc:
-        raise _fail(p, str(exc)) from None
+        raise fail(p, str(exc)) from None
 
 
 def _unit_scale(path, values: list[str], override: str | None) -> float:
@@ -409,7 +400,7 @@ def _unit_scale(path, values: list[str], override: str | None) -> float:
         warnings.warn(f"{path}: POINT:UNITS is missing; taking millimetres", MimikaWarning, stacklevel=3)
         return 1.0
     if unit not in UNIT_SCALE:
-        raise _fail(path, f"expected POINT:UNITS one of {sorted(UNIT_SCALE)}, got {unit!r} (override with units=)")
+        raise fail(path, f"expected POINT:UNITS one of {sorted(UNIT_SCALE)}, got {unit!r} (override with units=)")
     return UNIT_SCALE[unit]
 
 

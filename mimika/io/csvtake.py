@@ -33,7 +33,8 @@ import numpy as np
 
 from mimika._atomic import atomic_open
 from mimika.engine.records import Take
-from mimika.errors import ExportError, RecordError, TakeFormatError
+from mimika.errors import ExportError, RecordError
+from mimika.io._takecheck import check_labels, fail
 
 __all__ = ["read_csv", "read_vicon_csv", "write_csv", "is_vicon_csv"]
 
@@ -42,15 +43,11 @@ _EMPTY = re.compile(r"(?:(?<=,)|^)[ \t]*(?=,|$)", re.MULTILINE)
 _ROWCOL = re.compile(r"at row (\d+), column (\d+)")
 
 
-def _fail(path, msg: str) -> TakeFormatError:
-    return TakeFormatError(f"{path}: {msg}")
-
-
 def _scale(path, unit: str | None, override: str | None) -> float:
     key = (override if override is not None else (unit or "mm")).strip().lower()
     if key not in _UNIT_SCALE:
         who = "units" if override is not None else "the file's units"
-        raise _fail(path, f"expected {who} one of {sorted(_UNIT_SCALE)}, got {key!r}")
+        raise fail(path, f"expected {who} one of {sorted(_UNIT_SCALE)}, got {key!r}")
     return _UNIT_SCALE[key]
 
 
@@ -64,12 +61,12 @@ def _numbers(path, text: str, ncols: int, first_line: int) -> np.ndarray:
     while lines and not lines[-1].strip():
         lines.pop()
     if not lines:
-        raise _fail(path, "expected at least one row of marker data, got none")
+        raise fail(path, "expected at least one row of marker data, got none")
     counts = np.fromiter((ln.count(",") for ln in lines), dtype=np.int64, count=len(lines))
     ragged = np.flatnonzero(counts != ncols - 1)
     if ragged.size:
         i = int(ragged[0])
-        raise _fail(path, f"line {first_line + i}: expected {ncols} cells like the header, got {counts[i] + 1}")
+        raise fail(path, f"line {first_line + i}: expected {ncols} cells like the header, got {counts[i] + 1}")
     body = _EMPTY.sub("nan", "\n".join(lines))
     try:
         data = np.loadtxt(io.StringIO(body), delimiter=",", dtype=np.float64, ndmin=2, comments=None)
@@ -78,16 +75,16 @@ def _numbers(path, text: str, ncols: int, first_line: int) -> np.ndarray:
         where = f"line {first_line + int(m.group(1))}, column {m.group(2)}" if m else "a data row"
         cell = re.search(r"string '([^']*)'", str(exc))
         got = repr(cell.group(1)) if cell else str(exc)
-        raise _fail(path, f"{where}: expected a number or an empty cell, got {got}") from None
+        raise fail(path, f"{where}: expected a number or an empty cell, got {got}") from None
     if np.isinf(data).any():
         r, c = np.argwhere(np.isinf(data))[0]
-        raise _fail(path, f"line {first_line + r}, column {c + 1}: expected a finite number, got {data[r, c]}")
+        raise fail(path, f"line {first_line + r}, column {c + 1}: expected a finite number, got {data[r, c]}")
     return data
 
 
 def _triples(path, names: list[str], suffix_ok) -> list[str]:
     if len(names) == 0 or len(names) % 3:
-        raise _fail(path, f"expected X, Y, Z columns for each marker, got {len(names)} coordinate columns")
+        raise fail(path, f"expected X, Y, Z columns for each marker, got {len(names)} coordinate columns")
     labels = []
     for k in range(0, len(names), 3):
         lab = suffix_ok(names[k : k + 3], k)
@@ -95,34 +92,23 @@ def _triples(path, names: list[str], suffix_ok) -> list[str]:
     return labels
 
 
-def _check_labels(path, labels: list[str]) -> tuple[str, ...]:
-    empty = [i for i, s in enumerate(labels) if not s]
-    if empty:
-        raise _fail(path, f"expected a label for every marker, got empty labels at markers {empty}")
-    seen: set[str] = set()
-    dups = sorted({s for s in labels if s in seen or seen.add(s)})
-    if dups:
-        raise _fail(path, f"expected unique marker labels, got duplicates {dups}")
-    return tuple(labels)
-
-
 def _take(path, labels, pos, rate, first, residuals=None) -> Take:
     try:
         return Take(labels, pos, rate, first_frame=first, residuals=residuals, source=str(path))
     except RecordError as exc:
-        raise _fail(path, str(exc)) from None
+        raise fail(path, str(exc)) from None
 
 
 def _rate_from_times(path, times: np.ndarray, decimals: int) -> float:
     """Rate in Hz from a ``Time_s`` column ``(F,)`` printed with ``decimals`` digits."""
     if times.size < 2:
-        raise _fail(path, f"expected at least 2 rows to find the rate from Time_s, got {times.size}")
+        raise fail(path, f"expected at least 2 rows to find the rate from Time_s, got {times.size}")
     if np.isnan(times).any():
-        raise _fail(path, "expected a time in every Time_s cell, got empty cells")
+        raise fail(path, "expected a time in every Time_s cell, got empty cells")
     span = times[-1] - times[0]
     steps = np.diff(times)
     if not span > 0 or (steps <= 0).any():
-        raise _fail(path, f"expected Time_s to increase (a positive rate), got steps from {steps.min()} to {steps.max()} s")
+        raise fail(path, f"expected Time_s to increase (a positive rate), got steps from {steps.min()} to {steps.max()} s")
     rate = (times.size - 1) / span
     # Snap to a round rate when it reproduces every printed time (60.0 rather than 59.99998).
     tol = 0.5 * 10.0 ** -max(decimals, 0) + 1e-9
@@ -131,7 +117,7 @@ def _rate_from_times(path, times: np.ndarray, decimals: int) -> float:
         if cand > 0 and np.abs(times - times[0] - np.arange(times.size) / cand).max() <= tol:
             return float(cand)
     if np.abs(steps - 1.0 / rate).max() > max(2 * tol, 1e-3 / rate):
-        raise _fail(path, f"expected evenly spaced Time_s, got steps from {steps.min():.6g} to {steps.max():.6g} s")
+        raise fail(path, f"expected evenly spaced Time_s, got steps from {steps.min():.6g} to {steps.max():.6g} s")
     return float(rate)
 
 
@@ -164,28 +150,28 @@ def read_csv(path: str | os.PathLike, *, units: str | None = None) -> Take:
     lines = text.split("\n", 1)
     header = [c.strip() for c in lines[0].strip().lstrip("\ufeff").split(",")]
     if len(header) < 2 or header[0].lower() != "frame" or header[1].lower() not in {"time_s", "time"}:
-        raise _fail(p, f"expected a CSV header starting 'Frame,Time_s,<label>_X,...', got {lines[0][:60]!r}")
+        raise fail(p, f"expected a CSV header starting 'Frame,Time_s,<label>_X,...', got {lines[0][:60]!r}")
 
     def label_of(names, k):
         stems = []
         for axis, name in zip("XYZ", names):
             stem, _, ax = name.rpartition("_")
             if ax.upper() != axis or not stem:
-                raise _fail(p, f"header column {k + 3 + len(stems)}: expected <label>_{axis}, got {name!r}")
+                raise fail(p, f"header column {k + 3 + len(stems)}: expected <label>_{axis}, got {name!r}")
             stems.append(stem)
         if len(set(stems)) != 1:
-            raise _fail(p, f"header columns {k + 3}-{k + 5}: expected one label's X, Y, Z, got {names}")
+            raise fail(p, f"header columns {k + 3}-{k + 5}: expected one label's X, Y, Z, got {names}")
         return stems[0]
 
-    labels = _check_labels(p, _triples(p, header[2:], label_of))
+    labels = check_labels(p, _triples(p, header[2:], label_of))
     body = lines[1] if len(lines) > 1 else ""
     data = _numbers(p, body, len(header), 2)
     frames = data[:, 0]
     if np.isnan(frames).any() or (frames != np.round(frames)).any():
-        raise _fail(p, "expected a whole frame number in every Frame cell, got empty or fractional cells")
+        raise fail(p, "expected a whole frame number in every Frame cell, got empty or fractional cells")
     if frames.size > 1 and (np.diff(frames) != 1).any():
         i = int(np.flatnonzero(np.diff(frames) != 1)[0])
-        raise _fail(p, f"line {i + 3}: expected consecutive frame numbers, got {frames[i + 1]:.0f} after {frames[i]:.0f}")
+        raise fail(p, f"line {i + 3}: expected consecutive frame numbers, got {frames[i + 1]:.0f} after {frames[i]:.0f}")
     second = body.split("\n", 2)[1] if body.count("\n") >= 1 else ""
     cells = second.split(",")
     decimals = len(cells[1].strip().partition(".")[2]) if len(cells) > 1 else 6
@@ -200,42 +186,42 @@ def _text(p: Path) -> str:
     try:
         return raw.decode("utf-8-sig").replace("\r\n", "\n").replace("\r", "\n")
     except UnicodeDecodeError as exc:
-        raise _fail(p, f"expected a UTF-8 text CSV, got undecodable bytes at byte {exc.start}") from None
+        raise fail(p, f"expected a UTF-8 text CSV, got undecodable bytes at byte {exc.start}") from None
 
 
 def _read_vicon(p: Path, text: str, units: str | None) -> Take:
     lines = text.split("\n")
     heads = [i for i, ln in enumerate(lines) if ln.split(",")[0].strip().lower() == "trajectories"]
     if not heads:
-        raise _fail(p, "expected a 'Trajectories' block in the Vicon export, got none")
+        raise fail(p, "expected a 'Trajectories' block in the Vicon export, got none")
     i = heads[0]
     if i + 4 >= len(lines):
-        raise _fail(p, "truncated Vicon export: expected rate, label, Frame and units rows after 'Trajectories'")
+        raise fail(p, "truncated Vicon export: expected rate, label, Frame and units rows after 'Trajectories'")
     try:
         rate = float(lines[i + 1].split(",")[0])
     except ValueError:
-        raise _fail(p, f"line {i + 2}: expected the Trajectories rate in Hz, got {lines[i + 1][:40]!r}") from None
+        raise fail(p, f"line {i + 2}: expected the Trajectories rate in Hz, got {lines[i + 1][:40]!r}") from None
     if not np.isfinite(rate) or rate <= 0:
-        raise _fail(p, f"line {i + 2}: expected a positive rate in Hz, got {rate}")
+        raise fail(p, f"line {i + 2}: expected a positive rate in Hz, got {rate}")
     label_row = lines[i + 2].split(",")
     cols = [c.strip().lower() for c in lines[i + 3].split(",")]
     unit_row = [c.strip() for c in lines[i + 4].split(",")]
     if cols[:2] != ["frame", "sub frame"]:
-        raise _fail(p, f"line {i + 4}: expected 'Frame,Sub Frame,X,Y,Z,...', got {lines[i + 3][:60]!r}")
+        raise fail(p, f"line {i + 4}: expected 'Frame,Sub Frame,X,Y,Z,...', got {lines[i + 3][:60]!r}")
     while cols and cols[-1] == "":
         cols.pop()
     ncols = len(cols)
 
     def label_of(names, k):
         if [n.upper() for n in names] != ["X", "Y", "Z"]:
-            raise _fail(p, f"line {i + 4}, columns {k + 3}-{k + 5}: expected X, Y, Z, got {names}")
+            raise fail(p, f"line {i + 4}, columns {k + 3}-{k + 5}: expected X, Y, Z, got {names}")
         cell = label_row[k + 2].strip() if k + 2 < len(label_row) else ""
         return cell.rpartition(":")[2].strip()
 
-    labels = _check_labels(p, _triples(p, [c.upper() for c in cols[2:]], label_of))
+    labels = check_labels(p, _triples(p, [c.upper() for c in cols[2:]], label_of))
     units_found = {u.lower() for u in unit_row[2:ncols] if u}
     if len(units_found) > 1:
-        raise _fail(p, f"line {i + 5}: expected one length unit for every column, got {sorted(units_found)}")
+        raise fail(p, f"line {i + 5}: expected one length unit for every column, got {sorted(units_found)}")
     scale = _scale(p, units_found.pop() if units_found else "mm", units)
     start = i + 5
     stop = next((j for j in range(start, len(lines)) if not lines[j].strip(" ,\t")), len(lines))
@@ -245,23 +231,23 @@ def _read_vicon(p: Path, text: str, units: str | None) -> Take:
     short = np.flatnonzero(width < ncols)
     if short.size:
         j = int(short[0])
-        raise _fail(p, f"line {start + j + 1}: expected {ncols} cells like the Frame row, got {width[j]}")
+        raise fail(p, f"line {start + j + 1}: expected {ncols} cells like the Frame row, got {width[j]}")
     extra = np.flatnonzero(width > ncols)
     for j in extra:
         tail = block[j].split(",")[ncols:]
         if any(t.strip() for t in tail):
-            raise _fail(p, f"line {start + j + 1}: expected {ncols} cells like the Frame row, got {width[j]}")
+            raise fail(p, f"line {start + j + 1}: expected {ncols} cells like the Frame row, got {width[j]}")
         block[j] = ",".join(block[j].split(",")[:ncols])
     data = _numbers(p, "\n".join(block), ncols, start + 1)
     frames = data[:, 0]
     if np.isnan(frames).any():
-        raise _fail(p, "expected a frame number in every Frame cell, got empty cells")
+        raise fail(p, "expected a frame number in every Frame cell, got empty cells")
     sub = np.nan_to_num(data[:, 1])
     if (sub != 0).any():
-        raise _fail(p, "expected one row per frame (Sub Frame 0), got sub-frames; export trajectories at the capture rate")
+        raise fail(p, "expected one row per frame (Sub Frame 0), got sub-frames; export trajectories at the capture rate")
     if frames.size > 1 and (np.diff(frames) != 1).any():
         j = int(np.flatnonzero(np.diff(frames) != 1)[0])
-        raise _fail(p, f"line {start + j + 2}: expected consecutive frame numbers, got {frames[j + 1]:.0f} after {frames[j]:.0f}")
+        raise fail(p, f"line {start + j + 2}: expected consecutive frame numbers, got {frames[j + 1]:.0f} after {frames[j]:.0f}")
     pos = data[:, 2:].reshape(len(data), len(labels), 3) * scale
     return _take(p, labels, pos, rate, int(frames[0]))
 

@@ -24,16 +24,13 @@ from pathlib import Path
 import numpy as np
 
 from mimika.engine.records import Take
-from mimika.errors import RecordError, TakeFormatError
+from mimika.errors import RecordError
+from mimika.io._takecheck import fail
 
 __all__ = ["read_trc"]
 
 _UNIT_SCALE = {"mm": 1.0, "cm": 10.0, "m": 1000.0}
 _EMPTY = re.compile(r"(?:(?<=\t)|^)[ ]*(?=\t|$)", re.MULTILINE)
-
-
-def _fail(path, msg: str) -> TakeFormatError:
-    return TakeFormatError(f"{path}: {msg}")
 
 
 def read_trc(path: str | os.PathLike, *, units: str | None = None) -> Take:
@@ -55,40 +52,40 @@ def read_trc(path: str | os.PathLike, *, units: str | None = None) -> Take:
     try:
         text = p.read_bytes().decode("utf-8-sig")
     except UnicodeDecodeError as exc:
-        raise _fail(p, f"expected a UTF-8 text TRC file, got undecodable bytes at byte {exc.start}") from None
+        raise fail(p, f"expected a UTF-8 text TRC file, got undecodable bytes at byte {exc.start}") from None
     lines = text.replace("\r\n", "\n").replace("\r", "\n").split("\n")
     if len(lines) < 5 or not lines[0].startswith("PathFileType"):
-        raise _fail(p, f"expected a TRC file starting 'PathFileType', got {lines[0][:40]!r}")
+        raise fail(p, f"expected a TRC file starting 'PathFileType', got {lines[0][:40]!r}")
     keys = [k.strip() for k in lines[1].split("\t")]
     vals = [v.strip() for v in lines[2].split("\t")]
     head = dict(zip(keys, vals))
     for k in ("DataRate", "NumMarkers", "Units"):
         if k not in head:
-            raise _fail(p, f"line 2: expected header field {k}, got fields {keys}")
+            raise fail(p, f"line 2: expected header field {k}, got fields {keys}")
     try:
         rate = float(head["DataRate"])
         n_markers = int(head["NumMarkers"])
         n_frames = int(head["NumFrames"]) if "NumFrames" in head else None
     except ValueError:
-        raise _fail(p, f"line 3: expected numbers for DataRate, NumFrames, NumMarkers, got {vals}") from None
+        raise fail(p, f"line 3: expected numbers for DataRate, NumFrames, NumMarkers, got {vals}") from None
     if not np.isfinite(rate) or rate <= 0:
-        raise _fail(p, f"line 3: expected a positive DataRate in Hz, got {head['DataRate']!r}")
+        raise fail(p, f"line 3: expected a positive DataRate in Hz, got {head['DataRate']!r}")
     if n_markers <= 0:
-        raise _fail(p, f"line 3: expected at least one marker, got NumMarkers {n_markers}")
+        raise fail(p, f"line 3: expected at least one marker, got NumMarkers {n_markers}")
     key = (units if units is not None else head["Units"]).strip().lower()
     if key not in _UNIT_SCALE:
-        raise _fail(p, f"expected units one of {sorted(_UNIT_SCALE)}, got {key!r}")
+        raise fail(p, f"expected units one of {sorted(_UNIT_SCALE)}, got {key!r}")
     names = lines[3].rstrip("\n").split("\t")
     if len(names) < 2 or names[0].strip() != "Frame#":
-        raise _fail(p, f"line 4: expected 'Frame#<tab>Time<tab><labels>', got {lines[3][:40]!r}")
+        raise fail(p, f"line 4: expected 'Frame#<tab>Time<tab><labels>', got {lines[3][:40]!r}")
     labels = [s.strip() for s in names[2::3]]
     labels = [s for s in labels if s] if len([s for s in labels if s]) == n_markers else labels
     if len(labels) != n_markers or not all(labels):
-        raise _fail(p, f"line 4: expected {n_markers} marker labels (NumMarkers), got {len([s for s in labels if s])}")
+        raise fail(p, f"line 4: expected {n_markers} marker labels (NumMarkers), got {len([s for s in labels if s])}")
     seen: set[str] = set()
     dups = sorted({s for s in labels if s in seen or seen.add(s)})
     if dups:
-        raise _fail(p, f"line 4: expected unique marker labels, got duplicates {dups}")
+        raise fail(p, f"line 4: expected unique marker labels, got duplicates {dups}")
     start = 5
     while start < len(lines) and not lines[start].strip():
         start += 1
@@ -96,7 +93,7 @@ def read_trc(path: str | os.PathLike, *, units: str | None = None) -> Take:
     while rows and not rows[-1].strip():
         rows.pop()
     if not rows:
-        raise _fail(p, "expected at least one row of marker data, got none")
+        raise fail(p, "expected at least one row of marker data, got none")
     ncols = 2 + 3 * n_markers
     # Exporters pad rows with trailing tabs, or drop the empty cells of a row ending in a gap.
     rows = [r.rstrip("\t ") for r in rows]
@@ -108,22 +105,22 @@ def read_trc(path: str | os.PathLike, *, units: str | None = None) -> Take:
     bad = np.flatnonzero(tabs != ncols - 1)
     if bad.size:
         i = int(bad[0])
-        raise _fail(p, f"line {start + i + 1}: expected {ncols} cells (Frame#, Time, 3 x {n_markers}), got {tabs[i] + 1}")
+        raise fail(p, f"line {start + i + 1}: expected {ncols} cells (Frame#, Time, 3 x {n_markers}), got {tabs[i] + 1}")
     body = _EMPTY.sub("nan", "\n".join(rows))
     try:
         data = np.loadtxt(io.StringIO(body), delimiter="\t", dtype=np.float64, ndmin=2, comments=None)
     except ValueError as exc:
-        raise _fail(p, f"expected numbers or empty cells in the data rows, got: {exc}") from None
+        raise fail(p, f"expected numbers or empty cells in the data rows, got: {exc}") from None
     if np.isinf(data).any():
-        raise _fail(p, "expected finite marker coordinates, got infinite values")
+        raise fail(p, "expected finite marker coordinates, got infinite values")
     frames = data[:, 0]
     if np.isnan(frames).any() or (frames != np.round(frames)).any():
-        raise _fail(p, "expected a whole frame number in every Frame# cell, got empty or fractional cells")
+        raise fail(p, "expected a whole frame number in every Frame# cell, got empty or fractional cells")
     if n_frames is not None and n_frames != len(data):
-        raise _fail(p, f"expected {n_frames} rows (NumFrames), got {len(data)}")
+        raise fail(p, f"expected {n_frames} rows (NumFrames), got {len(data)}")
     # (F, 3m) -> (F, m, 3)
     pos = data[:, 2:].reshape(len(data), n_markers, 3) * _UNIT_SCALE[key]
     try:
         return Take(tuple(labels), pos, rate, first_frame=int(frames[0]), source=str(p))
     except RecordError as exc:
-        raise _fail(p, str(exc)) from None
+        raise fail(p, str(exc)) from None

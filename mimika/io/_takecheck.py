@@ -1,0 +1,25 @@
+"""Checks shared by the take readers (C3D, CSV, TRC): one message per problem, naming the file."""
+
+from __future__ import annotations
+
+from mimika.errors import TakeFormatError
+
+__all__ = ["fail", "check_labels"]
+
+
+def fail(path, msg: str) -> TakeFormatError:
+    """``TakeFormatError("<path>: <msg>")``."""
+    return TakeFormatError(f"{path}: {msg}")
+
+
+def check_labels(path, labels, *, where: str = "markers") -> tuple[str, ...]:
+    """Refuse empty and duplicate marker labels; returns them as a tuple."""
+    labels = list(labels)
+    empty = [i for i, s in enumerate(labels) if not s]
+    if empty:
+        raise fail(path, f"expected a label for every marker, got empty labels at {where} {empty}")
+    seen: set[str] = set()
+    dups = sorted({s for s in labels if s in seen or seen.add(s)})
+    if dups:
+        raise fail(path, f"expected unique marker labels, got duplicates {dups}")
+    return tuple(labels)
