@@ -183,7 +183,7 @@ def main(argv=None) -> None:
     t_rig = time.perf_counter() - t0
     lin = build_rig(mesh, markers, layout, weights="linear")
     region = rig.expressive.copy()  # expressive vertices of the default rig (not the falloff band)
-    outside = ~region & ~rig.expressive  # the rest of the face region: band and static vertices
+    outside = ~region  # the rest of the face region: band and static vertices
     rng = np.random.default_rng(20261214)
     mix_w = rng.uniform(0, 1, size=(N_MIXES, len(names))) * (rng.uniform(size=(N_MIXES, len(names))) < 0.15)
     poses = {"53 shapes": deltas, f"{N_MIXES} random mixes": np.einsum("ke,eni->kni", mix_w, deltas)}

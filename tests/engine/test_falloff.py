@@ -13,7 +13,6 @@ from hypothesis import strategies as st
 
 from _rigdata import ict_face, ict_markers
 from mimika.engine import Rig, apply_transforms, build_rig, deform, fill_gaps
-from mimika.engine.build import DEFAULT_FALLOFF_RATIO
 from mimika.engine.falloff import border_distances, border_vertices, falloff_band, smooth_weights, smoothstep_falloff, top_k_rows
 from mimika.engine.marker_mesh import MarkerMesh
 from mimika.engine.meshgraph import mesh_edges
@@ -216,4 +215,3 @@ def test_border_vertices_are_the_expressive_ends_of_crossing_edges(ict_rigs):
     e = mesh_edges(rig.faces)
     cross = rig.expressive[e[:, 0]] != rig.expressive[e[:, 1]]
     np.testing.assert_array_equal(np.union1d(e[cross][:, 0], e[cross][:, 1])[rig.expressive[np.union1d(e[cross][:, 0], e[cross][:, 1])]], bv)
-    assert DEFAULT_FALLOFF_RATIO > 0
