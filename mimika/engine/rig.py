@@ -25,7 +25,9 @@ from mimika.errors import RigError
 __all__ = ["Rig", "mesh_hash", "RIG_FORMAT", "N_INFLUENCES"]
 
 #: Format tag written into every rig file; bump on incompatible changes.
-RIG_FORMAT = "mimika-rig/1"
+RIG_FORMAT = "mimika-rig/2"
+#: Formats this version reads: /1 rigs (no falloff band) are valid /2 rigs.
+_READABLE_FORMATS = ("mimika-rig/1", "mimika-rig/2")
 #: Influences per vertex (the paper's six weights A..F).
 N_INFLUENCES = 6
 
@@ -258,9 +260,17 @@ class Rig:
             raise
         except (OSError, KeyError, ValueError, json.JSONDecodeError) as exc:
             raise RigError(f"{path}: not a mimika rig file ({exc})") from None
-        if meta.get("format") != RIG_FORMAT:
-            raise RigError(f"{path}: rig format must be {RIG_FORMAT!r}, got {meta.get('format')!r}")
-        rig = cls(labels=tuple(meta["labels"]), provenance=meta.get("provenance", {}), **arrays)
+        if not isinstance(meta, dict):
+            raise RigError(f"{path}: rig metadata must be a JSON object, got {type(meta).__name__}")
+        if meta.get("format") not in _READABLE_FORMATS:
+            raise RigError(f"{path}: rig format must be one of {list(_READABLE_FORMATS)}, got {meta.get('format')!r}")
+        names = meta.get("labels")
+        if not isinstance(names, list) or not all(isinstance(lab, str) for lab in names):
+            raise RigError(f"{path}: rig metadata must list the marker labels as strings, got {names!r}")
+        prov = meta.get("provenance", {})
+        if not isinstance(prov, dict):
+            raise RigError(f"{path}: rig provenance must be a JSON object, got {type(prov).__name__}")
+        rig = cls(labels=tuple(names), provenance=prov, **arrays)
         if vertices is not None:
             fh = mesh_hash(vertices, faces if faces is not None else rig.faces)
             if fh != rig.mesh_hash:

@@ -214,8 +214,25 @@ def test_rig_load_refuses_another_mesh_and_other_markers(rig, tmp_path):
         Rig.load(bad)
 
 
-
-
 def test_one_frame_out_shape_is_checked(rig):
     with pytest.raises(RecordError, match="for one frame"):
         deform(rig, rig.rest_markers, out=np.zeros((2, rig.n_vertices, 3)))
+
+
+@pytest.mark.parametrize(
+    "meta, match",
+    [
+        ("[1, 2]", "must be a JSON object"),
+        ('{"format": "mimika-rig/2"}', "marker labels"),
+        ('{"format": "mimika-rig/9", "labels": []}', "rig format must be one of"),
+        ('{"format": "mimika-rig/2", "labels": ["a"], "provenance": 3}', "provenance must be a JSON object"),
+    ],
+)
+def test_malformed_rig_metadata_is_one_clear_error(rig, tmp_path, meta, match):
+    p = rig.save(tmp_path / "r.npz")
+    with np.load(p, allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files if k != "meta"}
+    bad = tmp_path / "bad.npz"
+    np.savez(bad, meta=np.array(meta), **arrays)
+    with pytest.raises(RigError, match=match):
+        Rig.load(bad)
