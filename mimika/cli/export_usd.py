@@ -135,8 +135,8 @@ def run(args) -> int:
         rig,
         pos[rows],
         labels=rig.labels,
-        rate=take.rate / args.frames.step,
-        start_frame=int(frames[0]),
+        rate=take.rate,
+        time_codes=frames.astype(np.float64),  # file frame numbers: a stepped export keeps its timing
         head_transforms=None if head_T is None else head_T[rows],
         max_influences=args.max_influences,
         point_cache=args.point_cache,

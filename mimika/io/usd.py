@@ -300,6 +300,7 @@ def write_skel(
     mesh=None,
     labels=None,
     start_frame: int | None = None,
+    time_codes=None,
     markers_as_points: bool = False,
     camera=None,
     normals: bool = True,
@@ -333,6 +334,10 @@ def write_skel(
         ``primvars:st``) and the base-colour texture (UsdPreviewSurface).
     labels : sequence of str, optional
         Column labels of an array ``take_or_positions``.
+    time_codes : (F,) float, optional
+        The time code of each frame, increasing (e.g. the file frame numbers of a stepped
+        selection, with ``rate`` the capture rate, so a stepped export keeps its timing);
+        default ``start_frame + arange(F)``.
     start_frame : int, optional
         Time code of the first sample (default: the take's ``first_frame``, else 1); samples
         follow at consecutive time codes.
@@ -366,6 +371,10 @@ def write_skel(
     pos, rate, H, tc0 = _motion(rig, take_or_positions, labels, rate, head_transforms, start_frame)
     F = pos.shape[0]
     tcs = tc0 + np.arange(F)
+    if time_codes is not None:
+        tcs = np.asarray(time_codes, dtype=np.float64)
+        if tcs.shape != (F,) or not np.isfinite(tcs).all() or (np.diff(tcs) <= 0).any():
+            raise ExportError(f"time_codes must be {F} finite, increasing numbers (one per frame), got shape {tcs.shape}")
     appearance = appearance_of(mesh, rig.n_vertices, rig.faces)
     cam = None if camera is None else _camera_matrix(camera)
     weights, err = None, (0.0, 0.0)
@@ -401,12 +410,13 @@ def write_skel(
         finally:
             shutil.rmtree(work, ignore_errors=True)
     else:
+        # the layer first: if USD fails, no texture is left behind either
+        with atomic_path(path) as tmp:
+            n_neg = build(tmp)
         if tex_name is not None:
             texture_path = path.parent / tex_name
             with atomic_path(texture_path) as tmp:
                 write_texture(appearance.texture, tmp)
-        with atomic_path(path) as tmp:
-            n_neg = build(tmp)
     return UsdExportReport(
         path=path,
         mode="point_cache" if point_cache else "skel",

@@ -52,8 +52,9 @@ def test_export_frames_with_texture(files, capsys):
     take = read_c3d(still)
     rows = np.arange(10, 101, 3) - take.first_frame
     c = read_skel(out)
-    assert c.rate == pytest.approx(take.rate / 3)
-    assert_array_equal(c.time_codes, 10 + np.arange(len(rows)))
+    # a stepped export keeps its timing: the file frame numbers at the capture rate
+    assert c.rate == pytest.approx(take.rate)
+    assert_array_equal(c.time_codes, np.arange(10, 101, 3))
     _, P = skinned_points(out)
     pos = take.positions[rows][:, rig.order_of(take.labels)]
     assert_allclose(P, deform(rig, pos), rtol=0, atol=TOL_MM)

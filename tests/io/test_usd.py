@@ -365,3 +365,16 @@ def test_normals_option(tmp_path, hand_rig, jaw, point_cache):
             _, P = skinned_points(rep.path)
             assert attr.GetNumTimeSamples() == 4
             assert_allclose(np.asarray(attr.Get(Usd.TimeCode(3))), vertex_normals(P[2], hand_rig.faces), atol=1e-6)
+
+
+def test_explicit_time_codes_keep_a_stepped_selection_in_time(tmp_path, rig, jaw):
+    rows = np.arange(0, 30, 10)
+    pos = jaw.positions[rows]
+    rep = write_skel(tmp_path / "st.usda", rig, pos, rate=jaw.rate, labels=jaw.labels, time_codes=rows + 1.0)
+    c = read_skel(rep.path)
+    assert_array_equal(c.time_codes, [1, 11, 21]) and c.rate == jaw.rate
+    _, P = skinned_points(rep.path)
+    assert_allclose(P, deform(rig, pos[:, rig.order_of(jaw.labels)]), rtol=0, atol=1e-3)
+    with pytest.raises(ExportError, match="increasing"):
+        write_skel(tmp_path / "bad.usda", rig, pos, rate=jaw.rate, labels=jaw.labels, time_codes=[1, 1, 2])
+    assert not (tmp_path / "bad.usda").exists()
