@@ -57,8 +57,17 @@ demo: setup
 	$(VENV)/bin/mimika run samples/demo.toml --output $(DEMO_OUT)
 	@echo "demo outputs are in $(DEMO_OUT)/: open $(DEMO_OUT)/report.html (or report.md)"
 
+# The pyrender peer of benchmarks/render.py lives in its own venv (it pins numpy<2 and PyOpenGL);
+# without it the render table says "skipped" and why.
+PYR_VENV ?= .venv-pyrender
+$(PYR_VENV)/.mimika-installed:
+	$(PYTHON) -m venv $(PYR_VENV)
+	$(PYR_VENV)/bin/pip install -q pyrender==0.1.45 "numpy<2" PyOpenGL==3.1.0
+	@touch $@
+
 bench: setup
+	-@$(MAKE) --no-print-directory $(PYR_VENV)/.mimika-installed || echo "pyrender peer unavailable: its venv could not be made"
 	$(PY) benchmarks/run_all.py
 
 clean:
-	rm -rf $(VENV) $(DEMO_OUT) .pytest_cache .hypothesis
+	rm -rf $(VENV) $(DCC_VENV) $(PYR_VENV) $(DEMO_OUT) .pytest_cache .hypothesis

@@ -1,6 +1,6 @@
 """pyrender timing worker for benchmarks/render.py: runs under pyrender's OWN interpreter.
 
-    PYOPENGL_PLATFORM=egl /tmp/pyrender-venv/bin/python benchmarks/_pyrender_peer.py SCENE.npz FRAMES
+    PYOPENGL_PLATFORM=egl .venv-pyrender/bin/python benchmarks/_pyrender_peer.py SCENE.npz FRAMES
 
 It imports neither mimika nor anything beyond numpy, Pillow and pyrender (its venv pins
 numpy<2 and PyOpenGL 3.1.0, which the project venv must not get). SCENE.npz holds the render

@@ -1,7 +1,7 @@
 """Rendering speed: mimika's Renderer vs pyrender and a raw moderngl draw, same mesh, camera, size.
 
     .venv/bin/python benchmarks/render.py [--frames 30] [--size 1280x720]
-        [--pyrender-python /tmp/pyrender-venv/bin/python] [--no-pyrender] [--images DIR]
+        [--pyrender-python .venv-pyrender/bin/python] [--no-pyrender] [--images DIR]
 
 Scenes: the scanned head rigged by the real pipeline (``mimika.engine.retarget`` of the AnimFace
 Jaw take, tests/render/scene.py) and the same head midpoint-subdivided twice (UVs carried, so
@@ -14,7 +14,8 @@ Peers, measured in the same run on the same GL (Mesa llvmpipe here):
 - pyrender 0.1.45 offscreen (its own 4x MSAA, PBR shading, reads colour AND depth), in a
   subprocess with its own venv (it pins numpy<2, PyOpenGL 3.1.0 and pyglet, which must not go
   into the shared project venv). Set one up with
-  ``python3 -m venv /tmp/pyrender-venv && /tmp/pyrender-venv/bin/pip install pyrender "numpy<2"``.
+  ``.venv-pyrender`` (``make bench`` makes it: ``python3 -m venv .venv-pyrender && .venv-pyrender/bin/pip
+  install pyrender==0.1.45 "numpy<2" PyOpenGL==3.1.0``).
   Two rows: the mesh uploaded once and only re-drawn ("static", less work than any mimika row),
   and a mesh re-made every frame from precomputed positions and normals ("deforming", how
   pyrender animates a mesh). Without that interpreter the rows say "skipped" and why.
@@ -49,7 +50,7 @@ from mimika.engine import deform  # noqa: E402
 from mimika.render import Renderer, VertexNormals, create_context, write_png  # noqa: E402
 
 PEER = ROOT / "benchmarks" / "_pyrender_peer.py"
-DEFAULT_PYRENDER = Path("/tmp/pyrender-venv/bin/python")
+DEFAULT_PYRENDER = ROOT / ".venv-pyrender" / "bin" / "python"  # made by `make bench`
 
 BASE_VS = """#version 330
 uniform mat4 mvp; in vec3 in_pos; void main() { gl_Position = mvp * vec4(in_pos, 1.0); }"""
@@ -172,7 +173,7 @@ def main() -> None:
         notes.append("pyrender skipped (--no-pyrender)")
     elif py is None or not Path(py).exists():
         notes.append(f"pyrender skipped: no interpreter at {a.pyrender_python or DEFAULT_PYRENDER} "
-                     "(make one: python3 -m venv /tmp/pyrender-venv && /tmp/pyrender-venv/bin/pip install pyrender 'numpy<2')")
+                     "(make bench makes .venv-pyrender)")
         py = None
     rig, pos, H, _ = jaw_scene("Jaw")
     mesh = head_mesh()
