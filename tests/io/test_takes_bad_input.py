@@ -7,7 +7,7 @@ import struct
 import numpy as np
 import pytest
 
-from mimika.cli import COMMANDS, main
+from mimika.cli import main
 from mimika.engine.records import Take
 from mimika.errors import MimikaError, OutputError, TakeFormatError
 from mimika.io import read_take, write_take
@@ -142,8 +142,6 @@ def test_every_bad_file_gives_one_clear_error(small_c3d, tmp_path, capsys):
 
 
 def test_clean_command_writes_nothing_on_bad_input(small_c3d, tmp_path, capsys):
-    if "clean" not in {m.__name__.rpartition(".")[2] for m in COMMANDS}:
-        pytest.skip("the clean command is not registered in this checkout")
     path = tmp_path / "bad.c3d"
     path.write_bytes(small_c3d[: len(small_c3d) // 2])
     out = tmp_path / "out" / "cleaned.c3d"

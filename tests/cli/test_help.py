@@ -1,0 +1,29 @@
+"""Every subcommand's --help works and the top-level help lists them all."""
+
+from __future__ import annotations
+
+import pytest
+
+from mimika.cli import COMMANDS, build_parser, main
+
+NAMES = ["run", "info", "clean", "fiducials", "retarget", "rig", "render", "export-usd", "diff"]
+
+
+def test_every_command_is_registered():
+    sub = next(a for a in build_parser()._actions if a.dest == "command")
+    assert sorted(sub.choices) == sorted(NAMES)
+    assert len(COMMANDS) == len(NAMES)
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_help_exits_0(name, capsys):
+    with pytest.raises(SystemExit) as exc:
+        main([name, "--help"])
+    assert exc.value.code == 0
+    assert f"usage: mimika {name}" in capsys.readouterr().out
+
+
+def test_no_command_is_a_usage_error(capsys):
+    with pytest.raises(SystemExit) as exc:
+        main([])
+    assert exc.value.code == 2
