@@ -19,17 +19,19 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install -q -e '.[test]'
 	@touch $(STAMP)
 
-# Headless OpenGL (Mesa llvmpipe through EGL): the Debian packages of docs/ENVIRONMENT.md.
+# Headless OpenGL (Mesa llvmpipe through EGL): the Debian packages of docs/ENVIRONMENT.md, and
+# python3-venv where Debian's Python lacks ensurepip (venv creation needs it).
 gl:
 	@missing=""; for p in $(GL_PKGS); do \
 	  dpkg-query -W -f='$${Status}' $$p 2>/dev/null | grep -q "ok installed" || missing="$$missing $$p"; \
 	done; \
+	$(PYTHON) -c 'import ensurepip' 2>/dev/null || missing="$$missing python3-venv"; \
 	if [ -n "$$missing" ]; then \
 	  if [ "$$(id -u)" = 0 ]; then \
-	    echo "installing headless GL packages:$$missing"; \
+	    echo "installing missing Debian packages:$$missing"; \
 	    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends $$missing; \
 	  else \
-	    echo "missing headless GL packages; run as root:"; \
+	    echo "missing Debian packages (headless GL, venv); run as root:"; \
 	    echo "  apt-get update && apt-get install -y --no-install-recommends$$missing"; \
 	    exit 1; \
 	  fi; \
