@@ -252,6 +252,10 @@ class Rig:
         refused. Both errors say what differs.
         """
         path = Path(path)
+        with open(path, "rb") as fh:  # FileNotFoundError propagates: the CLI names the file
+            magic = fh.read(4)
+        if magic != b"PK\x03\x04":
+            raise RigError(f"{path}: not a mimika rig file (expected a .npz zip archive, got {magic!r}...)")
         try:
             with np.load(path, allow_pickle=False) as z:
                 meta = json.loads(str(z["meta"][()]))
