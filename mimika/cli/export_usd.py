@@ -79,6 +79,10 @@ def load_motion(path: str | Path):
 
 def load_head_transforms(path: str | Path, n_frames: int) -> np.ndarray:
     """(F, 4, 4) head transforms from a ``.npy`` (as ``mimika retarget`` writes them)."""
+    with open(path, "rb") as fh:
+        magic = fh.read(6)
+    if magic != b"\x93NUMPY":
+        raise ExportError(f"{path}: expected a .npy of (F, 4, 4) head transforms, got {magic!r}...")
     try:
         T = np.load(path, allow_pickle=False)
     except ValueError as exc:
