@@ -3,10 +3,17 @@
     p_{i,f} = p_{i,0} + sum_k w_ik (m_{k,f} - m_{k,0})          (Eq. 8, head space)
 
 then ``p_world = R_f p + t_f`` with the frame's head transform (METHOD.md §10, §11).
-For many frames it is one sparse (n x m) by dense (m x 3F) product per chunk of frames.
+For many frames it is sparse (rows x m) by dense (m x 3c) products over blocks of rows and of
+frames, each result copied into the (F, n, 3) output while it is still in cache, the row blocks
+shared among a few threads for large problems (scipy's product and numpy's copies release the GIL).
 """
 
 from __future__ import annotations
+
+import os
+import threading
+import weakref
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
@@ -21,6 +28,17 @@ FRAMES_PER_PRODUCT = 16
 #: result is still in cache when it is transposed into ``out`` (benchmarks/deform.py measured
 #: 1.5x over one product per 256-frame chunk at 100k vertices).
 CACHE_BYTES = 512 * 1024
+#: Most threads one call uses (they split the row blocks; a lazily created module-level pool).
+THREADS = min(os.cpu_count() or 1, 4)
+#: Output bytes per chunk of frames from which the row blocks are shared among threads; smaller
+#: problems run in the calling thread (measured on 2 cores: below ~30 MB threads gain nothing, 1.4x
+#: at 73 MB, 1.6x at 146 MB).
+PARALLEL_BYTES = 32 * 2**20
+
+_pool: ThreadPoolExecutor | None = None
+_pool_lock = threading.Lock()
+#: CSR row blocks per weight matrix and block height, sliced once (slicing costs ~2 ms at 100k).
+_row_blocks: dict[int, dict] = {}  # id(W) -> {rows: (blocks, Wb)}, dropped when W is collected
 
 
 def _as_float(dtype) -> np.dtype:
@@ -54,15 +72,18 @@ def deform(rig: Rig, positions, /, *, dtype=np.float64, chunk: int = 256, out=No
     dtype : float32 or float64
         Arithmetic and output precision.
     chunk : int
-        At most this many frames per sparse product (bounds temporary memory). Internally the
-        products are also cut to ``FRAMES_PER_PRODUCT`` frames and to row blocks whose result
-        fits in ``CACHE_BYTES``: the result is transposed into ``out`` while still in cache.
-    out : (n, 3) or (F, n, 3) array of ``dtype``, optional
-        Where to write the result.
+        At most this many frames per pass over the mesh (bounds temporary memory). Internally
+        the products are also cut to ``FRAMES_PER_PRODUCT`` frames and to row blocks whose
+        result fits in ``CACHE_BYTES``: the result is copied into ``out`` while still in cache.
+        When a chunk's output has at least ``PARALLEL_BYTES``, up to ``THREADS`` threads share
+        the row blocks. Each output value comes from the same arithmetic whatever the threads
+        and blocks, so results are byte-identical run to run.
+    out : (n, 3) or (F, n, 3) array, optional
+        Where to write the result (normally of ``dtype``).
 
     Returns
     -------
-    (n, 3) or (F, n, 3) array of ``dtype``, mm.
+    (n, 3) or (F, n, 3) array of ``dtype`` (or ``out``), mm.
     """
     dt = _as_float(dtype)
     d = displacements(rig, positions).astype(dt, copy=False)
@@ -70,7 +91,7 @@ def deform(rig: Rig, positions, /, *, dtype=np.float64, chunk: int = 256, out=No
     p0 = rig.vertices.astype(dt, copy=False)
     n = rig.n_vertices
     if d.ndim == 2:
-        res = np.asarray(W @ d)  # (n, m) @ (m, 3) -> (n, 3)
+        res = W @ d  # (n, m) @ (m, 3) -> (n, 3) ndarray
         res += p0
         if out is not None:
             if out.shape != (n, 3):
@@ -86,17 +107,71 @@ def deform(rig: Rig, positions, /, *, dtype=np.float64, chunk: int = 256, out=No
     step = max(int(chunk), 1)
     c_max = min(step, FRAMES_PER_PRODUCT)
     rows = _row_block(c_max, dt.itemsize)
-    blocks = [(r0, min(r0 + rows, n)) for r0 in range(0, n, rows)]
-    Wb = [W[r0:r1] for r0, r1 in blocks] if len(blocks) > 1 else [W]  # row blocks, sliced once
-    for f0 in range(0, F, c_max):  # chunks of frames, not frames
-        dc = d[f0 : f0 + c_max]  # (c, m, 3)
-        c = dc.shape[0]
-        D = np.ascontiguousarray(dc.transpose(1, 0, 2)).reshape(m, c * 3)  # (m, 3c), a few KiB
-        o = out[f0 : f0 + c]
-        for (r0, r1), Wr in zip(blocks, Wb):  # blocks of rows that keep the product in cache
-            P = np.asarray(Wr @ D).reshape(r1 - r0, c, 3)  # (b, 3c) -> (b, c, 3)
-            np.add(P.transpose(1, 0, 2), p0[r0:r1], out=o[:, r0:r1])
+    blocks, Wb = _blocks_of(W, rows)
+    direct = out.dtype == dt and out.strides[-1] == dt.itemsize  # xyz contiguous: copy as one item
+    for f0 in range(0, F, step):  # chunks of frames, not frames
+        c = min(step, F - f0)
+        # (m, 3s) displacement blocks of at most c_max frames, a few KiB each
+        Ds = [(s0, np.ascontiguousarray(d[s0 : min(s0 + c_max, f0 + c)].transpose(1, 0, 2)).reshape(m, -1))
+              for s0 in range(f0, f0 + c, c_max)]
+        threads = min(THREADS, len(blocks)) if c * n * 3 * dt.itemsize >= PARALLEL_BYTES else 1
+        parts = [range(len(blocks) * t // threads, len(blocks) * (t + 1) // threads) for t in range(threads)]
+        if threads == 1:
+            _blocks_into(out, Wb, blocks, parts[0], Ds, p0, direct)
+            continue
+        err = np.geterr()  # floating-point error handling is per thread in numpy: pass it on
+        jobs = [_get_pool().submit(_blocks_into, out, Wb, blocks, part, Ds, p0, direct, err) for part in parts]
+        for job in jobs:  # every job ends before the next chunk (or a re-raise); the first error wins
+            job.exception()
+        for job in jobs:
+            job.result()
     return out
+
+
+def _blocks_into(out, Wb, blocks, part, Ds, p0, direct, err=None) -> None:
+    """Eq. 8 for row blocks ``part`` and frame blocks ``Ds`` into ``out`` (disjoint rows).
+
+    out : (F, n, 3); Wb : CSR row blocks (b, m); blocks : [(r0, r1)]; Ds : [(f0, (m, 3c))];
+    p0 : (n, 3) rest vertices; direct : out has ``p0.dtype`` and contiguous xyz.
+    """
+    with np.errstate(**(err or np.geterr())):
+        for i in part:  # a row block outside, so its weights stay in cache over the frames
+            (r0, r1), Wr = blocks[i], Wb[i]
+            for f0, D in Ds:
+                c = D.shape[1] // 3
+                P = (Wr @ D).reshape(r1 - r0, c, 3)  # (b, 3c) -> (b, c, 3), in cache
+                o = out[f0 : f0 + c, r0:r1]  # (c, b, 3)
+                if direct:  # transpose whole xyz triples (one 12/24-byte item each), then add p0
+                    item = np.dtype((np.void, 3 * P.itemsize))
+                    o.view(item)[..., 0][...] = P.view(item)[..., 0].T
+                    o += p0[r0:r1]  # contiguous (b*3) rows, broadcast over the c frames
+                else:
+                    np.add(P.transpose(1, 0, 2), p0[r0:r1], out=o)
+
+
+def _blocks_of(W, rows: int):
+    """([(r0, r1)], [CSR rows r0:r1]) of W in blocks of ``rows``, cached while W lives."""
+    with _pool_lock:
+        if id(W) not in _row_blocks:
+            _row_blocks[id(W)] = {}
+            weakref.finalize(W, _row_blocks.pop, id(W), None)
+        got = _row_blocks[id(W)].get(rows)
+    if got is None:
+        n = W.shape[0]
+        blocks = [(r0, min(r0 + rows, n)) for r0 in range(0, n, rows)]
+        got = (blocks, [W[r0:r1] for r0, r1 in blocks] if len(blocks) > 1 else [W])
+        with _pool_lock:
+            _row_blocks[id(W)][rows] = got
+    return got
+
+
+def _get_pool() -> ThreadPoolExecutor:
+    """The module's thread pool, created on first use with ``THREADS`` workers."""
+    global _pool
+    with _pool_lock:
+        if _pool is None:
+            _pool = ThreadPoolExecutor(max_workers=THREADS, thread_name_prefix="mimika-deform")
+        return _pool
 
 
 def _row_block(frames: int, itemsize: int) -> int:

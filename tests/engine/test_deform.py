@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import importlib
+
 import numpy as np
 import pytest
 from hypothesis import given
@@ -236,3 +238,47 @@ def test_malformed_rig_metadata_is_one_clear_error(rig, tmp_path, meta, match):
     np.savez(bad, meta=np.array(meta), **arrays)
     with pytest.raises(RigError, match=match):
         Rig.load(bad)
+
+
+@pytest.mark.parametrize("dtype, atol", [(np.float64, 1e-9), (np.float32, 2e-3)])
+def test_threaded_row_blocks_are_byte_identical_to_one_thread(rng, monkeypatch, dtype, atol):
+    """Forced threads on a small problem (several row blocks, frame blocks, a NaN marker, a
+    given ``out``) give exactly the single-thread bytes, and the dense gather within float
+    tolerance; NaN only on the vertices the missing marker influences."""
+    mod = importlib.import_module("mimika.engine.deform")
+    big = _random_rig(rng, n=int(2.5 * mod.CACHE_BYTES // (3 * mod.FRAMES_PER_PRODUCT * 4)) + 7, m=9, n_static=50)
+    F = mod.FRAMES_PER_PRODUCT * 2 + 5
+    pos = big.rest_markers + rng.normal(size=(F,) + big.rest_markers.shape) * 5.0
+    pos[3, 2] = np.nan
+    monkeypatch.setattr(mod, "THREADS", 1)
+    one = deform(big, pos, dtype=dtype, chunk=20)
+    monkeypatch.setattr(mod, "THREADS", 3)
+    monkeypatch.setattr(mod, "PARALLEL_BYTES", 0)
+    out = np.full((F, big.n_vertices, 3), -7.0, dtype=dtype)
+    got = deform(big, pos, dtype=dtype, chunk=20, out=out)
+    assert got is out
+    assert len(mod._blocks_of(big.weight_matrix32 if dtype == np.float32 else big.weight_matrix,
+                              mod._row_block(mod.FRAMES_PER_PRODUCT, np.dtype(dtype).itemsize))[0]) >= 3
+    assert got.tobytes() == one.tobytes()
+    assert deform(big, pos, dtype=dtype, chunk=20).tobytes() == one.tobytes()  # run to run
+    ref = _dense(big, pos)
+    np.testing.assert_array_equal(np.isnan(got), np.isnan(ref))
+    influenced = ((big.influences == 2) & (big.weights != 0)).any(axis=1)
+    assert np.isnan(got[3][influenced]).all() and np.isfinite(got[3][~influenced]).all()
+    np.testing.assert_allclose(got, ref, rtol=1e-5, atol=atol)
+
+
+def test_out_with_strided_xyz_or_another_dtype_is_filled(rig, rng, monkeypatch):
+    """An ``out`` whose xyz axis is not contiguous, or of float64 for float32 arithmetic, takes
+    the general (transposing add) path and gets the same values."""
+    monkeypatch.setattr(importlib.import_module("mimika.engine.deform"), "PARALLEL_BYTES", 0)
+    pos = rig.rest_markers + rng.normal(size=(5,) + rig.rest_markers.shape)
+    want = deform(rig, pos, dtype=np.float32)
+    wide = np.zeros((5, rig.n_vertices, 6), dtype=np.float32)
+    res = deform(rig, pos, dtype=np.float32, out=wide[..., ::2])
+    np.testing.assert_array_equal(wide[..., ::2], want)
+    np.testing.assert_array_equal(wide[..., 1::2], 0.0)
+    assert res.base is wide
+    as64 = deform(rig, pos, dtype=np.float32, out=np.empty((5, rig.n_vertices, 3)))
+    assert as64.dtype == np.float64
+    np.testing.assert_array_equal(as64, want.astype(np.float64))
