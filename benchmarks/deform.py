@@ -4,8 +4,9 @@ gather and the memory floor; and rig computation time on real meshes.
 Synthetic rigs (random valid six-weight rows, 64 markers, float32) at 10k, 100k and 1M
 vertices. Per frame, Eq. 8 ``p = p0 + sum_k w_k (m_k - m_k0)``:
 
-- mimika: ``mimika.engine.deform(rig, positions (F, m, 3), dtype=float32)``, one sparse (n x m)
-  by dense (m x 3F) product per chunk of frames;
+- mimika: ``mimika.engine.deform(rig, positions (F, m, 3), dtype=float32)``: CSR products over
+  16-frame and cache-sized row blocks, threads over row blocks for large problems; also timed
+  on one thread, and the previous implementation (``previous_deform``);
 - UsdSkel: ``UsdSkel.SkinPointsLBS`` with one joint per marker translated by its displacement
   (identity rotation: LBS then equals Eq. 8 because the weights sum to 1), 6 influences per
   point, serial and threaded; each frame starts from a copy of the rest points (in place);
@@ -20,6 +21,7 @@ rig and the rig build timings).
 from __future__ import annotations
 
 import argparse
+import importlib
 import sys
 import time
 
@@ -88,9 +90,10 @@ def usd_skinner(rig: Rig, *, serial: bool):
     return skin
 
 
-def one_product_per_chunk(rig: Rig, chunk: int = 256):
-    """The previous mimika deform (before the cache-sized blocks): one (n x m) by (m x 3c)
-    product per chunk of up to 256 frames, then one transposing add into the output."""
+def previous_deform(rig: Rig, chunk: int = 256):
+    """The previous mimika deform (before the xyz-triple copy and the threads): products over
+    blocks of 16 frames and cache-sized row blocks, each result moved into the output by one
+    transposing add (a 3-wide inner loop), row blocks sliced on every call, one thread."""
     W = rig.weight_matrix32
     p0 = rig.vertices.astype(np.float32)
     n = rig.n_vertices
@@ -99,13 +102,33 @@ def one_product_per_chunk(rig: Rig, chunk: int = 256):
         d = (positions - rig.rest_markers).astype(np.float32)
         F, m, _ = d.shape
         out = np.empty((F, n, 3), dtype=np.float32)
-        for f0 in range(0, F, chunk):
-            dc = d[f0 : f0 + chunk]
+        c_max = 16
+        rows = max(256, 512 * 1024 // (3 * c_max * 4))
+        blocks = [(r0, min(r0 + rows, n)) for r0 in range(0, n, rows)]
+        Wb = [W[r0:r1] for r0, r1 in blocks]
+        for f0 in range(0, F, c_max):
+            dc = d[f0 : f0 + c_max]
             c = dc.shape[0]
             D = np.ascontiguousarray(dc.transpose(1, 0, 2)).reshape(m, c * 3)
-            P = np.asarray(W @ D).reshape(n, c, 3)
-            np.add(P.transpose(1, 0, 2), p0, out=out[f0 : f0 + c])
+            o = out[f0 : f0 + c]
+            for (r0, r1), Wr in zip(blocks, Wb):
+                P = np.asarray(Wr @ D).reshape(r1 - r0, c, 3)
+                np.add(P.transpose(1, 0, 2), p0[r0:r1], out=o[:, r0:r1])
         return out
+
+    return run
+
+
+def one_thread(fn):
+    """Run ``fn`` with mimika's deform limited to the calling thread."""
+    mod = importlib.import_module("mimika.engine.deform")
+
+    def run():
+        saved, mod.THREADS = mod.THREADS, 1
+        try:
+            return fn()
+        finally:
+            mod.THREADS = saved
 
     return run
 
@@ -140,17 +163,18 @@ def speed_table(sizes) -> str:
         err_usd = float(np.abs(usd - ref[0]).max())
         err_np = float(np.abs(gather(rig)(pos[:1])[0] - ref[0]).max())
         err_mk = float(np.abs(got - ref).max())
-        err_mk = max(err_mk, float(np.abs(one_product_per_chunk(rig)(pos) - ref).max()))
+        err_mk = max(err_mk, float(np.abs(previous_deform(rig)(pos) - ref).max()))
         budget = 8.0 if n < 1_000_000 else 15.0
         t_mk = best_time(lambda: deform(rig, pos, dtype=np.float32), repeat=5, budget_s=budget) / F
-        t_old = best_time(lambda: one_product_per_chunk(rig)(pos), repeat=5, budget_s=budget) / F
+        t_old = best_time(lambda: previous_deform(rig)(pos), repeat=5, budget_s=budget) / F
+        t_one = best_time(one_thread(lambda: deform(rig, pos, dtype=np.float32)), repeat=5, budget_s=budget) / F
         t_us = best_time(lambda: usd_skinner(rig, serial=True)(pos), repeat=3, budget_s=budget) / F
         t_up = best_time(lambda: usd_skinner(rig, serial=False)(pos), repeat=3, budget_s=budget) / F
         t_np = best_time(lambda: gather(rig)(pos), repeat=3, budget_s=budget) / F
         t_floor = 72.0 * n / bw
-        rows.append([n, F, 1 / t_mk, 1 / t_old, t_old / t_mk, 1 / t_us, 1 / t_up, 1 / t_np, 1 / t_floor,
+        rows.append([n, F, 1 / t_mk, 1 / t_one, 1 / t_old, t_old / t_mk, 1 / t_us, 1 / t_up, 1 / t_np, 1 / t_floor,
                      t_us / t_mk, t_up / t_mk, t_np / t_mk, t_mk / t_floor, max(err_mk, err_usd, err_np)])
-    head = ["vertices", "frames/call", "mimika fps", "previous mimika fps", "speed-up vs previous", "UsdSkel serial fps", "UsdSkel threaded fps", "numpy gather fps",
+    head = ["vertices", "frames/call", "mimika fps", "mimika 1 thread fps", "previous mimika fps", "speed-up vs previous", "UsdSkel serial fps", "UsdSkel threaded fps", "numpy gather fps",
             "memory floor fps", "speed-up vs UsdSkel serial", "speed-up vs UsdSkel threaded", "speed-up vs gather",
             "mimika time / floor", "max diff vs float64 mm"]
     return (f"Copy bandwidth (np.copyto, read + write): {bw / 1e9:.1f} GB/s; 64 markers, float32.\n\n"
