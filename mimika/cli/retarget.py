@@ -136,7 +136,9 @@ def _print_summary(res, paths, *, target_given: bool) -> None:
       f"Jacobian scale {r['jacobian_scale']['min']:.3f}..{r['jacobian_scale']['max']:.3f}\n")
     fb = r["placement_fallbacks"]
     w(f"placement (Eq. 2): moved {r['placement_distance_mm']['mean']:.2f} mm on average "
-      f"(max {r['placement_distance_mm']['max']:.2f}); closest-point fallback for {len(fb)}: {', '.join(fb) or 'none'}\n")
+      f"(max {r['placement_distance_mm']['max']:.2f}); {len(fb)} took the closest surface point because the "
+      f"normal line missed within {r['placement_tolerance_mm']:.1f} mm or 1.5x its distance to the surface: "
+      f"{', '.join(fb) or 'none'}\n")
     rig = res.rig
     w(f"target rig: {rig.n_vertices} vertices, {int(rig.expressive.sum())} expressive, {int(rig.band.sum())} in the falloff band, {int(rig.static.sum())} static, "
       f"{len(rig.triangles)} marker triangles\n")

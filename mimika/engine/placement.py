@@ -53,7 +53,7 @@ class Placement:
         object.__setattr__(self, "distance", frozen_array(self.distance, name="placed distance", dtype=np.float64, shape=(m,)))
 
 
-def place_markers(vertices, faces, predicted, normals=None, *, tolerance: float = 10.0) -> Placement:
+def place_markers(vertices, faces, predicted, normals=None, *, tolerance: float = 10.0, relative: float | None = None) -> Placement:
     """Project predicted marker positions onto a mesh along their normals (Eq. 2, METHOD.md §4).
 
     Parameters
@@ -68,6 +68,11 @@ def place_markers(vertices, faces, predicted, normals=None, *, tolerance: float 
     tolerance : float, mm
         The line's hit must lie within this distance of ``m_j``; otherwise the marker falls
         back to the closest surface point.
+    relative : float, optional
+        Also accept a hit within ``relative`` times the marker's closest-surface distance (a
+        marker 8 mm off the surface takes its line hit at 9 mm with ``relative=1.5``), so a
+        far-off prediction still projects along ``N`` while a hit on another sheet (the other
+        lip across a gap, much farther than the closest point) is refused.
 
     Returns
     -------
@@ -97,7 +102,9 @@ def place_markers(vertices, faces, predicted, normals=None, *, tolerance: float 
         n = np.asarray(normals, dtype=np.float64)
         if n.shape != p.shape:
             raise RecordError(f"normals must match the predicted markers {p.shape}, got {n.shape}")
-        hp, hf, hb, _, hit = intersect_lines(v, faces, p, n, max_distance=tol)
+        allowed = np.full(len(p), tol) if relative is None else np.maximum(tol, float(relative) * cd)  # (m,)
+        hp, hf, hb, _, hit = intersect_lines(v, faces, p, n, max_distance=float(allowed.max()))
+        hit &= np.linalg.norm(hp - p, axis=1) <= allowed
         pts[hit], fc[hit], bary[hit] = hp[hit], hf[hit], hb[hit]
         fallback = ~hit
     near = np.asarray(cKDTree(v).query(pts)[1], dtype=np.int64)  # (m,) vertex nearest the surface point

@@ -34,7 +34,11 @@ from mimika.engine.triangulate import triangles_from_layout, triangulate_markers
 from mimika.engine.warp import FiducialWarp
 from mimika.errors import RetargetError
 
-__all__ = ["Retarget", "retarget", "group_gains", "source_fiducials_from_take"]
+__all__ = ["Retarget", "retarget", "group_gains", "source_fiducials_from_take", "PLACEMENT_RELATIVE"]
+
+#: Eq. 2 placement also accepts the normal line's hit within this many times the marker's
+#: closest-surface distance (see :func:`mimika.engine.place_markers`).
+PLACEMENT_RELATIVE = 1.5
 
 
 @dataclass(frozen=True, eq=False)
@@ -223,7 +227,7 @@ def retarget(
     _, cf, cb, _ = closest_points(V, Fc, predicted)
     normals = _vertex_normals_at(target_mesh, cf, cb)
     tol = 0.05 * warp.size * warp.scale if placement_tolerance is None else float(placement_tolerance)
-    placement = place_markers(V, Fc, predicted, normals, tolerance=tol)
+    placement = place_markers(V, Fc, predicted, normals, tolerance=tol, relative=PLACEMENT_RELATIVE)
 
     # Step 5: displacements through the Jacobian, then gains.
     J = warp.jacobian(neutral)  # (m, 3, 3)
@@ -258,6 +262,7 @@ def retarget(
         "fiducials_target": {n: float(c) for n, c in zip(tgt_fid.names, tgt_fid.confidence)},
         "warp_scale": warp.scale,
         "warp_fit_max_mm": float(fit.max()),
+        "placement_tolerance_mm": tol,
         "placement_fallbacks": [lab for lab, fb in zip(labels, placement.fallback) if fb],
         "placement_distance_mm": {"mean": float(placement.distance.mean()), "max": float(placement.distance.max())},
         "jacobian_scale": {"min": float(np.cbrt(np.linalg.det(J)).min()), "max": float(np.cbrt(np.linalg.det(J)).max())},

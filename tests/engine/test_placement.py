@@ -73,3 +73,29 @@ def test_place_markers_tolerance_forces_fallback():
     cp, *_ = closest_points(SPHERE.vertices, SPHERE.faces, pred)
     assert_allclose(pl.points, cp)
     assert 19 < pl.distance[0] < 20.01
+
+
+def test_relative_tolerance_projects_far_predictions_but_refuses_another_sheet():
+    sphere = trimesh.creation.icosphere(subdivisions=4, radius=50.0)
+    v, f = np.asarray(sphere.vertices), np.asarray(sphere.faces)
+    d = np.array([[0.0, 0.0, 1.0]])
+    far = d * 58.0  # 8 mm off the surface, along its normal
+    strict = place_markers(v, f, far, d, tolerance=1.0)
+    assert strict.fallback.all()
+    loose = place_markers(v, f, far, d, tolerance=1.0, relative=1.5)
+    assert not loose.fallback.any()
+    assert_allclose(np.linalg.norm(loose.points, axis=1), 50.0, atol=0.1)
+    # two sheets 7 mm apart; a point 0.5 mm above sheet A whose line is nearly parallel to A:
+    # its hits (A at 3.4 mm, B at 47 mm) are far beyond 1.5x its 0.5 mm surface distance, so
+    # the closest point is taken, not a point across the gap
+    a = trimesh.creation.box(extents=(200, 200, 1.0))
+    b = a.copy()
+    b.apply_translation([0, 0, 8.0])
+    both = trimesh.util.concatenate([a, b])
+    p = np.array([[0.0, 0.0, 1.0]])
+    n = np.array([[1.0, 0.0, 0.15]])
+    res = place_markers(np.asarray(both.vertices), np.asarray(both.faces), p, n, tolerance=0.1, relative=1.5)
+    assert res.fallback.all()
+    assert_allclose(res.points, [[0.0, 0.0, 0.5]], atol=1e-9)
+    wide = place_markers(np.asarray(both.vertices), np.asarray(both.faces), p, n, tolerance=60.0)
+    assert not wide.fallback.any() and abs(wide.points[0, 2] - 0.5) < 1e-9  # the nearest hit, on A
