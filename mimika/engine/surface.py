@@ -43,12 +43,12 @@ def _points(points, name: str = "points") -> np.ndarray:
     return p
 
 
-def barycentric_of(points, triangles) -> np.ndarray:
-    """(q, 3) barycentric coordinates of ``points (q, 3)`` in ``triangles (q, 3, 3)``, pairwise.
+def plane_barycentric(points, triangles) -> tuple[np.ndarray, np.ndarray]:
+    """Signed barycentric coordinates of ``points (q, 3)`` projected into ``triangles (q, 3, 3)``.
 
-    The point is projected onto the triangle's plane; coordinates are clipped to [0, 1] and
-    renormalised (callers pass points on the triangle).  A degenerate triangle gives the
-    coordinates of its corner nearest the point.
+    The 3-D dot-product form of Eq. 5 (METHOD.md §7), pairwise. Returns ``(bary (q, 3), ok (q,))``;
+    coordinates may be negative (the point lies outside), and ``ok`` is False for a degenerate
+    triangle (whose row is then meaningless).
     """
     p = np.asarray(points, dtype=np.float64)
     t = np.asarray(triangles, dtype=np.float64)
@@ -64,7 +64,19 @@ def barycentric_of(points, triangles) -> np.ndarray:
     safe = np.where(ok, den, 1.0)
     bv = (d11 * d20 - d01 * d21) / safe
     bw = (d00 * d21 - d01 * d20) / safe
-    bary = np.stack([1.0 - bv - bw, bv, bw], axis=1)
+    return np.stack([1.0 - bv - bw, bv, bw], axis=1), ok
+
+
+def barycentric_of(points, triangles) -> np.ndarray:
+    """(q, 3) barycentric coordinates of ``points (q, 3)`` in ``triangles (q, 3, 3)``, pairwise.
+
+    The point is projected onto the triangle's plane; coordinates are clipped to [0, 1] and
+    renormalised (callers pass points on the triangle).  A degenerate triangle gives the
+    coordinates of its corner nearest the point.
+    """
+    p = np.asarray(points, dtype=np.float64)
+    t = np.asarray(triangles, dtype=np.float64)
+    bary, ok = plane_barycentric(p, t)
     if not ok.all():
         corner = np.argmin(np.linalg.norm(t - p[:, None], axis=2), axis=1)
         bary[~ok] = np.eye(3)[corner[~ok]]

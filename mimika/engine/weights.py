@@ -26,6 +26,7 @@ import scipy.sparse.linalg as spla
 from mimika.engine.marker_mesh import MarkerMesh
 from mimika.engine.records import MarkerLayout
 from mimika.engine.rig import N_INFLUENCES
+from mimika.engine.surface import plane_barycentric
 from mimika.errors import RigError
 
 __all__ = [
@@ -162,21 +163,10 @@ def project_barycentric(marker_mesh: MarkerMesh, vertices, owner, /, *, det_tol:
     ortho[ex] = ~central
 
     # Eq. 5, 3-D dot-product form
-    C = P[t]  # (k, 3, 3)
-    e0 = C[:, 1] - C[:, 0]
-    e1 = C[:, 2] - C[:, 0]
-    e2 = vp - C[:, 0]
-    d00 = np.einsum("kc,kc->k", e0, e0)
-    d01 = np.einsum("kc,kc->k", e0, e1)
-    d11 = np.einsum("kc,kc->k", e1, e1)
-    d20 = np.einsum("kc,kc->k", e2, e0)
-    d21 = np.einsum("kc,kc->k", e2, e1)
-    den = d00 * d11 - d01 * d01
-    if (den <= 1e-12 * (d00 * d11)).any():
+    C = P[t]  # (k, 3, 3) corners A, B, C
+    abc, ok = plane_barycentric(vp, C)  # (k, 3) signed
+    if not ok.all():
         raise RigError("a marker triangle that owns vertices is degenerate (its three markers are collinear)")
-    bb = (d11 * d20 - d01 * d21) / den
-    cc = (d00 * d21 - d01 * d20) / den
-    abc = np.stack([1.0 - bb - cc, bb, cc], axis=1)  # (k, 3)
     out = abc.min(axis=1) < -CLAMP_TOL
     if out.any():
         abc[out] = _clamp_to_triangle(C[out], vp[out])
