@@ -19,9 +19,8 @@ ROOT = Path(__file__).resolve().parent.parent
 if str(ROOT) not in sys.path:  # run from a checkout without `pip install -e .`
     sys.path.insert(0, str(ROOT))
 
-from mimika.engine import Take  # noqa: E402
 
-__all__ = ["ROOT", "SAMPLES", "best_time", "markdown_table", "machine_info", "copy_bandwidth", "load_csv_take", "fmt"]
+__all__ = ["ROOT", "SAMPLES", "best_time", "markdown_table", "machine_info", "copy_bandwidth", "fmt"]
 
 SAMPLES = ROOT / "samples"
 
@@ -98,9 +97,3 @@ def machine_info() -> str:
             f"numpy {np.__version__}, {platform.system()} {platform.release()}")
 
 
-def load_csv_take(path):
-    """A sample CSV take read with numpy (``Frame,Time_s,<label>_X,_Y,_Z,...``), 60 Hz, mm."""
-    with open(path) as fh:
-        labels = tuple(h[:-2] for h in fh.readline().strip().split(",")[2::3])
-    data = np.loadtxt(path, delimiter=",", skiprows=1)
-    return Take(labels, data[:, 2:].reshape(len(data), -1, 3), 60.0, first_frame=int(data[0, 0]), source=str(path))

@@ -12,28 +12,18 @@ from __future__ import annotations
 import time
 
 import numpy as np
-from _common import SAMPLES, load_csv_take, machine_info, markdown_table
+from _common import SAMPLES, machine_info, markdown_table
 
 from mimika.engine import fill_gaps_report, stabilize_report
-from mimika.io import read_layout
+from mimika.engine.gaps import knock_out
+from mimika.io import read_layout, read_take
 
 TAKES = ("Cheeks", "Eyebrows", "Jaw", "Nose")
 LENGTHS = (5, 10, 20, 30, 45, 60)
 
 
-def knock_out(take, length: int, rng, margin: int = 20) -> np.ndarray:
-    F, m, _ = take.positions.shape
-    slot = length + 2 * margin
-    n = min(m, F // slot - 1)
-    pos = np.array(take.positions)
-    for i, j in enumerate(rng.choice(m, n, replace=False)):
-        s = margin + i * slot
-        pos[s : s + length, j] = np.nan
-    return pos
-
-
 def main() -> None:
-    takes = [load_csv_take(SAMPLES / "animface" / f"{n}.csv") for n in TAKES]
+    takes = [read_take(SAMPLES / "animface" / f"{n}.csv") for n in TAKES]
     layout = read_layout(SAMPLES / "animface" / "animface41.layout.toml")
     print("## Take clean-up\n")
     print(machine_info() + "\n")

@@ -29,7 +29,7 @@ import json
 
 import numpy as np
 import trimesh
-from _common import SAMPLES, best_time, copy_bandwidth, load_csv_take, machine_info, markdown_table
+from _common import SAMPLES, best_time, copy_bandwidth, machine_info, markdown_table
 from fidelity import MARKERS_CSV, ict_face, read_markers
 from pxr import Gf, UsdSkel, Vt
 from scipy.interpolate import RBFInterpolator
@@ -38,7 +38,7 @@ from scipy.spatial import cKDTree
 from mimika.engine import N_INFLUENCES, Rig, deform
 from mimika.engine.build import build_rig
 from mimika.engine.rigid import umeyama
-from mimika.io import read_layout, read_mesh
+from mimika.io import read_layout, read_mesh, read_take
 
 M = 64
 SIZES = (10_000, 100_000, 1_000_000)
@@ -212,7 +212,7 @@ def scanned_head(layout):
     """
     mesh = read_mesh(SAMPLES / "lee-perry-smith-head" / "LeePerrySmith.glb")
     pts = json.loads((SAMPLES / "lee-perry-smith-head" / "landmarks.json").read_text())["points"]
-    take = load_csv_take(SAMPLES / "animface" / "Jaw.csv")
+    take = read_take(SAMPLES / "animface" / "Jaw.csv")
     P = take.positions[0]
     pairs = [(lab, name) for lab, name in layout.fiducials.items() if name in pts]
     src = P[[take.index(lab) for lab, _ in pairs]]

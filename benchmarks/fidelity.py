@@ -21,7 +21,7 @@ import time
 import numpy as np
 import scipy.sparse as sp
 import trimesh
-from _common import ROOT, SAMPLES, load_csv_take, machine_info, markdown_table
+from _common import ROOT, SAMPLES, machine_info, markdown_table
 from scipy.interpolate import RBFInterpolator
 from scipy.sparse.csgraph import dijkstra
 from scipy.spatial import cKDTree
@@ -30,7 +30,7 @@ from mimika.engine import deform
 from mimika.engine.build import build_rig
 from mimika.engine.rigid import umeyama
 from mimika.engine.weights import weight_jumps
-from mimika.io import read_layout
+from mimika.io import read_layout, read_take
 
 ICT = SAMPLES / "ict-facekit"
 MARKERS_CSV = ICT / "ict41.markers.csv"
@@ -67,7 +67,7 @@ def ict_face():
 
 def make_markers(neutral, lm, layout) -> dict[str, int]:
     """Place the AnimFace markers on ICT face vertices (see docs/benchmarks-rig.md)."""
-    take = load_csv_take(SAMPLES / "animface" / "Jaw.csv")
+    take = read_take(SAMPLES / "animface" / "Jaw.csv")
     P = take.positions[0]  # (41, 3) neutral frame, capture space
     keys = list(CORRESPONDENCE)
     src = P[[take.index(k) for k in keys]]

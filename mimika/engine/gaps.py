@@ -32,7 +32,7 @@ from mimika.engine.records import MarkerLayout, Take
 from mimika.engine.rigid import kabsch
 from mimika.errors import RecordError
 
-__all__ = ["fill_gaps", "fill_gaps_report", "neighbour_table", "DEFAULT_MAX_GAP", "DEFAULT_NEIGHBOURS"]
+__all__ = ["fill_gaps", "fill_gaps_report", "neighbour_table", "knock_out", "DEFAULT_MAX_GAP", "DEFAULT_NEIGHBOURS"]
 
 #: Longest gap filled by default, seconds (METHOD.md §10).
 DEFAULT_MAX_GAP = 0.25
@@ -234,3 +234,20 @@ def fill_gaps(
         take, layout, max_gap=max_gap, max_gap_frames=max_gap_frames, method=method,
         neighbours=neighbours, context=context,
     )[0]
+
+
+def knock_out(take: Take, length: int, rng: np.random.Generator, *, margin: int = 20) -> np.ndarray:
+    """Positions with one gap of ``length`` frames in each of several markers, at disjoint times.
+
+    For measuring gap filling on real takes (benchmarks/cleanup.py, the tests): marker ``j``
+    loses frames ``s .. s + length - 1``, with ``margin`` visible frames around every gap and no
+    two gaps at the same time. Returns a new (F, m, 3) array; ``take`` is not changed.
+    """
+    F, m, _ = take.positions.shape
+    slot = length + 2 * margin
+    n = min(m, F // slot - 1)
+    pos = np.array(take.positions)
+    for i, j in enumerate(rng.choice(m, n, replace=False)):  # one gap per chosen marker
+        s = margin + i * slot
+        pos[s : s + length, j] = np.nan
+    return pos

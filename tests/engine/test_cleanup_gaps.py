@@ -11,7 +11,7 @@ from scipy.spatial.transform import Rotation
 
 from mimika.engine import MarkerLayout, Take, fill_gaps, fill_gaps_report
 from mimika.engine.cleanup import runs
-from mimika.engine.gaps import neighbour_table
+from mimika.engine.gaps import knock_out, neighbour_table
 from mimika.errors import RecordError
 from mimika.io import read_take
 
@@ -31,18 +31,6 @@ def rigid_take(rng, F=40, m=8) -> tuple[Take, np.ndarray]:
     trans = np.outer(t**2, rng.normal(scale=20.0, size=3))
     pos = np.einsum("fij,mj->fmi", rot.as_matrix(), body) + trans[:, None, :]
     return Take(tuple(f"M{i}" for i in range(m)), pos, 60.0), body
-
-
-def knock_out(take: Take, length: int, rng, margin: int = 20) -> np.ndarray:
-    """Positions with one gap of ``length`` frames in each of several markers, at disjoint times."""
-    F, m, _ = take.positions.shape
-    slot = length + 2 * margin
-    n = min(m, F // slot - 1)
-    pos = np.array(take.positions)
-    for i, j in enumerate(rng.choice(m, n, replace=False)):
-        s = margin + i * slot
-        pos[s : s + length, j] = np.nan
-    return pos
 
 
 def test_runs_finds_every_run():
