@@ -7,37 +7,17 @@ Steps run in this order, each on the previous one's result: gap filling (always,
 
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
 
 import numpy as np
 
 from mimika._atomic import atomic_path, check_not_input
+from mimika.cli.common import non_negative_seconds, positive_number
 from mimika.engine import fill_gaps_report, lowpass_report, resample_report, stabilize_report
 from mimika.errors import OutputError
 from mimika.io import read_layout, read_take, write_take
 
 __all__ = ["register", "run"]
-
-
-def _positive(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}") from None
-    if not np.isfinite(v) or v <= 0:
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
-    return v
-
-
-def _non_negative(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number of seconds >= 0, got {text!r}") from None
-    if not np.isfinite(v) or v < 0:
-        raise argparse.ArgumentTypeError(f"expected a number of seconds >= 0, got {text!r}")
-    return v
 
 
 def register(subparsers) -> None:
@@ -51,7 +31,7 @@ def register(subparsers) -> None:
     p.add_argument("take", help="input take (.c3d or .csv)")
     p.add_argument("-o", "--output", required=True, help="output take (.c3d or .csv); never the input")
     p.add_argument("--layout", help="marker layout (.toml): rigid markers for --stabilize, triangles rank gap neighbours")
-    p.add_argument("--max-gap", type=_non_negative, default=0.25, metavar="S",
+    p.add_argument("--max-gap", type=non_negative_seconds, default=0.25, metavar="S",
                    help="longest gap filled, seconds (default 0.25; 0 fills nothing)")
     p.add_argument("--max-gap-frames", type=int, metavar="N", help="longest gap filled, frames (overrides --max-gap)")
     p.add_argument("--fill", choices=("auto", "neighbours", "spline"), default="auto",
@@ -61,9 +41,9 @@ def register(subparsers) -> None:
                    help="file frame number whose pose is head space (default: the first frame)")
     p.add_argument("--transforms", metavar="NPZ",
                    help="with --stabilize: write the head transforms (F, 4, 4) and residuals (F,) to this .npz")
-    p.add_argument("--lowpass", type=_positive, metavar="HZ", help="zero-lag Butterworth low-pass cutoff, Hz")
+    p.add_argument("--lowpass", type=positive_number, metavar="HZ", help="zero-lag Butterworth low-pass cutoff, Hz")
     p.add_argument("--order", type=int, default=4, help="Butterworth order of --lowpass (default 4)")
-    p.add_argument("--rate", type=_positive, metavar="HZ", help="resample to this rate, Hz")
+    p.add_argument("--rate", type=positive_number, metavar="HZ", help="resample to this rate, Hz")
     p.set_defaults(func=run, _parser=p)
 
 

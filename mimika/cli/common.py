@@ -8,10 +8,12 @@ import sys
 import time
 from dataclasses import dataclass
 
+import numpy as np
+
 from mimika.errors import RecordError
 from mimika.frames import FrameRange, parse_frame_range
 
-__all__ = ["FrameRange", "parse_frame_range", "frame_range_type", "OutputPattern", "output_pattern_type", "Progress", "neutral_index"]
+__all__ = ["FrameRange", "parse_frame_range", "frame_range_type", "OutputPattern", "output_pattern_type", "Progress", "neutral_index", "positive_number", "non_negative_seconds"]
 
 
 def neutral_index(take, frame: int | None) -> int:
@@ -23,6 +25,28 @@ def neutral_index(take, frame: int | None) -> int:
         raise RecordError(f"--neutral-frame must be a frame of the take ({take.first_frame}.."
                           f"{take.first_frame + take.n_frames - 1}), got {frame}")
     return i
+
+
+def positive_number(text: str) -> float:
+    """argparse type: a finite number > 0."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}") from None
+    if not np.isfinite(v) or v <= 0:
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
+    return v
+
+
+def non_negative_seconds(text: str) -> float:
+    """argparse type: a finite number of seconds >= 0."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number of seconds >= 0, got {text!r}") from None
+    if not np.isfinite(v) or v < 0:
+        raise argparse.ArgumentTypeError(f"expected a number of seconds >= 0, got {text!r}")
+    return v
 
 
 def frame_range_type(text: str) -> FrameRange:

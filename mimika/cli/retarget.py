@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from mimika._atomic import atomic_open, atomic_path, check_not_input
+from mimika.cli.common import non_negative_seconds
 from mimika.engine import fill_gaps
 from mimika.engine.build import DEFAULT_SMOOTH_ITERATIONS
 from mimika.engine.retarget import retarget
@@ -58,7 +59,7 @@ def register(subparsers) -> None:
                    help="file frame number of the neutral pose (default: the take's first frame)")
     p.add_argument("--gain", type=parse_gain, action="append", default=[], metavar="GROUP=GAIN",
                    help="scale the motion of a layout group, e.g. --gain mouth=1.2 (repeatable)")
-    p.add_argument("--max-gap", type=float, default=0.25, metavar="S", help="fill gaps up to S seconds first (default 0.25)")
+    p.add_argument("--max-gap", type=non_negative_seconds, default=0.25, metavar="S", help="fill gaps up to S seconds first (default 0.25)")
     p.add_argument("--method", choices=("combined", "geometric", "graph"), default="combined",
                    help="vertex association of the target rig (default combined)")
     p.add_argument("--falloff", type=float, default=None, metavar="MM",
