@@ -11,6 +11,9 @@ MARKERS is one of
 * a take (``.c3d``, or a take CSV with a ``Frame`` column): the positions of frame ``--frame``
   (the file's frame number; default its first frame), used as they are, i.e. already in the
   mesh's space.
+
+``--train-shapes SHAPES.npz`` then fits the weights to example shapes of this mesh (FACS scans,
+blendshape targets; :mod:`mimika.io.shapes`), keeping the influences (docs/rig.md).
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from mimika._atomic import check_not_input
+from mimika.cli.common import positive_number
 from mimika.engine.build import (
     DEFAULT_FALLOFF_RATIO,
     DEFAULT_LAM_AFFINE,
@@ -31,10 +35,12 @@ from mimika.engine.build import (
     WEIGHT_KINDS,
     build_rig,
 )
+from mimika.engine.train import DEFAULT_TRAIN_RIDGE, train_rig
 from mimika.engine.weights import weight_jumps
 from mimika.errors import RigError
 from mimika.io.layout import read_layout
 from mimika.io.mesh import UNITS, read_mesh
+from mimika.io.shapes import read_shapes
 from mimika.io.weightmap import write_weight_glb
 
 from mimika.io import read_take
@@ -67,6 +73,11 @@ def register(subparsers) -> None:
                    "marker edge; 0: METHOD's hard border)")
     p.add_argument("--smooth", type=int, default=DEFAULT_SMOOTH_ITERATIONS, metavar="N",
                    help=f"weight-smoothing iterations inside the expressive area (default {DEFAULT_SMOOTH_ITERATIONS}; 0: off)")
+    p.add_argument("--train-shapes", metavar="NPZ",
+                   help="fit the weights to example shapes of this mesh (FACS scans, blendshapes): .npz with neutral and "
+                   "shapes or deltas (docs/rig.md)")
+    p.add_argument("--train-ridge", type=positive_number, default=DEFAULT_TRAIN_RIDGE, metavar="RHO",
+                   help=f"with --train-shapes: pull toward the built weights (default {DEFAULT_TRAIN_RIDGE})")
     p.add_argument("--export-colored", metavar="GLB", help="also write the mesh coloured by weights (.glb)")
     p.add_argument("--marker", metavar="LABEL", help="with --export-colored: heat map of this marker's weight")
     p.add_argument("--quiet", action="store_true", help="no summary")
@@ -161,6 +172,12 @@ def _summary(rig, path: Path) -> str:
         f"  seam: largest weight jump {j['across_max']:.3f} across marker-triangle edges vs {j['inside_max']:.3f} inside triangles "
         f"(99th percentile {j['across_p99']:.3f} vs {j['inside_p99']:.3f})",
     ]
+    t = rig.provenance.get("training")
+    if t:
+        lines.append(
+            f"  trained on {t['shapes']} example shapes (ridge {t['ridge']}): RMS {t['rms_before_mm']:.3f} -> "
+            f"{t['rms_after_mm']:.3f} mm on the examples, over the expressive vertices"
+        )
     return "\n".join(lines)
 
 
@@ -170,7 +187,7 @@ def run(args) -> int:
         raise RigError(f"-o must name a .npz rig file, got {args.output!r}")
     if args.marker and not args.export_colored:
         raise RigError("--marker needs --export-colored GLB")
-    inputs = [args.mesh, args.layout, args.markers]
+    inputs = [args.mesh, args.layout, args.markers] + ([args.train_shapes] if args.train_shapes else [])
     check_not_input(out, inputs)
     if args.export_colored:
         if Path(args.export_colored).suffix.lower() != ".glb":
@@ -181,6 +198,7 @@ def run(args) -> int:
     layout = read_layout(args.layout)
     mesh = read_mesh(args.mesh, units=args.units, scale=args.scale)
     markers = read_marker_positions(args.markers, mesh.vertices, frame=args.frame)
+    shapes = read_shapes(args.train_shapes) if args.train_shapes else None
     rig = build_rig(
         mesh,
         markers,
@@ -193,6 +211,8 @@ def run(args) -> int:
         falloff=args.falloff,
         smooth_iterations=args.smooth,
     )
+    if shapes is not None:
+        rig = train_rig(rig, shapes, ridge=args.train_ridge)
     if args.marker:
         rig.index(args.marker)  # refuse an unknown label before writing anything
     rig.save(out)

@@ -14,11 +14,12 @@ from mimika.engine.gaps import fill_gaps, fill_gaps_report
 from mimika.engine.meshgraph import edge_graph, nearest_vertices, point_triangle_closest, shortest_paths
 from mimika.engine.meshprep import PreprocessReport, mesh_summary, preprocess_mesh
 from mimika.engine.placement import Placement, place_markers
-from mimika.engine.records import DEFAULT_SEPARATIONS, FIDUCIAL_NAMES, Fiducials, MarkerLayout, Take
+from mimika.engine.records import DEFAULT_SEPARATIONS, FIDUCIAL_NAMES, ExampleShapes, Fiducials, MarkerLayout, Take
 from mimika.engine.retarget import Retarget, group_gains, retarget
 from mimika.engine.rig import N_INFLUENCES, Rig, mesh_hash
 from mimika.engine.rigid import invert_transforms, kabsch, umeyama
 from mimika.engine.surface import closest_points, intersect_lines
+from mimika.engine.train import train_rig, training_error
 from mimika.engine.triangulate import TriangulationReport, explain_triangulation, triangles_from_layout, triangulate_markers, validate_triangulation
 from mimika.engine.curvature import paraboloid_curvature
 from mimika.engine.stabilize import stabilize, stabilize_report
@@ -33,6 +34,9 @@ __all__ = [
     "umeyama",
     "invert_transforms",
     "build_rig",
+    "train_rig",
+    "training_error",
+    "ExampleShapes",
     "triangulate_markers",
     "explain_triangulation",
     "triangles_from_layout",

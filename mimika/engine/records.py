@@ -300,3 +300,48 @@ class Fiducials:
 
     def as_dict(self) -> dict[str, np.ndarray]:
         return {n: self.points[i] for i, n in enumerate(self.names)}
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class ExampleShapes:
+    """Example poses of one mesh: its neutral and S posed copies with the same vertices.
+
+    What a studio has for an actor besides the take: FACS scans brought into one topology, or
+    the shapes of a blendshape rig. :func:`mimika.engine.train_rig` fits a rig's weights to them.
+
+    Attributes
+    ----------
+    neutral : (n, 3) float64, mm
+        The rest mesh's vertices, in the vertex order and head space of the mesh the rig is
+        built on.
+    deltas : (S, n, 3) float64, mm
+        Each example's vertex displacement from ``neutral``. Finite: a missing vertex has no
+        meaning for a training example, so NaN is refused rather than read as 0.
+    names : tuple of str, length S
+    """
+
+    neutral: np.ndarray
+    deltas: np.ndarray
+    names: tuple[str, ...]
+
+    def __post_init__(self) -> None:
+        neutral = frozen_array(self.neutral, name="shapes neutral", dtype=np.float64, shape=(None, 3), allow_nan=False)
+        n = neutral.shape[0]
+        deltas = frozen_array(self.deltas, name="shape deltas", dtype=np.float64, shape=(None, n, 3), allow_nan=False)
+        if deltas.shape[0] < 1:
+            raise RecordError("example shapes must hold at least one shape, got 0")
+        names = unique_labels(self.names, name="shape names")
+        if len(names) != deltas.shape[0]:
+            raise RecordError(f"shape names must number the {deltas.shape[0]} shapes, got {len(names)}")
+        object.__setattr__(self, "neutral", neutral)
+        object.__setattr__(self, "deltas", deltas)
+        object.__setattr__(self, "names", names)
+
+    @property
+    def n_shapes(self) -> int:
+        return int(self.deltas.shape[0])
+
+    def subset(self, index) -> "ExampleShapes":
+        """The shapes at ``index`` (ints or a bool mask), for hold-out checks."""
+        idx = np.arange(self.n_shapes)[np.asarray(index)]
+        return ExampleShapes(self.neutral, self.deltas[idx], tuple(self.names[i] for i in np.atleast_1d(idx)))

@@ -124,3 +124,35 @@ def test_never_overwrites_an_input(files, tmp_path, capsys):
     assert main(args + ["-o", str(tmp_path / "r.npz"), "--export-colored", str(glb)]) == 2
     assert "would overwrite the input" in capsys.readouterr().err
     assert glb.read_bytes() == before and not (tmp_path / "r.npz").exists()
+
+
+def test_train_shapes_fits_the_weights_and_reports_it(files, tmp_path, capsys):
+    mesh, names, deltas = ict_face()
+    np.savez(tmp_path / "facs.npz", neutral=mesh.vertices, deltas=deltas, names=np.array(names))
+    plain, trained = tmp_path / "plain.npz", tmp_path / "trained.npz"
+    assert _run(files, "--markers", str(files / "pos.csv"), "-o", str(plain), "--quiet") == 0
+    assert _run(files, "--markers", str(files / "pos.csv"), "-o", str(trained), "--train-shapes", str(tmp_path / "facs.npz"),
+                "--train-ridge", "0.3") == 0
+    text = capsys.readouterr().out
+    assert "trained on 53 example shapes (ridge 0.3)" in text
+    a, b = Rig.load(plain), Rig.load(trained)
+    t = b.provenance["training"]
+    assert t["ridge"] == 0.3 and t["rms_after_mm"] < t["rms_before_mm"]
+    assert np.abs(a.weights - b.weights).max() > 0.01
+    np.testing.assert_array_equal(a.static, b.static)
+
+
+def test_train_shapes_of_another_mesh_or_bad_ridge_exit_2(files, tmp_path, capsys):
+    mesh, names, deltas = ict_face()
+    np.savez(tmp_path / "other.npz", neutral=mesh.vertices + [0.0, 0.0, 2.0], deltas=deltas[:3])
+    out = tmp_path / "r.npz"
+    assert _run(files, "--markers", str(files / "pos.csv"), "-o", str(out), "--train-shapes", str(tmp_path / "other.npz")) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "must be the rig mesh" in err[0] and "2 mm apart" in err[0]
+    assert not out.exists()
+    with pytest.raises(SystemExit) as e:
+        _run(files, "--markers", str(files / "pos.csv"), "-o", str(out), "--train-shapes", str(tmp_path / "other.npz"),
+             "--train-ridge", "0")
+    assert e.value.code == 2 and "expected a positive number" in capsys.readouterr().err
+    assert _run(files, "--markers", str(files / "pos.csv"), "-o", str(out), "--train-shapes", str(tmp_path / "nope.npz")) == 2
+    assert "nope.npz" in capsys.readouterr().err

@@ -18,7 +18,6 @@ import pytest
 from numpy.testing import assert_allclose
 from PIL import Image
 
-from mimika.cli import main
 from mimika.engine.rig import Rig
 from mimika.io.c3d import read_c3d
 from mimika.io.usd import read_skel, validate_usd

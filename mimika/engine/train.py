@@ -1,0 +1,200 @@
+"""Fit a rig's weights to example shapes of the same mesh (beyond the paper; docs/rig.md).
+
+The six weights of Eq. 7 come from the rest geometry alone. Where an actor's FACS scans (or a
+blendshape rig's shapes) exist in the rig mesh's topology, the same influences can instead be
+weighted by how this face actually moves. For each expressive vertex i, with its influence
+markers k (the rig's non-zero slots) and the marker displacements ``d_k,s`` that example s
+implies at the rig's rest markers:
+
+    minimise   sum_s |sum_k w_k d_k,s - u_i,s|^2 + rho * sigma^2 * |w - w0|^2
+    subject to sum_k w_k = 1,
+
+``u_i,s`` the vertex's displacement in example s, ``w0`` the built rig's weights and
+``sigma^2 = sum_s |d_s|^2 / m`` the examples' mean squared marker displacement, so ``rho`` is
+dimensionless and independent of how many examples there are and of their size. One small KKT
+system per vertex (seven unknowns), batched; the data enter only through the (m, m) Gram matrix
+of the marker displacements and an (n, m) cross term, so memory does not grow with n x S x 6.
+
+What is kept, by construction:
+
+* the rig's influences and its zeros: a weight that was 0 stays 0, so the lips and eyelids rule,
+  border padding and a marker vertex's weight 1 on its own marker all survive;
+* partition of unity (every expressive row sums to 1) and so Eq. 8's exact translation;
+* static vertices; the falloff band is rebuilt from the trained border rows with the rig's own
+  width, so the border stays continuous;
+* the training error never rises: ``w0`` is feasible and the ridge term is 0 there.
+
+``rho = inf`` returns the rig's weights unchanged. The default ``DEFAULT_TRAIN_RIDGE`` was chosen
+by leave-one-out over the 53 ICT expressions (benchmarks/fidelity.py, docs/benchmarks-rig.md).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+
+import numpy as np
+
+from mimika.engine.falloff import falloff_band
+from mimika.engine.records import ExampleShapes
+from mimika.engine.rig import N_INFLUENCES, Rig
+from mimika.engine.surface import closest_points
+from mimika.engine.weights import pack_influences
+from mimika.errors import RigError
+
+__all__ = ["DEFAULT_TRAIN_RIDGE", "NEUTRAL_TOL_MM", "marker_displacements", "train_rig", "training_error"]
+
+#: Dimensionless ridge toward the built weights (module docstring); leave-one-out on ICT.
+DEFAULT_TRAIN_RIDGE = 0.1
+#: Largest distance (mm) between the shapes' neutral and the rig's vertices that still counts as
+#: the same mesh (float32 storage of a 300 mm head rounds to ~1e-5 mm).
+NEUTRAL_TOL_MM = 0.01
+
+
+def _check_shapes(rig: Rig, shapes: ExampleShapes) -> np.ndarray:
+    if not isinstance(shapes, ExampleShapes):
+        raise RigError(f"shapes must be ExampleShapes, got {type(shapes).__name__}")
+    n = rig.n_vertices
+    if shapes.neutral.shape[0] != n:
+        raise RigError(f"the example shapes must have the rig mesh's {n} vertices, got {shapes.neutral.shape[0]}")
+    gap = np.linalg.norm(shapes.neutral - rig.vertices, axis=1)
+    i = int(np.argmax(gap))
+    if gap[i] > NEUTRAL_TOL_MM:
+        raise RigError(
+            f"the example shapes' neutral must be the rig mesh (same vertex order, mm, within {NEUTRAL_TOL_MM} mm), "
+            f"got {gap[i]:.4g} mm apart at vertex {i}"
+        )
+    return shapes.deltas
+
+
+def marker_displacements(rig: Rig, deltas) -> np.ndarray:
+    """(S, m, 3): each example's displacement at the rig's rest markers.
+
+    A rest marker lies on the mesh surface (``build_rig`` snaps it there); its displacement is
+    the barycentric blend of its face's vertex displacements.
+    """
+    d = np.asarray(deltas, dtype=np.float64)
+    _, face, bary, _ = closest_points(rig.vertices, rig.faces, rig.rest_markers)
+    corners = rig.faces[face]  # (m, 3)
+    return np.einsum("mj,smji->smi", bary, d[:, corners])
+
+
+def _active_slots(influences: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """(k, 6) bool: slots with a non-zero weight on a marker not already in an earlier slot."""
+    act = weights != 0.0
+    for j in range(1, N_INFLUENCES):
+        act[:, j] &= ~(influences[:, j : j + 1] == influences[:, :j]).any(axis=1)
+    return act
+
+
+def training_error(rig: Rig, shapes: ExampleShapes) -> float:
+    """RMS vertex error (mm) of Eq. 8 against the examples, over the rig's expressive vertices."""
+    deltas = _check_shapes(rig, shapes)
+    ex = rig.expressive
+    dm = marker_displacements(rig, deltas)  # (S, m, 3)
+    W = rig.weight_matrix[ex]  # (k, m)
+    pred = np.einsum("km,smi->ski", W.toarray(), dm)
+    return float(np.sqrt(np.mean(np.sum((pred - deltas[:, ex]) ** 2, axis=-1)))) if ex.any() else 0.0
+
+
+def train_rig(rig: Rig, shapes: ExampleShapes, *, ridge: float = DEFAULT_TRAIN_RIDGE) -> Rig:
+    """Fit the rig's expressive weights to example shapes (module docstring).
+
+    Parameters
+    ----------
+    rig : Rig
+        Built by :func:`~mimika.engine.build_rig` on the mesh the shapes belong to.
+    shapes : ExampleShapes
+        Its neutral must be the rig's vertices (within ``NEUTRAL_TOL_MM``).
+    ridge : float > 0, or ``inf`` (the rig's weights unchanged)
+
+    Returns
+    -------
+    Rig
+        Same labels, mesh, triangles, owners and influences' markers; new weights (sorted again,
+        largest first), the falloff band rebuilt from them, and ``provenance["training"]``: the
+        number and names' hash of the shapes, ``ridge``, and the training RMS before and after.
+
+    Raises
+    ------
+    RigError
+        Shapes of another mesh, a bad ridge, or examples that move no marker.
+    """
+    r = float(ridge)
+    if not r > 0:
+        raise RigError(f"ridge must be > 0 (or inf), got {ridge!r}")
+    deltas = _check_shapes(rig, shapes)
+    S = deltas.shape[0]
+    ex = np.flatnonzero(rig.expressive)
+    before = training_error(rig, shapes)
+    infl = rig.influences.astype(np.int64)
+    w = rig.weights.astype(np.float64)
+    if np.isfinite(r) and ex.size:
+        dm = marker_displacements(rig, deltas)  # (S, m, 3)
+        m = dm.shape[1]
+        fm = dm.transpose(1, 0, 2).reshape(m, 3 * S)  # (m, 3S)
+        gram = fm @ fm.T  # (m, m)
+        sigma2 = float(np.trace(gram)) / m
+        if not sigma2 > 0:
+            raise RigError(f"the {S} example shapes move none of the rig's markers: nothing to train on")
+        mu = r * sigma2
+        I = infl[ex]  # (k, 6)
+        w0 = w[ex]
+        act = _active_slots(I, w0)
+        cross = deltas[:, ex].transpose(1, 0, 2).reshape(ex.size, 3 * S) @ fm.T  # (k, m)
+        k = ex.size
+        K = np.zeros((k, N_INFLUENCES + 1, N_INFLUENCES + 1))
+        K[:, :N_INFLUENCES, :N_INFLUENCES] = gram[I[:, :, None], I[:, None, :]] + mu * np.eye(N_INFLUENCES)
+        K[:, :N_INFLUENCES, N_INFLUENCES] = act
+        K[:, N_INFLUENCES, :N_INFLUENCES] = act
+        rhs = np.zeros((k, N_INFLUENCES + 1))
+        rhs[:, :N_INFLUENCES] = np.take_along_axis(cross, I, axis=1) + mu * w0
+        rhs[:, N_INFLUENCES] = 1.0
+        off = ~act  # inactive slots: w = 0 (identity row, zero column)
+        diag = np.arange(N_INFLUENCES)
+        K[:, :N_INFLUENCES, :N_INFLUENCES] = np.where(off[:, None, :] | off[:, :, None], 0.0, K[:, :N_INFLUENCES, :N_INFLUENCES])
+        K[:, diag, diag] = np.where(off, 1.0, K[:, diag, diag])
+        rhs[:, :N_INFLUENCES] = np.where(off, 0.0, rhs[:, :N_INFLUENCES])
+        wt = np.linalg.solve(K, rhs[..., None])[:, :N_INFLUENCES, 0]
+        wt[off] = 0.0
+        slots = np.full(infl.shape, -1, dtype=np.int64)
+        slots[ex] = np.where(act, I, -1)
+        full = np.zeros(w.shape)
+        full[ex] = wt
+        new_infl, new_w = pack_influences(slots, full, ~rig.expressive)
+    else:
+        new_infl, new_w = rig.influences.copy(), rig.weights.copy()
+    params = dict(rig.provenance.get("parameters", {}))
+    falloff = float(params.get("falloff", 0.0))
+    # the band copies the border rows: rebuild it from the trained ones (build_rig's order)
+    base_w = np.where(rig.expressive[:, None], new_w, np.float32(0.0))
+    base_i = np.where(rig.expressive[:, None], new_infl, 0).astype(np.int32)
+    new_infl, new_w, band, _ = falloff_band(rig.vertices, rig.faces, base_i, base_w, rig.expressive, falloff)
+    if not np.array_equal(band, rig.band):
+        raise RigError("the rig's falloff band does not match its recorded width; rebuild the rig before training")
+    trained = Rig(
+        labels=rig.labels,
+        rest_markers=rig.rest_markers,
+        vertices=rig.vertices,
+        faces=rig.faces,
+        triangles=rig.triangles,
+        owner=rig.owner,
+        influences=new_infl,
+        weights=new_w,
+        static=rig.static,
+        provenance=rig.provenance,
+    )
+    prov = dict(rig.provenance)
+    counts = dict(prov.get("counts", {}))
+    ew = new_w[rig.expressive]
+    counts["negative_weights"] = int((ew < -1e-6).sum())
+    counts["min_weight"] = float(ew.min()) if ew.size else 0.0
+    prov["counts"] = counts
+    prov["training"] = {
+        "shapes": S,
+        "names_sha256": hashlib.sha256("\n".join(shapes.names).encode()).hexdigest()[:16],
+        "ridge": r if np.isfinite(r) else "inf",
+        "rms_before_mm": before,
+        "rms_after_mm": training_error(trained, shapes),
+    }
+    return dataclasses.replace(trained, provenance=prov)
