@@ -8,8 +8,10 @@ with the true expression over the expressive region (the default rig's non-stati
 
 Methods: mimika's rig (defaults), no motion, linear barycentric (``weights="linear"``, same
 marker triangles), thin-plate RBF on marker displacements, geodesic-distance RBF. Also per
-region, and a sweep of build_rig's regularisation. Run: ``python benchmarks/fidelity.py``
-(about 15 s on 2 cores, all poses; ``--quick`` skips the sweep).
+region, the rig trained on example shapes (``train_rig``; leave-one-out over the 53 expressions
+and mixes of held-out ones, never scored on what it saw), and sweeps of build_rig's
+regularisation and of the training ridge. Run: ``python benchmarks/fidelity.py``
+(about 95 s on 2 cores, all poses; ``--quick`` skips the sweeps, about 25 s).
 """
 
 from __future__ import annotations
@@ -26,8 +28,9 @@ from scipy.interpolate import RBFInterpolator
 from scipy.sparse.csgraph import dijkstra
 from scipy.spatial import cKDTree
 
-from mimika.engine import deform
+from mimika.engine import ExampleShapes, deform, train_rig
 from mimika.engine.build import build_rig
+from mimika.engine.train import DEFAULT_TRAIN_RIDGE
 from mimika.engine.rigid import umeyama
 from mimika.engine.weights import weight_jumps
 from mimika.io import read_layout, read_take
@@ -48,6 +51,7 @@ REGIONS = {  # region -> layout groups; a vertex is in a region when >= 2 of its
     "jaw": ("jaw",), "nose": ("nose",),
 }
 N_MIXES = 40
+N_SPLITS = 4  # held-out splits for the trained rig on mixes
 
 
 def ict_face():
@@ -148,6 +152,38 @@ def geodesic_operator(vertices, faces, marker_vertices, rest, *, kernel: str = "
     A[m:, :m] = P.T
     inv = np.linalg.solve(A, np.vstack([np.eye(m), np.zeros((4, m))]))  # (m+4, m)
     return np.hstack([phi(D), np.ones((n, 1)), vertices]) @ inv
+
+
+# ----------------------------------------------------------------------------- trained rigs
+def loo_predictions(rig, shapes: ExampleShapes, mv, *, ridge) -> np.ndarray:
+    """(53, n, 3): each expression as predicted by the rig trained on the other 52."""
+    out = np.empty((shapes.n_shapes,) + shapes.neutral.shape)
+    for s in range(shapes.n_shapes):
+        tr = train_rig(rig, shapes.subset(np.arange(shapes.n_shapes) != s), ridge=ridge)
+        out[s] = deform(tr, tr.rest_markers + shapes.deltas[s][mv])
+    return out
+
+
+def split_mixes(rig, shapes: ExampleShapes, mv, region, others, *, ridge, seed=20261215):
+    """Train on a random half of the expressions, test on mixes of the other half; N_SPLITS times.
+
+    Returns {method: [RMS mm per split]} for the trained rig and each untrained operator in
+    ``others`` (name -> function of marker displacements (k, m, 3) -> (k, n, 3) positions).
+    """
+    rng = np.random.default_rng(seed)
+    S = shapes.n_shapes
+    res = {"trained": []} | {k: [] for k in others}
+    for _ in range(N_SPLITS):
+        perm = rng.permutation(S)
+        train, test = np.sort(perm[: S // 2]), np.sort(perm[S // 2 :])
+        tr = train_rig(rig, shapes.subset(train), ridge=ridge)
+        mw = rng.uniform(0, 1, (N_MIXES, len(test))) * (rng.uniform(size=(N_MIXES, len(test))) < 0.3)
+        mix = np.einsum("ke,eni->kni", mw, shapes.deltas[test])
+        target = shapes.neutral + mix
+        res["trained"].append(stats(errors(np.stack([deform(tr, tr.rest_markers + d) for d in mix[:, mv]]), target, region))[0])
+        for k, op in others.items():
+            res[k].append(stats(errors(op(mix[:, mv]), target, region))[0])
+    return res
 
 
 def errors(pred, target, region) -> np.ndarray:
@@ -296,6 +332,51 @@ def main(argv=None) -> None:
     print(markdown_table(["falloff mm", "smooth", "band", "RMS mm", "outside RMS mm", "seam max", "seam p99", "inside max", "inside p99"], rows))
     print()
 
+
+    # trained on example shapes (mimika.engine.train_rig), always cross-validated
+    shapes = ExampleShapes(neutral, deltas, tuple(names))
+    print("### Trained on example shapes (`train_rig`, beyond the paper): cross-validated\n")
+    print("The trained rig never sees the expression it is scored on. **Leave-one-out**: each of the 53 "
+          "expressions is predicted by the default rig trained on the other 52. **Held-out mixes**: "
+          f"{N_SPLITS} seeded splits; train on 26 expressions, score {N_MIXES} random mixes (each of the other 27 "
+          "on with probability 0.3 at a uniform(0, 1) weight). Untrained methods are scored on the same poses. "
+          f"Ridge {DEFAULT_TRAIN_RIDGE} (the default) unless the sweep says otherwise.\n")
+    t0 = time.perf_counter()
+    loo = {"mimika six-weight, trained": loo_predictions(rig, shapes, mv, ridge=DEFAULT_TRAIN_RIDGE),
+           "linear barycentric, trained": loo_predictions(lin, shapes, mv, ridge=DEFAULT_TRAIN_RIDGE)}
+    t_loo = (time.perf_counter() - t0) / (2 * len(names))
+    untrained = {k: ops[k] for k in ("mimika six-weight (defaults)", "linear barycentric", "thin-plate RBF")}
+    held = {k: split_mixes(r, shapes, mv, region, untrained if k.startswith("mimika") else {}, ridge=DEFAULT_TRAIN_RIDGE)
+            for k, r in (("mimika six-weight, trained", rig), ("linear barycentric, trained", lin))}
+    held_rms = {k: float(np.sqrt(np.mean(np.square(v["trained"])))) for k, v in held.items()}
+    held_rms |= {k: float(np.sqrt(np.mean(np.square(v)))) for k, v in held["mimika six-weight, trained"].items() if k != "trained"}
+    loo_rms = {k: stats(errors(p, neutral + deltas, region)) for k, p in loo.items()}
+    loo_rms |= {k: st["53 shapes", k] for k in untrained}
+    lin_l, lin_h = loo_rms["linear barycentric"][0], held_rms["linear barycentric"]
+    rows = [[k, loo_rms[k][0], loo_rms[k][1], loo_rms[k][0] / lin_l, held_rms[k], held_rms[k] / lin_h]
+            for k in ("mimika six-weight, trained", "linear barycentric, trained", *untrained)]
+    print(markdown_table(["method", "leave-one-out RMS mm", "p95 mm", "/ linear", "held-out mixes RMS mm", "/ linear"], rows))
+    per_split = np.array(held["mimika six-weight, trained"]["trained"]) / np.array(held["mimika six-weight, trained"]["linear barycentric"])
+    print(f"\nHeld-out mixes, trained six-weight / linear per split: {', '.join(f'{x:.3f}' for x in per_split)}. "
+          f"One training takes {t_loo:.2f} s here (9,409 vertices, 52 shapes).\n")
+    rows = []
+    for rname, msk in reg_mask.items():
+        et = errors(loo["mimika six-weight, trained"], neutral + deltas, msk)
+        el = errors(results["53 shapes", "linear barycentric"], neutral + deltas, msk)
+        rows.append([rname, int(msk.sum()), stats(el)[0], stats(et)[0], stats(et)[0] / stats(el)[0]])
+    print("Per region, leave-one-out over the 53 shapes (RMS mm):\n")
+    print(markdown_table(["region", "vertices", "linear", "six-weight trained", "/ linear"], rows))
+    print()
+    if not args.quick:
+        print("Ridge sweep for the trained six-weight rig (ratios to untrained linear in the same poses):\n")
+        rows = []
+        for ridge in (1e-4, 0.01, 0.03, 0.1, 0.3, 1.0):
+            lo = stats(errors(loo_predictions(rig, shapes, mv, ridge=ridge), neutral + deltas, region))[0]
+            h = split_mixes(rig, shapes, mv, region, {"linear barycentric": ops["linear barycentric"]}, ridge=ridge)
+            hr = float(np.sqrt(np.mean(np.square(h["trained"])))) / float(np.sqrt(np.mean(np.square(h["linear barycentric"]))))
+            rows.append([ridge, lo, lo / lin_l, hr])
+        print(markdown_table(["ridge", "leave-one-out RMS mm", "/ linear", "held-out mixes / linear"], rows, digits=4))
+        print()
     if args.quick:
         return
     print("### Regularisation sweep (log grid; RMS mm over the default rig's expressive region; seam = weight jump across marker-triangle edges)\n")
