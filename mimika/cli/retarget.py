@@ -10,6 +10,7 @@ written atomically; an existing output folder is reused, its files replaced.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 from pathlib import Path
@@ -17,12 +18,13 @@ from pathlib import Path
 import numpy as np
 
 from mimika._atomic import atomic_open, atomic_path, check_not_input
-from mimika.cli.common import non_negative_seconds
+from mimika.cli.common import non_negative_seconds, positive_number
 from mimika.engine import fill_gaps
-from mimika.engine.build import DEFAULT_SMOOTH_ITERATIONS
+from mimika.engine.build import DEFAULT_FALLOFF_RATIO, DEFAULT_SMOOTH_ITERATIONS
 from mimika.engine.retarget import retarget
+from mimika.engine.train import DEFAULT_TRAIN_RIDGE, train_rig
 from mimika.errors import RetargetError
-from mimika.io import load_fiducial_template, read_fiducials, read_layout, read_mesh, read_take, write_fiducials, write_take
+from mimika.io import load_fiducial_template, read_shapes, read_fiducials, read_layout, read_mesh, read_take, write_fiducials, write_take
 
 __all__ = ["register", "run", "parse_gain"]
 
@@ -63,21 +65,26 @@ def register(subparsers) -> None:
     p.add_argument("--method", choices=("combined", "geometric", "graph"), default="combined",
                    help="vertex association of the target rig (default combined)")
     p.add_argument("--falloff", type=float, default=None, metavar="MM",
-                   help="falloff band width outside the expressive area, mm (default: half the median marker edge; 0: hard border)")
+                   help=f"falloff band width outside the expressive area, mm (default: {DEFAULT_FALLOFF_RATIO} x the median marker edge; 0: hard border)")
     p.add_argument("--smooth", type=int, default=DEFAULT_SMOOTH_ITERATIONS, metavar="N",
                    help=f"weight-smoothing iterations inside the expressive area (default {DEFAULT_SMOOTH_ITERATIONS})")
+    p.add_argument("--train-shapes", metavar="NPZ",
+                   help="fit the target rig to example shapes of the target scan (.npz: neutral and shapes or deltas; docs/rig.md)")
+    p.add_argument("--train-ridge", type=positive_number, default=DEFAULT_TRAIN_RIDGE, metavar="RHO",
+                   help=f"with --train-shapes: pull toward the built weights (default {DEFAULT_TRAIN_RIDGE})")
     p.add_argument("-o", "--output", required=True, metavar="DIR", help="output folder")
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
     out = Path(args.output)
-    inputs = [args.take, args.layout, args.target, args.target_fiducials]
+    inputs = [args.take, args.layout, args.target, args.target_fiducials, args.train_shapes]
     if out.exists() and not out.is_dir():
         raise RetargetError(f"--output must be a folder, got the file {str(out)!r}")
     layout = read_layout(args.layout)
     take = read_take(args.take)
     mesh = read_mesh(args.target, units=args.units, scale=args.scale)
+    shapes = read_shapes(args.train_shapes) if args.train_shapes else None
     nf = 0 if args.neutral_frame is None else args.neutral_frame - take.first_frame
     if not 0 <= nf < take.n_frames:
         raise RetargetError(
@@ -96,6 +103,8 @@ def run(args) -> int:
         gains=dict(args.gain),
         rig_params={"method": args.method, "falloff": args.falloff, "smooth_iterations": args.smooth},
     )
+    if shapes is not None:
+        res = dataclasses.replace(res, rig=train_rig(res.rig, shapes, ridge=args.train_ridge))
     stem = Path(args.take).stem
     paths = {
         "c3d": out / f"{stem}.c3d",
@@ -143,6 +152,10 @@ def _print_summary(res, paths, *, target_given: bool) -> None:
     rig = res.rig
     w(f"target rig: {rig.n_vertices} vertices, {int(rig.expressive.sum())} expressive, {int(rig.band.sum())} in the falloff band, {int(rig.static.sum())} static, "
       f"{len(rig.triangles)} marker triangles\n")
+    t = rig.provenance.get("training")
+    if t:
+        w(f"target rig trained on {t['shapes']} example shapes (ridge {t['ridge']}): RMS {t['rms_before_mm']:.3f} -> "
+          f"{t['rms_after_mm']:.3f} mm on them\n")
     if r["missing_samples"]:
         w(f"missing samples left after gap filling: {r['missing_samples']} (NaN in the outputs)\n")
     w("wrote " + ", ".join(str(p) for p in paths.values()) + "\n")

@@ -19,6 +19,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path, PurePosixPath
 
 from mimika import __version__
+from mimika.engine.train import DEFAULT_TRAIN_RIDGE
 from mimika.errors import JobError, OutputError
 from mimika.frames import FrameRange
 
@@ -71,7 +72,8 @@ class CleanupSpec:
 class TargetSpec:
     """One target scan: ``mesh`` path, read with ``units``/``scale`` (default: the sidecar),
     optional ``preprocess`` (METHOD.md §2); ``fiducials`` is None (found automatically, §3) or
-    the path of a fiducial JSON file."""
+    the path of a fiducial JSON file; ``train_shapes`` the example shapes (``.npz``) of this mesh
+    that the rig is trained on (:func:`mimika.engine.train_rig`, ridge ``train_ridge``), or None."""
 
     name: str
     mesh: Path
@@ -79,6 +81,8 @@ class TargetSpec:
     scale: float | None = None
     preprocess: bool = False
     fiducials: Path | None = None
+    train_shapes: Path | None = None
+    train_ridge: float = DEFAULT_TRAIN_RIDGE
 
 
 @dataclass(frozen=True, slots=True)
@@ -313,8 +317,15 @@ def _targets(raw, base: Path) -> tuple[TargetSpec, ...]:
         pre = t.get("preprocess", (bool,), False)
         fid_s = t.get("fiducials", (str,), "auto", what="\"auto\" or a fiducial JSON path")
         fid = None if fid_s == "auto" else _input_file(base, fid_s, t.key("fiducials"))
+        shapes_s = t.get("train_shapes", (str,), what="an example-shapes .npz path")
+        shapes = None if shapes_s is None else _input_file(base, shapes_s, t.key("train_shapes"))
+        ridge = t.number("train_ridge", DEFAULT_TRAIN_RIDGE, positive=True)
+        if ridge == float("inf"):
+            raise JobError(f"{t.key('train_ridge')}: expected a finite number > 0, got inf")
+        if shapes is None and "train_ridge" in item:
+            raise JobError(f"{t.key('train_ridge')}: expected train_shapes beside it, got train_ridge alone")
         t.done()
-        out.append(TargetSpec(name, mesh, units, scale, pre, fid))
+        out.append(TargetSpec(name, mesh, units, scale, pre, fid, shapes, ridge))
     names = [x.name for x in out]
     dup = sorted({n for n in names if names.count(n) > 1})
     if dup:

@@ -27,11 +27,13 @@ from mimika.engine import fill_gaps_report, lowpass_report, resample_report, sta
 from mimika.engine.fiducials import find_fiducials
 from mimika.engine.missing import fill_missing_displacements
 from mimika.engine.retarget import retarget
+from mimika.engine.train import train_rig
 from mimika.errors import JobError, MimikaWarning
 from mimika.io import read_take, write_take
 from mimika.io.fiducials import load_fiducial_template, read_fiducials, write_fiducials, write_preview
 from mimika.io.layout import read_layout
 from mimika.io.mesh import read_mesh
+from mimika.io.shapes import read_shapes
 from mimika.io.usd import write_skel
 from mimika.job import plots
 from mimika.job.manifest import Manifest, is_fresh, read_manifest, sha256_file
@@ -85,6 +87,8 @@ def unit_inputs(unit: Unit) -> dict:
         files["mesh_sidecar"] = sidecar
     if unit.target.fiducials is not None:
         files["fiducials"] = unit.target.fiducials
+    if unit.target.train_shapes is not None:
+        files["train_shapes"] = unit.target.train_shapes
     return {k: {"path": str(p), "sha256": sha256_file(p)} for k, p in files.items()}
 
 
@@ -92,7 +96,8 @@ def _common(unit: Unit, inputs: dict) -> dict:
     j = unit.job
     return {"inputs": {k: v["sha256"] for k, v in inputs.items()}, "cleanup": j.cleanup, "neutral_frame": j.neutral_frame,
             "target": {"units": unit.target.units, "scale": unit.target.scale, "preprocess": unit.target.preprocess,
-                       "fiducials": "given" if unit.target.fiducials else "auto"},
+                       "fiducials": "given" if unit.target.fiducials else "auto",
+                       "train_ridge": unit.target.train_ridge if unit.target.train_shapes else None},
             "gains": j.gains, "version": __version__}
 
 
@@ -240,6 +245,11 @@ def run_unit(unit: Unit, *, force: bool = False, progress: Callable[[str, int], 
     # ---- retarget and rig (METHOD.md §9, §5-8)
     res = retarget(take, layout, mesh, target_fiducials=fid, neutral_frame=nf, gains=dict(job.gains) or None)
     rig = res.rig
+    if tgt.train_shapes is not None:  # fitted to the scan's example shapes (docs/rig.md)
+        rig = train_rig(rig, read_shapes(tgt.train_shapes), ridge=tgt.train_ridge)
+        t = rig.provenance["training"]
+        notes.append(f"rig trained on {t['shapes']} example shapes (ridge {t['ridge']}): RMS {t['rms_before_mm']:.3f} -> "
+                     f"{t['rms_after_mm']:.3f} mm on them")
     head_space = job.cleanup.stabilize
     out_pos = res.take.positions if head_space else res.world_positions()
     out_take = res.take.replace(positions=out_pos)

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from mimika.cli import main
-from mimika.engine import Rig
+from mimika.engine import Rig, deform
 from mimika.io import read_mesh, read_take
 
 
@@ -121,3 +121,30 @@ def test_markers_missing_after_gap_filling_take_their_neighbours_displacement(ru
     args[args.index("--frames") + 1] = "1:21x10"
     assert main(args[:-1] + [str(tmp_path / "empty.usdc")]) == 2
     assert "file frame 11 has no visible marker" in capsys.readouterr().err
+
+
+def test_train_shapes_fits_the_target_rig(run_dir, samples, tmp_path, capsys):
+    """--train-shapes: the target rig is fitted to example shapes of the target scan."""
+    base = Rig.load(run_dir / "rig.npz")
+    rng = np.random.default_rng(11)
+    dm = rng.normal(0.0, 2.0, (8, base.n_markers, 3))
+    deltas = np.stack([deform(base, base.rest_markers + d) - base.vertices for d in dm])
+    v = base.vertices
+    deltas += rng.normal(0.0, 1.5, (8, 1, 3)) * np.exp(-np.sum((v - v[base.expressive].mean(0)) ** 2, 1) / 1800.0)[None, :, None]
+    np.savez(tmp_path / "facs.npz", neutral=v, deltas=deltas)
+    out = tmp_path / "out"
+    args = ["retarget", str(samples / "animface" / "Nose.c3d"), "--layout", str(samples / "animface" / "animface41.layout.toml"),
+            "--target", str(samples / "lee-perry-smith-head" / "LeePerrySmith.glb"), "--gain", "mouth=1.1", "-o", str(out),
+            "--train-shapes", str(tmp_path / "facs.npz"), "--train-ridge", "0.2"]
+    capsys.readouterr()
+    assert main(args) == 0
+    assert "target rig trained on 8 example shapes (ridge 0.2)" in capsys.readouterr().out
+    rig = Rig.load(out / "rig.npz")
+    t = rig.provenance["training"]
+    assert t["shapes"] == 8 and t["rms_after_mm"] < t["rms_before_mm"]
+    np.testing.assert_array_equal(rig.owner, base.owner)
+    assert np.abs(rig.weights - base.weights)[rig.expressive].max() > 1e-3
+    np.savez(tmp_path / "short.npz", neutral=v[:-1], deltas=deltas[:, :-1])
+    assert main(args[:-4] + ["--train-shapes", str(tmp_path / "short.npz")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and f"the rig mesh's {len(v)} vertices" in err[0]

@@ -18,6 +18,7 @@ import pytest
 from numpy.testing import assert_allclose
 from PIL import Image
 
+from mimika.engine import deform
 from mimika.engine.rig import Rig
 from mimika.io.c3d import read_c3d
 from mimika.io.usd import read_skel, validate_usd
@@ -26,7 +27,8 @@ from mimika.job.manifest import TEMP_FILE
 pytestmark = [pytest.mark.gl, pytest.mark.slow]
 
 
-def _write_job(tmp_path: Path, samples: Path, *, takes=("Jaw", "Nose"), frames="1:3", size="96x96", extra="") -> Path:
+def _write_job(tmp_path: Path, samples: Path, *, takes=("Jaw", "Nose"), frames="1:3", size="96x96", extra="",
+               target_extra="") -> Path:
     a = samples / "animface"
     take_list = ", ".join(f'"{a / (t + ".c3d")}"' for t in takes)
     p = tmp_path / "job.toml"
@@ -40,6 +42,7 @@ layout = "{a / 'animface41.layout.toml'}"
 name = "lps"
 mesh = "{samples / 'lee-perry-smith-head' / 'LeePerrySmith.glb'}"
 fiducials = "{samples / 'lee-perry-smith-head' / 'landmarks.json'}"
+{target_extra}
 
 [output.frames]
 frames = "{frames}"
@@ -256,3 +259,40 @@ def test_settings_changes_redo_only_what_depends_on_them(tmp_path, samples_dir):
     with Image.open(u / "frames" / "Nose.0002.png") as im:
         assert im.size == (80, 64)
     assert usd.stat().st_mtime_ns == usd_mtime
+
+
+def test_target_trained_on_example_shapes(small_run, tmp_path, samples_dir):
+    """[[target]] train_shapes: the unit's rig is fitted to the scan's example shapes; a new ridge
+    redoes the rig (and what depends on it)."""
+    _, out0, proc0 = small_run
+    assert proc0.returncode == 0, proc0.stderr
+    base = Rig.load(out0 / "Jaw_lps" / "lps.rig.npz")
+    rng = np.random.default_rng(5)
+    S = 12
+    dm = rng.normal(0.0, 2.0, (S, base.n_markers, 3))
+    deltas = np.stack([deform(base, base.rest_markers + d) - base.vertices for d in dm])
+    # plus a smooth field that the built weights do not explain, so there is something to learn
+    v = base.vertices
+    bump = np.exp(-np.sum((v - v[base.expressive].mean(0)) ** 2, axis=1) / (2 * 30.0**2))
+    deltas += rng.normal(0.0, 1.5, (S, 1, 3)) * bump[None, :, None]
+    np.savez(tmp_path / "facs.npz", neutral=v, deltas=deltas)
+    out = tmp_path / "out"
+
+    def run(ridge):
+        job = _write_job(tmp_path, samples_dir, takes=("Jaw",), frames="1:1",
+                         target_extra=f'train_shapes = "facs.npz"\ntrain_ridge = {ridge}')
+        proc = subprocess.run([sys.executable, "-m", "mimika", "run", str(job), "--output", str(out)],
+                              capture_output=True, text=True, timeout=300)
+        assert proc.returncode == 0, proc.stderr
+        return proc.stdout, Rig.load(out / "Jaw_lps" / "lps.rig.npz")
+
+    _, rig = run(0.1)
+    t = rig.provenance["training"]
+    assert t["shapes"] == S and t["ridge"] == 0.1 and t["rms_after_mm"] < 0.9 * t["rms_before_mm"]
+    ex = rig.expressive
+    assert np.abs(rig.weights[ex] - base.weights[ex]).max() > 1e-3
+    np.testing.assert_array_equal(rig.static, base.static)
+    assert "rig trained on 12 example shapes" in (out / "report.md").read_text()
+    stdout, again = run(1.0)
+    assert re.search(r"^Jaw_lps: ok, \d+ outputs written", stdout, re.M), stdout
+    assert again.provenance["training"]["ridge"] == 1.0

@@ -210,3 +210,22 @@ def test_frame_range_clips_to_the_take(text, first, last, want):
 def test_frame_range_errors(text):
     with pytest.raises(ValueError, match="expected"):
         FrameRange.parse(text)
+
+
+def test_train_shapes_and_ridge(capsys, tmp_path, samples):
+    head = samples / "lee-perry-smith-head" / "LeePerrySmith.glb"
+    (tmp_path / "facs.npz").write_bytes(b"checked when the unit runs")
+    tgt = f'[[target]]\nname = "lps"\nmesh = "{head}"\ntrain_shapes = "facs.npz"\ntrain_ridge = 0.3\n'
+    t = load_job(_job(tmp_path, samples, target=tgt)).targets[0]
+    assert t.train_shapes == (tmp_path / "facs.npz").resolve() and t.train_ridge == 0.3
+    plain = load_job(_job(tmp_path, samples)).targets[0]
+    assert plain.train_shapes is None and plain.train_ridge == 0.1
+    for bad, needle in (
+        ('train_shapes = "none.npz"', "target[0].train_shapes: expected an existing file, got 'none.npz'"),
+        ('train_shapes = "facs.npz"\ntrain_ridge = 0', "target[0].train_ridge: expected a number > 0, got 0.0"),
+        ('train_shapes = "facs.npz"\ntrain_ridge = inf', "target[0].train_ridge: expected a finite number > 0, got inf"),
+        ("train_ridge = 0.5", "target[0].train_ridge: expected train_shapes beside it"),
+        ("train_shapes = 3", "target[0].train_shapes: expected an example-shapes .npz path"),
+    ):
+        job = _job(tmp_path, samples, target=f'[[target]]\nname = "lps"\nmesh = "{head}"\n{bad}\n')
+        assert needle in _run_error(capsys, tmp_path, job)
