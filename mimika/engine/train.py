@@ -172,18 +172,7 @@ def train_rig(rig: Rig, shapes: ExampleShapes, *, ridge: float = DEFAULT_TRAIN_R
     new_infl, new_w, band, _ = falloff_band(rig.vertices, rig.faces, base_i, base_w, rig.expressive, falloff)
     if not np.array_equal(band, rig.band):
         raise RigError("the rig's falloff band does not match its recorded width; rebuild the rig before training")
-    trained = Rig(
-        labels=rig.labels,
-        rest_markers=rig.rest_markers,
-        vertices=rig.vertices,
-        faces=rig.faces,
-        triangles=rig.triangles,
-        owner=rig.owner,
-        influences=new_infl,
-        weights=new_w,
-        static=rig.static,
-        provenance=rig.provenance,
-    )
+    trained = dataclasses.replace(rig, influences=new_infl, weights=new_w)
     prov = dict(rig.provenance)
     counts = dict(prov.get("counts", {}))
     ew = new_w[rig.expressive]
