@@ -358,7 +358,7 @@ def main(argv=None) -> None:
     print(markdown_table(["method", "leave-one-out RMS mm", "p95 mm", "/ linear", "held-out mixes RMS mm", "/ linear"], rows))
     per_split = np.array(held["mimika six-weight, trained"]["trained"]) / np.array(held["mimika six-weight, trained"]["linear barycentric"])
     print(f"\nHeld-out mixes, trained six-weight / linear per split: {', '.join(f'{x:.3f}' for x in per_split)}. "
-          f"One training takes {t_loo:.2f} s here (9,409 vertices, 52 shapes).\n")
+          f"One training and its Eq. 8 evaluation take {t_loo:.2f} s here (9,409 vertices, 52 shapes).\n")
     rows = []
     for rname, msk in reg_mask.items():
         et = errors(loo["mimika six-weight, trained"], neutral + deltas, msk)

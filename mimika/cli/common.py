@@ -10,10 +10,27 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mimika.errors import RecordError
+from mimika.engine.train import DEFAULT_TRAIN_RIDGE
+from mimika.errors import RecordError, RigError
 from mimika.frames import FrameRange, parse_frame_range
 
-__all__ = ["FrameRange", "parse_frame_range", "frame_range_type", "OutputPattern", "output_pattern_type", "Progress", "neutral_index", "positive_number", "non_negative_seconds"]
+__all__ = ["FrameRange", "parse_frame_range", "frame_range_type", "OutputPattern", "output_pattern_type", "Progress", "neutral_index", "positive_number", "non_negative_seconds", "add_training_options", "training_ridge"]
+
+
+def add_training_options(p, what: str) -> None:
+    """``--train-shapes NPZ`` and ``--train-ridge RHO`` (mimika rig, mimika retarget; docs/rig.md)."""
+    p.add_argument("--train-shapes", metavar="NPZ",
+                   help=f"fit {what} to example shapes of the mesh (FACS scans, blendshapes): .npz with neutral and "
+                   "shapes or deltas, read as mimika reads the mesh (docs/rig.md)")
+    p.add_argument("--train-ridge", type=positive_number, default=None, metavar="RHO",
+                   help=f"with --train-shapes: pull toward the built weights (default {DEFAULT_TRAIN_RIDGE})")
+
+
+def training_ridge(args) -> float:
+    """The ridge for :func:`mimika.engine.train_rig`; ``--train-ridge`` alone is refused."""
+    if args.train_ridge is not None and not args.train_shapes:
+        raise RigError(f"--train-ridge needs --train-shapes, got --train-ridge {args.train_ridge:g} alone")
+    return DEFAULT_TRAIN_RIDGE if args.train_ridge is None else float(args.train_ridge)
 
 
 def neutral_index(take, frame: int | None) -> int:

@@ -18,11 +18,11 @@ from pathlib import Path
 import numpy as np
 
 from mimika._atomic import atomic_open, atomic_path, check_not_input
-from mimika.cli.common import non_negative_seconds, positive_number
+from mimika.cli.common import add_training_options, non_negative_seconds, training_ridge
 from mimika.engine import fill_gaps
 from mimika.engine.build import DEFAULT_FALLOFF_RATIO, DEFAULT_SMOOTH_ITERATIONS
 from mimika.engine.retarget import retarget
-from mimika.engine.train import DEFAULT_TRAIN_RIDGE, train_rig
+from mimika.engine.train import train_rig
 from mimika.errors import RetargetError
 from mimika.io import load_fiducial_template, read_shapes, read_fiducials, read_layout, read_mesh, read_take, write_fiducials, write_take
 
@@ -68,16 +68,14 @@ def register(subparsers) -> None:
                    help=f"falloff band width outside the expressive area, mm (default: {DEFAULT_FALLOFF_RATIO} x the median marker edge; 0: hard border)")
     p.add_argument("--smooth", type=int, default=DEFAULT_SMOOTH_ITERATIONS, metavar="N",
                    help=f"weight-smoothing iterations inside the expressive area (default {DEFAULT_SMOOTH_ITERATIONS})")
-    p.add_argument("--train-shapes", metavar="NPZ",
-                   help="fit the target rig to example shapes of the target scan (.npz: neutral and shapes or deltas; docs/rig.md)")
-    p.add_argument("--train-ridge", type=positive_number, default=DEFAULT_TRAIN_RIDGE, metavar="RHO",
-                   help=f"with --train-shapes: pull toward the built weights (default {DEFAULT_TRAIN_RIDGE})")
+    add_training_options(p, "the target rig")
     p.add_argument("-o", "--output", required=True, metavar="DIR", help="output folder")
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
     out = Path(args.output)
+    ridge = training_ridge(args)
     inputs = [args.take, args.layout, args.target, args.target_fiducials, args.train_shapes]
     if out.exists() and not out.is_dir():
         raise RetargetError(f"--output must be a folder, got the file {str(out)!r}")
@@ -104,7 +102,7 @@ def run(args) -> int:
         rig_params={"method": args.method, "falloff": args.falloff, "smooth_iterations": args.smooth},
     )
     if shapes is not None:
-        res = dataclasses.replace(res, rig=train_rig(res.rig, shapes, ridge=args.train_ridge))
+        res = dataclasses.replace(res, rig=train_rig(res.rig, shapes, ridge=ridge))
     stem = Path(args.take).stem
     paths = {
         "c3d": out / f"{stem}.c3d",

@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from mimika._atomic import check_not_input
-from mimika.cli.common import positive_number
+from mimika.cli.common import add_training_options, training_ridge
 from mimika.engine.build import (
     DEFAULT_FALLOFF_RATIO,
     DEFAULT_LAM_AFFINE,
@@ -35,7 +35,7 @@ from mimika.engine.build import (
     WEIGHT_KINDS,
     build_rig,
 )
-from mimika.engine.train import DEFAULT_TRAIN_RIDGE, train_rig
+from mimika.engine.train import train_rig
 from mimika.engine.weights import weight_jumps
 from mimika.errors import RigError
 from mimika.io.layout import read_layout
@@ -73,11 +73,7 @@ def register(subparsers) -> None:
                    "marker edge; 0: METHOD's hard border)")
     p.add_argument("--smooth", type=int, default=DEFAULT_SMOOTH_ITERATIONS, metavar="N",
                    help=f"weight-smoothing iterations inside the expressive area (default {DEFAULT_SMOOTH_ITERATIONS}; 0: off)")
-    p.add_argument("--train-shapes", metavar="NPZ",
-                   help="fit the weights to example shapes of this mesh (FACS scans, blendshapes): .npz with neutral and "
-                   "shapes or deltas (docs/rig.md)")
-    p.add_argument("--train-ridge", type=positive_number, default=DEFAULT_TRAIN_RIDGE, metavar="RHO",
-                   help=f"with --train-shapes: pull toward the built weights (default {DEFAULT_TRAIN_RIDGE})")
+    add_training_options(p, "the weights")
     p.add_argument("--export-colored", metavar="GLB", help="also write the mesh coloured by weights (.glb)")
     p.add_argument("--marker", metavar="LABEL", help="with --export-colored: heat map of this marker's weight")
     p.add_argument("--quiet", action="store_true", help="no summary")
@@ -187,6 +183,7 @@ def run(args) -> int:
         raise RigError(f"-o must name a .npz rig file, got {args.output!r}")
     if args.marker and not args.export_colored:
         raise RigError("--marker needs --export-colored GLB")
+    ridge = training_ridge(args)
     inputs = [args.mesh, args.layout, args.markers] + ([args.train_shapes] if args.train_shapes else [])
     check_not_input(out, inputs)
     if args.export_colored:
@@ -212,7 +209,7 @@ def run(args) -> int:
         smooth_iterations=args.smooth,
     )
     if shapes is not None:
-        rig = train_rig(rig, shapes, ridge=args.train_ridge)
+        rig = train_rig(rig, shapes, ridge=ridge)
     if args.marker:
         rig.index(args.marker)  # refuse an unknown label before writing anything
     rig.save(out)

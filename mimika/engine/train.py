@@ -10,8 +10,9 @@ implies at the rig's rest markers:
     subject to sum_k w_k = 1,
 
 ``u_i,s`` the vertex's displacement in example s, ``w0`` the built rig's weights and
-``sigma^2 = sum_s |d_s|^2 / m`` the examples' mean squared marker displacement, so ``rho`` is
-dimensionless and independent of how many examples there are and of their size. One small KKT
+``sigma^2 = sum_s |d_s|^2 / m`` the squared marker displacement per marker, summed over the
+examples like the data term, so ``rho`` is dimensionless and keeps its strength relative to the
+data whatever the number and the size of the examples. One small KKT
 system per vertex (seven unknowns), batched; the data enter only through the (m, m) Gram matrix
 of the marker displacements and an (n, m) cross term, so memory does not grow with n x S x 6.
 
@@ -22,7 +23,8 @@ What is kept, by construction:
 * partition of unity (every expressive row sums to 1) and so Eq. 8's exact translation;
 * static vertices; the falloff band is rebuilt from the trained border rows with the rig's own
   width, so the border stays continuous;
-* the training error never rises: ``w0`` is feasible and the ridge term is 0 there.
+* the training error does not rise (up to the float32 rounding of the stored weights): ``w0`` is
+  feasible and the ridge term is 0 there.
 
 ``rho = inf`` returns the rig's weights unchanged. The default ``DEFAULT_TRAIN_RIDGE`` was chosen
 by leave-one-out over the 53 ICT expressions (benchmarks/fidelity.py, docs/benchmarks-rig.md).
@@ -42,10 +44,15 @@ from mimika.engine.surface import closest_points
 from mimika.engine.weights import pack_influences
 from mimika.errors import RigError
 
-__all__ = ["DEFAULT_TRAIN_RIDGE", "NEUTRAL_TOL_MM", "marker_displacements", "train_rig", "training_error"]
+__all__ = ["DEFAULT_TRAIN_RIDGE", "MIN_TRAIN_RIDGE", "NEUTRAL_TOL_MM", "marker_displacements", "train_rig", "training_error"]
 
 #: Dimensionless ridge toward the built weights (module docstring); leave-one-out on ICT.
 DEFAULT_TRAIN_RIDGE = 0.1
+#: Smallest ridge accepted: below it the per-vertex systems lose their conditioning in float64.
+MIN_TRAIN_RIDGE = 1e-12
+#: Largest example displacement accepted (mm): a face moves centimetres; beyond this the
+#: data are in the wrong unit (and their squares would overflow the fit).
+MAX_DISPLACEMENT_MM = 1e6
 #: Largest distance (mm) between the shapes' neutral and the rig's vertices that still counts as
 #: the same mesh (float32 storage of a 300 mm head rounds to ~1e-5 mm).
 NEUTRAL_TOL_MM = 0.01
@@ -64,6 +71,9 @@ def _check_shapes(rig: Rig, shapes: ExampleShapes) -> np.ndarray:
             f"the example shapes' neutral must be the rig mesh (same vertex order, mm, within {NEUTRAL_TOL_MM} mm), "
             f"got {gap[i]:.4g} mm apart at vertex {i}"
         )
+    big = float(np.abs(shapes.deltas).max())
+    if big > MAX_DISPLACEMENT_MM:
+        raise RigError(f"example displacements must be of a face's size (mm, at most {MAX_DISPLACEMENT_MM:g}), got {big:.3g} mm")
     return shapes.deltas
 
 
@@ -77,6 +87,17 @@ def marker_displacements(rig: Rig, deltas) -> np.ndarray:
     _, face, bary, _ = closest_points(rig.vertices, rig.faces, rig.rest_markers)
     corners = rig.faces[face]  # (m, 3)
     return np.einsum("mj,smji->smi", bary, d[:, corners])
+
+
+def _recorded_falloff(rig: Rig) -> float:
+    """The falloff width (mm) ``build_rig`` recorded; 0 for a rig without a band (format /1)."""
+    params = rig.provenance.get("parameters", {})
+    if not isinstance(params, dict):
+        raise RigError(f"rig provenance 'parameters' must be a table, got {type(params).__name__}")
+    f = params.get("falloff", 0.0)
+    if isinstance(f, bool) or not isinstance(f, (int, float)) or not np.isfinite(f) or f < 0:
+        raise RigError(f"rig provenance falloff must be a distance >= 0 mm, got {f!r}")
+    return float(f)
 
 
 def _active_slots(influences: np.ndarray, weights: np.ndarray) -> np.ndarray:
@@ -106,7 +127,7 @@ def train_rig(rig: Rig, shapes: ExampleShapes, *, ridge: float = DEFAULT_TRAIN_R
         Built by :func:`~mimika.engine.build_rig` on the mesh the shapes belong to.
     shapes : ExampleShapes
         Its neutral must be the rig's vertices (within ``NEUTRAL_TOL_MM``).
-    ridge : float > 0, or ``inf`` (the rig's weights unchanged)
+    ridge : float >= ``MIN_TRAIN_RIDGE``, or ``inf`` (the rig's weights unchanged)
 
     Returns
     -------
@@ -118,11 +139,16 @@ def train_rig(rig: Rig, shapes: ExampleShapes, *, ridge: float = DEFAULT_TRAIN_R
     Raises
     ------
     RigError
-        Shapes of another mesh, a bad ridge, or examples that move no marker.
+        Shapes of another mesh, a bad ridge, examples that move no marker or too large to
+        square in float64, a rig whose provenance lacks a usable falloff width.
     """
-    r = float(ridge)
-    if not r > 0:
-        raise RigError(f"ridge must be > 0 (or inf), got {ridge!r}")
+    try:
+        r = float(ridge)
+    except (TypeError, ValueError):
+        raise RigError(f"ridge must be a number >= {MIN_TRAIN_RIDGE:g} (or inf), got {ridge!r}") from None
+    if not r >= MIN_TRAIN_RIDGE:
+        raise RigError(f"ridge must be a number >= {MIN_TRAIN_RIDGE:g} (or inf), got {ridge!r}")
+    falloff = _recorded_falloff(rig)
     deltas = _check_shapes(rig, shapes)
     S = deltas.shape[0]
     ex = np.flatnonzero(rig.expressive)
@@ -155,7 +181,10 @@ def train_rig(rig: Rig, shapes: ExampleShapes, *, ridge: float = DEFAULT_TRAIN_R
         K[:, :N_INFLUENCES, :N_INFLUENCES] = np.where(off[:, None, :] | off[:, :, None], 0.0, K[:, :N_INFLUENCES, :N_INFLUENCES])
         K[:, diag, diag] = np.where(off, 1.0, K[:, diag, diag])
         rhs[:, :N_INFLUENCES] = np.where(off, 0.0, rhs[:, :N_INFLUENCES])
-        wt = np.linalg.solve(K, rhs[..., None])[:, :N_INFLUENCES, 0]
+        try:
+            wt = np.linalg.solve(K, rhs[..., None])[:, :N_INFLUENCES, 0]
+        except np.linalg.LinAlgError:  # not expected for ridge >= MIN_TRAIN_RIDGE; never a traceback
+            raise RigError(f"the training systems are singular at ridge {r:g}; use a larger ridge") from None
         wt[off] = 0.0
         slots = np.full(infl.shape, -1, dtype=np.int64)
         slots[ex] = np.where(act, I, -1)
@@ -164,12 +193,10 @@ def train_rig(rig: Rig, shapes: ExampleShapes, *, ridge: float = DEFAULT_TRAIN_R
         new_infl, new_w = pack_influences(slots, full, ~rig.expressive)
     else:
         new_infl, new_w = rig.influences.copy(), rig.weights.copy()
-    params = dict(rig.provenance.get("parameters", {}))
-    falloff = float(params.get("falloff", 0.0))
     # the band copies the border rows: rebuild it from the trained ones (build_rig's order)
     base_w = np.where(rig.expressive[:, None], new_w, np.float32(0.0))
     base_i = np.where(rig.expressive[:, None], new_infl, 0).astype(np.int32)
-    new_infl, new_w, band, _ = falloff_band(rig.vertices, rig.faces, base_i, base_w, rig.expressive, falloff)
+    new_infl, new_w, band, band_facts = falloff_band(rig.vertices, rig.faces, base_i, base_w, rig.expressive, falloff)
     if not np.array_equal(band, rig.band):
         raise RigError("the rig's falloff band does not match its recorded width; rebuild the rig before training")
     trained = dataclasses.replace(rig, influences=new_infl, weights=new_w)
@@ -178,6 +205,8 @@ def train_rig(rig: Rig, shapes: ExampleShapes, *, ridge: float = DEFAULT_TRAIN_R
     ew = new_w[rig.expressive]
     counts["negative_weights"] = int((ew < -1e-6).sum())
     counts["min_weight"] = float(ew.min()) if ew.size else 0.0
+    if "band_dropped_max" in counts:
+        counts["band_dropped_max"] = band_facts["dropped_max"]
     prov["counts"] = counts
     prov["training"] = {
         "shapes": S,

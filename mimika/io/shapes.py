@@ -10,10 +10,12 @@ key         shape          meaning
 ``deltas``  (S, n, 3)      each example's displacement from ``neutral`` (not both)
 ``names``   (S,) str       optional; default ``shape_000``, ``shape_001``, ...
 ``units``   () str         optional ``mm`` (default), ``cm`` or ``m``; values are scaled to mm
+``scale``   () float       optional instead of ``units``: the factor from the file's unit to mm
 =========== ============== ==========================================================
 
-Writing one from a folder of same-topology OBJ scans is a few lines of numpy
-(docs/rig.md, "Training on example shapes").
+The vertices must be in the order :func:`mimika.io.read_mesh` gives the rig's mesh: it welds
+vertices that share a position (UV seams), so read every scan with ``read_mesh`` too and check
+that its faces equal the neutral's (docs/rig.md, "Training on example shapes", has the recipe).
 """
 
 from __future__ import annotations
@@ -36,6 +38,16 @@ def _fail(path, what: str) -> RigError:
     return RigError(f"{path}: {what}")
 
 
+def _text(a: np.ndarray) -> np.ndarray:
+    """Byte strings (dtype S) as text; anything else as it is."""
+    if a.dtype.kind == "S":
+        try:
+            return a.astype(str)
+        except UnicodeDecodeError:
+            return a
+    return a
+
+
 def read_shapes(path: str | os.PathLike) -> ExampleShapes:
     """Read example shapes from a ``.npz`` file (module docstring) into mm.
 
@@ -55,7 +67,10 @@ def read_shapes(path: str | os.PathLike) -> ExampleShapes:
             arrays = {k: z[k] for k in z.files}
     except (OSError, ValueError, zipfile.BadZipFile) as exc:
         raise _fail(path, f"expected a numpy .npz archive readable without pickle, got {exc}") from None
-    known = {"neutral", "shapes", "deltas", "names", "units"}
+    odd = sorted(k for k, a in arrays.items() if not isinstance(a, np.ndarray))
+    if odd:
+        raise _fail(path, f"expected numpy arrays (.npy members), got other data in {odd}")
+    known = {"neutral", "shapes", "deltas", "names", "units", "scale"}
     extra = sorted(set(arrays) - known)
     if extra:
         raise _fail(path, f"expected keys {sorted(known)}, got unknown {extra}")
@@ -63,13 +78,21 @@ def read_shapes(path: str | os.PathLike) -> ExampleShapes:
         raise _fail(path, f"expected a 'neutral' (n, 3) array, got keys {sorted(arrays)}")
     if ("shapes" in arrays) == ("deltas" in arrays):
         raise _fail(path, f"expected exactly one of 'shapes' and 'deltas', got keys {sorted(arrays)}")
-    unit = "mm"
+    if "units" in arrays and "scale" in arrays:
+        raise _fail(path, "expected 'units' or 'scale', got both")
+    scale = 1.0
     if "units" in arrays:
-        u = arrays["units"]
-        unit = str(u[()]) if u.shape == () and u.dtype.kind in "US" else repr(u)
+        u = _text(arrays["units"])
+        unit = str(u[()]) if u.shape == () and u.dtype.kind == "U" else repr(arrays["units"])
         if unit not in UNITS:
             raise _fail(path, f"units must be one of {sorted(UNITS)}, got {unit}")
-    scale = UNITS[unit]
+        scale = UNITS[unit]
+    if "scale" in arrays:
+        sc = arrays["scale"]
+        ok = sc.shape == () and sc.dtype.kind in "fiu" and np.isfinite(sc) and float(sc) > 0
+        if not ok:
+            raise _fail(path, f"scale must be one number > 0 (file unit to mm), got {sc!r}")
+        scale = float(sc)
     for key in ("neutral", "shapes", "deltas"):
         if key in arrays and arrays[key].dtype.kind not in "fiu":
             raise _fail(path, f"'{key}' must be numeric, got dtype {arrays[key].dtype}")
@@ -82,8 +105,8 @@ def read_shapes(path: str | os.PathLike) -> ExampleShapes:
         raise _fail(path, f"'{key}' must have shape (S, {neutral.shape[0]}, 3), got {data.shape}")
     deltas = data - neutral if key == "shapes" else data
     if "names" in arrays:
-        nm = arrays["names"]
-        if nm.dtype.kind not in "US" or nm.shape != (data.shape[0],):
+        nm = _text(arrays["names"])
+        if nm.dtype.kind != "U" or nm.shape != (data.shape[0],):
             raise _fail(path, f"'names' must be {data.shape[0]} strings, got dtype {nm.dtype} shape {nm.shape}")
         names = tuple(str(s) for s in nm)
     else:

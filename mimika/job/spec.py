@@ -324,6 +324,9 @@ def _targets(raw, base: Path) -> tuple[TargetSpec, ...]:
             raise JobError(f"{t.key('train_ridge')}: expected a finite number > 0, got inf")
         if shapes is None and "train_ridge" in item:
             raise JobError(f"{t.key('train_ridge')}: expected train_shapes beside it, got train_ridge alone")
+        if shapes is not None and pre:
+            raise JobError(f"{t.key('train_shapes')}: expected preprocess = false beside it (preprocessing renumbers "
+                           "the scan's vertices, so the example shapes would no longer match), got preprocess = true")
         t.done()
         out.append(TargetSpec(name, mesh, units, scale, pre, fid, shapes, ridge))
     names = [x.name for x in out]

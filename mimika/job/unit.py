@@ -94,11 +94,12 @@ def unit_inputs(unit: Unit) -> dict:
 
 def _common(unit: Unit, inputs: dict) -> dict:
     j = unit.job
+    target = {"units": unit.target.units, "scale": unit.target.scale, "preprocess": unit.target.preprocess,
+              "fiducials": "given" if unit.target.fiducials else "auto"}
+    if unit.target.train_shapes is not None:  # only then: jobs without training keep their keys
+        target["train_ridge"] = unit.target.train_ridge
     return {"inputs": {k: v["sha256"] for k, v in inputs.items()}, "cleanup": j.cleanup, "neutral_frame": j.neutral_frame,
-            "target": {"units": unit.target.units, "scale": unit.target.scale, "preprocess": unit.target.preprocess,
-                       "fiducials": "given" if unit.target.fiducials else "auto",
-                       "train_ridge": unit.target.train_ridge if unit.target.train_shapes else None},
-            "gains": j.gains, "version": __version__}
+            "target": target, "gains": j.gains, "version": __version__}
 
 
 def unit_keys(unit: Unit, inputs: dict) -> dict[str, str]:

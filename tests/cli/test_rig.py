@@ -156,3 +156,6 @@ def test_train_shapes_of_another_mesh_or_bad_ridge_exit_2(files, tmp_path, capsy
     assert e.value.code == 2 and "expected a positive number" in capsys.readouterr().err
     assert _run(files, "--markers", str(files / "pos.csv"), "-o", str(out), "--train-shapes", str(tmp_path / "nope.npz")) == 2
     assert "nope.npz" in capsys.readouterr().err
+    assert _run(files, "--markers", str(files / "pos.csv"), "-o", str(out), "--train-ridge", "0.5") == 2
+    assert "--train-ridge needs --train-shapes, got --train-ridge 0.5 alone" in capsys.readouterr().err
+    assert not out.exists()

@@ -101,6 +101,17 @@ def test_deterministic_round_trip_and_inf_ridge(ict, tmp_path):
     np.testing.assert_array_equal(same.influences, rig.influences)
 
 
+def test_the_ridge_pulls_toward_the_built_weights(ict):
+    """A strong ridge stays at the built weights; a weaker one fits the examples better."""
+    rig, shapes, _, _, tr = ict
+    stiff = train_rig(rig, shapes, ridge=1e6)
+    ex = rig.expressive
+    np.testing.assert_allclose(stiff.weight_matrix.toarray()[ex], rig.weight_matrix.toarray()[ex], atol=1e-4)
+    errs = [train_rig(rig, shapes, ridge=r).provenance["training"]["rms_after_mm"] for r in (1e3, 1.0, 0.1, 1e-3)]
+    assert all(a > b for a, b in zip(errs, errs[1:])), errs
+    assert errs[0] <= tr.provenance["training"]["rms_before_mm"] + 1e-6
+
+
 def _sheet(seed: int):
     v, f = curved_grid(36, 36)
     rng = np.random.default_rng(seed)
@@ -133,9 +144,16 @@ def test_known_weights_are_recovered(seed, n_shapes):
 
 def test_bad_input_is_refused(ict):
     rig, shapes, _, _, _ = ict
-    for ridge in (0.0, -1.0, float("nan")):
-        with pytest.raises(RigError, match="ridge must be > 0"):
+    for ridge in (0.0, -1.0, float("nan"), 5e-324, "x"):
+        with pytest.raises(RigError, match="ridge must be a number >= 1e-12"):
             train_rig(rig, shapes, ridge=ridge)
+    with pytest.raises(RigError, match="of a face's size"):
+        train_rig(rig, ExampleShapes(shapes.neutral, shapes.deltas[:2] * 1e160, shapes.names[:2]))
+    for bad in ({"parameters": "x"}, {"parameters": {"falloff": None}}, {"parameters": {"falloff": -2.0}}):
+        odd = Rig(**{f: getattr(rig, f) for f in ("labels", "rest_markers", "vertices", "faces", "triangles", "owner",
+                                                  "influences", "weights", "static")}, provenance=bad)
+        with pytest.raises(RigError, match="rig provenance"):
+            train_rig(odd, shapes)
     with pytest.raises(RigError, match="must be ExampleShapes"):
         train_rig(rig, shapes.deltas)
     other = ExampleShapes(shapes.neutral[:-1], shapes.deltas[:, :-1], shapes.names)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import zipfile
+
 import numpy as np
 import pytest
 
@@ -27,7 +29,15 @@ def test_round_trip_and_the_two_spellings(tmp_path):
     np.testing.assert_allclose(b.neutral, sh.neutral, atol=1e-12)
     np.testing.assert_allclose(b.deltas, sh.deltas, atol=1e-9)
     assert b.names == ("shape_000", "shape_001", "shape_002")
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.npz", "b.npz"]  # no temporary left
+    # a scale factor (43 mm per unit, as a scan's sidecar says) and byte-string names and units
+    np.savez(tmp_path / "c.npz", neutral=sh.neutral / 43, deltas=sh.deltas / 43, scale=np.array(43.0),
+             names=np.array([b"x", b"y", b"z"]))
+    c = read_shapes(tmp_path / "c.npz")
+    np.testing.assert_allclose(c.deltas, sh.deltas, atol=1e-9)
+    assert c.names == ("x", "y", "z")
+    np.savez(tmp_path / "d.npz", neutral=sh.neutral, deltas=sh.deltas, units=np.array(b"mm"))
+    np.testing.assert_array_equal(read_shapes(tmp_path / "d.npz").deltas, sh.deltas)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.npz", "b.npz", "c.npz", "d.npz"]  # no temporary left
 
 
 @pytest.mark.parametrize(
@@ -44,6 +54,10 @@ def test_round_trip_and_the_two_spellings(tmp_path):
         ({"neutral": np.zeros((4, 3)), "deltas": np.zeros((1, 4, 3)), "weights": np.zeros(3)}, "unknown \\['weights'\\]"),
         ({"neutral": np.array([["a", "b", "c"]]), "deltas": np.zeros((1, 1, 3))}, "'neutral' must be numeric"),
         ({"neutral": np.zeros((4, 3)), "deltas": np.zeros((0, 4, 3))}, "at least one shape"),
+        ({"neutral": np.zeros((4, 3)), "deltas": np.zeros((1, 4, 3)), "units": np.array("mm"), "scale": np.array(2.0)},
+         "expected 'units' or 'scale', got both"),
+        ({"neutral": np.zeros((4, 3)), "deltas": np.zeros((1, 4, 3)), "scale": np.array(-1.0)}, "scale must be one number > 0"),
+        ({"neutral": np.zeros((4, 3)), "deltas": np.zeros((1, 4, 3)), "scale": np.array([1.0, 2.0])}, "scale must be one number"),
     ],
 )
 def test_bad_files_get_one_clear_error(tmp_path, arrays, message):
@@ -63,3 +77,8 @@ def test_not_an_archive_pickle_and_missing(tmp_path):
         read_shapes(tmp_path / "obj.npz")
     with pytest.raises(FileNotFoundError):
         read_shapes(tmp_path / "missing.npz")
+    # a zip member that is not a .npy: np.load hands back raw bytes
+    with zipfile.ZipFile(tmp_path / "raw.npz", "w") as z:
+        z.writestr("neutral", b"not an array")
+    with pytest.raises(RigError, match="expected numpy arrays"):
+        read_shapes(tmp_path / "raw.npz")

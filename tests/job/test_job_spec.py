@@ -10,6 +10,7 @@ import pytest
 from mimika.cli import main
 from mimika.errors import JobError, OutputError
 from mimika.job.spec import FrameRange, contained_path, job_units, load_job
+from mimika.job.unit import _common, unit_keys
 
 
 def _job(tmp_path: Path, samples: Path, extra: str = "", *, job_extra: str = "", target: str | None = None) -> Path:
@@ -226,6 +227,21 @@ def test_train_shapes_and_ridge(capsys, tmp_path, samples):
         ('train_shapes = "facs.npz"\ntrain_ridge = inf', "target[0].train_ridge: expected a finite number > 0, got inf"),
         ("train_ridge = 0.5", "target[0].train_ridge: expected train_shapes beside it"),
         ("train_shapes = 3", "target[0].train_shapes: expected an example-shapes .npz path"),
+        ('train_shapes = "facs.npz"\npreprocess = true', "target[0].train_shapes: expected preprocess = false beside it"),
     ):
         job = _job(tmp_path, samples, target=f'[[target]]\nname = "lps"\nmesh = "{head}"\n{bad}\n')
         assert needle in _run_error(capsys, tmp_path, job)
+
+
+def test_training_enters_the_keys_only_when_used(tmp_path, samples):
+    """A job without train_shapes keeps the keys it had before training existed (no needless redo);
+    with it, the ridge is part of every output's key."""
+    head = samples / "lee-perry-smith-head" / "LeePerrySmith.glb"
+    (tmp_path / "facs.npz").write_bytes(b"x")
+    plain = job_units(load_job(_job(tmp_path, samples)))[0]
+    assert "train_ridge" not in _common(plain, {})["target"]
+    keys = {}
+    for r in (0.1, 0.2):
+        tgt = f'[[target]]\nname = "lps"\nmesh = "{head}"\ntrain_shapes = "facs.npz"\ntrain_ridge = {r}\n'
+        keys[r] = unit_keys(job_units(load_job(_job(tmp_path, samples, target=tgt)))[0], {})
+    assert keys[0.1]["rig"] != keys[0.2]["rig"] and keys[0.1]["rig"] != unit_keys(plain, {})["rig"]
