@@ -11,7 +11,7 @@ marker triangles), thin-plate RBF on marker displacements, geodesic-distance RBF
 region, the rig trained on example shapes (``train_rig``; leave-one-out over the 53 expressions
 and mixes of held-out ones, never scored on what it saw), and sweeps of build_rig's
 regularisation and of the training ridge. Run: ``python benchmarks/fidelity.py``
-(about 95 s on 2 cores, all poses; ``--quick`` skips the sweeps, about 25 s).
+(about 110 s on 2 cores, all poses; ``--quick`` skips the sweeps, about 35 s).
 """
 
 from __future__ import annotations
@@ -155,16 +155,16 @@ def geodesic_operator(vertices, faces, marker_vertices, rest, *, kernel: str = "
 
 
 # ----------------------------------------------------------------------------- trained rigs
-def loo_predictions(rig, shapes: ExampleShapes, mv, *, ridge) -> np.ndarray:
+def loo_predictions(rig, shapes: ExampleShapes, mv, *, ridge, nonnegative=False) -> np.ndarray:
     """(53, n, 3): each expression as predicted by the rig trained on the other 52."""
     out = np.empty((shapes.n_shapes,) + shapes.neutral.shape)
     for s in range(shapes.n_shapes):
-        tr = train_rig(rig, shapes.subset(np.arange(shapes.n_shapes) != s), ridge=ridge)
+        tr = train_rig(rig, shapes.subset(np.arange(shapes.n_shapes) != s), ridge=ridge, nonnegative=nonnegative)
         out[s] = deform(tr, tr.rest_markers + shapes.deltas[s][mv])
     return out
 
 
-def split_mixes(rig, shapes: ExampleShapes, mv, region, others, *, ridge, seed=20261215):
+def split_mixes(rig, shapes: ExampleShapes, mv, region, others, *, ridge, nonnegative=False, seed=20261215):
     """Train on a random half of the expressions, test on mixes of the other half; N_SPLITS times.
 
     Returns {method: [RMS mm per split]} for the trained rig and each untrained operator in
@@ -176,7 +176,7 @@ def split_mixes(rig, shapes: ExampleShapes, mv, region, others, *, ridge, seed=2
     for _ in range(N_SPLITS):
         perm = rng.permutation(S)
         train, test = np.sort(perm[: S // 2]), np.sort(perm[S // 2 :])
-        tr = train_rig(rig, shapes.subset(train), ridge=ridge)
+        tr = train_rig(rig, shapes.subset(train), ridge=ridge, nonnegative=nonnegative)
         mw = rng.uniform(0, 1, (N_MIXES, len(test))) * (rng.uniform(size=(N_MIXES, len(test))) < 0.3)
         mix = np.einsum("ke,eni->kni", mw, shapes.deltas[test])
         target = shapes.neutral + mix
@@ -342,19 +342,22 @@ def main(argv=None) -> None:
           "on with probability 0.3 at a uniform(0, 1) weight). Untrained methods are scored on the same poses. "
           f"Ridge {DEFAULT_TRAIN_RIDGE} (the default) unless the sweep says otherwise.\n")
     t0 = time.perf_counter()
+    NN = "mimika six-weight, trained, non-negative"
     loo = {"mimika six-weight, trained": loo_predictions(rig, shapes, mv, ridge=DEFAULT_TRAIN_RIDGE),
+           NN: loo_predictions(rig, shapes, mv, ridge=DEFAULT_TRAIN_RIDGE, nonnegative=True),
            "linear barycentric, trained": loo_predictions(lin, shapes, mv, ridge=DEFAULT_TRAIN_RIDGE)}
-    t_loo = (time.perf_counter() - t0) / (2 * len(names))
+    t_loo = (time.perf_counter() - t0) / (3 * len(names))
     untrained = {k: ops[k] for k in ("mimika six-weight (defaults)", "linear barycentric", "thin-plate RBF")}
-    held = {k: split_mixes(r, shapes, mv, region, untrained if k.startswith("mimika") else {}, ridge=DEFAULT_TRAIN_RIDGE)
-            for k, r in (("mimika six-weight, trained", rig), ("linear barycentric, trained", lin))}
+    held = {k: split_mixes(r, shapes, mv, region, untrained if k == "mimika six-weight, trained" else {},
+                           ridge=DEFAULT_TRAIN_RIDGE, nonnegative=k == NN)
+            for k, r in (("mimika six-weight, trained", rig), (NN, rig), ("linear barycentric, trained", lin))}
     held_rms = {k: float(np.sqrt(np.mean(np.square(v["trained"])))) for k, v in held.items()}
     held_rms |= {k: float(np.sqrt(np.mean(np.square(v)))) for k, v in held["mimika six-weight, trained"].items() if k != "trained"}
     loo_rms = {k: stats(errors(p, neutral + deltas, region)) for k, p in loo.items()}
     loo_rms |= {k: st["53 shapes", k] for k in untrained}
     lin_l, lin_h = loo_rms["linear barycentric"][0], held_rms["linear barycentric"]
     rows = [[k, loo_rms[k][0], loo_rms[k][1], loo_rms[k][0] / lin_l, held_rms[k], held_rms[k] / lin_h]
-            for k in ("mimika six-weight, trained", "linear barycentric, trained", *untrained)]
+            for k in ("mimika six-weight, trained", NN, "linear barycentric, trained", *untrained)]
     print(markdown_table(["method", "leave-one-out RMS mm", "p95 mm", "/ linear", "held-out mixes RMS mm", "/ linear"], rows))
     per_split = np.array(held["mimika six-weight, trained"]["trained"]) / np.array(held["mimika six-weight, trained"]["linear barycentric"])
     print(f"\nHeld-out mixes, trained six-weight / linear per split: {', '.join(f'{x:.3f}' for x in per_split)}. "

@@ -24,12 +24,18 @@ def add_training_options(p, what: str) -> None:
                    "shapes or deltas, read as mimika reads the mesh (docs/rig.md)")
     p.add_argument("--train-ridge", type=positive_number, default=None, metavar="RHO",
                    help=f"with --train-shapes: pull toward the built weights (default {DEFAULT_TRAIN_RIDGE})")
+    p.add_argument("--train-nonnegative", action="store_true",
+                   help="with --train-shapes: keep every trained weight >= 0 (for DCCs and engines that clamp or refuse "
+                   "negative skin weights)")
 
 
 def training_ridge(args) -> float:
-    """The ridge for :func:`mimika.engine.train_rig`; ``--train-ridge`` alone is refused."""
+    """The ridge for :func:`mimika.engine.train_rig`; ``--train-ridge`` or ``--train-nonnegative``
+    without ``--train-shapes`` is refused."""
     if args.train_ridge is not None and not args.train_shapes:
         raise RigError(f"--train-ridge needs --train-shapes, got --train-ridge {args.train_ridge:g} alone")
+    if args.train_nonnegative and not args.train_shapes:
+        raise RigError("--train-nonnegative needs --train-shapes, got it alone")
     return DEFAULT_TRAIN_RIDGE if args.train_ridge is None else float(args.train_ridge)
 
 

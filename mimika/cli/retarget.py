@@ -102,7 +102,7 @@ def run(args) -> int:
         rig_params={"method": args.method, "falloff": args.falloff, "smooth_iterations": args.smooth},
     )
     if shapes is not None:
-        res = dataclasses.replace(res, rig=train_rig(res.rig, shapes, ridge=ridge))
+        res = dataclasses.replace(res, rig=train_rig(res.rig, shapes, ridge=ridge, nonnegative=args.train_nonnegative))
     stem = Path(args.take).stem
     paths = {
         "c3d": out / f"{stem}.c3d",
@@ -152,7 +152,7 @@ def _print_summary(res, paths, *, target_given: bool) -> None:
       f"{len(rig.triangles)} marker triangles\n")
     t = rig.provenance.get("training")
     if t:
-        w(f"target rig trained on {t['shapes']} example shapes (ridge {t['ridge']}): RMS {t['rms_before_mm']:.3f} -> "
+        w(f"target rig trained on {t['shapes']} example shapes (ridge {t['ridge']}{', non-negative' if t.get('nonnegative') else ''}): RMS {t['rms_before_mm']:.3f} -> "
           f"{t['rms_after_mm']:.3f} mm on them\n")
     if r["missing_samples"]:
         w(f"missing samples left after gap filling: {r['missing_samples']} (NaN in the outputs)\n")

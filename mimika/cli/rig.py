@@ -171,7 +171,7 @@ def _summary(rig, path: Path) -> str:
     t = rig.provenance.get("training")
     if t:
         lines.append(
-            f"  trained on {t['shapes']} example shapes (ridge {t['ridge']}): RMS {t['rms_before_mm']:.3f} -> "
+            f"  trained on {t['shapes']} example shapes (ridge {t['ridge']}{', non-negative' if t.get('nonnegative') else ''}): RMS {t['rms_before_mm']:.3f} -> "
             f"{t['rms_after_mm']:.3f} mm on the examples, over the expressive vertices"
         )
     return "\n".join(lines)
@@ -209,7 +209,7 @@ def run(args) -> int:
         smooth_iterations=args.smooth,
     )
     if shapes is not None:
-        rig = train_rig(rig, shapes, ridge=ridge)
+        rig = train_rig(rig, shapes, ridge=ridge, nonnegative=args.train_nonnegative)
     if args.marker:
         rig.index(args.marker)  # refuse an unknown label before writing anything
     rig.save(out)

@@ -100,6 +100,29 @@ def _recorded_falloff(rig: Rig) -> float:
     return float(f)
 
 
+def _solve_rows(gram_i: np.ndarray, h: np.ndarray, mu: float, act: np.ndarray, ridge: float) -> np.ndarray:
+    """Batched KKT solve of ``min w^T (G + mu I) w - 2 h^T w`` s.t. ``sum w = 1``, inactive slots 0."""
+    k, s = act.shape
+    K = np.zeros((k, s + 1, s + 1))
+    K[:, :s, :s] = gram_i + mu * np.eye(s)
+    K[:, :s, s] = act
+    K[:, s, :s] = act
+    rhs = np.zeros((k, s + 1))
+    rhs[:, :s] = h
+    rhs[:, s] = 1.0
+    off = ~act  # inactive slots: w = 0 (identity row, zero column)
+    diag = np.arange(s)
+    K[:, :s, :s] = np.where(off[:, None, :] | off[:, :, None], 0.0, K[:, :s, :s])
+    K[:, diag, diag] = np.where(off, 1.0, K[:, diag, diag])
+    rhs[:, :s] = np.where(off, 0.0, rhs[:, :s])
+    try:
+        wt = np.linalg.solve(K, rhs[..., None])[:, :s, 0]
+    except np.linalg.LinAlgError:  # not expected for ridge >= MIN_TRAIN_RIDGE; never a traceback
+        raise RigError(f"the training systems are singular at ridge {ridge:g}; use a larger ridge") from None
+    wt[off] = 0.0
+    return wt
+
+
 def _active_slots(influences: np.ndarray, weights: np.ndarray) -> np.ndarray:
     """(k, 6) bool: slots with a non-zero weight on a marker not already in an earlier slot."""
     act = weights != 0.0
@@ -118,7 +141,7 @@ def training_error(rig: Rig, shapes: ExampleShapes) -> float:
     return float(np.sqrt(np.mean(np.sum((pred - deltas[:, ex]) ** 2, axis=-1)))) if ex.any() else 0.0
 
 
-def train_rig(rig: Rig, shapes: ExampleShapes, *, ridge: float = DEFAULT_TRAIN_RIDGE) -> Rig:
+def train_rig(rig: Rig, shapes: ExampleShapes, *, ridge: float = DEFAULT_TRAIN_RIDGE, nonnegative: bool = False) -> Rig:
     """Fit the rig's expressive weights to example shapes (module docstring).
 
     Parameters
@@ -128,6 +151,11 @@ def train_rig(rig: Rig, shapes: ExampleShapes, *, ridge: float = DEFAULT_TRAIN_R
     shapes : ExampleShapes
         Its neutral must be the rig's vertices (within ``NEUTRAL_TOL_MM``).
     ridge : float >= ``MIN_TRAIN_RIDGE``, or ``inf`` (the rig's weights unchanged)
+    nonnegative : bool
+        Keep every trained weight >= 0 (for DCCs and game engines that refuse or clamp negative
+        skin weights): slots that come out negative are dropped and the row is solved again,
+        until none is negative (at most six rounds). A feasible, near-optimal fit, not the exact
+        non-negative optimum.
 
     Returns
     -------
@@ -168,24 +196,16 @@ def train_rig(rig: Rig, shapes: ExampleShapes, *, ridge: float = DEFAULT_TRAIN_R
         w0 = w[ex]
         act = _active_slots(I, w0)
         cross = deltas[:, ex].transpose(1, 0, 2).reshape(ex.size, 3 * S) @ fm.T  # (k, m)
-        k = ex.size
-        K = np.zeros((k, N_INFLUENCES + 1, N_INFLUENCES + 1))
-        K[:, :N_INFLUENCES, :N_INFLUENCES] = gram[I[:, :, None], I[:, None, :]] + mu * np.eye(N_INFLUENCES)
-        K[:, :N_INFLUENCES, N_INFLUENCES] = act
-        K[:, N_INFLUENCES, :N_INFLUENCES] = act
-        rhs = np.zeros((k, N_INFLUENCES + 1))
-        rhs[:, :N_INFLUENCES] = np.take_along_axis(cross, I, axis=1) + mu * w0
-        rhs[:, N_INFLUENCES] = 1.0
-        off = ~act  # inactive slots: w = 0 (identity row, zero column)
-        diag = np.arange(N_INFLUENCES)
-        K[:, :N_INFLUENCES, :N_INFLUENCES] = np.where(off[:, None, :] | off[:, :, None], 0.0, K[:, :N_INFLUENCES, :N_INFLUENCES])
-        K[:, diag, diag] = np.where(off, 1.0, K[:, diag, diag])
-        rhs[:, :N_INFLUENCES] = np.where(off, 0.0, rhs[:, :N_INFLUENCES])
-        try:
-            wt = np.linalg.solve(K, rhs[..., None])[:, :N_INFLUENCES, 0]
-        except np.linalg.LinAlgError:  # not expected for ridge >= MIN_TRAIN_RIDGE; never a traceback
-            raise RigError(f"the training systems are singular at ridge {r:g}; use a larger ridge") from None
-        wt[off] = 0.0
+        gram_i = gram[I[:, :, None], I[:, None, :]]  # (k, 6, 6)
+        h = np.take_along_axis(cross, I, axis=1) + mu * w0  # (k, 6)
+        wt = _solve_rows(gram_i, h, mu, act, r)
+        if nonnegative:  # active set: drop the slots that came out negative, solve again
+            for _ in range(N_INFLUENCES):
+                neg = act & (wt < 0.0)
+                if not neg.any():
+                    break
+                act = act & ~neg
+                wt = _solve_rows(gram_i, h, mu, act, r)
         slots = np.full(infl.shape, -1, dtype=np.int64)
         slots[ex] = np.where(act, I, -1)
         full = np.zeros(w.shape)
@@ -212,6 +232,7 @@ def train_rig(rig: Rig, shapes: ExampleShapes, *, ridge: float = DEFAULT_TRAIN_R
         "shapes": S,
         "names_sha256": hashlib.sha256("\n".join(shapes.names).encode()).hexdigest()[:16],
         "ridge": r if np.isfinite(r) else "inf",
+        "nonnegative": bool(nonnegative),
         "rms_before_mm": before,
         "rms_after_mm": training_error(trained, shapes),
     }

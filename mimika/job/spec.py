@@ -73,7 +73,8 @@ class TargetSpec:
     """One target scan: ``mesh`` path, read with ``units``/``scale`` (default: the sidecar),
     optional ``preprocess`` (METHOD.md §2); ``fiducials`` is None (found automatically, §3) or
     the path of a fiducial JSON file; ``train_shapes`` the example shapes (``.npz``) of this mesh
-    that the rig is trained on (:func:`mimika.engine.train_rig`, ridge ``train_ridge``), or None."""
+    that the rig is trained on (:func:`mimika.engine.train_rig`, ridge ``train_ridge``, weights kept
+    >= 0 when ``train_nonnegative``), or None."""
 
     name: str
     mesh: Path
@@ -83,6 +84,7 @@ class TargetSpec:
     fiducials: Path | None = None
     train_shapes: Path | None = None
     train_ridge: float = DEFAULT_TRAIN_RIDGE
+    train_nonnegative: bool = False
 
 
 @dataclass(frozen=True, slots=True)
@@ -322,13 +324,15 @@ def _targets(raw, base: Path) -> tuple[TargetSpec, ...]:
         ridge = t.number("train_ridge", DEFAULT_TRAIN_RIDGE, positive=True)
         if ridge == float("inf"):
             raise JobError(f"{t.key('train_ridge')}: expected a finite number > 0, got inf")
-        if shapes is None and "train_ridge" in item:
-            raise JobError(f"{t.key('train_ridge')}: expected train_shapes beside it, got train_ridge alone")
+        nonneg = t.get("train_nonnegative", (bool,), False)
+        for k in ("train_ridge", "train_nonnegative"):
+            if shapes is None and k in item:
+                raise JobError(f"{t.key(k)}: expected train_shapes beside it, got {k} alone")
         if shapes is not None and pre:
             raise JobError(f"{t.key('train_shapes')}: expected preprocess = false beside it (preprocessing renumbers "
                            "the scan's vertices, so the example shapes would no longer match), got preprocess = true")
         t.done()
-        out.append(TargetSpec(name, mesh, units, scale, pre, fid, shapes, ridge))
+        out.append(TargetSpec(name, mesh, units, scale, pre, fid, shapes, ridge, nonneg))
     names = [x.name for x in out]
     dup = sorted({n for n in names if names.count(n) > 1})
     if dup:

@@ -98,6 +98,7 @@ def _common(unit: Unit, inputs: dict) -> dict:
               "fiducials": "given" if unit.target.fiducials else "auto"}
     if unit.target.train_shapes is not None:  # only then: jobs without training keep their keys
         target["train_ridge"] = unit.target.train_ridge
+        target["train_nonnegative"] = unit.target.train_nonnegative
     return {"inputs": {k: v["sha256"] for k, v in inputs.items()}, "cleanup": j.cleanup, "neutral_frame": j.neutral_frame,
             "target": target, "gains": j.gains, "version": __version__}
 
@@ -247,9 +248,10 @@ def run_unit(unit: Unit, *, force: bool = False, progress: Callable[[str, int], 
     res = retarget(take, layout, mesh, target_fiducials=fid, neutral_frame=nf, gains=dict(job.gains) or None)
     rig = res.rig
     if tgt.train_shapes is not None:  # fitted to the scan's example shapes (docs/rig.md)
-        rig = train_rig(rig, read_shapes(tgt.train_shapes), ridge=tgt.train_ridge)
+        rig = train_rig(rig, read_shapes(tgt.train_shapes), ridge=tgt.train_ridge, nonnegative=tgt.train_nonnegative)
         t = rig.provenance["training"]
-        notes.append(f"rig trained on {t['shapes']} example shapes (ridge {t['ridge']}): RMS {t['rms_before_mm']:.3f} -> "
+        kind = ", non-negative" if t["nonnegative"] else ""
+        notes.append(f"rig trained on {t['shapes']} example shapes (ridge {t['ridge']}{kind}): RMS {t['rms_before_mm']:.3f} -> "
                      f"{t['rms_after_mm']:.3f} mm on them")
     head_space = job.cleanup.stabilize
     out_pos = res.take.positions if head_space else res.world_positions()

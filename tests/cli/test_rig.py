@@ -140,6 +140,12 @@ def test_train_shapes_fits_the_weights_and_reports_it(files, tmp_path, capsys):
     assert t["ridge"] == 0.3 and t["rms_after_mm"] < t["rms_before_mm"]
     assert np.abs(a.weights - b.weights).max() > 0.01
     np.testing.assert_array_equal(a.static, b.static)
+    nn = tmp_path / "nn.npz"
+    assert _run(files, "--markers", str(files / "pos.csv"), "-o", str(nn), "--train-shapes", str(tmp_path / "facs.npz"),
+                "--train-nonnegative") == 0
+    assert "(ridge 0.1, non-negative)" in capsys.readouterr().out
+    c = Rig.load(nn)
+    assert c.weights[c.expressive].min() >= 0.0 and c.provenance["training"]["nonnegative"] is True
 
 
 def test_train_shapes_of_another_mesh_or_bad_ridge_exit_2(files, tmp_path, capsys):
@@ -158,4 +164,6 @@ def test_train_shapes_of_another_mesh_or_bad_ridge_exit_2(files, tmp_path, capsy
     assert "nope.npz" in capsys.readouterr().err
     assert _run(files, "--markers", str(files / "pos.csv"), "-o", str(out), "--train-ridge", "0.5") == 2
     assert "--train-ridge needs --train-shapes, got --train-ridge 0.5 alone" in capsys.readouterr().err
+    assert _run(files, "--markers", str(files / "pos.csv"), "-o", str(out), "--train-nonnegative") == 2
+    assert "--train-nonnegative needs --train-shapes" in capsys.readouterr().err
     assert not out.exists()

@@ -112,6 +112,25 @@ def test_the_ridge_pulls_toward_the_built_weights(ict):
     assert errs[0] <= tr.provenance["training"]["rms_before_mm"] + 1e-6
 
 
+def test_nonnegative_training(ict):
+    """nonnegative=True: no trained weight below 0, rows still sum to 1, the zeros and the lips rule
+    kept, and held-out expressions still improve (at some cost against the signed fit)."""
+    rig, shapes, ids, layout, signed = ict
+    held = np.arange(shapes.n_shapes) % 4 == 0
+    nn = train_rig(rig, shapes.subset(~held), nonnegative=True)
+    ex = nn.expressive
+    assert nn.weights[ex].min() >= 0.0 and nn.provenance["training"]["nonnegative"] is True
+    assert nn.provenance["counts"]["negative_weights"] == 0
+    np.testing.assert_allclose(nn.weights[ex].astype(np.float64).sum(1), 1.0, atol=1e-6)
+    A, W = rig.weight_matrix.toarray(), nn.weight_matrix.toarray()
+    assert not ((W[ex] != 0) & (A[ex] == 0)).any()
+    test = shapes.subset(held)
+    s_err = training_error(train_rig(rig, shapes.subset(~held)), test)
+    n_err, b_err = training_error(nn, test), training_error(rig, test)
+    assert n_err < 0.95 * b_err and s_err <= n_err * 1.05, (b_err, n_err, s_err)
+    assert signed.weights[ex].min() < -0.05  # the signed fit does use negative weights
+
+
 def _sheet(seed: int):
     v, f = curved_grid(36, 36)
     rng = np.random.default_rng(seed)

@@ -216,9 +216,9 @@ def test_frame_range_errors(text):
 def test_train_shapes_and_ridge(capsys, tmp_path, samples):
     head = samples / "lee-perry-smith-head" / "LeePerrySmith.glb"
     (tmp_path / "facs.npz").write_bytes(b"checked when the unit runs")
-    tgt = f'[[target]]\nname = "lps"\nmesh = "{head}"\ntrain_shapes = "facs.npz"\ntrain_ridge = 0.3\n'
+    tgt = f'[[target]]\nname = "lps"\nmesh = "{head}"\ntrain_shapes = "facs.npz"\ntrain_ridge = 0.3\ntrain_nonnegative = true\n'
     t = load_job(_job(tmp_path, samples, target=tgt)).targets[0]
-    assert t.train_shapes == (tmp_path / "facs.npz").resolve() and t.train_ridge == 0.3
+    assert t.train_shapes == (tmp_path / "facs.npz").resolve() and t.train_ridge == 0.3 and t.train_nonnegative
     plain = load_job(_job(tmp_path, samples)).targets[0]
     assert plain.train_shapes is None and plain.train_ridge == 0.1
     for bad, needle in (
@@ -226,6 +226,8 @@ def test_train_shapes_and_ridge(capsys, tmp_path, samples):
         ('train_shapes = "facs.npz"\ntrain_ridge = 0', "target[0].train_ridge: expected a number > 0, got 0.0"),
         ('train_shapes = "facs.npz"\ntrain_ridge = inf', "target[0].train_ridge: expected a finite number > 0, got inf"),
         ("train_ridge = 0.5", "target[0].train_ridge: expected train_shapes beside it"),
+        ("train_nonnegative = true", "target[0].train_nonnegative: expected train_shapes beside it"),
+        ('train_shapes = "facs.npz"\ntrain_nonnegative = 1', "target[0].train_nonnegative: expected a boolean, got an integer"),
         ("train_shapes = 3", "target[0].train_shapes: expected an example-shapes .npz path"),
         ('train_shapes = "facs.npz"\npreprocess = true', "target[0].train_shapes: expected preprocess = false beside it"),
     ):
