@@ -9,6 +9,8 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, settings
 
+from mimika.engine import deform
+
 ROOT = Path(__file__).resolve().parent.parent
 SAMPLES = ROOT / "samples"
 
@@ -58,3 +60,20 @@ def head_path() -> Path:
 @pytest.fixture(scope="session")
 def ict_dir() -> Path:
     return SAMPLES / "ict-facekit"
+
+
+@pytest.fixture(scope="session")
+def example_deltas():
+    """``make(rig, n, seed) -> (n, vertices, 3)`` example-shape deltas for a built rig (training
+    tests): Eq. 8 of random marker displacements (sd 2 mm) plus a smooth bump (width 30 mm,
+    amplitude sd 1.5 mm) that the built weights do not explain, so there is something to learn."""
+
+    def make(rig, n: int, seed: int) -> np.ndarray:
+        rng = np.random.default_rng(seed)
+        dm = rng.normal(0.0, 2.0, (n, rig.n_markers, 3))
+        deltas = np.stack([deform(rig, rig.rest_markers + d) - rig.vertices for d in dm])
+        v = rig.vertices
+        bump = np.exp(-np.sum((v - v[rig.expressive].mean(0)) ** 2, axis=1) / (2 * 30.0**2))
+        return deltas + rng.normal(0.0, 1.5, (n, 1, 3)) * bump[None, :, None]
+
+    return make

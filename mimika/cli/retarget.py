@@ -22,7 +22,7 @@ from mimika.cli.common import add_training_options, non_negative_seconds, traini
 from mimika.engine import fill_gaps
 from mimika.engine.build import DEFAULT_FALLOFF_RATIO, DEFAULT_SMOOTH_ITERATIONS
 from mimika.engine.retarget import retarget
-from mimika.engine.train import train_rig
+from mimika.engine.train import train_rig, training_summary
 from mimika.errors import RetargetError
 from mimika.io import load_fiducial_template, read_shapes, read_fiducials, read_layout, read_mesh, read_take, write_fiducials, write_take
 
@@ -150,10 +150,9 @@ def _print_summary(res, paths, *, target_given: bool) -> None:
     rig = res.rig
     w(f"target rig: {rig.n_vertices} vertices, {int(rig.expressive.sum())} expressive, {int(rig.band.sum())} in the falloff band, {int(rig.static.sum())} static, "
       f"{len(rig.triangles)} marker triangles\n")
-    t = rig.provenance.get("training")
-    if t:
-        w(f"target rig trained on {t['shapes']} example shapes (ridge {t['ridge']}{', non-negative' if t.get('nonnegative') else ''}): RMS {t['rms_before_mm']:.3f} -> "
-          f"{t['rms_after_mm']:.3f} mm on them\n")
+    trained = training_summary(rig)
+    if trained:
+        w(f"target rig {trained} on them\n")
     if r["missing_samples"]:
         w(f"missing samples left after gap filling: {r['missing_samples']} (NaN in the outputs)\n")
     w("wrote " + ", ".join(str(p) for p in paths.values()) + "\n")

@@ -35,7 +35,7 @@ from mimika.engine.build import (
     WEIGHT_KINDS,
     build_rig,
 )
-from mimika.engine.train import train_rig
+from mimika.engine.train import train_rig, training_summary
 from mimika.engine.weights import weight_jumps
 from mimika.errors import RigError
 from mimika.io.layout import read_layout
@@ -168,12 +168,9 @@ def _summary(rig, path: Path) -> str:
         f"  seam: largest weight jump {j['across_max']:.3f} across marker-triangle edges vs {j['inside_max']:.3f} inside triangles "
         f"(99th percentile {j['across_p99']:.3f} vs {j['inside_p99']:.3f})",
     ]
-    t = rig.provenance.get("training")
-    if t:
-        lines.append(
-            f"  trained on {t['shapes']} example shapes (ridge {t['ridge']}{', non-negative' if t.get('nonnegative') else ''}): RMS {t['rms_before_mm']:.3f} -> "
-            f"{t['rms_after_mm']:.3f} mm on the examples, over the expressive vertices"
-        )
+    trained = training_summary(rig)
+    if trained:
+        lines.append(f"  {trained} on the examples, over the expressive vertices")
     return "\n".join(lines)
 
 
@@ -184,7 +181,7 @@ def run(args) -> int:
     if args.marker and not args.export_colored:
         raise RigError("--marker needs --export-colored GLB")
     ridge = training_ridge(args)
-    inputs = [args.mesh, args.layout, args.markers] + ([args.train_shapes] if args.train_shapes else [])
+    inputs = [args.mesh, args.layout, args.markers, args.train_shapes]  # check_not_input skips None
     check_not_input(out, inputs)
     if args.export_colored:
         if Path(args.export_colored).suffix.lower() != ".glb":

@@ -41,10 +41,10 @@ from mimika.engine.falloff import falloff_band
 from mimika.engine.records import ExampleShapes
 from mimika.engine.rig import N_INFLUENCES, Rig
 from mimika.engine.surface import closest_points
-from mimika.engine.weights import pack_influences
+from mimika.engine.weights import pack_influences, solve_sum_to_one
 from mimika.errors import RigError
 
-__all__ = ["DEFAULT_TRAIN_RIDGE", "MIN_TRAIN_RIDGE", "NEUTRAL_TOL_MM", "marker_displacements", "train_rig", "training_error"]
+__all__ = ["DEFAULT_TRAIN_RIDGE", "MIN_TRAIN_RIDGE", "NEUTRAL_TOL_MM", "marker_displacements", "train_rig", "training_error", "training_summary"]
 
 #: Dimensionless ridge toward the built weights (module docstring); leave-one-out on ICT.
 DEFAULT_TRAIN_RIDGE = 0.1
@@ -101,26 +101,11 @@ def _recorded_falloff(rig: Rig) -> float:
 
 
 def _solve_rows(gram_i: np.ndarray, h: np.ndarray, mu: float, act: np.ndarray, ridge: float) -> np.ndarray:
-    """Batched KKT solve of ``min w^T (G + mu I) w - 2 h^T w`` s.t. ``sum w = 1``, inactive slots 0."""
-    k, s = act.shape
-    K = np.zeros((k, s + 1, s + 1))
-    K[:, :s, :s] = gram_i + mu * np.eye(s)
-    K[:, :s, s] = act
-    K[:, s, :s] = act
-    rhs = np.zeros((k, s + 1))
-    rhs[:, :s] = h
-    rhs[:, s] = 1.0
-    off = ~act  # inactive slots: w = 0 (identity row, zero column)
-    diag = np.arange(s)
-    K[:, :s, :s] = np.where(off[:, None, :] | off[:, :, None], 0.0, K[:, :s, :s])
-    K[:, diag, diag] = np.where(off, 1.0, K[:, diag, diag])
-    rhs[:, :s] = np.where(off, 0.0, rhs[:, :s])
+    """:func:`~mimika.engine.weights.solve_sum_to_one`, a singular system as a one-line RigError."""
     try:
-        wt = np.linalg.solve(K, rhs[..., None])[:, :s, 0]
+        return solve_sum_to_one(gram_i, h, mu, act)
     except np.linalg.LinAlgError:  # not expected for ridge >= MIN_TRAIN_RIDGE; never a traceback
         raise RigError(f"the training systems are singular at ridge {ridge:g}; use a larger ridge") from None
-    wt[off] = 0.0
-    return wt
 
 
 def _active_slots(influences: np.ndarray, weights: np.ndarray) -> np.ndarray:
@@ -131,14 +116,30 @@ def _active_slots(influences: np.ndarray, weights: np.ndarray) -> np.ndarray:
     return act
 
 
+def _rms(rig: Rig, dm: np.ndarray, deltas: np.ndarray) -> float:
+    """RMS vertex error (mm) over the expressive vertices of Eq. 8 driven by ``dm`` (S, m, 3)."""
+    ex = rig.expressive
+    if not ex.any():
+        return 0.0
+    pred = np.einsum("km,smi->ski", rig.weight_matrix[ex].toarray(), dm)
+    return float(np.sqrt(np.mean(np.sum((pred - deltas[:, ex]) ** 2, axis=-1))))
+
+
 def training_error(rig: Rig, shapes: ExampleShapes) -> float:
     """RMS vertex error (mm) of Eq. 8 against the examples, over the rig's expressive vertices."""
     deltas = _check_shapes(rig, shapes)
-    ex = rig.expressive
-    dm = marker_displacements(rig, deltas)  # (S, m, 3)
-    W = rig.weight_matrix[ex]  # (k, m)
-    pred = np.einsum("km,smi->ski", W.toarray(), dm)
-    return float(np.sqrt(np.mean(np.sum((pred - deltas[:, ex]) ** 2, axis=-1)))) if ex.any() else 0.0
+    return _rms(rig, marker_displacements(rig, deltas), deltas)
+
+
+def training_summary(rig: Rig) -> str | None:
+    """``trained on S example shapes (ridge R[, non-negative]): RMS a -> b mm``, or None for a
+    rig that was not trained; the CLI summaries and the job report end it their own way."""
+    t = rig.provenance.get("training")
+    if not t:
+        return None
+    kind = ", non-negative" if t.get("nonnegative") else ""
+    return (f"trained on {t['shapes']} example shapes (ridge {t['ridge']}{kind}): "
+            f"RMS {t['rms_before_mm']:.3f} -> {t['rms_after_mm']:.3f} mm")
 
 
 def train_rig(rig: Rig, shapes: ExampleShapes, *, ridge: float = DEFAULT_TRAIN_RIDGE, nonnegative: bool = False) -> Rig:
@@ -180,11 +181,11 @@ def train_rig(rig: Rig, shapes: ExampleShapes, *, ridge: float = DEFAULT_TRAIN_R
     deltas = _check_shapes(rig, shapes)
     S = deltas.shape[0]
     ex = np.flatnonzero(rig.expressive)
-    before = training_error(rig, shapes)
+    dm = marker_displacements(rig, deltas)  # (S, m, 3), for the fit and both errors
+    before = _rms(rig, dm, deltas)
     infl = rig.influences.astype(np.int64)
     w = rig.weights.astype(np.float64)
     if np.isfinite(r) and ex.size:
-        dm = marker_displacements(rig, deltas)  # (S, m, 3)
         m = dm.shape[1]
         fm = dm.transpose(1, 0, 2).reshape(m, 3 * S)  # (m, 3S)
         gram = fm @ fm.T  # (m, m)
@@ -234,6 +235,6 @@ def train_rig(rig: Rig, shapes: ExampleShapes, *, ridge: float = DEFAULT_TRAIN_R
         "ridge": r if np.isfinite(r) else "inf",
         "nonnegative": bool(nonnegative),
         "rms_before_mm": before,
-        "rms_after_mm": training_error(trained, shapes),
+        "rms_after_mm": _rms(trained, dm, deltas),
     }
     return dataclasses.replace(trained, provenance=prov)

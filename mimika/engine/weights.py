@@ -36,6 +36,7 @@ __all__ = [
     "edge_markers",
     "separation_matrix",
     "edge_coefficients",
+    "solve_sum_to_one",
     "six_weights",
     "linear_weights",
     "bezier_points",
@@ -361,22 +362,52 @@ def edge_coefficients(
         q = P - mid  # (E, 3)
         L2 = np.sum((pts[em[:, 0]] - pts[em[:, 1]]) ** 2, axis=1)  # (E,)
         mu = lam * L2  # (E,)
-        K = np.zeros((E, 5, 5))
-        K[:, :4, :4] = np.einsum("eic,ejc->eij", Y, Y) + mu[:, None, None] * np.eye(4)
-        K[:, :4, 4] = active
-        K[:, 4, :4] = active
-        rhs = np.zeros((E, 5))
-        rhs[:, :4] = np.einsum("eic,ec->ei", Y, q) + mu[:, None] * c0
-        rhs[:, 4] = 1.0
-        # unused markers: c_k = 0 (identity row, zero column)
-        ina = ~active
-        K[:, :4, :4] = np.where(ina[:, None, :] | ina[:, :, None], 0.0, K[:, :4, :4])
-        K[:, np.arange(4), np.arange(4)] = np.where(ina, 1.0, K[:, np.arange(4), np.arange(4)])
-        rhs[:, :4] = np.where(ina, 0.0, rhs[:, :4])
-        coeffs = np.linalg.solve(K, rhs[..., None])[:, :4, 0]
-        coeffs[ina] = 0.0
+        coeffs = solve_sum_to_one(np.einsum("eic,ejc->eij", Y, Y), np.einsum("eic,ec->ei", Y, q) + mu[:, None] * c0, mu, active)
     markers = np.where(active, em, -1)
     return markers, coeffs
+
+
+def solve_sum_to_one(gram, h, mu, active) -> np.ndarray:
+    """Batched ``min x^T (G + mu I) x - 2 h^T x`` subject to ``sum x = 1``, inactive slots 0.
+
+    The KKT system of a sum-to-one ridge least-squares problem per row, solved for all rows at
+    once (``np.linalg.solve``); an inactive slot gets an identity row and a zero column, so it
+    comes out exactly 0. Serves the affine edge expressions (:func:`edge_coefficients`) and the
+    trained weights (:func:`mimika.engine.train.train_rig`).
+
+    Parameters
+    ----------
+    gram : (k, s, s) float64, the data's Gram matrices
+    h : (k, s) float64, the right-hand sides (data term plus ``mu`` times the ridge target)
+    mu : float or (k,) float64, the ridge weight per row
+    active : (k, s) bool
+
+    Returns
+    -------
+    (k, s) float64; active entries of each row sum to 1, inactive ones are 0.
+
+    Raises
+    ------
+    numpy.linalg.LinAlgError
+        A singular system (not expected for ``mu > 0``).
+    """
+    k, s = active.shape
+    mu = np.broadcast_to(np.asarray(mu, dtype=np.float64), (k,))
+    K = np.zeros((k, s + 1, s + 1))
+    K[:, :s, :s] = gram + mu[:, None, None] * np.eye(s)
+    K[:, :s, s] = active
+    K[:, s, :s] = active
+    rhs = np.zeros((k, s + 1))
+    rhs[:, :s] = h
+    rhs[:, s] = 1.0
+    off = ~active  # inactive slots: x = 0 (identity row, zero column)
+    diag = np.arange(s)
+    K[:, :s, :s] = np.where(off[:, None, :] | off[:, :, None], 0.0, K[:, :s, :s])
+    K[:, diag, diag] = np.where(off, 1.0, K[:, diag, diag])
+    rhs[:, :s] = np.where(off, 0.0, rhs[:, :s])
+    x = np.linalg.solve(K, rhs[..., None])[:, :s, 0]
+    x[off] = 0.0
+    return x
 
 
 def pack_influences(slot_markers: np.ndarray, slot_weights: np.ndarray, static: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -27,7 +27,7 @@ from mimika.engine import fill_gaps_report, lowpass_report, resample_report, sta
 from mimika.engine.fiducials import find_fiducials
 from mimika.engine.missing import fill_missing_displacements
 from mimika.engine.retarget import retarget
-from mimika.engine.train import train_rig
+from mimika.engine.train import train_rig, training_summary
 from mimika.errors import JobError, MimikaWarning
 from mimika.io import read_take, write_take
 from mimika.io.fiducials import load_fiducial_template, read_fiducials, write_fiducials, write_preview
@@ -249,10 +249,7 @@ def run_unit(unit: Unit, *, force: bool = False, progress: Callable[[str, int], 
     rig = res.rig
     if tgt.train_shapes is not None:  # fitted to the scan's example shapes (docs/rig.md)
         rig = train_rig(rig, read_shapes(tgt.train_shapes), ridge=tgt.train_ridge, nonnegative=tgt.train_nonnegative)
-        t = rig.provenance["training"]
-        kind = ", non-negative" if t["nonnegative"] else ""
-        notes.append(f"rig trained on {t['shapes']} example shapes (ridge {t['ridge']}{kind}): RMS {t['rms_before_mm']:.3f} -> "
-                     f"{t['rms_after_mm']:.3f} mm on them")
+        notes.append(f"rig {training_summary(rig)} on them")
     head_space = job.cleanup.stabilize
     out_pos = res.take.positions if head_space else res.world_positions()
     out_take = res.take.replace(positions=out_pos)

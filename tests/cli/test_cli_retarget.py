@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from mimika.cli import main
-from mimika.engine import Rig, deform
+from mimika.engine import Rig
 from mimika.io import read_mesh, read_take
 
 
@@ -123,14 +123,11 @@ def test_markers_missing_after_gap_filling_take_their_neighbours_displacement(ru
     assert "file frame 11 has no visible marker" in capsys.readouterr().err
 
 
-def test_train_shapes_fits_the_target_rig(run_dir, samples, tmp_path, capsys):
+def test_train_shapes_fits_the_target_rig(run_dir, samples, tmp_path, capsys, example_deltas):
     """--train-shapes: the target rig is fitted to example shapes of the target scan."""
     base = Rig.load(run_dir / "rig.npz")
-    rng = np.random.default_rng(11)
-    dm = rng.normal(0.0, 2.0, (8, base.n_markers, 3))
-    deltas = np.stack([deform(base, base.rest_markers + d) - base.vertices for d in dm])
     v = base.vertices
-    deltas += rng.normal(0.0, 1.5, (8, 1, 3)) * np.exp(-np.sum((v - v[base.expressive].mean(0)) ** 2, 1) / 1800.0)[None, :, None]
+    deltas = example_deltas(base, 8, seed=11)
     np.savez(tmp_path / "facs.npz", neutral=v, deltas=deltas)
     out = tmp_path / "out"
     args = ["retarget", str(samples / "animface" / "Nose.c3d"), "--layout", str(samples / "animface" / "animface41.layout.toml"),

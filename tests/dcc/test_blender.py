@@ -100,19 +100,14 @@ def test_blender_point_cache_is_exact(tmp_path, blender, jaw):
     assert_allclose(P[:, idx], ref, rtol=0, atol=TOL_MM)
 
 
-def test_blender_plays_a_nonnegative_trained_rig_exactly(tmp_path, blender, jaw):
+def test_blender_plays_a_nonnegative_trained_rig_exactly(tmp_path, blender, jaw, example_deltas):
     """A rig trained on example shapes with nonnegative=True (docs/rig.md) has no weight Blender
     would clamp, so Blender's skinning equals Eq. 8 on every vertex."""
     pytest.importorskip("mimika.engine.build")
     base = built_rig("Jaw")
-    rng = np.random.default_rng(7)
-    dm = rng.normal(0.0, 2.0, (10, base.n_markers, 3))
-    deltas = np.stack([deform(base, base.rest_markers + d) - base.vertices for d in dm])
-    v = base.vertices
-    bump = np.exp(-np.sum((v - v[base.expressive].mean(0)) ** 2, axis=1) / (2 * 30.0**2))
-    deltas += rng.normal(0.0, 1.5, (10, 1, 3)) * bump[None, :, None]
-    signed = train_rig(base, ExampleShapes(v, deltas, tuple(f"s{i}" for i in range(10))))
-    rig = train_rig(base, ExampleShapes(v, deltas, tuple(f"s{i}" for i in range(10))), nonnegative=True)
+    shapes = ExampleShapes(base.vertices, example_deltas(base, 10, seed=7), tuple(f"s{i}" for i in range(10)))
+    signed = train_rig(base, shapes)
+    rig = train_rig(base, shapes, nonnegative=True)
     assert (signed.weights < -1e-3).any() and not (rig.weights < 0).any()
     assert np.abs(rig.weights - base.weights)[rig.expressive].max() > 1e-3
     rep, rate = export(tmp_path, "trained.usdc", rig, jaw)

@@ -18,7 +18,6 @@ import pytest
 from numpy.testing import assert_allclose
 from PIL import Image
 
-from mimika.engine import deform
 from mimika.engine.rig import Rig
 from mimika.io.c3d import read_c3d
 from mimika.io.usd import read_skel, validate_usd
@@ -261,21 +260,14 @@ def test_settings_changes_redo_only_what_depends_on_them(tmp_path, samples_dir):
     assert usd.stat().st_mtime_ns == usd_mtime
 
 
-def test_target_trained_on_example_shapes(small_run, tmp_path, samples_dir):
+def test_target_trained_on_example_shapes(small_run, tmp_path, samples_dir, example_deltas):
     """[[target]] train_shapes: the unit's rig is fitted to the scan's example shapes; a new ridge
     redoes the rig (and what depends on it)."""
     _, out0, proc0 = small_run
     assert proc0.returncode == 0, proc0.stderr
     base = Rig.load(out0 / "Jaw_lps" / "lps.rig.npz")
-    rng = np.random.default_rng(5)
     S = 12
-    dm = rng.normal(0.0, 2.0, (S, base.n_markers, 3))
-    deltas = np.stack([deform(base, base.rest_markers + d) - base.vertices for d in dm])
-    # plus a smooth field that the built weights do not explain, so there is something to learn
-    v = base.vertices
-    bump = np.exp(-np.sum((v - v[base.expressive].mean(0)) ** 2, axis=1) / (2 * 30.0**2))
-    deltas += rng.normal(0.0, 1.5, (S, 1, 3)) * bump[None, :, None]
-    np.savez(tmp_path / "facs.npz", neutral=v, deltas=deltas)
+    np.savez(tmp_path / "facs.npz", neutral=base.vertices, deltas=example_deltas(base, S, seed=5))
     out = tmp_path / "out"
 
     def run(ridge):
