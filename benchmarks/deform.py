@@ -37,6 +37,8 @@ from scipy.spatial import cKDTree
 
 from mimika.engine import N_INFLUENCES, Rig, deform
 from mimika.engine.build import build_rig
+from mimika.engine.records import ExampleShapes
+from mimika.engine.train import train_rig
 from mimika.engine.rigid import umeyama
 from mimika.io import read_layout, read_mesh, read_take
 
@@ -182,25 +184,36 @@ def speed_table(sizes) -> str:
 
 
 def build_times() -> str:
+    """build_rig for the scan, ICT and ICT subdivided past 100k vertices; train_rig on the ICT
+    cases with their 53 expressions (each expression mesh subdivided the same way)."""
     layout = read_layout(SAMPLES / "animface" / "animface41.layout.toml")
-    neutral, faces, _, _, _ = ict_face()
+    neutral, faces, deltas, names, _ = ict_face()
     vertex_of = read_markers(MARKERS_CSV)
     markers = {lab: neutral[v] for lab, v in vertex_of.items()}
     rows = []
     ict = trimesh.Trimesh(neutral, faces, process=False)
+    posed = [trimesh.Trimesh(neutral + d, faces, process=False) for d in deltas]
     sub = ict
     while len(sub.vertices) < 100_000:
         sub = sub.subdivide()
-    cases = [("ICT face region", ict), ("ICT face region, subdivided", sub)]
-    cases.insert(0, scanned_head(layout))
-    for name, mesh, *mk in cases:
-        mks = mk[0] if mk else markers
+        posed = [p.subdivide() for p in posed]
+    shapes_sub = ExampleShapes(sub.vertices, np.stack([p.vertices for p in posed]) - sub.vertices, tuple(names))
+    cases = [("ICT face region", ict, markers, ExampleShapes(neutral, deltas, tuple(names))),
+             ("ICT face region, subdivided", sub, markers, shapes_sub)]
+    cases.insert(0, (*scanned_head(layout), None))
+    for name, mesh, mks, shapes in cases:
         t0 = time.perf_counter()
         rig = build_rig(mesh, mks, layout)
         dt = time.perf_counter() - t0
+        tt = "-"
+        if shapes is not None:
+            t0 = time.perf_counter()
+            train_rig(rig, shapes)
+            tt = time.perf_counter() - t0
         c = rig.provenance["counts"]
-        rows.append([name, len(mesh.vertices), len(mesh.faces), c["markers"], c["expressive"], dt])
-    return markdown_table(["mesh", "vertices", "triangles", "markers", "expressive", "build_rig s"], rows)
+        rows.append([name, len(mesh.vertices), len(mesh.faces), c["markers"], c["expressive"], dt, tt])
+    return markdown_table(["mesh", "vertices", "triangles", "markers", "expressive", "build_rig s",
+                           "train_rig s (53 shapes)"], rows)
 
 
 def scanned_head(layout):
