@@ -24,11 +24,11 @@ def register(subparsers) -> None:
     p = subparsers.add_parser(
         "clean",
         help="fill gaps, stabilise the head, low-pass and resample a marker take",
-        description="Clean a marker take (C3D or CSV): fill short gaps from the marker's neighbours "
+        description="Clean a marker take (C3D, CSV or TRC): fill short gaps from the marker's neighbours "
         "or a spline, optionally bring the markers into head space with the layout's rigid "
         "markers, low-pass (zero lag) and resample. Prints what each step did.",
     )
-    p.add_argument("take", help="input take (.c3d or .csv)")
+    p.add_argument("take", help="input take (.c3d, .csv or .trc)")
     p.add_argument("-o", "--output", required=True, help="output take (.c3d or .csv); never the input")
     p.add_argument("--layout", help="marker layout (.toml): rigid markers for --stabilize, triangles rank gap neighbours")
     p.add_argument("--max-gap", type=non_negative_seconds, default=0.25, metavar="S",

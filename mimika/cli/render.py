@@ -55,7 +55,7 @@ def _background(text: str) -> tuple[float, ...]:
 def register(sub) -> None:
     p = sub.add_parser("render", help="render a take driving a rig to PNG/EXR frames (offscreen, EGL)",
                        description="Render TAKE driving RIG offscreen (Eq. 8 per frame) to numbered frames.")
-    p.add_argument("take", help="marker take (C3D or CSV)")
+    p.add_argument("take", help="marker take (.c3d, .csv or .trc)")
     p.add_argument("--rig", required=True, help="rig file (.npz from mimika rig)")
     p.add_argument("-o", "--output", required=True, type=output_pattern_type,
                    help="output pattern, a run of # is the frame number: out/frame.####.png (or .exr)")

@@ -58,7 +58,7 @@ def register(subparsers) -> None:
     )
     p.add_argument("mesh", help="the face mesh (.obj, .ply, .stl, .off, .glb, .gltf)")
     p.add_argument("--layout", required=True, help="marker layout (.toml)")
-    p.add_argument("--markers", required=True, help="marker positions: CSV label,x,y,z (mm), CSV label,vertex, or a take")
+    p.add_argument("--markers", required=True, help="marker positions: CSV label,x,y,z (mm), CSV label,vertex, or a take (.c3d, or a take CSV with a Frame column)")
     p.add_argument("-o", "--output", required=True, help="the rig file to write (.npz)")
     p.add_argument("--frame", type=int, default=None, help="take frame number to read positions from (default: the first)")
     p.add_argument("--units", choices=list(UNITS), help="the mesh file's length unit (default: sidecar or guess)")

@@ -8,6 +8,8 @@ from numpy.testing import assert_allclose
 
 from mimika.cli import main
 from mimika.errors import FiducialError
+from mimika.engine.fiducials import detect_fiducials
+from mimika.io import load_fiducial_template
 from mimika.io.fiducials import read_fiducials
 from mimika.io.mesh import read_mesh
 
@@ -23,6 +25,19 @@ def test_detect_writes_json_and_preview(tmp_path, head_path):
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     fid = read_fiducials(out)  # the output reads back
     assert_allclose(fid["pronasale"], doc["points"]["pronasale"])
+    # the CLI writes what the engine detects with the shipped template, to the JSON's rounding
+    det = detect_fiducials(read_mesh(head_path), load_fiducial_template())
+    for n in det.fiducials.names:
+        assert_allclose(doc["points"][n], det.fiducials[n], atol=1e-3)
+    # and it is close to the hand-placed landmarks (the engine test's bounds)
+    truth = json.loads((head_path.parent / "landmarks.json").read_text())["points"]
+    err = np.array([np.linalg.norm(np.subtract(doc["points"][n], truth[n])) for n in truth if n in doc["points"]])
+    assert len(err) >= 10 and err.mean() < 2.2 and err.max() < 5.0
+    # the preview is a picture, not just a PNG header: several colours over a real size
+    from PIL import Image
+
+    im = np.asarray(Image.open(png).convert("RGB"))
+    assert min(im.shape[:2]) >= 256 and len(np.unique(im.reshape(-1, 3), axis=0)) > 50
 
 
 def test_given_file_is_snapped(tmp_path, head_path, samples):
@@ -64,9 +79,14 @@ def test_units_convert(tmp_path, head_path):
     assert np.linalg.norm(fid["pronasale"] - [-3.8, 47.2, 111.4]) < 0.5
 
 
-def test_refuses_to_overwrite_input(head_path, samples):
-    given = samples / "lee-perry-smith-head" / "landmarks.json"
+def test_refuses_to_overwrite_input(tmp_path, head_path, samples, capsys):
+    given = tmp_path / "landmarks.json"  # a copy: a broken guard must not touch the sample
+    given.write_bytes((samples / "lee-perry-smith-head" / "landmarks.json").read_bytes())
+    before = given.read_bytes()
     assert main(["fiducials", str(head_path), "-o", str(given), "--given", str(given)]) == 2
+    err = capsys.readouterr().err
+    assert "overwrite" in err and err.count("\n") == 1
+    assert given.read_bytes() == before
 
 
 def test_help(capsys):

@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 
 from mimika.cli import main
-from mimika.engine import Rig
-from mimika.io import read_mesh, read_take
+from mimika.engine import Rig, fill_gaps
+from mimika.engine.retarget import retarget
+from mimika.io import load_fiducial_template, read_layout, read_mesh, read_take
 
 
 @pytest.fixture(scope="module")
@@ -43,6 +44,15 @@ def test_outputs_are_valid(run_dir, samples, capsys):
     # neutral frame markers lie on the target surface (rig rest markers = placed markers)
     head_space = np.einsum("ij,mj->mi", np.linalg.inv(T[0])[:3, :3], a.positions[0]) + np.linalg.inv(T[0])[:3, 3]
     np.testing.assert_allclose(head_space, rig.rest_markers[[rig.index(lab) for lab in a.labels]], atol=1e-3)
+    # every frame: the engine's retarget of the gap-filled take, with its head motion applied
+    layout = read_layout(samples / "animface" / "animface41.layout.toml")
+    res = retarget(fill_gaps(src, layout, max_gap=0.25), layout, head, template=load_fiducial_template(),
+                   gains={"mouth": 1.1}, build=False)
+    assert res.take.labels == a.labels
+    np.testing.assert_allclose(T, res.head_transforms, atol=1e-9)
+    np.testing.assert_allclose(a.positions, res.world_positions(), atol=1e-3)  # C3D stores float32
+    # the head moves in this take, so world and head space differ (up to 6.7 mm measured)
+    assert np.nanmax(np.linalg.norm(a.positions - res.take.positions, axis=-1)) > 3.0
 
 
 def test_bad_input_is_one_line_and_exit_2(tmp_path, samples, capsys):

@@ -10,7 +10,7 @@ import pytest
 from mimika.cli import main
 from mimika.cli.info import take_summary
 from mimika.engine.records import Take
-from mimika.io import read_take, write_take
+from mimika.io import read_mesh, read_take, write_take
 
 TAKES = {"Cheeks": 1499, "Eyebrows": 902, "Jaw": 1590, "Nose": 962}
 
@@ -65,8 +65,13 @@ def test_info_on_the_scanned_head(head_path, capsys):
     assert info["kind"] == "mesh"
     for key in ("vertices", "faces", "components", "boundary_loops", "non_manifold_edges", "bbox_min", "bbox_max", "units"):
         assert key in info
-    assert info["vertices"] > 1000 and info["faces"] > 1000 and info["components"] >= 1
-    assert len(info["bbox_min"]) == 3 and all(a < b for a, b in zip(info["bbox_min"], info["bbox_max"]))
+    # the welded scan as docs/meshes.md describes it (8,844 vertices, 17,684 faces, one closed
+    # component), and its box as read_mesh gives it
+    assert (info["vertices"], info["faces"], info["components"]) == (8844, 17684, 1)
+    assert info["boundary_loops"] == 0 and info["non_manifold_edges"] == 0
+    mesh = read_mesh(head_path)
+    np.testing.assert_allclose(info["bbox_min"], mesh.bounds[0], atol=1e-6)
+    np.testing.assert_allclose(info["bbox_max"], mesh.bounds[1], atol=1e-6)
     code, table, _ = run_info(capsys, head_path)
     assert code == 0 and f"{info['vertices']}" in table and "boundary loops" in table
 

@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from _rigdata import NARROW_FACE, ict_face, ict_markers
-from mimika.engine import MarkerLayout, Rig, apply_transforms, build_rig, deform
+from mimika.engine import MarkerLayout, Rig, Take, apply_transforms, build_rig, deform, stabilize
 from mimika.engine.build import DEFAULT_LAM_AFFINE, DEFAULT_LAM_FIT
 from mimika.engine.marker_mesh import MarkerMesh
 from mimika.engine.rigid import kabsch, umeyama
@@ -99,6 +99,31 @@ def test_rigid_motion_moves_the_face_rigidly_through_stabilisation(ict, scan, rv
     head = (moved - H[:3, 3]) @ H[:3, :3]  # capture -> head space
     world = apply_transforms(deform(rig, head), H)
     np.testing.assert_allclose(world, rig.vertices @ R.T + np.asarray(t), atol=1e-4)
+
+
+@settings(max_examples=10, deadline=None)
+@given(rv=st.tuples(*[st.floats(-0.6, 0.6)] * 3), t=st.tuples(*[st.floats(-200, 200)] * 3))
+def test_an_expression_under_head_motion_is_the_expression_moved_rigidly(scan, rv, t):
+    """A take whose second frame is an expression (non-rigid markers moved) under a rigid head
+    motion, through ``stabilize`` (Kabsch on the layout's rigid markers only), Eq. 8 in head
+    space and the head transform: the expression's Eq. 8 result moved rigidly, and the
+    expression really deforms the face (so this is not the rest pose moved). The scanned head
+    with the AnimFace layout, whose ``rigid`` group is the forehead and the nose bridge."""
+    _, _, layout, rig = scan
+    R = Rotation.from_rotvec(rv).as_matrix()
+    rigid = [rig.index(lab) for lab in layout.rigid if lab in rig.labels]
+    expr = rig.rest_markers.copy()
+    mouth = [rig.index(lab) for lab in layout.groups["mouth"] + layout.groups["jaw"] if lab in rig.labels]
+    expr[mouth] += [0.0, -6.0, 2.0]  # mouth and jaw open
+    assert not set(mouth) & set(rigid)
+    frames = np.stack([rig.rest_markers, expr @ R.T + np.asarray(t)])
+    head, T = stabilize(Take(rig.labels, frames, 60.0), layout)
+    np.testing.assert_allclose(T[1, :3, :3], R, atol=1e-9)
+    np.testing.assert_allclose(head.positions[1], expr, atol=1e-6)
+    world = apply_transforms(deform(rig, head.positions[1]), T[1])
+    want = deform(rig, expr) @ R.T + np.asarray(t)
+    np.testing.assert_allclose(world, want, atol=1e-4)
+    assert np.linalg.norm(deform(rig, expr) - rig.vertices, axis=1).max() > 3.0
 
 
 def test_lower_lip_markers_do_not_move_the_upper_lip(ict):

@@ -12,12 +12,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from _rigdata import ict_face, ict_markers
-from mimika.engine import Rig, apply_transforms, build_rig, deform, fill_gaps
+from mimika.engine import Rig, build_rig, deform, fill_gaps
 from mimika.engine.falloff import border_distances, border_vertices, falloff_band, smooth_weights, smoothstep_falloff, top_k_rows
 from mimika.engine.marker_mesh import MarkerMesh
 from mimika.engine.meshgraph import mesh_edges
 from mimika.engine.retarget import retarget
-from mimika.engine.rigid import invert_transforms
 from mimika.engine.weights import edge_coefficients, fit_control_points, project_barycentric, separation_matrix, six_weights
 from mimika.errors import RigError
 from mimika.io import load_fiducial_template, read_layout, read_mesh, read_take
@@ -141,14 +140,14 @@ def scan_jaw(samples):
     rig = res.rig
     markers = dict(zip(rig.labels, rig.rest_markers))
     hard = build_rig(mesh, markers, layout, triangles=rig.triangles, falloff=0.0, smooth_iterations=0)
-    pos = res.take.positions[JAW_OPEN_ROW][rig.order_of(res.take.labels)]
-    head = apply_transforms(pos, invert_transforms(res.head_transforms[JAW_OPEN_ROW]))
+    # Retarget.take is already in the target's head space: no head transform to undo
+    head = res.take.positions[JAW_OPEN_ROW][rig.order_of(res.take.labels)]
     return rig, hard, head
 
 
 def test_continuity_at_the_border_on_the_scan_jaw_open(scan_jaw):
     """The largest displacement jump across the hard border's edges is the tear. Measured
-    (docs/rig.md): 38 mm with the hard border, 7 mm with the defaults (26 mm band, 5 smoothing steps)."""
+    (docs/rig.md): 29.5 mm with the hard border, 6.0 mm with the defaults (26 mm band, 5 smoothing steps)."""
     rig, hard, head = scan_jaw
     np.testing.assert_array_equal(rig.owner, hard.owner)
     d_rig = deform(rig, head) - rig.vertices

@@ -12,11 +12,14 @@ import csv
 import numpy as np
 import pytest
 import trimesh
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from mimika.engine import MarkerLayout, Take, apply_transforms
 from mimika.engine.records import Fiducials
 from mimika.engine.retarget import group_gains, retarget
+from mimika.engine.triangulate import triangulate_markers
 from mimika.errors import RetargetError
 from mimika.io import read_layout
 from mimika.io.fiducials import ict_mesh
@@ -78,6 +81,51 @@ def test_onto_its_own_face_returns_the_take(ict, layout):
     np.testing.assert_allclose(r.world_positions(), take.positions[:, order], atol=1e-6)
     np.testing.assert_allclose(r.jacobians, np.broadcast_to(np.eye(3), r.jacobians.shape), atol=1e-7)
     assert r.report["placement_fallbacks"] == []
+
+
+@settings(max_examples=6, deadline=None)
+@given(
+    s=st.floats(0.7, 1.4),
+    euler=st.tuples(*[st.floats(-25.0, 25.0)] * 3),
+    t0=st.tuples(*[st.floats(-200.0, 200.0)] * 3),
+)
+def test_head_motion_is_carried_into_a_moved_targets_space(ict, layout, s, euler, t0):
+    """The target is the source face under a known similarity X (scale s, rotation R0, shift t0).
+    The warp is then X itself, the head motion in the target's space is X T X^-1, and the
+    target's world markers are X applied to the source's world markers, frame by frame."""
+    take, head_pos, T = _take(ict)
+    mesh = ict[0]
+    X = np.eye(4)
+    X[:3, :3] = s * Rotation.from_euler("xyz", euler, degrees=True).as_matrix()
+    X[:3, 3] = t0
+    moved = trimesh.Trimesh(apply_transforms(mesh.vertices, X), mesh.faces, process=False)
+    fid = _own_fiducials(ict, layout)
+    r = retarget(take, layout, moved, target_fiducials=Fiducials(fid.names, apply_transforms(fid.points, X)), build=False)
+    order = [take.labels.index(lab) for lab in r.take.labels]
+    np.testing.assert_allclose(r.warp.similarity, X, atol=1e-6 * max(1.0, np.abs(t0).max()))
+    want_T = X @ T @ np.linalg.inv(X)
+    np.testing.assert_allclose(r.head_transforms, want_T, atol=1e-6)
+    # the head moves (else this would not tell X T X^-1 from T)
+    assert np.abs(r.head_transforms[-1, :3, :3] - np.eye(3)).max() > 0.05
+    np.testing.assert_allclose(r.take.positions, apply_transforms(head_pos[:, order], X), atol=1e-5)
+    np.testing.assert_allclose(r.world_positions(), apply_transforms(take.positions[:, order], X), atol=1e-5)
+
+
+def test_neutral_frame_other_than_the_first(ict, layout):
+    """The neutral at row k: displacements are measured from row k and row k lands on the placed
+    markers (a retarget that took row 0 as the neutral moves every marker of row k)."""
+    take, head_pos, T = _take(ict, F=10)
+    k = 4
+    rolled = take.replace(positions=np.roll(take.positions, k, axis=0))
+    r = retarget(rolled, layout, ict[0], target_fiducials=_own_fiducials(ict, layout), neutral_frame=k, build=False)
+    order = [take.labels.index(lab) for lab in r.take.labels]
+    np.testing.assert_allclose(r.take.positions[k], r.placement.points, atol=1e-9)
+    np.testing.assert_allclose(r.take.positions, np.roll(head_pos, k, axis=0)[:, order], atol=1e-6)
+    np.testing.assert_allclose(r.head_transforms, np.roll(T, k, axis=0), atol=1e-9)
+    assert r.report["neutral_frame"] == take.first_frame + k
+    # row 0 is not a neutral: taking it as one gives another result
+    r0 = retarget(rolled, layout, ict[0], target_fiducials=_own_fiducials(ict, layout), build=False)
+    assert np.abs(r0.take.positions - r.take.positions).max() > 1.0
 
 
 @pytest.mark.parametrize("s", [0.8, 1.25])
@@ -148,8 +196,13 @@ def test_retarget_builds_the_target_rig(ict, layout):
     _, _, labels, vid = ict
     fid_b = Fiducials(fid.names, other.vertices[[vid[labels.index(layout.marker_on(n))] for n in fid.names]])
     r = retarget(take, layout, other, target_fiducials=fid_b)
-    assert r.rig is not None and r.rig.labels == r.take.labels
+    assert r.rig.labels == r.take.labels
     np.testing.assert_allclose(r.rig.rest_markers, r.take.positions[0], atol=1e-9)
+    # the rig is of the target mesh, with the triangulation made on the source neutral (step 6)
+    np.testing.assert_array_equal(r.rig.vertices, other.vertices)
+    np.testing.assert_array_equal(r.rig.faces, other.faces)
+    want = triangulate_markers(r.source.positions[0], r.take.labels, layout)
+    np.testing.assert_array_equal(r.rig.triangles, want)
 
 
 def test_errors(ict, layout):

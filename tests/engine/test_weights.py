@@ -96,15 +96,14 @@ def test_projection_is_exact_on_a_plane_and_orthogonal_there():
     v, f = curved_grid(20, 20, amp=0.0, bend=0.0)
     mv = np.array([0, 19, 399, 380, 210])
     mm = MarkerMesh(v[mv], np.array([[0, 1, 4], [1, 2, 4], [2, 3, 4], [3, 0, 4]]))
-    s = Delaunay(v[mv][:, :2])  # only for a reference owner
-    owner = np.full(len(v), -1)
+    owner = np.full(len(v), -1)  # reference owner: the triangle that contains the vertex in 2-D
     for t, tri in enumerate(mm.triangles):  # 4 triangles, not vertices
         c = v[mv][tri][:, :2]
         T = np.array([c[0] - c[2], c[1] - c[2]]).T
         lam = np.linalg.solve(T, (v[:, :2] - c[2]).T).T
         inside = (lam >= -1e-12).all(1) & (lam.sum(1) <= 1 + 1e-12)
         owner[inside & (owner < 0)] = t
-    assert s is not None and (owner >= 0).all()
+    assert (owner >= 0).all()
     pr = W.project_barycentric(mm, v, owner)
     assert pr.orthogonal.all() and not pr.clamped.any()
     np.testing.assert_allclose(pr.projected, v, atol=1e-9)

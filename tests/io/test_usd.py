@@ -353,7 +353,6 @@ def test_usdskel_equals_eq8_on_random_rigs(tmp_path_factory, seed, F, head):
 def test_normals_option(tmp_path, hand_rig, jaw, point_cache):
     from pxr import Usd, UsdGeom
 
-    from mimika.io.usd_mesh import vertex_normals
 
     for normals in (True, False):
         rep = write_skel(tmp_path / f"n{normals}.usdc", hand_rig, jaw.positions[:4], rate=60, labels=jaw.labels,
@@ -364,7 +363,14 @@ def test_normals_option(tmp_path, hand_rig, jaw, point_cache):
         if normals and point_cache:
             _, P = skinned_points(rep.path)
             assert attr.GetNumTimeSamples() == 4
-            assert_allclose(np.asarray(attr.Get(Usd.TimeCode(3))), vertex_normals(P[2], hand_rig.faces), atol=1e-6)
+            # independent of the writer's helper: area-weighted vertex normals, summed here
+            f = hand_rig.faces
+            fn = np.cross(P[2][f[:, 1]] - P[2][f[:, 0]], P[2][f[:, 2]] - P[2][f[:, 0]])  # |fn| = 2 area
+            want = np.zeros_like(P[2])
+            for j in range(3):
+                np.add.at(want, f[:, j], fn)
+            want /= np.linalg.norm(want, axis=1, keepdims=True)
+            assert_allclose(np.asarray(attr.Get(Usd.TimeCode(3))), want, atol=1e-5)
 
 
 def test_explicit_time_codes_keep_a_stepped_selection_in_time(tmp_path, rig, jaw):
