@@ -9,7 +9,9 @@ import numpy as np
 import pytest
 
 from mimika.cli import main
-from mimika.render import read_exr, read_png
+from mimika.engine import Rig
+from mimika.io import read_layout, read_take
+from mimika.render import Renderer, read_exr, read_png
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "render"))
 from scene import jaw_scene  # noqa: E402  (the test scene shared with tests/render)
@@ -43,6 +45,16 @@ def test_same_command_twice_gives_byte_identical_frames(tmp_path, rig_file, anim
     assert read_png(outs[0][0]).shape == (64, 96, 4)
     d = read_exr(outs[0][0].with_suffix(".exr"))
     assert d["RGBA"].shape == (64, 96, 4) and np.isfinite(d["Z"]).any()
+    # frame 11 is what the Renderer draws for that frame's markers (same settings, in process)
+    rig = Rig.load(rig_file)
+    t = read_take(take)
+    layout = read_layout(layout_path)
+    r = Renderer(rig, width=96, height=64, overlays=("markers",), marker_groups=layout.groups)
+    want = r.render(t.positions[10][rig.order_of(t.labels)])
+    r.release()
+    np.testing.assert_array_equal(read_png(outs[0][1]), want)
+    # and the frames differ: the markers moved between them
+    assert not np.array_equal(read_png(outs[0][0]), read_png(outs[0][2]))
 
 
 def test_bad_frame_range_exits_2(tmp_path, rig_file, animface_dir, capsys):

@@ -93,3 +93,26 @@ def test_mutated_csv(seeds, tmp_path_factory, edits, cut):
     path = tmp_path_factory.mktemp("fz") / "m.csv"
     path.write_text(text)
     _check(path)
+
+
+def test_the_unmutated_seeds_read_and_a_data_edit_is_read_as_written(seeds, tmp_path, animface_dir):
+    """The fuzz tests accept a MimikaError as an answer; this is what keeps a reader that refuses
+    everything from passing them: the seeds themselves read back, and an edit of one number in a
+    CSV's data rows is read as that number (and "nan" as a missing sample)."""
+    real = read_take(animface_dir / "Jaw.c3d")
+    for name, data in seeds.items():
+        path = tmp_path / name
+        path.write_bytes(data)
+        take = read_take(path)
+        _check(path)
+        assert take.n_frames == {"ours.c3d": 50, "real.c3d": read_take(animface_dir / "Nose.c3d").n_frames, "ours.csv": 20}[name]
+        if name != "real.c3d":
+            np.testing.assert_allclose(take.positions, real.positions[: take.n_frames, : take.n_markers], atol=1e-3)
+    rows = [r.split(",") for r in seeds["ours.csv"].decode().splitlines()]
+    rows[3][2] = "1.5"  # frame 3, first marker, X
+    rows[5][6] = "nan"  # frame 5, second marker, Y
+    path = tmp_path / "edit.csv"
+    path.write_text("\n".join(",".join(r) for r in rows) + "\n")
+    take = read_take(path)
+    assert take.positions[2, 0, 0] == 1.5
+    assert np.isnan(take.positions[4, 1]).all() and not np.isnan(take.positions[4, 0]).any()

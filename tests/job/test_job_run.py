@@ -120,6 +120,30 @@ def test_small_job_outputs_are_valid(small_run):
     assert _temporaries(out) == []
 
 
+def test_small_job_retargets_as_the_engine_does(small_run, samples_dir):
+    """The Jaw unit's rig and retargeted take are the engine's: gap filling with the default
+    limit, then retarget through the given fiducials (not only valid files: the right ones)."""
+    from mimika.engine import fill_gaps
+    from mimika.engine.retarget import retarget
+    from mimika.io import read_fiducials, read_layout, read_mesh, read_take
+
+    _, out, proc = small_run
+    assert proc.returncode == 0, proc.stderr
+    a = samples_dir / "animface"
+    layout = read_layout(a / "animface41.layout.toml")
+    mesh = read_mesh(samples_dir / "lee-perry-smith-head" / "LeePerrySmith.glb")
+    fid = read_fiducials(samples_dir / "lee-perry-smith-head" / "landmarks.json", mesh)
+    res = retarget(fill_gaps(read_take(a / "Jaw.c3d"), layout), layout, mesh, target_fiducials=fid)
+    rig = Rig.load(out / "Jaw_lps" / "lps.rig.npz")
+    assert rig.labels == res.rig.labels
+    assert_allclose(rig.rest_markers, res.rig.rest_markers, atol=1e-9)
+    np.testing.assert_array_equal(rig.influences, res.rig.influences)
+    np.testing.assert_array_equal(rig.weights, res.rig.weights)
+    back = read_c3d(out / "Jaw_lps" / "Jaw_lps.retargeted.c3d")
+    assert back.labels == res.take.labels
+    assert_allclose(back.positions, res.take.positions, atol=1e-3)  # head space (stabilize = true), float32
+
+
 def test_report_links_every_output(small_run):
     _, out, proc = small_run
     md = (out / "report.md").read_text()
