@@ -329,6 +329,7 @@ def run_unit(unit: Unit, *, force: bool = False, progress: Callable[[str, int], 
                 trel = Path(rep.texture).resolve().relative_to(root.resolve()).as_posix()
                 planned.add(trel)
                 man.add(trel, "texture", keys["usd"], save=False)
+                written.append(trel)  # rewritten with the USD: counted as written
         done(rel, kind, keys[kind])
     if todo_fid:
         write_fiducials(root / fid_json, fid, source=str(tgt.mesh))

@@ -184,8 +184,28 @@ def test_rerun_is_up_to_date_and_redoes_only_what_is_stale(small_run, tmp_path):
     assert "Nose_lps: up to date" in proc.stdout
     m = re.search(r"^Jaw_lps: ok, (\d+) outputs written, (\d+) kept", proc.stdout, re.M)
     assert m, proc.stdout
-    # frame 2, the USD and the contact sheet (it shows frame 2)
-    assert int(m.group(1)) == 3
+    # frame 2, the USD with its base-colour texture, and the contact sheet (it shows frame 2)
+    assert int(m.group(1)) == 4
+    assert _hashes(out) == before
+
+
+def test_force_redoes_every_output_byte_identically(small_run):
+    """--force: every unit is redone although its manifest says it is fresh, every output file
+    is written again (new mtimes), and the outputs are byte-identical (determinism)."""
+    job, out, _ = small_run
+    before = _hashes(out)
+    mtimes = {p: p.stat().st_mtime_ns for p in out.rglob("*") if p.is_file()}
+    proc = subprocess.run([sys.executable, "-m", "mimika", "run", str(job), "--output", str(out), "--force"],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert "up to date" not in proc.stdout
+    for unit in ("Jaw_lps", "Nose_lps"):
+        m = re.search(rf"^{unit}: ok, (\d+) outputs written", proc.stdout, re.M)
+        assert m, proc.stdout
+        man = json.loads((out / unit / "manifest.json").read_text())
+        assert int(m.group(1)) == len(man["outputs"])
+        for rel in man["outputs"]:
+            assert (out / rel).stat().st_mtime_ns != mtimes[out / rel], rel
     assert _hashes(out) == before
 
 
