@@ -279,3 +279,26 @@ def test_bad_input_is_refused(ict):
     lay = MarkerLayout(labels=tuple(markers))
     with pytest.raises(RigError, match="given triangles name markers without positions"):
         build_rig(mesh, markers, lay, triangles=[("Chin", "LoLip", "Nowhere")])
+
+
+@pytest.mark.parametrize("method, projection", [("geometric", "planar"), ("graph", "planar"), ("combined", "cylindrical")])
+def test_other_associations_and_projections_keep_the_method_properties(ict, method, projection):
+    """build_rig end to end with the other association methods (METHOD §6) and the cylindrical
+    projection of the automatic triangulation (§5): METHOD §8 properties 1-3 and static
+    vertices hold, and the choice really changes the rig."""
+    mesh, markers, ids, layout, default, _, _ = ict
+    rig = build_rig(mesh, markers, layout, method=method, projection=projection)
+    p = rig.provenance["parameters"]
+    assert (p["method"], p["projection"]) == (method, projection)
+    ex = rig.expressive
+    assert ex.sum() > 1000
+    np.testing.assert_allclose(rig.weights[ex].astype(np.float64).sum(1), 1.0, atol=1e-6)
+    t = np.array([4.0, -2.5, 7.0])
+    out = deform(rig, rig.rest_markers + t)
+    np.testing.assert_allclose(out[ex], rig.vertices[ex] + t, atol=1e-4)
+    np.testing.assert_array_equal(out[rig.static], rig.vertices[rig.static])
+    W = rig.weight_matrix.toarray()
+    for lab, vid in zip(rig.labels, ids):
+        if ex[vid]:
+            assert W[vid, rig.index(lab)] == pytest.approx(1.0, abs=1e-6)
+    assert (rig.owner != default.owner).sum() > 50  # measured: about 1,500 for cylindrical (55 triangles, not 54)

@@ -1,0 +1,50 @@
+"""write_fiducials / read_fiducials round trip and the preview picture, on the real scanned head."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+from PIL import Image
+
+from mimika.io import read_mesh
+from mimika.io.fiducials import read_fiducials, write_fiducials, write_preview
+
+
+@pytest.fixture(scope="module")
+def head_and_given(head_path):
+    mesh = read_mesh(head_path)
+    return mesh, read_fiducials(head_path.parent / "landmarks.json", mesh)
+
+
+def test_write_then_read_gives_the_same_fiducials_on_their_faces(tmp_path, head_and_given):
+    mesh, fid = head_and_given
+    out = write_fiducials(tmp_path / "f.json", fid, source="landmarks.json")
+    back = read_fiducials(out, mesh)
+    assert back.names == fid.names
+    assert_allclose(back.points, fid.points, atol=1e-6)  # written to 6 decimals, snapped again
+    doc = json.loads(out.read_text())
+    assert doc["units"] == "mm" and doc["source"] == "landmarks.json"
+    # each entry's face and barycentric coordinates give its point on the mesh
+    for e in doc["fiducials"]:
+        tri = mesh.vertices[mesh.faces[e["face"]]]
+        assert_allclose(np.asarray(e["barycentric"]) @ tri, e["point"], atol=1e-4)
+        assert e["method"] == "given"
+    assert not list(tmp_path.glob("*.tmp*"))  # atomic: no temporary left
+
+
+def test_preview_marks_each_fiducial_in_red_over_the_shaded_face(tmp_path, head_and_given):
+    mesh, fid = head_and_given
+    p = write_preview(tmp_path / "p.png", mesh.vertices, mesh.faces, fid, size=400)
+    im = np.asarray(Image.open(p).convert("RGB")).astype(int)
+    assert 200 < im.shape[1] <= 400  # `size` px wide before the tight crop
+    red = (im[..., 0] > 180) & (im[..., 1] < 80) & (im[..., 2] < 80)
+    grey = (np.abs(im[..., 0] - im[..., 1]) < 6) & (np.abs(im[..., 1] - im[..., 2]) < 6) & (im[..., 0] > 30) & (im[..., 0] < 230)
+    assert red.sum() > 20 * len(fid)  # a cross and a name per fiducial
+    assert grey.mean() > 0.2  # the face, shaded by its normals
+    # the marks follow the points: moving one fiducial moves red pixels
+    moved = type(fid)(fid.names, fid.points + np.where(np.arange(len(fid))[:, None] == 0, [25.0, 0.0, 0.0], 0.0))
+    q = write_preview(tmp_path / "q.png", mesh.vertices, mesh.faces, moved, size=400)
+    assert not np.array_equal(np.asarray(Image.open(q)), np.asarray(Image.open(p)))
