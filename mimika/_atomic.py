@@ -14,13 +14,31 @@ from pathlib import Path
 
 from mimika.errors import OutputError
 
-__all__ = ["atomic_path", "atomic_open", "check_not_input"]
+__all__ = ["atomic_path", "atomic_open", "check_not_input", "check_output_path"]
 
 
 def _umask() -> int:
     mask = os.umask(0)
     os.umask(mask)
     return mask
+
+
+def check_output_path(path: str | os.PathLike) -> Path:
+    """Raise :class:`OutputError` unless a file can be written at ``path``: it is not a directory,
+    and its nearest existing ancestor is a directory (so its folder exists or can be made).
+
+    Commands with several outputs check them all before writing the first, so a bad one does
+    not leave the others written.
+    """
+    target = Path(path)
+    if target.is_dir():
+        raise OutputError(f"expected a file path for the output, got the directory {str(path)!r}")
+    parent = target.parent
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
+    if parent.exists() and not parent.is_dir():
+        raise OutputError(f"cannot make the folder of the output {str(path)!r}: {str(parent)!r} is a file")
+    return target
 
 
 @contextlib.contextmanager
@@ -31,7 +49,7 @@ def atomic_path(path: str | os.PathLike, *, suffix: str | None = None) -> Iterat
     format from the file name (USD, OpenEXR, Pillow) still see the right one.  On any error
     the temporary file is removed and ``path`` is untouched.
     """
-    target = Path(path)
+    target = check_output_path(path)
     target.parent.mkdir(parents=True, exist_ok=True)
     sfx = target.suffix if suffix is None else suffix
     fd, tmp = tempfile.mkstemp(prefix=f".{target.stem}.", suffix=f".tmp{sfx}", dir=target.parent)
@@ -60,7 +78,9 @@ def atomic_open(path: str | os.PathLike, mode: str = "w", **kwargs) -> Iterator:
 
 
 def check_not_input(output: str | os.PathLike, inputs: Iterable[str | os.PathLike]) -> None:
-    """Raise :class:`OutputError` when ``output`` is the same file as one of ``inputs``."""
+    """Raise :class:`OutputError` when ``output`` is the same file as one of ``inputs``, or cannot
+    be written (:func:`check_output_path`). Commands call it for every output before writing any."""
+    check_output_path(output)
     out = Path(output).resolve()
     for inp in inputs:
         if inp is None:

@@ -39,8 +39,16 @@ COMMANDS: tuple = (
 )
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors: what was expected and what came, no usage block (exit 2).
+    Subcommand parsers are of the same class (``add_subparsers`` uses the parent's)."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="mimika",
         description="Marker-based facial performance capture: rig a scanned face from markers "
         "(Peszor et al., Eq. 8), retarget takes, render frames offscreen, export UsdSkel.",
@@ -62,15 +70,18 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     with warnings.catch_warnings():
         warnings.simplefilter("always", MimikaWarning)
+        # numpy's floating-point RuntimeWarnings (overflow, invalid value) are not for users: the
+        # checks that follow say what was wrong in one line (tests make numpy raise instead)
+        warnings.simplefilter("ignore", RuntimeWarning)
         warnings.showwarning = _warn_line
         try:
             return int(args.func(args) or 0)
         except MimikaError as exc:
             sys.stderr.write(f"mimika {args.command}: error: {exc}\n")
             return 2
-        except (FileNotFoundError, IsADirectoryError, PermissionError, NotADirectoryError) as exc:
+        except OSError as exc:  # unreadable or unwritable paths (missing, a directory, a file in the way, ...)
             name = getattr(exc, "filename", None) or ""
-            sys.stderr.write(f"mimika {args.command}: error: {exc.strerror or exc}: {name}\n")
+            sys.stderr.write(f"mimika {args.command}: error: {exc.strerror or exc}{': ' + str(name) if name else ''}\n")
             return 2
         except KeyboardInterrupt:
             sys.stderr.write(f"mimika {args.command}: interrupted\n")

@@ -6,15 +6,33 @@ import argparse
 import re
 import sys
 import time
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
 
 from mimika.engine.train import DEFAULT_TRAIN_RIDGE
-from mimika.errors import RecordError, RigError
+from mimika.errors import MimikaWarning, RecordError, RigError
 from mimika.frames import FrameRange, parse_frame_range
 
-__all__ = ["FrameRange", "parse_frame_range", "frame_range_type", "OutputPattern", "output_pattern_type", "Progress", "neutral_index", "positive_number", "non_negative_seconds", "add_training_options", "training_ridge"]
+__all__ = ["FrameRange", "parse_frame_range", "frame_range_type", "OutputPattern", "output_pattern_type", "Progress", "neutral_index", "positive_number", "non_negative_seconds", "add_training_options", "training_ridge", "warn_if_not_in_rig_space"]
+
+#: A take whose markers sit further than this (median, mm) from the rig's rest markers in every
+#: frame is probably in another space (capture space, another actor): said, not refused.
+FAR_FROM_RIG_MM = 50.0
+
+
+def warn_if_not_in_rig_space(rig, positions, what: str) -> None:
+    """A MimikaWarning when no frame of ``positions`` (F, m, 3), rig order, comes near the rig's
+    rest markers: Eq. 8 would then apply a large offset as marker displacement."""
+    d = np.linalg.norm(np.asarray(positions, dtype=np.float64) - rig.rest_markers, axis=-1)  # (F, m)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN frames
+        closest = np.nanmin(np.nanmedian(d, axis=1)) if np.isfinite(d).any() else np.nan
+    if np.isfinite(closest) and closest > FAR_FROM_RIG_MM:
+        warnings.warn(f"{what}: the take's markers are {closest:.0f} mm (median) from the rig's rest markers in its "
+                      "closest frame; is it in the rig's space? (a retarget run's take needs --head-transforms, a "
+                      "capture-space take --stabilize or mimika retarget)", MimikaWarning, stacklevel=2)
 
 
 def add_training_options(p, what: str) -> None:

@@ -10,7 +10,8 @@ import json
 import math
 from pathlib import Path
 
-from mimika._atomic import atomic_open, check_not_input
+from mimika._atomic import atomic_open, check_not_input, check_output_path
+from mimika.errors import OutputError
 from mimika.render.diff import (
     DEFAULT_MAX_FRACTION,
     HAVE_FLIP,
@@ -70,8 +71,18 @@ def _finite(x):
 
 def run(args) -> int:
     inputs = [args.ref, args.out]
+    for x in (args.ref, args.out):  # the frames inside input folders are inputs too
+        if Path(x).is_dir():
+            inputs += sorted(Path(x).iterdir())
     if args.report:
         check_not_input(args.report, inputs)
+        check_output_path(args.report)
+    if args.heatmaps:
+        h = Path(args.heatmaps).resolve()
+        if h in (Path(args.ref).resolve(), Path(args.out).resolve()):
+            raise OutputError(f"--heatmaps must be a folder of its own, not an input folder, got {args.heatmaps!r}")
+        if Path(args.heatmaps).exists() and not Path(args.heatmaps).is_dir():
+            raise OutputError(f"--heatmaps must be a folder, got the file {args.heatmaps!r}")
     if args.geometry:
         g = compare_point_caches(args.ref, args.out, tolerance=args.tolerance)
         data = g.as_dict()

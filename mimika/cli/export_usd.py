@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from mimika._atomic import check_not_input
-from mimika.cli.common import FrameRange, frame_range_type, neutral_index
+from mimika.cli.common import FrameRange, frame_range_type, neutral_index, warn_if_not_in_rig_space
 from mimika.engine.rig import N_INFLUENCES, Rig
 from mimika.errors import ExportError
 from mimika.io.layout import read_layout
@@ -89,18 +89,33 @@ def load_head_transforms(path: str | Path, n_frames: int) -> np.ndarray:
         raise ExportError(f"{path}: expected a .npy of (F, 4, 4) head transforms, got {exc}") from None
     if T.shape != (n_frames, 4, 4):
         raise ExportError(f"{path}: expected head transforms of shape ({n_frames}, 4, 4), got {T.shape}")
+    if not (np.issubdtype(T.dtype, np.floating) or np.issubdtype(T.dtype, np.integer)):
+        raise ExportError(f"{path}: expected numeric head transforms, got dtype {T.dtype}")
+    T = T.astype(np.float64)
     bad = ~np.isfinite(T).all(axis=(1, 2))
     if bad.any():
         raise ExportError(f"{path}: expected finite head transforms, got NaN in {int(bad.sum())} frames "
                           f"(first: row {int(np.flatnonzero(bad)[0])}); stabilisation failed there")
-    return T.astype(np.float64)
+    # rigid: R^T R = I, det R = +1, bottom row (0, 0, 0, 1)
+    R = T[:, :3, :3]
+    off = np.abs(np.einsum("fji,fjk->fik", R, R) - np.eye(3)).max(axis=(1, 2))
+    bottom = np.abs(T[:, 3] - [0.0, 0.0, 0.0, 1.0]).max(axis=1)
+    bad = (off > 1e-4) | (bottom > 1e-9) | (np.linalg.det(R) < 0)
+    if bad.any():
+        k = int(np.flatnonzero(bad)[0])
+        raise ExportError(f"{path}: expected rigid head transforms (rotation and translation), got a non-rigid matrix "
+                          f"in {int(bad.sum())} frames (first: row {k}, |R^T R - I| = {off[k]:.3g})")
+    return T
 
 
 def run(args) -> int:
     out = Path(args.output)
     if out.suffix.lower() not in SUFFIXES:
         raise ExportError(f"the output must end in one of {list(SUFFIXES)}, got {out.name!r}")
-    check_not_input(out, [args.take, args.rig, args.mesh, args.layout, args.head_transforms])
+    inputs = [args.take, args.rig, args.mesh, args.layout, args.head_transforms]
+    check_not_input(out, inputs)
+    if args.mesh and out.suffix.lower() != ".usdz":  # a texture is written beside .usda/.usdc
+        check_not_input(out.with_name(f"{out.stem}_basecolor.png"), inputs)
     take = load_motion(args.take)
     rig = Rig.load(args.rig, labels=take.labels)
     head_T = None
@@ -129,6 +144,7 @@ def run(args) -> int:
         mesh = read_mesh(args.mesh)
     # markers missing after gap filling take their marker-mesh neighbours' displacement (METHOD §10)
     pos, miss = fill_missing_displacements(rig, take.positions[:, rig.order_of(take.labels)])
+    warn_if_not_in_rig_space(rig, pos, "export-usd")
     if miss.unfilled[rows].any():
         bad = int(rows[np.flatnonzero(miss.unfilled[rows].any(axis=1))[0]]) + first
         raise ExportError(f"file frame {bad} has no visible marker; fill the take's gaps first (mimika clean)")

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from mimika._atomic import check_not_input
-from mimika.cli.common import FrameRange, Progress, frame_range_type, neutral_index, output_pattern_type
+from mimika.cli.common import FrameRange, Progress, frame_range_type, neutral_index, output_pattern_type, warn_if_not_in_rig_space
 from mimika.engine.rig import Rig
 from mimika.errors import ExportError, RenderError
 from mimika.io.layout import read_layout
@@ -112,6 +112,7 @@ def run(args) -> int:
                         marker_groups=None if layout is None else layout.groups, **kw)
     # (F, m, 3) rig order; markers missing after gap filling take their neighbours' displacement
     pos, miss = fill_missing_displacements(rig, take.positions[:, order])
+    warn_if_not_in_rig_space(rig, pos, "render")
     sel = np.asarray(frames) - first
     if miss.unfilled[sel].any():
         bad = int(sel[np.flatnonzero(miss.unfilled[sel].any(axis=1))[0]]) + first

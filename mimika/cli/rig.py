@@ -135,23 +135,23 @@ def read_marker_positions(path, vertices, *, frame: int | None = None) -> dict[s
             if lab in out:
                 raise RigError(f"{path}: line {i}: marker {lab!r} appears twice")
             try:
-                if width == 4:
-                    out[lab] = np.array([float(c) for c in r[1:]], dtype=np.float64)
-                else:
-                    vid = int(r[1])
-                    if not 0 <= vid < n:
-                        raise RigError(f"{path}: line {i}: vertex of {lab!r} must lie in 0..{n - 1}, got {vid}")
-                    out[lab] = np.asarray(vertices[vid], dtype=np.float64).copy()
+                vals = [float(c) for c in r[1:]] if width == 4 else int(r[1])
             except ValueError:
                 want = "x,y,z numbers" if width == 4 else "an integer vertex id"
                 raise RigError(f"{path}: line {i}: expected {want} after the label, got {r[1:]}") from None
+            if width == 4:
+                out[lab] = np.array(vals, dtype=np.float64)
+            else:
+                if not 0 <= vals < n:  # a RigError of its own, outside the parse's except
+                    raise RigError(f"{path}: line {i}: vertex of {lab!r} must lie in 0..{n - 1}, got {vals}")
+                out[lab] = np.asarray(vertices[vals], dtype=np.float64).copy()
     return _check_finite(path, out)
 
 
 def _check_finite(path, markers: dict) -> dict:
     bad = sorted(lab for lab, p in markers.items() if not np.isfinite(p).all())
     if bad:
-        raise RigError(f"{path}: markers must have finite positions, got missing/NaN for {bad}")
+        raise RigError(f"{path}: markers must have finite positions, got missing, NaN or infinite values for {bad}")
     return markers
 
 

@@ -69,7 +69,9 @@ def _mesh_arrays(mesh) -> tuple[np.ndarray, np.ndarray]:
     if v.ndim != 2 or v.shape[1] != 3 or len(v) == 0 or f.ndim != 2 or f.shape[1] != 3 or len(f) == 0:
         raise RigError(f"mesh must have (n, 3) vertices and (f, 3) faces, got {v.shape} and {f.shape}")
     if not np.isfinite(v).all():
-        raise RigError("mesh vertices must be finite")
+        bad = np.flatnonzero(~np.isfinite(v).all(axis=1))
+        raise RigError(f"mesh vertices must be finite, got {bad.size} non-finite vertices (first: vertex {int(bad[0])}, "
+                       f"{v[bad[0]].tolist()}); check the mesh's scale or units")
     return v, f
 
 

@@ -17,6 +17,9 @@ from mimika.errors import RecordError
 
 __all__ = ["lowpass", "lowpass_report", "resample", "resample_report"]
 
+#: Largest resampling factor: beyond it the output is interpolation only (and, at 1e9 Hz, 200 GB).
+MAX_UPSAMPLE = 16
+
 _KINDS = ("cubic", "linear")
 
 
@@ -137,6 +140,9 @@ def resample_report(take: Take, rate: float, *, kind: str = "cubic") -> tuple[Ta
     F, m = take.n_frames, take.n_markers
     # positions in input-sample units: output i sits at u_i = i * rate_in / rate_out, so a time
     # that hits an input sample is exactly its integer index (i * rate_in is an exact product)
+    if r_out > MAX_UPSAMPLE * take.rate:
+        raise RecordError(f"rate must be at most {MAX_UPSAMPLE}x the take's {take.rate:g} Hz "
+                          f"({MAX_UPSAMPLE * take.rate:g} Hz), got {rate!r}")
     n_out = int(np.floor((F - 1) * r_out / take.rate + 1e-9)) + 1
     u = np.arange(n_out, dtype=np.float64) * take.rate / r_out  # (q,)
     u = np.minimum(u, F - 1)

@@ -10,6 +10,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import zipfile
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -262,8 +263,8 @@ class Rig:
                 arrays = {k: z[k] for k in _ARRAYS}
         except FileNotFoundError:
             raise
-        except (OSError, KeyError, ValueError, json.JSONDecodeError) as exc:
-            raise RigError(f"{path}: not a mimika rig file ({exc})") from None
+        except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile, json.JSONDecodeError) as exc:
+            raise RigError(f"{path}: not a mimika rig file, or a damaged one ({exc})") from None
         if not isinstance(meta, dict):
             raise RigError(f"{path}: rig metadata must be a JSON object, got {type(meta).__name__}")
         if meta.get("format") not in _READABLE_FORMATS:

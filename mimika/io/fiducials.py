@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -70,6 +71,11 @@ def _ict_arrays(ict_dir) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
             lm = np.asarray(z["landmarks_multipie68"], dtype=np.int64)
     except KeyError as exc:
         raise FiducialError(f"{path}: expected arrays neutral, faces_quad, landmarks_multipie68, missing {exc}") from None
+    except FileNotFoundError:
+        raise
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
+        raise FiducialError(f"{path}: expected the ICT face template (.npz of neutral, faces_quad, landmarks_multipie68), "
+                            f"got an unreadable file ({exc})") from None
     tri = np.concatenate([quads[:, [0, 1, 2]], quads[quads[:, 3] >= 0][:, [0, 2, 3]]])
     return neutral, tri, lm
 
@@ -127,7 +133,8 @@ def read_fiducials(path: str | os.PathLike, mesh=None) -> Fiducials:
     if points is None and isinstance(data.get("fiducials"), list):
         points = {e.get("name"): e.get("point") for e in data["fiducials"] if isinstance(e, dict)}
     if not isinstance(points, dict) or not points:
-        raise FiducialError(f"{p}: expected 'points' to map fiducial names to [x, y, z], got {type(points).__name__}")
+        got = "an empty table" if isinstance(points, dict) else ("nothing" if points is None else type(points).__name__)
+        raise FiducialError(f"{p}: expected 'points' to map fiducial names to [x, y, z], got {got}")
     units = data.get("units", "mm")
     if units not in _UNITS:
         raise FiducialError(f"{p}: units must be one of {list(_UNITS)}, got {units!r}")

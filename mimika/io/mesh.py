@@ -107,7 +107,10 @@ def _load(path: Path):
             return trimesh.load(str(path), process=False)
     except Exception as exc:  # trimesh raises anything from KeyError to struct.error
         what = str(exc).splitlines()[0][:120] if str(exc) else type(exc).__name__
-        raise _fail(path, f"expected a readable {path.suffix.lstrip('.').upper()} mesh, got an error from the reader: {what}") from None
+        kind = path.suffix.lstrip(".").upper()
+        if isinstance(exc, ImportError):  # trimesh reached for a text-encoding helper: the bytes are not text
+            what = "the file is not text (binary data under a text format's name?)"
+        raise _fail(path, f"expected a readable {kind} mesh, got an error from the reader ({type(exc).__name__}): {what}") from None
 
 
 def _geometries(path: Path, loaded) -> list[tuple[trimesh.Trimesh, np.ndarray]]:

@@ -21,7 +21,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from mimika.errors import MimikaError
+from mimika._atomic import check_output_path
+from mimika.errors import JobError, MimikaError
 from mimika.job.manifest import remove_stale_temporaries
 from mimika.job.spec import JobSpec, Unit, job_units
 from mimika.job.unit import UnitResult, run_unit, up_to_date
@@ -126,6 +127,9 @@ def run_job(
     if n_jobs < 1:
         raise MimikaError(f"--jobs must be >= 1, got {jobs}")
     units = job_units(job)
+    if job.output.exists() and not job.output.is_dir():
+        raise JobError(f"the output folder must be a folder, got the file {str(job.output)!r}")
+    check_output_path(job.output / "manifest.json")  # no file in the way of the folder either
     job.output.mkdir(parents=True, exist_ok=True)
     removed = remove_stale_temporaries(job.output)
     results: dict[str, UnitResult] = {}

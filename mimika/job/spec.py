@@ -12,6 +12,7 @@ from __future__ import annotations
 import glob
 import hashlib
 import json
+import math
 import os
 import re
 import tomllib
@@ -20,8 +21,10 @@ from pathlib import Path, PurePosixPath
 
 from mimika import __version__
 from mimika.engine.train import DEFAULT_TRAIN_RIDGE
-from mimika.errors import JobError, OutputError
+from mimika.errors import JobError, MimikaError, OutputError, RenderError
 from mimika.frames import FrameRange
+from mimika.io import read_layout
+from mimika.render.camera import parse_camera
 
 __all__ = [
     "JobSpec",
@@ -188,8 +191,8 @@ class _Table:
         if v is None:
             return None
         v = float(v)
-        if (positive and not v > 0) or (minimum is not None and v < minimum) or v != v:
-            need = "a number > 0" if positive else f"a number >= {minimum}"
+        if (positive and not v > 0) or (minimum is not None and v < minimum) or not math.isfinite(v):
+            need = "a finite number > 0" if positive else f"a finite number >= {minimum}"
             raise JobError(f"{self.key(k)}: expected {need}, got {v!r}")
         return v
 
@@ -255,6 +258,11 @@ def _template(t: _Table, k: str, default: str, suffixes: tuple[str, ...]) -> str
     bad = sorted(names - set(_PLACEHOLDERS))
     if bad:
         raise JobError(f"{t.key(k)}: expected placeholders from {{unit}}, {{take}}, {{target}}, got {{{bad[0]}}} in {v!r}")
+    try:
+        v.format(**{n: "x" for n in _PLACEHOLDERS})
+    except (ValueError, IndexError, KeyError) as exc:  # an unbalanced brace, "{}" or "{0}"
+        raise JobError(f"{t.key(k)}: expected a path with balanced {{unit}}, {{take}}, {{target}} placeholders, "
+                       f"got {v!r} ({exc})") from None
     if suffixes and not v.lower().endswith(suffixes):
         raise JobError(f"{t.key(k)}: expected a path ending in {' or '.join(suffixes)}, got {v!r}")
     return v
@@ -321,9 +329,7 @@ def _targets(raw, base: Path) -> tuple[TargetSpec, ...]:
         fid = None if fid_s == "auto" else _input_file(base, fid_s, t.key("fiducials"))
         shapes_s = t.get("train_shapes", (str,), what="an example-shapes .npz path")
         shapes = None if shapes_s is None else _input_file(base, shapes_s, t.key("train_shapes"))
-        ridge = t.number("train_ridge", DEFAULT_TRAIN_RIDGE, positive=True)
-        if ridge == float("inf"):
-            raise JobError(f"{t.key('train_ridge')}: expected a finite number > 0, got inf")
+        ridge = t.number("train_ridge", DEFAULT_TRAIN_RIDGE, positive=True)  # finite, like every number here
         nonneg = t.get("train_nonnegative", (bool,), False)
         for k in ("train_ridge", "train_nonnegative"):
             if shapes is None and k in item:
@@ -384,6 +390,7 @@ def _outputs(raw) -> dict:
         if fmt is not None:
             if fmt not in ("usda", "usdc", "usdz"):
                 raise JobError(f"output.usd.format: expected one of usda, usdc, usdz, got {fmt!r}")
+            _same_format(ut, path, fmt)
             path = path.rsplit(".", 1)[0] + "." + fmt
         mi = ut.get("max_influences", (int,))
         if mi is not None and not 1 <= mi <= 6:
@@ -401,6 +408,7 @@ def _outputs(raw) -> dict:
         if fmt is not None:
             if fmt not in ("c3d", "csv"):
                 raise JobError(f"output.take.format: expected c3d or csv, got {fmt!r}")
+            _same_format(tt, path, fmt)
             path = path.rsplit(".", 1)[0] + "." + fmt
         tt.done()
         res["take"] = TakeOutSpec(path)
@@ -412,14 +420,18 @@ def _outputs(raw) -> dict:
     return res
 
 
+def _same_format(t: _Table, path: str, fmt: str) -> None:
+    """A ``path`` given with a ``format`` of another suffix is refused, not silently renamed."""
+    if "path" in t.data and not path.lower().endswith("." + fmt):
+        raise JobError(f"{t.key('format')}: expected the suffix of {t.key('path')} ({path!r}) or no format, got {fmt!r}")
+
+
 def _check_camera(text: str) -> None:
-    parts = text.split(":")
+    """The renderer's own parser and checks (coincident points, fov, up along the view)."""
     try:
-        nums = [[float(x) for x in p.split(",")] for p in parts]
-    except ValueError:
-        nums = []
-    if len(nums) not in (2, 3) or len(nums[0]) != 3 or len(nums[1]) != 3 or (len(nums) == 3 and len(nums[2]) != 1):
-        raise JobError(f"output.frames.camera: expected \"px,py,pz:tx,ty,tz[:fov]\" (mm, degrees), got {text!r}")
+        parse_camera(text)
+    except RenderError as exc:
+        raise JobError(f"output.frames.camera: expected \"px,py,pz:tx,ty,tz[:fov]\" (mm, degrees), got {text!r} ({exc})") from None
 
 
 def parse_job(data: dict, source: Path, *, output: str | os.PathLike | None = None) -> JobSpec:
@@ -495,8 +507,30 @@ def load_job(path: str | os.PathLike, *, output: str | os.PathLike | None = None
     except tomllib.TOMLDecodeError as exc:
         raise JobError(f"{p}: expected a TOML job file, got invalid TOML ({exc})") from None
     job = parse_job(data, p.resolve(), output=output)
-    job_units(job)  # checks output containment and unit name clashes before anything is written
+    units = job_units(job)  # checks output containment and unit name clashes before anything is written
+    _check_layout_and_inputs(job, units)
     return job
+
+
+def _check_layout_and_inputs(job: JobSpec, units) -> None:
+    """Before anything is written: the layout reads and has the groups ``[gains]`` names, and
+    no output path of any unit is one of the job's input files."""
+    try:
+        layout = read_layout(job.layout)
+    except MimikaError as exc:
+        raise JobError(f"job.layout: expected a marker layout, got {exc}") from None
+    for name, _ in job.gains:
+        if name not in layout.groups:
+            raise JobError(f"gains.{name}: expected a group of the layout ({sorted(layout.groups)}), got {name!r}")
+    inputs = {Path(x).resolve() for x in (*job.takes, job.layout, job.source)}
+    for t in job.targets:
+        inputs |= {Path(x).resolve() for x in (t.mesh, t.fiducials, t.train_shapes) if x is not None}
+    for u in units:
+        for kind, rel in u.paths:
+            out = (job.output / rel).resolve()
+            if out in inputs:
+                key = f"output.{kind}" + (".path" if kind in ("frames", "usd", "take") else "")
+                raise JobError(f"{key}: expected an output path, got {rel!r}, which is the input {str(out)!r}")
 
 
 def job_units(job: JobSpec) -> tuple[Unit, ...]:

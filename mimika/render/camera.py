@@ -49,7 +49,8 @@ class Camera:
         if np.linalg.norm(d) == 0:
             raise RenderError("camera position and target must differ, got the same point")
         if np.linalg.norm(np.cross(d, self.up)) < 1e-9 * np.linalg.norm(d):
-            raise RenderError(f"camera up {self.up} must not be parallel to the view direction {tuple(d)}")
+            raise RenderError(f"camera up {tuple(float(x) for x in self.up)} must not be parallel to the view direction "
+                              f"{tuple(float(x) for x in d)}")
 
     def view(self) -> np.ndarray:
         """(4, 4) float64 world -> view matrix (camera looks down -Z of its own frame)."""

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import os
 import re
+import zipfile
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -251,6 +252,10 @@ def load_point_cache(path: str | os.PathLike) -> np.ndarray:
     Loaded with ``allow_pickle=False``; a (n, 3) array is one frame.
     """
     p = Path(path)
+    with open(p, "rb") as fh:  # FileNotFoundError propagates: the CLI names the file
+        magic = fh.read(6)
+    if not (magic == b"\x93NUMPY" or magic[:4] == b"PK\x03\x04"):  # else np.load would guess "pickled data"
+        raise RenderError(f"{p}: expected a .npy/.npz point cache, got a file that is neither (it starts {magic!r})")
     try:
         z = np.load(p, allow_pickle=False)
         if isinstance(z, np.lib.npyio.NpzFile):
@@ -264,8 +269,10 @@ def load_point_cache(path: str | os.PathLike) -> np.ndarray:
             a = z
     except FileNotFoundError:
         raise
-    except (OSError, ValueError) as exc:
-        raise RenderError(f"{p}: expected a .npy/.npz point cache, got {exc}") from None
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
+        raise RenderError(f"{p}: expected a .npy/.npz point cache, got an unreadable file ({exc})") from None
+    if not (np.issubdtype(a.dtype, np.floating) or np.issubdtype(a.dtype, np.integer)):
+        raise RenderError(f"{p}: expected a numeric point cache, got dtype {a.dtype}")
     a = np.asarray(a, dtype=np.float64)
     if a.ndim == 2:
         a = a[None]

@@ -113,6 +113,12 @@ def test_glob_takes_relative_to_job_file(tmp_path, samples):
         ("[gains]\nmouth = 'loud'", "", "gains.mouth: expected an integer or a number, got a string"),
         ("", "neutral_frame = 1.5", "job.neutral_frame: expected an integer, got a number"),
         ("[output]\nmovie = true", "", "output.movie: expected [output.frames] with PNG frames"),
+        ("[cleanup]\nmax_gap = inf", "", "cleanup.max_gap: expected a finite number >= 0.0, got inf"),
+        ("[gains]\nnope = 2.0", "", "gains.nope: expected a group of the layout"),
+        ("[output.frames]\ncamera = '0,0,0:0,0,0:30'", "", "camera position and target must differ"),
+        ("[output.frames]\npath = '{unit}/{take.####.png'", "", "output.frames.path: expected a path with balanced"),
+        ('[output.usd]\nformat = "usda"\npath = "{unit}/x.usdc"', "",
+         "output.usd.format: expected the suffix of output.usd.path ('{unit}/x.usdc') or no format, got 'usda'"),
     ],
 )
 def test_bad_values_are_one_line_exit_2(capsys, tmp_path, samples, extra, job_extra, needle):
@@ -131,6 +137,30 @@ def test_missing_files(capsys, tmp_path, samples):
     assert "target[0].mesh: expected an existing file, got 'head.glb'" in _run_error(capsys, tmp_path, job)
     line = _run_error(capsys, tmp_path, tmp_path / "absent.toml")
     assert "expected a job file" in line and "absent.toml" in line
+
+
+def test_a_bad_layout_and_an_output_onto_an_input_are_refused_before_anything_is_written(capsys, tmp_path, samples):
+    bad = tmp_path / "bad.layout.toml"
+    bad.write_text("[layout\nname=")
+    p = _job(tmp_path, samples)
+    p.write_text(p.read_text().replace(str(samples / "animface" / "animface41.layout.toml"), str(bad)))
+    assert "job.layout: expected a marker layout, got" in _run_error(capsys, tmp_path, p)
+    # a retargeted take written over the job's own input take
+    take = tmp_path / "out" / "src.c3d"
+    take.parent.mkdir()
+    take.write_bytes((samples / "animface" / "Jaw.c3d").read_bytes())
+    before = take.read_bytes()
+    p.write_text(f'[job]\ntakes = ["{take}"]\nlayout = "{samples / "animface" / "animface41.layout.toml"}"\n'
+                 f'[[target]]\nname = "lps"\nmesh = "{samples / "lee-perry-smith-head" / "LeePerrySmith.glb"}"\n'
+                 '[output.take]\npath = "src.c3d"\n')
+    rc = main(["run", str(p), "--output", str(tmp_path / "out"), "--quiet"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "output.take.path: expected an output path, got 'src.c3d', which is the input" in err
+    assert err.count("\n") == 1 and take.read_bytes() == before
+    assert sorted(x.name for x in (tmp_path / "out").iterdir()) == ["src.c3d"]  # nothing else written
+    # an output folder that is a file
+    rc = main(["run", str(_job(tmp_path, samples)), "--output", str(take), "--quiet"])
+    assert rc == 2 and "the output folder must be a folder, got the file" in capsys.readouterr().err
 
 
 def test_required_keys_and_bad_toml(capsys, tmp_path, samples):
@@ -223,7 +253,7 @@ def test_train_shapes_and_ridge(capsys, tmp_path, samples):
     assert plain.train_shapes is None and plain.train_ridge == 0.1
     for bad, needle in (
         ('train_shapes = "none.npz"', "target[0].train_shapes: expected an existing file, got 'none.npz'"),
-        ('train_shapes = "facs.npz"\ntrain_ridge = 0', "target[0].train_ridge: expected a number > 0, got 0.0"),
+        ('train_shapes = "facs.npz"\ntrain_ridge = 0', "target[0].train_ridge: expected a finite number > 0, got 0.0"),
         ('train_shapes = "facs.npz"\ntrain_ridge = inf', "target[0].train_ridge: expected a finite number > 0, got inf"),
         ("train_ridge = 0.5", "target[0].train_ridge: expected train_shapes beside it"),
         ("train_nonnegative = true", "target[0].train_nonnegative: expected train_shapes beside it"),

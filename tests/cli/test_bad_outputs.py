@@ -1,0 +1,123 @@
+"""Bad output paths and damaged files, across commands: one line, exit 2, nothing written,
+no input overwritten (found by a review that ran every command on such input)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mimika.cli import main
+
+
+def _one_line_exit_2(capsys, argv) -> str:
+    rc = main(argv)
+    err = capsys.readouterr().err
+    assert rc == 2, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in err, err
+    return lines[0]
+
+
+@pytest.fixture(scope="module")
+def retarget_out(tmp_path_factory, samples):
+    out = tmp_path_factory.mktemp("bo") / "out"
+    assert main(["retarget", str(samples / "animface" / "Nose.c3d"), "--layout", str(samples / "animface" / "animface41.layout.toml"),
+                 "--target", str(samples / "lee-perry-smith-head" / "LeePerrySmith.glb"),
+                 "--target-fiducials", str(samples / "lee-perry-smith-head" / "landmarks.json"), "-o", str(out)]) == 0
+    return out
+
+
+def test_an_output_under_a_file_is_one_line(capsys, tmp_path, samples, head_path, retarget_out):
+    afile = tmp_path / "afile"
+    afile.write_text("x")
+    lay = str(samples / "animface" / "animface41.layout.toml")
+    for argv in (
+        ["rig", str(head_path), "--layout", lay, "--markers", str(retarget_out / "Nose.c3d"), "-o", str(afile / "r.npz")],
+        ["clean", str(retarget_out / "Nose.c3d"), "-o", str(afile / "x.csv")],
+        ["fiducials", str(head_path), "-o", str(afile / "f.json")],
+    ):
+        line = _one_line_exit_2(capsys, argv)
+        assert "cannot make the folder of the output" in line and "is a file" in line
+    assert afile.read_text() == "x"
+
+
+def test_a_later_bad_output_leaves_no_earlier_one_written(capsys, tmp_path, samples, head_path, retarget_out):
+    (tmp_path / "w.glb").mkdir()
+    line = _one_line_exit_2(capsys, ["rig", str(head_path), "--layout", str(samples / "animface" / "animface41.layout.toml"),
+                                     "--markers", str(retarget_out / "Nose.c3d"), "-o", str(tmp_path / "a.npz"),
+                                     "--export-colored", str(tmp_path / "w.glb")])
+    assert "expected a file path for the output, got the directory" in line
+    assert not (tmp_path / "a.npz").exists()
+    (tmp_path / "rt" / "retarget.json").mkdir(parents=True)
+    _one_line_exit_2(capsys, ["retarget", str(samples / "animface" / "Nose.c3d"), "--layout", str(samples / "animface" / "animface41.layout.toml"),
+                              "--target", str(head_path), "-o", str(tmp_path / "rt")])
+    assert sorted(p.name for p in (tmp_path / "rt").iterdir()) == ["retarget.json"]
+    line = _one_line_exit_2(capsys, ["fiducials", str(head_path), "-o", str(tmp_path / "e.json"), "--preview", str(tmp_path / "e.json")])
+    assert "--preview and -o must be two files" in line and not (tmp_path / "e.json").exists()
+
+
+def test_damaged_files_are_one_line(capsys, tmp_path, head_path, retarget_out):
+    trunc = tmp_path / "trunc.npz"
+    trunc.write_bytes((retarget_out / "rig.npz").read_bytes()[:1000])
+    line = _one_line_exit_2(capsys, ["export-usd", str(retarget_out / "Nose.c3d"), "--rig", str(trunc),
+                                     "--head-transforms", str(retarget_out / "head_transforms.npy"), "-o", str(tmp_path / "x.usdc")])
+    assert "not a mimika rig file, or a damaged one" in line
+    assert "got an unreadable file" in _one_line_exit_2(capsys, ["fiducials", str(head_path), "-o", str(tmp_path / "f.json"),
+                                                                 "--template-dir", str(trunc)])
+    ok = tmp_path / "ok.npy"
+    np.save(ok, np.zeros((1, 2, 3)))
+    (tmp_path / "empty.npy").write_bytes(b"")
+    np.save(tmp_path / "str.npy", np.array([["a"] * 3] * 2))
+    assert "got a file that is neither" in _one_line_exit_2(capsys, ["diff", str(tmp_path / "empty.npy"), str(ok), "--geometry"])
+    assert "expected a numeric point cache, got dtype <U1" in _one_line_exit_2(capsys, ["diff", str(tmp_path / "str.npy"), str(ok), "--geometry"])
+    T = np.load(retarget_out / "head_transforms.npy", allow_pickle=False)
+    np.save(tmp_path / "ht_str.npy", T.astype(str))
+    np.save(tmp_path / "ht_zero.npy", np.zeros_like(T))
+    base = ["export-usd", str(retarget_out / "Nose.c3d"), "--rig", str(retarget_out / "rig.npz"), "-o", str(tmp_path / "u.usdc")]
+    assert "expected numeric head transforms" in _one_line_exit_2(capsys, base + ["--head-transforms", str(tmp_path / "ht_str.npy")])
+    assert "expected rigid head transforms" in _one_line_exit_2(capsys, base + ["--head-transforms", str(tmp_path / "ht_zero.npy")])
+    assert not (tmp_path / "u.usdc").exists() and not (tmp_path / "x.usdc").exists()
+
+
+def test_diff_never_writes_into_its_inputs(capsys, tmp_path):
+    from mimika.render import write_png
+
+    a, b = tmp_path / "a", tmp_path / "b"
+    for d, v in ((a, 0), (b, 255)):
+        write_png(d / "f.0001.png", np.full((8, 8, 4), v, dtype=np.uint8))
+    before = {p: p.read_bytes() for p in (a / "f.0001.png", b / "f.0001.png")}
+    assert "would overwrite the input" in _one_line_exit_2(capsys, ["diff", str(a), str(b), "--report", str(a / "f.0001.png")])
+    assert "--heatmaps must be a folder of its own" in _one_line_exit_2(capsys, ["diff", str(a), str(b), "--heatmaps", str(a)])
+    assert {p: p.read_bytes() for p in before} == before
+    assert main(["diff", str(a), str(b), "--heatmaps", str(tmp_path / "h"), "--quiet"]) == 1  # they differ: the heat map is written
+    assert (tmp_path / "h" / "diff.0001.png").is_file()
+
+
+def test_argparse_errors_and_huge_rates_are_one_line(capsys, tmp_path, retarget_out):
+    with pytest.raises(SystemExit) as exc:
+        main(["render", str(retarget_out / "Nose.c3d"), "--rig", "r.npz", "-o", "f.png", "--size", "0x0"])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "expected a size like 1280x720, got '0x0'" in err and "usage:" not in err
+    line = _one_line_exit_2(capsys, ["clean", str(retarget_out / "Nose.c3d"), "-o", str(tmp_path / "c.csv"), "--rate", "1e9"])
+    assert "rate must be at most 16x the take's 60 Hz (960 Hz)" in line and not (tmp_path / "c.csv").exists()
+
+
+def test_a_take_far_from_the_rig_is_said_not_refused(capsys, tmp_path, samples, retarget_out):
+    """The raw capture-space take on a retargeted rig (metres away): a warning names the fix."""
+    raw = samples / "animface" / "Nose.c3d"
+    assert main(["export-usd", str(raw), "--rig", str(retarget_out / "rig.npz"), "-o", str(tmp_path / "x.usdc"),
+                 "--frames", "1:3", "--quiet"]) == 0
+    err = capsys.readouterr().err
+    assert "mm (median) from the rig's rest markers" in err and "--head-transforms" in err
+    assert main(["export-usd", str(retarget_out / "Nose.c3d"), "--rig", str(retarget_out / "rig.npz"), "--head-transforms",
+                 str(retarget_out / "head_transforms.npy"), "-o", str(tmp_path / "y.usdc"), "--frames", "1:3", "--quiet"]) == 0
+    assert "from the rig's rest markers" not in capsys.readouterr().err
+
+
+def test_rig_vertex_ids_out_of_range_say_so(capsys, tmp_path, head_path, samples):
+    f = tmp_path / "vid.csv"
+    f.write_text("Chin,99999\nNoseTop,3\nNoseHead,5\n")
+    line = _one_line_exit_2(capsys, ["rig", str(head_path), "--layout", str(samples / "animface" / "animface41.layout.toml"),
+                                     "--markers", str(f), "-o", str(tmp_path / "r.npz")])
+    assert "vertex of 'Chin' must lie in 0..8843, got 99999" in line
