@@ -38,6 +38,8 @@ def check_output_path(path: str | os.PathLike) -> Path:
         parent = parent.parent
     if parent.exists() and not parent.is_dir():
         raise OutputError(f"cannot make the folder of the output {str(path)!r}: {str(parent)!r} is a file")
+    if parent.exists() and not os.access(parent, os.W_OK | os.X_OK):
+        raise OutputError(f"cannot write the output {str(path)!r}: the folder {str(parent)!r} is not writable")
     return target
 
 

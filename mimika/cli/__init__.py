@@ -72,7 +72,7 @@ def main(argv: list[str] | None = None) -> int:
         warnings.simplefilter("always", MimikaWarning)
         # numpy's floating-point RuntimeWarnings (overflow, invalid value) are not for users: the
         # checks that follow say what was wrong in one line (tests make numpy raise instead)
-        warnings.simplefilter("ignore", RuntimeWarning)
+        warnings.filterwarnings("ignore", r"(invalid value|overflow|divide by zero|underflow) encountered", RuntimeWarning)
         warnings.showwarning = _warn_line
         try:
             return int(args.func(args) or 0)
@@ -80,7 +80,8 @@ def main(argv: list[str] | None = None) -> int:
             sys.stderr.write(f"mimika {args.command}: error: {exc}\n")
             return 2
         except OSError as exc:  # unreadable or unwritable paths (missing, a directory, a file in the way, ...)
-            name = getattr(exc, "filename", None) or ""
+            # a failed rename names the temporary first and the real output second: say the output
+            name = getattr(exc, "filename2", None) or getattr(exc, "filename", None) or ""
             sys.stderr.write(f"mimika {args.command}: error: {exc.strerror or exc}{': ' + str(name) if name else ''}\n")
             return 2
         except KeyboardInterrupt:

@@ -14,6 +14,7 @@ import numpy as np
 from mimika._atomic import atomic_path, check_not_input
 from mimika.cli.common import non_negative_seconds, positive_number
 from mimika.engine import fill_gaps_report, lowpass_report, resample_report, stabilize_report
+from mimika.engine.filters import check_resample_rate
 from mimika.errors import OutputError
 from mimika.io import read_layout, read_take, write_take
 
@@ -89,6 +90,7 @@ def run(args) -> int:
         take, frep = lowpass_report(take, args.lowpass, order=args.order)
         print(*frep.lines(), sep="\n")
     if args.rate is not None:
+        check_resample_rate(take, args.rate)
         take, rrep = resample_report(take, args.rate)
         print(*rrep.lines(), sep="\n")
     write_take(take, args.output)

@@ -10,11 +10,12 @@ import json
 import math
 from pathlib import Path
 
-from mimika._atomic import atomic_open, check_not_input, check_output_path
+from mimika._atomic import atomic_open, check_not_input
 from mimika.errors import OutputError
 from mimika.render.diff import (
     DEFAULT_MAX_FRACTION,
     HAVE_FLIP,
+    collect_frames,
     compare_point_caches,
     compare_sequences,
 )
@@ -76,13 +77,14 @@ def run(args) -> int:
             inputs += sorted(Path(x).iterdir())
     if args.report:
         check_not_input(args.report, inputs)
-        check_output_path(args.report)
-    if args.heatmaps:
+    if args.heatmaps and not args.geometry:
         h = Path(args.heatmaps).resolve()
         if h in (Path(args.ref).resolve(), Path(args.out).resolve()):
             raise OutputError(f"--heatmaps must be a folder of its own, not an input folder, got {args.heatmaps!r}")
         if Path(args.heatmaps).exists() and not Path(args.heatmaps).is_dir():
             raise OutputError(f"--heatmaps must be a folder, got the file {args.heatmaps!r}")
+        for k in collect_frames(args.ref):  # every heat map that may be written
+            check_not_input(Path(args.heatmaps) / ("diff.png" if k is None else f"diff.{k:04d}.png"), inputs)
     if args.geometry:
         g = compare_point_caches(args.ref, args.out, tolerance=args.tolerance)
         data = g.as_dict()

@@ -100,11 +100,18 @@ def load_head_transforms(path: str | Path, n_frames: int) -> np.ndarray:
     R = T[:, :3, :3]
     off = np.abs(np.einsum("fji,fjk->fik", R, R) - np.eye(3)).max(axis=(1, 2))
     bottom = np.abs(T[:, 3] - [0.0, 0.0, 0.0, 1.0]).max(axis=1)
-    bad = (off > 1e-4) | (bottom > 1e-9) | (np.linalg.det(R) < 0)
-    if bad.any():
-        k = int(np.flatnonzero(bad)[0])
-        raise ExportError(f"{path}: expected rigid head transforms (rotation and translation), got a non-rigid matrix "
-                          f"in {int(bad.sum())} frames (first: row {k}, |R^T R - I| = {off[k]:.3g})")
+    det = np.linalg.det(R)
+    for bad, why in (
+        (bottom > 1e-9, lambda k: f"a bottom row {T[k, 3].tolist()}, not [0, 0, 0, 1]" + (
+            " (transposed? mimika's matrices act on column vectors, translation in column 3)"
+            if np.abs(T[k, :3, 3]).max() == 0 and np.abs(T[k, 3, :3]).max() > 0 else "")),
+        (off > 1e-4, lambda k: f"a rotation part that is not orthonormal (|R^T R - I| = {off[k]:.3g})"),
+        (det < 0, lambda k: f"a reflection (det R = {det[k]:.3g})"),
+    ):
+        if bad.any():
+            k = int(np.flatnonzero(bad)[0])
+            raise ExportError(f"{path}: expected rigid head transforms (rotation and translation), got {why(k)} in "
+                              f"{int(bad.sum())} frames (first: row {k})")
     return T
 
 
@@ -144,7 +151,8 @@ def run(args) -> int:
         mesh = read_mesh(args.mesh)
     # markers missing after gap filling take their marker-mesh neighbours' displacement (METHOD §10)
     pos, miss = fill_missing_displacements(rig, take.positions[:, rig.order_of(take.labels)])
-    warn_if_not_in_rig_space(rig, pos, "export-usd")
+    warn_if_not_in_rig_space(rig, pos, "export-usd", "a take of another actor needs mimika retarget first" + (
+        "" if head_T is not None else "; a retarget run's take needs its --head-transforms"))
     if miss.unfilled[rows].any():
         bad = int(rows[np.flatnonzero(miss.unfilled[rows].any(axis=1))[0]]) + first
         raise ExportError(f"file frame {bad} has no visible marker; fill the take's gaps first (mimika clean)")

@@ -10,7 +10,7 @@ from __future__ import annotations
 import warnings
 from pathlib import Path
 
-from mimika._atomic import check_not_input, check_output_path
+from mimika._atomic import check_not_input
 from mimika.engine.fiducials import check_fiducials, detect_fiducials
 from mimika.errors import MimikaWarning, OutputError
 from mimika.io.fiducials import load_fiducial_template, read_fiducials, write_fiducials, write_preview
@@ -39,14 +39,10 @@ def run(args) -> int:
     check_not_input(args.output, inputs)
     if Path(args.output).suffix.lower() != ".json":
         raise OutputError(f"-o must end in .json, got {args.output!r}")
-    check_output_path(args.output)
     if args.preview:
         check_not_input(args.preview, inputs)
         if Path(args.preview).resolve() == Path(args.output).resolve():
             raise OutputError(f"--preview and -o must be two files, got {args.output!r} for both")
-        if Path(args.preview).suffix.lower() != ".png":
-            raise OutputError(f"--preview must end in .png, got {args.preview!r}")
-        check_output_path(args.preview)
     mesh = read_mesh(args.scan, units=args.units, scale=args.scale)
     if args.given:
         result = read_fiducials(args.given, mesh)

@@ -103,6 +103,12 @@ def run(args) -> int:
     if suffix not in ("png", "exr"):
         raise RenderError(f"the output pattern must end in .png or .exr, got .{suffix}")
     inputs = [take_path, args.rig, args.mesh, args.layout]
+    for fr in frames:  # every output checked before the first frame is drawn (paths only: cheap)
+        check_not_input(pattern.path(fr), inputs)
+        if suffix == "png" and args.exr:
+            check_not_input(str(Path(pattern.path(fr)).with_suffix(".exr")), inputs)
+    if args.preview:
+        check_not_input(args.preview, inputs)
     mesh = read_mesh(args.mesh) if args.mesh else None
     camera = parse_camera(args.camera) if args.camera else None
     w, h = args.size
@@ -112,7 +118,8 @@ def run(args) -> int:
                         marker_groups=None if layout is None else layout.groups, **kw)
     # (F, m, 3) rig order; markers missing after gap filling take their neighbours' displacement
     pos, miss = fill_missing_displacements(rig, take.positions[:, order])
-    warn_if_not_in_rig_space(rig, pos, "render")
+    warn_if_not_in_rig_space(rig, pos, "render", "a take of another actor needs mimika retarget first" + (
+        "" if head_T is not None else "; a retarget run's take, with its head motion, renders with --stabilize --layout"))
     sel = np.asarray(frames) - first
     if miss.unfilled[sel].any():
         bad = int(sel[np.flatnonzero(miss.unfilled[sel].any(axis=1))[0]]) + first
@@ -127,13 +134,11 @@ def run(args) -> int:
             i = fr - first
             T = None if head_T is None else head_T[i]
             out = pattern.path(fr)
-            check_not_input(out, inputs)
             if suffix == "png":
                 write_png(out, renderer.render(pos[i], head_transform=T))
                 if args.exr:
                     d = renderer.render_float(pos[i], head_transform=T)
                     exr = str(Path(out).with_suffix(".exr"))
-                    check_not_input(exr, inputs)
                     write_exr(exr, d["RGBA"], z=d["Z"], normals=d["N"])
             else:
                 d = renderer.render_float(pos[i], head_transform=T)

@@ -15,10 +15,19 @@ from mimika.engine.cleanup import FilterReport, runs
 from mimika.engine.records import Take
 from mimika.errors import RecordError
 
-__all__ = ["lowpass", "lowpass_report", "resample", "resample_report"]
+__all__ = ["lowpass", "lowpass_report", "resample", "resample_report", "check_resample_rate", "MAX_UPSAMPLE"]
 
-#: Largest resampling factor: beyond it the output is interpolation only (and, at 1e9 Hz, 200 GB).
+#: Largest resampling factor that ``mimika clean --rate`` and jobs accept (:func:`check_resample_rate`):
+#: beyond it the output is interpolation only, and a mistyped 1e9 Hz would ask for 200 GB.
 MAX_UPSAMPLE = 16
+
+
+def check_resample_rate(take: Take, rate: float) -> None:
+    """Raise RecordError for a rate above ``MAX_UPSAMPLE`` x the take's (the CLI and jobs call it;
+    :func:`resample` itself takes any positive rate)."""
+    if float(rate) > MAX_UPSAMPLE * take.rate:
+        raise RecordError(f"rate must be at most {MAX_UPSAMPLE}x the take's {take.rate:g} Hz "
+                          f"({MAX_UPSAMPLE * take.rate:g} Hz), got {rate!r}")
 
 _KINDS = ("cubic", "linear")
 
@@ -140,9 +149,6 @@ def resample_report(take: Take, rate: float, *, kind: str = "cubic") -> tuple[Ta
     F, m = take.n_frames, take.n_markers
     # positions in input-sample units: output i sits at u_i = i * rate_in / rate_out, so a time
     # that hits an input sample is exactly its integer index (i * rate_in is an exact product)
-    if r_out > MAX_UPSAMPLE * take.rate:
-        raise RecordError(f"rate must be at most {MAX_UPSAMPLE}x the take's {take.rate:g} Hz "
-                          f"({MAX_UPSAMPLE * take.rate:g} Hz), got {rate!r}")
     n_out = int(np.floor((F - 1) * r_out / take.rate + 1e-9)) + 1
     u = np.arange(n_out, dtype=np.float64) * take.rate / r_out  # (q,)
     u = np.minimum(u, F - 1)

@@ -19,6 +19,7 @@ other as mm. Orientation is never changed: meshes are expected +Y up, facing +Z.
 
 from __future__ import annotations
 
+import io
 import os
 import re
 import tomllib
@@ -100,16 +101,34 @@ def _resolve_scale(path, units, scale, sidecar, extent: float) -> tuple[str, flo
     return "mm", 1.0, "guess"
 
 
+#: Text mesh formats whose files may carry non-UTF-8 bytes (a Latin-1 comment from a DCC).
+_TEXT_FORMATS = {".obj", ".off"}
+
+
+def _load_legacy_text(path: Path):
+    """Load an OBJ/OFF that is not UTF-8: trimesh then reaches for the optional
+    ``charset_normalizer`` to guess the encoding. Such files are Latin-1 in practice (comments,
+    material names); the geometry is ASCII either way, so decode as Latin-1 and hand trimesh UTF-8."""
+    text = path.read_bytes().decode("latin-1")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return trimesh.load(io.BytesIO(text.encode("utf-8")), file_type=path.suffix.lstrip(".").lower(), process=False,
+                            resolver=trimesh.resolvers.FilePathResolver(str(path)))
+
+
 def _load(path: Path):
     try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            return trimesh.load(str(path), process=False)
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                return trimesh.load(str(path), process=False)
+        except ImportError:
+            if path.suffix.lower() not in _TEXT_FORMATS:
+                raise
+            return _load_legacy_text(path)
     except Exception as exc:  # trimesh raises anything from KeyError to struct.error
         what = str(exc).splitlines()[0][:120] if str(exc) else type(exc).__name__
         kind = path.suffix.lstrip(".").upper()
-        if isinstance(exc, ImportError):  # trimesh reached for a text-encoding helper: the bytes are not text
-            what = "the file is not text (binary data under a text format's name?)"
         raise _fail(path, f"expected a readable {kind} mesh, got an error from the reader ({type(exc).__name__}): {what}") from None
 
 

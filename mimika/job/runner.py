@@ -24,7 +24,7 @@ from pathlib import Path
 from mimika._atomic import check_output_path
 from mimika.errors import JobError, MimikaError
 from mimika.job.manifest import remove_stale_temporaries
-from mimika.job.spec import JobSpec, Unit, job_units
+from mimika.job.spec import JobSpec, Unit, check_job_inputs, job_units
 from mimika.job.unit import UnitResult, run_unit, up_to_date
 
 __all__ = ["JobResult", "run_job", "default_jobs"]
@@ -126,6 +126,7 @@ def run_job(
     n_jobs = default_jobs() if jobs is None else int(jobs)
     if n_jobs < 1:
         raise MimikaError(f"--jobs must be >= 1, got {jobs}")
+    check_job_inputs(job)  # load_job did it too; a JobSpec made by parse_job has not been
     units = job_units(job)
     if job.output.exists() and not job.output.is_dir():
         raise JobError(f"the output folder must be a folder, got the file {str(job.output)!r}")

@@ -431,7 +431,7 @@ def _check_camera(text: str) -> None:
     try:
         parse_camera(text)
     except RenderError as exc:
-        raise JobError(f"output.frames.camera: expected \"px,py,pz:tx,ty,tz[:fov]\" (mm, degrees), got {text!r} ({exc})") from None
+        raise JobError(f"output.frames.camera: {exc}") from None
 
 
 def parse_job(data: dict, source: Path, *, output: str | os.PathLike | None = None) -> JobSpec:
@@ -507,14 +507,16 @@ def load_job(path: str | os.PathLike, *, output: str | os.PathLike | None = None
     except tomllib.TOMLDecodeError as exc:
         raise JobError(f"{p}: expected a TOML job file, got invalid TOML ({exc})") from None
     job = parse_job(data, p.resolve(), output=output)
-    units = job_units(job)  # checks output containment and unit name clashes before anything is written
-    _check_layout_and_inputs(job, units)
+    check_job_inputs(job)  # with job_units: containment, name clashes, inputs, before anything is written
     return job
 
 
-def _check_layout_and_inputs(job: JobSpec, units) -> None:
-    """Before anything is written: the layout reads and has the groups ``[gains]`` names, and
-    no output path of any unit is one of the job's input files."""
+def check_job_inputs(job: JobSpec) -> None:
+    """Before anything is written: the units' output paths (:func:`job_units`), the layout (it
+    reads, and has the groups ``[gains]`` names), and that no output is one of the job's input
+    files: no explicit output path is an input, no input lies in a unit's folder (rewritten:
+    fiducials.json, manifest.json, report/, textures) and none is the job's report."""
+    units = job_units(job)
     try:
         layout = read_layout(job.layout)
     except MimikaError as exc:
@@ -531,6 +533,13 @@ def _check_layout_and_inputs(job: JobSpec, units) -> None:
             if out in inputs:
                 key = f"output.{kind}" + (".path" if kind in ("frames", "usd", "take") else "")
                 raise JobError(f"{key}: expected an output path, got {rel!r}, which is the input {str(out)!r}")
+        folder = (job.output / u.name).resolve()
+        inside = sorted(str(p) for p in inputs if folder in p.parents)
+        if inside:
+            raise JobError(f"expected the job's inputs outside the unit folders it rewrites, got {inside[0]!r} in {u.name}/")
+    for name in ("report.md", "report.html"):
+        if (job.output / name).resolve() in inputs:
+            raise JobError(f"expected the job's inputs outside its outputs, got {str(job.output / name)!r} (the job's report)")
 
 
 def job_units(job: JobSpec) -> tuple[Unit, ...]:

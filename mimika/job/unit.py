@@ -24,6 +24,7 @@ import numpy as np
 
 from mimika import __version__
 from mimika.engine import fill_gaps_report, lowpass_report, resample_report, stabilize_report
+from mimika.engine.filters import check_resample_rate
 from mimika.engine.fiducials import find_fiducials
 from mimika.engine.missing import fill_missing_displacements
 from mimika.engine.retarget import retarget
@@ -219,6 +220,7 @@ def run_unit(unit: Unit, *, force: bool = False, progress: Callable[[str, int], 
         take, rep = lowpass_report(take, job.cleanup.lowpass)
         clean_lines += rep.lines()
     if job.cleanup.rate is not None and job.cleanup.rate != take.rate:
+        check_resample_rate(take, job.cleanup.rate)
         take, rep = resample_report(take, job.cleanup.rate)
         clean_lines += rep.lines()
     if job.neutral_frame is None:

@@ -72,10 +72,14 @@ def test_damaged_files_are_one_line(capsys, tmp_path, head_path, retarget_out):
     assert "expected a numeric point cache, got dtype <U1" in _one_line_exit_2(capsys, ["diff", str(tmp_path / "str.npy"), str(ok), "--geometry"])
     T = np.load(retarget_out / "head_transforms.npy", allow_pickle=False)
     np.save(tmp_path / "ht_str.npy", T.astype(str))
-    np.save(tmp_path / "ht_zero.npy", np.zeros_like(T))
+    Z = np.zeros_like(T)
+    Z[:, 3, 3] = 1.0  # a proper bottom row, no rotation
+    np.save(tmp_path / "ht_zero.npy", Z)
     base = ["export-usd", str(retarget_out / "Nose.c3d"), "--rig", str(retarget_out / "rig.npz"), "-o", str(tmp_path / "u.usdc")]
     assert "expected numeric head transforms" in _one_line_exit_2(capsys, base + ["--head-transforms", str(tmp_path / "ht_str.npy")])
-    assert "expected rigid head transforms" in _one_line_exit_2(capsys, base + ["--head-transforms", str(tmp_path / "ht_zero.npy")])
+    assert "a rotation part that is not orthonormal" in _one_line_exit_2(capsys, base + ["--head-transforms", str(tmp_path / "ht_zero.npy")])
+    np.save(tmp_path / "ht_rows.npy", T.transpose(0, 2, 1))  # row-vector matrices (translation in row 3)
+    assert "transposed?" in _one_line_exit_2(capsys, base + ["--head-transforms", str(tmp_path / "ht_rows.npy")])
     assert not (tmp_path / "u.usdc").exists() and not (tmp_path / "x.usdc").exists()
 
 
@@ -91,6 +95,12 @@ def test_diff_never_writes_into_its_inputs(capsys, tmp_path):
     assert {p: p.read_bytes() for p in before} == before
     assert main(["diff", str(a), str(b), "--heatmaps", str(tmp_path / "h"), "--quiet"]) == 1  # they differ: the heat map is written
     assert (tmp_path / "h" / "diff.0001.png").is_file()
+    # two files: the heat map diff.png must not land on an input either
+    one = tmp_path / "c" / "diff.png"
+    write_png(one, np.zeros((8, 8, 4), dtype=np.uint8))
+    kept = one.read_bytes()
+    assert "would overwrite the input" in _one_line_exit_2(capsys, ["diff", str(one), str(b / "f.0001.png"), "--heatmaps", str(one.parent)])
+    assert one.read_bytes() == kept
 
 
 def test_argparse_errors_and_huge_rates_are_one_line(capsys, tmp_path, retarget_out):

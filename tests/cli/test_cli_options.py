@@ -135,8 +135,10 @@ def test_clean_fill_method_gap_limit_and_filter_order(gappy, tmp_path, capsys):
 # ----------------------------------------------------------------------------- mimika render
 @pytest.fixture(scope="module")
 def jaw_rig(tmp_path_factory):
-    rig, *_ = jaw_scene("Jaw")
-    return rig.save(tmp_path_factory.mktemp("jr") / "head.npz")
+    """The Jaw take's rig on the scan and the retargeted take in its head space (a C3D)."""
+    rig, *_, take = jaw_scene("Jaw")
+    d = tmp_path_factory.mktemp("jr")
+    return rig.save(d / "head.npz"), write_take(take, d / "Jaw_head.c3d")
 
 
 CAM = "0,20,600:0,0,0:25"
@@ -153,8 +155,8 @@ CAM = "0,20,600:0,0,0:25"
     ],
     ids=["weight-map", "background", "samples", "camera", "skinning"],
 )
-def test_render_options_are_the_renderers(tmp_path, jaw_rig, animface_dir, extra, kwargs):
-    take_path = animface_dir / "Jaw.c3d"
+def test_render_options_are_the_renderers(tmp_path, jaw_rig, extra, kwargs):
+    jaw_rig, take_path = jaw_rig
     pat = tmp_path / "f.####.png"
     base = ["render", str(take_path), "--rig", str(jaw_rig), "--frames", "11:11", "--size", "80x60", "--quiet"]
     assert main(base + ["-o", str(pat)] + extra) == 0
@@ -241,16 +243,16 @@ def test_retarget_max_gap_zero_leaves_gaps(tmp_path, samples):
 
 
 # ----------------------------------------------------------------------------- mimika export-usd
-def test_export_usd_no_normals(tmp_path, jaw_rig, animface_dir):
+def test_export_usd_no_normals(tmp_path, jaw_rig):
     from pxr import Usd, UsdGeom
 
     from mimika.io.usd import skinned_points
 
-    take = str(animface_dir / "Jaw.c3d")
+    jaw_rig, take = jaw_rig
     paths = {}
     for name, extra in (("with", []), ("without", ["--no-normals"])):
         paths[name] = tmp_path / f"{name}.usda"
-        assert main(["export-usd", take, "--rig", str(jaw_rig), "--frames", "1:3", "-o", str(paths[name]), "--quiet", *extra]) == 0
+        assert main(["export-usd", str(take), "--rig", str(jaw_rig), "--frames", "1:3", "-o", str(paths[name]), "--quiet", *extra]) == 0
     authored = {}
     for name, p in paths.items():
         stage = Usd.Stage.Open(str(p))

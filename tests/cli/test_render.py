@@ -10,7 +10,7 @@ import pytest
 
 from mimika.cli import main
 from mimika.engine import Rig
-from mimika.io import read_layout, read_take
+from mimika.io import read_layout, read_take, write_take
 from mimika.render import Renderer, read_exr, read_png
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "render"))
@@ -24,14 +24,21 @@ def rig_file(tmp_path_factory):
     return rig.save(tmp_path_factory.mktemp("rig") / "head.npz")
 
 
+@pytest.fixture(scope="module")
+def head_take(tmp_path_factory):
+    """The retargeted Jaw take in the rig's head space, as a C3D: what the rig is driven by."""
+    *_, take = jaw_scene("Jaw")
+    return write_take(take, tmp_path_factory.mktemp("take") / "Jaw_head.c3d")
+
+
 def test_help_runs():
     with pytest.raises(SystemExit) as e:
         main(["render", "--help"])
     assert e.value.code == 0
 
 
-def test_same_command_twice_gives_byte_identical_frames(tmp_path, rig_file, animface_dir, layout_path):
-    take = str(animface_dir / "Jaw.c3d")
+def test_same_command_twice_gives_byte_identical_frames(tmp_path, rig_file, head_take, layout_path):
+    take = str(head_take)
     outs = []
     for k in ("a", "b"):
         pat = tmp_path / k / "f.####.png"

@@ -217,3 +217,13 @@ def test_sidecar_flip_v_is_a_boolean(tmp_path, head_path):
     plain = read_mesh(p)
     flipped = read_mesh(head_path)
     np.testing.assert_allclose(plain.metadata["mimika_uv"]["uv"][:, 1], 1.0 - flipped.metadata["mimika_uv"]["uv"][:, 1], atol=1e-6)
+
+
+def test_an_obj_with_latin1_bytes_reads(tmp_path):
+    """A DCC's OBJ with a Latin-1 comment is not UTF-8: read as Latin-1, not refused (trimesh
+    would otherwise need the optional charset_normalizer to guess the encoding)."""
+    p = tmp_path / "latin.obj"
+    p.write_bytes("# Scanné par René\nv 0 0 0\nv 10 0 0\nv 0 10 0\nv 10 10 0\nf 1 2 3\nf 2 4 3\n".encode("latin-1"))
+    m = read_mesh(p, units="mm")
+    np.testing.assert_allclose(m.vertices, [[0, 0, 0], [10, 0, 0], [0, 10, 0], [10, 10, 0]])
+    assert m.faces.shape == (2, 3)

@@ -158,6 +158,13 @@ def test_a_bad_layout_and_an_output_onto_an_input_are_refused_before_anything_is
     assert rc == 2 and "output.take.path: expected an output path, got 'src.c3d', which is the input" in err
     assert err.count("\n") == 1 and take.read_bytes() == before
     assert sorted(x.name for x in (tmp_path / "out").iterdir()) == ["src.c3d"]  # nothing else written
+    # an input inside a unit's folder (a previous run's fiducials.json, rewritten by the unit)
+    fid = tmp_path / "out" / "Jaw_lps" / "fiducials.json"
+    fid.parent.mkdir()
+    fid.write_text((samples / "lee-perry-smith-head" / "landmarks.json").read_text())
+    p.write_text(_job(tmp_path, samples).read_text().replace('mesh = "', f'fiducials = "{fid}"\nmesh = "'))
+    rc = main(["run", str(p), "--output", str(tmp_path / "out"), "--quiet"])
+    assert rc == 2 and "expected the job's inputs outside the unit folders it rewrites" in capsys.readouterr().err
     # an output folder that is a file
     rc = main(["run", str(_job(tmp_path, samples)), "--output", str(take), "--quiet"])
     assert rc == 2 and "the output folder must be a folder, got the file" in capsys.readouterr().err
