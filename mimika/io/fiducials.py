@@ -56,6 +56,9 @@ DEFAULT_ICT_DIR = Path(__file__).resolve().parents[2] / "samples" / "ict-facekit
 #: fiducials without the repository's samples.
 PACKAGED_TEMPLATE = Path(__file__).resolve().parents[1] / "data" / "ict_face_template.npz"
 _UNITS = {"mm": 1.0, "cm": 10.0, "m": 1000.0}
+#: A given fiducial further than this from the scan's surface is refused, not snapped: it is in
+#: other units or another space (hand-placed points sit on the surface, or a few mm off it).
+MAX_GIVEN_OFFSET_MM = 20.0
 _ICT_FACE = 9409  # face region: vertices 0..9408 (ICT README)
 
 
@@ -118,7 +121,8 @@ def read_fiducials(path: str | os.PathLike, mesh=None) -> Fiducials:
     Raises
     ------
     FiducialError
-        Unreadable JSON, unknown names, points that are not three finite numbers, bad units.
+        Unreadable JSON, unknown names, points that are not three finite numbers, bad units,
+        and (with ``mesh``) a point more than ``MAX_GIVEN_OFFSET_MM`` from the surface.
     """
     p = Path(path)
     try:
@@ -151,7 +155,14 @@ def read_fiducials(path: str | os.PathLike, mesh=None) -> Fiducials:
     P = np.array([points[n] for n in names], dtype=np.float64) * _UNITS[units]
     if mesh is None:
         return Fiducials(tuple(names), P)
-    return snap_fiducials(mesh.vertices, mesh.faces, names, P)
+    fid = snap_fiducials(mesh.vertices, mesh.faces, names, P)
+    off = np.linalg.norm(fid.points - P, axis=1)
+    if off.max() > MAX_GIVEN_OFFSET_MM:
+        k = int(np.argmax(off))
+        raise FiducialError(f"{p}: fiducials must lie on the scan or within {MAX_GIVEN_OFFSET_MM:g} mm of it, got "
+                            f"{names[k]} {off[k]:.1f} mm away ({int((off > MAX_GIVEN_OFFSET_MM).sum())} of {len(names)} "
+                            f"beyond; the file's units ({units}) or another space?)")
+    return fid
 
 
 def _flag_json(fl: SanityFlag) -> dict:

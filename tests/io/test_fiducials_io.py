@@ -48,3 +48,22 @@ def test_preview_marks_each_fiducial_in_red_over_the_shaded_face(tmp_path, head_
     moved = type(fid)(fid.names, fid.points + np.where(np.arange(len(fid))[:, None] == 0, [25.0, 0.0, 0.0], 0.0))
     q = write_preview(tmp_path / "q.png", mesh.vertices, mesh.faces, moved, size=400)
     assert not np.array_equal(np.asarray(Image.open(q)), np.asarray(Image.open(p)))
+
+
+def test_a_given_point_far_from_the_scan_is_refused_not_snapped(tmp_path, head_and_given, head_path):
+    """A point a metre off (other units, another space) would snap to some surface point and
+    pass with sanity warnings only; it is refused, naming the point and the distance."""
+    from mimika.errors import FiducialError
+
+    mesh, fid = head_and_given
+    doc = json.loads((head_path.parent / "landmarks.json").read_text())
+    doc["points"]["pronasale"] = [1000.0, 0.0, 0.0]
+    far = tmp_path / "far.json"
+    far.write_text(json.dumps(doc))
+    with pytest.raises(FiducialError, match=r"within 20 mm of it, got pronasale \d+\.\d mm away \(1 of 14 beyond"):
+        read_fiducials(far, mesh)
+    # a few mm off the surface is a hand-placed point: snapped as before
+    doc["points"]["pronasale"] = (np.asarray(fid["pronasale"]) + [0.0, 0.0, 4.0]).tolist()
+    near = tmp_path / "near.json"
+    near.write_text(json.dumps(doc))
+    assert_allclose(read_fiducials(near, mesh)["pronasale"], fid["pronasale"], atol=1.0)
