@@ -1,10 +1,13 @@
-"""``mimika info FILE [--json]``: what a marker take or a mesh holds.
+"""``mimika info FILE [--json]``: what a marker take, a mesh, a rig or an example-shapes file holds.
 
 For a take (.c3d .csv .trc): labels, frames, rate, duration, first frame, gaps per marker
 (missing samples, gap runs, the longest run) and the bounding box of the valid samples. For a
 mesh (.obj .ply .stl .glb .gltf .off): vertices, faces, components, boundary loops,
-non-manifold edges, the bounding box (mm) and the source units. A readable aligned table by
-default; ``--json`` prints one JSON object.
+non-manifold edges, the bounding box (mm) and the source units. For a rig (.npz from ``mimika
+rig``/``retarget``): its format, markers, mesh size and hash, expressive/band/static vertices,
+marker triangles, negative weights, build parameters, training and mimika version. For example
+shapes (.npz for ``--train-shapes``): vertices, shapes and their names. A readable aligned table
+by default; ``--json`` prints one JSON object.
 """
 
 from __future__ import annotations
@@ -18,9 +21,12 @@ import numpy as np
 from mimika.engine.cleanup import runs
 from mimika.engine.meshprep import mesh_summary
 from mimika.engine.records import Take
-from mimika.io import read_mesh, read_take
+from mimika.engine.rig import Rig
+from mimika.engine.train import training_summary
+from mimika.errors import RigError
+from mimika.io import read_mesh, read_shapes, read_take
 
-__all__ = ["register", "run", "take_summary", "MESH_SUFFIXES"]
+__all__ = ["register", "run", "take_summary", "rig_summary", "shapes_summary", "MESH_SUFFIXES"]
 
 MESH_SUFFIXES = (".obj", ".ply", ".stl", ".glb", ".gltf", ".off")
 
@@ -65,6 +71,69 @@ def take_summary(take: Take) -> dict:
         "bbox_min": lo,
         "bbox_max": hi,
     }
+
+
+def rig_summary(rig: Rig, source: str) -> dict:
+    """Numbers that describe a rig file (for ``mimika info``): ``kind`` ("rig"), ``source``,
+    ``labels``, ``markers``, ``vertices``, ``faces``, ``mesh_hash``, ``expressive``, ``band``,
+    ``static``, ``triangles``, ``negative_weights``, ``min_weight``, ``parameters`` (as built),
+    ``training`` (or None), ``version``."""
+    prov = rig.provenance
+    w = rig.weights[rig.expressive].astype(np.float64)
+    return {
+        "kind": "rig",
+        "source": source,
+        "labels": list(rig.labels),
+        "markers": rig.n_markers,
+        "vertices": int(len(rig.vertices)),
+        "faces": int(len(rig.faces)),
+        "mesh_hash": prov.get("mesh_hash"),
+        "expressive": int(rig.expressive.sum()),
+        "band": int(rig.band.sum()),
+        "static": int(rig.static.sum()),
+        "triangles": int(len(rig.triangles)),
+        "negative_weights": int((w < -1e-6).sum()),
+        "min_weight": float(w.min()) if w.size else 0.0,
+        "parameters": prov.get("parameters", {}),
+        "training": prov.get("training"),
+        "version": prov.get("version"),
+    }
+
+
+def format_rig(info: dict, rig: Rig) -> str:
+    """The aligned table ``mimika info`` prints for a rig."""
+    p = info["parameters"]
+    rows = [
+        ("file", info["source"]),
+        ("markers", f"{info['markers']} ({', '.join(info['labels'][:6])}{', ...' if info['markers'] > 6 else ''})"),
+        ("mesh", f"{info['vertices']} vertices, {info['faces']} faces (hash {str(info['mesh_hash'])[:12]})"),
+        ("vertices", f"{info['expressive']} expressive, {info['band']} in the falloff band, {info['static']} static"),
+        ("marker triangles", str(info["triangles"])),
+        ("negative weights", f"{info['negative_weights']} (min {info['min_weight']:.3f})"),
+        ("built with", ", ".join(f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}" for k, v in p.items() if k != "triangles") or "-"),
+        ("training", training_summary(rig) or "none"),
+        ("mimika", str(info["version"])),
+    ]
+    return _table(rows)
+
+
+def shapes_summary(path: Path) -> dict:
+    """``kind`` ("shapes"), ``source``, ``vertices``, ``shapes``, ``names``, and the largest
+    displacement (mm) of each shape, for an example-shapes file."""
+    sh = read_shapes(path)
+    mx = np.linalg.norm(sh.deltas, axis=-1).max(axis=1) if sh.n_shapes else np.zeros(0)
+    return {"kind": "shapes", "source": str(path), "vertices": int(len(sh.neutral)), "shapes": sh.n_shapes,
+            "names": list(sh.names), "max_displacement_mm": [float(x) for x in mx]}
+
+
+def format_shapes(info: dict) -> str:
+    names = info["names"]
+    return _table([
+        ("file", info["source"]),
+        ("vertices", str(info["vertices"])),
+        ("shapes", f"{info['shapes']} ({', '.join(names[:6])}{', ...' if len(names) > 6 else ''})"),
+        ("largest displacement", f"{max(info['max_displacement_mm'], default=0.0):.2f} mm"),
+    ])
 
 
 def _mesh_info(path: Path) -> dict:
@@ -136,12 +205,14 @@ def _json_safe(obj):
 def register(sub) -> None:
     p = sub.add_parser(
         "info",
-        help="print what a marker take or a mesh holds",
+        help="print what a marker take, a mesh, a rig or an example-shapes file holds",
         description="Print a take's labels, frames, rate, duration, first frame, gaps per marker and "
-        "bounding box, or a mesh's vertices, faces, components, boundary loops, non-manifold edges, "
-        "bounding box and units. Takes: .c3d .csv .trc; meshes: " + " ".join(MESH_SUFFIXES) + ".",
+        "bounding box; a mesh's vertices, faces, components, boundary loops, non-manifold edges, "
+        "bounding box and units; a rig's markers, vertex counts, triangles, negative weights, build "
+        "parameters and training; or an example-shapes file's shapes. Takes: .c3d .csv .trc; meshes: "
+        + " ".join(MESH_SUFFIXES) + "; rigs and example shapes: .npz.",
     )
-    p.add_argument("file", help="a marker take or a mesh")
+    p.add_argument("file", help="a marker take, a mesh, a rig (.npz) or example shapes (.npz)")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     p.set_defaults(func=run)
 
@@ -153,6 +224,18 @@ def run(args) -> int:
     if path.suffix.lower() in MESH_SUFFIXES:
         info = _mesh_info(path)
         text = format_mesh(info)
+    elif path.suffix.lower() == ".npz":
+        try:
+            rig = Rig.load(path)
+        except RigError as rig_exc:  # not a rig: example shapes, or neither
+            try:
+                info = shapes_summary(path)
+            except RigError as exc:
+                raise RigError(f"{path}: expected a rig or example shapes (.npz), got neither ({rig_exc}; {exc})") from None
+            text = format_shapes(info)
+        else:
+            info = rig_summary(rig, str(path))
+            text = format_rig(info, rig)
     else:
         info = take_summary(read_take(path))
         text = format_take(info)

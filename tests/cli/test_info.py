@@ -1,8 +1,9 @@
-"""``mimika info``: every sample take and the scanned head, as a table and as JSON."""
+"""``mimika info``: every sample take, the scanned head, a rig and example shapes, as a table and as JSON."""
 
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -86,3 +87,44 @@ def test_help(capsys):
 def test_missing_file_is_one_line(tmp_path, capsys):
     code, out, err = run_info(capsys, tmp_path / "nope.c3d")
     assert code == 2 and out == "" and err.count("\n") == 1 and "nope.c3d" in err
+
+
+def test_info_on_a_rig_and_on_example_shapes(tmp_path, capsys, example_deltas):
+    """A rig file: its numbers are the rig's own (counts from its arrays, not its provenance
+    text); a trained rig says how; example shapes: count, names, largest displacement."""
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "engine"))
+    from _rigdata import ict_face, ict_markers
+
+    from mimika.engine import ExampleShapes, build_rig, train_rig
+    from mimika.io import write_shapes
+
+    mesh, _, _ = ict_face()
+    markers, _, layout = ict_markers()
+    rig = build_rig(mesh, markers, layout)
+    deltas = example_deltas(rig, 6, 3)
+    shapes = ExampleShapes(neutral=rig.vertices, deltas=deltas, names=tuple(f"s{i}" for i in range(6)))
+    trained = train_rig(rig, shapes)
+    path = trained.save(tmp_path / "face.rig.npz")
+    code, out, err = run_info(capsys, path, "--json")
+    assert code == 0 and err == ""
+    info = json.loads(out)
+    assert info["kind"] == "rig" and info["labels"] == list(rig.labels) and info["markers"] == rig.n_markers
+    assert (info["vertices"], info["faces"]) == (len(rig.vertices), len(rig.faces))
+    assert (info["expressive"], info["band"], info["static"]) == (int(rig.expressive.sum()), int(rig.band.sum()), int(rig.static.sum()))
+    assert info["expressive"] + info["band"] + info["static"] == len(rig.vertices)
+    w = trained.weights[trained.expressive].astype(np.float64)
+    assert info["negative_weights"] == int((w < -1e-6).sum()) and info["min_weight"] == pytest.approx(float(w.min()))
+    assert info["training"]["shapes"] == 6 and info["parameters"]["method"] == "combined"
+    code, table, _ = run_info(capsys, path)
+    assert code == 0 and "trained on 6 example shapes" in table and f"{info['expressive']} expressive" in table
+    sp = write_shapes(tmp_path / "facs.npz", shapes)
+    code, out, _ = run_info(capsys, sp, "--json")
+    info = json.loads(out)
+    assert info["kind"] == "shapes" and info["shapes"] == 6 and info["names"] == [f"s{i}" for i in range(6)]
+    np.testing.assert_allclose(info["max_displacement_mm"], np.linalg.norm(deltas, axis=-1).max(axis=1), rtol=1e-6)
+    bad = tmp_path / "other.npz"
+    np.savez(bad, x=np.zeros(3))
+    code, _, err = run_info(capsys, bad)
+    assert code == 2 and "expected a rig or example shapes (.npz), got neither" in err and err.count("\n") == 1
