@@ -87,8 +87,9 @@ def test_ict_neutral_in_mm_in_file_order(ict, ict_dir):
     np.testing.assert_allclose(ict.vertices, 10.0 * neutral[vmap], atol=1e-4)
     # trimesh splits each quad in two.
     assert len(ict.faces) == 2 * int((quads[:, 3] >= 0).sum()) + int((quads[:, 3] < 0).sum())
-    np.testing.assert_allclose(ict.vertices.min(axis=0), [-124.2, -193.1, -92.3], atol=0.06)
-    np.testing.assert_allclose(ict.vertices.max(axis=0), [124.2, 145.0, 130.9], atol=0.06)
+    # the box is the file's (welding only merges coincident vertices), in mm: about 25 x 34 x 22 cm
+    np.testing.assert_allclose(ict.vertices.min(axis=0), 10.0 * neutral.min(axis=0), atol=1e-4)
+    np.testing.assert_allclose(ict.vertices.max(axis=0), 10.0 * neutral.max(axis=0), atol=1e-4)
     summary = mesh_summary(ict)
     assert summary["components"] > 10  # eyeballs, teeth, lashes, ... are separate parts
     assert summary["non_manifold_edges"] > 0  # welding joins eye parts onto the face
