@@ -15,7 +15,6 @@ from mimika.errors import OutputError
 from mimika.render.diff import (
     DEFAULT_MAX_FRACTION,
     HAVE_FLIP,
-    collect_frames,
     compare_point_caches,
     compare_sequences,
 )
@@ -83,8 +82,7 @@ def run(args) -> int:
             raise OutputError(f"--heatmaps must be a folder of its own, not an input folder, got {args.heatmaps!r}")
         if Path(args.heatmaps).exists() and not Path(args.heatmaps).is_dir():
             raise OutputError(f"--heatmaps must be a folder, got the file {args.heatmaps!r}")
-        for k in collect_frames(args.ref):  # every heat map that may be written
-            check_not_input(Path(args.heatmaps) / ("diff.png" if k is None else f"diff.{k:04d}.png"), inputs)
+        # each heat map is checked against the compared files by compare_sequences, before the first is written
     if args.geometry:
         g = compare_point_caches(args.ref, args.out, tolerance=args.tolerance)
         data = g.as_dict()

@@ -102,7 +102,7 @@ def rig_summary(rig: Rig, source: str) -> dict:
 
 def format_rig(info: dict, rig: Rig) -> str:
     """The aligned table ``mimika info`` prints for a rig."""
-    p = info["parameters"]
+    p = info["parameters"] if isinstance(info["parameters"], dict) else {}
     rows = [
         ("file", info["source"]),
         ("markers", f"{info['markers']} ({', '.join(info['labels'][:6])}{', ...' if info['markers'] > 6 else ''})"),

@@ -105,27 +105,49 @@ def _resolve_scale(path, units, scale, sidecar, extent: float) -> tuple[str, flo
 _TEXT_FORMATS = {".obj", ".off"}
 
 
-def _load_legacy_text(path: Path):
-    """Load an OBJ/OFF that is not UTF-8: trimesh then reaches for the optional
-    ``charset_normalizer`` to guess the encoding. Such files are Latin-1 in practice (comments,
-    material names); the geometry is ASCII either way, so decode as Latin-1 and hand trimesh UTF-8."""
-    text = path.read_bytes().decode("latin-1")
+def _utf8(data: bytes) -> bytes:
+    """Text bytes as UTF-8: non-UTF-8 text from a DCC is Latin-1 in practice (comments, material
+    and file names); trimesh would otherwise reach for the optional ``charset_normalizer``."""
+    try:
+        data.decode("utf-8")
+        return data
+    except UnicodeDecodeError:
+        return data.decode("latin-1").encode("utf-8")
+
+
+class _TextResolver(trimesh.resolvers.FilePathResolver):
+    """A file resolver that hands trimesh an OBJ's ``.mtl`` files as UTF-8 (a Latin-1 MTL would
+    otherwise fail inside trimesh, which then loads the mesh with a grey placeholder texture)."""
+
+    def get(self, name):
+        data = super().get(name)
+        return _utf8(data) if str(name).lower().endswith(".mtl") and isinstance(data, bytes) else data
+
+
+def _load_text(path: Path):
+    """Load an OBJ/OFF whose bytes may not be UTF-8 (see :func:`_utf8`)."""
+    data = path.read_bytes()
+    if b"\x00" in data[:65536]:
+        raise MeshFormatError("the file is not text (binary data under a text format's name?)")
+    text = _utf8(data)
+    for name in re.findall(rb"^\s*mtllib\s+(.+?)\s*$", text, flags=re.M):
+        mtl = path.parent / name.decode("utf-8")
+        if not mtl.is_file():  # trimesh then gives the mesh a grey placeholder texture, silently
+            warnings.warn(f"{path}: its material file {mtl.name!r} is missing; the mesh has no texture",
+                          MimikaWarning, stacklevel=4)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        return trimesh.load(io.BytesIO(text.encode("utf-8")), file_type=path.suffix.lstrip(".").lower(), process=False,
-                            resolver=trimesh.resolvers.FilePathResolver(str(path)))
+        return trimesh.load(io.BytesIO(text), file_type=path.suffix.lstrip(".").lower(), process=False,
+                            resolver=_TextResolver(str(path)))
 
 
 def _load(path: Path):
     try:
-        try:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                return trimesh.load(str(path), process=False)
-        except ImportError:
-            if path.suffix.lower() not in _TEXT_FORMATS:
-                raise
-            return _load_legacy_text(path)
+        if path.suffix.lower() in _TEXT_FORMATS:
+            return _load_text(path)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            return trimesh.load(str(path), process=False)
     except Exception as exc:  # trimesh raises anything from KeyError to struct.error
         what = str(exc).splitlines()[0][:120] if str(exc) else type(exc).__name__
         kind = path.suffix.lstrip(".").upper()
@@ -151,12 +173,21 @@ def _geometries(path: Path, loaded) -> list[tuple[trimesh.Trimesh, np.ndarray]]:
     raise _fail(path, f"expected a surface mesh with faces, got {points} vertices and no faces ({', '.join(kinds)})")
 
 
+def _is_placeholder(img: Image.Image) -> bool:
+    """trimesh's stand-in image (``empty_material``, 2 x 2 grey) for a mesh with UVs but no
+    material file: not a texture, so the sidecar's ``texture`` still applies."""
+    if img.size != (2, 2):
+        return False
+    stand_in = trimesh.visual.material.empty_material().image
+    return stand_in is not None and img.convert("RGBA").tobytes() == stand_in.convert("RGBA").tobytes()
+
+
 def _texture_of(geometry) -> Image.Image | None:
     mat = getattr(getattr(geometry, "visual", None), "material", None)
     img = getattr(mat, "baseColorTexture", None)
     if img is None:
         img = getattr(mat, "image", None)
-    return img if isinstance(img, Image.Image) else None
+    return img if isinstance(img, Image.Image) and not _is_placeholder(img) else None
 
 
 def _obj_file_order(path: Path, vertices: np.ndarray) -> np.ndarray | None:

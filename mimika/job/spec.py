@@ -23,7 +23,8 @@ from mimika import __version__
 from mimika.engine.train import DEFAULT_TRAIN_RIDGE
 from mimika.errors import JobError, MimikaError, OutputError, RenderError
 from mimika.frames import FrameRange
-from mimika.io import read_layout
+from mimika.engine.filters import check_resample_rate
+from mimika.io import read_layout, read_take
 from mimika.render.camera import parse_camera
 
 __all__ = [
@@ -515,7 +516,8 @@ def check_job_inputs(job: JobSpec) -> None:
     """Before anything is written: the units' output paths (:func:`job_units`), the layout (it
     reads, and has the groups ``[gains]`` names), and that no output is one of the job's input
     files: no explicit output path is an input, no input lies in a unit's folder (rewritten:
-    fiducials.json, manifest.json, report/, textures) and none is the job's report."""
+    fiducials.json, manifest.json, report/, textures) and none is the job's report; and, with
+    ``cleanup.rate``, that it is within the resampling cap of every take."""
     units = job_units(job)
     try:
         layout = read_layout(job.layout)
@@ -540,6 +542,12 @@ def check_job_inputs(job: JobSpec) -> None:
     for name in ("report.md", "report.html"):
         if (job.output / name).resolve() in inputs:
             raise JobError(f"expected the job's inputs outside its outputs, got {str(job.output / name)!r} (the job's report)")
+    if job.cleanup.rate is not None:  # the 16x cap needs each take's rate: read them (no unit has run)
+        for t in job.takes:
+            try:
+                check_resample_rate(read_take(t), job.cleanup.rate)
+            except MimikaError as exc:
+                raise JobError(f"cleanup.rate: {exc} ({t.name})") from None
 
 
 def job_units(job: JobSpec) -> tuple[Unit, ...]:

@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mimika._atomic import check_not_input
 from mimika.errors import RenderError
 from mimika.render.images import read_image, write_png
 
@@ -194,6 +195,10 @@ def collect_frames(path: str | os.PathLike) -> dict[int | None, Path]:
     return frames
 
 
+def _heatmap_name(k: int | None) -> str:
+    return "diff.png" if k is None else f"diff.{k:04d}.png"
+
+
 def compare_sequences(ref, out, *, threshold: float = DEFAULT_THRESHOLD, max_fraction: float = DEFAULT_MAX_FRACTION,
                       heatmap_dir=None) -> DiffReport:
     """Compare two frame sequences (or two single images) matched by frame number.
@@ -231,6 +236,10 @@ def compare_sequences(ref, out, *, threshold: float = DEFAULT_THRESHOLD, max_fra
         if missing_ref:
             parts.append(f"{ref} lacks frames {missing_ref[:10]}{' ...' if len(missing_ref) > 10 else ''}")
         raise RenderError("frames do not match: " + "; ".join(parts))
+    if heatmap_dir is not None:  # every heat map that may be written, against every compared file
+        inputs = list(rf.values()) + list(of.values())
+        for k in rf:
+            check_not_input(Path(heatmap_dir) / _heatmap_name(k), inputs)
     results = []
     for k in sorted(rf, key=lambda x: -1 if x is None else x):  # frames, not pixels
         a, b = read_image(rf[k]), read_image(of[k])
@@ -239,8 +248,7 @@ def compare_sequences(ref, out, *, threshold: float = DEFAULT_THRESHOLD, max_fra
         fd, per_px = compare_images(a, b, threshold=threshold, max_fraction=max_fraction, frame=k,
                                     ref_name=str(rf[k]), out_name=str(of[k]))
         if not fd.passed and heatmap_dir is not None:
-            name = "diff.png" if k is None else f"diff.{k:04d}.png"
-            hp = write_png(Path(heatmap_dir) / name, heatmap(per_px, threshold=threshold))
+            hp = write_png(Path(heatmap_dir) / _heatmap_name(k), heatmap(per_px, threshold=threshold))
             fd = FrameDiff(**{**asdict(fd), "heatmap": str(hp)})
         results.append(fd)
     return DiffReport(threshold=float(threshold), max_fraction=float(max_fraction), frames=tuple(results))

@@ -100,6 +100,8 @@ def test_diff_never_writes_into_its_inputs(capsys, tmp_path):
     write_png(one, np.zeros((8, 8, 4), dtype=np.uint8))
     kept = one.read_bytes()
     assert "would overwrite the input" in _one_line_exit_2(capsys, ["diff", str(one), str(b / "f.0001.png"), "--heatmaps", str(one.parent)])
+    # a one-frame folder against a file is compared as two files: its heat map is diff.png too
+    assert "would overwrite the input" in _one_line_exit_2(capsys, ["diff", str(b), str(one), "--heatmaps", str(one.parent)])
     assert one.read_bytes() == kept
 
 
@@ -131,3 +133,14 @@ def test_rig_vertex_ids_out_of_range_say_so(capsys, tmp_path, head_path, samples
     line = _one_line_exit_2(capsys, ["rig", str(head_path), "--layout", str(samples / "animface" / "animface41.layout.toml"),
                                      "--markers", str(f), "-o", str(tmp_path / "r.npz")])
     assert "vertex of 'Chin' must lie in 0..8843, got 99999" in line
+
+
+def test_render_checks_every_frame_path_before_drawing_the_first(capsys, tmp_path, retarget_out):
+    """A later frame's path that cannot be written (a directory there) stops the render before
+    frame 1 is drawn: no frames left behind."""
+    out = tmp_path / "frames"
+    (out / "f.0003.png").mkdir(parents=True)
+    line = _one_line_exit_2(capsys, ["render", str(retarget_out / "Nose.c3d"), "--rig", str(retarget_out / "rig.npz"),
+                                     "-o", str(out / "f.####.png"), "--frames", "1:3", "--size", "32x32", "--quiet"])
+    assert "expected a file path for the output, got the directory" in line and "f.0003.png" in line
+    assert sorted(p.name for p in out.iterdir()) == ["f.0003.png"]

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import shutil
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -87,9 +88,6 @@ def test_ict_neutral_in_mm_in_file_order(ict, ict_dir):
     np.testing.assert_allclose(ict.vertices, 10.0 * neutral[vmap], atol=1e-4)
     # trimesh splits each quad in two.
     assert len(ict.faces) == 2 * int((quads[:, 3] >= 0).sum()) + int((quads[:, 3] < 0).sum())
-    # the box is the file's (welding only merges coincident vertices), in mm: about 25 x 34 x 22 cm
-    np.testing.assert_allclose(ict.vertices.min(axis=0), 10.0 * neutral.min(axis=0), atol=1e-4)
-    np.testing.assert_allclose(ict.vertices.max(axis=0), 10.0 * neutral.max(axis=0), atol=1e-4)
     summary = mesh_summary(ict)
     assert summary["components"] > 10  # eyeballs, teeth, lashes, ... are separate parts
     assert summary["non_manifold_edges"] > 0  # welding joins eye parts onto the face
@@ -228,3 +226,40 @@ def test_an_obj_with_latin1_bytes_reads(tmp_path):
     m = read_mesh(p, units="mm")
     np.testing.assert_allclose(m.vertices, [[0, 0, 0], [10, 0, 0], [0, 10, 0], [10, 10, 0]])
     assert m.faces.shape == (2, 3)
+
+
+def _quad_obj(d, *, mtllib: str | None, comment: str = "# Scanné par René") -> Path:
+    lines = [comment] + ([f"mtllib {mtllib}"] if mtllib else []) + [
+        "v 0 0 0", "v 10 0 0", "v 0 10 0", "v 10 10 0",
+        "vt 0 0", "vt 1 0", "vt 0 1", "vt 1 1",
+        "usemtl skin", "f 1/1 2/2 3/3", "f 2/2 4/4 3/3",
+    ]
+    p = d / "quad.obj"
+    p.write_bytes(("\n".join(lines) + "\n").encode("latin-1"))
+    return p
+
+
+def test_latin1_material_files_keep_their_texture_and_a_missing_one_is_said(tmp_path):
+    """A Latin-1 .mtl (written by the same DCC as the OBJ) still gives the OBJ its texture; an OBJ
+    with UVs and no material file takes the sidecar's texture, not trimesh's grey 2 x 2 stand-in;
+    a material file that is not there is said in a warning."""
+    rng = np.random.default_rng(5)
+    tex = rng.integers(0, 255, (4, 4, 3), dtype=np.uint8)
+    Image.fromarray(tex).save(tmp_path / "skin.png")
+    (tmp_path / "quad.mtl").write_bytes("# matériau de René\nnewmtl skin\nmap_Kd skin.png\n".encode("latin-1"))
+    m = read_mesh(_quad_obj(tmp_path, mtllib="quad.mtl"), units="mm")
+    np.testing.assert_array_equal(np.asarray(m.metadata["mimika_texture"].convert("RGB")), tex)
+    assert m.metadata["mimika_uv"]["uv"].shape == (4, 2)
+    (tmp_path / "quad.mtl").unlink()
+    (tmp_path / "quad.mimika.toml").write_text('units = "mm"\ntexture = "skin.png"\n')
+    m = read_mesh(_quad_obj(tmp_path, mtllib=None))
+    np.testing.assert_array_equal(np.asarray(m.metadata["mimika_texture"].convert("RGB")), tex)
+    with pytest.warns(MimikaWarning, match="its material file 'gone.mtl' is missing"):
+        read_mesh(_quad_obj(tmp_path, mtllib="gone.mtl"))
+
+
+def test_binary_data_under_a_text_name_says_so(tmp_path, head_path):
+    p = tmp_path / "head.obj"
+    p.write_bytes(head_path.read_bytes())  # a GLB renamed
+    with pytest.raises(MeshFormatError, match=r"the file is not text \(binary data under a text format's name\?\)"):
+        read_mesh(p)

@@ -114,6 +114,7 @@ def test_glob_takes_relative_to_job_file(tmp_path, samples):
         ("", "neutral_frame = 1.5", "job.neutral_frame: expected an integer, got a number"),
         ("[output]\nmovie = true", "", "output.movie: expected [output.frames] with PNG frames"),
         ("[cleanup]\nmax_gap = inf", "", "cleanup.max_gap: expected a finite number >= 0.0, got inf"),
+        ("[cleanup]\nrate = 1e9", "", "cleanup.rate: rate must be at most 16x the take's 60 Hz (960 Hz), got 1000000000.0 (Jaw.c3d)"),
         ("[gains]\nnope = 2.0", "", "gains.nope: expected a group of the layout"),
         ("[output.frames]\ncamera = '0,0,0:0,0,0:30'", "", "camera position and target must differ"),
         ("[output.frames]\npath = '{unit}/{take.####.png'", "", "output.frames.path: expected a path with balanced"),
