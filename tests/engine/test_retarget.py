@@ -247,3 +247,35 @@ def test_jaw_onto_the_scanned_head_end_to_end(samples, layout):
     src_move = np.linalg.norm(r.source.positions[:, chin] - r.source.positions[0, chin], axis=1).max()
     tgt_move = np.linalg.norm(r.take.positions[:, chin] - r.take.positions[0, chin], axis=1).max()
     assert 0.4 * src_move < tgt_move < 1.1 * src_move
+
+
+def test_source_fiducials_rig_params_and_placement_tolerance_are_used(ict, layout):
+    """The optional arguments change the result the way their docs say."""
+    from mimika.engine.retarget import source_fiducials_from_take
+
+    take, head_pos, _ = _take(ict, F=4, head_motion=False)
+    fid = _own_fiducials(ict, layout)
+    base = retarget(take, layout, ict[0], target_fiducials=fid, build=False)
+    # source fiducials: the default is the neutral's fiducial markers; given explicitly, the same
+    labels = base.take.labels
+    src = source_fiducials_from_take(base.source.positions[0], labels, layout)
+    same = retarget(take, layout, ict[0], target_fiducials=fid, source_fiducials=src, build=False)
+    np.testing.assert_allclose(same.take.positions, base.take.positions, atol=1e-9)
+    # a source actor twice as large: the warp halves, so do the displacements
+    big = Fiducials(src.names, 2.0 * src.points)
+    half = retarget(take, layout, ict[0], target_fiducials=fid, source_fiducials=big, build=False)
+    np.testing.assert_allclose(half.warp.scale, 0.5, rtol=1e-6)
+    d_half = half.take.positions - half.take.positions[0]
+    np.testing.assert_allclose(d_half, 0.5 * (base.take.positions - base.take.positions[0]), atol=1e-6)
+    # rig_params reach build_rig
+    r = retarget(take, layout, ict[0], target_fiducials=fid, rig_params={"falloff": 0.0, "smooth_iterations": 0})
+    p = r.rig.provenance["parameters"]
+    assert p["falloff"] == 0.0 and p["smooth_iterations"] == 0 and r.rig.band.sum() == 0
+    # onto another face the warped markers sit off its surface: a zero tolerance sends them to the
+    # closest surface point (fallbacks), a generous one lets Eq. 2's normal line reach the surface
+    other = _other_actor(ict[0])
+    _, _, labs, vid = ict
+    fid_b = Fiducials(fid.names, other.vertices[[vid[labs.index(layout.marker_on(n))] for n in fid.names]])
+    fall = {tol: retarget(take, layout, other, target_fiducials=fid_b, placement_tolerance=tol, build=False).report["placement_fallbacks"]
+            for tol in (0.0, 50.0)}
+    assert len(fall[0.0]) > 10 and len(fall[50.0]) < len(fall[0.0])
