@@ -23,6 +23,7 @@ from mimika.engine.meshprep import mesh_summary
 from mimika.engine.records import Take
 from mimika.engine.rig import Rig
 from mimika.engine.train import training_summary
+from mimika.engine.weights import negative_weight_counts
 from mimika.errors import RigError
 from mimika.io import read_mesh, read_shapes, read_take
 
@@ -79,7 +80,6 @@ def rig_summary(rig: Rig, source: str) -> dict:
     ``static``, ``triangles``, ``negative_weights``, ``min_weight``, ``parameters`` (as built),
     ``training`` (or None), ``version``."""
     prov = rig.provenance
-    w = rig.weights[rig.expressive].astype(np.float64)
     return {
         "kind": "rig",
         "source": source,
@@ -92,8 +92,7 @@ def rig_summary(rig: Rig, source: str) -> dict:
         "band": int(rig.band.sum()),
         "static": int(rig.static.sum()),
         "triangles": int(len(rig.triangles)),
-        "negative_weights": int((w < -1e-6).sum()),
-        "min_weight": float(w.min()) if w.size else 0.0,
+        **negative_weight_counts(rig.weights, rig.expressive),
         "parameters": prov.get("parameters", {}),
         "training": prov.get("training"),
         "version": prov.get("version"),

@@ -31,6 +31,7 @@ from mimika.engine.weights import (
     edge_coefficients,
     fit_control_points,
     linear_weights,
+    negative_weight_counts,
     project_barycentric,
     separation_matrix,
     six_weights,
@@ -56,8 +57,6 @@ DEFAULT_FALLOFF_RATIO = 1.0
 DEFAULT_SMOOTH_ITERATIONS = 5
 METHODS = ("combined", "geometric", "graph")
 WEIGHT_KINDS = ("six", "linear")
-#: A weight below -NEG_TOL counts as negative (float rounding of a zero is not counted).
-NEG_TOL = 1e-6
 
 
 def _mesh_arrays(mesh) -> tuple[np.ndarray, np.ndarray]:
@@ -245,7 +244,6 @@ def build_rig(
         falloff = DEFAULT_FALLOFF_RATIO * float(np.median(np.linalg.norm(rest[e[:, 0]] - rest[e[:, 1]], axis=1)))
     influences, w, band, band_facts = falloff_band(v, f, influences, w, expressive, falloff)
     static = ~expressive & ~band
-    neg = w[expressive] < -NEG_TOL
     counts = {
         "vertices": int(len(v)),
         "expressive": int(expressive.sum()),
@@ -257,8 +255,7 @@ def build_rig(
         "triangles": int(mm.n_triangles),
         "clamped": int(proj.clamped.sum()),
         "orthogonal": int((proj.orthogonal & expressive).sum()),
-        "negative_weights": int(neg.sum()),
-        "min_weight": float(w[expressive].min()) if expressive.any() else 0.0,
+        **negative_weight_counts(w, expressive),
         "n_multi": int(getattr(assoc, "n_multi", 0)),
         "n_none": int(getattr(assoc, "n_none", 0)),
         "marker_owners_moved": int(moved),

@@ -41,7 +41,7 @@ from mimika.engine.falloff import falloff_band
 from mimika.engine.records import ExampleShapes
 from mimika.engine.rig import N_INFLUENCES, Rig
 from mimika.engine.surface import closest_points
-from mimika.engine.weights import pack_influences, solve_sum_to_one
+from mimika.engine.weights import negative_weight_counts, pack_influences, solve_sum_to_one
 from mimika.errors import RigError
 
 __all__ = ["DEFAULT_TRAIN_RIDGE", "MIN_TRAIN_RIDGE", "NEUTRAL_TOL_MM", "marker_displacements", "train_rig", "training_error", "training_summary"]
@@ -223,9 +223,7 @@ def train_rig(rig: Rig, shapes: ExampleShapes, *, ridge: float = DEFAULT_TRAIN_R
     trained = dataclasses.replace(rig, influences=new_infl, weights=new_w)
     prov = dict(rig.provenance)
     counts = dict(prov.get("counts", {}))
-    ew = new_w[rig.expressive]
-    counts["negative_weights"] = int((ew < -1e-6).sum())
-    counts["min_weight"] = float(ew.min()) if ew.size else 0.0
+    counts.update(negative_weight_counts(new_w, rig.expressive))
     if "band_dropped_max" in counts:
         counts["band_dropped_max"] = band_facts["dropped_max"]
     prov["counts"] = counts

@@ -42,7 +42,12 @@ __all__ = [
     "bezier_points",
     "pack_influences",
     "weight_jumps",
+    "negative_weight_counts",
+    "NEG_TOL",
 ]
+
+#: A weight below -NEG_TOL counts as negative (float rounding of a zero is not counted).
+NEG_TOL = 1e-6
 
 #: |det| of the three unit edge-plane normals below which the apex of Eq. 3 is taken to lie at
 #: infinity (a flat neighbourhood) and Eq. 4 becomes the orthogonal projection along n_T.
@@ -561,3 +566,11 @@ def weight_jumps(weight_matrix, faces, owner, /) -> dict[str, float]:
     if res["inside_max"] > 0:
         res["ratio"] = res["across_max"] / res["inside_max"]
     return res
+
+
+def negative_weight_counts(weights, expressive) -> dict:
+    """``negative_weights`` (how many weights of the expressive rows lie below ``-NEG_TOL``) and
+    ``min_weight`` (their smallest weight, 0 without expressive rows): the rig summary's numbers,
+    for a built rig, a trained one and ``mimika info`` alike."""
+    w = np.asarray(weights)[np.asarray(expressive, dtype=bool)]
+    return {"negative_weights": int((w < -NEG_TOL).sum()), "min_weight": float(w.min()) if w.size else 0.0}
