@@ -12,6 +12,8 @@ Recoverable oddities in files are warnings of class :class:`MimikaWarning`.
 
 from __future__ import annotations
 
+import zipfile
+
 __all__ = [
     "MimikaError",
     "MimikaWarning",
@@ -27,7 +29,12 @@ __all__ = [
     "ExportError",
     "JobError",
     "OutputError",
+    "NPZ_READ_ERRORS",
 ]
+
+#: What ``np.load`` raises on a damaged, truncated or foreign .npy/.npz (besides FileNotFoundError,
+#: which callers let through so the CLI names the missing file): readers turn these into one line.
+NPZ_READ_ERRORS = (OSError, ValueError, EOFError, zipfile.BadZipFile)
 
 
 class MimikaError(Exception):

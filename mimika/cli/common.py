@@ -22,17 +22,20 @@ __all__ = ["FrameRange", "parse_frame_range", "frame_range_type", "OutputPattern
 FAR_FROM_RIG_MM = 50.0
 
 
-def warn_if_not_in_rig_space(rig, positions, what: str, hint: str) -> None:
+def warn_if_not_in_rig_space(rig, positions, what: str, fix: str | None = None) -> None:
     """A MimikaWarning when no frame of ``positions`` (F, m, 3), rig order, comes near the rig's
-    rest markers: Eq. 8 would then apply a large offset as marker displacement. ``hint`` says
-    what the calling command offers for it."""
+    rest markers: Eq. 8 would then apply a large offset as marker displacement. The hint always
+    names ``mimika retarget`` (a take of another actor); ``fix``, when given, ends the sentence
+    "a retarget run's take..." with what the calling command offers for it."""
     d = np.linalg.norm(np.asarray(positions, dtype=np.float64) - rig.rest_markers, axis=-1)  # (F, m)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN frames
         closest = np.nanmin(np.nanmedian(d, axis=1)) if np.isfinite(d).any() else np.nan
     if np.isfinite(closest) and closest > FAR_FROM_RIG_MM:
+        retargeted = f"; a retarget run's take{fix}" if fix else ""
         warnings.warn(f"{what}: the take's markers are {closest:.0f} mm (median) from the rig's rest markers in its "
-                      f"closest frame; is it in the rig's space? ({hint})", MimikaWarning, stacklevel=2)
+                      f"closest frame; is it in the rig's space? (a take of another actor needs mimika retarget first"
+                      f"{retargeted})", MimikaWarning, stacklevel=2)
 
 
 def add_training_options(p, what: str) -> None:

@@ -151,8 +151,7 @@ def run(args) -> int:
         mesh = read_mesh(args.mesh)
     # markers missing after gap filling take their marker-mesh neighbours' displacement (METHOD §10)
     pos, miss = fill_missing_displacements(rig, take.positions[:, rig.order_of(take.labels)])
-    warn_if_not_in_rig_space(rig, pos, "export-usd", "a take of another actor needs mimika retarget first" + (
-        "" if head_T is not None else "; a retarget run's take needs its --head-transforms"))
+    warn_if_not_in_rig_space(rig, pos, "export-usd", None if head_T is not None else " needs its --head-transforms")
     if miss.unfilled[rows].any():
         bad = int(rows[np.flatnonzero(miss.unfilled[rows].any(axis=1))[0]]) + first
         raise ExportError(f"file frame {bad} has no visible marker; fill the take's gaps first (mimika clean)")

@@ -103,10 +103,13 @@ def run(args) -> int:
     if suffix not in ("png", "exr"):
         raise RenderError(f"the output pattern must end in .png or .exr, got .{suffix}")
     inputs = [take_path, args.rig, args.mesh, args.layout]
-    for fr in frames:  # every output checked before the first frame is drawn (paths only: cheap)
-        check_not_input(pattern.path(fr), inputs)
-        if suffix == "png" and args.exr:
-            check_not_input(str(Path(pattern.path(fr)).with_suffix(".exr")), inputs)
+    # each frame's file and, for PNG with --exr, the EXR beside it; all checked before the first is drawn
+    outs = {}
+    for fr in frames:
+        png_or_exr = pattern.path(fr)
+        outs[fr] = (png_or_exr, str(Path(png_or_exr).with_suffix(".exr")) if suffix == "png" and args.exr else None)
+        for out in filter(None, outs[fr]):
+            check_not_input(out, inputs)
     if args.preview:
         check_not_input(args.preview, inputs)
     mesh = read_mesh(args.mesh) if args.mesh else None
@@ -118,8 +121,7 @@ def run(args) -> int:
                         marker_groups=None if layout is None else layout.groups, **kw)
     # (F, m, 3) rig order; markers missing after gap filling take their neighbours' displacement
     pos, miss = fill_missing_displacements(rig, take.positions[:, order])
-    warn_if_not_in_rig_space(rig, pos, "render", "a take of another actor needs mimika retarget first" + (
-        "" if head_T is not None else "; a retarget run's take, with its head motion, renders with --stabilize --layout"))
+    warn_if_not_in_rig_space(rig, pos, "render", None if head_T is not None else ", with its head motion, renders with --stabilize --layout")
     sel = np.asarray(frames) - first
     if miss.unfilled[sel].any():
         bad = int(sel[np.flatnonzero(miss.unfilled[sel].any(axis=1))[0]]) + first
@@ -133,12 +135,11 @@ def run(args) -> int:
         for fr in frames:  # one GL draw per frame; each frame's geometry is vectorised
             i = fr - first
             T = None if head_T is None else head_T[i]
-            out = pattern.path(fr)
+            out, exr = outs[fr]
             if suffix == "png":
                 write_png(out, renderer.render(pos[i], head_transform=T))
-                if args.exr:
+                if exr is not None:
                     d = renderer.render_float(pos[i], head_transform=T)
-                    exr = str(Path(out).with_suffix(".exr"))
                     write_exr(exr, d["RGBA"], z=d["Z"], normals=d["N"])
             else:
                 d = renderer.render_float(pos[i], head_transform=T)

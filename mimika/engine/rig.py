@@ -10,7 +10,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import zipfile
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -21,7 +20,7 @@ import scipy.sparse as sp
 
 from mimika._atomic import atomic_path
 from mimika.engine._checks import frozen_array, unique_labels
-from mimika.errors import RigError
+from mimika.errors import NPZ_READ_ERRORS, RigError
 
 __all__ = ["Rig", "mesh_hash", "RIG_FORMAT", "N_INFLUENCES"]
 
@@ -263,7 +262,7 @@ class Rig:
                 arrays = {k: z[k] for k in _ARRAYS}
         except FileNotFoundError:
             raise
-        except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile, json.JSONDecodeError) as exc:
+        except (*NPZ_READ_ERRORS, KeyError, json.JSONDecodeError) as exc:
             raise RigError(f"{path}: not a mimika rig file, or a damaged one ({exc})") from None
         if not isinstance(meta, dict):
             raise RigError(f"{path}: rig metadata must be a JSON object, got {type(meta).__name__}")

@@ -13,7 +13,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -25,7 +24,7 @@ from matplotlib.figure import Figure
 from mimika._atomic import atomic_open, atomic_path
 from mimika.engine.fiducials import FiducialDetection, FiducialTemplate, SanityFlag, check_fiducials, snap_fiducials
 from mimika.engine.records import FIDUCIAL_NAMES, Fiducials
-from mimika.errors import FiducialError
+from mimika.errors import NPZ_READ_ERRORS, FiducialError
 
 __all__ = ["load_fiducial_template", "read_fiducials", "write_fiducials", "write_preview", "fiducials_to_json", "ict_mesh", "ICT_MULTIPIE", "DEFAULT_ICT_DIR", "PACKAGED_TEMPLATE"]
 
@@ -76,7 +75,7 @@ def _ict_arrays(ict_dir) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         raise FiducialError(f"{path}: expected arrays neutral, faces_quad, landmarks_multipie68, missing {exc}") from None
     except FileNotFoundError:
         raise
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
+    except NPZ_READ_ERRORS as exc:
         raise FiducialError(f"{path}: expected the ICT face template (.npz of neutral, faces_quad, landmarks_multipie68), "
                             f"got an unreadable file ({exc})") from None
     tri = np.concatenate([quads[:, [0, 1, 2]], quads[quads[:, 3] >= 0][:, [0, 2, 3]]])

@@ -28,7 +28,7 @@ import numpy as np
 
 from mimika._atomic import atomic_open
 from mimika.engine.records import ExampleShapes
-from mimika.errors import RecordError, RigError
+from mimika.errors import NPZ_READ_ERRORS, RecordError, RigError
 from mimika.io.mesh import UNITS
 
 __all__ = ["read_shapes", "write_shapes"]
@@ -65,7 +65,7 @@ def read_shapes(path: str | os.PathLike) -> ExampleShapes:
     try:
         with np.load(path, allow_pickle=False) as z:
             arrays = {k: z[k] for k in z.files}
-    except (OSError, ValueError, zipfile.BadZipFile) as exc:
+    except NPZ_READ_ERRORS as exc:
         raise _fail(path, f"expected a numpy .npz archive readable without pickle, got {exc}") from None
     odd = sorted(k for k, a in arrays.items() if not isinstance(a, np.ndarray))
     if odd:

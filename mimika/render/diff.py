@@ -15,14 +15,13 @@ from __future__ import annotations
 
 import os
 import re
-import zipfile
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from mimika._atomic import check_not_input
-from mimika.errors import RenderError
+from mimika.errors import NPZ_READ_ERRORS, RenderError
 from mimika.render.images import read_image, write_png
 
 try:  # optional perceptual metric (NVIDIA FLIP); not a dependency
@@ -277,7 +276,7 @@ def load_point_cache(path: str | os.PathLike) -> np.ndarray:
             a = z
     except FileNotFoundError:
         raise
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
+    except NPZ_READ_ERRORS as exc:
         raise RenderError(f"{p}: expected a .npy/.npz point cache, got an unreadable file ({exc})") from None
     if not (np.issubdtype(a.dtype, np.floating) or np.issubdtype(a.dtype, np.integer)):
         raise RenderError(f"{p}: expected a numeric point cache, got dtype {a.dtype}")
