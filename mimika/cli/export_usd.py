@@ -60,10 +60,13 @@ def register(sub) -> None:
     p.add_argument("--point-cache", action="store_true", help="time-sampled mesh points instead of skinning (exact anywhere)")
     p.add_argument("--mesh", help="the rig's mesh file, for UVs and the base-colour texture")
     p.add_argument("--frames", type=frame_range_type, default=FrameRange(None, None, 1),
-                   help="file frames START:STOP[xSTEP], inclusive (default all); a step lowers the rate")
+                   help="file frames START:STOP[xSTEP], inclusive (default all); each sample keeps its frame number "
+                        "as time code at the take's rate, so a step keeps the timing (1:240x2: time codes 1, 3, ..., 239)")
     p.add_argument("--markers", action="store_true", help="also write the markers as animated points")
-    p.add_argument("--no-normals", action="store_true", help="author no normals (renderers compute them from the "
-                   "deformed points; halves a point cache)")
+    p.add_argument("--no-normals", action="store_true", help="a point cache without its per-frame normals (renderers "
+                   "compute them from the points; halves the file). Skeleton mode authors none by default")
+    p.add_argument("--rest-normals", action="store_true", help="skeleton mode: author the rest normals (UsdSkel turns "
+                   "them with the head only, so the moving face is lit as at rest; default none, the renderer computes them)")
     p.add_argument("--quiet", action="store_true", help="no summary line")
     p.set_defaults(func=run)
 
@@ -119,6 +122,9 @@ def run(args) -> int:
     out = Path(args.output)
     if out.suffix.lower() not in SUFFIXES:
         raise ExportError(f"the output must end in one of {list(SUFFIXES)}, got {out.name!r}")
+    if args.rest_normals and (args.point_cache or args.no_normals):
+        other = "--point-cache (it writes per-frame normals)" if args.point_cache else "--no-normals"
+        raise ExportError(f"--rest-normals is for skeleton mode; give it or {other}, not both")
     inputs = [args.take, args.rig, args.mesh, args.layout, args.head_transforms]
     check_not_input(out, inputs)
     if args.mesh and out.suffix.lower() != ".usdz":  # a texture is written beside .usda/.usdc
@@ -169,7 +175,7 @@ def run(args) -> int:
         point_cache=args.point_cache,
         mesh=mesh,
         markers_as_points=args.markers,
-        normals=not args.no_normals,
+        normals=False if args.no_normals else (True if args.rest_normals else None),
     )
     if not args.quiet:
         extra = ""

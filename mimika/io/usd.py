@@ -7,13 +7,17 @@
         (mimika:markerLabels  the original marker labels, in joint order after "head")
       Animation            SkelAnimation: translations (head t_f; markers in head space),
                            rotations (head R_f; identity), scales (1), one sample per frame
-      Head                 Mesh: rest points, normals, faceVarying primvars:st, skel:jointIndices
-                           / jointWeights (vertex, elementSize 6), geomBindTransform
-      Looks/Material       UsdPreviewSurface + UsdUVTexture + UsdPrimvarReader_float2
+      Head                 Mesh: rest points, faceVarying primvars:st, skel:jointIndices
+                           / jointWeights (vertex, elementSize 6), geomBindTransform; normals
+                           only when asked (rest normals are wrong on a moving face)
+      Looks                Scope
+        Material           UsdPreviewSurface + UsdUVTexture + UsdPrimvarReader_float2
       Markers              Points (optional): marker positions per frame, capture space
       Camera               Camera (optional)
 
-Stage metadata: ``upAxis`` Y, ``metersPerUnit`` 0.001 (mm), ``timeCodesPerSecond`` =
+The SkelRoot's ``extent`` is time-sampled: the bounds of the skinned mesh at every frame (a
+DCC culls and frames by it; the Mesh's own extent is its rest points'). Stage metadata:
+``upAxis`` Y, ``metersPerUnit`` 0.001 (mm), ``timeCodesPerSecond`` =
 ``framesPerSecond`` = the rate, start/end time codes. UsdSkel skinning of the file equals
 Eq. 8 followed by the head transform (see :mod:`mimika.io.usd_skel`).
 """
@@ -33,8 +37,9 @@ from pxr import Gf, Kind, Sdf, Usd, UsdGeom, UsdShade, UsdSkel, UsdUtils, UsdVal
 from mimika._atomic import atomic_path
 from mimika.engine.deform import apply_transforms, iter_deform
 from mimika.engine.rig import N_INFLUENCES, Rig
+from mimika.engine.weights import NEG_TOL
 from mimika.errors import ExportError, RigError
-from mimika.io.usd_mesh import Incidence, appearance_of, define_material, define_mesh, extent, write_texture
+from mimika.io.usd_mesh import Incidence, appearance_of, define_material, define_mesh, extents, write_texture
 from mimika.io.usd_skel import (
     HEAD_JOINT,
     check_head_transforms,
@@ -63,6 +68,8 @@ ROOT = "Face"
 #: Attribute on the Skeleton holding the original marker labels (joint order, after the head).
 LABELS_ATTR = "mimika:markerLabels"
 _MARKER_WIDTH_MM = 4.0
+#: Modification time given to the members of a .usdz package (2000-01-01 UTC), for byte-identical packages.
+_USDZ_MTIME = 946684800
 
 
 @dataclass(frozen=True)
@@ -88,7 +95,8 @@ class UsdExportReport:
         Error the truncation adds to the full six-weight Eq. 8 over the exported frames (0 when
         nothing was truncated).
     negative_weights : int
-        Vertex-joint weights below zero in the file (UsdSkel applies them linearly).
+        Vertex-joint weights in the file below ``-NEG_TOL`` (1e-6; UsdSkel applies them
+        linearly); :func:`~mimika.io.usd_skel.skin_weights` writes float rounding of a zero as 0.
     texture : Path or None
         The texture written beside the file (None for usdz, where it is inside).
     seconds : float
@@ -180,6 +188,16 @@ def _camera_matrix(camera) -> tuple[np.ndarray, dict]:
 
 
 # ---------------------------------------------------------------------------- authoring
+def _skinned_extents(rig: Rig, pos: np.ndarray, H) -> np.ndarray:
+    """(F, 2, 3) float32 min/max corners of the deformed mesh (Eq. 8, then the head) per frame."""
+    E = np.empty((pos.shape[0], 2, 3), dtype=np.float32)
+    for f0, P in iter_deform(rig, pos, chunk=64):  # (c, n, 3) head space
+        if H is not None:
+            P = apply_transforms(P, H[f0 : f0 + P.shape[0]])
+        E[f0 : f0 + P.shape[0]] = extents(P)
+    return E
+
+
 def _author(stage, rig, pos, H, rate, tcs, *, weights, point_cache, appearance, texture_asset, markers_as_points, camera, normals):
     """Author every prim on ``stage``; returns the number of negative weights written."""
     F = pos.shape[0]
@@ -196,8 +214,10 @@ def _author(stage, rig, pos, H, rate, tcs, *, weights, point_cache, appearance, 
     Usd.ModelAPI(root.GetPrim()).SetKind(Kind.Tokens.component)
     times = [Usd.TimeCode(float(t)) for t in tcs]
 
-    mesh = define_mesh(stage, f"{root_path}/Head", rig.vertices, rig.faces, appearance, normals=normals)
+    mesh = define_mesh(stage, f"{root_path}/Head", rig.vertices, rig.faces, appearance,
+                       normals=bool(normals) and not point_cache)  # rest normals only when asked for
     if appearance.uv is not None:
+        UsdGeom.Scope.Define(stage, f"{root_path}/Looks")
         mat = define_material(stage, f"{root_path}/Looks/Material", texture_asset)
         UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim()).Bind(mat)
 
@@ -210,17 +230,18 @@ def _author(stage, rig, pos, H, rate, tcs, *, weights, point_cache, appearance, 
             if H is not None:
                 P = apply_transforms(P, H[f0 : f0 + P.shape[0]])
             P32 = P.astype(np.float32)
-            N = inc.normals(P32) if normals else None
+            N = inc.normals(P32) if normals is not False else None
+            E = extents(P32)
             with Sdf.ChangeBlock():
                 for i in range(P32.shape[0]):  # one USD Set per frame is unavoidable
                     t = times[f0 + i]
                     pts_attr.Set(Vt.Vec3fArray.FromNumpy(P32[i]), t)
                     if N is not None:
                         nrm_attr.Set(Vt.Vec3fArray.FromNumpy(N[i]), t)
-                    ext_attr.Set(extent(P32[i]), t)
+                    ext_attr.Set(Vt.Vec3fArray.FromNumpy(E[i]), t)
     else:
         idx, w = weights
-        n_neg = int((w < 0).sum())
+        n_neg = int((w < -NEG_TOL).sum())
         J = len(paths)
         skel = UsdSkel.Skeleton.Define(stage, f"{root_path}/Skeleton")
         skel.CreateJointsAttr(Vt.TokenArray(paths))
@@ -260,6 +281,13 @@ def _author(stage, rig, pos, H, rate, tcs, *, weights, point_cache, appearance, 
         binding.CreateJointIndicesPrimvar(False, k).Set(Vt.IntArray.FromNumpy(np.ascontiguousarray(idx.reshape(-1))))
         binding.CreateJointWeightsPrimvar(False, k).Set(Vt.FloatArray.FromNumpy(np.ascontiguousarray(w.reshape(-1))))
         binding.CreateGeomBindTransformAttr(Gf.Matrix4d(1.0))
+        # the skinned mesh's bounds per frame on the SkelRoot (UsdGeom.Boundable: authored at
+        # every time sample), from Eq. 8 + the head motion, which UsdSkel reproduces
+        ext_attr = root.CreateExtentAttr()
+        E = _skinned_extents(rig, pos, H)
+        with Sdf.ChangeBlock():
+            for i, t in enumerate(times):
+                ext_attr.Set(Vt.Vec3fArray.FromNumpy(E[i]), t)
 
     if markers_as_points:
         mk = UsdGeom.Points.Define(stage, f"{root_path}/Markers")
@@ -303,7 +331,7 @@ def write_skel(
     time_codes=None,
     markers_as_points: bool = False,
     camera=None,
-    normals: bool = True,
+    normals: bool | None = None,
 ) -> UsdExportReport:
     """Write a rigged, animated face as UsdSkel (or a point cache), atomically.
 
@@ -346,10 +374,11 @@ def write_skel(
     camera : (4, 4) camera-to-world matrix, or dict with ``transform`` and optional
         ``focal_length``, ``horizontal_aperture``, ``vertical_aperture`` (mm), ``clipping_range``
         A static UsdGeomCamera (looking down its -Z).
-    normals : bool
-        Author vertex normals: the rest normals in skel mode (UsdSkel carries them by joint
-        rotations only, i.e. the head's; see docs/usd.md), per-frame normals in a point cache.
-        False leaves them to the renderer (computed from the deformed points).
+    normals : bool or None
+        None (default): per-frame normals in a point cache, none in skeleton mode, where the
+        renderer computes them from the skinned points. True in skeleton mode authors the rest
+        normals, which UsdSkel carries by joint rotations only (the head's), so the moving face
+        is lit as at rest (docs/usd.md). False: no normals in either mode.
 
     Returns
     -------
@@ -368,6 +397,8 @@ def write_skel(
         raise ExportError(f"USD output must end in one of {list(SUFFIXES)}, got {path.name!r}")
     if point_cache and max_influences is not None:
         raise ExportError("max_influences applies to skinning; a point cache has no influences (choose one)")
+    if normals not in (None, True, False):
+        raise ExportError(f"normals must be None, True or False, got {normals!r}")
     pos, rate, H, tc0 = _motion(rig, take_or_positions, labels, rate, head_transforms, start_frame)
     F = pos.shape[0]
     tcs = tc0 + np.arange(F)
@@ -403,6 +434,8 @@ def write_skel(
             n_neg = build(layer)
             if tex_name is not None:
                 write_texture(appearance.texture, work / tex_name)
+            for member in work.iterdir():  # the zip entries carry mtimes: fix them, same bytes every run
+                os.utime(member, (_USDZ_MTIME, _USDZ_MTIME))
             with atomic_path(path) as tmp:
                 tmp.unlink()
                 if not UsdUtils.CreateNewUsdzPackage(Sdf.AssetPath(str(layer)), str(tmp)):
@@ -410,13 +443,14 @@ def write_skel(
         finally:
             shutil.rmtree(work, ignore_errors=True)
     else:
-        # the layer first: if USD fails, no texture is left behind either
+        # both to temporaries first; the texture is renamed, then the layer that points to it,
+        # so a failure in either leaves neither (and never a layer without its texture)
         with atomic_path(path) as tmp:
             n_neg = build(tmp)
-        if tex_name is not None:
-            texture_path = path.parent / tex_name
-            with atomic_path(texture_path) as tmp:
-                write_texture(appearance.texture, tmp)
+            if tex_name is not None:
+                texture_path = path.parent / tex_name
+                with atomic_path(texture_path) as ttmp:
+                    write_texture(appearance.texture, ttmp)
     return UsdExportReport(
         path=path,
         mode="point_cache" if point_cache else "skel",

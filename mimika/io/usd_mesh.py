@@ -15,7 +15,7 @@ from pxr import Gf, Sdf, UsdGeom, UsdShade, Vt
 
 from mimika.errors import ExportError
 
-__all__ = ["vertex_normals", "Incidence", "Appearance", "appearance_of", "define_mesh", "define_material", "write_texture", "extent"]
+__all__ = ["vertex_normals", "Incidence", "Appearance", "appearance_of", "define_mesh", "define_material", "write_texture", "extent", "extents"]
 
 
 class Incidence:
@@ -24,27 +24,34 @@ class Incidence:
     def __init__(self, faces: np.ndarray, n: int):
         f = faces.shape[0]
         self.faces = faces
+        self._corners = np.ascontiguousarray(np.asarray(faces).reshape(-1), dtype=np.intp)  # (3f,)
         self.mat = sp.csr_matrix(
-            (np.ones(3 * f), (faces.reshape(-1), np.repeat(np.arange(f), 3))), shape=(n, f)
+            (np.ones(3 * f, dtype=np.float32), (faces.reshape(-1), np.repeat(np.arange(f), 3))), shape=(n, f)
         )
 
     def normals(self, points: np.ndarray) -> np.ndarray:
         """(n, 3) or (c, n, 3) points -> unit vertex normals of the same shape (float32).
 
+        Computed in float32 (what USD stores): one gather of the corners, the cross product
+        written out (np.cross on (c, f, 3) was most of a point cache's export time).
         A vertex with no area around it gets (0, 0, 0) rather than NaN.
         """
-        p = np.asarray(points, dtype=np.float64)
+        p = np.asarray(points, dtype=np.float32)
         single = p.ndim == 2
         if single:
             p = p[None]
-        a, b, c = (p[:, self.faces[:, j]] for j in range(3))  # (c, f, 3) each
-        fn = np.cross(b - a, c - a)  # (c, f, 3), |fn| = 2 * area: area weighting
-        cnum = p.shape[0]
-        vn = np.asarray(self.mat @ fn.transpose(1, 0, 2).reshape(fn.shape[1], 3 * cnum))  # (n, 3c)
+        cnum, f = p.shape[0], self.faces.shape[0]
+        G = np.take(p, self._corners, axis=1).reshape(cnum, f, 3, 3)  # (c, f, corner, xyz)
+        e1 = G[:, :, 1] - G[:, :, 0]
+        e2 = G[:, :, 2] - G[:, :, 0]
+        fn = np.empty((f, cnum, 3), dtype=np.float32)  # face-major for the sparse product; |fn| = 2 area
+        fn[..., 0] = (e1[..., 1] * e2[..., 2] - e1[..., 2] * e2[..., 1]).T
+        fn[..., 1] = (e1[..., 2] * e2[..., 0] - e1[..., 0] * e2[..., 2]).T
+        fn[..., 2] = (e1[..., 0] * e2[..., 1] - e1[..., 1] * e2[..., 0]).T
+        vn = np.asarray(self.mat @ fn.reshape(f, 3 * cnum), dtype=np.float32)  # (n, 3c)
         vn = vn.reshape(-1, cnum, 3).transpose(1, 0, 2)  # (c, n, 3)
-        ln = np.linalg.norm(vn, axis=-1, keepdims=True)
+        ln = np.sqrt(np.einsum("cni,cni->cn", vn, vn))[..., None]
         vn = np.divide(vn, ln, out=np.zeros_like(vn), where=ln > 0)
-        vn = vn.astype(np.float32)
         return vn[0] if single else vn
 
 
@@ -126,9 +133,19 @@ def define_mesh(stage, path: str, rest_points, faces, appearance: Appearance, *,
     return mesh
 
 
+def extents(points: np.ndarray) -> np.ndarray:
+    """(c, n, 3) points -> (c, 2, 3) float32 min and max corners, one per set of points.
+
+    Reduced over a contiguous (c, 3, n) copy: numpy reduces a (c, n, 3) array over n with an
+    inner loop of 3, about 15 times slower than the copy and the reduction together.
+    """
+    T = np.ascontiguousarray(np.asarray(points).transpose(0, 2, 1))
+    return np.stack([T.min(axis=2), T.max(axis=2)], axis=1).astype(np.float32)
+
+
 def extent(pts: np.ndarray) -> Vt.Vec3fArray:
     """The (2,) Vec3f extent (min, max corners) of (n, 3) points."""
-    return Vt.Vec3fArray([Gf.Vec3f(*map(float, pts.min(axis=0))), Gf.Vec3f(*map(float, pts.max(axis=0)))])
+    return Vt.Vec3fArray.FromNumpy(extents(np.asarray(pts)[None])[0])
 
 
 def define_material(stage, path: str, texture_asset: str | None) -> UsdShade.Material:

@@ -19,6 +19,7 @@ import scipy.sparse as sp
 from pxr import Tf
 
 from mimika.engine.rig import N_INFLUENCES, Rig
+from mimika.engine.weights import NEG_TOL
 from mimika.errors import ExportError
 
 __all__ = [
@@ -46,17 +47,20 @@ def joint_names(labels) -> tuple[tuple[str, ...], tuple[str, ...]]:
     -------
     names : tuple of str, length m
         ``Tf.MakeValidIdentifier(label)``, de-duplicated with ``_2``, ``_3``, ... suffixes.
+        Names are unique ignoring case and never ``head`` (the root joint's name), because
+        Blender keys bones by name (a second ``head`` becomes ``head.001`` and its vertex group
+        is lost) and Unreal compares bone names without case.
     paths : tuple of str, length m + 1
         Joint paths: ``"head"`` then ``"head/<name>"`` per marker.
     """
-    used: set[str] = set()
+    used: set[str] = {HEAD_JOINT.casefold()}
     names = []
     for lab in labels:
         base = Tf.MakeValidIdentifier(str(lab)) or "marker"
         name, i = base, 2
-        while name in used:
+        while name.casefold() in used:
             name, i = f"{base}_{i}", i + 1
-        used.add(name)
+        used.add(name.casefold())
         names.append(name)
     return tuple(names), (HEAD_JOINT,) + tuple(f"{HEAD_JOINT}/{n}" for n in names)
 
@@ -110,7 +114,8 @@ def skin_weights(rig: Rig, max_influences: int | None = None) -> tuple[np.ndarra
     is exact (otherwise :func:`influence_error` reports what was dropped; with one slot the band
     vertices take the head alone). Every authored row
     sums to 1 (UsdSkel does not normalise). Rows are padded to ``k`` entries with joint 0,
-    weight 0.
+    weight 0. Weights in ``[-NEG_TOL, 0)`` (float rounding of a zero, 1e-6) are written as 0, so
+    importers that clamp negative weights are told of real ones only.
 
     Parameters
     ----------
@@ -125,7 +130,9 @@ def skin_weights(rig: Rig, max_influences: int | None = None) -> tuple[np.ndarra
     k = N_INFLUENCES if max_influences is None else int(max_influences)
     band = rig.band
     has_band = bool(band.any())
-    infl, w = truncate_influences(rig.influences, rig.weights, rig.static, k)  # rows sum to 1
+    rw = np.asarray(rig.weights, dtype=np.float64)
+    rw = np.where((rw < 0) & (rw >= -NEG_TOL), 0.0, rw)  # rounding of a zero: not a negative weight
+    infl, w = truncate_influences(rig.influences, rw, rig.static, k)  # rows sum to 1
     expressive = ~rig.static
     idx = np.where(expressive[:, None], infl + 1, 0).astype(np.int32)  # marker k -> joint k+1
     if has_band and k == 1:  # one slot: the band follows the head alone (the error is reported)
@@ -135,7 +142,7 @@ def skin_weights(rig: Rig, max_influences: int | None = None) -> tuple[np.ndarra
         # the band's marker weights live in slots 1-5 (slot 6 is the head's, weight 0 from
         # build_rig); a rig with a nonzero sixth band weight loses it (influence_error reports it)
         nb = int(band.sum())
-        bi, bw = truncate_influences(rig.influences[band, : N_INFLUENCES - 1], rig.weights[band, : N_INFLUENCES - 1],
+        bi, bw = truncate_influences(rig.influences[band, : N_INFLUENCES - 1], rw[band, : N_INFLUENCES - 1],
                                      np.zeros(nb, bool), k - 1, band=np.ones(nb, bool))
         idx[band, : k - 1] = bi + 1
         w[band, : k - 1] = bw

@@ -7,6 +7,7 @@ CLI silently dropped would fail: the two differ).
 
 from __future__ import annotations
 
+import subprocess
 import sys
 from pathlib import Path
 
@@ -243,21 +244,32 @@ def test_retarget_max_gap_zero_leaves_gaps(tmp_path, samples):
 
 
 # ----------------------------------------------------------------------------- mimika export-usd
-def test_export_usd_no_normals(tmp_path, jaw_rig):
+def test_export_usd_normals_options(tmp_path, jaw_rig):
+    """Skeleton mode authors no normals unless --rest-normals; a point cache has per-frame normals
+    unless --no-normals; contradictory options are one line, exit 2."""
     from pxr import Usd, UsdGeom
 
     from mimika.io.usd import skinned_points
 
     jaw_rig, take = jaw_rig
+    cases = {"skel": [], "rest": ["--rest-normals"], "skel-no": ["--no-normals"],
+             "pc": ["--point-cache"], "pc-no": ["--point-cache", "--no-normals"]}
     paths = {}
-    for name, extra in (("with", []), ("without", ["--no-normals"])):
+    for name, extra in cases.items():
         paths[name] = tmp_path / f"{name}.usda"
         assert main(["export-usd", str(take), "--rig", str(jaw_rig), "--frames", "1:3", "-o", str(paths[name]), "--quiet", *extra]) == 0
     authored = {}
     for name, p in paths.items():
         stage = Usd.Stage.Open(str(p))
-        mesh = next(UsdGeom.Mesh(x) for x in stage.Traverse() if x.IsA(UsdGeom.Mesh))
-        authored[name] = mesh.GetNormalsAttr().HasAuthoredValue()
-    assert authored == {"with": True, "without": False}
+        attr = UsdGeom.Mesh(stage.GetPrimAtPath("/Face/Head")).GetNormalsAttr()
+        authored[name] = (attr.HasAuthoredValue(), attr.GetNumTimeSamples())
+    assert authored == {"skel": (False, 0), "rest": (True, 0), "skel-no": (False, 0), "pc": (True, 3), "pc-no": (False, 0)}
     # the animation itself is the same
-    assert_allclose(skinned_points(paths["without"])[1], skinned_points(paths["with"])[1], atol=1e-6)
+    for name in ("rest", "skel-no"):
+        assert_allclose(skinned_points(paths[name])[1], skinned_points(paths["skel"])[1], atol=1e-6)
+    for extra in (["--rest-normals", "--point-cache"], ["--rest-normals", "--no-normals"]):
+        out = tmp_path / "bad.usda"
+        r = subprocess.run([sys.executable, "-m", "mimika", "export-usd", str(take), "--rig", str(jaw_rig), "-o", str(out), *extra],
+                           capture_output=True, text=True)
+        assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "--rest-normals" in r.stderr
+        assert not out.exists()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import zipfile
 
 import numpy as np
@@ -13,6 +14,7 @@ from PIL import Image
 from pxr import Sdf
 
 from mimika.engine.deform import apply_transforms, deform
+from mimika.engine.weights import NEG_TOL
 from mimika.errors import ExportError
 from mimika.io.usd import read_skel, skinned_points, validate_usd, write_skel
 from mimika.io.usd_skel import joint_names, quats_from_matrices, skin_weights, truncate_influences
@@ -60,7 +62,7 @@ def test_static_vertices_and_negative_weights_skin_exactly(tmp_path, hand_rig, j
     sl = slice(0, None, 15)
     rep = write_skel(tmp_path / "hand.usda", hand_rig, jaw.positions[sl], rate=4.0, labels=jaw.labels,
                      head_transforms=jaw.head_transforms[sl])
-    assert rep.negative_weights == int((hand_rig.weights < 0).sum())
+    assert rep.negative_weights == int((hand_rig.weights < -NEG_TOL).sum()) > 0
     _, P = skinned_points(rep.path)
     ref = reference(hand_rig, jaw.positions[sl], jaw.head_transforms[sl])
     assert_allclose(P, ref, rtol=0, atol=TOL_MM)
@@ -79,7 +81,8 @@ def test_band_vertices_carry_the_head_joint_in_the_last_slot(rig):
     b = np.flatnonzero(rig.band)
     dense = np.zeros((len(b), rig.n_markers))
     np.add.at(dense, (np.repeat(np.arange(len(b)), 5), idx[b, :5].reshape(-1) - 1), w[b, :5].reshape(-1).astype(np.float64))
-    assert_allclose(dense, rig.weight_matrix[b].toarray(), atol=1e-7)  # the rig's marker weights, unchanged
+    # the rig's marker weights, unchanged but for float rounding of a zero (|w| <= NEG_TOL), written as 0
+    assert_allclose(dense, rig.weight_matrix[b].toarray(), atol=NEG_TOL)
     # with fewer slots the band keeps k - 1 markers renormalised to s, the head the rest
     idx4, w4 = skin_weights(rig, 4)
     assert_allclose(w4.astype(np.float64).sum(1), 1.0, atol=1e-6)
@@ -185,6 +188,52 @@ def test_texture_written_beside_and_uvs_face_varying(tmp_path, hand_rig, jaw):
     mat, _ = UsdShade.MaterialBindingAPI(prim).ComputeBoundMaterial()
     tex = stage.GetPrimAtPath(f"{mat.GetPath()}/BaseColorTexture")
     assert tex.GetAttribute("inputs:file").Get().resolvedPath == str(rep.texture)
+    assert stage.GetPrimAtPath("/Face/Looks").GetTypeName() == "Scope"  # not an untyped def (Maya makes those transforms)
+
+
+def test_skel_root_extent_bounds_the_skinned_mesh_every_frame(tmp_path, rig, jaw):
+    """The SkelRoot's time-sampled extent is the skinned mesh's bounds (UsdSkel's own skinning),
+    so a DCC that culls or frames by it sees the moving face; the Mesh keeps its rest extent."""
+    from pxr import Usd, UsdGeom
+
+    sl = slice(380, 470, 5)  # the jaw opens: the face leaves its rest bounds
+    rep = write_skel(tmp_path / "e.usdc", rig, jaw.positions[sl], rate=12.0, labels=jaw.labels, head_transforms=jaw.head_transforms[sl])
+    times, P = skinned_points(rep.path)
+    stage = Usd.Stage.Open(str(rep.path))
+    ext = UsdGeom.Boundable(stage.GetPrimAtPath("/Face")).GetExtentAttr()
+    assert ext.GetNumTimeSamples() == len(times)
+    E = np.stack([np.asarray(ext.Get(Usd.TimeCode(t))) for t in times])  # (F, 2, 3)
+    assert_allclose(E[:, 0], P.min(axis=1), atol=TOL_MM)
+    assert_allclose(E[:, 1], P.max(axis=1), atol=TOL_MM)
+    rest = np.asarray(UsdGeom.Mesh(stage.GetPrimAtPath("/Face/Head")).GetExtentAttr().Get())
+    assert (P.max(axis=1) > rest[1] + 1.0).any(axis=1).any()  # the rest extent alone would miss the face
+    cache = UsdGeom.BBoxCache(Usd.TimeCode(times[-1]), [UsdGeom.Tokens.default_])
+    box = cache.ComputeWorldBound(stage.GetPrimAtPath("/Face")).ComputeAlignedRange()
+    assert (np.asarray(box.GetMin()) <= P[-1].min(axis=0) + TOL_MM).all() and (np.asarray(box.GetMax()) >= P[-1].max(axis=0) - TOL_MM).all()
+
+
+def test_a_texture_that_cannot_be_written_leaves_no_layer(tmp_path, hand_rig, jaw):
+    (tmp_path / "face_basecolor.png").mkdir()  # the texture's path is taken by a folder
+    with pytest.raises(Exception) as exc:
+        write_skel(tmp_path / "face.usdc", hand_rig, jaw.positions[:3], rate=60, labels=jaw.labels, mesh=head_mesh())
+    assert "face_basecolor.png" in str(exc.value)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["face_basecolor.png"]  # no layer pointing at a missing texture
+
+
+def test_float_rounding_of_a_zero_weight_is_written_as_zero(hand_rig):
+    w = hand_rig.weights.copy()
+    expressive = np.flatnonzero(~hand_rig.static)
+    rows = expressive[:5]
+    zero_slot = np.argmin(np.abs(w[rows]), axis=1)
+    w[rows, 0] += w[rows, zero_slot] + np.float32(4e-7)  # rows still sum to 1
+    w[rows, zero_slot] = -4e-7  # what float rounding makes of a zero
+    real = expressive[5]
+    w[real, 0] += w[real, 5] + np.float32(0.01)  # a real negative weight stays
+    w[real, 5] = -0.01
+    idx, sw = skin_weights(dataclasses.replace(hand_rig, weights=w))
+    assert not (sw[rows] < 0).any()  # rounding: written as 0
+    assert (sw[real] < -NEG_TOL).sum() == (w[real] < -NEG_TOL).sum() > 0  # a real one: written as it is
+    assert_allclose(sw.astype(np.float64).sum(axis=1), 1.0, atol=1e-6)
 
 
 def test_round_trip_joint_names_weights_and_time_samples(tmp_path, rig, jaw):
@@ -214,10 +263,19 @@ def test_identity_head_when_no_transforms(tmp_path, hand_rig, jaw):
 
 
 def test_same_inputs_give_identical_bytes(tmp_path, hand_rig, jaw):
-    for sfx in (".usda", ".usdc"):
-        a = write_skel(tmp_path / f"a{sfx}", hand_rig, jaw.positions[:8], rate=60, labels=jaw.labels, head_transforms=jaw.head_transforms[:8])
-        b = write_skel(tmp_path / f"b{sfx}", hand_rig, jaw.positions[:8], rate=60, labels=jaw.labels, head_transforms=jaw.head_transforms[:8])
+    import time
+    mesh = head_mesh()
+    for sfx in (".usda", ".usdc", ".usdz"):
+        out = []
+        for run in ("1", "2"):
+            out.append(write_skel(tmp_path / run / f"face{sfx}", hand_rig, jaw.positions[:8], rate=60, labels=jaw.labels,
+                                  head_transforms=jaw.head_transforms[:8], mesh=mesh))
+            if sfx == ".usdz" and run == "1":
+                time.sleep(2.1)  # zip entry times have 2 s resolution: the package must not carry the clock
+        a, b = out
         assert a.path.read_bytes() == b.path.read_bytes()
+        if a.texture is not None:
+            assert a.texture.read_bytes() == b.texture.read_bytes()
 
 
 def test_column_order_by_labels(tmp_path, hand_rig, jaw, rng):
@@ -306,12 +364,24 @@ def test_quaternion_round_trip(v):
     assert_allclose(np.abs(got @ q), 1.0, atol=1e-9)
 
 
-@given(st.lists(st.text(min_size=0, max_size=6), min_size=1, max_size=12))
+@given(st.lists(st.one_of(st.text(min_size=0, max_size=6), st.sampled_from(["head", "HEAD", "Chin_L2", "chin_l2", "Chin_L2_2"])),
+                min_size=1, max_size=12))
 def test_joint_names_are_valid_and_unique(labels):
     names, paths = joint_names(labels)
-    assert len(set(names)) == len(names) == len(labels)
+    # unique ignoring case, and none is the root joint's name: Blender keys bones by name, Unreal without case
+    folded = [n.casefold() for n in ("head",) + names]
+    assert len(set(folded)) == len(folded) == len(labels) + 1
     assert all(Sdf.Path.IsValidIdentifier(n) for n in names)
     assert all(Sdf.Path(p).IsPrimPath() for p in paths) and paths[0] == "head"
+    plain = all(lab.isascii() and Sdf.Path.IsValidIdentifier(lab) for lab in labels)
+    if plain and len({lab.casefold() for lab in labels + ["head"]}) == len(labels) + 1:
+        assert names == tuple(labels)  # nothing to fix: the labels are the names
+
+
+def test_joint_names_avoid_head_and_case_clashes():
+    names, paths = joint_names(["head", "Chin_L2", "chin_l2", "Head"])
+    assert names == ("head_2", "Chin_L2", "chin_l2_2", "Head_3")
+    assert paths == ("head", "head/head_2", "head/Chin_L2", "head/chin_l2_2", "head/Head_3")
 
 
 @given(st.integers(1, 6), st.integers(0, 2**31 - 1))
@@ -354,13 +424,22 @@ def test_normals_option(tmp_path, hand_rig, jaw, point_cache):
     from pxr import Usd, UsdGeom
 
 
-    for normals in (True, False):
+    for normals in (None, True, False):
         rep = write_skel(tmp_path / f"n{normals}.usdc", hand_rig, jaw.positions[:4], rate=60, labels=jaw.labels,
                          head_transforms=jaw.head_transforms[:4], point_cache=point_cache, normals=normals)
         stage = Usd.Stage.Open(str(rep.path))
         attr = UsdGeom.Mesh(stage.GetPrimAtPath("/Face/Head")).GetNormalsAttr()
-        assert attr.HasAuthoredValue() == normals
-        if normals and point_cache:
+        # default: per-frame normals in a point cache; none in skeleton mode (rest normals only when asked)
+        assert attr.HasAuthoredValue() == (normals is True or (point_cache and normals is None))
+        if normals and not point_cache:  # the rest normals, not time-sampled
+            assert attr.GetNumTimeSamples() == 0
+            rest = np.asarray(attr.Get())
+            assert_allclose(np.linalg.norm(rest, axis=1), 1.0, atol=1e-5)
+            p0 = hand_rig.vertices
+            f = hand_rig.faces
+            fn = np.cross(p0[f[:, 1]] - p0[f[:, 0]], p0[f[:, 2]] - p0[f[:, 0]])
+            assert (np.einsum("ij,ij->i", rest[f[:, 0]], fn) > 0).mean() > 0.95  # outward, as the faces wind
+        if normals is not False and point_cache:
             _, P = skinned_points(rep.path)
             assert attr.GetNumTimeSamples() == 4
             # independent of the writer's helper: area-weighted vertex normals, summed here
