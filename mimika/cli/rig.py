@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import csv
 import sys
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -37,7 +38,7 @@ from mimika.engine.build import (
 )
 from mimika.engine.train import train_rig, training_summary
 from mimika.engine.weights import weight_jumps
-from mimika.errors import RigError
+from mimika.errors import MimikaWarning, RigError
 from mimika.io.layout import read_layout
 from mimika.io.mesh import UNITS, read_mesh
 from mimika.io.shapes import read_shapes
@@ -46,6 +47,9 @@ from mimika.io.weightmap import write_weight_glb
 from mimika.io import read_take
 
 __all__ = ["register", "run", "read_marker_positions"]
+
+#: Markers snapped further than this onto the surface are named in a warning (mm).
+FAR_MARKER_MM = 20.0
 
 
 def register(subparsers) -> None:
@@ -174,6 +178,24 @@ def _summary(rig, path: Path) -> str:
     return "\n".join(lines)
 
 
+def _warn_about_markers(rig, given: dict) -> None:
+    """Warn of markers far from the surface and of markers in no marker triangle (a rig that
+    silently lacks part of the face)."""
+    d = np.linalg.norm(np.array([given[lab] for lab in rig.labels]) - rig.rest_markers, axis=1)
+    far = [f"{lab} ({x:.0f} mm)" for lab, x in zip(rig.labels, d) if x > FAR_MARKER_MM]
+    if far:
+        warnings.warn(f"{len(far)} markers are more than {FAR_MARKER_MM:g} mm from the surface and were snapped onto it: "
+                      f"{', '.join(far)}", MimikaWarning, stacklevel=2)
+    unused = sorted(set(range(rig.n_markers)) - set(np.unique(rig.triangles).tolist()))
+    if unused:
+        src = rig.provenance["parameters"].get("triangles")
+        warnings.warn(
+            f"{len(unused)} of {rig.n_markers} markers are in no marker triangle and move nothing: "
+            f"{', '.join(rig.labels[k] for k in unused)} (triangulation: {src}; the automatic one drops triangles that "
+            "break its rules, e.g. on an open mouth: give the layout a [triangulation], or let mimika retarget carry the "
+            "source take's)", MimikaWarning, stacklevel=2)
+
+
 def run(args) -> int:
     out = Path(args.output)
     if out.suffix != ".npz":
@@ -205,6 +227,7 @@ def run(args) -> int:
         falloff=args.falloff,
         smooth_iterations=args.smooth,
     )
+    _warn_about_markers(rig, markers)
     if shapes is not None:
         rig = train_rig(rig, shapes, ridge=ridge, nonnegative=args.train_nonnegative)
     if args.marker:

@@ -55,6 +55,9 @@ DEFAULT_LAM_AFFINE = 3.0
 DEFAULT_FALLOFF_RATIO = 1.0
 #: Default weight-smoothing iterations (docs/rig.md: measured on the ICT fidelity benchmark).
 DEFAULT_SMOOTH_ITERATIONS = 5
+#: build_rig refuses markers whose median distance to the mesh's surface exceeds this (mm): they
+#: are in another space (a capture-space take, another unit), not on this face.
+MAX_MEDIAN_SNAP_MM = 20.0
 METHODS = ("combined", "geometric", "graph")
 WEIGHT_KINDS = ("six", "linear")
 
@@ -155,7 +158,9 @@ def build_rig(
     markers : mapping label -> (3,) float, mm
         Marker rest positions on or near the mesh. Each is snapped to the closest surface point
         (that point is the rig's rest marker); its nearest mesh vertex is the marker's vertex
-        for the graph association. Labels not in the layout are ignored.
+        for the graph association. Labels not in the layout are ignored. Markers a median of
+        more than ``MAX_MEDIAN_SNAP_MM`` (20 mm) from the surface are refused: they are not in
+        the mesh's space.
     layout : MarkerLayout
         The labels used are the layout's labels present in ``markers``, in layout order. Its
         groups and separations drive the triangulation and the lips and eyelids rule.
@@ -189,8 +194,8 @@ def build_rig(
     Raises
     ------
     RigError
-        Bad arguments (what was expected and what came), fewer than three markers, a
-        triangulation that does not fit the markers.
+        Bad arguments (what was expected and what came), fewer than three markers, markers
+        not in the mesh's space, a triangulation that does not fit the markers.
 
     Notes
     -----
@@ -204,6 +209,14 @@ def build_rig(
     labels, given = _marker_positions(markers, layout)
     # 1. snap onto the surface (closest point), nearest vertex for the graph method
     rest, _, _, snap_dist = closest_points(v, f, given)
+    med = float(np.median(snap_dist))
+    if med > MAX_MEDIAN_SNAP_MM:
+        k = int(np.argmax(snap_dist))
+        raise RigError(
+            f"markers must lie on or near the mesh (its space, mm), got a median distance of {med:.0f} mm to its "
+            f"surface (largest {float(snap_dist[k]):.0f} mm, {labels[k]!r}); align them to the mesh first "
+            f"(mimika retarget for a take of the actor) or check the mesh's units"
+        )
     marker_vertices = np.asarray(nearest_vertices(v, rest), dtype=np.int64)
     # 2. marker triangles (§5)
     tris, tri_source = _triangles(triangles, labels, rest, layout, mesh, projection)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+import re
 import sys
 from pathlib import Path
 
@@ -114,6 +116,38 @@ def test_bad_input_is_one_line_and_exit_2(files, tmp_path, capsys, monkeypatch, 
     err = capsys.readouterr().err
     assert message in err and err.count("\n") == 1
     assert not (tmp_path / "x.npz").exists()
+
+
+def test_far_and_unused_markers_are_warned_about(files, tmp_path, capsys):
+    """Markers snapped from more than 20 mm are named; so are markers in no marker triangle (the
+    rig then silently lacks that part of the face)."""
+    from mimika.engine import build_rig
+    from mimika.io import read_layout
+
+    markers, ids, layout = ict_markers()
+    moved = dict(markers)
+    for lab in ("Chin", "Nasion"):
+        moved[lab] = moved[lab] + np.array([0.0, 0.0, 35.0])
+    csv = tmp_path / "moved.csv"
+    csv.write_text("".join(f"{k},{float(p[0])!r},{float(p[1])!r},{float(p[2])!r}\n" for k, p in moved.items()))
+    assert _run(files, "--markers", str(csv), "-o", str(tmp_path / "a.npz"), "--quiet") == 0
+    err = capsys.readouterr().err
+    assert "2 markers are more than 20 mm from the surface" in err
+    assert re.search(r"Nasion \(\d\d mm\), Chin \(\d\d mm\)$", err.strip())  # the moved ones, with their distances
+    # a hand triangulation that leaves Chin out: Chin moves nothing, and the warning says so
+    rig = build_rig(trimesh.load(files / "face.obj", process=False), markers, read_layout(files / "face.layout.toml"))
+    chin = rig.index("Chin")
+    keep = [tuple(rig.labels[k] for k in t) for t in rig.triangles if chin not in t]
+    lay = read_layout(files / "face.layout.toml")
+    (tmp_path / "hand.layout.toml").write_text(format_layout(dataclasses.replace(lay, triangles=tuple(keep))))
+    assert main(["rig", str(files / "face.obj"), "--units", "mm", "--layout", str(tmp_path / "hand.layout.toml"),
+                 "--markers", str(files / "pos.csv"), "-o", str(tmp_path / "b.npz"), "--quiet"]) == 0
+    err = capsys.readouterr().err
+    m = re.search(r"(\d+) of 40 markers are in no marker triangle and move nothing: ([^(]+) \(triangulation: layout", err)
+    named = m.group(2).split(", ")
+    in_kept = {lab for t in keep for lab in t}
+    assert set(named) == set(rig.labels) - in_kept and "Chin" in named and int(m.group(1)) == len(named)
+    assert "more than 20 mm" not in err
 
 
 def test_never_overwrites_an_input(files, tmp_path, capsys):

@@ -281,6 +281,20 @@ def test_bad_input_is_refused(ict):
         build_rig(mesh, markers, lay, triangles=[("Chin", "LoLip", "Nowhere")])
 
 
+def test_markers_in_another_space_are_refused(ict):
+    """A take in capture space (or another unit) is not on the face: refused with the distance,
+    while markers a few mm off the skin (marker balls) are snapped as before."""
+    mesh, markers, ids, layout, rig, _, _ = ict
+    far = {k: p + np.array([0.0, 0.0, 300.0]) for k, p in markers.items()}
+    with pytest.raises(RigError, match=r"median distance of 2\d\d mm .* check the mesh.s units"):
+        build_rig(mesh, far, layout)
+    n = mesh.vertex_normals[ids]
+    lifted = {k: p + 6.0 * n[i] for i, (k, p) in enumerate(markers.items())}  # 6 mm above the skin
+    near = build_rig(mesh, lifted, layout)
+    assert near.n_markers == rig.n_markers
+    assert 5.0 < near.provenance["counts"]["snap_max_mm"] <= 6.0 + 1e-9
+
+
 @pytest.mark.parametrize("method, projection", [("geometric", "planar"), ("graph", "planar"), ("combined", "cylindrical")])
 def test_other_associations_and_projections_keep_the_method_properties(ict, method, projection):
     """build_rig end to end with the other association methods (METHOD §6) and the cylindrical
