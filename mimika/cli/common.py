@@ -15,7 +15,10 @@ from mimika.engine.train import DEFAULT_TRAIN_RIDGE
 from mimika.errors import MimikaWarning, RecordError, RigError
 from mimika.frames import FrameRange, parse_frame_range
 
-__all__ = ["FrameRange", "parse_frame_range", "frame_range_type", "OutputPattern", "output_pattern_type", "Progress", "neutral_index", "positive_number", "non_negative_seconds", "add_training_options", "training_ridge", "warn_if_not_in_rig_space"]
+__all__ = ["LOW_CONFIDENCE", "FrameRange", "parse_frame_range", "frame_range_type", "OutputPattern", "output_pattern_type", "Progress", "neutral_index", "positive_number", "non_negative_seconds", "add_training_options", "training_ridge", "warn_if_not_in_rig_space"]
+
+#: A fiducial found with a confidence below this is listed as low confidence in summaries.
+LOW_CONFIDENCE = 0.75
 
 #: A take whose markers sit further than this (median, mm) from the rig's rest markers in every
 #: frame is probably in another space (capture space, another actor): said, not refused.

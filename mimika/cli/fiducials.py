@@ -11,10 +11,11 @@ import warnings
 from pathlib import Path
 
 from mimika._atomic import check_not_input
+from mimika.cli.common import LOW_CONFIDENCE
 from mimika.engine.fiducials import check_fiducials, detect_fiducials
 from mimika.errors import MimikaWarning, OutputError
 from mimika.io.fiducials import load_fiducial_template, read_fiducials, write_fiducials, write_preview
-from mimika.io.mesh import read_mesh
+from mimika.io.mesh import check_head_size, read_mesh
 
 __all__ = ["register", "run"]
 
@@ -31,6 +32,7 @@ def register(sub) -> None:
     p.add_argument("--template-dir", default=None, help="ICT-FaceKit folder (or template .npz) of the template (default: the ICT face region shipped with mimika)")
     p.add_argument("--units", choices=("mm", "cm", "m"), help="the scan's units (default: sidecar or auto)")
     p.add_argument("--scale", type=float, help="factor that brings the scan to mm")
+    p.add_argument("--quiet", action="store_true", help="no summary line")
     p.set_defaults(func=run)
 
 
@@ -44,6 +46,7 @@ def run(args) -> int:
         if Path(args.preview).resolve() == Path(args.output).resolve():
             raise OutputError(f"--preview and -o must be two files, got {args.output!r} for both")
     mesh = read_mesh(args.scan, units=args.units, scale=args.scale)
+    check_head_size(mesh, args.scan)
     if args.given:
         result = read_fiducials(args.given, mesh)
         fid = result
@@ -57,4 +60,9 @@ def run(args) -> int:
     write_fiducials(args.output, result, source=str(args.scan))
     if args.preview:
         write_preview(args.preview, mesh.vertices, mesh.faces, fid)
+    if not args.quiet:
+        low = [n for n, c in zip(fid.names, fid.confidence) if c < LOW_CONFIDENCE]
+        how = "given, snapped onto the scan" if args.given else "found automatically"
+        print(f"wrote {args.output}: {len(fid.names)} fiducials {how}; low confidence (< {LOW_CONFIDENCE:g}): "
+              f"{', '.join(low) or 'none'}" + (f"; preview {args.preview}" if args.preview else ""))
     return 0

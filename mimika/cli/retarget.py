@@ -18,13 +18,14 @@ from pathlib import Path
 import numpy as np
 
 from mimika._atomic import atomic_open, atomic_path, check_not_input
-from mimika.cli.common import add_training_options, non_negative_seconds, training_ridge
+from mimika.cli.common import LOW_CONFIDENCE, add_training_options, non_negative_seconds, training_ridge
 from mimika.engine import fill_gaps
 from mimika.engine.build import DEFAULT_FALLOFF_RATIO, DEFAULT_SMOOTH_ITERATIONS
 from mimika.engine.retarget import retarget
 from mimika.engine.train import train_rig, training_summary
 from mimika.errors import RetargetError
 from mimika.io import load_fiducial_template, read_shapes, read_fiducials, read_layout, read_mesh, read_take, write_fiducials, write_take
+from mimika.io.mesh import check_head_size
 
 __all__ = ["register", "run", "parse_gain"]
 
@@ -82,6 +83,7 @@ def run(args) -> int:
     layout = read_layout(args.layout)
     take = read_take(args.take)
     mesh = read_mesh(args.target, units=args.units, scale=args.scale)
+    check_head_size(mesh, args.target, what="target scan")
     shapes = read_shapes(args.train_shapes) if args.train_shapes else None
     nf = 0 if args.neutral_frame is None else args.neutral_frame - take.first_frame
     if not 0 <= nf < take.n_frames:
@@ -137,7 +139,7 @@ def _print_summary(res, paths, *, target_given: bool) -> None:
     w(f"retargeted {r['markers']} markers x {r['frames']} frames (neutral frame {r['neutral_frame']})\n")
     src = "given" if target_given else "found automatically"
     conf = r["fiducials_target"]
-    low = [n for n, c in conf.items() if c < 0.75]
+    low = [n for n, c in conf.items() if c < LOW_CONFIDENCE]
     w(f"target fiducials: {len(conf)} {src}; warp through {len(r['fiducials_shared'])} shared "
       f"({', '.join(r['fiducials_shared'])}); low confidence: {', '.join(low) or 'none'}\n")
     w(f"warp: scale {r['warp_scale']:.3f}, fit error {r['warp_fit_max_mm']:.2e} mm; "

@@ -40,7 +40,7 @@ from mimika.engine.train import train_rig, training_summary
 from mimika.engine.weights import weight_jumps
 from mimika.errors import MimikaWarning, RigError
 from mimika.io.layout import read_layout
-from mimika.io.mesh import UNITS, read_mesh
+from mimika.io.mesh import UNITS, check_head_size, read_mesh
 from mimika.io.shapes import read_shapes
 from mimika.io.weightmap import write_weight_glb
 
@@ -213,6 +213,7 @@ def run(args) -> int:
         raise RigError("give --units or --scale, not both")
     layout = read_layout(args.layout)
     mesh = read_mesh(args.mesh, units=args.units, scale=args.scale)
+    check_head_size(mesh, args.mesh, what="mesh")
     markers = read_marker_positions(args.markers, mesh.vertices, frame=args.frame)
     shapes = read_shapes(args.train_shapes) if args.train_shapes else None
     rig = build_rig(

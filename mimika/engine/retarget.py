@@ -18,6 +18,7 @@
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
@@ -32,7 +33,7 @@ from mimika.engine.stabilize import stabilize
 from mimika.engine.surface import closest_points
 from mimika.engine.triangulate import triangles_from_layout, triangulate_markers
 from mimika.engine.warp import FiducialWarp
-from mimika.errors import RetargetError
+from mimika.errors import MimikaWarning, RetargetError
 
 __all__ = ["Retarget", "retarget", "group_gains", "source_fiducials_from_take", "PLACEMENT_RELATIVE"]
 
@@ -198,6 +199,13 @@ def retarget(
         raise RetargetError(f"neutral frame index must be in [0, {take.n_frames}), got {neutral_frame}")
     nf = int(neutral_frame)
     labels = tuple(lab for lab in layout.labels if lab in take.labels)
+    absent = [lab for lab in layout.labels if lab not in take.labels]
+    if absent and len(labels) >= 3:
+        unknown = [lab for lab in take.labels if lab not in layout.labels]
+        warnings.warn(
+            f"the take lacks {len(absent)} of the layout's {len(layout.labels)} markers, which the target rig will not "
+            f"have: {', '.join(absent)}" + (f" (the take has labels the layout does not know: {', '.join(unknown)})" if unknown else ""),
+            MimikaWarning, stacklevel=2)
     if len(labels) < 3:
         raise RetargetError(f"the take has {len(labels)} of the layout's markers; a rig needs >= 3")
     if stabilized:
@@ -231,6 +239,14 @@ def retarget(
 
     # Step 5: displacements through the Jacobian, then gains.
     J = warp.jacobian(neutral)  # (m, 3, 3)
+    det = np.linalg.det(J)
+    if (det <= 0).any():  # the warp turns space inside out there: the fiducials do not match
+        folded = [lab for lab, x in zip(labels, det) if x <= 0]
+        raise RetargetError(
+            f"the fiducial warp must keep space oriented at every marker, got it folded (Jacobian determinant <= 0) at "
+            f"{len(folded)} of {len(labels)} ({', '.join(folded[:8])}{', ...' if len(folded) > 8 else ''}): the target's "
+            f"fiducials do not match the source face's (is the target a face, toward +Z, +Y up, in mm?)"
+        )
     d = src_pos - neutral  # (F, m, 3), NaN stays NaN
     d_t = np.einsum("mab,fmb->fma", J, d)  # d' = J d per marker
     g = group_gains(layout, labels, gains)

@@ -33,7 +33,11 @@ from PIL import Image
 from mimika.engine.meshprep import preprocess_mesh
 from mimika.errors import MeshFormatError, MimikaWarning
 
-__all__ = ["read_mesh", "read_sidecar", "UNITS", "MESH_SUFFIXES"]
+__all__ = ["read_mesh", "read_sidecar", "check_head_size", "UNITS", "MESH_SUFFIXES", "HEAD_SIZE_MM"]
+
+#: The largest side of a face or head scan's bounding box, mm: a face is about 150-300 mm, a
+#: head and neck up to about 500. Outside this range the units are wrong (check_head_size).
+HEAD_SIZE_MM = (60.0, 1500.0)
 
 #: Length units a mesh may be in, and their size in mm.
 UNITS: dict[str, float] = {"mm": 1.0, "cm": 10.0, "m": 1000.0}
@@ -71,6 +75,21 @@ def read_sidecar(path: str | os.PathLike) -> dict:
     if "flip_v" in data and not isinstance(data["flip_v"], bool):
         raise _fail(side, f"flip_v must be true or false, got {data['flip_v']!r}")
     return data
+
+
+def check_head_size(mesh, path, *, what: str = "scan") -> None:
+    """Raise :class:`MeshFormatError` unless the mesh (in mm, as :func:`read_mesh` returns it)
+    is the size of a face or head (``HEAD_SIZE_MM``): a wrong unit otherwise gives a head 10x
+    too small or too big, and the fiducial detector's or the rig's error would not say why."""
+    v = np.asarray(mesh.vertices)
+    side = float((v.max(axis=0) - v.min(axis=0)).max()) if len(v) else 0.0
+    lo, hi = HEAD_SIZE_MM
+    if not lo <= side <= hi:
+        how = mesh.metadata.get("mimika_units", "?") if hasattr(mesh, "metadata") else "?"
+        raise MeshFormatError(
+            f"{path}: expected a {what} of a face or head, {lo:g}-{hi:g} mm across, got {side:.3g} mm "
+            f"(read as {how}): check --units or --scale"
+        )
 
 
 def _resolve_scale(path, units, scale, sidecar, extent: float) -> tuple[str, float, str]:

@@ -14,10 +14,13 @@ from mimika.io.fiducials import read_fiducials
 from mimika.io.mesh import read_mesh
 
 
-def test_detect_writes_json_and_preview(tmp_path, head_path):
+def test_detect_writes_json_and_preview(tmp_path, head_path, capsys):
     out, png = tmp_path / "f.json", tmp_path / "f.png"
     assert main(["fiducials", str(head_path), "-o", str(out), "--preview", str(png)]) == 0
     doc = json.loads(out.read_text())
+    said = capsys.readouterr().out  # one summary line naming the low-confidence fiducials
+    low = [e["name"] for e in doc["fiducials"] if e["confidence"] < 0.75]
+    assert said == f"wrote {out}: 14 fiducials found automatically; low confidence (< 0.75): {', '.join(low) or 'none'}; preview {png}\n"
     assert len(doc["fiducials"]) == 14 and doc["sanity"] == []
     e = doc["fiducials"][0]
     assert set(e) >= {"name", "point", "face", "barycentric", "confidence", "flags"}
@@ -70,6 +73,18 @@ def test_bad_given_files(tmp_path, head_path, content, match, capsys):
     out = tmp_path / "o.json"
     assert main(["fiducials", str(head_path), "-o", str(out), "--given", str(bad)]) == 2
     assert "error" in capsys.readouterr().err and not out.exists()
+
+
+def test_a_scan_in_the_wrong_unit_is_refused_with_its_size(tmp_path, head_path, capsys):
+    """The scanned head read as mm (it is stored in units of about 43 mm) is 8.6 mm across:
+    refused with the size and the options to fix it, nothing written."""
+    out = tmp_path / "f.json"
+    assert main(["fiducials", str(head_path), "--units", "mm", "-o", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "60-1500 mm across, got 8.55 mm (read as mm): check --units or --scale" in err
+    assert not out.exists()
+    assert main(["fiducials", str(head_path), "--scale", "1000", "-o", str(out)]) == 2  # 8.6 m
+    assert "got 8.55e+03 mm" in capsys.readouterr().err
 
 
 def test_units_convert(tmp_path, head_path):

@@ -93,15 +93,18 @@ def test_rig_frame_picks_the_takes_frame(ict_files, tmp_path):
 
 def test_rig_scale_brings_a_mesh_in_other_units_to_mm(ict_files, tmp_path):
     """--scale 0.5 on a mesh stored in half-millimetres gives the mm mesh exactly, so the same
-    rig; without it the markers (in mm) would sit far off the surface (refused or another rig)."""
+    rig; without it the markers (in mm) sit far off the surface, and the rig is refused."""
     d, _, _, _, _, _ = ict_files
     mm = _rig_cli(d, tmp_path, "--markers", str(d / "pos.csv"), mesh="face.ply")
     half = _rig_cli(d, tmp_path, "--markers", str(d / "pos.csv"), mesh="face_half_mm.ply", units=("--scale", "0.5"))
     np.testing.assert_array_equal(half.vertices, mm.vertices)
     np.testing.assert_array_equal(half.influences, mm.influences)
     np.testing.assert_array_equal(half.weights, mm.weights)
-    big = _rig_cli(d, tmp_path, "--markers", str(d / "pos.csv"), mesh="face_half_mm.ply", units=("--scale", "1"))
-    assert np.abs(big.vertices - mm.vertices).max() > 10.0
+    r = subprocess.run([sys.executable, "-m", "mimika", "rig", str(d / "face_half_mm.ply"), "--scale", "1", "--layout",
+                        str(d / "face.layout.toml"), "--markers", str(d / "pos.csv"), "-o", str(tmp_path / "big.npz")],
+                       capture_output=True, text=True)
+    assert r.returncode == 2 and "median distance of" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "big.npz").exists()
 
 
 # ----------------------------------------------------------------------------- mimika clean

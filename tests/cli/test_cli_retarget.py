@@ -71,6 +71,33 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, samples, capsys):
     assert exc.value.code == 2
 
 
+def test_a_target_that_is_not_a_face_is_refused(tmp_path, samples, capsys):
+    """A sphere: the fiducial detector still returns points, but the warp through them folds
+    space at some markers; refused, nothing written (it used to write a 42-vertex rig)."""
+    import trimesh
+
+    sphere = tmp_path / "sphere.obj"
+    trimesh.creation.icosphere(subdivisions=4, radius=100.0).export(sphere)
+    out = tmp_path / "o"
+    rc = main(["retarget", str(samples / "animface" / "Jaw.c3d"), "--layout", str(samples / "animface" / "animface41.layout.toml"),
+               "--target", str(sphere), "--units", "mm", "-o", str(out)])
+    assert rc == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]  # after the detector's sanity warnings
+    assert "the fiducial warp must keep space oriented at every marker, got it folded" in err and "is the target a face" in err
+    assert not out.exists()
+
+
+def test_a_take_lacking_layout_markers_is_warned_about(tmp_path, samples):
+    take = read_take(samples / "animface" / "Nose.c3d")
+    renamed = take.replace(labels=tuple(("X_" + lab if lab.startswith("Chin") else lab) for lab in take.labels))
+    head = read_mesh(samples / "lee-perry-smith-head" / "LeePerrySmith.glb")
+    layout = read_layout(samples / "animface" / "animface41.layout.toml")
+    with pytest.warns(Warning, match=r"the take lacks 5 of the layout's 41 markers, which the target rig will not have: "
+                                     r"Chin, .* \(the take has labels the layout does not know: X_Chin"):
+        res = retarget(fill_gaps(renamed, layout, max_gap=0.25), layout, head, template=load_fiducial_template())
+    assert len(res.rig.labels) == 36 and "Chin" not in res.rig.labels
+
+
 def test_help():
     with pytest.raises(SystemExit) as exc:
         main(["retarget", "--help"])
