@@ -8,6 +8,7 @@ unreadable files) into one line on stderr and exit status 2, never a traceback.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import warnings
 
@@ -79,6 +80,10 @@ def main(argv: list[str] | None = None) -> int:
         except MimikaError as exc:
             sys.stderr.write(f"mimika {args.command}: error: {exc}\n")
             return 2
+        except BrokenPipeError:  # stdout closed early (`mimika info take.c3d | head -1`): quiet, as a unix tool
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, sys.stdout.fileno())  # so the interpreter's final flush does not fail again
+            return 128 + 13  # killed by SIGPIPE, as the shell reports it
         except OSError as exc:  # unreadable or unwritable paths (missing, a directory, a file in the way, ...)
             # a failed rename names the temporary first and the real output second: say the output
             name = getattr(exc, "filename2", None) or getattr(exc, "filename", None) or ""

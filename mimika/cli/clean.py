@@ -43,7 +43,7 @@ def register(subparsers) -> None:
     p.add_argument("--transforms", metavar="NPZ",
                    help="with --stabilize: write the head transforms (F, 4, 4) and residuals (F,) to this .npz")
     p.add_argument("--lowpass", type=positive_number, metavar="HZ", help="zero-lag Butterworth low-pass cutoff, Hz")
-    p.add_argument("--order", type=int, default=4, help="Butterworth order of --lowpass (default 4)")
+    p.add_argument("--order", type=int, default=None, help="Butterworth order of --lowpass (default 4)")
     p.add_argument("--rate", type=positive_number, metavar="HZ", help="resample to this rate, Hz")
     p.set_defaults(func=run, _parser=p)
 
@@ -54,6 +54,10 @@ def run(args) -> int:
         parser.error("--stabilize needs --layout (the layout's group 'rigid' names the head markers)")
     if args.transforms and not args.stabilize:
         parser.error("--transforms is written by --stabilize; add --stabilize")
+    if args.neutral_frame is not None and not args.stabilize:
+        parser.error("--neutral-frame picks the head-space pose of --stabilize; add --stabilize")
+    if args.order is not None and args.lowpass is None:
+        parser.error("--order is the filter order of --lowpass; add --lowpass HZ")
     if args.max_gap_frames is not None and args.max_gap_frames < 0:
         parser.error(f"--max-gap-frames must be >= 0, got {args.max_gap_frames}")
     inputs = [args.take, args.layout]
@@ -87,7 +91,7 @@ def run(args) -> int:
                     np.savez(fh, transforms=T, residual=srep.residual, frames=take.frames)
             print(f"wrote {args.transforms}: head transforms (head space -> capture space) and residuals")
     if args.lowpass is not None:
-        take, frep = lowpass_report(take, args.lowpass, order=args.order)
+        take, frep = lowpass_report(take, args.lowpass, order=4 if args.order is None else args.order)
         print(*frep.lines(), sep="\n")
     if args.rate is not None:
         check_resample_rate(take, args.rate)

@@ -83,6 +83,8 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
+    if args.neutral_frame is not None and not args.stabilize:
+        raise RenderError("--neutral-frame picks the head-space pose of --stabilize; add --stabilize")
     take_path = Path(args.take)
     take = read_take(take_path)
     rig = Rig.load(args.rig)

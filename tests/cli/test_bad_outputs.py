@@ -144,3 +144,24 @@ def test_render_checks_every_frame_path_before_drawing_the_first(capsys, tmp_pat
                                      "-o", str(out / "f.####.png"), "--frames", "1:3", "--size", "32x32", "--quiet"])
     assert "expected a file path for the output, got the directory" in line and "f.0003.png" in line
     assert sorted(p.name for p in out.iterdir()) == ["f.0003.png"]
+
+
+def test_options_that_would_be_ignored_are_refused(capsys, tmp_path, samples, retarget_out):
+    """An option without the one it modifies did nothing and exited 0; now one line, exit 2,
+    nothing written (as --transforms without --stabilize already was)."""
+    take, rig = str(retarget_out / "Nose.c3d"), str(retarget_out / "rig.npz")
+    cases = [
+        (["clean", take, "-o", str(tmp_path / "c.csv"), "--neutral-frame", "5"], "add --stabilize"),
+        (["clean", take, "-o", str(tmp_path / "c.csv"), "--order", "2"], "add --lowpass HZ"),
+        (["render", take, "--rig", rig, "--frames", "1", "-o", str(tmp_path / "f.#.png"), "--neutral-frame", "5"], "add --stabilize"),
+        (["export-usd", take, "--rig", rig, "-o", str(tmp_path / "a.usda"), "--neutral-frame", "5"], "add --stabilize"),
+    ]
+    for argv, fix in cases:
+        try:
+            line = _one_line_exit_2(capsys, argv)
+        except SystemExit as exc:  # clean reports through its argument parser: the same one line, exit 2
+            assert exc.code == 2
+            line = capsys.readouterr().err.strip()
+            assert "\n" not in line
+        assert fix in line, line
+    assert list(tmp_path.iterdir()) == []

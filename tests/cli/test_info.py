@@ -128,3 +128,16 @@ def test_info_on_a_rig_and_on_example_shapes(tmp_path, capsys, example_deltas):
     np.savez(bad, x=np.zeros(3))
     code, _, err = run_info(capsys, bad)
     assert code == 2 and "expected a rig or example shapes (.npz), got neither" in err and err.count("\n") == 1
+
+
+def test_a_reader_that_closes_the_pipe_early_is_not_an_error(samples):
+    """`mimika info take | head -1`: the closed pipe ends the command quietly (no 'Broken pipe'
+    error line), as for any unix tool."""
+    import subprocess
+    import sys
+
+    p = subprocess.Popen([sys.executable, "-m", "mimika", "info", str(samples / "animface" / "Jaw.c3d")],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    p.stdout.close()  # before the command has written anything (it takes a second to start)
+    err = p.stderr.read().decode()
+    assert p.wait() == 141 and err == ""  # 128 + SIGPIPE, as the shell reports a unix tool's closed pipe
