@@ -95,7 +95,7 @@ def run(args) -> int:
         print(*frep.lines(), sep="\n")
     if args.rate is not None:
         check_resample_rate(take, args.rate)
-        take, rrep = resample_report(take, args.rate)
+        take, rrep = resample_report(take, args.rate, lowpassed_hz=args.lowpass)
         print(*rrep.lines(), sep="\n")
     write_take(take, args.output)
     print(f"wrote {args.output}: {take.n_markers} markers, {take.n_frames} frames at {take.rate:g} Hz, "

@@ -164,7 +164,8 @@ def run(args) -> int:
         bad = int(rows[np.flatnonzero(miss.unfilled[rows].any(axis=1))[0]]) + first
         raise ExportError(f"file frame {bad} has no visible marker; fill the take's gaps first (mimika clean)")
     if miss.n_filled and not args.quiet:
-        print(f"{miss.n_filled} missing marker samples took their marker-mesh neighbours' displacement (METHOD.md §10)")
+        sys.stderr.write(f"mimika export-usd: note: {miss.n_filled} missing marker samples took their marker-mesh "
+                         "neighbours' displacement (METHOD.md §10)\n")
     rep = write_skel(
         out,
         rig,

@@ -24,8 +24,9 @@ from mimika.engine.records import Take
 from mimika.engine.rig import Rig
 from mimika.engine.train import training_summary
 from mimika.engine.weights import negative_weight_counts
-from mimika.errors import RigError
+from mimika.errors import RigError, TakeFormatError
 from mimika.io import read_mesh, read_shapes, read_take
+from mimika.io.takes import TAKE_SUFFIXES
 
 __all__ = ["register", "run", "take_summary", "rig_summary", "shapes_summary", "MESH_SUFFIXES"]
 
@@ -236,7 +237,16 @@ def run(args) -> int:
             info = rig_summary(rig, str(path))
             text = format_rig(info, rig)
     else:
-        info = take_summary(read_take(path))
+        try:
+            take = read_take(path)
+        except TakeFormatError:
+            if path.suffix.lower() in TAKE_SUFFIXES:
+                raise  # a damaged take: the reader's own message
+            raise TakeFormatError(
+                f"{path}: expected a take (.c3d .csv .trc, or such content), a mesh ({' '.join(MESH_SUFFIXES)}), or a rig or "
+                f"example shapes (.npz), got suffix {path.suffix!r}"
+            ) from None
+        info = take_summary(take)
         text = format_take(info)
     if args.json:
         print(json.dumps(_json_safe(info), allow_nan=False))

@@ -103,16 +103,20 @@ class StabilizeReport:
         carried by the frame's transform and the captured rigid markers; NaN for failed frames.
     failed : (F,) bool
         Frames with fewer than 3 valid rigid markers (NaN transform and NaN markers).
+    first_frame : int
+        The take's first file frame number, so the report can name the neutral frame as the file does.
     """
 
     rigid: tuple[str, ...]
     neutral_frame: int
     residual: np.ndarray
     failed: np.ndarray
+    first_frame: int = 1
 
     def lines(self) -> list[str]:
         r = self.residual[np.isfinite(self.residual)]
-        out = [f"stabilize: head space from frame row {self.neutral_frame} over rigid markers {list(self.rigid)}"]
+        out = [f"stabilize: head space from frame {self.first_frame + self.neutral_frame} (row {self.neutral_frame}) "
+               f"over rigid markers {list(self.rigid)}"]
         if r.size:
             out.append(
                 f"stabilize: residual RMS median {np.median(r):.3f} mm, 95th pct {np.percentile(r, 95):.3f} mm, "

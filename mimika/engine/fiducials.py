@@ -166,7 +166,7 @@ def _mesh_arrays(mesh) -> tuple[np.ndarray, np.ndarray]:
     v = np.asarray(v, dtype=np.float64)
     f = np.asarray(f, dtype=np.int64)
     if v.ndim != 2 or v.shape[1] != 3 or len(v) < 10 or f.ndim != 2 or f.shape[1] != 3 or len(f) < 10:
-        raise FiducialError(f"expected a face mesh with (n, 3) vertices and (f, 3) faces, got {v.shape} and {f.shape}")
+        raise FiducialError(f"expected a face mesh with (n, 3) vertices and (f, 3) faces, at least 10 of each, got {v.shape} and {f.shape}")
     return v, f
 
 

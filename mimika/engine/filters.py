@@ -114,7 +114,7 @@ def _interp(t_in: np.ndarray, y: np.ndarray, t_out: np.ndarray, kind: str) -> np
     return (1.0 - u) * y[i] + u * y[i + 1]
 
 
-def resample_report(take: Take, rate: float, *, kind: str = "cubic") -> tuple[Take, FilterReport]:
+def resample_report(take: Take, rate: float, *, kind: str = "cubic", lowpassed_hz: float | None = None) -> tuple[Take, FilterReport]:
     """Sample a take at a new rate by interpolation at the output times; also return a report.
 
     Parameters
@@ -127,6 +127,9 @@ def resample_report(take: Take, rate: float, *, kind: str = "cubic") -> tuple[Ta
     kind : {"cubic", "linear"}
         Cubic spline (not-a-knot) through each run of valid samples (runs of fewer than 4
         samples are interpolated linearly), or piecewise linear.
+    lowpassed_hz : float, optional
+        The cutoff the take was low-passed at, if it was: the report then says nothing of
+        aliasing when it is below the new Nyquist frequency, and says it is above when it is.
 
     Returns
     -------
@@ -168,7 +171,10 @@ def resample_report(take: Take, rate: float, *, kind: str = "cubic") -> tuple[Ta
     out[hit] = pos[idx]  # exact, NaN included
     text = f"{take.rate:g} Hz -> {r_out:g} Hz ({kind}), {F} -> {n_out} frames"
     if r_out < take.rate:
-        text += "; no anti-alias filter (use lowpass below the new Nyquist first)"
+        if lowpassed_hz is None:
+            text += "; no anti-alias filter (use lowpass below the new Nyquist first)"
+        elif lowpassed_hz >= r_out / 2:
+            text += f"; the low-pass at {lowpassed_hz:g} Hz is not below the new Nyquist {r_out / 2:g} Hz: aliasing possible"
     res = take.replace(positions=out, rate=r_out, residuals=None)
     return res, FilterReport("resample", text)
 

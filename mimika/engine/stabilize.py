@@ -72,7 +72,7 @@ def stabilize_report(
     head = np.full(take.positions.shape, np.nan)
     if ok.any():
         head[ok] = apply_transforms(take.positions[ok], invert_transforms(T[ok]))  # (F_ok, m, 3)
-    report = StabilizeReport(tuple(rigid), nf, residual, ~ok)
+    report = StabilizeReport(tuple(rigid), nf, residual, ~ok, first_frame=take.first_frame)
     return take.replace(positions=head), T, report
 
 

@@ -28,6 +28,13 @@ table{border-collapse:collapse;margin:.5em 0}td,th{border:1px solid #ccc;padding
 img{max-width:100%;border:1px solid #ddd;margin:.3em 0}.fail{color:#b00}code{background:#f4f4f4}"""
 
 
+
+def _g(x) -> str:
+    """A number for the report: 4 significant digits (integers as they are), '?' when absent."""
+    if x is None:
+        return "?"
+    return str(x) if isinstance(x, int) else f"{float(x):.4g}"
+
 def _size(n: int) -> str:
     for unit in ("B", "KiB", "MiB", "GiB"):
         if n < 1024 or unit == "GiB":
@@ -79,11 +86,13 @@ def _blocks(job: JobSpec, results: dict[str, UnitResult]) -> list[tuple]:
                              f"95th percentile {st['p95']}, max {st['max']}."))
         rt = s["retarget"]
         out.append(("h", 3, "Retargeting and rig"))
-        items = [f"warp scale {rt.get('warp_scale')}, fiducial fit max {rt.get('warp_fit_max_mm')} mm, "
+        js, pd = rt.get("jacobian_scale") or {}, rt.get("placement_distance_mm") or {}
+        gains = ", ".join(f"{k} {_g(v)}" for k, v in (rt.get("gains") or {}).items()) or "none"
+        items = [f"warp scale {_g(rt.get('warp_scale'))}, fiducial fit max {_g(rt.get('warp_fit_max_mm'))} mm, "
                  f"fiducials shared {len(rt.get('fiducials_shared', []))}",
-                 f"marker placement distance mean {rt.get('placement_distance_mm', {}).get('mean')} mm, "
-                 f"max {rt.get('placement_distance_mm', {}).get('max')} mm; fallbacks {rt.get('placement_fallbacks')}",
-                 f"Jacobian scale {rt.get('jacobian_scale')}; gains {rt.get('gains') or 'none'}",
+                 f"marker placement distance mean {_g(pd.get('mean'))} mm, max {_g(pd.get('max'))} mm; closest-point "
+                 f"fallbacks: {', '.join(rt.get('placement_fallbacks') or []) or 'none'}",
+                 f"Jacobian scale {_g(js.get('min'))}..{_g(js.get('max'))}; gains {gains}",
                  f"missing retargeted samples {rt.get('missing_samples')}"]
         counts = (s.get("rig") or {}).get("counts")
         if counts:

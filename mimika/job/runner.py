@@ -122,6 +122,10 @@ def run_job(
     -------
     JobResult
     """
+    if getattr(mp.current_process(), "_inheriting", False):  # set by multiprocessing while a spawned child prepares
+        # a spawned worker is importing the calling script, whose top level calls run_job again
+        raise JobError("run_job was called while a job worker imported the calling script: "
+                       "put the call under `if __name__ == \"__main__\":` (docs/jobs.md)")
     t0 = time.perf_counter()
     n_jobs = default_jobs() if jobs is None else int(jobs)
     if n_jobs < 1:

@@ -221,7 +221,7 @@ def run_unit(unit: Unit, *, force: bool = False, progress: Callable[[str, int], 
         clean_lines += rep.lines()
     if job.cleanup.rate is not None and job.cleanup.rate != take.rate:
         check_resample_rate(take, job.cleanup.rate)
-        take, rep = resample_report(take, job.cleanup.rate)
+        take, rep = resample_report(take, job.cleanup.rate, lowpassed_hz=job.cleanup.lowpass)
         clean_lines += rep.lines()
     if job.neutral_frame is None:
         nf = 0

@@ -89,6 +89,16 @@ def test_missing_file_is_one_line(tmp_path, capsys):
     assert code == 2 and out == "" and err.count("\n") == 1 and "nope.c3d" in err
 
 
+def test_a_file_of_no_kind_info_reads_names_every_kind(tmp_path, capsys, samples):
+    code, out, err = run_info(capsys, samples / "animface" / "animface41.layout.toml")
+    assert code == 2 and out == "" and err.count("\n") == 1
+    assert "expected a take (.c3d .csv .trc, or such content), a mesh (.obj" in err and "got suffix '.toml'" in err
+    bad = tmp_path / "bad.c3d"
+    bad.write_bytes(b"not a c3d file at all")
+    code, _, err = run_info(capsys, bad)  # a damaged take keeps the reader's own message
+    assert code == 2 and "expected a mesh" not in err and "bad.c3d" in err
+
+
 def test_info_on_a_rig_and_on_example_shapes(tmp_path, capsys, example_deltas):
     """A rig file: its numbers are the rig's own (counts from its arrays, not its provenance
     text); a trained rig says how; example shapes: count, names, largest displacement."""

@@ -92,6 +92,10 @@ def test_downsample_takes_the_coinciding_samples():
     assert out.rate == 24.0 and out.n_frames == 25
     assert_array_equal(out.positions[::2], take.positions[::5])  # every 2nd output hits a sample
     assert "no anti-alias filter" in rep.lines()[0]
+    # after a low-pass below the new Nyquist (12 Hz) nothing to say; at or above it, said
+    assert "alias" not in resample_report(take, 24.0, lowpassed_hz=10.0)[1].lines()[0]
+    assert "the low-pass at 12 Hz is not below the new Nyquist 12 Hz" in resample_report(take, 24.0, lowpassed_hz=12.0)[1].lines()[0]
+    assert_array_equal(resample_report(take, 24.0, lowpassed_hz=10.0)[0].positions, out.positions)  # only the words differ
 
 
 def test_linear_motion_is_reproduced_exactly():

@@ -162,6 +162,9 @@ def test_report_links_every_output(small_run):
                 assert rel in links, rel
         assert f"## {unit}" in md
     assert "2 unit(s); 2 done, 0 failed" in md
+    # numbers read as numbers, not Python reprs of the summary's dicts and lists
+    assert re.search(r"Jacobian scale \d\.\d+\.\.\d\.\d+; gains ", md) and "closest-point fallbacks: " in md
+    assert "{'" not in md and "[]" not in md
 
 
 def test_rerun_is_up_to_date_and_redoes_only_what_is_stale(small_run, tmp_path):
@@ -332,3 +335,16 @@ def test_target_trained_on_example_shapes(small_run, tmp_path, samples_dir, exam
     stdout, again = run(1.0)
     assert re.search(r"^Jaw_lps: ok, \d+ outputs written", stdout, re.M), stdout
     assert again.provenance["training"]["ridge"] == 1.0
+
+
+def test_run_job_from_a_script_without_a_main_guard_says_what_to_do(tmp_path, samples_dir):
+    """The workers are spawned and re-import the calling script; without the `__main__` guard
+    the worker's own call of run_job stops with a message naming the fix (docs/jobs.md)."""
+    job = _write_job(tmp_path, samples_dir)
+    script = tmp_path / "unguarded.py"
+    script.write_text("from mimika.job.spec import load_job\nfrom mimika.job.runner import run_job\n"
+                      f"res = run_job(load_job({str(job)!r}, output={str(tmp_path / 'out')!r}), jobs=1)\n"
+                      "print('units ok:', [u.ok for u in res.units])\n")
+    proc = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    assert "put the call under `if __name__ == \"__main__\":`" in proc.stderr
+    assert "units ok: [False, False]" in proc.stdout  # the parent goes on and reports the failed units
