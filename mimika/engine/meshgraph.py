@@ -42,10 +42,24 @@ def _check_mesh(vertices, faces) -> tuple[np.ndarray, np.ndarray]:
 def mesh_edges(faces) -> np.ndarray:
     """(E, 2) int64 unique undirected edges of triangles ``faces (f, 3)``, each sorted (i < j)."""
     f = np.asarray(faces, dtype=np.int64)
-    e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])  # (3f, 2)
-    e = np.sort(e, axis=1)
-    e = e[e[:, 0] != e[:, 1]]
-    return np.unique(e, axis=0)
+    a = np.concatenate([f[:, 0], f[:, 1], f[:, 2]])  # (3f,) first corner of edges 01, 12, 20
+    b = np.concatenate([f[:, 1], f[:, 2], f[:, 0]])
+    lo, hi = np.minimum(a, b), np.maximum(a, b)
+    keep = lo != hi
+    lo, hi = lo[keep], hi[keep]
+    if lo.size == 0:
+        return np.zeros((0, 2), dtype=np.int64)
+    base = int(lo.min())
+    span = int(hi.max()) - base + 1
+    if span > 3_037_000_499:  # span**2 would overflow int64: unique the rows instead
+        return np.unique(np.stack([lo, hi], axis=1), axis=0)
+    # one int64 key per edge sorts exactly as the (lo, hi) rows do lexicographically
+    key = np.unique((lo - base) * span + (hi - base))
+    out = np.empty((key.size, 2), dtype=np.int64)
+    np.floor_divide(key, span, out=out[:, 0])
+    np.remainder(key, span, out=out[:, 1])
+    out += base
+    return out
 
 
 def edge_graph(vertices, faces) -> sp.csr_matrix:

@@ -84,6 +84,23 @@ def barycentric_of(points, triangles) -> np.ndarray:
     return bary / bary.sum(axis=1, keepdims=True)
 
 
+def _radius_groups(rad: np.ndarray, max_groups: int = 6) -> list[np.ndarray]:
+    """Faces grouped by their radius ``rad (f,)``: factor-2 bins above the median, at most ``max_groups``.
+
+    Returns the face indices of each non-empty group, smallest radii first.
+    """
+    ref = float(np.median(rad))
+    if not ref > 0:
+        ref = float(rad.max()) if rad.max() > 0 else 1.0
+    level = np.floor(np.log2(np.maximum(rad, ref) / ref)).astype(np.int64)  # 0 up to 2x the median
+    top = int(level.max())
+    if top >= max_groups:
+        level = level * (max_groups - 1) // top
+    order = np.argsort(level, kind="stable")
+    cuts = np.flatnonzero(np.diff(level[order])) + 1
+    return np.split(order, cuts)
+
+
 def closest_points(vertices, faces, points, *, k: int = 8) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Closest surface point of a triangle mesh for many query points (exact).
 
@@ -93,7 +110,7 @@ def closest_points(vertices, faces, points, *, k: int = 8) -> tuple[np.ndarray, 
     faces : (f, 3) int, vertex indices
     points : (q, 3) float, mm, finite
     k : int
-        Faces tried first per point (the nearest by centroid, from a cKDTree).
+        Faces tried first per point and per radius group (the nearest by centroid, from a cKDTree).
 
     Returns
     -------
@@ -104,42 +121,68 @@ def closest_points(vertices, faces, points, *, k: int = 8) -> tuple[np.ndarray, 
 
     Notes
     -----
-    Exact point-triangle distances (Ericson's regions) to the ``k`` faces whose centroids are
-    nearest.  The answer is proven exact when the ``k``-th centroid is farther than the best
-    distance plus the largest centroid-to-corner radius of any face (no untried face can be
-    closer); points that fail the test are retried with ``4 k`` faces until they pass or every
-    face has been tried.  Ties go to the lower face index.
+    Exact point-triangle distances (Ericson's regions).  Faces are grouped by their
+    centroid-to-corner radius (factor-2 bins, a handful of groups), each group with its own
+    cKDTree on centroids and its own largest radius ``R``: a face of the group can be nearer
+    than the best distance ``d`` so far only if its centroid lies within ``d + R``.  First the
+    ``k`` faces of every group nearest by centroid give ``d``; then, in each group, every point
+    whose ``k``-th centroid is not beyond ``d + R`` is retried with ``4 k`` faces within that
+    bound until all of them have been tried.  On a scan whose largest face is ten times the
+    median one, this keeps the bound of the many small faces small.  The result is the face of
+    least distance; ties go to the lower face index.
     """
     v, f = _mesh(vertices, faces)
     p = _points(points)
     q = len(p)
     tri = v[f]  # (f, 3, 3)
     cen = tri.mean(axis=1)  # (f, 3)
-    rad = float(np.linalg.norm(tri - cen[:, None], axis=2).max())  # largest face radius
-    tree = cKDTree(cen)
-    out = np.empty((q, 3))
-    face = np.empty(q, dtype=np.int64)
-    dist = np.empty(q)
-    todo = np.arange(q)
-    kk = max(1, min(int(k), len(f)))
-    while todo.size:
-        cd, idx = tree.query(p[todo], k=kk)
-        cd = np.asarray(cd).reshape(len(todo), kk)
-        idx = np.asarray(idx).reshape(len(todo), kk)  # (t, kk) candidate faces
-        pts, d = point_triangle_closest(np.repeat(p[todo], kk, axis=0), tri[idx.reshape(-1)])
-        d = d.reshape(len(todo), kk)
-        # ties -> lower face index: sort candidates by (distance, face)
-        order = np.lexsort((idx, d), axis=1) if d.size else np.zeros_like(idx)
-        best = order[:, 0]
-        rows = np.arange(len(todo))
-        out[todo] = pts.reshape(len(todo), kk, 3)[rows, best]
-        face[todo] = idx[rows, best]
-        dist[todo] = d[rows, best]
-        if kk >= len(f):
-            break
-        proven = cd[:, -1] > dist[todo] + rad
-        todo = todo[~proven]
-        kk = min(4 * kk, len(f))
+    rad = np.linalg.norm(tri - cen[:, None], axis=2).max(axis=1)  # (f,) face radius
+    # rounding slack on the bounds: only ever admits more candidates
+    slack = 1e-9 * (1.0 + float(np.abs(cen).max()) + float(np.abs(p).max(initial=0.0)))
+    out = np.zeros((q, 3))
+    face = np.full(q, -1, dtype=np.int64)
+    dist = np.full(q, np.inf)
+
+    def try_faces(rows: np.ndarray, fi: np.ndarray) -> None:
+        """Distances from points ``rows`` to faces ``fi`` (pairs); keep the least (distance, face)."""
+        pts, d = point_triangle_closest(p[rows], tri[fi])
+        o = np.lexsort((fi, d, rows))  # per point: least distance, then lowest face
+        rows, fi, d, pts = rows[o], fi[o], d[o], pts[o]
+        first = np.r_[True, rows[1:] != rows[:-1]]
+        rows, fi, d, pts = rows[first], fi[first], d[first], pts[first]
+        better = (d < dist[rows]) | ((d == dist[rows]) & (fi < face[rows]))
+        rows, fi, d, pts = rows[better], fi[better], d[better], pts[better]
+        out[rows], face[rows], dist[rows] = pts, fi, d
+
+    groups = []
+    for sel in _radius_groups(rad):  # a handful of radius groups, not faces
+        groups.append((sel, cKDTree(cen[sel]), float(rad[sel].max())))
+    kk0 = max(1, int(k))
+    last = []
+    allp = np.arange(q)
+    for sel, tree, big_r in groups:  # pass 1: the k nearest of every group give a first bound
+        kk = min(kk0, len(sel))
+        cd, idx = tree.query(p, k=kk)
+        cd, idx = np.asarray(cd).reshape(q, kk), np.asarray(idx).reshape(q, kk)
+        if q:
+            try_faces(np.repeat(allp, kk), sel[idx.reshape(-1)])
+        last.append(cd[:, -1] if kk < len(sel) else np.full(q, np.inf))  # the k-th centroid distance
+    for (sel, tree, big_r), cd_k in zip(groups, last):  # pass 2: all faces within the bound
+        todo = allp[cd_k <= dist + big_r + slack]  # faces beyond the k-th may be nearer
+        kk = min(4 * kk0, len(sel))
+        while todo.size:
+            bound = dist[todo] + big_r + slack  # (t,) per point
+            # the search is pruned at the largest bound (scalar); each point keeps its own
+            cd, idx = tree.query(p[todo], k=kk, distance_upper_bound=float(bound.max()) * (1 + 1e-12))
+            cd, idx = np.asarray(cd).reshape(len(todo), kk), np.asarray(idx).reshape(len(todo), kk)
+            ok = cd <= bound[:, None]  # faces beyond the bound cannot be nearer (or are missing)
+            rows = np.repeat(todo, kk).reshape(len(todo), kk)[ok]
+            if rows.size:
+                try_faces(rows, sel[idx[ok]])
+            if kk >= len(sel):
+                break
+            todo = todo[ok[:, -1]]  # all kk faces within the bound: there may be more
+            kk = min(4 * kk, len(sel))
     bary = barycentric_of(out, tri[face])
     return out, face, bary, dist
 

@@ -103,44 +103,72 @@ def _as_unit(img: np.ndarray) -> np.ndarray:
     return a.astype(np.float64)
 
 
+def _int_differences(ra: np.ndarray, rb: np.ndarray, scale: float) -> tuple[np.ndarray, float]:
+    """Integer fast path: the (H, W) difference and the MSE of two same-shape uint8/uint16 images.
+
+    Bit-identical to the float path: ``|a - b|`` is exact in the images' own dtype, the channel
+    maximum commutes with the (monotonic) division by ``scale``, and the MSE is the mean of the
+    same (H, W, C) float64 array of squares, so numpy sums it in the same order.
+    """
+    diff = np.maximum(ra, rb)
+    diff -= np.minimum(ra, rb)  # |a - b|, no wrap-around
+    if diff.ndim == 3:
+        m = diff[..., 0].copy()
+        for c in range(1, diff.shape[-1]):  # channels, not pixels
+            np.maximum(m, diff[..., c], out=m)
+    else:
+        m = diff
+    per_px = m / scale  # (H, W) float64
+    if not m.any():
+        return per_px, 0.0
+    d = diff / scale
+    np.square(d, out=d)
+    return per_px, float(np.mean(d))
+
+
 def compare_images(ref, out, *, threshold: float = DEFAULT_THRESHOLD, max_fraction: float = DEFAULT_MAX_FRACTION,
                    frame=None, ref_name: str = "", out_name: str = "") -> tuple[FrameDiff, np.ndarray]:
     """Compare two (H, W, C) images; returns the :class:`FrameDiff` and the (H, W) difference.
 
     The per-pixel difference is ``max_c |ref - out|`` (uint8 scaled by 1/255). Non-finite
     values (EXR ``inf``) compare equal when both are the same, else count as a difference of inf.
+    Two uint8 (or two uint16) images take an integer path with the same results.
     """
     ra, rb = np.asarray(ref), np.asarray(out)
-    if ra.dtype == np.uint8 and rb.dtype == np.uint8:  # exact: |a - b| / 255 is 2/255 for 2 levels
-        ra, rb = ra.astype(np.int16), rb.astype(np.int16)
-        scale = 255.0
+    if ra.shape != rb.shape:
+        raise RenderError(f"image sizes differ: {ref_name or 'ref'} is {ra.shape[1]}x{ra.shape[0]}x{ra.shape[2] if ra.ndim == 3 else 1}, "
+                          f"{out_name or 'out'} is {rb.shape[1]}x{rb.shape[0]}x{rb.shape[2] if rb.ndim == 3 else 1}")
+    scale = 255.0 if ra.dtype == np.uint8 and rb.dtype == np.uint8 else 1.0
+    if (ra.dtype == rb.dtype and ra.dtype in (np.uint8, np.uint16) and ra.ndim in (2, 3) and ra.size
+            and ra.flags.c_contiguous and rb.flags.c_contiguous):
+        per_px, mse = _int_differences(ra, rb, scale)
+        a = b = None  # scaled images only if FLIP wants them
     else:
-        ra, rb = _as_unit(ra), _as_unit(rb)
-        scale = 1.0
-    a, b = ra, rb
-    if a.shape != b.shape:
-        raise RenderError(f"image sizes differ: {ref_name or 'ref'} is {a.shape[1]}x{a.shape[0]}x{a.shape[2] if a.ndim == 3 else 1}, "
-                          f"{out_name or 'out'} is {b.shape[1]}x{b.shape[0]}x{b.shape[2] if b.ndim == 3 else 1}")
-    same = (a == b) | (np.isnan(a) & np.isnan(b))
-    with np.errstate(invalid="ignore"):
-        d = np.where(same, 0.0, np.abs(a - b) / scale)
-    d = np.where(np.isnan(d), np.inf, d)
-    per_px = d.max(axis=-1) if d.ndim == 3 else d  # (H, W)
+        if scale == 255.0:  # exact: |a - b| / 255 is 2/255 for 2 levels
+            a, b = ra.astype(np.int16), rb.astype(np.int16)
+        else:
+            a, b = _as_unit(ra), _as_unit(rb)
+        same = (a == b) | (np.isnan(a) & np.isnan(b))
+        with np.errstate(invalid="ignore"):
+            d = np.where(same, 0.0, np.abs(a - b) / scale)
+        d = np.where(np.isnan(d), np.inf, d)
+        per_px = d.max(axis=-1) if d.ndim == 3 else d  # (H, W)
+        finite = np.isfinite(d)
+        mse = float(np.mean(np.where(finite, d, 0.0) ** 2)) if finite.all() else float("inf")
     over = int((per_px > threshold).sum())
     frac = over / per_px.size
-    finite = np.isfinite(d)
-    mse = float(np.mean(np.where(finite, d, 0.0) ** 2)) if finite.all() else float("inf")
     rmse = float(np.sqrt(mse))
     psnr = float("inf") if mse == 0 else (10.0 * np.log10(1.0 / mse) if np.isfinite(mse) else 0.0)
     flip = None
-    a, b = a / scale, b / scale
-    if HAVE_FLIP and a.ndim == 3 and np.isfinite(a).all() and np.isfinite(b).all():
-        try:
-            _, flip, _ = flip_evaluator.evaluate(np.ascontiguousarray(a[..., :3], np.float32),
-                                                 np.ascontiguousarray(b[..., :3], np.float32), "LDR")
-            flip = float(flip)
-        except (RuntimeError, ValueError, TypeError):
-            flip = None
+    if HAVE_FLIP and ra.ndim == 3:
+        a, b = (ra / scale, rb / scale) if a is None else (a / scale, b / scale)
+        if np.isfinite(a).all() and np.isfinite(b).all():
+            try:
+                _, flip, _ = flip_evaluator.evaluate(np.ascontiguousarray(a[..., :3], np.float32),
+                                                     np.ascontiguousarray(b[..., :3], np.float32), "LDR")
+                flip = float(flip)
+            except (RuntimeError, ValueError, TypeError):
+                flip = None
     fd = FrameDiff(frame=frame, ref=ref_name, out=out_name, max_abs=float(per_px.max()), fraction_over=frac,
                    pixels_over=over, rmse=rmse, psnr=psnr, flip_mean=flip, passed=frac <= max_fraction)
     return fd, per_px

@@ -8,6 +8,7 @@ from numpy.testing import assert_allclose
 from mimika.engine.meshgraph import point_triangle_closest
 from mimika.engine.placement import place_markers
 from mimika.engine.surface import closest_points, intersect_lines
+from mimika.io import read_mesh
 
 SPHERE = trimesh.creation.icosphere(3, radius=50.0)
 
@@ -25,6 +26,58 @@ def test_closest_points_match_brute_force(seed, n_faces, n_points):
     assert_allclose(np.einsum("qj,qjk->qk", bary, tri[face]), p, atol=1e-7)
     assert_allclose(np.linalg.norm(p - q, axis=1), d, atol=1e-9)
     assert_allclose(bary.sum(1), 1.0)
+
+
+def _brute_closest(v, f, q, chunk=20):
+    """Closest face (least distance, then lowest index) and distance over every face, in chunks of points."""
+    tri = v[f]
+    faces, dists = [], []
+    for s in range(0, len(q), chunk):
+        qq = q[s:s + chunk]
+        _, d = point_triangle_closest(np.repeat(qq, len(f), 0), np.tile(tri, (len(qq), 1, 1)))
+        d = d.reshape(len(qq), len(f))
+        faces.append(np.lexsort((np.broadcast_to(np.arange(len(f)), d.shape), d), axis=1)[:, 0])
+        dists.append(d.min(axis=1))
+    return np.concatenate(faces), np.concatenate(dists)
+
+
+@given(st.integers(0, 2**31 - 1), st.integers(1, 60), st.integers(1, 25), st.integers(1, 9))
+def test_closest_points_uneven_triangles_match_brute_force(seed, n_faces, n_points, k):
+    # triangle sizes over five decades, slivers, huge faces and duplicated faces (exact ties)
+    rng = np.random.default_rng(seed)
+    c = rng.normal(size=(n_faces, 1, 3)) * 20
+    size = 10.0 ** rng.uniform(-3, 2, (n_faces, 1, 1))
+    tri = c + rng.normal(size=(n_faces, 3, 3)) * size
+    sliver = rng.random(n_faces) < 0.3  # third corner on the first edge, or nearly
+    t = rng.uniform(0, 1, (int(sliver.sum()), 1))
+    tri[sliver, 2] = tri[sliver, 0] + t * (tri[sliver, 1] - tri[sliver, 0]) + rng.normal(size=(len(t), 3)) * 1e-6
+    huge = rng.random(n_faces) < 0.1
+    tri[huge] = c[huge] + rng.normal(size=(int(huge.sum()), 3, 3)) * 300
+    v = tri.reshape(-1, 3)
+    f = np.arange(3 * n_faces).reshape(-1, 3)
+    f = np.concatenate([f, f[rng.random(n_faces) < 0.2]])  # repeated faces tie exactly
+    q = np.concatenate([rng.normal(size=(n_points, 3)) * 30, v[rng.integers(0, len(v), 3)]])
+    p, face, bary, d = closest_points(v, f, q, k=k)
+    bf, bd = _brute_closest(v, f, q)
+    np.testing.assert_array_equal(face, bf)  # same face, ties to the lower index
+    assert_allclose(d, bd, rtol=0, atol=0)
+    assert_allclose(np.linalg.norm(p - q, axis=1), d, rtol=1e-12, atol=1e-9)
+    assert_allclose(bary.sum(1), 1.0)
+
+
+def test_closest_points_on_the_scan_match_brute_force(head_path):
+    # the scan's faces range from under 1 mm to 28.6 mm in radius
+    mesh = read_mesh(head_path)
+    v, f = np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces)
+    rng = np.random.default_rng(7)
+    q = v[rng.choice(len(v), 50, replace=False)] + rng.normal(0, 3, (50, 3))
+    q[:5] = v[rng.choice(len(v), 5, replace=False)]  # on a vertex: several faces tie at distance 0
+    q[5:10] += rng.normal(0, 40, (5, 3))  # well off the surface
+    p, face, bary, d = closest_points(v, f, q)
+    bf, bd = _brute_closest(v, f, q)
+    np.testing.assert_array_equal(face, bf)
+    assert_allclose(d, bd, rtol=0, atol=0)
+    assert_allclose(np.einsum("qj,qjk->qk", bary, v[f[face]]), p, atol=1e-7)
 
 
 def test_intersect_lines_hits_sphere(rng):

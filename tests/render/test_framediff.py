@@ -58,6 +58,48 @@ def test_rmse_and_psnr(base):
     np.testing.assert_allclose(fd.psnr, 10 * np.log10(1 / (0.2**2 / 4)))
 
 
+def _reference_metrics(ref, out, scale, threshold=2 / 255):
+    """The float formula written out: per pixel max_c |ref - out| / scale, pixels over, RMSE."""
+    d = np.abs(ref.astype(np.float64) - out.astype(np.float64)) / scale
+    per_px = d.max(axis=-1) if d.ndim == 3 else d
+    return per_px, int((per_px > threshold).sum()), float(np.sqrt(np.mean(d**2)))
+
+
+@pytest.mark.parametrize("dtype, scale", [(np.uint8, 255.0), (np.uint16, 1.0)])
+@pytest.mark.parametrize("shape", [(36, 52, 4), (36, 52, 3), (36, 52, 1), (36, 52)])
+def test_integer_images_match_the_float_formula_exactly(rng, dtype, scale, shape):
+    hi = np.iinfo(dtype).max
+    for _ in range(8):  # a few draws: the RMSE must agree to the last bit, not just to rounding
+        a = rng.integers(0, hi, size=shape, dtype=dtype, endpoint=True)
+        b = a.copy()
+        some = rng.random(shape) < 0.2
+        b[some] = rng.integers(0, hi, size=int(some.sum()), dtype=dtype, endpoint=True)  # both signs, full range
+        b.flat[0], a.flat[0] = 0, hi  # the largest difference, without wrap-around
+        thr = 2 / 255 if dtype == np.uint8 else 300.0
+        fd, per_px = compare_images(a, b, threshold=thr, max_fraction=1.0)
+        want_px, want_over, want_rmse = _reference_metrics(a, b, scale, thr)
+        assert per_px.dtype == np.float64 and per_px.shape == shape[:2]
+        np.testing.assert_allclose(per_px, want_px, rtol=0, atol=0)
+        np.testing.assert_allclose([fd.pixels_over, fd.max_abs, fd.rmse], [want_over, hi / scale, want_rmse], rtol=0, atol=0)
+        np.testing.assert_allclose(fd.fraction_over, want_over / per_px.size)
+        np.testing.assert_allclose(fd.psnr, 10 * np.log10(1 / want_rmse**2))
+
+
+def test_integer_views_and_float_images_agree(rng):
+    a = rng.integers(0, 256, size=(40, 60, 4), dtype=np.uint8)
+    b = rng.integers(0, 256, size=(40, 60, 4), dtype=np.uint8)
+    va, vb = a[::2, ::3], b[1::2, ::3]  # strided views take the float path
+    fv, pv = compare_images(va, vb)
+    fc, pc = compare_images(va.copy(), vb.copy())
+    np.testing.assert_allclose(pv, pc, rtol=0, atol=0)
+    np.testing.assert_allclose([fv.pixels_over, fv.max_abs, fv.rmse], [fc.pixels_over, fc.max_abs, fc.rmse], rtol=1e-15)
+    thr = 2.5 / 255  # between levels: rounding cannot move a pixel across it
+    ff, pf = compare_images(a / 255.0, b / 255.0, threshold=thr)  # float images: same numbers up to rounding
+    fi, pi = compare_images(a, b, threshold=thr)
+    np.testing.assert_allclose(pf, pi, atol=1e-15)
+    np.testing.assert_allclose([ff.pixels_over, ff.rmse], [fi.pixels_over, fi.rmse], rtol=1e-12)
+
+
 def test_heatmap_marks_failing_pixels():
     d = np.zeros((4, 4))
     d[1, 2] = 0.5
