@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import numpy as np
 from scipy.interpolate import CubicSpline
-from scipy.signal import butter, sosfiltfilt
 
 from mimika.engine.cleanup import FilterReport, runs
 from mimika.engine.records import Take
@@ -72,6 +71,8 @@ def lowpass_report(take: Take, cutoff_hz: float, *, order: int = 4) -> tuple[Tak
         raise RecordError(f"cutoff must lie in (0, {nyq:g}) Hz (half the take's {take.rate:g} Hz rate), got {cutoff_hz!r}")
     if int(order) != order or order < 1:
         raise RecordError(f"filter order must be a positive integer, got {order!r}")
+    from scipy.signal import butter, sosfiltfilt  # here: scipy.signal pulls in scipy.stats, 0.3 s of every start-up
+
     sos = butter(int(order), fc, btype="low", fs=take.rate, output="sos")
     padlen = 3 * (2 * len(sos) + 1)  # sosfiltfilt's default
     pos = take.positions

@@ -16,10 +16,6 @@ import os
 from pathlib import Path
 
 import numpy as np
-from matplotlib import colormaps
-from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.collections import PolyCollection
-from matplotlib.figure import Figure
 
 from mimika._atomic import atomic_open, atomic_path
 from mimika.engine.fiducials import FiducialDetection, FiducialTemplate, SanityFlag, check_fiducials, snap_fiducials
@@ -222,6 +218,12 @@ def write_preview(path: str | os.PathLike, vertices, faces, fiducials: Fiducials
     shade = np.clip(n @ light, 0, 1) * 0.85 + 0.1
     order = np.argsort(tri[:, :, 2].mean(1), kind="stable")
     order = order[n[order, 2] > 0]  # front-facing, back to front (painter's algorithm)
+    # matplotlib is imported here, not with the module: it is half a second of every command's start-up
+    from matplotlib import colormaps
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.collections import PolyCollection
+    from matplotlib.figure import Figure
+
     fig = Figure(figsize=(size / 100, size / 100 * (hi[1] - lo[1]) / (hi[0] - lo[0])), dpi=100)
     FigureCanvasAgg(fig)
     ax = fig.add_subplot()

@@ -178,6 +178,6 @@ def write_texture(image, path: Path) -> None:
     """Write a PIL image as PNG (deterministic bytes) to ``path`` (the caller makes it atomic)."""
     try:
         img = image if image.mode in ("RGB", "RGBA") else image.convert("RGB")
-        img.save(path, format="PNG")
+        img.save(path, format="PNG", compress_level=1)  # as the frames (mimika.render.images): 2x faster, ~20 % larger
     except (OSError, ValueError, AttributeError) as exc:
         raise ExportError(f"could not write the texture to {path}: {exc}") from None

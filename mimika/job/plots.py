@@ -11,8 +11,6 @@ import os
 from pathlib import Path
 
 import numpy as np
-from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.figure import Figure
 
 from mimika._atomic import atomic_path
 
@@ -21,8 +19,18 @@ __all__ = ["save_figure", "plot_gaps", "plot_stabilization", "plot_trajectories"
 _META = {"Software": None}
 
 
-def save_figure(fig: Figure, path: str | os.PathLike, *, dpi: int = 100) -> Path:
-    """Write ``fig`` as PNG to ``path`` atomically (temporary file, then rename)."""
+def _figure(**kwargs):
+    """A matplotlib Figure, imported on first use: matplotlib is half a second of every command's
+    start-up, and only jobs draw plots."""
+    from matplotlib.figure import Figure as _Figure
+
+    return _Figure(**kwargs)
+
+
+def save_figure(fig, path: str | os.PathLike, *, dpi: int = 100) -> Path:
+    """Write ``fig`` (a matplotlib Figure) as PNG to ``path`` atomically (temporary file, then rename)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
     FigureCanvasAgg(fig)
     path = Path(path)
     with atomic_path(path) as tmp:
@@ -43,7 +51,7 @@ def plot_gaps(path, labels, missing_before: np.ndarray, missing_after: np.ndarra
     rate : float, Hz
     """
     F, m = missing_before.shape
-    fig = Figure(figsize=(9, 0.16 * m + 2.0))
+    fig = _figure(figsize=(9, 0.16 * m + 2.0))
     axes = fig.subplots(1, 2, sharey=True)
     ext = (first_frame - 0.5, first_frame + F - 0.5, m - 0.5, -0.5)
     for ax, miss, title in zip(axes, (missing_before, missing_after), ("before gap filling", "after gap filling")):
@@ -63,7 +71,7 @@ def plot_stabilization(path, residual: np.ndarray, *, first_frame: int, rate: fl
     """
     F = len(residual)
     frames = first_frame + np.arange(F)
-    fig = Figure(figsize=(9, 2.6))
+    fig = _figure(figsize=(9, 2.6))
     ax = fig.subplots()
     ax.plot(frames, residual, lw=0.8, color="tab:blue")
     ok = residual[np.isfinite(residual)]
@@ -90,7 +98,7 @@ def plot_trajectories(path, labels, positions: np.ndarray, *, first_frame: int, 
         d = positions - ref[None]
         span = np.nan_to_num(np.nanmax(np.linalg.norm(d, axis=2), axis=0) if np.isfinite(d).any() else np.zeros(m))
     pick = np.argsort(-span, kind="stable")[: min(max_markers, m)]
-    fig = Figure(figsize=(9, 6))
+    fig = _figure(figsize=(9, 6))
     axes = fig.subplots(3, 1, sharex=True)
     for ax, c, name in zip(axes, range(3), "XYZ"):
         for j in pick:
@@ -107,7 +115,7 @@ def plot_image(path, image: np.ndarray, *, title: str, legend: list[tuple[str, n
     """One image (H, W, 3|4 uint8, e.g. the renderer's weight map) with a title and an
     optional colour legend of ``(label, (4,) uint8 RGBA)`` pairs."""
     h, w = image.shape[:2]
-    fig = Figure(figsize=(6.5 if legend else 5, 5 * h / w + 0.4))
+    fig = _figure(figsize=(6.5 if legend else 5, 5 * h / w + 0.4))
     ax = fig.subplots()
     ax.imshow(image, interpolation="nearest")
     ax.set_axis_off()
@@ -125,7 +133,7 @@ def plot_contact_sheet(path, images: list[np.ndarray], captions: list[str], *, c
     cols = max(1, min(columns, n))
     rows = max(1, -(-n // cols))
     h, w = images[0].shape[:2]
-    fig = Figure(figsize=(2.4 * cols, 2.4 * rows * h / w + 0.4))
+    fig = _figure(figsize=(2.4 * cols, 2.4 * rows * h / w + 0.4))
     axes = np.atleast_1d(fig.subplots(rows, cols, squeeze=False)).reshape(-1)
     for ax in axes:
         ax.set_axis_off()
