@@ -51,6 +51,8 @@ def register(sub) -> None:
     p.add_argument("--max-fraction", type=parse_fraction, default=DEFAULT_MAX_FRACTION,
                    help="largest fraction of changed pixels allowed per frame (default 0.001 = 0.1%%)")
     p.add_argument("--heatmaps", help="folder for a heat-map PNG of each failing frame")
+    p.add_argument("--ext", choices=("png", "exr"), help="compare only frames of this kind in folders (default: the "
+                   "kind REF holds; needed when REF holds both, as render --exr writes them)")
     p.add_argument("--report", help="write a JSON report here")
     p.add_argument("--geometry", action="store_true", help="compare point caches instead of images")
     p.add_argument("--tolerance", type=float, default=1e-3, help="--geometry: largest point distance in mm (default 0.001)")
@@ -94,6 +96,7 @@ def run(args) -> int:
         passed = g.passed
     else:
         rep = compare_sequences(args.ref, args.out, threshold=args.threshold, max_fraction=args.max_fraction,
+                                suffix=None if args.ext is None else f".{args.ext}",
                                 heatmap_dir=args.heatmaps)
         data = rep.as_dict()
         if not args.quiet:

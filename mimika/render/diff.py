@@ -193,12 +193,15 @@ def heatmap(per_px, *, threshold: float = DEFAULT_THRESHOLD) -> np.ndarray:
 _NUMBER = re.compile(r"(\d+)(?!.*\d)")
 
 
-def collect_frames(path: str | os.PathLike) -> dict[int | None, Path]:
+def collect_frames(path: str | os.PathLike, suffix: str | None = None) -> dict[int | None, Path]:
     """Frames of a single image file (``{None: path}``) or a folder (``{frame: path}``).
 
     In a folder, a file's frame is the last run of digits in its name; files without one are
-    skipped. Two files with the same frame number are refused.
+    skipped, and with ``suffix`` (``".png"`` or ``".exr"``) so are files of the other kind. Two
+    files with the same frame number are refused.
     """
+    if suffix is not None and suffix not in _IMAGE_SUFFIXES:
+        raise RenderError(f"suffix must be one of {list(_IMAGE_SUFFIXES)}, got {suffix!r}")
     p = Path(path)
     if p.is_file():
         if p.suffix.lower() not in _IMAGE_SUFFIXES:
@@ -208,14 +211,15 @@ def collect_frames(path: str | os.PathLike) -> dict[int | None, Path]:
         raise RenderError(f"{p}: no such file or folder")
     frames: dict[int | None, Path] = {}
     for f in sorted(p.iterdir()):
-        if f.suffix.lower() not in _IMAGE_SUFFIXES or not f.is_file():
+        if f.suffix.lower() not in ((suffix,) if suffix else _IMAGE_SUFFIXES) or not f.is_file():
             continue
         m = _NUMBER.search(f.stem)
         if m is None:
             continue
         k = int(m.group(1))
         if k in frames:
-            raise RenderError(f"{p}: frame {k} appears twice ({frames[k].name}, {f.name})")
+            hint = "; compare one kind with --ext png or --ext exr" if frames[k].suffix.lower() != f.suffix.lower() else ""
+            raise RenderError(f"{p}: frame {k} appears twice ({frames[k].name}, {f.name}){hint}")
         frames[k] = f
     if not frames:
         raise RenderError(f"{p}: expected numbered .png or .exr frames, found none")
@@ -226,8 +230,17 @@ def _heatmap_name(k: int | None) -> str:
     return "diff.png" if k is None else f"diff.{k:04d}.png"
 
 
+def _folder_kind(path) -> str | None:
+    """The one image suffix of a folder's frames, None for a file or a folder with both kinds."""
+    p = Path(path)
+    if not p.is_dir():
+        return None
+    kinds = {f.suffix.lower() for f in p.iterdir() if f.suffix.lower() in _IMAGE_SUFFIXES and f.is_file()}
+    return kinds.pop() if len(kinds) == 1 else None
+
+
 def compare_sequences(ref, out, *, threshold: float = DEFAULT_THRESHOLD, max_fraction: float = DEFAULT_MAX_FRACTION,
-                      heatmap_dir=None) -> DiffReport:
+                      heatmap_dir=None, suffix: str | None = None) -> DiffReport:
     """Compare two frame sequences (or two single images) matched by frame number.
 
     Parameters
@@ -240,6 +253,9 @@ def compare_sequences(ref, out, *, threshold: float = DEFAULT_THRESHOLD, max_fra
         Largest allowed fraction of changed pixels per frame (0.001 = 0.1 %).
     heatmap_dir : path, optional
         Where to write ``diff.<frame>.png`` heat maps of the failing frames.
+    suffix : ``".png"`` or ``".exr"``, optional
+        Compare only frames of this kind in folders. Default: the kind of ``ref``'s frames when
+        it holds one kind (a folder ``mimika render --exr`` wrote holds both beside each other).
 
     Raises
     ------
@@ -248,7 +264,9 @@ def compare_sequences(ref, out, *, threshold: float = DEFAULT_THRESHOLD, max_fra
     """
     if not threshold >= 0 or not 0 <= max_fraction <= 1:
         raise RenderError(f"threshold must be >= 0 and max_fraction in [0, 1], got {threshold} and {max_fraction}")
-    rf, of = collect_frames(ref), collect_frames(out)
+    if suffix is None:
+        suffix = _folder_kind(ref)
+    rf, of = collect_frames(ref, suffix), collect_frames(out, suffix)
     if (None in rf) != (None in of):
         if len(rf) == 1 and len(of) == 1:
             rf, of = {None: next(iter(rf.values()))}, {None: next(iter(of.values()))}

@@ -61,3 +61,27 @@ def test_help_runs(capsys):
     with pytest.raises(SystemExit) as e:
         main(["diff", "--help"])
     assert e.value.code == 0
+
+
+def test_folders_of_png_and_exr_frames_compare_one_kind(tmp_path, rng, capsys):
+    """`mimika render --exr` writes f.####.png and f.####.exr side by side: REF's one kind is
+    compared by default, a folder of both needs --ext, and --ext exr compares the EXRs."""
+    from mimika.render.images import write_exr
+
+    img = rng.integers(0, 250, size=(20, 24, 4), dtype=np.uint8)
+    lin = img.astype(np.float32) / 255.0
+    for k in (1, 2):
+        write_png(tmp_path / "both" / f"f.{k:04d}.png", img)
+        write_exr(tmp_path / "both" / f"f.{k:04d}.exr", lin)
+        write_png(tmp_path / "png" / f"f.{k:04d}.png", img)
+        changed = lin.copy()
+        changed[..., 0] += 0.5 * (k == 2)  # every pixel of frame 2's EXR differs; the PNGs do not
+        write_exr(tmp_path / "both2" / f"f.{k:04d}.exr", changed)
+        write_png(tmp_path / "both2" / f"f.{k:04d}.png", img)
+    capsys.readouterr()
+    assert main(["diff", str(tmp_path / "png"), str(tmp_path / "both"), "--quiet"]) == 0  # REF holds PNGs: PNGs compared
+    assert main(["diff", str(tmp_path / "both"), str(tmp_path / "both2"), "--quiet"]) == 2  # REF holds both: say which
+    err = capsys.readouterr().err
+    assert "frame 1 appears twice (f.0001.exr, f.0001.png); compare one kind with --ext png or --ext exr" in err
+    assert main(["diff", str(tmp_path / "both"), str(tmp_path / "both2"), "--ext", "png", "--quiet"]) == 0
+    assert main(["diff", str(tmp_path / "both"), str(tmp_path / "both2"), "--ext", "exr", "--quiet"]) == 1  # frame 2 differs
