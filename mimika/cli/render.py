@@ -67,6 +67,8 @@ def register(sub) -> None:
     p.add_argument("--overlay", type=_overlays, default=(), help="comma list of markers,triangles")
     p.add_argument("--weight-map", action="store_true", help="colour by each vertex's dominant marker")
     p.add_argument("--mesh", help="the rigged mesh, for its UVs and texture (default: clay)")
+    p.add_argument("--preprocess", action="store_true", help="read --mesh with preprocessing, as a rig built with "
+                   "mimika rig/retarget --preprocess was")
     p.add_argument("--stabilize", action="store_true", help="remove head motion first (needs --layout); the head "
                    "transform is applied to the whole mesh after Eq. 8")
     p.add_argument("--layout", help="marker layout (.toml): rigid markers for --stabilize, groups for marker colours")
@@ -114,7 +116,9 @@ def run(args) -> int:
             check_not_input(out, inputs)
     if args.preview:
         check_not_input(args.preview, inputs)
-    mesh = read_mesh(args.mesh) if args.mesh else None
+    if args.preprocess and not args.mesh:
+        raise RenderError("--preprocess applies to --mesh; give --mesh")
+    mesh = read_mesh(args.mesh, preprocess=args.preprocess) if args.mesh else None
     camera = parse_camera(args.camera) if args.camera else None
     w, h = args.size
     kw = {} if args.background is None else {"background": args.background}

@@ -57,6 +57,8 @@ def register(subparsers) -> None:
     p.add_argument("--target", required=True, help="target scan (.glb .obj .ply .stl ...), +Y up, face +Z")
     p.add_argument("--target-fiducials", metavar="JSON", help="given target fiducials (default: found automatically)")
     p.add_argument("--units", choices=("mm", "cm", "m"), help="target scan units (default: its sidecar or a guess)")
+    p.add_argument("--preprocess", action="store_true", help="clean the scan first (largest connected piece, non-manifold "
+                   "parts, small holes; docs/meshes.md), e.g. a head with separate eyes and teeth; renumbers its vertices")
     p.add_argument("--scale", type=float, help="target scan scale factor to mm (instead of --units)")
     p.add_argument("--neutral-frame", type=int, metavar="FRAME",
                    help="file frame number of the neutral pose (default: the take's first frame)")
@@ -82,7 +84,10 @@ def run(args) -> int:
         raise RetargetError(f"--output must be a folder, got the file {str(out)!r}")
     layout = read_layout(args.layout)
     take = read_take(args.take)
-    mesh = read_mesh(args.target, units=args.units, scale=args.scale)
+    if args.preprocess and args.train_shapes:
+        raise RetargetError("--preprocess renumbers the scan's vertices, so --train-shapes in its vertex order would not "
+                            "match; give one of them (or preprocess the scan and its shapes alike beforehand)")
+    mesh = read_mesh(args.target, units=args.units, scale=args.scale, preprocess=args.preprocess)
     check_head_size(mesh, args.target, what="target scan")
     shapes = read_shapes(args.train_shapes) if args.train_shapes else None
     nf = 0 if args.neutral_frame is None else args.neutral_frame - take.first_frame

@@ -66,6 +66,8 @@ def register(subparsers) -> None:
     p.add_argument("-o", "--output", required=True, help="the rig file to write (.npz)")
     p.add_argument("--frame", type=int, default=None, help="take frame number to read positions from (default: the first)")
     p.add_argument("--units", choices=list(UNITS), help="the mesh file's length unit (default: sidecar or guess)")
+    p.add_argument("--preprocess", action="store_true", help="clean the mesh first (largest connected piece, non-manifold "
+                   "parts, small holes; docs/meshes.md); renumbers its vertices, so label,vertex markers refer to the cleaned mesh")
     p.add_argument("--scale", type=float, help="factor from the mesh file's unit to mm (for scans in arbitrary units)")
     p.add_argument("--method", choices=list(METHODS), default="combined", help="vertex-to-triangle association (default combined)")
     p.add_argument("--weights", choices=list(WEIGHT_KINDS), default="six", help="six (Eq. 7, default) or linear barycentric")
@@ -212,7 +214,10 @@ def run(args) -> int:
     if args.units and args.scale is not None:
         raise RigError("give --units or --scale, not both")
     layout = read_layout(args.layout)
-    mesh = read_mesh(args.mesh, units=args.units, scale=args.scale)
+    if args.preprocess and args.train_shapes:
+        raise RigError("--preprocess renumbers the mesh's vertices, so --train-shapes in its vertex order would not "
+                       "match; give one of them (or preprocess the mesh and its shapes alike beforehand)")
+    mesh = read_mesh(args.mesh, units=args.units, scale=args.scale, preprocess=args.preprocess)
     check_head_size(mesh, args.mesh, what="mesh")
     markers = read_marker_positions(args.markers, mesh.vertices, frame=args.frame)
     shapes = read_shapes(args.train_shapes) if args.train_shapes else None

@@ -245,7 +245,7 @@ def _mesh_orientation(vertices, faces, mm: MarkerMesh, mverts: np.ndarray) -> fl
     return 1.0 if float(np.einsum("ij,ij->", vn[mverts], tn)) >= 0 else -1.0
 
 
-def _graph_method(vertices, faces, mm: MarkerMesh, mverts: np.ndarray, tol: float):
+def _graph_method(vertices, faces, mm: MarkerMesh, mverts: np.ndarray, tol: float, labels=None):
     """Graph method: (owner (n,) with -1 static, path mask (n,), n_multi, hole mask (n,))."""
     n, T = len(vertices), mm.n_triangles
     G = edge_graph(vertices, faces)
@@ -254,9 +254,12 @@ def _graph_method(vertices, faces, mm: MarkerMesh, mverts: np.ndarray, tol: floa
     bad = ~np.isfinite(lengths)
     if bad.any():
         a, b = edges[bad][0]
+        name = (lambda k: repr(labels[k])) if labels is not None else str
         raise RigError(
-            f"markers {a} and {b} (mesh vertices {mverts[a]} and {mverts[b]}) are joined by a marker edge but lie on "
-            "different connected pieces of the mesh; weld the mesh or move the markers"
+            f"markers {name(a)} and {name(b)} (mesh vertices {mverts[a]} and {mverts[b]}) are joined by a marker edge but "
+            f"lie on different connected pieces of the mesh ({int(bad.sum())} such edges; an eye, a separate shell or an "
+            "unwelded seam): preprocess the mesh (--preprocess, or preprocess = true in a job: keeps its largest piece) "
+            "or move the markers"
         )
     E = len(edges)
     et = mm.edge_triangles  # (E, 2), -1 on a border side
@@ -361,7 +364,7 @@ def _graph_method(vertices, faces, mm: MarkerMesh, mverts: np.ndarray, tol: floa
 # --------------------------------------------------------------------------- public
 
 
-def associate(vertices, faces, marker_mesh: MarkerMesh, marker_vertices, *, method: str = "combined") -> Association:
+def associate(vertices, faces, marker_mesh: MarkerMesh, marker_vertices, *, method: str = "combined", labels=None) -> Association:
     """Assign every mesh vertex to a marker triangle or make it static (METHOD.md §6).
 
     Parameters
@@ -372,6 +375,8 @@ def associate(vertices, faces, marker_mesh: MarkerMesh, marker_vertices, *, meth
     marker_vertices : (m,) int, the mesh vertex nearest each marker (the graph method's path
         ends)
     method : ``"combined"`` (default), ``"geometric"`` or ``"graph"``
+    labels : sequence of str, length m, optional
+        Marker names, for error messages (default: marker indices).
 
     Returns
     -------
@@ -403,7 +408,7 @@ def associate(vertices, faces, marker_mesh: MarkerMesh, marker_vertices, *, meth
     if method in ("geometric", "combined"):
         geo, cnt, _ = _pyramid_tests(v, marker_mesh, tol)
     if method in ("graph", "combined"):
-        gown, path, g_multi, hole = _graph_method(v, f, marker_mesh, mv, tol)
+        gown, path, g_multi, hole = _graph_method(v, f, marker_mesh, mv, tol, labels)
     if method == "geometric":
         owner = geo
         n_multi, n_none = int((cnt > 1).sum()), int((cnt == 0).sum())

@@ -222,7 +222,7 @@ def build_rig(
     tris, tri_source = _triangles(triangles, labels, rest, layout, mesh, projection)
     mm = MarkerMesh(rest, tris)
     # 3. association (§6)
-    assoc = associate(v, f, mm, marker_vertices, method=method)
+    assoc = associate(v, f, mm, marker_vertices, method=method, labels=labels)
     owner = np.array(assoc.owner, dtype=np.int64)  # a private copy
     if owner.shape != (len(v),):
         raise RigError(f"association must give ({len(v)},) owners, got {owner.shape}")

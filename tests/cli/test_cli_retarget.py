@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -182,3 +183,36 @@ def test_train_shapes_fits_the_target_rig(run_dir, samples, tmp_path, capsys, ex
     assert main(args[:-4] + ["--train-shapes", str(tmp_path / "short.npz")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and f"the rig mesh's {len(v)} vertices" in err[0]
+
+
+def test_a_head_with_separate_shells_needs_preprocess_and_says_so(tmp_path, samples, capsys):
+    """The ICT head's eyes are separate pieces: without --preprocess the rig's marker edges cross
+    them (named by label, with the fix); with it the retarget succeeds, and render / export-usd
+    read the mesh the same way with --preprocess (and say so when it is missing)."""
+    from mimika.io.usd import validate_usd
+
+    base = ["retarget", str(samples / "animface" / "Nose.c3d"), "--layout", str(samples / "animface" / "animface41.layout.toml"),
+            "--target", str(samples / "ict-facekit" / "obj" / "generic_neutral_mesh.obj")]
+    assert main(base + ["-o", str(tmp_path / "raw")]) == 2
+    err = capsys.readouterr().err
+    assert re.search(r"markers '\w+' and '\w+' \(mesh vertices \d+ and \d+\) are joined by a marker edge but lie on different "
+                     r"connected pieces", err) and "--preprocess" in err
+    assert not (tmp_path / "raw").exists()
+    out = tmp_path / "pre"
+    assert main(base + ["-o", str(out), "--preprocess"]) == 0
+    rig = Rig.load(out / "rig.npz")
+    pre = read_mesh(samples / "ict-facekit" / "obj" / "generic_neutral_mesh.obj", preprocess=True)
+    np.testing.assert_array_equal(rig.vertices, pre.vertices)
+    assert rig.provenance["counts"]["expressive"] > 3000
+    mesh = str(samples / "ict-facekit" / "obj" / "generic_neutral_mesh.obj")
+    capsys.readouterr()
+    render = ["render", str(out / "Nose.c3d"), "--rig", str(out / "rig.npz"), "--mesh", mesh, "--frames", "1", "--size", "64x64",
+              "-o", str(tmp_path / "f.####.png"), "--quiet"]
+    assert main(render) == 2 and "--preprocess if the rig was built with it" in capsys.readouterr().err
+    assert main(render + ["--preprocess"]) == 0 and (tmp_path / "f.0001.png").is_file()
+    usd = ["export-usd", str(out / "Nose.c3d"), "--rig", str(out / "rig.npz"), "--head-transforms", str(out / "head_transforms.npy"),
+           "--mesh", mesh, "--frames", "1:3", "-o", str(tmp_path / "n.usda"), "--quiet"]
+    assert main(usd) == 2 and "--preprocess if the rig was built with it" in capsys.readouterr().err
+    assert main(usd + ["--preprocess"]) == 0 and validate_usd(tmp_path / "n.usda") == []
+    assert main(base + ["-o", str(tmp_path / "t"), "--preprocess", "--train-shapes", str(tmp_path / "n.usda")]) == 2
+    assert "--preprocess renumbers the scan's vertices" in capsys.readouterr().err
