@@ -201,3 +201,23 @@ def test_train_shapes_of_another_mesh_or_bad_ridge_exit_2(files, tmp_path, capsy
     assert _run(files, "--markers", str(files / "pos.csv"), "-o", str(out), "--train-nonnegative") == 2
     assert "--train-nonnegative needs --train-shapes" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_the_ict_training_recipe_in_rig_md_runs_as_written(tmp_path, monkeypatch, capsys):
+    """docs/rig.md's 'Try it on the bundled ICT face': the Python block and the command, as they
+    are in the doc, from the repository root's paths."""
+    root = Path(__file__).resolve().parents[2]
+    doc = (root / "docs" / "rig.md").read_text()
+    tail = doc.split("<!-- tested: ict-training-recipe -->", 1)[1]
+    py = tail.split("```python\n", 1)[1].split("```", 1)[0]
+    sh = tail.split("```sh\n", 1)[1].split("```", 1)[0].replace("\\\n", " ")
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "samples").symlink_to(root / "samples")
+    exec(compile(py, "rig.md", "exec"), {})
+    argv = sh.split()
+    assert argv[0] == "mimika"
+    capsys.readouterr()
+    assert main(argv[1:]) == 0
+    out = capsys.readouterr().out
+    assert re.search(r"trained on 53 example shapes \(ridge 0\.1\): RMS 0\.826 -> 0\.664 mm on the examples", out), out
+    assert Rig.load(tmp_path / "ict.rig.npz").provenance["training"]["shapes"] == 53
