@@ -542,12 +542,25 @@ def check_job_inputs(job: JobSpec) -> None:
     for name in ("report.md", "report.html"):
         if (job.output / name).resolve() in inputs:
             raise JobError(f"expected the job's inputs outside its outputs, got {str(job.output / name)!r} (the job's report)")
-    if job.cleanup.rate is not None:  # the 16x cap needs each take's rate: read them (no unit has run)
+    ranged = job.frames is not None and (job.frames.frames.start is not None or job.frames.frames.stop is not None)
+    if job.cleanup.rate is not None or job.neutral_frame is not None or ranged:
+        # these need each take's rate and frames: read them now, so no unit starts work to fail
         for t in job.takes:
-            try:
-                check_resample_rate(read_take(t), job.cleanup.rate)
-            except MimikaError as exc:
-                raise JobError(f"cleanup.rate: {exc} ({t.name})") from None
+            take = read_take(t)
+            n = take.n_frames
+            if job.cleanup.rate is not None:
+                try:
+                    check_resample_rate(take, job.cleanup.rate)
+                except MimikaError as exc:
+                    raise JobError(f"cleanup.rate: {exc} ({t.name})") from None
+                if job.cleanup.rate != take.rate:  # the frames resample_report will give
+                    n = math.floor((n - 1) * job.cleanup.rate / take.rate + 1e-9) + 1
+            first, last = take.first_frame, take.first_frame + n - 1
+            if job.neutral_frame is not None and not first <= job.neutral_frame <= last:
+                raise JobError(f"job.neutral_frame: expected a frame number of {t.name} in {first}:{last}, got {job.neutral_frame}")
+            if ranged and not job.frames.frames.clip(first, last):
+                raise JobError(f"output.frames.frames: expected a range that meets the take's frames {first}:{last} "
+                               f"({t.name}), got {job.frames.frames}")
 
 
 def job_units(job: JobSpec) -> tuple[Unit, ...]:

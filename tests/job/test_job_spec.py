@@ -116,6 +116,12 @@ def test_glob_takes_relative_to_job_file(tmp_path, samples):
         ("[cleanup]\nmax_gap = inf", "", "cleanup.max_gap: expected a finite number >= 0.0, got inf"),
         ("[cleanup]\nrate = 1e9", "", "cleanup.rate: rate must be at most 16x the take's 60 Hz (960 Hz), got 1000000000.0 (Jaw.c3d)"),
         ("[gains]\nnope = 2.0", "", "gains.nope: expected a group of the layout"),
+        # frame numbers outside a take: refused when the job is read, before any unit works
+        ("[output.frames]\nframes = '5000:6000'", "",
+         "output.frames.frames: expected a range that meets the take's frames 1:1590 (Jaw.c3d), got 5000:6000x1"),
+        ("", "neutral_frame = 99999", "job.neutral_frame: expected a frame number of Jaw.c3d in 1:1590, got 99999"),
+        ("[cleanup]\nrate = 30\n[output.frames]\nframes = '900:1000'", "",  # 1590 frames at 60 Hz are 795 at 30 Hz
+         "output.frames.frames: expected a range that meets the take's frames 1:795 (Jaw.c3d), got 900:1000x1"),
         ("[output.frames]\ncamera = '0,0,0:0,0,0:30'", "", "camera position and target must differ"),
         ("[output.frames]\npath = '{unit}/{take.####.png'", "", "output.frames.path: expected a path with balanced"),
         ('[output.usd]\nformat = "usda"\npath = "{unit}/x.usdc"', "",
