@@ -105,7 +105,7 @@ def run(args) -> int:
                 flip = "" if f.flip_mean is None else f" flip {f.flip_mean:.4f}"
                 hm = f" heatmap {f.heatmap}" if f.heatmap else ""
                 print(f"{tag} frame {'-' if f.frame is None else f.frame}: max {f.max_abs * 255:.1f}/255, "
-                      f"{f.fraction_over * 100:.3f}% over, rmse {f.rmse:.5f}, psnr {f.psnr:.2f} dB{flip}{hm}")
+                      f"{f.fraction_over * 100:.3f}% over, rmse {f.rmse * 255:.3f}/255, psnr {f.psnr:.2f} dB{flip}{hm}")
             print(f"{'PASS' if rep.passed else 'FAIL'}: {len(rep.frames) - len(rep.failed)}/{len(rep.frames)} frames within "
                   f"{args.threshold * 255:.2f}/255 on all but {args.max_fraction * 100:g}% of pixels"
                   f"{'' if HAVE_FLIP else ' (FLIP: flip-evaluator not installed)'}")

@@ -25,6 +25,9 @@ def seqs(tmp_path, rng):
 
 
 def test_exit_statuses(seqs, capsys):
+    assert main(["diff", str(seqs / "ref"), str(seqs / "one")]) == 0
+    line = capsys.readouterr().out.splitlines()[1]  # frame 11: one pixel 4/255 off, in 1200 px x 4 channels
+    assert line.startswith("ok   frame 11: max 4.0/255, 0.083% over, rmse 0.058/255,"), line
     assert main(["diff", str(seqs / "ref"), str(seqs / "same")]) == 0
     assert main(["diff", str(seqs / "ref"), str(seqs / "one")]) == 0  # 1 of 1200 px < 0.1 %
     assert main(["diff", str(seqs / "ref"), str(seqs / "one"), "--max-fraction", "0"]) == 1
