@@ -546,7 +546,10 @@ def check_job_inputs(job: JobSpec) -> None:
     if job.cleanup.rate is not None or job.neutral_frame is not None or ranged:
         # these need each take's rate and frames: read them now, so no unit starts work to fail
         for t in job.takes:
-            take = read_take(t)
+            try:
+                take = read_take(t)
+            except (MimikaError, OSError):
+                continue  # an unreadable take fails its own units, not the job (tests/job: failures are isolated)
             n = take.n_frames
             if job.cleanup.rate is not None:
                 try:
