@@ -14,7 +14,12 @@ from pathlib import Path
 
 from mimika.errors import OutputError
 
-__all__ = ["atomic_path", "atomic_open", "check_not_input", "check_output_path"]
+__all__ = ["atomic_path", "atomic_open", "check_not_input", "check_output_path", "PNG_COMPRESS_LEVEL"]
+
+#: zlib level of every PNG mimika writes (frames, USD textures, heat maps): 1 encodes a 720p frame
+#: in 35 ms instead of 85 ms at level 6, for files about 20 % larger (Blender's default PNG
+#: compression, 15 %, is about the same).
+PNG_COMPRESS_LEVEL = 1
 
 
 def _umask() -> int:

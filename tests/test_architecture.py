@@ -39,8 +39,16 @@ def test_dependency_direction(package):
     assert offenders == []
 
 
+def _names(node) -> list[str]:
+    if isinstance(node, ast.ImportFrom):
+        return ["." * node.level + (node.module or "")]
+    return [a.name for a in node.names]
+
+
 def test_no_import_inside_functions_to_dodge_cycles():
-    """STYLE.md 1: imports sit at module top (the Blender helper script excepted: it runs in bpy)."""
+    """STYLE.md 1: no import of mimika inside a function to dodge a cycle. A third-party library
+    used by one function only (matplotlib for plots, scipy.signal for the low-pass) may be
+    imported there, to keep it out of every command's start-up; it cannot hide a mimika cycle."""
     offenders = []
     for path in sorted(PKG.rglob("*.py")):
         tree = ast.parse(path.read_text(encoding="utf-8"))
@@ -48,5 +56,16 @@ def test_no_import_inside_functions_to_dodge_cycles():
             if isinstance(fn, (ast.FunctionDef, ast.AsyncFunctionDef)):
                 for node in ast.walk(fn):
                     if isinstance(node, (ast.Import, ast.ImportFrom)):
-                        offenders.append(f"{path.relative_to(PKG.parent)}:{node.lineno} in {fn.name}()")
+                        if any(n.startswith((".", "mimika")) for n in _names(node)):
+                            offenders.append(f"{path.relative_to(PKG.parent)}:{node.lineno} in {fn.name}()")
     assert offenders == []
+
+
+def test_lazy_imports_stay_out_of_start_up():
+    """The reason the libraries above are imported in their functions: the CLI starts without them."""
+    import subprocess
+    import sys
+
+    code = "import sys, mimika.cli; print(sorted(m for m in ('matplotlib', 'scipy.signal') if m in sys.modules))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]"

@@ -13,6 +13,7 @@ import numpy as np
 import scipy.sparse as sp
 from pxr import Gf, Sdf, UsdGeom, UsdShade, Vt
 
+from mimika._atomic import PNG_COMPRESS_LEVEL
 from mimika.errors import ExportError
 
 __all__ = ["vertex_normals", "Incidence", "Appearance", "appearance_of", "define_mesh", "define_material", "write_texture", "extent", "extents"]
@@ -179,6 +180,6 @@ def write_texture(image, path: Path) -> None:
     """Write a PIL image as PNG (deterministic bytes) to ``path`` (the caller makes it atomic)."""
     try:
         img = image if image.mode in ("RGB", "RGBA") else image.convert("RGB")
-        img.save(path, format="PNG", compress_level=1)  # as the frames (mimika.render.images): 2x faster, ~20 % larger
+        img.save(path, format="PNG", compress_level=PNG_COMPRESS_LEVEL)
     except (OSError, ValueError, AttributeError) as exc:
         raise ExportError(f"could not write the texture to {path}: {exc}") from None

@@ -23,12 +23,8 @@ import numpy as np
 import OpenEXR
 from PIL import Image
 
-from mimika._atomic import atomic_path
+from mimika._atomic import PNG_COMPRESS_LEVEL, atomic_path
 from mimika.errors import ExportError, RenderError
-
-#: zlib level of written PNG frames: 1 encodes a 720p frame in 35 ms instead of 85 ms (level 6)
-#: for files about 20 % larger; Blender's default PNG compression (15 %) is about the same.
-PNG_COMPRESS_LEVEL = 1
 
 __all__ = [
     "srgb_to_linear",
