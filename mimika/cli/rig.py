@@ -36,6 +36,7 @@ from mimika.engine.build import (
     WEIGHT_KINDS,
     build_rig,
 )
+from mimika.engine.meshprep import preprocess_mesh
 from mimika.engine.train import train_rig, training_summary
 from mimika.engine.weights import weight_jumps
 from mimika.errors import MimikaWarning, RigError
@@ -67,7 +68,7 @@ def register(subparsers) -> None:
     p.add_argument("--frame", type=int, default=None, help="take frame number to read positions from (default: the first)")
     p.add_argument("--units", choices=list(UNITS), help="the mesh file's length unit (default: sidecar or guess)")
     p.add_argument("--preprocess", action="store_true", help="clean the mesh first (largest connected piece, non-manifold "
-                   "parts, small holes; docs/meshes.md); renumbers its vertices, so label,vertex markers refer to the cleaned mesh")
+                   "parts, small holes; docs/meshes.md); label,vertex markers are the mesh's ids as read, before cleaning")
     p.add_argument("--scale", type=float, help="factor from the mesh file's unit to mm (for scans in arbitrary units)")
     p.add_argument("--method", choices=list(METHODS), default="combined", help="vertex-to-triangle association (default combined)")
     p.add_argument("--weights", choices=list(WEIGHT_KINDS), default="six", help="six (Eq. 7, default) or linear barycentric")
@@ -217,9 +218,12 @@ def run(args) -> int:
     if args.preprocess and args.train_shapes:
         raise RigError("--preprocess renumbers the mesh's vertices, so --train-shapes in its vertex order would not "
                        "match; give one of them (or preprocess the mesh and its shapes alike beforehand)")
-    mesh = read_mesh(args.mesh, units=args.units, scale=args.scale, preprocess=args.preprocess)
-    check_head_size(mesh, args.mesh, what="mesh")
-    markers = read_marker_positions(args.markers, mesh.vertices, frame=args.frame)
+    read = read_mesh(args.mesh, units=args.units, scale=args.scale)
+    check_head_size(read, args.mesh, what="mesh")
+    # label,vertex ids are the mesh's as read: their positions are taken before preprocessing
+    # renumbers the vertices, and snapped onto the cleaned surface like any position
+    markers = read_marker_positions(args.markers, read.vertices, frame=args.frame)
+    mesh = preprocess_mesh(read)[0] if args.preprocess else read
     shapes = read_shapes(args.train_shapes) if args.train_shapes else None
     rig = build_rig(
         mesh,

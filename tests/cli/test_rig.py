@@ -221,3 +221,22 @@ def test_the_ict_training_recipe_in_rig_md_runs_as_written(tmp_path, monkeypatch
     out = capsys.readouterr().out
     assert re.search(r"trained on 53 example shapes \(ridge 0\.1\): RMS 0\.826 -> 0\.664 mm on the examples", out), out
     assert Rig.load(tmp_path / "ict.rig.npz").provenance["training"]["shapes"] == 53
+
+
+def test_preprocess_keeps_vertex_id_markers_on_the_mesh_as_read(tmp_path, samples):
+    """label,vertex ids refer to the mesh as read; --preprocess renumbers its vertices, so the ids
+    are looked up before it and the markers land where they were (not on other vertices)."""
+    from mimika.io import read_mesh
+
+    obj = samples / "ict-facekit" / "obj" / "generic_neutral_mesh.obj"
+    ids = samples / "ict-facekit" / "ict41.markers.csv"
+    lay = samples / "animface" / "animface41.layout.toml"
+    assert main(["rig", str(obj), "--preprocess", "--layout", str(lay), "--markers", str(ids), "-o", str(tmp_path / "p.npz"), "--quiet"]) == 0
+    rig = Rig.load(tmp_path / "p.npz")
+    raw = read_mesh(obj)
+    want = {r.split(",")[0]: raw.vertices[int(r.split(",")[1])] for r in ids.read_text().split() if r and not r.startswith("label")}
+    got = rig.rest_markers[[rig.index(lab) for lab in want]]
+    d = np.linalg.norm(got - np.array(list(want.values())), axis=1)
+    # where they were: most exactly; a few whose vertex preprocessing removed (at the eyelids) snap a few mm
+    assert np.median(d) < 1e-6 and d.max() < 5.0 and (d < 1e-6).sum() >= 30
+    assert rig.n_vertices == len(read_mesh(obj, preprocess=True).vertices) < len(raw.vertices)
