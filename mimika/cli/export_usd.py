@@ -61,6 +61,8 @@ def register(sub) -> None:
     p.add_argument("--mesh", help="the rig's mesh file, for UVs and the base-colour texture")
     p.add_argument("--preprocess", action="store_true", help="read --mesh with preprocessing, as a rig built with "
                    "mimika rig/retarget --preprocess was")
+    p.add_argument("--units", choices=("mm", "cm", "m"), help="--mesh's units, as the rig's mesh was read (default: sidecar or guess)")
+    p.add_argument("--scale", type=float, help="--mesh's factor to mm, as the rig's mesh was read")
     p.add_argument("--frames", type=frame_range_type, default=FrameRange(None, None, 1),
                    help="file frames START:STOP[xSTEP], inclusive (default all); each sample keeps its frame number "
                         "as time code at the take's rate, so a step keeps the timing (1:240x2: time codes 1, 3, ..., 239)")
@@ -157,10 +159,12 @@ def run(args) -> int:
         raise ExportError(str(exc)) from None
     rows = frames - first
     mesh = None
-    if args.preprocess and not args.mesh:
-        raise ExportError("--preprocess applies to --mesh; give --mesh")
+    if (args.preprocess or args.units or args.scale is not None) and not args.mesh:
+        raise ExportError("--preprocess, --units and --scale apply to --mesh; give --mesh")
+    if args.units and args.scale is not None:
+        raise ExportError("give --units or --scale, not both")
     if args.mesh:
-        mesh = read_mesh(args.mesh, preprocess=args.preprocess)
+        mesh = read_mesh(args.mesh, units=args.units, scale=args.scale, preprocess=args.preprocess)
     # markers missing after gap filling take their marker-mesh neighbours' displacement (METHOD §10)
     pos, miss = fill_missing_displacements(rig, take.positions[:, rig.order_of(take.labels)])
     warn_if_not_in_rig_space(rig, pos, "export-usd", None if head_T is not None else " needs its --head-transforms")

@@ -69,6 +69,8 @@ def register(sub) -> None:
     p.add_argument("--mesh", help="the rigged mesh, for its UVs and texture (default: clay)")
     p.add_argument("--preprocess", action="store_true", help="read --mesh with preprocessing, as a rig built with "
                    "mimika rig/retarget --preprocess was")
+    p.add_argument("--units", choices=("mm", "cm", "m"), help="--mesh's units, as the rig's mesh was read (default: sidecar or guess)")
+    p.add_argument("--scale", type=float, help="--mesh's factor to mm, as the rig's mesh was read")
     p.add_argument("--stabilize", action="store_true", help="remove head motion first (needs --layout); the head "
                    "transform is applied to the whole mesh after Eq. 8")
     p.add_argument("--layout", help="marker layout (.toml): rigid markers for --stabilize, groups for marker colours")
@@ -116,9 +118,11 @@ def run(args) -> int:
             check_not_input(out, inputs)
     if args.preview:
         check_not_input(args.preview, inputs)
-    if args.preprocess and not args.mesh:
-        raise RenderError("--preprocess applies to --mesh; give --mesh")
-    mesh = read_mesh(args.mesh, preprocess=args.preprocess) if args.mesh else None
+    if (args.preprocess or args.units or args.scale is not None) and not args.mesh:
+        raise RenderError("--preprocess, --units and --scale apply to --mesh; give --mesh")
+    if args.units and args.scale is not None:
+        raise RenderError("give --units or --scale, not both")
+    mesh = read_mesh(args.mesh, units=args.units, scale=args.scale, preprocess=args.preprocess) if args.mesh else None
     camera = parse_camera(args.camera) if args.camera else None
     w, h = args.size
     kw = {} if args.background is None else {"background": args.background}

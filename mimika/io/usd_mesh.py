@@ -86,7 +86,7 @@ def appearance_of(mesh, n_vertices: int, faces: np.ndarray) -> Appearance:
             f"mesh must be the rig's mesh ({n_vertices} vertices, {faces.shape[0]} faces), "
             f"got {v.shape[0]} vertices, {f.shape[0]} faces"
             + ("" if f.shape != faces.shape else " with other faces")
-            + "; read it as the rig's was (--preprocess if the rig was built with it)"
+            + "; read it as the rig's was (--preprocess, --units or --scale as the rig was built with)"
         )
     meta = getattr(mesh, "metadata", {}) or {}
     uvd = meta.get("mimika_uv")

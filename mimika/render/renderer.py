@@ -140,7 +140,7 @@ class Renderer:
             look = mesh
             if look is not None and len(look.vertices) != subject.n_vertices:
                 raise RenderError(f"mesh must have the rig's {subject.n_vertices} vertices, got {len(look.vertices)}; read it as "
-                                  "the rig's was (--preprocess if the rig was built with it)")
+                                  "the rig's was (--preprocess, --units or --scale as the rig was built with)")
         elif isinstance(subject, trimesh.Trimesh):
             self.rig = None
             vertices, faces = np.asarray(subject.vertices, np.float64), np.asarray(subject.faces, np.int64)

@@ -208,11 +208,37 @@ def test_a_head_with_separate_shells_needs_preprocess_and_says_so(tmp_path, samp
     capsys.readouterr()
     render = ["render", str(out / "Nose.c3d"), "--rig", str(out / "rig.npz"), "--mesh", mesh, "--frames", "1", "--size", "64x64",
               "-o", str(tmp_path / "f.####.png"), "--quiet"]
-    assert main(render) == 2 and "--preprocess if the rig was built with it" in capsys.readouterr().err
+    assert main(render) == 2 and "--preprocess, --units or --scale as the rig was built with" in capsys.readouterr().err
     assert main(render + ["--preprocess"]) == 0 and (tmp_path / "f.0001.png").is_file()
     usd = ["export-usd", str(out / "Nose.c3d"), "--rig", str(out / "rig.npz"), "--head-transforms", str(out / "head_transforms.npy"),
            "--mesh", mesh, "--frames", "1:3", "-o", str(tmp_path / "n.usda"), "--quiet"]
-    assert main(usd) == 2 and "--preprocess if the rig was built with it" in capsys.readouterr().err
+    assert main(usd) == 2 and "--preprocess, --units or --scale as the rig was built with" in capsys.readouterr().err
     assert main(usd + ["--preprocess"]) == 0 and validate_usd(tmp_path / "n.usda") == []
     assert main(base + ["-o", str(tmp_path / "t"), "--preprocess", "--train-shapes", str(tmp_path / "n.usda")]) == 2
     assert "--preprocess renumbers the scan's vertices" in capsys.readouterr().err
+
+
+def test_render_and_export_read_the_mesh_with_the_rigs_units(tmp_path, samples, capsys):
+    """A rig built from a mesh read with --units cm --preprocess: render and export-usd must read
+    --mesh the same way (preprocessing depends on the scale), and say so when they do not."""
+    import shutil
+
+    src = samples / "ict-facekit" / "obj"
+    for f in src.glob("generic_neutral_mesh.*"):  # without the sidecar, which gives the units
+        if not f.name.endswith(".mimika.toml"):
+            shutil.copy(f, tmp_path / f.name)
+    obj = tmp_path / "generic_neutral_mesh.obj"
+    out = tmp_path / "rt"
+    assert main(["retarget", str(samples / "animface" / "Nose.c3d"), "--layout", str(samples / "animface" / "animface41.layout.toml"),
+                 "--target", str(obj), "--units", "cm", "--preprocess", "-o", str(out)]) == 0
+    usd = ["export-usd", str(out / "Nose.c3d"), "--rig", str(out / "rig.npz"), "--head-transforms", str(out / "head_transforms.npy"),
+           "--mesh", str(obj), "--preprocess", "--frames", "1:2", "-o", str(tmp_path / "n.usda"), "--quiet"]
+    capsys.readouterr()
+    assert main(usd) == 2 and "--units or --scale as the rig was built with" in capsys.readouterr().err
+    assert main(usd + ["--units", "cm"]) == 0
+    render = ["render", str(out / "Nose.c3d"), "--rig", str(out / "rig.npz"), "--mesh", str(obj), "--preprocess", "--units", "cm",
+              "--frames", "1", "--size", "32x32", "-o", str(tmp_path / "f.####.png"), "--quiet"]
+    assert main(render) == 0 and (tmp_path / "f.0001.png").is_file()
+    assert main(["render", str(out / "Nose.c3d"), "--rig", str(out / "rig.npz"), "--units", "cm", "--frames", "1",
+                 "-o", str(tmp_path / "g.####.png")]) == 2
+    assert "apply to --mesh; give --mesh" in capsys.readouterr().err
