@@ -11,7 +11,7 @@ import math
 from pathlib import Path
 
 from mimika._atomic import atomic_open, check_not_input
-from mimika.errors import OutputError
+from mimika.errors import OutputError, RenderError
 from mimika.render.diff import (
     DEFAULT_MAX_FRACTION,
     HAVE_FLIP,
@@ -46,16 +46,16 @@ def register(sub) -> None:
                        "matched by frame number) or, with --geometry, point caches (.npy/.npz of (F, n, 3), mm).")
     p.add_argument("ref")
     p.add_argument("out")
-    p.add_argument("--threshold", type=parse_fraction, default="2/255",
+    p.add_argument("--threshold", type=parse_fraction, default=None,
                    help="per-pixel difference that counts as a change, max over RGBA (default 2/255)")
-    p.add_argument("--max-fraction", type=parse_fraction, default=DEFAULT_MAX_FRACTION,
+    p.add_argument("--max-fraction", type=parse_fraction, default=None,
                    help="largest fraction of changed pixels allowed per frame (default 0.001 = 0.1%%)")
     p.add_argument("--heatmaps", help="folder for a heat-map PNG of each failing frame")
     p.add_argument("--ext", choices=("png", "exr"), help="compare only frames of this kind in folders (default: the "
                    "kind REF holds; needed when REF holds both, as render --exr writes them)")
     p.add_argument("--report", help="write a JSON report here")
     p.add_argument("--geometry", action="store_true", help="compare point caches instead of images")
-    p.add_argument("--tolerance", type=float, default=1e-3, help="--geometry: largest point distance in mm (default 0.001)")
+    p.add_argument("--tolerance", type=float, default=None, help="--geometry: largest point distance in mm (default 0.001)")
     p.add_argument("--quiet", action="store_true", help="print nothing but errors")
     p.set_defaults(func=run)
 
@@ -72,6 +72,17 @@ def _finite(x):
 
 
 def run(args) -> int:
+    image_opts = {"--threshold": args.threshold, "--max-fraction": args.max_fraction, "--heatmaps": args.heatmaps, "--ext": args.ext}
+    if args.geometry:
+        given = [k for k, v in image_opts.items() if v is not None]
+        if given:
+            raise RenderError(f"{', '.join(given)} compare images; --geometry compares point caches (--tolerance): drop one")
+        args.tolerance = 1e-3 if args.tolerance is None else args.tolerance
+    else:
+        if args.tolerance is not None:
+            raise RenderError("--tolerance is the point distance of --geometry; add --geometry, or use --threshold for images")
+        args.threshold = parse_fraction("2/255") if args.threshold is None else args.threshold
+        args.max_fraction = DEFAULT_MAX_FRACTION if args.max_fraction is None else args.max_fraction
     inputs = [args.ref, args.out]
     for x in (args.ref, args.out):  # the frames inside input folders are inputs too
         if Path(x).is_dir():

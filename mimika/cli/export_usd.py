@@ -131,6 +131,8 @@ def run(args) -> int:
         raise ExportError(f"--rest-normals is for skeleton mode; give it or {other}, not both")
     if args.neutral_frame is not None and not args.stabilize:
         raise ExportError("--neutral-frame picks the head-space pose of --stabilize; add --stabilize")
+    if args.layout and not args.stabilize:
+        raise ExportError("--layout gives --stabilize its rigid markers; add --stabilize")
     inputs = [args.take, args.rig, args.mesh, args.layout, args.head_transforms]
     check_not_input(out, inputs)
     if args.mesh and out.suffix.lower() != ".usdz":  # a texture is written beside .usda/.usdc

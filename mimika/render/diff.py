@@ -222,6 +222,10 @@ def collect_frames(path: str | os.PathLike, suffix: str | None = None) -> dict[i
             raise RenderError(f"{p}: frame {k} appears twice ({frames[k].name}, {f.name}){hint}")
         frames[k] = f
     if not frames:
+        others = sorted({f.suffix.lower() for f in p.iterdir() if f.suffix.lower() in _IMAGE_SUFFIXES} - {suffix})
+        if suffix and others:
+            raise RenderError(f"{p}: expected numbered {suffix} frames (the kind compared; --ext picks it), "
+                              f"found none, only {', '.join(others)} files")
         raise RenderError(f"{p}: expected numbered .png or .exr frames, found none")
     return frames
 

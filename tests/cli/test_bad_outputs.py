@@ -155,6 +155,10 @@ def test_options_that_would_be_ignored_are_refused(capsys, tmp_path, samples, re
         (["clean", take, "-o", str(tmp_path / "c.csv"), "--order", "2"], "add --lowpass HZ"),
         (["render", take, "--rig", rig, "--frames", "1", "-o", str(tmp_path / "f.#.png"), "--neutral-frame", "5"], "add --stabilize"),
         (["export-usd", take, "--rig", rig, "-o", str(tmp_path / "a.usda"), "--neutral-frame", "5"], "add --stabilize"),
+        (["export-usd", take, "--rig", rig, "-o", str(tmp_path / "a.usda"), "--layout", str(samples / "animface" / "animface41.layout.toml")],
+         "--layout gives --stabilize its rigid markers; add --stabilize"),
+        (["diff", take, take, "--tolerance", "0.01"], "--tolerance is the point distance of --geometry"),
+        (["diff", take, take, "--geometry", "--threshold", "0.01", "--ext", "png"], "--threshold, --ext compare images; --geometry"),
     ]
     for argv, fix in cases:
         try:

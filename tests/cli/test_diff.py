@@ -88,3 +88,8 @@ def test_folders_of_png_and_exr_frames_compare_one_kind(tmp_path, rng, capsys):
     assert "frame 1 appears twice (f.0001.exr, f.0001.png); compare one kind with --ext png or --ext exr" in err
     assert main(["diff", str(tmp_path / "both"), str(tmp_path / "both2"), "--ext", "png", "--quiet"]) == 0
     assert main(["diff", str(tmp_path / "both"), str(tmp_path / "both2"), "--ext", "exr", "--quiet"]) == 1  # frame 2 differs
+    for f in (tmp_path / "both2").glob("*.png"):
+        f.unlink()
+    capsys.readouterr()
+    assert main(["diff", str(tmp_path / "png"), str(tmp_path / "both2"), "--quiet"]) == 2  # PNGs against a folder of EXRs
+    assert "expected numbered .png frames (the kind compared; --ext picks it), found none, only .exr files" in capsys.readouterr().err
