@@ -77,7 +77,7 @@ def read_sidecar(path: str | os.PathLike) -> dict:
     return data
 
 
-def check_head_size(mesh, path, *, what: str = "scan") -> None:
+def check_head_size(mesh, path, *, what: str = "scan", fix: str = "check --units or --scale") -> None:
     """Raise :class:`MeshFormatError` unless the mesh (in mm, as :func:`read_mesh` returns it)
     is the size of a face or head (``HEAD_SIZE_MM``): a wrong unit otherwise gives a head 10x
     too small or too big, and the fiducial detector's or the rig's error would not say why."""
@@ -88,7 +88,7 @@ def check_head_size(mesh, path, *, what: str = "scan") -> None:
         how = mesh.metadata.get("mimika_units", "?") if hasattr(mesh, "metadata") else "?"
         raise MeshFormatError(
             f"{path}: expected a {what} of a face or head, {lo:g}-{hi:g} mm across, got {side:.3g} mm "
-            f"(read as {how}): check --units or --scale"
+            f"(read as {how}): {fix}"
         )
 
 

@@ -24,7 +24,8 @@ from mimika.engine.train import DEFAULT_TRAIN_RIDGE
 from mimika.errors import JobError, MimikaError, OutputError, RenderError
 from mimika.frames import FrameRange
 from mimika.engine.filters import check_resample_rate
-from mimika.io import read_layout, read_take
+from mimika.io import read_layout, read_mesh, read_take
+from mimika.io.mesh import check_head_size
 from mimika.render.camera import parse_camera
 
 __all__ = [
@@ -527,8 +528,17 @@ def check_job_inputs(job: JobSpec) -> None:
         if name not in layout.groups:
             raise JobError(f"gains.{name}: expected a group of the layout ({sorted(layout.groups)}), got {name!r}")
     inputs = {Path(x).resolve() for x in (*job.takes, job.layout, job.source)}
-    for t in job.targets:
+    for i, t in enumerate(job.targets):
         inputs |= {Path(x).resolve() for x in (t.mesh, t.fiducials, t.train_shapes) if x is not None}
+        try:  # the units: a wrong one fails every unit of the target, so say it before any starts
+            mesh = read_mesh(t.mesh, units=t.units, scale=t.scale)
+        except (MimikaError, OSError):
+            mesh = None  # unreadable: fails its own units, as an unreadable take does
+        if mesh is not None:
+            try:
+                check_head_size(mesh, t.mesh, what="target scan", fix=f"check target[{i}].units or target[{i}].scale")
+            except MimikaError as exc:
+                raise JobError(f"target[{i}].mesh: {exc}") from None
     for u in units:
         for kind, rel in u.paths:
             out = (job.output / rel).resolve()

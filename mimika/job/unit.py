@@ -33,7 +33,7 @@ from mimika.errors import JobError, MimikaWarning
 from mimika.io import read_take, write_take
 from mimika.io.fiducials import load_fiducial_template, read_fiducials, write_fiducials, write_preview
 from mimika.io.layout import read_layout
-from mimika.io.mesh import check_head_size, read_mesh
+from mimika.io.mesh import read_mesh
 from mimika.io.shapes import read_shapes
 from mimika.io.usd import write_skel
 from mimika.job import plots
@@ -236,7 +236,6 @@ def run_unit(unit: Unit, *, force: bool = False, progress: Callable[[str, int], 
     # ---- target and fiducials (METHOD.md §3)
     tgt = unit.target
     mesh = read_mesh(tgt.mesh, units=tgt.units, scale=tgt.scale, preprocess=tgt.preprocess)
-    check_head_size(mesh, tgt.mesh, what="target scan")
     fid_notes: list[str] = []
     if tgt.fiducials is not None:
         fid = read_fiducials(tgt.fiducials, mesh)

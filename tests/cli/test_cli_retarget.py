@@ -242,3 +242,16 @@ def test_render_and_export_read_the_mesh_with_the_rigs_units(tmp_path, samples, 
     assert main(["render", str(out / "Nose.c3d"), "--rig", str(out / "rig.npz"), "--units", "cm", "--frames", "1",
                  "-o", str(tmp_path / "g.####.png")]) == 2
     assert "apply to --mesh; give --mesh" in capsys.readouterr().err
+
+
+def test_rig_and_retarget_refuse_a_mesh_in_the_wrong_units(tmp_path, samples, capsys):
+    head = str(samples / "lee-perry-smith-head" / "LeePerrySmith.glb")
+    lay = str(samples / "animface" / "animface41.layout.toml")
+    assert main(["retarget", str(samples / "animface" / "Nose.c3d"), "--layout", lay, "--target", head, "--units", "mm",
+                 "-o", str(tmp_path / "o")]) == 2
+    assert "expected a target scan of a face or head, 60-1500 mm across, got 8.55 mm" in capsys.readouterr().err
+    csv = tmp_path / "m.csv"
+    csv.write_text("Chin,0,0,0\nNoseTip,1,0,0\nForeHead_M,0,1,0\n")
+    assert main(["rig", head, "--scale", "1000", "--layout", lay, "--markers", str(csv), "-o", str(tmp_path / "r.npz")]) == 2
+    assert "expected a mesh of a face or head, 60-1500 mm across, got 8.55e+03 mm" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists() and not (tmp_path / "r.npz").exists()

@@ -291,3 +291,10 @@ def test_training_enters_the_keys_only_when_used(tmp_path, samples):
         tgt = f'[[target]]\nname = "lps"\nmesh = "{head}"\ntrain_shapes = "facs.npz"\ntrain_ridge = {r}\n'
         keys[r] = unit_keys(job_units(load_job(_job(tmp_path, samples, target=tgt)))[0], {})
     assert keys[0.1]["rig"] != keys[0.2]["rig"] and keys[0.1]["rig"] != unit_keys(plain, {})["rig"]
+
+
+def test_a_target_in_the_wrong_units_is_refused_before_any_unit(capsys, tmp_path, samples):
+    head = samples / "lee-perry-smith-head" / "LeePerrySmith.glb"
+    job = _job(tmp_path, samples, target=f'[[target]]\nname = "lps"\nmesh = "{head}"\nunits = "mm"\n')
+    line = _run_error(capsys, tmp_path, job)
+    assert "target[0].mesh: " in line and "got 8.55 mm (read as mm): check target[0].units or target[0].scale" in line
