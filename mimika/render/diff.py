@@ -100,6 +100,8 @@ def _as_unit(img: np.ndarray) -> np.ndarray:
     a = np.asarray(img)
     if a.dtype == np.uint8:
         return a.astype(np.float64) / 255.0
+    if a.dtype == np.uint16:
+        return a.astype(np.float64) / 65535.0
     return a.astype(np.float64)
 
 
@@ -130,22 +132,23 @@ def compare_images(ref, out, *, threshold: float = DEFAULT_THRESHOLD, max_fracti
                    frame=None, ref_name: str = "", out_name: str = "") -> tuple[FrameDiff, np.ndarray]:
     """Compare two (H, W, C) images; returns the :class:`FrameDiff` and the (H, W) difference.
 
-    The per-pixel difference is ``max_c |ref - out|`` (uint8 scaled by 1/255). Non-finite
-    values (EXR ``inf``) compare equal when both are the same, else count as a difference of inf.
-    Two uint8 (or two uint16) images take an integer path with the same results.
+    The per-pixel difference is ``max_c |ref - out|`` in image units: uint8 scaled by 1/255,
+    uint16 by 1/65535, float as it is. Non-finite values (EXR ``inf``) compare equal when both
+    are the same, else count as a difference of inf. Two uint8 (or two uint16) images take an
+    integer path with the same results.
     """
     ra, rb = np.asarray(ref), np.asarray(out)
     if ra.shape != rb.shape:
         raise RenderError(f"image sizes differ: {ref_name or 'ref'} is {ra.shape[1]}x{ra.shape[0]}x{ra.shape[2] if ra.ndim == 3 else 1}, "
                           f"{out_name or 'out'} is {rb.shape[1]}x{rb.shape[0]}x{rb.shape[2] if rb.ndim == 3 else 1}")
-    scale = 255.0 if ra.dtype == np.uint8 and rb.dtype == np.uint8 else 1.0
+    scale = {np.dtype(np.uint8): 255.0, np.dtype(np.uint16): 65535.0}.get(ra.dtype, 1.0) if ra.dtype == rb.dtype else 1.0
     if (ra.dtype == rb.dtype and ra.dtype in (np.uint8, np.uint16) and ra.ndim in (2, 3) and ra.size
             and ra.flags.c_contiguous and rb.flags.c_contiguous):
         per_px, mse = _int_differences(ra, rb, scale)
         a = b = None  # scaled images only if FLIP wants them
     else:
-        if scale == 255.0:  # exact: |a - b| / 255 is 2/255 for 2 levels
-            a, b = ra.astype(np.int16), rb.astype(np.int16)
+        if scale != 1.0:  # integers, exact: |a - b| / 255 is 2/255 for 2 levels
+            a, b = ra.astype(np.int32), rb.astype(np.int32)
         else:
             a, b = _as_unit(ra), _as_unit(rb)
         same = (a == b) | (np.isnan(a) & np.isnan(b))

@@ -69,6 +69,9 @@ def read_png(path: str | os.PathLike) -> np.ndarray:
     try:
         with Image.open(path) as im:
             im.load()
+            if im.mode.startswith("I") or im.mode == "F":  # 16/32-bit grey: convert() would clip it to 8 bits
+                raise RenderError(f"{path}: expected an 8-bit PNG (grey, RGB or RGBA), got mode {im.mode!r} (16-bit or more); "
+                                  "compare EXRs, or 8-bit PNGs, instead")
             return np.asarray(im.convert("RGBA"), dtype=np.uint8).copy()
     except FileNotFoundError:
         raise

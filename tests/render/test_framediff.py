@@ -65,7 +65,7 @@ def _reference_metrics(ref, out, scale, threshold=2 / 255):
     return per_px, int((per_px > threshold).sum()), float(np.sqrt(np.mean(d**2)))
 
 
-@pytest.mark.parametrize("dtype, scale", [(np.uint8, 255.0), (np.uint16, 1.0)])
+@pytest.mark.parametrize("dtype, scale", [(np.uint8, 255.0), (np.uint16, 65535.0)])  # image units 0..1 both
 @pytest.mark.parametrize("shape", [(36, 52, 4), (36, 52, 3), (36, 52, 1), (36, 52)])
 def test_integer_images_match_the_float_formula_exactly(rng, dtype, scale, shape):
     hi = np.iinfo(dtype).max
@@ -75,7 +75,7 @@ def test_integer_images_match_the_float_formula_exactly(rng, dtype, scale, shape
         some = rng.random(shape) < 0.2
         b[some] = rng.integers(0, hi, size=int(some.sum()), dtype=dtype, endpoint=True)  # both signs, full range
         b.flat[0], a.flat[0] = 0, hi  # the largest difference, without wrap-around
-        thr = 2 / 255 if dtype == np.uint8 else 300.0
+        thr = 2 / 255 if dtype == np.uint8 else 300 / 65535
         fd, per_px = compare_images(a, b, threshold=thr, max_fraction=1.0)
         want_px, want_over, want_rmse = _reference_metrics(a, b, scale, thr)
         assert per_px.dtype == np.float64 and per_px.shape == shape[:2]

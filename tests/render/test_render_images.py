@@ -59,3 +59,30 @@ def test_srgb_transfer_functions_are_inverse(vals):
     v = np.array(vals, dtype=np.float32)
     np.testing.assert_allclose(linear_to_srgb(srgb_to_linear(v)), v, atol=2e-6)
     np.testing.assert_allclose(srgb_to_linear(linear_to_srgb(v)), v, atol=2e-6)
+
+
+def test_16_bit_grey_png_is_refused_not_clipped(tmp_path):
+    """Pillow's convert('RGBA') clips 16-bit grey to 255: two different 16-bit frames would diff
+    as equal. Refused with what was expected."""
+    from PIL import Image
+
+    from mimika.errors import RenderError
+
+    p = tmp_path / "g16.png"
+    Image.fromarray(np.full((4, 4), 40000, dtype=np.uint16)).save(p)
+    with pytest.raises(RenderError, match=r"expected an 8-bit PNG \(grey, RGB or RGBA\), got mode 'I;16"):
+        read_png(p)
+
+
+def test_uint16_images_compare_in_image_units():
+    from mimika.render.diff import compare_images
+
+    a = np.zeros((4, 4, 3), dtype=np.uint16)
+    b = a.copy()
+    b[0, 0, 0] = 65535
+    fd, _ = compare_images(a, b)
+    assert fd.max_abs == 1.0 and fd.pixels_over == 1  # 65535 counts = 1.0, the same scale as 255 in uint8
+    b[0, 0, 0] = 100  # 0.0015 < 2/255: not a change
+    assert compare_images(a, b)[0].pixels_over == 0
+    # the strided (float) path agrees
+    assert compare_images(a[:, ::2], b[:, ::2])[0].max_abs == compare_images(a[:, ::2].copy(), b[:, ::2].copy())[0].max_abs
