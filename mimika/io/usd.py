@@ -47,6 +47,7 @@ from mimika.io.usd_skel import (
     joint_names,
     quats_from_matrices,
     skin_weights,
+    written_weight_matrix,
 )
 
 __all__ = [
@@ -188,13 +189,20 @@ def _camera_matrix(camera) -> tuple[np.ndarray, dict]:
 
 
 # ---------------------------------------------------------------------------- authoring
-def _skinned_extents(rig: Rig, pos: np.ndarray, H) -> np.ndarray:
-    """(F, 2, 3) float32 min/max corners of the deformed mesh (Eq. 8, then the head) per frame."""
-    E = np.empty((pos.shape[0], 2, 3), dtype=np.float32)
-    for f0, P in iter_deform(rig, pos, chunk=64):  # (c, n, 3) head space
+def _skinned_extents(rig: Rig, pos: np.ndarray, H, idx: np.ndarray, w: np.ndarray, *, chunk: int = 64) -> np.ndarray:
+    """(F, 2, 3) float32 min/max corners per frame of the mesh as the file skins it: Eq. 8 with
+    the weights written (truncated ones with max_influences), then the head."""
+    W = written_weight_matrix(rig, idx, w)  # (n, m)
+    d = pos - rig.rest_markers  # (F, m, 3)
+    F, m, _ = d.shape
+    E = np.empty((F, 2, 3), dtype=np.float32)
+    for f0 in range(0, F, chunk):  # chunks of frames, one sparse product each
+        dc = d[f0 : f0 + chunk]
+        c = dc.shape[0]
+        P = rig.vertices[None] + np.asarray(W @ dc.transpose(1, 0, 2).reshape(m, 3 * c)).reshape(-1, c, 3).transpose(1, 0, 2)
         if H is not None:
-            P = apply_transforms(P, H[f0 : f0 + P.shape[0]])
-        E[f0 : f0 + P.shape[0]] = extents(P)
+            P = apply_transforms(P, H[f0 : f0 + c])
+        E[f0 : f0 + c] = extents(P)
     return E
 
 
@@ -284,7 +292,7 @@ def _author(stage, rig, pos, H, rate, tcs, *, weights, point_cache, appearance, 
         # the skinned mesh's bounds per frame on the SkelRoot (UsdGeom.Boundable: authored at
         # every time sample), from Eq. 8 + the head motion, which UsdSkel reproduces
         ext_attr = root.CreateExtentAttr()
-        E = _skinned_extents(rig, pos, H)
+        E = _skinned_extents(rig, pos, H, idx, w)
         with Sdf.ChangeBlock():
             for i, t in enumerate(times):
                 ext_attr.Set(Vt.Vec3fArray.FromNumpy(E[i]), t)

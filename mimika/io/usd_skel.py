@@ -28,6 +28,7 @@ __all__ = [
     "skin_weights",
     "truncate_influences",
     "influence_error",
+    "written_weight_matrix",
     "quats_from_matrices",
     "check_head_transforms",
 ]
@@ -153,8 +154,9 @@ def skin_weights(rig: Rig, max_influences: int | None = None) -> tuple[np.ndarra
     return idx, w32
 
 
-def _sparse(rig: Rig, idx: np.ndarray, w: np.ndarray) -> sp.csr_matrix:
-    """(n, m) marker-weight matrix of joint indices/weights (the head joint dropped)."""
+def written_weight_matrix(rig: Rig, idx: np.ndarray, w: np.ndarray) -> sp.csr_matrix:
+    """(n, m) marker-weight matrix of the joint indices/weights a file carries (the head joint
+    dropped): UsdSkel's skinning of the file is Eq. 8 with these weights."""
     n, k = idx.shape
     rows = np.repeat(np.arange(n), k)
     cols = idx.reshape(-1) - 1
@@ -183,7 +185,7 @@ def influence_error(rig: Rig, positions, idx, w, *, chunk: int = 128) -> tuple[f
     -------
     (max, rms) in mm over every vertex and frame.
     """
-    delta = (_sparse(rig, idx, w) - rig.weight_matrix).tocsr()  # (n, m)
+    delta = (written_weight_matrix(rig, idx, w) - rig.weight_matrix).tocsr()  # (n, m)
     d = np.asarray(positions, dtype=np.float64) - rig.rest_markers  # (F, m, 3)
     F, m, _ = d.shape
     emax, esq = 0.0, 0.0

@@ -197,6 +197,17 @@ def test_skel_root_extent_bounds_the_skinned_mesh_every_frame(tmp_path, rig, jaw
     from pxr import Usd, UsdGeom
 
     sl = slice(380, 470, 5)  # the jaw opens: the face leaves its rest bounds
+    # with one influence per vertex the file's skinning differs from Eq. 8 by centimetres: the
+    # extent must bound what the file skins, not the full six-weight rig
+    one = write_skel(tmp_path / "k1.usdc", rig, jaw.positions[sl], rate=12.0, labels=jaw.labels,
+                     head_transforms=jaw.head_transforms[sl], max_influences=1)
+    assert one.influence_error_max_mm > 5.0
+    times, P = skinned_points(one.path)
+    stage = Usd.Stage.Open(str(one.path))
+    ext = UsdGeom.Boundable(stage.GetPrimAtPath("/Face")).GetExtentAttr()
+    E = np.stack([np.asarray(ext.Get(Usd.TimeCode(t))) for t in times])
+    assert_allclose(E[:, 0], P.min(axis=1), atol=TOL_MM)
+    assert_allclose(E[:, 1], P.max(axis=1), atol=TOL_MM)
     rep = write_skel(tmp_path / "e.usdc", rig, jaw.positions[sl], rate=12.0, labels=jaw.labels, head_transforms=jaw.head_transforms[sl])
     times, P = skinned_points(rep.path)
     stage = Usd.Stage.Open(str(rep.path))
