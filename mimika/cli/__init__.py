@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import select
 import sys
 import warnings
 
@@ -65,6 +66,17 @@ def _warn_line(message, category, filename, lineno, file=None, line=None):
     sys.stderr.write(f"mimika: warning: {message}\n")
 
 
+def _stdout_closed() -> bool:
+    """Whether the broken pipe is our stdout (its reader went away: the pipe's write end polls as
+    an error), not some other pipe, which is reported as an error."""
+    try:
+        poll = select.poll()
+        poll.register(sys.stdout.fileno(), select.POLLOUT)
+        return any(ev & (select.POLLERR | select.POLLHUP) for _, ev in poll.poll(0))
+    except (OSError, ValueError, AttributeError):  # no fileno (captured), or no poll on this platform
+        return True
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the command line; returns the exit status (0 ok, 1 a check failed, 2 bad input)."""
     parser = build_parser()
@@ -80,10 +92,13 @@ def main(argv: list[str] | None = None) -> int:
         except MimikaError as exc:
             sys.stderr.write(f"mimika {args.command}: error: {exc}\n")
             return 2
-        except BrokenPipeError:  # stdout closed early (`mimika info take.c3d | head -1`): quiet, as a unix tool
-            devnull = os.open(os.devnull, os.O_WRONLY)
-            os.dup2(devnull, sys.stdout.fileno())  # so the interpreter's final flush does not fail again
-            return 128 + 13  # killed by SIGPIPE, as the shell reports it
+        except BrokenPipeError as exc:
+            if _stdout_closed():  # `mimika info take.c3d | head -1`: quiet, as a unix tool
+                devnull = os.open(os.devnull, os.O_WRONLY)
+                os.dup2(devnull, sys.stdout.fileno())  # so the interpreter's final flush does not fail again
+                return 128 + 13  # killed by SIGPIPE, as the shell reports it
+            sys.stderr.write(f"mimika {args.command}: error: {exc.strerror or exc} (a pipe to another program closed)\n")
+            return 2
         except OSError as exc:  # unreadable or unwritable paths (missing, a directory, a file in the way, ...)
             # a failed rename names the temporary first and the real output second: say the output
             name = getattr(exc, "filename2", None) or getattr(exc, "filename", None) or ""

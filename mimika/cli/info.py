@@ -221,6 +221,8 @@ def run(args) -> int:
     path = Path(args.file)
     if not path.exists():
         raise FileNotFoundError(2, "No such file or directory", str(path))
+    if path.is_dir():
+        raise TakeFormatError(f"{path}: expected a file (a take, a mesh, a rig or example shapes), got a directory")
     if path.suffix.lower() in MESH_SUFFIXES:
         info = _mesh_info(path)
         text = format_mesh(info)
@@ -239,12 +241,13 @@ def run(args) -> int:
     else:
         try:
             take = read_take(path)
-        except TakeFormatError:
+        except TakeFormatError as exc:
             if path.suffix.lower() in TAKE_SUFFIXES:
                 raise  # a damaged take: the reader's own message
             raise TakeFormatError(
                 f"{path}: expected a take (.c3d .csv .trc, or such content), a mesh ({' '.join(MESH_SUFFIXES)}), or a rig or "
                 f"example shapes (.npz), got suffix {path.suffix!r}"
+                + ("" if "no known format" in str(exc) else f" (read as a take: {str(exc).removeprefix(str(path) + ': ')})")
             ) from None
         info = take_summary(take)
         text = format_take(info)

@@ -32,6 +32,7 @@ from mimika.engine.build import (
     DEFAULT_LAM_AFFINE,
     DEFAULT_LAM_FIT,
     DEFAULT_SMOOTH_ITERATIONS,
+    MAX_MEDIAN_SNAP_MM,
     METHODS,
     WEIGHT_KINDS,
     build_rig,
@@ -49,8 +50,9 @@ from mimika.io import read_take
 
 __all__ = ["register", "run", "read_marker_positions"]
 
-#: Markers snapped further than this onto the surface are named in a warning (mm).
-FAR_MARKER_MM = 20.0
+#: Markers snapped further than this onto the surface are named in a warning (mm): the distance
+#: build_rig refuses as a median, here one marker at a time.
+FAR_MARKER_MM = MAX_MEDIAN_SNAP_MM
 
 
 def register(subparsers) -> None:

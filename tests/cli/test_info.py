@@ -151,3 +151,15 @@ def test_a_reader_that_closes_the_pipe_early_is_not_an_error(samples):
     p.stdout.close()  # before the command has written anything (it takes a second to start)
     err = p.stderr.read().decode()
     assert p.wait() == 141 and err == ""  # 128 + SIGPIPE, as the shell reports a unix tool's closed pipe
+
+
+def test_a_broken_pipe_that_is_not_stdout_is_an_error(tmp_path):
+    """Only a closed stdout ends quietly; a broken pipe elsewhere (a child program's) is one line, exit 2."""
+    import subprocess
+    import sys
+
+    code = ("import sys, mimika.cli.info as info, mimika.cli as cli\n"
+            "def run(args):\n    raise BrokenPipeError(32, 'Broken pipe')\n"
+            "info.run = run\nsys.exit(cli.main(['info', 'x.c3d']))\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert r.returncode == 2 and r.stderr == "mimika info: error: Broken pipe (a pipe to another program closed)\n"
