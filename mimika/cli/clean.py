@@ -17,6 +17,7 @@ from mimika.engine import fill_gaps_report, lowpass_report, resample_report, sta
 from mimika.engine.filters import check_resample_rate
 from mimika.errors import OutputError
 from mimika.io import read_layout, read_take, write_take
+from mimika.io.takes import check_take_output
 
 __all__ = ["register", "run"]
 
@@ -61,6 +62,7 @@ def run(args) -> int:
     if args.max_gap_frames is not None and args.max_gap_frames < 0:
         parser.error(f"--max-gap-frames must be >= 0, got {args.max_gap_frames}")
     inputs = [args.take, args.layout]
+    check_take_output(args.output)  # before the work: a TRC output is refused, not after gap filling
     check_not_input(args.output, inputs)
     if args.transforms:
         check_not_input(args.transforms, inputs)

@@ -18,7 +18,7 @@ from mimika.io.c3d import read_c3d, write_c3d
 from mimika.io.csvtake import is_vicon_csv, read_csv, write_csv
 from mimika.io.trc import read_trc
 
-__all__ = ["read_take", "write_take", "sniff_take", "TAKE_SUFFIXES"]
+__all__ = ["read_take", "write_take", "sniff_take", "check_take_output", "TAKE_SUFFIXES"]
 
 #: Suffixes :func:`read_take` knows, and the formats they name.
 TAKE_SUFFIXES = {".c3d": "c3d", ".csv": "csv", ".trc": "trc"}
@@ -77,14 +77,20 @@ def read_take(path: str | os.PathLike, *, units: str | None = None) -> Take:
     return _READERS[fmt](p, units=units)
 
 
+def check_take_output(path: str | os.PathLike) -> None:
+    """Raise :class:`OutputError` unless ``path`` names a take format mimika writes (.c3d, .csv):
+    for commands that check their outputs before the work."""
+    p = Path(path)
+    if p.suffix.lower() not in _WRITERS:
+        raise OutputError(f"{p}: expected an output suffix among {sorted(_WRITERS)}, got {p.suffix!r}")
+
+
 def write_take(take: Take, path: str | os.PathLike) -> Path:
     """Write a take by suffix (``.c3d`` float C3D in mm, ``.csv`` wide CSV), atomically.
 
     Refuses to overwrite ``take.source`` (the file the take was read from).
     """
     p = Path(path)
-    writer = _WRITERS.get(p.suffix.lower())
-    if writer is None:
-        raise OutputError(f"{p}: expected an output suffix among {sorted(_WRITERS)}, got {p.suffix!r}")
+    check_take_output(p)
     check_not_input(p, [take.source])
-    return writer(take, p)
+    return _WRITERS[p.suffix.lower()](take, p)

@@ -153,6 +153,7 @@ def test_options_that_would_be_ignored_are_refused(capsys, tmp_path, samples, re
     cases = [
         (["clean", take, "-o", str(tmp_path / "c.csv"), "--neutral-frame", "5"], "add --stabilize"),
         (["clean", take, "-o", str(tmp_path / "c.csv"), "--order", "2"], "add --lowpass HZ"),
+        (["clean", take, "-o", str(tmp_path / "c.trc")], "expected an output suffix among ['.c3d', '.csv'], got '.trc'"),
         (["render", take, "--rig", rig, "--frames", "1", "-o", str(tmp_path / "f.#.png"), "--neutral-frame", "5"], "add --stabilize"),
         (["export-usd", take, "--rig", rig, "-o", str(tmp_path / "a.usda"), "--neutral-frame", "5"], "add --stabilize"),
         (["export-usd", take, "--rig", rig, "-o", str(tmp_path / "a.usda"), "--layout", str(samples / "animface" / "animface41.layout.toml")],
