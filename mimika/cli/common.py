@@ -8,6 +8,7 @@ import sys
 import time
 import warnings
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -15,7 +16,7 @@ from mimika.engine.train import DEFAULT_TRAIN_RIDGE
 from mimika.errors import MimikaWarning, RecordError, RigError
 from mimika.frames import FrameRange, parse_frame_range
 
-__all__ = ["LOW_CONFIDENCE", "FrameRange", "parse_frame_range", "frame_range_type", "OutputPattern", "output_pattern_type", "Progress", "neutral_index", "positive_number", "non_negative_seconds", "add_training_options", "training_ridge", "warn_if_not_in_rig_space"]
+__all__ = ["LOW_CONFIDENCE", "load_head_transforms", "FrameRange", "parse_frame_range", "frame_range_type", "OutputPattern", "output_pattern_type", "Progress", "neutral_index", "positive_number", "non_negative_seconds", "add_training_options", "training_ridge", "warn_if_not_in_rig_space"]
 
 #: A fiducial found with a confidence below this is listed as low confidence in summaries.
 LOW_CONFIDENCE = 0.75
@@ -164,3 +165,41 @@ class Progress:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def load_head_transforms(path: str | Path, n_frames: int) -> np.ndarray:
+    """(F, 4, 4) head transforms from a ``.npy`` (as ``mimika retarget`` writes them)."""
+    with open(path, "rb") as fh:
+        magic = fh.read(6)
+    if magic != b"\x93NUMPY":
+        raise RecordError(f"{path}: expected a .npy of (F, 4, 4) head transforms, got {magic!r}...")
+    try:
+        T = np.load(path, allow_pickle=False)
+    except ValueError as exc:
+        raise RecordError(f"{path}: expected a .npy of (F, 4, 4) head transforms, got {exc}") from None
+    if T.shape != (n_frames, 4, 4):
+        raise RecordError(f"{path}: expected head transforms of shape ({n_frames}, 4, 4), got {T.shape}")
+    if not (np.issubdtype(T.dtype, np.floating) or np.issubdtype(T.dtype, np.integer)):
+        raise RecordError(f"{path}: expected numeric head transforms, got dtype {T.dtype}")
+    T = T.astype(np.float64)
+    bad = ~np.isfinite(T).all(axis=(1, 2))
+    if bad.any():
+        raise RecordError(f"{path}: expected finite head transforms, got NaN in {int(bad.sum())} frames "
+                          f"(first: row {int(np.flatnonzero(bad)[0])}); stabilisation failed there")
+    # rigid: R^T R = I, det R = +1, bottom row (0, 0, 0, 1)
+    R = T[:, :3, :3]
+    off = np.abs(np.einsum("fji,fjk->fik", R, R) - np.eye(3)).max(axis=(1, 2))
+    bottom = np.abs(T[:, 3] - [0.0, 0.0, 0.0, 1.0]).max(axis=1)
+    det = np.linalg.det(R)
+    for bad, why in (
+        (bottom > 1e-9, lambda k: f"a bottom row {T[k, 3].tolist()}, not [0, 0, 0, 1]" + (
+            " (transposed? mimika's matrices act on column vectors, translation in column 3)"
+            if np.abs(T[k, :3, 3]).max() == 0 and np.abs(T[k, 3, :3]).max() > 0 else "")),
+        (off > 1e-4, lambda k: f"a rotation part that is not orthonormal (|R^T R - I| = {off[k]:.3g})"),
+        (det < 0, lambda k: f"a reflection (det R = {det[k]:.3g})"),
+    ):
+        if bad.any():
+            k = int(np.flatnonzero(bad)[0])
+            raise RecordError(f"{path}: expected rigid head transforms (rotation and translation), got {why(k)} in "
+                              f"{int(bad.sum())} frames (first: row {k})")
+    return T

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from mimika._atomic import check_not_input
-from mimika.cli.common import FrameRange, frame_range_type, neutral_index, warn_if_not_in_rig_space
+from mimika.cli.common import FrameRange, frame_range_type, load_head_transforms, neutral_index, warn_if_not_in_rig_space
 from mimika.engine.rig import N_INFLUENCES, Rig
 from mimika.errors import ExportError
 from mimika.io.layout import read_layout
@@ -82,44 +82,6 @@ def load_motion(path: str | Path):
     if suffix not in TAKE_SUFFIXES:
         raise ExportError(f"expected a take ({', '.join(TAKE_SUFFIXES)}), got {path.name!r}")
     return read_take(path)
-
-
-def load_head_transforms(path: str | Path, n_frames: int) -> np.ndarray:
-    """(F, 4, 4) head transforms from a ``.npy`` (as ``mimika retarget`` writes them)."""
-    with open(path, "rb") as fh:
-        magic = fh.read(6)
-    if magic != b"\x93NUMPY":
-        raise ExportError(f"{path}: expected a .npy of (F, 4, 4) head transforms, got {magic!r}...")
-    try:
-        T = np.load(path, allow_pickle=False)
-    except ValueError as exc:
-        raise ExportError(f"{path}: expected a .npy of (F, 4, 4) head transforms, got {exc}") from None
-    if T.shape != (n_frames, 4, 4):
-        raise ExportError(f"{path}: expected head transforms of shape ({n_frames}, 4, 4), got {T.shape}")
-    if not (np.issubdtype(T.dtype, np.floating) or np.issubdtype(T.dtype, np.integer)):
-        raise ExportError(f"{path}: expected numeric head transforms, got dtype {T.dtype}")
-    T = T.astype(np.float64)
-    bad = ~np.isfinite(T).all(axis=(1, 2))
-    if bad.any():
-        raise ExportError(f"{path}: expected finite head transforms, got NaN in {int(bad.sum())} frames "
-                          f"(first: row {int(np.flatnonzero(bad)[0])}); stabilisation failed there")
-    # rigid: R^T R = I, det R = +1, bottom row (0, 0, 0, 1)
-    R = T[:, :3, :3]
-    off = np.abs(np.einsum("fji,fjk->fik", R, R) - np.eye(3)).max(axis=(1, 2))
-    bottom = np.abs(T[:, 3] - [0.0, 0.0, 0.0, 1.0]).max(axis=1)
-    det = np.linalg.det(R)
-    for bad, why in (
-        (bottom > 1e-9, lambda k: f"a bottom row {T[k, 3].tolist()}, not [0, 0, 0, 1]" + (
-            " (transposed? mimika's matrices act on column vectors, translation in column 3)"
-            if np.abs(T[k, :3, 3]).max() == 0 and np.abs(T[k, 3, :3]).max() > 0 else "")),
-        (off > 1e-4, lambda k: f"a rotation part that is not orthonormal (|R^T R - I| = {off[k]:.3g})"),
-        (det < 0, lambda k: f"a reflection (det R = {det[k]:.3g})"),
-    ):
-        if bad.any():
-            k = int(np.flatnonzero(bad)[0])
-            raise ExportError(f"{path}: expected rigid head transforms (rotation and translation), got {why(k)} in "
-                              f"{int(bad.sum())} frames (first: row {k})")
-    return T
 
 
 def run(args) -> int:

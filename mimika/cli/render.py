@@ -11,7 +11,15 @@ from pathlib import Path
 import numpy as np
 
 from mimika._atomic import check_not_input
-from mimika.cli.common import FrameRange, Progress, frame_range_type, neutral_index, output_pattern_type, warn_if_not_in_rig_space
+from mimika.cli.common import (
+    FrameRange,
+    Progress,
+    frame_range_type,
+    load_head_transforms,
+    neutral_index,
+    output_pattern_type,
+    warn_if_not_in_rig_space,
+)
 from mimika.engine.rig import Rig
 from mimika.errors import ExportError, RenderError
 from mimika.io.layout import read_layout
@@ -20,7 +28,8 @@ from mimika.render.images import write_exr, write_png
 from mimika.render.movie import FFMPEG_MISSING, ffmpeg_path, write_mp4
 from mimika.render.renderer import Renderer
 
-from mimika.engine import stabilize
+from mimika.engine import apply_transforms, stabilize
+from mimika.engine.rigid import invert_transforms
 from mimika.engine.missing import fill_missing_displacements
 from mimika.io import read_mesh, read_take
 
@@ -74,6 +83,9 @@ def register(sub) -> None:
     p.add_argument("--stabilize", action="store_true", help="remove head motion first (needs --layout); the head "
                    "transform is applied to the whole mesh after Eq. 8")
     p.add_argument("--layout", help="marker layout (.toml): rigid markers for --stabilize, groups for marker colours")
+    p.add_argument("--head-transforms", metavar="NPY",
+                   help="(F, 4, 4) head transforms (.npy, as mimika retarget writes them): the take is in capture space "
+                        "and is rendered with exactly this head motion (as export-usd does), not a re-stabilisation")
     p.add_argument("--neutral-frame", type=int, metavar="FRAME",
                    help="with --stabilize: file frame number whose pose is head space (default: the first frame; "
                         "use the frame the rig was built from)")
@@ -94,6 +106,12 @@ def run(args) -> int:
     rig = Rig.load(args.rig)
     layout = read_layout(args.layout) if args.layout else None
     head_T = None
+    if args.stabilize and args.head_transforms:
+        raise RenderError("give --stabilize or --head-transforms, not both")
+    if args.head_transforms:
+        # a retarget run: the take is in capture space; its exact head motion, not a re-stabilisation
+        head_T = load_head_transforms(args.head_transforms, take.n_frames)
+        take = take.replace(positions=apply_transforms(take.positions, invert_transforms(head_T)))
     if args.stabilize:
         if layout is None:
             raise RenderError("--stabilize needs --layout (its rigid markers), got none")
@@ -108,7 +126,7 @@ def run(args) -> int:
     suffix = pattern.suffix
     if suffix not in ("png", "exr"):
         raise RenderError(f"the output pattern must end in .png or .exr, got .{suffix}")
-    inputs = [take_path, args.rig, args.mesh, args.layout]
+    inputs = [take_path, args.rig, args.mesh, args.layout, args.head_transforms]
     # each frame's file and, for PNG with --exr, the EXR beside it; all checked before the first is drawn
     outs = {}
     for fr in frames:
@@ -131,7 +149,7 @@ def run(args) -> int:
                         marker_groups=None if layout is None else layout.groups, **kw)
     # (F, m, 3) rig order; markers missing after gap filling take their neighbours' displacement
     pos, miss = fill_missing_displacements(rig, take.positions[:, order])
-    warn_if_not_in_rig_space(rig, pos, "render", None if head_T is not None else ", with its head motion, renders with --stabilize --layout")
+    warn_if_not_in_rig_space(rig, pos, "render", None if head_T is not None else ", with its head motion, renders with --head-transforms (a retarget run's) or --stabilize --layout")
     sel = np.asarray(frames) - first
     if miss.unfilled[sel].any():
         bad = int(sel[np.flatnonzero(miss.unfilled[sel].any(axis=1))[0]]) + first

@@ -213,6 +213,16 @@ def retarget(
         T = np.broadcast_to(np.eye(4), (take.n_frames, 4, 4)).copy()
     else:
         head, T = stabilize(take, layout, neutral_frame=nf)
+        ok = np.isfinite(T).all(axis=(1, 2))
+        if take.n_frames > 1 and ok.any():
+            # still to float32 rounding (a C3D written after stabilising), where marker noise alone moves 0.1 mm
+            move = float(np.abs(T[ok][:, :3, 3]).max())
+            turn = float(np.abs(T[ok][:, :3, :3] - np.eye(3)).max())
+            if move < 0.01 and turn < 1e-4:
+                warnings.warn(
+                    f"the take's rigid markers do not move (head translation at most {move:.1g} mm): it looks "
+                    "stabilised already, so the retargeted take has no head motion; retarget the raw take to keep it",
+                    MimikaWarning, stacklevel=2)
     src_pos = head.select(labels)  # (F, m, 3) head space
     neutral = src_pos[nf]  # (m, 3)
     if not np.isfinite(neutral).all():

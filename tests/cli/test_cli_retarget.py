@@ -255,3 +255,24 @@ def test_rig_and_retarget_refuse_a_mesh_in_the_wrong_units(tmp_path, samples, ca
     assert main(["rig", head, "--scale", "1000", "--layout", lay, "--markers", str(csv), "-o", str(tmp_path / "r.npz")]) == 2
     assert "expected a mesh of a face or head, 60-1500 mm across, got 8.55e+03 mm" in capsys.readouterr().err
     assert not (tmp_path / "o").exists() and not (tmp_path / "r.npz").exists()
+
+
+def test_render_with_a_retarget_runs_head_transforms_draws_its_exact_head_motion(run_dir, tmp_path):
+    """render --head-transforms: the capture-space take goes into head space by T^-1 and is drawn
+    with T, exactly as export-usd carries it (a re-stabilisation would be up to 1.6 mm off)."""
+    from mimika.engine import apply_transforms
+    from mimika.render import Renderer, read_png
+
+    take = read_take(run_dir / "Nose.c3d")
+    rig = Rig.load(run_dir / "rig.npz")
+    T = np.load(run_dir / "head_transforms.npy", allow_pickle=False)
+    pat = tmp_path / "f.####.png"
+    assert main(["render", str(run_dir / "Nose.c3d"), "--rig", str(run_dir / "rig.npz"), "--head-transforms",
+                 str(run_dir / "head_transforms.npy"), "--frames", "1:201x100", "--size", "96x64", "-o", str(pat), "--quiet"]) == 0
+    with Renderer(rig, width=96, height=64) as r:
+        for row in (0, 100, 200):
+            head = apply_transforms(take.positions[row][rig.order_of(take.labels)], np.linalg.inv(T[row]))
+            np.testing.assert_array_equal(read_png(tmp_path / f"f.{row + 1:04d}.png"), r.render(head, head_transform=T[row]))
+    bad = ["render", str(run_dir / "Nose.c3d"), "--rig", str(run_dir / "rig.npz"), "--head-transforms", str(run_dir / "rig.npz"),
+           "--frames", "1", "-o", str(tmp_path / "g.####.png")]
+    assert main(bad) == 2 and not list(tmp_path.glob("g.*"))

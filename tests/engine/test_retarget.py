@@ -20,11 +20,14 @@ from mimika.engine import MarkerLayout, Take, apply_transforms
 from mimika.engine.records import Fiducials
 from mimika.engine.retarget import group_gains, retarget
 from mimika.engine.triangulate import triangulate_markers
-from mimika.errors import RetargetError
+from mimika.errors import MimikaWarning, RetargetError
 from mimika.io import read_layout
 from mimika.io.fiducials import ict_mesh
 
 FACE = 9409  # ICT face region (vertices 0..9408)
+# the synthetic takes without head motion are still on purpose: the warning for a take that looks
+# stabilised already is checked once, in its own test
+pytestmark = pytest.mark.filterwarnings("ignore:the take's rigid markers do not move")
 
 
 @pytest.fixture(scope="module")
@@ -279,3 +282,18 @@ def test_source_fiducials_rig_params_and_placement_tolerance_are_used(ict, layou
     fall = {tol: retarget(take, layout, other, target_fiducials=fid_b, placement_tolerance=tol, build=False).report["placement_fallbacks"]
             for tol in (0.0, 50.0)}
     assert len(fall[0.0]) > 10 and len(fall[50.0]) < len(fall[0.0])
+
+
+def test_a_take_stabilised_already_is_warned_about(ict, layout):
+    """Retargeting a take whose rigid markers are still (`mimika clean --stabilize` output) loses
+    its head motion: said. A take with head motion, or stabilized=True, is not warned about."""
+    import warnings
+
+    still, _, _ = _take(ict, F=4, head_motion=False)
+    with pytest.warns(MimikaWarning, match=r"rigid markers do not move .* retarget the raw take to keep it"):
+        retarget(still, layout, ict[0], target_fiducials=_own_fiducials(ict, layout), build=False)
+    moving, _, _ = _take(ict, F=4)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", MimikaWarning)
+        retarget(moving, layout, ict[0], target_fiducials=_own_fiducials(ict, layout), build=False)
+        retarget(still, layout, ict[0], target_fiducials=_own_fiducials(ict, layout), build=False, stabilized=True)
