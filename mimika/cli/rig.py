@@ -18,7 +18,6 @@ blendshape targets; :mod:`mimika.io.shapes`), keeping the influences (docs/rig.m
 
 from __future__ import annotations
 
-import csv
 import sys
 import warnings
 from pathlib import Path
@@ -42,13 +41,13 @@ from mimika.engine.train import train_rig, training_summary
 from mimika.engine.weights import weight_jumps
 from mimika.errors import MimikaWarning, RigError
 from mimika.io.layout import read_layout
+from mimika.io.markers import read_markers
 from mimika.io.mesh import UNITS, check_head_size, read_mesh
 from mimika.io.shapes import read_shapes
 from mimika.io.weightmap import write_weight_glb
 
-from mimika.io import read_take
 
-__all__ = ["register", "run", "read_marker_positions"]
+__all__ = ["register", "run"]
 
 #: Markers snapped further than this onto the surface are named in a warning (mm): the distance
 #: build_rig refuses as a median, here one marker at a time.
@@ -87,81 +86,6 @@ def register(subparsers) -> None:
     p.add_argument("--marker", metavar="LABEL", help="with --export-colored: heat map of this marker's weight")
     p.add_argument("--quiet", action="store_true", help="no summary")
     p.set_defaults(func=run)
-
-
-def _is_number(s: str) -> bool:
-    try:
-        float(s)
-    except ValueError:
-        return False
-    return True
-
-
-def _read_take_frame(path: Path, frame: int | None) -> dict[str, np.ndarray]:
-    take = read_take(path)
-    f = take.first_frame if frame is None else int(frame)
-    last = take.first_frame + take.n_frames - 1
-    if not take.first_frame <= f <= last:
-        raise RigError(f"--frame must lie in the take's frames {take.first_frame}:{last}, got {f}")
-    pos = take.positions[f - take.first_frame]
-    return {lab: pos[i] for i, lab in enumerate(take.labels)}
-
-
-def read_marker_positions(path, vertices, *, frame: int | None = None) -> dict[str, np.ndarray]:
-    """Marker positions (mm) from a positions CSV, a vertex-id CSV or a take (module docstring).
-
-    Parameters
-    ----------
-    path : path-like
-    vertices : (n, 3) float, mm, the mesh as read (for vertex ids)
-    frame : int, optional, the take frame number
-
-    Returns
-    -------
-    dict label -> (3,) float64. A marker missing (NaN) in the chosen take frame is refused.
-    """
-    path = Path(path)
-    if path.suffix.lower() == ".c3d":
-        out = _read_take_frame(path, frame)
-    else:
-        with open(path, newline="", encoding="utf-8-sig") as fh:
-            rows = [r for r in csv.reader(fh) if r and any(c.strip() for c in r)]
-        if not rows:
-            raise RigError(f"{path}: expected marker rows label,x,y,z or label,vertex, got an empty file")
-        head = [c.strip().lower() for c in rows[0]]
-        if head and head[0] == "frame":
-            return _check_finite(path, _read_take_frame(path, frame))
-        if frame is not None:
-            raise RigError(f"{path}: --frame is for takes, got a marker CSV")
-        body = rows[1:] if not all(_is_number(c) for c in rows[0][1:]) else rows
-        width = len(body[0]) if body else 0
-        if width not in (2, 4) or any(len(r) != width for r in body):
-            raise RigError(f"{path}: expected rows label,x,y,z (mm) or label,vertex, got rows of {sorted({len(r) for r in body})} columns")
-        out = {}
-        n = len(vertices)
-        for i, r in enumerate(body, start=2 if body is not rows else 1):
-            lab = r[0].strip()
-            if lab in out:
-                raise RigError(f"{path}: line {i}: marker {lab!r} appears twice")
-            try:
-                vals = [float(c) for c in r[1:]] if width == 4 else int(r[1])
-            except ValueError:
-                want = "x,y,z numbers" if width == 4 else "an integer vertex id"
-                raise RigError(f"{path}: line {i}: expected {want} after the label, got {r[1:]}") from None
-            if width == 4:
-                out[lab] = np.array(vals, dtype=np.float64)
-            else:
-                if not 0 <= vals < n:  # a RigError of its own, outside the parse's except
-                    raise RigError(f"{path}: line {i}: vertex of {lab!r} must lie in 0..{n - 1}, got {vals}")
-                out[lab] = np.asarray(vertices[vals], dtype=np.float64).copy()
-    return _check_finite(path, out)
-
-
-def _check_finite(path, markers: dict) -> dict:
-    bad = sorted(lab for lab, p in markers.items() if not np.isfinite(p).all())
-    if bad:
-        raise RigError(f"{path}: markers must have finite positions, got missing, NaN or infinite values for {bad}")
-    return markers
 
 
 def _summary(rig, path: Path) -> str:
@@ -224,7 +148,7 @@ def run(args) -> int:
     check_head_size(read, args.mesh, what="mesh")
     # label,vertex ids are the mesh's as read: their positions are taken before preprocessing
     # renumbers the vertices, and snapped onto the cleaned surface like any position
-    markers = read_marker_positions(args.markers, read.vertices, frame=args.frame)
+    markers = read_markers(args.markers, read.vertices, frame=args.frame)
     mesh = preprocess_mesh(read)[0] if args.preprocess else read
     shapes = read_shapes(args.train_shapes) if args.train_shapes else None
     rig = build_rig(

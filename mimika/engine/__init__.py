@@ -13,6 +13,7 @@ from mimika.engine.filters import lowpass, lowpass_report, resample, resample_re
 from mimika.engine.gaps import fill_gaps, fill_gaps_report
 from mimika.engine.meshgraph import edge_graph, nearest_vertices, point_triangle_closest, shortest_paths
 from mimika.engine.meshprep import PreprocessReport, mesh_summary, preprocess_mesh
+from mimika.engine.missing import fill_missing_displacements
 from mimika.engine.placement import Placement, place_markers
 from mimika.engine.records import DEFAULT_SEPARATIONS, FIDUCIAL_NAMES, ExampleShapes, Fiducials, MarkerLayout, Take
 from mimika.engine.retarget import Retarget, group_gains, retarget
@@ -26,6 +27,7 @@ from mimika.engine.stabilize import stabilize, stabilize_report
 from mimika.engine.warp import FiducialWarp
 
 __all__ = [
+    "fill_missing_displacements",
     "retarget",
     "Retarget",
     "group_gains",

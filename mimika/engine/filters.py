@@ -48,9 +48,9 @@ def lowpass_report(take: Take, cutoff_hz: float, *, order: int = 4) -> tuple[Tak
     take : Take
         Positions (F, m, 3) mm at ``take.rate`` Hz. Not changed.
     cutoff_hz : float
-        -3 dB cutoff of the filter as a whole, Hz, in (0, rate / 2). ``sosfiltfilt`` runs the
-        ``order``-th order filter forward and backward, so the response is squared: the
-        magnitude at the cutoff is 1/2 (-6 dB) and the effective order is doubled; no lag.
+        Cutoff in Hz, in (0, rate / 2): the -3 dB point of the one-way Butterworth filter.
+        ``sosfiltfilt`` runs it forward and backward, so the response is squared: the zero-lag
+        filter as a whole is at 1/2 (-6 dB) at the cutoff, with the effective order doubled.
     order : int
         Butterworth order (>= 1) of the one-way filter.
 

@@ -175,7 +175,7 @@ def retarget(
     rig_params : mapping, optional
         Keyword arguments for :func:`build_rig` (method, lam_fit, lam_affine, ...). Without
         ``triangles`` the layout's hand triangulation is used, else the automatic one made on
-        the source neutral (see step 6 above).
+        the source neutral (see step 6 of the module docstring).
     stabilized : bool
         The take is already in head space: skip stabilisation (head transforms identity).
     placement_tolerance : float, optional

@@ -129,9 +129,14 @@ def _motion(rig: Rig, motion, labels, rate, head_transforms, start_frame):
     """Resolve positions (rig order, float64), rate, head transforms and first time code.
 
     ``motion`` is a :class:`~mimika.engine.Take`, any object with ``labels``, ``positions`` and
-    ``rate`` (optionally ``first_frame`` and ``head_transforms``: the hook for a retarget
-    result), or an (F, m, 3) array (rig order unless ``labels`` names its columns).
+    ``rate`` (optionally ``first_frame`` and ``head_transforms``), a
+    :class:`~mimika.engine.Retarget` (its head-space ``take`` and its ``head_transforms``), or an
+    (F, m, 3) array (rig order unless ``labels`` names its columns).
     """
+    if not hasattr(motion, "positions") and hasattr(motion, "take") and hasattr(motion, "head_transforms"):
+        if head_transforms is None:  # a Retarget: head-space take, head motion in the target's space
+            head_transforms = motion.head_transforms
+        motion = motion.take
     if hasattr(motion, "positions") and hasattr(motion, "labels"):
         pos = np.asarray(motion.positions, dtype=np.float64)
         labels = tuple(motion.labels) if labels is None else labels
@@ -352,8 +357,10 @@ def write_skel(
     take_or_positions : Take, Take-like, or (F, m, 3) float, mm
         Marker positions in **head space** (stabilised, on the rig's mesh), NaN-free. A Take
         (or an object with ``labels``/``positions``/``rate`` and optionally ``first_frame`` and
-        ``head_transforms``, e.g. a retarget result) is mapped to the rig's marker order by
-        label; an array is in rig order unless ``labels`` names its columns.
+        ``head_transforms``) is mapped to the rig's marker order by label; a
+        :class:`~mimika.engine.Retarget` gives its ``take`` and ``head_transforms`` (so
+        ``write_skel(path, r.rig, r)`` exports a retarget run); an array is in rig order unless
+        ``labels`` names its columns.
     rate : float, Hz
         Required for an array; defaults to the take's rate.
     head_transforms : (F, 4, 4) float, optional

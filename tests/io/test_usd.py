@@ -474,3 +474,21 @@ def test_explicit_time_codes_keep_a_stepped_selection_in_time(tmp_path, rig, jaw
     with pytest.raises(ExportError, match="increasing"):
         write_skel(tmp_path / "bad.usda", rig, pos, rate=jaw.rate, labels=jaw.labels, time_codes=[1, 1, 2])
     assert not (tmp_path / "bad.usda").exists()
+
+
+def test_a_retarget_result_exports_as_the_cli_does(tmp_path, samples):
+    """write_skel(path, r.rig, r): the Retarget's head-space take and head transforms, as
+    `mimika export-usd --head-transforms` of the written run; UsdSkel skins it to Eq. 8 + T."""
+    from mimika.engine import fill_gaps
+    from mimika.engine.retarget import retarget
+    from mimika.io import load_fiducial_template, read_layout, read_mesh, read_take
+
+    layout = read_layout(samples / "animface" / "animface41.layout.toml")
+    take = read_take(samples / "animface" / "Nose.c3d")
+    head = read_mesh(samples / "lee-perry-smith-head" / "LeePerrySmith.glb")
+    r = retarget(fill_gaps(take, layout, max_gap=0.25), layout, head, template=load_fiducial_template())
+    rep = write_skel(tmp_path / "r.usdc", r.rig, r)
+    assert rep.n_frames == take.n_frames and rep.start_frame == take.first_frame
+    times, P = skinned_points(rep.path, time_codes=[1.0, 301.0])
+    want = apply_transforms(deform(r.rig, r.take.positions[[0, 300]][:, r.rig.order_of(r.take.labels)]), r.head_transforms[[0, 300]])
+    assert_allclose(P, want, atol=TOL_MM)
