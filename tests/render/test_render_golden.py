@@ -16,7 +16,9 @@ from mimika.render import Renderer, read_png, write_png
 from mimika.render.diff import compare_images, heatmap
 
 GOLDEN = Path(__file__).parent / "golden"
-FRAMES = (0, 441, 800, 1210)  # 441: the jaw at its widest
+# file frame numbers of the take (row + first_frame), as `mimika render -o f.####.png` names its
+# frames, so `mimika diff tests/render/golden/ frames/` compares the same frames; 442: the jaw at its widest
+FRAMES = (1, 442, 801, 1211)
 THRESHOLD, MAX_FRACTION = 2 / 255, 0.001
 
 
@@ -28,8 +30,9 @@ def golden_renderer(jaw, gl_context):
 
 @pytest.mark.parametrize("frame", FRAMES)
 def test_jaw_frame_matches_golden(jaw, golden_renderer, ctx, frame, regen_golden, tmp_path):
-    rig, pos, H, *_ = jaw
-    img = golden_renderer.render(pos[frame], head_transform=H[frame])
+    rig, pos, H, take, _ = jaw
+    row = frame - take.first_frame
+    img = golden_renderer.render(pos[row], head_transform=H[row])
     path = GOLDEN / f"jaw.{frame:04d}.png"
     if regen_golden:
         write_png(path, img)
