@@ -40,13 +40,13 @@ TAKE_SUFFIXES = (".c3d", ".csv", ".trc")
 def register(sub) -> None:
     p = sub.add_parser(
         "export-usd",
-        help="export a take driving a rig as UsdSkel (.usda/.usdc/.usdz) or a point cache",
+        help="export a take driving a rig as UsdSkel (.usd/.usda/.usdc/.usdz) or a point cache",
         description="Write one SkelRoot: a Skeleton (head + one joint per marker), a SkelAnimation, "
         "and the skinned mesh with UVs and texture; UsdSkel's skinning equals Eq. 8 then the head motion.",
     )
     p.add_argument("take", help="marker take (.c3d, .csv, .trc) in the mesh's space")
     p.add_argument("--rig", required=True, help="rig file (.npz) from `mimika rig`")
-    p.add_argument("-o", "--output", required=True, help="output file: .usda, .usdc or .usdz")
+    p.add_argument("-o", "--output", required=True, help="output file: .usd (binary), .usda, .usdc or .usdz")
     p.add_argument("--layout", help="marker layout (.toml): rigid markers for --stabilize")
     p.add_argument("--stabilize", action="store_true", help="remove head motion from the markers (needs --layout) "
                    "and carry it on the root joint")

@@ -1,6 +1,7 @@
 """UsdSkel export of a rigged, animated face (METHOD.md §11) and the checks that read it back.
 
-:func:`write_skel` writes one ``.usda``/``.usdc``/``.usdz``::
+:func:`write_skel` writes one ``.usd``/``.usda``/``.usdc``/``.usdz`` (``.usd``: USD's default,
+the binary crate format, as ``.usdc``)::
 
     /Face                  SkelRoot (defaultPrim; an Xform with point_cache=True)
       Skeleton             joints "head", "head/<marker>"...; bind = rest = neutral markers
@@ -63,7 +64,7 @@ __all__ = [
 ]
 
 #: File suffixes :func:`write_skel` writes.
-SUFFIXES = (".usda", ".usdc", ".usdz")
+SUFFIXES = (".usd", ".usda", ".usdc", ".usdz")
 #: Name of the root prim (the defaultPrim).
 ROOT = "Face"
 #: Attribute on the Skeleton holding the original marker labels (joint order, after the head).
@@ -351,7 +352,7 @@ def write_skel(
     Parameters
     ----------
     path : str or PathLike
-        ``.usda``, ``.usdc`` or ``.usdz`` (the texture is packaged inside a usdz; otherwise
+        ``.usd`` (binary, as ``.usdc``), ``.usda``, ``.usdc`` or ``.usdz`` (the texture is packaged inside a usdz; otherwise
         written beside the file as ``<stem>_basecolor.png``).
     rig : Rig
     take_or_positions : Take, Take-like, or (F, m, 3) float, mm

@@ -129,6 +129,7 @@ def test_six_influences_add_no_error(tmp_path, hand_rig, jaw):
         ("tex.usda", {"mesh": True, "markers_as_points": True}),
         ("tex.usdc", {"mesh": True, "camera": True, "max_influences": 4}),
         ("plain.usdc", {"point_cache": True}),
+        ("default.usd", {"mesh": True}),  # .usd: USD's default (binary crate)
         ("tex.usdz", {"mesh": True}),
         ("pc.usdz", {"mesh": True, "point_cache": True, "markers_as_points": True}),
         ("nonormals.usdc", {"point_cache": True, "normals": False}),
@@ -276,7 +277,7 @@ def test_identity_head_when_no_transforms(tmp_path, hand_rig, jaw):
 def test_same_inputs_give_identical_bytes(tmp_path, hand_rig, jaw):
     import time
     mesh = head_mesh()
-    for sfx in (".usda", ".usdc", ".usdz"):
+    for sfx in (".usd", ".usda", ".usdc", ".usdz"):
         out = []
         for run in ("1", "2"):
             out.append(write_skel(tmp_path / run / f"face{sfx}", hand_rig, jaw.positions[:8], rate=60, labels=jaw.labels,
