@@ -26,6 +26,7 @@ from mimika.frames import FrameRange
 from mimika.engine.filters import check_resample_rate
 from mimika.io import read_layout, read_mesh, read_take
 from mimika.io.mesh import check_head_size
+from mimika.io.usd import SUFFIXES as USD_SUFFIXES
 from mimika.render.camera import parse_camera
 
 __all__ = [
@@ -109,7 +110,7 @@ class FramesSpec:
 
 @dataclass(frozen=True, slots=True)
 class UsdSpec:
-    """UsdSkel export (METHOD.md §11): ``path`` ends in .usda/.usdc/.usdz."""
+    """UsdSkel export (METHOD.md §11): ``path`` ends in .usd/.usda/.usdc/.usdz."""
 
     path: str
     max_influences: int | None = None
@@ -387,11 +388,12 @@ def _outputs(raw) -> dict:
     u = t.get("usd", (dict, bool), False, what="a table or true/false")
     if u is not False:
         ut = _Table({} if u is True else u, "output.usd")
-        path = _template(ut, "path", DEFAULT_PATHS["usd"], (".usda", ".usdc", ".usdz"))
+        path = _template(ut, "path", DEFAULT_PATHS["usd"], USD_SUFFIXES)
         fmt = ut.get("format", (str,))
         if fmt is not None:
-            if fmt not in ("usda", "usdc", "usdz"):
-                raise JobError(f"output.usd.format: expected one of usda, usdc, usdz, got {fmt!r}")
+            kinds = [s[1:] for s in USD_SUFFIXES]
+            if fmt not in kinds:
+                raise JobError(f"output.usd.format: expected one of {', '.join(kinds)}, got {fmt!r}")
             _same_format(ut, path, fmt)
             path = path.rsplit(".", 1)[0] + "." + fmt
         mi = ut.get("max_influences", (int,))

@@ -108,7 +108,7 @@ def test_glob_takes_relative_to_job_file(tmp_path, samples):
         ("[cleanup]\nstabilize = 1", "", "cleanup.stabilize: expected a boolean, got an integer"),
         ("[output.frames]\nsize = '96 by 96'", "", "output.frames.size: expected a size"),
         ("[output.frames]\nframes = '10:1'", "", "output.frames.frames: expected a frame range that does not run backwards"),
-        ("[output.usd]\nformat = 'fbx'", "", "output.usd.format: expected one of usda, usdc, usdz, got 'fbx'"),
+        ("[output.usd]\nformat = 'fbx'", "", "output.usd.format: expected one of usd, usda, usdc, usdz, got 'fbx'"),
         ("[output.usd]\nmax_influences = 9", "", "output.usd.max_influences: expected an integer 1..6, got 9"),
         ("[gains]\nmouth = 'loud'", "", "gains.mouth: expected an integer or a number, got a string"),
         ("", "neutral_frame = 1.5", "job.neutral_frame: expected an integer, got a number"),
