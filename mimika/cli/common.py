@@ -12,11 +12,14 @@ from pathlib import Path
 
 import numpy as np
 
+from mimika.engine import apply_transforms, stabilize
+from mimika.engine.rigid import invert_transforms
 from mimika.engine.train import DEFAULT_TRAIN_RIDGE
 from mimika.errors import MimikaWarning, RecordError, RigError
 from mimika.frames import FrameRange, parse_frame_range
+from mimika.io.mesh import read_mesh
 
-__all__ = ["LOW_CONFIDENCE", "load_head_transforms", "FrameRange", "parse_frame_range", "frame_range_type", "OutputPattern", "output_pattern_type", "Progress", "neutral_index", "positive_number", "non_negative_seconds", "add_training_options", "training_ridge", "warn_if_not_in_rig_space"]
+__all__ = ["LOW_CONFIDENCE", "load_head_transforms", "head_motion", "add_rig_mesh_options", "read_rig_mesh", "FrameRange", "parse_frame_range", "frame_range_type", "OutputPattern", "output_pattern_type", "Progress", "neutral_index", "positive_number", "non_negative_seconds", "add_training_options", "training_ridge", "warn_if_not_in_rig_space"]
 
 #: A fiducial found with a confidence below this is listed as low confidence in summaries.
 LOW_CONFIDENCE = 0.75
@@ -203,3 +206,37 @@ def load_head_transforms(path: str | Path, n_frames: int) -> np.ndarray:
             raise RecordError(f"{path}: expected rigid head transforms (rotation and translation), got {why(k)} in "
                               f"{int(bad.sum())} frames (first: row {k})")
     return T
+
+
+def head_motion(args, take, layout, error):
+    """The take in head space and its head transforms, for ``render`` and ``export-usd``:
+    ``--head-transforms`` (a retarget run's: the take is in capture space, head space is ``T^-1``
+    applied to it), ``--stabilize`` (the layout's rigid markers, ``--neutral-frame``), or neither
+    (the take as it is, no head motion). Errors are ``error`` (the command's exception class)."""
+    if args.stabilize and args.head_transforms:
+        raise error("give --stabilize or --head-transforms, not both")
+    if args.head_transforms:  # the run's exact head motion, not a re-stabilisation
+        T = load_head_transforms(args.head_transforms, take.n_frames)
+        return take.replace(positions=apply_transforms(take.positions, invert_transforms(T))), T
+    if args.stabilize:
+        if layout is None:
+            raise error("--stabilize needs --layout (its rigid markers), got none")
+        return stabilize(take, layout, neutral_frame=neutral_index(take, args.neutral_frame))
+    return take, None
+
+
+def add_rig_mesh_options(p) -> None:
+    """``--preprocess``, ``--units``, ``--scale``: read ``--mesh`` as the rig's mesh was read."""
+    p.add_argument("--preprocess", action="store_true", help="read --mesh with preprocessing, as a rig built with "
+                   "mimika rig/retarget --preprocess was")
+    p.add_argument("--units", choices=("mm", "cm", "m"), help="--mesh's units, as the rig's mesh was read (default: sidecar or guess)")
+    p.add_argument("--scale", type=float, help="--mesh's factor to mm, as the rig's mesh was read")
+
+
+def read_rig_mesh(args, error):
+    """``--mesh`` read with the options of :func:`add_rig_mesh_options`, or None without it."""
+    if (args.preprocess or args.units or args.scale is not None) and not args.mesh:
+        raise error("--preprocess, --units and --scale apply to --mesh; give --mesh")
+    if args.units and args.scale is not None:
+        raise error("give --units or --scale, not both")
+    return read_mesh(args.mesh, units=args.units, scale=args.scale, preprocess=args.preprocess) if args.mesh else None

@@ -19,16 +19,13 @@ from pathlib import Path
 import numpy as np
 
 from mimika._atomic import check_not_input
-from mimika.cli.common import FrameRange, frame_range_type, load_head_transforms, neutral_index, warn_if_not_in_rig_space
+from mimika.cli.common import FrameRange, add_rig_mesh_options, frame_range_type, head_motion, read_rig_mesh, warn_if_not_in_rig_space
 from mimika.engine.rig import N_INFLUENCES, Rig
 from mimika.errors import ExportError
 from mimika.io.layout import read_layout
-from mimika.io.mesh import read_mesh
 from mimika.io.usd import SUFFIXES, write_skel
 
-from mimika.engine import apply_transforms, stabilize
 from mimika.engine.missing import fill_missing_displacements
-from mimika.engine.rigid import invert_transforms
 from mimika.io import read_take
 
 __all__ = ["register", "run", "load_motion", "TAKE_SUFFIXES"]
@@ -59,10 +56,7 @@ def register(sub) -> None:
                    help="keep each vertex's N largest weights, renormalised (for importers with a limit)")
     p.add_argument("--point-cache", action="store_true", help="time-sampled mesh points instead of skinning (exact anywhere)")
     p.add_argument("--mesh", help="the rig's mesh file, for UVs and the base-colour texture")
-    p.add_argument("--preprocess", action="store_true", help="read --mesh with preprocessing, as a rig built with "
-                   "mimika rig/retarget --preprocess was")
-    p.add_argument("--units", choices=("mm", "cm", "m"), help="--mesh's units, as the rig's mesh was read (default: sidecar or guess)")
-    p.add_argument("--scale", type=float, help="--mesh's factor to mm, as the rig's mesh was read")
+    add_rig_mesh_options(p)
     p.add_argument("--frames", type=frame_range_type, default=FrameRange(None, None, 1),
                    help="file frames START:STOP[xSTEP], inclusive (default all); each sample keeps its frame number "
                         "as time code at the take's rate, so a step keeps the timing (1:240x2: time codes 1, 3, ..., 239)")
@@ -101,17 +95,8 @@ def run(args) -> int:
         check_not_input(out.with_name(f"{out.stem}_basecolor.png"), inputs)
     take = load_motion(args.take)
     rig = Rig.load(args.rig, labels=take.labels)
-    head_T = None
-    if args.stabilize and args.head_transforms:
-        raise ExportError("give --stabilize or --head-transforms, not both")
-    if args.head_transforms:
-        # a retarget run: the take is in capture space, head space is T^-1 applied to it
-        head_T = load_head_transforms(args.head_transforms, take.n_frames)
-        take = take.replace(positions=apply_transforms(take.positions, invert_transforms(head_T)))
+    take, head_T = head_motion(args, take, read_layout(args.layout) if args.layout else None, ExportError)
     if args.stabilize:
-        if not args.layout:
-            raise ExportError("--stabilize needs --layout (its rigid markers), got none")
-        take, head_T = stabilize(take, read_layout(args.layout), neutral_frame=neutral_index(take, args.neutral_frame))
         bad = ~np.isfinite(head_T).all(axis=(1, 2))
         if bad.any():
             raise ExportError(f"head stabilisation failed on {int(bad.sum())} frames (first: file frame "
@@ -122,13 +107,7 @@ def run(args) -> int:
     except ValueError as exc:
         raise ExportError(str(exc)) from None
     rows = frames - first
-    mesh = None
-    if (args.preprocess or args.units or args.scale is not None) and not args.mesh:
-        raise ExportError("--preprocess, --units and --scale apply to --mesh; give --mesh")
-    if args.units and args.scale is not None:
-        raise ExportError("give --units or --scale, not both")
-    if args.mesh:
-        mesh = read_mesh(args.mesh, units=args.units, scale=args.scale, preprocess=args.preprocess)
+    mesh = read_rig_mesh(args, ExportError)
     # markers missing after gap filling take their marker-mesh neighbours' displacement (METHOD §10)
     pos, miss = fill_missing_displacements(rig, take.positions[:, rig.order_of(take.labels)])
     warn_if_not_in_rig_space(rig, pos, "export-usd", None if head_T is not None else " needs its --head-transforms")

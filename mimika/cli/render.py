@@ -14,10 +14,11 @@ from mimika._atomic import check_not_input
 from mimika.cli.common import (
     FrameRange,
     Progress,
+    add_rig_mesh_options,
     frame_range_type,
-    load_head_transforms,
-    neutral_index,
+    head_motion,
     output_pattern_type,
+    read_rig_mesh,
     warn_if_not_in_rig_space,
 )
 from mimika.engine.rig import Rig
@@ -28,10 +29,8 @@ from mimika.render.images import write_exr, write_png
 from mimika.render.movie import FFMPEG_MISSING, ffmpeg_path, write_mp4
 from mimika.render.renderer import Renderer
 
-from mimika.engine import apply_transforms, stabilize
-from mimika.engine.rigid import invert_transforms
 from mimika.engine.missing import fill_missing_displacements
-from mimika.io import read_mesh, read_take
+from mimika.io import read_take
 
 __all__ = ["register", "run", "parse_size"]
 
@@ -76,10 +75,7 @@ def register(sub) -> None:
     p.add_argument("--overlay", type=_overlays, default=(), help="comma list of markers,triangles")
     p.add_argument("--weight-map", action="store_true", help="colour by each vertex's dominant marker")
     p.add_argument("--mesh", help="the rigged mesh, for its UVs and texture (default: clay)")
-    p.add_argument("--preprocess", action="store_true", help="read --mesh with preprocessing, as a rig built with "
-                   "mimika rig/retarget --preprocess was")
-    p.add_argument("--units", choices=("mm", "cm", "m"), help="--mesh's units, as the rig's mesh was read (default: sidecar or guess)")
-    p.add_argument("--scale", type=float, help="--mesh's factor to mm, as the rig's mesh was read")
+    add_rig_mesh_options(p)
     p.add_argument("--stabilize", action="store_true", help="remove head motion first (needs --layout); the head "
                    "transform is applied to the whole mesh after Eq. 8")
     p.add_argument("--layout", help="marker layout (.toml): rigid markers for --stabilize, groups for marker colours")
@@ -105,17 +101,7 @@ def run(args) -> int:
     take = read_take(take_path)
     rig = Rig.load(args.rig)
     layout = read_layout(args.layout) if args.layout else None
-    head_T = None
-    if args.stabilize and args.head_transforms:
-        raise RenderError("give --stabilize or --head-transforms, not both")
-    if args.head_transforms:
-        # a retarget run: the take is in capture space; its exact head motion, not a re-stabilisation
-        head_T = load_head_transforms(args.head_transforms, take.n_frames)
-        take = take.replace(positions=apply_transforms(take.positions, invert_transforms(head_T)))
-    if args.stabilize:
-        if layout is None:
-            raise RenderError("--stabilize needs --layout (its rigid markers), got none")
-        take, head_T = stabilize(take, layout, neutral_frame=neutral_index(take, args.neutral_frame))
+    take, head_T = head_motion(args, take, layout, RenderError)
     order = rig.order_of(take.labels)  # (m,) take column of each rig marker
     first, last = take.first_frame, take.first_frame + take.n_frames - 1
     try:
@@ -136,11 +122,7 @@ def run(args) -> int:
             check_not_input(out, inputs)
     if args.preview:
         check_not_input(args.preview, inputs)
-    if (args.preprocess or args.units or args.scale is not None) and not args.mesh:
-        raise RenderError("--preprocess, --units and --scale apply to --mesh; give --mesh")
-    if args.units and args.scale is not None:
-        raise RenderError("give --units or --scale, not both")
-    mesh = read_mesh(args.mesh, units=args.units, scale=args.scale, preprocess=args.preprocess) if args.mesh else None
+    mesh = read_rig_mesh(args, RenderError)
     camera = parse_camera(args.camera) if args.camera else None
     w, h = args.size
     kw = {} if args.background is None else {"background": args.background}
