@@ -57,9 +57,13 @@ def add_training_options(p, what: str) -> None:
                    "negative skin weights)")
 
 
-def training_ridge(args) -> float:
+def training_ridge(args, mesh: str = "mesh") -> float:
     """The ridge for :func:`mimika.engine.train_rig`; ``--train-ridge`` or ``--train-nonnegative``
-    without ``--train-shapes`` is refused."""
+    without ``--train-shapes`` is refused, and so is ``--train-shapes`` with ``--preprocess``
+    (``mesh`` names what is preprocessed in the message: "mesh", "scan")."""
+    if args.preprocess and args.train_shapes:
+        raise RigError(f"--preprocess renumbers the {mesh}'s vertices, so --train-shapes in its vertex order would not "
+                       f"match; give one of them (or preprocess the {mesh} and its shapes alike beforehand)")
     if args.train_ridge is not None and not args.train_shapes:
         raise RigError(f"--train-ridge needs --train-shapes, got --train-ridge {args.train_ridge:g} alone")
     if args.train_nonnegative and not args.train_shapes:

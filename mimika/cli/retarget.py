@@ -78,15 +78,12 @@ def register(subparsers) -> None:
 
 def run(args) -> int:
     out = Path(args.output)
-    ridge = training_ridge(args)
+    ridge = training_ridge(args, "scan")
     inputs = [args.take, args.layout, args.target, args.target_fiducials, args.train_shapes]
     if out.exists() and not out.is_dir():
         raise RetargetError(f"--output must be a folder, got the file {str(out)!r}")
     layout = read_layout(args.layout)
     take = read_take(args.take)
-    if args.preprocess and args.train_shapes:
-        raise RetargetError("--preprocess renumbers the scan's vertices, so --train-shapes in its vertex order would not "
-                            "match; give one of them (or preprocess the scan and its shapes alike beforehand)")
     mesh = read_mesh(args.target, units=args.units, scale=args.scale, preprocess=args.preprocess)
     check_head_size(mesh, args.target, what="target scan")
     shapes = read_shapes(args.train_shapes) if args.train_shapes else None

@@ -141,9 +141,6 @@ def run(args) -> int:
     if args.units and args.scale is not None:
         raise RigError("give --units or --scale, not both")
     layout = read_layout(args.layout)
-    if args.preprocess and args.train_shapes:
-        raise RigError("--preprocess renumbers the mesh's vertices, so --train-shapes in its vertex order would not "
-                       "match; give one of them (or preprocess the mesh and its shapes alike beforehand)")
     read = read_mesh(args.mesh, units=args.units, scale=args.scale)
     check_head_size(read, args.mesh, what="mesh")
     # label,vertex ids are the mesh's as read: their positions are taken before preprocessing
