@@ -14,11 +14,17 @@ from mimika.engine.cleanup import FilterReport, runs
 from mimika.engine.records import Take
 from mimika.errors import RecordError
 
-__all__ = ["lowpass", "lowpass_report", "resample", "resample_report", "check_resample_rate", "MAX_UPSAMPLE"]
+__all__ = ["lowpass", "lowpass_report", "resample", "resample_report", "resampled_frames", "check_resample_rate", "MAX_UPSAMPLE"]
 
 #: Largest resampling factor that ``mimika clean --rate`` and jobs accept (:func:`check_resample_rate`):
 #: beyond it the output is interpolation only, and a mistyped 1e9 Hz would ask for 200 GB.
 MAX_UPSAMPLE = 16
+
+
+def resampled_frames(n_frames: int, rate_in: float, rate_out: float) -> int:
+    """How many frames :func:`resample` gives: every output time ``i / rate_out`` within the
+    take's duration (a time that hits the last input sample counts, to float rounding)."""
+    return int(np.floor((n_frames - 1) * rate_out / rate_in + 1e-9)) + 1
 
 
 def check_resample_rate(take: Take, rate: float) -> None:
@@ -153,7 +159,7 @@ def resample_report(take: Take, rate: float, *, kind: str = "cubic", lowpassed_h
     F, m = take.n_frames, take.n_markers
     # positions in input-sample units: output i sits at u_i = i * rate_in / rate_out, so a time
     # that hits an input sample is exactly its integer index (i * rate_in is an exact product)
-    n_out = int(np.floor((F - 1) * r_out / take.rate + 1e-9)) + 1
+    n_out = resampled_frames(F, take.rate, r_out)
     u = np.arange(n_out, dtype=np.float64) * take.rate / r_out  # (q,)
     u = np.minimum(u, F - 1)
     pos = take.positions

@@ -291,7 +291,7 @@ def retarget(
         "placement_tolerance_mm": tol,
         "placement_fallbacks": [lab for lab, fb in zip(labels, placement.fallback) if fb],
         "placement_distance_mm": {"mean": float(placement.distance.mean()), "max": float(placement.distance.max())},
-        "jacobian_scale": {"min": float(np.cbrt(np.linalg.det(J)).min()), "max": float(np.cbrt(np.linalg.det(J)).max())},
+        "jacobian_scale": {"min": float(np.cbrt(det).min()), "max": float(np.cbrt(det).max())},
         "gains": {k: float(v) for k, v in (gains or {}).items()},
         "missing_samples": int(np.isnan(target_pos[..., 0]).sum()),
     }

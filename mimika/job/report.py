@@ -28,12 +28,12 @@ table{border-collapse:collapse;margin:.5em 0}td,th{border:1px solid #ccc;padding
 img{max-width:100%;border:1px solid #ddd;margin:.3em 0}.fail{color:#b00}code{background:#f4f4f4}"""
 
 
-
 def _g(x) -> str:
     """A number for the report: 4 significant digits (integers as they are), '?' when absent."""
     if x is None:
         return "?"
     return str(x) if isinstance(x, int) else f"{float(x):.4g}"
+
 
 def _size(n: int) -> str:
     for unit in ("B", "KiB", "MiB", "GiB"):

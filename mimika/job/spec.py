@@ -23,7 +23,7 @@ from mimika import __version__
 from mimika.engine.train import DEFAULT_TRAIN_RIDGE
 from mimika.errors import JobError, MimikaError, OutputError, RenderError
 from mimika.frames import FrameRange
-from mimika.engine.filters import check_resample_rate
+from mimika.engine.filters import check_resample_rate, resampled_frames
 from mimika.io import read_layout, read_mesh, read_take
 from mimika.io.mesh import check_head_size
 from mimika.io.usd import SUFFIXES as USD_SUFFIXES
@@ -569,7 +569,7 @@ def check_job_inputs(job: JobSpec) -> None:
                 except MimikaError as exc:
                     raise JobError(f"cleanup.rate: {exc} ({t.name})") from None
                 if job.cleanup.rate != take.rate:  # the frames resample_report will give
-                    n = math.floor((n - 1) * job.cleanup.rate / take.rate + 1e-9) + 1
+                    n = resampled_frames(n, take.rate, job.cleanup.rate)
             first, last = take.first_frame, take.first_frame + n - 1
             if job.neutral_frame is not None and not first <= job.neutral_frame <= last:
                 raise JobError(f"job.neutral_frame: expected a frame number of {t.name} in {first}:{last}, got {job.neutral_frame}")

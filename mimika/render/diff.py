@@ -96,13 +96,14 @@ class DiffReport:
         }
 
 
+#: Image units of integer images: a value divided by this is 0..1 (float images are as they are).
+_INT_SCALE = {np.dtype(np.uint8): 255.0, np.dtype(np.uint16): 65535.0}
+
+
 def _as_unit(img: np.ndarray) -> np.ndarray:
     a = np.asarray(img)
-    if a.dtype == np.uint8:
-        return a.astype(np.float64) / 255.0
-    if a.dtype == np.uint16:
-        return a.astype(np.float64) / 65535.0
-    return a.astype(np.float64)
+    scale = _INT_SCALE.get(a.dtype)
+    return a.astype(np.float64) if scale is None else a.astype(np.float64) / scale
 
 
 def _int_differences(ra: np.ndarray, rb: np.ndarray, scale: float) -> tuple[np.ndarray, float]:
@@ -141,8 +142,8 @@ def compare_images(ref, out, *, threshold: float = DEFAULT_THRESHOLD, max_fracti
     if ra.shape != rb.shape:
         raise RenderError(f"image sizes differ: {ref_name or 'ref'} is {ra.shape[1]}x{ra.shape[0]}x{ra.shape[2] if ra.ndim == 3 else 1}, "
                           f"{out_name or 'out'} is {rb.shape[1]}x{rb.shape[0]}x{rb.shape[2] if rb.ndim == 3 else 1}")
-    scale = {np.dtype(np.uint8): 255.0, np.dtype(np.uint16): 65535.0}.get(ra.dtype, 1.0) if ra.dtype == rb.dtype else 1.0
-    if (ra.dtype == rb.dtype and ra.dtype in (np.uint8, np.uint16) and ra.ndim in (2, 3) and ra.size
+    scale = _INT_SCALE.get(ra.dtype, 1.0) if ra.dtype == rb.dtype else 1.0
+    if (ra.dtype == rb.dtype and ra.dtype in _INT_SCALE and ra.ndim in (2, 3) and ra.size
             and ra.flags.c_contiguous and rb.flags.c_contiguous):
         per_px, mse = _int_differences(ra, rb, scale)
         a = b = None  # scaled images only if FLIP wants them
