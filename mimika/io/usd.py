@@ -45,6 +45,7 @@ from mimika.io.usd_skel import (
     HEAD_JOINT,
     check_head_transforms,
     influence_error,
+    iter_weighted,
     joint_names,
     quats_from_matrices,
     skin_weights,
@@ -198,14 +199,10 @@ def _camera_matrix(camera) -> tuple[np.ndarray, dict]:
 def _skinned_extents(rig: Rig, pos: np.ndarray, H, idx: np.ndarray, w: np.ndarray, *, chunk: int = 64) -> np.ndarray:
     """(F, 2, 3) float32 min/max corners per frame of the mesh as the file skins it: Eq. 8 with
     the weights written (truncated ones with max_influences), then the head."""
-    W = written_weight_matrix(rig, idx, w)  # (n, m)
-    d = pos - rig.rest_markers  # (F, m, 3)
-    F, m, _ = d.shape
-    E = np.empty((F, 2, 3), dtype=np.float32)
-    for f0 in range(0, F, chunk):  # chunks of frames, one sparse product each
-        dc = d[f0 : f0 + chunk]
-        c = dc.shape[0]
-        P = rig.vertices[None] + np.asarray(W @ dc.transpose(1, 0, 2).reshape(m, 3 * c)).reshape(-1, c, 3).transpose(1, 0, 2)
+    E = np.empty((pos.shape[0], 2, 3), dtype=np.float32)
+    for f0, D in iter_weighted(written_weight_matrix(rig, idx, w), pos - rig.rest_markers, chunk=chunk):
+        c = D.shape[1]
+        P = rig.vertices[None] + D.transpose(1, 0, 2)  # (c, n, 3) Eq. 8 in head space
         if H is not None:
             P = apply_transforms(P, H[f0 : f0 + c])
         E[f0 : f0 + c] = extents(P)

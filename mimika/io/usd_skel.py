@@ -29,6 +29,7 @@ __all__ = [
     "truncate_influences",
     "influence_error",
     "written_weight_matrix",
+    "iter_weighted",
     "quats_from_matrices",
     "check_head_transforms",
 ]
@@ -167,6 +168,17 @@ def written_weight_matrix(rig: Rig, idx: np.ndarray, w: np.ndarray) -> sp.csr_ma
     return mat
 
 
+def iter_weighted(W: sp.csr_matrix, displacements: np.ndarray, *, chunk: int):
+    """Yield ``(f0, (n, c, 3))``: ``W @ d`` for chunks of ``c`` frames of ``displacements``
+    (F, m, 3), one sparse product per chunk (vertex-major, as the product gives it)."""
+    d = np.asarray(displacements)
+    F, m, _ = d.shape
+    for f0 in range(0, F, chunk):  # chunks of frames
+        dc = d[f0 : f0 + chunk]
+        c = dc.shape[0]
+        yield f0, np.asarray(W @ dc.transpose(1, 0, 2).reshape(m, 3 * c)).reshape(-1, c, 3)
+
+
 def influence_error(rig: Rig, positions, idx, w, *, chunk: int = 128) -> tuple[float, float]:
     """Error that exported weights add to the full six-weight Eq. 8, over a take.
 
@@ -187,12 +199,9 @@ def influence_error(rig: Rig, positions, idx, w, *, chunk: int = 128) -> tuple[f
     """
     delta = (written_weight_matrix(rig, idx, w) - rig.weight_matrix).tocsr()  # (n, m)
     d = np.asarray(positions, dtype=np.float64) - rig.rest_markers  # (F, m, 3)
-    F, m, _ = d.shape
+    F = d.shape[0]
     emax, esq = 0.0, 0.0
-    for f0 in range(0, F, chunk):  # chunks of frames
-        dc = d[f0 : f0 + chunk]
-        c = dc.shape[0]
-        E = np.asarray(delta @ dc.transpose(1, 0, 2).reshape(m, 3 * c)).reshape(-1, c, 3)  # (n, c, 3)
+    for _, E in iter_weighted(delta, d, chunk=chunk):  # (n, c, 3)
         e2 = (E * E).sum(axis=-1)
         emax = max(emax, float(np.sqrt(e2.max(initial=0.0))))
         esq += float(e2.sum())
