@@ -17,6 +17,7 @@ from mimika.engine import fill_gaps_report, lowpass_report, resample_report, sta
 from mimika.engine.filters import check_resample_rate
 from mimika.errors import OutputError
 from mimika.io import read_layout, read_take, write_take
+from mimika.io.c3d import check_c3d_frames
 from mimika.io.takes import check_take_output
 
 __all__ = ["register", "run"]
@@ -69,6 +70,8 @@ def run(args) -> int:
         if Path(args.transforms).suffix != ".npz":
             raise OutputError(f"--transforms must end in .npz, got {args.transforms!r}")
     take = read_take(args.take)
+    if Path(args.output).suffix.lower() == ".c3d":
+        check_c3d_frames(take.first_frame, take.n_frames)  # before the work, not after gap filling
     layout = read_layout(args.layout) if args.layout else None
     if layout is not None:
         layout.check_take(take.labels)

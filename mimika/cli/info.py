@@ -42,8 +42,9 @@ def take_summary(take: Take) -> dict:
         ``kind`` ("take"), ``source``, ``labels`` (list of m str), ``markers``, ``frames``,
         ``rate`` (Hz), ``duration`` (s), ``first_frame``, ``last_frame``, ``missing_samples``
         (total), ``gaps`` (one dict per marker: ``label``, ``missing``, ``runs``,
-        ``longest``, in frames), ``bbox_min``/``bbox_max`` (3 floats mm over every valid
-        sample, NaN when none is valid).
+        ``longest``, in frames), ``zero_samples`` (valid samples at exactly (0, 0, 0): data to
+        the C3D manual, a gap to some exporters), ``bbox_min``/``bbox_max`` (3 floats mm over
+        every valid sample, NaN when none is valid).
     """
     miss = take.missing  # (F, m) bool
     col, start, stop = runs(miss)
@@ -66,6 +67,7 @@ def take_summary(take: Take) -> dict:
         "first_frame": take.first_frame,
         "last_frame": take.first_frame + take.n_frames - 1,
         "missing_samples": int(missing.sum()),
+        "zero_samples": int((take.positions == 0.0).all(axis=-1).sum()),
         "gaps": [
             {"label": lab, "missing": int(missing[j]), "runs": int(n_runs[j]), "longest": int(longest[j])}
             for j, lab in enumerate(take.labels)
@@ -162,6 +164,8 @@ def format_take(info: dict) -> str:
         ("duration", f"{info['duration']:.3f} s"),
         ("first frame", str(info["first_frame"])),
         ("missing samples", str(info["missing_samples"])),
+        *([("samples at (0, 0, 0)", f"{info['zero_samples']} (kept as data; some exporters write gaps so)")]
+          if info["zero_samples"] else []),
         ("bbox min (mm)", _vec(info["bbox_min"])),
         ("bbox max (mm)", _vec(info["bbox_max"])),
     ]

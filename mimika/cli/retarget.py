@@ -23,8 +23,9 @@ from mimika.engine import fill_gaps
 from mimika.engine.build import DEFAULT_FALLOFF_RATIO, DEFAULT_SMOOTH_ITERATIONS
 from mimika.engine.retarget import retarget
 from mimika.engine.train import train_rig, training_summary
-from mimika.errors import RetargetError
+from mimika.errors import RetargetError, TakeFormatError
 from mimika.io import load_fiducial_template, read_shapes, read_fiducials, read_layout, read_mesh, read_take, write_fiducials, write_take
+from mimika.io.c3d import check_c3d_frames
 from mimika.io.mesh import check_head_size
 
 __all__ = ["register", "run", "parse_gain"]
@@ -84,6 +85,11 @@ def run(args) -> int:
         raise RetargetError(f"--output must be a folder, got the file {str(out)!r}")
     layout = read_layout(args.layout)
     take = read_take(args.take)
+    try:
+        check_c3d_frames(take.first_frame, take.n_frames)
+        no_c3d = None
+    except TakeFormatError as exc:  # a CSV take numbered from 0 (Motive), or past frame 65535
+        no_c3d = str(exc).split(";")[0]
     mesh = read_mesh(args.target, units=args.units, scale=args.scale, preprocess=args.preprocess)
     check_head_size(mesh, args.target, what="target scan")
     shapes = read_shapes(args.train_shapes) if args.train_shapes else None
@@ -116,11 +122,14 @@ def run(args) -> int:
         "fiducials": out / "fiducials.json",
         "summary": out / "retarget.json",
     }
+    if no_c3d is not None:
+        print(f"note: not writing {paths.pop('c3d')}: {no_c3d}; {paths['csv']} holds the retargeted markers", file=sys.stderr)
     for p in paths.values():
         check_not_input(p, inputs)
     out.mkdir(parents=True, exist_ok=True)
     world = res.take.replace(positions=res.world_positions(), source=str(args.take))
-    write_take(world, paths["c3d"])
+    if "c3d" in paths:
+        write_take(world, paths["c3d"])
     write_take(world, paths["csv"])
     res.rig.save(paths["rig"])
     with atomic_path(paths["head_transforms"]) as tmp:

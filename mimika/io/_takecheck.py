@@ -4,12 +4,22 @@ from __future__ import annotations
 
 from mimika.errors import TakeFormatError
 
-__all__ = ["fail", "check_labels"]
+__all__ = ["fail", "check_labels", "subject_label"]
 
 
 def fail(path, msg: str) -> TakeFormatError:
     """``TakeFormatError("<path>: <msg>")``."""
     return TakeFormatError(f"{path}: {msg}")
+
+
+def subject_label(label: str) -> str:
+    """A marker label without its subject prefix: ``"Actor1:Chin"`` -> ``"Chin"``, stripped.
+
+    Vicon (C3D, CSV, TRC) and other tools name markers ``Subject:Marker``. Every take reader
+    keeps only the part after the last colon, so that one layout matches takes from any of them;
+    two subjects with the same marker name then collide, and :func:`check_labels` refuses them.
+    """
+    return label.rpartition(":")[2].strip()
 
 
 def check_labels(path, labels, *, where: str = "markers") -> tuple[str, ...]:

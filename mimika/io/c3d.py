@@ -24,9 +24,9 @@ import numpy as np
 from mimika._atomic import atomic_path
 from mimika.engine.records import Take
 from mimika.errors import MimikaWarning, RecordError, TakeFormatError
-from mimika.io._takecheck import check_labels, fail
+from mimika.io._takecheck import check_labels, fail, subject_label
 
-__all__ = ["read_c3d", "write_c3d", "C3DLayout", "check_c3d", "UNIT_SCALE"]
+__all__ = ["read_c3d", "write_c3d", "C3DLayout", "check_c3d", "check_c3d_frames", "UNIT_SCALE"]
 
 #: Factor from a file's length unit to mm.
 UNIT_SCALE: dict[str, float] = {"mm": 1.0, "cm": 10.0, "m": 1000.0}
@@ -167,6 +167,10 @@ def _params(buf: bytes, start: int, end: int, endian: str, dec: bool, path) -> d
         if key not in _TYPES:
             continue
         types, least = _TYPES[key]
+        if key == ("POINT", "FRAMES") and typ == 4:
+            raise fail(path, "unsupported C3D: POINT:FRAMES is stored as a float, as some writers do for takes of "
+                             "over 65535 frames, which ezc3d cannot read; export the take as CSV or TRC, or in "
+                             "parts under 65536 frames")
         if typ not in types or count < least:
             want = " or ".join(_TYPE_NAMES[t] for t in types)
             raise fail(path, f"corrupted C3D parameter {key[0]}:{name}: expected {want} with at least {least} values, got {_TYPE_NAMES[typ]} with {count}")
@@ -183,11 +187,14 @@ def _params(buf: bytes, start: int, end: int, endian: str, dec: bool, path) -> d
 
 
 def _float(raw: bytes, endian: str, *, dec: bool = False) -> float:
+    """A stored float32 as the shortest decimal that rounds to it (59.94, not 59.939998626708984)."""
     if dec:
         # DEC (VAX F): the two 16-bit words swapped, exponent bias 2 higher than IEEE.
         swapped = raw[2:4] + raw[0:2]
-        return struct.unpack("<f", swapped)[0] / 4.0
-    return struct.unpack(endian + "f", raw)[0]
+        value = struct.unpack("<f", swapped)[0] / 4.0
+    else:
+        value = struct.unpack(endian + "f", raw)[0]
+    return float(str(np.float32(value)))
 
 
 def check_c3d(path: str | os.PathLike) -> C3DLayout:
@@ -247,6 +254,10 @@ def _check(buf: bytes, p: Path) -> C3DLayout:
     if used != points:
         raise fail(p, f"corrupted C3D header: it says {points} points, POINT:USED says {used}")
     n_points = points
+    if ("POINT", "SCALE") in params:
+        # POINT:SCALE decides the storage, as ezc3d and the c3d package read it; the header's
+        # copy can disagree (a writer that patched one of them)
+        negative = params[("POINT", "SCALE")][0] < 0
     ratio = struct.unpack_from(iend + "H", buf, 18)[0]
     channels = params.get(("ANALOG", "USED"), [None])[0]
     if channels is not None and channels * ratio != analog:
@@ -272,6 +283,7 @@ def _check(buf: bytes, p: Path) -> C3DLayout:
                 f"the file holds {size - (dstart - 1) * _BLOCK} bytes ({available} frames)",
             )
     frames = max((n for _, n in claims), default=available)
+    _check_long_take(p, params, frames, available, frame_bytes, saturated=last == 0xFFFF or frames >= 0xFFFF)
     if frames < 1:
         raise fail(p, f"expected at least one frame, got {frames}")
     scale = params.get(("POINT", "SCALE"), [_float(scale_raw, iend, dec=proc == 85)])[0]
@@ -280,6 +292,28 @@ def _check(buf: bytes, p: Path) -> C3DLayout:
         n_points, frames, first, negative, _PROCESSORS[proc], (dstart - 1) * _BLOCK, 4 * n_points + analog,
         float(scale), float(rate),
     )
+
+
+def _check_long_take(p: Path, params: dict, frames: int, available: int, frame_bytes: int, *, saturated: bool) -> None:
+    """Refuse a take of more than 65535 frames, or with frame numbers above 65535, in one line.
+
+    The header counts frames in 16 bits; such takes keep their 32-bit first and last frame in
+    ``TRIAL:ACTUAL_START_FIELD``/``ACTUAL_END_FIELD`` (two 16-bit words each), or only in the size
+    of the data block. ezc3d reads the first 65535 frames of them, so they would be cut short
+    without a word.
+    """
+    start, end = params.get(("TRIAL", "ACTUAL_START_FIELD")), params.get(("TRIAL", "ACTUAL_END_FIELD"))
+    if start is not None and end is not None:
+        first32, last32 = start[0] + (start[1] << 16), end[0] + (end[1] << 16)
+        if last32 - first32 + 1 > 0xFFFF or last32 > 0xFFFF:
+            raise fail(p, f"unsupported C3D: TRIAL:ACTUAL_START_FIELD/END_FIELD give frames {first32}..{last32}, and "
+                          f"mimika reads C3D takes of at most 65535 frames numbered up to 65535 (ezc3d's limit); "
+                          f"export the take as CSV or TRC, or in parts")
+    # padding to the 512-byte block can hold a few whole frames more than the header counts
+    if saturated and available > frames + (_BLOCK - 1) // frame_bytes:
+        raise fail(p, f"unsupported C3D: its data block holds up to {available} frames, but its 16-bit header and "
+                      f"POINT:FRAMES say {frames}; mimika reads C3D takes of at most 65535 frames (ezc3d's limit): "
+                      f"export the take as CSV or TRC, or in parts")
 
 
 def _residual_words(buf: bytes, lay: C3DLayout) -> np.ndarray:
@@ -321,12 +355,29 @@ def _values(group: dict, name: str) -> list:
 
 def _labels(point: dict, used: int) -> list[str]:
     """``POINT:LABELS`` followed by ``LABELS2``, ``LABELS3``... (files with over 255 markers)."""
-    labels = [str(s) for s in _values(point, "LABELS")]
+    labels = [_text(s) for s in _values(point, "LABELS")]
     k = 2
     while f"LABELS{k}" in point:
-        labels += [str(s) for s in _values(point, f"LABELS{k}")]
+        labels += [_text(s) for s in _values(point, f"LABELS{k}")]
         k += 1
-    return [s.strip() for s in labels[:used]]
+    return [subject_label(s) for s in labels[:used]]
+
+
+def _text(value) -> str:
+    """A C3D string as text: UTF-8, else Windows-1252 (else Latin-1), as Windows tools write them.
+
+    ezc3d hands over bytes that are not UTF-8 as surrogate escapes, which no writer can encode.
+    """
+    s = str(value)
+    try:
+        s.encode("utf-8")
+        return s
+    except UnicodeEncodeError:
+        raw = s.encode("utf-8", "surrogateescape")
+    try:
+        return raw.decode("cp1252")
+    except UnicodeDecodeError:
+        return raw.decode("latin-1")
 
 
 def read_c3d(path: str | os.PathLike, *, units: str | None = None) -> Take:
@@ -404,6 +455,15 @@ def _unit_scale(path, values: list[str], override: str | None) -> float:
     return UNIT_SCALE[unit]
 
 
+def check_c3d_frames(first_frame: int, n_frames: int) -> None:
+    """Raise :class:`TakeFormatError` unless frames ``first_frame .. first_frame + n_frames - 1``
+    fit a C3D header (1..65535): for commands that check before the work what they will write."""
+    last = first_frame + n_frames - 1
+    if first_frame < 1 or last > 0xFFFF:
+        raise TakeFormatError(f"C3D frame numbers must lie in 1..65535, got {first_frame}..{last}; "
+                              f"write CSV instead, or renumber the take (Take.replace(first_frame=...))")
+
+
 def write_c3d(take: Take, path: str | os.PathLike) -> Path:
     """Write a take as a float C3D (mm, ``POINT:SCALE = -1``) atomically, through ezc3d.
 
@@ -415,9 +475,7 @@ def write_c3d(take: Take, path: str | os.PathLike) -> Path:
     Returns the written path.
     """
     p = Path(path)
-    last = take.first_frame + take.n_frames - 1
-    if take.first_frame < 1 or last > 0xFFFF:
-        raise TakeFormatError(f"C3D frame numbers must lie in 1..65535, got {take.first_frame}..{last}")
+    check_c3d_frames(take.first_frame, take.n_frames)
     c = ezc3d.c3d()
     point = c["parameters"]["POINT"]
     point["RATE"]["value"] = [float(take.rate)]

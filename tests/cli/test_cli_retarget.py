@@ -11,7 +11,7 @@ import pytest
 from mimika.cli import main
 from mimika.engine import Rig, fill_gaps
 from mimika.engine.retarget import retarget
-from mimika.io import load_fiducial_template, read_layout, read_mesh, read_take
+from mimika.io import load_fiducial_template, read_layout, read_mesh, read_take, write_take
 
 
 @pytest.fixture(scope="module")
@@ -276,3 +276,19 @@ def test_render_with_a_retarget_runs_head_transforms_draws_its_exact_head_motion
     bad = ["render", str(run_dir / "Nose.c3d"), "--rig", str(run_dir / "rig.npz"), "--head-transforms", str(run_dir / "rig.npz"),
            "--frames", "1", "-o", str(tmp_path / "g.####.png")]
     assert main(bad) == 2 and not list(tmp_path.glob("g.*"))
+
+
+def test_a_take_numbered_from_0_gets_csv_only(tmp_path, samples, capsys):
+    # Motive numbers frames from 0, which a C3D header cannot hold: the run writes the CSV
+    src = read_take(samples / "animface" / "Nose.c3d")
+    zero = tmp_path / "zero.csv"
+    write_take(src.replace(positions=src.positions[:40], residuals=None, first_frame=0), zero)
+    out = tmp_path / "out"
+    args = ["retarget", str(zero), "--layout", str(samples / "animface" / "animface41.layout.toml"),
+            "--target", str(samples / "lee-perry-smith-head" / "LeePerrySmith.glb"), "-o", str(out)]
+    assert main(args) == 0
+    err = capsys.readouterr().err
+    assert f"not writing {out / 'zero.c3d'}: C3D frame numbers must lie in 1..65535, got 0..39" in err
+    assert not (out / "zero.c3d").exists()
+    assert read_take(out / "zero.csv").first_frame == 0
+    assert "c3d" not in json.loads((out / "retarget.json").read_text())["outputs"]

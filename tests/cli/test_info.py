@@ -57,6 +57,22 @@ def test_gap_counts(tmp_path, capsys, rng):
     assert code == 0 and info["gaps"] == s["gaps"] and info["first_frame"] == 7 and info["missing_samples"] == 7
     valid = pos[~np.isnan(pos[..., 0])]
     np.testing.assert_allclose(info["bbox_min"], valid.min(axis=0), rtol=1e-6)
+    assert info["zero_samples"] == 0
+    code, table, _ = run_info(capsys, path)
+    assert "(0, 0, 0)" not in table
+
+
+def test_samples_at_the_origin_are_counted_not_taken_for_gaps(tmp_path, capsys, rng):
+    # the C3D manual makes (0, 0, 0) with a valid residual data; some exporters mean a gap
+    pos = rng.normal(0, 10, (20, 2, 3))
+    pos[3:6, 1] = 0.0
+    pos[8, 0, 0] = 0.0  # one coordinate at 0 is an ordinary sample
+    path = write_take(Take(("a", "b"), pos, 60.0), tmp_path / "z.c3d")
+    code, out, _ = run_info(capsys, path, "--json")
+    info = json.loads(out)
+    assert code == 0 and info["zero_samples"] == 3 and info["missing_samples"] == 0
+    code, table, _ = run_info(capsys, path)
+    assert "samples at (0, 0, 0)  3 (kept as data; some exporters write gaps so)" in table
 
 
 def test_info_on_the_scanned_head(head_path, capsys):

@@ -1,0 +1,151 @@
+"""C3D files as exporters in the field write them, made byte by byte (tests/io/_rawc3d.py) or by
+ezc3d, read by mimika and cross-read by the ``c3d`` package: long takes, a header that disagrees
+with its parameters, Windows label bytes, subject prefixes, float32 rates."""
+
+from __future__ import annotations
+
+import struct
+import warnings
+
+import c3d
+import ezc3d
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from _rawc3d import write as write_raw
+from mimika.cli import main
+from mimika.engine.records import Take
+from mimika.errors import TakeFormatError
+from mimika.io import read_take, write_take
+
+
+def package_read(path):
+    """(labels, (F, m, 3) positions, NaN where the c3d package says the sample is invalid)."""
+    with open(path, "rb") as fh, warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        r = c3d.Reader(fh)
+        pts = np.stack([p for _, p, _ in r.read_frames()])
+        return [s.strip() for s in r.point_labels], np.where(pts[..., 3:4] < 0, np.nan, pts[..., :3])
+
+
+@pytest.fixture(scope="module")
+def jaw_take(animface_dir) -> Take:
+    return read_take(animface_dir / "Jaw.c3d")
+
+
+@pytest.fixture
+def pos(rng):
+    p = rng.uniform(-300, 300, (40, 4, 3))
+    p[5:9, 2] = np.nan
+    return p
+
+
+def test_a_take_over_65535_frames_written_by_ezc3d_is_refused_not_cut(tmp_path):
+    # ezc3d writes all 100000 frames but a 16-bit header: it reads back only 65535 of them
+    p = tmp_path / "long.c3d"
+    c = ezc3d.c3d()
+    c["parameters"]["POINT"]["RATE"]["value"] = [60.0]
+    c["parameters"]["POINT"]["LABELS"]["value"] = ["A", "B"]
+    c["data"]["points"] = np.ones((4, 2, 100_000))
+    c.write(str(p))
+    assert ezc3d.c3d(str(p))["data"]["points"].shape[2] == 65535
+    with pytest.raises(TakeFormatError, match=r"holds up to 1000[0-9][0-9] frames.*say 65535.*at most 65535 frames"):
+        read_take(p)
+
+
+def test_a_take_with_32_bit_trial_frames_is_refused(tmp_path, pos):
+    F = 70_000
+    big = np.repeat(pos[:1], F, axis=0)
+    p = tmp_path / "trial.c3d"
+    write_raw(p, big, ["A", "B", "C", "D"], header_last=0xFFFF, point_frames=(2, [F & 0xFFFF]),
+              extra=[("TRIAL", "ACTUAL_START_FIELD", 2, [2], [1, 0]),
+                     ("TRIAL", "ACTUAL_END_FIELD", 2, [2], [F & 0xFFFF, F >> 16])])
+    with pytest.raises(TakeFormatError, match=r"TRIAL:ACTUAL_START_FIELD/END_FIELD give frames 1\.\.70000"):
+        read_take(p)
+
+
+def test_a_trial_range_that_fits_16_bits_reads(tmp_path, pos):
+    p = tmp_path / "trial_small.c3d"
+    write_raw(p, pos, ["A", "B", "C", "D"], first=11, extra=[("TRIAL", "ACTUAL_START_FIELD", 2, [2], [11, 0]),
+                                                            ("TRIAL", "ACTUAL_END_FIELD", 2, [2], [50, 0])])
+    t = read_take(p)
+    assert (t.first_frame, t.n_frames) == (11, 40)
+    assert_allclose(t.positions, pos, atol=1e-4)
+
+
+def test_a_float_point_frames_is_unsupported_not_corrupted(tmp_path, pos):
+    p = tmp_path / "fframes.c3d"
+    write_raw(p, pos, ["A", "B", "C", "D"], point_frames=(4, [float(len(pos))]))
+    assert len(package_read(p)[1]) == len(pos)  # a valid file
+    with pytest.raises(TakeFormatError, match=r"unsupported C3D: POINT:FRAMES is stored as a float") as exc:
+        read_take(p)
+    assert "corrupted" not in str(exc.value)
+
+
+@pytest.mark.parametrize(("scale", "header_scale"), [(-0.1, 1.0), (0.1, -1.0)])
+def test_point_scale_decides_the_storage_when_the_header_disagrees(tmp_path, pos, scale, header_scale):
+    p = tmp_path / "scale.c3d"
+    write_raw(p, pos, ["A", "B", "C", "D"], scale=scale, header_scale=header_scale)
+    t = read_take(p)
+    want = pos if scale < 0 else np.round(pos / scale) * scale
+    assert_allclose(t.positions, want, atol=1e-4)  # every sample, and the gap stays a gap
+    np.testing.assert_array_equal(t.missing, np.isnan(pos).any(-1))
+    ez = ezc3d.c3d(str(p))["data"]["points"][:3].transpose(2, 1, 0)
+    ok = ~np.isnan(pos).any(-1)
+    assert_allclose(t.positions[ok], ez[ok], atol=1e-4)
+
+
+def test_windows_1252_labels_read_as_text_and_write_back(tmp_path, pos):
+    p = tmp_path / "latin.c3d"
+    write_raw(p, pos[:, :3], [b"Kinn_\xfc", b"N\xe4se", b"Lippe"])
+    t = read_take(p)
+    assert t.labels == ("Kinn_ü", "Näse", "Lippe")
+    for suffix in (".c3d", ".csv"):
+        out = tmp_path / f"out{suffix}"
+        assert main(["clean", str(p), "-o", str(out)]) == 0
+        assert read_take(out).labels == t.labels
+
+
+@pytest.mark.parametrize("suffix", [".c3d", ".csv", ".trc"])
+def test_subject_prefixes_are_stripped_by_every_reader(tmp_path, jaw_take, suffix, capsys):
+    labels = tuple(f"Actor1:{lab}" for lab in jaw_take.labels)
+    p = tmp_path / f"sub{suffix}"
+    if suffix == ".c3d":
+        write_raw(p, jaw_take.positions[:30], labels)
+        assert package_read(p)[0] == list(labels)  # the file holds the prefixed labels
+    elif suffix == ".csv":
+        head = ",".join(["Frame", "Time_s"] + [f"{lab}_{a}" for lab in labels for a in "XYZ"])
+        rows = [",".join([str(i + 1), f"{i / 60:.6f}"] + [f"{x:.4f}" for x in jaw_take.positions[i].ravel()]) for i in range(30)]
+        p.write_text("\n".join([head, *rows]) + "\n")
+    else:
+        names = "\t".join(f"{lab}\t\t" for lab in labels)
+        coords = "\t".join(f"X{k + 1}\tY{k + 1}\tZ{k + 1}" for k in range(len(labels)))
+        rows = ["\t".join([str(i + 1), f"{i / 60:.6f}"] + [f"{x:.4f}" for x in jaw_take.positions[i].ravel()]) for i in range(30)]
+        p.write_text("\n".join([
+            f"PathFileType\t4\t(X/Y/Z)\t{p.name}",
+            "DataRate\tCameraRate\tNumFrames\tNumMarkers\tUnits\tOrigDataRate\tOrigDataStartFrame\tOrigNumFrames",
+            f"60\t60\t30\t{len(labels)}\tmm\t60\t1\t30",
+            f"Frame#\tTime\t{names}", f"\t\t{coords}", "", *rows]) + "\n")
+    t = read_take(p)
+    assert t.labels == jaw_take.labels
+    assert_allclose(t.positions, jaw_take.positions[:30], atol=1e-3)
+
+
+def test_a_float32_rate_reads_as_its_decimal(tmp_path, pos):
+    p = tmp_path / "ntsc.c3d"
+    write_raw(p, pos, ["A", "B", "C", "D"], rate=59.94)
+    assert read_take(p).rate == 59.94
+    assert struct.unpack("<f", struct.pack("<f", 59.94))[0] != 59.94  # what the file stores
+
+
+def test_clean_refuses_a_c3d_output_it_cannot_number_before_the_work(tmp_path, pos, capsys):
+    src = tmp_path / "motive.csv"
+    write_take(Take(("A", "B", "C", "D"), pos, 60.0, first_frame=0), src)  # Motive numbers from 0
+    out = tmp_path / "o.c3d"
+    assert main(["clean", str(src), "-o", str(out)]) == 2
+    cap = capsys.readouterr()
+    assert cap.err.count("\n") == 1 and "C3D frame numbers must lie in 1..65535, got 0..39" in cap.err
+    assert "read " not in cap.out  # refused before the gap filling
+    assert not out.exists()
+    assert main(["clean", str(src), "-o", str(tmp_path / "o.csv")]) == 0
