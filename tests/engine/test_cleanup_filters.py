@@ -111,3 +111,12 @@ def test_resample_refuses_bad_rates():
         resample(sine_take(1.0), 0)
     with pytest.raises(RecordError, match="kind must be one of"):
         resample(sine_take(1.0), 30.0, kind="nearest")
+
+
+# found by a mutation review: the suite missed a change here
+def test_two_sample_run_is_filtered():
+    F = 40
+    pos = np.zeros((F, 1, 3)); pos[:, 0, 0] = np.sin(np.arange(F))
+    pos[:10] = np.nan; pos[12:] = np.nan  # one run of 2 samples
+    out = lowpass(Take(("a",), pos, 60.0), 5.0).positions
+    assert not np.allclose(out[10:12], pos[10:12])

@@ -115,3 +115,20 @@ def test_animface_forehead_residual(animface_dir, layout_path, name):
     assert raw > 5.0
     assert still < 0.35 * raw
     assert_allclose(apply_transforms(out.positions, T), take.positions, atol=1e-9)
+
+
+# found by a mutation review: the suite missed a change here
+def test_stabilize_residual_is_rms_over_the_valid_rigid_markers():
+    labels = ("R0", "R1", "R2", "R3", "lip")
+    lay = MarkerLayout(labels=labels, groups={"rigid": labels[:4]})
+    rng = np.random.default_rng(3)
+    head = np.repeat(rng.normal(scale=50.0, size=(1, 5, 3)), 12, axis=0)
+    head[10, 1] += [0.0, 2.0, 0.0]
+    T = np.tile(np.eye(4), (12, 1, 1))
+    T[1:, :3, :3] = Rotation.from_rotvec(rng.normal(scale=0.3, size=(11, 3))).as_matrix()
+    pos = apply_transforms(head, T)
+    pos[10, 0] = np.nan  # 3 valid rigid markers in frame 10
+    _, T_est, rep = stabilize_report(Take(labels, pos, 60.0), lay)
+    fit = apply_transforms(pos[0, 1:4], T_est[10])
+    want = np.sqrt(((fit - pos[10, 1:4]) ** 2).sum(-1).mean())
+    np.testing.assert_allclose(rep.residual[10], want, rtol=1e-9)

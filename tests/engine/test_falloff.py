@@ -103,6 +103,12 @@ def test_band_fades_monotonically_with_geodesic_distance(ict, ict_rigs):
     order = np.argsort(dist[b])
     assert (np.diff(s[b][order]) <= 1e-6).all()  # non-increasing with distance
     assert np.isfinite(dist[b]).all() and (dist[b] < falloff).all()
+    # paths run outward: inside the area (but for its border) there is no distance
+    inner = rig.expressive & ~np.isin(np.arange(rig.n_vertices), border_vertices(rig.faces, rig.expressive))
+    assert np.isinf(dist[inner]).all()
+    # the sixth slot is the head's in a UsdSkel export: weight 0, padded with the first marker
+    np.testing.assert_array_equal(rig.weights[b, 5], 0.0)
+    np.testing.assert_array_equal(rig.influences[b, 5], rig.influences[b, 0])
     # under the real jawOpen expression
     pos = rig.rest_markers + deltas[names.index("jawOpen")][ids]
     d = deform(rig, pos) - rig.vertices
@@ -214,3 +220,19 @@ def test_border_vertices_are_the_expressive_ends_of_crossing_edges(ict_rigs):
     e = mesh_edges(rig.faces)
     cross = rig.expressive[e[:, 0]] != rig.expressive[e[:, 1]]
     np.testing.assert_array_equal(np.union1d(e[cross][:, 0], e[cross][:, 1])[rig.expressive[np.union1d(e[cross][:, 0], e[cross][:, 1])]], bv)
+
+
+# found by a mutation review: the suite missed a change here
+def test_smoothstep_profile():
+    np.testing.assert_allclose(smoothstep_falloff(np.array([0.0, 2.5, 5, 7.5, 10, 12]), 10.0),
+                               [1, 0.84375, 0.5, 0.15625, 0, 0], atol=1e-12)
+
+
+# found by a mutation review: the suite missed a change here
+def test_smoothing_keeps_a_row_whose_rescale_would_exceed_two():
+    infl = np.array([[1, 2, 0, 0, 0, 0], [0, 0, 0, 0, 0, 0], [2, 1, 0, 0, 0, 0]], np.int32)
+    w = np.array([[2, -1, 0, 0, 0, 0], [1, 0, 0, 0, 0, 0], [2, -1, 0, 0, 0, 0]], np.float32)
+    allowed = np.array([[1, 1, 1], [0, 1, 1], [1, 1, 1]], bool)  # vertex 1 may not use marker 0
+    i2, w2 = smooth_weights(np.array([[0, 1, 2]]), infl, w, np.ones(3, bool), np.array([1, 0, 1], bool), 1,
+                            allowed_markers=allowed)
+    np.testing.assert_array_equal(w2[1], w[1])

@@ -49,3 +49,13 @@ def test_too_few_points():
         kabsch(P, P)
     with pytest.raises(RecordError, match="one shape"):
         kabsch(np.zeros((4, 3)), np.zeros((5, 3)))
+
+
+# found by a mutation review: the suite missed a change here
+def test_kabsch_weights_are_used():
+    rng = np.random.default_rng(0)
+    src = rng.normal(size=(6, 3)) * 20
+    dst = src + [1.0, 2.0, 3.0]
+    dst[5] += [0.0, 0.0, 30.0]  # an outlier
+    T = kabsch(src, dst, weights=[1, 1, 1, 1, 1, 0])
+    np.testing.assert_allclose(T[:3, 3], [1, 2, 3], atol=1e-9)

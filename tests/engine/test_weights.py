@@ -273,3 +273,70 @@ def test_bad_parameters_are_refused():
         W.project_barycentric(mm, mm.positions, np.zeros(3, dtype=int))
     with pytest.raises(RigError, match=r"control points must be \(5, 3\)"):
         W.edge_coefficients(mm, np.zeros((4, 3)), lam_affine=1.0)
+
+
+# found by a mutation review: the suite missed a change here
+def test_shared_opposite_marker_is_counted_once():
+    # B=1 interior with valence 3: marker 3 lies across both AB and BC of triangle 0
+    pts = np.array([[0.0, 0, 0], [10, 0, 0], [5, 8, 0], [8, 3, -6.0]])
+    mm = MarkerMesh(pts, np.array([[0, 1, 2], [1, 0, 3], [2, 1, 3]]))
+    assert mm.opposite[0, 0] == mm.opposite[0, 1] == 3
+    P = 0.5 * (pts[mm.edges[:, 0]] + pts[mm.edges[:, 1]]) + np.array([0, 0, 2.0])
+    em, ec = W.edge_coefficients(mm, P, lam_affine=0.01)
+    bary = np.array([[0.2, 0.5, 0.3]])
+    infl, w = W.six_weights(mm, np.array([0]), bary, em, ec)
+    np.testing.assert_allclose(w.astype(np.float64).sum(1), 1.0, atol=1e-6)
+    nz = infl[0][w[0] != 0]
+    assert len(nz) == len(set(nz.tolist()))
+
+
+# found by a mutation review: the suite missed a change here
+def test_vertex_beyond_the_apex_is_projected_orthogonally():
+    R = 50.0
+    ang = np.array([[0.0, 0.0], [0.3, 0.0], [0.15, 0.28], [-0.15, 0.28], [0.45, 0.28], [0.15, -0.28]])
+    pts = R * np.stack([np.sin(ang[:, 0]) * np.cos(ang[:, 1]), np.sin(ang[:, 1]), np.cos(ang[:, 0]) * np.cos(ang[:, 1])], 1)
+    mm = MarkerMesh(pts, np.array([[0, 1, 2], [0, 2, 3], [1, 4, 2], [0, 5, 1]]))
+    N, C = mm.edge_plane_normals[0], mm.corners[0]
+    apex = np.linalg.solve(N, np.einsum("jk,jk->j", N, C))
+    q = (apex + (apex - C.mean(0)) * 0.5)[None]  # beyond the apex, away from T
+    pr = W.project_barycentric(mm, q, np.zeros(1, dtype=np.int64))
+    assert pr.orthogonal[0]
+    h = (q[0] - C[0]) @ mm.normals[0]
+    np.testing.assert_allclose(pr.projected[0], q[0] - h * mm.normals[0], atol=1e-9)
+
+
+# found by a mutation review: the suite missed a change here
+def test_largest_weight_absorbs_float32_rounding_exactly():
+    slots = np.tile(np.arange(6), (200, 1))
+    rng = np.random.default_rng(0)
+    wts = rng.dirichlet(np.ones(6), size=200)
+    infl, w = W.pack_influences(slots, wts, np.zeros(200, bool))
+    np.testing.assert_array_equal(w[:, 0], (1.0 - w[:, 1:].astype(np.float64).sum(1)).astype(np.float32))
+
+
+# found by a mutation review: the suite missed a change here
+def test_lips_rule_also_drops_a_marker_separated_from_an_edge_end():
+    pts = np.array([[0.0, 0, 0], [10, 0, 1], [5, 6, 2], [5, -6, 2]])
+    mm = MarkerMesh(pts, np.array([[0, 1, 2], [1, 0, 3]]))
+    P = W.fit_control_points(mm, mm.positions, np.full(4, -1), np.zeros((4, 3)), lam_fit=1.0) + [0, 0, 1.5]
+    sep = np.zeros((4, 4), bool)
+    sep[2, 0] = sep[0, 2] = True  # C separated from A, an end of the other triangle (A, B, D)
+    em, ec = W.edge_coefficients(mm, P, lam_affine=0.01, separated=sep)
+    e = int(np.flatnonzero((mm.edges == [0, 1]).all(1))[0])
+    assert em[e, 2] == -1 and ec[e, 2] == 0.0
+
+
+# found by a mutation review: the suite missed a change here
+def test_fit_of_one_vertex_matches_the_closed_form():
+    pts = np.array([[0.0, 0, 0], [10, 0, 0], [0, 10, 0]])
+    mm = MarkerMesh(pts, np.array([[0, 1, 2]]))
+    v = np.array([[5.0, 0.0, 3.0]])
+    bary = np.array([[0.5, 0.5, 0.0]])
+    for lam in (0.1, 1.0, 10.0):
+        P = W.fit_control_points(mm, v, np.array([0]), bary, lam_fit=lam)
+        e = int(np.flatnonzero((mm.edges == [0, 1]).all(1))[0])
+        mid = 0.5 * (pts[0] + pts[1])
+        r = v[0] - 0.25 * pts[0] - 0.25 * pts[1]  # S - corner term = 2 * 0.25 * P
+        lam_e = lam * (0.25 + 0.25)              # D_e = (2 ab)^2 = 0.25
+        want = (0.5 * r + lam_e * mid) / (0.25 + lam_e)
+        np.testing.assert_allclose(P[e], want, atol=1e-9)

@@ -199,3 +199,12 @@ def test_write_refuses_frames_beyond_the_header(tmp_path, jaw):
     with pytest.raises(TakeFormatError, match="1..65535"):
         write_c3d(small_take(jaw, 5).replace(first_frame=0), tmp_path / "zero.c3d")
     assert list(tmp_path.iterdir()) == []
+
+
+# found by a mutation review: the suite missed a change here
+def test_dec_float_residual_words():
+    from mimika.io.c3d import C3DLayout, _residual_words
+    words = np.array([[1.0, 2.0, 3.0, 7.0]], dtype="<f4")  # one frame, one point: x y z, fourth word
+    vax = (words * 4).astype("<f4").view("<u2").reshape(-1, 2)[:, ::-1].copy().tobytes()
+    lay = C3DLayout(1, 1, 1, True, "DEC", 0, 4, -1.0, 60.0)
+    np.testing.assert_array_equal(_residual_words(vax, lay), [[7.0]])

@@ -493,3 +493,11 @@ def test_a_retarget_result_exports_as_the_cli_does(tmp_path, samples):
     times, P = skinned_points(rep.path, time_codes=[1.0, 301.0])
     want = apply_transforms(deform(r.rig, r.take.positions[[0, 300]][:, r.rig.order_of(r.take.labels)]), r.head_transforms[[0, 300]])
     assert_allclose(P, want, atol=TOL_MM)
+
+
+# found by a mutation review: the suite missed a change here
+def test_reflection_head_transform_is_refused():
+    from mimika.errors import ExportError
+    from mimika.io.usd_skel import check_head_transforms
+    with pytest.raises(ExportError, match="rigid"):
+        check_head_transforms(np.diag([1.0, 1.0, -1.0, 1.0])[None], 1)
