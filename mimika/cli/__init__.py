@@ -102,7 +102,11 @@ def main(argv: list[str] | None = None) -> int:
         except OSError as exc:  # unreadable or unwritable paths (missing, a directory, a file in the way, ...)
             # a failed rename names the temporary first and the real output second: say the output
             name = getattr(exc, "filename2", None) or getattr(exc, "filename", None) or ""
-            sys.stderr.write(f"mimika {args.command}: error: {exc.strerror or exc}{': ' + str(name) if name else ''}\n")
+            if isinstance(exc, IsADirectoryError) and name:
+                msg = f"{name}: expected a file, got a directory"
+            else:
+                msg = f"{exc.strerror or exc}{': ' + str(name) if name else ''}"
+            sys.stderr.write(f"mimika {args.command}: error: {msg}\n")
             return 2
         except KeyboardInterrupt:
             sys.stderr.write(f"mimika {args.command}: interrupted\n")

@@ -67,7 +67,7 @@ def run(args) -> int:
     check_not_input(args.output, inputs)
     if args.transforms:
         check_not_input(args.transforms, inputs)
-        if Path(args.transforms).suffix != ".npz":
+        if Path(args.transforms).suffix.lower() != ".npz":
             raise OutputError(f"--transforms must end in .npz, got {args.transforms!r}")
     take = read_take(args.take)
     if Path(args.output).suffix.lower() == ".c3d":

@@ -27,7 +27,7 @@ def register(sub) -> None:
                        "or snap a hand-given JSON file ({'units': 'mm', 'points': {name: [x, y, z]}}) to the surface.")
     p.add_argument("scan", help="the scan (any format read_mesh reads)")
     p.add_argument("-o", "--output", required=True, help="the fiducial JSON to write")
-    p.add_argument("--preview", help="also write a front-view PNG with the fiducials marked")
+    p.add_argument("--preview", help="also write a front-view PNG (.png) with the fiducials marked")
     p.add_argument("--given", help="a hand-given fiducial JSON: snap it instead of detecting")
     p.add_argument("--template-dir", default=None, help="ICT-FaceKit folder (or template .npz) of the template (default: the ICT face region shipped with mimika)")
     p.add_argument("--units", choices=("mm", "cm", "m"), help="the scan's units (default: sidecar or auto)")
@@ -42,9 +42,9 @@ def run(args) -> int:
     if Path(args.output).suffix.lower() != ".json":
         raise OutputError(f"-o must end in .json, got {args.output!r}")
     if args.preview:
-        check_not_input(args.preview, inputs)
-        if Path(args.preview).resolve() == Path(args.output).resolve():
-            raise OutputError(f"--preview and -o must be two files, got {args.output!r} for both")
+        if Path(args.preview).suffix.lower() != ".png":
+            raise OutputError(f"--preview must end in .png, got {args.preview!r}")
+        check_not_input(args.preview, inputs)  # .png and .json: never the same file as -o
     mesh = read_mesh(args.scan, units=args.units, scale=args.scale)
     check_head_size(mesh, args.scan)
     if args.given:

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import math
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -221,6 +222,14 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
+def _npz_members(path: Path) -> set[str]:
+    try:
+        with zipfile.ZipFile(path) as z:
+            return set(z.namelist())
+    except (OSError, zipfile.BadZipFile):
+        return set()
+
+
 def run(args) -> int:
     path = Path(args.file)
     if not path.exists():
@@ -234,6 +243,8 @@ def run(args) -> int:
         try:
             rig = Rig.load(path)
         except RigError as rig_exc:  # not a rig: example shapes, or neither
+            if _npz_members(path) >= {"meta.npy", "influences.npy"}:
+                raise  # a rig, damaged: the rig reader's own message
             try:
                 info = shapes_summary(path)
             except RigError as exc:

@@ -127,7 +127,7 @@ def _warn_about_markers(rig, given: dict) -> None:
 
 def run(args) -> int:
     out = Path(args.output)
-    if out.suffix != ".npz":
+    if out.suffix.lower() != ".npz":
         raise RigError(f"-o must name a .npz rig file, got {args.output!r}")
     if args.marker and not args.export_colored:
         raise RigError("--marker needs --export-colored GLB")

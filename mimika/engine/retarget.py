@@ -40,6 +40,10 @@ __all__ = ["Retarget", "retarget", "group_gains", "source_fiducials_from_take", 
 #: Eq. 2 placement also accepts the normal line's hit within this many times the marker's
 #: closest-surface distance (see :func:`mimika.engine.place_markers`).
 PLACEMENT_RELATIVE = 1.5
+#: A take whose neutral markers span less or more than this (mm, largest bounding-box side) is
+#: warned about: in the wrong units (the 41 AnimFace markers span about 150 mm).
+MIN_TAKE_SPAN_MM = 30.0
+MAX_TAKE_SPAN_MM = 1500.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -228,6 +232,13 @@ def retarget(
     if not np.isfinite(neutral).all():
         bad = [lab for lab, ok in zip(labels, np.isfinite(neutral).all(1)) if not ok]
         raise RetargetError(f"the neutral frame must have every marker; missing {bad} (fill gaps or pick another frame)")
+    span = float(np.ptp(neutral, axis=0).max())
+    if not MIN_TAKE_SPAN_MM <= span <= MAX_TAKE_SPAN_MM:
+        # the warp does not care about scale, so the run would succeed and hide a units mistake
+        warnings.warn(
+            f"the take's markers span {span:.3g} mm in its neutral frame, where a face's markers span "
+            f"{MIN_TAKE_SPAN_MM:g}-{MAX_TAKE_SPAN_MM:g} mm: check its units (read_take(..., units=...), "
+            "a C3D's POINT:UNITS)", MimikaWarning, stacklevel=2)
 
     src_fid = source_fiducials if source_fiducials is not None else source_fiducials_from_take(neutral, labels, layout)
     tgt_fid = target_fiducials if target_fiducials is not None else find_fiducials(target_mesh, template=template)

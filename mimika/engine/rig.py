@@ -20,7 +20,7 @@ import scipy.sparse as sp
 
 from mimika._atomic import atomic_path
 from mimika.engine._checks import frozen_array, unique_labels
-from mimika.errors import NPZ_READ_ERRORS, RigError
+from mimika.errors import NPZ_READ_ERRORS, RecordError, RigError
 
 __all__ = ["Rig", "mesh_hash", "RIG_FORMAT", "N_INFLUENCES"]
 
@@ -234,7 +234,7 @@ class Rig:
     def save(self, path: str | os.PathLike) -> Path:
         """Write the rig to ``path`` (``.npz``, no pickle), atomically. Returns the path."""
         path = Path(path)
-        if path.suffix != ".npz":
+        if path.suffix.lower() != ".npz":
             raise RigError(f"a rig file must end in .npz, got {path.name!r}")
         meta = {"format": RIG_FORMAT, "labels": list(self.labels), "provenance": self.provenance}
         arrays = {k: np.ascontiguousarray(getattr(self, k)) for k in _ARRAYS}
@@ -258,8 +258,12 @@ class Rig:
             raise RigError(f"{path}: not a mimika rig file (expected a .npz zip archive, got {magic!r}...)")
         try:
             with np.load(path, allow_pickle=False) as z:
-                meta = json.loads(str(z["meta"][()]))
-                arrays = {k: z[k] for k in _ARRAYS}
+                members = {k: z[k] for k in ("meta", *_ARRAYS)}
+            bad = sorted(k for k, v in members.items() if not isinstance(v, np.ndarray))
+            if bad:  # NpzFile hands over a member that is not .npy data as raw bytes
+                raise ValueError(f"members {bad} are not .npy arrays")
+            meta = json.loads(str(members.pop("meta")[()]))
+            arrays = members
         except FileNotFoundError:
             raise
         except (*NPZ_READ_ERRORS, KeyError, json.JSONDecodeError) as exc:
@@ -274,7 +278,10 @@ class Rig:
         prov = meta.get("provenance", {})
         if not isinstance(prov, dict):
             raise RigError(f"{path}: rig provenance must be a JSON object, got {type(prov).__name__}")
-        rig = cls(labels=tuple(names), provenance=prov, **arrays)
+        try:
+            rig = cls(labels=tuple(names), provenance=prov, **arrays)
+        except (RigError, RecordError) as exc:  # a field that fails the record's checks
+            raise RigError(f"{path}: {exc}") from None
         if vertices is not None:
             fh = mesh_hash(vertices, faces if faces is not None else rig.faces)
             if fh != rig.mesh_hash:

@@ -490,7 +490,7 @@ def write_c3d(take: Take, path: str | os.PathLike) -> Path:
     c["data"]["points"] = pts
     c["data"]["meta_points"] = {"residuals": np.where(missing, -1.0, 0.0).T[None].copy()}
     c["header"]["points"]["first_frame"] = int(take.first_frame) - 1  # ezc3d counts from 0
-    with atomic_path(p) as tmp:
+    with atomic_path(p, suffix=".c3d") as tmp:  # ezc3d appends .c3d to any other spelling (x.C3D)
         try:
             c.write(str(tmp))
         except (RuntimeError, ValueError, OSError) as exc:

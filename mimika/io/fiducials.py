@@ -61,6 +61,9 @@ def _ict_arrays(ict_dir) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Neutral (mm), triangles and landmarks from an ICT folder or a template ``.npz`` file."""
     path = Path(ict_dir)
     if path.is_dir():
+        if not (path / "ict_expressions_53.npz").is_file():
+            raise FiducialError(f"{path}: expected an ICT-FaceKit folder holding ict_expressions_53.npz, or a template .npz, "
+                                f"got a folder without it")
         path = path / "ict_expressions_53.npz"
     try:
         with np.load(path, allow_pickle=False) as z:

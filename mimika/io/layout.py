@@ -87,6 +87,10 @@ def read_layout(path: str | os.PathLike) -> MarkerLayout:
         for g in gl:
             groups.setdefault(g, []).append(label)
 
+    unknown = sorted({g for pair in seps for g in pair} - set(groups)) if "separations" in head else []
+    if unknown:  # a typo would silently drop the lips or eyelids rule
+        raise _fail(path, f"layout.separations name groups no marker has: {unknown}; the layout's groups are {sorted(groups)}")
+
     triangles = None
     tri = data.get("triangulation")
     if tri is not None:
@@ -117,8 +121,10 @@ def _q(s: str) -> str:
 def format_layout(layout: MarkerLayout) -> str:
     """The TOML text of ``layout`` (what :func:`read_layout` reads back to an equal layout)."""
     lines = ["[layout]", f"name = {_q(layout.name)}"]
-    seps = ", ".join(f"[{_q(a)}, {_q(b)}]" for a, b in layout.separations)
-    lines += [f"separations = [{seps}]", "", "[markers]"]
+    if tuple(map(tuple, layout.separations)) != tuple(map(tuple, DEFAULT_SEPARATIONS)):  # the default is implied
+        seps = ", ".join(f"[{_q(a)}, {_q(b)}]" for a, b in layout.separations)
+        lines.append(f"separations = [{seps}]")
+    lines += ["", "[markers]"]
     for lab in layout.labels:
         parts = []
         if lab in layout.fiducials:

@@ -45,6 +45,8 @@ UNITS: dict[str, float] = {"mm": 1.0, "cm": 10.0, "m": 1000.0}
 MESH_SUFFIXES = (".obj", ".ply", ".stl", ".off", ".glb", ".gltf")
 _SIDECAR_KEYS = {"units", "scale", "texture", "flip_v"}
 _OBJ_V = re.compile(rb"^v[ \t]+(\S+)[ \t]+(\S+)[ \t]+(\S+)", re.MULTILINE)
+#: A face (``f``) line with a vertex index 0 (``0``, ``0/..``, ``-0``): invalid in OBJ.
+_OBJ_ZERO_INDEX = re.compile(rb"^[ \t]*f[ \t](?:[^\n]*?[ \t])??-?0+(?=[/ \t\r\n]|$)", re.MULTILINE)
 
 
 def _fail(path, msg: str) -> MeshFormatError:
@@ -149,6 +151,11 @@ def _load_text(path: Path):
     if b"\x00" in data[:65536]:
         raise MeshFormatError("the file is not text (binary data under a text format's name?)")
     text = _utf8(data)
+    if path.suffix.lower() == ".obj":
+        zero = _OBJ_ZERO_INDEX.search(text)
+        if zero:  # trimesh drops such a face without a word
+            line = text.count(b"\n", 0, zero.start()) + 1
+            raise MeshFormatError(f"line {line}: expected face indices from 1 (OBJ counts from 1, or back from -1), got 0")
     for name in re.findall(rb"^\s*mtllib\s+(.+?)\s*$", text, flags=re.M):
         mtl = path.parent / name.decode("utf-8")
         if not mtl.is_file():  # trimesh then gives the mesh a grey placeholder texture, silently
@@ -167,6 +174,8 @@ def _load(path: Path):
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             return trimesh.load(str(path), process=False)
+    except MeshFormatError as exc:  # mimika's own check of the text
+        raise _fail(path, str(exc)) from None
     except Exception as exc:  # trimesh raises anything from KeyError to struct.error
         what = str(exc).splitlines()[0][:120] if str(exc) else type(exc).__name__
         kind = path.suffix.lstrip(".").upper()

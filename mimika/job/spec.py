@@ -25,6 +25,7 @@ from mimika.errors import JobError, MimikaError, OutputError, RenderError
 from mimika.frames import FrameRange
 from mimika.engine.filters import check_resample_rate, resampled_frames
 from mimika.io import read_layout, read_mesh, read_take
+from mimika.io.c3d import check_c3d_frames
 from mimika.io.mesh import check_head_size
 from mimika.io.usd import SUFFIXES as USD_SUFFIXES
 from mimika.render.camera import parse_camera
@@ -520,7 +521,9 @@ def check_job_inputs(job: JobSpec) -> None:
     reads, and has the groups ``[gains]`` names), and that no output is one of the job's input
     files: no explicit output path is an input, no input lies in a unit's folder (rewritten:
     fiducials.json, manifest.json, report/, textures) and none is the job's report; and, with
-    ``cleanup.rate``, that it is within the resampling cap of every take."""
+    ``cleanup.rate``, that it is within the resampling cap of every take; with ``cleanup.lowpass``,
+    that it is below every take's Nyquist rate; with a ``.c3d`` take output, that the frame
+    numbers fit a C3D header."""
     units = job_units(job)
     try:
         layout = read_layout(job.layout)
@@ -555,7 +558,8 @@ def check_job_inputs(job: JobSpec) -> None:
         if (job.output / name).resolve() in inputs:
             raise JobError(f"expected the job's inputs outside its outputs, got {str(job.output / name)!r} (the job's report)")
     ranged = job.frames is not None and (job.frames.frames.start is not None or job.frames.frames.stop is not None)
-    if job.cleanup.rate is not None or job.neutral_frame is not None or ranged:
+    c3d_out = job.take_out is not None and str(job.take_out.path).lower().endswith(".c3d")
+    if job.cleanup.rate is not None or job.cleanup.lowpass is not None or job.neutral_frame is not None or ranged or c3d_out:
         # these need each take's rate and frames: read them now, so no unit starts work to fail
         for t in job.takes:
             try:
@@ -563,6 +567,9 @@ def check_job_inputs(job: JobSpec) -> None:
             except (MimikaError, OSError):
                 continue  # an unreadable take fails its own units, not the job (tests/job: failures are isolated)
             n = take.n_frames
+            if job.cleanup.lowpass is not None and not job.cleanup.lowpass < take.rate / 2:
+                raise JobError(f"cleanup.lowpass: expected a cutoff below {take.rate / 2:g} Hz (half {t.name}'s "
+                               f"{take.rate:g} Hz rate), got {job.cleanup.lowpass:g}")
             if job.cleanup.rate is not None:
                 try:
                     check_resample_rate(take, job.cleanup.rate)
@@ -571,6 +578,11 @@ def check_job_inputs(job: JobSpec) -> None:
                 if job.cleanup.rate != take.rate:  # the frames resample_report will give
                     n = resampled_frames(n, take.rate, job.cleanup.rate)
             first, last = take.first_frame, take.first_frame + n - 1
+            if c3d_out:
+                try:
+                    check_c3d_frames(first, n)
+                except MimikaError as exc:
+                    raise JobError(f"output.take.path: {exc} ({t.name})") from None
             if job.neutral_frame is not None and not first <= job.neutral_frame <= last:
                 raise JobError(f"job.neutral_frame: expected a frame number of {t.name} in {first}:{last}, got {job.neutral_frame}")
             if ranged and not job.frames.frames.clip(first, last):

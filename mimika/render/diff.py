@@ -270,8 +270,10 @@ def compare_sequences(ref, out, *, threshold: float = DEFAULT_THRESHOLD, max_fra
     RenderError
         Frames missing on either side (named), sizes that differ, unreadable files.
     """
-    if not threshold >= 0 or not 0 <= max_fraction <= 1:
-        raise RenderError(f"threshold must be >= 0 and max_fraction in [0, 1], got {threshold} and {max_fraction}")
+    if not threshold >= 0:
+        raise RenderError(f"threshold must be >= 0, got {threshold}")
+    if not 0 <= max_fraction <= 1:
+        raise RenderError(f"max_fraction must lie in [0, 1], got {max_fraction}")
     if suffix is None:
         suffix = _folder_kind(ref)
     rf, of = collect_frames(ref, suffix), collect_frames(out, suffix)

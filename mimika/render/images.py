@@ -16,7 +16,11 @@ EXR channels written by :func:`write_exr`:
 
 from __future__ import annotations
 
+import contextlib
 import os
+import sys
+import tempfile
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -111,14 +115,38 @@ def write_exr(path: str | os.PathLike, rgba, *, z=None, normals=None) -> Path:
     return path
 
 
+@contextlib.contextmanager
+def _quiet_c_output() -> Iterator[None]:
+    """Hold back what C++ libraries print on file descriptors 1 and 2 (OpenEXR prints each error
+    there as well as raising it), so a bad file gives mimika's one line, not six."""
+    fds = []
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+            fds.append(stream.fileno())
+        except (AttributeError, OSError, ValueError):  # not a real file (captured): leave it
+            pass
+    saved = [os.dup(fd) for fd in fds]
+    try:
+        with tempfile.TemporaryFile() as sink:
+            for fd in fds:
+                os.dup2(sink.fileno(), fd)
+            yield
+    finally:
+        for fd, keep in zip(fds, saved):
+            os.dup2(keep, fd)
+            os.close(keep)
+
+
 def read_exr(path: str | os.PathLike) -> dict[str, np.ndarray]:
     """Read an EXR into ``{"RGBA": (H, W, 4), "Z": (H, W), "N": (H, W, 3)}`` float32 (those present).
 
     Channels named otherwise are returned under their own names.
     """
     try:
-        f = OpenEXR.File(str(path))
-        ch = {k: np.asarray(v.pixels) for k, v in f.channels().items()}
+        with _quiet_c_output():
+            f = OpenEXR.File(str(path))
+            ch = {k: np.asarray(v.pixels) for k, v in f.channels().items()}
     except FileNotFoundError:
         raise
     except (OSError, RuntimeError, ValueError) as exc:

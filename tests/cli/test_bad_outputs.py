@@ -3,10 +3,16 @@ no input overwritten (found by a review that ran every command on such input).""
 
 from __future__ import annotations
 
+import subprocess
+import sys
+import zipfile
+
 import numpy as np
 import pytest
 
 from mimika.cli import main
+from mimika.engine import Rig
+from mimika.io import read_take
 
 
 def _one_line_exit_2(capsys, argv) -> str:
@@ -52,8 +58,9 @@ def test_a_later_bad_output_leaves_no_earlier_one_written(capsys, tmp_path, samp
     _one_line_exit_2(capsys, ["retarget", str(samples / "animface" / "Nose.c3d"), "--layout", str(samples / "animface" / "animface41.layout.toml"),
                               "--target", str(head_path), "-o", str(tmp_path / "rt")])
     assert sorted(p.name for p in (tmp_path / "rt").iterdir()) == ["retarget.json"]
-    line = _one_line_exit_2(capsys, ["fiducials", str(head_path), "-o", str(tmp_path / "e.json"), "--preview", str(tmp_path / "e.json")])
-    assert "--preview and -o must be two files" in line and not (tmp_path / "e.json").exists()
+    for preview in ("e.json", "e.jpg"):  # the preview is a PNG, so it never lands on -o or under another suffix
+        line = _one_line_exit_2(capsys, ["fiducials", str(head_path), "-o", str(tmp_path / "e.json"), "--preview", str(tmp_path / preview)])
+        assert "--preview must end in .png" in line and not (tmp_path / "e.json").exists() and not (tmp_path / preview).exists()
 
 
 def test_damaged_files_are_one_line(capsys, tmp_path, head_path, retarget_out):
@@ -170,3 +177,52 @@ def test_options_that_would_be_ignored_are_refused(capsys, tmp_path, samples, re
             assert "\n" not in line
         assert fix in line, line
     assert list(tmp_path.iterdir()) == []
+
+
+def test_damaged_rigs_and_odd_inputs_are_one_line_naming_the_file(capsys, tmp_path, head_path, retarget_out, samples):
+    # a valid zip whose members are not .npy data
+    garbage = tmp_path / "garbage.npz"
+    with zipfile.ZipFile(garbage, "w") as z:
+        for key in ("meta", "influences", "weights"):
+            z.writestr(f"{key}.npy", b"garbage")
+    take, ht = str(retarget_out / "Nose.c3d"), str(retarget_out / "head_transforms.npy")
+    for args in (["info", str(garbage)],
+                 ["export-usd", take, "--rig", str(garbage), "--head-transforms", ht, "-o", str(tmp_path / "g.usda")]):
+        line = _one_line_exit_2(capsys, args)
+        assert f"{garbage}: not a mimika rig file, or a damaged one" in line and "example shapes" not in line
+    # a rig with a bad array: the message names the file, and info does not add the shapes reader's complaint
+    with np.load(retarget_out / "rig.npz", allow_pickle=False) as z:
+        members = {k: z[k] for k in z.files}
+    members["weights"] = np.full_like(members["weights"], np.nan)
+    nan = tmp_path / "nan.npz"
+    np.savez(nan, **members)
+    line = _one_line_exit_2(capsys, ["info", str(nan)])
+    assert line.startswith(f"mimika info: error: {nan}: ") and "finite" in line and "example shapes" not in line
+    assert Rig.load(retarget_out / "rig.npz").n_vertices > 0  # the intact rig still reads
+    # a folder where a file belongs
+    folder = tmp_path / "a_folder.toml"
+    folder.mkdir()
+    line = _one_line_exit_2(capsys, ["clean", take, "-o", str(tmp_path / "c.csv"), "--layout", str(folder)])
+    assert f"{folder}: expected a file, got a directory" in line
+    line = _one_line_exit_2(capsys, ["fiducials", str(head_path), "-o", str(tmp_path / "f.json"), "--template-dir", str(tmp_path)])
+    assert "expected an ICT-FaceKit folder holding ict_expressions_53.npz, or a template .npz" in line
+    assert not (tmp_path / "c.csv").exists() and not (tmp_path / "g.usda").exists() and not (tmp_path / "f.json").exists()
+
+
+def test_an_uppercase_c3d_suffix_is_written_and_leaves_no_temporary(tmp_path, retarget_out, capsys):
+    out = tmp_path / "z.C3D"
+    assert main(["clean", str(retarget_out / "Nose.c3d"), "-o", str(out)]) == 0
+    assert read_take(out).n_frames == read_take(retarget_out / "Nose.c3d").n_frames
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["z.C3D"]
+
+
+def test_diff_of_a_truncated_exr_prints_one_line_and_nothing_on_stdout(tmp_path):
+    from mimika.render.images import write_exr
+
+    good = write_exr(tmp_path / "a" / "f.0001.exr", np.random.default_rng(0).random((32, 32, 4), dtype=np.float32))
+    bad = tmp_path / "b" / "f.0001.exr"
+    bad.parent.mkdir()
+    bad.write_bytes(good.read_bytes()[:500])
+    proc = subprocess.run([sys.executable, "-m", "mimika", "diff", str(good), str(bad)], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and proc.stdout == ""
+    assert proc.stderr.count("\n") == 1 and f"{bad}: expected a readable OpenEXR image" in proc.stderr

@@ -68,7 +68,7 @@ def test_falloff_and_smooth_options_reach_the_rig(files, tmp_path, capsys):
 
 
 def test_vertex_csv_gives_the_same_rig(files, tmp_path):
-    a, b = tmp_path / "a.npz", tmp_path / "b.npz"
+    a, b = tmp_path / "a.npz", tmp_path / "b.NPZ"  # the suffix in any case, as for every output
     assert _run(files, "--markers", str(files / "pos.csv"), "-o", str(a), "--quiet") == 0
     assert _run(files, "--markers", str(files / "vid.csv"), "-o", str(b), "--quiet") == 0
     ra, rb = Rig.load(a), Rig.load(b)

@@ -297,3 +297,19 @@ def test_a_take_stabilised_already_is_warned_about(ict, layout):
         warnings.simplefilter("error", MimikaWarning)
         retarget(moving, layout, ict[0], target_fiducials=_own_fiducials(ict, layout), build=False)
         retarget(still, layout, ict[0], target_fiducials=_own_fiducials(ict, layout), build=False, stabilized=True)
+
+
+def test_a_take_in_the_wrong_units_is_warned_about(ict, layout):
+    """The warp does not care about scale, so a take in metres labelled mm would retarget and hide
+    the mistake: its span is said. The real-size take is not warned about."""
+    import warnings
+
+    take, _, _ = _take(ict, F=3)
+    fid = _own_fiducials(ict, layout)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", MimikaWarning)
+        retarget(take, layout, ict[0], target_fiducials=fid, build=False)
+    for factor, span in ((1e-3, r"0\.\d+ mm"), (1e3, r"[\d.]+e\+05 mm")):
+        scaled = take.replace(positions=take.positions * factor)
+        with pytest.warns(MimikaWarning, match=rf"the take's markers span {span} in its neutral frame, where a face's markers span 30-1500 mm: check its units"):
+            retarget(scaled, layout, ict[0], target_fiducials=fid, build=False)

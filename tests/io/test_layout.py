@@ -55,6 +55,9 @@ def test_hand_triangles_round_trip(tmp_path):
         ("[markers]\na = { fiducial = 'nose' }\n", "must be one of"),
         ("[markers]\na = 3\n", "must be a table"),
         ("[layout]\nseparations = [['a']]\n[markers]\na = {}\n", "pairs"),
+        # a typo in a group name would silently drop the lips rule
+        ("[layout]\nseparations = [['nosuch', 'lo']]\n[markers]\na = { groups = ['up'] }\nb = { groups = ['lo'] }\n",
+         r"layout.separations name groups no marker has: \['nosuch'\]; the layout's groups are \['lo', 'up'\]"),
         ("[markers]\na = {}\n[triangulation]\ntriangles = [['a', 'b', 'c']]\n", "not in the layout"),
     ],
 )

@@ -263,3 +263,15 @@ def test_binary_data_under_a_text_name_says_so(tmp_path, head_path):
     p.write_bytes(head_path.read_bytes())  # a GLB renamed
     with pytest.raises(MeshFormatError, match=r"the file is not text \(binary data under a text format's name\?\)"):
         read_mesh(p)
+
+
+def test_an_obj_face_with_index_0_is_refused_not_dropped(tmp_path):
+    # OBJ counts from 1 (or back from -1): trimesh drops a face with a 0 without a word
+    verts = "v 0 0 0\nv 100 0 0\nv 0 100 0\nv 0 0 100\n"
+    bad = tmp_path / "zero.obj"
+    bad.write_text(verts + "f 1 2 3\nf 1 3 4\nf 1/1/1 0/2/2 4\n")
+    with pytest.raises(MeshFormatError, match=r"zero.obj: line 7: expected face indices from 1 .*, got 0$"):
+        read_mesh(bad, units="mm")
+    ok = tmp_path / "ok.obj"  # 10, 20 and -1 are indices, vt 0 is not a vertex index
+    ok.write_text(verts + "f 1 2 3\nf 1 3 4\nf -4 2/0 -1\n")
+    assert len(read_mesh(ok, units="mm").faces) == 3

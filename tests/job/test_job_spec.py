@@ -9,6 +9,7 @@ import pytest
 
 from mimika.cli import main
 from mimika.errors import JobError, OutputError
+from mimika.io import read_take, write_take
 from mimika.job.spec import FrameRange, contained_path, job_units, load_job
 from mimika.job.unit import _common, unit_keys
 
@@ -298,3 +299,19 @@ def test_a_target_in_the_wrong_units_is_refused_before_any_unit(capsys, tmp_path
     job = _job(tmp_path, samples, target=f'[[target]]\nname = "lps"\nmesh = "{head}"\nunits = "mm"\n')
     line = _run_error(capsys, tmp_path, job)
     assert "target[0].mesh: " in line and "got 8.55 mm (read as mm): check target[0].units or target[0].scale" in line
+
+
+def test_a_lowpass_above_a_takes_nyquist_rate_is_refused_before_any_unit(capsys, tmp_path, samples):
+    line = _run_error(capsys, tmp_path, _job(tmp_path, samples, "[cleanup]\nlowpass = 100.0\n"))
+    assert "cleanup.lowpass: expected a cutoff below 30 Hz (half Jaw.c3d's 60 Hz rate), got 100" in line
+
+
+def test_a_c3d_take_output_its_frames_cannot_fit_is_refused_before_any_unit(capsys, tmp_path, samples):
+    # Motive numbers frames from 0, which a C3D header cannot hold
+    src = read_take(samples / "animface" / "Jaw.c3d")
+    zero = tmp_path / "zero.csv"
+    write_take(src.replace(positions=src.positions[:30], residuals=None, first_frame=0), zero)
+    job = _job(tmp_path, samples, "[output]\ntake = true\n")
+    job.write_text(job.read_text().replace(str(samples / "animface" / "Jaw.c3d"), str(zero)))
+    line = _run_error(capsys, tmp_path, job)
+    assert "output.take.path: C3D frame numbers must lie in 1..65535, got 0..29" in line and "(zero.csv)" in line

@@ -143,3 +143,10 @@ def test_point_caches(tmp_path, rng):
     np.save(tmp_path / "o.npy", np.array([{"x": 1}], dtype=object), allow_pickle=True)
     with pytest.raises(RenderError, match="point cache"):
         compare_point_caches(tmp_path / "a.npy", tmp_path / "o.npy")
+
+
+def test_bad_thresholds_name_the_bad_one(tmp_path):
+    with pytest.raises(RenderError, match=r"^max_fraction must lie in \[0, 1\], got 2.0$"):
+        compare_sequences(tmp_path, tmp_path, max_fraction=2.0)
+    with pytest.raises(RenderError, match=r"^threshold must be >= 0, got -1$"):
+        compare_sequences(tmp_path, tmp_path, threshold=-1)

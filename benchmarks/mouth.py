@@ -1,0 +1,83 @@
+"""Where the rig folds: faces turned over at the mouth, per take and target, six-weight and peers.
+
+A face is *turned over* in a frame when its normal points against its rest normal (in head
+space, so head motion does not count). Every AnimFace take is retargeted onto both bundled heads
+(the scanned head, whose lips are closed, and the ICT head, whose lips part, with
+``preprocess=True``); the same retarget builds three rigs: mimika's defaults, linear barycentric
+weights on the same triangles (``weights="linear"``), and METHOD's hard border (no falloff band,
+no smoothing). The table gives, over all frames, the rest area of the turned faces (median,
+95th percentile and max, mm²) and where they lie. docs/rig.md ("Known limits at the mouth")
+reads it. Run: ``python benchmarks/mouth.py`` (about 60 s).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from _common import SAMPLES, machine_info, markdown_table
+
+from mimika.engine import deform, fill_gaps, retarget
+from mimika.io import load_fiducial_template, read_layout, read_mesh, read_take
+
+TAKES = ("Cheeks", "Eyebrows", "Jaw", "Nose")
+TARGETS = {
+    "scanned head (lips closed)": (SAMPLES / "lee-perry-smith-head" / "LeePerrySmith.glb", False),
+    "ICT head (lips part)": (SAMPLES / "ict-facekit" / "obj" / "generic_neutral_mesh.obj", True),
+}
+RIGS = {
+    "mimika (defaults)": {},
+    "linear barycentric": {"weights": "linear"},
+    "hard border (METHOD)": {"falloff": 0.0, "smooth_iterations": 0},
+}
+
+
+def turned_area(rig, head_positions, *, chunk: int = 64) -> tuple[np.ndarray, np.ndarray]:
+    """Per frame, the rest area (mm²) of the faces turned over; and per face, how many frames."""
+    f = rig.faces
+    rest = np.cross(rig.vertices[f[:, 1]] - rig.vertices[f[:, 0]], rig.vertices[f[:, 2]] - rig.vertices[f[:, 0]])
+    area = 0.5 * np.linalg.norm(rest, axis=1)
+    per_frame, per_face = [], np.zeros(len(f), dtype=np.int64)
+    for i in range(0, len(head_positions), chunk):  # chunks of frames, vectorised inside
+        v = deform(rig, head_positions[i : i + chunk])
+        n = np.cross(v[:, f[:, 1]] - v[:, f[:, 0]], v[:, f[:, 2]] - v[:, f[:, 0]])
+        turned = np.einsum("kfc,fc->kf", n, rest) < 0  # (k, faces)
+        per_frame.append(turned @ area)
+        per_face += turned.sum(axis=0)
+    return np.concatenate(per_frame), per_face
+
+
+def where(rig, per_face, layout) -> str:
+    """The share of turned face-frames whose owner triangle has a mouth marker, or lies outside."""
+    mouth = {rig.index(lab) for lab in layout.groups["mouth"] if lab in rig.labels}
+    owner = rig.owner[rig.faces]  # (faces, 3)
+    tri_mouth = np.array([bool(set(t) & mouth) for t in rig.triangles.tolist()] + [False])
+    at_mouth = tri_mouth[np.where(owner >= 0, owner, -1)].any(axis=1)
+    outside = (owner < 0).all(axis=1)
+    total = max(int(per_face.sum()), 1)
+    return (f"{per_face[at_mouth].sum() / total:.0%} mouth triangles, "
+            f"{per_face[outside & ~at_mouth].sum() / total:.0%} outside the marker mesh")
+
+
+def main() -> None:
+    layout = read_layout(SAMPLES / "animface" / "animface41.layout.toml")
+    template = load_fiducial_template()
+    print("## Faces turned over at the mouth\n")
+    print(machine_info() + "\n")
+    rows = []
+    for tname, (path, pre) in TARGETS.items():
+        mesh = read_mesh(path, preprocess=pre)
+        for take_name in TAKES:
+            take = fill_gaps(read_take(SAMPLES / "animface" / f"{take_name}.c3d"), layout, max_gap=0.25)
+            for rname, params in RIGS.items():
+                res = retarget(take, layout, mesh, template=template, rig_params=params)
+                per_frame, per_face = turned_area(res.rig, res.take.select(res.rig.labels))
+                k = int(np.argmax(per_frame))
+                rows.append([tname, take_name, rname, f"{int((per_frame > 0).sum())}/{len(per_frame)}",
+                             np.median(per_frame), np.percentile(per_frame, 95), per_frame[k],
+                             take.first_frame + k, where(res.rig, per_face, layout)])
+    print("Rest area of the faces turned over in a frame, mm² (the expressive area is about 51,000 mm² on the "
+          "scanned head and 62,000 on the ICT head).\n")
+    print(markdown_table(["target", "take", "rig", "frames with any", "median", "p95", "max", "at frame", "where"], rows, digits=3))
+
+
+if __name__ == "__main__":
+    main()
