@@ -1,13 +1,16 @@
 """Where the rig folds: faces turned over at the mouth, per take and target, six-weight and peers.
 
 A face is *turned over* in a frame when its normal points against its rest normal (in head
-space, so head motion does not count). Every AnimFace take is retargeted onto both bundled heads
-(the scanned head, whose lips are closed, and the ICT head, whose lips part, with
-``preprocess=True``); the same retarget builds three rigs: mimika's defaults, linear barycentric
-weights on the same triangles (``weights="linear"``), and METHOD's hard border (no falloff band,
-no smoothing). The table gives, over all frames, the rest area of the turned faces (median,
-95th percentile and max, mm²) and where they lie. docs/rig.md ("Known limits at the mouth")
-reads it. Run: ``python benchmarks/mouth.py`` (about 60 s).
+space, so head motion does not count). Every AnimFace take is retargeted onto both bundled
+heads: the scanned head, and the ICT head with ``preprocess=True``. Both have closed mouths
+whose lips are joined by faces along the seam, and the scan has closed eyes. The same retarget
+builds three rigs: mimika's defaults, linear barycentric weights on the same triangles
+(``weights="linear"``), and METHOD's hard border (no falloff band, no smoothing). The table
+gives, over all frames, the rest area of the turned faces (median, 95th percentile and max, mm²)
+and where they lie: the share of turned face-frames on faces owned by a marker triangle with a
+mouth marker, with an eye marker, by other triangles, and outside the marker mesh (the falloff
+band and static vertices). docs/rig.md ("Known limits: the mouth and closed eyes") reads it.
+Run: ``python benchmarks/mouth.py`` (about 3 minutes).
 """
 
 from __future__ import annotations
@@ -20,8 +23,8 @@ from mimika.io import load_fiducial_template, read_layout, read_mesh, read_take
 
 TAKES = ("Cheeks", "Eyebrows", "Jaw", "Nose")
 TARGETS = {
-    "scanned head (lips closed)": (SAMPLES / "lee-perry-smith-head" / "LeePerrySmith.glb", False),
-    "ICT head (lips part)": (SAMPLES / "ict-facekit" / "obj" / "generic_neutral_mesh.obj", True),
+    "scanned head": (SAMPLES / "lee-perry-smith-head" / "LeePerrySmith.glb", False),
+    "ICT head": (SAMPLES / "ict-facekit" / "obj" / "generic_neutral_mesh.obj", True),
 }
 RIGS = {
     "mimika (defaults)": {},
@@ -46,15 +49,23 @@ def turned_area(rig, head_positions, *, chunk: int = 64) -> tuple[np.ndarray, np
 
 
 def where(rig, per_face, layout) -> str:
-    """The share of turned face-frames whose owner triangle has a mouth marker, or lies outside."""
-    mouth = {rig.index(lab) for lab in layout.groups["mouth"] if lab in rig.labels}
+    """How the turned face-frames split: faces owned by a triangle with a mouth marker, with an eye
+    marker, other triangles, and faces outside the marker mesh (falloff band, static)."""
     owner = rig.owner[rig.faces]  # (faces, 3)
-    tri_mouth = np.array([bool(set(t) & mouth) for t in rig.triangles.tolist()] + [False])
-    at_mouth = tri_mouth[np.where(owner >= 0, owner, -1)].any(axis=1)
-    outside = (owner < 0).all(axis=1)
+    inside = (owner >= 0).any(axis=1)
+    first = np.where(owner >= 0, owner, owner.max(axis=1, keepdims=True)).min(axis=1)  # an owning triangle
+    shares = {}
+    claimed = ~inside
+    for group in ("mouth", "eyes"):
+        marks = [rig.index(lab) for lab in layout.groups.get(group, ()) if lab in rig.labels]
+        tri = np.isin(rig.triangles, marks).any(axis=1)
+        hit = inside & ~claimed & tri[np.maximum(first, 0)]
+        shares[group] = per_face[hit].sum()
+        claimed |= hit
+    shares["other"] = per_face[~claimed].sum()
+    shares["outside"] = per_face[~inside].sum()
     total = max(int(per_face.sum()), 1)
-    return (f"{per_face[at_mouth].sum() / total:.0%} mouth triangles, "
-            f"{per_face[outside & ~at_mouth].sum() / total:.0%} outside the marker mesh")
+    return ", ".join(f"{name} {value / total:.0%}" for name, value in shares.items())
 
 
 def main() -> None:
