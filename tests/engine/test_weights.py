@@ -111,16 +111,21 @@ def test_projection_is_exact_on_a_plane_and_orthogonal_there():
     np.testing.assert_allclose(recon, v, atol=1e-9)
 
 
+def _sphere_patch(R: float = 50.0):
+    """Four marker triangles on a sphere of radius R: (marker mesh, T0's corners, T0's apex)."""
+    ang = np.array([[0.0, 0.0], [0.3, 0.0], [0.15, 0.28], [-0.15, 0.28], [0.45, 0.28], [0.15, -0.28]])
+    pts = R * np.stack([np.sin(ang[:, 0]) * np.cos(ang[:, 1]), np.sin(ang[:, 1]), np.cos(ang[:, 0]) * np.cos(ang[:, 1])], 1)
+    mm = MarkerMesh(pts, np.array([[0, 1, 2], [0, 2, 3], [1, 4, 2], [0, 5, 1]]))
+    N, C = mm.edge_plane_normals[0], mm.corners[0]
+    return mm, C, np.linalg.solve(N, np.einsum("jk,jk->j", N, C))
+
+
 def test_central_projection_from_the_apex_on_a_curved_patch():
     """Eq. 3-4 on a patch of a sphere: v' lies in T's plane, on the line from the apex through
     v; a point on an edge plane projects onto that edge (the pyramid maps onto T)."""
     rng = np.random.default_rng(2)
     R = 50.0
-    ang = np.array([[0.0, 0.0], [0.3, 0.0], [0.15, 0.28], [-0.15, 0.28], [0.45, 0.28], [0.15, -0.28]])
-    pts = R * np.stack([np.sin(ang[:, 0]) * np.cos(ang[:, 1]), np.sin(ang[:, 1]), np.cos(ang[:, 0]) * np.cos(ang[:, 1])], 1)
-    mm = MarkerMesh(pts, np.array([[0, 1, 2], [0, 2, 3], [1, 4, 2], [0, 5, 1]]))
-    N, C = mm.edge_plane_normals[0], mm.corners[0]
-    apex = np.linalg.solve(N, np.einsum("jk,jk->j", N, C))
+    mm, C, apex = _sphere_patch(R)
     bc = rng.dirichlet([2, 2, 2], size=50)
     q = bc @ C
     q = R * q / np.linalg.norm(q, axis=1, keepdims=True)  # points on the sphere above T0
@@ -130,7 +135,7 @@ def test_central_projection_from_the_apex_on_a_curved_patch():
     np.testing.assert_allclose(np.cross(pr.projected - apex, q - apex), 0.0, atol=1e-7)
     np.testing.assert_allclose(np.einsum("kj,jc->kc", pr.barycentric, C), pr.projected, atol=1e-9)
     # a point on edge plane 0 (through A, B) above the edge projects onto edge AB: c = 0
-    on_plane = 0.5 * (C[0] + C[1]) + 3.0 * np.cross(N[0], C[1] - C[0]) / np.linalg.norm(C[1] - C[0])
+    on_plane = 0.5 * (C[0] + C[1]) + 3.0 * np.cross(mm.edge_plane_normals[0][0], C[1] - C[0]) / np.linalg.norm(C[1] - C[0])
     pr2 = W.project_barycentric(mm, on_plane[None], np.zeros(1, dtype=np.int64))
     np.testing.assert_allclose(pr2.barycentric[0, 2], 0.0, atol=1e-9)
 
@@ -292,12 +297,7 @@ def test_shared_opposite_marker_is_counted_once():
 
 # found by a mutation review: the suite missed a change here
 def test_vertex_beyond_the_apex_is_projected_orthogonally():
-    R = 50.0
-    ang = np.array([[0.0, 0.0], [0.3, 0.0], [0.15, 0.28], [-0.15, 0.28], [0.45, 0.28], [0.15, -0.28]])
-    pts = R * np.stack([np.sin(ang[:, 0]) * np.cos(ang[:, 1]), np.sin(ang[:, 1]), np.cos(ang[:, 0]) * np.cos(ang[:, 1])], 1)
-    mm = MarkerMesh(pts, np.array([[0, 1, 2], [0, 2, 3], [1, 4, 2], [0, 5, 1]]))
-    N, C = mm.edge_plane_normals[0], mm.corners[0]
-    apex = np.linalg.solve(N, np.einsum("jk,jk->j", N, C))
+    mm, C, apex = _sphere_patch()
     q = (apex + (apex - C.mean(0)) * 0.5)[None]  # beyond the apex, away from T
     pr = W.project_barycentric(mm, q, np.zeros(1, dtype=np.int64))
     assert pr.orthogonal[0]
