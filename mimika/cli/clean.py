@@ -14,7 +14,7 @@ import numpy as np
 from mimika._atomic import atomic_path, check_not_input
 from mimika.cli.common import non_negative_seconds, positive_number
 from mimika.engine import fill_gaps_report, lowpass_report, resample_report, stabilize_report
-from mimika.engine.filters import check_resample_rate
+from mimika.engine.filters import check_resample_rate, resampled_frames
 from mimika.errors import OutputError
 from mimika.io import read_layout, read_take, write_take
 from mimika.io.c3d import check_c3d_frames
@@ -70,8 +70,12 @@ def run(args) -> int:
         if Path(args.transforms).suffix.lower() != ".npz":
             raise OutputError(f"--transforms must end in .npz, got {args.transforms!r}")
     take = read_take(args.take)
-    if Path(args.output).suffix.lower() == ".c3d":
-        check_c3d_frames(take.first_frame, take.n_frames)  # before the work, not after gap filling
+    if Path(args.output).suffix.lower() == ".c3d":  # before the work, not after gap filling
+        n = take.n_frames
+        if args.rate is not None and args.rate != take.rate:
+            check_resample_rate(take, args.rate)
+            n = resampled_frames(n, take.rate, args.rate)  # resampling keeps the first frame
+        check_c3d_frames(take.first_frame, n)
     layout = read_layout(args.layout) if args.layout else None
     if layout is not None:
         layout.check_take(take.labels)

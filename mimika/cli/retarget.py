@@ -23,9 +23,9 @@ from mimika.engine import fill_gaps
 from mimika.engine.build import DEFAULT_FALLOFF_RATIO, DEFAULT_SMOOTH_ITERATIONS
 from mimika.engine.retarget import retarget
 from mimika.engine.train import train_rig, training_summary
-from mimika.errors import RetargetError, TakeFormatError
+from mimika.errors import RetargetError
 from mimika.io import load_fiducial_template, read_shapes, read_fiducials, read_layout, read_mesh, read_take, write_fiducials, write_take
-from mimika.io.c3d import check_c3d_frames
+from mimika.io.c3d import c3d_frames_problem
 from mimika.io.mesh import check_head_size
 
 __all__ = ["register", "run", "parse_gain"]
@@ -85,11 +85,7 @@ def run(args) -> int:
         raise RetargetError(f"--output must be a folder, got the file {str(out)!r}")
     layout = read_layout(args.layout)
     take = read_take(args.take)
-    try:
-        check_c3d_frames(take.first_frame, take.n_frames)
-        no_c3d = None
-    except TakeFormatError as exc:  # a CSV take numbered from 0 (Motive), or past frame 65535
-        no_c3d = str(exc).split(";")[0]
+    no_c3d = c3d_frames_problem(take.first_frame, take.n_frames)  # a CSV numbered from 0 (Motive), or past 65535
     mesh = read_mesh(args.target, units=args.units, scale=args.scale, preprocess=args.preprocess)
     check_head_size(mesh, args.target, what="target scan")
     shapes = read_shapes(args.train_shapes) if args.train_shapes else None
@@ -122,14 +118,21 @@ def run(args) -> int:
         "fiducials": out / "fiducials.json",
         "summary": out / "retarget.json",
     }
+    stale = None
     if no_c3d is not None:
-        print(f"note: not writing {paths.pop('c3d')}: {no_c3d}; {paths['csv']} holds the retargeted markers", file=sys.stderr)
+        stale = paths.pop("c3d")
+        check_not_input(stale, inputs)
     for p in paths.values():
         check_not_input(p, inputs)
     out.mkdir(parents=True, exist_ok=True)
     world = res.take.replace(positions=res.world_positions(), source=str(args.take))
-    if "c3d" in paths:
+    if stale is None:
         write_take(world, paths["c3d"])
+    else:  # an earlier run's take must not sit beside this run's outputs
+        removed = stale.is_file()
+        stale.unlink(missing_ok=True)
+        print(f"note: not writing {stale}: {no_c3d}" + ("; removed the one an earlier run wrote" if removed else "")
+              + f"; {paths['csv']} holds the retargeted markers", file=sys.stderr)
     write_take(world, paths["csv"])
     res.rig.save(paths["rig"])
     with atomic_path(paths["head_transforms"]) as tmp:

@@ -170,7 +170,7 @@ def smooth_weights(
     Every step averages rows that sum to 1, so rows keep summing to 1 (partition of unity and
     translation exactness). Then, per row: weights on markers the row may not use
     (``allowed_markers``, the lips and eyelids rule) are dropped, the six largest are kept and
-    the row is rescaled to its pre-smoothing sum. A row whose rescaling factor would exceed 2
+    the row is rescaled to its pre-smoothing sum. A row whose rescaling factor would be 2 or more
     (cancelling weights) keeps its original weights.
 
     Parameters

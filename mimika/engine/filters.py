@@ -14,7 +14,7 @@ from mimika.engine.cleanup import FilterReport, runs
 from mimika.engine.records import Take
 from mimika.errors import RecordError
 
-__all__ = ["lowpass", "lowpass_report", "resample", "resample_report", "resampled_frames", "check_resample_rate", "MAX_UPSAMPLE"]
+__all__ = ["lowpass", "lowpass_report", "resample", "resample_report", "resampled_frames", "check_resample_rate", "check_lowpass_cutoff", "MAX_UPSAMPLE"]
 
 #: Largest resampling factor that ``mimika clean --rate`` and jobs accept (:func:`check_resample_rate`):
 #: beyond it the output is interpolation only, and a mistyped 1e9 Hz would ask for 200 GB.
@@ -33,6 +33,20 @@ def check_resample_rate(take: Take, rate: float) -> None:
     if float(rate) > MAX_UPSAMPLE * take.rate:
         raise RecordError(f"rate must be at most {MAX_UPSAMPLE}x the take's {take.rate:g} Hz "
                           f"({MAX_UPSAMPLE * take.rate:g} Hz), got {rate!r}")
+
+
+def check_lowpass_cutoff(take: Take, cutoff_hz) -> float:
+    """The cutoff as a float, or RecordError unless it lies in (0, Nyquist) of the take's rate
+    (:func:`lowpass_report` and jobs, before any work)."""
+    nyq = take.rate / 2.0
+    try:
+        fc = float(cutoff_hz)
+    except (TypeError, ValueError):
+        raise RecordError(f"cutoff must be a number of Hz, got {cutoff_hz!r}") from None
+    if not (0 < fc < nyq):
+        raise RecordError(f"cutoff must lie in (0, {nyq:g}) Hz (half the take's {take.rate:g} Hz rate), got {cutoff_hz!r}")
+    return fc
+
 
 _KINDS = ("cubic", "linear")
 
@@ -68,13 +82,7 @@ def lowpass_report(take: Take, cutoff_hz: float, *, order: int = 4) -> tuple[Tak
         kept as they are; NaN stays NaN.
     report : FilterReport
     """
-    nyq = take.rate / 2.0
-    try:
-        fc = float(cutoff_hz)
-    except (TypeError, ValueError):
-        raise RecordError(f"cutoff must be a number of Hz, got {cutoff_hz!r}") from None
-    if not (0 < fc < nyq):
-        raise RecordError(f"cutoff must lie in (0, {nyq:g}) Hz (half the take's {take.rate:g} Hz rate), got {cutoff_hz!r}")
+    fc = check_lowpass_cutoff(take, cutoff_hz)
     if int(order) != order or order < 1:
         raise RecordError(f"filter order must be a positive integer, got {order!r}")
     from scipy.signal import butter, sosfiltfilt  # here: scipy.signal pulls in scipy.stats, 0.3 s of every start-up

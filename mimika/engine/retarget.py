@@ -41,9 +41,10 @@ __all__ = ["Retarget", "retarget", "group_gains", "source_fiducials_from_take", 
 #: closest-surface distance (see :func:`mimika.engine.place_markers`).
 PLACEMENT_RELATIVE = 1.5
 #: A take whose neutral markers span less or more than this (mm, largest bounding-box side) is
-#: warned about: in the wrong units (the 41 AnimFace markers span about 150 mm).
+#: warned about: in the wrong units (the 41 AnimFace markers span about 190 mm; cm read as mm
+#: would be a tenth, mm read as cm ten times).
 MIN_TAKE_SPAN_MM = 30.0
-MAX_TAKE_SPAN_MM = 1500.0
+MAX_TAKE_SPAN_MM = 600.0
 
 
 @dataclass(frozen=True, eq=False)

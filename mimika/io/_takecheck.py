@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from mimika.errors import TakeFormatError
 
-__all__ = ["fail", "check_labels", "subject_label"]
+__all__ = ["fail", "check_labels", "subject_labels"]
 
 
 def fail(path, msg: str) -> TakeFormatError:
@@ -12,14 +12,17 @@ def fail(path, msg: str) -> TakeFormatError:
     return TakeFormatError(f"{path}: {msg}")
 
 
-def subject_label(label: str) -> str:
-    """A marker label without its subject prefix: ``"Actor1:Chin"`` -> ``"Chin"``, stripped.
+def subject_labels(labels) -> list[str]:
+    """Marker labels without their subject prefixes: ``"Actor1:Chin"`` -> ``"Chin"``, stripped.
 
     Vicon (C3D, CSV, TRC) and other tools name markers ``Subject:Marker``. Every take reader
-    keeps only the part after the last colon, so that one layout matches takes from any of them;
-    two subjects with the same marker name then collide, and :func:`check_labels` refuses them.
+    keeps only the part after the last colon, so that one layout matches takes from any of them,
+    unless that would make two labels one (two subjects with the same marker set) or a label
+    empty: then every label keeps its prefix.
     """
-    return label.rpartition(":")[2].strip()
+    full = [str(s).strip() for s in labels]
+    short = [s.rpartition(":")[2].strip() for s in full]
+    return short if all(short) and len(set(short)) == len(short) else full
 
 
 def check_labels(path, labels, *, where: str = "markers") -> tuple[str, ...]:

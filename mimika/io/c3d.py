@@ -24,9 +24,9 @@ import numpy as np
 from mimika._atomic import atomic_path
 from mimika.engine.records import Take
 from mimika.errors import MimikaWarning, RecordError, TakeFormatError
-from mimika.io._takecheck import check_labels, fail, subject_label
+from mimika.io._takecheck import check_labels, fail, subject_labels
 
-__all__ = ["read_c3d", "write_c3d", "C3DLayout", "check_c3d", "check_c3d_frames", "UNIT_SCALE"]
+__all__ = ["read_c3d", "write_c3d", "C3DLayout", "check_c3d", "check_c3d_frames", "c3d_frames_problem", "UNIT_SCALE"]
 
 #: Factor from a file's length unit to mm.
 UNIT_SCALE: dict[str, float] = {"mm": 1.0, "cm": 10.0, "m": 1000.0}
@@ -309,11 +309,14 @@ def _check_long_take(p: Path, params: dict, frames: int, available: int, frame_b
             raise fail(p, f"unsupported C3D: TRIAL:ACTUAL_START_FIELD/END_FIELD give frames {first32}..{last32}, and "
                           f"mimika reads C3D takes of at most 65535 frames numbered up to 65535 (ezc3d's limit); "
                           f"export the take as CSV or TRC, or in parts")
-    # padding to the 512-byte block can hold a few whole frames more than the header counts
-    if saturated and available > frames + (_BLOCK - 1) // frame_bytes:
-        raise fail(p, f"unsupported C3D: its data block holds up to {available} frames, but its 16-bit header and "
-                      f"POINT:FRAMES say {frames}; mimika reads C3D takes of at most 65535 frames (ezc3d's limit): "
-                      f"export the take as CSV or TRC, or in parts")
+    # padding to the 512-byte block can hold a few whole frames more than the header counts; a
+    # longer block with a count at the 16-bit ceiling, or holding more than 65535 frames (a count
+    # that wrapped), is a take ezc3d would cut short
+    longer = available > frames + (_BLOCK - 1) // frame_bytes
+    if longer and (saturated or available > 0xFFFF):
+        raise fail(p, f"unsupported C3D: its data block is longer than declared (room for {available} frames, its "
+                      f"16-bit header and POINT:FRAMES say {frames}), as in a take over 65535 frames, which mimika "
+                      f"does not read (ezc3d's limit): export the take as CSV or TRC, or in parts")
 
 
 def _residual_words(buf: bytes, lay: C3DLayout) -> np.ndarray:
@@ -360,7 +363,7 @@ def _labels(point: dict, used: int) -> list[str]:
     while f"LABELS{k}" in point:
         labels += [_text(s) for s in _values(point, f"LABELS{k}")]
         k += 1
-    return [subject_label(s) for s in labels[:used]]
+    return subject_labels(labels[:used])
 
 
 def _text(value) -> str:
@@ -455,13 +458,21 @@ def _unit_scale(path, values: list[str], override: str | None) -> float:
     return UNIT_SCALE[unit]
 
 
-def check_c3d_frames(first_frame: int, n_frames: int) -> None:
-    """Raise :class:`TakeFormatError` unless frames ``first_frame .. first_frame + n_frames - 1``
-    fit a C3D header (1..65535): for commands that check before the work what they will write."""
+def c3d_frames_problem(first_frame: int, n_frames: int) -> str | None:
+    """Why frames ``first_frame .. first_frame + n_frames - 1`` do not fit a C3D header (1..65535),
+    or None when they do."""
     last = first_frame + n_frames - 1
     if first_frame < 1 or last > 0xFFFF:
-        raise TakeFormatError(f"C3D frame numbers must lie in 1..65535, got {first_frame}..{last}; "
-                              f"write CSV instead, or renumber the take (Take.replace(first_frame=...))")
+        return f"C3D frame numbers must lie in 1..65535, got {first_frame}..{last}"
+    return None
+
+
+def check_c3d_frames(first_frame: int, n_frames: int) -> None:
+    """Raise :class:`TakeFormatError` unless the frames fit a C3D header
+    (:func:`c3d_frames_problem`): for commands that check before the work what they will write."""
+    problem = c3d_frames_problem(first_frame, n_frames)
+    if problem:
+        raise TakeFormatError(f"{problem}; write the take as CSV instead")
 
 
 def write_c3d(take: Take, path: str | os.PathLike) -> Path:

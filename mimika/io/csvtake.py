@@ -34,7 +34,7 @@ import numpy as np
 from mimika._atomic import atomic_open
 from mimika.engine.records import Take
 from mimika.errors import ExportError, RecordError
-from mimika.io._takecheck import check_labels, fail, subject_label
+from mimika.io._takecheck import check_labels, fail, subject_labels
 
 __all__ = ["read_csv", "read_vicon_csv", "write_csv", "is_vicon_csv"]
 
@@ -161,9 +161,9 @@ def read_csv(path: str | os.PathLike, *, units: str | None = None) -> Take:
             stems.append(stem)
         if len(set(stems)) != 1:
             raise fail(p, f"header columns {k + 3}-{k + 5}: expected one label's X, Y, Z, got {names}")
-        return subject_label(stems[0])
+        return stems[0]
 
-    labels = check_labels(p, _triples(p, header[2:], label_of))
+    labels = check_labels(p, subject_labels(_triples(p, header[2:], label_of)))
     body = lines[1] if len(lines) > 1 else ""
     data = _numbers(p, body, len(header), 2)
     frames = data[:, 0]
@@ -216,9 +216,9 @@ def _read_vicon(p: Path, text: str, units: str | None) -> Take:
         if [n.upper() for n in names] != ["X", "Y", "Z"]:
             raise fail(p, f"line {i + 4}, columns {k + 3}-{k + 5}: expected X, Y, Z, got {names}")
         cell = label_row[k + 2].strip() if k + 2 < len(label_row) else ""
-        return subject_label(cell)
+        return cell
 
-    labels = check_labels(p, _triples(p, [c.upper() for c in cols[2:]], label_of))
+    labels = check_labels(p, subject_labels(_triples(p, [c.upper() for c in cols[2:]], label_of)))
     units_found = {u.lower() for u in unit_row[2:ncols] if u}
     if len(units_found) > 1:
         raise fail(p, f"line {i + 5}: expected one length unit for every column, got {sorted(units_found)}")

@@ -46,7 +46,7 @@ MESH_SUFFIXES = (".obj", ".ply", ".stl", ".off", ".glb", ".gltf")
 _SIDECAR_KEYS = {"units", "scale", "texture", "flip_v"}
 _OBJ_V = re.compile(rb"^v[ \t]+(\S+)[ \t]+(\S+)[ \t]+(\S+)", re.MULTILINE)
 #: A face (``f``) line with a vertex index 0 (``0``, ``0/..``, ``-0``): invalid in OBJ.
-_OBJ_ZERO_INDEX = re.compile(rb"^[ \t]*f[ \t](?:[^\n]*?[ \t])??-?0+(?=[/ \t\r\n]|$)", re.MULTILINE)
+_OBJ_ZERO_INDEX = re.compile(rb"^[ \t]*f[ \t](?:[^\n#]*?[ \t])??-?0+(?=[/ \t\r\n]|$)", re.MULTILINE)
 
 
 def _fail(path, msg: str) -> MeshFormatError:

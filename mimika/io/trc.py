@@ -25,7 +25,7 @@ import numpy as np
 
 from mimika.engine.records import Take
 from mimika.errors import RecordError
-from mimika.io._takecheck import fail, subject_label
+from mimika.io._takecheck import fail, subject_labels
 
 __all__ = ["read_trc"]
 
@@ -78,10 +78,11 @@ def read_trc(path: str | os.PathLike, *, units: str | None = None) -> Take:
     names = lines[3].rstrip("\n").split("\t")
     if len(names) < 2 or names[0].strip() != "Frame#":
         raise fail(p, f"line 4: expected 'Frame#<tab>Time<tab><labels>', got {lines[3][:40]!r}")
-    labels = [subject_label(s) for s in names[2::3]]
+    labels = [s.strip() for s in names[2::3]]
     labels = [s for s in labels if s] if len([s for s in labels if s]) == n_markers else labels
     if len(labels) != n_markers or not all(labels):
         raise fail(p, f"line 4: expected {n_markers} marker labels (NumMarkers), got {len([s for s in labels if s])}")
+    labels = subject_labels(labels)
     seen: set[str] = set()
     dups = sorted({s for s in labels if s in seen or seen.add(s)})
     if dups:

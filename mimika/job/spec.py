@@ -23,7 +23,7 @@ from mimika import __version__
 from mimika.engine.train import DEFAULT_TRAIN_RIDGE
 from mimika.errors import JobError, MimikaError, OutputError, RenderError
 from mimika.frames import FrameRange
-from mimika.engine.filters import check_resample_rate, resampled_frames
+from mimika.engine.filters import check_lowpass_cutoff, check_resample_rate, resampled_frames
 from mimika.io import read_layout, read_mesh, read_take
 from mimika.io.c3d import check_c3d_frames
 from mimika.io.mesh import check_head_size
@@ -567,9 +567,11 @@ def check_job_inputs(job: JobSpec) -> None:
             except (MimikaError, OSError):
                 continue  # an unreadable take fails its own units, not the job (tests/job: failures are isolated)
             n = take.n_frames
-            if job.cleanup.lowpass is not None and not job.cleanup.lowpass < take.rate / 2:
-                raise JobError(f"cleanup.lowpass: expected a cutoff below {take.rate / 2:g} Hz (half {t.name}'s "
-                               f"{take.rate:g} Hz rate), got {job.cleanup.lowpass:g}")
+            if job.cleanup.lowpass is not None:
+                try:
+                    check_lowpass_cutoff(take, job.cleanup.lowpass)
+                except MimikaError as exc:
+                    raise JobError(f"cleanup.lowpass: {exc} ({t.name})") from None
             if job.cleanup.rate is not None:
                 try:
                     check_resample_rate(take, job.cleanup.rate)

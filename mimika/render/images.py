@@ -17,10 +17,13 @@ EXR channels written by :func:`write_exr`:
 from __future__ import annotations
 
 import contextlib
+import ctypes
+import io
 import os
 import sys
 import tempfile
-from collections.abc import Iterator
+import threading
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import numpy as np
@@ -115,27 +118,46 @@ def write_exr(path: str | os.PathLike, rgba, *, z=None, normals=None) -> Path:
     return path
 
 
+#: One redirection of the process's file descriptors at a time (read_exr from several threads).
+_FD_LOCK = threading.Lock()
+
+
+def _flush_c_streams() -> None:
+    with contextlib.suppress(OSError, AttributeError, TypeError):
+        ctypes.CDLL(None).fflush(None)
+
+
 @contextlib.contextmanager
-def _quiet_c_output() -> Iterator[None]:
-    """Hold back what C++ libraries print on file descriptors 1 and 2 (OpenEXR prints each error
-    there as well as raising it), so a bad file gives mimika's one line, not six."""
-    fds = []
-    for stream in (sys.stdout, sys.stderr):
+def _held_c_output() -> Iterator[Callable[[], str]]:
+    """Hold back what OpenEXR prints besides raising: its C core's errors on file descriptor 2,
+    its Python binding's warnings through ``sys.stdout``. So a bad file gives mimika's one line,
+    not six. Yields a function that returns what was held back. Where a descriptor cannot
+    be duplicated (closed), nothing is redirected."""
+    with _FD_LOCK, tempfile.TemporaryFile() as sink:
+        saved: list[tuple[int, int]] = []
         try:
-            stream.flush()
-            fds.append(stream.fileno())
-        except (AttributeError, OSError, ValueError):  # not a real file (captured): leave it
-            pass
-    saved = [os.dup(fd) for fd in fds]
-    try:
-        with tempfile.TemporaryFile() as sink:
-            for fd in fds:
+            for fd, stream in ((1, sys.stdout), (2, sys.stderr)):  # the C library writes to 1 and 2
+                with contextlib.suppress(AttributeError, OSError, ValueError):
+                    stream.flush()  # Python's buffered text first, where it goes there
+                try:
+                    saved.append((fd, os.dup(fd)))
+                except OSError:  # closed: nothing to hold back
+                    continue
                 os.dup2(sink.fileno(), fd)
-            yield
-    finally:
-        for fd, keep in zip(fds, saved):
-            os.dup2(keep, fd)
-            os.close(keep)
+
+            said = io.StringIO()  # the Python binding prints its warnings through sys.stdout
+
+            def held() -> str:
+                sink.seek(0)
+                return said.getvalue() + sink.read().decode("utf-8", "replace")
+
+            with contextlib.redirect_stdout(said), contextlib.redirect_stderr(said):
+                yield held
+        finally:
+            _flush_c_streams()  # C++ iostreams buffer in C's stdio: out before the descriptors go back
+            for fd, keep in saved:
+                os.dup2(keep, fd)
+                os.close(keep)
 
 
 def read_exr(path: str | os.PathLike) -> dict[str, np.ndarray]:
@@ -143,14 +165,15 @@ def read_exr(path: str | os.PathLike) -> dict[str, np.ndarray]:
 
     Channels named otherwise are returned under their own names.
     """
-    try:
-        with _quiet_c_output():
+    with _held_c_output() as held:
+        try:
             f = OpenEXR.File(str(path))
             ch = {k: np.asarray(v.pixels) for k, v in f.channels().items()}
-    except FileNotFoundError:
-        raise
-    except (OSError, RuntimeError, ValueError) as exc:
-        raise RenderError(f"{path}: expected a readable OpenEXR image, got {exc}") from None
+        except FileNotFoundError:
+            raise
+        except (OSError, RuntimeError, ValueError) as exc:
+            said = next((ln.strip() for ln in held().splitlines() if "EXR_ERR" in ln or "rror" in ln), "")
+            raise RenderError(f"{path}: expected a readable OpenEXR image, got {exc}" + (f" (OpenEXR: {said})" if said else "")) from None
     out: dict[str, np.ndarray] = {}
     if "RGBA" in ch:
         out["RGBA"] = ch.pop("RGBA").astype(np.float32)

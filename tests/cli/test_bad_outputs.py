@@ -3,6 +3,7 @@ no input overwritten (found by a review that ran every command on such input).""
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 import zipfile
@@ -226,3 +227,20 @@ def test_diff_of_a_truncated_exr_prints_one_line_and_nothing_on_stdout(tmp_path)
     proc = subprocess.run([sys.executable, "-m", "mimika", "diff", str(good), str(bad)], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2 and proc.stdout == ""
     assert proc.stderr.count("\n") == 1 and f"{bad}: expected a readable OpenEXR image" in proc.stderr
+
+
+def test_read_exr_holds_back_openexrs_lines_and_gives_back_both_streams(tmp_path, capfd):
+    from mimika.errors import RenderError
+    from mimika.render.images import read_exr, write_exr
+
+    good = write_exr(tmp_path / "a.exr", np.random.default_rng(0).random((32, 32, 4), dtype=np.float32))
+    bad = tmp_path / "b.exr"
+    bad.write_bytes(good.read_bytes()[:500])
+    capfd.readouterr()
+    with pytest.raises(RenderError, match=r"expected a readable OpenEXR image, got .* \(OpenEXR: .*EXR_ERR_BAD_CHUNK_LEADER"):
+        read_exr(bad)
+    os.write(1, b"out after\n")  # both descriptors are back where they were
+    os.write(2, b"err after\n")
+    got = capfd.readouterr()
+    assert got.out == "out after\n" and got.err == "err after\n"
+    assert read_exr(good)["RGBA"].shape == (32, 32, 4)

@@ -8,7 +8,7 @@ import pytest
 from numpy.testing import assert_allclose
 
 from mimika.cli import main
-from mimika.engine import fill_gaps, stabilize
+from mimika.engine import Take, fill_gaps, stabilize
 from mimika.io import read_layout, read_take, write_take
 
 
@@ -82,3 +82,15 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, gappy_csv, capsys):
     assert main(["clean", str(gappy_csv), "-o", str(tmp_path / "o.csv"), "--lowpass", "40"]) == 2
     assert "cutoff must lie in" in capsys.readouterr().err
     assert not (tmp_path / "o.csv").exists()
+
+
+def test_a_c3d_output_is_checked_with_the_frames_resampling_gives(tmp_path, capsys):
+    # 70,000 frames at 120 Hz do not fit a C3D header; resampled to 60 Hz (35,000) they do
+    pos = np.random.default_rng(0).normal(0, 30, (70_000, 2, 3))
+    src = tmp_path / "long.csv"
+    write_take(Take(("a", "b"), pos, 120.0), src)
+    assert main(["clean", str(src), "-o", str(tmp_path / "half.c3d"), "--rate", "60"]) == 0
+    assert read_take(tmp_path / "half.c3d").n_frames == 35_000
+    assert main(["clean", str(src), "-o", str(tmp_path / "full.c3d")]) == 2
+    assert "C3D frame numbers must lie in 1..65535, got 1..70000" in capsys.readouterr().err
+    assert not (tmp_path / "full.c3d").exists()

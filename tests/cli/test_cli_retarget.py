@@ -292,3 +292,17 @@ def test_a_take_numbered_from_0_gets_csv_only(tmp_path, samples, capsys):
     assert not (out / "zero.c3d").exists()
     assert read_take(out / "zero.csv").first_frame == 0
     assert "c3d" not in json.loads((out / "retarget.json").read_text())["outputs"]
+
+
+def test_an_earlier_runs_c3d_is_removed_when_this_run_writes_only_csv(tmp_path, samples, capsys):
+    src = read_take(samples / "animface" / "Nose.c3d")
+    zero = tmp_path / "zero.csv"
+    write_take(src.replace(positions=src.positions[:30], residuals=None, first_frame=0), zero)
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "zero.c3d").write_bytes(b"an earlier run's take")
+    args = ["retarget", str(zero), "--layout", str(samples / "animface" / "animface41.layout.toml"),
+            "--target", str(samples / "lee-perry-smith-head" / "LeePerrySmith.glb"), "-o", str(out)]
+    assert main(args) == 0
+    assert "removed the one an earlier run wrote" in capsys.readouterr().err
+    assert not (out / "zero.c3d").exists() and (out / "zero.csv").is_file()

@@ -229,7 +229,7 @@ def test_smoothstep_profile():
 
 
 # found by a mutation review: the suite missed a change here
-def test_smoothing_keeps_a_row_whose_rescale_would_exceed_two():
+def test_smoothing_keeps_a_row_whose_rescale_would_reach_two():
     infl = np.array([[1, 2, 0, 0, 0, 0], [0, 0, 0, 0, 0, 0], [2, 1, 0, 0, 0, 0]], np.int32)
     w = np.array([[2, -1, 0, 0, 0, 0], [1, 0, 0, 0, 0, 0], [2, -1, 0, 0, 0, 0]], np.float32)
     allowed = np.array([[1, 1, 1], [0, 1, 1], [1, 1, 1]], bool)  # vertex 1 may not use marker 0

@@ -311,5 +311,5 @@ def test_a_take_in_the_wrong_units_is_warned_about(ict, layout):
         retarget(take, layout, ict[0], target_fiducials=fid, build=False)
     for factor, span in ((1e-3, r"0\.\d+ mm"), (1e3, r"[\d.]+e\+05 mm")):
         scaled = take.replace(positions=take.positions * factor)
-        with pytest.warns(MimikaWarning, match=rf"the take's markers span {span} in its neutral frame, where a face's markers span 30-1500 mm: check its units"):
+        with pytest.warns(MimikaWarning, match=rf"the take's markers span {span} in its neutral frame, where a face's markers span 30-600 mm: check its units"):
             retarget(scaled, layout, ict[0], target_fiducials=fid, build=False)

@@ -23,9 +23,6 @@ class _Words:
         self.e = ">" if proc == 86 else "<"
 
     def f32(self, x) -> bytes:
-        if self.proc == 85:  # DEC (VAX F): x4, 16-bit words swapped
-            b = struct.pack("<f", float(x) * 4.0)
-            return b[2:4] + b[0:2]
         return struct.pack(self.e + "f", float(x))
 
     def u16(self, x) -> bytes:
@@ -54,15 +51,18 @@ def _strings(labels) -> tuple[bytes, list[int]]:
 
 
 def write(path, pos, labels, *, rate=60.0, units="mm", first=1, scale=-1.0, header_scale=None,
-          point_frames=None, header_last=None, extra=()) -> None:
-    """Write ``pos (F, m, 3)`` (file units; NaN is a gap, residual -1) as an Intel C3D.
+          point_frames=None, header_last=None, extra=(), proc=84) -> None:
+    """Write ``pos (F, m, 3)`` (file units; NaN is a gap, residual -1) as a C3D of processor type
+    ``proc``: 84 Intel (little-endian), 86 MIPS (big-endian).
 
     ``point_frames``: ``(type, values)`` of ``POINT:FRAMES`` (default int16 ``[F]``);
     ``header_scale``: the header's copy of the scale (default ``scale``); ``header_last``: the
     header's last frame (default ``first + F - 1``, capped at 65535); ``extra``: more parameters
     as ``(group, name, type, dims, values)``; ``labels`` may hold bytes.
     """
-    w = _Words(84)
+    if proc not in (84, 86):
+        raise ValueError(f"proc must be 84 (Intel) or 86 (MIPS), got {proc}")
+    w = _Words(proc)
     F, m, _ = pos.shape
     params = [("POINT", "USED", 2, [], [m])]
     typ, vals = point_frames if point_frames else (2, [F])
@@ -85,7 +85,7 @@ def write(path, pos, labels, *, rate=60.0, units="mm", first=1, scale=-1.0, head
         nl = out[last_at]
         out[last_at + 2 + nl : last_at + 4 + nl] = w.u16(0)  # the last record links to 0
         nblocks = (len(out) + 511) // 512
-        out[2], out[3] = nblocks, 84
+        out[2], out[3] = nblocks, proc
         return bytes(out) + b"\x00" * (nblocks * 512 - len(out))
 
     dstart = 2 + len(section(0)) // 512
@@ -101,9 +101,9 @@ def write(path, pos, labels, *, rate=60.0, units="mm", first=1, scale=-1.0, head
     fourth = np.where(gap, -1.0, 0.0)[..., None]
     p = np.where(gap[..., None], 0.0, pos)
     if scale < 0:
-        data = np.concatenate([p, fourth], -1).reshape(F, 4 * m).astype("<f4").tobytes()
+        data = np.concatenate([p, fourth], -1).reshape(F, 4 * m).astype(w.e + "f4").tobytes()
     else:
-        data = np.concatenate([np.round(p / scale), fourth], -1).reshape(F, 4 * m).astype("<i2").tobytes()
+        data = np.concatenate([np.round(p / scale), fourth], -1).reshape(F, 4 * m).astype(w.e + "i2").tobytes()
     data += b"\x00" * ((-len(data)) % 512)
     with open(path, "wb") as fh:
         fh.write(bytes(h) + params_bytes + data)

@@ -50,8 +50,13 @@ def test_a_take_over_65535_frames_written_by_ezc3d_is_refused_not_cut(tmp_path):
     c["data"]["points"] = np.ones((4, 2, 100_000))
     c.write(str(p))
     assert ezc3d.c3d(str(p))["data"]["points"].shape[2] == 65535
-    with pytest.raises(TakeFormatError, match=r"holds up to 1000[0-9][0-9] frames.*say 65535.*at most 65535 frames"):
+    with pytest.raises(TakeFormatError, match=r"longer than declared \(room for 1000[0-9][0-9] frames.*say 65535\)"):
         read_take(p)
+    # a count that wrapped below the ceiling: 70000 frames declared as 70000 - 65536
+    q = tmp_path / "wrapped.c3d"
+    write_raw(q, np.zeros((70_000, 1, 3)), ["A"], point_frames=(2, [70_000 - 65536]), header_last=70_000 - 65536)
+    with pytest.raises(TakeFormatError, match=r"room for 700[0-9][0-9] frames.*say 4464\)"):
+        read_take(q)
 
 
 def test_a_take_with_32_bit_trial_frames_is_refused(tmp_path, pos):
@@ -98,9 +103,9 @@ def test_point_scale_decides_the_storage_when_the_header_disagrees(tmp_path, pos
 
 def test_windows_1252_labels_read_as_text_and_write_back(tmp_path, pos):
     p = tmp_path / "latin.c3d"
-    write_raw(p, pos[:, :3], [b"Kinn_\xfc", b"N\xe4se", b"Lippe"])
+    write_raw(p, pos[:, :3], [b"Kinn_\xfc", b"N\xe4se", b"Lippe\x92s"])
     t = read_take(p)
-    assert t.labels == ("Kinn_ü", "Näse", "Lippe")
+    assert t.labels == ("Kinn_ü", "Näse", "Lippe’s")  # 0x92 is Windows-1252's quote, not Latin-1's control
     for suffix in (".c3d", ".csv"):
         out = tmp_path / f"out{suffix}"
         assert main(["clean", str(p), "-o", str(out)]) == 0
@@ -149,3 +154,22 @@ def test_clean_refuses_a_c3d_output_it_cannot_number_before_the_work(tmp_path, p
     assert "read " not in cap.out  # refused before the gap filling
     assert not out.exists()
     assert main(["clean", str(src), "-o", str(tmp_path / "o.csv")]) == 0
+
+
+def test_two_subjects_with_one_marker_set_keep_their_prefixes(tmp_path, pos):
+    # stripping would make "S1:Chin" and "S2:Chin" one label: every label keeps its prefix
+    p = tmp_path / "two.c3d"
+    write_raw(p, pos, ["S1:Chin", "S1:Nose", "S2:Chin", "S2:Nose"])
+    assert read_take(p).labels == ("S1:Chin", "S1:Nose", "S2:Chin", "S2:Nose")
+    q = tmp_path / "colon.c3d"  # a label that is all prefix would come out empty
+    write_raw(q, pos, ["S1:Chin", "S1:", "S1:Nose", "S1:Lip"])
+    assert read_take(q).labels == ("S1:Chin", "S1:", "S1:Nose", "S1:Lip")
+
+
+def test_a_big_endian_mips_file_is_refused_in_one_line(tmp_path, pos):
+    p = tmp_path / "mips.c3d"
+    write_raw(p, pos, ["A", "B", "C", "D"], proc=86)
+    assert_allclose(package_read(p)[1], pos, atol=1e-4)  # a valid file
+    with pytest.raises(TakeFormatError, match=r"MIPS") as exc:
+        read_take(p)
+    assert "\n" not in str(exc.value)

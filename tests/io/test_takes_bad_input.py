@@ -93,7 +93,7 @@ CSV_CASES = {
     "vicon without rate": ("Trajectories\n\n,,S:A,,\nFrame,Sub Frame,X,Y,Z\n,,mm,mm,mm\n1,0,1,2,3\n", "line 2: expected the Trajectories rate"),
     "vicon zero rate": ("Trajectories\n0\n,,S:A,,\nFrame,Sub Frame,X,Y,Z\n,,mm,mm,mm\n1,0,1,2,3\n", "positive rate"),
     "vicon ragged": ("Trajectories\n100\n,,S:A,,\nFrame,Sub Frame,X,Y,Z\n,,mm,mm,mm\n1,0,1,2\n", "expected 5 cells"),
-    "vicon duplicate": ("Trajectories\n100\n,,S:A,,,T:A,,\nFrame,Sub Frame,X,Y,Z,X,Y,Z\n,,mm,mm,mm,mm,mm,mm\n1,0,1,2,3,4,5,6\n", "duplicates ['A']"),
+    "vicon duplicate": ("Trajectories\n100\n,,S:A,,,S:A,,\nFrame,Sub Frame,X,Y,Z,X,Y,Z\n,,mm,mm,mm,mm,mm,mm\n1,0,1,2,3,4,5,6\n", "duplicates ['S:A']"),
 }
 
 TRC_CASES = {

@@ -303,7 +303,7 @@ def test_a_target_in_the_wrong_units_is_refused_before_any_unit(capsys, tmp_path
 
 def test_a_lowpass_above_a_takes_nyquist_rate_is_refused_before_any_unit(capsys, tmp_path, samples):
     line = _run_error(capsys, tmp_path, _job(tmp_path, samples, "[cleanup]\nlowpass = 100.0\n"))
-    assert "cleanup.lowpass: expected a cutoff below 30 Hz (half Jaw.c3d's 60 Hz rate), got 100" in line
+    assert "cleanup.lowpass: cutoff must lie in (0, 30) Hz (half the take's 60 Hz rate), got 100.0 (Jaw.c3d)" in line
 
 
 def test_a_c3d_take_output_its_frames_cannot_fit_is_refused_before_any_unit(capsys, tmp_path, samples):
