@@ -28,6 +28,9 @@ from mimika.io._takecheck import check_labels, fail, subject_labels
 
 __all__ = ["read_c3d", "write_c3d", "C3DLayout", "check_c3d", "check_c3d_frames", "c3d_frames_problem", "UNIT_SCALE"]
 
+#: ``|POINT:SCALE|`` that :func:`write_c3d` writes: the residual's step in mm (float storage
+#: does not scale the coordinates).
+WRITE_SCALE = 0.1
 #: Factor from a file's length unit to mm.
 UNIT_SCALE: dict[str, float] = {"mm": 1.0, "cm": 10.0, "m": 1000.0}
 
@@ -476,12 +479,13 @@ def check_c3d_frames(first_frame: int, n_frames: int) -> None:
 
 
 def write_c3d(take: Take, path: str | os.PathLike) -> Path:
-    """Write a take as a float C3D (mm, ``POINT:SCALE = -1``) atomically, through ezc3d.
+    """Write a take as a float C3D (mm, ``POINT:SCALE = -WRITE_SCALE``) atomically, through ezc3d.
 
     Missing samples are written as NaN coordinates with residual -1 (the format's "invalid"),
     so other tools (Vicon, Motive, the ``c3d`` package) see them as gaps. Residuals are kept
-    where the take has them (the format stores them at 1 mm resolution at scale -1); valid
-    samples without a residual get 0. The header first frame is ``take.first_frame``.
+    where the take has them, in steps of ``|POINT:SCALE|`` (0.1 mm, up to 25.5 mm: the format
+    keeps one byte; float coordinates are not scaled); valid samples without a residual get 0.
+    The header first frame is ``take.first_frame``.
 
     Returns the written path.
     """
@@ -492,12 +496,13 @@ def write_c3d(take: Take, path: str | os.PathLike) -> Path:
     point["RATE"]["value"] = [float(take.rate)]
     point["LABELS"]["value"] = list(take.labels)
     point["UNITS"]["value"] = ["mm"]
+    point["SCALE"]["value"] = [-WRITE_SCALE]
     missing = take.missing
     # (F, m, 3) -> (4, m, F)
     pts = np.ones((4, take.n_markers, take.n_frames), dtype=np.float64)
     pts[:3] = take.positions.transpose(2, 1, 0)
     res = np.zeros((take.n_frames, take.n_markers)) if take.residuals is None else np.nan_to_num(take.residuals, nan=0.0)
-    res = np.clip(res, 0.0, 255.0)
+    steps = np.clip(np.round(res / WRITE_SCALE), 0, 255)  # the residual byte
     c["data"]["points"] = pts
     c["data"]["meta_points"] = {"residuals": np.where(missing, -1.0, 0.0).T[None].copy()}
     c["header"]["points"]["first_frame"] = int(take.first_frame) - 1  # ezc3d counts from 0
@@ -506,7 +511,7 @@ def write_c3d(take: Take, path: str | os.PathLike) -> Path:
             c.write(str(tmp))
         except (RuntimeError, ValueError, OSError) as exc:
             raise TakeFormatError(f"{p}: ezc3d could not write the C3D: {exc}") from None
-        _patch_residual_words(tmp, np.where(missing, -1.0, np.clip(np.round(res), 0, 255)))
+        _patch_residual_words(tmp, np.where(missing, -1.0, steps))
     return p
 
 
@@ -517,6 +522,7 @@ def _patch_residual_words(path: Path, words: np.ndarray) -> None:
     (and Vicon, Motive, the ``c3d`` package) read it.
     """
     buf = bytearray(path.read_bytes())
+    buf[12:16] = struct.pack("<f", -WRITE_SCALE)  # ezc3d writes -1 in the header whatever POINT:SCALE says
     lay = _check(bytes(buf), path)
     block = np.frombuffer(buf, "<f4", lay.frames * lay.frame_words, lay.data_offset).copy()
     # (F * n,) -> (F, n) -> (F, m, 4): the fourth word of each point

@@ -71,7 +71,7 @@ def with_gaps(take: Take, rng) -> Take:
     miss = rng.random(pos.shape[:2]) < 0.05
     miss[10:17, 3] = True
     pos[miss] = np.nan
-    res = np.where(miss, np.nan, rng.integers(0, 4, pos.shape[:2]).astype(float))
+    res = np.where(miss, np.nan, rng.integers(0, 40, pos.shape[:2]) / 10.0)  # 0 to 3.9 mm in the format's 0.1 mm steps
     return Take(take.labels, pos, take.rate, first_frame=17, residuals=res)
 
 
@@ -83,7 +83,7 @@ def test_write_read_back_by_ezc3d_and_c3d(jaw, tmp_path, rng):
     assert back.labels == take.labels and back.first_frame == 17 and back.rate == take.rate
     np.testing.assert_array_equal(back.missing, take.missing)
     np.testing.assert_allclose(back.positions, take.positions, rtol=1e-7, atol=1e-4)  # float32 storage
-    np.testing.assert_allclose(back.residuals, take.residuals, atol=0)
+    np.testing.assert_allclose(back.residuals, take.residuals, atol=1e-12)
     # ezc3d: (4, m, F), 0-based first frame, NaN for invalid points
     e = ezc3d.c3d(str(out))
     assert e["header"]["points"]["first_frame"] == 16
@@ -99,7 +99,8 @@ def test_write_read_back_by_ezc3d_and_c3d(jaw, tmp_path, rng):
     np.testing.assert_array_equal(p[:, :, 3] == -1, take.missing)
     np.testing.assert_array_equal(p[take.missing][:, :3], 0.0)
     np.testing.assert_allclose(p[~take.missing][:, :3], take.positions[~take.missing], rtol=1e-7, atol=1e-4)
-    np.testing.assert_allclose(p[~take.missing][:, 3], take.residuals[~take.missing])
+    np.testing.assert_allclose(p[~take.missing][:, 3], take.residuals[~take.missing], atol=1e-6)  # its float32 scale
+    assert e["parameters"]["POINT"]["SCALE"]["value"][0] == pytest.approx(-0.1)  # header and parameter agree
 
 
 @pytest.mark.filterwarnings("ignore:No analog data")
