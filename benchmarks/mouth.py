@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 from _common import SAMPLES, machine_info, markdown_table
 
-from mimika.engine import deform, fill_gaps, retarget
+from mimika.engine import fill_gaps, retarget, turned_faces
 from mimika.io import load_fiducial_template, read_layout, read_mesh, read_take
 
 TAKES = ("Cheeks", "Eyebrows", "Jaw", "Nose")
@@ -31,21 +31,6 @@ RIGS = {
     "linear barycentric": {"weights": "linear"},
     "hard border (METHOD)": {"falloff": 0.0, "smooth_iterations": 0},
 }
-
-
-def turned_area(rig, head_positions, *, chunk: int = 64) -> tuple[np.ndarray, np.ndarray]:
-    """Per frame, the rest area (mm²) of the faces turned over; and per face, how many frames."""
-    f = rig.faces
-    rest = np.cross(rig.vertices[f[:, 1]] - rig.vertices[f[:, 0]], rig.vertices[f[:, 2]] - rig.vertices[f[:, 0]])
-    area = 0.5 * np.linalg.norm(rest, axis=1)
-    per_frame, per_face = [], np.zeros(len(f), dtype=np.int64)
-    for i in range(0, len(head_positions), chunk):  # chunks of frames, vectorised inside
-        v = deform(rig, head_positions[i : i + chunk])
-        n = np.cross(v[:, f[:, 1]] - v[:, f[:, 0]], v[:, f[:, 2]] - v[:, f[:, 0]])
-        turned = np.einsum("kfc,fc->kf", n, rest) < 0  # (k, faces)
-        per_frame.append(turned @ area)
-        per_face += turned.sum(axis=0)
-    return np.concatenate(per_frame), per_face
 
 
 def where(rig, per_face, layout) -> str:
@@ -80,7 +65,8 @@ def main() -> None:
             take = fill_gaps(read_take(SAMPLES / "animface" / f"{take_name}.c3d"), layout, max_gap=0.25)
             for rname, params in RIGS.items():
                 res = retarget(take, layout, mesh, template=template, rig_params=params)
-                per_frame, per_face = turned_area(res.rig, res.take.select(res.rig.labels))
+                folds = turned_faces(res.rig, res.take.select(res.rig.labels))
+                per_frame, per_face = folds.area, folds.frames
                 k = int(np.argmax(per_frame))
                 rows.append([tname, take_name, rname, f"{int((per_frame > 0).sum())}/{len(per_frame)}",
                              np.median(per_frame), np.percentile(per_frame, 95), per_frame[k],

@@ -29,6 +29,7 @@ from mimika.render.images import write_exr, write_png
 from mimika.render.movie import FFMPEG_MISSING, ffmpeg_path, write_mp4
 from mimika.render.renderer import Renderer
 
+from mimika.engine.folds import turned_faces
 from mimika.engine.missing import fill_missing_displacements
 from mimika.io import read_take
 
@@ -161,6 +162,7 @@ def run(args) -> int:
     if not args.quiet:
         print(f"rendered {len(frames)} frames {w}x{h} in {dt:.2f} s ({len(frames) / max(dt, 1e-9):.1f} fps, "
               f"skinning {renderer.skinning}, {renderer.gl_renderer}) -> {pattern.pattern}")
+        print(*turned_faces(rig, pos[sel], frame_numbers=frames).lines(), sep="\n")
     if args.preview:
         if ffmpeg_path() is None or suffix != "png":
             sys.stderr.write(f"mimika render: note: {FFMPEG_MISSING if ffmpeg_path() is None else 'an MP4 preview needs PNG frames'}\n")

@@ -10,6 +10,7 @@ from mimika.engine.cleanup import FilterReport, Gap, GapReport, StabilizeReport
 from mimika.engine.deform import apply_transforms, deform, displacements, iter_deform
 from mimika.engine.fiducials import FiducialDetection, FiducialTemplate, SanityFlag, check_fiducials, detect_fiducials, find_fiducials
 from mimika.engine.filters import lowpass, lowpass_report, resample, resample_report
+from mimika.engine.folds import Folds, turned_faces
 from mimika.engine.gaps import fill_gaps, fill_gaps_report
 from mimika.engine.meshgraph import edge_graph, nearest_vertices, point_triangle_closest, shortest_paths
 from mimika.engine.meshprep import PreprocessReport, mesh_summary, preprocess_mesh
@@ -28,6 +29,8 @@ from mimika.engine.warp import FiducialWarp
 
 __all__ = [
     "fill_missing_displacements",
+    "turned_faces",
+    "Folds",
     "retarget",
     "Retarget",
     "group_gains",

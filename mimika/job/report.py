@@ -97,6 +97,11 @@ def _blocks(job: JobSpec, results: dict[str, UnitResult]) -> list[tuple]:
         counts = (s.get("rig") or {}).get("counts")
         if counts:
             items.append("rig: " + ", ".join(f"{k} {v}" for k, v in counts.items()))
+        fo = s.get("folds")
+        if fo:
+            items.append(f"folds (faces turned over in head space; docs/rig.md, Known limits): worst frame {fo['worst_frame']} "
+                         f"({_g(fo['worst_mm2'])} mm² of rest area), {fo['frames_over']} of {fo['frames']} frames over "
+                         f"{_g(fo['threshold_mm2'])} mm², median {_g(fo['median_mm2'])} mm²")
         out.append(("list", items))
         out.append(("h", 3, "Fiducials on the target"))
         out.append(("p", f"{len(s['fiducials'])} fiducials, {s['fiducials_source']}."))

@@ -26,6 +26,7 @@ from mimika import __version__
 from mimika.engine import fill_gaps_report, lowpass_report, resample_report, stabilize_report
 from mimika.engine.filters import check_resample_rate
 from mimika.engine.fiducials import find_fiducials
+from mimika.engine.folds import FOLD_REPORT_MM2, turned_faces
 from mimika.engine.missing import fill_missing_displacements
 from mimika.engine.retarget import retarget
 from mimika.engine.train import train_rig, training_summary
@@ -410,6 +411,7 @@ def run_unit(unit: Unit, *, force: bool = False, progress: Callable[[str, int], 
         "fiducials_source": "given: " + str(tgt.fiducials) if tgt.fiducials else "found automatically (METHOD.md §3)",
         "retarget": _json_safe(res.report),
         "rig": _json_safe({k: rig.provenance.get(k) for k in ("counts",)}),
+        "folds": _fold_summary(turned_faces(rig, pos_rig, frame_numbers=res.take.frames)),
         "head_space": head_space,
         "notes": notes,
     }
@@ -444,3 +446,11 @@ def _frame_image(root: Path, png: str | None, exr: str | None) -> np.ndarray:
     if png is not None:
         return read_png(root / png)
     raise JobError("a contact sheet needs PNG frames")
+
+
+def _fold_summary(folds) -> dict:
+    """The job report's numbers of :func:`mimika.engine.turned_faces` (docs/rig.md, Known limits)."""
+    frame, mm2 = folds.worst
+    return {"worst_frame": frame, "worst_mm2": round(mm2, 1), "threshold_mm2": FOLD_REPORT_MM2,
+            "frames_over": int((folds.area > FOLD_REPORT_MM2).sum()), "frames": int(len(folds.area)),
+            "median_mm2": round(float(np.median(folds.area)), 2) if len(folds.area) else 0.0}

@@ -75,3 +75,14 @@ def test_missing_rig_exits_2(tmp_path, animface_dir, capsys):
     code = main(["render", str(animface_dir / "Jaw.c3d"), "--rig", str(tmp_path / "none.npz"), "-o", str(tmp_path / "f.png")])
     assert code == 2
     assert "error" in capsys.readouterr().err
+
+
+def test_the_summary_names_the_worst_folded_frame(tmp_path, rig_file, head_take, capsys):
+    from mimika.engine import turned_faces
+
+    assert main(["render", str(head_take), "--rig", str(rig_file), "-o", str(tmp_path / "f.####.png"),
+                 "--frames", "1:41x20", "--size", "48x32", "--samples", "0"]) == 0
+    out = capsys.readouterr().out
+    rig, t = Rig.load(rig_file), read_take(head_take)
+    want = turned_faces(rig, t.positions[[0, 20, 40]][:, rig.order_of(t.labels)], frame_numbers=[1, 21, 41])
+    assert want.lines()[0] in out.splitlines()

@@ -147,6 +147,10 @@ def test_small_job_retargets_as_the_engine_does(small_run, samples_dir):
 def test_report_links_every_output(small_run):
     _, out, proc = small_run
     md = (out / "report.md").read_text()
+    # the folds QC line (docs/rig.md, Known limits), from the unit's manifest summary
+    fo = json.loads((out / "Jaw_lps" / "manifest.json").read_text())["summary"]["folds"]
+    assert fo["frames"] > 0 and 0 <= fo["frames_over"] <= fo["frames"] and fo["worst_mm2"] >= fo["median_mm2"]
+    assert f"worst frame {fo['worst_frame']} (" in md
     page = (out / "report.html").read_text()
     links = re.findall(r"\]\(([^)]+)\)", md)
     srcs = re.findall(r'(?:src|href)="([^"]+)"', page)

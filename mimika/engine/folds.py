@@ -1,0 +1,98 @@
+"""Where a deformation folds: faces turned over against their rest orientation (a QC measure).
+
+A face is *turned over* in a frame when its deformed normal points against its rest normal
+(``n_frame . n_rest < 0``). Measured in head space, so head motion does not count. The measure
+is the faces' rest area, so it does not depend on how finely a region is meshed. docs/rig.md
+("Known limits: the mouth and closed eyes") says where and why a rig folds; ``mimika render``
+and the job report print the worst frame, so a TD knows which frames to look at.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from mimika.engine.deform import iter_deform
+from mimika.engine.rig import Rig
+from mimika.errors import RecordError
+
+__all__ = ["Folds", "turned_faces", "FOLD_REPORT_MM2"]
+
+#: A frame counts as folded in reports when more than this rest area (mm²) is turned over:
+#: about a 1 cm square, well above the slivers a closed lip seam turns in most frames.
+FOLD_REPORT_MM2 = 100.0
+
+
+@dataclass(frozen=True, eq=False)
+class Folds:
+    """Faces turned over, per frame and per face (:func:`turned_faces`).
+
+    Attributes
+    ----------
+    area : (F,) float64, mm²
+        Rest area of the faces turned over in each frame. A face with a missing (NaN) vertex in
+        a frame is not judged in that frame.
+    frames : (f,) int64
+        For each mesh face, in how many frames it is turned over.
+    frame_numbers : (F,) int64
+        The file frame number of each row of ``area``.
+    """
+
+    area: np.ndarray
+    frames: np.ndarray
+    frame_numbers: np.ndarray
+
+    @property
+    def worst(self) -> tuple[int, float]:
+        """(file frame number, mm²) of the frame with the most turned-over area."""
+        if not self.area.size:
+            return 0, 0.0
+        k = int(np.argmax(self.area))
+        return int(self.frame_numbers[k]), float(self.area[k])
+
+    def lines(self, *, threshold: float = FOLD_REPORT_MM2) -> list[str]:
+        """One line for a summary: the worst frame and how many frames pass ``threshold``."""
+        frame, mm2 = self.worst
+        over = int((self.area > threshold).sum())
+        return [f"folds: faces turned over in head space, worst frame {frame} ({mm2:.0f} mm² of rest area); "
+                f"{over} of {len(self.area)} frames over {threshold:g} mm² (docs/rig.md, Known limits)"]
+
+
+def turned_faces(rig: Rig, positions, /, *, frame_numbers=None, chunk: int = 64) -> Folds:
+    """Faces of ``rig``'s mesh turned over by Eq. 8 in each frame of head-space ``positions``.
+
+    Parameters
+    ----------
+    rig : Rig
+    positions : (F, m, 3) or (m, 3) float, mm, head space, in ``rig.labels`` order
+    frame_numbers : (F,) int, optional
+        File frame number of each row (for :attr:`Folds.worst`); default 0, 1, 2, ...
+    chunk : int
+        Frames deformed at once (memory: ``chunk x n x 3`` floats).
+
+    Returns
+    -------
+    Folds
+    """
+    pos = np.asarray(positions, dtype=np.float64)
+    if pos.ndim == 2:
+        pos = pos[None]
+    if pos.ndim != 3 or pos.shape[1:] != (rig.n_markers, 3):
+        raise RecordError(f"positions must be (F, {rig.n_markers}, 3) in the rig's label order, got {pos.shape}")
+    numbers = np.arange(len(pos)) if frame_numbers is None else np.asarray(frame_numbers, dtype=np.int64)
+    if numbers.shape != (len(pos),):
+        raise RecordError(f"frame_numbers must be ({len(pos)},), got {numbers.shape}")
+    f = np.asarray(rig.faces, dtype=np.int64)
+    v0 = rig.vertices
+    rest = np.cross(v0[f[:, 1]] - v0[f[:, 0]], v0[f[:, 2]] - v0[f[:, 0]])  # (faces, 3), |.| = 2 area
+    area = 0.5 * np.linalg.norm(rest, axis=1)
+    per_frame = np.empty(len(pos))
+    per_face = np.zeros(len(f), dtype=np.int64)
+    for f0, v in iter_deform(rig, pos, chunk=chunk):  # chunks of frames, vectorised inside
+        n = np.cross(v[:, f[:, 1]] - v[:, f[:, 0]], v[:, f[:, 2]] - v[:, f[:, 0]])  # (c, faces, 3)
+        dot = np.einsum("kfc,fc->kf", n, rest)
+        turned = dot < 0  # NaN compares False: a face with a missing vertex is not judged
+        per_frame[f0 : f0 + len(v)] = turned @ area
+        per_face += turned.sum(axis=0)
+    return Folds(per_frame, per_face, numbers)

@@ -1,0 +1,72 @@
+"""Faces turned over (mimika.engine.turned_faces): the QC measure of docs/rig.md's known limits."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose, assert_array_equal
+
+from _rigdata import ict_face, ict_markers
+from mimika.engine import build_rig, deform, turned_faces
+from mimika.errors import RecordError
+
+
+@pytest.fixture(scope="module")
+def ict():
+    mesh, names, deltas = ict_face()
+    markers, ids, layout = ict_markers()
+    rig = build_rig(mesh, markers, layout)
+    return rig, ids, names, deltas
+
+
+def _brute(rig, positions):
+    """Frame by frame, face by face in numpy: the turned faces' rest area (test-only loop)."""
+    f, v0 = rig.faces, rig.vertices
+    out = []
+    for p in positions:  # a few frames
+        v = deform(rig, p)
+        turned = 0.0
+        for a, b, c in f:
+            n0 = np.cross(v0[b] - v0[a], v0[c] - v0[a])
+            n1 = np.cross(v[b] - v[a], v[c] - v[a])
+            if np.dot(n0, n1) < 0:
+                turned += 0.5 * np.linalg.norm(n0)
+        out.append(turned)
+    return np.array(out)
+
+
+def test_the_rest_pose_turns_nothing_and_strong_motion_turns_faces_where_the_brute_force_says(ict):
+    rig, ids, names, deltas = ict
+    rest = rig.rest_markers
+    jaw = deltas[names.index("jawOpen")][ids]
+    poses = np.stack([rest, rest + jaw, rest + 3.0 * jaw, rest - 3.0 * jaw])
+    folds = turned_faces(rig, poses, frame_numbers=[11, 12, 13, 14], chunk=3)  # a chunk boundary inside
+    assert folds.area[0] == 0.0 and folds.area[-1] > 0.0
+    assert_allclose(folds.area, _brute(rig, poses), rtol=1e-9, atol=1e-9)
+    assert folds.frames.shape == (len(rig.faces),) and folds.frames.max() <= 3
+    frame, mm2 = folds.worst
+    assert frame == 11 + int(np.argmax(folds.area)) and mm2 == folds.area.max()
+    line = folds.lines(threshold=0.0)[0]
+    assert f"worst frame {frame} ({mm2:.0f} mm² of rest area)" in line
+    assert f"{int((folds.area > 0).sum())} of 4 frames over 0 mm²" in line
+    # static faces never turn: the area is the expressive region's
+    static_faces = rig.static[rig.faces].all(axis=1)
+    assert_array_equal(folds.frames[static_faces], 0)
+
+
+def test_a_missing_marker_leaves_its_faces_unjudged_not_nan(ict):
+    rig, ids, names, deltas = ict
+    pos = rig.rest_markers + 3.0 * deltas[names.index("jawOpen")][ids]
+    gap = pos.copy()
+    gap[rig.index("Chin")] = np.nan
+    a, b = turned_faces(rig, pos), turned_faces(rig, gap)
+    assert np.isfinite(b.area).all() and b.area[0] <= a.area[0]
+
+
+def test_bad_shapes_are_refused(ict):
+    rig = ict[0]
+    m = rig.n_markers
+    with pytest.raises(RecordError, match=rf"positions must be \(F, {m}, 3\)"):
+        turned_faces(rig, np.zeros((2, m - 1, 3)))
+    with pytest.raises(RecordError, match=r"frame_numbers must be \(2,\)"):
+        turned_faces(rig, np.zeros((2, m, 3)), frame_numbers=[1])
