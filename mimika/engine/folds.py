@@ -59,7 +59,7 @@ class Folds:
                 f"{over} of {len(self.area)} frames over {threshold:g} mm² (docs/rig.md, Known limits)"]
 
 
-def turned_faces(rig: Rig, positions, /, *, frame_numbers=None, chunk: int = 64) -> Folds:
+def turned_faces(rig: Rig, positions, /, *, frame_numbers=None, chunk: int | None = None) -> Folds:
     """Faces of ``rig``'s mesh turned over by Eq. 8 in each frame of head-space ``positions``.
 
     Parameters
@@ -68,8 +68,8 @@ def turned_faces(rig: Rig, positions, /, *, frame_numbers=None, chunk: int = 64)
     positions : (F, m, 3) or (m, 3) float, mm, head space, in ``rig.labels`` order
     frame_numbers : (F,) int, optional
         File frame number of each row (for :attr:`Folds.worst`); default 0, 1, 2, ...
-    chunk : int
-        Frames deformed at once (memory: ``chunk x n x 3`` floats).
+    chunk : int, optional
+        Frames deformed at once; default about 128k face-frames per chunk.
 
     Returns
     -------
@@ -87,12 +87,20 @@ def turned_faces(rig: Rig, positions, /, *, frame_numbers=None, chunk: int = 64)
     v0 = rig.vertices
     rest = np.cross(v0[f[:, 1]] - v0[f[:, 0]], v0[f[:, 2]] - v0[f[:, 0]])  # (faces, 3), |.| = 2 area
     area = 0.5 * np.linalg.norm(rest, axis=1)
-    per_frame = np.empty(len(pos))
+    active = np.flatnonzero(~rig.static[f].all(axis=1))  # a face of static vertices never moves
+    fa, ra, aa = f[active], rest[active], area[active]
+    per_frame = np.zeros(len(pos))
     per_face = np.zeros(len(f), dtype=np.int64)
-    for f0, v in iter_deform(rig, pos, chunk=chunk):  # chunks of frames, vectorised inside
-        n = np.cross(v[:, f[:, 1]] - v[:, f[:, 0]], v[:, f[:, 2]] - v[:, f[:, 0]])  # (c, faces, 3)
-        dot = np.einsum("kfc,fc->kf", n, rest)
+    # about 128k face-frames per chunk: each (c, faces) array stays in cache (measured fastest)
+    step = int(chunk) if chunk is not None else int(np.clip((1 << 17) // max(len(fa), 1), 1, 256))
+    for f0, v in iter_deform(rig, pos, chunk=step):  # chunks of frames, vectorised inside
+        x, y, z = (v[:, :, k] for k in range(3))  # (c, n) each
+        # edges from corner 0, one coordinate at a time: (c, active faces) arrays, no (.., 3) temporaries
+        ax, ay, az = x[:, fa[:, 0]], y[:, fa[:, 0]], z[:, fa[:, 0]]
+        ux, uy, uz = x[:, fa[:, 1]] - ax, y[:, fa[:, 1]] - ay, z[:, fa[:, 1]] - az
+        wx, wy, wz = x[:, fa[:, 2]] - ax, y[:, fa[:, 2]] - ay, z[:, fa[:, 2]] - az
+        dot = (uy * wz - uz * wy) * ra[:, 0] + (uz * wx - ux * wz) * ra[:, 1] + (ux * wy - uy * wx) * ra[:, 2]
         turned = dot < 0  # NaN compares False: a face with a missing vertex is not judged
-        per_frame[f0 : f0 + len(v)] = turned @ area
-        per_face += turned.sum(axis=0)
+        per_frame[f0 : f0 + len(v)] = turned @ aa
+        per_face[active] += turned.sum(axis=0)
     return Folds(per_frame, per_face, numbers)
