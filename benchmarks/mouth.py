@@ -10,7 +10,7 @@ gives, over all frames, the rest area of the turned faces (median, 95th percenti
 and where they lie: the share of turned face-frames on faces owned by a marker triangle with a
 mouth marker, with an eye marker, by other triangles, and outside the marker mesh (the falloff
 band and static vertices). docs/rig.md ("Known limits: the mouth and closed eyes") reads it.
-Run: ``python benchmarks/mouth.py`` (about 3 minutes).
+Run: ``python benchmarks/mouth.py`` (about 45 s).
 """
 
 from __future__ import annotations
