@@ -45,10 +45,12 @@ class Folds:
 
     @property
     def worst(self) -> tuple[int, float]:
-        """(file frame number, mm²) of the frame with the most turned-over area."""
+        """(file frame number, mm²) of the frame with the most turned-over area: the first of the
+        frames that tie with it (the same faces turned, equal but for float rounding)."""
         if not self.area.size:
             return 0, 0.0
-        k = int(np.argmax(self.area))
+        top = float(self.area.max())
+        k = int(np.flatnonzero(self.area >= top * (1.0 - 1e-9))[0])
         return int(self.frame_numbers[k]), float(self.area[k])
 
     def lines(self, *, threshold: float = FOLD_REPORT_MM2) -> list[str]:

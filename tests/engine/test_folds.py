@@ -70,3 +70,12 @@ def test_bad_shapes_are_refused(ict):
         turned_faces(rig, np.zeros((2, m - 1, 3)))
     with pytest.raises(RecordError, match=r"frame_numbers must be \(2,\)"):
         turned_faces(rig, np.zeros((2, m, 3)), frame_numbers=[1])
+
+
+def test_the_worst_frame_is_the_first_of_those_that_tie():
+    from mimika.engine import Folds
+
+    # the same faces turned in consecutive frames give areas equal but for float rounding
+    f = Folds(np.array([1.0, 3.0 * (1 - 1e-12), 3.0, 2.0]), np.zeros(2, dtype=np.int64), np.array([7, 8, 9, 10]))
+    assert f.worst == (8, 3.0 * (1 - 1e-12))
+    assert Folds(np.array([1.0, 2.0, 3.0]), np.zeros(2, dtype=np.int64), np.array([1, 2, 3])).worst == (3, 3.0)
