@@ -316,3 +316,31 @@ def test_other_associations_and_projections_keep_the_method_properties(ict, meth
         if ex[vid]:
             assert W[vid, rig.index(lab)] == pytest.approx(1.0, abs=1e-6)
     assert (rig.owner != default.owner).sum() > 50  # measured: about 1,500 for cylindrical (55 triangles, not 54)
+
+
+def test_a_marker_vertex_owned_by_a_triangle_without_that_marker_is_given_back(ict, monkeypatch):
+    """Weight 1 at a marker (METHOD §8 property 3) needs the marker's vertex owned by a triangle
+    with that marker as a corner. Real association does that; where it does not (a tie on an
+    edge), build_rig moves the vertex to an incident triangle and counts it."""
+    import dataclasses
+
+    import mimika.engine.build as B
+
+    mesh, markers, _, layout, rig, _, _ = ict
+    k = rig.index("UpLip")
+    vk = int(np.argmin(np.linalg.norm(rig.vertices - rig.rest_markers[k], axis=1)))  # the marker sits on it
+    real = B.associate
+
+    def tie_on_an_edge(vertices, faces, mm, marker_vertices, **kw):
+        a = real(vertices, faces, mm, marker_vertices, **kw)
+        owner = np.array(a.owner)
+        assert int(marker_vertices[k]) == vk
+        owner[vk] = int(np.flatnonzero(~(mm.triangles == k).any(axis=1))[0])  # a triangle without marker k
+        return dataclasses.replace(a, owner=owner)
+
+    monkeypatch.setattr(B, "associate", tie_on_an_edge)
+    moved = build_rig(mesh, markers, layout)
+    assert rig.provenance["counts"]["marker_owners_moved"] == 0
+    assert moved.provenance["counts"]["marker_owners_moved"] == 1
+    assert k in moved.triangles[moved.owner[vk]]
+    assert moved.influences[vk, 0] == k and moved.weights[vk, 0] == pytest.approx(1.0, abs=1e-6)
