@@ -241,12 +241,6 @@ def _check(buf: bytes, p: Path) -> C3DLayout:
     points, analog, first, last = struct.unpack_from(iend + "4H", buf, 2)
     scale_raw = buf[12:16]
     (dstart,) = struct.unpack_from(iend + "H", buf, 16)
-    if proc == 85:
-        negative = bool(scale_raw[1] & 0x80)
-    elif proc == 86:
-        negative = bool(scale_raw[0] & 0x80)
-    else:
-        negative = bool(scale_raw[3] & 0x80)
     if nblocks < 1:
         raise fail(p, f"corrupted C3D parameter section: expected at least 1 parameter block, got {nblocks}")
     pend = min(pstart + nblocks * _BLOCK, size)
@@ -257,10 +251,11 @@ def _check(buf: bytes, p: Path) -> C3DLayout:
     if used != points:
         raise fail(p, f"corrupted C3D header: it says {points} points, POINT:USED says {used}")
     n_points = points
-    if ("POINT", "SCALE") in params:
-        # POINT:SCALE decides the storage, as ezc3d and the c3d package read it; the header's
-        # copy can disagree (a writer that patched one of them)
-        negative = params[("POINT", "SCALE")][0] < 0
+    # POINT:SCALE decides the storage, as ezc3d and the c3d package read it; the header's copy
+    # (its sign bit) only where the parameter is absent: a writer can have patched one of them
+    header_scale = _float(scale_raw, iend, dec=proc == 85)
+    scale = params.get(("POINT", "SCALE"), [header_scale])[0]
+    negative = scale < 0 if ("POINT", "SCALE") in params else bool(np.signbit(header_scale))
     ratio = struct.unpack_from(iend + "H", buf, 18)[0]
     channels = params.get(("ANALOG", "USED"), [None])[0]
     if channels is not None and channels * ratio != analog:
@@ -289,7 +284,6 @@ def _check(buf: bytes, p: Path) -> C3DLayout:
     _check_long_take(p, params, frames, available, frame_bytes, saturated=last == 0xFFFF or frames >= 0xFFFF)
     if frames < 1:
         raise fail(p, f"expected at least one frame, got {frames}")
-    scale = params.get(("POINT", "SCALE"), [_float(scale_raw, iend, dec=proc == 85)])[0]
     rate = params.get(("POINT", "RATE"), [_float(buf[20:24], iend, dec=proc == 85)])[0]
     return C3DLayout(
         n_points, frames, first, negative, _PROCESSORS[proc], (dstart - 1) * _BLOCK, 4 * n_points + analog,
