@@ -53,10 +53,14 @@ class Folds:
         k = int(np.flatnonzero(self.area >= top * (1.0 - 1e-9))[0])
         return int(self.frame_numbers[k]), float(self.area[k])
 
+    def frames_over(self, threshold: float = FOLD_REPORT_MM2) -> int:
+        """How many frames turn more than ``threshold`` mm² of rest area over."""
+        return int((self.area > threshold).sum())
+
     def lines(self, *, threshold: float = FOLD_REPORT_MM2) -> list[str]:
         """One line for a summary: the worst frame and how many frames pass ``threshold``."""
         frame, mm2 = self.worst
-        over = int((self.area > threshold).sum())
+        over = self.frames_over(threshold)
         return [f"folds: faces turned over in head space, worst frame {frame} ({mm2:.0f} mm² of rest area); "
                 f"{over} of {len(self.area)} frames over {threshold:g} mm² (docs/rig.md, Known limits)"]
 

@@ -452,5 +452,5 @@ def _fold_summary(folds) -> dict:
     """The job report's numbers of :func:`mimika.engine.turned_faces` (docs/rig.md, Known limits)."""
     frame, mm2 = folds.worst
     return {"worst_frame": frame, "worst_mm2": round(mm2, 1), "threshold_mm2": FOLD_REPORT_MM2,
-            "frames_over": int((folds.area > FOLD_REPORT_MM2).sum()), "frames": int(len(folds.area)),
+            "frames_over": folds.frames_over(FOLD_REPORT_MM2), "frames": int(len(folds.area)),
             "median_mm2": round(float(np.median(folds.area)), 2) if len(folds.area) else 0.0}
