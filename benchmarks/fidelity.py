@@ -9,9 +9,9 @@ with the true expression over the expressive region (the default rig's non-stati
 Methods: mimika's rig (defaults), no motion, linear barycentric (``weights="linear"``, same
 marker triangles), thin-plate RBF on marker displacements, geodesic-distance RBF. Also per
 region, the rig trained on example shapes (``train_rig``; leave-one-out over the 53 expressions
-and mixes of held-out ones, never scored on what it saw), and sweeps of build_rig's
-regularisation and of the training ridge. Run: ``python benchmarks/fidelity.py``
-(about 110 s on 2 cores, all poses; ``--quick`` skips the sweeps, about 35 s).
+and mixes of held-out ones, never scored on what it saw), where the Bezier correction helps and
+hurts one marker edge at a time, and sweeps of build_rig's regularisation and of the training ridge. Run: ``python benchmarks/fidelity.py``
+(about 65 s on 2 cores, all poses; ``--quick`` skips the sweeps, about 25 s).
 """
 
 from __future__ import annotations
@@ -32,7 +32,15 @@ from mimika.engine import ExampleShapes, deform, train_rig
 from mimika.engine.build import build_rig
 from mimika.engine.train import DEFAULT_TRAIN_RIDGE
 from mimika.engine.rigid import umeyama
-from mimika.engine.weights import weight_jumps
+from mimika.engine.marker_mesh import MarkerMesh
+from mimika.engine.weights import (
+    edge_expressions,
+    linear_weights,
+    project_barycentric,
+    separation_matrix,
+    six_weights,
+    weight_jumps,
+)
 from mimika.io import read_layout, read_take
 
 ICT = SAMPLES / "ict-facekit"
@@ -195,6 +203,70 @@ def stats(e) -> tuple[float, float, float]:
     return float(np.sqrt((e**2).mean())), float(np.percentile(e, 95)), float(e.max())
 
 
+def _weight_matrix(influences, weights, m) -> sp.csr_matrix:
+    n, k = influences.shape
+    return sp.csr_matrix((weights.reshape(-1).astype(np.float64), (np.repeat(np.arange(n), k), influences.reshape(-1))), shape=(n, m))
+
+
+def edge_attribution(rig, layout, neutral, deltas, mv, region) -> None:
+    """Print where METHOD §8's Bezier correction helps and hurts, one marker edge at a time.
+
+    The six weights are linear in the edge coefficients, so the correction is a sum over edges:
+    edge e alone uses its coefficients from the rest-shape fit, every other edge the midpoint
+    ``(1/2, 1/2, 0, 0)`` (the linear weights). Weights before the smoothing and the band, so that
+    this sum is exact; 53 shapes.
+    """
+    mm = MarkerMesh(rig.rest_markers, rig.triangles)
+    owner = rig.owner.astype(np.int64)
+    prm = rig.provenance["parameters"]
+    proj = project_barycentric(mm, neutral, owner)
+    em, ec = edge_expressions(mm, neutral, owner, proj, lam_fit=prm["lam_fit"], lam_affine=prm["lam_affine"],
+                              separated=separation_matrix(rig.labels, layout))
+    mid = np.where(em >= 0, np.array([0.5, 0.5, 0.0, 0.0]), 0.0)
+    m = len(rig.labels)
+    disp = deltas[:, mv].transpose(1, 0, 2).reshape(m, -1)  # (m, 3 * shapes)
+    target = deltas[:, region].transpose(1, 0, 2).reshape(int(region.sum()), -1)
+
+    def field(coeffs):
+        return (_weight_matrix(*six_weights(mm, owner, proj.barycentric, em, coeffs), m) @ disp)[region]
+
+    r_lin = (_weight_matrix(*linear_weights(mm, owner, proj.barycentric), m) @ disp)[region] - target
+    e_lin = float(np.sum(r_lin**2))
+
+    def ratio(g) -> float:  # RMS with correction field g over linear's
+        return float(np.sqrt(np.sum((r_lin + g) ** 2) / e_lin))
+
+    lin = r_lin + target
+    g_all = field(ec) - lin
+    change = np.empty(len(em))
+    for e in range(len(em)):  # one edge at a time (E ~ 100 edges, each a vectorised Eq. 7)
+        c = mid.copy()
+        c[e] = ec[e]
+        change[e] = ratio(field(c) - lin) - 1.0
+    s_best = -float(np.sum(r_lin * g_all)) / float(np.sum(g_all**2))
+    helps = change < 0
+    four = (em >= 0).sum(axis=1) == 4
+    name = lambda i: rig.labels[i] if i >= 0 else "-"  # noqa: E731
+    print("### Where the Bézier correction helps and hurts (per marker edge, 53 shapes, weights before smoothing and the band)\n")
+    print(f"Six-weight / linear before smoothing: {ratio(g_all):.4f}. Each edge's correction alone (the others linear): "
+          f"{int(helps.sum())} of {len(em)} edges help (together {100 * change[helps].sum():+.3f} %), "
+          f"{int((~helps).sum())} hurt ({100 * change[~helps].sum():+.3f} %). Four-marker edges: "
+          f"{100 * change[four].sum():+.3f} % over {int(four.sum())}; three-marker edges (the face's border, or a side "
+          f"dropped by the lips/eyelids rule): {100 * change[~four].sum():+.3f} % over {int((~four).sum())}.\n")
+    order = np.argsort(change)
+    rows = [[f"{name(em[e, 0])} – {name(em[e, 1])}", f"{name(em[e, 2])}, {name(em[e, 3])}",
+             " ".join(f"{x:+.3f}" for x in ec[e] - mid[e]), f"{100 * change[e]:+.3f}"]
+            for e in (*order[:5], *order[-5:][::-1])]
+    print(markdown_table(["edge (5 that help most, then 5 that hurt most)", "opposite markers", "coefficients − midpoint (A B C D)",
+                          "RMS change %"], rows))
+    c_keep = np.where(helps[:, None], ec, mid)
+    print(f"\nCeilings, chosen on these same shapes (so upper bounds on any rule of that kind): the correction on only "
+          f"the edges that help gives {ratio(field(c_keep) - lin):.4f} of linear's RMS; one strength s for the whole "
+          f"correction (weights linear + s (six − linear)) is best at s = {s_best:.1f}, {ratio(s_best * g_all):.4f} of "
+          f"linear's RMS: the opposite sign of METHOD's (s = 1), so on ICT the rest-shape correction points against how "
+          f"the skin moves, and even turned round it gains little.\n")
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--make-markers", action="store_true", help="(re)place the markers, write the CSV and a plot")
@@ -317,6 +389,7 @@ def main(argv=None) -> None:
                          [[names[i], e_rig[i], e_lin[i], e_tps[i], e_rig[i] / e_lin[i]] for i in order]))
     better = int((e_rig < e_lin).sum())
     print(f"\nSix-weight better than linear on {better} of {len(names)} shapes.\n")
+    edge_attribution(rig, layout, neutral, deltas, mv, region)
 
     # continuity steps beyond METHOD (docs/rig.md): smoothing and the falloff band
     print("### Falloff band and weight smoothing (RMS mm over the expressive region and over the rest of the face region; seam as above)\n")

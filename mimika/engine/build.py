@@ -28,8 +28,7 @@ from mimika.engine.rig import Rig, mesh_hash
 from mimika.engine.surface import closest_points
 from mimika.engine.triangulate import triangles_from_layout, triangulate_markers
 from mimika.engine.weights import (
-    edge_coefficients,
-    fit_control_points,
+    edge_expressions,
     linear_weights,
     negative_weight_counts,
     project_barycentric,
@@ -231,11 +230,8 @@ def build_rig(
     proj = project_barycentric(mm, v, owner)
     # 5. Eq. 6-7 (§8)
     if weights == "six":
-        # fit on the vertices that project inside their triangle: a clamped one (outside the
-        # marker mesh's reach) would pull the control points toward where S is not defined
-        fit_owner = np.where(proj.clamped, -1, owner)
-        P = fit_control_points(mm, v, fit_owner, proj.barycentric, lam_fit=lam_fit)
-        em, ec = edge_coefficients(mm, P, lam_affine=lam_affine, separated=separation_matrix(labels, layout))
+        em, ec = edge_expressions(mm, v, owner, proj, lam_fit=lam_fit, lam_affine=lam_affine,
+                                  separated=separation_matrix(labels, layout))
         influences, w = six_weights(mm, owner, proj.barycentric, em, ec)
     else:
         influences, w = linear_weights(mm, owner, proj.barycentric)

@@ -36,6 +36,7 @@ __all__ = [
     "edge_markers",
     "separation_matrix",
     "edge_coefficients",
+    "edge_expressions",
     "solve_sum_to_one",
     "six_weights",
     "linear_weights",
@@ -370,6 +371,20 @@ def edge_coefficients(
         coeffs = solve_sum_to_one(np.einsum("eic,ejc->eij", Y, Y), np.einsum("eic,ec->ei", Y, q) + mu[:, None] * c0, mu, active)
     markers = np.where(active, em, -1)
     return markers, coeffs
+
+
+def edge_expressions(
+    marker_mesh: MarkerMesh, vertices, owner, projection: Projection, /, *, lam_fit: float, lam_affine: float, separated=None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Eq. 6-7 as :func:`mimika.engine.build.build_rig` runs them: the Bezier fit, then the edge expressions.
+
+    The control points are fitted on the vertices that project inside their triangle only: a
+    clamped one (outside the marker mesh's reach) would pull them toward where S is not defined.
+    Returns :func:`edge_coefficients`' ``(markers, coeffs)``, the input of :func:`six_weights`.
+    """
+    fit_owner = np.where(projection.clamped, -1, np.asarray(owner, dtype=np.int64))
+    P = fit_control_points(marker_mesh, vertices, fit_owner, projection.barycentric, lam_fit=lam_fit)
+    return edge_coefficients(marker_mesh, P, lam_affine=lam_affine, separated=separated)
 
 
 def solve_sum_to_one(gram, h, mu, active) -> np.ndarray:

@@ -340,3 +340,27 @@ def test_fit_of_one_vertex_matches_the_closed_form():
         lam_e = lam * (0.25 + 0.25)              # D_e = (2 ab)^2 = 0.25
         want = (0.5 * r + lam_e * mid) / (0.25 + lam_e)
         np.testing.assert_allclose(P[e], want, atol=1e-9)
+
+
+def test_edge_expressions_fit_only_vertices_that_project_inside():
+    """build_rig's Eq. 6-7 step: a clamped vertex (projected outside its triangle) has no say in
+    the control points, however far it lies; the same vertex inside its triangle does."""
+    v, f, mv, mm, owner = _sheet(k=4, amp=10.0, seed=3)
+    far = np.flatnonzero(owner >= 0)[0]
+    centroid = mm.centroids
+    owner = owner.copy()
+    owner[far] = int(np.argmax(np.linalg.norm(centroid[:, :2] - v[far, :2], axis=1)))  # the farthest triangle
+    moved = v.copy()
+    moved[far, 2] += 50.0
+    results = []
+    for verts in (v, moved):
+        pr = W.project_barycentric(mm, verts, owner)
+        assert pr.clamped[far]
+        results.append(W.edge_expressions(mm, verts, owner, pr, lam_fit=0.1, lam_affine=0.1))
+    np.testing.assert_array_equal(results[0][0], results[1][0])
+    np.testing.assert_allclose(results[0][1], results[1][1], rtol=0, atol=0)
+    # the fit with that vertex counted (plain fit_control_points on all owners) does move
+    pr = W.project_barycentric(mm, moved, owner)
+    P_all = W.fit_control_points(mm, moved, owner, pr.barycentric, lam_fit=0.1)
+    _, c_all = W.edge_coefficients(mm, P_all, lam_affine=0.1)
+    assert np.abs(c_all - results[1][1]).max() > 1e-3
