@@ -25,14 +25,18 @@ def subject_labels(labels) -> list[str]:
     return short if all(short) and len(set(short)) == len(short) else full
 
 
-def check_labels(path, labels, *, where: str = "markers") -> tuple[str, ...]:
-    """Refuse empty and duplicate marker labels; returns them as a tuple."""
+def check_labels(path, labels, *, where: str = "markers", line: str = "") -> tuple[str, ...]:
+    """Refuse empty and duplicate marker labels; returns them as a tuple.
+
+    ``line`` (such as ``"line 4: "``) goes before the message, for formats whose labels sit on
+    one line of the file.
+    """
     labels = list(labels)
     empty = [i for i, s in enumerate(labels) if not s]
     if empty:
-        raise fail(path, f"expected a label for every marker, got empty labels at {where} {empty}")
+        raise fail(path, f"{line}expected a label for every marker, got empty labels at {where} {empty}")
     seen: set[str] = set()
     dups = sorted({s for s in labels if s in seen or seen.add(s)})
     if dups:
-        raise fail(path, f"expected unique marker labels, got duplicates {dups}")
+        raise fail(path, f"{line}expected unique marker labels, got duplicates {dups}")
     return tuple(labels)

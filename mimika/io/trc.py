@@ -25,7 +25,7 @@ import numpy as np
 
 from mimika.engine.records import Take
 from mimika.errors import RecordError
-from mimika.io._takecheck import fail, subject_labels
+from mimika.io._takecheck import check_labels, fail, subject_labels
 
 __all__ = ["read_trc"]
 
@@ -82,11 +82,7 @@ def read_trc(path: str | os.PathLike, *, units: str | None = None) -> Take:
     labels = [s for s in labels if s] if len([s for s in labels if s]) == n_markers else labels
     if len(labels) != n_markers or not all(labels):
         raise fail(p, f"line 4: expected {n_markers} marker labels (NumMarkers), got {len([s for s in labels if s])}")
-    labels = subject_labels(labels)
-    seen: set[str] = set()
-    dups = sorted({s for s in labels if s in seen or seen.add(s)})
-    if dups:
-        raise fail(p, f"line 4: expected unique marker labels, got duplicates {dups}")
+    labels = check_labels(p, subject_labels(labels), line="line 4: ")
     start = 5
     while start < len(lines) and not lines[start].strip():
         start += 1

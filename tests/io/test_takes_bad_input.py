@@ -106,6 +106,10 @@ TRC_CASES = {
     "trc non-numeric": (
         "PathFileType\t4\t(X/Y/Z)\tx.trc\nDataRate\tCameraRate\tNumFrames\tNumMarkers\tUnits\n60\t60\t1\t1\tmm\n"
         "Frame#\tTime\tA\t\t\n\t\tX1\tY1\tZ1\n\n1\t0\t1\tx\t3\n", "expected numbers"),
+    "trc duplicate labels": (
+        "PathFileType\t4\t(X/Y/Z)\tx.trc\nDataRate\tCameraRate\tNumFrames\tNumMarkers\tUnits\n60\t60\t1\t2\tmm\n"
+        "Frame#\tTime\tA\t\t\tA\t\t\n\t\tX1\tY1\tZ1\tX2\tY2\tZ2\n\n1\t0\t1\t2\t3\t4\t5\t6\n",
+        "line 4: expected unique marker labels, got duplicates ['A']"),
 }
 
 
