@@ -236,3 +236,20 @@ def test_smoothing_keeps_a_row_whose_rescale_would_reach_two():
     i2, w2 = smooth_weights(np.array([[0, 1, 2]]), infl, w, np.ones(3, bool), np.array([1, 0, 1], bool), 1,
                             allowed_markers=allowed)
     np.testing.assert_array_equal(w2[1], w[1])
+
+
+def test_smoothing_does_not_mix_across_edges_that_edge_ok_refuses():
+    """build_rig passes the lips and eyelids rule as ``edge_ok``: no averaging across such an edge."""
+    # a strip of quads, top row 0..3, bottom row 4..7; vertices 0, 1, 4, 5 on marker 0, the rest on marker 1
+    faces = np.array([[i, i + 1, i + 4] for i in range(3)] + [[i + 1, i + 5, i + 4] for i in range(3)])
+    side = np.array([0, 0, 1, 1, 0, 0, 1, 1])
+    infl = np.zeros((8, 6), np.int32)
+    infl[:, 0] = side
+    w = np.zeros((8, 6), np.float32)
+    w[:, 0] = 1.0
+    ex, fixed = np.ones(8, bool), np.zeros(8, bool)
+    mixed_i, mixed_w = smooth_weights(faces, infl, w, ex, fixed, 3)
+    assert (mixed_w[:, 1] > 0).all()  # without the rule every row takes some of the other side
+    i2, w2 = smooth_weights(faces, infl, w, ex, fixed, 3, edge_ok=lambda i, j: side[i] == side[j])
+    np.testing.assert_array_equal(i2[:, 0], side)
+    np.testing.assert_array_equal(w2, w)
