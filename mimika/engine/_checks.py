@@ -15,7 +15,14 @@ def frozen_array(a, *, name: str, dtype, shape: tuple, allow_nan: bool = True) -
     ``shape`` holds ints for fixed sizes and ``None`` for free ones, e.g. ``(None, None, 3)``.
     """
     try:
-        arr = np.array(a, dtype=dtype, copy=True)
+        src = np.asarray(a)
+        if np.dtype(dtype).kind in "iu" and src.dtype.kind in "fc":
+            if not np.isfinite(src).all() or (np.round(src) != src).any():
+                bad = src[~np.isfinite(src) | (np.round(src) != src)].ravel()[0] if src.size else None
+                raise RecordError(f"{name} must be whole numbers ({np.dtype(dtype).name}), got {bad!r} among them")
+        elif np.dtype(dtype).kind == "f" and src.dtype.kind == "c":
+            raise RecordError(f"{name} must be real numbers, got complex values")
+        arr = np.array(src, dtype=dtype, copy=True)
     except (TypeError, ValueError) as exc:
         raise RecordError(f"{name} must be numeric {np.dtype(dtype).name}, got {exc}") from None
     if arr.ndim != len(shape) or any(s is not None and s != d for s, d in zip(shape, arr.shape)):
@@ -27,9 +34,26 @@ def frozen_array(a, *, name: str, dtype, shape: tuple, allow_nan: bool = True) -
     return arr
 
 
+def is_number(value) -> bool:
+    """True for a real number (int or float, numpy's too), not a bool, string, None or complex."""
+    return not isinstance(value, (bool, np.bool_)) and isinstance(value, (int, np.integer, float, np.floating))
+
+
+def is_whole(value, minimum=None) -> bool:
+    """True for a finite whole number (an int, or a float without a fraction) of at least ``minimum``."""
+    if not is_number(value) or not np.isfinite(value) or int(value) != value:
+        return False
+    return minimum is None or value >= minimum
+
+
 def unique_labels(labels: Iterable[str], *, name: str = "labels") -> tuple[str, ...]:
     """Return labels as a tuple of non-empty strings, refusing duplicates."""
-    out = tuple(labels)
+    if isinstance(labels, str):
+        raise RecordError(f"{name} must be a sequence of strings, got one string {labels!r}")
+    try:
+        out = tuple(labels)
+    except TypeError:
+        raise RecordError(f"{name} must be a sequence of strings, got {type(labels).__name__}") from None
     for lab in out:
         if not isinstance(lab, str) or not lab.strip():
             raise RecordError(f"{name} must be non-empty strings, got {lab!r}")

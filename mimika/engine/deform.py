@@ -17,6 +17,8 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
+from mimika.engine._checks import is_whole
+from mimika.engine.records import Take
 from mimika.engine.rig import Rig
 from mimika.errors import RecordError
 
@@ -51,13 +53,26 @@ def _as_float(dtype) -> np.dtype:
 def displacements(rig: Rig, positions, /) -> np.ndarray:
     """Marker displacements from rest, ``m_f - m_0``: (m, 3) -> (m, 3), (F, m, 3) -> (F, m, 3).
 
-    NaN (a missing marker) stays NaN.
+    NaN (a missing marker) stays NaN; a marker with any NaN coordinate is missing as a whole
+    (all three come out NaN), as in a :class:`~mimika.engine.records.Take`.
     """
-    pos = np.asarray(positions, dtype=np.float64)
+    if not isinstance(rig, Rig):
+        raise RecordError(f"expected a Rig, got {type(rig).__name__}")
+    if isinstance(positions, Take):  # its labels need not be in the rig's order
+        raise RecordError(f"expected marker positions in the rig's label order, got a {type(positions).__name__}; "
+                          "pass take.select(rig.labels)")
+    try:
+        pos = np.asarray(positions, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise RecordError(f"marker positions must be numbers, got {exc}") from None
     m = rig.n_markers
     if pos.shape[-2:] != (m, 3) or pos.ndim not in (2, 3):
         raise RecordError(f"marker positions must be ({m}, 3) or (F, {m}, 3) in the rig's label order, got {pos.shape}")
-    return pos - rig.rest_markers
+    d = pos - rig.rest_markers
+    gone = np.isnan(d).any(axis=-1)
+    if gone.any() and not np.isnan(d[gone]).all():
+        d[gone] = np.nan
+    return d
 
 
 def deform(rig: Rig, positions, /, *, dtype=np.float64, chunk: int = 256, out=None) -> np.ndarray:
@@ -86,6 +101,8 @@ def deform(rig: Rig, positions, /, *, dtype=np.float64, chunk: int = 256, out=No
     (n, 3) or (F, n, 3) array of ``dtype`` (or ``out``), mm.
     """
     dt = _as_float(dtype)
+    if not is_whole(chunk):
+        raise RecordError(f"chunk must be a whole number of frames, got {chunk!r}")
     d = displacements(rig, positions).astype(dt, copy=False)
     W = rig.weight_matrix32 if dt == np.float32 else rig.weight_matrix
     p0 = rig.vertices.astype(dt, copy=False)
@@ -94,16 +111,15 @@ def deform(rig: Rig, positions, /, *, dtype=np.float64, chunk: int = 256, out=No
         res = W @ d  # (n, m) @ (m, 3) -> (n, 3) ndarray
         res += p0
         if out is not None:
-            if out.shape != (n, 3):
-                raise RecordError(f"out must be ({n}, 3) for one frame, got {out.shape}")
+            _check_out(out, (n, 3), " for one frame")
             out[...] = res
             return out
         return res
     F, m, _ = d.shape
     if out is None:
         out = np.empty((F, n, 3), dtype=dt)
-    elif out.shape != (F, n, 3):
-        raise RecordError(f"out must be ({F}, {n}, 3), got {out.shape}")
+    else:
+        _check_out(out, (F, n, 3))
     step = max(int(chunk), 1)
     c_max = min(step, FRAMES_PER_PRODUCT)
     rows = _row_block(c_max, dt.itemsize)
@@ -126,6 +142,16 @@ def deform(rig: Rig, positions, /, *, dtype=np.float64, chunk: int = 256, out=No
         for job in jobs:
             job.result()
     return out
+
+
+def _check_out(out, shape, what: str = "") -> None:
+    if not isinstance(out, np.ndarray) or out.dtype not in (np.float32, np.float64):
+        what = out.dtype if isinstance(out, np.ndarray) else type(out).__name__
+        raise RecordError(f"out must be a float32 or float64 numpy array, got {what}")
+    if out.shape != shape:
+        raise RecordError(f"out must be {shape}{what}, got {out.shape}")
+    if not out.flags.writeable:
+        raise RecordError("out must be writeable, got a read-only array")
 
 
 def _blocks_into(out, Wb, blocks, part, Ds, p0, direct, err=None) -> None:
@@ -184,6 +210,8 @@ def iter_deform(rig: Rig, positions, /, *, dtype=np.float64, chunk: int = 256):
     pos = np.asarray(positions)
     if pos.ndim != 3:
         raise RecordError(f"iter_deform needs (F, m, 3) positions, got {pos.shape}")
+    if not is_whole(chunk):
+        raise RecordError(f"chunk must be a whole number of frames, got {chunk!r}")
     step = max(int(chunk), 1)
     for f0 in range(0, pos.shape[0], step):
         yield f0, deform(rig, pos[f0 : f0 + step], dtype=dtype, chunk=step)

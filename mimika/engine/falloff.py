@@ -23,6 +23,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import dijkstra
 
+from mimika.engine._checks import is_whole
 from mimika.engine.meshgraph import edge_graph, mesh_edges
 from mimika.engine.rig import N_INFLUENCES
 from mimika.errors import RigError
@@ -187,9 +188,9 @@ def smooth_weights(
     influences : (n, 6) int32, weights : (n, 6) float32, sorted largest first, rows padded with
     the first marker at weight 0 (new arrays).
     """
-    it = int(iterations)
-    if it != iterations or it < 0:
+    if not is_whole(iterations, 0):
         raise RigError(f"smooth_iterations must be an integer >= 0, got {iterations!r}")
+    it = int(iterations)
     infl = np.array(influences, dtype=np.int32)
     w = np.array(weights, dtype=np.float32)
     ex = np.asarray(expressive, dtype=bool)

@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.interpolate import CubicSpline
 
+from mimika.engine._checks import is_whole
 from mimika.engine.cleanup import FilterReport, runs
 from mimika.engine.records import Take
 from mimika.errors import RecordError
@@ -83,7 +84,7 @@ def lowpass_report(take: Take, cutoff_hz: float, *, order: int = 4) -> tuple[Tak
     report : FilterReport
     """
     fc = check_lowpass_cutoff(take, cutoff_hz)
-    if int(order) != order or order < 1:
+    if not is_whole(order, 1):
         raise RecordError(f"filter order must be a positive integer, got {order!r}")
     from scipy.signal import butter, sosfiltfilt  # here: scipy.signal pulls in scipy.stats, 0.3 s of every start-up
 

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mimika.engine._checks import is_whole
 from mimika.engine.deform import iter_deform
 from mimika.engine.rig import Rig
 from mimika.errors import RecordError
@@ -32,7 +33,8 @@ class Folds:
     ----------
     area : (F,) float64, mm²
         Rest area of the faces turned over in each frame. A face with a missing (NaN) vertex in
-        a frame is not judged in that frame.
+        a frame is not judged in that frame; a frame in which no face that can move is judged
+        (every one has a missing vertex) is NaN, not 0.
     frames : (f,) int64
         For each mesh face, in how many frames it is turned over.
     frame_numbers : (F,) int64
@@ -46,12 +48,20 @@ class Folds:
     @property
     def worst(self) -> tuple[int, float]:
         """(file frame number, mm²) of the frame with the most turned-over area: the first of the
-        frames that tie with it (the same faces turned, equal but for float rounding)."""
+        frames that tie with it (the same faces turned, equal but for float rounding). Frames
+        that could not be judged (NaN) are passed over; with none judged, the first frame and NaN."""
         if not self.area.size:
             return 0, 0.0
-        top = float(self.area.max())
+        if np.isnan(self.area).all():
+            return int(self.frame_numbers[0]), float("nan")
+        top = float(np.nanmax(self.area))
         k = int(np.flatnonzero(self.area >= top * (1.0 - 1e-9))[0])
         return int(self.frame_numbers[k]), float(self.area[k])
+
+    @property
+    def not_judged(self) -> int:
+        """How many frames could not be judged (NaN in :attr:`area`)."""
+        return int(np.isnan(self.area).sum())
 
     def frames_over(self, threshold: float = FOLD_REPORT_MM2) -> int:
         """How many frames turn more than ``threshold`` mm² of rest area over."""
@@ -59,10 +69,14 @@ class Folds:
 
     def lines(self, *, threshold: float = FOLD_REPORT_MM2) -> list[str]:
         """One line for a summary: the worst frame and how many frames pass ``threshold``."""
+        if self.area.size and self.not_judged == len(self.area):
+            return [f"folds: none of the {len(self.area)} frames could be judged (every face that can move has a "
+                    "missing vertex in each)"]
         frame, mm2 = self.worst
         over = self.frames_over(threshold)
+        unjudged = f"; {self.not_judged} frames not judged (missing markers)" if self.not_judged else ""
         return [f"folds: faces turned over in head space, worst frame {frame} ({mm2:.0f} mm² of rest area); "
-                f"{over} of {len(self.area)} frames over {threshold:g} mm² (docs/rig.md, Known limits)"]
+                f"{over} of {len(self.area)} frames over {threshold:g} mm²{unjudged} (docs/rig.md, Known limits)"]
 
 
 def turned_faces(rig: Rig, positions, /, *, frame_numbers=None, chunk: int | None = None) -> Folds:
@@ -86,7 +100,15 @@ def turned_faces(rig: Rig, positions, /, *, frame_numbers=None, chunk: int | Non
         pos = pos[None]
     if pos.ndim != 3 or pos.shape[1:] != (rig.n_markers, 3):
         raise RecordError(f"positions must be (F, {rig.n_markers}, 3) in the rig's label order, got {pos.shape}")
-    numbers = np.arange(len(pos)) if frame_numbers is None else np.asarray(frame_numbers, dtype=np.int64)
+    if chunk is not None and not is_whole(chunk, 1):
+        raise RecordError(f"chunk must be a whole number of frames >= 1, got {chunk!r}")
+    if frame_numbers is None:
+        numbers = np.arange(len(pos))
+    else:
+        numbers = np.asarray(frame_numbers)
+        if numbers.dtype.kind not in "iu" and not all(is_whole(x) for x in numbers.ravel().tolist()):
+            raise RecordError(f"frame_numbers must be whole numbers, got {numbers.ravel()[:5].tolist()}...")
+        numbers = numbers.astype(np.int64)
     if numbers.shape != (len(pos),):
         raise RecordError(f"frame_numbers must be ({len(pos)},), got {numbers.shape}")
     f = np.asarray(rig.faces, dtype=np.int64)
@@ -108,5 +130,7 @@ def turned_faces(rig: Rig, positions, /, *, frame_numbers=None, chunk: int | Non
         dot = (uy * wz - uz * wy) * ra[:, 0] + (uz * wx - ux * wz) * ra[:, 1] + (ux * wy - uy * wx) * ra[:, 2]
         turned = dot < 0  # NaN compares False: a face with a missing vertex is not judged
         per_frame[f0 : f0 + len(v)] = turned @ aa
+        if len(fa):
+            per_frame[f0 : f0 + len(v)][np.isnan(dot).all(axis=1)] = np.nan  # nothing judged: not 0
         per_face[active] += turned.sum(axis=0)
     return Folds(per_frame, per_face, numbers)

@@ -27,6 +27,7 @@ import warnings
 import numpy as np
 from scipy.interpolate import CubicSpline
 
+from mimika.engine._checks import is_number, is_whole
 from mimika.engine.cleanup import Gap, GapReport, runs
 from mimika.engine.records import MarkerLayout, Take
 from mimika.engine.rigid import kabsch
@@ -172,16 +173,16 @@ def fill_gaps_report(
     """
     if method not in _METHODS:
         raise RecordError(f"gap fill method must be one of {list(_METHODS)}, got {method!r}")
-    if int(neighbours) < 3:
-        raise RecordError(f"neighbours must be >= 3 for a rigid fit, got {neighbours}")
-    if int(context) < 1:
-        raise RecordError(f"spline context must be >= 1 frame, got {context}")
+    if not is_whole(neighbours, 3):
+        raise RecordError(f"neighbours must be >= 3 for a rigid fit (a whole number), got {neighbours!r}")
+    if not is_whole(context, 1):
+        raise RecordError(f"spline context must be >= 1 frame (a whole number), got {context!r}")
     if max_gap_frames is None:
-        if not np.isfinite(max_gap) or max_gap < 0:
+        if not is_number(max_gap) or not np.isfinite(max_gap * take.rate) or max_gap < 0:
             raise RecordError(f"max_gap must be a non-negative number of seconds, got {max_gap!r}")
         limit = int(np.floor(max_gap * take.rate + 1e-9))
     else:
-        if int(max_gap_frames) != max_gap_frames or max_gap_frames < 0:
+        if not is_whole(max_gap_frames, 0):
             raise RecordError(f"max_gap_frames must be a non-negative integer, got {max_gap_frames!r}")
         limit = int(max_gap_frames)
     pos = take.positions  # read-only original; fills go into a copy

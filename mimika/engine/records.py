@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from mimika.engine._checks import frozen_array, unique_labels
+from mimika.engine._checks import frozen_array, is_whole, unique_labels
 from mimika.errors import LayoutError, RecordError
 
 __all__ = ["Take", "MarkerLayout", "Fiducials", "FIDUCIAL_NAMES", "DEFAULT_SEPARATIONS"]
@@ -109,6 +109,8 @@ class Take:
         object.__setattr__(self, "labels", labels)
         object.__setattr__(self, "positions", pos)
         object.__setattr__(self, "rate", rate)
+        if not is_whole(self.first_frame):
+            raise RecordError(f"first_frame must be a whole frame number, got {self.first_frame!r}")
         object.__setattr__(self, "first_frame", int(self.first_frame))
         object.__setattr__(self, "residuals", res)
 

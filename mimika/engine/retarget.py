@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from mimika.engine._checks import is_whole
 from mimika.engine.build import build_rig
 from mimika.engine.fiducials import find_fiducials
 from mimika.engine.placement import Placement, place_markers
@@ -200,7 +201,7 @@ def retarget(
     exact), so a take retargeted onto a mesh through its own neutral markers comes back
     unchanged; a uniformly scaled target scales the displacements uniformly.
     """
-    if not 0 <= int(neutral_frame) < take.n_frames:
+    if not is_whole(neutral_frame) or not 0 <= int(neutral_frame) < take.n_frames:
         raise RetargetError(f"neutral frame index must be in [0, {take.n_frames}), got {neutral_frame}")
     nf = int(neutral_frame)
     labels = tuple(lab for lab in layout.labels if lab in take.labels)

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from mimika.engine._checks import is_whole
 from mimika.engine.cleanup import StabilizeReport
 from mimika.engine.deform import apply_transforms
 from mimika.engine.records import MarkerLayout, Take
@@ -52,7 +53,7 @@ def stabilize_report(
     if missing:
         raise LayoutError(f"the take lacks the rigid markers {missing}")
     F = take.n_frames
-    if not -F <= int(neutral_frame) < F:
+    if not is_whole(neutral_frame) or not -F <= int(neutral_frame) < F:
         raise RecordError(f"neutral_frame must be a row in [0, {F}), got {neutral_frame}")
     nf = int(neutral_frame) % F
     r = take.select(rigid)  # (F, k, 3)

@@ -451,6 +451,8 @@ def _frame_image(root: Path, png: str | None, exr: str | None) -> np.ndarray:
 def _fold_summary(folds) -> dict:
     """The job report's numbers of :func:`mimika.engine.turned_faces` (docs/rig.md, Known limits)."""
     frame, mm2 = folds.worst
-    return {"worst_frame": frame, "worst_mm2": round(mm2, 1), "threshold_mm2": FOLD_REPORT_MM2,
-            "frames_over": folds.frames_over(FOLD_REPORT_MM2), "frames": int(len(folds.area)),
-            "median_mm2": round(float(np.median(folds.area)), 2) if len(folds.area) else 0.0}
+    judged = folds.area[~np.isnan(folds.area)]
+    return {"worst_frame": frame, "worst_mm2": round(mm2, 1) if judged.size or not folds.area.size else None,
+            "threshold_mm2": FOLD_REPORT_MM2, "frames_over": folds.frames_over(FOLD_REPORT_MM2),
+            "frames": int(len(folds.area)), "not_judged": folds.not_judged,
+            "median_mm2": round(float(np.median(judged)), 2) if judged.size else (0.0 if not folds.area.size else None)}

@@ -282,3 +282,45 @@ def test_out_with_strided_xyz_or_another_dtype_is_filled(rig, rng, monkeypatch):
     as64 = deform(rig, pos, dtype=np.float32, out=np.empty((5, rig.n_vertices, 3)))
     assert as64.dtype == np.float64
     np.testing.assert_array_equal(as64, want.astype(np.float64))
+
+
+def test_a_marker_with_one_nan_coordinate_is_missing_as_a_whole(rig):
+    """As in a Take: x and z from a sample whose y is missing are not data."""
+    pos = rig.rest_markers.copy()
+    pos[3, 1] = np.nan
+    full = rig.rest_markers.copy()
+    full[3] = np.nan
+    got, want = deform(rig, pos), deform(rig, full)
+    np.testing.assert_array_equal(np.isnan(got), np.isnan(want))
+    assert np.isnan(got).any(axis=1).sum() == np.isnan(got).all(axis=1).sum() > 0
+
+
+def _readonly(shape):
+    a = np.zeros(shape)
+    a.setflags(write=False)
+    return a
+
+
+@pytest.mark.parametrize("make, match", [
+    (lambda shape: np.zeros(shape, dtype=np.int64), "float32 or float64 numpy array, got int64"),
+    (lambda shape: np.zeros(shape).tolist(), "float32 or float64 numpy array, got list"),
+    (_readonly, "writeable"),
+])
+@pytest.mark.parametrize("frames", [None, 2])
+def test_out_must_be_a_writeable_float_array(rig, make, match, frames):
+    """An int ``out`` used to truncate 0.4 mm away and turn NaN into -2**63 with only a warning."""
+    shape = (rig.n_vertices, 3) if frames is None else (frames, rig.n_vertices, 3)
+    pos = rig.rest_markers + 0.4 if frames is None else (rig.rest_markers + 0.4)[None].repeat(frames, 0)
+    with pytest.raises(RecordError, match=match):
+        deform(rig, pos, out=make(shape))
+
+
+def test_a_take_or_nan_chunk_is_refused_in_one_line(rig):
+    from mimika.engine import Take
+    take = Take(rig.labels, rig.rest_markers[None], 60.0)
+    with pytest.raises(RecordError, match="pass take.select"):
+        deform(rig, take)
+    with pytest.raises(RecordError, match="chunk must be a whole number"):
+        deform(rig, rig.rest_markers[None], chunk=float("nan"))
+    with pytest.raises(RecordError, match="expected a Rig"):
+        deform(None, rig.rest_markers)

@@ -79,3 +79,26 @@ def test_the_worst_frame_is_the_first_of_those_that_tie():
     f = Folds(np.array([1.0, 3.0 * (1 - 1e-12), 3.0, 2.0]), np.zeros(2, dtype=np.int64), np.array([7, 8, 9, 10]))
     assert f.worst == (8, 3.0 * (1 - 1e-12))
     assert Folds(np.array([1.0, 2.0, 3.0]), np.zeros(2, dtype=np.int64), np.array([1, 2, 3])).worst == (3, 3.0)
+
+
+def test_a_frame_with_every_marker_missing_is_nan_not_fold_free(ict):
+    """A frame nothing can be judged in says so: NaN, passed over by worst and the count."""
+    rig, ids, names, deltas = ict
+    bent = rig.rest_markers + 3.0 * deltas[names.index("jawOpen")][ids]
+    poses = np.stack([bent, np.full_like(bent, np.nan), rig.rest_markers])
+    folds = turned_faces(rig, poses, frame_numbers=[5, 6, 7])
+    assert folds.area[0] > 0 and np.isnan(folds.area[1]) and folds.area[2] == 0
+    assert folds.worst == (5, folds.area[0]) and folds.not_judged == 1
+    assert "1 frames not judged (missing markers)" in folds.lines()[0]
+    none = turned_faces(rig, np.full((4, rig.n_markers, 3), np.nan))
+    assert np.isnan(none.area).all() and np.isnan(none.worst[1]) and none.frames_over() == 0
+    assert none.lines() == ["folds: none of the 4 frames could be judged (every face that can move has a missing vertex in each)"]
+
+
+def test_bad_chunk_and_frame_numbers_are_refused(ict):
+    rig = ict[0]
+    pos = np.repeat(rig.rest_markers[None], 2, axis=0)
+    with pytest.raises(RecordError, match="chunk must be a whole number"):
+        turned_faces(rig, pos, chunk=float("nan"))
+    with pytest.raises(RecordError, match="frame_numbers must be whole numbers"):
+        turned_faces(rig, pos, frame_numbers=[1.0, float("nan")])
