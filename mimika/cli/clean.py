@@ -70,10 +70,12 @@ def run(args) -> int:
         if Path(args.transforms).suffix.lower() != ".npz":
             raise OutputError(f"--transforms must end in .npz, got {args.transforms!r}")
     take = read_take(args.take)
-    if Path(args.output).suffix.lower() == ".c3d":  # before the work, not after gap filling
+    resampling = args.rate is not None and args.rate != take.rate
+    if resampling:  # before the work, not after gap filling
+        check_resample_rate(take, args.rate)
+    if Path(args.output).suffix.lower() == ".c3d":
         n = take.n_frames
-        if args.rate is not None and args.rate != take.rate:
-            check_resample_rate(take, args.rate)
+        if resampling:
             n = resampled_frames(n, take.rate, args.rate)  # resampling keeps the first frame
         check_c3d_frames(take.first_frame, n)
     layout = read_layout(args.layout) if args.layout else None
@@ -103,7 +105,6 @@ def run(args) -> int:
         take, frep = lowpass_report(take, args.lowpass, order=4 if args.order is None else args.order)
         print(*frep.lines(), sep="\n")
     if args.rate is not None:
-        check_resample_rate(take, args.rate)
         take, rrep = resample_report(take, args.rate, lowpassed_hz=args.lowpass)
         print(*rrep.lines(), sep="\n")
     write_take(take, args.output)

@@ -81,7 +81,8 @@ def take_summary(take: Take) -> dict:
 def rig_summary(rig: Rig, source: str) -> dict:
     """Numbers that describe a rig file (for ``mimika info``): ``kind`` ("rig"), ``source``,
     ``labels``, ``markers``, ``vertices``, ``faces``, ``mesh_hash``, ``expressive``, ``band``,
-    ``static``, ``triangles``, ``negative_weights``, ``min_weight``, ``parameters`` (as built),
+    ``static``, ``triangles``, ``negative_weights`` and ``min_weight`` (expressive vertices),
+    ``band_negative_weights`` (in the falloff band; a USD export writes both), ``parameters`` (as built),
     ``training`` (or None), ``version``."""
     prov = rig.provenance
     return {
@@ -97,6 +98,7 @@ def rig_summary(rig: Rig, source: str) -> dict:
         "static": int(rig.static.sum()),
         "triangles": int(len(rig.triangles)),
         **negative_weight_counts(rig.weights, rig.expressive),
+        "band_negative_weights": negative_weight_counts(rig.weights, rig.band)["negative_weights"],
         "parameters": prov.get("parameters", {}),
         "training": prov.get("training"),
         "version": prov.get("version"),
@@ -112,7 +114,8 @@ def format_rig(info: dict, rig: Rig) -> str:
         ("mesh", f"{info['vertices']} vertices, {info['faces']} faces (hash {str(info['mesh_hash'])[:12]})"),
         ("vertices", f"{info['expressive']} expressive, {info['band']} in the falloff band, {info['static']} static"),
         ("marker triangles", str(info["triangles"])),
-        ("negative weights", f"{info['negative_weights']} (min {info['min_weight']:.3f})"),
+        ("negative weights", f"{info['negative_weights']} in expressive vertices (min {info['min_weight']:.3f}), "
+                             f"{info['band_negative_weights']} in the falloff band"),
         ("built with", ", ".join(f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}" for k, v in p.items() if k != "triangles") or "-"),
         ("training", training_summary(rig) or "none"),
         ("mimika", str(info["version"])),

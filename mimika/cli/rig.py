@@ -38,7 +38,7 @@ from mimika.engine.build import (
 )
 from mimika.engine.meshprep import preprocess_mesh
 from mimika.engine.train import train_rig, training_summary
-from mimika.engine.weights import weight_jumps
+from mimika.engine.weights import negative_weight_counts, weight_jumps
 from mimika.errors import MimikaWarning, RigError
 from mimika.io.layout import read_layout
 from mimika.io.markers import read_markers
@@ -97,7 +97,8 @@ def _summary(rig, path: Path) -> str:
         f"({rig.provenance['parameters'].get('falloff', 0.0):.1f} mm), {c['static']} static (of {c['vertices']})",
         f"  triangles: {c['triangles']} marker triangles; association: {c['n_multi']} in several pyramids, {c['n_none']} in none",
         f"  clamped: {c['clamped']} vertices projected outside their triangle",
-        f"  negative weights: {c['negative_weights']}, minimum {c['min_weight']:.4f}",
+        f"  negative weights: {c['negative_weights']} in expressive vertices, minimum {c['min_weight']:.4f}; "
+        f"{negative_weight_counts(rig.weights, rig.band)['negative_weights']} in the falloff band",
         f"  seam: largest weight jump {j['across_max']:.3f} across marker-triangle edges vs {j['inside_max']:.3f} inside triangles "
         f"(99th percentile {j['across_p99']:.3f} vs {j['inside_p99']:.3f})",
     ]

@@ -14,15 +14,12 @@ def frozen_array(a, *, name: str, dtype, shape: tuple, allow_nan: bool = True) -
 
     ``shape`` holds ints for fixed sizes and ``None`` for free ones, e.g. ``(None, None, 3)``.
     """
+    if np.dtype(dtype).kind in "iu":
+        a = whole_numbers(a, name=name)
+    elif np.asarray(a).dtype.kind == "c":
+        raise RecordError(f"{name} must be real numbers, got complex values")
     try:
-        src = np.asarray(a)
-        if np.dtype(dtype).kind in "iu" and src.dtype.kind in "fc":
-            if not np.isfinite(src).all() or (np.round(src) != src).any():
-                bad = src[~np.isfinite(src) | (np.round(src) != src)].ravel()[0] if src.size else None
-                raise RecordError(f"{name} must be whole numbers ({np.dtype(dtype).name}), got {bad!r} among them")
-        elif np.dtype(dtype).kind == "f" and src.dtype.kind == "c":
-            raise RecordError(f"{name} must be real numbers, got complex values")
-        arr = np.array(src, dtype=dtype, copy=True)
+        arr = np.array(a, dtype=dtype, copy=True)
     except (TypeError, ValueError) as exc:
         raise RecordError(f"{name} must be numeric {np.dtype(dtype).name}, got {exc}") from None
     if arr.ndim != len(shape) or any(s is not None and s != d for s, d in zip(shape, arr.shape)):
@@ -32,6 +29,22 @@ def frozen_array(a, *, name: str, dtype, shape: tuple, allow_nan: bool = True) -
         raise RecordError(f"{name} must be finite, got {int((~np.isfinite(arr)).sum())} non-finite values")
     arr.setflags(write=False)
     return arr
+
+
+def whole_numbers(a, *, name: str, error: type[Exception] = RecordError) -> np.ndarray:
+    """``a`` as an array of whole numbers (int64 if it was float), refusing fractions and
+    non-finite values instead of truncating them; anything else passes for the caller to convert
+    (and refuse in its own words)."""
+    try:
+        src = np.asarray(a)
+    except (TypeError, ValueError):  # ragged: not ours to name
+        return a
+    if src.dtype.kind not in "fc":
+        return a
+    bad = ~np.isfinite(src) | (np.round(src.real) != src) if src.size else np.zeros(src.shape, bool)
+    if bad.any():
+        raise error(f"{name} must be whole numbers, got {src[bad].ravel()[0]!r} among them")
+    return src.real.astype(np.int64)
 
 
 def is_number(value) -> bool:

@@ -344,8 +344,8 @@ def _graph_method(vertices, faces, mm: MarkerMesh, mverts: np.ndarray, tol: floa
     # median marker edges; farther (the inner mouth, an eye socket) it is static
     touch_path = np.asarray(G[:, on_path].sum(axis=1)).ravel() > 0
     touch_border = np.asarray(G[:, on_border].sum(axis=1)).ravel() > 0
-    tp = np.bincount(vc[free & touch_path], minlength=n_comp) > 0
-    tb = np.bincount(vc[free & touch_border], minlength=n_comp) > 0
+    tp = np.bincount(vc[free & touch_path], minlength=max(n_comp, 1)) > 0  # n_comp 0: every vertex on a path
+    tb = np.bincount(vc[free & touch_border], minlength=max(n_comp, 1)) > 0
     enclosed = np.nonzero(free & (n_claims[vc] == 0) & tp[vc] & ~tb[vc])[0]
     if len(enclosed):
         sub = np.union1d(enclosed, np.nonzero(on_path)[0])  # sorted

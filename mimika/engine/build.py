@@ -19,6 +19,7 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 
 from mimika import __version__
+from mimika.engine._checks import whole_numbers
 from mimika.engine.associate import associate
 from mimika.engine.falloff import falloff_band, smooth_weights
 from mimika.engine.marker_mesh import MarkerMesh
@@ -96,6 +97,20 @@ def _marker_positions(markers: Mapping, layout: MarkerLayout) -> tuple[tuple[str
     return labels, pos
 
 
+def _refuse_shared_vertices(labels, rest, marker_vertices) -> None:
+    """Two markers on one mesh vertex cannot both have weight 1 there (METHOD §8, property 3),
+    and the triangulation would silently leave one of them driving nothing."""
+    order = np.argsort(marker_vertices, kind="stable")
+    same = np.flatnonzero(np.diff(marker_vertices[order]) == 0)
+    if same.size:
+        i, j = order[same[0]], order[same[0] + 1]
+        raise RigError(
+            f"each marker needs its own mesh vertex, got {labels[i]!r} and {labels[j]!r} both nearest vertex "
+            f"{int(marker_vertices[i])} ({float(np.linalg.norm(rest[i] - rest[j])):.2f} mm apart); check for a "
+            "duplicated marker, or use a denser mesh"
+        )
+
+
 def _triangles(triangles, labels, positions, layout, mesh, projection) -> tuple[np.ndarray, str]:
     if triangles is None:
         if layout.triangles is not None:
@@ -109,7 +124,11 @@ def _triangles(triangles, labels, positions, layout, mesh, projection) -> tuple[
         if unknown:
             raise RigError(f"given triangles name markers without positions: {unknown}")
         return np.array([[index[x] for x in t] for t in arr], dtype=np.int64).reshape(-1, 3), "given"
-    tris = np.asarray(arr, dtype=np.int64)
+    tris = whole_numbers(arr, name="triangles", error=RigError)
+    try:
+        tris = np.asarray(tris, dtype=np.int64)
+    except (TypeError, ValueError):
+        raise RigError(f"triangles must be (T, 3) marker indices or label triples, got {str(arr)[:80]}") from None
     if tris.ndim != 2 or tris.shape[1] != 3:
         raise RigError(f"triangles must be (T, 3) marker indices or label triples, got shape {tris.shape}")
     return tris, "given"
@@ -217,6 +236,7 @@ def build_rig(
             f"(mimika retarget for a take of the actor) or check the mesh's units"
         )
     marker_vertices = np.asarray(nearest_vertices(v, rest), dtype=np.int64)
+    _refuse_shared_vertices(labels, rest, marker_vertices)
     # 2. marker triangles (§5)
     tris, tri_source = _triangles(triangles, labels, rest, layout, mesh, projection)
     mm = MarkerMesh(rest, tris)

@@ -17,8 +17,8 @@ from mimika.errors import RecordError
 
 __all__ = ["lowpass", "lowpass_report", "resample", "resample_report", "resampled_frames", "check_resample_rate", "check_lowpass_cutoff", "MAX_UPSAMPLE"]
 
-#: Largest resampling factor that ``mimika clean --rate`` and jobs accept (:func:`check_resample_rate`):
-#: beyond it the output is interpolation only, and a mistyped 1e9 Hz would ask for 200 GB.
+#: Largest resampling factor that :func:`resample` accepts (:func:`check_resample_rate`): beyond it
+#: the output is interpolation only, and a mistyped 1e9 Hz would ask for 200 GB.
 MAX_UPSAMPLE = 16
 
 
@@ -29,8 +29,8 @@ def resampled_frames(n_frames: int, rate_in: float, rate_out: float) -> int:
 
 
 def check_resample_rate(take: Take, rate: float) -> None:
-    """Raise RecordError for a rate above ``MAX_UPSAMPLE`` x the take's (the CLI and jobs call it;
-    :func:`resample` itself takes any positive rate)."""
+    """Raise RecordError for a rate above ``MAX_UPSAMPLE`` x the take's (:func:`resample` calls
+    it; the CLI and jobs also call it before any work)."""
     if float(rate) > MAX_UPSAMPLE * take.rate:
         raise RecordError(f"rate must be at most {MAX_UPSAMPLE}x the take's {take.rate:g} Hz "
                           f"({MAX_UPSAMPLE * take.rate:g} Hz), got {rate!r}")
@@ -138,8 +138,8 @@ def resample_report(take: Take, rate: float, *, kind: str = "cubic", lowpassed_h
     take : Take
         Positions (F, m, 3) mm at ``take.rate`` Hz. Not changed.
     rate : float
-        Output rate, Hz (> 0). Output sample i is at ``i / rate`` seconds, for every such time
-        within the take's duration.
+        Output rate, Hz (> 0, at most ``MAX_UPSAMPLE`` times the take's). Output sample i is at
+        ``i / rate`` seconds, for every such time within the take's duration.
     kind : {"cubic", "linear"}
         Cubic spline (not-a-knot) through each run of valid samples (runs of fewer than 4
         samples are interpolated linearly), or piecewise linear.
@@ -163,6 +163,7 @@ def resample_report(take: Take, rate: float, *, kind: str = "cubic", lowpassed_h
         raise RecordError(f"rate must be a number of Hz, got {rate!r}") from None
     if not np.isfinite(r_out) or r_out <= 0:
         raise RecordError(f"rate must be a positive number of Hz, got {rate!r}")
+    check_resample_rate(take, r_out)
     if kind not in _KINDS:
         raise RecordError(f"interpolation kind must be one of {list(_KINDS)}, got {kind!r}")
     F, m = take.n_frames, take.n_markers

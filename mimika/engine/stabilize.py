@@ -18,7 +18,13 @@ from mimika.engine.records import MarkerLayout, Take
 from mimika.engine.rigid import invert_transforms, kabsch
 from mimika.errors import LayoutError, RecordError
 
-__all__ = ["stabilize", "stabilize_report"]
+__all__ = ["stabilize", "stabilize_report", "MIN_RIGID_SPREAD"]
+
+#: Least spread of the rigid markers off their main line (second over first singular value of
+#: their centred rest positions) for a frame's fit: below it, noise turns the head about that
+#: line freely (3 markers 60 mm apart and 1 µm off a line fitted 73° for a true 40°). The
+#: AnimFace forehead markers alone have 0.26.
+MIN_RIGID_SPREAD = 0.05
 
 
 def stabilize_report(
@@ -34,12 +40,13 @@ def stabilize_report(
         Its group ``rigid`` names at least 3 markers of the take.
     neutral_frame : int
         Row (0-based, not the file frame number) whose pose defines head space; it needs at
-        least 3 valid rigid markers. Negative values count from the end.
+        least 3 valid rigid markers, not on a line. Negative values count from the end.
 
     Returns
     -------
     take : Take
-        The markers in head space. Frames with fewer than 3 valid rigid markers are all NaN.
+        The markers in head space. Frames with fewer than 3 valid rigid markers, or whose valid
+        ones lie nearly on a line (``MIN_RIGID_SPREAD``), are all NaN.
     transforms : (F, 4, 4) float64
         Head transforms, head space -> capture space (column vectors, ``x' = R x + t``);
         NaN for failed frames.
@@ -62,7 +69,12 @@ def stabilize_report(
     if ref_ok.sum() < 3:
         raise RecordError(f"the neutral frame (row {nf}) needs >= 3 valid rigid markers, got {int(ref_ok.sum())}")
     valid = np.isfinite(r).all(-1) & ref_ok  # (F, k) pairs usable in each frame's fit
-    ok = valid.sum(axis=1) >= 3  # (F,)
+    spread = _line_spread(ref, valid)  # (F,)
+    if spread[nf] < MIN_RIGID_SPREAD:
+        raise RecordError(f"the rigid markers {list(rigid)} lie nearly on one line in the neutral frame (spread "
+                          f"{spread[nf]:.3f} of their length, expected >= {MIN_RIGID_SPREAD}): the head's rotation "
+                          "about that line is not determined; add a rigid marker off the line")
+    ok = (valid.sum(axis=1) >= 3) & (spread >= MIN_RIGID_SPREAD)  # (F,)
     T = np.full((F, 4, 4), np.nan)
     if ok.any():
         T[ok] = kabsch(np.broadcast_to(ref, (int(ok.sum()),) + ref.shape), r[ok])  # (F_ok, 4, 4)
@@ -75,6 +87,16 @@ def stabilize_report(
         head[ok] = apply_transforms(take.positions[ok], invert_transforms(T[ok]))  # (F_ok, m, 3)
     report = StabilizeReport(tuple(rigid), nf, residual, ~ok, first_frame=take.first_frame)
     return take.replace(positions=head), T, report
+
+
+def _line_spread(ref: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """(F,) second over first singular value of each frame's valid rest rigid markers, centred:
+    0 for points on a line, 1 for a round cluster (3 or more points; 0 with fewer)."""
+    n = valid.sum(axis=1, keepdims=True)  # (F, 1)
+    x = np.where(valid[..., None], ref, 0.0)  # (F, k, 3)
+    mu = x.sum(axis=1) / np.maximum(n, 1)  # (F, 3)
+    s = np.linalg.svd(np.where(valid[..., None], x - mu[:, None], 0.0), compute_uv=False)  # (F, 3)
+    return np.where((n[:, 0] >= 3) & (s[:, 0] > 0), s[:, 1] / np.where(s[:, 0] > 0, s[:, 0], 1.0), 0.0)
 
 
 def stabilize(take: Take, layout: MarkerLayout, *, neutral_frame: int = 0) -> tuple[Take, np.ndarray]:

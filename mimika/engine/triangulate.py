@@ -17,6 +17,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components, dijkstra
 from scipy.spatial import Delaunay, QhullError
 
+from mimika.engine._checks import whole_numbers
 from mimika.engine.meshgraph import closest_surface_distance, edge_graph, nearest_vertices
 from mimika.engine.records import MarkerLayout
 from mimika.engine.surface import vertex_normals
@@ -180,8 +181,9 @@ def validate_triangulation(triangles, labels, positions=None, *, facing=None) ->
     """
     labels = tuple(labels)
     m = len(labels)
+    tris = whole_numbers(triangles, name="marker triangles", error=TriangulationError)
     try:
-        tris = np.asarray(triangles, dtype=np.int64)
+        tris = np.asarray(tris, dtype=np.int64)
     except (TypeError, ValueError):
         raise TriangulationError(f"marker triangles must be integer (T, 3) marker indices, got {triangles!r}") from None
     if tris.ndim != 2 or tris.shape[1] != 3:

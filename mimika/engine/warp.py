@@ -41,6 +41,11 @@ class FiducialWarp:
             raise RetargetError(f"a fiducial warp needs >= 4 shared fiducials, got {len(src)}")
         centred = src - src.mean(axis=0)
         sv = np.linalg.svd(centred, compute_uv=False)
+        gap = np.where(np.eye(len(src), dtype=bool), np.inf, np.linalg.norm(src[:, None] - src[None], axis=-1))  # k <= 14
+        i, j = np.unravel_index(int(np.argmin(gap)), gap.shape)
+        if gap[i, j] < 1e-6 * max(sv[0], 1e-12):
+            raise RetargetError(f"source fiducials {int(min(i, j))} and {int(max(i, j))} are at one point "
+                                f"({float(gap[i, j]):.2g} mm apart); a warp needs distinct fiducials")
         if sv[-1] < 1e-6 * max(sv[0], 1e-12):
             raise RetargetError("the source fiducials are coplanar; a 3-D warp needs them spread in depth")
         object.__setattr__(self, "source", src)

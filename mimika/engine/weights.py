@@ -368,7 +368,11 @@ def edge_coefficients(
         q = P - mid  # (E, 3)
         L2 = np.sum((pts[em[:, 0]] - pts[em[:, 1]]) ** 2, axis=1)  # (E,)
         mu = lam * L2  # (E,)
-        coeffs = solve_sum_to_one(np.einsum("eic,ejc->eij", Y, Y), np.einsum("eic,ec->ei", Y, q) + mu[:, None] * c0, mu, active)
+        try:
+            coeffs = solve_sum_to_one(np.einsum("eic,ejc->eij", Y, Y), np.einsum("eic,ec->ei", Y, q) + mu[:, None] * c0, mu, active)
+        except np.linalg.LinAlgError:  # mu ~ 0 on a flat quad: nothing pins the coefficients
+            raise RigError(f"lam_affine {lam_affine!r} is too small: an edge's affine system is singular (its four "
+                           "markers are coplanar); use a larger value (the default is 3)") from None
     markers = np.where(active, em, -1)
     return markers, coeffs
 

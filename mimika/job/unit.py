@@ -24,7 +24,6 @@ import numpy as np
 
 from mimika import __version__
 from mimika.engine import fill_gaps_report, lowpass_report, resample_report, stabilize_report
-from mimika.engine.filters import check_resample_rate
 from mimika.engine.fiducials import find_fiducials
 from mimika.engine.folds import FOLD_REPORT_MM2, turned_faces
 from mimika.engine.missing import fill_missing_displacements
@@ -221,7 +220,6 @@ def run_unit(unit: Unit, *, force: bool = False, progress: Callable[[str, int], 
         take, rep = lowpass_report(take, job.cleanup.lowpass)
         clean_lines += rep.lines()
     if job.cleanup.rate is not None and job.cleanup.rate != take.rate:
-        check_resample_rate(take, job.cleanup.rate)
         take, rep = resample_report(take, job.cleanup.rate, lowpassed_hz=job.cleanup.lowpass)
         clean_lines += rep.lines()
     if job.neutral_frame is None:

@@ -132,3 +132,21 @@ def test_stabilize_residual_is_rms_over_the_valid_rigid_markers():
     fit = apply_transforms(pos[0, 1:4], T_est[10])
     want = np.sqrt(((fit - pos[10, 1:4]) ** 2).sum(-1).mean())
     np.testing.assert_allclose(rep.residual[10], want, rtol=1e-9)
+
+
+def test_rigid_markers_nearly_on_a_line_are_refused_not_fitted_anyhow():
+    """Found by a fuzz of the API: 3 rigid markers 1 µm off a line gave a 73° head turn for a true
+    40°, with a residual under 0.1 mm. The neutral frame refuses them; a frame left with such a
+    subset (the off-line marker missing) fails as a frame with too few markers does."""
+    labels = ("R1", "R2", "R3", "X")
+    rest = np.array([[0.0, 0, 0], [30, 0, 0], [60, 0.001, 0], [30, -50, 20]])
+    R = Rotation.from_euler("y", [[0], [10], [20]], degrees=True).as_matrix()
+    pos = np.einsum("fij,mj->fmi", R, rest)
+    with pytest.raises(RecordError, match=r"lie nearly on one line in the neutral frame \(spread 0.000"):
+        stabilize_report(Take(labels, pos, 60.0), MarkerLayout(labels, groups={"rigid": labels[:3]}))
+    # four rigid markers, the off-line one missing in frame 2: that frame fails, the others fit
+    gone = pos.copy()
+    gone[2, 3] = np.nan
+    head, T, rep = stabilize_report(Take(labels, gone, 60.0), MarkerLayout(labels, groups={"rigid": labels}))
+    assert_array_equal(np.isnan(T).all(axis=(1, 2)), [False, False, True])
+    assert_allclose(T[1, :3, :3], R[1], atol=1e-9)

@@ -1,0 +1,124 @@
+"""Whole-number and label parameters of the engine's public API: NaN, infinities, fractions,
+strings and None are refused in one line with a MimikaError, never a raw ValueError from
+``int(nan)``, an OverflowError, a MemoryError or a silent truncation (found by a fuzz of the API)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+
+from mimika.engine import MarkerLayout, Take, build_rig, fill_gaps, lowpass, resample, stabilize
+from mimika.engine.falloff import smooth_weights
+from mimika.errors import MimikaError, RecordError
+
+LABELS = ("R1", "R2", "R3", "X")
+REST = np.array([[0.0, 0, 0], [60, 0, 0], [30, 40, 0], [30, 10, 30]])
+
+
+@pytest.fixture
+def take():
+    rng = np.random.default_rng(0)
+    return Take(LABELS, REST + rng.normal(0, 0.1, (20, 4, 3)), 60.0)
+
+
+@pytest.fixture
+def layout():
+    return MarkerLayout(LABELS, groups={"rigid": LABELS[:3]})
+
+
+BAD_WHOLE = [float("nan"), float("inf"), 2.5, "3", None]
+
+
+@pytest.mark.parametrize("bad", BAD_WHOLE)
+def test_gap_fill_counts(take, layout, bad):
+    for kw in ({"neighbours": bad}, {"context": bad}, *([{"max_gap_frames": bad}] if bad is not None else [])):
+        with pytest.raises(RecordError):
+            fill_gaps(take, layout, **kw)
+
+
+@pytest.mark.parametrize("bad", [float("nan"), float("inf"), 1e308, "0.2", None, -1.0])
+def test_gap_fill_seconds(take, layout, bad):
+    with pytest.raises(RecordError, match="max_gap must be a non-negative number of seconds"):
+        fill_gaps(take, layout, max_gap=bad)
+
+
+@pytest.mark.parametrize("bad", BAD_WHOLE)
+def test_filter_order_neutral_frame_and_smoothing(take, layout, bad):
+    with pytest.raises(RecordError, match="filter order"):
+        lowpass(take, 10.0, order=bad)
+    with pytest.raises(RecordError, match="neutral_frame"):
+        stabilize(take, layout, neutral_frame=bad)
+    infl, w = np.zeros((3, 6), np.int32), np.eye(3, 6, dtype=np.float32)
+    with pytest.raises(MimikaError, match="smooth_iterations"):
+        smooth_weights(np.array([[0, 1, 2]]), infl, w, np.ones(3, bool), np.zeros(3, bool), bad)
+
+
+@pytest.mark.parametrize("bad", BAD_WHOLE)
+def test_take_first_frame(bad):
+    with pytest.raises(RecordError, match="first_frame must be a whole frame number"):
+        Take(LABELS, REST[None], 60.0, first_frame=bad)
+
+
+@pytest.mark.parametrize("rate", [1e9, 1e15, 1e300])
+def test_resample_refuses_an_absurd_rate_before_allocating(take, rate):
+    with pytest.raises(RecordError, match="rate must be at most 16x"):
+        resample(take, rate)
+
+
+def test_integer_fields_refuse_fractions_instead_of_truncating():
+    from mimika.engine import Fiducials, validate_triangulation
+
+    with pytest.raises(MimikaError, match="whole numbers"):
+        validate_triangulation([[0.2, 1.9, 3.5]], LABELS)
+    with pytest.raises(MimikaError, match="triangles must be whole numbers"):
+        sphere = trimesh.creation.icosphere(subdivisions=3, radius=50.0)
+        build_rig(sphere, {lab: sphere.vertices[i] for lab, i in zip(LABELS, (0, 1, 2, 3))}, MarkerLayout(LABELS),
+                  triangles=[[0.5, 1, 2]])
+    with pytest.raises(RecordError, match="whole numbers"):
+        Fiducials(("pronasale",), [[0.0, 0, 0]], faces=[1.5])
+    # whole floats are still fine
+    np.testing.assert_array_equal(validate_triangulation([[0.0, 1.0, 2.0]], LABELS), [[0, 1, 2]])
+
+
+def test_labels_given_as_one_string_are_refused():
+    with pytest.raises(RecordError, match="one string 'R1R2'"):
+        Take("R1R2", np.zeros((1, 4, 3)), 60.0)
+    with pytest.raises(MimikaError):
+        MarkerLayout("ABC")
+
+
+def test_two_markers_on_one_vertex_are_refused_by_name():
+    """A copy-pasted marker used to build a rig in which one of the two drives nothing."""
+    sphere = trimesh.creation.icosphere(subdivisions=3, radius=50.0)
+    markers = {lab: sphere.vertices[i] for lab, i in zip(LABELS, (0, 1, 2, 3))}
+    markers["X"] = markers["R1"] + 0.01
+    with pytest.raises(MimikaError, match=r"'R1' and 'X' both nearest vertex 0 \(0.02 mm apart\)"):
+        build_rig(sphere, markers, MarkerLayout(LABELS))
+
+
+def test_a_mesh_whose_every_vertex_is_a_marker_or_on_a_path_builds():
+    """The graph method had no free vertex left (every one on a marker path) and raised IndexError."""
+    v = np.array([[0.0, 0, 0], [10, 0, 0], [0, 10, 0], [10, 10, 0]])
+    quad = trimesh.Trimesh(v, np.array([[0, 1, 2], [1, 3, 2]]), process=False)
+    labels = ("a", "b", "c", "d")
+    rig = build_rig(quad, dict(zip(labels, v)), MarkerLayout(labels))
+    assert rig.expressive.all()
+    np.testing.assert_allclose(rig.weight_matrix.toarray(), np.eye(4), atol=1e-6)  # each vertex its marker
+
+
+def test_singular_systems_are_named_not_raised_from_linalg():
+    from mimika.engine import FiducialWarp
+    from mimika.errors import RetargetError
+
+    src = np.array([[0.0, 0, 0], [0, 0, 0], [10, 0, 0], [0, 10, 0], [0, 0, 10]])
+    with pytest.raises(RetargetError, match="source fiducials 0 and 1 are at one point"):
+        FiducialWarp(src, src + 1.0)
+    from _rigdata import curved_grid, jittered_markers
+
+    v, f = curved_grid(30, 30)
+    ids = jittered_markers(v, 4, 100.0, 0.0, np.random.default_rng(0))
+    labels = tuple(f"M{i}" for i in range(len(ids)))
+    grid = trimesh.Trimesh(v, f, process=False)
+    with pytest.raises(MimikaError, match="lam_affine 1e-300 is too small"):
+        build_rig(grid, dict(zip(labels, v[ids])), MarkerLayout(labels), lam_affine=1e-300)
