@@ -136,8 +136,13 @@ class OutputPattern:
 
 
 def output_pattern_type(text: str) -> OutputPattern:
+    """The ``-o`` pattern; without a run of ``#``, ``.####`` goes before the suffix, so the
+    summary, the files and ``--preview`` all use the one pattern (``f.png`` -> ``f.####.png``)."""
     if len(re.findall(r"#+", text)) > 1:
         raise argparse.ArgumentTypeError(f"expected one run of # in the output pattern, got {text!r}")
+    if "#" not in text:
+        stem, dot, ext = text.rpartition(".")
+        text = f"{stem}.####.{ext}" if dot and "/" not in ext else f"{text}.####"
     return OutputPattern(text)
 
 

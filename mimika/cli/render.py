@@ -67,7 +67,8 @@ def register(sub) -> None:
     p.add_argument("take", help="marker take (.c3d, .csv or .trc)")
     p.add_argument("--rig", required=True, help="rig file (.npz from mimika rig)")
     p.add_argument("-o", "--output", required=True, type=output_pattern_type,
-                   help="output pattern, a run of # is the frame number: out/frame.####.png (or .exr)")
+                   help="output pattern, a run of # is the frame number: out/frame.####.png (or .exr); "
+                        "without #, .#### is added before the suffix")
     p.add_argument("--frames", type=frame_range_type, default=FrameRange(None, None, 1),
                    help="file frame numbers START:STOP[xSTEP], inclusive (default: all)")
     p.add_argument("--size", type=parse_size, default=(1280, 720), help="WIDTHxHEIGHT (default 1280x720)")

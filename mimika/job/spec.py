@@ -231,24 +231,24 @@ def _input_file(base: Path, text: str, key: str) -> Path:
     return p
 
 
-def contained_path(root: Path, rel: str, key: str) -> Path:
+def contained_path(root: Path, rel: str, key: str, where: str = "the output folder") -> Path:
     """``root / rel`` after checking that it stays inside ``root``.
 
     Refuses an absolute path, any ``..`` part, and a path that leaves ``root`` through a symlink
     (the path is resolved as far as it exists).  Raises :class:`~mimika.errors.OutputError`.
     """
     if not isinstance(rel, str) or not rel.strip():
-        raise OutputError(f"{key}: expected a relative path inside the output folder, got {rel!r}")
+        raise OutputError(f"{key}: expected a relative path inside {where}, got {rel!r}")
     pure = PurePosixPath(rel.replace("\\", "/"))
     if pure.is_absolute() or os.path.isabs(rel) or re.match(r"^[A-Za-z]:", rel):
-        raise OutputError(f"{key}: expected a relative path inside the output folder, got the absolute path {rel!r}")
+        raise OutputError(f"{key}: expected a relative path inside {where}, got the absolute path {rel!r}")
     if ".." in pure.parts:
-        raise OutputError(f"{key}: expected a path inside the output folder, got {rel!r} (with '..')")
+        raise OutputError(f"{key}: expected a path inside {where}, got {rel!r} (with '..')")
     root_r = Path(root).resolve()
     full = root_r.joinpath(*pure.parts)
     real = full.resolve()  # follows symlinks that exist
     if real != root_r and root_r not in real.parents:
-        raise OutputError(f"{key}: expected a path inside the output folder {root_r}, got {rel!r} which resolves "
+        raise OutputError(f"{key}: expected a path inside {where} {root_r}, got {rel!r} which resolves "
                           f"to {real} (through a symlink)")
     return full
 
@@ -449,7 +449,7 @@ def parse_job(data: dict, source: Path, *, output: str | os.PathLike | None = No
     if output is not None:
         out_dir = Path(output).resolve()
     else:
-        out_dir = contained_path(base, out_rel, "job.output").resolve()
+        out_dir = contained_path(base, out_rel, "job.output", "the job file's folder (--output writes elsewhere)").resolve()
     takes = _takes(j, base)
     layout = _input_file(base, j.get("layout", (str,), required=True, what="a marker layout path"), "job.layout")
     neutral = j.get("neutral_frame", (int,))

@@ -38,3 +38,9 @@ def test_output_patterns():
     assert OutputPattern("f_##.exr").path(123) == "f_123.exr"
     assert OutputPattern("frame.png").path(3) == "frame.0003.png"
     assert OutputPattern("out.####.png").suffix == "png"
+    # the CLI's -o: the frame run is added once, so the summary line and --preview see the files' pattern
+    from mimika.cli.common import output_pattern_type
+
+    assert output_pattern_type("out/f.png").pattern == "out/f.####.png"
+    assert output_pattern_type("out.v2/f").pattern == "out.v2/f.####"
+    assert output_pattern_type("f_##.exr").pattern == "f_##.exr"

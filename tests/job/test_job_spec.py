@@ -205,7 +205,7 @@ def test_job_output_key_cannot_escape_the_job_folder(capsys, tmp_path, samples):
     job = _job(tmp_path, samples, job_extra='output = "../elsewhere"')
     rc = main(["run", str(job), "--quiet"])
     err = capsys.readouterr().err
-    assert rc == 2 and "job.output: expected a path inside the output folder" in err
+    assert rc == 2 and "job.output: expected a path inside the job file's folder (--output writes elsewhere)" in err
     assert not (tmp_path.parent / "elsewhere").exists()
 
 
