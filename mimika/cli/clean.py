@@ -14,7 +14,7 @@ import numpy as np
 from mimika._atomic import atomic_path, check_not_input
 from mimika.cli.common import non_negative_seconds, positive_number
 from mimika.engine import fill_gaps_report, lowpass_report, resample_report, stabilize_report
-from mimika.engine.filters import check_resample_rate, resampled_frames
+from mimika.engine.filters import check_lowpass_cutoff, check_resample_rate, resampled_frames
 from mimika.errors import OutputError
 from mimika.io import read_layout, read_take, write_take
 from mimika.io.c3d import check_c3d_frames
@@ -73,6 +73,8 @@ def run(args) -> int:
     resampling = args.rate is not None and args.rate != take.rate
     if resampling:  # before the work, not after gap filling
         check_resample_rate(take, args.rate)
+    if args.lowpass is not None:
+        check_lowpass_cutoff(take, args.lowpass)
     if Path(args.output).suffix.lower() == ".c3d":
         n = take.n_frames
         if resampling:

@@ -75,7 +75,7 @@ def register(subparsers) -> None:
     p.add_argument("--weights", choices=list(WEIGHT_KINDS), default="six", help="six (Eq. 7, default) or linear barycentric")
     p.add_argument("--lam-fit", type=float, default=DEFAULT_LAM_FIT, help=f"Bezier fit regulariser (default {DEFAULT_LAM_FIT})")
     p.add_argument("--lam-affine", type=float, default=DEFAULT_LAM_AFFINE, help=f"affine edge regulariser (default {DEFAULT_LAM_AFFINE})")
-    p.add_argument("--projection", choices=["planar", "cylindrical"], default="planar", help="2-D projection for the automatic triangulation")
+    p.add_argument("--projection", choices=["planar", "cylindrical"], default="planar", help="2-D projection for the automatic triangulation (default planar)")
     p.add_argument("--falloff", type=float, default=None, metavar="MM",
                    help=f"falloff band width outside the expressive area, mm (default {DEFAULT_FALLOFF_RATIO} x the median "
                    "marker edge; 0: METHOD's hard border)")

@@ -114,7 +114,8 @@ def read_fiducials(path: str | os.PathLike, mesh=None) -> Fiducials:
 
     The file is JSON: ``{"units": "mm", "points": {"pronasale": [x, y, z], ...}}`` with names
     from :data:`~mimika.engine.records.FIDUCIAL_NAMES`; ``units`` may be mm, cm or m (default
-    mm).  A file written by :func:`write_fiducials` reads back too (its ``fiducials`` list).
+    mm).  A file written by :func:`write_fiducials` reads back too (its ``fiducials`` list), with
+    the detector's confidences (points given by hand have confidence 1).
 
     Raises
     ------
@@ -132,8 +133,12 @@ def read_fiducials(path: str | os.PathLike, mesh=None) -> Fiducials:
     if not isinstance(data, dict):
         raise FiducialError(f"{p}: expected a JSON object with 'points', got {type(data).__name__}")
     points = data.get("points")
-    if points is None and isinstance(data.get("fiducials"), list):
-        points = {e.get("name"): e.get("point") for e in data["fiducials"] if isinstance(e, dict)}
+    entries = data.get("fiducials") if isinstance(data.get("fiducials"), list) else []
+    entries = [e for e in entries if isinstance(e, dict)]
+    if points is None and entries:
+        points = {e.get("name"): e.get("point") for e in entries}
+    # a detection written by write_fiducials keeps its confidences (low ones stay flagged)
+    conf = {e.get("name"): e.get("confidence") for e in entries}
     if not isinstance(points, dict) or not points:
         got = "an empty table" if isinstance(points, dict) else ("nothing" if points is None else type(points).__name__)
         raise FiducialError(f"{p}: expected 'points' to map fiducial names to [x, y, z], got {got}")
@@ -151,9 +156,15 @@ def read_fiducials(path: str | os.PathLike, mesh=None) -> Fiducials:
         rows.append(xyz)
     names = [n for n in FIDUCIAL_NAMES if n in points]
     P = np.array([points[n] for n in names], dtype=np.float64) * _UNITS[units]
+    c = [conf.get(n) for n in names]
+    kept = None
+    if conf and all(isinstance(x, (int, float)) and not isinstance(x, bool) and 0.0 <= x <= 1.0 for x in c):
+        kept = np.array(c, dtype=np.float64)
     if mesh is None:
-        return Fiducials(tuple(names), P)
+        return Fiducials(tuple(names), P, confidence=kept)
     fid = snap_fiducials(mesh.vertices, mesh.faces, names, P)
+    if kept is not None:
+        fid = Fiducials(fid.names, fid.points, faces=fid.faces, barycentric=fid.barycentric, confidence=kept)
     off = np.linalg.norm(fid.points - P, axis=1)
     if off.max() > MAX_GIVEN_OFFSET_MM:
         k = int(np.argmax(off))

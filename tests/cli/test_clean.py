@@ -80,7 +80,9 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, gappy_csv, capsys):
     assert exc.value.code == 2
     assert "--stabilize needs --layout" in capsys.readouterr().err
     assert main(["clean", str(gappy_csv), "-o", str(tmp_path / "o.csv"), "--lowpass", "40"]) == 2
-    assert "cutoff must lie in" in capsys.readouterr().err
+    out, err = capsys.readouterr()
+    assert "cutoff must lie in" in err
+    assert out == ""  # refused before reading on to the gap filling
     assert not (tmp_path / "o.csv").exists()
 
 

@@ -35,6 +35,18 @@ def test_write_then_read_gives_the_same_fiducials_on_their_faces(tmp_path, head_
     assert not list(tmp_path.glob("*.tmp*"))  # atomic: no temporary left
 
 
+def test_a_written_detection_keeps_its_confidences_when_read_back(tmp_path, head_and_given):
+    """Re-used as --target-fiducials, a detection's low-confidence points stay flagged."""
+    from mimika.engine import Fiducials
+
+    mesh, fid = head_and_given
+    conf = np.linspace(0.2, 1.0, len(fid.names))
+    out = write_fiducials(tmp_path / "f.json", Fiducials(fid.names, fid.points, faces=fid.faces,
+                                                         barycentric=fid.barycentric, confidence=conf))
+    assert_allclose(read_fiducials(out, mesh).confidence, conf, atol=1e-4)  # written to 4 decimals
+    assert_allclose(read_fiducials(out).confidence, conf, atol=1e-4)
+
+
 def test_preview_marks_each_fiducial_in_red_over_the_shaded_face(tmp_path, head_and_given):
     mesh, fid = head_and_given
     p = write_preview(tmp_path / "p.png", mesh.vertices, mesh.faces, fid, size=400)
