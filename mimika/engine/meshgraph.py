@@ -13,6 +13,7 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import dijkstra
 from scipy.spatial import cKDTree
 
+from mimika.engine._checks import whole_numbers
 from mimika.errors import RigError
 
 __all__ = [
@@ -92,7 +93,13 @@ def nearest_vertices(vertices, points) -> np.ndarray:
     Ties go to the lowest index (cKDTree is deterministic for fixed input).
     """
     v = np.asarray(vertices, dtype=np.float64)
-    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    p = np.asarray(points, dtype=np.float64)
+    if p.ndim == 1 and p.shape == (3,):
+        p = p[None]
+    if p.ndim != 2 or p.shape[1] != 3:
+        raise RigError(f"nearest_vertices needs (m, 3) points, got shape {p.shape}")
+    if not np.isfinite(p).all():
+        raise RigError(f"nearest_vertices needs finite points, got {int((~np.isfinite(p)).any(axis=1).sum())} with NaN or inf")
     if len(v) == 0:
         raise RigError("nearest_vertices needs at least one mesh vertex, got 0")
     _, idx = cKDTree(v).query(p)
@@ -149,9 +156,18 @@ def shortest_paths(
         Path lengths (plain edge lengths, without the penalty); ``inf`` where the target is
         unreachable (its path is then empty).
     """
-    pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
-    if len(pairs) == 0:
+    pairs = whole_numbers(pairs, name="vertex pairs", error=RigError)
+    try:
+        pairs = np.asarray(pairs, dtype=np.int64)
+    except (TypeError, ValueError):
+        raise RigError(f"vertex pairs must be (k, 2) vertex indices, got {str(pairs)[:80]}") from None
+    if pairs.size == 0:
         return [], np.zeros(0)
+    if pairs.ndim != 2 or pairs.shape[1] != 2:
+        raise RigError(f"vertex pairs must be (k, 2) vertex indices, got shape {pairs.shape}")
+    n = graph.shape[0]
+    if pairs.min() < 0 or pairs.max() >= n:
+        raise RigError(f"vertex pairs must index the graph's {n} vertices, got range [{pairs.min()}, {pairs.max()}]")
     if straightness < 0:
         raise RigError(f"straightness must be >= 0, got {straightness}")
     if straightness == 0:
@@ -220,8 +236,11 @@ def point_triangle_closest(points, triangles) -> tuple[np.ndarray, np.ndarray]:
     area) falls back to the nearest of its corners and edges through the same region logic
     without dividing by zero.
     """
-    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    t = np.asarray(triangles, dtype=np.float64).reshape(-1, 3, 3)
+    p = np.asarray(points, dtype=np.float64)
+    t = np.asarray(triangles, dtype=np.float64)
+    if p.shape[-1:] != (3,) or t.shape[-2:] != (3, 3) or p.shape[:-1] != t.shape[:-2] or p.ndim > 2:
+        raise RigError(f"point_triangle_closest needs (k, 3) points and (k, 3, 3) triangles, got {p.shape} and {t.shape}")
+    p, t = p.reshape(-1, 3), t.reshape(-1, 3, 3)
     a, b, c = t[:, 0], t[:, 1], t[:, 2]
     ab, ac, ap = b - a, c - a, p - a
     dot = lambda x, y: np.einsum("ij,ij->i", x, y)  # noqa: E731

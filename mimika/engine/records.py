@@ -345,5 +345,15 @@ class ExampleShapes:
 
     def subset(self, index) -> "ExampleShapes":
         """The shapes at ``index`` (ints or a bool mask), for hold-out checks."""
-        idx = np.arange(self.n_shapes)[np.asarray(index)]
+        sel = np.asarray(index)
+        if sel.dtype == bool and sel.shape != (self.n_shapes,):
+            raise RecordError(f"a shape mask must be ({self.n_shapes},), got {sel.shape}")
+        if sel.dtype != bool:
+            if sel.ndim != 1 or sel.dtype.kind not in "iu" or sel.size == 0:
+                raise RecordError(f"shape indices must be a non-empty 1-D list of ints, got {index!r}")
+            if sel.min() < -self.n_shapes or sel.max() >= self.n_shapes:
+                raise RecordError(f"shape indices must lie in [0, {self.n_shapes}), got {sel.tolist()}")
+        idx = np.arange(self.n_shapes)[sel]
+        if idx.size == 0:
+            raise RecordError("a shape subset needs at least one shape, got an empty mask")
         return ExampleShapes(self.neutral, self.deltas[idx], tuple(self.names[i] for i in np.atleast_1d(idx)))

@@ -42,6 +42,19 @@ def _frozen(a: np.ndarray) -> np.ndarray:
     return a
 
 
+def _mesh_difference(rig: "Rig", vertices, faces) -> str:
+    """What differs between the rig's mesh and another, in words (for the mismatch error)."""
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces)
+    if v.shape != rig.vertices.shape:
+        return f"{v.shape[0] if v.ndim == 2 else v.shape} vertices"
+    if f.shape != rig.faces.shape or not np.array_equal(f, rig.faces):
+        return f"{v.shape[0]} vertices, other faces"
+    d = np.linalg.norm(v - rig.vertices, axis=1)
+    i = int(np.argmax(d))
+    return f"{v.shape[0]} vertices, up to {d[i]:.3g} mm from the rig's (vertex {i}): another export of the mesh?"
+
+
 def mesh_hash(vertices, faces) -> str:
     """SHA-256 of a mesh's rest vertices (float64, mm) and faces (int64), as hex."""
     h = hashlib.sha256()
@@ -151,7 +164,10 @@ class Rig:
             prov = json.loads(json.dumps(dict(self.provenance)))
         except (TypeError, ValueError) as exc:
             raise RigError(f"provenance must be JSON-serialisable, got {exc}") from None
-        prov.setdefault("mesh_hash", mesh_hash(verts, faces))
+        own = mesh_hash(verts, faces)
+        if prov.setdefault("mesh_hash", own) != own:
+            raise RigError(f"the rig's provenance names mesh {str(prov['mesh_hash'])[:12]} but its own vertices and faces "
+                           f"hash to {own[:12]} (an edited or damaged rig)")
         set_("provenance", prov)
 
     # ------------------------------------------------------------------ derived data
@@ -282,14 +298,13 @@ class Rig:
             rig = cls(labels=tuple(names), provenance=prov, **arrays)
         except (RigError, RecordError) as exc:  # a field that fails the record's checks
             raise RigError(f"{path}: {exc}") from None
-        if vertices is not None:
-            fh = mesh_hash(vertices, faces if faces is not None else rig.faces)
+        if vertices is not None or faces is not None:
+            v = rig.vertices if vertices is None else vertices
+            f = rig.faces if faces is None else faces
+            fh = mesh_hash(v, f)
             if fh != rig.mesh_hash:
-                nv = np.asarray(vertices).shape[0]
-                raise RigError(
-                    f"{path}: rig was built for mesh {rig.mesh_hash[:12]} ({rig.n_vertices} vertices), "
-                    f"got mesh {fh[:12]} ({nv} vertices)"
-                )
+                raise RigError(f"{path}: rig was built for mesh {rig.mesh_hash[:12]} ({rig.n_vertices} vertices), "
+                               f"got mesh {fh[:12]} ({_mesh_difference(rig, v, f)})")
         if labels is not None:
             rig.order_of(tuple(labels))
         return rig

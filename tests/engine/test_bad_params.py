@@ -122,3 +122,43 @@ def test_singular_systems_are_named_not_raised_from_linalg():
     grid = trimesh.Trimesh(v, f, process=False)
     with pytest.raises(MimikaError, match="lam_affine 1e-300 is too small"):
         build_rig(grid, dict(zip(labels, v[ids])), MarkerLayout(labels), lam_affine=1e-300)
+
+
+def test_graph_helpers_refuse_wrong_shapes_and_indices_instead_of_reshaping():
+    from mimika.engine import edge_graph, nearest_vertices, point_triangle_closest, shortest_paths
+
+    sphere = trimesh.creation.icosphere(subdivisions=2, radius=50.0)
+    v, f = np.asarray(sphere.vertices), np.asarray(sphere.faces)
+    with pytest.raises(MimikaError, match=r"needs \(m, 3\) points, got shape \(6, 2\)"):
+        nearest_vertices(v, np.arange(12.0).reshape(6, 2))  # used to become 4 bogus 3-D points
+    with pytest.raises(MimikaError, match="finite points"):
+        nearest_vertices(v, [[np.nan, 0, 0]])
+    np.testing.assert_array_equal(nearest_vertices(v, v[7]), [7])  # one (3,) point is fine
+    G = edge_graph(v, f)
+    with pytest.raises(MimikaError, match=r"\(k, 2\) vertex indices, got shape \(2, 3\)"):
+        shortest_paths(G, [[0, 1, 2], [3, 4, 5]])  # used to pair (0,1), (2,3), (4,5)
+    with pytest.raises(MimikaError, match="must index the graph's"):
+        shortest_paths(G, [[0, -1]])
+    with pytest.raises(MimikaError, match="whole numbers"):
+        shortest_paths(G, [[0.5, 3.7]])
+    with pytest.raises(MimikaError, match="point_triangle_closest needs"):
+        point_triangle_closest(np.zeros((2, 3)), np.zeros((3, 3, 3)))
+
+
+def test_record_helpers_refuse_bad_indices_weights_and_matrices():
+    from mimika.engine import ExampleShapes, invert_transforms, kabsch
+
+    shapes = ExampleShapes(REST, np.stack([REST * 0 + 1.0, REST * 0 + 2.0]), ("a", "b"))
+    assert shapes.subset([1]).names == ("b",) and shapes.subset(np.array([True, False])).names == ("a",)
+    for bad, match in (([5], r"lie in \[0, 2\)"), ([], "non-empty"), (np.array([True]), r"mask must be \(2,\)"),
+                       (np.array([False, False]), "at least one shape"), (1, "1-D list")):
+        with pytest.raises(RecordError, match=match):
+            shapes.subset(bad)
+    with pytest.raises(RecordError, match="finite and >= 0"):
+        kabsch(REST, REST, weights=[-1.0, 1, 1, 1])
+    with pytest.raises(RecordError, match="finite and >= 0"):
+        kabsch(REST, REST, weights=[1.0, 1])
+    with pytest.raises(RecordError, match="invertible"):
+        invert_transforms(np.zeros((4, 4)))
+    with pytest.raises(RecordError, match=r"\(4, 4\) or \(F, 4, 4\), got \(3, 3\)"):
+        invert_transforms(np.eye(3))

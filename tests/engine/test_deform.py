@@ -206,8 +206,17 @@ def test_rig_load_refuses_another_mesh_and_other_markers(rig, tmp_path):
     path = rig.save(tmp_path / "r.npz")
     other = rig.vertices.copy()
     other[0, 0] += 1e-3
-    with pytest.raises(RigError, match="rig was built for mesh"):
+    with pytest.raises(RigError, match=r"rig was built for mesh .*up to 0.001 mm from the rig's \(vertex 0\)"):
         Rig.load(path, vertices=other, faces=rig.faces)
+    with pytest.raises(RigError, match="other faces"):  # faces alone are checked too
+        Rig.load(path, faces=rig.faces[::-1])
+    # a rig whose stored mesh hash is not its own mesh's (an edited file) is refused
+    import dataclasses
+
+    with pytest.raises(RigError, match="provenance names mesh deadbeef"):
+        dataclasses.replace(rig, provenance={**rig.provenance, "mesh_hash": "deadbeef"})
+    with pytest.raises(RigError, match="an edited or damaged rig"):
+        dataclasses.replace(rig, vertices=other)
     with pytest.raises(RigError, match=r"lack rig markers \['M8'\]"):
         Rig.load(path, labels=rig.labels[:-1])
     bad = tmp_path / "bad.npz"
