@@ -52,6 +52,14 @@ def is_number(value) -> bool:
     return not isinstance(value, (bool, np.bool_)) and isinstance(value, (int, np.integer, float, np.floating))
 
 
+def check_positive(value, *, name: str, error: type[Exception] = RecordError, zero: bool = False) -> float:
+    """``value`` as a float > 0 (or >= 0 with ``zero``); NaN, inf, strings and None are refused,
+    so a threshold cannot quietly switch its rule off (every comparison with NaN is False)."""
+    if not is_number(value) or not np.isfinite(value) or value < 0 or (value == 0 and not zero):
+        raise error(f"{name} must be a finite number {'>=' if zero else '>'} 0, got {value!r}")
+    return float(value)
+
+
 def is_whole(value, minimum=None) -> bool:
     """True for a finite whole number (an int, or a float without a fraction) of at least ``minimum``."""
     if not is_number(value) or not np.isfinite(value) or int(value) != value:

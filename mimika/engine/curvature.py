@@ -18,8 +18,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from mimika.engine._checks import frozen_array
+from mimika.engine._checks import check_positive, frozen_array, is_whole, whole_numbers
 from mimika.engine.surface import vertex_normals
+from mimika.errors import RecordError
 
 __all__ = ["Curvature", "paraboloid_curvature"]
 
@@ -94,8 +95,14 @@ def paraboloid_curvature(
     curvatures are those of the fitted graph surface at the origin (first and second
     fundamental forms).  Vertices with fewer than 6 neighbours in the radius give NaN.
     """
+    check_positive(radius, name="curvature radius (mm)")
+    if not is_whole(max_neighbours, 6) or not is_whole(min_neighbours, 0):
+        raise RecordError(f"max_neighbours must be a whole number >= 6 and min_neighbours >= 0, got {max_neighbours!r} "
+                          f"and {min_neighbours!r}")
     v = np.asarray(vertices, dtype=np.float64)
-    idx_at = np.arange(len(v)) if at is None else np.asarray(at, dtype=np.int64).reshape(-1)
+    idx_at = np.arange(len(v)) if at is None else np.asarray(whole_numbers(at, name="vertex indices"), dtype=np.int64).reshape(-1)
+    if idx_at.size and (idx_at.min() < 0 or idx_at.max() >= len(v)):
+        raise RecordError(f"vertex indices must lie in [0, {len(v)}), got range [{idx_at.min()}, {idx_at.max()}]")
     nrm = vertex_normals(v, faces) if normals is None else np.asarray(normals, dtype=np.float64)
     q = len(idx_at)
     if q == 0:

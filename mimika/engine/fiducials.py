@@ -36,7 +36,7 @@ from scipy.interpolate import RBFInterpolator
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
-from mimika.engine._checks import frozen_array
+from mimika.engine._checks import check_positive, frozen_array
 from mimika.engine.curvature import paraboloid_curvature
 from mimika.engine.records import FIDUCIAL_NAMES, Fiducials
 from mimika.engine.rigid import umeyama
@@ -399,6 +399,7 @@ def detect_fiducials(
     -------
     FiducialDetection
     """
+    check_positive(curvature_radius, name="curvature_radius (mm)", error=FiducialError)
     if not isinstance(template, FiducialTemplate):
         raise FiducialError(
             f"template must be a FiducialTemplate (mimika.io.load_fiducial_template()), got {type(template).__name__}"
@@ -574,6 +575,7 @@ def check_fiducials(fiducials: Fiducials, *, scale: float = 1.0) -> tuple[Sanity
     """
     if not isinstance(fiducials, Fiducials):
         raise RecordError(f"expected Fiducials, got {type(fiducials).__name__}")
+    check_positive(scale, name="fiducial check scale")
     d = fiducials.as_dict()
     flags: list[SanityFlag] = []
     missing = [n for n in FIDUCIAL_NAMES if n not in d]

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from mimika.engine._checks import frozen_array
+from mimika.engine._checks import check_positive, frozen_array
 from mimika.engine.surface import closest_points, intersect_lines
 from mimika.errors import RecordError
 
@@ -86,6 +86,9 @@ def place_markers(vertices, faces, predicted, normals=None, *, tolerance: float 
     used.  The nearest vertex is the vertex nearest the surface point (not the one nearest
     ``m_j``), so the graph method starts from where the marker actually sits.
     """
+    check_positive(tolerance, name="placement tolerance (mm)", zero=True)
+    if relative is not None:
+        check_positive(relative, name="relative placement tolerance")
     v = np.asarray(vertices, dtype=np.float64)
     p = np.asarray(predicted, dtype=np.float64)
     if p.ndim != 2 or p.shape[1] != 3:

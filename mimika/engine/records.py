@@ -194,7 +194,10 @@ class MarkerLayout:
         if not labels:
             raise LayoutError("a marker layout must name at least one marker, got 0")
         known = set(labels)
-        fid = dict(self.fiducials)
+        try:
+            fid = dict(self.fiducials or {})
+        except (TypeError, ValueError):
+            raise LayoutError(f"fiducials must map marker labels to fiducial names, got {self.fiducials!r:.60}") from None
         for lab, name in fid.items():
             if lab not in known:
                 raise LayoutError(f"fiducial marker {lab!r} is not a layout marker")
@@ -205,13 +208,24 @@ class MarkerLayout:
         if dup:
             raise LayoutError(f"each fiducial may carry one marker, got several on {dup}")
         groups: dict[str, tuple[str, ...]] = {}
-        for g, members in dict(self.groups).items():
+        try:
+            items = dict(self.groups or {}).items()
+            seps_in = tuple(self.separations or ())
+        except (TypeError, ValueError):
+            raise LayoutError(f"groups must map names to marker lists and separations be pairs of group names, got "
+                              f"{self.groups!r:.60} and {self.separations!r:.60}") from None
+        for g, members in items:
+            if isinstance(members, str):
+                raise LayoutError(f"group {g!r} must list marker labels, got one string {members!r}")
             members = tuple(members)
             unknown = [lab for lab in members if lab not in known]
             if unknown:
                 raise LayoutError(f"group {g!r} names markers not in the layout: {unknown}")
             groups[str(g)] = members
-        seps = tuple((str(a), str(b)) for a, b in self.separations)
+        bad = [s for s in seps_in if isinstance(s, str) or len(tuple(s)) != 2]
+        if bad:
+            raise LayoutError(f"each separation must be a pair of group names, got {bad[0]!r}")
+        seps = tuple((str(a), str(b)) for a, b in seps_in)
         tris = None
         if self.triangles is not None:
             tris = tuple(tuple(t) for t in self.triangles)

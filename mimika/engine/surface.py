@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
+from mimika.engine._checks import check_positive, is_whole
 from mimika.engine.meshgraph import point_triangle_closest
 from mimika.errors import RecordError
 
@@ -219,6 +220,10 @@ def intersect_lines(
     vectorised Moller-Trumbore; edges and corners count as hits (closed barycentric test, with a
     1e-9 tolerance).  Degenerate faces never hit.
     """
+    if max_distance is not None:
+        check_positive(max_distance, name="max_distance (mm)", zero=True)
+    if not is_whole(chunk, 1):
+        raise RecordError(f"chunk must be a whole number >= 1, got {chunk!r}")
     v, f = _mesh(vertices, faces)
     o = _points(origins, "origins")
     d = _points(directions, "directions")

@@ -17,7 +17,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components, dijkstra
 from scipy.spatial import Delaunay, QhullError
 
-from mimika.engine._checks import whole_numbers
+from mimika.engine._checks import check_positive, whole_numbers
 from mimika.engine.meshgraph import closest_surface_distance, edge_graph, nearest_vertices
 from mimika.engine.records import MarkerLayout
 from mimika.engine.surface import vertex_normals
@@ -385,6 +385,9 @@ def explain_triangulation(
     max_detour: float = 1.6,
 ) -> TriangulationReport:
     """The automatic marker triangulation of :func:`triangulate_markers`, with what was dropped."""
+    for name, x in (("max_edge_factor", max_edge_factor), ("max_gap", max_gap), ("max_detour", max_detour)):
+        check_positive(x, name=name, error=TriangulationError)
+    check_positive(min_angle_deg, name="min_angle_deg", error=TriangulationError, zero=True)
     labels = tuple(labels)
     pos = np.asarray(positions, dtype=np.float64)
     m = len(labels)

@@ -162,3 +162,40 @@ def test_record_helpers_refuse_bad_indices_weights_and_matrices():
         invert_transforms(np.zeros((4, 4)))
     with pytest.raises(RecordError, match=r"\(4, 4\) or \(F, 4, 4\), got \(3, 3\)"):
         invert_transforms(np.eye(3))
+
+
+@pytest.mark.parametrize("bad", [float("nan"), float("inf"), -1.0, "2"])
+def test_thresholds_cannot_be_switched_off_by_nan(bad):
+    """Every comparison with NaN is False: a NaN threshold used to drop its rule without a word."""
+    from mimika.engine import (
+        check_fiducials,
+        intersect_lines,
+        paraboloid_curvature,
+        place_markers,
+        triangulate_markers,
+    )
+    from mimika.engine import Fiducials
+
+    sphere = trimesh.creation.icosphere(subdivisions=2, radius=50.0)
+    v, f = np.asarray(sphere.vertices), np.asarray(sphere.faces)
+    pos = v[[0, 1, 2, 3]]
+    for kw in ("max_edge_factor", "min_angle_deg", "max_gap"):
+        with pytest.raises(MimikaError, match=kw):
+            triangulate_markers(pos, LABELS, **{kw: bad})
+    with pytest.raises(MimikaError, match="relative placement tolerance"):
+        place_markers(v, f, pos, relative=bad)
+    with pytest.raises(MimikaError, match="max_distance"):
+        intersect_lines(v, f, pos, pos, max_distance=bad)
+    with pytest.raises(MimikaError, match="curvature radius"):
+        paraboloid_curvature(v, f, radius=bad)
+    with pytest.raises(MimikaError, match="fiducial check scale"):
+        check_fiducials(Fiducials(("pronasale",), [[0.0, 0, 0]]), scale=bad)
+
+
+def test_layout_groups_and_separations_given_as_strings_are_refused():
+    with pytest.raises(MimikaError, match="group 'rigid' must list marker labels, got one string 'R1R2R3'"):
+        MarkerLayout(LABELS, groups={"rigid": "R1R2R3"})
+    with pytest.raises(MimikaError, match="each separation must be a pair of group names, got 'ab'"):
+        MarkerLayout(LABELS, groups={"a": ("R1",), "b": ("R2",)}, separations=("ab",))
+    with pytest.raises(MimikaError, match="groups must map names"):
+        MarkerLayout(LABELS, groups=[1, 2])
