@@ -18,13 +18,14 @@
 
 from __future__ import annotations
 
+import inspect
 import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from mimika.engine._checks import is_whole
+from mimika.engine._checks import check_positive, is_whole
 from mimika.engine.build import build_rig
 from mimika.engine.fiducials import find_fiducials
 from mimika.engine.placement import Placement, place_markers
@@ -46,6 +47,8 @@ PLACEMENT_RELATIVE = 1.5
 #: would be a tenth, mm read as cm ten times).
 MIN_TAKE_SPAN_MM = 30.0
 MAX_TAKE_SPAN_MM = 600.0
+#: The keywords ``rig_params`` may hold: :func:`build_rig`'s, read from its signature.
+_RIG_KEYWORDS = frozenset(p.name for p in inspect.signature(build_rig).parameters.values() if p.kind is p.KEYWORD_ONLY)
 
 
 @dataclass(frozen=True, eq=False)
@@ -201,6 +204,22 @@ def retarget(
     exact), so a take retargeted onto a mesh through its own neutral markers comes back
     unchanged; a uniformly scaled target scales the displacements uniformly.
     """
+    if not isinstance(take, Take):
+        raise RetargetError(f"take must be a Take (mimika.io.read_take), got {type(take).__name__}")
+    if not isinstance(layout, MarkerLayout):
+        raise RetargetError(f"layout must be a MarkerLayout (mimika.io.read_layout), got {type(layout).__name__}")
+    if not (hasattr(target_mesh, "vertices") and hasattr(target_mesh, "faces")):
+        raise RetargetError(f"target_mesh must be a trimesh.Trimesh (mimika.io.read_mesh), got {type(target_mesh).__name__}")
+    if placement_tolerance is not None:
+        check_positive(placement_tolerance, name="placement_tolerance (mm)", error=RetargetError, zero=True)
+    if gains is not None and not isinstance(gains, Mapping):
+        raise RetargetError(f"gains must map group names to numbers, got {type(gains).__name__}")
+    if rig_params is not None:
+        if not isinstance(rig_params, Mapping):
+            raise RetargetError(f"rig_params must be a mapping of build_rig keywords, got {type(rig_params).__name__}")
+        unknown = sorted(set(rig_params) - _RIG_KEYWORDS)
+        if unknown:
+            raise RetargetError(f"rig_params must be build_rig keywords {sorted(_RIG_KEYWORDS)}, got {unknown}")
     if not is_whole(neutral_frame) or not 0 <= int(neutral_frame) < take.n_frames:
         raise RetargetError(f"neutral frame index must be in [0, {take.n_frames}), got {neutral_frame}")
     nf = int(neutral_frame)

@@ -199,3 +199,22 @@ def test_layout_groups_and_separations_given_as_strings_are_refused():
         MarkerLayout(LABELS, groups={"a": ("R1",), "b": ("R2",)}, separations=("ab",))
     with pytest.raises(MimikaError, match="groups must map names"):
         MarkerLayout(LABELS, groups=[1, 2])
+
+
+def test_retarget_refuses_misnamed_or_mistyped_arguments_before_any_work():
+    from mimika.engine import retarget
+    from mimika.errors import RetargetError
+
+    take = Take(LABELS, REST[None], 60.0)
+    layout = MarkerLayout(LABELS)
+    sphere = trimesh.creation.icosphere(subdivisions=2, radius=50.0)
+    for kw, match in (({"rig_params": {"lam_fitt": 1.0}}, r"build_rig keywords .* got \['lam_fitt'\]"),
+                      ({"rig_params": [1]}, "rig_params must be a mapping"),
+                      ({"gains": [1, 2]}, "gains must map group names"),
+                      ({"placement_tolerance": "x"}, "placement_tolerance")):
+        with pytest.raises(RetargetError, match=match):
+            retarget(take, layout, sphere, **kw)
+    with pytest.raises(RetargetError, match="take must be a Take"):
+        retarget(REST[None], layout, sphere)
+    with pytest.raises(RetargetError, match="target_mesh must be a trimesh"):
+        retarget(take, layout, (sphere.vertices, sphere.faces))
