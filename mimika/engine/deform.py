@@ -146,8 +146,8 @@ def deform(rig: Rig, positions, /, *, dtype=np.float64, chunk: int = 256, out=No
 
 def _check_out(out, shape, what: str = "") -> None:
     if not isinstance(out, np.ndarray) or out.dtype not in (np.float32, np.float64):
-        what = out.dtype if isinstance(out, np.ndarray) else type(out).__name__
-        raise RecordError(f"out must be a float32 or float64 numpy array, got {what}")
+        got = out.dtype if isinstance(out, np.ndarray) else type(out).__name__
+        raise RecordError(f"out must be a float32 or float64 numpy array, got {got}")
     if out.shape != shape:
         raise RecordError(f"out must be {shape}{what}, got {out.shape}")
     if not out.flags.writeable:

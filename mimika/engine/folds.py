@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mimika.engine._checks import is_whole
+from mimika.engine._checks import is_whole, whole_numbers
 from mimika.engine.deform import iter_deform
 from mimika.engine.rig import Rig
 from mimika.errors import RecordError
@@ -105,10 +105,11 @@ def turned_faces(rig: Rig, positions, /, *, frame_numbers=None, chunk: int | Non
     if frame_numbers is None:
         numbers = np.arange(len(pos))
     else:
-        numbers = np.asarray(frame_numbers)
-        if numbers.dtype.kind not in "iu" and not all(is_whole(x) for x in numbers.ravel().tolist()):
-            raise RecordError(f"frame_numbers must be whole numbers, got {numbers.ravel()[:5].tolist()}...")
-        numbers = numbers.astype(np.int64)
+        numbers = whole_numbers(frame_numbers, name="frame_numbers")
+        try:
+            numbers = np.asarray(numbers, dtype=np.int64)
+        except (TypeError, ValueError):
+            raise RecordError(f"frame_numbers must be whole numbers, got {str(frame_numbers)[:60]}") from None
     if numbers.shape != (len(pos),):
         raise RecordError(f"frame_numbers must be ({len(pos)},), got {numbers.shape}")
     f = np.asarray(rig.faces, dtype=np.int64)
