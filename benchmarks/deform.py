@@ -68,7 +68,7 @@ def synthetic_rig(n: int, m: int = M, seed: int = 0) -> Rig:
         influences=infl,
         weights=w32,
         static=np.zeros(n, dtype=bool),
-        provenance={"mesh_hash": f"synthetic-{n}"},
+        provenance={"layout": "synthetic"},
     )
 
 
