@@ -28,6 +28,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.sparse.linalg import spsolve
 from scipy.spatial import Delaunay
 
+from mimika.engine._checks import is_number, is_whole
 from mimika.errors import MeshFormatError
 
 __all__ = [
@@ -434,9 +435,11 @@ def preprocess_mesh(
     MeshFormatError
         No faces, non-finite vertices, negative ``border_rings``, or nothing left.
     """
-    if int(border_rings) != border_rings or border_rings < 0:
+    if not is_whole(border_rings, 0):
         raise MeshFormatError(f"border_rings must be an integer >= 0, got {border_rings!r}")
-    if not max_hole_perimeter >= 0:
+    if not is_whole(max_passes, 1):
+        raise MeshFormatError(f"max_passes must be an integer >= 1, got {max_passes!r}")
+    if not is_number(max_hole_perimeter) or not max_hole_perimeter >= 0:
         raise MeshFormatError(f"max_hole_perimeter must be >= 0 mm, got {max_hole_perimeter!r}")
     v, f = _mesh_arrays(mesh)
     meta = dict(mesh.metadata)

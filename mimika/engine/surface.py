@@ -132,6 +132,8 @@ def closest_points(vertices, faces, points, *, k: int = 8) -> tuple[np.ndarray, 
     median one, this keeps the bound of the many small faces small.  The result is the face of
     least distance; ties go to the lower face index.
     """
+    if not is_whole(k, 1):
+        raise RecordError(f"k must be a whole number of faces >= 1, got {k!r}")
     v, f = _mesh(vertices, faces)
     p = _points(points)
     q = len(p)

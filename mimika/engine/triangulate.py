@@ -405,8 +405,8 @@ def explain_triangulation(
             raise TriangulationError(f"facing must be a 3-vector, None (+Z) or 'auto' (PCA), got {facing!r}")
         f = _estimate_facing(pos)
     else:
-        f = np.array([0.0, 0.0, 1.0]) if facing is None else np.asarray(facing, dtype=np.float64).reshape(3)
-        if not np.isfinite(f).all() or np.linalg.norm(f) < 1e-12:
+        f = np.array([0.0, 0.0, 1.0]) if facing is None else np.asarray(facing, dtype=np.float64)
+        if f.shape != (3,) or not np.isfinite(f).all() or np.linalg.norm(f) < 1e-12:
             raise TriangulationError(f"facing must be a finite non-zero 3-vector, got {facing!r}")
     if layout is not None:
         missing = [g for pair in layout.separations for g in pair if g not in layout.groups]

@@ -14,7 +14,7 @@ from functools import cached_property
 import numpy as np
 from scipy.interpolate import RBFInterpolator
 
-from mimika.engine._checks import frozen_array
+from mimika.engine._checks import check_positive, frozen_array
 from mimika.engine.rigid import umeyama
 from mimika.errors import RetargetError
 
@@ -84,7 +84,9 @@ class FiducialWarp:
         affine part, O(step^2) for the spline part.
         """
         p = np.asarray(points, dtype=np.float64)
-        h = self.size * 1e-4 if step is None else float(step)
+        if p.ndim != 2 or p.shape[1] != 3:
+            raise RetargetError(f"Jacobian points must be (q, 3), got {p.shape}")
+        h = self.size * 1e-4 if step is None else check_positive(step, name="Jacobian step (mm)", error=RetargetError)
         eye = np.eye(3) * h  # (3, 3) offsets along x, y, z
         probes = np.concatenate([p[:, None, :] + eye, p[:, None, :] - eye], axis=1)  # (q, 6, 3)
         vals = self(probes.reshape(-1, 3)).reshape(len(p), 2, 3, 3)  # (q, +/-, b, a)

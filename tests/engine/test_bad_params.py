@@ -218,3 +218,25 @@ def test_retarget_refuses_misnamed_or_mistyped_arguments_before_any_work():
         retarget(REST[None], layout, sphere)
     with pytest.raises(RetargetError, match="target_mesh must be a trimesh"):
         retarget(take, layout, (sphere.vertices, sphere.faces))
+
+
+def test_geometry_parameters_refuse_nan_and_wrong_shapes():
+    from mimika.engine import FiducialWarp, closest_points, preprocess_mesh, triangulate_markers
+    from mimika.errors import MeshFormatError, RetargetError, TriangulationError
+
+    sphere = trimesh.creation.icosphere(subdivisions=2, radius=50.0)
+    v, f = np.asarray(sphere.vertices), np.asarray(sphere.faces)
+    with pytest.raises(RecordError, match="k must be a whole number"):
+        closest_points(v, f, v[:2], k=float("nan"))
+    with pytest.raises(TriangulationError, match="facing must be a finite non-zero 3-vector"):
+        triangulate_markers(v[[0, 1, 2, 3]], LABELS, facing=[0, 1])
+    for kw in ({"border_rings": float("nan")}, {"max_passes": float("nan")}, {"max_passes": -1}):
+        with pytest.raises(MeshFormatError, match=next(iter(kw))):
+            preprocess_mesh(sphere, **kw)
+    src = np.array([[0.0, 0, 0], [10, 0, 0], [0, 10, 0], [0, 0, 10], [5, 5, 5]])
+    warp = FiducialWarp(src, src * 1.1)
+    with pytest.raises(RetargetError, match=r"Jacobian points must be \(q, 3\)"):
+        warp.jacobian(np.zeros(3))
+    with pytest.raises(RetargetError, match="Jacobian step"):
+        warp.jacobian(np.zeros((1, 3)), step=0.0)  # used to give all NaN
+    np.testing.assert_allclose(warp.jacobian(np.ones((1, 3))), 1.1 * np.eye(3)[None], atol=1e-6)
