@@ -90,7 +90,10 @@ def _marker_positions(markers: Mapping, layout: MarkerLayout) -> tuple[tuple[str
         )
     pos = np.empty((len(labels), 3))
     for i, lab in enumerate(labels):  # m markers, not vertices
-        p = np.asarray(markers[lab], dtype=np.float64)
+        try:
+            p = np.asarray(markers[lab], dtype=np.float64) if not np.iscomplexobj(markers[lab]) else np.full(3, np.nan)
+        except (TypeError, ValueError):
+            p = np.full(0, np.nan)
         if p.shape != (3,) or not np.isfinite(p).all():
             raise RigError(f"marker {lab!r} must be a finite (3,) position in mm, got {np.asarray(markers[lab]).tolist()!r}")
         pos[i] = p

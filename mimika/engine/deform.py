@@ -61,6 +61,8 @@ def displacements(rig: Rig, positions, /) -> np.ndarray:
     if isinstance(positions, Take):  # its labels need not be in the rig's order
         raise RecordError(f"expected marker positions in the rig's label order, got a {type(positions).__name__}; "
                           "pass take.select(rig.labels)")
+    if np.iscomplexobj(positions):
+        raise RecordError("marker positions must be real numbers, got complex values")
     try:
         pos = np.asarray(positions, dtype=np.float64)
     except (TypeError, ValueError) as exc:

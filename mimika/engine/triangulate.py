@@ -305,7 +305,7 @@ def _project(pos: np.ndarray, facing: np.ndarray, projection: str) -> tuple[np.n
 
 
 def _mesh_arrays(mesh) -> tuple[np.ndarray, np.ndarray]:
-    if isinstance(mesh, trimesh.Trimesh):
+    if isinstance(mesh, trimesh.Trimesh) or (hasattr(mesh, "vertices") and hasattr(mesh, "faces")):  # as build_rig
         return np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces, dtype=np.int64)
     try:
         v, f = mesh

@@ -240,3 +240,21 @@ def test_geometry_parameters_refuse_nan_and_wrong_shapes():
     with pytest.raises(RetargetError, match="Jacobian step"):
         warp.jacobian(np.zeros((1, 3)), step=0.0)  # used to give all NaN
     np.testing.assert_allclose(warp.jacobian(np.ones((1, 3))), 1.1 * np.eye(3)[None], atol=1e-6)
+
+
+def test_complex_or_text_positions_are_refused_not_cast():
+    """numpy casts complex to real with only a ComplexWarning and drops the imaginary part."""
+    sphere = trimesh.creation.icosphere(subdivisions=3, radius=50.0)
+    markers = {lab: sphere.vertices[i] for lab, i in zip(LABELS, (0, 1, 2, 3))}
+    for bad in (["a", "b", "c"], np.array([1 + 1j, 0, 0])):
+        with pytest.raises(MimikaError, match="marker 'R1' must be a finite \\(3,\\) position"):
+            build_rig(sphere, {**markers, "R1": bad}, MarkerLayout(LABELS))
+    v = np.array([[0.0, 0, 0], [10, 0, 0], [0, 10, 0], [10, 10, 0]])
+    quad = trimesh.Trimesh(v, np.array([[0, 1, 2], [1, 3, 2]]), process=False)
+    rig = build_rig(quad, dict(zip(LABELS, v)), MarkerLayout(LABELS))
+    from mimika.engine import deform
+
+    with pytest.raises(RecordError, match="real numbers, got complex"):
+        deform(rig, rig.rest_markers.astype(complex))
+    with pytest.raises(RecordError, match="real numbers, got complex"):
+        Take(LABELS, REST[None].astype(complex), 60.0)
