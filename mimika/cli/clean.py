@@ -17,7 +17,7 @@ from mimika.engine import fill_gaps_report, lowpass_report, resample_report, sta
 from mimika.engine.filters import check_lowpass_cutoff, check_resample_rate, resampled_frames
 from mimika.errors import OutputError
 from mimika.io import read_layout, read_take, write_take
-from mimika.io.c3d import check_c3d_frames
+from mimika.io.c3d import check_c3d_frames, read_c3d_extras
 from mimika.io.takes import check_take_output
 
 __all__ = ["register", "run"]
@@ -70,6 +70,9 @@ def run(args) -> int:
         if Path(args.transforms).suffix.lower() != ".npz":
             raise OutputError(f"--transforms must end in .npz, got {args.transforms!r}")
     take = read_take(args.take)
+    extras = None
+    if Path(args.take).suffix.lower() == ".c3d" and Path(args.output).suffix.lower() == ".c3d":
+        extras = read_c3d_extras(args.take)  # analog channels and events, carried into the output
     resampling = args.rate is not None and args.rate != take.rate
     if resampling:  # before the work, not after gap filling
         check_resample_rate(take, args.rate)
@@ -109,7 +112,9 @@ def run(args) -> int:
     if args.rate is not None:
         take, rrep = resample_report(take, args.rate, lowpassed_hz=args.lowpass)
         print(*rrep.lines(), sep="\n")
-    write_take(take, args.output)
+    write_take(take, args.output, extras=extras)
     print(f"wrote {args.output}: {take.n_markers} markers, {take.n_frames} frames at {take.rate:g} Hz, "
           f"{int(take.missing.sum())} missing samples")
+    if extras is not None:
+        print(*extras.lines(take.n_frames), sep="\n")
     return 0

@@ -25,7 +25,7 @@ from mimika.engine.retarget import retarget
 from mimika.engine.train import train_rig, training_summary
 from mimika.errors import RetargetError
 from mimika.io import load_fiducial_template, read_shapes, read_fiducials, read_layout, read_mesh, read_take, write_fiducials, write_take
-from mimika.io.c3d import c3d_frames_problem
+from mimika.io.c3d import c3d_frames_problem, read_c3d_extras
 from mimika.io.mesh import check_head_size
 
 __all__ = ["register", "run", "parse_gain"]
@@ -126,8 +126,9 @@ def run(args) -> int:
         check_not_input(p, inputs)
     out.mkdir(parents=True, exist_ok=True)
     world = res.take.replace(positions=res.world_positions(), source=str(args.take))
+    extras = read_c3d_extras(args.take) if Path(args.take).suffix.lower() == ".c3d" and stale is None else None
     if stale is None:
-        write_take(world, paths["c3d"])
+        write_take(world, paths["c3d"], extras=extras)
     else:  # an earlier run's take must not sit beside this run's outputs
         removed = stale.is_file()
         stale.unlink(missing_ok=True)
@@ -144,6 +145,8 @@ def run(args) -> int:
     with atomic_open(paths["summary"], "w", encoding="utf-8") as fh:
         json.dump(summary, fh, indent=2, sort_keys=True)
     _print_summary(res, paths, target_given=target_fid is not None)
+    if extras is not None:
+        print(*extras.lines(world.n_frames), sep="\n")
     return 0
 
 

@@ -26,7 +26,8 @@ from mimika.engine.records import Take
 from mimika.errors import MimikaWarning, RecordError, TakeFormatError
 from mimika.io._takecheck import check_labels, fail, subject_labels
 
-__all__ = ["read_c3d", "write_c3d", "C3DLayout", "check_c3d", "check_c3d_frames", "c3d_frames_problem", "UNIT_SCALE"]
+__all__ = ["read_c3d", "write_c3d", "C3DLayout", "C3DExtras", "read_c3d_extras", "check_c3d", "check_c3d_frames",
+           "c3d_frames_problem", "UNIT_SCALE"]
 
 #: ``|POINT:SCALE|`` that :func:`write_c3d` writes: the residual's step in mm (float storage
 #: does not scale the coordinates).
@@ -440,6 +441,88 @@ def read_c3d(path: str | os.PathLike, *, units: str | None = None) -> Take:
         raise fail(p, str(exc)) from None
 
 
+#: EVENT parameters :func:`write_c3d` carries over, as the C3D manual names them.
+_EVENT_KEYS = ("CONTEXTS", "LABELS", "DESCRIPTIONS", "SUBJECTS", "TIMES", "ICON_IDS", "GENERIC_FLAGS")
+
+
+@dataclass(frozen=True, eq=False)
+class C3DExtras:
+    """What a C3D holds besides its points, for ``mimika clean`` to carry into its output.
+
+    Attributes
+    ----------
+    frames : int
+        Point frames of the file the analog samples belong to.
+    analog_rate : float
+        Analog samples per second (a whole multiple of the point rate); 0 without analogs.
+    analog_labels, analog_units, analog_descriptions : tuple of str, one per channel
+    analogs : (channels, frames * ratio) float64
+        The channels' values as ezc3d reads them (offset removed, scale and general scale applied).
+    events : dict
+        The ``EVENT`` group's parameters (``LABELS``, ``CONTEXTS``, ``TIMES`` (2, n) minutes and
+        seconds, ...), as lists; empty without events.
+    """
+
+    frames: int
+    analog_rate: float
+    analog_labels: tuple[str, ...]
+    analog_units: tuple[str, ...]
+    analog_descriptions: tuple[str, ...]
+    analogs: np.ndarray
+    events: dict
+
+    @property
+    def n_channels(self) -> int:
+        return int(self.analogs.shape[0])
+
+    @property
+    def n_events(self) -> int:
+        return len(self.events.get("LABELS", ()))
+
+    def lines(self, n_frames: int) -> list[str]:
+        """What of these an output C3D of ``n_frames`` frames carries (:func:`write_c3d`): the
+        lines to print, none when the source had neither analogs nor events."""
+        analogs = f"{self.n_channels} analog channel{'s' * (self.n_channels != 1)} at {self.analog_rate:g} Hz"
+        carried = [analogs] if self.n_channels and self.frames == n_frames else []
+        carried += [f"{self.n_events} event{'s' * (self.n_events != 1)}"] if self.n_events else []
+        out = [f"carried over from the source C3D: {', '.join(carried)}"] if carried else []
+        if self.n_channels and self.frames != n_frames:
+            out.append(f"left out: {analogs} (the points were resampled; analog samples are not)")
+        return out
+
+
+def read_c3d_extras(path: str | os.PathLike) -> C3DExtras:
+    """The analog channels and events of a C3D (:class:`C3DExtras`), checked like :func:`read_c3d`."""
+    p = Path(path)
+    with open(p, "rb") as fh:
+        layout = _check(fh.read(), p)
+    try:
+        c = ezc3d.c3d(str(p), extract_forceplat_data=False)
+        groups = c["parameters"]
+        analogs = np.asarray(c["data"]["analogs"], dtype=np.float64)
+    except (RuntimeError, ValueError, OSError, KeyError, IndexError, TypeError, MemoryError, OverflowError) as exc:
+        raise fail(p, f"expected a readable C3D file, ezc3d says: {exc}") from None
+    analog = groups.get("ANALOG", {})
+    channels = int(_values(analog, "USED")[0]) if _values(analog, "USED") else 0
+    analogs = analogs.reshape(-1, analogs.shape[-1]) if analogs.size else np.zeros((0, 0))
+    if channels == 0 or analogs.shape[0] != channels:
+        channels, analogs = 0, np.zeros((0, 0))
+
+    def texts(name: str) -> tuple[str, ...]:
+        got = [_text(s).strip() for s in _values(analog, name)][:channels]
+        return tuple(got + [""] * (channels - len(got)))
+
+    rate = float(_values(analog, "RATE")[0]) if channels and _values(analog, "RATE") else 0.0
+    event = groups.get("EVENT", {})
+    events = {}
+    if _values(event, "LABELS"):
+        for key in _EVENT_KEYS:
+            if key in event:
+                v = np.asarray(event[key]["value"])
+                events[key] = [_text(s).strip() for s in v.ravel()] if v.dtype.kind in "US" else v.tolist()
+    return C3DExtras(layout.frames, rate, texts("LABELS"), texts("UNITS"), texts("DESCRIPTIONS"), analogs, events)
+
+
 def _unit_scale(path, values: list[str], override: str | None) -> float:
     if override is not None:
         key = override.strip().lower()
@@ -472,8 +555,11 @@ def check_c3d_frames(first_frame: int, n_frames: int) -> None:
         raise TakeFormatError(f"{problem}; write the take as CSV instead")
 
 
-def write_c3d(take: Take, path: str | os.PathLike) -> Path:
+def write_c3d(take: Take, path: str | os.PathLike, *, extras: C3DExtras | None = None) -> Path:
     """Write a take as a float C3D (mm, ``POINT:SCALE = -WRITE_SCALE``) atomically, through ezc3d.
+
+    ``extras`` (:func:`read_c3d_extras` of the source) adds its events, and its analog channels
+    when they belong to as many frames as the take has (not after resampling).
 
     Missing samples are written as NaN coordinates with residual -1 (the format's "invalid"),
     so other tools (Vicon, Motive, the ``c3d`` package) see them as gaps. Residuals are kept
@@ -499,6 +585,8 @@ def write_c3d(take: Take, path: str | os.PathLike) -> Path:
     steps = np.clip(np.round(res / WRITE_SCALE), 0, 255)  # the residual byte
     c["data"]["points"] = pts
     c["data"]["meta_points"] = {"residuals": np.where(missing, -1.0, 0.0).T[None].copy()}
+    if extras is not None:
+        _add_extras(c, extras, take)
     c["header"]["points"]["first_frame"] = int(take.first_frame) - 1  # ezc3d counts from 0
     with atomic_path(p, suffix=".c3d") as tmp:  # ezc3d appends .c3d to any other spelling (x.C3D)
         try:
@@ -507,6 +595,21 @@ def write_c3d(take: Take, path: str | os.PathLike) -> Path:
             raise TakeFormatError(f"{p}: ezc3d could not write the C3D: {exc}") from None
         _patch_residual_words(tmp, np.where(missing, -1.0, steps))
     return p
+
+
+def _add_extras(c, extras: C3DExtras, take: Take) -> None:
+    """Put ``extras``' analog channels (if they fit the take's frames) and events into ezc3d's ``c``."""
+    if extras.n_channels and extras.frames == take.n_frames:
+        analog = c["parameters"]["ANALOG"]
+        analog["RATE"]["value"] = [float(extras.analog_rate)]
+        analog["LABELS"]["value"] = list(extras.analog_labels)
+        analog["UNITS"]["value"] = list(extras.analog_units)
+        analog["DESCRIPTIONS"]["value"] = list(extras.analog_descriptions)
+        c["data"]["analogs"] = extras.analogs[None].copy()  # scale 1, offset 0: values as read
+    for key, value in extras.events.items():
+        c.add_parameter("EVENT", key, np.asarray(value, dtype=np.float64) if key == "TIMES" else value)
+    if extras.events:
+        c.add_parameter("EVENT", "USED", [extras.n_events])
 
 
 def _patch_residual_words(path: Path, words: np.ndarray) -> None:

@@ -85,12 +85,16 @@ def check_take_output(path: str | os.PathLike) -> None:
         raise OutputError(f"{p}: expected an output suffix among {sorted(_WRITERS)}, got {p.suffix!r}")
 
 
-def write_take(take: Take, path: str | os.PathLike) -> Path:
+def write_take(take: Take, path: str | os.PathLike, *, extras=None) -> Path:
     """Write a take by suffix (``.c3d`` float C3D in mm, ``.csv`` wide CSV), atomically.
 
-    Refuses to overwrite ``take.source`` (the file the take was read from).
+    Refuses to overwrite ``take.source`` (the file the take was read from). ``extras``
+    (:func:`mimika.io.c3d.read_c3d_extras` of a source C3D) goes into a C3D output: its events,
+    and its analog channels when they fit the take's frames; a CSV has no place for them.
     """
     p = Path(path)
     check_take_output(p)
     check_not_input(p, [take.source])
+    if extras is not None and p.suffix.lower() == ".c3d":
+        return write_c3d(take, p, extras=extras)
     return _WRITERS[p.suffix.lower()](take, p)

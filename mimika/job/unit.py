@@ -31,6 +31,7 @@ from mimika.engine.retarget import retarget
 from mimika.engine.train import train_rig, training_summary
 from mimika.errors import JobError, MimikaWarning
 from mimika.io import read_take, write_take
+from mimika.io.c3d import read_c3d_extras
 from mimika.io.fiducials import load_fiducial_template, read_fiducials, write_fiducials, write_preview
 from mimika.io.layout import read_layout
 from mimika.io.mesh import read_mesh
@@ -214,6 +215,7 @@ def run_unit(unit: Unit, *, force: bool = False, progress: Callable[[str, int], 
     # ---- inputs and clean-up (METHOD.md §10)
     layout = read_layout(job.layout)
     raw = read_take(unit.take)
+    extras = read_c3d_extras(unit.take) if Path(unit.take).suffix.lower() == ".c3d" else None
     filled, gap_report = fill_gaps_report(raw, layout, max_gap=job.cleanup.max_gap)
     take, clean_lines = filled, list(gap_report.lines())
     if job.cleanup.lowpass is not None:
@@ -321,7 +323,7 @@ def run_unit(unit: Unit, *, force: bool = False, progress: Callable[[str, int], 
         if kind == "rig":
             rig.save(p)
         elif kind == "take":
-            write_take(out_take, p)
+            write_take(out_take, p, extras=extras)
         else:
             rep = write_skel(p, rig, pos_rig, labels=rig.labels, rate=res.take.rate, start_frame=res.take.first_frame,
                              head_transforms=H, max_influences=job.usd.max_influences,
@@ -400,7 +402,7 @@ def run_unit(unit: Unit, *, force: bool = False, progress: Callable[[str, int], 
         "take": str(unit.take), "target": tgt.name, "mesh": str(tgt.mesh),
         "markers": len(labels), "frames": int(res.take.n_frames), "rate": float(res.take.rate),
         "first_frame": int(res.take.first_frame), "rendered_frames": frames,
-        "cleanup": clean_lines + stab.lines(),
+        "cleanup": clean_lines + stab.lines() + _extras_lines(extras, unit.path("take"), out_take.n_frames),
         "gaps": {"filled": len(gap_report.filled), "filled_samples": gap_report.n_filled_samples,
                  "unfilled": len(gap_report.unfilled), "unfilled_samples": gap_report.n_unfilled_samples,
                  "missing_before": int(raw.missing.sum()), "missing_after": int(filled.missing.sum())},
@@ -444,6 +446,13 @@ def _frame_image(root: Path, png: str | None, exr: str | None) -> np.ndarray:
     if png is not None:
         return read_png(root / png)
     raise JobError("a contact sheet needs PNG frames")
+
+
+def _extras_lines(extras, take_out, n_frames: int) -> list[str]:
+    """The source C3D's analogs and events as the unit's C3D take output carries them (none for a CSV)."""
+    if extras is None or not take_out or Path(take_out).suffix.lower() != ".c3d":
+        return []
+    return extras.lines(n_frames)
 
 
 def _fold_summary(folds) -> dict:

@@ -96,3 +96,67 @@ def test_a_c3d_output_is_checked_with_the_frames_resampling_gives(tmp_path, caps
     assert main(["clean", str(src), "-o", str(tmp_path / "full.c3d")]) == 2
     assert "C3D frame numbers must lie in 1..65535, got 1..70000" in capsys.readouterr().err
     assert not (tmp_path / "full.c3d").exists()
+
+
+def _c3d_with_analogs_and_events(path, take):
+    """The real take's markers, with two 240 Hz analog channels and two events, written by ezc3d."""
+    import ezc3d
+
+    c = ezc3d.c3d()
+    c["parameters"]["POINT"]["RATE"]["value"] = [take.rate]
+    c["parameters"]["POINT"]["LABELS"]["value"] = list(take.labels)
+    c["parameters"]["POINT"]["UNITS"]["value"] = ["mm"]
+    pts = np.ones((4, take.n_markers, take.n_frames))
+    pts[:3] = take.positions.transpose(2, 1, 0)
+    c["data"]["points"] = pts
+    ratio = 4
+    c["parameters"]["ANALOG"]["RATE"]["value"] = [take.rate * ratio]
+    c["parameters"]["ANALOG"]["LABELS"]["value"] = ["audio", "sync"]
+    c["parameters"]["ANALOG"]["UNITS"]["value"] = ["V", "V"]
+    analogs = np.random.default_rng(7).normal(0, 1, (2, take.n_frames * ratio)).astype(np.float32).astype(np.float64)
+    c["data"]["analogs"] = analogs[None]
+    c.add_parameter("EVENT", "USED", [2])
+    c.add_parameter("EVENT", "LABELS", ["Blink", "Jaw open"])
+    c.add_parameter("EVENT", "CONTEXTS", ["General", "General"])
+    c.add_parameter("EVENT", "TIMES", np.array([[0.0, 0.0], [0.5, 1.25]]))
+    c.write(str(path))
+    return analogs
+
+
+def test_a_c3d_keeps_its_analog_channels_and_events_through_clean(tmp_path, animface_dir, capsys):
+    """Checked with ezc3d and with the pure-Python c3d package; resampling leaves the analogs out
+    (they are not resampled) and keeps the events (their times are in seconds)."""
+    import c3d as c3dpkg
+
+    take = read_take(animface_dir / "Jaw.c3d")
+    take = take.replace(positions=take.positions[:120], residuals=None)
+    src = tmp_path / "with_analogs.c3d"
+    analogs = _c3d_with_analogs_and_events(src, take)
+    out = tmp_path / "clean.c3d"
+    assert main(["clean", str(src), "-o", str(out)]) == 0
+    assert "carried over from the source C3D: 2 analog channels at 240 Hz, 2 events" in capsys.readouterr().out
+    from mimika.io.c3d import read_c3d_extras
+
+    got = read_c3d_extras(out)
+    assert got.analog_labels == ("audio", "sync") and got.analog_units == ("V", "V") and got.analog_rate == 240.0
+    assert_allclose(got.analogs, analogs, rtol=0, atol=1e-6)
+    assert got.events["LABELS"] == ["Blink", "Jaw open"]
+    assert_allclose(got.events["TIMES"], [[0.0, 0.0], [0.5, 1.25]])
+    assert_allclose(read_take(out).positions, read_take(src).positions, atol=1e-4)
+    with open(out, "rb") as fh:  # an independent reader agrees
+        r = c3dpkg.Reader(fh)
+        assert r.analog_used == 2 and r.analog_rate == 240.0
+        frames = list(r.read_frames())
+    assert len(frames) == 120
+    assert_allclose(np.concatenate([a for _, _, a in frames], axis=1), analogs, atol=1e-6)
+    # resampled: events kept, analogs left out, and the line says so
+    out30 = tmp_path / "clean30.c3d"
+    assert main(["clean", str(src), "-o", str(out30), "--rate", "30"]) == 0
+    text = capsys.readouterr().out
+    assert "carried over from the source C3D: 2 events" in text
+    assert "left out: 2 analog channels at 240 Hz (the points were resampled; analog samples are not)" in text
+    got30 = read_c3d_extras(out30)
+    assert got30.n_channels == 0 and got30.events["LABELS"] == ["Blink", "Jaw open"]
+    # a take without either prints neither line
+    assert main(["clean", str(animface_dir / "Jaw.c3d"), "-o", str(tmp_path / "plain.c3d")]) == 0
+    assert "carried over" not in capsys.readouterr().out

@@ -306,3 +306,29 @@ def test_an_earlier_runs_c3d_is_removed_when_this_run_writes_only_csv(tmp_path, 
     assert main(args) == 0
     assert "removed the one an earlier run wrote" in capsys.readouterr().err
     assert not (out / "zero.c3d").exists() and (out / "zero.csv").is_file()
+
+
+def test_the_retargeted_c3d_keeps_the_source_analog_channels_and_events(tmp_path, samples, capsys):
+    """An audio or sync channel and the take's events stay with the retargeted markers."""
+    import ezc3d
+
+    src = tmp_path / "Nose_av.c3d"
+    take = read_take(samples / "animface" / "Nose.c3d")
+    c = ezc3d.c3d(str(samples / "animface" / "Nose.c3d"))
+    c["parameters"]["ANALOG"]["RATE"]["value"] = [take.rate * 2]
+    c["parameters"]["ANALOG"]["LABELS"]["value"] = ["audio"]
+    audio = np.sin(np.arange(take.n_frames * 2) / 7.0)[None]
+    c["data"]["analogs"] = audio[None]
+    c.add_parameter("EVENT", "USED", [1])
+    c.add_parameter("EVENT", "LABELS", ["Sneer"])
+    c.add_parameter("EVENT", "TIMES", np.array([[0.0], [2.5]]))
+    c.write(str(src))
+    out = tmp_path / "out"
+    assert main(["retarget", str(src), "--layout", str(samples / "animface" / "animface41.layout.toml"),
+                 "--target", str(samples / "lee-perry-smith-head" / "LeePerrySmith.glb"), "-o", str(out)]) == 0
+    assert "carried over from the source C3D: 1 analog channel at 120 Hz, 1 event" in capsys.readouterr().out
+    from mimika.io.c3d import read_c3d_extras
+
+    got = read_c3d_extras(out / "Nose_av.c3d")
+    np.testing.assert_allclose(got.analogs, audio, atol=1e-6)
+    assert got.analog_labels == ("audio",) and got.events["LABELS"] == ["Sneer"]

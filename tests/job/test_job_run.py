@@ -352,3 +352,32 @@ def test_run_job_from_a_script_without_a_main_guard_says_what_to_do(tmp_path, sa
     proc = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=300, cwd=tmp_path)
     assert "put the call under `if __name__ == \"__main__\":`" in proc.stderr
     assert "units ok: [False, False]" in proc.stdout  # the parent goes on and reports the failed units
+
+
+def test_a_jobs_c3d_take_keeps_the_source_analog_channels_and_events(tmp_path, samples_dir):
+    import ezc3d
+
+    from mimika.io.c3d import read_c3d_extras
+
+    src = tmp_path / "Nose.c3d"
+    c = ezc3d.c3d(str(samples_dir / "animface" / "Nose.c3d"))
+    n = c["header"]["points"]["last_frame"] - c["header"]["points"]["first_frame"] + 1
+    c["parameters"]["ANALOG"]["RATE"]["value"] = [120.0]
+    c["parameters"]["ANALOG"]["LABELS"]["value"] = ["audio"]
+    audio = np.cos(np.arange(2 * n) / 5.0)[None]
+    c["data"]["analogs"] = audio[None]
+    c.add_parameter("EVENT", "USED", [1])
+    c.add_parameter("EVENT", "LABELS", ["Sneer"])
+    c.add_parameter("EVENT", "TIMES", np.array([[0.0], [2.5]]))
+    c.write(str(src))
+    job = _write_job(tmp_path, samples_dir, takes=("Nose",), frames="1:1")
+    job.write_text(job.read_text().replace(f'"{samples_dir / "animface" / "Nose.c3d"}"', f'"{src}"'))
+    out = tmp_path / "out"
+    proc = subprocess.run([sys.executable, "-m", "mimika", "run", str(job), "--output", str(out), "--quiet"],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    got = read_c3d_extras(out / "Nose_lps" / "Nose_lps.retargeted.c3d")
+    np.testing.assert_allclose(got.analogs, audio, atol=1e-6)
+    assert got.events["LABELS"] == ["Sneer"]
+    summary = json.loads((out / "Nose_lps" / "manifest.json").read_text())["summary"]
+    assert "carried over from the source C3D: 1 analog channel at 120 Hz, 1 event" in summary["cleanup"]
