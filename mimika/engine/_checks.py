@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+import numbers
 from collections.abc import Iterable
 
 import numpy as np
@@ -9,16 +11,25 @@ import numpy as np
 from mimika.errors import RecordError
 
 
+def short_repr(value) -> str:
+    """``value`` for a one-line message: lists rather than numpy's multi-line arrays, cut at 80."""
+    text = repr(value.tolist() if isinstance(value, np.ndarray) else value)
+    text = " ".join(text.split())
+    return text if len(text) <= 80 else text[:77] + "..."
+
+
 def frozen_array(a, *, name: str, dtype, shape: tuple, allow_nan: bool = True) -> np.ndarray:
     """Return a read-only copy of ``a`` as ``dtype`` after checking its shape.
 
     ``shape`` holds ints for fixed sizes and ``None`` for free ones, e.g. ``(None, None, 3)``.
+    Integer fields refuse fractional values instead of truncating them (:func:`index_array`);
+    float fields refuse complex ones instead of dropping the imaginary part.
     """
     if np.dtype(dtype).kind in "iu":
-        a = whole_numbers(a, name=name)
-    elif np.asarray(a).dtype.kind == "c":
-        raise RecordError(f"{name} must be real numbers, got complex values")
+        a = index_array(a, name=name)
     try:
+        if np.asarray(a).dtype.kind == "c":
+            raise TypeError("complex values")
         arr = np.array(a, dtype=dtype, copy=True)
     except (TypeError, ValueError) as exc:
         raise RecordError(f"{name} must be numeric {np.dtype(dtype).name}, got {exc}") from None
@@ -31,40 +42,69 @@ def frozen_array(a, *, name: str, dtype, shape: tuple, allow_nan: bool = True) -
     return arr
 
 
-def whole_numbers(a, *, name: str, error: type[Exception] = RecordError) -> np.ndarray:
-    """``a`` as an array of whole numbers (int64 if it was float), refusing fractions and
-    non-finite values instead of truncating them; anything else passes for the caller to convert
-    (and refuse in its own words)."""
+def index_array(a, *, name: str, error: type[Exception] = RecordError) -> np.ndarray:
+    """``a`` as an int64 array of whole numbers (indices, faces, frame numbers).
+
+    Floats without a fraction are taken; fractions, NaN, infinities, values beyond int64, text
+    and ragged lists are refused with ``error`` in one line, instead of being truncated, wrapped
+    or reshaped.
+    """
     try:
         src = np.asarray(a)
-    except (TypeError, ValueError):  # ragged: not ours to name
-        return a
-    if src.dtype.kind not in "fc":
-        return a
-    bad = ~np.isfinite(src) | (np.round(src.real) != src) if src.size else np.zeros(src.shape, bool)
-    if bad.any():
-        raise error(f"{name} must be whole numbers, got {src[bad].ravel()[0]!r} among them")
-    return src.real.astype(np.int64)
+    except (TypeError, ValueError):
+        raise error(f"{name} must be an array of whole numbers, got {short_repr(a)}") from None
+    if src.dtype.kind in "iub":
+        return src.astype(np.int64)
+    if src.dtype.kind in "fc":
+        with np.errstate(invalid="ignore"):
+            bad = ~np.isfinite(src) | (np.round(src.real) != src) | (np.abs(src.real) >= 2.0**63)
+        if bad.any():
+            raise error(f"{name} must be whole numbers, got {src[bad].ravel()[0].item()!r} among them")
+        return src.real.astype(np.int64)
+    raise error(f"{name} must be an array of whole numbers, got {short_repr(a)}")
+
+
+def _scalar(value):
+    """A 0-d numpy array (what ``np.load`` gives for a stored number) as its Python scalar."""
+    return value.item() if isinstance(value, np.ndarray) and value.ndim == 0 else value
 
 
 def is_number(value) -> bool:
-    """True for a real number (int or float, numpy's too), not a bool, string, None or complex."""
-    return not isinstance(value, (bool, np.bool_)) and isinstance(value, (int, np.integer, float, np.floating))
-
-
-def check_positive(value, *, name: str, error: type[Exception] = RecordError, zero: bool = False) -> float:
-    """``value`` as a float > 0 (or >= 0 with ``zero``); NaN, inf, strings and None are refused,
-    so a threshold cannot quietly switch its rule off (every comparison with NaN is False)."""
-    if not is_number(value) or not np.isfinite(value) or value < 0 or (value == 0 and not zero):
-        raise error(f"{name} must be a finite number {'>=' if zero else '>'} 0, got {value!r}")
-    return float(value)
+    """True for a real number (int, float, numpy's, a 0-d array of one), not a bool, string,
+    None or complex."""
+    value = _scalar(value)
+    return isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
 
 
 def is_whole(value, minimum=None) -> bool:
     """True for a finite whole number (an int, or a float without a fraction) of at least ``minimum``."""
-    if not is_number(value) or not np.isfinite(value) or int(value) != value:
+    if not is_number(value):
         return False
-    return minimum is None or value >= minimum
+    v = _scalar(value)
+    if not math.isfinite(float(v)) or int(v) != v:
+        return False
+    return minimum is None or v >= minimum
+
+
+def check_whole(value, *, name: str, minimum=None, error: type[Exception] = RecordError) -> int:
+    """``value`` as an int, or ``error``: "``name`` must be a whole number [>= minimum], got ..."."""
+    if not is_whole(value, minimum):
+        least = "" if minimum is None else f" >= {minimum}"
+        raise error(f"{name} must be a whole number{least}, got {short_repr(value)}")
+    return int(_scalar(value))
+
+
+def check_positive(value, *, name: str, error: type[Exception] = RecordError, zero: bool = False,
+                   inf: bool = False) -> float:
+    """``value`` as a float > 0 (>= 0 with ``zero``; ``inf`` allowed with ``inf``, for a rule that
+    may be switched off). NaN, strings and None are refused, so a threshold cannot quietly
+    switch its rule off (every comparison with NaN is False)."""
+    ok = is_number(value)
+    v = float(_scalar(value)) if ok else math.nan
+    if not ok or math.isnan(v) or v < 0 or (v == 0 and not zero) or (math.isinf(v) and not inf):
+        least = ">=" if zero else ">"
+        raise error(f"{name} must be a {'' if inf else 'finite '}number {least} 0, got {short_repr(value)}")
+    return v
 
 
 def unique_labels(labels: Iterable[str], *, name: str = "labels") -> tuple[str, ...]:

@@ -19,7 +19,7 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 
 from mimika import __version__
-from mimika.engine._checks import whole_numbers
+from mimika.engine._checks import index_array
 from mimika.engine.associate import associate
 from mimika.engine.falloff import falloff_band, smooth_weights
 from mimika.engine.marker_mesh import MarkerMesh
@@ -127,11 +127,7 @@ def _triangles(triangles, labels, positions, layout, mesh, projection) -> tuple[
         if unknown:
             raise RigError(f"given triangles name markers without positions: {unknown}")
         return np.array([[index[x] for x in t] for t in arr], dtype=np.int64).reshape(-1, 3), "given"
-    tris = whole_numbers(arr, name="triangles", error=RigError)
-    try:
-        tris = np.asarray(tris, dtype=np.int64)
-    except (TypeError, ValueError):
-        raise RigError(f"triangles must be (T, 3) marker indices or label triples, got {str(arr)[:80]}") from None
+    tris = index_array(arr, name="triangles", error=RigError)
     if tris.ndim != 2 or tris.shape[1] != 3:
         raise RigError(f"triangles must be (T, 3) marker indices or label triples, got shape {tris.shape}")
     return tris, "given"

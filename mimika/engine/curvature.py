@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from mimika.engine._checks import check_positive, frozen_array, is_whole, whole_numbers
+from mimika.engine._checks import check_positive, frozen_array, index_array, is_whole
 from mimika.engine.surface import vertex_normals
 from mimika.errors import RecordError
 
@@ -100,9 +100,10 @@ def paraboloid_curvature(
         raise RecordError(f"max_neighbours must be a whole number >= 6 and min_neighbours >= 0, got {max_neighbours!r} "
                           f"and {min_neighbours!r}")
     v = np.asarray(vertices, dtype=np.float64)
-    idx_at = np.arange(len(v)) if at is None else np.asarray(whole_numbers(at, name="vertex indices"), dtype=np.int64).reshape(-1)
-    if idx_at.size and (idx_at.min() < 0 or idx_at.max() >= len(v)):
-        raise RecordError(f"vertex indices must lie in [0, {len(v)}), got range [{idx_at.min()}, {idx_at.max()}]")
+    idx_at = np.arange(len(v)) if at is None else index_array(at, name="vertex indices").reshape(-1)
+    if idx_at.size and (idx_at.min() < -len(v) or idx_at.max() >= len(v)):
+        raise RecordError(f"vertex indices must lie in [-{len(v)}, {len(v)}), got range [{idx_at.min()}, {idx_at.max()}]")
+    idx_at = idx_at % max(len(v), 1)  # negative ones count from the end, as numpy's do
     nrm = vertex_normals(v, faces) if normals is None else np.asarray(normals, dtype=np.float64)
     q = len(idx_at)
     if q == 0:

@@ -71,8 +71,8 @@ def displacements(rig: Rig, positions, /) -> np.ndarray:
     if pos.shape[-2:] != (m, 3) or pos.ndim not in (2, 3):
         raise RecordError(f"marker positions must be ({m}, 3) or (F, {m}, 3) in the rig's label order, got {pos.shape}")
     d = pos - rig.rest_markers
-    gone = np.isnan(d).any(axis=-1)
-    if gone.any() and not np.isnan(d[gone]).all():
+    if np.isnan(d.sum()):  # cheap test first: most takes have no gap
+        gone = np.isnan(d).any(axis=-1)
         d[gone] = np.nan
     return d
 

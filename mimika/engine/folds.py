@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mimika.engine._checks import is_whole, whole_numbers
+from mimika.engine._checks import index_array, is_whole
 from mimika.engine.deform import iter_deform
 from mimika.engine.rig import Rig
 from mimika.errors import RecordError
@@ -74,7 +74,8 @@ class Folds:
                     "missing vertex in each)"]
         frame, mm2 = self.worst
         over = self.frames_over(threshold)
-        unjudged = f"; {self.not_judged} frames not judged (missing markers)" if self.not_judged else ""
+        unjudged = (f"; {self.not_judged} frame{'s' * (self.not_judged != 1)} not judged (missing markers)"
+                    if self.not_judged else "")
         return [f"folds: faces turned over in head space, worst frame {frame} ({mm2:.0f} mm² of rest area); "
                 f"{over} of {len(self.area)} frames over {threshold:g} mm²{unjudged} (docs/rig.md, Known limits)"]
 
@@ -100,16 +101,12 @@ def turned_faces(rig: Rig, positions, /, *, frame_numbers=None, chunk: int | Non
         pos = pos[None]
     if pos.ndim != 3 or pos.shape[1:] != (rig.n_markers, 3):
         raise RecordError(f"positions must be (F, {rig.n_markers}, 3) in the rig's label order, got {pos.shape}")
-    if chunk is not None and not is_whole(chunk, 1):
-        raise RecordError(f"chunk must be a whole number of frames >= 1, got {chunk!r}")
+    if chunk is not None and not is_whole(chunk):
+        raise RecordError(f"chunk must be a whole number of frames, got {chunk!r}")
     if frame_numbers is None:
         numbers = np.arange(len(pos))
     else:
-        numbers = whole_numbers(frame_numbers, name="frame_numbers")
-        try:
-            numbers = np.asarray(numbers, dtype=np.int64)
-        except (TypeError, ValueError):
-            raise RecordError(f"frame_numbers must be whole numbers, got {str(frame_numbers)[:60]}") from None
+        numbers = index_array(frame_numbers, name="frame_numbers")
     if numbers.shape != (len(pos),):
         raise RecordError(f"frame_numbers must be ({len(pos)},), got {numbers.shape}")
     f = np.asarray(rig.faces, dtype=np.int64)
@@ -121,7 +118,7 @@ def turned_faces(rig: Rig, positions, /, *, frame_numbers=None, chunk: int | Non
     per_frame = np.zeros(len(pos))
     per_face = np.zeros(len(f), dtype=np.int64)
     # about 128k face-frames per chunk: each (c, faces) array stays in cache (measured fastest)
-    step = int(chunk) if chunk is not None else int(np.clip((1 << 17) // max(len(fa), 1), 1, 256))
+    step = max(int(chunk), 1) if chunk is not None else int(np.clip((1 << 17) // max(len(fa), 1), 1, 256))
     for f0, v in iter_deform(rig, pos, chunk=step):  # chunks of frames, vectorised inside
         x, y, z = (v[:, :, k] for k in range(3))  # (c, n) each
         # edges from corner 0, one coordinate at a time: (c, active faces) arrays, no (.., 3) temporaries

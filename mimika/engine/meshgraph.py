@@ -13,7 +13,7 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import dijkstra
 from scipy.spatial import cKDTree
 
-from mimika.engine._checks import whole_numbers
+from mimika.engine._checks import index_array
 from mimika.errors import RigError
 
 __all__ = [
@@ -94,8 +94,10 @@ def nearest_vertices(vertices, points) -> np.ndarray:
     """
     v = np.asarray(vertices, dtype=np.float64)
     p = np.asarray(points, dtype=np.float64)
-    if p.ndim == 1 and p.shape == (3,):
+    if p.shape == (3,):  # one point
         p = p[None]
+    if p.size == 0:
+        return np.zeros(0, dtype=np.int64)
     if p.ndim != 2 or p.shape[1] != 3:
         raise RigError(f"nearest_vertices needs (m, 3) points, got shape {p.shape}")
     if not np.isfinite(p).all():
@@ -156,11 +158,9 @@ def shortest_paths(
         Path lengths (plain edge lengths, without the penalty); ``inf`` where the target is
         unreachable (its path is then empty).
     """
-    pairs = whole_numbers(pairs, name="vertex pairs", error=RigError)
-    try:
-        pairs = np.asarray(pairs, dtype=np.int64)
-    except (TypeError, ValueError):
-        raise RigError(f"vertex pairs must be (k, 2) vertex indices, got {str(pairs)[:80]}") from None
+    pairs = index_array(pairs, name="vertex pairs", error=RigError)
+    if pairs.shape == (2,):  # one pair
+        pairs = pairs[None]
     if pairs.size == 0:
         return [], np.zeros(0)
     if pairs.ndim != 2 or pairs.shape[1] != 2:
@@ -238,6 +238,8 @@ def point_triangle_closest(points, triangles) -> tuple[np.ndarray, np.ndarray]:
     """
     p = np.asarray(points, dtype=np.float64)
     t = np.asarray(triangles, dtype=np.float64)
+    if p.ndim == 2 and t.shape == (3, 3):  # one triangle for every point
+        t = np.broadcast_to(t, (len(p), 3, 3))
     if p.shape[-1:] != (3,) or t.shape[-2:] != (3, 3) or p.shape[:-1] != t.shape[:-2] or p.ndim > 2:
         raise RigError(f"point_triangle_closest needs (k, 3) points and (k, 3, 3) triangles, got {p.shape} and {t.shape}")
     p, t = p.reshape(-1, 3), t.reshape(-1, 3, 3)

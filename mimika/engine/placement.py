@@ -86,18 +86,15 @@ def place_markers(vertices, faces, predicted, normals=None, *, tolerance: float 
     used.  The nearest vertex is the vertex nearest the surface point (not the one nearest
     ``m_j``), so the graph method starts from where the marker actually sits.
     """
-    check_positive(tolerance, name="placement tolerance (mm)", zero=True)
+    tol = check_positive(tolerance, name="tolerance (mm)", zero=True)
     if relative is not None:
-        check_positive(relative, name="relative placement tolerance")
+        check_positive(relative, name="relative placement tolerance", zero=True, inf=True)
     v = np.asarray(vertices, dtype=np.float64)
     p = np.asarray(predicted, dtype=np.float64)
     if p.ndim != 2 or p.shape[1] != 3:
         raise RecordError(f"predicted markers must be (m, 3), got {p.shape}")
     if not np.isfinite(p).all():
         raise RecordError(f"predicted markers must be finite, got {int((~np.isfinite(p)).any(axis=1).sum())} bad rows")
-    tol = float(tolerance)
-    if not np.isfinite(tol) or tol < 0:
-        raise RecordError(f"tolerance must be a non-negative number of mm, got {tolerance!r}")
     cp, cf, cb, cd = closest_points(v, faces, p)
     pts, fc, bary = cp.copy(), cf.copy(), cb.copy()
     fallback = np.ones(len(p), dtype=bool)

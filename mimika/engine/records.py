@@ -366,7 +366,7 @@ class ExampleShapes:
             if sel.ndim != 1 or sel.dtype.kind not in "iu" or sel.size == 0:
                 raise RecordError(f"shape indices must be a non-empty 1-D list of ints, got {index!r}")
             if sel.min() < -self.n_shapes or sel.max() >= self.n_shapes:
-                raise RecordError(f"shape indices must lie in [0, {self.n_shapes}), got {sel.tolist()}")
+                raise RecordError(f"shape indices must lie in [-{self.n_shapes}, {self.n_shapes}), got {sel.tolist()}")
         idx = np.arange(self.n_shapes)[sel]
         if idx.size == 0:
             raise RecordError("a shape subset needs at least one shape, got an empty mask")

@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from mimika.engine._checks import check_positive, is_whole
+from mimika.engine._checks import check_positive, check_whole
 from mimika.engine.build import build_rig
 from mimika.engine.fiducials import find_fiducials
 from mimika.engine.placement import Placement, place_markers
@@ -220,7 +220,8 @@ def retarget(
         unknown = sorted(set(rig_params) - _RIG_KEYWORDS)
         if unknown:
             raise RetargetError(f"rig_params must be build_rig keywords {sorted(_RIG_KEYWORDS)}, got {unknown}")
-    if not is_whole(neutral_frame) or not 0 <= int(neutral_frame) < take.n_frames:
+    check_whole(neutral_frame, name="neutral frame index", error=RetargetError)
+    if not 0 <= int(neutral_frame) < take.n_frames:
         raise RetargetError(f"neutral frame index must be in [0, {take.n_frames}), got {neutral_frame}")
     nf = int(neutral_frame)
     labels = tuple(lab for lab in layout.labels if lab in take.labels)

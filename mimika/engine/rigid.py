@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from mimika.engine._checks import short_repr
 from mimika.errors import RecordError
 
 __all__ = ["kabsch", "umeyama", "invert_transforms"]
@@ -24,11 +25,13 @@ def _fit(src: np.ndarray, dst: np.ndarray, weights, with_scale: bool) -> np.ndar
     if weights is None:
         w = np.ones((F, k))
     else:
-        wa = np.asarray(weights, dtype=np.float64)
-        if wa.shape not in ((k,), (F, k)) or not np.isfinite(wa).all() or (wa < 0).any():
-            raise RecordError(f"rigid fit weights must be (k,) or (F, k) finite and >= 0 with k = {k}, got shape {wa.shape}"
-                              + ("" if wa.shape not in ((k,), (F, k)) else " with negative or non-finite values"))
-        w = np.broadcast_to(wa, (F, k)).copy()
+        try:
+            wa = np.broadcast_to(np.asarray(weights, dtype=np.float64), (F, k))
+        except (TypeError, ValueError):
+            raise RecordError(f"rigid fit weights must broadcast to (F, k) = ({F}, {k}), got {short_repr(weights)}") from None
+        if not np.isfinite(wa).all() or (wa < 0).any():
+            raise RecordError(f"rigid fit weights must be finite and >= 0, got {short_repr(weights)}")
+        w = wa.copy()
     valid = np.isfinite(src).all(-1) & np.isfinite(dst).all(-1)
     w = np.where(valid, w, 0.0)  # (F, k)
     wsum = w.sum(axis=1)  # (F,)
@@ -86,8 +89,8 @@ def umeyama(src, dst, /, *, weights=None) -> np.ndarray:
 def invert_transforms(T, /) -> np.ndarray:
     """Inverse of rigid (or similarity) 4x4 transforms, (4, 4) or (F, 4, 4)."""
     T = np.asarray(T, dtype=np.float64)
-    if T.shape[-2:] != (4, 4) or T.ndim not in (2, 3):
-        raise RecordError(f"transforms must be (4, 4) or (F, 4, 4), got {T.shape}")
+    if T.shape[-2:] != (4, 4):
+        raise RecordError(f"transforms must be (..., 4, 4), got {T.shape}")
     try:
         return np.linalg.inv(T)
     except np.linalg.LinAlgError:

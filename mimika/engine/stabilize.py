@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from mimika.engine._checks import is_whole
+from mimika.engine._checks import check_whole
 from mimika.engine.cleanup import StabilizeReport
 from mimika.engine.deform import apply_transforms
 from mimika.engine.records import MarkerLayout, Take
@@ -60,7 +60,8 @@ def stabilize_report(
     if missing:
         raise LayoutError(f"the take lacks the rigid markers {missing}")
     F = take.n_frames
-    if not is_whole(neutral_frame) or not -F <= int(neutral_frame) < F:
+    check_whole(neutral_frame, name="neutral_frame (a row of the take)")
+    if not -F <= int(neutral_frame) < F:
         raise RecordError(f"neutral_frame must be a row in [0, {F}), got {neutral_frame}")
     nf = int(neutral_frame) % F
     r = take.select(rigid)  # (F, k, 3)
@@ -92,11 +93,13 @@ def stabilize_report(
 def _line_spread(ref: np.ndarray, valid: np.ndarray) -> np.ndarray:
     """(F,) second over first singular value of each frame's valid rest rigid markers, centred:
     0 for points on a line, 1 for a round cluster (3 or more points; 0 with fewer)."""
-    n = valid.sum(axis=1, keepdims=True)  # (F, 1)
-    x = np.where(valid[..., None], ref, 0.0)  # (F, k, 3)
-    mu = x.sum(axis=1) / np.maximum(n, 1)  # (F, 3)
-    s = np.linalg.svd(np.where(valid[..., None], x - mu[:, None], 0.0), compute_uv=False)  # (F, 3)
-    return np.where((n[:, 0] >= 3) & (s[:, 0] > 0), s[:, 1] / np.where(s[:, 0] > 0, s[:, 0], 1.0), 0.0)
+    masks, inverse = np.unique(valid, axis=0, return_inverse=True)  # a few distinct masks, not F
+    n = masks.sum(axis=1, keepdims=True)  # (u, 1)
+    x = np.where(masks[..., None], ref, 0.0)  # (u, k, 3)
+    mu = x.sum(axis=1) / np.maximum(n, 1)  # (u, 3)
+    s = np.linalg.svd(np.where(masks[..., None], x - mu[:, None], 0.0), compute_uv=False)  # (u, 3)
+    spread = np.where((n[:, 0] >= 3) & (s[:, 0] > 0), s[:, 1] / np.where(s[:, 0] > 0, s[:, 0], 1.0), 0.0)
+    return spread[np.ravel(inverse)]
 
 
 def stabilize(take: Take, layout: MarkerLayout, *, neutral_frame: int = 0) -> tuple[Take, np.ndarray]:

@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
-from mimika.engine._checks import check_positive, is_whole
+from mimika.engine._checks import check_positive, check_whole
 from mimika.engine.meshgraph import point_triangle_closest
 from mimika.errors import RecordError
 
@@ -132,8 +132,7 @@ def closest_points(vertices, faces, points, *, k: int = 8) -> tuple[np.ndarray, 
     median one, this keeps the bound of the many small faces small.  The result is the face of
     least distance; ties go to the lower face index.
     """
-    if not is_whole(k, 1):
-        raise RecordError(f"k must be a whole number of faces >= 1, got {k!r}")
+    k = check_whole(k, name="k (faces per point)", minimum=1)
     v, f = _mesh(vertices, faces)
     p = _points(points)
     q = len(p)
@@ -223,9 +222,8 @@ def intersect_lines(
     1e-9 tolerance).  Degenerate faces never hit.
     """
     if max_distance is not None:
-        check_positive(max_distance, name="max_distance (mm)", zero=True)
-    if not is_whole(chunk, 1):
-        raise RecordError(f"chunk must be a whole number >= 1, got {chunk!r}")
+        check_positive(max_distance, name="max_distance (mm)", zero=True, inf=True)
+    chunk = max(check_whole(chunk, name="chunk"), 1)
     v, f = _mesh(vertices, faces)
     o = _points(origins, "origins")
     d = _points(directions, "directions")

@@ -17,7 +17,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components, dijkstra
 from scipy.spatial import Delaunay, QhullError
 
-from mimika.engine._checks import check_positive, whole_numbers
+from mimika.engine._checks import check_positive, index_array
 from mimika.engine.meshgraph import closest_surface_distance, edge_graph, nearest_vertices
 from mimika.engine.records import MarkerLayout
 from mimika.engine.surface import vertex_normals
@@ -181,11 +181,7 @@ def validate_triangulation(triangles, labels, positions=None, *, facing=None) ->
     """
     labels = tuple(labels)
     m = len(labels)
-    tris = whole_numbers(triangles, name="marker triangles", error=TriangulationError)
-    try:
-        tris = np.asarray(tris, dtype=np.int64)
-    except (TypeError, ValueError):
-        raise TriangulationError(f"marker triangles must be integer (T, 3) marker indices, got {triangles!r}") from None
+    tris = index_array(triangles, name="marker triangles", error=TriangulationError)
     if tris.ndim != 2 or tris.shape[1] != 3:
         raise TriangulationError(f"marker triangles must be (T, 3), got shape {tris.shape}")
     if len(tris) == 0:
@@ -386,7 +382,7 @@ def explain_triangulation(
 ) -> TriangulationReport:
     """The automatic marker triangulation of :func:`triangulate_markers`, with what was dropped."""
     for name, x in (("max_edge_factor", max_edge_factor), ("max_gap", max_gap), ("max_detour", max_detour)):
-        check_positive(x, name=name, error=TriangulationError)
+        check_positive(x, name=name, error=TriangulationError, inf=True)  # inf: the rule off
     check_positive(min_angle_deg, name="min_angle_deg", error=TriangulationError, zero=True)
     labels = tuple(labels)
     pos = np.asarray(positions, dtype=np.float64)

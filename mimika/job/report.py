@@ -102,7 +102,8 @@ def _blocks(job: JobSpec, results: dict[str, UnitResult]) -> list[tuple]:
             items.append(f"folds (faces turned over in head space; docs/rig.md, Known limits): worst frame {fo['worst_frame']} "
                          f"({_g(fo['worst_mm2'])} mm² of rest area), {fo['frames_over']} of {fo['frames']} frames over "
                          f"{_g(fo['threshold_mm2'])} mm², median {_g(fo['median_mm2'])} mm²"
-                         + (f", {fo['not_judged']} frames not judged (missing markers)" if fo.get("not_judged") else ""))
+                         + (f", {fo['not_judged']} frame{'s' * (fo['not_judged'] != 1)} not judged (missing markers)"
+                            if fo.get("not_judged") else ""))
         out.append(("list", items))
         out.append(("h", 3, "Fiducials on the target"))
         out.append(("p", f"{len(s['fiducials'])} fiducials, {s['fiducials_source']}."))

@@ -150,21 +150,22 @@ def test_record_helpers_refuse_bad_indices_weights_and_matrices():
 
     shapes = ExampleShapes(REST, np.stack([REST * 0 + 1.0, REST * 0 + 2.0]), ("a", "b"))
     assert shapes.subset([1]).names == ("b",) and shapes.subset(np.array([True, False])).names == ("a",)
-    for bad, match in (([5], r"lie in \[0, 2\)"), ([], "non-empty"), (np.array([True]), r"mask must be \(2,\)"),
+    for bad, match in (([5], r"lie in \[-2, 2\)"), ([], "non-empty"), (np.array([True]), r"mask must be \(2,\)"),
                        (np.array([False, False]), "at least one shape"), (1, "1-D list")):
         with pytest.raises(RecordError, match=match):
             shapes.subset(bad)
     with pytest.raises(RecordError, match="finite and >= 0"):
         kabsch(REST, REST, weights=[-1.0, 1, 1, 1])
-    with pytest.raises(RecordError, match="finite and >= 0"):
+    with pytest.raises(RecordError, match=r"must broadcast to \(F, k\) = \(1, 4\)"):
         kabsch(REST, REST, weights=[1.0, 1])
+    np.testing.assert_allclose(kabsch(REST, REST, weights=2.0), np.eye(4), atol=1e-12)  # a scalar broadcasts
     with pytest.raises(RecordError, match="invertible"):
         invert_transforms(np.zeros((4, 4)))
-    with pytest.raises(RecordError, match=r"\(4, 4\) or \(F, 4, 4\), got \(3, 3\)"):
+    with pytest.raises(RecordError, match=r"\(\.\.\., 4, 4\), got \(3, 3\)"):
         invert_transforms(np.eye(3))
 
 
-@pytest.mark.parametrize("bad", [float("nan"), float("inf"), -1.0, "2"])
+@pytest.mark.parametrize("bad", [float("nan"), -1.0, "2"])
 def test_thresholds_cannot_be_switched_off_by_nan(bad):
     """Every comparison with NaN is False: a NaN threshold used to drop its rule without a word."""
     from mimika.engine import (
@@ -190,6 +191,37 @@ def test_thresholds_cannot_be_switched_off_by_nan(bad):
         paraboloid_curvature(v, f, radius=bad)
     with pytest.raises(MimikaError, match="fiducial check scale"):
         check_fiducials(Fiducials(("pronasale",), [[0.0, 0, 0]]), scale=bad)
+
+
+def test_inf_switches_a_rule_off_where_that_means_something_and_not_elsewhere():
+    from mimika.engine import Fiducials, check_fiducials, intersect_lines, paraboloid_curvature, triangulate_markers
+
+    sphere = trimesh.creation.icosphere(subdivisions=2, radius=50.0)
+    v, f = np.asarray(sphere.vertices), np.asarray(sphere.faces)
+    pos = v[[0, 1, 2, 3]] * 1.0
+    strict = triangulate_markers(pos, LABELS, max_gap=0.35)
+    loose = triangulate_markers(pos, LABELS, max_edge_factor=np.inf, max_gap=np.inf)
+    assert len(loose) >= len(strict)
+    intersect_lines(v, f, pos, pos, max_distance=np.inf)
+    with pytest.raises(MimikaError, match="curvature radius"):
+        paraboloid_curvature(v, f, radius=np.inf)
+    with pytest.raises(MimikaError, match="fiducial check scale"):
+        check_fiducials(Fiducials(("pronasale",), [[0.0, 0, 0]]), scale=np.inf)
+
+
+def test_zero_d_arrays_are_numbers_as_np_load_gives_them(take, layout):
+    """``z["first_frame"]`` of an npz is a 0-d array: it must pass where the number would."""
+    assert Take(LABELS, REST[None], 60.0, first_frame=np.array(5)).first_frame == 5
+    fill_gaps(take, layout, neighbours=np.array(3), max_gap=np.array(0.2))
+    lowpass(take, 10.0, order=np.array(2))
+    stabilize(take, layout, neutral_frame=np.array(0))
+    with pytest.raises(RecordError, match=r"neutral_frame \(a row of the take\) must be a whole number, got '3'"):
+        stabilize(take, layout, neutral_frame="3")
+
+
+def test_ragged_positions_are_one_clear_error():
+    with pytest.raises(RecordError, match="positions must be numeric"):
+        Take(LABELS, [[[0, 0, 0], [1, 1]]], 60.0)
 
 
 def test_layout_groups_and_separations_given_as_strings_are_refused():
@@ -226,7 +258,7 @@ def test_geometry_parameters_refuse_nan_and_wrong_shapes():
 
     sphere = trimesh.creation.icosphere(subdivisions=2, radius=50.0)
     v, f = np.asarray(sphere.vertices), np.asarray(sphere.faces)
-    with pytest.raises(RecordError, match="k must be a whole number"):
+    with pytest.raises(RecordError, match=r"k \(faces per point\) must be a whole number"):
         closest_points(v, f, v[:2], k=float("nan"))
     with pytest.raises(TriangulationError, match="facing must be a finite non-zero 3-vector"):
         triangulate_markers(v[[0, 1, 2, 3]], LABELS, facing=[0, 1])
@@ -256,5 +288,5 @@ def test_complex_or_text_positions_are_refused_not_cast():
 
     with pytest.raises(RecordError, match="real numbers, got complex"):
         deform(rig, rig.rest_markers.astype(complex))
-    with pytest.raises(RecordError, match="real numbers, got complex"):
+    with pytest.raises(RecordError, match="got complex values"):
         Take(LABELS, REST[None].astype(complex), 60.0)

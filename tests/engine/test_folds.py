@@ -89,7 +89,7 @@ def test_a_frame_with_every_marker_missing_is_nan_not_fold_free(ict):
     folds = turned_faces(rig, poses, frame_numbers=[5, 6, 7])
     assert folds.area[0] > 0 and np.isnan(folds.area[1]) and folds.area[2] == 0
     assert folds.worst == (5, folds.area[0]) and folds.not_judged == 1
-    assert "1 frames not judged (missing markers)" in folds.lines()[0]
+    assert "1 frame not judged (missing markers)" in folds.lines()[0]
     none = turned_faces(rig, np.full((4, rig.n_markers, 3), np.nan))
     assert np.isnan(none.area).all() and np.isnan(none.worst[1]) and none.frames_over() == 0
     assert none.lines() == ["folds: none of the 4 frames could be judged (every face that can move has a missing vertex in each)"]
