@@ -151,7 +151,10 @@ def _load_text(path: Path):
     if b"\x00" in data[:65536]:
         raise MeshFormatError("the file is not text (binary data under a text format's name?)")
     text = _utf8(data)
+    if text.startswith(b"\xef\xbb\xbf"):  # a BOM hides the first line from trimesh: vertex 1 lost, faces shifted
+        text = text[3:]
     if path.suffix.lower() == ".obj":
+        text = text.replace(b"\t", b" ")  # trimesh splits OBJ lines on spaces only: a "v\t" line was dropped
         zero = _OBJ_ZERO_INDEX.search(text)
         if zero:  # trimesh drops such a face without a word
             line = text.count(b"\n", 0, zero.start()) + 1
@@ -221,7 +224,7 @@ def _texture_of(geometry) -> Image.Image | None:
 def _obj_file_order(path: Path, vertices: np.ndarray) -> np.ndarray | None:
     """For an OBJ, the smallest file ``v`` index (0-based) of each position, or None."""
     try:
-        rows = _OBJ_V.findall(path.read_bytes())
+        rows = _OBJ_V.findall(path.read_bytes().removeprefix(b"\xef\xbb\xbf"))  # as _load_text reads it
         file_v = np.array(rows, dtype=np.float64)
     except (OSError, ValueError):
         return None

@@ -275,3 +275,16 @@ def test_an_obj_face_with_index_0_is_refused_not_dropped(tmp_path):
     ok = tmp_path / "ok.obj"  # 10, 20 and -1 are indices, vt 0 is not a vertex index
     ok.write_text(verts + "f 1 2 3\nf 1 3 4\nf -4 2/0 -1\n")
     assert len(read_mesh(ok, units="mm").faces) == 3
+
+
+@pytest.mark.parametrize("text", [
+    "\ufeffv 100 0 0\nv 0 100 0\nv 0 0 100\nv 50 50 50\nf 1 2 3\nf 2 3 4\n",  # a UTF-8 BOM on line 1
+    "v\t100\t0\t0\nv\t0\t100\t0\nv\t0\t0\t100\nv\t50\t50\t50\nf\t1\t2\t3\nf\t2\t3\t4\n",  # tabs
+])
+def test_an_obj_with_a_bom_or_tabs_keeps_its_first_vertex(tmp_path, text):
+    """trimesh skipped a BOM-prefixed or tab-separated "v" line: vertex 1 lost, every face shifted."""
+    p = tmp_path / "m.obj"
+    p.write_text(text, encoding="utf-8")
+    mesh = read_mesh(p, units="mm")
+    np.testing.assert_allclose(mesh.vertices, [[100, 0, 0], [0, 100, 0], [0, 0, 100], [50, 50, 50]])
+    np.testing.assert_array_equal(mesh.faces, [[0, 1, 2], [1, 2, 3]])
