@@ -7,7 +7,9 @@ vertex per surface point, what the engine rigs) and whose appearance travels in 
 - ``mimika_uv``: absent, or ``{"uv": (k, 2) float32, "uv_faces": (f, 3) int32}``, face-varying;
 - ``mimika_texture``: absent, or the base-colour ``PIL.Image.Image`` (RGB or RGBA);
 - ``mimika_units`` (source units), ``mimika_units_from`` (``"argument"``, ``"sidecar"`` or
-  ``"guess"``), ``mimika_scale`` (factor applied to reach mm), ``mimika_source`` (path);
+  ``"guess"``), ``mimika_scale`` (factor applied to reach mm), ``mimika_source`` (path),
+  ``mimika_inputs`` (the mesh file and the material and texture files it names: what a
+  writer must never overwrite);
 - ``mimika_vertex_map`` ``(n,) int64``: for each vertex, one source vertex it came from (for
   OBJ the file's ``v`` line, 0-based; otherwise the row in trimesh's vertex arrays,
   geometries concatenated in scene-graph order).
@@ -143,6 +145,25 @@ class _TextResolver(trimesh.resolvers.FilePathResolver):
     def get(self, name):
         data = super().get(name)
         return _utf8(data) if str(name).lower().endswith(".mtl") and isinstance(data, bytes) else data
+
+
+def _side_files(path: Path) -> list[str]:
+    """The material (``mtllib``) and texture (``map_*``) files an OBJ names, that exist."""
+    if path.suffix.lower() != ".obj":
+        return []
+    out = []
+    try:
+        text = _utf8(path.read_bytes())
+        for name in re.findall(rb"^\s*mtllib\s+(.+?)\s*$", text, flags=re.M):
+            mtl = path.parent / name.decode("utf-8")
+            if mtl.is_file():
+                out.append(str(mtl))
+                for tex in re.findall(rb"^\s*map_\w+\s+(?:.*\s)?(\S+)\s*$", _utf8(mtl.read_bytes()), flags=re.M):
+                    if (mtl.parent / tex.decode("utf-8")).is_file():
+                        out.append(str(mtl.parent / tex.decode("utf-8")))
+    except (OSError, UnicodeDecodeError):
+        pass
+    return out
 
 
 def _load_text(path: Path):
@@ -330,6 +351,7 @@ def read_mesh(
         mimika_units_from=origin,
         mimika_scale=factor,
         mimika_source=str(path),
+        mimika_inputs=[str(path), *_side_files(path)],
         mimika_vertex_map=first_source[order].astype(np.int64),
     )
     if int((~keep).sum()):

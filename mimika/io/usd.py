@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 from pxr import Gf, Kind, Sdf, Usd, UsdGeom, UsdShade, UsdSkel, UsdUtils, UsdValidation, Vt
 
-from mimika._atomic import atomic_path
+from mimika._atomic import atomic_path, check_not_input
 from mimika.engine.deform import apply_transforms, iter_deform
 from mimika.engine.rig import N_INFLUENCES, Rig
 from mimika.engine.weights import NEG_TOL
@@ -429,6 +429,8 @@ def write_skel(
         if k < N_INFLUENCES:
             err = influence_error(rig, pos, *weights)
     tex_name = f"{path.stem}_basecolor.png" if appearance.texture is not None else None
+    if tex_name is not None and suffix != ".usdz":  # the texture beside the layer must not be the mesh's own
+        check_not_input(path.parent / tex_name, (getattr(mesh, "metadata", {}) or {}).get("mimika_inputs", []))
     asset = None if tex_name is None else f"./{tex_name}"
 
     def build(layer_path: Path) -> int:

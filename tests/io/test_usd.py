@@ -501,3 +501,28 @@ def test_reflection_head_transform_is_refused():
     from mimika.io.usd_skel import check_head_transforms
     with pytest.raises(ExportError, match="rigid"):
         check_head_transforms(np.diag([1.0, 1.0, -1.0, 1.0])[None], 1)
+
+
+def test_the_texture_written_beside_a_layer_never_overwrites_the_meshs_own(tmp_path):
+    """An OBJ whose texture is named <stem>_basecolor.png, exported to <stem>.usda beside it,
+    used to have its texture re-encoded over."""
+    from mimika.engine import MarkerLayout, Take, build_rig
+    from mimika.errors import OutputError
+    from mimika.io import read_mesh
+
+    (tmp_path / "g.obj").write_text("mtllib g.mtl\nv 0 0 0\nv 100 0 0\nv 0 100 0\nv 100 100 0\n"
+                                    "vt 0 0\nvt 1 0\nvt 0 1\nvt 1 1\nusemtl skin\nf 1/1 2/2 3/3\nf 2/2 4/4 3/3\n")
+    (tmp_path / "g.mtl").write_text("newmtl skin\nmap_Kd g_basecolor.png\n")
+    Image.new("P", (8, 8), 3).save(tmp_path / "g_basecolor.png")
+    before = (tmp_path / "g_basecolor.png").read_bytes()
+    mesh = read_mesh(tmp_path / "g.obj", units="mm")
+    assert str(tmp_path / "g_basecolor.png") in mesh.metadata["mimika_inputs"]
+    labels = ("a", "b", "c", "d")
+    rig = build_rig(mesh, dict(zip(labels, mesh.vertices)), MarkerLayout(labels))
+    take = Take(rig.labels, rig.rest_markers[None].repeat(2, 0), 30.0)
+    with pytest.raises(OutputError, match="would overwrite the input"):
+        write_skel(tmp_path / "g.usda", rig, take, mesh=mesh)
+    assert (tmp_path / "g_basecolor.png").read_bytes() == before
+    assert not (tmp_path / "g.usda").exists()
+    write_skel(tmp_path / "out" / "g.usda", rig, take, mesh=mesh)  # elsewhere it is written
+    assert (tmp_path / "out" / "g_basecolor.png").is_file()
