@@ -96,6 +96,13 @@ def read_trc(path: str | os.PathLike, *, units: str | None = None) -> Take:
     rows = [r.rstrip("\t ") for r in rows]
     tabs = np.fromiter((r.count("\t") for r in rows), dtype=np.int64, count=len(rows))
     short = np.flatnonzero(tabs < ncols - 1)
+    partial = short[(tabs[short] - 1) % 3 != 0]  # a row cut inside a marker is not a gap
+    if partial.size:
+        i = int(partial[0])
+        raise fail(p, f"line {start + i + 1}: expected whole markers (Frame#, Time, then 3 cells each), got "
+                      f"{tabs[i] + 1} cells: a cut-off row?")
+    if short.size and short[-1] == len(rows) - 1 and not text.rstrip(" \t").endswith(("\n", "\r")):
+        raise fail(p, f"line {start + len(rows)}: the file ends inside its last row, short of {ncols} cells (truncated?)")
     for i in short.tolist():
         rows[i] += "\t" * (ncols - 1 - int(tabs[i]))
     tabs[short] = ncols - 1
@@ -113,6 +120,10 @@ def read_trc(path: str | os.PathLike, *, units: str | None = None) -> Take:
     frames = data[:, 0]
     if np.isnan(frames).any() or (frames != np.round(frames)).any():
         raise fail(p, "expected a whole frame number in every Frame# cell, got empty or fractional cells")
+    step = np.flatnonzero(np.diff(frames) != 1)
+    if step.size:
+        i = int(step[0])
+        raise fail(p, f"line {start + i + 2}: expected consecutive frame numbers, got {int(frames[i])} then {int(frames[i + 1])}")
     if n_frames is not None and n_frames != len(data):
         raise fail(p, f"expected {n_frames} rows (NumFrames), got {len(data)}")
     # (F, 3m) -> (F, m, 3)
