@@ -85,6 +85,9 @@ def run(args) -> int:
         raise RetargetError(f"--output must be a folder, got the file {str(out)!r}")
     layout = read_layout(args.layout)
     take = read_take(args.take)
+    if take.n_frames < 2:  # its CSV output could not be read back (the rate is read from Time_s)
+        raise RetargetError(f"{args.take}: expected a take of at least 2 frames, got {take.n_frames}; "
+                            "for a single pose use mimika rig --markers")
     no_c3d = c3d_frames_problem(take.first_frame, take.n_frames)  # a CSV numbered from 0 (Motive), or past 65535
     mesh = read_mesh(args.target, units=args.units, scale=args.scale, preprocess=args.preprocess)
     check_head_size(mesh, args.target, what="target scan")

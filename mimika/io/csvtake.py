@@ -240,8 +240,12 @@ def _read_vicon(p: Path, text: str, units: str | None) -> Take:
         block[j] = ",".join(block[j].split(",")[:ncols])
     data = _numbers(p, "\n".join(block), ncols, start + 1)
     frames = data[:, 0]
-    if np.isnan(frames).any():
-        raise fail(p, "expected a frame number in every Frame cell, got empty cells")
+    if np.isnan(frames).any() or (frames != np.round(frames)).any():
+        raise fail(p, "expected a whole frame number in every Frame cell, got empty or fractional cells")
+    after = next((j for j in range(stop, len(lines)) if lines[j].strip(" ,\t")), None)
+    if after is not None and lines[after].lstrip()[:1].isdigit():  # another section starts with its name
+        raise fail(p, f"line {after + 1}: expected the Trajectories rows to end at the blank line {stop + 1}, got more "
+                      "rows after it")
     sub = np.nan_to_num(data[:, 1])
     if (sub != 0).any():
         raise fail(p, "expected one row per frame (Sub Frame 0), got sub-frames; export trajectories at the capture rate")
@@ -262,9 +266,13 @@ def write_csv(take: Take, path: str | os.PathLike, *, decimals: int = 4) -> Path
     """Write a take in the simple wide CSV form, atomically.
 
     Values in mm with ``decimals`` digits (4 by default: a round trip is exact to 5e-5 mm),
-    ``Time_s`` with 6, gaps as empty cells. Returns the written path.
+    ``Time_s`` with 9 (so the rate reads back as written, 239.76 Hz too), gaps as empty cells.
+    A take of one frame is refused: the rate is read back from two times. Returns the written path.
     """
     p = Path(path)
+    if take.n_frames < 2:
+        raise ExportError(f"{p}: a CSV take needs at least 2 frames (its rate is read from Time_s), got "
+                          f"{take.n_frames}; write a .c3d, which stores the rate")
     bad = [lab for lab in take.labels if any(c in lab for c in ',\n\r"')]
     if bad:
         raise ExportError(f"{p}: CSV labels must not hold commas, quotes or newlines, got {bad}")
@@ -273,7 +281,7 @@ def write_csv(take: Take, path: str | os.PathLike, *, decimals: int = 4) -> Path
     header = ",".join(["Frame", "Time_s"] + [f"{lab}_{ax}" for lab in take.labels for ax in "XYZ"])
     # (F, m, 3) -> (F, 3m), one savetxt call for the whole block
     block = np.column_stack([take.frames.astype(np.float64), take.times, take.positions.reshape(take.n_frames, -1)])
-    fmt = ["%d", "%.6f"] + [f"%.{decimals}f"] * (3 * take.n_markers)
+    fmt = ["%d", "%.9f"] + [f"%.{decimals}f"] * (3 * take.n_markers)
     buf = io.StringIO()
     np.savetxt(buf, block, fmt=fmt, delimiter=",")
     body = buf.getvalue().replace("nan", "")

@@ -108,3 +108,38 @@ def test_rate_from_time_column_is_not_snapped_when_it_is_not_round(tmp_path):
     path = tmp_path / "ntsc.csv"
     path.write_text("Frame,Time_s,A_X,A_Y,A_Z\n" + "\n".join(rows) + "\n")
     np.testing.assert_allclose(read_take(path).rate, 29.97, rtol=1e-5)
+
+
+@pytest.mark.parametrize("rate", [239.76, 479.52, 1001.3])
+def test_a_short_take_at_an_odd_rate_reads_back_at_that_rate(tmp_path, rate):
+    """Time_s with 6 decimals gave 239.75 or 239.765 back for a few frames at 239.76 Hz."""
+    take = Take(("A",), np.zeros((5, 1, 3)), rate)
+    write_take(take, tmp_path / "t.csv")
+    assert read_take(tmp_path / "t.csv").rate == pytest.approx(rate, rel=1e-9)
+
+
+def test_a_one_frame_take_is_not_written_as_a_csv_it_could_not_read_back(tmp_path):
+    from mimika.errors import ExportError
+
+    with pytest.raises(ExportError, match="at least 2 frames .* write a .c3d"):
+        write_take(Take(("A",), np.zeros((1, 1, 3)), 60.0), tmp_path / "t.csv")
+    assert not (tmp_path / "t.csv").exists()
+
+
+def test_vicon_rows_must_be_whole_frames_and_not_continue_past_the_blank_line(animface_dir, tmp_path, rng):
+    from mimika.errors import TakeFormatError
+
+    src = read_take(animface_dir / "Jaw.csv")
+    path = tmp_path / "vicon.csv"
+    vicon_export(Take(src.labels, src.positions[:10], src.rate), path, units="mm", scale=1.0)
+    lines = path.read_text().splitlines()
+    first = next(i for i, ln in enumerate(lines) if ln.split(",")[0].strip() == "1")
+    frac = lines.copy()
+    frac[first] = "1.5" + frac[first][1:]
+    (tmp_path / "frac.csv").write_text("\n".join(frac) + "\n")
+    with pytest.raises(TakeFormatError, match="whole frame number"):
+        read_take(tmp_path / "frac.csv")
+    split = lines[: first + 5] + [""] + lines[first + 5 :]
+    (tmp_path / "split.csv").write_text("\n".join(split) + "\n")
+    with pytest.raises(TakeFormatError, match="expected the Trajectories rows to end at the blank line"):
+        read_take(tmp_path / "split.csv")
