@@ -109,6 +109,20 @@ def load_fiducial_template(ict_dir: str | os.PathLike | None = None) -> Fiducial
     return FiducialTemplate(fv, tri[keep], tuple(order), P, name="ICT-FaceKit neutral")
 
 
+class _DuplicateKey(Exception):
+    pass
+
+
+def _unique_keys(pairs):
+    """``json.loads`` object hook: a key given twice is an error, not the last one silently."""
+    out = {}
+    for k, v in pairs:
+        if k in out:
+            raise _DuplicateKey(k)
+        out[k] = v
+    return out
+
+
 def read_fiducials(path: str | os.PathLike, mesh=None) -> Fiducials:
     """Read a hand-given fiducial file and snap its points to ``mesh`` (if given).
 
@@ -125,7 +139,9 @@ def read_fiducials(path: str | os.PathLike, mesh=None) -> Fiducials:
     """
     p = Path(path)
     try:
-        data = json.loads(p.read_text(encoding="utf-8"))
+        data = json.loads(p.read_text(encoding="utf-8"), object_pairs_hook=_unique_keys)
+    except _DuplicateKey as exc:
+        raise FiducialError(f"{p}: expected each key once in a JSON object, got {exc.args[0]!r} twice") from None
     except json.JSONDecodeError as exc:
         raise FiducialError(f"{p}: expected a JSON fiducial file, got invalid JSON ({exc.msg} at line {exc.lineno})") from None
     except UnicodeDecodeError:
@@ -135,6 +151,10 @@ def read_fiducials(path: str | os.PathLike, mesh=None) -> Fiducials:
     points = data.get("points")
     entries = data.get("fiducials") if isinstance(data.get("fiducials"), list) else []
     entries = [e for e in entries if isinstance(e, dict)]
+    names_listed = [e.get("name") for e in entries]
+    twice = sorted({str(n) for n in names_listed if names_listed.count(n) > 1})
+    if twice:
+        raise FiducialError(f"{p}: expected each fiducial once, got {twice} more than once")
     if points is None and entries:
         points = {e.get("name"): e.get("point") for e in entries}
     # a detection written by write_fiducials keeps its confidences (low ones stay flagged)
@@ -157,9 +177,11 @@ def read_fiducials(path: str | os.PathLike, mesh=None) -> Fiducials:
     names = [n for n in FIDUCIAL_NAMES if n in points]
     P = np.array([points[n] for n in names], dtype=np.float64) * _UNITS[units]
     c = [conf.get(n) for n in names]
-    kept = None
-    if conf and all(isinstance(x, (int, float)) and not isinstance(x, bool) and 0.0 <= x <= 1.0 for x in c):
-        kept = np.array(c, dtype=np.float64)
+    bad = [n for n, x in zip(names, c) if x is not None and not (isinstance(x, (int, float)) and not isinstance(x, bool)
+                                                                  and 0.0 <= x <= 1.0)]
+    if bad:
+        raise FiducialError(f"{p}: a confidence must be a number in [0, 1], got {conf[bad[0]]!r} for {bad[0]}")
+    kept = np.array([1.0 if x is None else x for x in c], dtype=np.float64) if any(x is not None for x in c) else None
     if mesh is None:
         return Fiducials(tuple(names), P, confidence=kept)
     fid = snap_fiducials(mesh.vertices, mesh.faces, names, P)

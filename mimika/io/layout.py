@@ -19,6 +19,7 @@ Unknown tables and keys are refused with a line that names them.
 from __future__ import annotations
 
 import os
+import re
 import tomllib
 from pathlib import Path
 
@@ -115,7 +116,9 @@ def read_layout(path: str | os.PathLike) -> MarkerLayout:
 
 
 def _q(s: str) -> str:
-    return '"' + s.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    """A TOML basic string: backslash, quote and every control character escaped."""
+    body = s.replace("\\", "\\\\").replace('"', '\\"')
+    return '"' + re.sub(r"[\x00-\x1f\x7f]", lambda m: f"\\u{ord(m.group()):04x}", body) + '"'
 
 
 def format_layout(layout: MarkerLayout) -> str:
@@ -132,7 +135,7 @@ def format_layout(layout: MarkerLayout) -> str:
         gs = layout.group_of(lab)
         if gs:
             parts.append("groups = [" + ", ".join(_q(g) for g in gs) + "]")
-        key = lab if lab.replace("_", "").replace("-", "").isalnum() else _q(lab)
+        key = lab if re.fullmatch(r"[A-Za-z0-9_-]+", lab) else _q(lab)  # TOML bare keys are ASCII only
         lines.append(f"{key} = {{ {', '.join(parts)} }}")
     if layout.triangles is not None:
         lines += ["", "[triangulation]", "triangles = ["]

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mimika.engine._checks import is_whole
 from mimika.errors import RigError
 from mimika.io.takes import read_take
 
@@ -27,6 +28,8 @@ def _is_number(s: str) -> bool:
 
 def _read_take_frame(path: Path, frame: int | None) -> dict[str, np.ndarray]:
     take = read_take(path)
+    if frame is not None and not is_whole(frame):
+        raise RigError(f"{path}: the frame must be a whole frame number, got {frame!r}")
     f = take.first_frame if frame is None else int(frame)
     last = take.first_frame + take.n_frames - 1
     if not take.first_frame <= f <= last:
@@ -52,11 +55,18 @@ def read_markers(path, vertices=None, *, frame: int | None = None) -> dict[str, 
     dict label -> (3,) float64. A marker missing (NaN) in the chosen take frame is refused.
     """
     path = Path(path)
+    if vertices is not None:
+        vertices = np.asarray(vertices, dtype=np.float64)
+        if vertices.ndim != 2 or vertices.shape[1] != 3:
+            raise RigError(f"the mesh vertices must be (n, 3), got {vertices.shape}")
     if path.suffix.lower() == ".c3d":
         out = _read_take_frame(path, frame)
     else:
-        with open(path, newline="", encoding="utf-8-sig") as fh:
-            rows = [r for r in csv.reader(fh) if r and any(c.strip() for c in r)]
+        try:
+            with open(path, newline="", encoding="utf-8-sig") as fh:
+                rows = [r for r in csv.reader(fh) if r and any(c.strip() for c in r)]
+        except UnicodeDecodeError as exc:
+            raise RigError(f"{path}: expected a UTF-8 text marker CSV, got undecodable bytes at byte {exc.start}") from None
         if not rows:
             raise RigError(f"{path}: expected marker rows label,x,y,z or label,vertex, got an empty file")
         head = [c.strip().lower() for c in rows[0]]
@@ -74,6 +84,8 @@ def read_markers(path, vertices=None, *, frame: int | None = None) -> dict[str, 
         n = 0 if vertices is None else len(vertices)
         for i, r in enumerate(body, start=2 if body is not rows else 1):
             lab = r[0].strip()
+            if not lab:
+                raise RigError(f"{path}: line {i}: expected a marker label in the first cell, got an empty one")
             if lab in out:
                 raise RigError(f"{path}: line {i}: marker {lab!r} appears twice")
             try:

@@ -26,6 +26,7 @@ Eq. 8 followed by the head transform (see :mod:`mimika.io.usd_skel`).
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import tempfile
 import time
@@ -523,7 +524,11 @@ def _open(path) -> Usd.Stage:
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(2, "No such file", str(path))
-    stage = Usd.Stage.Open(str(path))
+    try:
+        stage = Usd.Stage.Open(str(path))
+    except Exception as exc:  # pxr.Tf.ErrorException: C++ locations, each with its message in quotes
+        said = re.findall(r": '(.*?)'\s*$", str(exc), flags=re.M)
+        raise ExportError(f"{path}: not a USD file USD can open ({said[0] if said else type(exc).__name__})") from None
     if stage is None:
         raise ExportError(f"{path}: not a USD file USD can open")
     return stage

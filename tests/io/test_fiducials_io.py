@@ -79,3 +79,18 @@ def test_a_given_point_far_from_the_scan_is_refused_not_snapped(tmp_path, head_a
     near = tmp_path / "near.json"
     near.write_text(json.dumps(doc))
     assert_allclose(read_fiducials(near, mesh)["pronasale"], fid["pronasale"], atol=1.0)
+
+
+@pytest.mark.parametrize("doc, match", [
+    ('{"points": {"pronasale": [0, 0, 0], "pronasale": [1, 1, 1]}}', "'pronasale' twice"),
+    ('{"fiducials": [{"name": "pronasale", "point": [0, 0, 0]}, {"name": "pronasale", "point": [1, 1, 1]}]}',
+     r"\['pronasale'\] more than once"),
+    ('{"fiducials": [{"name": "pronasale", "point": [0, 0, 0], "confidence": 1.5}]}', "confidence must be a number in"),
+])
+def test_duplicate_fiducials_and_bad_confidences_are_refused_not_last_wins(tmp_path, doc, match):
+    from mimika.errors import FiducialError
+
+    p = tmp_path / "f.json"
+    p.write_text(doc)
+    with pytest.raises(FiducialError, match=match):
+        read_fiducials(p)

@@ -74,3 +74,15 @@ def test_binary_layout(tmp_path):
     p.write_bytes(b"\xff\xfe\x00garbage")
     with pytest.raises(LayoutError, match="UTF-8"):
         read_layout(p)
+
+
+def test_format_layout_quotes_non_ascii_labels_and_escapes_control_characters(tmp_path):
+    """A bare key 'Lèvre' or a raw control character is invalid TOML that read_layout refused."""
+    from mimika.engine import MarkerLayout
+    from mimika.io.layout import format_layout
+
+    layout = MarkerLayout(("Lèvre", "日本", "A²", "tab\there", 'q"x'), groups={"g": ("Lèvre",)}, name="n\x01ame")
+    path = tmp_path / "l.toml"
+    path.write_text(format_layout(layout), encoding="utf-8")
+    back = read_layout(path)
+    assert back.labels == layout.labels and back.name == layout.name and back.groups == {"g": ("Lèvre",)}

@@ -28,3 +28,30 @@ def test_vertex_ids_positions_and_a_take_frame(tmp_path, samples):
         read_markers(samples / "animface" / "Jaw.c3d", frame=5000)
     with pytest.raises(RigError, match="a frame is for takes"):
         read_markers(pos, frame=3)
+
+
+def test_bad_arguments_and_files_are_one_clear_rig_error(tmp_path):
+    import numpy as np
+
+    from mimika.errors import RigError
+    from mimika.io import read_markers
+
+    ids = tmp_path / "ids.csv"
+    ids.write_text("A,0\nB,1\n")
+    with pytest.raises(RigError, match=r"mesh vertices must be \(n, 3\), got \(5, 2\)"):
+        read_markers(ids, np.zeros((5, 2)))
+    blank = tmp_path / "blank.csv"
+    blank.write_text("A,0,0,0\n ,1,1,1\n")
+    with pytest.raises(RigError, match="line 2: expected a marker label"):
+        read_markers(blank)
+    latin = tmp_path / "latin.csv"
+    latin.write_bytes("L\xe8vre,0,0,0\n".encode("latin-1"))
+    with pytest.raises(RigError, match="expected a UTF-8 text marker CSV"):
+        read_markers(latin)
+
+
+def test_a_fractional_take_frame_is_refused_not_truncated(samples):
+    from mimika.io import read_markers
+
+    with pytest.raises(RigError, match="whole frame number, got 1.7"):
+        read_markers(samples / "animface" / "Jaw.c3d", frame=1.7)

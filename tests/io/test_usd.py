@@ -526,3 +526,14 @@ def test_the_texture_written_beside_a_layer_never_overwrites_the_meshs_own(tmp_p
     assert not (tmp_path / "g.usda").exists()
     write_skel(tmp_path / "out" / "g.usda", rig, take, mesh=mesh)  # elsewhere it is written
     assert (tmp_path / "out" / "g_basecolor.png").is_file()
+
+
+@pytest.mark.parametrize("name, data", [("e.usda", b""), ("t.usda", b"hello world\n"), ("p.usdc", b"\x89PNG\r\n\x1a\n" + b"0" * 100)])
+def test_a_damaged_or_foreign_usd_is_one_export_error_line(tmp_path, name, data):
+    """USD raises a Tf.ErrorException holding a multi-line C++ trace; the message it carries is kept."""
+    p = tmp_path / name
+    p.write_bytes(data)
+    for read in (read_skel, skinned_points, validate_usd):
+        with pytest.raises(ExportError, match="not a USD file USD can open \\(") as info:
+            read(p)
+        assert "\n" not in str(info.value) and "pxrInternal" not in str(info.value)
