@@ -32,6 +32,7 @@ import numpy as np
 import trimesh
 from PIL import Image
 
+from mimika.engine._checks import is_number
 from mimika.engine.meshprep import preprocess_mesh
 from mimika.errors import MeshFormatError, MimikaWarning
 
@@ -107,11 +108,11 @@ def _resolve_scale(path, units, scale, sidecar, extent: float) -> tuple[str, flo
     elif units is not None and scale is not None:
         raise MeshFormatError(f"give units or scale, not both; got units={units!r}, scale={scale!r}")
     if units is not None:
-        if units not in UNITS:
+        if not isinstance(units, str) or units not in UNITS:
             raise _fail(path, f"unknown unit {units!r}; expected one of {sorted(UNITS)}")
         return str(units), UNITS[units], origin
     if scale is not None:
-        if isinstance(scale, bool) or not isinstance(scale, (int, float)) or not np.isfinite(scale) or scale <= 0:
+        if not is_number(scale) or not np.isfinite(float(scale)) or float(scale) <= 0:  # np.float32(2) too
             raise _fail(path, f"scale must be a positive number (source unit to mm), got {scale!r}")
         return "arbitrary", float(scale), origin
     if extent < 1.0:

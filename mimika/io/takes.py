@@ -74,6 +74,8 @@ def read_take(path: str | os.PathLike, *, units: str | None = None) -> Take:
         raise TakeFormatError(
             f"{p}: expected a marker take (.c3d, .csv, .trc), got suffix {p.suffix!r} and content of no known format"
         )
+    if units is not None and not isinstance(units, str):
+        raise TakeFormatError(f"units must be one of 'mm', 'cm', 'm', got {units!r}")
     return _READERS[fmt](p, units=units)
 
 

@@ -36,7 +36,8 @@ from pathlib import Path
 import numpy as np
 from pxr import Gf, Kind, Sdf, Usd, UsdGeom, UsdShade, UsdSkel, UsdUtils, UsdValidation, Vt
 
-from mimika._atomic import atomic_path, check_not_input
+from mimika._atomic import atomic_path, check_not_input, check_output_path
+from mimika.engine._checks import is_whole
 from mimika.engine.deform import apply_transforms, iter_deform
 from mimika.engine.rig import N_INFLUENCES, Rig
 from mimika.engine.weights import NEG_TOL
@@ -411,6 +412,10 @@ def write_skel(
         raise ExportError(f"USD output must end in one of {list(SUFFIXES)}, got {path.name!r}")
     if point_cache and max_influences is not None:
         raise ExportError("max_influences applies to skinning; a point cache has no influences (choose one)")
+    if max_influences is not None and not is_whole(max_influences, 1):
+        raise ExportError(f"max_influences must be a whole number >= 1, got {max_influences!r}")
+    if start_frame is not None and not is_whole(start_frame):
+        raise ExportError(f"start_frame must be a whole frame number, got {start_frame!r}")
     if normals not in (None, True, False):
         raise ExportError(f"normals must be None, True or False, got {normals!r}")
     pos, rate, H, tc0 = _motion(rig, take_or_positions, labels, rate, head_transforms, start_frame)
@@ -443,6 +448,7 @@ def write_skel(
         return n
 
     texture_path = None
+    check_output_path(path)  # a folder that cannot be written is said before any temporary
     if suffix == ".usdz":
         work = Path(tempfile.mkdtemp(prefix=f".{path.stem}.", suffix=".usdz.d", dir=path.parent if path.parent.exists() else None))
         try:

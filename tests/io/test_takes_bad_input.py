@@ -192,3 +192,17 @@ def test_units_override_must_be_known(animface_dir):
         read_take(animface_dir / "Nose.c3d", units="inch")
     with pytest.raises(TakeFormatError, match="'inch'"):
         read_take(animface_dir / "Nose.csv", units="inch")
+
+
+def test_units_of_the_wrong_type_are_one_line(tmp_path, animface_dir):
+    from mimika.errors import MeshFormatError
+
+    with pytest.raises(TakeFormatError, match=r"units must be one of 'mm', 'cm', 'm', got \['mm'\]"):
+        read_take(animface_dir / "Jaw.c3d", units=["mm"])
+    from mimika.io import read_mesh
+
+    obj = tmp_path / "t.obj"
+    obj.write_text("v 0 0 0\nv 10 0 0\nv 0 10 0\nf 1 2 3\n")
+    with pytest.raises(MeshFormatError, match="unknown unit"):
+        read_mesh(obj, units=["mm"])
+    assert read_mesh(obj, scale=np.float32(2)).vertices.max() == 20.0  # a numpy scale is a number

@@ -537,3 +537,12 @@ def test_a_damaged_or_foreign_usd_is_one_export_error_line(tmp_path, name, data)
         with pytest.raises(ExportError, match="not a USD file USD can open \\(") as info:
             read(p)
         assert "\n" not in str(info.value) and "pxrInternal" not in str(info.value)
+
+
+def test_whole_number_arguments_of_write_skel_are_checked(tmp_path, rig, jaw):
+    for kw, match in (({"max_influences": 2.5}, "max_influences must be a whole number"),
+                      ({"max_influences": "3"}, "max_influences must be a whole number"),
+                      ({"start_frame": 1.5}, "start_frame must be a whole frame number")):
+        with pytest.raises(ExportError, match=match):
+            write_skel(tmp_path / "x.usda", rig, jaw, **kw)
+        assert not (tmp_path / "x.usda").exists()
