@@ -465,8 +465,10 @@ def write_skel(
         finally:
             shutil.rmtree(work, ignore_errors=True)
     else:
-        # both to temporaries first; the texture is renamed, then the layer that points to it,
-        # so a failure in either leaves neither (and never a layer without its texture)
+        # both to temporaries first; the texture is renamed, then the layer that points to it:
+        # a failure while writing leaves neither, and never a layer without its texture (two
+        # files cannot be renamed as one: should the layer's own rename fail, the new texture
+        # stands beside the old layer)
         with atomic_path(path) as tmp:
             n_neg = build(tmp)
             if tex_name is not None:
