@@ -312,6 +312,8 @@ def read_mesh(
     verts, faces, uvs, offset = [], [], [], 0
     for geom, transform in parts:
         v = np.asarray(geom.vertices, dtype=np.float64)
+        if v.ndim != 2 or v.shape[1] != 3:  # an OBJ "v" line with two numbers, read by trimesh as is
+            raise _fail(path, f"expected 3 coordinates per vertex, got vertices of shape {v.shape}")
         verts.append(v @ transform[:3, :3].T + transform[:3, 3])
         f = np.asarray(geom.faces, dtype=np.int64)
         if np.linalg.det(transform[:3, :3]) < 0:  # a mirroring node keeps outward normals

@@ -288,3 +288,15 @@ def test_an_obj_with_a_bom_or_tabs_keeps_its_first_vertex(tmp_path, text):
     mesh = read_mesh(p, units="mm")
     np.testing.assert_allclose(mesh.vertices, [[100, 0, 0], [0, 100, 0], [0, 0, 100], [50, 50, 50]])
     np.testing.assert_array_equal(mesh.faces, [[0, 1, 2], [1, 2, 3]])
+
+
+def test_an_obj_vertex_with_two_coordinates_is_one_line_not_a_matmul_traceback(tmp_path, capsys):
+    from mimika.cli import main
+
+    p = tmp_path / "v2.obj"
+    p.write_text("v 0 0\nv 10 0 0\nv 0 10 0\nf 1 2 3\n")
+    with pytest.raises(MeshFormatError, match="expected 3 coordinates per vertex"):
+        read_mesh(p)
+    assert main(["info", str(p)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "3 coordinates per vertex" in err
