@@ -345,6 +345,9 @@ def read_mesh(
     welded = v_all[first[order]]
     wf = rank[inv[f_all]]
     keep = (wf[:, 0] != wf[:, 1]) & (wf[:, 1] != wf[:, 2]) & (wf[:, 2] != wf[:, 0])
+    if not keep.any():
+        raise _fail(path, f"expected a surface mesh, got {len(wf)} faces that all collapse when the vertices are "
+                          "welded by position (every corner at one point)")
 
     unit_name, factor, origin = _resolve_scale(path, units, scale, sidecar, float(np.ptp(welded, axis=0).max()))
     mesh = trimesh.Trimesh(vertices=welded * factor, faces=wf[keep], process=False, validate=False)

@@ -300,3 +300,10 @@ def test_an_obj_vertex_with_two_coordinates_is_one_line_not_a_matmul_traceback(t
     assert main(["info", str(p)]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "3 coordinates per vertex" in err
+
+
+def test_an_obj_whose_faces_all_collapse_is_refused(tmp_path):
+    p = tmp_path / "c.obj"
+    p.write_text("v 0 0 0\nv 0 0 0\nv 0 0 0\nf 1 2 3\n")
+    with pytest.raises(MeshFormatError, match="1 faces that all collapse"):
+        read_mesh(p, units="mm")
