@@ -116,5 +116,5 @@ def run(args) -> int:
     print(f"wrote {args.output}: {take.n_markers} markers, {take.n_frames} frames at {take.rate:g} Hz, "
           f"{int(take.missing.sum())} missing samples")
     if extras is not None:
-        print(*extras.lines(take.n_frames), sep="\n")
+        print(*extras.lines(take), sep="\n")
     return 0

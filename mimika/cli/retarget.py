@@ -149,7 +149,7 @@ def run(args) -> int:
         json.dump(summary, fh, indent=2, sort_keys=True)
     _print_summary(res, paths, target_given=target_fid is not None)
     if extras is not None:
-        print(*extras.lines(world.n_frames), sep="\n")
+        print(*extras.lines(world), sep="\n")
     return 0
 
 

@@ -53,8 +53,15 @@ def index_array(a, *, name: str, error: type[Exception] = RecordError) -> np.nda
         src = np.asarray(a)
     except (TypeError, ValueError):
         raise error(f"{name} must be an array of whole numbers, got {short_repr(a)}") from None
+    if src.dtype.kind == "u" and src.size and int(src.max()) >= 2**63:
+        raise error(f"{name} must be whole numbers within int64, got {int(src.max())} among them")
     if src.dtype.kind in "iub":
         return src.astype(np.int64)
+    if src.dtype.kind == "O":  # a list of Python ints and floats mixed with None or text lands here
+        try:
+            src = src.astype(np.float64)
+        except (TypeError, ValueError):
+            raise error(f"{name} must be an array of whole numbers, got {short_repr(a)}") from None
     if src.dtype.kind in "fc":
         with np.errstate(invalid="ignore"):
             bad = ~np.isfinite(src) | (np.round(src.real) != src) | (np.abs(src.real) >= 2.0**63)

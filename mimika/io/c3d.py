@@ -286,6 +286,10 @@ def _check(buf: bytes, p: Path) -> C3DLayout:
     if frames < 1:
         raise fail(p, f"expected at least one frame, got {frames}")
     rate = params.get(("POINT", "RATE"), [_float(buf[20:24], iend, dec=proc == 85)])[0]
+    analog_rate = params.get(("ANALOG", "RATE"), [None])[0]
+    if analog and analog_rate is not None and rate > 0 and int(analog_rate / rate) != ratio:
+        raise fail(p, f"corrupted C3D: ANALOG:RATE {analog_rate:g} Hz is not the header's {ratio} analog samples per "
+                      f"frame at {rate:g} Hz (ezc3d would read the frames at the wrong stride)")
     return C3DLayout(
         n_points, frames, first, negative, _PROCESSORS[proc], (dstart - 1) * _BLOCK, 4 * n_points + analog,
         float(scale), float(rate),
@@ -441,6 +445,9 @@ def read_c3d(path: str | os.PathLike, *, units: str | None = None) -> Take:
         raise fail(p, str(exc)) from None
 
 
+#: Most analog channels or events :func:`write_c3d` carries (one parameter record each; beyond,
+#: ezc3d writes a parameter section that no reader takes).
+_MAX_ENTRIES = 255
 #: EVENT parameters :func:`write_c3d` carries over, as the C3D manual names them.
 _EVENT_KEYS = ("CONTEXTS", "LABELS", "DESCRIPTIONS", "SUBJECTS", "TIMES", "ICON_IDS", "GENERIC_FLAGS")
 
@@ -451,8 +458,8 @@ class C3DExtras:
 
     Attributes
     ----------
-    frames : int
-        Point frames of the file the analog samples belong to.
+    frames, rate : int, float
+        Point frames and rate of the file the analog samples and event times belong to.
     analog_rate : float
         Analog samples per second (a whole multiple of the point rate); 0 without analogs.
     analog_labels, analog_units, analog_descriptions : tuple of str, one per channel
@@ -464,6 +471,7 @@ class C3DExtras:
     """
 
     frames: int
+    rate: float
     analog_rate: float
     analog_labels: tuple[str, ...]
     analog_units: tuple[str, ...]
@@ -479,15 +487,29 @@ class C3DExtras:
     def n_events(self) -> int:
         return len(self.events.get("LABELS", ()))
 
-    def lines(self, n_frames: int) -> list[str]:
-        """What of these an output C3D of ``n_frames`` frames carries (:func:`write_c3d`): the
-        lines to print, none when the source had neither analogs nor events."""
+    def _why_not(self, take: Take) -> tuple[str | None, str | None]:
+        """Why the analogs and why the events cannot go into a C3D of ``take`` (None: they can)."""
+        same = take.rate == self.rate and take.n_frames == self.frames
+        analogs = events = None
+        if self.n_channels and not same:
+            analogs = "the points were resampled; analog samples are not"
+        elif self.n_channels > _MAX_ENTRIES:
+            analogs = f"more than {_MAX_ENTRIES}, which the writer cannot store"
+        if self.n_events and take.rate != self.rate:
+            events = "the points were resampled; event times are kept only at the source's rate"
+        elif self.n_events > _MAX_ENTRIES:
+            events = f"more than {_MAX_ENTRIES}, which the writer cannot store"
+        return analogs, events
+
+    def lines(self, take: Take) -> list[str]:
+        """What of these a C3D of ``take`` carries (:func:`write_c3d`): the lines to print, none
+        when the source had neither analogs nor events."""
+        why_a, why_e = self._why_not(take)
         analogs = f"{self.n_channels} analog channel{'s' * (self.n_channels != 1)} at {self.analog_rate:g} Hz"
-        carried = [analogs] if self.n_channels and self.frames == n_frames else []
-        carried += [f"{self.n_events} event{'s' * (self.n_events != 1)}"] if self.n_events else []
+        events = f"{self.n_events} event{'s' * (self.n_events != 1)}"
+        carried = ([analogs] if self.n_channels and why_a is None else []) + ([events] if self.n_events and why_e is None else [])
         out = [f"carried over from the source C3D: {', '.join(carried)}"] if carried else []
-        if self.n_channels and self.frames != n_frames:
-            out.append(f"left out: {analogs} (the points were resampled; analog samples are not)")
+        out += [f"left out: {what} ({why})" for what, why in ((analogs, why_a), (events, why_e)) if why]
         return out
 
 
@@ -520,7 +542,10 @@ def read_c3d_extras(path: str | os.PathLike) -> C3DExtras:
             if key in event:
                 v = np.asarray(event[key]["value"])
                 events[key] = [_text(s).strip() for s in v.ravel()] if v.dtype.kind in "US" else v.tolist()
-    return C3DExtras(layout.frames, rate, texts("LABELS"), texts("UNITS"), texts("DESCRIPTIONS"), analogs, events)
+    if _values(event, "USED"):
+        events["USED"] = [int(_values(event, "USED")[0])]
+    return C3DExtras(layout.frames, float(layout.rate), rate, texts("LABELS"), texts("UNITS"), texts("DESCRIPTIONS"),
+                     analogs, events)
 
 
 def _unit_scale(path, values: list[str], override: str | None) -> float:
@@ -598,18 +623,22 @@ def write_c3d(take: Take, path: str | os.PathLike, *, extras: C3DExtras | None =
 
 
 def _add_extras(c, extras: C3DExtras, take: Take) -> None:
-    """Put ``extras``' analog channels (if they fit the take's frames) and events into ezc3d's ``c``."""
-    if extras.n_channels and extras.frames == take.n_frames:
+    """Put ``extras``' analog channels and events into ezc3d's ``c`` where they fit the take
+    (:meth:`C3DExtras.lines` says which)."""
+    why_a, why_e = extras._why_not(take)
+    if extras.n_channels and why_a is None:
         analog = c["parameters"]["ANALOG"]
-        analog["RATE"]["value"] = [float(extras.analog_rate)]
+        # whole samples per frame at the points' rate: what ezc3d checks and every reader assumes
+        analog["RATE"]["value"] = [float(take.rate) * (extras.analogs.shape[1] // max(extras.frames, 1))]
         analog["LABELS"]["value"] = list(extras.analog_labels)
         analog["UNITS"]["value"] = list(extras.analog_units)
         analog["DESCRIPTIONS"]["value"] = list(extras.analog_descriptions)
         c["data"]["analogs"] = extras.analogs[None].copy()  # scale 1, offset 0: values as read
-    for key, value in extras.events.items():
-        c.add_parameter("EVENT", key, np.asarray(value, dtype=np.float64) if key == "TIMES" else value)
-    if extras.events:
-        c.add_parameter("EVENT", "USED", [extras.n_events])
+    if extras.n_events and why_e is None:
+        for key, value in extras.events.items():
+            c.add_parameter("EVENT", key, np.asarray(value, dtype=np.float64) if key == "TIMES" else value)
+        if "USED" not in extras.events:
+            c.add_parameter("EVENT", "USED", [extras.n_events])
 
 
 def _patch_residual_words(path: Path, words: np.ndarray) -> None:

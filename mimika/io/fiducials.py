@@ -151,7 +151,7 @@ def read_fiducials(path: str | os.PathLike, mesh=None) -> Fiducials:
     points = data.get("points")
     entries = data.get("fiducials") if isinstance(data.get("fiducials"), list) else []
     entries = [e for e in entries if isinstance(e, dict)]
-    names_listed = [e.get("name") for e in entries]
+    names_listed = [e.get("name") for e in entries if e.get("name") is not None]  # no name: refused below
     twice = sorted({str(n) for n in names_listed if names_listed.count(n) > 1})
     if twice:
         raise FiducialError(f"{p}: expected each fiducial once, got {twice} more than once")

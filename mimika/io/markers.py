@@ -56,7 +56,10 @@ def read_markers(path, vertices=None, *, frame: int | None = None) -> dict[str, 
     """
     path = Path(path)
     if vertices is not None:
-        vertices = np.asarray(vertices, dtype=np.float64)
+        try:
+            vertices = np.asarray(vertices, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise RigError("the mesh vertices must be an (n, 3) array of numbers, got a ragged or non-numeric list") from None
         if vertices.ndim != 2 or vertices.shape[1] != 3:
             raise RigError(f"the mesh vertices must be (n, 3), got {vertices.shape}")
     if path.suffix.lower() == ".c3d":

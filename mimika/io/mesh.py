@@ -49,6 +49,7 @@ MESH_SUFFIXES = (".obj", ".ply", ".stl", ".off", ".glb", ".gltf")
 _SIDECAR_KEYS = {"units", "scale", "texture", "flip_v"}
 _OBJ_V = re.compile(rb"^v[ \t]+(\S+)[ \t]+(\S+)[ \t]+(\S+)", re.MULTILINE)
 #: A face (``f``) line with a vertex index 0 (``0``, ``0/..``, ``-0``): invalid in OBJ.
+_OBJ_GEOMETRY_LINE = re.compile(rb"^[ \t]*(?:v|vt|vn|vp|f|l|p)[ \t][^\n]*", re.MULTILINE)
 _OBJ_ZERO_INDEX = re.compile(rb"^[ \t]*f[ \t](?:[^\n#]*?[ \t])??-?0+(?=[/ \t\r\n]|$)", re.MULTILINE)
 
 
@@ -148,6 +149,19 @@ class _TextResolver(trimesh.resolvers.FilePathResolver):
         return _utf8(data) if str(name).lower().endswith(".mtl") and isinstance(data, bytes) else data
 
 
+def _named_files(folder: Path, rest: str, *, options: bool = False) -> list[Path]:
+    """The existing files an ``mtllib`` or ``map_*`` line names: the whole rest of the line (a
+    name with spaces), else its words (several mtllib files), else (``map_*`` with options such
+    as ``-s 1 1 1``) its last word."""
+    whole = folder / rest
+    if whole.is_file():
+        return [whole]
+    words = [folder / w for w in rest.split()]
+    if not options:
+        return [w for w in words if w.is_file()]
+    return [words[-1]] if words and words[-1].is_file() else []
+
+
 def _side_files(path: Path) -> list[str]:
     """The material (``mtllib``) and texture (``map_*``) files an OBJ names, that exist."""
     if path.suffix.lower() != ".obj":
@@ -155,13 +169,11 @@ def _side_files(path: Path) -> list[str]:
     out = []
     try:
         text = _utf8(path.read_bytes())
-        for name in re.findall(rb"^\s*mtllib\s+(.+?)\s*$", text, flags=re.M):
-            mtl = path.parent / name.decode("utf-8")
-            if mtl.is_file():
+        for rest in re.findall(rb"^[ \t]*mtllib[ \t]+(.+?)[ \t]*$", text, flags=re.M):
+            for mtl in _named_files(path.parent, rest.decode("utf-8")):
                 out.append(str(mtl))
-                for tex in re.findall(rb"^\s*map_\w+\s+(?:.*\s)?(\S+)\s*$", _utf8(mtl.read_bytes()), flags=re.M):
-                    if (mtl.parent / tex.decode("utf-8")).is_file():
-                        out.append(str(mtl.parent / tex.decode("utf-8")))
+                for tex in re.findall(rb"^[ \t]*map_\w+[ \t]+(.+?)[ \t]*$", _utf8(mtl.read_bytes()), flags=re.M):
+                    out += [str(t) for t in _named_files(mtl.parent, tex.decode("utf-8"), options=True)]
     except (OSError, UnicodeDecodeError):
         pass
     return out
@@ -176,15 +188,18 @@ def _load_text(path: Path):
     if text.startswith(b"\xef\xbb\xbf"):  # a BOM hides the first line from trimesh: vertex 1 lost, faces shifted
         text = text[3:]
     if path.suffix.lower() == ".obj":
-        text = text.replace(b"\t", b" ")  # trimesh splits OBJ lines on spaces only: a "v\t" line was dropped
+        # trimesh splits OBJ lines on spaces only: a "v<TAB>" line was dropped. Only the geometry
+        # lines: a tab in an mtllib or usemtl name is part of the name
+        text = _OBJ_GEOMETRY_LINE.sub(lambda m: m.group().replace(b"\t", b" "), text)
         zero = _OBJ_ZERO_INDEX.search(text)
         if zero:  # trimesh drops such a face without a word
             line = text.count(b"\n", 0, zero.start()) + 1
             raise MeshFormatError(f"line {line}: expected face indices from 1 (OBJ counts from 1, or back from -1), got 0")
-    for name in re.findall(rb"^\s*mtllib\s+(.+?)\s*$", text, flags=re.M):
-        mtl = path.parent / name.decode("utf-8")
-        if not mtl.is_file():  # trimesh then gives the mesh a grey placeholder texture, silently
-            warnings.warn(f"{path}: its material file {mtl.name!r} is missing; the mesh has no texture",
+    for rest in re.findall(rb"^[ \t]*mtllib[ \t]+(.+?)[ \t]*$", text, flags=re.M):
+        rest = rest.decode("utf-8")
+        missing = [] if (path.parent / rest).is_file() else [w for w in rest.split() if not (path.parent / w).is_file()]
+        for name in missing:  # trimesh then gives the mesh a grey placeholder texture, silently
+            warnings.warn(f"{path}: its material file {name!r} is missing; the mesh has no texture from it",
                           MimikaWarning, stacklevel=4)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")

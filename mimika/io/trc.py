@@ -101,8 +101,6 @@ def read_trc(path: str | os.PathLike, *, units: str | None = None) -> Take:
         i = int(partial[0])
         raise fail(p, f"line {start + i + 1}: expected whole markers (Frame#, Time, then 3 cells each), got "
                       f"{tabs[i] + 1} cells: a cut-off row?")
-    if short.size and short[-1] == len(rows) - 1 and not text.rstrip(" \t").endswith(("\n", "\r")):
-        raise fail(p, f"line {start + len(rows)}: the file ends inside its last row, short of {ncols} cells (truncated?)")
     for i in short.tolist():
         rows[i] += "\t" * (ncols - 1 - int(tabs[i]))
     tabs[short] = ncols - 1

@@ -402,7 +402,7 @@ def run_unit(unit: Unit, *, force: bool = False, progress: Callable[[str, int], 
         "take": str(unit.take), "target": tgt.name, "mesh": str(tgt.mesh),
         "markers": len(labels), "frames": int(res.take.n_frames), "rate": float(res.take.rate),
         "first_frame": int(res.take.first_frame), "rendered_frames": frames,
-        "cleanup": clean_lines + stab.lines() + _extras_lines(extras, unit.path("take"), out_take.n_frames),
+        "cleanup": clean_lines + stab.lines() + _extras_lines(extras, unit.path("take"), out_take),
         "gaps": {"filled": len(gap_report.filled), "filled_samples": gap_report.n_filled_samples,
                  "unfilled": len(gap_report.unfilled), "unfilled_samples": gap_report.n_unfilled_samples,
                  "missing_before": int(raw.missing.sum()), "missing_after": int(filled.missing.sum())},
@@ -448,11 +448,11 @@ def _frame_image(root: Path, png: str | None, exr: str | None) -> np.ndarray:
     raise JobError("a contact sheet needs PNG frames")
 
 
-def _extras_lines(extras, take_out, n_frames: int) -> list[str]:
+def _extras_lines(extras, take_out, take) -> list[str]:
     """The source C3D's analogs and events as the unit's C3D take output carries them (none for a CSV)."""
     if extras is None or not take_out or Path(take_out).suffix.lower() != ".c3d":
         return []
-    return extras.lines(n_frames)
+    return extras.lines(take)
 
 
 def _fold_summary(folds) -> dict:

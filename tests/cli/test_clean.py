@@ -124,8 +124,8 @@ def _c3d_with_analogs_and_events(path, take):
 
 
 def test_a_c3d_keeps_its_analog_channels_and_events_through_clean(tmp_path, animface_dir, capsys):
-    """Checked with ezc3d and with the pure-Python c3d package; resampling leaves the analogs out
-    (they are not resampled) and keeps the events (their times are in seconds)."""
+    """Checked with ezc3d and with the pure-Python c3d package; resampling leaves both out (the
+    analogs are not resampled, and event times are kept only at the source's rate)."""
     import c3d as c3dpkg
 
     take = read_take(animface_dir / "Jaw.c3d")
@@ -149,14 +149,36 @@ def test_a_c3d_keeps_its_analog_channels_and_events_through_clean(tmp_path, anim
         frames = list(r.read_frames())
     assert len(frames) == 120
     assert_allclose(np.concatenate([a for _, _, a in frames], axis=1), analogs, atol=1e-6)
-    # resampled: events kept, analogs left out, and the line says so
-    out30 = tmp_path / "clean30.c3d"
-    assert main(["clean", str(src), "-o", str(out30), "--rate", "30"]) == 0
-    text = capsys.readouterr().out
-    assert "carried over from the source C3D: 2 events" in text
-    assert "left out: 2 analog channels at 240 Hz (the points were resampled; analog samples are not)" in text
-    got30 = read_c3d_extras(out30)
-    assert got30.n_channels == 0 and got30.events["LABELS"] == ["Blink", "Jaw open"]
+    # resampled, even to a rate that keeps the frame count (120 frames at 60 -> 60.001 Hz): both
+    # left out, and the lines say so (keeping the analogs at the old rate made ezc3d refuse the write)
+    for rate, n_frames in (("30", 60), ("60.001", 120)):
+        out_r = tmp_path / f"clean{rate}.c3d"
+        assert main(["clean", str(src), "-o", str(out_r), "--rate", rate]) == 0
+        text = capsys.readouterr().out
+        assert "left out: 2 analog channels at 240 Hz (the points were resampled; analog samples are not)" in text
+        assert "left out: 2 events (the points were resampled" in text and "carried over" not in text
+        got_r = read_c3d_extras(out_r)
+        assert got_r.n_channels == 0 and got_r.n_events == 0 and got_r.frames == n_frames
     # a take without either prints neither line
     assert main(["clean", str(animface_dir / "Jaw.c3d"), "-o", str(tmp_path / "plain.c3d")]) == 0
     assert "carried over" not in capsys.readouterr().out
+
+
+def test_an_analog_rate_that_is_not_the_headers_ratio_is_refused_not_misread(tmp_path, animface_dir):
+    """ezc3d derives the samples per frame from ANALOG:RATE: at 239.99 against 60 Hz it read the
+    point block at the wrong stride (markers hundreds of mm off, false gaps), without a word."""
+    import struct
+
+    from mimika.errors import TakeFormatError
+
+    take = read_take(animface_dir / "Jaw.c3d")
+    take = take.replace(positions=take.positions[:30], residuals=None)
+    src = tmp_path / "a.c3d"
+    _c3d_with_analogs_and_events(src, take)
+    buf = bytearray(src.read_bytes())
+    at = buf.find(struct.pack("<f", 240.0))
+    assert at > 0 and buf.find(struct.pack("<f", 240.0), at + 1) < 0
+    buf[at : at + 4] = struct.pack("<f", 239.99)
+    src.write_bytes(bytes(buf))
+    with pytest.raises(TakeFormatError, match=r"ANALOG:RATE 239.99 Hz is not the header's 4 analog samples per frame"):
+        read_take(src)

@@ -307,3 +307,16 @@ def test_an_obj_whose_faces_all_collapse_is_refused(tmp_path):
     p.write_text("v 0 0 0\nv 0 0 0\nv 0 0 0\nf 1 2 3\n")
     with pytest.raises(MeshFormatError, match="1 faces that all collapse"):
         read_mesh(p, units="mm")
+
+
+def test_the_files_an_obj_names_are_recorded_with_spaces_and_several_mtllibs(tmp_path):
+    """write_skel must not overwrite them; names with spaces or tabs and two mtllib files count."""
+    (tmp_path / "my head.mtl").write_text("newmtl a\nmap_Kd my head_basecolor.png\n")
+    (tmp_path / "b.mtl").write_text("newmtl b\nmap_Kd -s 1 1 1 b.png\n")
+    for name in ("my head_basecolor.png", "b.png"):
+        (tmp_path / name).write_bytes(b"")
+    p = tmp_path / "m.obj"
+    p.write_text("mtllib my head.mtl\nmtllib b.mtl c_missing.mtl\nv 0 0 0\nv 10 0 0\nv 0 10 0\nf 1 2 3\n")
+    with pytest.warns(MimikaWarning, match="material file 'c_missing.mtl' is missing"):
+        got = {Path(x).name for x in read_mesh(p, units="mm").metadata["mimika_inputs"]}
+    assert got == {"m.obj", "my head.mtl", "my head_basecolor.png", "b.mtl", "b.png"}

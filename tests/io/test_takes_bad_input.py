@@ -118,10 +118,10 @@ TRC_CASES = {
         "PathFileType\t4\t(X/Y/Z)\tx.trc\nDataRate\tCameraRate\tNumFrames\tNumMarkers\tUnits\n60\t60\t2\t2\tmm\n"
         "Frame#\tTime\tA\t\t\tB\t\t\n\t\tX1\tY1\tZ1\tX2\tY2\tZ2\n\n" + "1\t0\t1\t2\t3\t4\t5\t6\n2\t0.0167\t1\t2\t3\t4\n",
         "line 8: expected whole markers"),
-    "trc file ends inside its last row": (
+    "trc file ends inside a marker of its last row": (
         "PathFileType\t4\t(X/Y/Z)\tx.trc\nDataRate\tCameraRate\tNumFrames\tNumMarkers\tUnits\n60\t60\t2\t2\tmm\n"
-        "Frame#\tTime\tA\t\t\tB\t\t\n\t\tX1\tY1\tZ1\tX2\tY2\tZ2\n\n" + "1\t0\t1\t2\t3\t4\t5\t6\n2\t0.0167\t1\t2\t3",
-        "the file ends inside its last row"),
+        "Frame#\tTime\tA\t\t\tB\t\t\n\t\tX1\tY1\tZ1\tX2\tY2\tZ2\n\n" + "1\t0\t1\t2\t3\t4\t5\t6\n2\t0.0167\t1\t2",
+        "line 8: expected whole markers"),
 }
 
 
@@ -206,3 +206,12 @@ def test_units_of_the_wrong_type_are_one_line(tmp_path, animface_dir):
     with pytest.raises(MeshFormatError, match="unknown unit"):
         read_mesh(obj, units=["mm"])
     assert read_mesh(obj, scale=np.float32(2)).vertices.max() == 20.0  # a numpy scale is a number
+
+
+def test_a_trc_whose_last_row_ends_in_a_gap_without_a_final_newline_reads(tmp_path):
+    """Exporters drop a row's trailing empty cells (a gap) and some the final newline: that is data."""
+    p = tmp_path / "t.trc"
+    p.write_text("PathFileType\t4\t(X/Y/Z)\tx.trc\nDataRate\tCameraRate\tNumFrames\tNumMarkers\tUnits\n60\t60\t2\t2\tmm\n"
+                 "Frame#\tTime\tA\t\t\tB\t\t\n\t\tX1\tY1\tZ1\tX2\tY2\tZ2\n\n1\t0\t1\t2\t3\t4\t5\t6\n2\t0.0167\t1\t2\t3")
+    take = read_take(p)
+    assert take.missing.tolist() == [[False, False], [False, True]]
