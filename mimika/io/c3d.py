@@ -385,6 +385,21 @@ def _text(value) -> str:
         return raw.decode("latin-1")
 
 
+#: What ezc3d raises on a file it cannot read (the checks of :func:`_check` come first).
+_EZC3D_ERRORS = (RuntimeError, ValueError, OSError, KeyError, IndexError, TypeError, MemoryError, OverflowError)
+
+
+def _open(p: Path):
+    """``(bytes, C3DLayout, ezc3d.c3d)`` of a C3D: checked by :func:`_check` before ezc3d sees it."""
+    with open(p, "rb") as fh:
+        buf = fh.read()
+    layout = _check(buf, p)
+    try:
+        return buf, layout, ezc3d.c3d(str(p), extract_forceplat_data=False)
+    except _EZC3D_ERRORS as exc:
+        raise fail(p, f"expected a readable C3D file, ezc3d says: {exc}") from None
+
+
 def read_c3d(path: str | os.PathLike, *, units: str | None = None) -> Take:
     """Read a C3D marker file into a :class:`~mimika.engine.Take` (positions in mm).
 
@@ -407,14 +422,11 @@ def read_c3d(path: str | os.PathLike, *, units: str | None = None) -> Take:
         duplicate or empty labels, unknown units.
     """
     p = Path(path)
-    with open(p, "rb") as fh:
-        buf = fh.read()
-    layout = _check(buf, p)
+    buf, layout, c = _open(p)
     try:
-        c = ezc3d.c3d(str(p), extract_forceplat_data=False)
         point = c["parameters"]["POINT"]
         raw = np.asarray(c["data"]["points"], dtype=np.float64)
-    except (RuntimeError, ValueError, OSError, KeyError, IndexError, TypeError, MemoryError, OverflowError) as exc:
+    except _EZC3D_ERRORS as exc:
         raise fail(p, f"expected a readable C3D file, ezc3d says: {exc}") from None
     if raw.ndim != 3 or raw.shape[0] < 3 or raw.shape[1] == 0 or raw.shape[2] == 0:
         raise fail(p, f"expected point data of shape (4, m>0, F>0), got {raw.shape}")
@@ -454,7 +466,8 @@ _EVENT_KEYS = ("CONTEXTS", "LABELS", "DESCRIPTIONS", "SUBJECTS", "TIMES", "ICON_
 
 @dataclass(frozen=True, eq=False)
 class C3DExtras:
-    """What a C3D holds besides its points, for ``mimika clean`` to carry into its output.
+    """What a C3D holds besides its points, for ``mimika clean``, ``retarget`` and jobs to carry
+    into the C3D they write.
 
     Attributes
     ----------
@@ -516,13 +529,11 @@ class C3DExtras:
 def read_c3d_extras(path: str | os.PathLike) -> C3DExtras:
     """The analog channels and events of a C3D (:class:`C3DExtras`), checked like :func:`read_c3d`."""
     p = Path(path)
-    with open(p, "rb") as fh:
-        layout = _check(fh.read(), p)
+    _, layout, c = _open(p)
     try:
-        c = ezc3d.c3d(str(p), extract_forceplat_data=False)
         groups = c["parameters"]
         analogs = np.asarray(c["data"]["analogs"], dtype=np.float64)
-    except (RuntimeError, ValueError, OSError, KeyError, IndexError, TypeError, MemoryError, OverflowError) as exc:
+    except _EZC3D_ERRORS as exc:
         raise fail(p, f"expected a readable C3D file, ezc3d says: {exc}") from None
     analog = groups.get("ANALOG", {})
     channels = int(_values(analog, "USED")[0]) if _values(analog, "USED") else 0
@@ -583,8 +594,9 @@ def check_c3d_frames(first_frame: int, n_frames: int) -> None:
 def write_c3d(take: Take, path: str | os.PathLike, *, extras: C3DExtras | None = None) -> Path:
     """Write a take as a float C3D (mm, ``POINT:SCALE = -WRITE_SCALE``) atomically, through ezc3d.
 
-    ``extras`` (:func:`read_c3d_extras` of the source) adds its events, and its analog channels
-    when they belong to as many frames as the take has (not after resampling).
+    ``extras`` (:func:`read_c3d_extras` of the source) adds its analog channels and events when
+    the take keeps the source's point rate and frames (not after resampling), at most 255 of each
+    (:meth:`C3DExtras.lines` says what went in and what was left out).
 
     Missing samples are written as NaN coordinates with residual -1 (the format's "invalid"),
     so other tools (Vicon, Motive, the ``c3d`` package) see them as gaps. Residuals are kept
