@@ -17,7 +17,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
-from mimika.engine._checks import is_whole
+from mimika.engine._checks import check_whole
 from mimika.engine.records import Take
 from mimika.engine.rig import Rig
 from mimika.errors import RecordError
@@ -103,8 +103,7 @@ def deform(rig: Rig, positions, /, *, dtype=np.float64, chunk: int = 256, out=No
     (n, 3) or (F, n, 3) array of ``dtype`` (or ``out``), mm.
     """
     dt = _as_float(dtype)
-    if not is_whole(chunk):
-        raise RecordError(f"chunk must be a whole number of frames, got {chunk!r}")
+    check_whole(chunk, name="chunk")
     d = displacements(rig, positions).astype(dt, copy=False)
     W = rig.weight_matrix32 if dt == np.float32 else rig.weight_matrix
     p0 = rig.vertices.astype(dt, copy=False)
@@ -212,8 +211,7 @@ def iter_deform(rig: Rig, positions, /, *, dtype=np.float64, chunk: int = 256):
     pos = np.asarray(positions)
     if pos.ndim != 3:
         raise RecordError(f"iter_deform needs (F, m, 3) positions, got {pos.shape}")
-    if not is_whole(chunk):
-        raise RecordError(f"chunk must be a whole number of frames, got {chunk!r}")
+    check_whole(chunk, name="chunk")
     step = max(int(chunk), 1)
     for f0 in range(0, pos.shape[0], step):
         yield f0, deform(rig, pos[f0 : f0 + step], dtype=dtype, chunk=step)

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mimika.engine._checks import index_array, is_whole
+from mimika.engine._checks import check_whole, index_array
 from mimika.engine.deform import iter_deform
 from mimika.engine.rig import Rig
 from mimika.errors import RecordError
@@ -101,8 +101,8 @@ def turned_faces(rig: Rig, positions, /, *, frame_numbers=None, chunk: int | Non
         pos = pos[None]
     if pos.ndim != 3 or pos.shape[1:] != (rig.n_markers, 3):
         raise RecordError(f"positions must be (F, {rig.n_markers}, 3) in the rig's label order, got {pos.shape}")
-    if chunk is not None and not is_whole(chunk):
-        raise RecordError(f"chunk must be a whole number of frames, got {chunk!r}")
+    if chunk is not None:
+        check_whole(chunk, name="chunk")
     if frame_numbers is None:
         numbers = np.arange(len(pos))
     else:
