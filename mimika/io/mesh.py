@@ -49,6 +49,7 @@ MESH_SUFFIXES = (".obj", ".ply", ".stl", ".off", ".glb", ".gltf")
 _SIDECAR_KEYS = {"units", "scale", "texture", "flip_v"}
 _OBJ_V = re.compile(rb"^v[ \t]+(\S+)[ \t]+(\S+)[ \t]+(\S+)", re.MULTILINE)
 #: A face (``f``) line with a vertex index 0 (``0``, ``0/..``, ``-0``): invalid in OBJ.
+_OBJ_MTLLIB = re.compile(rb"^[ \t]*mtllib[ \t]+(.+?)[ \t]*$", re.MULTILINE)
 _OBJ_GEOMETRY_LINE = re.compile(rb"^[ \t]*(?:v|vt|vn|vp|f|l|p)[ \t][^\n]*", re.MULTILINE)
 _OBJ_ZERO_INDEX = re.compile(rb"^[ \t]*f[ \t](?:[^\n#]*?[ \t])??-?0+(?=[/ \t\r\n]|$)", re.MULTILINE)
 
@@ -149,17 +150,22 @@ class _TextResolver(trimesh.resolvers.FilePathResolver):
         return _utf8(data) if str(name).lower().endswith(".mtl") and isinstance(data, bytes) else data
 
 
-def _named_files(folder: Path, rest: str, *, options: bool = False) -> list[Path]:
-    """The existing files an ``mtllib`` or ``map_*`` line names: the whole rest of the line (a
-    name with spaces), else its words (several mtllib files), else (``map_*`` with options such
-    as ``-s 1 1 1``) its last word."""
-    whole = folder / rest
-    if whole.is_file():
-        return [whole]
-    words = [folder / w for w in rest.split()]
-    if not options:
-        return [w for w in words if w.is_file()]
-    return [words[-1]] if words and words[-1].is_file() else []
+def _mtllib_files(folder: Path, rest: str) -> tuple[list[Path], list[str]]:
+    """``(files found, names missing)`` of an ``mtllib`` line: the whole rest of the line (a name
+    with spaces), else its words (several material files)."""
+    if (folder / rest).is_file():
+        return [folder / rest], []
+    words = rest.split()
+    return [folder / w for w in words if (folder / w).is_file()], [w for w in words if not (folder / w).is_file()]
+
+
+def _texture_files(folder: Path, rest: str) -> list[Path]:
+    """The existing file a ``map_*`` line names: the whole rest (a name with spaces), else its
+    last word (after options such as ``-s 1 1 1``)."""
+    for name in (rest, *rest.split()[-1:]):
+        if (folder / name).is_file():
+            return [folder / name]
+    return []
 
 
 def _side_files(path: Path) -> list[str]:
@@ -169,11 +175,11 @@ def _side_files(path: Path) -> list[str]:
     out = []
     try:
         text = _utf8(path.read_bytes())
-        for rest in re.findall(rb"^[ \t]*mtllib[ \t]+(.+?)[ \t]*$", text, flags=re.M):
-            for mtl in _named_files(path.parent, rest.decode("utf-8")):
+        for rest in _OBJ_MTLLIB.findall(text):
+            for mtl in _mtllib_files(path.parent, rest.decode("utf-8"))[0]:
                 out.append(str(mtl))
                 for tex in re.findall(rb"^[ \t]*map_\w+[ \t]+(.+?)[ \t]*$", _utf8(mtl.read_bytes()), flags=re.M):
-                    out += [str(t) for t in _named_files(mtl.parent, tex.decode("utf-8"), options=True)]
+                    out += [str(t) for t in _texture_files(mtl.parent, tex.decode("utf-8"))]
     except (OSError, UnicodeDecodeError):
         pass
     return out
@@ -195,10 +201,8 @@ def _load_text(path: Path):
         if zero:  # trimesh drops such a face without a word
             line = text.count(b"\n", 0, zero.start()) + 1
             raise MeshFormatError(f"line {line}: expected face indices from 1 (OBJ counts from 1, or back from -1), got 0")
-    for rest in re.findall(rb"^[ \t]*mtllib[ \t]+(.+?)[ \t]*$", text, flags=re.M):
-        rest = rest.decode("utf-8")
-        missing = [] if (path.parent / rest).is_file() else [w for w in rest.split() if not (path.parent / w).is_file()]
-        for name in missing:  # trimesh then gives the mesh a grey placeholder texture, silently
+    for rest in _OBJ_MTLLIB.findall(text):
+        for name in _mtllib_files(path.parent, rest.decode("utf-8"))[1]:  # trimesh then gives the mesh a grey placeholder texture, silently
             warnings.warn(f"{path}: its material file {name!r} is missing; the mesh has no texture from it",
                           MimikaWarning, stacklevel=4)
     with warnings.catch_warnings():
