@@ -2,14 +2,28 @@
 
 from __future__ import annotations
 
+import numpy as np
+
 from mimika.errors import TakeFormatError
 
-__all__ = ["fail", "check_labels", "subject_labels"]
+__all__ = ["fail", "check_labels", "check_frame_numbers", "subject_labels"]
 
 
 def fail(path, msg: str) -> TakeFormatError:
     """``TakeFormatError("<path>: <msg>")``."""
     return TakeFormatError(f"{path}: {msg}")
+
+
+def check_frame_numbers(path, frames, first_line: int, column: str = "Frame") -> None:
+    """Refuse frame numbers ``(F,)`` that are not whole, or not consecutive; ``first_line`` is the
+    file line of the first data row (for the message)."""
+    if np.isnan(frames).any() or (frames != np.round(frames)).any():
+        raise fail(path, f"expected a whole frame number in every {column} cell, got empty or fractional cells")
+    step = np.flatnonzero(np.diff(frames) != 1)
+    if step.size:
+        i = int(step[0])
+        raise fail(path, f"line {first_line + i + 1}: expected consecutive frame numbers, got {frames[i + 1]:.0f} "
+                         f"after {frames[i]:.0f}")
 
 
 def subject_labels(labels) -> list[str]:

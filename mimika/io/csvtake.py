@@ -34,7 +34,7 @@ import numpy as np
 from mimika._atomic import atomic_open
 from mimika.engine.records import Take
 from mimika.errors import ExportError, RecordError
-from mimika.io._takecheck import check_labels, fail, subject_labels
+from mimika.io._takecheck import check_frame_numbers, check_labels, fail, subject_labels
 
 __all__ = ["read_csv", "read_vicon_csv", "write_csv", "is_vicon_csv"]
 
@@ -167,11 +167,7 @@ def read_csv(path: str | os.PathLike, *, units: str | None = None) -> Take:
     body = lines[1] if len(lines) > 1 else ""
     data = _numbers(p, body, len(header), 2)
     frames = data[:, 0]
-    if np.isnan(frames).any() or (frames != np.round(frames)).any():
-        raise fail(p, "expected a whole frame number in every Frame cell, got empty or fractional cells")
-    if frames.size > 1 and (np.diff(frames) != 1).any():
-        i = int(np.flatnonzero(np.diff(frames) != 1)[0])
-        raise fail(p, f"line {i + 3}: expected consecutive frame numbers, got {frames[i + 1]:.0f} after {frames[i]:.0f}")
+    check_frame_numbers(p, frames, 2)
     second = body.split("\n", 2)[1] if body.count("\n") >= 1 else ""
     cells = second.split(",")
     decimals = len(cells[1].strip().partition(".")[2]) if len(cells) > 1 else 6
@@ -240,8 +236,6 @@ def _read_vicon(p: Path, text: str, units: str | None) -> Take:
         block[j] = ",".join(block[j].split(",")[:ncols])
     data = _numbers(p, "\n".join(block), ncols, start + 1)
     frames = data[:, 0]
-    if np.isnan(frames).any() or (frames != np.round(frames)).any():
-        raise fail(p, "expected a whole frame number in every Frame cell, got empty or fractional cells")
     after = next((j for j in range(stop, len(lines)) if lines[j].strip(" ,\t")), None)
     if after is not None and lines[after].lstrip()[:1].isdigit():  # another section starts with its name
         raise fail(p, f"line {after + 1}: expected the Trajectories rows to end at the blank line {stop + 1}, got more "
@@ -249,9 +243,7 @@ def _read_vicon(p: Path, text: str, units: str | None) -> Take:
     sub = np.nan_to_num(data[:, 1])
     if (sub != 0).any():
         raise fail(p, "expected one row per frame (Sub Frame 0), got sub-frames; export trajectories at the capture rate")
-    if frames.size > 1 and (np.diff(frames) != 1).any():
-        j = int(np.flatnonzero(np.diff(frames) != 1)[0])
-        raise fail(p, f"line {start + j + 2}: expected consecutive frame numbers, got {frames[j + 1]:.0f} after {frames[j]:.0f}")
+    check_frame_numbers(p, frames, start + 1)
     pos = data[:, 2:].reshape(len(data), len(labels), 3) * scale
     return _take(p, labels, pos, rate, int(frames[0]))
 

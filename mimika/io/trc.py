@@ -25,7 +25,7 @@ import numpy as np
 
 from mimika.engine.records import Take
 from mimika.errors import RecordError
-from mimika.io._takecheck import check_labels, fail, subject_labels
+from mimika.io._takecheck import check_frame_numbers, check_labels, fail, subject_labels
 
 __all__ = ["read_trc"]
 
@@ -116,12 +116,7 @@ def read_trc(path: str | os.PathLike, *, units: str | None = None) -> Take:
     if np.isinf(data).any():
         raise fail(p, "expected finite marker coordinates, got infinite values")
     frames = data[:, 0]
-    if np.isnan(frames).any() or (frames != np.round(frames)).any():
-        raise fail(p, "expected a whole frame number in every Frame# cell, got empty or fractional cells")
-    step = np.flatnonzero(np.diff(frames) != 1)
-    if step.size:
-        i = int(step[0])
-        raise fail(p, f"line {start + i + 2}: expected consecutive frame numbers, got {int(frames[i])} then {int(frames[i + 1])}")
+    check_frame_numbers(p, frames, start + 1, "Frame#")
     if n_frames is not None and n_frames != len(data):
         raise fail(p, f"expected {n_frames} rows (NumFrames), got {len(data)}")
     # (F, 3m) -> (F, m, 3)

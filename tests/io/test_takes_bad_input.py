@@ -113,7 +113,7 @@ TRC_CASES = {
     "trc frames not consecutive": (
         "PathFileType\t4\t(X/Y/Z)\tx.trc\nDataRate\tCameraRate\tNumFrames\tNumMarkers\tUnits\n60\t60\t2\t2\tmm\n"
         "Frame#\tTime\tA\t\t\tB\t\t\n\t\tX1\tY1\tZ1\tX2\tY2\tZ2\n\n" + "1\t0\t1\t2\t3\t4\t5\t6\n5\t0.0167\t1\t2\t3\t4\t5\t6\n",
-        "line 8: expected consecutive frame numbers, got 1 then 5"),
+        "line 8: expected consecutive frame numbers, got 5 after 1"),
     "trc row cut inside a marker": (
         "PathFileType\t4\t(X/Y/Z)\tx.trc\nDataRate\tCameraRate\tNumFrames\tNumMarkers\tUnits\n60\t60\t2\t2\tmm\n"
         "Frame#\tTime\tA\t\t\tB\t\t\n\t\tX1\tY1\tZ1\tX2\tY2\tZ2\n\n" + "1\t0\t1\t2\t3\t4\t5\t6\n2\t0.0167\t1\t2\t3\t4\n",
