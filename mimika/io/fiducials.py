@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from mimika._atomic import atomic_open, atomic_path
+from mimika.engine._checks import is_number
 from mimika.engine.fiducials import FiducialDetection, FiducialTemplate, SanityFlag, check_fiducials, snap_fiducials
 from mimika.engine.records import FIDUCIAL_NAMES, Fiducials
 from mimika.errors import NPZ_READ_ERRORS, FiducialError
@@ -177,8 +178,7 @@ def read_fiducials(path: str | os.PathLike, mesh=None) -> Fiducials:
     names = [n for n in FIDUCIAL_NAMES if n in points]
     P = np.array([points[n] for n in names], dtype=np.float64) * _UNITS[units]
     c = [conf.get(n) for n in names]
-    bad = [n for n, x in zip(names, c) if x is not None and not (isinstance(x, (int, float)) and not isinstance(x, bool)
-                                                                  and 0.0 <= x <= 1.0)]
+    bad = [n for n, x in zip(names, c) if x is not None and not (is_number(x) and 0.0 <= x <= 1.0)]
     if bad:
         raise FiducialError(f"{p}: a confidence must be a number in [0, 1], got {conf[bad[0]]!r} for {bad[0]}")
     kept = np.array([1.0 if x is None else x for x in c], dtype=np.float64) if any(x is not None for x in c) else None
