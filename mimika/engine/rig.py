@@ -282,7 +282,7 @@ class Rig:
             arrays = members
         except FileNotFoundError:
             raise
-        except (*NPZ_READ_ERRORS, KeyError, json.JSONDecodeError) as exc:
+        except (*NPZ_READ_ERRORS, KeyError, json.JSONDecodeError, RecursionError) as exc:
             raise RigError(f"{path}: not a mimika rig file, or a damaged one ({exc})") from None
         if not isinstance(meta, dict):
             raise RigError(f"{path}: rig metadata must be a JSON object, got {type(meta).__name__}")

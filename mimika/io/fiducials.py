@@ -147,6 +147,8 @@ def read_fiducials(path: str | os.PathLike, mesh=None) -> Fiducials:
         raise FiducialError(f"{p}: expected a JSON fiducial file, got invalid JSON ({exc.msg} at line {exc.lineno})") from None
     except UnicodeDecodeError:
         raise FiducialError(f"{p}: expected a UTF-8 JSON fiducial file, got binary data") from None
+    except RecursionError:
+        raise FiducialError(f"{p}: expected a JSON fiducial file, got objects or arrays nested too deep to parse") from None
     if not isinstance(data, dict):
         raise FiducialError(f"{p}: expected a JSON object with 'points', got {type(data).__name__}")
     points = data.get("points")

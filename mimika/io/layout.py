@@ -46,6 +46,8 @@ def read_layout(path: str | os.PathLike) -> MarkerLayout:
         raise _fail(path, "expected a UTF-8 TOML layout file, got undecodable bytes") from None
     except tomllib.TOMLDecodeError as exc:
         raise _fail(path, f"expected a TOML layout file, got a syntax error: {exc}") from None
+    except RecursionError:
+        raise _fail(path, "expected a TOML layout file, got tables or arrays nested too deep to parse") from None
     unknown = sorted(set(data) - _TOP)
     if unknown:
         raise _fail(path, f"unknown tables {unknown}; expected {sorted(_TOP)}")

@@ -74,6 +74,8 @@ def read_sidecar(path: str | os.PathLike) -> dict:
         data = tomllib.loads(side.read_text(encoding="utf-8"))
     except (UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
         raise _fail(side, f"expected a TOML sidecar, got {type(exc).__name__}: {exc}") from None
+    except RecursionError:
+        raise _fail(side, "expected a TOML sidecar, got tables or arrays nested too deep to parse") from None
     unknown = sorted(set(data) - _SIDECAR_KEYS)
     if unknown:
         raise _fail(side, f"unknown keys {unknown}; expected some of {sorted(_SIDECAR_KEYS)}")
@@ -318,6 +320,8 @@ def read_mesh(
         unknown unit, a bad sidecar.
     """
     path = Path(path)
+    if path.is_dir():
+        raise _fail(path, "expected a mesh file, got a directory")
     if not path.is_file():
         raise _fail(path, "expected a mesh file, got no such file")
     if path.suffix.lower() not in MESH_SUFFIXES:

@@ -62,7 +62,7 @@ def read_manifest(path: str | os.PathLike) -> dict | None:
     (a unit without a usable manifest is redone from scratch)."""
     try:
         data = json.loads(Path(path).read_text(encoding="utf-8"))
-    except (OSError, ValueError):
+    except (OSError, ValueError, RecursionError):
         return None
     if not isinstance(data, dict) or data.get("format") != FORMAT or not isinstance(data.get("outputs"), dict):
         return None

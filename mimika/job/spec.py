@@ -511,6 +511,8 @@ def load_job(path: str | os.PathLike, *, output: str | os.PathLike | None = None
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise JobError(f"{p}: expected a TOML job file, got invalid TOML ({exc})") from None
+    except RecursionError:
+        raise JobError(f"{p}: expected a TOML job file, got tables or arrays nested too deep to parse") from None
     job = parse_job(data, p.resolve(), output=output)
     check_job_inputs(job)  # with job_units: containment, name clashes, inputs, before anything is written
     return job

@@ -237,6 +237,7 @@ def test_one_frame_out_shape_is_checked(rig):
         ('{"format": "mimika-rig/2"}', "marker labels"),
         ('{"format": "mimika-rig/9", "labels": []}', "rig format must be one of"),
         ('{"format": "mimika-rig/2", "labels": ["a"], "provenance": 3}', "provenance must be a JSON object"),
+        ("[" * 100_000 + "]" * 100_000, "or a damaged one"),  # a RecursionError in json
     ],
 )
 def test_malformed_rig_metadata_is_one_clear_error(rig, tmp_path, meta, match):

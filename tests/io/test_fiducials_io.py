@@ -86,6 +86,7 @@ def test_a_given_point_far_from_the_scan_is_refused_not_snapped(tmp_path, head_a
     ('{"fiducials": [{"name": "pronasale", "point": [0, 0, 0]}, {"name": "pronasale", "point": [1, 1, 1]}]}',
      r"\['pronasale'\] more than once"),
     ('{"fiducials": [{"name": "pronasale", "point": [0, 0, 0], "confidence": 1.5}]}', "confidence must be a number in"),
+    ("[" * 100_000 + "]" * 100_000, "nested too deep to parse"),
 ])
 def test_duplicate_fiducials_and_bad_confidences_are_refused_not_last_wins(tmp_path, doc, match):
     from mimika.errors import FiducialError

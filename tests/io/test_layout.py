@@ -69,6 +69,14 @@ def test_bad_layouts(tmp_path, text, match):
     assert "\n" not in str(exc.value) and str(p) in str(exc.value)
 
 
+def test_a_layout_nested_too_deep_to_parse_is_one_line(tmp_path):
+    p = tmp_path / "deep.toml"
+    p.write_text("a = " + "[" * 100_000 + "]" * 100_000)
+    with pytest.raises(LayoutError, match="nested too deep to parse") as exc:
+        read_layout(p)
+    assert "\n" not in str(exc.value)
+
+
 def test_binary_layout(tmp_path):
     p = tmp_path / "bin.toml"
     p.write_bytes(b"\xff\xfe\x00garbage")

@@ -204,6 +204,16 @@ def test_missing_file_unknown_unit_and_bad_sidecar(tmp_path):
     (tmp_path / "t.mimika.toml").write_text("units = [\n")
     with pytest.raises(MeshFormatError, match="expected a TOML sidecar"):
         read_mesh(path)
+    # nesting deep enough to exhaust the parser's recursion is one line, not a RecursionError
+    (tmp_path / "t.mimika.toml").write_text("a = " + "[" * 100_000 + "]" * 100_000)
+    with pytest.raises(MeshFormatError, match="nested too deep"):
+        read_mesh(path)
+
+
+def test_a_folder_given_as_the_mesh_is_called_a_folder_not_missing(tmp_path):
+    (tmp_path / "face.obj").mkdir()
+    with pytest.raises(MeshFormatError, match="expected a mesh file, got a directory"):
+        read_mesh(tmp_path / "face.obj")
 
 
 def test_sidecar_flip_v_is_a_boolean(tmp_path, head_path):

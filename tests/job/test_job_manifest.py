@@ -50,7 +50,7 @@ def test_manifest_round_trip_and_drop_only_listed(tmp_path):
     assert sorted(p.name for p in (tmp_path / "u").iterdir()) == ["a", "manifest.json", "mine"]
 
 
-@pytest.mark.parametrize("text", ["", "{not json", '{"format": "other", "outputs": {}}', '["a"]'])
+@pytest.mark.parametrize("text", ["", "{not json", '{"format": "other", "outputs": {}}', '["a"]', "[" * 100_000 + "]" * 100_000])
 def test_unusable_manifest_means_redo(tmp_path, text):
     p = tmp_path / "manifest.json"
     p.write_text(text)

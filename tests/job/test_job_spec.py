@@ -184,6 +184,8 @@ def test_required_keys_and_bad_toml(capsys, tmp_path, samples):
     assert "job.takes: expected a path or glob, or an array of them, got nothing" in _run_error(capsys, tmp_path, p)
     p.write_text("[job\n")
     assert "expected a TOML job file, got invalid TOML" in _run_error(capsys, tmp_path, p)
+    p.write_text("a = " + "[" * 100_000 + "]" * 100_000)
+    assert "expected a TOML job file, got tables or arrays nested too deep to parse" in _run_error(capsys, tmp_path, p)
     job = _job(tmp_path, samples, target="")
     assert "target: expected one or more [[target]] tables, got nothing" in _run_error(capsys, tmp_path, job)
 
