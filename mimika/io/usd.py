@@ -37,7 +37,7 @@ import numpy as np
 from pxr import Gf, Kind, Sdf, Usd, UsdGeom, UsdShade, UsdSkel, UsdUtils, UsdValidation, Vt
 
 from mimika._atomic import atomic_path, check_not_input, check_output_path
-from mimika.engine._checks import is_whole
+from mimika.engine._checks import is_number, is_whole, short_repr
 from mimika.engine.deform import apply_transforms, iter_deform
 from mimika.engine.rig import N_INFLUENCES, Rig
 from mimika.engine.weights import NEG_TOL
@@ -188,12 +188,26 @@ def _camera_matrix(camera) -> tuple[np.ndarray, dict]:
         T, opts = camera.get("transform"), {k: v for k, v in camera.items() if k != "transform"}
     else:
         T, opts = camera, {}
-    T = np.asarray(T, dtype=np.float64)
-    if T.shape != (4, 4) or not np.isfinite(T).all():
-        raise ExportError(f"camera must be a finite (4, 4) camera-to-world matrix or {{'transform': ...}}, got {T.shape}")
+    try:
+        T = np.asarray(T, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ExportError(f"camera must be a finite (4, 4) camera-to-world matrix or {{'transform': ...}}, got {short_repr(T)}") from None
+    if T.shape != (4, 4):
+        raise ExportError(f"camera must be a finite (4, 4) camera-to-world matrix or {{'transform': ...}}, got shape {T.shape}")
+    if not np.isfinite(T).all() or not np.array_equal(T[3], [0.0, 0.0, 0.0, 1.0]):
+        raise ExportError(f"camera transform must be finite with last row (0, 0, 0, 1) (x' = R x + t), got last row {T[3].tolist()}"
+                          + ("" if np.isfinite(T).all() else " and non-finite entries"))
     unknown = set(opts) - {"focal_length", "horizontal_aperture", "vertical_aperture", "clipping_range"}
     if unknown:
         raise ExportError(f"camera keys must be transform/focal_length/horizontal_aperture/vertical_aperture/clipping_range, got {sorted(unknown)}")
+    for k in ("focal_length", "horizontal_aperture", "vertical_aperture"):
+        if k in opts and not (is_number(opts[k]) and 0 < float(opts[k]) < np.inf):
+            raise ExportError(f"camera {k} must be a positive finite number (mm), got {short_repr(opts[k])}")
+    if "clipping_range" in opts:
+        r = opts["clipping_range"]
+        ok = isinstance(r, (tuple, list, np.ndarray)) and len(r) == 2 and all(is_number(x) for x in r)
+        if not ok or not 0 < float(r[0]) < float(r[1]) < np.inf:
+            raise ExportError(f"camera clipping_range must be (near, far) with 0 < near < far, finite (mm), got {short_repr(r)}")
     return T, opts
 
 

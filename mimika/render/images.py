@@ -64,6 +64,8 @@ def write_png(path: str | os.PathLike, rgba) -> Path:
     a = np.asarray(rgba)
     if a.dtype != np.uint8 or a.ndim != 3 or a.shape[2] not in (3, 4):
         raise ExportError(f"a PNG frame must be (H, W, 3|4) uint8, got {a.shape} {a.dtype}")
+    if 0 in a.shape[:2]:
+        raise ExportError(f"a PNG frame must be at least 1x1 pixels, got {a.shape[1]}x{a.shape[0]}")
     path = Path(path)
     img = Image.fromarray(np.ascontiguousarray(a), mode="RGBA" if a.shape[2] == 4 else "RGB")
     with atomic_path(path) as tmp:
@@ -99,6 +101,8 @@ def write_exr(path: str | os.PathLike, rgba, *, z=None, normals=None) -> Path:
     if c.ndim != 3 or c.shape[2] != 4:
         raise ExportError(f"EXR RGBA must be (H, W, 4), got {c.shape}")
     H, W = c.shape[:2]
+    if 0 in (H, W):
+        raise ExportError(f"an EXR image must be at least 1x1 pixels, got {W}x{H}")
     channels = {"RGBA": np.ascontiguousarray(c, dtype=np.float32)}
     if z is not None:
         zz = np.asarray(z)

@@ -332,6 +332,29 @@ def test_errors_say_expected_and_got(tmp_path, hand_rig, jaw):
     assert list(tmp_path.iterdir()) == []  # nothing half written
 
 
+@pytest.mark.parametrize(
+    "camera, match",
+    [
+        ("front", r"finite \(4, 4\) camera-to-world matrix .*got 'front'"),
+        ({"transform": [[1, 2], [3, 4]]}, r"got shape \(2, 2\)"),
+        ({"transform": [[1, "a", 0, 0]] * 4}, r"camera-to-world matrix"),
+        (np.diag([1.0, 1.0, 1.0, 2.0]), r"last row \(0, 0, 0, 1\).*got last row \[0.0, 0.0, 0.0, 2.0\]"),
+        (np.full((4, 4), np.nan), r"non-finite"),
+        ({"transform": np.eye(4), "focal_length": 0}, r"focal_length must be a positive finite number \(mm\), got 0"),
+        ({"transform": np.eye(4), "horizontal_aperture": "36"}, r"horizontal_aperture must be a positive finite number"),
+        ({"transform": np.eye(4), "vertical_aperture": np.inf}, r"vertical_aperture must be a positive finite number"),
+        ({"transform": np.eye(4), "clipping_range": 10}, r"clipping_range must be \(near, far\)"),
+        ({"transform": np.eye(4), "clipping_range": (100, 10)}, r"0 < near < far.*got \(100, 10\)"),
+        ({"transform": np.eye(4), "clipping_range": (0, 10)}, r"0 < near < far"),
+        ({"transform": np.eye(4), "clipping_range": (1, "far")}, r"0 < near < far"),
+        ({"transform": np.eye(4), "fov": 40}, r"camera keys must be .*got \['fov'\]"),
+    ],
+)
+def test_camera_fields_are_checked_before_anything_is_written(tmp_path, hand_rig, jaw, camera, match):
+    _bad(tmp_path, hand_rig, jaw, match, camera=camera)
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_missing_marker_error_names_the_marker(tmp_path, hand_rig, jaw):
     nan = np.array(jaw.positions[:4])
     k = jaw.labels.index("Chin")

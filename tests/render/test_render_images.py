@@ -30,6 +30,15 @@ def test_png_refuses_float(tmp_path):
     assert not (tmp_path / "a.png").exists()
 
 
+@pytest.mark.parametrize("shape", [(0, 0), (0, 5), (3, 0)])
+def test_an_empty_image_is_refused_and_nothing_is_written(tmp_path, shape):
+    with pytest.raises(ExportError, match="at least 1x1 pixels"):
+        write_png(tmp_path / "a.png", np.zeros(shape + (4,), np.uint8))
+    with pytest.raises(ExportError, match="at least 1x1 pixels"):
+        write_exr(tmp_path / "a.exr", np.zeros(shape + (4,), np.float32))
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_exr_round_trip_from_non_contiguous_views(tmp_path, rng):
     """Flipped and sliced views (the OpenEXR garbage trap) come back exactly."""
     big = rng.random((12, 10, 8)).astype(np.float32)
