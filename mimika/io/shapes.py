@@ -118,7 +118,13 @@ def read_shapes(path: str | os.PathLike) -> ExampleShapes:
 
 
 def write_shapes(path: str | os.PathLike, shapes: ExampleShapes) -> Path:
-    """Write ``neutral``, ``deltas`` (mm) and ``names`` to ``path`` (.npz), atomically."""
+    """Write ``neutral``, ``deltas`` (mm) and ``names`` to ``path`` (.npz), atomically.
+
+    Like ``np.savez``, it replaces a file already at ``path``; the commands that write files
+    refuse their own inputs (CONVENTIONS.md), this Python function does not know them.
+    """
+    if not isinstance(shapes, ExampleShapes):
+        raise RecordError(f"write_shapes takes ExampleShapes (read_shapes, or ExampleShapes(neutral, deltas, names)), got {type(shapes).__name__}")
     path = Path(path)
     with atomic_open(path, "wb") as fh:
         np.savez(fh, neutral=shapes.neutral, deltas=shapes.deltas, names=np.array(shapes.names), units=np.array("mm"))

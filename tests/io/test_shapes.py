@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from mimika.engine import ExampleShapes
-from mimika.errors import RigError
+from mimika.errors import RecordError, RigError
 from mimika.io import read_shapes, write_shapes
 
 
@@ -65,6 +65,13 @@ def test_bad_files_get_one_clear_error(tmp_path, arrays, message):
     np.savez(p, **arrays)
     with pytest.raises(RigError, match=message):
         read_shapes(p)
+
+
+def test_write_shapes_takes_example_shapes_only(tmp_path):
+    sh = _shapes()
+    with pytest.raises(RecordError, match="write_shapes takes ExampleShapes .*got dict"):
+        write_shapes(tmp_path / "a.npz", {"neutral": sh.neutral, "deltas": sh.deltas})
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_not_an_archive_pickle_and_missing(tmp_path):
