@@ -79,7 +79,8 @@ def shader_source(name: str) -> str:
 
 @functools.lru_cache(maxsize=None)
 def shader_variant(name: str, defines: tuple[str, ...] = ()) -> str:
-    """:func:`shader_source` with ``#define NAME`` lines after its ``#version`` line (cached).
+    """:func:`shader_source` with ``#define NAME`` (or ``NAME VALUE``) lines after its ``#version`` line
+    (cached).
 
     Compile-time options keep the per-fragment code free of runtime switches (cheaper on a
     software rasteriser, where every fragment pays for every branch).
@@ -88,8 +89,9 @@ def shader_variant(name: str, defines: tuple[str, ...] = ()) -> str:
     if not defines:
         return src
     for d in defines:
-        if not d.isidentifier():
-            raise RenderError(f"shader define must be an identifier, got {d!r}")
+        ident, _, value = d.partition(" ")
+        if not ident.isidentifier() or not (value == "" or value.isdigit()):
+            raise RenderError(f"shader define must be an identifier, optionally with a whole number ('SAMPLES 4'), got {d!r}")
     head, sep, rest = src.partition("\n")
     if not head.startswith("#version"):
         raise RenderError(f"shader {name!r} must start with #version, got {head[:40]!r}")

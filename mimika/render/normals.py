@@ -44,7 +44,11 @@ class VertexNormals:
         return self.incidence.indptr.astype(np.int32), self.incidence.indices.astype(np.int32)
 
     def __call__(self, positions) -> np.ndarray:
-        """(n, 3) float positions -> (n, 3) float32 unit normals (+Z where undefined)."""
+        """(n, 3) float positions -> (n, 3) float32 unit normals (+Z where undefined).
+
+        Faces with a non-finite corner are left out of the sums, so a vertex beside a NaN one
+        keeps the normal of its other faces, and a NaN vertex gets +Z (as normals.comp does).
+        """
         with np.errstate(under="ignore"):  # denormal coordinates flush to 0 in float32: harmless
             p = np.asarray(positions, dtype=np.float32)
         if p.shape != (self.n_vertices, 3):
@@ -56,6 +60,7 @@ class VertexNormals:
         C[:, 0] = e1[:, 1] * e2[:, 2] - e1[:, 2] * e2[:, 1]
         C[:, 1] = e1[:, 2] * e2[:, 0] - e1[:, 0] * e2[:, 2]
         C[:, 2] = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
+        C[~np.isfinite(C).all(axis=1)] = 0.0  # a face with a NaN corner (a missing marker's) adds nothing
         N = np.asarray(self.incidence @ C, dtype=np.float32)  # (n, f) @ (f, 3) -> (n, 3)
         ln = np.sqrt(np.einsum("ij,ij->i", N, N))
         bad = ln == 0

@@ -9,9 +9,16 @@ framebuffers (multisampled for drawing, single-sample for readback). Each frame:
 2. smooth normals: area-weighted face normals summed over a vertex-face incidence (a
    scipy.sparse product on the CPU path, the same sum in a compute shader on the GPU path);
 3. a draw with the head transform as model matrix, the scan's texture (an sRGB texture, or
-   clay) and three lights (key, fill, rim) evaluated per vertex, 4x MSAA resolved into a
-   single-sample framebuffer, read back into a kept buffer and copied once with rows flipped
-   (GL's origin is bottom-left). Shader options are compile-time defines (see mesh.frag).
+   clay) and three lights (key, fill, rim) evaluated per vertex, with 4x MSAA; the overlays go
+   into the colour target alone. Colour is premultiplied by alpha;
+4. the 8-bit frame: the surface shader stores sRGB-encoded colour per sample (cheap on a
+   software rasteriser); one pass per pixel (resolve.frag) reads the samples through an sRGB
+   sampler (decoded to linear), averages them in linear light, unpremultiplies (PNG's straight
+   alpha) and GL encodes the result into an sRGB target. The float frame (``render_float``:
+   float32 colour, depth, normals) is resolved by GL, which averages linear values; the same
+   pass makes its 8-bit frame (``render_both``). Read back into kept buffers and copied once
+   with rows flipped (GL's origin is bottom-left). Shader options are compile-time defines
+   (see mesh.frag).
 
 Pixels are deterministic: the same inputs on the same driver give byte-identical frames.
 """
@@ -31,7 +38,7 @@ from mimika.engine.rig import N_INFLUENCES, Rig
 from mimika.errors import RenderError
 from mimika.render.camera import Camera, frame_bounds
 from mimika.render.context import check_gl, create_context, is_software, shader_source, shader_variant
-from mimika.render.images import srgb_to_linear
+from mimika.render.images import linear_to_srgb, srgb_to_linear
 from mimika.render.normals import VertexNormals
 from mimika.render.overlays import group_colors, sphere, triangle_edges, weight_map_colors
 
@@ -50,6 +57,8 @@ CLAY = (0.50, 0.45, 0.40)
 _AMBIENT = (0.05, 0.05, 0.055)
 #: GL_SRGB8_ALPHA8: the scan's texture is stored sRGB-encoded and the sampler decodes it.
 _GL_SRGB8_ALPHA8 = 0x8C43
+#: GL_FRAMEBUFFER_SRGB: writes to sRGB targets encode linear colour (on for the resolve pass only).
+_GL_FRAMEBUFFER_SRGB = 0x8DB9
 #: Room below the face box for an open jaw, as a fraction of the face's height (the AnimFace
 #: Jaw take drops the chin marker by 28 mm on a 159 mm forehead-to-chin box: 18 %).
 JAW_ROOM = 0.25
@@ -293,8 +302,10 @@ class Renderer:
             self._marker_colors = group_colors(self.rig.labels, self._marker_groups)
             self._edges = triangle_edges(self.rig.triangles)
             self._line_buf = c.buffer(reserve=max(len(self._edges), 1) * 2 * 36)
-        self._fbo = self._fbo_float = None
-        self._readbuf = None
+        self._fb: dict[bool, dict] = {}  # floating -> framebuffers, made on first use
+        self._encoded = None  # the 8-bit target of resolve.frag
+        self._resolvers: dict[tuple[str, ...], tuple] = {}  # defines -> (program, vertex array)
+        self._readbufs: dict[int, bytearray] = {}  # bytes -> a readback buffer kept between frames
         self._pass(False)
 
     def _pass(self, floating: bool) -> dict:
@@ -318,7 +329,7 @@ class Renderer:
         vao = c.vertex_array(prog, [(self._rv_buf, " ".join(fmt), *names)], self._ibo)
         _set(prog, "u_texture", 0)
         p = {"prog": prog, "vao": vao, "oprog": None}
-        if self.overlays:
+        if self.overlays:  # drawn into the colour target alone (see _fbos)
             odefs = ("FLOAT_TARGETS",) if floating else ()
             oprog = c.program(vertex_shader=shader_variant("overlay.vert", odefs),
                               fragment_shader=shader_variant("overlay.frag", odefs))
@@ -361,29 +372,43 @@ class Renderer:
         _set(prog, "u_specular", specular)
 
     # ------------------------------------------------------------------ framebuffers
-    def _fbos(self, floating: bool):
-        """(draw fbos per attachment, resolve fbos per attachment, the MRT draw fbo, depth)."""
-        c, size, s = self.ctx, (self.width, self.height), self.samples
-        if floating:
-            if self._fbo_float is None:
-                draw = [c.renderbuffer(size, 4, samples=s, dtype="f4") for _ in range(3)]
-                res = [c.renderbuffer(size, 4, dtype="f4") for _ in range(3)] if s else draw
-                depth = c.depth_renderbuffer(size, samples=s)
-                self._fbo_float = self._make(draw, res, depth)
-            return self._fbo_float
-        if self._fbo is None:
-            draw = [c.renderbuffer(size, 4, samples=s)]
-            res = [c.renderbuffer(size, 4)] if s else draw
-            depth = c.depth_renderbuffer(size, samples=s)
-            self._fbo = self._make(draw, res, depth)
-        return self._fbo
+    def _fbos(self, floating: bool) -> dict:
+        """The framebuffers of the 8-bit or the float pass, made once.
 
-    def _make(self, draw, res, depth):
-        c = self.ctx
-        mrt = c.framebuffer(color_attachments=draw, depth_attachment=depth)
-        singles = [c.framebuffer(color_attachments=[rb]) for rb in draw]
-        resolved = [c.framebuffer(color_attachments=[rb]) for rb in res] if res is not draw else singles
-        return {"mrt": mrt, "draw": singles, "resolved": resolved}
+        ``mrt``: every draw target and the depth buffer; ``overlay``: the colour target and the
+        depth buffer (overlays leave Z and N alone); ``draw`` and ``resolved``: one framebuffer
+        per target before and after GL's MSAA resolve (the float pass; without MSAA the same
+        ones); ``color``: the texture resolve.frag reads, with its ``defines``. The 8-bit pass
+        stores sRGB-encoded colour (FRAMEBUFFER_SRGB off: as the shader wrote it) in an
+        SRGB8_ALPHA8 (multisample) texture that resolve.frag reads sample by sample, decoded;
+        GL's resolve of an 8-bit target would average the encoded values.
+        """
+        if floating in self._fb:
+            return self._fb[floating]
+        c, size, s = self.ctx, (self.width, self.height), self.samples
+        depth = c.depth_renderbuffer(size, samples=s)
+        if floating:
+            draw = [c.renderbuffer(size, 4, samples=s, dtype="f4") for _ in range(3)]
+            color = c.texture(size, 4, dtype="f4")
+            res = [color, *(c.renderbuffer(size, 4, dtype="f4") for _ in range(2))] if s else [color, *draw[1:]]
+            if not s:
+                draw = res
+            defines: tuple[str, ...] = ()
+        else:
+            color = c.texture(size, 4, samples=s, internal_format=_GL_SRGB8_ALPHA8)
+            draw = res = [color]
+            defines = (f"SAMPLES {s}",) if s else ()
+        singles = [c.framebuffer(color_attachments=[a]) for a in draw]
+        fb = {
+            "mrt": c.framebuffer(color_attachments=draw, depth_attachment=depth),
+            "overlay": c.framebuffer(color_attachments=[draw[0]], depth_attachment=depth),
+            "draw": singles,
+            "resolved": [c.framebuffer(color_attachments=[a]) for a in res] if res is not draw else singles,
+            "color": color,
+            "defines": defines,
+        }
+        self._fb[floating] = fb
+        return fb
 
     # ------------------------------------------------------------------ per frame
     def _geometry(self, positions, fbo) -> None:
@@ -455,12 +480,15 @@ class Renderer:
         model = self._model(head_transform)
         self._geometry(positions, mrt)
         bg = np.asarray(self.background, dtype=np.float32)
+        lin = srgb_to_linear(bg[:3]) * bg[3]  # linear, premultiplied
+        self.ctx.disable_direct(_GL_FRAMEBUFFER_SRGB)  # the 8-bit pass stores what its shaders encode
         if floating:
             mrt.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)  # every attachment 0 (Z, N coverage), depth far
-            col = np.append(srgb_to_linear(bg[:3]), bg[3])
+            col = np.append(lin, bg[3])
             fb["draw"][0].clear(*(float(x) for x in col))  # the colour attachment gets the background
-        else:
-            mrt.clear(*(float(x) for x in bg), depth=1.0)  # one 8-bit target: sRGB background
+        else:  # one 8-bit target: the sRGB encoding of the premultiplied background (bg if opaque)
+            col = bg if bg[3] == 1.0 else np.append(linear_to_srgb(lin), bg[3])
+            mrt.clear(*(float(x) for x in col), depth=1.0)
         mrt.use()
         self.ctx.enable(moderngl.DEPTH_TEST)
         self.ctx.disable(moderngl.CULL_FACE)
@@ -479,12 +507,35 @@ class Renderer:
         self._nrm_buf.bind_to_storage_buffer(4)
         ps["vao"].render(moderngl.TRIANGLES)
         if self.overlays:
+            fb["overlay"].use()
             self._draw_overlays(positions, model, ps)
-        if self.samples:
+        if self.samples and floating:
             for src, dst in zip(fb["draw"], fb["resolved"]):
                 self.ctx.copy_framebuffer(dst, src)
         check_gl(self.ctx, "rendering")
-        return fb["resolved"]
+        return fb
+
+    def _resolve_8bit(self, fb: dict) -> moderngl.Framebuffer:
+        """The 8-bit, straight-alpha sRGB frame of a drawn pass (resolve.frag), in an sRGB target."""
+        c = self.ctx
+        defines = fb["defines"]
+        if defines not in self._resolvers:
+            prog = c.program(vertex_shader=shader_source("resolve.vert"),
+                             fragment_shader=shader_variant("resolve.frag", defines))
+            _set(prog, "u_color", 2)
+            self._resolvers[defines] = (prog, c.vertex_array(prog, []))
+        if self._encoded is None:
+            self._encoded = c.framebuffer(color_attachments=[
+                c.texture((self.width, self.height), 4, internal_format=_GL_SRGB8_ALPHA8)])
+        self._encoded.use()
+        c.disable(moderngl.DEPTH_TEST)
+        fb["color"].use(2)
+        c.enable_direct(_GL_FRAMEBUFFER_SRGB)  # GL encodes the linear output
+        self._resolvers[defines][1].render(moderngl.TRIANGLES, vertices=3)
+        c.disable_direct(_GL_FRAMEBUFFER_SRGB)
+        c.enable(moderngl.DEPTH_TEST)
+        check_gl(c, "resolving the 8-bit frame")
+        return self._encoded
 
     def _draw_overlays(self, positions, model, ps) -> None:
         if positions is None:
@@ -519,15 +570,16 @@ class Renderer:
         """Read pixels into a buffer kept between frames, then one copy that flips the rows."""
         item = 1 if dtype == "f1" else 4
         size = self.width * self.height * components * item
-        if self._readbuf is None or len(self._readbuf) != size:
-            self._readbuf = bytearray(size)
-        fbo.read_into(self._readbuf, components=components, dtype=dtype, alignment=1)
-        a = np.frombuffer(self._readbuf, dtype=np.uint8 if dtype == "f1" else np.float32)
+        buf = self._readbufs.get(size)
+        if buf is None:
+            buf = self._readbufs[size] = bytearray(size)
+        fbo.read_into(buf, components=components, dtype=dtype, alignment=1)
+        a = np.frombuffer(buf, dtype=np.uint8 if dtype == "f1" else np.float32)
         return a.reshape(self.height, self.width, components)[::-1].copy()  # GL rows bottom-up
 
     # ------------------------------------------------------------------ public
     def render(self, positions=None, *, head_transform=None) -> np.ndarray:
-        """Render one frame: (H, W, 4) uint8, sRGB-encoded RGBA, row 0 at the top.
+        """Render one frame: (H, W, 4) uint8, sRGB-encoded RGBA with straight alpha, row 0 at the top.
 
         Parameters
         ----------
@@ -538,22 +590,35 @@ class Renderer:
             Head space -> scene (column-vector convention), applied after Eq. 8.
         """
         with self.ctx:
-            res = self._draw(positions, head_transform, floating=False)
-            return self._read(res[0], 4, "f1")
+            return self._read(self._resolve_8bit(self._draw(positions, head_transform, floating=False)), 4, "f1")
 
     def render_float(self, positions=None, *, head_transform=None) -> dict[str, np.ndarray]:
         """Render one frame in float: ``RGBA`` (H, W, 4) linear, ``Z`` (H, W), ``N`` (H, W, 3).
 
-        ``Z`` is the distance along the camera's view axis in scene units (mm), ``inf`` where
-        no surface is; ``N`` is the unit scene-space normal facing the camera, 0 where no
-        surface. At anti-aliased edges Z and N are coverage-weighted averages of the samples
-        that hit a surface. All float32, row 0 at the top.
+        ``RGBA`` is premultiplied by alpha (OpenEXR's convention; with an opaque background,
+        the default, alpha is 1 everywhere). ``Z`` is the distance along the camera's view axis
+        in scene units (mm), ``inf`` where no surface is; ``N`` is the unit scene-space normal
+        facing the camera, 0 where no surface. At anti-aliased edges Z and N are
+        coverage-weighted averages of the samples that hit the face. Overlays are in ``RGBA``
+        only. All float32, row 0 at the top.
         """
+        return self._render_float(positions, head_transform, with_8bit=False)[1]
+
+    def render_both(self, positions=None, *, head_transform=None) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """``(render(...), render_float(...))`` from one draw. The 8-bit frame is the float
+        frame's colour, unpremultiplied and sRGB-encoded (to within one 8-bit step of
+        :func:`mimika.render.linear_to_srgb`); it can differ from :meth:`render`'s by one step
+        where the 8-bit pass rounded a sample."""
+        return self._render_float(positions, head_transform, with_8bit=True)
+
+    def _render_float(self, positions, head_transform, *, with_8bit: bool):
         with self.ctx:
-            res = self._draw(positions, head_transform, floating=True)
+            fb = self._draw(positions, head_transform, floating=True)
+            res = fb["resolved"]
             rgba = self._read(res[0], 4, "f4")
             zc = self._read(res[1], 4, "f4")
             nc = self._read(res[2], 4, "f4")
+            png = self._read(self._resolve_8bit(fb), 4, "f1") if with_8bit else None
         cov = zc[..., 1]
         hit = cov > 0
         Z = np.full((self.height, self.width), np.inf, dtype=np.float32)
@@ -564,7 +629,7 @@ class Renderer:
         good = ln > 0
         nn[good] /= ln[good, None]
         N[hit] = nn
-        return {"RGBA": rgba, "Z": Z, "N": N}
+        return png, {"RGBA": rgba, "Z": Z, "N": N}
 
     @property
     def gl_renderer(self) -> str:

@@ -3,19 +3,20 @@
 //   ALBEDO_TEXTURE  albedo from u_texture (an SRGB8_ALPHA8 texture: the sampler returns linear
 //                   colour); otherwise the per-vertex colour (clay or weight map), linear.
 //   FLOAT_TARGETS   three float targets: linear colour, (view depth, coverage), world normal;
-//                   otherwise one 8-bit target that gets sRGB-encoded colour.
+//                   otherwise one 8-bit target that gets sRGB-encoded colour, per MSAA sample
+//                   (resolve.frag then averages the samples in linear light).
 #include "common.glsl"
 
 uniform sampler2D u_texture;
 
-in vec2 v_uv;
-in vec3 v_color;
-in vec3 v_diffuse;
-in vec3 v_specular;
+centroid in vec2 v_uv;
+centroid in vec3 v_color;
+centroid in vec3 v_diffuse;
+centroid in vec3 v_specular;
 #ifdef FLOAT_TARGETS
-in vec3 v_pos_view;
-in vec3 v_normal_view;
-in vec3 v_normal_world;
+centroid in vec3 v_pos_view;
+centroid in vec3 v_normal_view;
+centroid in vec3 v_normal_world;
 #endif
 
 layout(location = 0) out vec4 out_color;

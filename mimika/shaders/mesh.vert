@@ -3,6 +3,8 @@
 // vertex (filled by the CPU path or by skin.vert + normals.comp); UVs are per render vertex.
 // Lighting is evaluated here (see common.glsl). FLOAT_TARGETS (see mesh.frag) also passes the
 // view-space position and the view and world normals for the depth and normal targets.
+// Outputs are interpolated at the centroid of the covered samples: with MSAA, a pixel centre
+// outside a silhouette triangle would extrapolate them (negative colours, specks at edges).
 #include "common.glsl"
 layout(std430, binding = 0) readonly buffer Positions { float P[]; };
 layout(std430, binding = 4) readonly buffer Normals { float N[]; };
@@ -15,14 +17,14 @@ in int in_vertex;
 in vec2 in_uv;
 in vec3 in_color;
 
-out vec2 v_uv;
-out vec3 v_color;
-out vec3 v_diffuse;
-out vec3 v_specular;
+centroid out vec2 v_uv;
+centroid out vec3 v_color;
+centroid out vec3 v_diffuse;
+centroid out vec3 v_specular;
 #ifdef FLOAT_TARGETS
-out vec3 v_pos_view;
-out vec3 v_normal_view;
-out vec3 v_normal_world;
+centroid out vec3 v_pos_view;
+centroid out vec3 v_normal_view;
+centroid out vec3 v_normal_world;
 #endif
 
 void main() {

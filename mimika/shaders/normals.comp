@@ -20,7 +20,9 @@ void main() {
         vec3 a = pos(Fc[3 * f]);
         vec3 b = pos(Fc[3 * f + 1]);
         vec3 c = pos(Fc[3 * f + 2]);
-        s += cross(b - a, c - a);  // |cross| = 2 area
+        vec3 c2 = cross(b - a, c - a);  // |cross| = 2 area
+        // a face with a NaN corner (a missing marker's) adds nothing
+        s += any(isnan(c2)) || any(isinf(c2)) ? vec3(0.0) : c2;
     }
     float len = length(s);
     s = len > 0.0 ? s / len : vec3(0.0, 0.0, 1.0);

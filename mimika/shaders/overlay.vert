@@ -11,8 +11,7 @@ in vec3 in_pos;       // unit-sphere vertex, or a line end point
 in vec3 in_center;    // per instance
 in vec3 in_color;     // per instance
 
-out vec3 v_color;     // linear
-out float v_depth;    // distance along the view axis
+centroid out vec3 v_color;  // linear
 
 void main() {
     vec3 p = in_center + u_radius * in_pos;
@@ -20,6 +19,5 @@ void main() {
     vec3 diffuse, specular;
     light_terms(mat3(u_view) * in_pos, pv.xyz, diffuse, specular);
     v_color = u_lit ? in_color * diffuse + specular : in_color;
-    v_depth = -pv.z;
     gl_Position = u_proj * pv;
 }

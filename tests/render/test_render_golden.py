@@ -1,8 +1,13 @@
 """Golden images: the scanned head driven by the AnimFace Jaw take, on llvmpipe at 256x256.
 
-Tolerance (per frame): at most 0.1 % of pixels may differ by more than 2/255 in any channel.
-On llvmpipe the frames are byte-identical run to run; the tolerance is for other drivers.
-Regenerate with ``pytest tests/render --regen-golden`` (or ``MIMIKA_REGEN_GOLDEN=1``).
+Tolerance (per frame), for drivers other than the one that made the goldens:
+- at most 0.1 % of pixels may differ by more than 2/255 in any channel (a flipped edge sample);
+- and the mean signed difference, each value's capped at +-2/255, is at most 0.05/255 either
+  way: a shift of one step over a tenth of the picture fails (a 1 % change of a light or a
+  colour gain does), while rounding that flips either way on another driver averages out.
+On llvmpipe the frames are byte-identical run to run. Skinning is pinned to the CPU, as CI
+frame-diff jobs should pin it (docs/render.md). Regenerate with
+``pytest tests/render --regen-golden`` (or ``MIMIKA_REGEN_GOLDEN=1``).
 """
 
 from __future__ import annotations
@@ -20,12 +25,13 @@ GOLDEN = Path(__file__).parent / "golden"
 # frames, so `mimika diff tests/render/golden/ frames/` compares the same frames; 442: the jaw at its widest
 FRAMES = (1, 442, 801, 1211)
 THRESHOLD, MAX_FRACTION = 2 / 255, 0.001
+MAX_CAPPED_MEAN = 0.05  # in 1/255: |mean of clip(difference, -2, 2)| over every channel of every pixel
 
 
 @pytest.fixture(scope="module")
 def golden_renderer(jaw, gl_context):
     rig, pos, H, take, mesh = jaw
-    return Renderer(rig, mesh=mesh, width=256, height=256, ctx=gl_context)
+    return Renderer(rig, mesh=mesh, width=256, height=256, skinning="cpu", ctx=gl_context)
 
 
 @pytest.mark.parametrize("frame", FRAMES)
@@ -39,12 +45,14 @@ def test_jaw_frame_matches_golden(jaw, golden_renderer, ctx, frame, regen_golden
         pytest.skip(f"regenerated {path}")
     if not path.exists():
         pytest.fail(f"no golden image {path}; run pytest tests/render --regen-golden")
-    fd, per_px = compare_images(read_png(path), img, threshold=THRESHOLD, max_fraction=MAX_FRACTION)
-    if not fd.passed:
+    want = read_png(path)
+    fd, per_px = compare_images(want, img, threshold=THRESHOLD, max_fraction=MAX_FRACTION)
+    capped = np.clip(img.astype(int) - want, -2, 2).mean()
+    if not fd.passed or abs(capped) > MAX_CAPPED_MEAN:
         hp = write_png(tmp_path / f"diff.{frame:04d}.png", heatmap(per_px, threshold=THRESHOLD))
         write_png(tmp_path / f"got.{frame:04d}.png", img)
         pytest.fail(f"frame {frame}: {fd.fraction_over:.4%} of pixels over 2/255 (allowed 0.1 %), max "
-                    f"{fd.max_abs * 255:.0f}/255; heat map {hp}")
+                    f"{fd.max_abs * 255:.0f}/255, capped mean {capped:+.3f}/255 (allowed +-{MAX_CAPPED_MEAN}); heat map {hp}")
 
 
 def test_golden_frames_show_motion():

@@ -40,3 +40,18 @@ def test_normals_rotate_with_the_mesh(seed):
     R = Rotation.random(random_state=seed).as_matrix()
     vn = VertexNormals(s.faces, len(v))
     np.testing.assert_allclose(vn(v @ R.T), vn(v) @ R.T, atol=1e-5)
+
+
+def test_a_nan_vertex_leaves_its_neighbours_normals_finite():
+    """A missing marker makes its vertices NaN: the faces round them add nothing, so the
+    neighbours keep unit normals from their other faces and the NaN vertex gets +Z."""
+    s = trimesh.creation.icosphere(subdivisions=2, radius=50.0)
+    v = s.vertices.copy()
+    v[7] = np.nan
+    N = VertexNormals(s.faces, len(v))(v)
+    assert np.isfinite(N).all()
+    np.testing.assert_allclose(np.linalg.norm(N, axis=1), 1.0, atol=1e-6)
+    np.testing.assert_array_equal(N[7], [0.0, 0.0, 1.0])
+    ring = np.unique(s.faces[(s.faces == 7).any(axis=1)])
+    ring = ring[ring != 7]
+    np.testing.assert_allclose(N[ring], s.vertices[ring] / 50.0, atol=0.05)  # still about radial

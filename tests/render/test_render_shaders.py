@@ -13,7 +13,8 @@ import mimika
 from mimika.errors import RenderError
 from mimika.render.context import SHADER_PACKAGE, shader_source, shader_variant
 
-SHADERS = ("mesh.vert", "mesh.frag", "skin.vert", "normals.comp", "overlay.vert", "overlay.frag")
+SHADERS = ("mesh.vert", "mesh.frag", "skin.vert", "normals.comp", "overlay.vert", "overlay.frag",
+           "resolve.vert", "resolve.frag")
 
 
 @pytest.mark.parametrize("name", SHADERS)
@@ -45,6 +46,7 @@ def test_defines_go_after_the_version_line():
     assert shader_variant("mesh.frag", ()) == shader_source("mesh.frag")
     with pytest.raises(RenderError, match="identifier"):
         shader_variant("mesh.frag", ("A B",))
+    assert shader_variant("resolve.frag", ("SAMPLES 4",)).splitlines()[1] == "#define SAMPLES 4"
 
 
 VARIANTS = ((), ("ALBEDO_TEXTURE",), ("FLOAT_TARGETS",), ("ALBEDO_TEXTURE", "FLOAT_TARGETS"))
@@ -57,6 +59,8 @@ def test_all_shaders_compile(ctx, defs):
     ctx.program(vertex_shader=shader_variant("overlay.vert", odefs),
                 fragment_shader=shader_variant("overlay.frag", odefs)).release()
     ctx.program(vertex_shader=shader_source("skin.vert"), varyings=["out_pos"]).release()
+    rdefs = ("SAMPLES 4",) if "FLOAT_TARGETS" in defs else ()
+    ctx.program(vertex_shader=shader_source("resolve.vert"), fragment_shader=shader_variant("resolve.frag", rdefs)).release()
     ctx.compute_shader(shader_source("normals.comp")).release()
 
 

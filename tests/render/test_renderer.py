@@ -73,6 +73,18 @@ def test_gpu_and_cpu_skinning_agree_on_random_motion(jaw, head_renderers, seed):
     assert gpu.ctx.error == "GL_NO_ERROR"
 
 
+def test_a_missing_marker_gives_the_same_finite_normals_on_gpu_and_cpu(jaw, head_renderers, ctx):
+    rig, pos, *_ = jaw
+    _, gpu = head_renderers
+    p = pos[800].copy()
+    p[rig.labels.index("Chin")] = np.nan
+    P = gpu.skin_gpu(p)
+    assert np.isnan(P).any()  # the chin's vertices
+    N = gpu.gpu_normals()
+    assert np.isfinite(N).all()
+    np.testing.assert_allclose(N, VertexNormals(rig.faces, rig.n_vertices)(P), atol=1e-3)
+
+
 def test_cpu_and_gpu_paths_render_the_same_picture(jaw, head_renderers, ctx):
     rig, pos, H, *_ = jaw
     cpu, gpu = head_renderers
@@ -139,7 +151,8 @@ def test_exr_round_trip_and_depth_in_mm(jaw, tmp_path, ctx):
     np.testing.assert_allclose(centre, want, atol=1.0)
     assert np.isinf(back["Z"][0, 0]) and back["RGBA"][0, 0, 3] == pytest.approx(1.0)
     np.testing.assert_allclose(np.linalg.norm(back["N"][48, 48]), 1.0, atol=1e-4)
-    assert back["N"][48, 48, 2] > 0.5  # the face looks at the camera (+Z)
+    hit = np.isfinite(back["Z"])
+    assert np.median(back["N"][hit][:, 2]) > 0.5  # the face looks at the camera (+Z)
 
 
 def test_depth_of_a_plane_is_exact(ctx):
