@@ -83,3 +83,21 @@ void main() { y = linear_to_srgb(vec3(x, x * x, sqrt(x))); }"""
     want = np.where(lin <= 0.0031308, lin * 12.92, 1.055 * lin ** (1 / 2.4) - 0.055)
     np.testing.assert_allclose(got, want, atol=2e-4, rtol=0)  # 0.05/255
     assert np.abs(np.round(got * 255) - np.round(want * 255)).max() <= 1
+
+
+def test_every_shader_file_is_package_data():
+    """pyproject's package-data globs cover every file in mimika/shaders, so a wheel (not only
+    an editable install) has them: a wheel built when only *.glsl was listed had no mesh.vert."""
+    import fnmatch
+    import tomllib
+    from pathlib import Path
+
+    root = Path(mimika.__file__).parent
+    pyproject = root.parent / "pyproject.toml"
+    if not pyproject.is_file():
+        pytest.skip("mimika is installed without its source tree")
+    globs = tomllib.loads(pyproject.read_text())["tool"]["setuptools"]["package-data"]["mimika"]
+    files = [p.relative_to(root).as_posix() for p in (root / "shaders").iterdir() if p.suffix != ".py"]
+    assert set(SHADERS) <= {Path(f).name for f in files}
+    missing = [f for f in files if not any(fnmatch.fnmatch(f, g) for g in globs)]
+    assert missing == []
