@@ -62,7 +62,7 @@ def register(sub) -> None:
                         "as time code at the take's rate, so a step keeps the timing (1:240x2: time codes 1, 3, ..., 239)")
     p.add_argument("--markers", action="store_true", help="also write the markers as animated points")
     p.add_argument("--no-normals", action="store_true", help="a point cache without its per-frame normals (renderers "
-                   "compute them from the points; halves the file). Skeleton mode authors none by default")
+                   "compute them from the points; halves the file); needs --point-cache (skeleton mode authors none)")
     p.add_argument("--rest-normals", action="store_true", help="skeleton mode: author the rest normals (UsdSkel turns "
                    "them with the head only, so the moving face is lit as at rest; default none, the renderer computes them)")
     p.add_argument("--quiet", action="store_true", help="no summary line")
@@ -85,6 +85,9 @@ def run(args) -> int:
     if args.rest_normals and (args.point_cache or args.no_normals):
         other = "--point-cache (it writes per-frame normals)" if args.point_cache else "--no-normals"
         raise ExportError(f"--rest-normals is for skeleton mode; give it or {other}, not both")
+    if args.no_normals and not args.point_cache:
+        raise ExportError("--no-normals drops a point cache's per-frame normals; skeleton mode authors none "
+                          "already: add --point-cache, or leave --no-normals out")
     if args.neutral_frame is not None and not args.stabilize:
         raise ExportError("--neutral-frame picks the head-space pose of --stabilize; add --stabilize")
     if args.layout and not args.stabilize:

@@ -249,14 +249,14 @@ def test_retarget_max_gap_zero_leaves_gaps(tmp_path, samples):
 # ----------------------------------------------------------------------------- mimika export-usd
 def test_export_usd_normals_options(tmp_path, jaw_rig):
     """Skeleton mode authors no normals unless --rest-normals; a point cache has per-frame normals
-    unless --no-normals; contradictory options are one line, exit 2."""
+    unless --no-normals; contradictory options, and --no-normals where it would change nothing
+    (skeleton mode), are one line, exit 2."""
     from pxr import Usd, UsdGeom
 
     from mimika.io.usd import skinned_points
 
     jaw_rig, take = jaw_rig
-    cases = {"skel": [], "rest": ["--rest-normals"], "skel-no": ["--no-normals"],
-             "pc": ["--point-cache"], "pc-no": ["--point-cache", "--no-normals"]}
+    cases = {"skel": [], "rest": ["--rest-normals"], "pc": ["--point-cache"], "pc-no": ["--point-cache", "--no-normals"]}
     paths = {}
     for name, extra in cases.items():
         paths[name] = tmp_path / f"{name}.usda"
@@ -266,13 +266,13 @@ def test_export_usd_normals_options(tmp_path, jaw_rig):
         stage = Usd.Stage.Open(str(p))
         attr = UsdGeom.Mesh(stage.GetPrimAtPath("/Face/Head")).GetNormalsAttr()
         authored[name] = (attr.HasAuthoredValue(), attr.GetNumTimeSamples())
-    assert authored == {"skel": (False, 0), "rest": (True, 0), "skel-no": (False, 0), "pc": (True, 3), "pc-no": (False, 0)}
+    assert authored == {"skel": (False, 0), "rest": (True, 0), "pc": (True, 3), "pc-no": (False, 0)}
     # the animation itself is the same
-    for name in ("rest", "skel-no"):
-        assert_allclose(skinned_points(paths[name])[1], skinned_points(paths["skel"])[1], atol=1e-6)
-    for extra in (["--rest-normals", "--point-cache"], ["--rest-normals", "--no-normals"]):
+    assert_allclose(skinned_points(paths["rest"])[1], skinned_points(paths["skel"])[1], atol=1e-6)
+    for extra, needle in ((["--rest-normals", "--point-cache"], "--rest-normals"), (["--rest-normals", "--no-normals"], "--rest-normals"),
+                          (["--no-normals"], "skeleton mode authors none already: add --point-cache")):
         out = tmp_path / "bad.usda"
         r = subprocess.run([sys.executable, "-m", "mimika", "export-usd", str(take), "--rig", str(jaw_rig), "-o", str(out), *extra],
                            capture_output=True, text=True)
-        assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "--rest-normals" in r.stderr
+        assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and needle in r.stderr, r.stderr
         assert not out.exists()
