@@ -45,6 +45,21 @@ def warn_if_not_in_rig_space(rig, positions, what: str, fix: str | None = None) 
                       f"{retargeted})", MimikaWarning, stacklevel=2)
 
 
+def check_missing_fill(miss, rows, first_frame: int, what: str, error, quiet: bool) -> None:
+    """After :func:`mimika.engine.fill_missing_displacements`, for the take rows a command
+    writes: refuse a frame with no visible marker, and note (on stderr) how many of those rows'
+    samples took their marker-mesh neighbours' displacement."""
+    rows = np.asarray(rows)
+    if miss.unfilled[rows].any():
+        bad = int(rows[np.flatnonzero(miss.unfilled[rows].any(axis=1))[0]]) + first_frame
+        raise error(f"file frame {bad} has no visible marker; fill the take's gaps first (mimika clean)")
+    n = int(miss.filled[rows].sum())
+    if n and not quiet:
+        k = int(miss.filled[rows].any(axis=1).sum())
+        sys.stderr.write(f"mimika {what}: note: {n} missing marker samples in {k} of the {len(rows)} frames written took "
+                         "their marker-mesh neighbours' displacement (METHOD.md §10)\n")
+
+
 def add_training_options(p, what: str) -> None:
     """``--train-shapes NPZ`` and ``--train-ridge RHO`` (mimika rig, mimika retarget; docs/rig.md)."""
     p.add_argument("--train-shapes", metavar="NPZ",

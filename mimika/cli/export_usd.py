@@ -19,7 +19,15 @@ from pathlib import Path
 import numpy as np
 
 from mimika._atomic import check_not_input
-from mimika.cli.common import FrameRange, add_rig_mesh_options, frame_range_type, head_motion, read_rig_mesh, warn_if_not_in_rig_space
+from mimika.cli.common import (
+    FrameRange,
+    add_rig_mesh_options,
+    check_missing_fill,
+    frame_range_type,
+    head_motion,
+    read_rig_mesh,
+    warn_if_not_in_rig_space,
+)
 from mimika.engine.rig import N_INFLUENCES, Rig
 from mimika.errors import ExportError
 from mimika.io.layout import read_layout
@@ -114,12 +122,7 @@ def run(args) -> int:
     # markers missing after gap filling take their marker-mesh neighbours' displacement (METHOD §10)
     pos, miss = fill_missing_displacements(rig, take.positions[:, rig.order_of(take.labels)])
     warn_if_not_in_rig_space(rig, pos, "export-usd", None if head_T is not None else " needs its --head-transforms")
-    if miss.unfilled[rows].any():
-        bad = int(rows[np.flatnonzero(miss.unfilled[rows].any(axis=1))[0]]) + first
-        raise ExportError(f"file frame {bad} has no visible marker; fill the take's gaps first (mimika clean)")
-    if miss.n_filled and not args.quiet:
-        sys.stderr.write(f"mimika export-usd: note: {miss.n_filled} missing marker samples took their marker-mesh "
-                         "neighbours' displacement (METHOD.md §10)\n")
+    check_missing_fill(miss, rows, first, "export-usd", ExportError, args.quiet)
     rep = write_skel(
         out,
         rig,

@@ -15,6 +15,7 @@ from mimika.cli.common import (
     FrameRange,
     Progress,
     add_rig_mesh_options,
+    check_missing_fill,
     frame_range_type,
     head_motion,
     output_pattern_type,
@@ -135,12 +136,7 @@ def run(args) -> int:
     pos, miss = fill_missing_displacements(rig, take.positions[:, order])
     warn_if_not_in_rig_space(rig, pos, "render", None if head_T is not None else ", with its head motion, renders with --head-transforms (a retarget run's) or --stabilize --layout")
     sel = np.asarray(frames) - first
-    if miss.unfilled[sel].any():
-        bad = int(sel[np.flatnonzero(miss.unfilled[sel].any(axis=1))[0]]) + first
-        raise RenderError(f"file frame {bad} has no visible marker; fill the take's gaps first (mimika clean)")
-    if miss.n_filled and not args.quiet:
-        sys.stderr.write(f"mimika render: note: {miss.n_filled} missing marker samples took their marker-mesh "
-                         "neighbours' displacement (METHOD.md §10)\n")
+    check_missing_fill(miss, sel, first, "render", RenderError, args.quiet)
     t0 = time.perf_counter()
     written = []
     with Progress(len(frames), "render", quiet=args.quiet) as bar:

@@ -86,3 +86,20 @@ def test_the_summary_names_the_worst_folded_frame(tmp_path, rig_file, head_take,
     rig, t = Rig.load(rig_file), read_take(head_take)
     want = turned_faces(rig, t.positions[[0, 20, 40]][:, rig.order_of(t.labels)], frame_numbers=[1, 21, 41])
     assert want.lines()[0] in out.splitlines()
+
+
+@pytest.mark.parametrize("command", ["render", "export-usd"])
+def test_the_missing_marker_note_counts_the_frames_written(tmp_path, rig_file, head_take, capsys, command):
+    """A gap over file frames 30..39 in one marker and 50..51 in another: of the frames written
+    (1, 11, ..., 51), 31 and 51 hold one missing sample each; the note counts those two, not the
+    take's 12."""
+    t = read_take(head_take)
+    pos = t.positions.copy()
+    pos[29:39, 3] = np.nan
+    pos[49:51, 7] = np.nan
+    gappy = write_take(t.replace(positions=pos), tmp_path / "gappy.c3d")
+    out = tmp_path / ("f.####.png" if command == "render" else "f.usda")
+    extra = ["--size", "32x32", "--samples", "0"] if command == "render" else []
+    assert main([command, str(gappy), "--rig", str(rig_file), "-o", str(out), "--frames", "1:51x10", *extra]) == 0
+    err = capsys.readouterr().err
+    assert f"mimika {command}: note: 2 missing marker samples in 2 of the 6 frames written took" in err, err
