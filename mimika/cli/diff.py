@@ -43,7 +43,8 @@ def parse_fraction(text: str) -> float:
 def register(sub) -> None:
     p = sub.add_parser("diff", help="compare two frame sequences or point caches (exit 0 same, 1 differ, 2 bad input)",
                        description="Compare REF and OUT: images (files or folders of numbered .png/.exr frames "
-                       "matched by frame number) or, with --geometry, point caches (.npy/.npz of (F, n, 3), mm).")
+                       "matched by frame number; an EXR's RGBA channels, not its Z and N) or, with --geometry, "
+                       "point caches (.npy/.npz of (F, n, 3), mm).")
     p.add_argument("ref")
     p.add_argument("out")
     p.add_argument("--threshold", type=parse_fraction, default=None,

@@ -1,7 +1,8 @@
 """The frame-diff engine behind ``mimika diff``: compare rendered frames or point caches.
 
 Images are compared per pixel as the largest absolute difference over the RGBA channels, in
-[0, 1] units for PNG (8-bit values / 255) and in linear scene units for EXR. A frame passes when
+[0, 1] units for PNG (8-bit values / 255) and in linear scene units for EXR (its RGBA; the Z
+and N channels are not compared: geometry is compared as point caches). A frame passes when
 the fraction of pixels whose difference exceeds ``threshold`` is at most ``max_fraction``
 (defaults 2/255 and 0.1 %). Also reported: the maximum difference, RMSE, PSNR (peak 1) and the
 FLIP mean where the optional ``flip-evaluator`` package is importable.
