@@ -14,7 +14,7 @@ import numpy as np
 from mimika._atomic import atomic_path, check_not_input
 from mimika.cli.common import non_negative_seconds, positive_number
 from mimika.engine import fill_gaps_report, lowpass_report, resample_report, stabilize_report
-from mimika.engine.filters import check_lowpass_cutoff, check_resample_rate, resampled_frames
+from mimika.engine.filters import MAX_FILTER_ORDER, check_lowpass_cutoff, check_resample_rate, resampled_frames
 from mimika.errors import OutputError
 from mimika.io import read_layout, read_take, write_take
 from mimika.io.c3d import check_c3d_frames, read_c3d_extras
@@ -45,7 +45,7 @@ def register(subparsers) -> None:
     p.add_argument("--transforms", metavar="NPZ",
                    help="with --stabilize: write the head transforms (F, 4, 4) and residuals (F,) to this .npz")
     p.add_argument("--lowpass", type=positive_number, metavar="HZ", help="zero-lag Butterworth low-pass cutoff, Hz")
-    p.add_argument("--order", type=int, default=None, help="Butterworth order of --lowpass (default 4)")
+    p.add_argument("--order", type=int, default=None, help="Butterworth order of --lowpass, 1..16 (default 4)")
     p.add_argument("--rate", type=positive_number, metavar="HZ", help="resample to this rate, Hz")
     p.set_defaults(func=run, _parser=p)
 
@@ -60,6 +60,8 @@ def run(args) -> int:
         parser.error("--neutral-frame picks the head-space pose of --stabilize; add --stabilize")
     if args.order is not None and args.lowpass is None:
         parser.error("--order is the filter order of --lowpass; add --lowpass HZ")
+    if args.order is not None and not 1 <= args.order <= MAX_FILTER_ORDER:
+        parser.error(f"--order must be 1..{MAX_FILTER_ORDER}, got {args.order}")
     if args.max_gap_frames is not None and args.max_gap_frames < 0:
         parser.error(f"--max-gap-frames must be >= 0, got {args.max_gap_frames}")
     inputs = [args.take, args.layout]

@@ -101,6 +101,24 @@ def check_whole(value, *, name: str, minimum=None, error: type[Exception] = Reco
     return int(_scalar(value))
 
 
+#: The largest finite regularisation weight taken (lam_fit, lam_affine, the training ridge).
+#: Beyond it the regularised result equals its ``inf`` limit to float32 precision, while
+#: weights near the float64 maximum overflow when scaled by squared lengths.
+MAX_REGULARISER = 1e12
+
+
+def check_regulariser(value, *, name: str, error: type[Exception], minimum: float = 0.0) -> float:
+    """A regularisation weight: a number > ``minimum`` (>= when ``minimum`` > 0) and at most
+    :data:`MAX_REGULARISER`, or ``inf`` (the limit, where that rule is exact)."""
+    ok = is_number(value)
+    v = float(_scalar(value)) if ok else math.nan
+    low_ok = v >= minimum if minimum > 0 else v > 0
+    if not ok or math.isnan(v) or not low_ok or (math.isfinite(v) and v > MAX_REGULARISER):
+        least = f">= {minimum:g}" if minimum > 0 else "> 0"
+        raise error(f"{name} must be a number {least} and at most {MAX_REGULARISER:g}, or inf (the limit), got {short_repr(value)}")
+    return v
+
+
 def check_positive(value, *, name: str, error: type[Exception] = RecordError, zero: bool = False,
                    inf: bool = False) -> float:
     """``value`` as a float > 0 (>= 0 with ``zero``; ``inf`` allowed with ``inf``, for a rule that

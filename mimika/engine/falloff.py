@@ -23,7 +23,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import dijkstra
 
-from mimika.engine._checks import is_whole
+from mimika.engine._checks import is_whole, short_repr
 from mimika.engine.meshgraph import edge_graph, mesh_edges
 from mimika.engine.rig import N_INFLUENCES
 from mimika.errors import RigError
@@ -32,6 +32,9 @@ __all__ = ["border_vertices", "border_distances", "smoothstep_falloff", "falloff
 
 #: A band vertex whose scale s falls below this stays static (its weights would round to 0).
 MIN_SCALE = 1e-6
+#: Most weight-smoothing iterations taken: each is one sparse product over the expressive area;
+#: the default is 5, and a few hundred already spread a weight across the whole area.
+MAX_SMOOTH_ITERATIONS = 1000
 
 
 def border_vertices(faces, expressive) -> np.ndarray:
@@ -188,8 +191,8 @@ def smooth_weights(
     influences : (n, 6) int32, weights : (n, 6) float32, sorted largest first, rows padded with
     the first marker at weight 0 (new arrays).
     """
-    if not is_whole(iterations, 0):
-        raise RigError(f"smooth_iterations must be an integer >= 0, got {iterations!r}")
+    if not is_whole(iterations, 0) or iterations > MAX_SMOOTH_ITERATIONS:
+        raise RigError(f"smooth_iterations must be an integer in 0..{MAX_SMOOTH_ITERATIONS}, got {short_repr(iterations)}")
     it = int(iterations)
     infl = np.array(influences, dtype=np.int32)
     w = np.array(weights, dtype=np.float32)

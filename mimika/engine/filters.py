@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.interpolate import CubicSpline
 
-from mimika.engine._checks import is_whole
+from mimika.engine._checks import is_whole, short_repr
 from mimika.engine.cleanup import FilterReport, runs
 from mimika.engine.records import Take
 from mimika.errors import RecordError
@@ -19,6 +19,10 @@ __all__ = ["lowpass", "lowpass_report", "resample", "resample_report", "resample
 
 #: Largest resampling factor that :func:`resample` accepts (:func:`check_resample_rate`): beyond it
 #: the output is interpolation only, and a mistyped 1e9 Hz would ask for 200 GB.
+#: Highest Butterworth order of the one-way low-pass (the forward-backward filter doubles it).
+#: Mocap clean-up uses 2 to 4; past about 100 scipy's design loses precision and a take is
+#: wrecked (markers moved by metres at order 300), so the order is bounded well below that.
+MAX_FILTER_ORDER = 16
 MAX_UPSAMPLE = 16
 
 
@@ -84,8 +88,8 @@ def lowpass_report(take: Take, cutoff_hz: float, *, order: int = 4) -> tuple[Tak
     report : FilterReport
     """
     fc = check_lowpass_cutoff(take, cutoff_hz)
-    if not is_whole(order, 1):
-        raise RecordError(f"filter order must be a positive integer, got {order!r}")
+    if not is_whole(order, 1) or order > MAX_FILTER_ORDER:
+        raise RecordError(f"filter order must be an integer in 1..{MAX_FILTER_ORDER}, got {short_repr(order)}")
     from scipy.signal import butter, sosfiltfilt  # here: scipy.signal pulls in scipy.stats, 0.3 s of every start-up
 
     sos = butter(int(order), fc, btype="low", fs=take.rate, output="sos")

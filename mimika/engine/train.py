@@ -37,6 +37,7 @@ import hashlib
 
 import numpy as np
 
+from mimika.engine._checks import check_regulariser
 from mimika.engine.falloff import falloff_band
 from mimika.engine.records import ExampleShapes
 from mimika.engine.rig import N_INFLUENCES, Rig
@@ -171,12 +172,7 @@ def train_rig(rig: Rig, shapes: ExampleShapes, *, ridge: float = DEFAULT_TRAIN_R
         Shapes of another mesh, a bad ridge, examples that move no marker or too large to
         square in float64, a rig whose provenance lacks a usable falloff width.
     """
-    try:
-        r = float(ridge)
-    except (TypeError, ValueError):
-        raise RigError(f"ridge must be a number >= {MIN_TRAIN_RIDGE:g} (or inf), got {ridge!r}") from None
-    if not r >= MIN_TRAIN_RIDGE:
-        raise RigError(f"ridge must be a number >= {MIN_TRAIN_RIDGE:g} (or inf), got {ridge!r}")
+    r = check_regulariser(ridge, name="ridge", error=RigError, minimum=MIN_TRAIN_RIDGE)
     falloff = _recorded_falloff(rig)
     deltas = _check_shapes(rig, shapes)
     S = deltas.shape[0]

@@ -23,6 +23,7 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
+from mimika.engine._checks import check_regulariser
 from mimika.engine.marker_mesh import MarkerMesh
 from mimika.engine.records import MarkerLayout
 from mimika.engine.rig import N_INFLUENCES
@@ -243,9 +244,7 @@ def fit_control_points(marker_mesh: MarkerMesh, vertices, owner, barycentric, /,
     (E, 3) float64, mm: control point of each edge of ``marker_mesh.edges``.
     """
     v, o = _check_owner(marker_mesh, vertices, owner)
-    lam = float(lam_fit)
-    if not lam > 0:
-        raise RigError(f"lam_fit must be > 0 (or inf), got {lam_fit!r}")
+    lam = check_regulariser(lam_fit, name="lam_fit", error=RigError)
     edges = marker_mesh.edges
     E = len(edges)
     mid = 0.5 * (marker_mesh.positions[edges[:, 0]] + marker_mesh.positions[edges[:, 1]])  # (E, 3)
@@ -336,9 +335,7 @@ def edge_coefficients(
     markers : (E, 4) int64, from :func:`edge_markers` with unused markers set to -1
     coeffs : (E, 4) float64, rows sum to 1; 0 where the marker is unused
     """
-    lam = float(lam_affine)
-    if not lam > 0:
-        raise RigError(f"lam_affine must be > 0 (or inf), got {lam_affine!r}")
+    lam = check_regulariser(lam_affine, name="lam_affine", error=RigError)
     pts = marker_mesh.positions
     em = edge_markers(marker_mesh)  # (E, 4)
     E = len(em)

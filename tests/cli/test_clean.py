@@ -84,6 +84,13 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, gappy_csv, capsys):
     assert "cutoff must lie in" in err
     assert out == ""  # refused before reading on to the gap filling
     assert not (tmp_path / "o.csv").exists()
+    # an absurd filter order wrecked the take (exit 0, markers metres off); refused before the work
+    with pytest.raises(SystemExit) as exc:
+        main(["clean", str(gappy_csv), "-o", str(tmp_path / "o.csv"), "--lowpass", "5", "--order", "300"])
+    assert exc.value.code == 2
+    out, err = capsys.readouterr()
+    assert "--order must be 1..16, got 300" in err and out == ""
+    assert not (tmp_path / "o.csv").exists()
 
 
 def test_a_c3d_output_is_checked_with_the_frames_resampling_gives(tmp_path, capsys):

@@ -290,3 +290,36 @@ def test_complex_or_text_positions_are_refused_not_cast():
         deform(rig, rig.rest_markers.astype(complex))
     with pytest.raises(RecordError, match="got complex values"):
         Take(LABELS, REST[None].astype(complex), 60.0)
+
+
+def test_absurd_orders_iterations_and_regularisers_are_refused_not_run():
+    """A filter order of 300 moved markers by metres, 1e11 smoothing iterations ran for ever, and
+    lam_fit 1e308 overflowed to a ValueError (a CLI fuzz found all three); the bounds hold, and
+    the largest values inside them, and inf for the regularisers, still work."""
+    from _rigdata import curved_grid, jittered_markers
+
+    from mimika.engine._checks import MAX_REGULARISER
+    from mimika.engine.falloff import MAX_SMOOTH_ITERATIONS
+    from mimika.engine.filters import MAX_FILTER_ORDER
+    from mimika.errors import RigError
+
+    rng = np.random.default_rng(1)
+    t = np.linspace(0, 4, 240)
+    long = Take(LABELS, REST + np.sin(2 * np.pi * t)[:, None, None] + rng.normal(0, 0.1, (240, 4, 3)), 60.0)
+    with pytest.raises(RecordError, match=rf"filter order must be an integer in 1\.\.{MAX_FILTER_ORDER}, got 300"):
+        lowpass(long, 5.0, order=300)
+    kept = lowpass(long, 5.0, order=MAX_FILTER_ORDER)  # a 1 Hz motion passes a 5 Hz cut-off
+    np.testing.assert_allclose(kept.positions[40:-40], long.positions[40:-40], atol=0.5)
+    infl, w = np.zeros((3, 6), np.int32), np.eye(3, 6, dtype=np.float32)
+    with pytest.raises(RigError, match=rf"smooth_iterations must be an integer in 0\.\.{MAX_SMOOTH_ITERATIONS}"):
+        smooth_weights(np.array([[0, 1, 2]]), infl, w, np.ones(3, bool), np.zeros(3, bool), 10**11)
+    v, f = curved_grid(20, 20)
+    ids = jittered_markers(v, 3, 100.0, 0.0, rng)
+    labels = tuple(f"M{i}" for i in range(len(ids)))
+    grid, markers, lay = trimesh.Trimesh(v, f, process=False), dict(zip(labels, v[ids])), MarkerLayout(labels)
+    for name in ("lam_fit", "lam_affine"):
+        with pytest.raises(RigError, match=rf"{name} must be a number > 0 and at most 1e\+12, or inf \(the limit\), got 1e\+308"):
+            build_rig(grid, markers, lay, **{name: 1e308})
+    edge = build_rig(grid, markers, lay, lam_fit=MAX_REGULARISER, lam_affine=MAX_REGULARISER)
+    linear = build_rig(grid, markers, lay, lam_fit=float("inf"), lam_affine=float("inf"))
+    np.testing.assert_allclose(edge.weights, linear.weights, atol=1e-6)  # the bound is the limit, to float32
