@@ -31,6 +31,7 @@ from mimika.cli.common import (
 from mimika.engine.rig import N_INFLUENCES, Rig
 from mimika.errors import ExportError
 from mimika.io.layout import read_layout
+from mimika.io.mesh import mesh_files
 from mimika.io.usd import SUFFIXES, write_skel
 
 from mimika.engine.missing import fill_missing_displacements
@@ -100,7 +101,7 @@ def run(args) -> int:
         raise ExportError("--neutral-frame picks the head-space pose of --stabilize; add --stabilize")
     if args.layout and not args.stabilize:
         raise ExportError("--layout gives --stabilize its rigid markers; add --stabilize")
-    inputs = [args.take, args.rig, args.mesh, args.layout, args.head_transforms]
+    inputs = [args.take, args.rig, *(mesh_files(args.mesh) if args.mesh else ()), args.layout, args.head_transforms]
     check_not_input(out, inputs)
     if args.mesh and out.suffix.lower() != ".usdz":  # a texture is written beside .usda/.usdc
         check_not_input(out.with_name(f"{out.stem}_basecolor.png"), inputs)

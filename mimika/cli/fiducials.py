@@ -15,7 +15,7 @@ from mimika.cli.common import LOW_CONFIDENCE
 from mimika.engine.fiducials import check_fiducials, detect_fiducials
 from mimika.errors import MimikaWarning, OutputError
 from mimika.io.fiducials import load_fiducial_template, read_fiducials, write_fiducials, write_preview
-from mimika.io.mesh import check_head_size, read_mesh
+from mimika.io.mesh import check_head_size, mesh_files, read_mesh
 
 __all__ = ["register", "run"]
 
@@ -37,7 +37,7 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    inputs = [args.scan, args.given]
+    inputs = [*mesh_files(args.scan), args.given]  # the scan with its sidecar and texture
     check_not_input(args.output, inputs)
     if Path(args.output).suffix.lower() != ".json":
         raise OutputError(f"-o must end in .json, got {args.output!r}")

@@ -25,6 +25,7 @@ from mimika.cli.common import (
 from mimika.engine.rig import Rig
 from mimika.errors import ExportError, RenderError
 from mimika.io.layout import read_layout
+from mimika.io.mesh import mesh_files
 from mimika.render.camera import parse_camera
 from mimika.render.images import write_exr, write_png
 from mimika.render.movie import FFMPEG_MISSING, ffmpeg_path, write_mp4
@@ -115,7 +116,7 @@ def run(args) -> int:
     suffix = pattern.suffix
     if suffix not in ("png", "exr"):
         raise RenderError(f"the output pattern must end in .png or .exr, got .{suffix}")
-    inputs = [take_path, args.rig, args.mesh, args.layout, args.head_transforms]
+    inputs = [take_path, args.rig, *(mesh_files(args.mesh) if args.mesh else ()), args.layout, args.head_transforms]
     # each frame's file and, for PNG with --exr, the EXR beside it; all checked before the first is drawn
     outs = {}
     for fr in frames:

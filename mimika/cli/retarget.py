@@ -26,7 +26,7 @@ from mimika.engine.train import train_rig, training_summary
 from mimika.errors import RetargetError
 from mimika.io import load_fiducial_template, read_shapes, read_fiducials, read_layout, read_mesh, read_take, write_fiducials, write_take
 from mimika.io.c3d import c3d_frames_problem, read_c3d_extras
-from mimika.io.mesh import check_head_size
+from mimika.io.mesh import check_head_size, mesh_files
 
 __all__ = ["register", "run", "parse_gain"]
 
@@ -80,7 +80,7 @@ def register(subparsers) -> None:
 def run(args) -> int:
     out = Path(args.output)
     ridge = training_ridge(args, "scan")
-    inputs = [args.take, args.layout, args.target, args.target_fiducials, args.train_shapes]
+    inputs = [args.take, args.layout, *mesh_files(args.target), args.target_fiducials, args.train_shapes]
     if out.exists() and not out.is_dir():
         raise RetargetError(f"--output must be a folder, got the file {str(out)!r}")
     layout = read_layout(args.layout)

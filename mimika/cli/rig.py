@@ -42,7 +42,7 @@ from mimika.engine.weights import negative_weight_counts, weight_jumps
 from mimika.errors import MimikaWarning, RigError
 from mimika.io.layout import read_layout
 from mimika.io.markers import read_markers
-from mimika.io.mesh import UNITS, check_head_size, read_mesh
+from mimika.io.mesh import UNITS, check_head_size, mesh_files, read_mesh
 from mimika.io.shapes import read_shapes
 from mimika.io.weightmap import write_weight_glb
 
@@ -133,7 +133,7 @@ def run(args) -> int:
     if args.marker and not args.export_colored:
         raise RigError("--marker needs --export-colored GLB")
     ridge = training_ridge(args)
-    inputs = [args.mesh, args.layout, args.markers, args.train_shapes]  # check_not_input skips None
+    inputs = [*mesh_files(args.mesh), args.layout, args.markers, args.train_shapes]  # check_not_input skips None
     check_not_input(out, inputs)
     if args.export_colored:
         if Path(args.export_colored).suffix.lower() != ".glb":

@@ -22,9 +22,11 @@ other as mm. Orientation is never changed: meshes are expected +Y up, facing +Z.
 from __future__ import annotations
 
 import io
+import json
 import os
 import re
 import tomllib
+import urllib.parse
 import warnings
 from pathlib import Path
 
@@ -36,7 +38,7 @@ from mimika.engine._checks import is_number
 from mimika.engine.meshprep import preprocess_mesh
 from mimika.errors import MeshFormatError, MimikaWarning
 
-__all__ = ["read_mesh", "read_sidecar", "check_head_size", "UNITS", "MESH_SUFFIXES", "HEAD_SIZE_MM"]
+__all__ = ["read_mesh", "read_sidecar", "mesh_files", "check_head_size", "UNITS", "MESH_SUFFIXES", "HEAD_SIZE_MM"]
 
 #: The largest side of a face or head scan's bounding box, mm: a face is about 150-300 mm, a
 #: head and neck up to about 500. Outside this range the units are wrong (check_head_size).
@@ -170,8 +172,50 @@ def _texture_files(folder: Path, rest: str) -> list[Path]:
     return []
 
 
+def mesh_files(path: str | os.PathLike) -> list[str]:
+    """The files that reading the mesh at ``path`` reads, which a command must never overwrite:
+    the mesh, its sidecar and the sidecar's texture, the material and texture files an OBJ
+    names, and the buffers and images a .gltf names (those that exist). No geometry is parsed.
+    """
+    p = Path(path)
+    out = [str(p)]
+    side = p.with_name(p.stem + ".mimika.toml")
+    if side.is_file():
+        out.append(str(side))
+        try:
+            tex = read_sidecar(p).get("texture")
+        except MeshFormatError:
+            tex = None  # a bad sidecar is read_mesh's error to give
+        if isinstance(tex, str):
+            out.append(str(p.parent / tex))
+    return out + _side_files(p)
+
+
+def _gltf_files(path: Path) -> list[str]:
+    """The external buffers and images a .gltf names by relative URI, that exist."""
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError, RecursionError):
+        return []
+    if not isinstance(doc, dict):
+        return []
+    out = []
+    for key in ("buffers", "images"):
+        items = doc.get(key)
+        for item in items if isinstance(items, list) else []:
+            uri = item.get("uri") if isinstance(item, dict) else None
+            if isinstance(uri, str) and uri and not uri.startswith("data:") and "://" not in uri:
+                f = path.parent / urllib.parse.unquote(uri)
+                if f.is_file():
+                    out.append(str(f))
+    return out
+
+
 def _side_files(path: Path) -> list[str]:
-    """The material (``mtllib``) and texture (``map_*``) files an OBJ names, that exist."""
+    """The material (``mtllib``) and texture (``map_*``) files an OBJ names, and the buffers and
+    images a .gltf names, that exist."""
+    if path.suffix.lower() == ".gltf":
+        return _gltf_files(path)
     if path.suffix.lower() != ".obj":
         return []
     out = []
@@ -380,7 +424,7 @@ def read_mesh(
         mimika_units_from=origin,
         mimika_scale=factor,
         mimika_source=str(path),
-        mimika_inputs=[str(path), *_side_files(path)],
+        mimika_inputs=mesh_files(path),
         mimika_vertex_map=first_source[order].astype(np.int64),
     )
     if int((~keep).sum()):

@@ -26,7 +26,7 @@ from mimika.frames import FrameRange
 from mimika.engine.filters import check_lowpass_cutoff, check_resample_rate, resampled_frames
 from mimika.io import read_layout, read_mesh, read_take
 from mimika.io.c3d import check_c3d_frames
-from mimika.io.mesh import check_head_size
+from mimika.io.mesh import check_head_size, mesh_files
 from mimika.io.usd import SUFFIXES as USD_SUFFIXES
 from mimika.render.camera import parse_camera
 
@@ -536,7 +536,7 @@ def check_job_inputs(job: JobSpec) -> None:
             raise JobError(f"gains.{name}: expected a group of the layout ({sorted(layout.groups)}), got {name!r}")
     inputs = {Path(x).resolve() for x in (*job.takes, job.layout, job.source)}
     for i, t in enumerate(job.targets):
-        inputs |= {Path(x).resolve() for x in (t.mesh, t.fiducials, t.train_shapes) if x is not None}
+        inputs |= {Path(x).resolve() for x in (*mesh_files(t.mesh), t.fiducials, t.train_shapes) if x is not None}
         try:  # the units: a wrong one fails every unit of the target, so say it before any starts
             mesh = read_mesh(t.mesh, units=t.units, scale=t.scale)
         except (MimikaError, OSError):

@@ -244,3 +244,31 @@ def test_read_exr_holds_back_openexrs_lines_and_gives_back_both_streams(tmp_path
     got = capfd.readouterr()
     assert got.out == "out after\n" and got.err == "err after\n"
     assert read_exr(good)["RGBA"].shape == (32, 32, 4)
+
+
+@pytest.mark.parametrize("command", ["fiducials", "render", "export-usd"])
+def test_the_scans_sidecar_texture_is_an_input_no_output_may_overwrite(capsys, tmp_path, samples, retarget_out, command):
+    """A sidecar ``texture`` is read with the mesh; outputs named like it (a preview, a frame, the
+    USD's base-colour file) were written over it with exit 0 (found by a CLI fuzz)."""
+    from PIL import Image
+
+    src = samples / "lee-perry-smith-head"
+    tex = {"fiducials": "prev.png", "render": "f.0001.png", "export-usd": "jaw_basecolor.png"}[command]
+    d = tmp_path / "scan"
+    d.mkdir()
+    (d / "head.glb").write_bytes((src / "LeePerrySmith.glb").read_bytes())
+    (d / "head.mimika.toml").write_text(f'scale = 43.0\ntexture = "{tex}"\nflip_v = true\n')
+    Image.open(src / "Map-COL.jpg").resize((64, 64)).save(d / tex)
+    before = (d / tex).read_bytes()
+    rig, take = str(retarget_out / "rig.npz"), str(retarget_out / "Nose.c3d")
+    argv = {
+        "fiducials": ["fiducials", str(d / "head.glb"), "-o", str(d / "f.json"), "--preview", str(d / tex)],
+        "render": ["render", take, "--rig", rig, "--mesh", str(d / "head.glb"), "--frames", "1:2", "--size", "32x32",
+                   "-o", str(d / "f.####.png")],
+        "export-usd": ["export-usd", take, "--rig", rig, "--head-transforms", str(retarget_out / "head_transforms.npy"),
+                       "--mesh", str(d / "head.glb"), "--frames", "1:3", "-o", str(d / "jaw.usda")],
+    }[command]
+    line = _one_line_exit_2(capsys, argv)
+    assert str(d / tex) in line, line
+    assert (d / tex).read_bytes() == before
+    assert sorted(p.name for p in d.iterdir()) == sorted(["head.glb", "head.mimika.toml", tex])

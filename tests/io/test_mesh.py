@@ -330,3 +330,20 @@ def test_the_files_an_obj_names_are_recorded_with_spaces_and_several_mtllibs(tmp
     with pytest.warns(MimikaWarning, match="material file 'c_missing.mtl' is missing"):
         got = {Path(x).name for x in read_mesh(p, units="mm").metadata["mimika_inputs"]}
     assert got == {"m.obj", "my head.mtl", "my head_basecolor.png", "b.mtl", "b.png"}
+
+
+def test_mesh_files_lists_what_reading_the_mesh_reads(tmp_path, head_path):
+    """The mesh, its sidecar and the sidecar's texture, and a .gltf's external buffers and
+    images (not data: URIs, not files that are absent): what no command may overwrite."""
+    from mimika.io.mesh import mesh_files
+
+    g = tmp_path / "face.gltf"
+    g.write_text('{"buffers": [{"uri": "face%20data.bin"}, {"uri": "data:application/octet-stream;base64,AA=="}],'
+                 ' "images": [{"uri": "skin.png"}, {"uri": "gone.png"}]}')
+    (tmp_path / "face data.bin").write_bytes(b"\0" * 4)
+    (tmp_path / "skin.png").write_bytes(b"png")
+    (tmp_path / "face.mimika.toml").write_text('units = "mm"\ntexture = "col.jpg"\n')
+    assert mesh_files(g) == [str(g), str(tmp_path / "face.mimika.toml"), str(tmp_path / "col.jpg"),
+                             str(tmp_path / "face data.bin"), str(tmp_path / "skin.png")]
+    assert read_mesh(head_path).metadata["mimika_inputs"] == mesh_files(head_path)
+    assert len(mesh_files(head_path)) == 3  # the GLB, its sidecar and the sidecar's Map-COL.jpg
