@@ -8,9 +8,12 @@ unreadable files) into one line on stderr and exit status 2, never a traceback.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import select
+import signal
 import sys
+import threading
 import warnings
 
 from mimika import __version__
@@ -77,11 +80,35 @@ def _stdout_closed() -> bool:
         return True
 
 
+class _Terminated(BaseException):
+    """SIGTERM (a batch scheduler's kill) as an exception, so that the temporary file of an output
+    being written is removed on the way out, as for Ctrl-C. Not an Exception: nothing catches it
+    by accident."""
+
+
+def _raise_terminated(signum, frame):
+    raise _Terminated
+
+
+@contextlib.contextmanager
+def _sigterm_as_exception():
+    """While a command runs in the main thread, SIGTERM raises :class:`_Terminated`."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGTERM, _raise_terminated)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Run the command line; returns the exit status (0 ok, 1 a check failed, 2 bad input)."""
+    """Run the command line; returns the exit status (0 ok, 1 a check failed, 2 bad input,
+    130 interrupted by Ctrl-C, 143 terminated by SIGTERM; neither leaves a temporary file)."""
     parser = build_parser()
     args = parser.parse_args(argv)
-    with warnings.catch_warnings():
+    with warnings.catch_warnings(), _sigterm_as_exception():
         warnings.simplefilter("always", MimikaWarning)
         # numpy's floating-point RuntimeWarnings (overflow, invalid value) are not for users: the
         # checks that follow say what was wrong in one line (tests make numpy raise instead)
@@ -111,3 +138,6 @@ def main(argv: list[str] | None = None) -> int:
         except KeyboardInterrupt:
             sys.stderr.write(f"mimika {args.command}: interrupted\n")
             return 130
+        except _Terminated:
+            sys.stderr.write(f"mimika {args.command}: terminated\n")
+            return 128 + signal.SIGTERM

@@ -272,3 +272,26 @@ def test_the_scans_sidecar_texture_is_an_input_no_output_may_overwrite(capsys, t
     assert str(d / tex) in line, line
     assert (d / tex).read_bytes() == before
     assert sorted(p.name for p in d.iterdir()) == sorted(["head.glb", "head.mimika.toml", tex])
+
+
+def test_sigterm_mid_write_leaves_no_temporary_and_exits_143(tmp_path, retarget_out):
+    """A batch scheduler's kill (SIGTERM) while an output is being written: the temporary file
+    beside it is removed, as for Ctrl-C (before, `.pc.XXXX.tmp.usdc` was left behind)."""
+    import signal
+    import time
+
+    out = tmp_path / "pc.usdc"
+    proc = subprocess.Popen([sys.executable, "-m", "mimika", "export-usd", str(retarget_out / "Nose.c3d"), "--rig",
+                             str(retarget_out / "rig.npz"), "--head-transforms", str(retarget_out / "head_transforms.npy"),
+                             "--point-cache", "-o", str(out)], stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    while not any(".tmp." in p.name for p in tmp_path.iterdir()) and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.02)
+    if proc.poll() is not None:
+        pytest.skip("the export finished before a temporary file was seen")
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    if proc.returncode == 0:
+        pytest.skip("the export finished before the signal arrived")
+    assert proc.returncode == 143 and err.strip().splitlines()[-1] == "mimika export-usd: terminated", err
+    assert list(tmp_path.iterdir()) == []
