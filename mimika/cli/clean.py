@@ -103,20 +103,21 @@ def run(args) -> int:
         take, T, srep = stabilize_report(take, layout, neutral_frame=row)
         for line in srep.lines():
             print(line)
-        if args.transforms:
-            with atomic_path(args.transforms) as tmp:
-                with open(tmp, "wb") as fh:
-                    np.savez(fh, transforms=T, residual=srep.residual, frames=take.frames)
-            print(f"wrote {args.transforms}: head transforms (head space -> capture space) and residuals")
+        head = {"transforms": T, "residual": srep.residual, "frames": take.frames}  # written after the take
     if args.lowpass is not None:
         take, frep = lowpass_report(take, args.lowpass, order=4 if args.order is None else args.order)
         print(*frep.lines(), sep="\n")
     if args.rate is not None:
         take, rrep = resample_report(take, args.rate, lowpassed_hz=args.lowpass)
         print(*rrep.lines(), sep="\n")
-    write_take(take, args.output, extras=extras)
+    write_take(take, args.output, extras=extras)  # first: the writer's own checks refuse before anything is written
     print(f"wrote {args.output}: {take.n_markers} markers, {take.n_frames} frames at {take.rate:g} Hz, "
           f"{int(take.missing.sum())} missing samples")
+    if args.transforms:
+        with atomic_path(args.transforms) as tmp:
+            with open(tmp, "wb") as fh:
+                np.savez(fh, **head)
+        print(f"wrote {args.transforms}: head transforms (head space -> capture space) and residuals")
     if extras is not None:
         print(*extras.lines(take), sep="\n")
     return 0

@@ -189,3 +189,14 @@ def test_an_analog_rate_that_is_not_the_headers_ratio_is_refused_not_misread(tmp
     src.write_bytes(bytes(buf))
     with pytest.raises(TakeFormatError, match=r"ANALOG:RATE 239.99 Hz is not the header's 4 analog samples per frame"):
         read_take(src)
+
+
+def test_a_take_the_writer_refuses_leaves_no_head_transforms_behind(tmp_path, samples, layout_path, capsys):
+    """A one-frame take cannot be a CSV; the head transforms were written before the CSV writer
+    refused (exit 2 with t.npz on disk). The take is written first now."""
+    t = read_take(samples / "animface" / "Jaw.c3d")
+    one = write_take(t.replace(positions=t.positions[:1], residuals=None), tmp_path / "one.c3d")
+    npz, out = tmp_path / "t.npz", tmp_path / "one_out.csv"
+    assert main(["clean", str(one), "-o", str(out), "--stabilize", "--layout", str(layout_path), "--transforms", str(npz)]) == 2
+    assert "at least 2 frames" in capsys.readouterr().err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["one.c3d"]
