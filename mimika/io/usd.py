@@ -457,7 +457,7 @@ def write_skel(
         stage = Usd.Stage.CreateInMemory()
         n = _author(stage, rig, pos, H, rate, tcs, weights=weights, point_cache=point_cache, appearance=appearance,
                     texture_asset=asset, markers_as_points=markers_as_points, camera=cam, normals=normals)
-        if not stage.GetRootLayer().Export(str(layer_path)):
+        if not _usd_write(lambda: stage.GetRootLayer().Export(str(layer_path)), path):
             raise ExportError(f"USD could not write {layer_path}")
         return n
 
@@ -474,7 +474,7 @@ def write_skel(
                 os.utime(member, (_USDZ_MTIME, _USDZ_MTIME))
             with atomic_path(path) as tmp:
                 tmp.unlink()
-                if not UsdUtils.CreateNewUsdzPackage(Sdf.AssetPath(str(layer)), str(tmp)):
+                if not _usd_write(lambda: UsdUtils.CreateNewUsdzPackage(Sdf.AssetPath(str(layer)), str(tmp)), path):
                     raise ExportError(f"USD could not package {path}")
         finally:
             shutil.rmtree(work, ignore_errors=True)
@@ -542,15 +542,30 @@ class UsdSkelContents:
     default_prim: str
 
 
+def _usd_said(exc: Exception) -> str:
+    """The first message of a ``pxr.Tf.ErrorException`` (its lines name C++ locations, each
+    with its message in quotes), for a one-line error."""
+    said = re.findall(r": '(.*?)'\s*$", str(exc), flags=re.M)
+    return said[0] if said else type(exc).__name__
+
+
+def _usd_write(write, path):
+    """Run one of USD's writes; its C++ error (a full disk, a file-size limit) as one ExportError
+    line naming ``path``, not a multi-line ``Tf.ErrorException``."""
+    try:
+        return write()
+    except Exception as exc:  # pxr.Tf.ErrorException
+        raise ExportError(f"{path}: USD could not write it ({_usd_said(exc)})") from None
+
+
 def _open(path) -> Usd.Stage:
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(2, "No such file", str(path))
     try:
         stage = Usd.Stage.Open(str(path))
-    except Exception as exc:  # pxr.Tf.ErrorException: C++ locations, each with its message in quotes
-        said = re.findall(r": '(.*?)'\s*$", str(exc), flags=re.M)
-        raise ExportError(f"{path}: not a USD file USD can open ({said[0] if said else type(exc).__name__})") from None
+    except Exception as exc:  # pxr.Tf.ErrorException
+        raise ExportError(f"{path}: not a USD file USD can open ({_usd_said(exc)})") from None
     if stage is None:
         raise ExportError(f"{path}: not a USD file USD can open")
     return stage

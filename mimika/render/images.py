@@ -118,7 +118,12 @@ def write_exr(path: str | os.PathLike, rgba, *, z=None, normals=None) -> Path:
     header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
     path = Path(path)
     with atomic_path(path) as tmp:
-        OpenEXR.File(header, channels).write(str(tmp))
+        try:
+            with _held_c_output():
+                OpenEXR.File(header, channels).write(str(tmp))
+        except RuntimeError as exc:  # a full disk, a file-size limit: OpenEXR's message names the temporary
+            reason = str(exc).rsplit(". ", 1)[-1].strip().rstrip(".") or type(exc).__name__
+            raise ExportError(f"{path}: OpenEXR could not write it ({reason})") from None
     return path
 
 

@@ -295,3 +295,38 @@ def test_sigterm_mid_write_leaves_no_temporary_and_exits_143(tmp_path, retarget_
         pytest.skip("the export finished before the signal arrived")
     assert proc.returncode == 143 and err.strip().splitlines()[-1] == "mimika export-usd: terminated", err
     assert list(tmp_path.iterdir()) == []
+
+
+def _under_file_size_limit(argv, limit: int):
+    """Run ``mimika argv`` with the OS refusing to grow any file past ``limit`` bytes (EFBIG, as
+    a full disk gives ENOSPC): a real failed write, not a mock."""
+    import resource
+    import signal
+
+    def limit_size():
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # the write fails instead of killing the process
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+
+    return subprocess.run([sys.executable, "-m", "mimika", *argv], preexec_fn=limit_size, capture_output=True, text=True)
+
+
+@pytest.mark.parametrize("suffix", [".usdc", ".usda", ".usdz"])
+def test_a_usd_write_that_fails_on_disk_is_one_line_and_leaves_nothing(tmp_path, retarget_out, suffix):
+    """A full disk gave a Tf.ErrorException traceback with up to 700 lines of USD's C++ errors."""
+    out = tmp_path / f"pc{suffix}"
+    r = _under_file_size_limit(["export-usd", str(retarget_out / "Nose.c3d"), "--rig", str(retarget_out / "rig.npz"),
+                                "--head-transforms", str(retarget_out / "head_transforms.npy"), "--point-cache",
+                                "--frames", "1:30", "-o", str(out)], 200_000)
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode == 2 and len(lines) == 1 and "File too large" in lines[0] and str(out) in lines[0], r.stderr
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_an_exr_write_that_fails_on_disk_is_one_line_and_leaves_no_temporary(tmp_path, retarget_out):
+    """OpenEXR's RuntimeError (a traceback, naming the temporary) is one line naming the EXR."""
+    r = _under_file_size_limit(["render", str(retarget_out / "Nose.c3d"), "--rig", str(retarget_out / "rig.npz"),
+                                "--frames", "1:2", "--size", "256x256", "--exr", "-o", str(tmp_path / "f.####.png")], 150_000)
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode == 2 and len(lines) == 1, r.stderr
+    assert lines[0] == f"mimika render: error: {tmp_path / 'f.0001.exr'}: OpenEXR could not write it (File too large)"
+    assert [p.name for p in tmp_path.iterdir()] == ["f.0001.png"]  # the frame's PNG was written whole before
