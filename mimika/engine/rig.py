@@ -55,6 +55,11 @@ def _mesh_difference(rig: "Rig", vertices, faces) -> str:
     return f"{v.shape[0]} vertices, up to {d[i]:.3g} mm from the rig's (vertex {i}): another export of the mesh?"
 
 
+#: How far (mm) a mesh given for a rig's appearance (UVs, texture) may lie from the rig's own:
+#: round-off of another export of the same scan passes; other units or another scan do not.
+APPEARANCE_TOLERANCE_MM = 0.01
+
+
 def mesh_hash(vertices, faces) -> str:
     """SHA-256 of a mesh's rest vertices (float64, mm) and faces (int64), as hex."""
     h = hashlib.sha256()
@@ -228,6 +233,16 @@ class Rig:
         mat.sum_duplicates()
         mat.sort_indices()
         return mat
+
+    def mesh_mismatch(self, vertices, faces, *, tolerance: float = APPEARANCE_TOLERANCE_MM) -> str | None:
+        """None when (vertices, faces) is this rig's mesh (the same faces, every vertex within
+        ``tolerance`` mm); otherwise what differs, in words, for an error message."""
+        v = np.asarray(vertices, dtype=np.float64)
+        f = np.asarray(faces)
+        if v.shape == self.vertices.shape and f.shape == self.faces.shape and np.array_equal(f, self.faces):
+            if np.isfinite(v).all() and float(np.abs(v - self.vertices).max(initial=0.0)) <= tolerance:
+                return None
+        return _mesh_difference(self, v, f)
 
     def index(self, label: str) -> int:
         try:

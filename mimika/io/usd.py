@@ -439,7 +439,7 @@ def write_skel(
         tcs = np.asarray(time_codes, dtype=np.float64)
         if tcs.shape != (F,) or not np.isfinite(tcs).all() or (np.diff(tcs) <= 0).any():
             raise ExportError(f"time_codes must be {F} finite, increasing numbers (one per frame), got shape {tcs.shape}")
-    appearance = appearance_of(mesh, rig.n_vertices, rig.faces)
+    appearance = appearance_of(mesh, rig)
     cam = None if camera is None else _camera_matrix(camera)
     weights, err = None, (0.0, 0.0)
     k = 0

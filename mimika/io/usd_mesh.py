@@ -71,22 +71,21 @@ class Appearance:
         self.texture = texture
 
 
-def appearance_of(mesh, n_vertices: int, faces: np.ndarray) -> Appearance:
+def appearance_of(mesh, rig) -> Appearance:
     """Check a contract mesh against the rig's mesh and take its UVs and texture.
 
-    Raises :class:`ExportError` when the mesh is not the rig's mesh (vertex count or faces
-    differ) or its UV arrays are malformed.
+    Raises :class:`ExportError` when the mesh is not the rig's mesh (its faces differ, or a
+    vertex lies more than ``APPEARANCE_TOLERANCE_MM`` from the rig's: other units, another
+    scan) or its UV arrays are malformed.
     """
     if mesh is None:
         return Appearance()
-    v = np.asarray(mesh.vertices)
-    f = np.asarray(mesh.faces, dtype=np.int64)
-    if v.shape[0] != n_vertices or f.shape != faces.shape or not np.array_equal(f, faces):
+    faces = rig.faces
+    problem = rig.mesh_mismatch(np.asarray(mesh.vertices), np.asarray(mesh.faces, dtype=np.int64))
+    if problem is not None:
         raise ExportError(
-            f"mesh must be the rig's mesh ({n_vertices} vertices, {faces.shape[0]} faces), "
-            f"got {v.shape[0]} vertices, {f.shape[0]} faces"
-            + ("" if f.shape != faces.shape else " with other faces")
-            + "; read it as the rig's was (--preprocess, --units or --scale as the rig was built with)"
+            f"mesh must be the rig's mesh ({rig.n_vertices} vertices, {faces.shape[0]} faces), got {problem}; "
+            "read it as the rig's was (--preprocess, --units or --scale as the rig was built with)"
         )
     meta = getattr(mesh, "metadata", {}) or {}
     uvd = meta.get("mimika_uv")

@@ -92,7 +92,8 @@ class Renderer:
     width, height : int
         Image size in pixels.
     mesh : trimesh.Trimesh, optional
-        With a rig: the rigged mesh's appearance (UVs, texture); it must have the rig's vertices.
+        With a rig: the rigged mesh's appearance (UVs, texture); it must be the rig's mesh (same
+        faces, vertices within ``APPEARANCE_TOLERANCE_MM``).
     camera : Camera, optional
         Default: from the front (+Z looking at -Z), vertical fov 30 degrees, framing a rig's
         face (its non-static vertices and markers, forehead to chin) extended downwards by
@@ -147,9 +148,10 @@ class Renderer:
             self.rig: Rig | None = subject
             vertices, faces = subject.vertices, subject.faces
             look = mesh
-            if look is not None and len(look.vertices) != subject.n_vertices:
-                raise RenderError(f"mesh must have the rig's {subject.n_vertices} vertices, got {len(look.vertices)}; read it as "
-                                  "the rig's was (--preprocess, --units or --scale as the rig was built with)")
+            problem = None if look is None else subject.mesh_mismatch(np.asarray(look.vertices), np.asarray(look.faces))
+            if problem is not None:
+                raise RenderError(f"mesh must be the rig's ({subject.n_vertices} vertices, {len(subject.faces)} faces), got "
+                                  f"{problem}; read it as the rig's was (--preprocess, --units or --scale as the rig was built with)")
         elif isinstance(subject, trimesh.Trimesh):
             self.rig = None
             vertices, faces = np.asarray(subject.vertices, np.float64), np.asarray(subject.faces, np.int64)

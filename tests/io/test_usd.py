@@ -369,6 +369,28 @@ def test_mesh_that_is_not_the_rigs_is_refused(tmp_path, jaw):
         write_skel(tmp_path / "x.usda", small, jaw.positions[:2], rate=60, labels=jaw.labels, mesh=mesh)
 
 
+def test_a_mesh_with_the_rigs_faces_but_other_vertices_is_refused(tmp_path, hand_rig, jaw):
+    """Same faces, vertices in other units (x 10) or moved: not the rig's mesh, although the
+    counts and faces agree (only they were compared); round-off of a re-export passes."""
+    import trimesh
+
+    from mimika.render import Renderer
+    from mimika.errors import RenderError
+
+    mesh = head_mesh()
+    for moved, what in ((mesh.vertices * 10.0, "up to"), (mesh.vertices + [100.0, 0, 0], "up to 100 mm")):
+        other = trimesh.Trimesh(moved, mesh.faces, process=False)
+        other.metadata.update(mesh.metadata)
+        with pytest.raises(ExportError, match=rf"must be the rig's mesh .*got 8844 vertices, {what}"):
+            write_skel(tmp_path / "x.usda", hand_rig, jaw.positions[:2], rate=60, labels=jaw.labels, mesh=other)
+        with pytest.raises(RenderError, match=rf"mesh must be the rig's .*{what}"):
+            Renderer(hand_rig, width=8, height=8, mesh=other)
+    assert list(tmp_path.iterdir()) == []
+    close = trimesh.Trimesh(mesh.vertices + 1e-4, mesh.faces, process=False)
+    close.metadata.update(mesh.metadata)
+    write_skel(tmp_path / "ok.usda", hand_rig, jaw.positions[:2], rate=60, labels=jaw.labels, mesh=close)
+
+
 def test_failed_export_leaves_the_old_file(tmp_path, hand_rig, jaw):
     out = tmp_path / "keep.usda"
     out.write_text("old")
