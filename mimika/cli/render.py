@@ -116,6 +116,8 @@ def run(args) -> int:
     suffix = pattern.suffix
     if suffix not in ("png", "exr"):
         raise RenderError(f"the output pattern must end in .png or .exr, got .{suffix}")
+    if suffix == "exr" and args.exr:
+        raise RenderError("--exr adds an EXR beside each PNG; an .exr pattern writes EXRs already: drop --exr")
     inputs = [take_path, args.rig, *(mesh_files(args.mesh) if args.mesh else ()), args.layout, args.head_transforms]
     # each frame's file and, for PNG with --exr, the EXR beside it; all checked before the first is drawn
     outs = {}

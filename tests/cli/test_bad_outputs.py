@@ -166,6 +166,8 @@ def test_options_that_would_be_ignored_are_refused(capsys, tmp_path, samples, re
         (["export-usd", take, "--rig", rig, "-o", str(tmp_path / "a.usda"), "--neutral-frame", "5"], "add --stabilize"),
         (["export-usd", take, "--rig", rig, "-o", str(tmp_path / "a.usda"), "--layout", str(samples / "animface" / "animface41.layout.toml")],
          "--layout gives --stabilize its rigid markers; add --stabilize"),
+        (["render", take, "--rig", rig, "--frames", "1", "-o", str(tmp_path / "f.#.exr"), "--exr"], "an .exr pattern writes EXRs already"),
+        (["export-usd", take, "--rig", rig, "-o", str(tmp_path / "a.usda"), "--no-normals"], "add --point-cache"),
         (["diff", take, take, "--tolerance", "0.01"], "--tolerance is the point distance of --geometry"),
         (["diff", take, take, "--geometry", "--threshold", "0.01", "--ext", "png"], "--threshold, --ext compare images; --geometry"),
     ]
