@@ -94,7 +94,7 @@ def _summary(rig, path: Path) -> str:
     lines = [
         f"rig: {path} ({rig.n_markers} markers, layout {rig.provenance.get('layout')!r})",
         f"  vertices: {c['expressive']} expressive, {c.get('band', 0)} in the falloff band "
-        f"({rig.provenance['parameters'].get('falloff', 0.0):.1f} mm), {c['static']} static (of {c['vertices']})",
+        f"({_mm(rig.provenance['parameters'].get('falloff', 0.0))} mm), {c['static']} static (of {c['vertices']})",
         f"  triangles: {c['triangles']} marker triangles; association: {c['n_multi']} in several pyramids, {c['n_none']} in none",
         f"  clamped: {c['clamped']} vertices projected outside their triangle",
         f"  negative weights: {c['negative_weights']} in expressive vertices, minimum {c['min_weight']:.4f}; "
@@ -124,6 +124,12 @@ def _warn_about_markers(rig, given: dict) -> None:
             f"{', '.join(rig.labels[k] for k in unused)} (triangulation: {src}; the automatic one drops triangles that "
             "break its rules, e.g. on an open mouth: give the layout a [triangulation], or let mimika retarget carry the "
             "source take's)", MimikaWarning, stacklevel=2)
+
+
+def _mm(x: float) -> str:
+    """A length for the summary: one decimal, or three digits when huge (a --falloff of 1e308
+    printed 300 digits)."""
+    return f"{x:.1f}" if abs(x) < 1e6 else f"{x:.3g}"
 
 
 def run(args) -> int:

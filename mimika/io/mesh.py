@@ -93,7 +93,11 @@ def check_head_size(mesh, path, *, what: str = "scan", fix: str = "check --units
     is the size of a face or head (``HEAD_SIZE_MM``): a wrong unit otherwise gives a head 10x
     too small or too big, and the fiducial detector's or the rig's error would not say why."""
     v = np.asarray(mesh.vertices)
-    side = float((v.max(axis=0) - v.min(axis=0)).max()) if len(v) else 0.0
+    n_faces = len(getattr(mesh, "faces", ()))
+    if len(v) < 10 or n_faces < 10:
+        raise MeshFormatError(f"{path}: expected a {what} of a face or head (at least 10 vertices and 10 faces), "
+                              f"got {len(v)} vertices and {n_faces} faces")
+    side = float((v.max(axis=0) - v.min(axis=0)).max())
     lo, hi = HEAD_SIZE_MM
     if not lo <= side <= hi:
         how = mesh.metadata.get("mimika_units", "?") if hasattr(mesh, "metadata") else "?"
@@ -268,6 +272,8 @@ def _load(path: Path):
         raise _fail(path, str(exc)) from None
     except Exception as exc:  # trimesh raises anything from KeyError to struct.error
         what = str(exc).splitlines()[0][:120] if str(exc) else type(exc).__name__
+        if isinstance(exc, ImportError):  # trimesh reaching for an optional decoder of damaged text
+            what = f"content it could not decode (it asked for the optional module {exc.name!r}): a damaged file?"
         kind = path.suffix.lstrip(".").upper()
         raise _fail(path, f"expected a readable {kind} mesh, got an error from the reader ({type(exc).__name__}): {what}") from None
 

@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from mimika._atomic import atomic_open
+from mimika.engine._checks import short_repr
 from mimika.engine.records import ExampleShapes
 from mimika.errors import NPZ_READ_ERRORS, RecordError, RigError
 from mimika.io.mesh import UNITS
@@ -91,7 +92,7 @@ def read_shapes(path: str | os.PathLike) -> ExampleShapes:
         sc = arrays["scale"]
         ok = sc.shape == () and sc.dtype.kind in "fiu" and np.isfinite(sc) and float(sc) > 0
         if not ok:
-            raise _fail(path, f"scale must be one number > 0 (file unit to mm), got {sc!r}")
+            raise _fail(path, f"scale must be one number > 0 (file unit to mm), got {short_repr(sc)}")
         scale = float(sc)
     for key in ("neutral", "shapes", "deltas"):
         if key in arrays and arrays[key].dtype.kind not in "fiu":

@@ -347,3 +347,20 @@ def test_mesh_files_lists_what_reading_the_mesh_reads(tmp_path, head_path):
                              str(tmp_path / "face data.bin"), str(tmp_path / "skin.png")]
     assert read_mesh(head_path).metadata["mimika_inputs"] == mesh_files(head_path)
     assert len(mesh_files(head_path)) == 3  # the GLB, its sidecar and the sidecar's Map-COL.jpg
+
+
+def test_a_too_small_mesh_and_a_glb_with_damaged_json_say_so_naming_the_file(tmp_path, head_path):
+    from mimika.io import check_head_size
+
+    tri = tmp_path / "tri.obj"
+    tri.write_text("v 0 0 0\nv 100 0 0\nv 0 100 0\nf 1 2 3\n")
+    with pytest.raises(MeshFormatError, match=r"tri\.obj: expected a scan of a face or head \(at least 10 vertices and 10 faces\), "
+                                              r"got 3 vertices and 1 faces"):
+        check_head_size(read_mesh(tri), tri)
+    bad = bytearray(head_path.read_bytes())
+    bad[30:60] = b"\xff" * 30  # inside the GLB's JSON chunk
+    glb = tmp_path / "bad.glb"
+    glb.write_bytes(bytes(bad))
+    with pytest.raises(MeshFormatError, match=r"bad\.glb: expected a readable GLB mesh, got .*could not decode") as info:
+        read_mesh(glb)
+    assert "No module named" not in str(info.value)
