@@ -60,6 +60,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"mimika {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    parser.set_defaults(_commands=sub.choices)  # the subcommand parsers, to report an unknown option as theirs
     for mod in COMMANDS:
         mod.register(sub)
     return parser
@@ -107,7 +108,9 @@ def main(argv: list[str] | None = None) -> int:
     """Run the command line; returns the exit status (0 ok, 1 a check failed, 2 bad input,
     130 interrupted by Ctrl-C, 143 terminated by SIGTERM; neither leaves a temporary file)."""
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args, unknown = parser.parse_known_args(argv)
+    if unknown:  # `mimika retarget ... --bogus`: the subcommand's error (and its --help), not the top level's
+        args._commands[args.command].error(f"unrecognized arguments: {' '.join(unknown)}")
     with warnings.catch_warnings(), _sigterm_as_exception():
         warnings.simplefilter("always", MimikaWarning)
         # numpy's floating-point RuntimeWarnings (overflow, invalid value) are not for users: the

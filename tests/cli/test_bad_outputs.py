@@ -121,6 +121,12 @@ def test_argparse_errors_and_huge_rates_are_one_line(capsys, tmp_path, retarget_
     assert err.count("\n") == 1 and "expected a size like 1280x720, got '0x0'" in err and "usage:" not in err
     line = _one_line_exit_2(capsys, ["clean", str(retarget_out / "Nose.c3d"), "-o", str(tmp_path / "c.csv"), "--rate", "1e9"])
     assert "rate must be at most 16x the take's 60 Hz (960 Hz)" in line and not (tmp_path / "c.csv").exists()
+    # an unknown option is the subcommand's error, pointing at its --help (it was the top level's)
+    with pytest.raises(SystemExit) as exc:
+        main(["clean", str(retarget_out / "Nose.c3d"), "-o", str(tmp_path / "c.csv"), "--bogus", "3"])
+    assert exc.value.code == 2
+    assert capsys.readouterr().err == "mimika clean: error: unrecognized arguments: --bogus 3 (see mimika clean --help)\n"
+    assert not (tmp_path / "c.csv").exists()
 
 
 def test_a_take_far_from_the_rig_is_said_not_refused(capsys, tmp_path, samples, retarget_out):
