@@ -47,10 +47,12 @@ def register(subparsers) -> None:
     p.add_argument("--lowpass", type=positive_number, metavar="HZ", help="zero-lag Butterworth low-pass cutoff, Hz")
     p.add_argument("--order", type=int, default=None, help="Butterworth order of --lowpass, 1..16 (default 4)")
     p.add_argument("--rate", type=positive_number, metavar="HZ", help="resample to this rate, Hz")
+    p.add_argument("--quiet", action="store_true", help="no report of the steps (errors still go to stderr)")
     p.set_defaults(func=run, _parser=p)
 
 
 def run(args) -> int:
+    say = (lambda *a, **k: None) if args.quiet else print
     parser = args._parser
     if args.stabilize and not args.layout:
         parser.error("--stabilize needs --layout (the layout's group 'rigid' names the head markers)")
@@ -88,11 +90,11 @@ def run(args) -> int:
     layout = read_layout(args.layout) if args.layout else None
     if layout is not None:
         layout.check_take(take.labels)
-    print(f"read {args.take}: {take.n_markers} markers, {take.n_frames} frames at {take.rate:g} Hz, "
+    say(f"read {args.take}: {take.n_markers} markers, {take.n_frames} frames at {take.rate:g} Hz, "
           f"{int(take.missing.sum())} missing samples")
     take, rep = fill_gaps_report(take, layout, max_gap=args.max_gap, max_gap_frames=args.max_gap_frames, method=args.fill)
     for line in rep.lines():
-        print(line)
+        say(line)
     if args.stabilize:
         row = 0
         if args.neutral_frame is not None:
@@ -102,22 +104,22 @@ def run(args) -> int:
                              f"{take.first_frame + take.n_frames - 1}, got {args.neutral_frame}")
         take, T, srep = stabilize_report(take, layout, neutral_frame=row)
         for line in srep.lines():
-            print(line)
+            say(line)
         head = {"transforms": T, "residual": srep.residual, "frames": take.frames}  # written after the take
     if args.lowpass is not None:
         take, frep = lowpass_report(take, args.lowpass, order=4 if args.order is None else args.order)
-        print(*frep.lines(), sep="\n")
+        say(*frep.lines(), sep="\n")
     if args.rate is not None:
         take, rrep = resample_report(take, args.rate, lowpassed_hz=args.lowpass)
-        print(*rrep.lines(), sep="\n")
+        say(*rrep.lines(), sep="\n")
     write_take(take, args.output, extras=extras)  # first: the writer's own checks refuse before anything is written
-    print(f"wrote {args.output}: {take.n_markers} markers, {take.n_frames} frames at {take.rate:g} Hz, "
+    say(f"wrote {args.output}: {take.n_markers} markers, {take.n_frames} frames at {take.rate:g} Hz, "
           f"{int(take.missing.sum())} missing samples")
     if args.transforms:
         with atomic_path(args.transforms) as tmp:
             with open(tmp, "wb") as fh:
                 np.savez(fh, **head)
-        print(f"wrote {args.transforms}: head transforms (head space -> capture space) and residuals")
+        say(f"wrote {args.transforms}: head transforms (head space -> capture space) and residuals")
     if extras is not None:
-        print(*extras.lines(take), sep="\n")
+        say(*extras.lines(take), sep="\n")
     return 0

@@ -74,6 +74,7 @@ def register(subparsers) -> None:
                    help=f"weight-smoothing iterations inside the expressive area (default {DEFAULT_SMOOTH_ITERATIONS})")
     add_training_options(p, "the target rig")
     p.add_argument("-o", "--output", required=True, metavar="DIR", help="output folder")
+    p.add_argument("--quiet", action="store_true", help="no summary (notes and errors still go to stderr)")
     p.set_defaults(func=run)
 
 
@@ -147,9 +148,10 @@ def run(args) -> int:
                    outputs={k: str(v) for k, v in paths.items()})
     with atomic_open(paths["summary"], "w", encoding="utf-8") as fh:
         json.dump(summary, fh, indent=2, sort_keys=True)
-    _print_summary(res, paths, target_given=target_fid is not None)
-    if extras is not None:
-        print(*extras.lines(world), sep="\n")
+    if not args.quiet:
+        _print_summary(res, paths, target_given=target_fid is not None)
+        if extras is not None:
+            print(*extras.lines(world), sep="\n")
     return 0
 
 

@@ -200,3 +200,11 @@ def test_a_take_the_writer_refuses_leaves_no_head_transforms_behind(tmp_path, sa
     assert main(["clean", str(one), "-o", str(out), "--stabilize", "--layout", str(layout_path), "--transforms", str(npz)]) == 2
     assert "at least 2 frames" in capsys.readouterr().err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["one.c3d"]
+
+
+def test_quiet_prints_nothing_and_writes_the_same_take(tmp_path, gappy_csv, capsys):
+    assert main(["clean", str(gappy_csv), "-o", str(tmp_path / "a.csv")]) == 0
+    assert "wrote" in capsys.readouterr().out
+    assert main(["clean", str(gappy_csv), "-o", str(tmp_path / "b.csv"), "--quiet"]) == 0
+    assert capsys.readouterr() == ("", "")
+    assert (tmp_path / "a.csv").read_bytes() == (tmp_path / "b.csv").read_bytes()

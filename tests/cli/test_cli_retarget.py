@@ -332,3 +332,13 @@ def test_the_retargeted_c3d_keeps_the_source_analog_channels_and_events(tmp_path
     got = read_c3d_extras(out / "Nose_av.c3d")
     np.testing.assert_allclose(got.analogs, audio, atol=1e-6)
     assert got.analog_labels == ("audio",) and got.events["LABELS"] == ["Sneer"]
+
+
+def test_quiet_writes_the_same_outputs_and_prints_nothing(run_dir, samples, tmp_path, capsys):
+    out = tmp_path / "q"
+    assert main(["retarget", str(samples / "animface" / "Nose.c3d"), "--layout", str(samples / "animface" / "animface41.layout.toml"),
+                 "--target", str(samples / "lee-perry-smith-head" / "LeePerrySmith.glb"), "--gain", "mouth=1.1",
+                 "-o", str(out), "--quiet"]) == 0
+    assert capsys.readouterr().out == ""
+    for name in ("Nose.c3d", "Nose.csv", "head_transforms.npy"):
+        assert (out / name).read_bytes() == (run_dir / name).read_bytes()
