@@ -23,7 +23,7 @@ import numpy as np
 
 from mimika._atomic import atomic_path
 from mimika.engine.records import Take
-from mimika.errors import MimikaWarning, RecordError, TakeFormatError
+from mimika.errors import MimikaWarning, OutputError, RecordError, TakeFormatError
 from mimika.io._takecheck import check_labels, fail, subject_labels
 
 __all__ = ["read_c3d", "write_c3d", "C3DLayout", "C3DExtras", "read_c3d_extras", "check_c3d", "check_c3d_frames",
@@ -630,7 +630,12 @@ def write_c3d(take: Take, path: str | os.PathLike, *, extras: C3DExtras | None =
             c.write(str(tmp))
         except (RuntimeError, ValueError, OSError) as exc:
             raise TakeFormatError(f"{p}: ezc3d could not write the C3D: {exc}") from None
-        _patch_residual_words(tmp, np.where(missing, -1.0, steps))
+        try:
+            _patch_residual_words(tmp, np.where(missing, -1.0, steps))
+        except TakeFormatError:  # ezc3d does not report a short write: what it left cannot be read back
+            raise OutputError(f"{p}: the C3D could not be written whole (is the disk full?)") from None
+        except OSError as exc:
+            raise OutputError(f"{p}: the C3D could not be written ({exc.strerror or exc})") from None
     return p
 
 

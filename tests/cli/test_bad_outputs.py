@@ -338,3 +338,16 @@ def test_an_exr_write_that_fails_on_disk_is_one_line_and_leaves_no_temporary(tmp
     assert r.returncode == 2 and len(lines) == 1, r.stderr
     assert lines[0] == f"mimika render: error: {tmp_path / 'f.0001.exr'}: OpenEXR could not write it (File too large)"
     assert [p.name for p in tmp_path.iterdir()] == ["f.0001.png"]  # the frame's PNG was written whole before
+
+
+@pytest.mark.parametrize("suffix, said", [(".c3d", "the C3D could not be written whole (is the disk full?)"),
+                                          (".csv", "File too large")])
+def test_a_take_write_that_fails_on_disk_names_the_output_not_its_temporary(tmp_path, retarget_out, suffix, said):
+    """ezc3d does not report a short write; its truncated temporary was then read back and
+    reported as a corrupted C3D header under the temporary's name."""
+    out = tmp_path / f"c{suffix}"
+    r = _under_file_size_limit(["clean", str(retarget_out / "Nose.c3d"), "-o", str(out), "--quiet"], 100_000)
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode == 2 and len(lines) == 1 and said in lines[0] and str(out) in lines[0], r.stderr
+    assert ".tmp" not in lines[0]
+    assert list(tmp_path.iterdir()) == []
