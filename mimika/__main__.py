@@ -1,5 +1,5 @@
 import sys
 
-from mimika.cli import main
+from mimika._entry import main
 
 sys.exit(main())

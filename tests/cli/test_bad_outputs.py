@@ -351,3 +351,19 @@ def test_a_take_write_that_fails_on_disk_names_the_output_not_its_temporary(tmp_
     assert r.returncode == 2 and len(lines) == 1 and said in lines[0] and str(out) in lines[0], r.stderr
     assert ".tmp" not in lines[0]
     assert list(tmp_path.iterdir()) == []
+
+
+def test_ctrl_c_while_the_command_line_is_still_importing_is_quiet(samples):
+    """Ctrl-C in the first second (numpy, scipy, USD, GL still importing) printed a 30-60 line
+    KeyboardInterrupt traceback; it is one line and status 130 now, as later."""
+    import signal
+    import time
+
+    proc = subprocess.Popen([sys.executable, "-m", "mimika", "info", str(samples / "animface" / "Jaw.c3d")],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(0.1)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    if proc.returncode == 0:
+        pytest.skip("the command finished before the signal arrived")
+    assert proc.returncode == 130 and "Traceback" not in err and len(err.strip().splitlines()) == 1, err

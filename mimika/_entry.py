@@ -1,0 +1,16 @@
+"""The ``mimika`` console script and ``python -m mimika``: Ctrl-C while the command line's modules
+(numpy, scipy, USD, GL) are still being imported ends quietly with status 130, as it does once
+a command runs (:func:`mimika.cli.main`), instead of a KeyboardInterrupt traceback."""
+
+from __future__ import annotations
+
+import sys
+
+
+def main() -> int:
+    try:
+        from mimika.cli import main as cli_main
+    except KeyboardInterrupt:
+        sys.stderr.write("mimika: interrupted\n")
+        return 130
+    return cli_main()
