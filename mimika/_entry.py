@@ -6,11 +6,14 @@ from __future__ import annotations
 
 import sys
 
+try:
+    from mimika.cli import main as _cli_main
+except KeyboardInterrupt:  # the process is ending: the half-imported modules are not used
+    _cli_main = None
+
 
 def main() -> int:
-    try:
-        from mimika.cli import main as cli_main
-    except KeyboardInterrupt:
+    if _cli_main is None:
         sys.stderr.write("mimika: interrupted\n")
         return 130
-    return cli_main()
+    return _cli_main()
