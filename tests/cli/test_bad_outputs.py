@@ -366,4 +366,5 @@ def test_ctrl_c_while_the_command_line_is_still_importing_is_quiet(samples):
     _, err = proc.communicate(timeout=60)
     if proc.returncode == 0:
         pytest.skip("the command finished before the signal arrived")
-    assert proc.returncode == 130 and "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+    # 130, or killed by the signal itself when it lands before Python's handler (the shell shows 130 for both)
+    assert proc.returncode in (130, -signal.SIGINT) and "Traceback" not in err and len(err.strip().splitlines()) <= 1, err
