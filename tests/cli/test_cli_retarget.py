@@ -143,7 +143,8 @@ def test_markers_missing_after_gap_filling_take_their_neighbours_displacement(ru
     args = ["export-usd", str(holed), "--rig", str(run_dir / "rig.npz"),
             "--head-transforms", str(run_dir / "head_transforms.npy"), "--frames", "1:101x50", "-o", str(out)]
     assert main(args) == 0
-    assert "mimika export-usd: note: 200 missing marker samples" in capsys.readouterr().err  # on stderr, as render says it
+    # on stderr, as render says it; counted over the frames written (the take has 200)
+    assert "mimika export-usd: note: 3 missing marker samples in 3 of the 3 frames written" in capsys.readouterr().err
     rig = Rig.load(run_dir / "rig.npz")
     T = np.load(run_dir / "head_transforms.npy", allow_pickle=False)
     rows = np.array([0, 50, 100])

@@ -274,7 +274,7 @@ def test_bad_input_is_refused(ict):
         build_rig(mesh, bad, layout)
     with pytest.raises(RigError, match="must be a MarkerLayout"):
         build_rig(mesh, markers, {"labels": 1})
-    with pytest.raises(RigError, match="lam_affine must be > 0"):
+    with pytest.raises(RigError, match=r"lam_affine must be a number > 0 and at most 1e\+12, or inf"):
         build_rig(mesh, markers, layout, lam_affine=0.0)
     lay = MarkerLayout(labels=tuple(markers))
     with pytest.raises(RigError, match="given triangles name markers without positions"):

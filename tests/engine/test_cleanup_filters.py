@@ -56,7 +56,7 @@ def test_nan_runs_are_preserved_and_each_run_is_filtered_alone():
 def test_lowpass_refuses_cutoff_at_or_above_nyquist():
     with pytest.raises(RecordError, match=r"cutoff must lie in \(0, 30\) Hz"):
         lowpass(sine_take(1.0), 30.0)
-    with pytest.raises(RecordError, match="order must be a positive integer"):
+    with pytest.raises(RecordError, match=r"order must be an integer in 1\.\.16, got 0"):
         lowpass(sine_take(1.0), 5.0, order=0)
 
 

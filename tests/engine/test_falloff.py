@@ -176,7 +176,7 @@ def test_bad_falloff_is_refused(ict, bad):
 @pytest.mark.parametrize("bad", [-1, 1.5])
 def test_bad_smooth_iterations_are_refused(ict, bad):
     mesh, markers, _, layout, _, _ = ict
-    with pytest.raises(RigError, match="smooth_iterations must be an integer >= 0"):
+    with pytest.raises(RigError, match=r"smooth_iterations must be an integer in 0\.\.1000"):
         build_rig(mesh, markers, layout, smooth_iterations=bad)
 
 

@@ -270,9 +270,9 @@ def test_pack_sorts_largest_first_and_pads_with_the_first_marker():
 
 def test_bad_parameters_are_refused():
     mm = _two_triangles()
-    with pytest.raises(RigError, match="lam_fit must be > 0"):
+    with pytest.raises(RigError, match=r"lam_fit must be a number > 0 and at most 1e\+12, or inf"):
         W.fit_control_points(mm, mm.positions, np.zeros(4, dtype=int), np.full((4, 3), 1 / 3), lam_fit=0.0)
-    with pytest.raises(RigError, match="lam_affine must be > 0"):
+    with pytest.raises(RigError, match=r"lam_affine must be a number > 0 and at most 1e\+12, or inf"):
         W.edge_coefficients(mm, np.zeros((5, 3)), lam_affine=-1.0)
     with pytest.raises(RigError, match=r"owner must be \(4,\)"):
         W.project_barycentric(mm, mm.positions, np.zeros(3, dtype=int))
