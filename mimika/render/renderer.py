@@ -592,7 +592,10 @@ class Renderer:
             Head space -> scene (column-vector convention), applied after Eq. 8.
         """
         with self.ctx:
-            return self._read(self._resolve_8bit(self._draw(positions, head_transform, floating=False)), 4, "f1")
+            fb = self._draw(positions, head_transform, floating=False)
+            if not self.samples and self.background[3] == 1.0:  # one opaque sample per pixel: stored as the PNG wants it
+                return self._read(fb["draw"][0], 4, "f1")
+            return self._read(self._resolve_8bit(fb), 4, "f1")
 
     def render_float(self, positions=None, *, head_transform=None) -> dict[str, np.ndarray]:
         """Render one frame in float: ``RGBA`` (H, W, 4) linear, ``Z`` (H, W), ``N`` (H, W, 3).

@@ -101,3 +101,14 @@ def test_overlays_leave_depth_and_normals_alone(jaw, ctx):
     assert (np.abs(over["RGBA"] - plain["RGBA"]).max(-1) > 0.05).mean() > 0.01  # the overlays are drawn
     np.testing.assert_array_equal(over["Z"], plain["Z"])
     np.testing.assert_array_equal(over["N"], plain["N"])
+
+
+def test_without_msaa_the_stored_samples_are_the_frame(jaw, ctx):
+    """With one opaque sample per pixel, render() reads the 8-bit pass's target as it is; the
+    resolve pass (decode, unpremultiply, encode) would give the same bytes."""
+    rig, pos, H, _, mesh = jaw
+    r = Renderer(rig, mesh=mesh, width=120, height=90, samples=0, ctx=ctx)
+    direct = r.render(pos[FRAME], head_transform=H[FRAME])
+    with r.ctx:
+        resolved = r._read(r._resolve_8bit(r._draw(pos[FRAME], H[FRAME], floating=False)), 4, "f1")
+    np.testing.assert_array_equal(direct, resolved)
