@@ -1,6 +1,7 @@
 """Headless OpenGL for rendering (METHOD.md §11): the EGL context, shader files, GL checks.
 
-Shaders are package data (``mimika/shaders/*.glsl``) loaded with :mod:`importlib.resources`
+Shaders are package data (``mimika/shaders/*.vert``, ``.frag``, ``.comp`` and the ``.glsl`` files they
+include) loaded with :mod:`importlib.resources`
 and cached. A line ``#include "name.glsl"`` is replaced by that file's text (recursively, each
 file once per shader), so the lighting and Eq. 8 code are written once.
 """
@@ -17,7 +18,7 @@ from mimika.errors import RenderError
 
 __all__ = ["create_context", "is_software", "check_gl", "shader_source", "shader_variant", "SHADER_PACKAGE"]
 
-#: The package that holds the ``.glsl`` files.
+#: The package that holds the shader files.
 SHADER_PACKAGE = "mimika.shaders"
 
 _INCLUDE = re.compile(r'^\s*#include\s+"([^"]+)"\s*$', re.MULTILINE)
@@ -79,8 +80,7 @@ def shader_source(name: str) -> str:
 
 @functools.lru_cache(maxsize=None)
 def shader_variant(name: str, defines: tuple[str, ...] = ()) -> str:
-    """:func:`shader_source` with ``#define NAME`` (or ``NAME VALUE``) lines after its ``#version`` line
-    (cached).
+    """:func:`shader_source` with ``#define NAME`` lines after its ``#version`` line (cached).
 
     Compile-time options keep the per-fragment code free of runtime switches (cheaper on a
     software rasteriser, where every fragment pays for every branch).
@@ -89,9 +89,8 @@ def shader_variant(name: str, defines: tuple[str, ...] = ()) -> str:
     if not defines:
         return src
     for d in defines:
-        ident, _, value = d.partition(" ")
-        if not ident.isidentifier() or not (value == "" or value.isdigit()):
-            raise RenderError(f"shader define must be an identifier, optionally with a whole number ('SAMPLES 4'), got {d!r}")
+        if not d.isidentifier():
+            raise RenderError(f"shader define must be an identifier, got {d!r}")
     head, sep, rest = src.partition("\n")
     if not head.startswith("#version"):
         raise RenderError(f"shader {name!r} must start with #version, got {head[:40]!r}")

@@ -38,7 +38,7 @@ from mimika.engine.rig import N_INFLUENCES, Rig
 from mimika.errors import RenderError
 from mimika.render.camera import Camera, frame_bounds
 from mimika.render.context import check_gl, create_context, is_software, shader_source, shader_variant
-from mimika.render.images import linear_to_srgb, srgb_to_linear
+from mimika.render.images import srgb_to_linear
 from mimika.render.normals import VertexNormals
 from mimika.render.overlays import group_colors, sphere, triangle_edges, weight_map_colors
 
@@ -381,25 +381,28 @@ class Renderer:
         depth buffer (overlays leave Z and N alone); ``draw`` and ``resolved``: one framebuffer
         per target before and after GL's MSAA resolve (the float pass; without MSAA the same
         ones); ``color``: the texture resolve.frag reads, with its ``defines``. The 8-bit pass
-        stores sRGB-encoded colour (FRAMEBUFFER_SRGB off: as the shader wrote it) in an
-        SRGB8_ALPHA8 (multisample) texture that resolve.frag reads sample by sample, decoded;
-        GL's resolve of an 8-bit target would average the encoded values.
+        stores straight sRGB-encoded colour and alpha per sample (FRAMEBUFFER_SRGB off: as the
+        shader wrote it) in an SRGB8_ALPHA8 (multisample) texture that resolve.frag reads
+        sample by sample, decoded; GL's resolve of an 8-bit target would average the encoded
+        values. The float pass's colour is premultiplied float32.
         """
         if floating in self._fb:
             return self._fb[floating]
         c, size, s = self.ctx, (self.width, self.height), self.samples
         depth = c.depth_renderbuffer(size, samples=s)
         if floating:
-            draw = [c.renderbuffer(size, 4, samples=s, dtype="f4") for _ in range(3)]
-            color = c.texture(size, 4, dtype="f4")
-            res = [color, *(c.renderbuffer(size, 4, dtype="f4") for _ in range(2))] if s else [color, *draw[1:]]
-            if not s:
-                draw = res
-            defines: tuple[str, ...] = ()
+            color = c.texture(size, 4, dtype="f4")  # the resolved colour (or the drawn one without MSAA)
+            zn = [c.renderbuffer(size, 4, samples=s, dtype="f4") for _ in range(2)]  # depth & coverage, normal
+            if s:
+                draw = [c.renderbuffer(size, 4, samples=s, dtype="f4"), *zn]
+                res = [color, *(c.renderbuffer(size, 4, dtype="f4") for _ in range(2))]
+            else:
+                draw = res = [color, *zn]
+            defines: tuple[str, ...] = ()  # GL resolves: premultiplied linear, one sample a pixel
         else:
             color = c.texture(size, 4, samples=s, internal_format=_GL_SRGB8_ALPHA8)
             draw = res = [color]
-            defines = (f"SAMPLES {s}",) if s else ()
+            defines = ("MULTISAMPLE", "STRAIGHT") if s else ("STRAIGHT",)
         singles = [c.framebuffer(color_attachments=[a]) for a in draw]
         fb = {
             "mrt": c.framebuffer(color_attachments=draw, depth_attachment=depth),
@@ -482,15 +485,13 @@ class Renderer:
         model = self._model(head_transform)
         self._geometry(positions, mrt)
         bg = np.asarray(self.background, dtype=np.float32)
-        lin = srgb_to_linear(bg[:3]) * bg[3]  # linear, premultiplied
         self.ctx.disable_direct(_GL_FRAMEBUFFER_SRGB)  # the 8-bit pass stores what its shaders encode
         if floating:
             mrt.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)  # every attachment 0 (Z, N coverage), depth far
-            col = np.append(lin, bg[3])
+            col = np.append(srgb_to_linear(bg[:3]) * bg[3], bg[3])  # linear, premultiplied
             fb["draw"][0].clear(*(float(x) for x in col))  # the colour attachment gets the background
-        else:  # one 8-bit target: the sRGB encoding of the premultiplied background (bg if opaque)
-            col = bg if bg[3] == 1.0 else np.append(linear_to_srgb(lin), bg[3])
-            mrt.clear(*(float(x) for x in col), depth=1.0)
+        else:  # one 8-bit target: straight sRGB colour and alpha, the background as given
+            mrt.clear(*(float(x) for x in bg), depth=1.0)
         mrt.use()
         self.ctx.enable(moderngl.DEPTH_TEST)
         self.ctx.disable(moderngl.CULL_FACE)
@@ -612,8 +613,11 @@ class Renderer:
     def render_both(self, positions=None, *, head_transform=None) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         """``(render(...), render_float(...))`` from one draw. The 8-bit frame is the float
         frame's colour, unpremultiplied and sRGB-encoded (to within one 8-bit step of
-        :func:`mimika.render.linear_to_srgb`); it can differ from :meth:`render`'s by one step
-        where the 8-bit pass rounded a sample."""
+        :func:`mimika.render.linear_to_srgb`). It differs from :meth:`render`'s, a draw with
+        8-bit samples, by one step where nothing is brighter than 1; at anti-aliased edges of
+        highlights or lit overlay spheres brighter than 1, which the 8-bit pass clips per sample
+        before averaging, by more (up to 30 steps on 0.9 % of the pixels of a 240x240 Jaw frame
+        with marker overlays; up to 4 on 0.03 % without)."""
         return self._render_float(positions, head_transform, with_8bit=True)
 
     def _render_float(self, positions, head_transform, *, with_8bit: bool):

@@ -112,3 +112,26 @@ def test_without_msaa_the_stored_samples_are_the_frame(jaw, ctx):
     with r.ctx:
         resolved = r._read(r._resolve_8bit(r._draw(pos[FRAME], H[FRAME], floating=False)), 4, "f1")
     np.testing.assert_array_equal(direct, resolved)
+
+
+@pytest.mark.parametrize("samples", [2, 4])
+def test_the_resolve_averages_every_sample_the_driver_gave(jaw, ctx, samples):
+    """llvmpipe gives 4 samples when 2 are asked; a resolve that averaged the 2 asked for gave
+    PNG alpha in halves while the EXR's was in quarters (and colours 197 steps off)."""
+    rig, pos, H, _, mesh = jaw
+    r = Renderer(rig, mesh=mesh, width=160, height=160, samples=samples, lights=DIM,
+                 background=(0.3, 0.6, 0.9, 0.0), ctx=ctx)
+    png = r.render(pos[FRAME], head_transform=H[FRAME])
+    both, f = r.render_both(pos[FRAME], head_transform=H[FRAME])
+    np.testing.assert_array_equal(png[..., 3], np.round(f["RGBA"][..., 3] * 255).astype(np.uint8))
+    assert np.abs(png.astype(int) - both).max() <= 2
+
+
+@pytest.mark.parametrize("background", [(0.8, 0.2, 0.1, 0.004), (0.8, 0.2, 0.1, 0.5), (1.0, 1.0, 1.0, 0.1), (0.16, 0.16, 0.18, 1.0)])
+@pytest.mark.parametrize("samples", [0, 4])
+def test_a_background_of_any_alpha_is_written_as_given(jaw, ctx, background, samples):
+    """Stored premultiplied in 8 bits, a faint background came back unpremultiplied with its
+    rounding divided by the alpha: (0.8, 0.2, 0.1, 1/255) gave (209, 0, 0)."""
+    rig, pos, H, _, mesh = jaw
+    png = Renderer(rig, mesh=mesh, width=32, height=32, samples=samples, background=background, ctx=ctx).render(pos[0], head_transform=H[0])
+    np.testing.assert_array_equal(png[0, 0], np.round(np.array(background) * 255).astype(np.uint8))

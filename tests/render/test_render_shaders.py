@@ -46,7 +46,6 @@ def test_defines_go_after_the_version_line():
     assert shader_variant("mesh.frag", ()) == shader_source("mesh.frag")
     with pytest.raises(RenderError, match="identifier"):
         shader_variant("mesh.frag", ("A B",))
-    assert shader_variant("resolve.frag", ("SAMPLES 4",)).splitlines()[1] == "#define SAMPLES 4"
 
 
 VARIANTS = ((), ("ALBEDO_TEXTURE",), ("FLOAT_TARGETS",), ("ALBEDO_TEXTURE", "FLOAT_TARGETS"))
@@ -59,7 +58,7 @@ def test_all_shaders_compile(ctx, defs):
     ctx.program(vertex_shader=shader_variant("overlay.vert", odefs),
                 fragment_shader=shader_variant("overlay.frag", odefs)).release()
     ctx.program(vertex_shader=shader_source("skin.vert"), varyings=["out_pos"]).release()
-    rdefs = ("SAMPLES 4",) if "FLOAT_TARGETS" in defs else ()
+    rdefs = ("MULTISAMPLE", "STRAIGHT") if "FLOAT_TARGETS" in defs else ("MULTISAMPLE",) if "ALBEDO_TEXTURE" in defs else ()
     ctx.program(vertex_shader=shader_source("resolve.vert"), fragment_shader=shader_variant("resolve.frag", rdefs)).release()
     ctx.compute_shader(shader_source("normals.comp")).release()
 
