@@ -176,7 +176,7 @@ def run_job(
                         running.pop(name, None)
                 continue
             _handle(name, kind, payload, results, on_total, on_step, on_unit, running)
-    except (Exception, KeyboardInterrupt):  # interrupted or broken: no orphan workers
+    except BaseException:  # interrupted (Ctrl-C, SIGTERM) or broken: no orphan workers
         for p in running.values():
             p.kill()
         raise

@@ -271,6 +271,30 @@ def test_sigkill_mid_unit_then_resume_is_byte_identical(tmp_path, samples_dir):
     assert _hashes(out) == _hashes(ref)
 
 
+def test_sigterm_mid_unit_stops_the_workers_at_once(tmp_path, samples_dir):
+    """SIGTERM to `mimika run` (a scheduler's kill): exit 143 within a second or two, and the unit
+    worker is gone: nothing is written after the exit. The runner only killed its workers on
+    Ctrl-C, so it waited 5 s per worker while they went on writing frames."""
+    job = _write_job(tmp_path, samples_dir, takes=("Jaw",), frames="1:200", size="128x128")
+    out = tmp_path / "out"
+    proc = subprocess.Popen([sys.executable, "-m", "mimika", "run", str(job), "--jobs", "1", "--quiet", "--output", str(out)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    frames = out / "Jaw_lps" / "frames"
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < 120 and not (frames.is_dir() and len(list(frames.glob("Jaw.*.png"))) >= 3):
+        time.sleep(0.01)
+    t_kill = time.monotonic()
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    took = time.monotonic() - t_kill
+    assert proc.returncode == 143 and "terminated" in err, err
+    assert took < 3.0, f"the run took {took:.1f} s to end after SIGTERM"
+    written = sorted(p.name for p in frames.iterdir())
+    time.sleep(1.0)
+    assert sorted(p.name for p in frames.iterdir()) == written  # no worker left writing
+    assert len([n for n in written if not n.startswith(".")]) < 200
+
+
 def _kinds_written(stdout: str, unit: str) -> tuple[int, int]:
     m = re.search(rf"^{unit}: ok, (\d+) outputs written(?:, (\d+) kept)?", stdout, re.M)
     assert m, stdout
