@@ -15,15 +15,15 @@ from mimika.engine.cleanup import FilterReport, runs
 from mimika.engine.records import Take
 from mimika.errors import RecordError
 
-__all__ = ["lowpass", "lowpass_report", "resample", "resample_report", "resampled_frames", "check_resample_rate", "check_lowpass_cutoff", "MAX_UPSAMPLE"]
+__all__ = ["lowpass", "lowpass_report", "resample", "resample_report", "resampled_frames", "check_resample_rate", "check_lowpass_cutoff", "MAX_UPSAMPLE", "MAX_FILTER_ORDER"]
 
 #: Largest resampling factor that :func:`resample` accepts (:func:`check_resample_rate`): beyond it
 #: the output is interpolation only, and a mistyped 1e9 Hz would ask for 200 GB.
+MAX_UPSAMPLE = 16
 #: Highest Butterworth order of the one-way low-pass (the forward-backward filter doubles it).
 #: Mocap clean-up uses 2 to 4; past about 100 scipy's design loses precision and a take is
 #: wrecked (markers moved by metres at order 300), so the order is bounded well below that.
 MAX_FILTER_ORDER = 16
-MAX_UPSAMPLE = 16
 
 
 def resampled_frames(n_frames: int, rate_in: float, rate_out: float) -> int:

@@ -20,7 +20,8 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path, PurePosixPath
 
 from mimika import __version__
-from mimika.engine.train import DEFAULT_TRAIN_RIDGE
+from mimika.engine._checks import check_regulariser
+from mimika.engine.train import DEFAULT_TRAIN_RIDGE, MIN_TRAIN_RIDGE
 from mimika.errors import JobError, MimikaError, OutputError, RenderError
 from mimika.frames import FrameRange
 from mimika.engine.filters import check_lowpass_cutoff, check_resample_rate, resampled_frames
@@ -194,7 +195,10 @@ class _Table:
         v = self.get(k, (int, float), default)
         if v is None:
             return None
-        v = float(v)
+        try:
+            v = float(v)
+        except OverflowError:  # an integer beyond the float range (TOML allows 10**400)
+            v = math.inf
         if (positive and not v > 0) or (minimum is not None and v < minimum) or not math.isfinite(v):
             need = "a finite number > 0" if positive else f"a finite number >= {minimum}"
             raise JobError(f"{self.key(k)}: expected {need}, got {v!r}")
@@ -334,6 +338,7 @@ def _targets(raw, base: Path) -> tuple[TargetSpec, ...]:
         shapes_s = t.get("train_shapes", (str,), what="an example-shapes .npz path")
         shapes = None if shapes_s is None else _input_file(base, shapes_s, t.key("train_shapes"))
         ridge = t.number("train_ridge", DEFAULT_TRAIN_RIDGE, positive=True)  # finite, like every number here
+        ridge = check_regulariser(ridge, name=t.key("train_ridge"), error=JobError, minimum=MIN_TRAIN_RIDGE)  # before any unit
         nonneg = t.get("train_nonnegative", (bool,), False)
         for k in ("train_ridge", "train_nonnegative"):
             if shapes is None and k in item:

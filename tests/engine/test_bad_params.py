@@ -323,3 +323,19 @@ def test_absurd_orders_iterations_and_regularisers_are_refused_not_run():
     edge = build_rig(grid, markers, lay, lam_fit=MAX_REGULARISER, lam_affine=MAX_REGULARISER)
     linear = build_rig(grid, markers, lay, lam_fit=float("inf"), lam_affine=float("inf"))
     np.testing.assert_allclose(edge.weights, linear.weights, atol=1e-6)  # the bound is the limit, to float32
+
+
+def test_integers_beyond_the_float_range_are_refused_or_taken_as_infinite_not_overflow():
+    """TOML and Python allow 10**400; float() of it raises OverflowError, which reached users."""
+    from mimika.engine._checks import check_positive, check_regulariser, check_whole
+    from mimika.errors import RigError
+
+    assert check_regulariser(10**400, name="lam", error=RigError) == float("inf")  # the limit, as inf is
+    with pytest.raises(RigError, match="lam must be a number > 0"):
+        check_regulariser(-(10**400), name="lam", error=RigError)
+    with pytest.raises(RecordError, match="x must be a finite number > 0"):
+        check_positive(10**400, name="x")
+    with pytest.raises(RecordError):
+        check_whole(10**400, name="n")
+    with pytest.raises(RecordError, match="filter order"):
+        lowpass(Take(LABELS, np.zeros((30, 4, 3)), 60.0), 5.0, order=10**400)

@@ -272,6 +272,10 @@ def test_train_shapes_and_ridge(capsys, tmp_path, samples):
         ('train_shapes = "none.npz"', "target[0].train_shapes: expected an existing file, got 'none.npz'"),
         ('train_shapes = "facs.npz"\ntrain_ridge = 0', "target[0].train_ridge: expected a finite number > 0, got 0.0"),
         ('train_shapes = "facs.npz"\ntrain_ridge = inf', "target[0].train_ridge: expected a finite number > 0, got inf"),
+        # bounded as train_rig bounds it, before any unit (1e13 failed in every unit)
+        ('train_shapes = "facs.npz"\ntrain_ridge = 1e13', "target[0].train_ridge must be a number >= 1e-12 and at most 1e+12"),
+        ('train_shapes = "facs.npz"\ntrain_ridge = 1e-13', "target[0].train_ridge must be a number >= 1e-12"),
+        ('train_shapes = "facs.npz"\ntrain_ridge = ' + "9" * 400, "target[0].train_ridge: expected a finite number > 0, got inf"),
         ("train_ridge = 0.5", "target[0].train_ridge: expected train_shapes beside it"),
         ("train_nonnegative = true", "target[0].train_nonnegative: expected train_shapes beside it"),
         ('train_shapes = "facs.npz"\ntrain_nonnegative = 1', "target[0].train_nonnegative: expected a boolean, got an integer"),
