@@ -109,8 +109,11 @@ def main(argv: list[str] | None = None) -> int:
     130 interrupted by Ctrl-C, 143 terminated by SIGTERM; neither leaves a temporary file)."""
     parser = build_parser()
     args, unknown = parser.parse_known_args(argv)
-    if unknown:  # `mimika retarget ... --bogus`: the subcommand's error (and its --help), not the top level's
-        args._commands[args.command].error(f"unrecognized arguments: {' '.join(unknown)}")
+    if unknown:  # `mimika retarget ... --bogus`: the subcommand's error (and its --help); `mimika --bogus info`: the top level's
+        words = list(sys.argv[1:] if argv is None else argv)
+        before = words[: words.index(args.command)] if args.command in words else []
+        owner = parser if any(u in before for u in unknown) else args._commands[args.command]
+        owner.error(f"unrecognized arguments: {' '.join(unknown)}")
     with warnings.catch_warnings(), _sigterm_as_exception():
         warnings.simplefilter("always", MimikaWarning)
         # numpy's floating-point RuntimeWarnings (overflow, invalid value) are not for users: the

@@ -209,9 +209,10 @@ def _gltf_files(path: Path) -> list[str]:
         for item in items if isinstance(items, list) else []:
             uri = item.get("uri") if isinstance(item, dict) else None
             if isinstance(uri, str) and uri and not uri.startswith("data:") and "://" not in uri:
-                f = path.parent / urllib.parse.unquote(uri)
-                if f.is_file():
-                    out.append(str(f))
+                # the spec's percent-decoded name, and the raw one, which trimesh opens
+                for name in dict.fromkeys((urllib.parse.unquote(uri), uri)):
+                    if (path.parent / name).is_file():
+                        out.append(str(path.parent / name))
     return out
 
 

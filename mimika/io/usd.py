@@ -34,7 +34,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from pxr import Gf, Kind, Sdf, Usd, UsdGeom, UsdShade, UsdSkel, UsdUtils, UsdValidation, Vt
+from pxr import Gf, Kind, Sdf, Tf, Usd, UsdGeom, UsdShade, UsdSkel, UsdUtils, UsdValidation, Vt
 
 from mimika._atomic import atomic_path, check_not_input, check_output_path
 from mimika.engine._checks import is_number, is_whole, short_repr
@@ -554,7 +554,7 @@ def _usd_write(write, path):
     line naming ``path``, not a multi-line ``Tf.ErrorException``."""
     try:
         return write()
-    except Exception as exc:  # pxr.Tf.ErrorException
+    except Tf.ErrorException as exc:
         raise ExportError(f"{path}: USD could not write it ({_usd_said(exc)})") from None
 
 

@@ -126,6 +126,9 @@ def test_argparse_errors_and_huge_rates_are_one_line(capsys, tmp_path, retarget_
         main(["clean", str(retarget_out / "Nose.c3d"), "-o", str(tmp_path / "c.csv"), "--bogus", "3"])
     assert exc.value.code == 2
     assert capsys.readouterr().err == "mimika clean: error: unrecognized arguments: --bogus 3 (see mimika clean --help)\n"
+    with pytest.raises(SystemExit):  # given to mimika itself: the top level's
+        main(["--bogus", "clean", str(retarget_out / "Nose.c3d"), "-o", str(tmp_path / "c.csv")])
+    assert capsys.readouterr().err == "mimika: error: unrecognized arguments: --bogus (see mimika --help)\n"
     assert not (tmp_path / "c.csv").exists()
 
 

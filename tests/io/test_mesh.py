@@ -345,6 +345,10 @@ def test_mesh_files_lists_what_reading_the_mesh_reads(tmp_path, head_path):
     (tmp_path / "face.mimika.toml").write_text('units = "mm"\ntexture = "col.jpg"\n')
     assert mesh_files(g) == [str(g), str(tmp_path / "face.mimika.toml"), str(tmp_path / "col.jpg"),
                              str(tmp_path / "face data.bin"), str(tmp_path / "skin.png")]
+    # a name that really holds "%20": trimesh opens the raw name, so it is listed too
+    (tmp_path / "raw%20name.png").write_bytes(b"png")
+    g.write_text('{"images": [{"uri": "raw%20name.png"}]}')
+    assert str(tmp_path / "raw%20name.png") in mesh_files(g)
     assert read_mesh(head_path).metadata["mimika_inputs"] == mesh_files(head_path)
     assert len(mesh_files(head_path)) == 3  # the GLB, its sidecar and the sidecar's Map-COL.jpg
 
