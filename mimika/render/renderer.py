@@ -81,6 +81,28 @@ def _set(prog: moderngl.Program, name: str, value) -> None:
         u.value = value
 
 
+_GL_TYPES = (moderngl.VertexArray, moderngl.Program, moderngl.ComputeShader, moderngl.Framebuffer,
+             moderngl.Renderbuffer, moderngl.Texture, moderngl.Buffer)
+
+
+def _gl_objects(values) -> list:
+    """The moderngl objects among ``values`` (a dict, list or tuple, nested), each once, vertex
+    arrays and programs before the buffers and textures they use."""
+    found: dict[int, object] = {}
+    stack = [values]
+    while stack:
+        v = stack.pop()
+        if isinstance(v, dict):
+            stack.extend(v.values())
+        elif isinstance(v, (list, tuple)):
+            stack.extend(v)
+        elif isinstance(v, _GL_TYPES):
+            found[id(v)] = v
+            if isinstance(v, moderngl.Framebuffer):  # the renderbuffers are held by their framebuffers only
+                stack.extend([*v.color_attachments, v.depth_attachment])
+    return sorted(found.values(), key=lambda o: next(i for i, t in enumerate(_GL_TYPES) if isinstance(o, t)))
+
+
 class Renderer:
     """Render a rig driven by marker positions (or a plain mesh) offscreen.
 
@@ -119,7 +141,9 @@ class Renderer:
     marker_radius : float, optional
         Overlay sphere radius in mm (default 1 % of the framed box's diagonal).
     ctx : moderngl.Context, optional
-        A context to share; by default a new standalone EGL context.
+        A context to share; by default a new standalone EGL context. On a shared context each
+        frame leaves GL_FRAMEBUFFER_SRGB off, the depth test on, face culling off and texture
+        units 0-2 bound; :meth:`release` frees what the renderer made there.
     """
 
     def __init__(
@@ -645,9 +669,22 @@ class Renderer:
         return str(self.ctx.info.get("GL_RENDERER", ""))
 
     def release(self) -> None:
-        """Free the context when this renderer made it; a context passed in stays the caller's."""
+        """Free the context when this renderer made it. On a context passed in, which stays the
+        caller's, free the GL objects this renderer made there (buffers, textures, framebuffers,
+        programs), so that many renderers can come and go on one context."""
+        if getattr(self, "_released", False):
+            return
+        self._released = True
         if self._owns_ctx:
             self.ctx.release()
+            return
+        with self.ctx:
+            # moderngl rebinds the framebuffer bound before each clear: leave the default one bound,
+            # not one released here (the caller's next draw would fail with GL_INVALID_OPERATION)
+            self.ctx.detect_framebuffer(0).use()
+            for obj in _gl_objects(self.__dict__):
+                obj.release()
+
 
     def __enter__(self):
         return self
