@@ -43,7 +43,7 @@ def parse_fraction(text: str) -> float:
 def register(sub) -> None:
     p = sub.add_parser("diff", help="compare two frame sequences or point caches (exit 0 same, 1 differ, 2 bad input)",
                        description="Compare REF and OUT: images (files or folders of numbered .png/.exr frames "
-                       "matched by frame number; an EXR's RGBA channels, not its Z and N) or, with --geometry, "
+                       "matched by frame number; an EXR's RGBA, and with --depth and --normals its Z and N) or, with --geometry, "
                        "point caches (.npy/.npz of (F, n, 3), mm).")
     p.add_argument("ref")
     p.add_argument("out")
@@ -51,6 +51,10 @@ def register(sub) -> None:
                    help="per-pixel difference that counts as a change, max over RGBA (default 2/255)")
     p.add_argument("--max-fraction", type=parse_fraction, default=None,
                    help="largest fraction of changed pixels allowed per frame (default 0.001 = 0.1%%)")
+    p.add_argument("--depth", type=float, default=None, metavar="MM",
+                   help="EXR frames: also compare the Z pass; a change over MM counts (inf, no surface, equals only inf)")
+    p.add_argument("--normals", type=float, default=None, metavar="TOL",
+                   help="EXR frames: also compare the N pass; a change over TOL in any component counts")
     p.add_argument("--heatmaps", help="folder for a heat-map PNG of each failing frame")
     p.add_argument("--ext", choices=("png", "exr"), help="compare only frames of this kind in folders (default: the "
                    "kind REF holds; needed when REF holds both, as render --exr writes them)")
@@ -73,7 +77,8 @@ def _finite(x):
 
 
 def run(args) -> int:
-    image_opts = {"--threshold": args.threshold, "--max-fraction": args.max_fraction, "--heatmaps": args.heatmaps, "--ext": args.ext}
+    image_opts = {"--threshold": args.threshold, "--max-fraction": args.max_fraction, "--heatmaps": args.heatmaps, "--ext": args.ext,
+                  "--depth": args.depth, "--normals": args.normals}
     if args.geometry:
         given = [k for k, v in image_opts.items() if v is not None]
         if given:
@@ -109,15 +114,17 @@ def run(args) -> int:
     else:
         rep = compare_sequences(args.ref, args.out, threshold=args.threshold, max_fraction=args.max_fraction,
                                 suffix=None if args.ext is None else f".{args.ext}",
-                                heatmap_dir=args.heatmaps)
+                                heatmap_dir=args.heatmaps, depth_tolerance=args.depth, normal_tolerance=args.normals)
         data = rep.as_dict()
         if not args.quiet:
             for f in rep.frames:
                 tag = "ok  " if f.passed else "FAIL"
                 flip = "" if f.flip_mean is None else f" flip {f.flip_mean:.4f}"
                 hm = f" heatmap {f.heatmap}" if f.heatmap else ""
+                data_passes = "".join(f"; {k} max {v['max_abs']:.3g}{' mm' if k == 'Z' else ''}, {v['fraction_over'] * 100:.3f}% over"
+                                      f"{'' if v['passed'] else ' (FAIL)'}" for k, v in (f.passes or {}).items())
                 print(f"{tag} frame {'-' if f.frame is None else f.frame}: max {f.max_abs * 255:.1f}/255, "
-                      f"{f.fraction_over * 100:.3f}% over, rmse {f.rmse * 255:.3f}/255, psnr {f.psnr:.2f} dB{flip}{hm}")
+                      f"{f.fraction_over * 100:.3f}% over, rmse {f.rmse * 255:.3f}/255, psnr {f.psnr:.2f} dB{flip}{data_passes}{hm}")
             print(f"{'PASS' if rep.passed else 'FAIL'}: {len(rep.frames) - len(rep.failed)}/{len(rep.frames)} frames within "
                   f"{args.threshold * 255:.2f}/255 on all but {args.max_fraction * 100:g}% of pixels"
                   f"{'' if HAVE_FLIP else ' (FLIP: flip-evaluator not installed)'}")

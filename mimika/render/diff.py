@@ -1,8 +1,8 @@
 """The frame-diff engine behind ``mimika diff``: compare rendered frames or point caches.
 
 Images are compared per pixel as the largest absolute difference over the RGBA channels, in
-[0, 1] units for PNG (8-bit values / 255) and in linear scene units for EXR (its RGBA; the Z
-and N channels are not compared: geometry is compared as point caches). A frame passes when
+[0, 1] units for PNG (8-bit values / 255) and in linear scene units for EXR (its RGBA; its Z
+and N passes too when ``depth_tolerance`` and ``normal_tolerance`` are given). A frame passes when
 the fraction of pixels whose difference exceeds ``threshold`` is at most ``max_fraction``
 (defaults 2/255 and 0.1 %). Also reported: the maximum difference, RMSE, PSNR (peak 1) and the
 FLIP mean where the optional ``flip-evaluator`` package is importable.
@@ -23,7 +23,7 @@ import numpy as np
 
 from mimika._atomic import check_not_input
 from mimika.errors import NPZ_READ_ERRORS, RenderError
-from mimika.render.images import read_image, write_png
+from mimika.render.images import read_exr, read_image, write_png
 
 try:  # optional perceptual metric (NVIDIA FLIP); not a dependency
     import flip_evaluator
@@ -66,6 +66,9 @@ class FrameDiff:
     flip_mean: float | None
     passed: bool
     heatmap: str | None = None
+    #: EXR data passes compared beside the colour (``depth_tolerance``, ``normal_tolerance``):
+    #: ``{"Z": {"max_abs", "fraction_over", "tolerance", "passed"}, "N": {...}}``, else None.
+    passes: dict | None = None
 
 
 @dataclass(frozen=True)
@@ -76,6 +79,8 @@ class DiffReport:
     max_fraction: float
     frames: tuple[FrameDiff, ...]
     flip_available: bool = HAVE_FLIP
+    depth_tolerance: float | None = None
+    normal_tolerance: float | None = None
 
     @property
     def passed(self) -> bool:
@@ -90,6 +95,8 @@ class DiffReport:
             "passed": self.passed,
             "threshold": self.threshold,
             "max_fraction": self.max_fraction,
+            "depth_tolerance": self.depth_tolerance,
+            "normal_tolerance": self.normal_tolerance,
             "flip_available": self.flip_available,
             "n_frames": len(self.frames),
             "n_failed": len(self.failed),
@@ -249,7 +256,8 @@ def _folder_kind(path) -> str | None:
 
 
 def compare_sequences(ref, out, *, threshold: float = DEFAULT_THRESHOLD, max_fraction: float = DEFAULT_MAX_FRACTION,
-                      heatmap_dir=None, suffix: str | None = None) -> DiffReport:
+                      heatmap_dir=None, suffix: str | None = None, depth_tolerance: float | None = None,
+                      normal_tolerance: float | None = None) -> DiffReport:
     """Compare two frame sequences (or two single images) matched by frame number.
 
     Parameters
@@ -265,6 +273,11 @@ def compare_sequences(ref, out, *, threshold: float = DEFAULT_THRESHOLD, max_fra
     suffix : ``".png"`` or ``".exr"``, optional
         Compare only frames of this kind in folders. Default: the kind of ``ref``'s frames when
         it holds one kind (a folder ``mimika render --exr`` wrote holds both beside each other).
+    depth_tolerance, normal_tolerance : float, optional
+        EXR frames only: also compare the ``Z`` channel (a change over ``depth_tolerance`` scene
+        units, mm, counts; ``inf``, no surface, equals only ``inf``) and the ``N`` channels
+        (over ``normal_tolerance`` in any component), each on all but ``max_fraction`` of the
+        pixels. A frame passes when its colour and every pass compared do.
 
     Raises
     ------
@@ -275,9 +288,17 @@ def compare_sequences(ref, out, *, threshold: float = DEFAULT_THRESHOLD, max_fra
         raise RenderError(f"threshold must be >= 0, got {threshold}")
     if not 0 <= max_fraction <= 1:
         raise RenderError(f"max_fraction must lie in [0, 1], got {max_fraction}")
+    data_passes = {k: float(t) for k, t in (("Z", depth_tolerance), ("N", normal_tolerance)) if t is not None}
+    for k, t in data_passes.items():
+        if not t >= 0:
+            raise RenderError(f"{'depth' if k == 'Z' else 'normal'}_tolerance must be >= 0, got {t}")
     if suffix is None:
         suffix = _folder_kind(ref)
     rf, of = collect_frames(ref, suffix), collect_frames(out, suffix)
+    if data_passes:
+        png = [str(p) for p in (*rf.values(), *of.values()) if p.suffix.lower() != ".exr"]
+        if png:
+            raise RenderError(f"depth and normal tolerances compare EXR passes, got {png[0]} (compare EXR frames, --ext exr)")
     if (None in rf) != (None in of):
         if len(rf) == 1 and len(of) == 1:
             rf, of = {None: next(iter(rf.values()))}, {None: next(iter(of.values()))}
@@ -303,11 +324,31 @@ def compare_sequences(ref, out, *, threshold: float = DEFAULT_THRESHOLD, max_fra
             raise RenderError(f"cannot compare an 8-bit PNG with a float EXR: {rf[k]} and {of[k]}")
         fd, per_px = compare_images(a, b, threshold=threshold, max_fraction=max_fraction, frame=k,
                                     ref_name=str(rf[k]), out_name=str(of[k]))
+        if data_passes:
+            fd = _with_data_passes(fd, rf[k], of[k], data_passes, max_fraction)
         if not fd.passed and heatmap_dir is not None:
             hp = write_png(Path(heatmap_dir) / _heatmap_name(k), heatmap(per_px, threshold=threshold))
             fd = FrameDiff(**{**asdict(fd), "heatmap": str(hp)})
         results.append(fd)
-    return DiffReport(threshold=float(threshold), max_fraction=float(max_fraction), frames=tuple(results))
+    return DiffReport(threshold=float(threshold), max_fraction=float(max_fraction), frames=tuple(results),
+                      depth_tolerance=data_passes.get("Z"), normal_tolerance=data_passes.get("N"))
+
+
+def _with_data_passes(fd: FrameDiff, ref: Path, out: Path, tolerances: dict, max_fraction: float) -> FrameDiff:
+    """``fd`` with the EXR passes named in ``tolerances`` (``Z``, ``N``) compared, and its verdict."""
+    ra, rb = read_exr(ref), read_exr(out)
+    passes = {}
+    for name, tol in tolerances.items():
+        for path, d in ((ref, ra), (out, rb)):
+            if name not in d:
+                raise RenderError(f"{path}: expected a {name} pass to compare (mimika render --exr writes one), got "
+                                  f"channels {sorted(d)}")
+        a, b = ra[name], rb[name]
+        if a.ndim == 2:  # Z: one channel
+            a, b = a[..., None], b[..., None]
+        pd, _ = compare_images(a, b, threshold=tol, max_fraction=max_fraction, ref_name=str(ref), out_name=str(out))
+        passes[name] = {"max_abs": pd.max_abs, "fraction_over": pd.fraction_over, "tolerance": tol, "passed": pd.passed}
+    return FrameDiff(**{**asdict(fd), "passes": passes, "passed": fd.passed and all(v["passed"] for v in passes.values())})
 
 
 def load_point_cache(path: str | os.PathLike) -> np.ndarray:

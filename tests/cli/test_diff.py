@@ -93,3 +93,47 @@ def test_folders_of_png_and_exr_frames_compare_one_kind(tmp_path, rng, capsys):
     capsys.readouterr()
     assert main(["diff", str(tmp_path / "png"), str(tmp_path / "both2"), "--quiet"]) == 2  # PNGs against a folder of EXRs
     assert "expected numbered .png frames (the kind compared; --ext picks it), found none, only .exr files" in capsys.readouterr().err
+
+
+def test_depth_and_normal_passes_of_exr_frames_are_compared_when_asked(tmp_path, rng, capsys):
+    """An EXR whose Z is 1.5x and whose N is flipped passed `mimika diff` (RGBA only); with
+    --depth and --normals it fails, each pass reports its own max and share over, and a pixel
+    with no surface (Z inf) equals only inf."""
+    import json
+
+    from mimika.render import write_exr
+
+    rgba = rng.random((24, 32, 4)).astype(np.float32)
+    z = rng.uniform(300, 400, (24, 32)).astype(np.float32)
+    z[:4] = np.inf  # no surface
+    n = rng.normal(size=(24, 32, 3)).astype(np.float32)
+    n /= np.linalg.norm(n, axis=-1, keepdims=True)
+    for name, zz, nn in (("ref", z, n), ("same", z.copy(), n.copy()), ("bad", z * 1.5, -n)):
+        (tmp_path / name).mkdir()
+        write_exr(tmp_path / name / "f.0001.exr", rgba, z=zz, normals=nn)
+    ref, same, bad = (str(tmp_path / k) for k in ("ref", "same", "bad"))
+    assert main(["diff", ref, bad]) == 0  # colour alone: the same
+    capsys.readouterr()
+    assert main(["diff", ref, same, "--depth", "0.01", "--normals", "1e-4"]) == 0
+    assert "; Z max 0 mm, 0.000% over; N max 0, 0.000% over" in capsys.readouterr().out
+    report = tmp_path / "r.json"
+    assert main(["diff", ref, bad, "--depth", "0.01", "--normals", "1e-4", "--report", str(report)]) == 1
+    out = capsys.readouterr().out
+    assert "FAIL frame 1:" in out and "(FAIL)" in out
+    data = json.loads(report.read_text())
+    assert data["depth_tolerance"] == 0.01 and data["normal_tolerance"] == 1e-4
+    z_pass, n_pass = data["frames"][0]["passes"]["Z"], data["frames"][0]["passes"]["N"]
+    assert not z_pass["passed"] and not n_pass["passed"]
+    np.testing.assert_allclose(z_pass["fraction_over"], 20 / 24)  # the 4 rows of inf match inf
+    np.testing.assert_allclose(z_pass["max_abs"], float(np.max(z[4:] * 0.5)), rtol=1e-6)
+    # a PNG, or an EXR without the pass, is one clear line
+    (tmp_path / "png").mkdir()
+    write_png(tmp_path / "png" / "f.0001.png", (rgba * 255).astype(np.uint8))
+    assert main(["diff", str(tmp_path / "png"), str(tmp_path / "png"), "--depth", "0.01"]) == 2
+    assert "depth and normal tolerances compare EXR passes" in capsys.readouterr().err
+    (tmp_path / "noz").mkdir()
+    write_exr(tmp_path / "noz" / "f.0001.exr", rgba)
+    assert main(["diff", ref, str(tmp_path / "noz"), "--depth", "0.01"]) == 2
+    assert "expected a Z pass to compare" in capsys.readouterr().err
+    assert main(["diff", ref, same, "--geometry", "--depth", "1"]) == 2
+    assert "--depth compare images; --geometry compares point caches" in capsys.readouterr().err
