@@ -33,6 +33,7 @@ import numpy as np
 import trimesh
 from PIL import Image
 
+from mimika.engine._checks import check_positive, is_whole, short_repr
 from mimika.engine.deform import deform
 from mimika.engine.rig import N_INFLUENCES, Rig
 from mimika.errors import RenderError
@@ -165,9 +166,9 @@ class Renderer:
         marker_radius: float | None = None,
         ctx: moderngl.Context | None = None,
     ):
+        if not (is_whole(width, 1) and is_whole(height, 1)) or width > 16384 or height > 16384:
+            raise RenderError(f"image size must be whole numbers of 1..16384 pixels a side, got {short_repr(width)}x{short_repr(height)}")
         self.width, self.height = int(width), int(height)
-        if self.width < 1 or self.height < 1 or self.width > 16384 or self.height > 16384:
-            raise RenderError(f"image size must be 1..16384 pixels a side, got {width}x{height}")
         if isinstance(subject, Rig):
             self.rig: Rig | None = subject
             vertices, faces = subject.vertices, subject.faces
@@ -187,10 +188,15 @@ class Renderer:
         self.rest = np.asarray(vertices, dtype=np.float32)
         self.faces = np.asarray(faces, dtype=np.int64)
         n = len(self.rest)
-        bg = np.asarray(background, dtype=np.float64).reshape(-1)
-        if bg.shape not in ((3,), (4,)) or not np.isfinite(bg).all():
-            raise RenderError(f"background must be 3 or 4 numbers in [0, 1], got {background!r}")
-        self.background = tuple(np.clip(np.append(bg, 1.0)[:4], 0.0, 1.0))
+        try:
+            bg = np.asarray(background, dtype=np.float64).reshape(-1)
+        except (TypeError, ValueError):
+            bg = np.full(0, np.nan)
+        if bg.shape not in ((3,), (4,)) or not np.isfinite(bg).all() or (bg < 0).any() or (bg > 1).any():
+            raise RenderError(f"background must be 3 or 4 numbers in [0, 1] (sRGB, alpha), got {short_repr(background)}")
+        self.background = tuple(float(x) for x in np.append(bg, 1.0)[:4])
+        if isinstance(overlays, str):
+            raise RenderError(f"overlays must be a sequence of names, got the string {overlays!r} (give ({overlays!r},))")
         overlays = tuple(overlays)
         bad = [o for o in overlays if o not in ("markers", "triangles")]
         if bad:
@@ -251,7 +257,8 @@ class Renderer:
         vlo, vhi = self.rest.min(axis=0).astype(np.float64), self.rest.max(axis=0).astype(np.float64)
         self._center = (vlo + vhi) / 2
         self._radius = float(np.linalg.norm(vhi - vlo) / 2) or 1.0
-        self.marker_radius = float(marker_radius) if marker_radius else 0.01 * float(np.linalg.norm(hi - lo))
+        self.marker_radius = (0.01 * float(np.linalg.norm(hi - lo)) if marker_radius is None
+                              else check_positive(marker_radius, name="marker_radius (mm)", error=RenderError))
 
         # ---- GL
         self._owns_ctx = ctx is None
@@ -264,6 +271,8 @@ class Renderer:
             self.skinning = "cpu"
         else:
             self.skinning = ("cpu" if self.software else "gpu") if skinning == "auto" else skinning
+        if not is_whole(samples, 0) or (samples > 1 and int(samples) & (int(samples) - 1)):
+            raise RenderError(f"samples must be 0, 1 or a power of two (MSAA samples), got {short_repr(samples)}")
         self.samples = 0 if samples in (0, 1) else int(samples)
         if self.samples > c.max_samples:
             raise RenderError(f"samples must be at most {c.max_samples} on {c.info['GL_RENDERER']}, got {samples}")

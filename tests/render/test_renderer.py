@@ -184,6 +184,16 @@ def test_bad_input_is_refused_clearly(jaw, ctx):
         Renderer(mesh, width=8, height=8, ctx=ctx).render(head_transform=np.eye(3))
     with pytest.raises(RenderError, match="image size"):
         Renderer(mesh, width=0, height=8, ctx=ctx)
+    # found by a fuzz of the arguments: truncated, cast, clipped or raw errors before
+    for kw, match in (({"width": 64.5}, "whole numbers of 1..16384"), ({"width": "64"}, "whole numbers"),
+                      ({"width": None}, "whole numbers"), ({"width": True}, "whole numbers"),
+                      ({"samples": 3}, "power of two"), ({"samples": "4"}, "power of two"), ({"samples": 2.5}, "power of two"),
+                      ({"samples": -1}, "power of two"), ({"background": "red"}, r"background must be 3 or 4 numbers in \[0, 1\]"),
+                      ({"background": (2, -1, 0.5, 0.5)}, "background must be"), ({"marker_radius": -1}, "marker_radius"),
+                      ({"overlays": "markers"}, r"got the string 'markers' \(give \('markers',\)\)")):
+        args = {"width": 8, "height": 8, **kw}
+        with pytest.raises(RenderError, match=match):
+            Renderer(rig if "overlays" in kw or "marker_radius" in kw else mesh, ctx=ctx, **args)
 
 
 def test_png_is_the_srgb_encoding_of_the_float_render(jaw, ctx):
