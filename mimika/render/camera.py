@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mimika.engine._checks import check_positive, is_number, short_repr
 from mimika.errors import RenderError
 
 __all__ = ["Camera", "frame_bounds", "parse_camera"]
@@ -39,12 +40,22 @@ class Camera:
 
     def __post_init__(self) -> None:
         for name in ("position", "target", "up"):
-            v = np.asarray(getattr(self, name), dtype=np.float64)
+            try:
+                v = np.asarray(getattr(self, name), dtype=np.float64)
+            except (TypeError, ValueError):
+                v = np.full(0, np.nan)
             if v.shape != (3,) or not np.isfinite(v).all():
-                raise RenderError(f"camera {name} must be 3 finite numbers, got {getattr(self, name)!r}")
+                raise RenderError(f"camera {name} must be 3 finite numbers, got {short_repr(getattr(self, name))}")
             object.__setattr__(self, name, tuple(float(x) for x in v))
-        if not 0.0 < float(self.fov) < 180.0:
-            raise RenderError(f"camera fov must be in (0, 180) degrees, got {self.fov!r}")
+        if not (is_number(self.fov) and 0.0 < float(self.fov) < 180.0):
+            raise RenderError(f"camera fov must be a number in (0, 180) degrees, got {short_repr(self.fov)}")
+        object.__setattr__(self, "fov", float(self.fov))
+        for name in ("near", "far"):
+            v = getattr(self, name)
+            if v is not None:
+                object.__setattr__(self, name, check_positive(v, name=f"camera {name} (mm)", error=RenderError))
+        if self.near is not None and self.far is not None and not self.near < self.far:
+            raise RenderError(f"camera clip range must satisfy 0 < near < far, got near={self.near}, far={self.far}")
         d = np.subtract(self.target, self.position)
         if np.linalg.norm(d) == 0:
             raise RenderError("camera position and target must differ, got the same point")

@@ -245,3 +245,18 @@ def test_each_render_returns_its_own_writable_frame(jaw, head_renderers, ctx):
     np.testing.assert_array_equal(a, a_copy)  # the read-back buffer is reused, frames are not
     assert a.flags.writeable and a.flags.c_contiguous and not np.shares_memory(a, b)
     assert (a != b).any()
+
+
+@pytest.mark.parametrize("kw, match", [
+    ({"fov": "30"}, r"fov must be a number in \(0, 180\)"),  # was kept as a string
+    ({"fov": None}, "fov must be a number"),  # was a raw TypeError
+    ({"position": "abc"}, "position must be 3 finite numbers, got 'abc'"),  # was a raw ValueError
+    ({"near": -1.0}, r"camera near \(mm\) must be a finite number > 0"),
+    ({"near": 500.0, "far": 100.0}, "0 < near < far"),
+])
+def test_camera_fields_are_checked(kw, match):
+    args = {"position": (0, 0, 500.0), "target": (0, 0, 0), **kw}
+    with pytest.raises(RenderError, match=match):
+        Camera(**args)
+    ok = Camera(position=(0, 0, 500.0), target=(0, 0, 0), fov=np.float32(30), near=10, far=1000)
+    assert isinstance(ok.fov, float) and ok.clip_range(np.zeros(3), 50.0) == (10.0, 1000.0)
