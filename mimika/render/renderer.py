@@ -82,6 +82,17 @@ def _set(prog: moderngl.Program, name: str, value) -> None:
         u.value = value
 
 
+def _float_array(value, name: str) -> np.ndarray:
+    """``value`` as float64, or a one-line RenderError (text, ragged lists, complex numbers)."""
+    try:
+        a = np.asarray(value)
+        if a.dtype.kind not in "fiub":
+            raise TypeError(a.dtype)
+        return a.astype(np.float64)
+    except (TypeError, ValueError):
+        raise RenderError(f"{name} must be an array of real numbers, got {short_repr(value)}") from None
+
+
 _GL_TYPES = (moderngl.VertexArray, moderngl.Program, moderngl.ComputeShader, moderngl.Framebuffer,
              moderngl.Renderbuffer, moderngl.Texture, moderngl.Buffer)
 
@@ -456,7 +467,7 @@ class Renderer:
                 raise RenderError("marker positions need a rig; a plain mesh renders as it is")
             self._upload(self.rest)
             return
-        pos = np.asarray(positions, dtype=np.float64)
+        pos = _float_array(positions, "marker positions")
         m = self.rig.n_markers
         if pos.shape != (m, 3):
             raise RenderError(f"marker positions must be ({m}, 3) in the rig's label order, got {pos.shape}")
@@ -490,7 +501,7 @@ class Renderer:
         """
         if self.rig is None:
             raise RenderError("skin_gpu needs a rig, got a plain mesh")
-        pos = np.asarray(positions, dtype=np.float64)
+        pos = _float_array(positions, "marker positions")
         if pos.shape != (self.rig.n_markers, 3):
             raise RenderError(f"marker positions must be ({self.rig.n_markers}, 3), got {pos.shape}")
         with self.ctx:
@@ -506,7 +517,7 @@ class Renderer:
     def _model(self, head_transform) -> np.ndarray:
         if head_transform is None:
             return np.eye(4)
-        T = np.asarray(head_transform, dtype=np.float64)
+        T = _float_array(head_transform, "head_transform")
         if T.shape != (4, 4) or not np.isfinite(T).all():
             raise RenderError(f"head_transform must be a finite (4, 4) matrix, got shape {T.shape}")
         return T

@@ -194,6 +194,12 @@ def test_bad_input_is_refused_clearly(jaw, ctx):
         args = {"width": 8, "height": 8, **kw}
         with pytest.raises(RenderError, match=match):
             Renderer(rig if "overlays" in kw or "marker_radius" in kw else mesh, ctx=ctx, **args)
+    r = Renderer(rig, width=8, height=8, ctx=ctx)
+    for bad in ("abc", [[1, 2], [3]], pos[0].astype(complex)):  # raw ValueError / ComplexWarning before
+        with pytest.raises(RenderError, match="marker positions must be an array of real numbers"):
+            r.render(bad)
+    with pytest.raises(RenderError, match="head_transform must be an array of real numbers"):
+        r.render(pos[0], head_transform="eye")
 
 
 def test_png_is_the_srgb_encoding_of_the_float_render(jaw, ctx):
