@@ -19,7 +19,7 @@ import numpy as np
 
 from mimika._atomic import atomic_open, atomic_path, check_not_input
 from mimika.cli.common import LOW_CONFIDENCE, add_training_options, non_negative_seconds, training_ridge
-from mimika.engine import fill_gaps
+from mimika.engine import fill_gaps_report
 from mimika.engine.build import DEFAULT_FALLOFF_RATIO, DEFAULT_SMOOTH_ITERATIONS
 from mimika.engine.retarget import retarget
 from mimika.engine.train import train_rig, training_summary
@@ -100,7 +100,13 @@ def run(args) -> int:
         )
     target_fid = read_fiducials(args.target_fiducials, mesh) if args.target_fiducials else None
     template = None if target_fid is not None else load_fiducial_template()
-    filled = fill_gaps(take, layout, max_gap=args.max_gap) if args.max_gap > 0 else take
+    filled, gaps = fill_gaps_report(take, layout, max_gap=args.max_gap) if args.max_gap > 0 else (take, None)
+    neutral_file_frame = take.first_frame + nf
+    neutral_filled = [] if gaps is None else list(gaps.filled_at(neutral_file_frame))
+    if neutral_filled:  # the rig and the warp are built from this frame: say it, before the work
+        sys.stderr.write(f"mimika retarget: warning: the neutral frame {neutral_file_frame} has gap-filled markers "
+                         f"{neutral_filled}; the rig is built from their filled positions (pick a --neutral-frame "
+                         "where every marker was seen)\n")
     res = retarget(
         filled,
         layout,
@@ -145,10 +151,15 @@ def run(args) -> int:
             np.save(fh, res.head_transforms, allow_pickle=False)
     write_fiducials(paths["fiducials"], res.target_fiducials, source=str(args.target))
     summary = dict(res.report, inputs={"take": str(args.take), "layout": str(args.layout), "target": str(args.target)},
+                   gaps={"filled": 0 if gaps is None else len(gaps.filled),
+                         "filled_samples": 0 if gaps is None else gaps.n_filled_samples,
+                         "neutral_frame_filled": neutral_filled},
                    outputs={k: str(v) for k, v in paths.items()})
     with atomic_open(paths["summary"], "w", encoding="utf-8") as fh:
         json.dump(summary, fh, indent=2, sort_keys=True)
     if not args.quiet:
+        if gaps is not None:
+            print(*gaps.lines(), sep="\n")
         _print_summary(res, paths, target_given=target_fid is not None)
         if extras is not None:
             print(*extras.lines(world), sep="\n")

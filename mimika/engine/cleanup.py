@@ -75,6 +75,11 @@ class GapReport:
     def n_unfilled_samples(self) -> int:
         return sum(g.length for g in self.unfilled)
 
+    def filled_at(self, frame: int) -> tuple[str, ...]:
+        """The markers whose sample at file frame ``frame`` was filled (sorted): a neutral frame
+        with any is a rig built from guessed positions."""
+        return tuple(sorted({g.label for g in self.filled if g.start <= frame < g.start + g.length}))
+
     def lines(self) -> list[str]:
         by = {m: sum(1 for g in self.filled if g.method == m) for m in ("neighbours", "spline")}
         out = [

@@ -233,6 +233,11 @@ def run_unit(unit: Unit, *, force: bool = False, progress: Callable[[str, int], 
             raise JobError(f"job.neutral_frame: expected a frame number of {unit.take.name} in {take.first_frame}:{last}, "
                            f"got {job.neutral_frame}")
     _, _, stab = stabilize_report(take, layout, neutral_frame=nf)
+    # the neutral frame's source frame (the take may be resampled): markers filled there shape the rig
+    guessed = gap_report.filled_at(raw.first_frame + int(round(nf / take.rate * raw.rate)))
+    if guessed:
+        notes.append(f"neutral frame {take.first_frame + nf} has gap-filled markers {list(guessed)}: the rig is built from "
+                     "their filled positions (set job.neutral_frame to a frame where every marker was seen)")
 
     # ---- target and fiducials (METHOD.md §3)
     tgt = unit.target

@@ -343,3 +343,20 @@ def test_quiet_writes_the_same_outputs_and_prints_nothing(run_dir, samples, tmp_
     assert capsys.readouterr().out == ""
     for name in ("Nose.c3d", "Nose.csv", "head_transforms.npy"):
         assert (out / name).read_bytes() == (run_dir / name).read_bytes()
+
+
+def test_a_neutral_frame_with_gap_filled_markers_is_warned_about_and_recorded(samples, tmp_path, capsys):
+    """A gap over frames 1-5 of one marker moved the neutral pose 0.8 mm and changed the rig
+    (3 mm at the open jaw) without a word; retarget now says so and prints its gap filling."""
+    t = read_take(samples / "animface" / "Nose.c3d")
+    pos = t.positions.copy()
+    pos[:5, t.labels.index("Leye_Up")] = np.nan
+    gappy = write_take(t.replace(positions=pos, residuals=None), tmp_path / "gappy.c3d")
+    out = tmp_path / "rt"
+    assert main(["retarget", str(gappy), "--layout", str(samples / "animface" / "animface41.layout.toml"),
+                 "--target", str(samples / "lee-perry-smith-head" / "LeePerrySmith.glb"), "-o", str(out)]) == 0
+    cap = capsys.readouterr()
+    assert "warning: the neutral frame 1 has gap-filled markers ['Leye_Up']" in cap.err
+    assert "gaps: filled 1 gaps (5 samples" in cap.out
+    assert json.loads((out / "retarget.json").read_text())["gaps"] == {"filled": 1, "filled_samples": 5,
+                                                                       "neutral_frame_filled": ["Leye_Up"]}

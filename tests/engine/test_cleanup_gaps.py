@@ -168,3 +168,16 @@ def test_fill_error_on_animface(animface, length):
     assert rms["spline"] < BOUNDS[length][1]
     if length >= 60:  # over long gaps the neighbours carry motion that a spline cannot guess
         assert rms["neighbours"] < 0.85 * rms["spline"]
+
+
+def test_the_report_names_the_markers_filled_at_a_frame(animface):
+    """What retarget warns about: the neutral frame's filled markers shape the rig."""
+    t = animface["Jaw"]
+    pos = t.positions.copy()
+    a, b = t.labels.index("Leye_Up"), t.labels.index("Chin")
+    pos[0:5, a] = np.nan  # file frames first..first+4
+    pos[20:22, b] = np.nan
+    _, rep = fill_gaps_report(t.replace(positions=pos, residuals=None))
+    f0 = t.first_frame
+    assert rep.filled_at(f0) == ("Leye_Up",) and rep.filled_at(f0 + 4) == ("Leye_Up",)
+    assert rep.filled_at(f0 + 5) == () and rep.filled_at(f0 + 21) == ("Chin",) and rep.filled_at(f0 + 22) == ()
