@@ -90,7 +90,7 @@ def register(sub) -> None:
                    help="with --stabilize: file frame number whose pose is head space (default: the first frame; "
                         "use the frame the rig was built from)")
     p.add_argument("--background", type=_background, default=None, help="r,g,b[,a] sRGB in [0, 1]")
-    p.add_argument("--samples", type=int, default=4, choices=(0, 1, 2, 4, 8), help="MSAA samples (default 4)")
+    p.add_argument("--samples", type=int, default=4, choices=(0, 1, 2, 4, 8), help="MSAA samples (default 4); a driver may give more than asked (llvmpipe: 4 for 2, at most 4)")
     p.add_argument("--skinning", choices=("auto", "cpu", "gpu"), default="auto",
                    help="where Eq. 8 runs (auto: CPU on llvmpipe, shader on a GPU)")
     p.add_argument("--preview", help="also encode an MP4 preview here (needs ffmpeg on PATH)")
