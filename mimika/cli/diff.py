@@ -51,6 +51,9 @@ def register(sub) -> None:
                    help="per-pixel difference that counts as a change, max over RGBA (default 2/255)")
     p.add_argument("--max-fraction", type=parse_fraction, default=None,
                    help="largest fraction of changed pixels allowed per frame (default 0.001 = 0.1%%)")
+    p.add_argument("--max-shift", type=parse_fraction, default=None, metavar="X",
+                   help="also fail a frame whose mean signed difference (each value capped at the threshold) is beyond "
+                        "+-X: a light or gain changed by 1%% over the picture (0.05/255 catches it)")
     p.add_argument("--depth", type=float, default=None, metavar="MM",
                    help="EXR frames: also compare the Z pass; a change over MM counts (inf, no surface, equals only inf)")
     p.add_argument("--normals", type=float, default=None, metavar="TOL",
@@ -78,7 +81,7 @@ def _finite(x):
 
 def run(args) -> int:
     image_opts = {"--threshold": args.threshold, "--max-fraction": args.max_fraction, "--heatmaps": args.heatmaps, "--ext": args.ext,
-                  "--depth": args.depth, "--normals": args.normals}
+                  "--depth": args.depth, "--normals": args.normals, "--max-shift": args.max_shift}
     if args.geometry:
         given = [k for k, v in image_opts.items() if v is not None]
         if given:
@@ -114,7 +117,8 @@ def run(args) -> int:
     else:
         rep = compare_sequences(args.ref, args.out, threshold=args.threshold, max_fraction=args.max_fraction,
                                 suffix=None if args.ext is None else f".{args.ext}",
-                                heatmap_dir=args.heatmaps, depth_tolerance=args.depth, normal_tolerance=args.normals)
+                                heatmap_dir=args.heatmaps, depth_tolerance=args.depth, normal_tolerance=args.normals,
+                                max_shift=args.max_shift)
         data = rep.as_dict()
         if not args.quiet:
             for f in rep.frames:
@@ -124,7 +128,8 @@ def run(args) -> int:
                 data_passes = "".join(f"; {k} max {v['max_abs']:.3g}{' mm' if k == 'Z' else ''}, {v['fraction_over'] * 100:.3f}% over"
                                       f"{'' if v['passed'] else ' (FAIL)'}" for k, v in (f.passes or {}).items())
                 print(f"{tag} frame {'-' if f.frame is None else f.frame}: max {f.max_abs * 255:.1f}/255, "
-                      f"{f.fraction_over * 100:.3f}% over, rmse {f.rmse * 255:.3f}/255, psnr {f.psnr:.2f} dB{flip}{data_passes}{hm}")
+                      f"{f.fraction_over * 100:.3f}% over, rmse {f.rmse * 255:.3f}/255, psnr {f.psnr:.2f} dB, "
+                      f"shift {f.mean_shift * 255:+.3f}/255{flip}{data_passes}{hm}")
             print(f"{'PASS' if rep.passed else 'FAIL'}: {len(rep.frames) - len(rep.failed)}/{len(rep.frames)} frames within "
                   f"{args.threshold * 255:.2f}/255 on all but {args.max_fraction * 100:g}% of pixels"
                   f"{'' if HAVE_FLIP else ' (FLIP: flip-evaluator not installed)'}")

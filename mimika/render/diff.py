@@ -69,6 +69,10 @@ class FrameDiff:
     #: EXR data passes compared beside the colour (``depth_tolerance``, ``normal_tolerance``):
     #: ``{"Z": {"max_abs", "fraction_over", "tolerance", "passed"}, "N": {...}}``, else None.
     passes: dict | None = None
+    #: Mean of ``out - ref`` over every channel of every pixel, each value capped at
+    #: +-``threshold`` (image units): a global shift (a light, a gain) that stays under the
+    #: per-pixel threshold shows here; an edge that flips either way does not.
+    mean_shift: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -81,6 +85,7 @@ class DiffReport:
     flip_available: bool = HAVE_FLIP
     depth_tolerance: float | None = None
     normal_tolerance: float | None = None
+    max_shift: float | None = None
 
     @property
     def passed(self) -> bool:
@@ -95,6 +100,7 @@ class DiffReport:
             "passed": self.passed,
             "threshold": self.threshold,
             "max_fraction": self.max_fraction,
+            "max_shift": self.max_shift,
             "depth_tolerance": self.depth_tolerance,
             "normal_tolerance": self.normal_tolerance,
             "flip_available": self.flip_available,
@@ -138,13 +144,15 @@ def _int_differences(ra: np.ndarray, rb: np.ndarray, scale: float) -> tuple[np.n
 
 
 def compare_images(ref, out, *, threshold: float = DEFAULT_THRESHOLD, max_fraction: float = DEFAULT_MAX_FRACTION,
-                   frame=None, ref_name: str = "", out_name: str = "") -> tuple[FrameDiff, np.ndarray]:
+                   frame=None, ref_name: str = "", out_name: str = "", max_shift: float | None = None
+                   ) -> tuple[FrameDiff, np.ndarray]:
     """Compare two (H, W, C) images; returns the :class:`FrameDiff` and the (H, W) difference.
 
     The per-pixel difference is ``max_c |ref - out|`` in image units: uint8 scaled by 1/255,
     uint16 by 1/65535, float as it is. Non-finite values (EXR ``inf``) compare equal when both
     are the same, else count as a difference of inf. Two uint8 (or two uint16) images take an
-    integer path with the same results.
+    integer path with the same results. With ``max_shift`` the frame also fails when the mean
+    signed difference (:attr:`FrameDiff.mean_shift`) is beyond +-``max_shift``.
     """
     ra, rb = np.asarray(ref), np.asarray(out)
     if ra.shape != rb.shape:
@@ -181,9 +189,27 @@ def compare_images(ref, out, *, threshold: float = DEFAULT_THRESHOLD, max_fracti
                 flip = float(flip)
             except (RuntimeError, ValueError, TypeError):
                 flip = None
+    shift = _mean_shift(ra, rb, threshold, scale)
+    passed = frac <= max_fraction and (max_shift is None or abs(shift) <= max_shift)
     fd = FrameDiff(frame=frame, ref=ref_name, out=out_name, max_abs=float(per_px.max()), fraction_over=frac,
-                   pixels_over=over, rmse=rmse, psnr=psnr, flip_mean=flip, passed=frac <= max_fraction)
+                   pixels_over=over, rmse=rmse, psnr=psnr, flip_mean=flip, passed=passed, mean_shift=shift)
     return fd, per_px
+
+
+def _mean_shift(ra: np.ndarray, rb: np.ndarray, threshold: float, scale: float) -> float:
+    """Mean of ``clip(out - ref, -threshold, threshold)`` in image units; non-finite values
+    (EXR ``inf``) that differ count as +-threshold, equal ones as 0."""
+    if ra.size == 0:
+        return 0.0
+    if scale != 1.0:  # integers, exact
+        d = (rb.astype(np.int64) - ra.astype(np.int64)) / scale
+    else:
+        a, b = ra.astype(np.float64), rb.astype(np.float64)
+        same = (a == b) | (np.isnan(a) & np.isnan(b))
+        with np.errstate(invalid="ignore"):
+            d = np.where(same, 0.0, b - a)
+        d = np.nan_to_num(d, nan=threshold)  # NaN against a number: a difference, of unknown sign
+    return float(np.clip(d, -threshold, threshold).mean())
 
 
 def heatmap(per_px, *, threshold: float = DEFAULT_THRESHOLD) -> np.ndarray:
@@ -257,7 +283,7 @@ def _folder_kind(path) -> str | None:
 
 def compare_sequences(ref, out, *, threshold: float = DEFAULT_THRESHOLD, max_fraction: float = DEFAULT_MAX_FRACTION,
                       heatmap_dir=None, suffix: str | None = None, depth_tolerance: float | None = None,
-                      normal_tolerance: float | None = None) -> DiffReport:
+                      normal_tolerance: float | None = None, max_shift: float | None = None) -> DiffReport:
     """Compare two frame sequences (or two single images) matched by frame number.
 
     Parameters
@@ -273,6 +299,10 @@ def compare_sequences(ref, out, *, threshold: float = DEFAULT_THRESHOLD, max_fra
     suffix : ``".png"`` or ``".exr"``, optional
         Compare only frames of this kind in folders. Default: the kind of ``ref``'s frames when
         it holds one kind (a folder ``mimika render --exr`` wrote holds both beside each other).
+    max_shift : float, optional
+        Also fail a frame whose mean signed difference (each value capped at +-``threshold``) is
+        beyond +-``max_shift``: a shift of a step over much of the picture (a light, a gain) that
+        the per-pixel threshold lets through. ``0.05/255`` catches a 1 % light change.
     depth_tolerance, normal_tolerance : float, optional
         EXR frames only: also compare the ``Z`` channel (a change over ``depth_tolerance`` scene
         units, mm, counts; ``inf``, no surface, equals only ``inf``) and the ``N`` channels
@@ -288,6 +318,8 @@ def compare_sequences(ref, out, *, threshold: float = DEFAULT_THRESHOLD, max_fra
         raise RenderError(f"threshold must be >= 0, got {threshold}")
     if not 0 <= max_fraction <= 1:
         raise RenderError(f"max_fraction must lie in [0, 1], got {max_fraction}")
+    if max_shift is not None and not max_shift >= 0:
+        raise RenderError(f"max_shift must be >= 0, got {max_shift}")
     data_passes = {k: float(t) for k, t in (("Z", depth_tolerance), ("N", normal_tolerance)) if t is not None}
     for k, t in data_passes.items():
         if not t >= 0:
@@ -323,7 +355,7 @@ def compare_sequences(ref, out, *, threshold: float = DEFAULT_THRESHOLD, max_fra
         if (a.dtype == np.uint8) != (b.dtype == np.uint8):
             raise RenderError(f"cannot compare an 8-bit PNG with a float EXR: {rf[k]} and {of[k]}")
         fd, per_px = compare_images(a, b, threshold=threshold, max_fraction=max_fraction, frame=k,
-                                    ref_name=str(rf[k]), out_name=str(of[k]))
+                                    ref_name=str(rf[k]), out_name=str(of[k]), max_shift=max_shift)
         if data_passes:
             fd = _with_data_passes(fd, rf[k], of[k], data_passes, max_fraction)
         if not fd.passed and heatmap_dir is not None:
@@ -331,7 +363,8 @@ def compare_sequences(ref, out, *, threshold: float = DEFAULT_THRESHOLD, max_fra
             fd = FrameDiff(**{**asdict(fd), "heatmap": str(hp)})
         results.append(fd)
     return DiffReport(threshold=float(threshold), max_fraction=float(max_fraction), frames=tuple(results),
-                      depth_tolerance=data_passes.get("Z"), normal_tolerance=data_passes.get("N"))
+                      depth_tolerance=data_passes.get("Z"), normal_tolerance=data_passes.get("N"),
+                      max_shift=None if max_shift is None else float(max_shift))
 
 
 def _with_data_passes(fd: FrameDiff, ref: Path, out: Path, tolerances: dict, max_fraction: float) -> FrameDiff:

@@ -137,3 +137,23 @@ def test_depth_and_normal_passes_of_exr_frames_are_compared_when_asked(tmp_path,
     assert "expected a Z pass to compare" in capsys.readouterr().err
     assert main(["diff", ref, same, "--geometry", "--depth", "1"]) == 2
     assert "--depth compare images; --geometry compares point caches" in capsys.readouterr().err
+
+
+def test_max_shift_catches_a_one_step_shift_the_per_pixel_bound_lets_through(tmp_path, rng, capsys):
+    """A light or gain 1 % up moves most pixels one or two steps: under --threshold 2/255, so it
+    passed; --max-shift bounds the mean signed difference (capped at the threshold)."""
+    base = rng.integers(20, 230, size=(40, 50, 4), dtype=np.uint8)
+    base[..., 3] = 255
+    up = base.copy()
+    up[..., :3] += (rng.random((40, 50, 3)) < 0.6).astype(np.uint8)  # +1 step on 60 % of the values
+    for name, img in (("ref", base), ("up", up)):
+        (tmp_path / name).mkdir()
+        write_png(tmp_path / name / "f.0001.png", img)
+    ref, out = str(tmp_path / "ref"), str(tmp_path / "up")
+    assert main(["diff", ref, out]) == 0
+    line = capsys.readouterr().out.splitlines()[0]
+    want = np.clip(up.astype(int) - base, -2, 2).mean()  # in 1/255
+    assert f"shift {want:+.3f}/255" in line, line
+    assert main(["diff", ref, out, "--max-shift", "0.05/255"]) == 1
+    assert main(["diff", ref, ref, "--max-shift", "0"]) == 0
+    assert main(["diff", ref, out, "--geometry", "--max-shift", "0.1"]) == 2

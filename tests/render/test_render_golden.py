@@ -45,10 +45,10 @@ def test_jaw_frame_matches_golden(jaw, golden_renderer, ctx, frame, regen_golden
         pytest.skip(f"regenerated {path}")
     if not path.exists():
         pytest.fail(f"no golden image {path}; run pytest tests/render --regen-golden")
-    want = read_png(path)
-    fd, per_px = compare_images(want, img, threshold=THRESHOLD, max_fraction=MAX_FRACTION)
-    capped = np.clip(img.astype(int) - want, -2, 2).mean()
-    if not fd.passed or abs(capped) > MAX_CAPPED_MEAN:
+    fd, per_px = compare_images(read_png(path), img, threshold=THRESHOLD, max_fraction=MAX_FRACTION,
+                                max_shift=MAX_CAPPED_MEAN / 255)  # as `mimika diff --max-shift 0.05/255`
+    capped = fd.mean_shift * 255
+    if not fd.passed:
         hp = write_png(tmp_path / f"diff.{frame:04d}.png", heatmap(per_px, threshold=THRESHOLD))
         write_png(tmp_path / f"got.{frame:04d}.png", img)
         pytest.fail(f"frame {frame}: {fd.fraction_over:.4%} of pixels over 2/255 (allowed 0.1 %), max "
