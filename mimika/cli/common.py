@@ -246,6 +246,10 @@ def head_motion(args, take, layout, error):
         if layout is None:
             raise error("--stabilize needs --layout (its rigid markers), got none")
         return stabilize(take, layout, neutral_frame=neutral_index(take, args.neutral_frame))
+    beside = Path(take.source).parent / "head_transforms.npy" if take.source else None
+    if beside is not None and beside.is_file() and not getattr(args, "quiet", False):
+        sys.stderr.write(f"mimika {args.command}: note: the take is taken as head space, so any head motion in it moves "
+                         f"the skin; {beside} (a retarget run's) is beside it: add --head-transforms {beside}\n")
     return take, None
 
 

@@ -160,7 +160,7 @@ def run(args) -> int:
     dt = time.perf_counter() - t0
     renderer.release()
     if not args.quiet:
-        print(f"rendered {len(frames)} frames {w}x{h} in {dt:.2f} s ({len(frames) / max(dt, 1e-9):.1f} fps, "
+        print(f"rendered {len(frames)} frame{'' if len(frames) == 1 else 's'} {w}x{h} in {dt:.2f} s ({len(frames) / max(dt, 1e-9):.1f} fps, "
               f"skinning {renderer.skinning}, {renderer.gl_renderer}) -> {pattern.pattern}")
         print(*turned_faces(rig, pos[sel], frame_numbers=frames).lines(), sep="\n")
     if args.preview:

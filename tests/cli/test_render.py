@@ -103,3 +103,19 @@ def test_the_missing_marker_note_counts_the_frames_written(tmp_path, rig_file, h
     assert main([command, str(gappy), "--rig", str(rig_file), "-o", str(out), "--frames", "1:51x10", *extra]) == 0
     err = capsys.readouterr().err
     assert f"mimika {command}: note: 2 missing marker samples in 2 of the 6 frames written took" in err, err
+
+
+def test_a_retarget_output_rendered_without_its_head_transforms_gets_a_note(tmp_path, rig_file, head_take, capsys):
+    """A retarget run's take is in capture space; rendered without --head-transforms its head
+    motion moves the skin. The head_transforms.npy beside it is named in a note."""
+    take = tmp_path / head_take.name
+    take.write_bytes(head_take.read_bytes())
+    np.save(tmp_path / "head_transforms.npy", np.tile(np.eye(4), (1590, 1, 1)))
+    args = ["render", str(take), "--rig", str(rig_file), "--frames", "1", "--size", "16x16", "--samples", "0",
+            "-o", str(tmp_path / "f.####.png")]
+    assert main(args) == 0
+    err = capsys.readouterr().err
+    assert f"add --head-transforms {tmp_path / 'head_transforms.npy'}" in err
+    assert main(args + ["--quiet"]) == 0 and capsys.readouterr().err == ""
+    assert main(args + ["--head-transforms", str(tmp_path / "head_transforms.npy")]) == 0
+    assert "add --head-transforms" not in capsys.readouterr().err
