@@ -246,11 +246,19 @@ def head_motion(args, take, layout, error):
         if layout is None:
             raise error("--stabilize needs --layout (its rigid markers), got none")
         return stabilize(take, layout, neutral_frame=neutral_index(take, args.neutral_frame))
-    beside = Path(take.source).parent / "head_transforms.npy" if take.source else None
-    if beside is not None and beside.is_file() and not getattr(args, "quiet", False):
-        sys.stderr.write(f"mimika {args.command}: note: the take is taken as head space, so any head motion in it moves "
-                         f"the skin; {beside} (a retarget run's) is beside it: add --head-transforms {beside}\n")
     return take, None
+
+
+def note_head_transforms_beside(args, take) -> None:
+    """After a run without --head-transforms or --stabilize: when a ``head_transforms.npy`` (a
+    retarget run's) is beside the take, say so on stderr; the take was used as head space, so its
+    head motion moved the skin. Said after the work, so that an error stays one line."""
+    if args.head_transforms or args.stabilize or args.quiet or not take.source:
+        return
+    beside = Path(take.source).parent / "head_transforms.npy"
+    if beside.is_file():
+        sys.stderr.write(f"mimika {args.command}: note: the take was taken as head space, so any head motion in it moved "
+                         f"the skin; {beside} (a retarget run's) is beside it: add --head-transforms {beside}\n")
 
 
 def add_rig_mesh_options(p) -> None:

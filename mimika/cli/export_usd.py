@@ -25,6 +25,7 @@ from mimika.cli.common import (
     check_missing_fill,
     frame_range_type,
     head_motion,
+    note_head_transforms_beside,
     read_rig_mesh,
     warn_if_not_in_rig_space,
 )
@@ -150,4 +151,5 @@ def run(args) -> int:
         if rep.texture is not None:
             print(f"wrote {rep.texture}")
     sys.stdout.flush()
+    note_head_transforms_beside(args, take)
     return 0

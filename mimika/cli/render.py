@@ -18,6 +18,7 @@ from mimika.cli.common import (
     check_missing_fill,
     frame_range_type,
     head_motion,
+    note_head_transforms_beside,
     output_pattern_type,
     read_rig_mesh,
     warn_if_not_in_rig_space,
@@ -163,6 +164,7 @@ def run(args) -> int:
         print(f"rendered {len(frames)} frame{'' if len(frames) == 1 else 's'} {w}x{h} in {dt:.2f} s ({len(frames) / max(dt, 1e-9):.1f} fps, "
               f"skinning {renderer.skinning}, {renderer.gl_renderer}) -> {pattern.pattern}")
         print(*turned_faces(rig, pos[sel], frame_numbers=frames).lines(), sep="\n")
+    note_head_transforms_beside(args, take)
     if args.preview:
         if ffmpeg_path() is None or suffix != "png":
             sys.stderr.write(f"mimika render: note: {FFMPEG_MISSING if ffmpeg_path() is None else 'an MP4 preview needs PNG frames'}\n")

@@ -115,7 +115,7 @@ def test_a_retarget_output_rendered_without_its_head_transforms_gets_a_note(tmp_
             "-o", str(tmp_path / "f.####.png")]
     assert main(args) == 0
     err = capsys.readouterr().err
-    assert f"add --head-transforms {tmp_path / 'head_transforms.npy'}" in err
+    assert f"add --head-transforms {tmp_path / 'head_transforms.npy'}" in err and err.strip().splitlines()[-1].startswith("mimika render: note:")
     assert main(args + ["--quiet"]) == 0 and capsys.readouterr().err == ""
     assert main(args + ["--head-transforms", str(tmp_path / "head_transforms.npy")]) == 0
     assert "add --head-transforms" not in capsys.readouterr().err
