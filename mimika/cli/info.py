@@ -192,7 +192,10 @@ def format_mesh(info: dict) -> str:
         ("boundary loops", str(info["boundary_loops"])),
         ("non-manifold edges", str(info["non_manifold_edges"])),
         ("watertight", "yes" if info.get("watertight") else "no"),
-        ("source units", f"{info['units']} (x{info.get('scale', 1.0):g} to mm)"),
+        ("source units", f"{info['units']} (x{info.get('scale', 1.0):g} to mm"
+                         + {"guess": ", guessed from the size: a sidecar or --units says it", "sidecar": ", from the sidecar"}.get(
+                             info.get("units_from", ""), "") + ")"),
+        ("uvs, texture", f"{'yes' if info.get('uvs') else 'no'}, {'yes' if info.get('texture') else 'no'}"),
         ("bbox min (mm)", _vec(info["bbox_min"])),
         ("bbox max (mm)", _vec(info["bbox_max"])),
     ]

@@ -178,10 +178,11 @@ def _print_summary(res, paths, *, target_given: bool) -> None:
     w(f"warp: scale {r['warp_scale']:.3f}, fit error {r['warp_fit_max_mm']:.2e} mm; "
       f"Jacobian scale {r['jacobian_scale']['min']:.3f}..{r['jacobian_scale']['max']:.3f}\n")
     fb = r["placement_fallbacks"]
+    fallback = (f"{len(fb)} took the closest surface point because the normal line missed within "
+                f"{r['placement_tolerance_mm']:.1f} mm or 1.5x its distance to the surface: {', '.join(fb)}" if fb
+                else "every marker on its normal line")
     w(f"placement (Eq. 2): moved {r['placement_distance_mm']['mean']:.2f} mm on average "
-      f"(max {r['placement_distance_mm']['max']:.2f}); {len(fb)} took the closest surface point because the "
-      f"normal line missed within {r['placement_tolerance_mm']:.1f} mm or 1.5x its distance to the surface: "
-      f"{', '.join(fb) or 'none'}\n")
+      f"(max {r['placement_distance_mm']['max']:.2f}); {fallback}\n")
     rig = res.rig
     w(f"target rig: {rig.n_vertices} vertices, {int(rig.expressive.sum())} expressive, {int(rig.band.sum())} in the falloff band, {int(rig.static.sum())} static, "
       f"{len(rig.triangles)} marker triangles\n")

@@ -208,9 +208,10 @@ def fill_gaps_report(
             vals = _fill_spline(pos, j, s, e, int(context))
             used = "spline"
         if vals is None:
-            why = "fewer than 3 neighbours visible over the gap"
+            reasons = [] if method == "spline" else ["fewer than 3 neighbours visible over the gap"]
             if s == 0 or e == F:
-                why += (", and a spline does not extrapolate past the take's " + ("start" if s == 0 else "end"))
+                reasons.append("a spline does not extrapolate past the take's " + ("start" if s == 0 else "end"))
+            why = ", and ".join(reasons) or "the spline found too little of the marker around the gap"
             unfilled.append(Gap(lab, frame, L, reason=why))
             continue
         out[s:e, j] = vals

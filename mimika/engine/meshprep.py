@@ -582,5 +582,8 @@ def mesh_summary(mesh: trimesh.Trimesh) -> dict:
         "bbox_max": v.max(axis=0).tolist() if n else [float("nan")] * 3,
         "units": str(meta.get("mimika_units", "mm")),
         "scale": float(meta.get("mimika_scale", 1.0)),
+        "units_from": str(meta.get("mimika_units_from", "argument")),
+        "uvs": meta.get("mimika_uv") is not None,
+        "texture": meta.get("mimika_texture") is not None,
         "watertight": watertight,
     }

@@ -91,6 +91,19 @@ def test_info_on_the_scanned_head(head_path, capsys):
     np.testing.assert_allclose(info["bbox_max"], mesh.bounds[1], atol=1e-6)
     code, table, _ = run_info(capsys, head_path)
     assert code == 0 and f"{info['vertices']}" in table and "boundary loops" in table
+    # where the units came from, and whether UVs and a texture were found
+    assert info["units_from"] == "sidecar" and info["uvs"] and info["texture"]
+    assert "x43 to mm, from the sidecar" in table and "uvs, texture        yes, yes" in table
+
+
+def test_info_says_a_mesh_unit_was_guessed(tmp_path, head_path, capsys):
+    cm = tmp_path / "head_cm.obj"
+    m = read_mesh(head_path)
+    m.apply_scale(0.1)
+    m.export(cm)
+    code, table, err = run_info(capsys, cm)
+    assert code == 0, err
+    assert "guessed from the size: a sidecar or --units says it" in table and "uvs, texture        no, no" in table
 
 
 def test_help(capsys):

@@ -181,3 +181,12 @@ def test_the_report_names_the_markers_filled_at_a_frame(animface):
     f0 = t.first_frame
     assert rep.filled_at(f0) == ("Leye_Up",) and rep.filled_at(f0 + 4) == ("Leye_Up",)
     assert rep.filled_at(f0 + 5) == () and rep.filled_at(f0 + 21) == ("Chin",) and rep.filled_at(f0 + 22) == ()
+
+
+def test_an_unfilled_gap_says_why_for_the_method_asked(animface):
+    """With method='spline' the reason named the neighbour fill, which was never tried."""
+    t = animface["Jaw"]
+    pos = t.positions.copy()
+    pos[:6, t.labels.index("Chin")] = np.nan  # at the take's start: no spline past it
+    _, rep = fill_gaps_report(t.replace(positions=pos, residuals=None), method="spline")
+    assert [g.reason for g in rep.unfilled] == ["a spline does not extrapolate past the take's start"]
