@@ -23,7 +23,7 @@ import numpy as np
 
 from mimika._atomic import check_not_input
 from mimika.errors import NPZ_READ_ERRORS, RenderError
-from mimika.render.images import read_exr, read_image, write_png
+from mimika.render.images import exr_rgba, read_exr, read_image, write_png
 
 try:  # optional perceptual metric (NVIDIA FLIP); not a dependency
     import flip_evaluator
@@ -351,13 +351,17 @@ def compare_sequences(ref, out, *, threshold: float = DEFAULT_THRESHOLD, max_fra
             check_not_input(Path(heatmap_dir) / _heatmap_name(k), inputs)
     results = []
     for k in sorted(rf, key=lambda x: -1 if x is None else x):  # frames, not pixels
-        a, b = read_image(rf[k]), read_image(of[k])
+        if data_passes:  # EXRs (checked above), each read once for its colour and its passes
+            ea, eb = read_exr(rf[k]), read_exr(of[k])
+            a, b = exr_rgba(ea, rf[k]), exr_rgba(eb, of[k])
+        else:
+            a, b = read_image(rf[k]), read_image(of[k])
         if (a.dtype == np.uint8) != (b.dtype == np.uint8):
             raise RenderError(f"cannot compare an 8-bit PNG with a float EXR: {rf[k]} and {of[k]}")
         fd, per_px = compare_images(a, b, threshold=threshold, max_fraction=max_fraction, frame=k,
                                     ref_name=str(rf[k]), out_name=str(of[k]), max_shift=max_shift)
         if data_passes:
-            fd = _with_data_passes(fd, rf[k], of[k], data_passes, max_fraction)
+            fd = _with_data_passes(fd, (rf[k], ea), (of[k], eb), data_passes, max_fraction)
         if not fd.passed and heatmap_dir is not None:
             hp = write_png(Path(heatmap_dir) / _heatmap_name(k), heatmap(per_px, threshold=threshold))
             fd = FrameDiff(**{**asdict(fd), "heatmap": str(hp)})
@@ -367,9 +371,11 @@ def compare_sequences(ref, out, *, threshold: float = DEFAULT_THRESHOLD, max_fra
                       max_shift=None if max_shift is None else float(max_shift))
 
 
-def _with_data_passes(fd: FrameDiff, ref: Path, out: Path, tolerances: dict, max_fraction: float) -> FrameDiff:
-    """``fd`` with the EXR passes named in ``tolerances`` (``Z``, ``N``) compared, and its verdict."""
-    ra, rb = read_exr(ref), read_exr(out)
+def _with_data_passes(fd: FrameDiff, ref: tuple[Path, dict], out: tuple[Path, dict], tolerances: dict,
+                      max_fraction: float) -> FrameDiff:
+    """``fd`` with the EXR passes named in ``tolerances`` (``Z``, ``N``) compared, and its verdict;
+    ``ref`` and ``out`` are (path, :func:`read_exr` channels)."""
+    (ref, ra), (out, rb) = ref, out
     passes = {}
     for name, tol in tolerances.items():
         for path, d in ((ref, ra), (out, rb)):

@@ -195,14 +195,18 @@ def read_exr(path: str | os.PathLike) -> dict[str, np.ndarray]:
     return out
 
 
+def exr_rgba(channels: dict[str, np.ndarray], path) -> np.ndarray:
+    """The ``RGBA`` of :func:`read_exr`'s ``channels`` (read from ``path``), or a RenderError."""
+    if "RGBA" not in channels:
+        raise RenderError(f"{path}: expected RGBA channels in the EXR, got {sorted(channels)}")
+    return channels["RGBA"]
+
+
 def read_image(path: str | os.PathLike) -> np.ndarray:
     """(H, W, 4) pixels of a PNG (uint8) or the RGBA of an EXR (float32, linear)."""
     suffix = Path(path).suffix.lower()
     if suffix == ".png":
         return read_png(path)
     if suffix == ".exr":
-        d = read_exr(path)
-        if "RGBA" not in d:
-            raise RenderError(f"{path}: expected RGBA channels in the EXR, got {sorted(d)}")
-        return d["RGBA"]
+        return exr_rgba(read_exr(path), path)
     raise RenderError(f"{path}: expected a .png or .exr image, got {suffix or 'no suffix'!r}")
