@@ -272,6 +272,7 @@ class Renderer:
                               else check_positive(marker_radius, name="marker_radius (mm)", error=RenderError))
 
         # ---- GL
+        self._released = False
         self._owns_ctx = ctx is None
         self.ctx = ctx if ctx is not None else create_context()
         c = self.ctx
@@ -692,7 +693,7 @@ class Renderer:
         """Free the context when this renderer made it. On a context passed in, which stays the
         caller's, free the GL objects this renderer made there (buffers, textures, framebuffers,
         programs), so that many renderers can come and go on one context."""
-        if getattr(self, "_released", False):
+        if self._released:
             return
         self._released = True
         if self._owns_ctx:
@@ -704,7 +705,6 @@ class Renderer:
             self.ctx.detect_framebuffer(0).use()
             for obj in _gl_objects(self.__dict__):
                 obj.release()
-
 
     def __enter__(self):
         return self
