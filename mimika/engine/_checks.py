@@ -71,6 +71,18 @@ def index_array(a, *, name: str, error: type[Exception] = RecordError) -> np.nda
     raise error(f"{name} must be an array of whole numbers, got {short_repr(a)}")
 
 
+def real_array(value) -> np.ndarray | None:
+    """``value`` as a float64 array, or None when it is not real numbers (text, ragged lists,
+    complex values, None): for a caller that says in its own words what it expected."""
+    try:
+        a = np.asarray(value)
+        if a.dtype.kind not in "fiub":
+            return None
+        return a.astype(np.float64)
+    except (TypeError, ValueError):
+        return None
+
+
 def _scalar(value):
     """A 0-d numpy array (what ``np.load`` gives for a stored number) as its Python scalar."""
     return value.item() if isinstance(value, np.ndarray) and value.ndim == 0 else value

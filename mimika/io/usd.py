@@ -37,7 +37,7 @@ import numpy as np
 from pxr import Gf, Kind, Sdf, Tf, Usd, UsdGeom, UsdShade, UsdSkel, UsdUtils, UsdValidation, Vt
 
 from mimika._atomic import atomic_path, check_not_input, check_output_path
-from mimika.engine._checks import is_number, is_whole, short_repr
+from mimika.engine._checks import is_number, is_whole, real_array, short_repr
 from mimika.engine.deform import apply_transforms, iter_deform
 from mimika.engine.rig import N_INFLUENCES, Rig
 from mimika.engine.weights import NEG_TOL
@@ -188,10 +188,9 @@ def _camera_matrix(camera) -> tuple[np.ndarray, dict]:
         T, opts = camera.get("transform"), {k: v for k, v in camera.items() if k != "transform"}
     else:
         T, opts = camera, {}
-    try:
-        T = np.asarray(T, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise ExportError(f"camera must be a finite (4, 4) camera-to-world matrix or {{'transform': ...}}, got {short_repr(T)}") from None
+    given, T = T, real_array(T)
+    if T is None:
+        raise ExportError(f"camera must be a finite (4, 4) camera-to-world matrix or {{'transform': ...}}, got {short_repr(given)}")
     if T.shape != (4, 4):
         raise ExportError(f"camera must be a finite (4, 4) camera-to-world matrix or {{'transform': ...}}, got shape {T.shape}")
     if not np.isfinite(T).all() or not np.array_equal(T[3], [0.0, 0.0, 0.0, 1.0]):

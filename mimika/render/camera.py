@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mimika.engine._checks import check_positive, is_number, short_repr
+from mimika.engine._checks import check_positive, is_number, real_array, short_repr
 from mimika.errors import RenderError
 
 __all__ = ["Camera", "frame_bounds", "parse_camera"]
@@ -40,11 +40,8 @@ class Camera:
 
     def __post_init__(self) -> None:
         for name in ("position", "target", "up"):
-            try:
-                v = np.asarray(getattr(self, name), dtype=np.float64)
-            except (TypeError, ValueError):
-                v = np.full(0, np.nan)
-            if v.shape != (3,) or not np.isfinite(v).all():
+            v = real_array(getattr(self, name))
+            if v is None or v.shape != (3,) or not np.isfinite(v).all():
                 raise RenderError(f"camera {name} must be 3 finite numbers, got {short_repr(getattr(self, name))}")
             object.__setattr__(self, name, tuple(float(x) for x in v))
         if not (is_number(self.fov) and 0.0 < float(self.fov) < 180.0):

@@ -33,7 +33,7 @@ import numpy as np
 import trimesh
 from PIL import Image
 
-from mimika.engine._checks import check_positive, is_whole, short_repr
+from mimika.engine._checks import check_positive, is_whole, real_array, short_repr
 from mimika.engine.deform import deform
 from mimika.engine.rig import N_INFLUENCES, Rig
 from mimika.errors import RenderError
@@ -84,13 +84,10 @@ def _set(prog: moderngl.Program, name: str, value) -> None:
 
 def _float_array(value, name: str) -> np.ndarray:
     """``value`` as float64, or a one-line RenderError (text, ragged lists, complex numbers)."""
-    try:
-        a = np.asarray(value)
-        if a.dtype.kind not in "fiub":
-            raise TypeError(a.dtype)
-        return a.astype(np.float64)
-    except (TypeError, ValueError):
-        raise RenderError(f"{name} must be an array of real numbers, got {short_repr(value)}") from None
+    a = real_array(value)
+    if a is None:
+        raise RenderError(f"{name} must be an array of real numbers, got {short_repr(value)}")
+    return a
 
 
 _GL_TYPES = (moderngl.VertexArray, moderngl.Program, moderngl.ComputeShader, moderngl.Framebuffer,
@@ -199,10 +196,8 @@ class Renderer:
         self.rest = np.asarray(vertices, dtype=np.float32)
         self.faces = np.asarray(faces, dtype=np.int64)
         n = len(self.rest)
-        try:
-            bg = np.asarray(background, dtype=np.float64).reshape(-1)
-        except (TypeError, ValueError):
-            bg = np.full(0, np.nan)
+        bg = real_array(background)
+        bg = np.full(0, np.nan) if bg is None else bg.reshape(-1)
         if bg.shape not in ((3,), (4,)) or not np.isfinite(bg).all() or (bg < 0).any() or (bg > 1).any():
             raise RenderError(f"background must be 3 or 4 numbers in [0, 1] (sRGB, alpha), got {short_repr(background)}")
         self.background = tuple(float(x) for x in np.append(bg, 1.0)[:4])
