@@ -88,7 +88,7 @@ def _scalar(value):
     return value.item() if isinstance(value, np.ndarray) and value.ndim == 0 else value
 
 
-def _as_float(value) -> float:
+def as_float(value) -> float:
     """A real number as a float; an integer beyond the float range (10**400, which TOML allows)
     as an infinity of its sign instead of an OverflowError."""
     v = _scalar(value)
@@ -110,7 +110,7 @@ def is_whole(value, minimum=None) -> bool:
     if not is_number(value):
         return False
     v = _scalar(value)
-    if not math.isfinite(_as_float(v)) or int(v) != v:
+    if not math.isfinite(as_float(v)) or int(v) != v:
         return False
     return minimum is None or v >= minimum
 
@@ -133,7 +133,7 @@ def check_regulariser(value, *, name: str, error: type[Exception], minimum: floa
     """A regularisation weight: a number > ``minimum`` (>= when ``minimum`` > 0) and at most
     :data:`MAX_REGULARISER`, or ``inf`` (the limit, where that rule is exact)."""
     ok = is_number(value)
-    v = _as_float(value) if ok else math.nan
+    v = as_float(value) if ok else math.nan
     low_ok = v >= minimum if minimum > 0 else v > 0
     if not ok or math.isnan(v) or not low_ok or (math.isfinite(v) and v > MAX_REGULARISER):
         least = f">= {minimum:g}" if minimum > 0 else "> 0"
@@ -147,7 +147,7 @@ def check_positive(value, *, name: str, error: type[Exception] = RecordError, ze
     may be switched off). NaN, strings and None are refused, so a threshold cannot quietly
     switch its rule off (every comparison with NaN is False)."""
     ok = is_number(value)
-    v = _as_float(value) if ok else math.nan
+    v = as_float(value) if ok else math.nan
     if not ok or math.isnan(v) or v < 0 or (v == 0 and not zero) or (math.isinf(v) and not inf):
         least = ">=" if zero else ">"
         raise error(f"{name} must be a {'' if inf else 'finite '}number {least} 0, got {short_repr(value)}")

@@ -20,7 +20,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path, PurePosixPath
 
 from mimika import __version__
-from mimika.engine._checks import check_regulariser
+from mimika.engine._checks import as_float, check_regulariser
 from mimika.engine.train import DEFAULT_TRAIN_RIDGE, MIN_TRAIN_RIDGE
 from mimika.errors import JobError, MimikaError, OutputError, RenderError
 from mimika.frames import FrameRange
@@ -195,10 +195,7 @@ class _Table:
         v = self.get(k, (int, float), default)
         if v is None:
             return None
-        try:
-            v = float(v)
-        except OverflowError:  # an integer beyond the float range (TOML allows 10**400)
-            v = math.inf
+        v = as_float(v)  # an integer beyond the float range (TOML allows 10**400) is an infinity
         if (positive and not v > 0) or (minimum is not None and v < minimum) or not math.isfinite(v):
             need = "a finite number > 0" if positive else f"a finite number >= {minimum}"
             raise JobError(f"{self.key(k)}: expected {need}, got {v!r}")
