@@ -1,4 +1,5 @@
-"""``mimika diff REF OUT``: compare frame sequences (PNG/EXR) or point caches (.npy/.npz).
+"""``mimika diff REF OUT``: compare frame sequences (PNG/EXR), or point caches (.npy/.npz) and USD
+exports (skinned by UsdSkel) with ``--geometry``.
 
 Exit status 0 within tolerance, 1 not, 2 bad input (missing frames, a size mismatch, ...).
 """
@@ -12,11 +13,14 @@ from pathlib import Path
 
 from mimika._atomic import atomic_open, check_not_input
 from mimika.errors import OutputError, RenderError
+from mimika.io.usd import SUFFIXES as USD_SUFFIXES
+from mimika.io.usd import skinned_points
 from mimika.render.diff import (
     DEFAULT_MAX_FRACTION,
     HAVE_FLIP,
-    compare_point_caches,
+    compare_points,
     compare_sequences,
+    load_point_cache,
 )
 
 __all__ = ["register", "run", "parse_fraction"]
@@ -41,10 +45,11 @@ def parse_fraction(text: str) -> float:
 
 
 def register(sub) -> None:
-    p = sub.add_parser("diff", help="compare two frame sequences or point caches (exit 0 same, 1 differ, 2 bad input)",
+    p = sub.add_parser("diff", help="compare two frame sequences, point caches or USD exports (exit 0 same, 1 differ, 2 bad input)",
                        description="Compare REF and OUT: images (files or folders of numbered .png/.exr frames "
                        "matched by frame number; an EXR's RGBA, and with --depth and --normals its Z and N) or, with --geometry, "
-                       "point caches (.npy/.npz of (F, n, 3), mm).")
+                       "point caches (.npy/.npz of (F, n, 3), mm) and USD exports (.usd .usda .usdc .usdz: the mesh as "
+                       "UsdSkel skins it, or its point cache, in mm), frame by frame.")
     p.add_argument("ref")
     p.add_argument("out")
     p.add_argument("--threshold", type=parse_fraction, default=None,
@@ -62,7 +67,8 @@ def register(sub) -> None:
     p.add_argument("--ext", choices=("png", "exr"), help="compare only frames of this kind in folders (default: the "
                    "kind REF holds; needed when REF holds both, as render --exr writes them)")
     p.add_argument("--report", help="write a JSON report here")
-    p.add_argument("--geometry", action="store_true", help="compare point caches instead of images")
+    p.add_argument("--geometry", action="store_true",
+                   help="compare point caches (.npy/.npz) or USD exports instead of images; two USD files must hold the same time codes")
     p.add_argument("--tolerance", type=float, default=None, help="--geometry: largest point distance in mm (default 0.001)")
     p.add_argument("--quiet", action="store_true", help="print nothing but errors")
     p.set_defaults(func=run)
@@ -77,6 +83,23 @@ def _finite(x):
     if isinstance(x, list):
         return [_finite(v) for v in x]
     return x
+
+
+def _points(path) -> tuple:
+    """(time codes or None, (F, n, 3) mm) of a point cache, or of a USD export as UsdSkel skins it."""
+    if Path(path).suffix.lower() in USD_SUFFIXES:
+        return skinned_points(path, mm=True)
+    return None, load_point_cache(path)
+
+
+def _compare_geometry(ref, out, tolerance: float):
+    (ta, a), (tb, b) = _points(ref), _points(out)
+    if ta is not None and tb is not None and not (ta.shape == tb.shape and (ta == tb).all()):
+        def span(t):
+            return f"{len(t)} time codes {t[0]:g}..{t[-1]:g}" if len(t) else "no time codes"
+        raise RenderError(f"the USD files hold other frames: {ref} has {span(ta)}, {out} has {span(tb)} "
+                          "(export the same --frames)")
+    return compare_points(a, b, tolerance=tolerance, frames=ta if ta is not None else tb, names=(ref, out))
 
 
 def run(args) -> int:
@@ -106,13 +129,15 @@ def run(args) -> int:
             raise OutputError(f"--heatmaps must be a folder, got the file {args.heatmaps!r}")
         # each heat map is checked against the compared files by compare_sequences, before the first is written
     if args.geometry:
-        g = compare_point_caches(args.ref, args.out, tolerance=args.tolerance)
+        g = _compare_geometry(args.ref, args.out, args.tolerance)
         data = g.as_dict()
         if not args.quiet:
-            worst = data["max_distance"]
-            bad = [f["frame"] for f in data["frames"] if f["max_distance"] > g.tolerance or f["nan_mismatch"]]
+            worst = max(data["frames"], key=lambda f: f["max_distance"], default=None)
+            at = "" if worst is None or not worst["max_distance"] > 0 else f" (point {worst['worst_point']}, frame {worst['frame']})"
+            bad = list(g.failed())
             print(f"{'PASS' if g.passed else 'FAIL'}: {len(g.max_distance)} frames, largest point distance "
-                  f"{worst:.3g} mm (tolerance {g.tolerance:g} mm), {len(bad)} frames over{': ' + str(bad[:10]) if bad else ''}")
+                  f"{data['max_distance']:.3g} mm{at} (tolerance {g.tolerance:g} mm), {len(bad)} frames over"
+                  f"{': ' + str(bad[:10]) + (' ...' if len(bad) > 10 else '') if bad else ''}")
         passed = g.passed
     else:
         rep = compare_sequences(args.ref, args.out, threshold=args.threshold, max_fraction=args.max_fraction,

@@ -1,4 +1,4 @@
-"""``mimika info FILE [--json]``: what a marker take, a mesh, a rig or an example-shapes file holds.
+"""``mimika info FILE [--json]``: what a marker take, a mesh, a rig, an example-shapes file or a USD export holds.
 
 For a take (.c3d .csv .trc): labels, frames, rate, duration, first frame, gaps per marker
 (missing samples, gap runs, the longest run) and the bounding box of the valid samples. For a
@@ -6,8 +6,11 @@ mesh (.obj .ply .stl .glb .gltf .off): vertices, faces, components, boundary loo
 non-manifold edges, the bounding box (mm) and the source units. For a rig (.npz from ``mimika
 rig``/``retarget``): its format, markers, mesh size and hash, expressive/band/static vertices,
 marker triangles, negative weights, build parameters, training and mimika version. For example
-shapes (.npz for ``--train-shapes``): vertices, shapes and their names. A readable aligned table
-by default; ``--json`` prints one JSON object.
+shapes (.npz for ``--train-shapes``): vertices, shapes and their names. For a USD file that
+``mimika export-usd`` or a job wrote (.usd .usda .usdc .usdz): UsdSkel or point cache, up axis,
+units, rate, frame range, points, faces, joints, influences, negative weights, the head motion on
+the root joint, markers, camera, texture (and whether it resolves) and what USD's validators
+report. A readable aligned table by default; ``--json`` prints one JSON object.
 """
 
 from __future__ import annotations
@@ -28,8 +31,10 @@ from mimika.engine.weights import negative_weight_counts
 from mimika.errors import RigError, TakeFormatError
 from mimika.io import read_mesh, read_shapes, read_take
 from mimika.io.takes import TAKE_SUFFIXES
+from mimika.io.usd import SUFFIXES as USD_SUFFIXES
+from mimika.io.usd import usd_summary
 
-__all__ = ["register", "run", "take_summary", "rig_summary", "shapes_summary", "MESH_SUFFIXES"]
+__all__ = ["register", "run", "take_summary", "rig_summary", "shapes_summary", "format_usd", "MESH_SUFFIXES"]
 
 MESH_SUFFIXES = (".obj", ".ply", ".stl", ".glb", ".gltf", ".off")
 
@@ -202,6 +207,47 @@ def format_mesh(info: dict) -> str:
     return _table(rows)
 
 
+def format_usd(info: dict) -> str:
+    """The aligned table ``mimika info`` prints for a USD export (:func:`mimika.io.usd.usd_summary`)."""
+    mpu = info["meters_per_unit"]
+    unit = {0.001: "mm", 0.01: "cm", 1.0: "m"}.get(mpu, "")
+    if info["frames"] == 0:
+        frames = "0"
+    else:
+        step = info["time_step"]
+        rng = f"{info['first_time']:g}..{info['last_time']:g}" + ("" if step in (None, 1.0) else f" every {step:g}")
+        frames = f"{info['frames']} ({rng}{', uneven steps' if step is None and info['frames'] > 1 else ''})"
+    tex = info["texture"]
+    issues = info.get("validation")
+    rows = [
+        ("file", info["source"]),
+        ("content", info["content"] + ("" if info["written_by_mimika"] else " (not marked as written by mimika)")),
+        ("default prim", info["default_prim"] or "none"),
+        ("up axis, units", f"{info['up_axis']}, {mpu:g} m per unit{f' ({unit})' if unit else ''}"),
+        ("rate", f"{info['rate']:g} time codes per second"),
+        ("frames", frames),
+        ("points, faces", f"{info['points']}, {info['faces']}"),
+    ]
+    if info["content"] == "UsdSkel":
+        rows += [
+            ("joints", f"{info['joints']} (head + {info['markers']} markers)"),
+            ("influences", f"{info['influences']} per point, {info['negative_weights']} negative weights"),
+            ("head motion", "none (head space)" if info["head_travel_mm"] == 0 and info["head_turn_deg"] == 0 else
+             f"up to {info['head_travel_mm']:.1f} mm and {info['head_turn_deg']:.1f} deg from the first frame"),
+        ]
+    rows += [
+        ("markers as points", "yes" if info["marker_points"] else "no"),
+        ("camera", "yes" if info["camera"] else "no"),
+        ("texture", "none" if tex is None else f"{tex['asset']} ({'found' if tex['found'] else 'NOT FOUND beside the file'})"),
+    ]
+    if issues is not None:
+        rows.append(("USD validators", "no issues" if not issues else f"{len(issues)} issue{'s' if len(issues) > 1 else ''}"))
+    out = _table(rows)
+    if issues:
+        out += "\n" + "\n".join(f"  {line}" for line in issues)
+    return out
+
+
 def _json_safe(obj):
     """NaN is not JSON: write null instead (a take with no valid sample has no bbox)."""
     if isinstance(obj, float) and not math.isfinite(obj):
@@ -216,14 +262,16 @@ def _json_safe(obj):
 def register(sub) -> None:
     p = sub.add_parser(
         "info",
-        help="print what a marker take, a mesh, a rig or an example-shapes file holds",
+        help="print what a marker take, a mesh, a rig, an example-shapes file or a USD export holds",
         description="Print a take's labels, frames, rate, duration, first frame, gaps per marker and "
         "bounding box; a mesh's vertices, faces, components, boundary loops, non-manifold edges, "
         "bounding box and units; a rig's markers, vertex counts, triangles, negative weights, build "
-        "parameters and training; or an example-shapes file's shapes. Takes: .c3d .csv .trc; meshes: "
-        + " ".join(MESH_SUFFIXES) + "; rigs and example shapes: .npz.",
+        "parameters and training; an example-shapes file's shapes; or a USD export's content (UsdSkel or point "
+        "cache), units, frame range, points, joints, influences, head motion, texture and what USD's validators "
+        "report. Takes: .c3d .csv .trc; meshes: " + " ".join(MESH_SUFFIXES) + "; rigs and example shapes: .npz; USD: "
+        + " ".join(USD_SUFFIXES) + ".",
     )
-    p.add_argument("file", help="a marker take, a mesh, a rig (.npz) or example shapes (.npz)")
+    p.add_argument("file", help="a marker take, a mesh, a rig (.npz), example shapes (.npz) or a USD export")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     p.set_defaults(func=run)
 
@@ -241,8 +289,11 @@ def run(args) -> int:
     if not path.exists():
         raise FileNotFoundError(2, "No such file or directory", str(path))
     if path.is_dir():
-        raise TakeFormatError(f"{path}: expected a file (a take, a mesh, a rig or example shapes), got a directory")
-    if path.suffix.lower() in MESH_SUFFIXES:
+        raise TakeFormatError(f"{path}: expected a file (a take, a mesh, a rig, example shapes or a USD export), got a directory")
+    if path.suffix.lower() in USD_SUFFIXES:
+        info = usd_summary(path)
+        text = format_usd(info)
+    elif path.suffix.lower() in MESH_SUFFIXES:
         info = _mesh_info(path)
         text = format_mesh(info)
     elif path.suffix.lower() == ".npz":
@@ -266,8 +317,8 @@ def run(args) -> int:
             if path.suffix.lower() in TAKE_SUFFIXES:
                 raise  # a damaged take: the reader's own message
             raise TakeFormatError(
-                f"{path}: expected a take (.c3d .csv .trc, or such content), a mesh ({' '.join(MESH_SUFFIXES)}), or a rig or "
-                f"example shapes (.npz), got suffix {path.suffix!r}"
+                f"{path}: expected a take (.c3d .csv .trc, or such content), a mesh ({' '.join(MESH_SUFFIXES)}), a rig or "
+                f"example shapes (.npz), or a USD export ({' '.join(USD_SUFFIXES)}), got suffix {path.suffix!r}"
                 + ("" if "no known format" in str(exc) else f" (read as a take: {str(exc).removeprefix(str(path) + ': ')})")
             ) from None
         info = take_summary(take)

@@ -60,6 +60,7 @@ __all__ = [
     "UsdSkelContents",
     "read_skel",
     "skinned_points",
+    "usd_summary",
     "validate_usd",
     "SUFFIXES",
     "ROOT",
@@ -573,7 +574,8 @@ def _open(path) -> Usd.Stage:
 def _mesh_prim(stage) -> Usd.Prim:
     prim = stage.GetPrimAtPath(f"/{ROOT}/Head")
     if not prim or not prim.IsA(UsdGeom.Mesh):
-        raise ExportError(f"expected a Mesh at /{ROOT}/Head (a file written by mimika), got {prim.GetTypeName() if prim else 'none'}")
+        raise ExportError(f"{stage.GetRootLayer().identifier}: expected a Mesh at /{ROOT}/Head (a file written by mimika), "
+                          f"got {prim.GetTypeName() if prim else 'none'}")
     return prim
 
 
@@ -619,15 +621,26 @@ def read_skel(path) -> UsdSkelContents:
     )
 
 
-def skinned_points(path, time_codes=None) -> tuple[np.ndarray, np.ndarray]:
+def skinned_points(path, time_codes=None, *, mm: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """The mesh's points per time code as USD computes them: UsdSkel's own skinning
     (``UsdSkel.Cache`` + ``SkinningQuery.ComputeSkinnedPoints``), or the point cache.
 
+    ``mm=True`` scales them by the stage's ``metersPerUnit`` to mm (a file mimika wrote is in
+    mm already; one a DCC re-saved in cm or m is not) and returns float64.
+
     Returns
     -------
-    time_codes : (F,) float64, points : (F, n, 3) float32, mm, world (= skeleton) space.
+    time_codes : (F,) float64, points : (F, n, 3) float32 in the stage's units (mm for a file
+    mimika wrote), world (= skeleton) space.
     """
     stage = _open(path)
+    times, P = _skinned(stage, path, time_codes)
+    if mm:
+        return times, P.astype(np.float64) * (UsdGeom.GetStageMetersPerUnit(stage) * 1000.0)
+    return times, P
+
+
+def _skinned(stage, path, time_codes) -> tuple[np.ndarray, np.ndarray]:
     prim = _mesh_prim(stage)
     pts_attr = UsdGeom.Mesh(prim).GetPointsAttr()
     skel_root = UsdSkel.Root(stage.GetPrimAtPath(f"/{ROOT}"))
@@ -638,6 +651,8 @@ def skinned_points(path, time_codes=None) -> tuple[np.ndarray, np.ndarray]:
         else:
             time_codes = pts_attr.GetTimeSamples()
     times = np.asarray(time_codes, dtype=np.float64)
+    if times.size == 0:
+        raise ExportError(f"{path}: expected an animated face (time samples on /{ROOT}), got none")
     out = []
     if not skel_root:
         for t in times:
@@ -658,6 +673,65 @@ def skinned_points(path, time_codes=None) -> tuple[np.ndarray, np.ndarray]:
             raise ExportError(f"{path}: UsdSkel could not skin the mesh at time {t}")
         out.append(np.asarray(pts, dtype=np.float32))
     return times, np.stack(out)
+
+
+def usd_summary(path, *, validate: bool = True) -> dict:
+    """What a file :func:`write_skel` wrote holds, for ``mimika info``: the kind (UsdSkel or
+    point cache), stage metadata, the frame range, the mesh, joints and influences, the head
+    motion on the root joint, the optional prims, the texture and (``validate``) the issues
+    USD's validators report. Raises ExportError for a file USD cannot open or one without
+    mimika's ``/Face/Head`` mesh."""
+    c = read_skel(path)
+    stage = _open(path)
+    mesh = UsdGeom.Mesh(_mesh_prim(stage))
+    counts = mesh.GetFaceVertexCountsAttr().Get()
+    times = c.time_codes
+    steps = np.unique(np.diff(times)) if times.size > 1 else np.zeros(0)
+    skel = bool(c.joints)
+    if skel and c.translations.size:
+        head = c.translations[:, 0].astype(np.float64)
+        head_travel = float(np.linalg.norm(head - head[0], axis=1).max())
+        q = c.rotations[:, 0].astype(np.float64)  # (F, 4) w, x, y, z
+        dots = np.clip(np.abs(q @ q[0]), 0.0, 1.0)
+        head_turn = float(np.degrees(2.0 * np.arccos(dots)).max())
+    else:
+        head_travel = head_turn = 0.0
+    tex = stage.GetPrimAtPath(f"/{ROOT}/Looks/Material/BaseColorTexture")
+    texture = None
+    if tex:
+        asset = UsdShade.Shader(tex).GetInput("file").Get()
+        if asset is not None:
+            resolved = asset.resolvedPath or ""
+            texture = {"asset": asset.path, "found": bool(resolved)}
+    comment = stage.GetRootLayer().comment or ""
+    info = {
+        "kind": "usd",
+        "source": str(path),
+        "content": "UsdSkel" if skel else "point cache",
+        "written_by_mimika": comment.startswith("written by mimika"),
+        "default_prim": c.default_prim,
+        "up_axis": c.up_axis,
+        "meters_per_unit": float(c.meters_per_unit),
+        "rate": float(c.rate),
+        "frames": int(times.size),
+        "first_time": float(times[0]) if times.size else None,
+        "last_time": float(times[-1]) if times.size else None,
+        "time_step": float(steps[0]) if steps.size == 1 else None,  # None: one frame, or uneven steps
+        "points": int(c.rest_points.shape[0]),
+        "faces": int(len(counts)) if counts is not None else 0,
+        "joints": len(c.joints),
+        "markers": len(c.marker_labels),
+        "influences": int(c.joint_indices.shape[1]) if skel else 0,
+        "negative_weights": int((c.joint_weights < -NEG_TOL).sum()) if skel else 0,
+        "head_travel_mm": head_travel * float(c.meters_per_unit) * 1000.0,
+        "head_turn_deg": head_turn,
+        "marker_points": bool(stage.GetPrimAtPath(f"/{ROOT}/Markers")),
+        "camera": bool(stage.GetPrimAtPath(f"/{ROOT}/Camera")),
+        "texture": texture,
+    }
+    if validate:
+        info["validation"] = validate_usd(path)
+    return info
 
 
 def validate_usd(path) -> list[str]:

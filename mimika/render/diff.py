@@ -42,6 +42,7 @@ __all__ = [
     "collect_frames",
     "compare_sequences",
     "compare_point_caches",
+    "compare_points",
     "load_point_cache",
 ]
 
@@ -427,39 +428,74 @@ def load_point_cache(path: str | os.PathLike) -> np.ndarray:
 
 @dataclass(frozen=True)
 class GeometryDiff:
-    """A point-cache comparison: per-frame largest point distance (mm)."""
+    """A point-cache comparison: per-frame largest point distance (mm).
+
+    ``frames`` labels the frames (a USD file's time codes); ``None``: 0, 1, 2, ... (a cache's rows).
+    ``worst_point`` is the point index of each frame's largest distance (-1 for a frame of no point).
+    """
 
     tolerance: float
     max_distance: tuple[float, ...]
     nan_mismatch: tuple[int, ...]
     passed: bool = field(default=False)
+    frames: tuple[float, ...] | None = None
+    worst_point: tuple[int, ...] | None = None
+
+    def frame_labels(self) -> tuple:
+        """The frames' labels: time codes as ints where whole, else row numbers."""
+        if self.frames is None:
+            return tuple(range(len(self.max_distance)))
+        return tuple(int(t) if float(t).is_integer() else float(t) for t in self.frames)
+
+    def failed(self) -> tuple:
+        """Labels of the frames over the tolerance or with NaNs at other places."""
+        return tuple(k for k, d, m in zip(self.frame_labels(), self.max_distance, self.nan_mismatch)
+                     if d > self.tolerance or m)
 
     def as_dict(self) -> dict:
+        worst = self.worst_point or (-1,) * len(self.max_distance)
         return {
             "passed": self.passed,
             "tolerance": self.tolerance,
             "n_frames": len(self.max_distance),
             "max_distance": float(max(self.max_distance)) if self.max_distance else 0.0,
-            "frames": [{"frame": i, "max_distance": d, "nan_mismatch": m}
-                       for i, (d, m) in enumerate(zip(self.max_distance, self.nan_mismatch))],
+            "frames": [{"frame": k, "max_distance": d, "worst_point": p, "nan_mismatch": m}
+                       for k, d, p, m in zip(self.frame_labels(), self.max_distance, worst, self.nan_mismatch)],
         }
 
 
 def compare_point_caches(ref, out, *, tolerance: float = 1e-3) -> GeometryDiff:
-    """Compare two (F, n, 3) point caches: per frame the largest Euclidean point distance.
+    """Compare two (F, n, 3) point-cache files (:func:`load_point_cache`) with :func:`compare_points`."""
+    return compare_points(load_point_cache(ref), load_point_cache(out), tolerance=tolerance, names=(ref, out))
 
-    NaN points (missing) must be NaN at the same places; any mismatch fails the frame.
+
+def compare_points(a, b, *, tolerance: float = 1e-3, frames=None, names=("REF", "OUT")) -> GeometryDiff:
+    """Compare two (F, n, 3) point sequences in mm: per frame the largest Euclidean point distance.
+
+    NaN points (missing) must be NaN at the same places; any mismatch fails the frame. ``frames``
+    (F,) labels the frames in the result; ``names`` name the two inputs in errors.
     """
-    a, b = load_point_cache(ref), load_point_cache(out)
+    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    for x in (a, b):
+        if x.ndim != 3 or x.shape[2] != 3:
+            raise RenderError(f"points must be (F, n, 3), got {x.shape}")
     if a.shape != b.shape:
-        raise RenderError(f"point caches differ in shape: {ref} is {a.shape}, {out} is {b.shape}")
+        what = "frames" if a.shape[0] != b.shape[0] else "points per frame"
+        k = 0 if a.shape[0] != b.shape[0] else 1
+        raise RenderError(f"the points differ in shape: {names[0]} has {a.shape[k]} {what}, {names[1]} {b.shape[k]} "
+                          f"({a.shape} vs {b.shape})")
     if not tolerance >= 0:
         raise RenderError(f"tolerance must be >= 0 mm, got {tolerance}")
+    if frames is not None and len(frames) != a.shape[0]:
+        raise RenderError(f"frames must label the {a.shape[0]} frames, got {len(frames)}")
     na, nb = np.isnan(a).any(-1), np.isnan(b).any(-1)  # (F, n)
     mism = (na != nb).sum(axis=1)
     both = ~(na | nb)
     d = np.sqrt(((np.where(both[..., None], a - b, 0.0)) ** 2).sum(-1))  # (F, n)
     dmax = d.max(axis=1) if d.shape[1] else np.zeros(d.shape[0])
+    worst = d.argmax(axis=1) if d.shape[1] else np.full(d.shape[0], -1)
     ok = bool(((dmax <= tolerance) & (mism == 0)).all())
     return GeometryDiff(tolerance=float(tolerance), max_distance=tuple(float(x) for x in dmax),
-                        nan_mismatch=tuple(int(x) for x in mism), passed=ok)
+                        nan_mismatch=tuple(int(x) for x in mism), passed=ok,
+                        frames=None if frames is None else tuple(float(t) for t in frames),
+                        worst_point=tuple(int(x) for x in worst))
