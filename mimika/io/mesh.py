@@ -25,6 +25,7 @@ import io
 import json
 import os
 import re
+import struct
 import tomllib
 import urllib.parse
 import warnings
@@ -179,7 +180,7 @@ def _texture_files(folder: Path, rest: str) -> list[Path]:
 def mesh_files(path: str | os.PathLike) -> list[str]:
     """The files that reading the mesh at ``path`` reads, which a command must never overwrite:
     the mesh, its sidecar and the sidecar's texture, the material and texture files an OBJ
-    names, and the buffers and images a .gltf names (those that exist). No geometry is parsed.
+    names, and the buffers and images a .gltf or .glb names (those that exist). No geometry is parsed.
     """
     p = Path(path)
     out = [str(p)]
@@ -195,10 +196,22 @@ def mesh_files(path: str | os.PathLike) -> list[str]:
     return out + _side_files(p)
 
 
+def _glb_json(path: Path) -> str:
+    """The JSON chunk of a binary glTF (12-byte header, then chunk length, type ``JSON``); "" when
+    the file is not one (read_mesh's error to give)."""
+    with open(path, "rb") as fh:
+        head = fh.read(20)
+        if len(head) < 20 or head[:4] != b"glTF" or head[16:20] != b"JSON":
+            return ""
+        n = struct.unpack("<I", head[12:16])[0]
+        return fh.read(n).decode("utf-8")
+
+
 def _gltf_files(path: Path) -> list[str]:
-    """The external buffers and images a .gltf names by relative URI, that exist."""
+    """The external buffers and images a .gltf or .glb names by relative URI, that exist."""
     try:
-        doc = json.loads(path.read_text(encoding="utf-8"))
+        text = _glb_json(path) if path.suffix.lower() == ".glb" else path.read_text(encoding="utf-8")
+        doc = json.loads(text) if text else None
     except (OSError, ValueError, RecursionError):
         return []
     if not isinstance(doc, dict):
@@ -218,8 +231,8 @@ def _gltf_files(path: Path) -> list[str]:
 
 def _side_files(path: Path) -> list[str]:
     """The material (``mtllib``) and texture (``map_*``) files an OBJ names, and the buffers and
-    images a .gltf names, that exist."""
-    if path.suffix.lower() == ".gltf":
+    images a .gltf or .glb names, that exist."""
+    if path.suffix.lower() in (".gltf", ".glb"):
         return _gltf_files(path)
     if path.suffix.lower() != ".obj":
         return []

@@ -353,6 +353,32 @@ def test_mesh_files_lists_what_reading_the_mesh_reads(tmp_path, head_path):
     assert len(mesh_files(head_path)) == 3  # the GLB, its sidecar and the sidecar's Map-COL.jpg
 
 
+def test_a_glb_naming_an_external_image_lists_it_and_no_command_overwrites_it(tmp_path, head_path, capsys):
+    """A .glb's JSON chunk can name images by URI, as a .gltf does: those are inputs too."""
+    import json
+    import struct
+
+    from mimika.cli import main
+    from mimika.io.mesh import mesh_files
+
+    src = head_path.read_bytes()
+    n = struct.unpack("<I", src[12:16])[0]
+    doc = json.loads(src[20:20 + n])
+    doc["images"] = [{"uri": "skin.png"}, {"uri": "gone.png"}]
+    js = json.dumps(doc).encode()
+    js += b" " * (-len(js) % 4)
+    body = struct.pack("<I", len(js)) + b"JSON" + js + src[20 + n:]
+    glb = tmp_path / "h.glb"
+    glb.write_bytes(b"glTF" + struct.pack("<II", 2, 12 + len(body)) + body)
+    (tmp_path / "h.mimika.toml").write_text("scale = 43.0\n")
+    (tmp_path / "skin.png").write_bytes(b"not to be overwritten")
+    assert mesh_files(glb) == [str(glb), str(tmp_path / "h.mimika.toml"), str(tmp_path / "skin.png")]
+    assert read_mesh(glb).metadata["mimika_inputs"] == mesh_files(glb)
+    assert main(["fiducials", str(glb), "-o", str(tmp_path / "f.json"), "--preview", str(tmp_path / "skin.png")]) == 2
+    assert "would overwrite the input" in capsys.readouterr().err
+    assert (tmp_path / "skin.png").read_bytes() == b"not to be overwritten"
+
+
 def test_a_too_small_mesh_and_a_glb_with_damaged_json_say_so_naming_the_file(tmp_path, head_path):
     from mimika.io import check_head_size
 
