@@ -11,14 +11,12 @@ from numpy.testing import assert_allclose, assert_array_equal
 
 from mimika.cli import main
 from mimika.engine.deform import apply_transforms, deform
-from mimika.engine.records import Take
 from mimika.engine.stabilize import stabilize
-from mimika.engine.rigid import invert_transforms
-from mimika.io.c3d import read_c3d, write_c3d
+from mimika.io.c3d import read_c3d
 from mimika.io.usd import read_skel, skinned_points, validate_usd
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "io"))
-from usd_scene import HEAD, LAYOUT, handmade_head_rig, layout, placed_take  # noqa: E402
+from usd_scene import HEAD, LAYOUT, layout, take_files  # noqa: E402
 
 TOL_MM = 1e-3
 
@@ -27,14 +25,8 @@ TOL_MM = 1e-3
 def files(tmp_path_factory):
     """A rig file and two C3D takes on the scan: one in head space, one with head motion."""
     d = tmp_path_factory.mktemp("export")
-    jaw = placed_take("Jaw")
-    rig = handmade_head_rig("Jaw")
-    rig_path = rig.save(d / "head.rig.npz")
-    rows = slice(0, 300)
-    still = write_c3d(Take(jaw.labels, jaw.positions[rows], jaw.rate, first_frame=1), d / "still.c3d")
-    G = jaw.head_transforms[rows] @ invert_transforms(jaw.head_transforms[0])  # identity at the neutral
-    moving = write_c3d(Take(jaw.labels, apply_transforms(jaw.positions[rows], G), jaw.rate, first_frame=1), d / "moving.c3d")
-    return d, rig, rig_path, Path(still), Path(moving)
+    rig, rig_path, still, moving = take_files(d, slice(0, 300))
+    return d, rig, rig_path, still, moving
 
 
 def test_help():

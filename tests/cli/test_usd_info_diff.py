@@ -14,29 +14,21 @@ from numpy.testing import assert_allclose, assert_array_equal
 from pxr import Usd, UsdGeom, Vt
 
 from mimika.cli import main
-from mimika.engine.deform import apply_transforms, deform
-from mimika.engine.records import Take
-from mimika.engine.rigid import invert_transforms
+from mimika.engine.deform import deform
 from mimika.engine.weights import NEG_TOL
-from mimika.io.c3d import read_c3d, write_c3d
+from mimika.io.c3d import read_c3d
 from mimika.io.usd import read_skel, skinned_points
 from mimika.io.usd_skel import skin_weights
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "io"))
-from usd_scene import HEAD, LAYOUT, handmade_head_rig, placed_take  # noqa: E402
+from usd_scene import HEAD, LAYOUT, take_files  # noqa: E402
 
 
 @pytest.fixture(scope="module")
 def exports(tmp_path_factory):
     """A rig, a still and a moving take on the scan, and four exports of them."""
     d = tmp_path_factory.mktemp("usdinfo")
-    jaw = placed_take("Jaw")
-    rig = handmade_head_rig("Jaw")
-    rig_path = rig.save(d / "head.rig.npz")
-    rows = slice(0, 40)
-    still = Path(write_c3d(Take(jaw.labels, jaw.positions[rows], jaw.rate, first_frame=1), d / "still.c3d"))
-    G = jaw.head_transforms[rows] @ invert_transforms(jaw.head_transforms[0])
-    moving = Path(write_c3d(Take(jaw.labels, apply_transforms(jaw.positions[rows], G), jaw.rate, first_frame=1), d / "moving.c3d"))
+    rig, rig_path, still, moving = take_files(d, slice(0, 40))
     base = ["--rig", str(rig_path), "--quiet"]
     runs = {
         "skel": [str(still), *base, "-o", str(d / "skel.usdc"), "--mesh", str(HEAD), "--frames", "5:35"],

@@ -24,9 +24,10 @@ from scipy.spatial import cKDTree
 
 from mimika.engine.deform import apply_transforms
 from mimika.engine.rig import Rig
-from mimika.engine.rigid import umeyama
+from mimika.engine.records import Take
+from mimika.engine.rigid import invert_transforms, umeyama
 from mimika.engine.stabilize import stabilize
-from mimika.io.c3d import read_c3d
+from mimika.io.c3d import read_c3d, write_c3d
 from mimika.io.layout import read_layout
 from mimika.io.mesh import read_mesh
 
@@ -127,3 +128,16 @@ def handmade_head_rig(name: str = "Jaw") -> Rig:
     mesh = head_mesh()
     mot = placed_take(name)
     return handmade_rig(mesh.vertices, mesh.faces, mot.neutral, mot.labels)
+
+
+def take_files(d: Path, rows: slice):
+    """The hand-made head rig saved in ``d`` and two C3D takes on the scan of the Jaw take's
+    ``rows`` (first file frame 1): ``still`` in head space, ``moving`` with the head motion
+    (identity at the first row). Returns (rig, rig_path, still, moving)."""
+    jaw = placed_take("Jaw")
+    rig = handmade_head_rig("Jaw")
+    rig_path = rig.save(d / "head.rig.npz")
+    still = write_c3d(Take(jaw.labels, jaw.positions[rows], jaw.rate, first_frame=1), d / "still.c3d")
+    G = jaw.head_transforms[rows] @ invert_transforms(jaw.head_transforms[rows][0])
+    moving = write_c3d(Take(jaw.labels, apply_transforms(jaw.positions[rows], G), jaw.rate, first_frame=1), d / "moving.c3d")
+    return rig, rig_path, Path(still), Path(moving)
