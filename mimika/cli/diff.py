@@ -50,8 +50,9 @@ def register(sub) -> None:
                        "matched by frame number; an EXR's RGBA, and with --depth and --normals its Z and N) or, with --geometry, "
                        "point caches (.npy/.npz of (F, n, 3), mm) and USD exports (.usd .usda .usdc .usdz: the mesh as "
                        "UsdSkel skins it, or its point cache, in mm), frame by frame.")
-    p.add_argument("ref")
-    p.add_argument("out")
+    p.add_argument("ref", help="the reference: a frame file or a folder of numbered frames (or, with --geometry, a point "
+                   "cache or USD export)")
+    p.add_argument("out", help="what is compared with it, of the same kind")
     p.add_argument("--threshold", type=parse_fraction, default=None,
                    help="per-pixel difference that counts as a change, max over RGBA (default 2/255)")
     p.add_argument("--max-fraction", type=parse_fraction, default=None,
