@@ -8,6 +8,7 @@ from mimika.render.camera import Camera, frame_bounds, parse_camera
 from mimika.render.context import check_gl, create_context, is_software, shader_source
 from mimika.render.diff import DiffReport, FrameDiff, compare_images, compare_point_caches, compare_sequences
 from mimika.render.images import linear_to_srgb, read_exr, read_image, read_png, srgb_to_linear, write_exr, write_png
+from mimika.render.lights import read_lights, scale_lights
 from mimika.render.normals import VertexNormals
 from mimika.render.renderer import CLAY, DEFAULT_BACKGROUND, DEFAULT_LIGHTS, Renderer
 
@@ -34,6 +35,8 @@ __all__ = [
     "srgb_to_linear",
     "linear_to_srgb",
     "DEFAULT_LIGHTS",
+    "read_lights",
+    "scale_lights",
     "DEFAULT_BACKGROUND",
     "CLAY",
 ]

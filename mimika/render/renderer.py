@@ -40,17 +40,12 @@ from mimika.errors import RenderError
 from mimika.render.camera import Camera, frame_bounds
 from mimika.render.context import check_gl, create_context, is_software, shader_source, shader_variant
 from mimika.render.images import srgb_to_linear
+from mimika.render.lights import DEFAULT_LIGHTS, check_lights
 from mimika.render.normals import VertexNormals
 from mimika.render.overlays import group_colors, sphere, triangle_edges, weight_map_colors
 
 __all__ = ["Renderer", "DEFAULT_LIGHTS", "DEFAULT_BACKGROUND", "CLAY"]
 
-#: (direction towards the light in view space, linear radiance): key, fill, rim.
-DEFAULT_LIGHTS: tuple[tuple[tuple[float, float, float], tuple[float, float, float]], ...] = (
-    ((-0.55, 0.55, 0.65), (1.55, 1.48, 1.38)),  # key: upper left, in front
-    ((0.75, 0.05, 0.55), (0.42, 0.45, 0.52)),  # fill: right, cooler, weaker
-    ((0.30, 0.65, -0.75), (0.80, 0.80, 0.80)),  # rim: above, behind
-)
 #: Background, sRGB-encoded RGBA in [0, 1].
 DEFAULT_BACKGROUND = (0.16, 0.16, 0.18, 1.0)
 #: Clay albedo (linear) used when the mesh has no texture.
@@ -139,7 +134,9 @@ class Renderer:
     skinning : "auto", "cpu" or "gpu"
         Where Eq. 8 runs; "auto" is the CPU on a software rasteriser, the shader on a GPU.
     lights : sequence of three (direction, radiance) pairs, optional
-        Directions towards the lights in view space; linear radiance. Default key, fill, rim.
+        Key, fill, rim (:mod:`mimika.render.lights`): directions towards the lights in view space,
+        finite and not zero (normalised here); linear radiance, finite and >= 0. Default
+        ``DEFAULT_LIGHTS``.
     overlays : sequence of str
         Any of ``"markers"`` (spheres coloured by group) and ``"triangles"`` (marker
         triangulation as lines); a rig is needed.
@@ -212,7 +209,7 @@ class Renderer:
         self.overlays = overlays
         self.weight_map = bool(weight_map)
         self._marker_groups = {str(k): tuple(v) for k, v in dict(marker_groups or {}).items()}
-        self._lights = DEFAULT_LIGHTS if lights is None else self._check_lights(lights)
+        self._lights = DEFAULT_LIGHTS if lights is None else check_lights(lights)
 
         # ---- appearance: render vertices = unique (vertex, uv) corners
         uvmeta = None if look is None else look.metadata.get("mimika_uv")
@@ -393,20 +390,10 @@ class Renderer:
         if self.rig is not None:
             self._marker_colors = group_colors(self.rig.labels, {k: tuple(v) for k, v in dict(groups).items()})
 
-    @staticmethod
-    def _check_lights(lights):
-        try:
-            out = tuple((tuple(float(x) for x in d), tuple(float(x) for x in col)) for d, col in lights)
-        except (TypeError, ValueError):
-            out = ()
-        if len(out) != 3 or any(len(d) != 3 or len(col) != 3 for d, col in out):
-            raise RenderError(f"lights must be three (direction, radiance) pairs of 3 numbers, got {lights!r}")
-        return out
-
     def _set_lights(self, prog: moderngl.Program, specular: float) -> None:
         """Light uniforms: unit directions and radiances as the columns of two mat3."""
         d = np.array([l[0] for l in self._lights], dtype=np.float64)
-        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        d /= np.array([[math.hypot(*l[0])] for l in self._lights])  # hypot: no underflow on tiny directions
         col = np.array([l[1] for l in self._lights], dtype=np.float64)
         _set(prog, "u_light_dirs", d.astype(np.float32).tobytes())  # row i of d = column i in GLSL
         _set(prog, "u_light_colors", col.astype(np.float32).tobytes())
