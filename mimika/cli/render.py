@@ -20,6 +20,7 @@ from mimika.cli.common import (
     head_motion,
     note_head_transforms_beside,
     output_pattern_type,
+    positive_number,
     read_rig_mesh,
     warn_if_not_in_rig_space,
 )
@@ -30,6 +31,7 @@ from mimika.io.mesh import mesh_files
 from mimika.render.camera import parse_camera
 from mimika.render.images import write_exr, write_png
 from mimika.render.movie import FFMPEG_MISSING, ffmpeg_path, write_mp4
+from mimika.render.lights import DEFAULT_LIGHTS, read_lights, scale_lights
 from mimika.render.renderer import Renderer
 
 from mimika.engine.folds import turned_faces
@@ -64,6 +66,12 @@ def _background(text: str) -> tuple[float, ...]:
     return vals
 
 
+def _lights_note(args) -> str:
+    """``, lights FILE x2`` for the summary line when the lights are not the defaults."""
+    parts = ([args.lights] if args.lights else []) + ([f"x{args.light_scale:g}"] if args.light_scale is not None else [])
+    return f", lights {' '.join(parts)}" if parts else ""
+
+
 def register(sub) -> None:
     p = sub.add_parser("render", help="render a take driving a rig to PNG/EXR frames (offscreen, EGL)",
                        description="Render TAKE driving RIG offscreen (Eq. 8 per frame) to numbered frames.")
@@ -91,6 +99,12 @@ def register(sub) -> None:
                    help="with --stabilize: file frame number whose pose is head space (default: the first frame; "
                         "use the frame the rig was built from)")
     p.add_argument("--background", type=_background, default=None, help="r,g,b[,a] sRGB in [0, 1]")
+    p.add_argument("--lights", metavar="FILE",
+                   help="key, fill and rim lights from a .toml or .json file: tables key/fill/rim with direction "
+                        "(towards the light, view space, not zero) and radiance (linear, >= 0), three numbers each; "
+                        "what the file leaves out keeps the default (docs/render.md)")
+    p.add_argument("--light-scale", type=positive_number, default=None, metavar="X",
+                   help="multiply the three lights' radiances by X (an exposure; the small ambient term stays)")
     p.add_argument("--samples", type=int, default=4, choices=(0, 1, 2, 4, 8), help="MSAA samples (default 4); a driver may give more than asked (llvmpipe: 4 for 2, at most 4)")
     p.add_argument("--skinning", choices=("auto", "cpu", "gpu"), default="auto",
                    help="where Eq. 8 runs (auto: CPU on llvmpipe, shader on a GPU)")
@@ -102,6 +116,9 @@ def register(sub) -> None:
 def run(args) -> int:
     if args.neutral_frame is not None and not args.stabilize:
         raise RenderError("--neutral-frame picks the head-space pose of --stabilize; add --stabilize")
+    lights = read_lights(args.lights) if args.lights else DEFAULT_LIGHTS  # first: a bad file is said before the take is read
+    if args.light_scale is not None:
+        lights = scale_lights(lights, args.light_scale)
     take_path = Path(args.take)
     take = read_take(take_path)
     rig = Rig.load(args.rig)
@@ -119,7 +136,8 @@ def run(args) -> int:
         raise RenderError(f"the output pattern must end in .png or .exr, got .{suffix}")
     if suffix == "exr" and args.exr:
         raise RenderError("--exr adds an EXR beside each PNG; an .exr pattern writes EXRs already: drop --exr")
-    inputs = [take_path, args.rig, *(mesh_files(args.mesh) if args.mesh else ()), args.layout, args.head_transforms]
+    inputs = [take_path, args.rig, *(mesh_files(args.mesh) if args.mesh else ()), args.layout, args.head_transforms,
+              args.lights]
     # each frame's file and, for PNG with --exr, the EXR beside it; all checked before the first is drawn
     outs = {}
     for fr in frames:
@@ -135,7 +153,7 @@ def run(args) -> int:
     kw = {} if args.background is None else {"background": args.background}
     renderer = Renderer(rig, width=w, height=h, mesh=mesh, camera=camera, samples=args.samples,
                         skinning=args.skinning, overlays=args.overlay, weight_map=args.weight_map,
-                        marker_groups=None if layout is None else layout.groups, **kw)
+                        marker_groups=None if layout is None else layout.groups, lights=lights, **kw)
     # (F, m, 3) rig order; markers missing after gap filling take their neighbours' displacement
     pos, miss = fill_missing_displacements(rig, take.positions[:, order])
     warn_if_not_in_rig_space(rig, pos, "render", None if head_T is not None else ", with its head motion, renders with --head-transforms (a retarget run's) or --stabilize --layout")
@@ -162,7 +180,7 @@ def run(args) -> int:
     renderer.release()
     if not args.quiet:
         print(f"rendered {len(frames)} frame{'' if len(frames) == 1 else 's'} {w}x{h} in {dt:.2f} s ({len(frames) / max(dt, 1e-9):.1f} fps, "
-              f"skinning {renderer.skinning}, {renderer.gl_renderer}) -> {pattern.pattern}")
+              f"skinning {renderer.skinning}, {renderer.gl_renderer}{_lights_note(args)}) -> {pattern.pattern}")
         print(*turned_faces(rig, pos[sel], frame_numbers=frames).lines(), sep="\n")
     note_head_transforms_beside(args, take)
     if args.preview:

@@ -30,6 +30,7 @@ from mimika.io.c3d import check_c3d_frames
 from mimika.io.mesh import check_head_size, mesh_files
 from mimika.io.usd import SUFFIXES as USD_SUFFIXES
 from mimika.render.camera import parse_camera
+from mimika.render.lights import DEFAULT_LIGHTS, Lights, lights_from_mapping, read_lights, scale_lights
 
 __all__ = [
     "JobSpec",
@@ -98,7 +99,9 @@ class TargetSpec:
 @dataclass(frozen=True, slots=True)
 class FramesSpec:
     """Rendered frames: ``formats`` subset of (png, exr); ``frames`` a file-frame range clipped
-    to each take; ``size`` (width, height) px; ``camera`` as ``mimika render --camera``."""
+    to each take; ``size`` (width, height) px; ``camera`` as ``mimika render --camera``;
+    ``lights`` the key, fill and rim the frames are lit by (``light_scale`` applied), read from
+    the table or from ``lights_file`` (an input of the job, else None)."""
 
     path: str
     formats: tuple[str, ...] = ("png",)
@@ -108,6 +111,8 @@ class FramesSpec:
     overlay: tuple[str, ...] = ()
     samples: int = 4
     texture: bool = True
+    lights: Lights = DEFAULT_LIGHTS
+    lights_file: Path | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -352,7 +357,30 @@ def _targets(raw, base: Path) -> tuple[TargetSpec, ...]:
     return tuple(out)
 
 
-def _outputs(raw) -> dict:
+def _lights(f: _Table, base: Path) -> tuple[Lights, Path | None]:
+    """``output.frames.lights`` (a lights file, or the same tables inline) and ``light_scale``."""
+    v = f.get("lights", (str, dict), what="a lights file path (.toml or .json) or a table of key, fill, rim lights")
+    path = None
+    if v is None:
+        lights = DEFAULT_LIGHTS
+    elif isinstance(v, str):
+        path = _input_file(base, v, f.key("lights"))
+        try:
+            lights = read_lights(path)
+        except (MimikaError, OSError) as exc:
+            raise JobError(f"{f.key('lights')}: {exc}") from None
+    else:
+        lights = lights_from_mapping(v, prefix=f.key("lights") + ".", error=JobError)
+    scale = f.number("light_scale", 1.0, positive=True)
+    if scale != 1.0:
+        try:
+            lights = scale_lights(lights, scale)
+        except RenderError as exc:
+            raise JobError(f"{f.key('light_scale')}: {exc}") from None
+    return lights, path
+
+
+def _outputs(raw, base: Path) -> dict:
     t = _Table({} if raw is None else raw, "output")
     res: dict = {}
     fr = t.get("frames", (dict,))
@@ -381,8 +409,9 @@ def _outputs(raw) -> dict:
         if samples not in (0, 1, 2, 4, 8):
             raise JobError(f"output.frames.samples: expected one of 0, 1, 2, 4, 8, got {samples!r}")
         tex = f.get("texture", (bool,), True)
+        lights, lights_file = _lights(f, base)
         f.done()
-        res["frames"] = FramesSpec(path, formats, frange, size, camera, tuple(ov), samples, tex)
+        res["frames"] = FramesSpec(path, formats, frange, size, camera, tuple(ov), samples, tex, lights, lights_file)
     mv = t.get("movie", (bool, str), False, what="true, false or an .mp4 path")
     if mv is not False:
         if "frames" not in res or "png" not in res["frames"].formats:
@@ -471,7 +500,7 @@ def parse_job(data: dict, source: Path, *, output: str | os.PathLike | None = No
     for k in sorted(g.data):
         gains.append((k, g.number(k, minimum=0.0)))
     g.done()
-    outs = _outputs(top.get("output", (dict,)))
+    outs = _outputs(top.get("output", (dict,)), base)
     top.done()
     return JobSpec(source.resolve(), name, out_dir, takes, layout, neutral, cleanup, targets, tuple(gains),
                    outs.get("frames"), outs.get("movie"), outs.get("usd"), outs.get("take"), outs.get("rig"),
@@ -536,7 +565,8 @@ def check_job_inputs(job: JobSpec) -> None:
     for name, _ in job.gains:
         if name not in layout.groups:
             raise JobError(f"gains.{name}: expected a group of the layout ({sorted(layout.groups)}), got {name!r}")
-    inputs = {Path(x).resolve() for x in (*job.takes, job.layout, job.source)}
+    lights_file = () if job.frames is None or job.frames.lights_file is None else (job.frames.lights_file,)
+    inputs = {Path(x).resolve() for x in (*job.takes, job.layout, job.source, *lights_file)}
     for i, t in enumerate(job.targets):
         inputs |= {Path(x).resolve() for x in (*mesh_files(t.mesh), t.fiducials, t.train_shapes) if x is not None}
         try:  # the units: a wrong one fails every unit of the target, so say it before any starts

@@ -42,6 +42,7 @@ from mimika.job.manifest import Manifest, is_fresh, read_manifest, sha256_file
 from mimika.job.spec import Unit, canonical_hash
 from mimika.render.camera import frame_bounds, parse_camera
 from mimika.render.images import read_png, write_exr, write_png
+from mimika.render.lights import DEFAULT_LIGHTS, lights_record
 from mimika.render.movie import FFMPEG_MISSING, ffmpeg_path, write_mp4
 from mimika.render.renderer import Renderer
 
@@ -105,6 +106,18 @@ def _common(unit: Unit, inputs: dict) -> dict:
             "target": target, "gains": j.gains, "version": __version__}
 
 
+def _frames_settings(frames) -> dict | None:
+    """``[output.frames]`` as its keys hash it: the lights' values, not the file they came from,
+    and no lights at all when they are the defaults (jobs without lights keep their keys)."""
+    if frames is None:
+        return None
+    d = asdict(frames)
+    del d["lights_file"]
+    if frames.lights == DEFAULT_LIGHTS:
+        del d["lights"]
+    return d
+
+
 def unit_keys(unit: Unit, inputs: dict) -> dict[str, str]:
     """The key of each output kind: a hash of the inputs and of the settings it depends on.
 
@@ -113,22 +126,23 @@ def unit_keys(unit: Unit, inputs: dict) -> dict[str, str]:
     """
     j = unit.job
     c = _common(unit, inputs)
-    fr = None if j.frames is None else {k: v for k, v in asdict(j.frames).items() if k not in ("frames", "path")}
+    frames = _frames_settings(j.frames)
+    fr = None if frames is None else {k: v for k, v in frames.items() if k not in ("frames", "path")}
     keys = {
         "common": canonical_hash(c),
         "rig": canonical_hash([c, "rig"]),
         "take": canonical_hash([c, "take", j.take_out]),
         "usd": canonical_hash([c, "usd", j.usd]),
         "frame": canonical_hash([c, "frame", fr]),
-        "movie": canonical_hash([c, "movie", j.frames]),
-        "plot": canonical_hash([c, "plot", j.frames]),
+        "movie": canonical_hash([c, "movie", frames]),
+        "plot": canonical_hash([c, "plot", frames]),
     }
     return keys
 
 
 def plan_key(unit: Unit, inputs: dict) -> str:
     """A hash of everything the unit's outputs depend on (inputs, settings, paths, version)."""
-    return canonical_hash([_common(unit, inputs), unit.paths, unit.job.frames, unit.job.usd, unit.job.take_out,
+    return canonical_hash([_common(unit, inputs), unit.paths, _frames_settings(unit.job.frames), unit.job.usd, unit.job.take_out,
                            unit.job.report])
 
 
@@ -351,7 +365,7 @@ def run_unit(unit: Unit, *, force: bool = False, progress: Callable[[str, int], 
         renderer = Renderer(rig, width=w, height=h, mesh=mesh if (fr_spec is None or fr_spec.texture) else None,
                             camera=_camera(fr_spec, rig),
                             samples=fr_spec.samples if fr_spec else 4, overlays=fr_spec.overlay if fr_spec else (),
-                            marker_groups=layout.groups)
+                            marker_groups=layout.groups, lights=fr_spec.lights if fr_spec else None)
     try:
         for f, png, exr in todo_frames:  # one draw per frame; each frame's geometry is vectorised
             i = f - res.take.first_frame
@@ -417,6 +431,7 @@ def run_unit(unit: Unit, *, force: bool = False, progress: Callable[[str, int], 
         "retarget": _json_safe(res.report),
         "rig": _json_safe({k: rig.provenance.get(k) for k in ("counts",)}),
         "folds": _fold_summary(turned_faces(rig, pos_rig, frame_numbers=res.take.frames)),
+        **({} if fr_spec is None else {"lights": lights_record(fr_spec.lights)}),  # the frames' key, fill, rim
         "head_space": head_space,
         "notes": notes,
     }

@@ -11,7 +11,7 @@ import pytest
 from mimika.cli import main
 from mimika.engine import Rig
 from mimika.io import read_layout, read_take, write_take
-from mimika.render import Renderer, read_exr, read_png
+from mimika.render import DEFAULT_LIGHTS, Renderer, read_exr, read_png
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "render"))
 from scene import jaw_scene  # noqa: E402  (the test scene shared with tests/render)
@@ -119,3 +119,96 @@ def test_a_retarget_output_rendered_without_its_head_transforms_gets_a_note(tmp_
     assert main(args + ["--quiet"]) == 0 and capsys.readouterr().err == ""
     assert main(args + ["--head-transforms", str(tmp_path / "head_transforms.npy")]) == 0
     assert "add --head-transforms" not in capsys.readouterr().err
+
+
+# ----------------------------------------------------------------------------- --lights, --light-scale
+_DEFAULTS_TOML = "".join(f"[{n}]\ndirection = {list(d)}\nradiance = {list(r)}\n"
+                         for n, (d, r) in zip(("key", "fill", "rim"), DEFAULT_LIGHTS))
+
+
+def _render_11(tmp_path, rig_file, head_take, name, *extra):
+    """File frame 11 of the head-space Jaw take at 80x60, as mimika render writes it."""
+    pat = tmp_path / name / "f.####.png"
+    assert main(["render", str(head_take), "--rig", str(rig_file), "-o", str(pat), "--frames", "11", "--size", "80x60",
+                 "--quiet", *extra]) == 0
+    return read_png(tmp_path / name / "f.0011.png")
+
+
+def _renderer_11(rig_file, head_take, lights):
+    rig, t = Rig.load(rig_file), read_take(head_take)
+    with Renderer(rig, width=80, height=60, lights=lights) as r:
+        return r.render(t.positions[10][rig.order_of(t.labels)])
+
+
+def test_a_lights_file_restating_the_defaults_draws_the_default_frame(tmp_path, rig_file, head_take):
+    toml = tmp_path / "defaults.toml"
+    toml.write_text(_DEFAULTS_TOML)
+    default = _render_11(tmp_path, rig_file, head_take, "plain")
+    np.testing.assert_array_equal(_render_11(tmp_path, rig_file, head_take, "toml", "--lights", str(toml)), default)
+    js = tmp_path / "empty.json"
+    js.write_text("{}")  # nothing set: every light keeps its default
+    np.testing.assert_array_equal(_render_11(tmp_path, rig_file, head_take, "json", "--lights", str(js)), default)
+
+
+def test_a_brighter_key_from_the_lights_file_brightens_the_face_and_is_the_renderers(tmp_path, rig_file, head_take):
+    key2 = 2 * np.asarray(DEFAULT_LIGHTS[0][1])
+    toml = tmp_path / "key2.toml"
+    toml.write_text(f"[key]\nradiance = {key2.tolist()}\n")
+    default = _render_11(tmp_path, rig_file, head_take, "plain").astype(int)
+    got = _render_11(tmp_path, rig_file, head_take, "key2", "--lights", str(toml))
+    lights = ((DEFAULT_LIGHTS[0][0], tuple(key2)), *DEFAULT_LIGHTS[1:])
+    np.testing.assert_array_equal(got, _renderer_11(rig_file, head_take, lights))
+    d = got.astype(int)[..., :3] - default[..., :3]
+    assert d.min() >= 0  # no pixel darker; the background the same
+    assert (d.max(-1) >= 10).mean() > 0.2, "the key lights a good part of the picture"
+    np.testing.assert_array_equal(d[0, 0], 0)
+
+
+def test_light_scale_multiplies_every_lights_radiance(tmp_path, rig_file, head_take):
+    toml = tmp_path / "rim_off.toml"
+    toml.write_text("[rim]\nradiance = [0, 0, 0]\n")
+    got = _render_11(tmp_path, rig_file, head_take, "s", "--lights", str(toml), "--light-scale", "0.5")
+    want = tuple((d, tuple(0.5 * x for x in r)) for d, r in ((*DEFAULT_LIGHTS[:2], (DEFAULT_LIGHTS[2][0], (0, 0, 0)))))
+    np.testing.assert_array_equal(got, _renderer_11(rig_file, head_take, want))
+    assert (got.astype(int)[..., :3] <= _render_11(tmp_path, rig_file, head_take, "plain").astype(int)[..., :3]).all()
+
+
+@pytest.mark.parametrize(
+    ("text", "extra", "needle"),
+    [
+        ("[key]\ndirection = [0, 0, 0]\n", (), "lights.toml: key.direction: expected 3 finite numbers, not all zero "
+         "(towards the light, view space), got [0, 0, 0]"),
+        ("[spot]\nradiance = [1, 1, 1]\n[back]\n", (), "lights.toml: spot, back: unknown keys (expected key, fill, rim)"),
+        ("[fill]\nradiance = [1, 1]\n", (), "lights.toml: fill.radiance: expected 3 finite numbers >= 0 (linear), got [1, 1]"),
+        ("[key\n", (), "lights.toml: expected a TOML lights file, got invalid TOML"),
+        ("", ("--light-scale", "0"), "argument --light-scale: expected a positive number, got '0'"),
+    ],
+)
+def test_a_bad_lights_file_or_scale_is_one_line_exit_2(tmp_path, rig_file, head_take, capsys, text, extra, needle):
+    toml = tmp_path / "lights.toml"
+    toml.write_text(text)
+    try:
+        code = main(["render", str(head_take), "--rig", str(rig_file), "-o", str(tmp_path / "f.####.png"), "--frames", "1",
+                     "--size", "16x16", "--lights", str(toml), *extra])
+    except SystemExit as e:  # an argument that does not parse: argparse's exit, one line (docs: CONVENTIONS.md)
+        code = e.code
+    err = capsys.readouterr().err
+    assert code == 2, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("mimika render: error: ") and needle in lines[0], err
+    assert not list(tmp_path.glob("f.*.png"))
+
+
+def test_the_lights_file_is_an_input_no_output_may_overwrite(tmp_path, rig_file, head_take, capsys):
+    toml = tmp_path / "lights.toml"
+    toml.write_text(_DEFAULTS_TOML)
+    code = main(["render", str(head_take), "--rig", str(rig_file), "-o", str(tmp_path / "f.####.png"), "--frames", "1",
+                 "--size", "16x16", "--lights", str(toml), "--preview", str(toml)])
+    err = capsys.readouterr().err
+    assert code == 2 and f"would overwrite the input {str(toml)!r}" in err, err
+    assert toml.read_text() == _DEFAULTS_TOML and not list(tmp_path.glob("f.*.png"))
+    missing = tmp_path / "none.toml"
+    code = main(["render", str(head_take), "--rig", str(rig_file), "-o", str(tmp_path / "f.####.png"), "--frames", "1",
+                 "--lights", str(missing)])
+    err = capsys.readouterr().err
+    assert code == 2 and len(err.strip().splitlines()) == 1 and "none.toml" in err, err

@@ -22,6 +22,7 @@ from mimika.engine.rig import Rig
 from mimika.io.c3d import read_c3d
 from mimika.io.usd import read_skel, validate_usd
 from mimika.job.manifest import TEMP_FILE
+from mimika.render.lights import DEFAULT_LIGHTS
 
 pytestmark = [pytest.mark.gl, pytest.mark.slow]
 
@@ -405,3 +406,37 @@ def test_a_jobs_c3d_take_keeps_the_source_analog_channels_and_events(tmp_path, s
     assert got.events["LABELS"] == ["Sneer"]
     summary = json.loads((out / "Nose_lps" / "manifest.json").read_text())["summary"]
     assert "carried over from the source C3D: 1 analog channel at 120 Hz, 1 event" in summary["cleanup"]
+
+
+def test_lights_are_recorded_and_a_change_re_renders_only_the_frames(tmp_path, samples_dir):
+    """[output.frames] lights: a file that restates the defaults leaves the unit up to date; a
+    brighter key re-renders the frame and the contact sheet only (the USD is kept), brightens the
+    frame, and the manifest records the lights it was drawn with."""
+    out = tmp_path / "out"
+    u = out / "Nose_lps"
+    (tmp_path / "same.toml").write_text("".join(f"[{n}]\ndirection = {list(d)}\nradiance = {list(r)}\n"
+                                                for n, (d, r) in zip(("key", "fill", "rim"), DEFAULT_LIGHTS)))
+
+    def run(lights: str) -> str:
+        job = _write_job(tmp_path, samples_dir, takes=("Nose",), frames="1:1", size="64x64")
+        job.write_text(job.read_text().replace("samples = 0\n", f"samples = 0\n{lights}\n"))  # into [output.frames]
+        proc = subprocess.run([sys.executable, "-m", "mimika", "run", str(job), "--output", str(out)],
+                              capture_output=True, text=True, timeout=300)
+        assert proc.returncode == 0, proc.stderr
+        return proc.stdout
+
+    run("")
+    frame = u / "frames" / "Nose.0001.png"
+    default = np.asarray(Image.open(frame)).astype(int)
+    usd_mtime = (u / "Nose_lps.usda").stat().st_mtime_ns
+    man = json.loads((u / "manifest.json").read_text())
+    assert_allclose(man["summary"]["lights"]["key"]["radiance"], DEFAULT_LIGHTS[0][1])
+    assert "Nose_lps: up to date" in run('lights = "same.toml"')
+    written, _ = _kinds_written(run("lights = { key = { radiance = [3.0, 3.0, 3.0] } }"), "Nose_lps")
+    assert written == 2  # the frame and the contact sheet
+    assert (u / "Nose_lps.usda").stat().st_mtime_ns == usd_mtime
+    d = np.asarray(Image.open(frame)).astype(int)[..., :3] - default[..., :3]
+    assert d.min() >= 0 and (d.max(-1) > 10).mean() > 0.1
+    man = json.loads((u / "manifest.json").read_text())
+    assert man["summary"]["lights"]["key"]["radiance"] == [3.0, 3.0, 3.0]
+    assert man["summary"]["lights"]["fill"] == {"direction": list(DEFAULT_LIGHTS[1][0]), "radiance": list(DEFAULT_LIGHTS[1][1])}

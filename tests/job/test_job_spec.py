@@ -2,16 +2,20 @@
 
 from __future__ import annotations
 
+import json
 import os
 from pathlib import Path
 
+import numpy as np
 import pytest
+from numpy.testing import assert_allclose
 
 from mimika.cli import main
 from mimika.errors import JobError, OutputError
 from mimika.io import read_take, write_take
 from mimika.job.spec import FrameRange, contained_path, job_units, load_job
 from mimika.job.unit import _common, unit_keys
+from mimika.render.lights import DEFAULT_LIGHTS
 
 
 def _job(tmp_path: Path, samples: Path, extra: str = "", *, job_extra: str = "", target: str | None = None) -> Path:
@@ -321,3 +325,81 @@ def test_a_c3d_take_output_its_frames_cannot_fit_is_refused_before_any_unit(caps
     job.write_text(job.read_text().replace(str(samples / "animface" / "Jaw.c3d"), str(zero)))
     line = _run_error(capsys, tmp_path, job)
     assert "output.take.path: C3D frame numbers must lie in 1..65535, got 0..29" in line and "(zero.csv)" in line
+
+
+# ----------------------------------------------------------------------------- [output.frames] lights
+def test_lights_inline_or_from_a_file_and_light_scale(tmp_path, samples):
+    """``lights`` is a table of key/fill/rim or a lights file (relative to the job file), the same
+    lights either way; what it leaves out keeps the default; ``light_scale`` multiplies the radiances."""
+    want = (((-0.5, 0.6, 1.0), (1.0, 0.95, 0.9)), DEFAULT_LIGHTS[1], (DEFAULT_LIGHTS[2][0], (0.0, 0.0, 0.0)))
+    inline = load_job(_job(tmp_path, samples, "[output.frames]\n[output.frames.lights.key]\ndirection = [-0.5, 0.6, 1]\n"
+                           "radiance = [1.0, 0.95, 0.9]\n[output.frames.lights.rim]\nradiance = [0, 0, 0]\n"))
+    assert inline.frames.lights == want and inline.frames.lights_file is None
+    (tmp_path / "lights").mkdir()
+    (tmp_path / "lights" / "studio.toml").write_text("[key]\ndirection = [-0.5, 0.6, 1]\nradiance = [1.0, 0.95, 0.9]\n"
+                                                     "[rim]\nradiance = [0, 0, 0]\n")
+    filed = load_job(_job(tmp_path, samples, '[output.frames]\nlights = "lights/studio.toml"\nlight_scale = 2'))
+    assert filed.frames.lights_file == (tmp_path / "lights" / "studio.toml").resolve()
+    for (d, r), (wd, wr) in zip(filed.frames.lights, want):
+        assert d == wd
+        assert_allclose(r, 2 * np.asarray(wr))
+    assert load_job(_job(tmp_path, samples, "[output.frames]")).frames.lights == DEFAULT_LIGHTS
+
+
+def test_lights_enter_the_frames_keys_only(tmp_path, samples):
+    """New lights redo the frames, the movie and the contact sheet, not the rig, take or USD; lights
+    that restate the defaults (or none) keep the keys a job had before lights were settable."""
+    def keys(extra):
+        return unit_keys(job_units(load_job(_job(tmp_path, samples, "[output.frames]\n" + extra)))[0], {})
+
+    plain = keys("")
+    (tmp_path / "same.json").write_text(json.dumps({n: {"direction": list(d), "radiance": list(r)}
+                                                    for n, (d, r) in zip(("key", "fill", "rim"), DEFAULT_LIGHTS)}))
+    assert keys('lights = "same.json"') == plain and keys("light_scale = 1.0") == plain
+    assert keys("[output.frames.lights.fill]") == plain
+    brighter = keys("[output.frames.lights.key]\nradiance = [3, 3, 3]")
+    scaled = keys("light_scale = 1.5")
+    for k in ("frame", "movie", "plot"):
+        assert len({plain[k], brighter[k], scaled[k]}) == 3, k
+    for k in ("common", "rig", "take", "usd"):
+        assert plain[k] == brighter[k] == scaled[k], k
+
+
+@pytest.mark.parametrize(
+    ("extra", "needle"),
+    [
+        ("[output.frames.lights.key]\ndirection = [0, 0, 0]", "output.frames.lights.key.direction: expected 3 finite "
+         "numbers, not all zero (towards the light, view space), got [0, 0, 0]"),
+        ("[output.frames.lights.rim]\nradiance = [1, -1, 1]",
+         "output.frames.lights.rim.radiance: expected 3 finite numbers >= 0 (linear), got [1, -1, 1]"),
+        ("[output.frames.lights.spot]\n[output.frames.lights.back]",
+         "output.frames.lights.spot, back: unknown keys (expected key, fill, rim)"),
+        ("[output.frames.lights.key]\ncolor = [1, 1, 1]",
+         "output.frames.lights.key.color: unknown key (expected direction, radiance)"),
+        ("[output.frames]\nlights = 3", "output.frames.lights: expected a lights file path (.toml or .json) or a table "
+         "of key, fill, rim lights, got an integer 3"),
+        ('[output.frames]\nlights = "nope.toml"', "output.frames.lights: expected an existing file, got 'nope.toml'"),
+        ('[output.frames]\nlights = "bad.toml"', "output.frames.lights: "),
+        ("[output.frames]\nlight_scale = 0", "output.frames.light_scale: expected a finite number > 0, got 0.0"),
+        ("[output.frames]\nlight_scale = 1e308\n[output.frames.lights.key]\nradiance = [2, 2, 2]",
+         "output.frames.light_scale: light scale 1e+308 makes the key radiance infinite"),
+    ],
+)
+def test_bad_lights_are_one_line_exit_2(capsys, tmp_path, samples, extra, needle):
+    (tmp_path / "bad.toml").write_text("[key]\nradiance = [1, 1]\n")
+    line = _run_error(capsys, tmp_path, _job(tmp_path, samples, extra))
+    assert needle in line, line
+    if "bad.toml" in extra:
+        assert "bad.toml: key.radiance: expected 3 finite numbers >= 0 (linear), got [1, 1]" in line
+
+
+def test_a_lights_file_in_a_unit_folder_is_refused_before_anything_is_written(capsys, tmp_path, samples):
+    """The lights file is one of the job's inputs: none may lie where a unit rewrites its files."""
+    lights = tmp_path / "out" / "Jaw_lps" / "lights.toml"
+    lights.parent.mkdir(parents=True)
+    lights.write_text("[key]\nradiance = [2, 2, 2]\n")
+    rc = main(["run", str(_job(tmp_path, samples, f'[output.frames]\nlights = "{lights}"')), "--output",
+               str(tmp_path / "out"), "--quiet"])
+    err = capsys.readouterr().err
+    assert rc == 2 and f"expected the job's inputs outside the unit folders it rewrites, got {str(lights)!r} in Jaw_lps/" in err
+    assert sorted(p.name for p in (tmp_path / "out").rglob("*")) == ["Jaw_lps", "lights.toml"]
