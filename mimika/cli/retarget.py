@@ -4,7 +4,9 @@ Writes into the output folder: the retargeted take on the target face in the tar
 (``<take>.c3d`` and ``<take>.csv``, head motion included), the target rig (``rig.npz``), the
 head transforms (``head_transforms.npy``, (F, 4, 4) target head space -> target space), the
 target fiducials used (``fiducials.json``) and a summary (``retarget.json``). Every file is
-written atomically; an existing output folder is reused, its files replaced.
+written atomically; an existing output folder is reused, its files replaced, unless its
+``retarget.json`` says it holds another take's retarget (its ``<take>.c3d`` would stay beside
+this run's rig and head transforms, which do not fit it): that is refused.
 """
 
 from __future__ import annotations
@@ -28,7 +30,7 @@ from mimika.io import load_fiducial_template, read_shapes, read_fiducials, read_
 from mimika.io.c3d import c3d_frames_problem, read_c3d_extras
 from mimika.io.mesh import check_head_size, mesh_files
 
-__all__ = ["register", "run", "parse_gain"]
+__all__ = ["register", "run", "parse_gain", "check_no_other_take"]
 
 
 def parse_gain(text: str) -> tuple[str, float]:
@@ -78,12 +80,32 @@ def register(subparsers) -> None:
     p.set_defaults(func=run)
 
 
+def check_no_other_take(out: Path, take) -> None:
+    """Refuse an output folder whose ``retarget.json`` names a take of another name: this run
+    would replace its ``rig.npz``, ``head_transforms.npy`` and ``fiducials.json`` while that
+    take's ``<take>.c3d/.csv`` stayed beside them, paired with a rig and head motion that are
+    not its own. A folder without a readable summary, or one of a take of the same name (a
+    rerun), is fine: every output is replaced."""
+    summary = out / "retarget.json"
+    try:
+        prev = json.loads(summary.read_text(encoding="utf-8"))["inputs"]["take"]
+    except (OSError, ValueError, KeyError, TypeError, RecursionError):
+        return
+    name = Path(take).name
+    if isinstance(prev, str) and Path(prev).stem != Path(take).stem:
+        raise RetargetError(
+            f"{out} holds the retarget of {Path(prev).name} ({summary}); {name}'s rig.npz and head_transforms.npy would "
+            f"replace that take's and no longer fit {out / Path(prev).stem}.c3d: give {name} a folder of its own "
+            f"(-o {out / Path(take).stem}) or remove {out} first")
+
+
 def run(args) -> int:
     out = Path(args.output)
     ridge = training_ridge(args, "scan")
     inputs = [args.take, args.layout, *mesh_files(args.target), args.target_fiducials, args.train_shapes]
     if out.exists() and not out.is_dir():
         raise RetargetError(f"--output must be a folder, got the file {str(out)!r}")
+    check_no_other_take(out, args.take)  # before the work: a folder of one take's outputs
     layout = read_layout(args.layout)
     take = read_take(args.take)
     if take.n_frames < 2:  # its CSV output could not be read back (the rate is read from Time_s)

@@ -360,3 +360,25 @@ def test_a_neutral_frame_with_gap_filled_markers_is_warned_about_and_recorded(sa
     assert "gaps: filled 1 gaps (5 samples" in cap.out
     assert json.loads((out / "retarget.json").read_text())["gaps"] == {"filled": 1, "filled_samples": 5,
                                                                        "neutral_frame_filled": ["Leye_Up"]}
+
+
+def test_a_folder_holding_another_takes_retarget_is_refused_before_the_work(run_dir, samples, tmp_path, capsys):
+    """Retargeting Jaw into the folder of Nose's retarget would replace rig.npz and
+    head_transforms.npy under Nose.c3d, which export-usd would then pair with the wrong rig."""
+    from mimika.cli.retarget import check_no_other_take
+
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "retarget.json").write_text((run_dir / "retarget.json").read_text())  # Nose's summary
+    before = sorted(p.name for p in out.iterdir())
+    args = ["retarget", str(samples / "animface" / "Jaw.c3d"), "--layout", str(samples / "animface" / "animface41.layout.toml"),
+            "--target", str(samples / "lee-perry-smith-head" / "LeePerrySmith.glb"), "-o", str(out)]
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert "holds the retarget of Nose.c3d" in err and f"-o {out / 'Jaw'}" in err and err.count("\n") == 1
+    assert sorted(p.name for p in out.iterdir()) == before
+    # a rerun of the same take (from anywhere), a folder of no summary or a damaged one: fine
+    check_no_other_take(out, "elsewhere/Nose.c3d")
+    check_no_other_take(tmp_path / "empty", "Jaw.c3d")
+    (out / "retarget.json").write_text("{not json")
+    check_no_other_take(out, "Jaw.c3d")
