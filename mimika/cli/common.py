@@ -13,13 +13,22 @@ from pathlib import Path
 import numpy as np
 
 from mimika.engine import apply_transforms, stabilize
+from mimika.engine.build import (
+    DEFAULT_FALLOFF_RATIO,
+    DEFAULT_LAM_AFFINE,
+    DEFAULT_LAM_FIT,
+    DEFAULT_SMOOTH_ITERATIONS,
+    METHODS,
+    WEIGHT_KINDS,
+    check_rig_options,
+)
 from mimika.engine.rigid import invert_transforms
 from mimika.engine.train import DEFAULT_TRAIN_RIDGE
 from mimika.errors import MimikaWarning, RecordError, RigError
 from mimika.frames import FrameRange, parse_frame_range
 from mimika.io.mesh import read_mesh
 
-__all__ = ["LOW_CONFIDENCE", "load_head_transforms", "head_motion", "add_rig_mesh_options", "read_rig_mesh", "FrameRange", "parse_frame_range", "frame_range_type", "OutputPattern", "output_pattern_type", "Progress", "neutral_index", "positive_number", "non_negative_seconds", "add_training_options", "training_ridge", "warn_if_not_in_rig_space"]
+__all__ = ["LOW_CONFIDENCE", "load_head_transforms", "head_motion", "add_rig_mesh_options", "read_rig_mesh", "FrameRange", "parse_frame_range", "frame_range_type", "OutputPattern", "output_pattern_type", "Progress", "neutral_index", "positive_number", "non_negative_seconds", "add_training_options", "training_ridge", "add_rig_build_options", "rig_build_options", "warn_if_not_in_rig_space"]
 
 #: A fiducial found with a confidence below this is listed as low confidence in summaries.
 LOW_CONFIDENCE = 0.75
@@ -58,6 +67,33 @@ def check_missing_fill(miss, rows, first_frame: int, what: str, error, quiet: bo
         k = int(miss.filled[rows].any(axis=1).sum())
         sys.stderr.write(f"mimika {what}: note: {n} missing marker samples in {k} of the {len(rows)} frames written took "
                          "their marker-mesh neighbours' displacement (METHOD.md §10)\n")
+
+
+def add_rig_build_options(p, what: str) -> None:
+    """``--method --weights --lam-fit --lam-affine --falloff --smooth``: how :func:`build_rig`
+    builds ``what`` (mimika rig, mimika retarget); :func:`rig_build_options` reads them back."""
+    p.add_argument("--method", choices=list(METHODS), default="combined", help=f"vertex association of {what} (default combined)")
+    p.add_argument("--weights", choices=list(WEIGHT_KINDS), default="six",
+                   help="six (Eq. 7, default) or linear barycentric on the same marker triangles (no negative weights "
+                        "before the smoothing; the benchmark peer, within 0.1 %% of six on ICT)")
+    p.add_argument("--lam-fit", type=float, default=DEFAULT_LAM_FIT, help=f"Bezier fit regulariser (default {DEFAULT_LAM_FIT})")
+    p.add_argument("--lam-affine", type=float, default=DEFAULT_LAM_AFFINE, help=f"affine edge regulariser (default {DEFAULT_LAM_AFFINE})")
+    p.add_argument("--falloff", type=float, default=None, metavar="MM",
+                   help=f"falloff band width outside the expressive area, mm (default {DEFAULT_FALLOFF_RATIO} x the median "
+                   "marker edge; 0: METHOD's hard border)")
+    p.add_argument("--smooth", type=int, default=DEFAULT_SMOOTH_ITERATIONS, metavar="N",
+                   help=f"weight-smoothing iterations inside the expressive area (default {DEFAULT_SMOOTH_ITERATIONS}; 0: off)")
+
+
+def rig_build_options(args) -> dict:
+    """The :func:`build_rig` keywords of :func:`add_rig_build_options`, checked before any work."""
+    return check_rig_options({"method": args.method, "weights": args.weights, "lam_fit": args.lam_fit,
+                              "lam_affine": args.lam_affine, "falloff": args.falloff, "smooth_iterations": args.smooth},
+                             names=_RIG_FLAGS)
+
+
+_RIG_FLAGS = {"method": "--method", "weights": "--weights", "lam_fit": "--lam-fit", "lam_affine": "--lam-affine",
+              "falloff": "--falloff", "smooth_iterations": "--smooth"}
 
 
 def add_training_options(p, what: str) -> None:

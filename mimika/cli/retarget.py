@@ -20,9 +20,15 @@ from pathlib import Path
 import numpy as np
 
 from mimika._atomic import atomic_open, atomic_path, check_not_input
-from mimika.cli.common import LOW_CONFIDENCE, add_training_options, non_negative_seconds, training_ridge
+from mimika.cli.common import (
+    LOW_CONFIDENCE,
+    add_rig_build_options,
+    add_training_options,
+    non_negative_seconds,
+    rig_build_options,
+    training_ridge,
+)
 from mimika.engine import fill_gaps_report
-from mimika.engine.build import DEFAULT_FALLOFF_RATIO, DEFAULT_SMOOTH_ITERATIONS
 from mimika.engine.retarget import retarget
 from mimika.engine.train import train_rig, training_summary
 from mimika.errors import RetargetError
@@ -68,12 +74,7 @@ def register(subparsers) -> None:
     p.add_argument("--gain", type=parse_gain, action="append", default=[], metavar="GROUP=GAIN",
                    help="scale the motion of a layout group, e.g. --gain mouth=1.2 (repeatable)")
     p.add_argument("--max-gap", type=non_negative_seconds, default=0.25, metavar="S", help="fill gaps up to S seconds first (default 0.25)")
-    p.add_argument("--method", choices=("combined", "geometric", "graph"), default="combined",
-                   help="vertex association of the target rig (default combined)")
-    p.add_argument("--falloff", type=float, default=None, metavar="MM",
-                   help=f"falloff band width outside the expressive area, mm (default: {DEFAULT_FALLOFF_RATIO} x the median marker edge; 0: hard border)")
-    p.add_argument("--smooth", type=int, default=DEFAULT_SMOOTH_ITERATIONS, metavar="N",
-                   help=f"weight-smoothing iterations inside the expressive area (default {DEFAULT_SMOOTH_ITERATIONS})")
+    add_rig_build_options(p, "the target rig")
     add_training_options(p, "the target rig")
     p.add_argument("-o", "--output", required=True, metavar="DIR", help="output folder")
     p.add_argument("--quiet", action="store_true", help="no summary (notes and errors still go to stderr)")
@@ -106,6 +107,7 @@ def run(args) -> int:
     if out.exists() and not out.is_dir():
         raise RetargetError(f"--output must be a folder, got the file {str(out)!r}")
     check_no_other_take(out, args.take)  # before the work: a folder of one take's outputs
+    rig_params = rig_build_options(args)
     layout = read_layout(args.layout)
     take = read_take(args.take)
     if take.n_frames < 2:  # its CSV output could not be read back (the rate is read from Time_s)
@@ -137,7 +139,7 @@ def run(args) -> int:
         template=template,
         neutral_frame=nf,
         gains=dict(args.gain),
-        rig_params={"method": args.method, "falloff": args.falloff, "smooth_iterations": args.smooth},
+        rig_params=rig_params,
     )
     if shapes is not None:
         res = dataclasses.replace(res, rig=train_rig(res.rig, shapes, ridge=ridge, nonnegative=args.train_nonnegative))
@@ -206,8 +208,11 @@ def _print_summary(res, paths, *, target_given: bool) -> None:
     w(f"placement (Eq. 2): moved {r['placement_distance_mm']['mean']:.2f} mm on average "
       f"(max {r['placement_distance_mm']['max']:.2f}); {fallback}\n")
     rig = res.rig
+    c = rig.provenance.get("counts", {})
+    kind = rig.provenance.get("parameters", {}).get("weights", "six")
     w(f"target rig: {rig.n_vertices} vertices, {int(rig.expressive.sum())} expressive, {int(rig.band.sum())} in the falloff band, {int(rig.static.sum())} static, "
-      f"{len(rig.triangles)} marker triangles\n")
+      f"{len(rig.triangles)} marker triangles; {'six weights (Eq. 7)' if kind == 'six' else 'linear barycentric weights'}, "
+      f"{c.get('negative_weights', 0)} negative\n")
     trained = training_summary(rig)
     if trained:
         w(f"target rig {trained} on them\n")

@@ -25,17 +25,8 @@ from pathlib import Path
 import numpy as np
 
 from mimika._atomic import check_not_input
-from mimika.cli.common import add_training_options, training_ridge
-from mimika.engine.build import (
-    DEFAULT_FALLOFF_RATIO,
-    DEFAULT_LAM_AFFINE,
-    DEFAULT_LAM_FIT,
-    DEFAULT_SMOOTH_ITERATIONS,
-    MAX_MEDIAN_SNAP_MM,
-    METHODS,
-    WEIGHT_KINDS,
-    build_rig,
-)
+from mimika.cli.common import add_rig_build_options, add_training_options, rig_build_options, training_ridge
+from mimika.engine.build import MAX_MEDIAN_SNAP_MM, build_rig
 from mimika.engine.meshprep import preprocess_mesh
 from mimika.engine.train import train_rig, training_summary
 from mimika.engine.weights import negative_weight_counts, weight_jumps
@@ -71,16 +62,8 @@ def register(subparsers) -> None:
     p.add_argument("--preprocess", action="store_true", help="clean the mesh first (largest connected piece, non-manifold "
                    "parts, small holes; docs/meshes.md); label,vertex markers are the mesh's ids as read, before cleaning")
     p.add_argument("--scale", type=float, help="factor from the mesh file's unit to mm (for scans in arbitrary units)")
-    p.add_argument("--method", choices=list(METHODS), default="combined", help="vertex-to-triangle association (default combined)")
-    p.add_argument("--weights", choices=list(WEIGHT_KINDS), default="six", help="six (Eq. 7, default) or linear barycentric")
-    p.add_argument("--lam-fit", type=float, default=DEFAULT_LAM_FIT, help=f"Bezier fit regulariser (default {DEFAULT_LAM_FIT})")
-    p.add_argument("--lam-affine", type=float, default=DEFAULT_LAM_AFFINE, help=f"affine edge regulariser (default {DEFAULT_LAM_AFFINE})")
+    add_rig_build_options(p, "the rig")
     p.add_argument("--projection", choices=["planar", "cylindrical"], default="planar", help="2-D projection for the automatic triangulation (default planar)")
-    p.add_argument("--falloff", type=float, default=None, metavar="MM",
-                   help=f"falloff band width outside the expressive area, mm (default {DEFAULT_FALLOFF_RATIO} x the median "
-                   "marker edge; 0: METHOD's hard border)")
-    p.add_argument("--smooth", type=int, default=DEFAULT_SMOOTH_ITERATIONS, metavar="N",
-                   help=f"weight-smoothing iterations inside the expressive area (default {DEFAULT_SMOOTH_ITERATIONS}; 0: off)")
     add_training_options(p, "the weights")
     p.add_argument("--export-colored", metavar="GLB", help="also write the mesh coloured by weights (.glb)")
     p.add_argument("--marker", metavar="LABEL", help="with --export-colored: heat map of this marker's weight")
@@ -139,6 +122,7 @@ def run(args) -> int:
     if args.marker and not args.export_colored:
         raise RigError("--marker needs --export-colored GLB")
     ridge = training_ridge(args)
+    options = rig_build_options(args)
     inputs = [*mesh_files(args.mesh), args.layout, args.markers, args.train_shapes]  # check_not_input skips None
     check_not_input(out, inputs)
     if args.export_colored:
@@ -155,18 +139,7 @@ def run(args) -> int:
     markers = read_markers(args.markers, read.vertices, frame=args.frame)
     mesh = preprocess_mesh(read)[0] if args.preprocess else read
     shapes = read_shapes(args.train_shapes) if args.train_shapes else None
-    rig = build_rig(
-        mesh,
-        markers,
-        layout,
-        method=args.method,
-        lam_fit=args.lam_fit,
-        lam_affine=args.lam_affine,
-        weights=args.weights,
-        projection=args.projection,
-        falloff=args.falloff,
-        smooth_iterations=args.smooth,
-    )
+    rig = build_rig(mesh, markers, layout, projection=args.projection, **options)
     _warn_about_markers(rig, markers)
     if shapes is not None:
         rig = train_rig(rig, shapes, ridge=ridge, nonnegative=args.train_nonnegative)

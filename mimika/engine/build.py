@@ -14,14 +14,15 @@ The pipeline of METHOD.md §4-8, each step a pure function elsewhere in the engi
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 
 import numpy as np
 
 from mimika import __version__
-from mimika.engine._checks import index_array
+from mimika.engine._checks import as_float, check_regulariser, index_array, is_number, is_whole, short_repr
 from mimika.engine.associate import associate
-from mimika.engine.falloff import falloff_band, smooth_weights
+from mimika.engine.falloff import MAX_SMOOTH_ITERATIONS, falloff_band, smooth_weights
 from mimika.engine.marker_mesh import MarkerMesh
 from mimika.engine.meshgraph import nearest_vertices
 from mimika.engine.records import MarkerLayout
@@ -38,7 +39,7 @@ from mimika.engine.weights import (
 )
 from mimika.errors import RigError
 
-__all__ = ["build_rig", "DEFAULT_LAM_FIT", "DEFAULT_LAM_AFFINE", "DEFAULT_FALLOFF_RATIO", "DEFAULT_SMOOTH_ITERATIONS", "METHODS", "WEIGHT_KINDS"]
+__all__ = ["build_rig", "check_rig_options", "RIG_OPTIONS", "DEFAULT_LAM_FIT", "DEFAULT_LAM_AFFINE", "DEFAULT_FALLOFF_RATIO", "DEFAULT_SMOOTH_ITERATIONS", "METHODS", "WEIGHT_KINDS"]
 
 #: Default regularisation of the Bezier fit toward the edge midpoints (dimensionless, see
 #: :func:`mimika.engine.weights.fit_control_points`) and of the affine edge coefficients toward
@@ -47,7 +48,7 @@ __all__ = ["build_rig", "DEFAULT_LAM_FIT", "DEFAULT_LAM_AFFINE", "DEFAULT_FALLOF
 #: expressions every finite setting is slightly worse than linear barycentric and approaches it
 #: from above as the regularisers grow; (1, 3) is within 0.1 % of linear on the 53 shapes and the
 #: random mixes, with the seam metric within 0.1 % of linear's, minimum weight -0.004, and it
-#: still carries an affine marker motion 5 % closer than linear weights.
+#: still carries an affine marker motion 1.4 % closer than linear weights.
 DEFAULT_LAM_FIT = 1.0
 DEFAULT_LAM_AFFINE = 3.0
 #: Default falloff band width as a fraction of the median marker edge length (``falloff=None``);
@@ -60,6 +61,54 @@ DEFAULT_SMOOTH_ITERATIONS = 5
 MAX_MEDIAN_SNAP_MM = 20.0
 METHODS = ("combined", "geometric", "graph")
 WEIGHT_KINDS = ("six", "linear")
+
+
+#: The build options of :func:`build_rig` that a CLI or a job may set, with their defaults
+#: (``triangles`` and ``projection`` shape the triangulation and stay with ``mimika rig``).
+RIG_OPTIONS = {
+    "method": "combined",
+    "weights": "six",
+    "lam_fit": DEFAULT_LAM_FIT,
+    "lam_affine": DEFAULT_LAM_AFFINE,
+    "falloff": None,
+    "smooth_iterations": DEFAULT_SMOOTH_ITERATIONS,
+}
+
+
+def check_rig_options(options: Mapping, *, error: type[Exception] = RigError, prefix: str = "",
+                      names: Mapping[str, str] | None = None) -> dict:
+    """``options`` (any of :data:`RIG_OPTIONS`' keys) checked as :func:`build_rig` checks them,
+    without building: ``method`` one of :data:`METHODS`, ``weights`` one of
+    :data:`WEIGHT_KINDS`, ``lam_fit``/``lam_affine`` > 0 and at most ``MAX_REGULARISER`` or inf,
+    ``falloff`` None or a finite distance >= 0 mm, ``smooth_iterations`` an integer in
+    0..``MAX_SMOOTH_ITERATIONS``. Returns them with every default filled in; a bad or unknown one
+    is a one-line ``error`` naming it as ``prefix`` + its key (a job's ``target[0].rig.``), or as
+    ``names[key]`` (a CLI's ``--lam-fit``)."""
+    unknown = sorted(str(k) for k in options if k not in RIG_OPTIONS)
+    if unknown:
+        raise error(f"{prefix}{', '.join(unknown)}: unknown rig option{'s' * (len(unknown) > 1)} (expected {', '.join(RIG_OPTIONS)})")
+
+    def name(k: str) -> str:
+        return (names or {}).get(k, prefix + k)
+
+    o = dict(RIG_OPTIONS, **options)
+    if o["method"] not in METHODS:
+        raise error(f"{name('method')} must be one of {list(METHODS)}, got {short_repr(o['method'])}")
+    if o["weights"] not in WEIGHT_KINDS:
+        raise error(f"{name('weights')} must be one of {list(WEIGHT_KINDS)}, got {short_repr(o['weights'])}")
+    for k in ("lam_fit", "lam_affine"):
+        o[k] = check_regulariser(o[k], name=name(k), error=error)
+    fo = o["falloff"]
+    if fo is not None:
+        v = as_float(fo) if is_number(fo) else math.nan
+        if not (math.isfinite(v) and v >= 0.0):
+            raise error(f"{name('falloff')} must be a finite distance >= 0 mm, got {short_repr(fo)}")
+        o["falloff"] = v
+    it = o["smooth_iterations"]
+    if isinstance(it, bool) or not is_whole(it, 0) or it > MAX_SMOOTH_ITERATIONS:
+        raise error(f"{name('smooth_iterations')} must be an integer in 0..{MAX_SMOOTH_ITERATIONS}, got {short_repr(it)}")
+    o["smooth_iterations"] = int(it)
+    return o
 
 
 def _mesh_arrays(mesh) -> tuple[np.ndarray, np.ndarray]:
@@ -218,10 +267,8 @@ def build_rig(
     -----
     Deterministic: the same inputs give the same rig. Nothing given is mutated.
     """
-    if method not in METHODS:
-        raise RigError(f"method must be one of {list(METHODS)}, got {method!r}")
-    if weights not in WEIGHT_KINDS:
-        raise RigError(f"weights must be one of {list(WEIGHT_KINDS)}, got {weights!r}")
+    check_rig_options({"method": method, "weights": weights, "lam_fit": lam_fit, "lam_affine": lam_affine,
+                       "falloff": falloff, "smooth_iterations": smooth_iterations})  # all of them, before the work
     v, f = _mesh_arrays(mesh)
     labels, given = _marker_positions(markers, layout)
     # 1. snap onto the surface (closest point), nearest vertex for the graph method

@@ -21,6 +21,7 @@ from pathlib import Path, PurePosixPath
 
 from mimika import __version__
 from mimika.engine._checks import as_float, check_regulariser
+from mimika.engine.build import check_rig_options
 from mimika.engine.train import DEFAULT_TRAIN_RIDGE, MIN_TRAIN_RIDGE
 from mimika.errors import JobError, MimikaError, OutputError, RenderError
 from mimika.frames import FrameRange
@@ -83,7 +84,8 @@ class TargetSpec:
     optional ``preprocess`` (METHOD.md §2); ``fiducials`` is None (found automatically, §3) or
     the path of a fiducial JSON file; ``train_shapes`` the example shapes (``.npz``) of this mesh
     that the rig is trained on (:func:`mimika.engine.train_rig`, ridge ``train_ridge``, weights kept
-    >= 0 when ``train_nonnegative``), or None."""
+    >= 0 when ``train_nonnegative``), or None; ``rig`` the :func:`mimika.engine.build_rig`
+    options its ``rig`` table sets (``(keyword, value)`` pairs, checked; empty: the defaults)."""
 
     name: str
     mesh: Path
@@ -94,6 +96,7 @@ class TargetSpec:
     train_shapes: Path | None = None
     train_ridge: float = DEFAULT_TRAIN_RIDGE
     train_nonnegative: bool = False
+    rig: tuple[tuple[str, object], ...] = ()
 
 
 @dataclass(frozen=True, slots=True)
@@ -314,6 +317,21 @@ def _takes(t: _Table, base: Path) -> tuple[Path, ...]:
     return tuple(seen)
 
 
+#: A target's ``rig`` table: its keys (mimika rig's options) -> build_rig's keywords.
+RIG_KEYS = {"method": "method", "weights": "weights", "lam_fit": "lam_fit", "lam_affine": "lam_affine",
+            "falloff": "falloff", "smooth": "smooth_iterations"}
+
+
+def _rig_options(raw: dict, where: str) -> tuple[tuple[str, object], ...]:
+    """A target's ``rig`` table as checked build_rig keywords (before any unit runs)."""
+    unknown = sorted(str(k) for k in raw if k not in RIG_KEYS)
+    if unknown:
+        raise JobError(f"{where}.{unknown[0]}: unknown key (expected one of {', '.join(RIG_KEYS)})")
+    given = {RIG_KEYS[k]: v for k, v in raw.items()}
+    checked = check_rig_options(given, error=JobError, names={kw: f"{where}.{k}" for k, kw in RIG_KEYS.items()})
+    return tuple((kw, checked[kw]) for kw in RIG_KEYS.values() if kw in given)
+
+
 def _targets(raw, base: Path) -> tuple[TargetSpec, ...]:
     if raw is None:
         raise JobError("target: expected at least one [[target]] table with a mesh, got nothing (the key is required)")
@@ -348,8 +366,10 @@ def _targets(raw, base: Path) -> tuple[TargetSpec, ...]:
         if shapes is not None and pre:
             raise JobError(f"{t.key('train_shapes')}: expected preprocess = false beside it (preprocessing renumbers "
                            "the scan's vertices, so the example shapes would no longer match), got preprocess = true")
+        rig = _rig_options(t.get("rig", (dict,), {}, what="a table of rig options (" + ", ".join(RIG_KEYS) + ")"),
+                           t.key("rig"))
         t.done()
-        out.append(TargetSpec(name, mesh, units, scale, pre, fid, shapes, ridge, nonneg))
+        out.append(TargetSpec(name, mesh, units, scale, pre, fid, shapes, ridge, nonneg, rig))
     names = [x.name for x in out]
     dup = sorted({n for n in names if names.count(n) > 1})
     if dup:

@@ -102,6 +102,8 @@ def _common(unit: Unit, inputs: dict) -> dict:
     if unit.target.train_shapes is not None:  # only then: jobs without training keep their keys
         target["train_ridge"] = unit.target.train_ridge
         target["train_nonnegative"] = unit.target.train_nonnegative
+    if unit.target.rig:  # likewise: jobs without a rig table keep their keys
+        target["rig"] = dict(unit.target.rig)
     return {"inputs": {k: v["sha256"] for k, v in inputs.items()}, "cleanup": j.cleanup, "neutral_frame": j.neutral_frame,
             "target": target, "gains": j.gains, "version": __version__}
 
@@ -267,7 +269,8 @@ def run_unit(unit: Unit, *, force: bool = False, progress: Callable[[str, int], 
     notes += [f"fiducials: {s}" for s in fid_notes]
 
     # ---- retarget and rig (METHOD.md §9, §5-8)
-    res = retarget(take, layout, mesh, target_fiducials=fid, neutral_frame=nf, gains=dict(job.gains) or None)
+    res = retarget(take, layout, mesh, target_fiducials=fid, neutral_frame=nf, gains=dict(job.gains) or None,
+                   rig_params=dict(tgt.rig) or None)
     rig = res.rig
     if tgt.train_shapes is not None:  # fitted to the scan's example shapes (docs/rig.md)
         rig = train_rig(rig, read_shapes(tgt.train_shapes), ridge=tgt.train_ridge, nonnegative=tgt.train_nonnegative)

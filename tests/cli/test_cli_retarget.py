@@ -382,3 +382,22 @@ def test_a_folder_holding_another_takes_retarget_is_refused_before_the_work(run_
     check_no_other_take(tmp_path / "empty", "Jaw.c3d")
     (out / "retarget.json").write_text("{not json")
     check_no_other_take(out, "Jaw.c3d")
+
+
+def test_retarget_takes_mimika_rigs_build_options(samples, tmp_path, capsys):
+    """--weights linear (a target rig with no negative weight, for DCCs that clamp them) and the
+    regularisers, checked before any work, as mimika rig checks them."""
+    base = ["retarget", str(samples / "animface" / "Nose.c3d"), "--layout", str(samples / "animface" / "animface41.layout.toml"),
+            "--target", str(samples / "lee-perry-smith-head" / "LeePerrySmith.glb")]
+    assert main(base + ["-o", str(tmp_path / "lin"), "--weights", "linear", "--smooth", "2", "--quiet"]) == 0
+    rig = Rig.load(tmp_path / "lin" / "rig.npz")
+    assert rig.provenance["parameters"]["weights"] == "linear" and rig.provenance["parameters"]["smooth_iterations"] == 2
+    assert rig.provenance["counts"]["negative_weights"] == 0 and rig.weights.min() >= -1e-6
+    for flag, value, said in (("--lam-fit", "0", "--lam-fit must be a number > 0"),
+                              ("--lam-affine", "1e13", "--lam-affine must be a number > 0 and at most 1e+12"),
+                              ("--falloff", "-2", "--falloff must be a finite distance >= 0 mm"),
+                              ("--smooth", "5000", "--smooth must be an integer in 0..1000")):
+        assert main(base + ["-o", str(tmp_path / "bad"), flag, value]) == 2
+        err = capsys.readouterr().err
+        assert said in err and err.count("\n") == 1
+        assert not (tmp_path / "bad").exists()

@@ -102,7 +102,7 @@ def test_colored_export_dominant_and_heat_map(files, tmp_path):
     [
         (["--markers", "MISSING.csv", "-o", "x.npz"], "No such file"),
         (["--markers", "pos.csv", "-o", "x.txt"], "must name a .npz"),
-        (["--markers", "pos.csv", "-o", "x.npz", "--method", "graph", "--lam-fit", "0"], "lam_fit must be a number > 0 and at most 1e+12, or inf"),
+        (["--markers", "pos.csv", "-o", "x.npz", "--method", "graph", "--lam-fit", "0"], "--lam-fit must be a number > 0 and at most 1e+12, or inf"),
         (["--markers", "pos.csv", "-o", "x.npz", "--marker", "Chin"], "--marker needs --export-colored"),
         (["--markers", "bad.csv", "-o", "x.npz"], "expected rows label,x,y,z"),
         (["--markers", "pos.csv", "-o", "x.npz", "--export-colored", "w.glb", "--marker", "Nope"], "'Nope' is not in the rig"),

@@ -20,7 +20,7 @@ from PIL import Image
 
 from mimika.engine.rig import Rig
 from mimika.io.c3d import read_c3d
-from mimika.io.usd import read_skel, validate_usd
+from mimika.io.usd import read_skel, usd_summary, validate_usd
 from mimika.job.manifest import TEMP_FILE
 from mimika.render.lights import DEFAULT_LIGHTS
 
@@ -440,3 +440,20 @@ def test_lights_are_recorded_and_a_change_re_renders_only_the_frames(tmp_path, s
     man = json.loads((u / "manifest.json").read_text())
     assert man["summary"]["lights"]["key"]["radiance"] == [3.0, 3.0, 3.0]
     assert man["summary"]["lights"]["fill"] == {"direction": list(DEFAULT_LIGHTS[1][0]), "radiance": list(DEFAULT_LIGHTS[1][1])}
+
+
+def test_a_targets_rig_table_builds_the_rig_with_its_options(tmp_path, samples_dir):
+    """[target.rig] weights = "linear": the unit's rig and its USD carry no negative weight (for
+    DCCs and engines that clamp them), as mimika rig --weights linear would build it."""
+    job = _write_job(tmp_path, samples_dir, takes=("Jaw",), frames="1:1",
+                     target_extra='[target.rig]\nweights = "linear"\nsmooth = 0\nfalloff = 10')
+    out = tmp_path / "out"
+    proc = subprocess.run([sys.executable, "-m", "mimika", "run", str(job), "--output", str(out)],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    rig = Rig.load(out / "Jaw_lps" / "lps.rig.npz")
+    p = rig.provenance["parameters"]
+    assert (p["weights"], p["smooth_iterations"], p["falloff"]) == ("linear", 0, 10.0)
+    assert rig.provenance["counts"]["negative_weights"] == 0
+    usd = next((out / "Jaw_lps").glob("*.usda"))
+    assert usd_summary(usd)["negative_weights"] == 0

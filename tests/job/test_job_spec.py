@@ -403,3 +403,33 @@ def test_a_lights_file_in_a_unit_folder_is_refused_before_anything_is_written(ca
     err = capsys.readouterr().err
     assert rc == 2 and f"expected the job's inputs outside the unit folders it rewrites, got {str(lights)!r} in Jaw_lps/" in err
     assert sorted(p.name for p in (tmp_path / "out").rglob("*")) == ["Jaw_lps", "lights.toml"]
+
+
+def test_a_targets_rig_table_sets_build_rig_options_checked_before_any_unit(capsys, tmp_path, samples):
+    """[target.rig]: mimika rig's options (weights linear for DCCs that clamp negative weights,
+    falloff, smoothing, ...) per target; bad ones are one line before anything runs; a job
+    without the table keeps its keys, and a change enters the rig's key."""
+    head = samples / "lee-perry-smith-head" / "LeePerrySmith.glb"
+
+    def target(rig: str) -> str:
+        return f'[[target]]\nname = "lps"\nmesh = "{head}"\n[target.rig]\n{rig}\n'
+
+    t = load_job(_job(tmp_path, samples, target=target('weights = "linear"\nsmooth = 0\nfalloff = 12\nlam_fit = 2'))).targets[0]
+    assert t.rig == (("weights", "linear"), ("lam_fit", 2.0), ("falloff", 12.0), ("smooth_iterations", 0))
+    plain = job_units(load_job(_job(tmp_path, samples)))[0]
+    assert plain.target.rig == () and "rig" not in _common(plain, {})["target"]
+    linear = job_units(load_job(_job(tmp_path, samples, target=target('weights = "linear"'))))[0]
+    assert unit_keys(linear, {})["rig"] != unit_keys(plain, {})["rig"]
+    for bad, needle in (
+        ('weights = "lin"', "target[0].rig.weights must be one of ['six', 'linear'], got 'lin'"),
+        ('method = 3', "target[0].rig.method must be one of ['combined', 'geometric', 'graph'], got 3"),
+        ("lam_fit = 0", "target[0].rig.lam_fit must be a number > 0 and at most 1e+12, or inf"),
+        ("lam_affine = 1e13", "target[0].rig.lam_affine must be a number > 0 and at most 1e+12"),
+        ("falloff = -1", "target[0].rig.falloff must be a finite distance >= 0 mm, got -1"),
+        ("smooth = 2.5", "target[0].rig.smooth must be an integer in 0..1000, got 2.5"),
+        ("smooth = 1001", "target[0].rig.smooth must be an integer in 0..1000, got 1001"),
+        ("smooth_iterations = 3", "target[0].rig.smooth_iterations: unknown key (expected one of method, weights,"),
+    ):
+        assert needle in _run_error(capsys, tmp_path, _job(tmp_path, samples, target=target(bad)))
+    bad_type = f'[[target]]\nname = "lps"\nmesh = "{head}"\nrig = "linear"\n'
+    assert "target[0].rig: expected a table of rig options" in _run_error(capsys, tmp_path, _job(tmp_path, samples, target=bad_type))
