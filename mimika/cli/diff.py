@@ -71,6 +71,8 @@ def register(sub) -> None:
     p.add_argument("--geometry", action="store_true",
                    help="compare point caches (.npy/.npz) or USD exports instead of images; two USD files must hold the same time codes")
     p.add_argument("--tolerance", type=float, default=None, help="--geometry: largest point distance in mm (default 0.001)")
+    p.add_argument("--verbose", action="store_true", help="a line for every frame; by default only failing frames get "
+                   "one, then the summary (with the worst frame)")
     p.add_argument("--quiet", action="store_true", help="print nothing but errors")
     p.set_defaults(func=run)
 
@@ -101,6 +103,18 @@ def _compare_geometry(ref, out, tolerance: float):
         raise RenderError(f"the USD files hold other frames: {ref} has {span(ta)}, {out} has {span(tb)} "
                           "(export the same --frames)")
     return compare_points(a, b, tolerance=tolerance, frames=ta if ta is not None else tb, names=(ref, out))
+
+
+def _frame_line(f) -> str:
+    """One frame's line: max, share over, RMSE, PSNR, shift (1/255 units), FLIP, data passes, heat map."""
+    tag = "ok  " if f.passed else "FAIL"
+    flip = "" if f.flip_mean is None else f" flip {f.flip_mean:.4f}"
+    hm = f" heatmap {f.heatmap}" if f.heatmap else ""
+    data_passes = "".join(f"; {k} max {v['max_abs']:.3g}{' mm' if k == 'Z' else ''}, {v['fraction_over'] * 100:.3f}% over"
+                          f"{'' if v['passed'] else ' (FAIL)'}" for k, v in (f.passes or {}).items())
+    return (f"{tag} frame {'-' if f.frame is None else f.frame}: max {f.max_abs * 255:.1f}/255, "
+            f"{f.fraction_over * 100:.3f}% over, rmse {f.rmse * 255:.3f}/255, psnr {f.psnr:.2f} dB, "
+            f"shift {f.mean_shift * 255:+.3f}/255{flip}{data_passes}{hm}")
 
 
 def run(args) -> int:
@@ -148,17 +162,14 @@ def run(args) -> int:
         data = rep.as_dict()
         if not args.quiet:
             for f in rep.frames:
-                tag = "ok  " if f.passed else "FAIL"
-                flip = "" if f.flip_mean is None else f" flip {f.flip_mean:.4f}"
-                hm = f" heatmap {f.heatmap}" if f.heatmap else ""
-                data_passes = "".join(f"; {k} max {v['max_abs']:.3g}{' mm' if k == 'Z' else ''}, {v['fraction_over'] * 100:.3f}% over"
-                                      f"{'' if v['passed'] else ' (FAIL)'}" for k, v in (f.passes or {}).items())
-                print(f"{tag} frame {'-' if f.frame is None else f.frame}: max {f.max_abs * 255:.1f}/255, "
-                      f"{f.fraction_over * 100:.3f}% over, rmse {f.rmse * 255:.3f}/255, psnr {f.psnr:.2f} dB, "
-                      f"shift {f.mean_shift * 255:+.3f}/255{flip}{data_passes}{hm}")
+                if args.verbose or not f.passed:
+                    print(_frame_line(f))
+            worst = max(rep.frames, key=lambda f: (f.fraction_over, f.max_abs), default=None)
             print(f"{'PASS' if rep.passed else 'FAIL'}: {len(rep.frames) - len(rep.failed)}/{len(rep.frames)} frames within "
                   f"{args.threshold * 255:.2f}/255 on all but {args.max_fraction * 100:g}% of pixels"
-                  f"{'' if HAVE_FLIP else ' (FLIP: flip-evaluator not installed)'}")
+                  + ("" if worst is None else f"; worst frame {'-' if worst.frame is None else worst.frame}: "
+                     f"max {worst.max_abs * 255:.1f}/255, {worst.fraction_over * 100:.3f}% over")
+                  + ("" if HAVE_FLIP else " (FLIP: flip-evaluator not installed)"))
         passed = rep.passed
     if args.report:
         with atomic_open(Path(args.report), "w", encoding="utf-8") as fh:

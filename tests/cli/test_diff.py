@@ -9,6 +9,7 @@ import pytest
 
 from mimika.cli import main
 from mimika.render.images import write_png
+from mimika.render.diff import HAVE_FLIP
 
 
 @pytest.fixture
@@ -25,9 +26,18 @@ def seqs(tmp_path, rng):
 
 
 def test_exit_statuses(seqs, capsys):
-    assert main(["diff", str(seqs / "ref"), str(seqs / "one")]) == 0
+    assert main(["diff", str(seqs / "ref"), str(seqs / "one"), "--verbose"]) == 0
     line = capsys.readouterr().out.splitlines()[1]  # frame 11: one pixel 4/255 off, in 1200 px x 4 channels
     assert line.startswith("ok   frame 11: max 4.0/255, 0.083% over, rmse 0.058/255,"), line
+    # by default a passing frame gets no line: only the summary, which names the worst frame
+    assert main(["diff", str(seqs / "ref"), str(seqs / "one")]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert out == ["PASS: 2/2 frames within 2.00/255 on all but 0.1% of pixels; worst frame 11: max 4.0/255, 0.083% over"
+                   + ("" if HAVE_FLIP else " (FLIP: flip-evaluator not installed)")]
+    # a failing frame does get its line
+    assert main(["diff", str(seqs / "ref"), str(seqs / "one"), "--max-fraction", "0"]) == 1
+    out = capsys.readouterr().out.splitlines()
+    assert len(out) == 2 and out[0].startswith("FAIL frame 11: max 4.0/255") and out[1].startswith("FAIL: 1/2 frames")
     assert main(["diff", str(seqs / "ref"), str(seqs / "same")]) == 0
     assert main(["diff", str(seqs / "ref"), str(seqs / "one")]) == 0  # 1 of 1200 px < 0.1 %
     assert main(["diff", str(seqs / "ref"), str(seqs / "one"), "--max-fraction", "0"]) == 1
@@ -114,7 +124,7 @@ def test_depth_and_normal_passes_of_exr_frames_are_compared_when_asked(tmp_path,
     ref, same, bad = (str(tmp_path / k) for k in ("ref", "same", "bad"))
     assert main(["diff", ref, bad]) == 0  # colour alone: the same
     capsys.readouterr()
-    assert main(["diff", ref, same, "--depth", "0.01", "--normals", "1e-4"]) == 0
+    assert main(["diff", ref, same, "--depth", "0.01", "--normals", "1e-4", "--verbose"]) == 0
     assert "; Z max 0 mm, 0.000% over; N max 0, 0.000% over" in capsys.readouterr().out
     report = tmp_path / "r.json"
     assert main(["diff", ref, bad, "--depth", "0.01", "--normals", "1e-4", "--report", str(report)]) == 1
@@ -150,7 +160,7 @@ def test_max_shift_catches_a_one_step_shift_the_per_pixel_bound_lets_through(tmp
         (tmp_path / name).mkdir()
         write_png(tmp_path / name / "f.0001.png", img)
     ref, out = str(tmp_path / "ref"), str(tmp_path / "up")
-    assert main(["diff", ref, out]) == 0
+    assert main(["diff", ref, out, "--verbose"]) == 0
     line = capsys.readouterr().out.splitlines()[0]
     want = np.clip(up.astype(int) - base, -2, 2).mean()  # in 1/255
     assert f"shift {want:+.3f}/255" in line, line
