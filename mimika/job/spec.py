@@ -136,14 +136,16 @@ class TakeOutSpec:
 
 @dataclass(frozen=True, slots=True)
 class JobSpec:
-    """A validated job file."""
+    """A validated job file. ``neutral_frame``: one file frame number for every take, or
+    ``(take stem, frame)`` pairs for the takes that set their own (the others: their first
+    frame), or None; :meth:`neutral_frame_of` gives a take's."""
 
     source: Path
     name: str
     output: Path
     takes: tuple[Path, ...]
     layout: Path
-    neutral_frame: int | None
+    neutral_frame: int | tuple[tuple[str, int], ...] | None
     cleanup: CleanupSpec
     targets: tuple[TargetSpec, ...]
     gains: tuple[tuple[str, float], ...]
@@ -153,6 +155,16 @@ class JobSpec:
     take_out: TakeOutSpec | None
     rig: str | None
     report: bool
+
+    def neutral_frame_of(self, take: Path) -> int | None:
+        """The file frame number of ``take``'s neutral pose, or None (its first frame)."""
+        if isinstance(self.neutral_frame, tuple):
+            return dict(self.neutral_frame).get(Path(take).stem)
+        return self.neutral_frame
+
+    def neutral_key(self, take: Path) -> str:
+        """``job.neutral_frame``, or ``job.neutral_frame.<stem>`` where the take sets its own: for messages."""
+        return f"job.neutral_frame.{Path(take).stem}" if isinstance(self.neutral_frame, tuple) else "job.neutral_frame"
 
 
 @dataclass(frozen=True, slots=True)
@@ -315,6 +327,21 @@ def _takes(t: _Table, base: Path) -> tuple[Path, ...]:
     for p in out:
         seen.setdefault(p, None)
     return tuple(seen)
+
+
+def _neutral_frames(v, takes: tuple[Path, ...]):
+    """``job.neutral_frame``: an integer for every take, or a table take stem -> integer."""
+    if not isinstance(v, dict):
+        return v
+    stems = [p.stem for p in takes]
+    out = []
+    for k, f in v.items():
+        if k not in stems:
+            raise JobError(f"job.neutral_frame.{k}: expected the name of one of the job's takes ({', '.join(stems)}), got {k!r}")
+        if isinstance(f, bool) or not isinstance(f, int):
+            raise JobError(f"job.neutral_frame.{k}: expected a file frame number (an integer), got {_kind(f)} {_show(f)}")
+        out.append((k, f))
+    return tuple(out)
 
 
 #: A target's ``rig`` table: its keys (mimika rig's options) -> build_rig's keywords.
@@ -503,7 +530,8 @@ def parse_job(data: dict, source: Path, *, output: str | os.PathLike | None = No
         out_dir = contained_path(base, out_rel, "job.output", "the job file's folder (--output writes elsewhere)").resolve()
     takes = _takes(j, base)
     layout = _input_file(base, j.get("layout", (str,), required=True, what="a marker layout path"), "job.layout")
-    neutral = j.get("neutral_frame", (int,))
+    neutral = _neutral_frames(j.get("neutral_frame", (int, dict), what="a file frame number, or a table of them by take "
+                                    "name (Jaw = 12)"), takes)
     j.done()
     c = _Table(top.get("cleanup", (dict,), {}), "cleanup")
     max_gap = c.number("max_gap", 0.25, minimum=0.0)
@@ -639,8 +667,9 @@ def check_job_inputs(job: JobSpec) -> None:
                     check_c3d_frames(first, n)
                 except MimikaError as exc:
                     raise JobError(f"output.take.path: {exc} ({t.name})") from None
-            if job.neutral_frame is not None and not first <= job.neutral_frame <= last:
-                raise JobError(f"job.neutral_frame: expected a frame number of {t.name} in {first}:{last}, got {job.neutral_frame}")
+            nf = job.neutral_frame_of(t)
+            if nf is not None and not first <= nf <= last:
+                raise JobError(f"{job.neutral_key(t)}: expected a frame number of {t.name} in {first}:{last}, got {nf}")
             if ranged and not job.frames.frames.clip(first, last):
                 raise JobError(f"output.frames.frames: expected a range that meets the take's frames {first}:{last} "
                                f"({t.name}), got {job.frames.frames}")

@@ -104,7 +104,7 @@ def _common(unit: Unit, inputs: dict) -> dict:
         target["train_nonnegative"] = unit.target.train_nonnegative
     if unit.target.rig:  # likewise: jobs without a rig table keep their keys
         target["rig"] = dict(unit.target.rig)
-    return {"inputs": {k: v["sha256"] for k, v in inputs.items()}, "cleanup": j.cleanup, "neutral_frame": j.neutral_frame,
+    return {"inputs": {k: v["sha256"] for k, v in inputs.items()}, "cleanup": j.cleanup, "neutral_frame": j.neutral_frame_of(unit.take),
             "target": target, "gains": j.gains, "version": __version__}
 
 
@@ -240,20 +240,21 @@ def run_unit(unit: Unit, *, force: bool = False, progress: Callable[[str, int], 
     if job.cleanup.rate is not None and job.cleanup.rate != take.rate:
         take, rep = resample_report(take, job.cleanup.rate, lowpassed_hz=job.cleanup.lowpass)
         clean_lines += rep.lines()
-    if job.neutral_frame is None:
+    neutral = job.neutral_frame_of(unit.take)
+    if neutral is None:
         nf = 0
     else:
-        nf = job.neutral_frame - take.first_frame
+        nf = neutral - take.first_frame
         last = take.first_frame + take.n_frames - 1
         if not 0 <= nf < take.n_frames:
-            raise JobError(f"job.neutral_frame: expected a frame number of {unit.take.name} in {take.first_frame}:{last}, "
-                           f"got {job.neutral_frame}")
+            raise JobError(f"{job.neutral_key(unit.take)}: expected a frame number of {unit.take.name} in {take.first_frame}:{last}, "
+                           f"got {neutral}")
     _, _, stab = stabilize_report(take, layout, neutral_frame=nf)
     # the neutral frame's source frame (the take may be resampled): markers filled there shape the rig
     guessed = gap_report.filled_at(raw.first_frame + int(round(nf / take.rate * raw.rate)))
     if guessed:
         notes.append(f"neutral frame {take.first_frame + nf} has gap-filled markers {list(guessed)}: the rig is built from "
-                     "their filled positions (set job.neutral_frame to a frame where every marker was seen)")
+                     f"their filled positions (set {job.neutral_key(unit.take)} to a frame where every marker was seen)")
 
     # ---- target and fiducials (METHOD.md §3)
     tgt = unit.target

@@ -444,9 +444,11 @@ def test_lights_are_recorded_and_a_change_re_renders_only_the_frames(tmp_path, s
 
 def test_a_targets_rig_table_builds_the_rig_with_its_options(tmp_path, samples_dir):
     """[target.rig] weights = "linear": the unit's rig and its USD carry no negative weight (for
-    DCCs and engines that clamp them), as mimika rig --weights linear would build it."""
+    DCCs and engines that clamp them), as mimika rig --weights linear would build it; and a
+    take's own neutral frame (job.neutral_frame as a table) is the one its unit retargets from."""
     job = _write_job(tmp_path, samples_dir, takes=("Jaw",), frames="1:1",
                      target_extra='[target.rig]\nweights = "linear"\nsmooth = 0\nfalloff = 10')
+    job.write_text(job.read_text().replace('name = "small"', 'name = "small"\nneutral_frame = { Jaw = 5 }'))
     out = tmp_path / "out"
     proc = subprocess.run([sys.executable, "-m", "mimika", "run", str(job), "--output", str(out)],
                           capture_output=True, text=True, timeout=300)
@@ -457,3 +459,5 @@ def test_a_targets_rig_table_builds_the_rig_with_its_options(tmp_path, samples_d
     assert rig.provenance["counts"]["negative_weights"] == 0
     usd = next((out / "Jaw_lps").glob("*.usda"))
     assert usd_summary(usd)["negative_weights"] == 0
+    summary = json.loads((out / "Jaw_lps" / "manifest.json").read_text())["summary"]
+    assert summary["retarget"]["neutral_frame"] == 5  # the file frame (the default would be the first, 1)

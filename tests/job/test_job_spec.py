@@ -116,7 +116,7 @@ def test_glob_takes_relative_to_job_file(tmp_path, samples):
         ("[output.usd]\nformat = 'fbx'", "", "output.usd.format: expected one of usd, usda, usdc, usdz, got 'fbx'"),
         ("[output.usd]\nmax_influences = 9", "", "output.usd.max_influences: expected an integer 1..6, got 9"),
         ("[gains]\nmouth = 'loud'", "", "gains.mouth: expected an integer or a number, got a string"),
-        ("", "neutral_frame = 1.5", "job.neutral_frame: expected an integer, got a number"),
+        ("", "neutral_frame = 1.5", "job.neutral_frame: expected a file frame number, or a table of them by take name (Jaw = 12), got a number"),
         ("[output]\nmovie = true", "", "output.movie: expected [output.frames] with PNG frames"),
         ("[cleanup]\nmax_gap = inf", "", "cleanup.max_gap: expected a finite number >= 0.0, got inf"),
         ("[cleanup]\nrate = 1e9", "", "cleanup.rate: rate must be at most 16x the take's 60 Hz (960 Hz), got 1000000000.0 (Jaw.c3d)"),
@@ -433,3 +433,28 @@ def test_a_targets_rig_table_sets_build_rig_options_checked_before_any_unit(caps
         assert needle in _run_error(capsys, tmp_path, _job(tmp_path, samples, target=target(bad)))
     bad_type = f'[[target]]\nname = "lps"\nmesh = "{head}"\nrig = "linear"\n'
     assert "target[0].rig: expected a table of rig options" in _run_error(capsys, tmp_path, _job(tmp_path, samples, target=bad_type))
+
+
+def test_neutral_frame_per_take(capsys, tmp_path, samples):
+    """job.neutral_frame as a table by take name: each take its own neutral pose (the others
+    their first frame); an unknown name, a non-integer or a frame outside that take is one
+    line before any unit; one take's change enters only its units' keys."""
+    job = load_job(_job(tmp_path, samples, job_extra="neutral_frame = { Jaw = 12 }"))
+    jaw, nose = job.takes
+    assert job.neutral_frame_of(jaw) == 12 and job.neutral_frame_of(nose) is None
+    same = load_job(_job(tmp_path, samples, job_extra="neutral_frame = 7"))
+    assert same.neutral_frame_of(jaw) == same.neutral_frame_of(nose) == 7
+
+    def keys(extra):
+        return {u.name: unit_keys(u, {})["rig"] for u in job_units(load_job(_job(tmp_path, samples, job_extra=extra)))}
+
+    a, b = keys("neutral_frame = { Jaw = 12 }"), keys("neutral_frame = { Jaw = 13 }")
+    assert a["Jaw_lps"] != b["Jaw_lps"] and a["Nose_lps"] == b["Nose_lps"] == keys("")["Nose_lps"]
+    assert keys("neutral_frame = 12")["Jaw_lps"] == a["Jaw_lps"]  # the same frame either way: the same rig
+    for extra, needle in (
+        ("neutral_frame = { Cheeks = 3 }", "job.neutral_frame.Cheeks: expected the name of one of the job's takes (Jaw, Nose), got 'Cheeks'"),
+        ('neutral_frame = { Jaw = "12" }', "job.neutral_frame.Jaw: expected a file frame number (an integer), got a string"),
+        ("neutral_frame = { Nose = 99999 }", "job.neutral_frame.Nose: expected a frame number of Nose.c3d in 1:"),
+        ('neutral_frame = "first"', "job.neutral_frame: expected a file frame number, or a table of them by take name"),
+    ):
+        assert needle in _run_error(capsys, tmp_path, _job(tmp_path, samples, job_extra=extra))
