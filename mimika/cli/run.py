@@ -3,6 +3,8 @@
     mimika run samples/demo.toml --output demo-out
     mimika run jobs/week12.toml --jobs 4        # rerun: only what is missing or stale
     mimika run jobs/week12.toml --force         # redo everything
+    mimika run jobs/week12.toml --list          # the units, and which are up to date
+    mimika run jobs/week12.toml --only 'Jaw_*'  # some units (a render farm's task)
 
 Exit status 0 when every unit succeeded, 1 when some failed (the count is printed), 2 for a
 bad job file (one line, nothing written).  See docs/jobs.md for the job-file schema.
@@ -15,8 +17,9 @@ import sys
 
 from mimika.cli.common import Progress
 from mimika.job.report import write_report
-from mimika.job.runner import default_jobs, run_job
+from mimika.job.runner import default_jobs, run_job, select_units
 from mimika.job.spec import job_units, load_job
+from mimika.job.unit import up_to_date
 
 __all__ = ["register", "run"]
 
@@ -41,12 +44,23 @@ def register(sub) -> None:
     p.add_argument("--force", action="store_true", help="redo every output, even those the manifests say are fresh")
     p.add_argument("--quiet", action="store_true", help="no progress bar and no per-unit lines for units that succeed")
     p.add_argument("--output", "-o", metavar="DIR", help="output folder (default: the job file's job.output)")
+    p.add_argument("--only", action="append", metavar="PATTERN",
+                   help="run only the units whose names (<take>_<target>) match this shell pattern, e.g. 'Jaw_*' "
+                        "(repeatable): one render-farm task per unit; the report still covers every unit")
+    p.add_argument("--list", action="store_true",
+                   help="print the units (those --only picks) and whether each is up to date, then stop; writes nothing")
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
     job = load_job(args.job, output=args.output)  # JobError/OutputError -> exit 2, nothing written
-    n_units = len(job_units(job))
+    units = job_units(job) if args.only is None else select_units(job, args.only)
+    n_units = len(units)
+    if args.list:
+        width = max(len(u.name) for u in units)
+        for u in units:
+            print(f"{u.name:<{width}}  {'up to date' if up_to_date(u) else 'to do'}")
+        return 0
     bar = Progress(0, f"mimika run {job.name}", quiet=args.quiet)
     bar.total = 0
 
@@ -73,7 +87,8 @@ def run(args) -> int:
         if bar.done:
             bar.update(0)
 
-    result = run_job(job, jobs=args.jobs, force=args.force, on_total=on_total, on_step=bar.update, on_unit=on_unit)
+    result = run_job(job, jobs=args.jobs, force=args.force, on_total=on_total, on_step=bar.update, on_unit=on_unit,
+                     only=args.only)
     bar.close()
     if result.removed_temporaries and not args.quiet:
         print(f"removed {len(result.removed_temporaries)} temporary file(s) left by an interrupted run")

@@ -10,6 +10,7 @@ writing behind it; its temporary files are removed at the start of the next run.
 from __future__ import annotations
 
 import ctypes
+import fnmatch
 import multiprocessing as mp
 import os
 import queue
@@ -17,7 +18,7 @@ import signal
 import threading
 import time
 import traceback
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -27,7 +28,7 @@ from mimika.job.manifest import remove_stale_temporaries
 from mimika.job.spec import JobSpec, Unit, check_job_inputs, job_units
 from mimika.job.unit import UnitResult, run_unit, up_to_date
 
-__all__ = ["JobResult", "run_job", "default_jobs"]
+__all__ = ["JobResult", "run_job", "default_jobs", "select_units"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -41,6 +42,17 @@ class JobResult:
     @property
     def failed(self) -> tuple[UnitResult, ...]:
         return tuple(u for u in self.units if not u.ok)
+
+
+def select_units(job: JobSpec, patterns: Sequence[str]) -> tuple[Unit, ...]:
+    """The units of ``job`` whose names match any of the shell ``patterns`` (fnmatch, case
+    sensitive), in the job's order; a pattern that matches none is a JobError naming the units."""
+    units = job_units(job)
+    names = [u.name for u in units]
+    for pat in patterns:
+        if not fnmatch.filter(names, pat):
+            raise JobError(f"--only {pat}: expected a pattern that matches a unit of the job ({', '.join(names)}), got no match")
+    return tuple(u for u in units if any(fnmatch.fnmatchcase(u.name, pat) for pat in patterns))
 
 
 def default_jobs() -> int:
@@ -102,6 +114,7 @@ def run_job(
     on_total: Callable[[int], None] | None = None,
     on_step: Callable[[int], None] | None = None,
     on_unit: Callable[[UnitResult], None] | None = None,
+    only: Sequence[str] | None = None,
 ) -> JobResult:
     """Run every unit of ``job`` that is not up to date; write nothing outside ``job.output``.
 
@@ -117,6 +130,11 @@ def run_job(
         Progress: the number of steps grew by n / n steps finished (frames and outputs).
     on_unit : callable(UnitResult), optional
         Called in the parent as each unit finishes (or is found up to date).
+    only : sequence of str, optional
+        Run only the units whose names match one of these shell patterns (``Jaw_*``,
+        ``*_lps``; :func:`select_units`), as a render farm's task does. Temporary files that a
+        killed run left are then kept, since another process may be writing them; a run of
+        every unit removes them.
 
     Returns
     -------
@@ -131,12 +149,12 @@ def run_job(
     if n_jobs < 1:
         raise MimikaError(f"--jobs must be >= 1, got {jobs}")
     check_job_inputs(job)  # load_job did it too; a JobSpec made by parse_job has not been
-    units = job_units(job)
+    units = job_units(job) if only is None else select_units(job, only)
     if job.output.exists() and not job.output.is_dir():
         raise JobError(f"the output folder must be a folder, got the file {str(job.output)!r}")
     check_output_path(job.output / "manifest.json")  # no file in the way of the folder either
     job.output.mkdir(parents=True, exist_ok=True)
-    removed = remove_stale_temporaries(job.output)
+    removed = remove_stale_temporaries(job.output) if only is None else []
     results: dict[str, UnitResult] = {}
     pending: list[Unit] = []
     for u in units:

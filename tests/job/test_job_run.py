@@ -461,3 +461,34 @@ def test_a_targets_rig_table_builds_the_rig_with_its_options(tmp_path, samples_d
     assert usd_summary(usd)["negative_weights"] == 0
     summary = json.loads((out / "Jaw_lps" / "manifest.json").read_text())["summary"]
     assert summary["retarget"]["neutral_frame"] == 5  # the file frame (the default would be the first, 1)
+
+
+def test_only_runs_the_matching_units_and_list_says_what_is_to_do(tmp_path, samples_dir):
+    """--only 'Jaw_*' (a render farm's task): that unit alone runs, another unit's leftover
+    temporary is kept (its task may be writing it), and the report covers every unit;
+    --list prints each unit's state and writes nothing; a pattern matching no unit is bad input."""
+    job = _write_job(tmp_path, samples_dir, frames="1:1")
+    out = tmp_path / "out"
+
+    def mimika(*args):
+        return subprocess.run([sys.executable, "-m", "mimika", "run", str(job), "--output", str(out), *args],
+                              capture_output=True, text=True, timeout=300)
+
+    listed = mimika("--list")
+    assert listed.returncode == 0 and listed.stdout.split("\n")[:2] == ["Jaw_lps   to do", "Nose_lps  to do"]
+    assert not out.exists()
+    (out / "Nose_lps").mkdir(parents=True)
+    busy = out / "Nose_lps" / ".Nose.usda.k2j4.tmp.usda"  # as mimika._atomic names them
+    busy.write_text("being written by another task")
+    assert TEMP_FILE.match(busy.name)
+    proc = mimika("--only", "Jaw_*")
+    assert proc.returncode == 0, proc.stderr
+    assert (out / "Jaw_lps" / "manifest.json").is_file() and not (out / "Nose_lps" / "manifest.json").exists()
+    assert busy.is_file()
+    report = (out / "report.md").read_text()
+    assert "Jaw_lps" in report and "Nose_lps" in report
+    assert mimika("--list").stdout.split("\n")[:2] == ["Jaw_lps   up to date", "Nose_lps  to do"]
+    assert mimika().returncode == 0 and not busy.exists()  # a run of every unit clears leftovers
+    bad = mimika("--only", "Cheeks_*")
+    assert bad.returncode == 2 and bad.stderr.count("\n") == 1
+    assert "--only Cheeks_*: expected a pattern that matches a unit of the job (Jaw_lps, Nose_lps)" in bad.stderr
