@@ -68,7 +68,7 @@ def register(sub) -> None:
     p.add_argument("--mesh", help="the rig's mesh file, for UVs and the base-colour texture")
     add_rig_mesh_options(p)
     p.add_argument("--frames", type=frame_range_type, default=FrameRange(None, None, 1),
-                   help="file frames START:STOP[xSTEP], inclusive (default all); each sample keeps its frame number "
+                   help="file frames START:STOP[xSTEP], inclusive, or a comma list of such (default all); each sample keeps its frame number "
                         "as time code at the take's rate, so a step keeps the timing (1:240x2: time codes 1, 3, ..., 239)")
     p.add_argument("--markers", action="store_true", help="also write the markers as animated points")
     p.add_argument("--no-normals", action="store_true", help="a point cache without its per-frame normals (renderers "

@@ -81,7 +81,8 @@ def register(sub) -> None:
                    help="output pattern, a run of # is the frame number: out/frame.####.png (or .exr); "
                         "without #, .#### is added before the suffix")
     p.add_argument("--frames", type=frame_range_type, default=FrameRange(None, None, 1),
-                   help="file frame numbers START:STOP[xSTEP], inclusive (default: all)")
+                   help="file frame numbers START:STOP[xSTEP], inclusive, or a comma list of such (1,442,801,1211) "
+                        "(default: all)")
     p.add_argument("--size", type=parse_size, default=(1280, 720), help="WIDTHxHEIGHT (default 1280x720)")
     p.add_argument("--exr", action="store_true", help="also write OpenEXR (linear RGBA, Z, N.X/N.Y/N.Z) beside each PNG")
     p.add_argument("--camera", help="px,py,pz:tx,ty,tz:fov in mm and degrees (default: front, framed on the face)")
@@ -186,8 +187,10 @@ def run(args) -> int:
     if args.preview:
         if ffmpeg_path() is None or suffix != "png":
             sys.stderr.write(f"mimika render: note: {FFMPEG_MISSING if ffmpeg_path() is None else 'an MP4 preview needs PNG frames'}\n")
+        elif len(set(np.diff(frames).tolist())) > 1:
+            sys.stderr.write("mimika render: note: an MP4 preview needs evenly spaced frames; --frames lists others\n")
         else:
-            step = args.frames.step
+            step = int(frames[1] - frames[0]) if len(frames) > 1 else 1
             try:
                 write_mp4(pattern.pattern, args.preview, rate=take.rate, start=frames[0], step=step)
             except ExportError as exc:

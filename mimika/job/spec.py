@@ -440,7 +440,7 @@ def _outputs(raw, base: Path) -> dict:
         path = _template(f, "path", DEFAULT_PATHS["frames"], (".png",))
         if len(re.findall(r"#+", path)) != 1:
             raise JobError(f"output.frames.path: expected one run of # for the frame number, got {path!r}")
-        rng = f.get("frames", (str,), ":", what="a frame range like \"1:240x2\"")
+        rng = f.get("frames", (str,), ":", what="a frame range like \"1:240x2\" or a list like \"1,442,801\"")
         try:
             frange = FrameRange.parse(rng)
         except ValueError as exc:
@@ -639,7 +639,7 @@ def check_job_inputs(job: JobSpec) -> None:
     for name in ("report.md", "report.html"):
         if (job.output / name).resolve() in inputs:
             raise JobError(f"expected the job's inputs outside its outputs, got {str(job.output / name)!r} (the job's report)")
-    ranged = job.frames is not None and (job.frames.frames.start is not None or job.frames.frames.stop is not None)
+    ranged = job.frames is not None and job.frames.frames.bounded
     c3d_out = job.take_out is not None and str(job.take_out.path).lower().endswith(".c3d")
     if job.cleanup.rate is not None or job.cleanup.lowpass is not None or job.neutral_frame is not None or ranged or c3d_out:
         # these need each take's rate and frames: read them now, so no unit starts work to fail

@@ -115,6 +115,8 @@ def _frames_settings(frames) -> dict | None:
         return None
     d = asdict(frames)
     del d["lights_file"]
+    if not d["frames"]["rest"]:  # a plain range hashes as it did before frame lists existed
+        del d["frames"]["rest"]
     if frames.lights == DEFAULT_LIGHTS:
         del d["lights"]
     return d
@@ -325,8 +327,8 @@ def run_unit(unit: Unit, *, force: bool = False, progress: Callable[[str, int], 
     if movie and ffmpeg_path() is None:
         notes.append(f"movie: {FFMPEG_MISSING}")
         movie = None
-    if movie and fr_spec.frames.step != 1:
-        notes.append("movie: an MP4 preview needs consecutive frames (frame step 1); no preview movie written")
+    if movie and (fr_spec.frames.step != 1 or fr_spec.frames.rest):
+        notes.append("movie: an MP4 preview needs consecutive frames (one range, frame step 1); no preview movie written")
         movie = None
     todo_movie = bool(movie) and (need(movie, keys["movie"]) or bool(todo_frames))
     rdir = f"{unit.name}/{REPORT_DIR}"

@@ -212,3 +212,22 @@ def test_the_lights_file_is_an_input_no_output_may_overwrite(tmp_path, rig_file,
                  "--lights", str(missing)])
     err = capsys.readouterr().err
     assert code == 2 and len(err.strip().splitlines()) == 1 and "none.toml" in err, err
+
+
+def test_the_cli_recipe_for_golden_frames_matches_the_projects_goldens(tmp_path, samples, capsys):
+    """docs/render.md's CI recipe: the README's retarget, then one render of the four golden
+    frames as a frame list (256x256, CPU skinning), diffed against tests/render/golden with the
+    golden tests' bounds: exit 0. The frames come through a float32 C3D, so they may differ from
+    the in-process goldens by a rounding step, well inside the bounds."""
+    golden = Path(__file__).resolve().parents[1] / "render" / "golden"
+    head = samples / "lee-perry-smith-head" / "LeePerrySmith.glb"
+    out = tmp_path / "out"
+    assert main(["retarget", str(samples / "animface" / "Jaw.c3d"), "--layout", str(samples / "animface" / "animface41.layout.toml"),
+                 "--target", str(head), "-o", str(out), "--quiet"]) == 0
+    assert main(["render", str(out / "Jaw.c3d"), "--rig", str(out / "rig.npz"), "--mesh", str(head),
+                 "--head-transforms", str(out / "head_transforms.npy"), "--frames", "1,442,801,1211", "--size", "256x256",
+                 "--skinning", "cpu", "-o", str(out / "golden" / "jaw.####.png"), "--quiet"]) == 0
+    assert sorted(p.name for p in (out / "golden").iterdir()) == sorted(p.name for p in golden.iterdir())
+    capsys.readouterr()
+    assert main(["diff", str(golden), str(out / "golden"), "--max-shift", "0.05/255"]) == 0
+    assert capsys.readouterr().out.startswith("PASS: 4/4 frames")

@@ -14,7 +14,7 @@ from mimika.cli import main
 from mimika.errors import JobError, OutputError
 from mimika.io import read_take, write_take
 from mimika.job.spec import FrameRange, contained_path, job_units, load_job
-from mimika.job.unit import _common, unit_keys
+from mimika.job.unit import _common, _frames_settings, unit_keys
 from mimika.render.lights import DEFAULT_LIGHTS
 
 
@@ -252,7 +252,8 @@ def test_duplicate_take_names_and_targets(tmp_path, samples):
 @pytest.mark.parametrize(
     ("text", "first", "last", "want"),
     [("1:240x2", 1, 10, [1, 3, 5, 7, 9]), (":", 5, 8, [5, 6, 7, 8]), ("x3", 1, 7, [1, 4, 7]), ("42", 1, 100, [42]),
-     ("90:", 1, 100, list(range(90, 101))), ("200:300", 1, 100, [])],
+     ("90:", 1, 100, list(range(90, 101))), ("200:300", 1, 100, []),
+     ("1,50,200", 1, 100, [1, 50]), ("95:,1:2", 1, 100, [1, 2, 95, 96, 97, 98, 99, 100])],
 )
 def test_frame_range_clips_to_the_take(text, first, last, want):
     assert FrameRange.parse(text).clip(first, last) == want
@@ -458,3 +459,14 @@ def test_neutral_frame_per_take(capsys, tmp_path, samples):
         ('neutral_frame = "first"', "job.neutral_frame: expected a file frame number, or a table of them by take name"),
     ):
         assert needle in _run_error(capsys, tmp_path, _job(tmp_path, samples, job_extra=extra))
+
+
+def test_a_frame_list_in_a_job(tmp_path, samples):
+    """output.frames.frames may list frames; a plain range keeps the keys it had before lists."""
+    job = load_job(_job(tmp_path, samples, '[output.frames]\nframes = "1,442,801"\n'))
+    assert job.frames.frames.resolve(1, 1590) == [1, 442, 801]
+    u_list = job_units(job)[0]
+    u_plain = job_units(load_job(_job(tmp_path, samples, '[output.frames]\nframes = "1:240x2"\n')))[0]
+    assert "rest" not in _frames_settings(u_plain.job.frames)["frames"]
+    assert _frames_settings(u_list.job.frames)["frames"]["rest"]
+
