@@ -3,7 +3,7 @@
 A face is *turned over* in a frame when its deformed normal points against its rest normal
 (``n_frame . n_rest < 0``). Measured in head space, so head motion does not count. The measure
 is the faces' rest area, so it does not depend on how finely a region is meshed. docs/rig.md
-("Known limits: the mouth and closed eyes") says where and why a rig folds; ``mimika render``
+("Known limits: the mouth, closed eyes and the body") says where and why a rig folds; ``mimika render``
 and the job report print the worst frame, so a TD knows which frames to look at.
 """
 
