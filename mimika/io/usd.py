@@ -579,6 +579,22 @@ def _mesh_prim(stage) -> Usd.Prim:
     return prim
 
 
+def _default_prim_name(stage) -> str:
+    prim = stage.GetDefaultPrim()
+    return prim.GetName() if prim else ""
+
+
+def _animation(stage, skel, path) -> UsdSkel.Animation:
+    """The SkelAnimation that the Skeleton's ``skel:animationSource`` names, or a one-line
+    ExportError (a file another tool re-saved may have dropped or renamed it)."""
+    targets = UsdSkel.BindingAPI(skel.GetPrim()).GetAnimationSourceRel().GetTargets()
+    anim = UsdSkel.Animation(stage.GetPrimAtPath(targets[0])) if targets else None
+    if not anim:
+        raise ExportError(f"{path}: expected a SkelAnimation bound to /{ROOT}/Skeleton (skel:animationSource, a file "
+                          f"written by mimika), got {str(targets[0]) + ' (not a SkelAnimation)' if targets else 'none'}")
+    return anim
+
+
 def read_skel(path) -> UsdSkelContents:
     """Read back joints, labels, weights and time samples of a file :func:`write_skel` wrote."""
     stage = _open(path)
@@ -590,22 +606,28 @@ def read_skel(path) -> UsdSkelContents:
         times = np.asarray(mesh.GetPointsAttr().GetTimeSamples(), dtype=np.float64)
         return UsdSkelContents((), (), empty.astype(np.int32), empty.astype(np.float32), times, empty, empty, empty, rest,
                                stage.GetTimeCodesPerSecond(), UsdGeom.GetStageMetersPerUnit(stage), UsdGeom.GetStageUpAxis(stage),
-                               stage.GetDefaultPrim().GetName())
+                               _default_prim_name(stage))
     binding = UsdSkel.BindingAPI(mesh.GetPrim())
     ji, jw = binding.GetJointIndicesPrimvar(), binding.GetJointWeightsPrimvar()
+    joints = skel.GetJointsAttr().Get()
+    missing = [name for name, v in (("skel:jointIndices", ji.Get()), ("skel:jointWeights", jw.Get()), ("joints", joints))
+               if v is None]
+    if missing:
+        raise ExportError(f"{path}: expected the skinning mimika writes on /{ROOT}/Head and /{ROOT}/Skeleton, "
+                          f"got no {', '.join(missing)}")
     k = ji.GetElementSize()
-    anim = UsdSkel.Animation(stage.GetPrimAtPath(str(UsdSkel.BindingAPI(skel.GetPrim()).GetAnimationSourceRel().GetTargets()[0])))
+    anim = _animation(stage, skel, path)
     tr, rot = anim.GetTranslationsAttr(), anim.GetRotationsAttr()
-    times = np.asarray(tr.GetTimeSamples(), dtype=np.float64)
-    T = np.stack([np.asarray(tr.Get(t)) for t in times]).astype(np.float32)
+    times = np.asarray(tr.GetTimeSamples(), dtype=np.float64)  # none: a pose without animation (F = 0)
+    T = np.asarray([np.asarray(tr.Get(t)) for t in times], dtype=np.float32).reshape(len(times), len(joints), 3)
     rot_times = rot.GetTimeSamples()
     if rot_times:
-        Q = np.stack([np.asarray(rot.Get(t)) for t in times])
+        Q = np.stack([np.asarray(rot.Get(t)) for t in times]) if len(times) else np.zeros((0, len(joints), 4))
     else:
-        Q = np.broadcast_to(np.asarray(rot.Get()), (len(times),) + (len(skel.GetJointsAttr().Get()), 4))
+        Q = np.broadcast_to(np.asarray(rot.Get()), (len(times),) + (len(joints), 4))
     labels = skel.GetPrim().GetAttribute(LABELS_ATTR).Get()
     return UsdSkelContents(
-        joints=tuple(skel.GetJointsAttr().Get()),
+        joints=tuple(joints),
         marker_labels=tuple(labels) if labels is not None else (),
         joint_indices=np.asarray(ji.Get(), dtype=np.int32).reshape(-1, k),
         joint_weights=np.asarray(jw.Get(), dtype=np.float32).reshape(-1, k),
@@ -617,7 +639,7 @@ def read_skel(path) -> UsdSkelContents:
         rate=stage.GetTimeCodesPerSecond(),
         meters_per_unit=UsdGeom.GetStageMetersPerUnit(stage),
         up_axis=str(UsdGeom.GetStageUpAxis(stage)),
-        default_prim=stage.GetDefaultPrim().GetName(),
+        default_prim=_default_prim_name(stage),
     )
 
 
@@ -646,8 +668,10 @@ def _skinned(stage, path, time_codes) -> tuple[np.ndarray, np.ndarray]:
     skel_root = UsdSkel.Root(stage.GetPrimAtPath(f"/{ROOT}"))
     if time_codes is None:
         if skel_root:
-            anim = UsdSkel.Animation(stage.GetPrimAtPath(f"/{ROOT}/Animation"))
-            time_codes = anim.GetTranslationsAttr().GetTimeSamples()
+            skel = UsdSkel.Skeleton(stage.GetPrimAtPath(f"/{ROOT}/Skeleton"))
+            if not skel:
+                raise ExportError(f"{path}: expected a Skeleton at /{ROOT}/Skeleton (a file written by mimika), got none")
+            time_codes = _animation(stage, skel, path).GetTranslationsAttr().GetTimeSamples()
         else:
             time_codes = pts_attr.GetTimeSamples()
     times = np.asarray(time_codes, dtype=np.float64)
@@ -667,9 +691,13 @@ def _skinned(stage, path, time_codes) -> tuple[np.ndarray, np.ndarray]:
     rest = pts_attr.Get()
     for t in times:
         tc = Usd.TimeCode(float(t))
-        xf = skq.ComputeSkinningTransforms(tc)
-        pts = Vt.Vec3fArray(rest)
-        if not sq.ComputeSkinnedPoints(xf, pts, tc):
+        try:  # a file another tool re-saved without some of the skinning: USD's C++ error, as one line
+            xf = skq.ComputeSkinningTransforms(tc)
+            pts = Vt.Vec3fArray(rest)
+            skinned = sq.ComputeSkinnedPoints(xf, pts, tc)
+        except Tf.ErrorException as exc:
+            raise ExportError(f"{path}: UsdSkel could not skin /{ROOT}/Head at time {t:g} ({_usd_said(exc)})") from None
+        if not skinned:
             raise ExportError(f"{path}: UsdSkel could not skin the mesh at time {t}")
         out.append(np.asarray(pts, dtype=np.float32))
     return times, np.stack(out)

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from numpy.testing import assert_allclose, assert_array_equal
-from pxr import Usd, UsdGeom, Vt
+from pxr import Sdf, Usd, UsdGeom, UsdSkel, Vt
 
 from mimika.cli import main
 from mimika.engine.deform import deform
@@ -147,3 +147,49 @@ def test_diff_geometry_of_usd_files_with_other_frames_is_bad_input(exports, caps
     np.save(tmp_path / "few.npy", np.zeros((3, 10, 3)))
     assert main(["diff", "--geometry", str(d / "skel.usdc"), str(tmp_path / "few.npy")]) == 2
     assert "31 frames" in capsys.readouterr().err
+
+
+def _resaved(src: Path, dst: Path, edit) -> Path:
+    """``src`` as another tool might re-save it: ``edit(stage)``, then exported to ``dst``."""
+    layer = Sdf.Layer.OpenAsAnonymous(str(src))  # not the registry's layer of src: the edit stays off it
+    stage = Usd.Stage.Open(layer)
+    edit(stage)
+    stage.Export(str(dst))
+    return dst
+
+
+def _pose_only(stage):
+    """The animation as default values (a pose, no time samples), as a DCC may bake one frame."""
+    anim = UsdSkel.Animation(stage.GetPrimAtPath("/Face/Animation"))
+    for a in (anim.GetTranslationsAttr(), anim.GetRotationsAttr()):
+        if a.GetTimeSamples():
+            v = a.Get(a.GetTimeSamples()[0])
+            a.Clear()
+            a.Set(v)
+
+
+def test_a_usd_file_another_tool_re_saved_without_parts_is_one_line_not_a_traceback(exports, capsys, tmp_path):
+    """A DCC that dropped the animation binding or the joint indices, or the default prim, or baked
+    the animation to a pose: info and diff say what is missing in one line (exit 2), or report it."""
+    d, _, _ = exports
+    src = d / "skel.usdc"
+    no_anim = _resaved(src, tmp_path / "no_anim.usda", lambda s: UsdSkel.BindingAPI(
+        s.GetPrimAtPath("/Face/Skeleton")).GetAnimationSourceRel().ClearTargets(True))
+    no_ji = _resaved(src, tmp_path / "no_ji.usda",
+                     lambda s: s.GetPrimAtPath("/Face/Head").GetAttribute("primvars:skel:jointIndices").Clear())
+    for path, said in ((no_anim, "expected a SkelAnimation bound to /Face/Skeleton"), (no_ji, "got no skel:jointIndices")):
+        capsys.readouterr()
+        assert main(["info", str(path)]) == 2
+        err = capsys.readouterr().err
+        assert said in err and path.name in err and err.count("\n") == 1, err
+        assert main(["diff", "--geometry", str(path), str(src)]) == 2
+        err = capsys.readouterr().err
+        assert path.name in err and err.count("\n") == 1, err
+    pose = _resaved(src, tmp_path / "pose.usda", _pose_only)
+    info = _info(capsys, pose)
+    assert info["frames"] == 0 and info["first_time"] is None and info["head_travel_mm"] == 0.0
+    assert main(["diff", "--geometry", str(pose), str(src)]) == 2
+    assert "expected an animated face" in capsys.readouterr().err
+    no_dp = _resaved(d / "pc.usdc", tmp_path / "no_dp.usda", lambda s: s.ClearDefaultPrim())
+    info = _info(capsys, no_dp)
+    assert info["default_prim"] == "" and any("DefaultPrim" in line for line in info["validation"])
