@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 from pathlib import Path
@@ -364,6 +365,21 @@ def test_lights_enter_the_frames_keys_only(tmp_path, samples):
         assert len({plain[k], brighter[k], scaled[k]}) == 3, k
     for k in ("common", "rig", "take", "usd"):
         assert plain[k] == brighter[k] == scaled[k], k
+
+
+def test_default_lights_hash_the_frames_settings_of_a_job_from_before_lights(tmp_path, samples):
+    """The frames' keys of a job without lights hash exactly the [output.frames] fields there were
+    before lights (so a finished job is not redone): lights_file never, lights only when set."""
+    from mimika.job.spec import canonical_hash
+
+    before = ("path", "formats", "frames", "size", "camera", "overlay", "samples", "texture")  # FramesSpec at 1c53a94
+    for extra in ("", "light_scale = 1.0"):
+        unit = job_units(load_job(_job(tmp_path, samples, "[output.frames]\n" + extra)))[0]
+        fr = {k: v for k, v in dataclasses.asdict(unit.job.frames).items() if k in before}  # as asdict hashed it
+        c = _common(unit, {})
+        keys = unit_keys(unit, {})
+        assert keys["frame"] == canonical_hash([c, "frame", {k: v for k, v in fr.items() if k not in ("frames", "path")}])
+        assert keys["movie"] == canonical_hash([c, "movie", fr]) and keys["plot"] == canonical_hash([c, "plot", fr])
 
 
 @pytest.mark.parametrize(
