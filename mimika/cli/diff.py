@@ -71,8 +71,8 @@ def register(sub) -> None:
     p.add_argument("--geometry", action="store_true",
                    help="compare point caches (.npy/.npz) or USD exports instead of images; two USD files must hold the same time codes")
     p.add_argument("--tolerance", type=float, default=None, help="--geometry: largest point distance in mm (default 0.001)")
-    p.add_argument("--verbose", action="store_true", help="a line for every frame; by default only failing frames get "
-                   "one, then the summary (with the worst frame)")
+    p.add_argument("--verbose", action="store_true", help="images: a line for every frame; by default only failing frames "
+                   "get one, then the summary (with the worst frame); not with --geometry (one summary line)")
     p.add_argument("--quiet", action="store_true", help="print nothing but errors")
     p.set_defaults(func=run)
 
@@ -124,6 +124,9 @@ def run(args) -> int:
         given = [k for k, v in image_opts.items() if v is not None]
         if given:
             raise RenderError(f"{', '.join(given)} compare images; --geometry compares point caches (--tolerance): drop one")
+        if args.verbose:  # it would be ignored: --geometry has no per-frame lines
+            raise RenderError("--verbose prints a line per image frame; --geometry prints one summary line (--report "
+                              "writes every frame's distance): drop --verbose")
         args.tolerance = 1e-3 if args.tolerance is None else args.tolerance
     else:
         if args.tolerance is not None:

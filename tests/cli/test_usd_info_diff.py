@@ -193,3 +193,11 @@ def test_a_usd_file_another_tool_re_saved_without_parts_is_one_line_not_a_traceb
     no_dp = _resaved(d / "pc.usdc", tmp_path / "no_dp.usda", lambda s: s.ClearDefaultPrim())
     info = _info(capsys, no_dp)
     assert info["default_prim"] == "" and any("DefaultPrim" in line for line in info["validation"])
+
+
+def test_verbose_is_refused_with_geometry_which_has_no_frame_lines(exports, capsys):
+    """--verbose only adds image frames' lines; with --geometry it would be ignored, so it is refused."""
+    d, _, _ = exports
+    assert main(["diff", "--geometry", "--verbose", str(d / "skel.usdc"), str(d / "skel.usdc")]) == 2
+    err = capsys.readouterr().err
+    assert "--verbose prints a line per image frame" in err and err.count("\n") == 1
