@@ -21,7 +21,7 @@ from pathlib import Path, PurePosixPath
 
 from mimika import __version__
 from mimika.engine._checks import as_float, check_regulariser
-from mimika.engine.build import check_rig_options
+from mimika.engine.build import RIG_OPTIONS, check_rig_options
 from mimika.engine.train import DEFAULT_TRAIN_RIDGE, MIN_TRAIN_RIDGE
 from mimika.errors import JobError, MimikaError, OutputError, RenderError
 from mimika.frames import FrameRange
@@ -85,7 +85,8 @@ class TargetSpec:
     the path of a fiducial JSON file; ``train_shapes`` the example shapes (``.npz``) of this mesh
     that the rig is trained on (:func:`mimika.engine.train_rig`, ridge ``train_ridge``, weights kept
     >= 0 when ``train_nonnegative``), or None; ``rig`` the :func:`mimika.engine.build_rig`
-    options its ``rig`` table sets (``(keyword, value)`` pairs, checked; empty: the defaults)."""
+    options its ``rig`` table sets to other than their defaults (``(keyword, value)`` pairs, checked;
+    empty: the defaults)."""
 
     name: str
     mesh: Path
@@ -356,7 +357,8 @@ def _rig_options(raw: dict, where: str) -> tuple[tuple[str, object], ...]:
         raise JobError(f"{where}.{unknown[0]}: unknown key (expected one of {', '.join(RIG_KEYS)})")
     given = {RIG_KEYS[k]: v for k, v in raw.items()}
     checked = check_rig_options(given, error=JobError, names={kw: f"{where}.{k}" for k, kw in RIG_KEYS.items()})
-    return tuple((kw, checked[kw]) for kw in RIG_KEYS.values() if kw in given)
+    # only what differs from the defaults: restating one builds the same rig, and keeps the job's keys
+    return tuple((kw, checked[kw]) for kw in RIG_KEYS.values() if kw in given and checked[kw] != RIG_OPTIONS[kw])
 
 
 def _targets(raw, base: Path) -> tuple[TargetSpec, ...]:

@@ -437,6 +437,10 @@ def test_a_targets_rig_table_sets_build_rig_options_checked_before_any_unit(caps
     assert plain.target.rig == () and "rig" not in _common(plain, {})["target"]
     linear = job_units(load_job(_job(tmp_path, samples, target=target('weights = "linear"'))))[0]
     assert unit_keys(linear, {})["rig"] != unit_keys(plain, {})["rig"]
+    # a table that restates the defaults builds the same rig: the job keeps its keys
+    same = job_units(load_job(_job(tmp_path, samples, target=target('weights = "six"\nmethod = "combined"\nsmooth = 5\n'
+                                                                    "lam_fit = 1\nlam_affine = 3.0"))))[0]
+    assert same.target.rig == () and unit_keys(same, {}) == unit_keys(plain, {})
     for bad, needle in (
         ('weights = "lin"', "target[0].rig.weights must be one of ['six', 'linear'], got 'lin'"),
         ('method = 3', "target[0].rig.method must be one of ['combined', 'geometric', 'graph'], got 3"),
