@@ -11,6 +11,16 @@ import numpy as np
 from mimika.errors import RecordError
 
 
+#: How a message names a parsed TOML/JSON value's type.
+TYPE_NAMES = {bool: "a boolean", int: "an integer", float: "a number", str: "a string", list: "an array",
+              dict: "a table"}
+
+
+def kind_name(value) -> str:
+    """``value``'s type as a message names it (TOML/JSON words: "a table", "an array", ...)."""
+    return TYPE_NAMES.get(type(value), type(value).__name__)
+
+
 def short_repr(value) -> str:
     """``value`` for a one-line message: lists rather than numpy's multi-line arrays, cut at 80."""
     text = repr(value.tolist() if isinstance(value, np.ndarray) else value)

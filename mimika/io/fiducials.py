@@ -140,7 +140,7 @@ def read_fiducials(path: str | os.PathLike, mesh=None) -> Fiducials:
     """
     p = Path(path)
     try:
-        data = json.loads(p.read_text(encoding="utf-8"), object_pairs_hook=_unique_keys)
+        data = json.loads(p.read_text(encoding="utf-8-sig"), object_pairs_hook=_unique_keys)
     except _DuplicateKey as exc:
         raise FiducialError(f"{p}: expected each key once in a JSON object, got {exc.args[0]!r} twice") from None
     except json.JSONDecodeError as exc:

@@ -41,7 +41,7 @@ def read_layout(path: str | os.PathLike) -> MarkerLayout:
     """Read a marker layout TOML file into a :class:`~mimika.engine.MarkerLayout`."""
     path = Path(path)
     try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
+        data = tomllib.loads(path.read_text(encoding="utf-8-sig"))
     except UnicodeDecodeError:
         raise _fail(path, "expected a UTF-8 TOML layout file, got undecodable bytes") from None
     except tomllib.TOMLDecodeError as exc:

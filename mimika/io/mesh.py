@@ -74,7 +74,7 @@ def read_sidecar(path: str | os.PathLike) -> dict:
     if not side.is_file():
         return {}
     try:
-        data = tomllib.loads(side.read_text(encoding="utf-8"))
+        data = tomllib.loads(side.read_text(encoding="utf-8-sig"))
     except (UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
         raise _fail(side, f"expected a TOML sidecar, got {type(exc).__name__}: {exc}") from None
     except RecursionError:

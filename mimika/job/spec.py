@@ -20,7 +20,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path, PurePosixPath
 
 from mimika import __version__
-from mimika.engine._checks import as_float, check_regulariser
+from mimika.engine._checks import TYPE_NAMES, as_float, check_regulariser, kind_name
 from mimika.engine.build import RIG_OPTIONS, check_rig_options
 from mimika.engine.train import DEFAULT_TRAIN_RIDGE, MIN_TRAIN_RIDGE
 from mimika.errors import JobError, MimikaError, OutputError, RenderError
@@ -228,17 +228,11 @@ class _Table:
             raise JobError(f"{self.key(extra[0])}: unknown key (expected one of {sorted(self.seen)})")
 
 
-def _kind(v) -> str:
-    return {bool: "a boolean", int: "an integer", float: "a number", str: "a string", list: "an array",
-            dict: "a table"}.get(type(v), type(v).__name__)
-
-
-_TYPE_NAMES = {bool: "a boolean", int: "an integer", float: "a number", str: "a string", list: "an array",
-               dict: "a table"}
+_kind = kind_name
 
 
 def _names(types) -> str:
-    return " or ".join(_TYPE_NAMES[t] for t in types)
+    return " or ".join(TYPE_NAMES[t] for t in types)
 
 
 def _show(v) -> str:
@@ -581,7 +575,7 @@ def load_job(path: str | os.PathLike, *, output: str | os.PathLike | None = None
     """
     p = Path(path)
     try:
-        text = p.read_bytes().decode("utf-8")
+        text = p.read_bytes().decode("utf-8-sig")  # a byte-order mark (Windows editors) is not content
     except FileNotFoundError:
         raise JobError(f"expected a job file, got {str(path)!r} (no such file)") from None
     except IsADirectoryError:

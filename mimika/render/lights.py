@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mimika.engine._checks import as_float, is_number, real_array, short_repr
+from mimika.engine._checks import as_float, is_number, kind_name, real_array, short_repr
 from mimika.errors import RenderError
 
 __all__ = ["DEFAULT_LIGHTS", "LIGHT_NAMES", "Lights", "check_lights", "lights_from_mapping", "read_lights",
@@ -67,11 +67,6 @@ def check_lights(lights, *, error: type[Exception] = RenderError) -> Lights:
     return out  # type: ignore[return-value]
 
 
-def _kind(v) -> str:
-    return {bool: "a boolean", int: "an integer", float: "a number", str: "a string", list: "an array",
-            dict: "a table"}.get(type(v), type(v).__name__)
-
-
 def lights_from_mapping(data, *, prefix: str, base: Lights = DEFAULT_LIGHTS,
                         error: type[Exception] = RenderError) -> Lights:
     """The lights a parsed lights table gives: ``base`` with what ``data`` sets.
@@ -83,7 +78,7 @@ def lights_from_mapping(data, *, prefix: str, base: Lights = DEFAULT_LIGHTS,
     are named, all of them, in one line.
     """
     if not isinstance(data, Mapping):
-        raise error(f"{prefix.rstrip(': .')}: expected a table of key, fill, rim lights, got {_kind(data)} {short_repr(data)}")
+        raise error(f"{prefix.rstrip(': .')}: expected a table of key, fill, rim lights, got {kind_name(data)} {short_repr(data)}")
     bad = [str(k) for k in data if k not in LIGHT_NAMES]
     if bad:
         raise error(f"{prefix}{', '.join(bad)}: unknown key{'s' * (len(bad) > 1)} (expected key, fill, rim)")
@@ -93,7 +88,7 @@ def lights_from_mapping(data, *, prefix: str, base: Lights = DEFAULT_LIGHTS,
             continue
         light = data[name]
         if not isinstance(light, Mapping):
-            raise error(f"{prefix}{name}: expected a table with direction and/or radiance, got {_kind(light)} {short_repr(light)}")
+            raise error(f"{prefix}{name}: expected a table with direction and/or radiance, got {kind_name(light)} {short_repr(light)}")
         bad = [str(k) for k in light if k not in _FIELDS]
         if bad:
             raise error(f"{prefix}{name}.{', '.join(bad)}: unknown key{'s' * (len(bad) > 1)} (expected direction, radiance)")
@@ -121,7 +116,7 @@ def read_lights(path, *, base: Lights = DEFAULT_LIGHTS) -> Lights:
         raise RenderError(f"{p}: expected a lights file ending in .toml or .json, got {p.suffix or 'no suffix'!r}")
     raw = p.read_bytes()
     try:
-        text = raw.decode("utf-8")
+        text = raw.decode("utf-8-sig")  # a byte-order mark (Windows editors) is not content
     except UnicodeDecodeError:
         raise RenderError(f"{p}: expected a UTF-8 {kind} lights file, got undecodable bytes") from None
     try:
