@@ -376,6 +376,7 @@ def test_default_lights_hash_the_frames_settings_of_a_job_from_before_lights(tmp
     for extra in ("", "light_scale = 1.0"):
         unit = job_units(load_job(_job(tmp_path, samples, "[output.frames]\n" + extra)))[0]
         fr = {k: v for k, v in dataclasses.asdict(unit.job.frames).items() if k in before}  # as asdict hashed it
+        fr["frames"] = {k: v for k, v in fr["frames"].items() if k in ("start", "stop", "step")}  # FrameRange then
         c = _common(unit, {})
         keys = unit_keys(unit, {})
         assert keys["frame"] == canonical_hash([c, "frame", {k: v for k, v in fr.items() if k not in ("frames", "path")}])
