@@ -19,6 +19,8 @@ from mimika.engine.build import (
     DEFAULT_LAM_FIT,
     DEFAULT_SMOOTH_ITERATIONS,
     METHODS,
+    RIG_OPTION_NAMES,
+    SIX_ONLY_OPTIONS,
     WEIGHT_KINDS,
     check_rig_options,
 )
@@ -76,8 +78,10 @@ def add_rig_build_options(p, what: str) -> None:
     p.add_argument("--weights", choices=list(WEIGHT_KINDS), default="six",
                    help="six (Eq. 7, default) or linear barycentric on the same marker triangles (no negative weights "
                         "before the smoothing; the benchmark peer, within 0.1 %% of six on ICT)")
-    p.add_argument("--lam-fit", type=float, default=DEFAULT_LAM_FIT, help=f"Bezier fit regulariser (default {DEFAULT_LAM_FIT})")
-    p.add_argument("--lam-affine", type=float, default=DEFAULT_LAM_AFFINE, help=f"affine edge regulariser (default {DEFAULT_LAM_AFFINE})")
+    p.add_argument("--lam-fit", type=float, default=None,
+                   help=f"Bezier fit regulariser of the six weights (default {DEFAULT_LAM_FIT})")
+    p.add_argument("--lam-affine", type=float, default=None,
+                   help=f"affine edge regulariser of the six weights (default {DEFAULT_LAM_AFFINE})")
     p.add_argument("--falloff", type=float, default=None, metavar="MM",
                    help=f"falloff band width outside the expressive area, mm (default {DEFAULT_FALLOFF_RATIO} x the median "
                    "marker edge; 0: METHOD's hard border)")
@@ -86,14 +90,16 @@ def add_rig_build_options(p, what: str) -> None:
 
 
 def rig_build_options(args) -> dict:
-    """The :func:`build_rig` keywords of :func:`add_rig_build_options`, checked before any work."""
-    return check_rig_options({"method": args.method, "weights": args.weights, "lam_fit": args.lam_fit,
-                              "lam_affine": args.lam_affine, "falloff": args.falloff, "smooth_iterations": args.smooth},
-                             names=_RIG_FLAGS)
-
-
-_RIG_FLAGS = {"method": "--method", "weights": "--weights", "lam_fit": "--lam-fit", "lam_affine": "--lam-affine",
-              "falloff": "--falloff", "smooth_iterations": "--smooth"}
+    """The :func:`build_rig` keywords of :func:`add_rig_build_options`, checked before any work;
+    a six-weight regulariser given with ``--weights linear`` (which ignores it) is refused."""
+    flags = {kw: "--" + name.replace("_", "-") for kw, name in RIG_OPTION_NAMES.items()}
+    given = {"method": args.method, "weights": args.weights, "lam_fit": args.lam_fit, "lam_affine": args.lam_affine,
+             "falloff": args.falloff, "smooth_iterations": args.smooth}
+    unused = [flags[k] for k in SIX_ONLY_OPTIONS if given[k] is not None and args.weights != "six"]
+    if unused:
+        raise RigError(f"{', '.join(unused)} regularise the six weights; --weights {args.weights} does not use them: "
+                       "drop them or use --weights six")
+    return check_rig_options({k: v for k, v in given.items() if v is not None or k == "falloff"}, names=flags)
 
 
 def add_training_options(p, what: str) -> None:

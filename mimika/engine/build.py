@@ -39,7 +39,7 @@ from mimika.engine.weights import (
 )
 from mimika.errors import RigError
 
-__all__ = ["build_rig", "check_rig_options", "RIG_OPTIONS", "DEFAULT_LAM_FIT", "DEFAULT_LAM_AFFINE", "DEFAULT_FALLOFF_RATIO", "DEFAULT_SMOOTH_ITERATIONS", "METHODS", "WEIGHT_KINDS"]
+__all__ = ["build_rig", "check_rig_options", "RIG_OPTIONS", "RIG_OPTION_NAMES", "SIX_ONLY_OPTIONS", "DEFAULT_LAM_FIT", "DEFAULT_LAM_AFFINE", "DEFAULT_FALLOFF_RATIO", "DEFAULT_SMOOTH_ITERATIONS", "METHODS", "WEIGHT_KINDS"]
 
 #: Default regularisation of the Bezier fit toward the edge midpoints (dimensionless, see
 #: :func:`mimika.engine.weights.fit_control_points`) and of the affine edge coefficients toward
@@ -73,6 +73,14 @@ RIG_OPTIONS = {
     "falloff": None,
     "smooth_iterations": DEFAULT_SMOOTH_ITERATIONS,
 }
+
+
+#: The short name of each of :data:`RIG_OPTIONS` for users: a job's ``[target.rig]`` key, and with
+#: ``--`` and hyphens a command's flag (``lam_fit``: ``--lam-fit``).
+RIG_OPTION_NAMES = {"method": "method", "weights": "weights", "lam_fit": "lam_fit", "lam_affine": "lam_affine",
+                    "falloff": "falloff", "smooth_iterations": "smooth"}
+#: The options that only the six weights use (linear weights ignore them).
+SIX_ONLY_OPTIONS = ("lam_fit", "lam_affine")
 
 
 def check_rig_options(options: Mapping, *, error: type[Exception] = RigError, prefix: str = "",

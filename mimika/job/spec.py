@@ -21,7 +21,7 @@ from pathlib import Path, PurePosixPath
 
 from mimika import __version__
 from mimika.engine._checks import TYPE_NAMES, as_float, check_regulariser, kind_name
-from mimika.engine.build import RIG_OPTIONS, check_rig_options
+from mimika.engine.build import RIG_OPTION_NAMES, RIG_OPTIONS, SIX_ONLY_OPTIONS, check_rig_options
 from mimika.engine.train import DEFAULT_TRAIN_RIDGE, MIN_TRAIN_RIDGE
 from mimika.errors import JobError, MimikaError, OutputError, RenderError
 from mimika.frames import FrameRange
@@ -340,16 +340,19 @@ def _neutral_frames(v, takes: tuple[Path, ...]):
 
 
 #: A target's ``rig`` table: its keys (mimika rig's options) -> build_rig's keywords.
-RIG_KEYS = {"method": "method", "weights": "weights", "lam_fit": "lam_fit", "lam_affine": "lam_affine",
-            "falloff": "falloff", "smooth": "smooth_iterations"}
+RIG_KEYS = {name: kw for kw, name in RIG_OPTION_NAMES.items()}
 
 
 def _rig_options(raw: dict, where: str) -> tuple[tuple[str, object], ...]:
     """A target's ``rig`` table as checked build_rig keywords (before any unit runs)."""
     unknown = sorted(str(k) for k in raw if k not in RIG_KEYS)
     if unknown:
-        raise JobError(f"{where}.{unknown[0]}: unknown key (expected one of {', '.join(RIG_KEYS)})")
+        raise JobError(f"{where}.{', '.join(unknown)}: unknown key{'s' * (len(unknown) > 1)} (expected one of {', '.join(RIG_KEYS)})")
     given = {RIG_KEYS[k]: v for k, v in raw.items()}
+    unused = [RIG_OPTION_NAMES[k] for k in SIX_ONLY_OPTIONS if k in given and given.get("weights", "six") != "six"]
+    if unused:
+        raise JobError(f"{where}.{', '.join(unused)}: regularise the six weights; weights = {given['weights']!r} does not "
+                       "use them: drop them or set weights = \"six\"")
     checked = check_rig_options(given, error=JobError, names={kw: f"{where}.{k}" for k, kw in RIG_KEYS.items()})
     # only what differs from the defaults: restating one builds the same rig, and keeps the job's keys
     return tuple((kw, checked[kw]) for kw in RIG_KEYS.values() if kw in given and checked[kw] != RIG_OPTIONS[kw])

@@ -240,3 +240,13 @@ def test_preprocess_keeps_vertex_id_markers_on_the_mesh_as_read(tmp_path, sample
     # where they were: most exactly; a few whose vertex preprocessing removed (at the eyelids) snap a few mm
     assert np.median(d) < 1e-6 and d.max() < 5.0 and (d < 1e-6).sum() >= 30
     assert rig.n_vertices == len(read_mesh(obj, preprocess=True).vertices) < len(raw.vertices)
+
+
+def test_six_weight_regularisers_with_linear_weights_are_refused(files, capsys):
+    """--lam-fit/--lam-affine regularise the six weights; --weights linear ignores them, so
+    giving one with it is a mistake said in one line (it was accepted and did nothing)."""
+    assert _run(files, "--markers", str(files / "pos.csv"), "-o", str(files / "l.npz"), "--weights", "linear",
+                "--lam-fit", "2", "--lam-affine", "5") == 2
+    err = capsys.readouterr().err
+    assert "--lam-fit, --lam-affine regularise the six weights; --weights linear does not use them" in err
+    assert err.count("\n") == 1 and not (files / "l.npz").exists()

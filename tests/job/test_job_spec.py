@@ -432,8 +432,10 @@ def test_a_targets_rig_table_sets_build_rig_options_checked_before_any_unit(caps
     def target(rig: str) -> str:
         return f'[[target]]\nname = "lps"\nmesh = "{head}"\n[target.rig]\n{rig}\n'
 
-    t = load_job(_job(tmp_path, samples, target=target('weights = "linear"\nsmooth = 0\nfalloff = 12\nlam_fit = 2'))).targets[0]
-    assert t.rig == (("weights", "linear"), ("lam_fit", 2.0), ("falloff", 12.0), ("smooth_iterations", 0))
+    t = load_job(_job(tmp_path, samples, target=target('weights = "linear"\nsmooth = 0\nfalloff = 12'))).targets[0]
+    assert t.rig == (("weights", "linear"), ("falloff", 12.0), ("smooth_iterations", 0))
+    t = load_job(_job(tmp_path, samples, target=target("lam_fit = 2\nlam_affine = inf"))).targets[0]
+    assert t.rig == (("lam_fit", 2.0), ("lam_affine", float("inf")))
     plain = job_units(load_job(_job(tmp_path, samples)))[0]
     assert plain.target.rig == () and "rig" not in _common(plain, {})["target"]
     linear = job_units(load_job(_job(tmp_path, samples, target=target('weights = "linear"'))))[0]
@@ -451,6 +453,9 @@ def test_a_targets_rig_table_sets_build_rig_options_checked_before_any_unit(caps
         ("smooth = 2.5", "target[0].rig.smooth must be an integer in 0..1000, got 2.5"),
         ("smooth = 1001", "target[0].rig.smooth must be an integer in 0..1000, got 1001"),
         ("smooth_iterations = 3", "target[0].rig.smooth_iterations: unknown key (expected one of method, weights,"),
+        ("spam = 1\neggs = 2", "target[0].rig.eggs, spam: unknown keys (expected one of method, weights,"),
+        # linear weights ignore the six weights' regularisers: giving one is a mistake, said
+        ('weights = "linear"\nlam_fit = 2', "target[0].rig.lam_fit: regularise the six weights; weights = 'linear' does not use them"),
     ):
         assert needle in _run_error(capsys, tmp_path, _job(tmp_path, samples, target=target(bad)))
     bad_type = f'[[target]]\nname = "lps"\nmesh = "{head}"\nrig = "linear"\n'
