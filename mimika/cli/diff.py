@@ -153,9 +153,11 @@ def run(args) -> int:
             worst = max(data["frames"], key=lambda f: f["max_distance"], default=None)
             at = "" if worst is None or not worst["max_distance"] > 0 else f" (point {worst['worst_point']}, frame {worst['frame']})"
             bad = list(g.failed())
+            nan = sum(1 for m in g.nan_mismatch if m)
             print(f"{'PASS' if g.passed else 'FAIL'}: {len(g.max_distance)} frames, largest point distance "
                   f"{data['max_distance']:.3g} mm{at} (tolerance {g.tolerance:g} mm), {len(bad)} frames over"
-                  f"{': ' + str(bad[:10]) + (' ...' if len(bad) > 10 else '') if bad else ''}")
+                  + (f" or with NaN points at other places ({nan})" if nan else "")
+                  + f"{': ' + str(bad[:10]) + (' ...' if len(bad) > 10 else '') if bad else ''}")
         passed = g.passed
     else:
         rep = compare_sequences(args.ref, args.out, threshold=args.threshold, max_fraction=args.max_fraction,
@@ -167,7 +169,8 @@ def run(args) -> int:
             for f in rep.frames:
                 if args.verbose or not f.passed:
                     print(_frame_line(f))
-            worst = max(rep.frames, key=lambda f: (f.fraction_over, f.max_abs), default=None)
+            # the worst frame: a failing one first (its colour, a data pass or its shift failed), then by colour
+            worst = max(rep.frames, key=lambda f: (not f.passed, f.fraction_over, f.max_abs), default=None)
             print(f"{'PASS' if rep.passed else 'FAIL'}: {len(rep.frames) - len(rep.failed)}/{len(rep.frames)} frames within "
                   f"{args.threshold * 255:.2f}/255 on all but {args.max_fraction * 100:g}% of pixels"
                   + ("" if worst is None else f"; worst frame {'-' if worst.frame is None else worst.frame}: "

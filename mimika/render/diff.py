@@ -486,6 +486,8 @@ def compare_points(a, b, *, tolerance: float = 1e-3, frames=None, names=("REF", 
                           f"({a.shape} vs {b.shape})")
     if not tolerance >= 0:
         raise RenderError(f"tolerance must be >= 0 mm, got {tolerance}")
+    if a.shape[0] == 0 or a.shape[1] == 0:  # a check that compared nothing must not pass
+        raise RenderError(f"expected points to compare, got {a.shape[0]} frames of {a.shape[1]} points ({names[0]}, {names[1]})")
     if frames is not None and len(frames) != a.shape[0]:
         raise RenderError(f"frames must label the {a.shape[0]} frames, got {len(frames)}")
     na, nb = np.isnan(a).any(-1), np.isnan(b).any(-1)  # (F, n)

@@ -167,3 +167,35 @@ def test_max_shift_catches_a_one_step_shift_the_per_pixel_bound_lets_through(tmp
     assert main(["diff", ref, out, "--max-shift", "0.05/255"]) == 1
     assert main(["diff", ref, ref, "--max-shift", "0"]) == 0
     assert main(["diff", ref, out, "--geometry", "--max-shift", "0.1"]) == 2
+
+
+def test_the_summary_names_a_failing_frame_as_the_worst_and_says_nan_mismatches(tmp_path, rng, capsys):
+    """Frame 1 differs in colour but passes; frame 2's colour is equal but its Z pass fails: the
+    summary's worst frame is 2, the failing one. In geometry, frames failing on NaN alone are
+    said to be NaN mismatches, and empty caches (nothing compared) are bad input, not a pass."""
+    from mimika.render import write_exr
+
+    rgba = rng.random((20, 30, 4)).astype(np.float32)
+    z = rng.uniform(300, 400, (20, 30)).astype(np.float32)
+    n = np.dstack([np.zeros((20, 30)), np.zeros((20, 30)), np.ones((20, 30))]).astype(np.float32)
+    tinted = rgba.copy()
+    tinted[0, :3, 0] += 0.5  # 3 of 600 pixels: 0.5 % over, allowed with --max-fraction 0.01
+    for name, frames in (("ref", ((rgba, z), (rgba, z))), ("out", ((tinted, z), (rgba, z * 1.5)))):
+        (tmp_path / name).mkdir()
+        for k, (c, d) in enumerate(frames, start=1):
+            write_exr(tmp_path / name / f"f.{k:04d}.exr", c, z=d, normals=n)
+    capsys.readouterr()
+    assert main(["diff", str(tmp_path / "ref"), str(tmp_path / "out"), "--max-fraction", "0.01", "--depth", "0.01"]) == 1
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0].startswith("FAIL frame 2:") and len(lines) == 2
+    assert "; worst frame 2: max 0.0/255, 0.000% over" in lines[1]
+    a = rng.normal(size=(3, 4, 3))
+    b = a.copy()
+    b[1, 2] = np.nan
+    np.save(tmp_path / "a.npy", a)
+    np.save(tmp_path / "b.npy", b)
+    assert main(["diff", "--geometry", str(tmp_path / "a.npy"), str(tmp_path / "b.npy")]) == 1
+    assert "1 frames over or with NaN points at other places (1): [1]" in capsys.readouterr().out
+    np.save(tmp_path / "e.npy", np.zeros((0, 4, 3)))
+    assert main(["diff", "--geometry", str(tmp_path / "e.npy"), str(tmp_path / "e.npy")]) == 2
+    assert "expected points to compare, got 0 frames of 4 points" in capsys.readouterr().err
