@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import scipy.sparse as sp
 from hypothesis import given
 from hypothesis import strategies as st
 from scipy.spatial import Delaunay
@@ -364,3 +365,39 @@ def test_edge_expressions_fit_only_vertices_that_project_inside():
     P_all = W.fit_control_points(mm, moved, owner, pr.barycentric, lam_fit=0.1)
     _, c_all = W.edge_coefficients(mm, P_all, lam_affine=0.1)
     assert np.abs(c_all - results[1][1]).max() > 1e-3
+
+
+# found by a mutation review: the suite missed a change here
+def test_central_projection_does_not_depend_on_the_triangles_winding():
+    """Eq. 3-4 on the sphere patch wound the other way (normals toward the centre, as on a
+    concave patch of a face; the determinant of the edge-plane normals changes sign): the edge
+    planes, the apex and v' are the same, and the barycentric coordinates follow the corners."""
+    rng = np.random.default_rng(3)
+    R = 50.0
+    mm, C, apex = _sphere_patch(R)
+    inv = MarkerMesh(mm.positions, mm.triangles[:, ::-1])
+    assert np.linalg.det(inv.edge_plane_normals[0]) * np.linalg.det(mm.edge_plane_normals[0]) < 0
+    q = rng.dirichlet([2, 2, 2], size=50) @ C
+    q = R * q / np.linalg.norm(q, axis=1, keepdims=True)  # points on the sphere above T0
+    own = np.zeros(50, dtype=np.int64)
+    pr, pi = W.project_barycentric(mm, q, own), W.project_barycentric(inv, q, own)
+    assert not pi.orthogonal.any() and not pi.clamped.any()
+    np.testing.assert_allclose(np.cross(pi.projected - apex, q - apex), 0.0, atol=1e-7)
+    np.testing.assert_allclose(pi.projected, pr.projected, atol=1e-9)
+    np.testing.assert_allclose(pi.barycentric, pr.barycentric[:, ::-1], atol=1e-9)
+
+
+# found by a mutation review: the suite missed a change here
+def test_weight_jumps_sort_mesh_edges_into_across_and_inside():
+    """Property 4's metric on a hand-made case: vertices 0-2 in triangle 0, vertex 3 in triangle
+    1, vertex 4 static (its edges do not count)."""
+    faces = np.array([[0, 1, 2], [1, 3, 2], [2, 3, 4]])
+    owner = np.array([0, 0, 0, 1, -1])
+    wm = sp.csr_matrix(np.array([[1.0, 0.0, 0.0], [0.9, 0.1, 0.0], [0.8, 0.2, 0.0], [0.3, 0.2, 0.5], [0.0, 0.0, 0.0]]))
+    j = W.weight_jumps(wm, faces, owner)
+    inside, across = [0.1, 0.2, 0.1], [0.6, 0.5]  # edges (0,1) (0,2) (1,2); (1,3) (2,3)
+    np.testing.assert_allclose(j["inside_max"], 0.2)
+    np.testing.assert_allclose(j["across_max"], 0.6)
+    np.testing.assert_allclose(j["ratio"], 3.0)
+    np.testing.assert_allclose(j["inside_p99"], np.percentile(inside, 99))
+    np.testing.assert_allclose(j["across_p99"], np.percentile(across, 99))
