@@ -343,3 +343,55 @@ def test_ict_static_and_owned_regions(ict_assoc):
     assert len(sel) > 2000
     assert (a.owner[sel] >= 0).mean() > 0.99
     assert a.n_multi + a.n_none + a.n_hole + int((a.n_pyramids == 1).sum()) >= n - a.n_static
+
+
+# found by a mutation review: the suite missed a change here
+def test_graph_path_vertices_go_to_the_nearest_triangle_of_their_marker_edges(plane):
+    """docs/rig-topology.md: a path vertex goes to the nearest (point-triangle distance) of the
+    triangles bounding its marker edge(s), ties to the lower triangle index. The paths are
+    recomputed here with the documented helper and STRAIGHTNESS."""
+    from mimika.engine.associate import STRAIGHTNESS
+
+    v, f, mm, mv = plane
+    a = associate(v, f, mm, mv, method="graph")
+    paths, _ = shortest_paths(edge_graph(v, f), mv[mm.edges], vertices=v, straightness=STRAIGHTNESS)
+    cand = {}  # path vertex -> triangles bounding one of its marker edges
+    for e, p in enumerate(paths):  # ~50 marker edges
+        for t in mm.edge_triangles[e]:
+            if t >= 0:
+                for x in p.tolist():
+                    cand.setdefault(x, set()).add(int(t))
+    pv = np.array(sorted(cand))
+    np.testing.assert_array_equal(pv, np.flatnonzero(a.path_vertices))
+    decided = lowest_is_not_nearest = 0
+    for x in pv.tolist():  # a few hundred path vertices
+        ts = np.array(sorted(cand[x]))
+        _, d = point_triangle_closest(np.repeat(v[x][None], len(ts), axis=0), mm.corners[ts])
+        want = ts[np.lexsort((ts, d))[0]]
+        assert a.owner[x] == want, (x, ts, d)
+        decided += 1
+        lowest_is_not_nearest += bool(want != ts[0])
+    assert decided > 100 and lowest_is_not_nearest > 10  # the rule decides something here
+
+
+# found by a mutation review: the suite missed a change here
+def test_combined_takes_the_graph_answer_in_several_pyramids_under_dents():
+    """METHOD.md §6 (combined): where the geometric method finds several pyramids, the graph
+    method's answer is taken, not the nearest of those pyramids. On a curved sheet with bumps and
+    dents (up to 25 mm under the marker mesh, as at the nostrils) the two answers differ at some
+    dent vertices; on the ICT face and the sphere cap they happen to agree everywhere."""
+    from _rigdata import curved_grid, jittered_markers
+
+    rng = np.random.default_rng(4)
+    v, f = curved_grid(60, 60, amp=50.0, bend=0.004)
+    for _ in range(6):  # six Gaussian bumps and dents
+        c, h, r = rng.uniform(10, 90, 2), rng.uniform(-25, 25), rng.uniform(3, 8)
+        v[:, 2] += h * np.exp(-((v[:, :2] - c) ** 2).sum(axis=1) / (2 * r * r))
+    mv = jittered_markers(v, 5, 100.0, 4.0, rng)
+    mm = MarkerMesh(v[mv], triangulate_markers(v[mv], _labels(len(mv)), min_angle_deg=5))
+    c = associate(v, f, mm, mv)
+    geo = associate(v, f, mm, mv, method="geometric")
+    multi = ~c.static & (c.n_pyramids > 1)
+    assert c.n_hole == 0 and c.n_multi == int(multi.sum())
+    assert (geo.owner[multi] != c.graph_owner[multi]).sum() >= 5  # the two methods disagree there
+    np.testing.assert_array_equal(c.owner[multi], c.graph_owner[multi])
