@@ -120,3 +120,36 @@ def test_two_sample_run_is_filtered():
     pos[:10] = np.nan; pos[12:] = np.nan  # one run of 2 samples
     out = lowpass(Take(("a",), pos, 60.0), 5.0).positions
     assert not np.allclose(out[10:12], pos[10:12])
+
+
+# found by a mutation review: the suite missed a change here
+@pytest.mark.parametrize("rate_in, rate_out, F, n_out", [(29.97, 29.97, 12, 12), (59.94, 29.97, 23, 12), (23.976, 29.97, 45, 56)])
+def test_an_output_time_on_the_last_sample_counts_at_ntsc_rates(rate_in, rate_out, F, n_out):
+    """Output i is at i / rate for every such time within the take's duration; the last one hits
+    the last input sample exactly, although (F - 1) * rate_out / rate_in rounds just below an
+    integer at these rates."""
+    rng = np.random.default_rng(0)
+    take = Take(("a", "b"), np.cumsum(rng.normal(size=(F, 2, 3)), axis=0), rate_in)
+    out = resample(take, rate_out)
+    assert out.n_frames == n_out and out.rate == rate_out
+    assert_array_equal(out.positions[-1], take.positions[-1])
+    if rate_in == rate_out:
+        assert_array_equal(out.positions, take.positions)
+
+
+# found by a mutation review: the suite missed a change here
+@pytest.mark.parametrize("gappy", [False, True])
+def test_runs_of_three_samples_are_interpolated_linearly(gappy):
+    """resample: runs of fewer than 4 samples are interpolated linearly even with kind='cubic'
+    (a 3-sample cubic would be the parabola through them)."""
+    y = np.array([0.0, 1.0, 4.0, 9.0, 16.0, 25.0])
+    pos = np.zeros((6, 2, 3))
+    pos[:, 0, 0] = y
+    pos[:, 1, 1] = y
+    if gappy:
+        pos[3:, 0] = np.nan  # marker a: one run of 3 samples
+    else:
+        pos = pos[:3]  # a 3-frame take, no gaps
+    take = Take(("a", "b"), pos, RATE)
+    out = resample(take, 2 * RATE, kind="cubic")
+    assert_allclose(out.positions[:5, 0, 0], [0.0, 0.5, 1.0, 2.5, 4.0], atol=1e-12)
