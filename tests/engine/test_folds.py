@@ -7,7 +7,7 @@ import pytest
 from numpy.testing import assert_allclose, assert_array_equal
 
 from _rigdata import ict_face, ict_markers
-from mimika.engine import build_rig, deform, turned_faces
+from mimika.engine import Rig, build_rig, deform, turned_faces
 from mimika.errors import RecordError
 
 
@@ -102,3 +102,41 @@ def test_bad_chunk_and_frame_numbers_are_refused(ict):
         turned_faces(rig, pos, chunk=float("nan"))
     with pytest.raises(RecordError, match="frame_numbers must be whole numbers"):
         turned_faces(rig, pos, frame_numbers=[1.0, float("nan")])
+
+
+def _one_face_rig(static_vertex: bool = False) -> Rig:
+    """One face whose corner i follows marker i with weight 1 (vertex 2 static if asked)."""
+    pts = np.array([[0.0, 0.0, 0.0], [10.0, 0.0, 0.0], [0.0, 10.0, 0.0]])
+    infl = np.repeat(np.arange(3, dtype=np.int32)[:, None], 6, axis=1)
+    w = np.zeros((3, 6), dtype=np.float32)
+    w[:, 0] = 1.0
+    static = np.array([False, False, static_vertex])
+    w[static], infl[static] = 0.0, 0
+    return Rig(labels=("a", "b", "c"), rest_markers=pts, vertices=pts, faces=np.array([[0, 1, 2]]),
+               triangles=np.array([[0, 1, 2]], dtype=np.int32), owner=np.where(static, -1, 0).astype(np.int32),
+               influences=infl, weights=w, static=static)
+
+
+# found by a mutation review: the suite missed a change here
+def test_a_face_collapsed_to_a_line_is_not_turned_over():
+    """Turned over means n_frame . n_rest < 0: a face squashed flat (its deformed normal 0) is
+    not, a mirrored one is."""
+    rig = _one_face_rig()
+    rest = rig.rest_markers
+    collapsed, mirrored = rest.copy(), rest.copy()
+    collapsed[2] = rest[0]  # corner 2 onto corner 0: zero area
+    mirrored[2] = [0.0, -10.0, 0.0]
+    folds = turned_faces(rig, np.stack([rest, collapsed, mirrored]))
+    assert_array_equal(folds.area, [0.0, 0.0, 50.0])
+    assert_array_equal(folds.frames, [1])
+
+
+# found by a mutation review: the suite missed a change here
+def test_a_face_with_a_static_corner_is_judged():
+    """Only faces whose corners are all static never move; one static corner is not enough."""
+    rig = _one_face_rig(static_vertex=True)
+    moved = rig.rest_markers.copy()
+    moved[1] = [-10.0, 0.0, 0.0]  # corner 1 across corner 0: the face turns over
+    folds = turned_faces(rig, np.stack([rig.rest_markers, moved]))
+    assert_array_equal(folds.area, [0.0, 50.0])
+    assert_array_equal(folds.frames, [1])
