@@ -150,3 +150,20 @@ def test_rigid_markers_nearly_on_a_line_are_refused_not_fitted_anyhow():
     head, T, rep = stabilize_report(Take(labels, gone, 60.0), MarkerLayout(labels, groups={"rigid": labels}))
     assert_array_equal(np.isnan(T).all(axis=(1, 2)), [False, False, True])
     assert_allclose(T[1, :3, :3], R[1], atol=1e-9)
+
+
+# found by a mutation review: the suite missed a change here
+def test_a_rigid_marker_missing_in_the_neutral_frame_is_left_out_of_every_fit():
+    """A pair needs the marker in the neutral frame too: with R3 missing there, every frame is fitted
+    on R0-R2 (still exact for a rigid head), including the frames in which R3 is seen."""
+    rng = np.random.default_rng(5)
+    head, T = moving_head(rng)
+    pos = apply_transforms(head, T)
+    pos[0, 3] = np.nan
+    pos[6, 1] = np.nan  # R1 missing as well: R0, R2 and R3 are seen, but R3 has no neutral
+    out, T_est, rep = stabilize_report(Take(LABELS, pos, 60.0), LAYOUT)
+    assert_array_equal(rep.failed, np.arange(30) == 6)
+    ok = ~rep.failed
+    assert_allclose(T_est[ok], T[ok], atol=1e-6)
+    assert_allclose(out.positions[ok][:, 4:], head[ok][:, 4:], atol=1e-6)
+    assert_allclose(rep.residual[ok], 0.0, atol=1e-6)
