@@ -190,3 +190,21 @@ def test_an_unfilled_gap_says_why_for_the_method_asked(animface):
     pos[:6, t.labels.index("Chin")] = np.nan  # at the take's start: no spline past it
     _, rep = fill_gaps_report(t.replace(positions=pos, residuals=None), method="spline")
     assert [g.reason for g in rep.unfilled] == ["a spline does not extrapolate past the take's start"]
+
+
+# found by a mutation review: the suite missed a change here
+@pytest.mark.parametrize("context", [1, 2])
+def test_the_spline_passes_through_context_frames_on_each_side_only(context):
+    """Up to ``context`` valid frames on each side: with 1 the spline is the chord through the two
+    bracketing samples; with 2, the cubic through four samples (one more on a side would change
+    both on this trajectory, which no cubic reproduces)."""
+    t = np.arange(30, dtype=np.float64)
+    traj = np.stack([np.exp(t / 6.0), np.sin(t / 3.0), 0.05 * t**4], axis=1)  # (F, 3)
+    pos = np.stack([traj, traj + 10.0, traj * 0.5], axis=1)
+    gappy = pos.copy()
+    gappy[12:16, 0] = np.nan
+    out = fill_gaps(Take(("a", "b", "c"), gappy, 60.0), max_gap_frames=4, method="spline", context=context)
+    rows = np.r_[12 - context : 12, 16 : 16 + context].astype(np.float64)
+    coef = np.polyfit(rows, traj[rows.astype(int)], 2 * context - 1)  # the interpolant through them
+    want = np.stack([np.polyval(coef[:, k], np.arange(12, 16)) for k in range(3)], axis=1)
+    assert_allclose(out.positions[12:16, 0], want, rtol=1e-9, atol=1e-9)
