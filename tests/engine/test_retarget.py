@@ -144,6 +144,10 @@ def test_uniformly_scaled_target_scales_displacements(ict, layout, s):
     np.testing.assert_allclose(d_tgt, s * d_src, atol=1e-6)
     np.testing.assert_allclose(r.take.positions[0], s * head_pos[0, order], atol=1e-6)
     np.testing.assert_allclose(r.warp.scale, s, rtol=1e-9)
+    # the default placement tolerance is 5 % of the TARGET fiducials' RMS radius (found by a mutation
+    # review: the suite missed a change here)
+    D = r.target_fiducials.points
+    np.testing.assert_allclose(r.report["placement_tolerance_mm"], 0.05 * np.sqrt(((D - D.mean(0)) ** 2).sum(1).mean()), rtol=1e-9)
 
 
 def _other_actor(mesh):
