@@ -340,3 +340,40 @@ def test_cylinder_mesh_hole_rules_keep_a_smooth_surface(rng):
     pos = np.stack([80 * np.sin(T).ravel(), Y.ravel(), 80 * np.cos(T).ravel()], axis=1)
     rep = explain_triangulation(pos, _labels(len(pos)), mesh=(v, f), projection="cylindrical")
     assert rep.counts()["surface_gap"] == 0 and rep.counts()["detour"] == 0
+
+
+# found by a mutation review: the suite missed a change here
+@pytest.mark.parametrize("seed", range(4))
+@pytest.mark.parametrize("deg", [35.0, -35.0, 20.0])
+def test_facing_auto_is_turned_toward_plus_z(seed, deg):
+    """facing='auto' is the markers' smallest principal axis turned toward +Z, whatever sign the
+    SVD gives it (it gives -Z for some of these sets), so the triangles face the front."""
+    pos = _jittered(np.random.default_rng(seed))
+    a = np.radians(deg)
+    R = np.array([[1, 0, 0], [0, np.cos(a), -np.sin(a)], [0, np.sin(a), np.cos(a)]])
+    tilted = pos @ R.T
+    tris = triangulate_markers(tilted, _labels(len(pos)), facing="auto")
+    _check_topology(tilted, tris, R @ np.array([0.0, 0.0, 1.0]))
+
+
+# found by a mutation review: the suite missed a change here
+def test_a_bow_tie_keeps_its_largest_fan():
+    """Two separations cut two triangles out of the six round the centre marker of a grid, so its
+    triangles form two fans, one of one triangle and one of three: the bow-tie is resolved by
+    dropping the smaller fan ('dangling'), not the larger."""
+    g = np.arange(7) * 20.0
+    X, Y = np.meshgrid(g, g)
+    p = np.stack([X.ravel(), Y.ravel()], 1) + np.random.default_rng(1).uniform(-2, 2, (49, 2))
+    pos, labels, o = np.c_[p, np.zeros(49)], _labels(49), 24
+    fan = Delaunay(p).simplices
+    fan = fan[(fan == o).any(axis=1)]
+    ring = np.unique(fan[fan != o])
+    ring = ring[np.argsort(np.arctan2(*(p[ring] - p[o]).T[::-1]))]  # round the centre
+    assert len(fan) == 6
+    a, b, c, d = (labels[k] for k in ring[:4])  # cut (o, a, b) and (o, c, d): b-c's triangle is alone
+    layout = MarkerLayout(labels=labels, groups={"a": (a,), "b": (b,), "c": (c,), "d": (d,)}, separations=(("a", "b"), ("c", "d")))
+    rep = explain_triangulation(pos, labels, layout)
+    dangling = [set(t) for t, why in rep.dropped if why == "dangling"]
+    assert dangling == [{labels[o], b, c}]
+    kept = {frozenset(t) for t in rep.triangles.tolist()}
+    assert sum(o in t for t in kept) == 3
