@@ -14,7 +14,7 @@ from scipy.spatial.transform import Rotation
 
 from _rigdata import NARROW_FACE, ict_face, ict_markers
 from mimika.engine import MarkerLayout, Rig, Take, apply_transforms, build_rig, deform, stabilize
-from mimika.engine.build import DEFAULT_LAM_AFFINE, DEFAULT_LAM_FIT
+from mimika.engine.build import DEFAULT_FALLOFF_RATIO, DEFAULT_LAM_AFFINE, DEFAULT_LAM_FIT
 from mimika.engine.marker_mesh import MarkerMesh
 from mimika.engine.rigid import kabsch, umeyama
 from mimika.engine.weights import bezier_points, fit_control_points, project_barycentric, weight_jumps
@@ -344,3 +344,14 @@ def test_a_marker_vertex_owned_by_a_triangle_without_that_marker_is_given_back(i
     assert moved.provenance["counts"]["marker_owners_moved"] == 1
     assert k in moved.triangles[moved.owner[vk]]
     assert moved.influences[vk, 0] == k and moved.weights[vk, 0] == pytest.approx(1.0, abs=1e-6)
+
+
+# found by a mutation review: the suite missed a change here
+def test_the_default_falloff_is_the_median_marker_edge(ict):
+    """falloff=None: DEFAULT_FALLOFF_RATIO x the median marker edge length (build_rig's docstring)."""
+    rig = ict[4]
+    t = rig.triangles.astype(np.int64)
+    e = np.unique(np.sort(np.concatenate([t[:, [0, 1]], t[:, [1, 2]], t[:, [2, 0]]]), axis=1), axis=0)
+    length = np.linalg.norm(rig.rest_markers[e[:, 0]] - rig.rest_markers[e[:, 1]], axis=1)
+    assert abs(np.mean(length) - np.median(length)) > 0.01 * np.median(length)  # they differ here
+    np.testing.assert_allclose(rig.provenance["parameters"]["falloff"], DEFAULT_FALLOFF_RATIO * np.median(length), rtol=1e-12)
