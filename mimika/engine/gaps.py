@@ -5,12 +5,14 @@ A gap is a run of NaN frames of one marker. A gap no longer than ``max_gap`` is 
 1. from the marker's visible neighbours (``method="neighbours"``): the k markers nearest to it
    in the take's median pose (the markers sharing a layout triangle first, when the layout has
    a hand-made triangulation), keeping the first k that are visible over the whole gap and its
-   two bracketing frames. For every gap frame a rigid fit (Kabsch, no scale) carries the
-   neighbours from the last good frame ``a`` before the gap to that frame, and another from the
-   first good frame ``b`` after it; each carries the marker's position at its anchor, and the
-   two estimates are blended linearly in time, ``x = (1 - u) T_a p_a + u T_b p_b`` with
-   ``u = (f - a) / (b - a)``, so both ends join the data exactly. A gap at the start or end of
-   the take has one anchor only and is carried rigidly from it.
+   two bracketing frames. For every frame in and around the gap a rigid fit (Kabsch, no scale)
+   maps the neighbours' pose at the last good frame before the gap onto that frame. The marker
+   is written in that moving local frame at up to ``context`` good frames on each side, its
+   local coordinates are interpolated across the gap by a cubic spline (not-a-knot), and each
+   gap frame's fit carries them back, so both ends join the data exactly. With one good frame on
+   each side this is METHOD's linear blend of the two one-sided rigid carries; with more it also
+   follows the skin's own motion relative to the neighbours (docs/cleanup.md). A gap at the start
+   or end of the take has one side only and is carried rigidly from it.
 2. else by a cubic spline across the gap (``scipy.interpolate.CubicSpline``, not-a-knot) through
    the marker's own valid samples around it: up to ``context`` contiguous valid frames on each
    side. A gap at the start or end of the take is never extrapolated by a spline.

@@ -188,8 +188,9 @@ def retarget(
     stabilized : bool
         The take is already in head space: skip stabilisation (head transforms identity).
     placement_tolerance : float, optional
-        Eq. 2 line-hit tolerance in mm; default 5 % of the target fiducials' RMS radius
-        (about 2 mm on an adult face): a warped marker further off the surface than that
+        Eq. 2 line-hit tolerance in mm; default 5 % of the source fiducials' RMS radius times the
+        warp's similarity scale (the target fiducials' radius where the target is a similarity of
+        the source; about 2 mm on an adult face): a warped marker further off the surface than that
         along its normal takes the closest surface point instead. Larger tolerances let the
         line reach the other lip or eyelid across a gap (measured on ICT: 7 mm errors at 25 %).
 

@@ -12,7 +12,7 @@ import csv
 import numpy as np
 import pytest
 import trimesh
-from hypothesis import given, settings
+from hypothesis import Phase, given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
@@ -86,7 +86,9 @@ def test_onto_its_own_face_returns_the_take(ict, layout):
     assert r.report["placement_fallbacks"] == []
 
 
-@settings(max_examples=6, deadline=None)
+# no shrink phase: each example is a whole retarget of the ICT head, and shrinking a failure
+# (seen with a broken retarget) grew to ~15 GB before it was stopped; the first failing example is enough
+@settings(max_examples=6, deadline=None, phases=(Phase.explicit, Phase.reuse, Phase.generate))
 @given(
     s=st.floats(0.7, 1.4),
     euler=st.tuples(*[st.floats(-25.0, 25.0)] * 3),
