@@ -14,15 +14,14 @@ The pipeline of METHOD.md §4-8, each step a pure function elsewhere in the engi
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping, Sequence
 
 import numpy as np
 
 from mimika import __version__
-from mimika.engine._checks import as_float, check_regulariser, index_array, is_number, is_whole, short_repr
+from mimika.engine._checks import check_regulariser, index_array, short_repr
 from mimika.engine.associate import associate
-from mimika.engine.falloff import MAX_SMOOTH_ITERATIONS, falloff_band, smooth_weights
+from mimika.engine.falloff import check_falloff_width, check_smooth_iterations, falloff_band, smooth_weights
 from mimika.engine.marker_mesh import MarkerMesh
 from mimika.engine.meshgraph import nearest_vertices
 from mimika.engine.records import MarkerLayout
@@ -106,16 +105,9 @@ def check_rig_options(options: Mapping, *, error: type[Exception] = RigError, pr
         raise error(f"{name('weights')} must be one of {list(WEIGHT_KINDS)}, got {short_repr(o['weights'])}")
     for k in ("lam_fit", "lam_affine"):
         o[k] = check_regulariser(o[k], name=name(k), error=error)
-    fo = o["falloff"]
-    if fo is not None:
-        v = as_float(fo) if is_number(fo) else math.nan
-        if not (math.isfinite(v) and v >= 0.0):
-            raise error(f"{name('falloff')} must be a finite distance >= 0 mm, got {short_repr(fo)}")
-        o["falloff"] = v
-    it = o["smooth_iterations"]
-    if isinstance(it, bool) or not is_whole(it, 0) or it > MAX_SMOOTH_ITERATIONS:
-        raise error(f"{name('smooth_iterations')} must be an integer in 0..{MAX_SMOOTH_ITERATIONS}, got {short_repr(it)}")
-    o["smooth_iterations"] = int(it)
+    if o["falloff"] is not None:
+        o["falloff"] = check_falloff_width(o["falloff"], name=name("falloff"), error=error)
+    o["smooth_iterations"] = check_smooth_iterations(o["smooth_iterations"], name=name("smooth_iterations"), error=error)
     return o
 
 

@@ -19,22 +19,42 @@ mutates its inputs.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import dijkstra
 
-from mimika.engine._checks import is_whole, short_repr
+from mimika.engine._checks import as_float, is_number, is_whole, short_repr
 from mimika.engine.meshgraph import edge_graph, mesh_edges
 from mimika.engine.rig import N_INFLUENCES
 from mimika.errors import RigError
 
-__all__ = ["border_vertices", "border_distances", "smoothstep_falloff", "falloff_band", "smooth_weights", "top_k_rows"]
+__all__ = ["border_vertices", "border_distances", "smoothstep_falloff", "falloff_band", "smooth_weights", "top_k_rows",
+           "check_falloff_width", "check_smooth_iterations", "MAX_SMOOTH_ITERATIONS"]
 
 #: A band vertex whose scale s falls below this stays static (its weights would round to 0).
 MIN_SCALE = 1e-6
 #: Most weight-smoothing iterations taken: each is one sparse product over the expressive area;
 #: the default is 5, and a few hundred already spread a weight across the whole area.
 MAX_SMOOTH_ITERATIONS = 1000
+
+
+def check_falloff_width(value, *, name: str = "falloff", error: type[Exception] = RigError) -> float:
+    """A falloff band width (:func:`falloff_band`): a finite distance >= 0 mm, as a float, or a
+    one-line ``error`` naming it ``name``."""
+    v = as_float(value) if is_number(value) else math.nan
+    if not (math.isfinite(v) and v >= 0.0):
+        raise error(f"{name} must be a finite distance >= 0 mm, got {short_repr(value)}")
+    return v
+
+
+def check_smooth_iterations(value, *, name: str = "smooth_iterations", error: type[Exception] = RigError) -> int:
+    """A number of weight-smoothing steps (:func:`smooth_weights`): an integer in
+    0..``MAX_SMOOTH_ITERATIONS``, or a one-line ``error`` naming it ``name``."""
+    if not is_whole(value, 0) or value > MAX_SMOOTH_ITERATIONS:
+        raise error(f"{name} must be an integer in 0..{MAX_SMOOTH_ITERATIONS}, got {short_repr(value)}")
+    return int(value)
 
 
 def border_vertices(faces, expressive) -> np.ndarray:
@@ -115,9 +135,7 @@ def falloff_band(vertices, faces, influences, weights, expressive, falloff: floa
     facts: ``band`` (count), ``falloff_mm``, ``dropped_max`` (the largest |sixth weight| of a
     border row that was dropped), ``distance_max_mm``.
     """
-    f = float(falloff)
-    if not (np.isfinite(f) and f >= 0.0):
-        raise RigError(f"falloff must be a finite distance >= 0 mm, got {falloff!r}")
+    f = check_falloff_width(falloff)
     infl = np.array(influences, dtype=np.int32)
     w = np.array(weights, dtype=np.float32)
     ex = np.asarray(expressive, dtype=bool)
@@ -191,9 +209,7 @@ def smooth_weights(
     influences : (n, 6) int32, weights : (n, 6) float32, sorted largest first, rows padded with
     the first marker at weight 0 (new arrays).
     """
-    if not is_whole(iterations, 0) or iterations > MAX_SMOOTH_ITERATIONS:
-        raise RigError(f"smooth_iterations must be an integer in 0..{MAX_SMOOTH_ITERATIONS}, got {short_repr(iterations)}")
-    it = int(iterations)
+    it = check_smooth_iterations(iterations)
     infl = np.array(influences, dtype=np.int32)
     w = np.array(weights, dtype=np.float32)
     ex = np.asarray(expressive, dtype=bool)
