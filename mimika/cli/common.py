@@ -20,9 +20,9 @@ from mimika.engine.build import (
     DEFAULT_SMOOTH_ITERATIONS,
     METHODS,
     RIG_OPTION_NAMES,
-    SIX_ONLY_OPTIONS,
     WEIGHT_KINDS,
     check_rig_options,
+    unused_six_options,
 )
 from mimika.engine.rigid import invert_transforms
 from mimika.engine.train import DEFAULT_TRAIN_RIDGE
@@ -95,11 +95,11 @@ def rig_build_options(args) -> dict:
     flags = {kw: "--" + name.replace("_", "-") for kw, name in RIG_OPTION_NAMES.items()}
     given = {"method": args.method, "weights": args.weights, "lam_fit": args.lam_fit, "lam_affine": args.lam_affine,
              "falloff": args.falloff, "smooth_iterations": args.smooth}
-    unused = [flags[k] for k in SIX_ONLY_OPTIONS if given[k] is not None and args.weights != "six"]
+    unused = [flags[k] for k in unused_six_options(given)]
     if unused:
         raise RigError(f"{', '.join(unused)} regularise the six weights; --weights {args.weights} does not use them: "
                        "drop them or use --weights six")
-    return check_rig_options({k: v for k, v in given.items() if v is not None or k == "falloff"}, names=flags)
+    return check_rig_options({k: v for k, v in given.items() if v is not None}, names=flags)  # None: the default
 
 
 def add_training_options(p, what: str) -> None:

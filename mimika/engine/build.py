@@ -38,7 +38,7 @@ from mimika.engine.weights import (
 )
 from mimika.errors import RigError
 
-__all__ = ["build_rig", "check_rig_options", "RIG_OPTIONS", "RIG_OPTION_NAMES", "SIX_ONLY_OPTIONS", "DEFAULT_LAM_FIT", "DEFAULT_LAM_AFFINE", "DEFAULT_FALLOFF_RATIO", "DEFAULT_SMOOTH_ITERATIONS", "METHODS", "WEIGHT_KINDS"]
+__all__ = ["build_rig", "check_rig_options", "RIG_OPTIONS", "RIG_OPTION_NAMES", "SIX_ONLY_OPTIONS", "unused_six_options", "DEFAULT_LAM_FIT", "DEFAULT_LAM_AFFINE", "DEFAULT_FALLOFF_RATIO", "DEFAULT_SMOOTH_ITERATIONS", "METHODS", "WEIGHT_KINDS"]
 
 #: Default regularisation of the Bezier fit toward the edge midpoints (dimensionless, see
 #: :func:`mimika.engine.weights.fit_control_points`) and of the affine edge coefficients toward
@@ -80,6 +80,14 @@ RIG_OPTION_NAMES = {"method": "method", "weights": "weights", "lam_fit": "lam_fi
                     "falloff": "falloff", "smooth_iterations": "smooth"}
 #: The options that only the six weights use (linear weights ignore them).
 SIX_ONLY_OPTIONS = ("lam_fit", "lam_affine")
+
+
+def unused_six_options(options: Mapping) -> list[str]:
+    """The six weights' regularisers that ``options`` sets (not None) beside other weights,
+    which ignore them: what a command line or a job file gave by mistake."""
+    if options.get("weights", "six") == "six":
+        return []
+    return [k for k in SIX_ONLY_OPTIONS if options.get(k) is not None]
 
 
 def check_rig_options(options: Mapping, *, error: type[Exception] = RigError, prefix: str = "",

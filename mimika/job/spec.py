@@ -21,7 +21,7 @@ from pathlib import Path, PurePosixPath
 
 from mimika import __version__
 from mimika.engine._checks import TYPE_NAMES, as_float, check_regulariser, kind_name
-from mimika.engine.build import RIG_OPTION_NAMES, RIG_OPTIONS, SIX_ONLY_OPTIONS, check_rig_options
+from mimika.engine.build import RIG_OPTION_NAMES, RIG_OPTIONS, check_rig_options, unused_six_options
 from mimika.engine.train import DEFAULT_TRAIN_RIDGE, MIN_TRAIN_RIDGE
 from mimika.errors import JobError, MimikaError, OutputError, RenderError
 from mimika.frames import FrameRange
@@ -349,7 +349,7 @@ def _rig_options(raw: dict, where: str) -> tuple[tuple[str, object], ...]:
     if unknown:
         raise JobError(f"{where}.{', '.join(unknown)}: unknown key{'s' * (len(unknown) > 1)} (expected one of {', '.join(RIG_KEYS)})")
     given = {RIG_KEYS[k]: v for k, v in raw.items()}
-    unused = [RIG_OPTION_NAMES[k] for k in SIX_ONLY_OPTIONS if k in given and given.get("weights", "six") != "six"]
+    unused = [RIG_OPTION_NAMES[k] for k in unused_six_options(given)]
     if unused:
         raise JobError(f"{where}.{', '.join(unused)}: regularise the six weights; weights = {given['weights']!r} does not "
                        "use them: drop them or set weights = \"six\"")
