@@ -11,6 +11,8 @@ import json
 import math
 from pathlib import Path
 
+import numpy as np
+
 from mimika._atomic import atomic_open, check_not_input
 from mimika.errors import OutputError, RenderError
 from mimika.io.usd import SUFFIXES as USD_SUFFIXES
@@ -97,7 +99,7 @@ def _points(path) -> tuple:
 
 def _compare_geometry(ref, out, tolerance: float):
     (ta, a), (tb, b) = _points(ref), _points(out)
-    if ta is not None and tb is not None and not (ta.shape == tb.shape and (ta == tb).all()):
+    if ta is not None and tb is not None and not np.array_equal(ta, tb):
         def span(t):
             return f"{len(t)} time codes {t[0]:g}..{t[-1]:g}" if len(t) else "no time codes"
         raise RenderError(f"the USD files hold other frames: {ref} has {span(ta)}, {out} has {span(tb)} "

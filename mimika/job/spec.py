@@ -193,7 +193,7 @@ class _Table:
 
     def __init__(self, data, where: str):
         if not isinstance(data, dict):
-            raise JobError(f"{where}: expected a table, got {_kind(data)}")
+            raise JobError(f"{where}: expected a table, got {kind_name(data)}")
         self.data, self.where, self.seen = data, where, set()
 
     def key(self, k: str) -> str:
@@ -207,9 +207,9 @@ class _Table:
             return default
         v = self.data[k]
         if isinstance(v, bool) and bool not in types:
-            raise JobError(f"{self.key(k)}: expected {what or _names(types)}, got {_kind(v)} {v!r}")
+            raise JobError(f"{self.key(k)}: expected {what or _names(types)}, got {kind_name(v)} {v!r}")
         if not isinstance(v, types):
-            raise JobError(f"{self.key(k)}: expected {what or _names(types)}, got {_kind(v)} {_show(v)}")
+            raise JobError(f"{self.key(k)}: expected {what or _names(types)}, got {kind_name(v)} {_show(v)}")
         return v
 
     def number(self, k, default=None, *, positive=False, minimum=None):
@@ -226,9 +226,6 @@ class _Table:
         extra = sorted(set(self.data) - self.seen)
         if extra:
             raise JobError(f"{self.key(extra[0])}: unknown key (expected one of {sorted(self.seen)})")
-
-
-_kind = kind_name
 
 
 def _names(types) -> str:
@@ -309,7 +306,7 @@ def _takes(t: _Table, base: Path) -> tuple[Path, ...]:
     for i, s in enumerate(items):
         key = f"{t.key('takes')}[{i}]"
         if not isinstance(s, str):
-            raise JobError(f"{key}: expected a path or glob string, got {_kind(s)} {_show(s)}")
+            raise JobError(f"{key}: expected a path or glob string, got {kind_name(s)} {_show(s)}")
         pattern = s if os.path.isabs(s) else str(base / s)
         if glob.has_magic(s):
             hits = sorted(Path(h).resolve() for h in glob.glob(pattern, recursive=True) if Path(h).is_file())
@@ -334,7 +331,7 @@ def _neutral_frames(v, takes: tuple[Path, ...]):
         if k not in stems:
             raise JobError(f"job.neutral_frame.{k}: expected the name of one of the job's takes ({', '.join(stems)}), got {k!r}")
         if isinstance(f, bool) or not isinstance(f, int):
-            raise JobError(f"job.neutral_frame.{k}: expected a file frame number (an integer), got {_kind(f)} {_show(f)}")
+            raise JobError(f"job.neutral_frame.{k}: expected a file frame number (an integer), got {kind_name(f)} {_show(f)}")
         out.append((k, f))
     return tuple(out)
 
@@ -363,7 +360,7 @@ def _targets(raw, base: Path) -> tuple[TargetSpec, ...]:
         raise JobError("target: expected at least one [[target]] table with a mesh, got nothing (the key is required)")
     items = [raw] if isinstance(raw, dict) else raw
     if not isinstance(items, list) or not items:
-        raise JobError(f"target: expected one or more [[target]] tables, got {_kind(raw)}")
+        raise JobError(f"target: expected one or more [[target]] tables, got {kind_name(raw)}")
     out = []
     for i, item in enumerate(items):
         t = _Table(item, f"target[{i}]")

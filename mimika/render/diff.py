@@ -431,7 +431,7 @@ class GeometryDiff:
     """A point-cache comparison: per-frame largest point distance (mm).
 
     ``frames`` labels the frames (a USD file's time codes); ``None``: 0, 1, 2, ... (a cache's rows).
-    ``worst_point`` is the point index of each frame's largest distance (-1 for a frame of no point).
+    ``worst_point`` is the point index of each frame's largest distance (None: not given).
     """
 
     tolerance: float
@@ -494,8 +494,7 @@ def compare_points(a, b, *, tolerance: float = 1e-3, frames=None, names=("REF", 
     mism = (na != nb).sum(axis=1)
     both = ~(na | nb)
     d = np.sqrt(((np.where(both[..., None], a - b, 0.0)) ** 2).sum(-1))  # (F, n)
-    dmax = d.max(axis=1) if d.shape[1] else np.zeros(d.shape[0])
-    worst = d.argmax(axis=1) if d.shape[1] else np.full(d.shape[0], -1)
+    dmax, worst = d.max(axis=1), d.argmax(axis=1)  # at least one point (checked above)
     ok = bool(((dmax <= tolerance) & (mism == 0)).all())
     return GeometryDiff(tolerance=float(tolerance), max_distance=tuple(float(x) for x in dmax),
                         nan_mismatch=tuple(int(x) for x in mism), passed=ok,
