@@ -597,7 +597,10 @@ def _animation(stage, skel, path) -> UsdSkel.Animation:
 
 def read_skel(path) -> UsdSkelContents:
     """Read back joints, labels, weights and time samples of a file :func:`write_skel` wrote."""
-    stage = _open(path)
+    return _read_skel(_open(path), path)
+
+
+def _read_skel(stage, path) -> UsdSkelContents:
     mesh = UsdGeom.Mesh(_mesh_prim(stage))
     skel = UsdSkel.Skeleton(stage.GetPrimAtPath(f"/{ROOT}/Skeleton"))
     rest = np.asarray(mesh.GetPointsAttr().Get(Usd.TimeCode.EarliestTime()), dtype=np.float32)
@@ -709,10 +712,9 @@ def usd_summary(path, *, validate: bool = True) -> dict:
     motion on the root joint, the optional prims, the texture and (``validate``) the issues
     USD's validators report. Raises ExportError for a file USD cannot open or one without
     mimika's ``/Face/Head`` mesh."""
-    c = read_skel(path)
-    stage = _open(path)
-    mesh = UsdGeom.Mesh(_mesh_prim(stage))
-    counts = mesh.GetFaceVertexCountsAttr().Get()
+    stage = _open(path)  # once, for the contents, the faces, the texture and the validators
+    c = _read_skel(stage, path)
+    counts = UsdGeom.Mesh(_mesh_prim(stage)).GetFaceVertexCountsAttr().Get()
     times = c.time_codes
     steps = np.unique(np.diff(times)) if times.size > 1 else np.zeros(0)
     skel = bool(c.joints)
@@ -758,14 +760,17 @@ def usd_summary(path, *, validate: bool = True) -> dict:
         "texture": texture,
     }
     if validate:
-        info["validation"] = validate_usd(path)
+        info["validation"] = _validation(stage)
     return info
 
 
 def validate_usd(path) -> list[str]:
     """Run every registered USD validator (``UsdValidation``) on a file; returns the issues
     as ``"<validator>: <message>"`` lines (empty when the file is clean)."""
-    stage = _open(path)
+    return _validation(_open(path))
+
+
+def _validation(stage) -> list[str]:
     ctx = UsdValidation.ValidationContext(UsdValidation.ValidationRegistry().GetOrLoadAllValidators())
     return [f"{e.GetName() or e.GetIdentifier()}: {e.GetMessage()}" for e in ctx.Validate(stage) if not e.HasNoError()]
 
