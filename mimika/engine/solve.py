@@ -1,0 +1,325 @@
+"""Solve a take onto the shapes of a blendshape rig: one weight curve per shape (beyond the paper).
+
+Eq. 8 moves the scan's vertices with its markers. A studio that has the actor's blendshapes (FACS
+scans in the face's topology, or an artist's shapes) also wants the *controls*: per frame, how
+much of each shape the markers show, as curves an animator can key over. For a take in the rig's
+head space (what :func:`mimika.engine.retarget` gives), with ``d_s`` the displacement shape ``s``
+implies at the rig's rest markers (:func:`mimika.engine.train.marker_displacements`) and ``b_f``
+the markers' displacement from rest in frame ``f``, the weights ``w_f`` (one per shape) solve
+
+    minimise   1/2 sum_f |sum_s w_f,s d_s - b_f|^2                  (visible markers only)
+             + sigma^2 ( ridge/2 sum_f |w_f|^2 + smooth/2 sum_f |w_f+1 - w_f|^2 + sparsity sum_f sum_s w_f,s )
+    subject to lower <= w_f,s <= upper,
+
+with ``sigma^2 = sum_s |d_s|^2 / S`` the squared marker displacement of a shape at weight 1 (mm^2),
+so the three regularisers are dimensionless. ``ridge`` keeps shapes the markers cannot tell
+apart near zero, ``smooth`` couples neighbouring frames (a temporal filter whose strength is per
+frame at the take's rate), and ``sparsity`` (an L1 term, for ``lower >= 0``) prefers few active
+shapes over many small ones.
+
+It is one convex quadratic programme over all frames, solved exactly by a primal-dual active set
+method (Hintermueller, Ito and Kunisch 2003): each round fixes the weights at a bound, solves the
+others with one banded Cholesky factorisation of the whole take (bandwidth one frame's shapes, so
+linear in the number of frames), and moves weights between the sets by their KKT multipliers. It
+stops when the sets repeat, at the exact optimum; should it cycle, ADMM on the same banded
+factorisation takes over. Long takes are solved in overlapping chunks of frames, so memory stays
+bounded; with ``smooth = 0`` frames are independent and the chunks are exact.
+
+A frame where no marker is visible has NaN weights (NaN stays NaN); a marker missing in a frame
+drops out of that frame's data term.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from collections.abc import Mapping
+
+import numpy as np
+import scipy.linalg as sla
+
+from mimika.engine._checks import as_float, check_positive, check_whole, frozen_array, is_number, short_repr
+from mimika.engine.records import ExampleShapes, Take
+from mimika.engine.rig import Rig
+from mimika.engine.train import check_shapes, marker_displacements
+from mimika.errors import RigError
+
+__all__ = [
+    "DEFAULT_SOLVE_RIDGE", "DEFAULT_SOLVE_SMOOTH", "DEFAULT_SOLVE_SPARSITY", "ShapeCurves",
+    "marker_basis", "shape_points", "solve_shapes",
+]
+
+#: Dimensionless ridge toward 0 (module docstring): small, so an expression the markers show is
+#: kept whole, yet enough to settle shapes that move no marker (eye looks) at 0.
+DEFAULT_SOLVE_RIDGE = 1e-3
+#: Dimensionless smoothing between neighbouring frames: 0, each frame solved alone. Chosen on
+#: the solve benchmark (docs/solve.md).
+DEFAULT_SOLVE_SMOOTH = 0.0
+#: Dimensionless L1 weight (``lower >= 0`` only): 0, off.
+DEFAULT_SOLVE_SPARSITY = 0.0
+#: Frames per chunk of a long take, and the frames of context on either side when smoothing.
+CHUNK_FRAMES = 2048
+CHUNK_CONTEXT = 256
+#: Rounds of the active-set method that move every violated weight; after them one weight per
+#: frame moves a round (the lowest-numbered shape: Murty's rule, which cannot cycle).
+FULL_UPDATE_ROUNDS = 12
+
+
+@dataclass(frozen=True)
+class ShapeCurves:
+    """The solved weight curves of a take: one column per shape of the blendshape rig.
+
+    Attributes
+    ----------
+    names : tuple of str, length S
+        The shapes, in the order of :class:`~mimika.engine.ExampleShapes`.
+    weights : (F, S) float64
+        Each frame's shape weights; NaN in a frame where no marker was visible.
+    residual : (F,) float64, mm
+        RMS distance between the visible markers and where the solved weights put them; NaN
+        where no marker was visible.
+    visible : (F,) int64
+        How many of the rig's markers each frame's data term used.
+    rate : float or None
+        Frames per second of the take (None for bare positions).
+    first_frame : int
+        The take's number of the first row.
+    parameters : mapping
+        ``ridge``, ``smooth``, ``sparsity``, ``lower``, ``upper``: what solved them.
+    solver : mapping
+        ``active_set_rounds`` (the most any chunk needed), ``admm`` (whether a chunk fell back
+        to ADMM), ``chunks``.
+    """
+
+    names: tuple[str, ...]
+    weights: np.ndarray
+    residual: np.ndarray
+    visible: np.ndarray
+    rate: float | None = None
+    first_frame: int = 1
+    parameters: Mapping[str, float] = field(default_factory=dict)
+    solver: Mapping[str, object] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        w = frozen_array(self.weights, name="shape weights", dtype=np.float64, shape=(None, len(self.names)))
+        f = w.shape[0]
+        object.__setattr__(self, "names", tuple(self.names))
+        object.__setattr__(self, "weights", w)
+        object.__setattr__(self, "residual", frozen_array(self.residual, name="solve residual", dtype=np.float64, shape=(f,)))
+        object.__setattr__(self, "visible", frozen_array(self.visible, name="visible markers", dtype=np.int64, shape=(f,)))
+        object.__setattr__(self, "parameters", dict(self.parameters))
+        object.__setattr__(self, "solver", dict(self.solver))
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.weights.shape[0])
+
+    @property
+    def frames(self) -> np.ndarray:
+        """(F,) int: the take's frame numbers."""
+        return np.arange(self.first_frame, self.first_frame + self.n_frames)
+
+
+def marker_basis(rig: Rig, shapes: ExampleShapes) -> np.ndarray:
+    """(3m, S): column ``s`` is shape ``s``'s displacement at the rig's rest markers, flattened
+    marker by marker (x, y, z). Checks that the shapes belong to the rig's mesh."""
+    d = marker_displacements(rig, check_shapes(rig, shapes))  # (S, m, 3)
+    return d.reshape(d.shape[0], -1).T
+
+
+def shape_points(shapes: ExampleShapes, weights) -> np.ndarray:
+    """The blendshape rig's vertices: ``neutral + sum_s w_s delta_s``, (n, 3) for (S,) weights or
+    (F, n, 3) for (F, S). A NaN weight row gives a NaN frame."""
+    w = np.asarray(weights, dtype=np.float64)
+    one = w.ndim == 1
+    w2 = np.atleast_2d(w)
+    if w2.ndim != 2 or w2.shape[1] != shapes.n_shapes:
+        raise RigError(f"weights must be (S,) or (F, S) with S = {shapes.n_shapes} shapes, got shape {w.shape}")
+    n = shapes.neutral.shape[0]
+    pts = (w2 @ shapes.deltas.reshape(shapes.n_shapes, -1)).reshape(-1, n, 3) + shapes.neutral
+    return pts[0] if one else pts
+
+
+def _check_params(ridge, smooth, sparsity, lower, upper) -> dict:
+    p = {
+        "ridge": check_positive(ridge, name="ridge", error=RigError),
+        "smooth": check_positive(smooth, name="smooth", error=RigError, zero=True),
+        "sparsity": check_positive(sparsity, name="sparsity", error=RigError, zero=True),
+    }
+    lo, hi = (float(check_bound(v, name)) for v, name in ((lower, "lower"), (upper, "upper")))
+    if not lo < hi:
+        raise RigError(f"the weight bounds must have lower < upper, got lower {lo:g}, upper {hi:g}")
+    if p["sparsity"] > 0 and lo < 0:
+        raise RigError(f"sparsity (an L1 term on the weights) needs lower >= 0, got lower {lo:g}")
+    p.update(lower=lo, upper=hi)
+    return p
+
+
+def check_bound(value, name: str) -> float:
+    """A weight bound: a finite number, or +-inf (unbounded on that side)."""
+    v = as_float(value) if is_number(value) else float("nan")
+    if np.isnan(v):
+        raise RigError(f"{name} must be a number (or +-inf), got {short_repr(value)}")
+    return v
+
+
+def _positions(rig: Rig, data) -> tuple[np.ndarray, float | None, int]:
+    if isinstance(data, Take):
+        return data.positions[:, rig.order_of(data.labels)].astype(np.float64), float(data.rate), int(data.first_frame)
+    try:
+        p = np.array(data, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise RigError(f"marker positions must be a Take or numbers of shape (F, m, 3), got {exc}") from None
+    if p.ndim == 2:
+        p = p[None]
+    m = len(rig.labels)
+    if p.ndim != 3 or p.shape[1:] != (m, 3):
+        raise RigError(f"marker positions must be (m, 3) or (F, m, 3) with m = {m} rig markers, got shape {np.shape(data)}")
+    return p, None, 1
+
+
+def solve_shapes(
+    rig: Rig,
+    shapes: ExampleShapes,
+    take,
+    *,
+    ridge: float = DEFAULT_SOLVE_RIDGE,
+    smooth: float = DEFAULT_SOLVE_SMOOTH,
+    sparsity: float = DEFAULT_SOLVE_SPARSITY,
+    lower: float = 0.0,
+    upper: float = 1.0,
+    chunk: int = CHUNK_FRAMES,
+    _solver: Mapping | None = None,
+) -> ShapeCurves:
+    """Solve the shape weights of every frame (module docstring).
+
+    Parameters
+    ----------
+    rig : Rig
+        The rig of the mesh the shapes belong to; its rest markers carry the shapes to the
+        markers.
+    shapes : ExampleShapes
+        The blendshape rig: its neutral is the rig's mesh (within 0.01 mm).
+    take : Take, or (m, 3) / (F, m, 3) positions in the rig's label order (mm)
+        Marker positions in the rig's space (head space for a retargeted take). NaN marks a
+        missing marker.
+    ridge : float > 0
+    smooth, sparsity : float >= 0
+    lower, upper : float
+        Bounds on every weight (``-inf``/``inf`` for none); ``lower < upper``.
+    chunk : int
+        Frames solved at once (memory); with ``smooth > 0`` each chunk also sees
+        ``CHUNK_CONTEXT`` frames either side.
+
+    Raises
+    ------
+    RigError
+        Shapes of another mesh, positions of the wrong shape, bad parameters.
+    """
+    params = _check_params(ridge, smooth, sparsity, lower, upper)
+    _solver = dict(_solver or {})  # tests only: full_rounds, max_rounds
+    chunk = check_whole(chunk, name="chunk", minimum=1, error=RigError)
+    A = marker_basis(rig, shapes)  # (3m, S)
+    pos, rate, first = _positions(rig, take)
+    n_frames, m = pos.shape[:2]
+    b = (pos - rig.rest_markers).reshape(n_frames, m, 3)
+    vis = np.isfinite(b).all(axis=2)  # (F, m)
+    b = np.where(vis[:, :, None], b, 0.0).reshape(n_frames, 3 * m)
+    S = A.shape[1]
+    sigma2 = float(np.sum(A * A)) / S
+    if not sigma2 > 0:
+        raise RigError("the shapes move none of the rig's markers, so no weight can be solved from them")
+    gram = np.einsum("jcs,jct->jst", A.reshape(m, 3, S), A.reshape(m, 3, S)).reshape(m, S * S)  # per marker
+    W = np.empty((n_frames, S))
+    rounds = []
+    ctx = CHUNK_CONTEXT if params["smooth"] > 0 else 0
+    for start in range(0, n_frames, chunk):  # a few chunks per take: each is one vectorised solve
+        stop = min(start + chunk, n_frames)
+        a, z = max(0, start - ctx), min(n_frames, stop + ctx)
+        H = (vis[a:z].astype(np.float64) @ gram).reshape(z - a, S, S)
+        c = b[a:z] @ A - params["sparsity"] * sigma2
+        X, r = _box_qp(H, c, sigma2 * params["ridge"], sigma2 * params["smooth"], params["lower"], params["upper"], **_solver)
+        W[start:stop] = X[start - a : stop - a]
+        rounds.append(r)
+    fit = W @ A.T - b  # (F, 3m)
+    sq = np.where(vis, (fit.reshape(n_frames, m, 3) ** 2).sum(axis=2), 0.0).sum(axis=1)
+    n_vis = vis.sum(axis=1)
+    none = n_vis == 0
+    with np.errstate(invalid="ignore", divide="ignore"):
+        residual = np.where(none, np.nan, np.sqrt(sq / np.maximum(n_vis, 1)))
+    W[none] = np.nan
+    solver = {"active_set_rounds": max(rounds, default=0), "admm": -1 in rounds, "chunks": len(rounds)}
+    return ShapeCurves(shapes.names, W, residual, n_vis, rate, first, params, solver)
+
+
+# --------------------------------------------------------------------------- the box-constrained QP
+def _matvec(H, X, ridge, smooth):
+    """K x for the take's system: per-frame Gram, ridge, and the frame-difference Laplacian."""
+    y = np.einsum("fst,ft->fs", H, X) + ridge * X
+    if smooth and X.shape[0] > 1:
+        d = np.diff(X, axis=0)
+        y[:-1] -= smooth * d
+        y[1:] += smooth * d
+    return y
+
+
+def _banded(H, ridge, smooth, free):
+    """The system restricted to ``free`` (fixed weights: identity rows), in LAPACK's upper band
+    storage with bandwidth S: ``ab[S + i - j, j] = K[i, j]`` for frame-major ``i = f S + s``."""
+    F, S, _ = H.shape
+    ab = np.zeros((S + 1, F * S))
+    i, j = np.triu_indices(S)
+    fr = free.astype(np.float64)
+    col = (np.arange(F)[:, None] * S + j).ravel()
+    ab[np.broadcast_to(S - (j - i), (F, i.size)).ravel(), col] = (H[:, i, j] * fr[:, i] * fr[:, j]).ravel()
+    diag = np.full((F, S), ridge)
+    if smooth and F > 1:
+        deg = np.full(F, 2.0)
+        deg[[0, -1]] = 1.0
+        diag += smooth * deg[:, None]
+        ab[0, S:] = -smooth * (fr[:-1] * fr[1:]).ravel()
+    ab[S] += (diag * fr).ravel() + (1.0 - fr).ravel()  # a fixed weight's row is the identity
+    return ab
+
+
+def _box_qp(H, c, ridge, smooth, lo, hi, *, full_rounds: int = FULL_UPDATE_ROUNDS, max_rounds: int | None = None):
+    """argmin 1/2 x'Kx - c'x subject to lo <= x <= hi, K = blockdiag(H_f + ridge) + smooth L."""
+    F, S, _ = H.shape
+    max_rounds = full_rounds + 4 * S if max_rounds is None else max_rounds
+    at_lo = np.zeros((F, S), bool)
+    at_hi = np.zeros((F, S), bool)
+    scale = max(float(np.abs(c).max(initial=0.0)), ridge)
+    tol = 1e-12 * scale  # on the multipliers (mm^2 per unit weight)
+    xtol = 1e-10  # on the weights: a free weight this close to its bound stays free
+    for rounds in range(max_rounds):
+        fixed = at_lo | at_hi
+        xf = np.where(at_lo, lo, np.where(at_hi, hi, 0.0))
+        rhs = np.where(fixed, xf, c - _matvec(H, xf, ridge, smooth))
+        X = sla.solveh_banded(_banded(H, ridge, smooth, ~fixed), rhs.ravel(), check_finite=False).reshape(F, S)
+        g = _matvec(H, X, ridge, smooth) - c  # the KKT multipliers on the fixed weights
+        new_lo = (~fixed & (X < lo - xtol)) | (at_lo & (g > -tol))
+        new_hi = (~fixed & (X > hi + xtol)) | (at_hi & (g < tol))
+        change = (new_lo != at_lo) | (new_hi != at_hi)
+        if not change.any():
+            return np.clip(X, lo, hi), rounds + 1
+        if rounds >= full_rounds:  # Murty's least-index rule, frame by frame: finite where frames are independent
+            first = change & (np.cumsum(change, axis=1) == 1)
+            new_lo, new_hi = np.where(first, new_lo, at_lo), np.where(first, new_hi, at_hi)
+        at_lo, at_hi = new_lo, new_hi & ~new_lo
+    return _admm(H, c, ridge, smooth, lo, hi, np.clip(X, lo, hi), g), -1
+
+
+def _admm(H, c, ridge, smooth, lo, hi, Z, g, *, rounds: int = 5000, rtol: float = 1e-10):
+    """ADMM on the same system (always converges; the active-set method's fallback), started
+    from the last active-set iterate ``Z`` and its multipliers ``g``."""
+    F, S, _ = H.shape
+    rho = max(float(np.mean(np.trace(H, axis1=1, axis2=2))) / S, ridge, 1e-12)
+    cb = sla.cholesky_banded(_banded(H, ridge + rho, smooth, np.ones((F, S), bool)), check_finite=False)
+    U = -g / rho
+    for _ in range(rounds):
+        X = sla.cho_solve_banded((cb, False), (c + rho * (Z - U)).ravel(), check_finite=False).reshape(F, S)
+        Z_old = Z
+        Z = np.clip(X + U, lo, hi)
+        U += X - Z
+        if np.abs(X - Z).max() <= rtol * max(1.0, np.abs(Z).max()) and np.abs(Z - Z_old).max() <= rtol * max(1.0, np.abs(Z).max()):
+            break
+    return Z
