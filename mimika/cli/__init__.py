@@ -26,6 +26,7 @@ from mimika.cli import retarget as _retarget_cmd
 from mimika.cli import rig as _rig_cmd
 from mimika.cli import export_usd as _export_usd_cmd
 from mimika.cli import run as _run_cmd
+from mimika.cli import solve as _solve_cmd
 from mimika.errors import MimikaError, MimikaWarning
 
 __all__ = ["main", "build_parser"]
@@ -40,6 +41,7 @@ COMMANDS: tuple = (
     _rig_cmd,
     _render_cmd,
     _export_usd_cmd,
+    _solve_cmd,
     _diff_cmd,
 )
 

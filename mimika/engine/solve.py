@@ -262,39 +262,68 @@ def _matvec(H, X, ridge, smooth):
     return y
 
 
-def _banded(H, ridge, smooth, free):
-    """The system restricted to ``free`` (fixed weights: identity rows), in LAPACK's upper band
-    storage with bandwidth S: ``ab[S + i - j, j] = K[i, j]`` for frame-major ``i = f S + s``."""
+def _band(H, ridge, smooth):
+    """The whole system K in LAPACK's upper band storage, bandwidth S (one frame's shapes):
+    ``ab[S + i - j, j] = K[i, j]`` for frame-major ``i = f S + s``."""
     F, S, _ = H.shape
     ab = np.zeros((S + 1, F * S))
     i, j = np.triu_indices(S)
-    fr = free.astype(np.float64)
     col = (np.arange(F)[:, None] * S + j).ravel()
-    ab[np.broadcast_to(S - (j - i), (F, i.size)).ravel(), col] = (H[:, i, j] * fr[:, i] * fr[:, j]).ravel()
+    ab[np.broadcast_to(S - (j - i), (F, i.size)).ravel(), col] = H[:, i, j].ravel()
     diag = np.full((F, S), ridge)
     if smooth and F > 1:
         deg = np.full(F, 2.0)
         deg[[0, -1]] = 1.0
         diag += smooth * deg[:, None]
-        ab[0, S:] = -smooth * (fr[:-1] * fr[1:]).ravel()
-    ab[S] += (diag * fr).ravel() + (1.0 - fr).ravel()  # a fixed weight's row is the identity
+        ab[0, S:] = -smooth
+    ab[S] += diag.ravel()
     return ab
 
 
+def _restricted(ab, free):
+    """``ab`` with the fixed weights' rows and columns replaced by the identity."""
+    S = ab.shape[0] - 1
+    fr = free.ravel().astype(np.float64)
+    out = ab * fr  # column j
+    for k in range(S):  # row k holds K[j - (S - k), j]: the row's weight too (a loop over shapes, not frames)
+        o = S - k
+        out[k, o:] *= fr[:-o]
+        out[k, :o] = 0.0
+    out[S] = ab[S] * fr + (1.0 - fr)
+    return out
+
+
 def _box_qp(H, c, ridge, smooth, lo, hi, *, full_rounds: int = FULL_UPDATE_ROUNDS, max_rounds: int | None = None):
-    """argmin 1/2 x'Kx - c'x subject to lo <= x <= hi, K = blockdiag(H_f + ridge) + smooth L."""
+    """argmin 1/2 x'Kx - c'x subject to lo <= x <= hi, K = blockdiag(H_f + ridge) + smooth L.
+
+    Returns the weights and the rounds taken (-1: ADMM finished it). Without smoothing the
+    frames are independent: a round solves only the frames whose sets changed, one small dense
+    system each; with it, one banded system over all frames.
+    """
     F, S, _ = H.shape
     max_rounds = full_rounds + 4 * S if max_rounds is None else max_rounds
+    coupled = bool(smooth) and F > 1
+    ab = _band(H, ridge, smooth) if coupled else None
     at_lo = np.zeros((F, S), bool)
     at_hi = np.zeros((F, S), bool)
+    X = np.zeros((F, S))
+    todo = np.ones(F, bool)  # frames to solve this round
     scale = max(float(np.abs(c).max(initial=0.0)), ridge)
     tol = 1e-12 * scale  # on the multipliers (mm^2 per unit weight)
     xtol = 1e-10  # on the weights: a free weight this close to its bound stays free
+    eye = np.eye(S, dtype=bool)
     for rounds in range(max_rounds):
         fixed = at_lo | at_hi
         xf = np.where(at_lo, lo, np.where(at_hi, hi, 0.0))
-        rhs = np.where(fixed, xf, c - _matvec(H, xf, ridge, smooth))
-        X = sla.solveh_banded(_banded(H, ridge, smooth, ~fixed), rhs.ravel(), check_finite=False).reshape(F, S)
+        if coupled:
+            rhs = np.where(fixed, xf, c - _matvec(H, xf, ridge, smooth))
+            X = sla.solveh_banded(_restricted(ab, ~fixed), rhs.ravel(), check_finite=False).reshape(F, S)
+        else:
+            fx, fr = fixed[todo], ~fixed[todo]
+            K = H[todo] + ridge * eye
+            rhs = np.where(fx, xf[todo], c[todo] - np.einsum("fst,ft->fs", K, xf[todo]))
+            K = np.where(fr[:, :, None] & fr[:, None, :], K, 0.0) + (fx[:, :, None] & eye)
+            X[todo] = np.linalg.solve(K, rhs[:, :, None])[:, :, 0]
         g = _matvec(H, X, ridge, smooth) - c  # the KKT multipliers on the fixed weights
         new_lo = (~fixed & (X < lo - xtol)) | (at_lo & (g > -tol))
         new_hi = (~fixed & (X > hi + xtol)) | (at_hi & (g < tol))
@@ -305,6 +334,7 @@ def _box_qp(H, c, ridge, smooth, lo, hi, *, full_rounds: int = FULL_UPDATE_ROUND
             first = change & (np.cumsum(change, axis=1) == 1)
             new_lo, new_hi = np.where(first, new_lo, at_lo), np.where(first, new_hi, at_hi)
         at_lo, at_hi = new_lo, new_hi & ~new_lo
+        todo = np.ones(F, bool) if coupled else change.any(axis=1)
     return _admm(H, c, ridge, smooth, lo, hi, np.clip(X, lo, hi), g), -1
 
 
@@ -313,13 +343,14 @@ def _admm(H, c, ridge, smooth, lo, hi, Z, g, *, rounds: int = 5000, rtol: float 
     from the last active-set iterate ``Z`` and its multipliers ``g``."""
     F, S, _ = H.shape
     rho = max(float(np.mean(np.trace(H, axis1=1, axis2=2))) / S, ridge, 1e-12)
-    cb = sla.cholesky_banded(_banded(H, ridge + rho, smooth, np.ones((F, S), bool)), check_finite=False)
+    cb = sla.cholesky_banded(_band(H, ridge + rho, smooth), check_finite=False)
     U = -g / rho
     for _ in range(rounds):
         X = sla.cho_solve_banded((cb, False), (c + rho * (Z - U)).ravel(), check_finite=False).reshape(F, S)
         Z_old = Z
         Z = np.clip(X + U, lo, hi)
         U += X - Z
-        if np.abs(X - Z).max() <= rtol * max(1.0, np.abs(Z).max()) and np.abs(Z - Z_old).max() <= rtol * max(1.0, np.abs(Z).max()):
+        big = max(1.0, float(np.abs(Z).max()))
+        if np.abs(X - Z).max() <= rtol * big and np.abs(Z - Z_old).max() <= rtol * big:
             break
     return Z

@@ -1,0 +1,146 @@
+"""``mimika solve``: solve a take onto a blendshape rig's shapes, one weight curve per shape.
+
+    mimika solve out/Jaw.c3d --rig out/rig.npz --head-transforms out/head_transforms.npy \\
+        --shapes face.shapes.npz -o out/jaw.curves.csv [--usd out/jaw_shapes.usdc]
+
+The rig gives the markers' rest positions on the mesh the shapes belong to (``--shapes`` is the
+``mimika rig --train-shapes`` file: the neutral and its shapes, in the rig mesh's vertex order);
+the take is used in the rig's space, like ``render`` and ``export-usd`` (``--head-transforms``
+for a retarget run's take, ``--stabilize`` with ``--layout``, or a take already in head space).
+Missing markers drop out of their frame's fit; nothing is filled in. docs/solve.md.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from mimika._atomic import check_not_input, check_output_path
+from mimika.cli.common import head_motion, note_head_transforms_beside, warn_if_not_in_rig_space
+from mimika.cli.export_usd import load_motion
+from mimika.engine.rig import Rig
+from mimika.engine.solve import DEFAULT_SOLVE_RIDGE, DEFAULT_SOLVE_SMOOTH, DEFAULT_SOLVE_SPARSITY, solve_shapes
+from mimika.errors import RigError
+from mimika.io.curves import check_curve_names, write_curves
+from mimika.io.layout import read_layout
+from mimika.io.shapes import read_shapes
+
+__all__ = ["register", "run", "parse_bounds"]
+
+
+def parse_bounds(text: str) -> tuple[float, float]:
+    """``LO:HI`` (``-inf``/``inf`` allowed) as two floats, for ``--bounds``."""
+    import argparse  # noqa: PLC0415
+
+    parts = text.split(":")
+    try:
+        lo, hi = (float(p) for p in parts) if len(parts) == 2 else (None, None)
+    except ValueError:
+        lo = hi = None
+    if lo is None or np.isnan(lo) or np.isnan(hi) or not lo < hi:
+        raise argparse.ArgumentTypeError(f"expected LO:HI with LO < HI (e.g. 0:1, -1:1, 0:inf), got {text!r}")
+    return lo, hi
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "solve",
+        help="solve a take onto a blendshape rig: one weight curve per shape (CSV, UsdSkel blend shapes)",
+        description="Per frame, the weights of the shapes (FACS scans, a blendshape rig) that best explain the "
+        "markers: one bounded least-squares fit over the whole take, with a ridge, optional smoothing between "
+        "frames and an optional L1 term for few active shapes (docs/solve.md).",
+    )
+    p.add_argument("take", help="marker take (.c3d, .csv, .trc), in the rig's space unless --head-transforms or --stabilize")
+    p.add_argument("--rig", required=True, help="rig file (.npz) of the mesh the shapes belong to (mimika rig / retarget)")
+    p.add_argument("--shapes", required=True, metavar="NPZ", help="the shapes (.npz: neutral and shapes or deltas, "
+                   "the rig mesh's vertex order; the --train-shapes file)")
+    p.add_argument("-o", "--output", required=True, help="weight curves (.csv): Frame, Time_s, one column per shape, "
+                   "Residual_mm, Markers")
+    p.add_argument("--usd", metavar="OUT", help="also write the neutral mesh with UsdSkel blend shapes animated by the "
+                   "curves (.usd/.usda/.usdc), the head motion on its joint")
+    p.add_argument("--head-transforms", metavar="NPY", help="(F, 4, 4) head transforms (.npy, as mimika retarget writes "
+                   "them): the take is in capture space")
+    p.add_argument("--stabilize", action="store_true", help="remove head motion with the layout's rigid markers (needs --layout)")
+    p.add_argument("--layout", help="marker layout (.toml): rigid markers for --stabilize")
+    p.add_argument("--neutral-frame", type=int, metavar="FRAME", help="with --stabilize: file frame number whose pose "
+                   "is head space (default: the first frame)")
+    p.add_argument("--ridge", type=float, default=DEFAULT_SOLVE_RIDGE, help="pull toward weight 0, relative to a "
+                   f"shape's marker motion (> 0; default {DEFAULT_SOLVE_RIDGE:g})")
+    p.add_argument("--smooth", type=float, default=DEFAULT_SOLVE_SMOOTH, help="pull between neighbouring frames, "
+                   f"relative likewise (>= 0; default {DEFAULT_SOLVE_SMOOTH:g})")
+    p.add_argument("--sparsity", type=float, default=DEFAULT_SOLVE_SPARSITY, help="L1 weight for few active shapes "
+                   f"(>= 0, needs a lower bound >= 0; default {DEFAULT_SOLVE_SPARSITY:g})")
+    p.add_argument("--bounds", type=parse_bounds, default=(0.0, 1.0), metavar="LO:HI",
+                   help="bounds on every weight (default 0:1; -inf and inf allowed)")
+    p.add_argument("--quiet", action="store_true", help="no summary")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    out = Path(args.output)
+    if out.suffix.lower() != ".csv":
+        raise RigError(f"the curves output must end in .csv, got {out.name!r}")
+    outputs = [out]
+    if args.usd:
+        from mimika.io.usd import SUFFIXES  # noqa: PLC0415
+
+        usd = Path(args.usd)
+        if usd.suffix.lower() not in SUFFIXES or usd.suffix.lower() == ".usdz":
+            raise RigError(f"--usd must end in .usd, .usda or .usdc, got {usd.name!r}")
+        outputs.append(usd)
+    if args.layout and not args.stabilize:
+        raise RigError("--layout gives --stabilize its rigid markers; add --stabilize")
+    if args.neutral_frame is not None and not args.stabilize:
+        raise RigError("--neutral-frame picks the head-space pose of --stabilize; add --stabilize")
+    if len({o.resolve() for o in outputs}) < len(outputs):
+        raise RigError(f"-o and --usd must be two files, got {out} twice")
+    inputs = [args.take, args.rig, args.shapes, args.layout, args.head_transforms]
+    for o in outputs:
+        check_output_path(o)
+        check_not_input(o, inputs)
+    take = load_motion(args.take)
+    rig = Rig.load(args.rig, labels=take.labels)
+    shapes = read_shapes(args.shapes)
+    check_curve_names(shapes.names, out)  # before the work: the CSV must be writable at the end
+    take, head_T = head_motion(args, take, read_layout(args.layout) if args.layout else None, RigError)
+    pos = take.positions[:, rig.order_of(take.labels)]
+    warn_if_not_in_rig_space(rig, pos, "solve", None if head_T is not None else " needs its --head-transforms")
+    t0 = time.perf_counter()
+    curves = solve_shapes(rig, shapes, take, ridge=args.ridge, smooth=args.smooth, sparsity=args.sparsity,
+                          lower=args.bounds[0], upper=args.bounds[1])
+    seconds = time.perf_counter() - t0
+    if args.usd:
+        from mimika.io.usd_shapes import write_blendshapes  # noqa: PLC0415  (usd-core loads in ~0.3 s)
+
+        write_blendshapes(usd, shapes, rig.faces, curves, head_transforms=head_T)
+    write_curves(curves, out)
+    if not args.quiet:
+        _summary(curves, seconds, out, args.usd)
+    sys.stdout.flush()
+    note_head_transforms_beside(args, take)
+    return 0
+
+
+def _summary(curves, seconds: float, out: Path, usd) -> None:
+    w, r = curves.weights, curves.residual
+    solved = np.isfinite(r)
+    n = int(solved.sum())
+    print(f"solved {n} of {curves.n_frames} frames onto {len(curves.names)} shapes in {seconds:.2f} s "
+          f"(ridge {curves.parameters['ridge']:g}, smooth {curves.parameters['smooth']:g}, sparsity "
+          f"{curves.parameters['sparsity']:g}, bounds {curves.parameters['lower']:g}:{curves.parameters['upper']:g})")
+    if n:
+        worst = int(np.nanargmax(r))
+        active = (np.abs(w[solved]) > 1e-3).sum(axis=1)
+        print(f"marker residual RMS {np.sqrt(np.nanmean(r ** 2)):.3f} mm, worst {r[worst]:.3f} mm at frame "
+              f"{curves.first_frame + worst}; {active.mean():.1f} shapes active per frame (|w| > 0.001)")
+        peak = np.nanmax(np.abs(w), axis=0)
+        top = np.argsort(-peak, kind="stable")[:5]
+        print("largest: " + ", ".join(f"{curves.names[k]} {peak[k]:.2f}" for k in top))
+    if n < curves.n_frames:
+        print(f"{curves.n_frames - n} frames had no visible marker: their weights are empty cells (NaN)")
+    print(f"wrote {out}")
+    if usd:
+        print(f"wrote {usd}")

@@ -1,0 +1,257 @@
+"""solve_shapes: a take solved onto a blendshape rig's shapes (docs/solve.md).
+
+On the real ICT face, its 53 expressions as the blendshape rig and 40 markers at chosen ICT
+vertices: known weights are recovered, the solution is the exact optimum of its bounded problem
+(KKT conditions, and scipy's BVLS frame by frame), the regularisers do what they say, missing
+markers drop out, chunks agree with one solve, and bad input is refused."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from scipy.optimize import lsq_linear
+
+from _rigdata import ict_face, ict_markers
+from mimika.engine import ExampleShapes, Take, build_rig
+from mimika.engine.solve import _matvec, marker_basis, shape_points, solve_shapes
+from mimika.errors import RigError
+
+
+@pytest.fixture(scope="module")
+def ict():
+    mesh, names, deltas = ict_face()
+    markers, _, layout = ict_markers()
+    rig = build_rig(mesh, markers, layout)
+    shapes = ExampleShapes(mesh.vertices, deltas, names)
+    return rig, shapes, marker_basis(rig, shapes)
+
+
+def _curves(n_frames: int, n_shapes: int, seed: int) -> np.ndarray:
+    """(F, S) smooth weight curves in [0, 1]: a few bumps per shape, most shapes off at a time."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(n_frames)[:, None]
+    W = np.zeros((n_frames, n_shapes))
+    for _ in range(3):
+        on = rng.random(n_shapes) < 0.3
+        c, w, h = rng.uniform(0, n_frames, n_shapes), rng.uniform(5, 30, n_shapes), rng.uniform(0.2, 1, n_shapes)
+        z = np.minimum(0.5 * ((t - c) / w) ** 2, 30.0)  # the tails end at e^-30, not in float underflow
+        W += on * h * np.exp(-z)
+    W[W < 1e-12] = 0.0
+    return np.clip(W, 0.0, 1.0)
+
+
+def _positions(rig, A, W, noise=0.0, seed=0):
+    m = len(rig.labels)
+    P = rig.rest_markers + (W @ A.T).reshape(len(W), m, 3)
+    return P + np.random.default_rng(seed).normal(0.0, noise, P.shape) if noise else P
+
+
+def _objective(A, W, B, vis, sigma2, ridge, smooth, sparsity):
+    r = (W @ A.T - B).reshape(len(W), -1, 3)
+    data = 0.5 * np.sum(np.where(vis[:, :, None], r, 0.0) ** 2)
+    return data + sigma2 * (0.5 * ridge * np.sum(W ** 2) + 0.5 * smooth * np.sum(np.diff(W, axis=0) ** 2) + sparsity * W.sum())
+
+
+def test_known_weights_are_recovered(ict):
+    rig, shapes, A = ict
+    W = _curves(120, shapes.n_shapes, seed=1)
+    c = solve_shapes(rig, shapes, _positions(rig, A, W), ridge=1e-9)
+    np.testing.assert_allclose(c.weights, W, atol=1e-5)
+    np.testing.assert_allclose(c.residual, 0.0, atol=1e-5)
+    np.testing.assert_array_equal(c.visible, len(rig.labels))
+    assert c.names == shapes.names and c.rate is None and c.first_frame == 1
+
+
+def test_the_optimum_equals_scipy_bvls_frame_by_frame(ict):
+    """Without smoothing each frame is its own bounded least squares: scipy's BVLS on the
+    stacked data and ridge rows gives the same weights, with noise and active bounds."""
+    rig, shapes, A = ict
+    W = _curves(40, shapes.n_shapes, seed=2) * 1.3  # some weights beyond the upper bound
+    P = _positions(rig, A, W, noise=0.3, seed=3)
+    ridge = 1e-3
+    c = solve_shapes(rig, shapes, P, ridge=ridge)
+    sigma2 = np.sum(A * A) / A.shape[1]
+    Aa = np.vstack([A, np.sqrt(ridge * sigma2) * np.eye(A.shape[1])])
+    B = (P - rig.rest_markers).reshape(len(P), -1)
+    ref = np.array([lsq_linear(Aa, np.r_[b, np.zeros(A.shape[1])], bounds=(0, 1), method="bvls", tol=1e-12).x for b in B])
+    np.testing.assert_allclose(c.weights, ref, atol=1e-8)
+    assert (c.weights == 1.0).any() and (c.weights == 0.0).any()  # both bounds active
+
+
+@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture], derandomize=True)
+@given(
+    ridge=st.floats(1e-4, 1.0),
+    smooth=st.sampled_from([0.0, 0.05, 1.0, 20.0]),
+    sparsity=st.sampled_from([0.0, 0.01, 0.1]),
+    upper=st.sampled_from([1.0, 0.5, np.inf]),
+    noise=st.floats(0.0, 1.0),
+    seed=st.integers(0, 2**16),
+)
+def test_kkt_conditions_hold(ict, ridge, smooth, sparsity, upper, noise, seed):
+    """The returned weights satisfy the bounded problem's optimality conditions: the gradient is
+    zero on free weights, >= 0 at the lower bound and <= 0 at the upper one."""
+    rig, shapes, A = ict
+    W = _curves(30, shapes.n_shapes, seed=seed)
+    P = _positions(rig, A, W, noise=noise, seed=seed)
+    c = solve_shapes(rig, shapes, P, ridge=ridge, smooth=smooth, sparsity=sparsity, upper=upper)
+    X = c.weights
+    assert (X >= 0).all() and (X <= upper).all()
+    S = A.shape[1]
+    sigma2 = np.sum(A * A) / S
+    H = np.broadcast_to(A.T @ A, (len(X), S, S))
+    g = _matvec(H, X, sigma2 * ridge, sigma2 * smooth) - (P - rig.rest_markers).reshape(len(X), -1) @ A + sparsity * sigma2
+    scale = np.abs(g).max() + sigma2
+    at_lo, at_hi = X <= 0.0, X >= upper
+    assert np.abs(g[~at_lo & ~at_hi]).max(initial=0) < 1e-7 * scale
+    assert g[at_lo].min(initial=0) > -1e-7 * scale
+    assert g[at_hi].max(initial=0) < 1e-7 * scale
+
+
+@pytest.mark.parametrize("solver", [{"full_rounds": 0}, {"max_rounds": 2}], ids=["murty-rule", "admm"])
+@pytest.mark.parametrize("smooth", [0.0, 1.0])
+def test_fallbacks_reach_the_same_optimum(ict, solver, smooth):
+    """Murty's one-change-a-round rule and the ADMM fallback (forced here) agree with the
+    active-set method's exact answer."""
+    rig, shapes, A = ict
+    P = _positions(rig, A, _curves(20, shapes.n_shapes, seed=4) * 1.2, noise=0.2, seed=5)
+    ref = solve_shapes(rig, shapes, P, ridge=1e-2, smooth=smooth)
+    got = solve_shapes(rig, shapes, P, ridge=1e-2, smooth=smooth, _solver=solver)
+    assert got.solver["admm"] == ("max_rounds" in solver) and not ref.solver["admm"]
+    np.testing.assert_allclose(got.weights, ref.weights, atol=1e-6 if "max_rounds" in solver else 1e-10)
+
+
+def test_smoothing_lowers_the_weight_error_under_noise_and_costs_residual(ict):
+    rig, shapes, A = ict
+    W = _curves(200, shapes.n_shapes, seed=6)
+    P = _positions(rig, A, W, noise=0.3, seed=7)
+    alone = solve_shapes(rig, shapes, P, ridge=1e-3)
+    smooth = solve_shapes(rig, shapes, P, ridge=1e-3, smooth=1.0)
+    err = lambda c: np.sqrt(np.mean((c.weights - W) ** 2))  # noqa: E731
+    assert err(smooth) < 0.85 * err(alone)
+    assert np.abs(np.diff(smooth.weights, axis=0)).mean() < 0.7 * np.abs(np.diff(alone.weights, axis=0)).mean()
+    assert np.mean(smooth.residual ** 2) > np.mean(alone.residual ** 2)  # the data fit gives way a little
+
+
+def test_the_solution_is_optimal_against_perturbations(ict):
+    """No feasible nudge of the solution lowers the objective (smoothing and L1 on)."""
+    rig, shapes, A = ict
+    P = _positions(rig, A, _curves(25, shapes.n_shapes, seed=8), noise=0.5, seed=9)
+    p = dict(ridge=1e-3, smooth=0.5, sparsity=0.02)
+    c = solve_shapes(rig, shapes, P, **p)
+    sigma2 = np.sum(A * A) / A.shape[1]
+    B = (P - rig.rest_markers).reshape(len(P), -1)
+    vis = np.ones(P.shape[:2], bool)
+    best = _objective(A, c.weights, B, vis, sigma2, **p)
+    rng = np.random.default_rng(10)
+    for _ in range(20):
+        Y = np.clip(c.weights + rng.normal(0, 0.01, c.weights.shape), 0.0, 1.0)
+        assert _objective(A, Y, B, vis, sigma2, **p) >= best - 1e-9 * abs(best)
+
+
+def test_sparsity_switches_shapes_off(ict):
+    rig, shapes, A = ict
+    P = _positions(rig, A, _curves(60, shapes.n_shapes, seed=11), noise=0.3, seed=12)
+    dense = solve_shapes(rig, shapes, P)
+    sparse = solve_shapes(rig, shapes, P, sparsity=0.05)
+    assert (sparse.weights > 1e-6).sum() < 0.6 * (dense.weights > 1e-6).sum()
+
+
+def test_ridge_settles_shapes_the_markers_cannot_see(ict):
+    """A shape that moves no marker (here: a copy of another shape's deltas away from the
+    markers is not available, so a shape of zeros) gets weight 0, not an arbitrary value."""
+    rig, shapes, A = ict
+    blind = ExampleShapes(shapes.neutral, np.concatenate([shapes.deltas[:5], np.zeros_like(shapes.deltas[:1])]),
+                          (*shapes.names[:5], "blind"))
+    P = _positions(rig, A[:, :5], _curves(10, 5, seed=13), noise=0.1, seed=14)
+    c = solve_shapes(rig, blind, P)
+    np.testing.assert_array_equal(c.weights[:, 5], 0.0)
+
+
+def test_bounds(ict):
+    rig, shapes, A = ict
+    W = _curves(30, shapes.n_shapes, seed=15) * 2.0 - 0.3
+    P = _positions(rig, A, W)
+    np.testing.assert_allclose(solve_shapes(rig, shapes, P, ridge=1e-9, lower=-np.inf, upper=np.inf).weights, W, atol=1e-5)
+    c = solve_shapes(rig, shapes, P, ridge=1e-9, lower=-0.1, upper=1.5)
+    assert c.weights.min() == -0.1 and c.weights.max() == 1.5
+
+
+def test_missing_markers_drop_out_and_empty_frames_are_nan(ict):
+    rig, shapes, A = ict
+    W = _curves(12, shapes.n_shapes, seed=16)
+    P = _positions(rig, A, W)
+    P[3, [0, 5, 9]] = np.nan  # three markers missing: frame 3 is still determined
+    P[7] = np.nan  # nothing visible
+    c = solve_shapes(rig, shapes, P, ridge=1e-9)
+    np.testing.assert_array_equal(c.visible, [len(rig.labels) - 3 * (f == 3) - len(rig.labels) * (f == 7) for f in range(12)])
+    assert np.isnan(c.weights[7]).all() and np.isnan(c.residual[7])
+    keep = np.arange(12) != 7
+    np.testing.assert_allclose(c.weights[keep], W[keep], atol=1e-4)
+    # with smoothing the empty frame still comes out NaN, never a value from its neighbours
+    assert np.isnan(solve_shapes(rig, shapes, P, smooth=1.0).weights[7]).all()
+
+
+@pytest.mark.parametrize("smooth,atol", [(0.0, 1e-10), (1.0, 1e-6)])
+def test_chunks_agree_with_one_solve(ict, smooth, atol):
+    rig, shapes, A = ict
+    P = _positions(rig, A, _curves(90, shapes.n_shapes, seed=17), noise=0.3, seed=18)
+    whole = solve_shapes(rig, shapes, P, smooth=smooth)
+    parts = solve_shapes(rig, shapes, P, smooth=smooth, chunk=25)
+    assert parts.solver["chunks"] == 4
+    np.testing.assert_allclose(parts.weights, whole.weights, atol=atol, rtol=0)
+
+
+def test_a_take_is_used_in_the_rigs_label_order_and_keeps_its_timing(ict):
+    rig, shapes, A = ict
+    W = _curves(15, shapes.n_shapes, seed=19)
+    P = _positions(rig, A, W)
+    perm = np.random.default_rng(20).permutation(len(rig.labels))
+    take = Take(tuple(rig.labels[i] for i in perm), P[:, perm], 120.0, first_frame=101)
+    c = solve_shapes(rig, shapes, take, ridge=1e-9)
+    np.testing.assert_allclose(c.weights, W, atol=1e-5)
+    assert c.rate == 120.0 and c.frames[0] == 101 and c.frames[-1] == 115
+
+
+def test_same_inputs_give_identical_curves(ict):
+    rig, shapes, A = ict
+    P = _positions(rig, A, _curves(40, shapes.n_shapes, seed=21), noise=0.3, seed=22)
+    a, b = (solve_shapes(rig, shapes, P, smooth=0.5) for _ in range(2))
+    assert a.weights.tobytes() == b.weights.tobytes()
+
+
+def test_shape_points(ict):
+    _, shapes, _ = ict
+    w = np.zeros(shapes.n_shapes)
+    w[[2, 7]] = [0.5, 1.0]
+    np.testing.assert_allclose(shape_points(shapes, w), shapes.neutral + 0.5 * shapes.deltas[2] + shapes.deltas[7], atol=1e-12)
+    pts = shape_points(shapes, np.stack([w, np.full_like(w, np.nan)]))
+    assert pts.shape == (2, *shapes.neutral.shape) and np.isnan(pts[1]).all()
+    with pytest.raises(RigError, match="weights must be"):
+        shape_points(shapes, w[:-1])
+
+
+def test_bad_input_is_refused(ict):
+    rig, shapes, A = ict
+    P = rig.rest_markers[None]
+    other = ExampleShapes(shapes.neutral[:-1], shapes.deltas[:, :-1], shapes.names)
+    cases = [
+        (dict(shapes=other), "must have the rig mesh's"),
+        (dict(take=P[:, :-1]), r"must be \(m, 3\) or \(F, m, 3\)"),
+        (dict(take="markers"), "must be a Take or numbers"),
+        (dict(ridge=0.0), "ridge must be"),
+        (dict(ridge=float("nan")), "ridge must be"),
+        (dict(smooth=-1.0), "smooth must be"),
+        (dict(sparsity=float("inf")), "sparsity must be"),
+        (dict(lower=1.0, upper=1.0), "lower < upper"),
+        (dict(lower=float("nan")), "lower must be a number"),
+        (dict(lower=-1.0, sparsity=0.1), "needs lower >= 0"),
+        (dict(chunk=0), "chunk"),
+        (dict(shapes=ExampleShapes(shapes.neutral, np.zeros_like(shapes.deltas[:2]), ("a", "b"))), "move none of the rig's markers"),
+    ]
+    for kw, msg in cases:
+        args = dict(rig=rig, shapes=shapes, take=P)
+        args.update(kw)
+        with pytest.raises(RigError, match=msg):
+            solve_shapes(**args)
