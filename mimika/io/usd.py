@@ -65,6 +65,7 @@ __all__ = [
     "SUFFIXES",
     "ROOT",
     "LABELS_ATTR",
+    "SHAPE_NAMES_ATTR",
 ]
 
 #: File suffixes :func:`write_skel` writes.
@@ -73,6 +74,9 @@ SUFFIXES = (".usd", ".usda", ".usdc", ".usdz")
 ROOT = "Face"
 #: Attribute on the Skeleton holding the original marker labels (joint order, after the head).
 LABELS_ATTR = "mimika:markerLabels"
+#: Attribute on the Mesh of a blend-shape export (:mod:`mimika.io.usd_shapes`) holding the
+#: shapes' original names, in ``skel:blendShapes`` order.
+SHAPE_NAMES_ATTR = "mimika:shapeNames"
 _MARKER_WIDTH_MM = 4.0
 #: Modification time given to the members of a .usdz package (2000-01-01 UTC), for byte-identical packages.
 _USDZ_MTIME = 946684800
@@ -343,6 +347,51 @@ def _author(stage, rig, pos, H, rate, tcs, *, weights, point_cache, appearance, 
     return n_neg
 
 
+def write_stage(path: Path, author, texture, tex_name: str | None):
+    """Author a new in-memory stage with ``author(stage)`` and write it to ``path`` atomically,
+    with its texture: inside a .usdz package, else beside the layer as ``tex_name``.
+
+    Both go to temporaries first; the texture is renamed, then the layer that points to it, so
+    a failure while writing leaves neither, and never a layer without its texture (two files
+    cannot be renamed as one: should the layer's own rename fail, the new texture stands beside
+    the old layer). Returns ``(what author returned, the texture's path or None)``.
+    """
+    suffix = path.suffix.lower()
+    result = []
+
+    def build(layer_path: Path) -> None:
+        stage = Usd.Stage.CreateInMemory()
+        result.append(author(stage))
+        if not _usd_write(lambda: stage.GetRootLayer().Export(str(layer_path)), path):
+            raise ExportError(f"USD could not write {layer_path}")
+
+    texture_path = None
+    check_output_path(path)  # a folder that cannot be written is said before any temporary
+    if suffix == ".usdz":
+        work = Path(tempfile.mkdtemp(prefix=f".{path.stem}.", suffix=".usdz.d", dir=path.parent if path.parent.exists() else None))
+        try:
+            layer = work / f"{path.stem}.usdc"
+            build(layer)
+            if tex_name is not None:
+                write_texture(texture, work / tex_name)
+            for member in work.iterdir():  # the zip entries carry mtimes: fix them, same bytes every run
+                os.utime(member, (_USDZ_MTIME, _USDZ_MTIME))
+            with atomic_path(path) as tmp:
+                tmp.unlink()
+                if not _usd_write(lambda: UsdUtils.CreateNewUsdzPackage(Sdf.AssetPath(str(layer)), str(tmp)), path):
+                    raise ExportError(f"USD could not package {path}")
+        finally:
+            shutil.rmtree(work, ignore_errors=True)
+    else:
+        with atomic_path(path) as tmp:
+            build(tmp)
+            if tex_name is not None:
+                texture_path = path.parent / tex_name
+                with atomic_path(texture_path) as ttmp:
+                    write_texture(texture, ttmp)
+    return result[0], texture_path
+
+
 def write_skel(
     path,
     rig: Rig,
@@ -453,42 +502,11 @@ def write_skel(
         check_not_input(path.parent / tex_name, (getattr(mesh, "metadata", {}) or {}).get("mimika_inputs", []))
     asset = None if tex_name is None else f"./{tex_name}"
 
-    def build(layer_path: Path) -> int:
-        stage = Usd.Stage.CreateInMemory()
-        n = _author(stage, rig, pos, H, rate, tcs, weights=weights, point_cache=point_cache, appearance=appearance,
-                    texture_asset=asset, markers_as_points=markers_as_points, camera=cam, normals=normals)
-        if not _usd_write(lambda: stage.GetRootLayer().Export(str(layer_path)), path):
-            raise ExportError(f"USD could not write {layer_path}")
-        return n
+    def author(stage) -> int:
+        return _author(stage, rig, pos, H, rate, tcs, weights=weights, point_cache=point_cache, appearance=appearance,
+                       texture_asset=asset, markers_as_points=markers_as_points, camera=cam, normals=normals)
 
-    texture_path = None
-    check_output_path(path)  # a folder that cannot be written is said before any temporary
-    if suffix == ".usdz":
-        work = Path(tempfile.mkdtemp(prefix=f".{path.stem}.", suffix=".usdz.d", dir=path.parent if path.parent.exists() else None))
-        try:
-            layer = work / f"{path.stem}.usdc"
-            n_neg = build(layer)
-            if tex_name is not None:
-                write_texture(appearance.texture, work / tex_name)
-            for member in work.iterdir():  # the zip entries carry mtimes: fix them, same bytes every run
-                os.utime(member, (_USDZ_MTIME, _USDZ_MTIME))
-            with atomic_path(path) as tmp:
-                tmp.unlink()
-                if not _usd_write(lambda: UsdUtils.CreateNewUsdzPackage(Sdf.AssetPath(str(layer)), str(tmp)), path):
-                    raise ExportError(f"USD could not package {path}")
-        finally:
-            shutil.rmtree(work, ignore_errors=True)
-    else:
-        # both to temporaries first; the texture is renamed, then the layer that points to it:
-        # a failure while writing leaves neither, and never a layer without its texture (two
-        # files cannot be renamed as one: should the layer's own rename fail, the new texture
-        # stands beside the old layer)
-        with atomic_path(path) as tmp:
-            n_neg = build(tmp)
-            if tex_name is not None:
-                texture_path = path.parent / tex_name
-                with atomic_path(texture_path) as ttmp:
-                    write_texture(appearance.texture, ttmp)
+    n_neg, texture_path = write_stage(path, author, appearance.texture, tex_name)
     return UsdExportReport(
         path=path,
         mode="point_cache" if point_cache else "skel",
@@ -525,6 +543,10 @@ class UsdSkelContents:
     scales : (J, 3) float32          SkelAnimation values per time code.
     rest_points : (n, 3) float32     Mesh points (the rest pose; frame 0 for a point cache).
     rate, meters_per_unit : float;  up_axis : str;  default_prim : str
+    blend_shapes : tuple of str      ``skel:blendShapes`` of the mesh (a blend-shape export,
+                                     :mod:`mimika.io.usd_shapes`; empty otherwise). Its time codes
+                                     are those of ``blendShapeWeights`` (the solved frames).
+    shape_names : tuple of str       Their original names (``mimika:shapeNames``).
     """
 
     joints: tuple[str, ...]
@@ -540,6 +562,8 @@ class UsdSkelContents:
     meters_per_unit: float
     up_axis: str
     default_prim: str
+    blend_shapes: tuple[str, ...] = ()
+    shape_names: tuple[str, ...] = ()
 
 
 def _usd_said(exc: Exception) -> str:
@@ -621,7 +645,9 @@ def _read_skel(stage, path) -> UsdSkelContents:
     k = ji.GetElementSize()
     anim = _animation(stage, skel, path)
     tr, rot = anim.GetTranslationsAttr(), anim.GetRotationsAttr()
-    times = np.asarray(tr.GetTimeSamples(), dtype=np.float64)  # none: a pose without animation (F = 0)
+    shapes = binding.GetBlendShapesAttr().Get() or ()
+    # none: a pose without animation (F = 0); a blend-shape export's frames are its weight samples
+    times = np.asarray((anim.GetBlendShapeWeightsAttr() if shapes else tr).GetTimeSamples(), dtype=np.float64)
     T = np.asarray([np.asarray(tr.Get(t)) for t in times], dtype=np.float32).reshape(len(times), len(joints), 3)
     rot_times = rot.GetTimeSamples()
     if rot_times:
@@ -629,6 +655,7 @@ def _read_skel(stage, path) -> UsdSkelContents:
     else:
         Q = np.broadcast_to(np.asarray(rot.Get()), (len(times),) + (len(joints), 4))
     labels = skel.GetPrim().GetAttribute(LABELS_ATTR).Get()
+    shape_names = mesh.GetPrim().GetAttribute(SHAPE_NAMES_ATTR).Get() if shapes else None
     return UsdSkelContents(
         joints=tuple(joints),
         marker_labels=tuple(labels) if labels is not None else (),
@@ -643,12 +670,19 @@ def _read_skel(stage, path) -> UsdSkelContents:
         meters_per_unit=UsdGeom.GetStageMetersPerUnit(stage),
         up_axis=str(UsdGeom.GetStageUpAxis(stage)),
         default_prim=_default_prim_name(stage),
+        blend_shapes=tuple(shapes),
+        shape_names=tuple(shape_names) if shape_names is not None else (),
     )
 
 
 def skinned_points(path, time_codes=None, *, mm: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """The mesh's points per time code as USD computes them: UsdSkel's own skinning
-    (``UsdSkel.Cache`` + ``SkinningQuery.ComputeSkinnedPoints``), or the point cache.
+    (``UsdSkel.Cache`` + ``SkinningQuery.ComputeSkinnedPoints``), after its blend shapes when
+    the mesh has them (``UsdSkel.BlendShapeQuery``: the animation's weights, mapped to the
+    mesh's ``skel:blendShapes`` order, then ``ComputeSubShapeWeights``,
+    ``ComputeBlendShapePointIndices``, ``ComputeSubShapePointOffsets`` and
+    ``ComputeDeformedPoints``), or the point cache. The default time codes are the animation's
+    samples: a blend-shape export's ``blendShapeWeights`` samples (its solved frames).
 
     ``mm=True`` scales them by the stage's ``metersPerUnit`` to mm (a file mimika wrote is in
     mm already; one a DCC re-saved in cm or m is not) and returns float64.
@@ -674,7 +708,9 @@ def _skinned(stage, path, time_codes) -> tuple[np.ndarray, np.ndarray]:
             skel = UsdSkel.Skeleton(stage.GetPrimAtPath(f"/{ROOT}/Skeleton"))
             if not skel:
                 raise ExportError(f"{path}: expected a Skeleton at /{ROOT}/Skeleton (a file written by mimika), got none")
-            time_codes = _animation(stage, skel, path).GetTranslationsAttr().GetTimeSamples()
+            anim = _animation(stage, skel, path)
+            shaped = bool(UsdSkel.BindingAPI(prim).GetBlendShapesAttr().Get())
+            time_codes = (anim.GetBlendShapeWeightsAttr() if shaped else anim.GetTranslationsAttr()).GetTimeSamples()
         else:
             time_codes = pts_attr.GetTimeSamples()
     times = np.asarray(time_codes, dtype=np.float64)
@@ -692,11 +728,20 @@ def _skinned(stage, path, time_codes) -> tuple[np.ndarray, np.ndarray]:
     if not sq or not skq:
         raise ExportError(f"{path}: UsdSkel found no skinning for /{ROOT}/Head")
     rest = pts_attr.Get()
+    shapes = None
+    if sq.HasBlendShapes():
+        anim_q = skq.GetAnimQuery()
+        if not anim_q:
+            raise ExportError(f"{path}: /{ROOT}/Head has blend shapes but UsdSkel found no animation for them")
+        bsq = UsdSkel.BlendShapeQuery(UsdSkel.BindingAPI(prim))
+        shapes = (anim_q, sq.GetBlendShapeMapper(), bsq, bsq.ComputeBlendShapePointIndices(), bsq.ComputeSubShapePointOffsets())
     for t in times:
         tc = Usd.TimeCode(float(t))
         try:  # a file another tool re-saved without some of the skinning: USD's C++ error, as one line
             xf = skq.ComputeSkinningTransforms(tc)
             pts = Vt.Vec3fArray(rest)
+            if shapes is not None:
+                _blend(shapes, tc, pts, path, t)
             skinned = sq.ComputeSkinnedPoints(xf, pts, tc)
         except Tf.ErrorException as exc:
             raise ExportError(f"{path}: UsdSkel could not skin /{ROOT}/Head at time {t:g} ({_usd_said(exc)})") from None
@@ -706,9 +751,22 @@ def _skinned(stage, path, time_codes) -> tuple[np.ndarray, np.ndarray]:
     return times, np.stack(out)
 
 
+def _blend(shapes, tc, pts, path, t) -> None:
+    """Apply the blend shapes at ``tc`` to ``pts`` (in place), as UsdSkel computes them."""
+    anim_q, mapper, bsq, point_indices, offsets = shapes
+    w = anim_q.ComputeBlendShapeWeights(tc)
+    if mapper and not mapper.IsIdentity():
+        w = mapper.Remap(w)  # animation order -> the mesh's skel:blendShapes order
+    sub_w, bs_idx, sub_idx = bsq.ComputeSubShapeWeights(w)
+    if not bsq.ComputeDeformedPoints(sub_w, bs_idx, sub_idx, point_indices, offsets, pts):
+        raise ExportError(f"{path}: UsdSkel could not apply the blend shapes of /{ROOT}/Head at time {t:g}")
+
+
 def usd_summary(path, *, validate: bool = True) -> dict:
     """What a file :func:`write_skel` wrote holds, for ``mimika info``: the kind (UsdSkel or
-    point cache), stage metadata, the frame range, the mesh, joints and influences, the head
+    point cache), stage metadata, the frame range, the mesh, joints and influences, the blend
+    shapes (``blend_shapes``: how many; 0 for a marker-joint export, whose frames are its joint
+    samples; a blend-shape export's frames are its weight samples), the head
     motion on the root joint, the optional prims, the texture and (``validate``) the issues
     USD's validators report. Raises ExportError for a file USD cannot open or one without
     mimika's ``/Face/Head`` mesh."""
@@ -753,6 +811,7 @@ def usd_summary(path, *, validate: bool = True) -> dict:
         "markers": len(c.marker_labels),
         "influences": int(c.joint_indices.shape[1]) if skel else 0,
         "negative_weights": int((c.joint_weights < -NEG_TOL).sum()) if skel else 0,
+        "blend_shapes": len(c.blend_shapes),
         "head_travel_mm": head_travel * float(c.meters_per_unit) * 1000.0,
         "head_turn_deg": head_turn,
         "marker_points": bool(stage.GetPrimAtPath(f"/{ROOT}/Markers")),
