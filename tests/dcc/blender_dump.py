@@ -5,7 +5,8 @@
 Writes ``OUT.npz`` with ``frames (F,) int64``, ``points (F, n, 3) float64`` (the evaluated mesh
 in object-local coordinates: Blender's Y-up to Z-up rotation and metersPerUnit scale sit on
 the objects above, not in these), ``rest (n, 3)`` (the mesh data's own coordinates), ``fps`` and
-``info`` (a JSON string: object names, modifiers, vertex group count, Blender version).
+``info`` (a JSON string: object names, modifiers, vertex group count, shape keys and the frames
+their values are keyed at, Blender version).
 This file imports nothing from mimika (mimika needs numpy 2; bpy pins numpy < 2).
 """
 
@@ -51,7 +52,10 @@ def main(src: str, out: str, fps: str) -> int:
         me.vertices.foreach_get("co", buf)
         pts[i] = buf.reshape(n, 3)
         ev.to_mesh_clear()
+    keys = obj.data.shape_keys
     info = {
+        "shape_keys": [k.name for k in keys.key_blocks] if keys else [],
+        "shape_key_frames": _keyed_frames(keys),
         "blender": bpy.app.version_string,
         "objects": sorted(f"{o.type}:{o.name}" for o in scene.objects),
         "modifiers": [m.type for m in obj.modifiers],
@@ -62,6 +66,21 @@ def main(src: str, out: str, fps: str) -> int:
     }
     np.savez(out, frames=frames, points=pts, rest=rest.reshape(n, 3), info=np.array(json.dumps(info)))
     return 0
+
+
+def _keyed_frames(keys) -> dict:
+    """Shape key name -> the frames its value is keyed at (Blender 5's layered actions)."""
+    ad = keys.animation_data if keys else None
+    out = {}
+    if ad is None or ad.action is None:
+        return out
+    for layer in ad.action.layers:
+        for strip in layer.strips:
+            for bag in strip.channelbags:
+                for fc in bag.fcurves:
+                    if fc.data_path.startswith('key_blocks["') and fc.data_path.endswith('"].value'):
+                        out[fc.data_path[len('key_blocks["'):-len('"].value')]] = [k.co[0] for k in fc.keyframe_points]
+    return out
 
 
 if __name__ == "__main__":

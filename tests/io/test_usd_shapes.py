@@ -1,17 +1,15 @@
 """UsdSkel blend-shape export of solved shape curves (mimika.io.usd_shapes), checked by USD itself.
 
-The case is real: six of the ICT face's expressions (9,409 vertices) as the blendshape rig, a
-synthetic take of their markers (random weights, a frame with no marker visible) solved by
-:func:`mimika.engine.solve.solve_shapes`, and random rigid head motion. UsdSkel's own blend
+The case is real (tests/io/shapes_scene.py): six of the ICT face's expressions (9,409 vertices)
+as the blendshape rig, a synthetic take of their markers (random weights, frames with no marker
+visible) solved by :func:`mimika.engine.solve.solve_shapes`, and random rigid head motion. UsdSkel's own blend
 shapes and skinning of the file must give ``shape_points`` then the head transform.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import sys
 import zipfile
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -20,52 +18,21 @@ from numpy.testing import assert_allclose, assert_array_equal
 from PIL import Image
 from pxr import Sdf, Usd, UsdGeom, UsdShade, UsdSkel
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "engine"))
-from _rigdata import ict_face, ict_markers  # noqa: E402
+from mimika.engine.deform import apply_transforms
+from mimika.engine.solve import shape_points
+from mimika.errors import ExportError
+from mimika.io.usd import SHAPE_NAMES_ATTR, read_skel, skinned_points, usd_summary, validate_usd
+from mimika.io.usd_shapes import shape_identifiers, usd_weights, write_blendshapes
 
-from mimika.engine import ExampleShapes, build_rig  # noqa: E402
-from mimika.engine.deform import apply_transforms  # noqa: E402
-from mimika.engine.solve import shape_points, solve_shapes  # noqa: E402
-from mimika.errors import ExportError  # noqa: E402
-from mimika.io.usd import SHAPE_NAMES_ATTR, read_skel, skinned_points, usd_summary, validate_usd  # noqa: E402
-from mimika.io.usd_shapes import shape_identifiers, usd_weights, write_blendshapes  # noqa: E402
+from shapes_scene import BLIND, EMPTY, F, NAMES, PICK, blendshape_case
 
 TOL_MM = 1e-3  # USD (float32) vs shape_points (float64), mm
-#: ICT expressions used, and the names they get: spaces, a leading digit, a case-only clash
-PICK = (0, 3, 10, 20, 30, 45)
-NAMES = ("brow Down L", "3innerUp", "eyeBlink_L", "EyeBlink_L", "mouth-dimple", "mouthSmile_L")
-F = 24
-BLIND = (0, 7, 8)  # frames where no marker is visible: NaN weights
-
-
-def rigid(rng, n):
-    """(n, 4, 4) random rigid transforms: rotations up to ~20 degrees, translations ~50 mm."""
-    H = np.tile(np.eye(4), (n, 1, 1))
-    for i in range(n):
-        a = rng.normal(0, 0.2, 3)
-        K = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
-        th = np.linalg.norm(a)
-        H[i, :3, :3] = np.eye(3) + np.sin(th) / th * K + (1 - np.cos(th)) / th**2 * K @ K
-        H[i, :3, 3] = rng.normal(0, 50, 3)
-    return H
 
 
 @pytest.fixture(scope="module")
 def case():
-    """(shapes, faces, curves, head transforms): a real solve on the ICT face."""
-    mesh, _, deltas = ict_face()
-    markers, ids, layout = ict_markers()
-    rig = build_rig(mesh, markers, layout)
-    d = deltas[list(PICK)].copy()
-    d[4] = 0.0  # a shape that moves nothing still gets its prim and its curve
-    shapes = ExampleShapes(mesh.vertices, d, NAMES)
-    rng = np.random.default_rng(5)
-    truth = rng.uniform(0.0, 0.9, (F, len(PICK)))
-    take = shape_points(shapes, truth)[:, ids]  # the markers sit on mesh vertices
-    take[list(BLIND)] = np.nan
-    curves = dataclasses.replace(solve_shapes(rig, shapes, take), rate=60.0, first_frame=101)
-    assert np.isnan(curves.weights[list(BLIND)]).all() and np.isfinite(np.delete(curves.weights, BLIND, axis=0)).all()
-    return shapes, rig.faces, curves, rigid(rng, F)
+    """(shapes, faces, curves, head transforms): a real solve on the ICT face (shapes_scene)."""
+    return blendshape_case()
 
 
 def solved(curves):
@@ -140,13 +107,13 @@ def test_sparse_blend_shapes_hold_only_the_moved_vertices(tmp_path, case):
         idx = np.asarray(bs.GetPointIndicesAttr().Get())
         off = np.asarray(bs.GetOffsetsAttr().Get()).reshape(-1, 3)
         moved = np.flatnonzero((shapes.deltas[s] != 0).any(axis=1))
-        if s == 4:  # moves nothing: one zero offset at vertex 0, so that Blender keeps the shape
+        if s == EMPTY:  # moves nothing: one zero offset at vertex 0, so that Blender keeps the shape
             moved = np.array([0])
         assert_array_equal(idx, moved)
         assert_allclose(off, shapes.deltas[s][moved], rtol=1e-6, atol=0)
         assert idx.size < shapes.neutral.shape[0]  # ICT's expressions leave thousands of vertices still
         total += idx.size
-    assert_array_equal(np.asarray(UsdSkel.BlendShape(stage.GetPrimAtPath(targets[4])).GetOffsetsAttr().Get()), 0.0)
+    assert_array_equal(np.asarray(UsdSkel.BlendShape(stage.GetPrimAtPath(targets[EMPTY])).GetOffsetsAttr().Get()), 0.0)
     assert (rep.empty_shapes, rep.sparse_points) == (1, total)
     mesh = UsdGeom.Mesh(stage.GetPrimAtPath("/Face/Head"))
     assert_allclose(np.asarray(mesh.GetPointsAttr().Get()), shapes.neutral, rtol=0, atol=1e-4)

@@ -1,0 +1,43 @@
+"""Blender (bpy 5.0.1) imports mimika's blend-shape USD (mimika.io.usd_shapes) as shape keys
+animated by the solved curves, and plays it back as ``shape_points`` then the head motion.
+
+The scene is tests/io/shapes_scene.py: six ICT expressions solved from a synthetic take, three
+frames unsolved (no weight sample), random rigid head motion. Points are compared object-local
+(the importer's Y-up to Z-up rotation and metersPerUnit scale sit on the objects above the mesh),
+so in the file's units, mm.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.testing import assert_allclose, assert_array_equal
+
+from mimika.engine.deform import apply_transforms
+from mimika.engine.solve import shape_points
+from mimika.io.usd_shapes import usd_weights, write_blendshapes
+
+from shapes_scene import BLIND, blendshape_case
+
+TOL_MM = 1e-3  # measured: 4e-5 mm on every frame
+
+
+def test_blender_plays_the_blend_shapes_and_the_head(tmp_path, blender):
+    shapes, faces, curves, H = blendshape_case()
+    rep = write_blendshapes(tmp_path / "shapes.usdc", shapes, faces, curves, head_transforms=H)
+    frames, P, rest, info = blender(rep.path, rep.rate)
+    # one shape key per shape, by its USD name (the one that moves nothing too: it is written
+    # with a zero offset, as Blender drops a blend shape without offsets), after Blender's Basis
+    assert info["shape_keys"] == ["Basis", *rep.shape_names]
+    assert "ARMATURE" in info["modifiers"]
+    ok = ~np.isnan(curves.weights[:, 0])
+    for name in rep.shape_names:  # keyed at the solved frames only
+        assert_array_equal(info["shape_key_frames"][name], curves.frames[ok])
+    assert_array_equal(frames, curves.frames)  # the scene range is the file's time codes
+    assert_allclose(rest, shapes.neutral, rtol=0, atol=TOL_MM)  # USD's vertex order is kept
+    ref = apply_transforms(shape_points(shapes, curves.weights[ok]), H[ok])
+    assert_allclose(P[ok], ref, rtol=0, atol=TOL_MM)
+    # an unsolved frame: Blender's f-curves interpolate linearly between the solved neighbours
+    # and hold before the first, as USD does (usd_weights)
+    Wu = usd_weights(curves.weights, curves.frames.astype(float))
+    blind = list(BLIND)
+    assert_allclose(P[blind], apply_transforms(shape_points(shapes, Wu[blind]), H[blind]), rtol=0, atol=TOL_MM)
