@@ -228,7 +228,13 @@ def format_usd(info: dict) -> str:
         ("frames", frames),
         ("points, faces", f"{info['points']}, {info['faces']}"),
     ]
-    if info["content"] == "UsdSkel":
+    if info["content"] == "UsdSkel" and info.get("blend_shapes"):
+        rows += [
+            ("blend shapes", f"{info['blend_shapes']} (mimika solve curves), on joint 'head'"),
+            ("head motion", "none (head space)" if info["head_travel_mm"] == 0 and info["head_turn_deg"] == 0 else
+             f"up to {info['head_travel_mm']:.1f} mm and {info['head_turn_deg']:.1f} deg from the first frame"),
+        ]
+    elif info["content"] == "UsdSkel":
         rows += [
             ("joints", f"{info['joints']} (head + {info['markers']} markers)"),
             ("influences", f"{info['influences']} per point, {info['negative_weights']} negative weights"),

@@ -12,6 +12,7 @@ Missing markers drop out of their frame's fit; nothing is filled in. docs/solve.
 
 from __future__ import annotations
 
+import argparse
 import sys
 import time
 from pathlib import Path
@@ -19,22 +20,23 @@ from pathlib import Path
 import numpy as np
 
 from mimika._atomic import check_not_input, check_output_path
-from mimika.cli.common import head_motion, note_head_transforms_beside, warn_if_not_in_rig_space
+from mimika.cli.common import add_rig_mesh_options, head_motion, note_head_transforms_beside, read_rig_mesh, warn_if_not_in_rig_space
 from mimika.cli.export_usd import load_motion
 from mimika.engine.rig import Rig
 from mimika.engine.solve import DEFAULT_SOLVE_RIDGE, DEFAULT_SOLVE_SMOOTH, DEFAULT_SOLVE_SPARSITY, solve_shapes
 from mimika.errors import RigError
 from mimika.io.curves import check_curve_names, write_curves
 from mimika.io.layout import read_layout
+from mimika.io.mesh import mesh_files
 from mimika.io.shapes import read_shapes
+from mimika.io.usd import SUFFIXES
+from mimika.io.usd_shapes import write_blendshapes
 
 __all__ = ["register", "run", "parse_bounds"]
 
 
 def parse_bounds(text: str) -> tuple[float, float]:
     """``LO:HI`` (``-inf``/``inf`` allowed) as two floats, for ``--bounds``."""
-    import argparse  # noqa: PLC0415
-
     parts = text.split(":")
     try:
         lo, hi = (float(p) for p in parts) if len(parts) == 2 else (None, None)
@@ -60,7 +62,9 @@ def register(sub) -> None:
     p.add_argument("-o", "--output", required=True, help="weight curves (.csv): Frame, Time_s, one column per shape, "
                    "Residual_mm, Markers")
     p.add_argument("--usd", metavar="OUT", help="also write the neutral mesh with UsdSkel blend shapes animated by the "
-                   "curves (.usd/.usda/.usdc), the head motion on its joint")
+                   "curves (.usd/.usda/.usdc/.usdz), the head motion on its joint")
+    p.add_argument("--mesh", help="with --usd: the rig's mesh file, for its UVs and base-colour texture")
+    add_rig_mesh_options(p)
     p.add_argument("--head-transforms", metavar="NPY", help="(F, 4, 4) head transforms (.npy, as mimika retarget writes "
                    "them): the take is in capture space")
     p.add_argument("--stabilize", action="store_true", help="remove head motion with the layout's rigid markers (needs --layout)")
@@ -74,7 +78,7 @@ def register(sub) -> None:
     p.add_argument("--sparsity", type=float, default=DEFAULT_SOLVE_SPARSITY, help="L1 weight for few active shapes "
                    f"(>= 0, needs a lower bound >= 0; default {DEFAULT_SOLVE_SPARSITY:g})")
     p.add_argument("--bounds", type=parse_bounds, default=(0.0, 1.0), metavar="LO:HI",
-                   help="bounds on every weight (default 0:1; -inf and inf allowed)")
+                   help="bounds on every weight (default 0:1; -inf and inf allowed; a negative LO as --bounds=-1:1)")
     p.add_argument("--quiet", action="store_true", help="no summary")
     p.set_defaults(func=run)
 
@@ -85,25 +89,26 @@ def run(args) -> int:
         raise RigError(f"the curves output must end in .csv, got {out.name!r}")
     outputs = [out]
     if args.usd:
-        from mimika.io.usd import SUFFIXES  # noqa: PLC0415
-
         usd = Path(args.usd)
-        if usd.suffix.lower() not in SUFFIXES or usd.suffix.lower() == ".usdz":
-            raise RigError(f"--usd must end in .usd, .usda or .usdc, got {usd.name!r}")
+        if usd.suffix.lower() not in SUFFIXES:
+            raise RigError(f"--usd must end in one of {list(SUFFIXES)}, got {usd.name!r}")
         outputs.append(usd)
     if args.layout and not args.stabilize:
         raise RigError("--layout gives --stabilize its rigid markers; add --stabilize")
     if args.neutral_frame is not None and not args.stabilize:
         raise RigError("--neutral-frame picks the head-space pose of --stabilize; add --stabilize")
-    if len({o.resolve() for o in outputs}) < len(outputs):
-        raise RigError(f"-o and --usd must be two files, got {out} twice")
-    inputs = [args.take, args.rig, args.shapes, args.layout, args.head_transforms]
+    if args.mesh and not args.usd:
+        raise RigError("--mesh gives the --usd file its UVs and texture; add --usd")
+    inputs = [args.take, args.rig, args.shapes, args.layout, args.head_transforms, *(mesh_files(args.mesh) if args.mesh else ())]
     for o in outputs:
         check_output_path(o)
         check_not_input(o, inputs)
+    if args.usd and args.mesh and usd.suffix.lower() != ".usdz":  # the texture is written beside the layer
+        check_not_input(usd.with_name(f"{usd.stem}_basecolor.png"), inputs)
     take = load_motion(args.take)
     rig = Rig.load(args.rig, labels=take.labels)
     shapes = read_shapes(args.shapes)
+    mesh = read_rig_mesh(args, RigError)
     check_curve_names(shapes.names, out)  # before the work: the CSV must be writable at the end
     take, head_T = head_motion(args, take, read_layout(args.layout) if args.layout else None, RigError)
     pos = take.positions[:, rig.order_of(take.labels)]
@@ -113,9 +118,7 @@ def run(args) -> int:
                           lower=args.bounds[0], upper=args.bounds[1])
     seconds = time.perf_counter() - t0
     if args.usd:
-        from mimika.io.usd_shapes import write_blendshapes  # noqa: PLC0415  (usd-core loads in ~0.3 s)
-
-        write_blendshapes(usd, shapes, rig.faces, curves, head_transforms=head_T)
+        write_blendshapes(usd, shapes, rig.faces, curves, head_transforms=head_T, mesh=mesh)
     write_curves(curves, out)
     if not args.quiet:
         _summary(curves, seconds, out, args.usd)

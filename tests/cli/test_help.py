@@ -6,7 +6,7 @@ import pytest
 
 from mimika.cli import COMMANDS, build_parser, main
 
-NAMES = ["run", "info", "clean", "fiducials", "retarget", "rig", "render", "export-usd", "diff"]
+NAMES = ["run", "info", "clean", "fiducials", "retarget", "rig", "render", "export-usd", "solve", "diff"]
 
 
 def test_every_command_is_registered():

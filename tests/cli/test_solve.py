@@ -1,0 +1,209 @@
+"""``mimika solve``: takes solved onto the ICT face's 53 expression shapes, from files, end to end.
+
+A take made from known weights is solved back from its CSV; the real AnimFace Jaw take,
+retargeted onto the ICT face, is solved and its curves explain the markers far better than the
+neutral does; the curves CSV reads back; bad input is one line and exit 2, and nothing is written.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose, assert_array_equal
+
+from mimika.cli import main
+from mimika.engine import ExampleShapes, Take, build_rig
+from mimika.engine.solve import marker_basis, solve_shapes
+from mimika.io import read_take, write_shapes, write_take
+from mimika.io.curves import read_curves, write_curves
+from mimika.errors import RecordError, ExportError
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "engine"))
+from _rigdata import ict_face, ict_markers  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[2]
+JAW = ROOT / "samples" / "animface" / "Jaw.c3d"
+LAYOUT = ROOT / "samples" / "animface" / "animface41.layout.toml"
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory):
+    """The ICT face as a mesh file, its 53 shapes as a --shapes file, a rig, and a take whose
+    weights are known (CSV at 4 decimals, 60 Hz, file frames from 11)."""
+    d = tmp_path_factory.mktemp("solve")
+    mesh, names, deltas = ict_face()
+    markers, _, layout = ict_markers()
+    rig = build_rig(mesh, markers, layout)
+    rig_path = rig.save(d / "ict.rig.npz")
+    shapes = ExampleShapes(mesh.vertices, deltas, names)
+    write_shapes(d / "ict.shapes.npz", shapes)
+    mesh.export(d / "ict_face.ply")
+    A = marker_basis(rig, shapes)
+    W = np.zeros((30, len(names)))
+    t = np.linspace(0, 1, 30)
+    W[:, names.index("jawOpen")] = 0.8 * np.sin(np.pi * t)
+    W[:, names.index("mouthSmile_L")] = t
+    W[:, names.index("browInnerUp_R")] = 0.5 * t ** 2
+    P = rig.rest_markers + (W @ A.T).reshape(30, -1, 3)
+    take = write_take(Take(rig.labels, P, 60.0, first_frame=11), d / "known.csv")
+    return d, rig, rig_path, shapes, W, take
+
+
+def test_help_lists_solve(capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["--help"])
+    assert exc.value.code == 0 and "solve" in capsys.readouterr().out
+
+
+def test_known_weights_come_back_from_the_files(files, capsys):
+    d, _, rig_path, shapes, W, take = files
+    out = d / "known.curves.csv"
+    assert main(["solve", str(take), "--rig", str(rig_path), "--shapes", str(d / "ict.shapes.npz"), "-o", str(out),
+                 "--ridge", "1e-9"]) == 0
+    said = capsys.readouterr().out
+    assert "solved 30 of 30 frames onto 53 shapes" in said and f"wrote {out}" in said
+    c = read_curves(out)
+    assert c.names == shapes.names and c.rate == 60.0 and c.first_frame == 11
+    assert_allclose(c.weights, W, atol=2e-3)  # the take's CSV keeps 1e-4 mm
+    assert_allclose(c.residual, 0.0, atol=1e-3)
+    assert_array_equal(c.visible, 40)
+
+
+def test_the_csv_round_trip_keeps_nan_as_empty_cells(files, tmp_path):
+    d, rig, _, shapes, W, take = files
+    P = read_take(take).positions.copy()
+    P[4] = np.nan
+    curves = solve_shapes(rig, shapes, Take(rig.labels, P, 60.0, first_frame=11))
+    out = write_curves(curves, tmp_path / "c.csv")
+    row = out.read_text().splitlines()[5].split(",")  # header, then frames 11..14, then frame 15
+    assert row[0] == "15" and set(row[2:-1]) == {""} and row[-1] == "0"
+    back = read_curves(out)
+    assert_allclose(back.weights, curves.weights, atol=5e-7)
+    assert np.isnan(back.weights[4]).all() and np.isnan(back.residual[4]) and back.visible[4] == 0
+    assert_allclose(back.residual, curves.residual, atol=5e-5)
+
+
+def test_the_real_jaw_take_on_the_ict_face(files, tmp_path, capsys):
+    """Retarget the AnimFace Jaw take onto the ICT face, then solve it onto ICT's shapes: the
+    curves put the markers far closer to the take than the neutral face does, and the jawOpen
+    curve follows the chin marker's drop, the take's expression."""
+    d, *_ = files
+    rt = tmp_path / "rt"
+    assert main(["retarget", str(JAW), "--layout", str(LAYOUT), "--target", str(d / "ict_face.ply"), "--units", "mm",
+                 "-o", str(rt), "--quiet"]) == 0
+    out = tmp_path / "jaw.csv"
+    assert main(["solve", str(rt / "Jaw.c3d"), "--rig", str(rt / "rig.npz"), "--head-transforms",
+                 str(rt / "head_transforms.npy"), "--shapes", str(d / "ict.shapes.npz"), "-o", str(out)]) == 0
+    capsys.readouterr()
+    c = read_curves(out)
+    assert c.n_frames == 1590 and np.isfinite(c.weights).all()
+    assert (c.weights >= 0).all() and (c.weights <= 1).all()
+    # against the neutral: how far the head-space markers are from rest in each frame
+    from mimika.engine import Rig, apply_transforms, invert_transforms  # noqa: PLC0415
+
+    take = read_take(rt / "Jaw.c3d")
+    rig = Rig.load(rt / "rig.npz", labels=take.labels)
+    head = apply_transforms(take.positions, invert_transforms(np.load(rt / "head_transforms.npy")))
+    still = np.sqrt(np.mean(np.sum((head[:, rig.order_of(take.labels)] - rig.rest_markers) ** 2, axis=2), axis=1))
+    moving = still > 2.0  # frames with expression
+    assert moving.sum() > 200
+    assert np.mean(c.residual[moving]) < 0.5 * np.mean(still[moving])
+    drop = -(head[:, take.index("Chin"), 1] - rig.rest_markers[rig.labels.index("Chin"), 1])  # ICT is y-up
+    assert drop.max() > 20.0
+    assert np.corrcoef(c.weights[:, c.names.index("jawOpen")], drop)[0, 1] > 0.75
+
+
+def _code(args) -> int:
+    """The CLI's exit status, whether argparse exits or the command returns."""
+    try:
+        return main(args)
+    except SystemExit as exc:
+        return exc.code
+
+
+@pytest.mark.parametrize("extra,msg", [
+    (["--bounds", "1:0"], "expected LO:HI with LO < HI"),
+    (["--bounds", "0:x"], "expected LO:HI with LO < HI"),
+    (["--ridge", "0"], "ridge must be"),
+    (["--sparsity", "0.1", "--bounds=-1:1"], "needs lower >= 0"),
+    (["--layout", str(LAYOUT)], "add --stabilize"),
+])
+def test_bad_options_are_one_line(files, tmp_path, capsys, extra, msg):
+    d, _, rig_path, _, _, take = files
+    out = tmp_path / "c.csv"
+    assert _code(["solve", str(take), "--rig", str(rig_path), "--shapes", str(d / "ict.shapes.npz"), "-o", str(out), *extra]) == 2
+    err = capsys.readouterr().err.strip()
+    assert msg in err and len(err.splitlines()) == 1 and "Traceback" not in err
+    assert not out.exists()
+
+
+def test_bad_files_are_one_line_and_write_nothing(files, tmp_path, capsys):
+    d, _, rig_path, _, _, take = files
+    shapes = str(d / "ict.shapes.npz")
+    other = tmp_path / "other.shapes.npz"
+    np.savez(other, neutral=np.zeros((10, 3)), deltas=np.ones((1, 10, 3)))
+    cases = [
+        (["-o", str(tmp_path / "c.txt")], "must end in .csv"),
+        (["-o", str(tmp_path / "c.csv"), "--usd", str(tmp_path / "c.abc")], "--usd must end in"),
+        (["-o", str(tmp_path / "c.csv"), "--mesh", str(tmp_path / "m.ply")], "add --usd"),
+        (["-o", str(take)], "overwrite"),
+        (["-o", str(tmp_path / "c.csv"), "--shapes", str(other)], "the example shapes must have the rig mesh's"),
+        (["-o", str(tmp_path / "c.csv"), "--head-transforms", str(tmp_path / "none.npy")], "none.npy"),
+    ]
+    for extra, msg in cases:
+        args = ["solve", str(take), "--rig", str(rig_path), "--shapes", shapes, *extra]
+        assert main(args) == 2, extra
+        err = capsys.readouterr().err.strip()
+        assert msg in err and len(err.splitlines()) == 1, (extra, err)
+    assert not (tmp_path / "c.csv").exists() and not (tmp_path / "c.txt").exists()
+
+
+def test_read_curves_refuses_other_files(tmp_path):
+    cases = {
+        "empty.csv": ("", "empty file"),
+        "take.csv": ("Frame,Time_s,A_X,A_Y,A_Z\n1,0,1,2,3\n", "expected a header"),
+        "ragged.csv": ("Frame,Time_s,a,Residual_mm,Markers\n1,0,0.5,0.1\n", "cells in every row"),
+        "text.csv": ("Frame,Time_s,a,Residual_mm,Markers\n1,0,x,0.1,3\n", "numbers in every cell"),
+        "skip.csv": ("Frame,Time_s,a,Residual_mm,Markers\n1,0,0.5,0.1,3\n3,0.1,0.5,0.1,3\n", "count up by one"),
+    }
+    for name, (text, msg) in cases.items():
+        (tmp_path / name).write_text(text)
+        with pytest.raises(RecordError, match=msg):
+            read_curves(tmp_path / name)
+    with pytest.raises(ExportError, match="CSV shape names"):
+        write_curves(solve_shapes(*_tiny()), tmp_path / "bad.csv")
+
+
+def _tiny():
+    mesh, names, deltas = ict_face()
+    markers, _, layout = ict_markers()
+    rig = build_rig(mesh, markers, layout)
+    shapes = ExampleShapes(mesh.vertices, deltas[:2], ("a,b", "Frame"))
+    return rig, shapes, rig.rest_markers
+
+
+def test_usd_blend_shapes_from_the_command(files, tmp_path, capsys):
+    """--usd writes UsdSkel blend shapes whose points, as UsdSkel computes them, are the shapes
+    blended by the written curves; mimika info names them and mimika diff compares them."""
+    from mimika.engine.solve import shape_points  # noqa: PLC0415
+    from mimika.io.usd import skinned_points, validate_usd  # noqa: PLC0415
+
+    d, _, rig_path, shapes, _, take = files
+    out, usd = tmp_path / "c.csv", tmp_path / "shapes.usdc"
+    assert main(["solve", str(take), "--rig", str(rig_path), "--shapes", str(d / "ict.shapes.npz"), "-o", str(out),
+                 "--usd", str(usd), "--smooth", "0.5"]) == 0
+    assert f"wrote {usd}" in capsys.readouterr().out
+    c = read_curves(out)
+    times, P = skinned_points(usd, mm=True)
+    assert_array_equal(times, c.frames)
+    assert_allclose(P, shape_points(shapes, c.weights), atol=1e-3)  # the CSV's 6 decimals against USD's floats
+    assert validate_usd(usd) == []
+    assert main(["info", str(usd)]) == 0
+    assert "blend shapes" in capsys.readouterr().out
+    again = tmp_path / "again.usdc"
+    assert main(["solve", str(take), "--rig", str(rig_path), "--shapes", str(d / "ict.shapes.npz"), "-o",
+                 str(tmp_path / "again.csv"), "--usd", str(again), "--smooth", "0.5", "--quiet"]) == 0
+    assert main(["diff", "--geometry", str(usd), str(again)]) == 0
