@@ -207,3 +207,23 @@ def test_usd_blend_shapes_from_the_command(files, tmp_path, capsys):
     assert main(["solve", str(take), "--rig", str(rig_path), "--shapes", str(d / "ict.shapes.npz"), "-o",
                  str(tmp_path / "again.csv"), "--usd", str(again), "--smooth", "0.5", "--quiet"]) == 0
     assert main(["diff", "--geometry", str(usd), str(again)]) == 0
+
+
+def test_the_ict_solve_recipe_in_solve_md_runs_as_written(tmp_path, monkeypatch, capsys):
+    """docs/solve.md's 'Try it on the bundled ICT face': the Python block and both commands, as
+    they are in the doc, from the repository root's paths."""
+    doc = (ROOT / "docs" / "solve.md").read_text()
+    tail = doc.split("<!-- tested: ict-solve-recipe -->", 1)[1]
+    py = tail.split("```python\n", 1)[1].split("```", 1)[0]
+    sh = tail.split("```sh\n", 1)[1].split("```", 1)[0].replace("\\\n", " ")
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "samples").symlink_to(ROOT / "samples")
+    exec(compile(py, "solve.md", "exec"), {})
+    for line in filter(None, (ln.strip() for ln in sh.splitlines())):
+        argv = line.split()
+        assert argv[0] == "mimika"
+        assert main(argv[1:]) == 0, line
+    out = capsys.readouterr().out
+    assert "solved 1590 of 1590 frames onto 53 shapes" in out
+    c = read_curves(tmp_path / "out" / "ict" / "jaw.curves.csv")
+    assert c.n_frames == 1590 and (tmp_path / "out" / "ict" / "jaw.shapes.usdc").is_file()
