@@ -37,7 +37,7 @@ from collections.abc import Mapping
 import numpy as np
 import scipy.linalg as sla
 
-from mimika.engine._checks import as_float, check_positive, check_whole, frozen_array, is_number, short_repr
+from mimika.engine._checks import as_float, check_positive, check_whole, frozen_array, is_number, short_repr, unique_labels
 from mimika.engine.records import ExampleShapes, Take
 from mimika.engine.rig import Rig
 from mimika.engine.train import check_shapes, marker_displacements
@@ -102,7 +102,7 @@ class ShapeCurves:
     def __post_init__(self) -> None:
         w = frozen_array(self.weights, name="shape weights", dtype=np.float64, shape=(None, len(self.names)))
         f = w.shape[0]
-        object.__setattr__(self, "names", tuple(self.names))
+        object.__setattr__(self, "names", unique_labels(self.names, name="shape names"))
         object.__setattr__(self, "weights", w)
         object.__setattr__(self, "residual", frozen_array(self.residual, name="solve residual", dtype=np.float64, shape=(f,)))
         object.__setattr__(self, "visible", frozen_array(self.visible, name="visible markers", dtype=np.int64, shape=(f,)))
@@ -145,7 +145,7 @@ def _check_params(ridge, smooth, sparsity, lower, upper) -> dict:
         "smooth": check_positive(smooth, name="smooth", error=RigError, zero=True),
         "sparsity": check_positive(sparsity, name="sparsity", error=RigError, zero=True),
     }
-    lo, hi = (float(check_bound(v, name)) for v, name in ((lower, "lower"), (upper, "upper")))
+    lo, hi = (_check_bound(v, name) for v, name in ((lower, "lower"), (upper, "upper")))
     if not lo < hi:
         raise RigError(f"the weight bounds must have lower < upper, got lower {lo:g}, upper {hi:g}")
     if p["sparsity"] > 0 and lo < 0:
@@ -154,7 +154,7 @@ def _check_params(ridge, smooth, sparsity, lower, upper) -> dict:
     return p
 
 
-def check_bound(value, name: str) -> float:
+def _check_bound(value, name: str) -> float:
     """A weight bound: a finite number, or +-inf (unbounded on that side)."""
     v = as_float(value) if is_number(value) else float("nan")
     if np.isnan(v):
@@ -174,6 +174,8 @@ def _positions(rig: Rig, data) -> tuple[np.ndarray, float | None, int]:
     m = len(rig.labels)
     if p.ndim != 3 or p.shape[1:] != (m, 3):
         raise RigError(f"marker positions must be (m, 3) or (F, m, 3) with m = {m} rig markers, got shape {np.shape(data)}")
+    if np.isinf(p).any():
+        raise RigError(f"marker positions must be finite or NaN (missing), got {int(np.isinf(p).sum())} infinite values")
     return p, None, 1
 
 

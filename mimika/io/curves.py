@@ -99,4 +99,7 @@ def read_curves(path: str | os.PathLike) -> ShapeCurves:
     if rate is not None:
         rate = next((float(round(rate, nd)) for nd in (0, 1, 2, 3) if abs(round(rate, nd) - rate) < 1e-6 * rate), rate)
     vis = np.nan_to_num(data[:, -1], nan=0.0)
-    return ShapeCurves(tuple(head[2:-2]), data[:, 2:-2], data[:, -2], vis.astype(np.int64), rate, int(frames[0]))
+    try:
+        return ShapeCurves(tuple(head[2:-2]), data[:, 2:-2], data[:, -2], vis.astype(np.int64), rate, int(frames[0]))
+    except RecordError as exc:  # duplicate or empty shape names
+        raise RecordError(f"{p}: {exc}") from None

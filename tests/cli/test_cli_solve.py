@@ -168,6 +168,7 @@ def test_read_curves_refuses_other_files(tmp_path):
         "ragged.csv": ("Frame,Time_s,a,Residual_mm,Markers\n1,0,0.5,0.1\n", "cells in every row"),
         "text.csv": ("Frame,Time_s,a,Residual_mm,Markers\n1,0,x,0.1,3\n", "numbers in every cell"),
         "skip.csv": ("Frame,Time_s,a,Residual_mm,Markers\n1,0,0.5,0.1,3\n3,0.1,0.5,0.1,3\n", "count up by one"),
+        "dup.csv": ("Frame,Time_s,a,a,Residual_mm,Markers\n1,0,0.5,0.5,0.1,3\n", "dup.csv: shape names"),
     }
     for name, (text, msg) in cases.items():
         (tmp_path / name).write_text(text)
