@@ -10,7 +10,8 @@ shapes (.npz for ``--train-shapes``): vertices, shapes and their names. For a US
 ``mimika export-usd`` or a job wrote (.usd .usda .usdc .usdz): UsdSkel or point cache, up axis,
 units, rate, frame range, points, faces, joints, influences, negative weights, the head motion on
 the root joint, markers, camera, texture (and whether it resolves) and what USD's validators
-report. A readable aligned table by default; ``--json`` prints one JSON object.
+report. For shape curves (.csv from ``mimika solve``): frames, rate, shapes, the marker residual
+and the largest weights. A readable aligned table by default; ``--json`` prints one JSON object.
 """
 
 from __future__ import annotations
@@ -30,11 +31,12 @@ from mimika.engine.train import training_summary
 from mimika.engine.weights import negative_weight_counts
 from mimika.errors import RigError, TakeFormatError
 from mimika.io import read_mesh, read_shapes, read_take
+from mimika.io.curves import is_curves_csv, read_curves
 from mimika.io.takes import TAKE_SUFFIXES
 from mimika.io.usd import SUFFIXES as USD_SUFFIXES
 from mimika.io.usd import usd_summary
 
-__all__ = ["register", "run", "take_summary", "rig_summary", "shapes_summary", "format_usd", "MESH_SUFFIXES"]
+__all__ = ["register", "run", "take_summary", "rig_summary", "shapes_summary", "curves_summary", "format_usd", "MESH_SUFFIXES"]
 
 MESH_SUFFIXES = (".obj", ".ply", ".stl", ".glb", ".gltf", ".off")
 
@@ -144,6 +146,39 @@ def format_shapes(info: dict) -> str:
         ("vertices", str(info["vertices"])),
         ("shapes", f"{info['shapes']} ({', '.join(names[:6])}{', ...' if len(names) > 6 else ''})"),
         ("largest displacement", f"{max(info['max_displacement_mm'], default=0.0):.2f} mm"),
+    ])
+
+
+def curves_summary(path: Path) -> dict:
+    """Numbers that describe a curves CSV (``mimika solve -o``): frames, rate, shapes, how many
+    frames were solved, the marker residual, and each shape's largest weight."""
+    c = read_curves(path)
+    solved = np.isfinite(c.residual)
+    r = c.residual[solved]
+    peak = np.nanmax(np.abs(c.weights[solved]), axis=0) if solved.any() else np.zeros(len(c.names))
+    return {"kind": "curves", "source": str(path), "frames": c.n_frames, "first_frame": c.first_frame,
+            "rate": c.rate, "shapes": len(c.names), "names": list(c.names), "solved_frames": int(solved.sum()),
+            "residual_rms_mm": float(np.sqrt(np.mean(r ** 2))) if r.size else math.nan,
+            "residual_max_mm": float(r.max()) if r.size else math.nan,
+            "worst_frame": int(c.first_frame + np.flatnonzero(solved)[np.argmax(r)]) if r.size else None,
+            "peak_weights": {n: float(v) for n, v in zip(c.names, peak)}}
+
+
+def format_curves(info: dict) -> str:
+    peak = info["peak_weights"]
+    top = sorted(peak, key=lambda n: -peak[n])[:5]
+    rate = "unknown (one frame)" if info["rate"] is None else f"{info['rate']:g} Hz"
+    res = ("none solved" if info["worst_frame"] is None else
+           f"RMS {info['residual_rms_mm']:.3f} mm, worst {info['residual_max_mm']:.3f} mm at frame {info['worst_frame']}")
+    return _table([
+        ("file", info["source"]),
+        ("content", "shape weight curves (mimika solve)"),
+        ("frames", f"{info['frames']} ({info['first_frame']}..{info['first_frame'] + info['frames'] - 1}), "
+                   f"{info['solved_frames']} solved"),
+        ("rate", rate),
+        ("shapes", f"{info['shapes']} ({', '.join(info['names'][:6])}{', ...' if info['shapes'] > 6 else ''})"),
+        ("marker residual", res),
+        ("largest weights", ", ".join(f"{n} {peak[n]:.2f}" for n in top)),
     ])
 
 
@@ -302,6 +337,9 @@ def run(args) -> int:
     elif path.suffix.lower() in MESH_SUFFIXES:
         info = _mesh_info(path)
         text = format_mesh(info)
+    elif path.suffix.lower() == ".csv" and is_curves_csv(path):
+        info = curves_summary(path)
+        text = format_curves(info)
     elif path.suffix.lower() == ".npz":
         try:
             rig = Rig.load(path)

@@ -29,7 +29,7 @@ from mimika._atomic import atomic_open
 from mimika.engine.solve import ShapeCurves
 from mimika.errors import ExportError, RecordError
 
-__all__ = ["FIXED_COLUMNS", "check_curve_names", "read_curves", "write_curves"]
+__all__ = ["FIXED_COLUMNS", "check_curve_names", "is_curves_csv", "read_curves", "write_curves"]
 
 #: Columns besides the shapes': two before them, two after.
 FIXED_COLUMNS = ("Frame", "Time_s", "Residual_mm", "Markers")
@@ -60,6 +60,16 @@ def write_curves(curves: ShapeCurves, path: str | os.PathLike, *, decimals: int 
         fh.write(header + "\n")
         fh.write(body)
     return p
+
+
+def is_curves_csv(path: str | os.PathLike) -> bool:
+    """True when the file's first line is a curves header (``Frame,Time_s,...,Residual_mm,Markers``)."""
+    try:
+        with open(path, encoding="utf-8-sig", errors="replace") as fh:
+            head = [h.strip() for h in fh.readline().split(",")]
+    except OSError:
+        return False
+    return len(head) >= 5 and tuple(head[:2]) == FIXED_COLUMNS[:2] and tuple(head[-2:]) == FIXED_COLUMNS[2:]
 
 
 def read_curves(path: str | os.PathLike) -> ShapeCurves:

@@ -228,3 +228,24 @@ def test_the_ict_solve_recipe_in_solve_md_runs_as_written(tmp_path, monkeypatch,
     assert "solved 1590 of 1590 frames onto 53 shapes" in out
     c = read_curves(tmp_path / "out" / "ict" / "jaw.curves.csv")
     assert c.n_frames == 1590 and (tmp_path / "out" / "ict" / "jaw.shapes.usdc").is_file()
+
+
+def test_info_reads_a_curves_csv(files, tmp_path, capsys):
+    import json  # noqa: PLC0415
+
+    d, rig, _, shapes, W, take = files
+    P = read_take(take).positions.copy()
+    P[2] = np.nan
+    curves = solve_shapes(rig, shapes, Take(rig.labels, P, 60.0, first_frame=11))
+    out = write_curves(curves, tmp_path / "c.csv")
+    assert main(["info", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "shape weight curves" in text and "30 (11..40), 29 solved" in text and "60 Hz" in text
+    assert main(["info", str(out), "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert info["kind"] == "curves" and info["shapes"] == 53 and info["solved_frames"] == 29
+    ok = np.isfinite(curves.residual)
+    assert_allclose(info["residual_rms_mm"], np.sqrt(np.mean(curves.residual[ok] ** 2)), atol=1e-4)
+    assert_allclose(info["peak_weights"]["mouthSmile_L"], np.nanmax(curves.weights[:, shapes.names.index("mouthSmile_L")]), atol=1e-6)
+    # a take CSV is still a take
+    assert main(["info", str(take)]) == 0 and "markers" in capsys.readouterr().out
