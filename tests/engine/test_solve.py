@@ -189,6 +189,11 @@ def test_missing_markers_drop_out_and_empty_frames_are_nan(ict):
     assert np.isnan(c.weights[7]).all() and np.isnan(c.residual[7])
     keep = np.arange(12) != 7
     np.testing.assert_allclose(c.weights[keep], W[keep], atol=1e-4)
+    # the residual is the RMS over the markers a frame used
+    noisy = P + np.random.default_rng(23).normal(0.0, 0.5, P.shape)
+    c = solve_shapes(rig, shapes, noisy)
+    r = (c.weights[3] @ A.T).reshape(-1, 3) + rig.rest_markers - noisy[3]
+    np.testing.assert_allclose(c.residual[3], np.sqrt(np.nanmean(np.sum(r ** 2, axis=1))), rtol=1e-12)
     # with smoothing the empty frame still comes out NaN, never a value from its neighbours
     assert np.isnan(solve_shapes(rig, shapes, P, smooth=1.0).weights[7]).all()
 
