@@ -43,6 +43,18 @@ def _size(n: int) -> str:
     return f"{n} B"  # pragma: no cover
 
 
+def _solve_line(sv: dict) -> str:
+    """The unit's solve onto its target's shapes (docs/solve.md), in one line."""
+    if "skipped" in sv:
+        return f"not solved: {sv['skipped']} (the curves and the blend-shape USD are made for targets with shapes)"
+    line = (f"solved {sv['solved_frames']} of {sv['frames']} frames onto {sv['shapes']} shapes of `{sv['shapes_file']}` "
+            f"(ridge {_g(sv['ridge'])}, smooth {_g(sv['smooth'])}, sparsity {_g(sv['sparsity'])}, bounds {sv['bounds']})")
+    if sv["residual_rms_mm"] is not None:
+        line += (f": marker residual RMS {sv['residual_rms_mm']:.3f} mm, worst {sv['worst_mm']:.3f} mm at frame "
+                 f"{sv['worst_frame']}; {sv['active_per_frame']:.1f} shapes active per frame (|w| > 0.001)")
+    return line
+
+
 def _blocks(job: JobSpec, results: dict[str, UnitResult]) -> list[tuple]:
     """The report as a list of blocks: ("h", level, text), ("p", text), ("list", items),
     ("table", header, rows), ("img", rel, caption), ("files", rows)."""
@@ -105,6 +117,10 @@ def _blocks(job: JobSpec, results: dict[str, UnitResult]) -> list[tuple]:
                          + (f", {fo['not_judged']} frame{'s' * (fo['not_judged'] != 1)} not judged (missing markers)"
                             if fo.get("not_judged") else ""))
         out.append(("list", items))
+        sv = s.get("solve")
+        if sv:
+            out.append(("h", 3, "Blend-shape solve"))
+            out.append(("list", [_solve_line(sv)]))
         out.append(("h", 3, "Fiducials on the target"))
         out.append(("p", f"{len(s['fiducials'])} fiducials, {s['fiducials_source']}."))
         out.append(("table", ("fiducial", "x mm", "y mm", "z mm"), [(n, *p) for n, p in s["fiducials"].items()]))

@@ -19,15 +19,19 @@ import tomllib
 from dataclasses import asdict, dataclass, field
 from pathlib import Path, PurePosixPath
 
+import numpy as np
+
 from mimika import __version__
-from mimika.engine._checks import TYPE_NAMES, as_float, check_regulariser, kind_name
+from mimika.engine._checks import TYPE_NAMES, as_float, check_positive, check_regulariser, kind_name
 from mimika.engine.build import RIG_OPTION_NAMES, RIG_OPTIONS, check_rig_options, unused_six_options
-from mimika.engine.train import DEFAULT_TRAIN_RIDGE, MIN_TRAIN_RIDGE
+from mimika.engine.solve import DEFAULT_SOLVE_RIDGE, DEFAULT_SOLVE_SMOOTH, DEFAULT_SOLVE_SPARSITY, check_bound
+from mimika.engine.train import DEFAULT_TRAIN_RIDGE, MIN_TRAIN_RIDGE, NEUTRAL_TOL_MM
 from mimika.errors import JobError, MimikaError, OutputError, RenderError
 from mimika.frames import FrameRange
 from mimika.engine.filters import check_lowpass_cutoff, check_resample_rate, resampled_frames
-from mimika.io import read_layout, read_mesh, read_take
+from mimika.io import read_layout, read_mesh, read_shapes, read_take
 from mimika.io.c3d import check_c3d_frames
+from mimika.io.curves import check_curve_names
 from mimika.io.mesh import check_head_size, mesh_files
 from mimika.io.usd import SUFFIXES as USD_SUFFIXES
 from mimika.render.camera import parse_camera
@@ -47,6 +51,8 @@ __all__ = [
     "contained_path",
     "canonical_hash",
     "DEFAULT_PATHS",
+    "SOLVE_DEFAULTS",
+    "texture_beside",
 ]
 
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
@@ -59,7 +65,14 @@ DEFAULT_PATHS = {
     "usd": "{unit}/{take}_{target}.usdc",
     "take": "{unit}/{take}_{target}.retargeted.c3d",
     "rig": "{unit}/{target}.rig.npz",
+    "curves": "{unit}/{take}_{target}.curves.csv",
+    "shapes_usd": "{unit}/{take}_{target}.shapes.usdc",
 }
+
+#: A target's ``[target.solve]`` options and their defaults (solve_shapes' keywords: ``bounds``
+#: gives ``lower`` and ``upper``).
+SOLVE_DEFAULTS = (("ridge", DEFAULT_SOLVE_RIDGE), ("smooth", DEFAULT_SOLVE_SMOOTH), ("sparsity", DEFAULT_SOLVE_SPARSITY),
+                  ("lower", 0.0), ("upper", 1.0))
 
 
 # ---------------------------------------------------------------------------- records
@@ -86,7 +99,9 @@ class TargetSpec:
     that the rig is trained on (:func:`mimika.engine.train_rig`, ridge ``train_ridge``, weights kept
     >= 0 when ``train_nonnegative``), or None; ``rig`` the :func:`mimika.engine.build_rig`
     options its ``rig`` table sets to other than their defaults (``(keyword, value)`` pairs, checked;
-    empty: the defaults)."""
+    empty: the defaults); ``shapes`` the blendshape rig (``.npz``, :func:`mimika.io.read_shapes`) the
+    unit's take is solved onto (:func:`mimika.engine.solve.solve_shapes`), or None; ``solve`` its
+    options, checked, every one of :data:`SOLVE_DEFAULTS` (``(keyword, value)`` pairs)."""
 
     name: str
     mesh: Path
@@ -98,6 +113,8 @@ class TargetSpec:
     train_ridge: float = DEFAULT_TRAIN_RIDGE
     train_nonnegative: bool = False
     rig: tuple[tuple[str, object], ...] = ()
+    shapes: Path | None = None
+    solve: tuple[tuple[str, float], ...] = SOLVE_DEFAULTS
 
 
 @dataclass(frozen=True, slots=True)
@@ -139,7 +156,8 @@ class TakeOutSpec:
 class JobSpec:
     """A validated job file. ``neutral_frame``: one file frame number for every take, or
     ``(take stem, frame)`` pairs for the takes that set their own (the others: their first
-    frame), or None; :meth:`neutral_frame_of` gives a take's."""
+    frame), or None; :meth:`neutral_frame_of` gives a take's. ``curves`` and ``shapes_usd``: the
+    path templates of the solve's outputs (made for the targets with ``shapes`` only), or None."""
 
     source: Path
     name: str
@@ -156,6 +174,8 @@ class JobSpec:
     take_out: TakeOutSpec | None
     rig: str | None
     report: bool
+    curves: str | None = None
+    shapes_usd: str | None = None
 
     def neutral_frame_of(self, take: Path) -> int | None:
         """The file frame number of ``take``'s neutral pose, or None (its first frame)."""
@@ -355,6 +375,34 @@ def _rig_options(raw: dict, where: str) -> tuple[tuple[str, object], ...]:
     return tuple((kw, checked[kw]) for kw in RIG_KEYS.values() if kw in given and checked[kw] != RIG_OPTIONS[kw])
 
 
+def _solve_options(raw: dict, where: str) -> tuple[tuple[str, float], ...]:
+    """A target's ``solve`` table as solve_shapes' keywords, checked as solve_shapes checks them
+    (before any unit runs); every option, the defaults filled in."""
+    t = _Table(raw, where)
+    opts = dict(SOLVE_DEFAULTS)
+    for k, zero in (("ridge", False), ("smooth", True), ("sparsity", True)):
+        v = t.get(k, (int, float))
+        if v is not None:
+            opts[k] = check_positive(v, name=t.key(k), error=JobError, zero=zero)
+    b = t.get("bounds", (list,), what="[lo, hi] (numbers, -inf and inf allowed)")
+    if b is not None:
+        if len(b) != 2:
+            raise JobError(f"{t.key('bounds')}: expected [lo, hi] (numbers, -inf and inf allowed), got {_show(b)}")
+        for side, v in zip(("lo", "hi"), b):
+            try:
+                check_bound(v if not isinstance(v, bool) else None, f"{t.key('bounds')} {side}")
+            except MimikaError as exc:
+                raise JobError(str(exc)) from None
+        opts["lower"], opts["upper"] = as_float(b[0]), as_float(b[1])
+        if not opts["lower"] < opts["upper"]:
+            raise JobError(f"{t.key('bounds')}: expected lo < hi, got {_show(b)}")
+    if opts["sparsity"] > 0 and opts["lower"] < 0:
+        raise JobError(f"{t.key('sparsity')}: an L1 term on the weights needs a lower bound >= 0, got bounds "
+                       f"[{opts['lower']:g}, {opts['upper']:g}]")
+    t.done()
+    return tuple((k, float(opts[k])) for k, _ in SOLVE_DEFAULTS)
+
+
 def _targets(raw, base: Path) -> tuple[TargetSpec, ...]:
     if raw is None:
         raise JobError("target: expected at least one [[target]] table with a mesh, got nothing (the key is required)")
@@ -391,8 +439,17 @@ def _targets(raw, base: Path) -> tuple[TargetSpec, ...]:
                            "the scan's vertices, so the example shapes would no longer match), got preprocess = true")
         rig = _rig_options(t.get("rig", (dict,), {}, what="a table of rig options (" + ", ".join(RIG_KEYS) + ")"),
                            t.key("rig"))
+        solve_s = t.get("shapes", (str,), what="a blendshape-rig .npz path")
+        solve_shapes = None if solve_s is None else _input_file(base, solve_s, t.key("shapes"))
+        if solve_shapes is not None and pre:
+            raise JobError(f"{t.key('shapes')}: expected preprocess = false beside it (preprocessing renumbers "
+                           "the scan's vertices, so the shapes would no longer match), got preprocess = true")
+        solve_raw = t.get("solve", (dict,), what="a table of solve options (ridge, smooth, sparsity, bounds)")
+        if solve_raw is not None and solve_shapes is None:
+            raise JobError(f"{t.key('solve')}: expected shapes beside it (the blendshape rig to solve onto), got solve alone")
+        solve = _solve_options(solve_raw or {}, t.key("solve"))
         t.done()
-        out.append(TargetSpec(name, mesh, units, scale, pre, fid, shapes, ridge, nonneg, rig))
+        out.append(TargetSpec(name, mesh, units, scale, pre, fid, shapes, ridge, nonneg, rig, solve_shapes, solve))
     names = [x.name for x in out]
     dup = sorted({n for n in names if names.count(n) > 1})
     if dup:
@@ -494,6 +551,22 @@ def _outputs(raw, base: Path) -> dict:
     rg = t.get("rig", (bool, str), False, what="true, false or an .npz path")
     if rg is not False:
         res["rig"] = DEFAULT_PATHS["rig"] if rg is True else _template(_Table({"rig": rg}, "output"), "rig", "", (".npz",))
+    cv = t.get("curves", (bool, str), False, what="true, false or a .csv path")
+    if cv is not False:
+        res["curves"] = DEFAULT_PATHS["curves"] if cv is True else _template(_Table({"curves": cv}, "output"), "curves", "", (".csv",))
+    su = t.get("shapes_usd", (dict, bool), False, what="a table or true/false")
+    if su is not False:
+        st = _Table({} if su is True else su, "output.shapes_usd")
+        path = _template(st, "path", DEFAULT_PATHS["shapes_usd"], USD_SUFFIXES)
+        fmt = st.get("format", (str,))
+        if fmt is not None:
+            kinds = [x[1:] for x in USD_SUFFIXES]
+            if fmt not in kinds:
+                raise JobError(f"output.shapes_usd.format: expected one of {', '.join(kinds)}, got {fmt!r}")
+            _same_format(st, path, fmt)
+            path = path.rsplit(".", 1)[0] + "." + fmt
+        st.done()
+        res["shapes_usd"] = path
     res["report"] = t.get("report", (bool,), True)
     t.done()
     return res
@@ -546,9 +619,15 @@ def parse_job(data: dict, source: Path, *, output: str | os.PathLike | None = No
     g.done()
     outs = _outputs(top.get("output", (dict,)), base)
     top.done()
+    for kind in ("curves", "shapes_usd"):  # made for the targets with shapes; for none, a mistake
+        if kind in outs and not any(t.shapes is not None for t in targets):
+            raise JobError(f"output.{kind}: expected a [[target]] with shapes (the blendshape rig to solve onto), got none")
+    for i, t in enumerate(targets):
+        if t.shapes is not None and "curves" not in outs and "shapes_usd" not in outs:
+            raise JobError(f"target[{i}].shapes: expected [output] curves or shapes_usd to solve onto them, got neither")
     return JobSpec(source.resolve(), name, out_dir, takes, layout, neutral, cleanup, targets, tuple(gains),
                    outs.get("frames"), outs.get("movie"), outs.get("usd"), outs.get("take"), outs.get("rig"),
-                   outs["report"])
+                   outs["report"], outs.get("curves"), outs.get("shapes_usd"))
 
 
 def load_job(path: str | os.PathLike, *, output: str | os.PathLike | None = None) -> JobSpec:
@@ -612,7 +691,7 @@ def check_job_inputs(job: JobSpec) -> None:
     lights_file = () if job.frames is None or job.frames.lights_file is None else (job.frames.lights_file,)
     inputs = {Path(x).resolve() for x in (*job.takes, job.layout, job.source, *lights_file)}
     for i, t in enumerate(job.targets):
-        inputs |= {Path(x).resolve() for x in (*mesh_files(t.mesh), t.fiducials, t.train_shapes) if x is not None}
+        inputs |= {Path(x).resolve() for x in (*mesh_files(t.mesh), t.fiducials, t.train_shapes, t.shapes) if x is not None}
         try:  # the units: a wrong one fails every unit of the target, so say it before any starts
             mesh = read_mesh(t.mesh, units=t.units, scale=t.scale)
         except (MimikaError, OSError):
@@ -622,12 +701,17 @@ def check_job_inputs(job: JobSpec) -> None:
                 check_head_size(mesh, t.mesh, what="target scan", fix=f"check target[{i}].units or target[{i}].scale")
             except MimikaError as exc:
                 raise JobError(f"target[{i}].mesh: {exc}") from None
+        if t.shapes is not None:
+            _check_solve_shapes(job, t, i, mesh)
     for u in units:
         for kind, rel in u.paths:
-            out = (job.output / rel).resolve()
-            if out in inputs:
-                key = f"output.{kind}" + (".path" if kind in ("frames", "usd", "take") else "")
-                raise JobError(f"{key}: expected an output path, got {rel!r}, which is the input {str(out)!r}")
+            key = f"output.{kind}" + (".path" if kind in _TABLE_KINDS else "")
+            beside = (texture_beside(rel),) if kind in ("usd", "shapes_usd") and not rel.lower().endswith(".usdz") else ()
+            for r in (rel, *beside):
+                out = (job.output / r).resolve()
+                if out in inputs:
+                    raise JobError(f"{key}: expected an output path, got {r!r}{' (its texture)' if r != rel else ''}, "
+                                   f"which is the input {str(out)!r}")
         folder = (job.output / u.name).resolve()
         inside = sorted(str(p) for p in inputs if folder in p.parents)
         if inside:
@@ -671,6 +755,42 @@ def check_job_inputs(job: JobSpec) -> None:
                                f"({t.name}), got {job.frames.frames}")
 
 
+def _check_solve_shapes(job: JobSpec, t: TargetSpec, i: int, mesh) -> None:
+    """A target's ``shapes``, before any unit: they read, their names fit the curves CSV, and
+    (where the mesh reads) they are the mesh's vertices, as solve_shapes will check them."""
+    key = f"target[{i}].shapes"
+    try:
+        shapes = read_shapes(t.shapes)
+    except (MimikaError, OSError) as exc:
+        raise JobError(f"{key}: {exc}") from None
+    if job.curves is not None:
+        try:
+            check_curve_names(shapes.names, t.shapes)
+        except MimikaError as exc:
+            raise JobError(f"{key}: {exc}") from None
+    if mesh is None:
+        return
+    n = len(mesh.vertices)
+    if shapes.neutral.shape[0] != n:
+        raise JobError(f"{key}: expected the shapes of the target mesh's {n} vertices, got {shapes.neutral.shape[0]}")
+    gap = np.linalg.norm(shapes.neutral - np.asarray(mesh.vertices, dtype=np.float64), axis=1)
+    worst = int(np.argmax(gap)) if n else 0
+    if n and gap[worst] > NEUTRAL_TOL_MM:
+        raise JobError(f"{key}: expected a neutral that is the target mesh as the job reads it (same vertex order, mm, within "
+                       f"{NEUTRAL_TOL_MM} mm), got {gap[worst]:.4g} mm apart at vertex {worst}")
+
+
+#: Output kinds given as a table, whose path is the table's ``path`` key.
+_TABLE_KINDS = ("frames", "usd", "take", "shapes_usd")
+
+
+def texture_beside(rel: str) -> str:
+    """The base-colour texture a ``.usd``/``.usda``/``.usdc`` output at ``rel`` writes beside itself
+    (when the target has one): ``<stem>_basecolor.png``."""
+    p = PurePosixPath(rel)
+    return (p.parent / f"{p.stem}_basecolor.png").as_posix()
+
+
 def job_units(job: JobSpec) -> tuple[Unit, ...]:
     """The (take x target) units of a job, in take order then target order, paths checked.
 
@@ -685,22 +805,27 @@ def job_units(job: JobSpec) -> tuple[Unit, ...]:
         raise JobError(f"job.takes: expected takes with distinct file names (they name the outputs), got {dup[0]!r} "
                        "more than once")
     kinds = {"frames": job.frames and job.frames.path, "movie": job.movie, "usd": job.usd and job.usd.path,
-             "take": job.take_out and job.take_out.path, "rig": job.rig}
+             "take": job.take_out and job.take_out.path, "rig": job.rig, "curves": job.curves, "shapes_usd": job.shapes_usd}
     for take in job.takes:
         for target in job.targets:
             uname = f"{take.stem}_{target.name}"
             paths = []
             for kind, tmpl in kinds.items():
-                if not tmpl:
-                    continue
+                if not tmpl or (kind in ("curves", "shapes_usd") and target.shapes is None):
+                    continue  # the solve's outputs: only for a target with shapes to solve onto
                 rel = tmpl.format(unit=uname, take=take.stem, target=target.name)
-                key = f"output.{kind}" + (".path" if kind in ("frames", "usd", "take") else "")
+                key = f"output.{kind}" + (".path" if kind in _TABLE_KINDS else "")
                 contained_path(job.output, rel, key)
                 probe = rel.replace("#", "0")
                 if probe in used:
                     raise JobError(f"{key}: expected a distinct path per unit (use {{unit}}, {{take}} or {{target}}), "
                                    f"got {rel!r} for two outputs")
                 used[probe] = uname
+                if kind in ("usd", "shapes_usd") and not rel.lower().endswith(".usdz"):  # its texture, beside it
+                    tex = texture_beside(rel)
+                    if tex in used:
+                        raise JobError(f"{key}: expected a path whose texture ({tex!r}) is no other output, got {rel!r}")
+                    used[tex] = uname
                 paths.append((kind, rel))
             contained_path(job.output, f"{uname}/manifest.json", "unit folder")
             units.append(Unit(uname, take, target, job, tuple(paths)))

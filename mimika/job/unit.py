@@ -4,7 +4,8 @@ the target rig, and write what the job asks for, redoing only what the manifest 
 Pipeline (METHOD.md §10, §9, §5-8, §11): read take, layout and mesh -> fill gaps (``max_gap``)
 -> low-pass -> resample -> stabilisation report -> target fiducials (given or found, §3) ->
 :func:`~mimika.engine.retarget.retarget` (stabilise, warp, Eq. 2, Jacobian, gains, rig) ->
-outputs: rig ``.npz``, retargeted take, UsdSkel, frames (PNG/EXR), movie, report plots.
+outputs: rig ``.npz``, retargeted take, UsdSkel, the solve onto the target's shapes (shape curves
+CSV, UsdSkel blend shapes; docs/solve.md), frames (PNG/EXR), movie, report plots.
 
 Every output is written atomically and recorded in the unit's manifest as soon as it is done,
 so a run killed at any point resumes where it stopped; the computation before the outputs is
@@ -28,18 +29,21 @@ from mimika.engine.fiducials import find_fiducials
 from mimika.engine.folds import FOLD_REPORT_MM2, turned_faces
 from mimika.engine.missing import fill_missing_displacements
 from mimika.engine.retarget import retarget
+from mimika.engine.solve import solve_shapes
 from mimika.engine.train import train_rig, training_summary
 from mimika.errors import JobError, MimikaWarning
 from mimika.io import read_take, write_take
 from mimika.io.c3d import read_c3d_extras
+from mimika.io.curves import write_curves
 from mimika.io.fiducials import load_fiducial_template, read_fiducials, write_fiducials, write_preview
 from mimika.io.layout import read_layout
 from mimika.io.mesh import read_mesh
 from mimika.io.shapes import read_shapes
 from mimika.io.usd import write_skel
+from mimika.io.usd_shapes import write_blendshapes
 from mimika.job import plots
 from mimika.job.manifest import Manifest, is_fresh, read_manifest, sha256_file
-from mimika.job.spec import Unit, canonical_hash
+from mimika.job.spec import Unit, canonical_hash, texture_beside
 from mimika.render.camera import frame_bounds, parse_camera
 from mimika.render.images import read_png, write_exr, write_png
 from mimika.render.lights import DEFAULT_LIGHTS, lights_record
@@ -83,7 +87,9 @@ class UnitResult:
 
 # ---------------------------------------------------------------------------- hashes and keys
 def unit_inputs(unit: Unit) -> dict:
-    """sha256 of each input file of ``unit``: take, layout, mesh (and its sidecar), fiducials."""
+    """sha256 of each input file of ``unit``: take, layout, mesh (and its sidecar), fiducials,
+    train_shapes, and the shapes to solve onto when the unit solves (only its solve outputs' keys
+    hash those: :func:`_common` leaves them out)."""
     files = {"take": unit.take, "layout": unit.job.layout, "mesh": unit.target.mesh}
     sidecar = unit.target.mesh.with_suffix(".mimika.toml")
     if sidecar.is_file():
@@ -92,6 +98,8 @@ def unit_inputs(unit: Unit) -> dict:
         files["fiducials"] = unit.target.fiducials
     if unit.target.train_shapes is not None:
         files["train_shapes"] = unit.target.train_shapes
+    if solves(unit):
+        files["shapes"] = unit.target.shapes
     return {k: {"path": str(p), "sha256": sha256_file(p)} for k, p in files.items()}
 
 
@@ -104,8 +112,23 @@ def _common(unit: Unit, inputs: dict) -> dict:
         target["train_nonnegative"] = unit.target.train_nonnegative
     if unit.target.rig:  # likewise: jobs without a rig table keep their keys
         target["rig"] = dict(unit.target.rig)
-    return {"inputs": {k: v["sha256"] for k, v in inputs.items()}, "cleanup": j.cleanup, "neutral_frame": j.neutral_frame_of(unit.take),
+    return {"inputs": {k: v["sha256"] for k, v in inputs.items() if k != "shapes"}, "cleanup": j.cleanup, "neutral_frame": j.neutral_frame_of(unit.take),
             "target": target, "gains": j.gains, "version": __version__}
+
+
+def solves(unit: Unit) -> bool:
+    """Whether the unit solves its take onto its target's shapes: the target has ``shapes`` and
+    the job asks for the curves or the blend-shape USD (docs/jobs.md)."""
+    return unit.target.shapes is not None and bool(unit.path("curves") or unit.path("shapes_usd"))
+
+
+def _solve_settings(unit: Unit, inputs: dict) -> dict | None:
+    """What the solve's outputs depend on beyond the retargeted take (:func:`_common`): the
+    shapes file's content and the solve options (every one, so restating a default changes nothing)."""
+    if not solves(unit):
+        return None
+    sha = inputs["shapes"]["sha256"] if "shapes" in inputs else None
+    return {"shapes": sha, "options": dict(unit.target.solve)}
 
 
 def _frames_settings(frames) -> dict | None:
@@ -141,13 +164,21 @@ def unit_keys(unit: Unit, inputs: dict) -> dict[str, str]:
         "movie": canonical_hash([c, "movie", frames]),
         "plot": canonical_hash([c, "plot", frames]),
     }
+    solve = _solve_settings(unit, inputs)
+    if solve is not None:  # only then: jobs without a solve keep their keys
+        keys["curves"] = canonical_hash([c, "curves", solve])
+        keys["shapes_usd"] = canonical_hash([c, "shapes_usd", solve, unit.path("shapes_usd")])
     return keys
 
 
 def plan_key(unit: Unit, inputs: dict) -> str:
     """A hash of everything the unit's outputs depend on (inputs, settings, paths, version)."""
-    return canonical_hash([_common(unit, inputs), unit.paths, _frames_settings(unit.job.frames), unit.job.usd, unit.job.take_out,
-                           unit.job.report])
+    parts = [_common(unit, inputs), unit.paths, _frames_settings(unit.job.frames), unit.job.usd, unit.job.take_out,
+             unit.job.report]
+    solve = _solve_settings(unit, inputs)
+    if solve is not None:  # likewise: a job without a solve keeps its plan key
+        parts.append(solve)
+    return canonical_hash(parts)
 
 
 def up_to_date(unit: Unit) -> bool:
@@ -295,6 +326,13 @@ def run_unit(unit: Unit, *, force: bool = False, progress: Callable[[str, int], 
         notes.append(f"eq8: {miss.n_filled} samples still missing after gap filling took their marker-mesh "
                      "neighbours' displacement (METHOD.md §10)")
 
+    # ---- the solve onto the target's blendshapes (docs/solve.md): the head-space retargeted take,
+    # as the take output holds it (markers still missing drop out of their frame's fit: nothing filled)
+    shapes = curves = None
+    if solves(unit):
+        shapes = read_shapes(tgt.shapes)
+        curves = solve_shapes(rig, shapes, res.take, **dict(tgt.solve))
+
     # ---- what to do
     frames: list[int] = []
     frame_paths: list[tuple[int, str, str | None]] = []
@@ -315,14 +353,15 @@ def run_unit(unit: Unit, *, force: bool = False, progress: Callable[[str, int], 
         stale = [p for p in (png, exr) if p is not None and need(p, keys["frame"])]
         if stale:
             todo_frames.append((f, png if png in stale else None, exr if exr in stale else None))
-    simple = [(k, unit.path(k)) for k in ("rig", "take", "usd") if unit.path(k)]
+    simple = [(k, unit.path(k)) for k in ("rig", "take", "usd", "curves", "shapes_usd") if unit.path(k)]
     todo_simple = [(k, p) for k, p in simple if need(p, keys[k])]
-    usd_rel = unit.path("usd")
-    if usd_rel and not usd_rel.endswith(".usdz") and "mimika_texture" in mesh.metadata and "mimika_uv" in mesh.metadata:
-        # write_skel writes the texture beside a .usda/.usdc: part of the USD output
-        tex_rel = (Path(usd_rel).parent / f"{Path(usd_rel).stem}_basecolor.png").as_posix()
-        if need(tex_rel, keys["usd"]) and ("usd", usd_rel) not in todo_simple:
-            todo_simple.append(("usd", usd_rel))
+    for kind in ("usd", "shapes_usd"):
+        usd_rel = unit.path(kind)
+        if usd_rel and not usd_rel.endswith(".usdz") and "mimika_texture" in mesh.metadata and "mimika_uv" in mesh.metadata:
+            # write_skel and write_blendshapes write the texture beside a .usda/.usdc: part of that output
+            tex_rel = texture_beside(usd_rel)
+            if need(tex_rel, keys[kind]) and (kind, usd_rel) not in todo_simple:
+                todo_simple.append((kind, usd_rel))
     movie = unit.path("movie")
     if movie and ffmpeg_path() is None:
         notes.append(f"movie: {FFMPEG_MISSING}")
@@ -349,14 +388,19 @@ def run_unit(unit: Unit, *, force: bool = False, progress: Callable[[str, int], 
             rig.save(p)
         elif kind == "take":
             write_take(out_take, p, extras=extras)
+        elif kind == "curves":
+            write_curves(curves, p)
         else:
-            rep = write_skel(p, rig, pos_rig, labels=rig.labels, rate=res.take.rate, start_frame=res.take.first_frame,
-                             head_transforms=H, max_influences=job.usd.max_influences,
-                             point_cache=job.usd.point_cache, mesh=mesh)
+            if kind == "usd":
+                rep = write_skel(p, rig, pos_rig, labels=rig.labels, rate=res.take.rate, start_frame=res.take.first_frame,
+                                 head_transforms=H, max_influences=job.usd.max_influences,
+                                 point_cache=job.usd.point_cache, mesh=mesh)
+            else:  # the blend shapes animated by the curves, the head motion on its joint as for [output.usd]
+                rep = write_blendshapes(p, shapes, rig.faces, curves, head_transforms=H, mesh=mesh)
             if rep.texture is not None:
                 trel = Path(rep.texture).resolve().relative_to(root.resolve()).as_posix()
                 planned.add(trel)
-                man.add(trel, "texture", keys["usd"], save=False)
+                man.add(trel, "texture", keys[kind], save=False)
                 written.append(trel)  # rewritten with the USD: counted as written
         done(rel, kind, keys[kind])
     if todo_fid:
@@ -438,12 +482,33 @@ def run_unit(unit: Unit, *, force: bool = False, progress: Callable[[str, int], 
         "rig": _json_safe({k: rig.provenance.get(k) for k in ("counts",)}),
         "folds": _fold_summary(turned_faces(rig, pos_rig, frame_numbers=res.take.frames)),
         **({} if fr_spec is None else {"lights": lights_record(fr_spec.lights)}),  # the frames' key, fill, rim
+        **({} if not (job.curves or job.shapes_usd) else {"solve": _solve_summary(unit, curves)}),
         "head_space": head_space,
         "notes": notes,
     }
     man.finish(_json_safe(summary))
     return UnitResult(unit.name, True, "", tuple(written), tuple(kept), tuple(removed), tuple(notes),
                       time.perf_counter() - t0)
+
+
+def _solve_summary(unit: Unit, curves) -> dict:
+    """The report's line on the solve (as ``mimika solve`` prints it), or why the unit has none."""
+    if curves is None:
+        return {"skipped": f"target {unit.target.name} has no shapes"}
+    w, r = curves.weights, curves.residual
+    ok = np.isfinite(r)
+    worst = int(np.nanargmax(r)) if ok.any() else None
+    p = curves.parameters
+    return {
+        "shapes_file": Path(unit.target.shapes).name, "shapes": len(curves.names), "frames": curves.n_frames,
+        "solved_frames": int(ok.sum()),
+        "residual_rms_mm": round(float(np.sqrt(np.mean(r[ok] ** 2))), 4) if ok.any() else None,
+        "worst_mm": None if worst is None else round(float(r[worst]), 4),
+        "worst_frame": None if worst is None else curves.first_frame + worst,
+        "active_per_frame": round(float((np.abs(w[ok]) > 1e-3).sum(axis=1).mean()), 2) if ok.any() else None,
+        "ridge": p["ridge"], "smooth": p["smooth"], "sparsity": p["sparsity"],
+        "bounds": f"{p['lower']:g}:{p['upper']:g}",
+    }
 
 
 def _frame_path(pattern: str, frame: int) -> str:

@@ -1,0 +1,345 @@
+"""Solve in jobs: ``shapes`` and ``[target.solve]`` on a target, ``[output] curves`` and
+``shapes_usd``. The spec's one-line errors, the keys (the solve enters only its own outputs'),
+and real runs: a 60-frame window of the AnimFace Jaw take onto the ICT face and its 53 shapes
+(written as docs/solve.md's recipe writes them) beside the scanned head without shapes."""
+
+from __future__ import annotations
+
+import html
+import json
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+from numpy.testing import assert_allclose
+
+from mimika.cli import main
+from mimika.engine import apply_transforms, fill_gaps
+from mimika.engine.fiducials import find_fiducials
+from mimika.engine.retarget import retarget
+from mimika.engine.solve import _check_params, shape_points, solve_shapes
+from mimika.errors import RigError
+from mimika.io import read_layout, read_mesh, read_shapes, read_take, write_take
+from mimika.io.curves import read_curves
+from mimika.io.fiducials import load_fiducial_template
+from mimika.io.usd import skinned_points, validate_usd
+from mimika.job.spec import SOLVE_DEFAULTS, job_units, load_job
+from mimika.job.unit import _common, plan_key, unit_inputs, unit_keys
+
+ROOT = Path(__file__).resolve().parents[2]
+SAMPLES = ROOT / "samples"
+LAYOUT = SAMPLES / "animface" / "animface41.layout.toml"
+LPS = SAMPLES / "lee-perry-smith-head" / "LeePerrySmith.glb"
+LPS_FID = SAMPLES / "lee-perry-smith-head" / "landmarks.json"
+FIRST, N = 301, 60  # the window: the chin drops about 25 mm in it
+
+
+@pytest.fixture(scope="module")
+def ict(tmp_path_factory):
+    """docs/solve.md's "Try it on the bundled ICT face" files, and a 60-frame window of Jaw."""
+    d = tmp_path_factory.mktemp("ict")
+    z = np.load(SAMPLES / "ict-facekit" / "ict_expressions_53.npz", allow_pickle=False)
+    n = 9409
+    q = z["faces_quad"]
+    tri = np.concatenate([q[q[:, 3] < 0, :3], q[q[:, 3] >= 0][:, [0, 1, 2]], q[q[:, 3] >= 0][:, [0, 2, 3]]])
+    tri = tri[(tri < n).all(axis=1)]
+    trimesh.Trimesh(z["neutral"][:n] * 10.0, tri, process=False).export(d / "ict_face.ply")
+    np.savez(d / "ict_face.shapes.npz", neutral=z["neutral"][:n] * 10.0, deltas=z["expression_deltas"][:, :n] * 10.0,
+             names=z["expression_names"])
+    t = read_take(SAMPLES / "animface" / "Jaw.c3d")
+    cut = slice(FIRST - 1, FIRST - 1 + N)
+    res = None if t.residuals is None else t.residuals[cut]
+    write_take(t.replace(positions=t.positions[cut], residuals=res, first_frame=FIRST), d / "Jaw.c3d")
+    return d
+
+
+def _job(d: Path, *, solve: str = "", output: str = "curves = true\nshapes_usd = true", lps: str = "",
+         ict_extra: str = 'shapes = "ict_face.shapes.npz"', cleanup: str = "", name: str = "job.toml") -> Path:
+    p = d / name
+    p.write_text(f"""
+[job]
+takes = ["Jaw.c3d"]
+layout = "{LAYOUT}"
+{cleanup}
+[[target]]
+name = "ict"
+mesh = "ict_face.ply"
+units = "mm"
+{ict_extra}
+{solve}
+
+[[target]]
+name = "lps"
+mesh = "{LPS}"
+fiducials = "{LPS_FID}"
+{lps}
+
+[output]
+take = true
+{output}
+""")
+    return p
+
+
+def _run_error(capsys, d: Path, job: Path) -> str:
+    out = d / "never-out"
+    rc = main(["run", str(job), "--output", str(out), "--quiet"])
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert not out.exists(), "a bad job file must not create the output folder"
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("mimika run: error: "), err
+    return lines[0]
+
+
+# ---------------------------------------------------------------------------- the spec
+def test_shapes_solve_options_and_the_solve_outputs_parse(ict):
+    job = load_job(_job(ict, solve="[target.solve]\nridge = 0.01\nsmooth = 2\nsparsity = 0.1\nbounds = [0, inf]"))
+    ict_t, lps_t = job.targets
+    assert ict_t.shapes == (ict / "ict_face.shapes.npz").resolve() and lps_t.shapes is None
+    assert dict(ict_t.solve) == {"ridge": 0.01, "smooth": 2.0, "sparsity": 0.1, "lower": 0.0, "upper": float("inf")}
+    assert lps_t.solve == SOLVE_DEFAULTS and dict(SOLVE_DEFAULTS) == {"ridge": 1e-3, "smooth": 0.0, "sparsity": 0.0,
+                                                                      "lower": 0.0, "upper": 1.0}
+    units = {u.name: u for u in job_units(job)}
+    assert units["Jaw_ict"].path("curves") == "Jaw_ict/Jaw_ict.curves.csv"
+    assert units["Jaw_ict"].path("shapes_usd") == "Jaw_ict/Jaw_ict.shapes.usdc"
+    # a target without shapes: its units make neither
+    assert units["Jaw_lps"].path("curves") is None and units["Jaw_lps"].path("shapes_usd") is None
+    assert units["Jaw_lps"].path("take") == "Jaw_lps/Jaw_lps.retargeted.c3d"
+    job = load_job(_job(ict, output='curves = "{target}/{take}.csv"\nshapes_usd = { path = "{unit}/s.usda", format = "usda" }'))
+    u = job_units(job)[0]
+    assert (u.path("curves"), u.path("shapes_usd")) == ("ict/Jaw.csv", "Jaw_ict/s.usda")
+    u = job_units(load_job(_job(ict, output='shapes_usd = { format = "usdz" }')))[0]
+    assert u.path("shapes_usd") == "Jaw_ict/Jaw_ict.shapes.usdz" and u.path("curves") is None
+
+
+@pytest.mark.parametrize(
+    ("kw", "needle"),
+    [
+        ({"solve": "[target.solve]\nridge = 0"}, "target[0].solve.ridge must be a finite number > 0, got 0"),
+        ({"solve": "[target.solve]\nridge = inf"}, "target[0].solve.ridge must be a finite number > 0, got inf"),
+        ({"solve": "[target.solve]\nsmooth = -1"}, "target[0].solve.smooth must be a finite number >= 0, got -1"),
+        ({"solve": "[target.solve]\nsparsity = nan"}, "target[0].solve.sparsity must be a finite number >= 0, got nan"),
+        ({"solve": '[target.solve]\nsmooth = "lots"'}, "target[0].solve.smooth: expected an integer or a number, got a string"),
+        ({"solve": "[target.solve]\nridge = true"}, "target[0].solve.ridge: expected an integer or a number, got a boolean"),
+        ({"solve": "[target.solve]\nbounds = [1, 0]"}, "target[0].solve.bounds: expected lo < hi, got [1, 0]"),
+        ({"solve": "[target.solve]\nbounds = [0]"}, "target[0].solve.bounds: expected [lo, hi]"),
+        ({"solve": "[target.solve]\nbounds = \"0:1\""}, "target[0].solve.bounds: expected [lo, hi] (numbers, -inf and inf "
+         "allowed), got a string"),
+        ({"solve": "[target.solve]\nbounds = [nan, 1]"}, "target[0].solve.bounds lo must be a number (or +-inf), got nan"),
+        ({"solve": "[target.solve]\nbounds = [0, \"1\"]"}, "target[0].solve.bounds hi must be a number (or +-inf), got '1'"),
+        ({"solve": "[target.solve]\nsparsity = 0.1\nbounds = [-1, 1]"}, "target[0].solve.sparsity: an L1 term on the "
+         "weights needs a lower bound >= 0, got bounds [-1, 1]"),
+        ({"solve": "[target.solve]\nlambda = 1"}, "target[0].solve.lambda: unknown key (expected one of ['bounds', "
+         "'ridge', 'smooth', 'sparsity'])"),
+        ({"solve": "solve = 3"}, "target[0].solve: expected a table of solve options"),
+        ({"ict_extra": "[target.solve]\nsmooth = 1"}, "target[0].solve: expected shapes beside it (the blendshape rig to "
+         "solve onto), got solve alone"),
+        ({"ict_extra": 'shapes = "ict_face.shapes.npz"\npreprocess = true'}, "target[0].shapes: expected preprocess = false "
+         "beside it"),
+        ({"ict_extra": 'shapes = "none.npz"'}, "target[0].shapes: expected an existing file, got 'none.npz'"),
+        ({"ict_extra": "shapes = 1"}, "target[0].shapes: expected a blendshape-rig .npz path, got an integer 1"),
+        ({"ict_extra": 'shapes = "garbage.npz"'}, "target[0].shapes: "),
+        ({"ict_extra": ""}, "output.curves: expected a [[target]] with shapes (the blendshape rig to solve onto), got none"),
+        ({"ict_extra": "", "output": "shapes_usd = true"}, "output.shapes_usd: expected a [[target]] with shapes"),
+        ({"output": ""}, "target[0].shapes: expected [output] curves or shapes_usd to solve onto them, got neither"),
+        ({"output": 'curves = "{unit}/c.txt"'}, "output.curves: expected a path ending in .csv, got '{unit}/c.txt'"),
+        ({"output": "curves = 1"}, "output.curves: expected true, false or a .csv path, got an integer 1"),
+        ({"output": 'curves = "c.csv"', "lps": 'shapes = "ict_face.shapes.npz"'}, "output.curves: expected a distinct "
+         "path per unit"),
+        ({"output": 'shapes_usd = { format = "fbx" }'}, "output.shapes_usd.format: expected one of usd, usda, usdc, usdz"),
+        ({"output": 'shapes_usd = { path = "{unit}/s.usda", format = "usdc" }'}, "output.shapes_usd.format: expected the "
+         "suffix of output.shapes_usd.path ('{unit}/s.usda') or no format, got 'usdc'"),
+        ({"output": 'shapes_usd = { points = true }'}, "output.shapes_usd.points: unknown key"),
+        ({"output": 'shapes_usd = { path = "{unit}/x.usdc" }\nusd = { path = "{unit}/x.usda" }'},
+         "output.shapes_usd.path: expected a path whose texture ('Jaw_ict/x_basecolor.png') is no other output"),
+        # the shapes of another mesh (the ICT face's on the scanned head), before any unit
+        ({"lps": 'shapes = "ict_face.shapes.npz"'}, "target[1].shapes: expected the shapes of the target mesh's"),
+    ],
+)
+def test_bad_solve_keys_are_one_line_exit_2(capsys, ict, kw, needle):
+    (ict / "garbage.npz").write_bytes(b"not an archive")
+    line = _run_error(capsys, ict, _job(ict, name="bad.toml", **kw))
+    assert needle in line, line
+
+
+def test_the_options_are_refused_as_solve_shapes_refuses_them(capsys, ict):
+    """Parity with the engine: what the job refuses, solve_shapes refuses, and what it accepts
+    solve_shapes accepts (the job checks before any work what the unit would fail on)."""
+    cases = [("ridge = 1e-9", True), ("ridge = -1", False), ("smooth = 0", True), ("smooth = inf", False),
+             ("sparsity = 0.5", True), ("bounds = [-inf, inf]", True), ("bounds = [-1, 1]\nsparsity = 1", False),
+             ("bounds = [0.5, 0.5]", False), ("bounds = [-2, -1]", True), ("ridge = 0.0", False)]
+    for text, ok in cases:
+        opts = dict(x.split(" = ") for x in text.split("\n"))
+        kw = {k: float(v) for k, v in opts.items() if k != "bounds"}
+        if "bounds" in opts:
+            kw["lower"], kw["upper"] = (float(x) for x in opts["bounds"].strip("[]").split(","))
+        try:
+            _check_params(kw.get("ridge", 1e-3), kw.get("smooth", 0.0), kw.get("sparsity", 0.0), kw.get("lower", 0.0),
+                          kw.get("upper", 1.0))
+            engine_ok = True
+        except RigError:
+            engine_ok = False
+        assert engine_ok == ok, text
+        job = _job(ict, name="parity.toml", solve="[target.solve]\n" + text)
+        if ok:
+            assert dict(load_job(job).targets[0].solve)["lower"] == kw.get("lower", 0.0)
+        else:
+            _run_error(capsys, ict, job)
+
+
+def test_the_solve_enters_only_its_own_outputs_keys(ict):
+    """Existing jobs keep their keys: a target without shapes, in a job with a solve, has the plan
+    and keys of the same job without one; the ICT unit's other outputs keep theirs; restating the
+    defaults changes nothing; smooth or the shapes file's content change the solve's keys only."""
+    def unit(**kw):
+        u = job_units(load_job(_job(ict, name="keys.toml", **kw)))
+        return {x.name: x for x in u}
+
+    def keys(u):
+        return unit_keys(u, unit_inputs(u))
+
+    plain = unit(ict_extra="", output="")
+    solved = unit()
+    for name in ("Jaw_ict", "Jaw_lps"):
+        k0, k1 = keys(plain[name]), keys(solved[name])
+        assert set(k0) == {"common", "rig", "take", "usd", "frame", "movie", "plot"}
+        assert {k: v for k, v in k1.items() if k in k0} == k0
+    assert plan_key(solved["Jaw_lps"], unit_inputs(solved["Jaw_lps"])) == plan_key(plain["Jaw_lps"], unit_inputs(plain["Jaw_lps"]))
+    assert "curves" not in keys(solved["Jaw_lps"]) and {"curves", "shapes_usd"} <= set(keys(solved["Jaw_ict"]))
+    # the shapes file is an input of the manifest, but not of _common (the other outputs' keys)
+    ins = unit_inputs(solved["Jaw_ict"])
+    assert "shapes" in ins and "shapes" not in _common(solved["Jaw_ict"], ins)["inputs"]
+    assert "shapes" not in unit_inputs(solved["Jaw_lps"])
+    same = unit(solve="[target.solve]\nridge = 0.001\nsmooth = 0\nsparsity = 0\nbounds = [0, 1]")
+    assert keys(same["Jaw_ict"]) == keys(solved["Jaw_ict"])
+    assert plan_key(same["Jaw_ict"], unit_inputs(same["Jaw_ict"])) == plan_key(solved["Jaw_ict"], unit_inputs(solved["Jaw_ict"]))
+    smooth = keys(unit(solve="[target.solve]\nsmooth = 1")["Jaw_ict"])
+    base = keys(solved["Jaw_ict"])
+    assert [k for k in base if base[k] != smooth[k]] == ["curves", "shapes_usd"]
+    z = dict(np.load(ict / "ict_face.shapes.npz"))
+    z["deltas"] = z["deltas"] * 0.5
+    np.savez(ict / "half.shapes.npz", **z)
+    half = keys(unit(ict_extra='shapes = "half.shapes.npz"')["Jaw_ict"])
+    assert [k for k in base if base[k] != half[k]] == ["curves", "shapes_usd"]
+    # the same content under another name solves the same: the key hashes content, not the path
+    (ict / "copy.shapes.npz").write_bytes((ict / "ict_face.shapes.npz").read_bytes())
+    assert keys(unit(ict_extra='shapes = "copy.shapes.npz"')["Jaw_ict"]) == base
+
+
+# ---------------------------------------------------------------------------- real runs
+def _mimika(job: Path, out: Path, *args) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "mimika", "run", str(job), "--output", str(out), *args],
+                          capture_output=True, text=True, timeout=300)
+
+
+def _engine_curves(ict: Path, **solve):
+    """The Jaw_ict unit's take and solve, by the engine: fill gaps, retarget through the fiducials
+    found on the face (as the unit does without a fiducials file), solve onto the shapes."""
+    layout = read_layout(LAYOUT)
+    mesh = read_mesh(ict / "ict_face.ply", units="mm")
+    fid = find_fiducials(mesh, template=load_fiducial_template())
+    res = retarget(fill_gaps(read_take(ict / "Jaw.c3d"), layout), layout, mesh, target_fiducials=fid)
+    shapes = read_shapes(ict / "ict_face.shapes.npz")
+    return res, shapes, solve_shapes(res.rig, shapes, res.take, **solve)
+
+
+@pytest.mark.gl
+@pytest.mark.slow
+def test_a_job_solves_onto_the_targets_shapes_and_a_smooth_change_redoes_only_the_solve(ict, tmp_path):
+    out = tmp_path / "out"
+    job = _job(ict, solve="[target.solve]\nsmooth = 0.5")
+    proc = _mimika(job, out, "--jobs", "2")
+    assert proc.returncode == 0, proc.stderr
+    u = out / "Jaw_ict"
+    curves = read_curves(u / "Jaw_ict.curves.csv")
+    res, shapes, want = _engine_curves(ict, smooth=0.5)
+    assert curves.names == shapes.names and curves.first_frame == FIRST and curves.rate == 60.0 and curves.n_frames == N
+    assert_allclose(curves.weights, want.weights, atol=1e-6)  # the CSV's 6 decimals
+    assert_allclose(curves.residual, want.residual, atol=1e-4)
+    assert (curves.visible == want.visible).all()
+    # jawOpen opens with the chin in this window (smoothing applied: the engine without it differs)
+    jaw = curves.weights[:, curves.names.index("jawOpen")]
+    assert jaw[-1] > jaw[0] + 0.3
+    unsmoothed = solve_shapes(res.rig, shapes, res.take)
+    assert np.abs(unsmoothed.weights - curves.weights).max() > 1e-3
+    usd = u / "Jaw_ict.shapes.usdc"
+    assert validate_usd(usd) == []
+    times, pts = skinned_points(usd)
+    assert_allclose(times, np.arange(FIRST, FIRST + N))
+    assert_allclose(pts, shape_points(shapes, want.weights), atol=2e-3)  # head space: stabilize = true
+    # the target without shapes: no solve outputs, and the report says why
+    assert not list((out / "Jaw_lps").glob("*.csv")) and not list((out / "Jaw_lps").glob("*shapes*"))
+    man = json.loads((u / "manifest.json").read_text())
+    assert {e["kind"] for e in man["outputs"].values()} >= {"curves", "shapes_usd"}
+    assert man["inputs"]["shapes"]["path"] == str((ict / "ict_face.shapes.npz").resolve())
+    sv = man["summary"]["solve"]
+    r = want.residual
+    assert sv["frames"] == sv["solved_frames"] == N and sv["shapes"] == 53
+    assert sv["residual_rms_mm"] == pytest.approx(np.sqrt(np.mean(r ** 2)), abs=1e-4)
+    assert sv["worst_frame"] == FIRST + int(np.argmax(r)) and sv["worst_mm"] == pytest.approx(r.max(), abs=1e-4)
+    assert sv["active_per_frame"] == pytest.approx((np.abs(want.weights) > 1e-3).sum(axis=1).mean(), abs=0.01)
+    md, page = (out / "report.md").read_text(), (out / "report.html").read_text()
+    line = (f"solved {N} of {N} frames onto 53 shapes of `ict_face.shapes.npz` (ridge 0.001, smooth 0.5, sparsity 0, "
+            f"bounds 0:1): marker residual RMS {sv['residual_rms_mm']:.3f} mm, worst {sv['worst_mm']:.3f} mm at frame "
+            f"{sv['worst_frame']}; {sv['active_per_frame']:.1f} shapes active per frame (|w| > 0.001)")
+    assert f"- {line}" in md
+    assert html.escape(line).replace("`ict_face.shapes.npz`", "<code>ict_face.shapes.npz</code>") in page
+    assert "not solved: target lps has no shapes" in md and "not solved: target lps has no shapes" in page
+    assert "[Jaw_ict/Jaw_ict.curves.csv](Jaw_ict/Jaw_ict.curves.csv)" in md
+    # a rerun is up to date, and --list says so
+    assert _mimika(job, out, "--list").stdout.split("\n")[:2] == ["Jaw_ict  up to date", "Jaw_lps  up to date"]
+    mtimes = {p: p.stat().st_mtime_ns for p in out.rglob("*") if p.is_file() and not p.name.startswith("report.")}
+    proc = _mimika(job, out)
+    assert proc.returncode == 0 and "Jaw_ict: up to date" in proc.stdout and "Jaw_lps: up to date" in proc.stdout
+    # smooth = 1: the curves and the blend-shape USD only are redone; the other unit is up to date
+    job = _job(ict, solve="[target.solve]\nsmooth = 1.0")
+    proc = _mimika(job, out)
+    assert proc.returncode == 0, proc.stderr
+    assert "Jaw_lps: up to date" in proc.stdout
+    assert re.search(r"^Jaw_ict: ok, 2 outputs written, \d+ kept", proc.stdout, re.M), proc.stdout
+    changed = {p.name for p, t in mtimes.items() if p.stat().st_mtime_ns != t}
+    assert changed == {"Jaw_ict.curves.csv", "Jaw_ict.shapes.usdc", "manifest.json"}
+    assert_allclose(read_curves(u / "Jaw_ict.curves.csv").weights, _engine_curves(ict, smooth=1.0)[2].weights, atol=1e-6)
+    assert "smooth 1," in (out / "report.md").read_text()
+
+
+@pytest.mark.gl
+@pytest.mark.slow
+def test_head_motion_on_the_joint_without_stabilising_and_the_scans_texture_beside(ict, tmp_path):
+    """cleanup.stabilize = false: the blend-shape USD carries the head motion on its joint (as
+    [output.usd] does); a textured target (the scanned head, given shapes of its own) gets its
+    UVs and texture, the texture beside the file as part of that output."""
+    lps_mesh = read_mesh(LPS)
+    v = np.asarray(lps_mesh.vertices, dtype=np.float64)
+    c = v.mean(axis=0)
+    bumps = [np.exp(-np.sum((v - (c + off)) ** 2, axis=1) / (2 * 25.0 ** 2)) for off in ([0, -40, 60], [30, 20, 60])]
+    deltas = np.stack([4.0 * b[:, None] * np.array(d) for b, d in zip(bumps, ([0, -1, 0], [1, 0, 0]))])
+    np.savez(ict / "lps.shapes.npz", neutral=v, deltas=deltas, names=np.array(["chinDown", "cheekOut"]))
+    out = tmp_path / "out"
+    job = _job(ict, lps='shapes = "lps.shapes.npz"', output="shapes_usd = true", cleanup="[cleanup]\nstabilize = false")
+    proc = _mimika(job, out, "--jobs", "2")
+    assert proc.returncode == 0, proc.stderr
+    res, shapes, want = _engine_curves(ict)
+    usd = out / "Jaw_ict" / "Jaw_ict.shapes.usdc"
+    assert validate_usd(usd) == []
+    _, pts = skinned_points(usd)
+    assert_allclose(pts, apply_transforms(shape_points(shapes, want.weights), res.head_transforms), atol=2e-3)
+    assert not list((out / "Jaw_ict").glob("*.csv"))  # no curves asked for
+    lu = out / "Jaw_lps"
+    assert validate_usd(lu / "Jaw_lps.shapes.usdc") == []
+    man = json.loads((lu / "manifest.json").read_text())
+    tex = "Jaw_lps/Jaw_lps.shapes_basecolor.png"
+    assert (out / tex).is_file() and man["outputs"][tex]["kind"] == "texture"
+    assert man["outputs"][tex]["key"] == man["outputs"]["Jaw_lps/Jaw_lps.shapes.usdc"]["key"]
+    assert re.search(r"solved 60 of 60 frames onto 2 shapes of `lps.shapes.npz`", (out / "report.md").read_text())
+    # the texture is part of the output: deleting it redoes that USD (and only it)
+    (out / tex).unlink()
+    proc = _mimika(job, out)
+    assert proc.returncode == 0 and "Jaw_ict: up to date" in proc.stdout
+    assert re.search(r"^Jaw_lps: ok, 2 outputs written", proc.stdout, re.M), proc.stdout
+    assert (out / tex).is_file()
