@@ -45,7 +45,7 @@ from mimika.errors import RigError
 
 __all__ = [
     "DEFAULT_SOLVE_RIDGE", "DEFAULT_SOLVE_SMOOTH", "DEFAULT_SOLVE_SPARSITY", "ShapeCurves",
-    "marker_basis", "shape_points", "solve_shapes",
+    "check_solve_options", "marker_basis", "shape_points", "solve_shapes",
 ]
 
 #: Dimensionless ridge toward 0 (module docstring): small, so an expression the markers show is
@@ -139,27 +139,26 @@ def shape_points(shapes: ExampleShapes, weights) -> np.ndarray:
     return pts[0] if one else pts
 
 
-def _check_params(ridge, smooth, sparsity, lower, upper) -> dict:
+def check_solve_options(ridge=DEFAULT_SOLVE_RIDGE, smooth=DEFAULT_SOLVE_SMOOTH, sparsity=DEFAULT_SOLVE_SPARSITY,
+                        lower=0.0, upper=1.0, *, error: type[Exception] = RigError, key=None) -> dict:
+    """:func:`solve_shapes`' options checked, as floats: ``ridge`` > 0; ``smooth``, ``sparsity``
+    >= 0 and finite; ``lower < upper``, each a number or +-inf; ``sparsity`` only with ``lower >= 0``.
+    ``key(name)`` names an option in a message (a job file's key); ``error`` is raised."""
+    name = key or (lambda k: k)
     p = {
-        "ridge": check_positive(ridge, name="ridge", error=RigError),
-        "smooth": check_positive(smooth, name="smooth", error=RigError, zero=True),
-        "sparsity": check_positive(sparsity, name="sparsity", error=RigError, zero=True),
+        "ridge": check_positive(ridge, name=name("ridge"), error=error),
+        "smooth": check_positive(smooth, name=name("smooth"), error=error, zero=True),
+        "sparsity": check_positive(sparsity, name=name("sparsity"), error=error, zero=True),
     }
-    lo, hi = (_check_bound(v, name) for v, name in ((lower, "lower"), (upper, "upper")))
-    if not lo < hi:
-        raise RigError(f"the weight bounds must have lower < upper, got lower {lo:g}, upper {hi:g}")
-    if p["sparsity"] > 0 and lo < 0:
-        raise RigError(f"sparsity (an L1 term on the weights) needs lower >= 0, got lower {lo:g}")
-    p.update(lower=lo, upper=hi)
+    for k, v in (("lower", lower), ("upper", upper)):
+        p[k] = as_float(v) if is_number(v) else float("nan")
+        if np.isnan(p[k]):
+            raise error(f"{name(k)} must be a number (or +-inf), got {short_repr(v)}")
+    if not p["lower"] < p["upper"]:
+        raise error(f"the weight bounds must have lower < upper, got {name('lower')} {p['lower']:g}, {name('upper')} {p['upper']:g}")
+    if p["sparsity"] > 0 and p["lower"] < 0:
+        raise error(f"{name('sparsity')} (an L1 term on the weights) needs lower >= 0, got {name('lower')} {p['lower']:g}")
     return p
-
-
-def _check_bound(value, name: str) -> float:
-    """A weight bound: a finite number, or +-inf (unbounded on that side)."""
-    v = as_float(value) if is_number(value) else float("nan")
-    if np.isnan(v):
-        raise RigError(f"{name} must be a number (or +-inf), got {short_repr(value)}")
-    return v
 
 
 def _positions(rig: Rig, data) -> tuple[np.ndarray, float | None, int]:
@@ -217,7 +216,7 @@ def solve_shapes(
     RigError
         Shapes of another mesh, positions of the wrong shape, bad parameters.
     """
-    params = _check_params(ridge, smooth, sparsity, lower, upper)
+    params = check_solve_options(ridge, smooth, sparsity, lower, upper)
     _solver = dict(_solver or {})  # tests only: full_rounds, max_rounds
     chunk = check_whole(chunk, name="chunk", minimum=1, error=RigError)
     A = marker_basis(rig, shapes)  # (3m, S)

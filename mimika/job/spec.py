@@ -22,9 +22,9 @@ from pathlib import Path, PurePosixPath
 import numpy as np
 
 from mimika import __version__
-from mimika.engine._checks import TYPE_NAMES, as_float, check_positive, check_regulariser, kind_name
+from mimika.engine._checks import TYPE_NAMES, as_float, check_regulariser, kind_name
 from mimika.engine.build import RIG_OPTION_NAMES, RIG_OPTIONS, check_rig_options, unused_six_options
-from mimika.engine.solve import DEFAULT_SOLVE_RIDGE, DEFAULT_SOLVE_SMOOTH, DEFAULT_SOLVE_SPARSITY, check_bound
+from mimika.engine.solve import DEFAULT_SOLVE_RIDGE, DEFAULT_SOLVE_SMOOTH, DEFAULT_SOLVE_SPARSITY, check_solve_options
 from mimika.engine.train import DEFAULT_TRAIN_RIDGE, MIN_TRAIN_RIDGE, NEUTRAL_TOL_MM
 from mimika.errors import JobError, MimikaError, OutputError, RenderError
 from mimika.frames import FrameRange
@@ -380,25 +380,17 @@ def _solve_options(raw: dict, where: str) -> tuple[tuple[str, float], ...]:
     (before any unit runs); every option, the defaults filled in."""
     t = _Table(raw, where)
     opts = dict(SOLVE_DEFAULTS)
-    for k, zero in (("ridge", False), ("smooth", True), ("sparsity", True)):
+    for k in ("ridge", "smooth", "sparsity"):
         v = t.get(k, (int, float))
         if v is not None:
-            opts[k] = check_positive(v, name=t.key(k), error=JobError, zero=zero)
+            opts[k] = v
     b = t.get("bounds", (list,), what="[lo, hi] (numbers, -inf and inf allowed)")
     if b is not None:
-        if len(b) != 2:
+        if len(b) != 2 or any(isinstance(v, bool) for v in b):
             raise JobError(f"{t.key('bounds')}: expected [lo, hi] (numbers, -inf and inf allowed), got {_show(b)}")
-        for side, v in zip(("lo", "hi"), b):
-            try:
-                check_bound(v if not isinstance(v, bool) else None, f"{t.key('bounds')} {side}")
-            except MimikaError as exc:
-                raise JobError(str(exc)) from None
-        opts["lower"], opts["upper"] = as_float(b[0]), as_float(b[1])
-        if not opts["lower"] < opts["upper"]:
-            raise JobError(f"{t.key('bounds')}: expected lo < hi, got {_show(b)}")
-    if opts["sparsity"] > 0 and opts["lower"] < 0:
-        raise JobError(f"{t.key('sparsity')}: an L1 term on the weights needs a lower bound >= 0, got bounds "
-                       f"[{opts['lower']:g}, {opts['upper']:g}]")
+        opts["lower"], opts["upper"] = b
+    names = {"lower": t.key("bounds") + " lo", "upper": t.key("bounds") + " hi"}
+    opts = check_solve_options(**opts, error=JobError, key=lambda k: names.get(k, t.key(k)))
     t.done()
     return tuple((k, float(opts[k])) for k, _ in SOLVE_DEFAULTS)
 

@@ -21,7 +21,7 @@ from mimika.cli import main
 from mimika.engine import apply_transforms, fill_gaps
 from mimika.engine.fiducials import find_fiducials
 from mimika.engine.retarget import retarget
-from mimika.engine.solve import _check_params, shape_points, solve_shapes
+from mimika.engine.solve import check_solve_options, shape_points, solve_shapes
 from mimika.errors import RigError
 from mimika.io import read_layout, read_mesh, read_shapes, read_take, write_take
 from mimika.io.curves import read_curves
@@ -126,14 +126,14 @@ def test_shapes_solve_options_and_the_solve_outputs_parse(ict):
         ({"solve": "[target.solve]\nsparsity = nan"}, "target[0].solve.sparsity must be a finite number >= 0, got nan"),
         ({"solve": '[target.solve]\nsmooth = "lots"'}, "target[0].solve.smooth: expected an integer or a number, got a string"),
         ({"solve": "[target.solve]\nridge = true"}, "target[0].solve.ridge: expected an integer or a number, got a boolean"),
-        ({"solve": "[target.solve]\nbounds = [1, 0]"}, "target[0].solve.bounds: expected lo < hi, got [1, 0]"),
+        ({"solve": "[target.solve]\nbounds = [1, 0]"}, "lower < upper, got target[0].solve.bounds lo 1, target[0].solve.bounds hi 0"),
         ({"solve": "[target.solve]\nbounds = [0]"}, "target[0].solve.bounds: expected [lo, hi]"),
         ({"solve": "[target.solve]\nbounds = \"0:1\""}, "target[0].solve.bounds: expected [lo, hi] (numbers, -inf and inf "
          "allowed), got a string"),
         ({"solve": "[target.solve]\nbounds = [nan, 1]"}, "target[0].solve.bounds lo must be a number (or +-inf), got nan"),
         ({"solve": "[target.solve]\nbounds = [0, \"1\"]"}, "target[0].solve.bounds hi must be a number (or +-inf), got '1'"),
-        ({"solve": "[target.solve]\nsparsity = 0.1\nbounds = [-1, 1]"}, "target[0].solve.sparsity: an L1 term on the "
-         "weights needs a lower bound >= 0, got bounds [-1, 1]"),
+        ({"solve": "[target.solve]\nsparsity = 0.1\nbounds = [-1, 1]"}, "target[0].solve.sparsity (an L1 term on the "
+         "weights) needs lower >= 0, got target[0].solve.bounds lo -1"),
         ({"solve": "[target.solve]\nlambda = 1"}, "target[0].solve.lambda: unknown key (expected one of ['bounds', "
          "'ridge', 'smooth', 'sparsity'])"),
         ({"solve": "solve = 3"}, "target[0].solve: expected a table of solve options"),
@@ -179,8 +179,7 @@ def test_the_options_are_refused_as_solve_shapes_refuses_them(capsys, ict):
         if "bounds" in opts:
             kw["lower"], kw["upper"] = (float(x) for x in opts["bounds"].strip("[]").split(","))
         try:
-            _check_params(kw.get("ridge", 1e-3), kw.get("smooth", 0.0), kw.get("sparsity", 0.0), kw.get("lower", 0.0),
-                          kw.get("upper", 1.0))
+            check_solve_options(**kw)
             engine_ok = True
         except RigError:
             engine_ok = False
