@@ -1,6 +1,7 @@
-"""Shape solve (``mimika.engine.solve_shapes``) on the ICT face: speed and exactness against
-scipy, the choice of its defaults, the comparison with Eq. 8 where the expression lies in the
-shapes, and the real AnimFace Jaw take retargeted onto the ICT face.
+"""Shape solve (``solve_shapes``) on the ICT face: speed, defaults, Eq. 8, a real take.
+
+Speed and exactness against scipy, the choice of its defaults, the comparison with Eq. 8 where
+the expression lies in the shapes, and the real AnimFace Jaw take retargeted onto the ICT face.
 
 Scene: the ICT face region (9,409 vertices, 53 expression shapes, mm) with the 41 AnimFace markers
 of samples/ict-facekit/ict41.markers.csv and the default ``build_rig`` (as benchmarks/fidelity.py).
