@@ -36,6 +36,7 @@ from collections.abc import Mapping
 
 import numpy as np
 import scipy.linalg as sla
+from threadpoolctl import threadpool_limits
 
 from mimika.engine._checks import as_float, check_positive, check_whole, frozen_array, is_number, short_repr, unique_labels
 from mimika.engine.records import ExampleShapes, Take
@@ -238,7 +239,10 @@ def solve_shapes(
         a, z = max(0, start - ctx), min(n_frames, stop + ctx)
         H = (vis[a:z].astype(np.float64) @ gram).reshape(z - a, S, S)
         c = b[a:z] @ A - params["sparsity"] * sigma2
-        X, r = _box_qp(H, c, sigma2 * params["ridge"], sigma2 * params["smooth"], params["lower"], params["upper"], **_solver)
+        # one BLAS thread: LAPACK's banded Cholesky (smooth > 0) is 5x faster so on an idle 2-core
+        # machine and 20x under load, where OpenBLAS's spinning threads fight other work
+        with threadpool_limits(limits=1, user_api="blas"):
+            X, r = _box_qp(H, c, sigma2 * params["ridge"], sigma2 * params["smooth"], params["lower"], params["upper"], **_solver)
         W[start:stop] = X[start - a : stop - a]
         rounds.append(r)
     fit = W @ A.T - b  # (F, 3m)
