@@ -34,7 +34,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from pxr import Gf, Kind, Sdf, Tf, Usd, UsdGeom, UsdShade, UsdSkel, Vt
+from pxr import Gf, Kind, Sdf, Usd, UsdGeom, UsdShade, UsdSkel, Vt
 
 from mimika._atomic import check_not_input
 from mimika.engine.deform import apply_transforms
@@ -44,7 +44,7 @@ from mimika.engine.solve import shape_points
 from mimika.errors import ExportError
 from mimika.io.usd import ROOT, SHAPE_NAMES_ATTR, SUFFIXES, write_stage
 from mimika.io.usd_mesh import appearance_of, define_material, define_mesh, extents
-from mimika.io.usd_skel import HEAD_JOINT, check_head_transforms, quats_from_matrices
+from mimika.io.usd_skel import HEAD_JOINT, check_head_transforms, quats_from_matrices, unique_identifiers
 
 __all__ = ["write_blendshapes", "BlendShapeExportReport", "shape_identifiers", "SHAPE_NAMES_ATTR"]
 
@@ -110,16 +110,7 @@ def shape_identifiers(names) -> tuple[str, ...]:
     """Valid, unique USD prim names for shape names: ``Tf.MakeValidIdentifier``, de-duplicated
     with ``_2``, ``_3``, ... ignoring case (Blender keys shape keys by name; a DCC on a
     case-insensitive file system or with case-blind lookups must not merge two)."""
-    used: set[str] = set()
-    out = []
-    for name in names:
-        base = Tf.MakeValidIdentifier(str(name)) or "shape"
-        ident, i = base, 2
-        while ident.casefold() in used:
-            ident, i = f"{base}_{i}", i + 1
-        used.add(ident.casefold())
-        out.append(ident)
-    return tuple(out)
+    return unique_identifiers(names, fallback="shape")
 
 
 class _Surface:

@@ -38,6 +38,21 @@ __all__ = [
 HEAD_JOINT = "head"
 
 
+def unique_identifiers(names, *, fallback: str, taken=()) -> tuple[str, ...]:
+    """Valid USD identifiers for ``names`` (``Tf.MakeValidIdentifier``, ``fallback`` for an empty
+    one), unique ignoring case among themselves and ``taken``: ``_2``, ``_3``, ... suffixes."""
+    used = {t.casefold() for t in taken}
+    out = []
+    for name in names:
+        base = Tf.MakeValidIdentifier(str(name)) or fallback
+        ident, i = base, 2
+        while ident.casefold() in used:
+            ident, i = f"{base}_{i}", i + 1
+        used.add(ident.casefold())
+        out.append(ident)
+    return tuple(out)
+
+
 def joint_names(labels) -> tuple[tuple[str, ...], tuple[str, ...]]:
     """Valid, unique USD joint names for marker labels.
 
@@ -55,16 +70,8 @@ def joint_names(labels) -> tuple[tuple[str, ...], tuple[str, ...]]:
     paths : tuple of str, length m + 1
         Joint paths: ``"head"`` then ``"head/<name>"`` per marker.
     """
-    used: set[str] = {HEAD_JOINT.casefold()}
-    names = []
-    for lab in labels:
-        base = Tf.MakeValidIdentifier(str(lab)) or "marker"
-        name, i = base, 2
-        while name.casefold() in used:
-            name, i = f"{base}_{i}", i + 1
-        used.add(name.casefold())
-        names.append(name)
-    return tuple(names), (HEAD_JOINT,) + tuple(f"{HEAD_JOINT}/{n}" for n in names)
+    names = unique_identifiers(labels, fallback="marker", taken=(HEAD_JOINT,))
+    return names, (HEAD_JOINT,) + tuple(f"{HEAD_JOINT}/{n}" for n in names)
 
 
 def truncate_influences(influences, weights, static, n: int, *, band=None) -> tuple[np.ndarray, np.ndarray]:

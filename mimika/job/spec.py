@@ -512,14 +512,7 @@ def _outputs(raw, base: Path) -> dict:
     u = t.get("usd", (dict, bool), False, what="a table or true/false")
     if u is not False:
         ut = _Table({} if u is True else u, "output.usd")
-        path = _template(ut, "path", DEFAULT_PATHS["usd"], USD_SUFFIXES)
-        fmt = ut.get("format", (str,))
-        if fmt is not None:
-            kinds = [s[1:] for s in USD_SUFFIXES]
-            if fmt not in kinds:
-                raise JobError(f"output.usd.format: expected one of {', '.join(kinds)}, got {fmt!r}")
-            _same_format(ut, path, fmt)
-            path = path.rsplit(".", 1)[0] + "." + fmt
+        path = _usd_path(ut, DEFAULT_PATHS["usd"])
         mi = ut.get("max_influences", (int,))
         if mi is not None and not 1 <= mi <= 6:
             raise JobError(f"output.usd.max_influences: expected an integer 1..6, got {mi!r}")
@@ -549,19 +542,25 @@ def _outputs(raw, base: Path) -> dict:
     su = t.get("shapes_usd", (dict, bool), False, what="a table or true/false")
     if su is not False:
         st = _Table({} if su is True else su, "output.shapes_usd")
-        path = _template(st, "path", DEFAULT_PATHS["shapes_usd"], USD_SUFFIXES)
-        fmt = st.get("format", (str,))
-        if fmt is not None:
-            kinds = [x[1:] for x in USD_SUFFIXES]
-            if fmt not in kinds:
-                raise JobError(f"output.shapes_usd.format: expected one of {', '.join(kinds)}, got {fmt!r}")
-            _same_format(st, path, fmt)
-            path = path.rsplit(".", 1)[0] + "." + fmt
+        path = _usd_path(st, DEFAULT_PATHS["shapes_usd"])
         st.done()
         res["shapes_usd"] = path
     res["report"] = t.get("report", (bool,), True)
     t.done()
     return res
+
+
+def _usd_path(t: _Table, default: str) -> str:
+    """A USD output table's ``path`` (default ``default``) with its ``format`` applied."""
+    path = _template(t, "path", default, USD_SUFFIXES)
+    fmt = t.get("format", (str,))
+    if fmt is not None:
+        kinds = [x[1:] for x in USD_SUFFIXES]
+        if fmt not in kinds:
+            raise JobError(f"{t.key('format')}: expected one of {', '.join(kinds)}, got {fmt!r}")
+        _same_format(t, path, fmt)
+        path = path.rsplit(".", 1)[0] + "." + fmt
+    return path
 
 
 def _same_format(t: _Table, path: str, fmt: str) -> None:

@@ -29,6 +29,7 @@ from mimika.io.fiducials import load_fiducial_template
 from mimika.io.usd import skinned_points, validate_usd
 from mimika.job.spec import SOLVE_DEFAULTS, job_units, load_job
 from mimika.job.unit import _common, plan_key, unit_inputs, unit_keys
+from test_job_spec import _run_error
 
 ROOT = Path(__file__).resolve().parents[2]
 SAMPLES = ROOT / "samples"
@@ -85,15 +86,6 @@ take = true
     return p
 
 
-def _run_error(capsys, d: Path, job: Path) -> str:
-    out = d / "never-out"
-    rc = main(["run", str(job), "--output", str(out), "--quiet"])
-    err = capsys.readouterr().err
-    assert rc == 2
-    assert not out.exists(), "a bad job file must not create the output folder"
-    lines = err.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("mimika run: error: "), err
-    return lines[0]
 
 
 # ---------------------------------------------------------------------------- the spec
@@ -102,7 +94,7 @@ def test_shapes_solve_options_and_the_solve_outputs_parse(ict):
     ict_t, lps_t = job.targets
     assert ict_t.shapes == (ict / "ict_face.shapes.npz").resolve() and lps_t.shapes is None
     assert dict(ict_t.solve) == {"ridge": 0.01, "smooth": 2.0, "sparsity": 0.1, "lower": 0.0, "upper": float("inf")}
-    assert lps_t.solve == SOLVE_DEFAULTS and dict(SOLVE_DEFAULTS) == {"ridge": 1e-3, "smooth": 0.0, "sparsity": 0.0,
+    assert lps_t.solve == SOLVE_DEFAULTS and dict(SOLVE_DEFAULTS) == {"ridge": 1e-3, "smooth": 1.0, "sparsity": 0.0,
                                                                       "lower": 0.0, "upper": 1.0}
     units = {u.name: u for u in job_units(job)}
     assert units["Jaw_ict"].path("curves") == "Jaw_ict/Jaw_ict.curves.csv"
@@ -161,13 +153,13 @@ def test_shapes_solve_options_and_the_solve_outputs_parse(ict):
         ({"lps": 'shapes = "ict_face.shapes.npz"'}, "target[1].shapes: expected the shapes of the target mesh's"),
     ],
 )
-def test_bad_solve_keys_are_one_line_exit_2(capsys, ict, kw, needle):
+def test_bad_solve_keys_are_one_line_exit_2(capsys, ict, tmp_path, kw, needle):
     (ict / "garbage.npz").write_bytes(b"not an archive")
-    line = _run_error(capsys, ict, _job(ict, name="bad.toml", **kw))
+    line = _run_error(capsys, tmp_path, _job(ict, name="bad.toml", **kw))
     assert needle in line, line
 
 
-def test_the_options_are_refused_as_solve_shapes_refuses_them(capsys, ict):
+def test_the_options_are_refused_as_solve_shapes_refuses_them(capsys, ict, tmp_path):
     """Parity with the engine: what the job refuses, solve_shapes refuses, and what it accepts
     solve_shapes accepts (the job checks before any work what the unit would fail on)."""
     cases = [("ridge = 1e-9", True), ("ridge = -1", False), ("smooth = 0", True), ("smooth = inf", False),
@@ -188,7 +180,7 @@ def test_the_options_are_refused_as_solve_shapes_refuses_them(capsys, ict):
         if ok:
             assert dict(load_job(job).targets[0].solve)["lower"] == kw.get("lower", 0.0)
         else:
-            _run_error(capsys, ict, job)
+            _run_error(capsys, tmp_path, job)
 
 
 def test_the_solve_enters_only_its_own_outputs_keys(ict):
@@ -214,10 +206,10 @@ def test_the_solve_enters_only_its_own_outputs_keys(ict):
     ins = unit_inputs(solved["Jaw_ict"])
     assert "shapes" in ins and "shapes" not in _common(solved["Jaw_ict"], ins)["inputs"]
     assert "shapes" not in unit_inputs(solved["Jaw_lps"])
-    same = unit(solve="[target.solve]\nridge = 0.001\nsmooth = 0\nsparsity = 0\nbounds = [0, 1]")
+    same = unit(solve="[target.solve]\nridge = 0.001\nsmooth = 1\nsparsity = 0\nbounds = [0, 1]")
     assert keys(same["Jaw_ict"]) == keys(solved["Jaw_ict"])
     assert plan_key(same["Jaw_ict"], unit_inputs(same["Jaw_ict"])) == plan_key(solved["Jaw_ict"], unit_inputs(solved["Jaw_ict"]))
-    smooth = keys(unit(solve="[target.solve]\nsmooth = 1")["Jaw_ict"])
+    smooth = keys(unit(solve="[target.solve]\nsmooth = 0")["Jaw_ict"])
     base = keys(solved["Jaw_ict"])
     assert [k for k in base if base[k] != smooth[k]] == ["curves", "shapes_usd"]
     z = dict(np.load(ict / "ict_face.shapes.npz"))
@@ -264,7 +256,7 @@ def test_a_job_solves_onto_the_targets_shapes_and_a_smooth_change_redoes_only_th
     # jawOpen opens with the chin in this window (smoothing applied: the engine without it differs)
     jaw = curves.weights[:, curves.names.index("jawOpen")]
     assert jaw[-1] > jaw[0] + 0.3
-    unsmoothed = solve_shapes(res.rig, shapes, res.take)
+    unsmoothed = solve_shapes(res.rig, shapes, res.take, smooth=0.0)
     assert np.abs(unsmoothed.weights - curves.weights).max() > 1e-3
     usd = u / "Jaw_ict.shapes.usdc"
     assert validate_usd(usd) == []
