@@ -19,16 +19,15 @@ Tables:
 4. the AnimFace Jaw take retargeted onto the ICT face (``mimika retarget``), solved onto ICT's
    shapes: residuals, active shapes, jawOpen against the chin's drop (no ground truth).
 
-Run: ``OPENBLAS_NUM_THREADS=1 python benchmarks/solve.py`` (about 4 minutes on 2 shared cores;
-``--quick``: 1,590 frames only in table 1, one noise level in the sweep, about 2 minutes). Without
-the variable, on a busy machine, OpenBLAS's threads can make each smooth > 0 solve tens of times
-slower (the banded Cholesky), and the script much longer.
+Run: ``python benchmarks/solve.py`` (about 4 minutes on 2 shared cores; ``--quick``: 1,590 frames
+only in table 1, one noise level in the sweep, about 2 minutes). ``solve_shapes`` runs its solve
+on one BLAS thread (threadpoolctl): OpenBLAS's threads made the banded Cholesky of smooth > 0 up
+to 100x slower on a busy machine.
 """
 
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 import tempfile
 import time
@@ -51,6 +50,9 @@ RIDGES = (1e-5, 1e-4, 1e-3, 1e-2)
 SMOOTHS = (0.0, 0.1, 1.0, 10.0)
 NOISES = (0.1, 0.3, 0.6)
 BVLS_SUBSET = 2000  # frames of the 10,000-frame take BVLS is timed on (then scaled)
+#: The defaults, and the reference every sweep ratio is taken against: each frame solved alone.
+DEFAULTS = (DEFAULT_SOLVE_RIDGE, DEFAULT_SOLVE_SMOOTH)
+BASE = (1e-3, 0.0)
 
 
 def curves(n_frames: int, n_shapes: int, seed: int, *, peak: float = 1.3) -> np.ndarray:
@@ -152,7 +154,7 @@ def speed_table(sc: Scene, quick: bool) -> None:
         P = markers_of(rig, A, W, 0.3, seed=12)
         B = (P - rig.rest_markers).reshape(F, -1)
         solve_shapes(rig, shapes, P[:100])  # warm-up
-        t0, c = timed(lambda: solve_shapes(rig, shapes, P), repeat=3 if F <= JAW_FRAMES else 2)
+        t0, c = timed(lambda: solve_shapes(rig, shapes, P, smooth=0.0), repeat=3 if F <= JAW_FRAMES else 2)
         sub = F if F <= JAW_FRAMES else BVLS_SUBSET
         tb, ref = timed(lambda: bvls(A, B[:sub], DEFAULT_SOLVE_RIDGE), repeat=2)
         tb *= F / sub
@@ -209,34 +211,34 @@ def sweep_table(sc: Scene, quick: bool) -> tuple[float, float]:
                     cells[0] = f"*{cells[0]}*"
                 if k == best_v:
                     cells[1] = f"**{cells[1]}**"
-                tag = " (current defaults)" if (r, s) == (DEFAULT_SOLVE_RIDGE, DEFAULT_SOLVE_SMOOTH) else ""
+                tag = " (defaults)" if (r, s) == DEFAULTS else " (frames alone)" if (r, s) == BASE else ""
                 rows.append([f"{r:g}", f"{s:g}{tag}", *cells])
         print(f"Noise {noise} mm:\n")
         print(markdown_table(["ridge", "smooth", "weight RMS", "vertex RMS mm", "marker residual mm", "seconds"], rows))
         print()
     print(f"(The vertex RMS through the shapes' 53 x 53 Gram matrix equals `shape_points` itself to {check:.0e}, checked on 200 frames.)\n")
-    base = (DEFAULT_SOLVE_RIDGE, DEFAULT_SOLVE_SMOOTH)
+    base = BASE
     alt = (1e-4, 1.0)
 
-    def gmean(key, i):  # geometric mean over the noise levels of the ratio to the current defaults
+    def gmean(key, i):  # geometric mean over the noise levels of the ratio to each frame solved alone
         return float(np.exp(np.mean([np.log(res[(n, *key)][i] / res[(n, *base)][i]) for n in noises])))
 
     settings = [(r, s) for r in RIDGES for s in SMOOTHS]
     best = min(settings, key=lambda k: gmean(k, 1))
     order = sorted(settings, key=lambda k: gmean(k, 1))
-    print("Summary: each setting's vertex RMS over the current defaults' (ridge 1e-3, smooth 0) at each noise level, "
+    print("Summary: each setting's vertex RMS over that of each frame solved alone (ridge 1e-3, smooth 0) at each noise level, "
           "and the geometric mean over the levels, best first; the same mean for the weight RMS.\n")
     rows = []
     for k in order:
-        mark = " (best on average)" if k == best else " (current defaults)" if k == base else " (1e-4, 1)" if k == alt else ""
+        mark = " (best on average)" if k == best else " (defaults)" if k == DEFAULTS else " (frames alone)" if k == base else ""
         rows.append([f"{k[0]:g}", f"{k[1]:g}{mark}", *[f"{res[(n, *k)][1] / res[(n, *base)][1]:.4f}" for n in noises],
                      f"{gmean(k, 1):.4f}", f"{gmean(k, 0):.4f}"])
-    print(markdown_table(["ridge", "smooth", *[f"vertex / defaults, {n} mm" for n in noises], "vertex, mean", "weight, mean"], rows))
+    print(markdown_table(["ridge", "smooth", *[f"vertex / frames alone, {n} mm" for n in noises], "vertex, mean", "weight, mean"], rows))
     print()
     gain = 1 - gmean(best, 1)
     over_alt = 1 - gmean(best, 1) / gmean(alt, 1)
     print(f"Best on average (vertex RMS): ridge {best[0]:g}, smooth {best[1]:g}: {100 * gain:.1f} % lower vertex RMS than "
-          f"the current defaults (weight RMS {100 * (1 - gmean(best, 0)):.1f} % lower) and {100 * over_alt:.1f} % lower "
+          f"each frame solved alone (weight RMS {100 * (1 - gmean(best, 0)):.1f} % lower) and {100 * over_alt:.1f} % lower "
           f"than (1e-4, 1) (geometric means over the noise levels). Within 1 % of it on vertex RMS: "
           + ", ".join(f"({k[0]:g}, {k[1]:g})" for k in order if k != best and gmean(k, 1) <= 1.01 * gmean(best, 1))
           + f". Best on weight RMS: ({min(settings, key=lambda k: gmean(k, 0))[0]:g}, "
@@ -261,9 +263,9 @@ def eq8_table(sc: Scene, best) -> None:
           "the solve's best case**: the truth lies in the span of its shapes. It is the setting of a studio that "
           "has the actor's own blendshape rig; with generic shapes on another face (table 4) it does not hold.\n")
     rows = []
-    solvers = [("solve_shapes, defaults", dict())]
+    solvers = [("solve_shapes, default ridge, smooth 0", dict(smooth=0.0))]
     if best[0] != DEFAULT_SOLVE_RIDGE:
-        solvers.append((f"solve_shapes, ridge {best[0]:g} (table 2's best ridge, smooth 0)", dict(ridge=best[0])))
+        solvers.append((f"solve_shapes, ridge {best[0]:g} (table 2's best ridge, smooth 0)", dict(ridge=best[0], smooth=0.0)))
     for pname, Wt in poses.items():
         truth = neutral + np.einsum("ks,sni->kni", Wt, deltas)
         for noise in (0.0, 0.3):
@@ -325,7 +327,7 @@ def jaw_table(sc: Scene, best, quick: bool) -> None:
           "markers, not how right the weights are.\n")
     settings = [("defaults", DEFAULT_SOLVE_RIDGE, DEFAULT_SOLVE_SMOOTH)]
     if not quick:
-        settings.append(("smooth 1", DEFAULT_SOLVE_RIDGE, 1.0))
+        settings.append(("frames alone", *BASE))
     if (best[0], best[1]) not in {(r, s) for _, r, s in settings}:
         settings.append(("table 2's best", best[0], best[1]))
     rows = [["neutral (no shapes)", "-", "-", "-", float(np.sqrt(np.mean(still ** 2))), float(np.percentile(still, 95)), "0", "-"]]
@@ -348,10 +350,8 @@ def main(argv=None) -> int:
     sc = Scene()
     print(f"ICT face region: {sc.n:,} vertices, {sc.shapes.n_shapes} expression shapes, {len(sc.rig.labels)} AnimFace "
           f"markers (ict41.markers.csv), default build_rig; set up in {time.perf_counter() - t0:.1f} s. Timings on a "
-          "shared machine are noisy: compare the ratios measured in the same run. BLAS threads: OPENBLAS_NUM_THREADS="
-          f"{os.environ.get('OPENBLAS_NUM_THREADS', 'unset')}, OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS', 'unset')} "
-          "(on a loaded machine OpenBLAS's threads can make the banded Cholesky of smooth > 0 100x slower: run with "
-          "OPENBLAS_NUM_THREADS=1 there).\n")
+          "shared machine are noisy: compare the ratios measured in the same run. `solve_shapes` solves on one BLAS "
+          "thread (threadpoolctl).\n")
     speed_table(sc, args.quick)
     best = sweep_table(sc, args.quick)
     eq8_table(sc, best)

@@ -52,9 +52,10 @@ __all__ = [
 #: Dimensionless ridge toward 0 (module docstring): small, so an expression the markers show is
 #: kept whole, yet enough to settle shapes that move no marker (eye looks) at 0.
 DEFAULT_SOLVE_RIDGE = 1e-3
-#: Dimensionless smoothing between neighbouring frames: 0, each frame solved alone. Chosen on
-#: the solve benchmark (docs/solve.md).
-DEFAULT_SOLVE_SMOOTH = 0.0
+#: Dimensionless smoothing between neighbouring frames (per frame at the take's rate). Chosen on
+#: the solve benchmark (docs/solve.md): under 0.1 to 0.6 mm of marker noise it is within 4 % of
+#: the best setting swept and halves the vertex error of each frame solved alone.
+DEFAULT_SOLVE_SMOOTH = 1.0
 #: Dimensionless L1 weight (``lower >= 0`` only): 0, off.
 DEFAULT_SOLVE_SPARSITY = 0.0
 #: Frames per chunk of a long take, and the frames of context on either side when smoothing.

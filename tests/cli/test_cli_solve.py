@@ -62,7 +62,7 @@ def test_known_weights_come_back_from_the_files(files, capsys):
     d, _, rig_path, shapes, W, take = files
     out = d / "known.curves.csv"
     assert main(["solve", str(take), "--rig", str(rig_path), "--shapes", str(d / "ict.shapes.npz"), "-o", str(out),
-                 "--ridge", "1e-9"]) == 0
+                 "--ridge", "1e-9", "--smooth", "0"]) == 0
     said = capsys.readouterr().out
     assert "solved 30 of 30 frames onto 53 shapes" in said and f"wrote {out}" in said
     c = read_curves(out)

@@ -57,7 +57,7 @@ def _objective(A, W, B, vis, sigma2, ridge, smooth, sparsity):
 def test_known_weights_are_recovered(ict):
     rig, shapes, A = ict
     W = _curves(120, shapes.n_shapes, seed=1)
-    c = solve_shapes(rig, shapes, _positions(rig, A, W), ridge=1e-9)
+    c = solve_shapes(rig, shapes, _positions(rig, A, W), ridge=1e-9, smooth=0.0)
     np.testing.assert_allclose(c.weights, W, atol=1e-5)
     np.testing.assert_allclose(c.residual, 0.0, atol=1e-5)
     np.testing.assert_array_equal(c.visible, len(rig.labels))
@@ -71,7 +71,7 @@ def test_the_optimum_equals_scipy_bvls_frame_by_frame(ict):
     W = _curves(40, shapes.n_shapes, seed=2) * 1.3  # some weights beyond the upper bound
     P = _positions(rig, A, W, noise=0.3, seed=3)
     ridge = 1e-3
-    c = solve_shapes(rig, shapes, P, ridge=ridge)
+    c = solve_shapes(rig, shapes, P, ridge=ridge, smooth=0.0)
     sigma2 = np.sum(A * A) / A.shape[1]
     Aa = np.vstack([A, np.sqrt(ridge * sigma2) * np.eye(A.shape[1])])
     B = (P - rig.rest_markers).reshape(len(P), -1)
@@ -126,7 +126,7 @@ def test_smoothing_lowers_the_weight_error_under_noise_and_costs_residual(ict):
     rig, shapes, A = ict
     W = _curves(200, shapes.n_shapes, seed=6)
     P = _positions(rig, A, W, noise=0.3, seed=7)
-    alone = solve_shapes(rig, shapes, P, ridge=1e-3)
+    alone = solve_shapes(rig, shapes, P, ridge=1e-3, smooth=0.0)
     smooth = solve_shapes(rig, shapes, P, ridge=1e-3, smooth=1.0)
     err = lambda c: np.sqrt(np.mean((c.weights - W) ** 2))  # noqa: E731
     assert err(smooth) < 0.85 * err(alone)
@@ -173,8 +173,8 @@ def test_bounds(ict):
     rig, shapes, A = ict
     W = _curves(30, shapes.n_shapes, seed=15) * 2.0 - 0.3
     P = _positions(rig, A, W)
-    np.testing.assert_allclose(solve_shapes(rig, shapes, P, ridge=1e-9, lower=-np.inf, upper=np.inf).weights, W, atol=1e-5)
-    c = solve_shapes(rig, shapes, P, ridge=1e-9, lower=-0.1, upper=1.5)
+    np.testing.assert_allclose(solve_shapes(rig, shapes, P, ridge=1e-9, smooth=0.0, lower=-np.inf, upper=np.inf).weights, W, atol=1e-5)
+    c = solve_shapes(rig, shapes, P, ridge=1e-9, smooth=0.0, lower=-0.1, upper=1.5)
     assert c.weights.min() == -0.1 and c.weights.max() == 1.5
 
 
@@ -184,7 +184,7 @@ def test_missing_markers_drop_out_and_empty_frames_are_nan(ict):
     P = _positions(rig, A, W)
     P[3, [0, 5, 9]] = np.nan  # three markers missing: frame 3 is still determined
     P[7] = np.nan  # nothing visible
-    c = solve_shapes(rig, shapes, P, ridge=1e-9)
+    c = solve_shapes(rig, shapes, P, ridge=1e-9, smooth=0.0)
     np.testing.assert_array_equal(c.visible, [len(rig.labels) - 3 * (f == 3) - len(rig.labels) * (f == 7) for f in range(12)])
     assert np.isnan(c.weights[7]).all() and np.isnan(c.residual[7])
     keep = np.arange(12) != 7
@@ -214,7 +214,7 @@ def test_a_take_is_used_in_the_rigs_label_order_and_keeps_its_timing(ict):
     P = _positions(rig, A, W)
     perm = np.random.default_rng(20).permutation(len(rig.labels))
     take = Take(tuple(rig.labels[i] for i in perm), P[:, perm], 120.0, first_frame=101)
-    c = solve_shapes(rig, shapes, take, ridge=1e-9)
+    c = solve_shapes(rig, shapes, take, ridge=1e-9, smooth=0.0)
     np.testing.assert_allclose(c.weights, W, atol=1e-5)
     assert c.rate == 120.0 and c.frames[0] == 101 and c.frames[-1] == 115
 
