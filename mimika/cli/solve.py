@@ -74,7 +74,7 @@ def register(sub) -> None:
     p.add_argument("--ridge", type=float, default=DEFAULT_SOLVE_RIDGE, help="pull toward weight 0, relative to a "
                    f"shape's marker motion (> 0; default {DEFAULT_SOLVE_RIDGE:g})")
     p.add_argument("--smooth", type=float, default=DEFAULT_SOLVE_SMOOTH, help="pull between neighbouring frames, "
-                   f"relative likewise (>= 0; default {DEFAULT_SOLVE_SMOOTH:g})")
+                   f"relative likewise and defined at 60 Hz, so the same time span at any rate (>= 0; default {DEFAULT_SOLVE_SMOOTH:g})")
     p.add_argument("--sparsity", type=float, default=DEFAULT_SOLVE_SPARSITY, help="L1 weight for few active shapes "
                    f"(>= 0, needs a lower bound >= 0; default {DEFAULT_SOLVE_SPARSITY:g})")
     p.add_argument("--bounds", type=parse_bounds, default=(0.0, 1.0), metavar="LO:HI",
@@ -111,6 +111,11 @@ def run(args) -> int:
     mesh = read_rig_mesh(args, RigError)
     check_curve_names(shapes.names, out)  # before the work: the CSV must be writable at the end
     take, head_T = head_motion(args, take, read_layout(args.layout) if args.layout else None, RigError)
+    no_pose = np.zeros(take.n_frames, bool) if head_T is None else ~np.isfinite(head_T).all(axis=(1, 2))
+    if no_pose.any() and args.usd:  # as export-usd: the head joint needs a pose on every frame
+        raise RigError(f"head stabilisation failed on {int(no_pose.sum())} frames (first: file frame "
+                       f"{take.first_frame + int(np.flatnonzero(no_pose)[0])}); fill the rigid markers' gaps first "
+                       "(mimika clean), or write the curves without --usd (those frames stay unsolved)")
     pos = take.positions[:, rig.order_of(take.labels)]
     warn_if_not_in_rig_space(rig, pos, "solve", None if head_T is not None else " needs its --head-transforms")
     t0 = time.perf_counter()
@@ -121,13 +126,13 @@ def run(args) -> int:
         write_blendshapes(usd, shapes, rig.faces, curves, head_transforms=head_T, mesh=mesh)
     write_curves(curves, out)
     if not args.quiet:
-        _summary(curves, seconds, out, args.usd)
+        _summary(curves, seconds, out, args.usd, int(no_pose.sum()))
     sys.stdout.flush()
     note_head_transforms_beside(args, take)
     return 0
 
 
-def _summary(curves, seconds: float, out: Path, usd) -> None:
+def _summary(curves, seconds: float, out: Path, usd, no_pose: int = 0) -> None:
     w, r = curves.weights, curves.residual
     solved = np.isfinite(r)
     n = int(solved.sum())
@@ -143,7 +148,8 @@ def _summary(curves, seconds: float, out: Path, usd) -> None:
         top = np.argsort(-peak, kind="stable")[:5]
         print("largest: " + ", ".join(f"{curves.names[k]} {peak[k]:.2f}" for k in top))
     if n < curves.n_frames:
-        print(f"{curves.n_frames - n} frames had no visible marker: their weights are empty cells (NaN)")
+        why = f" ({no_pose} of them where --stabilize found no head pose)" if no_pose else ""
+        print(f"{curves.n_frames - n} frames had no visible marker{why}: their weights are empty cells (NaN)")
     print(f"wrote {out}")
     if usd:
         print(f"wrote {usd}")

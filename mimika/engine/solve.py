@@ -11,19 +11,25 @@ the markers' displacement from rest in frame ``f``, the weights ``w_f`` (one per
              + sigma^2 ( ridge/2 sum_f |w_f|^2 + smooth/2 sum_f |w_f+1 - w_f|^2 + sparsity sum_f sum_s w_f,s )
     subject to lower <= w_f,s <= upper,
 
-with ``sigma^2 = sum_s |d_s|^2 / S`` the squared marker displacement of a shape at weight 1 (mm^2),
-so the three regularisers are dimensionless. ``ridge`` keeps shapes the markers cannot tell
-apart near zero, ``smooth`` couples neighbouring frames (a temporal filter whose strength is per
-frame at the take's rate), and ``sparsity`` (an L1 term, for ``lower >= 0``) prefers few active
-shapes over many small ones.
+with ``sigma^2`` the mean of ``|d_s|^2`` over the shapes that move a marker (the squared marker
+displacement of a shape at weight 1, mm^2; shapes the markers cannot see, such as a tongue or
+the teeth, do not dilute it), so the three regularisers are dimensionless. ``ridge`` keeps shapes
+the markers cannot tell apart near zero, ``smooth`` couples neighbouring frames (a temporal
+filter defined at 60 Hz: at rate ``r`` the frame-difference term is weighted by ``(r / 60)^2``,
+so it spans the same time at any rate; bare positions count as 60 Hz), and ``sparsity`` (an L1
+term, for ``lower >= 0``) prefers few active shapes over many small ones.
 
 It is one convex quadratic programme over all frames, solved exactly by a primal-dual active set
 method (Hintermueller, Ito and Kunisch 2003): each round fixes the weights at a bound, solves the
-others with one banded Cholesky factorisation of the whole take (bandwidth one frame's shapes, so
-linear in the number of frames), and moves weights between the sets by their KKT multipliers. It
-stops when the sets repeat, at the exact optimum; should it cycle, ADMM on the same banded
-factorisation takes over. Long takes are solved in overlapping chunks of frames, so memory stays
-bounded; with ``smooth = 0`` frames are independent and the chunks are exact.
+others, and moves weights between the sets by their KKT multipliers; it stops when the sets
+repeat, at the exact optimum. Without smoothing the frames are independent: a round solves small
+dense systems for the frames whose sets changed, and after 12 rounds one weight per frame moves
+a round (Murty's least-index rule, which cannot cycle). With smoothing a round is one banded
+Cholesky factorisation of the whole chunk (bandwidth one frame's shapes, so linear in the number
+of frames); the same one-change rule applies, and ADMM on the banded system is the last resort
+(``solver["admm"]``; a warning if it stops short of its tolerance). Long takes are solved in
+chunks of frames, each seeing 12 times the smoothing's reach, ``sqrt(smooth / ridge)`` frames,
+on either side, so chunks agree with one solve to about 1e-6; with ``smooth = 0`` they are exact.
 
 A frame where no marker is visible has NaN weights (NaN stays NaN); a marker missing in a frame
 drops out of that frame's data term.
@@ -31,6 +37,8 @@ drops out of that frame's data term.
 
 from __future__ import annotations
 
+import math
+import warnings
 from dataclasses import dataclass, field
 from collections.abc import Mapping
 
@@ -42,7 +50,7 @@ from mimika.engine._checks import as_float, check_positive, check_whole, frozen_
 from mimika.engine.records import ExampleShapes, Take
 from mimika.engine.rig import Rig
 from mimika.engine.train import check_shapes, marker_displacements
-from mimika.errors import RigError
+from mimika.errors import MimikaWarning, RigError
 
 __all__ = [
     "DEFAULT_SOLVE_RIDGE", "DEFAULT_SOLVE_SMOOTH", "DEFAULT_SOLVE_SPARSITY", "ShapeCurves",
@@ -58,9 +66,13 @@ DEFAULT_SOLVE_RIDGE = 1e-3
 DEFAULT_SOLVE_SMOOTH = 1.0
 #: Dimensionless L1 weight (``lower >= 0`` only): 0, off.
 DEFAULT_SOLVE_SPARSITY = 0.0
-#: Frames per chunk of a long take, and the frames of context on either side when smoothing.
+#: Frames per chunk of a long take. With smoothing each chunk also sees ``CONTEXT_REACHES``
+#: times the smoothing's reach on either side: ``sqrt(smooth / ridge)`` frames, how far a frame's
+#: pull decays by e for a shape the markers barely see. 12 reaches: e^-12, 6e-6 of the pull.
 CHUNK_FRAMES = 2048
-CHUNK_CONTEXT = 256
+CONTEXT_REACHES = 12
+#: The rate (Hz) ``smooth`` is defined at: a take at another rate is smoothed over the same time.
+SMOOTH_RATE_HZ = 60.0
 #: Rounds of the active-set method that move every violated weight; after them one weight per
 #: frame moves a round (the lowest-numbered shape: Murty's rule, which cannot cycle).
 FULL_UPDATE_ROUNDS = 12
@@ -89,7 +101,8 @@ class ShapeCurves:
         ``ridge``, ``smooth``, ``sparsity``, ``lower``, ``upper``: what solved them.
     solver : mapping
         ``active_set_rounds`` (the most any chunk needed), ``admm`` (whether a chunk fell back
-        to ADMM), ``chunks``.
+        to ADMM), ``converged`` (False if ADMM stopped short of its tolerance), ``chunks``,
+        ``context_frames`` (the frames each chunk saw either side).
     """
 
     names: tuple[str, ...]
@@ -211,7 +224,7 @@ def solve_shapes(
         Bounds on every weight (``-inf``/``inf`` for none); ``lower < upper``.
     chunk : int
         Frames solved at once (memory); with ``smooth > 0`` each chunk also sees
-        ``CHUNK_CONTEXT`` frames either side.
+        ``CONTEXT_REACHES * sqrt(smooth / ridge)`` frames either side.
 
     Raises
     ------
@@ -228,13 +241,18 @@ def solve_shapes(
     vis = np.isfinite(b).all(axis=2)  # (F, m)
     b = np.where(vis[:, :, None], b, 0.0).reshape(n_frames, 3 * m)
     S = A.shape[1]
-    sigma2 = float(np.sum(A * A)) / S
-    if not sigma2 > 0:
+    seen = np.sum(A * A, axis=0)  # (S,) each shape's squared marker motion at weight 1
+    moving = seen > 1e-12 * seen.max(initial=0.0)
+    if not moving.any():
         raise RigError("the shapes move none of the rig's markers, so no weight can be solved from them")
+    sigma2 = float(seen[moving].mean())  # shapes the markers cannot see do not dilute the regularisers
+    # smooth is defined at SMOOTH_RATE_HZ: the same time span at any rate (the frame-difference
+    # penalty over the data term scales as 1/rate^2); bare positions are taken at that rate
+    smooth = params["smooth"] * ((rate or SMOOTH_RATE_HZ) / SMOOTH_RATE_HZ) ** 2
     gram = np.einsum("jcs,jct->jst", A.reshape(m, 3, S), A.reshape(m, 3, S)).reshape(m, S * S)  # per marker
     W = np.empty((n_frames, S))
     rounds = []
-    ctx = CHUNK_CONTEXT if params["smooth"] > 0 else 0
+    ctx = min(n_frames, math.ceil(CONTEXT_REACHES * math.sqrt(smooth / params["ridge"]))) if smooth > 0 else 0
     for start in range(0, n_frames, chunk):  # a few chunks per take: each is one vectorised solve
         stop = min(start + chunk, n_frames)
         a, z = max(0, start - ctx), min(n_frames, stop + ctx)
@@ -243,7 +261,7 @@ def solve_shapes(
         # one BLAS thread: LAPACK's banded Cholesky (smooth > 0) is 5x faster so on an idle 2-core
         # machine and 20x under load, where OpenBLAS's spinning threads fight other work
         with threadpool_limits(limits=1, user_api="blas"):
-            X, r = _box_qp(H, c, sigma2 * params["ridge"], sigma2 * params["smooth"], params["lower"], params["upper"], **_solver)
+            X, r = _box_qp(H, c, sigma2 * params["ridge"], sigma2 * smooth, params["lower"], params["upper"], **_solver)
         W[start:stop] = X[start - a : stop - a]
         rounds.append(r)
     fit = W @ A.T - b  # (F, 3m)
@@ -253,7 +271,13 @@ def solve_shapes(
     with np.errstate(invalid="ignore", divide="ignore"):
         residual = np.where(none, np.nan, np.sqrt(sq / np.maximum(n_vis, 1)))
     W[none] = np.nan
-    solver = {"active_set_rounds": max(rounds, default=0), "admm": -1 in rounds, "chunks": len(rounds)}
+    admm = [r for r in rounds if r < 0]
+    converged = all(r != -2 for r in rounds)
+    if not converged:
+        warnings.warn("the shape solve's ADMM fallback stopped before its tolerance; the weights are near, not at, "
+                      "the optimum (a larger ridge or less smoothing conditions the problem better)", MimikaWarning, stacklevel=2)
+    solver = {"active_set_rounds": max(rounds, default=0), "admm": bool(admm), "converged": converged,
+              "chunks": len(rounds), "context_frames": ctx}
     return ShapeCurves(shapes.names, W, residual, n_vis, rate, first, params, solver)
 
 
@@ -302,7 +326,8 @@ def _restricted(ab, free):
 def _box_qp(H, c, ridge, smooth, lo, hi, *, full_rounds: int = FULL_UPDATE_ROUNDS, max_rounds: int | None = None):
     """argmin 1/2 x'Kx - c'x subject to lo <= x <= hi, K = blockdiag(H_f + ridge) + smooth L.
 
-    Returns the weights and the rounds taken (-1: ADMM finished it). Without smoothing the
+    Returns the weights and the rounds taken (-1: ADMM finished it, -2: ADMM stopped short of
+    its tolerance). Without smoothing the
     frames are independent: a round solves only the frames whose sets changed, one small dense
     system each; with it, one banded system over all frames.
     """
@@ -341,7 +366,8 @@ def _box_qp(H, c, ridge, smooth, lo, hi, *, full_rounds: int = FULL_UPDATE_ROUND
             new_lo, new_hi = np.where(first, new_lo, at_lo), np.where(first, new_hi, at_hi)
         at_lo, at_hi = new_lo, new_hi & ~new_lo
         todo = np.ones(F, bool) if coupled else change.any(axis=1)
-    return _admm(H, c, ridge, smooth, lo, hi, np.clip(X, lo, hi), g), -1
+    Z, ok = _admm(H, c, ridge, smooth, lo, hi, np.clip(X, lo, hi), g)
+    return Z, (-1 if ok else -2)
 
 
 def _admm(H, c, ridge, smooth, lo, hi, Z, g, *, rounds: int = 5000, rtol: float = 1e-10):
@@ -358,5 +384,5 @@ def _admm(H, c, ridge, smooth, lo, hi, Z, g, *, rounds: int = 5000, rtol: float 
         U += X - Z
         big = max(1.0, float(np.abs(Z).max()))
         if np.abs(X - Z).max() <= rtol * big and np.abs(Z - Z_old).max() <= rtol * big:
-            break
-    return Z
+            return Z, True
+    return Z, False

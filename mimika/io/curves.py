@@ -37,10 +37,10 @@ FIXED_COLUMNS = ("Frame", "Time_s", "Residual_mm", "Markers")
 
 def check_curve_names(names, path) -> None:
     """Refuse shape names a CSV header cannot hold (ExportError naming ``path``)."""
-    bad = [n for n in names if not n.strip() or any(c in n for c in ',\n\r"') or n in FIXED_COLUMNS]
+    bad = [n for n in names if not n.strip() or n != n.strip() or any(c in n for c in ',\n\r"') or n in FIXED_COLUMNS]
     if bad:
-        raise ExportError(f"{path}: CSV shape names must be non-empty, hold no commas, quotes or newlines and not be "
-                          f"one of {list(FIXED_COLUMNS)}, got {bad}")
+        raise ExportError(f"{path}: CSV shape names must be non-empty, hold no commas, quotes, newlines or leading and "
+                          f"trailing spaces (a CSV reader strips them) and not be one of {list(FIXED_COLUMNS)}, got {bad}")
 
 
 def write_curves(curves: ShapeCurves, path: str | os.PathLike, *, decimals: int = 6) -> Path:

@@ -176,6 +176,40 @@ def test_read_curves_refuses_other_files(tmp_path):
             read_curves(tmp_path / name)
     with pytest.raises(ExportError, match="CSV shape names"):
         write_curves(solve_shapes(*_tiny()), tmp_path / "bad.csv")
+    rig, shapes, rest = _tiny()
+    padded = ExampleShapes(shapes.neutral, shapes.deltas, ("jawOpen ", "b"))  # a CSV reader would strip it
+    with pytest.raises(ExportError, match="leading and trailing spaces"):
+        write_curves(solve_shapes(rig, padded, rest), tmp_path / "bad.csv")
+
+
+def test_stabilize_gaps_fail_the_usd_before_the_work_and_are_counted(files, tmp_path, capsys):
+    """--stabilize with the rigid markers missing on some frames: those frames have no head pose.
+    The curves leave them unsolved and say why; --usd (whose head joint needs a pose on every
+    frame) is refused in one line that names the frames, before any solve."""
+    d, rig, rig_path, _, _, take = files
+    t = read_take(take)
+    P = t.positions.copy()
+    rigid = [0, 1, 2, 3]  # any four markers serve as the layout's rigid group here
+    P[5:8, :4] = np.nan
+    gap = write_take(t.replace(positions=P), tmp_path / "gap.csv")
+    args = ["solve", str(gap), "--rig", str(rig_path), "--shapes", str(d / "ict.shapes.npz"), "--stabilize",
+            "--layout", str(tmp_path / "l.toml")]
+    from mimika.io import format_layout  # noqa: PLC0415
+
+    (tmp_path / "l.toml").write_text(format_layout(_layout_with_rigid(t.labels, rigid)))
+    assert main([*args, "-o", str(tmp_path / "c.csv"), "--usd", str(tmp_path / "c.usdc")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "head stabilisation failed on 3 frames (first: file frame 16)" in err and len(err.splitlines()) == 1
+    assert not (tmp_path / "c.csv").exists() and not (tmp_path / "c.usdc").exists()
+    assert main([*args, "-o", str(tmp_path / "c.csv")]) == 0
+    assert "3 frames had no visible marker (3 of them where --stabilize found no head pose)" in capsys.readouterr().out
+    assert np.isnan(read_curves(tmp_path / "c.csv").weights[5:8]).all()
+
+
+def _layout_with_rigid(labels, rigid):
+    from mimika.engine import MarkerLayout  # noqa: PLC0415
+
+    return MarkerLayout(labels=tuple(labels), groups={"rigid": tuple(labels[i] for i in rigid)}, name="gap")
 
 
 def _tiny():
@@ -227,7 +261,19 @@ def test_the_ict_solve_recipe_in_solve_md_runs_as_written(tmp_path, monkeypatch,
     out = capsys.readouterr().out
     assert "solved 1590 of 1590 frames onto 53 shapes" in out
     c = read_curves(tmp_path / "out" / "ict" / "jaw.curves.csv")
-    assert c.n_frames == 1590 and (tmp_path / "out" / "ict" / "jaw.shapes.usdc").is_file()
+    assert c.n_frames == 1590
+    # the USD carries the run's head motion: UsdSkel's points are the blended shapes, then T
+    from mimika.engine import apply_transforms  # noqa: PLC0415
+    from mimika.engine.solve import shape_points  # noqa: PLC0415
+    from mimika.io import read_shapes  # noqa: PLC0415
+    from mimika.io.usd import skinned_points  # noqa: PLC0415
+
+    T = np.load(tmp_path / "out" / "ict" / "head_transforms.npy")
+    rows = np.array([0, 441, 1210])
+    _, P = skinned_points(tmp_path / "out" / "ict" / "jaw.shapes.usdc", time_codes=(rows + 1).astype(float), mm=True)
+    want = apply_transforms(shape_points(read_shapes(tmp_path / "ict_face.shapes.npz"), c.weights[rows]), T[rows])
+    assert_allclose(P, want, atol=1e-3)
+    assert np.abs(T[rows, :3, 3]).max() > 1.0  # there is head motion to carry
 
 
 def test_info_reads_a_curves_csv(files, tmp_path, capsys):

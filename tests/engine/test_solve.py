@@ -15,7 +15,7 @@ from scipy.optimize import lsq_linear
 
 from _rigdata import ict_face, ict_markers
 from mimika.engine import ExampleShapes, Take, build_rig
-from mimika.engine.solve import _matvec, marker_basis, shape_points, solve_shapes
+from mimika.engine.solve import SMOOTH_RATE_HZ, marker_basis, shape_points, solve_shapes
 from mimika.errors import RigError
 
 
@@ -99,9 +99,10 @@ def test_kkt_conditions_hold(ict, ridge, smooth, sparsity, upper, noise, seed):
     X = c.weights
     assert (X >= 0).all() and (X <= upper).all()
     S = A.shape[1]
-    sigma2 = np.sum(A * A) / S
-    H = np.broadcast_to(A.T @ A, (len(X), S, S))
-    g = _matvec(H, X, sigma2 * ridge, sigma2 * smooth) - (P - rig.rest_markers).reshape(len(X), -1) @ A + sparsity * sigma2
+    sigma2 = np.sum(A * A) / S  # every ICT shape moves a marker
+    D = np.diff(np.eye(len(X)), axis=0)  # (F-1, F) frame differences, built here, not by the module
+    B = (P - rig.rest_markers).reshape(len(X), -1)
+    g = X @ (A.T @ A) - B @ A + sigma2 * (ridge * X + smooth * (D.T @ D) @ X + sparsity)
     scale = np.abs(g).max() + sigma2
     at_lo, at_hi = X <= 0.0, X >= upper
     assert np.abs(g[~at_lo & ~at_hi]).max(initial=0) < 1e-7 * scale
@@ -169,6 +170,35 @@ def test_ridge_settles_shapes_the_markers_cannot_see(ict):
     np.testing.assert_array_equal(c.weights[:, 5], 0.0)
 
 
+def test_shapes_that_move_no_marker_do_not_change_the_others(ict):
+    """A rig's tongue, teeth or eyeballs move no marker: adding such shapes must not weaken the
+    ridge and smoothing on the shapes the markers see (sigma^2 is their mean only)."""
+    rig, shapes, A = ict
+    P = _positions(rig, A, _curves(40, shapes.n_shapes, seed=24), noise=0.3, seed=25)
+    more = ExampleShapes(shapes.neutral, np.concatenate([shapes.deltas, np.zeros_like(shapes.deltas[:20])]),
+                         (*shapes.names, *(f"tongue{i}" for i in range(20))))
+    a, b = solve_shapes(rig, shapes, P), solve_shapes(rig, more, P)
+    np.testing.assert_allclose(b.weights[:, :shapes.n_shapes], a.weights, atol=1e-9)
+    np.testing.assert_array_equal(b.weights[:, shapes.n_shapes:], 0.0)
+
+
+def test_smoothing_is_defined_at_60_hz(ict):
+    """The frame-difference term is weighted by (rate / 60)^2, so a smoothing spans the same time
+    at any rate: a 120 Hz take with smooth s is the 60 Hz problem with smooth 4 s, and a take
+    upsampled to 120 Hz solves like the original at the frames they share."""
+    rig, shapes, A = ict
+    P = _positions(rig, A, _curves(60, shapes.n_shapes, seed=26), noise=0.3, seed=27)
+    fast = solve_shapes(rig, shapes, Take(rig.labels, P, 2 * SMOOTH_RATE_HZ), smooth=2.0)
+    np.testing.assert_allclose(fast.weights, solve_shapes(rig, shapes, P, smooth=8.0).weights, atol=1e-10)
+    slow = solve_shapes(rig, shapes, Take(rig.labels, P, SMOOTH_RATE_HZ), smooth=10.0)
+    up = np.empty((2 * len(P) - 1, *P.shape[1:]))
+    up[0::2], up[1::2] = P, 0.5 * (P[:-1] + P[1:])
+    fine = solve_shapes(rig, shapes, Take(rig.labels, up, 2 * SMOOTH_RATE_HZ), smooth=10.0)
+    same_frames = np.abs(fine.weights[0::2] - slow.weights).max()
+    per_frame = np.abs(solve_shapes(rig, shapes, up, smooth=10.0).weights[0::2] - slow.weights).max()  # 60 Hz rule
+    assert same_frames < 0.5 * per_frame
+
+
 def test_bounds(ict):
     rig, shapes, A = ict
     W = _curves(30, shapes.n_shapes, seed=15) * 2.0 - 0.3
@@ -198,14 +228,19 @@ def test_missing_markers_drop_out_and_empty_frames_are_nan(ict):
     assert np.isnan(solve_shapes(rig, shapes, P, smooth=1.0).weights[7]).all()
 
 
-@pytest.mark.parametrize("smooth,atol", [(0.0, 1e-10), (1.0, 1e-6)])
-def test_chunks_agree_with_one_solve(ict, smooth, atol):
+@pytest.mark.parametrize("ridge,smooth,context", [
+    (1e-3, 0.0, 0),  # frames independent: exact
+    (1e-2, 0.01, 12),  # a reach of 1 frame: each 50-frame chunk sees 12 frames either side
+    (1e-3, 1.0, 200),  # the defaults: a reach of 32 frames, 380 frames of context, the whole take here
+    (1e-5, 10.0, 200),  # a reach of 1,000 frames: the context grows with it (a fixed 256 failed by 0.1)
+])
+def test_chunks_agree_with_one_solve(ict, ridge, smooth, context):
     rig, shapes, A = ict
-    P = _positions(rig, A, _curves(90, shapes.n_shapes, seed=17), noise=0.3, seed=18)
-    whole = solve_shapes(rig, shapes, P, smooth=smooth)
-    parts = solve_shapes(rig, shapes, P, smooth=smooth, chunk=25)
-    assert parts.solver["chunks"] == 4
-    np.testing.assert_allclose(parts.weights, whole.weights, atol=atol, rtol=0)
+    P = _positions(rig, A, _curves(200, shapes.n_shapes, seed=17), noise=0.3, seed=18)
+    whole = solve_shapes(rig, shapes, P, ridge=ridge, smooth=smooth)
+    parts = solve_shapes(rig, shapes, P, ridge=ridge, smooth=smooth, chunk=50)
+    assert parts.solver["chunks"] == 4 and parts.solver["context_frames"] == context
+    np.testing.assert_allclose(parts.weights, whole.weights, atol=1e-10 if smooth == 0 else 1e-6, rtol=0)
 
 
 def test_a_take_is_used_in_the_rigs_label_order_and_keeps_its_timing(ict):

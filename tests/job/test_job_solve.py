@@ -17,7 +17,6 @@ import pytest
 import trimesh
 from numpy.testing import assert_allclose
 
-from mimika.cli import main
 from mimika.engine import apply_transforms, fill_gaps
 from mimika.engine.fiducials import find_fiducials
 from mimika.engine.retarget import retarget
