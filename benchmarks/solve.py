@@ -291,14 +291,9 @@ def jaw_table(sc: Scene, best, quick: bool) -> None:
     print("## 4. A real take: AnimFace Jaw retargeted onto the ICT face, solved onto ICT's shapes\n")
     with tempfile.TemporaryDirectory() as tmp:
         d = Path(tmp)
-        z = np.load(SAMPLES / "ict-facekit" / "ict_expressions_53.npz", allow_pickle=False)  # docs/rig.md's recipe
-        n = 9409
-        q = z["faces_quad"]
-        tri = np.concatenate([q[q[:, 3] < 0, :3], q[q[:, 3] >= 0][:, [0, 1, 2]], q[q[:, 3] >= 0][:, [0, 2, 3]]])
-        tri = tri[(tri < n).all(axis=1)]
-        trimesh.Trimesh(z["neutral"][:n] * 10.0, tri, process=False).export(d / "ict_face.ply")
-        np.savez(d / "ict_face.shapes.npz", neutral=z["neutral"][:n] * 10.0, deltas=z["expression_deltas"][:, :n] * 10.0,
-                 names=z["expression_names"])
+        neutral, faces, deltas, names, _ = ict_face()  # the files of docs/rig.md's recipe
+        trimesh.Trimesh(neutral, faces, process=False).export(d / "ict_face.ply")
+        np.savez(d / "ict_face.shapes.npz", neutral=neutral, deltas=deltas, names=np.array(names))
         t0 = time.perf_counter()
         rc = cli(["retarget", str(JAW), "--layout", str(LAYOUT), "--target", str(d / "ict_face.ply"), "--units", "mm",
                   "-o", str(d / "rt"), "--quiet"])

@@ -14,7 +14,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import trimesh
 from numpy.testing import assert_allclose
 
 from mimika.engine import apply_transforms, fill_gaps
@@ -30,6 +29,9 @@ from mimika.job.spec import SOLVE_DEFAULTS, job_units, load_job
 from mimika.job.unit import _common, plan_key, unit_inputs, unit_keys
 from test_job_spec import _run_error
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "engine"))
+from _rigdata import ict_face  # noqa: E402
+
 ROOT = Path(__file__).resolve().parents[2]
 SAMPLES = ROOT / "samples"
 LAYOUT = SAMPLES / "animface" / "animface41.layout.toml"
@@ -42,14 +44,9 @@ FIRST, N = 301, 60  # the window: the chin drops about 25 mm in it
 def ict(tmp_path_factory):
     """docs/solve.md's "Try it on the bundled ICT face" files, and a 60-frame window of Jaw."""
     d = tmp_path_factory.mktemp("ict")
-    z = np.load(SAMPLES / "ict-facekit" / "ict_expressions_53.npz", allow_pickle=False)
-    n = 9409
-    q = z["faces_quad"]
-    tri = np.concatenate([q[q[:, 3] < 0, :3], q[q[:, 3] >= 0][:, [0, 1, 2]], q[q[:, 3] >= 0][:, [0, 2, 3]]])
-    tri = tri[(tri < n).all(axis=1)]
-    trimesh.Trimesh(z["neutral"][:n] * 10.0, tri, process=False).export(d / "ict_face.ply")
-    np.savez(d / "ict_face.shapes.npz", neutral=z["neutral"][:n] * 10.0, deltas=z["expression_deltas"][:, :n] * 10.0,
-             names=z["expression_names"])
+    mesh, names, deltas = ict_face()  # the face region and its 53 shapes, as the recipe writes them
+    mesh.export(d / "ict_face.ply")
+    np.savez(d / "ict_face.shapes.npz", neutral=mesh.vertices, deltas=deltas, names=np.array(names))
     t = read_take(SAMPLES / "animface" / "Jaw.c3d")
     cut = slice(FIRST - 1, FIRST - 1 + N)
     res = None if t.residuals is None else t.residuals[cut]
