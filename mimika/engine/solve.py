@@ -37,6 +37,7 @@ drops out of that frame's data term.
 
 from __future__ import annotations
 
+import fnmatch
 import math
 import warnings
 from dataclasses import dataclass, field
@@ -54,7 +55,7 @@ from mimika.errors import MimikaWarning, RigError
 
 __all__ = [
     "DEFAULT_SOLVE_RIDGE", "DEFAULT_SOLVE_SMOOTH", "DEFAULT_SOLVE_SPARSITY", "ShapeCurves",
-    "check_solve_options", "marker_basis", "shape_points", "solve_shapes",
+    "check_solve_options", "excluded_shapes", "marker_basis", "shape_points", "solve_shapes",
 ]
 
 #: Dimensionless ridge toward 0 (module docstring): small, so an expression the markers show is
@@ -176,6 +177,27 @@ def check_solve_options(ridge=DEFAULT_SOLVE_RIDGE, smooth=DEFAULT_SOLVE_SMOOTH, 
     return p
 
 
+def excluded_shapes(names, exclude, *, error: type[Exception] = RigError) -> np.ndarray:
+    """(S,) bool: the shapes ``exclude`` names, by name or shell pattern (``"eyeLook*"``,
+    case-sensitive). A pattern that matches no shape is refused (a typo would exclude nothing),
+    and so is excluding every shape."""
+    if isinstance(exclude, str):
+        exclude = (exclude,)
+    pats = tuple(exclude)
+    if any(not isinstance(p, str) or not p for p in pats):
+        raise error(f"exclude must be shape names or patterns (strings), got {short_repr(list(pats))}")
+    names = tuple(names)
+    out = np.zeros(len(names), bool)
+    for pat in pats:  # a few patterns, not frames or vertices
+        hit = np.array([fnmatch.fnmatchcase(n, pat) for n in names], bool)
+        if not hit.any():
+            raise error(f"exclude pattern {pat!r} matches none of the {len(names)} shapes ({', '.join(names[:4])}, ...)")
+        out |= hit
+    if names and out.all():
+        raise error(f"exclude must leave at least one shape to solve, got all {len(names)} excluded by {list(pats)}")
+    return out
+
+
 def _positions(rig: Rig, data) -> tuple[np.ndarray, float | None, int]:
     if isinstance(data, Take):
         return data.positions[:, rig.order_of(data.labels)].astype(np.float64), float(data.rate), int(data.first_frame)
@@ -203,6 +225,7 @@ def solve_shapes(
     sparsity: float = DEFAULT_SOLVE_SPARSITY,
     lower: float = 0.0,
     upper: float = 1.0,
+    exclude=(),
     chunk: int = CHUNK_FRAMES,
     _solver: Mapping | None = None,
 ) -> ShapeCurves:
@@ -222,6 +245,10 @@ def solve_shapes(
     smooth, sparsity : float >= 0
     lower, upper : float
         Bounds on every weight (``-inf``/``inf`` for none); ``lower < upper``.
+    exclude : sequence of str
+        Shapes held at weight 0, by name or shell pattern (``"eyeLook*"``): shapes the markers
+        do not capture (eyes, tongue) or that a TD keys by hand. Their curves are 0 in solved
+        frames (NaN in unsolved ones); the others are solved without them.
     chunk : int
         Frames solved at once (memory); with ``smooth > 0`` each chunk also sees
         ``CONTEXT_REACHES * sqrt(smooth / ridge)`` frames either side.
@@ -234,7 +261,9 @@ def solve_shapes(
     params = check_solve_options(ridge, smooth, sparsity, lower, upper)
     _solver = dict(_solver or {})  # tests only: full_rounds, max_rounds
     chunk = check_whole(chunk, name="chunk", minimum=1, error=RigError)
-    A = marker_basis(rig, shapes)  # (3m, S)
+    off = excluded_shapes(shapes.names, exclude)
+    A_all = marker_basis(rig, shapes)  # (3m, S)
+    A = A_all[:, ~off]  # the shapes solved for
     pos, rate, first = _positions(rig, take)
     n_frames, m = pos.shape[:2]
     b = (pos - rig.rest_markers).reshape(n_frames, m, 3)
@@ -265,12 +294,14 @@ def solve_shapes(
         W[start:stop] = X[start - a : stop - a]
         rounds.append(r)
     fit = W @ A.T - b  # (F, 3m)
+    W_all = np.zeros((n_frames, len(shapes.names)))
+    W_all[:, ~off] = W
     sq = np.where(vis, (fit.reshape(n_frames, m, 3) ** 2).sum(axis=2), 0.0).sum(axis=1)
     n_vis = vis.sum(axis=1)
     none = n_vis == 0
     with np.errstate(invalid="ignore", divide="ignore"):
         residual = np.where(none, np.nan, np.sqrt(sq / np.maximum(n_vis, 1)))
-    W[none] = np.nan
+    W_all[none] = np.nan
     admm = [r for r in rounds if r < 0]
     converged = all(r != -2 for r in rounds)
     if not converged:
@@ -278,7 +309,9 @@ def solve_shapes(
                       "the optimum (a larger ridge or less smoothing conditions the problem better)", MimikaWarning, stacklevel=2)
     solver = {"active_set_rounds": max(rounds, default=0), "admm": bool(admm), "converged": converged,
               "chunks": len(rounds), "context_frames": ctx}
-    return ShapeCurves(shapes.names, W, residual, n_vis, rate, first, params, solver)
+    if off.any():
+        params["exclude"] = [n for n, o in zip(shapes.names, off) if o]
+    return ShapeCurves(shapes.names, W_all, residual, n_vis, rate, first, params, solver)
 
 
 # --------------------------------------------------------------------------- the box-constrained QP

@@ -24,7 +24,7 @@ import numpy as np
 from mimika import __version__
 from mimika.engine._checks import TYPE_NAMES, as_float, check_regulariser, kind_name
 from mimika.engine.build import RIG_OPTION_NAMES, RIG_OPTIONS, check_rig_options, unused_six_options
-from mimika.engine.solve import DEFAULT_SOLVE_RIDGE, DEFAULT_SOLVE_SMOOTH, DEFAULT_SOLVE_SPARSITY, check_solve_options
+from mimika.engine.solve import DEFAULT_SOLVE_RIDGE, DEFAULT_SOLVE_SMOOTH, DEFAULT_SOLVE_SPARSITY, check_solve_options, excluded_shapes
 from mimika.engine.train import DEFAULT_TRAIN_RIDGE, MIN_TRAIN_RIDGE, NEUTRAL_TOL_MM
 from mimika.errors import JobError, MimikaError, OutputError, RenderError
 from mimika.frames import FrameRange
@@ -114,7 +114,7 @@ class TargetSpec:
     train_nonnegative: bool = False
     rig: tuple[tuple[str, object], ...] = ()
     shapes: Path | None = None
-    solve: tuple[tuple[str, float], ...] = SOLVE_DEFAULTS
+    solve: tuple[tuple[str, object], ...] = SOLVE_DEFAULTS
 
 
 @dataclass(frozen=True, slots=True)
@@ -390,9 +390,13 @@ def _solve_options(raw: dict, where: str) -> tuple[tuple[str, float], ...]:
             raise JobError(f"{t.key('bounds')}: expected [lo, hi] (numbers, -inf and inf allowed), got {_show(b)}")
         opts["lower"], opts["upper"] = b
     names = {"lower": t.key("bounds") + " lo", "upper": t.key("bounds") + " hi"}
+    ex = t.get("exclude", (list,), [], what="an array of shape names or patterns (\"eyeLook*\")")
+    if any(not isinstance(x, str) or not x for x in ex):
+        raise JobError(f"{t.key('exclude')}: expected an array of shape names or patterns (\"eyeLook*\"), got {_show(ex)}")
     opts = check_solve_options(**opts, error=JobError, key=lambda k: names.get(k, t.key(k)))
     t.done()
-    return tuple((k, float(opts[k])) for k, _ in SOLVE_DEFAULTS)
+    out = tuple((k, float(opts[k])) for k, _ in SOLVE_DEFAULTS)
+    return out + ((("exclude", tuple(ex)),) if ex else ())  # only when given: other targets keep their keys
 
 
 def _targets(raw, base: Path) -> tuple[TargetSpec, ...]:
@@ -759,6 +763,10 @@ def _check_solve_shapes(job: JobSpec, t: TargetSpec, i: int, mesh) -> None:
             check_curve_names(shapes.names, t.shapes)
         except MimikaError as exc:
             raise JobError(f"{key}: {exc}") from None
+    try:  # the exclude patterns must name shapes of this file (a typo would exclude nothing)
+        excluded_shapes(shapes.names, dict(t.solve).get("exclude", ()), error=JobError)
+    except JobError as exc:
+        raise JobError(f"target[{i}].solve.exclude: {exc}") from None
     if mesh is None:
         return
     n = len(mesh.vertices)

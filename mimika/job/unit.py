@@ -507,7 +507,7 @@ def _solve_summary(unit: Unit, curves) -> dict:
         "worst_frame": None if worst is None else curves.first_frame + worst,
         "active_per_frame": round(float((np.abs(w[ok]) > 1e-3).sum(axis=1).mean()), 2) if ok.any() else None,
         "ridge": p["ridge"], "smooth": p["smooth"], "sparsity": p["sparsity"],
-        "bounds": f"{p['lower']:g}:{p['upper']:g}",
+        "bounds": f"{p['lower']:g}:{p['upper']:g}", "excluded": len(p.get("exclude", ())),
     }
 
 

@@ -130,6 +130,7 @@ def _code(args) -> int:
     (["--ridge", "0"], "ridge must be"),
     (["--sparsity", "0.1", "--bounds=-1:1"], "needs lower >= 0"),
     (["--layout", str(LAYOUT)], "add --stabilize"),
+    (["--exclude", "eyelook*"], "exclude pattern 'eyelook*' matches none of the 53 shapes"),
 ])
 def test_bad_options_are_one_line(files, tmp_path, capsys, extra, msg):
     d, _, rig_path, _, _, take = files
@@ -218,6 +219,23 @@ def _tiny():
     rig = build_rig(mesh, markers, layout)
     shapes = ExampleShapes(mesh.vertices, deltas[:2], ("a,b", "Frame"))
     return rig, shapes, rig.rest_markers
+
+
+def test_exclude_holds_shapes_at_zero(files, tmp_path, capsys):
+    d, _, rig_path, shapes, W, take = files
+    out = tmp_path / "c.csv"
+    assert main(["solve", str(take), "--rig", str(rig_path), "--shapes", str(d / "ict.shapes.npz"), "-o", str(out),
+                 "--exclude", "eyeLook*", "--exclude", "browInnerUp_R", "--ridge", "1e-9", "--smooth", "0"]) == 0
+    assert "9 excluded at 0" in capsys.readouterr().out
+    c = read_curves(out)
+    off = [i for i, n in enumerate(c.names) if n.startswith("eyeLook") or n == "browInnerUp_R"]
+    assert_array_equal(c.weights[:, off], 0.0)
+    keep = [i for i in range(len(c.names)) if i not in off]
+    # the take moved browInnerUp_R: without it the others cannot explain the markers exactly
+    assert c.residual.max() > 1e-2
+    assert_allclose(c.weights[:, [c.names.index("jawOpen"), c.names.index("mouthSmile_L")]],
+                    W[:, [shapes.names.index("jawOpen"), shapes.names.index("mouthSmile_L")]], atol=0.1)
+    assert len(keep) == 44
 
 
 def test_usd_blend_shapes_from_the_command(files, tmp_path, capsys):

@@ -199,6 +199,24 @@ def test_smoothing_is_defined_at_60_hz(ict):
     assert same_frames < 0.5 * per_frame
 
 
+def test_excluded_shapes_stay_at_zero_and_the_rest_solve_without_them(ict):
+    rig, shapes, A = ict
+    P = _positions(rig, A, _curves(30, shapes.n_shapes, seed=28), noise=0.3, seed=29)
+    P[4] = np.nan
+    c = solve_shapes(rig, shapes, P, exclude=["eyeLook*", "jawForward"])
+    off = np.array([n.startswith("eyeLook") or n == "jawForward" for n in shapes.names])
+    assert off.sum() == 9 and c.parameters["exclude"] == [n for n, o in zip(shapes.names, off) if o]
+    keep = np.arange(30) != 4
+    np.testing.assert_array_equal(c.weights[np.ix_(keep, off)], 0.0)
+    assert np.isnan(c.weights[4]).all()  # an unsolved frame is NaN for every shape, excluded ones too
+    alone = solve_shapes(rig, shapes.subset(~off), P)
+    np.testing.assert_allclose(c.weights[:, ~off], alone.weights, atol=1e-12)
+    np.testing.assert_allclose(c.residual, alone.residual, atol=1e-12)
+    for bad, msg in (("eyelook*", "matches none of the 53 shapes"), ("*", "at least one shape"), ([""], "strings")):
+        with pytest.raises(RigError, match=msg):
+            solve_shapes(rig, shapes, P, exclude=bad)
+
+
 def test_bounds(ict):
     rig, shapes, A = ict
     W = _curves(30, shapes.n_shapes, seed=15) * 2.0 - 0.3

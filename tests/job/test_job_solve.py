@@ -123,7 +123,11 @@ def test_shapes_solve_options_and_the_solve_outputs_parse(ict):
         ({"solve": "[target.solve]\nsparsity = 0.1\nbounds = [-1, 1]"}, "target[0].solve.sparsity (an L1 term on the "
          "weights) needs lower >= 0, got target[0].solve.bounds lo -1"),
         ({"solve": "[target.solve]\nlambda = 1"}, "target[0].solve.lambda: unknown key (expected one of ['bounds', "
-         "'ridge', 'smooth', 'sparsity'])"),
+         "'exclude', 'ridge', 'smooth', 'sparsity'])"),
+        ({"solve": "[target.solve]\nexclude = \"eyeLook*\""}, "target[0].solve.exclude: expected an array of shape names"),
+        ({"solve": "[target.solve]\nexclude = [1]"}, "target[0].solve.exclude: expected an array of shape names or patterns"),
+        ({"solve": "[target.solve]\nexclude = [\"eyelook*\"]"}, "target[0].solve.exclude: exclude pattern 'eyelook*' "
+         "matches none of the 53 shapes"),
         ({"solve": "solve = 3"}, "target[0].solve: expected a table of solve options"),
         ({"ict_extra": "[target.solve]\nsmooth = 1"}, "target[0].solve: expected shapes beside it (the blendshape rig to "
          "solve onto), got solve alone"),
@@ -208,6 +212,8 @@ def test_the_solve_enters_only_its_own_outputs_keys(ict):
     smooth = keys(unit(solve="[target.solve]\nsmooth = 0")["Jaw_ict"])
     base = keys(solved["Jaw_ict"])
     assert [k for k in base if base[k] != smooth[k]] == ["curves", "shapes_usd"]
+    ex = keys(unit(solve="[target.solve]\nexclude = [\"eyeLook*\"]")["Jaw_ict"])
+    assert [k for k in base if base[k] != ex[k]] == ["curves", "shapes_usd"]
     z = dict(np.load(ict / "ict_face.shapes.npz"))
     z["deltas"] = z["deltas"] * 0.5
     np.savez(ict / "half.shapes.npz", **z)
@@ -239,12 +245,12 @@ def _engine_curves(ict: Path, **solve):
 @pytest.mark.slow
 def test_a_job_solves_onto_the_targets_shapes_and_a_smooth_change_redoes_only_the_solve(ict, tmp_path):
     out = tmp_path / "out"
-    job = _job(ict, solve="[target.solve]\nsmooth = 0.5")
+    job = _job(ict, solve="[target.solve]\nsmooth = 0.5\nexclude = [\"eyeLook*\"]")
     proc = _mimika(job, out, "--jobs", "2")
     assert proc.returncode == 0, proc.stderr
     u = out / "Jaw_ict"
     curves = read_curves(u / "Jaw_ict.curves.csv")
-    res, shapes, want = _engine_curves(ict, smooth=0.5)
+    res, shapes, want = _engine_curves(ict, smooth=0.5, exclude=["eyeLook*"])
     assert curves.names == shapes.names and curves.first_frame == FIRST and curves.rate == 60.0 and curves.n_frames == N
     assert_allclose(curves.weights, want.weights, atol=1e-6)  # the CSV's 6 decimals
     assert_allclose(curves.residual, want.residual, atol=1e-4)
@@ -272,7 +278,7 @@ def test_a_job_solves_onto_the_targets_shapes_and_a_smooth_change_redoes_only_th
     assert sv["active_per_frame"] == pytest.approx((np.abs(want.weights) > 1e-3).sum(axis=1).mean(), abs=0.01)
     md, page = (out / "report.md").read_text(), (out / "report.html").read_text()
     line = (f"solved {N} of {N} frames onto 53 shapes of `ict_face.shapes.npz` (ridge 0.001, smooth 0.5, sparsity 0, "
-            f"bounds 0:1): marker residual RMS {sv['residual_rms_mm']:.3f} mm, worst {sv['worst_mm']:.3f} mm at frame "
+            f"bounds 0:1, 8 excluded at 0): marker residual RMS {sv['residual_rms_mm']:.3f} mm, worst {sv['worst_mm']:.3f} mm at frame "
             f"{sv['worst_frame']}; {sv['active_per_frame']:.1f} shapes active per frame (|w| > 0.001)")
     assert f"- {line}" in md
     assert html.escape(line).replace("`ict_face.shapes.npz`", "<code>ict_face.shapes.npz</code>") in page
