@@ -23,7 +23,7 @@ from mimika._atomic import check_not_input, check_output_path
 from mimika.cli.common import add_rig_mesh_options, head_motion, note_head_transforms_beside, read_rig_mesh, warn_if_not_in_rig_space
 from mimika.cli.export_usd import load_motion
 from mimika.engine.rig import Rig
-from mimika.engine.solve import DEFAULT_SOLVE_RIDGE, DEFAULT_SOLVE_SMOOTH, DEFAULT_SOLVE_SPARSITY, excluded_shapes, solve_shapes
+from mimika.engine.solve import DEFAULT_SOLVE_RIDGE, DEFAULT_SOLVE_SMOOTH, DEFAULT_SOLVE_SPARSITY, excluded_shapes, marker_weight_vector, solve_shapes
 from mimika.errors import RigError
 from mimika.io.curves import check_curve_names, write_curves
 from mimika.io.layout import read_layout
@@ -32,7 +32,7 @@ from mimika.io.shapes import read_shapes
 from mimika.io.usd import SUFFIXES
 from mimika.io.usd_shapes import write_blendshapes
 
-__all__ = ["register", "run", "parse_bounds"]
+__all__ = ["register", "run", "parse_bounds", "parse_marker_weight"]
 
 
 def parse_bounds(text: str) -> tuple[float, float]:
@@ -45,6 +45,18 @@ def parse_bounds(text: str) -> tuple[float, float]:
     if lo is None or np.isnan(lo) or np.isnan(hi) or not lo < hi:
         raise argparse.ArgumentTypeError(f"expected LO:HI with LO < HI (e.g. 0:1, -1:1, 0:inf), got {text!r}")
     return lo, hi
+
+
+def parse_marker_weight(text: str) -> tuple[str, float]:
+    """``PATTERN=W`` (a marker label or shell pattern, a weight >= 0), for ``--marker-weight``."""
+    pat, eq, w = text.rpartition("=")
+    try:
+        v = float(w) if eq and pat else float("nan")
+    except ValueError:
+        v = float("nan")
+    if not (np.isfinite(v) and v >= 0):
+        raise argparse.ArgumentTypeError(f"expected LABEL=WEIGHT with a weight >= 0 (e.g. 'Chin*=0.5'), got {text!r}")
+    return pat, v
 
 
 def register(sub) -> None:
@@ -80,6 +92,9 @@ def register(sub) -> None:
     p.add_argument("--exclude", action="append", default=[], metavar="PATTERN",
                    help="hold these shapes at weight 0: a name or shell pattern ('eyeLook*'), repeatable; for shapes the "
                         "markers do not capture (eyes, tongue) or that are keyed by hand")
+    p.add_argument("--marker-weight", action="append", type=parse_marker_weight, default=[], metavar="LABEL=W",
+                   help="trust in a marker, by label or shell pattern ('Chin*=0.5'; 0 drops it; others weigh 1; later "
+                        "ones win), repeatable")
     p.add_argument("--bounds", type=parse_bounds, default=(0.0, 1.0), metavar="LO:HI",
                    help="bounds on every weight (default 0:1; -inf and inf allowed; a negative LO as --bounds=-1:1)")
     p.add_argument("--quiet", action="store_true", help="no summary")
@@ -114,6 +129,7 @@ def run(args) -> int:
     mesh = read_rig_mesh(args, RigError)
     check_curve_names(shapes.names, out)  # before the work: the CSV must be writable at the end
     excluded_shapes(shapes.names, args.exclude)  # a pattern that matches nothing is a typo: said before the work
+    marker_weight_vector(rig.labels, dict(args.marker_weight) or None)
     take, head_T = head_motion(args, take, read_layout(args.layout) if args.layout else None, RigError)
     no_pose = np.zeros(take.n_frames, bool) if head_T is None else ~np.isfinite(head_T).all(axis=(1, 2))
     if no_pose.any() and args.usd:  # as export-usd: the head joint needs a pose on every frame
@@ -124,7 +140,8 @@ def run(args) -> int:
     warn_if_not_in_rig_space(rig, pos, "solve", None if head_T is not None else " needs its --head-transforms")
     t0 = time.perf_counter()
     curves = solve_shapes(rig, shapes, take, ridge=args.ridge, smooth=args.smooth, sparsity=args.sparsity,
-                          lower=args.bounds[0], upper=args.bounds[1], exclude=args.exclude)
+                          lower=args.bounds[0], upper=args.bounds[1], exclude=args.exclude,
+                          marker_weights=dict(args.marker_weight) or None)
     seconds = time.perf_counter() - t0
     if args.usd:
         write_blendshapes(usd, shapes, rig.faces, curves, head_transforms=head_T, mesh=mesh)
@@ -143,7 +160,9 @@ def _summary(curves, seconds: float, out: Path, usd, no_pose: int = 0) -> None:
     print(f"solved {n} of {curves.n_frames} frames onto {len(curves.names)} shapes in {seconds:.2f} s "
           f"(ridge {curves.parameters['ridge']:g}, smooth {curves.parameters['smooth']:g}, sparsity "
           f"{curves.parameters['sparsity']:g}, bounds {curves.parameters['lower']:g}:{curves.parameters['upper']:g}"
-          + (f", {len(curves.parameters['exclude'])} excluded at 0" if curves.parameters.get("exclude") else "") + ")")
+          + (f", {len(curves.parameters['exclude'])} excluded at 0" if curves.parameters.get("exclude") else "")
+          + (f", {len(curves.parameters['marker_weights'])} markers reweighted" if curves.parameters.get("marker_weights") else "")
+          + ")")
     if n:
         worst = int(np.nanargmax(r))
         active = (np.abs(w[solved]) > 1e-3).sum(axis=1)

@@ -55,7 +55,7 @@ from mimika.errors import MimikaWarning, RigError
 
 __all__ = [
     "DEFAULT_SOLVE_RIDGE", "DEFAULT_SOLVE_SMOOTH", "DEFAULT_SOLVE_SPARSITY", "ShapeCurves",
-    "check_solve_options", "excluded_shapes", "marker_basis", "shape_points", "solve_shapes",
+    "check_solve_options", "excluded_shapes", "marker_basis", "marker_weight_vector", "shape_points", "solve_shapes",
 ]
 
 #: Dimensionless ridge toward 0 (module docstring): small, so an expression the markers show is
@@ -198,6 +198,28 @@ def excluded_shapes(names, exclude, *, error: type[Exception] = RigError) -> np.
     return out
 
 
+def marker_weight_vector(labels, weights, *, error: type[Exception] = RigError) -> np.ndarray:
+    """(m,) float: each marker's weight from ``weights`` (label or shell pattern -> number >= 0,
+    later entries win; others 1). A pattern that matches no marker, or weights that leave no
+    marker with weight > 0, are refused."""
+    labels = tuple(labels)
+    out = np.ones(len(labels))
+    if weights is None:
+        return out
+    if not isinstance(weights, Mapping):
+        raise error(f"marker weights must map marker labels or patterns to numbers, got {type(weights).__name__}")
+    for pat, w in weights.items():  # a few entries, not frames or vertices
+        v = check_positive(w, name=f"marker weight {pat!r}", error=error, zero=True)
+        hit = np.array([isinstance(pat, str) and fnmatch.fnmatchcase(lab, pat) for lab in labels], bool)
+        if not hit.any():
+            raise error(f"marker weight pattern {pat!r} matches none of the rig's {len(labels)} markers "
+                        f"({', '.join(labels[:4])}, ...)")
+        out[hit] = v
+    if not (out > 0).any():
+        raise error("marker weights must leave at least one marker with weight > 0, got all 0")
+    return out
+
+
 def _positions(rig: Rig, data) -> tuple[np.ndarray, float | None, int]:
     if isinstance(data, Take):
         return data.positions[:, rig.order_of(data.labels)].astype(np.float64), float(data.rate), int(data.first_frame)
@@ -226,6 +248,7 @@ def solve_shapes(
     lower: float = 0.0,
     upper: float = 1.0,
     exclude=(),
+    marker_weights=None,
     chunk: int = CHUNK_FRAMES,
     _solver: Mapping | None = None,
 ) -> ShapeCurves:
@@ -249,6 +272,11 @@ def solve_shapes(
         Shapes held at weight 0, by name or shell pattern (``"eyeLook*"``): shapes the markers
         do not capture (eyes, tongue) or that a TD keys by hand. Their curves are 0 in solved
         frames (NaN in unsolved ones); the others are solved without them.
+    marker_weights : mapping of str to float, optional
+        Relative trust in markers, by label or shell pattern (``{"Chin*": 0.5}``; later entries
+        win); others weigh 1. Weight 0 drops a marker from the solve (from ``sigma^2`` too);
+        scaling every weight alike changes nothing (``sigma^2`` is weighted likewise). The
+        residual stays unweighted, over the markers used.
     chunk : int
         Frames solved at once (memory); with ``smooth > 0`` each chunk also sees
         ``CONTEXT_REACHES * sqrt(smooth / ridge)`` frames either side.
@@ -266,11 +294,14 @@ def solve_shapes(
     A = A_all[:, ~off]  # the shapes solved for
     pos, rate, first = _positions(rig, take)
     n_frames, m = pos.shape[:2]
+    wm = marker_weight_vector(rig.labels, marker_weights)  # (m,) relative trust in each marker
     b = (pos - rig.rest_markers).reshape(n_frames, m, 3)
-    vis = np.isfinite(b).all(axis=2)  # (F, m)
-    b = np.where(vis[:, :, None], b, 0.0).reshape(n_frames, 3 * m)
+    vis = np.isfinite(b).all(axis=2) & (wm > 0)  # (F, m): the markers each frame's fit uses
+    b = np.where(vis[:, :, None], b, 0.0)
+    bw = (b * wm[:, None]).reshape(n_frames, 3 * m)  # weighted data, for the normal equations
+    b = b.reshape(n_frames, 3 * m)
     S = A.shape[1]
-    seen = np.sum(A * A, axis=0)  # (S,) each shape's squared marker motion at weight 1
+    seen = np.repeat(wm, 3) @ (A * A)  # (S,) each shape's (weighted) squared marker motion at weight 1
     moving = seen > 1e-12 * seen.max(initial=0.0)
     if not moving.any():
         raise RigError("the shapes move none of the rig's markers, so no weight can be solved from them")
@@ -285,8 +316,8 @@ def solve_shapes(
     for start in range(0, n_frames, chunk):  # a few chunks per take: each is one vectorised solve
         stop = min(start + chunk, n_frames)
         a, z = max(0, start - ctx), min(n_frames, stop + ctx)
-        H = (vis[a:z].astype(np.float64) @ gram).reshape(z - a, S, S)
-        c = b[a:z] @ A - params["sparsity"] * sigma2
+        H = ((vis[a:z] * wm) @ gram).reshape(z - a, S, S)
+        c = bw[a:z] @ A - params["sparsity"] * sigma2
         # one BLAS thread: LAPACK's banded Cholesky (smooth > 0) is 5x faster so on an idle 2-core
         # machine and 20x under load, where OpenBLAS's spinning threads fight other work
         with threadpool_limits(limits=1, user_api="blas"):
@@ -311,6 +342,8 @@ def solve_shapes(
               "chunks": len(rounds), "context_frames": ctx}
     if off.any():
         params["exclude"] = [n for n, o in zip(shapes.names, off) if o]
+    if marker_weights:
+        params["marker_weights"] = {lab: float(w) for lab, w in zip(rig.labels, wm) if w != 1.0}
     return ShapeCurves(shapes.names, W_all, residual, n_vis, rate, first, params, solver)
 
 

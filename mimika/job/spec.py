@@ -22,9 +22,9 @@ from pathlib import Path, PurePosixPath
 import numpy as np
 
 from mimika import __version__
-from mimika.engine._checks import TYPE_NAMES, as_float, check_regulariser, kind_name
+from mimika.engine._checks import TYPE_NAMES, as_float, check_positive, check_regulariser, kind_name
 from mimika.engine.build import RIG_OPTION_NAMES, RIG_OPTIONS, check_rig_options, unused_six_options
-from mimika.engine.solve import DEFAULT_SOLVE_RIDGE, DEFAULT_SOLVE_SMOOTH, DEFAULT_SOLVE_SPARSITY, check_solve_options, excluded_shapes
+from mimika.engine.solve import DEFAULT_SOLVE_RIDGE, DEFAULT_SOLVE_SMOOTH, DEFAULT_SOLVE_SPARSITY, check_solve_options, excluded_shapes, marker_weight_vector
 from mimika.engine.train import DEFAULT_TRAIN_RIDGE, MIN_TRAIN_RIDGE, NEUTRAL_TOL_MM
 from mimika.errors import JobError, MimikaError, OutputError, RenderError
 from mimika.frames import FrameRange
@@ -393,10 +393,14 @@ def _solve_options(raw: dict, where: str) -> tuple[tuple[str, float], ...]:
     ex = t.get("exclude", (list,), [], what="an array of shape names or patterns (\"eyeLook*\")")
     if any(not isinstance(x, str) or not x for x in ex):
         raise JobError(f"{t.key('exclude')}: expected an array of shape names or patterns (\"eyeLook*\"), got {_show(ex)}")
+    mw = t.get("marker_weights", (dict,), {}, what="a table of marker label or pattern = weight (\"Chin*\" = 0.5)")
+    for lab, w in mw.items():
+        check_positive(w, name=f"{t.key('marker_weights')}.{lab}", error=JobError, zero=True)
     opts = check_solve_options(**opts, error=JobError, key=lambda k: names.get(k, t.key(k)))
     t.done()
     out = tuple((k, float(opts[k])) for k, _ in SOLVE_DEFAULTS)
-    return out + ((("exclude", tuple(ex)),) if ex else ())  # only when given: other targets keep their keys
+    # exclude and marker_weights only when given: other targets keep their keys
+    return out + ((("exclude", tuple(ex)),) if ex else ()) + ((("marker_weights", tuple(mw.items())),) if mw else ())
 
 
 def _targets(raw, base: Path) -> tuple[TargetSpec, ...]:
@@ -767,6 +771,12 @@ def _check_solve_shapes(job: JobSpec, t: TargetSpec, i: int, mesh) -> None:
         excluded_shapes(shapes.names, dict(t.solve).get("exclude", ()), error=JobError)
     except JobError as exc:
         raise JobError(f"target[{i}].solve.exclude: {exc}") from None
+    mw = dict(t.solve).get("marker_weights")
+    if mw:  # and the marker-weight patterns markers of the layout
+        try:
+            marker_weight_vector(read_layout(job.layout).labels, dict(mw), error=JobError)
+        except (JobError, MimikaError, OSError) as exc:
+            raise JobError(f"target[{i}].solve.marker_weights: {exc}") from None
     if mesh is None:
         return
     n = len(mesh.vertices)

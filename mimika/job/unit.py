@@ -331,7 +331,10 @@ def run_unit(unit: Unit, *, force: bool = False, progress: Callable[[str, int], 
     shapes = curves = None
     if solves(unit):
         shapes = read_shapes(tgt.shapes)
-        curves = solve_shapes(rig, shapes, res.take, **dict(tgt.solve))
+        opts = dict(tgt.solve)
+        if "marker_weights" in opts:  # kept as (pattern, weight) pairs in the spec, in their order
+            opts["marker_weights"] = dict(opts["marker_weights"])
+        curves = solve_shapes(rig, shapes, res.take, **opts)
 
     # ---- what to do
     frames: list[int] = []
@@ -508,6 +511,7 @@ def _solve_summary(unit: Unit, curves) -> dict:
         "active_per_frame": round(float((np.abs(w[ok]) > 1e-3).sum(axis=1).mean()), 2) if ok.any() else None,
         "ridge": p["ridge"], "smooth": p["smooth"], "sparsity": p["sparsity"],
         "bounds": f"{p['lower']:g}:{p['upper']:g}", "excluded": len(p.get("exclude", ())),
+        "reweighted": len(p.get("marker_weights", {})),
     }
 
 

@@ -131,6 +131,9 @@ def _code(args) -> int:
     (["--sparsity", "0.1", "--bounds=-1:1"], "needs lower >= 0"),
     (["--layout", str(LAYOUT)], "add --stabilize"),
     (["--exclude", "eyelook*"], "exclude pattern 'eyelook*' matches none of the 53 shapes"),
+    (["--marker-weight", "Chin"], "expected LABEL=WEIGHT"),
+    (["--marker-weight", "Chin=-1"], "expected LABEL=WEIGHT"),
+    (["--marker-weight", "Nope*=1"], "marker weight pattern 'Nope*' matches none of the rig's 40 markers"),
 ])
 def test_bad_options_are_one_line(files, tmp_path, capsys, extra, msg):
     d, _, rig_path, _, _, take = files
@@ -236,6 +239,23 @@ def test_exclude_holds_shapes_at_zero(files, tmp_path, capsys):
     assert_allclose(c.weights[:, [c.names.index("jawOpen"), c.names.index("mouthSmile_L")]],
                     W[:, [shapes.names.index("jawOpen"), shapes.names.index("mouthSmile_L")]], atol=0.1)
     assert len(keep) == 44
+
+
+def test_marker_weights_from_the_command(files, tmp_path, capsys):
+    """--marker-weight L=0 on three markers is those markers missing (with a negligible ridge)."""
+    d, rig, rig_path, shapes, _, take = files
+    args = ["solve", str(take), "--rig", str(rig_path), "--shapes", str(d / "ict.shapes.npz"), "--ridge", "1e-9", "--smooth", "0"]
+    drop = rig.labels[:3]
+    assert main([*args, "-o", str(tmp_path / "w.csv"), *(f"--marker-weight={lab}=0" for lab in drop)]) == 0
+    assert "3 markers reweighted" in capsys.readouterr().out
+    t = read_take(take)
+    P = t.positions.copy()
+    P[:, [t.index(lab) for lab in drop]] = np.nan
+    gone = write_take(t.replace(positions=P), tmp_path / "gone.csv")
+    assert main([*args[:1], str(gone), *args[2:], "-o", str(tmp_path / "g.csv"), "--quiet"]) == 0
+    a, b = read_curves(tmp_path / "w.csv"), read_curves(tmp_path / "g.csv")
+    assert_allclose(a.weights, b.weights, atol=1e-5)
+    assert_array_equal(a.visible, 37)
 
 
 def test_usd_blend_shapes_from_the_command(files, tmp_path, capsys):

@@ -217,6 +217,33 @@ def test_excluded_shapes_stay_at_zero_and_the_rest_solve_without_them(ict):
             solve_shapes(rig, shapes, P, exclude=bad)
 
 
+def test_marker_weights(ict):
+    """Weight 0 is a missing marker; scaling every weight alike changes nothing; a heavier marker
+    is fitted closer; bad weights are refused."""
+    rig, shapes, A = ict
+    P = _positions(rig, A, _curves(25, shapes.n_shapes, seed=30), noise=0.5, seed=31)
+    base = solve_shapes(rig, shapes, P)
+    drop = rig.labels[:3]
+    gone = P.copy()
+    gone[:, :3] = np.nan
+    # (the regularisers' scale sigma^2 leaves a weight-0 marker out too, so compare them with a
+    # negligible ridge and no smoothing)
+    exact = dict(ridge=1e-9, smooth=0.0)
+    zero = solve_shapes(rig, shapes, P, marker_weights={lab: 0 for lab in drop}, **exact)
+    np.testing.assert_allclose(zero.weights, solve_shapes(rig, shapes, gone, **exact).weights, atol=1e-6)
+    np.testing.assert_array_equal(zero.visible, len(rig.labels) - 3)
+    np.testing.assert_allclose(solve_shapes(rig, shapes, P, marker_weights={"*": 3.0}).weights, base.weights, atol=1e-10)
+    k = 7
+    heavy = solve_shapes(rig, shapes, P, marker_weights={rig.labels[k]: 20.0})
+    miss = lambda c: np.linalg.norm((c.weights @ A.T).reshape(len(P), -1, 3)[:, k] + rig.rest_markers[k] - P[:, k], axis=1)  # noqa: E731
+    assert miss(heavy).mean() < 0.9 * miss(base).mean()  # bounded by what the shapes can do at that marker
+    assert heavy.parameters["marker_weights"] == {rig.labels[k]: 20.0}
+    for bad, msg in (({"Nope*": 1}, "matches none of the rig's"), ({"*": -1}, "must be a finite number >= 0"),
+                     ({"*": 0}, "at least one marker"), (["Chin"], "must map marker labels")):
+        with pytest.raises(RigError, match=msg):
+            solve_shapes(rig, shapes, P, marker_weights=bad)
+
+
 def test_bounds(ict):
     rig, shapes, A = ict
     W = _curves(30, shapes.n_shapes, seed=15) * 2.0 - 0.3
