@@ -293,13 +293,9 @@ def solve_shapes(
     A_all = marker_basis(rig, shapes)  # (3m, S)
     A = A_all[:, ~off]  # the shapes solved for
     pos, rate, first = _positions(rig, take)
-    n_frames, m = pos.shape[:2]
     wm = marker_weight_vector(rig.labels, marker_weights)  # (m,) relative trust in each marker
-    b = (pos - rig.rest_markers).reshape(n_frames, m, 3)
-    vis = np.isfinite(b).all(axis=2) & (wm > 0)  # (F, m): the markers each frame's fit uses
-    b = np.where(vis[:, :, None], b, 0.0)
-    bw = (b * wm[:, None]).reshape(n_frames, 3 * m)  # weighted data, for the normal equations
-    b = b.reshape(n_frames, 3 * m)
+    b, bw, vis = _marker_data(rig, pos, wm)
+    n_frames, m = vis.shape
     S = A.shape[1]
     seen = np.repeat(wm, 3) @ (A * A)  # (S,) each shape's (weighted) squared marker motion at weight 1
     moving = seen > 1e-12 * seen.max(initial=0.0)
@@ -324,27 +320,43 @@ def solve_shapes(
             X, r = _box_qp(H, c, sigma2 * params["ridge"], sigma2 * smooth, params["lower"], params["upper"], **_solver)
         W[start:stop] = X[start - a : stop - a]
         rounds.append(r)
-    fit = W @ A.T - b  # (F, 3m)
+    residual, n_vis = _residual(W, A, b, vis)
     W_all = np.zeros((n_frames, len(shapes.names)))
     W_all[:, ~off] = W
-    sq = np.where(vis, (fit.reshape(n_frames, m, 3) ** 2).sum(axis=2), 0.0).sum(axis=1)
-    n_vis = vis.sum(axis=1)
-    none = n_vis == 0
-    with np.errstate(invalid="ignore", divide="ignore"):
-        residual = np.where(none, np.nan, np.sqrt(sq / np.maximum(n_vis, 1)))
-    W_all[none] = np.nan
+    W_all[n_vis == 0] = np.nan
     admm = [r for r in rounds if r < 0]
     converged = all(r != -2 for r in rounds)
     if not converged:
         warnings.warn("the shape solve's ADMM fallback stopped before its tolerance; the weights are near, not at, "
                       "the optimum (a larger ridge or less smoothing conditions the problem better)", MimikaWarning, stacklevel=2)
-    solver = {"active_set_rounds": max(rounds, default=0), "admm": bool(admm), "converged": converged,
+    solver = {"active_set_rounds": max((r for r in rounds if r > 0), default=0), "admm": bool(admm), "converged": converged,
               "chunks": len(rounds), "context_frames": ctx}
     if off.any():
         params["exclude"] = [n for n, o in zip(shapes.names, off) if o]
     if marker_weights:
         params["marker_weights"] = {lab: float(w) for lab, w in zip(rig.labels, wm) if w != 1.0}
     return ShapeCurves(shapes.names, W_all, residual, n_vis, rate, first, params, solver)
+
+
+def _marker_data(rig: Rig, pos: np.ndarray, wm: np.ndarray):
+    """The data term's inputs: ``b`` (F, 3m) the markers' displacement from rest (0 where not
+    used), ``bw`` the same weighted by ``wm``, and ``vis`` (F, m) the markers each frame uses
+    (visible, weight > 0)."""
+    b = pos - rig.rest_markers
+    vis = np.isfinite(b).all(axis=2) & (wm > 0)
+    b = np.where(vis[:, :, None], b, 0.0)
+    n = len(b)
+    return b.reshape(n, -1), (b * wm[:, None]).reshape(n, -1), vis
+
+
+def _residual(W: np.ndarray, A: np.ndarray, b: np.ndarray, vis: np.ndarray):
+    """(F,) RMS distance (mm) between the used markers and where ``W`` puts them (NaN where a
+    frame used none), and (F,) how many markers each frame used."""
+    n, m = vis.shape
+    sq = np.where(vis, ((W @ A.T - b).reshape(n, m, 3) ** 2).sum(axis=2), 0.0).sum(axis=1)
+    n_vis = vis.sum(axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(n_vis == 0, np.nan, np.sqrt(sq / np.maximum(n_vis, 1))), n_vis
 
 
 # --------------------------------------------------------------------------- the box-constrained QP
