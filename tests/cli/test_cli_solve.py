@@ -23,6 +23,7 @@ from mimika.errors import RecordError, ExportError
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "engine"))
 from _rigdata import ict_face, ict_markers  # noqa: E402
+from _recipes import prepare_recipe  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
 JAW = ROOT / "samples" / "animface" / "Jaw.c3d"
@@ -285,17 +286,8 @@ def test_usd_blend_shapes_from_the_command(files, tmp_path, capsys):
 def test_the_ict_solve_recipe_in_solve_md_runs_as_written(tmp_path, monkeypatch, capsys):
     """docs/solve.md's 'Try it on the bundled ICT face': the Python block and both commands, as
     they are in the doc, from the repository root's paths."""
-    doc = (ROOT / "docs" / "solve.md").read_text()
-    tail = doc.split("<!-- tested: ict-solve-recipe -->", 1)[1]
-    py = tail.split("```python\n", 1)[1].split("```", 1)[0]
-    sh = tail.split("```sh\n", 1)[1].split("```", 1)[0].replace("\\\n", " ")
-    monkeypatch.chdir(tmp_path)
-    (tmp_path / "samples").symlink_to(ROOT / "samples")
-    exec(compile(py, "solve.md", "exec"), {})
-    for line in filter(None, (ln.strip() for ln in sh.splitlines())):
-        argv = line.split()
-        assert argv[0] == "mimika"
-        assert main(argv[1:]) == 0, line
+    for argv in prepare_recipe("solve.md", "ict-solve-recipe", tmp_path, monkeypatch):
+        assert main(argv[1:]) == 0, argv
     out = capsys.readouterr().out
     assert "solved 1590 of 1590 frames onto 53 shapes" in out
     c = read_curves(tmp_path / "out" / "ict" / "jaw.curves.csv")

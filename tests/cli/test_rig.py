@@ -13,6 +13,7 @@ import trimesh
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "engine"))
 from _rigdata import ict_face, ict_markers  # noqa: E402
+from _recipes import prepare_recipe  # noqa: E402
 
 from mimika.cli import main  # noqa: E402
 from mimika.engine import Rig  # noqa: E402
@@ -206,16 +207,7 @@ def test_train_shapes_of_another_mesh_or_bad_ridge_exit_2(files, tmp_path, capsy
 def test_the_ict_training_recipe_in_rig_md_runs_as_written(tmp_path, monkeypatch, capsys):
     """docs/rig.md's 'Try it on the bundled ICT face': the Python block and the command, as they
     are in the doc, from the repository root's paths."""
-    root = Path(__file__).resolve().parents[2]
-    doc = (root / "docs" / "rig.md").read_text()
-    tail = doc.split("<!-- tested: ict-training-recipe -->", 1)[1]
-    py = tail.split("```python\n", 1)[1].split("```", 1)[0]
-    sh = tail.split("```sh\n", 1)[1].split("```", 1)[0].replace("\\\n", " ")
-    monkeypatch.chdir(tmp_path)
-    (tmp_path / "samples").symlink_to(root / "samples")
-    exec(compile(py, "rig.md", "exec"), {})
-    argv = sh.split()
-    assert argv[0] == "mimika"
+    (argv,) = prepare_recipe("rig.md", "ict-training-recipe", tmp_path, monkeypatch)
     capsys.readouterr()
     assert main(argv[1:]) == 0
     out = capsys.readouterr().out
