@@ -153,15 +153,13 @@ def curves_summary(path: Path) -> dict:
     """Numbers that describe a curves CSV (``mimika solve -o``): frames, rate, shapes, how many
     frames were solved, the marker residual, and each shape's largest weight."""
     c = read_curves(path)
-    solved = np.isfinite(c.residual)
-    r = c.residual[solved]
-    peak = np.nanmax(np.abs(c.weights[solved]), axis=0) if solved.any() else np.zeros(len(c.names))
+    st = c.stats()
     return {"kind": "curves", "source": str(path), "frames": c.n_frames, "first_frame": c.first_frame,
-            "rate": c.rate, "shapes": len(c.names), "names": list(c.names), "solved_frames": int(solved.sum()),
-            "residual_rms_mm": float(np.sqrt(np.mean(r ** 2))) if r.size else math.nan,
-            "residual_max_mm": float(r.max()) if r.size else math.nan,
-            "worst_frame": int(c.first_frame + np.flatnonzero(solved)[np.argmax(r)]) if r.size else None,
-            "peak_weights": {n: float(v) for n, v in zip(c.names, peak)}}
+            "rate": c.rate, "shapes": len(c.names), "names": list(c.names), "solved_frames": st["solved_frames"],
+            "residual_rms_mm": math.nan if st["residual_rms_mm"] is None else st["residual_rms_mm"],
+            "residual_max_mm": math.nan if st["worst_mm"] is None else st["worst_mm"],
+            "worst_frame": st["worst_frame"],
+            "peak_weights": {n: float(v) for n, v in zip(c.names, st["peak"])}}
 
 
 def format_curves(info: dict) -> str:

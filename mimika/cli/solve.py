@@ -23,7 +23,7 @@ from mimika._atomic import check_not_input, check_output_path
 from mimika.cli.common import add_rig_mesh_options, head_motion, note_head_transforms_beside, read_rig_mesh, warn_if_not_in_rig_space
 from mimika.cli.export_usd import load_motion
 from mimika.engine.rig import Rig
-from mimika.engine.solve import DEFAULT_SOLVE_RIDGE, DEFAULT_SOLVE_SMOOTH, DEFAULT_SOLVE_SPARSITY, excluded_shapes, marker_weight_vector, solve_shapes
+from mimika.engine.solve import ACTIVE_WEIGHT, DEFAULT_SOLVE_RIDGE, DEFAULT_SOLVE_SMOOTH, DEFAULT_SOLVE_SPARSITY, excluded_shapes, marker_weight_vector, solve_shapes
 from mimika.errors import RigError
 from mimika.io.curves import check_curve_names, write_curves
 from mimika.io.layout import read_layout
@@ -154,9 +154,8 @@ def run(args) -> int:
 
 
 def _summary(curves, seconds: float, out: Path, usd, no_pose: int = 0) -> None:
-    w, r = curves.weights, curves.residual
-    solved = np.isfinite(r)
-    n = int(solved.sum())
+    st = curves.stats()
+    n = st["solved_frames"]
     print(f"solved {n} of {curves.n_frames} frames onto {len(curves.names)} shapes in {seconds:.2f} s "
           f"(ridge {curves.parameters['ridge']:g}, smooth {curves.parameters['smooth']:g}, sparsity "
           f"{curves.parameters['sparsity']:g}, bounds {curves.parameters['lower']:g}:{curves.parameters['upper']:g}"
@@ -164,11 +163,9 @@ def _summary(curves, seconds: float, out: Path, usd, no_pose: int = 0) -> None:
           + (f", {len(curves.parameters['marker_weights'])} markers reweighted" if curves.parameters.get("marker_weights") else "")
           + ")")
     if n:
-        worst = int(np.nanargmax(r))
-        active = (np.abs(w[solved]) > 1e-3).sum(axis=1)
-        print(f"marker residual RMS {np.sqrt(np.nanmean(r ** 2)):.3f} mm, worst {r[worst]:.3f} mm at frame "
-              f"{curves.first_frame + worst}; {active.mean():.1f} shapes active per frame (|w| > 0.001)")
-        peak = np.nanmax(np.abs(w), axis=0)
+        print(f"marker residual RMS {st['residual_rms_mm']:.3f} mm, worst {st['worst_mm']:.3f} mm at frame "
+              f"{st['worst_frame']}; {st['active_per_frame']:.1f} shapes active per frame (|w| > {ACTIVE_WEIGHT:g})")
+        peak = st["peak"]
         top = np.argsort(-peak, kind="stable")[:5]
         print("largest: " + ", ".join(f"{curves.names[k]} {peak[k]:.2f}" for k in top))
     if n < curves.n_frames:

@@ -67,6 +67,8 @@ DEFAULT_SOLVE_RIDGE = 1e-3
 DEFAULT_SOLVE_SMOOTH = 1.0
 #: Dimensionless L1 weight (``lower >= 0`` only): 0, off.
 DEFAULT_SOLVE_SPARSITY = 0.0
+#: A weight counts as active above this, in the summaries ("shapes active per frame").
+ACTIVE_WEIGHT = 1e-3
 #: Frames per chunk of a long take. With smoothing each chunk also sees ``CONTEXT_REACHES``
 #: times the smoothing's reach on either side: ``sqrt(smooth / ridge)`` frames, how far a frame's
 #: pull decays by e for a shape the markers barely see. 12 reaches: e^-12, 6e-6 of the pull.
@@ -133,6 +135,22 @@ class ShapeCurves:
     def frames(self) -> np.ndarray:
         """(F,) int: the take's frame numbers."""
         return np.arange(self.first_frame, self.first_frame + self.n_frames)
+
+    def stats(self) -> dict:
+        """What the summaries of ``mimika solve``, ``mimika info`` and a job's report say:
+        ``solved_frames``; over the solved frames ``residual_rms_mm``, ``worst_mm``,
+        ``worst_frame`` (the take's frame number) and ``active_per_frame`` (shapes with
+        ``|w| > ACTIVE_WEIGHT``), each None when no frame is solved; ``peak`` (S,) each shape's
+        largest ``|w|`` (0 when no frame is solved)."""
+        ok = np.isfinite(self.residual)
+        if not ok.any():
+            return {"solved_frames": 0, "residual_rms_mm": None, "worst_mm": None, "worst_frame": None,
+                    "active_per_frame": None, "peak": np.zeros(len(self.names))}
+        r, w = self.residual[ok], np.abs(self.weights[ok])
+        worst = int(np.argmax(r))
+        return {"solved_frames": int(ok.sum()), "residual_rms_mm": float(np.sqrt(np.mean(r ** 2))),
+                "worst_mm": float(r[worst]), "worst_frame": int(self.first_frame + np.flatnonzero(ok)[worst]),
+                "active_per_frame": float((w > ACTIVE_WEIGHT).sum(axis=1).mean()), "peak": w.max(axis=0)}
 
 
 def marker_basis(rig: Rig, shapes: ExampleShapes) -> np.ndarray:

@@ -498,17 +498,14 @@ def _solve_summary(unit: Unit, curves) -> dict:
     """The report's line on the solve (as ``mimika solve`` prints it), or why the unit has none."""
     if curves is None:
         return {"skipped": f"target {unit.target.name} has no shapes"}
-    w, r = curves.weights, curves.residual
-    ok = np.isfinite(r)
-    worst = int(np.nanargmax(r)) if ok.any() else None
+    st = curves.stats()
+    rounded = lambda k, nd: None if st[k] is None else round(st[k], nd)  # noqa: E731
     p = curves.parameters
     return {
         "shapes_file": Path(unit.target.shapes).name, "shapes": len(curves.names), "frames": curves.n_frames,
-        "solved_frames": int(ok.sum()),
-        "residual_rms_mm": round(float(np.sqrt(np.mean(r[ok] ** 2))), 4) if ok.any() else None,
-        "worst_mm": None if worst is None else round(float(r[worst]), 4),
-        "worst_frame": None if worst is None else curves.first_frame + worst,
-        "active_per_frame": round(float((np.abs(w[ok]) > 1e-3).sum(axis=1).mean()), 2) if ok.any() else None,
+        "solved_frames": st["solved_frames"],
+        "residual_rms_mm": rounded("residual_rms_mm", 4), "worst_mm": rounded("worst_mm", 4),
+        "worst_frame": st["worst_frame"], "active_per_frame": rounded("active_per_frame", 2),
         "ridge": p["ridge"], "smooth": p["smooth"], "sparsity": p["sparsity"],
         "bounds": f"{p['lower']:g}:{p['upper']:g}", "excluded": len(p.get("exclude", ())),
         "reweighted": len(p.get("marker_weights", {})),

@@ -273,6 +273,22 @@ def test_missing_markers_drop_out_and_empty_frames_are_nan(ict):
     assert np.isnan(solve_shapes(rig, shapes, P, smooth=1.0).weights[7]).all()
 
 
+def test_stats_summarise_the_solved_frames(ict):
+    rig, shapes, A = ict
+    P = _positions(rig, A, _curves(20, shapes.n_shapes, seed=32), noise=0.3, seed=33)
+    P[[2, 9]] = np.nan
+    c = solve_shapes(rig, shapes, Take(rig.labels, P, 60.0, first_frame=101))
+    st = c.stats()
+    ok = np.isfinite(c.residual)
+    assert st["solved_frames"] == 18 and st["worst_frame"] == 101 + int(np.nanargmax(c.residual))
+    np.testing.assert_allclose(st["residual_rms_mm"], np.sqrt(np.nanmean(c.residual ** 2)), rtol=1e-12)
+    np.testing.assert_allclose(st["worst_mm"], np.nanmax(c.residual), rtol=0)
+    np.testing.assert_allclose(st["active_per_frame"], (np.abs(c.weights[ok]) > 1e-3).sum(axis=1).mean(), rtol=1e-12)
+    np.testing.assert_allclose(st["peak"], np.nanmax(np.abs(c.weights), axis=0), rtol=0)
+    none = solve_shapes(rig, shapes, np.full_like(P[:3], np.nan)).stats()
+    assert none["solved_frames"] == 0 and none["residual_rms_mm"] is None and not none["peak"].any()
+
+
 @pytest.mark.parametrize("ridge,smooth,context", [
     (1e-3, 0.0, 0),  # frames independent: exact
     (1e-2, 0.01, 12),  # a reach of 1 frame: each 50-frame chunk sees 12 frames either side
