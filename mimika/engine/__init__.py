@@ -25,9 +25,15 @@ from mimika.engine.train import train_rig, training_error
 from mimika.engine.triangulate import TriangulationReport, explain_triangulation, triangles_from_layout, triangulate_markers, validate_triangulation
 from mimika.engine.curvature import paraboloid_curvature
 from mimika.engine.stabilize import stabilize, stabilize_report
+from mimika.engine.swaps import Swap, SwapReport, find_swaps, fix_swaps, fix_swaps_report
 from mimika.engine.warp import FiducialWarp
 
 __all__ = [
+    "find_swaps",
+    "fix_swaps",
+    "fix_swaps_report",
+    "Swap",
+    "SwapReport",
     "fill_missing_displacements",
     "turned_faces",
     "Folds",

@@ -1,0 +1,195 @@
+"""Label swaps (mimika.engine.swaps): the real AnimFace takes hold none; swaps put into them are
+found at their frames and undone sample for sample, across gaps, under noise, at the take's start,
+as three-way cycles; what the options bound is refused or left alone as documented."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from numpy.testing import assert_array_equal
+
+from mimika.engine import Take, find_swaps, fix_swaps, fix_swaps_report
+from mimika.engine.swaps import Swap, label_map
+from mimika.errors import RecordError
+from mimika.io import read_take
+
+TAKES = ("Cheeks", "Eyebrows", "Jaw", "Nose")
+
+
+@pytest.fixture(scope="module")
+def animface(animface_dir):
+    return {n: read_take(animface_dir / f"{n}.c3d") for n in TAKES}
+
+
+@pytest.fixture(scope="module")
+def cheeks(animface):
+    """400 frames of Cheeks, with its residuals."""
+    t = animface["Cheeks"]
+    return t.replace(positions=t.positions[200:600], residuals=t.residuals[200:600], first_frame=201)
+
+
+def _swapped(take: Take, cols, start: int, stop: int, pos=None) -> np.ndarray:
+    """A copy of the positions where columns ``cols`` take the markers of ``cols`` rolled by one
+    over rows start:stop (a pair: exchanged)."""
+    pos = np.array(take.positions if pos is None else pos)
+    cols = list(cols)
+    pos[start:stop, cols] = pos[start:stop, cols[1:] + cols[:1]]
+    return pos
+
+
+@pytest.mark.parametrize("name", TAKES)
+def test_the_real_takes_hold_no_swaps(animface, name):
+    take = animface[name]
+    out, rep = fix_swaps_report(take)
+    assert rep.swaps == () and rep.rounds == 1 and rep.converged
+    assert out is take
+    assert rep.lines() == ["swaps: none found (tolerance 3 mm, ratio 1.5)"]
+
+
+@settings(max_examples=30, deadline=None)
+@given(data=st.data())
+def test_injected_swaps_are_found_at_their_frames_and_undone_exactly(cheeks, data):
+    """Up to three swaps of disjoint random pairs (any two of the 41 markers), each over fewer
+    than half the frames, so the labelling most frames hold is the right one."""
+    F, m = cheeks.n_frames, cheeks.n_markers
+    k = data.draw(st.integers(1, 3))
+    cols = data.draw(st.lists(st.integers(0, m - 1), min_size=2 * k, max_size=2 * k, unique=True))
+    pos, want = cheeks.positions, []
+    for a, b in zip(cols[::2], cols[1::2]):
+        start = data.draw(st.integers(0, F - 1))
+        length = data.draw(st.integers(1, min(F // 2 - 1, F - start)))
+        pos = _swapped(cheeks, (a, b), start, start + length, pos)
+        want.append(Swap(tuple(cheeks.labels[c] for c in sorted((a, b))), cheeks.first_frame + start, length))
+    out, rep = fix_swaps_report(cheeks.replace(positions=pos))
+    assert_array_equal(out.positions, cheeks.positions)
+    assert_array_equal(out.residuals, cheeks.residuals)  # a residual follows its sample
+    assert sorted(rep.swaps, key=lambda s: (s.start, s.labels)) == sorted(want, key=lambda s: (s.start, s.labels))
+    assert rep.n_samples == sum(2 * s.length for s in want)
+
+
+def test_a_take_that_starts_swapped_is_mended_at_its_start(cheeks):
+    pos = _swapped(cheeks, (28, 29), 0, 120)  # Mouth_Up <-> Mouth_Down for the first 120 of 400 frames
+    out, rep = fix_swaps_report(cheeks.replace(positions=pos))
+    assert_array_equal(out.positions, cheeks.positions)
+    assert rep.swaps == (Swap(("Mouth_Up", "Mouth_Down"), 201, 120),)
+    # More than half the frames swapped: the majority labelling is the swapped one, and it is kept.
+    pos = _swapped(cheeks, (28, 29), 0, 280)
+    out, rep = fix_swaps_report(cheeks.replace(positions=pos))
+    assert_array_equal(out.positions, _swapped(cheeks, (28, 29), 0, 400))
+    assert rep.swaps == (Swap(("Mouth_Up", "Mouth_Down"), 481, 120),)
+
+
+def test_a_three_way_relabelling_is_one_cycle(cheeks):
+    a, b, c = (cheeks.index(x) for x in ("Mouth_Lend", "Mouth_Rend", "Chin"))
+    pos = _swapped(cheeks, (a, b, c), 100, 250)  # Lend holds Rend's marker, Rend Chin's, Chin Lend's
+    out, rep = fix_swaps_report(cheeks.replace(positions=pos))
+    assert_array_equal(out.positions, cheeks.positions)
+    assert rep.swaps == (Swap(("Mouth_Lend", "Mouth_Rend", "Chin"), 301, 150),)
+    assert rep.converged and rep.rounds > 2  # a cycle of three is two swaps at each end
+    assert rep.lines()[1] == "  Mouth_Lend <- Mouth_Rend <- Chin <- Mouth_Lend frames 301-450 (150)"
+
+
+def test_a_search_stopped_by_its_round_limit_says_so(cheeks, monkeypatch):
+    import mimika.engine.swaps as swaps
+
+    monkeypatch.setattr(swaps, "MAX_ROUNDS", 1)
+    a, b, c = (cheeks.index(x) for x in ("Mouth_Lend", "Mouth_Rend", "Chin"))
+    _, rep = fix_swaps_report(cheeks.replace(positions=_swapped(cheeks, (a, b, c), 100, 250)))
+    assert not rep.converged and rep.rounds == 1
+    assert rep.lines()[-1].startswith("swaps: stopped after 1 rounds with swaps still found")
+
+
+def test_a_swap_across_a_gap_is_found_and_nan_stays_nan(cheeks):
+    a, b = cheeks.index("Mouth_UpL1"), cheeks.index("Mouth_DownL")
+    ref = np.array(cheeks.positions)
+    ref[95:100, a] = np.nan  # one of the two lost for 5 frames, then handed back swapped
+    ref[90:100, b] = np.nan  # the other for 10
+    pos = _swapped(cheeks, (a, b), 100, 200, ref)
+    out = fix_swaps(cheeks.replace(positions=pos))
+    assert_array_equal(out.positions, ref)
+    assert np.isnan(out.positions[95:100, a]).all() and np.isnan(out.positions[90:100, b]).all()
+
+
+def test_a_swap_back_while_one_marker_is_lost_is_found_from_the_seen_one(cheeks):
+    """Leye_Down and Leyebrow_M swapped over rows 100-199 and Leye_Down lost at rows 200-201: at
+    row 200 only Leyebrow_M is seen, back on its own marker. Leye_Up lies between the two, so
+    the pair (Leyebrow_M, Leye_Up) passes the ratio test there; Leye_Up's own fit refuses it."""
+    d, b = cheeks.index("Leye_Down"), cheeks.index("Leyebrow_M")
+    ref = np.array(cheeks.positions)
+    ref[200:202, d] = np.nan
+    pos = _swapped(cheeks, (d, b), 100, 200, ref)
+    out, rep = fix_swaps_report(cheeks.replace(positions=pos))
+    assert_array_equal(out.positions, ref)
+    assert rep.swaps == (Swap(("Leyebrow_M", "Leye_Down"), 301, 100),)
+
+
+def test_a_marker_between_two_swapped_ones_is_not_a_candidate(cheeks):
+    """Leye_Up sits between Leyebrow_M and Leye_Down: with those two swapped, the pair of
+    Leyebrow_M and Leye_Up passes the ratio test, and Leye_Up's own fit keeps it out."""
+    from mimika.engine.swaps import _candidates
+
+    d, b, u = (cheeks.index(x) for x in ("Leye_Down", "Leyebrow_M", "Leye_Up"))
+    pos = _swapped(cheeks, (d, b), 100, 200)
+    t, i, j, g, _, _ = _candidates(pos, 3.0, 1.5, 15, np.arange(cheeks.n_frames))
+    assert sorted(zip(t.tolist(), i.tolist(), j.tolist())) == [(100, b, d), (200, b, d)]
+    # the ratio test alone would take it: label Leyebrow_M shows Leye_Down's point D, Leye_Up is U
+    D, B, U = cheeks.positions[100, [d, b, u]]
+    keep, swapped = np.sum((D - B) ** 2), np.sum((U - B) ** 2) + np.sum((D - U) ** 2)
+    assert 1.5 * swapped < keep
+
+
+def test_a_marker_unseen_longer_than_max_age_is_not_tested(cheeks):
+    a, b = cheeks.index("Mouth_UpL1"), cheeks.index("Mouth_DownL")
+    ref = np.array(cheeks.positions)
+    ref[230:250, a] = np.nan  # 20 frames = 0.33 s > the default 0.25 s, then swapped to the end
+    pos = _swapped(cheeks, (a, b), 250, 400, ref)
+    assert find_swaps(cheeks.replace(positions=pos)) == ()
+    assert find_swaps(cheeks.replace(positions=pos), max_age=0.5) == (Swap(("Mouth_UpL1", "Mouth_DownL"), 451, 150),)
+
+
+def test_noise_is_not_a_swap_and_a_swap_under_noise_is_found(cheeks, rng):
+    noisy = cheeks.positions + rng.normal(scale=0.5, size=cheeks.positions.shape)  # 0.5 mm per axis
+    assert find_swaps(cheeks.replace(positions=noisy)) == ()
+    i, j = cheeks.index("Leyebrow_Inside"), cheeks.index("Eyebrow_Center")  # the closest pair, ~10 mm
+    out = fix_swaps(cheeks.replace(positions=_swapped(cheeks, (i, j), 150, 300, noisy)))
+    assert_array_equal(out.positions, noisy)
+
+
+def test_markers_closer_than_the_tolerance_are_not_read_as_swapped():
+    """Two markers 2 mm apart on a moving body: their exchange gains 2 * 2^2 = 8 mm^2, under the
+    default 2 * 3^2 = 18 and over 2 * 1^2 = 2 with a 1 mm tolerance."""
+    F = 60
+    path = np.stack([np.linspace(0, 30, F), np.sin(np.linspace(0, 3, F)) * 10, np.zeros(F)], axis=1)
+    pos = path[:, None, :] + np.array([[0.0, 0, 0], [2.0, 0, 0], [0, 40.0, 0]])
+    take = Take(("a", "b", "c"), pos, 60.0)
+    swapped = take.replace(positions=_swapped(take, (0, 1), 30, 45))
+    assert find_swaps(swapped) == ()
+    assert find_swaps(swapped, tolerance=1.0) == (Swap(("a", "b"), 31, 15),)
+
+
+def test_the_mend_does_not_depend_on_the_column_order(cheeks, rng):
+    pos = _swapped(cheeks, (3, 7), 50, 150)
+    order = rng.permutation(cheeks.n_markers)
+    shuffled = Take(tuple(cheeks.labels[k] for k in order), pos[:, order], cheeks.rate, cheeks.first_frame)
+    assert_array_equal(fix_swaps(shuffled).positions, cheeks.positions[:, order])
+    cols, _, _ = label_map(shuffled)
+    assert {tuple(sorted(map(int, r))) for r in cols} == {tuple(range(cheeks.n_markers))}  # each row a permutation
+
+
+@pytest.mark.parametrize(
+    "kw, needle",
+    [
+        ({"tolerance": 0}, "swap tolerance must be a finite number > 0, got 0"),
+        ({"tolerance": float("nan")}, "swap tolerance must be a finite number > 0, got nan"),
+        ({"tolerance": "3"}, "swap tolerance must be a finite number > 0, got '3'"),
+        ({"ratio": 1.0}, "swap ratio must be a finite number > 1, got 1.0"),
+        ({"max_age": -0.1}, "swap max_age must be a finite number >= 0, got -0.1"),
+        ({"max_age": True}, "swap max_age must be a finite number >= 0, got True"),
+    ],
+)
+def test_bad_options_are_refused(cheeks, kw, needle):
+    with pytest.raises(RecordError) as exc:
+        fix_swaps(cheeks, **kw)
+    assert str(exc.value) == needle
