@@ -1,6 +1,6 @@
 """``mimika clean``: fill gaps, stabilise the head, low-pass and resample a take (METHOD.md §10).
 
-Steps run in this order, each on the previous one's result: gap filling (always, unless
+Steps run in this order, each on the previous one's result: label swaps (``--fix-swaps``), gap filling (always, unless
 ``--max-gap 0``), head stabilisation (``--stabilize``, needs ``--layout``), low-pass
 (``--lowpass HZ``), resampling (``--rate HZ``). Each prints one or more lines saying what it did.
 """
@@ -13,8 +13,9 @@ import numpy as np
 
 from mimika._atomic import atomic_path, check_not_input
 from mimika.cli.common import non_negative_seconds, positive_number
-from mimika.engine import fill_gaps_report, lowpass_report, resample_report, stabilize_report
+from mimika.engine import fill_gaps_report, fix_swaps_report, lowpass_report, resample_report, stabilize_report
 from mimika.engine.filters import MAX_FILTER_ORDER, check_lowpass_cutoff, check_resample_rate, resampled_frames
+from mimika.engine.swaps import DEFAULT_SWAP_TOLERANCE
 from mimika.errors import OutputError
 from mimika.io import read_layout, read_take, write_take
 from mimika.io.c3d import check_c3d_frames, read_c3d_extras
@@ -27,13 +28,18 @@ def register(subparsers) -> None:
     p = subparsers.add_parser(
         "clean",
         help="fill gaps, stabilise the head, low-pass and resample a marker take",
-        description="Clean a marker take (C3D, CSV or TRC): fill short gaps from the marker's neighbours "
+        description="Clean a marker take (C3D, CSV or TRC): optionally mend label swaps, fill short gaps from the marker's neighbours "
         "or a spline, optionally bring the markers into head space with the layout's rigid "
         "markers, low-pass (zero lag) and resample. Prints what each step did.",
     )
     p.add_argument("take", help="input take (.c3d, .csv or .trc)")
     p.add_argument("-o", "--output", required=True, help="output take (.c3d or .csv); never the input")
     p.add_argument("--layout", help="marker layout (.toml): rigid markers for --stabilize, triangles rank gap neighbours")
+    p.add_argument("--fix-swaps", action="store_true",
+                   help="find markers whose labels were exchanged and put them back (first, before the gaps)")
+    p.add_argument("--swap-tolerance", type=positive_number, default=None, metavar="MM",
+                   help=f"with --fix-swaps: a swap must gain more than two markers this far off their "
+                   f"predicted paths (default {DEFAULT_SWAP_TOLERANCE:g} mm)")
     p.add_argument("--max-gap", type=non_negative_seconds, default=0.25, metavar="S",
                    help="longest gap filled, seconds (default 0.25; 0 fills nothing)")
     p.add_argument("--max-gap-frames", type=int, metavar="N", help="longest gap filled, frames (overrides --max-gap)")
@@ -60,6 +66,8 @@ def run(args) -> int:
         parser.error("--transforms is written by --stabilize; add --stabilize")
     if args.neutral_frame is not None and not args.stabilize:
         parser.error("--neutral-frame picks the head-space pose of --stabilize; add --stabilize")
+    if args.swap_tolerance is not None and not args.fix_swaps:
+        parser.error("--swap-tolerance sets the test of --fix-swaps; add --fix-swaps")
     if args.order is not None and args.lowpass is None:
         parser.error("--order is the filter order of --lowpass; add --lowpass HZ")
     if args.order is not None and not 1 <= args.order <= MAX_FILTER_ORDER:
@@ -92,6 +100,10 @@ def run(args) -> int:
         layout.check_take(take.labels)
     say(f"read {args.take}: {take.n_markers} markers, {take.n_frames} frames at {take.rate:g} Hz, "
           f"{int(take.missing.sum())} missing samples")
+    if args.fix_swaps:
+        tol = DEFAULT_SWAP_TOLERANCE if args.swap_tolerance is None else args.swap_tolerance
+        take, wrep = fix_swaps_report(take, tolerance=tol)
+        say(*wrep.lines(), sep="\n")
     take, rep = fill_gaps_report(take, layout, max_gap=args.max_gap, max_gap_frames=args.max_gap_frames, method=args.fill)
     for line in rep.lines():
         say(line)

@@ -27,6 +27,7 @@ from mimika.engine.cleanup import runs
 from mimika.engine.meshprep import mesh_summary
 from mimika.engine.records import Take
 from mimika.engine.rig import Rig
+from mimika.engine.swaps import Swap, find_swaps
 from mimika.engine.train import training_summary
 from mimika.engine.weights import negative_weight_counts
 from mimika.errors import RigError, TakeFormatError
@@ -52,7 +53,9 @@ def take_summary(take: Take) -> dict:
         (total), ``gaps`` (one dict per marker: ``label``, ``missing``, ``runs``,
         ``longest``, in frames), ``zero_samples`` (valid samples at exactly (0, 0, 0): data to
         the C3D manual, a gap to some exporters), ``bbox_min``/``bbox_max`` (3 floats mm over
-        every valid sample, NaN when none is valid).
+        every valid sample, NaN when none is valid), ``label_swaps`` (what ``mimika clean
+        --fix-swaps`` would mend at its defaults: one dict per swap, ``labels``, ``start`` file
+        frame, ``length`` frames).
     """
     miss = take.missing  # (F, m) bool
     col, start, stop = runs(miss)
@@ -82,6 +85,7 @@ def take_summary(take: Take) -> dict:
         ],
         "bbox_min": lo,
         "bbox_max": hi,
+        "label_swaps": [{"labels": list(w.labels), "start": w.start, "length": w.length} for w in find_swaps(take)],
     }
 
 
@@ -196,6 +200,15 @@ def _vec(v) -> str:
     return "(" + ", ".join(f"{x:.3f}" for x in v) + ")"
 
 
+def _swaps_text(swaps: list[dict]) -> str:
+    if not swaps:
+        return "none found"
+    shown = "; ".join(f"{Swap(tuple(w['labels']), w['start'], w['length']).text()} frames {w['start']}-"
+                      f"{w['start'] + w['length'] - 1}" for w in swaps[:3])
+    more = f"; {len(swaps) - 3} more" if len(swaps) > 3 else ""
+    return f"{len(swaps)} ({shown}{more}); mimika clean --fix-swaps mends them"
+
+
 def format_take(info: dict) -> str:
     """The aligned table ``mimika info`` prints for a take."""
     rows = [
@@ -210,6 +223,7 @@ def format_take(info: dict) -> str:
           if info["zero_samples"] else []),
         ("bbox min (mm)", _vec(info["bbox_min"])),
         ("bbox max (mm)", _vec(info["bbox_max"])),
+        ("label swaps", _swaps_text(info["label_swaps"])),
     ]
     out = [_table(rows), ""]
     gaps = info["gaps"]

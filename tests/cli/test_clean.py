@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from numpy.testing import assert_allclose
+from numpy.testing import assert_allclose, assert_array_equal
 
 from mimika.cli import main
 from mimika.engine import Take, fill_gaps, stabilize
@@ -208,3 +208,39 @@ def test_quiet_prints_nothing_and_writes_the_same_take(tmp_path, gappy_csv, caps
     assert main(["clean", str(gappy_csv), "-o", str(tmp_path / "b.csv"), "--quiet"]) == 0
     assert capsys.readouterr() == ("", "")
     assert (tmp_path / "a.csv").read_bytes() == (tmp_path / "b.csv").read_bytes()
+
+
+def test_fix_swaps_mends_a_swapped_c3d_sample_for_sample(tmp_path, animface_dir, capsys):
+    """Jaw with its upper and lower lip markers exchanged over frames 301-420 and its mouth
+    corners from frame 901 to the end (under half the take): --fix-swaps gives Jaw back."""
+    take = read_take(animface_dir / "Jaw.c3d")
+    pos = np.array(take.positions)
+    up, down, lend, rend = (take.index(x) for x in ("Mouth_Up", "Mouth_Down", "Mouth_Lend", "Mouth_Rend"))
+    pos[300:420, [up, down]] = pos[300:420, [down, up]]
+    pos[900:, [lend, rend]] = pos[900:, [rend, lend]]
+    src = write_take(take.replace(positions=pos), tmp_path / "swapped.c3d")
+    out = tmp_path / "mended.c3d"
+    assert main(["clean", str(src), "-o", str(out), "--fix-swaps"]) == 0
+    text = capsys.readouterr().out
+    assert "swaps: mended 2 label swaps (1620 samples), tolerance 3 mm, ratio 1.5" in text
+    assert "  Mouth_Up <-> Mouth_Down frames 301-420 (120)" in text
+    assert "  Mouth_Lend <-> Mouth_Rend frames 901-1590 (690)" in text
+    assert text.index("swaps:") < text.index("gaps:")  # the first step
+    assert_array_equal(read_take(out).positions, take.positions)
+    # without the flag the swaps stay, and a tolerance above both pairs' distances (up to 81 mm) finds nothing
+    assert main(["clean", str(src), "-o", str(tmp_path / "kept.c3d")]) == 0
+    assert "swaps:" not in capsys.readouterr().out
+    assert_array_equal(read_take(tmp_path / "kept.c3d").positions, pos)
+    assert main(["clean", str(src), "-o", str(tmp_path / "wide.c3d"), "--fix-swaps", "--swap-tolerance", "100"]) == 0
+    assert "swaps: none found (tolerance 100 mm, ratio 1.5)" in capsys.readouterr().out
+
+
+def test_swap_tolerance_needs_fix_swaps_and_a_positive_number(tmp_path, gappy_csv, capsys):
+    for argv, needle in ((["--swap-tolerance", "2"], "--swap-tolerance sets the test of --fix-swaps; add --fix-swaps"),
+                         (["--fix-swaps", "--swap-tolerance", "0"], "--swap-tolerance")):
+        with pytest.raises(SystemExit) as exc:
+            main(["clean", str(gappy_csv), "-o", str(tmp_path / "o.csv"), *argv])
+        assert exc.value.code == 2
+        err = capsys.readouterr().err
+        assert needle in err and err.count("\n") == 1
+        assert not (tmp_path / "o.csv").exists()

@@ -192,3 +192,17 @@ def test_a_broken_pipe_that_is_not_stdout_is_an_error(tmp_path):
             "info.run = run\nsys.exit(cli.main(['info', 'x.c3d']))\n")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert r.returncode == 2 and r.stderr == "mimika info: error: Broken pipe (a pipe to another program closed)\n"
+
+
+def test_info_lists_the_label_swaps_clean_would_mend(tmp_path, animface_dir, capsys):
+    take = read_take(animface_dir / "Nose.c3d")
+    code, table, _ = run_info(capsys, animface_dir / "Nose.c3d")
+    assert code == 0 and "label swaps      none found" in table
+    pos = np.array(take.positions)
+    a, b = take.index("Chin_L1"), take.index("Chin_R1")
+    pos[100:160, [a, b]] = pos[100:160, [b, a]]
+    path = write_take(take.replace(positions=pos), tmp_path / "swapped.c3d")
+    code, out, _ = run_info(capsys, path, "--json")
+    assert code == 0 and json.loads(out)["label_swaps"] == [{"labels": ["Chin_R1", "Chin_L1"], "start": 101, "length": 60}]
+    code, table, _ = run_info(capsys, path)
+    assert "label swaps      1 (Chin_R1 <-> Chin_L1 frames 101-160); mimika clean --fix-swaps mends them" in table
