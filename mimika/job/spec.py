@@ -29,6 +29,7 @@ from mimika.engine.train import DEFAULT_TRAIN_RIDGE, MIN_TRAIN_RIDGE, NEUTRAL_TO
 from mimika.errors import JobError, MimikaError, OutputError, RenderError
 from mimika.frames import FrameRange
 from mimika.engine.filters import check_lowpass_cutoff, check_resample_rate, resampled_frames
+from mimika.engine.swaps import DEFAULT_SWAP_TOLERANCE
 from mimika.io import read_layout, read_mesh, read_shapes, read_take
 from mimika.io.c3d import check_c3d_frames
 from mimika.io.curves import check_curve_names
@@ -82,13 +83,16 @@ class CleanupSpec:
 
     ``max_gap`` seconds (gaps up to it are filled); ``stabilize``: the outputs are in head space
     (head motion removed) when true, else the head transforms are applied to them;
-    ``lowpass`` cutoff in Hz or None; ``rate`` resampling rate in Hz or None (capture rate).
+    ``lowpass`` cutoff in Hz or None; ``rate`` resampling rate in Hz or None (capture rate);
+    ``swaps``: mend label swaps first (:mod:`mimika.engine.swaps`), with ``swap_tolerance`` mm.
     """
 
     max_gap: float = 0.25
     stabilize: bool = True
     lowpass: float | None = None
     rate: float | None = None
+    swaps: bool = False
+    swap_tolerance: float = DEFAULT_SWAP_TOLERANCE
 
 
 @dataclass(frozen=True, slots=True)
@@ -608,8 +612,12 @@ def parse_job(data: dict, source: Path, *, output: str | os.PathLike | None = No
     if lp is True or (lp is not False and not float(lp) > 0):
         raise JobError(f"cleanup.lowpass: expected a cutoff in Hz > 0 or false, got {lp!r}")
     rate = c.number("rate", None, positive=True)
+    swaps = c.get("swaps", (bool,), False)
+    tol = c.number("swap_tolerance", DEFAULT_SWAP_TOLERANCE, positive=True)
+    if "swap_tolerance" in c.data and not swaps:
+        raise JobError("cleanup.swap_tolerance: sets the test of cleanup.swaps; add swaps = true")
     c.done()
-    cleanup = CleanupSpec(max_gap, stab, None if lp is False else float(lp), rate)
+    cleanup = CleanupSpec(max_gap, stab, None if lp is False else float(lp), rate, swaps, tol)
     targets = _targets(top.get("target", (dict, list), required=True, what="one or more [[target]] tables"), base)
     g = _Table(top.get("gains", (dict,), {}), "gains")
     gains = []

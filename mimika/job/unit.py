@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from mimika import __version__
-from mimika.engine import fill_gaps_report, lowpass_report, resample_report, stabilize_report
+from mimika.engine import fill_gaps_report, fix_swaps_report, lowpass_report, resample_report, stabilize_report
 from mimika.engine.fiducials import find_fiducials
 from mimika.engine.folds import FOLD_REPORT_MM2, turned_faces
 from mimika.engine.missing import fill_missing_displacements
@@ -112,7 +112,10 @@ def _common(unit: Unit, inputs: dict) -> dict:
         target["train_nonnegative"] = unit.target.train_nonnegative
     if unit.target.rig:  # likewise: jobs without a rig table keep their keys
         target["rig"] = dict(unit.target.rig)
-    return {"inputs": {k: v["sha256"] for k, v in inputs.items() if k != "shapes"}, "cleanup": j.cleanup, "neutral_frame": j.neutral_frame_of(unit.take),
+    cleanup = asdict(j.cleanup)
+    if not j.cleanup.swaps:  # only then: jobs that do not mend swaps keep their keys
+        del cleanup["swaps"], cleanup["swap_tolerance"]
+    return {"inputs": {k: v["sha256"] for k, v in inputs.items() if k != "shapes"}, "cleanup": cleanup, "neutral_frame": j.neutral_frame_of(unit.take),
             "target": target, "gains": j.gains, "version": __version__}
 
 
@@ -265,8 +268,13 @@ def run_unit(unit: Unit, *, force: bool = False, progress: Callable[[str, int], 
     layout = read_layout(job.layout)
     raw = read_take(unit.take)
     extras = read_c3d_extras(unit.take) if Path(unit.take).suffix.lower() == ".c3d" else None
+    clean_lines = []
+    if job.cleanup.swaps:
+        raw, swap_report = fix_swaps_report(raw, tolerance=job.cleanup.swap_tolerance)
+        clean_lines += swap_report.lines()
     filled, gap_report = fill_gaps_report(raw, layout, max_gap=job.cleanup.max_gap)
-    take, clean_lines = filled, list(gap_report.lines())
+    take = filled
+    clean_lines += gap_report.lines()
     if job.cleanup.lowpass is not None:
         take, rep = lowpass_report(take, job.cleanup.lowpass)
         clean_lines += rep.lines()

@@ -19,6 +19,7 @@ from numpy.testing import assert_allclose
 from PIL import Image
 
 from mimika.engine.rig import Rig
+from mimika.io import read_take, write_take
 from mimika.io.c3d import read_c3d
 from mimika.io.usd import read_skel, usd_summary, validate_usd
 from mimika.job.manifest import TEMP_FILE
@@ -492,3 +493,30 @@ def test_only_runs_the_matching_units_and_list_says_what_is_to_do(tmp_path, samp
     bad = mimika("--only", "Cheeks_*")
     assert bad.returncode == 2 and bad.stderr.count("\n") == 1
     assert "--only Cheeks_*: expected a pattern that matches a unit of the job (Jaw_lps, Nose_lps)" in bad.stderr
+
+
+def test_cleanup_swaps_mends_a_swapped_take_before_the_retarget(tmp_path, samples_dir):
+    """Nose and a copy with its chin markers swapped over frames 101-160, both with
+    ``cleanup.swaps = true``: the copy's report names the swap and its outputs are Nose's."""
+    take = read_take(samples_dir / "animface" / "Nose.c3d")
+    pos = np.array(take.positions)
+    a, b = take.index("Chin_L1"), take.index("Chin_R1")
+    pos[100:160, [a, b]] = pos[100:160, [b, a]]
+    swapped = write_take(take.replace(positions=pos), tmp_path / "Swapped.c3d")
+    job = _write_job(tmp_path, samples_dir, takes=("Nose",), frames="120:120")
+    text = job.read_text().replace(f'"{samples_dir / "animface" / "Nose.c3d"}"',
+                                   f'"{samples_dir / "animface" / "Nose.c3d"}", "{swapped}"')
+    job.write_text(text.replace("[[target]]", "[cleanup]\nswaps = true\n\n[[target]]"))
+    out = tmp_path / "out"
+    proc = subprocess.run([sys.executable, "-m", "mimika", "run", str(job), "--output", str(out), "--quiet"],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    lines = {u: json.loads((out / u / "manifest.json").read_text())["summary"]["cleanup"] for u in ("Nose_lps", "Swapped_lps")}
+    assert "swaps: none found (tolerance 3 mm, ratio 1.5)" in lines["Nose_lps"]
+    assert "swaps: mended 1 label swaps (120 samples), tolerance 3 mm, ratio 1.5" in lines["Swapped_lps"]
+    assert "  Chin_R1 <-> Chin_L1 frames 101-160 (60)" in lines["Swapped_lps"]
+    np.testing.assert_array_equal(read_take(out / "Swapped_lps" / "Swapped_lps.retargeted.c3d").positions,
+                                  read_take(out / "Nose_lps" / "Nose_lps.retargeted.c3d").positions)
+    assert (out / "Swapped_lps" / "frames").is_dir() and (out / "Nose_lps" / "frames").is_dir()
+    pngs = [sorted((out / u / "frames").glob("*.png")) for u in ("Nose_lps", "Swapped_lps")]
+    assert len(pngs[0]) == 1 and pngs[0][0].read_bytes() == pngs[1][0].read_bytes()

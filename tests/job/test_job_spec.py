@@ -496,3 +496,21 @@ def test_a_frame_list_in_a_job(tmp_path, samples):
     assert "rest" not in _frames_settings(u_plain.job.frames)["frames"]
     assert _frames_settings(u_list.job.frames)["frames"]["rest"]
 
+
+
+def test_cleanup_swaps_parse_and_enter_the_keys_only_when_on(capsys, tmp_path, samples):
+    """``cleanup.swaps`` (default false) and ``swap_tolerance``; a job that does not mend swaps
+    keeps the keys it had before swaps existed."""
+    plain = job_units(load_job(_job(tmp_path, samples)))[0]
+    assert not plain.job.cleanup.swaps
+    assert "swaps" not in _common(plain, {})["cleanup"] and "swap_tolerance" not in _common(plain, {})["cleanup"]
+    on = job_units(load_job(_job(tmp_path, samples, "[cleanup]\nswaps = true\n")))[0]
+    assert on.job.cleanup.swaps and on.job.cleanup.swap_tolerance == 3.0
+    wide = job_units(load_job(_job(tmp_path, samples, "[cleanup]\nswaps = true\nswap_tolerance = 5\n")))[0]
+    keys = [unit_keys(u, {})["rig"] for u in (plain, on, wide)]
+    assert len(set(keys)) == 3
+    for extra, needle in (("[cleanup]\nswap_tolerance = 5\n", "cleanup.swap_tolerance: sets the test of cleanup.swaps; "
+                                                              "add swaps = true"),
+                          ("[cleanup]\nswaps = true\nswap_tolerance = 0\n", "cleanup.swap_tolerance: expected a finite number > 0"),
+                          ("[cleanup]\nswaps = 1\n", "cleanup.swaps: expected a boolean")):
+        assert needle in _run_error(capsys, tmp_path, _job(tmp_path, samples, extra))
