@@ -9,7 +9,7 @@ the markers' displacement from rest in frame ``f``, the weights ``w_f`` (one per
 
     minimise   1/2 sum_f |sum_s w_f,s d_s - b_f|^2                  (visible markers only)
              + sigma^2 ( ridge/2 sum_f |w_f|^2 + smooth/2 sum_f |w_f+1 - w_f|^2 + sparsity sum_f sum_s w_f,s )
-    subject to lower <= w_f,s <= upper,
+    subject to lower_s <= w_f,s <= upper_s   (one range for every shape, or a shape's own),
 
 with ``sigma^2`` the mean of ``|d_s|^2`` over the shapes that move a marker (the squared marker
 displacement of a shape at weight 1, mm^2; shapes the markers cannot see, such as a tongue or
@@ -41,7 +41,7 @@ import fnmatch
 import math
 import warnings
 from dataclasses import dataclass, field
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 import scipy.linalg as sla
@@ -55,7 +55,8 @@ from mimika.errors import MimikaWarning, RigError
 
 __all__ = [
     "DEFAULT_SOLVE_RIDGE", "DEFAULT_SOLVE_SMOOTH", "DEFAULT_SOLVE_SPARSITY", "ShapeCurves",
-    "check_solve_options", "excluded_shapes", "marker_basis", "marker_weight_vector", "shape_points", "solve_shapes",
+    "check_solve_options", "excluded_shapes", "marker_basis", "marker_weight_vector", "shape_bound_vectors", "shape_points",
+    "solve_shapes",
 ]
 
 #: Dimensionless ridge toward 0 (module docstring): small, so an expression the markers show is
@@ -216,6 +217,32 @@ def excluded_shapes(names, exclude, *, error: type[Exception] = RigError) -> np.
     return out
 
 
+def shape_bound_vectors(names, lower: float, upper: float, shape_bounds, *,
+                        error: type[Exception] = RigError) -> tuple[np.ndarray, np.ndarray]:
+    """(S,) lower and upper bounds of each shape: ``lower``/``upper`` for every shape, then
+    ``shape_bounds`` (shape name or shell pattern -> ``(lo, hi)``, later entries win). Each pair
+    needs lo < hi (numbers or +-inf); a pattern that matches no shape is refused."""
+    names = tuple(names)
+    lo, hi = np.full(len(names), float(lower)), np.full(len(names), float(upper))
+    if shape_bounds is None:
+        return lo, hi
+    if not isinstance(shape_bounds, Mapping):
+        raise error(f"shape bounds must map shape names or patterns to (lower, upper) pairs, got "
+                    f"{type(shape_bounds).__name__}")
+    for pat, pair in shape_bounds.items():  # a few entries, not frames or vertices
+        what = f"shape bounds {pat!r}"
+        if isinstance(pair, (str, bytes)) or not isinstance(pair, Sequence) or len(pair) != 2:
+            raise error(f"{what} must be a (lower, upper) pair, got {short_repr(pair)}")
+        a, b = (as_float(v) if is_number(v) else float("nan") for v in pair)
+        if np.isnan(a) or np.isnan(b) or not a < b:
+            raise error(f"{what} must be two numbers (or +-inf) with lower < upper, got {short_repr(list(pair))}")
+        hit = np.array([isinstance(pat, str) and fnmatch.fnmatchcase(n, pat) for n in names], bool)
+        if not hit.any():
+            raise error(f"shape bounds pattern {pat!r} matches none of the {len(names)} shapes ({', '.join(names[:4])}, ...)")
+        lo[hit], hi[hit] = a, b
+    return lo, hi
+
+
 def marker_weight_vector(labels, weights, *, error: type[Exception] = RigError) -> np.ndarray:
     """(m,) float: each marker's weight from ``weights`` (label or shell pattern -> number >= 0,
     later entries win; others 1). A pattern that matches no marker, or weights that leave no
@@ -267,6 +294,7 @@ def solve_shapes(
     upper: float = 1.0,
     exclude=(),
     marker_weights=None,
+    shape_bounds=None,
     chunk: int = CHUNK_FRAMES,
     _solver: Mapping | None = None,
 ) -> ShapeCurves:
@@ -286,6 +314,10 @@ def solve_shapes(
     smooth, sparsity : float >= 0
     lower, upper : float
         Bounds on every weight (``-inf``/``inf`` for none); ``lower < upper``.
+    shape_bounds : mapping of str to (float, float), optional
+        Bounds of some shapes instead, by name or shell pattern (``{"jawOpen": (0, 0.8)}``;
+        later entries win): an actor's range, or a signed shape (``(-1, 1)``). With
+        ``sparsity > 0`` every solved shape's lower bound must be >= 0.
     exclude : sequence of str
         Shapes held at weight 0, by name or shell pattern (``"eyeLook*"``): shapes the markers
         do not capture (eyes, tongue) or that a TD keys by hand. Their curves are 0 in solved
@@ -308,6 +340,11 @@ def solve_shapes(
     _solver = dict(_solver or {})  # tests only: full_rounds, max_rounds
     chunk = check_whole(chunk, name="chunk", minimum=1, error=RigError)
     off = excluded_shapes(shapes.names, exclude)
+    lo_all, hi_all = shape_bound_vectors(shapes.names, params["lower"], params["upper"], shape_bounds)
+    if params["sparsity"] > 0 and (lo_all[~off] < 0).any():
+        k = int(np.flatnonzero(~off & (lo_all < 0))[0])
+        raise RigError(f"sparsity (an L1 term on the weights) needs every lower bound >= 0, got {shapes.names[k]!r} "
+                       f"bounded {lo_all[k]:g}:{hi_all[k]:g}")
     A_all = marker_basis(rig, shapes)  # (3m, S)
     A = A_all[:, ~off]  # the shapes solved for
     pos, rate, first = _positions(rig, take)
@@ -335,7 +372,7 @@ def solve_shapes(
         # one BLAS thread: LAPACK's banded Cholesky (smooth > 0) is 5x faster so on an idle 2-core
         # machine and 20x under load, where OpenBLAS's spinning threads fight other work
         with threadpool_limits(limits=1, user_api="blas"):
-            X, r = _box_qp(H, c, sigma2 * params["ridge"], sigma2 * smooth, params["lower"], params["upper"], **_solver)
+            X, r = _box_qp(H, c, sigma2 * params["ridge"], sigma2 * smooth, lo_all[~off], hi_all[~off], **_solver)
         W[start:stop] = X[start - a : stop - a]
         rounds.append(r)
     residual, n_vis = _residual(W, A, b, vis)
@@ -353,6 +390,9 @@ def solve_shapes(
         params["exclude"] = [n for n, o in zip(shapes.names, off) if o]
     if marker_weights:
         params["marker_weights"] = {lab: float(w) for lab, w in zip(rig.labels, wm) if w != 1.0}
+    own = ~off & ((lo_all != params["lower"]) | (hi_all != params["upper"]))
+    if own.any():
+        params["shape_bounds"] = {n: [float(lo_all[k]), float(hi_all[k])] for k, n in enumerate(shapes.names) if own[k]}
     return ShapeCurves(shapes.names, W_all, residual, n_vis, rate, first, params, solver)
 
 

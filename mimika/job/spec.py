@@ -22,9 +22,9 @@ from pathlib import Path, PurePosixPath
 import numpy as np
 
 from mimika import __version__
-from mimika.engine._checks import TYPE_NAMES, as_float, check_positive, check_regulariser, kind_name
+from mimika.engine._checks import TYPE_NAMES, as_float, check_positive, check_regulariser, is_number, kind_name
 from mimika.engine.build import RIG_OPTION_NAMES, RIG_OPTIONS, check_rig_options, unused_six_options
-from mimika.engine.solve import DEFAULT_SOLVE_RIDGE, DEFAULT_SOLVE_SMOOTH, DEFAULT_SOLVE_SPARSITY, check_solve_options, excluded_shapes, marker_weight_vector
+from mimika.engine.solve import DEFAULT_SOLVE_RIDGE, DEFAULT_SOLVE_SMOOTH, DEFAULT_SOLVE_SPARSITY, check_solve_options, excluded_shapes, marker_weight_vector, shape_bound_vectors
 from mimika.engine.train import DEFAULT_TRAIN_RIDGE, MIN_TRAIN_RIDGE, NEUTRAL_TOL_MM
 from mimika.errors import JobError, MimikaError, OutputError, RenderError
 from mimika.frames import FrameRange
@@ -400,11 +400,17 @@ def _solve_options(raw: dict, where: str) -> tuple[tuple[str, float], ...]:
     mw = t.get("marker_weights", (dict,), {}, what="a table of marker label or pattern = weight (\"Chin*\" = 0.5)")
     for lab, w in mw.items():
         check_positive(w, name=f"{t.key('marker_weights')}.{lab}", error=JobError, zero=True)
+    sb = t.get("shape_bounds", (dict,), {}, what="a table of shape name or pattern = [lo, hi] (jawOpen = [0, 0.8])")
+    for pat, pair in sb.items():
+        k = f"{t.key('shape_bounds')}.{pat}"
+        if not isinstance(pair, list) or len(pair) != 2 or not all(is_number(v) for v in pair) or not as_float(pair[0]) < as_float(pair[1]):
+            raise JobError(f"{k}: expected [lo, hi] with lo < hi (numbers, -inf and inf allowed), got {_show(pair)}")
     opts = check_solve_options(**opts, error=JobError, key=lambda k: names.get(k, t.key(k)))
     t.done()
     out = tuple((k, float(opts[k])) for k, _ in SOLVE_DEFAULTS)
-    # exclude and marker_weights only when given: other targets keep their keys
-    return out + ((("exclude", tuple(ex)),) if ex else ()) + ((("marker_weights", tuple(mw.items())),) if mw else ())
+    # exclude, marker_weights and shape_bounds only when given: other targets keep their keys
+    return (out + ((("exclude", tuple(ex)),) if ex else ()) + ((("marker_weights", tuple(mw.items())),) if mw else ())
+            + ((("shape_bounds", tuple((p, (as_float(a), as_float(b))) for p, (a, b) in sb.items())),) if sb else ()))
 
 
 def _targets(raw, base: Path) -> tuple[TargetSpec, ...]:
@@ -779,6 +785,16 @@ def _check_solve_shapes(job: JobSpec, t: TargetSpec, i: int, mesh) -> None:
         excluded_shapes(shapes.names, dict(t.solve).get("exclude", ()), error=JobError)
     except JobError as exc:
         raise JobError(f"target[{i}].solve.exclude: {exc}") from None
+    sb = dict(t.solve).get("shape_bounds")
+    if sb:  # the shape-bounds patterns too, and with sparsity no negative lower bound on a solved shape
+        try:
+            lo, _ = shape_bound_vectors(shapes.names, 0.0, 1.0, dict(sb), error=JobError)
+        except JobError as exc:
+            raise JobError(f"target[{i}].solve.shape_bounds: {exc}") from None
+        off = excluded_shapes(shapes.names, dict(t.solve).get("exclude", ()), error=JobError)
+        if dict(t.solve)["sparsity"] > 0 and (lo[~off] < 0).any():
+            raise JobError(f"target[{i}].solve.shape_bounds: sparsity (an L1 term on the weights) needs every lower "
+                           f"bound >= 0, got {shapes.names[int(np.flatnonzero(~off & (lo < 0))[0])]!r} below 0")
     mw = dict(t.solve).get("marker_weights")
     if mw:  # and the marker-weight patterns markers of the layout
         try:

@@ -340,8 +340,9 @@ def run_unit(unit: Unit, *, force: bool = False, progress: Callable[[str, int], 
     if solves(unit):
         shapes = read_shapes(tgt.shapes)
         opts = dict(tgt.solve)
-        if "marker_weights" in opts:  # kept as (pattern, weight) pairs in the spec, in their order
-            opts["marker_weights"] = dict(opts["marker_weights"])
+        for k in ("marker_weights", "shape_bounds"):  # kept as (pattern, value) pairs in the spec, in their order
+            if k in opts:
+                opts[k] = dict(opts[k])
         curves = solve_shapes(rig, shapes, res.take, **opts)
 
     # ---- what to do
@@ -516,7 +517,7 @@ def _solve_summary(unit: Unit, curves) -> dict:
         "worst_frame": st["worst_frame"], "active_per_frame": rounded("active_per_frame", 2),
         "ridge": p["ridge"], "smooth": p["smooth"], "sparsity": p["sparsity"],
         "bounds": f"{p['lower']:g}:{p['upper']:g}", "excluded": len(p.get("exclude", ())),
-        "reweighted": len(p.get("marker_weights", {})),
+        "reweighted": len(p.get("marker_weights", {})), "own_bounds": len(p.get("shape_bounds", {})),
     }
 
 

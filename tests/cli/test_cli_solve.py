@@ -135,6 +135,10 @@ def _code(args) -> int:
     (["--marker-weight", "Chin"], "expected LABEL=WEIGHT"),
     (["--marker-weight", "Chin=-1"], "expected LABEL=WEIGHT"),
     (["--marker-weight", "Nope*=1"], "marker weight pattern 'Nope*' matches none of the rig's 40 markers"),
+    (["--shape-bounds", "jawOpen"], "expected SHAPE=LO:HI with LO < HI"),
+    (["--shape-bounds", "jawOpen=1:0"], "expected SHAPE=LO:HI with LO < HI"),
+    (["--shape-bounds", "jaw_*=0:1"], "shape bounds pattern 'jaw_*' matches none of the 53 shapes"),
+    (["--sparsity", "0.1", "--shape-bounds", "jawLeft=-1:1"], "needs every lower bound >= 0, got 'jawLeft' bounded -1:1"),
 ])
 def test_bad_options_are_one_line(files, tmp_path, capsys, extra, msg):
     d, _, rig_path, _, _, take = files
@@ -257,6 +261,20 @@ def test_marker_weights_from_the_command(files, tmp_path, capsys):
     a, b = read_curves(tmp_path / "w.csv"), read_curves(tmp_path / "g.csv")
     assert_allclose(a.weights, b.weights, atol=1e-5)
     assert_array_equal(a.visible, 37)
+
+
+def test_shape_bounds_from_the_command(files, tmp_path, capsys):
+    """--shape-bounds gives some shapes their own range; the rest keep --bounds; later ones win."""
+    d, rig, rig_path, shapes, _, take = files
+    out = tmp_path / "b.csv"
+    assert main(["solve", str(take), "--rig", str(rig_path), "--shapes", str(d / "ict.shapes.npz"), "-o", str(out),
+                 "--shape-bounds", "jaw*=0:0.2", "--shape-bounds", "jawLeft=-1:1", "--bounds", "0:0.9"]) == 0
+    assert "bounds 0:0.9, 4 with own bounds)" in capsys.readouterr().out  # jawOpen, jawForward, jawLeft, jawRight
+    c = read_curves(out)
+    want = solve_shapes(rig, shapes, read_take(take), upper=0.9, shape_bounds={"jaw*": (0, 0.2), "jawLeft": (-1, 1)})
+    assert_allclose(c.weights, want.weights, atol=1e-6)  # the CSV's 6 decimals
+    jaw = [i for i, n in enumerate(c.names) if n.startswith("jaw") and n != "jawLeft"]
+    assert c.weights[:, jaw].max() <= 0.2 and c.weights.max() <= 0.9
 
 
 def test_usd_blend_shapes_from_the_command(files, tmp_path, capsys):

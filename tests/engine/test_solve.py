@@ -253,6 +253,45 @@ def test_bounds(ict):
     assert c.weights.min() == -0.1 and c.weights.max() == 1.5
 
 
+def test_shape_bounds(ict):
+    """A shape's own range: the solve equals scipy's BVLS with per-shape bounds frame by frame,
+    a signed shape goes negative, later patterns win, and only shapes off the global range are
+    recorded."""
+    rig, shapes, A = ict
+    W = _curves(20, shapes.n_shapes, seed=40) * 1.2
+    W[:, shapes.names.index("jawLeft")] -= 0.4  # a shape driven below 0
+    P = _positions(rig, A, W, noise=0.2, seed=41)
+    own = {"jaw*": (0.0, 0.5), "jawLeft": (-1.0, 1.0), "mouthSmile_L": (0.0, np.inf)}
+    ridge = 1e-3
+    c = solve_shapes(rig, shapes, P, ridge=ridge, smooth=0.0, shape_bounds=own)
+    lo, hi = np.zeros(shapes.n_shapes), np.ones(shapes.n_shapes)
+    for k, n in enumerate(shapes.names):
+        if n.startswith("jaw"):
+            hi[k] = 0.5
+    j, m = shapes.names.index("jawLeft"), shapes.names.index("mouthSmile_L")
+    lo[j], hi[j], hi[m] = -1.0, 1.0, np.inf
+    sigma2 = np.sum(A * A) / A.shape[1]
+    Aa = np.vstack([A, np.sqrt(ridge * sigma2) * np.eye(A.shape[1])])
+    B = (P - rig.rest_markers).reshape(len(P), -1)
+    ref = np.array([lsq_linear(Aa, np.r_[b, np.zeros(A.shape[1])], bounds=(lo, hi), method="bvls", tol=1e-12).x for b in B])
+    np.testing.assert_allclose(c.weights, ref, atol=1e-8)
+    assert c.weights[:, j].min() < -0.1 and c.weights[:, shapes.names.index("jawOpen")].max() <= 0.5
+    assert c.parameters["shape_bounds"] == {n: [float(lo[k]), float(hi[k])] for k, n in enumerate(shapes.names)
+                                            if (lo[k], hi[k]) != (0.0, 1.0)}
+    assert "shape_bounds" not in solve_shapes(rig, shapes, P, shape_bounds={"jawOpen": (0, 1)}).parameters
+    with_smooth = solve_shapes(rig, shapes, P, shape_bounds=own)  # the banded path keeps the bounds too
+    assert (with_smooth.weights >= lo - 1e-12).all() and (with_smooth.weights <= hi + 1e-12).all()
+    for bad, msg in (({"nope*": (0, 1)}, "matches none of the 53 shapes"), ({"jawOpen": (1, 0)}, "lower < upper"),
+                     ({"jawOpen": "0:1"}, r"must be a \(lower, upper\) pair"), ({"jawOpen": (0, "x")}, "two numbers"),
+                     ([("jawOpen", (0, 1))], "must map shape names")):
+        with pytest.raises(RigError, match=msg):
+            solve_shapes(rig, shapes, P, shape_bounds=bad)
+    with pytest.raises(RigError, match="needs every lower bound >= 0, got 'jawLeft' bounded -1:1"):
+        solve_shapes(rig, shapes, P, sparsity=0.1, shape_bounds=own)
+    # an excluded shape's bounds do not matter, so they do not block the L1 term
+    solve_shapes(rig, shapes, P, sparsity=0.1, shape_bounds=own, exclude=["jawLeft"])
+
+
 def test_missing_markers_drop_out_and_empty_frames_are_nan(ict):
     rig, shapes, A = ict
     W = _curves(12, shapes.n_shapes, seed=16)

@@ -123,7 +123,15 @@ def test_shapes_solve_options_and_the_solve_outputs_parse(ict):
         ({"solve": "[target.solve]\nsparsity = 0.1\nbounds = [-1, 1]"}, "target[0].solve.sparsity (an L1 term on the "
          "weights) needs lower >= 0, got target[0].solve.bounds lo -1"),
         ({"solve": "[target.solve]\nlambda = 1"}, "target[0].solve.lambda: unknown key (expected one of ['bounds', "
-         "'exclude', 'marker_weights', 'ridge', 'smooth', 'sparsity'])"),
+         "'exclude', 'marker_weights', 'ridge', 'shape_bounds', 'smooth', 'sparsity'])"),
+        ({"solve": "[target.solve]\nshape_bounds = { jawOpen = [1, 0] }"}, "target[0].solve.shape_bounds.jawOpen: expected "
+         "[lo, hi] with lo < hi (numbers, -inf and inf allowed), got [1, 0]"),
+        ({"solve": "[target.solve]\nshape_bounds = { jawOpen = [0, true] }"}, "target[0].solve.shape_bounds.jawOpen: expected [lo, hi]"),
+        ({"solve": "[target.solve]\nshape_bounds = [0, 1]"}, "target[0].solve.shape_bounds: expected a table of shape name"),
+        ({"solve": "[target.solve]\nshape_bounds = { \"jaw_*\" = [0, 1] }"}, "target[0].solve.shape_bounds: shape bounds "
+         "pattern 'jaw_*' matches none of the 53 shapes"),
+        ({"solve": "[target.solve]\nsparsity = 0.1\nshape_bounds = { jawLeft = [-1, 1] }"}, "target[0].solve.shape_bounds: "
+         "sparsity (an L1 term on the weights) needs every lower bound >= 0, got 'jawLeft' below 0"),
         ({"solve": "[target.solve]\nmarker_weights = { Chin = -1 }"}, "target[0].solve.marker_weights.Chin must be a "
          "finite number >= 0, got -1"),
         ({"solve": "[target.solve]\nmarker_weights = { \"Nope*\" = 1 }"}, "target[0].solve.marker_weights: marker weight "
@@ -220,6 +228,8 @@ def test_the_solve_enters_only_its_own_outputs_keys(ict):
     assert [k for k in base if base[k] != ex[k]] == ["curves", "shapes_usd"]
     mw = keys(unit(solve="[target.solve]\nmarker_weights = { \"Chin*\" = 0.5 }")["Jaw_ict"])
     assert [k for k in base if base[k] != mw[k]] == ["curves", "shapes_usd"]
+    sb = keys(unit(solve="[target.solve]\nshape_bounds = { jawLeft = [-1, 1] }")["Jaw_ict"])
+    assert [k for k in base if base[k] != sb[k]] == ["curves", "shapes_usd"]
     z = dict(np.load(ict / "ict_face.shapes.npz"))
     z["deltas"] = z["deltas"] * 0.5
     np.savez(ict / "half.shapes.npz", **z)
@@ -251,12 +261,14 @@ def _engine_curves(ict: Path, **solve):
 @pytest.mark.slow
 def test_a_job_solves_onto_the_targets_shapes_and_a_smooth_change_redoes_only_the_solve(ict, tmp_path):
     out = tmp_path / "out"
-    job = _job(ict, solve="[target.solve]\nsmooth = 0.5\nexclude = [\"eyeLook*\"]\nmarker_weights = { \"Chin*\" = 0.5 }")
+    job = _job(ict, solve="[target.solve]\nsmooth = 0.5\nexclude = [\"eyeLook*\"]\nmarker_weights = { \"Chin*\" = 0.5 }\n"
+                          "shape_bounds = { jawLeft = [-1, 1], \"mouthSmile_*\" = [0, 0.5] }")
     proc = _mimika(job, out, "--jobs", "2")
     assert proc.returncode == 0, proc.stderr
     u = out / "Jaw_ict"
     curves = read_curves(u / "Jaw_ict.curves.csv")
-    res, shapes, want = _engine_curves(ict, smooth=0.5, exclude=["eyeLook*"], marker_weights={"Chin*": 0.5})
+    res, shapes, want = _engine_curves(ict, smooth=0.5, exclude=["eyeLook*"], marker_weights={"Chin*": 0.5},
+                                       shape_bounds={"jawLeft": (-1, 1), "mouthSmile_*": (0, 0.5)})
     assert curves.names == shapes.names and curves.first_frame == FIRST and curves.rate == 60.0 and curves.n_frames == N
     assert_allclose(curves.weights, want.weights, atol=1e-6)  # the CSV's 6 decimals
     assert_allclose(curves.residual, want.residual, atol=1e-4)
@@ -279,13 +291,13 @@ def test_a_job_solves_onto_the_targets_shapes_and_a_smooth_change_redoes_only_th
     sv = man["summary"]["solve"]
     r = want.residual
     assert sv["frames"] == sv["solved_frames"] == N and sv["shapes"] == 53
-    assert sv["reweighted"] == len(want.parameters["marker_weights"]) >= 3 and sv["excluded"] == 8
+    assert sv["reweighted"] == len(want.parameters["marker_weights"]) >= 3 and sv["excluded"] == 8 and sv["own_bounds"] == 3
     assert sv["residual_rms_mm"] == pytest.approx(np.sqrt(np.mean(r ** 2)), abs=1e-4)
     assert sv["worst_frame"] == FIRST + int(np.argmax(r)) and sv["worst_mm"] == pytest.approx(r.max(), abs=1e-4)
     assert sv["active_per_frame"] == pytest.approx((np.abs(want.weights) > 1e-3).sum(axis=1).mean(), abs=0.01)
     md, page = (out / "report.md").read_text(), (out / "report.html").read_text()
     line = (f"solved {N} of {N} frames onto 53 shapes of `ict_face.shapes.npz` (ridge 0.001, smooth 0.5, sparsity 0, "
-            f"bounds 0:1, 8 excluded at 0, {len(want.parameters['marker_weights'])} markers reweighted): marker residual RMS {sv['residual_rms_mm']:.3f} mm, worst {sv['worst_mm']:.3f} mm at frame "
+            f"bounds 0:1, 8 excluded at 0, {len(want.parameters['marker_weights'])} markers reweighted, 3 with own bounds): marker residual RMS {sv['residual_rms_mm']:.3f} mm, worst {sv['worst_mm']:.3f} mm at frame "
             f"{sv['worst_frame']}; {sv['active_per_frame']:.1f} shapes active per frame (|w| > 0.001)")
     assert f"- {line}" in md
     assert html.escape(line).replace("`ict_face.shapes.npz`", "<code>ict_face.shapes.npz</code>") in page
