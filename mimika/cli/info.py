@@ -27,7 +27,7 @@ from mimika.engine.cleanup import runs
 from mimika.engine.meshprep import mesh_summary
 from mimika.engine.records import Take
 from mimika.engine.rig import Rig
-from mimika.engine.swaps import Swap, find_swaps
+from mimika.engine.swaps import Swap, describe_swaps, find_swaps
 from mimika.engine.train import training_summary
 from mimika.engine.weights import negative_weight_counts
 from mimika.errors import RigError, TakeFormatError
@@ -203,10 +203,8 @@ def _vec(v) -> str:
 def _swaps_text(swaps: list[dict]) -> str:
     if not swaps:
         return "none found"
-    shown = "; ".join(f"{Swap(tuple(w['labels']), w['start'], w['length']).text()} frames {w['start']}-"
-                      f"{w['start'] + w['length'] - 1}" for w in swaps[:3])
-    more = f"; {len(swaps) - 3} more" if len(swaps) > 3 else ""
-    return f"{len(swaps)} ({shown}{more}); mimika clean --fix-swaps mends them"
+    found = [Swap(tuple(w["labels"]), w["start"], w["length"]) for w in swaps]
+    return f"{describe_swaps(found)}; mimika clean --fix-swaps mends them"
 
 
 def format_take(info: dict) -> str:

@@ -28,8 +28,9 @@ from mimika.cli.common import (
     rig_build_options,
     training_ridge,
 )
-from mimika.engine import fill_gaps_report
+from mimika.engine import fill_gaps_report, find_swaps
 from mimika.engine.retarget import retarget
+from mimika.engine.swaps import describe_swaps
 from mimika.engine.train import train_rig, training_summary
 from mimika.errors import RetargetError
 from mimika.io import load_fiducial_template, read_shapes, read_fiducials, read_layout, read_mesh, read_take, write_fiducials, write_take
@@ -124,6 +125,10 @@ def run(args) -> int:
         )
     target_fid = read_fiducials(args.target_fiducials, mesh) if args.target_fiducials else None
     template = None if target_fid is not None else load_fiducial_template()
+    swapped = find_swaps(take)
+    if swapped:  # said, not mended: mimika clean --fix-swaps changes which marker a sample is, on request
+        sys.stderr.write(f"mimika retarget: warning: the take has label swaps: {describe_swaps(swapped)}; the skin follows "
+                         "the wrong markers there (mend them first with mimika clean --fix-swaps)\n")
     filled, gaps = fill_gaps_report(take, layout, max_gap=args.max_gap) if args.max_gap > 0 else (take, None)
     neutral_file_frame = take.first_frame + nf
     neutral_filled = [] if gaps is None else list(gaps.filled_at(neutral_file_frame))

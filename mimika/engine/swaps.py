@@ -52,7 +52,7 @@ from mimika.engine._checks import is_number
 from mimika.engine.records import Take
 from mimika.errors import RecordError
 
-__all__ = ["Swap", "SwapReport", "find_swaps", "fix_swaps", "fix_swaps_report", "label_map",
+__all__ = ["Swap", "SwapReport", "describe_swaps", "find_swaps", "fix_swaps", "fix_swaps_report", "label_map",
            "DEFAULT_SWAP_TOLERANCE", "DEFAULT_SWAP_RATIO", "DEFAULT_SWAP_MAX_AGE"]
 
 #: mm: a swap must gain more than two markers this far off their predictions.
@@ -82,6 +82,17 @@ class Swap:
             return f"{self.labels[0]} <-> {self.labels[1]}"
         return " <- ".join(self.labels + self.labels[:1])
 
+    def span(self) -> str:
+        """``A <-> B frames 301-420``."""
+        return f"{self.text()} frames {self.start}-{self.start + self.length - 1}"
+
+
+def describe_swaps(swaps, shown: int = 3) -> str:
+    """``N (first spans; K more)``: the swaps in one line, for a note or a warning."""
+    swaps = tuple(swaps)
+    more = f"; {len(swaps) - shown} more" if len(swaps) > shown else ""
+    return f"{len(swaps)} ({'; '.join(s.span() for s in swaps[:shown])}{more})"
+
 
 @dataclass(frozen=True, slots=True)
 class SwapReport:
@@ -104,7 +115,7 @@ class SwapReport:
                 f"{self.tolerance:g} mm, ratio {self.ratio:g}")
         if not self.swaps:
             return [f"swaps: none found (tolerance {self.tolerance:g} mm, ratio {self.ratio:g})"]
-        out = [head] + [f"  {s.text()} frames {s.start}-{s.start + s.length - 1} ({s.length})" for s in self.swaps]
+        out = [head] + [f"  {s.span()} ({s.length})" for s in self.swaps]
         if not self.converged:
             out.append(f"swaps: stopped after {self.rounds} rounds with swaps still found: the take's labels are "
                        "too tangled to mend here; check the frames above")

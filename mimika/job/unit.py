@@ -24,12 +24,13 @@ from pathlib import Path
 import numpy as np
 
 from mimika import __version__
-from mimika.engine import fill_gaps_report, fix_swaps_report, lowpass_report, resample_report, stabilize_report
+from mimika.engine import fill_gaps_report, find_swaps, fix_swaps_report, lowpass_report, resample_report, stabilize_report
 from mimika.engine.fiducials import find_fiducials
 from mimika.engine.folds import FOLD_REPORT_MM2, turned_faces
 from mimika.engine.missing import fill_missing_displacements
 from mimika.engine.retarget import retarget
 from mimika.engine.solve import solve_shapes
+from mimika.engine.swaps import describe_swaps
 from mimika.engine.train import train_rig, training_summary
 from mimika.errors import JobError, MimikaWarning
 from mimika.io import read_take, write_take
@@ -272,6 +273,9 @@ def run_unit(unit: Unit, *, force: bool = False, progress: Callable[[str, int], 
     if job.cleanup.swaps:
         raw, swap_report = fix_swaps_report(raw, tolerance=job.cleanup.swap_tolerance)
         clean_lines += swap_report.lines()
+    elif left := find_swaps(raw):  # said, not mended: mending changes which marker a sample is
+        notes.append(f"the take has label swaps, left as they are: {describe_swaps(left)}; set cleanup.swaps = true "
+                     "to mend them (docs/cleanup.md, Label swaps)")
     filled, gap_report = fill_gaps_report(raw, layout, max_gap=job.cleanup.max_gap)
     take = filled
     clean_lines += gap_report.lines()

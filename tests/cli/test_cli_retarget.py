@@ -362,6 +362,21 @@ def test_a_neutral_frame_with_gap_filled_markers_is_warned_about_and_recorded(sa
                                                                        "neutral_frame_filled": ["Leye_Up"]}
 
 
+def test_a_take_with_label_swaps_is_warned_about_not_mended(samples, tmp_path, capsys):
+    t = read_take(samples / "animface" / "Nose.c3d")
+    pos = t.positions.copy()
+    a, b = t.index("Mouth_Lend"), t.index("Mouth_Rend")
+    pos[200:260, [a, b]] = pos[200:260, [b, a]]
+    swapped = write_take(t.replace(positions=pos), tmp_path / "swapped.c3d")
+    out = tmp_path / "rt"
+    assert main(["retarget", str(swapped), "--layout", str(samples / "animface" / "animface41.layout.toml"),
+                 "--target", str(samples / "lee-perry-smith-head" / "LeePerrySmith.glb"), "-o", str(out), "--quiet"]) == 0
+    err = capsys.readouterr().err
+    assert ("mimika retarget: warning: the take has label swaps: 1 (Mouth_Lend <-> Mouth_Rend frames 201-260); the skin "
+            "follows the wrong markers there (mend them first with mimika clean --fix-swaps)") in err
+    np.testing.assert_array_equal(read_take(out / "swapped.c3d").missing, t.missing)  # retargeted, swaps and all
+
+
 def test_a_folder_holding_another_takes_retarget_is_refused_before_the_work(run_dir, samples, tmp_path, capsys):
     """Retargeting Jaw into the folder of Nose's retarget would replace rig.npz and
     head_transforms.npy under Nose.c3d, which export-usd would then pair with the wrong rig."""

@@ -506,8 +506,17 @@ def test_cleanup_swaps_mends_a_swapped_take_before_the_retarget(tmp_path, sample
     job = _write_job(tmp_path, samples_dir, takes=("Nose",), frames="120:120")
     text = job.read_text().replace(f'"{samples_dir / "animface" / "Nose.c3d"}"',
                                    f'"{samples_dir / "animface" / "Nose.c3d"}", "{swapped}"')
-    job.write_text(text.replace("[[target]]", "[cleanup]\nswaps = true\n\n[[target]]"))
     out = tmp_path / "out"
+    job.write_text(text)  # first without: the report says the swaps are there and left
+    proc = subprocess.run([sys.executable, "-m", "mimika", "run", str(job), "--output", str(out), "--quiet"],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    notes = {u: json.loads((out / u / "manifest.json").read_text())["summary"]["notes"] for u in ("Nose_lps", "Swapped_lps")}
+    assert not any("label swaps" in n for n in notes["Nose_lps"])
+    assert ("the take has label swaps, left as they are: 1 (Chin_R1 <-> Chin_L1 frames 101-160); set cleanup.swaps = "
+            "true to mend them (docs/cleanup.md, Label swaps)") in notes["Swapped_lps"]
+    assert "label swaps, left as they are" in (out / "report.md").read_text()
+    job.write_text(text.replace("[[target]]", "[cleanup]\nswaps = true\n\n[[target]]"))
     proc = subprocess.run([sys.executable, "-m", "mimika", "run", str(job), "--output", str(out), "--quiet"],
                           capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
