@@ -246,8 +246,14 @@ def label_map(take: Take, *, tolerance: float = DEFAULT_SWAP_TOLERANCE, ratio: f
         pos = np.take_along_axis(take.positions, perm[..., None], axis=1)
         found = _resolve(*_candidates(pos, tolerance, ratio, age, rows))
         rounds += 1
+        # The round's pairs name the columns of ``pos``; a swap already taken in this round has
+        # moved those columns' markers (from its frame on, so at every later frame): where[c] is
+        # the column that now holds the marker pos's column c holds.
+        where = np.arange(m)
         for t, i, j in found:
-            perm[t:, [i, j]] = perm[t:, [j, i]]
+            a, b = where[i], where[j]
+            perm[t:, [a, b]] = perm[t:, [b, a]]
+            where[i], where[j] = b, a
         starts = np.unique([t for t, _, _ in found]).astype(np.int64)
         rows = np.unique((starts[:, None] + np.arange(age + 2)).ravel())
         rows = rows[rows < F]

@@ -193,3 +193,19 @@ def test_bad_options_are_refused(cheeks, kw, needle):
     with pytest.raises(RecordError) as exc:
         fix_swaps(cheeks, **kw)
     assert str(exc.value) == needle
+
+
+def test_two_swaps_of_one_round_that_share_a_marker_are_both_undone(cheeks):
+    """Mouth_Up <-> Mouth_Down over rows 50-199 and, inside it, the label Mouth_Up (then showing
+    Mouth_Down's marker) exchanged with NoseTop over rows 100-149. One round finds all four events;
+    the one at row 100 must exchange the columns that hold those markers once the swap at row 50
+    is undone. Mouth_Up is lost over rows 75-124, so a later round cannot test row 100 again and
+    mend a wrong exchange there."""
+    up, down, nose = (cheeks.index(x) for x in ("Mouth_Up", "Mouth_Down", "NoseTop"))
+    ref = np.array(cheeks.positions)
+    ref[75:125, up] = np.nan
+    pos = _swapped(cheeks, (up, down), 50, 200, ref)
+    pos = _swapped(cheeks, (up, nose), 100, 150, pos)
+    out, rep = fix_swaps_report(cheeks.replace(positions=pos))
+    assert_array_equal(out.positions, ref)
+    assert rep.rounds == 2
