@@ -34,8 +34,9 @@ of the take. A test whose prediction takes its velocity across a swap just taken
 swap's whole jump, so it waits for the next round, which sees that swap mended. The rounds repeat
 until one finds nothing (at most :data:`MAX_ROUNDS`; the report says when that stops them). A
 swap changes no test beyond ``max_age`` frames after it, so rounds after the first test only
-those frames. The labelling held by the most frames is taken as the right one, so a take that
-*starts* swapped is mended at its start, not after its swap back.
+those frames. The labelling held by the most frames is taken as the right one, for each group of
+labels that exchange markers with one another (so swaps of other markers elsewhere do not split
+its count), and a take that *starts* swapped is mended at its start, not after its swap back.
 
 Only the columns move: the result holds the input's samples exactly (NaN stays NaN, residuals
 follow their samples), so undoing a swap is lossless and the same input gives the same output.
@@ -47,6 +48,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
 
 from mimika.engine._checks import is_number
 from mimika.engine.records import Take
@@ -257,14 +260,20 @@ def label_map(take: Take, *, tolerance: float = DEFAULT_SWAP_TOLERANCE, ratio: f
         starts = np.unique([t for t, _, _ in found]).astype(np.int64)
         rows = np.unique((starts[:, None] + np.arange(age + 2)).ravel())
         rows = rows[rows < F]
-    # The labelling most frames hold is the right one: compose every row with its inverse.
-    states, inverse, counts = np.unique(perm, axis=0, return_inverse=True, return_counts=True)
-    inverse = inverse.reshape(-1)
-    best = counts.max()
-    first_row = {int(s): int(np.argmax(inverse == s)) for s in np.flatnonzero(counts == best)}
-    ref = states[min(first_row, key=first_row.get)]
-    ref_inv = np.argsort(ref)
-    return perm[:, ref_inv], rounds, not found
+    # The labelling most frames hold is the right one, for each group of labels that exchange
+    # markers with one another (swaps of other markers at other frames do not split its count):
+    # compose every row with its inverse.
+    ref = np.arange(m)
+    out = perm != ref
+    graph = coo_matrix((np.ones(int(out.sum())), (np.broadcast_to(ref, (F, m))[out], perm[out])), shape=(m, m))
+    _, group = connected_components(graph, directed=False)
+    for g in np.unique(group[np.any(out, axis=0)]):
+        cols = np.flatnonzero(group == g)
+        states, inverse, counts = np.unique(perm[:, cols], axis=0, return_inverse=True, return_counts=True)
+        inverse = inverse.reshape(-1)
+        first_row = {int(s): int(np.argmax(inverse == s)) for s in np.flatnonzero(counts == counts.max())}
+        ref[cols] = states[min(first_row, key=first_row.get)]
+    return perm[:, np.argsort(ref)], rounds, not found
 
 
 def _cycles(row: np.ndarray) -> list[tuple[int, ...]]:

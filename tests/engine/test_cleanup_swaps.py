@@ -209,3 +209,19 @@ def test_two_swaps_of_one_round_that_share_a_marker_are_both_undone(cheeks):
     out, rep = fix_swaps_report(cheeks.replace(positions=pos))
     assert_array_equal(out.positions, ref)
     assert rep.rounds == 2
+
+
+def test_the_majority_labelling_is_taken_for_each_group_of_swapped_labels(cheeks):
+    """Three pairs, each swapped over its own 30 % of the take and right over the other 70 %:
+    every pair is mended where it was swapped. Taken over whole frames instead, the labellings
+    are 120 frames each (only the first pair swapped; the first and second pair's mends; the first
+    and third's) and 40 frames (the first pair's mend alone), and the tie would keep the first
+    pair swapped where it was right."""
+    pairs = [(cheeks.index(a), cheeks.index(b)) for a, b in
+             (("Mouth_Up", "Mouth_Down"), ("ForeHead_M", "ForeHead_L"), ("Reye_Inside", "Reye_Outside"))]
+    pos = cheeks.positions
+    for k, pair in enumerate(pairs):
+        pos = _swapped(cheeks, pair, 120 * k, 120 * (k + 1), pos)
+    out, rep = fix_swaps_report(cheeks.replace(positions=pos))
+    assert_array_equal(out.positions, cheeks.positions)
+    assert [(s.start, s.length) for s in rep.swaps] == [(201, 120), (321, 120), (441, 120)]
