@@ -66,7 +66,9 @@ DEFAULT_SWAP_RATIO = 1.5
 DEFAULT_SWAP_MAX_AGE = 0.25
 #: Rounds of detection and repair at most; each round mends the swaps it can tell apart.
 MAX_ROUNDS = 64
-_CHUNK = 512  # frames per block of the pair test: (512, m(m-1)/2, 3) float64 is 10 MB at 41 markers
+#: (frame, pair) cells per block of the pair test: each of its (frames, m(m-1)/2) arrays is 4 MB
+#: in float64, whatever the number of markers (the block's frames are this over the pairs).
+_BLOCK_CELLS = 1 << 19
 
 
 @dataclass(frozen=True, slots=True)
@@ -176,8 +178,9 @@ def _candidates(pos: np.ndarray, tolerance: float, ratio: float, max_age_frames:
     pi, pj = np.triu_indices(m, 1)
     tol2 = tolerance * tolerance
     out_t, out_i, out_j, out_g = [], [], [], []
-    for s in range(0, rows.size, _CHUNK):
-        r = rows[s:s + _CHUNK]
+    chunk = max(1, _BLOCK_CELLS // max(pi.size, 1))
+    for s in range(0, rows.size, chunk):
+        r = rows[s:s + chunk]
         o, p, sn, hv = obs[r], prd[r], seen[r], have[r]
         # Squared distances from each label's point to each label's prediction, by one batched
         # product per block: d[f, x, y] = |o_x - p_y|^2, in coordinates centred on the frame's

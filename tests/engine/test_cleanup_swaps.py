@@ -225,3 +225,23 @@ def test_the_majority_labelling_is_taken_for_each_group_of_swapped_labels(cheeks
     out, rep = fix_swaps_report(cheeks.replace(positions=pos))
     assert_array_equal(out.positions, cheeks.positions)
     assert [(s.start, s.length) for s in rep.swaps] == [(201, 120), (321, 120), (441, 120)]
+
+
+def test_the_pair_test_memory_does_not_grow_with_the_square_of_the_markers():
+    """200 markers (19,900 pairs) over 600 frames: the pair test works in blocks of a bounded
+    number of (frame, pair) cells, so its peak stays near 100 MB (a block of 512 frames held
+    about 1.2 GB here)."""
+    import tracemalloc
+
+    rng = np.random.default_rng(3)
+    F, m = 600, 200
+    grid = np.stack(np.meshgrid(np.arange(20.0), np.arange(10.0), [0.0]), -1).reshape(-1, 3) * 30.0
+    pos = grid[None] + np.cumsum(rng.normal(scale=0.2, size=(F, m, 3)), axis=0)
+    take = Take(tuple(f"m{k}" for k in range(m)), pos, 60.0)
+    tracemalloc.start()
+    try:
+        assert find_swaps(take) == ()
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 250e6, f"{peak / 1e6:.0f} MB"
