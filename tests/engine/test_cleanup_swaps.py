@@ -64,7 +64,7 @@ def test_injected_swaps_are_found_at_their_frames_and_undone_exactly(cheeks, dat
         want.append(Swap(tuple(cheeks.labels[c] for c in sorted((a, b))), cheeks.first_frame + start, length))
     out, rep = fix_swaps_report(cheeks.replace(positions=pos))
     assert_array_equal(out.positions, cheeks.positions)
-    assert_array_equal(out.residuals, cheeks.residuals)  # a residual follows its sample
+    assert_array_equal(out.residuals, cheeks.residuals)  # all 0 here: see test_a_residual_follows_its_sample
     assert sorted(rep.swaps, key=lambda s: (s.start, s.labels)) == sorted(want, key=lambda s: (s.start, s.labels))
     assert rep.n_samples == sum(2 * s.length for s in want)
 
@@ -245,3 +245,16 @@ def test_the_pair_test_memory_does_not_grow_with_the_square_of_the_markers():
     finally:
         tracemalloc.stop()
     assert peak < 250e6, f"{peak / 1e6:.0f} MB"
+
+
+def test_a_residual_follows_its_sample(cheeks):
+    """The AnimFace residuals are all 0, so the tests above cannot see them move: here each
+    marker has its own, swapped with its positions."""
+    res = np.broadcast_to(np.arange(cheeks.n_markers, dtype=float), (cheeks.n_frames, cheeks.n_markers)) + 0.5
+    ref = cheeks.replace(residuals=res)
+    a, b = cheeks.index("Mouth_Up"), cheeks.index("Mouth_Down")
+    res_swapped = np.array(res)
+    res_swapped[100:200, [a, b]] = res[100:200, [b, a]]
+    out = fix_swaps(cheeks.replace(positions=_swapped(cheeks, (a, b), 100, 200), residuals=res_swapped))
+    assert_array_equal(out.positions, cheeks.positions)
+    assert_array_equal(out.residuals, res)
