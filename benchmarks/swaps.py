@@ -30,6 +30,7 @@ from mimika.io import read_take
 
 TAKES = ("Cheeks", "Eyebrows", "Jaw", "Nose")
 TRIALS = 40  # per take
+OCCLUSIONS = 60  # per take
 
 
 def assignment_peer(pos: np.ndarray, rate: float, max_age: float = DEFAULT_SWAP_MAX_AGE) -> np.ndarray:
@@ -127,6 +128,32 @@ def main() -> None:
                          _wrong(peer, truth), 1e3 * (t1 - t0), 1e3 * (t2 - t1), (t2 - t1) / (t1 - t0)])
     print(markdown_table(["take", "frames", "noise mm", "mimika swaps", "mimika wrong samples", "peer wrong samples",
                           "mimika ms", "peer ms", "ratio peer/mimika"], rows))
+    print(f"\n### False swaps where two neighbours are lost together in fast motion ({OCCLUSIONS} cases per take)\n")
+    print("Each case: a pair of markers within 30 mm of each other, lost together at one of the first marker's 3 "
+          "fastest frames, the first for 5, 10 or 14 frames and the second for 4 frames longer; no swap put in.\n")
+    rows = []
+    for name, take in zip(TAKES, takes):
+        P = take.positions
+        D = np.linalg.norm(P[0][:, None] - P[0][None], axis=-1)
+        speed = np.linalg.norm(np.diff(P, axis=0), axis=-1)
+        pairs = np.argwhere((D < 30) & (D > 0))
+        cases = mimika_false = mimika_wrong = peer_wrong = 0
+        for k in rng.choice(len(pairs), OCCLUSIONS, replace=False):
+            i, j = (int(c) for c in pairs[k])
+            s = int(rng.choice(np.argsort(speed[:, i])[-3:])) + 1
+            L = int(rng.choice([5, 10, 14]))
+            if s + L + 4 >= take.n_frames:
+                continue
+            truth = np.array(P)
+            truth[s:s + L, i] = np.nan
+            truth[s:s + L + 4, j] = np.nan
+            mended, rep = fix_swaps_report(take.replace(positions=truth, residuals=None))
+            cases += 1
+            mimika_false += bool(rep.swaps)
+            mimika_wrong += _wrong(mended.positions, truth)
+            peer_wrong += _wrong(assignment_peer(truth, take.rate), truth)
+        rows.append([name, cases, mimika_false, mimika_wrong, peer_wrong])
+    print(markdown_table(["take", "cases", "mimika cases with a false swap", "mimika wrong samples", "peer wrong samples"], rows))
 
 
 if __name__ == "__main__":

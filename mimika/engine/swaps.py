@@ -18,8 +18,8 @@ and at least one of them seen, the ways of giving the pair's points their labels
   gain is more than two markers each ``tolerance`` mm off their prediction, so noise on markers
   closer than the tolerance is never read as a swap), and each of the two labels on its own fits
   its exchanged point better than its kept one;
-- a pair where one label is unseen at the frame (but predicted) swaps when the seen label's
-  point is where the unseen one was predicted: ``ratio |a - B|^2 < |a - A|^2`` and
+- a pair where one label is unseen at the frame (but predicted) swaps when the seen label, seen
+  the frame before too, has its point where the unseen one was predicted: ``ratio |a - B|^2 < |a - A|^2`` and
   ``|a - A|^2 - |a - B|^2 > tolerance^2``. That is a swap back (or a swap) that happens while one
   of the two markers is lost: the seen label takes its own marker back before the other returns.
 
@@ -196,11 +196,15 @@ def _candidates(pos: np.ndarray, tolerance: float, ratio: float, max_age_frames:
         two = both & si & sj
         gain2 = keep_i + keep_j - swap_i - swap_j
         hit2 = two & (ratio * (swap_i + swap_j) < keep_i + keep_j) & (gain2 > 2.0 * tol2) & (swap_i < keep_i) & (swap_j < keep_j)
-        # One of the two unseen: the seen label's point is where the other's was predicted.
-        one_i = both & si & ~sj  # i seen: exchanged, j gets a (label i's point)
+        # One of the two unseen: the seen label's point is where the other's was predicted, and
+        # the seen label was seen the frame before (an old prediction, carried over a gap at the
+        # marker's last speed, can land nearer a neighbour's than its own: no evidence then).
+        fresh = prev[r] == r[:, None] - 1
+        si_fresh, sj_fresh = fresh[:, pi], fresh[:, pj]
+        one_i = both & si & si_fresh & ~sj  # i seen: exchanged, j gets a (label i's point)
         gi = keep_i - swap_j
         hit_i = one_i & (ratio * swap_j < keep_i) & (gi > tol2)
-        one_j = both & sj & ~si
+        one_j = both & sj & sj_fresh & ~si
         gj = keep_j - swap_i
         hit_j = one_j & (ratio * swap_i < keep_j) & (gj > tol2)
         gain = np.where(hit2, gain2, np.where(hit_i, gi, gj))
@@ -245,6 +249,9 @@ def label_map(take: Take, *, tolerance: float = DEFAULT_SWAP_TOLERANCE, ratio: f
     tolerance, ratio, max_age = check_swap_options(tolerance, ratio, max_age)
     F, m = take.n_frames, take.n_markers
     age = int(np.floor(max_age * take.rate + 1e-9))
+    if age < 1:
+        raise RecordError(f"swap max_age {max_age:g} s is under one frame at {take.rate:g} Hz, so no marker could be "
+                          f"predicted; give at least {1 / take.rate:.3g} s")
     perm = np.broadcast_to(np.arange(m), (F, m)).copy()
     rows = np.arange(F)
     rounds, found = 0, [()]

@@ -140,6 +140,50 @@ def test_a_marker_between_two_swapped_ones_is_not_a_candidate(cheeks):
     assert 1.5 * swapped < keep
 
 
+def test_a_test_whose_prediction_straddles_a_swap_waits_for_the_next_round(animface):
+    """Nose: Rcheek_up <-> ForeHead_M over rows 662-667, Leyebrow_Inside lost over rows 666-671.
+    At row 668 ForeHead_M's velocity spans the swap back (rows 667-668); tested in the round
+    that takes the swap back, it paired ForeHead_M with the returning Leyebrow_Inside, a false
+    swap to the end of the take."""
+    t = animface["Nose"]
+    ref = np.array(t.positions)
+    ref[666:672, t.index("Leyebrow_Inside")] = np.nan
+    pos = _swapped(t, (t.index("Rcheek_up"), t.index("ForeHead_M")), 662, 668, ref)
+    out, rep = fix_swaps_report(t.replace(positions=pos))
+    assert_array_equal(out.positions, ref)
+    assert rep.swaps == (Swap(("ForeHead_M", "Rcheek_up"), 663, 6),)
+
+
+def test_a_marker_back_from_a_gap_during_fast_motion_is_not_read_as_its_neighbour(animface):
+    """Cheeks: Mouth_Down lost over rows 741-754 and Mouth_DownL over 741-758 while the mouth
+    moves at 2.4 mm a frame. Back at row 755, Mouth_Down is 26 mm from its own prediction (its
+    speed carried over the gap) and 14 mm from Mouth_DownL's; a label unseen the frame before is
+    no evidence of a swap (the reviewer's case: 1,488 samples were relabelled)."""
+    t = animface["Cheeks"]
+    ref = np.array(t.positions)
+    ref[741:755, t.index("Mouth_Down")] = np.nan
+    ref[741:759, t.index("Mouth_DownL")] = np.nan
+    out, rep = fix_swaps_report(t.replace(positions=ref))
+    assert rep.swaps == ()
+    assert_array_equal(out.positions, ref)
+
+
+def test_markers_passing_each_other_fast_are_not_a_swap():
+    """Two markers 1 mm apart across their paths, passing each other at 6 mm a frame each way:
+    at the crossing each is where the other was a frame before. The velocity term predicts
+    them; from their last positions alone every crossing would read as a swap."""
+    F = 41
+    x = 6.0 * (np.arange(F) - 20.5)
+    pos = np.stack([np.stack([x, np.zeros(F), np.zeros(F)], 1), np.stack([-x, np.ones(F), np.zeros(F)], 1),
+                    np.stack([np.zeros(F), np.full(F, 40.0), np.zeros(F)], 1)], axis=1)
+    assert find_swaps(Take(("a", "b", "c"), pos, 60.0)) == ()
+
+
+def test_a_max_age_under_one_frame_is_refused(cheeks):
+    with pytest.raises(RecordError, match="swap max_age 0.01 s is under one frame at 60 Hz"):
+        find_swaps(cheeks, max_age=0.01)
+
+
 def test_a_marker_unseen_longer_than_max_age_is_not_tested(cheeks):
     a, b = cheeks.index("Mouth_UpL1"), cheeks.index("Mouth_DownL")
     ref = np.array(cheeks.positions)
@@ -251,7 +295,6 @@ def test_a_residual_follows_its_sample(cheeks):
     """The AnimFace residuals are all 0, so the tests above cannot see them move: here each
     marker has its own, swapped with its positions."""
     res = np.broadcast_to(np.arange(cheeks.n_markers, dtype=float), (cheeks.n_frames, cheeks.n_markers)) + 0.5
-    ref = cheeks.replace(residuals=res)
     a, b = cheeks.index("Mouth_Up"), cheeks.index("Mouth_Down")
     res_swapped = np.array(res)
     res_swapped[100:200, [a, b]] = res[100:200, [b, a]]
