@@ -1,6 +1,7 @@
 """``mimika clean``: fill gaps, stabilise the head, low-pass and resample a take (METHOD.md §10).
 
-Steps run in this order, each on the previous one's result: label swaps (``--fix-swaps``), gap filling (always, unless
+Steps run in this order, each on the previous one's result: label swaps (``--fix-swaps``), spikes
+(``--despike``, made gaps), gap filling (always, unless
 ``--max-gap 0``), head stabilisation (``--stabilize``, needs ``--layout``), low-pass
 (``--lowpass HZ``), resampling (``--rate HZ``). Each prints one or more lines saying what it did.
 """
@@ -13,8 +14,9 @@ import numpy as np
 
 from mimika._atomic import atomic_path, check_not_input
 from mimika.cli.common import non_negative_seconds, positive_number
-from mimika.engine import fill_gaps_report, fix_swaps_report, lowpass_report, resample_report, stabilize_report
+from mimika.engine import fill_gaps_report, fix_swaps_report, remove_spikes_report, lowpass_report, resample_report, stabilize_report
 from mimika.engine.filters import MAX_FILTER_ORDER, check_lowpass_cutoff, check_resample_rate, resampled_frames
+from mimika.engine.spikes import DEFAULT_SPIKE_FRAMES, DEFAULT_SPIKE_THRESHOLD
 from mimika.engine.swaps import DEFAULT_SWAP_TOLERANCE
 from mimika.errors import OutputError
 from mimika.io import read_layout, read_take, write_take
@@ -28,7 +30,7 @@ def register(subparsers) -> None:
     p = subparsers.add_parser(
         "clean",
         help="fill gaps, stabilise the head, low-pass and resample a marker take",
-        description="Clean a marker take (C3D, CSV or TRC): optionally mend label swaps, fill short gaps from the marker's neighbours "
+        description="Clean a marker take (C3D, CSV or TRC): optionally mend label swaps and remove spikes, fill short gaps from the marker's neighbours "
         "or a spline, optionally bring the markers into head space with the layout's rigid "
         "markers, low-pass (zero lag) and resample. Prints what each step did.",
     )
@@ -40,6 +42,13 @@ def register(subparsers) -> None:
     p.add_argument("--swap-tolerance", type=positive_number, default=None, metavar="MM",
                    help=f"with --fix-swaps: a swap must gain more than two markers this far off their "
                    f"predicted paths (default {DEFAULT_SWAP_TOLERANCE:g} mm)")
+    p.add_argument("--despike", action="store_true",
+                   help="remove samples that leave a marker's path for a few frames and come back (they become gaps, "
+                        "filled next)")
+    p.add_argument("--spike-threshold", type=positive_number, default=None, metavar="MM",
+                   help=f"with --despike: how far off the path a spike's samples are (default {DEFAULT_SPIKE_THRESHOLD:g} mm)")
+    p.add_argument("--spike-frames", type=int, default=None, metavar="N",
+                   help=f"with --despike: longest spike, frames (default {DEFAULT_SPIKE_FRAMES})")
     p.add_argument("--max-gap", type=non_negative_seconds, default=0.25, metavar="S",
                    help="longest gap filled, seconds (default 0.25; 0 fills nothing)")
     p.add_argument("--max-gap-frames", type=int, metavar="N", help="longest gap filled, frames (overrides --max-gap)")
@@ -68,6 +77,11 @@ def run(args) -> int:
         parser.error("--neutral-frame picks the head-space pose of --stabilize; add --stabilize")
     if args.swap_tolerance is not None and not args.fix_swaps:
         parser.error("--swap-tolerance sets the test of --fix-swaps; add --fix-swaps")
+    for opt in ("spike_threshold", "spike_frames"):
+        if getattr(args, opt) is not None and not args.despike:
+            parser.error(f"--{opt.replace('_', '-')} sets the test of --despike; add --despike")
+    if args.spike_frames is not None and args.spike_frames < 1:
+        parser.error(f"--spike-frames must be >= 1, got {args.spike_frames}")
     if args.order is not None and args.lowpass is None:
         parser.error("--order is the filter order of --lowpass; add --lowpass HZ")
     if args.order is not None and not 1 <= args.order <= MAX_FILTER_ORDER:
@@ -104,6 +118,11 @@ def run(args) -> int:
         tol = DEFAULT_SWAP_TOLERANCE if args.swap_tolerance is None else args.swap_tolerance
         take, wrep = fix_swaps_report(take, tolerance=tol)
         say(*wrep.lines(), sep="\n")
+    if args.despike:
+        take, prep = remove_spikes_report(
+            take, threshold=DEFAULT_SPIKE_THRESHOLD if args.spike_threshold is None else args.spike_threshold,
+            max_frames=DEFAULT_SPIKE_FRAMES if args.spike_frames is None else args.spike_frames)
+        say(*prep.lines(), sep="\n")
     take, rep = fill_gaps_report(take, layout, max_gap=args.max_gap, max_gap_frames=args.max_gap_frames, method=args.fill)
     for line in rep.lines():
         say(line)

@@ -27,6 +27,7 @@ from mimika.engine.cleanup import runs
 from mimika.engine.meshprep import mesh_summary
 from mimika.engine.records import Take
 from mimika.engine.rig import Rig
+from mimika.engine.spikes import Spike, find_spikes
 from mimika.engine.swaps import Swap, describe_swaps, find_swaps
 from mimika.engine.train import training_summary
 from mimika.engine.weights import negative_weight_counts
@@ -55,7 +56,8 @@ def take_summary(take: Take) -> dict:
         the C3D manual, a gap to some exporters), ``bbox_min``/``bbox_max`` (3 floats mm over
         every valid sample, NaN when none is valid), ``label_swaps`` (what ``mimika clean
         --fix-swaps`` would mend at its defaults: one dict per swap, ``labels``, ``start`` file
-        frame, ``length`` frames).
+        frame, ``length`` frames), ``spikes`` (what ``mimika clean --despike`` would remove at its
+        defaults: ``label``, ``start``, ``length``, ``distance`` mm).
     """
     miss = take.missing  # (F, m) bool
     col, start, stop = runs(miss)
@@ -86,6 +88,7 @@ def take_summary(take: Take) -> dict:
         "bbox_min": lo,
         "bbox_max": hi,
         "label_swaps": [{"labels": list(w.labels), "start": w.start, "length": w.length} for w in find_swaps(take)],
+        "spikes": [{"label": s.label, "start": s.start, "length": s.length, "distance": s.distance} for s in find_spikes(take)],
     }
 
 
@@ -207,6 +210,13 @@ def _swaps_text(swaps: list[dict]) -> str:
     return f"{describe_swaps(found)}; mimika clean --fix-swaps mends them"
 
 
+def _spikes_text(spikes: list[dict]) -> str:
+    if not spikes:
+        return "none found"
+    shown = "; ".join(Spike(**s).span() for s in spikes[:3]) + (f"; {len(spikes) - 3} more" if len(spikes) > 3 else "")
+    return f"{len(spikes)} ({shown}); mimika clean --despike removes them"
+
+
 def format_take(info: dict) -> str:
     """The aligned table ``mimika info`` prints for a take."""
     rows = [
@@ -222,6 +232,7 @@ def format_take(info: dict) -> str:
         ("bbox min (mm)", _vec(info["bbox_min"])),
         ("bbox max (mm)", _vec(info["bbox_max"])),
         ("label swaps", _swaps_text(info["label_swaps"])),
+        ("spikes", _spikes_text(info["spikes"])),
     ]
     out = [_table(rows), ""]
     gaps = info["gaps"]

@@ -24,11 +24,17 @@ from mimika.engine.surface import closest_points, intersect_lines
 from mimika.engine.train import train_rig, training_error
 from mimika.engine.triangulate import TriangulationReport, explain_triangulation, triangles_from_layout, triangulate_markers, validate_triangulation
 from mimika.engine.curvature import paraboloid_curvature
+from mimika.engine.spikes import Spike, SpikeReport, find_spikes, remove_spikes, remove_spikes_report
 from mimika.engine.stabilize import stabilize, stabilize_report
 from mimika.engine.swaps import Swap, SwapReport, find_swaps, fix_swaps, fix_swaps_report
 from mimika.engine.warp import FiducialWarp
 
 __all__ = [
+    "find_spikes",
+    "remove_spikes",
+    "remove_spikes_report",
+    "Spike",
+    "SpikeReport",
     "find_swaps",
     "fix_swaps",
     "fix_swaps_report",

@@ -1,7 +1,7 @@
 """Take clean-up shared pieces (METHOD.md §10): runs of frames and the report records.
 
 The steps themselves live beside this module: :mod:`mimika.engine.swaps` (label swaps),
-:mod:`mimika.engine.gaps` (gap filling), :mod:`mimika.engine.stabilize` (head stabilisation),
+:mod:`mimika.engine.spikes` (spikes), :mod:`mimika.engine.gaps` (gap filling), :mod:`mimika.engine.stabilize` (head stabilisation),
 :mod:`mimika.engine.filters` (low-pass, resampling). Every step is a pure function ``step(take, ...) -> Take`` with a companion
 ``step_report(take, ...) -> (Take, Report)`` that also says what it did; the input take is
 never changed. A report's :meth:`lines` are the human-readable summary the CLI prints.

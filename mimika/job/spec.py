@@ -29,6 +29,7 @@ from mimika.engine.train import DEFAULT_TRAIN_RIDGE, MIN_TRAIN_RIDGE, NEUTRAL_TO
 from mimika.errors import JobError, MimikaError, OutputError, RenderError
 from mimika.frames import FrameRange
 from mimika.engine.filters import check_lowpass_cutoff, check_resample_rate, resampled_frames
+from mimika.engine.spikes import DEFAULT_SPIKE_THRESHOLD
 from mimika.engine.swaps import DEFAULT_SWAP_TOLERANCE
 from mimika.io import read_layout, read_mesh, read_shapes, read_take
 from mimika.io.c3d import check_c3d_frames
@@ -84,7 +85,8 @@ class CleanupSpec:
     ``max_gap`` seconds (gaps up to it are filled); ``stabilize``: the outputs are in head space
     (head motion removed) when true, else the head transforms are applied to them;
     ``lowpass`` cutoff in Hz or None; ``rate`` resampling rate in Hz or None (capture rate);
-    ``swaps``: mend label swaps first (:mod:`mimika.engine.swaps`), with ``swap_tolerance`` mm.
+    ``swaps``: mend label swaps first (:mod:`mimika.engine.swaps`), with ``swap_tolerance`` mm;
+    ``despike``: then remove spikes (:mod:`mimika.engine.spikes`), ``spike_threshold`` mm off the path.
     """
 
     max_gap: float = 0.25
@@ -93,6 +95,8 @@ class CleanupSpec:
     rate: float | None = None
     swaps: bool = False
     swap_tolerance: float = DEFAULT_SWAP_TOLERANCE
+    despike: bool = False
+    spike_threshold: float = DEFAULT_SPIKE_THRESHOLD
 
 
 @dataclass(frozen=True, slots=True)
@@ -622,8 +626,12 @@ def parse_job(data: dict, source: Path, *, output: str | os.PathLike | None = No
     tol = c.number("swap_tolerance", DEFAULT_SWAP_TOLERANCE, positive=True)
     if "swap_tolerance" in c.data and not swaps:
         raise JobError("cleanup.swap_tolerance: sets the test of cleanup.swaps; add swaps = true")
+    despike = c.get("despike", (bool,), False)
+    spike = c.number("spike_threshold", DEFAULT_SPIKE_THRESHOLD, positive=True)
+    if "spike_threshold" in c.data and not despike:
+        raise JobError("cleanup.spike_threshold: sets the test of cleanup.despike; add despike = true")
     c.done()
-    cleanup = CleanupSpec(max_gap, stab, None if lp is False else float(lp), rate, swaps, tol)
+    cleanup = CleanupSpec(max_gap, stab, None if lp is False else float(lp), rate, swaps, tol, despike, spike)
     targets = _targets(top.get("target", (dict, list), required=True, what="one or more [[target]] tables"), base)
     g = _Table(top.get("gains", (dict,), {}), "gains")
     gains = []

@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from mimika import __version__
-from mimika.engine import fill_gaps_report, find_swaps, fix_swaps_report, lowpass_report, resample_report, stabilize_report
+from mimika.engine import fill_gaps_report, find_swaps, fix_swaps_report, remove_spikes_report, lowpass_report, resample_report, stabilize_report
 from mimika.engine.fiducials import find_fiducials
 from mimika.engine.folds import FOLD_REPORT_MM2, turned_faces
 from mimika.engine.missing import fill_missing_displacements
@@ -116,6 +116,8 @@ def _common(unit: Unit, inputs: dict) -> dict:
     cleanup = asdict(j.cleanup)
     if not j.cleanup.swaps:  # only then: jobs that do not mend swaps keep their keys
         del cleanup["swaps"], cleanup["swap_tolerance"]
+    if not j.cleanup.despike:  # likewise for spikes
+        del cleanup["despike"], cleanup["spike_threshold"]
     return {"inputs": {k: v["sha256"] for k, v in inputs.items() if k != "shapes"}, "cleanup": cleanup, "neutral_frame": j.neutral_frame_of(unit.take),
             "target": target, "gains": j.gains, "version": __version__}
 
@@ -276,6 +278,9 @@ def run_unit(unit: Unit, *, force: bool = False, progress: Callable[[str, int], 
     elif left := find_swaps(raw):  # said, not mended: mending changes which marker a sample is
         notes.append(f"the take has label swaps, left as they are: {describe_swaps(left)}; set cleanup.swaps = true "
                      "to mend them (docs/cleanup.md, Label swaps)")
+    if job.cleanup.despike:  # the spikes become gaps, for the gap fill
+        raw, spike_report = remove_spikes_report(raw, threshold=job.cleanup.spike_threshold)
+        clean_lines += spike_report.lines()
     filled, gap_report = fill_gaps_report(raw, layout, max_gap=job.cleanup.max_gap)
     take = filled
     clean_lines += gap_report.lines()

@@ -244,3 +244,40 @@ def test_swap_tolerance_needs_fix_swaps_and_a_positive_number(tmp_path, gappy_cs
         err = capsys.readouterr().err
         assert needle in err and err.count("\n") == 1
         assert not (tmp_path / "o.csv").exists()
+
+
+def test_despike_removes_spikes_and_the_gap_fill_restores_them(tmp_path, animface_dir, capsys):
+    """Jaw with a 12 mm one-frame spike on Mouth_UpL1 and a two-frame one on Leyebrow_Outside:
+    --despike makes them gaps, which the gap fill after it restores to the real samples."""
+    take = read_take(animface_dir / "Jaw.c3d")
+    pos = np.array(take.positions)
+    a, b = take.index("Mouth_UpL1"), take.index("Leyebrow_Outside")
+    pos[500, a] += [0.0, 12.0, 0.0]
+    pos[800:802, b] += [9.0, 0.0, 3.0]
+    src = write_take(take.replace(positions=pos), tmp_path / "spiky.c3d")
+    out = tmp_path / "despiked.c3d"
+    assert main(["clean", str(src), "-o", str(out), "--despike"]) == 0
+    text = capsys.readouterr().out
+    assert "spikes: removed 2 spikes (3 samples, now gaps), threshold 5 mm, up to 3 frames" in text
+    assert "  Mouth_UpL1 frames 501-501 (12.0 mm)" in text and "  Leyebrow_Outside frames 801-802 (9.5 mm)" in text
+    assert "gaps: filled 2 gaps (3 samples" in text
+    got = read_take(out)
+    assert_allclose(got.positions, take.positions, atol=0.05)  # the fill of 1-2 frames, and float32
+    # with --max-gap 0 the spikes stay gaps (NaN, never 0); a threshold above them finds nothing
+    assert main(["clean", str(src), "-o", str(tmp_path / "holes.csv"), "--despike", "--max-gap", "0", "--quiet"]) == 0
+    holes = read_take(tmp_path / "holes.csv")
+    assert int(holes.missing.sum()) == 3 and holes.missing[500, a] and holes.missing[800:802, b].all()
+    assert main(["clean", str(src), "-o", str(tmp_path / "wide.c3d"), "--despike", "--spike-threshold", "20"]) == 0
+    assert "spikes: none found (threshold 20 mm, up to 3 frames)" in capsys.readouterr().out
+
+
+def test_spike_options_need_despike(tmp_path, gappy_csv, capsys):
+    for argv, needle in ((["--spike-threshold", "2"], "--spike-threshold sets the test of --despike; add --despike"),
+                         (["--spike-frames", "2"], "--spike-frames sets the test of --despike; add --despike"),
+                         (["--despike", "--spike-frames", "0"], "--spike-frames must be >= 1, got 0")):
+        with pytest.raises(SystemExit) as exc:
+            main(["clean", str(gappy_csv), "-o", str(tmp_path / "o.csv"), *argv])
+        assert exc.value.code == 2
+        err = capsys.readouterr().err
+        assert needle in err and err.count("\n") == 1
+        assert not (tmp_path / "o.csv").exists()

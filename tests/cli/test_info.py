@@ -206,3 +206,17 @@ def test_info_lists_the_label_swaps_clean_would_mend(tmp_path, animface_dir, cap
     assert code == 0 and json.loads(out)["label_swaps"] == [{"labels": ["Chin_R1", "Chin_L1"], "start": 101, "length": 60}]
     code, table, _ = run_info(capsys, path)
     assert "label swaps      1 (Chin_R1 <-> Chin_L1 frames 101-160); mimika clean --fix-swaps mends them" in table
+
+
+def test_info_lists_the_spikes_clean_would_remove(tmp_path, animface_dir, capsys):
+    take = read_take(animface_dir / "Nose.c3d")
+    code, table, _ = run_info(capsys, animface_dir / "Nose.c3d")
+    assert code == 0 and "spikes           none found" in table
+    pos = np.array(take.positions)
+    pos[300, take.index("Chin")] += [0.0, 0.0, 15.0]
+    path = write_take(take.replace(positions=pos), tmp_path / "spiky.c3d")
+    code, out, _ = run_info(capsys, path, "--json")
+    (s,) = json.loads(out)["spikes"]
+    assert (s["label"], s["start"], s["length"]) == ("Chin", 301, 1) and abs(s["distance"] - 15.0) < 0.5
+    code, table, _ = run_info(capsys, path)
+    assert "spikes           1 (Chin frames 301-301 (15.0 mm)); mimika clean --despike removes them" in table

@@ -495,13 +495,16 @@ def test_only_runs_the_matching_units_and_list_says_what_is_to_do(tmp_path, samp
     assert "--only Cheeks_*: expected a pattern that matches a unit of the job (Jaw_lps, Nose_lps)" in bad.stderr
 
 
-def test_cleanup_swaps_mends_a_swapped_take_before_the_retarget(tmp_path, samples_dir):
-    """Nose and a copy with its chin markers swapped over frames 101-160, both with
-    ``cleanup.swaps = true``: the copy's report names the swap and its outputs are Nose's."""
+def test_cleanup_swaps_and_despike_mend_a_take_before_the_retarget(tmp_path, samples_dir):
+    """Nose and a copy with its chin markers swapped over frames 101-160 and a spike on Chin at
+    frame 300. Without ``cleanup.swaps`` the report notes the swap; with ``swaps`` and
+    ``despike`` the copy's report names both, and its outputs are Nose's (at frame 300, to the
+    gap fill)."""
     take = read_take(samples_dir / "animface" / "Nose.c3d")
     pos = np.array(take.positions)
     a, b = take.index("Chin_L1"), take.index("Chin_R1")
     pos[100:160, [a, b]] = pos[100:160, [b, a]]
+    pos[299, take.index("Chin")] += [0.0, 10.0, 0.0]
     swapped = write_take(take.replace(positions=pos), tmp_path / "Swapped.c3d")
     job = _write_job(tmp_path, samples_dir, takes=("Nose",), frames="120:120")
     text = job.read_text().replace(f'"{samples_dir / "animface" / "Nose.c3d"}"',
@@ -516,7 +519,7 @@ def test_cleanup_swaps_mends_a_swapped_take_before_the_retarget(tmp_path, sample
     assert ("the take has label swaps, left as they are: 1 (Chin_R1 <-> Chin_L1 frames 101-160); set cleanup.swaps = "
             "true to mend them (docs/cleanup.md, Label swaps)") in notes["Swapped_lps"]
     assert "label swaps, left as they are" in (out / "report.md").read_text()
-    job.write_text(text.replace("[[target]]", "[cleanup]\nswaps = true\n\n[[target]]"))
+    job.write_text(text.replace("[[target]]", "[cleanup]\nswaps = true\ndespike = true\n\n[[target]]"))
     proc = subprocess.run([sys.executable, "-m", "mimika", "run", str(job), "--output", str(out), "--quiet"],
                           capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
@@ -524,8 +527,12 @@ def test_cleanup_swaps_mends_a_swapped_take_before_the_retarget(tmp_path, sample
     assert "swaps: none found (tolerance 3 mm, ratio 1.5)" in lines["Nose_lps"]
     assert "swaps: mended 1 label swaps (120 samples), tolerance 3 mm, ratio 1.5" in lines["Swapped_lps"]
     assert "  Chin_R1 <-> Chin_L1 frames 101-160 (60)" in lines["Swapped_lps"]
-    np.testing.assert_array_equal(read_take(out / "Swapped_lps" / "Swapped_lps.retargeted.c3d").positions,
-                                  read_take(out / "Nose_lps" / "Nose_lps.retargeted.c3d").positions)
+    assert "spikes: none found (threshold 5 mm, up to 3 frames)" in lines["Nose_lps"]
+    assert "spikes: removed 1 spikes (1 samples, now gaps), threshold 5 mm, up to 3 frames" in lines["Swapped_lps"]
+    got = read_take(out / "Swapped_lps" / "Swapped_lps.retargeted.c3d").positions
+    want = read_take(out / "Nose_lps" / "Nose_lps.retargeted.c3d").positions
+    np.testing.assert_array_equal(np.delete(got, 299, axis=0), np.delete(want, 299, axis=0))
+    np.testing.assert_allclose(got[299], want[299], atol=0.1)  # the spike's sample, gap-filled
     assert (out / "Swapped_lps" / "frames").is_dir() and (out / "Nose_lps" / "frames").is_dir()
     pngs = [sorted((out / u / "frames").glob("*.png")) for u in ("Nose_lps", "Swapped_lps")]
     assert len(pngs[0]) == 1 and pngs[0][0].read_bytes() == pngs[1][0].read_bytes()

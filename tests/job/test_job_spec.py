@@ -514,3 +514,15 @@ def test_cleanup_swaps_parse_and_enter_the_keys_only_when_on(capsys, tmp_path, s
                           ("[cleanup]\nswaps = true\nswap_tolerance = 0\n", "cleanup.swap_tolerance: expected a finite number > 0"),
                           ("[cleanup]\nswaps = 1\n", "cleanup.swaps: expected a boolean")):
         assert needle in _run_error(capsys, tmp_path, _job(tmp_path, samples, extra))
+
+
+def test_cleanup_despike_parses_and_enters_the_keys_only_when_on(capsys, tmp_path, samples):
+    plain = job_units(load_job(_job(tmp_path, samples)))[0]
+    assert not plain.job.cleanup.despike and "despike" not in _common(plain, {})["cleanup"]
+    on = job_units(load_job(_job(tmp_path, samples, "[cleanup]\ndespike = true\nspike_threshold = 8\n")))[0]
+    assert on.job.cleanup.despike and on.job.cleanup.spike_threshold == 8.0
+    assert unit_keys(on, {})["rig"] != unit_keys(plain, {})["rig"]
+    for extra, needle in (("[cleanup]\nspike_threshold = 5\n", "cleanup.spike_threshold: sets the test of cleanup.despike"),
+                          ("[cleanup]\ndespike = true\nspike_threshold = -1\n", "cleanup.spike_threshold: expected a finite number > 0"),
+                          ("[cleanup]\ndespike = \"yes\"\n", "cleanup.despike: expected a boolean")):
+        assert needle in _run_error(capsys, tmp_path, _job(tmp_path, samples, extra))
