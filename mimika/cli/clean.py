@@ -1,9 +1,10 @@
-"""``mimika clean``: fill gaps, stabilise the head, low-pass and resample a take (METHOD.md §10).
+"""``mimika clean``: mend label swaps, remove spikes, fill gaps, stabilise the head, low-pass and
+resample a take (METHOD.md §10; docs/cleanup.md).
 
 Steps run in this order, each on the previous one's result: label swaps (``--fix-swaps``), spikes
-(``--despike``, made gaps), gap filling (always, unless
-``--max-gap 0``), head stabilisation (``--stabilize``, needs ``--layout``), low-pass
-(``--lowpass HZ``), resampling (``--rate HZ``). Each prints one or more lines saying what it did.
+(``--despike``, made gaps), gap filling (always, unless ``--max-gap 0``), head stabilisation
+(``--stabilize``, needs ``--layout``), low-pass (``--lowpass HZ``), resampling (``--rate HZ``).
+Each prints one or more lines saying what it did.
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ __all__ = ["register", "run"]
 def register(subparsers) -> None:
     p = subparsers.add_parser(
         "clean",
-        help="fill gaps, stabilise the head, low-pass and resample a marker take",
+        help="mend label swaps, remove spikes, fill gaps, stabilise the head, low-pass and resample a marker take",
         description="Clean a marker take (C3D, CSV or TRC): optionally mend label swaps and remove spikes, fill short gaps from the marker's neighbours "
         "or a spline, optionally bring the markers into head space with the layout's rigid "
         "markers, low-pass (zero lag) and resample. Prints what each step did.",

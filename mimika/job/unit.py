@@ -1,7 +1,8 @@
 """One (take x target) unit of a job: clean the take, retarget it onto the target scan, build
 the target rig, and write what the job asks for, redoing only what the manifest says is stale.
 
-Pipeline (METHOD.md §10, §9, §5-8, §11): read take, layout and mesh -> fill gaps (``max_gap``)
+Pipeline (METHOD.md §10, §9, §5-8, §11): read take, layout and mesh -> mend label swaps
+(``swaps``; else note them) -> remove spikes (``despike``) -> fill gaps (``max_gap``)
 -> low-pass -> resample -> stabilisation report -> target fiducials (given or found, §3) ->
 :func:`~mimika.engine.retarget.retarget` (stabilise, warp, Eq. 2, Jacobian, gains, rig) ->
 outputs: rig ``.npz``, retargeted take, UsdSkel, the solve onto the target's shapes (shape curves
