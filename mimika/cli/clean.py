@@ -3,12 +3,14 @@ resample a take (METHOD.md §10; docs/cleanup.md).
 
 Steps run in this order, each on the previous one's result: label swaps (``--fix-swaps``), spikes
 (``--despike``, made gaps), gap filling (always, unless ``--max-gap 0``), head stabilisation
-(``--stabilize``, needs ``--layout``), low-pass (``--lowpass HZ``), resampling (``--rate HZ``).
+(``--stabilize``, needs ``--layout``), low-pass (``--lowpass HZ``), resampling (``--rate HZ``),
+renumbering (``--first-frame N``).
 Each prints one or more lines saying what it did.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -19,9 +21,9 @@ from mimika.engine import fill_gaps_report, fix_swaps_report, remove_spikes_repo
 from mimika.engine.filters import MAX_FILTER_ORDER, check_lowpass_cutoff, check_resample_rate, resampled_frames
 from mimika.engine.spikes import DEFAULT_SPIKE_FRAMES, DEFAULT_SPIKE_THRESHOLD
 from mimika.engine.swaps import DEFAULT_SWAP_TOLERANCE
-from mimika.errors import OutputError
+from mimika.errors import OutputError, TakeFormatError
 from mimika.io import read_layout, read_take, write_take
-from mimika.io.c3d import check_c3d_frames, read_c3d_extras
+from mimika.io.c3d import c3d_frames_problem, read_c3d_extras
 from mimika.io.takes import check_take_output
 
 __all__ = ["register", "run"]
@@ -31,7 +33,7 @@ def register(subparsers) -> None:
     p = subparsers.add_parser(
         "clean",
         help="mend label swaps, remove spikes, fill gaps, stabilise the head, low-pass and resample a marker take",
-        description="Clean a marker take (C3D, CSV or TRC): optionally mend label swaps and remove spikes, fill short gaps from the marker's neighbours "
+        description="Clean a marker take (C3D, CSV (wide, Vicon or Motive) or TRC): optionally mend label swaps and remove spikes, fill short gaps from the marker's neighbours "
         "or a spline, optionally bring the markers into head space with the layout's rigid "
         "markers, low-pass (zero lag) and resample. Prints what each step did.",
     )
@@ -63,6 +65,9 @@ def register(subparsers) -> None:
     p.add_argument("--lowpass", type=positive_number, metavar="HZ", help="zero-lag Butterworth low-pass cutoff, Hz")
     p.add_argument("--order", type=int, default=None, help="Butterworth order of --lowpass, 1..16 (default 4)")
     p.add_argument("--rate", type=positive_number, metavar="HZ", help="resample to this rate, Hz")
+    p.add_argument("--first-frame", type=int, metavar="N",
+                   help="number the output's frames from N (a Motive CSV numbers from 0, a C3D from 1..65535); "
+                        "--neutral-frame keeps the input's numbers")
     p.add_argument("--quiet", action="store_true", help="no report of the steps (errors still go to stderr)")
     p.set_defaults(func=run, _parser=p)
 
@@ -105,11 +110,18 @@ def run(args) -> int:
         check_resample_rate(take, args.rate)
     if args.lowpass is not None:
         check_lowpass_cutoff(take, args.lowpass)
+    first = take.first_frame if args.first_frame is None else args.first_frame
     if Path(args.output).suffix.lower() == ".c3d":
         n = take.n_frames
         if resampling:
             n = resampled_frames(n, take.rate, args.rate)  # resampling keeps the first frame
-        check_c3d_frames(take.first_frame, n)
+        problem = c3d_frames_problem(first, n)
+        if problem:
+            raise TakeFormatError(f"{problem}; write the take as CSV instead" + (
+                ", or number it from 1 with --first-frame 1" if args.first_frame is None and first < 1 else ""))
+    dropped = first != take.first_frame and extras is not None and bool(extras.n_channels or extras.n_events)
+    if dropped:
+        extras = None  # event times and analog samples belong to the source's frame numbers
     layout = read_layout(args.layout) if args.layout else None
     if layout is not None:
         layout.check_take(take.labels)
@@ -144,6 +156,10 @@ def run(args) -> int:
     if args.rate is not None:
         take, rrep = resample_report(take, args.rate, lowpassed_hz=args.lowpass)
         say(*rrep.lines(), sep="\n")
+    if first != take.first_frame:
+        say(f"renumbered the frames: {take.first_frame}..{take.first_frame + take.n_frames - 1} -> "
+            f"{first}..{first + take.n_frames - 1}")
+        take = dataclasses.replace(take, first_frame=first)
     write_take(take, args.output, extras=extras)  # first: the writer's own checks refuse before anything is written
     say(f"wrote {args.output}: {take.n_markers} markers, {take.n_frames} frames at {take.rate:g} Hz, "
           f"{int(take.missing.sum())} missing samples")
@@ -154,4 +170,6 @@ def run(args) -> int:
         say(f"wrote {args.transforms}: head transforms (head space -> capture space) and residuals")
     if extras is not None:
         say(*extras.lines(take), sep="\n")
+    if dropped:
+        say(f"left out: the source C3D's analog channels and events (--first-frame {first} renumbers the frames)")
     return 0

@@ -1,4 +1,5 @@
-"""Marker takes as CSV: the simple wide form (read and write) and Vicon Nexus exports (read).
+"""Marker takes as CSV: the simple wide form (read and write) and Vicon Nexus exports (read);
+OptiTrack Motive exports are read by :mod:`mimika.io.motive`.
 
 The simple wide form (``samples/animface/*.csv``)::
 
@@ -51,8 +52,9 @@ def _scale(path, unit: str | None, override: str | None) -> float:
     return _UNIT_SCALE[key]
 
 
-def _numbers(path, text: str, ncols: int, first_line: int) -> np.ndarray:
-    """Parse comma-separated numeric rows into a ``(rows, ncols)`` float64 array at once.
+def _numbers(path, text: str, ncols: int, first_line: int, usecols=None) -> np.ndarray:
+    """Parse comma-separated numeric rows into a ``(rows, ncols)`` float64 array at once
+    (``(rows, len(usecols))`` when ``usecols`` picks columns: the others are not parsed).
 
     Empty cells become NaN. Ragged rows and non-numeric cells raise :class:`TakeFormatError`
     naming the line and column.
@@ -69,7 +71,8 @@ def _numbers(path, text: str, ncols: int, first_line: int) -> np.ndarray:
         raise fail(path, f"line {first_line + i}: expected {ncols} cells like the header, got {counts[i] + 1}")
     body = _EMPTY.sub("nan", "\n".join(lines))
     try:
-        data = np.loadtxt(io.StringIO(body), delimiter=",", dtype=np.float64, ndmin=2, comments=None)
+        data = np.loadtxt(io.StringIO(body), delimiter=",", dtype=np.float64, ndmin=2, comments=None,
+                          usecols=usecols)
     except ValueError as exc:
         m = _ROWCOL.search(str(exc))
         where = f"line {first_line + int(m.group(1))}, column {m.group(2)}" if m else "a data row"
@@ -128,7 +131,7 @@ def is_vicon_csv(head: str) -> bool:
 
 
 def read_csv(path: str | os.PathLike, *, units: str | None = None) -> Take:
-    """Read a marker CSV (the simple wide form or a Vicon Nexus export) into a Take.
+    """Read a marker CSV (the simple wide form, a Vicon Nexus or a Motive export) into a Take.
 
     Parameters
     ----------
@@ -147,8 +150,15 @@ def read_csv(path: str | os.PathLike, *, units: str | None = None) -> Take:
     text = _text(p)
     if is_vicon_csv(text[:65536]):
         return _read_vicon(p, text, units)
+    if text.startswith("Format Version,"):
+        from mimika.io.motive import read_motive_csv  # motive.py imports this module's parsers
+
+        return read_motive_csv(p, units=units)
     lines = text.split("\n", 1)
     header = [c.strip() for c in lines[0].strip().lstrip("\ufeff").split(",")]
+    if len(header) >= 2 and header[0].lower() == "frame" and header[1].lower() == "time (seconds)":
+        raise fail(p, "expected a Motive export with its header rows (Format Version, Type, Name, ID), got only the "
+                      "'Frame,Time (Seconds)' row: export again with Header Information on")
     if len(header) < 2 or header[0].lower() != "frame" or header[1].lower() not in {"time_s", "time"}:
         raise fail(p, f"expected a CSV header starting 'Frame,Time_s,<label>_X,...', got {lines[0][:60]!r}")
 

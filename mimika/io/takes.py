@@ -1,7 +1,7 @@
 """One entry point for marker takes: :func:`read_take` and :func:`write_take`.
 
 Reading picks the format from the file's first bytes (C3D key byte, ``PathFileType``,
-``Trajectories``, ``Frame,``) and falls back to the suffix, so a C3D named ``.csv`` still reads;
+``Trajectories``, ``Format Version,``, ``Frame,``) and falls back to the suffix, so a C3D named ``.csv`` still reads;
 a file whose content matches no format goes to the reader its suffix names, which then says
 what it expected and what came. Writing picks the format from the suffix.
 """
@@ -16,6 +16,7 @@ from mimika.engine.records import Take
 from mimika.errors import OutputError, TakeFormatError
 from mimika.io.c3d import read_c3d, write_c3d
 from mimika.io.csvtake import is_vicon_csv, read_csv, write_csv
+from mimika.io.motive import is_motive_csv, read_motive_csv
 from mimika.io.trc import read_trc
 
 __all__ = ["read_take", "write_take", "sniff_take", "check_take_output", "TAKE_SUFFIXES"]
@@ -23,11 +24,11 @@ __all__ = ["read_take", "write_take", "sniff_take", "check_take_output", "TAKE_S
 #: Suffixes :func:`read_take` knows, and the formats they name.
 TAKE_SUFFIXES = {".c3d": "c3d", ".csv": "csv", ".trc": "trc"}
 _WRITERS = {".c3d": write_c3d, ".csv": write_csv}
-_READERS = {"c3d": read_c3d, "csv": read_csv, "vicon": read_csv, "trc": read_trc}
+_READERS = {"c3d": read_c3d, "csv": read_csv, "vicon": read_csv, "motive": read_motive_csv, "trc": read_trc}
 
 
 def sniff_take(path: str | os.PathLike) -> str | None:
-    """The format a file's first bytes show: ``"c3d"``, ``"trc"``, ``"vicon"``, ``"csv"`` or None."""
+    """The format a file's first bytes show: ``"c3d"``, ``"trc"``, ``"vicon"``, ``"motive"``, ``"csv"`` or None."""
     with open(path, "rb") as fh:
         head = fh.read(4096)
     if len(head) >= 2 and head[1] == 0x50 and head[0] >= 2:
@@ -39,20 +40,23 @@ def sniff_take(path: str | os.PathLike) -> str | None:
         return "trc"
     if is_vicon_csv(text):
         return "vicon"
+    if is_motive_csv(text):
+        return "motive"
     if text[:6].lower() == "frame,":
         return "csv"
     return None
 
 
 def read_take(path: str | os.PathLike, *, units: str | None = None) -> Take:
-    """Read a marker take (C3D, CSV, Vicon CSV or TRC) into a :class:`~mimika.engine.Take`.
+    """Read a marker take (C3D, CSV, Vicon or Motive CSV, TRC) into a :class:`~mimika.engine.Take`.
 
     Parameters
     ----------
     path : path-like
     units : {"mm", "cm", "m"}, optional
         The file's true length unit, overriding what the file says (``POINT:UNITS``, the
-        Vicon units row, TRC ``Units``; the wide CSV says nothing and is taken as mm).
+        Vicon units row, Motive ``Length Units``, TRC ``Units``; the wide CSV says nothing and is
+        taken as mm).
 
     Returns
     -------

@@ -281,3 +281,46 @@ def test_spike_options_need_despike(tmp_path, gappy_csv, capsys):
         err = capsys.readouterr().err
         assert needle in err and err.count("\n") == 1
         assert not (tmp_path / "o.csv").exists()
+
+
+def test_a_motive_export_numbered_from_0_is_renumbered_for_a_c3d(tmp_path, animface_dir, capsys):
+    from tests.io.test_motive import motive_export
+
+    src = read_take(animface_dir / "Nose.c3d")
+    take = Take(src.labels, src.positions[:90], src.rate, first_frame=0)
+    motive_export(take, tmp_path / "nose_motive.csv")
+    out = tmp_path / "nose.c3d"
+    assert main(["clean", str(tmp_path / "nose_motive.csv"), "-o", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "got 0..89; write the take as CSV instead, or number it from 1 with --first-frame 1" in err
+    assert not out.exists()
+    assert main(["clean", str(tmp_path / "nose_motive.csv"), "-o", str(out), "--first-frame", "1"]) == 0
+    assert "renumbered the frames: 0..89 -> 1..90" in capsys.readouterr().out
+    back = read_take(out)
+    assert back.first_frame == 1 and back.labels == take.labels
+    assert_allclose(back.positions, take.positions, rtol=0, atol=6e-4)  # 6 decimals of a metre, then float32
+    # a C3D past the header's range is refused with the range, before any work
+    assert main(["clean", str(out), "-o", str(tmp_path / "far.c3d"), "--first-frame", "65500"]) == 2
+    assert "got 65500..65589; write the take as CSV instead" in capsys.readouterr().err
+
+
+def test_renumbering_a_c3d_leaves_its_analogs_and_events_out_and_says_so(tmp_path, animface_dir, capsys):
+    from mimika.io.c3d import read_c3d_extras
+
+    take = read_take(animface_dir / "Jaw.c3d")
+    take = Take(take.labels, take.positions[:60], take.rate)
+    src = tmp_path / "with_analogs.c3d"
+    _c3d_with_analogs_and_events(src, take)
+    out = tmp_path / "renumbered.c3d"
+    assert main(["clean", str(src), "-o", str(out), "--first-frame", "101"]) == 0
+    text = capsys.readouterr().out
+    assert "left out: the source C3D's analog channels and events (--first-frame 101 renumbers the frames)" in text
+    assert "carried over" not in text
+    got = read_c3d_extras(out)
+    assert got.n_channels == 0 and got.n_events == 0
+    back = read_take(out)
+    assert back.first_frame == 101
+    assert_array_equal(back.positions, read_take(src).positions)
+    # the same number is no renumbering: they are carried
+    assert main(["clean", str(src), "-o", str(tmp_path / "same.c3d"), "--first-frame", "1"]) == 0
+    assert "carried over from the source C3D: 2 analog channels at 240 Hz, 2 events" in capsys.readouterr().out

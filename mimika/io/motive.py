@@ -1,0 +1,232 @@
+"""OptiTrack Motive CSV exports (read): the labelled markers of a take.
+
+Motive lays an export out as (OptiTrack's "Data Export: CSV" page; Format Version 1.0 to 1.25)::
+
+    Format Version,1.23,Take Name,Face,Capture Frame Rate,120.000000,Export Frame Rate,120.000000,...,Length Units,Meters,...
+    <blank>
+    ,Type,Marker,Marker,Marker,Rigid Body,...
+    ,Name,Face:Chin,Face:Chin,Face:Chin,Head,...
+    ,ID,1,1,1,2,...
+    ,Parent,...                                  (Format Version 1.25 and later)
+    ,,Position,Position,Position,Rotation,...
+    Frame,Time (Seconds),X,Y,Z,X,...
+    0,0.000000,0.012345,1.512345,0.034567,...
+
+The first line holds the export settings as name, value pairs; the rows between the blank line
+and the ``Frame`` row name each column's type, asset or marker name and ID (their row names stand
+in the first or second cell, or are left out by older versions, which give Type, Name and ID in
+that order); the row just above ``Frame`` says what each column holds. An empty cell is a
+missing sample.
+
+mimika reads the **labelled markers**: columns of type ``Marker`` holding ``Position`` X, Y, Z,
+whose name is not ``Unlabeled ...``. Rigid bodies, bones, skeletons, their solved marker
+constraints (``Rigid Body Marker``, ``Bone Marker``) and unlabelled markers are left out. The
+rate is ``Export Frame Rate`` (else ``Capture Frame Rate``, else the time column); the length
+unit is ``Length Units`` (Meters, Centimeters, Millimeters); the first frame is the first
+``Frame`` (Motive numbers from 0).
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from mimika.engine.records import Take
+from mimika.errors import MimikaWarning, RecordError
+from mimika.io._takecheck import check_frame_numbers, check_labels, fail, subject_labels
+from mimika.io.csvtake import _numbers, _rate_from_times, _text
+
+__all__ = ["read_motive_csv", "is_motive_csv"]
+
+#: ``Length Units`` values and their factor to mm.
+_LENGTH_UNITS = {"meters": 1000.0, "centimeters": 10.0, "millimeters": 1.0}
+_OVERRIDE_UNITS = {"mm": 1.0, "cm": 10.0, "m": 1000.0}
+_ROW_NAMES = ("type", "name", "id", "parent")
+_MARKER_TYPES = {"marker"}
+
+
+def is_motive_csv(head: str) -> bool:
+    """True when ``head`` (the start of a text file) is a Motive export with its header."""
+    return head.lstrip("\ufeff").startswith("Format Version,")
+
+
+def _settings(cells: list[str]) -> dict[str, str]:
+    """The first line's name, value pairs: ``{"Format Version": "1.23", ...}``."""
+    cells = [c.strip() for c in cells]
+    return {cells[k]: cells[k + 1] if k + 1 < len(cells) else "" for k in range(0, len(cells), 2) if cells[k]}
+
+
+def _scale(p: Path, settings: dict[str, str], override: str | None) -> float:
+    if override is not None:
+        key = override.strip().lower()
+        if key not in _OVERRIDE_UNITS:
+            raise fail(p, f"expected units one of {sorted(_OVERRIDE_UNITS)}, got {override!r}")
+        return _OVERRIDE_UNITS[key]
+    unit = settings.get("Length Units", "").strip().lower()
+    if not unit:
+        warnings.warn(f"{p}: the export settings give no Length Units; taking metres (Motive's unit)",
+                      MimikaWarning, stacklevel=4)
+        return 1000.0
+    if unit not in _LENGTH_UNITS:
+        raise fail(p, f"line 1: expected Length Units one of {sorted(u.title() for u in _LENGTH_UNITS)}, got "
+                      f"{settings['Length Units']!r}")
+    return _LENGTH_UNITS[unit]
+
+
+def _rate(p: Path, settings: dict[str, str]) -> float | None:
+    for key in ("Export Frame Rate", "Capture Frame Rate"):
+        text = settings.get(key, "").strip()
+        if text:
+            try:
+                rate = float(text)
+            except ValueError:
+                raise fail(p, f"line 1: expected {key} in Hz, got {text!r}") from None
+            if not np.isfinite(rate) or rate <= 0:
+                raise fail(p, f"line 1: expected a positive {key} in Hz, got {text!r}")
+            return rate
+    return None
+
+
+def _header_rows(p: Path, rows: list[list[str]]) -> dict[str, list[str]]:
+    """The Type, Name, ID (and Parent) rows by name, from the rows between the blank line and
+    the component row; a row's name stands in its first or second cell, or rows come in order."""
+    named: dict[str, list[str]] = {}
+    for row in rows:
+        key = next((c.strip().lower() for c in row[:2] if c.strip()), "")
+        if key in _ROW_NAMES:
+            named[key] = row
+    if not named and len(rows) >= 3:  # Format Version 1.0 names no row
+        named = dict(zip(_ROW_NAMES, rows))
+    missing = [k.title() for k in ("type", "name") if k not in named]
+    if missing:
+        raise fail(p, f"expected Type and Name rows above the Frame row (Motive's header), got none for "
+                      f"{' and '.join(missing)}")
+    return named
+
+
+def _markers(p: Path, named: dict[str, list[str]], components: list[str], axes: list[str], first_line: int):
+    """``(labels, columns (m, 3))`` of the labelled markers' Position X, Y, Z columns."""
+    width = len(axes)
+
+    def cell(row, j):
+        return row[j].strip() if j < len(row) else ""
+
+    found: dict[str, dict[str, int]] = {}
+    for j in range(2, width):
+        kind = cell(named["type"], j).lower()
+        name = cell(named["name"], j)
+        if kind not in _MARKER_TYPES or cell(components, j).lower() != "position":
+            continue
+        if not name or name.lower().startswith("unlabeled"):
+            continue
+        axis = cell(axes, j).upper()
+        slots = found.setdefault(name, {})
+        if axis not in ("X", "Y", "Z") or axis in slots:
+            raise fail(p, f"line {first_line}, column {j + 1}: expected Position X, Y and Z once each for marker "
+                          f"{name!r}, got {cell(axes, j)!r}" + (" again" if axis in slots else ""))
+        slots[axis] = j
+    if not found:
+        kinds = sorted({cell(named["type"], j) for j in range(2, width)} - {""})
+        raise fail(p, f"expected labelled markers (Type 'Marker', Position X, Y, Z), got columns of type "
+                      f"{kinds or 'none'}: label the markers in Motive before the export")
+    short = [name for name, slots in found.items() if len(slots) != 3]
+    if short:
+        raise fail(p, f"line {first_line}: expected Position X, Y and Z for every marker, got {short[0]!r} with "
+                      f"{sorted(found[short[0]])}")
+    labels = check_labels(p, subject_labels(list(found)))
+    cols = np.array([[slots["X"], slots["Y"], slots["Z"]] for slots in found.values()], dtype=np.int64)
+    return labels, cols
+
+
+def read_motive_csv(path: str | os.PathLike, *, units: str | None = None) -> Take:
+    """Read the labelled markers of a Motive CSV export into a Take (mm, NaN gaps).
+
+    Parameters
+    ----------
+    path : path-like
+    units : {"mm", "cm", "m"}, optional
+        The file's true length unit, overriding ``Length Units``.
+
+    Returns
+    -------
+    Take
+        One marker per labelled ``Marker`` (subject prefixes stripped as every reader does),
+        rate from the export settings, ``first_frame`` the first ``Frame``.
+
+    Raises
+    ------
+    TakeFormatError
+        No export settings line, no ``Frame`` row, no labelled marker, a marker without all of
+        X, Y and Z, rows shorter than the ``Frame`` row, non-numeric cells, frame numbers that
+        are not consecutive, a time column that disagrees with the rate, fewer or more rows
+        than ``Total Exported Frames``.
+    """
+    p = Path(path)
+    text = _text(p)
+    if not is_motive_csv(text[:64]):
+        raise fail(p, f"expected a Motive CSV export starting 'Format Version,', got {text[:40]!r}")
+    lines = text.split("\n")
+    frame_row = next((i for i, ln in enumerate(lines[:64]) if ln.split(",", 1)[0].strip().lower() == "frame"), None)
+    if frame_row is None:
+        raise fail(p, "expected a 'Frame,Time (Seconds),X,Y,Z,...' row within the first 64 lines (Motive's header), "
+                      "got none")
+    head = list(csv.reader(lines[: frame_row + 1]))
+    settings = _settings(head[0])
+    axes = [c.strip() for c in head[frame_row]]
+    if len(axes) < 2 or not axes[1].lower().startswith("time"):
+        raise fail(p, f"line {frame_row + 1}: expected 'Frame,Time (Seconds),...', got {lines[frame_row][:60]!r}")
+    while axes and not axes[-1]:
+        axes.pop()  # Motive pads rows with trailing commas
+    between = [row for row in head[1:frame_row] if any(c.strip() for c in row)]
+    if len(between) < 2:
+        raise fail(p, f"expected the Type, Name and ID rows and a Position/Rotation row above line {frame_row + 1}, "
+                      f"got {len(between)} rows")
+    named = _header_rows(p, between[:-1])
+    labels, cols = _markers(p, named, between[-1], axes, frame_row + 1)
+    scale = _scale(p, settings, units)
+
+    start = frame_row + 1
+    body = [ln.rstrip() for ln in lines[start:]]
+    while body and not body[-1].strip(" ,"):
+        body.pop()
+    if not body:
+        raise fail(p, "expected at least one row of marker data, got none")
+    ncols = len(axes)
+    width = np.fromiter((ln.count(",") + 1 for ln in body), dtype=np.int64, count=len(body))
+    short = np.flatnonzero(width < ncols)
+    if short.size:
+        j = int(short[0])
+        raise fail(p, f"line {start + j + 1}: expected {ncols} cells like the Frame row, got {width[j]}")
+    for j in np.flatnonzero(width > ncols).tolist():
+        cells = body[j].split(",")
+        if any(c.strip() for c in cells[ncols:]):
+            raise fail(p, f"line {start + j + 1}: expected {ncols} cells like the Frame row, got {width[j]}")
+        body[j] = ",".join(cells[:ncols])
+    used = np.concatenate([[0, 1], cols.ravel()])
+    data = _numbers(p, "\n".join(body), ncols, start + 1, usecols=used)
+    frames = data[:, 0]
+    check_frame_numbers(p, frames, start + 1)
+    total = settings.get("Total Exported Frames", "").strip()
+    if total.isdigit() and int(total) != len(data):
+        raise fail(p, f"expected {total} rows (Total Exported Frames), got {len(data)}: a cut-off export?")
+    times = data[:, 1]
+    rate = _rate(p, settings)
+    if rate is None:
+        rate = _rate_from_times(p, times, 6)
+    elif len(times) > 1:
+        if np.isnan(times).any():
+            raise fail(p, "expected a time in every Time (Seconds) cell, got empty cells")
+        off = np.abs(times - times[0] - np.arange(len(times)) / rate)
+        k = int(np.argmax(off))
+        if off[k] > 0.25 / rate:
+            raise fail(p, f"line {start + k + 1}: expected Time (Seconds) {times[0] + k / rate:.6f} at "
+                          f"{rate:g} Hz (Export Frame Rate), got {times[k]:.6f}")
+    pos = data[:, 2:].reshape(len(data), len(labels), 3) * scale
+    try:
+        return Take(labels, pos, rate, first_frame=int(frames[0]), source=str(p))
+    except RecordError as exc:
+        raise fail(p, str(exc)) from None

@@ -1,0 +1,237 @@
+"""Motive CSV exports: the real takes written in OptiTrack's layout (Format Version 1.0, 1.23 and
+1.25 headers, rigid bodies, their constraints, unlabelled markers beside the face markers) read
+back to the take."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+
+from mimika.engine.records import Take
+from mimika.errors import MimikaWarning, TakeFormatError
+from mimika.io import read_take
+from mimika.io.csvtake import read_csv
+from mimika.io.motive import read_motive_csv
+from mimika.io.takes import sniff_take
+
+from tests.io.test_csv import gappy
+
+UNITS = {"Meters": 1000.0, "Centimeters": 10.0, "Millimeters": 1.0}
+
+
+def motive_export(take: Take, path, *, version="1.23", units="Meters", asset="Face", others=True,
+                  row_names="second", eol="\r\n", settings=None, pad=0, head_rigid=True) -> None:
+    """A take written the way Motive lays out a CSV export (OptiTrack's "Data Export: CSV").
+
+    ``row_names``: where the Type/Name/ID row names stand ("second": ``,Type,...`` as Motive 2
+    and 3 write; "first": ``Type,,...``; "none": Format Version 1.0, no row names). ``others``
+    adds, around the face markers, a rigid body with its constraints and physical markers and
+    two unlabelled markers, as a head-rig capture exports them.
+    """
+    scale = UNITS.get(units, 1.0)
+    F = take.n_frames
+    rng = np.random.default_rng(7)
+    cols = []  # (type, name, id, component, axis, values (F,))
+
+    def add(kind, name, ident, comp, axes, values):
+        for k, ax in enumerate(axes):
+            cols.append((kind, name, ident, comp, ax, values[:, k]))
+
+    head = np.nanmean(take.positions, axis=1) / scale
+    if others and head_rigid:
+        quat = np.tile([0.0, 0.0, 0.0, 1.0], (F, 1))
+        add("Rigid Body", "Head", "1", "Rotation", "XYZW", quat)
+        add("Rigid Body", "Head", "1", "Position", "XYZ", head)
+        add("Rigid Body", "Head", "1", "Mean Marker Error", ("",), np.full((F, 1), 0.0004))
+        for k in range(3):
+            p = head + (k + 1) * 0.01
+            add("Rigid Body Marker", f"Head:Marker{k + 1}", f"1:{k + 1}", "Position", "XYZ", p)
+            add("Rigid Body Marker", f"Head:Marker{k + 1}", f"1:{k + 1}", "Marker Quality", ("",), np.ones((F, 1)))
+    for j, lab in enumerate(take.labels):
+        add("Marker", f"{asset}:{lab}" if asset else lab, f"{asset}:{j + 100}", "Position", "XYZ",
+            take.positions[:, j] / scale)
+        if others and j == 3:
+            junk = rng.normal(size=(F, 3))
+            junk[F // 2:] = np.nan
+            add("Marker", "Unlabeled 1001", "1001", "Position", "XYZ", junk)
+    if others:
+        add("Marker", "Unlabeled 1002", "1002", "Position", "XYZ", rng.normal(size=(F, 3)))
+    n = len(cols)
+    frames = take.first_frame + np.arange(F)
+    base = {"Format Version": version, "Take Name": "Face_001", "Take Notes": "",
+            "Capture Frame Rate": f"{take.rate:.6f}", "Export Frame Rate": f"{take.rate:.6f}",
+            "Capture Start Time": "2026-12-15 09.41.56.863 AM", "Capture Start Frame": "46317",
+            "Total Frames in Take": str(F), "Total Exported Frames": str(F), "Rotation Type": "Quaternion",
+            "Length Units": units, "Coordinate Space": "Global"}
+    base.update(settings or {})
+    lines = [",".join(f"{k},{v}" for k, v in base.items() if v is not None), ""]
+    rows = [("Type", [c[0] for c in cols]), ("Name", [c[1] for c in cols]), ("ID", [c[2] for c in cols])]
+    if version >= "1.25":
+        rows.append(("Parent", ["" for _ in cols]))
+    for name, cells in rows:
+        if row_names == "second":
+            lines.append("," + name + "," + ",".join(cells))
+        elif row_names == "first":
+            lines.append(name + ",," + ",".join(cells))
+        else:
+            lines.append(",," + ",".join(cells))
+    lines.append(",," + ",".join(c[3] for c in cols))
+    lines.append("Frame,Time (Seconds)," + ",".join(c[4] for c in cols) + "," * pad)
+    block = np.column_stack([c[5] for c in cols])
+    for i in range(F):
+        cells = [str(frames[i]), f"{i / take.rate:.6f}"]
+        cells += ["" if np.isnan(v) else f"{v:.6f}" for v in block[i]]
+        lines.append(",".join(cells) + "," * pad)
+    assert all(ln.count(",") == n + 1 + pad for ln in lines[-F:])
+    path.write_bytes((eol.join(lines) + eol).encode("utf-8"))
+
+
+@pytest.fixture
+def jaw(animface_dir, rng):
+    src = read_take(animface_dir / "Jaw.c3d")
+    return gappy(Take(src.labels, src.positions[:120], src.rate), rng, first=0)
+
+
+@pytest.mark.parametrize("version,row_names", [("1.23", "second"), ("1.25", "second"), ("1.0", "none"),
+                                              ("1.21", "first")])
+def test_a_real_take_in_motive_layout_reads_back(jaw, tmp_path, version, row_names):
+    path = tmp_path / "face.csv"
+    motive_export(jaw, path, version=version, row_names=row_names)
+    assert sniff_take(path) == "motive"
+    back = read_take(path)
+    assert back.labels[:len(jaw.labels)] == jaw.labels  # "Face:" stripped, unlabelled markers left out
+    assert back.labels[len(jaw.labels):] == ()  # the rigid body's constraints are not markers
+    assert back.rate == 60.0 and back.first_frame == 0
+    np.testing.assert_array_equal(back.missing, jaw.missing)
+    np.testing.assert_allclose(back.positions, jaw.positions, rtol=0, atol=5.01e-4)  # 6 decimals of a metre
+    np.testing.assert_array_equal(read_csv(path).positions, back.positions)
+    np.testing.assert_array_equal(read_motive_csv(path).positions, back.positions)
+
+
+@pytest.mark.parametrize("units", sorted(UNITS))
+def test_length_units(jaw, tmp_path, units):
+    path = tmp_path / "u.csv"
+    motive_export(jaw, path, units=units, others=False)
+    np.testing.assert_allclose(read_take(path).positions, jaw.positions, rtol=0, atol=5.01e-4 * UNITS[units] / 1000)
+
+
+def test_units_override_and_missing_units(jaw, tmp_path):
+    path = tmp_path / "u.csv"
+    motive_export(jaw, path, units="Millimeters")
+    np.testing.assert_allclose(read_take(path, units="cm").positions, 10 * read_take(path).positions)
+    old = tmp_path / "old.csv"
+    motive_export(jaw, old, version="1.0", row_names="none", settings={"Length Units": None})
+    with pytest.warns(MimikaWarning, match="no Length Units; taking metres"):
+        back = read_take(old)
+    np.testing.assert_allclose(back.positions, jaw.positions, rtol=0, atol=5.01e-4)
+    bad = tmp_path / "inch.csv"
+    motive_export(jaw, bad, settings={"Length Units": "Inches"})
+    with pytest.raises(TakeFormatError, match=r"line 1: expected Length Units one of .*'Meters'.*, got 'Inches'"):
+        read_take(bad)
+
+
+def test_prefixes_kept_when_two_subjects_share_labels(jaw, tmp_path):
+    two = Take(jaw.labels[:3], jaw.positions[:, :3], jaw.rate, first_frame=0)
+    path = tmp_path / "two.csv"
+    motive_export(two, path, others=False, asset="A")
+    ln = lines_of(path)
+    first, second = two.labels[:2]
+    ln[3] = ln[3].replace(f"A:{first},", f"B:{second},", 3)  # subject B's marker has A's second marker's label
+    path.write_text("\n".join(ln) + "\n")
+    assert read_take(path).labels == (f"B:{second}", f"A:{second}", f"A:{two.labels[2]}")
+
+
+def test_padded_rows_lf_and_a_byte_order_mark(jaw, tmp_path):
+    path = tmp_path / "pad.csv"
+    motive_export(jaw, path, pad=11, eol="\n")
+    path.write_bytes(b"\xef\xbb\xbf" + path.read_bytes())
+    assert sniff_take(path) == "motive"
+    np.testing.assert_allclose(read_take(path).positions, jaw.positions, rtol=0, atol=5.01e-4)
+
+
+def test_rate_falls_back_to_the_capture_rate_and_then_the_time_column(jaw, tmp_path):
+    path = tmp_path / "r.csv"
+    motive_export(jaw, path, settings={"Export Frame Rate": None})
+    assert read_take(path).rate == 60.0
+    motive_export(jaw, path, settings={"Export Frame Rate": None, "Capture Frame Rate": None})
+    assert read_take(path).rate == 60.0
+
+
+def lines_of(path):
+    return path.read_text().splitlines()
+
+
+@pytest.mark.parametrize("case,match", [
+    ("no_labelled", r"expected labelled markers \(Type 'Marker', Position X, Y, Z\), got columns of type "
+                    r"\['Marker', 'Rigid Body', 'Rigid Body Marker'\]: label the markers"),
+    ("short_row", r"line 12: expected 151 cells like the Frame row, got 150"),
+    ("extra_cell", r"line 12: expected 151 cells like the Frame row, got 152"),
+    ("text_cell", r"line 13, column 23: expected a number or an empty cell, got 'abc'"),
+    ("gap_in_frames", r"line 14: expected consecutive frame numbers, got 9 after 5"),
+    ("cut_off", r"expected 120 rows \(Total Exported Frames\), got 119: a cut-off export\?"),
+    ("wrong_rate", r"line 10: expected Time \(Seconds\) 0.033333 at 60 Hz \(Export Frame Rate\), got 0.008333"),
+    ("bad_rate", r"line 1: expected a positive Export Frame Rate in Hz, got '0.000000'"),
+    ("no_frame_row", r"expected a 'Frame,Time \(Seconds\),X,Y,Z,...' row within the first 64 lines"),
+    ("no_y", r"line 7: expected Position X, Y and Z for every marker, got 'Face:\w+' with \['X', 'Z'\]"),
+    ("twice_x", r"line 7, column 24: expected Position X, Y and Z once each for marker 'Face:\w+', got 'X' again"),
+    ("no_name_row", r"expected Type and Name rows above the Frame row .*, got none for Name"),
+])
+def test_bad_exports_are_refused_in_one_line(jaw, tmp_path, case, match):
+    path = tmp_path / f"{case}.csv"
+    motive_export(jaw, path, eol="\n")
+    ln = lines_of(path)  # line k is ln[k - 1]: 1 settings, 2 blank, 3-5 Type/Name/ID, 6 components, 7 Frame
+    if case == "no_labelled":
+        ln[3] = ln[3].replace("Face:", "Unlabeled ")
+    elif case == "short_row":
+        ln[11] = ln[11].rsplit(",", 1)[0]
+    elif case == "extra_cell":
+        ln[11] += ",1.0"
+    elif case == "text_cell":
+        cells = ln[12].split(",")
+        j = next(k for k, c in enumerate(ln[3].split(",")) if c.startswith("Face:"))
+        cells[j] = "abc"
+        ln[12] = ",".join(cells)
+    elif case == "gap_in_frames":
+        ln[13] = "9" + ln[13][1:]
+    elif case == "cut_off":
+        ln = ln[:-1]
+    elif case == "wrong_rate":
+        cells = ln[9].split(",")
+        cells[1] = "0.008333"
+        ln[9] = ",".join(cells)
+    elif case == "bad_rate":
+        ln[0] = ln[0].replace("Export Frame Rate,60.000000", "Export Frame Rate,0.000000")
+    elif case == "no_frame_row":
+        ln[6] = "Fram" + ln[6][5:]
+    elif case in ("no_y", "twice_x"):
+        axes = ln[6].split(",")
+        j = next(k for k, c in enumerate(ln[3].split(",")) if c.startswith("Face:"))
+        axes[j + 1] = "" if case == "no_y" else "X"
+        if case == "no_y":
+            ln[5] = ",".join(c if k != j + 1 else "" for k, c in enumerate(ln[5].split(",")))
+        ln[6] = ",".join(axes)
+    elif case == "no_name_row":
+        del ln[3]
+    path.write_text("\n".join(ln) + "\n")
+    with pytest.raises(TakeFormatError, match=match) as info:
+        read_take(path)
+    assert "\n" not in str(info.value) and str(path) in str(info.value)
+
+
+def test_an_export_without_its_header_rows_says_so(jaw, tmp_path):
+    path = tmp_path / "nohead.csv"
+    motive_export(jaw, path, eol="\n")
+    path.write_text("\n".join(lines_of(path)[6:]) + "\n")
+    with pytest.raises(TakeFormatError, match="only the 'Frame,Time \\(Seconds\\)' row: export again with Header "
+                                              "Information on"):
+        read_take(path)
+
+
+def test_no_warning_for_a_complete_export(jaw, tmp_path):
+    path = tmp_path / "ok.csv"
+    motive_export(jaw, path)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        read_take(path)
