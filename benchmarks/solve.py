@@ -18,6 +18,10 @@ Tables:
    truth lies in the span of the shapes (the solve's best case).
 4. the AnimFace Jaw take retargeted onto the ICT face (``mimika retarget``), solved onto ICT's
    shapes: residuals, active shapes, jawOpen against the chin's drop (no ground truth).
+5. exclusive groups (``exclusive=``, six antagonistic pairs of ICT's shapes): on curves whose truth
+   never mixes a pair, under marker noise, the weight and vertex errors with and without them; on
+   the Jaw take of table 4, how often the plain solve mixes a pair, and what holding the smaller
+   at 0 costs in residual and time.
 
 Run: ``python benchmarks/solve.py`` (about 4 minutes on 2 shared cores; ``--quick``: 1,590 frames
 only in table 1, one noise level in the sweep, about 2 minutes). ``solve_shapes`` runs its solve
@@ -53,6 +57,9 @@ BVLS_SUBSET = 2000  # frames of the 10,000-frame take BVLS is timed on (then sca
 #: The defaults, and the reference every sweep ratio is taken against: each frame solved alone.
 DEFAULTS = (DEFAULT_SOLVE_RIDGE, DEFAULT_SOLVE_SMOOTH)
 BASE = (1e-3, 0.0)
+#: Antagonistic pairs of ICT's shapes (table 5): a face cannot do both at once.
+PAIRS = [("jawLeft", "jawRight"), ("mouthLeft", "mouthRight"), ("eyeLookIn_L", "eyeLookOut_L"),
+         ("eyeLookIn_R", "eyeLookOut_R"), ("eyeLookUp_L", "eyeLookDown_L"), ("eyeLookUp_R", "eyeLookDown_R")]
 
 
 def curves(n_frames: int, n_shapes: int, seed: int, *, peak: float = 1.3) -> np.ndarray:
@@ -285,6 +292,52 @@ def eq8_table(sc: Scene, best) -> None:
     print()
 
 
+def _mixed(W: np.ndarray, names) -> int:
+    """(frame, pair) cells of PAIRS where both weights are non-zero."""
+    return int(sum(((W[:, names.index(a)] != 0) & (W[:, names.index(b)] != 0)).sum() for a, b in PAIRS))
+
+
+def exclusive_table(sc: Scene, head, rig, shapes, quick: bool) -> None:
+    names = sc.shapes.names
+    print("## 5. Exclusive groups: contradicting shapes held apart\n")
+    print(f"`exclusive=` with ICT's {len(PAIRS)} antagonistic pairs ({', '.join('/'.join(p) for p in PAIRS)}): in a frame "
+          "where the fit makes both of a pair non-zero, the smaller is held at 0 and the chunk solved again, until no "
+          "frame mixes a pair. (a) Synthetic: table 1's curves (1,590 frames, defaults ridge 0.001, smooth 1), each pair "
+          "made exclusive in the truth (the smaller of the two set to 0), plus marker noise; weight RMS over all shapes "
+          "and over the pairs' 12, vertex RMS as table 2. (b) The Jaw take of table 4: frames x pairs mixed, residual, "
+          "seconds (best of 2). Mixed: (frame, pair) cells with both weights non-zero.\n")
+    gi = [[names.index(a), names.index(b)] for a, b in PAIRS]
+    pair_cols = np.concatenate(gi)
+    rows = []
+    for seed in ((1,) if quick else (1, 2, 3)):
+        W = curves(JAW_FRAMES, len(names), seed)
+        for a, b in gi:
+            a_loses = W[:, a] < W[:, b]
+            W[a_loses, a] = 0.0
+            W[~a_loses, b] = 0.0
+        for noise in NOISES:
+            P = markers_of(sc.rig, sc.A, W, noise, seed)
+            got = [solve_shapes(sc.rig, sc.shapes, P, exclusive=ex) for ex in (None, PAIRS)]
+            err = [(np.sqrt(np.mean((c.weights - W) ** 2)), np.sqrt(np.mean((c.weights[:, pair_cols] - W[:, pair_cols]) ** 2)),
+                    sc.vertex_rms(c.weights, W)) for c in got]
+            rows.append([f"synthetic, seed {seed}", f"{noise:g}", _mixed(got[0].weights, names), _mixed(got[1].weights, names),
+                         err[0][0], err[1][0], err[0][1], err[1][1], err[1][1] / err[0][1], err[0][2], err[1][2],
+                         err[1][2] / err[0][2]])
+    print(markdown_table(["take", "noise mm", "mixed, plain", "mixed, exclusive", "weight RMS plain", "exclusive",
+                          "pairs' weight RMS plain", "exclusive", "ratio", "vertex RMS mm plain", "exclusive", "ratio"],
+                         rows, digits=4))
+    print()
+    t = [timed(lambda ex=ex: solve_shapes(rig, shapes, head, exclusive=ex), repeat=2) for ex in (None, PAIRS)]
+    (t0, plain), (t1, excl) = t
+    res = [float(np.sqrt(np.mean(c.residual ** 2))) for c in (plain, excl)]
+    rows = [["plain", t0, _mixed(plain.weights, names), res[0], "-", "-"],
+            ["exclusive", t1, _mixed(excl.weights, names), res[1], excl.solver["exclusive_held"], excl.solver["exclusive_rounds"]]]
+    print(markdown_table(["Jaw on ICT, defaults", "seconds", "mixed (frame, pair)", "residual RMS mm",
+                          "weights held at 0", "rounds after the first"], rows, digits=4))
+    print(f"\nThe exclusive solve's residual is {100 * (res[1] / res[0] - 1):.2f} % above the plain one's, in "
+          f"{t1 / t0:.2f}x its time (later rounds start from the last round's active sets).\n")
+
+
 def jaw_table(sc: Scene, best, quick: bool) -> None:
     from mimika.cli import main as cli  # noqa: PLC0415
 
@@ -333,6 +386,7 @@ def jaw_table(sc: Scene, best, quick: bool) -> None:
                      f"{act.mean():.1f} ({act.max()})", f"{np.corrcoef(c.weights[:, jaw], drop)[0, 1]:.3f}"])
     print(markdown_table(["solve", "ridge", "smooth", "seconds", "residual RMS mm", "residual p95 mm", "active shapes", "r(jawOpen, chin drop)"], rows))
     print()
+    return head, rig, shapes
 
 
 def main(argv=None) -> int:
@@ -350,7 +404,7 @@ def main(argv=None) -> int:
     speed_table(sc, args.quick)
     best = sweep_table(sc, args.quick)
     eq8_table(sc, best)
-    jaw_table(sc, best, args.quick)
+    exclusive_table(sc, *jaw_table(sc, best, args.quick), args.quick)
     print(f"Whole script: {time.perf_counter() - t0:.0f} s.")
     return 0
 

@@ -23,7 +23,7 @@ from mimika._atomic import check_not_input, check_output_path
 from mimika.cli.common import add_rig_mesh_options, head_motion, note_head_transforms_beside, read_rig_mesh, warn_if_not_in_rig_space
 from mimika.cli.export_usd import load_motion
 from mimika.engine.rig import Rig
-from mimika.engine.solve import ACTIVE_WEIGHT, DEFAULT_SOLVE_RIDGE, DEFAULT_SOLVE_SMOOTH, DEFAULT_SOLVE_SPARSITY, excluded_shapes, marker_weight_vector, shape_bound_vectors, solve_shapes
+from mimika.engine.solve import ACTIVE_WEIGHT, DEFAULT_SOLVE_RIDGE, DEFAULT_SOLVE_SMOOTH, DEFAULT_SOLVE_SPARSITY, excluded_shapes, exclusive_groups, marker_weight_vector, shape_bound_vectors, solve_shapes
 from mimika.errors import RigError
 from mimika.io.curves import check_curve_names, write_curves
 from mimika.io.layout import read_layout
@@ -32,7 +32,7 @@ from mimika.io.shapes import read_shapes
 from mimika.io.usd import SUFFIXES
 from mimika.io.usd_shapes import write_blendshapes
 
-__all__ = ["register", "run", "parse_bounds", "parse_marker_weight", "parse_shape_bounds"]
+__all__ = ["register", "run", "parse_bounds", "parse_exclusive", "parse_marker_weight", "parse_shape_bounds"]
 
 
 def parse_bounds(text: str) -> tuple[float, float]:
@@ -57,6 +57,15 @@ def parse_shape_bounds(text: str) -> tuple[str, tuple[float, float]]:
     except argparse.ArgumentTypeError:
         raise argparse.ArgumentTypeError(f"expected SHAPE=LO:HI with LO < HI (e.g. 'jawOpen=0:0.8', 'jawLeft=-1:1'), "
                                          f"got {text!r}") from None
+
+
+def parse_exclusive(text: str) -> tuple[str, ...]:
+    """``A,B[,...]`` (shape names or shell patterns), for ``--exclusive``."""
+    group = tuple(p.strip() for p in text.split(","))
+    if len(group) < 2 or not all(group):
+        raise argparse.ArgumentTypeError(f"expected two or more shape names or patterns joined by commas (e.g. "
+                                         f"'jawLeft,jawRight'), got {text!r}")
+    return group
 
 
 def parse_marker_weight(text: str) -> tuple[str, float]:
@@ -112,6 +121,9 @@ def register(sub) -> None:
     p.add_argument("--shape-bounds", action="append", type=parse_shape_bounds, default=[], metavar="SHAPE=LO:HI",
                    help="bounds of some shapes instead, by name or shell pattern ('jawOpen=0:0.8', 'jawLeft=-1:1'; "
                         "later ones win), repeatable")
+    p.add_argument("--exclusive", action="append", type=parse_exclusive, default=[], metavar="A,B[,...]",
+                   help="shapes of which at most one is non-zero in a frame ('jawLeft,jawRight'; names or shell "
+                        "patterns): where the fit mixes them, all but the largest are held at 0 there, repeatable")
     p.add_argument("--quiet", action="store_true", help="no summary")
     p.set_defaults(func=run)
 
@@ -145,7 +157,8 @@ def run(args) -> int:
     check_curve_names(shapes.names, out)  # before the work: the CSV must be writable at the end
     excluded_shapes(shapes.names, args.exclude)  # a pattern that matches nothing is a typo: said before the work
     marker_weight_vector(rig.labels, dict(args.marker_weight) or None)
-    shape_bound_vectors(shapes.names, args.bounds[0], args.bounds[1], dict(args.shape_bounds) or None)
+    lo, hi = shape_bound_vectors(shapes.names, args.bounds[0], args.bounds[1], dict(args.shape_bounds) or None)
+    exclusive_groups(shapes.names, args.exclusive, lo, hi)
     take, head_T = head_motion(args, take, read_layout(args.layout) if args.layout else None, RigError)
     no_pose = np.zeros(take.n_frames, bool) if head_T is None else ~np.isfinite(head_T).all(axis=(1, 2))
     if no_pose.any() and args.usd:  # as export-usd: the head joint needs a pose on every frame
@@ -157,7 +170,8 @@ def run(args) -> int:
     t0 = time.perf_counter()
     curves = solve_shapes(rig, shapes, take, ridge=args.ridge, smooth=args.smooth, sparsity=args.sparsity,
                           lower=args.bounds[0], upper=args.bounds[1], exclude=args.exclude,
-                          marker_weights=dict(args.marker_weight) or None, shape_bounds=dict(args.shape_bounds) or None)
+                          marker_weights=dict(args.marker_weight) or None, shape_bounds=dict(args.shape_bounds) or None,
+                          exclusive=args.exclusive or None)
     seconds = time.perf_counter() - t0
     if args.usd:
         write_blendshapes(usd, shapes, rig.faces, curves, head_transforms=head_T, mesh=mesh)
@@ -178,7 +192,12 @@ def _summary(curves, seconds: float, out: Path, usd, no_pose: int = 0) -> None:
           + (f", {len(curves.parameters['exclude'])} excluded at 0" if curves.parameters.get("exclude") else "")
           + (f", {len(curves.parameters['marker_weights'])} markers reweighted" if curves.parameters.get("marker_weights") else "")
           + (f", {len(curves.parameters['shape_bounds'])} with own bounds" if curves.parameters.get("shape_bounds") else "")
+          + (f", {len(curves.parameters['exclusive'])} exclusive groups" if curves.parameters.get("exclusive") else "")
           + ")")
+    if curves.parameters.get("exclusive"):
+        held, rounds = curves.solver["exclusive_held"], curves.solver["exclusive_rounds"]
+        print(f"exclusive groups: {held} frame-shape weights held at 0 where a group mixed its shapes "
+              f"({rounds} round{'s' * (rounds != 1)} after the first solve)")
     if n:
         print(f"marker residual RMS {st['residual_rms_mm']:.3f} mm, worst {st['worst_mm']:.3f} mm at frame "
               f"{st['worst_frame']}; {st['active_per_frame']:.1f} shapes active per frame (|w| > {ACTIVE_WEIGHT:g})")

@@ -55,8 +55,8 @@ from mimika.errors import MimikaWarning, RigError
 
 __all__ = [
     "DEFAULT_SOLVE_RIDGE", "DEFAULT_SOLVE_SMOOTH", "DEFAULT_SOLVE_SPARSITY", "ShapeCurves",
-    "check_solve_options", "excluded_shapes", "marker_basis", "marker_weight_vector", "shape_bound_vectors", "shape_points",
-    "solve_shapes",
+    "check_solve_options", "excluded_shapes", "exclusive_groups", "marker_basis", "marker_weight_vector",
+    "shape_bound_vectors", "shape_points", "solve_shapes",
 ]
 
 #: Dimensionless ridge toward 0 (module docstring): small, so an expression the markers show is
@@ -243,6 +243,56 @@ def shape_bound_vectors(names, lower: float, upper: float, shape_bounds, *,
     return lo, hi
 
 
+def exclusive_groups(names, groups, lower=None, upper=None, *, error: type[Exception] = RigError) -> list[np.ndarray]:
+    """The shapes of each group of ``groups`` (sequences of shape names or shell patterns) as
+    index arrays into ``names``: at most one shape of a group may be non-zero in a frame
+    (:func:`solve_shapes`' ``exclusive``). A pattern that matches no shape is refused (a typo), so
+    is a group that names fewer than two shapes, and, given the bounds ``lower``/``upper`` (S,),
+    a shape whose range leaves out 0 (it could never be the one held at 0)."""
+    names = tuple(names)
+    if groups is None:
+        return []
+    if isinstance(groups, (str, bytes)) or not isinstance(groups, Sequence):
+        raise error(f"exclusive must be a list of groups of shape names, got {short_repr(groups)}")
+    out = []
+    for group in groups:  # a few groups, not frames or vertices
+        if isinstance(group, (str, bytes)) or not isinstance(group, Sequence) or any(
+                not isinstance(p, str) or not p for p in group):
+            raise error(f"an exclusive group must be a list of shape names or patterns, got {short_repr(group)}")
+        hit = np.zeros(len(names), bool)
+        for pat in group:
+            h = np.array([fnmatch.fnmatchcase(n, pat) for n in names], bool)
+            if not h.any():
+                raise error(f"exclusive pattern {pat!r} matches none of the {len(names)} shapes ({', '.join(names[:4])}, ...)")
+            hit |= h
+        idx = np.flatnonzero(hit)
+        if idx.size < 2:
+            raise error(f"an exclusive group needs two or more shapes, got {list(group)} naming only {names[idx[0]]!r}")
+        if lower is not None and upper is not None:
+            bad = idx[(np.asarray(lower)[idx] > 0) | (np.asarray(upper)[idx] < 0)]
+            if bad.size:
+                k = int(bad[0])
+                raise error(f"exclusive shapes must be allowed weight 0 (the losers of a frame are held there), got "
+                            f"{names[k]!r} bounded {lower[k]:g}:{upper[k]:g}")
+        out.append(idx)
+    return out
+
+
+def _exclusive_losers(W: np.ndarray, groups, pin: np.ndarray) -> np.ndarray:
+    """(F, S) bool: in each frame and group with two or more non-zero weights, every one but the
+    largest in magnitude (the first on a tie), to be held at 0 from now on."""
+    new = np.zeros_like(pin)
+    frames = np.arange(W.shape[0])
+    for cols in groups:  # a few groups; each is vectorised over the frames
+        a = np.abs(W[:, cols])
+        nz = a > 0
+        clash = nz.sum(axis=1) >= 2
+        lose = nz & clash[:, None]
+        lose[frames, np.argmax(a, axis=1)] = False
+        new[:, cols] |= lose
+    return new & ~pin
+
+
 def marker_weight_vector(labels, weights, *, error: type[Exception] = RigError) -> np.ndarray:
     """(m,) float: each marker's weight from ``weights`` (label or shell pattern -> number >= 0,
     later entries win; others 1). A pattern that matches no marker, or weights that leave no
@@ -295,6 +345,7 @@ def solve_shapes(
     exclude=(),
     marker_weights=None,
     shape_bounds=None,
+    exclusive=None,
     chunk: int = CHUNK_FRAMES,
     _solver: Mapping | None = None,
 ) -> ShapeCurves:
@@ -327,6 +378,16 @@ def solve_shapes(
         win); others weigh 1. Weight 0 drops a marker from the solve (from ``sigma^2`` too);
         scaling every weight alike changes nothing (``sigma^2`` is weighted likewise). The
         residual stays unweighted, over the markers used.
+    exclusive : sequence of sequences of str, optional
+        Groups of shapes of which at most one may be non-zero in a frame, by name or shell
+        pattern (``[("jawLeft", "jawRight"), ("mouthLeft", "mouthRight")]``): shapes that
+        contradict each other, which a least-squares fit mixes to explain noise or a pose the
+        shapes lack. Solved in rounds: where a group has two or more non-zero weights in a
+        frame, all but the largest are held at 0 in that frame, and the chunks holding new
+        zeros are solved again, until no frame has two (``solver["exclusive_rounds"]``,
+        ``solver["exclusive_held"]`` the frame-shape weights held). Each round is the exact
+        optimum with the weights held so far; the whole is a heuristic, not the optimum over
+        every choice of winners.
     chunk : int
         Frames solved at once (memory); with ``smooth > 0`` each chunk also sees
         ``CONTEXT_REACHES * sqrt(smooth / ridge)`` frames either side.
@@ -345,6 +406,10 @@ def solve_shapes(
         k = int(np.flatnonzero(~off & (lo_all < 0))[0])
         raise RigError(f"sparsity (an L1 term on the weights) needs every lower bound >= 0, got {shapes.names[k]!r} "
                        f"bounded {lo_all[k]:g}:{hi_all[k]:g}")
+    groups_all = exclusive_groups(shapes.names, exclusive, lo_all, hi_all)
+    col = np.cumsum(~off) - 1  # each solved shape's column among the solved ones
+    groups = [col[g[~off[g]]] for g in groups_all]
+    groups = [g for g in groups if g.size >= 2]  # excluded shapes are 0 already
     A_all = marker_basis(rig, shapes)  # (3m, S)
     A = A_all[:, ~off]  # the shapes solved for
     pos, rate, first = _positions(rig, take)
@@ -364,17 +429,30 @@ def solve_shapes(
     W = np.empty((n_frames, S))
     rounds = []
     ctx = min(n_frames, math.ceil(CONTEXT_REACHES * math.sqrt(smooth / params["ridge"]))) if smooth > 0 else 0
-    for start in range(0, n_frames, chunk):  # a few chunks per take: each is one vectorised solve
-        stop = min(start + chunk, n_frames)
-        a, z = max(0, start - ctx), min(n_frames, stop + ctx)
-        H = ((vis[a:z] * wm) @ gram).reshape(z - a, S, S)
-        c = bw[a:z] @ A - params["sparsity"] * sigma2
-        # one BLAS thread: LAPACK's banded Cholesky (smooth > 0) is 5x faster so on an idle 2-core
-        # machine and 20x under load, where OpenBLAS's spinning threads fight other work
-        with threadpool_limits(limits=1, user_api="blas"):
-            X, r = _box_qp(H, c, sigma2 * params["ridge"], sigma2 * smooth, lo_all[~off], hi_all[~off], **_solver)
-        W[start:stop] = X[start - a : stop - a]
-        rounds.append(r)
+    spans = [(start, min(start + chunk, n_frames)) for start in range(0, n_frames, chunk)]
+    pin = np.zeros((n_frames, S), bool)  # weights held at 0 by the exclusive groups
+    new = np.ones((n_frames, S), bool)  # the first round solves every chunk
+    exclusive_rounds = -1
+    W_ctx = np.zeros((n_frames, S)) if groups else None  # the last solution of every frame, context too
+    while new.any():  # one pass without exclusive groups
+        exclusive_rounds += 1
+        for start, stop in spans:  # a few chunks per take: each is one vectorised solve
+            a, z = max(0, start - ctx), min(n_frames, stop + ctx)
+            if not new[a:z].any():
+                continue  # nothing newly held within its reach: its solution stands
+            H = ((vis[a:z] * wm) @ gram).reshape(z - a, S, S)
+            c = bw[a:z] @ A - params["sparsity"] * sigma2
+            # one BLAS thread: LAPACK's banded Cholesky (smooth > 0) is 5x faster so on an idle 2-core
+            # machine and 20x under load, where OpenBLAS's spinning threads fight other work
+            with threadpool_limits(limits=1, user_api="blas"):
+                X, r = _box_qp(H, c, sigma2 * params["ridge"], sigma2 * smooth, lo_all[~off], hi_all[~off],
+                               pin=pin[a:z], start=None if exclusive_rounds == 0 else W_ctx[a:z], **_solver)
+            W[start:stop] = X[start - a : stop - a]
+            if groups:
+                W_ctx[a:z] = np.where(np.arange(a, z)[:, None] < start, W_ctx[a:z], X)  # the next round's start
+            rounds.append(r)
+        new = _exclusive_losers(W, groups, pin) if groups else np.zeros_like(new)
+        pin |= new
     residual, n_vis = _residual(W, A, b, vis)
     W_all = np.zeros((n_frames, len(shapes.names)))
     W_all[:, ~off] = W
@@ -385,7 +463,11 @@ def solve_shapes(
         warnings.warn("the shape solve's ADMM fallback stopped before its tolerance; the weights are near, not at, "
                       "the optimum (a larger ridge or less smoothing conditions the problem better)", MimikaWarning, stacklevel=2)
     solver = {"active_set_rounds": max((r for r in rounds if r > 0), default=0), "admm": bool(admm), "converged": converged,
-              "chunks": len(rounds), "context_frames": ctx}
+              "chunks": len(spans), "context_frames": ctx}
+    if groups_all:
+        params["exclusive"] = [[shapes.names[k] for k in g] for g in groups_all]
+        solver["exclusive_rounds"] = exclusive_rounds
+        solver["exclusive_held"] = int(pin.sum())
     if off.any():
         params["exclude"] = [n for n, o in zip(shapes.names, off) if o]
     if marker_weights:
@@ -459,8 +541,11 @@ def _restricted(ab, free):
     return out
 
 
-def _box_qp(H, c, ridge, smooth, lo, hi, *, full_rounds: int = FULL_UPDATE_ROUNDS, max_rounds: int | None = None):
-    """argmin 1/2 x'Kx - c'x subject to lo <= x <= hi, K = blockdiag(H_f + ridge) + smooth L.
+def _box_qp(H, c, ridge, smooth, lo, hi, *, pin=None, start=None, full_rounds: int = FULL_UPDATE_ROUNDS,
+            max_rounds: int | None = None):
+    """argmin 1/2 x'Kx - c'x subject to lo <= x <= hi, K = blockdiag(H_f + ridge) + smooth L,
+    and x = 0 where ``pin`` (F, S) is set (lo <= 0 <= hi there). ``start`` (F, S), a solution of
+    a nearby problem, gives the first active sets (the weights at its bounds).
 
     Returns the weights and the rounds taken (-1: ADMM finished it, -2: ADMM stopped short of
     its tolerance). Without smoothing the
@@ -473,6 +558,10 @@ def _box_qp(H, c, ridge, smooth, lo, hi, *, full_rounds: int = FULL_UPDATE_ROUND
     ab = _band(H, ridge, smooth) if coupled else None
     at_lo = np.zeros((F, S), bool)
     at_hi = np.zeros((F, S), bool)
+    pin = np.zeros((F, S), bool) if pin is None else pin
+    if start is not None:
+        at_lo = ~pin & (start <= lo)
+        at_hi = ~pin & ~at_lo & (start >= hi)
     X = np.zeros((F, S))
     todo = np.ones(F, bool)  # frames to solve this round
     scale = max(float(np.abs(c).max(initial=0.0)), ridge)
@@ -480,7 +569,7 @@ def _box_qp(H, c, ridge, smooth, lo, hi, *, full_rounds: int = FULL_UPDATE_ROUND
     xtol = 1e-10  # on the weights: a free weight this close to its bound stays free
     eye = np.eye(S, dtype=bool)
     for rounds in range(max_rounds):
-        fixed = at_lo | at_hi
+        fixed = at_lo | at_hi | pin  # a pinned weight is fixed at 0, never at a bound, never released
         xf = np.where(at_lo, lo, np.where(at_hi, hi, 0.0))
         if coupled:
             rhs = np.where(fixed, xf, c - _matvec(H, xf, ridge, smooth))
@@ -502,6 +591,7 @@ def _box_qp(H, c, ridge, smooth, lo, hi, *, full_rounds: int = FULL_UPDATE_ROUND
             new_lo, new_hi = np.where(first, new_lo, at_lo), np.where(first, new_hi, at_hi)
         at_lo, at_hi = new_lo, new_hi & ~new_lo
         todo = np.ones(F, bool) if coupled else change.any(axis=1)
+    lo, hi = np.where(pin, 0.0, lo), np.where(pin, 0.0, hi)
     Z, ok = _admm(H, c, ridge, smooth, lo, hi, np.clip(X, lo, hi), g)
     return Z, (-1 if ok else -2)
 

@@ -51,7 +51,9 @@ def _solve_line(sv: dict) -> str:
             f"(ridge {_g(sv['ridge'])}, smooth {_g(sv['smooth'])}, sparsity {_g(sv['sparsity'])}, bounds {sv['bounds']}"
             + (f", {sv['excluded']} excluded at 0" if sv.get("excluded") else "")
             + (f", {sv['reweighted']} markers reweighted" if sv.get("reweighted") else "")
-            + (f", {sv['own_bounds']} with own bounds" if sv.get("own_bounds") else "") + ")")
+            + (f", {sv['own_bounds']} with own bounds" if sv.get("own_bounds") else "")
+            + (f", {sv['exclusive']} exclusive groups holding {sv['exclusive_held']} weights at 0"
+               if sv.get("exclusive") else "") + ")")
     if sv["residual_rms_mm"] is not None:
         line += (f": marker residual RMS {sv['residual_rms_mm']:.3f} mm, worst {sv['worst_mm']:.3f} mm at frame "
                  f"{sv['worst_frame']}; {sv['active_per_frame']:.1f} shapes active per frame (|w| > 0.001)")

@@ -24,7 +24,7 @@ import numpy as np
 from mimika import __version__
 from mimika.engine._checks import TYPE_NAMES, as_float, check_positive, check_regulariser, is_number, kind_name
 from mimika.engine.build import RIG_OPTION_NAMES, RIG_OPTIONS, check_rig_options, unused_six_options
-from mimika.engine.solve import DEFAULT_SOLVE_RIDGE, DEFAULT_SOLVE_SMOOTH, DEFAULT_SOLVE_SPARSITY, check_solve_options, excluded_shapes, marker_weight_vector, shape_bound_vectors
+from mimika.engine.solve import DEFAULT_SOLVE_RIDGE, DEFAULT_SOLVE_SMOOTH, DEFAULT_SOLVE_SPARSITY, check_solve_options, excluded_shapes, exclusive_groups, marker_weight_vector, shape_bound_vectors
 from mimika.engine.train import DEFAULT_TRAIN_RIDGE, MIN_TRAIN_RIDGE, NEUTRAL_TOL_MM
 from mimika.errors import JobError, MimikaError, OutputError, RenderError
 from mimika.frames import FrameRange
@@ -409,12 +409,19 @@ def _solve_options(raw: dict, where: str) -> tuple[tuple[str, float], ...]:
         k = f"{t.key('shape_bounds')}.{pat}"
         if not isinstance(pair, list) or len(pair) != 2 or not all(is_number(v) for v in pair) or not as_float(pair[0]) < as_float(pair[1]):
             raise JobError(f"{k}: expected [lo, hi] with lo < hi (numbers, -inf and inf allowed), got {_show(pair)}")
+    xg = t.get("exclusive", (list,), [], what="an array of groups of shape names or patterns "
+               "([[\"jawLeft\", \"jawRight\"]])")
+    for g in xg:
+        if not isinstance(g, list) or len(g) < 2 or any(not isinstance(x, str) or not x for x in g):
+            raise JobError(f"{t.key('exclusive')}: expected an array of groups of two or more shape names or patterns "
+                           f"([[\"jawLeft\", \"jawRight\"]]), got {_show(g)} as a group")
     opts = check_solve_options(**opts, error=JobError, key=lambda k: names.get(k, t.key(k)))
     t.done()
     out = tuple((k, float(opts[k])) for k, _ in SOLVE_DEFAULTS)
-    # exclude, marker_weights and shape_bounds only when given: other targets keep their keys
+    # exclude, marker_weights, shape_bounds and exclusive only when given: other targets keep their keys
     return (out + ((("exclude", tuple(ex)),) if ex else ()) + ((("marker_weights", tuple(mw.items())),) if mw else ())
-            + ((("shape_bounds", tuple((p, (as_float(a), as_float(b))) for p, (a, b) in sb.items())),) if sb else ()))
+            + ((("shape_bounds", tuple((p, (as_float(a), as_float(b))) for p, (a, b) in sb.items())),) if sb else ())
+            + ((("exclusive", tuple(tuple(g) for g in xg)),) if xg else ()))
 
 
 def _targets(raw, base: Path) -> tuple[TargetSpec, ...]:
@@ -803,6 +810,14 @@ def _check_solve_shapes(job: JobSpec, t: TargetSpec, i: int, mesh) -> None:
         if dict(t.solve)["sparsity"] > 0 and (lo[~off] < 0).any():
             raise JobError(f"target[{i}].solve.shape_bounds: sparsity (an L1 term on the weights) needs every lower "
                            f"bound >= 0, got {shapes.names[int(np.flatnonzero(~off & (lo < 0))[0])]!r} below 0")
+    xg = dict(t.solve).get("exclusive")
+    if xg:  # the exclusive groups name two or more shapes each, every one allowed weight 0
+        so = dict(t.solve)
+        try:
+            lo, hi = shape_bound_vectors(shapes.names, so["lower"], so["upper"], dict(sb) if sb else None, error=JobError)
+            exclusive_groups(shapes.names, [list(g) for g in xg], lo, hi, error=JobError)
+        except JobError as exc:
+            raise JobError(f"target[{i}].solve.exclusive: {exc}") from None
     mw = dict(t.solve).get("marker_weights")
     if mw:  # and the marker-weight patterns markers of the layout
         try:

@@ -353,6 +353,8 @@ def run_unit(unit: Unit, *, force: bool = False, progress: Callable[[str, int], 
         for k in ("marker_weights", "shape_bounds"):  # kept as (pattern, value) pairs in the spec, in their order
             if k in opts:
                 opts[k] = dict(opts[k])
+        if "exclusive" in opts:
+            opts["exclusive"] = [list(g) for g in opts["exclusive"]]
         curves = solve_shapes(rig, shapes, res.take, **opts)
 
     # ---- what to do
@@ -528,6 +530,7 @@ def _solve_summary(unit: Unit, curves) -> dict:
         "ridge": p["ridge"], "smooth": p["smooth"], "sparsity": p["sparsity"],
         "bounds": f"{p['lower']:g}:{p['upper']:g}", "excluded": len(p.get("exclude", ())),
         "reweighted": len(p.get("marker_weights", {})), "own_bounds": len(p.get("shape_bounds", {})),
+        **({"exclusive": len(p["exclusive"]), "exclusive_held": curves.solver["exclusive_held"]} if p.get("exclusive") else {}),
     }
 
 

@@ -139,6 +139,11 @@ def _code(args) -> int:
     (["--shape-bounds", "jawOpen=1:0"], "expected SHAPE=LO:HI with LO < HI"),
     (["--shape-bounds", "jaw_*=0:1"], "shape bounds pattern 'jaw_*' matches none of the 53 shapes"),
     (["--sparsity", "0.1", "--shape-bounds", "jawLeft=-1:1"], "needs every lower bound >= 0, got 'jawLeft' bounded -1:1"),
+    (["--exclusive", "jawLeft"], "expected two or more shape names or patterns joined by commas"),
+    (["--exclusive", "jawLeft,"], "expected two or more shape names or patterns joined by commas"),
+    (["--exclusive", "jawLeft,jawRigth"], "exclusive pattern 'jawRigth' matches none of the 53 shapes"),
+    (["--exclusive", "jawOpen,jawLeft", "--shape-bounds", "jawOpen=0.2:1"],
+     "exclusive shapes must be allowed weight 0 (the losers of a frame are held there), got 'jawOpen' bounded 0.2:1"),
 ])
 def test_bad_options_are_one_line(files, tmp_path, capsys, extra, msg):
     d, _, rig_path, _, _, take = files
@@ -275,6 +280,29 @@ def test_shape_bounds_from_the_command(files, tmp_path, capsys):
     assert_allclose(c.weights, want.weights, atol=1e-6)  # the CSV's 6 decimals
     jaw = [i for i, n in enumerate(c.names) if n.startswith("jaw") and n != "jawLeft"]
     assert c.weights[:, jaw].max() <= 0.2 and c.weights.max() <= 0.9
+
+
+def test_exclusive_groups_from_the_command(files, tmp_path, capsys):
+    """--exclusive A,B: the weights of solve_shapes(exclusive=...), and the summary says how many
+    weights the groups held at 0."""
+    d, rig, rig_path, shapes, W, take = files
+    noisy = read_take(take)
+    noisy = noisy.replace(positions=noisy.positions + np.random.default_rng(3).normal(0, 0.6, noisy.positions.shape))
+    src = write_take(noisy, tmp_path / "noisy.csv")
+    out = tmp_path / "x.csv"
+    groups = [("jawLeft", "jawRight"), ("mouthSmile_L", "mouthFrown_L", "mouthDimple_L")]
+    assert main(["solve", str(src), "--rig", str(rig_path), "--shapes", str(d / "ict.shapes.npz"), "-o", str(out),
+                 "--exclusive", "jawLeft,jawRight", "--exclusive", "mouthSmile_L, mouthFrown_L,mouthDimple_L"]) == 0
+    text = capsys.readouterr().out
+    want = solve_shapes(rig, shapes, read_take(src), exclusive=groups)
+    assert want.solver["exclusive_held"] > 0
+    assert "bounds 0:1, 2 exclusive groups)" in text
+    assert (f"exclusive groups: {want.solver['exclusive_held']} frame-shape weights held at 0 where a group mixed its "
+            f"shapes ({want.solver['exclusive_rounds']} round") in text
+    c = read_curves(out)
+    assert_allclose(c.weights, want.weights, atol=1e-6)  # the CSV's 6 decimals
+    for g in groups:
+        assert ((c.weights[:, [c.names.index(n) for n in g]] != 0).sum(axis=1) <= 1).all()
 
 
 def test_usd_blend_shapes_from_the_command(files, tmp_path, capsys):

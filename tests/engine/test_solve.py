@@ -7,6 +7,8 @@ markers drop out, chunks agree with one solve, and bad input is refused."""
 
 from __future__ import annotations
 
+import fnmatch
+
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -396,3 +398,121 @@ def test_bad_input_is_refused(ict):
         args.update(kw)
         with pytest.raises(RigError, match=msg):
             solve_shapes(**args)
+
+
+def _clashes(c, groups) -> int:
+    """(frame, group) cells where two or more of a group's shapes are non-zero."""
+    idx = [[k for k, n in enumerate(c.names) if any(fnmatch.fnmatchcase(n, p) for p in g)] for g in groups]
+    return int(sum(((c.weights[:, g] != 0).sum(axis=1) >= 2).sum() for g in idx))
+
+
+@pytest.mark.parametrize("smooth", [0.0, 1.0])
+def test_exclusive_groups_leave_one_shape_of_a_group_per_frame(ict, smooth):
+    """Noise makes the fit mix a pair of contradicting shapes; with the pair exclusive no frame
+    has two of a group, and the other weights are the optimum with the losers held at 0: the
+    KKT conditions hold on every weight but the group members at 0."""
+    rig, shapes, A = ict
+    W = _curves(60, shapes.n_shapes, seed=11)
+    P = _positions(rig, A, W, noise=0.6, seed=12)
+    groups = [("jawLeft", "jawRight"), ("mouthLeft", "mouthRight"), ("eyeLookIn_L", "eyeLookOut_L", "eyeLookUp_L")]
+    plain = solve_shapes(rig, shapes, P, smooth=smooth)
+    c = solve_shapes(rig, shapes, P, smooth=smooth, exclusive=groups)
+    assert _clashes(plain, groups) > 0 and _clashes(c, groups) == 0
+    assert c.solver["exclusive_rounds"] >= 1 and c.solver["exclusive_held"] > 0
+    assert c.parameters["exclusive"] == [list(g) for g in groups]
+    X = c.weights
+    S = A.shape[1]
+    sigma2 = np.sum(A * A) / S
+    D = np.diff(np.eye(len(X)), axis=0)
+    B = (P - rig.rest_markers).reshape(len(X), -1)
+    g = X @ (A.T @ A) - B @ A + sigma2 * (1e-3 * X + smooth * (D.T @ D) @ X)
+    member = np.isin(np.arange(S), [shapes.names.index(n) for grp in groups for n in grp])
+    held = member[None, :] & (X == 0)  # held by the groups, or at the lower bound: either may push
+    scale = np.abs(g).max() + sigma2
+    free = (X > 0) & (X < 1)
+    assert np.abs(g[free]).max() < 1e-7 * scale
+    assert g[(X <= 0) & ~held].min(initial=0) > -1e-7 * scale and g[X >= 1].max(initial=0) < 1e-7 * scale
+    # the residual grows a little: the groups take away freedom the noise used
+    assert np.sqrt(np.mean(c.residual ** 2)) >= np.sqrt(np.mean(plain.residual ** 2))
+
+
+def test_exclusive_frames_alone_equal_scipy_bvls_without_the_held_shapes(ict):
+    """Without smoothing each frame is its own problem: its weights are BVLS's on the shapes left
+    once the group members it holds at 0 are dropped."""
+    rig, shapes, A = ict
+    P = _positions(rig, A, _curves(30, shapes.n_shapes, seed=13), noise=0.5, seed=14)
+    groups = [("jawLeft", "jawRight"), ("mouthLeft", "mouthRight"), ("mouthSmile_L", "mouthFrown_L")]
+    c = solve_shapes(rig, shapes, P, smooth=0.0, exclusive=groups)
+    S = A.shape[1]
+    sigma2 = np.sum(A * A) / S
+    B = (P - rig.rest_markers).reshape(len(P), -1)
+    member = np.isin(np.arange(S), [shapes.names.index(n) for grp in groups for n in grp])
+    for f in range(len(P)):
+        keep = ~(member & (c.weights[f] == 0))
+        Aa = np.vstack([A[:, keep], np.sqrt(1e-3 * sigma2) * np.eye(keep.sum())])
+        ref = lsq_linear(Aa, np.r_[B[f], np.zeros(keep.sum())], bounds=(0, 1), method="bvls", tol=1e-12).x
+        np.testing.assert_allclose(c.weights[f, keep], ref, atol=1e-8)
+    assert _clashes(c, groups) == 0
+
+
+def test_exclusive_groups_that_never_clash_change_nothing(ict):
+    """Groups of shapes the plain solve never has non-zero together: the same weights, bit for bit,
+    and no round past the first."""
+    rig, shapes, A = ict
+    P = _positions(rig, A, _curves(40, shapes.n_shapes, seed=15), noise=0.2, seed=15)
+    plain = solve_shapes(rig, shapes, P, smooth=0.0)
+    nz = plain.weights != 0
+    apart = [(i, j) for i in range(shapes.n_shapes) for j in range(i + 1, shapes.n_shapes)
+             if nz[:, i].any() and nz[:, j].any() and not (nz[:, i] & nz[:, j]).any()]
+    assert len(apart) >= 2
+    groups = [(shapes.names[i], shapes.names[j]) for i, j in apart[:2]]
+    c = solve_shapes(rig, shapes, P, smooth=0.0, exclusive=groups)
+    np.testing.assert_array_equal(c.weights, plain.weights)
+    assert c.solver["exclusive_rounds"] == 0 and c.solver["exclusive_held"] == 0
+
+
+def test_exclusive_groups_with_chunks_signed_and_excluded_shapes(ict):
+    rig, shapes, A = ict
+    P = _positions(rig, A, _curves(90, shapes.n_shapes, seed=16), noise=0.6, seed=17)
+    groups = [("jawLeft", "jawRight"), ("mouthLeft", "mouthRight", "mouthPucker")]
+    c = solve_shapes(rig, shapes, P, smooth=1.0, chunk=25, exclusive=groups,
+                     shape_bounds={"mouthLeft": (-1, 1)}, exclude=["jawRight"])
+    assert c.solver["chunks"] == 4 and _clashes(c, groups) == 0
+    assert (c.weights[:, shapes.names.index("jawRight")] == 0).all()
+    assert c.parameters["exclusive"] == [["jawLeft", "jawRight"], ["mouthLeft", "mouthPucker", "mouthRight"]]
+    # the same groups given twice over by patterns are the same groups
+    again = solve_shapes(rig, shapes, P, smooth=1.0, chunk=25, exclusive=[("jaw[LR]*",), ("mouthLeft", "mouthPuck*", "mouth*ight")],
+                         shape_bounds={"mouthLeft": (-1, 1)}, exclude=["jawRight"])
+    np.testing.assert_array_equal(again.weights, c.weights)
+
+
+def test_bad_exclusive_groups_are_refused(ict):
+    rig, shapes, A = ict
+    P = rig.rest_markers[None]
+    cases = [
+        ("jawLeft,jawRight", "exclusive must be a list of groups of shape names, got 'jawLeft,jawRight'"),
+        (["jawLeft", "jawRight"], "an exclusive group must be a list of shape names or patterns, got 'jawLeft'"),
+        ([("jawLeft", 3)], "an exclusive group must be a list of shape names or patterns"),
+        ([("jawLeft", "jawRigth")], "exclusive pattern 'jawRigth' matches none of the 53 shapes"),
+        ([("jawLeft", "jawL*")], r"an exclusive group needs two or more shapes, got \['jawLeft', 'jawL\*'\] naming only 'jawLeft'"),
+    ]
+    for groups, msg in cases:
+        with pytest.raises(RigError, match=msg):
+            solve_shapes(rig, shapes, P, exclusive=groups)
+    with pytest.raises(RigError, match="exclusive shapes must be allowed weight 0 .*, got 'jawOpen' bounded 0.1:1"):
+        solve_shapes(rig, shapes, P, exclusive=[("jawOpen", "mouthClose")], shape_bounds={"jawOpen": (0.1, 1)})
+
+
+def test_the_largest_weight_of_a_clash_wins():
+    from mimika.engine.solve import _exclusive_losers
+
+    W = np.array([[0.5, 0.2, 0.0, 0.1],    # a clash of 0 and 1 (0 wins); 3 is in no group
+                  [0.0, 0.3, 0.0, 0.9],    # one non-zero member: no clash
+                  [-0.6, 0.4, 0.1, 0.0],   # signed: |-0.6| wins over 0.4 and 0.1
+                  [0.2, 0.2, 0.0, 0.0]])   # a tie: the first wins
+    groups = [np.array([0, 1, 2])]
+    lose = _exclusive_losers(W, groups, np.zeros(W.shape, bool))
+    np.testing.assert_array_equal(lose, [[0, 1, 0, 0], [0, 0, 0, 0], [0, 1, 1, 0], [0, 1, 0, 0]])
+    held = np.zeros(W.shape, bool)
+    held[0, 1] = True
+    assert not _exclusive_losers(W, groups, held)[0, 1]  # only new ones are returned
