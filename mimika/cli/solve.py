@@ -23,7 +23,7 @@ from mimika._atomic import check_not_input, check_output_path
 from mimika.cli.common import add_rig_mesh_options, head_motion, note_head_transforms_beside, read_rig_mesh, warn_if_not_in_rig_space
 from mimika.cli.export_usd import load_motion
 from mimika.engine.rig import Rig
-from mimika.engine.solve import ACTIVE_WEIGHT, DEFAULT_SOLVE_RIDGE, DEFAULT_SOLVE_SMOOTH, DEFAULT_SOLVE_SPARSITY, excluded_shapes, exclusive_groups, marker_weight_vector, shape_bound_vectors, solve_shapes
+from mimika.engine.solve import ACTIVE_WEIGHT, DEFAULT_SOLVE_RIDGE, DEFAULT_SOLVE_SMOOTH, DEFAULT_SOLVE_SPARSITY, excluded_shapes, exclusive_groups, marker_weight_vector, settings_text, shape_bound_vectors, solve_shapes
 from mimika.errors import RigError
 from mimika.io.curves import check_curve_names, write_curves
 from mimika.io.layout import read_layout
@@ -186,15 +186,12 @@ def run(args) -> int:
 def _summary(curves, seconds: float, out: Path, usd, no_pose: int = 0) -> None:
     st = curves.stats()
     n = st["solved_frames"]
-    print(f"solved {n} of {curves.n_frames} frames onto {len(curves.names)} shapes in {seconds:.2f} s "
-          f"(ridge {curves.parameters['ridge']:g}, smooth {curves.parameters['smooth']:g}, sparsity "
-          f"{curves.parameters['sparsity']:g}, bounds {curves.parameters['lower']:g}:{curves.parameters['upper']:g}"
-          + (f", {len(curves.parameters['exclude'])} excluded at 0" if curves.parameters.get("exclude") else "")
-          + (f", {len(curves.parameters['marker_weights'])} markers reweighted" if curves.parameters.get("marker_weights") else "")
-          + (f", {len(curves.parameters['shape_bounds'])} with own bounds" if curves.parameters.get("shape_bounds") else "")
-          + (f", {len(curves.parameters['exclusive'])} exclusive groups" if curves.parameters.get("exclusive") else "")
-          + ")")
-    if curves.parameters.get("exclusive"):
+    p = curves.parameters
+    settings = settings_text(p["ridge"], p["smooth"], p["sparsity"], f"{p['lower']:g}:{p['upper']:g}",
+                             excluded=len(p.get("exclude", ())), reweighted=len(p.get("marker_weights", {})),
+                             own_bounds=len(p.get("shape_bounds", {})), exclusive=len(p.get("exclusive", ())))
+    print(f"solved {n} of {curves.n_frames} frames onto {len(curves.names)} shapes in {seconds:.2f} s ({settings})")
+    if p.get("exclusive"):
         held, rounds = curves.solver["exclusive_held"], curves.solver["exclusive_rounds"]
         print(f"exclusive groups: {held} frame-shape weights held at 0 where a group mixed its shapes "
               f"({rounds} round{'s' * (rounds != 1)} after the first solve)")

@@ -56,7 +56,7 @@ from mimika.errors import MimikaWarning, RigError
 __all__ = [
     "DEFAULT_SOLVE_RIDGE", "DEFAULT_SOLVE_SMOOTH", "DEFAULT_SOLVE_SPARSITY", "ShapeCurves",
     "check_solve_options", "excluded_shapes", "exclusive_groups", "marker_basis", "marker_weight_vector",
-    "shape_bound_vectors", "shape_points", "solve_shapes",
+    "settings_text", "shape_bound_vectors", "shape_points", "solve_shapes",
 ]
 
 #: Dimensionless ridge toward 0 (module docstring): small, so an expression the markers show is
@@ -152,6 +152,19 @@ class ShapeCurves:
         return {"solved_frames": int(ok.sum()), "residual_rms_mm": float(np.sqrt(np.mean(r ** 2))),
                 "worst_mm": float(r[worst]), "worst_frame": int(self.first_frame + np.flatnonzero(ok)[worst]),
                 "active_per_frame": float((w > ACTIVE_WEIGHT).sum(axis=1).mean()), "peak": w.max(axis=0)}
+
+
+def settings_text(ridge: float, smooth: float, sparsity: float, bounds: str, *, excluded: int = 0,
+                  reweighted: int = 0, own_bounds: int = 0, exclusive: int = 0, held: int | None = None) -> str:
+    """A solve's options in one line, as ``mimika solve`` and a job's report print them:
+    ``ridge 0.001, smooth 1, sparsity 0, bounds 0:1[, N excluded at 0][, N markers reweighted]
+    [, N with own bounds][, N exclusive groups[ holding K weights at 0]]``."""
+    return (f"ridge {ridge:g}, smooth {smooth:g}, sparsity {sparsity:g}, bounds {bounds}"
+            + (f", {excluded} excluded at 0" if excluded else "")
+            + (f", {reweighted} markers reweighted" if reweighted else "")
+            + (f", {own_bounds} with own bounds" if own_bounds else "")
+            + (f", {exclusive} exclusive groups" if exclusive else "")
+            + (f" holding {held} weights at 0" if exclusive and held is not None else ""))
 
 
 def marker_basis(rig: Rig, shapes: ExampleShapes) -> np.ndarray:

@@ -14,6 +14,7 @@ import html
 from pathlib import Path
 
 from mimika._atomic import atomic_open
+from mimika.engine.solve import settings_text
 from mimika.job.manifest import MANIFEST_NAME, read_manifest
 from mimika.job.spec import JobSpec, job_units
 from mimika.job.unit import PLOTS, REPORT_DIR, UnitResult
@@ -47,13 +48,11 @@ def _solve_line(sv: dict) -> str:
     """The unit's solve onto its target's shapes (docs/solve.md), in one line."""
     if "skipped" in sv:
         return f"not solved: {sv['skipped']} (the curves and the blend-shape USD are made for targets with shapes)"
+    settings = settings_text(sv["ridge"], sv["smooth"], sv["sparsity"], sv["bounds"], excluded=sv.get("excluded", 0),
+                             reweighted=sv.get("reweighted", 0), own_bounds=sv.get("own_bounds", 0),
+                             exclusive=sv.get("exclusive", 0), held=sv.get("exclusive_held"))
     line = (f"solved {sv['solved_frames']} of {sv['frames']} frames onto {sv['shapes']} shapes of `{sv['shapes_file']}` "
-            f"(ridge {_g(sv['ridge'])}, smooth {_g(sv['smooth'])}, sparsity {_g(sv['sparsity'])}, bounds {sv['bounds']}"
-            + (f", {sv['excluded']} excluded at 0" if sv.get("excluded") else "")
-            + (f", {sv['reweighted']} markers reweighted" if sv.get("reweighted") else "")
-            + (f", {sv['own_bounds']} with own bounds" if sv.get("own_bounds") else "")
-            + (f", {sv['exclusive']} exclusive groups holding {sv['exclusive_held']} weights at 0"
-               if sv.get("exclusive") else "") + ")")
+            f"({settings})")
     if sv["residual_rms_mm"] is not None:
         line += (f": marker residual RMS {sv['residual_rms_mm']:.3f} mm, worst {sv['worst_mm']:.3f} mm at frame "
                  f"{sv['worst_frame']}; {sv['active_per_frame']:.1f} shapes active per frame (|w| > 0.001)")
