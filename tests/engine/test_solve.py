@@ -516,3 +516,16 @@ def test_the_largest_weight_of_a_clash_wins():
     held = np.zeros(W.shape, bool)
     held[0, 1] = True
     assert not _exclusive_losers(W, groups, held)[0, 1]  # only new ones are returned
+
+
+@pytest.mark.parametrize("smooth", [0.0, 1.0])
+def test_exclusive_groups_reach_the_same_weights_through_the_admm_fallback(ict, smooth):
+    """The held weights stay 0 in ADMM too (forced here): the same clash-free weights."""
+    rig, shapes, A = ict
+    P = _positions(rig, A, _curves(20, shapes.n_shapes, seed=18), noise=0.6, seed=19)
+    groups = [("jawLeft", "jawRight"), ("mouthLeft", "mouthRight")]
+    ref = solve_shapes(rig, shapes, P, ridge=1e-2, smooth=smooth, exclusive=groups)
+    got = solve_shapes(rig, shapes, P, ridge=1e-2, smooth=smooth, exclusive=groups, _solver={"max_rounds": 2})
+    assert got.solver["admm"] and ref.solver["exclusive_held"] > 0
+    np.testing.assert_allclose(got.weights, ref.weights, atol=1e-6)
+    assert _clashes(got, groups) == 0
