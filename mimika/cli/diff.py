@@ -1,5 +1,6 @@
-"""``mimika diff REF OUT``: compare frame sequences (PNG/EXR), or point caches (.npy/.npz) and USD
-exports (skinned by UsdSkel) with ``--geometry``.
+"""``mimika diff REF OUT``: compare frame sequences (PNG/EXR), point caches (.npy/.npz) and USD
+exports (skinned by UsdSkel) with ``--geometry``, marker takes (.c3d/.csv/.trc) and shape curves
+(a solve's .csv).
 
 Exit status 0 within tolerance, 1 not, 2 bad input (missing frames, a size mismatch, ...).
 """
@@ -15,13 +16,17 @@ import numpy as np
 
 from mimika._atomic import atomic_open, check_not_input
 from mimika.errors import OutputError, RenderError
+from mimika.io.curves import FIXED_COLUMNS, read_curves
+from mimika.io.takes import read_take
 from mimika.io.usd import SUFFIXES as USD_SUFFIXES
 from mimika.io.usd import skinned_points
 from mimika.render.diff import (
     DEFAULT_MAX_FRACTION,
     HAVE_FLIP,
+    compare_curves,
     compare_points,
     compare_sequences,
+    compare_takes,
     load_point_cache,
 )
 
@@ -47,11 +52,14 @@ def parse_fraction(text: str) -> float:
 
 
 def register(sub) -> None:
-    p = sub.add_parser("diff", help="compare two frame sequences, point caches or USD exports (exit 0 same, 1 differ, 2 bad input)",
+    p = sub.add_parser("diff", help="compare two frame sequences, point caches, USD exports, marker takes or shape curves "
+                       "(exit 0 same, 1 differ, 2 bad input)",
                        description="Compare REF and OUT: images (files or folders of numbered .png/.exr frames "
                        "matched by frame number; an EXR's RGBA, and with --depth and --normals its Z and N) or, with --geometry, "
                        "point caches (.npy/.npz of (F, n, 3), mm) and USD exports (.usd .usda .usdc .usdz: the mesh as "
-                       "UsdSkel skins it, or its point cache, in mm), frame by frame.")
+                       "UsdSkel skins it, or its point cache, in mm), frame by frame. Two marker takes (.c3d .trc .csv) "
+                       "are compared marker by label (mm), two solves' curves (.csv) shape by name (weight units), "
+                       "frame by frame number, without --geometry.")
     p.add_argument("ref", help="the reference: a frame file or a folder of numbered frames (or, with --geometry, a point "
                    "cache or USD export)")
     p.add_argument("out", help="what is compared with it, of the same kind")
@@ -72,7 +80,8 @@ def register(sub) -> None:
     p.add_argument("--report", help="write a JSON report here")
     p.add_argument("--geometry", action="store_true",
                    help="compare point caches (.npy/.npz) or USD exports instead of images; two USD files must hold the same time codes")
-    p.add_argument("--tolerance", type=float, default=None, help="--geometry: largest point distance in mm (default 0.001)")
+    p.add_argument("--tolerance", type=float, default=None, help="--geometry and takes: largest point or marker distance "
+                   "in mm; curves: largest weight difference (default 0.001)")
     p.add_argument("--verbose", action="store_true", help="images: a line for every frame; by default only failing frames "
                    "get one, then the summary (with the worst frame); not with --geometry (one summary line)")
     p.add_argument("--quiet", action="store_true", help="print nothing but errors")
@@ -107,6 +116,32 @@ def _compare_geometry(ref, out, tolerance: float):
     return compare_points(a, b, tolerance=tolerance, frames=ta if ta is not None else tb, names=(ref, out))
 
 
+_TAKE_SUFFIXES = (".c3d", ".trc", ".csv")
+_KIND = {"take": "marker take", "curves": "curves file"}
+
+
+def _data_kind(path) -> str | None:
+    """``"take"``, ``"curves"`` (a solve's CSV: its header ends Residual_mm,Markers) or None."""
+    p = Path(path)
+    if p.suffix.lower() not in _TAKE_SUFFIXES or p.is_dir():
+        return None
+    if p.suffix.lower() == ".csv" and p.is_file():
+        with open(p, encoding="utf-8-sig", errors="replace") as fh:
+            head = [c.strip() for c in fh.readline().split(",")]
+        if tuple(head[-2:]) == FIXED_COLUMNS[2:]:
+            return "curves"
+    return "take"
+
+
+def _compare_data(kind: str, ref, out, tolerance: float):
+    """(GeometryDiff, the names its points index, their unit) of two takes or two curves files."""
+    if kind == "take":
+        a, b = read_take(ref), read_take(out)
+        return compare_takes(a, b, tolerance=tolerance, names=(ref, out)), a.labels, "markers"
+    a, b = read_curves(ref), read_curves(out)
+    return compare_curves(a, b, tolerance=tolerance, names=(ref, out)), a.names, "shapes"
+
+
 def _frame_line(f) -> str:
     """One frame's line: max, share over, RMSE, PSNR, shift (1/255 units), FLIP, data passes, heat map."""
     tag = "ok  " if f.passed else "FAIL"
@@ -122,12 +157,22 @@ def _frame_line(f) -> str:
 def run(args) -> int:
     image_opts = {"--threshold": args.threshold, "--max-fraction": args.max_fraction, "--heatmaps": args.heatmaps, "--ext": args.ext,
                   "--depth": args.depth, "--normals": args.normals, "--max-shift": args.max_shift}
-    if args.geometry:
+    kinds = (_data_kind(args.ref), _data_kind(args.out))
+    if kinds[0] != kinds[1] and None not in kinds:
+        raise RenderError(f"expected two files of one kind, got a {_KIND[kinds[0]]} ({args.ref}) and a {_KIND[kinds[1]]} "
+                          f"({args.out})")
+    data_kind = kinds[0] if kinds[0] == kinds[1] else None
+    if data_kind is None and any(kinds):
+        k = 0 if kinds[0] else 1
+        raise RenderError(f"expected two marker takes or two curves files, got a {_KIND[kinds[k]]} "
+                          f"({(args.ref, args.out)[k]}) beside {(args.out, args.ref)[k]}")
+    if args.geometry or data_kind:
         given = [k for k, v in image_opts.items() if v is not None]
+        what = f"two {_KIND[data_kind]}s compare" if data_kind else "--geometry compares point caches"
         if given:
-            raise RenderError(f"{', '.join(given)} compare images; --geometry compares point caches (--tolerance): drop one")
+            raise RenderError(f"{', '.join(given)} compare images; {what} with --tolerance: drop one")
         if args.verbose:  # it would be ignored: --geometry has no per-frame lines
-            raise RenderError("--verbose prints a line per image frame; --geometry prints one summary line (--report "
+            raise RenderError(f"--verbose prints a line per image frame; {what} in one summary line (--report "
                               "writes every frame's distance): drop --verbose")
         args.tolerance = 1e-3 if args.tolerance is None else args.tolerance
     else:
@@ -148,7 +193,25 @@ def run(args) -> int:
         if Path(args.heatmaps).exists() and not Path(args.heatmaps).is_dir():
             raise OutputError(f"--heatmaps must be a folder, got the file {args.heatmaps!r}")
         # each heat map is checked against the compared files by compare_sequences, before the first is written
-    if args.geometry:
+    if data_kind:
+        g, names, what = _compare_data(data_kind, args.ref, args.out, args.tolerance)
+        data = g.as_dict()
+        for f in data["frames"]:
+            f["worst"] = names[f["worst_point"]]
+        if not args.quiet:
+            unit = " mm" if data_kind == "take" else ""
+            dmax = data["max_distance"]
+            worst = max(data["frames"], key=lambda f: f["max_distance"])
+            at = f" ({worst['worst']}, frame {worst['frame']})" if dmax > 0 else ""
+            bad = list(g.failed())
+            nan = sum(1 for m in g.nan_mismatch if m)
+            print(f"{'PASS' if g.passed else 'FAIL'}: {len(g.max_distance)} frames x {len(names)} {what}, largest "
+                  f"{'marker distance' if data_kind == 'take' else 'weight difference'} {dmax:.3g}{unit}{at} (tolerance "
+                  f"{g.tolerance:g}{unit}), {len(bad)} frames over"
+                  + (f" or {'missing' if data_kind == 'take' else 'unsolved'} in one only ({nan})" if nan else "")
+                  + f"{': ' + str(bad[:10]) + (' ...' if len(bad) > 10 else '') if bad else ''}")
+        passed = g.passed
+    elif args.geometry:
         g = _compare_geometry(args.ref, args.out, args.tolerance)
         data = g.as_dict()
         if not args.quiet:

@@ -6,7 +6,8 @@ overlays, and the frame-diff engine behind ``mimika diff``.
 
 from mimika.render.camera import Camera, frame_bounds, parse_camera
 from mimika.render.context import check_gl, create_context, is_software, shader_source
-from mimika.render.diff import DiffReport, FrameDiff, compare_images, compare_point_caches, compare_points, compare_sequences
+from mimika.render.diff import (DiffReport, FrameDiff, compare_curves, compare_images, compare_point_caches, compare_points,
+                                compare_sequences, compare_takes)
 from mimika.render.images import linear_to_srgb, read_exr, read_image, read_png, srgb_to_linear, write_exr, write_png
 from mimika.render.lights import read_lights, scale_lights
 from mimika.render.normals import VertexNormals
@@ -18,6 +19,8 @@ __all__ = [
     "compare_images",
     "compare_point_caches",
     "compare_points",
+    "compare_takes",
+    "compare_curves",
     "DiffReport",
     "FrameDiff",
     "Camera",

@@ -1,4 +1,5 @@
-"""The frame-diff engine behind ``mimika diff``: compare rendered frames or point caches.
+"""The frame-diff engine behind ``mimika diff``: compare rendered frames, point caches, marker
+takes and shape curves.
 
 Images are compared per pixel as the largest absolute difference over the RGBA channels, in
 [0, 1] units for PNG (8-bit values / 255) and in linear scene units for EXR (its RGBA; its Z
@@ -43,6 +44,8 @@ __all__ = [
     "compare_sequences",
     "compare_point_caches",
     "compare_points",
+    "compare_takes",
+    "compare_curves",
     "load_point_cache",
 ]
 
@@ -479,6 +482,11 @@ def compare_points(a, b, *, tolerance: float = 1e-3, frames=None, names=("REF", 
     for x in (a, b):
         if x.ndim != 3 or x.shape[2] != 3:
             raise RenderError(f"points must be (F, n, 3), got {x.shape}")
+    return _compare_rows(a, b, tolerance, frames, names)
+
+
+def _compare_rows(a: np.ndarray, b: np.ndarray, tolerance: float, frames, names) -> GeometryDiff:
+    """:func:`compare_points` on (F, n, d) arrays: the Euclidean distance over the last axis."""
     if a.shape != b.shape:
         what = "frames" if a.shape[0] != b.shape[0] else "points per frame"
         k = 0 if a.shape[0] != b.shape[0] else 1
@@ -500,3 +508,46 @@ def compare_points(a, b, *, tolerance: float = 1e-3, frames=None, names=("REF", 
                         nan_mismatch=tuple(int(x) for x in mism), passed=ok,
                         frames=None if frames is None else tuple(float(t) for t in frames),
                         worst_point=tuple(int(x) for x in worst))
+
+
+def _same_frames(a, b, names, what: str) -> None:
+    """Refuse two records whose frames differ (numbers or rate), naming both."""
+    fa, fb = (a.first_frame, a.first_frame + a.n_frames - 1), (b.first_frame, b.first_frame + b.n_frames - 1)
+    if fa != fb:
+        raise RenderError(f"the {what} hold other frames: {names[0]} has {fa[0]}..{fa[1]}, {names[1]} {fb[0]}..{fb[1]}")
+    if a.rate != b.rate:
+        def hz(r):
+            return "no rate" if r is None else f"{r:g} Hz"
+        raise RenderError(f"the {what} have other rates: {names[0]} {hz(a.rate)}, {names[1]} {hz(b.rate)}")
+
+
+def _same_names(ka, kb, names, what: str) -> np.ndarray:
+    """Where each of ``ka``'s names stands in ``kb`` (the same set required, in any order)."""
+    extra_a, extra_b = sorted(set(ka) - set(kb)), sorted(set(kb) - set(ka))
+    if extra_a or extra_b:
+        def few(x):
+            return ", ".join(x[:5]) + (f" and {len(x) - 5} more" if len(x) > 5 else "")
+        raise RenderError(f"the {what} differ: " + "; ".join(
+            f"only {n} has {few(x)}" for n, x in ((names[0], extra_a), (names[1], extra_b)) if x))
+    where = {k: i for i, k in enumerate(kb)}
+    return np.array([where[k] for k in ka], dtype=np.int64)
+
+
+def compare_takes(a, b, *, tolerance: float = 1e-3, names=("REF", "OUT")) -> GeometryDiff:
+    """Compare two marker takes (:class:`~mimika.engine.Take`), marker by label and frame by
+    frame number: per frame the largest marker distance in mm; a sample missing in one take and
+    not the other fails its frame. Other labels, frame numbers or rates are bad input
+    (:class:`RenderError`). ``worst_point`` indexes ``a.labels``."""
+    _same_frames(a, b, names, "takes")
+    order = _same_names(a.labels, b.labels, names, "marker labels")
+    return _compare_rows(a.positions, b.positions[:, order], tolerance, a.frames, names)
+
+
+def compare_curves(a, b, *, tolerance: float = 1e-3, names=("REF", "OUT")) -> GeometryDiff:
+    """Compare two solves' weight curves (:class:`~mimika.engine.solve.ShapeCurves`), shape by
+    name and frame by number: per frame the largest weight difference; a frame solved in one and
+    not the other fails. Other shapes or frames are bad input. ``worst_point`` indexes ``a.names``."""
+    _same_frames(a, b, names, "curves")
+    order = _same_names(a.names, b.names, names, "shape names")
+    return _compare_rows(a.weights[:, :, None], b.weights[:, order, None], tolerance, a.frames, names)
+

@@ -199,3 +199,73 @@ def test_the_summary_names_a_failing_frame_as_the_worst_and_says_nan_mismatches(
     np.save(tmp_path / "e.npy", np.zeros((0, 4, 3)))
     assert main(["diff", "--geometry", str(tmp_path / "e.npy"), str(tmp_path / "e.npy")]) == 2
     assert "expected points to compare, got 0 frames of 4 points" in capsys.readouterr().err
+
+
+def test_marker_takes_compare_by_label_and_frame_number(tmp_path, animface_dir, capsys):
+    """Two takes, C3D and CSV, the CSV's markers in another order: within the tolerance; a marker
+    moved 0.05 mm in one frame fails that frame and is named; a gap in one take only fails its
+    frame; other labels or frames are bad input."""
+    from mimika.io import read_take, write_take
+
+    src = read_take(animface_dir / "Jaw.c3d")
+    take = src.replace(positions=src.positions[:200], residuals=None)
+    ref = write_take(take, tmp_path / "ref.c3d")
+    order = list(range(take.n_markers))[::-1]
+    flipped = take.replace(labels=tuple(take.labels[i] for i in order), positions=take.positions[:, order])
+    write_take(flipped, tmp_path / "out.csv")
+    assert main(["diff", str(ref), str(tmp_path / "out.csv")]) == 0
+    assert capsys.readouterr().out.startswith("PASS: 200 frames x 41 markers, largest marker distance")
+    pos = np.array(take.positions)
+    k = take.index("Chin")
+    pos[50, k, 1] += 0.05
+    pos[120, 3] = np.nan
+    write_take(take.replace(positions=pos), tmp_path / "moved.c3d")
+    rep = tmp_path / "r.json"
+    assert main(["diff", str(ref), str(tmp_path / "moved.c3d"), "--tolerance", "0.01", "--report", str(rep)]) == 1
+    line = capsys.readouterr().out.strip()
+    assert line.startswith("FAIL: 200 frames x 41 markers, largest marker distance 0.05 mm (Chin, frame 51) (tolerance "
+                           "0.01 mm), 2 frames over or missing in one only (1): [51, 121]")
+    frames = json.loads(rep.read_text())["frames"]
+    assert frames[50]["worst"] == "Chin" and frames[120]["nan_mismatch"] == 1
+    # bad input: other labels, other frames, a take beside a curves file
+    write_take(take.replace(labels=("Kinn",) + take.labels[1:]), tmp_path / "renamed.c3d")
+    assert main(["diff", str(ref), str(tmp_path / "renamed.c3d")]) == 2
+    assert f"the marker labels differ: only {ref} has {take.labels[0]}; only {tmp_path / 'renamed.c3d'} has Kinn" in \
+        capsys.readouterr().err
+    write_take(take.replace(first_frame=11), tmp_path / "later.c3d")
+    assert main(["diff", str(ref), str(tmp_path / "later.c3d")]) == 2
+    assert "the takes hold other frames: " in capsys.readouterr().err
+    assert main(["diff", str(ref), str(tmp_path / "out.csv"), "--max-fraction", "0.1"]) == 2
+    assert "--max-fraction compare images; two marker takes compare with --tolerance: drop one" in capsys.readouterr().err
+
+
+def test_shape_curves_compare_by_name_and_frame_number(tmp_path, capsys):
+    from mimika.engine.solve import ShapeCurves
+    from mimika.io.curves import write_curves
+
+    rng = np.random.default_rng(5)
+    names = ("jawOpen", "jawLeft", "mouthSmile_L")
+    W = rng.uniform(0, 1, (40, 3))
+    a = ShapeCurves(names, W, rng.uniform(0, 1, 40), np.full(40, 41), 60.0, 7)
+    write_curves(a, tmp_path / "a.curves.csv")
+    order = [2, 0, 1]
+    write_curves(ShapeCurves(tuple(names[i] for i in order), W[:, order], a.residual, a.visible, 60.0, 7), tmp_path / "b.curves.csv")
+    assert main(["diff", str(tmp_path / "a.curves.csv"), str(tmp_path / "b.curves.csv")]) == 0
+    assert capsys.readouterr().out.strip() == ("PASS: 40 frames x 3 shapes, largest weight difference 0 (tolerance 0.001), "
+                                               "0 frames over")
+    W2 = W.copy()
+    W2[9, 1] += 0.002
+    W2[30] = np.nan  # unsolved in one only
+    r2 = a.residual.copy()
+    r2[30] = np.nan
+    write_curves(ShapeCurves(names, W2, r2, a.visible, 60.0, 7), tmp_path / "c.curves.csv")
+    assert main(["diff", str(tmp_path / "a.curves.csv"), str(tmp_path / "c.curves.csv")]) == 1
+    assert capsys.readouterr().out.strip() == (
+        "FAIL: 40 frames x 3 shapes, largest weight difference 0.002 (jawLeft, frame 16) (tolerance 0.001), 2 frames "
+        "over or unsolved in one only (1): [16, 37]")
+    assert main(["diff", str(tmp_path / "a.curves.csv"), str(tmp_path / "c.curves.csv"), "--tolerance", "0.01"]) == 1
+    assert "1 frames over or unsolved in one only (1): [37]" in capsys.readouterr().out
+    write_curves(ShapeCurves(("jawOpen", "jawRight", "mouthSmile_L"), W, a.residual, a.visible, 60.0, 7),
+                 tmp_path / "d.curves.csv")
+    assert main(["diff", str(tmp_path / "a.curves.csv"), str(tmp_path / "d.curves.csv")]) == 2
+    assert "the shape names differ: only" in capsys.readouterr().err

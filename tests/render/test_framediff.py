@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from mimika.errors import RenderError
 from mimika.render.diff import compare_images, compare_point_caches, compare_sequences, heatmap
@@ -150,3 +152,33 @@ def test_bad_thresholds_name_the_bad_one(tmp_path):
         compare_sequences(tmp_path, tmp_path, max_fraction=2.0)
     with pytest.raises(RenderError, match=r"^threshold must be >= 0, got -1$"):
         compare_sequences(tmp_path, tmp_path, threshold=-1)
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**16), d=st.floats(1e-6, 100.0), data=st.data())
+def test_takes_compare_by_label_whatever_the_column_order(seed, d, data):
+    """A take against itself with its markers in another order: every distance 0; one sample moved
+    by d: that frame's distance is d, at that marker; a sample missing in one take only fails its
+    frame."""
+    from mimika.engine.records import Take
+    from mimika.render.diff import compare_takes
+
+    rng = np.random.default_rng(seed)
+    F, m = data.draw(st.integers(1, 30)), data.draw(st.integers(1, 12))
+    pos = rng.normal(0, 50, (F, m, 3))
+    a = Take(tuple(f"m{i}" for i in range(m)), pos, 60.0, first_frame=5)
+    perm = rng.permutation(m)
+    b = Take(tuple(a.labels[i] for i in perm), pos[:, perm], 60.0, first_frame=5)
+    same = compare_takes(a, b, tolerance=0.0)
+    assert same.passed and max(same.max_distance) == 0.0
+    f, k = data.draw(st.integers(0, F - 1)), data.draw(st.integers(0, m - 1))
+    moved = pos.copy()
+    u = rng.normal(size=3)
+    moved[f, k] += d * u / np.linalg.norm(u)
+    g = compare_takes(a, Take(a.labels, moved, 60.0, first_frame=5), tolerance=d / 2)
+    np.testing.assert_allclose(g.max_distance[f], d, rtol=1e-9, atol=1e-9)
+    assert g.worst_point[f] == k and g.failed() == (5 + f,)
+    gap = pos.copy()
+    gap[f, k] = np.nan
+    h = compare_takes(a, Take(a.labels, gap, 60.0, first_frame=5))
+    assert not h.passed and h.nan_mismatch[f] == 1 and h.failed() == (5 + f,)
