@@ -179,9 +179,11 @@ def read_motive_csv(path: str | os.PathLike, *, units: str | None = None) -> Tak
     axes = [c.strip() for c in head[frame_row]]
     if len(axes) < 2 or not axes[1].lower().startswith("time"):
         raise fail(p, f"line {frame_row + 1}: expected 'Frame,Time (Seconds),...', got {lines[frame_row][:60]!r}")
-    while axes and not axes[-1]:
-        axes.pop()  # Motive pads rows with trailing commas
     between = [row for row in head[1:frame_row] if any(c.strip() for c in row)]
+    # The header's width: its last named cell in any header row. Motive pads rows with trailing
+    # commas, and a last column of Mean Marker Error or Marker Quality has no axis in the Frame row.
+    ncols = max(max((j + 1 for j, c in enumerate(row) if c.strip()), default=0) for row in [*between, axes])
+    axes = (axes + [""] * ncols)[:ncols]
     if len(between) < 2:
         raise fail(p, f"expected the Type, Name and ID rows and a Position/Rotation row above line {frame_row + 1}, "
                       f"got {len(between)} rows")
@@ -195,7 +197,6 @@ def read_motive_csv(path: str | os.PathLike, *, units: str | None = None) -> Tak
         body.pop()
     if not body:
         raise fail(p, "expected at least one row of marker data, got none")
-    ncols = len(axes)
     width = np.fromiter((ln.count(",") + 1 for ln in body), dtype=np.int64, count=len(body))
     short = np.flatnonzero(width < ncols)
     if short.size:

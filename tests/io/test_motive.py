@@ -151,6 +151,23 @@ def test_padded_rows_lf_and_a_byte_order_mark(jaw, tmp_path):
     np.testing.assert_allclose(read_take(path).positions, jaw.positions, rtol=0, atol=5.01e-4)
 
 
+def test_a_last_column_without_an_axis_is_part_of_the_header(jaw, tmp_path):
+    """A rigid body's Mean Marker Error (or a Marker Quality) as the last column has no axis in the
+    Frame row, only its trailing comma: the data rows fill it, and they are not too long."""
+    path = tmp_path / "last.csv"
+    motive_export(jaw, path, others=False, eol="\n")
+    ln = lines_of(path)  # 3-5 Type/Name/ID, 6 components, 7 Frame
+    for k, cell in ((2, "Rigid Body"), (3, "Head"), (4, "2"), (5, "Mean Marker Error"), (6, "")):
+        ln[k] += "," + cell
+    ln[7:] = [row + ",0.000400" for row in ln[7:]]
+    path.write_text("\n".join(ln) + "\n")
+    np.testing.assert_allclose(read_take(path).positions, jaw.positions, rtol=0, atol=5.01e-4)
+    ln[9] += ",0.5"  # a cell past the header is still refused
+    path.write_text("\n".join(ln) + "\n")
+    with pytest.raises(TakeFormatError, match=r"line 10: expected 126 cells like the Frame row, got 127"):
+        read_take(path)
+
+
 def test_rate_falls_back_to_the_capture_rate_and_then_the_time_column(jaw, tmp_path):
     path = tmp_path / "r.csv"
     motive_export(jaw, path, settings={"Export Frame Rate": None})
