@@ -47,6 +47,8 @@ _LENGTH_UNITS = {"meters": 1000.0, "centimeters": 10.0, "millimeters": 1.0}
 _OVERRIDE_UNITS = {"mm": 1.0, "cm": 10.0, "m": 1000.0}
 _ROW_NAMES = ("type", "name", "id", "parent")
 _MARKER_TYPES = {"marker"}
+#: The export settings the reader uses (first line).
+_SETTINGS = ("Capture Frame Rate", "Export Frame Rate", "Total Exported Frames", "Length Units")
 
 
 def is_motive_csv(head: str) -> bool:
@@ -55,9 +57,18 @@ def is_motive_csv(head: str) -> bool:
 
 
 def _settings(cells: list[str]) -> dict[str, str]:
-    """The first line's name, value pairs: ``{"Format Version": "1.23", ...}``."""
+    """The first line's settings that the reader uses: ``{"Length Units": "Meters", ...}``.
+
+    Each is the cell after its name, wherever the name stands: a Take Name or Take Notes with an
+    unquoted comma shifts every later pair by a cell, so counting pairs from the start would
+    read ``Length Units`` as a value and lose the unit.
+    """
     cells = [c.strip() for c in cells]
-    return {cells[k]: cells[k + 1] if k + 1 < len(cells) else "" for k in range(0, len(cells), 2) if cells[k]}
+    found: dict[str, str] = {}
+    for k, c in enumerate(cells):
+        if c in _SETTINGS and c not in found:
+            found[c] = cells[k + 1] if k + 1 < len(cells) else ""
+    return found
 
 
 def _scale(p: Path, settings: dict[str, str], override: str | None) -> float:

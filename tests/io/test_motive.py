@@ -168,6 +168,20 @@ def test_a_last_column_without_an_axis_is_part_of_the_header(jaw, tmp_path):
         read_take(path)
 
 
+@pytest.mark.parametrize("key,value", [("Take Name", "Face, take 2"), ("Take Notes", "chin marker loose, re-glued")])
+def test_settings_are_found_by_name_past_an_unquoted_comma(jaw, tmp_path, key, value):
+    """A comma in a Take Name or Take Notes shifts the later name, value pairs by one cell: the
+    unit and rates are still read (not lost to a warning and taken as metres)."""
+    path = tmp_path / "comma.csv"
+    motive_export(jaw, path, units="Millimeters", settings={key: value}, eol="\n")
+    assert f"{key},{value}," in path.read_text()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        back = read_take(path)
+    np.testing.assert_allclose(back.positions, jaw.positions, rtol=0, atol=5.01e-7)
+    assert back.rate == 60.0
+
+
 def test_rate_falls_back_to_the_capture_rate_and_then_the_time_column(jaw, tmp_path):
     path = tmp_path / "r.csv"
     motive_export(jaw, path, settings={"Export Frame Rate": None})
