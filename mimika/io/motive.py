@@ -185,12 +185,16 @@ def read_motive_csv(path: str | os.PathLike, *, units: str | None = None) -> Tak
     if frame_row is None:
         raise fail(p, "expected a 'Frame,Time (Seconds),X,Y,Z,...' row within the first 64 lines (Motive's header), "
                       "got none")
-    head = list(csv.reader(lines[: frame_row + 1]))
+    try:  # a quoted cell over several lines (Take Notes) is one row: the Frame row is the last
+        head = list(csv.reader(lines[: frame_row + 1]))
+    except csv.Error as exc:
+        raise fail(p, f"lines 1-{frame_row + 1}: expected Motive's header rows, got a cell CSV cannot read: {exc}") \
+            from None
     settings = _settings(head[0])
-    axes = [c.strip() for c in head[frame_row]]
+    axes = [c.strip() for c in head[-1]]
     if len(axes) < 2 or not axes[1].lower().startswith("time"):
         raise fail(p, f"line {frame_row + 1}: expected 'Frame,Time (Seconds),...', got {lines[frame_row][:60]!r}")
-    between = [row for row in head[1:frame_row] if any(c.strip() for c in row)]
+    between = [row for row in head[1:-1] if any(c.strip() for c in row)]
     # The header's width: its last named cell in any header row. Motive pads rows with trailing
     # commas, and a last column of Mean Marker Error or Marker Quality has no axis in the Frame row.
     ncols = max(max((j + 1 for j, c in enumerate(row) if c.strip()), default=0) for row in [*between, axes])

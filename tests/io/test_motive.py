@@ -182,6 +182,21 @@ def test_settings_are_found_by_name_past_an_unquoted_comma(jaw, tmp_path, key, v
     assert back.rate == 60.0
 
 
+def test_quoted_take_notes_over_several_lines(jaw, tmp_path):
+    """CSV quoting lets a Take Notes cell hold commas and line breaks: the header is still read,
+    and a cell the csv module cannot read is refused in one line, not an IndexError or csv.Error."""
+    path = tmp_path / "notes.csv"
+    motive_export(jaw, path, units="Millimeters", settings={"Take Notes": '"chin loose,\nre-glued"'}, eol="\n")
+    back = read_take(path)
+    np.testing.assert_allclose(back.positions, jaw.positions, rtol=0, atol=5.01e-7)
+    assert back.rate == 60.0
+    motive_export(jaw, path, settings={"Take Notes": '"' + "x" * 140_000 + '"'}, eol="\n")
+    with pytest.raises(TakeFormatError, match=r"lines 1-7: expected Motive's header rows, got a cell CSV cannot "
+                                              r"read: field larger than field limit") as info:
+        read_take(path)
+    assert "\n" not in str(info.value) and str(path) in str(info.value)
+
+
 def test_rate_falls_back_to_the_capture_rate_and_then_the_time_column(jaw, tmp_path):
     path = tmp_path / "r.csv"
     motive_export(jaw, path, settings={"Export Frame Rate": None})
