@@ -52,13 +52,14 @@ def _scale(path, unit: str | None, override: str | None) -> float:
     return _UNIT_SCALE[key]
 
 
-def _numbers(path, text: str, ncols: int, first_line: int, usecols=None) -> np.ndarray:
-    """Parse comma-separated numeric rows into a ``(rows, ncols)`` float64 array at once
-    (``(rows, len(usecols))`` when ``usecols`` picks columns: the others are not parsed).
+def _numbers(path, text: str, ncols: int, first_line: int, columns=None) -> np.ndarray:
+    """Parse comma-separated numeric rows into a ``(rows, ncols)`` float64 array at once.
 
     Empty cells become NaN. Ragged rows and non-numeric cells raise :class:`TakeFormatError`
-    naming the line and column.
+    naming the line and column: ``columns`` gives the file's column number (1-based) of each of
+    the ``ncols`` columns, for rows cut from wider ones (default ``1..ncols``).
     """
+    col = (lambda c: c) if columns is None else (lambda c: int(columns[c - 1]))
     lines = text.splitlines()
     while lines and not lines[-1].strip():
         lines.pop()
@@ -71,17 +72,16 @@ def _numbers(path, text: str, ncols: int, first_line: int, usecols=None) -> np.n
         raise fail(path, f"line {first_line + i}: expected {ncols} cells like the header, got {counts[i] + 1}")
     body = _EMPTY.sub("nan", "\n".join(lines))
     try:
-        data = np.loadtxt(io.StringIO(body), delimiter=",", dtype=np.float64, ndmin=2, comments=None,
-                          usecols=usecols)
+        data = np.loadtxt(io.StringIO(body), delimiter=",", dtype=np.float64, ndmin=2, comments=None)
     except ValueError as exc:
         m = _ROWCOL.search(str(exc))
-        where = f"line {first_line + int(m.group(1))}, column {m.group(2)}" if m else "a data row"
+        where = f"line {first_line + int(m.group(1))}, column {col(int(m.group(2)))}" if m else "a data row"
         cell = re.search(r"string '([^']*)'", str(exc))
         got = repr(cell.group(1)) if cell else str(exc)
         raise fail(path, f"{where}: expected a number or an empty cell, got {got}") from None
     if np.isinf(data).any():
         r, c = np.argwhere(np.isinf(data))[0]
-        raise fail(path, f"line {first_line + r}, column {c + 1}: expected a finite number, got {data[r, c]}")
+        raise fail(path, f"line {first_line + r}, column {col(c + 1)}: expected a finite number, got {data[r, c]}")
     return data
 
 

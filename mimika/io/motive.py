@@ -29,6 +29,7 @@ unit is ``Length Units`` (Meters, Centimeters, Millimeters); the first frame is 
 from __future__ import annotations
 
 import csv
+import operator
 import os
 import warnings
 from pathlib import Path
@@ -218,12 +219,15 @@ def read_motive_csv(path: str | os.PathLike, *, units: str | None = None) -> Tak
         j = int(short[0])
         raise fail(p, f"line {start + j + 1}: expected {ncols} cells like the Frame row, got {width[j]}")
     for j in np.flatnonzero(width > ncols).tolist():
-        cells = body[j].split(",")
-        if any(c.strip() for c in cells[ncols:]):
+        if body[j].split(",", ncols)[ncols].replace(",", "").strip():
             raise fail(p, f"line {start + j + 1}: expected {ncols} cells like the Frame row, got {width[j]}")
-        body[j] = ",".join(cells[:ncols])
-    used = np.concatenate([[0, 1], cols.ravel()])
-    data = _numbers(p, "\n".join(body), ncols, start + 1, usecols=used)
+    # Only Frame, Time and the labelled markers' cells are parsed: an export can hold thousands of
+    # unlabelled markers' columns, and those rows are cut to the columns read before any parsing.
+    used = [0, 1, *cols.ravel().tolist()]
+    pick = operator.itemgetter(*used)
+    cut = max(used) + 1
+    kept = "\n".join([",".join(pick(ln.split(",", cut))) for ln in body])
+    data = _numbers(p, kept, len(used), start + 1, columns=[j + 1 for j in used])
     frames = data[:, 0]
     check_frame_numbers(p, frames, start + 1)
     total = settings.get("Total Exported Frames", "").strip()

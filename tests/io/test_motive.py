@@ -197,6 +197,52 @@ def test_quoted_take_notes_over_several_lines(jaw, tmp_path):
     assert "\n" not in str(info.value) and str(path) in str(info.value)
 
 
+def test_thousands_of_unlabelled_columns_are_not_parsed(jaw, tmp_path):
+    """A long take leaves thousands of unlabelled markers (each fragment its own columns, mostly
+    empty). Only the labelled markers' cells are parsed: memory stays a few times the file (it
+    was about 19 times, and 60 s for a 230 MB export), and an error names the file's column."""
+    import tracemalloc
+
+    path = tmp_path / "wide.csv"
+    motive_export(jaw, path, others=False, eol="\n")
+    ln = lines_of(path)  # 3-5 Type/Name/ID, 6 components, 7 Frame: unlabelled markers go first
+    n = 1500
+    extra = {2: ["Marker"] * 3 * n, 3: [f"Unlabeled {1000 + u}" for u in range(n) for _ in "XYZ"],
+             4: [str(1000 + u) for u in range(n) for _ in "XYZ"], 5: ["Position"] * 3 * n, 6: ["X", "Y", "Z"] * n}
+    for k, cells in extra.items():
+        row = ln[k].split(",")
+        ln[k] = ",".join(row[:2] + cells + row[2:])
+    rng = np.random.default_rng(3)
+    for i in range(7, len(ln)):
+        cells = [""] * (3 * n)
+        for u in rng.choice(n, size=30, replace=False):
+            cells[3 * u:3 * u + 3] = ["0.123456", "1.234567", "-0.345678"]
+        row = ln[i].split(",")
+        ln[i] = ",".join(row[:2] + cells + row[2:])
+    path.write_text("\n".join(ln) + "\n")
+    size = path.stat().st_size
+    tracemalloc.start()
+    try:
+        back = read_take(path)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    np.testing.assert_allclose(back.positions, jaw.positions, rtol=0, atol=5.01e-4)
+    assert peak < 8 * size, (peak, size)
+    cells = ln[12].split(",")
+    cells[2 + 3 * n + 4] = "abc"
+    ln[12] = ",".join(cells)
+    path.write_text("\n".join(ln) + "\n")
+    with pytest.raises(TakeFormatError, match=rf"line 13, column {3 + 3 * n + 4}: expected a number or an empty "
+                                              r"cell, got 'abc'"):
+        read_take(path)
+    cells[2 + 3 * n + 4] = "inf"
+    ln[12] = ",".join(cells)
+    path.write_text("\n".join(ln) + "\n")
+    with pytest.raises(TakeFormatError, match=rf"line 13, column {3 + 3 * n + 4}: expected a finite number, got inf"):
+        read_take(path)
+
+
 def test_rate_falls_back_to_the_capture_rate_and_then_the_time_column(jaw, tmp_path):
     path = tmp_path / "r.csv"
     motive_export(jaw, path, settings={"Export Frame Rate": None})
