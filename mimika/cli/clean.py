@@ -159,6 +159,8 @@ def run(args) -> int:
     if first != take.first_frame:
         say(f"renumbered the frames: {take.first_frame}..{take.first_frame + take.n_frames - 1} -> "
             f"{first}..{first + take.n_frames - 1}")
+        if args.stabilize:  # the head transforms name OUT's frames
+            head["frames"] = head["frames"] + (first - take.first_frame)
         take = dataclasses.replace(take, first_frame=first)
     write_take(take, args.output, extras=extras)  # first: the writer's own checks refuse before anything is written
     say(f"wrote {args.output}: {take.n_markers} markers, {take.n_frames} frames at {take.rate:g} Hz, "

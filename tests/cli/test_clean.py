@@ -324,3 +324,18 @@ def test_renumbering_a_c3d_leaves_its_analogs_and_events_out_and_says_so(tmp_pat
     # the same number is no renumbering: they are carried
     assert main(["clean", str(src), "-o", str(tmp_path / "same.c3d"), "--first-frame", "1"]) == 0
     assert "carried over from the source C3D: 2 analog channels at 240 Hz, 2 events" in capsys.readouterr().out
+
+
+def test_renumbering_renumbers_the_head_transforms_alike(gappy_csv, tmp_path, layout_path, capsys):
+    """--transforms' frames name OUT's frames: with --first-frame they are renumbered too, so
+    transforms and head-space take still pair frame for frame (--neutral-frame keeps the input's)."""
+    out, npz = tmp_path / "head.csv", tmp_path / "head.npz"
+    argv = ["clean", str(gappy_csv), "-o", str(out), "--layout", str(layout_path), "--stabilize",
+            "--neutral-frame", "11", "--transforms", str(npz), "--first-frame", "0"]
+    assert main(argv) == 0
+    got = read_take(out)
+    with np.load(npz, allow_pickle=False) as z:
+        frames, T = z["frames"], z["transforms"]
+    assert got.first_frame == 0
+    assert_array_equal(frames, got.frames)
+    assert_allclose(T[10], np.eye(4), atol=1e-12)  # input frame 11, the neutral one, is OUT's frame 10
