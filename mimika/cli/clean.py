@@ -117,8 +117,9 @@ def run(args) -> int:
             n = resampled_frames(n, take.rate, args.rate)  # resampling keeps the first frame
         problem = c3d_frames_problem(first, n)
         if problem:
+            fits_from_1 = args.first_frame is None and first < 1 and c3d_frames_problem(1, n) is None
             raise TakeFormatError(f"{problem}; write the take as CSV instead" + (
-                ", or number it from 1 with --first-frame 1" if args.first_frame is None and first < 1 else ""))
+                ", or number it from 1 with --first-frame 1" if fits_from_1 else ""))
     dropped = first != take.first_frame and extras is not None and bool(extras.n_channels or extras.n_events)
     if dropped:
         extras = None  # event times and analog samples belong to the source's frame numbers

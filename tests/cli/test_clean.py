@@ -339,3 +339,17 @@ def test_renumbering_renumbers_the_head_transforms_alike(gappy_csv, tmp_path, la
     assert got.first_frame == 0
     assert_array_equal(frames, got.frames)
     assert_allclose(T[10], np.eye(4), atol=1e-12)  # input frame 11, the neutral one, is OUT's frame 10
+
+
+def test_the_first_frame_1_advice_only_where_it_would_fit(tmp_path, capsys):
+    """A take from frame 0 too long for a C3D's 65,535 frames is not told to add --first-frame 1."""
+    rng = np.random.default_rng(0)
+    long = Take(("A", "B", "C"), rng.normal(size=(65_536, 3, 3)) * 10, 120.0, first_frame=0)
+    src = tmp_path / "long.csv"
+    write_take(long, src)
+    assert main(["clean", str(src), "-o", str(tmp_path / "long.c3d")]) == 2
+    err = capsys.readouterr().err
+    assert "got 0..65535; write the take as CSV instead" in err and "--first-frame" not in err
+    assert main(["clean", str(src), "-o", str(tmp_path / "long.c3d"), "--rate", "60"]) == 2  # 32,768 frames fit
+    assert "got 0..32767; write the take as CSV instead, or number it from 1 with --first-frame 1" in \
+        capsys.readouterr().err
