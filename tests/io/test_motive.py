@@ -243,6 +243,46 @@ def test_thousands_of_unlabelled_columns_are_not_parsed(jaw, tmp_path):
         read_take(path)
 
 
+def test_layouts_of_real_exports_1_21_and_1_24(tmp_path):
+    """Header variants seen in real exports: 1.21 with unnamed rows, quoted IDs, a plain 'Time'
+    column, 'Unlabeled:108' and a rigid body's Error Per Marker and Marker Quality columns; 1.24
+    with a TimeCode column after the time (its cells are not numbers and are not read)."""
+    old = ("Format Version,1.21,Take Name,Take 1,Capture Frame Rate,120.000000,Export Frame Rate,120.000000,"
+           "Total Frames in Take,2,Total Exported Frames,2,Rotation Type,Quaternion,Length Units,Meters,"
+           "Coordinate Space,Global\n\n"
+           ",,Rigid Body,Rigid Body,Rigid Body,Rigid Body,Rigid Body,Rigid Body,Rigid Body,Rigid Body,"
+           "Rigid Body Marker,Rigid Body Marker,Rigid Body Marker,Rigid Body Marker,Marker,Marker,Marker,Marker,Marker,"
+           "Marker\n"
+           ",,RB,RB,RB,RB,RB,RB,RB,RB,RB_1,RB_1,RB_1,RB_1,Unlabeled:108,Unlabeled:108,Unlabeled:108,RB:Marker1,"
+           "RB:Marker1,RB:Marker1\n"
+           ",," + ",".join(['"CF51"'] * 12 + ['"8392"'] * 3 + ['"8393"'] * 3) + "\n"
+           ",,Rotation,Rotation,Rotation,Rotation,Position,Position,Position,Error Per Marker,Position,Position,"
+           "Position,Marker Quality,Position,Position,Position,Position,Position,Position\n"
+           "Frame,Time,X,Y,Z,W,X,Y,Z,,X,Y,Z,,X,Y,Z,X,Y,Z\n"
+           "0,0.000000,0,0,0,-1,0.06,0.02,0.08,0.000004,0.01,0.02,0.01,0.99,-0.7,0.7,2.8,0.011,0.021,0.012\n"
+           "1,0.008333,0,0,0,-1,0.06,0.02,0.08,0.000011,0.01,0.02,0.01,0.99,,,,0.011,0.021,0.013\n")
+    path = tmp_path / "v121.csv"
+    path.write_text(old)
+    back = read_take(path)
+    assert back.labels == ("Marker1",) and back.rate == 120.0 and back.first_frame == 0
+    np.testing.assert_allclose(back.positions[:, 0], [[11, 21, 12], [11, 21, 13]])
+    new = ("Format Version,1.24,Take Name,t,Capture Frame Rate,120.000000,Export Frame Rate,120.000000,"
+           "Total Exported Frames,2,Length Units,Centimeters,Coordinate Space,Global\n\n"
+           ",Type,,Marker,Marker,Marker,Marker,Marker,Marker\n"
+           ",Name,,Cam:Marker 001,Cam:Marker 001,Cam:Marker 001,Unlabeled 1189,Unlabeled 1189,Unlabeled 1189\n"
+           ',ID,,"4C:1","4C:1","4C:1","1189","1189","1189"\n'
+           ",,,Position,Position,Position,Position,Position,Position\n"
+           "Frame,Time (Seconds),TimeCode,X,Y,Z,X,Y,Z\n"
+           "0,0.000000,15:26:46:12.02,-92.0,311.5,134.1,,,\n"
+           "1,0.008333,15:26:46:12.03,-92.0,311.5,,,,\n")
+    path = tmp_path / "v124.csv"
+    path.write_text(new)
+    back = read_take(path)
+    assert back.labels == ("Marker 001",)
+    np.testing.assert_allclose(back.positions[0, 0], [-920, 3115, 1341])
+    assert back.missing.tolist() == [[False], [True]]  # seen in X and Y only: missing as a whole, as every reader
+
+
 def test_rate_falls_back_to_the_capture_rate_and_then_the_time_column(jaw, tmp_path):
     path = tmp_path / "r.csv"
     motive_export(jaw, path, settings={"Export Frame Rate": None})
