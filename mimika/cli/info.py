@@ -1,7 +1,8 @@
 """``mimika info FILE [--json]``: what a marker take, a mesh, a rig, an example-shapes file or a USD export holds.
 
 For a take (.c3d .csv .trc): labels, frames, rate, duration, first frame, gaps per marker
-(missing samples, gap runs, the longest run) and the bounding box of the valid samples. For a
+(missing samples, gap runs, the longest run) and the bounding box of the valid samples (a Motive
+export also what it says of itself and what the reader left out). For a
 mesh (.obj .ply .stl .glb .gltf .off): vertices, faces, components, boundary loops,
 non-manifold edges, the bounding box (mm) and the source units. For a rig (.npz from ``mimika
 rig``/``retarget``): its format, markers, mesh size and hash, expressive/band/static vertices,
@@ -33,6 +34,8 @@ from mimika.engine.train import training_summary
 from mimika.engine.weights import negative_weight_counts
 from mimika.errors import RigError, TakeFormatError
 from mimika.io import read_mesh, read_shapes, read_take
+from mimika.io.motive import describe_motive_csv
+from mimika.io.takes import sniff_take
 from mimika.io.curves import is_curves_csv, read_curves
 from mimika.io.takes import TAKE_SUFFIXES
 from mimika.io.usd import SUFFIXES as USD_SUFFIXES
@@ -217,6 +220,20 @@ def _spikes_text(spikes: list[dict]) -> str:
     return f"{len(spikes)} ({shown}); mimika clean --despike removes them"
 
 
+def _motive_rows(mo: dict | None) -> list[tuple[str, str]]:
+    """A Motive export's rows: what it says of itself, and what the reader left out of it."""
+    if mo is None:
+        return []
+    said = [f"Format Version {mo['format_version'] or '?'}"]
+    said += [f"take {mo['take_name']!r}"] if mo["take_name"] else []
+    said += [f"captured {mo['capture_start_time']}"] if mo["capture_start_time"] else []
+    if mo["export_rate"] and mo["capture_rate"]:
+        said.append(f"exported at {mo['export_rate']:g} Hz of {mo['capture_rate']:g} Hz captured")
+    said += [f"{mo['length_units'] or 'no'} length units", f"{mo['coordinate_space'] or 'unnamed'} coordinates"]
+    left = ", ".join(mo["left_out"]) or "nothing"
+    return [("Motive export", ", ".join(said)), ("left out", f"{left} (only labelled markers are read)")]
+
+
 def format_take(info: dict) -> str:
     """The aligned table ``mimika info`` prints for a take."""
     rows = [
@@ -233,6 +250,7 @@ def format_take(info: dict) -> str:
         ("bbox max (mm)", _vec(info["bbox_max"])),
         ("label swaps", _swaps_text(info["label_swaps"])),
         ("spikes", _spikes_text(info["spikes"])),
+        *_motive_rows(info.get("motive")),
     ]
     out = [_table(rows), ""]
     gaps = info["gaps"]
@@ -387,6 +405,8 @@ def run(args) -> int:
                 + ("" if "no known format" in str(exc) else f" (read as a take: {str(exc).removeprefix(str(path) + ': ')})")
             ) from None
         info = take_summary(take)
+        if sniff_take(path) == "motive":
+            info["motive"] = describe_motive_csv(path)  # what the export says of itself, and what was left out
         text = format_take(info)
     if args.json:
         print(json.dumps(_json_safe(info), allow_nan=False))

@@ -41,15 +41,20 @@ from mimika.errors import MimikaWarning, RecordError
 from mimika.io._takecheck import check_frame_numbers, check_labels, fail, subject_labels
 from mimika.io.csvtake import _numbers, _rate_from_times, _text
 
-__all__ = ["read_motive_csv", "is_motive_csv"]
+__all__ = ["read_motive_csv", "is_motive_csv", "describe_motive_csv"]
 
 #: ``Length Units`` values and their factor to mm.
 _LENGTH_UNITS = {"meters": 1000.0, "centimeters": 10.0, "millimeters": 1.0}
 _OVERRIDE_UNITS = {"mm": 1.0, "cm": 10.0, "m": 1000.0}
 _ROW_NAMES = ("type", "name", "id", "parent")
 _MARKER_TYPES = {"marker"}
-#: The export settings the reader uses (first line).
-_SETTINGS = ("Capture Frame Rate", "Export Frame Rate", "Total Exported Frames", "Length Units")
+#: The export settings the reader uses or describes (first line).
+_SETTINGS = ("Format Version", "Take Name", "Capture Start Time", "Capture Frame Rate", "Export Frame Rate",
+             "Total Exported Frames", "Length Units", "Coordinate Space")
+#: What the reader leaves out, by column type (lower case), as describe_motive_csv counts it.
+_LEFT_OUT = {"rigid body": ("rigid body", "rigid bodies"),
+             "rigid body marker": ("rigid-body marker constraint", "rigid-body marker constraints"),
+             "bone": ("bone", "bones"), "bone marker": ("bone marker constraint", "bone marker constraints")}
 
 
 def is_motive_csv(head: str) -> bool:
@@ -154,30 +159,11 @@ def _markers(p: Path, named: dict[str, list[str]], components: list[str], axes: 
     return labels, cols
 
 
-def read_motive_csv(path: str | os.PathLike, *, units: str | None = None) -> Take:
-    """Read the labelled markers of a Motive CSV export into a Take (mm, NaN gaps).
-
-    Parameters
-    ----------
-    path : path-like
-    units : {"mm", "cm", "m"}, optional
-        The file's true length unit, overriding ``Length Units``.
-
-    Returns
-    -------
-    Take
-        One marker per labelled ``Marker`` (subject prefixes stripped as every reader does),
-        rate from the export settings, ``first_frame`` the first ``Frame``.
-
-    Raises
-    ------
-    TakeFormatError
-        No export settings line, no ``Frame`` row, no labelled marker, a marker without all of
-        X, Y and Z, rows shorter than the ``Frame`` row, non-numeric cells, frame numbers that
-        are not consecutive, a time column that disagrees with the rate, fewer or more rows
-        than ``Total Exported Frames``.
-    """
-    p = Path(path)
+def _header(p: Path):
+    """``(lines, frame_row, settings, named rows, component row, axes)`` of a Motive export: its
+    text lines, the index of the ``Frame`` row, the export settings, the Type/Name/ID(/Parent)
+    rows by name, the row saying what each column holds, and the ``Frame`` row padded or cut to
+    the header's width (its length is that width)."""
     text = _text(p)
     if not is_motive_csv(text[:64]):
         raise fail(p, f"expected a Motive CSV export starting 'Format Version,', got {text[:40]!r}")
@@ -204,7 +190,36 @@ def read_motive_csv(path: str | os.PathLike, *, units: str | None = None) -> Tak
         raise fail(p, f"expected the Type, Name and ID rows and a Position/Rotation row above line {frame_row + 1}, "
                       f"got {len(between)} rows")
     named = _header_rows(p, between[:-1])
-    labels, cols = _markers(p, named, between[-1], axes, frame_row + 1)
+    return lines, frame_row, settings, named, between[-1], axes
+
+
+def read_motive_csv(path: str | os.PathLike, *, units: str | None = None) -> Take:
+    """Read the labelled markers of a Motive CSV export into a Take (mm, NaN gaps).
+
+    Parameters
+    ----------
+    path : path-like
+    units : {"mm", "cm", "m"}, optional
+        The file's true length unit, overriding ``Length Units``.
+
+    Returns
+    -------
+    Take
+        One marker per labelled ``Marker`` (subject prefixes stripped as every reader does),
+        rate from the export settings, ``first_frame`` the first ``Frame``.
+
+    Raises
+    ------
+    TakeFormatError
+        No export settings line, no ``Frame`` row, no labelled marker, a marker without all of
+        X, Y and Z, rows shorter than the ``Frame`` row, non-numeric cells, frame numbers that
+        are not consecutive, a time column that disagrees with the rate, fewer or more rows
+        than ``Total Exported Frames``.
+    """
+    p = Path(path)
+    lines, frame_row, settings, named, components, axes = _header(p)
+    ncols = len(axes)
+    labels, cols = _markers(p, named, components, axes, frame_row + 1)
     scale = _scale(p, settings, units)
 
     start = frame_row + 1
@@ -250,3 +265,41 @@ def read_motive_csv(path: str | os.PathLike, *, units: str | None = None) -> Tak
         return Take(labels, pos, rate, first_frame=int(frames[0]), source=str(p))
     except RecordError as exc:
         raise fail(p, str(exc)) from None
+
+
+def describe_motive_csv(path: str | os.PathLike) -> dict:
+    """What a Motive export says of itself and what :func:`read_motive_csv` leaves out of it (for
+    ``mimika info``): ``format_version``, ``take_name``, ``capture_start_time``,
+    ``length_units``, ``coordinate_space`` (each the export setting's text, "" when absent),
+    ``capture_rate`` and ``export_rate`` (Hz, None when absent or not a number), and
+    ``left_out``: what is not read, as ``"2 unlabelled markers"``, ``"1 rigid body"``, ``"3
+    rigid-body marker constraints"``, bones, bone marker constraints or other column types,
+    each asset or marker counted once."""
+    p = Path(path)
+    _, _, settings, named, components, axes = _header(p)
+
+    def cell(row, j):
+        return row[j].strip() if j < len(row) else ""
+
+    seen: dict[str, set] = {}
+    for j in range(2, len(axes)):
+        kind, name = cell(named["type"], j).lower(), cell(named["name"], j)
+        if kind in _MARKER_TYPES:
+            if name and not name.lower().startswith("unlabeled"):
+                continue  # a labelled marker: read (its quality columns, if any, are not a kind apart)
+            what = ("unlabelled marker", "unlabelled markers")
+        else:
+            t = cell(named["type"], j) or "untyped"
+            what = _LEFT_OUT.get(kind, (f"{t} asset", f"{t} assets"))
+        seen.setdefault(what, set()).add(name or j)
+    keys = {"format_version": "Format Version", "take_name": "Take Name", "capture_start_time": "Capture Start Time",
+            "length_units": "Length Units", "coordinate_space": "Coordinate Space"}
+    out: dict = {k: settings.get(v, "") for k, v in keys.items()}
+    for k, v in (("capture_rate", "Capture Frame Rate"), ("export_rate", "Export Frame Rate")):
+        try:
+            out[k] = float(settings.get(v, ""))
+        except ValueError:
+            out[k] = None
+    out["left_out"] = [f"{len(v)} {one if len(v) == 1 else many}" for (one, many), v in seen.items()]
+    return out
+

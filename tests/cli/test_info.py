@@ -41,6 +41,23 @@ def test_info_on_every_sample(animface_dir, capsys, name, suffix):
     assert code == 0
     assert f"{TAKES[name]} (1..{TAKES[name]})" in table and "60 Hz" in table
     assert all(lab in table for lab in info["labels"])
+    assert "motive" not in info and "Motive export" not in table
+
+
+def test_info_on_a_motive_export_says_what_it_left_out(animface_dir, tmp_path, capsys):
+    from tests.io.test_motive import motive_export
+
+    src = read_take(animface_dir / "Nose.c3d")
+    motive_export(Take(src.labels, src.positions[:50], src.rate, first_frame=0), tmp_path / "nose_motive.csv")
+    code, out, _ = run_info(capsys, tmp_path / "nose_motive.csv", "--json")
+    info = json.loads(out)
+    assert code == 0 and info["markers"] == 41 and info["first_frame"] == 0
+    assert info["motive"]["left_out"] == ["1 rigid body", "3 rigid-body marker constraints", "2 unlabelled markers"]
+    code, table, _ = run_info(capsys, tmp_path / "nose_motive.csv")
+    assert ("Motive export    Format Version 1.23, take 'Face_001', captured 2026-12-15 09.41.56.863 AM, exported at "
+            "60 Hz of 60 Hz captured, Meters length units, Global coordinates") in table
+    assert ("left out         1 rigid body, 3 rigid-body marker constraints, 2 unlabelled markers (only labelled "
+            "markers are read)") in table
 
 
 def test_gap_counts(tmp_path, capsys, rng):

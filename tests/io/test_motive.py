@@ -367,3 +367,26 @@ def test_no_warning_for_a_complete_export(jaw, tmp_path):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         read_take(path)
+
+
+def test_describe_says_what_the_export_holds_and_what_is_left_out(jaw, tmp_path):
+    from mimika.io.motive import describe_motive_csv
+
+    path = tmp_path / "d.csv"
+    motive_export(jaw, path)
+    d = describe_motive_csv(path)
+    assert (d["format_version"], d["take_name"], d["length_units"], d["coordinate_space"]) == ("1.23", "Face_001", "Meters",
+                                                                                             "Global")
+    assert d["capture_rate"] == d["export_rate"] == 60.0 and d["capture_start_time"] == "2026-12-15 09.41.56.863 AM"
+    assert d["left_out"] == ["1 rigid body", "3 rigid-body marker constraints", "2 unlabelled markers"]
+    # a bone and its constraint, and no rigid body; the settings an old export lacks are empty
+    ln = lines_of(path)
+    ln[2] = ln[2].replace("Rigid Body Marker", "Bone Marker").replace("Rigid Body", "Bone")
+    ln[0] = ",".join(c for c in ln[0].split(",")[:2])  # only Format Version
+    path.write_text("\n".join(ln) + "\n")
+    d = describe_motive_csv(path)
+    assert d["left_out"] == ["1 bone", "3 bone marker constraints", "2 unlabelled markers"]
+    assert d["take_name"] == "" and d["export_rate"] is None
+    plain = tmp_path / "plain.csv"
+    motive_export(jaw, plain, others=False)
+    assert describe_motive_csv(plain)["left_out"] == []
