@@ -774,7 +774,7 @@ def check_job_inputs(job: JobSpec) -> None:
                 try:
                     check_c3d_frames(first, n)
                 except MimikaError as exc:
-                    raise JobError(f"output.take.path: {exc} ({t.name})") from None
+                    raise JobError(f"output.take.path: {exc} ({t.name}): [output] take = {{ format = \"csv\" }}") from None
             nf = job.neutral_frame_of(t)
             if nf is not None and not first <= nf <= last:
                 raise JobError(f"{job.neutral_key(t)}: expected a frame number of {t.name} in {first}:{last}, got {nf}")

@@ -14,7 +14,7 @@ from numpy.testing import assert_allclose
 from mimika.cli import main
 from mimika.errors import JobError, OutputError
 from mimika.io import read_take, write_take
-from mimika.job.spec import FrameRange, contained_path, job_units, load_job
+from mimika.job.spec import FrameRange, check_job_inputs, contained_path, job_units, load_job
 from mimika.job.unit import _common, _frames_settings, unit_keys
 from mimika.render.lights import DEFAULT_LIGHTS
 
@@ -327,6 +327,10 @@ def test_a_c3d_take_output_its_frames_cannot_fit_is_refused_before_any_unit(caps
     job.write_text(job.read_text().replace(str(samples / "animface" / "Jaw.c3d"), str(zero)))
     line = _run_error(capsys, tmp_path, job)
     assert "output.take.path: C3D frame numbers must lie in 1..65535, got 0..29" in line and "(zero.csv)" in line
+    assert line.endswith('(zero.csv): [output] take = { format = "csv" }')
+    # that advice works
+    job.write_text(job.read_text().replace("take = true", 'take = { format = "csv" }'))
+    check_job_inputs(load_job(job))
 
 
 # ----------------------------------------------------------------------------- [output.frames] lights
