@@ -12,18 +12,23 @@ t - 1, t + k, t + k + 1``), and the four cubics that swap one of those rows for 
 A spike also spoils the cubics of the runs beside it (by at most 2/3 of its distance, the largest
 Lagrange weight). One of the five cubics leaves out any one row, so a one-frame spike cannot make
 a run beside it look like one. A longer spike can, but it scores higher than the runs it spoils
-and is taken first, and a run that touches one taken is not. Runs are tested where the marker is
+and is taken first, and a run that touches one taken is not. A spike whose samples are off by
+different amounts or ways scores lower (its smallest distance) than its farthest samples alone,
+whose cubics go through its other samples; so a run is taken as the longest run that holds it and
+passes too, unless a run beside that one, through its cubics' rows, scores higher than it (a good
+sample beside a spike longer than ``max_frames`` looks like one too). Runs are tested where the marker is
 seen over three rows on either side of them (what the cubics need), but removed only where it is
 seen over six: every row a removed run's cubics go through has then been tested itself, so no
 spike that escaped the test (at a take's ends, beside a gap) can have made it.
 On the AnimFace takes the cubics follow the real skin to about 1 mm at
 k = 3, so the default 5 mm leaves a wide margin. The test of every run of every marker at every
 frame is vectorised; the runs that pass are then taken by score (each run's smallest distance,
-largest first), skipping any run whose samples or bracketing samples touch one already taken.
+largest first), each as the longest run that holds it (above), skipping any run whose samples or
+bracketing samples touch one already taken.
 The taken spikes become missing samples (NaN) and the test runs again, until a round finds none.
 
-Spikes within six frames of a take's ends or of a gap are not removed (the gap fill bridges what
-is next to a gap anyway). A spike longer than ``max_frames`` is not removed whole (its middle
+Spikes within six frames of a take's ends or of a gap are not removed; the gap fill starts from
+the samples beside a gap, so one there spoils the fill. A spike longer than ``max_frames`` is not removed whole (its middle
 samples are kept): raise ``max_frames`` for longer ones. Two spikes within a few frames of each
 other on one marker can spoil every cubic of a run between them.
 """
@@ -148,19 +153,44 @@ def _candidates(pos: np.ndarray, threshold: float, max_frames: int):
 
 def _take_best(cand: np.ndarray) -> list[tuple[int, int, int, float]]:
     """Runs by score, largest first, skipping those that touch a run taken (samples or cubic
-    rows). A run that is not safe is taken only to block the runs it touches, not removed."""
+    rows). A run is taken as the longest run that holds it and passes too, unless a run beside
+    that one (not overlapping it) that goes through its cubics' rows scores higher: a spike
+    whose samples are off by different amounts or ways scores lower than its farthest samples
+    alone (whose cubics it spoils), and taking those alone left the rest of it beside the gap.
+    A run that is not safe is taken only to block the runs it touches, not removed."""
     order = np.lexsort((cand[:, 2], cand[:, 0], -cand[:, 3]))
+    runs = {(int(r[2]), int(r[0]), int(r[1])): (float(r[3]), bool(r[4])) for r in cand}
+    longest = max((k for _, _, k in runs), default=0)
+    ends: dict[tuple[int, int], float] = {}  # (column, last row): the highest score of a run ending there
+    starts: dict[tuple[int, int], float] = {}  # (column, first row): likewise, starting there
+    for (c, t, k), (score, _) in runs.items():
+        ends[c, t + k - 1] = max(ends.get((c, t + k - 1), score), score)
+        starts[c, t] = max(starts.get((c, t), score), score)
     taken: dict[int, list[tuple[int, int]]] = {}
     chosen = []
     for row in cand[order]:  # the candidates: sparse, a few per spike
-        t, k, c, score, safe = int(row[0]), int(row[1]), int(row[2]), float(row[3]), bool(row[4])
-        lo, hi = t - 3, t + k + 3  # the run and its cubics' rows, lo .. hi - 1
-        if any(a < hi and lo < b for a, b in taken.get(c, ())):
+        t, k, c = int(row[0]), int(row[1]), int(row[2])
+        if not _free(taken.get(c, ()), t, k):
             continue
+        holders = sorted((-k2, t2) for t2 in range(t + k - longest, t + 1)
+                         for k2 in range(t + k - t2, longest + 1) if (c, t2, k2) in runs)
+        for nk, t2 in holders:  # longest first, then earliest; the run itself is the last
+            score = runs[c, t2, -nk][0]
+            if (t2, -nk) == (t, k) or (_free(taken.get(c, ()), t2, -nk)
+                                        and all(ends.get((c, r), 0.0) <= score for r in range(t2 - 3, t2))
+                                        and all(starts.get((c, r), 0.0) <= score for r in range(t2 - nk, t2 - nk + 3))):
+                t, k = t2, -nk
+                break
+        score, safe = runs[c, t, k]
         taken.setdefault(c, []).append((t, t + k))
         if safe:
             chosen.append((t, k, c, score))
     return chosen
+
+
+def _free(taken, t: int, k: int) -> bool:
+    """The run ``t .. t + k - 1`` and its cubics' rows (3 on either side) touch no run taken."""
+    return not any(a < t + k + 3 and t - 3 < b for a, b in taken)
 
 
 def _find(take: Take, threshold: float, max_frames: int) -> tuple[np.ndarray, list, int]:

@@ -160,3 +160,20 @@ def test_bad_options_are_refused(cheeks, kw, needle):
     with pytest.raises(RecordError) as exc:
         remove_spikes(cheeks, **kw)
     assert str(exc.value) == needle
+
+
+@pytest.mark.parametrize("offs", [
+    [[30.0, 0, 0], [8.0, 0, 0]],  # one far sample, one near
+    [[0, 20.0, 0], [20.0, 0, 0]],  # as far, two ways
+    [[10.0, 0, 0], [20.0, 0, 0], [30.0, 0, 0]],  # a ramp
+    [[0, 0, 8.0], [0, 30.0, 0], [8.0, 0, 0]],
+])
+def test_a_spike_whose_samples_differ_is_removed_whole(cheeks, offs):
+    """Its farthest samples alone score higher than the whole run (their cubics go through its
+    other samples); taken alone they left the rest of the spike beside the new gap, untested."""
+    c = cheeks.index("Mouth_Lend")
+    pos = _spiked(cheeks, [(c, 150 + i, 1, np.array(o)) for i, o in enumerate(offs)])
+    out, rep = remove_spikes_report(cheeks.replace(positions=pos))
+    assert [(s.start, s.length) for s in rep.spikes] == [(351, len(offs))]
+    assert_array_equal(np.nonzero(out.missing[:, c])[0], np.arange(150, 150 + len(offs)))
+    assert_allclose(fill_gaps(out).positions, cheeks.positions, atol=0.5)
