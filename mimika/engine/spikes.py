@@ -30,7 +30,8 @@ The taken spikes become missing samples (NaN) and the test runs again, until a r
 Spikes within six frames of a take's ends or of a gap are not removed; the gap fill starts from
 the samples beside a gap, so one there spoils the fill. A spike longer than ``max_frames`` is not removed whole (its middle
 samples are kept): raise ``max_frames`` for longer ones. Two spikes within a few frames of each
-other on one marker can spoil every cubic of a run between them.
+other on one marker can spoil every cubic of a run between them: one good sample between two
+spikes off the same way scores higher than either and is removed in their place.
 """
 
 from __future__ import annotations
