@@ -4,7 +4,9 @@ spikes put into the four real AnimFace takes.
 Procedure: the AnimFace takes hold no spikes (tests/engine/test_cleanup_spikes.py). Each trial
 takes one of them, adds 0.3 mm of Gaussian noise per axis on every other trial, and puts in 1-8
 spikes: runs of 1-3 frames of random markers offset 6-40 mm in a random direction, at least
-6 frames from the take's ends and from each other on one marker. A method *finds* a spike's
+6 frames from the take's ends and from each other on one marker; in the second table each sample
+of a spike has its own offset (6-40 mm) and direction, as real dropouts and reflections give. A
+method *finds* a spike's
 sample when it marks it; *false* marks are samples marked that were not put in. After each method
 the marked samples are gap-filled (``fill_gaps``) and the error to the truth is measured over
 the spikes' samples.
@@ -38,7 +40,7 @@ def hampel(pos: np.ndarray, threshold: float = DEFAULT_SPIKE_THRESHOLD, window: 
     return np.linalg.norm(pos - med, axis=-1) > threshold
 
 
-def _spikes(truth: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+def _spikes(truth: np.ndarray, rng: np.random.Generator, varied: bool = False) -> tuple[np.ndarray, np.ndarray]:
     F, m, _ = truth.shape
     pos, mask = np.array(truth), np.zeros((F, m), bool)
     for _ in range(rng.integers(1, 9)):
@@ -46,8 +48,12 @@ def _spikes(truth: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np
         r = int(rng.integers(6, F - k - 6))
         if mask[r - 6 - k:r + k + 6, c].any():
             continue
-        d = rng.normal(size=3)
-        pos[r:r + k, c] += d / np.linalg.norm(d) * rng.uniform(6.0, 40.0)
+        if varied:  # each sample its own offset and direction
+            d = rng.normal(size=(k, 3))
+            pos[r:r + k, c] += d / np.linalg.norm(d, axis=1, keepdims=True) * rng.uniform(6.0, 40.0, (k, 1))
+        else:
+            d = rng.normal(size=3)
+            pos[r:r + k, c] += d / np.linalg.norm(d) * rng.uniform(6.0, 40.0)
         mask[r:r + k, c] = True
     return pos, mask
 
@@ -56,15 +62,28 @@ def main() -> None:
     takes = [read_take(SAMPLES / "animface" / f"{n}.c3d") for n in TAKES]
     print("## Spikes\n")
     print(machine_info() + "\n")
-    print(f"### Spikes put into the AnimFace takes ({TRIALS} trials per take; seed 13)\n")
+    for seed, varied, what in ((13, False, "one offset per spike"), (14, True, "each sample its own offset and direction")):
+        print(f"### Spikes put into the AnimFace takes: {what} ({TRIALS} trials per take; seed {seed})\n")
+        spike_table(takes, np.random.default_rng(seed), varied)
     rng = np.random.default_rng(13)
+    print("### False marks on the clean takes\n")
+    rows = []
+    for name, take in zip(TAKES, takes):
+        for sd in (0.0, 0.5, 1.0):
+            pos = take.positions + (rng.normal(scale=sd, size=take.positions.shape) if sd else 0.0)
+            m_false = int(remove_spikes_report(take.replace(positions=pos, residuals=None))[0].missing.sum())
+            rows.append([name, take.n_frames, f"{sd:g}", m_false, int(hampel(pos).sum())])
+    print(markdown_table(["take", "frames", "noise mm", "mimika false marks", "Hampel false marks"], rows))
+
+
+def spike_table(takes, rng: np.random.Generator, varied: bool) -> None:
     keys = ("mimika", "Hampel")
     st = {k: {"found": 0, "false": 0, "s": 0.0, "err": []} for k in keys}
     put = 0
     for take in takes:
         for trial in range(TRIALS):
             truth = take.positions + (rng.normal(scale=0.3, size=take.positions.shape) if trial % 2 else 0.0)
-            pos, mask = _spikes(truth, rng)
+            pos, mask = _spikes(truth, rng, varied)
             put += int(mask.sum())
             t0 = time.perf_counter()
             marked_m = remove_spikes_report(take.replace(positions=pos, residuals=None))[0].missing
@@ -88,14 +107,6 @@ def main() -> None:
                           "ms per take"], rows))
     print(f"\nTime ratio Hampel / mimika: {st['Hampel']['s'] / st['mimika']['s']:.2f}x. The error after the fill is over "
           "the spikes' samples: a missed spike keeps its offset, a found one the gap fill's error.\n")
-    print("### False marks on the clean takes\n")
-    rows = []
-    for name, take in zip(TAKES, takes):
-        for sd in (0.0, 0.5, 1.0):
-            pos = take.positions + (rng.normal(scale=sd, size=take.positions.shape) if sd else 0.0)
-            m_false = int(remove_spikes_report(take.replace(positions=pos, residuals=None))[0].missing.sum())
-            rows.append([name, take.n_frames, f"{sd:g}", m_false, int(hampel(pos).sum())])
-    print(markdown_table(["take", "frames", "noise mm", "mimika false marks", "Hampel false marks"], rows))
 
 
 if __name__ == "__main__":

@@ -194,6 +194,33 @@ def _free(taken, t: int, k: int) -> bool:
     return not any(a < t + k + 3 and t - 3 < b for a, b in taken)
 
 
+def _extend(pos: np.ndarray, best: list, threshold: float, max_frames: int) -> list:
+    """Each taken run grown, one sample at a time up to ``max_frames``, by the samples beside it
+    that are more than ``threshold`` from the per-axis median of the seven rows centred on them
+    (a Hampel test, on the positions the round tested). A sample beside a spike cannot be tested
+    by the cubics, whose rows the spike spoils, but the median of seven rows is not moved by the
+    three or fewer spike samples among them; without this, the smaller samples of a spike whose
+    samples are off by different amounts stayed beside the gap, and the gap fill started from
+    them."""
+    F = pos.shape[0]
+    out = []
+    for t, k, c, score in best:  # the runs taken in a round: a few
+        grew = True
+        while grew and k < max_frames:
+            grew = False
+            for s in (t - 1, t + k):
+                if k >= max_frames or s < 3 or s + 4 > F or np.isnan(pos[s, c, 0]):
+                    continue
+                win = pos[s - 3:s + 4, c]  # (7, 3)
+                if np.isnan(win[:, 0]).sum() > 2:
+                    continue
+                d = float(np.linalg.norm(pos[s, c] - np.nanmedian(win, axis=0)))
+                if d > threshold:
+                    t, k, score, grew = min(t, s), k + 1, min(score, d), True
+        out.append((t, k, c, score))
+    return out
+
+
 def _find(take: Take, threshold: float, max_frames: int) -> tuple[np.ndarray, list, int]:
     pos = np.array(take.positions)
     found, rounds = [], 0
@@ -202,6 +229,7 @@ def _find(take: Take, threshold: float, max_frames: int) -> tuple[np.ndarray, li
         best = _take_best(_candidates(pos, threshold, max_frames))
         if not best:
             break
+        best = _extend(pos, best, threshold, max_frames)
         for t, k, c, _ in best:
             pos[t:t + k, c] = np.nan
         found += best

@@ -177,3 +177,35 @@ def test_a_spike_whose_samples_differ_is_removed_whole(cheeks, offs):
     assert [(s.start, s.length) for s in rep.spikes] == [(351, len(offs))]
     assert_array_equal(np.nonzero(out.missing[:, c])[0], np.arange(150, 150 + len(offs)))
     assert_allclose(fill_gaps(out).positions, cheeks.positions, atol=0.5)
+
+
+@pytest.mark.parametrize("offs", [
+    [[0, 6.5, 0], [0, 0, 21.5], [22.0, 0, 0]],  # a near sample first, below what the cubics can tell
+    [[19.7, 0, 0], [0, -6.5, 0], [0, 0, 22.2]],  # a near one between two far ones
+    [[0, 0, -33.3], [0, 25.2, 0], [10.7, 0, 0]],
+    [[16.4, 0, 0], [0, 38.0, 0], [0, 0, -36.0]],
+])
+def test_the_near_samples_of_a_spike_are_taken_with_it(cheeks, offs):
+    """A spike whose samples are off by 6 to 38 mm in their own directions: its near samples are
+    within 5 mm of one of the cubics (whose error grows over a 3-frame hole), and beside the
+    gap of its far ones the cubics cannot test them; the median of the 7 rows around them,
+    which 3 spike samples do not move, does. All of it goes; the fill restores it."""
+    c = cheeks.index("Mouth_Lend")
+    pos = _spiked(cheeks, [(c, 150 + i, 1, np.array(o)) for i, o in enumerate(offs)])
+    out, rep = remove_spikes_report(cheeks.replace(positions=pos))
+    assert [(s.start, s.length) for s in rep.spikes] == [(351, 3)]
+    assert_array_equal(np.nonzero(out.missing[:, c])[0], np.arange(150, 153))
+    assert_allclose(fill_gaps(out).positions, cheeks.positions, atol=0.5)
+
+
+def test_growing_a_spike_takes_no_good_sample_in_fast_motion(animface):
+    """Spikes of 1 to 3 samples on the Jaw take's fastest markers at their fastest frames: each is
+    removed as it was put in, no sample beside it with it."""
+    jaw = animface["Jaw"]
+    speed = np.linalg.norm(np.diff(jaw.positions, axis=0), axis=-1)  # (F - 1, m) mm per frame
+    for c in np.argsort(-np.nanmax(speed, axis=0))[:4]:
+        f = int(np.clip(np.nanargmax(speed[:, c]), 10, jaw.n_frames - 20))
+        for k in (1, 2, 3):
+            pos = _spiked(jaw, [(int(c), f, k, np.array([0.0, 0.0, 15.0]))])
+            out, rep = remove_spikes_report(jaw.replace(positions=pos, residuals=None))
+            assert [(s.start, s.length) for s in rep.spikes] == [(jaw.first_frame + f, k)], (jaw.labels[c], f, k)
