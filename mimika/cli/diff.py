@@ -117,6 +117,7 @@ def _compare_geometry(ref, out, tolerance: float):
 
 
 _TAKE_SUFFIXES = (".c3d", ".trc", ".csv")
+_GEOMETRY_SUFFIXES = (*USD_SUFFIXES, ".npy", ".npz")
 _KIND = {"take": "marker take", "curves": "curves file"}
 
 
@@ -176,6 +177,10 @@ def run(args) -> int:
                               "writes every frame's distance): drop --verbose")
         args.tolerance = 1e-3 if args.tolerance is None else args.tolerance
     else:
+        geometric = [x for x in (args.ref, args.out) if Path(x).suffix.lower() in _GEOMETRY_SUFFIXES]
+        if geometric:  # a USD export or a point cache: what --geometry compares, not an image
+            raise RenderError(f"{geometric[0]}: USD exports and point caches (.npy/.npz) compare with --geometry "
+                              "(the skinned mesh, frame by frame, mm): add --geometry")
         if args.tolerance is not None:
             raise RenderError("--tolerance is the point distance of --geometry; add --geometry, or use --threshold for images")
         args.threshold = parse_fraction("2/255") if args.threshold is None else args.threshold

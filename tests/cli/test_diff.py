@@ -269,3 +269,14 @@ def test_shape_curves_compare_by_name_and_frame_number(tmp_path, capsys):
                  tmp_path / "d.curves.csv")
     assert main(["diff", str(tmp_path / "a.curves.csv"), str(tmp_path / "d.curves.csv")]) == 2
     assert "the shape names differ: only" in capsys.readouterr().err
+
+
+def test_usd_exports_and_point_caches_without_geometry_are_told_to_add_it(tmp_path, rng, capsys):
+    """`mimika diff a.usdc b.usdc` (the README's --geometry left out) was told 'expected a .png or
+    .exr image, got .usdc': it is told to add --geometry, in one line, exit 2."""
+    np.save(tmp_path / "a.npy", rng.normal(size=(2, 5, 3)))
+    (tmp_path / "a.usdc").write_bytes(b"")
+    for ref, out in (("a.usdc", "a.usdc"), ("a.npy", "a.npy"), ("a.npy", "a.usdc")):
+        assert main(["diff", str(tmp_path / ref), str(tmp_path / out)]) == 2
+        err = capsys.readouterr().err
+        assert "add --geometry" in err and err.count("\n") == 1 and "Traceback" not in err, err
