@@ -240,6 +240,11 @@ def load_head_transforms(path: str | Path, n_frames: int) -> np.ndarray:
     """(F, 4, 4) head transforms from a ``.npy`` (as ``mimika retarget`` writes them)."""
     with open(path, "rb") as fh:
         magic = fh.read(6)
+    if magic[:4] == b"PK\x03\x04":  # a zip: .npz, as mimika clean --transforms writes them
+        raise RecordError(f"{path}: expected a .npy of (F, 4, 4) head transforms (as mimika retarget writes them, "
+                          "with the take in capture space), got a .npz archive (mimika clean --transforms writes "
+                          "one; the take mimika clean --stabilize wrote is in head space already: leave "
+                          "--head-transforms out)")
     if magic != b"\x93NUMPY":
         raise RecordError(f"{path}: expected a .npy of (F, 4, 4) head transforms, got {magic!r}...")
     try:

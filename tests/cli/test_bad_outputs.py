@@ -88,6 +88,10 @@ def test_damaged_files_are_one_line(capsys, tmp_path, head_path, retarget_out):
     assert "a rotation part that is not orthonormal" in _one_line_exit_2(capsys, base + ["--head-transforms", str(tmp_path / "ht_zero.npy")])
     np.save(tmp_path / "ht_rows.npy", T.transpose(0, 2, 1))  # row-vector matrices (translation in row 3)
     assert "transposed?" in _one_line_exit_2(capsys, base + ["--head-transforms", str(tmp_path / "ht_rows.npy")])
+    # mimika clean --transforms writes an .npz: said so, not its zip magic bytes
+    np.savez(tmp_path / "ht.npz", transforms=T, residual=np.zeros(len(T)), frames=np.arange(len(T)))
+    line = _one_line_exit_2(capsys, base + ["--head-transforms", str(tmp_path / "ht.npz")])
+    assert "got a .npz archive (mimika clean --transforms writes one" in line and "PK" not in line, line
     assert not (tmp_path / "u.usdc").exists() and not (tmp_path / "x.usdc").exists()
 
 
