@@ -170,7 +170,13 @@ def test_render_checks_every_frame_path_before_drawing_the_first(capsys, tmp_pat
 def test_options_that_would_be_ignored_are_refused(capsys, tmp_path, samples, retarget_out):
     """An option without the one it modifies did nothing and exited 0; now one line, exit 2,
     nothing written (as --transforms without --stabilize already was)."""
+    from mimika.render import write_png
+
     take, rig = str(retarget_out / "Nose.c3d"), str(retarget_out / "rig.npz")
+    (tmp_path / "in").mkdir()  # diff's inputs (two takes compare with --tolerance: frames and caches here)
+    write_png(tmp_path / "in" / "f.0001.png", np.zeros((8, 8, 4), dtype=np.uint8))
+    np.save(tmp_path / "in" / "p.npy", np.zeros((2, 3, 3)))
+    png, cache = str(tmp_path / "in" / "f.0001.png"), str(tmp_path / "in" / "p.npy")
     cases = [
         (["clean", take, "-o", str(tmp_path / "c.csv"), "--neutral-frame", "5"], "add --stabilize"),
         (["clean", take, "-o", str(tmp_path / "c.csv"), "--order", "2"], "add --lowpass HZ"),
@@ -181,8 +187,9 @@ def test_options_that_would_be_ignored_are_refused(capsys, tmp_path, samples, re
          "--layout gives --stabilize its rigid markers; add --stabilize"),
         (["render", take, "--rig", rig, "--frames", "1", "-o", str(tmp_path / "f.#.exr"), "--exr"], "an .exr pattern writes EXRs already"),
         (["export-usd", take, "--rig", rig, "-o", str(tmp_path / "a.usda"), "--no-normals"], "add --point-cache"),
-        (["diff", take, take, "--tolerance", "0.01"], "--tolerance is the point distance of --geometry"),
-        (["diff", take, take, "--geometry", "--threshold", "0.01", "--ext", "png"], "--threshold, --ext compare images; --geometry"),
+        (["diff", png, png, "--tolerance", "0.01"], "--tolerance is the point distance of --geometry"),
+        (["diff", cache, cache, "--geometry", "--threshold", "0.01", "--ext", "png"], "--threshold, --ext compare images; --geometry"),
+        (["diff", take, take, "--threshold", "0.01"], "--threshold compare images; two marker takes compare with --tolerance"),
     ]
     for argv, fix in cases:
         try:
@@ -192,7 +199,7 @@ def test_options_that_would_be_ignored_are_refused(capsys, tmp_path, samples, re
             line = capsys.readouterr().err.strip()
             assert "\n" not in line
         assert fix in line, line
-    assert list(tmp_path.iterdir()) == []
+    assert list(tmp_path.iterdir()) == [tmp_path / "in"]
 
 
 def test_damaged_rigs_and_odd_inputs_are_one_line_naming_the_file(capsys, tmp_path, head_path, retarget_out, samples):
