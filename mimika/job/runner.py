@@ -197,6 +197,10 @@ def run_job(
     except BaseException:  # interrupted (Ctrl-C, SIGTERM) or broken: no orphan workers
         for p in running.values():
             p.kill()
+        for p in running.values():
+            p.join(5)
+        if only is None:  # the temporaries the killed workers were writing (under --only, kept as at the start)
+            remove_stale_temporaries(job.output)
         raise
     finally:
         for p in running.values():

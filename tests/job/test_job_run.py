@@ -276,7 +276,8 @@ def test_sigkill_mid_unit_then_resume_is_byte_identical(tmp_path, samples_dir):
 def test_sigterm_mid_unit_stops_the_workers_at_once(tmp_path, samples_dir):
     """SIGTERM to `mimika run` (a scheduler's kill): exit 143 within a second or two, and the unit
     worker is gone: nothing is written after the exit. The runner only killed its workers on
-    Ctrl-C, so it waited 5 s per worker while they went on writing frames."""
+    Ctrl-C, so it waited 5 s per worker while they went on writing frames. The temporaries the
+    killed workers were writing are removed before the exit (they were left for the next run)."""
     job = _write_job(tmp_path, samples_dir, takes=("Jaw",), frames="1:200", size="128x128")
     out = tmp_path / "out"
     proc = subprocess.Popen([sys.executable, "-m", "mimika", "run", str(job), "--jobs", "1", "--quiet", "--output", str(out)],
@@ -285,6 +286,9 @@ def test_sigterm_mid_unit_stops_the_workers_at_once(tmp_path, samples_dir):
     t0 = time.monotonic()
     while time.monotonic() - t0 < 120 and not (frames.is_dir() and len(list(frames.glob("Jaw.*.png"))) >= 3):
         time.sleep(0.01)
+    # what a worker killed mid-write leaves: its temporary beside a frame
+    planted = frames / ".Jaw.0150.k1ll3d.tmp.png"
+    planted.write_bytes(b"\x89PNG half")
     t_kill = time.monotonic()
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=60)
@@ -295,6 +299,8 @@ def test_sigterm_mid_unit_stops_the_workers_at_once(tmp_path, samples_dir):
     time.sleep(1.0)
     assert sorted(p.name for p in frames.iterdir()) == written  # no worker left writing
     assert len([n for n in written if not n.startswith(".")]) < 200
+    # the killed workers' temporaries are removed by the run itself, not left for the next run
+    assert not planted.exists() and _temporaries(out) == [], _temporaries(out)
 
 
 def _kinds_written(stdout: str, unit: str) -> tuple[int, int]:
