@@ -342,16 +342,18 @@ def _json_safe(obj):
 def register(sub) -> None:
     p = sub.add_parser(
         "info",
-        help="print what a marker take, a mesh, a rig, an example-shapes file or a USD export holds",
+        help="print what a marker take, a mesh, a rig, an example-shapes file, a USD export or a solve's curves holds",
         description="Print a take's labels, frames, rate, duration, first frame, gaps per marker and "
         "bounding box; a mesh's vertices, faces, components, boundary loops, non-manifold edges, "
         "bounding box and units; a rig's markers, vertex counts, triangles, negative weights, build "
-        "parameters and training; an example-shapes file's shapes; or a USD export's content (UsdSkel or point "
+        "parameters and training; an example-shapes file's shapes; a USD export's content (UsdSkel or point "
         "cache), units, frame range, points, joints, influences, head motion, texture and what USD's validators "
-        "report. Takes: .c3d .csv .trc; meshes: " + " ".join(MESH_SUFFIXES) + "; rigs and example shapes: .npz; USD: "
-        + " ".join(USD_SUFFIXES) + ".",
+        "report; or a solve's weight curves (frames, rate, shapes, the marker residual, the largest weights). "
+        "Takes: .c3d .csv .trc; meshes: " + " ".join(MESH_SUFFIXES) + "; rigs and example shapes: .npz; USD: "
+        + " ".join(USD_SUFFIXES) + "; curves: the .csv of mimika solve.",
     )
-    p.add_argument("file", help="a marker take, a mesh, a rig (.npz), example shapes (.npz) or a USD export")
+    p.add_argument("file", help="a marker take, a mesh, a rig (.npz), example shapes (.npz), a USD export or a "
+                   "solve's curves (.csv)")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     p.set_defaults(func=run)
 

@@ -27,3 +27,12 @@ def test_no_command_is_a_usage_error(capsys):
     with pytest.raises(SystemExit) as exc:
         main([])
     assert exc.value.code == 2
+
+
+def test_info_help_names_every_kind_it_reads(capsys):
+    """info reads a solve's curves CSV (docs/solve.md) but its --help named only takes, meshes,
+    rigs, example shapes and USD exports."""
+    with pytest.raises(SystemExit):
+        main(["info", "--help"])
+    out = " ".join(capsys.readouterr().out.split())
+    assert "curves: the .csv of mimika solve" in out and "a solve's curves (.csv)" in out
