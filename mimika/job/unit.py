@@ -321,8 +321,15 @@ def run_unit(unit: Unit, *, force: bool = False, progress: Callable[[str, int], 
     notes += [f"fiducials: {s}" for s in fid_notes]
 
     # ---- retarget and rig (METHOD.md §9, §5-8)
-    res = retarget(take, layout, mesh, target_fiducials=fid, neutral_frame=nf, gains=dict(job.gains) or None,
-                   rig_params=dict(tgt.rig) or None)
+    with warnings.catch_warnings(record=True) as caught:  # a unit's warnings are its notes, not Python's lines
+        warnings.simplefilter("always", MimikaWarning)
+        res = retarget(take, layout, mesh, target_fiducials=fid, neutral_frame=nf, gains=dict(job.gains) or None,
+                       rig_params=dict(tgt.rig) or None)
+    for w in caught:
+        if issubclass(w.category, MimikaWarning):
+            notes.append(f"retarget: {w.message}")
+        else:
+            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
     rig = res.rig
     if tgt.train_shapes is not None:  # fitted to the scan's example shapes (docs/rig.md)
         rig = train_rig(rig, read_shapes(tgt.train_shapes), ridge=tgt.train_ridge, nonnegative=tgt.train_nonnegative)

@@ -238,6 +238,26 @@ def test_unit_failure_is_isolated(tmp_path, samples_dir):
     assert "Broken_lps" in md and "failed" in md
 
 
+def test_a_retarget_warning_is_a_unit_note_not_a_python_warning_line(tmp_path, samples_dir):
+    """A take that lacks a layout marker retargets with a warning; in a job it came out of the worker
+    as Python's warning format (the source file, line and code: 'unit.py:324: MimikaWarning: ...
+    res = retarget(...'). It is the unit's note, on its line and in the report."""
+    a = samples_dir / "animface"
+    rows = (a / "Nose.csv").read_text().splitlines()[:40]
+    rows[0] = rows[0].replace(",Chin_X,Chin_Y,Chin_Z", ",CHIN_X,CHIN_Y,CHIN_Z")
+    (tmp_path / "Relabelled.csv").write_text("\n".join(rows) + "\n")
+    job = _write_job(tmp_path, samples_dir, takes=("Nose",), frames="1:1")
+    job.write_text(job.read_text().replace(f'"{a / "Nose.c3d"}"', f'"{tmp_path / "Relabelled.csv"}"'))
+    out = tmp_path / "out"
+    proc = subprocess.run([sys.executable, "-m", "mimika", "run", str(job), "--output", str(out), "--jobs", "1"],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert "MimikaWarning" not in proc.stderr and "unit.py" not in proc.stderr, proc.stderr
+    note = [ln for ln in proc.stdout.splitlines() if ln.startswith("Relabelled_lps: note: retarget: the take lacks")]
+    assert len(note) == 1 and "CHIN" in note[0], proc.stdout
+    assert "the take lacks 1 of the layout's 41 markers" in (out / "report.md").read_text()
+
+
 def test_sigkill_mid_unit_then_resume_is_byte_identical(tmp_path, samples_dir):
     """Kill a run (the whole process group) after its first frames, rerun: every output equals
     an uninterrupted run's, and no temporary file is left."""
