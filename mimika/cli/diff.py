@@ -8,8 +8,10 @@ Exit status 0 within tolerance, 1 not, 2 bad input (missing frames, a size misma
 from __future__ import annotations
 
 import argparse
+import errno
 import json
 import math
+import os
 from pathlib import Path
 
 import numpy as np
@@ -126,6 +128,8 @@ def _data_kind(path) -> str | None:
     p = Path(path)
     if p.suffix.lower() not in _TAKE_SUFFIXES or p.is_dir():
         return None
+    if not p.exists():  # said as missing, not as a take beside a curves file
+        raise FileNotFoundError(errno.ENOENT, os.strerror(errno.ENOENT), str(path))
     if p.suffix.lower() == ".csv" and p.is_file():
         with open(p, encoding="utf-8-sig", errors="replace") as fh:
             head = [c.strip() for c in fh.readline().split(",")]

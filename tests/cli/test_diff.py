@@ -280,3 +280,14 @@ def test_usd_exports_and_point_caches_without_geometry_are_told_to_add_it(tmp_pa
         assert main(["diff", str(tmp_path / ref), str(tmp_path / out)]) == 2
         err = capsys.readouterr().err
         assert "add --geometry" in err and err.count("\n") == 1 and "Traceback" not in err, err
+
+
+def test_a_missing_take_or_curves_file_is_said_missing(tmp_path, capsys):
+    """A missing .csv beside a curves file is a missing file, not a take of another kind."""
+    from mimika.engine.solve import ShapeCurves
+    from mimika.io.curves import write_curves
+
+    write_curves(ShapeCurves(("jawOpen", "jawLeft"), np.zeros((4, 2)), np.zeros(4), np.full(4, 3), 60.0, 1), tmp_path / "a.csv")
+    for args in ([tmp_path / "a.csv", tmp_path / "gone.csv"], [tmp_path / "gone.csv", tmp_path / "a.csv"]):
+        assert main(["diff", *map(str, args)]) == 2
+        assert capsys.readouterr().err.strip() == f"mimika diff: error: No such file or directory: {tmp_path / 'gone.csv'}"
