@@ -398,9 +398,10 @@ def solve_shapes(
         shapes lack. Solved in rounds: where a group has two or more non-zero weights in a
         frame, all but the largest are held at 0 in that frame, and the chunks holding new
         zeros are solved again, until no frame has two (``solver["exclusive_rounds"]``,
-        ``solver["exclusive_held"]`` the frame-shape weights held). Each round is the exact
-        optimum with the weights held so far; the whole is a heuristic, not the optimum over
-        every choice of winners.
+        ``solver["exclusive_held"]`` the frame-shape weights held). A frame where no marker is
+        visible holds none (its weights are NaN; with smoothing they only bridge the gap). Each
+        round is the exact optimum with the weights held so far; the whole is a heuristic, not
+        the optimum over every choice of winners.
     chunk : int
         Frames solved at once (memory); with ``smooth > 0`` each chunk also sees
         ``CONTEXT_REACHES * sqrt(smooth / ridge)`` frames either side.
@@ -447,6 +448,7 @@ def solve_shapes(
     new = np.ones((n_frames, S), bool)  # the first round solves every chunk
     exclusive_rounds = -1
     W_ctx = np.zeros((n_frames, S)) if groups else None  # the last solution of every frame, context too
+    solved = vis.any(axis=1)
     while new.any():  # one pass without exclusive groups
         exclusive_rounds += 1
         for start, stop in spans:  # a few chunks per take: each is one vectorised solve
@@ -464,7 +466,8 @@ def solve_shapes(
             if groups:
                 W_ctx[a:z] = np.where(np.arange(a, z)[:, None] < start, W_ctx[a:z], X)  # the next round's start
             rounds.append(r)
-        new = _exclusive_losers(W, groups, pin) if groups else np.zeros_like(new)
+        # a frame no marker sees holds nothing: its weights are NaN, the smoothing's bridge across a gap
+        new = _exclusive_losers(W, groups, pin) & solved[:, None] if groups else np.zeros_like(new)
         pin |= new
     residual, n_vis = _residual(W, A, b, vis)
     W_all = np.zeros((n_frames, len(shapes.names)))

@@ -529,3 +529,33 @@ def test_exclusive_groups_reach_the_same_weights_through_the_admm_fallback(ict, 
     assert got.solver["admm"] and ref.solver["exclusive_held"] > 0
     np.testing.assert_allclose(got.weights, ref.weights, atol=1e-6)
     assert _clashes(got, groups) == 0
+
+
+def test_exclusive_groups_hold_nothing_in_frames_no_marker_sees(ict, monkeypatch):
+    """With smoothing the weights bridge a gap of unsolved frames, mixing a pair where the face
+    goes from one side to the other; those frames are NaN, so nothing is held there (nothing
+    counted, nothing pulling the neighbours), and the solved frames still never mix the pair."""
+    import mimika.engine.solve as solve_mod
+
+    rig, shapes, A = ict
+    F = 200
+    W = _curves(F, shapes.n_shapes, seed=20)
+    t = np.arange(F)
+    jl, jr = shapes.names.index("jawLeft"), shapes.names.index("jawRight")
+    W[:, jl] = 0.6 * np.sin(np.pi * t / 100) * (t < 100)
+    W[:, jr] = 0.6 * np.sin(np.pi * (t - 100) / 100) * (t >= 100)
+    P = _positions(rig, A, W, noise=0.3, seed=21)
+    P[85:115] = np.nan
+    pins = []
+    real = solve_mod._box_qp
+
+    def spy(*args, pin=None, **kw):
+        pins.append(pin.copy())
+        return real(*args, pin=pin, **kw)
+
+    monkeypatch.setattr(solve_mod, "_box_qp", spy)
+    groups = [("jawLeft", "jawRight")]
+    c = solve_shapes(rig, shapes, P, smooth=1.0, exclusive=groups)
+    assert np.isnan(c.weights[85:115]).all() and ((c.weights[:, [jl, jr]] > 0).sum(axis=1) <= 1).all()
+    assert len(pins) == c.solver["exclusive_rounds"] + 1 and c.solver["exclusive_held"] > 0
+    assert not pins[-1][85:115].any() and int(pins[-1].sum()) == c.solver["exclusive_held"]
