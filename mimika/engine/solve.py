@@ -280,7 +280,8 @@ def exclusive_groups(names, groups, lower=None, upper=None, *, error: type[Excep
             hit |= h
         idx = np.flatnonzero(hit)
         if idx.size < 2:
-            raise error(f"an exclusive group needs two or more shapes, got {list(group)} naming only {names[idx[0]]!r}")
+            raise error(f"an exclusive group needs two or more shapes, got {list(group)}"
+                        + (f" naming only {names[idx[0]]!r}" if idx.size else ""))
         if lower is not None and upper is not None:
             bad = idx[(np.asarray(lower)[idx] > 0) | (np.asarray(upper)[idx] < 0)]
             if bad.size:

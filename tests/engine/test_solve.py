@@ -495,6 +495,7 @@ def test_bad_exclusive_groups_are_refused(ict):
         ([("jawLeft", 3)], "an exclusive group must be a list of shape names or patterns"),
         ([("jawLeft", "jawRigth")], "exclusive pattern 'jawRigth' matches none of the 53 shapes"),
         ([("jawLeft", "jawL*")], r"an exclusive group needs two or more shapes, got \['jawLeft', 'jawL\*'\] naming only 'jawLeft'"),
+        ([("jawLeft", "jawRight"), ()], r"an exclusive group needs two or more shapes, got \[\]$"),
     ]
     for groups, msg in cases:
         with pytest.raises(RigError, match=msg):
