@@ -294,16 +294,30 @@ def exclusive_groups(names, groups, lower=None, upper=None, *, error: type[Excep
 
 def _exclusive_losers(W: np.ndarray, groups, pin: np.ndarray) -> np.ndarray:
     """(F, S) bool: in each frame and group with two or more non-zero weights, every one but the
-    largest in magnitude (the first on a tie), to be held at 0 from now on."""
+    largest in magnitude (the first on a tie), to be held at 0 from now on. A shape in two groups
+    is taken largest first: a member kept beats its non-zero partners, a member that lost beats
+    none (``(a, b), (b, c)`` with ``a > b > c``: only ``b`` is held, ``c`` no longer mixes)."""
     new = np.zeros_like(pin)
+    if not groups:
+        return new
+    members = np.unique(np.concatenate(groups))
+    partner = np.zeros((members.size, members.size), bool)  # members that share a group
+    for cols in groups:  # a few groups
+        k = np.searchsorted(members, cols)
+        partner[np.ix_(k, k)] = True
+    np.fill_diagonal(partner, False)
+    a = np.abs(W[:, members])
+    order = np.argsort(-a, axis=1, kind="stable")  # largest first, the first member on a tie
+    open_ = a > 0  # non-zero and not beaten yet
+    lose = np.zeros_like(open_)
     frames = np.arange(W.shape[0])
-    for cols in groups:  # a few groups; each is vectorised over the frames
-        a = np.abs(W[:, cols])
-        nz = a > 0
-        clash = nz.sum(axis=1) >= 2
-        lose = nz & clash[:, None]
-        lose[frames, np.argmax(a, axis=1)] = False
-        new[:, cols] |= lose
+    for r in range(members.size):  # a loop over the group members, each vectorised over the frames
+        k = order[:, r]
+        keep = open_[frames, k]  # the largest member left open in each frame is kept ...
+        beaten = partner[k] & open_ & keep[:, None]  # ... and beats its open partners
+        lose |= beaten
+        open_ &= ~beaten
+    new[:, members] = lose
     return new & ~pin
 
 

@@ -517,6 +517,10 @@ def test_the_largest_weight_of_a_clash_wins():
     held = np.zeros(W.shape, bool)
     held[0, 1] = True
     assert not _exclusive_losers(W, groups, held)[0, 1]  # only new ones are returned
+    # a shape in two groups: b loses to a; c, beaten only by b, which is held, no longer mixes
+    chain = [np.array([0, 1]), np.array([1, 2])]
+    np.testing.assert_array_equal(_exclusive_losers(np.array([[0.5, 0.4, 0.3], [0.3, 0.4, 0.5], [0.4, 0.5, 0.3]]), chain,
+                                                    np.zeros((3, 3), bool)), [[0, 1, 0], [0, 1, 0], [1, 0, 1]])
 
 
 @pytest.mark.parametrize("smooth", [0.0, 1.0])
