@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import io
 import os
-import re
 from pathlib import Path
 
 import numpy as np
@@ -35,13 +34,13 @@ import numpy as np
 from mimika._atomic import atomic_open
 from mimika.engine.records import Take
 from mimika.errors import ExportError, RecordError
+from mimika.io._csvtext import numbers, rate_from_times, read_text
 from mimika.io._takecheck import check_frame_numbers, check_labels, fail, subject_labels
+from mimika.io.motive import is_motive_csv, read_motive_csv
 
 __all__ = ["read_csv", "read_vicon_csv", "write_csv", "is_vicon_csv"]
 
 _UNIT_SCALE = {"mm": 1.0, "cm": 10.0, "m": 1000.0}
-_EMPTY = re.compile(r"(?:(?<=,)|^)[ \t]*(?=,|$)", re.MULTILINE)
-_ROWCOL = re.compile(r"at row (\d+), column (\d+)")
 
 
 def _scale(path, unit: str | None, override: str | None) -> float:
@@ -50,39 +49,6 @@ def _scale(path, unit: str | None, override: str | None) -> float:
         who = "units" if override is not None else "the file's units"
         raise fail(path, f"expected {who} one of {sorted(_UNIT_SCALE)}, got {key!r}")
     return _UNIT_SCALE[key]
-
-
-def _numbers(path, text: str, ncols: int, first_line: int, columns=None) -> np.ndarray:
-    """Parse comma-separated numeric rows into a ``(rows, ncols)`` float64 array at once.
-
-    Empty cells become NaN. Ragged rows and non-numeric cells raise :class:`TakeFormatError`
-    naming the line and column: ``columns`` gives the file's column number (1-based) of each of
-    the ``ncols`` columns, for rows cut from wider ones (default ``1..ncols``).
-    """
-    col = (lambda c: c) if columns is None else (lambda c: int(columns[c - 1]))
-    lines = text.splitlines()
-    while lines and not lines[-1].strip():
-        lines.pop()
-    if not lines:
-        raise fail(path, "expected at least one row of marker data, got none")
-    counts = np.fromiter((ln.count(",") for ln in lines), dtype=np.int64, count=len(lines))
-    ragged = np.flatnonzero(counts != ncols - 1)
-    if ragged.size:
-        i = int(ragged[0])
-        raise fail(path, f"line {first_line + i}: expected {ncols} cells like the header, got {counts[i] + 1}")
-    body = _EMPTY.sub("nan", "\n".join(lines))
-    try:
-        data = np.loadtxt(io.StringIO(body), delimiter=",", dtype=np.float64, ndmin=2, comments=None)
-    except ValueError as exc:
-        m = _ROWCOL.search(str(exc))
-        where = f"line {first_line + int(m.group(1))}, column {col(int(m.group(2)))}" if m else "a data row"
-        cell = re.search(r"string '([^']*)'", str(exc))
-        got = repr(cell.group(1)) if cell else str(exc)
-        raise fail(path, f"{where}: expected a number or an empty cell, got {got}") from None
-    if np.isinf(data).any():
-        r, c = np.argwhere(np.isinf(data))[0]
-        raise fail(path, f"line {first_line + r}, column {col(c + 1)}: expected a finite number, got {data[r, c]}")
-    return data
 
 
 def _triples(path, names: list[str], suffix_ok) -> list[str]:
@@ -100,28 +66,6 @@ def _take(path, labels, pos, rate, first, residuals=None) -> Take:
         return Take(labels, pos, rate, first_frame=first, residuals=residuals, source=str(path))
     except RecordError as exc:
         raise fail(path, str(exc)) from None
-
-
-def _rate_from_times(path, times: np.ndarray, decimals: int) -> float:
-    """Rate in Hz from a ``Time_s`` column ``(F,)`` printed with ``decimals`` digits."""
-    if times.size < 2:
-        raise fail(path, f"expected at least 2 rows to find the rate from Time_s, got {times.size}")
-    if np.isnan(times).any():
-        raise fail(path, "expected a time in every Time_s cell, got empty cells")
-    span = times[-1] - times[0]
-    steps = np.diff(times)
-    if not span > 0 or (steps <= 0).any():
-        raise fail(path, f"expected Time_s to increase (a positive rate), got steps from {steps.min()} to {steps.max()} s")
-    rate = (times.size - 1) / span
-    # Snap to a round rate when it reproduces every printed time (60.0 rather than 59.99998).
-    tol = 0.5 * 10.0 ** -max(decimals, 0) + 1e-9
-    for nd in (0, 1, 2, 3):
-        cand = round(rate, nd)
-        if cand > 0 and np.abs(times - times[0] - np.arange(times.size) / cand).max() <= tol:
-            return float(cand)
-    if np.abs(steps - 1.0 / rate).max() > max(2 * tol, 1e-3 / rate):
-        raise fail(path, f"expected evenly spaced Time_s, got steps from {steps.min():.6g} to {steps.max():.6g} s")
-    return float(rate)
 
 
 def is_vicon_csv(head: str) -> bool:
@@ -147,12 +91,10 @@ def read_csv(path: str | os.PathLike, *, units: str | None = None) -> Take:
         Vicon rate line); ``first_frame`` the first ``Frame`` value.
     """
     p = Path(path)
-    text = _text(p)
+    text = read_text(p)
     if is_vicon_csv(text[:65536]):
         return _read_vicon(p, text, units)
-    if text.startswith("Format Version,"):
-        from mimika.io.motive import read_motive_csv  # motive.py imports this module's parsers
-
+    if is_motive_csv(text):
         return read_motive_csv(p, units=units)
     lines = text.split("\n", 1)
     header = [c.strip() for c in lines[0].strip().lstrip("\ufeff").split(",")]
@@ -175,24 +117,16 @@ def read_csv(path: str | os.PathLike, *, units: str | None = None) -> Take:
 
     labels = check_labels(p, subject_labels(_triples(p, header[2:], label_of)))
     body = lines[1] if len(lines) > 1 else ""
-    data = _numbers(p, body, len(header), 2)
+    data = numbers(p, body, len(header), 2)
     frames = data[:, 0]
     check_frame_numbers(p, frames, 2)
     second = body.split("\n", 2)[1] if body.count("\n") >= 1 else ""
     cells = second.split(",")
     decimals = len(cells[1].strip().partition(".")[2]) if len(cells) > 1 else 6
-    rate = _rate_from_times(p, data[:, 1], decimals)
+    rate = rate_from_times(p, data[:, 1], decimals)
     # (F, 3m) -> (F, m, 3)
     pos = data[:, 2:].reshape(len(data), len(labels), 3) * _scale(p, None, units)
     return _take(p, labels, pos, rate, int(frames[0]))
-
-
-def _text(p: Path) -> str:
-    raw = p.read_bytes()
-    try:
-        return raw.decode("utf-8-sig").replace("\r\n", "\n").replace("\r", "\n")
-    except UnicodeDecodeError as exc:
-        raise fail(p, f"expected a UTF-8 text CSV, got undecodable bytes at byte {exc.start}") from None
 
 
 def _read_vicon(p: Path, text: str, units: str | None) -> Take:
@@ -244,7 +178,7 @@ def _read_vicon(p: Path, text: str, units: str | None) -> Take:
         if any(t.strip() for t in tail):
             raise fail(p, f"line {start + j + 1}: expected {ncols} cells like the Frame row, got {width[j]}")
         block[j] = ",".join(block[j].split(",")[:ncols])
-    data = _numbers(p, "\n".join(block), ncols, start + 1)
+    data = numbers(p, "\n".join(block), ncols, start + 1)
     frames = data[:, 0]
     after = next((j for j in range(stop, len(lines)) if lines[j].strip(" ,\t")), None)
     if after is not None and lines[after].lstrip()[:1].isdigit():  # another section starts with its name
@@ -261,7 +195,7 @@ def _read_vicon(p: Path, text: str, units: str | None) -> Take:
 def read_vicon_csv(path: str | os.PathLike, *, units: str | None = None) -> Take:
     """Read the Trajectories block of a Vicon Nexus CSV export (see the module docstring)."""
     p = Path(path)
-    return _read_vicon(p, _text(p), units)
+    return _read_vicon(p, read_text(p), units)
 
 
 def write_csv(take: Take, path: str | os.PathLike, *, decimals: int = 4) -> Path:

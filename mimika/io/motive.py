@@ -39,7 +39,7 @@ import numpy as np
 from mimika.engine.records import Take
 from mimika.errors import MimikaWarning, RecordError
 from mimika.io._takecheck import check_frame_numbers, check_labels, fail, subject_labels
-from mimika.io.csvtake import _numbers, _rate_from_times, _text
+from mimika.io._csvtext import numbers, rate_from_times, read_text
 
 __all__ = ["read_motive_csv", "is_motive_csv", "describe_motive_csv"]
 
@@ -164,7 +164,7 @@ def _header(p: Path):
     text lines, the index of the ``Frame`` row, the export settings, the Type/Name/ID(/Parent)
     rows by name, the row saying what each column holds, and the ``Frame`` row padded or cut to
     the header's width (its length is that width)."""
-    text = _text(p)
+    text = read_text(p)
     if not is_motive_csv(text[:64]):
         raise fail(p, f"expected a Motive CSV export starting 'Format Version,', got {text[:40]!r}")
     lines = text.split("\n")
@@ -242,7 +242,7 @@ def read_motive_csv(path: str | os.PathLike, *, units: str | None = None) -> Tak
     pick = operator.itemgetter(*used)
     cut = max(used) + 1
     kept = "\n".join([",".join(pick(ln.split(",", cut))) for ln in body])
-    data = _numbers(p, kept, len(used), start + 1, columns=[j + 1 for j in used])
+    data = numbers(p, kept, len(used), start + 1, columns=[j + 1 for j in used])
     frames = data[:, 0]
     check_frame_numbers(p, frames, start + 1)
     total = settings.get("Total Exported Frames", "").strip()
@@ -251,7 +251,7 @@ def read_motive_csv(path: str | os.PathLike, *, units: str | None = None) -> Tak
     times = data[:, 1]
     rate = _rate(p, settings)
     if rate is None:
-        rate = _rate_from_times(p, times, 6)
+        rate = rate_from_times(p, times, 6)
     elif len(times) > 1:
         if np.isnan(times).any():
             raise fail(p, "expected a time in every Time (Seconds) cell, got empty cells")
