@@ -180,3 +180,15 @@ def unique_labels(labels: Iterable[str], *, name: str = "labels") -> tuple[str, 
     if dups:
         raise RecordError(f"{name} must be unique, got duplicates {dups}")
     return out
+
+
+def case_hint(missing, have, has: str = "the take has") -> str:
+    """``"; the take has 'CHIN' for 'Chin' (labels match in case)"`` for the ``missing`` labels
+    that ``have`` holds in another case (or with other spaces around them), else ``""``: for the
+    messages that name labels a take or rig lacks."""
+    near = {str(h).strip().lower(): h for h in have}
+    pairs = [(m, near[str(m).strip().lower()]) for m in missing if str(m).strip().lower() in near]
+    if not pairs:
+        return ""
+    shown = ", ".join(f"{h!r} for {m!r}" for m, h in pairs[:5]) + (f" and {len(pairs) - 5} more" if len(pairs) > 5 else "")
+    return f"; {has} {shown} (labels must match exactly, case too)"

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from mimika.engine._checks import frozen_array, is_whole, unique_labels
+from mimika.engine._checks import case_hint, frozen_array, is_whole, unique_labels
 from mimika.errors import LayoutError, RecordError
 
 __all__ = ["Take", "MarkerLayout", "Fiducials", "FIDUCIAL_NAMES", "DEFAULT_SEPARATIONS"]
@@ -261,7 +261,7 @@ class MarkerLayout:
         """Raise :class:`LayoutError` naming the layout markers that a take lacks."""
         missing = [lab for lab in self.labels if lab not in set(take_labels)]
         if missing:
-            raise LayoutError(f"the take lacks layout markers {missing}")
+            raise LayoutError(f"the take lacks layout markers {missing}{case_hint(missing, take_labels)}")
 
 
 @dataclass(frozen=True, slots=True, eq=False)

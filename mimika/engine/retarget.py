@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from mimika.engine._checks import check_positive, check_whole
+from mimika.engine._checks import case_hint, check_positive, check_whole
 from mimika.engine.build import build_rig
 from mimika.engine.fiducials import find_fiducials
 from mimika.engine.placement import Placement, place_markers
@@ -231,7 +231,8 @@ def retarget(
         unknown = [lab for lab in take.labels if lab not in layout.labels]
         warnings.warn(
             f"the take lacks {len(absent)} of the layout's {len(layout.labels)} markers, which the target rig will not "
-            f"have: {', '.join(absent)}" + (f" (the take has labels the layout does not know: {', '.join(unknown)})" if unknown else ""),
+            f"have: {', '.join(absent)}" + (f" (the take has labels the layout does not know: {', '.join(unknown)})" if unknown else "")
+            + case_hint(absent, take.labels),
             MimikaWarning, stacklevel=2)
     if len(labels) < 3:
         raise RetargetError(f"the take has {len(labels)} of the layout's markers; a rig needs >= 3")

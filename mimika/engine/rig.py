@@ -19,7 +19,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from mimika._atomic import atomic_path
-from mimika.engine._checks import frozen_array, unique_labels
+from mimika.engine._checks import case_hint, frozen_array, unique_labels
 from mimika.errors import NPZ_READ_ERRORS, RecordError, RigError
 
 __all__ = ["Rig", "mesh_hash", "RIG_FORMAT", "N_INFLUENCES"]
@@ -258,7 +258,7 @@ class Rig:
         pos = {lab: i for i, lab in enumerate(labels)}
         missing = [lab for lab in self.labels if lab not in pos]
         if missing:
-            raise RigError(f"the markers lack rig markers {missing}")
+            raise RigError(f"the markers lack rig markers {missing}{case_hint(missing, pos, 'the markers have')}")
         return np.array([pos[lab] for lab in self.labels], dtype=np.int64)
 
     # ------------------------------------------------------------------ file format

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from mimika.engine._checks import check_whole
+from mimika.engine._checks import case_hint, check_whole
 from mimika.engine.cleanup import StabilizeReport
 from mimika.engine.deform import apply_transforms
 from mimika.engine.records import MarkerLayout, Take
@@ -58,7 +58,7 @@ def stabilize_report(
         raise LayoutError(f"stabilisation needs >= 3 markers in the layout group 'rigid', got {list(rigid)}")
     missing = [lab for lab in rigid if lab not in take.labels]
     if missing:
-        raise LayoutError(f"the take lacks the rigid markers {missing}")
+        raise LayoutError(f"the take lacks the rigid markers {missing}{case_hint(missing, take.labels)}")
     F = take.n_frames
     check_whole(neutral_frame, name="neutral_frame (a row of the take)")
     if not -F <= int(neutral_frame) < F:

@@ -339,3 +339,29 @@ def test_integers_beyond_the_float_range_are_refused_or_taken_as_infinite_not_ov
         check_whole(10**400, name="n")
     with pytest.raises(RecordError, match="filter order"):
         lowpass(Take(LABELS, np.zeros((30, 4, 3)), 60.0), 5.0, order=10**400)
+
+
+def test_labels_that_differ_only_in_case_are_named_where_a_marker_is_missing(animface_dir, layout_path):
+    """A take with CHIN where the layout and the rig say Chin: each refusal names what it has."""
+    from _rigdata import ict_face, ict_markers
+
+    from mimika.engine._checks import case_hint
+    from mimika.errors import LayoutError, RigError
+    from mimika.io import read_layout, read_take
+
+    layout = read_layout(layout_path)
+    take = read_take(animface_dir / "Jaw.c3d")
+    caps = take.replace(labels=tuple({"Chin": "CHIN", "NoseTop": " nosetop"}.get(lab, lab) for lab in take.labels),
+                        residuals=None)
+    with pytest.raises(LayoutError) as exc:
+        layout.check_take(caps.labels)
+    assert str(exc.value) == ("the take lacks layout markers ['NoseTop', 'Chin']; the take has ' nosetop' for 'NoseTop', "
+                              "'CHIN' for 'Chin' (labels must match exactly, case too)")
+    with pytest.raises(LayoutError, match=r"the rigid markers \['NoseTop'\]; the take has ' nosetop' for 'NoseTop'"):
+        stabilize(caps, layout)
+    mesh, _, _ = ict_face()
+    markers, _, ict_layout = ict_markers()
+    rig = build_rig(mesh, markers, ict_layout)
+    with pytest.raises(RigError, match=r"the markers lack rig markers \['Chin'\]; the markers have 'CHIN' for 'Chin'"):
+        rig.order_of(["CHIN" if lab == "Chin" else lab for lab in rig.labels])
+    assert case_hint(["Chin"], ["Brow", "chinny"]) == ""
