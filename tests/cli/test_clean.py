@@ -235,17 +235,6 @@ def test_fix_swaps_mends_a_swapped_c3d_sample_for_sample(tmp_path, animface_dir,
     assert "swaps: none found (tolerance 100 mm, ratio 1.5)" in capsys.readouterr().out
 
 
-def test_swap_tolerance_needs_fix_swaps_and_a_positive_number(tmp_path, gappy_csv, capsys):
-    for argv, needle in ((["--swap-tolerance", "2"], "--swap-tolerance sets the test of --fix-swaps; add --fix-swaps"),
-                         (["--fix-swaps", "--swap-tolerance", "0"], "--swap-tolerance")):
-        with pytest.raises(SystemExit) as exc:
-            main(["clean", str(gappy_csv), "-o", str(tmp_path / "o.csv"), *argv])
-        assert exc.value.code == 2
-        err = capsys.readouterr().err
-        assert needle in err and err.count("\n") == 1
-        assert not (tmp_path / "o.csv").exists()
-
-
 def test_despike_removes_spikes_and_the_gap_fill_restores_them(tmp_path, animface_dir, capsys):
     """Jaw with a 12 mm one-frame spike on Mouth_UpL1 and a two-frame one on Leyebrow_Outside:
     --despike makes them gaps, which the gap fill after it restores to the real samples."""
@@ -271,16 +260,20 @@ def test_despike_removes_spikes_and_the_gap_fill_restores_them(tmp_path, animfac
     assert "spikes: none found (threshold 20 mm, up to 3 frames)" in capsys.readouterr().out
 
 
-def test_spike_options_need_despike(tmp_path, gappy_csv, capsys):
-    for argv, needle in ((["--spike-threshold", "2"], "--spike-threshold sets the test of --despike; add --despike"),
-                         (["--spike-frames", "2"], "--spike-frames sets the test of --despike; add --despike"),
-                         (["--despike", "--spike-frames", "0"], "--spike-frames must be >= 1, got 0")):
-        with pytest.raises(SystemExit) as exc:
-            main(["clean", str(gappy_csv), "-o", str(tmp_path / "o.csv"), *argv])
-        assert exc.value.code == 2
-        err = capsys.readouterr().err
-        assert needle in err and err.count("\n") == 1
-        assert not (tmp_path / "o.csv").exists()
+@pytest.mark.parametrize("argv,needle", [
+    (["--swap-tolerance", "2"], "--swap-tolerance sets the test of --fix-swaps; add --fix-swaps"),
+    (["--fix-swaps", "--swap-tolerance", "0"], "--swap-tolerance"),
+    (["--spike-threshold", "2"], "--spike-threshold sets the test of --despike; add --despike"),
+    (["--spike-frames", "2"], "--spike-frames sets the test of --despike; add --despike"),
+    (["--despike", "--spike-frames", "0"], "--spike-frames must be >= 1, got 0"),
+])
+def test_swap_and_spike_options_need_their_step_and_sound_values(tmp_path, gappy_csv, capsys, argv, needle):
+    with pytest.raises(SystemExit) as exc:
+        main(["clean", str(gappy_csv), "-o", str(tmp_path / "o.csv"), *argv])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert needle in err and err.count("\n") == 1
+    assert not (tmp_path / "o.csv").exists()
 
 
 def test_a_motive_export_numbered_from_0_is_renumbered_for_a_c3d(tmp_path, animface_dir, capsys):

@@ -13,20 +13,8 @@ from numpy.testing import assert_allclose, assert_array_equal
 from mimika.engine import Take, fill_gaps, find_spikes, remove_spikes, remove_spikes_report
 from mimika.engine.spikes import Spike, _weights
 from mimika.errors import RecordError
-from mimika.io import read_take
 
-TAKES = ("Cheeks", "Eyebrows", "Jaw", "Nose")
-
-
-@pytest.fixture(scope="module")
-def animface(animface_dir):
-    return {n: read_take(animface_dir / f"{n}.c3d") for n in TAKES}
-
-
-@pytest.fixture(scope="module")
-def cheeks(animface):
-    t = animface["Cheeks"]
-    return t.replace(positions=t.positions[200:600], residuals=t.residuals[200:600], first_frame=201)
+from _takes import TAKES
 
 
 def _spiked(take: Take, spikes, pos=None) -> np.ndarray:

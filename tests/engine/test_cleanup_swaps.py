@@ -13,21 +13,8 @@ from numpy.testing import assert_array_equal
 from mimika.engine import Take, find_swaps, fix_swaps, fix_swaps_report
 from mimika.engine.swaps import Swap, label_map
 from mimika.errors import RecordError
-from mimika.io import read_take
 
-TAKES = ("Cheeks", "Eyebrows", "Jaw", "Nose")
-
-
-@pytest.fixture(scope="module")
-def animface(animface_dir):
-    return {n: read_take(animface_dir / f"{n}.c3d") for n in TAKES}
-
-
-@pytest.fixture(scope="module")
-def cheeks(animface):
-    """400 frames of Cheeks, with its residuals."""
-    t = animface["Cheeks"]
-    return t.replace(positions=t.positions[200:600], residuals=t.residuals[200:600], first_frame=201)
+from _takes import TAKES
 
 
 def _swapped(take: Take, cols, start: int, stop: int, pos=None) -> np.ndarray:

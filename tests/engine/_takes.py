@@ -1,0 +1,3 @@
+"""The AnimFace takes (samples/animface) the clean-up tests read, by name."""
+
+TAKES = ("Cheeks", "Eyebrows", "Jaw", "Nose")
