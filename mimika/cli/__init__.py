@@ -47,8 +47,14 @@ COMMANDS: tuple = (
 
 
 class _Parser(argparse.ArgumentParser):
-    """argparse with one-line errors: what was expected and what came, no usage block (exit 2).
-    Subcommand parsers are of the same class (``add_subparsers`` uses the parent's)."""
+    """argparse with one-line errors: what was expected and what came, no usage block (exit 2),
+    and no abbreviated options: ``--despik`` is refused, not run as ``--despike`` (a script's
+    prefix would change meaning when an option is added). Subcommand parsers are of the same
+    class (``add_subparsers`` uses the parent's)."""
+
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("allow_abbrev", False)
+        super().__init__(*args, **kwargs)
 
     def error(self, message):
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")

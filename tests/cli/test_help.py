@@ -36,3 +36,18 @@ def test_info_help_names_every_kind_it_reads(capsys):
         main(["info", "--help"])
     out = " ".join(capsys.readouterr().out.split())
     assert "curves: the .csv of mimika solve" in out and "a solve's curves (.csv)" in out
+
+
+@pytest.mark.parametrize("argv,prefix", [
+    (["clean", "t.c3d", "-o", "o.csv", "--despik"], "--despik"),
+    (["solve", "t.c3d", "--rig", "r.npz", "--shapes", "s.npz", "-o", "c.csv", "--exclusiv", "a,b"], "--exclusiv"),
+    (["render", "t.c3d", "--rig", "r.npz", "-o", "f.####.png", "--siz", "64x64"], "--siz"),
+])
+def test_abbreviated_options_are_refused_not_guessed(argv, prefix, capsys):
+    """argparse takes an unambiguous prefix by default; a script's prefix would change meaning
+    the day an option sharing it is added, so every mimika parser refuses it."""
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert f"unrecognized arguments: {prefix}" in err and err.count("\n") == 1
