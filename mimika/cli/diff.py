@@ -175,7 +175,8 @@ def run(args) -> int:
         given = [k for k, v in image_opts.items() if v is not None]
         what = f"two {_KIND[data_kind]}s compare" if data_kind else "--geometry compares point caches"
         if given:
-            raise RenderError(f"{', '.join(given)} compare images; {what} with --tolerance: drop one")
+            raise RenderError(f"{', '.join(given)} compare{'s' if len(given) == 1 else ''} images; {what} with "
+                              "--tolerance: drop one")
         if args.verbose:  # it would be ignored: --geometry has no per-frame lines
             raise RenderError(f"--verbose prints a line per image frame; {what} in one summary line (--report "
                               "writes every frame's distance): drop --verbose")

@@ -189,7 +189,7 @@ def test_options_that_would_be_ignored_are_refused(capsys, tmp_path, samples, re
         (["export-usd", take, "--rig", rig, "-o", str(tmp_path / "a.usda"), "--no-normals"], "add --point-cache"),
         (["diff", png, png, "--tolerance", "0.01"], "--tolerance is the point distance of --geometry"),
         (["diff", cache, cache, "--geometry", "--threshold", "0.01", "--ext", "png"], "--threshold, --ext compare images; --geometry"),
-        (["diff", take, take, "--threshold", "0.01"], "--threshold compare images; two marker takes compare with --tolerance"),
+        (["diff", take, take, "--threshold", "0.01"], "--threshold compares images; two marker takes compare with --tolerance"),
     ]
     for argv, fix in cases:
         try:

@@ -146,7 +146,7 @@ def test_depth_and_normal_passes_of_exr_frames_are_compared_when_asked(tmp_path,
     assert main(["diff", ref, str(tmp_path / "noz"), "--depth", "0.01"]) == 2
     assert "expected a Z pass to compare" in capsys.readouterr().err
     assert main(["diff", ref, same, "--geometry", "--depth", "1"]) == 2
-    assert "--depth compare images; --geometry compares point caches" in capsys.readouterr().err
+    assert "--depth compares images; --geometry compares point caches" in capsys.readouterr().err
 
 
 def test_max_shift_catches_a_one_step_shift_the_per_pixel_bound_lets_through(tmp_path, rng, capsys):
@@ -236,7 +236,7 @@ def test_marker_takes_compare_by_label_and_frame_number(tmp_path, animface_dir, 
     assert main(["diff", str(ref), str(tmp_path / "later.c3d")]) == 2
     assert "the takes hold other frames: " in capsys.readouterr().err
     assert main(["diff", str(ref), str(tmp_path / "out.csv"), "--max-fraction", "0.1"]) == 2
-    assert "--max-fraction compare images; two marker takes compare with --tolerance: drop one" in capsys.readouterr().err
+    assert "--max-fraction compares images; two marker takes compare with --tolerance: drop one" in capsys.readouterr().err
 
 
 def test_shape_curves_compare_by_name_and_frame_number(tmp_path, capsys):
