@@ -73,8 +73,14 @@ def rate_from_times(path, times: np.ndarray, decimals: int) -> float:
     return float(rate)
 
 
-def read_text(p: Path) -> str:
-    raw = p.read_bytes()
+def read_text(p: Path, max_lines: int | None = None) -> str:
+    """The file as text, BOM dropped, line ends made ``\\n``; only its first ``max_lines`` lines
+    when given (a header, not a long take's rows). Bytes that are not UTF-8 are refused."""
+    if max_lines is None:
+        raw = p.read_bytes()
+    else:
+        with open(p, "rb") as fh:
+            raw = b"".join(fh.readline() for _ in range(max_lines))
     try:
         return raw.decode("utf-8-sig").replace("\r\n", "\n").replace("\r", "\n")
     except UnicodeDecodeError as exc:

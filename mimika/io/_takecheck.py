@@ -6,12 +6,25 @@ import numpy as np
 
 from mimika.errors import TakeFormatError
 
-__all__ = ["fail", "check_labels", "check_frame_numbers", "subject_labels"]
+__all__ = ["fail", "check_labels", "check_frame_numbers", "subject_labels", "UNIT_SCALE", "unit_scale"]
+
+#: Factor from a take file's length unit to mm.
+UNIT_SCALE: dict[str, float] = {"mm": 1.0, "cm": 10.0, "m": 1000.0}
 
 
 def fail(path, msg: str) -> TakeFormatError:
     """``TakeFormatError("<path>: <msg>")``."""
     return TakeFormatError(f"{path}: {msg}")
+
+
+def unit_scale(path, unit: str | None, override: str | None) -> float:
+    """The factor to mm of ``override`` (the caller's ``units=``) if given, else of the file's
+    ``unit`` (mm when it says none); an unknown unit is refused, naming whose it was."""
+    key = (override if override is not None else (unit or "mm")).strip().lower()
+    if key not in UNIT_SCALE:
+        who = "units" if override is not None else "the file's units"
+        raise fail(path, f"expected {who} one of {sorted(UNIT_SCALE)}, got {key!r}")
+    return UNIT_SCALE[key]
 
 
 def check_frame_numbers(path, frames, first_line: int, column: str = "Frame") -> None:

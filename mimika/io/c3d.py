@@ -24,7 +24,7 @@ import numpy as np
 from mimika._atomic import atomic_path
 from mimika.engine.records import Take
 from mimika.errors import MimikaWarning, OutputError, RecordError, TakeFormatError
-from mimika.io._takecheck import check_labels, fail, subject_labels
+from mimika.io._takecheck import UNIT_SCALE, check_labels, fail, subject_labels
 
 __all__ = ["read_c3d", "write_c3d", "C3DLayout", "C3DExtras", "read_c3d_extras", "check_c3d", "check_c3d_frames",
            "c3d_frames_problem", "UNIT_SCALE"]
@@ -32,8 +32,6 @@ __all__ = ["read_c3d", "write_c3d", "C3DLayout", "C3DExtras", "read_c3d_extras",
 #: ``|POINT:SCALE|`` that :func:`write_c3d` writes: the residual's step in mm (float storage
 #: does not scale the coordinates).
 WRITE_SCALE = 0.1
-#: Factor from a file's length unit to mm.
-UNIT_SCALE: dict[str, float] = {"mm": 1.0, "cm": 10.0, "m": 1000.0}
 
 _BLOCK = 512
 _PROCESSORS = {84: "Intel", 85: "DEC", 86: "MIPS"}

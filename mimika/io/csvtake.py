@@ -35,20 +35,11 @@ from mimika._atomic import atomic_open
 from mimika.engine.records import Take
 from mimika.errors import ExportError, RecordError
 from mimika.io._csvtext import numbers, rate_from_times, read_text
-from mimika.io._takecheck import check_frame_numbers, check_labels, fail, subject_labels
+from mimika.io._takecheck import check_frame_numbers, check_labels, fail, subject_labels, unit_scale
 from mimika.io.motive import is_motive_csv, read_motive_csv
 
 __all__ = ["read_csv", "read_vicon_csv", "write_csv", "is_vicon_csv"]
 
-_UNIT_SCALE = {"mm": 1.0, "cm": 10.0, "m": 1000.0}
-
-
-def _scale(path, unit: str | None, override: str | None) -> float:
-    key = (override if override is not None else (unit or "mm")).strip().lower()
-    if key not in _UNIT_SCALE:
-        who = "units" if override is not None else "the file's units"
-        raise fail(path, f"expected {who} one of {sorted(_UNIT_SCALE)}, got {key!r}")
-    return _UNIT_SCALE[key]
 
 
 def _triples(path, names: list[str], suffix_ok) -> list[str]:
@@ -125,7 +116,7 @@ def read_csv(path: str | os.PathLike, *, units: str | None = None) -> Take:
     decimals = len(cells[1].strip().partition(".")[2]) if len(cells) > 1 else 6
     rate = rate_from_times(p, data[:, 1], decimals)
     # (F, 3m) -> (F, m, 3)
-    pos = data[:, 2:].reshape(len(data), len(labels), 3) * _scale(p, None, units)
+    pos = data[:, 2:].reshape(len(data), len(labels), 3) * unit_scale(p, None, units)
     return _take(p, labels, pos, rate, int(frames[0]))
 
 
@@ -162,7 +153,7 @@ def _read_vicon(p: Path, text: str, units: str | None) -> Take:
     units_found = {u.lower() for u in unit_row[2:ncols] if u}
     if len(units_found) > 1:
         raise fail(p, f"line {i + 5}: expected one length unit for every column, got {sorted(units_found)}")
-    scale = _scale(p, units_found.pop() if units_found else "mm", units)
+    scale = unit_scale(p, units_found.pop() if units_found else "mm", units)
     start = i + 5
     stop = next((j for j in range(start, len(lines)) if not lines[j].strip(" ,\t")), len(lines))
     block = [ln.rstrip() for ln in lines[start:stop]]

@@ -38,16 +38,17 @@ import numpy as np
 
 from mimika.engine.records import Take
 from mimika.errors import MimikaWarning, RecordError
-from mimika.io._takecheck import check_frame_numbers, check_labels, fail, subject_labels
+from mimika.io._takecheck import check_frame_numbers, check_labels, fail, subject_labels, unit_scale
 from mimika.io._csvtext import numbers, rate_from_times, read_text
 
 __all__ = ["read_motive_csv", "is_motive_csv", "describe_motive_csv"]
 
 #: ``Length Units`` values and their factor to mm.
 _LENGTH_UNITS = {"meters": 1000.0, "centimeters": 10.0, "millimeters": 1.0}
-_OVERRIDE_UNITS = {"mm": 1.0, "cm": 10.0, "m": 1000.0}
 _ROW_NAMES = ("type", "name", "id", "parent")
 _MARKER_TYPES = {"marker"}
+#: The ``Frame`` row is looked for within this many lines.
+_HEAD_LINES = 64
 #: The export settings the reader uses or describes (first line).
 _SETTINGS = ("Format Version", "Take Name", "Capture Start Time", "Capture Frame Rate", "Export Frame Rate",
              "Total Exported Frames", "Length Units", "Coordinate Space")
@@ -55,6 +56,16 @@ _SETTINGS = ("Format Version", "Take Name", "Capture Start Time", "Capture Frame
 _LEFT_OUT = {"rigid body": ("rigid body", "rigid bodies"),
              "rigid body marker": ("rigid-body marker constraint", "rigid-body marker constraints"),
              "bone": ("bone", "bones"), "bone marker": ("bone marker constraint", "bone marker constraints")}
+
+
+def _cell(row: list[str], j: int) -> str:
+    """Cell ``j`` of a header row, stripped; "" past the row's end (Motive pads unevenly)."""
+    return row[j].strip() if j < len(row) else ""
+
+
+def _labelled(kind: str, name: str) -> bool:
+    """A column of a labelled marker: type ``Marker`` (lower case ``kind``), named, not ``Unlabeled``."""
+    return kind in _MARKER_TYPES and bool(name) and not name.lower().startswith("unlabeled")
 
 
 def is_motive_csv(head: str) -> bool:
@@ -79,10 +90,7 @@ def _settings(cells: list[str]) -> dict[str, str]:
 
 def _scale(p: Path, settings: dict[str, str], override: str | None) -> float:
     if override is not None:
-        key = override.strip().lower()
-        if key not in _OVERRIDE_UNITS:
-            raise fail(p, f"expected units one of {sorted(_OVERRIDE_UNITS)}, got {override!r}")
-        return _OVERRIDE_UNITS[key]
+        return unit_scale(p, None, override)
     unit = settings.get("Length Units", "").strip().lower()
     if not unit:
         warnings.warn(f"{p}: the export settings give no Length Units; taking metres (Motive's unit)",
@@ -128,26 +136,19 @@ def _header_rows(p: Path, rows: list[list[str]]) -> dict[str, list[str]]:
 def _markers(p: Path, named: dict[str, list[str]], components: list[str], axes: list[str], first_line: int):
     """``(labels, columns (m, 3))`` of the labelled markers' Position X, Y, Z columns."""
     width = len(axes)
-
-    def cell(row, j):
-        return row[j].strip() if j < len(row) else ""
-
     found: dict[str, dict[str, int]] = {}
     for j in range(2, width):
-        kind = cell(named["type"], j).lower()
-        name = cell(named["name"], j)
-        if kind not in _MARKER_TYPES or cell(components, j).lower() != "position":
+        name = _cell(named["name"], j)
+        if not _labelled(_cell(named["type"], j).lower(), name) or _cell(components, j).lower() != "position":
             continue
-        if not name or name.lower().startswith("unlabeled"):
-            continue
-        axis = cell(axes, j).upper()
+        axis = _cell(axes, j).upper()
         slots = found.setdefault(name, {})
         if axis not in ("X", "Y", "Z") or axis in slots:
             raise fail(p, f"line {first_line}, column {j + 1}: expected Position X, Y and Z once each for marker "
-                          f"{name!r}, got {cell(axes, j)!r}" + (" again" if axis in slots else ""))
+                          f"{name!r}, got {_cell(axes, j)!r}" + (" again" if axis in slots else ""))
         slots[axis] = j
     if not found:
-        kinds = sorted({cell(named["type"], j) for j in range(2, width)} - {""})
+        kinds = sorted({_cell(named["type"], j) for j in range(2, width)} - {""})
         raise fail(p, f"expected labelled markers (Type 'Marker', Position X, Y, Z), got columns of type "
                       f"{kinds or 'none'}: label the markers in Motive before the export")
     short = [name for name, slots in found.items() if len(slots) != 3]
@@ -159,19 +160,20 @@ def _markers(p: Path, named: dict[str, list[str]], components: list[str], axes: 
     return labels, cols
 
 
-def _header(p: Path):
-    """``(lines, frame_row, settings, named rows, component row, axes)`` of a Motive export: its
-    text lines, the index of the ``Frame`` row, the export settings, the Type/Name/ID(/Parent)
-    rows by name, the row saying what each column holds, and the ``Frame`` row padded or cut to
-    the header's width (its length is that width)."""
-    text = read_text(p)
+def _header(p: Path, text: str):
+    """``(lines, frame_row, settings, named rows, component row, axes)`` of a Motive export's
+    ``text`` (all of it, or its first ``_HEAD_LINES`` lines): its lines, the index of the
+    ``Frame`` row, the export settings, the Type/Name/ID(/Parent) rows by name, the row saying
+    what each column holds, and the ``Frame`` row padded or cut to the header's width (its
+    length is that width)."""
     if not is_motive_csv(text[:64]):
         raise fail(p, f"expected a Motive CSV export starting 'Format Version,', got {text[:40]!r}")
     lines = text.split("\n")
-    frame_row = next((i for i, ln in enumerate(lines[:64]) if ln.split(",", 1)[0].strip().lower() == "frame"), None)
+    frame_row = next((i for i, ln in enumerate(lines[:_HEAD_LINES]) if ln.split(",", 1)[0].strip().lower() == "frame"),
+                     None)
     if frame_row is None:
-        raise fail(p, "expected a 'Frame,Time (Seconds),X,Y,Z,...' row within the first 64 lines (Motive's header), "
-                      "got none")
+        raise fail(p, f"expected a 'Frame,Time (Seconds),X,Y,Z,...' row within the first {_HEAD_LINES} lines (Motive's "
+                      "header), got none")
     try:  # a quoted cell over several lines (Take Notes) is one row: the Frame row is the last
         head = list(csv.reader(lines[: frame_row + 1]))
     except csv.Error as exc:
@@ -217,7 +219,7 @@ def read_motive_csv(path: str | os.PathLike, *, units: str | None = None) -> Tak
         than ``Total Exported Frames``.
     """
     p = Path(path)
-    lines, frame_row, settings, named, components, axes = _header(p)
+    lines, frame_row, settings, named, components, axes = _header(p, read_text(p))
     ncols = len(axes)
     labels, cols = _markers(p, named, components, axes, frame_row + 1)
     scale = _scale(p, settings, units)
@@ -276,20 +278,16 @@ def describe_motive_csv(path: str | os.PathLike) -> dict:
     rigid-body marker constraints"``, bones, bone marker constraints or other column types,
     each asset or marker counted once."""
     p = Path(path)
-    _, _, settings, named, components, axes = _header(p)
-
-    def cell(row, j):
-        return row[j].strip() if j < len(row) else ""
-
+    _, _, settings, named, components, axes = _header(p, read_text(p, _HEAD_LINES))
     seen: dict[str, set] = {}
     for j in range(2, len(axes)):
-        kind, name = cell(named["type"], j).lower(), cell(named["name"], j)
+        kind, name = _cell(named["type"], j).lower(), _cell(named["name"], j)
+        if _labelled(kind, name):
+            continue  # read (its quality columns, if any, are not a kind apart)
         if kind in _MARKER_TYPES:
-            if name and not name.lower().startswith("unlabeled"):
-                continue  # a labelled marker: read (its quality columns, if any, are not a kind apart)
             what = ("unlabelled marker", "unlabelled markers")
         else:
-            t = cell(named["type"], j) or "untyped"
+            t = _cell(named["type"], j) or "untyped"
             what = _LEFT_OUT.get(kind, (f"{t} asset", f"{t} assets"))
         seen.setdefault(what, set()).add(name or j)
     keys = {"format_version": "Format Version", "take_name": "Take Name", "capture_start_time": "Capture Start Time",

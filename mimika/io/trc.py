@@ -25,11 +25,10 @@ import numpy as np
 
 from mimika.engine.records import Take
 from mimika.errors import RecordError
-from mimika.io._takecheck import check_frame_numbers, check_labels, fail, subject_labels
+from mimika.io._takecheck import UNIT_SCALE, check_frame_numbers, check_labels, fail, subject_labels
 
 __all__ = ["read_trc"]
 
-_UNIT_SCALE = {"mm": 1.0, "cm": 10.0, "m": 1000.0}
 _EMPTY = re.compile(r"(?:(?<=\t)|^)[ ]*(?=\t|$)", re.MULTILINE)
 
 
@@ -73,8 +72,8 @@ def read_trc(path: str | os.PathLike, *, units: str | None = None) -> Take:
     if n_markers <= 0:
         raise fail(p, f"line 3: expected at least one marker, got NumMarkers {n_markers}")
     key = (units if units is not None else head["Units"]).strip().lower()
-    if key not in _UNIT_SCALE:
-        raise fail(p, f"expected units one of {sorted(_UNIT_SCALE)}, got {key!r}")
+    if key not in UNIT_SCALE:
+        raise fail(p, f"expected units one of {sorted(UNIT_SCALE)}, got {key!r}")
     names = lines[3].rstrip("\n").split("\t")
     if len(names) < 2 or names[0].strip() != "Frame#":
         raise fail(p, f"line 4: expected 'Frame#<tab>Time<tab><labels>', got {lines[3][:40]!r}")
@@ -120,7 +119,7 @@ def read_trc(path: str | os.PathLike, *, units: str | None = None) -> Take:
     if n_frames is not None and n_frames != len(data):
         raise fail(p, f"expected {n_frames} rows (NumFrames), got {len(data)}")
     # (F, 3m) -> (F, m, 3)
-    pos = data[:, 2:].reshape(len(data), n_markers, 3) * _UNIT_SCALE[key]
+    pos = data[:, 2:].reshape(len(data), n_markers, 3) * UNIT_SCALE[key]
     try:
         return Take(tuple(labels), pos, rate, first_frame=int(frames[0]), source=str(p))
     except RecordError as exc:
