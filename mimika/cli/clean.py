@@ -10,7 +10,6 @@ Each prints one or more lines saying what it did.
 
 from __future__ import annotations
 
-import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -162,7 +161,7 @@ def run(args) -> int:
             f"{first}..{first + take.n_frames - 1}")
         if args.stabilize:  # the head transforms name OUT's frames
             head["frames"] = head["frames"] + (first - take.first_frame)
-        take = dataclasses.replace(take, first_frame=first)
+        take = take.replace(first_frame=first)
     write_take(take, args.output, extras=extras)  # first: the writer's own checks refuse before anything is written
     say(f"wrote {args.output}: {take.n_markers} markers, {take.n_frames} frames at {take.rate:g} Hz, "
           f"{int(take.missing.sum())} missing samples")

@@ -18,7 +18,7 @@ import numpy as np
 
 from mimika._atomic import atomic_open, check_not_input
 from mimika.errors import OutputError, RenderError
-from mimika.io.curves import FIXED_COLUMNS, read_curves
+from mimika.io.curves import is_curves_csv, read_curves
 from mimika.io.takes import read_take
 from mimika.io.usd import SUFFIXES as USD_SUFFIXES
 from mimika.io.usd import skinned_points
@@ -130,12 +130,7 @@ def _data_kind(path) -> str | None:
         return None
     if not p.exists():  # said as missing, not as a take beside a curves file
         raise FileNotFoundError(errno.ENOENT, os.strerror(errno.ENOENT), str(path))
-    if p.suffix.lower() == ".csv" and p.is_file():
-        with open(p, encoding="utf-8-sig", errors="replace") as fh:
-            head = [c.strip() for c in fh.readline().split(",")]
-        if tuple(head[-2:]) == FIXED_COLUMNS[2:]:
-            return "curves"
-    return "take"
+    return "curves" if p.suffix.lower() == ".csv" and is_curves_csv(p) else "take"
 
 
 def _compare_data(kind: str, ref, out, tolerance: float):
