@@ -209,6 +209,16 @@ def check_solve_options(ridge=DEFAULT_SOLVE_RIDGE, smooth=DEFAULT_SOLVE_SMOOTH, 
     return p
 
 
+def _matching(names: tuple, pat, what: str, error: type[Exception], among: str | None = None) -> np.ndarray:
+    """(len(names),) bool: the names shell pattern ``pat`` matches (case-sensitive); a pattern
+    that matches none (a typo) is refused, as ``"<what> pattern 'x' matches none of <among>"``."""
+    hit = np.array([isinstance(pat, str) and fnmatch.fnmatchcase(n, pat) for n in names], bool)
+    if not hit.any():
+        raise error(f"{what} pattern {pat!r} matches none of {among or f'the {len(names)} shapes'} "
+                    f"({', '.join(names[:4])}, ...)")
+    return hit
+
+
 def excluded_shapes(names, exclude, *, error: type[Exception] = RigError) -> np.ndarray:
     """(S,) bool: the shapes ``exclude`` names, by name or shell pattern (``"eyeLook*"``,
     case-sensitive). A pattern that matches no shape is refused (a typo would exclude nothing),
@@ -221,10 +231,7 @@ def excluded_shapes(names, exclude, *, error: type[Exception] = RigError) -> np.
     names = tuple(names)
     out = np.zeros(len(names), bool)
     for pat in pats:  # a few patterns, not frames or vertices
-        hit = np.array([fnmatch.fnmatchcase(n, pat) for n in names], bool)
-        if not hit.any():
-            raise error(f"exclude pattern {pat!r} matches none of the {len(names)} shapes ({', '.join(names[:4])}, ...)")
-        out |= hit
+        out |= _matching(names, pat, "exclude", error)
     if names and out.all():
         raise error(f"exclude must leave at least one shape to solve, got all {len(names)} excluded by {list(pats)}")
     return out
@@ -249,9 +256,7 @@ def shape_bound_vectors(names, lower: float, upper: float, shape_bounds, *,
         a, b = (as_float(v) if is_number(v) else float("nan") for v in pair)
         if np.isnan(a) or np.isnan(b) or not a < b:
             raise error(f"{what} must be two numbers (or +-inf) with lower < upper, got {short_repr(list(pair))}")
-        hit = np.array([isinstance(pat, str) and fnmatch.fnmatchcase(n, pat) for n in names], bool)
-        if not hit.any():
-            raise error(f"shape bounds pattern {pat!r} matches none of the {len(names)} shapes ({', '.join(names[:4])}, ...)")
+        hit = _matching(names, pat, "shape bounds", error)
         lo[hit], hi[hit] = a, b
     return lo, hi
 
@@ -274,10 +279,7 @@ def exclusive_groups(names, groups, lower=None, upper=None, *, error: type[Excep
             raise error(f"an exclusive group must be a list of shape names or patterns, got {short_repr(group)}")
         hit = np.zeros(len(names), bool)
         for pat in group:
-            h = np.array([fnmatch.fnmatchcase(n, pat) for n in names], bool)
-            if not h.any():
-                raise error(f"exclusive pattern {pat!r} matches none of the {len(names)} shapes ({', '.join(names[:4])}, ...)")
-            hit |= h
+            hit |= _matching(names, pat, "exclusive", error)
         idx = np.flatnonzero(hit)
         if idx.size < 2:
             raise error(f"an exclusive group needs two or more shapes, got {list(group)}"
@@ -333,11 +335,7 @@ def marker_weight_vector(labels, weights, *, error: type[Exception] = RigError) 
         raise error(f"marker weights must map marker labels or patterns to numbers, got {type(weights).__name__}")
     for pat, w in weights.items():  # a few entries, not frames or vertices
         v = check_positive(w, name=f"marker weight {pat!r}", error=error, zero=True)
-        hit = np.array([isinstance(pat, str) and fnmatch.fnmatchcase(lab, pat) for lab in labels], bool)
-        if not hit.any():
-            raise error(f"marker weight pattern {pat!r} matches none of the rig's {len(labels)} markers "
-                        f"({', '.join(labels[:4])}, ...)")
-        out[hit] = v
+        out[_matching(labels, pat, "marker weight", error, f"the rig's {len(labels)} markers")] = v
     if not (out > 0).any():
         raise error("marker weights must leave at least one marker with weight > 0, got all 0")
     return out
