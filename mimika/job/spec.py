@@ -796,29 +796,25 @@ def _check_solve_shapes(job: JobSpec, t: TargetSpec, i: int, mesh) -> None:
             check_curve_names(shapes.names, t.shapes)
         except MimikaError as exc:
             raise JobError(f"{key}: {exc}") from None
+    so = dict(t.solve)
     try:  # the exclude patterns must name shapes of this file (a typo would exclude nothing)
-        excluded_shapes(shapes.names, dict(t.solve).get("exclude", ()), error=JobError)
+        off = excluded_shapes(shapes.names, so.get("exclude", ()), error=JobError)
     except JobError as exc:
         raise JobError(f"target[{i}].solve.exclude: {exc}") from None
-    sb = dict(t.solve).get("shape_bounds")
-    if sb:  # the shape-bounds patterns too, and with sparsity no negative lower bound on a solved shape
+    sb = so.get("shape_bounds")
+    try:  # the shape-bounds patterns too
+        lo, hi = shape_bound_vectors(shapes.names, so["lower"], so["upper"], dict(sb) if sb else None, error=JobError)
+    except JobError as exc:
+        raise JobError(f"target[{i}].solve.shape_bounds: {exc}") from None
+    if so["sparsity"] > 0 and (lo[~off] < 0).any():  # with sparsity no negative lower bound on a solved shape
+        raise JobError(f"target[{i}].solve.shape_bounds: sparsity (an L1 term on the weights) needs every lower "
+                       f"bound >= 0, got {shapes.names[int(np.flatnonzero(~off & (lo < 0))[0])]!r} below 0")
+    if so.get("exclusive"):  # the exclusive groups name two or more shapes each, every one allowed weight 0
         try:
-            lo, _ = shape_bound_vectors(shapes.names, 0.0, 1.0, dict(sb), error=JobError)
-        except JobError as exc:
-            raise JobError(f"target[{i}].solve.shape_bounds: {exc}") from None
-        off = excluded_shapes(shapes.names, dict(t.solve).get("exclude", ()), error=JobError)
-        if dict(t.solve)["sparsity"] > 0 and (lo[~off] < 0).any():
-            raise JobError(f"target[{i}].solve.shape_bounds: sparsity (an L1 term on the weights) needs every lower "
-                           f"bound >= 0, got {shapes.names[int(np.flatnonzero(~off & (lo < 0))[0])]!r} below 0")
-    xg = dict(t.solve).get("exclusive")
-    if xg:  # the exclusive groups name two or more shapes each, every one allowed weight 0
-        so = dict(t.solve)
-        try:
-            lo, hi = shape_bound_vectors(shapes.names, so["lower"], so["upper"], dict(sb) if sb else None, error=JobError)
-            exclusive_groups(shapes.names, [list(g) for g in xg], lo, hi, error=JobError)
+            exclusive_groups(shapes.names, [list(g) for g in so["exclusive"]], lo, hi, error=JobError)
         except JobError as exc:
             raise JobError(f"target[{i}].solve.exclusive: {exc}") from None
-    mw = dict(t.solve).get("marker_weights")
+    mw = so.get("marker_weights")
     if mw:  # and the marker-weight patterns markers of the layout
         try:
             marker_weight_vector(read_layout(job.layout).labels, dict(mw), error=JobError)
