@@ -20,9 +20,9 @@ from mimika.engine import fill_gaps_report, fix_swaps_report, remove_spikes_repo
 from mimika.engine.filters import MAX_FILTER_ORDER, check_lowpass_cutoff, check_resample_rate, resampled_frames
 from mimika.engine.spikes import DEFAULT_SPIKE_FRAMES, DEFAULT_SPIKE_THRESHOLD
 from mimika.engine.swaps import DEFAULT_SWAP_TOLERANCE
-from mimika.errors import OutputError, TakeFormatError
+from mimika.errors import OutputError
 from mimika.io import read_layout, read_take, write_take
-from mimika.io.c3d import c3d_frames_problem, read_c3d_extras
+from mimika.io.c3d import c3d_frames_problem, check_c3d_frames, read_c3d_extras
 from mimika.io.takes import check_take_output
 
 __all__ = ["register", "run"]
@@ -114,11 +114,8 @@ def run(args) -> int:
         n = take.n_frames
         if resampling:
             n = resampled_frames(n, take.rate, args.rate)  # resampling keeps the first frame
-        problem = c3d_frames_problem(first, n)
-        if problem:
-            fits_from_1 = args.first_frame is None and first < 1 and c3d_frames_problem(1, n) is None
-            raise TakeFormatError(f"{problem}; write the take as CSV instead" + (
-                ", or number it from 1 with --first-frame 1" if fits_from_1 else ""))
+        fits_from_1 = args.first_frame is None and first < 1 and c3d_frames_problem(1, n) is None
+        check_c3d_frames(first, n, other_way=", or number it from 1 with --first-frame 1" if fits_from_1 else "")
     dropped = first != take.first_frame and extras is not None and bool(extras.n_channels or extras.n_events)
     if dropped:
         extras = None  # event times and analog samples belong to the source's frame numbers

@@ -581,12 +581,13 @@ def c3d_frames_problem(first_frame: int, n_frames: int) -> str | None:
     return None
 
 
-def check_c3d_frames(first_frame: int, n_frames: int) -> None:
+def check_c3d_frames(first_frame: int, n_frames: int, *, other_way: str = "") -> None:
     """Raise :class:`TakeFormatError` unless the frames fit a C3D header
-    (:func:`c3d_frames_problem`): for commands that check before the work what they will write."""
+    (:func:`c3d_frames_problem`): for commands that check before the work what they will write.
+    ``other_way`` (", or ...") follows the advice to write CSV instead."""
     problem = c3d_frames_problem(first_frame, n_frames)
     if problem:
-        raise TakeFormatError(f"{problem}; write the take as CSV instead")
+        raise TakeFormatError(f"{problem}; write the take as CSV instead{other_way}")
 
 
 def write_c3d(take: Take, path: str | os.PathLike, *, extras: C3DExtras | None = None) -> Path:
