@@ -74,8 +74,12 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _warn_line(message, category, filename, lineno, file=None, line=None):
-    sys.stderr.write(f"mimika: warning: {message}\n")
+def _warn_line(command: str):
+    """``warnings.showwarning`` for a command: one line named as its errors are
+    (``mimika retarget: warning: ...``), without Python's file, line and source."""
+    def show(message, category, filename, lineno, file=None, line=None):
+        sys.stderr.write(f"mimika {command}: warning: {message}\n")
+    return show
 
 
 def _stdout_closed() -> bool:
@@ -127,7 +131,7 @@ def main(argv: list[str] | None = None) -> int:
         # numpy's floating-point RuntimeWarnings (overflow, invalid value) are not for users: the
         # checks that follow say what was wrong in one line (tests make numpy raise instead)
         warnings.filterwarnings("ignore", r"(invalid value|overflow|divide by zero|underflow) encountered", RuntimeWarning)
-        warnings.showwarning = _warn_line
+        warnings.showwarning = _warn_line(args.command)
         try:
             return int(args.func(args) or 0)
         except MimikaError as exc:

@@ -32,7 +32,7 @@ from mimika.engine import fill_gaps_report, find_swaps
 from mimika.engine.retarget import retarget
 from mimika.engine.swaps import describe_swaps
 from mimika.engine.train import train_rig, training_summary
-from mimika.errors import RetargetError
+from mimika.errors import LayoutError, RetargetError
 from mimika.io import load_fiducial_template, read_shapes, read_fiducials, read_layout, read_mesh, read_take, write_fiducials, write_take
 from mimika.io.c3d import c3d_frames_problem, read_c3d_extras
 from mimika.io.mesh import check_head_size, mesh_files
@@ -74,6 +74,8 @@ def register(subparsers) -> None:
                    help="file frame number of the neutral pose (default: the take's first frame)")
     p.add_argument("--gain", type=parse_gain, action="append", default=[], metavar="GROUP=GAIN",
                    help="scale the motion of a layout group, e.g. --gain mouth=1.2 (repeatable)")
+    p.add_argument("--strict", action="store_true", help="refuse a take that lacks any of the layout's markers "
+                   "(default: warn, and build the target rig without them)")
     p.add_argument("--max-gap", type=non_negative_seconds, default=0.25, metavar="S", help="fill gaps up to S seconds first (default 0.25)")
     add_rig_build_options(p, "the target rig")
     add_training_options(p, "the target rig")
@@ -111,6 +113,11 @@ def run(args) -> int:
     rig_params = rig_build_options(args)
     layout = read_layout(args.layout)
     take = read_take(args.take)
+    if args.strict:  # before the scan is read and the work starts
+        try:
+            layout.check_take(take.labels)
+        except LayoutError as exc:
+            raise RetargetError(f"--strict: {exc}") from None
     if take.n_frames < 2:  # its CSV output could not be read back (the rate is read from Time_s)
         raise RetargetError(f"{args.take}: expected a take of at least 2 frames, got {take.n_frames}; "
                             "for a single pose use mimika rig --markers")
@@ -145,6 +152,7 @@ def run(args) -> int:
         neutral_frame=nf,
         gains=dict(args.gain),
         rig_params=rig_params,
+        strict=args.strict,
     )
     if shapes is not None:
         res = dataclasses.replace(res, rig=train_rig(res.rig, shapes, ridge=ridge, nonnegative=args.train_nonnegative))
@@ -198,7 +206,9 @@ def run(args) -> int:
 def _print_summary(res, paths, *, target_given: bool) -> None:
     r = res.report
     w = sys.stdout.write
-    w(f"retargeted {r['markers']} markers x {r['frames']} frames (neutral frame {r['neutral_frame']})\n")
+    absent = r["absent_markers"]
+    w(f"retargeted {r['markers']} markers x {r['frames']} frames (neutral frame {r['neutral_frame']})"
+      + (f"; the layout's {', '.join(absent)} not in the take, so not in the rig" if absent else "") + "\n")
     src = "given" if target_given else "found automatically"
     conf = r["fiducials_target"]
     low = [n for n, c in conf.items() if c < LOW_CONFIDENCE]

@@ -159,6 +159,7 @@ def retarget(
     rig_params: Mapping[str, object] | None = None,
     stabilized: bool = False,
     placement_tolerance: float | None = None,
+    strict: bool = False,
 ) -> Retarget:
     """Retarget ``take`` onto ``target_mesh`` through fiducials (METHOD.md §9).
 
@@ -193,6 +194,11 @@ def retarget(
         the source; about 2 mm on an adult face): a warped marker further off the surface than that
         along its normal takes the closest surface point instead. Larger tolerances let the
         line reach the other lip or eyelid across a gap (measured on ICT: 7 mm errors at 25 %).
+    strict : bool
+        Refuse a take that lacks any of the layout's markers (:class:`LayoutError` naming them,
+        and any take labels that differ from them only in case or spaces). Default False: the
+        target rig is built without them, with a :class:`MimikaWarning`, as a marker that fell
+        off in the session would need.
 
     Returns
     -------
@@ -227,6 +233,8 @@ def retarget(
     nf = int(neutral_frame)
     labels = tuple(lab for lab in layout.labels if lab in take.labels)
     absent = [lab for lab in layout.labels if lab not in take.labels]
+    if absent and strict:
+        layout.check_take(take.labels)
     if absent and len(labels) >= 3:
         unknown = [lab for lab in take.labels if lab not in layout.labels]
         warnings.warn(
@@ -316,6 +324,7 @@ def retarget(
     fit = np.linalg.norm(warp(S) - D, axis=1)
     report = {
         "markers": len(labels),
+        "absent_markers": absent,
         "frames": take.n_frames,
         "neutral_frame": take.first_frame + nf,
         "fiducials_shared": shared,

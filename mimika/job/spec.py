@@ -165,7 +165,9 @@ class JobSpec:
     """A validated job file. ``neutral_frame``: one file frame number for every take, or
     ``(take stem, frame)`` pairs for the takes that set their own (the others: their first
     frame), or None; :meth:`neutral_frame_of` gives a take's. ``curves`` and ``shapes_usd``: the
-    path templates of the solve's outputs (made for the targets with ``shapes`` only), or None."""
+    path templates of the solve's outputs (made for the targets with ``shapes`` only), or None.
+    ``strict``: a take that lacks any of the layout's markers fails its units (default: a note,
+    and its rigs are built without them)."""
 
     source: Path
     name: str
@@ -184,6 +186,7 @@ class JobSpec:
     report: bool
     curves: str | None = None
     shapes_usd: str | None = None
+    strict: bool = False
 
     def neutral_frame_of(self, take: Path) -> int | None:
         """The file frame number of ``take``'s neutral pose, or None (its first frame)."""
@@ -621,6 +624,7 @@ def parse_job(data: dict, source: Path, *, output: str | os.PathLike | None = No
     layout = _input_file(base, j.get("layout", (str,), required=True, what="a marker layout path"), "job.layout")
     neutral = _neutral_frames(j.get("neutral_frame", (int, dict), what="a file frame number, or a table of them by take "
                                     "name (Jaw = 12)"), takes)
+    strict = j.get("strict", (bool,), False)
     j.done()
     c = _Table(top.get("cleanup", (dict,), {}), "cleanup")
     max_gap = c.number("max_gap", 0.25, minimum=0.0)
@@ -655,7 +659,7 @@ def parse_job(data: dict, source: Path, *, output: str | os.PathLike | None = No
             raise JobError(f"target[{i}].shapes: expected [output] curves or shapes_usd to solve onto them, got neither")
     return JobSpec(source.resolve(), name, out_dir, takes, layout, neutral, cleanup, targets, tuple(gains),
                    outs.get("frames"), outs.get("movie"), outs.get("usd"), outs.get("take"), outs.get("rig"),
-                   outs["report"], outs.get("curves"), outs.get("shapes_usd"))
+                   outs["report"], outs.get("curves"), outs.get("shapes_usd"), strict)
 
 
 def load_job(path: str | os.PathLike, *, output: str | os.PathLike | None = None) -> JobSpec:

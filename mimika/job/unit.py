@@ -33,7 +33,7 @@ from mimika.engine.retarget import retarget
 from mimika.engine.solve import solve_shapes
 from mimika.engine.swaps import describe_swaps
 from mimika.engine.train import train_rig, training_summary
-from mimika.errors import JobError, MimikaWarning
+from mimika.errors import JobError, MimikaError, MimikaWarning
 from mimika.io import read_take, write_take
 from mimika.io.c3d import read_c3d_extras
 from mimika.io.curves import write_curves
@@ -185,6 +185,8 @@ def plan_key(unit: Unit, inputs: dict) -> str:
     solve = _solve_settings(unit, inputs)
     if solve is not None:  # likewise: a job without a solve keeps its plan key
         parts.append(solve)
+    if unit.job.strict:  # a unit done without it is checked once more (its outputs are kept)
+        parts.append("strict")
     return canonical_hash(parts)
 
 
@@ -271,6 +273,11 @@ def run_unit(unit: Unit, *, force: bool = False, progress: Callable[[str, int], 
     # ---- inputs and clean-up (METHOD.md §10)
     layout = read_layout(job.layout)
     raw = read_take(unit.take)
+    if job.strict:
+        try:
+            layout.check_take(raw.labels)
+        except MimikaError as exc:
+            raise JobError(f"job.strict: {exc}") from None
     extras = read_c3d_extras(unit.take) if Path(unit.take).suffix.lower() == ".c3d" else None
     clean_lines = []
     if job.cleanup.swaps:

@@ -11,6 +11,7 @@ import pytest
 from mimika.cli import main
 from mimika.engine import Rig, fill_gaps
 from mimika.engine.retarget import retarget
+from mimika.errors import LayoutError
 from mimika.io import load_fiducial_template, read_layout, read_mesh, read_take, write_take
 
 
@@ -97,6 +98,34 @@ def test_a_take_lacking_layout_markers_is_warned_about(tmp_path, samples):
                                      r"Chin, .* \(the take has labels the layout does not know: X_Chin"):
         res = retarget(fill_gaps(renamed, layout, max_gap=0.25), layout, head, template=load_fiducial_template())
     assert len(res.rig.labels) == 36 and "Chin" not in res.rig.labels
+    with pytest.raises(LayoutError, match=r"the take lacks layout markers \['Chin', .*\]$"):
+        retarget(renamed, layout, head, template=load_fiducial_template(), strict=True)
+
+
+def test_strict_refuses_a_take_lacking_layout_markers(tmp_path, samples, capsys):
+    """Without --strict the rig is built without the marker (said in the summary and retarget.json);
+    with it, one line naming the label and its case twin, exit 2, nothing written."""
+    take = read_take(samples / "animface" / "Nose.c3d")
+    relabelled = tmp_path / "Relabelled.csv"
+    write_take(take.replace(labels=tuple("CHIN" if lab == "Chin" else lab for lab in take.labels),
+                            positions=take.positions[:30], residuals=take.residuals[:30]), relabelled)
+    args = ["retarget", str(relabelled), "--layout", str(samples / "animface" / "animface41.layout.toml"),
+            "--target", str(samples / "lee-perry-smith-head" / "LeePerrySmith.glb"),
+            "--target-fiducials", str(samples / "lee-perry-smith-head" / "landmarks.json")]
+    strict = tmp_path / "strict"
+    assert main(args + ["--strict", "-o", str(strict)]) == 2
+    err = capsys.readouterr().err
+    assert err == ("mimika retarget: error: --strict: the take lacks layout markers ['Chin']; the take has 'CHIN' for 'Chin' "
+                   "(labels must match exactly, case too)\n"), err
+    assert not strict.exists()
+    loose = tmp_path / "loose"
+    assert main(args + ["-o", str(loose)]) == 0
+    cap = capsys.readouterr()
+    assert cap.err.startswith("mimika retarget: warning: the take lacks 1 of the layout's 41 markers") and cap.err.count("\n") == 1
+    assert "retargeted 40 markers x 30 frames (neutral frame 1); the layout's Chin not in the take, so not in the rig" in cap.out
+    summary = json.loads((loose / "retarget.json").read_text())
+    assert summary["absent_markers"] == ["Chin"] and summary["markers"] == 40
+    assert "Chin" not in Rig.load(loose / "rig.npz").labels
 
 
 def test_help():

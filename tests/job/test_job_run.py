@@ -238,10 +238,11 @@ def test_unit_failure_is_isolated(tmp_path, samples_dir):
     assert "Broken_lps" in md and "failed" in md
 
 
-def test_a_retarget_warning_is_a_unit_note_not_a_python_warning_line(tmp_path, samples_dir):
+def test_a_retarget_warning_is_a_unit_note_and_strict_fails_the_unit(tmp_path, samples_dir):
     """A take that lacks a layout marker retargets with a warning; in a job it came out of the worker
     as Python's warning format (the source file, line and code: 'unit.py:324: MimikaWarning: ...
-    res = retarget(...'). It is the unit's note, on its line and in the report."""
+    res = retarget(...'). It is the unit's note, on its line and in the report. With
+    ``job.strict`` the same unit, done and up to date, is checked again and fails, naming the label."""
     a = samples_dir / "animface"
     rows = (a / "Nose.csv").read_text().splitlines()[:40]
     rows[0] = rows[0].replace(",Chin_X,Chin_Y,Chin_Z", ",CHIN_X,CHIN_Y,CHIN_Z")
@@ -256,6 +257,14 @@ def test_a_retarget_warning_is_a_unit_note_not_a_python_warning_line(tmp_path, s
     note = [ln for ln in proc.stdout.splitlines() if ln.startswith("Relabelled_lps: note: retarget: the take lacks")]
     assert len(note) == 1 and "CHIN" in note[0], proc.stdout
     assert "the take lacks 1 of the layout's 41 markers" in (out / "report.md").read_text()
+
+    job.write_text(job.read_text().replace('name = "small"', 'name = "small"\nstrict = true', 1))
+    proc = subprocess.run([sys.executable, "-m", "mimika", "run", str(job), "--output", str(out), "--jobs", "1"],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 1, proc.stderr
+    fail = [ln for ln in proc.stderr.splitlines() if ln.startswith("mimika run: unit Relabelled_lps failed: ")]
+    assert len(fail) == 1 and "Traceback" not in proc.stderr, proc.stderr
+    assert "job.strict: the take lacks layout markers ['Chin']; the take has 'CHIN' for 'Chin'" in fail[0]
 
 
 def test_sigkill_mid_unit_then_resume_is_byte_identical(tmp_path, samples_dir):

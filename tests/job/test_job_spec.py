@@ -118,6 +118,7 @@ def test_glob_takes_relative_to_job_file(tmp_path, samples):
         ("[output.usd]\nmax_influences = 9", "", "output.usd.max_influences: expected an integer 1..6, got 9"),
         ("[gains]\nmouth = 'loud'", "", "gains.mouth: expected an integer or a number, got a string"),
         ("", "neutral_frame = 1.5", "job.neutral_frame: expected a file frame number, or a table of them by take name (Jaw = 12), got a number"),
+        ("", "strict = 'yes'", "job.strict: expected a boolean, got a string"),
         ("[output]\nmovie = true", "", "output.movie: expected [output.frames] with PNG frames"),
         ("[cleanup]\nmax_gap = inf", "", "cleanup.max_gap: expected a finite number >= 0.0, got inf"),
         ("[cleanup]\nrate = 1e9", "", "cleanup.rate: rate must be at most 16x the take's 60 Hz (960 Hz), got 1000000000.0 (Jaw.c3d)"),
