@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+import imageio_ffmpeg
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, settings
@@ -77,3 +78,18 @@ def example_deltas():
         return deltas + rng.normal(0.0, 1.5, (n, 1, 3)) * bump[None, :, None]
 
     return make
+
+
+@pytest.fixture(scope="session")
+def read_mp4():
+    """``read(path) -> (frames, height, width, 3) uint8``: an MP4 decoded by imageio-ffmpeg's own
+    ffmpeg (a test dependency), whatever ffmpeg wrote it."""
+
+    def read(path) -> np.ndarray:
+        gen = imageio_ffmpeg.read_frames(str(path))
+        meta = next(gen)
+        w, h = meta["size"]
+        frames = [np.frombuffer(buf, np.uint8).reshape(h, w, 3) for buf in gen]
+        return np.stack(frames) if frames else np.zeros((0, h, w, 3), np.uint8)
+
+    return read

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import re
-import sys
 import time
 from pathlib import Path
 
@@ -109,7 +108,8 @@ def register(sub) -> None:
     p.add_argument("--samples", type=int, default=4, choices=(0, 1, 2, 4, 8), help="MSAA samples (default 4); a driver may give more than asked (llvmpipe: 4 for 2, at most 4)")
     p.add_argument("--skinning", choices=("auto", "cpu", "gpu"), default="auto",
                    help="where Eq. 8 runs (auto: CPU on llvmpipe, shader on a GPU)")
-    p.add_argument("--preview", help="also encode an MP4 preview here (needs ffmpeg on PATH)")
+    p.add_argument("--preview", help="also encode the PNG frames into this H.264 .mp4 at the take's rate (consecutive --frames; needs "
+                   "ffmpeg on PATH or the imageio-ffmpeg package: pip install mimika[preview]); checked before any frame is drawn")
     p.add_argument("--quiet", action="store_true", help="no progress bar or summary")
     p.set_defaults(func=run)
 
@@ -146,8 +146,17 @@ def run(args) -> int:
         outs[fr] = (png_or_exr, str(Path(png_or_exr).with_suffix(".exr")) if suffix == "png" and args.exr else None)
         for out in filter(None, outs[fr]):
             check_not_input(out, inputs)
-    if args.preview:
+    if args.preview:  # all before the first frame is drawn: a preview asked for is made, or nothing is
         check_not_input(args.preview, inputs)
+        if Path(args.preview).suffix.lower() != ".mp4":
+            raise RenderError(f"--preview is an MP4 movie (.mp4), got {args.preview!r}")
+        if suffix != "png":
+            raise RenderError("--preview encodes the PNG frames, got an .exr pattern: render .png frames "
+                              "(with --exr for an EXR beside each)")
+        if len(frames) > 1 and np.any(np.diff(frames) != 1):
+            raise RenderError(f"--preview needs consecutive frames (one range, step 1), got --frames {args.frames}")
+        if ffmpeg_path() is None:
+            raise RenderError(f"--preview: {FFMPEG_MISSING}; drop --preview to render the frames alone")
     mesh = read_rig_mesh(args, RenderError)
     camera = parse_camera(args.camera) if args.camera else None
     w, h = args.size
@@ -185,14 +194,10 @@ def run(args) -> int:
         print(*turned_faces(rig, pos[sel], frame_numbers=frames).lines(), sep="\n")
     note_head_transforms_beside(args, take)
     if args.preview:
-        if ffmpeg_path() is None or suffix != "png":
-            sys.stderr.write(f"mimika render: note: {FFMPEG_MISSING if ffmpeg_path() is None else 'an MP4 preview needs PNG frames'}\n")
-        elif len(set(np.diff(frames).tolist())) > 1:
-            sys.stderr.write("mimika render: note: an MP4 preview needs evenly spaced frames; --frames lists others\n")
-        else:
-            step = int(frames[1] - frames[0]) if len(frames) > 1 else 1
-            try:
-                write_mp4(pattern.pattern, args.preview, rate=take.rate, start=frames[0], step=step)
-            except ExportError as exc:
-                sys.stderr.write(f"mimika render: note: {exc}\n")
+        try:
+            write_mp4(pattern.pattern, args.preview, rate=take.rate, start=frames[0])
+        except ExportError as exc:
+            raise RenderError(f"the {len(frames)} frames are written, the --preview is not: {exc}") from None
+        if not args.quiet:
+            print(f"preview {args.preview}: {len(frames)} frames at {take.rate:g} fps")
     return 0

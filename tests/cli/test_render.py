@@ -231,3 +231,70 @@ def test_the_cli_recipe_for_golden_frames_matches_the_projects_goldens(tmp_path,
     capsys.readouterr()
     assert main(["diff", str(golden), str(out / "golden"), "--max-shift", "0.05/255"]) == 0
     assert capsys.readouterr().out.startswith("PASS: 4/4 frames")
+
+
+def test_preview_is_an_h264_movie_of_the_frames(tmp_path, rig_file, head_take, read_mp4, capsys):
+    """--preview encodes the PNG frames just written, in order, at the take's rate; an odd width is
+    padded by one black column. The take is every 100th frame of the Jaw take, so that each frame's
+    jaw differs from the next. H.264 is lossy: the decoded frames are within 3 levels (of 255) of
+    the PNGs on average and 16 at the 99th percentile (measured 1.7 and 11), and each is nearest
+    its own PNG where the frames differ (the pixels whose colour varies over the take)."""
+    t = read_take(head_take)
+    jumps = write_take(t.replace(positions=t.positions[::100][:12], residuals=t.residuals[::100][:12]), tmp_path / "jumps.c3d")
+    movie = tmp_path / "out" / "jaw.mp4"
+    assert main(["render", str(jumps), "--rig", str(rig_file), "-o", str(tmp_path / "out" / "f.####.png"),
+                 "--size", "127x96", "--samples", "0", "--preview", str(movie)]) == 0
+    assert f"preview {movie}: 12 frames at 60 fps" in capsys.readouterr().out
+    got = read_mp4(movie).astype(int)
+    assert got.shape == (12, 96, 128, 3)
+    want = np.stack([read_png(tmp_path / "out" / f"f.{fr:04d}.png")[..., :3] for fr in range(1, 13)]).astype(int)
+    diff = np.abs(got[:, :, :127] - want)
+    assert diff.mean() < 3 and np.percentile(diff, 99) < 16, (diff.mean(), np.percentile(diff, 99))
+    assert got[:, :, 127].max() < 24  # the padding column is black (H.264 bleeds a little into it)
+    moving = want.std(axis=0).max(axis=-1) > 8
+    assert moving.sum() > 200
+    nearest = np.abs(got[:, None, :, :127][:, :, moving] - want[None][:, :, moving]).mean(axis=(2, 3)).argmin(axis=1)
+    np.testing.assert_array_equal(nearest, np.arange(12))
+    assert not [p for p in (tmp_path / "out").iterdir() if p.name.startswith(".")]  # no temporary left
+
+
+@pytest.mark.parametrize(("args", "needle"), [
+    (["--preview", "jaw.mov"], "--preview is an MP4 movie (.mp4), got"),
+    (["--preview", "jaw.mp4", "--frames", "1:21x10"], "--preview needs consecutive frames (one range, step 1), got --frames 1:21x10"),
+    (["--preview", "jaw.mp4", "--frames", "1,3"], "--preview needs consecutive frames"),
+    (["--preview", "jaw.mp4", "--exr-pattern"], "--preview encodes the PNG frames, got an .exr pattern"),
+])
+def test_a_preview_that_cannot_be_made_is_refused_before_any_frame(tmp_path, rig_file, head_take, capsys, args, needle):
+    out = tmp_path / ("f.####.exr" if "--exr-pattern" in args else "f.####.png")
+    args = [str(tmp_path / a) if a.startswith("jaw.") else a for a in args if a != "--exr-pattern"]
+    if "--frames" not in args:
+        args += ["--frames", "1:3"]
+    code = main(["render", str(head_take), "--rig", str(rig_file), "-o", str(out), "--size", "16x16", *args])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1 and needle in err, err
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_without_ffmpeg_a_preview_is_refused_and_a_failing_one_is_an_error(tmp_path, rig_file, head_take, capsys,
+                                                                           monkeypatch):
+    """No ffmpeg anywhere (an empty PATH, imageio-ffmpeg pointed at no file): refused before the
+    first frame. An ffmpeg that fails (a script that exits 1): the frames stay, exit 2 says so."""
+    bin_dir = tmp_path / "bin"
+    bin_dir.mkdir()
+    monkeypatch.setenv("PATH", str(bin_dir))
+    monkeypatch.setenv("IMAGEIO_FFMPEG_EXE", str(tmp_path / "no-ffmpeg"))
+    base = ["render", str(head_take), "--rig", str(rig_file), "--frames", "1:3", "--size", "16x16", "--quiet",
+            "--preview", str(tmp_path / "out" / "jaw.mp4")]
+    assert main(base + ["-o", str(tmp_path / "out" / "f.####.png")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("mimika render: error: --preview: ffmpeg is not on PATH, nor is imageio-ffmpeg installed") \
+        and err.count("\n") == 1, err
+    assert not (tmp_path / "out").exists()
+    fake = bin_dir / "ffmpeg"
+    fake.write_text("#!/bin/sh\necho 'Unknown encoder libx264' >&2\nexit 1\n")
+    fake.chmod(0o755)
+    assert main(base + ["-o", str(tmp_path / "out" / "f.####.png")]) == 2
+    err = capsys.readouterr().err
+    assert err == ("mimika render: error: the 3 frames are written, the --preview is not: ffmpeg failed with status 1: "
+                   "Unknown encoder libx264\n"), err
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["f.0001.png", "f.0002.png", "f.0003.png"]

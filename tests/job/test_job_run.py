@@ -267,6 +267,31 @@ def test_a_retarget_warning_is_a_unit_note_and_strict_fails_the_unit(tmp_path, s
     assert "job.strict: the take lacks layout markers ['Chin']; the take has 'CHIN' for 'Chin'" in fail[0]
 
 
+def test_the_movie_is_the_units_frames_and_a_rerun_keeps_it(tmp_path, samples_dir, read_mp4):
+    """[output] movie = true: an H.264 MP4 of the unit's PNG frames (decoded within the lossy
+    codec's few levels of each PNG: mean under 3 of 255, measured about 1.5); a rerun keeps it
+    byte for byte, and a frame range with a step gets a note and no movie, not a failure."""
+    job = _write_job(tmp_path, samples_dir, takes=("Jaw",), frames="1:6", size="64x48", extra="movie = true")
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "mimika", "run", str(job), "--output", str(out), "--jobs", "1"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    movie = out / "Jaw_lps" / "Jaw.mp4"
+    got = read_mp4(movie).astype(int)
+    want = np.stack([np.asarray(Image.open(out / "Jaw_lps" / "frames" / f"Jaw.{fr:04d}.png").convert("RGB"))
+                     for fr in range(1, 7)]).astype(int)
+    assert got.shape == (6, 48, 64, 3)
+    assert np.abs(got - want).mean() < 3
+    before = movie.read_bytes()
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0 and movie.read_bytes() == before, proc.stderr
+    job.write_text(job.read_text().replace('frames = "1:6"', 'frames = "1:6x2"'))
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert "Jaw_lps: note: movie: an MP4 preview needs consecutive frames" in proc.stdout, proc.stdout
+    assert not movie.exists()
+
+
 def test_sigkill_mid_unit_then_resume_is_byte_identical(tmp_path, samples_dir):
     """Kill a run (the whole process group) after its first frames, rerun: every output equals
     an uninterrupted run's, and no temporary file is left."""
