@@ -12,11 +12,13 @@ import errno
 import json
 import math
 import os
+import time
 from pathlib import Path
 
 import numpy as np
 
 from mimika._atomic import atomic_open, check_not_input
+from mimika._junit import Case, write_junit
 from mimika.errors import OutputError, RenderError
 from mimika.io.curves import is_curves_csv, read_curves
 from mimika.io.takes import read_take
@@ -80,6 +82,8 @@ def register(sub) -> None:
     p.add_argument("--ext", choices=("png", "exr"), help="compare only frames of this kind in folders (default: the "
                    "kind REF holds; needed when REF holds both, as render --exr writes them)")
     p.add_argument("--report", help="write a JSON report here")
+    p.add_argument("--junit", metavar="XML", help="write a JUnit XML report here, a test case per frame (failing frames "
+                   "as failures, with their numbers), for a CI server's test view")
     p.add_argument("--geometry", action="store_true",
                    help="compare point caches (.npy/.npz) or USD exports instead of images; two USD files must hold the same time codes")
     p.add_argument("--tolerance", type=float, default=None, help="--geometry and takes: largest point or marker distance "
@@ -154,7 +158,29 @@ def _frame_line(f) -> str:
             f"shift {f.mean_shift * 255:+.3f}/255{flip}{data_passes}{hm}")
 
 
+def _data_cases(data: dict, unit: str, what: str, tolerance: float) -> list[tuple[object, str | None, str]]:
+    """(frame, failure or None, line) of each frame of a points, takes or curves comparison."""
+    cases = []
+    for f in data["frames"]:
+        at = f" ({what} {f['worst'] if 'worst' in f else f['worst_point']})" if f["max_distance"] > 0 else ""
+        line = f"frame {f['frame']}: largest distance {f['max_distance']:.3g}{unit}{at}, tolerance {tolerance:g}{unit}"
+        if f["nan_mismatch"]:
+            line += f"; {f['nan_mismatch']} missing in one only"
+        bad = f["max_distance"] > tolerance or bool(f["nan_mismatch"])
+        cases.append((f["frame"], line if bad else None, line))
+    return cases
+
+
+def _write_junit(args, cases, elapsed: float, properties: dict) -> None:
+    suite = f"mimika diff {Path(args.ref).name} {Path(args.out).name}"
+    cls = "mimika.diff." + Path(args.out).name.replace(".", "_")  # CI servers split a class name at its dots
+    write_junit(args.junit, suite, [Case(f"frame {'-' if k is None else k}", cls, failure=fail, details=line)
+                                    for k, fail, line in cases],
+                properties={"ref": args.ref, "out": args.out, **properties}, time=elapsed)
+
+
 def run(args) -> int:
+    t0 = time.perf_counter()
     image_opts = {"--threshold": args.threshold, "--max-fraction": args.max_fraction, "--heatmaps": args.heatmaps, "--ext": args.ext,
                   "--depth": args.depth, "--normals": args.normals, "--max-shift": args.max_shift}
     kinds = (_data_kind(args.ref), _data_kind(args.out))
@@ -191,6 +217,10 @@ def run(args) -> int:
             inputs += sorted(Path(x).iterdir())
     if args.report:
         check_not_input(args.report, inputs)
+    if args.junit:
+        check_not_input(args.junit, inputs)
+        if args.report and Path(args.junit).resolve() == Path(args.report).resolve():
+            raise OutputError(f"--junit and --report must be two files, got {args.junit!r} for both")
     if args.heatmaps and not args.geometry:
         h = Path(args.heatmaps).resolve()
         if h in (Path(args.ref).resolve(), Path(args.out).resolve()):
@@ -216,6 +246,9 @@ def run(args) -> int:
                   + (f" or {'missing' if data_kind == 'take' else 'unsolved'} in one only ({nan})" if nan else "")
                   + f"{': ' + str(bad[:10]) + (' ...' if len(bad) > 10 else '') if bad else ''}")
         passed = g.passed
+        cases = _data_cases(data, " mm" if data_kind == "take" else "", "marker" if data_kind == "take" else "shape",
+                            g.tolerance)
+        props = {"tolerance": g.tolerance}
     elif args.geometry:
         g = _compare_geometry(args.ref, args.out, args.tolerance)
         data = g.as_dict()
@@ -229,6 +262,8 @@ def run(args) -> int:
                   + (f" or with NaN points at other places ({nan})" if nan else "")
                   + f"{': ' + str(bad[:10]) + (' ...' if len(bad) > 10 else '') if bad else ''}")
         passed = g.passed
+        cases = _data_cases(data, " mm", "point", g.tolerance)
+        props = {"tolerance": g.tolerance}
     else:
         rep = compare_sequences(args.ref, args.out, threshold=args.threshold, max_fraction=args.max_fraction,
                                 suffix=None if args.ext is None else f".{args.ext}",
@@ -247,6 +282,13 @@ def run(args) -> int:
                      f"max {worst.max_abs * 255:.1f}/255, {worst.fraction_over * 100:.3f}% over")
                   + ("" if HAVE_FLIP else " (FLIP: flip-evaluator not installed)"))
         passed = rep.passed
+        allowed = f" (allowed: {args.max_fraction * 100:g}% of pixels over {args.threshold * 255:.2f}/255)"
+        cases = [(f.frame, None if f.passed else _frame_line(f)[5:] + allowed, f"{f.ref} against {f.out}: {_frame_line(f)[5:]}")
+                 for f in rep.frames]
+        props = {"threshold": args.threshold, "max_fraction": args.max_fraction, "max_shift": args.max_shift,
+                 "depth": args.depth, "normals": args.normals}
+    if args.junit:
+        _write_junit(args, cases, time.perf_counter() - t0, props)
     if args.report:
         with atomic_open(Path(args.report), "w", encoding="utf-8") as fh:
             json.dump(_finite(data), fh, indent=2, allow_nan=False)

@@ -14,11 +14,15 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
+from mimika._atomic import check_not_input
+from mimika._junit import Case, write_junit
 from mimika.cli.common import Progress
+from mimika.errors import OutputError
 from mimika.job.report import write_report
 from mimika.job.runner import default_jobs, run_job, select_units
-from mimika.job.spec import job_units, load_job
+from mimika.job.spec import job_input_files, job_units, load_job
 from mimika.job.unit import up_to_date
 
 __all__ = ["register", "run"]
@@ -47,6 +51,9 @@ def register(sub) -> None:
     p.add_argument("--only", action="append", metavar="PATTERN",
                    help="run only the units whose names (<take>_<target>) match this shell pattern, e.g. 'Jaw_*' "
                         "(repeatable): one render-farm task per unit; the report still covers every unit")
+    p.add_argument("--junit", metavar="XML",
+                   help="write a JUnit XML report here, a test case per unit run (a failed unit as a failure, with its "
+                        "error; notes as its output), for a CI server's test view")
     p.add_argument("--list", action="store_true",
                    help="print the units (those --only picks) and whether each is up to date, then stop; writes nothing")
     p.set_defaults(func=run)
@@ -61,6 +68,10 @@ def run(args) -> int:
         for u in units:
             print(f"{u.name:<{width}}  {'up to date' if up_to_date(u) else 'to do'}")
         return 0
+    if args.junit:
+        check_not_input(args.junit, job_input_files(job))
+        if job.report and Path(args.junit).resolve() in {(job.output / n).resolve() for n in ("report.md", "report.html")}:
+            raise OutputError(f"--junit must be a file of its own, got {args.junit!r}, the job's report")
     bar = Progress(0, f"mimika run {job.name}", quiet=args.quiet)
     bar.total = 0
 
@@ -95,9 +106,23 @@ def run(args) -> int:
     if job.report:
         md, page = write_report(job, {u.name: u for u in result.units})
     failed = result.failed
+    if args.junit:
+        _write_junit(args.junit, job, result)
     if not args.quiet:
         print(f"outputs in {job.output}" + (f"; report {md.name} and {page.name}" if job.report else ""))
     if failed:
         sys.stderr.write(f"mimika run: {len(failed)} of {n_units} units failed\n")
         return 1
     return 0
+
+
+def _write_junit(path, job, result) -> None:
+    """A test case per unit that ran: failed units as failures; notes and outputs as the text."""
+    cases = []
+    for r in result.units:
+        done = ("up to date" if r.skipped else f"{len(r.written)} outputs written, {len(r.kept)} kept")
+        text = "\n".join([done, *(f"note: {n}" for n in r.notes)])
+        cases.append(Case(r.name, f"mimika.run.{job.name.replace('.', '_')}", failure=None if r.ok else r.error,
+                          details=text if r.ok else f"{r.error}\n{text}", time=r.seconds))
+    write_junit(path, f"mimika run {job.name}", cases, time=result.seconds,
+                properties={"job": str(job.source), "output": str(job.output)}, failure_type="mimika.run")

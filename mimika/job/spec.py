@@ -704,6 +704,16 @@ def load_job(path: str | os.PathLike, *, output: str | os.PathLike | None = None
     return job
 
 
+def job_input_files(job: JobSpec) -> set[Path]:
+    """Every file the job reads, resolved: the job file, takes, layout, lights file, and each
+    target's mesh (with its sidecar and texture), fiducials, training and blendshape files."""
+    lights_file = () if job.frames is None or job.frames.lights_file is None else (job.frames.lights_file,)
+    inputs = {Path(x).resolve() for x in (*job.takes, job.layout, job.source, *lights_file)}
+    for t in job.targets:
+        inputs |= {Path(x).resolve() for x in (*mesh_files(t.mesh), t.fiducials, t.train_shapes, t.shapes) if x is not None}
+    return inputs
+
+
 def check_job_inputs(job: JobSpec) -> None:
     """Before anything is written: the units' output paths (:func:`job_units`), the layout (it
     reads, and has the groups ``[gains]`` names), and that no output is one of the job's input
@@ -720,10 +730,8 @@ def check_job_inputs(job: JobSpec) -> None:
     for name, _ in job.gains:
         if name not in layout.groups:
             raise JobError(f"gains.{name}: expected a group of the layout ({sorted(layout.groups)}), got {name!r}")
-    lights_file = () if job.frames is None or job.frames.lights_file is None else (job.frames.lights_file,)
-    inputs = {Path(x).resolve() for x in (*job.takes, job.layout, job.source, *lights_file)}
+    inputs = job_input_files(job)
     for i, t in enumerate(job.targets):
-        inputs |= {Path(x).resolve() for x in (*mesh_files(t.mesh), t.fiducials, t.train_shapes, t.shapes) if x is not None}
         try:  # the units: a wrong one fails every unit of the target, so say it before any starts
             mesh = read_mesh(t.mesh, units=t.units, scale=t.scale)
         except (MimikaError, OSError):

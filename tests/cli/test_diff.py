@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import xml.etree.ElementTree as ET
 
 import numpy as np
 import pytest
@@ -227,6 +228,11 @@ def test_marker_takes_compare_by_label_and_frame_number(tmp_path, animface_dir, 
                            "0.01 mm), 2 frames over or missing in one only (1): [51, 121]")
     frames = json.loads(rep.read_text())["frames"]
     assert frames[50]["worst"] == "Chin" and frames[120]["nan_mismatch"] == 1
+    xml = tmp_path / "junit.xml"
+    assert main(["diff", str(ref), str(tmp_path / "moved.c3d"), "--tolerance", "0.01", "--junit", str(xml), "--quiet"]) == 1
+    failed = {k: m for k, m in _junit_cases(xml).items() if m is not None}
+    assert failed == {"frame 51": "frame 51: largest distance 0.05 mm (marker Chin), tolerance 0.01 mm",
+                      "frame 121": "frame 121: largest distance 0 mm, tolerance 0.01 mm; 1 missing in one only"}
     # bad input: other labels, other frames, a take beside a curves file
     write_take(take.replace(labels=("Kinn",) + take.labels[1:]), tmp_path / "renamed.c3d")
     assert main(["diff", str(ref), str(tmp_path / "renamed.c3d")]) == 2
@@ -291,3 +297,40 @@ def test_a_missing_take_or_curves_file_is_said_missing(tmp_path, capsys):
     for args in ([tmp_path / "a.csv", tmp_path / "gone.csv"], [tmp_path / "gone.csv", tmp_path / "a.csv"]):
         assert main(["diff", *map(str, args)]) == 2
         assert capsys.readouterr().err.strip() == f"mimika diff: error: No such file or directory: {tmp_path / 'gone.csv'}"
+
+
+def _junit_cases(path) -> dict[str, str | None]:
+    """{case name: its failure message or None} of a JUnit XML report, and its suite's counts."""
+    suite = ET.parse(path).getroot().find("testsuite")
+    cases = {c.get("name"): (None if c.find("failure") is None else c.find("failure").get("message"))
+             for c in suite.findall("testcase")}
+    assert int(suite.get("tests")) == len(cases)
+    assert int(suite.get("failures")) == sum(m is not None for m in cases.values())
+    return cases
+
+
+def test_junit_has_a_case_per_frame_and_fails_the_frames_that_fail(seqs, tmp_path, rng, capsys):
+    """Images, point caches and takes: a test case per frame, the failing frames as failures with
+    their numbers and the tolerance; the exit status is unchanged; refused where it would
+    overwrite an input or the JSON report."""
+    xml = tmp_path / "junit.xml"
+    assert main(["diff", str(seqs / "ref"), str(seqs / "one"), "--max-fraction", "0", "--junit", str(xml)]) == 1
+    cases = _junit_cases(xml)
+    assert list(cases) == ["frame 10", "frame 11"] and cases["frame 10"] is None
+    assert cases["frame 11"].startswith("frame 11: max 4.0/255, 0.083% over") \
+        and cases["frame 11"].endswith("(allowed: 0% of pixels over 2.00/255)")
+    assert main(["diff", str(seqs / "ref"), str(seqs / "one"), "--junit", str(xml)]) == 0  # 1 px is under 0.1 %
+    assert set(_junit_cases(xml).values()) == {None}
+    a = rng.normal(size=(3, 5, 3))
+    b = a.copy()
+    b[2, 4] += 0.01
+    np.save(tmp_path / "a.npy", a)
+    np.save(tmp_path / "b.npy", b)
+    assert main(["diff", "--geometry", str(tmp_path / "a.npy"), str(tmp_path / "b.npy"), "--junit", str(xml), "--quiet"]) == 1
+    assert _junit_cases(xml) == {"frame 0": None, "frame 1": None,
+                                 "frame 2": "frame 2: largest distance 0.0173 mm (point 4), tolerance 0.001 mm"}
+    capsys.readouterr()
+    assert main(["diff", str(seqs / "ref"), str(seqs / "one"), "--junit", str(seqs / "ref" / "f.0010.png")]) == 2
+    assert "would overwrite the input" in capsys.readouterr().err
+    assert main(["diff", str(seqs / "ref"), str(seqs / "one"), "--junit", str(xml), "--report", str(xml)]) == 2
+    assert "--junit and --report must be two files" in capsys.readouterr().err

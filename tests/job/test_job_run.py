@@ -11,6 +11,7 @@ import signal
 import subprocess
 import sys
 import time
+import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import numpy as np
@@ -225,11 +226,21 @@ def test_unit_failure_is_isolated(tmp_path, samples_dir):
     text = job.read_text().replace("takes = [", f'takes = ["{bad}", ', 1)
     job.write_text(text)
     out = tmp_path / "out"
-    proc = subprocess.run([sys.executable, "-m", "mimika", "run", str(job), "--output", str(out), "--jobs", "2"],
-                          capture_output=True, text=True, timeout=300)
+    junit = tmp_path / "units.xml"
+    proc = subprocess.run([sys.executable, "-m", "mimika", "run", str(job), "--output", str(out), "--jobs", "2",
+                           "--junit", str(junit)], capture_output=True, text=True, timeout=300)
     assert proc.returncode == 1
     fail = [ln for ln in proc.stderr.splitlines() if ln.startswith("mimika run: unit Broken_lps failed: ")]
     assert len(fail) == 1 and "Broken.c3d" in fail[0]
+    # --junit: a test case per unit, the failed one a failure with the line stderr has
+    suite = ET.parse(junit).getroot().find("testsuite")
+    assert (suite.get("name"), suite.get("tests"), suite.get("failures")) == ("mimika run small", "2", "1")
+    cases = {c.get("name"): c for c in suite.findall("testcase")}
+    assert sorted(cases) == ["Broken_lps", "Jaw_lps"] and cases["Jaw_lps"].find("failure") is None
+    assert cases["Broken_lps"].find("failure").get("message") == fail[0].removeprefix("mimika run: unit Broken_lps failed: ")
+    written = re.search(r"Jaw_lps: ok, (\d+) outputs written", proc.stdout).group(1)
+    assert cases["Jaw_lps"].find("system-out").text == f"{written} outputs written, 0 kept"
+    assert float(cases["Jaw_lps"].get("time")) > 0
     assert "mimika run: 1 of 2 units failed" in proc.stderr
     assert "Traceback" not in proc.stderr
     assert "Jaw_lps: ok" in proc.stdout
