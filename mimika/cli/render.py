@@ -27,6 +27,7 @@ from mimika.engine.rig import Rig
 from mimika.errors import ExportError, RenderError
 from mimika.io.layout import read_layout
 from mimika.io.mesh import mesh_files
+from mimika.render.burnin import DEFAULT_TEMPLATE, BurnIn
 from mimika.render.camera import parse_camera
 from mimika.render.images import write_exr, write_png
 from mimika.render.movie import FFMPEG_MISSING, ffmpeg_path, write_mp4
@@ -108,6 +109,12 @@ def register(sub) -> None:
     p.add_argument("--samples", type=int, default=4, choices=(0, 1, 2, 4, 8), help="MSAA samples (default 4); a driver may give more than asked (llvmpipe: 4 for 2, at most 4)")
     p.add_argument("--skinning", choices=("auto", "cpu", "gpu"), default="auto",
                    help="where Eq. 8 runs (auto: CPU on llvmpipe, shader on a GPU)")
+    p.add_argument("--burn-in", action="store_true",
+                   help="draw a line of text on each PNG frame, bottom left, as dailies carry: the take, the frame "
+                        f"number and the time (default {DEFAULT_TEMPLATE.replace('%', '%%')!r}); EXRs stay clean")
+    p.add_argument("--burn-in-text", metavar="TEMPLATE",
+                   help="with --burn-in: the text, with the fields {take} {frame} {time} {rate} and format specs "
+                        "({frame:05d}, {time:.2f}), e.g. 'shot_010 {take} {frame:05d}'")
     p.add_argument("--preview", help="also encode the PNG frames into this H.264 .mp4 at the take's rate (consecutive --frames; needs "
                    "ffmpeg on PATH or the imageio-ffmpeg package: pip install mimika[preview]); checked before any frame is drawn")
     p.add_argument("--quiet", action="store_true", help="no progress bar or summary")
@@ -117,6 +124,9 @@ def register(sub) -> None:
 def run(args) -> int:
     if args.neutral_frame is not None and not args.stabilize:
         raise RenderError("--neutral-frame picks the head-space pose of --stabilize; add --stabilize")
+    if args.burn_in_text is not None and not args.burn_in:
+        raise RenderError("--burn-in-text is the text of --burn-in; add --burn-in")
+    burn = BurnIn(args.burn_in_text if args.burn_in_text is not None else DEFAULT_TEMPLATE) if args.burn_in else None
     lights = read_lights(args.lights) if args.lights else DEFAULT_LIGHTS  # first: a bad file is said before the take is read
     if args.light_scale is not None:
         lights = scale_lights(lights, args.light_scale)
@@ -135,6 +145,9 @@ def run(args) -> int:
     suffix = pattern.suffix
     if suffix not in ("png", "exr"):
         raise RenderError(f"the output pattern must end in .png or .exr, got .{suffix}")
+    if suffix == "exr" and burn is not None:
+        raise RenderError("--burn-in draws on PNG frames (EXRs are data and stay clean), got an .exr pattern: "
+                          "render .png frames (with --exr for an EXR beside each)")
     if suffix == "exr" and args.exr:
         raise RenderError("--exr adds an EXR beside each PNG; an .exr pattern writes EXRs already: drop --exr")
     inputs = [take_path, args.rig, *(mesh_files(args.mesh) if args.mesh else ()), args.layout, args.head_transforms,
@@ -177,7 +190,10 @@ def run(args) -> int:
             T = None if head_T is None else head_T[i]
             out, exr = outs[fr]
             if suffix == "png":
-                write_png(out, renderer.render(pos[i], head_transform=T))
+                img = renderer.render(pos[i], head_transform=T)
+                if burn is not None:
+                    img = burn.draw(img, burn.text(take_path.stem, fr, i / take.rate, take.rate))
+                write_png(out, img)
                 if exr is not None:
                     d = renderer.render_float(pos[i], head_transform=T)
                     write_exr(exr, d["RGBA"], z=d["Z"], normals=d["N"])

@@ -36,6 +36,7 @@ from mimika.io.c3d import check_c3d_frames
 from mimika.io.curves import check_curve_names
 from mimika.io.mesh import check_head_size, mesh_files
 from mimika.io.usd import SUFFIXES as USD_SUFFIXES
+from mimika.render.burnin import DEFAULT_TEMPLATE, BurnIn
 from mimika.render.camera import parse_camera
 from mimika.render.lights import DEFAULT_LIGHTS, Lights, lights_from_mapping, read_lights, scale_lights
 
@@ -130,7 +131,8 @@ class FramesSpec:
     """Rendered frames: ``formats`` subset of (png, exr); ``frames`` a file-frame range clipped
     to each take; ``size`` (width, height) px; ``camera`` as ``mimika render --camera``;
     ``lights`` the key, fill and rim the frames are lit by (``light_scale`` applied), read from
-    the table or from ``lights_file`` (an input of the job, else None)."""
+    the table or from ``lights_file`` (an input of the job, else None); ``burn_in`` the template
+    of the text burnt into the PNG frames (:mod:`mimika.render.burnin`), or None."""
 
     path: str
     formats: tuple[str, ...] = ("png",)
@@ -142,6 +144,7 @@ class FramesSpec:
     texture: bool = True
     lights: Lights = DEFAULT_LIGHTS
     lights_file: Path | None = None
+    burn_in: str | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -534,8 +537,19 @@ def _outputs(raw, base: Path) -> dict:
             raise JobError(f"output.frames.samples: expected one of 0, 1, 2, 4, 8, got {samples!r}")
         tex = f.get("texture", (bool,), True)
         lights, lights_file = _lights(f, base)
+        bi = f.get("burn_in", (bool, str), False, what="true, false or a template like \"{take} {frame:05d}\"")
+        burn_in = None if bi is False else DEFAULT_TEMPLATE if bi is True else bi
+        if burn_in is not None:
+            if "png" not in formats:
+                raise JobError("output.frames.burn_in: draws on PNG frames (EXRs are data and stay clean); "
+                               "add \"png\" to output.frames.format")
+            try:
+                BurnIn(burn_in)
+            except RenderError as exc:
+                raise JobError(f"output.frames.burn_in: {exc}") from None
         f.done()
-        res["frames"] = FramesSpec(path, formats, frange, size, camera, tuple(ov), samples, tex, lights, lights_file)
+        res["frames"] = FramesSpec(path, formats, frange, size, camera, tuple(ov), samples, tex, lights, lights_file,
+                                   burn_in)
     mv = t.get("movie", (bool, str), False, what="true, false or an .mp4 path")
     if mv is not False:
         if "frames" not in res or "png" not in res["frames"].formats:

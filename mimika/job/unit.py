@@ -46,6 +46,7 @@ from mimika.io.usd_shapes import write_blendshapes
 from mimika.job import plots
 from mimika.job.manifest import Manifest, is_fresh, read_manifest, sha256_file
 from mimika.job.spec import Unit, canonical_hash, texture_beside
+from mimika.render.burnin import BurnIn
 from mimika.render.camera import frame_bounds, parse_camera
 from mimika.render.images import read_png, write_exr, write_png
 from mimika.render.lights import DEFAULT_LIGHTS, lights_record
@@ -149,6 +150,8 @@ def _frames_settings(frames) -> dict | None:
         del d["frames"]["rest"]
     if frames.lights == DEFAULT_LIGHTS:
         del d["lights"]
+    if frames.burn_in is None:  # likewise for jobs without a burn-in
+        del d["burn_in"]
     return d
 
 
@@ -454,12 +457,16 @@ def run_unit(unit: Unit, *, force: bool = False, progress: Callable[[str, int], 
                             camera=_camera(fr_spec, rig),
                             samples=fr_spec.samples if fr_spec else 4, overlays=fr_spec.overlay if fr_spec else (),
                             marker_groups=layout.groups, lights=fr_spec.lights if fr_spec else None)
+    burn = None if fr_spec is None or fr_spec.burn_in is None else BurnIn(fr_spec.burn_in)
     try:
         for f, png, exr in todo_frames:  # one draw per frame; each frame's geometry is vectorised
             i = f - res.take.first_frame
             T = None if H is None else H[i]
             if png is not None:
-                write_png(root / png, renderer.render(pos_rig[i], head_transform=T))
+                img = renderer.render(pos_rig[i], head_transform=T)
+                if burn is not None:
+                    img = burn.draw(img, burn.text(Path(unit.take).stem, f, i / res.take.rate, res.take.rate))
+                write_png(root / png, img)
                 man.add(png, "frame", keys["frame"], save=exr is None)
                 written.append(png)
             if exr is not None:

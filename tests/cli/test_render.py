@@ -12,6 +12,7 @@ from mimika.cli import main
 from mimika.engine import Rig
 from mimika.io import read_layout, read_take, write_take
 from mimika.render import DEFAULT_LIGHTS, Renderer, read_exr, read_png
+from mimika.render.burnin import BurnIn
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "render"))
 from scene import jaw_scene  # noqa: E402  (the test scene shared with tests/render)
@@ -298,3 +299,30 @@ def test_without_ffmpeg_a_preview_is_refused_and_a_failing_one_is_an_error(tmp_p
     assert err == ("mimika render: error: the 3 frames are written, the --preview is not: ffmpeg failed with status 1: "
                    "Unknown encoder libx264\n"), err
     assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["f.0001.png", "f.0002.png", "f.0003.png"]
+
+
+def test_burn_in_draws_take_frame_and_time_on_the_png_frames_only(tmp_path, rig_file, head_take, capsys):
+    """--burn-in: each PNG is the plain frame with BurnIn's text for its take, frame and time; the
+    EXR beside it stays clean; reruns are byte-identical; bad requests refused before any frame."""
+    take = str(head_take)
+    base = ["render", take, "--rig", str(rig_file), "--frames", "441:442", "--size", "160x120", "--samples", "0", "--quiet"]
+    assert main(base + ["-o", str(tmp_path / "plain" / "f.####.png"), "--exr"]) == 0
+    tmpl = "{take} {frame:05d} {time:.2f}s"
+    for k in ("a", "b"):
+        assert main(base + ["-o", str(tmp_path / k / "f.####.png"), "--exr", "--burn-in", "--burn-in-text", tmpl]) == 0
+    for fr in (441, 442):
+        name = f"f.{fr:04d}"
+        plain, burnt = read_png(tmp_path / "plain" / f"{name}.png"), read_png(tmp_path / "a" / f"{name}.png")
+        want = BurnIn(tmpl).draw(plain, f"Jaw_head {fr:05d} {(fr - 1) / 60:.2f}s")
+        np.testing.assert_array_equal(burnt, want)
+        assert (tmp_path / "a" / f"{name}.png").read_bytes() == (tmp_path / "b" / f"{name}.png").read_bytes()
+        assert (tmp_path / "a" / f"{name}.exr").read_bytes() == (tmp_path / "plain" / f"{name}.exr").read_bytes()
+    capsys.readouterr()
+    for extra, needle in ((["--burn-in-text", "{take}"], "--burn-in-text is the text of --burn-in; add --burn-in"),
+                          (["--burn-in", "--burn-in-text", "{shot}"], "got {shot}"),
+                          (["--burn-in", "-o", str(tmp_path / "x" / "f.####.exr")], "--burn-in draws on PNG frames")):
+        out = [] if "-o" in extra else ["-o", str(tmp_path / "x" / "f.####.png")]
+        assert main(base + out + extra) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and needle in err, err
+    assert not (tmp_path / "x").exists()

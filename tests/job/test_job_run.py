@@ -24,6 +24,8 @@ from mimika.io import read_take, write_take
 from mimika.io.c3d import read_c3d
 from mimika.io.usd import read_skel, usd_summary, validate_usd
 from mimika.job.manifest import TEMP_FILE
+from mimika.render.burnin import BurnIn
+from mimika.render.images import read_png
 from mimika.render.lights import DEFAULT_LIGHTS
 
 pytestmark = [pytest.mark.gl, pytest.mark.slow]
@@ -301,6 +303,27 @@ def test_the_movie_is_the_units_frames_and_a_rerun_keeps_it(tmp_path, samples_di
     assert proc.returncode == 0, proc.stderr
     assert "Jaw_lps: note: movie: an MP4 preview needs consecutive frames" in proc.stdout, proc.stdout
     assert not movie.exists()
+
+
+def test_burn_in_redoes_the_png_frames_with_the_text_and_keeps_the_rest(tmp_path, samples_dir):
+    """[output.frames] burn_in: a rerun redoes the PNG frames only (their key holds the template),
+    each the plain frame with BurnIn's text for its take, frame and time; a job without it keeps
+    the keys it had (tests/job/test_job_spec.py)."""
+    job = _write_job(tmp_path, samples_dir, takes=("Jaw",), frames="441:442", size="128x96")
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "mimika", "run", str(job), "--output", str(out), "--jobs", "1"]
+    assert subprocess.run(cmd, capture_output=True, text=True, timeout=300).returncode == 0
+    frames = out / "Jaw_lps" / "frames"
+    plain = {fr: read_png(frames / f"Jaw.{fr:04d}.png") for fr in (441, 442)}
+    rig_bytes = (out / "Jaw_lps" / "lps.rig.npz").read_bytes()
+    job.write_text(job.read_text().replace('samples = 0', 'samples = 0\nburn_in = "{take} {frame} {rate:g} Hz"', 1))
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert "kept" in proc.stdout, proc.stdout
+    for fr, img in plain.items():
+        want = BurnIn("{take} {frame} {rate:g} Hz").draw(img, f"Jaw {fr} 60 Hz")
+        np.testing.assert_array_equal(read_png(frames / f"Jaw.{fr:04d}.png"), want)
+    assert (out / "Jaw_lps" / "lps.rig.npz").read_bytes() == rig_bytes
 
 
 def test_sigkill_mid_unit_then_resume_is_byte_identical(tmp_path, samples_dir):

@@ -119,6 +119,9 @@ def test_glob_takes_relative_to_job_file(tmp_path, samples):
         ("[gains]\nmouth = 'loud'", "", "gains.mouth: expected an integer or a number, got a string"),
         ("", "neutral_frame = 1.5", "job.neutral_frame: expected a file frame number, or a table of them by take name (Jaw = 12), got a number"),
         ("", "strict = 'yes'", "job.strict: expected a boolean, got a string"),
+        ('[output.frames]\nformat = "exr"\nburn_in = true', "", "output.frames.burn_in: draws on PNG frames"),
+        ('[output.frames]\nburn_in = "{shot}"', "", "output.frames.burn_in: a burn-in template's fields must be {take}"),
+        ("[output.frames]\nburn_in = 1", "", "output.frames.burn_in: expected true, false or a template"),
         ("[output]\nmovie = true", "", "output.movie: expected [output.frames] with PNG frames"),
         ("[cleanup]\nmax_gap = inf", "", "cleanup.max_gap: expected a finite number >= 0.0, got inf"),
         ("[cleanup]\nrate = 1e9", "", "cleanup.rate: rate must be at most 16x the take's 60 Hz (960 Hz), got 1000000000.0 (Jaw.c3d)"),
@@ -370,6 +373,20 @@ def test_lights_enter_the_frames_keys_only(tmp_path, samples):
         assert len({plain[k], brighter[k], scaled[k]}) == 3, k
     for k in ("common", "rig", "take", "usd"):
         assert plain[k] == brighter[k] == scaled[k], k
+
+
+def test_a_burn_in_enters_the_frames_keys_only(tmp_path, samples):
+    """A burn-in redoes the frames, the movie and the contact sheet; another template redoes them
+    again; the rig, take and USD keep theirs. burn_in = false is no burn-in."""
+    def keys(extra):
+        return unit_keys(job_units(load_job(_job(tmp_path, samples, "[output.frames]\n" + extra)))[0], {})
+
+    plain, default, other = keys(""), keys("burn_in = true"), keys('burn_in = "{take} {frame:05d}"')
+    assert keys("burn_in = false") == plain
+    for k in ("frame", "movie", "plot"):
+        assert len({plain[k], default[k], other[k]}) == 3, k
+    for k in ("common", "rig", "take", "usd"):
+        assert plain[k] == default[k] == other[k], k
 
 
 def test_default_lights_hash_the_frames_settings_of_a_job_from_before_lights(tmp_path, samples):

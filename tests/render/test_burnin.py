@@ -1,0 +1,72 @@
+"""Burn-ins (``mimika.render.burnin``): the template is checked, only the box changes, the text
+shows on any background, the same text gives the same pixels."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from mimika.errors import RenderError
+from mimika.render.burnin import DEFAULT_TEMPLATE, BurnIn
+
+
+def _changed(a, b) -> np.ndarray:
+    return np.argwhere((a != b).any(axis=-1))
+
+
+def test_the_default_text_and_format_specs():
+    assert BurnIn().text("Jaw", 442, 441 / 60, 60.0) == "Jaw  frame 442  7.350 s"
+    assert BurnIn("{take}_{frame:05d} @{rate:g}Hz {time:.1f}").text("Nose", 7, 0.1, 60.0) == "Nose_00007 @60Hz 0.1"
+    assert BurnIn().template == DEFAULT_TEMPLATE
+
+
+@pytest.mark.parametrize(("template", "needle"), [
+    ("{shot} {frame}", "fields must be {take}, {frame}, {time}, {rate}, got {shot}"),
+    ("{take.upper}", "got {take.upper}"),
+    ("{frame[0]}", "got {frame[0]}"),
+    ("{take", "balanced braces"),
+    ("{frame:.2q}", "must format"),
+    ("{take}\n{frame}", "one line"),
+    (42, "must be text, got int"),
+])
+def test_a_bad_template_is_refused_in_one_line(template, needle):
+    with pytest.raises(RenderError) as exc:
+        BurnIn(template)
+    assert needle in str(exc.value) and "\n" not in str(exc.value)
+
+
+def test_only_the_box_at_the_bottom_left_changes_and_it_is_opaque_on_a_transparent_frame(rng):
+    frame = rng.integers(0, 256, size=(480, 640, 4), dtype=np.uint8)
+    frame[..., 3] = 0  # a transparent background
+    b = BurnIn()
+    out = b.draw(frame, b.text("Jaw", 442, 7.35, 60.0))
+    assert out.shape == frame.shape and out.dtype == np.uint8
+    where = _changed(out, frame)
+    (y0, x0), (y1, x1) = where.min(axis=0), where.max(axis=0)
+    assert y1 < 480 and y0 > 480 - 40 and x0 < 10 and 100 < x1 < 320  # 17 px text at 480 px: a strip at the bottom left
+    box = out[y0:y1 + 1, x0:x1 + 1]
+    assert (box[..., 3] == 255).all()
+    assert (box[..., :3] >= 250).all(axis=-1).sum() > 50  # white glyphs
+    assert (box[..., :3] <= np.ceil(0.4 * 255)).all(axis=-1).mean() > 0.5  # the darkened box around them
+    np.testing.assert_array_equal(out, b.draw(frame, b.text("Jaw", 442, 7.35, 60.0)))  # the same pixels again
+    other = b.draw(frame, b.text("Jaw", 443, 7.35 + 1 / 60, 60.0))
+    assert _changed(other, out).size and (_changed(other, out)[:, 0] >= y0).all()
+
+
+@given(h=st.integers(1, 120), w=st.integers(1, 160), channels=st.sampled_from([3, 4]),
+       text=st.text(st.characters(min_codepoint=32, max_codepoint=126), max_size=40))
+def test_any_frame_size_keeps_its_shape_and_changes_only_its_bottom_left(h, w, channels, text):
+    frame = np.full((h, w, channels), 200, np.uint8)
+    out = BurnIn().draw(frame, text)
+    assert out.shape == frame.shape
+    where = _changed(out, frame)
+    if where.size:
+        pad = max(2, max(8, round(h / 28)) // 3)
+        assert where[:, 0].max() < h - pad + 1 and where[:, 1].min() >= min(pad, w - 1)
+
+
+def test_a_frame_that_is_not_uint8_rgb_or_rgba_is_refused():
+    with pytest.raises(RenderError, match=r"an \(H, W, 3\|4\) uint8 frame, got \(4, 4\) float64"):
+        BurnIn().draw(np.zeros((4, 4)), "x")
