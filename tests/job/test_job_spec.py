@@ -548,3 +548,11 @@ def test_cleanup_despike_parses_and_enters_the_keys_only_when_on(capsys, tmp_pat
                           ("[cleanup]\ndespike = true\nspike_threshold = -1\n", "cleanup.spike_threshold: expected a finite number > 0"),
                           ("[cleanup]\ndespike = \"yes\"\n", "cleanup.despike: expected a boolean")):
         assert needle in _run_error(capsys, tmp_path, _job(tmp_path, samples, extra))
+
+
+def test_the_demo_job_file_is_valid(samples, tmp_path):
+    """`make demo` runs samples/demo.toml: it must stay a valid job (one unit, Jaw onto the scan,
+    every 4th frame with the burn-in, no movie), whatever the schema gains."""
+    job = load_job(samples / "demo.toml", output=tmp_path / "demo-out")
+    assert [u.name for u in job_units(job)] == ["Jaw_lps"]
+    assert job.frames.frames.step == 4 and job.frames.burn_in is not None and job.movie is None
