@@ -7,6 +7,7 @@ mimika checks the header and parameter section before handing the file over.
 from __future__ import annotations
 
 import os
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -18,6 +19,8 @@ from mimika.errors import MimikaError
 from mimika.io import read_take
 from mimika.io.c3d import write_c3d
 from mimika.io.csvtake import write_csv
+from test_motive import motive_export  # tests/io: the layout helpers of the reader tests
+from test_trc import trc_file
 
 
 @pytest.fixture(scope="module")
@@ -26,10 +29,15 @@ def seeds(animface_dir, tmp_path_factory) -> dict[str, bytes]:
     real = read_take(animface_dir / "Jaw.c3d")
     small = Take(real.labels, real.positions[:50], real.rate)
     d = tmp_path_factory.mktemp("seeds")
+    few = Take(small.labels[:6], small.positions[:20, :6], small.rate)
+    motive_export(few, d / "motive.csv")
+    trc_file(few, d / "ours.trc")
     return {
         "ours.c3d": write_c3d(small, d / "ours.c3d").read_bytes(),
         "real.c3d": (animface_dir / "Nose.c3d").read_bytes(),
-        "ours.csv": write_csv(Take(small.labels[:6], small.positions[:20, :6], small.rate), d / "ours.csv").read_bytes(),
+        "ours.csv": write_csv(few, d / "ours.csv").read_bytes(),
+        "motive.csv": (d / "motive.csv").read_bytes(),
+        "ours.trc": (d / "ours.trc").read_bytes(),
     }
 
 
@@ -79,18 +87,21 @@ def test_mutated_c3d(seeds, tmp_path_factory, which, edits, cut):
         min_size=1,
         max_size=6,
     ),
-    cut=st.none() | st.integers(0, 4000),
+    cut=st.none() | st.integers(0, 6000),
+    which=st.sampled_from(["ours.csv", "motive.csv", "ours.trc"]),
 )
-def test_mutated_csv(seeds, tmp_path_factory, edits, cut):
-    rows = [r.split(",") for r in seeds["ours.csv"].decode().splitlines()]
+def test_mutated_text_takes(seeds, tmp_path_factory, edits, cut, which):
+    """A wide CSV, a Motive export and a TRC, each cell edit in any row, header rows included."""
+    sep = "\t" if which.endswith(".trc") else ","
+    rows = [r.split(sep) for r in seeds[which].decode("utf-8-sig").splitlines()]
     for at, value in edits:
         r = at % len(rows)
         c = (at // len(rows)) % len(rows[r])
-        rows[r][c] = value
-    text = "\n".join(",".join(r) for r in rows) + "\n"
+        rows[r][c] = value.replace(",", sep)
+    text = "\n".join(sep.join(r) for r in rows) + "\n"
     if cut is not None:
         text = text[:cut]
-    path = tmp_path_factory.mktemp("fz") / "m.csv"
+    path = tmp_path_factory.mktemp("fz") / f"m{Path(which).suffix}"
     path.write_text(text)
     _check(path)
 
@@ -105,7 +116,7 @@ def test_the_unmutated_seeds_read_and_a_data_edit_is_read_as_written(seeds, tmp_
         path.write_bytes(data)
         take = read_take(path)
         _check(path)
-        assert take.n_frames == {"ours.c3d": 50, "real.c3d": read_take(animface_dir / "Nose.c3d").n_frames, "ours.csv": 20}[name]
+        assert take.n_frames == {"ours.c3d": 50, "real.c3d": read_take(animface_dir / "Nose.c3d").n_frames}.get(name, 20)
         if name != "real.c3d":
             np.testing.assert_allclose(take.positions, real.positions[: take.n_frames, : take.n_markers], atol=1e-3)
     rows = [r.split(",") for r in seeds["ours.csv"].decode().splitlines()]
