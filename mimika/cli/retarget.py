@@ -71,7 +71,12 @@ def register(subparsers) -> None:
                    "parts, small holes; docs/meshes.md), e.g. a head with separate eyes and teeth; renumbers its vertices")
     p.add_argument("--scale", type=float, help="target scan scale factor to mm (instead of --units)")
     p.add_argument("--neutral-frame", type=int, metavar="FRAME",
-                   help="file frame number of the neutral pose (default: the take's first frame)")
+                   help="file frame number of the neutral pose (default: the take's first frame); of --neutral-take "
+                        "when given")
+    p.add_argument("--neutral-take", metavar="TAKE",
+                   help="take the neutral pose from another take of the session (a range-of-motion or calibration "
+                        "take: the same markers on the same face): its neutral frame defines head space and builds "
+                        "the rig, so every take retargeted with it gets the same rig (byte for byte) and one head space")
     p.add_argument("--gain", type=parse_gain, action="append", default=[], metavar="GROUP=GAIN",
                    help="scale the motion of a layout group, e.g. --gain mouth=1.2 (repeatable)")
     p.add_argument("--strict", action="store_true", help="refuse a take that lacks any of the layout's markers "
@@ -106,7 +111,7 @@ def check_no_other_take(out: Path, take) -> None:
 def run(args) -> int:
     out = Path(args.output)
     ridge = training_ridge(args, "scan")
-    inputs = [args.take, args.layout, *mesh_files(args.target), args.target_fiducials, args.train_shapes]
+    inputs = [args.take, args.layout, *mesh_files(args.target), args.target_fiducials, args.train_shapes, args.neutral_take]
     if out.exists() and not out.is_dir():
         raise RetargetError(f"--output must be a folder, got the file {str(out)!r}")
     check_no_other_take(out, args.take)  # before the work: a folder of one take's outputs
@@ -125,10 +130,13 @@ def run(args) -> int:
     mesh = read_mesh(args.target, units=args.units, scale=args.scale, preprocess=args.preprocess)
     check_head_size(mesh, args.target, what="target scan")
     shapes = read_shapes(args.train_shapes) if args.train_shapes else None
-    nf = 0 if args.neutral_frame is None else args.neutral_frame - take.first_frame
-    if not 0 <= nf < take.n_frames:
+    ntake = read_take(args.neutral_take) if args.neutral_take else None
+    ref = take if ntake is None else ntake
+    nf = 0 if args.neutral_frame is None else args.neutral_frame - ref.first_frame
+    if not 0 <= nf < ref.n_frames:
         raise RetargetError(
-            f"--neutral-frame must be a frame of the take ({take.first_frame}..{take.first_frame + take.n_frames - 1}), got {args.neutral_frame}"
+            f"--neutral-frame must be a frame of the {'take' if ntake is None else 'neutral take'} "
+            f"({ref.first_frame}..{ref.first_frame + ref.n_frames - 1}), got {args.neutral_frame}"
         )
     target_fid = read_fiducials(args.target_fiducials, mesh) if args.target_fiducials else None
     template = None if target_fid is not None else load_fiducial_template()
@@ -137,10 +145,15 @@ def run(args) -> int:
         sys.stderr.write(f"mimika retarget: warning: the take has label swaps: {describe_swaps(swapped)}; the skin follows "
                          "the wrong markers there (mend them first with mimika clean --fix-swaps)\n")
     filled, gaps = fill_gaps_report(take, layout, max_gap=args.max_gap) if args.max_gap > 0 else (take, None)
-    neutral_file_frame = take.first_frame + nf
-    neutral_filled = [] if gaps is None else list(gaps.filled_at(neutral_file_frame))
+    if ntake is not None:  # its neutral frame is gap-filled as the take's would be
+        nfilled, ngaps = fill_gaps_report(ntake, layout, max_gap=args.max_gap) if args.max_gap > 0 else (ntake, None)
+    else:
+        nfilled, ngaps = filled, gaps
+    neutral_file_frame = ref.first_frame + nf
+    neutral_filled = [] if ngaps is None else list(ngaps.filled_at(neutral_file_frame))
     if neutral_filled:  # the rig and the warp are built from this frame: say it, before the work
-        sys.stderr.write(f"mimika retarget: warning: the neutral frame {neutral_file_frame} has gap-filled markers "
+        sys.stderr.write(f"mimika retarget: warning: the neutral frame {neutral_file_frame}"
+                         f"{'' if ntake is None else ' of ' + args.neutral_take} has gap-filled markers "
                          f"{neutral_filled}; the rig is built from their filled positions (pick a --neutral-frame "
                          "where every marker was seen)\n")
     res = retarget(
@@ -153,6 +166,7 @@ def run(args) -> int:
         gains=dict(args.gain),
         rig_params=rig_params,
         strict=args.strict,
+        neutral_take=None if ntake is None else nfilled,
     )
     if shapes is not None:
         res = dataclasses.replace(res, rig=train_rig(res.rig, shapes, ridge=ridge, nonnegative=args.train_nonnegative))
@@ -187,7 +201,8 @@ def run(args) -> int:
         with open(tmp, "wb") as fh:
             np.save(fh, res.head_transforms, allow_pickle=False)
     write_fiducials(paths["fiducials"], res.target_fiducials, source=str(args.target))
-    summary = dict(res.report, inputs={"take": str(args.take), "layout": str(args.layout), "target": str(args.target)},
+    summary = dict(res.report, inputs={"take": str(args.take), "layout": str(args.layout), "target": str(args.target),
+                                       "neutral_take": args.neutral_take},
                    gaps={"filled": 0 if gaps is None else len(gaps.filled),
                          "filled_samples": 0 if gaps is None else gaps.n_filled_samples,
                          "neutral_frame_filled": neutral_filled},
@@ -207,7 +222,8 @@ def _print_summary(res, paths, *, target_given: bool) -> None:
     r = res.report
     w = sys.stdout.write
     absent = r["absent_markers"]
-    w(f"retargeted {r['markers']} markers x {r['frames']} frames (neutral frame {r['neutral_frame']})"
+    w(f"retargeted {r['markers']} markers x {r['frames']} frames (neutral frame {r['neutral_frame']}"
+      + (f" of {r['neutral_take']}" if r["neutral_take"] else "") + ")"
       + (f"; the layout's {', '.join(absent)} not in the take, so not in the rig" if absent else "") + "\n")
     src = "given" if target_given else "found automatically"
     conf = r["fiducials_target"]

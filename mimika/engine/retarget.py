@@ -160,6 +160,7 @@ def retarget(
     stabilized: bool = False,
     placement_tolerance: float | None = None,
     strict: bool = False,
+    neutral_take: Take | None = None,
 ) -> Retarget:
     """Retarget ``take`` onto ``target_mesh`` through fiducials (METHOD.md §9).
 
@@ -174,7 +175,8 @@ def retarget(
     target_fiducials : Fiducials, optional
         Given target fiducials; default: found by :func:`find_fiducials` (with ``template``).
     neutral_frame : int
-        0-based index of the neutral sample (frame ``take.first_frame + neutral_frame``).
+        0-based index of the neutral sample (frame ``take.first_frame + neutral_frame``), of
+        ``neutral_take`` when it is given.
     gains : mapping group -> float, optional
         Per-group gains on the retargeted displacements (product over a marker's groups).
     source_fiducials : Fiducials, optional
@@ -194,6 +196,14 @@ def retarget(
         the source; about 2 mm on an adult face): a warped marker further off the surface than that
         along its normal takes the closest surface point instead. Larger tolerances let the
         line reach the other lip or eyelid across a gap (measured on ICT: 7 mm errors at 25 %).
+    neutral_take : Take, optional
+        Another take of the same session (the same markers on the same face) whose neutral
+        frame is this one's: its rigid markers there define head space, and its markers there
+        build the warp, the placement and the rig. Every take retargeted with the same
+        ``neutral_take`` and frame gets the same rig and one head space, so that their outputs
+        share a rest pose (one rig per actor and session, not per take). It must have every
+        marker of the take that the layout has, all seen in that frame; in capture space like
+        ``take`` (or head space with ``stabilized``).
     strict : bool
         Refuse a take that lacks any of the layout's markers (:class:`LayoutError` naming them,
         and any take labels that differ from them only in case or spaces). Default False: the
@@ -227,9 +237,13 @@ def retarget(
         unknown = sorted(set(rig_params) - _RIG_KEYWORDS)
         if unknown:
             raise RetargetError(f"rig_params must be build_rig keywords {sorted(_RIG_KEYWORDS)}, got {unknown}")
+    if neutral_take is not None and not isinstance(neutral_take, Take):
+        raise RetargetError(f"neutral_take must be a Take (mimika.io.read_take), got {type(neutral_take).__name__}")
+    ref_take = take if neutral_take is None else neutral_take
     check_whole(neutral_frame, name="neutral frame index", error=RetargetError)
-    if not 0 <= int(neutral_frame) < take.n_frames:
-        raise RetargetError(f"neutral frame index must be in [0, {take.n_frames}), got {neutral_frame}")
+    if not 0 <= int(neutral_frame) < ref_take.n_frames:
+        raise RetargetError(f"neutral frame index must be in [0, {ref_take.n_frames}), got {neutral_frame}"
+                            + (" (a row of the neutral take)" if neutral_take is not None else ""))
     nf = int(neutral_frame)
     labels = tuple(lab for lab in layout.labels if lab in take.labels)
     absent = [lab for lab in layout.labels if lab not in take.labels]
@@ -244,11 +258,23 @@ def retarget(
             MimikaWarning, stacklevel=2)
     if len(labels) < 3:
         raise RetargetError(f"the take has {len(labels)} of the layout's markers; a rig needs >= 3")
+    if neutral_take is not None:
+        lacking = [lab for lab in labels if lab not in neutral_take.labels]
+        if lacking:
+            raise RetargetError(f"the neutral take must have every layout marker the take has, got it without "
+                                f"{', '.join(lacking)}{case_hint(lacking, neutral_take.labels, 'the neutral take has')}")
     if stabilized:
         head = take
         T = np.broadcast_to(np.eye(4), (take.n_frames, 4, 4)).copy()
+    elif neutral_take is not None:  # head space is the neutral take's at its neutral frame
+        missing_rigid = [lab for lab in layout.rigid if lab not in neutral_take.labels]
+        if missing_rigid:
+            raise RetargetError(f"the neutral take lacks the rigid markers {missing_rigid}"
+                                + case_hint(missing_rigid, neutral_take.labels, "the neutral take has"))
+        head, T = stabilize(take, layout, reference=neutral_take.select(layout.rigid)[nf])
     else:
         head, T = stabilize(take, layout, neutral_frame=nf)
+    if not stabilized:
         ok = np.isfinite(T).all(axis=(1, 2))
         if take.n_frames > 1 and ok.any():
             # still to float32 rounding (a C3D written after stabilising), where marker noise alone moves 0.1 mm
@@ -260,10 +286,12 @@ def retarget(
                     "stabilised already, so the retargeted take has no head motion; retarget the raw take to keep it",
                     MimikaWarning, stacklevel=2)
     src_pos = head.select(labels)  # (F, m, 3) head space
-    neutral = src_pos[nf]  # (m, 3)
+    # the neutral take's capture space at its neutral frame is the head space (its transform there is I)
+    neutral = src_pos[nf] if neutral_take is None else neutral_take.select(labels)[nf]  # (m, 3)
     if not np.isfinite(neutral).all():
         bad = [lab for lab, ok in zip(labels, np.isfinite(neutral).all(1)) if not ok]
-        raise RetargetError(f"the neutral frame must have every marker; missing {bad} (fill gaps or pick another frame)")
+        raise RetargetError(f"the neutral frame must have every marker; missing {bad} (fill gaps or pick another frame)"
+                            + (" of the neutral take" if neutral_take is not None else ""))
     span = float(np.ptp(neutral, axis=0).max())
     if not MIN_TAKE_SPAN_MM <= span <= MAX_TAKE_SPAN_MM:
         # the warp does not care about scale, so the run would succeed and hide a units mistake
@@ -326,7 +354,8 @@ def retarget(
         "markers": len(labels),
         "absent_markers": absent,
         "frames": take.n_frames,
-        "neutral_frame": take.first_frame + nf,
+        "neutral_frame": ref_take.first_frame + nf,
+        "neutral_take": None if neutral_take is None else (neutral_take.source or "given"),
         "fiducials_shared": shared,
         "fiducials_source": list(src_fid.names),
         "fiducials_target": {n: float(c) for n, c in zip(tgt_fid.names, tgt_fid.confidence)},

@@ -28,7 +28,7 @@ MIN_RIGID_SPREAD = 0.05
 
 
 def stabilize_report(
-    take: Take, layout: MarkerLayout, *, neutral_frame: int = 0
+    take: Take, layout: MarkerLayout, *, neutral_frame: int = 0, reference=None
 ) -> tuple[Take, np.ndarray, StabilizeReport]:
     """Stabilise a take; also return a report with the per-frame residual.
 
@@ -41,6 +41,12 @@ def stabilize_report(
     neutral_frame : int
         Row (0-based, not the file frame number) whose pose defines head space; it needs at
         least 3 valid rigid markers, not on a line. Negative values count from the end.
+    reference : (k, 3) array, optional
+        The rigid markers' positions (in the order of ``layout.rigid``, capture space, mm) that
+        define head space instead of the neutral row: another take's neutral frame, so that the
+        takes of one session share one head space (:func:`mimika.engine.retarget.retarget`'s
+        ``neutral_take``). NaN rows are markers it lacks; it needs 3 or more, not on a line.
+        ``neutral_frame`` is then only the report's.
 
     Returns
     -------
@@ -65,15 +71,25 @@ def stabilize_report(
         raise RecordError(f"neutral_frame must be a row in [0, {F}), got {neutral_frame}")
     nf = int(neutral_frame) % F
     r = take.select(rigid)  # (F, k, 3)
-    ref = r[nf]  # (k, 3)
+    if reference is None:
+        ref = r[nf]  # (k, 3)
+        where = f"the neutral frame (row {nf})"
+    else:
+        ref = np.asarray(reference, dtype=np.float64)
+        if ref.shape != (len(rigid), 3):
+            raise RecordError(f"reference must be the {len(rigid)} rigid markers' positions, shape ({len(rigid)}, 3), "
+                              f"got {ref.shape}")
+        where = "the reference"
     ref_ok = np.isfinite(ref).all(-1)
     if ref_ok.sum() < 3:
-        raise RecordError(f"the neutral frame (row {nf}) needs >= 3 valid rigid markers, got {int(ref_ok.sum())}")
+        raise RecordError(f"{where} needs >= 3 valid rigid markers, got {int(ref_ok.sum())}")
     valid = np.isfinite(r).all(-1) & ref_ok  # (F, k) pairs usable in each frame's fit
     spread = _line_spread(ref, valid)  # (F,)
-    if spread[nf] < MIN_RIGID_SPREAD:
-        raise RecordError(f"the rigid markers {list(rigid)} lie nearly on one line in the neutral frame (spread "
-                          f"{spread[nf]:.3f} of their length, expected >= {MIN_RIGID_SPREAD}): the head's rotation "
+    ref_spread = _line_spread(ref, ref_ok[None])[0] if reference is not None else spread[nf]
+    if ref_spread < MIN_RIGID_SPREAD:
+        raise RecordError(f"the rigid markers {list(rigid)} lie nearly on one line in "
+                          f"{'the neutral frame' if reference is None else 'the reference'} (spread "
+                          f"{ref_spread:.3f} of their length, expected >= {MIN_RIGID_SPREAD}): the head's rotation "
                           "about that line is not determined; add a rigid marker off the line")
     ok = (valid.sum(axis=1) >= 3) & (spread >= MIN_RIGID_SPREAD)  # (F,)
     T = np.full((F, 4, 4), np.nan)
@@ -102,10 +118,10 @@ def _line_spread(ref: np.ndarray, valid: np.ndarray) -> np.ndarray:
     return spread[np.ravel(inverse)]
 
 
-def stabilize(take: Take, layout: MarkerLayout, *, neutral_frame: int = 0) -> tuple[Take, np.ndarray]:
+def stabilize(take: Take, layout: MarkerLayout, *, neutral_frame: int = 0, reference=None) -> tuple[Take, np.ndarray]:
     """Bring a take into head space (METHOD.md §10).
 
     Returns ``(take_in_head_space, transforms (F, 4, 4))``; see :func:`stabilize_report`.
     """
-    head, T, _ = stabilize_report(take, layout, neutral_frame=neutral_frame)
+    head, T, _ = stabilize_report(take, layout, neutral_frame=neutral_frame, reference=reference)
     return head, T

@@ -9,10 +9,11 @@ import numpy as np
 import pytest
 
 from mimika.cli import main
-from mimika.engine import Rig, fill_gaps
+from mimika.engine import Rig, fill_gaps, stabilize
+from mimika.engine.records import Take
 from mimika.engine.retarget import retarget
-from mimika.errors import LayoutError
-from mimika.io import load_fiducial_template, read_layout, read_mesh, read_take, write_take
+from mimika.errors import LayoutError, RetargetError
+from mimika.io import load_fiducial_template, read_fiducials, read_layout, read_mesh, read_take, write_take
 
 
 @pytest.fixture(scope="module")
@@ -445,3 +446,75 @@ def test_retarget_takes_mimika_rigs_build_options(samples, tmp_path, capsys):
         err = capsys.readouterr().err
         assert said in err and err.count("\n") == 1
         assert not (tmp_path / "bad").exists()
+
+
+def _first(take, n):
+    return take.replace(positions=take.positions[:n], residuals=None if take.residuals is None else take.residuals[:n])
+
+
+def test_a_neutral_take_gives_every_take_one_rig_and_one_head_space(samples):
+    """retarget(neutral_take=N): the rig is built from N's neutral frame, so two takes get the same
+    rig, bit for bit, and their head space is N's (its rigid markers there): stabilising against
+    that reference is stabilising against N's frame. With the take itself as N, the result is the
+    default's (to rounding)."""
+    layout = read_layout(samples / "animface" / "animface41.layout.toml")
+    head = read_mesh(samples / "lee-perry-smith-head" / "LeePerrySmith.glb")
+    fid = read_fiducials(samples / "lee-perry-smith-head" / "landmarks.json", head)
+    takes = {n: _first(fill_gaps(read_take(samples / "animface" / f"{n}.c3d"), layout), 60) for n in ("Jaw", "Nose", "Cheeks")}
+    rom = takes["Nose"]
+    jaw = retarget(takes["Jaw"], layout, head, target_fiducials=fid, neutral_take=rom, neutral_frame=10)
+    cheeks = retarget(takes["Cheeks"], layout, head, target_fiducials=fid, neutral_take=rom, neutral_frame=10)
+    for k in ("rest_markers", "triangles", "influences", "weights", "static", "band"):
+        np.testing.assert_array_equal(getattr(jaw.rig, k), getattr(cheeks.rig, k), err_msg=k)
+    own = retarget(takes["Jaw"], layout, head, target_fiducials=fid)
+    assert np.abs(own.rig.rest_markers - jaw.rig.rest_markers).max() > 0.5  # Jaw's own first frame is another pose
+    # head space: the take's frames carried by the transforms fitted to N's rigid markers at row 10
+    ref = rom.select(layout.rigid)[10]
+    direct, T = stabilize(takes["Jaw"], layout, reference=ref)
+    np.testing.assert_allclose(jaw.source.positions, direct.select(jaw.source.labels), atol=1e-9)
+    both = Take(rom.labels, np.concatenate([rom.positions[10:11], takes["Jaw"].select(rom.labels)]), rom.rate)
+    _, T_cat = stabilize(both, layout, neutral_frame=0)  # the same as N's frame prepended as the neutral
+    np.testing.assert_allclose(T, T_cat[1:], atol=1e-9)
+    np.testing.assert_allclose(jaw.placement.points, cheeks.placement.points, atol=0)
+    assert jaw.report["neutral_frame"] == rom.first_frame + 10 and jaw.report["neutral_take"] == rom.source
+    same = retarget(rom, layout, head, target_fiducials=fid, neutral_take=rom, neutral_frame=10)
+    default = retarget(rom, layout, head, target_fiducials=fid, neutral_frame=10)
+    np.testing.assert_allclose(same.take.positions, default.take.positions, atol=1e-6)
+    np.testing.assert_allclose(same.head_transforms, default.head_transforms, atol=1e-9)
+
+
+def test_a_neutral_take_that_cannot_serve_is_refused(samples):
+    layout = read_layout(samples / "animface" / "animface41.layout.toml")
+    head = read_mesh(samples / "lee-perry-smith-head" / "LeePerrySmith.glb")
+    fid = read_fiducials(samples / "lee-perry-smith-head" / "landmarks.json", head)
+    jaw = _first(fill_gaps(read_take(samples / "animface" / "Jaw.c3d"), layout), 30)
+    rom = _first(fill_gaps(read_take(samples / "animface" / "Nose.c3d"), layout), 30)
+    lacking = rom.replace(labels=tuple("CHIN" if lab == "Chin" else lab for lab in rom.labels))
+    with pytest.raises(RetargetError, match=r"the neutral take must have every layout marker the take has, got it "
+                                             r"without Chin; the neutral take has 'CHIN' for 'Chin'"):
+        retarget(jaw, layout, head, target_fiducials=fid, neutral_take=lacking)
+    pos = rom.positions.copy()
+    pos[3, rom.index("Chin")] = np.nan
+    with pytest.raises(RetargetError, match=r"the neutral frame must have every marker; missing \['Chin'\] .* of the neutral take"):
+        retarget(jaw, layout, head, target_fiducials=fid, neutral_take=rom.replace(positions=pos), neutral_frame=3)
+    with pytest.raises(RetargetError, match=r"neutral frame index must be in \[0, 30\), got 30 \(a row of the neutral take\)"):
+        retarget(jaw, layout, head, target_fiducials=fid, neutral_take=rom, neutral_frame=30)
+    with pytest.raises(RetargetError, match="neutral_take must be a Take"):
+        retarget(jaw, layout, head, target_fiducials=fid, neutral_take=rom.positions)
+
+
+def test_cli_neutral_take_shares_the_rig_between_takes(tmp_path, samples, capsys):
+    """--neutral-take: two takes' rig.npz files are the same bytes; the summary says whose neutral."""
+    a = samples / "animface"
+    src = {n: _first(read_take(a / f"{n}.c3d"), 40) for n in ("Jaw", "Cheeks")}
+    common = ["--layout", str(a / "animface41.layout.toml"), "--target", str(samples / "lee-perry-smith-head" / "LeePerrySmith.glb"),
+              "--target-fiducials", str(samples / "lee-perry-smith-head" / "landmarks.json"),
+              "--neutral-take", str(a / "Nose.c3d"), "--neutral-frame", "11", "--quiet"]
+    for n, t in src.items():
+        write_take(t, tmp_path / f"{n}.c3d")
+        assert main(["retarget", str(tmp_path / f"{n}.c3d"), *common, "-o", str(tmp_path / n)]) == 0
+    assert (tmp_path / "Jaw" / "rig.npz").read_bytes() == (tmp_path / "Cheeks" / "rig.npz").read_bytes()
+    summary = json.loads((tmp_path / "Jaw" / "retarget.json").read_text())
+    assert summary["neutral_frame"] == 11 and summary["inputs"]["neutral_take"] == str(a / "Nose.c3d")
+    assert main(["retarget", str(tmp_path / "Jaw.c3d"), *common[:-3], "--neutral-frame", "5000", "-o", str(tmp_path / "x")]) == 2
+    assert "--neutral-frame must be a frame of the neutral take (1..962), got 5000" in capsys.readouterr().err

@@ -55,6 +55,35 @@ def test_neutral_frame_other_than_zero():
     assert_allclose(apply_transforms(out.positions, T_est), capture.positions, atol=1e-6)
 
 
+@given(seed=st.integers(0, 2**32 - 1))
+def test_a_reference_from_another_take_defines_head_space(seed):
+    """reference= (another take's rigid markers at its neutral): the head space is that take's
+    capture space there, so a second take of the same head moved by a known rigid motion is
+    recovered in the first one's head space, whatever its own first frame is."""
+    rng = np.random.default_rng(seed)
+    head, T = moving_head(rng)
+    M = np.eye(4)
+    M[:3, :3] = Rotation.from_rotvec(rng.normal(scale=0.3, size=3)).as_matrix()
+    M[:3, 3] = rng.normal(scale=80.0, size=3)  # the calibration take's neutral pose in capture space
+    ref = apply_transforms(head[0, :4], M)
+    capture = Take(LABELS, apply_transforms(head, T), 60.0)  # this take: head space = its frame 0
+    out, T_est = stabilize(capture, LAYOUT, reference=ref)
+    assert_allclose(T_est, T @ np.linalg.inv(M), atol=1e-6)
+    assert_allclose(out.positions, apply_transforms(head, M), atol=1e-6)
+
+
+@pytest.mark.parametrize(("ref", "needle"), [
+    (np.zeros((3, 3)), "reference must be the 4 rigid markers' positions, shape (4, 3), got (3, 3)"),
+    (np.array([[0, 0, 0], [1, 0, 0], [np.nan] * 3, [np.nan] * 3], float), "the reference needs >= 3 valid rigid markers, got 2"),
+    (np.array([[0, 0, 0], [10, 0, 0], [20, 0, 0], [30, 0.001, 0]], float), "lie nearly on one line in the reference"),
+])
+def test_a_reference_that_cannot_define_head_space_is_refused(ref, needle):
+    capture = Take(LABELS, moving_head(np.random.default_rng(2))[0], 60.0)
+    with pytest.raises(RecordError) as exc:
+        stabilize(capture, LAYOUT, reference=ref)
+    assert needle in str(exc.value)
+
+
 def test_missing_rigid_markers_are_left_out_and_too_few_fail():
     rng = np.random.default_rng(2)
     head, T = moving_head(rng)
