@@ -17,7 +17,8 @@ import numpy as np
 from mimika._atomic import atomic_path, check_not_input
 from mimika.cli.common import non_negative_seconds, positive_number
 from mimika.engine import fill_gaps_report, fix_swaps_report, remove_spikes_report, lowpass_report, resample_report, stabilize_report
-from mimika.engine.filters import MAX_FILTER_ORDER, check_lowpass_cutoff, check_resample_rate, resampled_frames
+from mimika.engine.filters import DEFAULT_FILTER_ORDER, MAX_FILTER_ORDER, check_lowpass_cutoff, check_resample_rate, resampled_frames
+from mimika.engine.gaps import DEFAULT_FILL_METHOD, DEFAULT_MAX_GAP, FILL_METHODS
 from mimika.engine.spikes import DEFAULT_SPIKE_FRAMES, DEFAULT_SPIKE_THRESHOLD
 from mimika.engine.swaps import DEFAULT_SWAP_TOLERANCE
 from mimika.errors import OutputError
@@ -51,18 +52,19 @@ def register(subparsers) -> None:
                    help=f"with --despike: how far off the path a spike's samples are (default {DEFAULT_SPIKE_THRESHOLD:g} mm)")
     p.add_argument("--spike-frames", type=int, default=None, metavar="N",
                    help=f"with --despike: longest spike, frames (default {DEFAULT_SPIKE_FRAMES})")
-    p.add_argument("--max-gap", type=non_negative_seconds, default=0.25, metavar="S",
-                   help="longest gap filled, seconds (default 0.25; 0 fills nothing)")
+    p.add_argument("--max-gap", type=non_negative_seconds, default=DEFAULT_MAX_GAP, metavar="S",
+                   help=f"longest gap filled, seconds (default {DEFAULT_MAX_GAP:g}; 0 fills nothing)")
     p.add_argument("--max-gap-frames", type=int, metavar="N", help="longest gap filled, frames (overrides --max-gap)")
-    p.add_argument("--fill", choices=("auto", "neighbours", "spline"), default="auto",
-                   help="gap fill method (default auto: neighbours where >= 3 are visible, else spline)")
+    p.add_argument("--fill", choices=FILL_METHODS, default=DEFAULT_FILL_METHOD,
+                   help=f"gap fill method (default {DEFAULT_FILL_METHOD}: neighbours where >= 3 are visible, else spline)")
     p.add_argument("--stabilize", action="store_true", help="bring the markers into head space (needs --layout)")
     p.add_argument("--neutral-frame", type=int, default=None, metavar="FRAME",
                    help="file frame number whose pose is head space (default: the first frame)")
     p.add_argument("--transforms", metavar="NPZ",
                    help="with --stabilize: write the head transforms (F, 4, 4) and residuals (F,) to this .npz")
     p.add_argument("--lowpass", type=positive_number, metavar="HZ", help="zero-lag Butterworth low-pass cutoff, Hz")
-    p.add_argument("--order", type=int, default=None, help="Butterworth order of --lowpass, 1..16 (default 4)")
+    p.add_argument("--order", type=int, default=None,
+                   help=f"Butterworth order of --lowpass, 1..{MAX_FILTER_ORDER} (default {DEFAULT_FILTER_ORDER})")
     p.add_argument("--rate", type=positive_number, metavar="HZ", help="resample to this rate, Hz")
     p.add_argument("--first-frame", type=int, metavar="N",
                    help="number the output's frames from N (a Motive CSV numbers from 0, a C3D from 1..65535); "
@@ -148,7 +150,7 @@ def run(args) -> int:
             say(line)
         head = {"transforms": T, "residual": srep.residual, "frames": take.frames}  # written after the take
     if args.lowpass is not None:
-        take, frep = lowpass_report(take, args.lowpass, order=4 if args.order is None else args.order)
+        take, frep = lowpass_report(take, args.lowpass, order=DEFAULT_FILTER_ORDER if args.order is None else args.order)
         say(*frep.lines(), sep="\n")
     if args.rate is not None:
         take, rrep = resample_report(take, args.rate, lowpassed_hz=args.lowpass)

@@ -29,6 +29,7 @@ from mimika.cli.common import (
     training_ridge,
 )
 from mimika.engine import fill_gaps_report, find_swaps
+from mimika.engine.gaps import DEFAULT_MAX_GAP
 from mimika.engine.retarget import retarget
 from mimika.engine.swaps import describe_swaps
 from mimika.engine.train import train_rig, training_summary
@@ -81,7 +82,8 @@ def register(subparsers) -> None:
                    help="scale the motion of a layout group, e.g. --gain mouth=1.2 (repeatable)")
     p.add_argument("--strict", action="store_true", help="refuse a take that lacks any of the layout's markers "
                    "(default: warn, and build the target rig without them)")
-    p.add_argument("--max-gap", type=non_negative_seconds, default=0.25, metavar="S", help="fill gaps up to S seconds first (default 0.25)")
+    p.add_argument("--max-gap", type=non_negative_seconds, default=DEFAULT_MAX_GAP, metavar="S",
+                   help=f"fill gaps up to S seconds first (default {DEFAULT_MAX_GAP:g})")
     add_rig_build_options(p, "the target rig")
     add_training_options(p, "the target rig")
     p.add_argument("-o", "--output", required=True, metavar="DIR", help="output folder")

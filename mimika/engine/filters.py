@@ -15,7 +15,8 @@ from mimika.engine.cleanup import FilterReport, runs
 from mimika.engine.records import Take
 from mimika.errors import RecordError
 
-__all__ = ["lowpass", "lowpass_report", "resample", "resample_report", "resampled_frames", "check_resample_rate", "check_lowpass_cutoff", "MAX_UPSAMPLE", "MAX_FILTER_ORDER"]
+__all__ = ["lowpass", "lowpass_report", "resample", "resample_report", "resampled_frames", "check_resample_rate", "check_lowpass_cutoff", "MAX_UPSAMPLE", "MAX_FILTER_ORDER",
+           "DEFAULT_FILTER_ORDER"]
 
 #: Largest resampling factor that :func:`resample` accepts (:func:`check_resample_rate`): beyond it
 #: the output is interpolation only, and a mistyped 1e9 Hz would ask for 200 GB.
@@ -24,6 +25,8 @@ MAX_UPSAMPLE = 16
 #: Mocap clean-up uses 2 to 4; past about 100 scipy's design loses precision and a take is
 #: wrecked (markers moved by metres at order 300), so the order is bounded well below that.
 MAX_FILTER_ORDER = 16
+#: Butterworth order of the one-way low-pass by default (``mimika clean --order``, a job's ``cleanup.order``).
+DEFAULT_FILTER_ORDER = 4
 
 
 def resampled_frames(n_frames: int, rate_in: float, rate_out: float) -> int:
@@ -65,7 +68,7 @@ def _valid_runs(take: Take):
     return part[cols] if cols.size else cols, starts, stops, full
 
 
-def lowpass_report(take: Take, cutoff_hz: float, *, order: int = 4) -> tuple[Take, FilterReport]:
+def lowpass_report(take: Take, cutoff_hz: float, *, order: int = DEFAULT_FILTER_ORDER) -> tuple[Take, FilterReport]:
     """Zero-lag Butterworth low-pass of every marker coordinate; also return a report.
 
     Parameters
@@ -77,7 +80,7 @@ def lowpass_report(take: Take, cutoff_hz: float, *, order: int = 4) -> tuple[Tak
         ``sosfiltfilt`` runs it forward and backward, so the response is squared: the zero-lag
         filter as a whole is at 1/2 (-6 dB) at the cutoff, with the effective order doubled.
     order : int
-        Butterworth order (>= 1) of the one-way filter.
+        Butterworth order of the one-way filter, 1..``MAX_FILTER_ORDER`` (16).
 
     Returns
     -------
@@ -118,7 +121,7 @@ def lowpass_report(take: Take, cutoff_hz: float, *, order: int = 4) -> tuple[Tak
     return take.replace(positions=out), FilterReport("lowpass", text)
 
 
-def lowpass(take: Take, cutoff_hz: float, *, order: int = 4) -> Take:
+def lowpass(take: Take, cutoff_hz: float, *, order: int = DEFAULT_FILTER_ORDER) -> Take:
     """Zero-lag Butterworth low-pass (``scipy.signal.sosfiltfilt``); see :func:`lowpass_report`."""
     return lowpass_report(take, cutoff_hz, order=order)[0]
 

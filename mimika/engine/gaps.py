@@ -35,13 +35,16 @@ from mimika.engine.records import MarkerLayout, Take
 from mimika.engine.rigid import kabsch
 from mimika.errors import RecordError
 
-__all__ = ["fill_gaps", "fill_gaps_report", "neighbour_table", "knock_out", "DEFAULT_MAX_GAP", "DEFAULT_NEIGHBOURS"]
+__all__ = ["fill_gaps", "fill_gaps_report", "neighbour_table", "knock_out", "DEFAULT_MAX_GAP", "DEFAULT_NEIGHBOURS",
+           "FILL_METHODS", "DEFAULT_FILL_METHOD"]
 
 #: Longest gap filled by default, seconds (METHOD.md §10).
 DEFAULT_MAX_GAP = 0.25
 #: Neighbours used for the rigid carry.
 DEFAULT_NEIGHBOURS = 6
-_METHODS = ("auto", "neighbours", "spline")
+#: The gap fill methods (``method=``, ``mimika clean --fill``, a job's ``cleanup.fill``), the default first.
+FILL_METHODS = ("auto", "neighbours", "spline")
+DEFAULT_FILL_METHOD = FILL_METHODS[0]
 
 
 def _median_pose(pos: np.ndarray) -> np.ndarray:
@@ -141,7 +144,7 @@ def fill_gaps_report(
     *,
     max_gap: float = DEFAULT_MAX_GAP,
     max_gap_frames: int | None = None,
-    method: str = "auto",
+    method: str = DEFAULT_FILL_METHOD,
     neighbours: int = DEFAULT_NEIGHBOURS,
     context: int = 4,
 ) -> tuple[Take, GapReport]:
@@ -173,8 +176,8 @@ def fill_gaps_report(
         samples stay NaN (nothing measured them).
     report : GapReport
     """
-    if method not in _METHODS:
-        raise RecordError(f"gap fill method must be one of {list(_METHODS)}, got {method!r}")
+    if method not in FILL_METHODS:
+        raise RecordError(f"gap fill method must be one of {list(FILL_METHODS)}, got {method!r}")
     if not is_whole(neighbours, 3):
         raise RecordError(f"neighbours must be >= 3 for a rigid fit (a whole number), got {neighbours!r}")
     if not is_whole(context, 1):
@@ -229,7 +232,7 @@ def fill_gaps(
     *,
     max_gap: float = DEFAULT_MAX_GAP,
     max_gap_frames: int | None = None,
-    method: str = "auto",
+    method: str = DEFAULT_FILL_METHOD,
     neighbours: int = DEFAULT_NEIGHBOURS,
     context: int = 4,
 ) -> Take:
