@@ -16,7 +16,7 @@ from pathlib import Path
 from mimika._atomic import atomic_open
 from mimika.engine.solve import settings_text
 from mimika.job.manifest import MANIFEST_NAME, read_manifest
-from mimika.job.spec import JobSpec, job_units
+from mimika.job.spec import CleanupSpec, JobSpec, job_units
 from mimika.job.unit import PLOTS, REPORT_DIR, UnitResult
 
 __all__ = ["write_report", "REPORT_MD", "REPORT_HTML"]
@@ -59,6 +59,19 @@ def _solve_line(sv: dict) -> str:
     return line
 
 
+def _cleanup_line(c: CleanupSpec) -> str:
+    """The job's ``[cleanup]`` settings, in the order its steps run."""
+    steps = ([f"label swaps mended (tolerance {c.swap_tolerance:g} mm)"] if c.swaps else []) + (
+        [f"spikes removed (over {c.spike_threshold:g} mm off the path, up to {c.spike_frames} frames)"] if c.despike else [])
+    limit = f"{c.max_gap:g} s" if c.max_gap_frames is None else f"{c.max_gap_frames} frames"
+    how = {"neighbours": " from neighbours only", "spline": " by spline only"}.get(c.fill, "")
+    steps += [f"gaps up to {limit} filled{how}",
+              f"low-pass {'off' if c.lowpass is None else f'{c.lowpass:g} Hz (Butterworth order {c.order})'}",
+              f"rate {'as captured' if c.rate is None else f'{c.rate:g} Hz'}",
+              f"outputs in {'head space (head motion removed)' if c.stabilize else 'capture space (head motion kept)'}"]
+    return f"Clean-up: {'; '.join(steps)}."
+
+
 def _blocks(job: JobSpec, results: dict[str, UnitResult]) -> list[tuple]:
     """The report as a list of blocks: ("h", level, text), ("p", text), ("list", items),
     ("table", header, rows), ("img", rel, caption), ("files", rows)."""
@@ -74,11 +87,7 @@ def _blocks(job: JobSpec, results: dict[str, UnitResult]) -> list[tuple]:
         state = "failed: " + r.error if r is not None and not r.ok else ("done" if man and man.get("complete") else "not done")
         rows.append((u.name, u.take.name, u.target.name, state))
     out.append(("table", ("unit", "take", "target", "state"), rows))
-    c = job.cleanup
-    out.append(("p", f"Clean-up: gaps up to {c.max_gap:g} s filled; low-pass "
-                     f"{'off' if c.lowpass is None else f'{c.lowpass:g} Hz'}; rate "
-                     f"{'as captured' if c.rate is None else f'{c.rate:g} Hz'}; outputs in "
-                     f"{'head space (head motion removed)' if c.stabilize else 'capture space (head motion kept)'}."))
+    out.append(("p", _cleanup_line(job.cleanup)))
     for u in units:
         out.append(("h", 2, u.name))
         r = results.get(u.name)

@@ -28,8 +28,9 @@ from mimika.engine.solve import DEFAULT_SOLVE_RIDGE, DEFAULT_SOLVE_SMOOTH, DEFAU
 from mimika.engine.train import DEFAULT_TRAIN_RIDGE, MIN_TRAIN_RIDGE, NEUTRAL_TOL_MM
 from mimika.errors import JobError, MimikaError, OutputError, RenderError
 from mimika.frames import FrameRange
-from mimika.engine.filters import check_lowpass_cutoff, check_resample_rate, resampled_frames
-from mimika.engine.spikes import DEFAULT_SPIKE_THRESHOLD
+from mimika.engine.filters import DEFAULT_FILTER_ORDER, MAX_FILTER_ORDER, check_lowpass_cutoff, check_resample_rate, resampled_frames
+from mimika.engine.gaps import DEFAULT_FILL_METHOD, DEFAULT_MAX_GAP, FILL_METHODS
+from mimika.engine.spikes import DEFAULT_SPIKE_FRAMES, DEFAULT_SPIKE_THRESHOLD
 from mimika.engine.swaps import DEFAULT_SWAP_TOLERANCE
 from mimika.io import read_layout, read_mesh, read_shapes, read_take
 from mimika.io.c3d import check_c3d_frames
@@ -81,16 +82,19 @@ SOLVE_DEFAULTS = (("ridge", DEFAULT_SOLVE_RIDGE), ("smooth", DEFAULT_SOLVE_SMOOT
 # ---------------------------------------------------------------------------- records
 @dataclass(frozen=True, slots=True)
 class CleanupSpec:
-    """Take clean-up before retargeting (METHOD.md §10).
+    """Take clean-up before retargeting (METHOD.md §10), with ``mimika clean``'s options and defaults.
 
-    ``max_gap`` seconds (gaps up to it are filled); ``stabilize``: the outputs are in head space
+    ``max_gap`` seconds (gaps up to it are filled), or ``max_gap_frames`` frames of the take as
+    captured when not None (``--max-gap-frames``); ``fill`` the gap fill method (``--fill``, one of
+    :data:`~mimika.engine.gaps.FILL_METHODS`); ``stabilize``: the outputs are in head space
     (head motion removed) when true, else the head transforms are applied to them;
-    ``lowpass`` cutoff in Hz or None; ``rate`` resampling rate in Hz or None (capture rate);
-    ``swaps``: mend label swaps first (:mod:`mimika.engine.swaps`), with ``swap_tolerance`` mm;
-    ``despike``: then remove spikes (:mod:`mimika.engine.spikes`), ``spike_threshold`` mm off the path.
+    ``lowpass`` cutoff in Hz or None, a Butterworth of ``order`` (``--order``); ``rate``
+    resampling rate in Hz or None (capture rate); ``swaps``: mend label swaps first
+    (:mod:`mimika.engine.swaps`), with ``swap_tolerance`` mm; ``despike``: then remove spikes
+    (:mod:`mimika.engine.spikes`), ``spike_threshold`` mm off the path, up to ``spike_frames`` long.
     """
 
-    max_gap: float = 0.25
+    max_gap: float = DEFAULT_MAX_GAP
     stabilize: bool = True
     lowpass: float | None = None
     rate: float | None = None
@@ -98,6 +102,10 @@ class CleanupSpec:
     swap_tolerance: float = DEFAULT_SWAP_TOLERANCE
     despike: bool = False
     spike_threshold: float = DEFAULT_SPIKE_THRESHOLD
+    spike_frames: int = DEFAULT_SPIKE_FRAMES
+    max_gap_frames: int | None = None
+    fill: str = DEFAULT_FILL_METHOD
+    order: int = DEFAULT_FILTER_ORDER
 
 
 @dataclass(frozen=True, slots=True)
@@ -253,6 +261,14 @@ class _Table:
         v = as_float(v)  # an integer beyond the float range (TOML allows 10**400) is an infinity
         if (positive and not v > 0) or (minimum is not None and v < minimum) or not math.isfinite(v):
             need = "a finite number > 0" if positive else f"a finite number >= {minimum}"
+            raise JobError(f"{self.key(k)}: expected {need}, got {v!r}")
+        return v
+
+    def integer(self, k, default=None, *, minimum: int, maximum: int | None = None):
+        """An integer (not a float, not a boolean) of at least ``minimum`` (and at most ``maximum``)."""
+        v = self.get(k, (int,), default)
+        if v is not None and (v < minimum or (maximum is not None and v > maximum)):
+            need = f"an integer >= {minimum}" if maximum is None else f"an integer {minimum}..{maximum}"
             raise JobError(f"{self.key(k)}: expected {need}, got {v!r}")
         return v
 
@@ -559,9 +575,7 @@ def _outputs(raw, base: Path) -> dict:
     if u is not False:
         ut = _Table({} if u is True else u, "output.usd")
         path = _usd_path(ut, DEFAULT_PATHS["usd"])
-        mi = ut.get("max_influences", (int,))
-        if mi is not None and not 1 <= mi <= 6:
-            raise JobError(f"output.usd.max_influences: expected an integer 1..6, got {mi!r}")
+        mi = ut.integer("max_influences", minimum=1, maximum=6)
         pc = ut.get("point_cache", (bool,), False)
         if pc and mi is not None:
             raise JobError("output.usd.point_cache: expected either point_cache or max_influences, got both")
@@ -641,11 +655,21 @@ def parse_job(data: dict, source: Path, *, output: str | os.PathLike | None = No
     strict = j.get("strict", (bool,), False)
     j.done()
     c = _Table(top.get("cleanup", (dict,), {}), "cleanup")
-    max_gap = c.number("max_gap", 0.25, minimum=0.0)
+    max_gap = c.number("max_gap", DEFAULT_MAX_GAP, minimum=0.0)
+    gap_frames = c.integer("max_gap_frames", minimum=0)
+    if gap_frames is not None and "max_gap" in c.data:  # mimika clean's --max-gap has a default to override; a key has none
+        raise JobError("cleanup.max_gap_frames: expected either max_gap (seconds) or max_gap_frames (frames), got both")
+    methods = f"one of {', '.join(FILL_METHODS)}"
+    fill = c.get("fill", (str,), DEFAULT_FILL_METHOD, what=methods)
+    if fill not in FILL_METHODS:
+        raise JobError(f"cleanup.fill: expected {methods}, got {fill!r}")
     stab = c.get("stabilize", (bool,), True)
     lp = c.get("lowpass", (int, float, bool), False, what="a cutoff in Hz or false")
     if lp is True or (lp is not False and not float(lp) > 0):
         raise JobError(f"cleanup.lowpass: expected a cutoff in Hz > 0 or false, got {lp!r}")
+    order = c.integer("order", DEFAULT_FILTER_ORDER, minimum=1, maximum=MAX_FILTER_ORDER)
+    if "order" in c.data and lp is False:
+        raise JobError("cleanup.order: sets the filter order of cleanup.lowpass; add lowpass = HZ")
     rate = c.number("rate", None, positive=True)
     swaps = c.get("swaps", (bool,), False)
     tol = c.number("swap_tolerance", DEFAULT_SWAP_TOLERANCE, positive=True)
@@ -653,10 +677,17 @@ def parse_job(data: dict, source: Path, *, output: str | os.PathLike | None = No
         raise JobError("cleanup.swap_tolerance: sets the test of cleanup.swaps; add swaps = true")
     despike = c.get("despike", (bool,), False)
     spike = c.number("spike_threshold", DEFAULT_SPIKE_THRESHOLD, positive=True)
-    if "spike_threshold" in c.data and not despike:
-        raise JobError("cleanup.spike_threshold: sets the test of cleanup.despike; add despike = true")
+    spike_frames = c.integer("spike_frames", DEFAULT_SPIKE_FRAMES, minimum=1)
+    for k in ("spike_threshold", "spike_frames"):
+        if k in c.data and not despike:
+            raise JobError(f"cleanup.{k}: sets the test of cleanup.despike; add despike = true")
+    if "first_frame" in c.data:  # mimika clean's --first-frame: not a job key (docs/jobs.md)
+        raise JobError("cleanup.first_frame: unknown key (a job keeps its takes' frame numbers, which its neutral_frame "
+                       "and frame ranges name): renumber the take first, mimika clean TAKE -o OUT --max-gap 0 --first-frame N "
+                       "(docs/jobs.md)")
     c.done()
-    cleanup = CleanupSpec(max_gap, stab, None if lp is False else float(lp), rate, swaps, tol, despike, spike)
+    cleanup = CleanupSpec(max_gap, stab, None if lp is False else float(lp), rate, swaps, tol, despike, spike,
+                          spike_frames=spike_frames, max_gap_frames=gap_frames, fill=fill, order=order)
     targets = _targets(top.get("target", (dict, list), required=True, what="one or more [[target]] tables"), base)
     g = _Table(top.get("gains", (dict,), {}), "gains")
     gains = []

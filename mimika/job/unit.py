@@ -1,12 +1,13 @@
 """One (take x target) unit of a job: clean the take, retarget it onto the target scan, build
 the target rig, and write what the job asks for, redoing only what the manifest says is stale.
 
-Pipeline (METHOD.md §10, §9, §5-8, §11): read take, layout and mesh -> mend label swaps
-(``swaps``; else note them) -> remove spikes (``despike``) -> fill gaps (``max_gap``)
--> low-pass -> resample -> stabilisation report -> target fiducials (given or found, §3) ->
-:func:`~mimika.engine.retarget.retarget` (stabilise, warp, Eq. 2, Jacobian, gains, rig) ->
-outputs: rig ``.npz``, retargeted take, UsdSkel, the solve onto the target's shapes (shape curves
-CSV, UsdSkel blend shapes; docs/solve.md), frames (PNG/EXR), movie, report plots.
+Pipeline (METHOD.md §10, §9, §5-8, §11): read take, layout and mesh -> :func:`clean_take`: mend
+label swaps (``swaps``; else note them) -> remove spikes (``despike``) -> fill gaps (``max_gap``
+or ``max_gap_frames``, ``fill``) -> low-pass (``order``) -> resample -> stabilisation report ->
+target fiducials (given or found, §3) -> :func:`~mimika.engine.retarget.retarget` (stabilise,
+warp, Eq. 2, Jacobian, gains, rig) -> outputs: rig ``.npz``, retargeted take, UsdSkel, the solve
+onto the target's shapes (shape curves CSV, UsdSkel blend shapes; docs/solve.md), frames
+(PNG/EXR), movie, report plots.
 
 Every output is written atomically and recorded in the unit's manifest as soon as it is done,
 so a run killed at any point resumes where it stopped; the computation before the outputs is
@@ -25,13 +26,14 @@ from pathlib import Path
 import numpy as np
 
 from mimika import __version__
-from mimika.engine import fill_gaps_report, find_swaps, fix_swaps_report, remove_spikes_report, lowpass_report, resample_report, stabilize_report
+from mimika.engine import MarkerLayout, Take, fill_gaps_report, find_swaps, fix_swaps_report, remove_spikes_report, lowpass_report, resample_report, stabilize_report
+from mimika.engine.cleanup import GapReport
 from mimika.engine.fiducials import find_fiducials
 from mimika.engine.folds import FOLD_REPORT_MM2, turned_faces
 from mimika.engine.missing import fill_missing_displacements
 from mimika.engine.retarget import retarget
 from mimika.engine.solve import solve_shapes
-from mimika.engine.swaps import describe_swaps
+from mimika.engine.swaps import Swap, describe_swaps
 from mimika.engine.train import train_rig, training_summary
 from mimika.errors import JobError, MimikaError, MimikaWarning
 from mimika.io import read_take, write_take
@@ -45,7 +47,7 @@ from mimika.io.usd import write_skel
 from mimika.io.usd_shapes import write_blendshapes
 from mimika.job import plots
 from mimika.job.manifest import Manifest, is_fresh, read_manifest, sha256_file
-from mimika.job.spec import Unit, canonical_hash, texture_beside
+from mimika.job.spec import CleanupSpec, Unit, canonical_hash, texture_beside
 from mimika.render.burnin import BurnIn
 from mimika.render.camera import frame_bounds, parse_camera
 from mimika.render.images import read_png, write_exr, write_png
@@ -53,7 +55,8 @@ from mimika.render.lights import DEFAULT_LIGHTS, lights_record
 from mimika.render.movie import FFMPEG_MISSING, ffmpeg_path, write_mp4
 from mimika.render.renderer import Renderer
 
-__all__ = ["UnitResult", "unit_inputs", "unit_keys", "plan_key", "up_to_date", "run_unit", "REPORT_DIR", "PLOTS"]
+__all__ = ["UnitResult", "CleanedTake", "clean_take", "unit_inputs", "unit_keys", "plan_key", "up_to_date", "run_unit",
+           "REPORT_DIR", "PLOTS"]
 
 #: Folder of a unit's report images, inside the unit's folder.
 REPORT_DIR = "report"
@@ -120,8 +123,16 @@ def _common(unit: Unit, inputs: dict) -> dict:
         del cleanup["swaps"], cleanup["swap_tolerance"]
     if not j.cleanup.despike:  # likewise for spikes
         del cleanup["despike"], cleanup["spike_threshold"]
+    for k in _LATER_CLEANUP:  # and for these where they are the defaults (restating one changes nothing)
+        if cleanup[k] == getattr(_DEFAULT_CLEANUP, k):
+            del cleanup[k]
     return {"inputs": {k: v["sha256"] for k, v in inputs.items() if k != "shapes"}, "cleanup": cleanup, "neutral_frame": j.neutral_frame_of(unit.take),
             "target": target, "gains": j.gains, "version": __version__}
+
+
+#: The clean-up settings added after jobs had keys; :func:`_common` hashes them only where not the defaults.
+_LATER_CLEANUP = ("spike_frames", "max_gap_frames", "fill", "order")
+_DEFAULT_CLEANUP = CleanupSpec()
 
 
 def solves(unit: Unit) -> bool:
@@ -232,6 +243,47 @@ def _json_safe(o):
 
 
 # ---------------------------------------------------------------------------- the unit
+@dataclass(frozen=True, slots=True)
+class CleanedTake:
+    """A take after a job's clean-up (:func:`clean_take`): ``gappy`` after the swaps and spikes
+    (the gaps the fill saw), ``filled`` after the gap fill, ``take`` after the low-pass and
+    resampling (what the unit retargets); ``gaps`` the fill's report, ``lines`` every step's report
+    lines, ``swaps_left`` the label swaps found and left as they are (without ``swaps``)."""
+
+    gappy: Take
+    filled: Take
+    take: Take
+    gaps: GapReport
+    lines: tuple[str, ...]
+    swaps_left: tuple[Swap, ...] = ()
+
+
+def clean_take(take: Take, layout: MarkerLayout, cleanup: CleanupSpec) -> CleanedTake:
+    """A job's ``[cleanup]`` of one take (METHOD.md §10): the steps of ``mimika clean`` without
+    ``--stabilize`` (the retarget stabilises), with the same engine functions and options."""
+    lines: list[str] = []
+    left: tuple[Swap, ...] = ()
+    if cleanup.swaps:
+        take, swap_report = fix_swaps_report(take, tolerance=cleanup.swap_tolerance)
+        lines += swap_report.lines()
+    else:
+        left = find_swaps(take)
+    if cleanup.despike:  # the spikes become gaps, for the gap fill
+        take, spike_report = remove_spikes_report(take, threshold=cleanup.spike_threshold, max_frames=cleanup.spike_frames)
+        lines += spike_report.lines()
+    filled, gap_report = fill_gaps_report(take, layout, max_gap=cleanup.max_gap, max_gap_frames=cleanup.max_gap_frames,
+                                          method=cleanup.fill)
+    out = filled
+    lines += gap_report.lines()
+    if cleanup.lowpass is not None:
+        out, rep = lowpass_report(out, cleanup.lowpass, order=cleanup.order)
+        lines += rep.lines()
+    if cleanup.rate is not None and cleanup.rate != out.rate:
+        out, rep = resample_report(out, cleanup.rate, lowpassed_hz=cleanup.lowpass)
+        lines += rep.lines()
+    return CleanedTake(take, filled, out, gap_report, tuple(lines), left)
+
+
 def run_unit(unit: Unit, *, force: bool = False, progress: Callable[[str, int], None] | None = None) -> UnitResult:
     """Do (or redo what is stale of) one unit; exceptions propagate (the runner reports them).
 
@@ -275,32 +327,18 @@ def run_unit(unit: Unit, *, force: bool = False, progress: Callable[[str, int], 
 
     # ---- inputs and clean-up (METHOD.md §10)
     layout = read_layout(job.layout)
-    raw = read_take(unit.take)
+    source = read_take(unit.take)
     if job.strict:
         try:
-            layout.check_take(raw.labels)
+            layout.check_take(source.labels)
         except MimikaError as exc:
             raise JobError(f"job.strict: {exc}") from None
     extras = read_c3d_extras(unit.take) if Path(unit.take).suffix.lower() == ".c3d" else None
-    clean_lines = []
-    if job.cleanup.swaps:
-        raw, swap_report = fix_swaps_report(raw, tolerance=job.cleanup.swap_tolerance)
-        clean_lines += swap_report.lines()
-    elif left := find_swaps(raw):  # said, not mended: mending changes which marker a sample is
-        notes.append(f"the take has label swaps, left as they are: {describe_swaps(left)}; set cleanup.swaps = true "
-                     "to mend them (docs/cleanup.md, Label swaps)")
-    if job.cleanup.despike:  # the spikes become gaps, for the gap fill
-        raw, spike_report = remove_spikes_report(raw, threshold=job.cleanup.spike_threshold)
-        clean_lines += spike_report.lines()
-    filled, gap_report = fill_gaps_report(raw, layout, max_gap=job.cleanup.max_gap)
-    take = filled
-    clean_lines += gap_report.lines()
-    if job.cleanup.lowpass is not None:
-        take, rep = lowpass_report(take, job.cleanup.lowpass)
-        clean_lines += rep.lines()
-    if job.cleanup.rate is not None and job.cleanup.rate != take.rate:
-        take, rep = resample_report(take, job.cleanup.rate, lowpassed_hz=job.cleanup.lowpass)
-        clean_lines += rep.lines()
+    cleaned = clean_take(source, layout, job.cleanup)
+    raw, filled, take, gap_report, clean_lines = cleaned.gappy, cleaned.filled, cleaned.take, cleaned.gaps, list(cleaned.lines)
+    if cleaned.swaps_left:  # said, not mended: mending changes which marker a sample is
+        notes.append(f"the take has label swaps, left as they are: {describe_swaps(cleaned.swaps_left)}; set cleanup.swaps = "
+                     "true to mend them (docs/cleanup.md, Label swaps)")
     neutral = job.neutral_frame_of(unit.take)
     if neutral is None:
         nf = 0
@@ -355,8 +393,9 @@ def run_unit(unit: Unit, *, force: bool = False, progress: Callable[[str, int], 
     pos_rig, miss = fill_missing_displacements(rig, res.take.positions[:, order])
     if miss.n_unfilled:
         bad = np.flatnonzero(miss.unfilled.any(axis=1))
+        limit = "max_gap" if job.cleanup.max_gap_frames is None else "max_gap_frames"
         raise JobError(f"{unit.name}: {len(bad)} frames have no visible marker after gap filling "
-                       f"(first: file frame {res.take.first_frame + int(bad[0])}); raise cleanup.max_gap or trim the take")
+                       f"(first: file frame {res.take.first_frame + int(bad[0])}); raise cleanup.{limit} or trim the take")
     if miss.n_filled:
         notes.append(f"eq8: {miss.n_filled} samples still missing after gap filling took their marker-mesh "
                      "neighbours' displacement (METHOD.md §10)")

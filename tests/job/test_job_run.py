@@ -630,3 +630,37 @@ def test_cleanup_swaps_and_despike_mend_a_take_before_the_retarget(tmp_path, sam
     assert (out / "Swapped_lps" / "frames").is_dir() and (out / "Nose_lps" / "frames").is_dir()
     pngs = [sorted((out / u / "frames").glob("*.png")) for u in ("Nose_lps", "Swapped_lps")]
     assert len(pngs[0]) == 1 and pngs[0][0].read_bytes() == pngs[1][0].read_bytes()
+
+
+def test_a_jobs_cleanup_options_clean_the_take_as_mimika_clean_before_the_retarget(tmp_path, samples_dir, gappy_take):
+    """A job with despike, spike_frames, max_gap_frames, fill, lowpass and order retargets what a
+    job (filling nothing) retargets from the take mimika clean makes with the same options; the
+    unit's clean-up lines and the report say each setting."""
+    layout = samples_dir / "animface" / "animface41.layout.toml"
+    cleaned = tmp_path / "Cleaned.csv"
+    proc = subprocess.run([sys.executable, "-m", "mimika", "clean", str(gappy_take), "-o", str(cleaned), "--layout", str(layout),
+                           "--despike", "--spike-frames", "5", "--max-gap-frames", "12", "--fill", "spline",
+                           "--lowpass", "10", "--order", "2"], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    nose = f'"{samples_dir / "animface" / "Nose.c3d"}"'
+    runs = {}
+    for take, cleanup in ((gappy_take, 'despike = true\nspike_frames = 5\nmax_gap_frames = 12\nfill = "spline"\n'
+                                       'lowpass = 10\norder = 2'), (cleaned, "max_gap = 0")):
+        job = _write_job(tmp_path, samples_dir, takes=("Nose",), frames="1:1")
+        job.write_text(job.read_text().replace(nose, f'"{take}"').replace("[[target]]", f"[cleanup]\n{cleanup}\n\n[[target]]"))
+        out = tmp_path / take.stem
+        proc = subprocess.run([sys.executable, "-m", "mimika", "run", str(job), "--output", str(out), "--quiet"],
+                              capture_output=True, text=True, timeout=300)
+        assert proc.returncode == 0, proc.stderr
+        unit = out / f"{take.stem}_lps"
+        runs[take.stem] = (read_take(unit / f"{take.stem}_lps.retargeted.c3d"), json.loads((unit / "manifest.json").read_text()),
+                           (out / "report.md").read_text())
+    (got, man, report), (want, _, _) = runs["Gappy"], runs["Cleaned"]
+    assert_allclose(got.positions, want.positions, atol=1e-3)  # NaN where both left the 20-frame gap
+    assert int(got.missing.sum()) == 20 and int(want.missing.sum()) == 20
+    lines = man["summary"]["cleanup"]
+    assert "spikes: removed 1 spikes (5 samples, now gaps), threshold 5 mm, up to 5 frames" in lines
+    assert "gaps: filled 3 gaps (25 samples; 0 from neighbours, 3 by spline), max gap 12 frames (0.2 s)" in lines
+    assert any(x.startswith("lowpass: Butterworth order 2 at 10 Hz") for x in lines)
+    assert ("Clean-up: spikes removed (over 5 mm off the path, up to 5 frames); gaps up to 12 frames filled by spline only; "
+            "low-pass 10 Hz (Butterworth order 2); rate as captured; outputs in head space (head motion removed).") in report

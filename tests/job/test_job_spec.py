@@ -13,9 +13,9 @@ from numpy.testing import assert_allclose
 
 from mimika.cli import main
 from mimika.errors import JobError, OutputError
-from mimika.io import read_take, write_take
+from mimika.io import read_layout, read_take, write_take
 from mimika.job.spec import FrameRange, check_job_inputs, contained_path, job_units, load_job
-from mimika.job.unit import _common, _frames_settings, unit_keys
+from mimika.job.unit import _common, _frames_settings, clean_take, unit_keys
 from mimika.render.lights import DEFAULT_LIGHTS
 
 
@@ -136,6 +136,22 @@ def test_glob_takes_relative_to_job_file(tmp_path, samples):
         ("[output.frames]\npath = '{unit}/{take.####.png'", "", "output.frames.path: expected a path with balanced"),
         ('[output.usd]\nformat = "usda"\npath = "{unit}/x.usdc"', "",
          "output.usd.format: expected the suffix of output.usd.path ('{unit}/x.usdc') or no format, got 'usda'"),
+        # mimika clean's --spike-frames, --fill, --order, --max-gap-frames as [cleanup] keys
+        ("[cleanup]\nspike_frames = 4", "", "cleanup.spike_frames: sets the test of cleanup.despike; add despike = true"),
+        ("[cleanup]\ndespike = true\nspike_frames = 0", "", "cleanup.spike_frames: expected an integer >= 1, got 0"),
+        ("[cleanup]\ndespike = true\nspike_frames = 2.5", "", "cleanup.spike_frames: expected an integer, got a number 2.5"),
+        ('[cleanup]\nfill = "cubic"', "", "cleanup.fill: expected one of auto, neighbours, spline, got 'cubic'"),
+        ("[cleanup]\nfill = 1", "", "cleanup.fill: expected one of auto, neighbours, spline, got an integer 1"),
+        ("[cleanup]\norder = 2", "", "cleanup.order: sets the filter order of cleanup.lowpass; add lowpass = HZ"),
+        ("[cleanup]\nlowpass = false\norder = 2", "", "cleanup.order: sets the filter order of cleanup.lowpass; add lowpass = HZ"),
+        ("[cleanup]\nlowpass = 10\norder = 17", "", "cleanup.order: expected an integer 1..16, got 17"),
+        ("[cleanup]\nlowpass = 10\norder = 0", "", "cleanup.order: expected an integer 1..16, got 0"),
+        ("[cleanup]\nmax_gap_frames = -1", "", "cleanup.max_gap_frames: expected an integer >= 0, got -1"),
+        ("[cleanup]\nmax_gap_frames = true", "", "cleanup.max_gap_frames: expected an integer, got a boolean True"),
+        ("[cleanup]\nmax_gap = 0.5\nmax_gap_frames = 10", "",
+         "cleanup.max_gap_frames: expected either max_gap (seconds) or max_gap_frames (frames), got both"),
+        ("[cleanup]\nfirst_frame = 1", "", "cleanup.first_frame: unknown key (a job keeps its takes' frame numbers, which its "
+         "neutral_frame and frame ranges name): renumber the take first, mimika clean TAKE -o OUT --max-gap 0 --first-frame N"),
     ],
 )
 def test_bad_values_are_one_line_exit_2(capsys, tmp_path, samples, extra, job_extra, needle):
@@ -556,3 +572,67 @@ def test_the_demo_job_file_is_valid(samples, tmp_path):
     job = load_job(samples / "demo.toml", output=tmp_path / "demo-out")
     assert [u.name for u in job_units(job)] == ["Jaw_lps"]
     assert job.frames.frames.step == 4 and job.frames.burn_in is not None and job.movie is None
+
+
+# ----------------------------------------------------------------------------- [cleanup]: mimika clean's options
+@pytest.mark.parametrize(("base", "key", "base_argv", "key_argv"), [
+    ("", 'fill = "spline"', [], ["--fill", "spline"]),
+    ("lowpass = 10", "order = 2", ["--lowpass", "10"], ["--order", "2"]),
+    ("despike = true", "spike_frames = 5", ["--despike"], ["--spike-frames", "5"]),
+    ("", "max_gap_frames = 10", [], ["--max-gap-frames", "10"]),
+])
+def test_each_cleanup_key_cleans_the_take_as_the_mimika_clean_option_does(tmp_path, samples, gappy_take, base, key,
+                                                                           base_argv, key_argv):
+    """The unit's clean-up (clean_take, of the spec the job file gives) writes the bytes mimika
+    clean writes, with the key and the option as without them; and the key changes the take."""
+    layout = samples / "animface" / "animface41.layout.toml"
+    take, lay = read_take(gappy_take), read_layout(layout)
+
+    def job_bytes(text: str) -> bytes:
+        spec = load_job(_job(tmp_path, samples, f"[cleanup]\n{text}\n")).cleanup
+        return write_take(clean_take(take, lay, spec).take, tmp_path / "job.csv").read_bytes()
+
+    def cli_bytes(argv: list[str]) -> bytes:
+        assert main(["clean", str(gappy_take), "-o", str(tmp_path / "cli.csv"), "--layout", str(layout), "--quiet", *argv]) == 0
+        return (tmp_path / "cli.csv").read_bytes()
+
+    with_key = job_bytes(f"{base}\n{key}")
+    assert with_key == cli_bytes(base_argv + key_argv)
+    assert job_bytes(base) == cli_bytes(base_argv) != with_key
+
+
+def test_spike_frames_removes_a_spike_as_long_and_max_gap_frames_fills_the_gaps_up_to_it(tmp_path, samples, gappy_take):
+    """The take's 5-frame spike on Chin_L1 (rows 60-64): the default 3 frames leave it, 5 remove
+    exactly it. Its gaps of 8, 12 and 20 frames: max_gap_frames = N fills those up to N frames."""
+    take, lay = read_take(gappy_take), read_layout(samples / "animface" / "animface41.layout.toml")
+
+    def cleaned(text: str):
+        return clean_take(take, lay, load_job(_job(tmp_path, samples, f"[cleanup]\n{text}\n")).cleanup)
+
+    c = take.index("Chin_L1")
+    assert not cleaned("despike = true").gappy.missing[:, c].any()
+    five = cleaned("despike = true\nspike_frames = 5")
+    assert np.flatnonzero(five.gappy.missing[:, c]).tolist() == [60, 61, 62, 63, 64]
+    assert "spikes: removed 1 spikes (5 samples, now gaps), threshold 5 mm, up to 5 frames" in five.lines
+    assert not five.filled.missing[:, c].any()  # and the gap fill restores it
+    for n, filled in ((7, []), (8, [8]), (11, [8]), (12, [8, 12]), (20, [8, 12, 20])):
+        out = cleaned(f"max_gap_frames = {n}")
+        assert sorted(g.length for g in out.gaps.filled) == filled, n
+        assert sorted(g.length for g in out.gaps.unfilled) == [k for k in (8, 12, 20) if k > n], n
+        assert int(out.take.missing.sum()) == sum(k for k in (8, 12, 20) if k > n)
+
+
+def test_the_later_cleanup_keys_enter_the_keys_only_off_their_defaults(tmp_path, samples):
+    """spike_frames, max_gap_frames, fill and order: restating a default keeps the keys of the job
+    without it (a job from before them keeps its keys); any other value changes them."""
+    def key(text: str) -> str:
+        return unit_keys(job_units(load_job(_job(tmp_path, samples, f"[cleanup]\n{text}\n")))[0], {})["rig"]
+
+    assert key("") == key('fill = "auto"')
+    assert key("lowpass = 10") == key("lowpass = 10\norder = 4")
+    assert key("despike = true") == key("despike = true\nspike_frames = 3")
+    texts = ("", 'fill = "spline"', 'fill = "neighbours"', "max_gap_frames = 15", "lowpass = 10", "lowpass = 10\norder = 2",
+             "despike = true", "despike = true\nspike_frames = 5")
+    assert len({key(t) for t in texts}) == len(texts)
+    plain = job_units(load_job(_job(tmp_path, samples)))[0]
+    assert sorted(_common(plain, {})["cleanup"]) == ["lowpass", "max_gap", "rate", "stabilize"]
