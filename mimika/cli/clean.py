@@ -52,9 +52,9 @@ def register(subparsers) -> None:
                    help=f"with --despike: how far off the path a spike's samples are (default {DEFAULT_SPIKE_THRESHOLD:g} mm)")
     p.add_argument("--spike-frames", type=int, default=None, metavar="N",
                    help=f"with --despike: longest spike, frames (default {DEFAULT_SPIKE_FRAMES})")
-    p.add_argument("--max-gap", type=non_negative_seconds, default=DEFAULT_MAX_GAP, metavar="S",
+    p.add_argument("--max-gap", type=non_negative_seconds, default=None, metavar="S",
                    help=f"longest gap filled, seconds (default {DEFAULT_MAX_GAP:g}; 0 fills nothing)")
-    p.add_argument("--max-gap-frames", type=int, metavar="N", help="longest gap filled, frames (overrides --max-gap)")
+    p.add_argument("--max-gap-frames", type=int, metavar="N", help="longest gap filled, frames (instead of --max-gap)")
     p.add_argument("--fill", choices=FILL_METHODS, default=DEFAULT_FILL_METHOD,
                    help=f"gap fill method (default {DEFAULT_FILL_METHOD}: neighbours where >= 3 are visible, else spline)")
     p.add_argument("--stabilize", action="store_true", help="bring the markers into head space (needs --layout)")
@@ -95,6 +95,10 @@ def run(args) -> int:
         parser.error(f"--order must be 1..{MAX_FILTER_ORDER}, got {args.order}")
     if args.max_gap_frames is not None and args.max_gap_frames < 0:
         parser.error(f"--max-gap-frames must be >= 0, got {args.max_gap_frames}")
+    if args.max_gap_frames is not None and args.max_gap is not None:  # one limit in two units: one of them was ignored
+        parser.error("--max-gap and --max-gap-frames are one limit in seconds or frames; give one")
+    if args.max_gap is None:
+        args.max_gap = DEFAULT_MAX_GAP
     inputs = [args.take, args.layout]
     check_take_output(args.output)  # before the work: a TRC output is refused, not after gap filling
     check_not_input(args.output, inputs)
