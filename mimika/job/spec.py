@@ -178,7 +178,9 @@ class JobSpec:
     frame), or None; :meth:`neutral_frame_of` gives a take's. ``curves`` and ``shapes_usd``: the
     path templates of the solve's outputs (made for the targets with ``shapes`` only), or None.
     ``strict``: a take that lacks any of the layout's markers fails its units (default: a note,
-    and its rigs are built without them)."""
+    and its rigs are built without them). ``neutral_take``: the take (path) whose neutral frame
+    (``neutral_frame``, one number) every take is retargeted from, for one rig per target and one
+    head space across the takes (:func:`mimika.engine.retarget.retarget`), or None."""
 
     source: Path
     name: str
@@ -198,6 +200,7 @@ class JobSpec:
     curves: str | None = None
     shapes_usd: str | None = None
     strict: bool = False
+    neutral_take: Path | None = None
 
     def neutral_frame_of(self, take: Path) -> int | None:
         """The file frame number of ``take``'s neutral pose, or None (its first frame)."""
@@ -653,6 +656,11 @@ def parse_job(data: dict, source: Path, *, output: str | os.PathLike | None = No
     neutral = _neutral_frames(j.get("neutral_frame", (int, dict), what="a file frame number, or a table of them by take "
                                     "name (Jaw = 12)"), takes)
     strict = j.get("strict", (bool,), False)
+    nt = j.get("neutral_take", (str,), what="the path of a take (.c3d, .csv, .trc)")
+    neutral_take = None if nt is None else _input_file(base, nt, "job.neutral_take")
+    if neutral_take is not None and isinstance(neutral, tuple):
+        raise JobError("job.neutral_frame: expected one frame number of job.neutral_take (every take's neutral is its "
+                       "frame), got a table of them by take")
     j.done()
     c = _Table(top.get("cleanup", (dict,), {}), "cleanup")
     max_gap = c.number("max_gap", DEFAULT_MAX_GAP, minimum=0.0)
@@ -704,7 +712,7 @@ def parse_job(data: dict, source: Path, *, output: str | os.PathLike | None = No
             raise JobError(f"target[{i}].shapes: expected [output] curves or shapes_usd to solve onto them, got neither")
     return JobSpec(source.resolve(), name, out_dir, takes, layout, neutral, cleanup, targets, tuple(gains),
                    outs.get("frames"), outs.get("movie"), outs.get("usd"), outs.get("take"), outs.get("rig"),
-                   outs["report"], outs.get("curves"), outs.get("shapes_usd"), strict)
+                   outs["report"], outs.get("curves"), outs.get("shapes_usd"), strict, neutral_take)
 
 
 def load_job(path: str | os.PathLike, *, output: str | os.PathLike | None = None) -> JobSpec:
@@ -753,7 +761,8 @@ def job_input_files(job: JobSpec) -> set[Path]:
     """Every file the job reads, resolved: the job file, takes, layout, lights file, and each
     target's mesh (with its sidecar and texture), fiducials, training and blendshape files."""
     lights_file = () if job.frames is None or job.frames.lights_file is None else (job.frames.lights_file,)
-    inputs = {Path(x).resolve() for x in (*job.takes, job.layout, job.source, *lights_file)}
+    neutral = () if job.neutral_take is None else (job.neutral_take,)
+    inputs = {Path(x).resolve() for x in (*job.takes, job.layout, job.source, *lights_file, *neutral)}
     for t in job.targets:
         inputs |= {Path(x).resolve() for x in (*mesh_files(t.mesh), t.fiducials, t.train_shapes, t.shapes) if x is not None}
     return inputs
@@ -806,38 +815,55 @@ def check_job_inputs(job: JobSpec) -> None:
             raise JobError(f"expected the job's inputs outside its outputs, got {str(job.output / name)!r} (the job's report)")
     ranged = job.frames is not None and job.frames.frames.bounded
     c3d_out = job.take_out is not None and str(job.take_out.path).lower().endswith(".c3d")
-    if job.cleanup.rate is not None or job.cleanup.lowpass is not None or job.neutral_frame is not None or ranged or c3d_out:
+    if job.neutral_take is not None:  # every unit's neutral: unreadable, or without the frame, it fails the job
+        try:
+            first, last = _cleaned_frames(job, read_take(job.neutral_take), job.neutral_take)
+        except (MimikaError, OSError) as exc:
+            raise JobError(f"job.neutral_take: {getattr(exc, 'strerror', None) or exc}"
+                           + (f": {job.neutral_take}" if isinstance(exc, OSError) else "")) from None
+        nf = job.neutral_frame
+        if nf is not None and not first <= nf <= last:
+            raise JobError(f"job.neutral_frame: expected a frame number of the neutral take {job.neutral_take.name} in "
+                           f"{first}:{last}, got {nf}")
+    own_neutral = job.neutral_frame is not None and job.neutral_take is None
+    if job.cleanup.rate is not None or job.cleanup.lowpass is not None or own_neutral or ranged or c3d_out:
         # these need each take's rate and frames: read them now, so no unit starts work to fail
         for t in job.takes:
             try:
                 take = read_take(t)
             except (MimikaError, OSError):
                 continue  # an unreadable take fails its own units, not the job (tests/job: failures are isolated)
-            n = take.n_frames
-            if job.cleanup.lowpass is not None:
-                try:
-                    check_lowpass_cutoff(take, job.cleanup.lowpass)
-                except MimikaError as exc:
-                    raise JobError(f"cleanup.lowpass: {exc} ({t.name})") from None
-            if job.cleanup.rate is not None:
-                try:
-                    check_resample_rate(take, job.cleanup.rate)
-                except MimikaError as exc:
-                    raise JobError(f"cleanup.rate: {exc} ({t.name})") from None
-                if job.cleanup.rate != take.rate:  # the frames resample_report will give
-                    n = resampled_frames(n, take.rate, job.cleanup.rate)
-            first, last = take.first_frame, take.first_frame + n - 1
+            first, last = _cleaned_frames(job, take, t)
             if c3d_out:
                 try:
-                    check_c3d_frames(first, n)
+                    check_c3d_frames(first, last - first + 1)
                 except MimikaError as exc:
                     raise JobError(f"output.take.path: {exc} ({t.name}): [output] take = {{ format = \"csv\" }}") from None
             nf = job.neutral_frame_of(t)
-            if nf is not None and not first <= nf <= last:
+            if own_neutral and nf is not None and not first <= nf <= last:
                 raise JobError(f"{job.neutral_key(t)}: expected a frame number of {t.name} in {first}:{last}, got {nf}")
             if ranged and not job.frames.frames.clip(first, last):
                 raise JobError(f"output.frames.frames: expected a range that meets the take's frames {first}:{last} "
                                f"({t.name}), got {job.frames.frames}")
+
+
+def _cleaned_frames(job: JobSpec, take, path: Path) -> tuple[int, int]:
+    """The first and last file frame numbers of ``take`` after the job's clean-up (``cleanup.rate``
+    resamples them), its lowpass and rate checked against it."""
+    n = take.n_frames
+    if job.cleanup.lowpass is not None:
+        try:
+            check_lowpass_cutoff(take, job.cleanup.lowpass)
+        except MimikaError as exc:
+            raise JobError(f"cleanup.lowpass: {exc} ({path.name})") from None
+    if job.cleanup.rate is not None:
+        try:
+            check_resample_rate(take, job.cleanup.rate)
+        except MimikaError as exc:
+            raise JobError(f"cleanup.rate: {exc} ({path.name})") from None
+        if job.cleanup.rate != take.rate:  # the frames resample_report will give
+            n = resampled_frames(n, take.rate, job.cleanup.rate)
+    return take.first_frame, take.first_frame + n - 1
 
 
 def _check_solve_shapes(job: JobSpec, t: TargetSpec, i: int, mesh) -> None:

@@ -104,6 +104,8 @@ def unit_inputs(unit: Unit) -> dict:
         files["fiducials"] = unit.target.fiducials
     if unit.target.train_shapes is not None:
         files["train_shapes"] = unit.target.train_shapes
+    if unit.job.neutral_take is not None:  # only then: jobs without one keep their keys
+        files["neutral_take"] = unit.job.neutral_take
     if solves(unit):
         files["shapes"] = unit.target.shapes
     return {k: {"path": str(p), "sha256": sha256_file(p)} for k, p in files.items()}
@@ -339,21 +341,26 @@ def run_unit(unit: Unit, *, force: bool = False, progress: Callable[[str, int], 
     if cleaned.swaps_left:  # said, not mended: mending changes which marker a sample is
         notes.append(f"the take has label swaps, left as they are: {describe_swaps(cleaned.swaps_left)}; set cleanup.swaps = "
                      "true to mend them (docs/cleanup.md, Label swaps)")
+    if job.neutral_take is None:
+        ref, ref_raw, ref_gaps, ref_name = take, raw, gap_report, unit.take.name
+    else:  # every take's neutral is this take's frame, cleaned as the takes are
+        ncleaned = clean_take(read_take(job.neutral_take), layout, job.cleanup)
+        ref, ref_raw, ref_gaps, ref_name = ncleaned.take, ncleaned.gappy, ncleaned.gaps, f"the neutral take {job.neutral_take.name}"
     neutral = job.neutral_frame_of(unit.take)
     if neutral is None:
         nf = 0
     else:
-        nf = neutral - take.first_frame
-        last = take.first_frame + take.n_frames - 1
-        if not 0 <= nf < take.n_frames:
-            raise JobError(f"{job.neutral_key(unit.take)}: expected a frame number of {unit.take.name} in {take.first_frame}:{last}, "
+        nf = neutral - ref.first_frame
+        last = ref.first_frame + ref.n_frames - 1
+        if not 0 <= nf < ref.n_frames:
+            raise JobError(f"{job.neutral_key(unit.take)}: expected a frame number of {ref_name} in {ref.first_frame}:{last}, "
                            f"got {neutral}")
-    _, _, stab = stabilize_report(take, layout, neutral_frame=nf)
     # the neutral frame's source frame (the take may be resampled): markers filled there shape the rig
-    guessed = gap_report.filled_at(raw.first_frame + int(round(nf / take.rate * raw.rate)))
+    guessed = ref_gaps.filled_at(ref_raw.first_frame + int(round(nf / ref.rate * ref_raw.rate)))
     if guessed:
-        notes.append(f"neutral frame {take.first_frame + nf} has gap-filled markers {list(guessed)}: the rig is built from "
-                     f"their filled positions (set {job.neutral_key(unit.take)} to a frame where every marker was seen)")
+        notes.append(f"neutral frame {ref.first_frame + nf}{'' if job.neutral_take is None else ' of ' + ref_name} has gap-filled "
+                     f"markers {list(guessed)}: the rig is built from their filled positions (set {job.neutral_key(unit.take)} "
+                     "to a frame where every marker was seen)")
 
     # ---- target and fiducials (METHOD.md §3)
     tgt = unit.target
@@ -372,7 +379,11 @@ def run_unit(unit: Unit, *, force: bool = False, progress: Callable[[str, int], 
     with warnings.catch_warnings(record=True) as caught:  # a unit's warnings are its notes, not Python's lines
         warnings.simplefilter("always", MimikaWarning)
         res = retarget(take, layout, mesh, target_fiducials=fid, neutral_frame=nf, gains=dict(job.gains) or None,
-                       rig_params=dict(tgt.rig) or None)
+                       rig_params=dict(tgt.rig) or None, neutral_take=None if job.neutral_take is None else ref)
+    if job.neutral_take is None:  # the residual plot's stabilisation: the retarget's own
+        _, _, stab = stabilize_report(take, layout, neutral_frame=nf)
+    else:
+        _, _, stab = stabilize_report(take, layout, reference=ref.select(layout.rigid)[nf])
     for w in caught:
         if issubclass(w.category, MimikaWarning):
             notes.append(f"retarget: {w.message}")

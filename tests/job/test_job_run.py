@@ -326,6 +326,31 @@ def test_burn_in_redoes_the_png_frames_with_the_text_and_keeps_the_rest(tmp_path
     assert (out / "Jaw_lps" / "lps.rig.npz").read_bytes() == rig_bytes
 
 
+def test_a_neutral_take_gives_every_unit_of_a_target_the_same_rig(tmp_path, samples_dir):
+    """job.neutral_take: the Jaw and Cheeks units' rigs are one rig, byte for byte, and it is the
+    one mimika retarget --neutral-take builds from the same frame (the same rig arrays)."""
+    a = samples_dir / "animface"
+    job = _write_job(tmp_path, samples_dir, takes=("Jaw", "Cheeks"), frames="1:1")
+    job.write_text(job.read_text().replace('name = "small"', f'name = "small"\nneutral_take = "{a / "Nose.c3d"}"\n'
+                                           'neutral_frame = 11', 1))
+    out = tmp_path / "out"
+    proc = subprocess.run([sys.executable, "-m", "mimika", "run", str(job), "--output", str(out), "--jobs", "2"],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    jaw, cheeks = (out / f"{t}_lps" / "lps.rig.npz" for t in ("Jaw", "Cheeks"))
+    assert jaw.read_bytes() == cheeks.read_bytes()
+    cli = tmp_path / "cli"
+    proc = subprocess.run([sys.executable, "-m", "mimika", "retarget", str(a / "Cheeks.c3d"), "--layout",
+                           str(a / "animface41.layout.toml"), "--target", str(samples_dir / "lee-perry-smith-head" / "LeePerrySmith.glb"),
+                           "--target-fiducials", str(samples_dir / "lee-perry-smith-head" / "landmarks.json"),
+                           "--neutral-take", str(a / "Nose.c3d"), "--neutral-frame", "11", "-o", str(cli), "--quiet"],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    mine, theirs = Rig.load(jaw), Rig.load(cli / "rig.npz")
+    for k in ("rest_markers", "influences", "weights", "static"):
+        np.testing.assert_array_equal(getattr(mine, k), getattr(theirs, k), err_msg=k)
+
+
 def test_sigkill_mid_unit_then_resume_is_byte_identical(tmp_path, samples_dir):
     """Kill a run (the whole process group) after its first frames, rerun: every output equals
     an uninterrupted run's, and no temporary file is left."""

@@ -15,7 +15,7 @@ from mimika.cli import main
 from mimika.errors import JobError, OutputError
 from mimika.io import read_layout, read_take, write_take
 from mimika.job.spec import FrameRange, check_job_inputs, contained_path, job_units, load_job
-from mimika.job.unit import _common, _frames_settings, clean_take, unit_keys
+from mimika.job.unit import _common, _frames_settings, clean_take, unit_inputs, unit_keys
 from mimika.render.lights import DEFAULT_LIGHTS
 
 
@@ -119,6 +119,7 @@ def test_glob_takes_relative_to_job_file(tmp_path, samples):
         ("[gains]\nmouth = 'loud'", "", "gains.mouth: expected an integer or a number, got a string"),
         ("", "neutral_frame = 1.5", "job.neutral_frame: expected a file frame number, or a table of them by take name (Jaw = 12), got a number"),
         ("", "strict = 'yes'", "job.strict: expected a boolean, got a string"),
+        ("", "neutral_take = 'none.c3d'", "job.neutral_take: expected an existing file, got 'none.c3d'"),
         ('[output.frames]\nformat = "exr"\nburn_in = true', "", "output.frames.burn_in: draws on PNG frames"),
         ('[output.frames]\nburn_in = "{shot}"', "", "output.frames.burn_in: a burn-in template's fields must be {take}"),
         ("[output.frames]\nburn_in = 1", "", "output.frames.burn_in: expected true, false or a template"),
@@ -157,6 +158,28 @@ def test_glob_takes_relative_to_job_file(tmp_path, samples):
 def test_bad_values_are_one_line_exit_2(capsys, tmp_path, samples, extra, job_extra, needle):
     line = _run_error(capsys, tmp_path, _job(tmp_path, samples, extra, job_extra=job_extra))
     assert needle in line
+
+
+def test_a_neutral_take_is_checked_before_any_unit_and_enters_the_keys(capsys, tmp_path, samples):
+    """job.neutral_take: one frame number of it (not a table by take), within its frames (resampled
+    with cleanup.rate); a job without it keeps its keys, with it the rig and all keys change."""
+    nose = samples / "animface" / "Nose.c3d"
+    for extra, needle in (
+            (f"neutral_take = '{nose}'\nneutral_frame = {{ Jaw = 3 }}",
+             "job.neutral_frame: expected one frame number of job.neutral_take (every take's neutral is its frame), got a table"),
+            (f"neutral_take = '{nose}'\nneutral_frame = 1500",
+             "job.neutral_frame: expected a frame number of the neutral take Nose.c3d in 1:962, got 1500")):
+        assert needle in _run_error(capsys, tmp_path, _job(tmp_path, samples, job_extra=extra))
+    rated = _job(tmp_path, samples, "[cleanup]\nrate = 30", job_extra=f"neutral_take = '{nose}'\nneutral_frame = 500")
+    assert "in 1:481, got 500" in _run_error(capsys, tmp_path, rated)  # 962 frames at 60 Hz are 481 at 30 Hz
+
+    def keys(extra):
+        unit = job_units(load_job(_job(tmp_path, samples, job_extra=extra)))[0]
+        return unit_keys(unit, unit_inputs(unit))
+
+    plain, shared = keys(""), keys(f"neutral_take = '{nose}'")
+    assert set(plain) == set(shared) and all(plain[k] != shared[k] for k in plain)
+    assert "neutral_take" not in unit_inputs(job_units(load_job(_job(tmp_path, samples)))[0])
 
 
 def test_missing_files(capsys, tmp_path, samples):
