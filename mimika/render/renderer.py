@@ -263,29 +263,34 @@ class Renderer:
         self.marker_radius = (0.01 * float(np.linalg.norm(hi - lo)) if marker_radius is None
                               else check_positive(marker_radius, name="marker_radius (mm)", error=RenderError))
 
+        if skinning not in ("auto", "cpu", "gpu"):
+            raise RenderError(f"skinning must be 'auto', 'cpu' or 'gpu', got {skinning!r}")
+        if not is_whole(samples, 0) or (samples > 1 and int(samples) & (int(samples) - 1)):
+            raise RenderError(f"samples must be 0, 1 or a power of two (MSAA samples), got {short_repr(samples)}")
+        self.samples = 0 if samples in (0, 1) else int(samples)
+
         # ---- GL
         self._released = False
         self._owns_ctx = ctx is None
         self.ctx = ctx if ctx is not None else create_context()
-        c = self.ctx
-        self.software = is_software(c)
-        if skinning not in ("auto", "cpu", "gpu"):
-            raise RenderError(f"skinning must be 'auto', 'cpu' or 'gpu', got {skinning!r}")
-        if self.rig is None:
-            self.skinning = "cpu"
-        else:
-            self.skinning = ("cpu" if self.software else "gpu") if skinning == "auto" else skinning
-        if not is_whole(samples, 0) or (samples > 1 and int(samples) & (int(samples) - 1)):
-            raise RenderError(f"samples must be 0, 1 or a power of two (MSAA samples), got {short_repr(samples)}")
-        self.samples = 0 if samples in (0, 1) else int(samples)
-        if self.samples > c.max_samples:
-            raise RenderError(f"samples must be at most {c.max_samples} on {c.info['GL_RENDERER']}, got {samples}")
-        with c:  # make this context current (another may have been made current since)
-            try:
-                self._build_gl(rv_vertex, rv_uv, colors, indices, tex_img)
-            except moderngl.Error as exc:
-                raise RenderError(f"could not set up OpenGL objects: {exc}") from None
-            check_gl(c, "renderer set-up")
+        try:  # a failure from here on frees what was made: the garbage collector does not free GL contexts
+            c = self.ctx
+            self.software = is_software(c)
+            if self.rig is None:
+                self.skinning = "cpu"
+            else:
+                self.skinning = ("cpu" if self.software else "gpu") if skinning == "auto" else skinning
+            if self.samples > c.max_samples:
+                raise RenderError(f"samples must be at most {c.max_samples} on {c.info['GL_RENDERER']}, got {samples}")
+            with c:  # make this context current (another may have been made current since)
+                try:
+                    self._build_gl(rv_vertex, rv_uv, colors, indices, tex_img)
+                except moderngl.Error as exc:
+                    raise RenderError(f"could not set up OpenGL objects: {exc}") from None
+                check_gl(c, "renderer set-up")
+        except BaseException:
+            self.release()
+            raise
 
     # ------------------------------------------------------------------ GL set-up
     def _build_gl(self, rv_vertex, rv_uv, colors, indices, tex_img) -> None:
@@ -487,14 +492,14 @@ class Renderer:
         pos = _float_array(positions, "marker positions")
         if pos.shape != (self.rig.n_markers, 3):
             raise RenderError(f"marker positions must be ({self.rig.n_markers}, 3), got {pos.shape}")
-        with self.ctx:
+        with self._live_ctx():
             self._skin_on_gpu(pos, self._fbos(False)["mrt"])
             check_gl(self.ctx, "GPU skinning")
             return np.frombuffer(self._pos_buf.read(), dtype=np.float32).reshape(-1, 3).copy()
 
     def gpu_normals(self) -> np.ndarray:
         """(n, 3) float32 normals last written to the normals buffer (for tests)."""
-        with self.ctx:
+        with self._live_ctx():
             return np.frombuffer(self._nrm_buf.read(), dtype=np.float32).reshape(-1, 3).copy()
 
     def _model(self, head_transform) -> np.ndarray:
@@ -619,7 +624,7 @@ class Renderer:
         head_transform : (4, 4) float, optional
             Head space -> scene (column-vector convention), applied after Eq. 8.
         """
-        with self.ctx:
+        with self._live_ctx():
             fb = self._draw(positions, head_transform, floating=False)
             if not self.samples and self.background[3] == 1.0:  # one opaque sample per pixel: stored as the PNG wants it
                 return self._read(fb["draw"][0], 4, "f1")
@@ -648,7 +653,7 @@ class Renderer:
         return self._render_float(positions, head_transform, with_8bit=True)
 
     def _render_float(self, positions, head_transform, *, with_8bit: bool):
-        with self.ctx:
+        with self._live_ctx():
             fb = self._draw(positions, head_transform, floating=True)
             res = fb["resolved"]
             rgba = self._read(res[0], 4, "f4")
@@ -666,6 +671,14 @@ class Renderer:
         nn[good] /= ln[good, None]
         N[hit] = nn
         return png, {"RGBA": rgba, "Z": Z, "N": N}
+
+    def _live_ctx(self) -> moderngl.Context:
+        """The context to draw with; a released renderer is said as such (moderngl would raise an
+        AttributeError about an InvalidObject)."""
+        if self._released:
+            raise RenderError("expected a live renderer, got one that was released (release() or the end of its "
+                              "with block); make a new Renderer")
+        return self.ctx
 
     @property
     def gl_renderer(self) -> str:

@@ -2,9 +2,14 @@
 
 from __future__ import annotations
 
+import gc
+
+import moderngl
 import numpy as np
+import pytest
 import trimesh
 
+from mimika.errors import RenderError
 from mimika.render import Renderer
 
 
@@ -47,4 +52,48 @@ def test_a_renderer_on_a_shared_context_frees_what_it_made_there():
     assert {type(o.mglo).__name__ for o in made} == {"InvalidObject"}
     np.testing.assert_array_equal(owner.render(), before)
     assert owner.ctx.error == "GL_NO_ERROR"
+    owner.release()
+
+
+def _live_contexts() -> int:
+    """GL contexts this process holds that were not released (moderngl's gc_mode is off: a
+    Context the garbage collector drops is never released)."""
+    gc.collect()
+    return sum(1 for o in gc.get_objects() if isinstance(o, moderngl.Context) and not isinstance(o.mglo, moderngl.InvalidObject))
+
+
+def test_a_renderer_that_fails_to_set_up_releases_the_context_it_made():
+    """A pipeline that catches the RenderError of a bad option (and goes on) kept an unreleased
+    EGL context per try: the skinning and samples checks ran after the context was made, and
+    nothing released it. Now the options are checked first, and a failure after the context
+    is made (too many samples for the driver) releases it."""
+    mesh = trimesh.creation.icosphere(subdivisions=1, radius=50.0)
+    before = _live_contexts()
+    for kw, match in (({"skinning": "fast"}, "skinning must be"), ({"samples": 3}, "power of two"),
+                      ({"samples": 1024}, "samples must be at most")):
+        for _ in range(2):
+            with pytest.raises(RenderError, match=match):
+                Renderer(mesh, width=8, height=8, **kw)
+            assert _live_contexts() == before, kw
+    ok = Renderer(mesh, width=8, height=8, samples=0)  # the process can still make and use one
+    assert ok.render().shape == (8, 8, 4)
+    ok.release()
+    assert _live_contexts() == before
+
+
+def test_a_released_renderer_says_so():
+    """render() after release() (or after its with block) was moderngl's AttributeError:
+    'InvalidObject' object has no attribute '__enter__'."""
+    mesh = trimesh.creation.icosphere(subdivisions=1, radius=50.0)
+    with Renderer(mesh, width=8, height=8, samples=0) as r:
+        r.render()
+    for call in (r.render, r.render_float, r.render_both):
+        with pytest.raises(RenderError, match="released"):
+            call()
+    owner = Renderer(mesh, width=8, height=8, samples=0)
+    guest = Renderer(mesh, width=8, height=8, samples=0, ctx=owner.ctx)
+    guest.release()  # on a shared context: the context lives on, the guest's objects do not
+    with pytest.raises(RenderError, match="released"):
+        guest.render()
+    assert owner.render().shape == (8, 8, 4)
     owner.release()
