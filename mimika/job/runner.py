@@ -23,6 +23,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from mimika._atomic import check_output_path
+from mimika.engine._checks import check_whole
 from mimika.errors import JobError, MimikaError
 from mimika.job.manifest import remove_stale_temporaries
 from mimika.job.spec import JobSpec, Unit, check_job_inputs, job_units
@@ -47,6 +48,8 @@ class JobResult:
 def select_units(job: JobSpec, patterns: Sequence[str]) -> tuple[Unit, ...]:
     """The units of ``job`` whose names match any of the shell ``patterns`` (fnmatch, case
     sensitive), in the job's order; a pattern that matches none is a JobError naming the units."""
+    if isinstance(patterns, (str, bytes)):  # iterated, a string is its characters: --only J, a, w, *
+        raise JobError(f"only must be a sequence of unit name patterns, got the string {patterns!r} (give [{patterns!r}])")
     units = job_units(job)
     names = [u.name for u in units]
     for pat in patterns:
@@ -122,8 +125,8 @@ def run_job(
     ----------
     job : JobSpec
         A validated job (:func:`~mimika.job.spec.load_job`).
-    jobs : int, optional
-        Units run at the same time (default: the core count).
+    jobs : int >= 1, optional
+        Units run at the same time (default: the core count). A fraction or a string is refused.
     force : bool
         Redo every output even where the manifest says it is fresh.
     on_total, on_step : callable(int), optional
@@ -134,7 +137,7 @@ def run_job(
         Run only the units whose names match one of these shell patterns (``Jaw_*``,
         ``*_lps``; :func:`select_units`), as a render farm's task does. Temporary files that a
         killed run left are then kept, since another process may be writing them; a run of
-        every unit removes them.
+        every unit removes them. A bare string is refused (it is not one pattern per character).
 
     Returns
     -------
@@ -145,9 +148,8 @@ def run_job(
         raise JobError("run_job was called while a job worker imported the calling script: "
                        "put the call under `if __name__ == \"__main__\":` (docs/jobs.md)")
     t0 = time.perf_counter()
-    n_jobs = default_jobs() if jobs is None else int(jobs)
-    if n_jobs < 1:
-        raise MimikaError(f"--jobs must be >= 1, got {jobs}")
+    n_jobs = default_jobs() if jobs is None else check_whole(jobs, name="jobs (units at the same time)", minimum=1,
+                                                               error=JobError)
     check_job_inputs(job)  # load_job did it too; a JobSpec made by parse_job has not been
     units = job_units(job) if only is None else select_units(job, only)
     if job.output.exists() and not job.output.is_dir():

@@ -689,3 +689,26 @@ def test_a_jobs_cleanup_options_clean_the_take_as_mimika_clean_before_the_retarg
     assert any(x.startswith("lowpass: Butterworth order 2 at 10 Hz") for x in lines)
     assert ("Clean-up: spikes removed (over 5 mm off the path, up to 5 frames); gaps up to 12 frames filled by spline only; "
             "low-pass 10 Hz (Butterworth order 2); rate as captured; outputs in head space (head motion removed).") in report
+
+
+def test_run_job_refuses_a_string_for_only_and_a_fraction_for_jobs(tmp_path, samples_dir):
+    """From Python, only="Jaw_*" was iterated as the patterns 'J', 'a', 'w', ... ("--only J:
+    expected a pattern that matches a unit"), jobs=1.7 was truncated to 1 and jobs="2" taken;
+    jobs=0 was a plain MimikaError naming the CLI's --jobs. Each is now a JobError, before any
+    work: nothing is written."""
+    from mimika.errors import JobError
+    from mimika.job.runner import run_job, select_units
+    from mimika.job.spec import load_job
+
+    out = tmp_path / "out"
+    job = load_job(_write_job(tmp_path, samples_dir, frames="1:1"), output=out)
+    with pytest.raises(JobError, match=r"only must be a sequence of unit name patterns, got the string 'Jaw_\*' "
+                                       r"\(give \['Jaw_\*'\]\)"):
+        run_job(job, jobs=1, only="Jaw_*")
+    with pytest.raises(JobError, match="only must be a sequence"):
+        select_units(job, "Jaw_lps")
+    assert [u.name for u in select_units(job, ("Jaw_*",))] == ["Jaw_lps"]
+    for bad in (0, 1.7, "2", -1, float("nan")):
+        with pytest.raises(JobError, match=r"jobs \(units at the same time\) must be a whole number >= 1"):
+            run_job(job, jobs=bad)
+    assert not out.exists()
