@@ -353,6 +353,8 @@ def _positions(rig: Rig, data) -> tuple[np.ndarray, float | None, int]:
     m = len(rig.labels)
     if p.ndim != 3 or p.shape[1:] != (m, 3):
         raise RigError(f"marker positions must be (m, 3) or (F, m, 3) with m = {m} rig markers, got shape {np.shape(data)}")
+    if p.shape[0] == 0:  # a Take has at least one frame; ShapeCurves of none would be no solve
+        raise RigError(f"marker positions must hold at least one frame, got shape {np.shape(data)}")
     if np.isinf(p).any():
         raise RigError(f"marker positions must be finite or NaN (missing), got {int(np.isinf(p).sum())} infinite values")
     return p, None, 1
@@ -384,7 +386,7 @@ def solve_shapes(
         markers.
     shapes : ExampleShapes
         The blendshape rig: its neutral is the rig's mesh (within 0.01 mm).
-    take : Take, or (m, 3) / (F, m, 3) positions in the rig's label order (mm)
+    take : Take, or (m, 3) / (F, m, 3) positions in the rig's label order (mm), F >= 1
         Marker positions in the rig's space (head space for a retargeted take). NaN marks a
         missing marker.
     ridge : float > 0

@@ -383,6 +383,7 @@ def test_bad_input_is_refused(ict):
         (dict(take=P[:, :-1]), r"must be \(m, 3\) or \(F, m, 3\)"),
         (dict(take="markers"), "must be a Take or numbers"),
         (dict(take=np.full_like(P, np.inf)), "finite or NaN"),
+        (dict(take=P[:0]), r"at least one frame, got shape \(0, \d+, 3\)"),  # numpy's reshape ValueError before
         (dict(ridge=0.0), "ridge must be"),
         (dict(ridge=float("nan")), "ridge must be"),
         (dict(smooth=-1.0), "smooth must be"),
