@@ -52,6 +52,18 @@ def frozen_array(a, *, name: str, dtype, shape: tuple, allow_nan: bool = True) -
     return arr
 
 
+def freeze_arrays(record, *names: str) -> None:
+    """Replace the named array fields of a frozen dataclass ``record`` by read-only copies (a
+    field that is not an array, such as None, stays as it is): what a result record holds cannot
+    be edited through it, as a Take's or a Rig's arrays cannot. Called from ``__post_init__``."""
+    for name in names:
+        a = getattr(record, name)
+        if isinstance(a, np.ndarray):
+            a = a.copy()
+            a.setflags(write=False)
+            object.__setattr__(record, name, a)
+
+
 def index_array(a, *, name: str, error: type[Exception] = RecordError) -> np.ndarray:
     """``a`` as an int64 array of whole numbers (indices, faces, frame numbers).
 

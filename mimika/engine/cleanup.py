@@ -13,6 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mimika.engine._checks import freeze_arrays
+
 __all__ = ["runs", "Gap", "GapReport", "StabilizeReport", "FilterReport"]
 
 
@@ -117,6 +119,9 @@ class StabilizeReport:
     residual: np.ndarray
     failed: np.ndarray
     first_frame: int = 1
+
+    def __post_init__(self) -> None:
+        freeze_arrays(self, "residual", "failed")
 
     def lines(self) -> list[str]:
         r = self.residual[np.isfinite(self.residual)]

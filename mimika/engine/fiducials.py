@@ -36,7 +36,7 @@ from scipy.interpolate import RBFInterpolator
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
-from mimika.engine._checks import check_positive, frozen_array
+from mimika.engine._checks import check_positive, freeze_arrays, frozen_array
 from mimika.engine.curvature import paraboloid_curvature
 from mimika.engine.records import FIDUCIAL_NAMES, Fiducials
 from mimika.engine.rigid import umeyama
@@ -154,6 +154,9 @@ class FiducialDetection:
     rotation: np.ndarray
     icp_rms: float
     scale: float
+
+    def __post_init__(self) -> None:
+        freeze_arrays(self, "rotation")
 
 
 def _mesh_arrays(mesh) -> tuple[np.ndarray, np.ndarray]:

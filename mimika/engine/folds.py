@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mimika.engine._checks import check_whole, index_array
+from mimika.engine._checks import check_whole, freeze_arrays, index_array
 from mimika.engine.deform import iter_deform
 from mimika.engine.rig import Rig
 from mimika.errors import RecordError
@@ -44,6 +44,9 @@ class Folds:
     area: np.ndarray
     frames: np.ndarray
     frame_numbers: np.ndarray
+
+    def __post_init__(self) -> None:
+        freeze_arrays(self, "area", "frames", "frame_numbers")
 
     @property
     def worst(self) -> tuple[int, float]:

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mimika.engine._checks import freeze_arrays
 from mimika.engine.rig import Rig
 from mimika.errors import RecordError
 
@@ -32,6 +33,9 @@ class MissingFill:
 
     filled: np.ndarray
     unfilled: np.ndarray
+
+    def __post_init__(self) -> None:
+        freeze_arrays(self, "filled", "unfilled")
 
     @property
     def n_filled(self) -> int:

@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from mimika.engine._checks import case_hint, check_positive, check_whole
+from mimika.engine._checks import case_hint, check_positive, check_whole, freeze_arrays
 from mimika.engine.build import build_rig
 from mimika.engine.fiducials import find_fiducials
 from mimika.engine.placement import Placement, place_markers
@@ -90,6 +90,9 @@ class Retarget:
     jacobians: np.ndarray
     gains: np.ndarray
     report: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        freeze_arrays(self, "head_transforms", "jacobians", "gains")
 
     def world_positions(self) -> np.ndarray:
         """(F, m, 3) retargeted markers with the head motion applied (target capture space)."""

@@ -42,6 +42,13 @@ def _frozen(a: np.ndarray) -> np.ndarray:
     return a
 
 
+def _frozen_csr(mat: sp.csr_matrix) -> sp.csr_matrix:
+    """``mat`` with read-only arrays: a cached matrix that deform reads cannot be edited in place."""
+    for a in (mat.data, mat.indices, mat.indptr):
+        a.setflags(write=False)
+    return mat
+
+
 def _mesh_difference(rig: "Rig", vertices, faces) -> str:
     """What differs between the rig's mesh and another, in words (for the mismatch error)."""
     v = np.asarray(vertices, dtype=np.float64)
@@ -212,15 +219,18 @@ class Rig:
 
     @cached_property
     def weight_matrix(self) -> sp.csr_matrix:
-        """(n, m) float64 CSR matrix of Eq. 8 weights; zero weights are not stored."""
-        return self.weight_matrix_as(np.float64)
+        """(n, m) float64 CSR matrix of Eq. 8 weights; zero weights are not stored. Read-only
+        (its ``data``, ``indices`` and ``indptr``): :func:`~mimika.engine.deform` uses this one
+        matrix; :meth:`weight_matrix_as` gives a copy to edit."""
+        return _frozen_csr(self.weight_matrix_as(np.float64))
 
     @cached_property
     def weight_matrix32(self) -> sp.csr_matrix:
-        """(n, m) float32 CSR matrix of Eq. 8 weights."""
-        return self.weight_matrix_as(np.float32)
+        """(n, m) float32 CSR matrix of Eq. 8 weights, read-only as :attr:`weight_matrix`."""
+        return _frozen_csr(self.weight_matrix_as(np.float32))
 
     def weight_matrix_as(self, dtype) -> sp.csr_matrix:
+        """A new (n, m) CSR matrix of Eq. 8 weights of ``dtype``, the caller's own."""
         n, k = self.influences.shape
         rows = np.repeat(np.arange(n, dtype=np.int32), k)  # (n*6,)
         vals = self.weights.reshape(-1).astype(dtype)

@@ -17,7 +17,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components, dijkstra
 from scipy.spatial import Delaunay, QhullError
 
-from mimika.engine._checks import check_positive, index_array
+from mimika.engine._checks import check_positive, freeze_arrays, index_array
 from mimika.engine.meshgraph import closest_surface_distance, edge_graph, nearest_vertices
 from mimika.engine.records import MarkerLayout
 from mimika.engine.surface import vertex_normals
@@ -59,6 +59,9 @@ class TriangulationReport:
     triangles: np.ndarray
     dropped: tuple[tuple[tuple[str, str, str], str], ...]
     unused: tuple[str, ...]
+
+    def __post_init__(self) -> None:
+        freeze_arrays(self, "triangles")
 
     def counts(self) -> dict[str, int]:
         """Number of dropped triangles per reason."""

@@ -37,7 +37,7 @@ import numpy as np
 from pxr import Gf, Kind, Sdf, Tf, Usd, UsdGeom, UsdShade, UsdSkel, UsdUtils, UsdValidation, Vt
 
 from mimika._atomic import atomic_path, check_not_input, check_output_path
-from mimika.engine._checks import is_number, is_whole, real_array, short_repr
+from mimika.engine._checks import freeze_arrays, is_number, is_whole, real_array, short_repr
 from mimika.engine.deform import apply_transforms, iter_deform
 from mimika.engine.rig import N_INFLUENCES, Rig
 from mimika.engine.weights import NEG_TOL
@@ -564,6 +564,9 @@ class UsdSkelContents:
     default_prim: str
     blend_shapes: tuple[str, ...] = ()
     shape_names: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        freeze_arrays(self, "joint_indices", "joint_weights", "time_codes", "translations", "rotations", "scales", "rest_points")
 
 
 def _usd_said(exc: Exception) -> str:

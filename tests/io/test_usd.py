@@ -591,3 +591,18 @@ def test_whole_number_arguments_of_write_skel_are_checked(tmp_path, rig, jaw):
         with pytest.raises(ExportError, match=match):
             write_skel(tmp_path / "x.usda", rig, jaw, **kw)
         assert not (tmp_path / "x.usda").exists()
+
+
+def test_read_skel_contents_are_read_only(tmp_path, hand_rig, jaw):
+    """UsdSkelContents is a frozen record; its arrays were writeable, so a check that edited
+    them in place (``c.translations -= c.translations[0]``) changed the record it was given."""
+    rep = write_skel(tmp_path / "ro.usda", hand_rig, jaw.positions[:3], rate=60, labels=jaw.labels,
+                     head_transforms=jaw.head_transforms[:3])
+    c = read_skel(rep.path)
+    for f in ("joint_indices", "joint_weights", "time_codes", "translations", "rotations", "scales", "rest_points"):
+        a = getattr(c, f)
+        assert a.size and not a.flags.writeable, f
+    before = c.translations.copy()
+    with pytest.raises(ValueError, match="read-only"):
+        c.translations[...] -= c.translations[0]
+    assert_array_equal(c.translations, before)
