@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import ast
+import importlib
+import inspect
 from pathlib import Path
 
 import pytest
@@ -69,3 +71,22 @@ def test_lazy_imports_stay_out_of_start_up():
     code = "import sys, mimika.cli; print(sorted(m for m in ('matplotlib', 'scipy.signal') if m in sys.modules))"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]"
+
+
+@pytest.mark.parametrize("package", ["mimika.engine", "mimika.io", "mimika.render", "mimika.job"])
+def test_each_name_a_package_exports_is_in_its_modules_all(package):
+    """A package's public names exist, and each is also in the ``__all__`` of the module that
+    defines it (``from mimika.engine.records import *`` lacked ExampleShapes, which
+    ``mimika.engine`` exports from there)."""
+    pkg = importlib.import_module(package)
+    missing = [n for n in pkg.__all__ if not hasattr(pkg, n)]
+    assert missing == []
+    offenders = []
+    for name in pkg.__all__:
+        value = getattr(pkg, name)
+        home = getattr(value, "__module__", None)
+        if inspect.ismodule(value) or not isinstance(home, str) or not home.startswith("mimika.") or home == package:
+            continue
+        if name not in getattr(importlib.import_module(home), "__all__", (name,)):
+            offenders.append(f"{package}.{name} is not in {home}.__all__")
+    assert offenders == []

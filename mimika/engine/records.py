@@ -15,7 +15,7 @@ import numpy as np
 from mimika.engine._checks import case_hint, frozen_array, is_whole, unique_labels
 from mimika.errors import LayoutError, RecordError
 
-__all__ = ["Take", "MarkerLayout", "Fiducials", "FIDUCIAL_NAMES", "DEFAULT_SEPARATIONS"]
+__all__ = ["Take", "MarkerLayout", "Fiducials", "ExampleShapes", "FIDUCIAL_NAMES", "DEFAULT_SEPARATIONS"]
 
 #: The fiducial names the engine knows (METHOD.md §3). L and R are the subject's left and
 #: right; the subject's left is +X.
