@@ -157,6 +157,24 @@ class Take:
         """A new take with some fields changed (the record itself is immutable)."""
         return dataclasses.replace(self, **changes)
 
+    def clip(self, first: int | None = None, last: int | None = None) -> "Take":
+        """The frames ``first..last`` (file frame numbers, both included, as ``--frames A:B``; None:
+        the take's own end), residuals with them, numbered as they were (``first_frame`` =
+        ``first``). A range that leaves the take, runs backwards or is not whole numbers is a
+        :class:`RecordError`."""
+        lo, hi = self.first_frame, self.first_frame + self.n_frames - 1
+        a = lo if first is None else first
+        b = hi if last is None else last
+        for name, v in (("first", a), ("last", b)):
+            if not is_whole(v):
+                raise RecordError(f"clip's {name} frame must be a whole number, got {v!r}")
+        a, b = int(a), int(b)
+        if not lo <= a <= b <= hi:
+            raise RecordError(f"clip must name frames of the take ({lo}..{hi}), first <= last, got {a}..{b}")
+        rows = slice(a - lo, b - lo + 1)
+        return dataclasses.replace(self, positions=self.positions[rows], first_frame=a,
+                                   residuals=None if self.residuals is None else self.residuals[rows])
+
 
 @dataclass(frozen=True, slots=True)
 class MarkerLayout:

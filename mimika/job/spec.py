@@ -52,6 +52,8 @@ __all__ = [
     "load_job",
     "parse_job",
     "job_units",
+    "job_input_files",
+    "check_job_inputs",
     "contained_path",
     "canonical_hash",
     "DEFAULT_PATHS",

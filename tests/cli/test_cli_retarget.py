@@ -449,7 +449,7 @@ def test_retarget_takes_mimika_rigs_build_options(samples, tmp_path, capsys):
 
 
 def _first(take, n):
-    return take.replace(positions=take.positions[:n], residuals=None if take.residuals is None else take.residuals[:n])
+    return take.clip(last=take.first_frame + n - 1)
 
 
 def test_a_neutral_take_gives_every_take_one_rig_and_one_head_space(samples):

@@ -98,3 +98,19 @@ def test_a_missing_sample_has_no_residual():
     pos[1, 1] = np.nan
     t2 = t.replace(positions=pos)
     np.testing.assert_array_equal(np.isnan(t2.residuals), [[False, False], [False, True]])
+
+
+def test_clip_keeps_the_frames_named_with_their_numbers_and_residuals():
+    t = _take(F=20, first_frame=10, residuals=np.arange(60, dtype=float).reshape(20, 3))
+    c = t.clip(12, 15)
+    assert c.first_frame == 12 and c.n_frames == 4 and c.labels == t.labels and c.rate == t.rate
+    np.testing.assert_array_equal(c.positions, t.positions[2:6])
+    np.testing.assert_array_equal(c.residuals, t.residuals[2:6])
+    np.testing.assert_array_equal(c.frames, np.arange(12, 16))
+    assert t.clip(last=10).n_frames == 1 and t.clip(25).frames[-1] == 29 and t.clip().n_frames == 20
+    assert _take(F=5).clip(2, 3).residuals is None
+    for a, b, needle in ((9, 12, "clip must name frames of the take (10..29), first <= last, got 9..12"),
+                         (15, 12, "got 15..12"), (10, 30, "got 10..30"), (10.5, 12, "first frame must be a whole number")):
+        with pytest.raises(RecordError) as exc:
+            t.clip(a, b)
+        assert needle in str(exc.value)
