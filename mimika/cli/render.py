@@ -85,7 +85,9 @@ def register(sub) -> None:
                         "(default: all)")
     p.add_argument("--size", type=parse_size, default=(1280, 720), help="WIDTHxHEIGHT (default 1280x720)")
     p.add_argument("--exr", action="store_true", help="also write OpenEXR (linear RGBA, Z, N.X/N.Y/N.Z) beside each PNG")
-    p.add_argument("--camera", help="px,py,pz:tx,ty,tz:fov in mm and degrees (default: front, framed on the face)")
+    p.add_argument("--camera", metavar="POS:TARGET[:FOV]",
+                   help="px,py,pz:tx,ty,tz[:fov]: position and target in mm, vertical field of view in degrees "
+                        "(default 30), +Y up; e.g. 0,40,600:0,40,0:25 (default camera: front, framed on the face)")
     p.add_argument("--overlay", type=_overlays, default=(), help="comma list of markers,triangles")
     p.add_argument("--weight-map", action="store_true", help="colour by each vertex's dominant marker")
     p.add_argument("--mesh", help="the rigged mesh, for its UVs and texture (default: clay)")
