@@ -19,7 +19,7 @@ from pathlib import Path
 from mimika._atomic import check_not_input
 from mimika._junit import Case, write_junit
 from mimika.cli.common import Progress
-from mimika.errors import OutputError
+from mimika.errors import JobError, OutputError
 from mimika.job.report import write_report
 from mimika.job.runner import default_jobs, run_job, select_units
 from mimika.job.spec import job_input_files, job_units, load_job
@@ -60,6 +60,8 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
+    if args.list and (args.junit or args.force):  # --list runs nothing: these would be ignored
+        raise JobError(f"--list prints the units and runs none; drop {'--junit' if args.junit else '--force'}")
     job = load_job(args.job, output=args.output)  # JobError/OutputError -> exit 2, nothing written
     units = job_units(job) if args.only is None else select_units(job, args.only)
     n_units = len(units)

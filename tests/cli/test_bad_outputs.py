@@ -190,6 +190,9 @@ def test_options_that_would_be_ignored_are_refused(capsys, tmp_path, samples, re
         (["diff", png, png, "--tolerance", "0.01"], "--tolerance is the point distance of --geometry"),
         (["diff", cache, cache, "--geometry", "--threshold", "0.01", "--ext", "png"], "--threshold, --ext compare images; --geometry"),
         (["diff", take, take, "--threshold", "0.01"], "--threshold compares images; two marker takes compare with --tolerance"),
+        (["run", str(samples / "demo.toml"), "--list", "--junit", str(tmp_path / "j.xml")], "--list prints the units and runs none; drop --junit"),
+        (["run", str(samples / "demo.toml"), "--list", "--force"], "drop --force"),
+        (["render", take, "--rig", rig, "--frames", "1", "-o", str(tmp_path / "f.#.png"), "--burn-in-text", "{take}"], "add --burn-in"),
     ]
     for argv, fix in cases:
         try:
