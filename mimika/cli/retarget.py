@@ -4,7 +4,9 @@ Writes into the output folder: the retargeted take on the target face in the tar
 (``<take>.c3d`` and ``<take>.csv``, head motion included), the target rig (``rig.npz``), the
 head transforms (``head_transforms.npy``, (F, 4, 4) target head space -> target space), the
 target fiducials used (``fiducials.json``) and a summary (``retarget.json``). Every file is
-written atomically; an existing output folder is reused, its files replaced, unless its
+written to a temporary first, and all are renamed into place once every one is written (the
+summary last), so a run that fails or is stopped while writing leaves the folder as it was; an
+existing output folder is reused, its files replaced, unless its
 ``retarget.json`` says it holds another take's retarget (its ``<take>.c3d`` would stay beside
 this run's rig and head transforms, which do not fit it): that is refused.
 """
@@ -12,6 +14,7 @@ this run's rig and head transforms, which do not fit it): that is refused.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import json
 import sys
@@ -19,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mimika._atomic import atomic_open, atomic_path, check_not_input
+from mimika._atomic import atomic_path, check_not_input
 from mimika.cli.common import (
     LOW_CONFIDENCE,
     add_rig_build_options,
@@ -190,27 +193,31 @@ def run(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     world = res.take.replace(positions=res.world_positions(), source=str(args.take))
     extras = read_c3d_extras(args.take) if Path(args.take).suffix.lower() == ".c3d" and stale is None else None
-    if stale is None:
-        write_take(world, paths["c3d"], extras=extras)
-    else:  # an earlier run's take must not sit beside this run's outputs
+    if stale is not None:  # an earlier run's take must not sit beside this run's outputs
         removed = stale.is_file()
         stale.unlink(missing_ok=True)
         print(f"note: not writing {stale}: {no_c3d}" + ("; removed the one an earlier run wrote" if removed else "")
               + f"; {paths['csv']} holds the retargeted markers", file=sys.stderr)
-    write_take(world, paths["csv"])
-    res.rig.save(paths["rig"])
-    with atomic_path(paths["head_transforms"]) as tmp:
-        with open(tmp, "wb") as fh:
-            np.save(fh, res.head_transforms, allow_pickle=False)
-    write_fiducials(paths["fiducials"], res.target_fiducials, source=str(args.target))
     summary = dict(res.report, inputs={"take": str(args.take), "layout": str(args.layout), "target": str(args.target),
                                        "neutral_take": args.neutral_take},
                    gaps={"filled": 0 if gaps is None else len(gaps.filled),
                          "filled_samples": 0 if gaps is None else gaps.n_filled_samples,
                          "neutral_frame_filled": neutral_filled},
                    outputs={k: str(v) for k, v in paths.items()})
-    with atomic_open(paths["summary"], "w", encoding="utf-8") as fh:
-        json.dump(summary, fh, indent=2, sort_keys=True)
+    # Every output is written to a temporary beside it first, and the temporaries are renamed
+    # onto the outputs only once all are written, the summary last: a run stopped while writing
+    # leaves the folder as it was, not this run's rig beside an earlier run's take.
+    with contextlib.ExitStack() as stack:
+        tmp = {k: stack.enter_context(atomic_path(paths[k])) for k in ("summary", *[k for k in paths if k != "summary"])}
+        if stale is None:
+            write_take(world, tmp["c3d"], extras=extras)
+        write_take(world, tmp["csv"])
+        res.rig.save(tmp["rig"])
+        with open(tmp["head_transforms"], "wb") as fh:
+            np.save(fh, res.head_transforms, allow_pickle=False)
+        write_fiducials(tmp["fiducials"], res.target_fiducials, source=str(args.target))
+        with open(tmp["summary"], "w", encoding="utf-8") as fh:
+            json.dump(summary, fh, indent=2, sort_keys=True)
     if not args.quiet:
         if gaps is not None:
             print(*gaps.lines(), sep="\n")

@@ -4,6 +4,10 @@ from __future__ import annotations
 
 import json
 import re
+import resource
+import signal
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -518,3 +522,30 @@ def test_cli_neutral_take_shares_the_rig_between_takes(tmp_path, samples, capsys
     assert summary["neutral_frame"] == 11 and summary["inputs"]["neutral_take"] == str(a / "Nose.c3d")
     assert main(["retarget", str(tmp_path / "Jaw.c3d"), *common[:-3], "--neutral-frame", "5000", "-o", str(tmp_path / "x")]) == 2
     assert "--neutral-frame must be a frame of the neutral take (1..962), got 5000" in capsys.readouterr().err
+
+
+def test_a_retarget_that_fails_while_writing_leaves_the_folder_as_it_was(tmp_path, samples):
+    """The outputs are renamed into place only once every one is written. A rerun with another
+    gain whose rig.npz cannot be written (a real EFBIG: the process may write no file over 100 kB,
+    RLIMIT_FSIZE; the rig is 300 kB, the take files under 50 kB) exits 2 and leaves the earlier
+    run's files, byte for byte: its take files are not replaced by this run's beside the old rig."""
+    a = samples / "animface"
+    take = write_take(_first(read_take(a / "Nose.c3d"), 40), tmp_path / "Nose.c3d")
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "mimika", "retarget", str(take), "--layout", str(a / "animface41.layout.toml"),
+           "--target", str(samples / "lee-perry-smith-head" / "LeePerrySmith.glb"),
+           "--target-fiducials", str(samples / "lee-perry-smith-head" / "landmarks.json"), "-o", str(out), "--quiet"]
+    assert subprocess.run(cmd, capture_output=True, timeout=300).returncode == 0
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    assert (out / "rig.npz").stat().st_size > 100_000 > (out / "Nose.csv").stat().st_size
+
+    def limited():  # in the child: no file over 100 kB, and EFBIG instead of SIGXFSZ
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+        resource.setrlimit(resource.RLIMIT_FSIZE, (100_000, 100_000))
+
+    proc = subprocess.run(cmd + ["--gain", "mouth=1.3"], capture_output=True, text=True, timeout=300, preexec_fn=limited)
+    assert proc.returncode == 2 and proc.stderr.startswith("mimika retarget: error: File too large"), proc.stderr
+    assert proc.stderr.count("\n") == 1
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before  # nothing replaced, no temporary left
+    proc = subprocess.run(cmd + ["--gain", "mouth=1.3"], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0 and (out / "Nose.csv").read_bytes() != before["Nose.csv"]
