@@ -213,7 +213,7 @@ def run(args) -> int:
     note_head_transforms_beside(args, take)
     if args.preview:
         try:
-            write_mp4(pattern.pattern, args.preview, rate=take.rate, start=frames[0])
+            write_mp4(pattern.pattern, args.preview, rate=take.rate, start=frames[0], n_frames=len(frames))
         except ExportError as exc:
             raise RenderError(f"the {len(frames)} frames are written, the --preview is not: {exc}") from None
         if not args.quiet:

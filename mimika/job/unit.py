@@ -536,7 +536,8 @@ def run_unit(unit: Unit, *, force: bool = False, progress: Callable[[str, int], 
         if renderer is not None:
             renderer.release()
     if todo_movie:
-        write_mp4((root / unit.path("frames")).as_posix(), root / movie, rate=res.take.rate, start=frames[0], step=1)
+        write_mp4((root / unit.path("frames")).as_posix(), root / movie, rate=res.take.rate, start=frames[0], step=1,
+                  n_frames=len(frames))
         done(movie, "movie", keys["movie"])
 
     # ---- report plots

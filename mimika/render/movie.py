@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import numbers
 import os
 import re
 import shutil
@@ -41,11 +42,15 @@ def ffmpeg_path() -> str | None:
     return exe if exe and os.path.isfile(exe) and os.access(exe, os.X_OK) else None
 
 
-def write_mp4(pattern: str, out: str | os.PathLike, *, rate: float, start: int, step: int = 1) -> Path:
+def write_mp4(pattern: str, out: str | os.PathLike, *, rate: float, start: int, step: int = 1,
+              n_frames: int | None = None) -> Path:
     """Encode frames ``pattern`` (``frame.####.png``) from ``start`` into an H.264 MP4.
 
     The frames must be consecutive numbers (``step`` 1) for ffmpeg's image-sequence reader;
-    another step is refused. The movie is H.264 (yuv420p, :data:`CRF`) at ``rate``; an odd width or height is padded by
+    another step is refused. ``n_frames`` frames are encoded (None: up to the first number
+    missing on disk, so a later frame left from another run would be taken in too). The pattern
+    is taken literally apart from its run of ``#`` (a ``%`` or glob character in a folder name
+    is a character). The movie is H.264 (yuv420p, :data:`CRF`) at ``rate``; an odd width or height is padded by
     one black row or column (H.264 in yuv420p needs even ones). Raises :class:`ExportError`
     when ffmpeg is missing or fails.
     """
@@ -57,10 +62,14 @@ def write_mp4(pattern: str, out: str | os.PathLike, *, rate: float, start: int, 
         raise ExportError(f"an MP4 needs a numbered frame pattern like out.####.png, got {pattern!r}")
     if step != 1:
         raise ExportError(f"an MP4 preview needs consecutive frames (step 1), got step {step}")
-    ff = pattern[: m.start()] + f"%0{len(m.group(0))}d" + pattern[m.end():]
+    if n_frames is not None and (isinstance(n_frames, bool) or not isinstance(n_frames, numbers.Integral) or n_frames < 1):
+        raise ExportError(f"an MP4 needs n_frames >= 1 (a whole number), got {n_frames!r}")
+    # ffmpeg's image-sequence pattern: a literal % is %%; -pattern_type sequence, not glob
+    ff = (pattern[: m.start()].replace("%", "%%") + f"%0{len(m.group(0))}d" + pattern[m.end():].replace("%", "%%"))
     out = Path(out)
     with atomic_path(out) as tmp:
-        cmd = [exe, "-y", "-loglevel", "error", "-framerate", f"{rate:g}", "-start_number", str(start), "-i", ff,
+        cmd = [exe, "-y", "-loglevel", "error", "-framerate", f"{rate:g}", "-start_number", str(start),
+               "-pattern_type", "sequence", "-i", ff, *(() if n_frames is None else ("-frames:v", str(int(n_frames)))),
                "-vf", "pad=ceil(iw/2)*2:ceil(ih/2)*2", "-pix_fmt", "yuv420p", "-c:v", "libx264", "-crf", str(CRF), str(tmp)]
         res = subprocess.run(cmd, capture_output=True, text=True, check=False)
         if res.returncode != 0:

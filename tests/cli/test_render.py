@@ -259,6 +259,21 @@ def test_preview_is_an_h264_movie_of_the_frames(tmp_path, rig_file, head_take, r
     assert not [p for p in (tmp_path / "out").iterdir() if p.name.startswith(".")]  # no temporary left
 
 
+def test_preview_holds_the_frames_asked_for_in_a_folder_with_percent_and_spaces(tmp_path, rig_file, head_take, read_mp4):
+    """--frames 1:3 --preview over a folder holding frames 4 and 5 of an earlier render: the movie
+    is the 3 frames asked for, not every frame on disk after the first (ffmpeg reads a sequence
+    until a number is missing). A folder named '100% take [v2]' is a name, not an ffmpeg pattern."""
+    out = tmp_path / "100% take [v2]"
+    base = ["render", str(head_take), "--rig", str(rig_file), "-o", str(out / "f.####.png"), "--size", "16x16",
+            "--samples", "0", "--quiet"]
+    assert main(base + ["--frames", "1:5"]) == 0
+    assert main(base + ["--frames", "1:3", "--preview", str(out / "jaw.mp4")]) == 0
+    got = read_mp4(out / "jaw.mp4")
+    assert got.shape[0] == 3, got.shape
+    assert main(base + ["--frames", "2:3", "--preview", str(out / "jaw23.mp4")]) == 0
+    assert read_mp4(out / "jaw23.mp4").shape[0] == 2
+
+
 @pytest.mark.parametrize(("args", "needle"), [
     (["--preview", "jaw.mov"], "--preview is an MP4 movie (.mp4), got"),
     (["--preview", "jaw.mp4", "--frames", "1:21x10"], "--preview needs consecutive frames (one range, step 1), got --frames 1:21x10"),
