@@ -2,7 +2,8 @@
 reporters, Azure Pipelines, TeamCity): ``mimika diff --junit`` writes a test case per frame,
 ``mimika run --junit`` one per unit.
 
-One ``<testsuites>`` holding one ``<testsuite>`` with ``tests``, ``failures``, ``errors``,
+One ``<testsuites>`` (``tests``, ``failures``, ``errors``, ``time``: the attributes Jenkins'
+junit-10.xsd allows there) holding one ``<testsuite>`` with ``tests``, ``failures``, ``errors``,
 ``skipped`` and ``time``, its ``<properties>`` (the tolerances the verdict used), then one
 ``<testcase name=... classname=...>`` per case; a failing case holds ``<failure message=...
 type=...>`` with the case's details as its text, a case that could not run ``<error ...>``. The
@@ -58,8 +59,9 @@ def write_junit(path: str | os.PathLike, suite: str, cases: Iterable[Case], *,
     cases = list(cases)
     n_fail = sum(c.failure is not None and c.error is None for c in cases)
     n_err = sum(c.error is not None for c in cases)
+    # <testsuites> has no skipped (Jenkins' junit-10.xsd: name, time, tests, failures, disabled, errors)
     root = ET.Element("testsuites", name=_text(suite), tests=str(len(cases)), failures=str(n_fail),
-                      errors=str(n_err), skipped="0", time=f"{time:.3f}")
+                      errors=str(n_err), time=f"{time:.3f}")
     ts = ET.SubElement(root, "testsuite", name=_text(suite), tests=str(len(cases)), failures=str(n_fail),
                        errors=str(n_err), skipped="0", time=f"{time:.3f}",
                        timestamp=datetime.now(timezone.utc).replace(microsecond=0).isoformat())

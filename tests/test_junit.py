@@ -36,6 +36,9 @@ def test_the_layout_is_pytests_and_the_counts_are_right(tmp_path):
         mine, theirs = root.find(f".//{tag}"), ref.find(f".//{tag}")
         assert set(theirs.attrib) - {"hostname"} <= set(mine.attrib), tag
     assert {e.tag for e in root.iter()} <= JUNIT_TAGS
+    # and no attribute the schema lacks where it has the element: junit-10.xsd's <testsuites> has
+    # no skipped (a validating reader, Jenkins' xunit plugin, rejects the file)
+    assert set(root.attrib) <= {"name", "time", "tests", "failures", "disabled", "errors"}, root.attrib
     suite = root.find("testsuite")
     assert (suite.get("tests"), suite.get("failures"), suite.get("errors"), suite.get("skipped")) == ("3", "1", "1", "0")
     assert suite.get("time") == "1.500" and root.get("failures") == "1"
