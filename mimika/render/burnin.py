@@ -3,7 +3,8 @@
 The text is a template with the fields ``{take}`` (the take's name), ``{frame}`` (its file frame
 number), ``{time}`` (seconds from the take's first frame) and ``{rate}`` (Hz), each with an
 optional format spec (``{frame:05d}``, ``{time:.2f}``); :data:`DEFAULT_TEMPLATE` by default.
-It is drawn with Pillow's default font (FreeType's where Pillow has it), white on a box of 60 %
+It is drawn with Pillow's default font (FreeType's where Pillow has it; printable ASCII glyphs
+only, any other character is drawn as an empty box), white on a box of 60 %
 black at the bottom left, its height 1/28 of the frame's (at least 8 px), and the box opaque in
 alpha, so that it shows on a transparent background. Only PNG frames get it: EXRs are data
 (depth, normals) and stay clean. The same template, frame and Pillow give the same pixels.

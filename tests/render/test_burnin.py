@@ -56,7 +56,7 @@ def test_only_the_box_at_the_bottom_left_changes_and_it_is_opaque_on_a_transpare
 
 
 @given(h=st.integers(1, 120), w=st.integers(1, 160), channels=st.sampled_from([3, 4]),
-       text=st.text(st.characters(min_codepoint=32, max_codepoint=126), max_size=40))
+       text=st.text(st.characters(blacklist_categories=("Cs",)), max_size=40))  # any text a take name may hold
 def test_any_frame_size_keeps_its_shape_and_changes_only_its_bottom_left(h, w, channels, text):
     frame = np.full((h, w, channels), 200, np.uint8)
     out = BurnIn().draw(frame, text)
@@ -70,3 +70,15 @@ def test_any_frame_size_keeps_its_shape_and_changes_only_its_bottom_left(h, w, c
 def test_a_frame_that_is_not_uint8_rgb_or_rgba_is_refused():
     with pytest.raises(RenderError, match=r"an \(H, W, 3\|4\) uint8 frame, got \(4, 4\) float64"):
         BurnIn().draw(np.zeros((4, 4)), "x")
+
+
+@pytest.mark.parametrize("take", ["Jaw_é", "顔_テイク", "Ünïcødé 😀"])
+def test_a_take_name_outside_ascii_draws_boxes_in_the_strip_and_does_not_fail(take):
+    """Pillow's default font has ASCII glyphs only (docs/render.md): the other characters are
+    drawn as boxes, in the same bottom-left strip, the same pixels each time."""
+    frame = np.full((120, 160, 3), 128, np.uint8)
+    b = BurnIn()
+    out = b.draw(frame, b.text(take, 1, 0.0, 60.0))
+    where = _changed(out, frame)
+    assert where.size and where[:, 0].min() > 120 - 20 and where[:, 1].min() < 10
+    np.testing.assert_array_equal(out, b.draw(frame, b.text(take, 1, 0.0, 60.0)))
