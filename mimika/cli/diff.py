@@ -166,7 +166,7 @@ def _data_cases(data: dict, unit: str, what: str, tolerance: float) -> list[tupl
         line = f"frame {f['frame']}: largest distance {f['max_distance']:.3g}{unit}{at}, tolerance {tolerance:g}{unit}"
         if f["nan_mismatch"]:
             line += f"; {f['nan_mismatch']} missing in one only"
-        bad = f["max_distance"] > tolerance or bool(f["nan_mismatch"])
+        bad = not f["max_distance"] <= tolerance or bool(f["nan_mismatch"])  # NaN (inf - inf) fails, as the verdict does
         cases.append((f["frame"], line if bad else None, line))
     return cases
 

@@ -329,6 +329,14 @@ def test_junit_has_a_case_per_frame_and_fails_the_frames_that_fail(seqs, tmp_pat
     assert main(["diff", "--geometry", str(tmp_path / "a.npy"), str(tmp_path / "b.npy"), "--junit", str(xml), "--quiet"]) == 1
     assert _junit_cases(xml) == {"frame 0": None, "frame 1": None,
                                  "frame 2": "frame 2: largest distance 0.0173 mm (point 4), tolerance 0.001 mm"}
+    # a point at infinity in both: the distance is NaN, the verdict FAIL (exit 1), so the frame's case fails too
+    a[1, 2] = np.inf
+    np.save(tmp_path / "a.npy", a)
+    np.save(tmp_path / "b.npy", a)
+    with np.errstate(invalid="ignore"):  # inf - inf
+        assert main(["diff", "--geometry", str(tmp_path / "a.npy"), str(tmp_path / "b.npy"), "--junit", str(xml), "--quiet"]) == 1
+    assert _junit_cases(xml) == {"frame 0": None, "frame 1": "frame 1: largest distance nan mm, tolerance 0.001 mm",
+                                 "frame 2": None}
     capsys.readouterr()
     assert main(["diff", str(seqs / "ref"), str(seqs / "one"), "--junit", str(seqs / "ref" / "f.0010.png")]) == 2
     assert "would overwrite the input" in capsys.readouterr().err
