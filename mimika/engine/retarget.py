@@ -295,13 +295,22 @@ def retarget(
         bad = [lab for lab, ok in zip(labels, np.isfinite(neutral).all(1)) if not ok]
         raise RetargetError(f"the neutral frame must have every marker; missing {bad} (fill gaps or pick another frame)"
                             + (" of the neutral take" if neutral_take is not None else ""))
-    span = float(np.ptp(neutral, axis=0).max())
-    if not MIN_TAKE_SPAN_MM <= span <= MAX_TAKE_SPAN_MM:
-        # the warp does not care about scale, so the run would succeed and hide a units mistake
-        warnings.warn(
-            f"the take's markers span {span:.3g} mm in its neutral frame, where a face's markers span "
-            f"{MIN_TAKE_SPAN_MM:g}-{MAX_TAKE_SPAN_MM:g} mm: check its units (read_take(..., units=...), "
-            "a C3D's POINT:UNITS)", MimikaWarning, stacklevel=2)
+    # the warp does not care about scale, so the run would succeed and hide a units mistake; with a
+    # neutral take, the take's own frames are checked too (its neutral frame is the other take's)
+    spans = [("the neutral take" if neutral_take is not None else "the take", "its neutral frame",
+              float(np.ptp(neutral, axis=0).max()))]
+    if neutral_take is not None:
+        seen = np.isfinite(take.select(labels)).all(-1)  # (F, m)
+        k = int(seen.sum(axis=1).argmax())  # the frame with the most markers seen
+        if seen[k].sum() >= 2:
+            spans.append(("the take", f"frame {take.first_frame + k}",
+                          float(np.ptp(take.select(labels)[k][seen[k]], axis=0).max())))
+    for who, where, span in spans:
+        if not MIN_TAKE_SPAN_MM <= span <= MAX_TAKE_SPAN_MM:
+            warnings.warn(
+                f"{who}'s markers span {span:.3g} mm in {where}, where a face's markers span "
+                f"{MIN_TAKE_SPAN_MM:g}-{MAX_TAKE_SPAN_MM:g} mm: check its units (read_take(..., units=...), "
+                "a C3D's POINT:UNITS)", MimikaWarning, stacklevel=2)
 
     src_fid = source_fiducials if source_fiducials is not None else source_fiducials_from_take(neutral, labels, layout)
     tgt_fid = target_fiducials if target_fiducials is not None else find_fiducials(target_mesh, template=template)

@@ -319,3 +319,14 @@ def test_a_take_in_the_wrong_units_is_warned_about(ict, layout):
         scaled = take.replace(positions=take.positions * factor)
         with pytest.warns(MimikaWarning, match=rf"the take's markers span {span} in its neutral frame, where a face's markers span 30-600 mm: check its units"):
             retarget(scaled, layout, ict[0], target_fiducials=fid, build=False)
+
+    # with a neutral take, each of the two is checked and named: before, a take in metres beside a
+    # neutral take in mm was not warned about at all, and a neutral take in metres was called the take
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", MimikaWarning)
+        retarget(take, layout, ict[0], target_fiducials=fid, build=False, neutral_take=take)
+    small = take.replace(positions=take.positions * 1e-3)
+    with pytest.warns(MimikaWarning, match=rf"the take's markers span 0\.\d+ mm in frame {take.first_frame}, where a face"):
+        retarget(small, layout, ict[0], target_fiducials=fid, build=False, neutral_take=take)
+    with pytest.warns(MimikaWarning, match=r"the neutral take's markers span 0\.\d+ mm in its neutral frame, where a face"):
+        retarget(take, layout, ict[0], target_fiducials=fid, build=False, neutral_take=small)
