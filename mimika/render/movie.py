@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import functools
 import numbers
 import os
 import re
@@ -15,8 +16,8 @@ from mimika.errors import ExportError
 
 __all__ = ["ffmpeg_path", "write_mp4", "FFMPEG_MISSING"]
 
-FFMPEG_MISSING = ("ffmpeg is not on PATH, nor is imageio-ffmpeg installed: no MP4 preview written "
-                  "(install ffmpeg, or pip install imageio-ffmpeg, to get one)")
+FFMPEG_MISSING = ("no ffmpeg with the libx264 encoder is on PATH, nor is imageio-ffmpeg installed: no MP4 preview "
+                  "written (install ffmpeg with libx264, or pip install imageio-ffmpeg, to get one)")
 
 
 #: x264's constant-rate factor: 18, "visually lossless", for dailies. At the default 23 a 127x96
@@ -25,11 +26,21 @@ FFMPEG_MISSING = ("ffmpeg is not on PATH, nor is imageio-ffmpeg installed: no MP
 CRF = 18
 
 
+@functools.lru_cache(maxsize=8)
+def _encodes_h264(exe: str, mtime: float) -> bool:
+    """Whether the ffmpeg ``exe`` lists the libx264 encoder (``mtime``: a replaced binary is asked again)."""
+    try:
+        res = subprocess.run([exe, "-hide_banner", "-encoders"], capture_output=True, text=True, timeout=30, check=False)
+    except (OSError, subprocess.SubprocessError):
+        return False
+    return res.returncode == 0 and re.search(r"^\s*V\S*\s+libx264\s", res.stdout, re.M) is not None
+
+
 def ffmpeg_path() -> str | None:
-    """The ``ffmpeg`` executable on PATH, else imageio-ffmpeg's (which honours its
-    ``IMAGEIO_FFMPEG_EXE``), or None."""
+    """The ``ffmpeg`` on PATH if it has the libx264 encoder (some distributions' builds do not),
+    else imageio-ffmpeg's (which honours its ``IMAGEIO_FFMPEG_EXE``), or None."""
     exe = shutil.which("ffmpeg")
-    if exe is not None:
+    if exe is not None and _encodes_h264(exe, os.path.getmtime(exe)):
         return exe
     try:
         import imageio_ffmpeg  # optional: a static ffmpeg binary from the package registry

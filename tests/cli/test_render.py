@@ -292,9 +292,11 @@ def test_a_preview_that_cannot_be_made_is_refused_before_any_frame(tmp_path, rig
 
 
 def test_without_ffmpeg_a_preview_is_refused_and_a_failing_one_is_an_error(tmp_path, rig_file, head_take, capsys,
-                                                                           monkeypatch):
+                                                                           monkeypatch, read_mp4):
     """No ffmpeg anywhere (an empty PATH, imageio-ffmpeg pointed at no file): refused before the
-    first frame. An ffmpeg that fails (a script that exits 1): the frames stay, exit 2 says so."""
+    first frame; an ffmpeg on PATH without libx264 (as some distributions build it) counts as
+    none. An ffmpeg that lists libx264 and then fails (a script that exits 1): the frames stay,
+    exit 2 says so."""
     bin_dir = tmp_path / "bin"
     bin_dir.mkdir()
     monkeypatch.setenv("PATH", str(bin_dir))
@@ -303,17 +305,26 @@ def test_without_ffmpeg_a_preview_is_refused_and_a_failing_one_is_an_error(tmp_p
             "--preview", str(tmp_path / "out" / "jaw.mp4")]
     assert main(base + ["-o", str(tmp_path / "out" / "f.####.png")]) == 2
     err = capsys.readouterr().err
-    assert err.startswith("mimika render: error: --preview: ffmpeg is not on PATH, nor is imageio-ffmpeg installed") \
-        and err.count("\n") == 1, err
+    missing = "mimika render: error: --preview: no ffmpeg with the libx264 encoder is on PATH, nor is imageio-ffmpeg installed"
+    assert err.startswith(missing) and err.count("\n") == 1, err
     assert not (tmp_path / "out").exists()
     fake = bin_dir / "ffmpeg"
-    fake.write_text("#!/bin/sh\necho 'Unknown encoder libx264' >&2\nexit 1\n")
+    fake.write_text("#!/bin/sh\necho ' V....D libopenh264  OpenH264 H.264'\n")  # lists encoders, but no libx264
     fake.chmod(0o755)
+    assert main(base + ["-o", str(tmp_path / "out" / "f.####.png")]) == 2
+    assert capsys.readouterr().err.startswith(missing) and not (tmp_path / "out").exists()
+    fake.write_text("#!/bin/sh\nif [ \"$2\" = -encoders ]; then echo ' V....D libx264  libx264 H.264'; exit 0; fi\n"
+                    "echo 'Unknown encoder libx264' >&2\nexit 1\n")
     assert main(base + ["-o", str(tmp_path / "out" / "f.####.png")]) == 2
     err = capsys.readouterr().err
     assert err == ("mimika render: error: the 3 frames are written, the --preview is not: ffmpeg failed with status 1: "
                    "Unknown encoder libx264\n"), err
     assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["f.0001.png", "f.0002.png", "f.0003.png"]
+    # an ffmpeg on PATH without libx264, and imageio-ffmpeg installed: its binary makes the movie
+    fake.write_text("#!/bin/sh\necho ' V....D libopenh264  OpenH264 H.264'\n")
+    monkeypatch.delenv("IMAGEIO_FFMPEG_EXE")
+    assert main(base + ["-o", str(tmp_path / "ok" / "f.####.png")]) == 0
+    assert read_mp4(tmp_path / "out" / "jaw.mp4").shape == (3, 16, 16, 3)
 
 
 def test_burn_in_draws_take_frame_and_time_on_the_png_frames_only(tmp_path, rig_file, head_take, capsys):
