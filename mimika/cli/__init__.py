@@ -15,8 +15,10 @@ import signal
 import sys
 import threading
 import warnings
+from pathlib import Path
 
 from mimika import __version__
+from mimika._junit import Case, write_junit
 from mimika.cli import clean as _clean_cmd
 from mimika.cli import diff as _diff_cmd
 from mimika.cli import fiducials as _fiducials_cmd
@@ -82,6 +84,24 @@ def _warn_line(command: str):
     return show
 
 
+def _junit_error(args, message: str) -> None:
+    """A command asked for ``--junit`` and stopped on bad input: its report is one error case
+    with the message, so that a CI server does not read a report an earlier run left there as
+    this run's. Only a file that is absent or a JUnit report already is written (the error may
+    be that --junit names an input)."""
+    path = getattr(args, "junit", None)
+    if not path:
+        return
+    p = Path(path)
+    try:
+        if p.exists() and (not p.is_file() or b"<testsuites" not in p.read_bytes()[:512]):
+            return
+        write_junit(p, f"mimika {args.command}", [Case(f"mimika {args.command}", f"mimika.{args.command}", error=message)],
+                    failure_type=f"mimika.{args.command}")
+    except (OSError, MimikaError):  # the error already said is the one that counts
+        pass
+
+
 def _stdout_closed() -> bool:
     """Whether the broken pipe is our stdout (its reader went away: the pipe's write end polls as
     an error), not some other pipe, which is reported as an error."""
@@ -136,6 +156,7 @@ def main(argv: list[str] | None = None) -> int:
             return int(args.func(args) or 0)
         except MimikaError as exc:
             sys.stderr.write(f"mimika {args.command}: error: {exc}\n")
+            _junit_error(args, str(exc))
             return 2
         except BrokenPipeError as exc:
             if _stdout_closed():  # `mimika info take.c3d | head -1`: quiet, as a unix tool
@@ -152,6 +173,7 @@ def main(argv: list[str] | None = None) -> int:
             else:
                 msg = f"{exc.strerror or exc}{': ' + str(name) if name else ''}"
             sys.stderr.write(f"mimika {args.command}: error: {msg}\n")
+            _junit_error(args, msg)
             return 2
         except KeyboardInterrupt:
             sys.stderr.write(f"mimika {args.command}: interrupted\n")

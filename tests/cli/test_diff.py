@@ -342,3 +342,21 @@ def test_junit_has_a_case_per_frame_and_fails_the_frames_that_fail(seqs, tmp_pat
     assert "would overwrite the input" in capsys.readouterr().err
     assert main(["diff", str(seqs / "ref"), str(seqs / "one"), "--junit", str(xml), "--report", str(xml)]) == 2
     assert "--junit and --report must be two files" in capsys.readouterr().err
+
+
+def test_a_run_stopped_by_bad_input_leaves_an_error_case_not_the_last_report(seqs, tmp_path, capsys):
+    """A CI server reads the JUnit file after the command: one left by an earlier, passing run
+    must not stand for a run that stopped on bad input. It becomes one error case with the
+    message; a file that is not a JUnit report (an input) is never written over."""
+    xml = tmp_path / "junit.xml"
+    assert main(["diff", str(seqs / "ref"), str(seqs / "same"), "--junit", str(xml)]) == 0
+    (seqs / "same" / "f.0011.png").unlink()
+    assert main(["diff", str(seqs / "ref"), str(seqs / "same"), "--junit", str(xml)]) == 2
+    err = capsys.readouterr().err.strip().removeprefix("mimika diff: error: ")
+    suite = ET.parse(xml).getroot().find("testsuite")
+    assert (suite.get("tests"), suite.get("failures"), suite.get("errors")) == ("1", "0", "1")
+    assert suite.find("testcase/error").get("message") == err and "lacks frames [11]" in err
+    png = seqs / "ref" / "f.0010.png"
+    before = png.read_bytes()
+    assert main(["diff", str(seqs / "ref"), str(seqs / "same"), "--junit", str(png)]) == 2
+    assert png.read_bytes() == before
