@@ -75,7 +75,11 @@ def stabilize_report(
         ref = r[nf]  # (k, 3)
         where = f"the neutral frame (row {nf})"
     else:
-        ref = np.asarray(reference, dtype=np.float64)
+        try:
+            ref = np.asarray(reference, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise RecordError(f"reference must be the {len(rigid)} rigid markers' positions, numbers, got "
+                              f"{type(reference).__name__}") from None
         if ref.shape != (len(rigid), 3):
             raise RecordError(f"reference must be the {len(rigid)} rigid markers' positions, shape ({len(rigid)}, 3), "
                               f"got {ref.shape}")

@@ -58,6 +58,7 @@ class BurnIn:
 
     def text(self, take: str, frame: int, time: float, rate: float) -> str:
         """The template filled in for one frame."""
+        take = " ".join(str(take).splitlines())  # one line, whatever the take's name holds
         return self.template.format(take=take, frame=int(frame), time=float(time), rate=float(rate))
 
     def draw(self, rgba: np.ndarray, text: str) -> np.ndarray:

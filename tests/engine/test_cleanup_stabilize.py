@@ -76,6 +76,7 @@ def test_a_reference_from_another_take_defines_head_space(seed):
     (np.zeros((3, 3)), "reference must be the 4 rigid markers' positions, shape (4, 3), got (3, 3)"),
     (np.array([[0, 0, 0], [1, 0, 0], [np.nan] * 3, [np.nan] * 3], float), "the reference needs >= 3 valid rigid markers, got 2"),
     (np.array([[0, 0, 0], [10, 0, 0], [20, 0, 0], [30, 0.001, 0]], float), "lie nearly on one line in the reference"),
+    ([["a", "b", "c"]] * 4, "reference must be the 4 rigid markers' positions, numbers, got list"),
 ])
 def test_a_reference_that_cannot_define_head_space_is_refused(ref, needle):
     capture = Take(LABELS, moving_head(np.random.default_rng(2))[0], 60.0)

@@ -20,6 +20,7 @@ def test_the_default_text_and_format_specs():
     assert BurnIn().text("Jaw", 442, 441 / 60, 60.0) == "Jaw  frame 442  7.350 s"
     assert BurnIn("{take}_{frame:05d} @{rate:g}Hz {time:.1f}").text("Nose", 7, 0.1, 60.0) == "Nose_00007 @60Hz 0.1"
     assert BurnIn().template == DEFAULT_TEMPLATE
+    assert BurnIn("{take}|").text("Jaw\nv2\r\n", 1, 0.0, 60.0) == "Jaw v2|"  # a name is burnt in on one line
 
 
 @pytest.mark.parametrize(("template", "needle"), [
