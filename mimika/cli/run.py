@@ -61,7 +61,9 @@ def register(sub) -> None:
 
 def run(args) -> int:
     if args.list and (args.junit or args.force):  # --list runs nothing: these would be ignored
-        raise JobError(f"--list prints the units and runs none; drop {'--junit' if args.junit else '--force'}")
+        dropped = "--junit" if args.junit else "--force"
+        args.junit = None  # --list writes nothing, not even the error's JUnit report
+        raise JobError(f"--list prints the units and runs none; drop {dropped}")
     job = load_job(args.job, output=args.output)  # JobError/OutputError -> exit 2, nothing written
     units = job_units(job) if args.only is None else select_units(job, args.only)
     n_units = len(units)
