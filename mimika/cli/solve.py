@@ -23,7 +23,7 @@ from mimika._atomic import check_not_input, check_output_path
 from mimika.cli.common import add_rig_mesh_options, head_motion, note_head_transforms_beside, read_rig_mesh, warn_if_not_in_rig_space
 from mimika.cli.export_usd import load_motion
 from mimika.engine.rig import Rig
-from mimika.engine.solve import ACTIVE_WEIGHT, DEFAULT_SOLVE_RIDGE, DEFAULT_SOLVE_SMOOTH, DEFAULT_SOLVE_SPARSITY, excluded_shapes, exclusive_groups, marker_weight_vector, settings_text, shape_bound_vectors, solve_shapes
+from mimika.engine.solve import ACTIVE_WEIGHT, DEFAULT_SOLVE_RIDGE, DEFAULT_SOLVE_SMOOTH, DEFAULT_SOLVE_SPARSITY, excluded_shapes, exclusive_groups, marker_weight_vector, settings_text, shape_bound_vectors, shape_ridge_vector, solve_shapes
 from mimika.errors import RigError
 from mimika.io.curves import check_curve_names, write_curves
 from mimika.io.layout import read_layout
@@ -32,7 +32,8 @@ from mimika.io.shapes import read_shapes
 from mimika.io.usd import SUFFIXES
 from mimika.io.usd_shapes import write_blendshapes
 
-__all__ = ["register", "run", "parse_bounds", "parse_exclusive", "parse_marker_weight", "parse_shape_bounds"]
+__all__ = ["register", "run", "parse_bounds", "parse_exclusive", "parse_marker_weight", "parse_shape_bounds",
+           "parse_shape_ridge"]
 
 
 def parse_bounds(text: str) -> tuple[float, float]:
@@ -80,6 +81,18 @@ def parse_marker_weight(text: str) -> tuple[str, float]:
     return pat, v
 
 
+def parse_shape_ridge(text: str) -> tuple[str, float]:
+    """``PATTERN=R`` (a shape name or shell pattern, a ridge > 0), for ``--shape-ridge``."""
+    pat, eq, r = text.rpartition("=")
+    try:
+        v = float(r) if eq and pat else float("nan")
+    except ValueError:
+        v = float("nan")
+    if not (np.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(f"expected SHAPE=RIDGE with a ridge > 0 (e.g. 'cheekPuff*=0.05'), got {text!r}")
+    return pat, v
+
+
 def register(sub) -> None:
     p = sub.add_parser(
         "solve",
@@ -121,6 +134,9 @@ def register(sub) -> None:
     p.add_argument("--shape-bounds", action="append", type=parse_shape_bounds, default=[], metavar="SHAPE=LO:HI",
                    help="bounds of some shapes instead, by name or shell pattern ('jawOpen=0:0.8', 'jawLeft=-1:1'; "
                         "later ones win), repeatable")
+    p.add_argument("--shape-ridge", action="append", type=parse_shape_ridge, default=[], metavar="SHAPE=R",
+                   help="the ridge of some shapes instead of --ridge, by name or shell pattern ('cheekPuff*=0.05' damps "
+                        "shapes that flicker on noise; later ones win), repeatable")
     p.add_argument("--exclusive", action="append", type=parse_exclusive, default=[], metavar="A,B[,...]",
                    help="shapes of which at most one is non-zero in a frame ('jawLeft,jawRight'; names or shell "
                         "patterns): where the fit mixes them, all but the largest are held at 0 there, repeatable")
@@ -159,6 +175,7 @@ def run(args) -> int:
     marker_weight_vector(rig.labels, dict(args.marker_weight) or None)
     lo, hi = shape_bound_vectors(shapes.names, args.bounds[0], args.bounds[1], dict(args.shape_bounds) or None)
     exclusive_groups(shapes.names, args.exclusive, lo, hi)
+    shape_ridge_vector(shapes.names, args.ridge, dict(args.shape_ridge) or None)
     take, head_T = head_motion(args, take, read_layout(args.layout) if args.layout else None, RigError)
     no_pose = np.zeros(take.n_frames, bool) if head_T is None else ~np.isfinite(head_T).all(axis=(1, 2))
     if no_pose.any() and args.usd:  # as export-usd: the head joint needs a pose on every frame
@@ -171,7 +188,7 @@ def run(args) -> int:
     curves = solve_shapes(rig, shapes, take, ridge=args.ridge, smooth=args.smooth, sparsity=args.sparsity,
                           lower=args.bounds[0], upper=args.bounds[1], exclude=args.exclude,
                           marker_weights=dict(args.marker_weight) or None, shape_bounds=dict(args.shape_bounds) or None,
-                          exclusive=args.exclusive or None)
+                          exclusive=args.exclusive or None, shape_ridge=dict(args.shape_ridge) or None)
     seconds = time.perf_counter() - t0
     if args.usd:
         write_blendshapes(usd, shapes, rig.faces, curves, head_transforms=head_T, mesh=mesh)
@@ -189,7 +206,8 @@ def _summary(curves, seconds: float, out: Path, usd, no_pose: int = 0) -> None:
     p = curves.parameters
     settings = settings_text(p["ridge"], p["smooth"], p["sparsity"], f"{p['lower']:g}:{p['upper']:g}",
                              excluded=len(p.get("exclude", ())), reweighted=len(p.get("marker_weights", {})),
-                             own_bounds=len(p.get("shape_bounds", {})), exclusive=len(p.get("exclusive", ())))
+                             own_bounds=len(p.get("shape_bounds", {})), exclusive=len(p.get("exclusive", ())),
+                             own_ridge=len(p.get("shape_ridge", {})))
     print(f"solved {n} of {curves.n_frames} frames onto {len(curves.names)} shapes in {seconds:.2f} s ({settings})")
     if p.get("exclusive"):
         held, rounds = curves.solver["exclusive_held"], curves.solver["exclusive_rounds"]

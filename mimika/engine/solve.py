@@ -8,8 +8,8 @@ implies at the rig's rest markers (:func:`mimika.engine.train.marker_displacemen
 the markers' displacement from rest in frame ``f``, the weights ``w_f`` (one per shape) solve
 
     minimise   1/2 sum_f |sum_s w_f,s d_s - b_f|^2                  (visible markers only)
-             + sigma^2 ( ridge/2 sum_f |w_f|^2 + smooth/2 sum_f |w_f+1 - w_f|^2 + sparsity sum_f sum_s w_f,s )
-    subject to lower_s <= w_f,s <= upper_s   (one range for every shape, or a shape's own),
+             + sigma^2 ( sum_s ridge_s/2 sum_f w_f,s^2 + smooth/2 sum_f |w_f+1 - w_f|^2 + sparsity sum_f sum_s w_f,s )
+    subject to lower_s <= w_f,s <= upper_s   (one range and ridge for every shape, or a shape's own),
 
 with ``sigma^2`` the mean of ``|d_s|^2`` over the shapes that move a marker (the squared marker
 displacement of a shape at weight 1, mm^2; shapes the markers cannot see, such as a tongue or
@@ -56,7 +56,7 @@ from mimika.errors import MimikaWarning, RigError
 __all__ = [
     "DEFAULT_SOLVE_RIDGE", "DEFAULT_SOLVE_SMOOTH", "DEFAULT_SOLVE_SPARSITY", "ShapeCurves",
     "check_solve_options", "excluded_shapes", "exclusive_groups", "marker_basis", "marker_weight_vector",
-    "settings_text", "shape_bound_vectors", "shape_points", "solve_shapes",
+    "settings_text", "shape_bound_vectors", "shape_points", "shape_ridge_vector", "solve_shapes",
 ]
 
 #: Dimensionless ridge toward 0 (module docstring): small, so an expression the markers show is
@@ -155,14 +155,16 @@ class ShapeCurves:
 
 
 def settings_text(ridge: float, smooth: float, sparsity: float, bounds: str, *, excluded: int = 0,
-                  reweighted: int = 0, own_bounds: int = 0, exclusive: int = 0, held: int | None = None) -> str:
+                  reweighted: int = 0, own_bounds: int = 0, exclusive: int = 0, held: int | None = None,
+                  own_ridge: int = 0) -> str:
     """A solve's options in one line, as ``mimika solve`` and a job's report print them:
     ``ridge 0.001, smooth 1, sparsity 0, bounds 0:1[, N excluded at 0][, N markers reweighted]
-    [, N with own bounds][, N exclusive groups[ holding K weights at 0]]``."""
+    [, N with own bounds][, N with own ridge][, N exclusive groups[ holding K weights at 0]]``."""
     return (f"ridge {ridge:g}, smooth {smooth:g}, sparsity {sparsity:g}, bounds {bounds}"
             + (f", {excluded} excluded at 0" if excluded else "")
             + (f", {reweighted} markers reweighted" if reweighted else "")
             + (f", {own_bounds} with own bounds" if own_bounds else "")
+            + (f", {own_ridge} with own ridge" if own_ridge else "")
             + (f", {exclusive} exclusive groups" if exclusive else "")
             + (f" holding {held} weights at 0" if exclusive and held is not None else ""))
 
@@ -341,6 +343,20 @@ def marker_weight_vector(labels, weights, *, error: type[Exception] = RigError) 
     return out
 
 
+def shape_ridge_vector(names, ridge: float, shape_ridge, *, error: type[Exception] = RigError) -> np.ndarray:
+    """(S,) float: each shape's ridge, ``ridge`` for every shape, then ``shape_ridge`` (shape name
+    or shell pattern -> number > 0, later entries win). A pattern that matches no shape is refused."""
+    names = tuple(names)
+    out = np.full(len(names), float(ridge))
+    if shape_ridge is None:
+        return out
+    if not isinstance(shape_ridge, Mapping):
+        raise error(f"shape ridge must map shape names or patterns to numbers > 0, got {type(shape_ridge).__name__}")
+    for pat, r in shape_ridge.items():  # a few entries, not frames or vertices
+        out[_matching(names, pat, "shape ridge", error)] = check_positive(r, name=f"shape ridge {pat!r}", error=error)
+    return out
+
+
 def _positions(rig: Rig, data) -> tuple[np.ndarray, float | None, int]:
     if isinstance(data, Take):
         return data.positions[:, rig.order_of(data.labels)].astype(np.float64), float(data.rate), int(data.first_frame)
@@ -374,6 +390,7 @@ def solve_shapes(
     marker_weights=None,
     shape_bounds=None,
     exclusive=None,
+    shape_ridge=None,
     chunk: int = CHUNK_FRAMES,
     _solver: Mapping | None = None,
 ) -> ShapeCurves:
@@ -417,9 +434,14 @@ def solve_shapes(
         visible holds none (its weights are NaN; with smoothing they only bridge the gap). Each
         round is the exact optimum with the weights held so far; the whole is a heuristic, not
         the optimum over every choice of winners.
+    shape_ridge : mapping of str to float, optional
+        The ridge of some shapes instead of ``ridge``, by name or shell pattern
+        (``{"cheekPuff": 0.05}``; later entries win; each > 0): a stronger pull toward 0 damps a
+        shape that flickers on noise or that the markers barely see; a weaker one lets a shape
+        the markers see well reach its full weight.
     chunk : int
         Frames solved at once (memory); with ``smooth > 0`` each chunk also sees
-        ``CONTEXT_REACHES * sqrt(smooth / ridge)`` frames either side.
+        ``CONTEXT_REACHES * sqrt(smooth / ridge)`` frames either side (the smallest ridge's).
 
     Raises
     ------
@@ -431,6 +453,7 @@ def solve_shapes(
     chunk = check_whole(chunk, name="chunk", minimum=1, error=RigError)
     off = excluded_shapes(shapes.names, exclude)
     lo_all, hi_all = shape_bound_vectors(shapes.names, params["lower"], params["upper"], shape_bounds)
+    ridge_all = shape_ridge_vector(shapes.names, params["ridge"], shape_ridge)
     if params["sparsity"] > 0 and (lo_all[~off] < 0).any():
         k = int(np.flatnonzero(~off & (lo_all < 0))[0])
         raise RigError(f"sparsity (an L1 term on the weights) needs every lower bound >= 0, got {shapes.names[k]!r} "
@@ -457,7 +480,11 @@ def solve_shapes(
     gram = np.einsum("jcs,jct->jst", A.reshape(m, 3, S), A.reshape(m, 3, S)).reshape(m, S * S)  # per marker
     W = np.empty((n_frames, S))
     rounds = []
-    ctx = min(n_frames, math.ceil(CONTEXT_REACHES * math.sqrt(smooth / params["ridge"]))) if smooth > 0 else 0
+    ridge_vec = ridge_all[~off]  # (S,) each solved shape's ridge
+    # a scalar where every shape has the global ridge: the solve is bit for bit the one without shape_ridge
+    ridge_arg = params["ridge"] if (ridge_vec == params["ridge"]).all() else ridge_vec
+    ctx = min(n_frames, math.ceil(CONTEXT_REACHES * math.sqrt(smooth / float(ridge_vec.min(initial=params["ridge"]))))) \
+        if smooth > 0 else 0
     spans = [(start, min(start + chunk, n_frames)) for start in range(0, n_frames, chunk)]
     pin = np.zeros((n_frames, S), bool)  # weights held at 0 by the exclusive groups
     new = np.ones((n_frames, S), bool)  # the first round solves every chunk
@@ -475,7 +502,7 @@ def solve_shapes(
             # one BLAS thread: LAPACK's banded Cholesky (smooth > 0) is 5x faster so on an idle 2-core
             # machine and 20x under load, where OpenBLAS's spinning threads fight other work
             with threadpool_limits(limits=1, user_api="blas"):
-                X, r = _box_qp(H, c, sigma2 * params["ridge"], sigma2 * smooth, lo_all[~off], hi_all[~off],
+                X, r = _box_qp(H, c, sigma2 * ridge_arg, sigma2 * smooth, lo_all[~off], hi_all[~off],
                                pin=pin[a:z], start=None if exclusive_rounds == 0 else W_ctx[a:z], **_solver)
             W[start:stop] = X[start - a : stop - a]
             if groups:
@@ -503,6 +530,9 @@ def solve_shapes(
         params["exclude"] = [n for n, o in zip(shapes.names, off) if o]
     if marker_weights:
         params["marker_weights"] = {lab: float(w) for lab, w in zip(rig.labels, wm) if w != 1.0}
+    own_ridge = ~off & (ridge_all != params["ridge"])
+    if own_ridge.any():
+        params["shape_ridge"] = {n: float(ridge_all[k]) for k, n in enumerate(shapes.names) if own_ridge[k]}
     own = ~off & ((lo_all != params["lower"]) | (hi_all != params["upper"]))
     if own.any():
         params["shape_bounds"] = {n: [float(lo_all[k]), float(hi_all[k])] for k, n in enumerate(shapes.names) if own[k]}
@@ -574,7 +604,8 @@ def _restricted(ab, free):
 
 def _box_qp(H, c, ridge, smooth, lo, hi, *, pin=None, start=None, full_rounds: int = FULL_UPDATE_ROUNDS,
             max_rounds: int | None = None):
-    """argmin 1/2 x'Kx - c'x subject to lo <= x <= hi, K = blockdiag(H_f + ridge) + smooth L,
+    """argmin 1/2 x'Kx - c'x subject to lo <= x <= hi, K = blockdiag(H_f + diag(ridge)) + smooth L
+    (``ridge`` a number, or (S,) one per shape),
     and x = 0 where ``pin`` (F, S) is set (lo <= 0 <= hi there). ``start`` (F, S), a solution of
     a nearby problem, gives the first active sets (the weights at its bounds).
 
@@ -595,7 +626,7 @@ def _box_qp(H, c, ridge, smooth, lo, hi, *, pin=None, start=None, full_rounds: i
         at_hi = ~pin & ~at_lo & (start >= hi)
     X = np.zeros((F, S))
     todo = np.ones(F, bool)  # frames to solve this round
-    scale = max(float(np.abs(c).max(initial=0.0)), ridge)
+    scale = max(float(np.abs(c).max(initial=0.0)), float(np.max(ridge)))
     tol = 1e-12 * scale  # on the multipliers (mm^2 per unit weight)
     xtol = 1e-10  # on the weights: a free weight this close to its bound stays free
     eye = np.eye(S, dtype=bool)
@@ -631,7 +662,7 @@ def _admm(H, c, ridge, smooth, lo, hi, Z, g, *, rounds: int = 5000, rtol: float 
     """ADMM on the same system (always converges; the active-set method's fallback), started
     from the last active-set iterate ``Z`` and its multipliers ``g``."""
     F, S, _ = H.shape
-    rho = max(float(np.mean(np.trace(H, axis1=1, axis2=2))) / S, ridge, 1e-12)
+    rho = max(float(np.mean(np.trace(H, axis1=1, axis2=2))) / S, float(np.max(ridge)), 1e-12)
     cb = sla.cholesky_banded(_band(H, ridge + rho, smooth), check_finite=False)
     U = -g / rho
     for _ in range(rounds):

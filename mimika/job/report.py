@@ -50,7 +50,7 @@ def _solve_line(sv: dict) -> str:
         return f"not solved: {sv['skipped']} (the curves and the blend-shape USD are made for targets with shapes)"
     settings = settings_text(sv["ridge"], sv["smooth"], sv["sparsity"], sv["bounds"], excluded=sv.get("excluded", 0),
                              reweighted=sv.get("reweighted", 0), own_bounds=sv.get("own_bounds", 0),
-                             exclusive=sv.get("exclusive", 0), held=sv.get("exclusive_held"))
+                             exclusive=sv.get("exclusive", 0), held=sv.get("exclusive_held"), own_ridge=sv.get("own_ridge", 0))
     line = (f"solved {sv['solved_frames']} of {sv['frames']} frames onto {sv['shapes']} shapes of `{sv['shapes_file']}` "
             f"({settings})")
     if sv["residual_rms_mm"] is not None:

@@ -24,7 +24,7 @@ import numpy as np
 from mimika import __version__
 from mimika.engine._checks import TYPE_NAMES, as_float, check_positive, check_regulariser, is_number, kind_name
 from mimika.engine.build import RIG_OPTION_NAMES, RIG_OPTIONS, check_rig_options, unused_six_options
-from mimika.engine.solve import DEFAULT_SOLVE_RIDGE, DEFAULT_SOLVE_SMOOTH, DEFAULT_SOLVE_SPARSITY, check_solve_options, excluded_shapes, exclusive_groups, marker_weight_vector, shape_bound_vectors
+from mimika.engine.solve import DEFAULT_SOLVE_RIDGE, DEFAULT_SOLVE_SMOOTH, DEFAULT_SOLVE_SPARSITY, check_solve_options, excluded_shapes, exclusive_groups, marker_weight_vector, shape_bound_vectors, shape_ridge_vector
 from mimika.engine.train import DEFAULT_TRAIN_RIDGE, MIN_TRAIN_RIDGE, NEUTRAL_TOL_MM
 from mimika.errors import JobError, MimikaError, OutputError, RenderError
 from mimika.frames import FrameRange
@@ -436,6 +436,9 @@ def _solve_options(raw: dict, where: str) -> tuple[tuple[str, float], ...]:
         k = f"{t.key('shape_bounds')}.{pat}"
         if not isinstance(pair, list) or len(pair) != 2 or not all(is_number(v) for v in pair) or not as_float(pair[0]) < as_float(pair[1]):
             raise JobError(f"{k}: expected [lo, hi] with lo < hi (numbers, -inf and inf allowed), got {_show(pair)}")
+    sr = t.get("shape_ridge", (dict,), {}, what="a table of shape name or pattern = ridge (\"cheekPuff*\" = 0.05)")
+    for pat, r in sr.items():
+        check_positive(r, name=f"{t.key('shape_ridge')}.{pat}", error=JobError)
     xg = t.get("exclusive", (list,), [], what="an array of groups of shape names or patterns "
                "([[\"jawLeft\", \"jawRight\"]])")
     for g in xg:
@@ -445,10 +448,11 @@ def _solve_options(raw: dict, where: str) -> tuple[tuple[str, float], ...]:
     opts = check_solve_options(**opts, error=JobError, key=lambda k: names.get(k, t.key(k)))
     t.done()
     out = tuple((k, float(opts[k])) for k, _ in SOLVE_DEFAULTS)
-    # exclude, marker_weights, shape_bounds and exclusive only when given: other targets keep their keys
+    # exclude, marker_weights, shape_bounds, exclusive and shape_ridge only when given: other targets keep their keys
     return (out + ((("exclude", tuple(ex)),) if ex else ()) + ((("marker_weights", tuple(mw.items())),) if mw else ())
             + ((("shape_bounds", tuple((p, (as_float(a), as_float(b))) for p, (a, b) in sb.items())),) if sb else ())
-            + ((("exclusive", tuple(tuple(g) for g in xg)),) if xg else ()))
+            + ((("exclusive", tuple(tuple(g) for g in xg)),) if xg else ())
+            + ((("shape_ridge", tuple((p, as_float(r)) for p, r in sr.items())),) if sr else ()))
 
 
 def _targets(raw, base: Path) -> tuple[TargetSpec, ...]:
@@ -899,6 +903,11 @@ def _check_solve_shapes(job: JobSpec, t: TargetSpec, i: int, mesh) -> None:
             exclusive_groups(shapes.names, [list(g) for g in so["exclusive"]], lo, hi, error=JobError)
         except JobError as exc:
             raise JobError(f"target[{i}].solve.exclusive: {exc}") from None
+    if so.get("shape_ridge"):  # the shape-ridge patterns name shapes too
+        try:
+            shape_ridge_vector(shapes.names, so["ridge"], dict(so["shape_ridge"]), error=JobError)
+        except JobError as exc:
+            raise JobError(f"target[{i}].solve.shape_ridge: {exc}") from None
     mw = so.get("marker_weights")
     if mw:  # and the marker-weight patterns markers of the layout
         try:

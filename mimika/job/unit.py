@@ -417,7 +417,7 @@ def run_unit(unit: Unit, *, force: bool = False, progress: Callable[[str, int], 
     if solves(unit):
         shapes = read_shapes(tgt.shapes)
         opts = dict(tgt.solve)
-        for k in ("marker_weights", "shape_bounds"):  # kept as (pattern, value) pairs in the spec, in their order
+        for k in ("marker_weights", "shape_bounds", "shape_ridge"):  # kept as (pattern, value) pairs in the spec, in their order
             if k in opts:
                 opts[k] = dict(opts[k])
         if "exclusive" in opts:
@@ -602,6 +602,7 @@ def _solve_summary(unit: Unit, curves) -> dict:
         "ridge": p["ridge"], "smooth": p["smooth"], "sparsity": p["sparsity"],
         "bounds": f"{p['lower']:g}:{p['upper']:g}", "excluded": len(p.get("exclude", ())),
         "reweighted": len(p.get("marker_weights", {})), "own_bounds": len(p.get("shape_bounds", {})),
+        **({"own_ridge": len(p["shape_ridge"])} if p.get("shape_ridge") else {}),
         **({"exclusive": len(p["exclusive"]), "exclusive_held": curves.solver["exclusive_held"]} if p.get("exclusive") else {}),
     }
 

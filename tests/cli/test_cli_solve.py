@@ -138,6 +138,8 @@ def _code(args) -> int:
     (["--shape-bounds", "jawOpen"], "expected SHAPE=LO:HI with LO < HI"),
     (["--shape-bounds", "jawOpen=1:0"], "expected SHAPE=LO:HI with LO < HI"),
     (["--shape-bounds", "jaw_*=0:1"], "shape bounds pattern 'jaw_*' matches none of the 53 shapes"),
+    (["--shape-ridge", "jawOpen=0"], "expected SHAPE=RIDGE with a ridge > 0"),
+    (["--shape-ridge", "jaw_*=0.1"], "shape ridge pattern 'jaw_*' matches none of the 53 shapes"),
     (["--sparsity", "0.1", "--shape-bounds", "jawLeft=-1:1"], "needs every lower bound >= 0, got 'jawLeft' bounded -1:1"),
     (["--exclusive", "jawLeft"], "expected two or more shape names or patterns joined by commas"),
     (["--exclusive", "jawLeft,"], "expected two or more shape names or patterns joined by commas"),
@@ -280,6 +282,22 @@ def test_shape_bounds_from_the_command(files, tmp_path, capsys):
     assert_allclose(c.weights, want.weights, atol=1e-6)  # the CSV's 6 decimals
     jaw = [i for i, n in enumerate(c.names) if n.startswith("jaw") and n != "jawLeft"]
     assert c.weights[:, jaw].max() <= 0.2 and c.weights.max() <= 0.9
+
+
+def test_shape_ridge_from_the_command(files, tmp_path, capsys):
+    """--shape-ridge gives some shapes their own ridge: the weights of solve_shapes(shape_ridge=...),
+    later ones win, and the summary counts them."""
+    d, rig, rig_path, shapes, _, take = files
+    out = tmp_path / "r.csv"
+    assert main(["solve", str(take), "--rig", str(rig_path), "--shapes", str(d / "ict.shapes.npz"), "-o", str(out),
+                 "--shape-ridge", "mouth*=0.05", "--shape-ridge", "mouthSmile_L=0.5"]) == 0
+    n = sum(name.startswith("mouth") for name in shapes.names)
+    assert f"bounds 0:1, {n} with own ridge)" in capsys.readouterr().out
+    want = solve_shapes(rig, shapes, read_take(take), shape_ridge={"mouth*": 0.05, "mouthSmile_L": 0.5})
+    assert_allclose(read_curves(out).weights, want.weights, atol=1e-6)  # the CSV's 6 decimals
+    assert want.parameters["shape_ridge"]["mouthSmile_L"] == 0.5
+    plain = solve_shapes(rig, shapes, read_take(take))
+    assert np.abs(plain.weights - want.weights).max() > 1e-3
 
 
 def test_exclusive_groups_from_the_command(files, tmp_path, capsys):

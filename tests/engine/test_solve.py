@@ -294,6 +294,52 @@ def test_shape_bounds(ict):
     solve_shapes(rig, shapes, P, sparsity=0.1, shape_bounds=own, exclude=["jawLeft"])
 
 
+def test_shape_ridge(ict):
+    """A shape's own ridge: the solve equals scipy's BVLS with per-shape ridge rows frame by frame;
+    the KKT conditions hold with smoothing (the banded path, and the ADMM fallback); every shape at
+    the global ridge is the plain solve bit for bit; a large ridge damps its shape toward 0 and
+    only shapes off the global ridge are recorded."""
+    rig, shapes, A = ict
+    S = A.shape[1]
+    W = _curves(24, S, seed=60) * 1.1
+    P = _positions(rig, A, W, noise=0.3, seed=61)
+    ridge = 1e-3
+    own = {"mouth*": 0.05, "mouthSmile_L": 1e-5, "cheekPuff_L": 3.0}
+    r = np.full(S, ridge)
+    for k, n in enumerate(shapes.names):
+        if n.startswith("mouth"):
+            r[k] = 0.05
+    r[shapes.names.index("mouthSmile_L")], r[shapes.names.index("cheekPuff_L")] = 1e-5, 3.0
+    sigma2 = np.sum(A * A) / S
+    B = (P - rig.rest_markers).reshape(len(P), -1)
+    c = solve_shapes(rig, shapes, P, ridge=ridge, smooth=0.0, shape_ridge=own)
+    Aa = np.vstack([A, np.diag(np.sqrt(r * sigma2))])
+    ref = np.array([lsq_linear(Aa, np.r_[b, np.zeros(S)], bounds=(0, 1), method="bvls", tol=1e-12).x for b in B])
+    np.testing.assert_allclose(c.weights, ref, atol=1e-8)
+    assert c.parameters["shape_ridge"] == {n: float(r[k]) for k, n in enumerate(shapes.names) if r[k] != ridge}
+    D = np.diff(np.eye(len(W)), axis=0)
+    X = solve_shapes(rig, shapes, P, ridge=ridge, smooth=1.0, shape_ridge=own).weights  # the banded path
+    g = X @ (A.T @ A) - B @ A + sigma2 * (r * X + 1.0 * (D.T @ D) @ X)
+    scale = np.abs(g).max() + sigma2
+    assert np.abs(g[(X > 0) & (X < 1)]).max(initial=0) < 1e-7 * scale and g[X <= 0].min(initial=0) > -1e-7 * scale
+    mild = {"mouth*": 0.05, "cheekPuff_L": 3.0}  # the ADMM fallback (forced) reaches the active set's optimum
+    exact = solve_shapes(rig, shapes, P, ridge=1e-2, smooth=1.0, shape_ridge=mild)
+    admm = solve_shapes(rig, shapes, P, ridge=1e-2, smooth=1.0, shape_ridge=mild, _solver={"max_rounds": 2})
+    assert admm.solver["admm"] and not exact.solver["admm"]
+    np.testing.assert_allclose(admm.weights, exact.weights, atol=1e-6)
+    plain = solve_shapes(rig, shapes, P, ridge=ridge)
+    same = solve_shapes(rig, shapes, P, ridge=ridge, shape_ridge={"*": ridge})
+    np.testing.assert_array_equal(same.weights, plain.weights)
+    assert "shape_ridge" not in same.parameters
+    puff = shapes.names.index("cheekPuff_L")
+    damped = solve_shapes(rig, shapes, P, ridge=ridge, shape_ridge={"cheekPuff_L": 100.0})
+    assert np.abs(damped.weights[:, puff]).max() < 0.2 * np.abs(plain.weights[:, puff]).max()
+    for bad, msg in (({"nope*": 0.1}, "matches none of the 53 shapes"), ({"jawOpen": 0}, "shape ridge 'jawOpen'"),
+                     ({"jawOpen": "x"}, "shape ridge 'jawOpen'"), ([("jawOpen", 0.1)], "must map shape names")):
+        with pytest.raises(RigError, match=msg):
+            solve_shapes(rig, shapes, P, shape_ridge=bad)
+
+
 def test_missing_markers_drop_out_and_empty_frames_are_nan(ict):
     rig, shapes, A = ict
     W = _curves(12, shapes.n_shapes, seed=16)

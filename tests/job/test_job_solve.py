@@ -123,7 +123,11 @@ def test_shapes_solve_options_and_the_solve_outputs_parse(ict):
         ({"solve": "[target.solve]\nsparsity = 0.1\nbounds = [-1, 1]"}, "target[0].solve.sparsity (an L1 term on the "
          "weights) needs lower >= 0, got target[0].solve.bounds lo -1"),
         ({"solve": "[target.solve]\nlambda = 1"}, "target[0].solve.lambda: unknown key (expected one of ['bounds', "
-         "'exclude', 'exclusive', 'marker_weights', 'ridge', 'shape_bounds', 'smooth', 'sparsity'])"),
+         "'exclude', 'exclusive', 'marker_weights', 'ridge', 'shape_bounds', 'shape_ridge', 'smooth', 'sparsity'])"),
+        ({"solve": "[target.solve]\nshape_ridge = { jawOpen = 0 }"}, "target[0].solve.shape_ridge.jawOpen must be a "
+         "finite number > 0, got 0"),
+        ({"solve": "[target.solve]\nshape_ridge = { \"jaw_*\" = 0.1 }"}, "target[0].solve.shape_ridge: shape ridge "
+         "pattern 'jaw_*' matches none of the 53 shapes"),
         ({"solve": "[target.solve]\nexclusive = [\"jawLeft\", \"jawRight\"]"}, "target[0].solve.exclusive: expected an "
          "array of groups of two or more shape names or patterns ([[\"jawLeft\", \"jawRight\"]]), got 'jawLeft' as a group"),
         ({"solve": "[target.solve]\nexclusive = [[\"jawLeft\"]]"}, "target[0].solve.exclusive: expected an array of groups "
@@ -244,6 +248,8 @@ def test_the_solve_enters_only_its_own_outputs_keys(ict):
     assert [k for k in base if base[k] != sb[k]] == ["curves", "shapes_usd"]
     xg = keys(unit(solve="[target.solve]\nexclusive = [[\"jawLeft\", \"jawRight\"]]")["Jaw_ict"])
     assert [k for k in base if base[k] != xg[k]] == ["curves", "shapes_usd"]
+    sr = keys(unit(solve="[target.solve]\nshape_ridge = { \"cheekPuff_*\" = 0.05 }")["Jaw_ict"])
+    assert [k for k in base if base[k] != sr[k]] == ["curves", "shapes_usd"]
     z = dict(np.load(ict / "ict_face.shapes.npz"))
     z["deltas"] = z["deltas"] * 0.5
     np.savez(ict / "half.shapes.npz", **z)
@@ -277,6 +283,7 @@ def test_a_job_solves_onto_the_targets_shapes_and_a_smooth_change_redoes_only_th
     out = tmp_path / "out"
     job = _job(ict, solve="[target.solve]\nsmooth = 0.5\nexclude = [\"eyeLook*\"]\nmarker_weights = { \"Chin*\" = 0.5 }\n"
                           "shape_bounds = { jawLeft = [-1, 1], \"mouthSmile_*\" = [0, 0.5] }\n"
+                          "shape_ridge = { \"cheekPuff_*\" = 0.05 }\n"
                           "exclusive = [[\"jawLeft\", \"jawRight\"], [\"mouthLeft\", \"mouthRight\"]]")
     proc = _mimika(job, out, "--jobs", "2")
     assert proc.returncode == 0, proc.stderr
@@ -284,6 +291,7 @@ def test_a_job_solves_onto_the_targets_shapes_and_a_smooth_change_redoes_only_th
     curves = read_curves(u / "Jaw_ict.curves.csv")
     res, shapes, want = _engine_curves(ict, smooth=0.5, exclude=["eyeLook*"], marker_weights={"Chin*": 0.5},
                                        shape_bounds={"jawLeft": (-1, 1), "mouthSmile_*": (0, 0.5)},
+                                       shape_ridge={"cheekPuff_*": 0.05},
                                        exclusive=[["jawLeft", "jawRight"], ["mouthLeft", "mouthRight"]])
     assert curves.names == shapes.names and curves.first_frame == FIRST and curves.rate == 60.0 and curves.n_frames == N
     assert_allclose(curves.weights, want.weights, atol=1e-6)  # the CSV's 6 decimals
@@ -309,6 +317,7 @@ def test_a_job_solves_onto_the_targets_shapes_and_a_smooth_change_redoes_only_th
     assert sv["frames"] == sv["solved_frames"] == N and sv["shapes"] == 53
     assert sv["reweighted"] == len(want.parameters["marker_weights"]) >= 3 and sv["excluded"] == 8 and sv["own_bounds"] == 3
     assert sv["exclusive"] == 2 and sv["exclusive_held"] == want.solver["exclusive_held"] > 0
+    assert sv["own_ridge"] == 2 and want.parameters["shape_ridge"] == {"cheekPuff_L": 0.05, "cheekPuff_R": 0.05}
     for g in (["jawLeft", "jawRight"], ["mouthLeft", "mouthRight"]):
         assert ((curves.weights[:, [curves.names.index(n) for n in g]] != 0).sum(axis=1) <= 1).all()
     assert sv["residual_rms_mm"] == pytest.approx(np.sqrt(np.mean(r ** 2)), abs=1e-4)
@@ -316,7 +325,7 @@ def test_a_job_solves_onto_the_targets_shapes_and_a_smooth_change_redoes_only_th
     assert sv["active_per_frame"] == pytest.approx((np.abs(want.weights) > 1e-3).sum(axis=1).mean(), abs=0.01)
     md, page = (out / "report.md").read_text(), (out / "report.html").read_text()
     line = (f"solved {N} of {N} frames onto 53 shapes of `ict_face.shapes.npz` (ridge 0.001, smooth 0.5, sparsity 0, "
-            f"bounds 0:1, 8 excluded at 0, {len(want.parameters['marker_weights'])} markers reweighted, 3 with own bounds, 2 exclusive groups holding "
+            f"bounds 0:1, 8 excluded at 0, {len(want.parameters['marker_weights'])} markers reweighted, 3 with own bounds, 2 with own ridge, 2 exclusive groups holding "
             f"{sv['exclusive_held']} weights at 0): marker residual RMS {sv['residual_rms_mm']:.3f} mm, worst {sv['worst_mm']:.3f} mm at frame "
             f"{sv['worst_frame']}; {sv['active_per_frame']:.1f} shapes active per frame (|w| > 0.001)")
     assert f"- {line}" in md
