@@ -69,28 +69,30 @@ def parse_exclusive(text: str) -> tuple[str, ...]:
     return group
 
 
+def _pattern_number(text: str, *, zero: bool) -> tuple[str, float] | None:
+    """``PATTERN=NUMBER`` split, the number finite and > 0 (or >= 0 with ``zero``), or None."""
+    pat, eq, x = text.rpartition("=")
+    try:
+        v = float(x) if eq and pat else float("nan")
+    except ValueError:
+        return None
+    return (pat, v) if np.isfinite(v) and (v > 0 or (zero and v == 0)) else None
+
+
 def parse_marker_weight(text: str) -> tuple[str, float]:
     """``PATTERN=W`` (a marker label or shell pattern, a weight >= 0), for ``--marker-weight``."""
-    pat, eq, w = text.rpartition("=")
-    try:
-        v = float(w) if eq and pat else float("nan")
-    except ValueError:
-        v = float("nan")
-    if not (np.isfinite(v) and v >= 0):
+    got = _pattern_number(text, zero=True)
+    if got is None:
         raise argparse.ArgumentTypeError(f"expected LABEL=WEIGHT with a weight >= 0 (e.g. 'Chin*=0.5'), got {text!r}")
-    return pat, v
+    return got
 
 
 def parse_shape_ridge(text: str) -> tuple[str, float]:
     """``PATTERN=R`` (a shape name or shell pattern, a ridge > 0), for ``--shape-ridge``."""
-    pat, eq, r = text.rpartition("=")
-    try:
-        v = float(r) if eq and pat else float("nan")
-    except ValueError:
-        v = float("nan")
-    if not (np.isfinite(v) and v > 0):
+    got = _pattern_number(text, zero=False)
+    if got is None:
         raise argparse.ArgumentTypeError(f"expected SHAPE=RIDGE with a ridge > 0 (e.g. 'cheekPuff*=0.05'), got {text!r}")
-    return pat, v
+    return got
 
 
 def register(sub) -> None:
