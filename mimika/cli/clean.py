@@ -55,7 +55,7 @@ def register(subparsers) -> None:
     p.add_argument("--max-gap", type=non_negative_seconds, default=None, metavar="S",
                    help=f"longest gap filled, seconds (default {DEFAULT_MAX_GAP:g}; 0 fills nothing)")
     p.add_argument("--max-gap-frames", type=int, metavar="N", help="longest gap filled, frames (instead of --max-gap)")
-    p.add_argument("--fill", choices=FILL_METHODS, default=DEFAULT_FILL_METHOD,
+    p.add_argument("--fill", choices=FILL_METHODS, default=None,
                    help=f"gap fill method (default {DEFAULT_FILL_METHOD}: neighbours where >= 3 are visible, else spline)")
     p.add_argument("--stabilize", action="store_true", help="bring the markers into head space (needs --layout)")
     p.add_argument("--neutral-frame", type=int, default=None, metavar="FRAME",
@@ -99,6 +99,9 @@ def run(args) -> int:
         parser.error("--max-gap and --max-gap-frames are one limit in seconds or frames; give one")
     if args.max_gap is None:
         args.max_gap = DEFAULT_MAX_GAP
+    if args.fill is not None and (args.max_gap_frames == 0 or (args.max_gap_frames is None and args.max_gap == 0)):
+        parser.error("--fill is how gaps are filled, and --max-gap 0 fills none; drop one")
+    args.fill = DEFAULT_FILL_METHOD if args.fill is None else args.fill
     inputs = [args.take, args.layout]
     check_take_output(args.output)  # before the work: a TRC output is refused, not after gap filling
     check_not_input(args.output, inputs)

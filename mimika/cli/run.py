@@ -60,8 +60,8 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    if args.list and (args.junit or args.force):  # --list runs nothing: these would be ignored
-        dropped = "--junit" if args.junit else "--force"
+    if args.list and (args.junit or args.force or args.jobs is not None):  # --list runs nothing: these would be ignored
+        dropped = "--junit" if args.junit else "--force" if args.force else "--jobs"
         args.junit = None  # --list writes nothing, not even the error's JUnit report
         raise JobError(f"--list prints the units and runs none; drop {dropped}")
     job = load_job(args.job, output=args.output)  # JobError/OutputError -> exit 2, nothing written

@@ -677,6 +677,8 @@ def parse_job(data: dict, source: Path, *, output: str | os.PathLike | None = No
     fill = c.get("fill", (str,), DEFAULT_FILL_METHOD, what=methods)
     if fill not in FILL_METHODS:
         raise JobError(f"cleanup.fill: expected {methods}, got {fill!r}")
+    if "fill" in c.data and (gap_frames == 0 or (gap_frames is None and max_gap == 0)):
+        raise JobError("cleanup.fill: sets how gaps are filled, and the gap limit 0 fills none; drop one")
     stab = c.get("stabilize", (bool,), True)
     lp = c.get("lowpass", (int, float, bool), False, what="a cutoff in Hz or false")
     if lp is True or (lp is not False and not float(lp) > 0):

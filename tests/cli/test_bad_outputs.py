@@ -192,6 +192,9 @@ def test_options_that_would_be_ignored_are_refused(capsys, tmp_path, samples, re
         (["diff", take, take, "--threshold", "0.01"], "--threshold compares images; two marker takes compare with --tolerance"),
         (["run", str(samples / "demo.toml"), "--list", "--junit", str(tmp_path / "j.xml")], "--list prints the units and runs none; drop --junit"),
         (["run", str(samples / "demo.toml"), "--list", "--force"], "drop --force"),
+        (["run", str(samples / "demo.toml"), "--list", "--jobs", "2"], "drop --jobs"),
+        (["clean", take, "-o", str(tmp_path / "c.csv"), "--max-gap", "0", "--fill", "spline"], "--max-gap 0 fills none; drop one"),
+        (["clean", take, "-o", str(tmp_path / "c.csv"), "--max-gap-frames", "0", "--fill", "spline"], "fills none"),
         (["render", take, "--rig", rig, "--frames", "1", "-o", str(tmp_path / "f.#.png"), "--burn-in-text", "{take}"], "add --burn-in"),
     ]
     for argv, fix in cases:

@@ -148,6 +148,7 @@ def test_glob_takes_relative_to_job_file(tmp_path, samples):
         ("[cleanup]\nlowpass = 10\norder = 17", "", "cleanup.order: expected an integer 1..16, got 17"),
         ("[cleanup]\nlowpass = 10\norder = 0", "", "cleanup.order: expected an integer 1..16, got 0"),
         ("[cleanup]\nmax_gap_frames = -1", "", "cleanup.max_gap_frames: expected an integer >= 0, got -1"),
+        ('[cleanup]\nmax_gap = 0\nfill = "spline"', "", "cleanup.fill: sets how gaps are filled, and the gap limit 0 fills none"),
         ("[cleanup]\nmax_gap_frames = true", "", "cleanup.max_gap_frames: expected an integer, got a boolean True"),
         ("[cleanup]\nmax_gap = 0.5\nmax_gap_frames = 10", "",
          "cleanup.max_gap_frames: expected either max_gap (seconds) or max_gap_frames (frames), got both"),
