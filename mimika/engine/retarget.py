@@ -27,11 +27,12 @@ import numpy as np
 
 from mimika.engine._checks import case_hint, check_positive, check_whole, freeze_arrays
 from mimika.engine.build import build_rig
+from mimika.engine.cleanup import StabilizeReport
 from mimika.engine.fiducials import find_fiducials
 from mimika.engine.placement import Placement, place_markers
 from mimika.engine.records import Fiducials, MarkerLayout, Take
 from mimika.engine.rig import Rig
-from mimika.engine.stabilize import stabilize
+from mimika.engine.stabilize import stabilize_report
 from mimika.engine.surface import closest_points
 from mimika.engine.triangulate import triangles_from_layout, triangulate_markers
 from mimika.engine.warp import FiducialWarp
@@ -77,6 +78,9 @@ class Retarget:
         The per-marker gain applied to ``d'``.
     report : dict
         JSON-serialisable summary for people: counts, distances, scale, residuals.
+    stabilization : StabilizeReport or None
+        The source's head stabilisation (per-frame residual of the rigid fit), None with
+        ``stabilized``.
     """
 
     take: Take
@@ -90,6 +94,7 @@ class Retarget:
     jacobians: np.ndarray
     gains: np.ndarray
     report: dict = field(default_factory=dict)
+    stabilization: StabilizeReport | None = None
 
     def __post_init__(self) -> None:
         freeze_arrays(self, "head_transforms", "jacobians", "gains")
@@ -266,6 +271,7 @@ def retarget(
         if lacking:
             raise RetargetError(f"the neutral take must have every layout marker the take has, got it without "
                                 f"{', '.join(lacking)}{case_hint(lacking, neutral_take.labels, 'the neutral take has')}")
+    stab = None
     if stabilized:
         head = take
         T = np.broadcast_to(np.eye(4), (take.n_frames, 4, 4)).copy()
@@ -274,9 +280,9 @@ def retarget(
         if missing_rigid:
             raise RetargetError(f"the neutral take lacks the rigid markers {missing_rigid}"
                                 + case_hint(missing_rigid, neutral_take.labels, "the neutral take has"))
-        head, T = stabilize(take, layout, reference=neutral_take.select(layout.rigid)[nf])
+        head, T, stab = stabilize_report(take, layout, reference=neutral_take.select(layout.rigid)[nf])
     else:
-        head, T = stabilize(take, layout, neutral_frame=nf)
+        head, T, stab = stabilize_report(take, layout, neutral_frame=nf)
     if not stabilized:
         ok = np.isfinite(T).all(axis=(1, 2))
         if take.n_frames > 1 and ok.any():
@@ -300,11 +306,11 @@ def retarget(
     spans = [("the neutral take" if neutral_take is not None else "the take", "its neutral frame",
               float(np.ptp(neutral, axis=0).max()))]
     if neutral_take is not None:
-        seen = np.isfinite(take.select(labels)).all(-1)  # (F, m)
+        own = take.select(labels)  # (F, m, 3) capture space
+        seen = np.isfinite(own).all(-1)  # (F, m)
         k = int(seen.sum(axis=1).argmax())  # the frame with the most markers seen
         if seen[k].sum() >= 2:
-            spans.append(("the take", f"frame {take.first_frame + k}",
-                          float(np.ptp(take.select(labels)[k][seen[k]], axis=0).max())))
+            spans.append(("the take", f"frame {take.first_frame + k}", float(np.ptp(own[k][seen[k]], axis=0).max())))
     for who, where, span in spans:
         if not MIN_TAKE_SPAN_MM <= span <= MAX_TAKE_SPAN_MM:
             warnings.warn(
@@ -382,4 +388,4 @@ def retarget(
     }
     if rig is not None:
         report["rig"] = {k: rig.provenance[k] for k in ("counts",) if k in rig.provenance}
-    return Retarget(out, rig, T_t, src_take, Fiducials(tuple(shared), S), Fiducials(tuple(shared), D), warp, placement, J, g, report)
+    return Retarget(out, rig, T_t, src_take, Fiducials(tuple(shared), S), Fiducials(tuple(shared), D), warp, placement, J, g, report, stab)

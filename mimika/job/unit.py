@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from mimika import __version__
-from mimika.engine import MarkerLayout, Take, fill_gaps_report, find_swaps, fix_swaps_report, remove_spikes_report, lowpass_report, resample_report, stabilize_report
+from mimika.engine import MarkerLayout, Take, fill_gaps_report, find_swaps, fix_swaps_report, remove_spikes_report, lowpass_report, resample_report
 from mimika.engine.cleanup import GapReport
 from mimika.engine.fiducials import find_fiducials
 from mimika.engine.folds import FOLD_REPORT_MM2, turned_faces
@@ -380,10 +380,7 @@ def run_unit(unit: Unit, *, force: bool = False, progress: Callable[[str, int], 
         warnings.simplefilter("always", MimikaWarning)
         res = retarget(take, layout, mesh, target_fiducials=fid, neutral_frame=nf, gains=dict(job.gains) or None,
                        rig_params=dict(tgt.rig) or None, neutral_take=None if job.neutral_take is None else ref)
-    if job.neutral_take is None:  # the residual plot's stabilisation: the retarget's own
-        _, _, stab = stabilize_report(take, layout, neutral_frame=nf)
-    else:
-        _, _, stab = stabilize_report(take, layout, reference=ref.select(layout.rigid)[nf])
+    stab = res.stabilization  # the residual plot's: the retarget's own stabilisation
     for w in caught:
         if issubclass(w.category, MimikaWarning):
             notes.append(f"retarget: {w.message}")

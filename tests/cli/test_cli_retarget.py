@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from mimika.cli import main
-from mimika.engine import Rig, fill_gaps, stabilize
+from mimika.engine import Rig, fill_gaps, stabilize, stabilize_report
 from mimika.engine.records import Take
 from mimika.engine.retarget import retarget
 from mimika.errors import LayoutError, RetargetError
@@ -474,8 +474,10 @@ def test_a_neutral_take_gives_every_take_one_rig_and_one_head_space(samples):
     assert np.abs(own.rig.rest_markers - jaw.rig.rest_markers).max() > 0.5  # Jaw's own first frame is another pose
     # head space: the take's frames carried by the transforms fitted to N's rigid markers at row 10
     ref = rom.select(layout.rigid)[10]
-    direct, T = stabilize(takes["Jaw"], layout, reference=ref)
+    direct, T, rep = stabilize_report(takes["Jaw"], layout, reference=ref)
     np.testing.assert_allclose(jaw.source.positions, direct.select(jaw.source.labels), atol=1e-9)
+    np.testing.assert_array_equal(jaw.stabilization.residual, rep.residual)  # the result carries its stabilisation
+    np.testing.assert_array_equal(own.stabilization.residual, stabilize_report(takes["Jaw"], layout)[2].residual)
     both = Take(rom.labels, np.concatenate([rom.positions[10:11], takes["Jaw"].select(rom.labels)]), rom.rate)
     _, T_cat = stabilize(both, layout, neutral_frame=0)  # the same as N's frame prepended as the neutral
     np.testing.assert_allclose(T, T_cat[1:], atol=1e-9)
