@@ -94,8 +94,12 @@ def _junit_error(args, message: str) -> None:
         return
     p = Path(path)
     try:
-        if p.exists() and (not p.is_file() or b"<testsuites" not in p.read_bytes()[:512]):
-            return
+        if p.exists():
+            if not p.is_file():
+                return
+            with open(p, "rb") as fh:  # a JUnit report names <testsuites> in its first lines
+                if b"<testsuites" not in fh.read(512):
+                    return
         write_junit(p, f"mimika {args.command}", [Case(f"mimika {args.command}", f"mimika.{args.command}", error=message)],
                     failure_type=f"mimika.{args.command}")
     except (OSError, MimikaError):  # the error already said is the one that counts

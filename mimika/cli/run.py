@@ -20,7 +20,7 @@ from mimika._atomic import check_not_input
 from mimika._junit import Case, write_junit
 from mimika.cli.common import Progress
 from mimika.errors import JobError, OutputError
-from mimika.job.report import write_report
+from mimika.job.report import REPORT_HTML, REPORT_MD, write_report
 from mimika.job.runner import default_jobs, run_job, select_units
 from mimika.job.spec import job_input_files, job_units, load_job
 from mimika.job.unit import up_to_date
@@ -74,7 +74,7 @@ def run(args) -> int:
         return 0
     if args.junit:
         check_not_input(args.junit, job_input_files(job))
-        if job.report and Path(args.junit).resolve() in {(job.output / n).resolve() for n in ("report.md", "report.html")}:
+        if job.report and Path(args.junit).resolve() in {(job.output / n).resolve() for n in (REPORT_MD, REPORT_HTML)}:
             raise OutputError(f"--junit must be a file of its own, got {args.junit!r}, the job's report")
     bar = Progress(0, f"mimika run {job.name}", quiet=args.quiet)
     bar.total = 0

@@ -89,7 +89,7 @@ def stabilize_report(
         raise RecordError(f"{where} needs >= 3 valid rigid markers, got {int(ref_ok.sum())}")
     valid = np.isfinite(r).all(-1) & ref_ok  # (F, k) pairs usable in each frame's fit
     spread = _line_spread(ref, valid)  # (F,)
-    ref_spread = _line_spread(ref, ref_ok[None])[0] if reference is not None else spread[nf]
+    ref_spread = _line_spread(ref, ref_ok[None])[0]  # the reference pose itself (the neutral row's: spread[nf])
     if ref_spread < MIN_RIGID_SPREAD:
         raise RecordError(f"the rigid markers {list(rigid)} lie nearly on one line in "
                           f"{'the neutral frame' if reference is None else 'the reference'} (spread "

@@ -12,6 +12,7 @@ alpha, so that it shows on a transparent background. Only PNG frames get it: EXR
 
 from __future__ import annotations
 
+import functools
 import string
 from dataclasses import dataclass
 
@@ -28,6 +29,12 @@ DEFAULT_TEMPLATE = "{take}  frame {frame}  {time:.3f} s"
 FIELDS = ("take", "frame", "time", "rate")
 #: Box opacity over the picture.
 BOX_ALPHA = 0.6
+
+
+@functools.lru_cache(maxsize=8)
+def _font(size: int):
+    """Pillow's default font at ``size`` px, loaded once per size (not once per frame)."""
+    return ImageFont.load_default(size=size)
 
 
 @dataclass(frozen=True)
@@ -68,7 +75,7 @@ class BurnIn:
             raise RenderError(f"a burn-in needs an (H, W, 3|4) uint8 frame, got {a.shape} {a.dtype}")
         h, w = a.shape[:2]
         size = max(8, round(h / 28))
-        font = ImageFont.load_default(size=size)
+        font = _font(size)
         pad = max(2, size // 3)
         left, top, right, bottom = ImageDraw.Draw(Image.new("L", (1, 1))).textbbox((0, 0), text, font=font)
         box_w, box_h = right + 2 * pad, bottom + 2 * pad  # the text's own top offset stays inside the box
