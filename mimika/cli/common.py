@@ -72,7 +72,7 @@ def check_missing_fill(miss, rows, first_frame: int, what: str, error, quiet: bo
 
 
 def add_rig_build_options(p, what: str) -> None:
-    """``--method --weights --lam-fit --lam-affine --falloff --smooth``: how :func:`build_rig`
+    """``--method --weights --lam-fit --lam-affine --falloff --smooth --neck-band``: how :func:`build_rig`
     builds ``what`` (mimika rig, mimika retarget); :func:`rig_build_options` reads them back."""
     p.add_argument("--method", choices=list(METHODS), default="combined", help=f"vertex association of {what} (default combined)")
     p.add_argument("--weights", choices=list(WEIGHT_KINDS), default="six",
@@ -87,6 +87,11 @@ def add_rig_build_options(p, what: str) -> None:
                    "marker edge; 0: METHOD's hard border)")
     p.add_argument("--smooth", type=int, default=DEFAULT_SMOOTH_ITERATIONS, metavar="N",
                    help=f"weight-smoothing iterations inside the expressive area (default {DEFAULT_SMOOTH_ITERATIONS}; 0: off)")
+    p.add_argument("--neck-band", type=float, nargs=2, default=None, metavar=("TOP", "BOTTOM"),
+                   help="neck blend: below TOP (mm along the mesh's +Y, head space) the static vertices share the head's "
+                   "motion with a body that keeps its orientation, all of it below BOTTOM, so a bust's shoulders do not "
+                   "turn with the head (docs/rig.md, Neck blend; e.g. --neck-band -30 -75 on the bundled scan). "
+                   "Default: none, everything outside the face follows the head")
 
 
 def rig_build_options(args) -> dict:
@@ -94,7 +99,7 @@ def rig_build_options(args) -> dict:
     a six-weight regulariser given with ``--weights linear`` (which ignores it) is refused."""
     flags = {kw: "--" + name.replace("_", "-") for kw, name in RIG_OPTION_NAMES.items()}
     given = {"method": args.method, "weights": args.weights, "lam_fit": args.lam_fit, "lam_affine": args.lam_affine,
-             "falloff": args.falloff, "smooth_iterations": args.smooth}
+             "falloff": args.falloff, "smooth_iterations": args.smooth, "neck": args.neck_band}
     unused = [flags[k] for k in unused_six_options(given)]
     if unused:
         raise RigError(f"{', '.join(unused)} regularise the six weights; --weights {args.weights} does not use them: "

@@ -26,6 +26,7 @@ import numpy as np
 
 from mimika.engine.cleanup import runs
 from mimika.engine.meshprep import mesh_summary
+from mimika.engine.neck import neck_summary
 from mimika.engine.records import Take
 from mimika.engine.rig import Rig
 from mimika.engine.spikes import Spike, find_spikes
@@ -134,6 +135,7 @@ def format_rig(info: dict, rig: Rig) -> str:
         ("negative weights", f"{info['negative_weights']} in expressive vertices (min {info['min_weight']:.3f}), "
                              f"{info['band_negative_weights']} in the falloff band"),
         ("built with", ", ".join(f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}" for k, v in p.items() if k != "triangles") or "-"),
+        ("neck blend", (neck_summary(rig) or "none").removeprefix("neck blend: ")),
         ("training", training_summary(rig) or "none"),
         ("mimika", str(info["version"])),
     ]

@@ -33,6 +33,7 @@ from mimika.cli.common import (
 )
 from mimika.engine import fill_gaps_report, find_swaps
 from mimika.engine.gaps import DEFAULT_MAX_GAP
+from mimika.engine.neck import neck_summary
 from mimika.engine.retarget import retarget
 from mimika.engine.swaps import describe_swaps
 from mimika.engine.train import train_rig, training_summary
@@ -253,6 +254,8 @@ def _print_summary(res, paths, *, target_given: bool) -> None:
     w(f"target rig: {rig.n_vertices} vertices, {int(rig.expressive.sum())} expressive, {int(rig.band.sum())} in the falloff band, {int(rig.static.sum())} static, "
       f"{len(rig.triangles)} marker triangles; {'six weights (Eq. 7)' if kind == 'six' else 'linear barycentric weights'}, "
       f"{c.get('negative_weights', 0)} negative\n")
+    if rig.has_neck:
+        w(f"target rig {neck_summary(rig)}\n")
     trained = training_summary(rig)
     if trained:
         w(f"target rig {trained} on them\n")

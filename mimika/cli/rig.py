@@ -28,6 +28,7 @@ from mimika._atomic import check_not_input
 from mimika.cli.common import add_rig_build_options, add_training_options, rig_build_options, training_ridge
 from mimika.engine.build import MAX_MEDIAN_SNAP_MM, build_rig
 from mimika.engine.meshprep import preprocess_mesh
+from mimika.engine.neck import neck_summary
 from mimika.engine.train import train_rig, training_summary
 from mimika.engine.weights import negative_weight_counts, weight_jumps
 from mimika.errors import MimikaWarning, RigError
@@ -85,6 +86,8 @@ def _summary(rig, path: Path) -> str:
         f"  seam: largest weight jump {j['across_max']:.3f} across marker-triangle edges vs {j['inside_max']:.3f} inside triangles "
         f"(99th percentile {j['across_p99']:.3f} vs {j['inside_p99']:.3f})",
     ]
+    if rig.has_neck:
+        lines.append(f"  {neck_summary(rig)}")
     trained = training_summary(rig)
     if trained:
         lines.append(f"  {trained} on the examples, over the expressive vertices")

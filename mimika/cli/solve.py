@@ -193,7 +193,7 @@ def run(args) -> int:
                           exclusive=args.exclusive or None, shape_ridge=dict(args.shape_ridge) or None)
     seconds = time.perf_counter() - t0
     if args.usd:
-        write_blendshapes(usd, shapes, rig.faces, curves, head_transforms=head_T, mesh=mesh)
+        write_blendshapes(usd, shapes, rig.faces, curves, head_transforms=head_T, mesh=mesh, rig=rig)
     write_curves(curves, out)
     if not args.quiet:
         _summary(curves, seconds, out, args.usd, int(no_pose.sum()))

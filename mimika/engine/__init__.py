@@ -15,6 +15,7 @@ from mimika.engine.gaps import fill_gaps, fill_gaps_report
 from mimika.engine.meshgraph import edge_graph, nearest_vertices, point_triangle_closest, shortest_paths
 from mimika.engine.meshprep import PreprocessReport, mesh_summary, preprocess_mesh
 from mimika.engine.missing import fill_missing_displacements
+from mimika.engine.neck import add_neck, body_transforms, neck_weights, pose
 from mimika.engine.placement import Placement, place_markers
 from mimika.engine.records import DEFAULT_SEPARATIONS, FIDUCIAL_NAMES, ExampleShapes, Fiducials, MarkerLayout, Take
 from mimika.engine.retarget import Retarget, group_gains, retarget
@@ -91,6 +92,10 @@ __all__ = [
     "displacements",
     "iter_deform",
     "apply_transforms",
+    "add_neck",
+    "neck_weights",
+    "body_transforms",
+    "pose",
     "fill_gaps",
     "fill_gaps_report",
     "stabilize",

@@ -24,6 +24,7 @@ from mimika.engine.associate import associate
 from mimika.engine.falloff import check_falloff_width, check_smooth_iterations, falloff_band, smooth_weights
 from mimika.engine.marker_mesh import MarkerMesh
 from mimika.engine.meshgraph import nearest_vertices
+from mimika.engine.neck import add_neck, check_neck_band
 from mimika.engine.records import MarkerLayout
 from mimika.engine.rig import Rig, mesh_hash
 from mimika.engine.surface import closest_points
@@ -71,13 +72,14 @@ RIG_OPTIONS = {
     "lam_affine": DEFAULT_LAM_AFFINE,
     "falloff": None,
     "smooth_iterations": DEFAULT_SMOOTH_ITERATIONS,
+    "neck": None,
 }
 
 
 #: The short name of each of :data:`RIG_OPTIONS` for users: a job's ``[target.rig]`` key, and with
 #: ``--`` and hyphens a command's flag (``lam_fit``: ``--lam-fit``).
 RIG_OPTION_NAMES = {"method": "method", "weights": "weights", "lam_fit": "lam_fit", "lam_affine": "lam_affine",
-                    "falloff": "falloff", "smooth_iterations": "smooth"}
+                    "falloff": "falloff", "smooth_iterations": "smooth", "neck": "neck_band"}
 #: The options that only the six weights use (linear weights ignore them).
 SIX_ONLY_OPTIONS = ("lam_fit", "lam_affine")
 
@@ -96,7 +98,8 @@ def check_rig_options(options: Mapping, *, error: type[Exception] = RigError, pr
     without building: ``method`` one of :data:`METHODS`, ``weights`` one of
     :data:`WEIGHT_KINDS`, ``lam_fit``/``lam_affine`` > 0 and at most ``MAX_REGULARISER`` or inf,
     ``falloff`` None or a finite distance >= 0 mm, ``smooth_iterations`` an integer in
-    0..``MAX_SMOOTH_ITERATIONS``. Returns them with every default filled in; a bad or unknown one
+    0..``MAX_SMOOTH_ITERATIONS``, ``neck`` None or ``(top, bottom)`` heights in mm, top above bottom
+    (:func:`~mimika.engine.neck.check_neck_band`). Returns them with every default filled in; a bad or unknown one
     is a one-line ``error`` naming it as ``prefix`` + its key (a job's ``target[0].rig.``), or as
     ``names[key]`` (a CLI's ``--lam-fit``)."""
     unknown = sorted(str(k) for k in options if k not in RIG_OPTIONS)
@@ -116,6 +119,8 @@ def check_rig_options(options: Mapping, *, error: type[Exception] = RigError, pr
     if o["falloff"] is not None:
         o["falloff"] = check_falloff_width(o["falloff"], name=name("falloff"), error=error)
     o["smooth_iterations"] = check_smooth_iterations(o["smooth_iterations"], name=name("smooth_iterations"), error=error)
+    if o["neck"] is not None:
+        o["neck"] = check_neck_band(o["neck"], name=name("neck"), error=error)
     return o
 
 
@@ -222,6 +227,7 @@ def build_rig(
     projection: str = "planar",
     falloff: float | None = None,
     smooth_iterations: int = DEFAULT_SMOOTH_ITERATIONS,
+    neck: tuple[float, float] | None = None,
 ) -> Rig:
     """Rig a mesh with the six-weight method of Peszor et al. (METHOD.md §4-8, Eq. 3-7).
 
@@ -257,6 +263,11 @@ def build_rig(
     smooth_iterations : int >= 0
         Laplacian weight-smoothing steps inside the expressive area, marker vertices fixed
         (:func:`~mimika.engine.falloff.smooth_weights`); default 5 (docs/rig.md), 0 is off.
+    neck : (top, bottom) float, mm, or None
+        A neck blend (:func:`~mimika.engine.neck.add_neck`): static vertices below ``top`` (+Y,
+        head space) share the head's motion with a body that keeps its orientation, all of it
+        below ``bottom``. None (default): every static vertex follows the head. The band must
+        lie below the vertices the markers move.
 
     Returns
     -------
@@ -276,7 +287,7 @@ def build_rig(
     Deterministic: the same inputs give the same rig. Nothing given is mutated.
     """
     check_rig_options({"method": method, "weights": weights, "lam_fit": lam_fit, "lam_affine": lam_affine,
-                       "falloff": falloff, "smooth_iterations": smooth_iterations})  # all of them, before the work
+                       "falloff": falloff, "smooth_iterations": smooth_iterations, "neck": neck})  # all of them, before the work
     v, f = _mesh_arrays(mesh)
     labels, given = _marker_positions(markers, layout)
     # 1. snap onto the surface (closest point), nearest vertex for the graph method
@@ -360,7 +371,7 @@ def build_rig(
         "version": __version__,
         "counts": counts,
     }
-    return Rig(
+    rig = Rig(
         labels=labels,
         rest_markers=rest,
         vertices=v,
@@ -372,3 +383,4 @@ def build_rig(
         static=static,
         provenance=provenance,
     )
+    return rig if neck is None else add_neck(rig, *neck)

@@ -26,8 +26,11 @@ __all__ = ["Rig", "mesh_hash", "RIG_FORMAT", "N_INFLUENCES"]
 
 #: Format tag written into every rig file; bump on incompatible changes.
 RIG_FORMAT = "mimika-rig/2"
+#: The tag of a rig with a neck blend (``body_weight`` and ``neck_pivot`` members): a reader
+#: of /2 alone would drop the blend, so it is refused there. A rig without one is still /2.
+RIG_FORMAT_NECK = "mimika-rig/3"
 #: Formats this version reads: /1 rigs (no falloff band) are valid /2 rigs.
-_READABLE_FORMATS = ("mimika-rig/1", "mimika-rig/2")
+_READABLE_FORMATS = ("mimika-rig/1", "mimika-rig/2", RIG_FORMAT_NECK)
 #: Influences per vertex (the paper's six weights A..F).
 N_INFLUENCES = 6
 
@@ -35,6 +38,8 @@ N_INFLUENCES = 6
 SUM_TOL = 1e-5
 
 _ARRAYS = ("rest_markers", "vertices", "faces", "triangles", "owner", "influences", "weights", "static")
+#: The members of a rig with a neck blend (:data:`RIG_FORMAT_NECK`).
+_NECK_ARRAYS = ("body_weight", "neck_pivot")
 
 
 def _frozen(a: np.ndarray) -> np.ndarray:
@@ -109,6 +114,13 @@ class Rig:
         Vertices with no marker weight at all: they follow the head alone. Always ``owner == -1``.
     provenance : mapping
         JSON-serialisable facts: ``mesh_hash``, ``layout``, ``parameters``, ``version``, ...
+    body_weight : (n,) float32 in [0, 1], or None
+        The neck blend (:mod:`mimika.engine.neck`): each static vertex's share of the body
+        joint, which keeps its orientation while the head turns; the head takes the rest. Zero
+        off the static vertices. None (the default): the whole head share follows the head.
+    neck_pivot : (3,) float64, mm, or None
+        The neck blend's pivot in head space: the body follows where the head's motion takes it.
+        Given exactly when ``body_weight`` is.
     """
 
     labels: tuple[str, ...]
@@ -121,6 +133,8 @@ class Rig:
     weights: np.ndarray
     static: np.ndarray
     provenance: Mapping[str, object] = field(default_factory=dict)
+    body_weight: np.ndarray | None = None
+    neck_pivot: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         labels = unique_labels(self.labels, name="rig labels")
@@ -172,6 +186,19 @@ class Rig:
             )
         if (np.abs(w[static]) > 0).any():
             raise RigError("static vertices must carry no marker weight")
+        if (self.body_weight is None) != (self.neck_pivot is None):
+            raise RigError("a neck blend needs both body_weight and neck_pivot, got "
+                           + ("body_weight alone" if self.neck_pivot is None else "neck_pivot alone"))
+        if self.body_weight is not None:
+            body = frozen_array(self.body_weight, name="body_weight", dtype=np.float32, shape=(n,), allow_nan=False)
+            if body.size and (body.min() < 0 or body.max() > 1):
+                raise RigError(f"body_weight must lie in [0, 1], got range [{body.min():.6g}, {body.max():.6g}]")
+            if (body[~static] != 0).any():
+                i = int(np.flatnonzero(~static & (body != 0))[0])
+                raise RigError(f"body_weight must be 0 off the static vertices (the markers move those), got "
+                               f"{body[i]:.6g} at vertex {i}")
+            set_("body_weight", body)
+            set_("neck_pivot", frozen_array(self.neck_pivot, name="neck_pivot", dtype=np.float64, shape=(3,), allow_nan=False))
         try:
             prov = json.loads(json.dumps(dict(self.provenance)))
         except (TypeError, ValueError) as exc:
@@ -209,13 +236,21 @@ class Rig:
     def head_weight(self) -> np.ndarray:
         """(n,) float32: the head's share ``1 - sum_k w_ik``, clipped to [0, 1].
 
-        0 on expressive vertices, 1 on static ones, ``1 - s`` in the falloff band. Eq. 8 needs
-        no head term (``p0 + sum_k w_k d_k`` in head space, then the head transform); a skinning
-        export binds this weight to the head joint so that every vertex's weights sum to 1.
+        0 on expressive vertices, 1 on static ones, ``1 - s`` in the falloff band; with a neck
+        blend a static vertex's ``1 - body_weight``. Eq. 8 needs no head term (``p0 + sum_k w_k
+        d_k`` in head space, then the head transform); a skinning export binds this weight to the
+        head joint (and ``body_weight`` to the body's) so that every vertex's weights sum to 1.
         """
         s = self.weights.astype(np.float64).sum(axis=1)
         h = np.where(self.expressive, 0.0, np.clip(1.0 - s, 0.0, 1.0))
+        if self.body_weight is not None:
+            h = h - self.body_weight
         return _frozen(h.astype(np.float32))
+
+    @property
+    def has_neck(self) -> bool:
+        """Whether the rig has a neck blend (:attr:`body_weight`, :attr:`neck_pivot`)."""
+        return self.body_weight is not None
 
     @cached_property
     def weight_matrix(self) -> sp.csr_matrix:
@@ -277,8 +312,10 @@ class Rig:
         path = Path(path)
         if path.suffix.lower() != ".npz":
             raise RigError(f"a rig file must end in .npz, got {path.name!r}")
-        meta = {"format": RIG_FORMAT, "labels": list(self.labels), "provenance": self.provenance}
-        arrays = {k: np.ascontiguousarray(getattr(self, k)) for k in _ARRAYS}
+        names = _ARRAYS + (_NECK_ARRAYS if self.has_neck else ())
+        meta = {"format": RIG_FORMAT_NECK if self.has_neck else RIG_FORMAT, "labels": list(self.labels),
+                "provenance": self.provenance}
+        arrays = {k: np.ascontiguousarray(getattr(self, k)) for k in names}
         with atomic_path(path) as tmp:
             with open(tmp, "wb") as fh:
                 np.savez_compressed(fh, meta=np.array(json.dumps(meta, sort_keys=True)), **arrays)
@@ -299,7 +336,7 @@ class Rig:
             raise RigError(f"{path}: not a mimika rig file (expected a .npz zip archive, got {magic!r}...)")
         try:
             with np.load(path, allow_pickle=False) as z:
-                members = {k: z[k] for k in ("meta", *_ARRAYS)}
+                members = {k: z[k] for k in ("meta", *_ARRAYS, *(k for k in _NECK_ARRAYS if k in z.files))}
             bad = sorted(k for k, v in members.items() if not isinstance(v, np.ndarray))
             if bad:  # NpzFile hands over a member that is not .npy data as raw bytes
                 raise ValueError(f"members {bad} are not .npy arrays")
@@ -313,6 +350,10 @@ class Rig:
             raise RigError(f"{path}: rig metadata must be a JSON object, got {type(meta).__name__}")
         if meta.get("format") not in _READABLE_FORMATS:
             raise RigError(f"{path}: rig format must be one of {list(_READABLE_FORMATS)}, got {meta.get('format')!r}")
+        has_neck = [k for k in _NECK_ARRAYS if k in arrays]
+        if (meta["format"] == RIG_FORMAT_NECK) != bool(has_neck) or 0 < len(has_neck) < len(_NECK_ARRAYS):
+            raise RigError(f"{path}: a {meta['format']} rig must have {'both' if meta['format'] == RIG_FORMAT_NECK else 'none'} "
+                           f"of the neck members {list(_NECK_ARRAYS)}, got {has_neck or 'none'} (a damaged rig file)")
         names = meta.get("labels")
         if not isinstance(names, list) or not all(isinstance(lab, str) for lab in names):
             raise RigError(f"{path}: rig metadata must list the marker labels as strings, got {names!r}")

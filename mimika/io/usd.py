@@ -39,16 +39,20 @@ from pxr import Gf, Kind, Sdf, Tf, Usd, UsdGeom, UsdShade, UsdSkel, UsdUtils, Us
 from mimika._atomic import atomic_path, check_not_input, check_output_path
 from mimika.engine._checks import freeze_arrays, is_number, is_whole, real_array, short_repr
 from mimika.engine.deform import apply_transforms, iter_deform
+from mimika.engine.neck import pose
 from mimika.engine.rig import N_INFLUENCES, Rig
 from mimika.engine.weights import NEG_TOL
 from mimika.errors import ExportError, RigError
 from mimika.io.usd_mesh import Incidence, appearance_of, define_material, define_mesh, extents, write_texture
 from mimika.io.usd_skel import (
+    BODY_JOINT,
     HEAD_JOINT,
     check_head_transforms,
     influence_error,
     iter_weighted,
     joint_names,
+    marker_joint_offset,
+    neck_translations,
     quats_from_matrices,
     skin_weights,
     written_weight_matrix,
@@ -224,7 +228,7 @@ def _skinned_extents(rig: Rig, pos: np.ndarray, H, idx: np.ndarray, w: np.ndarra
         c = D.shape[1]
         P = rig.vertices[None] + D.transpose(1, 0, 2)  # (c, n, 3) Eq. 8 in head space
         if H is not None:
-            P = apply_transforms(P, H[f0 : f0 + c])
+            P = pose(rig, P, H[f0 : f0 + c])
         E[f0 : f0 + c] = extents(P)
     return E
 
@@ -252,14 +256,14 @@ def _author(stage, rig, pos, H, rate, tcs, *, weights, point_cache, appearance, 
         mat = define_material(stage, f"{root_path}/Looks/Material", texture_asset)
         UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim()).Bind(mat)
 
-    names, paths = joint_names(rig.labels)
+    names, paths = joint_names(rig.labels, neck=rig.has_neck)
     n_neg = 0
     if point_cache:
         inc = Incidence(rig.faces, rig.n_vertices)
         pts_attr, nrm_attr, ext_attr = mesh.GetPointsAttr(), mesh.GetNormalsAttr(), mesh.GetExtentAttr()
         for f0, P in iter_deform(rig, pos, chunk=64):  # (c, n, 3) head space, Eq. 8
             if H is not None:
-                P = apply_transforms(P, H[f0 : f0 + P.shape[0]])
+                P = pose(rig, P, H[f0 : f0 + P.shape[0]])  # the head motion (and a neck blend's body)
             P32 = P.astype(np.float32)
             N = inc.normals(P32) if normals is not False else None
             E = extents(P32)
@@ -276,19 +280,30 @@ def _author(stage, rig, pos, H, rate, tcs, *, weights, point_cache, appearance, 
         J = len(paths)
         skel = UsdSkel.Skeleton.Define(stage, f"{root_path}/Skeleton")
         skel.CreateJointsAttr(Vt.TokenArray(paths))
-        skel.CreateJointNamesAttr(Vt.TokenArray((HEAD_JOINT,) + names))
+        o = marker_joint_offset(rig)  # joint of marker 0: after the head (and a neck blend's body)
+        skel.CreateJointNamesAttr(Vt.TokenArray(((BODY_JOINT,) if rig.has_neck else ()) + (HEAD_JOINT,) + names))
         bind = np.tile(np.eye(4), (J, 1, 1))
-        bind[1:, :3, 3] = rig.rest_markers  # marker joints at the neutral, head space
+        bind[o:, :3, 3] = rig.rest_markers  # marker joints at the neutral, head space
+        rest = bind.copy()  # head at identity: local == skel space
+        if rig.has_neck:  # body and head bound at the neck pivot; locals: body at c, head I, markers about c
+            c = rig.neck_pivot
+            bind[:2, :3, 3] = c
+            rest[1, :3, 3] = 0.0
+            rest[2:, :3, 3] -= c
         skel.CreateBindTransformsAttr(_matrices(bind))
-        skel.CreateRestTransformsAttr(_matrices(bind))  # head at identity: local == skel space
+        skel.CreateRestTransformsAttr(_matrices(rest))
         lab = skel.GetPrim().CreateAttribute(LABELS_ATTR, Sdf.ValueTypeNames.StringArray, custom=True, variability=Sdf.VariabilityUniform)
         lab.Set(Vt.StringArray(list(rig.labels)))
         anim = UsdSkel.Animation.Define(stage, f"{root_path}/Animation")
         anim.CreateJointsAttr(Vt.TokenArray(paths))
         UsdSkel.BindingAPI.Apply(skel.GetPrim()).CreateAnimationSourceRel().SetTargets([anim.GetPath()])
         T = np.empty((F, J, 3), dtype=np.float32)  # local translations
-        T[:, 1:] = pos  # markers relative to the head joint = head space
-        T[:, 0] = 0.0 if H is None else H[:, :3, 3]
+        if rig.has_neck:  # body: where the head motion takes the pivot; head: a rotation about it
+            T[:, 2:] = pos - c  # markers relative to the head joint at c
+            T[:, :2] = neck_translations(c, H, F)
+        else:
+            T[:, 1:] = pos  # markers relative to the head joint = head space
+            T[:, 0] = 0.0 if H is None else H[:, :3, 3]
         quat_id = np.zeros((J, 4), dtype=np.float32)
         quat_id[:, 3] = 1.0  # Vt.QuatfArray.FromNumpy takes (x, y, z, w)
         anim.CreateScalesAttr(Vt.Vec3hArray.FromNumpy(np.ones((J, 3), dtype=np.float16)))
@@ -300,7 +315,7 @@ def _author(stage, rig, pos, H, rate, tcs, *, weights, point_cache, appearance, 
         else:
             q = quats_from_matrices(H[:, :3, :3])  # (F, 4) w, x, y, z
             Q = np.broadcast_to(quat_id, (F, J, 4)).copy()
-            Q[:, 0] = q[:, [1, 2, 3, 0]]
+            Q[:, o - 1] = q[:, [1, 2, 3, 0]]  # the head joint's rotation
         with Sdf.ChangeBlock():
             for i, t in enumerate(times):  # one USD Set per frame is unavoidable
                 tr.Set(Vt.Vec3fArray.FromNumpy(T[i]), t)
@@ -512,8 +527,8 @@ def write_skel(
         mode="point_cache" if point_cache else "skel",
         n_frames=F,
         n_vertices=rig.n_vertices,
-        n_joints=0 if point_cache else rig.n_markers + 1,
-        joints=() if point_cache else joint_names(rig.labels)[1],
+        n_joints=0 if point_cache else rig.n_markers + marker_joint_offset(rig),
+        joints=() if point_cache else joint_names(rig.labels, neck=rig.has_neck)[1],
         rate=rate,
         start_frame=int(tcs[0]),
         end_frame=int(tcs[-1]),
@@ -780,9 +795,10 @@ def usd_summary(path, *, validate: bool = True) -> dict:
     steps = np.unique(np.diff(times)) if times.size > 1 else np.zeros(0)
     skel = bool(c.joints)
     if skel and c.translations.size:
-        head = c.translations[:, 0].astype(np.float64)
+        head = c.translations[:, 0].astype(np.float64)  # the root's: the head's, or a neck blend's body at the pivot
         head_travel = float(np.linalg.norm(head - head[0], axis=1).max())
-        q = c.rotations[:, 0].astype(np.float64)  # (F, 4) w, x, y, z
+        hi = 1 if c.joints[:2] == (BODY_JOINT, f"{BODY_JOINT}/{HEAD_JOINT}") else 0  # the head joint
+        q = c.rotations[:, hi].astype(np.float64)  # (F, 4) w, x, y, z
         dots = np.clip(np.abs(q @ q[0]), 0.0, 1.0)
         head_turn = float(np.degrees(2.0 * np.arccos(dots)).max())
     else:

@@ -38,13 +38,14 @@ from pxr import Gf, Kind, Sdf, Usd, UsdGeom, UsdShade, UsdSkel, Vt
 
 from mimika._atomic import check_not_input
 from mimika.engine.deform import apply_transforms
+from mimika.engine.neck import pose
 from mimika.engine.records import ExampleShapes
 from mimika.engine.rig import Rig
 from mimika.engine.solve import shape_points
 from mimika.errors import ExportError
 from mimika.io.usd import ROOT, SHAPE_NAMES_ATTR, SUFFIXES, write_stage
 from mimika.io.usd_mesh import appearance_of, define_material, define_mesh, extents
-from mimika.io.usd_skel import HEAD_JOINT, check_head_transforms, quats_from_matrices, unique_identifiers
+from mimika.io.usd_skel import BODY_JOINT, HEAD_JOINT, check_head_transforms, neck_translations, quats_from_matrices, unique_identifiers
 
 __all__ = ["write_blendshapes", "BlendShapeExportReport", "shape_identifiers", "SHAPE_NAMES_ATTR"]
 
@@ -190,7 +191,7 @@ def usd_weights(W: np.ndarray, frames: np.ndarray) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------------- authoring
-def _author(stage, shapes: ExampleShapes, faces, W, frames, rate, H, idents, sparse, appearance, texture_asset) -> None:
+def _author(stage, shapes: ExampleShapes, faces, W, frames, rate, H, idents, sparse, appearance, texture_asset, rig) -> None:
     UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
     UsdGeom.SetStageMetersPerUnit(stage, 0.001)
     stage.SetTimeCodesPerSecond(rate)
@@ -210,28 +211,39 @@ def _author(stage, shapes: ExampleShapes, faces, W, frames, rate, H, idents, spa
         mat = define_material(stage, f"{root_path}/Looks/Material", texture_asset)
         UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim()).Bind(mat)
 
+    # the head joint; with a neck blend a body joint above it, both bound at the pivot (usd_skel)
+    neck = rig is not None and rig.has_neck
+    joints = [BODY_JOINT, f"{BODY_JOINT}/{HEAD_JOINT}"] if neck else [HEAD_JOINT]
+    J = len(joints)
     skel = UsdSkel.Skeleton.Define(stage, f"{root_path}/Skeleton")
-    skel.CreateJointsAttr(Vt.TokenArray([HEAD_JOINT]))
-    skel.CreateJointNamesAttr(Vt.TokenArray([HEAD_JOINT]))
-    eye = Vt.Matrix4dArray([Gf.Matrix4d(1.0)])
-    skel.CreateBindTransformsAttr(eye)
-    skel.CreateRestTransformsAttr(eye)
+    skel.CreateJointsAttr(Vt.TokenArray(joints))
+    skel.CreateJointNamesAttr(Vt.TokenArray([BODY_JOINT, HEAD_JOINT] if neck else [HEAD_JOINT]))
+    bind = np.tile(np.eye(4), (J, 1, 1))
+    if neck:
+        bind[:, :3, 3] = rig.neck_pivot
+    rest = bind.copy()
+    rest[1:, :3, 3] = 0.0  # the head at the body
+    skel.CreateBindTransformsAttr(Vt.Matrix4dArray.FromNumpy(np.ascontiguousarray(bind.transpose(0, 2, 1))))
+    skel.CreateRestTransformsAttr(Vt.Matrix4dArray.FromNumpy(np.ascontiguousarray(rest.transpose(0, 2, 1))))
     anim = UsdSkel.Animation.Define(stage, f"{root_path}/Animation")
-    anim.CreateJointsAttr(Vt.TokenArray([HEAD_JOINT]))
+    anim.CreateJointsAttr(Vt.TokenArray(joints))
     UsdSkel.BindingAPI.Apply(skel.GetPrim()).CreateAnimationSourceRel().SetTargets([anim.GetPath()])
-    anim.CreateScalesAttr(Vt.Vec3hArray.FromNumpy(np.ones((1, 3), dtype=np.float16)))  # Blender needs them
+    anim.CreateScalesAttr(Vt.Vec3hArray.FromNumpy(np.ones((J, 3), dtype=np.float16)))  # Blender needs them
     tr, rot = anim.CreateTranslationsAttr(), anim.CreateRotationsAttr()
     times = [Usd.TimeCode(float(t)) for t in frames]
+    quat_id = np.zeros((J, 4), dtype=np.float32)
+    quat_id[:, 3] = 1.0  # (x, y, z, w)
     if H is None:
-        tr.Set(Vt.Vec3fArray.FromNumpy(np.zeros((1, 3), dtype=np.float32)))
-        rot.Set(Vt.QuatfArray.FromNumpy(np.array([[0.0, 0.0, 0.0, 1.0]], dtype=np.float32)))  # (x, y, z, w)
+        tr.Set(Vt.Vec3fArray.FromNumpy(neck_translations(rig.neck_pivot, None, 1)[0] if neck else np.zeros((1, 3), dtype=np.float32)))
+        rot.Set(Vt.QuatfArray.FromNumpy(quat_id))
     else:
-        T = H[:, :3, 3].astype(np.float32)
-        Q = quats_from_matrices(H[:, :3, :3])[:, [1, 2, 3, 0]].astype(np.float32)  # (w, x, y, z) -> (x, y, z, w)
+        T = neck_translations(rig.neck_pivot, H, len(frames)) if neck else H[:, None, :3, 3].astype(np.float32)
+        Q = np.broadcast_to(quat_id, (len(frames), J, 4)).copy()
+        Q[:, J - 1] = quats_from_matrices(H[:, :3, :3])[:, [1, 2, 3, 0]]  # the head's: (w, x, y, z) -> (x, y, z, w)
         with Sdf.ChangeBlock():
             for i, t in enumerate(times):  # the head transform is known on every frame, solved or not
-                tr.Set(Vt.Vec3fArray.FromNumpy(T[i : i + 1]), t)
-                rot.Set(Vt.QuatfArray.FromNumpy(Q[i : i + 1]), t)
+                tr.Set(Vt.Vec3fArray.FromNumpy(T[i]), t)
+                rot.Set(Vt.QuatfArray.FromNumpy(Q[i]), t)
 
     tokens = Vt.TokenArray(list(idents))
     anim.CreateBlendShapesAttr(tokens)
@@ -251,8 +263,14 @@ def _author(stage, shapes: ExampleShapes, faces, W, frames, rate, H, idents, spa
 
     binding = UsdSkel.BindingAPI.Apply(mesh.GetPrim())
     binding.CreateSkeletonRel().SetTargets([skel.GetPath()])
-    binding.CreateJointIndicesPrimvar(False, 1).Set(Vt.IntArray.FromNumpy(np.zeros(n, dtype=np.int32)))
-    binding.CreateJointWeightsPrimvar(False, 1).Set(Vt.FloatArray.FromNumpy(np.ones(n, dtype=np.float32)))
+    if neck:  # every vertex: the head (1) with 1 - b, the body (0) with b
+        ji = np.tile(np.array([1, 0], dtype=np.int32), n)
+        b = rig.body_weight.astype(np.float64)
+        jw = np.stack([1.0 - b, b], axis=1).astype(np.float32).reshape(-1)
+    else:
+        ji, jw = np.zeros(n, dtype=np.int32), np.ones(n, dtype=np.float32)
+    binding.CreateJointIndicesPrimvar(False, J).Set(Vt.IntArray.FromNumpy(ji))
+    binding.CreateJointWeightsPrimvar(False, J).Set(Vt.FloatArray.FromNumpy(jw))
     binding.CreateGeomBindTransformAttr(Gf.Matrix4d(1.0))
     binding.CreateBlendShapesAttr(tokens)
     binding.CreateBlendShapeTargetsRel().SetTargets(targets)
@@ -268,14 +286,15 @@ def _author(stage, shapes: ExampleShapes, faces, W, frames, rate, H, idents, spa
     for f0 in range(0, len(frames), _CHUNK):
         P = shape_points(shapes, Wu[f0 : f0 + _CHUNK])
         if H is not None:
-            P = apply_transforms(P, H[f0 : f0 + _CHUNK])
+            P = apply_transforms(P, H[f0 : f0 + _CHUNK]) if rig is None else pose(rig, P, H[f0 : f0 + _CHUNK])
         E[f0 : f0 + P.shape[0]] = extents(P)
     with Sdf.ChangeBlock():
         for i, t in enumerate(times):
             ext.Set(Vt.Vec3fArray.FromNumpy(E[i]), t)
 
 
-def write_blendshapes(path, shapes: ExampleShapes, faces, curves, *, head_transforms=None, mesh=None) -> BlendShapeExportReport:
+def write_blendshapes(path, shapes: ExampleShapes, faces, curves, *, head_transforms=None, mesh=None,
+                      rig: Rig | None = None) -> BlendShapeExportReport:
     """Write a blendshape rig and its solved weight curves as UsdSkel blend shapes, atomically.
 
     Parameters
@@ -296,6 +315,10 @@ def write_blendshapes(path, shapes: ExampleShapes, faces, curves, *, head_transf
     mesh : trimesh.Trimesh, optional
         The shapes' neutral mesh as :func:`mimika.io.read_mesh` returns it (same faces, every
         vertex within 0.01 mm), for UVs and the base-colour texture, as for ``write_skel``.
+    rig : Rig, optional
+        The rig of the shapes' mesh: with a neck blend (:mod:`mimika.engine.neck`), a ``body``
+        joint above the ``head`` keeps its orientation, as :func:`~mimika.io.usd.write_skel`
+        writes it. Without one (or without a rig) the whole mesh follows the head.
 
     Returns
     -------
@@ -318,6 +341,9 @@ def write_blendshapes(path, shapes: ExampleShapes, faces, curves, *, head_transf
     f = _check_faces(faces, n)
     W, frames, rate = _check_curves(curves, shapes)
     H = None if head_transforms is None else check_head_transforms(head_transforms, W.shape[0])
+    if rig is not None and (not isinstance(rig, Rig) or rig.n_vertices != n):
+        raise ExportError(f"rig must be the Rig of the shapes' mesh ({n} vertices), got "
+                          + (f"one of {rig.n_vertices} vertices" if isinstance(rig, Rig) else type(rig).__name__))
     appearance = appearance_of(mesh, _Surface(shapes.neutral, f))
     idents = shape_identifiers(shapes.names)
     sparse, empty = _sparse(shapes.deltas)
@@ -326,7 +352,7 @@ def write_blendshapes(path, shapes: ExampleShapes, faces, curves, *, head_transf
         check_not_input(path.parent / tex_name, (getattr(mesh, "metadata", {}) or {}).get("mimika_inputs", []))
     asset = None if tex_name is None else f"./{tex_name}"
     _, texture_path = write_stage(
-        path, lambda stage: _author(stage, shapes, f, W, frames, rate, H, idents, sparse, appearance, asset),
+        path, lambda stage: _author(stage, shapes, f, W, frames, rate, H, idents, sparse, appearance, asset, rig),
         appearance.texture, tex_name)
     solved = int((~np.isnan(W[:, 0])).sum())
     return BlendShapeExportReport(

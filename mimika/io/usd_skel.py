@@ -10,6 +10,13 @@ blend skinning of a vertex is
 when the weights sum to 1 (``S_j(f)`` the skel-space joint matrix at frame f, ``B_j`` its bind
 matrix, ``(R_f, t_f)`` the head transform). UsdSkel does not normalise weights, so they are
 normalised here.
+
+A rig with a neck blend (:mod:`mimika.engine.neck`) puts a body joint above the head: ``body``
+(index 0, bound at the neck pivot ``c``, animated by translation alone), ``body/head`` (index 1,
+bound at ``c``, animated by the head's rotation about ``c``) and ``body/head/<marker>`` (index
+``k + 2``). The body's skinning matrix is then ``[I | T_f c - c]`` and the head's ``T_f``, as the
+engine's :func:`~mimika.engine.neck.pose` has them, and one root joint is what Unreal asks of a
+skeleton.
 """
 
 from __future__ import annotations
@@ -24,6 +31,9 @@ from mimika.errors import ExportError
 
 __all__ = [
     "HEAD_JOINT",
+    "BODY_JOINT",
+    "marker_joint_offset",
+    "neck_translations",
     "joint_names",
     "skin_weights",
     "truncate_influences",
@@ -34,8 +44,25 @@ __all__ = [
     "check_head_transforms",
 ]
 
-#: Name of the root joint (the head).
+#: Name of the root joint (the head), or of the body's child with a neck blend.
 HEAD_JOINT = "head"
+#: Name of the root joint of a rig with a neck blend (the body).
+BODY_JOINT = "body"
+
+
+def neck_translations(pivot, H, n_frames: int) -> np.ndarray:
+    """(F, 2, 3) float32 local translations of the body and head joints of a neck blend: the
+    body where the head motion takes the pivot ``c`` (``T_f c``; ``c`` without head motion), the
+    head at the body (it rotates about ``c``). ``H`` is (F, 4, 4) or None."""
+    c = np.asarray(pivot, dtype=np.float64)
+    T = np.zeros((n_frames, 2, 3), dtype=np.float32)
+    T[:, 0] = c if H is None else H[:, :3, :3] @ c + H[:, :3, 3]
+    return T
+
+
+def marker_joint_offset(rig: Rig) -> int:
+    """The joint index of rig marker 0: 1 (after the head), 2 with a neck blend (body, head)."""
+    return 2 if rig.has_neck else 1
 
 
 def unique_identifiers(names, *, fallback: str, taken=()) -> tuple[str, ...]:
@@ -53,12 +80,15 @@ def unique_identifiers(names, *, fallback: str, taken=()) -> tuple[str, ...]:
     return tuple(out)
 
 
-def joint_names(labels) -> tuple[tuple[str, ...], tuple[str, ...]]:
+def joint_names(labels, *, neck: bool = False) -> tuple[tuple[str, ...], tuple[str, ...]]:
     """Valid, unique USD joint names for marker labels.
 
     Parameters
     ----------
     labels : sequence of str, length m
+    neck : bool
+        A rig with a neck blend: the paths start with the body joint, and no marker is named
+        ``body``.
 
     Returns
     -------
@@ -67,11 +97,15 @@ def joint_names(labels) -> tuple[tuple[str, ...], tuple[str, ...]]:
         Names are unique ignoring case and never ``head`` (the root joint's name), because
         Blender keys bones by name (a second ``head`` becomes ``head.001`` and its vertex group
         is lost) and Unreal compares bone names without case.
-    paths : tuple of str, length m + 1
-        Joint paths: ``"head"`` then ``"head/<name>"`` per marker.
+    paths : tuple of str, length m + 1 (m + 2 with ``neck``)
+        Joint paths: ``"head"`` then ``"head/<name>"`` per marker; with ``neck``, ``"body"``,
+        ``"body/head"`` then ``"body/head/<name>"``.
     """
-    names = unique_identifiers(labels, fallback="marker", taken=(HEAD_JOINT,))
-    return names, (HEAD_JOINT,) + tuple(f"{HEAD_JOINT}/{n}" for n in names)
+    names = unique_identifiers(labels, fallback="marker", taken=(HEAD_JOINT, BODY_JOINT) if neck else (HEAD_JOINT,))
+    paths = (HEAD_JOINT,) + tuple(f"{HEAD_JOINT}/{n}" for n in names)
+    if neck:
+        paths = (BODY_JOINT,) + tuple(f"{BODY_JOINT}/{p}" for p in paths)
+    return names, paths
 
 
 def truncate_influences(influences, weights, static, n: int, *, band=None) -> tuple[np.ndarray, np.ndarray]:
@@ -123,7 +157,9 @@ def skin_weights(rig: Rig, max_influences: int | None = None) -> tuple[np.ndarra
     is exact (otherwise :func:`influence_error` reports what was dropped; with one slot the band
     vertices take the head alone). Every authored row
     sums to 1 (UsdSkel does not normalise). Rows are padded to ``k`` entries with joint 0,
-    weight 0. Weights in ``[-NEG_TOL, 0)`` (float rounding of a zero, 1e-6) are written as 0, so
+    weight 0. With a neck blend every index moves up one (the body is joint 0, the head 1) and a
+    static vertex with body weight ``b`` takes the head with ``1 - b`` and the body with ``b``
+    (two slots: one slot is refused). Weights in ``[-NEG_TOL, 0)`` (float rounding of a zero, 1e-6) are written as 0, so
     importers that clamp negative weights are told of real ones only.
 
     Parameters
@@ -137,6 +173,8 @@ def skin_weights(rig: Rig, max_influences: int | None = None) -> tuple[np.ndarra
     indices : (n, k) int32, weights : (n, k) float32, k = max_influences or 6.
     """
     k = N_INFLUENCES if max_influences is None else int(max_influences)
+    if rig.has_neck and k < 2:
+        raise ExportError(f"a rig with a neck blend needs 2 or more influences per vertex (the head and the body joints), got {k}")
     band = rig.band
     has_band = bool(band.any())
     rw = np.asarray(rig.weights, dtype=np.float64)
@@ -158,16 +196,24 @@ def skin_weights(rig: Rig, max_influences: int | None = None) -> tuple[np.ndarra
         idx[band, k - 1] = 0  # the head joint in the last (smallest) slot
         w[band, k - 1] = 1.0 - bw.sum(axis=1)
     w[rig.static, 0] = 1.0
+    if rig.has_neck:  # body 0, head 1, marker k -> k + 2
+        idx += 1
+        b = rig.body_weight.astype(np.float64)
+        neck = np.flatnonzero(b > 0)
+        idx[neck, 1] = 0
+        w[neck, 0] = 1.0 - b[neck]
+        w[neck, 1] = b[neck]
     w32 = w.astype(np.float32)
     return idx, w32
 
 
 def written_weight_matrix(rig: Rig, idx: np.ndarray, w: np.ndarray) -> sp.csr_matrix:
-    """(n, m) marker-weight matrix of the joint indices/weights a file carries (the head joint
-    dropped): UsdSkel's skinning of the file is Eq. 8 with these weights."""
+    """(n, m) marker-weight matrix of the joint indices/weights a file carries (the head joint,
+    and a neck blend's body joint, dropped): UsdSkel's skinning of the file is Eq. 8 with these
+    weights."""
     n, k = idx.shape
     rows = np.repeat(np.arange(n), k)
-    cols = idx.reshape(-1) - 1
+    cols = idx.reshape(-1) - marker_joint_offset(rig)
     vals = w.reshape(-1).astype(np.float64)
     keep = (cols >= 0) & (vals != 0)
     mat = sp.csr_matrix((vals[keep], (rows[keep], cols[keep])), shape=(n, rig.n_markers))

@@ -484,7 +484,7 @@ def run_unit(unit: Unit, *, force: bool = False, progress: Callable[[str, int], 
                                  head_transforms=H, max_influences=job.usd.max_influences,
                                  point_cache=job.usd.point_cache, mesh=mesh)
             else:  # the blend shapes animated by the curves, the head motion on its joint as for [output.usd]
-                rep = write_blendshapes(p, shapes, rig.faces, curves, head_transforms=H, mesh=mesh)
+                rep = write_blendshapes(p, shapes, rig.faces, curves, head_transforms=H, mesh=mesh, rig=rig)
             if rep.texture is not None:
                 trel = Path(rep.texture).resolve().relative_to(root.resolve()).as_posix()
                 planned.add(trel)

@@ -337,6 +337,12 @@ class Renderer:
             self._off_buf = c.buffer(off.tobytes())
             self._inc_buf = c.buffer(inc.tobytes())
             _set(self._ncomp, "u_n", n)
+        self._neck_buf = None
+        if self.rig is not None and self.rig.has_neck:  # (rest - pivot, body weight) per rig vertex
+            k = np.empty((n, 4), dtype=np.float32)
+            k[:, :3] = self.rig.vertices - self.rig.neck_pivot
+            k[:, 3] = self.rig.body_weight
+            self._neck_buf = c.buffer(k.tobytes())
         # overlays (their programs and vertex arrays are made with each pass)
         if self.overlays:
             sv, sf = sphere(2)
@@ -360,7 +366,8 @@ class Renderer:
         if floating in self._passes:
             return self._passes[floating]
         c = self.ctx
-        defs = (("ALBEDO_TEXTURE",) if self.mode == 1 else ()) + (("FLOAT_TARGETS",) if floating else ())
+        defs = ((("ALBEDO_TEXTURE",) if self.mode == 1 else ()) + (("FLOAT_TARGETS",) if floating else ())
+                + (("NECK_BLEND",) if self._neck_buf is not None else ()))
         prog = c.program(vertex_shader=shader_variant("mesh.vert", defs),
                          fragment_shader=shader_variant("mesh.frag", defs))
         fmt, names = [], []
@@ -540,6 +547,8 @@ class Renderer:
         self._texture.use(0)
         self._pos_buf.bind_to_storage_buffer(0)
         self._nrm_buf.bind_to_storage_buffer(4)
+        if self._neck_buf is not None:
+            self._neck_buf.bind_to_storage_buffer(5)
         ps["vao"].render(moderngl.TRIANGLES)
         if self.overlays:
             fb["overlay"].use()

@@ -8,6 +8,11 @@
 #include "common.glsl"
 layout(std430, binding = 0) readonly buffer Positions { float P[]; };
 layout(std430, binding = 4) readonly buffer Normals { float N[]; };
+#ifdef NECK_BLEND
+// Neck blend (mimika.engine.neck): per rig vertex its rest position about the neck pivot and its
+// body weight b; the body keeps its orientation, so p' = M p + b (q - R q), n' = (1 - b) R n + b n.
+layout(std430, binding = 5) readonly buffer Neck { vec4 K[]; };
+#endif
 
 uniform mat4 u_model;   // head transform (head space -> scene), rigid
 uniform mat4 u_view;
@@ -32,6 +37,11 @@ void main() {
     vec3 n = vec3(N[3 * in_vertex], N[3 * in_vertex + 1], N[3 * in_vertex + 2]);
     vec4 pw = u_model * vec4(p, 1.0);
     vec3 nw = mat3(u_model) * n;
+#ifdef NECK_BLEND
+    vec4 k = K[in_vertex];
+    pw.xyz += k.w * (k.xyz - mat3(u_model) * k.xyz);
+    nw = (1.0 - k.w) * nw + k.w * n;
+#endif
     vec4 pv = u_view * pw;
     vec3 nv = mat3(u_view) * nw;
     light_terms(nv, pv.xyz, v_diffuse, v_specular);

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from mimika.cli import main
-from mimika.engine import Rig, fill_gaps, stabilize, stabilize_report
+from mimika.engine import Rig, apply_transforms, fill_gaps, stabilize, stabilize_report
 from mimika.engine.records import Take
 from mimika.engine.retarget import retarget
 from mimika.errors import LayoutError, RetargetError
@@ -551,3 +551,42 @@ def test_a_retarget_that_fails_while_writing_leaves_the_folder_as_it_was(tmp_pat
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before  # nothing replaced, no temporary left
     proc = subprocess.run(cmd + ["--gain", "mouth=1.3"], capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0 and (out / "Nose.csv").read_bytes() != before["Nose.csv"]
+
+
+def test_neck_band_keeps_the_bust_upright_through_export_and_render(tmp_path, samples, capsys):
+    """retarget --neck-band: the rig carries the blend (summary line, mimika info), export-usd
+    writes the body joint and USD's skinning is the posed mesh, render draws it; a band that
+    reaches the face is one line, exit 2, before any output."""
+    from mimika.engine import deform, pose
+    from mimika.io.usd import read_skel, skinned_points
+
+    out = tmp_path / "out"
+    base = ["retarget", str(samples / "animface" / "Jaw.c3d"), "--layout", str(samples / "animface" / "animface41.layout.toml"),
+            "--target", str(samples / "lee-perry-smith-head" / "LeePerrySmith.glb")]
+    assert main([*base, "-o", str(out), "--neck-band", "-30", "-75"]) == 0
+    text = capsys.readouterr().out
+    assert re.search(r"target rig neck blend: \d+ vertices from -30 to -75 mm \(\+Y\), \d+ on the body; pivot", text)
+    rig = Rig.load(out / "rig.npz")
+    assert rig.has_neck and rig.provenance["parameters"]["neck"] == [-30.0, -75.0]
+    assert main(["info", str(out / "rig.npz")]) == 0
+    assert re.search(r"neck blend\s+\d+ vertices from -30 to -75 mm", capsys.readouterr().out)
+    usd = tmp_path / "jaw.usdc"
+    assert main(["export-usd", str(out / "Jaw.c3d"), "--rig", str(out / "rig.npz"), "--head-transforms",
+                 str(out / "head_transforms.npy"), "--frames", "1:401x200", "-o", str(usd), "--quiet"]) == 0
+    assert read_skel(usd).joints[:2] == ("body", "body/head")
+    take = read_take(out / "Jaw.c3d")
+    T = np.load(out / "head_transforms.npy", allow_pickle=False)
+    rows = np.array([0, 200, 400])
+    head = apply_transforms(take.positions[rows][:, rig.order_of(take.labels)], np.linalg.inv(T[rows]))
+    _, got = skinned_points(usd)
+    np.testing.assert_allclose(got, pose(rig, deform(rig, head), T[rows]), rtol=0, atol=1e-3)
+    assert main(["render", str(out / "Jaw.c3d"), "--rig", str(out / "rig.npz"), "--head-transforms", str(out / "head_transforms.npy"),
+                 "--frames", "401", "--size", "48x48", "-o", str(tmp_path / "f.####.png"), "--quiet"]) == 0
+    assert (tmp_path / "f.0401.png").exists()
+    for band, needle in ((["-20", "-75"], "the neck band's top (-20 mm) must lie below the vertices the markers move"),
+                         (["-75", "-30"], "--neck-band must be (top, bottom) with top above bottom")):
+        bad = tmp_path / f"bad{band[0]}"
+        assert main([*base, "-o", str(bad), "--neck-band", *band]) == 2
+        err = capsys.readouterr().err
+        assert needle in err and err.count("\n") == 1
+        assert not bad.exists() or not any(bad.iterdir())

@@ -242,3 +242,15 @@ def test_six_weight_regularisers_with_linear_weights_are_refused(files, capsys):
     err = capsys.readouterr().err
     assert "--lam-fit, --lam-affine regularise the six weights; --weights linear does not use them" in err
     assert err.count("\n") == 1 and not (files / "l.npz").exists()
+
+
+def test_neck_band_reaches_the_rig_and_its_summary(files, tmp_path, capsys):
+    out = tmp_path / "neck.npz"
+    assert _run(files, "--markers", str(files / "pos.csv"), "-o", str(out), "--neck-band", "-136", "-160") == 0
+    assert re.search(r"  neck blend: \d+ vertices from -136 to -160 mm \(\+Y\), \d+ on the body; pivot \(", capsys.readouterr().out)
+    rig = Rig.load(out)
+    assert rig.has_neck and rig.provenance["parameters"]["neck"] == [-136.0, -160.0]
+    assert _run(files, "--markers", str(files / "pos.csv"), "-o", str(tmp_path / "x.npz"), "--neck-band", "-100", "-160") == 2
+    err = capsys.readouterr().err
+    assert "must lie below the vertices the markers move" in err and err.count("\n") == 1
+    assert not (tmp_path / "x.npz").exists()

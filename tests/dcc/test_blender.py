@@ -14,6 +14,7 @@ from numpy.testing import assert_allclose, assert_array_equal
 from scipy.spatial import cKDTree
 
 from mimika.engine.deform import apply_transforms, deform
+from mimika.engine.neck import add_neck, pose
 from mimika.engine.records import ExampleShapes
 from mimika.engine.train import train_rig
 from mimika.engine.rig import Rig
@@ -114,3 +115,18 @@ def test_blender_plays_a_nonnegative_trained_rig_exactly(tmp_path, blender, jaw,
     _, P, rest, _ = blender(rep.path, rate)
     idx, _ = match(rest, rig.vertices)
     assert_allclose(P[:, idx], expected(rig, jaw), rtol=0, atol=TOL_MM)
+
+
+def test_blender_plays_the_neck_blends_body_joint(tmp_path, blender, jaw):
+    """A rig with a neck blend: Blender's armature (root bone ``body``, then ``head`` and the
+    markers) skins the bust as mimika poses it, the body upright while the head turns."""
+    mesh = head_mesh()
+    rig = add_neck(handmade_rig(mesh.vertices, mesh.faces, jaw.neutral, jaw.labels, negative_every=0), -60.0, -100.0)
+    rep, rate = export(tmp_path, "neck.usdc", rig, jaw)
+    assert rep.joints[:2] == ("body", "body/head")
+    _, P, rest, _ = blender(rep.path, rate)
+    idx, _ = match(rest, rig.vertices)
+    want = pose(rig, deform(rig, jaw.positions[FRAMES]), jaw.head_transforms[FRAMES])
+    assert_allclose(P[:, idx], want, rtol=0, atol=TOL_MM)
+    body = rig.body_weight == 1
+    assert np.abs(want[:, body] - expected(rig, jaw)[:, body]).max() > 5.0  # the body is not the head's

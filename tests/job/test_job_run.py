@@ -567,7 +567,7 @@ def test_a_targets_rig_table_builds_the_rig_with_its_options(tmp_path, samples_d
     DCCs and engines that clamp them), as mimika rig --weights linear would build it; and a
     take's own neutral frame (job.neutral_frame as a table) is the one its unit retargets from."""
     job = _write_job(tmp_path, samples_dir, takes=("Jaw",), frames="1:1",
-                     target_extra='[target.rig]\nweights = "linear"\nsmooth = 0\nfalloff = 10')
+                     target_extra='[target.rig]\nweights = "linear"\nsmooth = 0\nfalloff = 10\nneck_band = [-30, -75]')
     job.write_text(job.read_text().replace('name = "small"', 'name = "small"\nneutral_frame = { Jaw = 5 }'))
     out = tmp_path / "out"
     proc = subprocess.run([sys.executable, "-m", "mimika", "run", str(job), "--output", str(out)],
@@ -575,10 +575,12 @@ def test_a_targets_rig_table_builds_the_rig_with_its_options(tmp_path, samples_d
     assert proc.returncode == 0, proc.stderr
     rig = Rig.load(out / "Jaw_lps" / "lps.rig.npz")
     p = rig.provenance["parameters"]
-    assert (p["weights"], p["smooth_iterations"], p["falloff"]) == ("linear", 0, 10.0)
+    assert (p["weights"], p["smooth_iterations"], p["falloff"], p["neck"]) == ("linear", 0, 10.0, [-30.0, -75.0])
+    assert rig.has_neck
     assert rig.provenance["counts"]["negative_weights"] == 0
     usd = next((out / "Jaw_lps").glob("*.usda"))
     assert usd_summary(usd)["negative_weights"] == 0
+    assert read_skel(usd).joints[:2] == ("body", "body/head")  # the neck blend's body joint
     summary = json.loads((out / "Jaw_lps" / "manifest.json").read_text())["summary"]
     assert summary["retarget"]["neutral_frame"] == 5  # the file frame (the default would be the first, 1)
 

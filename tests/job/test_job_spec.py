@@ -498,6 +498,8 @@ def test_a_targets_rig_table_sets_build_rig_options_checked_before_any_unit(caps
     assert t.rig == (("weights", "linear"), ("falloff", 12.0), ("smooth_iterations", 0))
     t = load_job(_job(tmp_path, samples, target=target("lam_fit = 2\nlam_affine = inf"))).targets[0]
     assert t.rig == (("lam_fit", 2.0), ("lam_affine", float("inf")))
+    t = load_job(_job(tmp_path, samples, target=target("neck_band = [-30, -75.5]"))).targets[0]
+    assert t.rig == (("neck", (-30.0, -75.5)),)
     plain = job_units(load_job(_job(tmp_path, samples)))[0]
     assert plain.target.rig == () and "rig" not in _common(plain, {})["target"]
     linear = job_units(load_job(_job(tmp_path, samples, target=target('weights = "linear"'))))[0]
@@ -514,6 +516,9 @@ def test_a_targets_rig_table_sets_build_rig_options_checked_before_any_unit(caps
         ("falloff = -1", "target[0].rig.falloff must be a finite distance >= 0 mm, got -1"),
         ("smooth = 2.5", "target[0].rig.smooth must be an integer in 0..1000, got 2.5"),
         ("smooth = 1001", "target[0].rig.smooth must be an integer in 0..1000, got 1001"),
+        ("neck_band = [-75, -30]", "target[0].rig.neck_band must be (top, bottom) with top above bottom"),
+        ("neck_band = -30", "target[0].rig.neck_band must be (top, bottom): two finite heights in mm"),
+        ('neck_band = ["a", 1]', "target[0].rig.neck_band must be (top, bottom): two finite heights in mm"),
         ("smooth_iterations = 3", "target[0].rig.smooth_iterations: unknown key (expected one of method, weights,"),
         ("spam = 1\neggs = 2", "target[0].rig.eggs, spam: unknown keys (expected one of method, weights,"),
         # linear weights ignore the six weights' regularisers: giving one is a mistake, said

@@ -1,0 +1,169 @@
+"""Neck blend: the body below a band of the neck keeps its orientation while the head turns.
+
+Without it every static vertex follows the one rigid head transform, so on a bust scan the
+shoulders and chest turn with the head (docs/rig.md, "The body turns with the head"). A neck
+blend splits the static vertices' head share between the head and a body:
+
+* ``b_i = 1 - smoothstep((y_i - bottom) / (top - bottom))``: 0 above ``top``, 1 below
+  ``bottom`` (``y`` is the rig's +Y up, head space, mm), only on static vertices;
+* the body's transform in frame ``f`` is a translation: it follows the neck pivot ``c`` (where
+  the head's motion moves it), and keeps the head's rest orientation:
+  ``B_f = [I | T_f c - c]``;
+* a vertex goes to ``(1 - b) T_f p + b B_f p``, which is ``T_f p + b (I - R_f)(p - c)`` (linear
+  blend skinning of a head joint and a body joint, as UsdSkel and every DCC skin it).
+
+The pivot ``c`` is the centre of the band's vertices (x and z) at the band's top: a head that
+turns about it leaves the body where it was, and a head that moves (the actor leans) carries
+the body along.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from mimika.engine._checks import is_number, short_repr
+from mimika.engine.deform import apply_transforms
+from mimika.engine.rig import Rig
+from mimika.errors import RigError
+
+__all__ = ["check_neck_band", "neck_weights", "add_neck", "body_transforms", "pose", "neck_summary"]
+
+
+def check_neck_band(band, *, name: str = "neck", error: type[Exception] = RigError) -> tuple[float, float]:
+    """``(top, bottom)``: two finite heights in mm, ``top > bottom``; a one-line ``error`` otherwise."""
+    ok = isinstance(band, (tuple, list, np.ndarray)) and len(band) == 2 and all(is_number(x) for x in band)
+    if ok:
+        top, bottom = float(band[0]), float(band[1])
+        ok = bool(np.isfinite([top, bottom]).all())
+        if ok and not top > bottom:
+            raise error(f"{name} must be (top, bottom) with top above bottom (mm, +Y up), got top {top:g} and bottom {bottom:g}")
+    if not ok:
+        raise error(f"{name} must be (top, bottom): two finite heights in mm along the rig's +Y, got {short_repr(band)}")
+    return top, bottom
+
+
+def neck_weights(vertices, static, top: float, bottom: float) -> tuple[np.ndarray, np.ndarray]:
+    """Body weights and the neck pivot for a band ``[bottom, top]`` of +Y (mm, head space).
+
+    Parameters
+    ----------
+    vertices : (n, 3) float, mm
+    static : (n,) bool
+        The vertices that follow the head alone; only these take body weight.
+    top, bottom : float, mm
+        Above ``top`` the head alone, below ``bottom`` the body alone, a smoothstep between.
+
+    Returns
+    -------
+    body : (n,) float32 in [0, 1], pivot : (3,) float64
+
+    Raises
+    ------
+    RigError
+        A band that reaches a vertex the markers move (the blend would cut through the face), or
+        one that holds no vertex.
+    """
+    top, bottom = check_neck_band((top, bottom))
+    v = np.asarray(vertices, dtype=np.float64)
+    static = np.asarray(static, dtype=bool)
+    y = v[:, 1]
+    moving = ~static & (y < top)
+    if moving.any():
+        i = int(np.flatnonzero(~static)[np.argmin(y[~static])])
+        raise RigError(f"the neck band's top ({top:g} mm) must lie below the vertices the markers move, got {int(moving.sum())} "
+                       f"of them below it (the lowest, vertex {i}, at {y[i]:.1f} mm): give a top below {y[i]:.1f}")
+    inside = static & (y < top) & (y > bottom)
+    if not inside.any():
+        raise RigError(f"the neck band ({bottom:g} to {top:g} mm) must hold vertices to blend, got none (the mesh spans "
+                       f"{y.min():.1f} to {y.max():.1f} mm along +Y)")
+    t = np.clip((y - bottom) / (top - bottom), 0.0, 1.0)
+    body = np.where(static, 1.0 - t * t * (3.0 - 2.0 * t), 0.0)
+    pivot = np.array([v[inside, 0].mean(), top, v[inside, 2].mean()])
+    return body.astype(np.float32), pivot
+
+
+def add_neck(rig: Rig, top: float, bottom: float) -> Rig:
+    """``rig`` with a neck blend over ``[bottom, top]`` (:func:`neck_weights`); its provenance
+    records the band. A rig's face weights are unchanged."""
+    top, bottom = check_neck_band((top, bottom))
+    body, pivot = neck_weights(rig.vertices, rig.static, top, bottom)
+    prov = json_copy(rig.provenance)
+    prov.setdefault("parameters", {})["neck"] = [top, bottom]
+    counts = prov.setdefault("counts", {})
+    counts["neck_blend"] = int(((body > 0) & (body < 1)).sum())
+    counts["body"] = int((body == 1).sum())
+    return dataclasses.replace(rig, body_weight=body, neck_pivot=pivot, provenance=prov)
+
+
+def json_copy(d) -> dict:
+    """A deep copy of a JSON-like mapping (dicts and lists copied, the rest shared)."""
+    if isinstance(d, dict) or hasattr(d, "items"):
+        return {k: json_copy(v) for k, v in d.items()}
+    if isinstance(d, (list, tuple)):
+        return [json_copy(v) for v in d]
+    return d
+
+
+def body_transforms(rig: Rig, head_transforms) -> np.ndarray:
+    """(F, 4, 4) body transforms ``[I | T_f c - c]`` for (F, 4, 4) head transforms; the rig must
+    have a neck blend."""
+    if rig.neck_pivot is None:
+        raise RigError("body transforms need a rig with a neck blend (build_rig(neck=...)), got one without")
+    T = np.asarray(head_transforms, dtype=np.float64)
+    c = rig.neck_pivot
+    B = np.tile(np.eye(4), (T.shape[0], 1, 1))
+    B[:, :3, 3] = T[:, :3, :3] @ c + T[:, :3, 3] - c
+    return B
+
+
+def pose(rig: Rig, points, head_transforms) -> np.ndarray:
+    """Head-space points of the rig's mesh (Eq. 8's ``(n, 3)`` or ``(F, n, 3)``) in capture space:
+    ``T_f p``, plus ``b (I - R_f)(p - c)`` where the rig has a neck blend.
+
+    Parameters
+    ----------
+    rig : Rig
+    points : (n, 3) or (F, n, 3) float, head space, mm
+    head_transforms : (4, 4) or (F, 4, 4) float, rigid, column-vector convention
+
+    Returns
+    -------
+    Same shape and float dtype as ``points`` (float64 for other dtypes).
+    """
+    p = np.asarray(points)
+    dt = p.dtype if p.dtype.kind == "f" else np.float64
+    p = p.astype(dt, copy=False)
+    T = np.asarray(head_transforms, dtype=dt)
+    if T.shape[-2:] != (4, 4) or T.ndim not in (2, 3) or p.shape[-2:] != (rig.n_vertices, 3):
+        raise RigError(f"pose needs ({rig.n_vertices}, 3) or (F, {rig.n_vertices}, 3) points and (4, 4) or (F, 4, 4) "
+                       f"transforms, got {p.shape} and {T.shape}")
+    out = apply_transforms(p, T)
+    if rig.body_weight is None:
+        return out
+    b = rig.body_weight
+    rows = np.flatnonzero(b)  # only the neck and body rows move off the head
+    q = p[..., rows, :] - rig.neck_pivot.astype(dt)  # (r, 3) or (F, r, 3) about the pivot
+    Rq = apply_transforms(q, _rotations(T))  # R q
+    out[..., rows, :] += b[rows, None].astype(dt) * (q - Rq)  # b (I - R)(p - c)
+    return out
+
+
+def _rotations(T: np.ndarray) -> np.ndarray:
+    """(4, 4) or (F, 4, 4) transforms with their translations zeroed."""
+    R = T.copy()
+    R[..., :3, 3] = 0.0
+    return R
+
+
+def neck_summary(rig: Rig) -> str | None:
+    """One line on the rig's neck blend for summaries (None without one)."""
+    if not rig.has_neck:
+        return None
+    top, bottom = rig.provenance.get("parameters", {}).get("neck", (None, None))
+    b = rig.body_weight
+    band = f" from {top:g} to {bottom:g} mm (+Y)" if top is not None else ""
+    c = rig.neck_pivot
+    return (f"neck blend: {int(((b > 0) & (b < 1)).sum())} vertices{band}, {int((b == 1).sum())} on the body; "
+            f"pivot ({c[0]:.1f}, {c[1]:.1f}, {c[2]:.1f}) mm")
