@@ -306,13 +306,14 @@ def format_usd(info: dict) -> str:
     ]
     if info["content"] == "UsdSkel" and info.get("blend_shapes"):
         rows += [
-            ("blend shapes", f"{info['blend_shapes']} (mimika solve curves), on joint 'head'"),
+            ("blend shapes", f"{info['blend_shapes']} (mimika solve curves), on joint "
+                             + ("'head' and the neck blend's 'body'" if info["joints"] == 2 else "'head'")),
             ("head motion", "none (head space)" if info["head_travel_mm"] == 0 and info["head_turn_deg"] == 0 else
              f"up to {info['head_travel_mm']:.1f} mm and {info['head_turn_deg']:.1f} deg from the first frame"),
         ]
     elif info["content"] == "UsdSkel":
         rows += [
-            ("joints", f"{info['joints']} (head + {info['markers']} markers)"),
+            ("joints", f"{info['joints']} ({'body + ' if info['joints'] == info['markers'] + 2 else ''}head + {info['markers']} markers)"),
             ("influences", f"{info['influences']} per point, {info['negative_weights']} negative weights"),
             ("head motion", "none (head space)" if info["head_travel_mm"] == 0 and info["head_turn_deg"] == 0 else
              f"up to {info['head_travel_mm']:.1f} mm and {info['head_turn_deg']:.1f} deg from the first frame"),

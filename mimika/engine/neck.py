@@ -69,6 +69,8 @@ def neck_weights(vertices, static, top: float, bottom: float) -> tuple[np.ndarra
     v = np.asarray(vertices, dtype=np.float64)
     static = np.asarray(static, dtype=bool)
     y = v[:, 1]
+    if not static.any():
+        raise RigError("a neck blend needs static vertices below the face (the markers move every vertex of this mesh), got none")
     moving = ~static & (y < top)
     if moving.any():
         i = int(np.flatnonzero(~static)[np.argmin(y[~static])])
@@ -107,14 +109,16 @@ def json_copy(d) -> dict:
 
 
 def body_transforms(rig: Rig, head_transforms) -> np.ndarray:
-    """(F, 4, 4) body transforms ``[I | T_f c - c]`` for (F, 4, 4) head transforms; the rig must
-    have a neck blend."""
+    """Body transforms ``[I | T_f c - c]``, (F, 4, 4) for (F, 4, 4) head transforms, (4, 4) for one;
+    the rig must have a neck blend."""
     if rig.neck_pivot is None:
         raise RigError("body transforms need a rig with a neck blend (build_rig(neck=...)), got one without")
     T = np.asarray(head_transforms, dtype=np.float64)
+    if T.shape[-2:] != (4, 4) or T.ndim not in (2, 3):
+        raise RigError(f"body transforms need (4, 4) or (F, 4, 4) head transforms, got {T.shape}")
     c = rig.neck_pivot
-    B = np.tile(np.eye(4), (T.shape[0], 1, 1))
-    B[:, :3, 3] = T[:, :3, :3] @ c + T[:, :3, 3] - c
+    B = np.tile(np.eye(4), T.shape[:-2] + (1, 1))
+    B[..., :3, 3] = T[..., :3, :3] @ c + T[..., :3, 3] - c
     return B
 
 
@@ -161,9 +165,13 @@ def neck_summary(rig: Rig) -> str | None:
     """One line on the rig's neck blend for summaries (None without one)."""
     if not rig.has_neck:
         return None
-    top, bottom = rig.provenance.get("parameters", {}).get("neck", (None, None))
+    given = rig.provenance.get("parameters", {}).get("neck")
+    try:
+        top, bottom = check_neck_band(given)
+        band = f" from {top:g} to {bottom:g} mm (+Y)"
+    except RigError:  # a rig file whose provenance does not say (or not in numbers): no band text
+        band = ""
     b = rig.body_weight
-    band = f" from {top:g} to {bottom:g} mm (+Y)" if top is not None else ""
     c = rig.neck_pivot
     return (f"neck blend: {int(((b > 0) & (b < 1)).sum())} vertices{band}, {int((b == 1).sum())} on the body; "
             f"pivot ({c[0]:.1f}, {c[1]:.1f}, {c[2]:.1f}) mm")

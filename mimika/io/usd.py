@@ -5,6 +5,7 @@ the binary crate format, as ``.usdc``)::
 
     /Face                  SkelRoot (defaultPrim; an Xform with point_cache=True)
       Skeleton             joints "head", "head/<marker>"...; bind = rest = neutral markers
+                           (a neck blend: "body", "body/head", "body/head/<marker>"..., docs/usd.md)
         (mimika:markerLabels  the original marker labels, in joint order after "head")
       Animation            SkelAnimation: translations (head t_f; markers in head space),
                            rotations (head R_f; identity), scales (1), one sample per frame
@@ -187,6 +188,13 @@ def _motion(rig: Rig, motion, labels, rate, head_transforms, start_frame):
     return pos, rate, H, int(1 if start_frame is None else start_frame)
 
 
+def _rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """(F, 3): ``v`` (3,) rotated by unit quaternions ``q`` (F, 4) (w, x, y, z)."""
+    w, u = q[:, :1], q[:, 1:]
+    uv = np.cross(u, v)
+    return v + 2.0 * (w * uv + np.cross(u, uv))
+
+
 def _matrices(T: np.ndarray) -> Vt.Matrix4dArray:
     """(J, 4, 4) column-vector transforms -> Gf's row-vector Matrix4dArray."""
     return Vt.Matrix4dArray.FromNumpy(np.ascontiguousarray(T.transpose(0, 2, 1)))
@@ -288,6 +296,7 @@ def _author(stage, rig, pos, H, rate, tcs, *, weights, point_cache, appearance, 
         if rig.has_neck:  # body and head bound at the neck pivot; locals: body at c, head I, markers about c
             c = rig.neck_pivot
             bind[:2, :3, 3] = c
+            rest[0, :3, 3] = c
             rest[1, :3, 3] = 0.0
             rest[2:, :3, 3] -= c
         skel.CreateBindTransformsAttr(_matrices(bind))
@@ -795,10 +804,13 @@ def usd_summary(path, *, validate: bool = True) -> dict:
     steps = np.unique(np.diff(times)) if times.size > 1 else np.zeros(0)
     skel = bool(c.joints)
     if skel and c.translations.size:
-        head = c.translations[:, 0].astype(np.float64)  # the root's: the head's, or a neck blend's body at the pivot
-        head_travel = float(np.linalg.norm(head - head[0], axis=1).max())
         hi = 1 if c.joints[:2] == (BODY_JOINT, f"{BODY_JOINT}/{HEAD_JOINT}") else 0  # the head joint
         q = c.rotations[:, hi].astype(np.float64)  # (F, 4) w, x, y, z
+        head = c.translations[:, 0].astype(np.float64)  # the root's: the head's t_f
+        if hi:  # a neck blend's body sits at T_f c: the head's own t_f is T_f c - R_f c
+            rest = UsdSkel.Skeleton(stage.GetPrimAtPath(f"/{ROOT}/Skeleton")).GetRestTransformsAttr().Get()
+            head = head - _rotate(q, np.asarray(rest[0])[3, :3])  # row-vector Gf matrix: translation in row 3
+        head_travel = float(np.linalg.norm(head - head[0], axis=1).max())
         dots = np.clip(np.abs(q @ q[0]), 0.0, 1.0)
         head_turn = float(np.degrees(2.0 * np.arccos(dots)).max())
     else:

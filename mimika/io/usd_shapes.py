@@ -40,7 +40,7 @@ from mimika._atomic import check_not_input
 from mimika.engine.deform import apply_transforms
 from mimika.engine.neck import pose
 from mimika.engine.records import ExampleShapes
-from mimika.engine.rig import Rig
+from mimika.engine.rig import APPEARANCE_TOLERANCE_MM, Rig
 from mimika.engine.solve import shape_points
 from mimika.errors import ExportError
 from mimika.io.usd import ROOT, SHAPE_NAMES_ATTR, SUFFIXES, write_stage
@@ -341,9 +341,13 @@ def write_blendshapes(path, shapes: ExampleShapes, faces, curves, *, head_transf
     f = _check_faces(faces, n)
     W, frames, rate = _check_curves(curves, shapes)
     H = None if head_transforms is None else check_head_transforms(head_transforms, W.shape[0])
-    if rig is not None and (not isinstance(rig, Rig) or rig.n_vertices != n):
-        raise ExportError(f"rig must be the Rig of the shapes' mesh ({n} vertices), got "
-                          + (f"one of {rig.n_vertices} vertices" if isinstance(rig, Rig) else type(rig).__name__))
+    if rig is not None:
+        if not isinstance(rig, Rig):
+            raise ExportError(f"rig must be the Rig of the shapes' mesh, got {type(rig).__name__}")
+        off = rig.mesh_mismatch(shapes.neutral, f)
+        if off is not None:
+            raise ExportError(f"rig must be the Rig of the shapes' mesh ({n} vertices, these faces, within "
+                              f"{APPEARANCE_TOLERANCE_MM} mm), got a rig of {off}")
     appearance = appearance_of(mesh, _Surface(shapes.neutral, f))
     idents = shape_identifiers(shapes.names)
     sparse, empty = _sparse(shapes.deltas)

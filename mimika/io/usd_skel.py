@@ -87,21 +87,21 @@ def joint_names(labels, *, neck: bool = False) -> tuple[tuple[str, ...], tuple[s
     ----------
     labels : sequence of str, length m
     neck : bool
-        A rig with a neck blend: the paths start with the body joint, and no marker is named
-        ``body``.
+        A rig with a neck blend: the paths start with the body joint. No marker is named
+        ``head`` or ``body`` either way, so a marker's joint name does not depend on the blend.
 
     Returns
     -------
     names : tuple of str, length m
         ``Tf.MakeValidIdentifier(label)``, de-duplicated with ``_2``, ``_3``, ... suffixes.
-        Names are unique ignoring case and never ``head`` (the root joint's name), because
+        Names are unique ignoring case and never ``head`` or ``body`` (the root joints'), because
         Blender keys bones by name (a second ``head`` becomes ``head.001`` and its vertex group
         is lost) and Unreal compares bone names without case.
     paths : tuple of str, length m + 1 (m + 2 with ``neck``)
         Joint paths: ``"head"`` then ``"head/<name>"`` per marker; with ``neck``, ``"body"``,
         ``"body/head"`` then ``"body/head/<name>"``.
     """
-    names = unique_identifiers(labels, fallback="marker", taken=(HEAD_JOINT, BODY_JOINT) if neck else (HEAD_JOINT,))
+    names = unique_identifiers(labels, fallback="marker", taken=(HEAD_JOINT, BODY_JOINT))
     paths = (HEAD_JOINT,) + tuple(f"{HEAD_JOINT}/{n}" for n in names)
     if neck:
         paths = (BODY_JOINT,) + tuple(f"{BODY_JOINT}/{p}" for p in paths)

@@ -715,7 +715,11 @@ def parse_job(data: dict, source: Path, *, output: str | os.PathLike | None = No
     for kind in ("curves", "shapes_usd"):  # made for the targets with shapes; for none, a mistake
         if kind in outs and not any(t.shapes is not None for t in targets):
             raise JobError(f"output.{kind}: expected a [[target]] with shapes (the blendshape rig to solve onto), got none")
+    usd = outs.get("usd")
     for i, t in enumerate(targets):
+        if usd is not None and usd.max_influences == 1 and dict(t.rig).get("neck") is not None:
+            raise JobError(f"output.usd.max_influences: expected 2 or more with target[{i}].rig.neck_band (a static vertex in "
+                           "the neck takes the head and the body joints), got 1")
         if t.shapes is not None and "curves" not in outs and "shapes_usd" not in outs:
             raise JobError(f"target[{i}].shapes: expected [output] curves or shapes_usd to solve onto them, got neither")
     return JobSpec(source.resolve(), name, out_dir, takes, layout, neutral, cleanup, targets, tuple(gains),

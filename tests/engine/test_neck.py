@@ -200,6 +200,24 @@ def test_a_band_that_reaches_the_face_is_refused_with_the_lowest_moving_vertex(s
         add_neck(rig, low + 5, BOTTOM)
     with pytest.raises(RigError, match="must hold vertices to blend, got none"):
         add_neck(rig, -1000, -1100)
+    with pytest.raises(RigError, match="needs static vertices below the face .* got none"):
+        neck_weights(rig.vertices, np.zeros(rig.n_vertices, bool), TOP, BOTTOM)
+
+
+def test_body_transforms_of_one_frame_and_bad_shapes(scan):
+    _, neck, H, _, _, _ = scan
+    assert_array_equal(body_transforms(neck, H[5]), body_transforms(neck, H[4:6])[1])
+    with pytest.raises(RigError, match=r"need \(4, 4\) or \(F, 4, 4\) head transforms, got \(3, 3\)"):
+        body_transforms(neck, np.eye(3))
+
+
+def test_the_summary_line_survives_a_provenance_without_the_band(scan):
+    _, neck, _, _, _, _ = scan
+    for bad in ("x", ["a", "b"], None, [1]):
+        prov = json.loads(json.dumps(dict(neck.provenance)))
+        prov["parameters"]["neck"] = bad
+        line = neck_summary(dataclasses.replace(neck, provenance=prov))
+        assert line.startswith("neck blend: ") and " from " not in line
 
 
 @pytest.mark.parametrize("band, match", [

@@ -3,11 +3,14 @@ head, and USD's own skinning of the file equal to mimika's pose (Eq. 8, the head
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from numpy.testing import assert_allclose, assert_array_equal
 from pxr import Usd, UsdGeom, UsdSkel
 
+from mimika.cli import main
 from mimika.engine import add_neck, build_rig, deform, pose
 from mimika.engine.solve import shape_points
 from mimika.errors import ExportError
@@ -26,6 +29,14 @@ SL = slice(0, None, 20)
 @pytest.fixture(scope="module")
 def jaw():
     return placed_take("Jaw")
+
+
+@pytest.fixture(scope="module")
+def ict_neck_rig():
+    """The ICT face's rig with a neck blend below its moving vertices (the blend-shape scene's mesh)."""
+    mesh, _, _ = ict_face()
+    markers, _, layout = ict_markers()
+    return build_rig(mesh, markers, layout, neck=(-136.0, -160.0))
 
 
 @pytest.fixture(scope="module")
@@ -73,6 +84,25 @@ def test_one_root_joint_body_then_head_then_the_markers(tmp_path, neck_rig, jaw)
     assert_allclose(c.joint_weights.sum(axis=1), 1.0, atol=1e-6)
 
 
+@pytest.mark.parametrize("kind", ["skel", "shapes"])
+def test_the_rest_pose_composes_to_the_bind_pose(tmp_path, neck_rig, ict_neck_rig, jaw, kind):
+    """UsdSkel's rest pose (rest transforms composed down the hierarchy) is the bind pose, so a
+    DCC that builds the armature from either puts the body, head and markers in one place."""
+    if kind == "skel":
+        path = write_skel(tmp_path / "r.usda", neck_rig, jaw.positions[:3], rate=60.0, labels=jaw.labels).path
+    else:
+        shapes, faces, curves, H = blendshape_case()
+        rig = ict_neck_rig
+        path = write_blendshapes(tmp_path / "r.usda", shapes, faces, curves, head_transforms=H, rig=rig).path
+    stage = Usd.Stage.Open(str(path))
+    skel = UsdSkel.Skeleton(stage.GetPrimAtPath("/Face/Skeleton"))
+    query = UsdSkel.Cache().GetSkelQuery(skel)
+    at_rest = np.array(query.ComputeJointSkelTransforms(Usd.TimeCode.Default(), True))
+    bind = np.array(skel.GetBindTransformsAttr().Get())
+    assert at_rest.shape[0] >= 2
+    assert_allclose(at_rest, bind, rtol=0, atol=1e-9)
+
+
 def test_point_cache_and_extents_carry_the_body(tmp_path, neck_rig, jaw):
     pos, H = jaw.positions[SL], jaw.head_transforms[SL]
     rep = write_skel(tmp_path / "pc.usdc", neck_rig, pos, rate=3.0, labels=jaw.labels, head_transforms=H, point_cache=True)
@@ -112,18 +142,17 @@ def test_without_head_motion_the_neck_rig_skins_as_eq8(tmp_path, jaw):
     assert validate_usd(rep.path) == []
 
 
-def test_a_marker_named_body_is_renamed_only_with_a_neck():
-    assert joint_names(["body", "Chin"])[0] == ("body", "Chin")
-    names, paths = joint_names(["body", "Chin"], neck=True)
-    assert names[0] != "body" and paths[0] == "body" and paths.count("body") == 1
+def test_a_marker_named_body_gets_the_same_joint_name_with_and_without_a_neck():
+    plain, _ = joint_names(["Body", "Chin"])
+    names, paths = joint_names(["Body", "Chin"], neck=True)
+    assert names == plain and names[0].lower() != "body" and paths[0] == "body"
+    assert [p.lower() for p in paths].count("body") == 1
 
 
-def test_blend_shapes_with_a_neck_rig_skin_as_the_pose(tmp_path):
+def test_blend_shapes_with_a_neck_rig_skin_as_the_pose(tmp_path, ict_neck_rig):
     """The blend-shape export binds the mesh to the head and the body as the skel export does."""
     shapes, faces, curves, H = blendshape_case()
-    mesh, _, _ = ict_face()
-    markers, _, layout = ict_markers()
-    rig = build_rig(mesh, markers, layout, neck=(-136.0, -160.0))
+    rig = ict_neck_rig
     rep = write_blendshapes(tmp_path / "s.usdc", shapes, faces, curves, head_transforms=H, rig=rig)
     ok = ~np.isnan(curves.weights[:, 0])
     _, P = skinned_points(rep.path)
@@ -135,6 +164,10 @@ def test_blend_shapes_with_a_neck_rig_skin_as_the_pose(tmp_path):
     assert validate_usd(rep.path) == []
     with pytest.raises(ExportError, match="rig must be the Rig of the shapes' mesh"):
         write_blendshapes(tmp_path / "t.usdc", shapes, faces, curves, rig=handmade_head_rig("Jaw"))
+    moved = dataclasses.replace(rig, vertices=rig.vertices + [0.0, 50.0, 0.0], provenance={})  # same count, other place
+    with pytest.raises(ExportError, match=r"rig must be the Rig of the shapes' mesh .* up to 50 mm"):
+        write_blendshapes(tmp_path / "u.usdc", shapes, faces, curves, rig=moved)
+    assert not (tmp_path / "t.usdc").exists() and not (tmp_path / "u.usdc").exists()
 
 
 def test_usd_summary_reads_the_head_turn_off_the_head_joint(tmp_path, neck_rig, jaw):
@@ -142,5 +175,17 @@ def test_usd_summary_reads_the_head_turn_off_the_head_joint(tmp_path, neck_rig, 
     a = write_skel(tmp_path / "a.usdc", neck_rig, pos, rate=3.0, labels=jaw.labels, head_transforms=H)
     b = write_skel(tmp_path / "b.usdc", built_rig("Jaw"), pos, rate=3.0, labels=jaw.labels, head_transforms=H)
     sa, sb = usd_summary(a.path), usd_summary(b.path)
-    assert sa["head_turn_deg"] > 1.0
+    assert sa["head_turn_deg"] > 1.0 and sb["head_travel_mm"] > 1.0
     assert_allclose(sa["head_turn_deg"], sb["head_turn_deg"], rtol=0, atol=1e-3)
+    assert_allclose(sa["head_travel_mm"], sb["head_travel_mm"], rtol=0, atol=1e-3)  # the head's t_f, not the pivot's
+
+
+def test_mimika_info_names_the_body_joint(tmp_path, neck_rig, ict_neck_rig, jaw, capsys):
+    rep = write_skel(tmp_path / "i.usdc", neck_rig, jaw.positions[:3], rate=60.0, labels=jaw.labels)
+    assert main(["info", str(rep.path)]) == 0
+    assert f"{neck_rig.n_markers + 2} (body + head + {neck_rig.n_markers} markers)" in capsys.readouterr().out
+    shapes, faces, curves, H = blendshape_case()
+    rig = ict_neck_rig
+    rep = write_blendshapes(tmp_path / "s.usdc", shapes, faces, curves, head_transforms=H, rig=rig)
+    assert main(["info", str(rep.path)]) == 0
+    assert "on joint 'head' and the neck blend's 'body'" in capsys.readouterr().out

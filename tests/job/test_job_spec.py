@@ -519,6 +519,8 @@ def test_a_targets_rig_table_sets_build_rig_options_checked_before_any_unit(caps
         ("neck_band = [-75, -30]", "target[0].rig.neck_band must be (top, bottom) with top above bottom"),
         ("neck_band = -30", "target[0].rig.neck_band must be (top, bottom): two finite heights in mm"),
         ('neck_band = ["a", 1]', "target[0].rig.neck_band must be (top, bottom): two finite heights in mm"),
+        ("neck_band = [-30, -75]\n[output.usd]\nmax_influences = 1",
+         "output.usd.max_influences: expected 2 or more with target[0].rig.neck_band"),
         ("smooth_iterations = 3", "target[0].rig.smooth_iterations: unknown key (expected one of method, weights,"),
         ("spam = 1\neggs = 2", "target[0].rig.eggs, spam: unknown keys (expected one of method, weights,"),
         # linear weights ignore the six weights' regularisers: giving one is a mistake, said
