@@ -72,13 +72,20 @@ def register(subparsers) -> None:
     p.set_defaults(func=run)
 
 
+def _lowest_moving(rig) -> str:
+    """The height (mm, +Y) of the lowest vertex the markers move, in words."""
+    y = rig.vertices[~rig.static, 1]
+    return f"{y.min():.1f} mm" if y.size else "no vertex"
+
+
 def _summary(rig, path: Path) -> str:
     c = rig.provenance["counts"]
     j = weight_jumps(rig.weight_matrix, rig.faces, rig.owner)
     lines = [
         f"rig: {path} ({rig.n_markers} markers, layout {rig.provenance.get('layout')!r})",
         f"  vertices: {c['expressive']} expressive, {c.get('band', 0)} in the falloff band "
-        f"({_mm(rig.provenance['parameters'].get('falloff', 0.0))} mm), {c['static']} static (of {c['vertices']})",
+        f"({_mm(rig.provenance['parameters'].get('falloff', 0.0))} mm), {c['static']} static (of {c['vertices']}); "
+        f"the moving ones reach down to {_lowest_moving(rig)} (+Y; a --neck-band TOP goes below it)",
         f"  triangles: {c['triangles']} marker triangles; association: {c['n_multi']} in several pyramids, {c['n_none']} in none",
         f"  clamped: {c['clamped']} vertices projected outside their triangle",
         f"  negative weights: {c['negative_weights']} in expressive vertices, minimum {c['min_weight']:.4f}; "

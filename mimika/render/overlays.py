@@ -13,7 +13,7 @@ import trimesh
 
 from mimika.render.images import srgb_to_linear
 
-__all__ = ["PALETTE", "sphere", "group_colors", "triangle_edges", "weight_map_colors", "STATIC_COLOR"]
+__all__ = ["PALETTE", "sphere", "group_colors", "triangle_edges", "weight_map_colors", "STATIC_COLOR", "BODY_COLOR"]
 
 #: 12 distinct sRGB colours (a Tableau-like palette), stored linear.
 PALETTE = srgb_to_linear(
@@ -27,6 +27,8 @@ PALETTE = srgb_to_linear(
 )
 #: Colour of vertices outside the expressive area in a weight map (linear).
 STATIC_COLOR = srgb_to_linear(np.array([0.35, 0.35, 0.37]))
+#: Colour of a neck blend's body in a weight map (linear); the band blends from STATIC_COLOR.
+BODY_COLOR = srgb_to_linear(np.array([0.27, 0.35, 0.63]))
 
 
 def sphere(subdivisions: int = 2) -> tuple[np.ndarray, np.ndarray]:
@@ -62,11 +64,12 @@ def triangle_edges(triangles) -> np.ndarray:
     return np.unique(e, axis=0).astype(np.int32)
 
 
-def weight_map_colors(influences, weights, static) -> np.ndarray:
+def weight_map_colors(influences, weights, static, body=None) -> np.ndarray:
     """(n, 3) float32 linear colour per vertex: its dominant marker's palette colour.
 
     The dominant marker is the one with the largest weight (``influences[:, 0]``, the rig's
-    sort order); the colour is shaded by that weight so blends show; static vertices are grey.
+    sort order); the colour is shaded by that weight so blends show; static vertices are grey,
+    toward blue with ``body`` (a neck blend's (n,) body weights, optional).
     """
     infl = np.asarray(influences)
     w = np.asarray(weights, dtype=np.float32)
@@ -76,4 +79,7 @@ def weight_map_colors(influences, weights, static) -> np.ndarray:
     strength = np.clip(w[:, 0], 0.0, 1.0)[:, None]
     col = col * (0.35 + 0.65 * strength)
     col[st] = STATIC_COLOR
+    if body is not None:
+        b = np.asarray(body, dtype=np.float32)[st, None]
+        col[st] = (1 - b) * STATIC_COLOR + b * BODY_COLOR
     return col.astype(np.float32)

@@ -240,7 +240,7 @@ class Renderer:
             indices = self.faces.astype(np.int32)
         colors = np.broadcast_to(np.asarray(CLAY, np.float32), (len(rv_vertex), 3))
         if self.weight_map:
-            colors = weight_map_colors(self.rig.influences, self.rig.weights, self.rig.static)[rv_vertex]
+            colors = weight_map_colors(self.rig.influences, self.rig.weights, self.rig.static, self.rig.body_weight)[rv_vertex]
         self.mode = 2 if self.weight_map else (1 if tex_img is not None else 0)
         # (r,) rig vertex and (r, 2) uv of each render vertex, (f, 3) render-vertex triangles
         self._rv_vertex, self._rv_uv, self._indices = rv_vertex, rv_uv, indices
