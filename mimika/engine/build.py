@@ -24,7 +24,7 @@ from mimika.engine.associate import associate
 from mimika.engine.falloff import check_falloff_width, check_smooth_iterations, falloff_band, smooth_weights
 from mimika.engine.marker_mesh import MarkerMesh
 from mimika.engine.meshgraph import nearest_vertices
-from mimika.engine.neck import add_neck, check_neck_band
+from mimika.engine.neck import AUTO, add_neck, check_neck_band
 from mimika.engine.records import MarkerLayout
 from mimika.engine.rig import Rig, mesh_hash
 from mimika.engine.surface import closest_points
@@ -98,8 +98,8 @@ def check_rig_options(options: Mapping, *, error: type[Exception] = RigError, pr
     without building: ``method`` one of :data:`METHODS`, ``weights`` one of
     :data:`WEIGHT_KINDS`, ``lam_fit``/``lam_affine`` > 0 and at most ``MAX_REGULARISER`` or inf,
     ``falloff`` None or a finite distance >= 0 mm, ``smooth_iterations`` an integer in
-    0..``MAX_SMOOTH_ITERATIONS``, ``neck`` None or ``(top, bottom)`` heights in mm, top above bottom
-    (:func:`~mimika.engine.neck.check_neck_band`). Returns them with every default filled in; a bad or unknown one
+    0..``MAX_SMOOTH_ITERATIONS``, ``neck`` None, ``"auto"`` or ``(top, bottom)`` heights in mm, top above
+    bottom (:func:`~mimika.engine.neck.check_neck_band`). Returns them with every default filled in; a bad or unknown one
     is a one-line ``error`` naming it as ``prefix`` + its key (a job's ``target[0].rig.``), or as
     ``names[key]`` (a CLI's ``--lam-fit``)."""
     unknown = sorted(str(k) for k in options if k not in RIG_OPTIONS)
@@ -227,7 +227,7 @@ def build_rig(
     projection: str = "planar",
     falloff: float | None = None,
     smooth_iterations: int = DEFAULT_SMOOTH_ITERATIONS,
-    neck: tuple[float, float] | None = None,
+    neck: tuple[float, float] | str | None = None,
 ) -> Rig:
     """Rig a mesh with the six-weight method of Peszor et al. (METHOD.md §4-8, Eq. 3-7).
 
@@ -263,11 +263,12 @@ def build_rig(
     smooth_iterations : int >= 0
         Laplacian weight-smoothing steps inside the expressive area, marker vertices fixed
         (:func:`~mimika.engine.falloff.smooth_weights`); default 5 (docs/rig.md), 0 is off.
-    neck : (top, bottom) float, mm, or None
+    neck : (top, bottom) float, mm, ``"auto"``, or None
         A neck blend (:func:`~mimika.engine.neck.add_neck`): static vertices below ``top`` (+Y,
         head space) share the head's motion with a body that keeps its orientation, all of it
-        below ``bottom``. None (default): every static vertex follows the head. The band must
-        lie below the vertices the markers move.
+        below ``bottom``. The band must lie below the vertices the markers move; ``"auto"``
+        puts it just below them (:func:`~mimika.engine.neck.auto_neck_band`). None (default):
+        every static vertex follows the head.
 
     Returns
     -------
@@ -383,4 +384,6 @@ def build_rig(
         static=static,
         provenance=provenance,
     )
-    return rig if neck is None else add_neck(rig, *neck)
+    if neck is None:
+        return rig
+    return add_neck(rig, AUTO) if isinstance(neck, str) else add_neck(rig, *neck)

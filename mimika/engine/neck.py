@@ -28,11 +28,23 @@ from mimika.engine.deform import apply_transforms
 from mimika.engine.rig import Rig
 from mimika.errors import RigError
 
-__all__ = ["check_neck_band", "neck_weights", "add_neck", "body_transforms", "pose", "neck_summary"]
+__all__ = ["check_neck_band", "neck_weights", "auto_neck_band", "add_neck", "body_transforms", "pose", "neck_summary",
+           "AUTO", "AUTO_MARGIN_MM", "AUTO_WIDTH_RATIO"]
+
+#: The band a neck blend takes when asked for ``"auto"`` (:func:`auto_neck_band`).
+AUTO = "auto"
+#: ``"auto"``: the band's top lies this far (mm) below the lowest vertex the markers move.
+AUTO_MARGIN_MM = 5.0
+#: ``"auto"``: the band's width as a fraction of the markers' height (forehead to chin, about
+#: 160 mm on an adult: a 48 mm band, the scanned bust's neck down to its shoulders).
+AUTO_WIDTH_RATIO = 0.3
 
 
-def check_neck_band(band, *, name: str = "neck", error: type[Exception] = RigError) -> tuple[float, float]:
-    """``(top, bottom)``: two finite heights in mm, ``top > bottom``; a one-line ``error`` otherwise."""
+def check_neck_band(band, *, name: str = "neck", error: type[Exception] = RigError) -> tuple[float, float] | str:
+    """``(top, bottom)``: two finite heights in mm, ``top > bottom``, or ``"auto"``; a one-line
+    ``error`` otherwise."""
+    if isinstance(band, str) and band == AUTO:
+        return AUTO
     ok = isinstance(band, (tuple, list, np.ndarray)) and len(band) == 2 and all(is_number(x) for x in band)
     if ok:
         top, bottom = float(band[0]), float(band[1])
@@ -40,8 +52,20 @@ def check_neck_band(band, *, name: str = "neck", error: type[Exception] = RigErr
         if ok and not top > bottom:
             raise error(f"{name} must be (top, bottom) with top above bottom (mm, +Y up), got top {top:g} and bottom {bottom:g}")
     if not ok:
-        raise error(f"{name} must be (top, bottom): two finite heights in mm along the rig's +Y, got {short_repr(band)}")
+        raise error(f"{name} must be (top, bottom): two finite heights in mm along the rig's +Y, or \"auto\", "
+                    f"got {short_repr(band)}")
     return top, bottom
+
+
+def auto_neck_band(rig: Rig) -> tuple[float, float]:
+    """The band ``"auto"`` gives: its top ``AUTO_MARGIN_MM`` below the lowest vertex the markers
+    move, its width ``AUTO_WIDTH_RATIO`` times the height the rig's markers span (+Y, mm)."""
+    y = rig.vertices[~rig.static, 1]
+    if not y.size or rig.static.sum() == 0:
+        raise RigError("a neck blend needs static vertices below the face (the markers move every vertex of this mesh), got none")
+    top = float(y.min()) - AUTO_MARGIN_MM
+    span = float(np.ptp(rig.rest_markers[:, 1]))
+    return top, top - AUTO_WIDTH_RATIO * max(span, 1.0)
 
 
 def neck_weights(vertices, static, top: float, bottom: float) -> tuple[np.ndarray, np.ndarray]:
@@ -86,13 +110,19 @@ def neck_weights(vertices, static, top: float, bottom: float) -> tuple[np.ndarra
     return body.astype(np.float32), pivot
 
 
-def add_neck(rig: Rig, top: float, bottom: float) -> Rig:
-    """``rig`` with a neck blend over ``[bottom, top]`` (:func:`neck_weights`); its provenance
-    records the band. A rig's face weights are unchanged."""
-    top, bottom = check_neck_band((top, bottom))
+def add_neck(rig: Rig, top, bottom: float | None = None) -> Rig:
+    """``rig`` with a neck blend over ``[bottom, top]`` (:func:`neck_weights`), or the band of
+    :func:`auto_neck_band` for ``top="auto"``; its provenance records the band (and whether it
+    was chosen automatically). A rig's face weights are unchanged."""
+    auto = isinstance(top, str) and top == AUTO and bottom is None
+    top, bottom = auto_neck_band(rig) if auto else check_neck_band((top, bottom))
     body, pivot = neck_weights(rig.vertices, rig.static, top, bottom)
     prov = json_copy(rig.provenance)
     prov.setdefault("parameters", {})["neck"] = [top, bottom]
+    if auto:
+        prov["parameters"]["neck_auto"] = True
+    else:
+        prov["parameters"].pop("neck_auto", None)
     counts = prov.setdefault("counts", {})
     counts["neck_blend"] = int(((body > 0) & (body < 1)).sum())
     counts["body"] = int((body == 1).sum())
@@ -168,7 +198,8 @@ def neck_summary(rig: Rig) -> str | None:
     given = rig.provenance.get("parameters", {}).get("neck")
     try:
         top, bottom = check_neck_band(given)
-        band = f" from {top:g} to {bottom:g} mm (+Y)"
+        auto = bool(rig.provenance["parameters"].get("neck_auto"))
+        band = f" from {top:.1f} to {bottom:.1f} mm (+Y, auto)" if auto else f" from {top:g} to {bottom:g} mm (+Y)"
     except RigError:  # a rig file whose provenance does not say (or not in numbers): no band text
         band = ""
     b = rig.body_weight

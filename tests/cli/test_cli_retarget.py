@@ -583,8 +583,14 @@ def test_neck_band_keeps_the_bust_upright_through_export_and_render(tmp_path, sa
     assert main(["render", str(out / "Jaw.c3d"), "--rig", str(out / "rig.npz"), "--head-transforms", str(out / "head_transforms.npy"),
                  "--frames", "401", "--size", "48x48", "-o", str(tmp_path / "f.####.png"), "--quiet"]) == 0
     assert (tmp_path / "f.0401.png").exists()
+    auto = tmp_path / "auto"
+    assert main([*base, "-o", str(auto), "--neck-band", "auto", "--quiet"]) == 0
+    assert Rig.load(auto / "rig.npz").provenance["parameters"]["neck_auto"] is True
     for band, needle in ((["-20", "-75"], "the neck band's top (-20 mm) must lie below the vertices the markers move"),
-                         (["-75", "-30"], "--neck-band must be (top, bottom) with top above bottom")):
+                         (["-75", "-30"], "--neck-band must be (top, bottom) with top above bottom"),
+                         (["-30"], "--neck-band must be TOP BOTTOM (two heights in mm) or auto, got '-30'"),
+                         (["auto", "-30"], "--neck-band must be TOP BOTTOM (two heights in mm) or auto, got 'auto -30'"),
+                         (["top", "-30"], "--neck-band must be TOP BOTTOM (two heights in mm) or auto, got 'top -30'")):
         bad = tmp_path / f"bad{band[0]}"
         assert main([*base, "-o", str(bad), "--neck-band", *band]) == 2
         err = capsys.readouterr().err

@@ -30,7 +30,7 @@ from mimika.engine import (
     pose,
     train_rig,
 )
-from mimika.engine.neck import check_neck_band, neck_summary
+from mimika.engine.neck import AUTO_MARGIN_MM, AUTO_WIDTH_RATIO, auto_neck_band, check_neck_band, neck_summary
 from mimika.engine.retarget import retarget
 from mimika.engine.rig import RIG_FORMAT, RIG_FORMAT_NECK
 from mimika.errors import RecordError, RigError
@@ -304,3 +304,24 @@ def test_training_keeps_the_neck():
     assert_array_equal(trained.body_weight, rig.body_weight)
     assert_array_equal(trained.neck_pivot, rig.neck_pivot)
     assert not np.array_equal(trained.weights, rig.weights)
+
+
+def test_auto_band_sits_just_below_the_moving_vertices(scan):
+    """neck="auto": top AUTO_MARGIN_MM below the lowest vertex the markers move, AUTO_WIDTH_RATIO
+    of the markers' height wide; recorded as chosen automatically; an explicit band clears that."""
+    rig, _, _, _, mesh, layout = scan
+    top, bottom = auto_neck_band(rig)
+    low = rig.vertices[~rig.static, 1].min()
+    assert_allclose(top, low - AUTO_MARGIN_MM, rtol=0, atol=1e-12)
+    assert_allclose(top - bottom, AUTO_WIDTH_RATIO * np.ptp(rig.rest_markers[:, 1]), rtol=0, atol=1e-12)
+    auto = add_neck(rig, "auto")
+    assert auto.provenance["parameters"]["neck"] == [top, bottom] and auto.provenance["parameters"]["neck_auto"] is True
+    assert_array_equal(auto.body_weight, add_neck(rig, top, bottom).body_weight)
+    assert "(+Y, auto)" in neck_summary(auto)
+    built = build_rig(mesh, dict(zip(rig.labels, rig.rest_markers)), layout, triangles=rig.triangles, neck="auto")
+    assert_array_equal(built.body_weight, auto.body_weight)
+    again = add_neck(auto, TOP, BOTTOM)
+    assert "neck_auto" not in again.provenance["parameters"] and "auto" not in neck_summary(again)
+    assert check_neck_band("auto") == "auto"
+    with pytest.raises(RigError, match='or "auto", got \'Auto\''):
+        check_neck_band("Auto")

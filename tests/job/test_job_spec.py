@@ -500,6 +500,8 @@ def test_a_targets_rig_table_sets_build_rig_options_checked_before_any_unit(caps
     assert t.rig == (("lam_fit", 2.0), ("lam_affine", float("inf")))
     t = load_job(_job(tmp_path, samples, target=target("neck_band = [-30, -75.5]"))).targets[0]
     assert t.rig == (("neck", (-30.0, -75.5)),)
+    t = load_job(_job(tmp_path, samples, target=target('neck_band = "auto"'))).targets[0]
+    assert t.rig == (("neck", "auto"),)
     plain = job_units(load_job(_job(tmp_path, samples)))[0]
     assert plain.target.rig == () and "rig" not in _common(plain, {})["target"]
     linear = job_units(load_job(_job(tmp_path, samples, target=target('weights = "linear"'))))[0]
