@@ -19,7 +19,7 @@ from mimika.errors import ExportError
 from mimika.io.usd import read_skel, skinned_points, validate_usd, write_skel
 from mimika.io.usd_skel import joint_names, quats_from_matrices, skin_weights, truncate_influences
 
-from usd_scene import built_rig, handmade_head_rig, handmade_rig, head_mesh, placed_take
+from usd_scene import assert_extents_bound_the_skinned_mesh, built_rig, handmade_head_rig, handmade_rig, head_mesh, placed_take
 
 TOL_MM = 1e-3  # USD (float32) vs mimika Eq. 8 (float64), mm
 
@@ -203,20 +203,10 @@ def test_skel_root_extent_bounds_the_skinned_mesh_every_frame(tmp_path, rig, jaw
     one = write_skel(tmp_path / "k1.usdc", rig, jaw.positions[sl], rate=12.0, labels=jaw.labels,
                      head_transforms=jaw.head_transforms[sl], max_influences=1)
     assert one.influence_error_max_mm > 5.0
-    times, P = skinned_points(one.path)
-    stage = Usd.Stage.Open(str(one.path))
-    ext = UsdGeom.Boundable(stage.GetPrimAtPath("/Face")).GetExtentAttr()
-    E = np.stack([np.asarray(ext.Get(Usd.TimeCode(t))) for t in times])
-    assert_allclose(E[:, 0], P.min(axis=1), atol=TOL_MM)
-    assert_allclose(E[:, 1], P.max(axis=1), atol=TOL_MM)
+    assert_extents_bound_the_skinned_mesh(one.path, TOL_MM)
     rep = write_skel(tmp_path / "e.usdc", rig, jaw.positions[sl], rate=12.0, labels=jaw.labels, head_transforms=jaw.head_transforms[sl])
-    times, P = skinned_points(rep.path)
-    stage = Usd.Stage.Open(str(rep.path))
-    ext = UsdGeom.Boundable(stage.GetPrimAtPath("/Face")).GetExtentAttr()
+    times, P, stage, ext = assert_extents_bound_the_skinned_mesh(rep.path, TOL_MM)
     assert ext.GetNumTimeSamples() == len(times)
-    E = np.stack([np.asarray(ext.Get(Usd.TimeCode(t))) for t in times])  # (F, 2, 3)
-    assert_allclose(E[:, 0], P.min(axis=1), atol=TOL_MM)
-    assert_allclose(E[:, 1], P.max(axis=1), atol=TOL_MM)
     rest = np.asarray(UsdGeom.Mesh(stage.GetPrimAtPath("/Face/Head")).GetExtentAttr().Get())
     assert (P.max(axis=1) > rest[1] + 1.0).any(axis=1).any()  # the rest extent alone would miss the face
     cache = UsdGeom.BBoxCache(Usd.TimeCode(times[-1]), [UsdGeom.Tokens.default_])

@@ -8,7 +8,7 @@ import dataclasses
 import numpy as np
 import pytest
 from numpy.testing import assert_allclose, assert_array_equal
-from pxr import Usd, UsdGeom, UsdSkel
+from pxr import Usd, UsdSkel
 
 from mimika.cli import main
 from mimika.engine import add_neck, build_rig, deform, pose
@@ -19,7 +19,7 @@ from mimika.io.usd_shapes import write_blendshapes
 from mimika.io.usd_skel import joint_names
 
 from shapes_scene import blendshape_case, ict_face, ict_markers
-from usd_scene import built_rig, handmade_head_rig, head_mesh, placed_take
+from usd_scene import assert_extents_bound_the_skinned_mesh, built_rig, handmade_head_rig, head_mesh, placed_take
 
 TOL_MM = 1e-3  # USD (float32) vs mimika (float64), mm
 TOP, BOTTOM = -60.0, -100.0  # below the hand-made rig's moving vertices on the scan
@@ -109,12 +109,8 @@ def test_point_cache_and_extents_carry_the_body(tmp_path, neck_rig, jaw):
     _, P = skinned_points(rep.path)
     assert_allclose(P, reference(neck_rig, pos, H), rtol=0, atol=TOL_MM)
     rep = write_skel(tmp_path / "e.usdc", neck_rig, pos, rate=3.0, labels=jaw.labels, head_transforms=H)
-    times, P = skinned_points(rep.path)
-    stage = Usd.Stage.Open(str(rep.path))
-    ext = UsdGeom.Boundable(stage.GetPrimAtPath("/Face")).GetExtentAttr()
-    E = np.stack([np.asarray(ext.Get(Usd.TimeCode(t))) for t in times])
-    assert_allclose(E[:, 0], P.min(axis=1), atol=TOL_MM)
-    assert_allclose(E[:, 1], P.max(axis=1), atol=TOL_MM)
+    _, P, _, _ = assert_extents_bound_the_skinned_mesh(rep.path, TOL_MM)
+    assert_allclose(P, reference(neck_rig, pos, H), rtol=0, atol=TOL_MM)
 
 
 @pytest.mark.parametrize("n", [2, 4])

@@ -141,3 +141,20 @@ def take_files(d: Path, rows: slice):
     G = jaw.head_transforms[rows] @ invert_transforms(jaw.head_transforms[rows][0])
     moving = write_c3d(Take(jaw.labels, apply_transforms(jaw.positions[rows], G), jaw.rate, first_frame=1), d / "moving.c3d")
     return rig, rig_path, Path(still), Path(moving)
+
+
+def assert_extents_bound_the_skinned_mesh(path, tol_mm: float = 1e-3):
+    """The SkelRoot's extent at every time code is the bounds of the mesh as UsdSkel skins it;
+    returns (time codes, skinned points) and the stage (kept open for more checks)."""
+    from numpy.testing import assert_allclose
+    from pxr import Usd, UsdGeom
+
+    from mimika.io.usd import skinned_points
+
+    times, P = skinned_points(path)
+    stage = Usd.Stage.Open(str(path))
+    ext = UsdGeom.Boundable(stage.GetPrimAtPath("/Face")).GetExtentAttr()
+    E = np.stack([np.asarray(ext.Get(Usd.TimeCode(t))) for t in times])  # (F, 2, 3)
+    assert_allclose(E[:, 0], P.min(axis=1), atol=tol_mm)
+    assert_allclose(E[:, 1], P.max(axis=1), atol=tol_mm)
+    return times, P, stage, ext
