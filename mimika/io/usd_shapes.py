@@ -318,7 +318,8 @@ def write_blendshapes(path, shapes: ExampleShapes, faces, curves, *, head_transf
     rig : Rig, optional
         The rig of the shapes' mesh: with a neck blend (:mod:`mimika.engine.neck`), a ``body``
         joint above the ``head`` keeps its orientation, as :func:`~mimika.io.usd.write_skel`
-        writes it. Without one (or without a rig) the whole mesh follows the head.
+        writes it; its mesh must then be the shapes' (within 0.01 mm). Without one (or without a
+        rig) the whole mesh follows the head.
 
     Returns
     -------
@@ -344,7 +345,8 @@ def write_blendshapes(path, shapes: ExampleShapes, faces, curves, *, head_transf
     if rig is not None:
         if not isinstance(rig, Rig):
             raise ExportError(f"rig must be the Rig of the shapes' mesh, got {type(rig).__name__}")
-        off = rig.mesh_mismatch(shapes.neutral, f)
+        off = rig.mesh_mismatch(shapes.neutral, f) if rig.has_neck else None
+        rig = rig if rig.has_neck else None  # only a neck blend uses the rig
         if off is not None:
             raise ExportError(f"rig must be the Rig of the shapes' mesh ({n} vertices, these faces, within "
                               f"{APPEARANCE_TOLERANCE_MM} mm), got a rig of {off}")

@@ -159,7 +159,11 @@ def test_blend_shapes_with_a_neck_rig_skin_as_the_pose(tmp_path, ict_neck_rig):
     assert list(skel.GetJointsAttr().Get()) == ["body", "body/head"]
     assert validate_usd(rep.path) == []
     with pytest.raises(ExportError, match="rig must be the Rig of the shapes' mesh"):
-        write_blendshapes(tmp_path / "t.usdc", shapes, faces, curves, rig=handmade_head_rig("Jaw"))
+        write_blendshapes(tmp_path / "t.usdc", shapes, faces, curves, rig=add_neck(handmade_head_rig("Jaw"), TOP, BOTTOM))
+    # a rig without a neck blend is not used, so it is not checked either
+    plain = write_blendshapes(tmp_path / "p.usdc", shapes, faces, curves, head_transforms=H, rig=handmade_head_rig("Jaw"))
+    alone = write_blendshapes(tmp_path / "q.usdc", shapes, faces, curves, head_transforms=H)
+    assert_array_equal(skinned_points(plain.path)[1], skinned_points(alone.path)[1])
     moved = dataclasses.replace(rig, vertices=rig.vertices + [0.0, 50.0, 0.0], provenance={})  # same count, other place
     with pytest.raises(ExportError, match=r"rig must be the Rig of the shapes' mesh .* up to 50 mm"):
         write_blendshapes(tmp_path / "u.usdc", shapes, faces, curves, rig=moved)
