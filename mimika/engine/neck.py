@@ -117,7 +117,7 @@ def add_neck(rig: Rig, top, bottom: float | None = None) -> Rig:
     auto = isinstance(top, str) and top == AUTO and bottom is None
     top, bottom = auto_neck_band(rig) if auto else check_neck_band((top, bottom))
     body, pivot = neck_weights(rig.vertices, rig.static, top, bottom)
-    prov = json_copy(rig.provenance)
+    prov = rig.provenance.copy()  # a plain dict of one's own, nested tables too
     prov.setdefault("parameters", {})["neck"] = [top, bottom]
     if auto:
         prov["parameters"]["neck_auto"] = True
@@ -127,15 +127,6 @@ def add_neck(rig: Rig, top, bottom: float | None = None) -> Rig:
     counts["neck_blend"] = int(((body > 0) & (body < 1)).sum())
     counts["body"] = int((body == 1).sum())
     return dataclasses.replace(rig, body_weight=body, neck_pivot=pivot, provenance=prov)
-
-
-def json_copy(d) -> dict:
-    """A deep copy of a JSON-like mapping (dicts and lists copied, the rest shared)."""
-    if isinstance(d, dict) or hasattr(d, "items"):
-        return {k: json_copy(v) for k, v in d.items()}
-    if isinstance(d, (list, tuple)):
-        return [json_copy(v) for v in d]
-    return d
 
 
 def body_transforms(rig: Rig, head_transforms) -> np.ndarray:

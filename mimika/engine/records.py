@@ -1,6 +1,7 @@
 """The plain-data records that flow through the engine (METHOD.md §1).
 
-Records are frozen after construction, validated on construction, and hold read-only arrays.
+Records are frozen after construction, validated on construction, and hold read-only arrays
+and read-only mappings (:mod:`mimika.engine._readonly`).
 Readers in :mod:`mimika.io` build them from files; the engine computes on them.
 """
 
@@ -13,6 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from mimika.engine._checks import case_hint, frozen_array, is_whole, unique_labels
+from mimika.engine._readonly import ReadOnlyDict
 from mimika.errors import LayoutError, RecordError
 
 __all__ = ["Take", "MarkerLayout", "Fiducials", "ExampleShapes", "FIDUCIAL_NAMES", "DEFAULT_SEPARATIONS"]
@@ -186,6 +188,8 @@ class MarkerLayout:
         Every marker the layout knows, in file order.
     fiducials : mapping label -> fiducial name
         The markers that sit on an anthropometric fiducial (names from :data:`FIDUCIAL_NAMES`).
+        Read-only, as ``groups`` (a dict whose mutators raise ``TypeError``; ``.copy()`` is an
+        editable dict).
     groups : mapping group name -> tuple of labels
         Marker groups, e.g. ``upper_lip``, ``lower_lip``, ``upper_eyelid_L``, ``rigid``, ``brows``.
         The group ``rigid`` names the markers used for head stabilisation.
@@ -254,8 +258,8 @@ class MarkerLayout:
                 if unknown:
                     raise LayoutError(f"triangle {list(t)} names markers not in the layout: {unknown}")
         object.__setattr__(self, "labels", labels)
-        object.__setattr__(self, "fiducials", fid)
-        object.__setattr__(self, "groups", groups)
+        object.__setattr__(self, "fiducials", ReadOnlyDict(fid))
+        object.__setattr__(self, "groups", ReadOnlyDict(groups))
         object.__setattr__(self, "separations", seps)
         object.__setattr__(self, "triangles", tris)
 

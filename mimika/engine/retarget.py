@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from mimika.engine._checks import case_hint, check_positive, check_whole, freeze_arrays
+from mimika.engine._readonly import read_only
 from mimika.engine.build import build_rig
 from mimika.engine.cleanup import StabilizeReport
 from mimika.engine.fiducials import find_fiducials
@@ -76,8 +77,9 @@ class Retarget:
         The warp's Jacobian at each source neutral marker.
     gains : (m,) float64
         The per-marker gain applied to ``d'``.
-    report : dict
-        JSON-serialisable summary for people: counts, distances, scale, residuals.
+    report : mapping
+        JSON-serialisable summary for people: counts, distances, scale, residuals. Read-only,
+        nested tables and lists too, as ``Rig.provenance``.
     stabilization : StabilizeReport or None
         The source's head stabilisation (per-frame residual of the rigid fit), None with
         ``stabilized``.
@@ -93,11 +95,12 @@ class Retarget:
     placement: Placement
     jacobians: np.ndarray
     gains: np.ndarray
-    report: dict = field(default_factory=dict)
+    report: Mapping[str, object] = field(default_factory=dict)
     stabilization: StabilizeReport | None = None
 
     def __post_init__(self) -> None:
         freeze_arrays(self, "head_transforms", "jacobians", "gains")
+        object.__setattr__(self, "report", read_only(dict(self.report)))
 
     def world_positions(self) -> np.ndarray:
         """(F, m, 3) retargeted markers with the head motion applied (target capture space)."""

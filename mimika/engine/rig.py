@@ -20,6 +20,7 @@ import scipy.sparse as sp
 
 from mimika._atomic import atomic_path
 from mimika.engine._checks import case_hint, frozen_array, unique_labels
+from mimika.engine._readonly import read_only
 from mimika.errors import NPZ_READ_ERRORS, RecordError, RigError
 
 __all__ = ["Rig", "mesh_hash", "RIG_FORMAT", "N_INFLUENCES"]
@@ -114,6 +115,8 @@ class Rig:
         Vertices with no marker weight at all: they follow the head alone. Always ``owner == -1``.
     provenance : mapping
         JSON-serialisable facts: ``mesh_hash``, ``layout``, ``parameters``, ``version``, ...
+        Read-only, nested tables and lists too (a dict whose mutators raise ``TypeError``);
+        ``json.dumps`` writes it as a plain dict, ``.copy()`` gives an editable one.
     body_weight : (n,) float32 in [0, 1], or None
         The neck blend (:mod:`mimika.engine.neck`): each static vertex's share of the body
         joint, which keeps its orientation while the head turns; the head takes the rest. Zero
@@ -207,7 +210,7 @@ class Rig:
         if prov.setdefault("mesh_hash", own) != own:
             raise RigError(f"the rig's provenance names mesh {str(prov['mesh_hash'])[:12]} but its own vertices and faces "
                            f"hash to {own[:12]} (an edited or damaged rig)")
-        set_("provenance", prov)
+        set_("provenance", read_only(prov))
 
     # ------------------------------------------------------------------ derived data
     @property

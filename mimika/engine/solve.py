@@ -48,6 +48,7 @@ import scipy.linalg as sla
 from threadpoolctl import threadpool_limits
 
 from mimika.engine._checks import as_float, check_positive, check_whole, frozen_array, is_number, short_repr, unique_labels
+from mimika.engine._readonly import read_only
 from mimika.engine.records import ExampleShapes, Take
 from mimika.engine.rig import Rig
 from mimika.engine.train import check_shapes, marker_displacements
@@ -107,6 +108,8 @@ class ShapeCurves:
         ``active_set_rounds`` (the most any chunk needed), ``admm`` (whether a chunk fell back
         to ADMM), ``converged`` (False if ADMM stopped short of its tolerance), ``chunks``,
         ``context_frames`` (the frames each chunk saw either side).
+
+    ``parameters`` and ``solver`` are read-only, nested values too, as ``Rig.provenance``.
     """
 
     names: tuple[str, ...]
@@ -125,8 +128,8 @@ class ShapeCurves:
         object.__setattr__(self, "weights", w)
         object.__setattr__(self, "residual", frozen_array(self.residual, name="solve residual", dtype=np.float64, shape=(f,)))
         object.__setattr__(self, "visible", frozen_array(self.visible, name="visible markers", dtype=np.int64, shape=(f,)))
-        object.__setattr__(self, "parameters", dict(self.parameters))
-        object.__setattr__(self, "solver", dict(self.solver))
+        object.__setattr__(self, "parameters", read_only(dict(self.parameters)))
+        object.__setattr__(self, "solver", read_only(dict(self.solver)))
 
     @property
     def n_frames(self) -> int:
