@@ -5,6 +5,7 @@ from __future__ import annotations
 import ast
 import importlib
 import inspect
+import pkgutil
 from pathlib import Path
 
 import pytest
@@ -89,4 +90,25 @@ def test_each_name_a_package_exports_is_in_its_modules_all(package):
             continue
         if name not in getattr(importlib.import_module(home), "__all__", (name,)):
             offenders.append(f"{package}.{name} is not in {home}.__all__")
+    assert offenders == []
+
+
+@pytest.mark.parametrize("package", ["mimika.engine", "mimika.io", "mimika.render", "mimika.job"])
+def test_each_public_function_and_class_is_in_its_modules_all(package):
+    """A module's ``__all__`` names everything it defines without a leading underscore: a helper
+    is either public (in ``__all__``, so ``import *``, API docs and IDEs see it) or private
+    (``_name``). Before, nine were neither: e.g. ``check_spike_options``, ``write_stage``,
+    ``usd_weights`` (documented in docs/usd.md), ``exr_rgba``."""
+    pkg = importlib.import_module(package)
+    offenders = []
+    for info in pkgutil.iter_modules(pkg.__path__):
+        if info.ispkg or info.name.startswith("_"):
+            continue
+        mod = importlib.import_module(f"{package}.{info.name}")
+        public = getattr(mod, "__all__", ())
+        for name, value in vars(mod).items():
+            if name.startswith("_") or not (inspect.isfunction(value) or inspect.isclass(value)):
+                continue
+            if value.__module__ == mod.__name__ and name not in public:
+                offenders.append(f"{mod.__name__}.{name}")
     assert offenders == []

@@ -51,7 +51,7 @@ from mimika.engine._checks import as_float, check_positive, check_whole, frozen_
 from mimika.engine._readonly import read_only
 from mimika.engine.records import ExampleShapes, Take
 from mimika.engine.rig import Rig
-from mimika.engine.train import check_shapes, marker_displacements
+from mimika.engine.train import _check_shapes, marker_displacements
 from mimika.errors import MimikaWarning, RigError
 
 __all__ = [
@@ -175,7 +175,7 @@ def settings_text(ridge: float, smooth: float, sparsity: float, bounds: str, *, 
 def marker_basis(rig: Rig, shapes: ExampleShapes) -> np.ndarray:
     """(3m, S): column ``s`` is shape ``s``'s displacement at the rig's rest markers, flattened
     marker by marker (x, y, z). Checks that the shapes belong to the rig's mesh."""
-    d = marker_displacements(rig, check_shapes(rig, shapes))  # (S, m, 3)
+    d = marker_displacements(rig, _check_shapes(rig, shapes))  # (S, m, 3)
     return d.reshape(d.shape[0], -1).T
 
 

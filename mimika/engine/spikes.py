@@ -90,7 +90,7 @@ class SpikeReport:
                 + [f"  {s.span()}" for s in self.spikes])
 
 
-def check_spike_options(threshold, max_frames) -> tuple[float, int]:
+def _check_spike_options(threshold, max_frames) -> tuple[float, int]:
     """``threshold`` > 0 mm and finite, ``max_frames`` a whole number >= 1; a clear error else."""
     v = float(threshold) if is_number(threshold) else np.nan
     if not np.isfinite(v) or v <= 0:
@@ -242,7 +242,7 @@ def remove_spikes_report(take: Take, *, threshold: float = DEFAULT_SPIKE_THRESHO
 
     Returns the take with the spikes' samples NaN (the input itself when none is found) and the
     report."""
-    threshold, max_frames = check_spike_options(threshold, max_frames)
+    threshold, max_frames = _check_spike_options(threshold, max_frames)
     pos, found, rounds = _find(take, threshold, max_frames)
     spikes = tuple(sorted((Spike(take.labels[c], take.first_frame + t, k, score) for t, k, c, score in found),
                           key=lambda s: (s.start, s.label)))

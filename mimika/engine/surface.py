@@ -44,7 +44,7 @@ def _points(points, name: str = "points") -> np.ndarray:
     return p
 
 
-def plane_barycentric(points, triangles) -> tuple[np.ndarray, np.ndarray]:
+def _plane_barycentric(points, triangles) -> tuple[np.ndarray, np.ndarray]:
     """Signed barycentric coordinates of ``points (q, 3)`` projected into ``triangles (q, 3, 3)``.
 
     The 3-D dot-product form of Eq. 5 (METHOD.md §7), pairwise. Returns ``(bary (q, 3), ok (q,))``;
@@ -77,7 +77,7 @@ def barycentric_of(points, triangles) -> np.ndarray:
     """
     p = np.asarray(points, dtype=np.float64)
     t = np.asarray(triangles, dtype=np.float64)
-    bary, ok = plane_barycentric(p, t)
+    bary, ok = _plane_barycentric(p, t)
     if not ok.all():
         corner = np.argmin(np.linalg.norm(t - p[:, None], axis=2), axis=1)
         bary[~ok] = np.eye(3)[corner[~ok]]

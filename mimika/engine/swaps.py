@@ -127,7 +127,7 @@ class SwapReport:
         return out
 
 
-def check_swap_options(tolerance, ratio, max_age) -> tuple[float, float, float]:
+def _check_swap_options(tolerance, ratio, max_age) -> tuple[float, float, float]:
     """The three options as floats: tolerance > 0 mm, ratio > 1, max_age >= 0 s; a clear error
     names a bad one."""
     out = []
@@ -246,7 +246,7 @@ def label_map(take: Take, *, tolerance: float = DEFAULT_SWAP_TOLERANCE, ratio: f
     The first round tests every frame. A swap applied from frame t on changes no test outside
     t .. t + max_age + 1 (later frames see both labels exchanged alike, and a prediction looks
     back at most that far), so each later round tests only those frames of the last round's swaps."""
-    tolerance, ratio, max_age = check_swap_options(tolerance, ratio, max_age)
+    tolerance, ratio, max_age = _check_swap_options(tolerance, ratio, max_age)
     F, m = take.n_frames, take.n_markers
     age = int(np.floor(max_age * take.rate + 1e-9))
     if age < 1:
@@ -344,7 +344,7 @@ def fix_swaps_report(take: Take, *, tolerance: float = DEFAULT_SWAP_TOLERANCE, r
     report : SwapReport
     """
     cols, rounds, converged = label_map(take, tolerance=tolerance, ratio=ratio, max_age=max_age)
-    tolerance, ratio, max_age = check_swap_options(tolerance, ratio, max_age)
+    tolerance, ratio, max_age = _check_swap_options(tolerance, ratio, max_age)
     swaps = _swaps(cols, take.labels, take.first_frame)
     rep = SwapReport(swaps, rounds, tolerance, ratio, max_age, converged)
     if not swaps:

@@ -59,7 +59,7 @@ MAX_DISPLACEMENT_MM = 1e6
 NEUTRAL_TOL_MM = 0.01
 
 
-def check_shapes(rig: Rig, shapes: ExampleShapes) -> np.ndarray:
+def _check_shapes(rig: Rig, shapes: ExampleShapes) -> np.ndarray:
     if not isinstance(shapes, ExampleShapes):
         raise RigError(f"shapes must be ExampleShapes, got {type(shapes).__name__}")
     n = rig.n_vertices
@@ -128,7 +128,7 @@ def _rms(rig: Rig, dm: np.ndarray, deltas: np.ndarray) -> float:
 
 def training_error(rig: Rig, shapes: ExampleShapes) -> float:
     """RMS vertex error (mm) of Eq. 8 against the examples, over the rig's expressive vertices."""
-    deltas = check_shapes(rig, shapes)
+    deltas = _check_shapes(rig, shapes)
     return _rms(rig, marker_displacements(rig, deltas), deltas)
 
 
@@ -174,7 +174,7 @@ def train_rig(rig: Rig, shapes: ExampleShapes, *, ridge: float = DEFAULT_TRAIN_R
     """
     r = check_regulariser(ridge, name="ridge", error=RigError, minimum=MIN_TRAIN_RIDGE)
     falloff = _recorded_falloff(rig)
-    deltas = check_shapes(rig, shapes)
+    deltas = _check_shapes(rig, shapes)
     S = deltas.shape[0]
     ex = np.flatnonzero(rig.expressive)
     dm = marker_displacements(rig, deltas)  # (S, m, 3), for the fit and both errors

@@ -27,7 +27,7 @@ from mimika.engine._checks import check_regulariser
 from mimika.engine.marker_mesh import MarkerMesh
 from mimika.engine.records import MarkerLayout
 from mimika.engine.rig import N_INFLUENCES
-from mimika.engine.surface import plane_barycentric
+from mimika.engine.surface import _plane_barycentric
 from mimika.errors import RigError
 
 __all__ = [
@@ -172,7 +172,7 @@ def project_barycentric(marker_mesh: MarkerMesh, vertices, owner, /, *, det_tol:
 
     # Eq. 5, 3-D dot-product form
     C = P[t]  # (k, 3, 3) corners A, B, C
-    abc, ok = plane_barycentric(vp, C)  # (k, 3) signed
+    abc, ok = _plane_barycentric(vp, C)  # (k, 3) signed
     if not ok.all():
         raise RigError("a marker triangle that owns vertices is degenerate (its three markers are collinear)")
     out = abc.min(axis=1) < -CLAMP_TOL

@@ -371,7 +371,7 @@ def _author(stage, rig, pos, H, rate, tcs, *, weights, point_cache, appearance, 
     return n_neg
 
 
-def write_stage(path: Path, author, texture, tex_name: str | None):
+def _write_stage(path: Path, author, texture, tex_name: str | None):
     """Author a new in-memory stage with ``author(stage)`` and write it to ``path`` atomically,
     with its texture: inside a .usdz package, else beside the layer as ``tex_name``.
 
@@ -530,7 +530,7 @@ def write_skel(
         return _author(stage, rig, pos, H, rate, tcs, weights=weights, point_cache=point_cache, appearance=appearance,
                        texture_asset=asset, markers_as_points=markers_as_points, camera=cam, normals=normals)
 
-    n_neg, texture_path = write_stage(path, author, appearance.texture, tex_name)
+    n_neg, texture_path = _write_stage(path, author, appearance.texture, tex_name)
     return UsdExportReport(
         path=path,
         mode="point_cache" if point_cache else "skel",

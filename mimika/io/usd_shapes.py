@@ -37,17 +37,18 @@ import numpy as np
 from pxr import Gf, Kind, Sdf, Usd, UsdGeom, UsdShade, UsdSkel, Vt
 
 from mimika._atomic import check_not_input
+from mimika.engine._checks import real_array, short_repr
 from mimika.engine.deform import apply_transforms
 from mimika.engine.neck import pose
 from mimika.engine.records import ExampleShapes
 from mimika.engine.rig import APPEARANCE_TOLERANCE_MM, Rig
 from mimika.engine.solve import shape_points
 from mimika.errors import ExportError
-from mimika.io.usd import ROOT, SHAPE_NAMES_ATTR, SUFFIXES, write_stage
+from mimika.io.usd import ROOT, SHAPE_NAMES_ATTR, SUFFIXES, _write_stage
 from mimika.io.usd_mesh import appearance_of, define_material, define_mesh, extents
-from mimika.io.usd_skel import BODY_JOINT, HEAD_JOINT, check_head_transforms, neck_translations, quats_from_matrices, unique_identifiers
+from mimika.io.usd_skel import BODY_JOINT, HEAD_JOINT, _unique_identifiers, check_head_transforms, neck_translations, quats_from_matrices
 
-__all__ = ["write_blendshapes", "BlendShapeExportReport", "shape_identifiers", "SHAPE_NAMES_ATTR"]
+__all__ = ["write_blendshapes", "BlendShapeExportReport", "shape_identifiers", "usd_weights", "SHAPE_NAMES_ATTR"]
 
 #: Frames per chunk of the per-frame bounds (memory: chunk x n x 3 float64).
 _CHUNK = 64
@@ -111,7 +112,7 @@ def shape_identifiers(names) -> tuple[str, ...]:
     """Valid, unique USD prim names for shape names: ``Tf.MakeValidIdentifier``, de-duplicated
     with ``_2``, ``_3``, ... ignoring case (Blender keys shape keys by name; a DCC on a
     case-insensitive file system or with case-blind lookups must not merge two)."""
-    return unique_identifiers(names, fallback="shape")
+    return _unique_identifiers(names, fallback="shape")
 
 
 class _Surface:
@@ -181,13 +182,27 @@ def _sparse(deltas: np.ndarray) -> tuple[list[tuple[np.ndarray, np.ndarray]], in
     return out, empty
 
 
-def usd_weights(W: np.ndarray, frames: np.ndarray) -> np.ndarray:
-    """(F, S) weights as USD plays the file at every frame: NaN (unsolved) rows take the linear
-    interpolation of the solved neighbours, held beyond the first and last solved frame."""
-    ok = ~np.isnan(W[:, 0])
+def usd_weights(weights, frames) -> np.ndarray:
+    """(F, S) float64: a solve's ``weights`` (F, S) as USD (and Blender) play the blend-shape
+    export of :func:`write_blendshapes` at ``frames`` (F,), the curves' frame numbers: an
+    unsolved row (NaN, no weight sample in the file) takes the linear interpolation of the solved
+    rows beside it, and the first or last solved row's weights before or after it. A new array.
+
+    Raises :class:`ExportError` for weights that are not (F, S) numbers, frames that are not (F,)
+    and increasing, or no solved row.
+    """
+    W, t = real_array(weights), real_array(frames)
+    if W is None or W.ndim != 2 or t is None or t.shape != (W.shape[0],):
+        raise ExportError(f"weights must be (F, S) numbers and frames (F,) frame numbers, got "
+                          f"{np.shape(weights)} and {np.shape(frames)}")
+    if not (np.isfinite(t).all() and (np.diff(t) > 0).all()):
+        raise ExportError(f"frames must be finite and increasing, got {short_repr(frames)}")
+    ok = ~np.isnan(W).any(axis=1)
+    if not ok.any():
+        raise ExportError("weights must have at least one solved (not NaN) row, got none")
     if ok.all():
-        return W
-    return np.stack([np.interp(frames, frames[ok], W[ok, s]) for s in range(W.shape[1])], axis=1)
+        return W  # real_array's copy
+    return np.stack([np.interp(t, t[ok], W[ok, s]) for s in range(W.shape[1])], axis=1)
 
 
 # ---------------------------------------------------------------------------- authoring
@@ -357,7 +372,7 @@ def write_blendshapes(path, shapes: ExampleShapes, faces, curves, *, head_transf
     if tex_name is not None and path.suffix.lower() != ".usdz":  # the texture beside the layer must not be the mesh's own
         check_not_input(path.parent / tex_name, (getattr(mesh, "metadata", {}) or {}).get("mimika_inputs", []))
     asset = None if tex_name is None else f"./{tex_name}"
-    _, texture_path = write_stage(
+    _, texture_path = _write_stage(
         path, lambda stage: _author(stage, shapes, f, W, frames, rate, H, idents, sparse, appearance, asset, rig),
         appearance.texture, tex_name)
     solved = int((~np.isnan(W[:, 0])).sum())

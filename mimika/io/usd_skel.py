@@ -65,7 +65,7 @@ def marker_joint_offset(rig: Rig) -> int:
     return 2 if rig.has_neck else 1
 
 
-def unique_identifiers(names, *, fallback: str, taken=()) -> tuple[str, ...]:
+def _unique_identifiers(names, *, fallback: str, taken=()) -> tuple[str, ...]:
     """Valid USD identifiers for ``names`` (``Tf.MakeValidIdentifier``, ``fallback`` for an empty
     one), unique ignoring case among themselves and ``taken``: ``_2``, ``_3``, ... suffixes."""
     used = {t.casefold() for t in taken}
@@ -101,7 +101,7 @@ def joint_names(labels, *, neck: bool = False) -> tuple[tuple[str, ...], tuple[s
         Joint paths: ``"head"`` then ``"head/<name>"`` per marker; with ``neck``, ``"body"``,
         ``"body/head"`` then ``"body/head/<name>"``.
     """
-    names = unique_identifiers(labels, fallback="marker", taken=(HEAD_JOINT, BODY_JOINT))
+    names = _unique_identifiers(labels, fallback="marker", taken=(HEAD_JOINT, BODY_JOINT))
     paths = (HEAD_JOINT,) + tuple(f"{HEAD_JOINT}/{n}" for n in names)
     if neck:
         paths = (BODY_JOINT,) + tuple(f"{BODY_JOINT}/{p}" for p in paths)

@@ -106,7 +106,7 @@ def unit_inputs(unit: Unit) -> dict:
         files["train_shapes"] = unit.target.train_shapes
     if unit.job.neutral_take is not None:  # only then: jobs without one keep their keys
         files["neutral_take"] = unit.job.neutral_take
-    if solves(unit):
+    if _solves(unit):
         files["shapes"] = unit.target.shapes
     return {k: {"path": str(p), "sha256": sha256_file(p)} for k, p in files.items()}
 
@@ -137,7 +137,7 @@ _LATER_CLEANUP = ("spike_frames", "max_gap_frames", "fill", "order")
 _DEFAULT_CLEANUP = CleanupSpec()
 
 
-def solves(unit: Unit) -> bool:
+def _solves(unit: Unit) -> bool:
     """Whether the unit solves its take onto its target's shapes: the target has ``shapes`` and
     the job asks for the curves or the blend-shape USD (docs/jobs.md)."""
     return unit.target.shapes is not None and bool(unit.path("curves") or unit.path("shapes_usd"))
@@ -146,7 +146,7 @@ def solves(unit: Unit) -> bool:
 def _solve_settings(unit: Unit, inputs: dict) -> dict | None:
     """What the solve's outputs depend on beyond the retargeted take (:func:`_common`): the
     shapes file's content and the solve options (every one, so restating a default changes nothing)."""
-    if not solves(unit):
+    if not _solves(unit):
         return None
     sha = inputs["shapes"]["sha256"] if "shapes" in inputs else None
     return {"shapes": sha, "options": dict(unit.target.solve)}
@@ -411,7 +411,7 @@ def run_unit(unit: Unit, *, force: bool = False, progress: Callable[[str, int], 
     # ---- the solve onto the target's blendshapes (docs/solve.md): the head-space retargeted take,
     # as the take output holds it (markers still missing drop out of their frame's fit: nothing filled)
     shapes = curves = None
-    if solves(unit):
+    if _solves(unit):
         shapes = read_shapes(tgt.shapes)
         opts = dict(tgt.solve)
         for k in ("marker_weights", "shape_bounds", "shape_ridge"):  # kept as (pattern, value) pairs in the spec, in their order

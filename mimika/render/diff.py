@@ -24,7 +24,7 @@ import numpy as np
 
 from mimika._atomic import check_not_input
 from mimika.errors import NPZ_READ_ERRORS, RenderError
-from mimika.render.images import exr_rgba, read_exr, read_image, write_png
+from mimika.render.images import _exr_rgba, read_exr, read_image, write_png
 
 try:  # optional perceptual metric (NVIDIA FLIP); not a dependency
     import flip_evaluator
@@ -357,7 +357,7 @@ def compare_sequences(ref, out, *, threshold: float = DEFAULT_THRESHOLD, max_fra
     for k in sorted(rf, key=lambda x: -1 if x is None else x):  # frames, not pixels
         if data_passes:  # EXRs (checked above), each read once for its colour and its passes
             ea, eb = read_exr(rf[k]), read_exr(of[k])
-            a, b = exr_rgba(ea, rf[k]), exr_rgba(eb, of[k])
+            a, b = _exr_rgba(ea, rf[k]), _exr_rgba(eb, of[k])
         else:
             a, b = read_image(rf[k]), read_image(of[k])
         if (a.dtype == np.uint8) != (b.dtype == np.uint8):

@@ -195,7 +195,7 @@ def read_exr(path: str | os.PathLike) -> dict[str, np.ndarray]:
     return out
 
 
-def exr_rgba(channels: dict[str, np.ndarray], path) -> np.ndarray:
+def _exr_rgba(channels: dict[str, np.ndarray], path) -> np.ndarray:
     """The ``RGBA`` of :func:`read_exr`'s ``channels`` (read from ``path``), or a RenderError."""
     if "RGBA" not in channels:
         raise RenderError(f"{path}: expected RGBA channels in the EXR, got {sorted(channels)}")
@@ -208,5 +208,5 @@ def read_image(path: str | os.PathLike) -> np.ndarray:
     if suffix == ".png":
         return read_png(path)
     if suffix == ".exr":
-        return exr_rgba(read_exr(path), path)
+        return _exr_rgba(read_exr(path), path)
     raise RenderError(f"{path}: expected a .png or .exr image, got {suffix or 'no suffix'!r}")

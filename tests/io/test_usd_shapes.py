@@ -94,6 +94,25 @@ def test_unsolved_frames_have_no_sample_and_usd_interpolates_them(tmp_path, case
     assert_allclose(E[:, 1], Pall.max(axis=1), rtol=0, atol=TOL_MM)
 
 
+def test_usd_weights_is_the_public_way_to_see_what_usd_plays():
+    """usd_weights (public: docs/usd.md) gives a new array, interpolates and holds as USD does,
+    and refuses what it cannot read in one line."""
+    W = np.array([[np.nan, np.nan], [0.2, 1.0], [np.nan, np.nan], [0.8, 0.0], [np.nan, np.nan]])
+    frames = np.array([10, 11, 12, 14, 15])
+    got = usd_weights(W, frames)
+    assert_allclose(got, [[0.2, 1.0], [0.2, 1.0], [0.4, 2 / 3], [0.8, 0.0], [0.8, 0.0]])
+    solved = W[[1, 3]]
+    out = usd_weights(solved, frames[[1, 3]])
+    assert_array_equal(out, solved)
+    out[0, 0] = 5.0  # the caller's own array
+    assert solved[0, 0] == 0.2
+    for w, f, message in ((W[:, 0], frames, "must be .F, S. numbers"), (W, frames[:3], "must be .F, S. numbers"),
+                          (W, frames[::-1], "increasing"), (W[[0, 2]], frames[:2], "at least one solved"),
+                          ([["a", "b"]], [1], "numbers")):
+        with pytest.raises(ExportError, match=message):
+            usd_weights(w, f)
+
+
 def test_sparse_blend_shapes_hold_only_the_moved_vertices(tmp_path, case):
     shapes, faces, curves, _ = case
     rep = write_blendshapes(tmp_path / "sparse.usdc", shapes, faces, curves)
