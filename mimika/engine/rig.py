@@ -284,11 +284,12 @@ class Rig:
 
     def mesh_mismatch(self, vertices, faces, *, tolerance: float = APPEARANCE_TOLERANCE_MM) -> str | None:
         """None when (vertices, faces) is this rig's mesh (the same faces, every vertex within
-        ``tolerance`` mm); otherwise what differs, in words, for an error message."""
+        ``tolerance`` mm of the rig's, by distance); otherwise what differs, in words, for an
+        error message."""
         v = np.asarray(vertices, dtype=np.float64)
         f = np.asarray(faces)
         if v.shape == self.vertices.shape and f.shape == self.faces.shape and np.array_equal(f, self.faces):
-            if np.isfinite(v).all() and float(np.abs(v - self.vertices).max(initial=0.0)) <= tolerance:
+            if np.isfinite(v).all() and float(np.linalg.norm(v - self.vertices, axis=1).max(initial=0.0)) <= tolerance:
                 return None
         return _mesh_difference(self, v, f)
 
@@ -329,8 +330,13 @@ class Rig:
         """Read a rig written by :meth:`save`.
 
         With ``vertices``/``faces`` (the mesh the rig will drive), a rig built for another mesh
-        is refused; with ``labels`` (the take's markers), a rig whose markers the take lacks is
-        refused. Both errors say what differs.
+        is refused: one with other faces, or a vertex more than ``APPEARANCE_TOLERANCE_MM``
+        (0.01 mm) from the rig's, as :meth:`mesh_mismatch` (and so ``Renderer(mesh=)`` and the USD
+        exports) judge it. The same mesh re-read from a file that printed its coordinates with
+        fewer decimals passes; other units, another scan, vertex order or preprocessing do not.
+        Eq. 8 runs on the rig's own vertices either way; ``rig.mesh_hash == mesh_hash(vertices,
+        faces)`` asks for the exact mesh. With ``labels`` (the take's markers), a rig whose markers
+        the take lacks is refused. Both errors say what differs.
         """
         path = Path(path)
         with open(path, "rb") as fh:  # FileNotFoundError propagates: the CLI names the file
@@ -370,10 +376,10 @@ class Rig:
         if vertices is not None or faces is not None:
             v = rig.vertices if vertices is None else vertices
             f = rig.faces if faces is None else faces
-            fh = mesh_hash(v, f)
-            if fh != rig.mesh_hash:
+            problem = rig.mesh_mismatch(v, f)
+            if problem is not None:
                 raise RigError(f"{path}: rig was built for mesh {rig.mesh_hash[:12]} ({rig.n_vertices} vertices), "
-                               f"got mesh {fh[:12]} ({_mesh_difference(rig, v, f)})")
+                               f"got mesh {mesh_hash(v, f)[:12]} ({problem})")
         if labels is not None:
             rig.order_of(tuple(labels))
         return rig

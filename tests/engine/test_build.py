@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from _rigdata import NARROW_FACE, ict_face, ict_markers
-from mimika.engine import MarkerLayout, Rig, Take, apply_transforms, build_rig, deform, stabilize
+from mimika.engine import MarkerLayout, Rig, Take, apply_transforms, build_rig, deform, mesh_hash, stabilize
 from mimika.engine.build import DEFAULT_FALLOFF_RATIO, DEFAULT_LAM_AFFINE, DEFAULT_LAM_FIT
 from mimika.engine.marker_mesh import MarkerMesh
 from mimika.engine.rigid import kabsch, umeyama
@@ -251,6 +251,31 @@ def test_rig_round_trip_and_refusal(ict, tmp_path):
         Rig.load(path, vertices=other, faces=mesh.faces)
     with pytest.raises(RigError, match="lack rig markers"):
         Rig.load(path, labels=rig.labels[1:])
+
+
+def test_rig_load_takes_its_mesh_re_read_from_a_file_with_printed_decimals(ict, tmp_path):
+    """A rig built on a mesh, loaded against the same mesh re-read from an OBJ that printed its
+    coordinates with 4 decimals (round-off up to 5e-5 mm), is given its own mesh: Rig.load judges
+    it as Renderer(mesh=) and the USD exports do (Rig.mesh_mismatch, APPEARANCE_TOLERANCE_MM,
+    0.01 mm). Before, it compared the exact hash and refused it. Other units, a vertex moved
+    0.02 mm and other faces are still refused."""
+    mesh, _, _, _, rig, _, _ = ict
+    path = rig.save(tmp_path / "ict.npz")
+    obj = tmp_path / "face.obj"
+    obj.write_text("".join(f"v {x:.4f} {y:.4f} {z:.4f}\n" for x, y, z in mesh.vertices)
+                   + "".join(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in mesh.faces))
+    again = read_mesh(obj, units="mm")
+    np.testing.assert_array_equal(again.faces, rig.faces)
+    off = np.linalg.norm(again.vertices - rig.vertices, axis=1).max()
+    assert 0 < off < 1e-4 and mesh_hash(again.vertices, again.faces) != rig.mesh_hash  # not the same bytes
+    back = Rig.load(path, vertices=again.vertices, faces=again.faces, labels=rig.labels)
+    np.testing.assert_array_equal(back.vertices, rig.vertices)  # Eq. 8 runs on the rig's own vertices
+    moved = again.vertices.copy()
+    moved[7] += [0.02, 0.0, 0.0]
+    for v, f, what in ((again.vertices * 10.0, again.faces, "up to"), (moved, again.faces, r"up to 0.02 mm from the rig's \(vertex 7\)"),
+                       (again.vertices, again.faces[::-1], "other faces")):
+        with pytest.raises(RigError, match=rf"rig was built for mesh {rig.mesh_hash[:12]} .*got mesh [0-9a-f]{{12}} .*{what}"):
+            Rig.load(path, vertices=v, faces=f)
 
 
 def test_linear_and_strong_regularisers_agree(ict):

@@ -205,8 +205,8 @@ def test_rig_save_load_round_trip(rig, tmp_path):
 def test_rig_load_refuses_another_mesh_and_other_markers(rig, tmp_path):
     path = rig.save(tmp_path / "r.npz")
     other = rig.vertices.copy()
-    other[0, 0] += 1e-3
-    with pytest.raises(RigError, match=r"rig was built for mesh .*up to 0.001 mm from the rig's \(vertex 0\)"):
+    other[0, 0] += 0.05  # beyond APPEARANCE_TOLERANCE_MM (0.01 mm): not round-off of a re-export
+    with pytest.raises(RigError, match=r"rig was built for mesh .*up to 0.05 mm from the rig's \(vertex 0\)"):
         Rig.load(path, vertices=other, faces=rig.faces)
     with pytest.raises(RigError, match="other faces"):  # faces alone are checked too
         Rig.load(path, faces=rig.faces[::-1])
