@@ -15,6 +15,7 @@ from __future__ import annotations
 import os
 import struct
 import warnings
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -22,6 +23,8 @@ import ezc3d
 import numpy as np
 
 from mimika._atomic import atomic_path
+from mimika.engine._checks import freeze_arrays
+from mimika.engine._readonly import read_only
 from mimika.engine.records import Take
 from mimika.errors import MimikaWarning, OutputError, RecordError, TakeFormatError
 from mimika.io._takecheck import UNIT_SCALE, check_labels, fail, subject_labels
@@ -476,9 +479,10 @@ class C3DExtras:
     analog_labels, analog_units, analog_descriptions : tuple of str, one per channel
     analogs : (channels, frames * ratio) float64
         The channels' values as ezc3d reads them (offset removed, scale and general scale applied).
-    events : dict
+    events : mapping
         The ``EVENT`` group's parameters (``LABELS``, ``CONTEXTS``, ``TIMES`` (2, n) minutes and
-        seconds, ...), as lists; empty without events.
+        seconds, ...), as lists; empty without events. Read-only, its lists too, as the
+        engine's records' mappings (CONVENTIONS.md), and ``analogs`` is a read-only array.
     """
 
     frames: int
@@ -488,7 +492,11 @@ class C3DExtras:
     analog_units: tuple[str, ...]
     analog_descriptions: tuple[str, ...]
     analogs: np.ndarray
-    events: dict
+    events: Mapping[str, object]
+
+    def __post_init__(self) -> None:
+        freeze_arrays(self, "analogs")
+        object.__setattr__(self, "events", read_only(dict(self.events)))
 
     @property
     def n_channels(self) -> int:

@@ -17,12 +17,14 @@ from __future__ import annotations
 
 import os
 import re
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from mimika._atomic import check_not_input
+from mimika.engine._readonly import read_only
 from mimika.errors import NPZ_READ_ERRORS, RenderError
 from mimika.render.images import _exr_rgba, read_exr, read_image, write_png
 
@@ -72,11 +74,15 @@ class FrameDiff:
     heatmap: str | None = None
     #: EXR data passes compared beside the colour (``depth_tolerance``, ``normal_tolerance``):
     #: ``{"Z": {"max_abs", "fraction_over", "tolerance", "passed"}, "N": {...}}``, else None.
-    passes: dict | None = None
+    passes: Mapping[str, Mapping[str, object]] | None = None
     #: Mean of ``out - ref`` over every channel of every pixel, each value capped at
     #: +-``threshold`` (image units): a global shift (a light, a gain) that stays under the
     #: per-pixel threshold shows here; an edge that flips either way does not.
     mean_shift: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.passes is not None:  # read-only, as the engine's records' mappings (CONVENTIONS.md)
+            object.__setattr__(self, "passes", read_only(dict(self.passes)))
 
 
 @dataclass(frozen=True)

@@ -171,6 +171,24 @@ def test_a_c3d_keeps_its_analog_channels_and_events_through_clean(tmp_path, anim
     assert "carried over" not in capsys.readouterr().out
 
 
+def test_a_c3ds_extras_are_read_only_as_the_engines_records(tmp_path, animface_dir):
+    """C3DExtras is frozen; its events (and their lists) and its analogs were a plain dict and a
+    writeable array, which write_c3d writes into the next C3D: an edit through them is refused."""
+    from mimika.io.c3d import read_c3d_extras
+
+    take = read_take(animface_dir / "Jaw.c3d")
+    src = tmp_path / "with_analogs.c3d"
+    _c3d_with_analogs_and_events(src, take.replace(positions=take.positions[:30], residuals=None))
+    got = read_c3d_extras(src)
+    for edit in (lambda: got.events.__setitem__("LABELS", []), lambda: got.events["LABELS"].append("Smile"),
+                 lambda: got.events["TIMES"][1].__setitem__(0, 9.0), lambda: got.events.pop("CONTEXTS")):
+        with pytest.raises(TypeError, match="read-only"):
+            edit()
+    with pytest.raises(ValueError, match="read-only"):
+        got.analogs[0, 0] = 1.0
+    assert got.events["LABELS"] == ["Blink", "Jaw open"] and got.events.copy()["LABELS"] == ["Blink", "Jaw open"]
+
+
 def test_an_analog_rate_that_is_not_the_headers_ratio_is_refused_not_misread(tmp_path, animface_dir):
     """ezc3d derives the samples per frame from ANALOG:RATE: at 239.99 against 60 Hz it read the
     point block at the wrong stride (markers hundreds of mm off, false gaps), without a word."""

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import dataclasses
+import json
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -21,6 +24,20 @@ def test_identical_images_pass_with_zero_error(base):
     fd, per_px = compare_images(base, base.copy())
     assert fd.passed and fd.max_abs == 0 and fd.pixels_over == 0 and fd.psnr == np.inf
     np.testing.assert_array_equal(per_px, 0)
+
+
+def test_a_frame_diffs_passes_are_read_only(base):
+    """FrameDiff is frozen; its ``passes`` (what ``mimika diff --report`` writes) was a plain dict."""
+    fd, _ = compare_images(base, base.copy())
+    given = {"Z": {"max_abs": 0.5, "fraction_over": 0.0, "tolerance": 1.0, "passed": True}}
+    with_z = dataclasses.replace(fd, passes=given)
+    given["Z"]["passed"] = False  # the caller's dict is not the record's
+    for edit in (lambda: with_z.passes.__setitem__("N", {}), lambda: with_z.passes["Z"].update(passed=False)):
+        with pytest.raises(TypeError, match="read-only"):
+            edit()
+    assert with_z.passes["Z"]["passed"] is True
+    assert json.loads(json.dumps(dataclasses.asdict(with_z)))["passes"] == {"Z": {"max_abs": 0.5, "fraction_over": 0.0,
+                                                                                 "tolerance": 1.0, "passed": True}}
 
 
 def test_change_above_threshold_on_too_many_pixels_fails(base):
