@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import contextlib
 import os
-import tempfile
+import secrets
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 
@@ -20,12 +20,6 @@ __all__ = ["atomic_path", "atomic_open", "check_not_input", "check_output_path",
 #: in 35 ms instead of 85 ms at level 6, for files about 20 % larger (Blender's default PNG
 #: compression, 15 %, is about the same).
 PNG_COMPRESS_LEVEL = 1
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
 
 
 def check_output_path(path: str | os.PathLike) -> Path:
@@ -59,22 +53,29 @@ def atomic_path(path: str | os.PathLike, *, suffix: str | None = None) -> Iterat
     target = check_output_path(path)
     target.parent.mkdir(parents=True, exist_ok=True)
     sfx = target.suffix if suffix is None else suffix
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.stem}.", suffix=f".tmp{sfx}", dir=target.parent)
-    os.close(fd)
-    os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; outputs get the usual permissions
-    tmp_path = Path(tmp)
+    # The name is chosen before the file is made, and the file made inside the ``try``: a
+    # SIGTERM or Ctrl-C (an exception at the next bytecode that checks for signals) between
+    # making it and the cleanup's reach would leave it behind (mkstemp names it only once made).
+    # ``made`` is set before any such check can run, so only a file this call made is removed.
+    tmp_path = target.parent / f".{target.stem}.{secrets.token_hex(8)}.tmp{sfx}"
+    made = False
     try:
+        fd = os.open(tmp_path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)  # the umask applies: usual permissions
+        made = True
+        os.close(fd)
         yield tmp_path
         os.replace(tmp_path, target)
     except OSError as exc:
-        with contextlib.suppress(FileNotFoundError):
-            tmp_path.unlink()
+        if made:
+            with contextlib.suppress(FileNotFoundError):
+                tmp_path.unlink()
         if exc.filename is None and exc.errno is not None:  # a failed write (a full disk): name the output
             raise type(exc)(exc.errno, exc.strerror, str(target)) from None
         raise
     except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            tmp_path.unlink()
+        if made:
+            with contextlib.suppress(FileNotFoundError):
+                tmp_path.unlink()
         raise
 
 

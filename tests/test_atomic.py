@@ -40,3 +40,35 @@ def test_refuses_to_overwrite_an_input(tmp_path):
     with pytest.raises(OutputError, match="would overwrite the input"):
         check_not_input(tmp_path / "." / "take.c3d", [src])
     check_not_input(tmp_path / "other.c3d", [src, None])
+
+
+def test_an_interrupt_right_after_the_temporary_is_made_leaves_nothing(tmp_path, monkeypatch):
+    """A SIGTERM or Ctrl-C lands as an exception at the next bytecode: right after the temporary
+    file exists (here: in the os.close that follows), it must still be removed."""
+    import mimika._atomic as atomic
+
+    real_close = os.close
+
+    def interrupted(fd):
+        real_close(fd)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(atomic.os, "close", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        with atomic_path(tmp_path / "out.usdc"):
+            pass  # never reached
+    monkeypatch.undo()
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_clashing_temporary_name_is_an_error_and_not_removed(tmp_path, monkeypatch):
+    """Only a temporary this call made is removed: another file that holds the name stays."""
+    import mimika._atomic as atomic
+
+    monkeypatch.setattr(atomic.secrets, "token_hex", lambda n: "0" * (2 * n))
+    other = tmp_path / f".out.{'0' * 16}.tmp.txt"
+    other.write_text("someone else's")
+    with pytest.raises(FileExistsError):
+        with atomic_path(tmp_path / "out.txt"):
+            pass
+    assert other.read_text() == "someone else's" and not (tmp_path / "out.txt").exists()

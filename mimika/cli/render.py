@@ -113,7 +113,8 @@ def register(sub) -> None:
                    help="where Eq. 8 runs (auto: CPU on llvmpipe, shader on a GPU)")
     p.add_argument("--burn-in", action="store_true",
                    help="draw a line of text on each PNG frame, bottom left, as dailies carry: the take, the frame "
-                        f"number and the time (default {DEFAULT_TEMPLATE.replace('%', '%%')!r}); EXRs stay clean")
+                        f"number and the time (default {DEFAULT_TEMPLATE.replace('%', '%%')!r}, two spaces between the "
+                        "fields, which this help shows as one); EXRs stay clean")
     p.add_argument("--burn-in-text", metavar="TEMPLATE",
                    help="with --burn-in: the text, with the fields {take} {frame} {time} {rate} and format specs "
                         "({frame:05d}, {time:.2f}), e.g. 'shot_010 {take} {frame:05d}'")
