@@ -93,7 +93,7 @@ def test_each_name_a_package_exports_is_in_its_modules_all(package):
     assert offenders == []
 
 
-@pytest.mark.parametrize("package", ["mimika.engine", "mimika.io", "mimika.render", "mimika.job"])
+@pytest.mark.parametrize("package", ["mimika.engine", "mimika.io", "mimika.render", "mimika.job", "mimika.cli"])
 def test_each_public_function_and_class_is_in_its_modules_all(package):
     """A module's ``__all__`` names everything it defines without a leading underscore: a helper
     is either public (in ``__all__``, so ``import *``, API docs and IDEs see it) or private

@@ -30,7 +30,7 @@ from mimika.errors import MimikaWarning, RecordError, RigError
 from mimika.frames import FrameRange, parse_frame_range
 from mimika.io.mesh import read_mesh
 
-__all__ = ["LOW_CONFIDENCE", "load_head_transforms", "head_motion", "add_rig_mesh_options", "read_rig_mesh", "FrameRange", "parse_frame_range", "frame_range_type", "OutputPattern", "output_pattern_type", "Progress", "neutral_index", "positive_number", "non_negative_seconds", "add_training_options", "training_ridge", "add_rig_build_options", "rig_build_options", "warn_if_not_in_rig_space"]
+__all__ = ["LOW_CONFIDENCE", "load_head_transforms", "head_motion", "add_rig_mesh_options", "read_rig_mesh", "FrameRange", "parse_frame_range", "frame_range_type", "OutputPattern", "output_pattern_type", "Progress", "neutral_index", "positive_number", "non_negative_seconds", "add_training_options", "training_ridge", "add_rig_build_options", "rig_build_options", "warn_if_not_in_rig_space", "check_missing_fill", "note_head_transforms_beside"]
 
 #: A fiducial found with a confidence below this is listed as low confidence in summaries.
 LOW_CONFIDENCE = 0.75

@@ -42,7 +42,7 @@ from mimika.io.takes import TAKE_SUFFIXES
 from mimika.io.usd import SUFFIXES as USD_SUFFIXES
 from mimika.io.usd import usd_summary
 
-__all__ = ["register", "run", "take_summary", "rig_summary", "shapes_summary", "curves_summary", "format_usd", "MESH_SUFFIXES"]
+__all__ = ["register", "run", "take_summary", "rig_summary", "shapes_summary", "curves_summary", "format_usd", "format_rig", "format_shapes", "format_curves", "format_take", "format_mesh", "MESH_SUFFIXES"]
 
 MESH_SUFFIXES = (".obj", ".ply", ".stl", ".glb", ".gltf", ".off")
 
