@@ -27,6 +27,7 @@ from mimika.io.usd import skinned_points
 from mimika.render.diff import (
     DEFAULT_MAX_FRACTION,
     HAVE_FLIP,
+    IMAGE_SUFFIXES,
     compare_curves,
     compare_points,
     compare_sequences,
@@ -212,9 +213,9 @@ def run(args) -> int:
         args.threshold = parse_fraction("2/255") if args.threshold is None else args.threshold
         args.max_fraction = DEFAULT_MAX_FRACTION if args.max_fraction is None else args.max_fraction
     inputs = [args.ref, args.out]
-    for x in (args.ref, args.out):  # the frames inside input folders are inputs too
+    for x in (args.ref, args.out):  # the frames inside input folders are inputs too (not a report there)
         if Path(x).is_dir():
-            inputs += sorted(Path(x).iterdir())
+            inputs += sorted(f for f in Path(x).iterdir() if f.suffix.lower() in IMAGE_SUFFIXES)
     if args.report:
         check_not_input(args.report, inputs)
     if args.junit:

@@ -34,6 +34,7 @@ except ImportError:
     flip_evaluator = None
 
 __all__ = [
+    "IMAGE_SUFFIXES",
     "FrameDiff",
     "DiffReport",
     "GeometryDiff",
@@ -54,7 +55,8 @@ __all__ = [
 DEFAULT_THRESHOLD = 2.0 / 255.0
 DEFAULT_MAX_FRACTION = 0.001
 HAVE_FLIP = flip_evaluator is not None
-_IMAGE_SUFFIXES = (".png", ".exr")
+#: The frames a folder comparison reads; other files in the folder are not its input.
+IMAGE_SUFFIXES = (".png", ".exr")
 
 
 @dataclass(frozen=True)
@@ -248,18 +250,18 @@ def collect_frames(path: str | os.PathLike, suffix: str | None = None) -> dict[i
     skipped, and with ``suffix`` (``".png"`` or ``".exr"``) so are files of the other kind. Two
     files with the same frame number are refused.
     """
-    if suffix is not None and suffix not in _IMAGE_SUFFIXES:
-        raise RenderError(f"suffix must be one of {list(_IMAGE_SUFFIXES)}, got {suffix!r}")
+    if suffix is not None and suffix not in IMAGE_SUFFIXES:
+        raise RenderError(f"suffix must be one of {list(IMAGE_SUFFIXES)}, got {suffix!r}")
     p = Path(path)
     if p.is_file():
-        if p.suffix.lower() not in _IMAGE_SUFFIXES:
+        if p.suffix.lower() not in IMAGE_SUFFIXES:
             raise RenderError(f"{p}: expected a .png or .exr image, got {p.suffix or 'no suffix'!r}")
         return {None: p}
     if not p.exists():
         raise RenderError(f"{p}: no such file or folder")
     frames: dict[int | None, Path] = {}
     for f in sorted(p.iterdir()):
-        if f.suffix.lower() not in ((suffix,) if suffix else _IMAGE_SUFFIXES) or not f.is_file():
+        if f.suffix.lower() not in ((suffix,) if suffix else IMAGE_SUFFIXES) or not f.is_file():
             continue
         m = _NUMBER.search(f.stem)
         if m is None:
@@ -270,7 +272,7 @@ def collect_frames(path: str | os.PathLike, suffix: str | None = None) -> dict[i
             raise RenderError(f"{p}: frame {k} appears twice ({frames[k].name}, {f.name}){hint}")
         frames[k] = f
     if not frames:
-        others = sorted({f.suffix.lower() for f in p.iterdir() if f.suffix.lower() in _IMAGE_SUFFIXES} - {suffix})
+        others = sorted({f.suffix.lower() for f in p.iterdir() if f.suffix.lower() in IMAGE_SUFFIXES} - {suffix})
         if suffix and others:
             raise RenderError(f"{p}: expected numbered {suffix} frames (the kind compared; --ext picks it), "
                               f"found none, only {', '.join(others)} files")
@@ -287,7 +289,7 @@ def _folder_kind(path) -> str | None:
     p = Path(path)
     if not p.is_dir():
         return None
-    kinds = {f.suffix.lower() for f in p.iterdir() if f.suffix.lower() in _IMAGE_SUFFIXES and f.is_file()}
+    kinds = {f.suffix.lower() for f in p.iterdir() if f.suffix.lower() in IMAGE_SUFFIXES and f.is_file()}
     return kinds.pop() if len(kinds) == 1 else None
 
 

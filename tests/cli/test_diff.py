@@ -360,3 +360,22 @@ def test_a_run_stopped_by_bad_input_leaves_an_error_case_not_the_last_report(seq
     before = png.read_bytes()
     assert main(["diff", str(seqs / "ref"), str(seqs / "same"), "--junit", str(png)]) == 2
     assert png.read_bytes() == before
+
+
+def test_reports_inside_a_compared_folder_are_written_again_on_the_next_run(seqs, tmp_path, capsys):
+    """A CI job that writes its --junit and --report into the folder it compares (out/) reruns:
+    the reports from the last run are not inputs (a folder's inputs are its frames), so they are
+    written again; a report named as a frame of the folder is still refused."""
+    import shutil
+
+    out = tmp_path / "out"
+    shutil.copytree(seqs / "one", out)
+    for run in range(2):
+        assert main(["diff", str(seqs / "ref"), str(out), "--junit", str(out / "junit.xml"),
+                     "--report", str(out / "diff.json"), "--quiet"]) == 0, capsys.readouterr().err
+        assert set(_junit_cases(out / "junit.xml").values()) == {None}
+        assert json.loads((out / "diff.json").read_text())["passed"] is True
+    frame = sorted(out.glob("*.png"))[0]
+    before = frame.read_bytes()
+    assert main(["diff", str(seqs / "ref"), str(out), "--report", str(frame)]) == 2
+    assert "would overwrite the input" in capsys.readouterr().err and frame.read_bytes() == before
