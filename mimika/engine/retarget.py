@@ -289,9 +289,12 @@ def retarget(
     if not stabilized:
         ok = np.isfinite(T).all(axis=(1, 2))
         if take.n_frames > 1 and ok.any():
-            # still to float32 rounding (a C3D written after stabilising), where marker noise alone moves 0.1 mm
-            move = float(np.abs(T[ok][:, :3, 3]).max())
-            turn = float(np.abs(T[ok][:, :3, :3] - np.eye(3)).max())
+            # still to float32 rounding (a C3D written after stabilising), where marker noise alone moves 0.1 mm;
+            # measured against the first frame: with a neutral take the head transform of a still take is
+            # constant but not the identity (the two sessions' head spaces differ)
+            Tok = T[ok]
+            move = float(np.abs(Tok[:, :3, 3] - Tok[0, :3, 3]).max())
+            turn = float(np.abs(Tok[:, :3, :3] - Tok[0, :3, :3]).max())
             if move < 0.01 and turn < 1e-4:
                 warnings.warn(
                     f"the take's rigid markers do not move (head translation at most {move:.1g} mm): it looks "

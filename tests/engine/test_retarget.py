@@ -303,6 +303,18 @@ def test_a_take_stabilised_already_is_warned_about(ict, layout):
         warnings.simplefilter("error", MimikaWarning)
         retarget(moving, layout, ict[0], target_fiducials=_own_fiducials(ict, layout), build=False)
         retarget(still, layout, ict[0], target_fiducials=_own_fiducials(ict, layout), build=False, stabilized=True)
+    # with a neutral take of another session (another head pose), a still take's head transform
+    # is constant but not the identity: still said; a moving take still is not
+    G = np.eye(4)
+    c, s = np.cos(0.1), np.sin(0.1)
+    G[:3, :3] = [[c, 0, s], [0, 1, 0], [-s, 0, c]]
+    G[:3, 3] = [20.0, -5.0, 8.0]
+    session = still.replace(positions=apply_transforms(still.positions, G))
+    with pytest.warns(MimikaWarning, match=r"rigid markers do not move"):
+        retarget(still, layout, ict[0], target_fiducials=_own_fiducials(ict, layout), build=False, neutral_take=session)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", MimikaWarning)
+        retarget(moving, layout, ict[0], target_fiducials=_own_fiducials(ict, layout), build=False, neutral_take=session)
 
 
 def test_a_take_in_the_wrong_units_is_warned_about(ict, layout):
