@@ -31,6 +31,7 @@ from mimika.cli.common import (
 )
 from mimika.engine.rig import N_INFLUENCES, Rig
 from mimika.errors import ExportError
+from mimika.io.blender import write_blender_script
 from mimika.io.layout import read_layout
 from mimika.io.mesh import mesh_files
 from mimika.io.usd import SUFFIXES, write_skel
@@ -75,6 +76,9 @@ def register(sub) -> None:
                    "compute them from the points; halves the file); needs --point-cache (skeleton mode authors none)")
     p.add_argument("--rest-normals", action="store_true", help="skeleton mode: author the rest normals (UsdSkel turns "
                    "them with the head only, so the moving face is lit as at rest; default none, the renderer computes them)")
+    p.add_argument("--blender-script", metavar="PY",
+                   help="also write a Python script that imports the export into Blender at the take's rate (Blender's "
+                   "importer keeps 24 fps): blender --python PY (docs/usd.md, DCC notes)")
     p.add_argument("--quiet", action="store_true", help="no summary line")
     p.set_defaults(func=run)
 
@@ -104,6 +108,10 @@ def run(args) -> int:
         raise ExportError("--layout gives --stabilize its rigid markers; add --stabilize")
     inputs = [args.take, args.rig, *(mesh_files(args.mesh) if args.mesh else ()), args.layout, args.head_transforms]
     check_not_input(out, inputs)
+    if args.blender_script:
+        if Path(args.blender_script).suffix.lower() != ".py":
+            raise ExportError(f"--blender-script must name a .py file, got {Path(args.blender_script).name!r}")
+        check_not_input(args.blender_script, inputs)
     if args.mesh and out.suffix.lower() != ".usdz":  # a texture is written beside .usda/.usdc
         check_not_input(out.with_name(f"{out.stem}_basecolor.png"), inputs)
     take = load_motion(args.take)
@@ -150,6 +158,10 @@ def run(args) -> int:
               f"{rep.start_frame}..{rep.end_frame}, {rep.bytes / 1e6:.2f} MB, {rep.seconds:.2f} s{extra})")
         if rep.texture is not None:
             print(f"wrote {rep.texture}")
+    if args.blender_script:
+        py = write_blender_script(args.blender_script, rep.path, rate=rep.rate, start=rep.start_frame, end=rep.end_frame)
+        if not args.quiet:
+            print(f"wrote {py} (blender --python {py}: imports it at {rep.rate:g} fps)")
     sys.stdout.flush()
     note_head_transforms_beside(args, take)
     return 0

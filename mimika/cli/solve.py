@@ -25,6 +25,7 @@ from mimika.cli.export_usd import load_motion
 from mimika.engine.rig import Rig
 from mimika.engine.solve import ACTIVE_WEIGHT, DEFAULT_SOLVE_RIDGE, DEFAULT_SOLVE_SMOOTH, DEFAULT_SOLVE_SPARSITY, excluded_shapes, exclusive_groups, marker_weight_vector, settings_text, shape_bound_vectors, shape_ridge_vector, solve_shapes
 from mimika.errors import RigError
+from mimika.io.blender import write_blender_script
 from mimika.io.curves import check_curve_names, write_curves
 from mimika.io.layout import read_layout
 from mimika.io.mesh import mesh_files
@@ -112,6 +113,9 @@ def register(sub) -> None:
     p.add_argument("--usd", metavar="OUT", help="also write the neutral mesh with UsdSkel blend shapes animated by the "
                    "curves (.usd/.usda/.usdc/.usdz), the head motion on its joint")
     p.add_argument("--mesh", help="with --usd: the rig's mesh file, for its UVs and base-colour texture")
+    p.add_argument("--blender-script", metavar="PY",
+                   help="with --usd: also write a Python script that imports it into Blender at the take's rate "
+                   "(Blender's importer keeps 24 fps): blender --python PY (docs/usd.md, DCC notes)")
     add_rig_mesh_options(p)
     p.add_argument("--head-transforms", metavar="NPY", help="(F, 4, 4) head transforms (.npy, as mimika retarget writes "
                    "them): the take is in capture space")
@@ -162,6 +166,12 @@ def run(args) -> int:
         raise RigError("--neutral-frame picks the head-space pose of --stabilize; add --stabilize")
     if args.mesh and not args.usd:
         raise RigError("--mesh gives the --usd file its UVs and texture; add --usd")
+    if args.blender_script:
+        if not args.usd:
+            raise RigError("--blender-script imports the --usd file into Blender; add --usd")
+        if Path(args.blender_script).suffix.lower() != ".py":
+            raise RigError(f"--blender-script must name a .py file, got {Path(args.blender_script).name!r}")
+        outputs.append(Path(args.blender_script))
     inputs = [args.take, args.rig, args.shapes, args.layout, args.head_transforms, *(mesh_files(args.mesh) if args.mesh else ())]
     for o in outputs:
         check_output_path(o)
@@ -193,10 +203,15 @@ def run(args) -> int:
                           exclusive=args.exclusive or None, shape_ridge=dict(args.shape_ridge) or None)
     seconds = time.perf_counter() - t0
     if args.usd:
-        write_blendshapes(usd, shapes, rig.faces, curves, head_transforms=head_T, mesh=mesh, rig=rig)
+        rep = write_blendshapes(usd, shapes, rig.faces, curves, head_transforms=head_T, mesh=mesh, rig=rig)
+        if args.blender_script:
+            write_blender_script(args.blender_script, rep.path, rate=rep.rate, start=rep.start_frame, end=rep.end_frame)
     write_curves(curves, out)
     if not args.quiet:
         _summary(curves, seconds, out, args.usd, int(no_pose.sum()))
+        if args.blender_script:
+            print(f"wrote {args.blender_script} (blender --python {args.blender_script}: imports {Path(args.usd).name} "
+                  f"at {rep.rate:g} fps)")
     sys.stdout.flush()
     note_head_transforms_beside(args, take)
     return 0

@@ -345,6 +345,19 @@ def test_usd_blend_shapes_from_the_command(files, tmp_path, capsys):
     assert main(["solve", str(take), "--rig", str(rig_path), "--shapes", str(d / "ict.shapes.npz"), "-o",
                  str(tmp_path / "again.csv"), "--usd", str(again), "--smooth", "0.5", "--quiet"]) == 0
     assert main(["diff", "--geometry", str(usd), str(again)]) == 0
+    py = tmp_path / "shapes_blender.py"
+    assert main(["solve", str(take), "--rig", str(rig_path), "--shapes", str(d / "ict.shapes.npz"), "-o",
+                 str(tmp_path / "b.csv"), "--usd", str(tmp_path / "b.usdc"), "--blender-script", str(py)]) == 0
+    assert f"wrote {py} (blender --python {py}: imports b.usdc at " in capsys.readouterr().out
+    text = py.read_text()
+    assert "USD = 'b.usdc'" in text and f"FRAME_START, FRAME_END = {int(c.frames[0])}, {int(c.frames[-1])}" in text
+    for extra, needle in ((["--blender-script", str(tmp_path / "x.py")], "--blender-script imports the --usd file into Blender; add --usd"),
+                          (["--usd", str(tmp_path / "x.usdc"), "--blender-script", str(tmp_path / "x.txt")],
+                           "--blender-script must name a .py file")):
+        assert main(["solve", str(take), "--rig", str(rig_path), "--shapes", str(d / "ict.shapes.npz"), "-o",
+                     str(tmp_path / "x.csv"), *extra]) == 2
+        assert needle in capsys.readouterr().err
+        assert not (tmp_path / "x.csv").exists()
 
 
 def test_the_ict_solve_recipe_in_solve_md_runs_as_written(tmp_path, monkeypatch, capsys):

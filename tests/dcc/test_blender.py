@@ -8,6 +8,10 @@ above the mesh).
 
 from __future__ import annotations
 
+import json
+import shutil
+import subprocess
+
 import numpy as np
 import pytest
 from numpy.testing import assert_allclose, assert_array_equal
@@ -18,8 +22,10 @@ from mimika.engine.neck import add_neck, pose
 from mimika.engine.records import ExampleShapes
 from mimika.engine.train import train_rig
 from mimika.engine.rig import Rig
+from mimika.io.blender import write_blender_script
 from mimika.io.usd import write_skel
 
+from conftest import DCC_PYTHON
 from usd_scene import built_rig, handmade_rig, head_mesh, placed_take
 
 TOL_MM = 1e-3
@@ -130,3 +136,50 @@ def test_blender_plays_the_neck_blends_body_joint(tmp_path, blender, jaw):
     assert_allclose(P[:, idx], want, rtol=0, atol=TOL_MM)
     body = rig.body_weight == 1
     assert np.abs(want[:, body] - expected(rig, jaw)[:, body]).max() > 5.0  # the body is not the head's
+
+
+_RUN_SCRIPT = """
+import json, runpy, sys
+import numpy as np
+runpy.run_path(sys.argv[1])
+import bpy
+scene = bpy.context.scene
+obj = next(o for o in scene.objects if o.type == "MESH" and any(m.type == "ARMATURE" for m in o.modifiers))
+scene.frame_set(int(sys.argv[3]))
+ev = obj.evaluated_get(bpy.context.evaluated_depsgraph_get())
+me = ev.to_mesh()
+pts = np.empty(len(me.vertices) * 3)
+me.vertices.foreach_get("co", pts)
+rest = np.empty(len(obj.data.vertices) * 3)
+obj.data.vertices.foreach_get("co", rest)
+info = {"fps": scene.render.fps, "fps_base": scene.render.fps_base, "range": [scene.frame_start, scene.frame_end]}
+np.savez(sys.argv[2], points=pts.reshape(-1, 3), rest=rest.reshape(-1, 3), info=np.array(json.dumps(info)))
+"""
+
+
+@pytest.mark.parametrize("rate", [60.0, 59.94])
+def test_the_blender_script_imports_the_export_at_its_rate(tmp_path, jaw, rate):
+    """export-usd --blender-script: Blender runs the script (moved with its USD to another folder,
+    so the relative path is the one used), the scene plays at the take's rate, not 24 fps, over
+    the export's frames, and the skinned mesh is Eq. 8 there."""
+    mesh = head_mesh()
+    rig = handmade_rig(mesh.vertices, mesh.faces, jaw.neutral, jaw.labels, negative_every=0)
+    made = tmp_path / "made"
+    rep = write_skel(made / "jaw.usdc", rig, jaw.positions[:40], rate=rate, labels=jaw.labels,
+                     head_transforms=jaw.head_transforms[:40], start_frame=101)
+    write_blender_script(made / "jaw_blender.py", rep.path, rate=rate, start=rep.start_frame, end=rep.end_frame)
+    moved = tmp_path / "shot"
+    shutil.copytree(made, moved)
+    shutil.rmtree(made)  # the absolute path is gone: the relative one must be used
+    (tmp_path / "run.py").write_text(_RUN_SCRIPT)
+    out = tmp_path / "dump.npz"
+    proc = subprocess.run([DCC_PYTHON, str(tmp_path / "run.py"), str(moved / "jaw_blender.py"), str(out), "130"],
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    with np.load(out, allow_pickle=False) as z:
+        info = json.loads(str(z["info"][()]))
+        P, rest = z["points"], z["rest"]
+    assert info["fps"] / info["fps_base"] == pytest.approx(rate) and info["range"] == [101, 140]
+    idx, _ = match(rest, rig.vertices)
+    want = apply_transforms(deform(rig, jaw.positions[29]), jaw.head_transforms[29])  # frame 130 = row 29
+    assert_allclose(P[idx], want, rtol=0, atol=TOL_MM)

@@ -1,0 +1,90 @@
+"""A Blender import script for a USD export (docs/usd.md, "DCC notes").
+
+Blender's USD importer takes the frame range from the file but keeps the scene at 24 fps, so a
+60 Hz take plays at 40 % speed, and its Python has no ``pxr`` to read the rate. The script
+:func:`write_blender_script` writes imports one export and sets the scene's rate, written into
+it when the export is made::
+
+    blender --python jaw_blender.py          # or: blender -b scene.blend --python jaw_blender.py
+
+It finds the USD beside itself (by the relative path from the script's folder; the absolute
+path is the fallback), imports it with its skeleton and blend shapes, and sets
+``scene.render.fps`` / ``fps_base`` (a rate like 59.94 Hz keeps its fraction) and the frame range.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from mimika import __version__
+from mimika._atomic import atomic_open, check_output_path
+from mimika.engine._checks import is_number, is_whole
+from mimika.errors import ExportError
+
+__all__ = ["write_blender_script", "blender_script"]
+
+_TEMPLATE = '''\
+# Written by mimika {version}: imports {name} into Blender with its rate ({rate:g} fps), which
+# Blender's USD importer leaves at the scene's (24 fps). Run: blender --python {script}
+import os
+
+import bpy
+
+USD = {relative!r}  # relative to this script's folder
+USD_ABSOLUTE = {absolute!r}
+RATE = {rate!r}  # frames per second, the take's
+FRAME_START, FRAME_END = {start!r}, {end!r}
+
+here = os.path.dirname(os.path.abspath(__file__)) if "__file__" in globals() else os.getcwd()
+path = os.path.join(here, USD)
+if not os.path.exists(path):
+    path = USD_ABSOLUTE
+result = bpy.ops.wm.usd_import(filepath=path, import_skeletons=True, import_blendshapes=True, set_frame_range=True)
+if "FINISHED" not in result:
+    raise RuntimeError(f"Blender's USD import of {{path}} failed: {{result}}")
+scene = bpy.context.scene
+scene.render.fps = max(int(round(RATE)), 1)
+scene.render.fps_base = scene.render.fps / RATE
+scene.frame_start, scene.frame_end = FRAME_START, FRAME_END
+'''
+
+
+def blender_script(script_path, usd_path, *, rate: float, start: int, end: int) -> str:
+    """The text of :func:`write_blender_script`'s script (see there)."""
+    if not (is_number(rate) and 0 < float(rate) < np.inf):
+        raise ExportError(f"rate must be a positive finite number of Hz, got {rate!r}")
+    if not (is_whole(start) and is_whole(end)) or int(end) < int(start):
+        raise ExportError(f"the frame range must be whole frame numbers, start <= end, got {start!r}..{end!r}")
+    script, usd = Path(script_path).resolve(), Path(usd_path).resolve()
+    try:
+        relative = os.path.relpath(usd, script.parent)
+    except ValueError:  # another drive (Windows): the absolute path alone
+        relative = str(usd)
+    return _TEMPLATE.format(version=__version__, name=usd.name, script=script.name, relative=relative,
+                            absolute=str(usd), rate=float(rate), start=int(start), end=int(end))
+
+
+def write_blender_script(path, usd_path, *, rate: float, start: int, end: int) -> Path:
+    """Write a Python script that imports ``usd_path`` into Blender at ``rate`` fps, atomically.
+
+    Parameters
+    ----------
+    path : str or PathLike
+        The script, ``.py``.
+    usd_path : str or PathLike
+        The USD export it imports.
+    rate : float
+        Frames per second (the take's).
+    start, end : int
+        The frame range (the export's first and last time codes).
+    """
+    path = check_output_path(path)
+    if path.suffix.lower() != ".py":
+        raise ExportError(f"a Blender script must end in .py, got {path.name!r}")
+    text = blender_script(path, usd_path, rate=rate, start=start, end=end)
+    with atomic_open(path, "w", encoding="utf-8") as fh:
+        fh.write(text)
+    return path
