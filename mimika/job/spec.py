@@ -59,6 +59,7 @@ __all__ = [
     "DEFAULT_PATHS",
     "SOLVE_DEFAULTS",
     "texture_beside",
+    "script_beside",
 ]
 
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
@@ -164,6 +165,8 @@ class UsdSpec:
     path: str
     max_influences: int | None = None
     point_cache: bool = False
+    blender_script: bool = False  # also <stem>_blender.py beside it (script_beside): imports it into Blender at the rate
+    # (no other output of a job ends in .py, and no input is one: it cannot land on either)
 
 
 @dataclass(frozen=True, slots=True)
@@ -588,8 +591,9 @@ def _outputs(raw, base: Path) -> dict:
         pc = ut.get("point_cache", (bool,), False)
         if pc and mi is not None:
             raise JobError("output.usd.point_cache: expected either point_cache or max_influences, got both")
+        bs = ut.get("blender_script", (bool,), False)
         ut.done()
-        res["usd"] = UsdSpec(path, mi, pc)
+        res["usd"] = UsdSpec(path, mi, pc, bs)
     tk = t.get("take", (dict, bool), False, what="a table or true/false")
     if tk is not False:
         tt = _Table({} if tk is True else tk, "output.take")
@@ -934,6 +938,13 @@ def _check_solve_shapes(job: JobSpec, t: TargetSpec, i: int, mesh) -> None:
 
 #: Output kinds given as a table, whose path is the table's ``path`` key.
 _TABLE_KINDS = ("frames", "usd", "take", "shapes_usd")
+
+
+def script_beside(rel: str) -> str:
+    """The Blender import script a ``[output.usd] blender_script = true`` writes beside the USD
+    at ``rel``: ``<stem>_blender.py``."""
+    p = PurePosixPath(rel)
+    return (p.parent / f"{p.stem}_blender.py").as_posix()
 
 
 def texture_beside(rel: str) -> str:

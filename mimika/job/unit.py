@@ -37,6 +37,7 @@ from mimika.engine.swaps import Swap, describe_swaps
 from mimika.engine.train import train_rig, training_summary
 from mimika.errors import JobError, MimikaError, MimikaWarning
 from mimika.io import read_take, write_take
+from mimika.io.blender import write_blender_script
 from mimika.io.c3d import read_c3d_extras
 from mimika.io.curves import write_curves
 from mimika.io.fiducials import load_fiducial_template, read_fiducials, write_fiducials, write_preview
@@ -47,7 +48,7 @@ from mimika.io.usd import write_skel
 from mimika.io.usd_shapes import write_blendshapes
 from mimika.job import plots
 from mimika.job.manifest import Manifest, is_fresh, read_manifest, sha256_file
-from mimika.job.spec import CleanupSpec, Unit, canonical_hash, texture_beside
+from mimika.job.spec import CleanupSpec, Unit, canonical_hash, script_beside, texture_beside
 from mimika.render.burnin import BurnIn
 from mimika.render.camera import frame_bounds, parse_camera
 from mimika.render.images import read_png, write_exr, write_png
@@ -450,6 +451,9 @@ def run_unit(unit: Unit, *, force: bool = False, progress: Callable[[str, int], 
             tex_rel = texture_beside(usd_rel)
             if need(tex_rel, keys[kind]) and (kind, usd_rel) not in todo_simple:
                 todo_simple.append((kind, usd_rel))
+    script_rel = script_beside(unit.path("usd")) if unit.path("usd") and job.usd.blender_script else None
+    if script_rel and need(script_rel, keys["usd"]) and ("usd", unit.path("usd")) not in todo_simple:
+        todo_simple.append(("usd", unit.path("usd")))  # written with the USD, as its texture is
     movie = unit.path("movie")
     if movie and ffmpeg_path() is None:
         notes.append(f"movie: {FFMPEG_MISSING}")
@@ -490,6 +494,10 @@ def run_unit(unit: Unit, *, force: bool = False, progress: Callable[[str, int], 
                 planned.add(trel)
                 man.add(trel, "texture", keys[kind], save=False)
                 written.append(trel)  # rewritten with the USD: counted as written
+            if kind == "usd" and script_rel:
+                write_blender_script(root / script_rel, rep.path, rate=rep.rate, start=rep.start_frame, end=rep.end_frame)
+                man.add(script_rel, "blender_script", keys[kind], save=False)
+                written.append(script_rel)
         done(rel, kind, keys[kind])
     if todo_fid:
         write_fiducials(root / fid_json, fid, source=str(tgt.mesh))
