@@ -54,29 +54,41 @@ def atomic_path(path: str | os.PathLike, *, suffix: str | None = None) -> Iterat
     target.parent.mkdir(parents=True, exist_ok=True)
     sfx = target.suffix if suffix is None else suffix
     # The name is chosen before the file is made, and the file made inside the ``try``: a
-    # SIGTERM or Ctrl-C (an exception at the next bytecode that checks for signals) between
-    # making it and the cleanup's reach would leave it behind (mkstemp names it only once made).
-    # ``made`` is set before any such check can run, so only a file this call made is removed.
-    tmp_path = target.parent / f".{target.stem}.{secrets.token_hex(8)}.tmp{sfx}"
-    made = False
+    # SIGTERM or Ctrl-C lands as an exception at the next point the interpreter checks for
+    # signals, which can be right after ``os.open`` returns, before its result is stored. So
+    # ``made`` is True from the start: with O_EXCL and a random name, a file at that name is this
+    # call's own unless ``os.open`` said it existed (then it is someone else's and stays).
+    tmp_path = target.parent / f".{target.stem}.{secrets.token_hex(4)}.tmp{sfx}"
+    made, fd = True, None
     try:
-        fd = os.open(tmp_path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)  # the umask applies: usual permissions
-        made = True
+        try:
+            fd = os.open(tmp_path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)  # the umask applies: usual permissions
+        except FileExistsError:
+            made = False
+            raise
         os.close(fd)
+        fd = None
         yield tmp_path
         os.replace(tmp_path, target)
     except OSError as exc:
-        if made:
-            with contextlib.suppress(FileNotFoundError):
-                tmp_path.unlink()
+        _remove(tmp_path, fd, made)
         if exc.filename is None and exc.errno is not None:  # a failed write (a full disk): name the output
             raise type(exc)(exc.errno, exc.strerror, str(target)) from None
         raise
     except BaseException:
-        if made:
-            with contextlib.suppress(FileNotFoundError):
-                tmp_path.unlink()
+        _remove(tmp_path, fd, made)
         raise
+
+
+def _remove(tmp_path: Path, fd: int | None, made: bool) -> None:
+    """Close a still-open temporary (Windows cannot remove an open file) and remove it if this
+    call made it; neither may hide the error or interrupt that got here."""
+    if fd is not None:
+        with contextlib.suppress(OSError):
+            os.close(fd)
+    if made:
+        with contextlib.suppress(OSError):
+            tmp_path.unlink()
 
 
 @contextlib.contextmanager

@@ -66,9 +66,28 @@ def test_a_clashing_temporary_name_is_an_error_and_not_removed(tmp_path, monkeyp
     import mimika._atomic as atomic
 
     monkeypatch.setattr(atomic.secrets, "token_hex", lambda n: "0" * (2 * n))
-    other = tmp_path / f".out.{'0' * 16}.tmp.txt"
+    other = tmp_path / f".out.{'0' * 8}.tmp.txt"
     other.write_text("someone else's")
     with pytest.raises(FileExistsError):
         with atomic_path(tmp_path / "out.txt"):
             pass
     assert other.read_text() == "someone else's" and not (tmp_path / "out.txt").exists()
+
+
+def test_an_interrupt_as_the_temporary_is_made_leaves_nothing(tmp_path, monkeypatch):
+    """A signal checked right after os.open returns (before its result is stored) must not leave
+    the file it made: the interpreter can raise there."""
+    import mimika._atomic as atomic
+
+    real_open = os.open
+
+    def interrupted(*args, **kwargs):
+        os.close(real_open(*args, **kwargs))
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(atomic.os, "open", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        with atomic_path(tmp_path / "out.usdc"):
+            pass  # never reached
+    monkeypatch.undo()
+    assert list(tmp_path.iterdir()) == []

@@ -72,7 +72,7 @@ def check_missing_fill(miss, rows, first_frame: int, what: str, error, quiet: bo
 
 
 def add_rig_build_options(p, what: str) -> None:
-    """``--method --weights --lam-fit --lam-affine --falloff --smooth --neck-band``: how :func:`build_rig`
+    """``--method --weights --lam-fit --lam-affine --falloff --smooth --neck-band --neck-band-auto``: how :func:`build_rig`
     builds ``what`` (mimika rig, mimika retarget); :func:`rig_build_options` reads them back."""
     p.add_argument("--method", choices=list(METHODS), default="combined", help=f"vertex association of {what} (default combined)")
     p.add_argument("--weights", choices=list(WEIGHT_KINDS), default="six",
@@ -87,25 +87,16 @@ def add_rig_build_options(p, what: str) -> None:
                    "marker edge; 0: METHOD's hard border)")
     p.add_argument("--smooth", type=int, default=DEFAULT_SMOOTH_ITERATIONS, metavar="N",
                    help=f"weight-smoothing iterations inside the expressive area (default {DEFAULT_SMOOTH_ITERATIONS}; 0: off)")
-    p.add_argument("--neck-band", nargs="+", default=None, metavar="MM",
-                   help="neck blend, TOP BOTTOM: below TOP (mm along the mesh's +Y, head space) the static vertices share "
-                   "the head's motion with a body that keeps its orientation, all of it below BOTTOM, so a bust's shoulders "
-                   "do not turn with the head (docs/rig.md, Neck blend; e.g. --neck-band -30 -75 on the bundled scan; write "
-                   "plain decimals, -1000 not -1e3, which argparse takes for an option). 'auto': 5 mm below the lowest "
-                   "vertex the markers move, 0.3 x the markers' height wide. Default: none, everything outside the face "
-                   "follows the head")
-
-
-def _neck_band(values):
-    """``--neck-band``'s words: None, ``"auto"``, or (TOP, BOTTOM) numbers (checked by build_rig's checks)."""
-    if values is None or values == ["auto"]:
-        return None if values is None else "auto"
-    if len(values) != 2:
-        raise RigError(f"--neck-band must be TOP BOTTOM (two heights in mm) or auto, got {' '.join(values)!r}")
-    try:
-        return tuple(float(v) for v in values)
-    except ValueError:
-        raise RigError(f"--neck-band must be TOP BOTTOM (two heights in mm) or auto, got {' '.join(values)!r}") from None
+    neck = p.add_mutually_exclusive_group()
+    neck.add_argument("--neck-band", type=float, nargs=2, default=None, metavar=("TOP", "BOTTOM"),
+                      help="neck blend: below TOP (mm along the mesh's +Y, head space) the static vertices share the "
+                      "head's motion with a body that keeps its orientation, all of it below BOTTOM, so a bust's shoulders "
+                      "do not turn with the head (docs/rig.md, Neck blend; e.g. --neck-band -30 -75 on the bundled scan; "
+                      "write plain decimals, -1000 not -1e3, which argparse takes for an option). Default: none, "
+                      "everything outside the face follows the head")
+    neck.add_argument("--neck-band-auto", action="store_true",
+                      help="a neck blend on the band chosen for you: 5 mm below the lowest vertex the markers move, "
+                      "0.3 x the markers' height wide (-30.8 to -78.6 mm on the bundled scan)")
 
 
 def rig_build_options(args) -> dict:
@@ -113,7 +104,8 @@ def rig_build_options(args) -> dict:
     a six-weight regulariser given with ``--weights linear`` (which ignores it) is refused."""
     flags = {kw: "--" + name.replace("_", "-") for kw, name in RIG_OPTION_NAMES.items()}
     given = {"method": args.method, "weights": args.weights, "lam_fit": args.lam_fit, "lam_affine": args.lam_affine,
-             "falloff": args.falloff, "smooth_iterations": args.smooth, "neck": _neck_band(args.neck_band)}
+             "falloff": args.falloff, "smooth_iterations": args.smooth,
+             "neck": "auto" if args.neck_band_auto else (None if args.neck_band is None else tuple(args.neck_band))}
     unused = [flags[k] for k in unused_six_options(given)]
     if unused:
         raise RigError(f"{', '.join(unused)} regularise the six weights; --weights {args.weights} does not use them: "

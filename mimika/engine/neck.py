@@ -61,7 +61,9 @@ def auto_neck_band(rig: Rig) -> tuple[float, float]:
     """The band ``"auto"`` gives: its top ``AUTO_MARGIN_MM`` below the lowest vertex the markers
     move, its width ``AUTO_WIDTH_RATIO`` times the height the rig's markers span (+Y, mm)."""
     y = rig.vertices[~rig.static, 1]
-    if not y.size or rig.static.sum() == 0:
+    if rig.static.all():
+        raise RigError("an automatic neck band sits below the vertices the markers move, got a rig whose markers move none")
+    if not rig.static.any():
         raise RigError("a neck blend needs static vertices below the face (the markers move every vertex of this mesh), got none")
     top = float(y.min()) - AUTO_MARGIN_MM
     span = float(np.ptp(rig.rest_markers[:, 1]))

@@ -7,9 +7,11 @@ it when the export is made::
 
     blender --python jaw_blender.py          # or: blender -b scene.blend --python jaw_blender.py
 
-It finds the USD beside itself (by the relative path from the script's folder; the absolute
-path is the fallback), imports it with its skeleton and blend shapes, and sets
-``scene.render.fps`` / ``fps_base`` (a rate like 59.94 Hz keeps its fraction) and the frame range.
+It finds the USD beside itself (by the relative path from the script's folder, also when run
+from Blender's Text Editor; the absolute path is the fallback), imports it into the current
+scene with its skeleton and blend shapes, and sets the scene's ``render.fps`` / ``fps_base`` (a
+rate like 59.94 Hz keeps its fraction) and frame range: in a populated shot that retimes the
+scene. File names enter the script as Python string literals only.
 """
 
 from __future__ import annotations
@@ -27,22 +29,37 @@ from mimika.errors import ExportError
 __all__ = ["write_blender_script", "blender_script"]
 
 _TEMPLATE = '''\
-# Written by mimika {version}: imports {name} into Blender with its rate ({rate:g} fps), which
-# Blender's USD importer leaves at the scene's (24 fps). Run: blender --python {script}
+# Written by mimika {version}: imports a USD export into Blender with its rate ({rate:g} fps), which
+# Blender's USD importer leaves at the scene's (24 fps); it sets the scene's rate and frame range.
+# Run: blender --python {script!r}   (or from Blender's Text Editor, opened from its file)
 import os
 
 import bpy
 
 USD = {relative!r}  # relative to this script's folder
 USD_ABSOLUTE = {absolute!r}
+SCRIPT = {script!r}
 RATE = {rate!r}  # frames per second, the take's
 FRAME_START, FRAME_END = {start!r}, {end!r}
 
-here = os.path.dirname(os.path.abspath(__file__)) if "__file__" in globals() else os.getcwd()
-path = os.path.join(here, USD)
-if not os.path.exists(path):
-    path = USD_ABSOLUTE
-result = bpy.ops.wm.usd_import(filepath=path, import_skeletons=True, import_blendshapes=True, set_frame_range=True)
+
+def _usd_path():
+    """The USD beside this script: by __file__, by the Text Editor's text block of this script
+    (whose __file__ is the block's name), then the path it was written for."""
+    folders = [os.path.dirname(os.path.abspath(__file__))] if "__file__" in globals() else []
+    folders += [os.path.dirname(bpy.path.abspath(t.filepath)) for t in bpy.data.texts
+                if t.filepath and os.path.basename(bpy.path.abspath(t.filepath)) == SCRIPT]
+    for folder in folders:
+        if os.path.exists(os.path.join(folder, USD)):
+            return os.path.join(folder, USD)
+    return USD_ABSOLUTE
+
+
+path = _usd_path()
+try:
+    result = bpy.ops.wm.usd_import(filepath=path, import_skeletons=True, import_blendshapes=True, set_frame_range=True)
+except RuntimeError as exc:
+    raise RuntimeError(f"Blender's USD import of {{path}} failed: {{exc}}") from None
 if "FINISHED" not in result:
     raise RuntimeError(f"Blender's USD import of {{path}} failed: {{result}}")
 scene = bpy.context.scene
@@ -63,8 +80,8 @@ def blender_script(script_path, usd_path, *, rate: float, start: int, end: int) 
         relative = os.path.relpath(usd, script.parent)
     except ValueError:  # another drive (Windows): the absolute path alone
         relative = str(usd)
-    return _TEMPLATE.format(version=__version__, name=usd.name, script=script.name, relative=relative,
-                            absolute=str(usd), rate=float(rate), start=int(start), end=int(end))
+    return _TEMPLATE.format(version=__version__, script=script.name, relative=relative, absolute=str(usd),
+                            rate=float(rate), start=int(start), end=int(end))
 
 
 def write_blender_script(path, usd_path, *, rate: float, start: int, end: int) -> Path:

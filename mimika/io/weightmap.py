@@ -9,7 +9,7 @@ colours (glTF ``COLOR_0``, 8-bit sRGB RGBA):
   weights (full blue at ``-neg_scale``), so the small negative lobes of Eq. 7 are visible;
   static vertices grey.
 
-With a neck blend (:mod:`mimika.engine.neck`) a static vertex goes from grey toward slate blue
+With a neck blend (:mod:`mimika.engine.neck`) a static vertex goes from grey toward dark teal
 with its body weight, so the band and the body show in both views.
 """
 
@@ -26,21 +26,22 @@ from mimika._atomic import atomic_path
 from mimika.engine.rig import Rig
 from mimika.errors import ExportError
 
-__all__ = ["marker_palette", "dominant_colors", "weight_heat_colors", "write_weight_glb", "STATIC_GREY", "BODY_BLUE"]
+__all__ = ["marker_palette", "dominant_colors", "weight_heat_colors", "write_weight_glb", "STATIC_GREY", "BODY_TEAL"]
 
 #: Colour of static vertices (RGBA, 8-bit).
 STATIC_GREY = np.array([128, 128, 128, 255], dtype=np.uint8)
-#: Colour of a neck blend's body (body weight 1; the band blends from grey), RGBA 8-bit.
-BODY_BLUE = np.array([70, 90, 160, 255], dtype=np.uint8)
+#: Colour of a neck blend's body (body weight 1; the band blends from grey), RGBA 8-bit: a dark
+#: teal, apart from the heat map's white-red-blue scale (blue is a negative weight there).
+BODY_TEAL = np.array([40, 120, 110, 255], dtype=np.uint8)
 
 
 def _static_colors(rig: Rig) -> np.ndarray:
-    """(s, 4) uint8 colours of the static vertices: grey, toward BODY_BLUE with a neck blend's body weight."""
+    """(s, 4) uint8 colours of the static vertices: grey, toward BODY_TEAL with a neck blend's body weight."""
     n = int(rig.static.sum())
     if not rig.has_neck:
         return np.broadcast_to(STATIC_GREY, (n, 4))
     b = rig.body_weight[rig.static].astype(np.float64)[:, None]
-    return np.round((1 - b) * STATIC_GREY + b * BODY_BLUE).astype(np.uint8)
+    return np.round((1 - b) * STATIC_GREY + b * BODY_TEAL).astype(np.uint8)
 
 
 def marker_palette(m: int) -> np.ndarray:
@@ -56,7 +57,7 @@ def marker_palette(m: int) -> np.ndarray:
 
 def dominant_colors(rig: Rig) -> np.ndarray:
     """(n, 4) uint8: the palette colour of each vertex's largest-weight marker; static grey
-    (toward blue with a neck blend's body weight)."""
+    (toward teal with a neck blend's body weight)."""
     pal = marker_palette(rig.n_markers)
     col = pal[rig.influences[:, 0]]
     col[rig.static] = _static_colors(rig)

@@ -183,7 +183,7 @@ def unit_keys(unit: Unit, inputs: dict) -> dict[str, str]:
         "common": canonical_hash(c),
         "rig": canonical_hash([c, "rig"]),
         "take": canonical_hash([c, "take", j.take_out]),
-        "usd": canonical_hash([c, "usd", j.usd]),
+        "usd": canonical_hash([c, "usd", _usd_settings(j.usd)]),
         "frame": canonical_hash([c, "frame", fr]),
         "movie": canonical_hash([c, "movie", frames]),
         "plot": canonical_hash([c, "plot", frames]),
@@ -192,18 +192,28 @@ def unit_keys(unit: Unit, inputs: dict) -> dict[str, str]:
     if solve is not None:  # only then: jobs without a solve keep their keys
         keys["curves"] = canonical_hash([c, "curves", solve])
         keys["shapes_usd"] = canonical_hash([c, "shapes_usd", solve, unit.path("shapes_usd")])
+    if j.usd is not None and j.usd.blender_script:  # only then: the USD's own key is the same either way
+        keys["blender_script"] = canonical_hash([c, "blender_script", unit.path("usd")])
     return keys
+
+
+def _usd_settings(usd) -> dict | None:
+    """The USD's own settings (the Blender script beside it is not one: turning it on or off
+    leaves the USD as it is)."""
+    return None if usd is None else {k: v for k, v in asdict(usd).items() if k != "blender_script"}
 
 
 def plan_key(unit: Unit, inputs: dict) -> str:
     """A hash of everything the unit's outputs depend on (inputs, settings, paths, version)."""
-    parts = [_common(unit, inputs), unit.paths, _frames_settings(unit.job.frames), unit.job.usd, unit.job.take_out,
-             unit.job.report]
+    parts = [_common(unit, inputs), unit.paths, _frames_settings(unit.job.frames), _usd_settings(unit.job.usd),
+             unit.job.take_out, unit.job.report]
     solve = _solve_settings(unit, inputs)
     if solve is not None:  # likewise: a job without a solve keeps its plan key
         parts.append(solve)
     if unit.job.strict:  # a unit done without it is checked once more (its outputs are kept)
         parts.append("strict")
+    if unit.job.usd is not None and unit.job.usd.blender_script:  # likewise: only the script is then written
+        parts.append("blender_script")
     return canonical_hash(parts)
 
 
@@ -452,8 +462,7 @@ def run_unit(unit: Unit, *, force: bool = False, progress: Callable[[str, int], 
             if need(tex_rel, keys[kind]) and (kind, usd_rel) not in todo_simple:
                 todo_simple.append((kind, usd_rel))
     script_rel = script_beside(unit.path("usd")) if unit.path("usd") and job.usd.blender_script else None
-    if script_rel and need(script_rel, keys["usd"]) and ("usd", unit.path("usd")) not in todo_simple:
-        todo_simple.append(("usd", unit.path("usd")))  # written with the USD, as its texture is
+    todo_script = bool(script_rel) and need(script_rel, keys["blender_script"])  # alone: from the take's rate and frames
     movie = unit.path("movie")
     if movie and ffmpeg_path() is None:
         notes.append(f"movie: {FFMPEG_MISSING}")
@@ -471,7 +480,7 @@ def run_unit(unit: Unit, *, force: bool = False, progress: Callable[[str, int], 
     if todo_frames and "contact_sheet.png" in plot_names and "contact_sheet.png" not in todo_plots:
         todo_plots.append("contact_sheet.png")
     removed = man.drop_unplanned(planned | ({movie} if movie else set()))
-    tick("total", len(todo_frames) + len(todo_simple) + int(todo_movie) + int(todo_fid) + len(todo_plots))
+    tick("total", len(todo_frames) + len(todo_simple) + int(todo_movie) + int(todo_fid) + len(todo_plots) + int(todo_script))
 
     # ---- outputs that need no GL
     for kind, rel in todo_simple:
@@ -494,11 +503,11 @@ def run_unit(unit: Unit, *, force: bool = False, progress: Callable[[str, int], 
                 planned.add(trel)
                 man.add(trel, "texture", keys[kind], save=False)
                 written.append(trel)  # rewritten with the USD: counted as written
-            if kind == "usd" and script_rel:
-                write_blender_script(root / script_rel, rep.path, rate=rep.rate, start=rep.start_frame, end=rep.end_frame)
-                man.add(script_rel, "blender_script", keys[kind], save=False)
-                written.append(script_rel)
         done(rel, kind, keys[kind])
+    if todo_script:  # the USD's rate and time codes: the take's (write_skel above, or an earlier run's)
+        write_blender_script(root / script_rel, root / unit.path("usd"), rate=res.take.rate, start=res.take.first_frame,
+                             end=res.take.first_frame + res.take.n_frames - 1)
+        done(script_rel, "blender_script", keys["blender_script"])
     if todo_fid:
         write_fiducials(root / fid_json, fid, source=str(tgt.mesh))
         done(fid_json, "fiducials", keys["common"])
@@ -560,7 +569,8 @@ def run_unit(unit: Unit, *, force: bool = False, progress: Callable[[str, int], 
         elif name == "fiducials.png":
             write_preview(p, mesh.vertices, mesh.faces, fid, size=600)
         elif name == "weights.png":
-            plots.plot_image(p, weight_img, title=f"{tgt.name}: dominant marker per vertex (grey: static)")
+            plots.plot_image(p, weight_img, title=f"{tgt.name}: dominant marker per vertex (grey: static"
+                             + (", toward teal: the neck blend's body)" if rig.has_neck else ")"))
         elif name == "contact_sheet.png":
             pick = _spread(frame_paths, _CONTACT_MAX)
             imgs = [_frame_image(root, png, exr) for _, png, exr in pick]

@@ -27,8 +27,9 @@ PALETTE = srgb_to_linear(
 )
 #: Colour of vertices outside the expressive area in a weight map (linear).
 STATIC_COLOR = srgb_to_linear(np.array([0.35, 0.35, 0.37]))
-#: Colour of a neck blend's body in a weight map (linear); the band blends from STATIC_COLOR.
-BODY_COLOR = srgb_to_linear(np.array([0.27, 0.35, 0.63]))
+#: Colour of a neck blend's body in a weight map (linear, the GLB views' dark teal); the band
+#: blends from STATIC_COLOR.
+BODY_COLOR = srgb_to_linear(np.array([40, 120, 110]) / 255.0)
 
 
 def sphere(subdivisions: int = 2) -> tuple[np.ndarray, np.ndarray]:
@@ -69,7 +70,7 @@ def weight_map_colors(influences, weights, static, body=None) -> np.ndarray:
 
     The dominant marker is the one with the largest weight (``influences[:, 0]``, the rig's
     sort order); the colour is shaded by that weight so blends show; static vertices are grey,
-    toward blue with ``body`` (a neck blend's (n,) body weights, optional).
+    toward teal with ``body`` (a neck blend's (n,) body weights, optional).
     """
     infl = np.asarray(influences)
     w = np.asarray(weights, dtype=np.float32)

@@ -584,15 +584,23 @@ def test_neck_band_keeps_the_bust_upright_through_export_and_render(tmp_path, sa
                  "--frames", "401", "--size", "48x48", "-o", str(tmp_path / "f.####.png"), "--quiet"]) == 0
     assert (tmp_path / "f.0401.png").exists()
     auto = tmp_path / "auto"
-    assert main([*base, "-o", str(auto), "--neck-band", "auto", "--quiet"]) == 0
+    assert main([*base, "-o", str(auto), "--neck-band-auto", "--quiet"]) == 0
     assert Rig.load(auto / "rig.npz").provenance["parameters"]["neck_auto"] is True
+    # the option takes two values, not the take after them
+    before = tmp_path / "before"
+    assert main(["retarget", "--neck-band", "-30", "-75", *base[1:], "-o", str(before), "--quiet"]) == 0
+    assert Rig.load(before / "rig.npz").provenance["parameters"]["neck"] == [-30.0, -75.0]
     for band, needle in ((["-20", "-75"], "the neck band's top (-20 mm) must lie below the vertices the markers move"),
-                         (["-75", "-30"], "--neck-band must be (top, bottom) with top above bottom"),
-                         (["-30"], "--neck-band must be TOP BOTTOM (two heights in mm) or auto, got '-30'"),
-                         (["auto", "-30"], "--neck-band must be TOP BOTTOM (two heights in mm) or auto, got 'auto -30'"),
-                         (["top", "-30"], "--neck-band must be TOP BOTTOM (two heights in mm) or auto, got 'top -30'")):
+                         (["-75", "-30"], "--neck-band must be (top, bottom) with top above bottom")):
         bad = tmp_path / f"bad{band[0]}"
         assert main([*base, "-o", str(bad), "--neck-band", *band]) == 2
         err = capsys.readouterr().err
         assert needle in err and err.count("\n") == 1
         assert not bad.exists() or not any(bad.iterdir())
+    for words, needle in ((["-30"], "--neck-band: expected 2 arguments"),
+                          (["auto", "-30"], "--neck-band: invalid float value: 'auto'"),
+                          (["-30", "-75", "--neck-band-auto"], "--neck-band-auto: not allowed with argument --neck-band")):
+        with pytest.raises(SystemExit) as e:  # argparse's own refusals: one line, exit 2
+            main([*base, "-o", str(tmp_path / "bad"), "--neck-band", *words])
+        err = capsys.readouterr().err
+        assert e.value.code == 2 and needle in err and err.count("\n") == 1

@@ -9,6 +9,7 @@ above the mesh).
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import subprocess
 
@@ -25,7 +26,6 @@ from mimika.engine.rig import Rig
 from mimika.io.blender import write_blender_script
 from mimika.io.usd import write_skel
 
-from conftest import DCC_PYTHON
 from usd_scene import built_rig, handmade_rig, head_mesh, placed_take
 
 TOL_MM = 1e-3
@@ -141,8 +141,12 @@ def test_blender_plays_the_neck_blends_body_joint(tmp_path, blender, jaw):
 _RUN_SCRIPT = """
 import json, runpy, sys
 import numpy as np
-runpy.run_path(sys.argv[1])
 import bpy
+if sys.argv[4] == "file":  # blender --python SCRIPT
+    runpy.run_path(sys.argv[1])
+else:  # Blender's Text Editor: the script as a text block, run under the block's name
+    text = bpy.data.texts.load(sys.argv[1])
+    exec(compile(text.as_string(), "/" + text.name, "exec"), {"__file__": "/" + text.name, "__name__": "__main__"})
 scene = bpy.context.scene
 obj = next(o for o in scene.objects if o.type == "MESH" and any(m.type == "ARMATURE" for m in o.modifiers))
 scene.frame_set(int(sys.argv[3]))
@@ -157,11 +161,12 @@ np.savez(sys.argv[2], points=pts.reshape(-1, 3), rest=rest.reshape(-1, 3), info=
 """
 
 
-@pytest.mark.parametrize("rate", [60.0, 59.94])
-def test_the_blender_script_imports_the_export_at_its_rate(tmp_path, jaw, rate):
+@pytest.mark.parametrize("rate, how", [(60.0, "file"), (59.94, "file"), (60.0, "text")])
+def test_the_blender_script_imports_the_export_at_its_rate(tmp_path, jaw, rate, how):
     """export-usd --blender-script: Blender runs the script (moved with its USD to another folder,
-    so the relative path is the one used), the scene plays at the take's rate, not 24 fps, over
-    the export's frames, and the skinned mesh is Eq. 8 there."""
+    so the relative path is the one used; from a file, or as the Text Editor runs it, under its
+    text block's name), the scene plays at the take's rate, not 24 fps, over the export's frames,
+    and the skinned mesh is Eq. 8 there."""
     mesh = head_mesh()
     rig = handmade_rig(mesh.vertices, mesh.faces, jaw.neutral, jaw.labels, negative_every=0)
     made = tmp_path / "made"
@@ -173,7 +178,8 @@ def test_the_blender_script_imports_the_export_at_its_rate(tmp_path, jaw, rate):
     shutil.rmtree(made)  # the absolute path is gone: the relative one must be used
     (tmp_path / "run.py").write_text(_RUN_SCRIPT)
     out = tmp_path / "dump.npz"
-    proc = subprocess.run([DCC_PYTHON, str(tmp_path / "run.py"), str(moved / "jaw_blender.py"), str(out), "130"],
+    proc = subprocess.run([os.environ["MIMIKA_DCC_PYTHON"], str(tmp_path / "run.py"), str(moved / "jaw_blender.py"), str(out),
+                           "130", how],
                           capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
     with np.load(out, allow_pickle=False) as z:

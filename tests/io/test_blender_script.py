@@ -38,6 +38,18 @@ def test_the_script_holds_the_rate_the_range_and_the_relative_path(tmp_path):
     assert "bpy.ops.wm.usd_import" in text and "import_skeletons=True" in text
 
 
+def test_file_names_enter_the_script_as_string_literals_only(tmp_path):
+    """A newline or a quote in a file name cannot become code: the script's statements are the
+    template's, whatever the names."""
+    evil = 'a\nprint("INJECTED")\n#'
+    text = blender_script(tmp_path / f"{evil}.py", tmp_path / f"{evil}'q\".usdc", rate=60.0, start=1, end=3)
+    plain = blender_script(tmp_path / "s.py", tmp_path / "a.usdc", rate=60.0, start=1, end=3)
+    kinds = lambda t: [type(n).__name__ for n in ast.parse(t).body]  # noqa: E731
+    assert kinds(text) == kinds(plain)
+    assert _constants(text)["USD"] == f"{evil}'q\".usdc" and "INJECTED" not in "".join(
+        ast.unparse(n) for n in ast.parse(text).body if not isinstance(n, ast.Assign))
+
+
 @pytest.mark.parametrize("kw, match", [
     ({"rate": 0}, "rate must be a positive finite number"),
     ({"rate": float("nan")}, "rate must be a positive finite number"),

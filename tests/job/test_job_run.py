@@ -718,29 +718,37 @@ def test_run_job_refuses_a_string_for_only_and_a_fraction_for_jobs(tmp_path, sam
 
 def test_blender_script_is_written_beside_the_usd_and_follows_it(tmp_path, samples_dir):
     """[output.usd] blender_script = true: <stem>_blender.py beside the USD, with the take's rate
-    and range, rewritten with the USD, kept by an up-to-date rerun, removed when turned off; a
-    value that is not true/false is refused before any unit."""
+    and range, kept by an up-to-date rerun, removed when turned off; turning it on or off writes
+    or removes the script alone (the USD and its texture are kept, and a job without it keeps the
+    keys it had); a value that is not true/false is refused before any unit."""
     job = _write_job(tmp_path, samples_dir, takes=("Jaw",), frames="1:1")
-    job.write_text(job.read_text().replace('format = "usda"', 'format = "usda"\nblender_script = true'))
     out = tmp_path / "out"
 
     def run(*extra):
         return subprocess.run([sys.executable, "-m", "mimika", "run", str(job), "--output", str(out), *extra],
                               capture_output=True, text=True, timeout=300)
 
+    assert run().returncode == 0
+    usd = out / "Jaw_lps" / "Jaw_lps.usda"
+    stamp = lambda: [(p.name, p.stat().st_mtime_ns) for p in sorted((out / "Jaw_lps").glob("Jaw_lps*.*"))]  # noqa: E731
+    before = stamp()
+    job.write_text(job.read_text().replace('format = "usda"', 'format = "usda"\nblender_script = true'))
     proc = run()
     assert proc.returncode == 0, proc.stderr
     py = out / "Jaw_lps" / "Jaw_lps_blender.py"
+    assert "ok, 1 outputs written" in proc.stdout and stamp() == sorted(before + [(py.name, py.stat().st_mtime_ns)])
     text = py.read_text()
     assert "USD = 'Jaw_lps.usda'" in text and "RATE = 60.0" in text and "FRAME_START, FRAME_END = 1, 1590" in text
+    assert f"USD_ABSOLUTE = {str(usd.resolve())!r}" in text
     compile(text, str(py), "exec")
     man = json.loads((out / "Jaw_lps" / "manifest.json").read_text())
     assert man["outputs"]["Jaw_lps/Jaw_lps_blender.py"]["kind"] == "blender_script"
-    before = py.stat().st_mtime_ns
-    assert "up to date" in run().stdout and py.stat().st_mtime_ns == before
+    with_script = stamp()
+    assert "up to date" in run().stdout and stamp() == with_script
+    py.unlink()  # lost: written again, alone
+    assert run().returncode == 0 and py.exists() and [x for x in stamp() if x[0] != py.name] == before
     job.write_text(job.read_text().replace("blender_script = true", "blender_script = false"))
-    assert run().returncode == 0 and not py.exists()
-    bad = job.read_text().replace("blender_script = false", 'blender_script = "yes"')
-    job.write_text(bad)
+    assert run().returncode == 0 and not py.exists() and stamp() == before
+    job.write_text(job.read_text().replace("blender_script = false", 'blender_script = "yes"'))
     proc = run()
     assert proc.returncode == 2 and "output.usd.blender_script" in proc.stderr, proc.stderr

@@ -10,7 +10,7 @@ import trimesh
 from numpy.testing import assert_allclose, assert_array_equal
 
 from mimika.engine import add_neck, deform, pose
-from mimika.io.weightmap import BODY_BLUE, STATIC_GREY, dominant_colors, weight_heat_colors
+from mimika.io.weightmap import BODY_TEAL, STATIC_GREY, dominant_colors, weight_heat_colors
 from mimika.render.overlays import BODY_COLOR, STATIC_COLOR, weight_map_colors
 from mimika.render.renderer import Renderer
 
@@ -73,15 +73,15 @@ def test_without_the_blend_the_shoulders_turn_with_the_head(neck_scene, ctx):
 
 def test_weight_views_show_the_body(neck_scene, ctx):
     """The GLB weight views and the renderer's weight map colour a static vertex from grey toward
-    blue with its body weight; a rig without the blend keeps every static vertex grey."""
+    teal with its body weight; a rig without the blend keeps every static vertex grey."""
     neck, rig, pos, T = neck_scene
     b = neck.body_weight
     body, band = b == 1, (b > 0) & (b < 1)
     for colors in (dominant_colors, lambda r: weight_heat_colors(r, "Chin")):
         col = colors(neck)
-        assert_array_equal(col[body], np.broadcast_to(BODY_BLUE, (int(body.sum()), 4)))
+        assert_array_equal(col[body], np.broadcast_to(BODY_TEAL, (int(body.sum()), 4)))
         assert_array_equal(colors(rig)[rig.static], np.broadcast_to(STATIC_GREY, (int(rig.static.sum()), 4)))
-        mid = np.round((1 - b[band, None].astype(np.float64)) * STATIC_GREY + b[band, None] * BODY_BLUE)
+        mid = np.round((1 - b[band, None].astype(np.float64)) * STATIC_GREY + b[band, None] * BODY_TEAL)
         assert_array_equal(col[band], mid.astype(np.uint8))
         assert_array_equal(col[~neck.static], colors(rig)[~rig.static])  # the face as before
     lin = weight_map_colors(neck.influences, neck.weights, neck.static, neck.body_weight)
@@ -96,5 +96,6 @@ def test_weight_views_show_the_body(neck_scene, ctx):
         finally:
             r.release()
     bust = slice(int(0.62 * H_PX), int(0.72 * H_PX))  # rows through the shoulders, below the band
-    blue = [(p[bust, :, 2].astype(int) - p[bust, :, 0] > 40).mean() for p in pics]
-    assert blue[0] > 0.2 and blue[1] < 0.01, blue
+    teal = [((p[bust, :, 1].astype(int) - p[bust, :, 0] > 30) & (p[bust, :, 2].astype(int) - p[bust, :, 0] > 30)).mean()
+            for p in pics]
+    assert teal[0] > 0.2 and teal[1] < 0.01, teal
