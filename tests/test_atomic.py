@@ -42,18 +42,24 @@ def test_refuses_to_overwrite_an_input(tmp_path):
     check_not_input(tmp_path / "other.c3d", [src, None])
 
 
-def test_an_interrupt_right_after_the_temporary_is_made_leaves_nothing(tmp_path, monkeypatch):
-    """A SIGTERM or Ctrl-C lands as an exception at the next bytecode: right after the temporary
-    file exists (here: in the os.close that follows), it must still be removed."""
+@pytest.mark.parametrize("where", ["open", "close"])
+def test_an_interrupt_as_or_after_the_temporary_is_made_leaves_nothing(tmp_path, monkeypatch, where):
+    """A SIGTERM or Ctrl-C lands as an exception at the next point the interpreter checks for
+    signals: right after os.open returns (before its result is stored), or in the os.close that
+    follows. Either way the file it made must be removed."""
     import mimika._atomic as atomic
 
-    real_close = os.close
+    real_open, real_close = os.open, os.close
 
-    def interrupted(fd):
+    def interrupted_open(*args, **kwargs):
+        real_close(real_open(*args, **kwargs))
+        raise KeyboardInterrupt
+
+    def interrupted_close(fd):
         real_close(fd)
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(atomic.os, "close", interrupted)
+    monkeypatch.setattr(atomic.os, where, interrupted_open if where == "open" else interrupted_close)
     with pytest.raises(KeyboardInterrupt):
         with atomic_path(tmp_path / "out.usdc"):
             pass  # never reached
@@ -72,22 +78,3 @@ def test_a_clashing_temporary_name_is_an_error_and_not_removed(tmp_path, monkeyp
         with atomic_path(tmp_path / "out.txt"):
             pass
     assert other.read_text() == "someone else's" and not (tmp_path / "out.txt").exists()
-
-
-def test_an_interrupt_as_the_temporary_is_made_leaves_nothing(tmp_path, monkeypatch):
-    """A signal checked right after os.open returns (before its result is stored) must not leave
-    the file it made: the interpreter can raise there."""
-    import mimika._atomic as atomic
-
-    real_open = os.open
-
-    def interrupted(*args, **kwargs):
-        os.close(real_open(*args, **kwargs))
-        raise KeyboardInterrupt
-
-    monkeypatch.setattr(atomic.os, "open", interrupted)
-    with pytest.raises(KeyboardInterrupt):
-        with atomic_path(tmp_path / "out.usdc"):
-            pass  # never reached
-    monkeypatch.undo()
-    assert list(tmp_path.iterdir()) == []
