@@ -31,7 +31,7 @@ from mimika.cli.common import (
 )
 from mimika.engine.rig import N_INFLUENCES, Rig
 from mimika.errors import ExportError
-from mimika.io.blender import write_blender_script
+from mimika.io.blender import check_script_path, write_blender_script
 from mimika.io.layout import read_layout
 from mimika.io.mesh import mesh_files
 from mimika.io.usd import SUFFIXES, write_skel
@@ -109,9 +109,7 @@ def run(args) -> int:
     inputs = [args.take, args.rig, *(mesh_files(args.mesh) if args.mesh else ()), args.layout, args.head_transforms]
     check_not_input(out, inputs)
     if args.blender_script:
-        if Path(args.blender_script).suffix.lower() != ".py":
-            raise ExportError(f"--blender-script must name a .py file, got {Path(args.blender_script).name!r}")
-        check_not_input(args.blender_script, inputs)
+        check_not_input(check_script_path(args.blender_script, name="--blender-script"), inputs)
     if args.mesh and out.suffix.lower() != ".usdz":  # a texture is written beside .usda/.usdc
         check_not_input(out.with_name(f"{out.stem}_basecolor.png"), inputs)
     take = load_motion(args.take)

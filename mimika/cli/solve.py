@@ -25,7 +25,7 @@ from mimika.cli.export_usd import load_motion
 from mimika.engine.rig import Rig
 from mimika.engine.solve import ACTIVE_WEIGHT, DEFAULT_SOLVE_RIDGE, DEFAULT_SOLVE_SMOOTH, DEFAULT_SOLVE_SPARSITY, excluded_shapes, exclusive_groups, marker_weight_vector, settings_text, shape_bound_vectors, shape_ridge_vector, solve_shapes
 from mimika.errors import RigError
-from mimika.io.blender import write_blender_script
+from mimika.io.blender import check_script_path, write_blender_script
 from mimika.io.curves import check_curve_names, write_curves
 from mimika.io.layout import read_layout
 from mimika.io.mesh import mesh_files
@@ -169,9 +169,7 @@ def run(args) -> int:
     if args.blender_script:
         if not args.usd:
             raise RigError("--blender-script imports the --usd file into Blender; add --usd")
-        if Path(args.blender_script).suffix.lower() != ".py":
-            raise RigError(f"--blender-script must name a .py file, got {Path(args.blender_script).name!r}")
-        outputs.append(Path(args.blender_script))
+        outputs.append(check_script_path(args.blender_script, name="--blender-script"))
     inputs = [args.take, args.rig, args.shapes, args.layout, args.head_transforms, *(mesh_files(args.mesh) if args.mesh else ())]
     for o in outputs:
         check_output_path(o)

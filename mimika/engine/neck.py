@@ -63,8 +63,6 @@ def auto_neck_band(rig: Rig) -> tuple[float, float]:
     y = rig.vertices[~rig.static, 1]
     if rig.static.all():
         raise RigError("an automatic neck band sits below the vertices the markers move, got a rig whose markers move none")
-    if not rig.static.any():
-        raise RigError("a neck blend needs static vertices below the face (the markers move every vertex of this mesh), got none")
     top = float(y.min()) - AUTO_MARGIN_MM
     span = float(np.ptp(rig.rest_markers[:, 1]))
     return top, top - AUTO_WIDTH_RATIO * max(span, 1.0)

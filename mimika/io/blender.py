@@ -26,7 +26,7 @@ from mimika._atomic import atomic_open, check_output_path
 from mimika.engine._checks import is_number, is_whole
 from mimika.errors import ExportError
 
-__all__ = ["write_blender_script", "blender_script"]
+__all__ = ["write_blender_script", "blender_script", "check_script_path"]
 
 _TEMPLATE = '''\
 # Written by mimika {version}: imports a USD export into Blender with its rate ({rate:g} fps), which
@@ -84,6 +84,15 @@ def blender_script(script_path, usd_path, *, rate: float, start: int, end: int) 
                             rate=float(rate), start=int(start), end=int(end))
 
 
+def check_script_path(path, *, name: str = "a Blender script") -> Path:
+    """``path`` as a Path when it names a ``.py`` file; an :class:`ExportError` naming it as
+    ``name`` (a command's ``--blender-script``) otherwise. Commands call it before any work."""
+    p = Path(path)
+    if p.suffix.lower() != ".py":
+        raise ExportError(f"{name} must name a .py file, got {p.name!r}")
+    return p
+
+
 def write_blender_script(path, usd_path, *, rate: float, start: int, end: int) -> Path:
     """Write a Python script that imports ``usd_path`` into Blender at ``rate`` fps, atomically.
 
@@ -98,9 +107,7 @@ def write_blender_script(path, usd_path, *, rate: float, start: int, end: int) -
     start, end : int
         The frame range (the export's first and last time codes).
     """
-    path = check_output_path(path)
-    if path.suffix.lower() != ".py":
-        raise ExportError(f"a Blender script must end in .py, got {path.name!r}")
+    path = check_output_path(check_script_path(path))
     text = blender_script(path, usd_path, rate=rate, start=start, end=end)
     with atomic_open(path, "w", encoding="utf-8") as fh:
         fh.write(text)
