@@ -53,6 +53,7 @@ from mimika.io.usd_skel import (
     iter_weighted,
     joint_names,
     marker_joint_offset,
+    neck_bind_rest,
     neck_translations,
     quats_from_matrices,
     skin_weights,
@@ -295,9 +296,7 @@ def _author(stage, rig, pos, H, rate, tcs, *, weights, point_cache, appearance, 
         rest = bind.copy()  # head at identity: local == skel space
         if rig.has_neck:  # body and head bound at the neck pivot; locals: body at c, head I, markers about c
             c = rig.neck_pivot
-            bind[:2, :3, 3] = c
-            rest[0, :3, 3] = c
-            rest[1, :3, 3] = 0.0
+            bind[:2], rest[:2] = neck_bind_rest(c)
             rest[2:, :3, 3] -= c
         skel.CreateBindTransformsAttr(_matrices(bind))
         skel.CreateRestTransformsAttr(_matrices(rest))

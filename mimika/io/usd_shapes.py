@@ -44,9 +44,9 @@ from mimika.engine.records import ExampleShapes
 from mimika.engine.rig import APPEARANCE_TOLERANCE_MM, Rig
 from mimika.engine.solve import shape_points
 from mimika.errors import ExportError
-from mimika.io.usd import ROOT, SHAPE_NAMES_ATTR, SUFFIXES, _write_stage
+from mimika.io.usd import ROOT, SHAPE_NAMES_ATTR, SUFFIXES, _matrices, _write_stage
 from mimika.io.usd_mesh import appearance_of, define_material, define_mesh, extents
-from mimika.io.usd_skel import BODY_JOINT, HEAD_JOINT, _unique_identifiers, check_head_transforms, neck_translations, quats_from_matrices
+from mimika.io.usd_skel import BODY_JOINT, HEAD_JOINT, _unique_identifiers, check_head_transforms, neck_bind_rest, neck_translations, quats_from_matrices
 
 __all__ = ["write_blendshapes", "BlendShapeExportReport", "shape_identifiers", "usd_weights", "SHAPE_NAMES_ATTR"]
 
@@ -233,13 +233,9 @@ def _author(stage, shapes: ExampleShapes, faces, W, frames, rate, H, idents, spa
     skel = UsdSkel.Skeleton.Define(stage, f"{root_path}/Skeleton")
     skel.CreateJointsAttr(Vt.TokenArray(joints))
     skel.CreateJointNamesAttr(Vt.TokenArray([BODY_JOINT, HEAD_JOINT] if neck else [HEAD_JOINT]))
-    bind = np.tile(np.eye(4), (J, 1, 1))
-    if neck:
-        bind[:, :3, 3] = rig.neck_pivot
-    rest = bind.copy()
-    rest[1:, :3, 3] = 0.0  # the head at the body
-    skel.CreateBindTransformsAttr(Vt.Matrix4dArray.FromNumpy(np.ascontiguousarray(bind.transpose(0, 2, 1))))
-    skel.CreateRestTransformsAttr(Vt.Matrix4dArray.FromNumpy(np.ascontiguousarray(rest.transpose(0, 2, 1))))
+    bind, rest = neck_bind_rest(rig.neck_pivot) if neck else (np.eye(4)[None], np.eye(4)[None])
+    skel.CreateBindTransformsAttr(_matrices(bind))
+    skel.CreateRestTransformsAttr(_matrices(rest))
     anim = UsdSkel.Animation.Define(stage, f"{root_path}/Animation")
     anim.CreateJointsAttr(Vt.TokenArray(joints))
     UsdSkel.BindingAPI.Apply(skel.GetPrim()).CreateAnimationSourceRel().SetTargets([anim.GetPath()])

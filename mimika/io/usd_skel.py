@@ -34,6 +34,7 @@ __all__ = [
     "BODY_JOINT",
     "marker_joint_offset",
     "neck_translations",
+    "neck_bind_rest",
     "joint_names",
     "skin_weights",
     "truncate_influences",
@@ -58,6 +59,16 @@ def neck_translations(pivot, H, n_frames: int) -> np.ndarray:
     T = np.zeros((n_frames, 2, 3), dtype=np.float32)
     T[:, 0] = c if H is None else H[:, :3, :3] @ c + H[:, :3, 3]
     return T
+
+
+def neck_bind_rest(pivot) -> tuple[np.ndarray, np.ndarray]:
+    """(2, 4, 4) bind and rest transforms of a neck blend's body and head joints: both bound at
+    the pivot ``c``; at rest the body at ``c``, the head at the body (identity)."""
+    bind = np.tile(np.eye(4), (2, 1, 1))
+    bind[:, :3, 3] = pivot
+    rest = bind.copy()
+    rest[1, :3, 3] = 0.0
+    return bind, rest
 
 
 def marker_joint_offset(rig: Rig) -> int:
