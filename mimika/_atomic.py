@@ -7,6 +7,7 @@ also refuse to overwrite a file that is one of the inputs of the same run.
 from __future__ import annotations
 
 import contextlib
+import errno
 import os
 import secrets
 from collections.abc import Iterable, Iterator
@@ -43,14 +44,21 @@ def check_output_path(path: str | os.PathLike) -> Path:
 
 
 @contextlib.contextmanager
-def atomic_path(path: str | os.PathLike, *, suffix: str | None = None) -> Iterator[Path]:
+def atomic_path(path: str | os.PathLike, *, suffix: str | None = None, exclusive: bool = False) -> Iterator[Path]:
     """Yield a temporary path beside ``path``; on success rename it onto ``path``.
 
     The temporary file keeps ``path``'s suffix (or ``suffix``), so libraries that pick the
     format from the file name (USD, OpenEXR, Pillow) still see the right one.  On any error
     the temporary file is removed and ``path`` is untouched.
+
+    ``exclusive``: ``path`` must not exist (``FileExistsError`` before anything is written), and
+    the finished file is linked into place, so a file that appears there meanwhile is kept and
+    the call fails with ``FileExistsError`` (on a file system without hard links, the check is
+    made again just before the rename).
     """
     target = check_output_path(path)
+    if exclusive and os.path.lexists(target):
+        raise FileExistsError(errno.EEXIST, "the output exists already", str(target))
     target.parent.mkdir(parents=True, exist_ok=True)
     sfx = target.suffix if suffix is None else suffix
     # The name is chosen before the file is made, and the file made inside the ``try``: a
@@ -69,7 +77,10 @@ def atomic_path(path: str | os.PathLike, *, suffix: str | None = None) -> Iterat
         os.close(fd)
         fd = None
         yield tmp_path
-        os.replace(tmp_path, target)
+        if exclusive:
+            _link_into_place(tmp_path, target)
+        else:
+            os.replace(tmp_path, target)
     except OSError as exc:
         _remove(tmp_path, fd, made)
         if exc.filename is None and exc.errno is not None:  # a failed write (a full disk): name the output
@@ -78,6 +89,20 @@ def atomic_path(path: str | os.PathLike, *, suffix: str | None = None) -> Iterat
     except BaseException:
         _remove(tmp_path, fd, made)
         raise
+
+
+def _link_into_place(tmp_path: Path, target: Path) -> None:
+    """Move ``tmp_path`` to ``target`` unless ``target`` exists (``FileExistsError``)."""
+    try:
+        os.link(tmp_path, target)  # fails if target exists, atomically
+    except FileExistsError:
+        raise
+    except OSError:  # no hard links here (FAT, some network shares): check, then rename
+        if os.path.lexists(target):
+            raise FileExistsError(errno.EEXIST, "the output exists already", str(target)) from None
+        os.replace(tmp_path, target)
+        return
+    tmp_path.unlink()
 
 
 def _remove(tmp_path: Path, fd: int | None, made: bool) -> None:
@@ -93,11 +118,16 @@ def _remove(tmp_path: Path, fd: int | None, made: bool) -> None:
 
 @contextlib.contextmanager
 def atomic_open(path: str | os.PathLike, mode: str = "w", **kwargs) -> Iterator:
-    """Open a temporary file beside ``path`` for writing; rename it onto ``path`` on success."""
+    """Open a temporary file beside ``path`` for writing; rename it onto ``path`` on success.
+
+    Mode ``"x"`` (``"xb"``, ...) is exclusive creation as :func:`open` has it: ``path`` must not
+    exist, before the write or when the file is put in place (``FileExistsError``).
+    """
     if not any(c in mode for c in "wx"):
         raise ValueError(f"atomic_open is for writing, got mode {mode!r}")
-    with atomic_path(path) as tmp:
-        with open(tmp, mode, **kwargs) as fh:
+    exclusive = "x" in mode
+    with atomic_path(path, exclusive=exclusive) as tmp:
+        with open(tmp, mode.replace("x", "w") if exclusive else mode, **kwargs) as fh:
             yield fh
             fh.flush()
             os.fsync(fh.fileno())

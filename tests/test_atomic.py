@@ -78,3 +78,24 @@ def test_a_clashing_temporary_name_is_an_error_and_not_removed(tmp_path, monkeyp
         with atomic_path(tmp_path / "out.txt"):
             pass
     assert other.read_text() == "someone else's" and not (tmp_path / "out.txt").exists()
+
+
+@pytest.mark.parametrize("mode", ["x", "xb"])
+def test_exclusive_mode_creates_a_new_file_and_never_replaces_one(tmp_path, mode):
+    """``"x"`` is open()'s exclusive creation: a new file is written whole; an existing one, or one
+    that appears while the temporary is written, stays and the call fails, leaving no temporary."""
+    data = "new" if mode == "x" else b"new"
+    out = tmp_path / "out.txt"
+    with atomic_open(out, mode) as fh:
+        fh.write(data)
+    assert out.read_text() == "new"
+    with pytest.raises(FileExistsError):
+        with atomic_open(out, mode) as fh:
+            raise AssertionError("an existing output must be refused before anything is written")
+    later = tmp_path / "later.txt"
+    with pytest.raises(FileExistsError):
+        with atomic_open(later, mode) as fh:
+            fh.write(data)
+            later.write_text("theirs")  # another process makes the file meanwhile
+    assert later.read_text() == "theirs"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["later.txt", "out.txt"]
