@@ -96,7 +96,7 @@ def run(args) -> int:
             else:
                 extra = f", {len(r.kept)} kept" if r.kept else ""
                 extra += f", {len(r.removed)} stale removed" if r.removed else ""
-                print(f"{r.name}: ok, {len(r.written)} outputs written{extra} ({r.seconds:.1f} s)", flush=True)
+                print(f"{r.name}: ok, {_outputs(len(r.written))} written{extra} ({r.seconds:.1f} s)", flush=True)
                 for n in r.notes:
                     print(f"{r.name}: note: {n}", flush=True)
         if bar.done:
@@ -120,11 +120,16 @@ def run(args) -> int:
     return 0
 
 
+def _outputs(n: int) -> str:
+    """``1 output`` or ``N outputs``."""
+    return f"{n} output" if n == 1 else f"{n} outputs"
+
+
 def _write_junit(path, job, result) -> None:
     """A test case per unit that ran: failed units as failures; notes and outputs as the text."""
     cases = []
     for r in result.units:
-        done = ("up to date" if r.skipped else f"{len(r.written)} outputs written, {len(r.kept)} kept")
+        done = ("up to date" if r.skipped else f"{_outputs(len(r.written))} written, {len(r.kept)} kept")
         text = "\n".join([done, *(f"note: {n}" for n in r.notes)])
         cases.append(Case(r.name, f"mimika.run.{job.name.replace('.', '_')}", failure=None if r.ok else r.error,
                           details=text if r.ok else f"{r.error}\n{text}", time=r.seconds))

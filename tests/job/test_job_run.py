@@ -91,8 +91,8 @@ def samples_dir():
 def test_small_job_outputs_are_valid(small_run):
     job, out, proc = small_run
     assert proc.returncode == 0, proc.stderr
-    assert re.search(r"^Jaw_lps: ok, \d+ outputs written", proc.stdout, re.M)
-    assert re.search(r"^Nose_lps: ok, \d+ outputs written", proc.stdout, re.M)
+    assert re.search(r"^Jaw_lps: ok, \d+ outputs? written", proc.stdout, re.M)
+    assert re.search(r"^Nose_lps: ok, \d+ outputs? written", proc.stdout, re.M)
     for unit, take in (("Jaw_lps", "Jaw"), ("Nose_lps", "Nose")):
         u = out / unit
         pngs = sorted((u / "frames").glob("*.png"))
@@ -194,7 +194,7 @@ def test_rerun_is_up_to_date_and_redoes_only_what_is_stale(small_run, tmp_path):
                           capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
     assert "Nose_lps: up to date" in proc.stdout
-    m = re.search(r"^Jaw_lps: ok, (\d+) outputs written, (\d+) kept", proc.stdout, re.M)
+    m = re.search(r"^Jaw_lps: ok, (\d+) outputs? written, (\d+) kept", proc.stdout, re.M)
     assert m, proc.stdout
     # frame 2, the USD with its base-colour texture, and the contact sheet (it shows frame 2)
     assert int(m.group(1)) == 4
@@ -212,7 +212,7 @@ def test_force_redoes_every_output_byte_identically(small_run):
     assert proc.returncode == 0, proc.stderr
     assert "up to date" not in proc.stdout
     for unit in ("Jaw_lps", "Nose_lps"):
-        m = re.search(rf"^{unit}: ok, (\d+) outputs written", proc.stdout, re.M)
+        m = re.search(rf"^{unit}: ok, (\d+) outputs? written", proc.stdout, re.M)
         assert m, proc.stdout
         man = json.loads((out / unit / "manifest.json").read_text())
         assert int(m.group(1)) == len(man["outputs"])
@@ -240,8 +240,8 @@ def test_unit_failure_is_isolated(tmp_path, samples_dir):
     cases = {c.get("name"): c for c in suite.findall("testcase")}
     assert sorted(cases) == ["Broken_lps", "Jaw_lps"] and cases["Jaw_lps"].find("failure") is None
     assert cases["Broken_lps"].find("failure").get("message") == fail[0].removeprefix("mimika run: unit Broken_lps failed: ")
-    written = re.search(r"Jaw_lps: ok, (\d+) outputs written", proc.stdout).group(1)
-    assert cases["Jaw_lps"].find("system-out").text == f"{written} outputs written, 0 kept"
+    written = re.search(r"Jaw_lps: ok, (\d+) outputs? written", proc.stdout).group(1)
+    assert cases["Jaw_lps"].find("system-out").text == f"{written} output{'' if written == '1' else 's'} written, 0 kept"
     assert float(cases["Jaw_lps"].get("time")) > 0
     assert "mimika run: 1 of 2 units failed" in proc.stderr
     assert "Traceback" not in proc.stderr
@@ -381,7 +381,7 @@ def test_sigkill_mid_unit_then_resume_is_byte_identical(tmp_path, samples_dir):
     # the two planted ones, plus any the killed writer itself left mid-write
     m = re.search(r"removed (\d+) temporary file\(s\)", proc.stdout)
     assert m and int(m.group(1)) >= 2, proc.stdout
-    assert re.search(r"Jaw_lps: ok, \d+ outputs written, \d+ kept", proc.stdout), proc.stdout
+    assert re.search(r"Jaw_lps: ok, \d+ outputs? written, \d+ kept", proc.stdout), proc.stdout
     assert _temporaries(out) == []
     assert _hashes(out) == _hashes(ref)
 
@@ -417,7 +417,7 @@ def test_sigterm_mid_unit_stops_the_workers_at_once(tmp_path, samples_dir):
 
 
 def _kinds_written(stdout: str, unit: str) -> tuple[int, int]:
-    m = re.search(rf"^{unit}: ok, (\d+) outputs written(?:, (\d+) kept)?", stdout, re.M)
+    m = re.search(rf"^{unit}: ok, (\d+) outputs? written(?:, (\d+) kept)?", stdout, re.M)
     assert m, stdout
     return int(m.group(1)), int(m.group(2) or 0)
 
@@ -482,7 +482,7 @@ def test_target_trained_on_example_shapes(small_run, tmp_path, samples_dir, exam
     np.testing.assert_array_equal(rig.static, base.static)
     assert "rig trained on 12 example shapes" in (out / "report.md").read_text()
     stdout, again = run(1.0)
-    assert re.search(r"^Jaw_lps: ok, \d+ outputs written", stdout, re.M), stdout
+    assert re.search(r"^Jaw_lps: ok, \d+ outputs? written", stdout, re.M), stdout
     assert again.provenance["training"]["ridge"] == 1.0
 
 
@@ -736,7 +736,7 @@ def test_blender_script_is_written_beside_the_usd_and_follows_it(tmp_path, sampl
     proc = run()
     assert proc.returncode == 0, proc.stderr
     py = out / "Jaw_lps" / "Jaw_lps_blender.py"
-    assert "ok, 1 outputs written" in proc.stdout and stamp() == sorted(before + [(py.name, py.stat().st_mtime_ns)])
+    assert "ok, 1 output written" in proc.stdout and stamp() == sorted(before + [(py.name, py.stat().st_mtime_ns)])
     text = py.read_text()
     assert "USD = 'Jaw_lps.usda'" in text and "RATE = 60.0" in text and "FRAME_START, FRAME_END = 1, 1590" in text
     assert f"USD_ABSOLUTE = {str(usd.resolve())!r}" in text
