@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.sparse.csgraph import dijkstra
+from scipy.sparse.csgraph import connected_components, dijkstra
 from scipy.spatial import cKDTree
 
 from mimika.engine._checks import index_array
@@ -19,6 +19,7 @@ from mimika.errors import RigError
 __all__ = [
     "edge_graph",
     "mesh_edges",
+    "vertex_components",
     "nearest_vertices",
     "shortest_paths",
     "point_triangle_closest",
@@ -61,6 +62,15 @@ def mesh_edges(faces) -> np.ndarray:
     np.remainder(key, span, out=out[:, 1])
     out += base
     return out
+
+
+def vertex_components(n: int, faces) -> tuple[int, np.ndarray]:
+    """The mesh's parts: connected components of its ``n`` vertices through face edges, as
+    ``(count, labels (n,) int32)``; a vertex in no face is a part of its own."""
+    f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    e = f[:, [0, 1, 1, 2]].reshape(-1, 2)
+    adj = sp.coo_matrix((np.ones(len(e), np.int8), (e[:, 0], e[:, 1])), shape=(n, n))
+    return connected_components(adj, directed=False)
 
 
 def edge_graph(vertices, faces) -> sp.csr_matrix:

@@ -29,6 +29,7 @@ from scipy.sparse.linalg import spsolve
 from scipy.spatial import Delaunay
 
 from mimika.engine._checks import is_number, is_whole
+from mimika.engine.meshgraph import vertex_components
 from mimika.errors import MeshFormatError
 
 __all__ = [
@@ -142,13 +143,6 @@ def _edge_counts(faces: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray, np.
     return he, inv, counts
 
 
-def _vertex_labels(n: int, faces: np.ndarray) -> tuple[int, np.ndarray]:
-    """Connected components of the vertices through face edges: ``(count, labels (n,))``."""
-    e = faces[:, [0, 1, 1, 2]].reshape(-1, 2)
-    adj = sp.coo_matrix((np.ones(len(e), np.int8), (e[:, 0], e[:, 1])), shape=(n, n))
-    return connected_components(adj, directed=False)
-
-
 def _non_manifold_vertices(n: int, faces: np.ndarray) -> np.ndarray:
     """Mask ``(n,)`` of vertices whose faces form more than one fan (edges must be manifold).
 
@@ -206,7 +200,7 @@ class _Work:
         n = len(self.v)
         if not len(self.f):
             return 0, self.keep_faces(np.zeros(0, bool))
-        _, label = _vertex_labels(n, self.f)
+        _, label = vertex_components(n, self.f)
         used = np.zeros(n, bool)
         used[self.f.reshape(-1)] = True
         sizes = np.bincount(label[used])
@@ -558,7 +552,7 @@ def mesh_summary(mesh: trimesh.Trimesh) -> dict:
     n = len(v)
     meta = getattr(mesh, "metadata", {}) or {}
     if len(f):
-        _, label = _vertex_labels(n, f)
+        _, label = vertex_components(n, f)
         components = len(np.unique(label[np.unique(f)]))
         he, inv, counts = _edge_counts(f, n)
         be = he[counts[inv] == 1]

@@ -15,6 +15,11 @@ blend splits the static vertices' head share between the head and a body:
 The pivot ``c`` is the centre of the band's vertices (x and z) at the band's top: a head that
 turns about it leaves the body where it was, and a head that moves (the actor leans) carries
 the body along.
+
+Given the mesh's faces, the band takes only the mesh's parts (connected components) that reach
+down to ``bottom`` or that the markers move: the skin, and a bust modelled apart from the head.
+A part that ends inside the band and moves with no marker (teeth, gums, a tongue, a beard or a
+hair card modelled on its own) stays with the head.
 """
 
 from __future__ import annotations
@@ -25,10 +30,11 @@ import numpy as np
 
 from mimika.engine._checks import is_number, short_repr
 from mimika.engine.deform import apply_transforms
+from mimika.engine.meshgraph import vertex_components
 from mimika.engine.rig import Rig
 from mimika.errors import RigError
 
-__all__ = ["check_neck_band", "neck_weights", "auto_neck_band", "add_neck", "body_transforms", "pose", "neck_summary",
+__all__ = ["check_neck_band", "neck_weights", "head_parts", "auto_neck_band", "add_neck", "body_transforms", "pose", "neck_summary",
            "AUTO", "AUTO_MARGIN_MM", "AUTO_WIDTH_RATIO"]
 
 #: The band a neck blend takes when asked for ``"auto"`` (:func:`auto_neck_band`).
@@ -68,7 +74,7 @@ def auto_neck_band(rig: Rig) -> tuple[float, float]:
     return top, top - AUTO_WIDTH_RATIO * max(span, 1.0)
 
 
-def neck_weights(vertices, static, top: float, bottom: float) -> tuple[np.ndarray, np.ndarray]:
+def neck_weights(vertices, static, top: float, bottom: float, *, faces=None) -> tuple[np.ndarray, np.ndarray]:
     """Body weights and the neck pivot for a band ``[bottom, top]`` of +Y (mm, head space).
 
     Parameters
@@ -78,6 +84,9 @@ def neck_weights(vertices, static, top: float, bottom: float) -> tuple[np.ndarra
         The vertices that follow the head alone; only these take body weight.
     top, bottom : float, mm
         Above ``top`` the head alone, below ``bottom`` the body alone, a smoothstep between.
+    faces : (f, 3) int, optional
+        The mesh's triangles: only its parts that reach ``bottom`` or hold a moving vertex take
+        body weight (:func:`head_parts`). Without them the band is a cut in height alone.
 
     Returns
     -------
@@ -100,23 +109,40 @@ def neck_weights(vertices, static, top: float, bottom: float) -> tuple[np.ndarra
         i = int(np.flatnonzero(~static)[np.argmin(y[~static])])
         raise RigError(f"the neck band's top ({top:g} mm) must lie below the vertices the markers move, got {int(moving.sum())} "
                        f"of them below it (the lowest, vertex {i}, at {y[i]:.1f} mm): give a top below {y[i]:.1f}")
-    inside = static & (y < top) & (y > bottom)
+    takes = static if faces is None else static & ~head_parts(v, static, faces, top, bottom)[0]
+    inside = takes & (y < top) & (y > bottom)
     if not inside.any():
         raise RigError(f"the neck band ({bottom:g} to {top:g} mm) must hold vertices to blend, got none (the mesh spans "
                        f"{y.min():.1f} to {y.max():.1f} mm along +Y)")
     t = np.clip((y - bottom) / (top - bottom), 0.0, 1.0)
-    body = np.where(static, 1.0 - t * t * (3.0 - 2.0 * t), 0.0)
+    body = np.where(takes, 1.0 - t * t * (3.0 - 2.0 * t), 0.0)
     pivot = np.array([v[inside, 0].mean(), top, v[inside, 2].mean()])
     return body.astype(np.float32), pivot
 
 
+def head_parts(vertices, static, faces, top: float, bottom: float) -> tuple[np.ndarray, int]:
+    """The vertices below ``top`` that a neck blend leaves to the head, as a mask ``(n,)``, and
+    how many parts they make: the mesh's parts (connected through ``faces``) that end above
+    ``bottom`` (no vertex at or below it) and hold no moving vertex (none off ``static``), such
+    as teeth, gums, a tongue or a beard modelled on its own."""
+    v = np.asarray(vertices, dtype=np.float64)
+    static = np.asarray(static, dtype=bool)
+    n_parts, part = vertex_components(len(v), faces)
+    reaches = np.zeros(n_parts, dtype=bool)
+    reaches[part[v[:, 1] <= bottom]] = True  # the part goes down to the body
+    reaches[part[~static]] = True  # the markers move it: the skin
+    left = ~reaches[part] & (v[:, 1] < top)
+    return left, int(np.unique(part[left]).size)
+
+
 def add_neck(rig: Rig, top, bottom: float | None = None) -> Rig:
-    """``rig`` with a neck blend over ``[bottom, top]`` (:func:`neck_weights`), or the band of
-    :func:`auto_neck_band` for ``top="auto"``; its provenance records the band (and whether it
-    was chosen automatically). A rig's face weights are unchanged."""
+    """``rig`` with a neck blend over ``[bottom, top]`` (:func:`neck_weights` on the rig's parts),
+    or the band of :func:`auto_neck_band` for ``top="auto"``; its provenance records the band
+    (and whether it was chosen automatically) and how many parts below ``top`` stay with the
+    head. A rig's face weights are unchanged."""
     auto = isinstance(top, str) and top == AUTO and bottom is None
     top, bottom = auto_neck_band(rig) if auto else check_neck_band((top, bottom))
-    body, pivot = neck_weights(rig.vertices, rig.static, top, bottom)
+    body, pivot = neck_weights(rig.vertices, rig.static, top, bottom, faces=rig.faces)
     prov = rig.provenance.copy()  # a plain dict of one's own, nested tables too
     prov.setdefault("parameters", {})["neck"] = [top, bottom]
     if auto:
@@ -126,6 +152,7 @@ def add_neck(rig: Rig, top, bottom: float | None = None) -> Rig:
     counts = prov.setdefault("counts", {})
     counts["neck_blend"] = int(((body > 0) & (body < 1)).sum())
     counts["body"] = int((body == 1).sum())
+    counts["neck_head_parts"] = head_parts(rig.vertices, rig.static, rig.faces, top, bottom)[1]
     return dataclasses.replace(rig, body_weight=body, neck_pivot=pivot, provenance=prov)
 
 
@@ -195,5 +222,9 @@ def neck_summary(rig: Rig) -> str | None:
         band = ""
     b = rig.body_weight
     c = rig.neck_pivot
+    kept = rig.provenance.get("counts", {}).get("neck_head_parts")
+    parts = ""
+    if is_number(kept) and kept > 0:  # a rig made before parts were told apart says nothing
+        parts = f"; {kept:g} mesh part{'' if kept == 1 else 's'} below the top stay{'s' if kept == 1 else ''} with the head"
     return (f"neck blend: {int(((b > 0) & (b < 1)).sum())} vertices{band}, {int((b == 1).sum())} on the body; "
-            f"pivot ({c[0]:.1f}, {c[1]:.1f}, {c[2]:.1f}) mm")
+            f"pivot ({c[0]:.1f}, {c[1]:.1f}, {c[2]:.1f}) mm{parts}")

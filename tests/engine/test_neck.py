@@ -325,3 +325,42 @@ def test_auto_band_sits_just_below_the_moving_vertices(scan):
     assert check_neck_band("auto") == "auto"
     with pytest.raises(RigError, match='or "auto", got \'Auto\''):
         check_neck_band("Auto")
+
+
+def test_parts_that_end_in_the_band_stay_with_the_head(scan):
+    """The scan with two parts modelled on their own inside its neck: a ball inside the band
+    (teeth, a tongue or a beard: no marker moves it and it ends above the bottom) stays with the
+    head, and a ball that reaches below the bottom (a bust modelled apart) takes the body blend
+    like the skin. The scan's own weights and the pivot are those of the scan alone; without the
+    faces (a cut in height alone) the inner ball would be blended too."""
+    import trimesh
+
+    rig, neck, H, _, mesh, layout = scan
+    c = neck.neck_pivot
+    inner = trimesh.creation.icosphere(subdivisions=2, radius=6.0)
+    inner.apply_translation([c[0] + 15.0, -45.0, c[2]])  # y -51 .. -39: inside the band (-30 .. -75)
+    lower = trimesh.creation.icosphere(subdivisions=2, radius=6.0)
+    lower.apply_translation([c[0], -72.0, c[2]])  # y -78 .. -66: reaches below the bottom
+    both = trimesh.util.concatenate([mesh, inner, lower])
+    n = len(mesh.vertices)
+    a, b = slice(n, n + len(inner.vertices)), slice(n + len(inner.vertices), None)
+    built = build_rig(both, dict(zip(rig.labels, rig.rest_markers)), layout, triangles=rig.triangles, neck=(TOP, BOTTOM))
+    assert built.static[n:].all()  # no marker moves the balls
+    assert_array_equal(built.static[:n], neck.static)
+    assert_array_equal(built.body_weight[:n], neck.body_weight)
+    # the lower ball is centred on the pivot (it is in the band, and its mean is the pivot's x
+    # and z); the inner one, 15 mm off, is not in the band: it would move the pivot by 0.3 mm
+    assert_allclose(built.neck_pivot, neck.neck_pivot, rtol=0, atol=1e-9)
+    assert (built.body_weight[a] == 0).all()
+    height, moved = neck_weights(both.vertices, built.static, TOP, BOTTOM)  # no faces: a cut in height
+    assert (height[a] > 0.1).all() and moved[0] > c[0] + 0.1
+    assert_array_equal(built.body_weight[b], height[b])
+    assert (built.body_weight[b] == 1).any() and (built.body_weight[b] < 1).any()
+    assert built.provenance["counts"]["neck_head_parts"] == 1
+    assert neck_summary(built).endswith("; 1 mesh part below the top stays with the head")
+    assert neck_summary(neck).endswith(" mm")  # the scan alone: nothing said
+    f = JAW_OPEN_ROW
+    P = built.vertices.copy()  # static vertices: Eq. 8 leaves them at rest
+    posed = pose(built, P, H[f])
+    assert_allclose(posed[a], apply_transforms(P[a], H[f]), rtol=0, atol=1e-9)  # with the head
+    assert_allclose(posed[:n], pose(neck, neck.vertices, H[f]), rtol=0, atol=1e-9)
