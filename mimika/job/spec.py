@@ -185,7 +185,9 @@ class JobSpec:
     ``strict``: a take that lacks any of the layout's markers fails its units (default: a note,
     and its rigs are built without them). ``neutral_take``: the take (path) whose neutral frame
     (``neutral_frame``, one number) every take is retargeted from, for one rig per target and one
-    head space across the takes (:func:`mimika.engine.retarget.retarget`), or None."""
+    head space across the takes (:func:`mimika.engine.retarget.retarget`), or None.
+    ``shapes_usd_blender_script``: a Blender import script beside each blend-shape USD
+    (:meth:`blender_script_of`)."""
 
     source: Path
     name: str
@@ -206,6 +208,14 @@ class JobSpec:
     shapes_usd: str | None = None
     strict: bool = False
     neutral_take: Path | None = None
+    shapes_usd_blender_script: bool = False  # [output.shapes_usd] blender_script: as UsdSpec's, beside the shapes USD
+
+    def blender_script_of(self, kind: str) -> bool:
+        """Whether the USD output ``kind`` (``"usd"`` or ``"shapes_usd"``) has a Blender import
+        script beside it (``blender_script = true`` in its table)."""
+        if kind == "usd":
+            return self.usd is not None and self.usd.blender_script
+        return self.shapes_usd is not None and self.shapes_usd_blender_script
 
     def neutral_frame_of(self, take: Path) -> int | None:
         """The file frame number of ``take``'s neutral pose, or None (its first frame)."""
@@ -616,6 +626,7 @@ def _outputs(raw, base: Path) -> dict:
     if su is not False:
         st = _Table({} if su is True else su, "output.shapes_usd")
         path = _usd_path(st, DEFAULT_PATHS["shapes_usd"])
+        res["shapes_usd_blender_script"] = st.get("blender_script", (bool,), False)
         st.done()
         res["shapes_usd"] = path
     res["report"] = t.get("report", (bool,), True)
@@ -728,7 +739,8 @@ def parse_job(data: dict, source: Path, *, output: str | os.PathLike | None = No
             raise JobError(f"target[{i}].shapes: expected [output] curves or shapes_usd to solve onto them, got neither")
     return JobSpec(source.resolve(), name, out_dir, takes, layout, neutral, cleanup, targets, tuple(gains),
                    outs.get("frames"), outs.get("movie"), outs.get("usd"), outs.get("take"), outs.get("rig"),
-                   outs["report"], outs.get("curves"), outs.get("shapes_usd"), strict, neutral_take)
+                   outs["report"], outs.get("curves"), outs.get("shapes_usd"), strict, neutral_take,
+                   outs.get("shapes_usd_blender_script", False))
 
 
 def load_job(path: str | os.PathLike, *, output: str | os.PathLike | None = None) -> JobSpec:
@@ -941,8 +953,8 @@ _TABLE_KINDS = ("frames", "usd", "take", "shapes_usd")
 
 
 def script_beside(rel: str) -> str:
-    """The Blender import script a ``[output.usd] blender_script = true`` writes beside the USD
-    at ``rel``: ``<stem>_blender.py``."""
+    """The Blender import script a ``blender_script = true`` in ``[output.usd]`` or
+    ``[output.shapes_usd]`` writes beside the USD at ``rel``: ``<stem>_blender.py``."""
     p = PurePosixPath(rel)
     return (p.parent / f"{p.stem}_blender.py").as_posix()
 

@@ -192,8 +192,10 @@ def unit_keys(unit: Unit, inputs: dict) -> dict[str, str]:
     if solve is not None:  # only then: jobs without a solve keep their keys
         keys["curves"] = canonical_hash([c, "curves", solve])
         keys["shapes_usd"] = canonical_hash([c, "shapes_usd", solve, unit.path("shapes_usd")])
-    if j.usd is not None and j.usd.blender_script:  # only then: the USD's own key is the same either way
+    if j.blender_script_of("usd"):  # only then: the USD's own key is the same either way
         keys["blender_script"] = canonical_hash([c, "blender_script", unit.path("usd")])
+    if solve is not None and j.blender_script_of("shapes_usd") and unit.path("shapes_usd"):  # likewise
+        keys["shapes_blender_script"] = canonical_hash([c, "shapes_blender_script", unit.path("shapes_usd")])
     return keys
 
 
@@ -212,8 +214,10 @@ def plan_key(unit: Unit, inputs: dict) -> str:
         parts.append(solve)
     if unit.job.strict:  # a unit done without it is checked once more (its outputs are kept)
         parts.append("strict")
-    if unit.job.usd is not None and unit.job.usd.blender_script:  # likewise: only the script is then written
+    if unit.job.blender_script_of("usd"):  # likewise: only the script is then written
         parts.append("blender_script")
+    if unit.job.blender_script_of("shapes_usd") and unit.path("shapes_usd"):
+        parts.append("shapes_blender_script")
     return canonical_hash(parts)
 
 
@@ -461,8 +465,9 @@ def run_unit(unit: Unit, *, force: bool = False, progress: Callable[[str, int], 
             tex_rel = texture_beside(usd_rel)
             if need(tex_rel, keys[kind]) and (kind, usd_rel) not in todo_simple:
                 todo_simple.append((kind, usd_rel))
-    script_rel = script_beside(unit.path("usd")) if unit.path("usd") and job.usd.blender_script else None
-    todo_script = bool(script_rel) and need(script_rel, keys["blender_script"])  # alone: from the take's rate and frames
+    scripts = [(script_beside(unit.path(kind)), unit.path(kind), key) for kind, key in
+               (("usd", "blender_script"), ("shapes_usd", "shapes_blender_script")) if key in keys]
+    todo_scripts = [sc for sc in scripts if need(sc[0], sc[2])]  # alone: from the take's rate and frames
     movie = unit.path("movie")
     if movie and ffmpeg_path() is None:
         notes.append(f"movie: {FFMPEG_MISSING}")
@@ -480,7 +485,7 @@ def run_unit(unit: Unit, *, force: bool = False, progress: Callable[[str, int], 
     if todo_frames and "contact_sheet.png" in plot_names and "contact_sheet.png" not in todo_plots:
         todo_plots.append("contact_sheet.png")
     removed = man.drop_unplanned(planned | ({movie} if movie else set()))
-    tick("total", len(todo_frames) + len(todo_simple) + int(todo_movie) + int(todo_fid) + len(todo_plots) + int(todo_script))
+    tick("total", len(todo_frames) + len(todo_simple) + int(todo_movie) + int(todo_fid) + len(todo_plots) + len(todo_scripts))
 
     # ---- outputs that need no GL
     for kind, rel in todo_simple:
@@ -504,10 +509,10 @@ def run_unit(unit: Unit, *, force: bool = False, progress: Callable[[str, int], 
                 man.add(trel, "texture", keys[kind], save=False)
                 written.append(trel)  # rewritten with the USD: counted as written
         done(rel, kind, keys[kind])
-    if todo_script:  # the USD's rate and time codes: the take's (write_skel above, or an earlier run's)
-        write_blender_script(root / script_rel, root / unit.path("usd"), rate=res.take.rate, start=res.take.first_frame,
+    for script_rel, usd_rel, key in todo_scripts:  # the USD's rate and time codes: the take's (both USD writers)
+        write_blender_script(root / script_rel, root / usd_rel, rate=res.take.rate, start=res.take.first_frame,
                              end=res.take.first_frame + res.take.n_frames - 1)
-        done(script_rel, "blender_script", keys["blender_script"])
+        done(script_rel, "blender_script", keys[key])
     if todo_fid:
         write_fiducials(root / fid_json, fid, source=str(tgt.mesh))
         done(fid_json, "fiducials", keys["common"])

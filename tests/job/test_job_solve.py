@@ -384,3 +384,39 @@ def test_head_motion_on_the_joint_without_stabilising_and_the_scans_texture_besi
     assert proc.returncode == 0 and "Jaw_ict: up to date" in proc.stdout
     assert re.search(r"^Jaw_lps: ok, 2 outputs written", proc.stdout, re.M), proc.stdout
     assert (out / tex).is_file()
+
+
+def test_a_blender_script_beside_the_blend_shape_usd(ict, tmp_path):
+    """[output.shapes_usd] blender_script = true: <stem>_blender.py beside the blend-shape USD
+    (as [output.usd] has it), with the take's rate and range; the USD's keys are the same with it
+    or without it, so turning it on writes the script alone; a target without shapes gets none; a
+    value that is not true/false is refused before any unit."""
+    out = tmp_path / "out"
+    plain = _job(ict, output="shapes_usd = true", name="plain.toml")
+    job = _job(ict, output="shapes_usd = { blender_script = true }", name="script.toml")
+    for name, u in zip(("Jaw_ict", "Jaw_lps"), job_units(load_job(job))):
+        p = next(x for x in job_units(load_job(plain)) if x.name == name)
+        k0, k1 = unit_keys(p, unit_inputs(p)), unit_keys(u, unit_inputs(u))
+        assert {k: v for k, v in k1.items() if k in k0} == k0
+        assert set(k1) - set(k0) == ({"shapes_blender_script"} if name == "Jaw_ict" else set())
+    assert _mimika(plain, out).returncode == 0
+    usd = out / "Jaw_ict" / "Jaw_ict.shapes.usdc"
+    before = usd.stat().st_mtime_ns
+    proc = _mimika(job, out)
+    assert proc.returncode == 0, proc.stderr
+    assert re.search(r"^Jaw_ict: ok, 1 output written, \d+ kept", proc.stdout, re.M) and "Jaw_lps: up to date" in proc.stdout
+    py = out / "Jaw_ict" / "Jaw_ict.shapes_blender.py"
+    text = py.read_text()
+    assert "USD = 'Jaw_ict.shapes.usdc'" in text and "RATE = 60.0" in text
+    assert f"FRAME_START, FRAME_END = {FIRST}, {FIRST + N - 1}" in text
+    compile(text, str(py), "exec")
+    times, _ = skinned_points(usd)
+    assert (times[0], times[-1]) == (FIRST, FIRST + N - 1)  # the range the script sets is the file's
+    assert usd.stat().st_mtime_ns == before and not list((out / "Jaw_lps").glob("*.py"))
+    man = json.loads((out / "Jaw_ict" / "manifest.json").read_text())
+    assert man["outputs"]["Jaw_ict/Jaw_ict.shapes_blender.py"]["kind"] == "blender_script"
+    assert "Jaw_ict: up to date" in _mimika(job, out).stdout
+    assert _mimika(plain, out).returncode == 0 and not py.exists() and usd.stat().st_mtime_ns == before
+    bad = _job(ict, output='shapes_usd = { blender_script = 1 }', name="bad.toml")
+    proc = _mimika(bad, out)
+    assert proc.returncode == 2 and "output.shapes_usd.blender_script" in proc.stderr, proc.stderr
