@@ -118,6 +118,9 @@ def register(sub) -> None:
     p.add_argument("--burn-in-text", metavar="TEMPLATE",
                    help="with --burn-in: the text, with the fields {take} {frame} {time} {rate} and format specs "
                         "({frame:05d}, {time:.2f}), e.g. 'shot_010 {take} {frame:05d}'")
+    p.add_argument("--burn-in-font", metavar="FONT",
+                   help="with --burn-in: a TrueType/OpenType font file (.ttf, .otf, .ttc) to draw it with, e.g. a "
+                        "house font or one with the glyphs a take's name needs (default: Pillow's font, ASCII only)")
     p.add_argument("--preview", help="also encode the PNG frames into this H.264 .mp4 at the take's rate (consecutive --frames; needs "
                    "ffmpeg on PATH or the imageio-ffmpeg package: pip install mimika[preview]); checked before any frame is drawn")
     p.add_argument("--quiet", action="store_true", help="no progress bar or summary")
@@ -129,7 +132,10 @@ def run(args) -> int:
         raise RenderError("--neutral-frame picks the head-space pose of --stabilize; add --stabilize")
     if args.burn_in_text is not None and not args.burn_in:
         raise RenderError("--burn-in-text is the text of --burn-in; add --burn-in")
-    burn = BurnIn(args.burn_in_text if args.burn_in_text is not None else DEFAULT_TEMPLATE) if args.burn_in else None
+    if args.burn_in_font is not None and not args.burn_in:
+        raise RenderError("--burn-in-font is the font of --burn-in; add --burn-in")
+    burn = (BurnIn(args.burn_in_text if args.burn_in_text is not None else DEFAULT_TEMPLATE, font=args.burn_in_font)
+            if args.burn_in else None)
     lights = read_lights(args.lights) if args.lights else DEFAULT_LIGHTS  # first: a bad file is said before the take is read
     if args.light_scale is not None:
         lights = scale_lights(lights, args.light_scale)

@@ -143,7 +143,8 @@ class FramesSpec:
     to each take; ``size`` (width, height) px; ``camera`` as ``mimika render --camera``;
     ``lights`` the key, fill and rim the frames are lit by (``light_scale`` applied), read from
     the table or from ``lights_file`` (an input of the job, else None); ``burn_in`` the template
-    of the text burnt into the PNG frames (:mod:`mimika.render.burnin`), or None."""
+    of the text burnt into the PNG frames (:mod:`mimika.render.burnin`), or None;
+    ``burn_in_font`` the font file it is drawn with (an input of the job), or None (Pillow's)."""
 
     path: str
     formats: tuple[str, ...] = ("png",)
@@ -156,6 +157,7 @@ class FramesSpec:
     lights: Lights = DEFAULT_LIGHTS
     lights_file: Path | None = None
     burn_in: str | None = None
+    burn_in_font: Path | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -585,9 +587,19 @@ def _outputs(raw, base: Path) -> dict:
                 BurnIn(burn_in)
             except RenderError as exc:
                 raise JobError(f"output.frames.burn_in: {exc}") from None
+        fv = f.get("burn_in_font", (str,), what="a font file path (.ttf, .otf, .ttc)")
+        font = None
+        if fv is not None:
+            if burn_in is None:
+                raise JobError("output.frames.burn_in_font: the font of burn_in; add burn_in = true (or a template)")
+            font = _input_file(base, fv, f.key("burn_in_font"))
+            try:
+                BurnIn(burn_in, font=font)
+            except RenderError as exc:
+                raise JobError(f"output.frames.burn_in_font: {exc}") from None
         f.done()
         res["frames"] = FramesSpec(path, formats, frange, size, camera, tuple(ov), samples, tex, lights, lights_file,
-                                   burn_in)
+                                   burn_in, font)
     mv = t.get("movie", (bool, str), False, what="true, false or an .mp4 path")
     if mv is not False:
         if "frames" not in res or "png" not in res["frames"].formats:
@@ -788,7 +800,7 @@ def load_job(path: str | os.PathLike, *, output: str | os.PathLike | None = None
 def job_input_files(job: JobSpec) -> set[Path]:
     """Every file the job reads, resolved: the job file, takes, layout, lights file, and each
     target's mesh (with its sidecar and texture), fiducials, training and blendshape files."""
-    lights_file = () if job.frames is None or job.frames.lights_file is None else (job.frames.lights_file,)
+    lights_file = () if job.frames is None else tuple(x for x in (job.frames.lights_file, job.frames.burn_in_font) if x)
     neutral = () if job.neutral_take is None else (job.neutral_take,)
     inputs = {Path(x).resolve() for x in (*job.takes, job.layout, job.source, *lights_file, *neutral)}
     for t in job.targets:

@@ -166,6 +166,10 @@ def _frames_settings(frames) -> dict | None:
         del d["lights"]
     if frames.burn_in is None:  # likewise for jobs without a burn-in
         del d["burn_in"]
+    if frames.burn_in_font is None:  # and without a font of their own; a font enters by its content
+        del d["burn_in_font"]
+    else:
+        d["burn_in_font"] = sha256_file(frames.burn_in_font)
     return d
 
 
@@ -526,7 +530,7 @@ def run_unit(unit: Unit, *, force: bool = False, progress: Callable[[str, int], 
                             camera=_camera(fr_spec, rig),
                             samples=fr_spec.samples if fr_spec else 4, overlays=fr_spec.overlay if fr_spec else (),
                             marker_groups=layout.groups, lights=fr_spec.lights if fr_spec else None)
-    burn = None if fr_spec is None or fr_spec.burn_in is None else BurnIn(fr_spec.burn_in)
+    burn = None if fr_spec is None or fr_spec.burn_in is None else BurnIn(fr_spec.burn_in, font=fr_spec.burn_in_font)
     try:
         for f, png, exr in todo_frames:  # one draw per frame; each frame's geometry is vectorised
             i = f - res.take.first_frame

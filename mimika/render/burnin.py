@@ -4,17 +4,20 @@ The text is a template with the fields ``{take}`` (the take's name), ``{frame}``
 number), ``{time}`` (seconds from the take's first frame) and ``{rate}`` (Hz), each with an
 optional format spec (``{frame:05d}``, ``{time:.2f}``); :data:`DEFAULT_TEMPLATE` by default.
 It is drawn with Pillow's default font (FreeType's where Pillow has it; printable ASCII glyphs
-only, any other character is drawn as an empty box), white on a box of 60 %
+only, any other character is drawn as an empty box), or with a TrueType/OpenType font file given
+as ``font`` (a studio's house font, or one with the glyphs a take's name needs), white on a box of 60 %
 black at the bottom left, its height 1/28 of the frame's (at least 8 px), and the box opaque in
 alpha, so that it shows on a transparent background. Only PNG frames get it: EXRs are data
-(depth, normals) and stay clean. The same template, frame and Pillow give the same pixels.
+(depth, normals) and stay clean. The same template, font, frame and Pillow give the same pixels.
 """
 
 from __future__ import annotations
 
 import functools
+import os
 import string
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 from PIL import Image, ImageDraw, ImageFont
@@ -32,18 +35,35 @@ BOX_ALPHA = 0.6
 
 
 @functools.lru_cache(maxsize=8)
-def _font(size: int):
-    """Pillow's default font at ``size`` px, loaded once per size (not once per frame)."""
-    return ImageFont.load_default(size=size)
+def _font(size: int, path: str | None = None):
+    """Pillow's default font, or the font file at ``path``, at ``size`` px, loaded once per size
+    (not once per frame)."""
+    return ImageFont.load_default(size=size) if path is None else ImageFont.truetype(path, size)
 
 
 @dataclass(frozen=True)
 class BurnIn:
-    """A checked burn-in template; :meth:`text` fills it, :meth:`draw` draws it on a frame."""
+    """A checked burn-in template; :meth:`text` fills it, :meth:`draw` draws it on a frame.
+    ``font``: a TrueType/OpenType font file (``.ttf``, ``.otf``, ``.ttc``) to draw it with, or
+    None for Pillow's default font."""
 
     template: str = DEFAULT_TEMPLATE
+    font: str | os.PathLike | None = None
 
     def __post_init__(self) -> None:
+        if self.font is not None:
+            if not isinstance(self.font, (str, os.PathLike)):
+                raise RenderError(f"a burn-in font must be the path of a font file, got {type(self.font).__name__}")
+            path = Path(self.font).resolve()
+            if not path.is_file():
+                raise RenderError(f"a burn-in font must be a TrueType or OpenType font file, got {str(self.font)!r}, "
+                                  f"{'a folder' if path.is_dir() else 'which does not exist'}")
+            try:
+                _font(12, str(path))
+            except OSError as exc:
+                raise RenderError(f"a burn-in font must be a TrueType or OpenType font file (.ttf, .otf, .ttc), got "
+                                  f"{str(self.font)!r}, which FreeType cannot read ({exc})") from None
+            object.__setattr__(self, "font", str(path))
         if not isinstance(self.template, str):
             raise RenderError(f"a burn-in template must be text, got {type(self.template).__name__}")
         try:
@@ -75,7 +95,7 @@ class BurnIn:
             raise RenderError(f"a burn-in needs an (H, W, 3|4) uint8 frame, got {a.shape} {a.dtype}")
         h, w = a.shape[:2]
         size = max(8, round(h / 28))
-        font = _font(size)
+        font = _font(size, self.font)
         pad = max(2, size // 3)
         left, top, right, bottom = ImageDraw.Draw(Image.new("L", (1, 1))).textbbox((0, 0), text, font=font)
         box_w, box_h = right + 2 * pad, bottom + 2 * pad  # the text's own top offset stays inside the box

@@ -343,8 +343,17 @@ def test_burn_in_draws_take_frame_and_time_on_the_png_frames_only(tmp_path, rig_
         np.testing.assert_array_equal(burnt, want)
         assert (tmp_path / "a" / f"{name}.png").read_bytes() == (tmp_path / "b" / f"{name}.png").read_bytes()
         assert (tmp_path / "a" / f"{name}.exr").read_bytes() == (tmp_path / "plain" / f"{name}.exr").read_bytes()
+    font = "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf"
+    if Path(font).is_file():  # --burn-in-font: the same text drawn with that font
+        assert main(base + ["-o", str(tmp_path / "f" / "f.####.png"), "--burn-in", "--burn-in-text", tmpl,
+                            "--burn-in-font", font]) == 0
+        plain, burnt = read_png(tmp_path / "plain" / "f.0442.png"), read_png(tmp_path / "f" / "f.0442.png")
+        np.testing.assert_array_equal(burnt, BurnIn(tmpl, font=font).draw(plain, f"Jaw_head 00442 {441 / 60:.2f}s"))
+        assert (burnt != read_png(tmp_path / "a" / "f.0442.png")).any()
     capsys.readouterr()
     for extra, needle in ((["--burn-in-text", "{take}"], "--burn-in-text is the text of --burn-in; add --burn-in"),
+                          (["--burn-in-font", "f.ttf"], "--burn-in-font is the font of --burn-in; add --burn-in"),
+                          (["--burn-in", "--burn-in-font", str(tmp_path / "none.ttf")], "which does not exist"),
                           (["--burn-in", "--burn-in-text", "{shot}"], "got {shot}"),
                           (["--burn-in", "-o", str(tmp_path / "x" / "f.####.exr")], "--burn-in draws on PNG frames")):
         out = [] if "-o" in extra else ["-o", str(tmp_path / "x" / "f.####.png")]

@@ -324,6 +324,15 @@ def test_burn_in_redoes_the_png_frames_with_the_text_and_keeps_the_rest(tmp_path
         want = BurnIn("{take} {frame} {rate:g} Hz").draw(img, f"Jaw {fr} 60 Hz")
         np.testing.assert_array_equal(read_png(frames / f"Jaw.{fr:04d}.png"), want)
     assert (out / "Jaw_lps" / "lps.rig.npz").read_bytes() == rig_bytes
+    font = Path("/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf")
+    if font.is_file():  # burn_in_font: the frames again, drawn with that font
+        job.write_text(job.read_text().replace("Hz\"", f'Hz"\nburn_in_font = "{font}"', 1))
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+        assert proc.returncode == 0 and re.search(r"^Jaw_lps: ok, 3 outputs written", proc.stdout, re.M), proc.stdout  # the frames and the contact sheet
+        for fr, img in plain.items():
+            want = BurnIn("{take} {frame} {rate:g} Hz", font=font).draw(img, f"Jaw {fr} 60 Hz")
+            np.testing.assert_array_equal(read_png(frames / f"Jaw.{fr:04d}.png"), want)
+        assert (out / "Jaw_lps" / "lps.rig.npz").read_bytes() == rig_bytes
 
 
 def test_a_neutral_take_gives_every_unit_of_a_target_the_same_rig(tmp_path, samples_dir):

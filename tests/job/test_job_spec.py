@@ -14,7 +14,7 @@ from numpy.testing import assert_allclose
 from mimika.cli import main
 from mimika.errors import JobError, OutputError
 from mimika.io import read_layout, read_take, write_take
-from mimika.job.spec import FrameRange, check_job_inputs, contained_path, job_units, load_job
+from mimika.job.spec import FrameRange, check_job_inputs, contained_path, job_input_files, job_units, load_job
 from mimika.job.unit import _common, _frames_settings, clean_take, unit_inputs, unit_keys
 from mimika.render.lights import DEFAULT_LIGHTS
 
@@ -427,6 +427,35 @@ def test_a_burn_in_enters_the_frames_keys_only(tmp_path, samples):
         assert len({plain[k], default[k], other[k]}) == 3, k
     for k in ("common", "rig", "take", "usd"):
         assert plain[k] == default[k] == other[k], k
+
+
+FONT = Path("/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf")  # Debian's fonts-dejavu-core
+
+
+@pytest.mark.skipif(not FONT.is_file(), reason=f"no {FONT} on this machine")
+def test_a_burn_in_font_enters_the_frames_keys_by_its_content(tmp_path, samples):
+    """burn_in_font redoes the frames, the movie and the contact sheet, and no other output; the
+    same font under another name keeps the keys (its content is hashed, not its path); it is an
+    input (no output may overwrite it), and it needs burn_in and a font file."""
+    def keys(extra):
+        return unit_keys(job_units(load_job(_job(tmp_path, samples, "[output.frames]\nburn_in = true\n" + extra)))[0], {})
+
+    copy = tmp_path / "house.ttf"
+    copy.write_bytes(FONT.read_bytes())
+    default, font, same = keys(""), keys(f'burn_in_font = "{FONT}"'), keys('burn_in_font = "house.ttf"')
+    assert font == same
+    assert [k for k in default if default[k] != font[k]] == ["frame", "movie", "plot"]
+    job = load_job(_job(tmp_path, samples, '[output.frames]\nburn_in = true\nburn_in_font = "house.ttf"'))
+    assert job.frames.burn_in_font == copy.resolve() and copy.resolve() in job_input_files(job)
+    (tmp_path / "notes.ttf").write_text("not a font")
+    for extra, needle in (('burn_in_font = "house.ttf"', "output.frames.burn_in_font: the font of burn_in; add burn_in"),
+                          ('burn_in = true\nburn_in_font = "none.ttf"', "output.frames.burn_in_font: expected an existing file"),
+                          ('burn_in = true\nburn_in_font = "notes.ttf"', "output.frames.burn_in_font: a burn-in font must be a "
+                                                                          "TrueType or OpenType font file"),
+                          ('burn_in = true\nburn_in_font = 3', "output.frames.burn_in_font: expected a font file path")):
+        with pytest.raises(JobError) as exc:
+            load_job(_job(tmp_path, samples, "[output.frames]\n" + extra))
+        assert needle in str(exc.value) and "\n" not in str(exc.value), exc.value
 
 
 def test_default_lights_hash_the_frames_settings_of_a_job_from_before_lights(tmp_path, samples):

@@ -83,3 +83,31 @@ def test_a_take_name_outside_ascii_draws_boxes_in_the_strip_and_does_not_fail(ta
     where = _changed(out, frame)
     assert where.size and where[:, 0].min() > 120 - 20 and where[:, 1].min() < 10
     np.testing.assert_array_equal(out, b.draw(frame, b.text(take, 1, 0.0, 60.0)))
+
+
+FONT = "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf"  # Debian's fonts-dejavu-core
+needs_font = pytest.mark.skipif(not __import__("os").path.isfile(FONT), reason=f"no {FONT} on this machine")
+
+
+@needs_font
+def test_a_font_file_draws_the_glyphs_the_default_font_lacks():
+    """Pillow's default font draws ``é`` and ``ж`` as the same empty box; a font file that has
+    them draws each as itself, in the same bottom-left strip, the same pixels each time."""
+    frame = np.full((120, 160, 3), 128, np.uint8)
+    plain, own = BurnIn(), BurnIn(font=FONT)
+    np.testing.assert_array_equal(plain.draw(frame, "Jaw_é"), plain.draw(frame, "Jaw_ж"))
+    a, b = own.draw(frame, "Jaw_é"), own.draw(frame, "Jaw_ж")
+    assert (a != b).any() and (a != own.draw(frame, "Jaw_e")).any()
+    where = _changed(a, frame)
+    assert where[:, 0].min() > 120 - 20 and where[:, 1].min() < 10
+    np.testing.assert_array_equal(a, BurnIn(font=FONT).draw(frame, "Jaw_é"))
+    assert (a != plain.draw(frame, "Jaw_é")).any()
+
+
+def test_a_bad_font_is_refused_in_one_line(tmp_path):
+    (tmp_path / "notes.ttf").write_text("not a font")
+    for font, needle in ((tmp_path / "none.ttf", "which does not exist"), (tmp_path, "a folder"),
+                         (tmp_path / "notes.ttf", "which FreeType cannot read"), (3, "the path of a font file, got int")):
+        with pytest.raises(RenderError) as exc:
+            BurnIn(font=font)
+        assert needle in str(exc.value) and "\n" not in str(exc.value), exc.value
