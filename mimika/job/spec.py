@@ -1013,6 +1013,12 @@ def job_units(job: JobSpec) -> tuple[Unit, ...]:
                     if tex in used:
                         raise JobError(f"{key}: expected a path whose texture ({tex!r}) is no other output, got {rel!r}")
                     used[tex] = uname
+                if kind in ("usd", "shapes_usd") and job.blender_script_of(kind):  # its Blender script, beside it
+                    script = script_beside(rel)
+                    if script in used:
+                        raise JobError(f"{key}: expected a path whose Blender script ({script!r}) is no other output, "
+                                       f"got {rel!r}")
+                    used[script] = uname
                 paths.append((kind, rel))
             contained_path(job.output, f"{uname}/manifest.json", "unit folder")
             units.append(Unit(uname, take, target, job, tuple(paths)))

@@ -177,6 +177,13 @@ def test_shapes_solve_options_and_the_solve_outputs_parse(ict):
         ({"output": 'shapes_usd = { points = true }'}, "output.shapes_usd.points: unknown key"),
         ({"output": 'shapes_usd = { path = "{unit}/x.usdc" }\nusd = { path = "{unit}/x.usda" }'},
          "output.shapes_usd.path: expected a path whose texture ('Jaw_ict/x_basecolor.png') is no other output"),
+        # the two USDs' Blender scripts would be one file (a .usdz has no texture to clash first)
+        ({"output": 'shapes_usd = { path = "{unit}/x.usdc", blender_script = true }\n'
+                    'usd = { path = "{unit}/x.usdz", blender_script = true }'},
+         "output.shapes_usd.path: expected a path whose Blender script ('Jaw_ict/x_blender.py') is no other output"),
+        ({"output": 'shapes_usd = { path = "{unit}/x.usdz", blender_script = true }\n'
+                    'usd = { path = "{unit}/x.usda", blender_script = true }'},
+         "output.shapes_usd.path: expected a path whose Blender script ('Jaw_ict/x_blender.py') is no other output"),
         # the shapes of another mesh (the ICT face's on the scanned head), before any unit
         ({"lps": 'shapes = "ict_face.shapes.npz"'}, "target[1].shapes: expected the shapes of the target mesh's"),
     ],
