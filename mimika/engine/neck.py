@@ -17,7 +17,8 @@ turns about it leaves the body where it was, and a head that moves (the actor le
 the body along.
 
 Given the mesh's faces, the band takes only the mesh's parts (connected components) that reach
-down to ``bottom`` or that the markers move: the skin, and a bust modelled apart from the head.
+down to ``bottom`` (or to the mesh's lowest vertex, where the band runs off it) or that the
+markers move: the skin, and a bust modelled apart from the head.
 A part that ends inside the band and moves with no marker (teeth, gums, a tongue, a beard or a
 hair card modelled on its own) stays with the head.
 """
@@ -109,8 +110,13 @@ def neck_weights(vertices, static, top: float, bottom: float, *, faces=None) -> 
         i = int(np.flatnonzero(~static)[np.argmin(y[~static])])
         raise RigError(f"the neck band's top ({top:g} mm) must lie below the vertices the markers move, got {int(moving.sum())} "
                        f"of them below it (the lowest, vertex {i}, at {y[i]:.1f} mm): give a top below {y[i]:.1f}")
-    takes = static if faces is None else static & ~head_parts(v, static, faces, top, bottom)[0]
+    left, n_left = (np.zeros(len(v), bool), 0) if faces is None else head_parts(v, static, faces, top, bottom)
+    takes = static & ~left
     inside = takes & (y < top) & (y > bottom)
+    if not inside.any() and n_left:  # vertices in the band, all on parts that stay with the head
+        raise RigError(f"the neck band ({bottom:g} to {top:g} mm) must hold vertices to blend, got only those of {n_left} "
+                       f"mesh part{'' if n_left == 1 else 's'} that stay with the head (ending above its bottom, moved by no "
+                       "marker): give a band that holds static vertices of the skin or of a part that reaches its bottom")
     if not inside.any():
         raise RigError(f"the neck band ({bottom:g} to {top:g} mm) must hold vertices to blend, got none (the mesh spans "
                        f"{y.min():.1f} to {y.max():.1f} mm along +Y)")
@@ -122,17 +128,23 @@ def neck_weights(vertices, static, top: float, bottom: float, *, faces=None) -> 
 
 def head_parts(vertices, static, faces, top: float, bottom: float) -> tuple[np.ndarray, int]:
     """The vertices below ``top`` that a neck blend leaves to the head, as a mask ``(n,)``, and
-    how many parts they make: the mesh's parts (connected through ``faces``) that end above
-    ``bottom`` (no vertex at or below it) and hold no moving vertex (none off ``static``), such
-    as teeth, gums, a tongue or a beard modelled on its own."""
+    how many parts (with a face) they make: the mesh's parts (connected through ``faces``) that
+    end above ``bottom`` (no vertex at or below it; where the band runs off the mesh's bottom, no
+    vertex at the mesh's lowest) and hold no moving vertex (none off ``static``), such as teeth,
+    gums, a tongue or a beard modelled on its own."""
     v = np.asarray(vertices, dtype=np.float64)
     static = np.asarray(static, dtype=bool)
-    n_parts, part = vertex_components(len(v), faces)
+    f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    n_parts, part = vertex_components(len(v), f)
+    used = np.zeros(len(v), dtype=bool)
+    used[f.reshape(-1)] = True
+    # a band that runs off the mesh's bottom (a head cropped at the neck): the parts at its lowest vertex reach it
+    floor = max(bottom, float(v[used, 1].min())) if used.any() else bottom
     reaches = np.zeros(n_parts, dtype=bool)
-    reaches[part[v[:, 1] <= bottom]] = True  # the part goes down to the body
+    reaches[part[v[:, 1] <= floor]] = True  # the part goes down to the body
     reaches[part[~static]] = True  # the markers move it: the skin
     left = ~reaches[part] & (v[:, 1] < top)
-    return left, int(np.unique(part[left]).size)
+    return left, int(np.unique(part[left & used]).size)  # a vertex in no face is no part to speak of
 
 
 def add_neck(rig: Rig, top, bottom: float | None = None) -> Rig:

@@ -30,7 +30,7 @@ from mimika.engine import (
     pose,
     train_rig,
 )
-from mimika.engine.neck import AUTO_MARGIN_MM, AUTO_WIDTH_RATIO, auto_neck_band, check_neck_band, neck_summary
+from mimika.engine.neck import AUTO_MARGIN_MM, AUTO_WIDTH_RATIO, auto_neck_band, check_neck_band, head_parts, neck_summary
 from mimika.engine.retarget import retarget
 from mimika.engine.rig import RIG_FORMAT, RIG_FORMAT_NECK
 from mimika.errors import RecordError, RigError
@@ -364,3 +364,43 @@ def test_parts_that_end_in_the_band_stay_with_the_head(scan):
     posed = pose(built, P, H[f])
     assert_allclose(posed[a], apply_transforms(P[a], H[f]), rtol=0, atol=1e-9)  # with the head
     assert_allclose(posed[:n], pose(neck, neck.vertices, H[f]), rtol=0, atol=1e-9)
+
+
+def test_a_neck_modelled_apart_reaches_the_body_where_the_band_runs_off_the_mesh(scan):
+    """A head cropped at the neck whose neck is a part of its own (no face crosses -40 mm), with
+    a band that runs off the mesh's bottom (as the automatic band may): the neck part holds the
+    mesh's lowest vertex, so it is blended as the height cut says, not left with the head."""
+    rig, _, _, _, mesh, _ = scan
+    v, f = rig.vertices, np.asarray(rig.faces)
+    yf = v[f][:, :, 1]
+    split = f[(yf > -40.0).all(axis=1) | (yf <= -40.0).all(axis=1)]
+    band = (TOP, v[:, 1].min() - 30.0)
+    height, _ = neck_weights(v, rig.static, *band)
+    parts, _ = neck_weights(v, rig.static, *band, faces=split)
+    neck = v[:, 1] < -40.0
+    assert (height[neck] > 0.5).any()
+    assert_array_equal(parts, height)
+    assert head_parts(v, rig.static, split, *band)[1] == 0
+
+
+def test_vertices_in_no_face_are_not_counted_as_parts(scan):
+    """Stray vertices (in no face) inside the band are no mesh part to speak of: the count the
+    summary line gives leaves them out."""
+    rig, _, _, _, _, _ = scan
+    extra = np.array([[0.0, -40.0 - i, 0.0] for i in range(5)])
+    v = np.vstack([rig.vertices, extra])
+    static = np.concatenate([rig.static, np.ones(len(extra), bool)])
+    assert head_parts(v, static, rig.faces, TOP, BOTTOM)[1] == 0
+
+
+def test_a_band_whose_vertices_all_stay_with_the_head_is_refused_saying_so():
+    """Moving skin above the band, a tooth inside it and a bust below it: the band holds only
+    the tooth's vertices, which stay with the head; the error says so (the mesh does span the band)."""
+    v = np.array([[0, 0, 0], [10, 0, 0], [0, 10, 0],  # skin, moved by markers
+                  [0, -50, 0], [10, -50, 0], [0, -45, 5],  # a tooth, in the band
+                  [0, -100, 0], [10, -100, 0], [0, -120, 5]], dtype=float)  # a bust, below it
+    static = np.array([False] * 3 + [True] * 6)
+    faces = np.arange(9).reshape(3, 3)
+    with pytest.raises(RigError, match=r"got only those of 1 mesh part that stay with the head"):
+        neck_weights(v, static, TOP, BOTTOM, faces=faces)
+    neck_weights(v, static, TOP, BOTTOM)  # a cut in height alone blends the tooth
