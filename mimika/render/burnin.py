@@ -13,7 +13,9 @@ alpha, so that it shows on a transparent background. Only PNG frames get it: EXR
 
 from __future__ import annotations
 
+import dataclasses
 import functools
+import io
 import os
 import string
 from dataclasses import dataclass
@@ -35,10 +37,9 @@ BOX_ALPHA = 0.6
 
 
 @functools.lru_cache(maxsize=8)
-def _font(size: int, path: str | None = None):
-    """Pillow's default font, or the font file at ``path``, at ``size`` px, loaded once per size
-    (not once per frame)."""
-    return ImageFont.load_default(size=size) if path is None else ImageFont.truetype(path, size)
+def _font(size: int):
+    """Pillow's default font at ``size`` px, loaded once per size (not once per frame)."""
+    return ImageFont.load_default(size=size)
 
 
 @dataclass(frozen=True)
@@ -49,6 +50,10 @@ class BurnIn:
 
     template: str = DEFAULT_TEMPLATE
     font: str | os.PathLike | None = None
+    # the font file's bytes as read when made, and its faces by size: a file changed or replaced
+    # later changes neither this burn-in nor a later one's (no cache keyed by the path alone)
+    _font_data: bytes | None = dataclasses.field(default=None, init=False, repr=False, compare=False)
+    _faces: dict = dataclasses.field(default_factory=dict, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if self.font is not None:
@@ -59,7 +64,8 @@ class BurnIn:
                 raise RenderError(f"a burn-in font must be a TrueType or OpenType font file, got {str(self.font)!r}, "
                                   f"{'a folder' if path.is_dir() else 'which does not exist'}")
             try:
-                _font(12, str(path))
+                object.__setattr__(self, "_font_data", path.read_bytes())
+                self._face(12)
             except OSError as exc:
                 raise RenderError(f"a burn-in font must be a TrueType or OpenType font file (.ttf, .otf, .ttc), got "
                                   f"{str(self.font)!r}, which FreeType cannot read ({exc})") from None
@@ -88,6 +94,14 @@ class BurnIn:
         take = " ".join(str(take).splitlines())  # one line, whatever the take's name holds
         return self.template.format(take=take, frame=int(frame), time=float(time), rate=float(rate))
 
+    def _face(self, size: int):
+        """The font at ``size`` px, made once per size (not once per frame)."""
+        if self._font_data is None:
+            return _font(size)
+        if size not in self._faces:
+            self._faces[size] = ImageFont.truetype(io.BytesIO(self._font_data), size)
+        return self._faces[size]
+
     def draw(self, rgba: np.ndarray, text: str) -> np.ndarray:
         """A copy of the (H, W, 4) or (H, W, 3) uint8 frame with ``text`` burnt in at its bottom left."""
         a = np.asarray(rgba)
@@ -95,7 +109,7 @@ class BurnIn:
             raise RenderError(f"a burn-in needs an (H, W, 3|4) uint8 frame, got {a.shape} {a.dtype}")
         h, w = a.shape[:2]
         size = max(8, round(h / 28))
-        font = _font(size, self.font)
+        font = self._face(size)
         pad = max(2, size // 3)
         left, top, right, bottom = ImageDraw.Draw(Image.new("L", (1, 1))).textbbox((0, 0), text, font=font)
         box_w, box_h = right + 2 * pad, bottom + 2 * pad  # the text's own top offset stays inside the box

@@ -111,3 +111,27 @@ def test_a_bad_font_is_refused_in_one_line(tmp_path):
         with pytest.raises(RenderError) as exc:
             BurnIn(font=font)
         assert needle in str(exc.value) and "\n" not in str(exc.value), exc.value
+
+
+@needs_font
+def test_a_font_file_changed_since_is_read_anew(tmp_path):
+    """The font is the file's content when the BurnIn is made, not what a process read at that
+    path before: another font copied onto the path draws as that font (a job keys its frames by
+    the font's content), a file that is no longer a font is refused, and a face already made is
+    not changed by a file rewritten in place under it."""
+    frame = np.full((120, 160, 3), 128, np.uint8)
+    bold = FONT.replace("DejaVuSans.ttf", "DejaVuSans-Bold.ttf")
+    if not __import__("os").path.isfile(bold):
+        pytest.skip(f"no {bold} on this machine")
+    p = tmp_path / "house.ttf"
+    p.write_bytes(open(FONT, "rb").read())
+    first = BurnIn(font=p)
+    regular = first.draw(frame, "Jaw 42")
+    np.testing.assert_array_equal(regular, BurnIn(font=FONT).draw(frame, "Jaw 42"))
+    with open(p, "r+b") as fh:  # rewritten in place: the same inode, another font
+        fh.write(open(bold, "rb").read())
+    np.testing.assert_array_equal(BurnIn(font=p).draw(frame, "Jaw 42"), BurnIn(font=bold).draw(frame, "Jaw 42"))
+    np.testing.assert_array_equal(first.draw(frame, "Jaw 42"), regular)
+    p.write_text("not a font any more")
+    with pytest.raises(RenderError, match="which FreeType cannot read"):
+        BurnIn(font=p)
