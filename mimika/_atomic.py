@@ -95,8 +95,8 @@ def _link_into_place(tmp_path: Path, target: Path) -> None:
     """Move ``tmp_path`` to ``target`` unless ``target`` exists (``FileExistsError``)."""
     try:
         os.link(tmp_path, target)  # fails if target exists, atomically
-    except FileExistsError:
-        raise
+    except FileExistsError:  # named by the output, as the other refusals are, not by the temporary
+        raise FileExistsError(errno.EEXIST, "the output exists already", str(target)) from None
     except OSError:  # no hard links here (FAT, some network shares): check, then rename
         if os.path.lexists(target):
             raise FileExistsError(errno.EEXIST, "the output exists already", str(target)) from None

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import errno
 import os
 import stat
 
@@ -93,9 +94,30 @@ def test_exclusive_mode_creates_a_new_file_and_never_replaces_one(tmp_path, mode
         with atomic_open(out, mode) as fh:
             raise AssertionError("an existing output must be refused before anything is written")
     later = tmp_path / "later.txt"
-    with pytest.raises(FileExistsError):
+    with pytest.raises(FileExistsError) as exc:
         with atomic_open(later, mode) as fh:
             fh.write(data)
             later.write_text("theirs")  # another process makes the file meanwhile
+    assert exc.value.filename == str(later) and exc.value.filename2 is None  # the output, not the removed temporary
     assert later.read_text() == "theirs"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["later.txt", "out.txt"]
+
+
+def test_exclusive_mode_without_hard_links_checks_before_the_rename(tmp_path, monkeypatch):
+    """On a file system without hard links (os.link fails: FAT, some shares) a new file is still
+    written whole, and one that appeared meanwhile is kept, the call failing on the output."""
+    def no_link(src, dst):
+        raise PermissionError(errno.EPERM, "Operation not permitted", str(src), None, str(dst))
+
+    monkeypatch.setattr(os, "link", no_link)
+    out = tmp_path / "out.txt"
+    with atomic_open(out, "x") as fh:
+        fh.write("new")
+    assert out.read_text() == "new"
+    later = tmp_path / "later.txt"
+    with pytest.raises(FileExistsError) as exc:
+        with atomic_open(later, "x") as fh:
+            fh.write("new")
+            later.write_text("theirs")
+    assert exc.value.filename == str(later) and later.read_text() == "theirs"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["later.txt", "out.txt"]
