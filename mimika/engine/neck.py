@@ -225,12 +225,17 @@ def neck_summary(rig: Rig) -> str | None:
     """One line on the rig's neck blend for summaries (None without one)."""
     if not rig.has_neck:
         return None
-    given = rig.provenance.get("parameters", {}).get("neck")
+    params = rig.provenance.get("parameters")
+    params = params if isinstance(params, dict) else {}
     try:
-        top, bottom = check_neck_band(given)
-        auto = bool(rig.provenance["parameters"].get("neck_auto"))
+        given = check_neck_band(params.get("neck"))
+    except RigError:
+        given = None
+    if isinstance(given, tuple):
+        top, bottom = given
+        auto = bool(params.get("neck_auto"))
         band = f" from {top:.1f} to {bottom:.1f} mm (+Y, auto)" if auto else f" from {top:g} to {bottom:g} mm (+Y)"
-    except RigError:  # a rig file whose provenance does not say (or not in numbers): no band text
+    else:  # a rig file whose provenance does not say (or not in numbers, or not a table): no band text
         band = ""
     b = rig.body_weight
     c = rig.neck_pivot

@@ -37,7 +37,7 @@ import hashlib
 
 import numpy as np
 
-from mimika.engine._checks import check_regulariser
+from mimika.engine._checks import check_regulariser, is_number, short_repr
 from mimika.engine.falloff import falloff_band
 from mimika.engine.records import ExampleShapes
 from mimika.engine.rig import N_INFLUENCES, Rig
@@ -138,6 +138,9 @@ def training_summary(rig: Rig) -> str | None:
     t = rig.provenance.get("training")
     if not t:
         return None
+    numbers = ("shapes", "ridge", "rms_before_mm", "rms_after_mm")
+    if not isinstance(t, dict) or not all(is_number(t.get(k)) for k in numbers):  # an edited or damaged rig file
+        return f"trained, but its record is not readable (expected numbers {', '.join(numbers)}, got {short_repr(t)})"
     kind = ", non-negative" if t.get("nonnegative") else ""
     return (f"trained on {t['shapes']} example shapes (ridge {t['ridge']}{kind}): "
             f"RMS {t['rms_before_mm']:.3f} -> {t['rms_after_mm']:.3f} mm")

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -10,6 +12,7 @@ import pytest
 
 from mimika.cli import main
 from mimika.cli.info import take_summary
+from mimika.engine import add_neck, build_rig
 from mimika.engine.records import Take
 from mimika.io import read_mesh, read_take, write_take
 
@@ -237,3 +240,28 @@ def test_info_lists_the_spikes_clean_would_remove(tmp_path, animface_dir, capsys
     assert (s["label"], s["start"], s["length"]) == ("Chin", 301, 1) and abs(s["distance"] - 15.0) < 0.5
     code, table, _ = run_info(capsys, path)
     assert "spikes           1 (Chin frames 301-301 (15.0 mm)); mimika clean --despike removes them" in table
+
+
+@pytest.mark.parametrize("provenance", [
+    {"parameters": [1]},  # not a table
+    {"parameters": {"neck": "auto"}},  # a band that is not two numbers
+    {"training": "yes"},  # not a table
+    {"training": {"shapes": 6}},  # a table without the numbers
+    {"training": {"shapes": 6, "ridge": 0.1, "rms_before_mm": "x", "rms_after_mm": 1.0}},
+])
+def test_info_on_a_rig_whose_provenance_was_edited(tmp_path, capsys, provenance):
+    """The provenance of a rig file is text for people: one edited or damaged by hand is printed
+    as it reads, never a traceback (the rig's arrays, which Eq. 8 uses, are checked on load)."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "engine"))
+    from _rigdata import ict_face, ict_markers
+
+    mesh, _, _ = ict_face()
+    markers, _, layout = ict_markers()
+    rig = add_neck(build_rig(mesh, markers, layout), "auto")
+    prov = {**rig.provenance.copy(), **provenance}
+    path = dataclasses.replace(rig, provenance=prov).save(tmp_path / "edited.rig.npz")
+    code, table, err = run_info(capsys, path)
+    assert code == 0 and err == "" and "neck blend" in table
+    assert ("training          trained, but its record is not readable" in table) == ("training" in provenance)
+    code, out, err = run_info(capsys, path, "--json")
+    assert code == 0 and err == "" and json.loads(out)["kind"] == "rig"
