@@ -15,7 +15,7 @@ from mimika.engine.cleanup import FilterReport, runs
 from mimika.engine.records import Take
 from mimika.errors import RecordError
 
-__all__ = ["lowpass", "lowpass_report", "resample", "resample_report", "resampled_frames", "check_resample_rate", "check_lowpass_cutoff", "MAX_UPSAMPLE", "MAX_FILTER_ORDER",
+__all__ = ["lowpass", "lowpass_report", "resample", "resample_report", "resampled_frames", "check_resample_rate", "check_lowpass_cutoff", "MAX_UPSAMPLE", "MAX_FILTER_ORDER", "MIN_LOWPASS_FRACTION",
            "DEFAULT_FILTER_ORDER"]
 
 #: Largest resampling factor that :func:`resample` accepts (:func:`check_resample_rate`): beyond it
@@ -25,6 +25,10 @@ MAX_UPSAMPLE = 16
 #: Mocap clean-up uses 2 to 4; past about 100 scipy's design loses precision and a take is
 #: wrecked (markers moved by metres at order 300), so the order is bounded well below that.
 MAX_FILTER_ORDER = 16
+#: Lowest low-pass cutoff, as a fraction of the take's rate (0.0006 Hz at 60 Hz, a period of 28
+#: minutes): below about 1e-7 of it scipy's Butterworth design is singular (``sosfiltfilt``
+#: raises LinAlgError) or no longer passes a still marker unchanged.
+MIN_LOWPASS_FRACTION = 1e-5
 #: Butterworth order of the one-way low-pass by default (``mimika clean --order``, a job's ``cleanup.order``).
 DEFAULT_FILTER_ORDER = 4
 
@@ -53,6 +57,9 @@ def check_lowpass_cutoff(take: Take, cutoff_hz) -> float:
         raise RecordError(f"cutoff must be a number of Hz, got {cutoff_hz!r}") from None
     if not (0 < fc < nyq):
         raise RecordError(f"cutoff must lie in (0, {nyq:g}) Hz (half the take's {take.rate:g} Hz rate), got {cutoff_hz!r}")
+    if fc < MIN_LOWPASS_FRACTION * take.rate * (1 - 1e-12):  # the bound itself, to rounding, passes
+        raise RecordError(f"cutoff must be at least {MIN_LOWPASS_FRACTION * take.rate:g} Hz ({MIN_LOWPASS_FRACTION:g} of the "
+                          f"take's {take.rate:g} Hz rate; below it the filter is numerically singular), got {cutoff_hz!r}")
     return fc
 
 

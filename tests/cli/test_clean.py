@@ -91,6 +91,11 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, gappy_csv, capsys):
     out, err = capsys.readouterr()
     assert "--order must be 1..16, got 300" in err and out == ""
     assert not (tmp_path / "o.csv").exists()
+    # a cutoff far below the rate made scipy's filter singular: a LinAlgError traceback (exit 1)
+    assert main(["clean", str(gappy_csv), "-o", str(tmp_path / "o.csv"), "--lowpass", "1e-9"]) == 2
+    out, err = capsys.readouterr()
+    assert "cutoff must be at least" in err and err.count("\n") == 1 and out == ""
+    assert not (tmp_path / "o.csv").exists()
 
 
 def test_a_c3d_output_is_checked_with_the_frames_resampling_gives(tmp_path, capsys):

@@ -10,6 +10,7 @@ from numpy.testing import assert_allclose, assert_array_equal
 from scipy.signal import butter, sosfiltfilt
 
 from mimika.engine import Take, lowpass, lowpass_report, resample, resample_report
+from mimika.engine.filters import MIN_LOWPASS_FRACTION
 from mimika.errors import RecordError
 
 RATE = 60.0
@@ -58,6 +59,18 @@ def test_lowpass_refuses_cutoff_at_or_above_nyquist():
         lowpass(sine_take(1.0), 30.0)
     with pytest.raises(RecordError, match=r"order must be an integer in 1\.\.16, got 0"):
         lowpass(sine_take(1.0), 5.0, order=0)
+
+
+@pytest.mark.parametrize("order", [1, 2, 4, 16])
+def test_lowpass_refuses_a_cutoff_too_low_for_the_filter(order):
+    """Far below the rate (1e-9 of it) scipy's Butterworth is singular: sosfiltfilt raised
+    LinAlgError (a traceback from mimika clean) or moved a still marker; refused in one line, and
+    the lowest cutoff allowed keeps a still marker where it is."""
+    take = sine_take(0.0)  # still markers
+    with pytest.raises(RecordError, match=r"cutoff must be at least 0\.0006 Hz \(1e-05 of the take's 60 Hz rate"):
+        lowpass(take, 1e-9, order=order)
+    out = lowpass(take, MIN_LOWPASS_FRACTION * RATE, order=order)
+    assert_allclose(out.positions, take.positions, atol=1e-6)
 
 
 @given(seed=st.integers(0, 2**32 - 1), kind=st.sampled_from(["cubic", "linear"]))
