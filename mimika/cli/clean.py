@@ -24,6 +24,7 @@ from mimika.engine.swaps import DEFAULT_SWAP_TOLERANCE
 from mimika.errors import OutputError
 from mimika.io import read_layout, read_take, write_take
 from mimika.io.c3d import c3d_frames_problem, check_c3d_frames, read_c3d_extras
+from mimika.io.csvtake import check_csv_frames
 from mimika.io.takes import check_take_output
 
 __all__ = ["register", "run"]
@@ -119,10 +120,12 @@ def run(args) -> int:
     if args.lowpass is not None:
         check_lowpass_cutoff(take, args.lowpass)
     first = take.first_frame if args.first_frame is None else args.first_frame
-    if Path(args.output).suffix.lower() == ".c3d":
-        n = take.n_frames
-        if resampling:
-            n = resampled_frames(n, take.rate, args.rate)  # resampling keeps the first frame
+    n = take.n_frames
+    if resampling:
+        n = resampled_frames(n, take.rate, args.rate)  # resampling keeps the first frame
+    if Path(args.output).suffix.lower() != ".c3d":
+        check_csv_frames(first, n)  # --first-frame 1e20: not a file that reads back, nor an int64
+    else:
         fits_from_1 = args.first_frame is None and first < 1 and c3d_frames_problem(1, n) is None
         check_c3d_frames(first, n, other_way=", or number it from 1 with --first-frame 1" if fits_from_1 else "")
     dropped = first != take.first_frame and extras is not None and bool(extras.n_channels or extras.n_events)

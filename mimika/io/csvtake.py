@@ -33,12 +33,12 @@ import numpy as np
 
 from mimika._atomic import atomic_open
 from mimika.engine.records import Take
-from mimika.errors import ExportError, RecordError
+from mimika.errors import ExportError, RecordError, TakeFormatError
 from mimika.io._csvtext import numbers, rate_from_times, read_text
 from mimika.io._takecheck import check_frame_numbers, check_labels, fail, subject_labels, unit_scale
 from mimika.io.motive import is_motive_csv, read_motive_csv
 
-__all__ = ["read_csv", "read_vicon_csv", "write_csv", "is_vicon_csv"]
+__all__ = ["read_csv", "read_vicon_csv", "write_csv", "is_vicon_csv", "check_csv_frames", "csv_frames_problem", "MAX_CSV_FRAME"]
 
 
 
@@ -189,6 +189,28 @@ def read_vicon_csv(path: str | os.PathLike, *, units: str | None = None) -> Take
     return _read_vicon(p, read_text(p), units)
 
 
+#: Largest frame number (either sign) a CSV take's ``Frame`` column reads back exactly: the readers
+#: parse numbers as float64, whose integers are exact up to 2**53.
+MAX_CSV_FRAME = 2**53
+
+
+def csv_frames_problem(first_frame: int, n_frames: int) -> str | None:
+    """Why frames ``first_frame .. first_frame + n_frames - 1`` would not read back from a CSV
+    take (numbers beyond +-``MAX_CSV_FRAME``), or None when they would."""
+    last = first_frame + n_frames - 1
+    if max(abs(first_frame), abs(last)) > MAX_CSV_FRAME:
+        return f"CSV frame numbers must lie within +-{MAX_CSV_FRAME} (2**53, to read back exactly), got {first_frame}..{last}"
+    return None
+
+
+def check_csv_frames(first_frame: int, n_frames: int) -> None:
+    """Raise :class:`TakeFormatError` unless the frames read back from a CSV take
+    (:func:`csv_frames_problem`): for commands that check before the work what they will write."""
+    problem = csv_frames_problem(first_frame, n_frames)
+    if problem:
+        raise TakeFormatError(problem)
+
+
 def write_csv(take: Take, path: str | os.PathLike, *, decimals: int = 4) -> Path:
     """Write a take in the simple wide CSV form, atomically.
 
@@ -200,6 +222,9 @@ def write_csv(take: Take, path: str | os.PathLike, *, decimals: int = 4) -> Path
     if take.n_frames < 2:
         raise ExportError(f"{p}: a CSV take needs at least 2 frames (its rate is read from Time_s), got "
                           f"{take.n_frames}; write a .c3d, which stores the rate")
+    problem = csv_frames_problem(take.first_frame, take.n_frames)
+    if problem:
+        raise ExportError(f"{p}: {problem}")
     bad = [lab for lab in take.labels if any(c in lab for c in ',\n\r"')]
     if bad:
         raise ExportError(f"{p}: CSV labels must not hold commas, quotes or newlines, got {bad}")

@@ -96,6 +96,12 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, gappy_csv, capsys):
     out, err = capsys.readouterr()
     assert "cutoff must be at least" in err and err.count("\n") == 1 and out == ""
     assert not (tmp_path / "o.csv").exists()
+    # --first-frame past 2**53 wrote a CSV that did not read back; past int64 it was an OverflowError
+    for first in ("9007199254740993", "99999999999999999999"):
+        assert main(["clean", str(gappy_csv), "-o", str(tmp_path / "o.csv"), "--first-frame", first]) == 2
+        out, err = capsys.readouterr()
+        assert "CSV frame numbers must lie within" in err and err.count("\n") == 1 and out == ""
+        assert not (tmp_path / "o.csv").exists()
 
 
 def test_a_c3d_output_is_checked_with_the_frames_resampling_gives(tmp_path, capsys):

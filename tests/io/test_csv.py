@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from mimika.engine.records import Take
+from mimika.errors import ExportError
 from mimika.io import read_take, write_take
 from mimika.io.csvtake import read_csv, read_vicon_csv
 
@@ -119,11 +120,21 @@ def test_a_short_take_at_an_odd_rate_reads_back_at_that_rate(tmp_path, rate):
 
 
 def test_a_one_frame_take_is_not_written_as_a_csv_it_could_not_read_back(tmp_path):
-    from mimika.errors import ExportError
-
     with pytest.raises(ExportError, match="at least 2 frames .* write a .c3d"):
         write_take(Take(("A",), np.zeros((1, 1, 3)), 60.0), tmp_path / "t.csv")
     assert not (tmp_path / "t.csv").exists()
+
+
+def test_frame_numbers_a_csv_could_not_read_back_are_not_written(tmp_path):
+    """The readers parse the Frame column as float64: frames past 2**53 were written rounded
+    (9007199254740993 as ...992), a file mimika itself refused as not consecutive."""
+    pos = np.zeros((3, 1, 3))
+    with pytest.raises(ExportError, match=r"CSV frame numbers must lie within \+-9007199254740992 .* got 9007199254740991\.\.9007199254740993"):
+        write_take(Take(("A",), pos, 60.0, first_frame=2**53 - 1), tmp_path / "t.csv")
+    assert not (tmp_path / "t.csv").exists()
+    for first in (2**53 - 2, -(2**53)):  # the last frame at 2**53, the first at -2**53: exact, and kept
+        write_take(Take(("A",), pos, 60.0, first_frame=first), tmp_path / "t.csv")
+        assert read_take(tmp_path / "t.csv").first_frame == first
 
 
 def test_vicon_rows_must_be_whole_frames_and_not_continue_past_the_blank_line(animface_dir, tmp_path, rng):
