@@ -19,7 +19,7 @@ from mimika.cli.common import non_negative_seconds, positive_number
 from mimika.engine import fill_gaps_report, fix_swaps_report, remove_spikes_report, lowpass_report, resample_report, stabilize_report
 from mimika.engine.filters import DEFAULT_FILTER_ORDER, MAX_FILTER_ORDER, check_lowpass_cutoff, check_resample_rate, resampled_frames
 from mimika.engine.gaps import DEFAULT_FILL_METHOD, DEFAULT_MAX_GAP, FILL_METHODS
-from mimika.engine.spikes import DEFAULT_SPIKE_FRAMES, DEFAULT_SPIKE_THRESHOLD
+from mimika.engine.spikes import DEFAULT_SPIKE_FRAMES, DEFAULT_SPIKE_THRESHOLD, MAX_SPIKE_FRAMES
 from mimika.engine.swaps import DEFAULT_SWAP_TOLERANCE
 from mimika.errors import OutputError
 from mimika.io import read_layout, read_take, write_take
@@ -52,7 +52,7 @@ def register(subparsers) -> None:
     p.add_argument("--spike-threshold", type=positive_number, default=None, metavar="MM",
                    help=f"with --despike: how far off the path a spike's samples are (default {DEFAULT_SPIKE_THRESHOLD:g} mm)")
     p.add_argument("--spike-frames", type=int, default=None, metavar="N",
-                   help=f"with --despike: longest spike, frames (default {DEFAULT_SPIKE_FRAMES})")
+                   help=f"with --despike: longest spike, frames, 1..{MAX_SPIKE_FRAMES} (default {DEFAULT_SPIKE_FRAMES})")
     p.add_argument("--max-gap", type=non_negative_seconds, default=None, metavar="S",
                    help=f"longest gap filled, seconds (default {DEFAULT_MAX_GAP:g}; 0 fills nothing)")
     p.add_argument("--max-gap-frames", type=int, metavar="N", help="longest gap filled, frames (instead of --max-gap)")
@@ -88,8 +88,8 @@ def run(args) -> int:
     for opt in ("spike_threshold", "spike_frames"):
         if getattr(args, opt) is not None and not args.despike:
             parser.error(f"--{opt.replace('_', '-')} sets the test of --despike; add --despike")
-    if args.spike_frames is not None and args.spike_frames < 1:
-        parser.error(f"--spike-frames must be >= 1, got {args.spike_frames}")
+    if args.spike_frames is not None and not 1 <= args.spike_frames <= MAX_SPIKE_FRAMES:
+        parser.error(f"--spike-frames must be 1..{MAX_SPIKE_FRAMES}, got {args.spike_frames}")
     if args.order is not None and args.lowpass is None:
         parser.error("--order is the filter order of --lowpass; add --lowpass HZ")
     if args.order is not None and not 1 <= args.order <= MAX_FILTER_ORDER:

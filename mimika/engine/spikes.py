@@ -45,12 +45,16 @@ from mimika.engine.records import Take
 from mimika.errors import RecordError
 
 __all__ = ["Spike", "SpikeReport", "find_spikes", "remove_spikes", "remove_spikes_report",
-           "DEFAULT_SPIKE_THRESHOLD", "DEFAULT_SPIKE_FRAMES"]
+           "DEFAULT_SPIKE_THRESHOLD", "DEFAULT_SPIKE_FRAMES", "MAX_SPIKE_FRAMES"]
 
 #: mm: a spike's samples are each at least this far from the marker's path.
 DEFAULT_SPIKE_THRESHOLD = 5.0
 #: Longest spike, frames.
 DEFAULT_SPIKE_FRAMES = 3
+#: Longest spike ``max_frames`` may ask for: half a second at 60 Hz. The test's work grows with
+#: the square of it (7 s for a 1,590-frame take at 30, a minute at 100, hours at 1,000), and a
+#: run that long off a marker's path is motion or a swap, not a spike.
+MAX_SPIKE_FRAMES = 30
 MAX_ROUNDS = 16
 _BLOCK_CELLS = 1 << 20  # (frame, marker) cells of one block of the test
 
@@ -91,12 +95,13 @@ class SpikeReport:
 
 
 def _check_spike_options(threshold, max_frames) -> tuple[float, int]:
-    """``threshold`` > 0 mm and finite, ``max_frames`` a whole number >= 1; a clear error else."""
+    """``threshold`` > 0 mm and finite, ``max_frames`` a whole number in 1..``MAX_SPIKE_FRAMES``;
+    a clear error else."""
     v = float(threshold) if is_number(threshold) else np.nan
     if not np.isfinite(v) or v <= 0:
         raise RecordError(f"spike threshold must be a finite number > 0 mm, got {threshold!r}")
-    if not is_whole(max_frames, 1):
-        raise RecordError(f"spike max_frames must be a whole number >= 1, got {max_frames!r}")
+    if not is_whole(max_frames, 1) or max_frames > MAX_SPIKE_FRAMES:
+        raise RecordError(f"spike max_frames must be a whole number in 1..{MAX_SPIKE_FRAMES}, got {max_frames!r}")
     return v, int(max_frames)
 
 

@@ -30,7 +30,7 @@ from mimika.errors import JobError, MimikaError, OutputError, RenderError
 from mimika.frames import FrameRange
 from mimika.engine.filters import DEFAULT_FILTER_ORDER, MAX_FILTER_ORDER, check_lowpass_cutoff, check_resample_rate, resampled_frames
 from mimika.engine.gaps import DEFAULT_FILL_METHOD, DEFAULT_MAX_GAP, FILL_METHODS
-from mimika.engine.spikes import DEFAULT_SPIKE_FRAMES, DEFAULT_SPIKE_THRESHOLD
+from mimika.engine.spikes import DEFAULT_SPIKE_FRAMES, DEFAULT_SPIKE_THRESHOLD, MAX_SPIKE_FRAMES
 from mimika.engine.swaps import DEFAULT_SWAP_TOLERANCE
 from mimika.io import read_layout, read_mesh, read_shapes, read_take
 from mimika.io.c3d import check_c3d_frames
@@ -720,7 +720,7 @@ def parse_job(data: dict, source: Path, *, output: str | os.PathLike | None = No
         raise JobError("cleanup.swap_tolerance: sets the test of cleanup.swaps; add swaps = true")
     despike = c.get("despike", (bool,), False)
     spike = c.number("spike_threshold", DEFAULT_SPIKE_THRESHOLD, positive=True)
-    spike_frames = c.integer("spike_frames", DEFAULT_SPIKE_FRAMES, minimum=1)
+    spike_frames = c.integer("spike_frames", DEFAULT_SPIKE_FRAMES, minimum=1, maximum=MAX_SPIKE_FRAMES)
     for k in ("spike_threshold", "spike_frames"):
         if k in c.data and not despike:
             raise JobError(f"cleanup.{k}: sets the test of cleanup.despike; add despike = true")

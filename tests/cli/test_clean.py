@@ -294,7 +294,8 @@ def test_despike_removes_spikes_and_the_gap_fill_restores_them(tmp_path, animfac
     (["--fix-swaps", "--swap-tolerance", "0"], "--swap-tolerance"),
     (["--spike-threshold", "2"], "--spike-threshold sets the test of --despike; add --despike"),
     (["--spike-frames", "2"], "--spike-frames sets the test of --despike; add --despike"),
-    (["--despike", "--spike-frames", "0"], "--spike-frames must be >= 1, got 0"),
+    (["--despike", "--spike-frames", "0"], "--spike-frames must be 1..30, got 0"),
+    (["--despike", "--spike-frames", "100000"], "--spike-frames must be 1..30, got 100000"),  # ran for hours
     (["--max-gap", "0.5", "--max-gap-frames", "10"], "--max-gap and --max-gap-frames are one limit in seconds or frames; give one"),
 ])
 def test_swap_and_spike_options_need_their_step_and_sound_values(tmp_path, gappy_csv, capsys, argv, needle):

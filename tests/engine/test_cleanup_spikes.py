@@ -140,8 +140,11 @@ def test_the_report_names_each_spike(cheeks):
         ({"threshold": 0}, "spike threshold must be a finite number > 0 mm, got 0"),
         ({"threshold": float("inf")}, "spike threshold must be a finite number > 0 mm, got inf"),
         ({"threshold": "5"}, "spike threshold must be a finite number > 0 mm, got '5'"),
-        ({"max_frames": 0}, "spike max_frames must be a whole number >= 1, got 0"),
-        ({"max_frames": 2.5}, "spike max_frames must be a whole number >= 1, got 2.5"),
+        ({"max_frames": 0}, "spike max_frames must be a whole number in 1..30, got 0"),
+        ({"max_frames": 2.5}, "spike max_frames must be a whole number in 1..30, got 2.5"),
+        # the test's work grows with the square of it: 100000 ran for hours on a real take
+        ({"max_frames": 31}, "spike max_frames must be a whole number in 1..30, got 31"),
+        ({"max_frames": 100000}, "spike max_frames must be a whole number in 1..30, got 100000"),
     ],
 )
 def test_bad_options_are_refused(cheeks, kw, needle):

@@ -139,7 +139,8 @@ def test_glob_takes_relative_to_job_file(tmp_path, samples):
          "output.usd.format: expected the suffix of output.usd.path ('{unit}/x.usdc') or no format, got 'usda'"),
         # mimika clean's --spike-frames, --fill, --order, --max-gap-frames as [cleanup] keys
         ("[cleanup]\nspike_frames = 4", "", "cleanup.spike_frames: sets the test of cleanup.despike; add despike = true"),
-        ("[cleanup]\ndespike = true\nspike_frames = 0", "", "cleanup.spike_frames: expected an integer >= 1, got 0"),
+        ("[cleanup]\ndespike = true\nspike_frames = 0", "", "cleanup.spike_frames: expected an integer 1..30, got 0"),
+        ("[cleanup]\ndespike = true\nspike_frames = 100000", "", "cleanup.spike_frames: expected an integer 1..30, got 100000"),
         ("[cleanup]\ndespike = true\nspike_frames = 2.5", "", "cleanup.spike_frames: expected an integer, got a number 2.5"),
         ('[cleanup]\nfill = "cubic"', "", "cleanup.fill: expected one of auto, neighbours, spline, got 'cubic'"),
         ("[cleanup]\nfill = 1", "", "cleanup.fill: expected one of auto, neighbours, spline, got an integer 1"),
