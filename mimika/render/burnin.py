@@ -17,6 +17,7 @@ import dataclasses
 import functools
 import io
 import os
+import re
 import string
 from dataclasses import dataclass
 from pathlib import Path
@@ -34,6 +35,10 @@ DEFAULT_TEMPLATE = "{take}  frame {frame}  {time:.3f} s"
 FIELDS = ("take", "frame", "time", "rate")
 #: Box opacity over the picture.
 BOX_ALPHA = 0.6
+#: Longest line a template may give (for frame 1 of a take named ``take``): more than a frame
+#: of the largest size (16384 px) shows at the smallest text height, and a format spec such as
+#: ``{frame:20000000d}`` asked Pillow for a line it refuses (a traceback) or draws for minutes.
+MAX_TEXT_LENGTH = 4096
 
 
 @functools.lru_cache(maxsize=8)
@@ -77,15 +82,24 @@ class BurnIn:
         except ValueError as exc:
             raise RenderError(f"a burn-in template must have balanced braces ({{{{ for a brace}}), got "
                               f"{self.template!r}: {exc}") from None
-        for _, field, _, _ in parsed:
+        for _, field, spec, _ in parsed:
             if field is not None and field not in FIELDS:
                 raise RenderError(f"a burn-in template's fields must be {', '.join('{' + f + '}' for f in FIELDS)}, "
                                   f"got {{{field}}} in {self.template!r}")
+            if spec and "{" in spec:  # a field inside a format spec ({frame:{frame}d}) is not checked above
+                raise RenderError(f"a burn-in template's format specs must be plain, like {{frame:05d}}, got "
+                                  f"{{{field}:{spec}}} in {self.template!r}")
+            if spec and any(int(n) > MAX_TEXT_LENGTH for n in re.findall(r"\d+", spec)):  # before formatting it
+                raise RenderError(f"a burn-in template must give a line of at most {MAX_TEXT_LENGTH} characters, got "
+                                  f"the width or precision {{{field}:{spec}}} in {self.template!r}")
         try:
-            self.text("take", 1, 0.0, 60.0)
+            sample = self.text("take", 1, 0.0, 60.0)
         except (ValueError, TypeError) as exc:
             raise RenderError(f"a burn-in template must format (take is text, frame a whole number, time and rate "
                               f"numbers), got {self.template!r}: {exc}") from None
+        if len(sample) > MAX_TEXT_LENGTH:
+            raise RenderError(f"a burn-in template must give a line of at most {MAX_TEXT_LENGTH} characters, got "
+                              f"{len(sample)} from {self.template!r} (a format width too large?)")
         if "\n" in self.template or "\r" in self.template:
             raise RenderError(f"a burn-in template must be one line, got {self.template!r}")
 

@@ -355,6 +355,7 @@ def test_burn_in_draws_take_frame_and_time_on_the_png_frames_only(tmp_path, rig_
                           (["--burn-in-font", "f.ttf"], "--burn-in-font is the font of --burn-in; add --burn-in"),
                           (["--burn-in", "--burn-in-font", str(tmp_path / "none.ttf")], "which does not exist"),
                           (["--burn-in", "--burn-in-text", "{shot}"], "got {shot}"),
+                          (["--burn-in", "--burn-in-text", "{frame:20000000d}"], "a line of at most 4096 characters"),
                           (["--burn-in", "-o", str(tmp_path / "x" / "f.####.exr")], "--burn-in draws on PNG frames")):
         out = [] if "-o" in extra else ["-o", str(tmp_path / "x" / "f.####.png")]
         assert main(base + out + extra) == 2

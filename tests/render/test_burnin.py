@@ -31,6 +31,16 @@ def test_the_default_text_and_format_specs():
     ("{frame:.2q}", "must format"),
     ("{take}\n{frame}", "one line"),
     (42, "must be text, got int"),
+    # a field inside a format spec escaped the field check: KeyError, IndexError tracebacks, or a
+    # width of the frame number (a line of 65,535 characters at frame 65535)
+    ("{frame:{shot}}", "format specs must be plain, like {frame:05d}, got {frame:{shot}}"),
+    ("{frame:{}}", "format specs must be plain"),
+    ("{frame:{frame}d}", "format specs must be plain"),
+    # a line Pillow refuses (ValueError: too many characters) or one that takes a gigabyte to format
+    ("{frame:20000000d}", "a line of at most 4096 characters, got the width or precision {frame:20000000d}"),
+    ("{frame:999999999d}", "a line of at most 4096 characters"),
+    ("{time:.5000f}", "a line of at most 4096 characters"),
+    ("{take} {take:>4096}", "a line of at most 4096 characters, got 4101"),
 ])
 def test_a_bad_template_is_refused_in_one_line(template, needle):
     with pytest.raises(RenderError) as exc:
