@@ -427,6 +427,17 @@ class Renderer:
         """
         if floating in self._fb:
             return self._fb[floating]
+        try:
+            fb = self._make_fbos(floating)
+        except moderngl.Error as exc:  # a size the driver cannot allocate (16384x16384 with 4x MSAA on llvmpipe)
+            raise RenderError(f"could not make the {self.width}x{self.height} framebuffers with {self.samples or 'no'} "
+                              f"MSAA samples on {self.ctx.info['GL_RENDERER']} ({exc}): use a smaller size or fewer "
+                              f"samples") from None
+        self._fb[floating] = fb
+        return fb
+
+    def _make_fbos(self, floating: bool) -> dict:
+        """:meth:`_fbos`' framebuffers, made."""
         c, size, s = self.ctx, (self.width, self.height), self.samples
         depth = c.depth_renderbuffer(size, samples=s)
         if floating:
@@ -451,7 +462,6 @@ class Renderer:
             "color": color,
             "defines": defines,
         }
-        self._fb[floating] = fb
         return fb
 
     # ------------------------------------------------------------------ per frame

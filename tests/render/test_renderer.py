@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import moderngl
 import numpy as np
 import pytest
 import trimesh
@@ -161,6 +162,26 @@ def test_depth_of_a_plane_is_exact(ctx):
     d = Renderer(quad, width=33, height=33, camera=cam, ctx=ctx).render_float()
     np.testing.assert_allclose(d["Z"], 400.0, rtol=1e-5)
     np.testing.assert_allclose(d["N"][16, 16], [0, 0, 1], atol=1e-6)
+
+
+@pytest.mark.parametrize("floating", [False, True])
+def test_framebuffers_the_driver_cannot_make_are_a_render_error(ctx, monkeypatch, floating):
+    """llvmpipe cannot make 16384x16384 with 4x MSAA (a size the size check allows): moderngl's
+    error came through as a traceback from mimika render; now a RenderError that says what to do."""
+    quad = trimesh.Trimesh([[-100, -100, 0], [100, -100, 0], [100, 100, 0], [-100, 100, 0]], [[0, 1, 2], [0, 2, 3]])
+    r = Renderer(quad, width=16, height=12, ctx=ctx)
+
+    def incomplete(*args, **kwargs):
+        raise moderngl.Error("the framebuffer is not complete (INCOMPLETE_ATTACHMENT)")
+
+    monkeypatch.setattr(ctx, "framebuffer", incomplete)
+    try:
+        with pytest.raises(RenderError, match=r"could not make the 16x12 framebuffers with 4 MSAA samples on .*"
+                                              r"\(the framebuffer is not complete .*\): use a smaller size or fewer samples"):
+            r.render_float() if floating else r.render()
+    finally:
+        monkeypatch.undo()
+        r.release()
 
 
 def test_overlays_and_weight_map_draw(jaw, ctx):
