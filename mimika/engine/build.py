@@ -292,7 +292,7 @@ def build_rig(
     v, f = _mesh_arrays(mesh)
     labels, given = _marker_positions(markers, layout)
     # 1. snap onto the surface (closest point), nearest vertex for the graph method
-    rest, _, _, snap_dist = closest_points(v, f, given)
+    rest, _, _, snap_dist = closest_points(v, f, given, name="marker positions")
     med = float(np.median(snap_dist))
     if med > MAX_MEDIAN_SNAP_MM:
         k = int(np.argmax(snap_dist))

@@ -176,7 +176,7 @@ def _mesh_arrays(mesh) -> tuple[np.ndarray, np.ndarray]:
 def snap_fiducials(vertices, faces, names, points, *, confidence=None) -> Fiducials:
     """Snap named points to the closest surface points; a :class:`Fiducials` with face + barycentric."""
     pts = np.asarray(points, dtype=np.float64)
-    cp, face, bary, _ = closest_points(vertices, faces, pts)
+    cp, face, bary, _ = closest_points(vertices, faces, pts, name="fiducial points")
     return Fiducials(tuple(names), cp, face, bary, confidence)
 
 

@@ -17,6 +17,10 @@ from mimika.errors import RecordError
 __all__ = ["closest_points", "intersect_lines", "barycentric_of", "face_normals", "vertex_normals", "vertex_neighbours"]
 
 _TINY = 1e-300
+#: Largest coordinate (mm) of a vertex or a query point: beyond about 1e154 squared distances
+#: overflow to inf, and the centroid trees then report no neighbour (an IndexError in
+#: closest_points for a fiducial or a marker written 1e300).
+MAX_COORDINATE = 1e150
 
 
 def _mesh(vertices, faces) -> tuple[np.ndarray, np.ndarray]:
@@ -32,6 +36,7 @@ def _mesh(vertices, faces) -> tuple[np.ndarray, np.ndarray]:
         raise RecordError(f"mesh faces must index the {len(v)} vertices, got range [{f.min()}, {f.max()}]")
     if not np.isfinite(v).all():
         raise RecordError(f"mesh vertices must be finite, got {int((~np.isfinite(v)).any(axis=1).sum())} bad rows")
+    _check_extent(v, "mesh vertices")
     return v, f.astype(np.int64, copy=False)
 
 
@@ -41,7 +46,15 @@ def _points(points, name: str = "points") -> np.ndarray:
         raise RecordError(f"{name} must be (q, 3), got {p.shape}")
     if not np.isfinite(p).all():
         raise RecordError(f"{name} must be finite, got {int((~np.isfinite(p)).any(axis=1).sum())} non-finite rows")
+    _check_extent(p, name)
     return p
+
+
+def _check_extent(a: np.ndarray, name: str) -> None:
+    far = (np.abs(a) > MAX_COORDINATE).any(axis=1)
+    if far.any():
+        raise RecordError(f"{name} must lie within {MAX_COORDINATE:g} mm of the origin (beyond, their squared "
+                          f"distances overflow), got {int(far.sum())} rows farther, up to {float(np.abs(a).max()):.3g} mm")
 
 
 def _plane_barycentric(points, triangles) -> tuple[np.ndarray, np.ndarray]:
@@ -102,7 +115,7 @@ def _radius_groups(rad: np.ndarray, max_groups: int = 6) -> list[np.ndarray]:
     return np.split(order, cuts)
 
 
-def closest_points(vertices, faces, points, *, k: int = 8) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def closest_points(vertices, faces, points, *, k: int = 8, name: str = "points") -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Closest surface point of a triangle mesh for many query points (exact).
 
     Parameters
@@ -112,6 +125,9 @@ def closest_points(vertices, faces, points, *, k: int = 8) -> tuple[np.ndarray, 
     points : (q, 3) float, mm, finite
     k : int
         Faces tried first per point and per radius group (the nearest by centroid, from a cKDTree).
+    name : str
+        What the points are, for the error on points that are not finite or lie beyond
+        ``MAX_COORDINATE``.
 
     Returns
     -------
@@ -134,7 +150,7 @@ def closest_points(vertices, faces, points, *, k: int = 8) -> tuple[np.ndarray, 
     """
     k = check_whole(k, name="k (faces per point)", minimum=1)
     v, f = _mesh(vertices, faces)
-    p = _points(points)
+    p = _points(points, name)
     q = len(p)
     tri = v[f]  # (f, 3, 3)
     cen = tri.mean(axis=1)  # (f, 3)

@@ -75,6 +75,19 @@ def test_bad_given_files(tmp_path, head_path, content, match, capsys):
     assert "error" in capsys.readouterr().err and not out.exists()
 
 
+@pytest.mark.parametrize("x", [1e160, 1e300])
+def test_a_given_point_too_far_for_float64_is_refused_in_one_line(tmp_path, head_path, capsys, x):
+    """Its squared distances overflow: the closest-point search found no face and ended in an
+    IndexError traceback (the 20 mm check after snapping never ran)."""
+    bad = tmp_path / "far.json"
+    bad.write_text(json.dumps({"units": "mm", "points": {"pronasale": [x, 0, 0]}}))
+    out = tmp_path / "o.json"
+    assert main(["fiducials", str(head_path), "-o", str(out), "--given", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert "fiducial points must lie within 1e+150 mm of the origin" in err and err.count("\n") == 1
+    assert not out.exists()
+
+
 def test_a_scan_in_the_wrong_unit_is_refused_with_its_size(tmp_path, head_path, capsys):
     """The scanned head read as mm (it is stored in units of about 43 mm) is 8.6 mm across:
     refused with the size and the options to fix it, nothing written."""

@@ -260,6 +260,12 @@ def test_geometry_parameters_refuse_nan_and_wrong_shapes():
     v, f = np.asarray(sphere.vertices), np.asarray(sphere.faces)
     with pytest.raises(RecordError, match=r"k \(faces per point\) must be a whole number"):
         closest_points(v, f, v[:2], k=float("nan"))
+    # squared distances overflow: the centroid trees found no face (an IndexError before)
+    with pytest.raises(RecordError, match=r"markers must lie within 1e\+150 mm of the origin .* up to 1e\+300 mm"):
+        closest_points(v, f, [[1e300, 0, 0]], name="markers")
+    with pytest.raises(RecordError, match=r"mesh vertices must lie within 1e\+150 mm"):
+        closest_points(v * 1e200, f, v[:2])
+    assert closest_points(v, f, [[1e150, 0, 0]])[1][0] >= 0  # at the bound: a face
     with pytest.raises(TriangulationError, match="facing must be a finite non-zero 3-vector"):
         triangulate_markers(v[[0, 1, 2, 3]], LABELS, facing=[0, 1])
     for kw in ({"border_rings": float("nan")}, {"max_passes": float("nan")}, {"max_passes": -1}):
