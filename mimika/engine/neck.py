@@ -239,7 +239,8 @@ def neck_summary(rig: Rig) -> str | None:
         band = ""
     b = rig.body_weight
     c = rig.neck_pivot
-    kept = rig.provenance.get("counts", {}).get("neck_head_parts")
+    counts = rig.provenance.get("counts")
+    kept = counts.get("neck_head_parts") if isinstance(counts, dict) else None
     parts = ""
     if is_number(kept) and kept > 0:  # a rig made before parts were told apart says nothing
         parts = f"; {kept:g} mesh part{'' if kept == 1 else 's'} below the top stay{'s' if kept == 1 else ''} with the head"

@@ -248,6 +248,8 @@ def test_info_lists_the_spikes_clean_would_remove(tmp_path, animface_dir, capsys
     {"training": "yes"},  # not a table
     {"training": {"shapes": 6}},  # a table without the numbers
     {"training": {"shapes": 6, "ridge": 0.1, "rms_before_mm": "x", "rms_after_mm": 1.0}},
+    {"counts": [1]},  # not a table (the neck line reads its neck_head_parts)
+    {"counts": {"neck_head_parts": "two"}},
 ])
 def test_info_on_a_rig_whose_provenance_was_edited(tmp_path, capsys, provenance):
     """The provenance of a rig file is text for people: one edited or damaged by hand is printed
