@@ -309,6 +309,8 @@ def _show(v) -> str:
 
 def _input_file(base: Path, text: str, key: str) -> Path:
     p = (base / text).resolve() if not os.path.isabs(text) else Path(text).resolve()
+    if p.is_dir():
+        raise JobError(f"{key}: expected an existing file, got {text!r}, the folder {p}")
     if not p.is_file():
         raise JobError(f"{key}: expected an existing file, got {text!r} (no file {p})")
     return p

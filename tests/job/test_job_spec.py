@@ -193,6 +193,10 @@ def test_missing_files(capsys, tmp_path, samples):
     assert "job.takes[0]: expected the glob '*.nothing' to match take files, got no match" in _run_error(capsys, tmp_path, p)
     job = _job(tmp_path, samples, target='[[target]]\nmesh = "head.glb"\n')
     assert "target[0].mesh: expected an existing file, got 'head.glb'" in _run_error(capsys, tmp_path, job)
+    (tmp_path / "scans").mkdir()
+    job = _job(tmp_path, samples, target='[[target]]\nmesh = "scans"\n')  # a folder: said as one, not "no file"
+    assert f"target[0].mesh: expected an existing file, got 'scans', the folder {tmp_path / 'scans'}" in \
+        _run_error(capsys, tmp_path, job)
     line = _run_error(capsys, tmp_path, tmp_path / "absent.toml")
     assert "expected a job file" in line and "absent.toml" in line
 
