@@ -40,11 +40,16 @@ def resampled_frames(n_frames: int, rate_in: float, rate_out: float) -> int:
 
 
 def check_resample_rate(take: Take, rate: float) -> None:
-    """Raise RecordError for a rate above ``MAX_UPSAMPLE`` x the take's (:func:`resample` calls
-    it; the CLI and jobs also call it before any work)."""
+    """Raise RecordError for a rate above ``MAX_UPSAMPLE`` x the take's, or one so low that a take
+    of two or more frames would keep only one (:func:`resample` calls it; the CLI and jobs also
+    call it before any work)."""
     if float(rate) > MAX_UPSAMPLE * take.rate:
         raise RecordError(f"rate must be at most {MAX_UPSAMPLE}x the take's {take.rate:g} Hz "
                           f"({MAX_UPSAMPLE * take.rate:g} Hz), got {rate!r}")
+    if take.n_frames >= 2 and float(rate) > 0 and resampled_frames(take.n_frames, take.rate, float(rate)) < 2:
+        low = take.rate / (take.n_frames - 1)  # two frames: the first and the last
+        raise RecordError(f"rate must keep at least two of the take's {take.n_frames} frames ({(take.n_frames - 1) / take.rate:g} s): "
+                          f"at least {low:.6g} Hz, got {rate!r}")
 
 
 def check_lowpass_cutoff(take: Take, cutoff_hz) -> float:

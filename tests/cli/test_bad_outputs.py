@@ -125,6 +125,8 @@ def test_argparse_errors_and_huge_rates_are_one_line(capsys, tmp_path, retarget_
     assert err.count("\n") == 1 and "expected a size like 1280x720, got '0x0'" in err and "usage:" not in err
     line = _one_line_exit_2(capsys, ["clean", str(retarget_out / "Nose.c3d"), "-o", str(tmp_path / "c.csv"), "--rate", "1e9"])
     assert "rate must be at most 16x the take's 60 Hz (960 Hz)" in line and not (tmp_path / "c.csv").exists()
+    line = _one_line_exit_2(capsys, ["clean", str(retarget_out / "Nose.c3d"), "-o", str(tmp_path / "c.csv"), "--rate", "1e-9"])
+    assert "rate must keep at least two of the take's" in line and not (tmp_path / "c.csv").exists()
     # an unknown option is the subcommand's error, pointing at its --help (it was the top level's)
     with pytest.raises(SystemExit) as exc:
         main(["clean", str(retarget_out / "Nose.c3d"), "-o", str(tmp_path / "c.csv"), "--bogus", "3"])

@@ -66,6 +66,16 @@ def test_resample_refuses_an_absurd_rate_before_allocating(take, rate):
         resample(take, rate)
 
 
+def test_resample_refuses_a_rate_that_keeps_one_frame(take):
+    """A rate below (frames - 1) / duration would leave one frame of a take of many (mimika clean
+    --rate 1e-9 wrote a one-frame take); the lowest rate that keeps two passes."""
+    low = take.rate / (take.n_frames - 1)
+    for rate in (1e-9, low * 0.99):
+        with pytest.raises(RecordError, match=r"rate must keep at least two of the take's \d+ frames"):
+            resample(take, rate)
+    assert resample(take, low).n_frames == 2
+
+
 def test_integer_fields_refuse_fractions_instead_of_truncating():
     from mimika.engine import Fiducials, validate_triangulation
 
