@@ -427,38 +427,46 @@ class Renderer:
         """
         if floating in self._fb:
             return self._fb[floating]
+        made: list = []
         try:
-            fb = self._make_fbos(floating)
+            fb = self._make_fbos(floating, made)
         except moderngl.Error as exc:  # a size the driver cannot allocate (16384x16384 with 4x MSAA on llvmpipe)
+            for obj in made:  # what was made before the driver refused: freed now, not with the context
+                obj.release()
             raise RenderError(f"could not make the {self.width}x{self.height} framebuffers with {self.samples or 'no'} "
                               f"MSAA samples on {self.ctx.info['GL_RENDERER']} ({exc}): use a smaller size or fewer "
                               f"samples") from None
         self._fb[floating] = fb
         return fb
 
-    def _make_fbos(self, floating: bool) -> dict:
-        """:meth:`_fbos`' framebuffers, made."""
+    def _make_fbos(self, floating: bool, made: list) -> dict:
+        """:meth:`_fbos`' framebuffers, made; each GL object is appended to ``made`` as it is."""
         c, size, s = self.ctx, (self.width, self.height), self.samples
-        depth = c.depth_renderbuffer(size, samples=s)
+
+        def keep(obj):
+            made.append(obj)
+            return obj
+
+        depth = keep(c.depth_renderbuffer(size, samples=s))
         if floating:
-            color = c.texture(size, 4, dtype="f4")  # the resolved colour (or the drawn one without MSAA)
-            zn = [c.renderbuffer(size, 4, samples=s, dtype="f4") for _ in range(2)]  # depth & coverage, normal
+            color = keep(c.texture(size, 4, dtype="f4"))  # the resolved colour (or the drawn one without MSAA)
+            zn = [keep(c.renderbuffer(size, 4, samples=s, dtype="f4")) for _ in range(2)]  # depth & coverage, normal
             if s:
-                draw = [c.renderbuffer(size, 4, samples=s, dtype="f4"), *zn]
-                res = [color, *(c.renderbuffer(size, 4, dtype="f4") for _ in range(2))]
+                draw = [keep(c.renderbuffer(size, 4, samples=s, dtype="f4")), *zn]
+                res = [color, *(keep(c.renderbuffer(size, 4, dtype="f4")) for _ in range(2))]
             else:
                 draw = res = [color, *zn]
             defines: tuple[str, ...] = ()  # GL resolves: premultiplied linear, one sample a pixel
         else:
-            color = c.texture(size, 4, samples=s, internal_format=_GL_SRGB8_ALPHA8)
+            color = keep(c.texture(size, 4, samples=s, internal_format=_GL_SRGB8_ALPHA8))
             draw = res = [color]
             defines = ("MULTISAMPLE", "STRAIGHT") if s else ("STRAIGHT",)
-        singles = [c.framebuffer(color_attachments=[a]) for a in draw]
+        singles = [keep(c.framebuffer(color_attachments=[a])) for a in draw]
         fb = {
-            "mrt": c.framebuffer(color_attachments=draw, depth_attachment=depth),
-            "overlay": c.framebuffer(color_attachments=[draw[0]], depth_attachment=depth),
+            "mrt": keep(c.framebuffer(color_attachments=draw, depth_attachment=depth)),
+            "overlay": keep(c.framebuffer(color_attachments=[draw[0]], depth_attachment=depth)),
             "draw": singles,
-            "resolved": [c.framebuffer(color_attachments=[a]) for a in res] if res is not draw else singles,
+            "resolved": [keep(c.framebuffer(color_attachments=[a])) for a in res] if res is not draw else singles,
             "color": color,
             "defines": defines,
         }

@@ -171,14 +171,22 @@ def test_framebuffers_the_driver_cannot_make_are_a_render_error(ctx, monkeypatch
     quad = trimesh.Trimesh([[-100, -100, 0], [100, -100, 0], [100, 100, 0], [-100, 100, 0]], [[0, 1, 2], [0, 2, 3]])
     r = Renderer(quad, width=16, height=12, ctx=ctx)
 
+    made = []  # the textures and renderbuffers made before the driver refuses: freed with the error
+
+    def recorded(make):
+        return lambda *args, **kwargs: made.append(make(*args, **kwargs)) or made[-1]
+
     def incomplete(*args, **kwargs):
         raise moderngl.Error("the framebuffer is not complete (INCOMPLETE_ATTACHMENT)")
 
+    for name in ("texture", "renderbuffer", "depth_renderbuffer"):
+        monkeypatch.setattr(ctx, name, recorded(getattr(ctx, name)))
     monkeypatch.setattr(ctx, "framebuffer", incomplete)
     try:
         with pytest.raises(RenderError, match=r"could not make the 16x12 framebuffers with 4 MSAA samples on .*"
                                               r"\(the framebuffer is not complete .*\): use a smaller size or fewer samples"):
             r.render_float() if floating else r.render()
+        assert len(made) >= 2 and all(type(o.mglo).__name__ == "InvalidObject" for o in made)  # released
     finally:
         monkeypatch.undo()
         r.release()
