@@ -46,3 +46,20 @@ def blender(tmp_path):
             return z["frames"], z["points"], z["rest"], json.loads(str(z["info"][()]))
 
     return run
+
+
+@pytest.fixture
+def run_import_script():
+    """``run_import_script(script, out_npz, frame, how) -> (points (n, 3), rest (n, 3), info)``:
+    Blender runs a mimika import script (``how``: ``"file"`` as ``blender --python``, ``"text"``
+    as the Text Editor) and dumps the skinned mesh at ``frame`` (blender_script_run.py)."""
+
+    def run(script, out, frame, how="file"):
+        proc = subprocess.run([DCC_PYTHON, str(HERE / "blender_script_run.py"), str(script), str(out), str(int(frame)), how],
+                              capture_output=True, text=True, timeout=600)
+        if proc.returncode != 0:
+            pytest.fail(f"Blender failed on {script} (exit {proc.returncode}):\n{proc.stderr[-3000:]}")
+        with np.load(out, allow_pickle=False) as z:
+            return z["points"], z["rest"], json.loads(str(z["info"][()]))
+
+    return run

@@ -8,10 +8,7 @@ above the mesh).
 
 from __future__ import annotations
 
-import json
-import os
 import shutil
-import subprocess
 
 import numpy as np
 import pytest
@@ -138,31 +135,8 @@ def test_blender_plays_the_neck_blends_body_joint(tmp_path, blender, jaw):
     assert np.abs(want[:, body] - expected(rig, jaw)[:, body]).max() > 5.0  # the body is not the head's
 
 
-_RUN_SCRIPT = """
-import json, runpy, sys
-import numpy as np
-import bpy
-if sys.argv[4] == "file":  # blender --python SCRIPT
-    runpy.run_path(sys.argv[1])
-else:  # Blender's Text Editor: the script as a text block, run under the block's name
-    text = bpy.data.texts.load(sys.argv[1])
-    exec(compile(text.as_string(), "/" + text.name, "exec"), {"__file__": "/" + text.name, "__name__": "__main__"})
-scene = bpy.context.scene
-obj = next(o for o in scene.objects if o.type == "MESH" and any(m.type == "ARMATURE" for m in o.modifiers))
-scene.frame_set(int(sys.argv[3]))
-ev = obj.evaluated_get(bpy.context.evaluated_depsgraph_get())
-me = ev.to_mesh()
-pts = np.empty(len(me.vertices) * 3)
-me.vertices.foreach_get("co", pts)
-rest = np.empty(len(obj.data.vertices) * 3)
-obj.data.vertices.foreach_get("co", rest)
-info = {"fps": scene.render.fps, "fps_base": scene.render.fps_base, "range": [scene.frame_start, scene.frame_end]}
-np.savez(sys.argv[2], points=pts.reshape(-1, 3), rest=rest.reshape(-1, 3), info=np.array(json.dumps(info)))
-"""
-
-
 @pytest.mark.parametrize("rate, how", [(60.0, "file"), (59.94, "file"), (60.0, "text")])
-def test_the_blender_script_imports_the_export_at_its_rate(tmp_path, jaw, rate, how):
+def test_the_blender_script_imports_the_export_at_its_rate(tmp_path, jaw, rate, how, run_import_script):
     """export-usd --blender-script: Blender runs the script (moved with its USD to another folder,
     so the relative path is the one used; from a file, or as the Text Editor runs it, under its
     text block's name), the scene plays at the take's rate, not 24 fps, over the export's frames,
@@ -176,15 +150,7 @@ def test_the_blender_script_imports_the_export_at_its_rate(tmp_path, jaw, rate, 
     moved = tmp_path / "shot"
     shutil.copytree(made, moved)
     shutil.rmtree(made)  # the absolute path is gone: the relative one must be used
-    (tmp_path / "run.py").write_text(_RUN_SCRIPT)
-    out = tmp_path / "dump.npz"
-    proc = subprocess.run([os.environ["MIMIKA_DCC_PYTHON"], str(tmp_path / "run.py"), str(moved / "jaw_blender.py"), str(out),
-                           "130", how],
-                          capture_output=True, text=True, timeout=600)
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    with np.load(out, allow_pickle=False) as z:
-        info = json.loads(str(z["info"][()]))
-        P, rest = z["points"], z["rest"]
+    P, rest, info = run_import_script(moved / "jaw_blender.py", tmp_path / "dump.npz", 130, how)
     assert info["fps"] / info["fps_base"] == pytest.approx(rate) and info["range"] == [101, 140]
     idx, _ = match(rest, rig.vertices)
     want = apply_transforms(deform(rig, jaw.positions[29]), jaw.head_transforms[29])  # frame 130 = row 29

@@ -9,11 +9,16 @@ so in the file's units, mm.
 
 from __future__ import annotations
 
+import dataclasses
+import shutil
+
 import numpy as np
+import pytest
 from numpy.testing import assert_allclose, assert_array_equal
 
 from mimika.engine.deform import apply_transforms
 from mimika.engine.solve import shape_points
+from mimika.io.blender import write_blender_script
 from mimika.io.usd_shapes import usd_weights, write_blendshapes
 
 from shapes_scene import BLIND, blendshape_case
@@ -41,3 +46,24 @@ def test_blender_plays_the_blend_shapes_and_the_head(tmp_path, blender):
     Wu = usd_weights(curves.weights, curves.frames.astype(float))
     blind = list(BLIND)
     assert_allclose(P[blind], apply_transforms(shape_points(shapes, Wu[blind]), H[blind]), rtol=0, atol=TOL_MM)
+
+
+def test_the_blender_script_imports_the_blend_shapes_at_their_rate(tmp_path, run_import_script):
+    """solve --blender-script and a job's [output.shapes_usd] blender_script: Blender runs the
+    script (moved with its USD to another folder), the scene plays at the curves' rate over the
+    file's frames, and the mesh at a solved frame is the shapes mixed by the curves, then the head."""
+    shapes, faces, curves, H = blendshape_case()
+    curves = dataclasses.replace(curves, rate=59.94)
+    made = tmp_path / "made"
+    rep = write_blendshapes(made / "shapes.usdc", shapes, faces, curves, head_transforms=H)
+    write_blender_script(made / "shapes_blender.py", rep.path, rate=rep.rate, start=rep.start_frame, end=rep.end_frame)
+    moved = tmp_path / "shot"
+    shutil.copytree(made, moved)
+    shutil.rmtree(made)  # the absolute path is gone: the relative one must be used
+    row = next(i for i in range(len(curves.frames)) if i not in BLIND and i > 2)
+    P, rest, info = run_import_script(moved / "shapes_blender.py", tmp_path / "dump.npz", curves.frames[row])
+    assert info["fps"] / info["fps_base"] == pytest.approx(59.94)
+    assert info["range"] == [int(curves.frames[0]), int(curves.frames[-1])]
+    assert_allclose(rest, shapes.neutral, rtol=0, atol=TOL_MM)
+    want = apply_transforms(shape_points(shapes, curves.weights[row : row + 1]), H[row : row + 1])[0]
+    assert_allclose(P, want, rtol=0, atol=TOL_MM)
