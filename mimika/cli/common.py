@@ -91,7 +91,8 @@ def add_rig_build_options(p, what: str) -> None:
     neck.add_argument("--neck-band", type=float, nargs=2, default=None, metavar=("TOP", "BOTTOM"),
                       help="neck blend: below TOP (mm along the mesh's +Y, head space) the static vertices share the "
                       "head's motion with a body that keeps its orientation, all of it below BOTTOM, so a bust's shoulders "
-                      "do not turn with the head (docs/rig.md, Neck blend; e.g. --neck-band -30 -75 on the bundled scan; "
+                      "do not turn with the head; mesh parts that end above BOTTOM and that no marker moves (teeth, a tongue "
+                      "modelled apart) stay with the head (docs/rig.md, Neck blend; e.g. --neck-band -30 -75 on the bundled scan; "
                       "write plain decimals, -1000 not -1e3, which argparse takes for an option). Default: none, "
                       "everything outside the face follows the head")
     neck.add_argument("--neck-band-auto", action="store_true",
