@@ -56,7 +56,8 @@ DEFAULT_SPIKE_FRAMES = 3
 #: run that long off a marker's path is motion or a swap, not a spike.
 MAX_SPIKE_FRAMES = 30
 MAX_ROUNDS = 16
-_BLOCK_CELLS = 1 << 20  # (frame, marker) cells of one block of the test
+_BLOCK_CELLS = 1 << 15  # (frame, marker) cells of one block of the test: its planes (256 KiB each)
+# stay in cache over the block's 5 cubics x k rows
 
 
 @dataclass(frozen=True, slots=True)
@@ -129,7 +130,8 @@ def _candidates(pos: np.ndarray, threshold: float, max_frames: int):
     ``threshold``; ``safe`` where the marker is seen over six rows on either side of it."""
     F, m, _ = pos.shape
     valid = ~np.isnan(pos[..., 0])
-    clean = np.where(valid[..., None], pos, 0.0)
+    # (3, F, m) coordinate planes: every cubic's rows are slices (views), not gathered copies
+    X, Y, Z = np.ascontiguousarray(np.where(valid[..., None], pos, 0.0).transpose(2, 0, 1))
     out = []
     for k in range(1, max_frames + 1):
         n = F - k - 5  # runs start at rows 3 .. F - k - 3: the cubics reach 3 rows each side
@@ -147,11 +149,20 @@ def _candidates(pos: np.ndarray, threshold: float, max_frames: int):
         block = max(1, _BLOCK_CELLS // max(m, 1))
         for s in range(0, n, block):
             r = rows[s:s + block]
-            score = np.full((r.size, m), np.inf)
+            a, e = int(r[0]), int(r[-1]) + 1  # rows a .. e - 1; row a + b .. e - 1 + b is r + b
+            best = np.full((r.size, m), np.inf)  # the smallest squared distance
             for nodes, w in sets:
                 for q in range(k):
-                    est = sum(w[q, i] * clean[r + b] for i, b in enumerate(nodes))
-                    score = np.minimum(score, np.linalg.norm(clean[r + q] - est, axis=-1))
+                    sq = None
+                    for P in (X, Y, Z):  # the squared norm summed x, y, z in order, as np.linalg.norm does
+                        est = w[q, 0] * P[a + nodes[0]:e + nodes[0]]
+                        for i in range(1, 4):
+                            est += w[q, i] * P[a + nodes[i]:e + nodes[i]]
+                        d = P[a + q:e + q] - est
+                        d *= d
+                        sq = d if sq is None else sq + d
+                    np.minimum(best, sq, out=best)
+            score = np.sqrt(best)  # sqrt is monotonic: the smallest distance, exactly
             t, c = np.nonzero(ok[s:s + block] & (score > threshold))
             out.append(np.stack([r[t], np.full(t.size, k), c, score[t, c], safe[s:s + block][t, c]], axis=1))
     return np.concatenate(out) if out else np.zeros((0, 5))
