@@ -112,9 +112,12 @@ def _fill_neighbours(pos, j, s, e, cands, k, context) -> tuple[np.ndarray | None
     names = tuple(int(x) for x in nb)
     if nb.size < 3:
         return None, names
-    # context rows: the marker and all chosen neighbours visible
-    ok = ~np.isnan(pos[:, j, 0]) & ~np.isnan(pos[:, nb, 0]).any(axis=1)  # (F,)
-    ctx = _context(ok, s, e, context)  # (c,)
+    # context rows: the marker and all chosen neighbours visible, tested only over the rows
+    # the context can reach (``context`` either side), not the whole take: one gap's work does
+    # not grow with the take
+    w0, w1 = max(s - context, 0), min(e + context, F)
+    ok = ~np.isnan(pos[w0:w1, j, 0]) & ~np.isnan(pos[w0:w1, nb, 0]).any(axis=1)  # (w1 - w0,)
+    ctx = _context(ok, s - w0, e - w0, context) + w0  # (c,)
     rows = np.concatenate([ctx, np.arange(s, e)])
     ref = pos[s - 1 if s > 0 else e, nb]  # (k, 3) neighbours at an anchor define the local frame
     T = kabsch(np.broadcast_to(ref, (len(rows), len(nb), 3)), pos[rows][:, nb])  # (r, 4, 4) local -> capture
@@ -133,7 +136,8 @@ def _fill_spline(pos, j, s, e, context) -> np.ndarray | None:
     F = pos.shape[0]
     if s == 0 or e == F:
         return None
-    t = _context(~np.isnan(pos[:, j, 0]), s, e, context)  # (c,) rows, >= 1 on each side
+    w0, w1 = max(s - context, 0), min(e + context, F)  # the rows the context can reach
+    t = _context(~np.isnan(pos[w0:w1, j, 0]), s - w0, e - w0, context) + w0  # (c,) rows, >= 1 on each side
     spl = CubicSpline(t.astype(np.float64), pos[t, j], axis=0)
     return spl(np.arange(s, e, dtype=np.float64))
 
