@@ -113,6 +113,7 @@ class Manifest:
             "outputs": {},
             "summary": {},
         }
+        self._entry_text: dict[str, tuple[dict, dict, str]] = {}  # rel -> (entry, its copy, its JSON line)
 
     def old_entry(self, rel: str) -> dict | None:
         return self.old["outputs"].get(rel)
@@ -153,11 +154,33 @@ class Manifest:
         self.save()
 
     def save(self) -> None:
-        doc = dict(self.data)
-        doc["outputs"] = dict(sorted(self.data["outputs"].items()))
+        """Write the manifest: ``json.dump(doc, indent=1)`` with the outputs sorted, byte for byte.
+        It is saved after every output (each frame of a render), so each entry's JSON is kept
+        from the save that first wrote it: a save costs a join over the entries, not an
+        encoding of them all (which made a unit's saves grow with the square of its frames)."""
+        outputs = self.data["outputs"]
+        cache = self._entry_text
+        parts = []
+        for rel, entry in sorted(outputs.items()):
+            c = cache.get(rel)
+            if c is None or c[0] is not entry or c[1] != entry:  # new, replaced or edited: encoded again
+                c = cache[rel] = (entry, dict(entry), f"  {json.dumps(rel)}: {_json_at(entry, 2)}")
+            parts.append(c[2])
+        for rel in [r for r in cache if r not in outputs]:
+            del cache[rel]
+        body = ",\n".join(
+            f" {json.dumps(k)}: " + (("{\n" + ",\n".join(parts) + "\n }" if parts else "{}") if k == "outputs" else _json_at(v, 1))
+            for k, v in self.data.items())
+        text = "{\n" + body + "\n}\n"
         with atomic_open(self.path, "w", encoding="utf-8") as fh:
-            json.dump(doc, fh, indent=1, sort_keys=False, allow_nan=False)
-            fh.write("\n")
+            fh.write(text)
+
+
+def _json_at(value, level: int) -> str:
+    """``value`` as ``json.dump(..., indent=1)`` writes it ``level`` deep in a document: the same
+    text with every line after the first indented ``level`` more (JSON strings hold no newline)."""
+    text = json.dumps(value, indent=1, sort_keys=False, allow_nan=False)
+    return text.replace("\n", "\n" + " " * level) if level else text
 
 
 def remove_stale_temporaries(root: str | os.PathLike) -> list[Path]:
