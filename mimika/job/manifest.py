@@ -20,6 +20,7 @@ entry.  Anything else is redone.  Nothing here deletes a file the manifest does 
 from __future__ import annotations
 
 import contextlib
+import copy
 import hashlib
 import json
 import os
@@ -113,7 +114,7 @@ class Manifest:
             "outputs": {},
             "summary": {},
         }
-        self._entry_text: dict[str, tuple[dict, dict, str]] = {}  # rel -> (entry, its copy, its JSON line)
+        self._entry_text: dict[str, tuple[dict, dict, str]] = {}  # rel -> (entry, a deep copy, its JSON line)
 
     def old_entry(self, rel: str) -> dict | None:
         return self.old["outputs"].get(rel)
@@ -164,7 +165,7 @@ class Manifest:
         for rel, entry in sorted(outputs.items()):
             c = cache.get(rel)
             if c is None or c[0] is not entry or c[1] != entry:  # new, replaced or edited: encoded again
-                c = cache[rel] = (entry, dict(entry), f"  {json.dumps(rel)}: {_json_at(entry, 2)}")
+                c = cache[rel] = (entry, copy.deepcopy(entry), f"  {json.dumps(rel)}: {_json_at(entry, 2)}")
             parts.append(c[2])
         for rel in [r for r in cache if r not in outputs]:
             del cache[rel]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import json
 
 import pytest
 from hypothesis import given
@@ -86,3 +87,33 @@ def test_canonical_hash_ignores_key_order(d):
     rev = dict(reversed(list(d.items())))
     assert canonical_hash(d) == canonical_hash(rev)
     assert canonical_hash(d) != canonical_hash({"x": d})
+
+
+def test_each_save_is_json_dump_of_the_manifest_even_after_edits_in_place(tmp_path):
+    """Manifest.save keeps each entry's JSON between saves (a unit saves after every frame); the
+    file must still be json.dump(indent=1) of the manifest, outputs sorted, after entries are
+    added, replaced, dropped or edited in place (a nested value too), names non-ASCII."""
+    unit = tmp_path / "u"
+    unit.mkdir()
+    m = Manifest(tmp_path, "u", {"take": {"path": "Jäw.c3d", "sha256": "x"}}, "plan")
+
+    def written():
+        doc = dict(m.data)
+        doc["outputs"] = dict(sorted(m.data["outputs"].items()))
+        assert (unit / "manifest.json").read_text(encoding="utf-8") == json.dumps(doc, indent=1, allow_nan=False) + "\n"
+
+    for name in ("b.png", "a.png", "é.png"):
+        (unit / name).write_bytes(name.encode())
+        m.add(f"u/{name}", "frame", "k1")
+        written()
+    e = m.data["outputs"]["u/a.png"]
+    e.setdefault("extra", {})["n"] = 1
+    m.save()
+    written()
+    e["extra"]["n"] = 2  # a nested value edited in place
+    m.save()
+    written()
+    m.add("u/a.png", "frame", "k2")  # replaced
+    del m.data["outputs"]["u/b.png"]  # dropped
+    m.save()
+    written()
