@@ -89,7 +89,9 @@ class BurnIn:
             if spec and "{" in spec:  # a field inside a format spec ({frame:{frame}d}) is not checked above
                 raise RenderError(f"a burn-in template's format specs must be plain, like {{frame:05d}}, got "
                                   f"{{{field}:{spec}}} in {self.template!r}")
-            if spec and any(int(n) > MAX_TEXT_LENGTH for n in re.findall(r"\d+", spec)):  # before formatting it
+            # before formatting it; by its digits first: int() of over 4300 digits is a ValueError
+            if spec and any(len(n.lstrip("0")) > len(str(MAX_TEXT_LENGTH)) or int(n) > MAX_TEXT_LENGTH
+                            for n in re.findall(r"\d+", spec)):
                 raise RenderError(f"a burn-in template must give a line of at most {MAX_TEXT_LENGTH} characters, got "
                                   f"the width or precision {{{field}:{spec}}} in {self.template!r}")
         try:

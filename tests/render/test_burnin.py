@@ -41,6 +41,8 @@ def test_the_default_text_and_format_specs():
     ("{frame:999999999d}", "a line of at most 4096 characters"),
     ("{time:.5000f}", "a line of at most 4096 characters"),
     ("{take} {take:>4096}", "a line of at most 4096 characters, got 4101"),
+    # a width of over 4300 digits: int() of it raised ValueError (a traceback)
+    ("{frame:" + "9" * 5000 + "d}", "a line of at most 4096 characters, got the width or precision"),
 ])
 def test_a_bad_template_is_refused_in_one_line(template, needle):
     with pytest.raises(RenderError) as exc:
