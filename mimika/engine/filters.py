@@ -48,8 +48,11 @@ def check_resample_rate(take: Take, rate: float) -> None:
                           f"({MAX_UPSAMPLE * take.rate:g} Hz), got {rate!r}")
     if take.n_frames >= 2 and float(rate) > 0 and resampled_frames(take.n_frames, take.rate, float(rate)) < 2:
         low = take.rate / (take.n_frames - 1)  # two frames: the first and the last
+        shown = float(f"{low:.6g}")
+        if shown < low:  # rounded down (60 Hz, 14 frames: 4.61538 < 4.615384...), a rate that is refused
+            shown = float(f"{low * (1 + 1e-5):.6g}")
         raise RecordError(f"rate must keep at least two of the take's {take.n_frames} frames ({(take.n_frames - 1) / take.rate:g} s): "
-                          f"at least {low:.6g} Hz, got {rate!r}")
+                          f"at least {shown:.6g} Hz, got {rate!r}")
 
 
 def check_lowpass_cutoff(take: Take, cutoff_hz) -> float:

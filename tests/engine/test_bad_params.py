@@ -4,12 +4,15 @@ strings and None are refused in one line with a MimikaError, never a raw ValueEr
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 import trimesh
 
 from mimika.engine import MarkerLayout, Take, build_rig, fill_gaps, lowpass, resample, stabilize
 from mimika.engine.falloff import smooth_weights
+from mimika.engine.filters import check_resample_rate
 from mimika.errors import MimikaError, RecordError
 
 LABELS = ("R1", "R2", "R3", "X")
@@ -74,6 +77,19 @@ def test_resample_refuses_a_rate_that_keeps_one_frame(take):
         with pytest.raises(RecordError, match=r"rate must keep at least two of the take's \d+ frames"):
             resample(take, rate)
     assert resample(take, low).n_frames == 2
+
+
+@pytest.mark.parametrize("rate", [60.0, 59.94, 120.0, 29.97])
+def test_the_lowest_rate_an_error_names_is_one_that_passes(rate):
+    """The rate the one-frame error asks for, read back from it, is not refused itself (at 60 Hz
+    and 14 frames it said 'at least 4.61538 Hz, got 4.61538': 4.615384... rounded down)."""
+    for n in range(2, 400):
+        t = Take(LABELS, np.zeros((n, len(LABELS), 3)), rate)
+        with pytest.raises(RecordError) as exc:
+            check_resample_rate(t, rate / n / 2)
+        shown = float(re.search(r"at least ([0-9.e+-]+) Hz, got", str(exc.value)).group(1))
+        check_resample_rate(t, shown)
+        assert resample(t, shown).n_frames == 2
 
 
 def test_integer_fields_refuse_fractions_instead_of_truncating():
