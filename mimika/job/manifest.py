@@ -20,7 +20,6 @@ entry.  Anything else is redone.  Nothing here deletes a file the manifest does 
 from __future__ import annotations
 
 import contextlib
-import copy
 import hashlib
 import json
 import os
@@ -30,6 +29,7 @@ from pathlib import Path
 
 from mimika import __version__
 from mimika._atomic import atomic_open
+from mimika.engine._readonly import ReadOnlyDict, read_only
 
 __all__ = [
     "MANIFEST_NAME",
@@ -114,7 +114,7 @@ class Manifest:
             "outputs": {},
             "summary": {},
         }
-        self._entry_text: dict[str, tuple[dict, dict, str]] = {}  # rel -> (entry, a deep copy, its JSON line)
+        self._entry_text: dict[str, tuple[dict, str]] = {}  # rel -> (entry, its JSON line)
 
     def old_entry(self, rel: str) -> dict | None:
         return self.old["outputs"].get(rel)
@@ -123,14 +123,14 @@ class Manifest:
         """Whether ``rel`` was written before for this ``key`` and is intact; if so it is kept."""
         entry = self.old_entry(rel)
         if is_fresh(self.root, rel, entry, key):
-            self.data["outputs"][rel] = dict(entry)
+            self.data["outputs"][rel] = read_only(entry)
             return True
         return False
 
     def add(self, rel: str, kind: str, key: str, *, save: bool = True) -> dict:
         """Record the finished output ``rel`` (size, sha256 read from disk) and save."""
         p = self.root / rel
-        entry = {"kind": kind, "key": key, "size": p.stat().st_size, "sha256": sha256_file(p)}
+        entry = read_only({"kind": kind, "key": key, "size": p.stat().st_size, "sha256": sha256_file(p)})
         self.data["outputs"][rel] = entry
         if save:
             self.save()
@@ -158,15 +158,19 @@ class Manifest:
         """Write the manifest: ``json.dump(doc, indent=1)`` with the outputs sorted, byte for byte.
         It is saved after every output (each frame of a render), so each entry's JSON is kept
         from the save that first wrote it: a save costs a join over the entries, not an
-        encoding of them all (which made a unit's saves grow with the square of its frames)."""
+        encoding of them all (which made a unit's saves grow with the square of its frames).
+        Entries are read-only (an edit in place, which the kept text would miss, raises
+        ``TypeError``): a changed entry is a new one, and is encoded when it is saved."""
         outputs = self.data["outputs"]
         cache = self._entry_text
         parts = []
         for rel, entry in sorted(outputs.items()):
+            if not isinstance(entry, ReadOnlyDict):  # put there by hand: frozen from now on
+                entry = outputs[rel] = read_only(entry)
             c = cache.get(rel)
-            if c is None or c[0] is not entry or c[1] != entry:  # new, replaced or edited: encoded again
-                c = cache[rel] = (entry, copy.deepcopy(entry), f"  {json.dumps(rel)}: {_json_at(entry, 2)}")
-            parts.append(c[2])
+            if c is None or c[0] is not entry:  # new or replaced: encoded
+                c = cache[rel] = (entry, f"  {json.dumps(rel)}: {_json_at(entry, 2)}")
+            parts.append(c[1])
         for rel in [r for r in cache if r not in outputs]:
             del cache[rel]
         body = ",\n".join(

@@ -89,10 +89,12 @@ def test_canonical_hash_ignores_key_order(d):
     assert canonical_hash(d) != canonical_hash({"x": d})
 
 
-def test_each_save_is_json_dump_of_the_manifest_even_after_edits_in_place(tmp_path):
+def test_each_save_is_json_dump_of_the_manifest_and_entries_are_not_edited_in_place(tmp_path):
     """Manifest.save keeps each entry's JSON between saves (a unit saves after every frame); the
     file must still be json.dump(indent=1) of the manifest, outputs sorted, after entries are
-    added, replaced, dropped or edited in place (a nested value too), names non-ASCII."""
+    added, replaced (by entries that compare equal but encode otherwise too: 1 and 1.0, keys in
+    another order, -0.0) or dropped, names non-ASCII. An edit in place, which the kept text would
+    miss, is refused; an entry put there by hand is frozen when saved."""
     unit = tmp_path / "u"
     unit.mkdir()
     m = Manifest(tmp_path, "u", {"take": {"path": "Jäw.c3d", "sha256": "x"}}, "plan")
@@ -106,14 +108,21 @@ def test_each_save_is_json_dump_of_the_manifest_even_after_edits_in_place(tmp_pa
         (unit / name).write_bytes(name.encode())
         m.add(f"u/{name}", "frame", "k1")
         written()
-    e = m.data["outputs"]["u/a.png"]
-    e.setdefault("extra", {})["n"] = 1
-    m.save()
-    written()
-    e["extra"]["n"] = 2  # a nested value edited in place
-    m.save()
-    written()
-    m.add("u/a.png", "frame", "k2")  # replaced
-    del m.data["outputs"]["u/b.png"]  # dropped
+    outputs = m.data["outputs"]
+    for new in ({**outputs["u/a.png"], "size": 5}, {**outputs["u/a.png"], "size": 5.0}, {**outputs["u/a.png"], "size": -0.0},
+                dict(reversed(list(outputs["u/a.png"].items()))), {"kind": "frame", "extra": {"n": [1, 2]}}):
+        outputs["u/a.png"] = new  # replaced: a new entry, written again
+        m.save()
+        written()
+    e = outputs["u/a.png"]
+    with pytest.raises(TypeError, match="read-only"):
+        e["kind"] = "texture"
+    with pytest.raises(TypeError, match="read-only"):
+        e["extra"]["n"].append(3)  # nested values too
+    m.add("u/a.png", "frame", "k2")
+    with pytest.raises(TypeError, match="read-only"):
+        m.data["outputs"]["u/a.png"]["key"] = "k3"
+    assert m.fresh("u/b.png", "k1") is False  # no old manifest: nothing kept
+    del outputs["u/b.png"]  # dropped
     m.save()
     written()
