@@ -99,6 +99,11 @@ def neck_weights(vertices, static, top: float, bottom: float, *, faces=None) -> 
         A band that reaches a vertex the markers move (the blend would cut through the face), or
         one that holds no vertex.
     """
+    return _neck_weights(vertices, static, top, bottom, faces)[:2]
+
+
+def _neck_weights(vertices, static, top, bottom, faces) -> tuple[np.ndarray, np.ndarray, int]:
+    """:func:`neck_weights`, and how many parts below ``top`` stay with the head (0 without faces)."""
     top, bottom = check_neck_band((top, bottom))
     v = np.asarray(vertices, dtype=np.float64)
     static = np.asarray(static, dtype=bool)
@@ -123,7 +128,7 @@ def neck_weights(vertices, static, top: float, bottom: float, *, faces=None) -> 
     t = np.clip((y - bottom) / (top - bottom), 0.0, 1.0)
     body = np.where(takes, 1.0 - t * t * (3.0 - 2.0 * t), 0.0)
     pivot = np.array([v[inside, 0].mean(), top, v[inside, 2].mean()])
-    return body.astype(np.float32), pivot
+    return body.astype(np.float32), pivot, n_left
 
 
 def head_parts(vertices, static, faces, top: float, bottom: float) -> tuple[np.ndarray, int]:
@@ -154,7 +159,7 @@ def add_neck(rig: Rig, top, bottom: float | None = None) -> Rig:
     head. A rig's face weights are unchanged."""
     auto = isinstance(top, str) and top == AUTO and bottom is None
     top, bottom = auto_neck_band(rig) if auto else check_neck_band((top, bottom))
-    body, pivot = neck_weights(rig.vertices, rig.static, top, bottom, faces=rig.faces)
+    body, pivot, n_left = _neck_weights(rig.vertices, rig.static, top, bottom, rig.faces)
     prov = rig.provenance.copy()  # a plain dict of one's own, nested tables too
     prov.setdefault("parameters", {})["neck"] = [top, bottom]
     if auto:
@@ -164,7 +169,7 @@ def add_neck(rig: Rig, top, bottom: float | None = None) -> Rig:
     counts = prov.setdefault("counts", {})
     counts["neck_blend"] = int(((body > 0) & (body < 1)).sum())
     counts["body"] = int((body == 1).sum())
-    counts["neck_head_parts"] = head_parts(rig.vertices, rig.static, rig.faces, top, bottom)[1]
+    counts["neck_head_parts"] = n_left
     return dataclasses.replace(rig, body_weight=body, neck_pivot=pivot, provenance=prov)
 
 
