@@ -58,7 +58,7 @@ def atomic_path(path: str | os.PathLike, *, suffix: str | None = None, exclusive
     """
     target = check_output_path(path)
     if exclusive and os.path.lexists(target):
-        raise FileExistsError(errno.EEXIST, "the output exists already", str(target))
+        raise _exists(target)
     target.parent.mkdir(parents=True, exist_ok=True)
     sfx = target.suffix if suffix is None else suffix
     # The name is chosen before the file is made, and the file made inside the ``try``: a
@@ -91,15 +91,20 @@ def atomic_path(path: str | os.PathLike, *, suffix: str | None = None, exclusive
         raise
 
 
+def _exists(target: Path) -> FileExistsError:
+    """The refusal of an exclusive output that exists, naming the output."""
+    return FileExistsError(errno.EEXIST, "the output exists already", str(target))
+
+
 def _link_into_place(tmp_path: Path, target: Path) -> None:
     """Move ``tmp_path`` to ``target`` unless ``target`` exists (``FileExistsError``)."""
     try:
         os.link(tmp_path, target)  # fails if target exists, atomically
     except FileExistsError:  # named by the output, as the other refusals are, not by the temporary
-        raise FileExistsError(errno.EEXIST, "the output exists already", str(target)) from None
+        raise _exists(target) from None
     except OSError:  # no hard links here (FAT, some network shares): check, then rename
         if os.path.lexists(target):
-            raise FileExistsError(errno.EEXIST, "the output exists already", str(target)) from None
+            raise _exists(target) from None
         os.replace(tmp_path, target)
         return
     tmp_path.unlink()
