@@ -22,6 +22,10 @@ Tables:
    never mixes a pair, under marker noise, the weight and vertex errors with and without them; on
    the Jaw take of table 4, how often the plain solve mixes a pair, and what holding the smaller
    at 0 costs in residual and time.
+6. neutral calibration (``neutral=``): table 1's curves with a neutral hold at the start and every
+   marker off the rig's rest by a constant offset (markers put on again), under marker noise;
+   solved from the rig's rest, calibrated on one frame and on the hold's mean, against the true
+   zero.
 
 Run: ``python benchmarks/solve.py`` (about 4 minutes on 2 shared cores; ``--quick``: 1,590 frames
 only in table 1, one noise level in the sweep, about 2 minutes). ``solve_shapes`` runs its solve
@@ -389,6 +393,36 @@ def jaw_table(sc: Scene, best, quick: bool) -> None:
     return head, rig, shapes
 
 
+HOLD = 20  # frames of neutral hold at the start of table 6's take
+OFFSETS = (0.5, 1.0, 2.0)  # mm per coordinate: how far table 6's markers sit from the rig's rest
+
+
+def calibration_table(sc: Scene, quick: bool) -> None:
+    print("## 6. Neutral calibration: markers put on again\n")
+    print(f"Table 1's curves (1,590 frames, seed 4) with the first {HOLD} frames neutral (every weight 0), every marker "
+          "moved by a constant offset (Gaussian, the given mm per coordinate: the markers sit elsewhere on the face "
+          "than the rig's rest markers), plus 0.3 mm marker noise; defaults (ridge 0.001, smooth 1). Solved from the rig's "
+          f"rest (no calibration), calibrated on the first frame (`neutral=1`), and on the mean of the {HOLD}-frame hold "
+          f"(`neutral=(1, {HOLD})`), against the solve from the true zero (rest + offset, no noise). Weight RMS over all "
+          "shapes and frames; vertex RMS as table 2.\n")
+    W = curves(JAW_FRAMES, sc.shapes.n_shapes, 4)
+    W[:HOLD] = 0.0
+    rows = []
+    for k, sd in enumerate(OFFSETS[1:2] if quick else OFFSETS):
+        offset = sd * np.random.default_rng(50 + k).standard_normal(sc.rig.rest_markers.shape)
+        P = markers_of(sc.rig, sc.A, W, 0.3, 60 + k) + offset
+        off = float(np.sqrt(np.mean(np.sum(offset ** 2, axis=1))))
+        got = [(name, solve_shapes(sc.rig, sc.shapes, P, neutral=n)) for name, n in
+               (("rig's rest", None), ("frame 1", 1), (f"frames 1:{HOLD}", (1, HOLD)), ("true zero", sc.rig.rest_markers + offset))]
+        ref = sc.vertex_rms(got[-1][1].weights, W)
+        for name, c in got:
+            v = sc.vertex_rms(c.weights, W)
+            rows.append([f"{sd:g}", off, name, float(np.sqrt(np.mean((c.weights - W) ** 2))), v, v / ref])
+    print(markdown_table(["offset sd mm", "offset RMS mm", "zero", "weight RMS", "vertex RMS mm", "vertex / true zero"],
+                         rows, digits=3))
+    print()
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="1,590 frames only in table 1, one noise level in table 2")
@@ -405,6 +439,7 @@ def main(argv=None) -> int:
     best = sweep_table(sc, args.quick)
     eq8_table(sc, best)
     exclusive_table(sc, *jaw_table(sc, best, args.quick), args.quick)
+    calibration_table(sc, args.quick)
     print(f"Whole script: {time.perf_counter() - t0:.0f} s.")
     return 0
 

@@ -23,7 +23,7 @@ from mimika._atomic import check_not_input, check_output_path
 from mimika.cli.common import add_rig_mesh_options, head_motion, note_head_transforms_beside, read_rig_mesh, warn_if_not_in_rig_space
 from mimika.cli.export_usd import load_motion
 from mimika.engine.rig import Rig
-from mimika.engine.solve import ACTIVE_WEIGHT, DEFAULT_SOLVE_RIDGE, DEFAULT_SOLVE_SMOOTH, DEFAULT_SOLVE_SPARSITY, excluded_shapes, exclusive_groups, marker_weight_vector, settings_text, shape_bound_vectors, shape_ridge_vector, solve_shapes
+from mimika.engine.solve import ACTIVE_WEIGHT, DEFAULT_SOLVE_RIDGE, DEFAULT_SOLVE_SMOOTH, DEFAULT_SOLVE_SPARSITY, calibration_text, excluded_shapes, exclusive_groups, marker_weight_vector, settings_text, shape_bound_vectors, shape_ridge_vector, solve_shapes
 from mimika.errors import RigError
 from mimika.io.blender import check_script_path, write_blender_script
 from mimika.io.curves import check_curve_names, write_curves
@@ -33,7 +33,7 @@ from mimika.io.shapes import read_shapes
 from mimika.io.usd import SUFFIXES
 from mimika.io.usd_shapes import write_blendshapes
 
-__all__ = ["register", "run", "parse_bounds", "parse_exclusive", "parse_marker_weight", "parse_shape_bounds",
+__all__ = ["register", "run", "parse_bounds", "parse_calibrate_frame", "parse_exclusive", "parse_marker_weight", "parse_shape_bounds",
            "parse_shape_ridge"]
 
 
@@ -59,6 +59,19 @@ def parse_shape_bounds(text: str) -> tuple[str, tuple[float, float]]:
     except argparse.ArgumentTypeError:
         raise argparse.ArgumentTypeError(f"expected SHAPE=LO:HI with LO < HI (e.g. 'jawOpen=0:0.8', 'jawLeft=-1:1'), "
                                          f"got {text!r}") from None
+
+
+def parse_calibrate_frame(text: str) -> int | tuple[int, int]:
+    """``FRAME`` or ``FIRST:LAST`` (file frame numbers, inclusive, FIRST <= LAST), for ``--calibrate-frame``."""
+    parts = text.split(":")
+    try:
+        got = tuple(int(p) for p in parts) if len(parts) in (1, 2) else ()
+    except ValueError:
+        got = ()
+    if not got or got[0] > got[-1]:
+        raise argparse.ArgumentTypeError(f"expected a file frame number or FIRST:LAST (inclusive, FIRST <= LAST; e.g. "
+                                         f"12 or 1:20), got {text!r}")
+    return got[0] if len(got) == 1 else got
 
 
 def parse_exclusive(text: str) -> tuple[str, ...]:
@@ -123,6 +136,10 @@ def register(sub) -> None:
     p.add_argument("--layout", help="marker layout (.toml): rigid markers for --stabilize")
     p.add_argument("--neutral-frame", type=int, metavar="FRAME", help="with --stabilize: file frame number whose pose "
                    "is head space (default: the first frame)")
+    p.add_argument("--calibrate-frame", type=parse_calibrate_frame, metavar="FRAME[:LAST]",
+                   help="file frame (or inclusive range, a neutral hold: its mean) where the actor is neutral: its "
+                   "markers, in the rig's space, count as every shape at 0 instead of the rig's rest markers, for a "
+                   "take whose neutral sits apart from the rig's (markers put on again, another session)")
     p.add_argument("--ridge", type=float, default=DEFAULT_SOLVE_RIDGE, help="pull toward weight 0, relative to a "
                    f"shape's marker motion (> 0; default {DEFAULT_SOLVE_RIDGE:g})")
     p.add_argument("--smooth", type=float, default=DEFAULT_SOLVE_SMOOTH, help="pull between neighbouring frames, "
@@ -177,6 +194,11 @@ def run(args) -> int:
     if args.usd and args.mesh and usd.suffix.lower() != ".usdz":  # the texture is written beside the layer
         check_not_input(usd.with_name(f"{usd.stem}_basecolor.png"), inputs)
     take = load_motion(args.take)
+    last = take.first_frame + take.n_frames - 1
+    cal = args.calibrate_frame
+    if cal is not None and not take.first_frame <= min(np.atleast_1d(cal)) <= max(np.atleast_1d(cal)) <= last:
+        raise RigError(f"--calibrate-frame: expected file frame numbers of {Path(args.take).name} in "
+                       f"{take.first_frame}:{last}, got {cal if np.isscalar(cal) else '%d:%d' % cal}")
     rig = Rig.load(args.rig, labels=take.labels)
     shapes = read_shapes(args.shapes)
     mesh = read_rig_mesh(args, RigError)
@@ -198,7 +220,8 @@ def run(args) -> int:
     curves = solve_shapes(rig, shapes, take, ridge=args.ridge, smooth=args.smooth, sparsity=args.sparsity,
                           lower=args.bounds[0], upper=args.bounds[1], exclude=args.exclude,
                           marker_weights=dict(args.marker_weight) or None, shape_bounds=dict(args.shape_bounds) or None,
-                          exclusive=args.exclusive or None, shape_ridge=dict(args.shape_ridge) or None)
+                          exclusive=args.exclusive or None, shape_ridge=dict(args.shape_ridge) or None,
+                          neutral=args.calibrate_frame)
     seconds = time.perf_counter() - t0
     if args.usd:
         rep = write_blendshapes(usd, shapes, rig.faces, curves, head_transforms=head_T, mesh=mesh, rig=rig)
@@ -224,6 +247,8 @@ def _summary(curves, seconds: float, out: Path, usd, no_pose: int = 0) -> None:
                              own_bounds=len(p.get("shape_bounds", {})), exclusive=len(p.get("exclusive", ())),
                              own_ridge=len(p.get("shape_ridge", {})))
     print(f"solved {n} of {curves.n_frames} frames onto {len(curves.names)} shapes in {seconds:.2f} s ({settings})")
+    if p.get("calibration"):
+        print(calibration_text(p["calibration"]))
     if p.get("exclusive"):
         held, rounds = curves.solver["exclusive_held"], curves.solver["exclusive_rounds"]
         print(f"exclusive groups: {held} frame-shape weights held at 0 where a group mixed its shapes "

@@ -32,7 +32,8 @@ chunks of frames, each seeing 12 times the smoothing's reach, ``sqrt(smooth / ri
 on either side, so chunks agree with one solve to about 1e-6; with ``smooth = 0`` they are exact.
 
 A frame where no marker is visible has NaN weights (NaN stays NaN); a marker missing in a frame
-drops out of that frame's data term.
+drops out of that frame's data term. ``neutral`` (a calibration) puts the shapes' zero at a frame
+of the take, or at given positions, instead of at the rig's rest markers.
 """
 
 from __future__ import annotations
@@ -47,7 +48,7 @@ import numpy as np
 import scipy.linalg as sla
 from threadpoolctl import threadpool_limits
 
-from mimika.engine._checks import as_float, check_positive, check_whole, frozen_array, is_number, short_repr, unique_labels
+from mimika.engine._checks import as_float, check_positive, check_whole, frozen_array, is_number, is_whole, short_repr, unique_labels
 from mimika.engine._readonly import read_only
 from mimika.engine.records import ExampleShapes, Take
 from mimika.engine.rig import Rig
@@ -56,7 +57,7 @@ from mimika.errors import MimikaWarning, RigError
 
 __all__ = [
     "DEFAULT_SOLVE_RIDGE", "DEFAULT_SOLVE_SMOOTH", "DEFAULT_SOLVE_SPARSITY", "ShapeCurves",
-    "check_solve_options", "excluded_shapes", "exclusive_groups", "marker_basis", "marker_weight_vector",
+    "calibration_text", "check_solve_options", "excluded_shapes", "exclusive_groups", "marker_basis", "marker_weight_vector",
     "settings_text", "shape_bound_vectors", "shape_points", "shape_ridge_vector", "solve_shapes",
 ]
 
@@ -103,7 +104,8 @@ class ShapeCurves:
     first_frame : int
         The take's number of the first row.
     parameters : mapping
-        ``ridge``, ``smooth``, ``sparsity``, ``lower``, ``upper``: what solved them.
+        ``ridge``, ``smooth``, ``sparsity``, ``lower``, ``upper``: what solved them (and the
+        other options where given: ``calibration`` for a ``neutral``).
     solver : mapping
         ``active_set_rounds`` (the most any chunk needed), ``admm`` (whether a chunk fell back
         to ADMM), ``converged`` (False if ADMM stopped short of its tolerance), ``chunks``,
@@ -170,6 +172,17 @@ def settings_text(ridge: float, smooth: float, sparsity: float, bounds: str, *, 
             + (f", {own_ridge} with own ridge" if own_ridge else "")
             + (f", {exclusive} exclusive groups" if exclusive else "")
             + (f" holding {held} weights at 0" if exclusive and held is not None else ""))
+
+
+def calibration_text(calibration: Mapping) -> str:
+    """A solve's ``calibration`` in one line, as ``mimika solve`` and a job's report print it:
+    ``calibrated on frame 12: its markers sit 1.84 mm RMS from the rig's rest (largest 4.10 mm,
+    Nose)``."""
+    c = calibration
+    f = c["frame"]
+    on = "the given neutral" if f is None else f"frame {f}" if isinstance(f, int) else f"frames {f[0]}:{f[1]}"
+    return (f"calibrated on {on}: its markers sit {c['offset_rms_mm']:.2f} mm RMS from the rig's rest "
+            f"(largest {c['offset_max_mm']:.2f} mm, {c['offset_max_marker']})")
 
 
 def marker_basis(rig: Rig, shapes: ExampleShapes) -> np.ndarray:
@@ -394,6 +407,7 @@ def solve_shapes(
     shape_bounds=None,
     exclusive=None,
     shape_ridge=None,
+    neutral=None,
     chunk: int = CHUNK_FRAMES,
     _solver: Mapping | None = None,
 ) -> ShapeCurves:
@@ -442,6 +456,20 @@ def solve_shapes(
         (``{"cheekPuff": 0.05}``; later entries win; each > 0): a stronger pull toward 0 damps a
         shape that flickers on noise or that the markers barely see; a weaker one lets a shape
         the markers see well reach its full weight.
+    neutral : int, (int, int) or (m, 3) array, optional
+        The markers' neutral pose, where every shape is at 0 (a calibration): by default the
+        rig's rest markers. An int is a file frame number of ``take`` (bare positions count
+        from 1); two ints ``(first, last)`` a hold of neutral frames, inclusive, whose mean pose
+        it is (each marker over the frames it is seen in: the marker noise averages out); an
+        array gives the positions, in the rig's label order and space (mm). Each
+        frame's ``b_f`` is then its markers' displacement from this pose, so the actor's neutral
+        in this take (markers put on again another day, a rig built from another take's frame)
+        solves to 0 rather than to the shapes that explain its offset from the rig's. Every
+        marker the solve uses must be seen in it (``marker_weights`` 0 drops one). The
+        parameters record it: ``calibration`` holds ``frame`` (the frame, ``[first, last]``,
+        or None for an array) and the
+        neutral's offset from the rest markers (``offset_rms_mm``, ``offset_max_mm`` and
+        ``offset_max_marker``).
     chunk : int
         Frames solved at once (memory); with ``smooth > 0`` each chunk also sees
         ``CONTEXT_REACHES * sqrt(smooth / ridge)`` frames either side (the smallest ridge's).
@@ -469,7 +497,8 @@ def solve_shapes(
     A = A_all[:, ~off]  # the shapes solved for
     pos, rate, first = _positions(rig, take)
     wm = marker_weight_vector(rig.labels, marker_weights)  # (m,) relative trust in each marker
-    b, bw, vis = _marker_data(rig, pos, wm)
+    zero, calibration = _neutral_pose(rig, pos, first, neutral, wm)
+    b, bw, vis = _marker_data(zero, pos, wm)
     n_frames, m = vis.shape
     S = A.shape[1]
     seen = np.repeat(wm, 3) @ (A * A)  # (S,) each shape's (weighted) squared marker motion at weight 1
@@ -539,14 +568,67 @@ def solve_shapes(
     own = ~off & ((lo_all != params["lower"]) | (hi_all != params["upper"]))
     if own.any():
         params["shape_bounds"] = {n: [float(lo_all[k]), float(hi_all[k])] for k, n in enumerate(shapes.names) if own[k]}
+    if calibration is not None:
+        params["calibration"] = calibration
     return ShapeCurves(shapes.names, W_all, residual, n_vis, rate, first, params, solver)
 
 
-def _marker_data(rig: Rig, pos: np.ndarray, wm: np.ndarray):
-    """The data term's inputs: ``b`` (F, 3m) the markers' displacement from rest (0 where not
-    used), ``bw`` the same weighted by ``wm``, and ``vis`` (F, m) the markers each frame uses
-    (visible, weight > 0)."""
-    b = pos - rig.rest_markers
+def _neutral_pose(rig: Rig, pos: np.ndarray, first: int, neutral, wm: np.ndarray):
+    """The (m, 3) pose every shape is 0 at (``solve_shapes``' ``neutral``: the rig's rest
+    markers by default) and its ``calibration`` record (None by default)."""
+    if neutral is None:
+        return rig.rest_markers, None
+    n = len(pos)
+    span = None
+    if is_number(neutral):
+        span = (neutral, neutral)
+    elif isinstance(neutral, (tuple, list)) and len(neutral) == 2 and all(is_number(v) for v in neutral):
+        span = tuple(neutral)
+    if span is not None:
+        a, b = span
+        if not (is_whole(a) and is_whole(b)) or not first <= int(a) <= int(b) < first + n:
+            raise RigError(f"neutral must be a frame number of the take in {first}:{first + n - 1} (or a range of "
+                           f"them, first <= last), got {short_repr(neutral)}")
+        a, b = int(a), int(b)
+        frame = a if a == b else [a, b]
+        hold = pos[a - first : b - first + 1]
+        seen = np.isfinite(hold).all(axis=2)  # (k, m)
+        count = seen.sum(axis=0)[:, None]  # a marker seen in none of the frames is missing (said below)
+        total = np.where(seen[:, :, None], hold, 0.0).sum(axis=0)
+        zero = np.where(count > 0, total / np.maximum(count, 1), np.nan)
+    else:
+        frame = None
+        try:
+            zero = np.array(neutral, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise RigError(f"neutral must be a frame number or ({len(rig.labels)}, 3) marker positions, "
+                           f"got {short_repr(neutral)}") from None
+        if zero.shape != rig.rest_markers.shape:
+            raise RigError(f"neutral positions must be ({len(rig.labels)}, 3), one per rig marker in its label order, "
+                           f"got shape {zero.shape}")
+        if np.isinf(zero).any():
+            raise RigError(f"neutral positions must be finite or NaN (missing), got {int(np.isinf(zero).sum())} infinite values")
+    unseen = (~np.isfinite(zero).all(axis=1)) & (wm > 0)
+    if unseen.any():
+        names = [rig.labels[k] for k in np.flatnonzero(unseen)]
+        where = ("the neutral" if frame is None else f"the neutral frame {frame}" if isinstance(frame, int)
+                 else f"at least one of the neutral frames {frame[0]}:{frame[1]}")
+        raise RigError(f"every marker the solve uses must be seen in {where}, got {len(names)} missing: "
+                       f"{', '.join(names[:8])}{' ...' if len(names) > 8 else ''} (fill the gap, pick another frame, "
+                       "or drop the marker with a marker weight of 0)")
+    off = np.linalg.norm(zero - rig.rest_markers, axis=1)
+    used = np.flatnonzero(wm > 0)
+    worst = int(used[np.argmax(off[used])])
+    calibration = {"frame": frame, "offset_rms_mm": float(np.sqrt(np.mean(off[used] ** 2))),
+                   "offset_max_mm": float(off[worst]), "offset_max_marker": rig.labels[worst]}
+    return np.where(np.isfinite(zero), zero, rig.rest_markers), calibration
+
+
+def _marker_data(zero: np.ndarray, pos: np.ndarray, wm: np.ndarray):
+    """The data term's inputs: ``b`` (F, 3m) the markers' displacement from ``zero`` (the
+    neutral pose; 0 where not used), ``bw`` the same weighted by ``wm``, and ``vis`` (F, m) the
+    markers each frame uses (visible, weight > 0)."""
+    b = pos - zero
     vis = np.isfinite(b).all(axis=2) & (wm > 0)
     b = np.where(vis[:, :, None], b, 0.0)
     n = len(b)

@@ -14,7 +14,7 @@ import html
 from pathlib import Path
 
 from mimika._atomic import atomic_open
-from mimika.engine.solve import settings_text
+from mimika.engine.solve import calibration_text, settings_text
 from mimika.job.manifest import MANIFEST_NAME, read_manifest
 from mimika.job.spec import CleanupSpec, JobSpec, job_units
 from mimika.job.unit import PLOTS, REPORT_DIR, UnitResult
@@ -56,6 +56,8 @@ def _solve_line(sv: dict) -> str:
     if sv["residual_rms_mm"] is not None:
         line += (f": marker residual RMS {sv['residual_rms_mm']:.3f} mm, worst {sv['worst_mm']:.3f} mm at frame "
                  f"{sv['worst_frame']}; {sv['active_per_frame']:.1f} shapes active per frame (|w| > 0.001)")
+    if sv.get("calibration"):
+        line += f"; {calibration_text(sv['calibration'])}"
     return line
 
 

@@ -136,6 +136,18 @@ class TargetSpec:
     shapes: Path | None = None
     solve: tuple[tuple[str, object], ...] = SOLVE_DEFAULTS
 
+    def calibrate_frame_of(self, take: Path) -> int | tuple[int, int] | None:
+        """``take``'s neutral for the solve (``solve.calibrate_frame``: a file frame, or an inclusive
+        ``(first, last)`` hold), or None: the rig's rest markers."""
+        opts = dict(self.solve)
+        if "calibrate_frames" in opts:  # the table, by take: takes it does not name are not calibrated
+            return dict(opts["calibrate_frames"]).get(Path(take).stem)
+        return opts.get("calibrate_frame")
+
+    def calibrate_key(self, i: int, take: Path) -> str:
+        """``target[i].solve.calibrate_frame``, or ``....<stem>`` where it is a table: for messages."""
+        return f"target[{i}].solve.calibrate_frame" + (f".{Path(take).stem}" if "calibrate_frames" in dict(self.solve) else "")
+
 
 @dataclass(frozen=True, slots=True)
 class FramesSpec:
@@ -462,6 +474,10 @@ def _solve_options(raw: dict, where: str) -> tuple[tuple[str, float], ...]:
         if not isinstance(g, list) or len(g) < 2 or any(not isinstance(x, str) or not x for x in g):
             raise JobError(f"{t.key('exclusive')}: expected an array of groups of two or more shape names or patterns "
                            f"([[\"jawLeft\", \"jawRight\"]]), got {_show(g)} as a group")
+    cal = t.get("calibrate_frame", (int, list, dict), what="a file frame number, [first, last], or a table of them by take")
+    if cal is not None:
+        cal = (tuple((k, _calibrate_frame(v, f"{t.key('calibrate_frame')}.{k}")) for k, v in cal.items())
+               if isinstance(cal, dict) else _calibrate_frame(cal, t.key("calibrate_frame")))
     opts = check_solve_options(**opts, error=JobError, key=lambda k: names.get(k, t.key(k)))
     t.done()
     out = tuple((k, float(opts[k])) for k, _ in SOLVE_DEFAULTS)
@@ -469,7 +485,20 @@ def _solve_options(raw: dict, where: str) -> tuple[tuple[str, float], ...]:
     return (out + ((("exclude", tuple(ex)),) if ex else ()) + ((("marker_weights", tuple(mw.items())),) if mw else ())
             + ((("shape_bounds", tuple((p, (as_float(a), as_float(b))) for p, (a, b) in sb.items())),) if sb else ())
             + ((("exclusive", tuple(tuple(g) for g in xg)),) if xg else ())
-            + ((("shape_ridge", tuple((p, as_float(r)) for p, r in sr.items())),) if sr else ()))
+            + ((("shape_ridge", tuple((p, as_float(r)) for p, r in sr.items())),) if sr else ())
+            + ((("calibrate_frames" if isinstance(cal, tuple) and cal and isinstance(cal[0], tuple) else "calibrate_frame",
+                 cal),) if cal is not None and cal != () else ()))
+
+
+def _calibrate_frame(v, key: str) -> int | tuple[int, int]:
+    """A ``calibrate_frame`` value: a file frame number, or ``[first, last]`` (inclusive) as a pair."""
+    whole = lambda x: isinstance(x, int) and not isinstance(x, bool)  # noqa: E731
+    if whole(v):
+        return v
+    if isinstance(v, list) and len(v) == 2 and all(whole(x) for x in v) and v[0] <= v[1]:
+        return v[0], v[1]
+    raise JobError(f"{key}: expected a file frame number or [first, last] (integers, first <= last), "
+                   f"got {kind_name(v)} {_show(v)}")
 
 
 def _targets(raw, base: Path) -> tuple[TargetSpec, ...]:
@@ -751,6 +780,11 @@ def parse_job(data: dict, source: Path, *, output: str | os.PathLike | None = No
                            "the neck takes the head and the body joints), got 1")
         if t.shapes is not None and "curves" not in outs and "shapes_usd" not in outs:
             raise JobError(f"target[{i}].shapes: expected [output] curves or shapes_usd to solve onto them, got neither")
+        stems = [p.stem for p in takes]
+        for k, _ in dict(t.solve).get("calibrate_frames", ()):
+            if k not in stems:
+                raise JobError(f"target[{i}].solve.calibrate_frame.{k}: expected the name of one of the job's takes "
+                               f"({', '.join(stems)}), got {k!r}")
     return JobSpec(source.resolve(), name, out_dir, takes, layout, neutral, cleanup, targets, tuple(gains),
                    outs.get("frames"), outs.get("movie"), outs.get("usd"), outs.get("take"), outs.get("rig"),
                    outs["report"], outs.get("curves"), outs.get("shapes_usd"), strict, neutral_take,
@@ -868,7 +902,8 @@ def check_job_inputs(job: JobSpec) -> None:
             raise JobError(f"job.neutral_frame: expected a frame number of the neutral take {job.neutral_take.name} in "
                            f"{first}:{last}, got {nf}")
     own_neutral = job.neutral_frame is not None and job.neutral_take is None
-    if job.cleanup.rate is not None or job.cleanup.lowpass is not None or own_neutral or ranged or c3d_out:
+    calibrated = [(i, t) for i, t in enumerate(job.targets) if {"calibrate_frame", "calibrate_frames"} & set(dict(t.solve))]
+    if job.cleanup.rate is not None or job.cleanup.lowpass is not None or own_neutral or ranged or c3d_out or calibrated:
         # these need each take's rate and frames: read them now, so no unit starts work to fail
         for t in job.takes:
             try:
@@ -884,6 +919,12 @@ def check_job_inputs(job: JobSpec) -> None:
             nf = job.neutral_frame_of(t)
             if own_neutral and nf is not None and not first <= nf <= last:
                 raise JobError(f"{job.neutral_key(t)}: expected a frame number of {t.name} in {first}:{last}, got {nf}")
+            for i, tg in calibrated:
+                cf = tg.calibrate_frame_of(t)
+                a, b = (cf, cf) if isinstance(cf, int) else cf or (first, first)
+                if not first <= a <= b <= last:
+                    raise JobError(f"{tg.calibrate_key(i, t)}: expected file frame numbers of {t.name} in {first}:{last}, "
+                                   f"got {cf if isinstance(cf, int) else '%d:%d' % cf}")
             if ranged and not job.frames.frames.clip(first, last):
                 raise JobError(f"output.frames.frames: expected a range that meets the take's frames {first}:{last} "
                                f"({t.name}), got {job.frames.frames}")

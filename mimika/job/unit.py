@@ -150,7 +150,11 @@ def _solve_settings(unit: Unit, inputs: dict) -> dict | None:
     if not _solves(unit):
         return None
     sha = inputs["shapes"]["sha256"] if "shapes" in inputs else None
-    return {"shapes": sha, "options": dict(unit.target.solve)}
+    opts = {k: v for k, v in unit.target.solve if k != "calibrate_frames"}  # the table: this take's entry alone
+    cal = unit.target.calibrate_frame_of(unit.take)
+    if cal is not None:  # only then: jobs without a calibration keep their keys
+        opts["calibrate_frame"] = cal
+    return {"shapes": sha, "options": opts}
 
 
 def _frames_settings(frames) -> dict | None:
@@ -432,7 +436,8 @@ def run_unit(unit: Unit, *, force: bool = False, progress: Callable[[str, int], 
     shapes = curves = None
     if _solves(unit):
         shapes = read_shapes(tgt.shapes)
-        opts = dict(tgt.solve)
+        opts = {k: v for k, v in tgt.solve if k not in ("calibrate_frame", "calibrate_frames")}
+        opts["neutral"] = tgt.calibrate_frame_of(unit.take)  # None: the rig's rest markers
         for k in ("marker_weights", "shape_bounds", "shape_ridge"):  # kept as (pattern, value) pairs in the spec, in their order
             if k in opts:
                 opts[k] = dict(opts[k])
@@ -628,6 +633,7 @@ def _solve_summary(unit: Unit, curves) -> dict:
         "reweighted": len(p.get("marker_weights", {})), "own_bounds": len(p.get("shape_bounds", {})),
         **({"own_ridge": len(p["shape_ridge"])} if p.get("shape_ridge") else {}),
         **({"exclusive": len(p["exclusive"]), "exclusive_held": curves.solver["exclusive_held"]} if p.get("exclusive") else {}),
+        **({"calibration": dict(p["calibration"])} if p.get("calibration") else {}),
     }
 
 

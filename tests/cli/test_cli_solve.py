@@ -402,3 +402,46 @@ def test_info_reads_a_curves_csv(files, tmp_path, capsys):
     assert_allclose(info["peak_weights"]["mouthSmile_L"], np.nanmax(curves.weights[:, shapes.names.index("mouthSmile_L")]), atol=1e-6)
     # a take CSV is still a take
     assert main(["info", str(take)]) == 0 and "markers" in capsys.readouterr().out
+
+
+def test_calibrate_frame_takes_the_actors_neutral_as_the_shapes_zero(files, tmp_path, capsys):
+    """The known take with every marker 1-3 mm off the rig's rest (markers put on again): solved
+    from the rig's rest the offset turns into shapes; --calibrate-frame on its neutral frame (file
+    frame 11, weight 0) gives the known weights back, and the summary says how far off it sat."""
+    d, rig, rig_path, shapes, W, take = files
+    t = read_take(take)
+    offset = np.random.default_rng(7).normal(0.0, 1.5, rig.rest_markers.shape)
+    moved = write_take(t.replace(positions=t.positions + offset[[rig.labels.index(lab) for lab in t.labels]]),
+                       tmp_path / "moved.csv")
+    args = ["solve", str(moved), "--rig", str(rig_path), "--shapes", str(d / "ict.shapes.npz"), "--ridge", "1e-9", "--smooth", "0"]
+    assert main([*args, "-o", str(tmp_path / "plain.csv"), "--quiet"]) == 0
+    assert np.abs(read_curves(tmp_path / "plain.csv").weights - W).max() > 0.05
+    assert main([*args, "-o", str(tmp_path / "cal.csv"), "--calibrate-frame", "11"]) == 0
+    said = capsys.readouterr().out
+    dist = np.linalg.norm(offset, axis=1)
+    assert (f"calibrated on frame 11: its markers sit {np.sqrt(np.mean(dist ** 2)):.2f} mm RMS from the rig's rest "
+            f"(largest {dist.max():.2f} mm, {rig.labels[int(np.argmax(dist))]})") in said
+    c = read_curves(tmp_path / "cal.csv")
+    assert_allclose(c.weights, W, atol=2e-3)  # the take's CSV keeps 1e-4 mm
+    want = solve_shapes(rig, shapes, read_take(moved), ridge=1e-9, smooth=0.0, neutral=11)
+    assert_allclose(c.weights, want.weights, atol=1e-6)  # the CSV's 6 decimals
+    # a hold of frames: their mean (the take's own noise-free frames here: the same weights)
+    assert main([*args, "-o", str(tmp_path / "hold.csv"), "--calibrate-frame", "11:12"]) == 0
+    assert "calibrated on frames 11:12: " in capsys.readouterr().out
+    want = solve_shapes(rig, shapes, read_take(moved), ridge=1e-9, smooth=0.0, neutral=(11, 12))
+    assert_allclose(read_curves(tmp_path / "hold.csv").weights, want.weights, atol=1e-6)
+    for frame in ("10", "41", "30:41", "9:12"):
+        assert _code([*args, "-o", str(tmp_path / "bad.csv"), "--calibrate-frame", frame]) == 2
+        err = capsys.readouterr().err.strip()
+        assert f"--calibrate-frame: expected file frame numbers of moved.csv in 11:40, got {frame}" in err
+        assert len(err.splitlines()) == 1 and not (tmp_path / "bad.csv").exists()
+    for text in ("12:11", "a", "1:2:3", "1.5", ""):
+        assert _code([*args, "-o", str(tmp_path / "bad.csv"), "--calibrate-frame", text]) == 2
+        err = capsys.readouterr().err.strip()
+        assert f"expected a file frame number or FIRST:LAST (inclusive, FIRST <= LAST; e.g. 12 or 1:20), got {text!r}" in err
+    gap = t.positions.copy()
+    gap[0, t.index(rig.labels[5])] = np.nan
+    holed = write_take(t.replace(positions=gap), tmp_path / "holed.csv")
+    assert _code(["solve", str(holed), *args[2:], "-o", str(tmp_path / "bad.csv"), "--calibrate-frame", "11"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert f"seen in the neutral frame 11, got 1 missing: {rig.labels[5]}" in err and len(err.splitlines()) == 1

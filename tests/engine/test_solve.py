@@ -611,3 +611,100 @@ def test_exclusive_groups_hold_nothing_in_frames_no_marker_sees(ict, monkeypatch
     assert np.isnan(c.weights[85:115]).all() and ((c.weights[:, [jl, jr]] > 0).sum(axis=1) <= 1).all()
     assert len(pins) == c.solver["exclusive_rounds"] + 1 and c.solver["exclusive_held"] > 0
     assert not pins[-1][85:115].any() and int(pins[-1].sum()) == c.solver["exclusive_held"]
+
+
+def test_a_neutral_frame_calibrates_the_shapes_zero(ict):
+    """The markers sit off the rig's rest by a constant offset (put on again another day): every
+    frame is shapes plus that offset. Solved from the rig's rest, the offset is explained by shapes
+    that are not there; calibrated on a frame where the actor is neutral, the weights come back."""
+    rig, shapes, A = ict
+    W = _curves(30, shapes.n_shapes, seed=40)
+    k = 6
+    W[k] = 0.0  # the actor's neutral in this take
+    rng = np.random.default_rng(41)
+    offset = rng.normal(0.0, 1.5, rig.rest_markers.shape)
+    P = _positions(rig, A, W) + offset
+    take = Take(rig.labels, P, 60.0, first_frame=101)
+    plain = solve_shapes(rig, shapes, take, ridge=1e-9, smooth=0.0)
+    assert np.abs(plain.weights - W).max() > 0.05 and "calibration" not in plain.parameters
+    c = solve_shapes(rig, shapes, take, ridge=1e-9, smooth=0.0, neutral=101 + k)
+    np.testing.assert_allclose(c.weights, W, atol=1e-5)
+    np.testing.assert_allclose(c.residual, 0.0, atol=1e-5)
+    cal = c.parameters["calibration"]
+    d = np.linalg.norm(offset, axis=1)
+    assert cal["frame"] == 101 + k and cal["offset_max_marker"] == rig.labels[int(np.argmax(d))]
+    np.testing.assert_allclose([cal["offset_rms_mm"], cal["offset_max_mm"]], [np.sqrt(np.mean(d ** 2)), d.max()], rtol=1e-12)
+    # the pose given as positions is the same calibration; bare positions count frames from 1
+    same = solve_shapes(rig, shapes, take, ridge=1e-9, smooth=0.0, neutral=P[k])
+    assert same.weights.tobytes() == c.weights.tobytes() and same.parameters["calibration"]["frame"] is None
+    bare = solve_shapes(rig, shapes, P, ridge=1e-9, smooth=0.0, neutral=1 + k)
+    assert bare.weights.tobytes() == c.weights.tobytes()
+    # the rig's rest as the neutral is the default solve, bit for bit
+    rest = solve_shapes(rig, shapes, take, neutral=rig.rest_markers)
+    assert rest.weights.tobytes() == solve_shapes(rig, shapes, take).weights.tobytes()
+    assert rest.parameters["calibration"]["offset_max_mm"] == 0.0
+
+
+def test_a_neutral_must_see_every_marker_the_solve_uses(ict):
+    rig, shapes, A = ict
+    W = _curves(10, shapes.n_shapes, seed=42)
+    W[0] = 0.0
+    P = _positions(rig, A, W)
+    P[0, [3, 8]] = np.nan
+    with pytest.raises(RigError, match=rf"seen in the neutral frame 1, got 2 missing: {rig.labels[3]}, {rig.labels[8]} "):
+        solve_shapes(rig, shapes, P, neutral=1)
+    with pytest.raises(RigError, match=r"seen in the neutral, got 2 missing"):
+        solve_shapes(rig, shapes, P, neutral=P[0])
+    # dropped from the solve, they need no neutral; the others are calibrated on frame 1
+    c = solve_shapes(rig, shapes, P, ridge=1e-9, smooth=0.0, neutral=1,
+                     marker_weights={rig.labels[3]: 0, rig.labels[8]: 0})
+    np.testing.assert_allclose(c.weights[1:], W[1:], atol=1e-5)
+    np.testing.assert_array_equal(c.visible[1:], len(rig.labels) - 2)
+
+
+@pytest.mark.parametrize("neutral,msg", [
+    (0, r"frame number of the take in 1:4 \(or a range of them, first <= last\), got 0"),
+    ((3, 2), r"in 1:4 \(or a range of them, first <= last\), got \(3, 2\)"),
+    ((0, 2), r"in 1:4 .*, got \(0, 2\)"),
+    ([2, 5], r"in 1:4 .*, got \[2, 5\]"),
+    (5, r"in 1:4 .*, got 5"),
+    (2.5, r"in 1:4 .*, got 2.5"),
+    (float("nan"), r"in 1:4 .*, got nan"),
+    (np.zeros((3, 3)), r"neutral positions must be \(\d+, 3\)"),
+    ("frame 1", r"neutral must be a frame number or \(\d+, 3\) marker positions, got 'frame 1'"),
+    (True, r"neutral positions must be"),
+    ("inf", r"neutral positions must be"),
+])
+def test_bad_neutral_is_refused(ict, neutral, msg):
+    rig, shapes, _ = ict
+    P = np.repeat(rig.rest_markers[None], 4, axis=0)
+    with pytest.raises(RigError, match=msg):
+        solve_shapes(rig, shapes, P, neutral=neutral)
+    with pytest.raises(RigError, match="finite or NaN"):
+        solve_shapes(rig, shapes, P, neutral=np.full_like(rig.rest_markers, np.inf))
+
+
+def test_a_hold_of_neutral_frames_averages_their_noise(ict):
+    """Calibrating on one noisy frame carries its noise into every frame; the mean of a hold of
+    neutral frames (each marker over the frames it is seen in) carries a fraction of it."""
+    rig, shapes, A = ict
+    W = _curves(60, shapes.n_shapes, seed=43)
+    W[:20] = 0.0  # the take starts with a neutral hold
+    offset = np.random.default_rng(44).normal(0.0, 1.5, rig.rest_markers.shape)
+    P = _positions(rig, A, W, noise=0.3, seed=45) + offset
+    P[3, [2, 4]] = np.nan  # missing in some frames of the hold: they are averaged over the others
+    take = Take(rig.labels, P, 60.0, first_frame=1001)
+    c = solve_shapes(rig, shapes, take, neutral=(1001, 1020))
+    seen = np.isfinite(P[:20]).all(axis=2)
+    mean = np.array([P[:20][seen[:, j], j].mean(axis=0) for j in range(len(rig.labels))])
+    np.testing.assert_allclose(solve_shapes(rig, shapes, take, neutral=mean).weights, c.weights, rtol=0, atol=1e-12)
+    assert c.parameters["calibration"]["frame"] == [1001, 1020]
+    one = solve_shapes(rig, shapes, take, neutral=1001)
+    true = solve_shapes(rig, shapes, take, neutral=rig.rest_markers + offset)  # the zero without noise
+    err = lambda x: np.sqrt(np.mean((x.weights - true.weights) ** 2))  # noqa: E731
+    assert err(c) < 0.5 * err(one)
+    assert solve_shapes(rig, shapes, take, neutral=(1005, 1005)).weights.tobytes() == \
+        solve_shapes(rig, shapes, take, neutral=1005).weights.tobytes()
+    P[:20, 7] = np.nan  # a marker seen in none of the hold's frames
+    with pytest.raises(RigError, match=rf"seen in at least one of the neutral frames 1001:1020, got 1 missing: {rig.labels[7]} "):
+        solve_shapes(rig, shapes, Take(rig.labels, P, 60.0, first_frame=1001), neutral=(1001, 1020))

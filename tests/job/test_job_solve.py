@@ -123,7 +123,7 @@ def test_shapes_solve_options_and_the_solve_outputs_parse(ict):
         ({"solve": "[target.solve]\nsparsity = 0.1\nbounds = [-1, 1]"}, "target[0].solve.sparsity (an L1 term on the "
          "weights) needs lower >= 0, got target[0].solve.bounds lo -1"),
         ({"solve": "[target.solve]\nlambda = 1"}, "target[0].solve.lambda: unknown key (expected one of ['bounds', "
-         "'exclude', 'exclusive', 'marker_weights', 'ridge', 'shape_bounds', 'shape_ridge', 'smooth', 'sparsity'])"),
+         "'calibrate_frame', 'exclude', 'exclusive', 'marker_weights', 'ridge', 'shape_bounds', 'shape_ridge', 'smooth', 'sparsity'])"),
         ({"solve": "[target.solve]\nshape_ridge = { jawOpen = 0 }"}, "target[0].solve.shape_ridge.jawOpen must be a "
          "finite number > 0, got 0"),
         ({"solve": "[target.solve]\nshape_ridge = { \"jaw_*\" = 0.1 }"}, "target[0].solve.shape_ridge: shape ridge "
@@ -157,6 +157,25 @@ def test_shapes_solve_options_and_the_solve_outputs_parse(ict):
         ({"solve": "[target.solve]\nexclude = [\"eyelook*\"]"}, "target[0].solve.exclude: exclude pattern 'eyelook*' "
          "matches none of the 53 shapes"),
         ({"solve": "solve = 3"}, "target[0].solve: expected a table of solve options"),
+        # the calibration: frames of the take (the window is 301:360), a pair first <= last, takes by name
+        ({"solve": "[target.solve]\ncalibrate_frame = 1"}, "target[0].solve.calibrate_frame: expected file frame numbers "
+         "of Jaw.c3d in 301:360, got 1"),
+        ({"solve": "[target.solve]\ncalibrate_frame = [355, 361]"}, "target[0].solve.calibrate_frame: expected file frame "
+         "numbers of Jaw.c3d in 301:360, got 355:361"),
+        ({"solve": "[target.solve]\ncalibrate_frame = { Jaw = 300 }"}, "target[0].solve.calibrate_frame.Jaw: expected "
+         "file frame numbers of Jaw.c3d in 301:360, got 300"),
+        ({"solve": "[target.solve]\ncalibrate_frame = [310, 301]"}, "target[0].solve.calibrate_frame: expected a file "
+         "frame number or [first, last] (integers, first <= last), got an array [310, 301]"),
+        ({"solve": "[target.solve]\ncalibrate_frame = [301, 305, 310]"}, "target[0].solve.calibrate_frame: expected a "
+         "file frame number or [first, last]"),
+        ({"solve": "[target.solve]\ncalibrate_frame = { Jaw = 301.5 }"}, "target[0].solve.calibrate_frame.Jaw: expected "
+         "a file frame number or [first, last] (integers, first <= last), got a number 301.5"),
+        ({"solve": "[target.solve]\ncalibrate_frame = true"}, "target[0].solve.calibrate_frame: expected a file frame "
+         "number, [first, last], or a table of them by take, got a boolean"),
+        ({"solve": "[target.solve]\ncalibrate_frame = \"301\""}, "target[0].solve.calibrate_frame: expected a file "
+         "frame number, [first, last], or a table of them by take, got a string"),
+        ({"solve": "[target.solve]\ncalibrate_frame = { Cheeks = 301 }"}, "target[0].solve.calibrate_frame.Cheeks: "
+         "expected the name of one of the job's takes (Jaw), got 'Cheeks'"),
         ({"ict_extra": "[target.solve]\nsmooth = 1"}, "target[0].solve: expected shapes beside it (the blendshape rig to "
          "solve onto), got solve alone"),
         ({"ict_extra": 'shapes = "ict_face.shapes.npz"\npreprocess = true'}, "target[0].shapes: expected preprocess = false "
@@ -257,6 +276,15 @@ def test_the_solve_enters_only_its_own_outputs_keys(ict):
     assert [k for k in base if base[k] != xg[k]] == ["curves", "shapes_usd"]
     sr = keys(unit(solve="[target.solve]\nshape_ridge = { \"cheekPuff_*\" = 0.05 }")["Jaw_ict"])
     assert [k for k in base if base[k] != sr[k]] == ["curves", "shapes_usd"]
+    # a calibration: the solve's keys; a take's entry of the table keys as the value for every take,
+    # and a table that leaves the take out (empty here) as none
+    cal = unit(solve="[target.solve]\ncalibrate_frame = [301, 305]")["Jaw_ict"]
+    assert cal.target.calibrate_frame_of(cal.take) == (301, 305)
+    assert [k for k in base if base[k] != keys(cal)[k]] == ["curves", "shapes_usd"]
+    by_take = unit(solve="[target.solve]\ncalibrate_frame = { Jaw = [301, 305] }")["Jaw_ict"]
+    assert by_take.target.calibrate_frame_of(by_take.take) == (301, 305) and keys(by_take) == keys(cal)
+    assert keys(unit(solve="[target.solve]\ncalibrate_frame = {}")["Jaw_ict"]) == base
+    assert unit(solve="[target.solve]\ncalibrate_frame = 303")["Jaw_ict"].target.calibrate_frame_of(cal.take) == 303
     z = dict(np.load(ict / "ict_face.shapes.npz"))
     z["deltas"] = z["deltas"] * 0.5
     np.savez(ict / "half.shapes.npz", **z)
@@ -354,6 +382,36 @@ def test_a_job_solves_onto_the_targets_shapes_and_a_smooth_change_redoes_only_th
     assert changed == {"Jaw_ict.curves.csv", "Jaw_ict.shapes.usdc", "manifest.json"}
     assert_allclose(read_curves(u / "Jaw_ict.curves.csv").weights, _engine_curves(ict, smooth=1.0)[2].weights, atol=1e-6)
     assert "smooth 1," in (out / "report.md").read_text()
+
+
+@pytest.mark.slow
+def test_a_job_calibrates_the_solve_on_a_neutral_hold(ict, tmp_path):
+    """calibrate_frame: the unit's curves are solve_shapes(neutral=) of its retargeted take, the
+    report says where the neutral sat, and a change redoes the curves alone."""
+    out = tmp_path / "out"
+    job = _job(ict, solve="[target.solve]\ncalibrate_frame = { Jaw = [301, 305] }", output="curves = true")
+    proc = _mimika(job, out, "--jobs", "2")
+    assert proc.returncode == 0, proc.stderr
+    curves = read_curves(out / "Jaw_ict" / "Jaw_ict.curves.csv")
+    res, _, want = _engine_curves(ict, neutral=(301, 305))
+    assert_allclose(curves.weights, want.weights, atol=1e-6)  # the CSV's 6 decimals
+    assert np.abs(want.weights - _engine_curves(ict)[2].weights).max() > 1e-3  # it is not the plain solve
+    cal = want.parameters["calibration"]
+    sv = json.loads((out / "Jaw_ict" / "manifest.json").read_text())["summary"]["solve"]
+    got = sv["calibration"]
+    assert got["frame"] == [301, 305] and got["offset_max_marker"] == cal["offset_max_marker"]
+    assert_allclose([got["offset_rms_mm"], got["offset_max_mm"]], [cal["offset_rms_mm"], cal["offset_max_mm"]],
+                    atol=1e-6)  # the manifest keeps 6 decimals
+    said = (f"calibrated on frames 301:305: its markers sit {cal['offset_rms_mm']:.2f} mm RMS from the rig's rest "
+            f"(largest {cal['offset_max_mm']:.2f} mm, {cal['offset_max_marker']})")
+    assert f"shapes active per frame (|w| > 0.001); {said}" in (out / "report.md").read_text()
+    before = (out / "Jaw_ict" / "Jaw_ict.retargeted.c3d").stat().st_mtime_ns
+    proc = _mimika(_job(ict, solve="[target.solve]\ncalibrate_frame = 301", output="curves = true"), out)
+    assert proc.returncode == 0 and "Jaw_lps: up to date" in proc.stdout, proc.stderr
+    assert re.search(r"^Jaw_ict: ok, 1 output written, \d+ kept", proc.stdout, re.M), proc.stdout
+    assert (out / "Jaw_ict" / "Jaw_ict.retargeted.c3d").stat().st_mtime_ns == before
+    assert_allclose(read_curves(out / "Jaw_ict" / "Jaw_ict.curves.csv").weights,
+                    solve_shapes(res.rig, read_shapes(ict / "ict_face.shapes.npz"), res.take, neutral=301).weights, atol=1e-6)
 
 
 @pytest.mark.gl
