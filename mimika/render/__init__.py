@@ -5,7 +5,7 @@ overlays, and the frame-diff engine behind ``mimika diff``.
 """
 
 from mimika.render.camera import Camera, frame_bounds, parse_camera
-from mimika.render.context import check_gl, create_context, is_software, shader_source
+from mimika.render.context import check_gl, context_lock, create_context, is_software, shader_source
 from mimika.render.diff import (DiffReport, FrameDiff, compare_curves, compare_images, compare_point_caches, compare_points,
                                 compare_sequences, compare_takes)
 from mimika.render.images import linear_to_srgb, read_exr, read_image, read_png, srgb_to_linear, write_exr, write_png
@@ -27,6 +27,7 @@ __all__ = [
     "frame_bounds",
     "parse_camera",
     "create_context",
+    "context_lock",
     "is_software",
     "check_gl",
     "shader_source",

@@ -8,15 +8,19 @@ file once per shader), so the lighting and Eq. 8 code are written once.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import importlib.resources
 import re
+import threading
+import weakref
 
 import moderngl
 
 from mimika.errors import RenderError
 
-__all__ = ["create_context", "is_software", "check_gl", "shader_source", "shader_variant", "SHADER_PACKAGE"]
+__all__ = ["create_context", "context_lock", "current", "is_software", "check_gl", "shader_source", "shader_variant",
+           "SHADER_PACKAGE"]
 
 #: The package that holds the shader files.
 SHADER_PACKAGE = "mimika.shaders"
@@ -38,6 +42,33 @@ def create_context() -> moderngl.Context:
     except Exception as exc:  # moderngl raises plain Exception subclasses from the driver
         raise RenderError(f"could not create an EGL OpenGL 4.3 context: {exc}") from None
     return ctx
+
+
+_LOCKS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+_LOCKS_LOCK = threading.Lock()
+
+
+def context_lock(ctx: moderngl.Context) -> threading.RLock:
+    """The lock that serialises work on ``ctx`` across threads (one per context, re-entrant).
+
+    A GL context holds one state (bound framebuffer, programs, buffers), so two threads drawing
+    on it at once mix their draws: on llvmpipe, renderers sharing a context in two threads read
+    back each other's frames, without any GL error. Every draw, read-back, set-up and release of a
+    :class:`~mimika.render.Renderer` holds this lock; code of the caller's own that uses a context
+    it shares with renderers from another thread must hold it too (``with context_lock(ctx):``).
+    """
+    with _LOCKS_LOCK:
+        lock = _LOCKS.get(ctx)
+        if lock is None:
+            lock = _LOCKS[ctx] = threading.RLock()
+        return lock
+
+
+@contextlib.contextmanager
+def current(ctx: moderngl.Context):
+    """``ctx`` made current in this thread, with :func:`context_lock` held for the block."""
+    with context_lock(ctx), ctx:
+        yield ctx
 
 
 def is_software(ctx: moderngl.Context) -> bool:

@@ -25,6 +25,7 @@ Pixels are deterministic: the same inputs on the same driver give byte-identical
 
 from __future__ import annotations
 
+import contextlib
 import math
 from collections.abc import Mapping, Sequence
 
@@ -38,7 +39,7 @@ from mimika.engine.deform import deform
 from mimika.engine.rig import N_INFLUENCES, Rig
 from mimika.errors import RenderError
 from mimika.render.camera import Camera, frame_bounds
-from mimika.render.context import check_gl, create_context, is_software, shader_source, shader_variant
+from mimika.render.context import check_gl, context_lock, create_context, current, is_software, shader_source, shader_variant
 from mimika.render.images import srgb_to_linear
 from mimika.render.lights import DEFAULT_LIGHTS, check_lights
 from mimika.render.normals import VertexNormals
@@ -282,7 +283,7 @@ class Renderer:
                 self.skinning = ("cpu" if self.software else "gpu") if skinning == "auto" else skinning
             if self.samples > c.max_samples:
                 raise RenderError(f"samples must be at most {c.max_samples} on {c.info['GL_RENDERER']}, got {samples}")
-            with c:  # make this context current (another may have been made current since)
+            with current(c):  # make this context current (another may have been made current since), locked
                 try:
                     self._build_gl(rv_vertex, rv_uv, colors, indices, tex_img)
                 except moderngl.Error as exc:
@@ -699,13 +700,17 @@ class Renderer:
         N[hit] = nn
         return png, {"RGBA": rgba, "Z": Z, "N": N}
 
-    def _live_ctx(self) -> moderngl.Context:
-        """The context to draw with; a released renderer is said as such (moderngl would raise an
-        AttributeError about an InvalidObject)."""
-        if self._released:
-            raise RenderError("expected a live renderer, got one that was released (release() or the end of its "
-                              "with block); make a new Renderer")
-        return self.ctx
+    @contextlib.contextmanager
+    def _live_ctx(self):
+        """The context to draw with, current in this thread and locked against other threads
+        (:func:`~mimika.render.context.context_lock`) for the block; a released renderer is said as
+        such (moderngl would raise an AttributeError about an InvalidObject)."""
+        with context_lock(self.ctx):
+            if self._released:  # under the lock: a release in another thread is finished or not begun
+                raise RenderError("expected a live renderer, got one that was released (release() or the end of its "
+                                  "with block); make a new Renderer")
+            with self.ctx:
+                yield self.ctx
 
     @property
     def gl_renderer(self) -> str:
@@ -715,12 +720,16 @@ class Renderer:
         """Free the context when this renderer made it. On a context passed in, which stays the
         caller's, free the GL objects this renderer made there (buffers, textures, framebuffers,
         programs), so that many renderers can come and go on one context."""
-        if self._released:
-            return
-        self._released = True
-        if self._owns_ctx:
-            self.ctx.release()
-            return
+        with context_lock(self.ctx):  # not while another thread draws with it
+            if self._released:
+                return
+            self._released = True
+            if self._owns_ctx:
+                self.ctx.release()
+                return
+            self._release_objects()
+
+    def _release_objects(self) -> None:
         with self.ctx:
             # moderngl rebinds the framebuffer bound before each clear: leave the default one bound,
             # not one released here (the caller's next draw would fail with GL_INVALID_OPERATION)

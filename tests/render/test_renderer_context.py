@@ -97,3 +97,101 @@ def test_a_released_renderer_says_so():
         guest.render()
     assert owner.render().shape == (8, 8, 4)
     owner.release()
+
+
+def _draw_in_threads(jobs, repeats: int):
+    """Run ``jobs`` (callables) in one thread each, started together, ``repeats`` times each;
+    return what each call gave (a list per job) and the exceptions raised."""
+    import threading
+
+    start = threading.Barrier(len(jobs))
+    got = [[] for _ in jobs]
+    errors = []
+
+    def run(k):
+        start.wait()
+        try:
+            for _ in range(repeats):
+                got[k].append(jobs[k]())
+        except Exception as exc:  # noqa: BLE001 - reported by the test
+            errors.append(exc)
+
+    threads = [threading.Thread(target=run, args=(k,)) for k in range(len(jobs))]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    return got, errors
+
+
+def test_renderers_sharing_a_context_draw_from_two_threads_at_once():
+    """A context holds one GL state: two threads drawing on it at once read back each other's
+    frames (on llvmpipe 1 to 27 of 30 frames came out wrong, with no GL error). Each draw holds
+    the context's lock, so every frame equals the one drawn alone, whichever renderer and thread."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from scene import jaw_scene
+
+    from mimika.render import context_lock, create_context
+
+    rig, pos, _, _ = jaw_scene("Jaw")
+    ctx = create_context()
+    try:
+        a = Renderer(rig, width=96, height=96, skinning="cpu", ctx=ctx)
+        b = Renderer(rig, width=80, height=64, skinning="cpu", ctx=ctx, samples=0)
+        frames = list(range(0, 400, 40))
+        want_a = [a.render(pos[f]) for f in frames]
+        want_b = [b.render(pos[f]) for f in frames]
+        got, errors = _draw_in_threads([lambda: [a.render(pos[f]) for f in frames],
+                                        lambda: [b.render(pos[f]) for f in frames]], repeats=4)
+        assert not errors
+        for run in got[0]:
+            assert all(np.array_equal(x, w) for x, w in zip(run, want_a))
+        for run in got[1]:
+            assert all(np.array_equal(x, w) for x, w in zip(run, want_b))
+        # one renderer drawn from two threads at once, float frames too
+        want = a.render_float(pos[120])["RGBA"]
+        got, errors = _draw_in_threads([lambda: a.render_float(pos[120])["RGBA"]] * 2, repeats=6)
+        assert not errors and all(np.array_equal(x, want) for run in got for x in run)
+        with context_lock(ctx):  # the caller's own GL work holds the same, re-entrant lock
+            with context_lock(ctx):
+                assert ctx.error == "GL_NO_ERROR"
+        a.release()
+        b.release()
+    finally:
+        ctx.release()
+
+
+def test_a_release_from_another_thread_waits_for_the_draw():
+    """release() takes the context's lock, so it never frees objects under a draw in progress;
+    the draws after it are refused with the released renderer's error."""
+    import threading
+
+    mesh = trimesh.creation.icosphere(subdivisions=3, radius=50.0)
+    r = Renderer(mesh, width=64, height=64, samples=0)
+    want = r.render()
+    drawn, refused, other = [], [], []
+    stop = threading.Event()
+
+    def draw():
+        while not stop.is_set():
+            try:
+                drawn.append(r.render())
+            except RenderError as exc:
+                refused.append(str(exc))
+                return
+            except Exception as exc:  # noqa: BLE001 - a draw on freed objects
+                other.append(exc)
+                return
+
+    t = threading.Thread(target=draw)
+    t.start()
+    while not drawn:
+        pass
+    r.release()
+    stop.set()
+    t.join()
+    assert not other and all(np.array_equal(x, want) for x in drawn)
+    assert not refused or "released" in refused[0]
