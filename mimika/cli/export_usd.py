@@ -13,6 +13,7 @@ A ``mimika retarget`` run exports exactly with its own head transforms::
 
 from __future__ import annotations
 
+import argparse
 import sys
 from pathlib import Path
 
@@ -29,8 +30,9 @@ from mimika.cli.common import (
     read_rig_mesh,
     warn_if_not_in_rig_space,
 )
+from mimika.engine.jaw import fit_jaw, jaw_text
 from mimika.engine.rig import N_INFLUENCES, Rig
-from mimika.errors import ExportError
+from mimika.errors import ExportError, RigError
 from mimika.io.blender import check_script_path, write_blender_script
 from mimika.io.layout import read_layout
 from mimika.io.mesh import mesh_files
@@ -49,8 +51,9 @@ def register(sub) -> None:
     p = sub.add_parser(
         "export-usd",
         help="export a take driving a rig as UsdSkel (.usd/.usda/.usdc/.usdz) or a point cache",
-        description="Write one SkelRoot: a Skeleton (head + one joint per marker), a SkelAnimation, "
-        "and the skinned mesh with UVs and texture; UsdSkel's skinning equals Eq. 8 then the head motion.",
+        description="Write one SkelRoot: a Skeleton (head + one joint per marker, and a jaw joint with "
+        "--jaw-markers), a SkelAnimation, and the skinned mesh with UVs and texture; UsdSkel's skinning equals "
+        "Eq. 8 then the head motion.",
     )
     p.add_argument("take", help="marker take (.c3d, .csv, .trc) in the mesh's space")
     p.add_argument("--rig", required=True, help="rig file (.npz) from `mimika rig`")
@@ -76,6 +79,13 @@ def register(sub) -> None:
                    "compute them from the points; halves the file); needs --point-cache (skeleton mode authors none)")
     p.add_argument("--rest-normals", action="store_true", help="skeleton mode: author the rest normals (UsdSkel turns "
                    "them with the head only, so the moving face is lit as at rest; default none, the renderer computes them)")
+    p.add_argument("--jaw-markers", metavar="LABELS", type=_labels,
+                   help="add a jaw joint ('head/jaw', after the markers; it binds no vertex): the rigid motion of these "
+                   "markers (three or more on the chin and jaw line, comma-separated: Chin,Chin_L1,Chin_R1,...) turning "
+                   "about a pivot, for a character's jaw bone (docs/usd.md, Jaw joint)")
+    p.add_argument("--jaw-pivot", metavar="X,Y,Z", type=_point,
+                   help="with --jaw-markers: the point (mm, the rig's head space) the jaw joint turns about, e.g. the "
+                   "character's jaw joint (default: the point the take's jaw motion moves least)")
     p.add_argument("--blender-script", metavar="PY",
                    help="also write a Python script that imports the export into Blender at the take's rate (Blender's "
                    "importer keeps 24 fps): blender --python PY (docs/usd.md, DCC notes)")
@@ -92,6 +102,24 @@ def load_motion(path: str | Path):
     return read_take(path)
 
 
+def _labels(text: str) -> tuple[str, ...]:
+    got = tuple(x.strip() for x in text.split(","))
+    if len(got) < 3 or not all(got):
+        raise argparse.ArgumentTypeError(f"expected three or more marker labels joined by commas (e.g. "
+                                         f"Chin,Chin_L1,Chin_R1), got {text!r}")
+    return got
+
+
+def _point(text: str) -> tuple[float, float, float]:
+    try:
+        got = tuple(float(x) for x in text.split(","))
+    except ValueError:
+        got = ()
+    if len(got) != 3 or not all(np.isfinite(got)):
+        raise argparse.ArgumentTypeError(f"expected three finite numbers X,Y,Z (mm), got {text!r}")
+    return got
+
+
 def run(args) -> int:
     out = Path(args.output)
     if out.suffix.lower() not in SUFFIXES:
@@ -106,6 +134,10 @@ def run(args) -> int:
         raise ExportError("--neutral-frame picks the head-space pose of --stabilize; add --stabilize")
     if args.layout and not args.stabilize:
         raise ExportError("--layout gives --stabilize its rigid markers; add --stabilize")
+    if args.jaw_pivot is not None and args.jaw_markers is None:
+        raise ExportError("--jaw-pivot places the jaw joint of --jaw-markers; add --jaw-markers")
+    if args.jaw_markers is not None and args.point_cache:
+        raise ExportError("--jaw-markers adds a joint to the skeleton; a point cache has none (choose one)")
     inputs = [args.take, args.rig, *(mesh_files(args.mesh) if args.mesh else ()), args.layout, args.head_transforms]
     check_not_input(out, inputs)
     if args.blender_script:
@@ -131,6 +163,12 @@ def run(args) -> int:
     pos, miss = fill_missing_displacements(rig, take.positions[:, rig.order_of(take.labels)])
     warn_if_not_in_rig_space(rig, pos, "export-usd", None if head_T is not None else " needs its --head-transforms")
     check_missing_fill(miss, rows, first, "export-usd", ExportError, args.quiet)
+    jaw = None
+    if args.jaw_markers is not None:  # on the exported frames, gap-filled as the skin is
+        try:
+            jaw = fit_jaw(rig, pos[rows], args.jaw_markers, pivot=args.jaw_pivot)
+        except RigError as exc:
+            raise ExportError(f"--jaw-markers: {exc}") from None
     rep = write_skel(
         out,
         rig,
@@ -144,6 +182,7 @@ def run(args) -> int:
         mesh=mesh,
         markers_as_points=args.markers,
         normals=False if args.no_normals else (True if args.rest_normals else None),
+        jaw=jaw,
     )
     if not args.quiet:
         extra = ""
@@ -156,6 +195,8 @@ def run(args) -> int:
               f"{rep.start_frame}..{rep.end_frame}, {rep.bytes / 1e6:.2f} MB, {rep.seconds:.2f} s{extra})")
         if rep.texture is not None:
             print(f"wrote {rep.texture}")
+        if jaw is not None:
+            print(jaw_text(jaw))
     if args.blender_script:
         py = write_blender_script(args.blender_script, rep.path, rate=rep.rate, start=rep.start_frame, end=rep.end_frame)
         if not args.quiet:

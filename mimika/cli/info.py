@@ -295,6 +295,7 @@ def format_usd(info: dict) -> str:
         frames = f"{info['frames']} ({rng}{', uneven steps' if step is None and info['frames'] > 1 else ''})"
     tex = info["texture"]
     issues = info.get("validation")
+    jaw = info.get("jaw_markers") or []
     rows = [
         ("file", info["source"]),
         ("content", info["content"] + ("" if info["written_by_mimika"] else " (not marked as written by mimika)")),
@@ -313,7 +314,9 @@ def format_usd(info: dict) -> str:
         ]
     elif info["content"] == "UsdSkel":
         rows += [
-            ("joints", f"{info['joints']} ({'body + ' if info['joints'] == info['markers'] + 2 else ''}head + {info['markers']} markers)"),
+            ("joints", f"{info['joints']} ({'body + ' if info['joints'] == info['markers'] + 2 + bool(jaw) else ''}head + "
+                       f"{info['markers']} markers{' + jaw' if jaw else ''})"),
+            *([("jaw", f"joint 'jaw' from {len(jaw)} markers: {', '.join(jaw)}")] if jaw else []),
             ("influences", f"{info['influences']} per point, {info['negative_weights']} negative weights"),
             ("head motion", "none (head space)" if info["head_travel_mm"] == 0 and info["head_turn_deg"] == 0 else
              f"up to {info['head_travel_mm']:.1f} mm and {info['head_turn_deg']:.1f} deg from the first frame"),

@@ -7,6 +7,8 @@ the binary crate format, as ``.usdc``)::
       Skeleton             joints "head", "head/<marker>"...; bind = rest = neutral markers
                            (a neck blend: "body", "body/head", "body/head/<marker>"..., docs/usd.md)
         (mimika:markerLabels  the original marker labels, in joint order after "head")
+                           (jaw=: a last joint "head/jaw", bound at the jaw's pivot, carrying
+                           the jaw's turn and travel and no skin; mimika:jawMarkers, mimika:jawPivot)
       Animation            SkelAnimation: translations (head t_f; markers in head space),
                            rotations (head R_f; identity), scales (1), one sample per frame
       Head                 Mesh: rest points, faceVarying primvars:st, skel:jointIndices
@@ -48,6 +50,7 @@ from mimika.io.usd_mesh import Incidence, appearance_of, define_material, define
 from mimika.io.usd_skel import (
     BODY_JOINT,
     HEAD_JOINT,
+    JAW_JOINT,
     check_head_transforms,
     influence_error,
     iter_weighted,
@@ -80,6 +83,9 @@ SUFFIXES = (".usd", ".usda", ".usdc", ".usdz")
 ROOT = "Face"
 #: Attribute on the Skeleton holding the original marker labels (joint order, after the head).
 LABELS_ATTR = "mimika:markerLabels"
+#: Attributes on the Skeleton of an export with a jaw joint: the jaw markers, and its pivot (mm, head space).
+JAW_MARKERS_ATTR = "mimika:jawMarkers"
+JAW_PIVOT_ATTR = "mimika:jawPivot"
 #: Attribute on the Mesh of a blend-shape export (:mod:`mimika.io.usd_shapes`) holding the
 #: shapes' original names, in ``skel:blendShapes`` order.
 SHAPE_NAMES_ATTR = "mimika:shapeNames"
@@ -98,7 +104,8 @@ class UsdExportReport:
     mode : str
         ``"skel"`` (UsdSkel skinning) or ``"point_cache"`` (time-sampled points).
     n_frames, n_vertices, n_joints : int
-        Joints include the head (``n_joints = m + 1``; 0 in point-cache mode).
+        Joints include the head (``n_joints = m + 1``, a neck blend's body and a jaw joint one
+        more each; 0 in point-cache mode).
     joints : tuple of str
         Joint paths, ``"head"`` then ``"head/<name>"``.
     rate : float
@@ -242,7 +249,14 @@ def _skinned_extents(rig: Rig, pos: np.ndarray, H, idx: np.ndarray, w: np.ndarra
     return E
 
 
-def _author(stage, rig, pos, H, rate, tcs, *, weights, point_cache, appearance, texture_asset, markers_as_points, camera, normals):
+def _joint_paths(rig: Rig, jaw) -> tuple[str, ...]:
+    """The skeleton's joint paths: the root(s), the markers, then the jaw's (with ``jaw``)."""
+    paths = joint_names(rig.labels, neck=rig.has_neck)[1]
+    return paths + ((f"{paths[marker_joint_offset(rig) - 1]}/{JAW_JOINT}",) if jaw is not None else ())
+
+
+def _author(stage, rig, pos, H, rate, tcs, *, weights, point_cache, appearance, texture_asset, markers_as_points, camera,
+            normals, jaw=None):
     """Author every prim on ``stage``; returns the number of negative weights written."""
     F = pos.shape[0]
     UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
@@ -286,13 +300,18 @@ def _author(stage, rig, pos, H, rate, tcs, *, weights, point_cache, appearance, 
     else:
         idx, w = weights
         n_neg = int((w < -NEG_TOL).sum())
+        paths = _joint_paths(rig, jaw)
         J = len(paths)
         skel = UsdSkel.Skeleton.Define(stage, f"{root_path}/Skeleton")
         skel.CreateJointsAttr(Vt.TokenArray(paths))
         o = marker_joint_offset(rig)  # joint of marker 0: after the head (and a neck blend's body)
-        skel.CreateJointNamesAttr(Vt.TokenArray(((BODY_JOINT,) if rig.has_neck else ()) + (HEAD_JOINT,) + names))
+        skel.CreateJointNamesAttr(Vt.TokenArray(((BODY_JOINT,) if rig.has_neck else ()) + (HEAD_JOINT,) + names
+                                                + ((JAW_JOINT,) if jaw is not None else ())))
+        m_end = o + rig.n_markers  # the jaw joint, when there is one
         bind = np.tile(np.eye(4), (J, 1, 1))
-        bind[o:, :3, 3] = rig.rest_markers  # marker joints at the neutral, head space
+        bind[o:m_end, :3, 3] = rig.rest_markers  # marker joints at the neutral, head space
+        if jaw is not None:
+            bind[m_end, :3, 3] = jaw.pivot  # the jaw joint at its pivot, head space
         rest = bind.copy()  # head at identity: local == skel space
         if rig.has_neck:  # body and head bound at the neck pivot; locals: body at c, head I, markers about c
             c = rig.neck_pivot
@@ -302,28 +321,41 @@ def _author(stage, rig, pos, H, rate, tcs, *, weights, point_cache, appearance, 
         skel.CreateRestTransformsAttr(_matrices(rest))
         lab = skel.GetPrim().CreateAttribute(LABELS_ATTR, Sdf.ValueTypeNames.StringArray, custom=True, variability=Sdf.VariabilityUniform)
         lab.Set(Vt.StringArray(list(rig.labels)))
+        if jaw is not None:
+            jm = skel.GetPrim().CreateAttribute(JAW_MARKERS_ATTR, Sdf.ValueTypeNames.StringArray, custom=True,
+                                                variability=Sdf.VariabilityUniform)
+            jm.Set(Vt.StringArray(list(jaw.labels)))
+            jp = skel.GetPrim().CreateAttribute(JAW_PIVOT_ATTR, Sdf.ValueTypeNames.Double3, custom=True,
+                                                variability=Sdf.VariabilityUniform)
+            jp.Set(Gf.Vec3d(*map(float, jaw.pivot)))
         anim = UsdSkel.Animation.Define(stage, f"{root_path}/Animation")
         anim.CreateJointsAttr(Vt.TokenArray(paths))
         UsdSkel.BindingAPI.Apply(skel.GetPrim()).CreateAnimationSourceRel().SetTargets([anim.GetPath()])
         T = np.empty((F, J, 3), dtype=np.float32)  # local translations
         if rig.has_neck:  # body: where the head motion takes the pivot; head: a rotation about it
-            T[:, 2:] = pos - c  # markers relative to the head joint at c
+            T[:, 2:m_end] = pos - c  # markers relative to the head joint at c
             T[:, :2] = neck_translations(c, H, F)
         else:
-            T[:, 1:] = pos  # markers relative to the head joint = head space
+            T[:, 1:m_end] = pos  # markers relative to the head joint = head space
             T[:, 0] = 0.0 if H is None else H[:, :3, 3]
+        if jaw is not None:  # relative to the head joint: [R_f | p + d_f] (about c with a neck blend)
+            R_jaw, t_jaw = jaw.local()
+            T[:, m_end] = t_jaw - (c if rig.has_neck else 0.0)
         quat_id = np.zeros((J, 4), dtype=np.float32)
         quat_id[:, 3] = 1.0  # Vt.QuatfArray.FromNumpy takes (x, y, z, w)
         anim.CreateScalesAttr(Vt.Vec3hArray.FromNumpy(np.ones((J, 3), dtype=np.float16)))
         rot = anim.CreateRotationsAttr()
         tr = anim.CreateTranslationsAttr()
-        if H is None:
+        if H is None and jaw is None:
             rot.Set(Vt.QuatfArray.FromNumpy(quat_id))
             Q = None
         else:
-            q = quats_from_matrices(H[:, :3, :3])  # (F, 4) w, x, y, z
             Q = np.broadcast_to(quat_id, (F, J, 4)).copy()
-            Q[:, o - 1] = q[:, [1, 2, 3, 0]]  # the head joint's rotation
+            if H is not None:
+                q = quats_from_matrices(H[:, :3, :3])  # (F, 4) w, x, y, z
+                Q[:, o - 1] = q[:, [1, 2, 3, 0]]  # the head joint's rotation
+            if jaw is not None:
+                Q[:, m_end] = quats_from_matrices(R_jaw)[:, [1, 2, 3, 0]]
         with Sdf.ChangeBlock():
             for i, t in enumerate(times):  # one USD Set per frame is unavoidable
                 tr.Set(Vt.Vec3fArray.FromNumpy(T[i]), t)
@@ -431,6 +463,7 @@ def write_skel(
     markers_as_points: bool = False,
     camera=None,
     normals: bool | None = None,
+    jaw=None,
 ) -> UsdExportReport:
     """Write a rigged, animated face as UsdSkel (or a point cache), atomically.
 
@@ -480,6 +513,11 @@ def write_skel(
         renderer computes them from the skinned points. True in skeleton mode authors the rest
         normals, which UsdSkel carries by joint rotations only (the head's), so the moving face
         is lit as at rest (docs/usd.md). False: no normals in either mode.
+    jaw : JawMotion, optional
+        :func:`mimika.engine.jaw.fit_jaw` of the exported frames (one per frame, each fitted):
+        adds a joint ``head/jaw`` (``body/head/jaw`` with a neck blend) after the markers, bound
+        at the jaw's pivot, that carries the jaw's turn and travel relative to the head and
+        binds no vertex (the skinning is unchanged): for a character's jaw bone, docs/usd.md.
 
     Returns
     -------
@@ -506,6 +544,12 @@ def write_skel(
         raise ExportError(f"normals must be None, True or False, got {normals!r}")
     pos, rate, H, tc0 = _motion(rig, take_or_positions, labels, rate, head_transforms, start_frame)
     F = pos.shape[0]
+    if jaw is not None:
+        if point_cache:
+            raise ExportError("a jaw joint is a joint of the skeleton; a point cache has none (choose one)")
+        if getattr(jaw, "n_frames", None) != F or not np.isfinite(jaw.transforms).all():
+            raise ExportError(f"jaw must be the fitted jaw motion of the {F} exported frames (fit_jaw of them, every "
+                              f"frame with 3 or more jaw markers), got {getattr(jaw, 'n_frames', type(jaw).__name__)}")
     tcs = tc0 + np.arange(F)
     if time_codes is not None:
         tcs = np.asarray(time_codes, dtype=np.float64)
@@ -527,7 +571,7 @@ def write_skel(
 
     def author(stage) -> int:
         return _author(stage, rig, pos, H, rate, tcs, weights=weights, point_cache=point_cache, appearance=appearance,
-                       texture_asset=asset, markers_as_points=markers_as_points, camera=cam, normals=normals)
+                       texture_asset=asset, markers_as_points=markers_as_points, camera=cam, normals=normals, jaw=jaw)
 
     n_neg, texture_path = _write_stage(path, author, appearance.texture, tex_name)
     return UsdExportReport(
@@ -535,8 +579,8 @@ def write_skel(
         mode="point_cache" if point_cache else "skel",
         n_frames=F,
         n_vertices=rig.n_vertices,
-        n_joints=0 if point_cache else rig.n_markers + marker_joint_offset(rig),
-        joints=() if point_cache else joint_names(rig.labels, neck=rig.has_neck)[1],
+        n_joints=0 if point_cache else len(_joint_paths(rig, jaw)),
+        joints=() if point_cache else _joint_paths(rig, jaw),
         rate=rate,
         start_frame=int(tcs[0]),
         end_frame=int(tcs[-1]),
@@ -570,6 +614,8 @@ class UsdSkelContents:
                                      :mod:`mimika.io.usd_shapes`; empty otherwise). Its time codes
                                      are those of ``blendShapeWeights`` (the solved frames).
     shape_names : tuple of str       Their original names (``mimika:shapeNames``).
+    jaw_markers : tuple of str       The markers of a jaw joint (``mimika:jawMarkers``; empty
+                                     without one); ``jaw_pivot`` (3,) its pivot, or None.
     """
 
     joints: tuple[str, ...]
@@ -587,6 +633,8 @@ class UsdSkelContents:
     default_prim: str
     blend_shapes: tuple[str, ...] = ()
     shape_names: tuple[str, ...] = ()
+    jaw_markers: tuple[str, ...] = ()
+    jaw_pivot: tuple[float, float, float] | None = None
 
     def __post_init__(self) -> None:
         freeze_arrays(self, "joint_indices", "joint_weights", "time_codes", "translations", "rotations", "scales", "rest_points")
@@ -681,6 +729,8 @@ def _read_skel(stage, path) -> UsdSkelContents:
     else:
         Q = np.broadcast_to(np.asarray(rot.Get()), (len(times),) + (len(joints), 4))
     labels = skel.GetPrim().GetAttribute(LABELS_ATTR).Get()
+    jaw_markers = skel.GetPrim().GetAttribute(JAW_MARKERS_ATTR).Get()
+    jaw_pivot = skel.GetPrim().GetAttribute(JAW_PIVOT_ATTR).Get()
     shape_names = mesh.GetPrim().GetAttribute(SHAPE_NAMES_ATTR).Get() if shapes else None
     return UsdSkelContents(
         joints=tuple(joints),
@@ -698,6 +748,8 @@ def _read_skel(stage, path) -> UsdSkelContents:
         default_prim=_default_prim_name(stage),
         blend_shapes=tuple(shapes),
         shape_names=tuple(shape_names) if shape_names is not None else (),
+        jaw_markers=tuple(jaw_markers) if jaw_markers is not None else (),
+        jaw_pivot=tuple(float(x) for x in jaw_pivot) if jaw_pivot is not None else None,
     )
 
 
@@ -839,6 +891,7 @@ def usd_summary(path, *, validate: bool = True) -> dict:
         "faces": int(len(counts)) if counts is not None else 0,
         "joints": len(c.joints),
         "markers": len(c.marker_labels),
+        "jaw_markers": list(c.jaw_markers),
         "influences": int(c.joint_indices.shape[1]) if skel else 0,
         "negative_weights": int((c.joint_weights < -NEG_TOL).sum()) if skel else 0,
         "blend_shapes": len(c.blend_shapes),

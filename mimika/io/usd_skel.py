@@ -32,6 +32,7 @@ from mimika.errors import ExportError
 __all__ = [
     "HEAD_JOINT",
     "BODY_JOINT",
+    "JAW_JOINT",
     "marker_joint_offset",
     "neck_translations",
     "neck_bind_rest",
@@ -49,6 +50,8 @@ __all__ = [
 HEAD_JOINT = "head"
 #: Name of the root joint of a rig with a neck blend (the body).
 BODY_JOINT = "body"
+#: Name of the jaw joint (``write_skel(jaw=)``), the head's child after the markers.
+JAW_JOINT = "jaw"
 
 
 def neck_translations(pivot, H, n_frames: int) -> np.ndarray:
@@ -99,20 +102,22 @@ def joint_names(labels, *, neck: bool = False) -> tuple[tuple[str, ...], tuple[s
     labels : sequence of str, length m
     neck : bool
         A rig with a neck blend: the paths start with the body joint. No marker is named
-        ``head`` or ``body`` either way, so a marker's joint name does not depend on the blend.
+        ``head``, ``body`` or ``jaw`` either way, so a marker's joint name does not depend on the
+        blend or on a jaw joint.
 
     Returns
     -------
     names : tuple of str, length m
         ``Tf.MakeValidIdentifier(label)``, de-duplicated with ``_2``, ``_3``, ... suffixes.
-        Names are unique ignoring case and never ``head`` or ``body`` (the root joints'), because
+        Names are unique ignoring case and never ``head``, ``body`` or ``jaw`` (the root joints'
+        and the jaw joint's), because
         Blender keys bones by name (a second ``head`` becomes ``head.001`` and its vertex group
         is lost) and Unreal compares bone names without case.
     paths : tuple of str, length m + 1 (m + 2 with ``neck``)
         Joint paths: ``"head"`` then ``"head/<name>"`` per marker; with ``neck``, ``"body"``,
         ``"body/head"`` then ``"body/head/<name>"``.
     """
-    names = _unique_identifiers(labels, fallback="marker", taken=(HEAD_JOINT, BODY_JOINT))
+    names = _unique_identifiers(labels, fallback="marker", taken=(HEAD_JOINT, BODY_JOINT, JAW_JOINT))
     paths = (HEAD_JOINT,) + tuple(f"{HEAD_JOINT}/{n}" for n in names)
     if neck:
         paths = (BODY_JOINT,) + tuple(f"{BODY_JOINT}/{p}" for p in paths)

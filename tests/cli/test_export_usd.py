@@ -8,9 +8,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 from numpy.testing import assert_allclose, assert_array_equal
+from scipy.spatial.transform import Rotation
 
 from mimika.cli import main
 from mimika.engine.deform import apply_transforms, deform
+from mimika.engine.jaw import fit_jaw, jaw_text
 from mimika.engine.stabilize import stabilize
 from mimika.io.c3d import read_c3d
 from mimika.io.usd import read_skel, skinned_points, validate_usd
@@ -75,10 +77,43 @@ def test_point_cache_and_max_influences(files, capsys):
     assert read_skel(d / "k3.usdc").joint_indices.shape[1] == 3
 
 
+def test_jaw_markers_add_a_jaw_joint(files, capsys):
+    """--jaw-markers: the file's jaw joint carries fit_jaw of the exported frames (relative to the
+    head, bound at the pivot); --jaw-pivot turns it about a given point; the summary says so."""
+    d, rig, rig_path, _, moving = files
+    jaw_labels = ("Chin", "Chin_R1", "Chin_R2", "Chin_L1", "Chin_L2")
+    out = d / "jaw.usda"
+    args = ["export-usd", str(moving), "--rig", str(rig_path), "--layout", str(LAYOUT), "--stabilize", "--frames", "x3",
+            "--jaw-markers", ",".join(jaw_labels)]
+    assert main([*args, "-o", str(out)]) == 0
+    said = capsys.readouterr().out
+    head, T = stabilize(read_c3d(moving), layout())
+    rows = np.arange(0, head.n_frames, 3)
+    jaw = fit_jaw(rig, head.positions[rows][:, rig.order_of(head.labels)], jaw_labels)
+    assert jaw_text(jaw) in said and "jaw joint from 5 markers: pivot (" in said
+    c = read_skel(out)
+    assert c.joints[-1] == "head/jaw" and c.jaw_markers == jaw_labels and validate_usd(out) == []
+    R, t = jaw.local()
+    assert_allclose(c.translations[:, -1], t, rtol=0, atol=1e-3)
+    q = c.rotations[:, -1].astype(np.float64)  # (w, x, y, z)
+    want = Rotation.from_matrix(R).as_quat()[:, [3, 0, 1, 2]]
+    assert_allclose(np.abs(np.einsum("fi,fi->f", q, want)), 1.0, atol=1e-6)  # the same turn (q or -q)
+    assert_allclose(c.translations[:, 0], T[rows, :3, 3], rtol=0, atol=1e-3)  # the head joint as before
+    assert main([*args, "-o", str(d / "jaw_at.usdc"), "--jaw-pivot=-5,60,10", "--quiet"]) == 0
+    assert read_skel(d / "jaw_at.usdc").jaw_pivot == (-5.0, 60.0, 10.0)
+    assert capsys.readouterr().out == ""
+
+
 @pytest.mark.parametrize(
     "extra, message",
     [
         (["-o", "{d}/x.fbx"], "must end in one of"),
+        (["-o", "{d}/x.usdc", "--jaw-markers", "Chin,Chin_R1"], "expected three or more marker labels joined by commas"),
+        (["-o", "{d}/x.usdc", "--jaw-markers", "Chin,Chin_R1,Nope"], "--jaw-markers: jaw markers must be rig markers, got 'Nope'"),
+        (["-o", "{d}/x.usdc", "--jaw-pivot", "1,2,3"], "--jaw-pivot places the jaw joint of --jaw-markers; add --jaw-markers"),
+        (["-o", "{d}/x.usdc", "--jaw-markers", "Chin,Chin_R1,Chin_L1", "--jaw-pivot", "1,2"], "expected three finite numbers X,Y,Z"),
+        (["-o", "{d}/x.usdc", "--jaw-markers", "Chin,Chin_R1,Chin_L1", "--jaw-pivot", "1,2,nan"], "expected three finite numbers X,Y,Z"),
+        (["-o", "{d}/x.usdc", "--jaw-markers", "Chin,Chin_R1,Chin_L1", "--point-cache"], "a point cache has none"),
         (["-o", "{d}/x.usdc", "--stabilize"], "--stabilize needs --layout"),
         (["-o", "{still}"], "must end in one of"),
         (["-o", "{d}/x.usdc", "--frames", "1:5000"], "must lie within the take's frames 1:300"),
@@ -88,7 +123,11 @@ def test_point_cache_and_max_influences(files, capsys):
 def test_bad_input_is_one_line_and_exit_2(files, capsys, extra, message):
     d, _, rig_path, still, _ = files
     args = ["export-usd", str(still), "--rig", str(rig_path)] + [a.format(d=d, still=still) for a in extra]
-    assert main(args) == 2
+    try:
+        code = main(args)
+    except SystemExit as exc:  # argparse's own errors (a bad option value) exit from inside main
+        code = exc.code
+    assert code == 2
     err = capsys.readouterr().err
     assert message in err and err.count("\n") == 1 and err.startswith("mimika export-usd: error:")
 

@@ -5,8 +5,9 @@
 Writes ``OUT.npz`` with ``frames (F,) int64``, ``points (F, n, 3) float64`` (the evaluated mesh
 in object-local coordinates: Blender's Y-up to Z-up rotation and metersPerUnit scale sit on
 the objects above, not in these), ``rest (n, 3)`` (the mesh data's own coordinates), ``fps`` and
-``info`` (a JSON string: object names, modifiers, vertex group count, shape keys and the frames
-their values are keyed at, Blender version).
+``info`` (a JSON string: object names, modifiers, vertex group count and names, shape keys and the
+frames their values are keyed at, the armature's bone names, Blender version) and ``bone_heads``
+(F, B, 3): each posed bone's head in armature space, per frame.
 This file imports nothing from mimika (mimika needs numpy 2; bpy pins numpy < 2).
 """
 
@@ -40,6 +41,9 @@ def main(src: str, out: str, fps: str) -> int:
     obj.data.vertices.foreach_get("co", rest)
     frames = np.arange(first, last + 1)
     pts = np.empty((len(frames), n, 3))
+    arms = [o for o in scene.objects if o.type == "ARMATURE"]
+    bones = [b.name for b in arms[0].pose.bones] if arms else []
+    heads = np.zeros((len(frames), len(bones), 3))
     depsgraph = bpy.context.evaluated_depsgraph_get()
     buf = np.empty(n * 3)
     for i, f in enumerate(frames):  # Blender evaluates one frame at a time
@@ -52,6 +56,8 @@ def main(src: str, out: str, fps: str) -> int:
         me.vertices.foreach_get("co", buf)
         pts[i] = buf.reshape(n, 3)
         ev.to_mesh_clear()
+        for j, b in enumerate(arms[0].pose.bones if arms else ()):
+            heads[i, j] = tuple(b.head)  # armature space, posed
     keys = obj.data.shape_keys
     info = {
         "shape_keys": [k.name for k in keys.key_blocks] if keys else [],
@@ -63,8 +69,10 @@ def main(src: str, out: str, fps: str) -> int:
         "fps_after_import": fps_file,
         "fps": scene.render.fps / scene.render.fps_base,
         "parent": obj.parent.name if obj.parent else None,
+        "bones": bones,
+        "vertex_group_names": [g.name for g in obj.vertex_groups],
     }
-    np.savez(out, frames=frames, points=pts, rest=rest.reshape(n, 3), info=np.array(json.dumps(info)))
+    np.savez(out, frames=frames, points=pts, rest=rest.reshape(n, 3), bone_heads=heads, info=np.array(json.dumps(info)))
     return 0
 
 

@@ -16,6 +16,8 @@ from numpy.testing import assert_allclose, assert_array_equal
 from scipy.spatial import cKDTree
 
 from mimika.engine.deform import apply_transforms, deform
+from mimika.engine.jaw import fit_jaw
+from mimika.engine.rigid import umeyama
 from mimika.engine.neck import add_neck, pose
 from mimika.engine.records import ExampleShapes
 from mimika.engine.train import train_rig
@@ -133,6 +135,36 @@ def test_blender_plays_the_neck_blends_body_joint(tmp_path, blender, jaw):
     assert_allclose(P[:, idx], want, rtol=0, atol=TOL_MM)
     body = rig.body_weight == 1
     assert np.abs(want[:, body] - expected(rig, jaw)[:, body]).max() > 5.0  # the body is not the head's
+
+
+def test_blender_imports_the_jaw_joint_as_a_bone_that_binds_nothing(tmp_path, blender, jaw):
+    """export-usd --jaw-markers: Blender's armature has a bone ``jaw`` with no vertex group; its
+    head travels as the head motion takes the jaw joint's origin (the pivot after the jaw's fit),
+    and the mesh plays as without the joint."""
+    mesh = head_mesh()
+    rig = handmade_rig(mesh.vertices, mesh.faces, jaw.neutral, jaw.labels, negative_every=0)
+    pos = jaw.positions[FRAMES][:, rig.order_of(jaw.labels)]
+    fit = fit_jaw(rig, pos, ("Chin", "Chin_R1", "Chin_R2", "Chin_L1", "Chin_L2"))
+    rate = jaw.rate / FRAMES.step
+    rep = write_skel(tmp_path / "jaw.usdc", rig, pos, rate=rate, head_transforms=jaw.head_transforms[FRAMES],
+                     mesh=head_mesh(), jaw=fit)
+    assert rep.joints[-1] == "head/jaw"
+    _, P, rest, info = blender(rep.path, rate)
+    idx, _ = match(rest, rig.vertices)
+    assert_allclose(P[:, idx], expected(rig, jaw), rtol=0, atol=TOL_MM)
+    assert "jaw" in info["bones"] and "jaw" not in info["vertex_group_names"]
+    H = jaw.head_transforms[FRAMES]
+    origin = fit.pivot + fit.translation  # the joint's origin in head space
+    want = np.einsum("fij,fj->fi", H[:, :3, :3], origin) + H[:, :3, 3]
+    got = info["bone_heads"][:, info["bones"].index("jaw")]
+    head = info["bone_heads"][:, info["bones"].index("head")]
+    # armature space may carry the importer's axis and unit change: one similarity for every frame
+    S = umeyama(want, got)
+    assert_allclose(apply_transforms(want, S), got, rtol=0, atol=1e-6 * np.abs(got).max())
+    s = np.cbrt(np.linalg.det(S[:3, :3]))
+    assert_allclose(np.linalg.norm(head - apply_transforms(H[:, :3, 3], S), axis=1), 0.0, atol=1e-6 * np.abs(got).max())
+    rel = np.linalg.norm(got - head, axis=1) / s  # mm: the jaw joint's origin from the head's
+    assert np.ptp(rel) > 1.0  # the jaw travels relative to the head
 
 
 @pytest.mark.parametrize("rate, how", [(60.0, "file"), (59.94, "file"), (60.0, "text")])
