@@ -14,6 +14,7 @@ from mimika.engine import add_neck
 from mimika.engine.jaw import fit_jaw
 from mimika.errors import ExportError
 from mimika.io.usd import read_skel, skinned_points, usd_summary, validate_usd, write_skel
+from mimika.io.usd_skel import joint_names
 
 from usd_scene import built_rig, placed_take
 
@@ -91,3 +92,8 @@ def test_a_jaw_joint_is_refused_where_it_cannot_be(tmp_path, scene):
     with pytest.raises(ExportError, match="every frame with 3 or more jaw markers"):
         write_skel(tmp_path / "nan.usdc", rig, pos, rate=6.0, jaw=fit_jaw(rig, holed, JAW))
     assert not list(tmp_path.iterdir())
+
+
+def test_a_marker_named_jaw_keeps_its_joint_name_with_and_without_a_jaw_joint():
+    names, _ = joint_names(("Jaw", "Chin", "jaw_2"))
+    assert names == ("Jaw_2", "Chin", "jaw_2_2")  # never the jaw joint's name, ignoring case
