@@ -37,6 +37,7 @@ from mimika.engine.neck import neck_summary
 from mimika.engine.retarget import retarget
 from mimika.engine.swaps import describe_swaps
 from mimika.engine.train import train_rig, training_summary
+from mimika.engine.weights import negative_weight_counts
 from mimika.errors import LayoutError, RetargetError
 from mimika.io import load_fiducial_template, read_shapes, read_fiducials, read_layout, read_mesh, read_take, write_fiducials, write_take
 from mimika.io.c3d import c3d_frames_problem, read_c3d_extras
@@ -253,7 +254,8 @@ def _print_summary(res, paths, *, target_given: bool) -> None:
     kind = rig.provenance.get("parameters", {}).get("weights", "six")
     w(f"target rig: {rig.n_vertices} vertices, {int(rig.expressive.sum())} expressive, {int(rig.band.sum())} in the falloff band, {int(rig.static.sum())} static, "
       f"{len(rig.triangles)} marker triangles; {'six weights (Eq. 7)' if kind == 'six' else 'linear barycentric weights'}, "
-      f"{c.get('negative_weights', 0)} negative\n")
+      f"{c.get('negative_weights', 0)} negative in expressive vertices, "
+      f"{negative_weight_counts(rig.weights, rig.band)['negative_weights']} in the falloff band\n")
     if rig.has_neck:
         w(f"target rig {neck_summary(rig)}\n")
     trained = training_summary(rig)

@@ -604,3 +604,20 @@ def test_neck_band_keeps_the_bust_upright_through_export_and_render(tmp_path, sa
             main([*base, "-o", str(tmp_path / "bad"), "--neck-band", *words])
         err = capsys.readouterr().err
         assert e.value.code == 2 and needle in err and err.count("\n") == 1
+
+
+def test_summary_counts_the_negative_weights_of_the_band_too(tmp_path, samples, capsys):
+    """The rig line counts every negative weight the rig holds, as `mimika rig`, `mimika info` and
+    a USD export do: it gave the expressive rows' count alone (236 on the Jaw take, whose rig and
+    USD hold 249)."""
+    out = tmp_path / "out"
+    capsys.readouterr()
+    assert main(["retarget", str(samples / "animface" / "Jaw.c3d"), "--layout", str(samples / "animface" / "animface41.layout.toml"),
+                 "--target", str(samples / "lee-perry-smith-head" / "LeePerrySmith.glb"), "-o", str(out)]) == 0
+    line = next(x for x in capsys.readouterr().out.splitlines() if x.startswith("target rig: "))
+    m = re.search(r"six weights \(Eq\. 7\), (\d+) negative in expressive vertices, (\d+) in the falloff band$", line)
+    assert m, line
+    rig = Rig.load(out / "rig.npz")
+    expressive, band = (int((rig.weights[rows] < -1e-6).sum()) for rows in (rig.expressive, rig.band))
+    assert (int(m[1]), int(m[2])) == (expressive, band) and band > 0
+    assert expressive + band == int((rig.weights < -1e-6).sum())  # static rows are all zeros
