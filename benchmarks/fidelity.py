@@ -270,7 +270,7 @@ def edge_attribution(rig, layout, neutral, deltas, mv, region) -> None:
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--make-markers", action="store_true", help="(re)place the markers, write the CSV and a plot")
-    ap.add_argument("--quick", action="store_true", help="skip the regularisation sweep")
+    ap.add_argument("--quick", action="store_true", help="skip the regularisation and ridge sweeps")
     args = ap.parse_args(argv)
     layout = read_layout(SAMPLES / "animface" / "animface41.layout.toml")
     neutral, faces, deltas, names, lm = ict_face()
