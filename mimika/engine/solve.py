@@ -170,7 +170,7 @@ def settings_text(ridge: float, smooth: float, sparsity: float, bounds: str, *, 
             + (f", {reweighted} markers reweighted" if reweighted else "")
             + (f", {own_bounds} with own bounds" if own_bounds else "")
             + (f", {own_ridge} with own ridge" if own_ridge else "")
-            + (f", {exclusive} exclusive groups" if exclusive else "")
+            + (f", {exclusive} exclusive group{'s' * (exclusive != 1)}" if exclusive else "")
             + (f" holding {held} weights at 0" if exclusive and held is not None else ""))
 
 

@@ -17,7 +17,7 @@ from scipy.optimize import lsq_linear
 
 from _rigdata import ict_face, ict_markers
 from mimika.engine import ExampleShapes, Take, build_rig
-from mimika.engine.solve import SMOOTH_RATE_HZ, marker_basis, shape_points, solve_shapes
+from mimika.engine.solve import SMOOTH_RATE_HZ, marker_basis, settings_text, shape_points, solve_shapes
 from mimika.errors import RigError
 
 
@@ -708,3 +708,8 @@ def test_a_hold_of_neutral_frames_averages_their_noise(ict):
     P[:20, 7] = np.nan  # a marker seen in none of the hold's frames
     with pytest.raises(RigError, match=rf"seen in at least one of the neutral frames 1001:1020, got 1 missing: {rig.labels[7]} "):
         solve_shapes(rig, shapes, Take(rig.labels, P, 60.0, first_frame=1001), neutral=(1001, 1020))
+
+
+def test_settings_text_counts_in_the_singular_and_the_plural():
+    assert settings_text(1e-3, 1, 0, "0:1", exclusive=1, held=3).endswith(", 1 exclusive group holding 3 weights at 0")
+    assert settings_text(1e-3, 1, 0, "0:1", exclusive=2).endswith(", 2 exclusive groups")
