@@ -131,6 +131,8 @@ def _blocks(job: JobSpec, results: dict[str, UnitResult]) -> list[tuple]:
                          f"{_g(fo['threshold_mm2'])} mm², median {_g(fo['median_mm2'])} mm²"
                          + (f", {fo['not_judged']} frame{'s' * (fo['not_judged'] != 1)} not judged (missing markers)"
                             if fo.get("not_judged") else ""))
+        if s.get("jaw"):
+            items.append(f"USD {s['jaw']}")
         out.append(("list", items))
         sv = s.get("solve")
         if sv:

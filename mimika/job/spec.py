@@ -181,6 +181,7 @@ class UsdSpec:
     point_cache: bool = False
     blender_script: bool = False  # also <stem>_blender.py beside it (script_beside): imports it into Blender at the rate
     # (no other output of a job ends in .py, and no input is one: it cannot land on either)
+    jaw: bool | tuple[str, ...] | None = None  # a jaw joint fitted to these markers (True: the layout's jaw group), or none
 
 
 @dataclass(frozen=True, slots=True)
@@ -645,8 +646,14 @@ def _outputs(raw, base: Path) -> dict:
         if pc and mi is not None:
             raise JobError("output.usd.point_cache: expected either point_cache or max_influences, got both")
         bs = ut.get("blender_script", (bool,), False)
+        jw = ut.get("jaw", (bool, list), False, what="true (the layout's jaw group) or an array of marker labels")
+        if isinstance(jw, list) and (len(jw) < 3 or any(not isinstance(x, str) or not x for x in jw) or len(set(jw)) != len(jw)):
+            raise JobError(f"output.usd.jaw: expected true (the layout's jaw group) or an array of three or more distinct "
+                           f"marker labels, got {_show(jw)}")
+        if jw is not False and pc:
+            raise JobError("output.usd.jaw: a jaw joint is a joint of the skeleton; point_cache = true has none (choose one)")
         ut.done()
-        res["usd"] = UsdSpec(path, mi, pc, bs)
+        res["usd"] = UsdSpec(path, mi, pc, bs, True if jw is True else tuple(jw) if jw else None)
     tk = t.get("take", (dict, bool), False, what="a table or true/false")
     if tk is not False:
         tt = _Table({} if tk is True else tk, "output.take")
@@ -860,6 +867,14 @@ def check_job_inputs(job: JobSpec) -> None:
     for name, _ in job.gains:
         if name not in layout.groups:
             raise JobError(f"gains.{name}: expected a group of the layout ({sorted(layout.groups)}), got {name!r}")
+    if job.usd is not None and job.usd.jaw is not None:
+        jaw = jaw_markers(job.usd.jaw, layout)
+        if len(jaw) < 3:
+            raise JobError(f"output.usd.jaw: expected three or more markers in the layout's {JAW_GROUP!r} group, got "
+                           f"{len(jaw)}{': ' + ', '.join(jaw) if jaw else ''} (name them: jaw = [\"Chin\", ...])")
+        unknown = [x for x in jaw if x not in layout.labels]
+        if unknown:
+            raise JobError(f"output.usd.jaw: expected markers of the layout, got {', '.join(map(repr, unknown))}")
     inputs = job_input_files(job)
     for i, t in enumerate(job.targets):
         try:  # the units: a wrong one fails every unit of the target, so say it before any starts
@@ -928,6 +943,16 @@ def check_job_inputs(job: JobSpec) -> None:
             if ranged and not job.frames.frames.clip(first, last):
                 raise JobError(f"output.frames.frames: expected a range that meets the take's frames {first}:{last} "
                                f"({t.name}), got {job.frames.frames}")
+
+
+#: The layout group ``[output.usd] jaw = true`` fits the jaw joint to.
+JAW_GROUP = "jaw"
+
+
+def jaw_markers(jaw: bool | tuple[str, ...], layout) -> tuple[str, ...]:
+    """The jaw joint's markers of ``UsdSpec.jaw``: the given labels, or (``jaw = true``) the
+    layout's ``jaw`` group."""
+    return tuple(layout.groups.get(JAW_GROUP, ())) if jaw is True else tuple(jaw)
 
 
 def _cleaned_frames(job: JobSpec, take, path: Path) -> tuple[int, int]:

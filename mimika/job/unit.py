@@ -32,6 +32,7 @@ from mimika.engine.fiducials import find_fiducials
 from mimika.engine.folds import FOLD_REPORT_MM2, turned_faces
 from mimika.engine.missing import fill_missing_displacements
 from mimika.engine.retarget import retarget
+from mimika.engine.jaw import fit_jaw, jaw_text
 from mimika.engine.solve import solve_shapes
 from mimika.engine.swaps import Swap, describe_swaps
 from mimika.engine.train import train_rig, training_summary
@@ -48,7 +49,7 @@ from mimika.io.usd import write_skel
 from mimika.io.usd_shapes import write_blendshapes
 from mimika.job import plots
 from mimika.job.manifest import Manifest, is_fresh, read_manifest, sha256_file
-from mimika.job.spec import CleanupSpec, Unit, canonical_hash, script_beside, texture_beside
+from mimika.job.spec import CleanupSpec, Unit, canonical_hash, jaw_markers, script_beside, texture_beside
 from mimika.render.burnin import BurnIn
 from mimika.render.camera import frame_bounds, parse_camera
 from mimika.render.images import read_png, write_exr, write_png
@@ -210,7 +211,8 @@ def unit_keys(unit: Unit, inputs: dict) -> dict[str, str]:
 def _usd_settings(usd) -> dict | None:
     """The USD's own settings (the Blender script beside it is not one: turning it on or off
     leaves the USD as it is)."""
-    return None if usd is None else {k: v for k, v in asdict(usd).items() if k != "blender_script"}
+    # nor is a jaw joint not asked for: jobs without one keep their keys
+    return None if usd is None else {k: v for k, v in asdict(usd).items() if k != "blender_script" and not (k == "jaw" and v is None)}
 
 
 def plan_key(unit: Unit, inputs: dict) -> str:
@@ -427,6 +429,17 @@ def run_unit(unit: Unit, *, force: bool = False, progress: Callable[[str, int], 
         limit = "max_gap" if job.cleanup.max_gap_frames is None else "max_gap_frames"
         raise JobError(f"{unit.name}: {len(bad)} frames have no visible marker after gap filling "
                        f"(first: file frame {res.take.first_frame + int(bad[0])}); raise cleanup.{limit} or trim the take")
+    jaw = None
+    if job.usd is not None and job.usd.jaw is not None and unit.path("usd"):  # [output.usd] jaw: on the exported frames
+        want = jaw_markers(job.usd.jaw, layout)
+        have = tuple(x for x in want if x in rig.labels)  # a marker the take lacks is not in its rig (strict = false)
+        if len(have) >= 3:
+            jaw = fit_jaw(rig, pos_rig, have)
+            if len(have) < len(want):
+                notes.append(f"usd: the jaw joint is fitted to {len(have)} of its {len(want)} markers (the take lacks "
+                             f"{', '.join(x for x in want if x not in have)})")
+        else:
+            notes.append(f"usd: no jaw joint: the take has {len(have)} of its markers ({', '.join(want)}), and a fit needs 3")
     if miss.n_filled:
         notes.append(f"eq8: {miss.n_filled} samples still missing after gap filling took their marker-mesh "
                      "neighbours' displacement (METHOD.md §10)")
@@ -509,7 +522,7 @@ def run_unit(unit: Unit, *, force: bool = False, progress: Callable[[str, int], 
             if kind == "usd":
                 rep = write_skel(p, rig, pos_rig, labels=rig.labels, rate=res.take.rate, start_frame=res.take.first_frame,
                                  head_transforms=H, max_influences=job.usd.max_influences,
-                                 point_cache=job.usd.point_cache, mesh=mesh)
+                                 point_cache=job.usd.point_cache, mesh=mesh, jaw=jaw)
             else:  # the blend shapes animated by the curves, the head motion on its joint as for [output.usd]
                 rep = write_blendshapes(p, shapes, rig.faces, curves, head_transforms=H, mesh=mesh, rig=rig)
             if rep.texture is not None:
@@ -608,6 +621,7 @@ def run_unit(unit: Unit, *, force: bool = False, progress: Callable[[str, int], 
         "folds": _fold_summary(turned_faces(rig, pos_rig, frame_numbers=res.take.frames)),
         **({} if fr_spec is None else {"lights": lights_record(fr_spec.lights)}),  # the frames' key, fill, rim
         **({} if not (job.curves or job.shapes_usd) else {"solve": _solve_summary(unit, curves)}),
+        **({} if jaw is None else {"jaw": jaw_text(jaw)}),
         "head_space": head_space,
         "notes": notes,
     }

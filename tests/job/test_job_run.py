@@ -19,6 +19,7 @@ import pytest
 from numpy.testing import assert_allclose
 from PIL import Image
 
+from mimika.engine.jaw import fit_jaw
 from mimika.engine.rig import Rig
 from mimika.io import read_take, write_take
 from mimika.io.c3d import read_c3d
@@ -723,6 +724,38 @@ def test_run_job_refuses_a_string_for_only_and_a_fraction_for_jobs(tmp_path, sam
         with pytest.raises(JobError, match=r"jobs \(units at the same time\) must be a whole number >= 1"):
             run_job(job, jobs=bad)
     assert not out.exists()
+
+
+def test_a_jaw_joint_in_the_jobs_usd(tmp_path, samples_dir):
+    """[output.usd] jaw = true: the unit's USD gets the jaw joint fitted to the layout's jaw group
+    on the exported (head-space) frames, the report says how it fitted, and turning it on redoes
+    the USD alone."""
+    job = _write_job(tmp_path, samples_dir, takes=("Jaw",), frames="1:1")
+    out = tmp_path / "out"
+
+    def run():
+        return subprocess.run([sys.executable, "-m", "mimika", "run", str(job), "--output", str(out)],
+                              capture_output=True, text=True, timeout=300)
+
+    assert run().returncode == 0
+    unit = out / "Jaw_lps"
+    stamps = lambda: {p.relative_to(unit).as_posix(): p.stat().st_mtime_ns for p in unit.rglob("*") if p.is_file()}  # noqa: E731
+    before = stamps()
+    job.write_text(job.read_text().replace('format = "usda"', 'format = "usda"\njaw = true'))
+    proc = run()
+    assert proc.returncode == 0 and re.search(r"Jaw_lps: ok, 2 outputs written", proc.stdout), proc.stdout + proc.stderr
+    after = stamps()
+    assert {k for k in before if after.get(k) != before[k]} == {"Jaw_lps.usda", "Jaw_lps_basecolor.png", "manifest.json"}
+    c = read_skel(out / "Jaw_lps" / "Jaw_lps.usda")
+    labels = ("Chin", "Chin_R1", "Chin_R2", "Chin_L1", "Chin_L2")
+    assert c.joints[-1] == "head/jaw" and c.jaw_markers == labels
+    rig = Rig.load(out / "Jaw_lps" / "lps.rig.npz")
+    pos = c.translations[:, 1 : 1 + rig.n_markers].astype(np.float64)  # the marker joints: head space
+    fit = fit_jaw(rig, pos, labels)
+    assert_allclose(c.translations[:, -1], fit.pivot + fit.translation, rtol=0, atol=1e-3)
+    said = json.loads((unit / "manifest.json").read_text())["summary"]["jaw"]
+    assert said.startswith("jaw joint from 5 markers: pivot (") and f"- USD {said}" in (out / "report.md").read_text()
+    assert abs(fit.summary["open_max_deg"] - float(re.search(r"open -?[\d.]+\.\.([\d.]+) deg", said).group(1))) < 0.1
 
 
 def test_blender_script_is_written_beside_the_usd_and_follows_it(tmp_path, samples_dir):

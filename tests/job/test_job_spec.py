@@ -14,7 +14,7 @@ from numpy.testing import assert_allclose
 from mimika.cli import main
 from mimika.errors import JobError, OutputError
 from mimika.io import read_layout, read_take, write_take
-from mimika.job.spec import FrameRange, check_job_inputs, contained_path, job_input_files, job_units, load_job
+from mimika.job.spec import FrameRange, check_job_inputs, contained_path, jaw_markers, job_input_files, job_units, load_job
 from mimika.job.unit import _common, _frames_settings, clean_take, unit_inputs, unit_keys
 from mimika.render.lights import DEFAULT_LIGHTS
 
@@ -40,6 +40,30 @@ def _run_error(capsys, tmp_path, job: Path) -> str:
     lines = err.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("mimika run: error: "), err
     return lines[0]
+
+
+def test_a_jaw_joint_in_the_usd(tmp_path, samples):
+    """[output.usd] jaw: true takes the layout's jaw group, an array names the markers; it enters
+    the USD's key alone (a job without it keeps its keys); a layout without a jaw group is refused."""
+    def usd_keys(extra):
+        u = job_units(load_job(_job(tmp_path, samples, "[output.usd]\n" + extra)))[0]
+        return unit_keys(u, unit_inputs(u))
+
+    job = load_job(_job(tmp_path, samples, "[output.usd]\njaw = true"))
+    layout = read_layout(samples / "animface" / "animface41.layout.toml")
+    assert job.usd.jaw is True and jaw_markers(True, layout) == ("Chin", "Chin_R1", "Chin_R2", "Chin_L1", "Chin_L2")
+    named = load_job(_job(tmp_path, samples, "[output.usd]\njaw = ['Chin', 'Chin_L1', 'Chin_R1']"))
+    assert jaw_markers(named.usd.jaw, layout) == ("Chin", "Chin_L1", "Chin_R1")
+    plain, on, off = usd_keys(""), usd_keys("jaw = true"), usd_keys("jaw = false")
+    assert [k for k in plain if plain[k] != on[k]] == ["usd"] and off == plain
+    check_job_inputs(job)
+    no_group = tmp_path / "nojaw.layout.toml"
+    no_group.write_text((samples / "animface" / "animface41.layout.toml").read_text().replace('"jaw", ', "").replace('["jaw"]', "[]"))
+    bad = _job(tmp_path, samples, "[output.usd]\njaw = true").read_text().replace(
+        str(samples / "animface" / "animface41.layout.toml"), str(no_group))
+    (tmp_path / "job.toml").write_text(bad)
+    with pytest.raises(JobError, match=r"output.usd.jaw: expected three or more markers in the layout's 'jaw' group, got 0 "):
+        check_job_inputs(load_job(tmp_path / "job.toml"))
 
 
 def test_minimal_job_defaults(tmp_path, samples):
@@ -116,6 +140,11 @@ def test_glob_takes_relative_to_job_file(tmp_path, samples):
         ("[output.frames]\nframes = '10:1'", "", "output.frames.frames: expected a frame range that does not run backwards"),
         ("[output.usd]\nformat = 'fbx'", "", "output.usd.format: expected one of usd, usda, usdc, usdz, got 'fbx'"),
         ("[output.usd]\nmax_influences = 9", "", "output.usd.max_influences: expected an integer 1..6, got 9"),
+        ("[output.usd]\njaw = 'Chin'", "", "output.usd.jaw: expected true (the layout's jaw group) or an array of marker labels, got a string"),
+        ("[output.usd]\njaw = ['Chin', 'Chin_L1']", "", "output.usd.jaw: expected true (the layout's jaw group) or an array of three or more distinct marker labels, got ['Chin', 'Chin_L1']"),
+        ("[output.usd]\njaw = ['Chin', 'Chin', 'Chin_L1']", "", "output.usd.jaw: expected true (the layout's jaw group) or an array of three or more distinct"),
+        ("[output.usd]\njaw = ['Chin', 'Chin_L1', 'Chim']", "", "output.usd.jaw: expected markers of the layout, got 'Chim'"),
+        ("[output.usd]\njaw = true\npoint_cache = true", "", "output.usd.jaw: a jaw joint is a joint of the skeleton; point_cache = true has none"),
         ("[gains]\nmouth = 'loud'", "", "gains.mouth: expected an integer or a number, got a string"),
         ("", "neutral_frame = 1.5", "job.neutral_frame: expected a file frame number, or a table of them by take name (Jaw = 12), got a number"),
         ("", "strict = 'yes'", "job.strict: expected a boolean, got a string"),
