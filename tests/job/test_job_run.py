@@ -756,6 +756,17 @@ def test_a_jaw_joint_in_the_jobs_usd(tmp_path, samples_dir):
     said = json.loads((unit / "manifest.json").read_text())["summary"]["jaw"]
     assert said.startswith("jaw joint from 5 markers: pivot (") and f"- USD {said}" in (out / "report.md").read_text()
     assert abs(fit.summary["open_max_deg"] - float(re.search(r"open -?[\d.]+\.\.([\d.]+) deg", said).group(1))) < 0.1
+    # a take without two of the jaw markers (strict = false: its rig is built without them): a note,
+    # and the joint fitted to the three left
+    t = read_take(samples_dir / "animface" / "Jaw.c3d")
+    keep = [i for i, lab in enumerate(t.labels) if lab not in ("Chin_R2", "Chin_L2")]
+    short = write_take(t.replace(labels=tuple(t.labels[i] for i in keep), positions=t.positions[:, keep],
+                                 residuals=None if t.residuals is None else t.residuals[:, keep]), tmp_path / "Jaw.c3d")
+    job.write_text(job.read_text().replace(str(samples_dir / "animface" / "Jaw.c3d"), str(short)))
+    proc = run()
+    assert proc.returncode == 0, proc.stderr
+    assert "usd: the jaw joint is fitted to 3 of its 5 markers (the take lacks Chin_R2, Chin_L2)" in proc.stdout + (out / "report.md").read_text()
+    assert read_skel(unit / "Jaw_lps.usda").jaw_markers == ("Chin", "Chin_R1", "Chin_L1")
 
 
 def test_blender_script_is_written_beside_the_usd_and_follows_it(tmp_path, samples_dir):
