@@ -12,6 +12,7 @@ from mimika.engine.fiducials import FiducialDetection, FiducialTemplate, SanityF
 from mimika.engine.filters import lowpass, lowpass_report, resample, resample_report
 from mimika.engine.folds import Folds, turned_faces
 from mimika.engine.gaps import fill_gaps, fill_gaps_report
+from mimika.engine.jaw import JawMotion, fit_jaw
 from mimika.engine.meshgraph import edge_graph, nearest_vertices, point_triangle_closest, shortest_paths
 from mimika.engine.meshprep import PreprocessReport, mesh_summary, preprocess_mesh
 from mimika.engine.missing import fill_missing_displacements
@@ -94,6 +95,8 @@ __all__ = [
     "apply_transforms",
     "add_neck",
     "neck_weights",
+    "fit_jaw",
+    "JawMotion",
     "body_transforms",
     "pose",
     "fill_gaps",
