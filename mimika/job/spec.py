@@ -47,6 +47,8 @@ __all__ = [
     "CleanupSpec",
     "FramesSpec",
     "UsdSpec",
+    "jaw_markers",
+    "JAW_GROUP",
     "TakeOutSpec",
     "Unit",
     "load_job",
