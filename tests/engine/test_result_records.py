@@ -21,6 +21,7 @@ import pytest
 from mimika.engine import (ExampleShapes, MarkerLayout, Rig, deform, detect_fiducials, explain_triangulation, fill_gaps,
                            fill_missing_displacements, retarget, stabilize_report, turned_faces)
 from mimika.engine.folds import Folds
+from mimika.engine.jaw import fit_jaw
 from mimika.engine.solve import ShapeCurves, solve_shapes
 from mimika.io import load_fiducial_template, read_layout, read_mesh, read_take
 
@@ -52,6 +53,8 @@ def _records(run):
     yield "FiducialDetection", detect_fiducials(head, template), ("rotation",)
     yield "TriangulationReport", explain_triangulation(rig.rest_markers, rig.labels, layout, mesh=(rig.vertices, rig.faces)), \
         ("triangles",)
+    yield "JawMotion", fit_jaw(rig, pos, layout.groups["jaw"]), ("pivot", "transforms", "angles", "translation", "residual",
+                                                                "visible")
 
 
 def test_result_records_hold_read_only_arrays(run):
@@ -64,7 +67,7 @@ def test_result_records_hold_read_only_arrays(run):
             assert not a.flags.writeable, f"{name}.{f} is writeable"
             with pytest.raises(ValueError, match="read-only"):
                 a.reshape(-1)[0] = a.reshape(-1)[0]
-    assert len(seen) == 6
+    assert len(seen) == 7
 
 
 def test_a_record_keeps_its_values_when_the_callers_array_changes():
@@ -126,6 +129,7 @@ def _mappings(run):
     yield "Retarget.report", r.report
     yield "ShapeCurves.parameters", curves.parameters
     yield "ShapeCurves.solver", curves.solver
+    yield "JawMotion.summary", fit_jaw(rig, r.take.select(rig.labels), layout.groups["jaw"]).summary
 
 
 def _nested(value):
@@ -163,7 +167,7 @@ def test_every_mapping_a_record_hands_out_is_read_only_nested_values_too(run):
                 with pytest.raises(TypeError, match="read-only"):
                     edit()
         assert json.dumps(mapping, sort_keys=True) == before, name
-    assert len(seen) == 6 and lists  # the reports' lists were reached too
+    assert len(seen) == 7 and lists  # the reports' lists were reached too
 
 
 def test_the_users_edits_of_a_rig_and_a_retarget_are_refused(run, tmp_path):
