@@ -176,6 +176,19 @@ def check_positive(value, *, name: str, error: type[Exception] = RecordError, ze
     return v
 
 
+def check_magnitude(value: float, *, name: str, maximum: float, minimum: float = 0.0, zero: bool = False,
+                    error: type[Exception] = RecordError, why: str = "") -> float:
+    """``value`` (a number whose sign a check such as :func:`check_positive` took already) when it
+    lies within ``minimum..maximum`` (or is 0, with ``zero``), else a one-line ``error``: "``name``
+    must be [0 or] from ``minimum`` to ``maximum`` (``why``), got ...". For the values whose
+    absurd magnitudes (1e300, a denormal 1e-320) overflow, underflow or mean nothing."""
+    v = as_float(value)
+    if (zero and v == 0) or minimum <= v <= maximum:
+        return v
+    span = f"at most {maximum:g}" if minimum == 0 else f"{'0 or ' if zero else ''}from {minimum:g} to {maximum:g}"
+    raise error(f"{name} must be {span}{f' ({why})' if why else ''}, got {short_repr(value)}")
+
+
 def unique_labels(labels: Iterable[str], *, name: str = "labels") -> tuple[str, ...]:
     """Return labels as a tuple of non-empty strings, refusing duplicates."""
     if isinstance(labels, str):

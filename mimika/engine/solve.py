@@ -48,7 +48,7 @@ import numpy as np
 import scipy.linalg as sla
 from threadpoolctl import threadpool_limits
 
-from mimika.engine._checks import as_float, check_positive, check_whole, frozen_array, is_number, is_whole, short_repr, unique_labels
+from mimika.engine._checks import MAX_REGULARISER, as_float, check_magnitude, check_positive, check_whole, frozen_array, is_number, is_whole, short_repr, unique_labels
 from mimika.engine._readonly import read_only
 from mimika.engine.records import ExampleShapes, Take
 from mimika.engine.rig import Rig
@@ -56,8 +56,9 @@ from mimika.engine.train import _check_shapes, marker_displacements
 from mimika.errors import MimikaWarning, RigError
 
 __all__ = [
-    "DEFAULT_SOLVE_RIDGE", "DEFAULT_SOLVE_SMOOTH", "DEFAULT_SOLVE_SPARSITY", "ShapeCurves",
-    "calibration_text", "check_solve_options", "excluded_shapes", "exclusive_groups", "marker_basis", "marker_weight_vector",
+    "DEFAULT_SOLVE_RIDGE", "DEFAULT_SOLVE_SMOOTH", "DEFAULT_SOLVE_SPARSITY", "MIN_SOLVE_WEIGHT", "MAX_SOLVE_WEIGHT",
+    "ShapeCurves", "calibration_text", "check_marker_weight", "check_solve_ridge", "check_solve_options", "excluded_shapes",
+    "exclusive_groups", "marker_basis", "marker_weight_vector",
     "settings_text", "shape_bound_vectors", "shape_points", "shape_ridge_vector", "solve_shapes",
 ]
 
@@ -70,6 +71,15 @@ DEFAULT_SOLVE_RIDGE = 1e-3
 DEFAULT_SOLVE_SMOOTH = 1.0
 #: Dimensionless L1 weight (``lower >= 0`` only): 0, off.
 DEFAULT_SOLVE_SPARSITY = 0.0
+#: The range of the solve's dimensionless knobs: the ridge (global and per shape) and a marker's
+#: weight (besides 0) lie within MIN_SOLVE_WEIGHT..MAX_SOLVE_WEIGHT, smooth and sparsity at most
+#: MAX_SOLVE_WEIGHT. Beyond it the solve broke: a ridge of 1e-320 or a smoothing of 1e308
+#: overflowed the smoothing's reach (an OverflowError), a smoothing of 1e20 made the banded
+#: system lose positive definiteness (LinAlgError), a ridge or sparsity of 1e308 gave NaN curves,
+#: and marker weights of 1e-320 ran for ever; the defaults (1e-3, 1, 0, 1) and the values swept
+#: in docs/solve.md (ridge 1e-5..1e-2, smooth up to 1000) lie far inside.
+MIN_SOLVE_WEIGHT = 1e-12
+MAX_SOLVE_WEIGHT = MAX_REGULARISER
 #: A weight counts as active above this, in the summaries ("shapes active per frame").
 ACTIVE_WEIGHT = 1e-3
 #: Frames per chunk of a long take. With smoothing each chunk also sees ``CONTEXT_REACHES``
@@ -212,9 +222,11 @@ def check_solve_options(ridge=DEFAULT_SOLVE_RIDGE, smooth=DEFAULT_SOLVE_SMOOTH, 
     ``key(name)`` names an option in a message (a job file's key); ``error`` is raised."""
     name = key or (lambda k: k)
     p = {
-        "ridge": check_positive(ridge, name=name("ridge"), error=error),
-        "smooth": check_positive(smooth, name=name("smooth"), error=error, zero=True),
-        "sparsity": check_positive(sparsity, name=name("sparsity"), error=error, zero=True),
+        "ridge": check_solve_ridge(ridge, name=name("ridge"), error=error),
+        "smooth": check_magnitude(check_positive(smooth, name=name("smooth"), error=error, zero=True),
+                                  name=name("smooth"), maximum=MAX_SOLVE_WEIGHT, error=error),
+        "sparsity": check_magnitude(check_positive(sparsity, name=name("sparsity"), error=error, zero=True),
+                                    name=name("sparsity"), maximum=MAX_SOLVE_WEIGHT, error=error),
     }
     for k, v in (("lower", lower), ("upper", upper)):
         p[k] = as_float(v) if is_number(v) else float("nan")
@@ -225,6 +237,20 @@ def check_solve_options(ridge=DEFAULT_SOLVE_RIDGE, smooth=DEFAULT_SOLVE_SMOOTH, 
     if p["sparsity"] > 0 and p["lower"] < 0:
         raise error(f"{name('sparsity')} (an L1 term on the weights) needs lower >= 0, got {name('lower')} {p['lower']:g}")
     return p
+
+
+def check_solve_ridge(value, *, name: str = "ridge", error: type[Exception] = RigError) -> float:
+    """A ridge of the solve (global or a shape's): a number from ``MIN_SOLVE_WEIGHT`` to
+    ``MAX_SOLVE_WEIGHT``, as a float, or a one-line ``error`` naming it ``name``."""
+    return check_magnitude(check_positive(value, name=name, error=error), name=name, minimum=MIN_SOLVE_WEIGHT,
+                           maximum=MAX_SOLVE_WEIGHT, error=error)
+
+
+def check_marker_weight(value, *, name: str = "marker weight", error: type[Exception] = RigError) -> float:
+    """A marker's relative weight in the solve: 0 (the marker dropped) or a number from
+    ``MIN_SOLVE_WEIGHT`` to ``MAX_SOLVE_WEIGHT``, as a float, or a one-line ``error``."""
+    return check_magnitude(check_positive(value, name=name, error=error, zero=True), name=name, minimum=MIN_SOLVE_WEIGHT,
+                           maximum=MAX_SOLVE_WEIGHT, zero=True, error=error)
 
 
 def _matching(names: tuple, pat, what: str, error: type[Exception], among: str | None = None) -> np.ndarray:
@@ -352,7 +378,7 @@ def marker_weight_vector(labels, weights, *, error: type[Exception] = RigError) 
     if not isinstance(weights, Mapping):
         raise error(f"marker weights must map marker labels or patterns to numbers, got {type(weights).__name__}")
     for pat, w in weights.items():  # a few entries, not frames or vertices
-        v = check_positive(w, name=f"marker weight {pat!r}", error=error, zero=True)
+        v = check_marker_weight(w, name=f"marker weight {pat!r}", error=error)
         out[_matching(labels, pat, "marker weight", error, f"the rig's {len(labels)} markers")] = v
     if not (out > 0).any():
         raise error("marker weights must leave at least one marker with weight > 0, got all 0")
@@ -369,7 +395,7 @@ def shape_ridge_vector(names, ridge: float, shape_ridge, *, error: type[Exceptio
     if not isinstance(shape_ridge, Mapping):
         raise error(f"shape ridge must map shape names or patterns to numbers > 0, got {type(shape_ridge).__name__}")
     for pat, r in shape_ridge.items():  # a few entries, not frames or vertices
-        out[_matching(names, pat, "shape ridge", error)] = check_positive(r, name=f"shape ridge {pat!r}", error=error)
+        out[_matching(names, pat, "shape ridge", error)] = check_solve_ridge(r, name=f"shape ridge {pat!r}", error=error)
     return out
 
 

@@ -22,9 +22,9 @@ from pathlib import Path, PurePosixPath
 import numpy as np
 
 from mimika import __version__
-from mimika.engine._checks import TYPE_NAMES, as_float, check_positive, check_regulariser, is_number, kind_name
+from mimika.engine._checks import TYPE_NAMES, as_float, check_regulariser, is_number, kind_name
 from mimika.engine.build import RIG_OPTION_NAMES, RIG_OPTIONS, check_rig_options, unused_six_options
-from mimika.engine.solve import DEFAULT_SOLVE_RIDGE, DEFAULT_SOLVE_SMOOTH, DEFAULT_SOLVE_SPARSITY, check_solve_options, excluded_shapes, exclusive_groups, marker_weight_vector, shape_bound_vectors, shape_ridge_vector
+from mimika.engine.solve import DEFAULT_SOLVE_RIDGE, DEFAULT_SOLVE_SMOOTH, DEFAULT_SOLVE_SPARSITY, check_marker_weight, check_solve_options, check_solve_ridge, excluded_shapes, exclusive_groups, marker_weight_vector, shape_bound_vectors, shape_ridge_vector
 from mimika.engine.train import DEFAULT_TRAIN_RIDGE, MIN_TRAIN_RIDGE, NEUTRAL_TOL_MM
 from mimika.errors import JobError, MimikaError, OutputError, RenderError
 from mimika.frames import FrameRange
@@ -462,7 +462,7 @@ def _solve_options(raw: dict, where: str) -> tuple[tuple[str, float], ...]:
         raise JobError(f"{t.key('exclude')}: expected an array of shape names or patterns (\"eyeLook*\"), got {_show(ex)}")
     mw = t.get("marker_weights", (dict,), {}, what="a table of marker label or pattern = weight (\"Chin*\" = 0.5)")
     for lab, w in mw.items():
-        check_positive(w, name=f"{t.key('marker_weights')}.{lab}", error=JobError, zero=True)
+        check_marker_weight(w, name=f"{t.key('marker_weights')}.{lab}", error=JobError)
     sb = t.get("shape_bounds", (dict,), {}, what="a table of shape name or pattern = [lo, hi] (jawOpen = [0, 0.8])")
     for pat, pair in sb.items():
         k = f"{t.key('shape_bounds')}.{pat}"
@@ -470,7 +470,7 @@ def _solve_options(raw: dict, where: str) -> tuple[tuple[str, float], ...]:
             raise JobError(f"{k}: expected [lo, hi] with lo < hi (numbers, -inf and inf allowed), got {_show(pair)}")
     sr = t.get("shape_ridge", (dict,), {}, what="a table of shape name or pattern = ridge (\"cheekPuff*\" = 0.05)")
     for pat, r in sr.items():
-        check_positive(r, name=f"{t.key('shape_ridge')}.{pat}", error=JobError)
+        check_solve_ridge(r, name=f"{t.key('shape_ridge')}.{pat}", error=JobError)
     xg = t.get("exclusive", (list,), [], what="an array of groups of shape names or patterns "
                "([[\"jawLeft\", \"jawRight\"]])")
     for g in xg:

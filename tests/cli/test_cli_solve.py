@@ -129,6 +129,11 @@ def _code(args) -> int:
     (["--bounds", "1:0"], "expected LO:HI with LO < HI"),
     (["--bounds", "0:x"], "expected LO:HI with LO < HI"),
     (["--ridge", "0"], "ridge must be"),
+    (["--ridge", "1e-320"], "ridge must be from 1e-12 to 1e+12, got 1e-320"),  # an OverflowError traceback before
+    (["--smooth", "1e20"], "smooth must be at most 1e+12, got 1e+20"),  # LinAlgError before
+    (["--sparsity", "1.7e308"], "sparsity must be at most 1e+12"),  # NaN curves before
+    (["--marker-weight", "*=1e-320"], "marker weight '*' must be 0 or from 1e-12 to 1e+12, got 1e-320"),  # ran for ever
+    (["--shape-ridge", "jawOpen=1e-320"], "shape ridge 'jawOpen' must be from 1e-12 to 1e+12"),
     (["--sparsity", "0.1", "--bounds=-1:1"], "needs lower >= 0"),
     (["--layout", str(LAYOUT)], "add --stabilize"),
     (["--exclude", "eyelook*"], "exclude pattern 'eyelook*' matches none of the 53 shapes"),

@@ -150,6 +150,10 @@ def test_shapes_solve_options_and_the_solve_outputs_parse(ict):
          "sparsity (an L1 term on the weights) needs every lower bound >= 0, got 'jawLeft' below 0"),
         ({"solve": "[target.solve]\nmarker_weights = { Chin = -1 }"}, "target[0].solve.marker_weights.Chin must be a "
          "finite number >= 0, got -1"),
+        ({"solve": "[target.solve]\nmarker_weights = { Chin = 1e-320 }"}, "target[0].solve.marker_weights.Chin must be "
+         "0 or from 1e-12 to 1e+12, got 1e-320"),
+        ({"solve": "[target.solve]\nshape_ridge = { jawOpen = 1e300 }"}, "target[0].solve.shape_ridge.jawOpen must be "
+         "from 1e-12 to 1e+12, got 1e+300"),
         ({"solve": "[target.solve]\nmarker_weights = { \"Nope*\" = 1 }"}, "target[0].solve.marker_weights: marker weight "
          "pattern 'Nope*' matches none of the rig's 41 markers"),
         ({"solve": "[target.solve]\nexclude = \"eyeLook*\""}, "target[0].solve.exclude: expected an array of shape names"),
@@ -218,7 +222,9 @@ def test_the_options_are_refused_as_solve_shapes_refuses_them(capsys, ict, tmp_p
     solve_shapes accepts (the job checks before any work what the unit would fail on)."""
     cases = [("ridge = 1e-9", True), ("ridge = -1", False), ("smooth = 0", True), ("smooth = inf", False),
              ("sparsity = 0.5", True), ("bounds = [-inf, inf]", True), ("bounds = [-1, 1]\nsparsity = 1", False),
-             ("bounds = [0.5, 0.5]", False), ("bounds = [-2, -1]", True), ("ridge = 0.0", False)]
+             ("bounds = [0.5, 0.5]", False), ("bounds = [-2, -1]", True), ("ridge = 0.0", False),
+             ("ridge = 1e-12", True), ("ridge = 1e12", True), ("smooth = 1e12", True), ("sparsity = 1e12", True),
+             ("ridge = 1e-320", False), ("ridge = 1e300", False), ("smooth = 1e300", False), ("sparsity = 1e300", False)]
     for text, ok in cases:
         opts = dict(x.split(" = ") for x in text.split("\n"))
         kw = {k: float(v) for k, v in opts.items() if k != "bounds"}
