@@ -25,7 +25,7 @@ import numpy as np
 from mimika.engine._checks import as_float, is_number, kind_name, real_array, short_repr
 from mimika.errors import RenderError
 
-__all__ = ["DEFAULT_LIGHTS", "LIGHT_NAMES", "Lights", "check_lights", "lights_from_mapping", "read_lights",
+__all__ = ["DEFAULT_LIGHTS", "LIGHT_NAMES", "MAX_RADIANCE", "Lights", "check_lights", "lights_from_mapping", "read_lights",
            "scale_lights", "lights_record"]
 
 Lights = tuple[tuple[tuple[float, float, float], tuple[float, float, float]], ...]
@@ -38,18 +38,23 @@ DEFAULT_LIGHTS: Lights = (
     ((0.75, 0.05, 0.55), (0.42, 0.45, 0.52)),  # fill: right, cooler, weaker
     ((0.30, 0.65, -0.75), (0.80, 0.80, 0.80)),  # rim: above, behind
 )
+#: The largest radiance component taken (linear; the default key's is 1.55, and about 1 already
+#: lights a surface to white in the 8-bit frame). The shader works in float32: a radiance of 1e300
+#: (or a --light-scale that makes one) became infinite there and drew NaN pixels, black in the PNG.
+MAX_RADIANCE = 1e6
 _FIELDS = ("direction", "radiance")
 _EXPECT = {"direction": "3 finite numbers, not all zero (towards the light, view space)",
            "radiance": "3 finite numbers >= 0 (linear)"}
+_TOO_BRIGHT = f"a radiance of at most {MAX_RADIANCE:g} (linear; the default key's is 1.55)"
 
 
-def _bad(field: str, v: tuple[float, ...]) -> bool:
-    """True when a direction or radiance ``v`` (three floats) is not what :data:`_EXPECT` says."""
+def _problem(field: str, v: tuple[float, ...]) -> str | None:
+    """What a direction or radiance ``v`` (three floats) was expected to be, when it is not."""
     if not all(math.isfinite(x) for x in v):
-        return True
+        return _EXPECT[field]
     if field == "direction":  # hypot does not underflow on tiny components, as a sum of squares would
-        return not 0 < math.hypot(*v) < math.inf
-    return min(v) < 0
+        return None if 0 < math.hypot(*v) < math.inf else _EXPECT[field]
+    return _EXPECT[field] if min(v) < 0 else _TOO_BRIGHT if max(v) > MAX_RADIANCE else None
 
 
 def check_lights(lights, *, error: type[Exception] = RenderError) -> Lights:
@@ -62,8 +67,9 @@ def check_lights(lights, *, error: type[Exception] = RenderError) -> Lights:
     out = tuple((tuple(map(float, d)), tuple(map(float, r))) for d, r in a)
     for name, pair in zip(LIGHT_NAMES, out):
         for field, v in zip(_FIELDS, pair):
-            if _bad(field, v):
-                raise error(f"lights: the {name} {field} must be {_EXPECT[field]}, got {short_repr(list(v))}")
+            why = _problem(field, v)
+            if why:
+                raise error(f"lights: the {name} {field} must be {why}, got {short_repr(list(v))}")
     return out  # type: ignore[return-value]
 
 
@@ -97,8 +103,9 @@ def lights_from_mapping(data, *, prefix: str, base: Lights = DEFAULT_LIGHTS,
                 continue
             v = light[field]
             vec = tuple(as_float(x) for x in v) if isinstance(v, (list, tuple)) and all(is_number(x) for x in v) else None
-            if vec is None or len(vec) != 3 or _bad(field, vec):
-                raise error(f"{prefix}{name}.{field}: expected {_EXPECT[field]}, got {short_repr(v)}")
+            why = _EXPECT[field] if vec is None or len(vec) != 3 else _problem(field, vec)
+            if why:
+                raise error(f"{prefix}{name}.{field}: expected {why}, got {short_repr(v)}")
             out[i][j] = vec
     return check_lights(out, error=error)
 
@@ -138,6 +145,8 @@ def scale_lights(lights: Lights, factor: float, *, error: type[Exception] = Rend
     for name, (_, r) in zip(LIGHT_NAMES, out):
         if not all(math.isfinite(x) for x in r):
             raise error(f"light scale {f:g} makes the {name} radiance infinite")
+        if max(r) > MAX_RADIANCE:
+            raise error(f"light scale {f:g} makes the {name} radiance {max(r):g}, expected {_TOO_BRIGHT}")
     return out
 
 

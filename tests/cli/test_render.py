@@ -183,6 +183,9 @@ def test_light_scale_multiplies_every_lights_radiance(tmp_path, rig_file, head_t
         ("[fill]\nradiance = [1, 1]\n", (), "lights.toml: fill.radiance: expected 3 finite numbers >= 0 (linear), got [1, 1]"),
         ("[key\n", (), "lights.toml: expected a TOML lights file, got invalid TOML"),
         ("", ("--light-scale", "0"), "argument --light-scale: expected a positive number, got '0'"),
+        ("", ("--light-scale", "1e300"), "light scale 1e+300 makes the key radiance 1.55e+300, expected a radiance of at "
+         "most 1e+06"),  # it rendered NaN (black) pixels
+        ("[rim]\nradiance = [1, 1e300, 1]\n", (), "lights.toml: rim.radiance: expected a radiance of at most 1e+06"),
     ],
 )
 def test_a_bad_lights_file_or_scale_is_one_line_exit_2(tmp_path, rig_file, head_take, capsys, text, extra, needle):

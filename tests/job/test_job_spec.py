@@ -526,6 +526,10 @@ def test_default_lights_hash_the_frames_settings_of_a_job_from_before_lights(tmp
         ("[output.frames]\nlight_scale = 0", "output.frames.light_scale: expected a finite number > 0, got 0.0"),
         ("[output.frames]\nlight_scale = 1e308\n[output.frames.lights.key]\nradiance = [2, 2, 2]",
          "output.frames.light_scale: light scale 1e+308 makes the key radiance infinite"),
+        ("[output.frames]\nlight_scale = 1e300", "output.frames.light_scale: light scale 1e+300 makes the key radiance "
+         "1.55e+300, expected a radiance of at most 1e+06"),
+        ("[output.frames.lights.fill]\nradiance = [1e30, 1, 1]",
+         "output.frames.lights.fill.radiance: expected a radiance of at most 1e+06 (linear; the default key's is 1.55)"),
     ],
 )
 def test_bad_lights_are_one_line_exit_2(capsys, tmp_path, samples, extra, needle):

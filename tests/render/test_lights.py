@@ -18,7 +18,7 @@ from numpy.testing import assert_allclose
 
 from mimika.errors import RenderError
 from mimika.render import Renderer
-from mimika.render.lights import DEFAULT_LIGHTS, check_lights, lights_record, read_lights, scale_lights
+from mimika.render.lights import DEFAULT_LIGHTS, MAX_RADIANCE, check_lights, lights_record, read_lights, scale_lights
 
 KEY = ((-0.5, 0.6, 1.0), (1.0, 0.95, 0.9))
 
@@ -67,6 +67,9 @@ def test_a_lights_file_sets_what_it_names_and_keeps_the_defaults(tmp_path):
         ("a.toml", "[rim]\nradiance = [1, inf, 1]\n", "a.toml: rim.radiance: expected 3 finite numbers >= 0"),
         ("a.toml", f"[key]\nradiance = [1, {10**400}, 1]\n", "a.toml: key.radiance: expected 3 finite numbers >= 0"),
         ("a.json", '{"key": {"radiance": [NaN, 1, 1]}}', "a.json: key.radiance: expected 3 finite numbers >= 0"),
+        # float32 in the shader: 1e300 became inf there and drew NaN (black) pixels
+        ("a.toml", "[key]\nradiance = [1e300, 1, 1]\n", "a.toml: key.radiance: expected a radiance of at most 1e+06 "
+         "(linear; the default key's is 1.55), got [1e+300, 1, 1]"),
         ("a.json", "[1, 2, 3]", "a.json: expected a table of key, fill, rim lights, got an array [1, 2, 3]"),
         ("a.json", "{key: 1}", "a.json: expected a JSON lights file, got invalid JSON (Expecting property name"),
         ("a.toml", "[key\n", "a.toml: expected a TOML lights file, got invalid TOML ("),
@@ -121,6 +124,13 @@ def test_scale_lights_multiplies_the_radiances_only():
             scale_lights(DEFAULT_LIGHTS, bad)
     with pytest.raises(RenderError, match="light scale 1.2e\\+308 makes the key radiance infinite"):
         scale_lights(DEFAULT_LIGHTS, 1.2e308)
+    with pytest.raises(RenderError, match="light scale 1e\\+300 makes the key radiance 1.55e\\+300, expected a radiance "
+                       "of at most 1e\\+06"):
+        scale_lights(DEFAULT_LIGHTS, 1e300)
+    assert max(scale_lights(DEFAULT_LIGHTS, MAX_RADIANCE / 1.55)[0][1]) <= MAX_RADIANCE  # the bound itself is taken
+    hot = ((DEFAULT_LIGHTS[0][0], (1e300, 1.0, 1.0)),) + DEFAULT_LIGHTS[1:]
+    with pytest.raises(RenderError, match="lights: the key radiance must be a radiance of at most 1e\\+06"):
+        check_lights(hot)
     assert check_lights(s) == s
 
 
