@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from mimika.engine._checks import case_hint, check_positive, check_whole, freeze_arrays
+from mimika.engine._checks import case_hint, check_magnitude, check_positive, check_whole, freeze_arrays
 from mimika.engine._readonly import read_only
 from mimika.engine.build import build_rig
 from mimika.engine.cleanup import StabilizeReport
@@ -39,7 +39,7 @@ from mimika.engine.triangulate import triangles_from_layout, triangulate_markers
 from mimika.engine.warp import FiducialWarp
 from mimika.errors import MimikaWarning, RetargetError
 
-__all__ = ["Retarget", "retarget", "group_gains", "source_fiducials_from_take", "PLACEMENT_RELATIVE"]
+__all__ = ["Retarget", "retarget", "group_gains", "check_gain", "MAX_GAIN", "source_fiducials_from_take", "PLACEMENT_RELATIVE"]
 
 #: Eq. 2 placement also accepts the normal line's hit within this many times the marker's
 #: closest-surface distance (see :func:`mimika.engine.place_markers`).
@@ -110,6 +110,19 @@ class Retarget:
         return np.matmul(p, R.transpose(0, 2, 1)) + t[:, None, :]
 
 
+#: The largest gain taken on a group's retargeted motion: 100 turns a 1 mm twitch into 10 cm.
+#: A gain of 1e300 wrote markers at 1e300 mm, infinite in the C3D's float32 (a take mimika
+#: itself refuses to read), and 1e30 a take 1e31 mm across.
+MAX_GAIN = 100.0
+
+
+def check_gain(value, *, name: str = "gain", error: type[Exception] = RetargetError) -> float:
+    """A group's gain: a finite number from 0 to ``MAX_GAIN``, as a float, or a one-line
+    ``error`` naming it ``name``."""
+    v = check_positive(value, name=name, error=error, zero=True)
+    return check_magnitude(v, name=name, maximum=MAX_GAIN, error=error, why="a factor on the group's motion")
+
+
 def group_gains(layout: MarkerLayout, labels, gains: Mapping[str, float] | None) -> np.ndarray:
     """(m,) per-marker gains: the product of the gains of the named groups a marker is in.
 
@@ -126,8 +139,7 @@ def group_gains(layout: MarkerLayout, labels, gains: Mapping[str, float] | None)
             v = float(value)
         except (TypeError, ValueError):
             raise RetargetError(f"gain for group {name!r} must be a number, got {value!r}") from None
-        if not np.isfinite(v) or v < 0:
-            raise RetargetError(f"gain for group {name!r} must be a finite number >= 0, got {value!r}")
+        v = check_gain(v, name=f"gain for group {name!r}")
         members = set(layout.groups[name])
         g[[i for i, lab in enumerate(labels) if lab in members]] *= v
     return g

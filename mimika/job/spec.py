@@ -32,6 +32,7 @@ from mimika.engine.filters import DEFAULT_FILTER_ORDER, MAX_FILTER_ORDER, check_
 from mimika.engine.gaps import DEFAULT_FILL_METHOD, DEFAULT_MAX_GAP, FILL_METHODS
 from mimika.engine.spikes import DEFAULT_SPIKE_FRAMES, DEFAULT_SPIKE_THRESHOLD, MAX_SPIKE_FRAMES
 from mimika.engine.swaps import DEFAULT_SWAP_TOLERANCE
+from mimika.engine.retarget import check_gain
 from mimika.io import read_layout, read_mesh, read_shapes, read_take
 from mimika.io.c3d import check_c3d_frames
 from mimika.io.curves import check_curve_names
@@ -775,7 +776,7 @@ def parse_job(data: dict, source: Path, *, output: str | os.PathLike | None = No
     g = _Table(top.get("gains", (dict,), {}), "gains")
     gains = []
     for k in sorted(g.data):
-        gains.append((k, g.number(k, minimum=0.0)))
+        gains.append((k, check_gain(g.number(k, minimum=0.0), name=g.key(k), error=JobError)))
     g.done()
     outs = _outputs(top.get("output", (dict,)), base)
     top.done()

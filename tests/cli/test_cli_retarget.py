@@ -72,6 +72,9 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, samples, capsys):
     assert "--neutral-frame must be a frame of the take (1..962)" in capsys.readouterr().err
     assert main(base + ["--layout", lay, "--gain", "nope=2", "-o", str(tmp_path / "o")]) == 2
     assert "layout has groups" in capsys.readouterr().err
+    assert main(base + ["--layout", lay, "--gain", "mouth=1e30", "-o", str(tmp_path / "o")]) == 2  # a take 1e31 mm across
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "gain for group 'mouth' must be at most 100 (a factor on the group's motion), got 1e+30" in err
     assert not (tmp_path / "o").exists()
     with pytest.raises(SystemExit) as exc:
         main(base + ["--layout", lay, "--gain", "mouth", "-o", str(tmp_path / "o")])

@@ -196,6 +196,10 @@ def test_gains_and_nan(ict, layout):
         group_gains(layout, r.take.labels, {"nope": 1.0})
     with pytest.raises(RetargetError, match=">= 0"):
         group_gains(layout, r.take.labels, {"mouth": -1})
+    # a gain of 1e300 wrote markers infinite in the C3D's float32 (a take mimika refuses to read)
+    with pytest.raises(RetargetError, match=r"gain for group 'mouth' must be at most 100 \(a factor on the group's motion\), got 1e\+300"):
+        group_gains(layout, r.take.labels, {"mouth": 1e300})
+    assert group_gains(layout, r.take.labels, {"mouth": 100.0})[m] == 100.0
 
 
 def test_retarget_builds_the_target_rig(ict, layout):

@@ -156,6 +156,7 @@ def test_glob_takes_relative_to_job_file(tmp_path, samples):
         ("[cleanup]\nmax_gap = inf", "", "cleanup.max_gap: expected a finite number >= 0.0, got inf"),
         ("[cleanup]\nrate = 1e9", "", "cleanup.rate: rate must be at most 16x the take's 60 Hz (960 Hz), got 1000000000.0 (Jaw.c3d)"),
         ("[gains]\nnope = 2.0", "", "gains.nope: expected a group of the layout"),
+        ("[gains]\nmouth = 1e300", "", "gains.mouth must be at most 100 (a factor on the group's motion), got 1e+300"),
         # frame numbers outside a take: refused when the job is read, before any unit works
         ("[output.frames]\nframes = '5000:6000'", "",
          "output.frames.frames: expected a range that meets the take's frames 1:1590 (Jaw.c3d), got 5000:6000x1"),
