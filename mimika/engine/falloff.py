@@ -31,21 +31,31 @@ from mimika.engine.rig import N_INFLUENCES
 from mimika.errors import RigError
 
 __all__ = ["border_vertices", "border_distances", "smoothstep_falloff", "falloff_band", "smooth_weights", "top_k_rows",
-           "check_falloff_width", "check_smooth_iterations", "MAX_SMOOTH_ITERATIONS"]
+           "check_falloff_width", "check_smooth_iterations", "MAX_SMOOTH_ITERATIONS", "MAX_FALLOFF_MM"]
 
 #: A band vertex whose scale s falls below this stays static (its weights would round to 0).
 MIN_SCALE = 1e-6
 #: Most weight-smoothing iterations taken: each is one sparse product over the expressive area;
 #: the default is 5, and a few hundred already spread a weight across the whole area.
 MAX_SMOOTH_ITERATIONS = 1000
+#: The widest falloff band a rig is built with (mm): the largest head mimika reads is 1500 mm
+#: across (mimika.io.mesh.HEAD_SIZE_MM), the default is one median marker edge (26 mm on the
+#: scanned head), and on an adult head about 250 mm already reaches its back. --falloff 1e300
+#: built a rig whose whole head moved with the face's border, as 1000 did.
+MAX_FALLOFF_MM = 1500.0
 
 
-def check_falloff_width(value, *, name: str = "falloff", error: type[Exception] = RigError) -> float:
-    """A falloff band width (:func:`falloff_band`): a finite distance >= 0 mm, as a float, or a
-    one-line ``error`` naming it ``name``."""
+def check_falloff_width(value, *, name: str = "falloff", error: type[Exception] = RigError,
+                        maximum: float = MAX_FALLOFF_MM) -> float:
+    """A falloff band width (:func:`falloff_band`): a finite distance from 0 to ``maximum`` mm
+    (:data:`MAX_FALLOFF_MM` for a width given to :func:`~mimika.engine.build_rig`), as a float, or
+    a one-line ``error`` naming it ``name``."""
     v = as_float(value) if is_number(value) else math.nan
     if not (math.isfinite(v) and v >= 0.0):
         raise error(f"{name} must be a finite distance >= 0 mm, got {short_repr(value)}")
+    if v > maximum:
+        raise error(f"{name} must be at most {maximum:g} mm (as wide as the largest head mimika reads; a band that wide "
+                    f"already moves a whole head with the face's border), got {short_repr(value)}")
     return v
 
 
@@ -135,7 +145,7 @@ def falloff_band(vertices, faces, influences, weights, expressive, falloff: floa
     facts: ``band`` (count), ``falloff_mm``, ``dropped_max`` (the largest |sixth weight| of a
     border row that was dropped), ``distance_max_mm``.
     """
-    f = check_falloff_width(falloff)
+    f = check_falloff_width(falloff, maximum=math.inf)  # a default width on a mesh of any size
     infl = np.array(influences, dtype=np.int32)
     w = np.array(weights, dtype=np.float32)
     ex = np.asarray(expressive, dtype=bool)

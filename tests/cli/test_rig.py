@@ -66,6 +66,10 @@ def test_falloff_and_smooth_options_reach_the_rig(files, tmp_path, capsys):
     np.testing.assert_array_equal(ra.static, ra.owner < 0)
     assert _run(files, "--markers", str(files / "pos.csv"), "-o", str(tmp_path / "c.npz"), "--falloff", "-1") == 2
     assert "falloff must be a finite distance >= 0 mm" in capsys.readouterr().err
+    # 1e300 built a rig whose whole head moved with the face's border
+    assert _run(files, "--markers", str(files / "pos.csv"), "-o", str(tmp_path / "c.npz"), "--falloff", "1e300") == 2
+    err = capsys.readouterr().err
+    assert "--falloff must be at most 1500 mm" in err and err.count("\n") == 1 and not (tmp_path / "c.npz").exists()
 
 
 def test_vertex_csv_gives_the_same_rig(files, tmp_path):

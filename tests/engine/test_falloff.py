@@ -13,7 +13,8 @@ from hypothesis import strategies as st
 
 from _rigdata import ict_face, ict_markers
 from mimika.engine import Rig, build_rig, deform, fill_gaps
-from mimika.engine.falloff import border_distances, border_vertices, falloff_band, smooth_weights, smoothstep_falloff, top_k_rows
+from mimika.engine.build import check_rig_options
+from mimika.engine.falloff import MAX_FALLOFF_MM, border_distances, border_vertices, check_falloff_width, falloff_band, smooth_weights, smoothstep_falloff, top_k_rows
 from mimika.engine.marker_mesh import MarkerMesh
 from mimika.engine.meshgraph import mesh_edges
 from mimika.engine.retarget import retarget
@@ -253,3 +254,14 @@ def test_smoothing_does_not_mix_across_edges_that_edge_ok_refuses():
     i2, w2 = smooth_weights(faces, infl, w, ex, fixed, 3, edge_ok=lambda i, j: side[i] == side[j])
     np.testing.assert_array_equal(i2[:, 0], side)
     np.testing.assert_array_equal(w2, w)
+
+
+def test_a_falloff_wider_than_any_head_is_refused_by_the_rig_options():
+    """--falloff 1e300 (or 1e30, 1e6) built a rig whose every static vertex moved with the face's
+    border at nearly full weight; build_rig's options take at most MAX_FALLOFF_MM, while
+    falloff_band itself takes any width (a default one on a mesh of any size)."""
+    assert check_rig_options({"falloff": MAX_FALLOFF_MM})["falloff"] == MAX_FALLOFF_MM
+    for bad in (1e300, 1e30, MAX_FALLOFF_MM * 1.001):
+        with pytest.raises(RigError, match=r"falloff must be at most 1500 mm"):
+            check_rig_options({"falloff": bad})
+    assert check_falloff_width(1e6, maximum=float("inf")) == 1e6

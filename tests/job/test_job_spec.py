@@ -584,6 +584,7 @@ def test_a_targets_rig_table_sets_build_rig_options_checked_before_any_unit(caps
         ("lam_fit = 0", "target[0].rig.lam_fit must be a number > 0 and at most 1e+12, or inf"),
         ("lam_affine = 1e13", "target[0].rig.lam_affine must be a number > 0 and at most 1e+12"),
         ("falloff = -1", "target[0].rig.falloff must be a finite distance >= 0 mm, got -1"),
+        ("falloff = 1e300", "target[0].rig.falloff must be at most 1500 mm (as wide as the largest head mimika reads"),
         ("smooth = 2.5", "target[0].rig.smooth must be an integer in 0..1000, got 2.5"),
         ("smooth = 1001", "target[0].rig.smooth must be an integer in 0..1000, got 1001"),
         ("neck_band = [-75, -30]", "target[0].rig.neck_band must be (top, bottom) with top above bottom"),
