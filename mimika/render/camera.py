@@ -14,7 +14,15 @@ import numpy as np
 from mimika.engine._checks import check_positive, is_number, real_array, short_repr
 from mimika.errors import RenderError
 
-__all__ = ["Camera", "frame_bounds", "parse_camera"]
+__all__ = ["Camera", "frame_bounds", "parse_camera", "MAX_CAMERA_MM", "MIN_FOV_DEG"]
+
+
+#: The narrowest field of view (degrees): narrower, the float32 projection loses the picture (a
+#: field of 1e-12 degrees drew a garbled frame, 1e-6 still a right one).
+MIN_FOV_DEG = 1e-3
+#: How far from the origin a camera's position and target may lie (mm): farther, the view matrix
+#: and the clip range lose the face to float rounding (a target at 1e300 made the view NaN).
+MAX_CAMERA_MM = 1e6
 
 
 @dataclass(frozen=True, slots=True)
@@ -43,9 +51,12 @@ class Camera:
             v = real_array(getattr(self, name))
             if v is None or v.shape != (3,) or not np.isfinite(v).all():
                 raise RenderError(f"camera {name} must be 3 finite numbers, got {short_repr(getattr(self, name))}")
+            if name != "up" and np.abs(v).max() > MAX_CAMERA_MM:
+                raise RenderError(f"camera {name} must lie within {MAX_CAMERA_MM:g} mm of the origin (a kilometre), "
+                                  f"got {short_repr(getattr(self, name))}")
             object.__setattr__(self, name, tuple(float(x) for x in v))
-        if not (is_number(self.fov) and 0.0 < float(self.fov) < 180.0):
-            raise RenderError(f"camera fov must be a number in (0, 180) degrees, got {short_repr(self.fov)}")
+        if not (is_number(self.fov) and MIN_FOV_DEG <= float(self.fov) < 180.0):
+            raise RenderError(f"camera fov must be a number in [{MIN_FOV_DEG:g}, 180) degrees, got {short_repr(self.fov)}")
         object.__setattr__(self, "fov", float(self.fov))
         for name in ("near", "far"):
             v = getattr(self, name)

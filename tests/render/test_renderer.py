@@ -283,7 +283,10 @@ def test_each_render_returns_its_own_writable_frame(jaw, head_renderers, ctx):
 
 
 @pytest.mark.parametrize("kw, match", [
-    ({"fov": "30"}, r"fov must be a number in \(0, 180\)"),  # was kept as a string
+    ({"fov": "30"}, r"fov must be a number in \[0.001, 180\)"),  # was kept as a string
+    ({"fov": 1e-4}, r"fov must be a number in \[0.001, 180\) degrees, got 0.0001"),  # 1e-12 drew a garbled frame
+    ({"position": (0, 0, 2e6)}, r"camera position must lie within 1e\+06 mm of the origin"),
+    ({"target": (1e300, 1e300, 1e300)}, r"camera target must lie within 1e\+06 mm"),  # made the view matrix NaN
     ({"fov": None}, "fov must be a number"),  # was a raw TypeError
     ({"position": "abc"}, "position must be 3 finite numbers, got 'abc'"),  # was a raw ValueError
     ({"near": -1.0}, r"camera near \(mm\) must be a finite number > 0"),
@@ -295,3 +298,5 @@ def test_camera_fields_are_checked(kw, match):
         Camera(**args)
     ok = Camera(position=(0, 0, 500.0), target=(0, 0, 0), fov=np.float32(30), near=10, far=1000)
     assert isinstance(ok.fov, float) and ok.clip_range(np.zeros(3), 50.0) == (10.0, 1000.0)
+    far = Camera(position=(0, 0, 1e6), target=(0, 0, 0), fov=1e-3)  # the bounds themselves are taken
+    assert np.isfinite(far.view()).all()
