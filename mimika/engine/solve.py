@@ -57,7 +57,7 @@ from mimika.errors import MimikaWarning, RigError
 
 __all__ = [
     "DEFAULT_SOLVE_RIDGE", "DEFAULT_SOLVE_SMOOTH", "DEFAULT_SOLVE_SPARSITY", "MIN_SOLVE_WEIGHT", "MAX_SOLVE_WEIGHT",
-    "ShapeCurves", "calibration_text", "check_marker_weight", "check_solve_ridge", "check_solve_options", "excluded_shapes",
+    "MAX_FORCED_WEIGHT", "ShapeCurves", "calibration_text", "check_marker_weight", "check_solve_ridge", "check_solve_options", "excluded_shapes",
     "exclusive_groups", "marker_basis", "marker_weight_vector",
     "settings_text", "shape_bound_vectors", "shape_points", "shape_ridge_vector", "solve_shapes",
 ]
@@ -69,6 +69,10 @@ DEFAULT_SOLVE_RIDGE = 1e-3
 #: the solve benchmark (docs/solve.md): under 0.1 to 0.6 mm of marker noise it is within 4 % of
 #: the best setting swept and halves the vertex error of each frame solved alone.
 DEFAULT_SOLVE_SMOOTH = 1.0
+#: A bound may not force a weight beyond this magnitude (a lower bound above it, an upper bound
+#: below its negative): ``--bounds=1e300:inf`` forced weights of 1e300 and an infinite residual.
+#: A bound of +-1e300 on the other side is harmless (``-inf``/``inf`` are allowed).
+MAX_FORCED_WEIGHT = 1e6
 #: Dimensionless L1 weight (``lower >= 0`` only): 0, off.
 DEFAULT_SOLVE_SPARSITY = 0.0
 #: The range of the solve's dimensionless knobs: the ridge (global and per shape) and a marker's
@@ -234,6 +238,9 @@ def check_solve_options(ridge=DEFAULT_SOLVE_RIDGE, smooth=DEFAULT_SOLVE_SMOOTH, 
             raise error(f"{name(k)} must be a number (or +-inf), got {short_repr(v)}")
     if not p["lower"] < p["upper"]:
         raise error(f"the weight bounds must have lower < upper, got {name('lower')} {p['lower']:g}, {name('upper')} {p['upper']:g}")
+    if p["lower"] > MAX_FORCED_WEIGHT or p["upper"] < -MAX_FORCED_WEIGHT:
+        raise error(f"the weight bounds must allow a weight within {MAX_FORCED_WEIGHT:g} of 0 (lower <= {MAX_FORCED_WEIGHT:g}, "
+                    f"upper >= {-MAX_FORCED_WEIGHT:g}), got {name('lower')} {p['lower']:g}, {name('upper')} {p['upper']:g}")
     if p["sparsity"] > 0 and p["lower"] < 0:
         raise error(f"{name('sparsity')} (an L1 term on the weights) needs lower >= 0, got {name('lower')} {p['lower']:g}")
     return p
@@ -300,6 +307,9 @@ def shape_bound_vectors(names, lower: float, upper: float, shape_bounds, *,
         a, b = (as_float(v) if is_number(v) else float("nan") for v in pair)
         if np.isnan(a) or np.isnan(b) or not a < b:
             raise error(f"{what} must be two numbers (or +-inf) with lower < upper, got {short_repr(list(pair))}")
+        if a > MAX_FORCED_WEIGHT or b < -MAX_FORCED_WEIGHT:
+            raise error(f"{what} must allow a weight within {MAX_FORCED_WEIGHT:g} of 0 (lower <= {MAX_FORCED_WEIGHT:g}, "
+                        f"upper >= {-MAX_FORCED_WEIGHT:g}), got {short_repr(list(pair))}")
         hit = _matching(names, pat, "shape bounds", error)
         lo[hit], hi[hit] = a, b
     return lo, hi

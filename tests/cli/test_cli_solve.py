@@ -127,6 +127,8 @@ def _code(args) -> int:
 
 @pytest.mark.parametrize("extra,msg", [
     (["--bounds", "1:0"], "expected LO:HI with LO < HI"),
+    (["--bounds=1e300:inf"], "the weight bounds must allow a weight within 1e+06 of 0"),
+    (["--shape-bounds", "jawOpen=1e30:inf"], "shape bounds 'jawOpen' must allow a weight within 1e+06 of 0"),
     (["--bounds", "0:x"], "expected LO:HI with LO < HI"),
     (["--ridge", "0"], "ridge must be"),
     (["--ridge", "1e-320"], "ridge must be from 1e-12 to 1e+12, got 1e-320"),  # an OverflowError traceback before

@@ -443,6 +443,9 @@ def test_bad_input_is_refused(ict):
         (dict(shape_ridge={"jawOpen": 1e-320}), r"shape ridge 'jawOpen' must be from 1e-12 to 1e\+12"),
         (dict(marker_weights={"Chin": 1e300}), r"marker weight 'Chin' must be 0 or from 1e-12 to 1e\+12"),
         (dict(lower=1.0, upper=1.0), "lower < upper"),
+        (dict(lower=1e300, upper=float("inf")), r"allow a weight within 1e\+06 of 0"),  # forced 1e300, residual inf
+        (dict(lower=-float("inf"), upper=-2e6), r"allow a weight within 1e\+06 of 0"),
+        (dict(shape_bounds={"jawOpen": (1e30, 2e30)}), r"shape bounds 'jawOpen' must allow a weight within 1e\+06 of 0"),
         (dict(lower=float("nan")), "lower must be a number"),
         (dict(lower=-1.0, sparsity=0.1), "needs lower >= 0"),
         (dict(chunk=0), "chunk"),
@@ -453,6 +456,8 @@ def test_bad_input_is_refused(ict):
         args.update(kw)
         with pytest.raises(RigError, match=msg):
             solve_shapes(**args)
+    # a bound far out on the side that forces nothing is harmless
+    assert np.isfinite(solve_shapes(rig, shapes, P, lower=-1e300, upper=1e300).weights).all()
 
 
 def _clashes(c, groups) -> int:

@@ -114,6 +114,9 @@ def test_shapes_solve_options_and_the_solve_outputs_parse(ict):
         ({"solve": "[target.solve]\nsparsity = nan"}, "target[0].solve.sparsity must be a finite number >= 0, got nan"),
         ({"solve": '[target.solve]\nsmooth = "lots"'}, "target[0].solve.smooth: expected an integer or a number, got a string"),
         ({"solve": "[target.solve]\nridge = true"}, "target[0].solve.ridge: expected an integer or a number, got a boolean"),
+        ({"solve": "[target.solve]\nbounds = [1e300, inf]"}, "the weight bounds must allow a weight within 1e+06 of 0"),
+        ({"solve": "[target.solve]\nshape_bounds = { jawOpen = [1e30, inf] }"}, "target[0].solve.shape_bounds: shape bounds "
+         "'jawOpen' must allow a weight within 1e+06 of 0"),
         ({"solve": "[target.solve]\nbounds = [1, 0]"}, "lower < upper, got target[0].solve.bounds lo 1, target[0].solve.bounds hi 0"),
         ({"solve": "[target.solve]\nbounds = [0]"}, "target[0].solve.bounds: expected [lo, hi]"),
         ({"solve": "[target.solve]\nbounds = \"0:1\""}, "target[0].solve.bounds: expected [lo, hi] (numbers, -inf and inf "
