@@ -36,7 +36,7 @@ from mimika.engine.rig import Rig
 from mimika.errors import RigError
 
 __all__ = ["check_neck_band", "neck_weights", "head_parts", "auto_neck_band", "add_neck", "body_transforms", "pose", "neck_summary",
-           "AUTO", "AUTO_MARGIN_MM", "AUTO_WIDTH_RATIO"]
+           "AUTO", "AUTO_MARGIN_MM", "AUTO_WIDTH_RATIO", "MAX_NECK_HEIGHT_MM"]
 
 #: The band a neck blend takes when asked for ``"auto"`` (:func:`auto_neck_band`).
 AUTO = "auto"
@@ -45,6 +45,11 @@ AUTO_MARGIN_MM = 5.0
 #: ``"auto"``: the band's width as a fraction of the markers' height (forehead to chin, about
 #: 160 mm on an adult: a 48 mm band, the scanned bust's neck down to its shoulders).
 AUTO_WIDTH_RATIO = 0.3
+
+
+#: The band's heights lie within this of the origin (mm): a band reaching 1e61 mm down gave every
+#: vertex a body weight of about 1e-59, none in float32, and a neck blend that blended nothing.
+MAX_NECK_HEIGHT_MM = 1e4
 
 
 def check_neck_band(band, *, name: str = "neck", error: type[Exception] = RigError) -> tuple[float, float] | str:
@@ -58,6 +63,9 @@ def check_neck_band(band, *, name: str = "neck", error: type[Exception] = RigErr
         ok = bool(np.isfinite([top, bottom]).all())
         if ok and not top > bottom:
             raise error(f"{name} must be (top, bottom) with top above bottom (mm, +Y up), got top {top:g} and bottom {bottom:g}")
+        if ok and max(abs(top), abs(bottom)) > MAX_NECK_HEIGHT_MM:
+            raise error(f"{name} must be (top, bottom) within {MAX_NECK_HEIGHT_MM:g} mm of the origin, got top {top:g} "
+                        f"and bottom {bottom:g}")
     if not ok:
         raise error(f"{name} must be (top, bottom): two finite heights in mm along the rig's +Y, or \"auto\", "
                     f"got {short_repr(band)}")

@@ -258,3 +258,6 @@ def test_neck_band_reaches_the_rig_and_its_summary(files, tmp_path, capsys):
     err = capsys.readouterr().err
     assert "must lie below the vertices the markers move" in err and err.count("\n") == 1
     assert not (tmp_path / "x.npz").exists()
+    assert _run(files, "--markers", str(files / "pos.csv"), "-o", str(tmp_path / "x.npz"), "--neck-band", "-136", "-160000") == 2
+    err = capsys.readouterr().err
+    assert "within 10000 mm of the origin, got top -136 and bottom -160000" in err and err.count("\n") == 1

@@ -228,6 +228,8 @@ def test_the_summary_line_survives_a_provenance_without_the_band(scan):
     ((np.nan, -30), "two finite heights"),
     (-30, "two finite heights"),
     ((True, -30), "two finite heights"),
+    ((-100, -1e61), r"within 10000 mm of the origin, got top -100 and bottom -1e\+61"),  # blended nothing
+    ((2e4, -30), "within 10000 mm of the origin"),
 ])
 def test_bad_bands_are_refused_before_any_work(band, match):
     with pytest.raises(RigError, match=match):

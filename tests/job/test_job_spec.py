@@ -590,6 +590,7 @@ def test_a_targets_rig_table_sets_build_rig_options_checked_before_any_unit(caps
         ("neck_band = [-75, -30]", "target[0].rig.neck_band must be (top, bottom) with top above bottom"),
         ("neck_band = -30", "target[0].rig.neck_band must be (top, bottom): two finite heights in mm"),
         ('neck_band = ["a", 1]', "target[0].rig.neck_band must be (top, bottom): two finite heights in mm"),
+        ("neck_band = [-100, -1e61]", "target[0].rig.neck_band must be (top, bottom) within 10000 mm of the origin"),
         ("neck_band = [-30, -75]\n[output.usd]\nmax_influences = 1",
          "output.usd.max_influences: expected 2 or more with target[0].rig.neck_band"),
         ("smooth_iterations = 3", "target[0].rig.smooth_iterations: unknown key (expected one of method, weights,"),
