@@ -37,7 +37,7 @@ from mimika.engine.rigid import kabsch
 from mimika.errors import RigError
 
 __all__ = ["JawMotion", "fit_jaw", "jaw_text", "PIVOT_DIRECTION_FRACTION", "PIVOT_MAX_ERROR_MM", "PIVOT_MIN_TURN_DEG",
-           "MIN_JAW_SPREAD_MM"]
+           "MIN_JAW_SPREAD_MM", "MAX_PIVOT_MM"]
 
 #: A direction of the pivot is fitted from the motion when its eigenvalue of the normal matrix
 #: ``sum_f (R_f - I)' (R_f - I)`` is at least this fraction of the largest; along the others the
@@ -52,6 +52,8 @@ PIVOT_MIN_TURN_DEG = 5.0
 #: the turn they show along it) exceeds this (mm) keeps the prior instead: a take whose jaw
 #: hardly turns says little about where it turns.
 PIVOT_MAX_ERROR_MM = 10.0
+#: A given pivot lies within this of the origin (mm): the joint's translation is float32 in USD.
+MAX_PIVOT_MM = 1e6
 #: The jaw markers at rest must span at least this much (mm) across their best-fit line: three
 #: markers on one line fix no rotation about it.
 MIN_JAW_SPREAD_MM = 1.0
@@ -188,8 +190,9 @@ def fit_jaw(rig: Rig, take, labels: Sequence[str], *, pivot=None) -> JawMotion:
         p, fitted, pivot_error = _pivot(R[ok], t[ok], c0)
     else:
         p = np.array(pivot, dtype=np.float64) if np.ndim(pivot) == 1 else None
-        if p is None or p.shape != (3,) or not np.isfinite(p).all():
-            raise RigError(f"the jaw pivot must be three finite numbers (head space, mm), got {short_repr(pivot)}")
+        if p is None or p.shape != (3,) or not np.isfinite(p).all() or np.abs(p).max() > MAX_PIVOT_MM:
+            raise RigError(f"the jaw pivot must be three finite numbers within {MAX_PIVOT_MM:g} mm of the origin (head "
+                           f"space, mm), got {short_repr(pivot)}")
     d = np.einsum("fij,j->fi", R, p) + t - p  # the pivot's travel
     angles = np.full((F, 3), np.nan)
     if ok.any():
