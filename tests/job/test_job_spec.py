@@ -671,10 +671,12 @@ def test_cleanup_despike_parses_and_enters_the_keys_only_when_on(capsys, tmp_pat
 
 def test_the_demo_job_file_is_valid(samples, tmp_path):
     """`make demo` runs samples/demo.toml: it must stay a valid job (one unit, Jaw onto the scan,
-    every 4th frame with the burn-in, no movie), whatever the schema gains."""
+    every 4th frame with the burn-in, no movie, a jaw joint in the USD), whatever the schema gains."""
     job = load_job(samples / "demo.toml", output=tmp_path / "demo-out")
     assert [u.name for u in job_units(job)] == ["Jaw_lps"]
     assert job.frames.frames.step == 4 and job.frames.burn_in is not None and job.movie is None
+    assert job.usd.jaw is True
+    check_job_inputs(job)
 
 
 # ----------------------------------------------------------------------------- [cleanup]: mimika clean's options
