@@ -767,6 +767,16 @@ def test_a_jaw_joint_in_the_jobs_usd(tmp_path, samples_dir):
     assert proc.returncode == 0, proc.stderr
     assert "usd: the jaw joint is fitted to 3 of its 5 markers (the take lacks Chin_R2, Chin_L2)" in proc.stdout + (out / "report.md").read_text()
     assert read_skel(unit / "Jaw_lps.usda").jaw_markers == ("Chin", "Chin_R1", "Chin_L1")
+    # two left: no fit, a note, and the USD without the joint
+    keep = [i for i, lab in enumerate(t.labels) if lab not in ("Chin_R2", "Chin_L2", "Chin")]
+    write_take(t.replace(labels=tuple(t.labels[i] for i in keep), positions=t.positions[:, keep],
+                         residuals=None if t.residuals is None else t.residuals[:, keep]), tmp_path / "Jaw.c3d")
+    proc = run()
+    assert proc.returncode == 0, proc.stderr
+    assert ("usd: no jaw joint: the take has 2 of its markers (Chin, Chin_R1, Chin_R2, Chin_L1, Chin_L2), and a fit needs 3"
+            in proc.stdout + (out / "report.md").read_text())
+    c = read_skel(unit / "Jaw_lps.usda")
+    assert c.jaw_markers == () and not any(j.endswith("/jaw") for j in c.joints)
 
 
 def test_blender_script_is_written_beside_the_usd_and_follows_it(tmp_path, samples_dir):
