@@ -30,7 +30,7 @@ from mimika.cli.common import (
     read_rig_mesh,
     warn_if_not_in_rig_space,
 )
-from mimika.engine.jaw import fit_jaw, jaw_text
+from mimika.engine.jaw import MAX_PIVOT_MM, fit_jaw, jaw_text
 from mimika.engine.rig import N_INFLUENCES, Rig
 from mimika.errors import ExportError, RigError
 from mimika.io.blender import check_script_path, write_blender_script
@@ -115,8 +115,9 @@ def _point(text: str) -> tuple[float, float, float]:
         got = tuple(float(x) for x in text.split(","))
     except ValueError:
         got = ()
-    if len(got) != 3 or not all(np.isfinite(got)):
-        raise argparse.ArgumentTypeError(f"expected three finite numbers X,Y,Z (mm), got {text!r}")
+    if len(got) != 3 or not all(np.isfinite(got)) or max(map(abs, got)) > MAX_PIVOT_MM:
+        raise argparse.ArgumentTypeError(f"expected three finite numbers X,Y,Z (mm) within {MAX_PIVOT_MM:g} mm of the "
+                                         f"origin, got {text!r}")
     return got
 
 

@@ -113,6 +113,8 @@ def test_jaw_markers_add_a_jaw_joint(files, capsys):
         (["-o", "{d}/x.usdc", "--jaw-pivot", "1,2,3"], "--jaw-pivot places the jaw joint of --jaw-markers; add --jaw-markers"),
         (["-o", "{d}/x.usdc", "--jaw-markers", "Chin,Chin_R1,Chin_L1", "--jaw-pivot", "1,2"], "expected three finite numbers X,Y,Z"),
         (["-o", "{d}/x.usdc", "--jaw-markers", "Chin,Chin_R1,Chin_L1", "--jaw-pivot", "1,2,nan"], "expected three finite numbers X,Y,Z"),
+        (["-o", "{d}/x.usdc", "--jaw-markers", "Chin,Chin_R1,Chin_L1", "--jaw-pivot=1e300,0,0"],
+         "argument --jaw-pivot: expected three finite numbers X,Y,Z (mm) within 1e+06 mm of the origin"),
         (["-o", "{d}/x.usdc", "--jaw-markers", "Chin,Chin_R1,Chin_L1", "--point-cache"], "a point cache has none"),
         (["-o", "{d}/x.usdc", "--stabilize"], "--stabilize needs --layout"),
         (["-o", "{still}"], "must end in one of"),
