@@ -29,7 +29,7 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from mimika.engine._checks import frozen_array, short_repr
+from mimika.engine._checks import frozen_array, real_array, short_repr
 from mimika.engine._readonly import read_only
 from mimika.engine.records import Take
 from mimika.engine.rig import Rig
@@ -189,7 +189,7 @@ def fit_jaw(rig: Rig, take, labels: Sequence[str], *, pivot=None) -> JawMotion:
     if pivot is None:
         p, fitted, pivot_error = _pivot(R[ok], t[ok], c0)
     else:
-        p = np.array(pivot, dtype=np.float64) if np.ndim(pivot) == 1 else None
+        p = real_array(pivot)  # None for text, None or ragged values
         if p is None or p.shape != (3,) or not np.isfinite(p).all() or np.abs(p).max() > MAX_PIVOT_MM:
             raise RigError(f"the jaw pivot must be three finite numbers within {MAX_PIVOT_MM:g} mm of the origin (head "
                            f"space, mm), got {short_repr(pivot)}")

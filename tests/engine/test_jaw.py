@@ -172,6 +172,8 @@ def test_bad_input_is_refused(rig):
         (dict(pivot=[0, 0]), "the jaw pivot must be three finite numbers"),
         (dict(pivot=[0, 0, np.nan]), "the jaw pivot must be three finite numbers"),
         (dict(pivot=[0, 0, 1e300]), r"the jaw pivot must be three finite numbers within 1e\+06 mm of the origin"),
+        (dict(pivot=["a", "b", "c"]), "the jaw pivot must be three finite numbers"),
+        (dict(pivot=[1, None, 2]), "the jaw pivot must be three finite numbers"),
         (dict(take=P[:-1]), r"must be \(m, 3\) or \(F, m, 3\)"),
         (dict(take="markers"), "must be a Take or numbers"),
         (dict(take=np.full_like(P, np.inf)), "finite or NaN"),
