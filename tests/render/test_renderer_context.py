@@ -188,7 +188,7 @@ def test_a_release_from_another_thread_waits_for_the_draw():
 
     t = threading.Thread(target=draw)
     t.start()
-    while not drawn:
+    while not drawn and t.is_alive():  # a thread that failed before its first frame ends the wait
         pass
     r.release()
     stop.set()
