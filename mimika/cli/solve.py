@@ -141,11 +141,11 @@ def register(sub) -> None:
                    "markers, in the rig's space, count as every shape at 0 instead of the rig's rest markers, for a "
                    "take whose neutral sits apart from the rig's (markers put on again, another session)")
     p.add_argument("--ridge", type=float, default=DEFAULT_SOLVE_RIDGE, help="pull toward weight 0, relative to a "
-                   f"shape's marker motion (> 0; default {DEFAULT_SOLVE_RIDGE:g})")
+                   f"shape's marker motion (1e-12 to 1e12; default {DEFAULT_SOLVE_RIDGE:g})")
     p.add_argument("--smooth", type=float, default=DEFAULT_SOLVE_SMOOTH, help="pull between neighbouring frames, "
-                   f"relative likewise and defined at 60 Hz, so the same time span at any rate (>= 0; default {DEFAULT_SOLVE_SMOOTH:g})")
+                   f"relative likewise and defined at 60 Hz, so the same time span at any rate (0 to 1e12; default {DEFAULT_SOLVE_SMOOTH:g})")
     p.add_argument("--sparsity", type=float, default=DEFAULT_SOLVE_SPARSITY, help="L1 weight for few active shapes "
-                   f"(>= 0, needs a lower bound >= 0; default {DEFAULT_SOLVE_SPARSITY:g})")
+                   f"(0 to 1e12, needs a lower bound >= 0; default {DEFAULT_SOLVE_SPARSITY:g})")
     p.add_argument("--exclude", action="append", default=[], metavar="PATTERN",
                    help="hold these shapes at weight 0: a name or shell pattern ('eyeLook*'), repeatable; for shapes the "
                         "markers do not capture (eyes, tongue) or that are keyed by hand")
