@@ -11,6 +11,8 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+import numpy as np
+
 from mimika._atomic import check_not_input
 from mimika.engine.records import Take
 from mimika.errors import OutputError, TakeFormatError
@@ -19,7 +21,7 @@ from mimika.io.csvtake import is_vicon_csv, read_csv, write_csv
 from mimika.io.motive import is_motive_csv, read_motive_csv
 from mimika.io.trc import read_trc
 
-__all__ = ["read_take", "write_take", "sniff_take", "check_take_output", "TAKE_SUFFIXES"]
+__all__ = ["read_take", "write_take", "sniff_take", "check_take_output", "TAKE_SUFFIXES", "MAX_TAKE_COORDINATE_MM"]
 
 #: Suffixes :func:`read_take` knows, and the formats they name.
 TAKE_SUFFIXES = {".c3d": "c3d", ".csv": "csv", ".trc": "trc"}
@@ -45,6 +47,12 @@ def sniff_take(path: str | os.PathLike) -> str | None:
     if text[:6].lower() == "frame,":
         return "csv"
     return None
+
+
+#: A marker coordinate in a take lies within this of the origin (mm): a capture volume is metres
+#: across. A marker at 1e30 mm rendered and exported with exit 0; in a C3D's float32 past 3e38 it
+#: is infinite. Farther is a damaged file or a wrong unit, refused by every reader.
+MAX_TAKE_COORDINATE_MM = 1e6
 
 
 def read_take(path: str | os.PathLike, *, units: str | None = None) -> Take:
@@ -80,7 +88,14 @@ def read_take(path: str | os.PathLike, *, units: str | None = None) -> Take:
         )
     if units is not None and not isinstance(units, str):
         raise TakeFormatError(f"units must be one of 'mm', 'cm', 'm', got {units!r}")
-    return _READERS[fmt](p, units=units)
+    take = _READERS[fmt](p, units=units)
+    far = np.abs(np.nan_to_num(take.positions, nan=0.0)).max(initial=0.0)
+    if far > MAX_TAKE_COORDINATE_MM:
+        f, j = np.unravel_index(int(np.argmax(np.abs(np.nan_to_num(take.positions, nan=0.0)).max(axis=2))), take.positions.shape[:2])
+        raise TakeFormatError(f"{p}: expected marker coordinates within {MAX_TAKE_COORDINATE_MM:g} mm of the origin (a "
+                              f"kilometre; wrong units?), got {far:.3g} mm at marker {take.labels[j]!r}, file frame "
+                              f"{take.first_frame + int(f)}")
+    return take
 
 
 def check_take_output(path: str | os.PathLike) -> None:

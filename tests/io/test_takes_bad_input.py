@@ -215,3 +215,22 @@ def test_a_trc_whose_last_row_ends_in_a_gap_without_a_final_newline_reads(tmp_pa
                  "Frame#\tTime\tA\t\t\tB\t\t\n\t\tX1\tY1\tZ1\tX2\tY2\tZ2\n\n1\t0\t1\t2\t3\t4\t5\t6\n2\t0.0167\t1\t2\t3")
     take = read_take(p)
     assert take.missing.tolist() == [[False, False], [False, True]]
+
+
+@pytest.mark.parametrize("suffix", [".c3d", ".csv"])
+def test_a_marker_a_kilometre_away_is_refused_by_every_reader(animface_dir, tmp_path, capsys, suffix):
+    """A coordinate beyond 1e6 mm (a damaged file, or metres read as mm... times a thousand): one
+    line naming the marker and the frame; a marker at 1e30 mm used to render and export, exit 0.
+    A take within the bound reads (a 900 m offset of the whole capture is still taken)."""
+    t = read_take(animface_dir / "Nose.c3d")
+    P = t.positions[:10].copy()
+    far = write_take(Take(t.labels, P + 9e5, t.rate, first_frame=5), tmp_path / f"far{suffix}")
+    assert read_take(far).n_frames == 10
+    P[3, 7] = [0.0, 1e30, 0.0]
+    bad = write_take(Take(t.labels, P, t.rate, first_frame=5), tmp_path / f"bad{suffix}")
+    with pytest.raises(TakeFormatError, match=rf"within 1e\+06 mm of the origin \(a kilometre; wrong units\?\), got 1e\+30 mm "
+                                             rf"at marker '{t.labels[7]}', file frame 8"):
+        read_take(bad)
+    assert main(["info", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err
