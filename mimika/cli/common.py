@@ -24,13 +24,14 @@ from mimika.engine.build import (
     check_rig_options,
     unused_six_options,
 )
+from mimika.engine.jaw import MAX_PIVOT_MM, fit_jaw
 from mimika.engine.rigid import invert_transforms
 from mimika.engine.train import DEFAULT_TRAIN_RIDGE
 from mimika.errors import MimikaWarning, RecordError, RigError
 from mimika.frames import FrameRange, parse_frame_range
 from mimika.io.mesh import read_mesh
 
-__all__ = ["LOW_CONFIDENCE", "load_head_transforms", "head_motion", "add_rig_mesh_options", "read_rig_mesh", "FrameRange", "parse_frame_range", "frame_range_type", "OutputPattern", "output_pattern_type", "Progress", "neutral_index", "positive_number", "non_negative_seconds", "add_training_options", "training_ridge", "add_rig_build_options", "rig_build_options", "warn_if_not_in_rig_space", "check_missing_fill", "note_head_transforms_beside"]
+__all__ = ["add_jaw_options", "jaw_motion", "LOW_CONFIDENCE", "load_head_transforms", "head_motion", "add_rig_mesh_options", "read_rig_mesh", "FrameRange", "parse_frame_range", "frame_range_type", "OutputPattern", "output_pattern_type", "Progress", "neutral_index", "positive_number", "non_negative_seconds", "add_training_options", "training_ridge", "add_rig_build_options", "rig_build_options", "warn_if_not_in_rig_space", "check_missing_fill", "note_head_transforms_beside"]
 
 #: A fiducial found with a confidence below this is listed as low confidence in summaries.
 LOW_CONFIDENCE = 0.75
@@ -38,6 +39,51 @@ LOW_CONFIDENCE = 0.75
 #: A take whose markers sit further than this (median, mm) from the rig's rest markers in every
 #: frame is probably in another space (capture space, another actor): said, not refused.
 FAR_FROM_RIG_MM = 50.0
+
+
+def _jaw_labels(text: str) -> tuple[str, ...]:
+    got = tuple(x.strip() for x in text.split(","))
+    if len(got) < 3 or not all(got):
+        raise argparse.ArgumentTypeError(f"expected three or more marker labels joined by commas (e.g. "
+                                         f"Chin,Chin_L1,Chin_R1), got {text!r}")
+    return got
+
+
+def _jaw_point(text: str) -> tuple[float, float, float]:
+    try:
+        got = tuple(float(x) for x in text.split(","))
+    except ValueError:
+        got = ()
+    if len(got) != 3 or not all(np.isfinite(got)) or max(map(abs, got)) > MAX_PIVOT_MM:
+        raise argparse.ArgumentTypeError(f"expected three finite numbers X,Y,Z (mm) within {MAX_PIVOT_MM:g} mm of the "
+                                         f"origin, got {text!r}")
+    return got
+
+
+def add_jaw_options(p, command: str) -> None:
+    """``--jaw-markers`` and ``--jaw-pivot``: a jaw joint in the USD that ``command`` writes."""
+    where = "(with --usd) " if command == "solve" else ""
+    p.add_argument("--jaw-markers", metavar="LABELS", type=_jaw_labels,
+                   help=f"{where}add a jaw joint ('head/jaw'; it binds no vertex): the rigid motion of these markers "
+                   "(three or more on the chin and jaw line, comma-separated: Chin,Chin_L1,Chin_R1,...) turning "
+                   "about a pivot, for a character's jaw bone (docs/usd.md, Jaw joint)")
+    p.add_argument("--jaw-pivot", metavar="X,Y,Z", type=_jaw_point,
+                   help="with --jaw-markers: the point (mm, the rig's head space) the jaw joint turns about, e.g. the "
+                   "character's jaw joint; a negative X as --jaw-pivot=-5,60,10 (default: the point the take's jaw "
+                   "motion moves least)")
+
+
+def jaw_motion(args, rig, positions, error: type[Exception]):
+    """The ``JawMotion`` of ``--jaw-markers`` (and ``--jaw-pivot``) on ``positions`` (F, m, 3),
+    the rig's order and head space, or None without ``--jaw-markers``; ``error`` names the option."""
+    if args.jaw_pivot is not None and args.jaw_markers is None:
+        raise error("--jaw-pivot places the jaw joint of --jaw-markers; add --jaw-markers")
+    if args.jaw_markers is None:
+        return None
+    try:
+        return fit_jaw(rig, positions, args.jaw_markers, pivot=args.jaw_pivot)
+    except RigError as exc:
+        raise error(f"--jaw-markers: {exc}") from None
 
 
 def warn_if_not_in_rig_space(rig, positions, what: str, fix: str | None = None) -> None:

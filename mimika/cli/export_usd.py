@@ -13,7 +13,6 @@ A ``mimika retarget`` run exports exactly with its own head transforms::
 
 from __future__ import annotations
 
-import argparse
 import sys
 from pathlib import Path
 
@@ -22,17 +21,19 @@ import numpy as np
 from mimika._atomic import check_not_input
 from mimika.cli.common import (
     FrameRange,
+    add_jaw_options,
     add_rig_mesh_options,
     check_missing_fill,
     frame_range_type,
     head_motion,
+    jaw_motion,
     note_head_transforms_beside,
     read_rig_mesh,
     warn_if_not_in_rig_space,
 )
-from mimika.engine.jaw import MAX_PIVOT_MM, fit_jaw, jaw_text
+from mimika.engine.jaw import jaw_text
 from mimika.engine.rig import N_INFLUENCES, Rig
-from mimika.errors import ExportError, RigError
+from mimika.errors import ExportError
 from mimika.io.blender import check_script_path, write_blender_script
 from mimika.io.layout import read_layout
 from mimika.io.mesh import mesh_files
@@ -79,13 +80,7 @@ def register(sub) -> None:
                    "compute them from the points; halves the file); needs --point-cache (skeleton mode authors none)")
     p.add_argument("--rest-normals", action="store_true", help="skeleton mode: author the rest normals (UsdSkel turns "
                    "them with the head only, so the moving face is lit as at rest; default none, the renderer computes them)")
-    p.add_argument("--jaw-markers", metavar="LABELS", type=_labels,
-                   help="add a jaw joint ('head/jaw', after the markers; it binds no vertex): the rigid motion of these "
-                   "markers (three or more on the chin and jaw line, comma-separated: Chin,Chin_L1,Chin_R1,...) turning "
-                   "about a pivot, for a character's jaw bone (docs/usd.md, Jaw joint)")
-    p.add_argument("--jaw-pivot", metavar="X,Y,Z", type=_point,
-                   help="with --jaw-markers: the point (mm, the rig's head space) the jaw joint turns about, e.g. the "
-                   "character's jaw joint (default: the point the take's jaw motion moves least)")
+    add_jaw_options(p, "export-usd")
     p.add_argument("--blender-script", metavar="PY",
                    help="also write a Python script that imports the export into Blender at the take's rate (Blender's "
                    "importer keeps 24 fps): blender --python PY (docs/usd.md, DCC notes)")
@@ -100,25 +95,6 @@ def load_motion(path: str | Path):
     if suffix not in TAKE_SUFFIXES:
         raise ExportError(f"expected a take ({', '.join(TAKE_SUFFIXES)}), got {path.name!r}")
     return read_take(path)
-
-
-def _labels(text: str) -> tuple[str, ...]:
-    got = tuple(x.strip() for x in text.split(","))
-    if len(got) < 3 or not all(got):
-        raise argparse.ArgumentTypeError(f"expected three or more marker labels joined by commas (e.g. "
-                                         f"Chin,Chin_L1,Chin_R1), got {text!r}")
-    return got
-
-
-def _point(text: str) -> tuple[float, float, float]:
-    try:
-        got = tuple(float(x) for x in text.split(","))
-    except ValueError:
-        got = ()
-    if len(got) != 3 or not all(np.isfinite(got)) or max(map(abs, got)) > MAX_PIVOT_MM:
-        raise argparse.ArgumentTypeError(f"expected three finite numbers X,Y,Z (mm) within {MAX_PIVOT_MM:g} mm of the "
-                                         f"origin, got {text!r}")
-    return got
 
 
 def run(args) -> int:
@@ -164,12 +140,7 @@ def run(args) -> int:
     pos, miss = fill_missing_displacements(rig, take.positions[:, rig.order_of(take.labels)])
     warn_if_not_in_rig_space(rig, pos, "export-usd", None if head_T is not None else " needs its --head-transforms")
     check_missing_fill(miss, rows, first, "export-usd", ExportError, args.quiet)
-    jaw = None
-    if args.jaw_markers is not None:  # on the exported frames, gap-filled as the skin is
-        try:
-            jaw = fit_jaw(rig, pos[rows], args.jaw_markers, pivot=args.jaw_pivot)
-        except RigError as exc:
-            raise ExportError(f"--jaw-markers: {exc}") from None
+    jaw = jaw_motion(args, rig, pos[rows], ExportError)  # on the exported frames, gap-filled as the skin is
     rep = write_skel(
         out,
         rig,

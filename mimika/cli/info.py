@@ -308,7 +308,8 @@ def format_usd(info: dict) -> str:
     if info["content"] == "UsdSkel" and info.get("blend_shapes"):
         rows += [
             ("blend shapes", f"{info['blend_shapes']} (mimika solve curves), on joint "
-                             + ("'head' and the neck blend's 'body'" if info["joints"] == 2 else "'head'")),
+                             + ("'head' and the neck blend's 'body'" if info["joints"] - bool(jaw) == 2 else "'head'")),
+            *([("jaw", f"joint 'jaw' from {len(jaw)} markers: {', '.join(jaw)}")] if jaw else []),
             ("head motion", "none (head space)" if info["head_travel_mm"] == 0 and info["head_turn_deg"] == 0 else
              f"up to {info['head_travel_mm']:.1f} mm and {info['head_turn_deg']:.1f} deg from the first frame"),
         ]

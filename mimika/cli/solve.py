@@ -20,8 +20,10 @@ from pathlib import Path
 import numpy as np
 
 from mimika._atomic import check_not_input, check_output_path
-from mimika.cli.common import add_rig_mesh_options, head_motion, note_head_transforms_beside, read_rig_mesh, warn_if_not_in_rig_space
+from mimika.cli.common import add_jaw_options, add_rig_mesh_options, head_motion, jaw_motion, note_head_transforms_beside, read_rig_mesh, warn_if_not_in_rig_space
 from mimika.cli.export_usd import load_motion
+from mimika.engine.jaw import jaw_text
+from mimika.engine.missing import fill_missing_displacements
 from mimika.engine.rig import Rig
 from mimika.engine.solve import ACTIVE_WEIGHT, DEFAULT_SOLVE_RIDGE, DEFAULT_SOLVE_SMOOTH, DEFAULT_SOLVE_SPARSITY, calibration_text, excluded_shapes, exclusive_groups, marker_weight_vector, settings_text, shape_bound_vectors, shape_ridge_vector, solve_shapes
 from mimika.errors import RigError
@@ -130,6 +132,7 @@ def register(sub) -> None:
                    help="with --usd: also write a Python script that imports it into Blender at the take's rate "
                    "(Blender's importer keeps 24 fps): blender --python PY (docs/usd.md, DCC notes)")
     add_rig_mesh_options(p)
+    add_jaw_options(p, "solve")
     p.add_argument("--head-transforms", metavar="NPY", help="(F, 4, 4) head transforms (.npy, as mimika retarget writes "
                    "them): the take is in capture space")
     p.add_argument("--stabilize", action="store_true", help="remove head motion with the layout's rigid markers (needs --layout)")
@@ -183,6 +186,10 @@ def run(args) -> int:
         raise RigError("--neutral-frame picks the head-space pose of --stabilize; add --stabilize")
     if args.mesh and not args.usd:
         raise RigError("--mesh gives the --usd file its UVs and texture; add --usd")
+    if args.jaw_markers and not args.usd:
+        raise RigError("--jaw-markers adds a jaw joint to the --usd file; add --usd")
+    if args.jaw_pivot is not None and args.jaw_markers is None:
+        raise RigError("--jaw-pivot places the jaw joint of --jaw-markers; add --jaw-markers")
     if args.blender_script:
         if not args.usd:
             raise RigError("--blender-script imports the --usd file into Blender; add --usd")
@@ -216,6 +223,9 @@ def run(args) -> int:
                        "(mimika clean), or write the curves without --usd (those frames stay unsolved)")
     pos = take.positions[:, rig.order_of(take.labels)]
     warn_if_not_in_rig_space(rig, pos, "solve", None if head_T is not None else " needs its --head-transforms")
+    jaw = None  # before the solve: bad jaw markers are said before the work
+    if args.usd and args.jaw_markers:  # on every frame, missing markers filled as export-usd fills them
+        jaw = jaw_motion(args, rig, fill_missing_displacements(rig, pos)[0], RigError)
     t0 = time.perf_counter()
     curves = solve_shapes(rig, shapes, take, ridge=args.ridge, smooth=args.smooth, sparsity=args.sparsity,
                           lower=args.bounds[0], upper=args.bounds[1], exclude=args.exclude,
@@ -224,7 +234,7 @@ def run(args) -> int:
                           neutral=args.calibrate_frame)
     seconds = time.perf_counter() - t0
     if args.usd:
-        rep = write_blendshapes(usd, shapes, rig.faces, curves, head_transforms=head_T, mesh=mesh, rig=rig)
+        rep = write_blendshapes(usd, shapes, rig.faces, curves, head_transforms=head_T, mesh=mesh, rig=rig, jaw=jaw)
         if args.blender_script:
             write_blender_script(args.blender_script, rep.path, rate=rep.rate, start=rep.start_frame, end=rep.end_frame)
     write_curves(curves, out)
@@ -233,6 +243,8 @@ def run(args) -> int:
         if args.blender_script:
             print(f"wrote {args.blender_script} (blender --python {args.blender_script}: imports {Path(args.usd).name} "
                   f"at {rep.rate:g} fps)")
+        if jaw is not None:
+            print(jaw_text(jaw))
     sys.stdout.flush()
     note_head_transforms_beside(args, take)
     return 0

@@ -51,6 +51,7 @@ from mimika.io.usd_skel import (
     BODY_JOINT,
     HEAD_JOINT,
     JAW_JOINT,
+    jaw_joint,
     check_head_transforms,
     influence_error,
     iter_weighted,
@@ -249,6 +250,23 @@ def _skinned_extents(rig: Rig, pos: np.ndarray, H, idx: np.ndarray, w: np.ndarra
     return E
 
 
+def _author_jaw_attributes(skel, jaw) -> None:
+    """``mimika:jawMarkers`` and ``mimika:jawPivot`` on a Skeleton with a jaw joint."""
+    jm = skel.GetPrim().CreateAttribute(JAW_MARKERS_ATTR, Sdf.ValueTypeNames.StringArray, custom=True,
+                                        variability=Sdf.VariabilityUniform)
+    jm.Set(Vt.StringArray(list(jaw.labels)))
+    jp = skel.GetPrim().CreateAttribute(JAW_PIVOT_ATTR, Sdf.ValueTypeNames.Double3, custom=True,
+                                        variability=Sdf.VariabilityUniform)
+    jp.Set(Gf.Vec3d(*map(float, jaw.pivot)))
+
+
+def _check_jaw(jaw, n_frames: int) -> None:
+    """Refuse a ``jaw=`` that is not a fitted jaw motion of ``n_frames`` frames (ExportError)."""
+    if getattr(jaw, "n_frames", None) != n_frames or not np.isfinite(jaw.transforms).all():
+        raise ExportError(f"jaw must be the fitted jaw motion of the {n_frames} exported frames (fit_jaw of them, every "
+                          f"frame with 3 or more jaw markers), got {getattr(jaw, 'n_frames', type(jaw).__name__)}")
+
+
 def _joint_paths(rig: Rig, jaw) -> tuple[str, ...]:
     """The skeleton's joint paths: the root(s), the markers, then the jaw's (with ``jaw``)."""
     paths = joint_names(rig.labels, neck=rig.has_neck)[1]
@@ -310,24 +328,19 @@ def _author(stage, rig, pos, H, rate, tcs, *, weights, point_cache, appearance, 
         m_end = o + rig.n_markers  # the jaw joint, when there is one
         bind = np.tile(np.eye(4), (J, 1, 1))
         bind[o:m_end, :3, 3] = rig.rest_markers  # marker joints at the neutral, head space
-        if jaw is not None:
-            bind[m_end, :3, 3] = jaw.pivot  # the jaw joint at its pivot, head space
         rest = bind.copy()  # head at identity: local == skel space
         if rig.has_neck:  # body and head bound at the neck pivot; locals: body at c, head I, markers about c
             c = rig.neck_pivot
             bind[:2], rest[:2] = neck_bind_rest(c)
             rest[2:, :3, 3] -= c
+        if jaw is not None:  # the jaw joint at its pivot, the head's child after the markers
+            bind[m_end], rest[m_end], T_jaw, Q_jaw = jaw_joint(jaw, rig.neck_pivot if rig.has_neck else None)
         skel.CreateBindTransformsAttr(_matrices(bind))
         skel.CreateRestTransformsAttr(_matrices(rest))
         lab = skel.GetPrim().CreateAttribute(LABELS_ATTR, Sdf.ValueTypeNames.StringArray, custom=True, variability=Sdf.VariabilityUniform)
         lab.Set(Vt.StringArray(list(rig.labels)))
         if jaw is not None:
-            jm = skel.GetPrim().CreateAttribute(JAW_MARKERS_ATTR, Sdf.ValueTypeNames.StringArray, custom=True,
-                                                variability=Sdf.VariabilityUniform)
-            jm.Set(Vt.StringArray(list(jaw.labels)))
-            jp = skel.GetPrim().CreateAttribute(JAW_PIVOT_ATTR, Sdf.ValueTypeNames.Double3, custom=True,
-                                                variability=Sdf.VariabilityUniform)
-            jp.Set(Gf.Vec3d(*map(float, jaw.pivot)))
+            _author_jaw_attributes(skel, jaw)
         anim = UsdSkel.Animation.Define(stage, f"{root_path}/Animation")
         anim.CreateJointsAttr(Vt.TokenArray(paths))
         UsdSkel.BindingAPI.Apply(skel.GetPrim()).CreateAnimationSourceRel().SetTargets([anim.GetPath()])
@@ -339,8 +352,7 @@ def _author(stage, rig, pos, H, rate, tcs, *, weights, point_cache, appearance, 
             T[:, 1:m_end] = pos  # markers relative to the head joint = head space
             T[:, 0] = 0.0 if H is None else H[:, :3, 3]
         if jaw is not None:  # relative to the head joint: [R_f | p + d_f] (about c with a neck blend)
-            R_jaw, t_jaw = jaw.local()
-            T[:, m_end] = t_jaw - (c if rig.has_neck else 0.0)
+            T[:, m_end] = T_jaw
         quat_id = np.zeros((J, 4), dtype=np.float32)
         quat_id[:, 3] = 1.0  # Vt.QuatfArray.FromNumpy takes (x, y, z, w)
         anim.CreateScalesAttr(Vt.Vec3hArray.FromNumpy(np.ones((J, 3), dtype=np.float16)))
@@ -355,7 +367,7 @@ def _author(stage, rig, pos, H, rate, tcs, *, weights, point_cache, appearance, 
                 q = quats_from_matrices(H[:, :3, :3])  # (F, 4) w, x, y, z
                 Q[:, o - 1] = q[:, [1, 2, 3, 0]]  # the head joint's rotation
             if jaw is not None:
-                Q[:, m_end] = quats_from_matrices(R_jaw)[:, [1, 2, 3, 0]]
+                Q[:, m_end] = Q_jaw
         with Sdf.ChangeBlock():
             for i, t in enumerate(times):  # one USD Set per frame is unavoidable
                 tr.Set(Vt.Vec3fArray.FromNumpy(T[i]), t)
@@ -547,9 +559,7 @@ def write_skel(
     if jaw is not None:
         if point_cache:
             raise ExportError("a jaw joint is a joint of the skeleton; a point cache has none (choose one)")
-        if getattr(jaw, "n_frames", None) != F or not np.isfinite(jaw.transforms).all():
-            raise ExportError(f"jaw must be the fitted jaw motion of the {F} exported frames (fit_jaw of them, every "
-                              f"frame with 3 or more jaw markers), got {getattr(jaw, 'n_frames', type(jaw).__name__)}")
+        _check_jaw(jaw, F)
     tcs = tc0 + np.arange(F)
     if time_codes is not None:
         tcs = np.asarray(time_codes, dtype=np.float64)

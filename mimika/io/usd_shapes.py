@@ -6,6 +6,7 @@ targets) animated by the curves, on a one-joint skeleton that carries the head m
 
     /Face                  SkelRoot (defaultPrim, kind component); extent per frame
       Skeleton             one joint "head"; bind = rest = identity; skel:animationSource
+                           (jaw=: and "head/jaw", binding no vertex, as write_skel's)
       Animation            SkelAnimation: joints ["head"], translations/rotations (the head
                            transform per frame, or identity), scales (1), blendShapes (the
                            shapes' USD names), blendShapeWeights per solved frame
@@ -44,9 +45,9 @@ from mimika.engine.records import ExampleShapes
 from mimika.engine.rig import APPEARANCE_TOLERANCE_MM, Rig
 from mimika.engine.solve import shape_points
 from mimika.errors import ExportError
-from mimika.io.usd import ROOT, SHAPE_NAMES_ATTR, SUFFIXES, _matrices, _write_stage
+from mimika.io.usd import ROOT, SHAPE_NAMES_ATTR, SUFFIXES, _author_jaw_attributes, _check_jaw, _matrices, _write_stage
 from mimika.io.usd_mesh import appearance_of, define_material, define_mesh, extents
-from mimika.io.usd_skel import BODY_JOINT, HEAD_JOINT, _unique_identifiers, check_head_transforms, neck_bind_rest, neck_translations, quats_from_matrices
+from mimika.io.usd_skel import BODY_JOINT, HEAD_JOINT, JAW_JOINT, _unique_identifiers, check_head_transforms, jaw_joint, neck_bind_rest, neck_translations, quats_from_matrices
 
 __all__ = ["write_blendshapes", "BlendShapeExportReport", "shape_identifiers", "usd_weights", "SHAPE_NAMES_ATTR"]
 
@@ -206,7 +207,8 @@ def usd_weights(weights, frames) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------------- authoring
-def _author(stage, shapes: ExampleShapes, faces, W, frames, rate, H, idents, sparse, appearance, texture_asset, rig) -> None:
+def _author(stage, shapes: ExampleShapes, faces, W, frames, rate, H, idents, sparse, appearance, texture_asset, rig,
+            jaw=None) -> None:
     UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
     UsdGeom.SetStageMetersPerUnit(stage, 0.001)
     stage.SetTimeCodesPerSecond(rate)
@@ -229,13 +231,21 @@ def _author(stage, shapes: ExampleShapes, faces, W, frames, rate, H, idents, spa
     # the head joint; with a neck blend a body joint above it, both bound at the pivot (usd_skel)
     neck = rig is not None and rig.has_neck
     joints = [BODY_JOINT, f"{BODY_JOINT}/{HEAD_JOINT}"] if neck else [HEAD_JOINT]
+    K = len(joints)  # the joints the mesh is bound to (a jaw joint binds nothing)
+    names = [BODY_JOINT, HEAD_JOINT] if neck else [HEAD_JOINT]
+    bind, rest = neck_bind_rest(rig.neck_pivot) if neck else (np.eye(4)[None], np.eye(4)[None])
+    if jaw is not None:  # the head's child, bound at the jaw's pivot (usd_skel.jaw_joint)
+        jb, jr, T_jaw, Q_jaw = jaw_joint(jaw, rig.neck_pivot if neck else None)
+        joints, names = joints + [f"{joints[-1]}/{JAW_JOINT}"], names + [JAW_JOINT]
+        bind, rest = np.concatenate([bind, jb[None]]), np.concatenate([rest, jr[None]])
     J = len(joints)
     skel = UsdSkel.Skeleton.Define(stage, f"{root_path}/Skeleton")
     skel.CreateJointsAttr(Vt.TokenArray(joints))
-    skel.CreateJointNamesAttr(Vt.TokenArray([BODY_JOINT, HEAD_JOINT] if neck else [HEAD_JOINT]))
-    bind, rest = neck_bind_rest(rig.neck_pivot) if neck else (np.eye(4)[None], np.eye(4)[None])
+    skel.CreateJointNamesAttr(Vt.TokenArray(names))
     skel.CreateBindTransformsAttr(_matrices(bind))
     skel.CreateRestTransformsAttr(_matrices(rest))
+    if jaw is not None:
+        _author_jaw_attributes(skel, jaw)
     anim = UsdSkel.Animation.Define(stage, f"{root_path}/Animation")
     anim.CreateJointsAttr(Vt.TokenArray(joints))
     UsdSkel.BindingAPI.Apply(skel.GetPrim()).CreateAnimationSourceRel().SetTargets([anim.GetPath()])
@@ -244,13 +254,20 @@ def _author(stage, shapes: ExampleShapes, faces, W, frames, rate, H, idents, spa
     times = [Usd.TimeCode(float(t)) for t in frames]
     quat_id = np.zeros((J, 4), dtype=np.float32)
     quat_id[:, 3] = 1.0  # (x, y, z, w)
-    if H is None:
-        tr.Set(Vt.Vec3fArray.FromNumpy(neck_translations(rig.neck_pivot, None, 1)[0] if neck else np.zeros((1, 3), dtype=np.float32)))
+    still = neck_translations(rig.neck_pivot, None, 1)[0] if neck else np.zeros((1, 3), dtype=np.float32)
+    if H is None and jaw is None:
+        tr.Set(Vt.Vec3fArray.FromNumpy(still))
         rot.Set(Vt.QuatfArray.FromNumpy(quat_id))
     else:
-        T = neck_translations(rig.neck_pivot, H, len(frames)) if neck else H[:, None, :3, 3].astype(np.float32)
+        T = np.zeros((len(frames), J, 3), dtype=np.float32)
         Q = np.broadcast_to(quat_id, (len(frames), J, 4)).copy()
-        Q[:, J - 1] = quats_from_matrices(H[:, :3, :3])[:, [1, 2, 3, 0]]  # the head's: (w, x, y, z) -> (x, y, z, w)
+        if H is None:
+            T[:, :K] = still
+        else:
+            T[:, :K] = neck_translations(rig.neck_pivot, H, len(frames)) if neck else H[:, None, :3, 3].astype(np.float32)
+            Q[:, K - 1] = quats_from_matrices(H[:, :3, :3])[:, [1, 2, 3, 0]]  # the head's: (w, x, y, z) -> (x, y, z, w)
+        if jaw is not None:
+            T[:, K], Q[:, K] = T_jaw, Q_jaw
         with Sdf.ChangeBlock():
             for i, t in enumerate(times):  # the head transform is known on every frame, solved or not
                 tr.Set(Vt.Vec3fArray.FromNumpy(T[i]), t)
@@ -280,8 +297,8 @@ def _author(stage, shapes: ExampleShapes, faces, W, frames, rate, H, idents, spa
         jw = np.stack([1.0 - b, b], axis=1).astype(np.float32).reshape(-1)
     else:
         ji, jw = np.zeros(n, dtype=np.int32), np.ones(n, dtype=np.float32)
-    binding.CreateJointIndicesPrimvar(False, J).Set(Vt.IntArray.FromNumpy(ji))
-    binding.CreateJointWeightsPrimvar(False, J).Set(Vt.FloatArray.FromNumpy(jw))
+    binding.CreateJointIndicesPrimvar(False, K).Set(Vt.IntArray.FromNumpy(ji))
+    binding.CreateJointWeightsPrimvar(False, K).Set(Vt.FloatArray.FromNumpy(jw))
     binding.CreateGeomBindTransformAttr(Gf.Matrix4d(1.0))
     binding.CreateBlendShapesAttr(tokens)
     binding.CreateBlendShapeTargetsRel().SetTargets(targets)
@@ -305,7 +322,7 @@ def _author(stage, shapes: ExampleShapes, faces, W, frames, rate, H, idents, spa
 
 
 def write_blendshapes(path, shapes: ExampleShapes, faces, curves, *, head_transforms=None, mesh=None,
-                      rig: Rig | None = None) -> BlendShapeExportReport:
+                      rig: Rig | None = None, jaw=None) -> BlendShapeExportReport:
     """Write a blendshape rig and its solved weight curves as UsdSkel blend shapes, atomically.
 
     Parameters
@@ -331,6 +348,9 @@ def write_blendshapes(path, shapes: ExampleShapes, faces, curves, *, head_transf
         joint above the ``head`` keeps its orientation, as :func:`~mimika.io.usd.write_skel`
         writes it; its mesh must then be the shapes' (within 0.01 mm). Without one (or without a
         rig) the whole mesh follows the head.
+    jaw : JawMotion, optional
+        :func:`mimika.engine.jaw.fit_jaw` of the curves' frames: a joint ``head/jaw`` that carries
+        the jaw's turn and binds no vertex, as :func:`~mimika.io.usd.write_skel` writes it.
 
     Returns
     -------
@@ -353,6 +373,8 @@ def write_blendshapes(path, shapes: ExampleShapes, faces, curves, *, head_transf
     f = _check_faces(faces, n)
     W, frames, rate = _check_curves(curves, shapes)
     H = None if head_transforms is None else check_head_transforms(head_transforms, W.shape[0])
+    if jaw is not None:
+        _check_jaw(jaw, W.shape[0])
     if rig is not None:
         if not isinstance(rig, Rig):
             raise ExportError(f"rig must be the Rig of the shapes' mesh, got {type(rig).__name__}")
@@ -369,7 +391,7 @@ def write_blendshapes(path, shapes: ExampleShapes, faces, curves, *, head_transf
         check_not_input(path.parent / tex_name, (getattr(mesh, "metadata", {}) or {}).get("mimika_inputs", []))
     asset = None if tex_name is None else f"./{tex_name}"
     _, texture_path = _write_stage(
-        path, lambda stage: _author(stage, shapes, f, W, frames, rate, H, idents, sparse, appearance, asset, rig),
+        path, lambda stage: _author(stage, shapes, f, W, frames, rate, H, idents, sparse, appearance, asset, rig, jaw),
         appearance.texture, tex_name)
     solved = int((~np.isnan(W[:, 0])).sum())
     return BlendShapeExportReport(

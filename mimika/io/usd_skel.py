@@ -34,6 +34,7 @@ __all__ = [
     "BODY_JOINT",
     "JAW_JOINT",
     "marker_joint_offset",
+    "jaw_joint",
     "neck_translations",
     "neck_bind_rest",
     "joint_names",
@@ -72,6 +73,21 @@ def neck_bind_rest(pivot) -> tuple[np.ndarray, np.ndarray]:
     rest = bind.copy()
     rest[1, :3, 3] = 0.0
     return bind, rest
+
+
+def jaw_joint(jaw, neck_pivot=None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The jaw joint of a :class:`~mimika.engine.jaw.JawMotion`, a child of the head joint:
+    ``(bind (4, 4), rest (4, 4), translations (F, 3) float32, rotations (F, 4) float32 x, y, z, w)``.
+    Bound at the pivot ``p`` (skel space = head space at rest); its local matrix is
+    ``[R_f | p + d_f]`` relative to the head, less the neck pivot ``c`` with a neck blend (the
+    head joint sits at ``c`` then)."""
+    c = np.zeros(3) if neck_pivot is None else np.asarray(neck_pivot, dtype=np.float64)
+    bind = np.eye(4)
+    bind[:3, 3] = jaw.pivot
+    rest = bind.copy()
+    rest[:3, 3] -= c
+    R, t = jaw.local()
+    return bind, rest, (t - c).astype(np.float32), quats_from_matrices(R)[:, [1, 2, 3, 0]].astype(np.float32)
 
 
 def marker_joint_offset(rig: Rig) -> int:

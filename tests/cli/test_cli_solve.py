@@ -367,6 +367,35 @@ def test_usd_blend_shapes_from_the_command(files, tmp_path, capsys):
         assert not (tmp_path / "x.csv").exists()
 
 
+def test_jaw_markers_add_a_jaw_joint_to_the_blend_shape_usd(files, tmp_path, capsys):
+    """solve --usd --jaw-markers: the blend-shape USD gets the jaw joint of fit_jaw on the take (the
+    known take opens the jaw by jawOpen), the mesh as without it; without --usd it is refused."""
+    from mimika.engine.jaw import fit_jaw, jaw_text  # noqa: PLC0415
+    from mimika.io.usd import read_skel, skinned_points  # noqa: PLC0415
+
+    d, rig, rig_path, _, _, take = files
+    jaw_labels = ("JawR2", "JawR1", "Chin", "JawL1", "JawL2")
+    args = ["solve", str(take), "--rig", str(rig_path), "--shapes", str(d / "ict.shapes.npz")]
+    assert main([*args, "-o", str(tmp_path / "a.csv"), "--usd", str(tmp_path / "a.usdc"), "--quiet"]) == 0
+    assert main([*args, "-o", str(tmp_path / "j.csv"), "--usd", str(tmp_path / "j.usdc"),
+                 "--jaw-markers", ",".join(jaw_labels)]) == 0
+    t = read_take(take)
+    jaw = fit_jaw(rig, t.positions[:, rig.order_of(t.labels)], jaw_labels)
+    assert jaw_text(jaw) in capsys.readouterr().out and jaw.summary["open_max_deg"] > 3.0
+    c = read_skel(tmp_path / "j.usdc")
+    assert c.joints == ("head", "head/jaw") and c.jaw_markers == jaw_labels
+    assert_allclose(c.translations[:, 1], jaw.pivot + jaw.translation, rtol=0, atol=1e-3)
+    assert_array_equal(skinned_points(tmp_path / "j.usdc")[1], skinned_points(tmp_path / "a.usdc")[1])
+    for extra, needle in ((["--jaw-markers", "Chin,JawL1,JawR1"], "--jaw-markers adds a jaw joint to the --usd file; add --usd"),
+                          (["--usd", str(tmp_path / "x.usdc"), "--jaw-pivot", "0,0,0"], "--jaw-pivot places the jaw joint"),
+                          (["--usd", str(tmp_path / "x.usdc"), "--jaw-markers", "Chin,JawL1,Nope"],
+                           "--jaw-markers: jaw markers must be rig markers, got 'Nope'")):
+        assert _code([*args, "-o", str(tmp_path / "x.csv"), *extra]) == 2
+        err = capsys.readouterr().err
+        assert needle in err and err.count("\n") == 1
+        assert not (tmp_path / "x.csv").exists() and not (tmp_path / "x.usdc").exists()
+
+
 def test_the_ict_solve_recipe_in_solve_md_runs_as_written(tmp_path, monkeypatch, capsys):
     """docs/solve.md's 'Try it on the bundled ICT face': the Python block and both commands, as
     they are in the doc, from the repository root's paths."""

@@ -16,12 +16,14 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose, assert_array_equal
 
+from mimika.engine import build_rig
 from mimika.engine.deform import apply_transforms
+from mimika.engine.jaw import fit_jaw
 from mimika.engine.solve import shape_points
 from mimika.io.blender import write_blender_script
 from mimika.io.usd_shapes import usd_weights, write_blendshapes
 
-from shapes_scene import BLIND, blendshape_case
+from shapes_scene import BLIND, blendshape_case, ict_face, ict_markers
 
 TOL_MM = 1e-3  # measured: 4e-5 mm on every frame
 
@@ -46,6 +48,23 @@ def test_blender_plays_the_blend_shapes_and_the_head(tmp_path, blender):
     Wu = usd_weights(curves.weights, curves.frames.astype(float))
     blind = list(BLIND)
     assert_allclose(P[blind], apply_transforms(shape_points(shapes, Wu[blind]), H[blind]), rtol=0, atol=TOL_MM)
+
+
+def test_blender_plays_the_blend_shapes_beside_a_jaw_bone(tmp_path, blender):
+    """write_blendshapes(jaw=): Blender's armature gets a bone ``jaw`` with no vertex group, and
+    the shape keys and the head play as without it."""
+    shapes, faces, curves, H = blendshape_case()
+    mesh, _, _ = ict_face()
+    markers, ids, layout = ict_markers()
+    rig = build_rig(mesh, markers, layout)
+    P = shape_points(shapes, np.nan_to_num(curves.weights))[:, ids]
+    jaw = fit_jaw(rig, P, ("JawR2", "JawR1", "Chin", "JawL1", "JawL2"))
+    rep = write_blendshapes(tmp_path / "jaw.usdc", shapes, faces, curves, head_transforms=H, jaw=jaw)
+    _, P_b, _, info = blender(rep.path, rep.rate)
+    assert "jaw" in info["bones"] and "jaw" not in info["vertex_group_names"]
+    assert info["shape_keys"] == ["Basis", *rep.shape_names]
+    ok = ~np.isnan(curves.weights[:, 0])
+    assert_allclose(P_b[ok], apply_transforms(shape_points(shapes, curves.weights[ok]), H[ok]), rtol=0, atol=TOL_MM)
 
 
 def test_the_blender_script_imports_the_blend_shapes_at_their_rate(tmp_path, run_import_script):

@@ -9,13 +9,17 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose, assert_array_equal
 from pxr import Usd, UsdSkel
+from scipy.spatial.transform import Rotation
 
-from mimika.engine import add_neck
+from mimika.engine import add_neck, build_rig
 from mimika.engine.jaw import fit_jaw
+from mimika.engine.solve import shape_points
 from mimika.errors import ExportError
 from mimika.io.usd import read_skel, skinned_points, usd_summary, validate_usd, write_skel
+from mimika.io.usd_shapes import write_blendshapes
 from mimika.io.usd_skel import joint_names
 
+from shapes_scene import blendshape_case, ict_face, ict_markers
 from usd_scene import built_rig, placed_take
 
 JAW = ("Chin", "Chin_R1", "Chin_R2", "Chin_L1", "Chin_L2")
@@ -97,3 +101,33 @@ def test_a_jaw_joint_is_refused_where_it_cannot_be(tmp_path, scene):
 def test_a_marker_named_jaw_keeps_its_joint_name_with_and_without_a_jaw_joint():
     names, _ = joint_names(("Jaw", "Chin", "jaw_2"))
     assert names == ("Jaw_2", "Chin", "jaw_2_2")  # never the jaw joint's name, ignoring case
+
+
+@pytest.mark.parametrize("neck", [False, True])
+def test_the_blend_shape_usd_carries_the_jaw_joint_too(tmp_path, neck):
+    """write_blendshapes(jaw=): the same joint after the head (and a neck blend's body), UsdSkel's
+    joint transforms the head motion after the fit; the blended, skinned mesh as without it."""
+    shapes, faces, curves, H = blendshape_case()
+    mesh, _, _ = ict_face()
+    markers, ids, layout = ict_markers()
+    rig = build_rig(mesh, markers, layout, neck=(-136.0, -160.0) if neck else None)
+    labels = ("JawR2", "JawR1", "Chin", "JawL1", "JawL2")
+    P = shape_points(shapes, np.nan_to_num(curves.weights))[:, ids]
+    j = [rig.labels.index(lab) for lab in labels]
+    pivot = rig.rest_markers[rig.labels.index("Chin")] + [0.0, 60.0, -90.0]
+    R = Rotation.from_euler("x", np.linspace(0.0, 20.0, len(P))[:, None], degrees=True).as_matrix()  # the jaw opens
+    P[:, j] = np.einsum("fij,fkj->fki", R, P[:, j] - pivot) + pivot
+    jaw = fit_jaw(rig, P, labels, pivot=pivot)
+    kw = dict(head_transforms=H, rig=rig)
+    plain = write_blendshapes(tmp_path / "plain.usdc", shapes, faces, curves, **kw)
+    rep = write_blendshapes(tmp_path / "jaw.usda", shapes, faces, curves, jaw=jaw, **kw)
+    assert validate_usd(rep.path) == []
+    c = read_skel(rep.path)
+    assert c.joints[-1] == ("body/head/jaw" if neck else "head/jaw") and c.jaw_markers == labels
+    assert_array_equal(skinned_points(rep.path)[1], skinned_points(plain.path)[1])
+    got = _jaw_joint_motion(rep.path, labels, rig)  # every frame: the joints are sampled on all of them
+    assert_allclose(got, _want(jaw, rig, H), rtol=0, atol=1e-3)
+    assert np.abs(jaw.angles[-1, 0] - 20.0) < 0.5  # it did open
+    info = usd_summary(rep.path)
+    assert info["jaw_markers"] == list(labels) and info["blend_shapes"] == shapes.n_shapes
+
