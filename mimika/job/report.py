@@ -133,6 +133,8 @@ def _blocks(job: JobSpec, results: dict[str, UnitResult]) -> list[tuple]:
                             if fo.get("not_judged") else ""))
         if s.get("jaw"):
             items.append(f"USD {s['jaw']}")
+        if s.get("shapes_jaw"):
+            items.append(f"blend-shape USD {s['shapes_jaw']}")
         out.append(("list", items))
         sv = s.get("solve")
         if sv:

@@ -205,7 +205,7 @@ class JobSpec:
     (``neutral_frame``, one number) every take is retargeted from, for one rig per target and one
     head space across the takes (:func:`mimika.engine.retarget.retarget`), or None.
     ``shapes_usd_blender_script``: a Blender import script beside each blend-shape USD
-    (:meth:`blender_script_of`)."""
+    (:meth:`blender_script_of`); ``shapes_usd_jaw``: its jaw joint, as ``UsdSpec.jaw``."""
 
     source: Path
     name: str
@@ -227,6 +227,7 @@ class JobSpec:
     strict: bool = False
     neutral_take: Path | None = None
     shapes_usd_blender_script: bool = False  # [output.shapes_usd] blender_script: as UsdSpec's, beside the shapes USD
+    shapes_usd_jaw: bool | tuple[str, ...] | None = None  # [output.shapes_usd] jaw: as UsdSpec's, in the shapes USD
 
     def blender_script_of(self, kind: str) -> bool:
         """Whether the USD output ``kind`` (``"usd"`` or ``"shapes_usd"``) has a Blender import
@@ -649,14 +650,11 @@ def _outputs(raw, base: Path) -> dict:
         if pc and mi is not None:
             raise JobError("output.usd.point_cache: expected either point_cache or max_influences, got both")
         bs = ut.get("blender_script", (bool,), False)
-        jw = ut.get("jaw", (bool, list), False, what="true (the layout's jaw group) or an array of marker labels")
-        if isinstance(jw, list) and (len(jw) < 3 or any(not isinstance(x, str) or not x for x in jw) or len(set(jw)) != len(jw)):
-            raise JobError(f"output.usd.jaw: expected true (the layout's jaw group) or an array of three or more distinct "
-                           f"marker labels, got {_show(jw)}")
-        if jw is not False and pc:
+        jw = _jaw_key(ut)
+        if jw is not None and pc:
             raise JobError("output.usd.jaw: a jaw joint is a joint of the skeleton; point_cache = true has none (choose one)")
         ut.done()
-        res["usd"] = UsdSpec(path, mi, pc, bs, True if jw is True else tuple(jw) if jw else None)
+        res["usd"] = UsdSpec(path, mi, pc, bs, jw)
     tk = t.get("take", (dict, bool), False, what="a table or true/false")
     if tk is not False:
         tt = _Table({} if tk is True else tk, "output.take")
@@ -680,11 +678,21 @@ def _outputs(raw, base: Path) -> dict:
         st = _Table({} if su is True else su, "output.shapes_usd")
         path = _usd_path(st, DEFAULT_PATHS["shapes_usd"])
         res["shapes_usd_blender_script"] = st.get("blender_script", (bool,), False)
+        res["shapes_usd_jaw"] = _jaw_key(st)
         st.done()
         res["shapes_usd"] = path
     res["report"] = t.get("report", (bool,), True)
     t.done()
     return res
+
+
+def _jaw_key(t: _Table) -> bool | tuple[str, ...] | None:
+    """A USD table's ``jaw``: True (the layout's jaw group), the labels given, or None."""
+    jw = t.get("jaw", (bool, list), False, what="true (the layout's jaw group) or an array of marker labels")
+    if isinstance(jw, list) and (len(jw) < 3 or any(not isinstance(x, str) or not x for x in jw) or len(set(jw)) != len(jw)):
+        raise JobError(f"{t.key('jaw')}: expected true (the layout's jaw group) or an array of three or more distinct "
+                       f"marker labels, got {_show(jw)}")
+    return True if jw is True else tuple(jw) if jw else None
 
 
 def _usd_path(t: _Table, default: str) -> str:
@@ -798,7 +806,7 @@ def parse_job(data: dict, source: Path, *, output: str | os.PathLike | None = No
     return JobSpec(source.resolve(), name, out_dir, takes, layout, neutral, cleanup, targets, tuple(gains),
                    outs.get("frames"), outs.get("movie"), outs.get("usd"), outs.get("take"), outs.get("rig"),
                    outs["report"], outs.get("curves"), outs.get("shapes_usd"), strict, neutral_take,
-                   outs.get("shapes_usd_blender_script", False))
+                   outs.get("shapes_usd_blender_script", False), outs.get("shapes_usd_jaw"))
 
 
 def load_job(path: str | os.PathLike, *, output: str | os.PathLike | None = None) -> JobSpec:
@@ -870,14 +878,17 @@ def check_job_inputs(job: JobSpec) -> None:
     for name, _ in job.gains:
         if name not in layout.groups:
             raise JobError(f"gains.{name}: expected a group of the layout ({sorted(layout.groups)}), got {name!r}")
-    if job.usd is not None and job.usd.jaw is not None:
-        jaw = jaw_markers(job.usd.jaw, layout)
+    for key, spec in (("output.usd.jaw", job.usd.jaw if job.usd is not None else None),
+                      ("output.shapes_usd.jaw", job.shapes_usd_jaw if job.shapes_usd is not None else None)):
+        if spec is None:
+            continue
+        jaw = jaw_markers(spec, layout)
         if len(jaw) < 3:
-            raise JobError(f"output.usd.jaw: expected three or more markers in the layout's {JAW_GROUP!r} group, got "
+            raise JobError(f"{key}: expected three or more markers in the layout's {JAW_GROUP!r} group, got "
                            f"{len(jaw)}{': ' + ', '.join(jaw) if jaw else ''} (name them: jaw = [\"Chin\", ...])")
         unknown = [x for x in jaw if x not in layout.labels]
         if unknown:
-            raise JobError(f"output.usd.jaw: expected markers of the layout, got {', '.join(map(repr, unknown))}")
+            raise JobError(f"{key}: expected markers of the layout, got {', '.join(map(repr, unknown))}")
     inputs = job_input_files(job)
     for i, t in enumerate(job.targets):
         try:  # the units: a wrong one fails every unit of the target, so say it before any starts

@@ -200,7 +200,8 @@ def unit_keys(unit: Unit, inputs: dict) -> dict[str, str]:
     solve = _solve_settings(unit, inputs)
     if solve is not None:  # only then: jobs without a solve keep their keys
         keys["curves"] = canonical_hash([c, "curves", solve])
-        keys["shapes_usd"] = canonical_hash([c, "shapes_usd", solve, unit.path("shapes_usd")])
+        jw = unit.job.shapes_usd_jaw  # only when given: jobs without it keep their keys
+        keys["shapes_usd"] = canonical_hash([c, "shapes_usd", solve, unit.path("shapes_usd"), *([{"jaw": jw}] if jw is not None else [])])
     if j.blender_script_of("usd"):  # only then: the USD's own key is the same either way
         keys["blender_script"] = canonical_hash([c, "blender_script", unit.path("usd")])
     if solve is not None and j.blender_script_of("shapes_usd") and unit.path("shapes_usd"):  # likewise
@@ -228,6 +229,8 @@ def plan_key(unit: Unit, inputs: dict) -> str:
         parts.append("blender_script")
     if unit.job.blender_script_of("shapes_usd") and unit.path("shapes_usd"):
         parts.append("shapes_blender_script")
+    if unit.job.shapes_usd_jaw is not None and unit.path("shapes_usd"):  # likewise
+        parts.append({"shapes_usd_jaw": unit.job.shapes_usd_jaw})
     return canonical_hash(parts)
 
 
@@ -429,17 +432,9 @@ def run_unit(unit: Unit, *, force: bool = False, progress: Callable[[str, int], 
         limit = "max_gap" if job.cleanup.max_gap_frames is None else "max_gap_frames"
         raise JobError(f"{unit.name}: {len(bad)} frames have no visible marker after gap filling "
                        f"(first: file frame {res.take.first_frame + int(bad[0])}); raise cleanup.{limit} or trim the take")
-    jaw = None
-    if job.usd is not None and job.usd.jaw is not None and unit.path("usd"):  # [output.usd] jaw: on the exported frames
-        want = jaw_markers(job.usd.jaw, layout)
-        have = tuple(x for x in want if x in rig.labels)  # a marker the take lacks is not in its rig (strict = false)
-        if len(have) >= 3:
-            jaw = fit_jaw(rig, pos_rig, have)
-            if len(have) < len(want):
-                notes.append(f"usd: the jaw joint is fitted to {len(have)} of its {len(want)} markers (the take lacks "
-                             f"{', '.join(x for x in want if x not in have)})")
-        else:
-            notes.append(f"usd: no jaw joint: the take has {len(have)} of its markers ({', '.join(want)}), and a fit needs 3")
+    # [output.usd] jaw and [output.shapes_usd] jaw: on the exported (head-space, gap-filled) frames
+    jaw = _unit_jaw(job.usd.jaw if job.usd is not None and unit.path("usd") else None, layout, rig, pos_rig, "usd", notes)
+    jaw_shapes = _unit_jaw(job.shapes_usd_jaw if unit.path("shapes_usd") else None, layout, rig, pos_rig, "shapes_usd", notes)
     if miss.n_filled:
         notes.append(f"eq8: {miss.n_filled} samples still missing after gap filling took their marker-mesh "
                      "neighbours' displacement (METHOD.md §10)")
@@ -524,7 +519,7 @@ def run_unit(unit: Unit, *, force: bool = False, progress: Callable[[str, int], 
                                  head_transforms=H, max_influences=job.usd.max_influences,
                                  point_cache=job.usd.point_cache, mesh=mesh, jaw=jaw)
             else:  # the blend shapes animated by the curves, the head motion on its joint as for [output.usd]
-                rep = write_blendshapes(p, shapes, rig.faces, curves, head_transforms=H, mesh=mesh, rig=rig)
+                rep = write_blendshapes(p, shapes, rig.faces, curves, head_transforms=H, mesh=mesh, rig=rig, jaw=jaw_shapes)
             if rep.texture is not None:
                 trel = Path(rep.texture).resolve().relative_to(root.resolve()).as_posix()
                 planned.add(trel)
@@ -622,12 +617,30 @@ def run_unit(unit: Unit, *, force: bool = False, progress: Callable[[str, int], 
         **({} if fr_spec is None else {"lights": lights_record(fr_spec.lights)}),  # the frames' key, fill, rim
         **({} if not (job.curves or job.shapes_usd) else {"solve": _solve_summary(unit, curves)}),
         **({} if jaw is None else {"jaw": jaw_text(jaw)}),
+        **({} if jaw_shapes is None else {"shapes_jaw": jaw_text(jaw_shapes)}),
         "head_space": head_space,
         "notes": notes,
     }
     man.finish(_json_safe(summary))
     return UnitResult(unit.name, True, "", tuple(written), tuple(kept), tuple(removed), tuple(notes),
                       time.perf_counter() - t0)
+
+
+def _unit_jaw(spec, layout, rig, positions, kind: str, notes: list):
+    """The jaw motion of a USD output's ``jaw`` key (``UsdSpec.jaw``) on ``positions``, or None:
+    fitted to the markers of the rig among the key's (a take without some has a rig without them,
+    with ``strict = false``), with a note when some or too many are missing."""
+    if spec is None:
+        return None
+    want = jaw_markers(spec, layout)
+    have = tuple(x for x in want if x in rig.labels)
+    if len(have) < 3:
+        notes.append(f"{kind}: no jaw joint: the take has {len(have)} of its markers ({', '.join(want)}), and a fit needs 3")
+        return None
+    if len(have) < len(want):
+        notes.append(f"{kind}: the jaw joint is fitted to {len(have)} of its {len(want)} markers (the take lacks "
+                     f"{', '.join(x for x in want if x not in have)})")
+    return fit_jaw(rig, positions, have)
 
 
 def _solve_summary(unit: Unit, curves) -> dict:

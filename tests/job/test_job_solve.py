@@ -19,12 +19,13 @@ from numpy.testing import assert_allclose
 from mimika.engine import apply_transforms, fill_gaps
 from mimika.engine.fiducials import find_fiducials
 from mimika.engine.retarget import retarget
+from mimika.engine.jaw import fit_jaw
 from mimika.engine.solve import check_solve_options, shape_points, solve_shapes
 from mimika.errors import RigError
 from mimika.io import read_layout, read_mesh, read_shapes, read_take, write_take
 from mimika.io.curves import read_curves
 from mimika.io.fiducials import load_fiducial_template
-from mimika.io.usd import skinned_points, validate_usd
+from mimika.io.usd import read_skel, skinned_points, validate_usd
 from mimika.job.spec import SOLVE_DEFAULTS, job_units, load_job
 from mimika.job.unit import _common, plan_key, unit_inputs, unit_keys
 from test_job_spec import _run_error
@@ -391,6 +392,30 @@ def test_a_job_solves_onto_the_targets_shapes_and_a_smooth_change_redoes_only_th
     assert changed == {"Jaw_ict.curves.csv", "Jaw_ict.shapes.usdc", "manifest.json"}
     assert_allclose(read_curves(u / "Jaw_ict.curves.csv").weights, _engine_curves(ict, smooth=1.0)[2].weights, atol=1e-6)
     assert "smooth 1," in (out / "report.md").read_text()
+
+
+@pytest.mark.slow
+def test_a_jaw_joint_in_the_jobs_blend_shape_usd(ict, tmp_path, capsys):
+    """[output.shapes_usd] jaw = true: the blend-shape USD gets the jaw joint (the layout's jaw
+    group, fitted on the unit's head-space take); it enters that output's key alone; a bad value
+    is one line before any unit."""
+    out = tmp_path / "out"
+    job = _job(ict, output="shapes_usd = { jaw = true }")
+    u = job_units(load_job(job))[0]
+    plain = job_units(load_job(_job(ict, output="shapes_usd = true", name="plain.toml")))[0]
+    k, k0 = unit_keys(u, unit_inputs(u)), unit_keys(plain, unit_inputs(plain))
+    assert [x for x in k if k[x] != k0[x]] == ["shapes_usd"]
+    proc = _mimika(job, out)
+    assert proc.returncode == 0, proc.stderr
+    c = read_skel(out / "Jaw_ict" / "Jaw_ict.shapes.usdc")
+    assert c.joints == ("head", "head/jaw") and c.jaw_markers == ("Chin", "Chin_R1", "Chin_R2", "Chin_L1", "Chin_L2")
+    res, _, _ = _engine_curves(ict)
+    fit = fit_jaw(res.rig, res.take, c.jaw_markers)
+    assert_allclose(c.translations[:, 1], fit.pivot + fit.translation, rtol=0, atol=1e-3)
+    assert "- blend-shape USD jaw joint from 5 markers: pivot (" in (out / "report.md").read_text()
+    (tmp_path / "bad").mkdir()
+    line = _run_error(capsys, tmp_path / "bad", _job(ict, output="shapes_usd = { jaw = [\"Chin\"] }", name="bad.toml"))
+    assert "output.shapes_usd.jaw: expected true (the layout's jaw group) or an array of three or more distinct" in line
 
 
 @pytest.mark.slow
