@@ -56,6 +56,13 @@ def parse_fraction(text: str) -> float:
     return v
 
 
+def _per255(v: float) -> str:
+    """A threshold in 255ths as the summary prints it: two decimals, or 4 significant digits past
+    a million (``--threshold 1e300`` printed a number of 300 digits)."""
+    x = v * 255
+    return f"{x:.2f}" if x < 1e6 else f"{x:.4g}"
+
+
 def register(sub) -> None:
     p = sub.add_parser("diff", help="compare two frame sequences, point caches, USD exports, marker takes or shape curves "
                        "(exit 0 same, 1 differ, 2 bad input)",
@@ -278,12 +285,12 @@ def run(args) -> int:
             # the worst frame: a failing one first (its colour, a data pass or its shift failed), then by colour
             worst = max(rep.frames, key=lambda f: (not f.passed, f.fraction_over, f.max_abs), default=None)
             print(f"{'PASS' if rep.passed else 'FAIL'}: {len(rep.frames) - len(rep.failed)}/{len(rep.frames)} frames within "
-                  f"{args.threshold * 255:.2f}/255 on all but {args.max_fraction * 100:g}% of pixels"
+                  f"{_per255(args.threshold)}/255 on all but {args.max_fraction * 100:g}% of pixels"
                   + ("" if worst is None else f"; worst frame {'-' if worst.frame is None else worst.frame}: "
                      f"max {worst.max_abs * 255:.1f}/255, {worst.fraction_over * 100:.3f}% over")
                   + ("" if HAVE_FLIP else " (FLIP: flip-evaluator not installed)"))
         passed = rep.passed
-        allowed = f" (allowed: {args.max_fraction * 100:g}% of pixels over {args.threshold * 255:.2f}/255)"
+        allowed = f" (allowed: {args.max_fraction * 100:g}% of pixels over {_per255(args.threshold)}/255)"
         cases = [(f.frame, None if f.passed else _frame_line(f)[5:] + allowed, f"{f.ref} against {f.out}: {_frame_line(f)[5:]}")
                  for f in rep.frames]
         props = {"threshold": args.threshold, "max_fraction": args.max_fraction, "max_shift": args.max_shift,

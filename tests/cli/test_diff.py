@@ -43,6 +43,9 @@ def test_exit_statuses(seqs, capsys):
     assert main(["diff", str(seqs / "ref"), str(seqs / "one")]) == 0  # 1 of 1200 px < 0.1 %
     assert main(["diff", str(seqs / "ref"), str(seqs / "one"), "--max-fraction", "0"]) == 1
     assert main(["diff", str(seqs / "ref"), str(seqs / "one"), "--threshold", "4/255", "--max-fraction", "0"]) == 0
+    capsys.readouterr()
+    assert main(["diff", str(seqs / "ref"), str(seqs / "one"), "--threshold", "1e300"]) == 0  # passes, said shortly
+    assert capsys.readouterr().out.startswith("PASS: 2/2 frames within 2.55e+302/255 on all but")
     (seqs / "same" / "f.0011.png").unlink()
     capsys.readouterr()
     assert main(["diff", str(seqs / "ref"), str(seqs / "same")]) == 2
