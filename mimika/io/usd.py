@@ -28,6 +28,7 @@ Eq. 8 followed by the head transform (see :mod:`mimika.io.usd_skel`).
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import shutil
@@ -90,6 +91,9 @@ JAW_PIVOT_ATTR = "mimika:jawPivot"
 #: Attribute on the Mesh of a blend-shape export (:mod:`mimika.io.usd_shapes`) holding the
 #: shapes' original names, in ``skel:blendShapes`` order.
 SHAPE_NAMES_ATTR = "mimika:shapeNames"
+#: Attribute on the SkelAnimation of a blend-shape export: the solve's parameters
+#: (``ShapeCurves.parameters``: ridge, smooth, bounds, calibration, ...) as JSON.
+SOLVE_PARAMETERS_ATTR = "mimika:solveParameters"
 _MARKER_WIDTH_MM = 4.0
 #: Modification time given to the members of a .usdz package (2000-01-01 UTC), for byte-identical packages.
 _USDZ_MTIME = 946684800
@@ -905,6 +909,7 @@ def usd_summary(path, *, validate: bool = True) -> dict:
         "influences": int(c.joint_indices.shape[1]) if skel else 0,
         "negative_weights": int((c.joint_weights < -NEG_TOL).sum()) if skel else 0,
         "blend_shapes": len(c.blend_shapes),
+        "solve_parameters": _solve_parameters(stage),
         "head_travel_mm": head_travel * float(c.meters_per_unit) * 1000.0,
         "head_turn_deg": head_turn,
         "marker_points": bool(stage.GetPrimAtPath(f"/{ROOT}/Markers")),
@@ -914,6 +919,18 @@ def usd_summary(path, *, validate: bool = True) -> dict:
     if validate:
         info["validation"] = _validation(stage)
     return info
+
+
+def _solve_parameters(stage) -> dict | None:
+    """The solve's parameters a blend-shape export records (``mimika:solveParameters``), or None
+    (another export, or a file written before they were recorded)."""
+    prim = stage.GetPrimAtPath(f"/{ROOT}/Animation")
+    text = prim.GetAttribute(SOLVE_PARAMETERS_ATTR).Get() if prim else None
+    try:
+        value = json.loads(text) if text else None
+    except ValueError:
+        return None
+    return value if isinstance(value, dict) else None
 
 
 def validate_usd(path) -> list[str]:

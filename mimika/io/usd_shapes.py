@@ -29,6 +29,7 @@ start/end time codes the curves' first and last frame numbers.
 
 from __future__ import annotations
 
+import json
 import os
 import time
 from dataclasses import dataclass
@@ -45,7 +46,7 @@ from mimika.engine.records import ExampleShapes
 from mimika.engine.rig import APPEARANCE_TOLERANCE_MM, Rig
 from mimika.engine.solve import shape_points
 from mimika.errors import ExportError
-from mimika.io.usd import ROOT, SHAPE_NAMES_ATTR, SUFFIXES, _author_jaw_attributes, _check_jaw, _matrices, _write_stage
+from mimika.io.usd import ROOT, SHAPE_NAMES_ATTR, SOLVE_PARAMETERS_ATTR, SUFFIXES, _author_jaw_attributes, _check_jaw, _matrices, _write_stage
 from mimika.io.usd_mesh import appearance_of, define_material, define_mesh, extents
 from mimika.io.usd_skel import BODY_JOINT, HEAD_JOINT, JAW_JOINT, _unique_identifiers, check_head_transforms, jaw_joint, neck_bind_rest, neck_translations, quats_from_matrices
 
@@ -208,7 +209,7 @@ def usd_weights(weights, frames) -> np.ndarray:
 
 # ---------------------------------------------------------------------------- authoring
 def _author(stage, shapes: ExampleShapes, faces, W, frames, rate, H, idents, sparse, appearance, texture_asset, rig,
-            jaw=None) -> None:
+            jaw=None, settings: str | None = None) -> None:
     UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
     UsdGeom.SetStageMetersPerUnit(stage, 0.001)
     stage.SetTimeCodesPerSecond(rate)
@@ -248,6 +249,9 @@ def _author(stage, shapes: ExampleShapes, faces, W, frames, rate, H, idents, spa
         _author_jaw_attributes(skel, jaw)
     anim = UsdSkel.Animation.Define(stage, f"{root_path}/Animation")
     anim.CreateJointsAttr(Vt.TokenArray(joints))
+    if settings is not None:  # what solved the curves (ShapeCurves.parameters), for mimika info
+        anim.GetPrim().CreateAttribute(SOLVE_PARAMETERS_ATTR, Sdf.ValueTypeNames.String, custom=True,
+                                       variability=Sdf.VariabilityUniform).Set(settings)
     UsdSkel.BindingAPI.Apply(skel.GetPrim()).CreateAnimationSourceRel().SetTargets([anim.GetPath()])
     anim.CreateScalesAttr(Vt.Vec3hArray.FromNumpy(np.ones((J, 3), dtype=np.float16)))  # Blender needs them
     tr, rot = anim.CreateTranslationsAttr(), anim.CreateRotationsAttr()
@@ -391,7 +395,8 @@ def write_blendshapes(path, shapes: ExampleShapes, faces, curves, *, head_transf
         check_not_input(path.parent / tex_name, (getattr(mesh, "metadata", {}) or {}).get("mimika_inputs", []))
     asset = None if tex_name is None else f"./{tex_name}"
     _, texture_path = _write_stage(
-        path, lambda stage: _author(stage, shapes, f, W, frames, rate, H, idents, sparse, appearance, asset, rig, jaw),
+        path, lambda stage: _author(stage, shapes, f, W, frames, rate, H, idents, sparse, appearance, asset, rig, jaw,
+                                    json.dumps(dict(curves.parameters), sort_keys=True)),
         appearance.texture, tex_name)
     solved = int((~np.isnan(W[:, 0])).sum())
     return BlendShapeExportReport(

@@ -396,6 +396,30 @@ def test_jaw_markers_add_a_jaw_joint_to_the_blend_shape_usd(files, tmp_path, cap
         assert not (tmp_path / "x.csv").exists() and not (tmp_path / "x.usdc").exists()
 
 
+def test_the_blend_shape_usd_records_what_solved_it(files, tmp_path, capsys):
+    """The blend-shape USD keeps the curves' parameters (mimika:solveParameters, JSON): usd_summary
+    gives them back as solve_shapes made them, and mimika info prints them as solve does."""
+    import json  # noqa: PLC0415
+
+    from mimika.io.usd import usd_summary  # noqa: PLC0415
+
+    d, rig, rig_path, shapes, _, take = files
+    usd = tmp_path / "s.usda"
+    assert main(["solve", str(take), "--rig", str(rig_path), "--shapes", str(d / "ict.shapes.npz"), "-o", str(tmp_path / "s.csv"),
+                 "--usd", str(usd), "--smooth", "0.5", "--exclude", "eyeLook*", "--calibrate-frame", "11:12", "--quiet"]) == 0
+    want = solve_shapes(rig, shapes, read_take(take), smooth=0.5, exclude=["eyeLook*"], neutral=(11, 12)).parameters
+    got = usd_summary(usd, validate=False)["solve_parameters"]
+    assert got == json.loads(json.dumps(dict(want)))
+    assert main(["info", str(usd)]) == 0
+    out = capsys.readouterr().out
+    line = next(x for x in out.splitlines() if x.startswith("solved with"))
+    assert "ridge 0.001, smooth 0.5, sparsity 0, bounds 0:1, 8 excluded at 0; calibrated on frames 11:12: its markers sit" in line
+    # a file without them (an older export, or edited by hand) just has no such line
+    text = usd.read_text().replace("mimika:solveParameters", "mimika:somethingElse")
+    (tmp_path / "old.usda").write_text(text)
+    assert usd_summary(tmp_path / "old.usda", validate=False)["solve_parameters"] is None
+
+
 def test_the_ict_solve_recipe_in_solve_md_runs_as_written(tmp_path, monkeypatch, capsys):
     """docs/solve.md's 'Try it on the bundled ICT face': the Python block and both commands, as
     they are in the doc, from the repository root's paths."""
