@@ -89,9 +89,10 @@ def read_take(path: str | os.PathLike, *, units: str | None = None) -> Take:
     if units is not None and not isinstance(units, str):
         raise TakeFormatError(f"units must be one of 'mm', 'cm', 'm', got {units!r}")
     take = _READERS[fmt](p, units=units)
-    far = np.abs(np.nan_to_num(take.positions, nan=0.0)).max(initial=0.0)
-    if far > MAX_TAKE_COORDINATE_MM:
-        f, j = np.unravel_index(int(np.argmax(np.abs(np.nan_to_num(take.positions, nan=0.0)).max(axis=2))), take.positions.shape[:2])
+    reach = np.abs(np.nan_to_num(take.positions, nan=0.0)).max(axis=2)  # (F, m): each sample's farthest coordinate
+    if reach.size and reach.max() > MAX_TAKE_COORDINATE_MM:
+        f, j = np.unravel_index(int(np.argmax(reach)), reach.shape)
+        far = float(reach[f, j])
         raise TakeFormatError(f"{p}: expected marker coordinates within {MAX_TAKE_COORDINATE_MM:g} mm of the origin (a "
                               f"kilometre; wrong units?), got {far:.3g} mm at marker {take.labels[j]!r}, file frame "
                               f"{take.first_frame + int(f)}")

@@ -588,13 +588,14 @@ def write_skel(
                        texture_asset=asset, markers_as_points=markers_as_points, camera=cam, normals=normals, jaw=jaw)
 
     n_neg, texture_path = _write_stage(path, author, appearance.texture, tex_name)
+    joints = () if point_cache else _joint_paths(rig, jaw)
     return UsdExportReport(
         path=path,
         mode="point_cache" if point_cache else "skel",
         n_frames=F,
         n_vertices=rig.n_vertices,
-        n_joints=0 if point_cache else len(_joint_paths(rig, jaw)),
-        joints=() if point_cache else _joint_paths(rig, jaw),
+        n_joints=len(joints),
+        joints=joints,
         rate=rate,
         start_frame=int(tcs[0]),
         end_frame=int(tcs[-1]),
