@@ -31,7 +31,7 @@ from mimika.errors import MimikaWarning, RecordError, RigError
 from mimika.frames import FrameRange, parse_frame_range
 from mimika.io.mesh import read_mesh
 
-__all__ = ["add_jaw_options", "jaw_motion", "LOW_CONFIDENCE", "load_head_transforms", "head_motion", "add_rig_mesh_options", "read_rig_mesh", "FrameRange", "parse_frame_range", "frame_range_type", "OutputPattern", "output_pattern_type", "Progress", "neutral_index", "positive_number", "non_negative_seconds", "add_training_options", "training_ridge", "add_rig_build_options", "rig_build_options", "warn_if_not_in_rig_space", "check_missing_fill", "note_head_transforms_beside"]
+__all__ = ["add_jaw_options", "check_jaw_options", "jaw_motion", "LOW_CONFIDENCE", "load_head_transforms", "head_motion", "add_rig_mesh_options", "read_rig_mesh", "FrameRange", "parse_frame_range", "frame_range_type", "OutputPattern", "output_pattern_type", "Progress", "neutral_index", "positive_number", "non_negative_seconds", "add_training_options", "training_ridge", "add_rig_build_options", "rig_build_options", "warn_if_not_in_rig_space", "check_missing_fill", "note_head_transforms_beside"]
 
 #: A fiducial found with a confidence below this is listed as low confidence in summaries.
 LOW_CONFIDENCE = 0.75
@@ -73,11 +73,15 @@ def add_jaw_options(p, command: str) -> None:
                    "motion moves least)")
 
 
+def check_jaw_options(args, error: type[Exception]) -> None:
+    """Before any work: ``--jaw-pivot`` needs ``--jaw-markers``."""
+    if args.jaw_pivot is not None and args.jaw_markers is None:
+        raise error("--jaw-pivot places the jaw joint of --jaw-markers; add --jaw-markers")
+
+
 def jaw_motion(args, rig, positions, error: type[Exception]):
     """The ``JawMotion`` of ``--jaw-markers`` (and ``--jaw-pivot``) on ``positions`` (F, m, 3),
     the rig's order and head space, or None without ``--jaw-markers``; ``error`` names the option."""
-    if args.jaw_pivot is not None and args.jaw_markers is None:
-        raise error("--jaw-pivot places the jaw joint of --jaw-markers; add --jaw-markers")
     if args.jaw_markers is None:
         return None
     try:

@@ -22,6 +22,7 @@ from mimika._atomic import check_not_input
 from mimika.cli.common import (
     FrameRange,
     add_jaw_options,
+    check_jaw_options,
     add_rig_mesh_options,
     check_missing_fill,
     frame_range_type,
@@ -111,8 +112,7 @@ def run(args) -> int:
         raise ExportError("--neutral-frame picks the head-space pose of --stabilize; add --stabilize")
     if args.layout and not args.stabilize:
         raise ExportError("--layout gives --stabilize its rigid markers; add --stabilize")
-    if args.jaw_pivot is not None and args.jaw_markers is None:
-        raise ExportError("--jaw-pivot places the jaw joint of --jaw-markers; add --jaw-markers")
+    check_jaw_options(args, ExportError)
     if args.jaw_markers is not None and args.point_cache:
         raise ExportError("--jaw-markers adds a joint to the skeleton; a point cache has none (choose one)")
     inputs = [args.take, args.rig, *(mesh_files(args.mesh) if args.mesh else ()), args.layout, args.head_transforms]

@@ -30,7 +30,7 @@ from mimika.engine.neck import neck_summary
 from mimika.engine._checks import short_repr
 from mimika.engine.records import Take
 from mimika.engine.rig import Rig
-from mimika.engine.solve import calibration_text, settings_text
+from mimika.engine.solve import calibration_text, parameters_text
 from mimika.engine.spikes import Spike, find_spikes
 from mimika.engine.swaps import Swap, describe_swaps, find_swaps
 from mimika.engine.train import training_summary
@@ -289,11 +289,7 @@ def _solve_settings_line(p: dict) -> str:
     """A blend-shape export's recorded solve parameters, as ``mimika solve`` prints them; a value
     that does not read back as mimika wrote it is shown as it came."""
     try:
-        line = settings_text(p["ridge"], p["smooth"], p["sparsity"], f"{p['lower']:g}:{p['upper']:g}",
-                             excluded=len(p.get("exclude", ())), reweighted=len(p.get("marker_weights", {})),
-                             own_bounds=len(p.get("shape_bounds", {})), exclusive=len(p.get("exclusive", ())),
-                             own_ridge=len(p.get("shape_ridge", {})))
-        return line + (f"; {calibration_text(p['calibration'])}" if p.get("calibration") else "")
+        return parameters_text(p) + (f"; {calibration_text(p['calibration'])}" if p.get("calibration") else "")
     except (KeyError, TypeError, ValueError):
         return short_repr(p)
 
@@ -311,6 +307,7 @@ def format_usd(info: dict) -> str:
     tex = info["texture"]
     issues = info.get("validation")
     jaw = info.get("jaw_markers") or []
+    jaw_row = [("jaw", f"joint 'jaw' from {len(jaw)} markers: {', '.join(jaw)}")] if jaw else []
     rows = [
         ("file", info["source"]),
         ("content", info["content"] + ("" if info["written_by_mimika"] else " (not marked as written by mimika)")),
@@ -324,7 +321,7 @@ def format_usd(info: dict) -> str:
         rows += [
             ("blend shapes", f"{info['blend_shapes']} (mimika solve curves), on joint "
                              + ("'head' and the neck blend's 'body'" if info["joints"] - bool(jaw) == 2 else "'head'")),
-            *([("jaw", f"joint 'jaw' from {len(jaw)} markers: {', '.join(jaw)}")] if jaw else []),
+            *jaw_row,
             *([("solved with", _solve_settings_line(info["solve_parameters"]))] if info.get("solve_parameters") else []),
             ("head motion", "none (head space)" if info["head_travel_mm"] == 0 and info["head_turn_deg"] == 0 else
              f"up to {info['head_travel_mm']:.1f} mm and {info['head_turn_deg']:.1f} deg from the first frame"),
@@ -333,7 +330,7 @@ def format_usd(info: dict) -> str:
         rows += [
             ("joints", f"{info['joints']} ({'body + ' if info['joints'] == info['markers'] + 2 + bool(jaw) else ''}head + "
                        f"{info['markers']} markers{' + jaw' if jaw else ''})"),
-            *([("jaw", f"joint 'jaw' from {len(jaw)} markers: {', '.join(jaw)}")] if jaw else []),
+            *jaw_row,
             ("influences", f"{info['influences']} per point, {info['negative_weights']} negative weights"),
             ("head motion", "none (head space)" if info["head_travel_mm"] == 0 and info["head_turn_deg"] == 0 else
              f"up to {info['head_travel_mm']:.1f} mm and {info['head_turn_deg']:.1f} deg from the first frame"),

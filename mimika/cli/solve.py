@@ -20,12 +20,12 @@ from pathlib import Path
 import numpy as np
 
 from mimika._atomic import check_not_input, check_output_path
-from mimika.cli.common import add_jaw_options, add_rig_mesh_options, head_motion, jaw_motion, note_head_transforms_beside, read_rig_mesh, warn_if_not_in_rig_space
+from mimika.cli.common import add_jaw_options, add_rig_mesh_options, check_jaw_options, head_motion, jaw_motion, note_head_transforms_beside, read_rig_mesh, warn_if_not_in_rig_space
 from mimika.cli.export_usd import load_motion
 from mimika.engine.jaw import jaw_text
 from mimika.engine.missing import fill_missing_displacements
 from mimika.engine.rig import Rig
-from mimika.engine.solve import ACTIVE_WEIGHT, DEFAULT_SOLVE_RIDGE, DEFAULT_SOLVE_SMOOTH, DEFAULT_SOLVE_SPARSITY, calibration_text, excluded_shapes, exclusive_groups, marker_weight_vector, settings_text, shape_bound_vectors, shape_ridge_vector, solve_shapes
+from mimika.engine.solve import ACTIVE_WEIGHT, DEFAULT_SOLVE_RIDGE, DEFAULT_SOLVE_SMOOTH, DEFAULT_SOLVE_SPARSITY, calibration_text, check_calibrate_frame, excluded_shapes, exclusive_groups, marker_weight_vector, parameters_text, shape_bound_vectors, shape_ridge_vector, solve_shapes
 from mimika.errors import RigError
 from mimika.io.blender import check_script_path, write_blender_script
 from mimika.io.curves import check_curve_names, write_curves
@@ -188,8 +188,7 @@ def run(args) -> int:
         raise RigError("--mesh gives the --usd file its UVs and texture; add --usd")
     if args.jaw_markers and not args.usd:
         raise RigError("--jaw-markers adds a jaw joint to the --usd file; add --usd")
-    if args.jaw_pivot is not None and args.jaw_markers is None:
-        raise RigError("--jaw-pivot places the jaw joint of --jaw-markers; add --jaw-markers")
+    check_jaw_options(args, RigError)
     if args.blender_script:
         if not args.usd:
             raise RigError("--blender-script imports the --usd file into Blender; add --usd")
@@ -201,11 +200,9 @@ def run(args) -> int:
     if args.usd and args.mesh and usd.suffix.lower() != ".usdz":  # the texture is written beside the layer
         check_not_input(usd.with_name(f"{usd.stem}_basecolor.png"), inputs)
     take = load_motion(args.take)
-    last = take.first_frame + take.n_frames - 1
-    cal = args.calibrate_frame
-    if cal is not None and not take.first_frame <= min(np.atleast_1d(cal)) <= max(np.atleast_1d(cal)) <= last:
-        raise RigError(f"--calibrate-frame: expected file frame numbers of {Path(args.take).name} in "
-                       f"{take.first_frame}:{last}, got {cal if np.isscalar(cal) else '%d:%d' % cal}")
+    if args.calibrate_frame is not None:
+        check_calibrate_frame(args.calibrate_frame, take.first_frame, take.first_frame + take.n_frames - 1,
+                              key="--calibrate-frame", take=Path(args.take).name)
     rig = Rig.load(args.rig, labels=take.labels)
     shapes = read_shapes(args.shapes)
     mesh = read_rig_mesh(args, RigError)
@@ -254,10 +251,7 @@ def _summary(curves, seconds: float, out: Path, usd, no_pose: int = 0) -> None:
     st = curves.stats()
     n = st["solved_frames"]
     p = curves.parameters
-    settings = settings_text(p["ridge"], p["smooth"], p["sparsity"], f"{p['lower']:g}:{p['upper']:g}",
-                             excluded=len(p.get("exclude", ())), reweighted=len(p.get("marker_weights", {})),
-                             own_bounds=len(p.get("shape_bounds", {})), exclusive=len(p.get("exclusive", ())),
-                             own_ridge=len(p.get("shape_ridge", {})))
+    settings = parameters_text(p)
     print(f"solved {n} of {curves.n_frames} frames onto {len(curves.names)} shapes in {seconds:.2f} s ({settings})")
     if p.get("calibration"):
         print(calibration_text(p["calibration"]))

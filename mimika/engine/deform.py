@@ -20,9 +20,9 @@ import numpy as np
 from mimika.engine._checks import check_whole
 from mimika.engine.records import Take
 from mimika.engine.rig import Rig
-from mimika.errors import RecordError
+from mimika.errors import RecordError, RigError
 
-__all__ = ["deform", "displacements", "apply_transforms", "iter_deform"]
+__all__ = ["deform", "displacements", "apply_transforms", "iter_deform", "marker_positions"]
 
 #: Frames per sparse product: the (m, 3c) displacement block and each (rows, 3c) result stay small.
 FRAMES_PER_PRODUCT = 16
@@ -41,6 +41,30 @@ _pool: ThreadPoolExecutor | None = None
 _pool_lock = threading.Lock()
 #: CSR row blocks per weight matrix and block height, sliced once (slicing costs ~2 ms at 100k).
 _row_blocks: dict[int, dict] = {}  # id(W) -> {rows: (blocks, Wb)}, dropped when W is collected
+
+
+def marker_positions(rig: Rig, data) -> tuple[np.ndarray, float | None, int]:
+    """Marker positions for a computation on ``rig``'s markers: ``(positions (F, m, 3) float64 in
+    the rig's label order, rate or None, first file frame)`` from a :class:`Take` (mapped by
+    label) or from numbers of shape ``(m, 3)`` / ``(F, m, 3)`` already in the rig's order (rate
+    None, frames from 1); ``RigError`` for anything else, no frame, or an infinite value."""
+    if isinstance(data, Take):
+        return data.positions[:, rig.order_of(data.labels)].astype(np.float64), float(data.rate), int(data.first_frame)
+    try:
+        p = np.array(data, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise RigError(f"marker positions must be a Take or numbers of shape (F, m, 3), got {exc}") from None
+    if p.ndim == 2:
+        p = p[None]
+    m = len(rig.labels)
+    if p.ndim != 3 or p.shape[1:] != (m, 3):
+        raise RigError(f"marker positions must be (m, 3) or (F, m, 3) with m = {m} rig markers, got shape {np.shape(data)}")
+    if p.shape[0] == 0:  # a Take has at least one frame; a result of none would be none
+        raise RigError(f"marker positions must hold at least one frame, got shape {np.shape(data)}")
+    if np.isinf(p).any():
+        raise RigError(f"marker positions must be finite or NaN (missing), got {int(np.isinf(p).sum())} infinite values")
+    return p, None, 1
+
 
 
 def _as_float(dtype) -> np.dtype:

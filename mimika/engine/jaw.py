@@ -31,7 +31,7 @@ from scipy.spatial.transform import Rotation
 
 from mimika.engine._checks import frozen_array, real_array, short_repr
 from mimika.engine._readonly import read_only
-from mimika.engine.records import Take
+from mimika.engine.deform import marker_positions
 from mimika.engine.rig import Rig
 from mimika.engine.rigid import kabsch
 from mimika.errors import RigError
@@ -161,21 +161,8 @@ def fit_jaw(rig: Rig, take, labels: Sequence[str], *, pivot=None) -> JawMotion:
     if spread[1] / np.sqrt(len(labels)) < MIN_JAW_SPREAD_MM:
         raise RigError(f"jaw markers must not lie on one line at rest (they fix no turn about it), got {', '.join(labels)} "
                        f"within {spread[1] / np.sqrt(len(labels)):.3g} mm of one")
-    if isinstance(take, Take):
-        pos, rate, first = take.positions[:, rig.order_of(take.labels)], float(take.rate), int(take.first_frame)
-    else:
-        try:
-            pos = np.array(take, dtype=np.float64)
-        except (TypeError, ValueError):
-            raise RigError(f"marker positions must be a Take or numbers of shape (F, m, 3), got {short_repr(take)}") from None
-        pos = pos[None] if pos.ndim == 2 else pos
-        if pos.ndim != 3 or pos.shape[1:] != (len(rig.labels), 3) or not len(pos):
-            raise RigError(f"marker positions must be (m, 3) or (F, m, 3) with m = {len(rig.labels)} rig markers, "
-                           f"got shape {np.shape(take)}")
-        rate, first = None, 1
-    if np.isinf(pos).any():
-        raise RigError(f"marker positions must be finite or NaN (missing), got {int(np.isinf(pos).sum())} infinite values")
-    P = np.asarray(pos, dtype=np.float64)[:, idx]  # (F, k, 3)
+    pos, rate, first = marker_positions(rig, take)
+    P = pos[:, idx]  # (F, k, 3)
     F = len(P)
     seen = np.isfinite(P).all(axis=2)
     visible = seen.sum(axis=1)

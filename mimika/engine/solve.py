@@ -50,14 +50,15 @@ from threadpoolctl import threadpool_limits
 
 from mimika.engine._checks import MAX_REGULARISER, as_float, check_magnitude, check_positive, check_whole, frozen_array, is_number, is_whole, short_repr, unique_labels
 from mimika.engine._readonly import read_only
-from mimika.engine.records import ExampleShapes, Take
+from mimika.engine.deform import marker_positions
+from mimika.engine.records import ExampleShapes
 from mimika.engine.rig import Rig
 from mimika.engine.train import _check_shapes, marker_displacements
 from mimika.errors import MimikaWarning, RigError
 
 __all__ = [
     "DEFAULT_SOLVE_RIDGE", "DEFAULT_SOLVE_SMOOTH", "DEFAULT_SOLVE_SPARSITY", "MIN_SOLVE_WEIGHT", "MAX_SOLVE_WEIGHT",
-    "MAX_FORCED_WEIGHT", "ShapeCurves", "calibration_text", "check_marker_weight", "check_solve_ridge", "check_solve_options", "excluded_shapes",
+    "MAX_FORCED_WEIGHT", "ShapeCurves", "calibration_text", "check_calibrate_frame", "parameters_text", "check_marker_weight", "check_solve_ridge", "check_solve_options", "excluded_shapes",
     "exclusive_groups", "marker_basis", "marker_weight_vector",
     "settings_text", "shape_bound_vectors", "shape_points", "shape_ridge_vector", "solve_shapes",
 ]
@@ -186,6 +187,27 @@ def settings_text(ridge: float, smooth: float, sparsity: float, bounds: str, *, 
             + (f", {own_ridge} with own ridge" if own_ridge else "")
             + (f", {exclusive} exclusive group{'s' * (exclusive != 1)}" if exclusive else "")
             + (f" holding {held} weights at 0" if exclusive and held is not None else ""))
+
+
+def check_calibrate_frame(frames, first: int, last: int, *, key: str, take: str, error: type[Exception] = RigError) -> None:
+    """Refuse a calibration frame (an int) or inclusive hold (``(first, last)``) outside a take's
+    file frames ``first..last``: "``key``: expected file frame numbers of ``take`` in
+    first:last, got ..." (``mimika solve --calibrate-frame`` and a job's ``calibrate_frame``,
+    before any work)."""
+    a, b = (frames, frames) if isinstance(frames, int) else frames
+    if not first <= a <= b <= last:
+        raise error(f"{key}: expected file frame numbers of {take} in {first}:{last}, got "
+                    f"{a if isinstance(frames, int) else f'{a}:{b}'}")
+
+
+def parameters_text(parameters: Mapping) -> str:
+    """:func:`settings_text` of a solve's ``ShapeCurves.parameters`` (the counts of its
+    per-shape and per-marker options)."""
+    p = parameters
+    return settings_text(p["ridge"], p["smooth"], p["sparsity"], f"{p['lower']:g}:{p['upper']:g}",
+                         excluded=len(p.get("exclude", ())), reweighted=len(p.get("marker_weights", {})),
+                         own_bounds=len(p.get("shape_bounds", {})), exclusive=len(p.get("exclusive", ())),
+                         own_ridge=len(p.get("shape_ridge", {})))
 
 
 def calibration_text(calibration: Mapping) -> str:
@@ -409,25 +431,6 @@ def shape_ridge_vector(names, ridge: float, shape_ridge, *, error: type[Exceptio
     return out
 
 
-def _positions(rig: Rig, data) -> tuple[np.ndarray, float | None, int]:
-    if isinstance(data, Take):
-        return data.positions[:, rig.order_of(data.labels)].astype(np.float64), float(data.rate), int(data.first_frame)
-    try:
-        p = np.array(data, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise RigError(f"marker positions must be a Take or numbers of shape (F, m, 3), got {exc}") from None
-    if p.ndim == 2:
-        p = p[None]
-    m = len(rig.labels)
-    if p.ndim != 3 or p.shape[1:] != (m, 3):
-        raise RigError(f"marker positions must be (m, 3) or (F, m, 3) with m = {m} rig markers, got shape {np.shape(data)}")
-    if p.shape[0] == 0:  # a Take has at least one frame; ShapeCurves of none would be no solve
-        raise RigError(f"marker positions must hold at least one frame, got shape {np.shape(data)}")
-    if np.isinf(p).any():
-        raise RigError(f"marker positions must be finite or NaN (missing), got {int(np.isinf(p).sum())} infinite values")
-    return p, None, 1
-
-
 def solve_shapes(
     rig: Rig,
     shapes: ExampleShapes,
@@ -531,7 +534,7 @@ def solve_shapes(
     groups = [g for g in groups if g.size >= 2]  # excluded shapes are 0 already
     A_all = marker_basis(rig, shapes)  # (3m, S)
     A = A_all[:, ~off]  # the shapes solved for
-    pos, rate, first = _positions(rig, take)
+    pos, rate, first = marker_positions(rig, take)
     wm = marker_weight_vector(rig.labels, marker_weights)  # (m,) relative trust in each marker
     zero, calibration = _neutral_pose(rig, pos, first, neutral, wm)
     b, bw, vis = _marker_data(zero, pos, wm)

@@ -24,7 +24,7 @@ import numpy as np
 from mimika import __version__
 from mimika.engine._checks import TYPE_NAMES, as_float, check_regulariser, is_number, kind_name
 from mimika.engine.build import RIG_OPTION_NAMES, RIG_OPTIONS, check_rig_options, unused_six_options
-from mimika.engine.solve import DEFAULT_SOLVE_RIDGE, DEFAULT_SOLVE_SMOOTH, DEFAULT_SOLVE_SPARSITY, check_marker_weight, check_solve_options, check_solve_ridge, excluded_shapes, exclusive_groups, marker_weight_vector, shape_bound_vectors, shape_ridge_vector
+from mimika.engine.solve import DEFAULT_SOLVE_RIDGE, DEFAULT_SOLVE_SMOOTH, DEFAULT_SOLVE_SPARSITY, check_calibrate_frame, check_marker_weight, check_solve_options, check_solve_ridge, excluded_shapes, exclusive_groups, marker_weight_vector, shape_bound_vectors, shape_ridge_vector
 from mimika.engine.train import DEFAULT_TRAIN_RIDGE, MIN_TRAIN_RIDGE, NEUTRAL_TOL_MM
 from mimika.errors import JobError, MimikaError, OutputError, RenderError
 from mimika.frames import FrameRange
@@ -479,10 +479,13 @@ def _solve_options(raw: dict, where: str) -> tuple[tuple[str, float], ...]:
         if not isinstance(g, list) or len(g) < 2 or any(not isinstance(x, str) or not x for x in g):
             raise JobError(f"{t.key('exclusive')}: expected an array of groups of two or more shape names or patterns "
                            f"([[\"jawLeft\", \"jawRight\"]]), got {_show(g)} as a group")
-    cal = t.get("calibrate_frame", (int, list, dict), what="a file frame number, [first, last], or a table of them by take")
-    if cal is not None:
-        cal = (tuple((k, _calibrate_frame(v, f"{t.key('calibrate_frame')}.{k}")) for k, v in cal.items())
-               if isinstance(cal, dict) else _calibrate_frame(cal, t.key("calibrate_frame")))
+    raw = t.get("calibrate_frame", (int, list, dict), what="a file frame number, [first, last], or a table of them by take")
+    cal = None  # ("calibrate_frame", a frame or pair) for every take, or ("calibrate_frames", by take)
+    if isinstance(raw, dict):
+        by_take = tuple((k, _calibrate_frame(v, f"{t.key('calibrate_frame')}.{k}")) for k, v in raw.items())
+        cal = ("calibrate_frames", by_take) if by_take else None
+    elif raw is not None:
+        cal = ("calibrate_frame", _calibrate_frame(raw, t.key("calibrate_frame")))
     opts = check_solve_options(**opts, error=JobError, key=lambda k: names.get(k, t.key(k)))
     t.done()
     out = tuple((k, float(opts[k])) for k, _ in SOLVE_DEFAULTS)
@@ -491,8 +494,7 @@ def _solve_options(raw: dict, where: str) -> tuple[tuple[str, float], ...]:
             + ((("shape_bounds", tuple((p, (as_float(a), as_float(b))) for p, (a, b) in sb.items())),) if sb else ())
             + ((("exclusive", tuple(tuple(g) for g in xg)),) if xg else ())
             + ((("shape_ridge", tuple((p, as_float(r)) for p, r in sr.items())),) if sr else ())
-            + ((("calibrate_frames" if isinstance(cal, tuple) and cal and isinstance(cal[0], tuple) else "calibrate_frame",
-                 cal),) if cal is not None and cal != () else ()))
+            + ((cal,) if cal is not None else ()))
 
 
 def _calibrate_frame(v, key: str) -> int | tuple[int, int]:
@@ -950,10 +952,8 @@ def check_job_inputs(job: JobSpec) -> None:
                 raise JobError(f"{job.neutral_key(t)}: expected a frame number of {t.name} in {first}:{last}, got {nf}")
             for i, tg in calibrated:
                 cf = tg.calibrate_frame_of(t)
-                a, b = (cf, cf) if isinstance(cf, int) else cf or (first, first)
-                if not first <= a <= b <= last:
-                    raise JobError(f"{tg.calibrate_key(i, t)}: expected file frame numbers of {t.name} in {first}:{last}, "
-                                   f"got {cf if isinstance(cf, int) else '%d:%d' % cf}")
+                if cf is not None:  # a table that leaves the take out: not calibrated
+                    check_calibrate_frame(cf, first, last, key=tg.calibrate_key(i, t), take=t.name, error=JobError)
             if ranged and not job.frames.frames.clip(first, last):
                 raise JobError(f"output.frames.frames: expected a range that meets the take's frames {first}:{last} "
                                f"({t.name}), got {job.frames.frames}")
