@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import os
+import re
 import select
 import signal
 import sys
@@ -52,11 +53,22 @@ class _Parser(argparse.ArgumentParser):
     """argparse with one-line errors: what was expected and what came, no usage block (exit 2),
     and no abbreviated options: ``--despik`` is refused, not run as ``--despike`` (a script's
     prefix would change meaning when an option is added). Subcommand parsers are of the same
-    class (``add_subparsers`` uses the parent's)."""
+    class (``add_subparsers`` uses the parent's).
+
+    A value that starts with a minus and then a number or ``inf`` is a value, not an option:
+    ``--neck-band -1e3 -2e3``, ``--jaw-pivot -5,60,10``, ``--bounds -inf:1`` and
+    ``--camera -300,0,500:0,0,0`` parse as written (plain argparse takes only ``-12`` and
+    ``-1.5`` for values, and refused these as "expected one argument"). No mimika option is
+    spelt so, so nothing is lost."""
+
+    # argparse's own rule for "a negative number, so positional", widened: a minus, then a
+    # digit, ".digit" or inf (then the end or a list separator).
+    _NEGATIVE_VALUE = re.compile(r"^-(?:\.?\d|inf(?:$|[,:]))", re.IGNORECASE)
 
     def __init__(self, *args, **kwargs):
         kwargs.setdefault("allow_abbrev", False)
         super().__init__(*args, **kwargs)
+        self._negative_number_matcher = self._NEGATIVE_VALUE
 
     def error(self, message):
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")

@@ -69,7 +69,7 @@ def add_jaw_options(p, command: str) -> None:
                    "about a pivot, for a character's jaw bone (docs/usd.md, Jaw joint)")
     p.add_argument("--jaw-pivot", metavar="X,Y,Z", type=_jaw_point,
                    help="with --jaw-markers: the point (mm, the rig's head space) the jaw joint turns about, e.g. the "
-                   "character's jaw joint; a negative X as --jaw-pivot=-5,60,10 (default: the point the take's jaw "
+                   "character's jaw joint, e.g. -5,60,10 (default: the point the take's jaw "
                    "motion moves least)")
 
 
@@ -142,8 +142,8 @@ def add_rig_build_options(p, what: str) -> None:
                       help="neck blend: below TOP (mm along the mesh's +Y, head space) the static vertices share the "
                       "head's motion with a body that keeps its orientation, all of it below BOTTOM, so a bust's shoulders "
                       "do not turn with the head; mesh parts that end above BOTTOM and that no marker moves (teeth, a tongue "
-                      "modelled apart) stay with the head (docs/rig.md, Neck blend; e.g. --neck-band -30 -75 on the bundled scan; "
-                      "write plain decimals, -1000 not -1e3, which argparse takes for an option). Default: none, "
+                      "modelled apart) stay with the head (docs/rig.md, Neck blend; e.g. --neck-band -30 -75 on the bundled scan). "
+                      "Default: none, "
                       "everything outside the face follows the head")
     neck.add_argument("--neck-band-auto", action="store_true",
                       help="a neck blend on the band chosen for you: 5 mm below the lowest vertex the markers move, "

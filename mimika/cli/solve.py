@@ -156,7 +156,7 @@ def register(sub) -> None:
                    help="trust in a marker, by label or shell pattern ('Chin*=0.5'; 0 drops it; others weigh 1; later "
                         "ones win), repeatable")
     p.add_argument("--bounds", type=parse_bounds, default=(0.0, 1.0), metavar="LO:HI",
-                   help="bounds on every weight (default 0:1; -inf and inf allowed; a negative LO as --bounds=-1:1)")
+                   help="bounds on every weight (default 0:1; -inf and inf allowed, e.g. -1:1 or -inf:inf)")
     p.add_argument("--shape-bounds", action="append", type=parse_shape_bounds, default=[], metavar="SHAPE=LO:HI",
                    help="bounds of some shapes instead, by name or shell pattern ('jawOpen=0:0.8', 'jawLeft=-1:1'; "
                         "later ones win), repeatable")

@@ -22,7 +22,7 @@ from _rigdata import ict_face, ict_markers  # noqa: E402
 from scene import jaw_scene  # noqa: E402
 
 import mimika  # noqa: E402
-from mimika.cli import main  # noqa: E402
+from mimika.cli import build_parser, main  # noqa: E402
 from mimika.engine import Rig, Take, build_rig, fill_gaps, lowpass  # noqa: E402
 from mimika.engine.retarget import retarget  # noqa: E402
 from mimika.io import format_layout, load_fiducial_template, read_fiducials, read_layout, read_mesh, read_take, write_take  # noqa: E402
@@ -35,6 +35,34 @@ def test_version(capsys):
         main(["--version"])
     assert e.value.code == 0
     assert capsys.readouterr().out.strip() == f"mimika {mimika.__version__}"
+
+
+@pytest.mark.parametrize("command, spaced, key", [
+    ("rig m.obj --layout l.toml --markers p.csv -o r.npz", ["--neck-band", "-1e3", "-2.5E3"], "neck_band"),
+    ("export-usd t.c3d --rig r.npz -o x.usdc --jaw-markers Chin,Chin_R1,Chin_L1", ["--jaw-pivot", "-5,60,10"], "jaw_pivot"),
+    ("solve t.c3d --rig r.npz --shapes s.npz -o c.csv", ["--bounds", "-1:1"], "bounds"),
+    ("solve t.c3d --rig r.npz --shapes s.npz -o c.csv", ["--bounds", "-inf:1"], "bounds"),
+    ("solve t.c3d --rig r.npz --shapes s.npz -o c.csv", ["--bounds", "-INF:inf"], "bounds"),
+    ("render t.c3d --rig r.npz -o f.####.png", ["--camera", "-300,0,500:0,0,0"], "camera"),
+    ("render t.c3d --rig r.npz -o f.####.png", ["--camera", "-.5,0,500:0,0,0:30"], "camera"),
+])
+def test_a_value_starting_with_a_minus_is_a_value(command, spaced, key):
+    # plain argparse took '-1e3', '-5,60,10', '-1:1' and '-inf:1' for options ("expected one
+    # argument"); spaced they parse as with '=' (one value) or as plain numbers (--neck-band)
+    parser = build_parser()
+    got = vars(parser.parse_args([*command.split(), *spaced]))[key]
+    if len(spaced) == 2:
+        assert got == vars(parser.parse_args([*command.split(), "=".join(spaced)]))[key]
+    else:
+        assert_allclose(got, [float(v) for v in spaced[1:]])
+    assert got is not None
+
+
+def test_an_unknown_option_with_a_minus_is_still_refused(capsys):
+    with pytest.raises(SystemExit) as e:
+        main(["render", "t.c3d", "--rig", "r.npz", "-o", "f.####.png", "--camera", "-x"])
+    assert e.value.code == 2
+    assert "--camera: expected one argument" in capsys.readouterr().err
 
 
 # ----------------------------------------------------------------------------- mimika rig
