@@ -30,8 +30,9 @@ from mimika.engine.train import DEFAULT_TRAIN_RIDGE
 from mimika.errors import MimikaWarning, RecordError, RigError
 from mimika.frames import FrameRange, parse_frame_range
 from mimika.io.mesh import read_mesh
+from mimika.io.usd import STAGE_UNITS
 
-__all__ = ["add_jaw_options", "check_jaw_options", "jaw_motion", "LOW_CONFIDENCE", "load_head_transforms", "head_motion", "add_rig_mesh_options", "read_rig_mesh", "FrameRange", "parse_frame_range", "frame_range_type", "OutputPattern", "output_pattern_type", "Progress", "neutral_index", "positive_number", "non_negative_seconds", "add_training_options", "training_ridge", "add_rig_build_options", "rig_build_options", "warn_if_not_in_rig_space", "check_missing_fill", "note_head_transforms_beside"]
+__all__ = ["add_stage_units_option", "add_jaw_options", "check_jaw_options", "jaw_motion", "LOW_CONFIDENCE", "load_head_transforms", "head_motion", "add_rig_mesh_options", "read_rig_mesh", "FrameRange", "parse_frame_range", "frame_range_type", "OutputPattern", "output_pattern_type", "Progress", "neutral_index", "positive_number", "non_negative_seconds", "add_training_options", "training_ridge", "add_rig_build_options", "rig_build_options", "warn_if_not_in_rig_space", "check_missing_fill", "note_head_transforms_beside"]
 
 #: A fiducial found with a confidence below this is listed as low confidence in summaries.
 LOW_CONFIDENCE = 0.75
@@ -58,6 +59,15 @@ def _jaw_point(text: str) -> tuple[float, float, float]:
         raise argparse.ArgumentTypeError(f"expected three finite numbers X,Y,Z (mm) within {MAX_PIVOT_MM:g} mm of the "
                                          f"origin, got {text!r}")
     return got
+
+
+def add_stage_units_option(p, what: str) -> None:
+    """``--stage-units {mm,cm,m}``: the length unit of the USD file (``write_skel`` /
+    ``write_blendshapes`` ``stage_units=``); ``what`` names that file in the help."""
+    p.add_argument("--stage-units", choices=tuple(STAGE_UNITS), default=None, metavar="{" + ",".join(STAGE_UNITS) + "}",
+                   help=f"{what}'s length unit: mm (default; metersPerUnit 0.001), cm (0.01, Maya's and Unreal's "
+                   "scene unit) or m (1, Houdini's and Blender's); every length is written in it, for an importer "
+                   "that ignores metersPerUnit (docs/usd.md, Stage units)")
 
 
 def add_jaw_options(p, command: str) -> None:

@@ -22,6 +22,7 @@ from mimika._atomic import check_not_input
 from mimika.cli.common import (
     FrameRange,
     add_jaw_options,
+    add_stage_units_option,
     check_jaw_options,
     add_rig_mesh_options,
     check_missing_fill,
@@ -82,6 +83,7 @@ def register(sub) -> None:
     p.add_argument("--rest-normals", action="store_true", help="skeleton mode: author the rest normals (UsdSkel turns "
                    "them with the head only, so the moving face is lit as at rest; default none, the renderer computes them)")
     add_jaw_options(p, "export-usd")
+    add_stage_units_option(p, "the file")
     p.add_argument("--blender-script", metavar="PY",
                    help="also write a Python script that imports the export into Blender at the take's rate (Blender's "
                    "importer keeps 24 fps): blender --python PY (docs/usd.md, DCC notes)")
@@ -155,9 +157,10 @@ def run(args) -> int:
         markers_as_points=args.markers,
         normals=False if args.no_normals else (True if args.rest_normals else None),
         jaw=jaw,
+        stage_units=args.stage_units or "mm",
     )
     if not args.quiet:
-        extra = ""
+        extra = "" if rep.stage_units == "mm" else f", lengths in {rep.stage_units}"
         if rep.mode == "skel" and rep.max_influences < N_INFLUENCES:
             extra = (f", {rep.max_influences} influences add max {rep.influence_error_max_mm:.3g} mm, "
                      f"RMS {rep.influence_error_rms_mm:.3g} mm to Eq. 8")

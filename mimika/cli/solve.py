@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from mimika._atomic import check_not_input, check_output_path
-from mimika.cli.common import add_jaw_options, add_rig_mesh_options, check_jaw_options, head_motion, jaw_motion, note_head_transforms_beside, read_rig_mesh, warn_if_not_in_rig_space
+from mimika.cli.common import add_jaw_options, add_rig_mesh_options, add_stage_units_option, check_jaw_options, head_motion, jaw_motion, note_head_transforms_beside, read_rig_mesh, warn_if_not_in_rig_space
 from mimika.cli.export_usd import load_motion
 from mimika.engine.jaw import jaw_text
 from mimika.engine.missing import fill_missing_displacements
@@ -133,6 +133,7 @@ def register(sub) -> None:
                    "(Blender's importer keeps 24 fps): blender --python PY (docs/usd.md, DCC notes)")
     add_rig_mesh_options(p)
     add_jaw_options(p, "solve")
+    add_stage_units_option(p, "with --usd: that file")
     p.add_argument("--head-transforms", metavar="NPY", help="(F, 4, 4) head transforms (.npy, as mimika retarget writes "
                    "them): the take is in capture space")
     p.add_argument("--stabilize", action="store_true", help="remove head motion with the layout's rigid markers (needs --layout)")
@@ -188,6 +189,8 @@ def run(args) -> int:
         raise RigError("--mesh gives the --usd file its UVs and texture; add --usd")
     if args.jaw_markers and not args.usd:
         raise RigError("--jaw-markers adds a jaw joint to the --usd file; add --usd")
+    if args.stage_units and not args.usd:
+        raise RigError("--stage-units sets the length unit of the --usd file; add --usd")
     check_jaw_options(args, RigError)
     if args.blender_script:
         if not args.usd:
@@ -231,12 +234,13 @@ def run(args) -> int:
                           neutral=args.calibrate_frame)
     seconds = time.perf_counter() - t0
     if args.usd:
-        rep = write_blendshapes(usd, shapes, rig.faces, curves, head_transforms=head_T, mesh=mesh, rig=rig, jaw=jaw)
+        rep = write_blendshapes(usd, shapes, rig.faces, curves, head_transforms=head_T, mesh=mesh, rig=rig, jaw=jaw,
+                                stage_units=args.stage_units or "mm")
         if args.blender_script:
             write_blender_script(args.blender_script, rep.path, rate=rep.rate, start=rep.start_frame, end=rep.end_frame)
     write_curves(curves, out)
     if not args.quiet:
-        _summary(curves, seconds, out, args.usd, int(no_pose.sum()))
+        _summary(curves, seconds, out, args.usd, int(no_pose.sum()), args.stage_units)
         if args.blender_script:
             print(f"wrote {args.blender_script} (blender --python {args.blender_script}: imports {Path(args.usd).name} "
                   f"at {rep.rate:g} fps)")
@@ -247,7 +251,7 @@ def run(args) -> int:
     return 0
 
 
-def _summary(curves, seconds: float, out: Path, usd, no_pose: int = 0) -> None:
+def _summary(curves, seconds: float, out: Path, usd, no_pose: int = 0, stage_units: str | None = None) -> None:
     st = curves.stats()
     n = st["solved_frames"]
     p = curves.parameters
@@ -270,4 +274,4 @@ def _summary(curves, seconds: float, out: Path, usd, no_pose: int = 0) -> None:
         print(f"{curves.n_frames - n} frames had no visible marker{why}: their weights are empty cells (NaN)")
     print(f"wrote {out}")
     if usd:
-        print(f"wrote {usd}")
+        print(f"wrote {usd}" + (f" (lengths in {stage_units})" if stage_units not in (None, "mm") else ""))

@@ -21,7 +21,8 @@ the binary crate format, as ``.usdc``)::
 
 The SkelRoot's ``extent`` is time-sampled: the bounds of the skinned mesh at every frame (a
 DCC culls and frames by it; the Mesh's own extent is its rest points'). Stage metadata:
-``upAxis`` Y, ``metersPerUnit`` 0.001 (mm), ``timeCodesPerSecond`` =
+``upAxis`` Y, ``metersPerUnit`` 0.001 (mm; ``stage_units="cm"`` or ``"m"`` writes every length
+in that unit instead), ``timeCodesPerSecond`` =
 ``framesPerSecond`` = the rate, start/end time codes. UsdSkel skinning of the file equals
 Eq. 8 followed by the head transform (see :mod:`mimika.io.usd_skel`).
 """
@@ -77,6 +78,8 @@ __all__ = [
     "ROOT",
     "LABELS_ATTR",
     "SHAPE_NAMES_ATTR",
+    "STAGE_UNITS",
+    "stage_scale",
 ]
 
 #: File suffixes :func:`write_skel` writes.
@@ -95,6 +98,11 @@ SHAPE_NAMES_ATTR = "mimika:shapeNames"
 #: (``ShapeCurves.parameters``: ridge, smooth, bounds, calibration, ...) as JSON.
 SOLVE_PARAMETERS_ATTR = "mimika:solveParameters"
 _MARKER_WIDTH_MM = 4.0
+#: The length units a USD export can be written in (``stage_units=``, ``--stage-units``) and
+#: their ``metersPerUnit``: mm (the default, mimika's own), cm (Maya's and Unreal's scene unit,
+#: USD's fallback) and m (Houdini's, Blender's).
+STAGE_UNITS = {"mm": 0.001, "cm": 0.01, "m": 1.0}
+_MM_PER_UNIT = {"mm": 1.0, "cm": 10.0, "m": 1000.0}
 #: Modification time given to the members of a .usdz package (2000-01-01 UTC), for byte-identical packages.
 _USDZ_MTIME = 946684800
 
@@ -131,6 +139,8 @@ class UsdExportReport:
         Wall time of the export.
     bytes : int
         Size of the written file.
+    stage_units : str
+        The file's length unit, ``"mm"``, ``"cm"`` or ``"m"`` (``stage_units=``).
     """
 
     path: Path
@@ -149,9 +159,29 @@ class UsdExportReport:
     texture: Path | None
     seconds: float
     bytes: int
+    stage_units: str = "mm"
 
 
 # ---------------------------------------------------------------------------- inputs
+def stage_scale(units) -> tuple[float, float]:
+    """``(factor, metersPerUnit)`` of a stage written in ``units`` (``"mm"``, ``"cm"`` or ``"m"``):
+    every length mimika holds in mm is multiplied by ``factor`` (1, 0.1, 0.001) as it is
+    authored. Raises ExportError for other units."""
+    if not isinstance(units, str) or units not in STAGE_UNITS:
+        raise ExportError(f"stage_units must be one of {list(STAGE_UNITS)}, got {short_repr(units)}")
+    return 1.0 / _MM_PER_UNIT[units], STAGE_UNITS[units]
+
+
+def _scale_translations(M: np.ndarray, s: float) -> np.ndarray:
+    """(..., 4, 4) rigid transforms with their translations multiplied by ``s`` (a change of
+    length unit: the rotations stay)."""
+    if s == 1.0:
+        return M
+    M = np.array(M, dtype=np.float64)
+    M[..., :3, 3] *= s
+    return M
+
+
 def _motion(rig: Rig, motion, labels, rate, head_transforms, start_frame):
     """Resolve positions (rig order, float64), rate, head transforms and first time code.
 
@@ -241,27 +271,30 @@ def _camera_matrix(camera) -> tuple[np.ndarray, dict]:
 
 
 # ---------------------------------------------------------------------------- authoring
-def _skinned_extents(rig: Rig, pos: np.ndarray, H, idx: np.ndarray, w: np.ndarray, *, chunk: int = 64) -> np.ndarray:
+def _skinned_extents(rig: Rig, pos: np.ndarray, H, idx: np.ndarray, w: np.ndarray, *, chunk: int = 64,
+                     scale: float = 1.0) -> np.ndarray:
     """(F, 2, 3) float32 min/max corners per frame of the mesh as the file skins it: Eq. 8 with
-    the weights written (truncated ones with max_influences), then the head."""
+    the weights written (truncated ones with max_influences), then the head; times ``scale``
+    (the stage's units)."""
     E = np.empty((pos.shape[0], 2, 3), dtype=np.float32)
     for f0, D in iter_weighted(written_weight_matrix(rig, idx, w), pos - rig.rest_markers, chunk=chunk):
         c = D.shape[1]
         P = rig.vertices[None] + D.transpose(1, 0, 2)  # (c, n, 3) Eq. 8 in head space
         if H is not None:
             P = pose(rig, P, H[f0 : f0 + c])
-        E[f0 : f0 + c] = extents(P)
+        E[f0 : f0 + c] = extents(P if scale == 1.0 else P * scale)
     return E
 
 
-def _author_jaw_attributes(skel, jaw) -> None:
-    """``mimika:jawMarkers`` and ``mimika:jawPivot`` on a Skeleton with a jaw joint."""
+def _author_jaw_attributes(skel, jaw, scale: float = 1.0) -> None:
+    """``mimika:jawMarkers`` and ``mimika:jawPivot`` (head space, in the stage's units: the mm
+    pivot times ``scale``) on a Skeleton with a jaw joint."""
     jm = skel.GetPrim().CreateAttribute(JAW_MARKERS_ATTR, Sdf.ValueTypeNames.StringArray, custom=True,
                                         variability=Sdf.VariabilityUniform)
     jm.Set(Vt.StringArray(list(jaw.labels)))
     jp = skel.GetPrim().CreateAttribute(JAW_PIVOT_ATTR, Sdf.ValueTypeNames.Double3, custom=True,
                                         variability=Sdf.VariabilityUniform)
-    jp.Set(Gf.Vec3d(*map(float, jaw.pivot)))
+    jp.Set(Gf.Vec3d(*(float(v) * scale for v in jaw.pivot)))
 
 
 def _check_jaw(jaw, n_frames: int) -> None:
@@ -278,11 +311,14 @@ def _joint_paths(rig: Rig, jaw) -> tuple[str, ...]:
 
 
 def _author(stage, rig, pos, H, rate, tcs, *, weights, point_cache, appearance, texture_asset, markers_as_points, camera,
-            normals, jaw=None):
-    """Author every prim on ``stage``; returns the number of negative weights written."""
+            normals, jaw=None, units=(1.0, 0.001)):
+    """Author every prim on ``stage``; returns the number of negative weights written.
+    ``units``: :func:`stage_scale` of the stage's units (every length is computed in mm, then
+    multiplied by its factor as it is authored)."""
     F = pos.shape[0]
+    s, mpu = units
     UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
-    UsdGeom.SetStageMetersPerUnit(stage, 0.001)
+    UsdGeom.SetStageMetersPerUnit(stage, mpu)
     stage.SetTimeCodesPerSecond(rate)
     stage.SetFramesPerSecond(rate)
     stage.SetStartTimeCode(float(tcs[0]))
@@ -294,7 +330,7 @@ def _author(stage, rig, pos, H, rate, tcs, *, weights, point_cache, appearance, 
     Usd.ModelAPI(root.GetPrim()).SetKind(Kind.Tokens.component)
     times = [Usd.TimeCode(float(t)) for t in tcs]
 
-    mesh = define_mesh(stage, f"{root_path}/Head", rig.vertices, rig.faces, appearance,
+    mesh = define_mesh(stage, f"{root_path}/Head", rig.vertices * s, rig.faces, appearance,
                        normals=bool(normals) and not point_cache)  # rest normals only when asked for
     if appearance.uv is not None:
         UsdGeom.Scope.Define(stage, f"{root_path}/Looks")
@@ -309,7 +345,7 @@ def _author(stage, rig, pos, H, rate, tcs, *, weights, point_cache, appearance, 
         for f0, P in iter_deform(rig, pos, chunk=64):  # (c, n, 3) head space, Eq. 8
             if H is not None:
                 P = pose(rig, P, H[f0 : f0 + P.shape[0]])  # the head motion (and a neck blend's body)
-            P32 = P.astype(np.float32)
+            P32 = (P * s).astype(np.float32)
             N = inc.normals(P32) if normals is not False else None
             E = extents(P32)
             with Sdf.ChangeBlock():
@@ -339,16 +375,16 @@ def _author(stage, rig, pos, H, rate, tcs, *, weights, point_cache, appearance, 
             rest[2:, :3, 3] -= c
         if jaw is not None:  # the jaw joint at its pivot, the head's child after the markers
             bind[m_end], rest[m_end], T_jaw, Q_jaw = jaw_joint(jaw, rig.neck_pivot if rig.has_neck else None)
-        skel.CreateBindTransformsAttr(_matrices(bind))
-        skel.CreateRestTransformsAttr(_matrices(rest))
+        skel.CreateBindTransformsAttr(_matrices(_scale_translations(bind, s)))
+        skel.CreateRestTransformsAttr(_matrices(_scale_translations(rest, s)))
         lab = skel.GetPrim().CreateAttribute(LABELS_ATTR, Sdf.ValueTypeNames.StringArray, custom=True, variability=Sdf.VariabilityUniform)
         lab.Set(Vt.StringArray(list(rig.labels)))
         if jaw is not None:
-            _author_jaw_attributes(skel, jaw)
+            _author_jaw_attributes(skel, jaw, s)
         anim = UsdSkel.Animation.Define(stage, f"{root_path}/Animation")
         anim.CreateJointsAttr(Vt.TokenArray(paths))
         UsdSkel.BindingAPI.Apply(skel.GetPrim()).CreateAnimationSourceRel().SetTargets([anim.GetPath()])
-        T = np.empty((F, J, 3), dtype=np.float32)  # local translations
+        T = np.empty((F, J, 3), dtype=np.float64)  # local translations
         if rig.has_neck:  # body: where the head motion takes the pivot; head: a rotation about it
             T[:, 2:m_end] = pos - c  # markers relative to the head joint at c
             T[:, :2] = neck_translations(c, H, F)
@@ -357,6 +393,7 @@ def _author(stage, rig, pos, H, rate, tcs, *, weights, point_cache, appearance, 
             T[:, 0] = 0.0 if H is None else H[:, :3, 3]
         if jaw is not None:  # relative to the head joint: [R_f | p + d_f] (about c with a neck blend)
             T[:, m_end] = T_jaw
+        T = (T * s).astype(np.float32)  # float64 until here: one rounding, as before units (s = 1)
         quat_id = np.zeros((J, 4), dtype=np.float32)
         quat_id[:, 3] = 1.0  # Vt.QuatfArray.FromNumpy takes (x, y, z, w)
         anim.CreateScalesAttr(Vt.Vec3hArray.FromNumpy(np.ones((J, 3), dtype=np.float16)))
@@ -386,19 +423,19 @@ def _author(stage, rig, pos, H, rate, tcs, *, weights, point_cache, appearance, 
         # the skinned mesh's bounds per frame on the SkelRoot (UsdGeom.Boundable: authored at
         # every time sample), from Eq. 8 + the head motion, which UsdSkel reproduces
         ext_attr = root.CreateExtentAttr()
-        E = _skinned_extents(rig, pos, H, idx, w)
+        E = _skinned_extents(rig, pos, H, idx, w, scale=s)
         with Sdf.ChangeBlock():
             for i, t in enumerate(times):
                 ext_attr.Set(Vt.Vec3fArray.FromNumpy(E[i]), t)
 
     if markers_as_points:
         mk = UsdGeom.Points.Define(stage, f"{root_path}/Markers")
-        mk.CreateWidthsAttr(Vt.FloatArray([_MARKER_WIDTH_MM]))
+        mk.CreateWidthsAttr(Vt.FloatArray([_MARKER_WIDTH_MM * s]))
         mk.SetWidthsInterpolation(UsdGeom.Tokens.constant)
         mk.CreateIdsAttr(Vt.Int64Array.FromNumpy(np.arange(rig.n_markers, dtype=np.int64)))
         mk.GetPrim().CreateAttribute(LABELS_ATTR, Sdf.ValueTypeNames.StringArray, custom=True, variability=Sdf.VariabilityUniform).Set(Vt.StringArray(list(rig.labels)))
-        M = (pos if H is None else apply_transforms(pos, H)).astype(np.float32)  # (F, m, 3) capture space
-        half = np.float32(_MARKER_WIDTH_MM / 2)
+        M = ((pos if H is None else apply_transforms(pos, H)) * s).astype(np.float32)  # (F, m, 3) capture space
+        half = np.float32(_MARKER_WIDTH_MM * s / 2)
         E = np.stack([M.min(axis=1) - half, M.max(axis=1) + half], axis=1)  # (F, 2, 3) extents
         pa, ea = mk.CreatePointsAttr(), mk.CreateExtentAttr()
         with Sdf.ChangeBlock():
@@ -409,12 +446,13 @@ def _author(stage, rig, pos, H, rate, tcs, *, weights, point_cache, appearance, 
     if camera is not None:
         Tc, opts = camera
         cam = UsdGeom.Camera.Define(stage, f"{root_path}/Camera")
-        cam.AddTransformOp().Set(Gf.Matrix4d(Tc.T.tolist()))
-        cam.CreateFocalLengthAttr(float(opts.get("focal_length", 50.0)))
-        cam.CreateHorizontalApertureAttr(float(opts.get("horizontal_aperture", 36.0)))
-        cam.CreateVerticalApertureAttr(float(opts.get("vertical_aperture", 24.0)))
+        cam.AddTransformOp().Set(Gf.Matrix4d(_scale_translations(Tc, s).T.tolist()))
+        lens = s * 10.0  # UsdGeomCamera: lens and filmback in tenths of a stage unit (mm on a cm stage)
+        cam.CreateFocalLengthAttr(float(opts.get("focal_length", 50.0)) * lens)
+        cam.CreateHorizontalApertureAttr(float(opts.get("horizontal_aperture", 36.0)) * lens)
+        cam.CreateVerticalApertureAttr(float(opts.get("vertical_aperture", 24.0)) * lens)
         near, far = opts.get("clipping_range", (10.0, 100000.0))
-        cam.CreateClippingRangeAttr(Gf.Vec2f(float(near), float(far)))
+        cam.CreateClippingRangeAttr(Gf.Vec2f(float(near) * s, float(far) * s))
     return n_neg
 
 
@@ -480,6 +518,7 @@ def write_skel(
     camera=None,
     normals: bool | None = None,
     jaw=None,
+    stage_units: str = "mm",
 ) -> UsdExportReport:
     """Write a rigged, animated face as UsdSkel (or a point cache), atomically.
 
@@ -534,6 +573,12 @@ def write_skel(
         adds a joint ``head/jaw`` (``body/head/jaw`` with a neck blend) after the markers, bound
         at the jaw's pivot, that carries the jaw's turn and travel relative to the head and
         binds no vertex (the skinning is unchanged): for a character's jaw bone, docs/usd.md.
+    stage_units : ``"mm"`` (default), ``"cm"`` or ``"m"``
+        The file's length unit (``metersPerUnit`` 0.001, 0.01 or 1; :data:`STAGE_UNITS`): every
+        length is authored in it (points, joint translations, extents, marker points and widths,
+        the jaw pivot, the camera's position and clipping range; its lens and filmback in tenths
+        of it, as UsdGeomCamera has them). For a DCC whose scene unit it is, where its importer
+        ignores ``metersPerUnit``; the inputs stay in mm.
 
     Returns
     -------
@@ -558,6 +603,7 @@ def write_skel(
         raise ExportError(f"start_frame must be a whole frame number, got {start_frame!r}")
     if normals not in (None, True, False):
         raise ExportError(f"normals must be None, True or False, got {normals!r}")
+    units = stage_scale(stage_units)
     pos, rate, H, tc0 = _motion(rig, take_or_positions, labels, rate, head_transforms, start_frame)
     F = pos.shape[0]
     if jaw is not None:
@@ -585,7 +631,8 @@ def write_skel(
 
     def author(stage) -> int:
         return _author(stage, rig, pos, H, rate, tcs, weights=weights, point_cache=point_cache, appearance=appearance,
-                       texture_asset=asset, markers_as_points=markers_as_points, camera=cam, normals=normals, jaw=jaw)
+                       texture_asset=asset, markers_as_points=markers_as_points, camera=cam, normals=normals, jaw=jaw,
+                       units=units)
 
     n_neg, texture_path = _write_stage(path, author, appearance.texture, tex_name)
     joints = () if point_cache else _joint_paths(rig, jaw)
@@ -606,6 +653,7 @@ def write_skel(
         texture=texture_path,
         seconds=time.perf_counter() - t0,
         bytes=os.path.getsize(path),
+        stage_units=stage_units,
     )
 
 
@@ -624,6 +672,8 @@ class UsdSkelContents:
     translations : (F, J, 3) float32, rotations : (F, J, 4) float32 (w, x, y, z),
     scales : (J, 3) float32          SkelAnimation values per time code.
     rest_points : (n, 3) float32     Mesh points (the rest pose; frame 0 for a point cache).
+                                     Lengths are as the file has them, in its unit:
+                                     ``meters_per_unit * 1000`` mm each (``stage_units=``).
     rate, meters_per_unit : float;  up_axis : str;  default_prim : str
     blend_shapes : tuple of str      ``skel:blendShapes`` of the mesh (a blend-shape export,
                                      :mod:`mimika.io.usd_shapes`; empty otherwise). Its time codes

@@ -23,7 +23,7 @@ UsdSkel's blend shapes then its skinning give ``H_f (neutral + sum_s w_f,s delta
 whose weights are NaN (no marker visible) gets no weight sample: USD interpolates the weights
 between its neighbours there (held beyond the first and last solved frame), and the report says
 how many frames that was. Stage metadata follows :func:`~mimika.io.usd.write_skel`: ``upAxis`` Y,
-``metersPerUnit`` 0.001 (mm), ``timeCodesPerSecond`` = ``framesPerSecond`` = the rate,
+``metersPerUnit`` 0.001 (mm; ``stage_units`` writes cm or m instead), ``timeCodesPerSecond`` = ``framesPerSecond`` = the rate,
 start/end time codes the curves' first and last frame numbers.
 """
 
@@ -46,7 +46,18 @@ from mimika.engine.records import ExampleShapes
 from mimika.engine.rig import APPEARANCE_TOLERANCE_MM, Rig
 from mimika.engine.solve import shape_points
 from mimika.errors import ExportError
-from mimika.io.usd import ROOT, SHAPE_NAMES_ATTR, SOLVE_PARAMETERS_ATTR, SUFFIXES, _author_jaw_attributes, _check_jaw, _matrices, _write_stage
+from mimika.io.usd import (
+    ROOT,
+    SHAPE_NAMES_ATTR,
+    SOLVE_PARAMETERS_ATTR,
+    SUFFIXES,
+    _author_jaw_attributes,
+    _check_jaw,
+    _matrices,
+    _scale_translations,
+    _write_stage,
+    stage_scale,
+)
 from mimika.io.usd_mesh import appearance_of, define_material, define_mesh, extents
 from mimika.io.usd_skel import BODY_JOINT, HEAD_JOINT, JAW_JOINT, _unique_identifiers, check_head_transforms, jaw_joint, neck_bind_rest, neck_translations, quats_from_matrices
 
@@ -88,6 +99,8 @@ class BlendShapeExportReport:
     texture : Path or None
     seconds : float
     bytes : int
+    stage_units : str
+        The file's length unit (``stage_units=``).
     """
 
     path: Path
@@ -108,6 +121,7 @@ class BlendShapeExportReport:
     texture: Path | None
     seconds: float
     bytes: int
+    stage_units: str = "mm"
 
 
 def shape_identifiers(names) -> tuple[str, ...]:
@@ -169,14 +183,14 @@ def _check_curves(curves, shapes: ExampleShapes) -> tuple[np.ndarray, np.ndarray
     return W, frames, float(rate)
 
 
-def _sparse(deltas: np.ndarray) -> tuple[list[tuple[np.ndarray, np.ndarray]], int]:
-    """Per shape, (point indices (k,) int32, offsets (k, 3) float32): the vertices whose offset,
-    as written (float32), is non-zero; and how many shapes move no vertex. Such a shape gets
-    vertex 0 with a zero offset: Blender 5.0.1 drops a blend shape with no offsets ("No offsets
-    for blend shape"), and its curve with it."""
+def _sparse(deltas: np.ndarray, scale: float = 1.0) -> tuple[list[tuple[np.ndarray, np.ndarray]], int]:
+    """Per shape, (point indices (k,) int32, offsets (k, 3) float32, times ``scale``, the
+    stage's units): the vertices whose offset, as written (float32), is non-zero; and how many
+    shapes move no vertex. Such a shape gets vertex 0 with a zero offset: Blender 5.0.1 drops a
+    blend shape with no offsets ("No offsets for blend shape"), and its curve with it."""
     out, empty = [], 0
     for d in deltas:
-        d32 = d.astype(np.float32)
+        d32 = (d if scale == 1.0 else d * scale).astype(np.float32)
         idx = np.flatnonzero((d32 != 0).any(axis=1)).astype(np.int32)
         if idx.size == 0:
             idx, empty = np.zeros(1, dtype=np.int32), empty + 1
@@ -209,9 +223,10 @@ def usd_weights(weights, frames) -> np.ndarray:
 
 # ---------------------------------------------------------------------------- authoring
 def _author(stage, shapes: ExampleShapes, faces, W, frames, rate, H, idents, sparse, appearance, texture_asset, rig,
-            jaw=None, settings: str | None = None) -> None:
+            jaw=None, settings: str | None = None, units=(1.0, 0.001)) -> None:
+    s, mpu = units  # usd.stage_scale: lengths in mm until authored, then times s
     UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
-    UsdGeom.SetStageMetersPerUnit(stage, 0.001)
+    UsdGeom.SetStageMetersPerUnit(stage, mpu)
     stage.SetTimeCodesPerSecond(rate)
     stage.SetFramesPerSecond(rate)
     stage.SetStartTimeCode(float(frames[0]))
@@ -223,7 +238,7 @@ def _author(stage, shapes: ExampleShapes, faces, W, frames, rate, H, idents, spa
     Usd.ModelAPI(root.GetPrim()).SetKind(Kind.Tokens.component)
     n = shapes.neutral.shape[0]
 
-    mesh = define_mesh(stage, f"{root_path}/Head", shapes.neutral, faces, appearance, normals=False)
+    mesh = define_mesh(stage, f"{root_path}/Head", shapes.neutral * s, faces, appearance, normals=False)
     if appearance.uv is not None:
         UsdGeom.Scope.Define(stage, f"{root_path}/Looks")
         mat = define_material(stage, f"{root_path}/Looks/Material", texture_asset)
@@ -243,10 +258,10 @@ def _author(stage, shapes: ExampleShapes, faces, W, frames, rate, H, idents, spa
     skel = UsdSkel.Skeleton.Define(stage, f"{root_path}/Skeleton")
     skel.CreateJointsAttr(Vt.TokenArray(joints))
     skel.CreateJointNamesAttr(Vt.TokenArray(names))
-    skel.CreateBindTransformsAttr(_matrices(bind))
-    skel.CreateRestTransformsAttr(_matrices(rest))
+    skel.CreateBindTransformsAttr(_matrices(_scale_translations(bind, s)))
+    skel.CreateRestTransformsAttr(_matrices(_scale_translations(rest, s)))
     if jaw is not None:
-        _author_jaw_attributes(skel, jaw)
+        _author_jaw_attributes(skel, jaw, s)
     anim = UsdSkel.Animation.Define(stage, f"{root_path}/Animation")
     anim.CreateJointsAttr(Vt.TokenArray(joints))
     if settings is not None:  # what solved the curves (ShapeCurves.parameters), for mimika info
@@ -260,10 +275,10 @@ def _author(stage, shapes: ExampleShapes, faces, W, frames, rate, H, idents, spa
     quat_id[:, 3] = 1.0  # (x, y, z, w)
     still = neck_translations(rig.neck_pivot, None, 1)[0] if neck else np.zeros((1, 3), dtype=np.float32)
     if H is None and jaw is None:
-        tr.Set(Vt.Vec3fArray.FromNumpy(still))
+        tr.Set(Vt.Vec3fArray.FromNumpy((still * s).astype(np.float32)))
         rot.Set(Vt.QuatfArray.FromNumpy(quat_id))
     else:
-        T = np.zeros((len(frames), J, 3), dtype=np.float32)
+        T = np.zeros((len(frames), J, 3), dtype=np.float64)
         Q = np.broadcast_to(quat_id, (len(frames), J, 4)).copy()
         if H is None:
             T[:, :K] = still
@@ -272,6 +287,7 @@ def _author(stage, shapes: ExampleShapes, faces, W, frames, rate, H, idents, spa
             Q[:, K - 1] = quats_from_matrices(H[:, :3, :3])[:, [1, 2, 3, 0]]  # the head's: (w, x, y, z) -> (x, y, z, w)
         if jaw is not None:
             T[:, K], Q[:, K] = T_jaw, Q_jaw
+        T = (T * s).astype(np.float32)  # in mm until here: one rounding (float32 inputs stay exact at s = 1)
         with Sdf.ChangeBlock():
             for i, t in enumerate(times):  # the head transform is known on every frame, solved or not
                 tr.Set(Vt.Vec3fArray.FromNumpy(T[i]), t)
@@ -319,14 +335,14 @@ def _author(stage, shapes: ExampleShapes, faces, W, frames, rate, H, idents, spa
         P = shape_points(shapes, Wu[f0 : f0 + _CHUNK])
         if H is not None:
             P = apply_transforms(P, H[f0 : f0 + _CHUNK]) if rig is None else pose(rig, P, H[f0 : f0 + _CHUNK])
-        E[f0 : f0 + P.shape[0]] = extents(P)
+        E[f0 : f0 + P.shape[0]] = extents(P if s == 1.0 else P * s)
     with Sdf.ChangeBlock():
         for i, t in enumerate(times):
             ext.Set(Vt.Vec3fArray.FromNumpy(E[i]), t)
 
 
 def write_blendshapes(path, shapes: ExampleShapes, faces, curves, *, head_transforms=None, mesh=None,
-                      rig: Rig | None = None, jaw=None) -> BlendShapeExportReport:
+                      rig: Rig | None = None, jaw=None, stage_units: str = "mm") -> BlendShapeExportReport:
     """Write a blendshape rig and its solved weight curves as UsdSkel blend shapes, atomically.
 
     Parameters
@@ -355,6 +371,9 @@ def write_blendshapes(path, shapes: ExampleShapes, faces, curves, *, head_transf
     jaw : JawMotion, optional
         :func:`mimika.engine.jaw.fit_jaw` of the curves' frames: a joint ``head/jaw`` that carries
         the jaw's turn and binds no vertex, as :func:`~mimika.io.usd.write_skel` writes it.
+    stage_units : ``"mm"`` (default), ``"cm"`` or ``"m"``
+        The file's length unit, as for :func:`~mimika.io.usd.write_skel`: points, offsets, joint
+        translations, extents and the jaw pivot are authored in it.
 
     Returns
     -------
@@ -373,6 +392,7 @@ def write_blendshapes(path, shapes: ExampleShapes, faces, curves, *, head_transf
         raise ExportError(f"USD output must end in one of {list(SUFFIXES)}, got {path.name!r}")
     if not isinstance(shapes, ExampleShapes):
         raise ExportError(f"shapes must be ExampleShapes, got {type(shapes).__name__}")
+    units = stage_scale(stage_units)
     n = shapes.neutral.shape[0]
     f = _check_faces(faces, n)
     W, frames, rate = _check_curves(curves, shapes)
@@ -389,14 +409,14 @@ def write_blendshapes(path, shapes: ExampleShapes, faces, curves, *, head_transf
                               f"{APPEARANCE_TOLERANCE_MM} mm), got a rig of {off}")
     appearance = appearance_of(mesh, _Surface(shapes.neutral, f))
     idents = shape_identifiers(shapes.names)
-    sparse, empty = _sparse(shapes.deltas)
+    sparse, empty = _sparse(shapes.deltas, units[0])
     tex_name = f"{path.stem}_basecolor.png" if appearance.texture is not None else None
     if tex_name is not None and path.suffix.lower() != ".usdz":  # the texture beside the layer must not be the mesh's own
         check_not_input(path.parent / tex_name, (getattr(mesh, "metadata", {}) or {}).get("mimika_inputs", []))
     asset = None if tex_name is None else f"./{tex_name}"
     _, texture_path = _write_stage(
         path, lambda stage: _author(stage, shapes, f, W, frames, rate, H, idents, sparse, appearance, asset, rig, jaw,
-                                    json.dumps(dict(curves.parameters), sort_keys=True)),
+                                    json.dumps(dict(curves.parameters), sort_keys=True), units),
         appearance.texture, tex_name)
     solved = int((~np.isnan(W[:, 0])).sum())
     return BlendShapeExportReport(
@@ -418,4 +438,5 @@ def write_blendshapes(path, shapes: ExampleShapes, faces, curves, *, head_transf
         texture=texture_path,
         seconds=time.perf_counter() - t0,
         bytes=os.path.getsize(path),
+        stage_units=stage_units,
     )

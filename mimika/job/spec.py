@@ -37,6 +37,7 @@ from mimika.io import read_layout, read_mesh, read_shapes, read_take
 from mimika.io.c3d import check_c3d_frames
 from mimika.io.curves import check_curve_names
 from mimika.io.mesh import check_head_size, mesh_files
+from mimika.io.usd import STAGE_UNITS
 from mimika.io.usd import SUFFIXES as USD_SUFFIXES
 from mimika.render.burnin import DEFAULT_TEMPLATE, BurnIn
 from mimika.render.camera import parse_camera
@@ -185,6 +186,7 @@ class UsdSpec:
     blender_script: bool = False  # also <stem>_blender.py beside it (script_beside): imports it into Blender at the rate
     # (no other output of a job ends in .py, and no input is one: it cannot land on either)
     jaw: bool | tuple[str, ...] | None = None  # a jaw joint fitted to these markers (True: the layout's jaw group), or none
+    stage_units: str = "mm"  # the file's length unit (write_skel stage_units=)
 
 
 @dataclass(frozen=True, slots=True)
@@ -205,7 +207,8 @@ class JobSpec:
     (``neutral_frame``, one number) every take is retargeted from, for one rig per target and one
     head space across the takes (:func:`mimika.engine.retarget.retarget`), or None.
     ``shapes_usd_blender_script``: a Blender import script beside each blend-shape USD
-    (:meth:`blender_script_of`); ``shapes_usd_jaw``: its jaw joint, as ``UsdSpec.jaw``."""
+    (:meth:`blender_script_of`); ``shapes_usd_jaw``: its jaw joint, as ``UsdSpec.jaw``;
+    ``shapes_usd_stage_units``: its length unit, as ``UsdSpec.stage_units``."""
 
     source: Path
     name: str
@@ -228,6 +231,7 @@ class JobSpec:
     neutral_take: Path | None = None
     shapes_usd_blender_script: bool = False  # [output.shapes_usd] blender_script: as UsdSpec's, beside the shapes USD
     shapes_usd_jaw: bool | tuple[str, ...] | None = None  # [output.shapes_usd] jaw: as UsdSpec's, in the shapes USD
+    shapes_usd_stage_units: str = "mm"  # [output.shapes_usd] stage_units: as UsdSpec's
 
     def blender_script_of(self, kind: str) -> bool:
         """Whether the USD output ``kind`` (``"usd"`` or ``"shapes_usd"``) has a Blender import
@@ -655,8 +659,9 @@ def _outputs(raw, base: Path) -> dict:
         jw = _jaw_key(ut)
         if jw is not None and pc:
             raise JobError("output.usd.jaw: a jaw joint is a joint of the skeleton; point_cache = true has none (choose one)")
+        units = _stage_units_key(ut)
         ut.done()
-        res["usd"] = UsdSpec(path, mi, pc, bs, jw)
+        res["usd"] = UsdSpec(path, mi, pc, bs, jw, units)
     tk = t.get("take", (dict, bool), False, what="a table or true/false")
     if tk is not False:
         tt = _Table({} if tk is True else tk, "output.take")
@@ -681,11 +686,21 @@ def _outputs(raw, base: Path) -> dict:
         path = _usd_path(st, DEFAULT_PATHS["shapes_usd"])
         res["shapes_usd_blender_script"] = st.get("blender_script", (bool,), False)
         res["shapes_usd_jaw"] = _jaw_key(st)
+        res["shapes_usd_stage_units"] = _stage_units_key(st)
         st.done()
         res["shapes_usd"] = path
     res["report"] = t.get("report", (bool,), True)
     t.done()
     return res
+
+
+def _stage_units_key(t: _Table) -> str:
+    """A USD table's ``stage_units``: ``"mm"`` (the default), ``"cm"`` or ``"m"``."""
+    what = ", ".join(f'"{k}"' for k in list(STAGE_UNITS)[:-1]) + f' or "{list(STAGE_UNITS)[-1]}"'  # "mm", "cm" or "m"
+    u = t.get("stage_units", (str,), "mm", what=what)
+    if u not in STAGE_UNITS:
+        raise JobError(f"{t.key('stage_units')}: expected {what}, got {_show(u)}")
+    return u
 
 
 def _jaw_key(t: _Table) -> bool | tuple[str, ...] | None:
@@ -808,7 +823,8 @@ def parse_job(data: dict, source: Path, *, output: str | os.PathLike | None = No
     return JobSpec(source.resolve(), name, out_dir, takes, layout, neutral, cleanup, targets, tuple(gains),
                    outs.get("frames"), outs.get("movie"), outs.get("usd"), outs.get("take"), outs.get("rig"),
                    outs["report"], outs.get("curves"), outs.get("shapes_usd"), strict, neutral_take,
-                   outs.get("shapes_usd_blender_script", False), outs.get("shapes_usd_jaw"))
+                   outs.get("shapes_usd_blender_script", False), outs.get("shapes_usd_jaw"),
+                   outs.get("shapes_usd_stage_units", "mm"))
 
 
 def load_job(path: str | os.PathLike, *, output: str | os.PathLike | None = None) -> JobSpec:

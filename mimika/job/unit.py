@@ -201,7 +201,9 @@ def unit_keys(unit: Unit, inputs: dict) -> dict[str, str]:
     if solve is not None:  # only then: jobs without a solve keep their keys
         keys["curves"] = canonical_hash([c, "curves", solve])
         jw = unit.job.shapes_usd_jaw  # only when given: jobs without it keep their keys
-        keys["shapes_usd"] = canonical_hash([c, "shapes_usd", solve, unit.path("shapes_usd"), *([{"jaw": jw}] if jw is not None else [])])
+        su = unit.job.shapes_usd_stage_units  # likewise only when not mm
+        keys["shapes_usd"] = canonical_hash([c, "shapes_usd", solve, unit.path("shapes_usd"), *([{"jaw": jw}] if jw is not None else []),
+                                             *([{"stage_units": su}] if su != "mm" else [])])
     if j.blender_script_of("usd"):  # only then: the USD's own key is the same either way
         keys["blender_script"] = canonical_hash([c, "blender_script", unit.path("usd")])
     if solve is not None and j.blender_script_of("shapes_usd") and unit.path("shapes_usd"):  # likewise
@@ -212,8 +214,9 @@ def unit_keys(unit: Unit, inputs: dict) -> dict[str, str]:
 def _usd_settings(usd) -> dict | None:
     """The USD's own settings (the Blender script beside it is not one: turning it on or off
     leaves the USD as it is)."""
-    # nor is a jaw joint not asked for: jobs without one keep their keys
-    return None if usd is None else {k: v for k, v in asdict(usd).items() if k != "blender_script" and not (k == "jaw" and v is None)}
+    # nor is a jaw joint not asked for, nor mm, the default units: jobs without them keep their keys
+    return None if usd is None else {k: v for k, v in asdict(usd).items() if k != "blender_script"
+                                     and not (k == "jaw" and v is None) and not (k == "stage_units" and v == "mm")}
 
 
 def plan_key(unit: Unit, inputs: dict) -> str:
@@ -231,6 +234,8 @@ def plan_key(unit: Unit, inputs: dict) -> str:
         parts.append("shapes_blender_script")
     if unit.job.shapes_usd_jaw is not None and unit.path("shapes_usd"):  # likewise
         parts.append({"shapes_usd_jaw": unit.job.shapes_usd_jaw})
+    if unit.job.shapes_usd_stage_units != "mm" and unit.path("shapes_usd"):  # likewise
+        parts.append({"shapes_usd_stage_units": unit.job.shapes_usd_stage_units})
     return canonical_hash(parts)
 
 
@@ -517,9 +522,10 @@ def run_unit(unit: Unit, *, force: bool = False, progress: Callable[[str, int], 
             if kind == "usd":
                 rep = write_skel(p, rig, pos_rig, labels=rig.labels, rate=res.take.rate, start_frame=res.take.first_frame,
                                  head_transforms=H, max_influences=job.usd.max_influences,
-                                 point_cache=job.usd.point_cache, mesh=mesh, jaw=jaw)
+                                 point_cache=job.usd.point_cache, mesh=mesh, jaw=jaw, stage_units=job.usd.stage_units)
             else:  # the blend shapes animated by the curves, the head motion on its joint as for [output.usd]
-                rep = write_blendshapes(p, shapes, rig.faces, curves, head_transforms=H, mesh=mesh, rig=rig, jaw=jaw_shapes)
+                rep = write_blendshapes(p, shapes, rig.faces, curves, head_transforms=H, mesh=mesh, rig=rig, jaw=jaw_shapes,
+                                        stage_units=job.shapes_usd_stage_units)
             if rep.texture is not None:
                 trel = Path(rep.texture).resolve().relative_to(root.resolve()).as_posix()
                 planned.add(trel)

@@ -172,6 +172,7 @@ def test_bad_files_are_one_line_and_write_nothing(files, tmp_path, capsys):
         (["-o", str(tmp_path / "c.txt")], "must end in .csv"),
         (["-o", str(tmp_path / "c.csv"), "--usd", str(tmp_path / "c.abc")], "--usd must end in"),
         (["-o", str(tmp_path / "c.csv"), "--mesh", str(tmp_path / "m.ply")], "add --usd"),
+        (["-o", str(tmp_path / "c.csv"), "--stage-units", "cm"], "--stage-units sets the length unit of the --usd file; add --usd"),
         (["-o", str(take)], "overwrite"),
         (["-o", str(tmp_path / "c.csv"), "--shapes", str(other)], "the example shapes must have the rig mesh's"),
         (["-o", str(tmp_path / "c.csv"), "--head-transforms", str(tmp_path / "none.npy")], "none.npy"),
@@ -352,6 +353,12 @@ def test_usd_blend_shapes_from_the_command(files, tmp_path, capsys):
     assert main(["solve", str(take), "--rig", str(rig_path), "--shapes", str(d / "ict.shapes.npz"), "-o",
                  str(tmp_path / "again.csv"), "--usd", str(again), "--smooth", "0.5", "--quiet"]) == 0
     assert main(["diff", "--geometry", str(usd), str(again)]) == 0
+    in_m = tmp_path / "in_m.usdc"  # --stage-units: the same face, its lengths in metres
+    assert main(["solve", str(take), "--rig", str(rig_path), "--shapes", str(d / "ict.shapes.npz"), "-o",
+                 str(tmp_path / "m.csv"), "--usd", str(in_m), "--smooth", "0.5", "--stage-units", "m"]) == 0
+    assert f"wrote {in_m} (lengths in m)" in capsys.readouterr().out
+    assert_allclose(skinned_points(in_m)[1] * 1000.0, P, rtol=0, atol=1e-3)
+    assert main(["diff", "--geometry", str(usd), str(in_m), "--tolerance", "0.001"]) == 0
     py = tmp_path / "shapes_blender.py"
     assert main(["solve", str(take), "--rig", str(rig_path), "--shapes", str(d / "ict.shapes.npz"), "-o",
                  str(tmp_path / "b.csv"), "--usd", str(tmp_path / "b.usdc"), "--blender-script", str(py)]) == 0

@@ -104,10 +104,35 @@ def test_jaw_markers_add_a_jaw_joint(files, capsys):
     assert capsys.readouterr().out == ""
 
 
+@pytest.mark.parametrize("units, mpu", [("cm", 0.01), ("m", 1.0)])
+def test_stage_units_write_the_file_in_cm_or_m(files, capsys, units, mpu):
+    """--stage-units: the same skinned face in the file's unit (metersPerUnit says which);
+    mimika diff --geometry (which reads any metersPerUnit as mm) finds it the mm file's; info
+    names the unit."""
+    d, rig, rig_path, _, moving = files
+    args = ["export-usd", str(moving), "--rig", str(rig_path), "--layout", str(LAYOUT), "--stabilize", "--frames", "x7"]
+    assert main([*args, "-o", str(d / "in_mm.usdc"), "--quiet"]) == 0
+    out = d / f"in_{units}.usdc"
+    assert main([*args, "-o", str(out), "--stage-units", units]) == 0
+    assert ", lengths in " + units in capsys.readouterr().out
+    c, ref = read_skel(out), read_skel(d / "in_mm.usdc")
+    assert (c.meters_per_unit, ref.meters_per_unit) == (mpu, 0.001)
+    _, P = skinned_points(out)
+    _, P_mm = skinned_points(d / "in_mm.usdc")
+    assert_allclose(P * (mpu * 1000.0), P_mm, rtol=0, atol=TOL_MM)
+    assert np.abs(P - P_mm).max() > 10.0  # the numbers in the file did change
+    assert validate_usd(out) == []
+    assert main(["diff", "--geometry", str(d / "in_mm.usdc"), str(out), "--tolerance", "0.001"]) == 0
+    capsys.readouterr()
+    assert main(["info", str(out)]) == 0
+    assert f"{mpu:g} m per unit ({units})" in capsys.readouterr().out
+
+
 @pytest.mark.parametrize(
     "extra, message",
     [
         (["-o", "{d}/x.fbx"], "must end in one of"),
+        (["-o", "{d}/x.usdc", "--stage-units", "inch"], "argument --stage-units: invalid choice: 'inch' (choose from"),
         (["-o", "{d}/x.usdc", "--jaw-markers", "Chin,Chin_R1"], "expected three or more marker labels joined by commas"),
         (["-o", "{d}/x.usdc", "--jaw-markers", "Chin,Chin_R1,Nope"], "--jaw-markers: jaw markers must be rig markers, got 'Nope'"),
         (["-o", "{d}/x.usdc", "--jaw-pivot", "1,2,3"], "--jaw-pivot places the jaw joint of --jaw-markers; add --jaw-markers"),

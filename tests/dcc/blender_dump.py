@@ -7,7 +7,9 @@ in object-local coordinates: Blender's Y-up to Z-up rotation and metersPerUnit s
 the objects above, not in these), ``rest (n, 3)`` (the mesh data's own coordinates), ``fps`` and
 ``info`` (a JSON string: object names, modifiers, vertex group count and names, shape keys and the
 frames their values are keyed at, the armature's bone names, Blender version) and ``bone_heads``
-(F, B, 3): each posed bone's head in armature space, per frame.
+(F, B, 3): each posed bone's head in armature space, per frame; and ``world`` (F, 4, 4): the mesh
+object's world matrix per frame (the axis change and the metersPerUnit scale), so that
+``points @ world[:3, :3].T + world[:3, 3]`` is the mesh in Blender's world (metres).
 This file imports nothing from mimika (mimika needs numpy 2; bpy pins numpy < 2).
 """
 
@@ -44,6 +46,7 @@ def main(src: str, out: str, fps: str) -> int:
     arms = [o for o in scene.objects if o.type == "ARMATURE"]
     bones = [b.name for b in arms[0].pose.bones] if arms else []
     heads = np.zeros((len(frames), len(bones), 3))
+    world = np.zeros((len(frames), 4, 4))
     depsgraph = bpy.context.evaluated_depsgraph_get()
     buf = np.empty(n * 3)
     for i, f in enumerate(frames):  # Blender evaluates one frame at a time
@@ -55,6 +58,7 @@ def main(src: str, out: str, fps: str) -> int:
             return 1
         me.vertices.foreach_get("co", buf)
         pts[i] = buf.reshape(n, 3)
+        world[i] = np.array(ev.matrix_world)
         ev.to_mesh_clear()
         for j, b in enumerate(arms[0].pose.bones if arms else ()):
             heads[i, j] = tuple(b.head)  # armature space, posed
@@ -72,7 +76,8 @@ def main(src: str, out: str, fps: str) -> int:
         "bones": bones,
         "vertex_group_names": [g.name for g in obj.vertex_groups],
     }
-    np.savez(out, frames=frames, points=pts, rest=rest.reshape(n, 3), bone_heads=heads, info=np.array(json.dumps(info)))
+    np.savez(out, frames=frames, points=pts, rest=rest.reshape(n, 3), bone_heads=heads, world=world,
+             info=np.array(json.dumps(info)))
     return 0
 
 

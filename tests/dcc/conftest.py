@@ -33,7 +33,8 @@ def _needs_blender():
 @pytest.fixture
 def blender(tmp_path):
     """``blender(usd_path, fps) -> (frames (F,), points (F, n, 3), rest (n, 3), info dict)``; the
-    dict's ``bone_heads`` (F, B, 3) are the posed bones' heads (armature space), named by ``bones``."""
+    dict's ``bone_heads`` (F, B, 3) are the posed bones' heads (armature space), named by ``bones``,
+    and its ``world`` (F, 4, 4) the mesh object's world matrix (Blender's world is in metres)."""
 
     def run(usd_path, fps):
         out = tmp_path / (Path(usd_path).stem + ".blender.npz")
@@ -44,7 +45,8 @@ def blender(tmp_path):
         if proc.returncode != 0:
             pytest.fail(f"Blender failed on {usd_path} (exit {proc.returncode}):\n{proc.stderr[-3000:]}")
         with np.load(out, allow_pickle=False) as z:
-            return z["frames"], z["points"], z["rest"], {**json.loads(str(z["info"][()])), "bone_heads": z["bone_heads"]}
+            return z["frames"], z["points"], z["rest"], {**json.loads(str(z["info"][()])), "bone_heads": z["bone_heads"],
+                                                                                "world": z["world"]}
 
     return run
 

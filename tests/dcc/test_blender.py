@@ -167,6 +167,27 @@ def test_blender_imports_the_jaw_joint_as_a_bone_that_binds_nothing(tmp_path, bl
     assert np.ptp(rel) > 1.0  # the jaw travels relative to the head
 
 
+def test_blender_places_a_cm_or_m_export_where_it_places_the_mm_one(tmp_path, blender, jaw):
+    """--stage-units: Blender's importer scales by metersPerUnit, so the exports in mm, cm and m
+    put the same face at the same place in its world (metres), as mimika's Eq. 8 in mm / 1000."""
+    mesh = head_mesh()
+    rig = handmade_rig(mesh.vertices, mesh.faces, jaw.neutral, jaw.labels, negative_every=0)
+    want = expected(rig, jaw) / 1000.0  # m
+    world = {}
+    for units in ("mm", "cm", "m"):
+        rep, rate = export(tmp_path, f"in_{units}.usdc", rig, jaw, stage_units=units)
+        _, P, rest, info = blender(rep.path, rate)
+        idx, _ = match(rest * {"mm": 1.0, "cm": 10.0, "m": 1000.0}[units], rig.vertices)
+        M = info["world"]  # (F, 4, 4)
+        world[units] = np.einsum("fij,fnj->fni", M[:, :3, :3], P[:, idx]) + M[:, None, :3, 3]
+    for units in ("cm", "m"):
+        assert_allclose(world[units], world["mm"], rtol=0, atol=TOL_MM / 1000.0)
+    # Blender's world is mimika's capture space in metres, turned from Y-up to Z-up: one rotation
+    S = umeyama(want.reshape(-1, 3), world["mm"].reshape(-1, 3))
+    assert_allclose(np.cbrt(np.linalg.det(S[:3, :3])), 1.0, atol=1e-6)
+    assert_allclose(apply_transforms(want.reshape(-1, 3), S), world["mm"].reshape(-1, 3), rtol=0, atol=TOL_MM / 1000.0)
+
+
 @pytest.mark.parametrize("rate, how", [(60.0, "file"), (59.94, "file"), (60.0, "text")])
 def test_the_blender_script_imports_the_export_at_its_rate(tmp_path, jaw, rate, how, run_import_script):
     """export-usd --blender-script: Blender runs the script (moved with its USD to another folder,

@@ -23,7 +23,7 @@ from mimika.engine.jaw import fit_jaw
 from mimika.engine.rig import Rig
 from mimika.io import read_take, write_take
 from mimika.io.c3d import read_c3d
-from mimika.io.usd import read_skel, usd_summary, validate_usd
+from mimika.io.usd import read_skel, skinned_points, usd_summary, validate_usd
 from mimika.job.manifest import TEMP_FILE
 from mimika.render.burnin import BurnIn
 from mimika.render.images import read_png
@@ -777,6 +777,33 @@ def test_a_jaw_joint_in_the_jobs_usd(tmp_path, samples_dir):
             in proc.stdout + (out / "report.md").read_text())
     c = read_skel(unit / "Jaw_lps.usda")
     assert c.jaw_markers == () and not any(j.endswith("/jaw") for j in c.joints)
+
+
+def test_the_jobs_usd_in_metres(tmp_path, samples_dir):
+    """[output.usd] stage_units = "m": turning it on redoes the USD alone (and its texture), and the
+    file is the mm one's face with every length in metres (metersPerUnit 1)."""
+    job = _write_job(tmp_path, samples_dir, takes=("Jaw",), frames="1:1")
+    out = tmp_path / "out"
+
+    def run():
+        return subprocess.run([sys.executable, "-m", "mimika", "run", str(job), "--output", str(out)],
+                              capture_output=True, text=True, timeout=300)
+
+    assert run().returncode == 0
+    unit = out / "Jaw_lps"
+    usd = unit / "Jaw_lps.usda"
+    _, P_mm = skinned_points(usd)
+    stamps = lambda: {p.relative_to(unit).as_posix(): p.stat().st_mtime_ns for p in unit.rglob("*") if p.is_file()}  # noqa: E731
+    before = stamps()
+    job.write_text(job.read_text().replace('format = "usda"', 'format = "usda"\nstage_units = "m"'))
+    proc = run()
+    assert proc.returncode == 0 and re.search(r"Jaw_lps: ok, 2 outputs written", proc.stdout), proc.stdout + proc.stderr
+    after = stamps()
+    assert {k for k in before if after.get(k) != before[k]} == {"Jaw_lps.usda", "Jaw_lps_basecolor.png", "manifest.json"}
+    assert read_skel(usd).meters_per_unit == 1.0 and validate_usd(usd) == []
+    _, P = skinned_points(usd)
+    assert_allclose(P * 1000.0, P_mm, rtol=0, atol=1e-3)
+    assert usd_summary(usd, validate=False)["meters_per_unit"] == 1.0
 
 
 def test_blender_script_is_written_beside_the_usd_and_follows_it(tmp_path, samples_dir):

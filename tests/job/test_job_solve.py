@@ -418,6 +418,28 @@ def test_a_jaw_joint_in_the_jobs_blend_shape_usd(ict, tmp_path, capsys):
     assert "output.shapes_usd.jaw: expected true (the layout's jaw group) or an array of three or more distinct" in line
 
 
+def test_the_jobs_blend_shape_usd_in_other_units(ict, tmp_path, capsys):
+    """[output.shapes_usd] stage_units = "cm": the unit's blend-shape USD with its lengths in cm
+    (the same face as the engine's solve, scaled by metersPerUnit); it enters that output's key
+    alone; a bad value is one line before any unit."""
+    out = tmp_path / "out"
+    job = _job(ict, output='shapes_usd = { stage_units = "cm" }')
+    u = job_units(load_job(job))[0]
+    plain = job_units(load_job(_job(ict, output="shapes_usd = true", name="plain.toml")))[0]
+    k, k0 = unit_keys(u, unit_inputs(u)), unit_keys(plain, unit_inputs(plain))
+    assert [x for x in k if k[x] != k0[x]] == ["shapes_usd"] and plan_key(u, unit_inputs(u)) != plan_key(plain, unit_inputs(plain))
+    proc = _mimika(job, out)
+    assert proc.returncode == 0, proc.stderr
+    usd = out / "Jaw_ict" / "Jaw_ict.shapes.usdc"
+    assert read_skel(usd).meters_per_unit == 0.01 and validate_usd(usd) == []
+    _, shapes, want = _engine_curves(ict)
+    _, pts = skinned_points(usd)
+    assert_allclose(pts * 10.0, shape_points(shapes, want.weights), atol=2e-3)  # head space: stabilize = true
+    (tmp_path / "bad").mkdir()
+    line = _run_error(capsys, tmp_path / "bad", _job(ict, output='shapes_usd = { stage_units = "ft" }', name="bad.toml"))
+    assert line.endswith('output.shapes_usd.stage_units: expected "mm", "cm" or "m", got \'ft\'')
+
+
 @pytest.mark.slow
 def test_a_job_calibrates_the_solve_on_a_neutral_hold(ict, tmp_path):
     """calibrate_frame: the unit's curves are solve_shapes(neutral=) of its retargeted take, the

@@ -66,6 +66,26 @@ def test_a_jaw_joint_in_the_usd(tmp_path, samples):
         check_job_inputs(load_job(tmp_path / "job.toml"))
 
 
+def test_stage_units_of_the_usd_outputs(tmp_path, samples):
+    """[output.usd] / [output.shapes_usd] stage_units: "mm" (the default), "cm" or "m"; a unit
+    other than mm enters the key of that USD alone (restating mm changes nothing); others are
+    refused in one line (the blend-shape USD's keys: test_job_solve)."""
+    def keys(extra):
+        u = job_units(load_job(_job(tmp_path, samples, extra)))[0]
+        return unit_keys(u, unit_inputs(u))
+
+    job = load_job(_job(tmp_path, samples, '[output.usd]\nstage_units = "cm"'))
+    assert job.usd.stage_units == "cm" and job.shapes_usd_stage_units == "mm"
+    assert load_job(_job(tmp_path, samples, "[output.usd]")).usd.stage_units == "mm"
+    plain, cm, mm = keys("[output.usd]"), keys('[output.usd]\nstage_units = "cm"'), keys('[output.usd]\nstage_units = "mm"')
+    assert [k for k in plain if plain[k] != cm[k]] == ["usd"] and mm == plain
+    for table in ("usd", "shapes_usd"):
+        for bad, got in (('"inch"', "got 'inch'"), ("0.01", "got a number 0.01"), ('"MM"', "got 'MM'")):
+            with pytest.raises(JobError) as e:
+                load_job(_job(tmp_path, samples, f"[output.{table}]\nstage_units = {bad}"))
+            assert str(e.value) == f'output.{table}.stage_units: expected "mm", "cm" or "m", {got}'
+
+
 def test_minimal_job_defaults(tmp_path, samples):
     job = load_job(_job(tmp_path, samples))
     assert [t.name for t in job.takes] == ["Jaw.c3d", "Nose.c3d"]
