@@ -119,7 +119,9 @@ def _params(buf: bytes, start: int, end: int, endian: str, dec: bool, path) -> d
     Every record (group or parameter) must lie inside the section and end where the next one
     starts: name, link, type, dimensions, data and description. The walk moves forward, so it
     ends in at most ``(end - start) / 2`` steps whatever the bytes say. Returns
-    ``(group, name) -> list of numbers`` for the numeric parameters in ``_TYPES``.
+    ``(group, name) -> list of numbers`` for the numeric parameters in ``_TYPES``, and
+    ``("ANALOG", "SCALE*")``/``("ANALOG", "OFFSET*")``: ``[values]`` that ``SCALE``, ``SCALE2``, ...
+    (``OFFSET``, ...) hold together, ``[0]`` where absent (ezc3d reads one per analog channel).
     """
     groups: dict[int, str] = {}
     records: list[tuple[int, str, int, int, int]] = []  # gid, name, type, count, data offset
@@ -165,10 +167,13 @@ def _params(buf: bytes, start: int, end: int, endian: str, dec: bool, path) -> d
             break
         pos = stop
     values: dict[tuple[str, str], list] = {}
+    analog_counts: dict[str, int] = {}
     for gid, name, typ, count, at in records:
         if gid not in groups:
             raise fail(path, f"corrupted C3D parameter section: parameter {name!r} belongs to group {gid}, which is not defined")
         key = (groups[gid], name)
+        if key[0] == "ANALOG":
+            analog_counts[name] = count
         if key not in _TYPES:
             continue
         types, least = _TYPES[key]
@@ -188,6 +193,11 @@ def _params(buf: bytes, start: int, end: int, endian: str, dec: bool, path) -> d
         raise fail(path, f"corrupted C3D parameter section: expected a POINT group, got groups {sorted(groups.values())}")
     if max(groups, default=0) > len(groups):
         raise fail(path, f"corrupted C3D parameter section: expected group ids 1..{len(groups)}, got {sorted(groups)}")
+    for series in ("SCALE", "OFFSET"):  # as ezc3d gathers them: SCALE, then SCALE2, SCALE3, ... while present
+        k, held = 2, analog_counts.get(series, 0)
+        while f"{series}{k}" in analog_counts:
+            held, k = held + analog_counts[f"{series}{k}"], k + 1
+        values[("ANALOG", series + "*")] = [held]
     return values
 
 
@@ -262,6 +272,15 @@ def _check(buf: bytes, p: Path) -> C3DLayout:
     channels = params.get(("ANALOG", "USED"), [None])[0]
     if channels is not None and channels * ratio != analog:
         raise fail(p, f"corrupted C3D header: {analog} analog samples per frame, but ANALOG:USED {channels} x {ratio} per frame")
+    if analog and channels:
+        # ezc3d 1.7.2 scales channel i by the i-th value of ANALOG:SCALE (SCALE2, ...) and offsets it by
+        # the i-th of OFFSET without a bounds check: fewer values read memory past them (garbage
+        # analogs), none kill the process (a segfault; the c3d package writes such files by default)
+        for name in ("SCALE", "OFFSET"):
+            held = params[("ANALOG", name + "*")][0]
+            if held < channels:
+                raise fail(p, f"corrupted C3D parameter ANALOG:{name}: expected a value for each of the {channels} "
+                              f"analog channels (ANALOG:USED), got {held}")
     if n_points == 0:
         raise fail(p, "expected at least one 3D point, got 0 (header and POINT:USED say 0 markers)")
     word = 4 if negative else 2

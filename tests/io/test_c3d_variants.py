@@ -5,6 +5,8 @@ with its parameters, Windows label bytes, subject prefixes, float32 rates."""
 from __future__ import annotations
 
 import struct
+import subprocess
+import sys
 import warnings
 
 import c3d
@@ -173,3 +175,48 @@ def test_a_big_endian_mips_file_is_refused_in_one_line(tmp_path, pos):
     with pytest.raises(TakeFormatError, match=r"MIPS") as exc:
         read_take(p)
     assert "\n" not in str(exc.value)
+
+
+def _package_c3d_with_analogs(path, pos, *, scales: int | None, offsets: int | None, channels=2, ratio=10):
+    """A float C3D of ``pos`` with ``channels`` analog channels, written by the ``c3d`` package;
+    ``scales``/``offsets``: how many ANALOG:SCALE/OFFSET values to give (None: the package's
+    default, which is none at all)."""
+    w = c3d.Writer(point_rate=120.0, analog_rate=120.0 * ratio, point_scale=-0.1)
+    frames = []
+    for f, p in enumerate(pos):
+        pt = np.zeros((len(p), 5), np.float32)
+        pt[:, :3] = np.nan_to_num(p)
+        pt[:, 3] = np.where(np.isnan(p).any(-1), -1, 0)
+        frames.append((pt, np.full((channels, ratio), f, np.float32)))
+    w.add_frames(frames)
+    w.set_point_labels([f"M{j}" for j in range(pos.shape[1])])
+    w.set_analog_labels([f"A{k}" for k in range(channels)])
+    if scales is not None:
+        w.set_analog_scales(np.ones(scales))
+    if offsets is not None:
+        w.set_analog_offsets(np.zeros(offsets, np.int16))
+    with open(path, "wb") as fh:
+        w.write(fh)
+
+
+@pytest.mark.parametrize("scales,offsets,missing", [(None, None, "SCALE"), (2, None, "OFFSET"), (1, 2, "SCALE"),
+                                                    (2, 1, "OFFSET")])
+def test_analog_scales_or_offsets_short_of_the_channels_are_one_line_not_a_crash(tmp_path, pos, scales, offsets,
+                                                                                 missing):
+    """The ``c3d`` package writes analog channels without ANALOG:SCALE and OFFSET values unless told
+    (it reads the file back itself); ezc3d 1.7.2 indexes them per channel unchecked: with none it
+    segfaulted, so `mimika info` died with status 139 and no message; with fewer than the
+    channels it read garbage analogs, which clean would have carried into its output."""
+    p = tmp_path / "analog.c3d"
+    _package_c3d_with_analogs(p, pos, scales=scales, offsets=offsets)
+    assert_allclose(package_read(p)[1], pos, atol=1e-4)  # a file the c3d package reads
+    r = subprocess.run([sys.executable, "-m", "mimika", "info", str(p)], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2, (r.returncode, r.stderr)
+    assert "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    assert f"ANALOG:{missing}: expected a value for each of the 2 analog channels" in r.stderr
+
+
+def test_analog_scales_and_offsets_for_every_channel_read(tmp_path, pos):
+    p = tmp_path / "analog.c3d"
+    _package_c3d_with_analogs(p, pos, scales=2, offsets=2)
+    assert_allclose(read_take(p).positions, pos, atol=1e-4)
