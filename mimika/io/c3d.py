@@ -154,6 +154,11 @@ def _params(buf: bytes, start: int, end: int, endian: str, dec: bool, path) -> d
             dims_end = body + 2 + ndim
             if typ not in _TYPE_NAMES or dims_end > stop:
                 raise fail(path, f"corrupted C3D parameter {name!r}: expected type -1, 1, 2 or 4 with dimensions inside the record, got type {typ}, {ndim} dimensions")
+            if typ == -1 and ndim == 0:
+                # one character (a scalar), as the c3d package writes add_str(name, desc, "x"): ezc3d
+                # 1.7.2 reads the first of no dimensions and dies of a segfault
+                raise fail(path, f"unsupported C3D parameter {groups.get(gid, f'of group {gid}')}:{name}: a text value "
+                                 f"without dimensions (one character), which ezc3d 1.7.2 cannot read")
             count = 1
             for d in buf[body + 2 : dims_end]:
                 count *= d

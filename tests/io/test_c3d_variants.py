@@ -220,3 +220,23 @@ def test_analog_scales_and_offsets_for_every_channel_read(tmp_path, pos):
     p = tmp_path / "analog.c3d"
     _package_c3d_with_analogs(p, pos, scales=2, offsets=2)
     assert_allclose(read_take(p).positions, pos, atol=1e-4)
+
+
+def test_a_text_parameter_without_dimensions_is_one_line_not_a_crash(tmp_path, pos):
+    """A character parameter of no dimensions is one character (the C3D manual's scalar), as the
+    ``c3d`` package writes ``add_str(name, desc, "V")``; ezc3d 1.7.2 reads the first of its no
+    dimensions: `mimika info` died of a segfault (status 139, no message)."""
+    w = c3d.Writer(point_rate=120.0, point_scale=-0.1)
+    w.add_frames([(np.column_stack([np.nan_to_num(p), np.where(np.isnan(p).any(-1), -1, 0), np.zeros(len(p))])
+                   .astype(np.float32), np.zeros((0, 0), np.float32)) for p in pos])
+    w.set_point_labels([f"M{j}" for j in range(pos.shape[1])])
+    w.add_group(3, "MANUFACTURER", "").add_str("COMPANY", "", "V")
+    p = tmp_path / "scalar_text.c3d"
+    with open(p, "wb") as fh, warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # "No analog data found"
+        w.write(fh)
+    assert_allclose(package_read(p)[1], pos, atol=1e-4)  # a file the c3d package reads
+    r = subprocess.run([sys.executable, "-m", "mimika", "info", str(p)], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2, (r.returncode, r.stderr)
+    assert "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    assert "unsupported C3D parameter MANUFACTURER:COMPANY: a text value without dimensions" in r.stderr
