@@ -53,8 +53,11 @@ def read_trc(path: str | os.PathLike, *, units: str | None = None) -> Take:
     except UnicodeDecodeError as exc:
         raise fail(p, f"expected a UTF-8 text TRC file, got undecodable bytes at byte {exc.start}") from None
     lines = text.replace("\r\n", "\n").replace("\r", "\n").split("\n")
-    if len(lines) < 5 or not lines[0].startswith("PathFileType"):
+    if not lines[0].startswith("PathFileType"):
         raise fail(p, f"expected a TRC file starting 'PathFileType', got {lines[0][:40]!r}")
+    if len([ln for ln in lines if ln.strip()]) < 5:
+        raise fail(p, f"truncated TRC: expected 5 header lines (PathFileType, field names, values, labels, X1 Y1 Z1) "
+                      f"and rows, got {len([ln for ln in lines if ln.strip()])} lines")
     keys = [k.strip() for k in lines[1].split("\t")]
     vals = [v.strip() for v in lines[2].split("\t")]
     head = dict(zip(keys, vals))

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from mimika.engine.records import Take
+from mimika.errors import TakeFormatError
 from mimika.io import read_take
 
 from tests.io.test_c3d import source_labels
@@ -57,3 +58,12 @@ def test_trc_units_override(cheeks, tmp_path):
     path = tmp_path / "wrong.trc"
     trc_file(cheeks, path, units="mm", scale=1000.0)  # values in m, header says mm
     np.testing.assert_allclose(read_take(path, units="m").positions, cheeks.positions, atol=1e-2)
+
+
+def test_a_cut_off_header_says_truncated_not_that_it_lacks_pathfiletype(tmp_path):
+    """A TRC cut after its values line was refused as "expected a TRC file starting
+    'PathFileType', got 'PathFileType...'", a line that contradicts itself."""
+    p = tmp_path / "cut.trc"
+    p.write_text("PathFileType\t4\t(X/Y/Z)\tcut.trc\nDataRate\tCameraRate\tNumFrames\tNumMarkers\tUnits\n60\t60\t1\t2\tmm\n")
+    with pytest.raises(TakeFormatError, match=r"cut\.trc: truncated TRC: expected 5 header lines .* got 3 lines$"):
+        read_take(p)
