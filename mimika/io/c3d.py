@@ -121,7 +121,8 @@ def _params(buf: bytes, start: int, end: int, endian: str, dec: bool, path) -> d
     ends in at most ``(end - start) / 2`` steps whatever the bytes say. Returns
     ``(group, name) -> list of numbers`` for the numeric parameters in ``_TYPES``, and
     ``("ANALOG", "SCALE*")``/``("ANALOG", "OFFSET*")``: ``[values]`` that ``SCALE``, ``SCALE2``, ...
-    (``OFFSET``, ...) hold together, ``[0]`` where absent (ezc3d reads one per analog channel).
+    (``OFFSET``, ...) hold together, ``[0]`` where absent (ezc3d reads one per analog channel);
+    left out for a file with a ``SHADOW`` group (Motion Analysis), whose missing ones ezc3d fills.
     """
     groups: dict[int, str] = {}
     records: list[tuple[int, str, int, int, int]] = []  # gid, name, type, count, data offset
@@ -196,9 +197,10 @@ def _params(buf: bytes, start: int, end: int, endian: str, dec: bool, path) -> d
             values[key] = [_float(buf[at + 4 * i : at + 4 * i + 4], endian, dec=dec) for i in range(min(count, 1))]
     if groups and ("POINT" not in groups.values()):
         raise fail(path, f"corrupted C3D parameter section: expected a POINT group, got groups {sorted(groups.values())}")
-    if max(groups, default=0) > len(groups):
-        raise fail(path, f"corrupted C3D parameter section: expected group ids 1..{len(groups)}, got {sorted(groups)}")
+    # group ids may leave holes (1, 2, 4, 5, as the c3d package writes them): ezc3d pads them
     for series in ("SCALE", "OFFSET"):  # as ezc3d gathers them: SCALE, then SCALE2, SCALE3, ... while present
+        if "SHADOW" in groups.values():
+            break  # a Motion Analysis file: ezc3d gives its analogs default scales and offsets (checked: no crash)
         k, held = 2, analog_counts.get(series, 0)
         while f"{series}{k}" in analog_counts:
             held, k = held + analog_counts[f"{series}{k}"], k + 1
@@ -282,7 +284,7 @@ def _check(buf: bytes, p: Path) -> C3DLayout:
         # the i-th of OFFSET without a bounds check: fewer values read memory past them (garbage
         # analogs), none kill the process (a segfault; the c3d package writes such files by default)
         for name in ("SCALE", "OFFSET"):
-            held = params[("ANALOG", name + "*")][0]
+            held = params.get(("ANALOG", name + "*"), [channels])[0]
             if held < channels:
                 raise fail(p, f"corrupted C3D parameter ANALOG:{name}: expected a value for each of the {channels} "
                               f"analog channels (ANALOG:USED), got {held}")

@@ -177,7 +177,7 @@ def test_a_big_endian_mips_file_is_refused_in_one_line(tmp_path, pos):
     assert "\n" not in str(exc.value)
 
 
-def _package_c3d_with_analogs(path, pos, *, scales: int | None, offsets: int | None, channels=2, ratio=10):
+def _package_c3d_with_analogs(path, pos, *, scales: int | None, offsets: int | None, channels=2, ratio=10, shadow=False):
     """A float C3D of ``pos`` with ``channels`` analog channels, written by the ``c3d`` package;
     ``scales``/``offsets``: how many ANALOG:SCALE/OFFSET values to give (None: the package's
     default, which is none at all)."""
@@ -195,6 +195,8 @@ def _package_c3d_with_analogs(path, pos, *, scales: int | None, offsets: int | N
         w.set_analog_scales(np.ones(scales))
     if offsets is not None:
         w.set_analog_offsets(np.zeros(offsets, np.int16))
+    if shadow:  # Motion Analysis's group
+        w.add_group(4, "SHADOW", "")
     with open(path, "wb") as fh:
         w.write(fh)
 
@@ -240,3 +242,31 @@ def test_a_text_parameter_without_dimensions_is_one_line_not_a_crash(tmp_path, p
     assert r.returncode == 2, (r.returncode, r.stderr)
     assert "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1
     assert "unsupported C3D parameter MANUFACTURER:COMPANY: a text value without dimensions" in r.stderr
+
+
+def test_a_motion_analysis_file_without_analog_scales_still_reads(tmp_path, pos):
+    """With a SHADOW group (Motion Analysis), ezc3d gives analogs without ANALOG:SCALE/OFFSET
+    default ones rather than reading past them: such a file reads (in a subprocess: a crash would
+    be a status, not an exception)."""
+    p = tmp_path / "shadow.c3d"
+    _package_c3d_with_analogs(p, pos, scales=None, offsets=None, shadow=True)
+    r = subprocess.run([sys.executable, "-c", "import sys, numpy as np; from mimika.io import read_take; "
+                        "np.save(sys.argv[2], read_take(sys.argv[1]).positions)", str(p), str(tmp_path / "p.npy")],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, (r.returncode, r.stderr)
+    assert_allclose(np.load(tmp_path / "p.npy", allow_pickle=False), pos, atol=1e-4)
+
+
+def test_group_ids_with_holes_read(tmp_path, pos):
+    """Group ids 1, 2, 3 and 9 (a manufacturer's group after a hole): ezc3d and the c3d package
+    read such a file; it was refused as 'corrupted C3D parameter section: expected group ids 1..4'."""
+    p = tmp_path / "holes.c3d"
+    w = c3d.Writer(point_rate=120.0, point_scale=-0.1)
+    w.add_frames([(np.c_[np.nan_to_num(q), np.where(np.isnan(q).any(-1), -1, 0), np.zeros(len(q))].astype(np.float32), np.zeros((0, 0)))
+                  for q in pos])
+    w.set_point_labels([f"M{j}" for j in range(pos.shape[1])])
+    w.add_group(9, "MANUFACTURER", "").add_str("COMPANY", "", "Vicon", 5)
+    with open(p, "wb") as fh:
+        w.write(fh)
+    assert_allclose(package_read(p)[1], pos, atol=1e-4)
+    assert_allclose(read_take(p).positions, pos, atol=1e-4)
