@@ -12,6 +12,7 @@ all three coordinates and in the residual.
 
 from __future__ import annotations
 
+import math
 import os
 import struct
 import warnings
@@ -70,8 +71,8 @@ _TYPES: dict[tuple[str, str], tuple[tuple[int, ...], int]] = {
     ("ROTATION", "RATE"): ((4,), 1),
     ("ROTATION", "DATA_START"): ((2,), 1),
     ("ROTATION", "RATIO"): ((2,), 1),
-    ("TRIAL", "ACTUAL_START_FIELD"): ((2,), 2),
-    ("TRIAL", "ACTUAL_END_FIELD"): ((2,), 2),
+    ("TRIAL", "ACTUAL_START_FIELD"): ((2, 4), 2),  # float as ezc3d's Python writes them (add_parameter)
+    ("TRIAL", "ACTUAL_END_FIELD"): ((2, 4), 2),
 }
 _TYPE_NAMES = {-1: "char", 1: "byte", 2: "int16", 4: "float"}
 
@@ -193,6 +194,12 @@ def _params(buf: bytes, start: int, end: int, endian: str, dec: bool, path) -> d
         if typ == 2:
             # Counts above 32767 are stored as unsigned 16-bit values by most writers.
             values[key] = list(np.frombuffer(buf, endian + "u2", count, at).tolist())
+        elif typ == 4 and key[0] == "TRIAL":  # two 16-bit words of a frame number, written as floats
+            words = [_float(buf[at + 4 * i : at + 4 * i + 4], endian, dec=dec) for i in range(2)]
+            if not all(math.isfinite(w) and w == int(w) and 0 <= w <= 0xFFFF for w in words):
+                raise fail(path, f"corrupted C3D parameter {key[0]}:{name}: expected two whole numbers 0..65535 (a frame "
+                                 f"number's 16-bit words), got {words}")
+            values[key] = [int(w) for w in words]
         elif typ == 4:
             values[key] = [_float(buf[at + 4 * i : at + 4 * i + 4], endian, dec=dec) for i in range(min(count, 1))]
     if groups and ("POINT" not in groups.values()):

@@ -81,6 +81,43 @@ def test_a_trial_range_that_fits_16_bits_reads(tmp_path, pos):
     assert_allclose(t.positions, pos, atol=1e-4)
 
 
+@pytest.mark.parametrize("start, end, refused", [
+    ([11.0, 0.0], [50.0, 0.0], None),
+    ([1.0, 0.0], [float(70_000 & 0xFFFF), 1.0], r"TRIAL:ACTUAL_START_FIELD/END_FIELD give frames 1\.\.70000"),
+    ([11.5, 0.0], [50.0, 0.0], r"TRIAL:ACTUAL_START_FIELD: expected two whole numbers 0\.\.65535"),
+])
+def test_trial_fields_stored_as_floats(tmp_path, pos, start, end, refused):
+    """ezc3d's Python writes TRIAL:ACTUAL_START_FIELD/END_FIELD as floats (add_parameter with
+    numbers); ezc3d reads them back, and mimika refused the file as 'expected int16'. Whole
+    numbers are read as the two 16-bit words (the long-take check still applies)."""
+    p = tmp_path / "trial_float.c3d"
+    write_raw(p, pos, ["A", "B", "C", "D"], first=11, extra=[("TRIAL", "ACTUAL_START_FIELD", 4, [2], start),
+                                                            ("TRIAL", "ACTUAL_END_FIELD", 4, [2], end)])
+    if refused:
+        with pytest.raises(TakeFormatError, match=refused):
+            read_take(p)
+        return
+    t = read_take(p)
+    assert (t.first_frame, t.n_frames) == (11, 40)
+    assert_allclose(t.positions, pos, atol=1e-4)
+
+
+def test_trial_fields_as_ezc3d_writes_them(tmp_path):
+    c = ezc3d.c3d()
+    c["parameters"]["POINT"]["RATE"]["value"] = [60.0]
+    c["parameters"]["POINT"]["LABELS"]["value"] = ["A", "B", "C"]
+    pts = np.ones((4, 3, 5))
+    pts[:3] = np.arange(45.0).reshape(3, 3, 5)
+    c["data"]["points"] = pts
+    c.add_parameter("TRIAL", "ACTUAL_START_FIELD", [1, 0])
+    c.add_parameter("TRIAL", "ACTUAL_END_FIELD", [5, 0])
+    c.write(str(tmp_path / "e.c3d"))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # no POINT:UNITS: taken as mm, with a warning
+        t = read_take(tmp_path / "e.c3d")
+    assert_allclose(t.positions, pts[:3].transpose(2, 1, 0))
+
+
 def test_a_float_point_frames_is_unsupported_not_corrupted(tmp_path, pos):
     p = tmp_path / "fframes.c3d"
     write_raw(p, pos, ["A", "B", "C", "D"], point_frames=(4, [float(len(pos))]))
