@@ -321,7 +321,8 @@ def _check(buf: bytes, p: Path) -> C3DLayout:
         raise fail(p, f"expected at least one frame, got {frames}")
     rate = params.get(("POINT", "RATE"), [_float(buf[20:24], iend, dec=proc == 85)])[0]
     analog_rate = params.get(("ANALOG", "RATE"), [None])[0]
-    if analog and analog_rate is not None and rate > 0 and int(analog_rate / rate) != ratio:
+    # float32 rates: 1198.8 / 199.8 is 5.9999..., which ezc3d reads as 6 analog samples per frame
+    if analog and analog_rate is not None and rate > 0 and round(analog_rate / rate) != ratio:
         raise fail(p, f"corrupted C3D: ANALOG:RATE {analog_rate:g} Hz is not the header's {ratio} analog samples per "
                       f"frame at {rate:g} Hz (ezc3d would read the frames at the wrong stride)")
     return C3DLayout(

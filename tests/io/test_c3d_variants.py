@@ -20,6 +20,7 @@ from mimika.cli import main
 from mimika.engine.records import Take
 from mimika.errors import TakeFormatError
 from mimika.io import read_take, write_take
+from mimika.io.c3d import read_c3d_extras
 
 
 def package_read(path):
@@ -307,3 +308,42 @@ def test_group_ids_with_holes_read(tmp_path, pos):
         w.write(fh)
     assert_allclose(package_read(p)[1], pos, atol=1e-4)
     assert_allclose(read_take(p).positions, pos, atol=1e-4)
+
+
+def _ezc3d_with_analogs(path, rate, ratio):
+    """An ezc3d-written C3D at ``rate`` Hz with one analog channel of ``ratio`` samples per frame
+    (ANALOG:RATE rate x ratio, as float32 stores it)."""
+    c = ezc3d.c3d()
+    c["parameters"]["POINT"]["RATE"]["value"] = [rate]
+    c["parameters"]["POINT"]["LABELS"]["value"] = ["A", "B"]
+    c["parameters"]["POINT"]["UNITS"]["value"] = ["mm"]
+    c["parameters"]["ANALOG"]["RATE"]["value"] = [rate * ratio]
+    c["parameters"]["ANALOG"]["LABELS"]["value"] = ["X"]
+    pts = np.ones((4, 2, 6))
+    pts[:3] = np.arange(36.0).reshape(3, 2, 6)
+    c["data"]["points"] = pts
+    c["data"]["analogs"] = np.arange(6.0 * ratio).reshape(1, 1, -1)
+    c.write(str(path))
+    return pts[:3].transpose(2, 1, 0)
+
+
+@pytest.mark.parametrize("rate, ratio", [(199.8, 6), (99.9, 3), (119.88, 10), (333.333, 3), (100.0, 10)])
+def test_analog_rates_that_float32_makes_just_under_a_whole_ratio_read(tmp_path, rate, ratio):
+    """ANALOG:RATE / POINT:RATE of float32 rates is 5.9999... for 1198.8 / 199.8: the check took
+    int() of it and refused the file ('is not the header's 6 analog samples per frame'), though
+    ezc3d reads it at 6."""
+    p = tmp_path / "a.c3d"
+    want = _ezc3d_with_analogs(p, rate, ratio)
+    assert_allclose(read_take(p).positions, want)
+    assert_allclose(read_c3d_extras(p).analogs[0], np.arange(6.0 * ratio))
+
+
+def test_an_analog_rate_that_disagrees_with_the_header_is_refused(tmp_path):
+    p = tmp_path / "a.c3d"
+    _ezc3d_with_analogs(p, 100.0, 6)
+    raw = p.read_bytes()  # ANALOG:RATE 600 -> 500 (ezc3d does not write a disagreeing file itself)
+    at = raw.index(struct.pack("<f", 600.0), 512)
+    assert raw.count(struct.pack("<f", 600.0)) == 1
+    p.write_bytes(raw[:at] + struct.pack("<f", 500.0) + raw[at + 4 :])
+    with pytest.raises(TakeFormatError, match=r"ANALOG:RATE 500 Hz is not the header's 6 analog samples per frame at 100 Hz"):
+        read_take(p)
