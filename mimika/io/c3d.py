@@ -6,7 +6,7 @@ of a crash or a huge allocation; ezc3d then reads the whole point block at once.
 
 Conventions (CONVENTIONS.md): positions in mm (``POINT:UNITS`` ``m``/``cm``/``mm`` converted),
 ``Take.first_frame`` is the header's 1-based first frame as stored in the file (ezc3d reports
-it 0-based), a sample whose residual is negative or whose coordinates are NaN is missing: NaN in
+it 0-based; a ``TRIAL:ACTUAL_START_FIELD`` that says otherwise gets a warning), a sample whose residual is negative or whose coordinates are NaN is missing: NaN in
 all three coordinates and in the residual.
 """
 
@@ -101,6 +101,8 @@ class C3DLayout:
         ``POINT:SCALE`` (the header's value where the parameter is absent).
     rate : float
         ``POINT:RATE`` in Hz (the header's frame rate where the parameter is absent).
+    trial_first_frame : int or None
+        ``TRIAL:ACTUAL_START_FIELD`` as a frame number (its two 16-bit words), None without it.
     """
 
     points: int
@@ -112,6 +114,7 @@ class C3DLayout:
     frame_words: int = 0
     point_scale: float = -1.0
     rate: float = 0.0
+    trial_first_frame: int | None = None
 
 
 def _params(buf: bytes, start: int, end: int, endian: str, dec: bool, path) -> dict[tuple[str, str], list]:
@@ -325,9 +328,10 @@ def _check(buf: bytes, p: Path) -> C3DLayout:
     if analog and analog_rate is not None and rate > 0 and round(analog_rate / rate) != ratio:
         raise fail(p, f"corrupted C3D: ANALOG:RATE {analog_rate:g} Hz is not the header's {ratio} analog samples per "
                       f"frame at {rate:g} Hz (ezc3d would read the frames at the wrong stride)")
+    start = params.get(("TRIAL", "ACTUAL_START_FIELD"))
     return C3DLayout(
         n_points, frames, first, negative, _PROCESSORS[proc], (dstart - 1) * _BLOCK, 4 * n_points + analog,
-        float(scale), float(rate),
+        float(scale), float(rate), None if start is None else start[0] + (start[1] << 16),
     )
 
 
@@ -486,6 +490,10 @@ def read_c3d(path: str | os.PathLike, *, units: str | None = None) -> Take:
     resid[bad] = np.nan
     if np.isinf(pos).any():
         raise fail(p, "expected finite marker coordinates, got infinite values")
+    if layout.trial_first_frame not in (None, layout.first_frame):
+        warnings.warn(MimikaWarning(
+            f"{p}: TRIAL:ACTUAL_START_FIELD says the first frame is {layout.trial_first_frame}, the header "
+            f"{layout.first_frame}; the frames are numbered from the header's, as ezc3d reads them"), stacklevel=2)
     try:
         return Take(tuple(labels), pos, rate, first_frame=layout.first_frame, residuals=resid, source=str(p))
     except RecordError as exc:

@@ -347,3 +347,23 @@ def test_an_analog_rate_that_disagrees_with_the_header_is_refused(tmp_path):
     p.write_bytes(raw[:at] + struct.pack("<f", 500.0) + raw[at + 4 :])
     with pytest.raises(TakeFormatError, match=r"ANALOG:RATE 500 Hz is not the header's 6 analog samples per frame at 100 Hz"):
         read_take(p)
+
+
+@pytest.mark.parametrize("trial, warned", [(11, False), (101, True)])
+def test_a_trial_first_frame_other_than_the_headers_is_said(tmp_path, pos, trial, warned):
+    """The header numbers the frames (as ezc3d reads them); where TRIAL:ACTUAL_START_FIELD says
+    otherwise (the c3d package reads from it), a warning says both, so frame numbers that differ
+    from another tool's are not a surprise."""
+    p = tmp_path / "t.c3d"
+    write_raw(p, pos, ["A", "B", "C", "D"], first=11, extra=[("TRIAL", "ACTUAL_START_FIELD", 2, [2], [trial, 0]),
+                                                            ("TRIAL", "ACTUAL_END_FIELD", 2, [2], [trial + 39, 0])])
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        t = read_take(p)
+    said = [str(w.message) for w in caught if "TRIAL" in str(w.message)]
+    assert t.first_frame == 11
+    if warned:
+        assert said == [f"{p}: TRIAL:ACTUAL_START_FIELD says the first frame is 101, the header 11; the frames are "
+                        f"numbered from the header's, as ezc3d reads them"]
+    else:
+        assert said == []
