@@ -6,10 +6,20 @@ import numpy as np
 
 from mimika.errors import TakeFormatError
 
-__all__ = ["fail", "check_labels", "check_frame_numbers", "subject_labels", "UNIT_SCALE", "unit_scale"]
+__all__ = ["fail", "check_labels", "check_frame_numbers", "subject_labels", "UNIT_SCALE", "unit_scale", "file_unit"]
 
 #: Factor from a take file's length unit to mm.
 UNIT_SCALE: dict[str, float] = {"mm": 1.0, "cm": 10.0, "m": 1000.0}
+#: The spelt-out unit names some writers put in a file, for :data:`UNIT_SCALE`'s keys.
+_UNIT_NAMES = {f"{stem}{end}": key for key, stem in (("mm", "millimet"), ("cm", "centimet"), ("m", "met"))
+               for end in ("er", "ers", "re", "res")}
+
+
+def file_unit(text: str) -> str:
+    """A unit as a file states it, for :data:`UNIT_SCALE`: stripped, lower case, and a name
+    spelt out (``Meters``, ``millimetres``) as its symbol; other text is returned as it is."""
+    key = text.strip().lower()
+    return _UNIT_NAMES.get(key, key)
 
 
 def fail(path, msg: str) -> TakeFormatError:
@@ -20,7 +30,7 @@ def fail(path, msg: str) -> TakeFormatError:
 def unit_scale(path, unit: str | None, override: str | None) -> float:
     """The factor to mm of ``override`` (the caller's ``units=``) if given, else of the file's
     ``unit`` (mm when it says none); an unknown unit is refused, naming whose it was."""
-    key = (override if override is not None else (unit or "mm")).strip().lower()
+    key = override.strip().lower() if override is not None else file_unit(unit or "mm")
     if key not in UNIT_SCALE:
         who = "units" if override is not None else "the file's units"
         raise fail(path, f"expected {who} one of {sorted(UNIT_SCALE)}, got {key!r}")

@@ -28,7 +28,7 @@ from mimika.engine._checks import freeze_arrays
 from mimika.engine._readonly import read_only
 from mimika.engine.records import Take
 from mimika.errors import MimikaWarning, OutputError, RecordError, TakeFormatError
-from mimika.io._takecheck import UNIT_SCALE, check_labels, fail, subject_labels
+from mimika.io._takecheck import UNIT_SCALE, check_labels, fail, file_unit, subject_labels
 
 __all__ = ["read_c3d", "write_c3d", "C3DLayout", "C3DExtras", "read_c3d_extras", "check_c3d", "check_c3d_frames",
            "c3d_frames_problem", "UNIT_SCALE"]
@@ -613,7 +613,7 @@ def _unit_scale(path, values: list[str], override: str | None) -> float:
         if key not in UNIT_SCALE:
             raise TakeFormatError(f"units must be one of {sorted(UNIT_SCALE)}, got {override!r}")
         return UNIT_SCALE[key]
-    unit = values[0].strip().lower() if values else ""
+    unit = file_unit(values[0]) if values else ""
     if not unit:
         warnings.warn(f"{path}: POINT:UNITS is missing; taking millimetres", MimikaWarning, stacklevel=3)
         return 1.0

@@ -25,7 +25,7 @@ import numpy as np
 
 from mimika.engine.records import Take
 from mimika.errors import RecordError
-from mimika.io._takecheck import UNIT_SCALE, check_frame_numbers, check_labels, fail, subject_labels
+from mimika.io._takecheck import UNIT_SCALE, check_frame_numbers, check_labels, fail, file_unit, subject_labels
 
 __all__ = ["read_trc"]
 
@@ -74,7 +74,7 @@ def read_trc(path: str | os.PathLike, *, units: str | None = None) -> Take:
         raise fail(p, f"line 3: expected a positive DataRate in Hz, got {head['DataRate']!r}")
     if n_markers <= 0:
         raise fail(p, f"line 3: expected at least one marker, got NumMarkers {n_markers}")
-    key = (units if units is not None else head["Units"]).strip().lower()
+    key = units.strip().lower() if units is not None else file_unit(head["Units"])
     if key not in UNIT_SCALE:
         raise fail(p, f"expected units one of {sorted(UNIT_SCALE)}, got {key!r}")
     names = lines[3].rstrip("\n").split("\t")

@@ -158,7 +158,8 @@ def test_more_than_255_markers_keep_labels2(tmp_path, rng):
     assert back.labels == take.labels
 
 
-@pytest.mark.parametrize("units,factor", [("m", 1000.0), ("cm", 10.0), ("mm", 1.0), ("MM", 1.0)])
+@pytest.mark.parametrize("units,factor", [("m", 1000.0), ("cm", 10.0), ("mm", 1.0), ("MM", 1.0),
+                                          ("meters", 1000.0), ("Millimetres", 1.0), ("centimeter", 10.0)])
 def test_point_units_to_mm(tmp_path, rng, units, factor):
     pos = rng.normal(0, 1, (5, 3, 3))
     take = read_take(ezc3d_file(tmp_path / "u.c3d", ["a", "b", "c"], pos, units=units))

@@ -85,6 +85,9 @@ def test_vicon_export(animface_dir, tmp_path, rng):
     np.testing.assert_array_equal(back.missing, take.missing)
     np.testing.assert_allclose(back.positions, take.positions, rtol=0, atol=1e-2)  # 5 decimals of m
     np.testing.assert_allclose(read_vicon_csv(path).positions, back.positions)
+    named = tmp_path / "vicon_named.csv"  # the unit spelt out, as some exports write it
+    vicon_export(take, named, units="Meters", scale=1000.0)
+    np.testing.assert_allclose(read_take(named).positions, back.positions)
 
 
 def test_units_override(animface_dir, tmp_path):

@@ -39,7 +39,7 @@ def cheeks(animface_dir) -> Take:
     return Take(t.labels, t.positions[:60], t.rate, first_frame=5)
 
 
-@pytest.mark.parametrize("units,scale", [("mm", 1.0), ("m", 1000.0), ("cm", 10.0)])
+@pytest.mark.parametrize("units,scale", [("mm", 1.0), ("m", 1000.0), ("cm", 10.0), ("Meters", 1000.0), ("millimeters", 1.0)])
 def test_trc_read(cheeks, tmp_path, animface_dir, rng, units, scale):
     pos = cheeks.positions.copy()
     pos[rng.random(pos.shape[:2]) < 0.05] = np.nan
