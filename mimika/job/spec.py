@@ -25,6 +25,7 @@ from mimika import __version__
 from mimika.engine._checks import TYPE_NAMES, as_float, check_regulariser, is_number, kind_name
 from mimika.engine.build import RIG_OPTION_NAMES, RIG_OPTIONS, check_rig_options, unused_six_options
 from mimika.engine.solve import DEFAULT_SOLVE_RIDGE, DEFAULT_SOLVE_SMOOTH, DEFAULT_SOLVE_SPARSITY, check_calibrate_frame, check_marker_weight, check_solve_options, check_solve_ridge, excluded_shapes, exclusive_groups, marker_weight_vector, shape_bound_vectors, shape_ridge_vector
+from mimika.engine.jaw import MAX_PIVOT_MM
 from mimika.engine.train import DEFAULT_TRAIN_RIDGE, MIN_TRAIN_RIDGE, NEUTRAL_TOL_MM
 from mimika.errors import JobError, MimikaError, OutputError, RenderError
 from mimika.frames import FrameRange
@@ -125,7 +126,9 @@ class TargetSpec:
     options its ``rig`` table sets to other than their defaults (``(keyword, value)`` pairs, checked;
     empty: the defaults); ``shapes`` the blendshape rig (``.npz``, :func:`mimika.io.read_shapes`) the
     unit's take is solved onto (:func:`mimika.engine.solve.solve_shapes`), or None; ``solve`` its
-    options, checked, every one of :data:`SOLVE_DEFAULTS` (``(keyword, value)`` pairs)."""
+    options, checked, every one of :data:`SOLVE_DEFAULTS` (``(keyword, value)`` pairs);
+    ``jaw_pivot`` the point (mm, the target's head space) its USD outputs' jaw joint turns about
+    (:func:`mimika.engine.jaw.fit_jaw` ``pivot=``), or None: fitted."""
 
     name: str
     mesh: Path
@@ -139,6 +142,7 @@ class TargetSpec:
     rig: tuple[tuple[str, object], ...] = ()
     shapes: Path | None = None
     solve: tuple[tuple[str, object], ...] = SOLVE_DEFAULTS
+    jaw_pivot: tuple[float, float, float] | None = None
 
     def calibrate_frame_of(self, take: Path) -> int | tuple[int, int] | None:
         """``take``'s neutral for the solve (``solve.calibrate_frame``: a file frame, or an inclusive
@@ -557,8 +561,9 @@ def _targets(raw, base: Path) -> tuple[TargetSpec, ...]:
         if solve_raw is not None and solve_shapes is None:
             raise JobError(f"{t.key('solve')}: expected shapes beside it (the blendshape rig to solve onto), got solve alone")
         solve = _solve_options(solve_raw or {}, t.key("solve"))
+        pivot = _jaw_pivot_key(t)
         t.done()
-        out.append(TargetSpec(name, mesh, units, scale, pre, fid, shapes, ridge, nonneg, rig, solve_shapes, solve))
+        out.append(TargetSpec(name, mesh, units, scale, pre, fid, shapes, ridge, nonneg, rig, solve_shapes, solve, pivot))
     names = [x.name for x in out]
     dup = sorted({n for n in names if names.count(n) > 1})
     if dup:
@@ -694,6 +699,18 @@ def _outputs(raw, base: Path) -> dict:
     return res
 
 
+def _jaw_pivot_key(t: _Table) -> tuple[float, float, float] | None:
+    """A target's ``jaw_pivot``: ``[x, y, z]``, mm within ``MAX_PIVOT_MM`` of the origin, or None."""
+    v = t.get("jaw_pivot", (list,), what="[x, y, z] in mm (the target's head space)")
+    if v is None:
+        return None
+    if len(v) != 3 or not all(is_number(x) for x in v) or not all(math.isfinite(as_float(x)) and abs(as_float(x)) <= MAX_PIVOT_MM
+                                                                    for x in v):
+        raise JobError(f"{t.key('jaw_pivot')}: expected [x, y, z], three finite numbers in mm within {MAX_PIVOT_MM:g} mm "
+                       f"of the origin, got {_show(v)}")
+    return tuple(float(as_float(x)) for x in v)
+
+
 def _stage_units_key(t: _Table) -> str:
     """A USD table's ``stage_units``: ``"mm"`` (the default), ``"cm"`` or ``"m"``."""
     what = ", ".join(f'"{k}"' for k in list(STAGE_UNITS)[:-1]) + f' or "{list(STAGE_UNITS)[-1]}"'  # "mm", "cm" or "m"
@@ -809,7 +826,11 @@ def parse_job(data: dict, source: Path, *, output: str | os.PathLike | None = No
         if kind in outs and not any(t.shapes is not None for t in targets):
             raise JobError(f"output.{kind}: expected a [[target]] with shapes (the blendshape rig to solve onto), got none")
     usd = outs.get("usd")
+    jaw_out = (usd is not None and usd.jaw is not None) or outs.get("shapes_usd_jaw") is not None
     for i, t in enumerate(targets):
+        if t.jaw_pivot is not None and not jaw_out:
+            raise JobError(f"target[{i}].jaw_pivot: places the jaw joint of [output.usd] jaw or [output.shapes_usd] jaw; "
+                           f"expected one of them, got neither")
         if usd is not None and usd.max_influences == 1 and dict(t.rig).get("neck") is not None:
             raise JobError(f"output.usd.max_influences: expected 2 or more with target[{i}].rig.neck_band (a static vertex in "
                            "the neck takes the head and the body joints), got 1")

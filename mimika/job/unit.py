@@ -192,7 +192,7 @@ def unit_keys(unit: Unit, inputs: dict) -> dict[str, str]:
         "common": canonical_hash(c),
         "rig": canonical_hash([c, "rig"]),
         "take": canonical_hash([c, "take", j.take_out]),
-        "usd": canonical_hash([c, "usd", _usd_settings(j.usd)]),
+        "usd": canonical_hash([c, "usd", _usd_settings(j.usd), *_jaw_pivot_part(unit, j.usd is not None and j.usd.jaw is not None)]),
         "frame": canonical_hash([c, "frame", fr]),
         "movie": canonical_hash([c, "movie", frames]),
         "plot": canonical_hash([c, "plot", frames]),
@@ -203,12 +203,18 @@ def unit_keys(unit: Unit, inputs: dict) -> dict[str, str]:
         jw = unit.job.shapes_usd_jaw  # only when given: jobs without it keep their keys
         su = unit.job.shapes_usd_stage_units  # likewise only when not mm
         keys["shapes_usd"] = canonical_hash([c, "shapes_usd", solve, unit.path("shapes_usd"), *([{"jaw": jw}] if jw is not None else []),
-                                             *([{"stage_units": su}] if su != "mm" else [])])
+                                             *([{"stage_units": su}] if su != "mm" else []), *_jaw_pivot_part(unit, jw is not None)])
     if j.blender_script_of("usd"):  # only then: the USD's own key is the same either way
         keys["blender_script"] = canonical_hash([c, "blender_script", unit.path("usd")])
     if solve is not None and j.blender_script_of("shapes_usd") and unit.path("shapes_usd"):  # likewise
         keys["shapes_blender_script"] = canonical_hash([c, "shapes_blender_script", unit.path("shapes_usd")])
     return keys
+
+
+def _jaw_pivot_part(unit: Unit, has_jaw: bool) -> list:
+    """The target's ``jaw_pivot`` for the key of a USD output with a jaw joint: only then, and only
+    when given (jobs without one keep their keys)."""
+    return [{"jaw_pivot": list(unit.target.jaw_pivot)}] if has_jaw and unit.target.jaw_pivot is not None else []
 
 
 def _usd_settings(usd) -> dict | None:
@@ -236,6 +242,8 @@ def plan_key(unit: Unit, inputs: dict) -> str:
         parts.append({"shapes_usd_jaw": unit.job.shapes_usd_jaw})
     if unit.job.shapes_usd_stage_units != "mm" and unit.path("shapes_usd"):  # likewise
         parts.append({"shapes_usd_stage_units": unit.job.shapes_usd_stage_units})
+    if unit.target.jaw_pivot is not None:  # likewise (a jaw output is then asked for: the spec checks)
+        parts.append({"jaw_pivot": list(unit.target.jaw_pivot)})
     return canonical_hash(parts)
 
 
@@ -438,8 +446,10 @@ def run_unit(unit: Unit, *, force: bool = False, progress: Callable[[str, int], 
         raise JobError(f"{unit.name}: {len(bad)} frames have no visible marker after gap filling "
                        f"(first: file frame {res.take.first_frame + int(bad[0])}); raise cleanup.{limit} or trim the take")
     # [output.usd] jaw and [output.shapes_usd] jaw: on the exported (head-space, gap-filled) frames
-    jaw = _unit_jaw(job.usd.jaw if job.usd is not None and unit.path("usd") else None, layout, rig, pos_rig, "usd", notes)
-    jaw_shapes = _unit_jaw(job.shapes_usd_jaw if unit.path("shapes_usd") else None, layout, rig, pos_rig, "shapes_usd", notes)
+    pivot = unit.target.jaw_pivot
+    jaw = _unit_jaw(job.usd.jaw if job.usd is not None and unit.path("usd") else None, layout, rig, pos_rig, "usd", notes, pivot)
+    jaw_shapes = _unit_jaw(job.shapes_usd_jaw if unit.path("shapes_usd") else None, layout, rig, pos_rig, "shapes_usd", notes,
+                           pivot)
     if miss.n_filled:
         notes.append(f"eq8: {miss.n_filled} samples still missing after gap filling took their marker-mesh "
                      "neighbours' displacement (METHOD.md §10)")
@@ -632,10 +642,11 @@ def run_unit(unit: Unit, *, force: bool = False, progress: Callable[[str, int], 
                       time.perf_counter() - t0)
 
 
-def _unit_jaw(spec, layout, rig, positions, kind: str, notes: list):
+def _unit_jaw(spec, layout, rig, positions, kind: str, notes: list, pivot=None):
     """The jaw motion of a USD output's ``jaw`` key (``UsdSpec.jaw``) on ``positions``, or None:
     fitted to the markers of the rig among the key's (a take without some has a rig without them,
-    with ``strict = false``), with a note when some or too many are missing."""
+    with ``strict = false``), with a note when some or too many are missing; about the target's
+    ``jaw_pivot`` where it gives one."""
     if spec is None:
         return None
     want = jaw_markers(spec, layout)
@@ -646,7 +657,7 @@ def _unit_jaw(spec, layout, rig, positions, kind: str, notes: list):
     if len(have) < len(want):
         notes.append(f"{kind}: the jaw joint is fitted to {len(have)} of its {len(want)} markers (the take lacks "
                      f"{', '.join(x for x in want if x not in have)})")
-    return fit_jaw(rig, positions, have)
+    return fit_jaw(rig, positions, have, pivot=pivot)
 
 
 def _solve_summary(unit: Unit, curves) -> dict:

@@ -779,6 +779,37 @@ def test_a_jaw_joint_in_the_jobs_usd(tmp_path, samples_dir):
     assert c.jaw_markers == () and not any(j.endswith("/jaw") for j in c.joints)
 
 
+def test_a_targets_jaw_pivot_places_the_jaw_joint(tmp_path, samples_dir):
+    """[[target]] jaw_pivot: the unit's jaw joint turns about it (fit_jaw(pivot=) of the exported
+    frames), and setting it redoes the USD alone."""
+    job = _write_job(tmp_path, samples_dir, takes=("Jaw",), frames="1:1")
+    job.write_text(job.read_text().replace('format = "usda"', 'format = "usda"\njaw = true'))
+    out = tmp_path / "out"
+
+    def run():
+        return subprocess.run([sys.executable, "-m", "mimika", "run", str(job), "--output", str(out)],
+                              capture_output=True, text=True, timeout=300)
+
+    assert run().returncode == 0
+    unit = out / "Jaw_lps"
+    usd = unit / "Jaw_lps.usda"
+    fitted = read_skel(usd).jaw_pivot
+    stamps = lambda: {p.relative_to(unit).as_posix(): p.stat().st_mtime_ns for p in unit.rglob("*") if p.is_file()}  # noqa: E731
+    before = stamps()
+    job.write_text(job.read_text().replace('fiducials = "', 'jaw_pivot = [0.5, -40, 60]\nfiducials = "'))
+    proc = run()
+    assert proc.returncode == 0 and re.search(r"Jaw_lps: ok, 2 outputs written", proc.stdout), proc.stdout + proc.stderr
+    after = stamps()
+    assert {k for k in before if after.get(k) != before[k]} == {"Jaw_lps.usda", "Jaw_lps_basecolor.png", "manifest.json"}
+    c = read_skel(usd)
+    assert c.jaw_pivot == (0.5, -40.0, 60.0) != fitted
+    rig = Rig.load(unit / "lps.rig.npz")
+    pos = c.translations[:, 1 : 1 + rig.n_markers].astype(np.float64)
+    fit = fit_jaw(rig, pos, c.jaw_markers, pivot=(0.5, -40.0, 60.0))
+    assert_allclose(c.translations[:, -1], fit.pivot + fit.translation, rtol=0, atol=1e-3)
+    assert "pivot (0.5, -40.0, 60.0) mm (given)" in (out / "report.md").read_text()
+
+
 def test_the_jobs_usd_in_metres(tmp_path, samples_dir):
     """[output.usd] stage_units = "m": turning it on redoes the USD alone (and its texture), and the
     file is the mm one's face with every length in metres (metersPerUnit 1)."""

@@ -66,6 +66,35 @@ def test_a_jaw_joint_in_the_usd(tmp_path, samples):
         check_job_inputs(load_job(tmp_path / "job.toml"))
 
 
+def test_a_targets_jaw_pivot(tmp_path, samples):
+    """[[target]] jaw_pivot = [x, y, z]: the jaw joint's pivot for that target's USD outputs; it
+    enters the key of a USD with a jaw joint alone; without a jaw output, or not three numbers
+    within 1e6 mm, it is refused in one line."""
+    lps = f'[[target]]\nname = "lps"\nmesh = "{samples / "lee-perry-smith-head" / "LeePerrySmith.glb"}"\n'
+
+    def keys(extra, target=""):
+        u = job_units(load_job(_job(tmp_path, samples, extra, target=lps + target)))[0]
+        return unit_keys(u, unit_inputs(u))
+
+    job = load_job(_job(tmp_path, samples, "[output.usd]\njaw = true", target=lps + "jaw_pivot = [-5, 60.5, 10]"))
+    assert job.targets[0].jaw_pivot == (-5.0, 60.5, 10.0)
+    plain, given = keys("[output.usd]\njaw = true"), keys("[output.usd]\njaw = true", "jaw_pivot = [-5, 60.5, 10]")
+    assert [k for k in plain if plain[k] != given[k]] == ["usd"]
+    for target, message in (
+        ("jaw_pivot = [1, 2, 3]", "target[0].jaw_pivot: places the jaw joint of [output.usd] jaw or [output.shapes_usd] jaw; "
+                                  "expected one of them, got neither"),
+    ):
+        with pytest.raises(JobError) as e:
+            load_job(_job(tmp_path, samples, "[output.usd]", target=lps + target))
+        assert str(e.value) == message
+    for bad in ("[1, 2]", "[1, 2, 1e7]", "[1, 2, nan]", '[1, 2, "3"]', "[1, true, 3]"):
+        with pytest.raises(JobError, match=r"^target\[0\]\.jaw_pivot: expected \[x, y, z\], three finite numbers in mm "
+                                           r"within 1e\+06 mm of the origin, got "):
+            load_job(_job(tmp_path, samples, "[output.usd]\njaw = true", target=lps + f"jaw_pivot = {bad}"))
+    with pytest.raises(JobError, match=r"^target\[0\]\.jaw_pivot: expected \[x, y, z\] in mm"):
+        load_job(_job(tmp_path, samples, "[output.usd]\njaw = true", target=lps + "jaw_pivot = 3"))
+
+
 def test_stage_units_of_the_usd_outputs(tmp_path, samples):
     """[output.usd] / [output.shapes_usd] stage_units: "mm" (the default), "cm" or "m"; a unit
     other than mm enters the key of that USD alone (restating mm changes nothing); others are
