@@ -75,6 +75,9 @@ def main(src: str, out: str, fps: str) -> int:
         "parent": obj.parent.name if obj.parent else None,
         "bones": bones,
         "vertex_group_names": [g.name for g in obj.vertex_groups],
+        "cameras": [{"name": o.name, "lens_mm": o.data.lens, "sensor_width_mm": o.data.sensor_width,
+                     "clip_start": o.data.clip_start, "clip_end": o.data.clip_end}
+                    for o in scene.objects if o.type == "CAMERA"],
     }
     np.savez(out, frames=frames, points=pts, rest=rest.reshape(n, 3), bone_heads=heads, world=world,
              info=np.array(json.dumps(info)))

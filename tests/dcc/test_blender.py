@@ -169,14 +169,22 @@ def test_blender_imports_the_jaw_joint_as_a_bone_that_binds_nothing(tmp_path, bl
 
 def test_blender_places_a_cm_or_m_export_where_it_places_the_mm_one(tmp_path, blender, jaw):
     """--stage-units: Blender's importer scales by metersPerUnit, so the exports in mm, cm and m
-    put the same face at the same place in its world (metres), as mimika's Eq. 8 in mm / 1000."""
+    put the same face at the same place in its world (metres), as mimika's Eq. 8 in mm / 1000;
+    and a camera's lens is 85 mm in each (UsdGeomCamera's tenths of a stage unit)."""
     mesh = head_mesh()
     rig = handmade_rig(mesh.vertices, mesh.faces, jaw.neutral, jaw.labels, negative_every=0)
     want = expected(rig, jaw) / 1000.0  # m
     world = {}
+    cam = np.eye(4)
+    cam[:3, 3] = [0.0, 40.0, 600.0]
+    camera = {"transform": cam, "focal_length": 85.0, "horizontal_aperture": 36.0, "clipping_range": (10.0, 5000.0)}
     for units in ("mm", "cm", "m"):
-        rep, rate = export(tmp_path, f"in_{units}.usdc", rig, jaw, stage_units=units)
+        rep, rate = export(tmp_path, f"in_{units}.usdc", rig, jaw, stage_units=units, camera=camera)
         _, P, rest, info = blender(rep.path, rate)
+        # the lens in tenths of the stage unit, as UsdGeomCamera has it: Blender reads 85 mm from each
+        (c,) = info["cameras"]
+        assert_allclose([c["lens_mm"], c["sensor_width_mm"]], [85.0, 36.0], rtol=1e-5)
+        assert_allclose([c["clip_start"], c["clip_end"]], [0.01, 5.0], rtol=1e-5)  # Blender's metres
         idx, _ = match(rest * {"mm": 1.0, "cm": 10.0, "m": 1000.0}[units], rig.vertices)
         M = info["world"]  # (F, 4, 4)
         world[units] = np.einsum("fij,fnj->fni", M[:, :3, :3], P[:, idx]) + M[:, None, :3, 3]
