@@ -324,8 +324,10 @@ def _check(buf: bytes, p: Path) -> C3DLayout:
         raise fail(p, f"expected at least one frame, got {frames}")
     rate = params.get(("POINT", "RATE"), [_float(buf[20:24], iend, dec=proc == 85)])[0]
     analog_rate = params.get(("ANALOG", "RATE"), [None])[0]
-    # float32 rates: 1198.8 / 199.8 is 5.9999..., which ezc3d reads as 6 analog samples per frame
-    if analog and analog_rate is not None and rate > 0 and round(analog_rate / rate) != ratio:
+    # ezc3d takes the samples per frame as int(ANALOG:RATE / POINT:RATE) of the float32 values (as
+    # doubles): 1198.8 / 199.8 is 6.00000015 so, but 5.9999... from the decimals read here, and
+    # 239.99 / 60 is 3 (it then reads the frames at the wrong stride)
+    if analog and analog_rate is not None and rate > 0 and int(float(np.float32(analog_rate)) / float(np.float32(rate))) != ratio:
         raise fail(p, f"corrupted C3D: ANALOG:RATE {analog_rate:g} Hz is not the header's {ratio} analog samples per "
                       f"frame at {rate:g} Hz (ezc3d would read the frames at the wrong stride)")
     start = params.get(("TRIAL", "ACTUAL_START_FIELD"))
