@@ -331,7 +331,8 @@ def load_head_transforms(path: str | Path, n_frames: int) -> np.ndarray:
     bad = ~np.isfinite(T).all(axis=(1, 2))
     if bad.any():
         raise RecordError(f"{path}: expected finite head transforms, got NaN in {int(bad.sum())} frames "
-                          f"(first: row {int(np.flatnonzero(bad)[0])}); stabilisation failed there")
+                          f"(first: row {int(np.flatnonzero(bad)[0])}); stabilisation failed there (fewer than 3 rigid "
+                          "markers seen): fill the rigid markers' gaps before retargeting (mimika retarget --max-gap)")
     # rigid: R^T R = I, det R = +1, bottom row (0, 0, 0, 1)
     R = T[:, :3, :3]
     off = np.abs(np.einsum("fji,fjk->fik", R, R) - np.eye(3)).max(axis=(1, 2))

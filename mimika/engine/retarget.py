@@ -28,7 +28,7 @@ import numpy as np
 from mimika.engine._checks import case_hint, check_magnitude, check_positive, check_whole, freeze_arrays
 from mimika.engine._readonly import read_only
 from mimika.engine.build import build_rig
-from mimika.engine.cleanup import StabilizeReport
+from mimika.engine.cleanup import StabilizeReport, runs
 from mimika.engine.fiducials import find_fiducials
 from mimika.engine.placement import Placement, place_markers
 from mimika.engine.records import Fiducials, MarkerLayout, Take
@@ -39,7 +39,7 @@ from mimika.engine.triangulate import triangles_from_layout, triangulate_markers
 from mimika.engine.warp import FiducialWarp
 from mimika.errors import MimikaWarning, RetargetError
 
-__all__ = ["Retarget", "retarget", "group_gains", "check_gain", "MAX_GAIN", "source_fiducials_from_take", "PLACEMENT_RELATIVE"]
+__all__ = ["Retarget", "retarget", "stabilization_failed_text", "group_gains", "check_gain", "MAX_GAIN", "source_fiducials_from_take", "PLACEMENT_RELATIVE"]
 
 #: Eq. 2 placement also accepts the normal line's hit within this many times the marker's
 #: closest-surface distance (see :func:`mimika.engine.place_markers`).
@@ -51,6 +51,18 @@ MIN_TAKE_SPAN_MM = 30.0
 MAX_TAKE_SPAN_MM = 600.0
 #: The keywords ``rig_params`` may hold: :func:`build_rig`'s, read from its signature.
 _RIG_KEYWORDS = frozenset(p.name for p in inspect.signature(build_rig).parameters.values() if p.kind is p.KEYWORD_ONLY)
+
+
+def stabilization_failed_text(stab: StabilizeReport, rigid) -> str:
+    """One line for a stabilisation that left frames without a head pose (``stab.failed``): how
+    many, which file frames (the first runs), why and what to do."""
+    _, start, stop = runs(stab.failed)
+    shown = ", ".join(f"{stab.first_frame + a}" if b - a == 1 else f"{stab.first_frame + a}-{stab.first_frame + b - 1}"
+                      for a, b in zip(start[:3], stop[:3])) + (", ..." if len(start) > 3 else "")
+    return (f"head stabilisation failed in {int(stab.failed.sum())} of {len(stab.failed)} frames (file frames {shown}): "
+            f"fewer than 3 of the rigid markers {list(rigid)} seen there (or those seen on one line), "
+            "so those frames have no head pose and every marker in them is missing (NaN); fill the rigid markers' "
+            "gaps (a longer max gap) or add a rigid marker to the layout")
 
 
 @dataclass(frozen=True, eq=False)
@@ -298,6 +310,10 @@ def retarget(
         head, T, stab = stabilize_report(take, layout, reference=neutral_take.select(layout.rigid)[nf])
     else:
         head, T, stab = stabilize_report(take, layout, neutral_frame=nf)
+    if stab is not None and stab.failed.any():
+        # every marker of such a frame is NaN and so is its head transform: said here, not first by
+        # render or export-usd refusing the whole take, or a job's unit blaming "no visible marker"
+        warnings.warn(stabilization_failed_text(stab, layout.rigid), MimikaWarning, stacklevel=2)
     if not stabilized:
         ok = np.isfinite(T).all(axis=(1, 2))
         if take.n_frames > 1 and ok.any():

@@ -443,6 +443,11 @@ def run_unit(unit: Unit, *, force: bool = False, progress: Callable[[str, int], 
     if miss.n_unfilled:
         bad = np.flatnonzero(miss.unfilled.any(axis=1))
         limit = "max_gap" if job.cleanup.max_gap_frames is None else "max_gap_frames"
+        if stab is not None and stab.failed[bad].all():  # the markers were seen; the head pose was not
+            raise JobError(f"{unit.name}: {len(bad)} frames have no head pose (first: file frame "
+                           f"{res.take.first_frame + int(bad[0])}): fewer than 3 of the rigid markers "
+                           f"{list(layout.rigid)} seen there after gap filling; raise cleanup.{limit} to fill "
+                           "their gaps, or add a rigid marker to the layout")
         raise JobError(f"{unit.name}: {len(bad)} frames have no visible marker after gap filling "
                        f"(first: file frame {res.take.first_frame + int(bad[0])}); raise cleanup.{limit} or trim the take")
     # [output.usd] jaw and [output.shapes_usd] jaw: on the exported (head-space, gap-filled) frames

@@ -346,3 +346,27 @@ def test_a_take_in_the_wrong_units_is_warned_about(ict, layout):
         retarget(small, layout, ict[0], target_fiducials=fid, build=False, neutral_take=take)
     with pytest.warns(MimikaWarning, match=r"the neutral take's markers span 0\.\d+ mm in its neutral frame, where a face"):
         retarget(take, layout, ict[0], target_fiducials=fid, build=False, neutral_take=small)
+
+
+def test_frames_the_stabilisation_cannot_fit_are_warned_about(ict, layout):
+    """Two of the four rigid markers hidden over frames 4-7 (a hand on the forehead): those frames
+    get no head pose, so every marker in them came out NaN, and the head transforms too, with no
+    word; mimika render and export-usd then refused the whole take and a job blamed 'no visible
+    marker'. Said now, with the frames; a take whose rigid markers are all seen is not."""
+    import warnings
+
+    take, _, _ = _take(ict, F=10)
+    fid = _own_fiducials(ict, layout)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", MimikaWarning)
+        retarget(take, layout, ict[0], target_fiducials=fid, build=False)
+    pos = np.array(take.positions)
+    pos[4:8, [take.index("ForeHead_L"), take.index("ForeHead_R")]] = np.nan
+    pos[9, [take.index("NoseTop"), take.index("ForeHead_M")]] = np.nan
+    hidden = take.replace(positions=pos)
+    with pytest.warns(MimikaWarning, match=r"head stabilisation failed in 5 of 10 frames \(file frames 5-8, 10\): "
+                                           r"fewer than 3 of the rigid markers \['ForeHead_M', 'ForeHead_L', "
+                                           r"'ForeHead_R', 'NoseTop'\] seen there"):
+        res = retarget(hidden, layout, ict[0], target_fiducials=fid, build=False)
+    assert np.isnan(res.take.positions[4:8]).all() and np.isfinite(res.take.positions[:4]).all()
+    np.testing.assert_allclose(np.flatnonzero(res.stabilization.failed), [4, 5, 6, 7, 9])

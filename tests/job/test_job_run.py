@@ -873,3 +873,23 @@ def test_blender_script_is_written_beside_the_usd_and_follows_it(tmp_path, sampl
     job.write_text(job.read_text().replace("blender_script = false", 'blender_script = "yes"'))
     proc = run()
     assert proc.returncode == 2 and "output.usd.blender_script" in proc.stderr, proc.stderr
+
+
+def test_a_unit_whose_head_markers_are_hidden_says_so(tmp_path, samples_dir):
+    """Two of the four rigid markers hidden for 20 frames (longer than max_gap): those frames have
+    no head pose, so every marker in them is NaN. The unit failed saying '20 frames have no visible
+    marker after gap filling', though 39 markers were seen in each: it now names the rigid markers."""
+    take = read_take(samples_dir / "animface" / "Nose.csv")
+    pos = np.array(take.positions[:40])
+    pos[10:30, [take.index("ForeHead_L"), take.index("ForeHead_R")]] = np.nan
+    hidden = write_take(take.replace(positions=pos), tmp_path / "Hidden.csv")
+    job = _write_job(tmp_path, samples_dir, takes=("Nose",), frames="1:1")
+    job.write_text(job.read_text().replace(f'"{samples_dir / "animface" / "Nose.c3d"}"', f'"{hidden}"'))
+    proc = subprocess.run([sys.executable, "-m", "mimika", "run", str(job), "--output", str(tmp_path / "out"),
+                           "--jobs", "1"], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 1, proc.stderr
+    fail = [ln for ln in proc.stderr.splitlines() if ln.startswith("mimika run: unit Hidden_lps failed: ")]
+    assert len(fail) == 1 and "Traceback" not in proc.stderr, proc.stderr
+    assert fail[0].endswith("Hidden_lps: 20 frames have no head pose (first: file frame 11): fewer than 3 of the rigid "
+                            "markers ['ForeHead_M', 'ForeHead_L', 'ForeHead_R', 'NoseTop'] seen there after gap "
+                            "filling; raise cleanup.max_gap to fill their gaps, or add a rigid marker to the layout"), fail[0]
