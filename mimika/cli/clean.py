@@ -40,6 +40,10 @@ def register(subparsers) -> None:
     )
     p.add_argument("take", help="input take (.c3d, .csv or .trc)")
     p.add_argument("-o", "--output", required=True, help="output take (.c3d or .csv); never the input")
+    p.add_argument("--units", choices=("mm", "cm", "m"), default=None,
+                   help="the input take's length unit, overriding what the file says (a C3D's POINT:UNITS, a units "
+                        "row; a wide CSV is taken as mm): for an export in metres labelled mm, or a unit name "
+                        "mimika does not know; OUT is in mm")
     p.add_argument("--layout", help="marker layout (.toml): rigid markers for --stabilize, triangles rank gap neighbours")
     p.add_argument("--fix-swaps", action="store_true",
                    help="find markers whose labels were exchanged and put them back (first, before the gaps)")
@@ -110,7 +114,7 @@ def run(args) -> int:
         check_not_input(args.transforms, inputs)
         if Path(args.transforms).suffix.lower() != ".npz":
             raise OutputError(f"--transforms must end in .npz, got {args.transforms!r}")
-    take = read_take(args.take)
+    take = read_take(args.take, units=args.units)
     extras = None
     if Path(args.take).suffix.lower() == ".c3d" and Path(args.output).suffix.lower() == ".c3d":
         extras = read_c3d_extras(args.take)  # analog channels and events, carried into the output
@@ -135,7 +139,7 @@ def run(args) -> int:
     if layout is not None:
         layout.check_take(take.labels)
     say(f"read {args.take}: {take.n_markers} markers, {take.n_frames} frames at {take.rate:g} Hz, "
-          f"{int(take.missing.sum())} missing samples")
+          f"{int(take.missing.sum())} missing samples" + (f" (read as {args.units})" if args.units else ""))
     if args.fix_swaps:
         tol = DEFAULT_SWAP_TOLERANCE if args.swap_tolerance is None else args.swap_tolerance
         take, wrep = fix_swaps_report(take, tolerance=tol)

@@ -349,8 +349,8 @@ def retarget(
         if not MIN_TAKE_SPAN_MM <= span <= MAX_TAKE_SPAN_MM:
             warnings.warn(
                 f"{who}'s markers span {span:.3g} mm in {where}, where a face's markers span "
-                f"{MIN_TAKE_SPAN_MM:g}-{MAX_TAKE_SPAN_MM:g} mm: check its units (read_take(..., units=...), "
-                "a C3D's POINT:UNITS)", MimikaWarning, stacklevel=2)
+                f"{MIN_TAKE_SPAN_MM:g}-{MAX_TAKE_SPAN_MM:g} mm: check its units (a C3D's POINT:UNITS; "
+                "mimika clean --units or read_take(..., units=...) reads it in others)", MimikaWarning, stacklevel=2)
 
     src_fid = source_fiducials if source_fiducials is not None else source_fiducials_from_take(neutral, labels, layout)
     tgt_fid = target_fiducials if target_fiducials is not None else find_fiducials(target_mesh, template=template)

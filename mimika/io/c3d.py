@@ -620,7 +620,7 @@ def _unit_scale(path, values: list[str], override: str | None) -> float:
         warnings.warn(f"{path}: POINT:UNITS is missing; taking millimetres", MimikaWarning, stacklevel=3)
         return 1.0
     if unit not in UNIT_SCALE:
-        raise fail(path, f"expected POINT:UNITS one of {sorted(UNIT_SCALE)}, got {unit!r} (override with units=)")
+        raise fail(path, f"expected POINT:UNITS one of {sorted(UNIT_SCALE)}, got {unit!r} (override with units=, or mimika clean --units)")
     return UNIT_SCALE[unit]
 
 

@@ -377,3 +377,33 @@ def test_the_first_frame_1_advice_only_where_it_would_fit(tmp_path, capsys):
     assert main(["clean", str(src), "-o", str(tmp_path / "long.c3d"), "--rate", "60"]) == 2  # 32,768 frames fit
     assert "got 0..32767; write the take as CSV instead, or number it from 1 with --first-frame 1" in \
         capsys.readouterr().err
+
+
+def test_units_reads_a_take_whose_file_gives_the_wrong_unit_or_one_not_known(tmp_path, animface_dir, capsys):
+    """A take in metres labelled mm, or a C3D whose POINT:UNITS is 'millimeters': retarget's warning
+    and the reader's error said 'check its units (read_take(..., units=...))' and 'override with
+    units=', a keyword of Python's API; no command could read such a take in other units. ``mimika
+    clean --units`` does, and writes it in mm."""
+    import ezc3d
+
+    take = read_take(animface_dir / "Jaw.csv")
+    head = take.clip(take.first_frame, take.first_frame + 29)
+    lying = write_take(head.replace(positions=head.positions / 1000.0), tmp_path / "metres.c3d")  # POINT:UNITS mm
+    out = tmp_path / "mm.c3d"
+    assert main(["clean", str(lying), "-o", str(out), "--units", "m", "--max-gap", "0"]) == 0
+    assert "(read as m)" in capsys.readouterr().out
+    assert_allclose(read_take(out).positions, head.positions, rtol=1e-6)  # float32 in both files
+
+    c = ezc3d.c3d(str(write_take(head, tmp_path / "named.c3d")))
+    c["parameters"]["POINT"]["UNITS"]["value"] = ["millimeters"]
+    c.write(str(tmp_path / "named.c3d"))
+    assert main(["info", str(tmp_path / "named.c3d")]) == 2
+    assert "got 'millimeters' (override with units=, or mimika clean --units)" in capsys.readouterr().err
+    assert main(["clean", str(tmp_path / "named.c3d"), "-o", str(tmp_path / "fixed.csv"), "--units", "mm",
+                 "--max-gap", "0"]) == 0
+    assert_allclose(read_take(tmp_path / "fixed.csv").positions, head.positions, atol=1e-4)  # 4 decimals, float32
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as exc:
+        main(["clean", str(lying), "-o", str(tmp_path / "x.csv"), "--units", "inch"])
+    assert exc.value.code == 2 and "invalid choice: 'inch'" in capsys.readouterr().err
+    assert not (tmp_path / "x.csv").exists()
