@@ -380,7 +380,7 @@ def test_the_first_frame_1_advice_only_where_it_would_fit(tmp_path, capsys):
 
 
 def test_units_reads_a_take_whose_file_gives_the_wrong_unit_or_one_not_known(tmp_path, animface_dir, capsys):
-    """A take in metres labelled mm, or a C3D whose POINT:UNITS is 'millimeters': retarget's warning
+    """A take in metres labelled mm, or a C3D whose POINT:UNITS is one mimika does not know: retarget's warning
     and the reader's error said 'check its units (read_take(..., units=...))' and 'override with
     units=', a keyword of Python's API; no command could read such a take in other units. ``mimika
     clean --units`` does, and writes it in mm."""
@@ -395,10 +395,10 @@ def test_units_reads_a_take_whose_file_gives_the_wrong_unit_or_one_not_known(tmp
     assert_allclose(read_take(out).positions, head.positions, rtol=1e-6)  # float32 in both files
 
     c = ezc3d.c3d(str(write_take(head, tmp_path / "named.c3d")))
-    c["parameters"]["POINT"]["UNITS"]["value"] = ["millimeters"]
+    c["parameters"]["POINT"]["UNITS"]["value"] = ["thou"]  # (spelt-out mm, cm and m read as such: docs/takes.md)
     c.write(str(tmp_path / "named.c3d"))
     assert main(["info", str(tmp_path / "named.c3d")]) == 2
-    assert "got 'millimeters' (override with units=, or mimika clean --units)" in capsys.readouterr().err
+    assert "got 'thou' (override with units=, or mimika clean --units)" in capsys.readouterr().err
     assert main(["clean", str(tmp_path / "named.c3d"), "-o", str(tmp_path / "fixed.csv"), "--units", "mm",
                  "--max-gap", "0"]) == 0
     assert_allclose(read_take(tmp_path / "fixed.csv").positions, head.positions, atol=1e-4)  # 4 decimals, float32
