@@ -525,6 +525,13 @@ def detect_fiducials(
     C = np.array([conf[n] for n in keep])
     fid = snap_fiducials(v, f, keep, P, confidence=C)
     checks = check_fiducials(fid, scale=s_icp)
+    collapsed = [fl.names for fl in checks if fl.code == "side"]
+    if len(collapsed) >= 2:  # not a face's left and right: detection ran on something else
+        raise FiducialError(
+            f"found no face in the expected pose: {len(collapsed)} of the {len(PAIRS)} left/right pairs "
+            f"({', '.join(' and '.join(p) for p in collapsed)}) fall on one side of the mid-line; expected a face "
+            "toward +Z with +Y up, in mm (its front-most point is taken for the nose tip): rotate the scan "
+            "(a Z-up scan: -90 degrees about X)")
     flags.extend(checks)
     bad = {n for fl in flags for n in fl.names}
     if bad:

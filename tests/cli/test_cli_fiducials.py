@@ -100,6 +100,23 @@ def test_a_scan_in_the_wrong_unit_is_refused_with_its_size(tmp_path, head_path, 
     assert "got 8.55e+03 mm" in capsys.readouterr().err
 
 
+def test_a_z_up_scan_is_refused_with_what_to_do(tmp_path, head_path, capsys):
+    """The scan saved Z-up (face toward -Y), as many DCCs and scanners write it: detection put the
+    eye and mouth corners on the mid-line and `mimika fiducials` wrote them with exit 0; now one
+    line, exit 2, nothing written."""
+    import trimesh
+
+    head = read_mesh(head_path)
+    zup = tmp_path / "zup.ply"
+    trimesh.Trimesh(head.vertices @ np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]]).T, head.faces, process=False).export(zup)
+    out = tmp_path / "f.json"
+    assert main(["fiducials", str(zup), "--units", "mm", "-o", str(out)]) == 2
+    err = [ln for ln in capsys.readouterr().err.splitlines() if "warning" not in ln]
+    assert len(err) == 1 and err[0].startswith("mimika fiducials: error: found no face in the expected pose: ")
+    assert err[0].endswith("rotate the scan (a Z-up scan: -90 degrees about X)")
+    assert not out.exists()
+
+
 def test_units_convert(tmp_path, head_path):
     f = tmp_path / "cm.json"
     f.write_text('{"units": "cm", "points": {"pronasale": [-0.38, 4.72, 11.14]}}')

@@ -92,6 +92,30 @@ def test_ict_within_bound_of_multipie(template, ict_dir):
     assert 30.0 < np.linalg.norm(al - ar) < 42.0
 
 
+@pytest.mark.parametrize("pose, R", [
+    ("Z-up (face toward -Y)", [[1, 0, 0], [0, 0, -1], [0, 1, 0]]),
+    ("facing -Z", [[-1, 0, 0], [0, 1, 0], [0, 0, -1]]),
+    ("facing +X", [[0, 0, 1], [0, 1, 0], [-1, 0, 0]]),
+])
+def test_a_scan_in_another_pose_is_refused_not_detected_as_nonsense(head, template, pose, R):
+    """Turned away from +Z / +Y up, the front-most point is no nose tip and detection put both eye
+    corners and both mouth corners on the mid-line; `mimika fiducials` wrote that with exit 0 and
+    retarget failed later, naming the markers. Now: one error that says to rotate the scan."""
+    v = head.vertices @ np.array(R, dtype=float).T
+    with pytest.raises(FiducialError, match=r"^found no face in the expected pose: [234] of the 4 left/right pairs .* "
+                                            r"expected a face toward \+Z with \+Y up, in mm .*: rotate the scan"):
+        detect_fiducials((v, head.faces), template)
+
+
+def test_a_small_turn_still_detects(head, template):
+    a = np.radians(20.0)  # 20 degrees of yaw: still a face toward +Z, flagged past 25 only
+    R = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
+    det = detect_fiducials((head.vertices @ R.T, head.faces), template)
+    assert "side" not in {fl.code for fl in det.flags}
+    exo = det.fiducials["exocanthion_L"] - det.fiducials["exocanthion_R"]
+    assert 65.0 < np.linalg.norm(exo) < 115.0
+
+
 def test_mirrored_scan_is_flagged(head, template):
     v = head.vertices * np.array([-1.0, 1, 1])  # mirrored, winding kept: normals now point inward
     det = detect_fiducials((v, head.faces), template)
