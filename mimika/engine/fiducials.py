@@ -531,7 +531,7 @@ def detect_fiducials(
             f"found no face in the expected pose: {len(collapsed)} of the {len(PAIRS)} left/right pairs "
             f"({', '.join(' and '.join(p) for p in collapsed)}) fall on one side of the mid-line; expected a face "
             "toward +Z with +Y up, in mm (its front-most point is taken for the nose tip): rotate the scan "
-            "(a Z-up scan: -90 degrees about X)")
+            "(a Z-up scan, front toward -Y: up_axis = \"Z\" in its <stem>.mimika.toml sidecar, docs/meshes.md)")
     flags.extend(checks)
     bad = {n for fl in flags for n in fl.names}
     if bad:

@@ -16,7 +16,8 @@ vertex per surface point, what the engine rigs) and whose appearance travels in 
 
 Units come from ``units=``/``scale=``, else from a sidecar ``<stem>.mimika.toml`` beside the
 mesh, else from the size: a bounding box under 1 is taken as metres (with a warning), any
-other as mm. Orientation is never changed: meshes are expected +Y up, facing +Z.
+other as mm. Meshes are expected +Y up, facing +Z; a sidecar's ``up_axis = "Z"`` turns a Z-up
+file (front toward -Y) to that on reading (``mimika_up_axis`` says which), nothing else does.
 """
 
 from __future__ import annotations
@@ -39,7 +40,7 @@ from mimika.engine._checks import is_number
 from mimika.engine.meshprep import preprocess_mesh
 from mimika.errors import MeshFormatError, MimikaWarning
 
-__all__ = ["read_mesh", "read_sidecar", "mesh_files", "check_head_size", "UNITS", "MESH_SUFFIXES", "HEAD_SIZE_MM"]
+__all__ = ["read_mesh", "read_sidecar", "mesh_files", "check_head_size", "UNITS", "MESH_SUFFIXES", "HEAD_SIZE_MM", "UP_AXES"]
 
 #: The largest side of a face or head scan's bounding box, mm: a face is about 150-300 mm, a
 #: head and neck up to about 500. Outside this range the units are wrong (check_head_size).
@@ -49,7 +50,11 @@ HEAD_SIZE_MM = (60.0, 1500.0)
 UNITS: dict[str, float] = {"mm": 1.0, "cm": 10.0, "m": 1000.0}
 #: File suffixes :func:`read_mesh` reads.
 MESH_SUFFIXES = (".obj", ".ply", ".stl", ".off", ".glb", ".gltf")
-_SIDECAR_KEYS = {"units", "scale", "texture", "flip_v"}
+_SIDECAR_KEYS = {"units", "scale", "texture", "flip_v", "up_axis"}
+#: A sidecar's ``up_axis``: the file's up axis, and the exact turn (a permutation with a sign) that
+#: brings it to mimika's +Y up, facing +Z. ``"Z"`` is the Z-up convention of USD, Blender and
+#: most scanners, front toward -Y: a turn of -90 degrees about X, (x, y, z) -> (x, z, -y).
+UP_AXES = {"Y": np.eye(3), "Z": np.array([[1.0, 0, 0], [0, 0, 1], [0, -1, 0]])}
 _OBJ_V = re.compile(rb"^v[ \t]+(\S+)[ \t]+(\S+)[ \t]+(\S+)", re.MULTILINE)
 #: A face (``f``) line with a vertex index 0 (``0``, ``0/..``, ``-0``): invalid in OBJ.
 _OBJ_MTLLIB = re.compile(rb"^[ \t]*mtllib[ \t]+(.+?)[ \t]*$", re.MULTILINE)
@@ -67,7 +72,9 @@ def read_sidecar(path: str | os.PathLike) -> dict:
     Keys: ``units`` (``"mm"``, ``"cm"`` or ``"m"``) or ``scale`` (float, source unit to mm),
     ``texture`` (base-colour image path, relative to the mesh) and ``flip_v`` (bool: the
     file's UVs put v = 0 at the image's bottom although the format says top, as for textures
-    loaded beside a glTF with three.js's default ``flipY``). Unknown keys are refused.
+    loaded beside a glTF with three.js's default ``flipY``) and ``up_axis`` (``"Y"``, the default,
+    or ``"Z"``: a Z-up file, front toward -Y, turned to +Y up on reading; :data:`UP_AXES`).
+    Unknown keys are refused.
     """
     mesh_path = Path(path)
     side = mesh_path.with_name(mesh_path.stem + ".mimika.toml")
@@ -86,6 +93,8 @@ def read_sidecar(path: str | os.PathLike) -> dict:
         raise _fail(side, f"texture must be a path string, got {data['texture']!r}")
     if "flip_v" in data and not isinstance(data["flip_v"], bool):
         raise _fail(side, f"flip_v must be true or false, got {data['flip_v']!r}")
+    if "up_axis" in data and data["up_axis"] not in UP_AXES:
+        raise _fail(side, f"up_axis must be one of {list(UP_AXES)}, got {data['up_axis']!r}")
     return data
 
 
@@ -437,9 +446,12 @@ def read_mesh(
                           "welded by position (every corner at one point)")
 
     unit_name, factor, origin = _resolve_scale(path, units, scale, sidecar, float(np.ptp(welded, axis=0).max()))
-    mesh = trimesh.Trimesh(vertices=welded * factor, faces=wf[keep], process=False, validate=False)
+    up = sidecar.get("up_axis", "Y")
+    placed = welded * factor if up == "Y" else (welded @ UP_AXES[up].T) * factor  # a signed permutation: exact
+    mesh = trimesh.Trimesh(vertices=placed, faces=wf[keep], process=False, validate=False)
     meta = mesh.metadata
     meta.update(
+        mimika_up_axis=up,
         mimika_units=unit_name,
         mimika_units_from=origin,
         mimika_scale=factor,

@@ -113,8 +113,16 @@ def test_a_z_up_scan_is_refused_with_what_to_do(tmp_path, head_path, capsys):
     assert main(["fiducials", str(zup), "--units", "mm", "-o", str(out)]) == 2
     err = [ln for ln in capsys.readouterr().err.splitlines() if "warning" not in ln]
     assert len(err) == 1 and err[0].startswith("mimika fiducials: error: found no face in the expected pose: ")
-    assert err[0].endswith("rotate the scan (a Z-up scan: -90 degrees about X)")
+    assert err[0].endswith('rotate the scan (a Z-up scan, front toward -Y: up_axis = "Z" in its <stem>.mimika.toml '
+                           'sidecar, docs/meshes.md)')
     assert not out.exists()
+    # as the message says: the sidecar turns it back, and the fiducials are the upright scan's
+    (tmp_path / "zup.mimika.toml").write_text('units = "mm"\nup_axis = "Z"\n')
+    assert main(["fiducials", str(zup), "-o", str(out)]) == 0
+    upright = detect_fiducials(head, load_fiducial_template()).fiducials
+    got = read_fiducials(out)
+    for n in upright.names:
+        assert_allclose(got[n], upright[n], atol=1e-3)  # the JSON's rounding
 
 
 def test_units_convert(tmp_path, head_path):

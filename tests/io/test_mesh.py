@@ -161,6 +161,29 @@ def test_sidecar_scale_and_units(tmp_path):
     np.testing.assert_allclose(np.ptp(read_mesh(path).vertices, axis=0), [50.8, 50.8, 50.8])
 
 
+def test_sidecar_up_axis_z_turns_a_z_up_file_upright(tmp_path, head_path):
+    """up_axis = "Z": a Z-up file (front toward -Y) reads as the upright mesh, exactly (a signed
+    permutation of the coordinates), winding kept (normals still outward); other values refused."""
+    scan = read_mesh(head_path)
+    trimesh.Trimesh(scan.vertices, scan.faces, process=False).export(tmp_path / "upright.ply")  # float32 coordinates
+    (tmp_path / "upright.mimika.toml").write_text('units = "mm"\n')
+    upright = read_mesh(tmp_path / "upright.ply")
+    zup = tmp_path / "zup.ply"
+    v = upright.vertices @ np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]]).T  # +Y up -> +Z up, +Z front -> -Y
+    trimesh.Trimesh(v, upright.faces, process=False).export(zup)
+    (tmp_path / "zup.mimika.toml").write_text('units = "mm"\nup_axis = "Z"\n')
+    got = read_mesh(zup)
+    np.testing.assert_array_equal(got.vertices, upright.vertices)
+    np.testing.assert_array_equal(got.faces, upright.faces)
+    assert got.metadata["mimika_up_axis"] == "Z" and upright.metadata["mimika_up_axis"] == "Y"
+    (tmp_path / "zup.mimika.toml").write_text('units = "mm"\n')
+    assert np.abs(read_mesh(zup).vertices - upright.vertices).max() > 50.0  # without it, as stored
+    for bad in ('"z"', '"-Z"', "2", '"X"'):
+        (tmp_path / "zup.mimika.toml").write_text(f"up_axis = {bad}\n")
+        with pytest.raises(MeshFormatError, match=r"zup.mimika.toml: up_axis must be one of \['Y', 'Z'\], got "):
+            read_mesh(zup)
+
+
 def _bad_corpus(tmp_path):
     cases = {
         "junk.ply": (bytes(range(256)) * 3, "expected a readable PLY mesh"),
