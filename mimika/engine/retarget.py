@@ -291,6 +291,10 @@ def retarget(
             f"have: {', '.join(absent)}" + (f" (the take has labels the layout does not know: {', '.join(unknown)})" if unknown else "")
             + case_hint(absent, take.labels),
             MimikaWarning, stacklevel=2)
+    extra = [lab for lab in take.labels if lab not in layout.labels]
+    if extra and not absent:  # (with absent ones, the warning above names them)
+        warnings.warn(f"the take's markers that the layout does not name are left out of the rig and the retargeted "
+                      f"take: {', '.join(extra)} (add them to the layout to keep them)", MimikaWarning, stacklevel=2)
     if len(labels) < 3:
         raise RetargetError(f"the take has {len(labels)} of the layout's markers; a rig needs >= 3")
     if neutral_take is not None:

@@ -110,6 +110,24 @@ def test_a_take_lacking_layout_markers_is_warned_about(tmp_path, samples):
         retarget(renamed, layout, head, template=load_fiducial_template(), strict=True)
 
 
+def test_take_markers_the_layout_does_not_name_are_said(tmp_path, samples):
+    """A layout without one of the take's markers: it was left out of the rig with no word (only
+    'retargeted 40 markers'); now a warning names it (the new-user trial's note)."""
+    take = read_take(samples / "animface" / "Nose.c3d")
+    take = take.replace(positions=take.positions[:20], residuals=take.residuals[:20])
+    head = read_mesh(samples / "lee-perry-smith-head" / "LeePerrySmith.glb")
+    layout = read_layout(samples / "animface" / "animface41.layout.toml")
+    short = tmp_path / "short.layout.toml"
+    short.write_text("\n".join(ln for ln in (samples / "animface" / "animface41.layout.toml").read_text().splitlines()
+                               if not ln.startswith("Mouth_DownL ")) + "\n")
+    smaller = read_layout(short)
+    assert len(smaller.labels) == len(layout.labels) - 1
+    with pytest.warns(Warning, match=r"^the take's markers that the layout does not name are left out of the rig and "
+                                     r"the retargeted take: Mouth_DownL \(add them to the layout to keep them\)$"):
+        res = retarget(fill_gaps(take, smaller, max_gap=0.25), smaller, head, template=load_fiducial_template())
+    assert "Mouth_DownL" not in res.rig.labels and len(res.rig.labels) == 40
+
+
 def test_strict_refuses_a_take_lacking_layout_markers(tmp_path, samples, capsys):
     """Without --strict the rig is built without the marker (said in the summary and retarget.json);
     with it, one line naming the label and its case twin, exit 2, nothing written."""
