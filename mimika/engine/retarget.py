@@ -337,6 +337,13 @@ def retarget(
     neutral = src_pos[nf] if neutral_take is None else neutral_take.select(labels)[nf]  # (m, 3)
     if not np.isfinite(neutral).all():
         bad = [lab for lab, ok in zip(labels, np.isfinite(neutral).all(1)) if not ok]
+        src = src_pos if neutral_take is None else neutral_take.select(labels)
+        never = [lab for lab, seen in zip(labels, np.isfinite(src).all(-1).any(0)) if not seen]
+        if never:  # no frame would do: the marker has to go
+            raise RetargetError(f"the neutral frame must have every marker, and {never} "
+                                f"{'is' if len(never) == 1 else 'are'} never seen in "
+                                f"{'the neutral take' if neutral_take is not None else 'the take'}: leave "
+                                f"{'it' if len(never) == 1 else 'them'} out of the layout")
         raise RetargetError(f"the neutral frame must have every marker; missing {bad} (fill gaps or pick another frame)"
                             + (" of the neutral take" if neutral_take is not None else ""))
     # the warp does not care about scale, so the run would succeed and hide a units mistake; with a

@@ -228,6 +228,13 @@ def test_errors(ict, layout):
     lay = MarkerLayout(("a", "b"))
     with pytest.raises(RetargetError, match="a rig needs >= 3"):
         retarget(take, lay, ict[0], build=False)
+    pos = take.positions.copy()
+    pos[0, take.labels.index("Mouth_Up")] = np.nan  # missing in the neutral frame: another frame would do
+    with pytest.raises(RetargetError, match=r"missing \['Mouth_Up'\] \(fill gaps or pick another frame\)$"):
+        retarget(take.replace(positions=pos), layout, ict[0], target_fiducials=_own_fiducials(ict, layout), build=False)
+    pos[:, take.labels.index("Mouth_Up")] = np.nan  # never seen: no frame would do
+    with pytest.raises(RetargetError, match=r"\['Mouth_Up'\] is never seen in the take: leave it out of the layout$"):
+        retarget(take.replace(positions=pos), layout, ict[0], target_fiducials=_own_fiducials(ict, layout), build=False)
 
 
 @pytest.mark.slow
