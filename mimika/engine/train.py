@@ -45,7 +45,7 @@ from mimika.engine.surface import closest_points
 from mimika.engine.weights import negative_weight_counts, pack_influences, solve_sum_to_one
 from mimika.errors import RigError
 
-__all__ = ["DEFAULT_TRAIN_RIDGE", "MIN_TRAIN_RIDGE", "NEUTRAL_TOL_MM", "marker_displacements", "train_rig", "training_error", "training_summary"]
+__all__ = ["DEFAULT_TRAIN_RIDGE", "MIN_TRAIN_RIDGE", "NEUTRAL_TOL_MM", "neutral_units_hint", "marker_displacements", "train_rig", "training_error", "training_summary"]
 
 #: Dimensionless ridge toward the built weights (module docstring); leave-one-out on ICT.
 DEFAULT_TRAIN_RIDGE = 0.1
@@ -59,6 +59,18 @@ MAX_DISPLACEMENT_MM = 1e6
 NEUTRAL_TOL_MM = 0.01
 
 
+def neutral_units_hint(neutral, vertices) -> str:
+    """``"; ..."`` naming the likely unit where a shapes file's ``neutral`` is the mesh's
+    ``vertices`` at a tenth or a thousandth of their size (a file in cm or m read as mm), else ``""``."""
+    a = float(np.ptp(np.asarray(neutral, dtype=np.float64), axis=0).max())
+    b = float(np.ptp(np.asarray(vertices, dtype=np.float64), axis=0).max())
+    for unit, r in (("cm", 0.1), ("m", 0.001)):
+        if b > 0 and abs(a / b - r) < 0.02 * r:
+            return (f"; its neutral is {a / b:.3g} times the mesh's size: a shapes file in {unit}? give it "
+                    f"units = \"{unit}\" (docs/solve.md, the shapes file)")
+    return ""
+
+
 def _check_shapes(rig: Rig, shapes: ExampleShapes) -> np.ndarray:
     if not isinstance(shapes, ExampleShapes):
         raise RigError(f"shapes must be ExampleShapes, got {type(shapes).__name__}")
@@ -70,7 +82,7 @@ def _check_shapes(rig: Rig, shapes: ExampleShapes) -> np.ndarray:
     if gap[i] > NEUTRAL_TOL_MM:
         raise RigError(
             f"the example shapes' neutral must be the rig mesh (same vertex order, mm, within {NEUTRAL_TOL_MM} mm), "
-            f"got {gap[i]:.4g} mm apart at vertex {i}"
+            f"got {gap[i]:.4g} mm apart at vertex {i}" + neutral_units_hint(shapes.neutral, rig.vertices)
         )
     big = float(np.abs(shapes.deltas).max())
     if big > MAX_DISPLACEMENT_MM:

@@ -26,7 +26,7 @@ from mimika.engine._checks import TYPE_NAMES, as_float, check_regulariser, is_nu
 from mimika.engine.build import RIG_OPTION_NAMES, RIG_OPTIONS, check_rig_options, unused_six_options
 from mimika.engine.solve import DEFAULT_SOLVE_RIDGE, DEFAULT_SOLVE_SMOOTH, DEFAULT_SOLVE_SPARSITY, check_calibrate_frame, check_marker_weight, check_solve_options, check_solve_ridge, excluded_shapes, exclusive_groups, marker_weight_vector, shape_bound_vectors, shape_ridge_vector
 from mimika.engine.jaw import MAX_PIVOT_MM
-from mimika.engine.train import DEFAULT_TRAIN_RIDGE, MIN_TRAIN_RIDGE, NEUTRAL_TOL_MM
+from mimika.engine.train import DEFAULT_TRAIN_RIDGE, MIN_TRAIN_RIDGE, NEUTRAL_TOL_MM, neutral_units_hint
 from mimika.errors import JobError, MimikaError, OutputError, RenderError
 from mimika.frames import FrameRange
 from mimika.engine.filters import DEFAULT_FILTER_ORDER, MAX_FILTER_ORDER, check_lowpass_cutoff, check_resample_rate, resampled_frames
@@ -1076,7 +1076,8 @@ def _check_solve_shapes(job: JobSpec, t: TargetSpec, i: int, mesh) -> None:
     worst = int(np.argmax(gap)) if n else 0
     if n and gap[worst] > NEUTRAL_TOL_MM:
         raise JobError(f"{key}: expected a neutral that is the target mesh as the job reads it (same vertex order, mm, within "
-                       f"{NEUTRAL_TOL_MM} mm), got {gap[worst]:.4g} mm apart at vertex {worst}")
+                       f"{NEUTRAL_TOL_MM} mm), got {gap[worst]:.4g} mm apart at vertex {worst}"
+                       + neutral_units_hint(shapes.neutral, mesh.vertices))
 
 
 #: Output kinds given as a table, whose path is the table's ``path`` key.

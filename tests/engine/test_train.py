@@ -180,8 +180,12 @@ def test_bad_input_is_refused(ict):
         train_rig(rig, other)
     moved = shapes.neutral.copy()
     moved[17] += [0.0, 1.0, 0.0]
-    with pytest.raises(RigError, match="1 mm apart at vertex 17"):
+    with pytest.raises(RigError, match="1 mm apart at vertex 17$"):  # no unit hint: not a change of scale
         train_rig(rig, ExampleShapes(moved, shapes.deltas, shapes.names))
+    for unit, k in (("cm", 0.1), ("m", 0.001)):  # a file in cm or m read as mm: the message says what to add
+        with pytest.raises(RigError, match=rf"apart at vertex \d+; its neutral is {k:g} times the mesh's size: a shapes "
+                                           rf"file in {unit}\? give it units = \"{unit}\" \(docs/solve.md, the shapes file\)$"):
+            train_rig(rig, ExampleShapes(shapes.neutral * k, shapes.deltas * k, shapes.names))
     still = ExampleShapes(shapes.neutral, np.zeros((2,) + shapes.neutral.shape), ("a", "b"))
     with pytest.raises(RigError, match="move none of the rig's markers"):
         train_rig(rig, still)
