@@ -160,4 +160,7 @@ def run(args) -> int:
         write_weight_glb(args.export_colored, rig, marker=args.marker)
     if not args.quiet:
         sys.stdout.write(_summary(rig, out) + "\n")
+        if args.export_colored:
+            print(f"wrote {args.export_colored} (vertex colours: "
+                  + (f"marker {args.marker}'s weight)" if args.marker else "each vertex's dominant marker)"))
     return 0

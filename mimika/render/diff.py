@@ -521,12 +521,12 @@ def _compare_rows(a: np.ndarray, b: np.ndarray, tolerance: float, frames, names)
 def _same_frames(a, b, names, what: str) -> None:
     """Refuse two records whose frames differ (numbers or rate), naming both."""
     fa, fb = (a.first_frame, a.first_frame + a.n_frames - 1), (b.first_frame, b.first_frame + b.n_frames - 1)
-    if fa != fb:
-        raise RenderError(f"the {what} hold other frames: {names[0]} has {fa[0]}..{fa[1]}, {names[1]} {fb[0]}..{fb[1]}")
-    if a.rate != b.rate:
+    if a.rate != b.rate:  # first: a resampled take also holds other frames, and the rate says why
         def hz(r):
             return "no rate" if r is None else f"{r:g} Hz"
         raise RenderError(f"the {what} have other rates: {names[0]} {hz(a.rate)}, {names[1]} {hz(b.rate)}")
+    if fa != fb:
+        raise RenderError(f"the {what} hold other frames: {names[0]} has {fa[0]}..{fa[1]}, {names[1]} {fb[0]}..{fb[1]}")
 
 
 def _same_names(ka, kb, names, what: str) -> np.ndarray:

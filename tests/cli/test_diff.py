@@ -244,6 +244,11 @@ def test_marker_takes_compare_by_label_and_frame_number(tmp_path, animface_dir, 
     write_take(take.replace(first_frame=11), tmp_path / "later.c3d")
     assert main(["diff", str(ref), str(tmp_path / "later.c3d")]) == 2
     assert "the takes hold other frames: " in capsys.readouterr().err
+    # a resampled take holds other frames too; the rate is what differs, and is said first
+    write_take(take.replace(rate=2 * take.rate), tmp_path / "faster.c3d")
+    assert main(["diff", str(ref), str(tmp_path / "faster.c3d")]) == 2
+    assert f"the takes have other rates: {ref} {take.rate:g} Hz, {tmp_path / 'faster.c3d'} {2 * take.rate:g} Hz" in \
+        capsys.readouterr().err
     assert main(["diff", str(ref), str(tmp_path / "out.csv"), "--max-fraction", "0.1"]) == 2
     assert "--max-fraction compares images; two marker takes compare with --tolerance: drop one" in capsys.readouterr().err
 

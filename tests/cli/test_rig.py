@@ -81,10 +81,11 @@ def test_vertex_csv_gives_the_same_rig(files, tmp_path):
     np.testing.assert_array_equal(ra.triangles, rb.triangles)
 
 
-def test_colored_export_dominant_and_heat_map(files, tmp_path):
+def test_colored_export_dominant_and_heat_map(files, tmp_path, capsys):
     glb = tmp_path / "w.glb"
     out = tmp_path / "r.npz"
-    assert _run(files, "--markers", str(files / "pos.csv"), "-o", str(out), "--export-colored", str(glb), "--quiet") == 0
+    assert _run(files, "--markers", str(files / "pos.csv"), "-o", str(out), "--export-colored", str(glb)) == 0
+    assert f"wrote {glb} (vertex colours: each vertex's dominant marker)" in capsys.readouterr().out
     rig = Rig.load(out)
     m = trimesh.load(glb, force="mesh", process=False)
     col = np.asarray(m.visual.vertex_colors)
