@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from mimika.cli import main
+from mimika.engine.records import Take
 from mimika.render.images import write_png
 from mimika.render.diff import HAVE_FLIP
 
@@ -245,7 +246,8 @@ def test_marker_takes_compare_by_label_and_frame_number(tmp_path, animface_dir, 
     assert main(["diff", str(ref), str(tmp_path / "later.c3d")]) == 2
     assert "the takes hold other frames: " in capsys.readouterr().err
     # a resampled take holds other frames too; the rate is what differs, and is said first
-    write_take(take.replace(rate=2 * take.rate), tmp_path / "faster.c3d")
+    twice = np.repeat(take.positions, 2, axis=0)  # as a resampling to twice the rate gives: twice the frames
+    write_take(Take(take.labels, twice, 2 * take.rate, first_frame=take.first_frame), tmp_path / "faster.c3d")
     assert main(["diff", str(ref), str(tmp_path / "faster.c3d")]) == 2
     assert f"the takes have other rates: {ref} {take.rate:g} Hz, {tmp_path / 'faster.c3d'} {2 * take.rate:g} Hz" in \
         capsys.readouterr().err
