@@ -162,8 +162,8 @@ def run(args) -> int:
     if not args.quiet:
         extra = "" if rep.stage_units == "mm" else f", lengths in {rep.stage_units}"
         if rep.mode == "skel" and rep.max_influences < N_INFLUENCES:
-            extra = (f", {rep.max_influences} influences add max {rep.influence_error_max_mm:.3g} mm, "
-                     f"RMS {rep.influence_error_rms_mm:.3g} mm to Eq. 8")
+            extra += (f", {rep.max_influences} influences add max {rep.influence_error_max_mm:.3g} mm, "
+                      f"RMS {rep.influence_error_rms_mm:.3g} mm to Eq. 8")
         if rep.negative_weights:
             extra += f", {rep.negative_weights} negative weights (importers that clamp them differ; see --point-cache)"
         print(f"wrote {rep.path} ({rep.mode}, {rep.n_frames} frames at {rep.rate:g} fps, time codes "

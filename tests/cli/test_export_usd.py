@@ -128,6 +128,17 @@ def test_stage_units_write_the_file_in_cm_or_m(files, capsys, units, mpu):
     assert f"{mpu:g} m per unit ({units})" in capsys.readouterr().out
 
 
+def test_stage_units_stay_in_the_summary_with_max_influences(files, capsys):
+    """The summary names the unit beside the influence error (the influence error's text had
+    replaced it, so a cm file with --max-influences was reported as if in mm)."""
+    d, _, rig_path, still, _ = files
+    out = d / "k2_cm.usdc"
+    assert main(["export-usd", str(still), "--rig", str(rig_path), "-o", str(out), "--max-influences", "2",
+                 "--frames", "1:20", "--stage-units", "cm"]) == 0
+    line = capsys.readouterr().out.splitlines()[0]
+    assert ", lengths in cm, 2 influences add max " in line, line
+
+
 @pytest.mark.parametrize(
     "extra, message",
     [
