@@ -35,7 +35,7 @@ from mimika._atomic import atomic_open
 from mimika.engine.records import Take
 from mimika.errors import ExportError, RecordError, TakeFormatError
 from mimika.io._csvtext import numbers, rate_from_times, read_text
-from mimika.io._takecheck import check_frame_numbers, check_labels, fail, subject_labels, unit_scale
+from mimika.io._takecheck import check_frame_numbers, check_labels, fail, file_unit, subject_labels, unit_scale
 from mimika.io.motive import is_motive_csv, read_motive_csv
 
 __all__ = ["read_csv", "read_vicon_csv", "write_csv", "is_vicon_csv", "check_csv_frames", "csv_frames_problem", "MAX_CSV_FRAME"]
@@ -150,7 +150,7 @@ def _read_vicon(p: Path, text: str, units: str | None) -> Take:
         return cell
 
     labels = check_labels(p, subject_labels(_triples(p, [c.upper() for c in cols[2:]], label_of)))
-    units_found = {u.lower() for u in unit_row[2:ncols] if u}
+    units_found = {file_unit(u) for u in unit_row[2:ncols] if u}  # "m" and "Meters" are one unit
     if len(units_found) > 1:
         raise fail(p, f"line {i + 5}: expected one length unit for every column, got {sorted(units_found)}")
     scale = unit_scale(p, units_found.pop() if units_found else "mm", units)

@@ -826,11 +826,13 @@ def parse_job(data: dict, source: Path, *, output: str | os.PathLike | None = No
         if kind in outs and not any(t.shapes is not None for t in targets):
             raise JobError(f"output.{kind}: expected a [[target]] with shapes (the blendshape rig to solve onto), got none")
     usd = outs.get("usd")
-    jaw_out = (usd is not None and usd.jaw is not None) or outs.get("shapes_usd_jaw") is not None
     for i, t in enumerate(targets):
+        # a target writes a blend-shape USD only with shapes: without them, [output.shapes_usd] jaw is not its
+        jaw_out = (usd is not None and usd.jaw is not None) or (outs.get("shapes_usd_jaw") is not None and t.shapes is not None)
         if t.jaw_pivot is not None and not jaw_out:
-            raise JobError(f"target[{i}].jaw_pivot: places the jaw joint of [output.usd] jaw or [output.shapes_usd] jaw; "
-                           f"expected one of them, got neither")
+            raise JobError(f"target[{i}].jaw_pivot: places the jaw joint of [output.usd] jaw or [output.shapes_usd] jaw"
+                           + (" (a blend-shape USD, which a target without shapes does not write)" if outs.get("shapes_usd_jaw")
+                              is not None else "") + "; expected one of them, got neither")
         if usd is not None and usd.max_influences == 1 and dict(t.rig).get("neck") is not None:
             raise JobError(f"output.usd.max_influences: expected 2 or more with target[{i}].rig.neck_band (a static vertex in "
                            "the neck takes the head and the body joints), got 1")

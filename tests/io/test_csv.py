@@ -88,6 +88,11 @@ def test_vicon_export(animface_dir, tmp_path, rng):
     named = tmp_path / "vicon_named.csv"  # the unit spelt out, as some exports write it
     vicon_export(take, named, units="Meters", scale=1000.0)
     np.testing.assert_allclose(read_take(named).positions, back.positions)
+    text = named.read_text().splitlines()  # one column says m, the others Meters: one unit
+    units_at = next(i for i, ln in enumerate(text) if "Meters" in ln)
+    text[units_at] = text[units_at].replace("Meters", "m", 1)
+    named.write_text("\n".join(text) + "\n")
+    np.testing.assert_allclose(read_take(named).positions, back.positions)
 
 
 def test_units_override(animface_dir, tmp_path):

@@ -13,7 +13,7 @@ from numpy.testing import assert_allclose
 
 from mimika.cli import main
 from mimika.errors import JobError, OutputError
-from mimika.io import read_layout, read_take, write_take
+from mimika.io import read_layout, read_mesh, read_take, write_take
 from mimika.job.spec import FrameRange, check_job_inputs, contained_path, jaw_markers, job_input_files, job_units, load_job
 from mimika.job.unit import _common, _frames_settings, clean_take, unit_inputs, unit_keys
 from mimika.render.lights import DEFAULT_LIGHTS
@@ -80,13 +80,19 @@ def test_a_targets_jaw_pivot(tmp_path, samples):
     assert job.targets[0].jaw_pivot == (-5.0, 60.5, 10.0)
     plain, given = keys("[output.usd]\njaw = true"), keys("[output.usd]\njaw = true", "jaw_pivot = [-5, 60.5, 10]")
     assert [k for k in plain if plain[k] != given[k]] == ["usd"]
-    for target, message in (
-        ("jaw_pivot = [1, 2, 3]", "target[0].jaw_pivot: places the jaw joint of [output.usd] jaw or [output.shapes_usd] jaw; "
-                                  "expected one of them, got neither"),
-    ):
-        with pytest.raises(JobError) as e:
-            load_job(_job(tmp_path, samples, "[output.usd]", target=lps + target))
-        assert str(e.value) == message
+    with pytest.raises(JobError) as e:
+        load_job(_job(tmp_path, samples, "[output.usd]", target=lps + "jaw_pivot = [1, 2, 3]"))
+    assert str(e.value) == ("target[0].jaw_pivot: places the jaw joint of [output.usd] jaw or [output.shapes_usd] jaw; "
+                            "expected one of them, got neither")
+    # [output.shapes_usd] jaw alone: a target without shapes writes no blend-shape USD, so its pivot is for nothing
+    shapes = tmp_path / "lps.shapes.npz"
+    mesh = read_mesh(samples / "lee-perry-smith-head" / "LeePerrySmith.glb")
+    np.savez(shapes, neutral=mesh.vertices, deltas=np.zeros((1,) + mesh.vertices.shape), names=np.array(["a"]))
+    two = lps + "jaw_pivot = [1, 2, 3]\n" + lps.replace('name = "lps"', 'name = "lps2"') + f'shapes = "{shapes}"\n'
+    with pytest.raises(JobError) as e:
+        load_job(_job(tmp_path, samples, "[output.shapes_usd]\njaw = true", target=two))
+    assert str(e.value) == ("target[0].jaw_pivot: places the jaw joint of [output.usd] jaw or [output.shapes_usd] jaw "
+                            "(a blend-shape USD, which a target without shapes does not write); expected one of them, got neither")
     for bad in ("[1, 2]", "[1, 2, 1e7]", "[1, 2, nan]", '[1, 2, "3"]', "[1, true, 3]"):
         with pytest.raises(JobError, match=r"^target\[0\]\.jaw_pivot: expected \[x, y, z\], three finite numbers in mm "
                                            r"within 1e\+06 mm of the origin, got "):
