@@ -13,6 +13,7 @@ import sys
 import time
 import xml.etree.ElementTree as ET
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -779,31 +780,38 @@ def test_a_jaw_joint_in_the_jobs_usd(tmp_path, samples_dir):
     assert c.jaw_markers == () and not any(j.endswith("/jaw") for j in c.joints)
 
 
-def test_a_targets_jaw_pivot_places_the_jaw_joint(tmp_path, samples_dir):
-    """[[target]] jaw_pivot: the unit's jaw joint turns about it (fit_jaw(pivot=) of the exported
-    frames), and setting it redoes the USD alone."""
-    job = _write_job(tmp_path, samples_dir, takes=("Jaw",), frames="1:1")
-    job.write_text(job.read_text().replace('format = "usda"', 'format = "usda"\njaw = true'))
-    out = tmp_path / "out"
-
+def _usd_after_an_edit_redoes_the_usd_alone(job: Path, out: Path, old: str, new: str):
+    """Run the one-take job, replace ``old`` by ``new`` in it and run again: the second run writes
+    the unit's USD, its texture and its manifest alone. Returns what the first run's USD held
+    (``jaw_pivot``, ``points``: its skinned points)."""
     def run():
         return subprocess.run([sys.executable, "-m", "mimika", "run", str(job), "--output", str(out)],
                               capture_output=True, text=True, timeout=300)
 
     assert run().returncode == 0
     unit = out / "Jaw_lps"
-    usd = unit / "Jaw_lps.usda"
-    fitted = read_skel(usd).jaw_pivot
+    first = SimpleNamespace(jaw_pivot=read_skel(unit / "Jaw_lps.usda").jaw_pivot, points=skinned_points(unit / "Jaw_lps.usda")[1])
     stamps = lambda: {p.relative_to(unit).as_posix(): p.stat().st_mtime_ns for p in unit.rglob("*") if p.is_file()}  # noqa: E731
     before = stamps()
-    job.write_text(job.read_text().replace('fiducials = "', 'jaw_pivot = [0.5, -40, 60]\nfiducials = "'))
+    job.write_text(job.read_text().replace(old, new))
     proc = run()
     assert proc.returncode == 0 and re.search(r"Jaw_lps: ok, 2 outputs written", proc.stdout), proc.stdout + proc.stderr
     after = stamps()
     assert {k for k in before if after.get(k) != before[k]} == {"Jaw_lps.usda", "Jaw_lps_basecolor.png", "manifest.json"}
+    return first
+
+
+def test_a_targets_jaw_pivot_places_the_jaw_joint(tmp_path, samples_dir):
+    """[[target]] jaw_pivot: the unit's jaw joint turns about it (fit_jaw(pivot=) of the exported
+    frames), and setting it redoes the USD alone."""
+    job = _write_job(tmp_path, samples_dir, takes=("Jaw",), frames="1:1")
+    job.write_text(job.read_text().replace('format = "usda"', 'format = "usda"\njaw = true'))
+    out = tmp_path / "out"
+    before = _usd_after_an_edit_redoes_the_usd_alone(job, out, 'fiducials = "', 'jaw_pivot = [0.5, -40, 60]\nfiducials = "')
+    usd = out / "Jaw_lps" / "Jaw_lps.usda"
     c = read_skel(usd)
-    assert c.jaw_pivot == (0.5, -40.0, 60.0) != fitted
-    rig = Rig.load(unit / "lps.rig.npz")
+    assert c.jaw_pivot == (0.5, -40.0, 60.0) != before.jaw_pivot
+    rig = Rig.load(out / "Jaw_lps" / "lps.rig.npz")
     pos = c.translations[:, 1 : 1 + rig.n_markers].astype(np.float64)
     fit = fit_jaw(rig, pos, c.jaw_markers, pivot=(0.5, -40.0, 60.0))
     assert_allclose(c.translations[:, -1], fit.pivot + fit.translation, rtol=0, atol=1e-3)
@@ -815,25 +823,11 @@ def test_the_jobs_usd_in_metres(tmp_path, samples_dir):
     file is the mm one's face with every length in metres (metersPerUnit 1)."""
     job = _write_job(tmp_path, samples_dir, takes=("Jaw",), frames="1:1")
     out = tmp_path / "out"
-
-    def run():
-        return subprocess.run([sys.executable, "-m", "mimika", "run", str(job), "--output", str(out)],
-                              capture_output=True, text=True, timeout=300)
-
-    assert run().returncode == 0
-    unit = out / "Jaw_lps"
-    usd = unit / "Jaw_lps.usda"
-    _, P_mm = skinned_points(usd)
-    stamps = lambda: {p.relative_to(unit).as_posix(): p.stat().st_mtime_ns for p in unit.rglob("*") if p.is_file()}  # noqa: E731
-    before = stamps()
-    job.write_text(job.read_text().replace('format = "usda"', 'format = "usda"\nstage_units = "m"'))
-    proc = run()
-    assert proc.returncode == 0 and re.search(r"Jaw_lps: ok, 2 outputs written", proc.stdout), proc.stdout + proc.stderr
-    after = stamps()
-    assert {k for k in before if after.get(k) != before[k]} == {"Jaw_lps.usda", "Jaw_lps_basecolor.png", "manifest.json"}
+    usd = out / "Jaw_lps" / "Jaw_lps.usda"
+    before = _usd_after_an_edit_redoes_the_usd_alone(job, out, 'format = "usda"', 'format = "usda"\nstage_units = "m"')
     assert read_skel(usd).meters_per_unit == 1.0 and validate_usd(usd) == []
     _, P = skinned_points(usd)
-    assert_allclose(P * 1000.0, P_mm, rtol=0, atol=1e-3)
+    assert_allclose(P * 1000.0, before.points, rtol=0, atol=1e-3)
     assert usd_summary(usd, validate=False)["meters_per_unit"] == 1.0
 
 
