@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from mimika.engine.records import Take
-from mimika.errors import ExportError
+from mimika.errors import ExportError, TakeFormatError
 from mimika.io import read_take, write_take
 from mimika.io.csvtake import read_csv, read_vicon_csv
 
@@ -88,6 +88,11 @@ def test_vicon_export(animface_dir, tmp_path, rng):
     named = tmp_path / "vicon_named.csv"  # the unit spelt out, as some exports write it
     vicon_export(take, named, units="Meters", scale=1000.0)
     np.testing.assert_allclose(read_take(named).positions, back.positions)
+    rows = named.read_text().splitlines()  # an export without its units row: said as such, one line
+    (tmp_path / "no_units.csv").write_text("\n".join(r for r in rows if "Meters" not in r) + "\n")
+    with pytest.raises(TakeFormatError, match=r"line 5: expected the units row \(',,mm,mm,mm,...'\) under "
+                                              r"'Frame,Sub Frame,X,Y,Z', got a data row '101,0,"):
+        read_take(tmp_path / "no_units.csv")
     text = named.read_text().splitlines()  # one column says m, the others Meters: one unit
     units_at = next(i for i, ln in enumerate(text) if "Meters" in ln)
     text[units_at] = text[units_at].replace("Meters", "m", 1)
