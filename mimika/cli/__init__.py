@@ -62,8 +62,8 @@ class _Parser(argparse.ArgumentParser):
     spelt so, so nothing is lost."""
 
     # argparse's own rule for "a negative number, so positional", widened: a minus, then a
-    # digit, ".digit" or inf (then the end or a list separator).
-    _NEGATIVE_VALUE = re.compile(r"^-(?:\.?\d|inf(?:$|[,:]))", re.IGNORECASE)
+    # digit, ".digit" or inf / infinity (then the end or a list separator).
+    _NEGATIVE_VALUE = re.compile(r"^-(?:\.?\d|inf(?:inity)?(?:$|[,:]))", re.IGNORECASE)
 
     def __init__(self, *args, **kwargs):
         kwargs.setdefault("allow_abbrev", False)

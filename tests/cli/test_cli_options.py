@@ -43,6 +43,7 @@ def test_version(capsys):
     ("solve t.c3d --rig r.npz --shapes s.npz -o c.csv", ["--bounds", "-1:1"], "bounds"),
     ("solve t.c3d --rig r.npz --shapes s.npz -o c.csv", ["--bounds", "-inf:1"], "bounds"),
     ("solve t.c3d --rig r.npz --shapes s.npz -o c.csv", ["--bounds", "-INF:inf"], "bounds"),
+    ("solve t.c3d --rig r.npz --shapes s.npz -o c.csv", ["--bounds", "-Infinity:1"], "bounds"),
     ("render t.c3d --rig r.npz -o f.####.png", ["--camera", "-300,0,500:0,0,0"], "camera"),
     ("render t.c3d --rig r.npz -o f.####.png", ["--camera", "-.5,0,500:0,0,0:30"], "camera"),
 ])
