@@ -12,10 +12,19 @@ import numpy as np
 
 from mimika.io._takecheck import fail
 
-__all__ = ["numbers", "rate_from_times", "read_text"]
+__all__ = ["numbers", "rate_from_times", "read_text", "is_number_text"]
 
 _EMPTY = re.compile(r"(?:(?<=,)|^)[ \t]*(?=,|$)", re.MULTILINE)
 _ROWCOL = re.compile(r"at row (\d+), column (\d+)")
+
+
+def is_number_text(text: str) -> bool:
+    """Whether a cell's text is a number as ``float`` reads it (a header cell is not)."""
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
 
 
 def numbers(path, text: str, ncols: int, first_line: int, columns=None) -> np.ndarray:

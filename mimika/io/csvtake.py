@@ -34,7 +34,7 @@ import numpy as np
 from mimika._atomic import atomic_open
 from mimika.engine.records import Take
 from mimika.errors import ExportError, RecordError, TakeFormatError
-from mimika.io._csvtext import numbers, rate_from_times, read_text
+from mimika.io._csvtext import is_number_text, numbers, rate_from_times, read_text
 from mimika.io._takecheck import check_frame_numbers, check_labels, fail, file_unit, subject_labels, unit_scale
 from mimika.io.motive import is_motive_csv, read_motive_csv
 
@@ -120,14 +120,6 @@ def read_csv(path: str | os.PathLike, *, units: str | None = None) -> Take:
     return _take(p, labels, pos, rate, int(frames[0]))
 
 
-def _is_number(text: str) -> bool:
-    try:
-        float(text)
-    except ValueError:
-        return False
-    return True
-
-
 def _read_vicon(p: Path, text: str, units: str | None) -> Take:
     lines = text.split("\n")
     heads = [i for i, ln in enumerate(lines) if ln.split(",")[0].strip().lower() == "trajectories"]
@@ -158,7 +150,7 @@ def _read_vicon(p: Path, text: str, units: str | None) -> Take:
         return cell
 
     labels = check_labels(p, subject_labels(_triples(p, [c.upper() for c in cols[2:]], label_of)))
-    if unit_row[0] and _is_number(unit_row[0]):  # Nexus writes ",,mm,mm,mm"; a frame number is data
+    if unit_row[0] and is_number_text(unit_row[0]):  # Nexus writes ",,mm,mm,mm"; a frame number is data
         raise fail(p, f"line {i + 5}: expected the units row (',,mm,mm,mm,...') under 'Frame,Sub Frame,X,Y,Z', "
                       f"got a data row {lines[i + 4][:40]!r}")
     units_found = {file_unit(u) for u in unit_row[2:ncols] if u}  # "m" and "Meters" are one unit

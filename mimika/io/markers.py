@@ -13,17 +13,10 @@ import numpy as np
 
 from mimika.engine._checks import is_whole
 from mimika.errors import RigError
+from mimika.io._csvtext import is_number_text
 from mimika.io.takes import read_take
 
 __all__ = ["read_markers"]
-
-
-def _is_number(s: str) -> bool:
-    try:
-        float(s)
-    except ValueError:
-        return False
-    return True
 
 
 def _read_take_frame(path: Path, frame: int | None) -> dict[str, np.ndarray]:
@@ -77,7 +70,7 @@ def read_markers(path, vertices=None, *, frame: int | None = None) -> dict[str, 
             return _check_finite(path, _read_take_frame(path, frame))
         if frame is not None:
             raise RigError(f"{path}: a frame is for takes, got a marker CSV")
-        body = rows[1:] if not all(_is_number(c) for c in rows[0][1:]) else rows
+        body = rows[1:] if not all(is_number_text(c) for c in rows[0][1:]) else rows
         width = len(body[0]) if body else 0
         if width not in (2, 4) or any(len(r) != width for r in body):
             raise RigError(f"{path}: expected rows label,x,y,z (mm) or label,vertex, got rows of {sorted({len(r) for r in body})} columns")
