@@ -279,6 +279,7 @@ def format_mesh(info: dict) -> str:
                          + {"guess": ", guessed from the size: a sidecar or --units says it", "sidecar": ", from the sidecar"}.get(
                              info.get("units_from", ""), "") + ")"),
         ("uvs, texture", f"{'yes' if info.get('uvs') else 'no'}, {'yes' if info.get('texture') else 'no'}"),
+        *([("up axis", "Z in the file, read turned to +Y up (the sidecar's up_axis)")] if info.get("up_axis") == "Z" else []),
         ("bbox min (mm)", _vec(info["bbox_min"])),
         ("bbox max (mm)", _vec(info["bbox_max"])),
     ]

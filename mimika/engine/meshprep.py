@@ -544,8 +544,9 @@ def mesh_summary(mesh: trimesh.Trimesh) -> dict:
         counted), ``boundary_loops`` (connected runs of boundary edges), ``non_manifold_edges``
         (edges on more than two faces), ``bbox_min``/``bbox_max`` (lists of 3 floats, mm),
         ``units`` (the source units from ``metadata["mimika_units"]``, default ``"mm"``),
-        ``scale`` (factor applied to reach mm, default 1.0) and ``watertight`` (every edge on
-        exactly two faces).
+        ``scale`` (factor applied to reach mm, default 1.0), ``watertight`` (every edge on
+        exactly two faces) and ``up_axis`` (the file's, from ``metadata["mimika_up_axis"]``,
+        default ``"Y"``; a ``"Z"`` file was turned to +Y up on reading).
     """
     v = np.asarray(mesh.vertices, dtype=np.float64).reshape(-1, 3)
     f = np.asarray(mesh.faces, dtype=np.int64).reshape(-1, 3)
@@ -580,4 +581,5 @@ def mesh_summary(mesh: trimesh.Trimesh) -> dict:
         "uvs": meta.get("mimika_uv") is not None,
         "texture": meta.get("mimika_texture") is not None,
         "watertight": watertight,
+        "up_axis": str(meta.get("mimika_up_axis", "Y")),
     }

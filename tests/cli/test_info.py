@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import trimesh
 import pytest
 
 from mimika.cli import main
@@ -124,6 +125,18 @@ def test_info_says_a_mesh_unit_was_guessed(tmp_path, head_path, capsys):
     code, table, err = run_info(capsys, cm)
     assert code == 0, err
     assert "guessed from the size: a sidecar or --units says it" in table and "uvs, texture        no, no" in table
+
+
+def test_info_says_a_mesh_was_turned_from_z_up(tmp_path, head_path, capsys):
+    m = read_mesh(head_path)
+    zup = tmp_path / "zup.ply"
+    trimesh.Trimesh(m.vertices @ np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]]).T, m.faces, process=False).export(zup)
+    (tmp_path / "zup.mimika.toml").write_text('units = "mm"\nup_axis = "Z"\n')
+    code, table, err = run_info(capsys, zup)
+    assert code == 0, err
+    assert "up axis             Z in the file, read turned to +Y up (the sidecar's up_axis)" in table
+    code, table, _ = run_info(capsys, head_path)
+    assert "up axis" not in table  # a Y-up file (the default) gets no row
 
 
 def test_help(capsys):
