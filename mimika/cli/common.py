@@ -24,7 +24,7 @@ from mimika.engine.build import (
     check_rig_options,
     unused_six_options,
 )
-from mimika.engine.jaw import MAX_PIVOT_MM, fit_jaw
+from mimika.engine.jaw import MAX_PIVOT_MM, fit_jaw, valid_pivot
 from mimika.engine.rigid import invert_transforms
 from mimika.engine.train import DEFAULT_TRAIN_RIDGE
 from mimika.errors import MimikaWarning, RecordError, RigError
@@ -55,7 +55,7 @@ def _jaw_point(text: str) -> tuple[float, float, float]:
         got = tuple(float(x) for x in text.split(","))
     except ValueError:
         got = ()
-    if len(got) != 3 or not all(np.isfinite(got)) or max(map(abs, got)) > MAX_PIVOT_MM:
+    if valid_pivot(got) is None:
         raise argparse.ArgumentTypeError(f"expected three finite numbers X,Y,Z (mm) within {MAX_PIVOT_MM:g} mm of the "
                                          f"origin, got {text!r}")
     return got

@@ -37,7 +37,7 @@ from mimika.engine.rigid import kabsch
 from mimika.errors import RigError
 
 __all__ = ["JawMotion", "fit_jaw", "jaw_text", "PIVOT_DIRECTION_FRACTION", "PIVOT_MAX_ERROR_MM", "PIVOT_MIN_TURN_DEG",
-           "MIN_JAW_SPREAD_MM", "MAX_PIVOT_MM"]
+           "MIN_JAW_SPREAD_MM", "MAX_PIVOT_MM", "valid_pivot"]
 
 #: A direction of the pivot is fitted from the motion when its eigenvalue of the normal matrix
 #: ``sum_f (R_f - I)' (R_f - I)`` is at least this fraction of the largest; along the others the
@@ -57,6 +57,15 @@ MAX_PIVOT_MM = 1e6
 #: The jaw markers at rest must span at least this much (mm) across their best-fit line: three
 #: markers on one line fix no rotation about it.
 MIN_JAW_SPREAD_MM = 1.0
+
+
+def valid_pivot(value) -> np.ndarray | None:
+    """``value`` as a (3,) float64 pivot (mm) when it is three finite real numbers within
+    :data:`MAX_PIVOT_MM` of the origin, else None: for each caller to refuse in its own words."""
+    p = real_array(value)  # None for text, None or ragged values
+    if p is None or p.shape != (3,) or not np.isfinite(p).all() or np.abs(p).max() > MAX_PIVOT_MM:
+        return None
+    return p
 
 
 @dataclass(frozen=True)
@@ -176,8 +185,8 @@ def fit_jaw(rig: Rig, take, labels: Sequence[str], *, pivot=None) -> JawMotion:
     if pivot is None:
         p, fitted, pivot_error = _pivot(R[ok], t[ok], c0)
     else:
-        p = real_array(pivot)  # None for text, None or ragged values
-        if p is None or p.shape != (3,) or not np.isfinite(p).all() or np.abs(p).max() > MAX_PIVOT_MM:
+        p = valid_pivot(pivot)
+        if p is None:
             raise RigError(f"the jaw pivot must be three finite numbers within {MAX_PIVOT_MM:g} mm of the origin (head "
                            f"space, mm), got {short_repr(pivot)}")
     d = np.einsum("fij,j->fi", R, p) + t - p  # the pivot's travel

@@ -25,7 +25,7 @@ from mimika import __version__
 from mimika.engine._checks import TYPE_NAMES, as_float, check_regulariser, is_number, kind_name
 from mimika.engine.build import RIG_OPTION_NAMES, RIG_OPTIONS, check_rig_options, unused_six_options
 from mimika.engine.solve import DEFAULT_SOLVE_RIDGE, DEFAULT_SOLVE_SMOOTH, DEFAULT_SOLVE_SPARSITY, check_calibrate_frame, check_marker_weight, check_solve_options, check_solve_ridge, excluded_shapes, exclusive_groups, marker_weight_vector, shape_bound_vectors, shape_ridge_vector
-from mimika.engine.jaw import MAX_PIVOT_MM
+from mimika.engine.jaw import MAX_PIVOT_MM, valid_pivot
 from mimika.engine.train import DEFAULT_TRAIN_RIDGE, MIN_TRAIN_RIDGE, NEUTRAL_TOL_MM, neutral_units_hint
 from mimika.errors import JobError, MimikaError, OutputError, RenderError
 from mimika.frames import FrameRange
@@ -704,11 +704,11 @@ def _jaw_pivot_key(t: _Table) -> tuple[float, float, float] | None:
     v = t.get("jaw_pivot", (list,), what="[x, y, z] in mm (the target's head space)")
     if v is None:
         return None
-    if len(v) != 3 or not all(is_number(x) for x in v) or not all(math.isfinite(as_float(x)) and abs(as_float(x)) <= MAX_PIVOT_MM
-                                                                    for x in v):
+    p = valid_pivot(v) if all(is_number(x) for x in v) else None  # TOML: no booleans among the numbers
+    if p is None:
         raise JobError(f"{t.key('jaw_pivot')}: expected [x, y, z], three finite numbers in mm within {MAX_PIVOT_MM:g} mm "
                        f"of the origin, got {_show(v)}")
-    return tuple(float(as_float(x)) for x in v)
+    return tuple(float(x) for x in p)
 
 
 def _stage_units_key(t: _Table) -> str:
