@@ -8,7 +8,7 @@ from mimika.errors import TakeFormatError
 
 __all__ = ["fail", "check_labels", "check_frame_numbers", "subject_labels", "UNIT_SCALE", "unit_scale", "file_unit"]
 
-#: Factor from a take file's length unit to mm.
+#: Factor from a file's length unit to mm (takes here; meshes as ``mesh.UNITS``, USD stages).
 UNIT_SCALE: dict[str, float] = {"mm": 1.0, "cm": 10.0, "m": 1000.0}
 #: The spelt-out unit names some writers put in a file, for :data:`UNIT_SCALE`'s keys.
 _UNIT_NAMES = {f"{stem}{end}": key for key, stem in (("mm", "millimet"), ("cm", "centimet"), ("m", "met"))

@@ -39,6 +39,7 @@ from PIL import Image
 from mimika.engine._checks import is_number
 from mimika.engine.meshprep import preprocess_mesh
 from mimika.errors import MeshFormatError, MimikaWarning
+from mimika.io._takecheck import UNIT_SCALE
 
 __all__ = ["read_mesh", "read_sidecar", "mesh_files", "check_head_size", "UNITS", "MESH_SUFFIXES", "HEAD_SIZE_MM", "UP_AXES"]
 
@@ -46,8 +47,8 @@ __all__ = ["read_mesh", "read_sidecar", "mesh_files", "check_head_size", "UNITS"
 #: head and neck up to about 500. Outside this range the units are wrong (check_head_size).
 HEAD_SIZE_MM = (60.0, 1500.0)
 
-#: Length units a mesh may be in, and their size in mm.
-UNITS: dict[str, float] = {"mm": 1.0, "cm": 10.0, "m": 1000.0}
+#: Length units a mesh may be in, and their size in mm (the takes' table).
+UNITS: dict[str, float] = UNIT_SCALE
 #: File suffixes :func:`read_mesh` reads.
 MESH_SUFFIXES = (".obj", ".ply", ".stl", ".off", ".glb", ".gltf")
 _SIDECAR_KEYS = {"units", "scale", "texture", "flip_v", "up_axis"}

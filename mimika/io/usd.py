@@ -48,6 +48,7 @@ from mimika.engine.neck import pose
 from mimika.engine.rig import N_INFLUENCES, Rig
 from mimika.engine.weights import NEG_TOL
 from mimika.errors import ExportError, RigError
+from mimika.io._takecheck import UNIT_SCALE
 from mimika.io.usd_mesh import Incidence, appearance_of, define_material, define_mesh, extents, write_texture
 from mimika.io.usd_skel import (
     BODY_JOINT,
@@ -102,7 +103,6 @@ _MARKER_WIDTH_MM = 4.0
 #: their ``metersPerUnit``: mm (the default, mimika's own), cm (Maya's and Unreal's scene unit,
 #: USD's fallback) and m (Houdini's, Blender's).
 STAGE_UNITS = {"mm": 0.001, "cm": 0.01, "m": 1.0}
-_MM_PER_UNIT = {"mm": 1.0, "cm": 10.0, "m": 1000.0}
 #: Modification time given to the members of a .usdz package (2000-01-01 UTC), for byte-identical packages.
 _USDZ_MTIME = 946684800
 
@@ -169,7 +169,7 @@ def stage_scale(units) -> tuple[float, float]:
     authored. Raises ExportError for other units."""
     if not isinstance(units, str) or units not in STAGE_UNITS:
         raise ExportError(f"stage_units must be one of {list(STAGE_UNITS)}, got {short_repr(units)}")
-    return 1.0 / _MM_PER_UNIT[units], STAGE_UNITS[units]
+    return 1.0 / UNIT_SCALE[units], STAGE_UNITS[units]
 
 
 def _scale_translations(M: np.ndarray, s: float) -> np.ndarray:
