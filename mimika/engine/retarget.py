@@ -282,16 +282,15 @@ def retarget(
     nf = int(neutral_frame)
     labels = tuple(lab for lab in layout.labels if lab in take.labels)
     absent = [lab for lab in layout.labels if lab not in take.labels]
+    extra = [lab for lab in take.labels if lab not in layout.labels]
     if absent and strict:
         layout.check_take(take.labels)
     if absent and len(labels) >= 3:
-        unknown = [lab for lab in take.labels if lab not in layout.labels]
         warnings.warn(
             f"the take lacks {len(absent)} of the layout's {len(layout.labels)} markers, which the target rig will not "
-            f"have: {', '.join(absent)}" + (f" (the take has labels the layout does not know: {', '.join(unknown)})" if unknown else "")
+            f"have: {', '.join(absent)}" + (f" (the take has labels the layout does not know: {', '.join(extra)})" if extra else "")
             + case_hint(absent, take.labels),
             MimikaWarning, stacklevel=2)
-    extra = [lab for lab in take.labels if lab not in layout.labels]
     if extra and not absent:  # (with absent ones, the warning above names them)
         warnings.warn(f"the take's markers that the layout does not name are left out of the rig and the retargeted "
                       f"take: {', '.join(extra)} (add them to the layout to keep them)", MimikaWarning, stacklevel=2)
