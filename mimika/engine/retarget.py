@@ -333,11 +333,11 @@ def retarget(
                     MimikaWarning, stacklevel=2)
     src_pos = head.select(labels)  # (F, m, 3) head space
     # the neutral take's capture space at its neutral frame is the head space (its transform there is I)
-    neutral = src_pos[nf] if neutral_take is None else neutral_take.select(labels)[nf]  # (m, 3)
+    ref_pos = src_pos if neutral_take is None else neutral_take.select(labels)  # the take the neutral frame is of
+    neutral = ref_pos[nf]  # (m, 3)
     if not np.isfinite(neutral).all():
         bad = [lab for lab, ok in zip(labels, np.isfinite(neutral).all(1)) if not ok]
-        src = src_pos if neutral_take is None else neutral_take.select(labels)
-        never = [lab for lab, seen in zip(labels, np.isfinite(src).all(-1).any(0)) if not seen]
+        never = [lab for lab, seen in zip(labels, np.isfinite(ref_pos).all(-1).any(0)) if not seen]
         if never:  # no frame would do: the marker has to go
             raise RetargetError(f"the neutral frame must have every marker, and {never} "
                                 f"{'is' if len(never) == 1 else 'are'} never seen in "
