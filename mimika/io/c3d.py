@@ -123,7 +123,8 @@ def _params(buf: bytes, start: int, end: int, endian: str, dec: bool, path) -> d
     Every record (group or parameter) must lie inside the section and end where the next one
     starts: name, link, type, dimensions, data and description. The walk moves forward, so it
     ends in at most ``(end - start) / 2`` steps whatever the bytes say. Returns
-    ``(group, name) -> list of numbers`` for the numeric parameters in ``_TYPES``, and
+    ``(group, name) -> list of numbers`` for the numeric parameters in ``_TYPES`` (the ``TRIAL``
+    fields as ``[frame]``, their two 16-bit words joined), and
     ``("ANALOG", "SCALE*")``/``("ANALOG", "OFFSET*")``: ``[values]`` that ``SCALE``, ``SCALE2``, ...
     (``OFFSET``, ...) hold together, ``[0]`` where absent (ezc3d reads one per analog channel);
     left out for a file with a ``SHADOW`` group (Motion Analysis), whose missing ones ezc3d fills.
@@ -205,6 +206,9 @@ def _params(buf: bytes, start: int, end: int, endian: str, dec: bool, path) -> d
             values[key] = [int(w) for w in words]
         elif typ == 4:
             values[key] = [_float(buf[at + 4 * i : at + 4 * i + 4], endian, dec=dec) for i in range(min(count, 1))]
+    for key in (("TRIAL", "ACTUAL_START_FIELD"), ("TRIAL", "ACTUAL_END_FIELD")):
+        if key in values:  # a 32-bit frame number in two 16-bit words, low word first
+            values[key] = [values[key][0] + (values[key][1] << 16)]
     if groups and ("POINT" not in groups.values()):
         raise fail(path, f"corrupted C3D parameter section: expected a POINT group, got groups {sorted(groups.values())}")
     # group ids may leave holes (1, 2, 4, 5, as the c3d package writes them): ezc3d pads them
@@ -333,7 +337,7 @@ def _check(buf: bytes, p: Path) -> C3DLayout:
     start = params.get(("TRIAL", "ACTUAL_START_FIELD"))
     return C3DLayout(
         n_points, frames, first, negative, _PROCESSORS[proc], (dstart - 1) * _BLOCK, 4 * n_points + analog,
-        float(scale), float(rate), None if start is None else start[0] + (start[1] << 16),
+        float(scale), float(rate), None if start is None else start[0],
     )
 
 
@@ -347,7 +351,7 @@ def _check_long_take(p: Path, params: dict, frames: int, available: int, frame_b
     """
     start, end = params.get(("TRIAL", "ACTUAL_START_FIELD")), params.get(("TRIAL", "ACTUAL_END_FIELD"))
     if start is not None and end is not None:
-        first32, last32 = start[0] + (start[1] << 16), end[0] + (end[1] << 16)
+        first32, last32 = start[0], end[0]
         if last32 - first32 + 1 > 0xFFFF or last32 > 0xFFFF:
             raise fail(p, f"unsupported C3D: TRIAL:ACTUAL_START_FIELD/END_FIELD give frames {first32}..{last32}, and "
                           f"mimika reads C3D takes of at most 65535 frames numbered up to 65535 (ezc3d's limit); "
