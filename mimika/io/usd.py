@@ -310,6 +310,18 @@ def _joint_paths(rig: Rig, jaw) -> tuple[str, ...]:
     return paths + ((f"{paths[marker_joint_offset(rig) - 1]}/{JAW_JOINT}",) if jaw is not None else ())
 
 
+def _stage_metadata(stage, meters_per_unit: float, rate: float, time_codes, what: str) -> None:
+    """The stage metadata of every mimika export: +Y up, its unit, ``rate`` time codes and frames per
+    second, the first and last time code, and the comment ``written by mimika (what)``."""
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+    UsdGeom.SetStageMetersPerUnit(stage, meters_per_unit)
+    stage.SetTimeCodesPerSecond(rate)
+    stage.SetFramesPerSecond(rate)
+    stage.SetStartTimeCode(float(time_codes[0]))
+    stage.SetEndTimeCode(float(time_codes[-1]))
+    stage.SetMetadata("comment", f"written by mimika ({what})")
+
+
 def _author(stage, rig, pos, H, rate, tcs, *, weights, point_cache, appearance, texture_asset, markers_as_points, camera,
             normals, jaw=None, units=(1.0, 0.001)):
     """Author every prim on ``stage``; returns the number of negative weights written.
@@ -317,13 +329,7 @@ def _author(stage, rig, pos, H, rate, tcs, *, weights, point_cache, appearance, 
     multiplied by its factor as it is authored)."""
     F = pos.shape[0]
     s, mpu = units
-    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
-    UsdGeom.SetStageMetersPerUnit(stage, mpu)
-    stage.SetTimeCodesPerSecond(rate)
-    stage.SetFramesPerSecond(rate)
-    stage.SetStartTimeCode(float(tcs[0]))
-    stage.SetEndTimeCode(float(tcs[-1]))
-    stage.SetMetadata("comment", "written by mimika (UsdSkel export, METHOD.md section 11)")
+    _stage_metadata(stage, mpu, rate, tcs, "UsdSkel export, METHOD.md section 11")
     root_path = f"/{ROOT}"
     root = (UsdGeom.Xform if point_cache else UsdSkel.Root).Define(stage, root_path)
     stage.SetDefaultPrim(root.GetPrim())

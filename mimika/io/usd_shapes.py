@@ -55,6 +55,7 @@ from mimika.io.usd import (
     _check_jaw,
     _matrices,
     _scale_translations,
+    _stage_metadata,
     _write_stage,
     stage_scale,
 )
@@ -225,13 +226,7 @@ def usd_weights(weights, frames) -> np.ndarray:
 def _author(stage, shapes: ExampleShapes, faces, W, frames, rate, H, idents, sparse, appearance, texture_asset, rig,
             jaw=None, settings: str | None = None, units=(1.0, 0.001)) -> None:
     s, mpu = units  # usd.stage_scale: lengths in mm until authored, then times s
-    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
-    UsdGeom.SetStageMetersPerUnit(stage, mpu)
-    stage.SetTimeCodesPerSecond(rate)
-    stage.SetFramesPerSecond(rate)
-    stage.SetStartTimeCode(float(frames[0]))
-    stage.SetEndTimeCode(float(frames[-1]))
-    stage.SetMetadata("comment", "written by mimika (UsdSkel blend-shape export of solved shape curves)")
+    _stage_metadata(stage, mpu, rate, frames, "UsdSkel blend-shape export of solved shape curves")
     root_path = f"/{ROOT}"
     root = UsdSkel.Root.Define(stage, root_path)
     stage.SetDefaultPrim(root.GetPrim())
